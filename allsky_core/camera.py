@@ -1,0 +1,141 @@
+"""A mounted camera: a :class:`~allsky_core.lens.Lens` plus its orientation in ENU.
+
+Frames and angles follow ``docs/conventions.md``: the default camera looks up
+with north at the image top and east at the image left; ``heading_deg`` is the
+azimuth that image-up points to; the optical axis leans ``tilt_deg`` towards
+``tilt_azimuth_deg``.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+
+import numpy as np
+
+from allsky_core.errors import InputError
+from allsky_core.lens import Lens
+
+
+def enu_from_zenith_azimuth(zenith_rad, azimuth_rad):
+    """Unit ENU vectors for zenith angles and azimuths (clockwise from north) [-]."""
+    z = np.asarray(zenith_rad, dtype=float)
+    a = np.asarray(azimuth_rad, dtype=float)
+    s = np.sin(z)
+    return np.stack([s * np.sin(a), s * np.cos(a), np.cos(z)], axis=-1)
+
+
+def zenith_azimuth_from_enu(directions_enu):
+    """Zenith angle and azimuth (clockwise from north, in [0, 2π)) of ENU vectors [rad]."""
+    d = np.asarray(directions_enu, dtype=float)
+    n = np.linalg.norm(d, axis=-1)
+    with np.errstate(invalid="ignore", divide="ignore"):
+        zen = np.arccos(np.clip(d[..., 2] / n, -1.0, 1.0))
+    az = np.mod(np.arctan2(d[..., 0], d[..., 1]), 2 * np.pi)
+    return zen, az
+
+
+def _rotation_about(axis, angle_rad):
+    axis = np.asarray(axis, dtype=float)
+    axis = axis / np.linalg.norm(axis)
+    x, y, z = axis
+    c, s = math.cos(angle_rad), math.sin(angle_rad)
+    C = 1 - c
+    return np.array(
+        [
+            [c + x * x * C, x * y * C - z * s, x * z * C + y * s],
+            [y * x * C + z * s, c + y * y * C, y * z * C - x * s],
+            [z * x * C - y * s, z * y * C + x * s, c + z * z * C],
+        ]
+    )
+
+
+@dataclasses.dataclass(frozen=True)
+class Mount:
+    """Orientation of a camera on its station.
+
+    Parameters
+    ----------
+    heading_deg : float
+        Azimuth (clockwise from north) that image-up points to [deg].
+    tilt_deg : float
+        Angle of the optical axis from the zenith [deg], 0 to 90.
+    tilt_azimuth_deg : float
+        Azimuth the optical axis leans towards [deg].
+    """
+
+    heading_deg: float = 0.0
+    tilt_deg: float = 0.0
+    tilt_azimuth_deg: float = 0.0
+
+    def __post_init__(self):
+        for name in ("heading_deg", "tilt_deg", "tilt_azimuth_deg"):
+            v = getattr(self, name)
+            if not np.isfinite(v):
+                raise InputError(f"{name}: expected a finite angle in degrees, got {v!r}")
+        if not 0.0 <= self.tilt_deg <= 90.0:
+            raise InputError(f"tilt_deg: expected 0 to 90 deg, got {self.tilt_deg!r}")
+
+    @property
+    def rotation(self) -> np.ndarray:
+        """Camera-to-ENU rotation matrix R: ``d_enu = R @ d_cam``, shape (3, 3)."""
+        h = math.radians(self.heading_deg)
+        # Columns are x_cam, y_cam, z_cam in ENU for the untilted camera.
+        y_cam = np.array([-math.sin(h), -math.cos(h), 0.0])  # image-down
+        z_cam = np.array([0.0, 0.0, 1.0])
+        x_cam = np.cross(y_cam, z_cam)
+        r_heading = np.stack([x_cam, y_cam, z_cam], axis=1)
+        if self.tilt_deg == 0.0:
+            return r_heading
+        a = math.radians(self.tilt_azimuth_deg)
+        toward = np.array([math.sin(a), math.cos(a), 0.0])
+        axis = np.cross(z_cam, toward)  # rotating +z towards `toward`
+        return _rotation_about(axis, math.radians(self.tilt_deg)) @ r_heading
+
+    def to_dict(self) -> dict:
+        return dataclasses.asdict(self)
+
+    @classmethod
+    def from_dict(cls, d: dict) -> "Mount":
+        return cls(**d)
+
+
+@dataclasses.dataclass(frozen=True)
+class Camera:
+    """A lens and its mount: maps ENU directions to pixels and back."""
+
+    lens: Lens
+    mount: Mount = Mount()
+
+    def project(self, directions_enu):
+        """Pixels (u, v) of ENU directions, and a validity mask; see :meth:`Lens.project`."""
+        d = np.asarray(directions_enu, dtype=float)
+        cam = d @ self.mount.rotation  # R^T d for row vectors
+        return self.lens.project(cam)
+
+    def unproject(self, pixels):
+        """Unit ENU directions of pixels, and a validity mask; see :meth:`Lens.unproject`."""
+        cam, valid = self.lens.unproject(pixels)
+        return cam @ self.mount.rotation.T, valid
+
+    def project_zenith_azimuth(self, zenith_rad, azimuth_rad):
+        """Pixels of directions given by zenith angle and azimuth [rad]."""
+        return self.project(enu_from_zenith_azimuth(zenith_rad, azimuth_rad))
+
+    def zenith_azimuth_maps(self):
+        """Zenith-angle and azimuth maps of every pixel, each of shape (H, W) [rad].
+
+        Pixels outside the image circle are NaN.
+        """
+        d, valid = self.unproject(self.lens.pixel_grid())
+        zen, az = zenith_azimuth_from_enu(d)
+        zen[~valid] = np.nan
+        az[~valid] = np.nan
+        return zen, az
+
+    def to_dict(self) -> dict:
+        return {"lens": self.lens.to_dict(), "mount": self.mount.to_dict()}
+
+    @classmethod
+    def from_dict(cls, d: dict) -> "Camera":
+        return cls(Lens.from_dict(d["lens"]), Mount.from_dict(d.get("mount", {})))

@@ -1,0 +1,103 @@
+"""The ``allsky`` command line.
+
+Each verb lives in its own module and exposes ``run(args) -> int``; this file
+only declares the arguments and turns errors into a message and a non-zero exit.
+"""
+
+from __future__ import annotations
+
+import argparse
+import importlib
+import sys
+
+from allsky_core.errors import AllskyError
+
+#: verb -> module that implements ``run(args)``
+_VERBS = {
+    "render": "synth.commands.render",
+    "view": "synth.commands.view",
+    "demo": "synth.commands.demo",
+    "calibrate": "synth.commands.calibrate",
+    "estimate": "synth.commands.estimate",
+    "score": "synth.commands.score",
+    "study": "synth.commands.study",
+    "regress": "synth.commands.regress",
+    "plan": "synth.commands.plan",
+}
+
+
+def build_parser() -> argparse.ArgumentParser:
+    p = argparse.ArgumentParser(
+        prog="allsky",
+        description="Render synthetic skies through all-sky cameras and score estimators against the truth.",
+    )
+    sub = p.add_subparsers(dest="verb", required=True, metavar="VERB")
+
+    r = sub.add_parser("render", help="render a scene file to renders/<scene>/")
+    r.add_argument("scene", help="scene TOML file, or the name of a built-in scene")
+    r.add_argument("--out", help="output directory (default renders/<scene>)")
+    r.add_argument("--size", type=int, help="image width and height [px]")
+    r.add_argument("--spp", type=int, help="samples per pixel")
+    r.add_argument("--seed", type=int, help="render and noise seed")
+    r.add_argument("--stations", help="comma-separated station names (default: all)")
+
+    v = sub.add_parser("view", help="draw stations, clouds, sun and view cones in 3-D")
+    v.add_argument("scene")
+    v.add_argument("--out", required=True, help="PNG file to write")
+
+    d = sub.add_parser("demo", help="render the default scene, estimate, score and report")
+    d.add_argument("--out", help="output directory (default renders/default)")
+    d.add_argument("--size", type=int, help="image size [px]")
+    d.add_argument("--spp", type=int, help="samples per pixel")
+
+    c = sub.add_parser("calibrate", help="calibrate a camera from a grid or sun-track render directory")
+    c.add_argument("dir", help="rendered calibration scene directory")
+    c.add_argument("--out", help="calibration JSON to write")
+
+    e = sub.add_parser("estimate", help="run every estimator on a rendered scene directory")
+    e.add_argument("dir")
+
+    s = sub.add_parser("score", help="score DIR/estimates.json against DIR/*/truth")
+    s.add_argument("dir")
+
+    st = sub.add_parser("study", help="run a factorial sweep of render -> estimate -> score")
+    st.add_argument("study", help="study TOML file, or the name of a built-in study")
+    st.add_argument("--workers", type=int, default=1, help="local Dask workers")
+    st.add_argument("--scheduler", help="address of an existing Dask scheduler")
+    st.add_argument("--out", help="study output directory")
+
+    rg = sub.add_parser("regress", help="re-run estimators on committed reference pairs and check score bounds")
+    rg.add_argument("--reference", help="reference directory (default renders/reference)")
+
+    pl = sub.add_parser("plan", help="predict cloud-base and position uncertainty for a planned deployment")
+    pl.add_argument("--projection", default="equidistant")
+    pl.add_argument("--fov", type=float, default=190.0, help="field of view [deg]")
+    pl.add_argument("--size", type=int, default=1024, help="image size [px]")
+    pl.add_argument("--baseline", type=float, help="baseline [m] (default: recommend one)")
+    pl.add_argument("--base-min", type=float, default=500.0, help="lowest cloud base [m above ground]")
+    pl.add_argument("--base-max", type=float, default=3000.0, help="highest cloud base [m above ground]")
+    pl.add_argument("--tilt-sigma", type=float, default=0.5, help="mounting tilt accuracy, 1 sigma [deg]")
+    pl.add_argument("--heading-sigma", type=float, default=1.0, help="heading accuracy, 1 sigma [deg]")
+    pl.add_argument("--pixel-sigma", type=float, default=0.5, help="matching accuracy, 1 sigma [px]")
+    pl.add_argument("--out", default="plan", help="output directory for the map, plot and JSON")
+    return p
+
+
+def main(argv=None) -> int:
+    args = build_parser().parse_args(argv)
+    module = importlib.import_module(_VERBS[args.verb])
+    try:
+        return int(module.run(args) or 0)
+    except AllskyError as exc:
+        print(f"allsky {args.verb}: error: {exc}", file=sys.stderr)
+        return 2
+    except (FileNotFoundError, PermissionError, IsADirectoryError) as exc:
+        print(f"allsky {args.verb}: error: {exc}", file=sys.stderr)
+        return 2
+    except KeyboardInterrupt:
+        print(f"allsky {args.verb}: interrupted", file=sys.stderr)
+        return 130
+
+
+if __name__ == "__main__":
+    sys.exit(main())

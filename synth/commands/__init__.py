@@ -1,0 +1,1 @@
+"""One module per ``allsky`` verb, each with ``run(args) -> int``."""
