@@ -140,6 +140,17 @@ def theta_from_radius(projection: str, r_px, f_px: float, k: Sequence[float] = (
     raise InputError(f"unknown projection {projection!r}; expected one of {PROJECTIONS}")
 
 
+def _check_polynomial(k, theta_max_rad):
+    if len(k) > 4:
+        raise InputError(f"k: expected at most 4 coefficients, got {len(k)}")
+    # The mapping must increase monotonically up to the field of view.
+    t = np.linspace(0.0, theta_max_rad, 512)
+    if np.any(dradius_dtheta("polynomial", t, 1.0, k) <= 0):
+        raise InputError(
+            f"k: polynomial {tuple(k)} is not monotonic up to {np.degrees(theta_max_rad):g} deg"
+        )
+
+
 @dataclasses.dataclass(frozen=True)
 class Lens:
     """A radially symmetric lens with its image circle.
@@ -244,6 +255,8 @@ class Lens:
                 f"fov_deg: {fov_deg:g} is out of range for {projection} "
                 f"(at most {math.degrees(2 * _MAX_HALF_FOV_RAD[projection]):.0f} deg)"
             )
+        if projection == "polynomial":
+            _check_polynomial(k, half)
         unit = float(radius_from_theta(projection, half, 1.0, k))
         cx = (width - 1) / 2.0 if cx is None else float(cx)
         cy = (height - 1) / 2.0 if cy is None else float(cy)
