@@ -1,0 +1,221 @@
+"""Helpers shared by the geometry estimators (private).
+
+Positions, robust statistics, grey conversion, cloud masks and cloud labels.
+Frames and units follow ``docs/conventions.md``: ENU in metres at the first
+station, altitude above sea level, pixel (u, v) = (column, row).
+"""
+
+from __future__ import annotations
+
+import math
+from typing import Mapping, Sequence
+
+import cv2
+import numpy as np
+import pymap3d
+from scipy import ndimage
+
+from allsky_core.camera import Camera
+from allsky_core.errors import DegenerateGeometryError, ImageShapeError, InputError
+
+#: MAD -> standard deviation for a normal distribution.
+MAD_TO_SIGMA = 1.4826
+
+
+def as_camera(calibration_or_camera) -> Camera:
+    """The :class:`Camera` of a ``Calibration`` or a plain ``Camera``."""
+    cam = getattr(calibration_or_camera, "camera", calibration_or_camera)
+    if not isinstance(cam, Camera):
+        raise InputError(
+            f"calibration: expected an allsky_core Camera or a Calibration with .camera, got {type(cam).__name__}"
+        )
+    return cam
+
+
+def as_position(position, name: str = "position") -> tuple[float, float, float]:
+    """(latitude_deg, longitude_deg, altitude_m) from a mapping or a 3-sequence.
+
+    Accepts the ``position`` object of observation.json
+    (``{"latitude_deg", "longitude_deg", "altitude_m"}``) or a tuple.
+    """
+    if isinstance(position, Mapping):
+        try:
+            lat = float(position["latitude_deg"])
+            lon = float(position["longitude_deg"])
+            alt = float(position.get("altitude_m", 0.0))
+        except KeyError as e:
+            raise InputError(f"{name}: missing key {e.args[0]!r}; expected latitude_deg, longitude_deg, altitude_m") from None
+    else:
+        try:
+            lat, lon, alt = (float(x) for x in position)
+        except (TypeError, ValueError):
+            raise InputError(
+                f"{name}: expected (latitude_deg, longitude_deg, altitude_m) or a mapping, got {position!r}"
+            ) from None
+    if not (np.isfinite(lat) and -90.0 <= lat <= 90.0):
+        raise InputError(f"{name}.latitude_deg: expected -90 to 90 deg, got {lat!r}")
+    if not (np.isfinite(lon) and -360.0 <= lon <= 360.0):
+        raise InputError(f"{name}.longitude_deg: expected -360 to 360 deg, got {lon!r}")
+    if not np.isfinite(alt):
+        raise InputError(f"{name}.altitude_m: expected a finite altitude [m], got {alt!r}")
+    return lat, lon, alt
+
+
+def stations_enu(positions: Sequence, reference=None) -> np.ndarray:
+    """ENU coordinates of station positions, in the tangent plane of ``reference``.
+
+    Parameters
+    ----------
+    positions : sequence of position
+        Geodetic positions (see :func:`as_position`) [deg, deg, m].
+    reference : position, optional
+        Origin of the ENU frame; the first station by default [deg, deg, m].
+
+    Returns
+    -------
+    ndarray of shape (K, 3)
+        East, north, up [m] (pymap3d ``geodetic2enu``, WGS-84).
+    """
+    pos = [as_position(p, f"positions[{i}]") for i, p in enumerate(positions)]
+    ref = pos[0] if reference is None else as_position(reference, "reference")
+    out = np.array([pymap3d.geodetic2enu(p[0], p[1], p[2], ref[0], ref[1], ref[2]) for p in pos], dtype=float)
+    return out
+
+
+def baseline_enu(position_a, position_b) -> np.ndarray:
+    """Baseline vector from station A to station B in A's ENU frame [m].
+
+    Raises
+    ------
+    DegenerateGeometryError
+        If the two positions coincide (baseline below 1 mm).
+    """
+    b = stations_enu([position_a, position_b])[1]
+    if np.linalg.norm(b) < 1e-3:
+        raise DegenerateGeometryError(
+            f"position_b: baseline between {as_position(position_a)} and {as_position(position_b)} "
+            f"is {np.linalg.norm(b):.3g} m; expected two distinct stations"
+        )
+    return b
+
+
+def enu_to_geodetic(enu_m, reference):
+    """Latitude, longitude [deg] and altitude [m] of ENU points (pymap3d ``enu2geodetic``)."""
+    ref = as_position(reference, "reference")
+    e = np.asarray(enu_m, dtype=float)
+    lat, lon, alt = pymap3d.enu2geodetic(e[..., 0], e[..., 1], e[..., 2], *ref)
+    return np.asarray(lat), np.asarray(lon), np.asarray(alt)
+
+
+def robust_location(values, weights=None):
+    """Median and MAD-based standard deviation of finite values [same unit as values]."""
+    v = np.asarray(values, dtype=float)
+    v = v[np.isfinite(v)]
+    if v.size == 0:
+        return math.nan, math.nan
+    med = float(np.median(v))
+    mad = float(np.median(np.abs(v - med))) * MAD_TO_SIGMA
+    return med, mad
+
+
+def bootstrap_sigma(values, statistic, n: int = 200, seed: int = 0) -> float:
+    """Bootstrap standard error of ``statistic(values)`` [same unit as the statistic]."""
+    v = np.asarray(values, dtype=float)
+    v = v[np.isfinite(v)]
+    if v.size < 2:
+        return math.nan
+    rng = np.random.default_rng(seed)
+    idx = rng.integers(0, v.size, size=(n, v.size))
+    return float(np.std([statistic(v[i]) for i in idx], ddof=1))
+
+
+def check_image(image, name: str = "image") -> np.ndarray:
+    """An (H, W) or (H, W, 3) uint8 or float image as a numpy array."""
+    img = np.asarray(image)
+    if img.ndim not in (2, 3) or (img.ndim == 3 and img.shape[2] not in (1, 3)):
+        raise ImageShapeError(f"{name}: expected shape (H, W) or (H, W, 3), got {img.shape}")
+    if img.dtype != np.uint8 and not np.issubdtype(img.dtype, np.floating):
+        raise ImageShapeError(f"{name}: expected uint8 or float dtype, got {img.dtype}")
+    return img
+
+
+def check_image_camera(image, camera, name: str) -> None:
+    """Raise if an image does not have its camera's size."""
+    h, w = image.shape[:2]
+    if (w, h) != (camera.lens.width, camera.lens.height):
+        raise ImageShapeError(
+            f"{name}: image is {w}x{h} px but its calibration is for "
+            f"{camera.lens.width}x{camera.lens.height} px"
+        )
+
+
+def to_gray_u8(image) -> np.ndarray:
+    """8-bit grey image for feature detection (luma of sRGB, or scaled float)."""
+    img = check_image(image)
+    if img.dtype != np.uint8:
+        img = np.clip(np.round(np.asarray(img, float) * 255.0), 0, 255).astype(np.uint8)
+    if img.ndim == 3 and img.shape[2] == 3:
+        return cv2.cvtColor(img, cv2.COLOR_RGB2GRAY)
+    return img.reshape(img.shape[:2])
+
+
+def view_mask(camera: Camera, max_zenith_deg: float | None = None) -> np.ndarray:
+    """Pixels inside the image circle and above the horizon (or ``max_zenith_deg``)."""
+    zen, _ = camera.zenith_azimuth_maps()
+    lim = 89.5 if max_zenith_deg is None else float(max_zenith_deg)
+    with np.errstate(invalid="ignore"):
+        return np.isfinite(zen) & (np.degrees(zen) < lim)
+
+
+def cloud_mask(image, camera: Camera, method: str = "hyta", max_zenith_deg: float | None = None) -> np.ndarray:
+    """Cloud pixels of an sRGB image: :func:`allsky_core.cloudiness.segment` inside the view."""
+    from allsky_core.cloudiness import segment
+
+    img = check_image(image)
+    if img.dtype != np.uint8 or img.ndim != 3:
+        raise ImageShapeError(f"image: cloud segmentation needs an (H, W, 3) uint8 sRGB image, got {img.shape} {img.dtype}")
+    return segment(img, method=method, valid_mask=view_mask(camera, max_zenith_deg))
+
+
+def label_clouds(mask, min_pixels: int = 20):
+    """Connected cloud regions (8-connectivity) of at least ``min_pixels`` pixels.
+
+    Returns
+    -------
+    labels : ndarray of int32, shape (H, W)
+        0 outside clouds, 1..n for the regions, ordered by decreasing size.
+    n : int
+        Number of regions.
+    """
+    lab, n = ndimage.label(np.asarray(mask, bool), structure=np.ones((3, 3)))
+    if n == 0:
+        return lab.astype(np.int32), 0
+    sizes = np.bincount(lab.ravel())[1:]
+    order = np.argsort(-sizes)
+    keep = order[sizes[order] >= min_pixels]
+    remap = np.zeros(n + 1, np.int32)
+    remap[keep + 1] = np.arange(1, keep.size + 1)
+    return remap[lab], int(keep.size)
+
+
+def representative_pixel(labels, k: int):
+    """A pixel (u, v) inside region ``k`` near its centroid [px]."""
+    vv, uu = np.nonzero(labels == k)
+    cu, cv = uu.mean(), vv.mean()
+    i = int(np.argmin((uu - cu) ** 2 + (vv - cv) ** 2))
+    return [float(uu[i]), float(vv[i])]
+
+
+def horizontal_plane_hit(origins_enu_m, directions, height_enu_m):
+    """Intersection of rays with the horizontal plane ``up = height_enu_m`` [m].
+
+    Rays that do not go up towards the plane give NaN.
+    """
+    o = np.asarray(origins_enu_m, float)
+    d = np.asarray(directions, float)
+    with np.errstate(invalid="ignore", divide="ignore"):
+        t = (height_enu_m - o[..., 2]) / d[..., 2]
+        p = o + t[..., None] * d
+    bad = ~(t > 0) | ~np.isfinite(t)
+    p[bad] = np.nan
+    return p
