@@ -1,6 +1,13 @@
 """Cloudiness: sky/cloud segmentation, masks, cloud fraction and overlay pictures.
 
 Thesis sections 2.2.5 and 3.1.6. Pure numpy / scipy / OpenCV / scikit-image.
+
+* :func:`segment` / :func:`segment_result` with the methods of :data:`METHODS`
+  (``hsv_thesis``, ``rbr``, ``hyta``, ``csl``);
+* :func:`sky_masks` (horizon, sun glare, obstacles);
+* :func:`cloud_fraction` by pixel count, area on the cloud-base plane, solid angle; :func:`okta`;
+* :func:`write_overlay_png`;
+* :func:`analyse_cloudiness`: all of the above for one frame.
 """
 
 from allsky_core.cloudiness.errors import (  # noqa: F401
@@ -11,7 +18,9 @@ from allsky_core.cloudiness.errors import (  # noqa: F401
 )
 from allsky_core.cloudiness.segmentation import (  # noqa: F401
     METHODS,
+    ClearSkyLibrary,
     SegmentationResult,
+    minimum_cross_entropy_threshold,
     normalized_blue_red_ratio,
     red_blue_ratio,
     register_method,
@@ -19,3 +28,18 @@ from allsky_core.cloudiness.segmentation import (  # noqa: F401
     segment,
     segment_result,
 )
+from allsky_core.cloudiness.masks import (  # noqa: F401
+    DEFAULT_ZENITH_MAX_DEG,
+    SkyMasks,
+    SunMask,
+    horizon_mask,
+    obstacle_mask,
+    sky_masks,
+    sun_glare_mask,
+    sun_pixel,
+    sun_position,
+)
+from allsky_core.cloudiness.pixelgeometry import pixel_footprint_areas, pixel_solid_angles  # noqa: F401
+from allsky_core.cloudiness.fraction import DEFINITIONS, CloudFraction, cloud_fraction, cloud_fractions, okta  # noqa: F401
+from allsky_core.cloudiness.overlay import overlay_image, write_overlay_png  # noqa: F401
+from allsky_core.cloudiness.analysis import CloudinessResult, analyse_cloudiness  # noqa: F401

@@ -96,6 +96,8 @@ def check_image(image_uint8, *, colour: bool = True, name: str = "image") -> np.
         Not a uint8 array of shape (H, W, 3).
     ColourRequiredError
         Single-channel or grey (R = G = B in every pixel) where colour is needed.
+    BlackFrameError
+        Every pixel is black (checked where colour is needed).
     """
     img = np.asarray(image_uint8)
     if img.ndim == 2 or (img.ndim == 3 and img.shape[2] == 1):
@@ -109,6 +111,10 @@ def check_image(image_uint8, *, colour: bool = True, name: str = "image") -> np.
         raise ImageShapeError(f"{name}: expected dtype uint8 (8-bit sRGB), got {img.dtype}")
     img = img[..., :3]
     if colour and np.array_equal(img[..., 0], img[..., 1]) and np.array_equal(img[..., 1], img[..., 2]):
+        if img.max() <= BLACK_LEVEL_DN:
+            raise BlackFrameError(
+                f"{name}: all-black frame (every pixel <= {BLACK_LEVEL_DN} DN); expected a daylight sky image"
+            )
         raise ColourRequiredError(
             f"{name}: colour segmentation needs an RGB image, got a grey image (R = G = B in every pixel)"
         )
@@ -287,7 +293,9 @@ def minimum_cross_entropy_threshold(values, n_bins: int = 256, value_range=(-1.0
         raise InputError(f"values: minimum cross-entropy thresholding needs >= 2 finite values, got {x.size}")
     lo, hi = value_range
     counts, edges = np.histogram(x, bins=n_bins, range=(lo, hi))
-    centres = 0.5 * (edges[:-1] + edges[1:]) - lo + (edges[1] - edges[0])  # > 0
+    # Shift so that the lower end of value_range maps to one bin width (the criterion needs
+    # positive values and is not shift-invariant: NBRR in [-1, 1] becomes [0, 2]).
+    centres = 0.5 * (edges[:-1] + edges[1:]) - lo + (edges[1] - edges[0])
     m0 = np.cumsum(counts).astype(float)
     m1 = np.cumsum(counts * centres)
     m0a, m1a = m0[:-1], m1[:-1]  # classes: bins [0, k] and (k, end]
@@ -341,11 +349,100 @@ def segment_hyta(
     )
 
 
+#: Default ΔRBR above which a pixel is cloud in :func:`segment_csl` (our choice, see its docstring) [-].
+CSL_THRESHOLD = 0.10
+
+
+def segment_csl(image_uint8, valid_mask=None, *, clear_reference, threshold=CSL_THRESHOLD):
+    """Clear-sky-library difference: cloud where R/B exceeds the clear sky's R/B by more than ``threshold``.
+
+    Ghonima et al. (2012), doi:10.5194/amt-5-2881-2012: the red/blue ratio of
+    each pixel is compared with that of a clear-sky image of the same site,
+    camera and sun position (their clear-sky library), which removes the
+    brightening towards the sun and the horizon that defeats a fixed ratio.
+    The paper also separates thin from thick cloud with a second threshold;
+    here only cloud / clear is returned and ``threshold`` is a free parameter.
+
+    Parameters
+    ----------
+    image_uint8 : ndarray of uint8, shape (H, W, 3)
+        sRGB image [DN].
+    valid_mask : ndarray of bool, shape (H, W), optional
+        Pixels to classify.
+    clear_reference : ndarray of uint8, shape (H, W, 3), or ndarray of float, shape (H, W)
+        A clear-sky image (or its R/B map), e.g. from :meth:`ClearSkyLibrary.reference`.
+    threshold : float
+        ΔRBR above which a pixel is cloud [-].
+    """
+    img, valid = _prepare(image_uint8, valid_mask)
+    ref = np.asarray(clear_reference)
+    if ref.ndim == 3:
+        ref_rbr = red_blue_ratio(check_image(ref, name="clear_reference"))
+    elif ref.ndim == 2 and np.issubdtype(ref.dtype, np.floating):
+        ref_rbr = ref
+    else:
+        raise ColourRequiredError(
+            f"clear_reference: expected a clear-sky RGB image (H, W, 3) uint8 or an R/B map (H, W) float, "
+            f"got shape {ref.shape} dtype {ref.dtype}"
+        )
+    if ref_rbr.shape != img.shape[:2]:
+        raise MaskShapeError(f"clear_reference: expected shape {img.shape[:2]} (H, W), got {ref_rbr.shape}")
+    with np.errstate(invalid="ignore"):
+        d = red_blue_ratio(img) - ref_rbr
+        cloud = d > threshold
+    return _result("csl", cloud, valid, threshold, "dRBR")
+
+
+@dataclasses.dataclass(frozen=True)
+class ClearSkyLibrary:
+    """Clear-sky R/B maps of one camera indexed by sun position (Ghonima et al. 2012).
+
+    Build it with :meth:`from_images` from clear images (e.g. clear renders of
+    the same site); :meth:`reference` returns the map whose sun direction is
+    nearest to the requested one.
+
+    Attributes
+    ----------
+    sun_zenith_deg, sun_azimuth_deg : tuple of float
+        Sun position of each entry [deg].
+    rbr_maps : tuple of ndarray, shape (H, W)
+        Clear-sky red/blue ratio of each entry [-].
+    """
+
+    sun_zenith_deg: tuple
+    sun_azimuth_deg: tuple
+    rbr_maps: tuple
+
+    @classmethod
+    def from_images(cls, entries) -> "ClearSkyLibrary":
+        """Library from ``[(sun_zenith_deg, sun_azimuth_deg, clear_image_uint8), ...]``."""
+        entries = list(entries)
+        if not entries:
+            raise InputError("entries: expected at least one (sun_zenith_deg, sun_azimuth_deg, image) entry")
+        zs, azs, maps = [], [], []
+        for i, (z, a, im) in enumerate(entries):
+            maps.append(red_blue_ratio(check_image(im, name=f"entries[{i}] image")))
+            zs.append(float(z))
+            azs.append(float(a))
+        if len({m.shape for m in maps}) != 1:
+            raise MaskShapeError(f"entries: clear images differ in shape: {sorted({m.shape for m in maps})}")
+        return cls(tuple(zs), tuple(azs), tuple(maps))
+
+    def reference(self, sun_zenith_deg: float, sun_azimuth_deg: float) -> np.ndarray:
+        """R/B map of the entry whose sun direction is nearest, shape (H, W) [-]."""
+        z = np.radians(np.asarray(self.sun_zenith_deg))
+        a = np.radians(np.asarray(self.sun_azimuth_deg))
+        z0, a0 = np.radians(sun_zenith_deg), np.radians(sun_azimuth_deg)
+        cosd = np.cos(z) * np.cos(z0) + np.sin(z) * np.sin(z0) * np.cos(a - a0)
+        return self.rbr_maps[int(np.argmax(cosd))]
+
+
 #: Registered methods: name -> function(image_uint8, valid_mask=None, **params) -> SegmentationResult.
 METHODS: dict[str, Callable[..., SegmentationResult]] = {
     "hsv_thesis": segment_hsv_thesis,
     "rbr": segment_rbr,
     "hyta": segment_hyta,
+    "csl": segment_csl,
 }
 
 

@@ -1,0 +1,222 @@
+"""Cloud fraction of a segmented sky image: by pixel count, by area on the cloud-base plane, by solid angle.
+
+All three are ``cloudy / (cloudy + clear)`` over the valid-sky pixels, each
+pixel weighted by 1, by its footprint area on the cloud-base plane, or by its
+solid angle. The thesis computes the complementary quantity, blue-sky area over
+whole-sky area, and calls it *cloudiness* (section 2.2.5, eqs. 2.5 and 2.6;
+Appendix A line 315); results keep it as :attr:`CloudFraction.thesis_cloudiness`.
+
+References
+----------
+Thesis, section 2.2.5, eqs. 2.5 (pixel count) and 2.6 (area), section 3.1.6.
+WMO (2017). Manual on Codes, WMO-No. 306, Vol. I.1, code table 2700 (okta:
+0 = no cloud, 1 = 1/8 or less but not zero, 7 = 7/8 or more but not 8/8,
+8 = fully covered).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+
+import numpy as np
+
+from allsky_core.cloudiness.errors import CloudBaseError, MaskShapeError
+from allsky_core.cloudiness.pixelgeometry import as_camera, pixel_footprint_areas, pixel_solid_angles
+from allsky_core.cloudiness.segmentation import check_mask
+from allsky_core.errors import InputError
+
+#: Names of the three definitions.
+DEFINITIONS = ("pixel_count", "area", "solid_angle")
+
+
+def okta(cloud_fraction: float, *, any_cloud: bool | None = None, fully_covered: bool | None = None) -> int:
+    """Cloud cover in okta with WMO rounding (code table 2700).
+
+    0 only when there is no cloud at all and 8 only when the sky is fully
+    covered; otherwise ``round(8 f)`` limited to 1..7.
+
+    Parameters
+    ----------
+    cloud_fraction : float
+        Cloud fraction, 0 to 1 [-].
+    any_cloud, fully_covered : bool, optional
+        Whether any pixel is cloudy / every pixel is cloudy; default from ``cloud_fraction``.
+    """
+    f = float(cloud_fraction)
+    if not (np.isfinite(f) and 0.0 <= f <= 1.0):
+        raise InputError(f"cloud_fraction: expected a value in [0, 1], got {cloud_fraction!r}")
+    any_cloud = f > 0.0 if any_cloud is None else bool(any_cloud)
+    fully_covered = f >= 1.0 if fully_covered is None else bool(fully_covered)
+    if not any_cloud:
+        return 0
+    if fully_covered:
+        return 8
+    return int(min(7, max(1, math.floor(8.0 * f + 0.5))))
+
+
+@dataclasses.dataclass(frozen=True)
+class CloudFraction:
+    """Cloud fraction by one definition.
+
+    Attributes
+    ----------
+    definition : str
+        ``"pixel_count"`` (eq. 2.5), ``"area"`` (eq. 2.6) or ``"solid_angle"``.
+    cloud_fraction : float
+        cloudy / (cloudy + clear) weight [-].
+    thesis_cloudiness : float
+        The thesis's quantity, blue-sky (clear) weight over whole-sky weight
+        (= 1 - ``cloud_fraction``) [-].
+    okta : int
+        WMO okta of ``cloud_fraction`` (0 only with no cloudy pixel, 8 only with no clear one).
+    cloudy, clear : float
+        Summed weights: pixels [px], footprint area [m²] or solid angle [sr].
+    unit : str
+        Unit of ``cloudy`` and ``clear``.
+    n_cloud, n_clear, n_excluded : int
+        Valid cloudy, valid clear and excluded pixels.
+    cloud_base_height_m : float or None
+        Height of the cloud-base plane above the camera (``area`` only) [m].
+    diagnostics : dict
+        Segmentation method, threshold and mask counts when known.
+    """
+
+    definition: str
+    cloud_fraction: float
+    thesis_cloudiness: float
+    okta: int
+    cloudy: float
+    clear: float
+    unit: str
+    n_cloud: int
+    n_clear: int
+    n_excluded: int
+    cloud_base_height_m: float | None = None
+    diagnostics: dict = dataclasses.field(default_factory=dict)
+
+    @property
+    def clear_fraction(self) -> float:
+        """clear / (cloudy + clear) [-] (same value as ``thesis_cloudiness``)."""
+        return self.thesis_cloudiness
+
+
+def _weights(definition, camera, cloud_base_altitude_m, station_altitude_m):
+    if definition == "pixel_count":
+        return None, "px", None
+    cam = as_camera(camera)
+    if definition == "solid_angle":
+        return pixel_solid_angles(cam), "sr", None
+    if definition == "area":
+        if cloud_base_altitude_m is None:
+            raise CloudBaseError("cloud_base_altitude_m: the area definition needs a cloud-base altitude [m], got None")
+        alt = float(cloud_base_altitude_m)
+        if not (np.isfinite(alt) and alt > 0.0):
+            raise CloudBaseError(f"cloud_base_altitude_m: expected a finite altitude > 0 m, got {cloud_base_altitude_m!r}")
+        h = alt - float(station_altitude_m)
+        if not h > 0.0:
+            raise CloudBaseError(
+                f"cloud_base_altitude_m: {alt:g} m is not above the station altitude {station_altitude_m:g} m"
+            )
+        return pixel_footprint_areas(cam, h), "m2", h
+    raise InputError(f"definition: unknown cloud-fraction definition {definition!r}; expected one of {DEFINITIONS}")
+
+
+def cloud_fraction(
+    cloud_mask,
+    valid_mask=None,
+    *,
+    definition: str = "pixel_count",
+    camera=None,
+    cloud_base_altitude_m: float | None = None,
+    station_altitude_m: float = 0.0,
+    diagnostics: dict | None = None,
+) -> CloudFraction:
+    """Cloud fraction of a cloud mask by one definition.
+
+    Parameters
+    ----------
+    cloud_mask : ndarray of bool, shape (H, W)
+        ``True`` = cloud (e.g. from :func:`allsky_core.cloudiness.segment`).
+    valid_mask : ndarray of bool, shape (H, W), optional
+        Usable sky (e.g. :attr:`SkyMasks.valid`); all pixels when omitted
+        (``pixel_count`` only; the others also drop pixels outside the image circle).
+    definition : str
+        ``"pixel_count"`` (thesis eq. 2.5), ``"area"`` (eq. 2.6, footprints on
+        the cloud-base plane) or ``"solid_angle"`` (hemispheric cover).
+    camera : Camera or Calibration, optional
+        Needed for ``area`` and ``solid_angle``.
+    cloud_base_altitude_m : float, optional
+        Cloud-base altitude above sea level, for ``area`` [m].
+    station_altitude_m : float
+        Camera altitude above sea level [m].
+    diagnostics : dict, optional
+        Copied into the result (segmentation method, threshold, ...).
+
+    Raises
+    ------
+    MaskShapeError
+        A mask of the wrong shape.
+    CloudBaseError
+        ``area`` with a cloud-base altitude <= 0 or not above the station.
+    """
+    cloud = np.asarray(cloud_mask)
+    if cloud.ndim != 2:
+        raise MaskShapeError(f"cloud_mask: expected a 2-D mask of shape (H, W), got shape {cloud.shape}")
+    cloud = check_mask(cloud, cloud.shape, name="cloud_mask")
+    valid = np.ones(cloud.shape, bool) if valid_mask is None else check_mask(valid_mask, cloud.shape)
+    if definition != "pixel_count" and camera is None:
+        raise InputError(f"camera: the {definition!r} definition needs a Camera or Calibration, got None")
+    if camera is not None:
+        lens = as_camera(camera).lens
+        if (lens.height, lens.width) != cloud.shape:
+            raise MaskShapeError(
+                f"cloud_mask: shape {cloud.shape} differs from the camera's image (H, W) = {(lens.height, lens.width)}"
+            )
+    w, unit, h = _weights(definition, camera, cloud_base_altitude_m, station_altitude_m)
+    if w is not None:
+        valid = valid & np.isfinite(w)
+    if not valid.any():
+        raise InputError("valid_mask: no valid sky pixel left; expected at least one")
+    cl = cloud & valid
+    clr = ~cloud & valid
+    if w is None:
+        cloudy, clear = float(cl.sum()), float(clr.sum())
+    else:
+        cloudy, clear = float(w[cl].sum()), float(w[clr].sum())
+    f = cloudy / (cloudy + clear)
+    n_cloud, n_clear = int(cl.sum()), int(clr.sum())
+    return CloudFraction(
+        definition=definition,
+        cloud_fraction=f,
+        thesis_cloudiness=clear / (cloudy + clear),
+        okta=okta(f, any_cloud=n_cloud > 0, fully_covered=n_clear == 0),
+        cloudy=cloudy,
+        clear=clear,
+        unit=unit,
+        n_cloud=n_cloud,
+        n_clear=n_clear,
+        n_excluded=int(cloud.size - valid.sum()),
+        cloud_base_height_m=h,
+        diagnostics=dict(diagnostics or {}),
+    )
+
+
+def cloud_fractions(cloud_mask, valid_mask=None, *, camera=None, cloud_base_altitude_m=None,
+                    station_altitude_m: float = 0.0, diagnostics=None) -> dict:
+    """All definitions that the inputs allow: ``{definition: CloudFraction}``.
+
+    ``area`` is included only with a cloud-base altitude, ``area`` and
+    ``solid_angle`` only with a camera. Parameters as :func:`cloud_fraction`.
+    """
+    out = {}
+    for d in DEFINITIONS:
+        if d != "pixel_count" and camera is None:
+            continue
+        if d == "area" and cloud_base_altitude_m is None:
+            continue
+        out[d] = cloud_fraction(
+            cloud_mask, valid_mask, definition=d, camera=camera, cloud_base_altitude_m=cloud_base_altitude_m,
+            station_altitude_m=station_altitude_m, diagnostics=diagnostics,
+        )
+    return out
