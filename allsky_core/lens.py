@@ -340,7 +340,14 @@ class Lens:
         r = np.hypot(du, dv)
         theta = self.theta(r)
         with np.errstate(invalid="ignore"):
-            valid = np.isfinite(theta) & (theta <= self.theta_max_rad + 1e-9)
+            # r <= radius_px too: beyond the image circle the polynomial's Newton
+            # iteration may not converge and land anywhere, even below theta_max.
+            valid = (
+                np.isfinite(theta)
+                & (theta >= 0.0)
+                & (theta <= self.theta_max_rad + 1e-9)
+                & (r <= self.radius_px * (1.0 + 1e-9))
+            )
         psi = np.arctan2(dv, du)
         st = np.sin(theta)
         d = np.stack([st * np.cos(psi), st * np.sin(psi), np.cos(theta)], axis=-1)

@@ -146,7 +146,7 @@ def _define_class(mi, dr):
                 c = 1.0 - 2.0 * h
             elif p == "orthographic":
                 s_over_r = dr.full(mi.Float, inv_f, dr.width(du))
-                c = dr.sqrt(dr.maximum(1.0 - x * x, 0.0))
+                c = dr.sqrt(dr.maximum((1.0 - x) * (1.0 + x), 0.0))
             elif p == "stereographic":
                 # t = tan(θ/2) = x/2: sin θ = 2t/(1+t²), cos θ = (1-t²)/(1+t²).
                 t2 = x * x * 0.25
@@ -166,6 +166,8 @@ def _define_class(mi, dr):
             else:  # pragma: no cover (validated in __init__)
                 raise SensorPropertyError(f"allsky_fisheye: projection {p!r}")
             d = mi.Vector3f(du * s_over_r, dv * s_over_r, c)
+            # Outside the circle: a unit vector along the axis (the ray has zero length anyway).
+            d = dr.select(valid, d, mi.Vector3f(0.0, 0.0, 1.0))
             return d, valid
 
         def _camera_ray(self, sample2):
