@@ -1,0 +1,263 @@
+"""A value with its 1σ and 95 % interval, and ways to get the interval.
+
+Three ways to turn an uncertainty into a 95 % interval:
+
+* :func:`ci95_from_sigma` - the symmetric Gaussian interval ``x ± 1.96 σ``;
+* :func:`interval_from_ellipse_bounds` - propagate the two points of the 95 %
+  input ellipse that lie along the output's gradient through the real
+  (non-linear) function, which keeps the skew of, e.g., a cloud base from a
+  disparity (z ∝ 1/disparity);
+* :func:`interval_from_samples` - percentiles of Monte Carlo samples.
+
+References
+----------
+JCGM 100:2008, Evaluation of measurement data - Guide to the expression of
+uncertainty in measurement (GUM), section 5 (law of propagation).
+JCGM 101:2008, Supplement 1 to the GUM - Propagation of distributions using
+a Monte Carlo method, section 7.7 (coverage intervals from percentiles).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+from typing import Callable
+
+import numpy as np
+
+from allsky_core.errors import InputError
+
+__all__ = [
+    "Z95",
+    "Interval",
+    "Uncertain",
+    "check_sigma",
+    "check_covariance",
+    "ci95_from_sigma",
+    "interval_from_ellipse_bounds",
+    "interval_from_samples",
+]
+
+#: Two-sided 95 % quantile of the standard normal distribution [-].
+Z95 = 1.959963984540054
+
+
+def check_sigma(name: str, sigma, *, allow_zero: bool = False):
+    """Return ``sigma`` as a float array, raising if any value is not a positive finite number.
+
+    Parameters
+    ----------
+    name : str
+        Name of the argument, used in the error message.
+    sigma : array_like
+        Standard deviation(s) [any unit].
+    allow_zero : bool
+        Accept exact zeros (an input known exactly).
+
+    Raises
+    ------
+    InputError
+        A value is negative, NaN or infinite, or zero when ``allow_zero`` is False.
+    """
+    s = np.asarray(sigma, dtype=float)
+    bad = ~np.isfinite(s) | (s < 0) | ((s == 0) & (not allow_zero))
+    if np.any(bad):
+        first = s[bad].ravel()[0] if s.ndim else float(s)
+        need = "non-negative" if allow_zero else "positive"
+        raise InputError(f"{name}: expected a {need} finite standard deviation, got {first!r}")
+    return s
+
+
+def check_covariance(name: str, cov, n: int | None = None):
+    """Return ``cov`` as a symmetric positive semi-definite (n, n) array or raise.
+
+    Parameters
+    ----------
+    name : str
+        Argument name for the message.
+    cov : array_like of shape (n, n)
+        Covariance matrix [unit²].
+    n : int, optional
+        Expected size.
+    """
+    c = np.asarray(cov, dtype=float)
+    if c.ndim != 2 or c.shape[0] != c.shape[1] or (n is not None and c.shape[0] != n):
+        want = f"({n}, {n})" if n is not None else "(n, n)"
+        raise InputError(f"{name}: expected a covariance of shape {want}, got {c.shape}")
+    if not np.all(np.isfinite(c)):
+        raise InputError(f"{name}: covariance has non-finite entries")
+    if not np.allclose(c, c.T, rtol=1e-9, atol=1e-12 * max(1.0, float(np.abs(c).max(initial=0.0)))):
+        raise InputError(f"{name}: covariance is not symmetric")
+    if c.size:
+        w = np.linalg.eigvalsh(0.5 * (c + c.T))
+        if w[0] < -1e-9 * max(1.0, abs(w[-1])):
+            raise InputError(f"{name}: covariance is not positive semi-definite (eigenvalue {w[0]:g})")
+        if np.any(np.diag(c) < 0):
+            raise InputError(f"{name}: negative variance on the diagonal")
+    return c
+
+
+@dataclasses.dataclass(frozen=True)
+class Interval:
+    """A closed interval ``[lo, hi]`` with its coverage probability.
+
+    Parameters
+    ----------
+    lo, hi : float
+        Bounds [unit of the quantity].
+    level : float
+        Coverage probability, e.g. 0.95 [-].
+    method : str
+        How it was obtained: ``"gaussian"``, ``"ellipse_bounds"`` or ``"percentile"``.
+    """
+
+    lo: float
+    hi: float
+    level: float = 0.95
+    method: str = "gaussian"
+
+    def __post_init__(self):
+        if not (math.isfinite(self.lo) and math.isfinite(self.hi)) or self.hi < self.lo:
+            raise InputError(f"Interval: expected finite lo <= hi, got [{self.lo!r}, {self.hi!r}]")
+        if not 0 < self.level < 1:
+            raise InputError(f"Interval.level: expected 0 < level < 1, got {self.level!r}")
+
+    @property
+    def width(self) -> float:
+        """hi - lo [unit]."""
+        return self.hi - self.lo
+
+    def contains(self, x) -> np.ndarray | bool:
+        """True where ``lo <= x <= hi``."""
+        return (np.asarray(x) >= self.lo) & (np.asarray(x) <= self.hi)
+
+    def as_list(self) -> list:
+        """``[lo, hi]`` for JSON (``ci95`` in estimates.json)."""
+        return [float(self.lo), float(self.hi)]
+
+
+@dataclasses.dataclass(frozen=True)
+class Uncertain:
+    """An estimate with its 1σ standard uncertainty and a 95 % interval.
+
+    Parameters
+    ----------
+    value : float
+        Best estimate [unit].
+    sigma : float
+        Standard uncertainty (1σ), >= 0 [unit].
+    ci95 : Interval, optional
+        95 % interval; the Gaussian ``value ± 1.96 σ`` when omitted.
+    unit : str
+        Unit of ``value`` and ``sigma``, e.g. ``"m"``.
+    """
+
+    value: float
+    sigma: float
+    ci95: Interval | None = None
+    unit: str = ""
+
+    def __post_init__(self):
+        if not math.isfinite(self.value):
+            raise InputError(f"Uncertain.value: expected a finite value, got {self.value!r}")
+        check_sigma("Uncertain.sigma", self.sigma, allow_zero=True)
+        if self.ci95 is None:
+            object.__setattr__(self, "ci95", ci95_from_sigma(self.value, self.sigma))
+
+    @property
+    def relative_sigma(self) -> float:
+        """σ / |value| [-] (inf for a zero value)."""
+        return self.sigma / abs(self.value) if self.value != 0 else math.inf
+
+    def to_record(self) -> dict:
+        """``{"estimate", "sigma", "ci95"}`` as used in estimates.json."""
+        return {"estimate": float(self.value), "sigma": float(self.sigma), "ci95": self.ci95.as_list()}
+
+
+def ci95_from_sigma(value: float, sigma: float, level: float = 0.95) -> Interval:
+    """Symmetric Gaussian interval ``value ± z σ`` (z = 1.96 for 95 %).
+
+    Parameters
+    ----------
+    value : float
+        Estimate [unit].
+    sigma : float
+        Standard uncertainty, >= 0 [unit].
+    level : float
+        Coverage probability [-].
+    """
+    check_sigma("sigma", sigma, allow_zero=True)
+    from scipy.stats import norm
+
+    z = Z95 if level == 0.95 else float(norm.ppf(0.5 + level / 2.0))
+    return Interval(float(value) - z * float(sigma), float(value) + z * float(sigma), level, "gaussian")
+
+
+def interval_from_ellipse_bounds(
+    func: Callable[[np.ndarray], float],
+    x,
+    cov,
+    *,
+    level: float = 0.95,
+    jacobian=None,
+    rel_step: float = 1e-6,
+) -> Interval:
+    """Interval of a scalar function from the bounds of the input ellipse along its gradient.
+
+    The 1-D marginal of the linearised output is ``g(x) + J δ``; the input
+    points that reach its ``z``-sigma bounds are ``x ± z C Jᵀ / sqrt(J C Jᵀ)``.
+    Evaluating the real function at those two points keeps the asymmetry of a
+    non-linear estimator (exact when the function is a monotonic function of a
+    linear combination of Gaussian inputs, e.g. z = b / disparity).
+
+    Parameters
+    ----------
+    func : callable
+        ``func(x) -> float``, the real estimator of one quantity [unit].
+    x : array_like of shape (n,)
+        Input values [units of the inputs].
+    cov : array_like of shape (n, n)
+        Input covariance [units²].
+    level : float
+        Coverage probability [-].
+    jacobian : array_like of shape (n,), optional
+        Gradient of ``func`` at ``x``; central differences when omitted [unit/input unit].
+    rel_step : float
+        Relative finite-difference step (see :func:`propagation.numerical_jacobian`) [-].
+    """
+    from scipy.stats import norm
+
+    from allsky_core.uncertainty.propagation import numerical_jacobian
+
+    x = np.asarray(x, dtype=float).ravel()
+    c = check_covariance("cov", cov, x.size)
+    if jacobian is None:
+        j = numerical_jacobian(lambda p: np.atleast_1d(func(p)), x, rel_step=rel_step)[0]
+    else:
+        j = np.asarray(jacobian, dtype=float).ravel()
+    var = float(j @ c @ j)
+    y0 = float(func(x))
+    if var <= 0:
+        return Interval(y0, y0, level, "ellipse_bounds")
+    z = float(norm.ppf(0.5 + level / 2.0))
+    step = z * (c @ j) / math.sqrt(var)
+    a, b = float(func(x + step)), float(func(x - step))
+    return Interval(min(a, b), max(a, b), level, "ellipse_bounds")
+
+
+def interval_from_samples(samples, level: float = 0.95) -> Interval:
+    """Percentile interval of Monte Carlo samples (GUM Supplement 1, 7.7).
+
+    Parameters
+    ----------
+    samples : array_like of shape (M,)
+        Samples of the quantity; non-finite ones are dropped [unit].
+    level : float
+        Coverage probability [-].
+    """
+    s = np.asarray(samples, dtype=float).ravel()
+    s = s[np.isfinite(s)]
+    if s.size < 20:
+        raise InputError(f"samples: expected at least 20 finite samples, got {s.size}")
+    lo, hi = np.quantile(s, [0.5 - level / 2.0, 0.5 + level / 2.0])
+    return Interval(float(lo), float(hi), level, "percentile")
