@@ -1,0 +1,548 @@
+"""Render a scene: radiance through each station's camera, the camera response, and the truth.
+
+The Mitsuba world frame is the ENU frame of the scene's site (x east, y north,
+z up, metres). Mitsuba's ``sunsky`` emitter is z-up in its local frame and is
+given the sun direction in ENU with an identity ``to_world`` (checked by
+``tests/test_render.py``: the sun lands at ``Camera.project(sun direction)``).
+
+Per station and frame :func:`render_scene` writes, following ``docs/formats.md``:
+the 8-bit image (:func:`synth.response.apply_response`), the linear radiance
+(EXR), and the truth: per-pixel ``cloud_id``, first-hit position and altitude
+from rays through the pixel centres of the true camera (cast with Mitsuba's
+``ray_intersect`` against the same scene), the sun pixel, and the cloud
+fraction (:mod:`synth.truth`). The render directory is built under a
+temporary sibling name and renamed into place at the end
+(:func:`synth.io.atomic_directory`): on an error nothing half written remains.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import datetime as _dt
+import math
+import pathlib
+
+import numpy as np
+
+from allsky_core.camera import Camera, zenith_azimuth_from_enu
+from allsky_core.errors import AllskyError, InputError
+from synth import truth as _truth
+from synth.clouds import CloudGeometry, cumulus_mesh, density_grid, place_field
+from synth.scene import CloudField, Cumulus, Scene, SceneError, format_utc, load_scene
+
+#: Format tags of docs/formats.md.
+OBSERVATION_FORMAT = "allsky-observation/1"
+TRUTH_FORMAT = "allsky-truth/1"
+
+
+class RenderError(AllskyError):
+    """Mitsuba failed to build or render a scene."""
+
+
+# -- clouds of a scene ----------------------------------------------------------------------
+
+
+@dataclasses.dataclass(frozen=True)
+class ResolvedCloud:
+    """One cumulus of a scene, with its id and representation."""
+
+    id: int
+    spec: Cumulus
+    representation: str
+
+
+def resolve_clouds(scene: Scene) -> list[ResolvedCloud]:
+    """Every cumulus of the scene (random fields expanded), with ids 1, 2, ... in order."""
+    out: list[ResolvedCloud] = []
+    stations = [scene.station_enu_m(s) for s in scene.stations]
+    for entry in scene.clouds:
+        rep = entry.representation or scene.render.representation
+        if isinstance(entry, CloudField):
+            for c in place_field(entry, stations, scene.site.altitude_m):
+                out.append(ResolvedCloud(len(out) + 1, Cumulus(**c, representation=rep), rep))
+        else:
+            out.append(ResolvedCloud(len(out) + 1, entry, rep))
+    return out
+
+
+def resolved_scene(scene: Scene, stations=None) -> Scene:
+    """The scene as rendered: random fields expanded into cumulus entries, stations selected."""
+    clouds = resolve_clouds(scene)
+    d = scene.model_dump(mode="json")
+    d["clouds"] = [
+        {**c.spec.model_dump(mode="json"), "representation": c.representation} for c in clouds
+    ]
+    if stations is not None:
+        d["stations"] = [s for s in d["stations"] if s["name"] in stations]
+    return load_scene(d)
+
+
+def build_cloud_geometry(scene: Scene, clouds: list[ResolvedCloud]) -> list[CloudGeometry]:
+    """Meshes of the clouds at frame 0, in ENU."""
+    geoms = []
+    for c in clouds:
+        e, n = scene.cloud_centre_enu_m(c.spec)
+        geoms.append(
+            cumulus_mesh(
+                (e, n),
+                c.spec.base_altitude_m - scene.site.altitude_m,
+                c.spec.top_altitude_m - scene.site.altitude_m,
+                c.spec.width_m,
+                seed=c.spec.seed,
+                cloud_id=c.id,
+            )
+        )
+    return geoms
+
+
+def cloud_displacement_m(scene: Scene, utc: _dt.datetime) -> np.ndarray:
+    """Motion of the clouds with the wind since the first frame [m]."""
+    if scene.wind is None:
+        return np.zeros(3)
+    dt = (utc - scene.frames_utc[0]).total_seconds()
+    return scene.wind.velocity_enu_mps * dt
+
+
+# -- calibration grid -------------------------------------------------------------------------
+
+
+def calibration_markers(scene: Scene) -> tuple[np.ndarray, str] | None:
+    """Marker centres (N, 3) in ENU [m] and the station the grid hangs over, or None."""
+    g = scene.calibration_grid
+    if g is None:
+        return None
+    name = g.station or scene.stations[0].name
+    p = scene.station_enu_m(scene.station(name))
+    k = (np.arange(g.count) - (g.count - 1) / 2.0) * g.spacing_m
+    # Row-major: id = row * count + col + 1, rows running north to south, columns west to east.
+    yy, xx = np.meshgrid(k[::-1], k, indexing="ij")
+    pts = np.stack([p[0] + xx, p[1] + yy, np.full_like(xx, p[2] + g.height_m)], axis=-1).reshape(-1, 3)
+    return pts, name
+
+
+def _disk_fan(centres: np.ndarray, radius: float, z_offset: float, n_seg: int = 16):
+    """Triangle fans of downward-facing disks: vertices (N*(n+1), 3), faces (N*n, 3)."""
+    a = 2 * np.pi * np.arange(n_seg) / n_seg
+    ring = np.stack([radius * np.cos(a), radius * np.sin(a), np.zeros(n_seg)], axis=-1)
+    local = np.concatenate([np.zeros((1, 3)), ring])  # (n+1, 3)
+    verts = (centres[:, None, :] + local[None] + np.array([0, 0, z_offset])).reshape(-1, 3)
+    i = np.arange(n_seg)
+    # Clockwise seen from above = normal pointing down (towards the camera).
+    tri = np.stack([np.zeros(n_seg, int), (i + 1) % n_seg + 1, i + 1], axis=-1)
+    base = (np.arange(len(centres)) * (n_seg + 1))[:, None, None]
+    faces = (tri[None] + base).reshape(-1, 3)
+    return verts, faces, n_seg
+
+
+# -- Mitsuba scene ------------------------------------------------------------------------------
+
+
+def _mi_mesh(mi, dr, name: str, vertices, faces, bsdf=None, interior=None, emitter=None):
+    props = mi.Properties()
+    if bsdf is not None:
+        props["bsdf"] = bsdf
+    if interior is not None:
+        props["interior"] = interior
+    if emitter is not None:
+        props["emitter"] = emitter
+    v = np.ascontiguousarray(np.asarray(vertices, np.float32))
+    f = np.ascontiguousarray(np.asarray(faces, np.uint32))
+    m = mi.Mesh(name, len(v), len(f), props=props, has_vertex_normals=False)
+    p = mi.traverse(m)
+    p["vertex_positions"] = dr.ravel(mi.Point3f(v.T))
+    p["faces"] = dr.ravel(mi.Vector3u(f.T))
+    p.update()
+    return m
+
+
+@dataclasses.dataclass
+class _Built:
+    scene: object
+    shape_codes: dict  # registry id -> cloud_id code
+    marker_shape_id: int | None
+    marker_tris: int
+
+
+def build_mitsuba_scene(
+    scene: Scene,
+    utc: _dt.datetime,
+    geoms: list[CloudGeometry],
+    clouds: list[ResolvedCloud],
+    sensors: dict,
+    densities: dict | None = None,
+) -> _Built:
+    """The Mitsuba scene of one frame: sky, ground, clouds (moved), markers and sensors."""
+    from synth.backend import init_mitsuba  # noqa: PLC0415
+
+    mi = init_mitsuba()
+    import drjit as dr  # noqa: PLC0415
+
+    r = scene.render
+    any_volume = any(c.representation == "volume" for c in clouds)
+    d: dict = {
+        "type": "scene",
+        "integrator": {"type": "volpath" if any_volume else "path", "max_depth": int(r.max_depth)},
+    }
+    sun = scene.sun_direction_enu(utc)
+    if scene.sky.sun_scale > 0 or scene.sky.sky_scale > 0:
+        d["sky"] = {
+            "type": "sunsky",
+            "sun_direction": [float(x) for x in sun],
+            "turbidity": float(scene.sky.turbidity),
+            "albedo": float(scene.sky.albedo),
+            "sun_scale": float(scene.sky.sun_scale),
+            "sky_scale": float(scene.sky.sky_scale),
+            "sun_aperture": float(scene.sky.sun_aperture_deg),
+        }
+    codes_by_name: dict[str, int] = {}
+    if scene.ground.enabled:
+        half = scene.ground.size_m / 2.0
+        d["ground"] = {
+            "type": "rectangle",
+            "to_world": mi.ScalarTransform4f().scale([half, half, 1.0]),
+            "bsdf": {"type": "diffuse", "reflectance": {"type": "rgb", "value": [scene.ground.albedo] * 3}},
+        }
+        codes_by_name["ground"] = _truth.GROUND
+    disp = cloud_displacement_m(scene, utc)
+    white = mi.load_dict({"type": "diffuse", "reflectance": {"type": "rgb", "value": [r.cloud_reflectance] * 3}})
+    null = None
+    for g, c in zip(geoms, clouds):
+        gm = g.translated(disp) if np.any(disp) else g
+        name = f"cloud_{c.id}"
+        if c.representation == "volume":
+            dens, bmin, bmax = densities[c.id]
+            bmin = bmin + disp
+            bmax = bmax + disp
+            medium = mi.load_dict(
+                {
+                    "type": "heterogeneous",
+                    "albedo": float(r.cloud_albedo),
+                    "scale": float(r.cloud_extinction_per_m),
+                    "sigma_t": {
+                        "type": "gridvolume",
+                        "grid": mi.VolumeGrid(dens[..., None]),
+                        "to_world": mi.ScalarTransform4f().translate(bmin.tolist()).scale((bmax - bmin).tolist()),
+                        "filter_type": "trilinear",
+                    },
+                    "phase": {"type": "hg", "g": float(r.cloud_g)},
+                }
+            )
+            if null is None:
+                null = mi.load_dict({"type": "null"})
+            d[name] = _mi_mesh(mi, dr, name, gm.mesh.vertices, gm.mesh.faces, bsdf=null, interior=medium)
+        else:
+            d[name] = _mi_mesh(mi, dr, name, gm.mesh.vertices, gm.mesh.faces, bsdf=white)
+        codes_by_name[name] = c.id
+    marker_tris = 0
+    markers = calibration_markers(scene)
+    if markers is not None:
+        pts, _ = markers
+        gspec = scene.calibration_grid
+        ext = (gspec.count - 1) * gspec.spacing_m / 2.0 + gspec.plate_margin_m + gspec.marker_radius_m
+        centre = pts.mean(axis=0)
+        # Dark plate facing down (rectangle normal +z flipped), markers 1 mm below it.
+        d["plate"] = {
+            "type": "rectangle",
+            "to_world": mi.ScalarTransform4f()
+            .translate(centre.tolist())
+            .rotate([1, 0, 0], 180.0)
+            .scale([ext, ext, 1.0]),
+            "bsdf": {"type": "diffuse", "reflectance": {"type": "rgb", "value": [gspec.plate_albedo] * 3}},
+        }
+        codes_by_name["plate"] = _truth.GROUND
+        v, f, marker_tris = _disk_fan(pts, gspec.marker_radius_m, -0.001)
+        em = mi.load_dict({"type": "area", "radiance": {"type": "rgb", "value": [gspec.radiance] * 3}})
+        blackb = mi.load_dict({"type": "diffuse", "reflectance": {"type": "rgb", "value": [0.0] * 3}})
+        d["markers"] = _mi_mesh(mi, dr, "markers", v, f, bsdf=blackb, emitter=em)
+        codes_by_name["markers"] = _truth.GROUND
+    d.update(sensors)
+    try:
+        ms = mi.load_dict(d)
+    except Exception as exc:  # Mitsuba raises bare exceptions
+        raise RenderError(f"scene {scene.name!r}: Mitsuba could not build the scene: {exc}") from exc
+    shape_codes = {}
+    marker_id = None
+    for s in ms.shapes():
+        sid = int(dr.reinterpret_array(mi.UInt32, mi.ShapePtr(s))[0])
+        shape_codes[sid] = codes_by_name.get(s.id(), _truth.GROUND)
+        if s.id() == "markers":
+            marker_id = sid
+    return _Built(ms, shape_codes, marker_id, marker_tris)
+
+
+# -- truth by ray casting ------------------------------------------------------------------------
+
+
+def cast_truth(built: _Built, camera: Camera, position_enu_m) -> dict:
+    """Per-pixel truth from rays through the pixel centres of the true camera.
+
+    Returns ``cloud_id`` (H, W) int16, ``position_enu_m`` (H, W, 3) float32,
+    ``altitude_m`` offset-free ENU ``z`` (the caller adds the site altitude), and
+    ``marker_id`` (H, W) int32 (0: no marker) when the scene has a grid.
+    """
+    from synth.backend import init_mitsuba  # noqa: PLC0415
+
+    mi = init_mitsuba()
+    import drjit as dr  # noqa: PLC0415
+
+    lens = camera.lens
+    H, W = lens.height, lens.width
+    dirs, valid = _truth.pixel_rays(camera)
+    flat = np.where(valid[..., None], dirs, np.array([0.0, 0.0, 1.0])).reshape(-1, 3).astype(np.float32)
+    o = np.broadcast_to(np.asarray(position_enu_m, np.float32), flat.shape)
+    ray = mi.Ray3f(mi.Point3f(np.ascontiguousarray(o.T)), mi.Vector3f(np.ascontiguousarray(flat.T)))
+    si = built.scene.ray_intersect(ray)
+    hit = np.array(si.is_valid(), dtype=bool)
+    pos = np.array(si.p, dtype=np.float64).T if np.array(si.p).shape[0] == 3 else np.array(si.p, dtype=np.float64)
+    sid = np.array(dr.reinterpret_array(mi.UInt32, si.shape), dtype=np.int64)
+    prim = np.array(si.prim_index, dtype=np.int64)
+    codes = np.zeros(len(flat), np.int16)
+    for k, code in built.shape_codes.items():
+        codes[(sid == k) & hit] = code
+    codes[~hit] = _truth.SKY
+    codes = codes.reshape(H, W)
+    codes[~valid] = _truth.OUTSIDE
+    pos = pos.reshape(H, W, 3)
+    pos[~(hit.reshape(H, W) & valid)] = np.nan
+    out = {"cloud_id": codes, "position_enu_m": pos.astype(np.float32)}
+    if built.marker_shape_id is not None:
+        mk = np.where((sid == built.marker_shape_id) & hit, prim // max(built.marker_tris, 1) + 1, 0)
+        mk = mk.reshape(H, W)
+        mk[~valid] = 0
+        out["marker_id"] = mk.astype(np.int32)
+    return out
+
+
+# -- the camera response -----------------------------------------------------------------------
+
+
+def apply_camera_response(radiance, settings, seed: int, camera: Camera):
+    """8-bit image and info through :func:`synth.response.apply_response`."""
+    from synth.response import apply_response  # noqa: PLC0415
+
+    _, valid = _truth.pixel_rays(camera)
+    return apply_response(radiance, settings, seed, valid_mask=valid, lens=camera.lens)
+
+
+# -- the render directory -----------------------------------------------------------------------
+
+
+def _frame_seed(seed: int, frame: int, station: int) -> int:
+    return int((seed * 1_000_003 + frame * 1009 + station * 101) % (2**31 - 1))
+
+
+def render_scene(
+    scene,
+    out_dir,
+    *,
+    size: int | None = None,
+    spp: int | None = None,
+    seed: int | None = None,
+    stations=None,
+    progress: bool = True,
+) -> pathlib.Path:
+    """Render a scene into a render directory (``docs/formats.md``), atomically.
+
+    Parameters
+    ----------
+    scene : Scene, str, pathlib.Path or dict
+        The scene, or anything :func:`synth.scene.load_scene` accepts.
+    out_dir : path-like
+        Directory to create (replaced if it exists, only once the render succeeded).
+    size : int, optional
+        Square image size for every station [px] (scales each lens).
+    spp : int, optional
+        Samples per pixel [-].
+    seed : int, optional
+        Render and noise seed [-].
+    stations : sequence of str or str, optional
+        Names of the stations to render (comma-separated string allowed); all by default.
+    progress : bool
+        Show a progress bar over stations x frames.
+
+    Returns
+    -------
+    pathlib.Path
+        The render directory.
+
+    Raises
+    ------
+    SceneError
+        Invalid scene or an unknown station name.
+    RenderError
+        Mitsuba failed.
+    """
+    from synth.backend import init_mitsuba  # noqa: PLC0415
+    from synth.io import (  # noqa: PLC0415
+        atomic_directory,
+        atomic_write_exr,
+        atomic_write_image,
+        atomic_write_json,
+        atomic_write_npz,
+        atomic_write_text,
+    )
+    from synth.sensor import sensor_dict  # noqa: PLC0415
+
+    if not isinstance(scene, Scene):
+        scene = load_scene(scene)
+    scene = load_scene(scene, size=size, spp=spp, seed=seed)
+    if isinstance(stations, str):
+        stations = [s.strip() for s in stations.split(",") if s.strip()]
+    if stations is not None:
+        for name in stations:
+            scene.station(name)  # raises SceneError naming the station
+        if not stations:
+            raise SceneError("stations: expected at least one station name")
+    scene = resolved_scene(scene, stations)
+    mi = init_mitsuba()
+    r = scene.render
+    clouds = resolve_clouds(scene)
+    geoms = build_cloud_geometry(scene, clouds)
+    densities = {
+        c.id: density_grid(g, resolution=r.volume_resolution)
+        for g, c in zip(geoms, clouds)
+        if c.representation == "volume"
+    }
+    cams = {s.name: scene.camera(s) for s in scene.stations}
+    pos = {s.name: scene.station_enu_m(s) for s in scene.stations}
+    times = scene.frames_utc
+    markers = calibration_markers(scene)
+    out = pathlib.Path(out_dir)
+
+    bar = None
+    if progress:
+        from tqdm import tqdm  # noqa: PLC0415
+
+        bar = tqdm(total=len(times) * len(scene.stations), desc=f"render {scene.name}", unit="img")
+    try:
+        with atomic_directory(out) as tmp:
+            atomic_write_text(tmp / "scene.toml", scene.to_toml())
+            frames_obs = {s.name: [] for s in scene.stations}
+            frames_truth = {s.name: [] for s in scene.stations}
+            for s in scene.stations:
+                (tmp / s.name / "truth").mkdir(parents=True)
+            for fi, utc in enumerate(times):
+                sensors = {
+                    f"sensor_{s.name}": sensor_dict(
+                        cams[s.name], pos[s.name], spp=r.spp, seed=_frame_seed(r.seed, fi, si)
+                    )
+                    for si, s in enumerate(scene.stations)
+                }
+                built = build_mitsuba_scene(scene, utc, geoms, clouds, sensors, densities)
+                by_id = {x.id(): x for x in built.scene.sensors()}
+                zen_deg, az_deg = scene.sun(utc)
+                sun_dir = scene.sun_direction_enu(utc)
+                disp = cloud_displacement_m(scene, utc)
+                for si, s in enumerate(scene.stations):
+                    cam = cams[s.name]
+                    fseed = _frame_seed(r.seed, fi, si)
+                    try:
+                        img = mi.render(built.scene, sensor=by_id[f"sensor_{s.name}"], seed=fseed, spp=r.spp)
+                    except Exception as exc:  # Mitsuba raises bare exceptions
+                        raise RenderError(f"scene {scene.name!r}, station {s.name!r}, frame {fi}: {exc}") from exc
+                    radiance = np.array(img, dtype=np.float32)[..., :3]
+                    image, info = apply_camera_response(radiance, s.sensor, fseed, cam)
+                    ext = "jpg" if s.sensor.format == "jpeg" else "png"
+                    sdir = tmp / s.name
+                    atomic_write_image(sdir / f"frame_{fi:03d}.{ext}", image, format=s.sensor.format,
+                                       jpeg_quality=s.sensor.jpeg_quality)
+                    atomic_write_exr(sdir / f"frame_{fi:03d}.exr", radiance)
+                    t = cast_truth(built, cam, pos[s.name])
+                    t["altitude_m"] = (t["position_enu_m"][..., 2] + scene.site.altitude_m).astype(np.float32)
+                    atomic_write_npz(sdir / "truth" / f"frame_{fi:03d}.npz", **t)
+                    frames_obs[s.name].append(
+                        {"utc": format_utc(utc), "image": f"frame_{fi:03d}.{ext}", "radiance": f"frame_{fi:03d}.exr"}
+                    )
+                    frames_truth[s.name].append(
+                        _frame_truth(scene, fi, utc, cam, pos[s.name], t, clouds, geoms, disp,
+                                     (zen_deg, az_deg), sun_dir, info, markers)
+                    )
+                    if bar is not None:
+                        bar.update(1)
+                del built
+            for s in scene.stations:
+                atomic_write_json(tmp / s.name / "observation.json", observation_record(scene, s, frames_obs[s.name]))
+                atomic_write_json(
+                    tmp / s.name / "truth" / "truth.json",
+                    {
+                        "format": TRUTH_FORMAT,
+                        "scene": scene.name,
+                        "station": s.name,
+                        "camera": cams[s.name].to_dict(),
+                        "position_enu_m": pos[s.name],
+                        "site": scene.site.model_dump(),
+                        "frames": frames_truth[s.name],
+                    },
+                )
+    finally:
+        if bar is not None:
+            bar.close()
+    return out
+
+
+def observation_record(scene: Scene, station, frames: list[dict]) -> dict:
+    """observation.json: only what a field team knows (GPS position, UTC, nominal lens, wind)."""
+    lat, lon, alt = scene.enu_to_geodetic(scene.station_enu_m(station))
+    spec = station.camera
+    w, h = scene.camera(station).lens.width, scene.camera(station).lens.height
+    return {
+        "format": OBSERVATION_FORMAT,
+        "scene": scene.name,
+        "station": station.name,
+        "position": {"latitude_deg": lat, "longitude_deg": lon, "altitude_m": alt},
+        "lens": {"projection": spec.projection, "fov_deg": float(spec.fov_deg), "width": int(w), "height": int(h)},
+        "wind": None
+        if scene.wind is None
+        else {"speed_mps": float(scene.wind.speed_mps), "direction_deg": float(scene.wind.direction_deg)},
+        "frames": frames,
+    }
+
+
+def _frame_truth(scene, fi, utc, cam, pos, t, clouds, geoms, disp, sun, sun_dir, info, markers) -> dict:
+    cid = t["cloud_id"]
+    bases = [c.spec.base_altitude_m - scene.site.altitude_m - pos[2] for c in clouds]
+    bases = [b for b in bases if b > 0]
+    plane = float(min(bases)) if bases else 1000.0
+    rec = {
+        "utc": format_utc(utc),
+        "arrays": f"frame_{fi:03d}.npz",
+        "sun": {"zenith_deg": sun[0], "azimuth_deg": sun[1], "pixel": _truth.sun_pixel(cam, sun_dir)},
+        "cloud_fraction": {**_truth.cloud_fraction(cid, cam, plane_height_m=plane), "plane_height_m": plane},
+        "response": info,
+        "clouds": [],
+    }
+    for c, g in zip(clouds, geoms):
+        x, y, z = (np.asarray(g.centre_enu_m) + disp).tolist()
+        lat, lon, _ = scene.enu_to_geodetic([x, y, z])
+        rec["clouds"].append(
+            {
+                "id": c.id,
+                "base_altitude_m": float(c.spec.base_altitude_m),
+                "top_altitude_m": float(c.spec.top_altitude_m),
+                "centre_enu_m": [x, y, z],
+                "centre_latitude_deg": lat,
+                "centre_longitude_deg": lon,
+                "width_m": float(c.spec.width_m),
+                "displacement_m": [float(v) for v in disp],
+                "representation": c.representation,
+                "visible_pixels": int(np.count_nonzero(cid == c.id)),
+            }
+        )
+    if markers is not None and fi == 0:
+        pts, station_name = markers
+        pix, ok = cam.project(pts - np.asarray(pos))
+        zen, az = zenith_azimuth_from_enu(pts - np.asarray(pos))
+        seen = np.bincount(t["marker_id"].ravel(), minlength=len(pts) + 1)[1:] if "marker_id" in t else None
+        rec["markers"] = [
+            {
+                "id": i + 1,
+                "position_enu_m": pts[i].tolist(),
+                "pixel": pix[i].tolist() if ok[i] else None,
+                "zenith_deg": math.degrees(zen[i]),
+                "azimuth_deg": math.degrees(az[i]),
+                "visible_pixels": int(seen[i]) if seen is not None else None,
+            }
+            for i in range(len(pts))
+        ]
+        rec["calibration_grid"] = {**scene.calibration_grid.model_dump(), "station": station_name}
+    return rec

@@ -1,0 +1,613 @@
+"""Scene files: TOML descriptions of a site, its sky, stations and clouds.
+
+A scene is validated on load by pydantic v2 models (unknown keys rejected); a
+bad scene raises :class:`SceneError` naming the field path and what was
+expected. Frames follow ``docs/conventions.md``: positions are in the ENU frame
+of the scene's ``site`` (x east, y north, z up, metres), altitudes above mean
+sea level, azimuths clockwise from north, wind directions meteorological
+("from").
+
+Use :func:`load_scene` with a path, the name of a built-in scene
+(``scenes/<name>.toml``) or a dict of the same structure.
+"""
+
+from __future__ import annotations
+
+import copy
+import datetime as _dt
+import math
+import pathlib
+import tomllib
+from typing import Annotated, Any, Literal, Optional, Union
+
+import numpy as np
+from pydantic import BaseModel, ConfigDict, Field, ValidationError, field_validator, model_validator
+
+from allsky_core.camera import Camera, Mount, enu_from_zenith_azimuth
+from allsky_core.errors import InputError
+from allsky_core.lens import FISHEYE_FOV_RANGE_DEG, PROJECTIONS, Lens
+from synth.response import ResponseSettings
+from synth.sun import solar_position
+
+#: Directory of the built-in scenes.
+SCENES_DIR = pathlib.Path(__file__).resolve().parent.parent / "scenes"
+
+
+class SceneError(InputError):
+    """A scene file or dict is unreadable or does not validate."""
+
+
+class _Model(BaseModel):
+    model_config = ConfigDict(extra="forbid", frozen=True, validate_default=True)
+
+
+# -- site, time, sky, ground ----------------------------------------------------------
+
+
+class Site(_Model):
+    """Reference point of the scene's ENU frame."""
+
+    latitude_deg: float = Field(ge=-90.0, le=90.0)
+    longitude_deg: float = Field(ge=-180.0, le=180.0)
+    altitude_m: float = Field(0.0, ge=-500.0, le=9000.0)
+
+
+class SunSpec(_Model):
+    """A sun direction given directly instead of from the ephemeris."""
+
+    zenith_deg: float = Field(ge=0.0, le=180.0)
+    azimuth_deg: float = Field(ge=-360.0, le=360.0)
+
+
+def _parse_utc(value: str) -> _dt.datetime:
+    if not isinstance(value, str):
+        raise ValueError(f"expected an ISO 8601 UTC string such as '2026-06-21T10:30:00Z', got {value!r}")
+    try:
+        t = _dt.datetime.fromisoformat(value.replace("Z", "+00:00"))
+    except ValueError:
+        raise ValueError(f"expected an ISO 8601 UTC string such as '2026-06-21T10:30:00Z', got {value!r}") from None
+    if t.tzinfo is None:
+        t = t.replace(tzinfo=_dt.timezone.utc)
+    return t.astimezone(_dt.timezone.utc)
+
+
+def format_utc(t: _dt.datetime) -> str:
+    """ISO 8601 with a ``Z`` suffix (``docs/conventions.md``)."""
+    t = t.astimezone(_dt.timezone.utc)
+    s = t.strftime("%Y-%m-%dT%H:%M:%S")
+    if t.microsecond:
+        s += f".{t.microsecond:06d}".rstrip("0")
+    return s + "Z"
+
+
+class TimeSpec(_Model):
+    """When the scene is seen: one ``utc`` or a sequence ``times``.
+
+    The sun comes from pvlib's SPA unless ``sun`` gives it directly (then it is
+    the same for every frame).
+    """
+
+    utc: Optional[str] = None
+    times: Optional[list[str]] = None
+    sun: Optional[SunSpec] = None
+
+    @field_validator("utc")
+    @classmethod
+    def _check_utc(cls, v):
+        if v is not None:
+            _parse_utc(v)
+        return v
+
+    @field_validator("times")
+    @classmethod
+    def _check_times(cls, v):
+        if v is not None:
+            if len(v) == 0:
+                raise ValueError("expected at least one time")
+            ts = [_parse_utc(x) for x in v]
+            if any(b <= a for a, b in zip(ts, ts[1:])):
+                raise ValueError("expected strictly increasing times")
+        return v
+
+    @model_validator(mode="after")
+    def _one_of(self):
+        if (self.utc is None) == (self.times is None):
+            raise ValueError("give exactly one of 'utc' (one frame) or 'times' (a sequence)")
+        return self
+
+    @property
+    def frames_utc(self) -> list[_dt.datetime]:
+        """The frame times (UTC datetimes)."""
+        return [_parse_utc(x) for x in (self.times if self.times is not None else [self.utc])]
+
+
+class Sky(_Model):
+    """Mitsuba's Hosek-Wilkie ``sunsky`` emitter."""
+
+    turbidity: float = Field(3.0, ge=1.0, le=10.0)
+    albedo: float = Field(0.15, ge=0.0, le=1.0)
+    sun_scale: float = Field(1.0, ge=0.0)
+    sky_scale: float = Field(1.0, ge=0.0)
+    sun_aperture_deg: float = Field(0.5358, gt=0.0, le=10.0)
+
+
+class Ground(_Model):
+    """A large diffuse ground plane at the site altitude (ENU z = 0)."""
+
+    albedo: float = Field(0.15, ge=0.0, le=1.0)
+    size_m: float = Field(200_000.0, gt=0.0)
+    enabled: bool = True
+
+
+# -- stations ------------------------------------------------------------------------------
+
+
+class CameraSpec(_Model):
+    """The true camera of a station: lens and mount.
+
+    ``size`` (square) or ``width``/``height`` [px]; image circle from
+    ``radius_px`` or ``fill`` (fraction of half the shorter side, default 1);
+    principal point at the image centre plus ``principal_offset_px``.
+    """
+
+    projection: str = "equidistant"
+    fov_deg: float = 190.0
+    size: Optional[int] = Field(None, gt=0, le=16384)
+    width: Optional[int] = Field(None, gt=0, le=16384)
+    height: Optional[int] = Field(None, gt=0, le=16384)
+    radius_px: Optional[float] = Field(None, gt=0.0)
+    fill: Optional[float] = Field(None, gt=0.0, le=5.0)
+    k: list[float] = Field(default_factory=list, max_length=4)
+    principal_offset_px: tuple[float, float] = (0.0, 0.0)
+    heading_deg: float = 0.0
+    tilt_deg: float = Field(0.0, ge=0.0, le=90.0)
+    tilt_azimuth_deg: float = 0.0
+
+    @field_validator("projection")
+    @classmethod
+    def _check_projection(cls, v):
+        if v not in PROJECTIONS:
+            raise ValueError(f"unknown projection {v!r}; expected one of {', '.join(PROJECTIONS)}")
+        return v
+
+    @model_validator(mode="after")
+    def _check(self):
+        if self.projection == "rectilinear":
+            if not 0.0 < self.fov_deg < 160.0:
+                raise ValueError(f"fov_deg: {self.fov_deg:g} out of range for rectilinear, expected 0 to 160 deg")
+        else:
+            lo, hi = FISHEYE_FOV_RANGE_DEG
+            if not lo <= self.fov_deg <= hi:
+                raise ValueError(f"fov_deg: {self.fov_deg:g} out of range, expected {lo:g} to {hi:g} deg")
+            if self.projection == "orthographic" and self.fov_deg > 180.0:
+                raise ValueError(f"fov_deg: {self.fov_deg:g} too wide for orthographic, expected at most 180 deg")
+        if self.size is not None and (self.width is not None or self.height is not None):
+            raise ValueError("give either 'size' or 'width'/'height', not both")
+        if self.radius_px is not None and self.fill is not None:
+            raise ValueError("give either 'radius_px' or 'fill', not both")
+        if self.k and self.projection != "polynomial":
+            raise ValueError(f"k: coefficients are only used by 'polynomial', not {self.projection!r}")
+        return self
+
+    def image_size(self) -> tuple[int, int]:
+        """(width, height) [px]."""
+        if self.size is not None:
+            return self.size, self.size
+        w = self.width or self.height or 512
+        h = self.height or self.width or 512
+        return w, h
+
+    def with_size(self, size: int) -> "CameraSpec":
+        """A copy with a square image of ``size`` px; radius and offsets scale with it."""
+        w, h = self.image_size()
+        s = size / min(w, h)
+        upd: dict[str, Any] = {"size": int(size), "width": None, "height": None}
+        if self.radius_px is not None:
+            upd["radius_px"] = self.radius_px * s
+        upd["principal_offset_px"] = (self.principal_offset_px[0] * s, self.principal_offset_px[1] * s)
+        return self.model_copy(update=upd)
+
+    def to_camera(self) -> Camera:
+        """The :class:`allsky_core.Camera` this spec describes."""
+        w, h = self.image_size()
+        radius = self.radius_px if self.radius_px is not None else (self.fill or 1.0) * min(w, h) / 2.0
+        cx = (w - 1) / 2.0 + self.principal_offset_px[0]
+        cy = (h - 1) / 2.0 + self.principal_offset_px[1]
+        if self.projection == "rectilinear":
+            # Lens.from_fov accepts rectilinear fov as the circle's full angle.
+            lens = Lens.from_fov("rectilinear", self.fov_deg, radius, w, h, cx, cy)
+        else:
+            lens = Lens.from_fov(self.projection, self.fov_deg, radius, w, h, cx, cy, tuple(self.k))
+        mount = Mount(self.heading_deg, self.tilt_deg, self.tilt_azimuth_deg)
+        return Camera(lens, mount)
+
+
+class Station(_Model):
+    """A camera station: its position and camera."""
+
+    name: str = Field(min_length=1, pattern=r"^[A-Za-z0-9_.-]+$")
+    latitude_deg: Optional[float] = Field(None, ge=-90.0, le=90.0)
+    longitude_deg: Optional[float] = Field(None, ge=-180.0, le=180.0)
+    altitude_m: Optional[float] = None
+    enu_m: Optional[tuple[float, float, float]] = None
+    camera: CameraSpec = Field(default_factory=CameraSpec)
+    sensor: ResponseSettings = Field(default_factory=ResponseSettings)
+
+    @model_validator(mode="after")
+    def _position(self):
+        geo = (self.latitude_deg, self.longitude_deg, self.altitude_m)
+        if self.enu_m is not None:
+            if any(g is not None for g in geo):
+                raise ValueError("give the position as 'enu_m' or as latitude_deg/longitude_deg/altitude_m, not both")
+        elif any(g is None for g in geo):
+            raise ValueError("expected a position: 'enu_m = [e, n, u]' or latitude_deg, longitude_deg and altitude_m")
+        return self
+
+
+# -- clouds, wind, render ------------------------------------------------------------------
+
+
+class Cumulus(_Model):
+    """One cumulus cloud: flat base, cauliflower top."""
+
+    type: Literal["cumulus"] = "cumulus"
+    centre_enu_m: Optional[tuple[float, float]] = None
+    latitude_deg: Optional[float] = Field(None, ge=-90.0, le=90.0)
+    longitude_deg: Optional[float] = Field(None, ge=-180.0, le=180.0)
+    base_altitude_m: float = Field(gt=0.0, le=20000.0)
+    top_altitude_m: float = Field(gt=0.0, le=20000.0)
+    width_m: float = Field(gt=10.0, le=20000.0)
+    seed: int = Field(0, ge=0)
+    representation: Optional[Literal["surface", "volume"]] = None
+
+    @model_validator(mode="after")
+    def _check(self):
+        if self.top_altitude_m <= self.base_altitude_m:
+            raise ValueError(
+                f"base_altitude_m ({self.base_altitude_m:g}) must be below top_altitude_m ({self.top_altitude_m:g})"
+            )
+        has_geo = self.latitude_deg is not None or self.longitude_deg is not None
+        if self.centre_enu_m is not None and has_geo:
+            raise ValueError("give the centre as 'centre_enu_m' or latitude_deg/longitude_deg, not both")
+        if self.centre_enu_m is None and (self.latitude_deg is None or self.longitude_deg is None):
+            raise ValueError("expected a centre: 'centre_enu_m = [e, n]' or latitude_deg and longitude_deg")
+        return self
+
+
+class CloudField(_Model):
+    """Randomly placed, non-overlapping cumulus clouds."""
+
+    type: Literal["field"] = "field"
+    count: Optional[int] = Field(None, ge=0, le=500)
+    cloud_fraction: Optional[float] = Field(None, ge=0.0, le=0.6)
+    base_altitude_m: tuple[float, float] = (1000.0, 2000.0)
+    thickness_m: tuple[float, float] = (500.0, 1500.0)
+    width_m: tuple[float, float] = (400.0, 1500.0)
+    extent_m: float = Field(8000.0, gt=0.0)
+    centre_enu_m: tuple[float, float] = (0.0, 0.0)
+    gap_m: float = Field(50.0, ge=0.0)
+    seed: int = Field(0, ge=0)
+    representation: Optional[Literal["surface", "volume"]] = None
+
+    @model_validator(mode="after")
+    def _check(self):
+        if (self.count is None) == (self.cloud_fraction is None):
+            raise ValueError("give exactly one of 'count' or 'cloud_fraction'")
+        for name in ("base_altitude_m", "thickness_m", "width_m"):
+            lo, hi = getattr(self, name)
+            if not 0 < lo <= hi:
+                raise ValueError(f"{name}: expected a range [lo, hi] with 0 < lo <= hi, got [{lo:g}, {hi:g}]")
+        return self
+
+
+CloudEntry = Annotated[Union[Cumulus, CloudField], Field(discriminator="type")]
+
+
+class Wind(_Model):
+    """Wind at cloud level (meteorological direction: where it blows from)."""
+
+    speed_mps: float = Field(ge=0.0, le=100.0)
+    direction_deg: float = Field(ge=0.0, le=360.0)
+
+    @property
+    def velocity_enu_mps(self) -> np.ndarray:
+        """Velocity of the air (and the clouds) in ENU [m/s]."""
+        to = math.radians(self.direction_deg + 180.0)
+        return np.array([self.speed_mps * math.sin(to), self.speed_mps * math.cos(to), 0.0])
+
+
+class RenderSpec(_Model):
+    """Render settings; ``size`` overrides every station's image size."""
+
+    size: Optional[int] = Field(None, gt=0, le=16384)
+    spp: int = Field(16, gt=0, le=65536)
+    seed: int = Field(0, ge=0)
+    max_depth: int = Field(16, ge=1, le=1024)
+    representation: Literal["surface", "volume"] = "surface"
+    #: diffuse reflectance of surface clouds [-]
+    cloud_reflectance: float = Field(0.85, ge=0.0, le=1.0)
+    #: peak extinction coefficient of volume clouds [1/m] (0.05 -> optical depth ~20 per km)
+    cloud_extinction_per_m: float = Field(0.05, gt=0.0, le=10.0)
+    #: single-scattering albedo of volume clouds [-]
+    cloud_albedo: float = Field(0.99, ge=0.0, le=1.0)
+    #: Henyey-Greenstein asymmetry of cloud droplets [-]
+    cloud_g: float = Field(0.85, gt=-1.0, lt=1.0)
+    #: density-grid cells across a volume cloud [-]
+    volume_resolution: int = Field(64, ge=8, le=512)
+
+
+class CalibrationGrid(_Model):
+    """A planar grid of emissive markers on a dark plate above one station.
+
+    Thesis section 3.1.2.2: markers 4 cm apart, 30 cm above the camera.
+    """
+
+    station: Optional[str] = None
+    height_m: float = Field(0.30, gt=0.0)
+    spacing_m: float = Field(0.04, gt=0.0)
+    count: int = Field(31, ge=2, le=401)
+    marker_radius_m: float = Field(0.006, gt=0.0)
+    radiance: float = Field(20.0, gt=0.0)
+    plate_albedo: float = Field(0.02, ge=0.0, le=1.0)
+    plate_margin_m: float = Field(0.02, ge=0.0)
+
+    @model_validator(mode="after")
+    def _check(self):
+        if 2 * self.marker_radius_m >= self.spacing_m:
+            raise ValueError(
+                f"marker_radius_m ({self.marker_radius_m:g}) must be below half of spacing_m ({self.spacing_m:g})"
+            )
+        return self
+
+
+# -- the scene ----------------------------------------------------------------------------
+
+
+class Scene(_Model):
+    """A validated scene. Build it with :func:`load_scene`."""
+
+    name: str = Field(min_length=1, pattern=r"^[A-Za-z0-9_.-]+$")
+    description: str = ""
+    site: Site
+    time: TimeSpec
+    sky: Sky = Field(default_factory=Sky)
+    ground: Ground = Field(default_factory=Ground)
+    stations: list[Station] = Field(min_length=1)
+    clouds: list[CloudEntry] = Field(default_factory=list)
+    wind: Optional[Wind] = None
+    render: RenderSpec = Field(default_factory=RenderSpec)
+    calibration_grid: Optional[CalibrationGrid] = None
+
+    @model_validator(mode="after")
+    def _check(self):
+        names = [s.name for s in self.stations]
+        dup = {n for n in names if names.count(n) > 1}
+        if dup:
+            raise ValueError(f"stations: duplicate station names {sorted(dup)}")
+        if self.calibration_grid is not None and self.calibration_grid.station is not None:
+            if self.calibration_grid.station not in names:
+                raise ValueError(
+                    f"calibration_grid.station: {self.calibration_grid.station!r} is not one of {names}"
+                )
+        # A station inside a cloud (the cloud's bounding cylinder).
+        for i, s in enumerate(self.stations):
+            p = self.station_enu_m(s)
+            for j, c in enumerate(self.clouds):
+                if not isinstance(c, Cumulus):
+                    continue
+                e, n = self.cloud_centre_enu_m(c)
+                z0 = c.base_altitude_m - self.site.altitude_m
+                z1 = c.top_altitude_m - self.site.altitude_m
+                if z0 <= p[2] <= z1 and math.hypot(p[0] - e, p[1] - n) <= c.width_m / 2:
+                    raise ValueError(
+                        f"stations[{i}] ({s.name!r}) at ENU {np.round(p, 1).tolist()} m is inside clouds[{j}] "
+                        f"(base {c.base_altitude_m:g} m, top {c.top_altitude_m:g} m, width {c.width_m:g} m)"
+                    )
+        return self
+
+    # -- derived quantities ---------------------------------------------------------------
+    def station(self, name: str) -> Station:
+        for s in self.stations:
+            if s.name == name:
+                return s
+        raise SceneError(f"stations: no station named {name!r}; expected one of {[s.name for s in self.stations]}")
+
+    def station_enu_m(self, station: Station) -> np.ndarray:
+        """Station position in the site's ENU frame [m]."""
+        if station.enu_m is not None:
+            return np.asarray(station.enu_m, dtype=float)
+        import pymap3d  # noqa: PLC0415
+
+        e, n, u = pymap3d.geodetic2enu(
+            station.latitude_deg, station.longitude_deg, station.altitude_m,
+            self.site.latitude_deg, self.site.longitude_deg, self.site.altitude_m,
+        )
+        return np.array([e, n, u], dtype=float)
+
+    def enu_to_geodetic(self, enu_m) -> tuple[float, float, float]:
+        """(latitude_deg, longitude_deg, altitude_m) of an ENU point."""
+        import pymap3d  # noqa: PLC0415
+
+        e, n, u = (float(x) for x in enu_m)
+        lat, lon, alt = pymap3d.enu2geodetic(
+            e, n, u, self.site.latitude_deg, self.site.longitude_deg, self.site.altitude_m
+        )
+        return float(lat), float(lon), float(alt)
+
+    def cloud_centre_enu_m(self, cloud: Cumulus) -> tuple[float, float]:
+        """Horizontal ENU centre of a cumulus [m]."""
+        if cloud.centre_enu_m is not None:
+            return float(cloud.centre_enu_m[0]), float(cloud.centre_enu_m[1])
+        import pymap3d  # noqa: PLC0415
+
+        e, n, _ = pymap3d.geodetic2enu(
+            cloud.latitude_deg, cloud.longitude_deg, cloud.base_altitude_m,
+            self.site.latitude_deg, self.site.longitude_deg, self.site.altitude_m,
+        )
+        return float(e), float(n)
+
+    def camera(self, station: Station, size: int | None = None) -> Camera:
+        """The true camera of a station, optionally at another square image size."""
+        size = size or self.render.size
+        spec = station.camera if size is None else station.camera.with_size(size)
+        return spec.to_camera()
+
+    @property
+    def frames_utc(self) -> list[_dt.datetime]:
+        return self.time.frames_utc
+
+    def sun(self, utc: _dt.datetime) -> tuple[float, float]:
+        """Sun (zenith_deg, azimuth_deg) at ``utc``: given, or pvlib's SPA (apparent zenith)."""
+        if self.time.sun is not None:
+            return float(self.time.sun.zenith_deg), float(self.time.sun.azimuth_deg) % 360.0
+        return solar_position(utc, self.site.latitude_deg, self.site.longitude_deg, self.site.altitude_m)
+
+    def sun_direction_enu(self, utc: _dt.datetime) -> np.ndarray:
+        zen, az = self.sun(utc)
+        return enu_from_zenith_azimuth(math.radians(zen), math.radians(az))
+
+    def to_dict(self) -> dict:
+        """Plain dict (TOML-able: no None values)."""
+        return _drop_none(self.model_dump(mode="json"))
+
+    def to_toml(self) -> str:
+        import tomli_w  # noqa: PLC0415
+
+        return tomli_w.dumps(self.to_dict())
+
+
+def _drop_none(x):
+    if isinstance(x, dict):
+        return {k: _drop_none(v) for k, v in x.items() if v is not None}
+    if isinstance(x, (list, tuple)):
+        return [_drop_none(v) for v in x]
+    return x
+
+
+def _format_validation_error(exc: ValidationError, origin: str) -> str:
+    lines = []
+    for err in exc.errors():
+        # Tagged unions put the tag into the path (clouds[0].cumulus.width_m): it names the kind.
+        loc = ".".join(
+            f"[{p}]" if isinstance(p, int) else str(p) for p in err["loc"]
+        ).replace(".[", "[")
+        msg = err["msg"]
+        if msg.startswith("Value error, "):
+            msg = msg[len("Value error, "):]
+        if err["type"] == "extra_forbidden":
+            msg = "unknown key (check the spelling; unknown keys are not allowed)"
+        elif err["type"] == "missing":
+            msg = "required field is missing"
+        got = err.get("input")
+        if err["type"] not in ("missing", "extra_forbidden", "value_error") and not isinstance(got, (dict, list)):
+            msg += f" (got {got!r})"
+        lines.append(f"{loc or '<scene>'}: {msg}")
+    return f"{origin}: invalid scene:\n  " + "\n  ".join(lines)
+
+
+def _deep_merge(base: dict, upd: dict) -> dict:
+    out = dict(base)
+    for k, v in upd.items():
+        if isinstance(v, dict) and isinstance(out.get(k), dict):
+            out[k] = _deep_merge(out[k], v)
+        else:
+            out[k] = v
+    return out
+
+
+_RENDER_SHORTCUTS = ("size", "spp", "seed", "max_depth", "representation")
+
+
+def apply_overrides(data: dict, **overrides) -> dict:
+    """Apply overrides to a scene dict.
+
+    ``size``, ``spp``, ``seed``, ``max_depth`` and ``representation`` set the
+    ``render`` section; ``a__b=value`` sets the nested key ``a.b``; any other
+    key replaces (dicts: deep-merges into) the top-level section of that name.
+    ``None`` values are ignored.
+    """
+    data = copy.deepcopy(data)
+    for key, value in overrides.items():
+        if value is None:
+            continue
+        if key in _RENDER_SHORTCUTS:
+            data.setdefault("render", {})[key] = value
+        elif "__" in key:
+            parts = key.split("__")
+            d = data
+            for p in parts[:-1]:
+                d = d.setdefault(p, {})
+                if not isinstance(d, dict):
+                    raise SceneError(f"override {key}: {p!r} is not a section")
+            d[parts[-1]] = value
+        elif isinstance(value, dict) and isinstance(data.get(key), dict):
+            data[key] = _deep_merge(data[key], value)
+        else:
+            data[key] = value
+    return data
+
+
+def resolve_scene_path(name: str | pathlib.Path) -> pathlib.Path:
+    """Path of a scene file, or of the built-in scene ``scenes/<name>.toml``."""
+    p = pathlib.Path(name)
+    if p.suffix == ".toml" or p.exists():
+        return p
+    builtin = SCENES_DIR / f"{name}.toml"
+    if builtin.exists():
+        return builtin
+    available = sorted(x.stem for x in SCENES_DIR.glob("*.toml"))
+    raise SceneError(f"scene {str(name)!r}: no such file and no built-in scene of that name (built-in: {available})")
+
+
+def read_scene_dict(source) -> tuple[dict, str]:
+    """The raw dict of a scene source and a label naming where it came from."""
+    if isinstance(source, Scene):
+        return source.model_dump(mode="json"), f"scene {source.name!r}"
+    if isinstance(source, dict):
+        return copy.deepcopy(source), "scene dict"
+    if isinstance(source, (str, pathlib.Path)):
+        path = resolve_scene_path(source)
+        try:
+            text = path.read_bytes().decode("utf-8")
+        except FileNotFoundError:
+            raise SceneError(f"{path}: scene file not found") from None
+        except (OSError, UnicodeDecodeError) as exc:
+            raise SceneError(f"{path}: cannot read the scene file ({exc})") from None
+        try:
+            return tomllib.loads(text), str(path)
+        except tomllib.TOMLDecodeError as exc:
+            raise SceneError(f"{path}: not a valid TOML file ({exc})") from None
+    raise SceneError(f"scene: expected a path, a built-in scene name or a dict, got {type(source).__name__}")
+
+
+def load_scene(source, **overrides) -> Scene:
+    """Load and validate a scene.
+
+    Parameters
+    ----------
+    source : str, pathlib.Path, dict or Scene
+        A TOML file, the name of a built-in scene (``scenes/<name>.toml``), or
+        a dict with the structure of the TOML file.
+    **overrides
+        See :func:`apply_overrides` (e.g. ``size=128, spp=4``).
+
+    Returns
+    -------
+    Scene
+
+    Raises
+    ------
+    SceneError
+        Unreadable file, invalid TOML, or a field that does not validate; the
+        message names the file and the field path.
+    """
+    data, origin = read_scene_dict(source)
+    if not isinstance(data, dict):
+        raise SceneError(f"{origin}: expected a table at the top level")
+    data = apply_overrides(data, **overrides)
+    try:
+        return Scene.model_validate(data)
+    except ValidationError as exc:
+        raise SceneError(_format_validation_error(exc, origin)) from None
+    except InputError as exc:
+        raise SceneError(f"{origin}: {exc}") from None
