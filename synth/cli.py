@@ -65,9 +65,13 @@ def build_parser() -> argparse.ArgumentParser:
     st.add_argument("--workers", type=int, default=1, help="local Dask workers")
     st.add_argument("--scheduler", help="address of an existing Dask scheduler")
     st.add_argument("--out", help="study output directory")
+    st.add_argument("--profile", help="named profile of the study file (e.g. small)")
+    st.add_argument("--no-progress", action="store_true", help="no progress bar")
 
     rg = sub.add_parser("regress", help="re-run estimators on committed reference pairs and check score bounds")
     rg.add_argument("--reference", help="reference directory (default renders/reference)")
+    rg.add_argument("--update-bounds", action="store_true",
+                    help="re-measure the scores and rewrite bounds.toml (with the stated margin)")
 
     pl = sub.add_parser("plan", help="predict cloud-base and position uncertainty for a planned deployment")
     pl.add_argument("--projection", default="equidistant")

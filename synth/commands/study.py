@@ -1,0 +1,24 @@
+"""``allsky study STUDY.toml [--workers N] [--scheduler ADDRESS] [--out DIR] [--profile NAME]``."""
+
+from __future__ import annotations
+
+import sys
+from pathlib import Path
+
+from synth.harness.study import load_study, run_study
+
+
+def run(args) -> int:
+    spec = load_study(args.study, profile=getattr(args, "profile", None))
+    out = Path(args.out) if args.out else Path("renders") / "studies" / (
+        spec.name + (f"-{spec.profile}" if spec.profile else ""))
+    res = run_study(spec, out, workers=args.workers, scheduler=args.scheduler,
+                    progress=not getattr(args, "no_progress", False))
+    print(f"study {spec.name}: {res.n_cases} cases ({res.n_skipped} already done, {res.n_run} run, "
+          f"{res.n_failed} failed, {res.n_errors} errors) in {res.wall_s:.1f} s")
+    print(f"results: {res.results_csv}")
+    if res.report:
+        print(f"report: {res.report}")
+    for cid, msg in res.errors:
+        print(f"  error in case {cid}: {msg}", file=sys.stderr)
+    return 1 if res.n_errors else 0

@@ -1,0 +1,479 @@
+"""The estimate pipeline behind ``allsky estimate``: every available estimator on one scene.
+
+Input is a :class:`~synth.harness.observation.SceneObservation` (images and
+``observation.json`` only, built by :func:`~synth.harness.observation.load_observation`,
+which cannot open ``truth/``). Output is an ``allsky-estimates/1`` document
+(``/tmp``-free: see ``docs/formats.md`` and :mod:`synth.harness.records`).
+
+Estimators, in order (each one that fails on this scene becomes a record with
+``status = "failed"`` and the reason):
+
+1. calibration per station (``allsky_core.calibration.auto_calibrate``, or the
+   thesis's method with ``method = "thesis"``);
+2. cloudiness per station and frame (``allsky_core.cloudiness.analyse_cloudiness``);
+3. cloud base from two cameras, per station pair (``allsky_core.geometry``);
+4. cloud base from one camera, per station with 2+ frames and a measured wind;
+5. cloud base from the network, with 3+ stations;
+6. geo-referenced cloud position and width at the estimated base;
+7. cloud top height.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import importlib
+import itertools
+import math
+import time
+from pathlib import Path
+
+import numpy as np
+
+from allsky_core.errors import InputError
+from synth.harness.observation import SceneObservation, load_observation
+from synth.harness.records import ESTIMATES_FORMAT, failed, record
+
+#: Estimator presets of the ``method`` option.
+METHOD_PRESETS = ("auto", "thesis")
+
+
+@dataclasses.dataclass(frozen=True)
+class EstimateOptions:
+    """Choices of the estimate pipeline.
+
+    Parameters
+    ----------
+    method : str
+        ``"auto"``: our calibration (horizon circle, nominal projection family, heading
+        from the sun) and our geometry estimators. ``"thesis"``: the thesis's estimators,
+        which assume an equidistant lens with 180 deg over the inscribed square's diagonal
+        and apply the 1.25 factor (thesis section 3.1.2, appendix A lines 21-26, ``cldbase2``).
+    segmentation : str
+        Cloud segmentation method for cloudiness and cloud masks.
+    zenith_max_deg : float
+        Horizon cut for cloud fraction and cloud selection [deg].
+    """
+
+    method: str = "auto"
+    segmentation: str = "hyta"
+    zenith_max_deg: float = 70.0
+
+    def __post_init__(self):
+        if self.method not in METHOD_PRESETS:
+            raise InputError(f"method: unknown estimator preset {self.method!r}; expected one of {METHOD_PRESETS}")
+        if not 0 < self.zenith_max_deg <= 90:
+            raise InputError(f"zenith_max_deg: expected 0 < value <= 90 deg, got {self.zenith_max_deg!r}")
+
+    @classmethod
+    def from_dict(cls, d: dict | None) -> "EstimateOptions":
+        d = dict(d or {})
+        unknown = set(d) - {f.name for f in dataclasses.fields(cls)}
+        if unknown:
+            raise InputError(f"estimate options: unknown keys {sorted(unknown)}")
+        return cls(**d)
+
+
+@dataclasses.dataclass
+class Context:
+    """Shared state of one pipeline run (mutable, local to :func:`estimate_scene`)."""
+
+    obs: SceneObservation
+    options: EstimateOptions
+    positions_enu_m: dict
+    calibrations: dict = dataclasses.field(default_factory=dict)
+    failures: dict = dataclasses.field(default_factory=dict)
+    cloud_masks: dict = dataclasses.field(default_factory=dict)
+    cloud_bases: list = dataclasses.field(default_factory=list)
+    records: list = dataclasses.field(default_factory=list)
+    timing_s: dict = dataclasses.field(default_factory=dict)
+
+    def scene_base(self, station: str | None = None):
+        """The best scene-level cloud-base record involving ``station`` (network, then pairs), or None."""
+        order = ("network_sparse", "plane_sweep", "stereo_sparse", "one_camera_tracking", "thesis_cldbase2")
+        cands = [r for r in self.cloud_bases if r.get("cloud") == "scene"
+                 and (station is None or station in str(r["station"]).split("+"))]
+        cands.sort(key=lambda r: (r["estimator"] != "cloud_base_network",
+                                  order.index(r["method"]) if r["method"] in order else 99))
+        return cands[0] if cands else None
+
+    def camera(self, station: str):
+        cal = self.calibrations.get(station)
+        if cal is None:
+            raise InputError(f"station {station}: no calibration ({self.failures.get(station, 'not run')})")
+        return cal
+
+
+def _module(name: str):
+    """Import an estimator module; None when it is not part of this installation."""
+    try:
+        return importlib.import_module(name)
+    except ModuleNotFoundError as exc:
+        if exc.name and (exc.name == name or name.startswith(exc.name)):
+            return None
+        raise
+
+
+def _guard(ctx: Context, estimator: str, method: str, station: str, fn, *, quantity=None):
+    """Run ``fn() -> list of records``; on failure append a failed record with the reason."""
+    t0 = time.perf_counter()
+    try:
+        recs = fn()
+    except Exception as exc:  # noqa: BLE001 (every failure is recorded, never dropped)
+        ctx.records.append(failed(estimator, method, station, exc, quantity=quantity))
+        recs = None
+    key = f"{estimator}/{method}/{station}"
+    ctx.timing_s[key] = ctx.timing_s.get(key, 0.0) + time.perf_counter() - t0
+    if recs is not None:
+        if not recs:
+            ctx.records.append(failed(estimator, method, station, "estimator returned no values", quantity=quantity))
+        ctx.records.extend(recs)
+    return recs
+
+
+# -- 1. calibration ------------------------------------------------------------------
+
+
+def _cov_sigma(cal, *names):
+    """1-sigma of the first parameter in ``names`` found in a calibration's covariance."""
+    cov = getattr(cal, "covariance", None)
+    if cov is None:
+        return None
+    sig = getattr(cal, "sigma", None)
+    if isinstance(sig, dict):
+        for n in names:
+            if n in sig and sig[n] is not None:
+                return float(sig[n])
+    if isinstance(cov, dict):
+        if "names" in cov and "matrix" in cov:
+            pn, m = list(cov["names"]), np.asarray(cov["matrix"], float)
+            for n in names:
+                if n in pn:
+                    i = pn.index(n)
+                    return float(math.sqrt(max(m[i, i], 0.0)))
+            return None
+        for n in names:
+            if n in cov:
+                v = cov[n]
+                if isinstance(v, dict):
+                    v = v.get(n)
+                if v is None:
+                    continue
+                v = float(np.asarray(v, float).ravel()[0])
+                return math.sqrt(max(v, 0.0))
+        return None
+    pn = list(getattr(cal, "parameter_names", None) or getattr(cal, "names", None) or [])
+    m = np.asarray(cov, float)
+    for n in names:
+        if n in pn and m.ndim == 2:
+            i = pn.index(n)
+            return float(math.sqrt(max(m[i, i], 0.0)))
+    return None
+
+
+def _calibrate_station(ctx: Context, st) -> list:
+    cal_mod = _module("allsky_core.calibration")
+    if cal_mod is None:
+        raise InputError("allsky_core.calibration is not installed")
+    fr = st.frames[0]
+    args = (fr.image, dict(st.lens_spec), fr.utc, st.latitude_deg, st.longitude_deg, st.altitude_m)
+    if ctx.options.method == "thesis":
+        fn = getattr(cal_mod, "thesis_calibrate", None) or getattr(cal_mod, "thesis_calibration", None)
+        if fn is None:
+            raise InputError("allsky_core.calibration has no thesis calibration (thesis_calibrate)")
+        cal = fn(*args)
+    else:
+        cal = cal_mod.auto_calibrate(*args)
+    ctx.calibrations[st.name] = cal
+    from synth.harness.score import camera_quantities  # noqa: PLC0415 (pure camera maths, no truth)
+
+    cam = getattr(cal, "camera", cal)
+    q = camera_quantities(cam)
+    method = str(getattr(cal, "method", ctx.options.method))
+    resid = getattr(cal, "residuals_px", None)
+    rms = float(np.sqrt(np.nanmean(np.square(resid)))) if resid is not None and np.size(resid) else None
+    diag = {"projection": cam.lens.projection, "fov_deg": cam.lens.fov_deg, "f_px": cam.lens.f_px,
+            "residual_rms_px": rms}
+    sig = {
+        "zenith_u_px": _cov_sigma(cal, "zenith_u_px", "cx", "cx_px", "u0"),
+        "zenith_v_px": _cov_sigma(cal, "zenith_v_px", "cy", "cy_px", "v0"),
+        "horizon_radius_px": _cov_sigma(cal, "horizon_radius_px", "radius_px", "r", "radius"),
+        "heading_deg": _cov_sigma(cal, "heading_deg", "heading"),
+        "tilt_deg": _cov_sigma(cal, "tilt_deg", "tilt"),
+    }
+    return [record("calibration", method, k, st.name, v, sig[k], diagnostics=diag) for k, v in q.items()
+            if v is not None]
+
+
+def run_calibration(ctx: Context) -> None:
+    for st in ctx.obs.stations:
+        recs = _guard(ctx, "calibration", ctx.options.method, st.name, lambda st=st: _calibrate_station(ctx, st))
+        if recs is None:
+            ctx.failures[st.name] = ctx.records[-1]["reason"]
+
+
+# -- 2. cloudiness -------------------------------------------------------------------
+
+#: Methods whose spread gives the cloud-fraction sigma (the segmentation is the dominant error).
+_SPREAD_METHODS = ("hyta", "rbr")
+
+
+def _cloudiness_frame(ctx: Context, st, fr) -> list:
+    cl = _module("allsky_core.cloudiness")
+    if cl is None:
+        raise InputError("allsky_core.cloudiness is not installed")
+    cam = ctx.camera(st.name)
+    method = "hsv_thesis" if ctx.options.method == "thesis" else ctx.options.segmentation
+    kw = dict(zenith_max_deg=ctx.options.zenith_max_deg, utc=fr.utc, latitude_deg=st.latitude_deg,
+              longitude_deg=st.longitude_deg, station_altitude_m=st.altitude_m)
+    base = ctx.scene_base(st.name)
+    if base is not None:
+        kw["cloud_base_altitude_m"] = base["estimate"]
+    res = cl.analyse_cloudiness(fr.image, cam, method=method, **kw)
+    ctx.cloud_masks[(st.name, fr.index)] = res.segmentation.cloud & res.masks.valid
+    others = []
+    for m in _SPREAD_METHODS:
+        if m == method:
+            continue
+        try:
+            others.append(cl.analyse_cloudiness(fr.image, cam, method=m, **kw).fractions)
+        except Exception:  # noqa: BLE001 (a spread method that fails only narrows the spread)
+            pass
+    out = []
+    for definition, frac in res.fractions.items():
+        vals = [frac.cloud_fraction] + [o[definition].cloud_fraction for o in others if definition in o]
+        # 1 sigma: half the spread between segmentation methods, floored at 1 percentage point.
+        sigma = max(0.01, (max(vals) - min(vals)) / 2.0)
+        out.append(record("cloudiness", method, "cloud_fraction", st.name, frac.cloud_fraction, sigma,
+                          frame=fr.index, sigma_source="method_spread",
+                          diagnostics={"definition": definition, "okta": frac.okta,
+                                       "cloud_base_from": None if base is None else
+                                       f"{base['estimator']}/{base['method']}",
+                                       "thesis_cloudiness": frac.thesis_cloudiness,
+                                       "n_cloud": frac.n_cloud, "n_clear": frac.n_clear}))
+    return out
+
+
+def run_cloudiness(ctx: Context) -> None:
+    for st in ctx.obs.stations:
+        for fr in st.frames:
+            method = "hsv_thesis" if ctx.options.method == "thesis" else ctx.options.segmentation
+            _guard(ctx, "cloudiness", method, st.name, lambda st=st, fr=fr: _cloudiness_frame(ctx, st, fr))
+
+
+# -- 3-5. cloud base ------------------------------------------------------------------
+
+
+def _geometry(name: str):
+    mod = _module(f"allsky_core.geometry.{name}")
+    if mod is None:
+        raise InputError(f"allsky_core.geometry.{name} is not installed")
+    return mod
+
+
+def _position(st) -> dict:
+    return {"latitude_deg": st.latitude_deg, "longitude_deg": st.longitude_deg, "altitude_m": st.altitude_m}
+
+
+def normalise(rec: dict, **defaults) -> dict:
+    """Fill the harness fields (status, frame, ci95, sigma_source...) of a record made by an estimator."""
+    from synth.harness.records import _num, ci95_from_sigma, jsonable  # noqa: PLC0415
+
+    out = {"cloud": None, "frame": 0, "pixel": None, "blob": None, "diagnostics": {}, **defaults, **rec}
+    out["status"] = "ok" if _num(out.get("estimate")) is not None else "failed"
+    if out["status"] == "failed":
+        out.setdefault("reason", "estimator returned no finite value")
+    out["estimate"] = _num(out.get("estimate"))
+    out["sigma"] = _num(out.get("sigma"))
+    ci = out.get("ci95")
+    if not ci or _num(ci[0]) is None or _num(ci[1]) is None:
+        ci = ci95_from_sigma(out["estimate"], out["sigma"])
+    out["ci95"] = ci
+    out.setdefault("sigma_source", "estimator" if out["sigma"] is not None else "none")
+    if out["sigma"] is None:
+        out["sigma_source"] = "none"
+    out["diagnostics"] = jsonable(out.get("diagnostics") or {})
+    return out
+
+
+def _result_records(ctx: Context, res, station: str, estimator: str = "cloud_base") -> list:
+    recs = [normalise(r) for r in res.records(station, estimator=estimator)]
+    for r in recs:
+        if r["status"] == "ok" and r["quantity"] == "cloud_base_altitude_m":
+            ctx.cloud_bases.append(r)
+    return recs
+
+
+def _thesis_pair(ctx: Context, a, b) -> list:
+    """The thesis's ``cldbase2`` (1.25 factor, equidistant 180 deg over the diagonal) on automatic matches."""
+    two = _geometry("cloudbase_two")
+    one = _geometry("cloudbase_one")
+    res = two.cloud_base_stereo_sparse(a.frames[0].image, b.frames[0].image, ctx.camera(a.name),
+                                       ctx.camera(b.name), _position(a), _position(b), stations=(a.name, b.name),
+                                       segmentation=ctx.options.segmentation)
+    pa, pb = np.asarray(res.diagnostics["pixels_a"]), np.asarray(res.diagnostics["pixels_b"])
+    h, w = a.image_shape
+    inc = one.thesis_inclination_map(h, w)
+    baseline = float(np.linalg.norm(ctx.positions_enu_m[b.name] - ctx.positions_enu_m[a.name]))
+    vals, keep = [], []
+    for i, (p1, p2) in enumerate(zip(pa, pb)):
+        try:
+            vals.append(two.thesis_cldbase2(p1, p2, baseline, inc)[0])
+            keep.append(i)
+        except InputError:
+            continue
+    vals = np.asarray(vals, float)
+    ok = np.isfinite(vals) & (vals > 0)
+    if ok.sum() < 3:
+        raise InputError(f"thesis cldbase2: only {int(ok.sum())} usable matched points")
+    from allsky_core.geometry._common import bootstrap_sigma, robust_location  # noqa: PLC0415
+
+    v = vals[ok]
+    med, spread = robust_location(v)
+    sig = bootstrap_sigma(v, np.median)
+    pix = pa[np.asarray(keep)[ok]]
+    rec = record("cloud_base", "thesis_cldbase2", "cloud_base_altitude_m", f"{a.name}+{b.name}",
+                 float(np.median(v)) + a.altitude_m, sig, cloud="scene", pixel=tuple(np.median(pix, axis=0)),
+                 sigma_source="bootstrap", diagnostics={"n_points": int(v.size), "spread_m": spread, "factor": 1.25})
+    ctx.cloud_bases.append(rec)
+    return [rec]
+
+
+def run_cloud_base_two_camera(ctx: Context) -> None:
+    for a_name, b_name in pairs([s.name for s in ctx.obs.stations]):
+        a, b = ctx.obs.station(a_name), ctx.obs.station(b_name)
+        label = f"{a_name}+{b_name}"
+        if ctx.options.method == "thesis":
+            _guard(ctx, "cloud_base", "thesis_cldbase2", label, lambda a=a, b=b: _thesis_pair(ctx, a, b),
+                   quantity="cloud_base_altitude_m")
+            continue
+
+        def sparse(a=a, b=b, label=label):
+            two = _geometry("cloudbase_two")
+            res = two.cloud_base_stereo_sparse(a.frames[0].image, b.frames[0].image, ctx.camera(a.name),
+                                               ctx.camera(b.name), _position(a), _position(b),
+                                               stations=(a.name, b.name), segmentation=ctx.options.segmentation)
+            return _result_records(ctx, res, label)
+
+        def sweep(a=a, b=b, label=label):
+            ps = _geometry("planesweep")
+            res = ps.cloud_base_plane_sweep([a.frames[0].image, b.frames[0].image],
+                                            [ctx.camera(a.name), ctx.camera(b.name)], [_position(a), _position(b)],
+                                            stations=(a.name, b.name), segmentation=ctx.options.segmentation)
+            return _result_records(ctx, res, label)
+
+        _guard(ctx, "cloud_base", "stereo_sparse", label, sparse, quantity="cloud_base_altitude_m")
+        _guard(ctx, "cloud_base", "plane_sweep", label, sweep, quantity="cloud_base_altitude_m")
+
+
+def _utc_seconds(utc: str) -> float:
+    import datetime as dt  # noqa: PLC0415
+
+    return dt.datetime.fromisoformat(utc.replace("Z", "+00:00")).timestamp()
+
+
+def run_cloud_base_one_camera(ctx: Context) -> None:
+    for st in ctx.obs.stations:
+        if len(st.frames) < 2 or st.wind is None:
+            continue
+
+        def one(st=st):
+            mod = _geometry("cloudbase_one")
+            f1, f2 = st.frames[0], st.frames[1]
+            res = mod.cloud_base_one_camera(f1.image, f2.image, ctx.camera(st.name),
+                                            _utc_seconds(f2.utc) - _utc_seconds(f1.utc), st.wind["speed_mps"],
+                                            st.wind["direction_deg"], station_altitude_m=st.altitude_m,
+                                            station=st.name, segmentation=ctx.options.segmentation)
+            return _result_records(ctx, res, st.name)
+
+        _guard(ctx, "cloud_base", "one_camera_tracking", st.name, one, quantity="cloud_base_altitude_m")
+
+
+def run_cloud_base_network(ctx: Context) -> None:
+    if len(ctx.obs.stations) < 3 or ctx.options.method == "thesis":
+        return
+    sts = ctx.obs.stations
+    label = "+".join(s.name for s in sts)
+
+    def network_sweep():
+        ps = _geometry("planesweep")
+        res = ps.cloud_base_plane_sweep([s.frames[0].image for s in sts], [ctx.camera(s.name) for s in sts],
+                                        [_position(s) for s in sts], stations=tuple(s.name for s in sts),
+                                        segmentation=ctx.options.segmentation)
+        return _result_records(ctx, res, label, estimator="cloud_base_network")
+
+    _guard(ctx, "cloud_base_network", "plane_sweep", label, network_sweep, quantity="cloud_base_altitude_m")
+    net = _module("allsky_core.geometry.network")
+    fn = getattr(net, "cloud_base_network", None) if net is not None else None
+    if fn is not None:
+        def network_rays():
+            res = fn([s.frames[0].image for s in sts], [ctx.camera(s.name) for s in sts],
+                     [_position(s) for s in sts], stations=tuple(s.name for s in sts),
+                     segmentation=ctx.options.segmentation)
+            return _result_records(ctx, res, label, estimator="cloud_base_network")
+
+        _guard(ctx, "cloud_base_network", "network_sparse", label, network_rays, quantity="cloud_base_altitude_m")
+
+
+# -- registry --------------------------------------------------------------------------
+
+#: The pipeline, in order. Each entry: (name, function(ctx)).
+PIPELINE = [
+    ("calibration", run_calibration),
+    ("cloud_base_two_camera", run_cloud_base_two_camera),
+    ("cloud_base_one_camera", run_cloud_base_one_camera),
+    ("cloud_base_network", run_cloud_base_network),
+    ("cloudiness", run_cloudiness),
+]
+
+
+def estimate_scene(obs: SceneObservation, options: EstimateOptions | None = None) -> dict:
+    """Run every estimator on an observed scene.
+
+    Parameters
+    ----------
+    obs : SceneObservation
+        Images and field metadata only (no path, no truth).
+    options : EstimateOptions, optional
+        Estimator presets.
+
+    Returns
+    -------
+    dict
+        ``allsky-estimates/1`` document: ``scene``, ``reference_station``, ``stations``
+        (geodetic and ENU positions), ``options``, ``records``, ``timing_s``.
+    """
+    if not isinstance(obs, SceneObservation):
+        raise InputError(f"obs: expected a SceneObservation, got {type(obs).__name__}")
+    options = options or EstimateOptions()
+    ctx = Context(obs=obs, options=options, positions_enu_m=obs.positions_enu_m())
+    t0 = time.perf_counter()
+    for _name, fn in PIPELINE:
+        fn(ctx)
+    return {
+        "format": ESTIMATES_FORMAT,
+        "scene": obs.scene,
+        "reference_station": obs.reference.name,
+        "stations": {
+            s.name: {"latitude_deg": s.latitude_deg, "longitude_deg": s.longitude_deg, "altitude_m": s.altitude_m,
+                     "enu_m": ctx.positions_enu_m[s.name].tolist(), "frames": len(s.frames)}
+            for s in obs.stations
+        },
+        "options": dataclasses.asdict(options),
+        "records": ctx.records,
+        "timing_s": {"total": time.perf_counter() - t0, **ctx.timing_s},
+    }
+
+
+def estimate_dir(scene_dir, options: EstimateOptions | None = None) -> Path:
+    """``allsky estimate DIR``: load the observation, run :func:`estimate_scene`, write ``DIR/estimates.json``."""
+    from synth.harness.io import atomic_write_json  # noqa: PLC0415
+
+    scene_dir = Path(scene_dir)
+    obs = load_observation(scene_dir)
+    doc = estimate_scene(obs, options)
+    return atomic_write_json(scene_dir / "estimates.json", doc)
+
+
+def pairs(names) -> list:
+    """Unordered station pairs in name order."""
+    return list(itertools.combinations(names, 2))

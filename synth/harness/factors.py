@@ -1,0 +1,230 @@
+"""Study factors: how each swept value edits a scene dict or the estimate options.
+
+A factor is applied to a copy of the base scene's dict (the structure of the
+scene TOML, ``synth/scene.py``); the renderer validates the result. Estimate
+factors (``method``, ``segmentation``) change :class:`EstimateOptions` instead.
+"""
+
+from __future__ import annotations
+
+import copy
+import dataclasses
+import math
+from typing import Callable
+
+from allsky_core.errors import InputError
+
+
+class StudyError(InputError):
+    """A study file or a study run is not usable (unknown factor, empty range, dead scheduler...)."""
+
+
+def _stations(scene: dict) -> list:
+    st = scene.get("stations") or []
+    if not st:
+        raise StudyError("scene has no stations to apply a camera factor to")
+    return st
+
+
+def _cam(station: dict) -> dict:
+    return station.setdefault("camera", {})
+
+
+def _sensor(station: dict) -> dict:
+    return station.setdefault("sensor", {})
+
+
+def _set_projection(scene, v):
+    for s in _stations(scene):
+        _cam(s)["projection"] = str(v)
+        if v != "polynomial":
+            _cam(s).pop("k", None)
+
+
+def _set_fov(scene, v):
+    for s in _stations(scene):
+        _cam(s)["fov_deg"] = float(v)
+
+
+def _site_alt(scene) -> float:
+    return float((scene.get("site") or {}).get("altitude_m", 0.0))
+
+
+def _set_cloud_base(scene, v):
+    """Cloud base ``v`` metres above the site: cumulus keep their thickness; fields get a fixed base."""
+    base = _site_alt(scene) + float(v)
+    clouds = scene.get("clouds") or []
+    if not clouds:
+        raise StudyError("cloud_base_m: the base scene has no clouds to move")
+    for c in clouds:
+        if c.get("type", "cumulus") == "cumulus":
+            thick = float(c["top_altitude_m"]) - float(c["base_altitude_m"])
+            c["base_altitude_m"] = base
+            c["top_altitude_m"] = base + thick
+        else:
+            c["base_altitude_m"] = [base, base]
+
+
+def _station_enu(scene, station) -> list:
+    if station.get("enu_m") is not None:
+        return [float(x) for x in station["enu_m"]]
+    import pymap3d  # noqa: PLC0415
+
+    site = scene["site"]
+    e, n, u = pymap3d.geodetic2enu(station["latitude_deg"], station["longitude_deg"], station["altitude_m"],
+                                   site["latitude_deg"], site["longitude_deg"], site.get("altitude_m", 0.0))
+    return [float(e), float(n), float(u)]
+
+
+def _set_baseline(scene, v):
+    """Move every station after the first along its bearing from the first so that A-B is ``v`` metres."""
+    st = _stations(scene)
+    if len(st) < 2:
+        raise StudyError("baseline_m: the base scene needs at least two stations")
+    a = _station_enu(scene, st[0])
+    b0 = _station_enu(scene, st[1])
+    de, dn = b0[0] - a[0], b0[1] - a[1]
+    d = math.hypot(de, dn)
+    scale = float(v) / d if d > 0 else None
+    for i, s in enumerate(st[1:], start=1):
+        p = _station_enu(scene, s)
+        if scale is None:
+            p = [a[0] + float(v) * i, a[1], p[2]]
+        else:
+            p = [a[0] + (p[0] - a[0]) * scale, a[1] + (p[1] - a[1]) * scale, p[2]]
+        for k in ("latitude_deg", "longitude_deg", "altitude_m"):
+            s.pop(k, None)
+        s["enu_m"] = p
+    if st[0].get("enu_m") is None:
+        for k in ("latitude_deg", "longitude_deg", "altitude_m"):
+            st[0].pop(k, None)
+        st[0]["enu_m"] = a
+
+
+def _set_heading(scene, v):
+    """True heading (mounting error against the nominal north-up) of every station [deg]."""
+    for s in _stations(scene):
+        _cam(s)["heading_deg"] = float(v)
+
+
+def _set_tilt(scene, v):
+    """True tilt (levelling error) of every station [deg], towards ``tilt_azimuth_deg`` (default 45)."""
+    for s in _stations(scene):
+        _cam(s)["tilt_deg"] = float(v)
+        _cam(s).setdefault("tilt_azimuth_deg", 45.0)
+
+
+def _set_tilt_azimuth(scene, v):
+    for s in _stations(scene):
+        _cam(s)["tilt_azimuth_deg"] = float(v)
+
+
+def _set_noise(scene, v):
+    """Sensor noise level: 0 turns noise off; otherwise it scales the relative shot and read noise."""
+    x = float(v)
+    if x < 0:
+        raise StudyError(f"noise: expected a noise scale >= 0, got {v!r}")
+    for s in _stations(scene):
+        sen = _sensor(s)
+        if x == 0:
+            sen["noise"] = False
+        else:
+            sen["noise"] = True
+            sen["full_well_e"] = 20000.0 / (x * x)
+            sen["read_noise_e"] = 5.0
+    return None
+
+
+def _set_size(scene, v):
+    scene.setdefault("render", {})["size"] = int(v)
+
+
+def _set_spp(scene, v):
+    scene.setdefault("render", {})["spp"] = int(v)
+
+
+def _set_seed(scene, v):
+    """Cloud-field seed: every cloud (offset by its index), the render and the sensor noise."""
+    k = int(v)
+    for i, c in enumerate(scene.get("clouds") or []):
+        c["seed"] = k * 1000 + i
+    scene.setdefault("render", {})["seed"] = k
+    for s in scene.get("stations") or []:
+        _sensor(s)["noise_seed"] = k
+
+
+def _set_representation(scene, v):
+    scene.setdefault("render", {})["representation"] = str(v)
+
+
+@dataclasses.dataclass(frozen=True)
+class Factor:
+    """One sweepable factor.
+
+    Parameters
+    ----------
+    name : str
+        Name used in ``[factors]`` and as a column of the results table.
+    target : str
+        ``"scene"`` (edits the scene dict) or ``"estimate"`` (an estimate option).
+    apply : callable or None
+        ``apply(scene_dict, value)`` for scene factors.
+    help : str
+        What the value means, with its unit.
+    """
+
+    name: str
+    target: str
+    apply: Callable | None
+    help: str
+
+
+FACTORS = {f.name: f for f in (
+    Factor("projection", "scene", _set_projection, "true lens projection of every station"),
+    Factor("fov_deg", "scene", _set_fov, "true field of view of every station [deg]"),
+    Factor("cloud_base_m", "scene", _set_cloud_base, "cloud base height above the site [m]"),
+    Factor("baseline_m", "scene", _set_baseline, "distance between the first two stations [m]"),
+    Factor("heading_deg", "scene", _set_heading, "true heading (mounting error vs north-up) [deg]"),
+    Factor("tilt_deg", "scene", _set_tilt, "true tilt (levelling error) [deg]"),
+    Factor("tilt_azimuth_deg", "scene", _set_tilt_azimuth, "azimuth the tilt leans towards [deg]"),
+    Factor("noise", "scene", _set_noise, "sensor noise scale (0 = off, 1 = nominal) [-]"),
+    Factor("size", "scene", _set_size, "image size (resolution) [px]"),
+    Factor("spp", "scene", _set_spp, "samples per pixel [-]"),
+    Factor("seed", "scene", _set_seed, "cloud field, render and noise seed [-]"),
+    Factor("representation", "scene", _set_representation, "cloud representation: surface or volume"),
+    Factor("method", "estimate", None, "estimator preset: 'auto' (our calibration) or 'thesis'"),
+    Factor("segmentation", "estimate", None, "cloud segmentation method (hyta, rbr, hsv_thesis)"),
+)}
+
+
+def set_dotted(d: dict, dotted: str, value) -> None:
+    """Set ``d[a][b]...`` from ``"a.b..."``; list indices are integers (``stations.0.camera.fov_deg``)."""
+    parts = dotted.split(".")
+    cur = d
+    for i, p in enumerate(parts[:-1]):
+        nxt_is_index = parts[i + 1].isdigit()
+        if isinstance(cur, list):
+            idx = int(p)
+            if not -len(cur) <= idx < len(cur):
+                raise StudyError(f"fixed override {dotted!r}: index {idx} out of range")
+            cur = cur[idx]
+        else:
+            if p not in cur or cur[p] is None:
+                cur[p] = [] if nxt_is_index else {}
+            cur = cur[p]
+    last = parts[-1]
+    if isinstance(cur, list):
+        cur[int(last)] = value
+    elif isinstance(cur, dict):
+        cur[last] = copy.deepcopy(value)
+    else:
+        raise StudyError(f"fixed override {dotted!r}: {parts[-2]!r} is not a table")
+
+
+def apply_scene_factors(scene: dict, values: dict) -> dict:
+    """A copy of ``scene`` with every scene factor of ``values`` applied (in FACTORS order)."""
+    out = copy.deepcopy(scene)
+    for name in FACTORS:
+        if name in values and FACTORS[name].target == "scene":
+            FACTORS[name].apply(out, values[name])
+    return out

@@ -1,0 +1,246 @@
+"""Study plots and the Markdown report (figures plus median/P95 error tables)."""
+
+from __future__ import annotations
+
+import io
+import math
+from pathlib import Path
+
+import numpy as np
+
+from synth.harness.io import atomic_write_bytes, atomic_write_text
+
+CLOUD_BASE = "cloud_base_altitude_m"
+CALIBRATION = ("zenith_u_px", "zenith_v_px", "horizon_radius_px", "heading_deg", "tilt_deg")
+GEOMETRY = ("cloud_base_altitude_m", "cloud_distance_m", "cloud_east_m", "cloud_north_m", "cloud_width_m",
+            "cloud_top_altitude_m")
+
+
+def _plt():
+    import matplotlib  # noqa: PLC0415
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt  # noqa: PLC0415
+
+    return plt
+
+
+def _save(fig, path: Path) -> Path:
+    buf = io.BytesIO()
+    fig.savefig(buf, format="png", dpi=110, bbox_inches="tight")
+    _plt().close(fig)
+    return atomic_write_bytes(path, buf.getvalue())
+
+
+def _lens_col(df):
+    return "projection" if "projection" in df.columns else None
+
+
+def _label(df):
+    return (df["estimator"].astype(str) + "/" + df["method"].astype(str)).rename("estimator_method")
+
+
+def _ok(df):
+    if df.empty or "status" not in df:
+        return df.iloc[0:0]
+    return df[(df["status"] == "ok") & df["error"].notna()]
+
+
+def _metric(sub):
+    """|rel_error| when defined, else |error| (with its unit from the quantity name)."""
+    rel = sub["rel_error"].abs()
+    return rel if rel.notna().any() else sub["error"].abs()
+
+
+def plot_vs_factor(df, factor: str, quantities, path: Path, title: str, xlabel: str):
+    """Median |relative error| (or |error|) vs a factor, one line per lens and estimator."""
+    plt = _plt()
+    d = _ok(df)
+    d = d[d["quantity"].isin(quantities)] if not d.empty else d
+    if d.empty or factor not in d.columns or d[factor].nunique() < 1:
+        return None
+    d = d.assign(em=_label(d), m=_metric(d))
+    qs = [q for q in quantities if q in set(d["quantity"])]
+    fig, axes = plt.subplots(1, len(qs), figsize=(5.2 * len(qs), 3.8), squeeze=False)
+    lens = _lens_col(d)
+    for ax, q in zip(axes[0], qs):
+        dq = d[d["quantity"] == q]
+        groups = dq.groupby(["em"] + ([lens] if lens else []))
+        for key, g in groups:
+            key = key if isinstance(key, tuple) else (key,)
+            s = g.groupby(factor)["m"].median().sort_index()
+            ax.plot(s.index.astype(float), s.values * (100 if g["rel_error"].notna().any() else 1), "o-",
+                    label=" ".join(str(k) for k in key), ms=3)
+        rel = dq["rel_error"].notna().any()
+        ax.set_xlabel(xlabel)
+        ax.set_ylabel("median |relative error| [%]" if rel else "median |error|")
+        ax.set_title(q, fontsize=9)
+        ax.grid(alpha=0.3)
+        ax.set_yscale("log") if (dq["m"] > 0).all() and dq["m"].max() / max(dq["m"].min(), 1e-12) > 50 else None
+    axes[0][-1].legend(fontsize=6, loc="best")
+    fig.suptitle(title, fontsize=10)
+    return _save(fig, path)
+
+
+def plot_vs_zenith(df, path: Path):
+    """Relative error vs the zenith angle of the scored pixel, per lens."""
+    plt = _plt()
+    d = _ok(df)
+    if d.empty or "zenith_deg" not in d:
+        return None
+    d = d[d["quantity"].isin(GEOMETRY) & d["zenith_deg"].notna() & d["rel_error"].notna()]
+    if d.empty:
+        return None
+    d = d.assign(em=_label(d))
+    qs = [q for q in GEOMETRY if q in set(d["quantity"])]
+    fig, axes = plt.subplots(1, len(qs), figsize=(5 * len(qs), 3.8), squeeze=False)
+    lens = _lens_col(d)
+    for ax, q in zip(axes[0], qs):
+        dq = d[d["quantity"] == q]
+        for key, g in dq.groupby(["em"] + ([lens] if lens else [])):
+            key = key if isinstance(key, tuple) else (key,)
+            ax.scatter(g["zenith_deg"], 100 * g["rel_error"], s=8, alpha=0.7, label=" ".join(map(str, key)))
+        ax.axhline(0, color="k", lw=0.5)
+        ax.set_xlabel("zenith angle of the cloud pixel [deg]")
+        ax.set_ylabel("relative error [%]")
+        ax.set_title(q, fontsize=9)
+        ax.grid(alpha=0.3)
+    axes[0][-1].legend(fontsize=6)
+    fig.suptitle("error vs zenith angle", fontsize=10)
+    return _save(fig, path)
+
+
+def plot_calibration(df, path: Path):
+    """Calibration residuals (estimate - truth) per parameter, per lens and method."""
+    plt = _plt()
+    d = _ok(df)
+    d = d[d["quantity"].isin(CALIBRATION)] if not d.empty else d
+    if d.empty:
+        return None
+    d = d.assign(em=_label(d))
+    qs = [q for q in CALIBRATION if q in set(d["quantity"])]
+    lens = _lens_col(d)
+    fig, axes = plt.subplots(1, len(qs), figsize=(3.6 * len(qs), 3.6), squeeze=False)
+    for ax, q in zip(axes[0], qs):
+        dq = d[d["quantity"] == q]
+        keys, data = [], []
+        for key, g in dq.groupby(["em"] + ([lens] if lens else [])):
+            key = key if isinstance(key, tuple) else (key,)
+            keys.append("\n".join(str(k) for k in key))
+            data.append(g["error"].values)
+        ax.boxplot(data, showfliers=True)
+        ax.set_xticks(range(1, len(keys) + 1), keys, fontsize=5, rotation=60)
+        ax.axhline(0, color="k", lw=0.5)
+        unit = "deg" if q.endswith("_deg") else "px"
+        ax.set_title(f"{q} residual [{unit}]", fontsize=8)
+        ax.grid(alpha=0.3)
+    fig.suptitle("calibration residuals (estimate - truth)", fontsize=10)
+    return _save(fig, path)
+
+
+def summary_table(df):
+    """Median and P95 of |error| and |relative error|, and the median signed relative error (bias),
+    per estimator, method, quantity and lens."""
+    import pandas as pd  # noqa: PLC0415
+
+    d = _ok(df)
+    if d.empty:
+        return pd.DataFrame()
+    lens = _lens_col(d)
+    keys = ["estimator", "method", "quantity"] + ([lens] if lens else [])
+
+    def agg(g):
+        e, r = g["error"].abs(), g["rel_error"]
+        return pd.Series({
+            "n": len(g),
+            "median_abs_error": e.median(), "p95_abs_error": e.quantile(0.95),
+            "median_abs_rel_error_pct": 100 * r.abs().median() if r.notna().any() else math.nan,
+            "p95_abs_rel_error_pct": 100 * r.abs().quantile(0.95) if r.notna().any() else math.nan,
+            "median_rel_bias_pct": 100 * r.median() if r.notna().any() else math.nan,
+            "ci95_coverage_pct": 100 * g["covered"].dropna().astype(bool).mean() if g["covered"].notna().any()
+            else math.nan,
+        })
+
+    return d.groupby(keys, dropna=False).apply(agg, include_groups=False).reset_index()
+
+
+def _md_table(df, floatfmt="{:.3g}") -> str:
+    if df is None or df.empty:
+        return "_(no scored records)_\n"
+    cols = list(df.columns)
+    lines = ["| " + " | ".join(cols) + " |", "|" + "---|" * len(cols)]
+    for _, row in df.iterrows():
+        cells = []
+        for c in cols:
+            v = row[c]
+            if isinstance(v, float):
+                cells.append("-" if not np.isfinite(v) else floatfmt.format(v))
+            else:
+                cells.append(str(v))
+        lines.append("| " + " | ".join(cells) + " |")
+    return "\n".join(lines) + "\n"
+
+
+def write_study_report(out_dir, spec, cases) -> Path:
+    """Plots and ``report.md`` of a study folder (from its rebuilt results table)."""
+    import pandas as pd  # noqa: PLC0415
+
+    from synth.harness.results import cases_frame, load_case_records, results_frame  # noqa: PLC0415
+
+    out = Path(out_dir)
+    recs = load_case_records(out, cases)
+    df = results_frame(recs)
+    fig_dir = out / "figures"
+    figs = []
+    if not df.empty and "quantity" in df:
+        if "cloud_base_m" in df:
+            figs.append(("Error vs cloud-base altitude, per lens", plot_vs_factor(
+                df, "cloud_base_m", [q for q in GEOMETRY if q != "cloud_east_m" and q != "cloud_north_m"],
+                fig_dir / "error_vs_cloud_base.png", "error vs cloud-base altitude per lens",
+                "cloud base above the site [m]")))
+        figs.append(("Error vs zenith angle", plot_vs_zenith(df, fig_dir / "error_vs_zenith.png")))
+        if "baseline_m" in df:
+            figs.append(("Error vs baseline", plot_vs_factor(df, "baseline_m", [q for q in GEOMETRY],
+                                                             fig_dir / "error_vs_baseline.png",
+                                                             "error vs baseline", "baseline [m]")))
+        for f, lab in (("tilt_deg", "tilt (levelling error) [deg]"), ("heading_deg", "heading error [deg]")):
+            if f in df:
+                figs.append((f"Error vs mounting error ({f})", plot_vs_factor(
+                    df, f, list(GEOMETRY) + list(CALIBRATION), fig_dir / f"error_vs_{f}.png",
+                    f"error vs mounting error ({f})", lab)))
+        figs.append(("Calibration residuals", plot_calibration(df, fig_dir / "calibration_residuals.png")))
+    summ = summary_table(df) if not df.empty and "quantity" in df else pd.DataFrame()
+    if not summ.empty:
+        atomic_write_text(out / "summary.csv", summ.to_csv(index=False))
+    cf = cases_frame(recs)
+    n_fail = int((cf["status"] != "ok").sum()) if not cf.empty else 0
+    lines = [f"# Study `{spec.name}`" + (f" (profile `{spec.profile}`)" if spec.profile else ""), "",
+             spec.description.strip(), "",
+             f"Base scene: `{spec.scene_source}`. Factors: "
+             + ", ".join(f"`{k}` = {v}" for k, v in spec.factors.items()) + ".",
+             f"Render settings: {spec.render or 'scene defaults'}; fixed overrides: {spec.fixed or 'none'}; "
+             f"estimate options: {spec.estimate or 'defaults'}.", "",
+             f"Cases: {len(cases)} in the study, {len(recs)} finished, {n_fail} failed.", ""]
+    if not cf.empty:
+        t = cf[["render_s", "estimate_s", "score_s", "peak_rss_mb"]].astype(float)
+        lines += [f"Median time per case: render {t['render_s'].median():.2f} s, estimate "
+                  f"{t['estimate_s'].median():.2f} s, score {t['score_s'].median():.2f} s; "
+                  f"largest worker peak RSS {t['peak_rss_mb'].max():.0f} MB.", ""]
+    lines += ["## Summary: median and P95 error per estimator and lens", "",
+              "Relative errors are against the height above the station (altitudes) or the true value "
+              "(distances, widths, radii, fractions); `median_rel_bias_pct` is the median signed relative "
+              "error.", "", _md_table(summ)]
+    if not df.empty and "status" in df:
+        fails = df[df["status"] == "failed"]
+        if not fails.empty:
+            fr = fails.groupby(["estimator", "method", "reason"], dropna=False).size().reset_index(name="records")
+            lines += ["## Estimators that failed", "", _md_table(fr)]
+    lines += ["## Figures", ""]
+    for title, p in figs:
+        if p is None:
+            lines += [f"* {title}: no data for this study.", ""]
+        else:
+            lines += [f"### {title}", "", f"![{title}]({p.relative_to(out).as_posix()})", ""]
+    lines += ["Results table: `results.csv`" + (" and `results.parquet`" if (out / "results.parquet").exists()
+                                               else "") + "; one row per case: `cases.csv`.", ""]
+    return atomic_write_text(out / "report.md", "\n".join(lines))

@@ -1,0 +1,338 @@
+"""Scoring: compare ``estimates.json`` with the truth of a render directory.
+
+Each estimate record is associated with a true cloud through the truth
+``cloud_id`` mask at the record's ``pixel`` (or a majority vote over its
+``blob``) in the first named station's frame; scene-level quantities (cloud
+fraction, calibration parameters) are compared with the truth of the station.
+The result is a list of score records (``score.json``) with at least
+``estimator, method, quantity, station, cloud, estimate, truth, error,
+rel_error, uncertainty``.
+
+Error conventions: ``error = estimate - truth``; angles (heading) are wrapped
+to [-180, 180) deg; ``rel_error = error / reference`` where the reference is
+the height above the station for altitudes, the truth itself for distances,
+widths, radii and cloud fractions, and undefined (None) for angles and pixel
+coordinates.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+from collections import Counter
+from pathlib import Path
+
+import numpy as np
+
+from allsky_core.errors import InputError
+from synth.harness.records import _num
+from synth.harness.truth import MissingTruthError, load_truth
+
+#: Calibration quantities and how to read their truth from a Camera.
+CALIBRATION_QUANTITIES = ("zenith_u_px", "zenith_v_px", "horizon_radius_px", "heading_deg", "tilt_deg")
+
+#: Per-cloud quantities and their truth field (``cloud_east_m``/``north_m``/``distance_m`` are derived).
+CLOUD_QUANTITIES = {
+    "cloud_base_altitude_m": "base_altitude_m",
+    "cloud_top_altitude_m": "top_altitude_m",
+    "cloud_width_m": "width_m",
+    "cloud_east_m": None,
+    "cloud_north_m": None,
+    "cloud_distance_m": None,
+}
+
+CLOUD_FRACTION_DEFINITIONS = ("pixel_count", "area", "solid_angle")
+
+#: Columns printed by :func:`format_table`.
+TABLE_COLUMNS = ("estimator", "method", "quantity", "station", "cloud", "estimate", "truth", "error",
+                 "rel_error", "uncertainty")
+
+
+def camera_quantities(camera) -> dict:
+    """The scored calibration quantities of a camera: zenith pixel, horizon radius, heading, tilt."""
+    pix, valid = camera.project(np.array([[0.0, 0.0, 1.0]]))
+    lens = camera.lens
+    return {
+        "zenith_u_px": float(pix[0, 0]) if valid[0] else None,
+        "zenith_v_px": float(pix[0, 1]) if valid[0] else None,
+        "horizon_radius_px": float(lens.radius(math.pi / 2)),
+        "heading_deg": float(camera.mount.heading_deg),
+        "tilt_deg": float(camera.mount.tilt_deg),
+    }
+
+
+def read_station_positions(scene_dir) -> dict:
+    """Geodetic position of each station from its ``observation.json``: ``{name: (lat, lon, alt)}``."""
+    from synth.harness.observation import station_dirs  # noqa: PLC0415
+
+    out = {}
+    for d in station_dirs(scene_dir):
+        doc = json.loads((d / "observation.json").read_text())
+        p = doc["position"]
+        out[str(doc.get("station", d.name))] = (float(p["latitude_deg"]), float(p["longitude_deg"]),
+                                               float(p["altitude_m"]))
+    return out
+
+
+def _wrap180(x):
+    return (x + 180.0) % 360.0 - 180.0
+
+
+def associate(truth_station, frame: int, pixel=None, blob=None, search_px: int = 2):
+    """True cloud id at a pixel (or the majority over a blob), or None.
+
+    Looks at the ``cloud_id`` truth mask; when the pixel itself is sky or ground,
+    the most common cloud id within ``search_px`` pixels is taken.
+
+    Returns
+    -------
+    (cloud_id, how) : (int or None, str)
+    """
+    ids = truth_station.arrays(frame)["cloud_id"]
+    h, w = ids.shape
+    pts = []
+    if blob:
+        pts = [(float(u), float(v)) for u, v in blob]
+    elif pixel is not None:
+        pts = [(float(pixel[0]), float(pixel[1]))]
+    if not pts:
+        return None, "none"
+    votes = Counter()
+    for u, v in pts:
+        if not (np.isfinite(u) and np.isfinite(v)):
+            continue
+        c, r = int(round(u)), int(round(v))
+        if 0 <= r < h and 0 <= c < w and ids[r, c] > 0:
+            votes[int(ids[r, c])] += 1
+    if votes:
+        return votes.most_common(1)[0][0], "blob" if blob else "pixel"
+    if len(pts) == 1:
+        u, v = pts[0]
+        if not (np.isfinite(u) and np.isfinite(v)):
+            return None, "unmatched"
+        c, r = int(round(u)), int(round(v))
+        win = ids[max(0, r - search_px): r + search_px + 1, max(0, c - search_px): c + search_px + 1]
+        pos = win[win > 0]
+        if pos.size:
+            vals, counts = np.unique(pos, return_counts=True)
+            return int(vals[np.argmax(counts)]), "near_pixel"
+    return None, "unmatched"
+
+
+def _pixel_zenith_deg(truth_station, pixel):
+    if pixel is None:
+        return None
+    d, valid = truth_station.camera.unproject(np.asarray(pixel, float)[None, :])
+    if not valid[0]:
+        return None
+    return float(np.degrees(np.arccos(np.clip(d[0, 2], -1, 1))))
+
+
+def _visible_base_truth(truth_station, frame: int, zenith_max_deg: float = 70.0):
+    """Pixel-weighted mean base altitude of the clouds a station sees within ``zenith_max_deg``
+    (the truth of a scene-level cloud base)."""
+    ids = truth_station.arrays(frame)["cloud_id"].copy()
+    zen, _ = truth_station.camera.zenith_azimuth_maps()
+    with np.errstate(invalid="ignore"):
+        ids[~(np.degrees(zen) <= zenith_max_deg)] = 0
+    clouds = {c["id"]: c for c in truth_station.frame(frame).get("clouds", [])}
+    vals, counts = np.unique(ids[ids > 0], return_counts=True)
+    num = sum(clouds[int(v)]["base_altitude_m"] * n for v, n in zip(vals, counts) if int(v) in clouds)
+    den = sum(n for v, n in zip(vals, counts) if int(v) in clouds)
+    return num / den if den else None
+
+
+def _cloud_enu(cloud: dict, ref_geodetic):
+    import pymap3d  # noqa: PLC0415
+
+    lat0, lon0, alt0 = ref_geodetic
+    if cloud.get("centre_latitude_deg") is not None:
+        e, n, _ = pymap3d.geodetic2enu(cloud["centre_latitude_deg"], cloud["centre_longitude_deg"],
+                                       cloud["base_altitude_m"], lat0, lon0, alt0)
+        return float(e), float(n)
+    return None
+
+
+def _base_score(rec: dict) -> dict:
+    out = {k: rec.get(k) for k in ("estimator", "method", "quantity", "station", "cloud", "frame", "pixel")}
+    out.update(status=rec.get("status", "ok"), estimate=_num(rec.get("estimate")), truth=None, error=None,
+               abs_error=None, rel_error=None, uncertainty=_num(rec.get("sigma")), ci95=rec.get("ci95"),
+               covered=None, z_score=None, true_cloud=None, association=None, zenith_deg=None,
+               reason=rec.get("reason"), definition=None)
+    return out
+
+
+def score_record(rec: dict, truth: dict, positions: dict, reference: str) -> dict:
+    """Score one estimate record; see the module docstring for the error conventions."""
+    out = _base_score(rec)
+    if out["status"] != "ok" or out["estimate"] is None:
+        out["status"] = "failed" if out["status"] != "ok" else "no_value"
+        return out
+    q = rec["quantity"]
+    station = str(rec["station"]).split("+")[0]
+    if station not in truth:
+        out.update(status="unscored", reason=f"no truth for station {station!r}")
+        return out
+    ts = truth[station]
+    frame = int(rec.get("frame", 0) or 0)
+    est = out["estimate"]
+    ref_value = None
+    wrap = False
+    if q in CALIBRATION_QUANTITIES:
+        t = camera_quantities(ts.camera)[q]
+        wrap = q == "heading_deg"
+        if q == "horizon_radius_px":
+            ref_value = t
+    elif q == "cloud_fraction" or q.startswith("cloud_fraction"):
+        definition = (rec.get("diagnostics") or {}).get("definition", "pixel_count")
+        if q != "cloud_fraction":
+            definition = q[len("cloud_fraction_"):]
+        if definition not in CLOUD_FRACTION_DEFINITIONS:
+            out.update(status="unscored", reason=f"cloud fraction definition {definition!r} has no truth")
+            return out
+        t = ts.frame(frame)["cloud_fraction"][definition]
+        out["definition"] = definition
+        ref_value = t if t else None
+    elif q in CLOUD_QUANTITIES:
+        scene_level = q == "cloud_base_altitude_m" and (
+            rec.get("cloud") == "scene" or (rec.get("pixel") is None and not rec.get("blob")))
+        cid, how = (None, "scene") if scene_level else associate(ts, frame, rec.get("pixel"), rec.get("blob"))
+        out["association"] = how
+        out["zenith_deg"] = None if scene_level else _pixel_zenith_deg(ts, rec.get("pixel"))
+        station_alt = positions[station][2]
+        if cid is None:
+            if scene_level:
+                t = _visible_base_truth(ts, frame)
+                out["association"] = "scene"
+                if t is None:
+                    out.update(status="unmatched", reason="no cloud visible in the truth mask")
+                    return out
+                ref_value = t - station_alt
+            else:
+                out.update(status="unmatched", reason="the record's pixel is not on a true cloud")
+                return out
+        else:
+            clouds = {c["id"]: c for c in ts.frame(frame).get("clouds", [])}
+            if cid not in clouds:
+                out.update(status="unmatched", reason=f"true cloud {cid} missing from truth.json")
+                return out
+            cl = clouds[cid]
+            out["true_cloud"] = cid
+            if CLOUD_QUANTITIES[q]:
+                t = cl[CLOUD_QUANTITIES[q]]
+                if t is None:
+                    out.update(status="unscored", reason=f"truth has no {CLOUD_QUANTITIES[q]}")
+                    return out
+                ref_value = t - station_alt if q.endswith("altitude_m") else t
+            else:
+                ref_geo = positions[reference] if q in ("cloud_east_m", "cloud_north_m") else positions[station]
+                en = _cloud_enu(cl, ref_geo)
+                if en is None:
+                    out.update(status="unscored", reason="truth cloud has no geodetic centre")
+                    return out
+                if q == "cloud_east_m":
+                    t = en[0]
+                elif q == "cloud_north_m":
+                    t = en[1]
+                else:
+                    t = math.hypot(*en)
+                    ref_value = t
+                if q != "cloud_distance_m":
+                    ref_value = math.hypot(*_cloud_enu(cl, positions[station]))
+    else:
+        out.update(status="unscored", reason=f"quantity {q!r} has no truth to compare with")
+        return out
+    if t is None:
+        out.update(status="unscored", reason=f"truth of {q} is undefined")
+        return out
+    err = est - float(t)
+    if wrap:
+        err = _wrap180(err)
+    out.update(truth=float(t), error=err, abs_error=abs(err))
+    if ref_value:
+        out["rel_error"] = err / abs(ref_value)
+    sig = out["uncertainty"]
+    if sig:
+        out["z_score"] = err / sig
+    ci = rec.get("ci95")
+    if ci and ci[0] is not None and ci[1] is not None:
+        lo, hi = ci
+        out["covered"] = bool(lo <= float(t) <= hi) if not wrap else bool(abs(err) <= (hi - lo) / 2)
+    return out
+
+
+def read_estimates(scene_dir) -> dict:
+    path = Path(scene_dir) / "estimates.json"
+    if not path.is_file():
+        raise InputError(f"{path}: missing; run `allsky estimate {scene_dir}` first")
+    doc = json.loads(path.read_text())
+    if doc.get("format") != "allsky-estimates/1":
+        raise InputError(f"{path}: format must be 'allsky-estimates/1', got {doc.get('format')!r}")
+    return doc
+
+
+def score_estimates(estimates: dict, truth: dict, positions: dict) -> list:
+    """Score every record of an estimates document against loaded truth.
+
+    Parameters
+    ----------
+    estimates : dict
+        ``allsky-estimates/1`` document.
+    truth : dict
+        ``{station: StationTruth}`` from :func:`synth.harness.truth.load_truth`.
+    positions : dict
+        ``{station: (latitude_deg, longitude_deg, altitude_m)}`` [deg, deg, m].
+    """
+    reference = estimates.get("reference_station") or sorted(positions)[0]
+    return [score_record(r, truth, positions, reference) for r in estimates.get("records", [])]
+
+
+def score_dir(scene_dir, write: bool = True) -> list:
+    """Score ``DIR/estimates.json`` against ``DIR/<station>/truth``; writes ``DIR/score.json``.
+
+    Raises
+    ------
+    MissingTruthError
+        When a station has no ``truth/`` (nothing is written).
+    InputError
+        When ``estimates.json`` is missing or malformed.
+    """
+    scene_dir = Path(scene_dir)
+    truth = load_truth(scene_dir)
+    estimates = read_estimates(scene_dir)
+    scores = score_estimates(estimates, truth, read_station_positions(scene_dir))
+    if write:
+        from synth.harness.io import atomic_write_json  # noqa: PLC0415
+
+        atomic_write_json(scene_dir / "score.json", scores)
+    return scores
+
+
+def _fmt(v):
+    if v is None:
+        return "-"
+    if isinstance(v, float):
+        if v == 0:
+            return "0"
+        a = abs(v)
+        if a >= 1e4 or a < 1e-3:
+            return f"{v:.3g}"
+        if a >= 100:
+            return f"{v:.1f}"
+        return f"{v:.4g}"
+    return str(v)
+
+
+def format_table(scores: list, columns=TABLE_COLUMNS) -> str:
+    """A readable fixed-width table of score records (failed estimators show their reason)."""
+    rows, notes = [], []
+    for s in scores:
+        rows.append([_fmt(s.get(c)) for c in columns])
+        notes.append("" if s.get("status") in ("ok", None) else f"  [{s['status']}: {s.get('reason') or ''}]"[:100])
+    widths = [max(len(c), *(len(r[i]) for r in rows)) if rows else len(c) for i, c in enumerate(columns)]
+    line = "  ".join(c.ljust(w) for c, w in zip(columns, widths))
+    out = [line, "-" * len(line)]
+    out += ["  ".join(x.ljust(w) for x, w in zip(r, widths)) + n for r, n in zip(rows, notes)]
+    ok = sum(1 for s in scores if s.get("status") == "ok")
+    out.append(f"{ok} of {len(scores)} records scored")
+    return "\n".join(out)
