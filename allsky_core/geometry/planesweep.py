@@ -1,0 +1,328 @@
+"""Dense cloud base by plane sweep: reproject the views onto horizontal planes, maximise ZNCC.
+
+For a candidate height h, every station's image is resampled (``cv2.remap``)
+onto the same grid of the horizontal plane ``up = h``; at the cloud base the
+resampled images agree. The grid is uniform in the ground slope
+``q = (east, north) / h`` seen from the first station, so the first station's
+map does not change with h and only the others are resampled. The score is
+the mean local zero-mean normalised cross-correlation (ZNCC, window of
+``window_px``) over map pixels that are cloud in the first station's image,
+textured in both maps and inside both views. A coarse log-spaced sweep finds
+the peak, a fine sweep around it and a parabola through the three best fine
+scores refine it, per cloud and for the scene. The uncertainty is the
+bootstrap spread of the peak over map tiles of ``tile_px``.
+
+With more than two stations the score is the mean ZNCC of every other
+station's map against the first's (a joint sweep for a network).
+
+References
+----------
+Collins, R. T. (1996). A space-sweep approach to true multi-image matching.
+CVPR 1996, 358-363. doi:10.1109/CVPR.1996.517097
+Thesis (seed 000), section 2.2.2 (geo-referencing onto the cloud-base plane).
+"""
+
+from __future__ import annotations
+
+import math
+
+import cv2
+import numpy as np
+
+from allsky_core.errors import ImageShapeError, InputError, NoDetectionError, NoOverlapError
+from allsky_core.geometry._common import (
+    as_camera,
+    as_position,
+    check_image,
+    check_image_camera,
+    cloud_mask as _cloud_mask,
+    label_clouds,
+    representative_pixel,
+    stations_enu,
+    to_gray_u8,
+)
+from allsky_core.geometry.results import CloudBaseEstimate, CloudBaseResult
+
+__all__ = ["slope_grid", "plane_maps", "zncc_map", "cloud_base_plane_sweep"]
+
+
+def slope_grid(camera, max_zenith_deg: float = 70.0, oversample: float = 1.0, max_px: int = 400):
+    """Ground-slope grid q = tan θ (sin φ, cos φ) covering the view up to ``max_zenith_deg``.
+
+    Row 0 is north, column 0 is west (a north-up map).
+
+    Returns
+    -------
+    qe, qn : ndarray of shape (M, M)
+        East and north ground slope of each map pixel [-].
+    """
+    lens = camera.lens
+    ang_px = 1.0 / float(lens.radius(1e-3) / 1e-3)  # angle per pixel at the zenith [rad]
+    qmax = math.tan(math.radians(max_zenith_deg))
+    n = int(min(max_px, max(16, math.ceil(2 * qmax / (ang_px / oversample)))))
+    q = np.linspace(-qmax, qmax, n)
+    qe, qn = np.meshgrid(q, q[::-1])
+    return qe, qn
+
+
+def plane_maps(camera, station_enu_m, height_m: float, qe, qn, origin_enu_m=(0.0, 0.0, 0.0)):
+    """``cv2.remap`` maps from a plane grid to a camera's image.
+
+    The map pixel (i, j) is the plane point ``origin + h (qe, qn, 1)``, with
+    ``h = height_m - origin_up``; its pixel in the camera at ``station_enu_m``
+    is returned.
+
+    Returns
+    -------
+    map_u, map_v : ndarray of float32
+        Source pixel (u, v) for each map pixel [px]; -1e6 where invalid.
+    valid : ndarray of bool
+        Inside the camera's view and above it.
+    """
+    o = np.asarray(origin_enu_m, float)
+    s = np.asarray(station_enu_m, float)
+    h = height_m - o[2]
+    p = np.stack([o[0] + h * qe - s[0], o[1] + h * qn - s[1], np.full_like(qe, height_m - s[2])], axis=-1)
+    pix, valid = camera.project(p)
+    valid &= p[..., 2] > 0
+    mu = np.where(valid, pix[..., 0], -1e6).astype(np.float32)
+    mv = np.where(valid, pix[..., 1], -1e6).astype(np.float32)
+    return mu, mv, valid
+
+
+def zncc_map(a, b, window_px: int = 7, eps: float = 1e-3):
+    """Local zero-mean normalised cross-correlation of two float images, and the local std of each."""
+    k = (window_px, window_px)
+    ma = cv2.boxFilter(a, -1, k)
+    mb = cv2.boxFilter(b, -1, k)
+    va = cv2.boxFilter(a * a, -1, k) - ma * ma
+    vb = cv2.boxFilter(b * b, -1, k) - mb * mb
+    cov = cv2.boxFilter(a * b, -1, k) - ma * mb
+    sa = np.sqrt(np.maximum(va, 0))
+    sb = np.sqrt(np.maximum(vb, 0))
+    return cov / (sa * sb + eps), sa, sb
+
+
+def _parabola_peak(x, y):
+    i = int(np.nanargmax(y))
+    if i == 0 or i == len(y) - 1 or not np.all(np.isfinite(y[i - 1 : i + 2])):
+        return float(x[i]), False
+    y0, y1, y2 = y[i - 1 : i + 2]
+    x0, x1, x2 = x[i - 1 : i + 2]
+    den = y0 - 2 * y1 + y2
+    if den >= 0:
+        return float(x1), False
+    # equally spaced in log(h)
+    t = 0.5 * (y0 - y2) / den
+    lx = np.log(x1) + t * (np.log(x2) - np.log(x0)) / 2
+    return float(np.exp(lx)), True
+
+
+def cloud_base_plane_sweep(
+    images,
+    calibrations,
+    positions,
+    *,
+    stations=None,
+    mask=None,
+    segmentation: str = "hyta",
+    heights_m=None,
+    min_height_m: float = 150.0,
+    max_height_m: float = 8000.0,
+    n_coarse: int = 50,
+    n_fine: int = 15,
+    max_zenith_deg: float = 70.0,
+    window_px: int = 7,
+    min_texture: float = 2.0,
+    tile_px: int = 24,
+    min_pixels: int = 20,
+    min_overlap_px: int = 50,
+    max_map_px: int = 400,
+    n_bootstrap: int = 100,
+    seed: int = 0,
+) -> CloudBaseResult:
+    """Cloud-base altitude by plane sweep over two or more stations.
+
+    Parameters
+    ----------
+    images : sequence of ndarray, shape (H, W, 3)
+        Simultaneous sRGB images, the first is the reference station [DN].
+    calibrations : sequence of Calibration or Camera
+        Their cameras.
+    positions : sequence of position
+        GPS positions (latitude_deg, longitude_deg, altitude_m) [deg, deg, m].
+    stations : sequence of str, optional
+        Station names (labels); ``A, B, C, ...`` by default.
+    mask : ndarray of bool, optional
+        Cloud pixels of the first image; by default :func:`allsky_core.cloudiness.segment`.
+    segmentation : str
+        Segmentation method when ``mask`` is None.
+    heights_m : array_like, optional
+        Candidate heights above the first station for the coarse sweep [m];
+        by default ``n_coarse`` log-spaced from ``min_height_m`` to ``max_height_m``.
+    n_fine : int
+        Heights of the fine sweep between the coarse neighbours of the peak [-].
+    max_zenith_deg : float
+        Extent of the map around the first station [deg].
+    window_px : int
+        ZNCC window [map px].
+    min_texture : float
+        Smallest local standard deviation, in grey levels, for a map pixel to count [DN].
+    tile_px : int
+        Tile size for the bootstrap uncertainty [map px].
+    min_pixels, min_overlap_px : int
+        Smallest cloud region [image px]; fewest scored map pixels [map px].
+    max_map_px : int
+        Largest map side [px].
+
+    Returns
+    -------
+    CloudBaseResult
+        ``method="plane_sweep"``; ``diagnostics["heights_m"]`` and
+        ``["score"]`` hold the scene's coarse score curve.
+
+    Raises
+    ------
+    InputError
+        Fewer than two stations, or mismatched lists.
+    ImageShapeError
+        An image does not match its calibration.
+    DegenerateGeometryError
+        Two stations at the same position.
+    NoDetectionError
+        No cloud in the reference image.
+    NoOverlapError
+        No cloud pixel is seen by the other stations.
+    """
+    if not (len(images) == len(calibrations) == len(positions)):
+        raise InputError(
+            f"images/calibrations/positions: expected equal lengths, got {len(images)}, {len(calibrations)}, {len(positions)}"
+        )
+    if len(images) < 2:
+        raise InputError(f"images: expected at least 2 stations for a plane sweep, got {len(images)}")
+    cams = [as_camera(c) for c in calibrations]
+    imgs = [check_image(im, f"images[{i}]") for i, im in enumerate(images)]
+    for i, (im, c) in enumerate(zip(imgs, cams)):
+        check_image_camera(im, c, f"images[{i}]")
+    enu = stations_enu(positions)
+    from allsky_core.geometry._common import baseline_enu
+
+    for i in range(1, len(positions)):
+        baseline_enu(positions[0], positions[i])  # raises on a zero baseline
+    alt0 = as_position(positions[0])[2]
+    names = list(stations) if stations is not None else [chr(ord("A") + i) for i in range(len(imgs))]
+    m0 = _cloud_mask(imgs[0], cams[0], segmentation, max_zenith_deg) if mask is None else np.asarray(mask, bool)
+    labels, n_clouds = label_clouds(m0, min_pixels)
+    if n_clouds == 0:
+        raise NoDetectionError(f"images[0]: no cloud region of at least {min_pixels} px")
+    grays = [to_gray_u8(im).astype(np.float32) for im in imgs]
+    qe, qn = slope_grid(cams[0], max_zenith_deg, max_px=max_map_px)
+    # reference map: independent of height
+    mu0, mv0, val0 = plane_maps(cams[0], enu[0], 1.0, qe, qn)
+    ref = cv2.remap(grays[0], mu0, mv0, cv2.INTER_LINEAR, borderValue=0.0)
+    lab_map = cv2.remap(labels.astype(np.float32), mu0, mv0, cv2.INTER_NEAREST, borderValue=0.0).astype(int)
+    lab_map[~val0] = 0
+
+    def score_maps(height, box=None):
+        sl = (slice(None), slice(None)) if box is None else box
+        zs, ws = [], []
+        for k in range(1, len(imgs)):
+            mu, mv, val = plane_maps(cams[k], enu[k], height, qe[sl], qn[sl])
+            other = cv2.remap(grays[k], mu, mv, cv2.INTER_LINEAR, borderValue=0.0)
+            z, sa, sb = zncc_map(ref[sl], other, window_px)
+            w = val0[sl] & val & (sa > min_texture) & (sb > min_texture) & (lab_map[sl] > 0)
+            zs.append(np.where(w, z, 0.0))
+            ws.append(w)
+        return np.mean(zs, axis=0), np.sum(ws, axis=0)
+
+    if heights_m is None:
+        hs = np.geomspace(min_height_m, max_height_m, n_coarse)
+    else:
+        hs = np.sort(np.asarray(heights_m, float))
+        if hs.size < 3 or np.any(hs <= 0):
+            raise InputError(f"heights_m: expected at least 3 positive heights [m], got {hs}")
+    regions = [("scene", lab_map > 0)] + [(f"{names[0]}:{k}", lab_map == k) for k in range(1, n_clouds + 1)]
+    coarse = np.zeros((len(regions), hs.size))
+    counts = np.zeros((len(regions), hs.size))
+    for j, h in enumerate(hs):
+        z, w = score_maps(h)
+        for r, (_, reg) in enumerate(regions):
+            sel = reg & (w > 0)
+            counts[r, j] = sel.sum()
+            coarse[r, j] = z[sel].sum() / max(sel.sum(), 1) if sel.any() else np.nan
+    if np.nanmax(counts[0]) < min_overlap_px:
+        raise NoOverlapError(
+            f"images: at most {int(np.nanmax(counts[0]))} textured cloud map pixels are seen by every station; "
+            f"expected at least {min_overlap_px} (the views do not overlap)"
+        )
+    # tiles for the bootstrap
+    ty, tx = np.indices(qe.shape) // tile_px
+    tile_id = ty * (qe.shape[1] // tile_px + 1) + tx
+    rng = np.random.default_rng(seed)
+    estimates = []
+    for r, (name, reg) in enumerate(regions):
+        if r > 0 and (np.nanmax(counts[r]) < min_overlap_px or not np.any(np.isfinite(coarse[r]))):
+            continue
+        sc = np.where(counts[r] >= min(min_overlap_px, np.nanmax(counts[r])), coarse[r], np.nan)
+        if not np.any(np.isfinite(sc)):
+            continue
+        i = int(np.nanargmax(sc))
+        lo, hi = hs[max(i - 1, 0)], hs[min(i + 1, hs.size - 1)]
+        fine_h = np.geomspace(lo, hi, n_fine)
+        rows, cols = np.nonzero(reg)
+        pad = window_px
+        box = (slice(max(rows.min() - pad, 0), rows.max() + pad + 1),
+               slice(max(cols.min() - pad, 0), cols.max() + pad + 1))
+        reg_b, tile_b = reg[box], tile_id[box]
+        tiles = np.unique(tile_b[reg_b])
+        tile_sums = np.zeros((tiles.size, n_fine))
+        tile_cnt = np.zeros((tiles.size, n_fine))
+        for j, h in enumerate(fine_h):
+            z, w = score_maps(h, box)
+            sel = reg_b & (w > 0)
+            tid = np.searchsorted(tiles, tile_b[sel])
+            tile_sums[:, j] = np.bincount(tid, weights=z[sel], minlength=tiles.size)
+            tile_cnt[:, j] = np.bincount(tid, minlength=tiles.size)
+        def peak(ts, tc):
+            with np.errstate(invalid="ignore", divide="ignore"):
+                y = ts.sum(0) / tc.sum(0)
+            return _parabola_peak(fine_h, y)
+        h_best, refined = peak(tile_sums, tile_cnt)
+        boots = []
+        if tiles.size >= 3:
+            for _ in range(n_bootstrap):
+                pick = rng.integers(0, tiles.size, tiles.size)
+                boots.append(peak(tile_sums[pick], tile_cnt[pick])[0])
+        sigma = float(np.std(boots, ddof=1)) if boots else math.nan
+        # spread: heights preferred by individual tiles
+        with np.errstate(invalid="ignore", divide="ignore"):
+            per_tile = fine_h[np.nanargmax(np.where(tile_cnt > 0, tile_sums / np.maximum(tile_cnt, 1), -np.inf), axis=1)]
+        spread = float(np.median(np.abs(per_tile - np.median(per_tile))) * 1.4826)
+        with np.errstate(invalid="ignore", divide="ignore"):
+            fine_curve = tile_sums.sum(0) / tile_cnt.sum(0)
+        k = 1 if name == "scene" else int(name.split(":")[1])
+        estimates.append(CloudBaseEstimate(
+            cloud=name,
+            pixel=tuple(representative_pixel(labels, k)),
+            altitude_m=h_best + alt0,
+            height_m=h_best,
+            sigma_m=sigma,
+            spread_m=spread,
+            ci95=(h_best + alt0 - 1.96 * sigma, h_best + alt0 + 1.96 * sigma),
+            n_points=int(tile_cnt.sum(0).max()),
+            diagnostics={"peak_zncc": float(np.nanmax(fine_curve)), "refined": refined,
+                         "n_tiles": int(tiles.size), "coarse_peak_m": float(hs[i])},
+        ))
+    if not estimates or estimates[0].cloud != "scene":
+        raise NoOverlapError("images: no overlapping textured cloud pixels at any candidate height")
+    return CloudBaseResult(
+        method="plane_sweep",
+        scene=estimates[0],
+        clouds=tuple(estimates[1:]),
+        points_enu_m=np.zeros((0, 3)),
+        residuals=np.zeros(0),
+        n_matches=int(np.nanmax(counts[0])),
+        n_inliers=int(estimates[0].n_points),
+        diagnostics={"stations": "+".join(names), "heights_m": hs, "score": coarse[0],
+                     "map_px": int(qe.shape[0]), "stations_enu_m": enu.tolist()},
+    )
