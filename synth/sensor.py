@@ -46,8 +46,10 @@ from allsky_core.lens import _MAX_HALF_FOV_RAD, PROJECTIONS, Lens, radius_from_t
 #: Name under which the plugin is registered.
 PLUGIN_NAME = "allsky_fisheye"
 
-#: Newton iterations used to invert the polynomial (Kannala-Brandt) mapping.
-NEWTON_ITERATIONS = 8
+#: Most Newton iterations used to invert the polynomial (Kannala-Brandt) mapping.
+MAX_NEWTON_ITERATIONS = 30
+#: Convergence goal of the Newton iteration, as an image radius [px].
+NEWTON_TOL_PX = 1e-4
 
 
 class SensorPropertyError(InputError):
@@ -83,6 +85,53 @@ def _check_properties(projection, f_px, fov_deg, k) -> float:
     return float(radius_from_theta(projection, min(half, limit), f_px, k))
 
 
+def _newton_step(t, x, k, theta_max):
+    """One safeguarded Newton step for θ + k1 θ³ + k2 θ⁵ + k3 θ⁷ + k4 θ⁹ = x (numpy or Dr.Jit)."""
+    k1, k2, k3, k4 = k
+    t2 = t * t
+    g = t * (1.0 + t2 * (k1 + t2 * (k2 + t2 * (k3 + t2 * k4)))) - x
+    dg = 1.0 + t2 * (3.0 * k1 + t2 * (5.0 * k2 + t2 * (7.0 * k3 + t2 * 9.0 * k4)))
+    t = t - g / dg
+    # Valid pixels have their root in [0, θ_max]; clamping keeps the iteration there.
+    return np.minimum(np.maximum(t, 0.0), theta_max) if isinstance(t, np.ndarray) else t
+
+
+def newton_iterations(f_px: float, fov_deg: float, k) -> int:
+    """Newton iterations that invert a polynomial lens to ``NEWTON_TOL_PX`` everywhere in its circle.
+
+    Runs the same iteration as the sensor (start θ = r/f, clamped to [0, θ_max])
+    in float64 on a fine grid of radii and returns the count needed [-].
+
+    Raises
+    ------
+    SensorPropertyError
+        When it does not converge within ``MAX_NEWTON_ITERATIONS``.
+    """
+    k = tuple(k) + (0.0,) * (4 - len(k))
+    half = math.radians(fov_deg) / 2.0
+    x = radius_from_theta("polynomial", np.linspace(0.0, half, 4097), 1.0, k)
+    t = x.copy()
+    for n in range(1, MAX_NEWTON_ITERATIONS + 1):
+        t = _newton_step(t, x, k, half)
+        err = np.abs(radius_from_theta("polynomial", t, f_px, k) - f_px * x)
+        if err.max() < NEWTON_TOL_PX:
+            return n + 1  # one more for float32 rounding of the start value
+    raise SensorPropertyError(
+        f"allsky_fisheye: k1..k4: Newton inversion of the polynomial {k} does not converge "
+        f"within {MAX_NEWTON_ITERATIONS} iterations (residual {err.max():.3g} px)"
+    )
+
+
+def _check_to_world(m) -> None:
+    """``to_world`` must be a rotation (orthonormal, right-handed) plus a translation."""
+    r = np.asarray(m, dtype=float)[:3, :3]
+    if not (np.allclose(r.T @ r, np.eye(3), atol=1e-4) and np.linalg.det(r) > 0):
+        raise SensorPropertyError(
+            "allsky_fisheye: to_world: expected a rotation and a translation "
+            f"(orthonormal, right-handed 3x3 part), got {np.round(r, 6).tolist()}"
+        )
+
+
 def _define_class(mi, dr):
     """Define the sensor class for the active variant."""
 
@@ -110,6 +159,10 @@ def _define_class(mi, dr):
             self.m_cx, self.m_cy = cx, cy
             self.m_fov_deg = fov_deg
             self.m_k = k
+            self.m_newton = newton_iterations(f_px, fov_deg, k) if projection == "polynomial" else 0
+            self.m_theta_max = math.radians(fov_deg) / 2.0
+            _check_to_world(np.array(self.m_to_world.matrix).reshape(4, 4))
+            self.m_spectral = bool(mi.is_spectral)
             self.m_differentials = bool(props.get("differentials", True))
             self.m_needs_sample_3 = False
             self._update()
@@ -154,13 +207,9 @@ def _define_class(mi, dr):
                 s_over_r = inv_f * inv
                 c = (1.0 - t2) * inv
             elif p == "polynomial":
-                k1, k2, k3, k4 = self.m_k
                 t = mi.Float(x)
-                for _ in range(NEWTON_ITERATIONS):
-                    t2 = t * t
-                    g = t * dr.fma(t2, dr.fma(t2, dr.fma(t2, dr.fma(t2, k4, k3), k2), k1), 1.0) - x
-                    dg = dr.fma(t2, dr.fma(t2, dr.fma(t2, dr.fma(t2, 9.0 * k4, 7.0 * k3), 5.0 * k2), 3.0 * k1), 1.0)
-                    t = t - g / dg
+                for _ in range(self.m_newton):
+                    t = dr.clip(_newton_step(t, x, self.m_k, self.m_theta_max), 0.0, self.m_theta_max)
                 s, c = dr.sincos(t)
                 s_over_r = dr.select(x > 1e-4, s / r, inv_f * (1.0 - x * x / 6.0))
             else:  # pragma: no cover (validated in __init__)
@@ -175,30 +224,26 @@ def _define_class(mi, dr):
             dv = dr.fma(sample2.y, self.m_scale[1], self.m_offset[1])
             return du, dv
 
-        # -- Sensor interface -----------------------------------------------------
-        def sample_ray(self, time, sample1, sample2, sample3, active=True):
+        def _sample(self, ray, time, sample1, sample2, active, differentials):
             du, dv = self._camera_ray(sample2)
             d, valid = self._direction(du, dv)
             to_world = self.m_to_world
-            ray = mi.Ray3f()
-            ray.time = time
-            ray.o = to_world @ mi.Point3f(0.0, 0.0, 0.0)
-            ray.d = to_world @ d
-            ray.maxt = dr.select(valid, dr.inf, 0.0)
-            weight = mi.Spectrum(dr.select(valid & active, 1.0, 0.0))
-            return ray, weight
-
-        def sample_ray_differential(self, time, sample1, sample2, sample3, active=True):
-            du, dv = self._camera_ray(sample2)
-            d, valid = self._direction(du, dv)
-            to_world = self.m_to_world
-            ray = mi.RayDifferential3f()
-            ray.time = time
             o = to_world @ mi.Point3f(0.0, 0.0, 0.0)
+            ray.time = time
             ray.o = o
             ray.d = to_world @ d
-            ray.maxt = dr.select(valid, dr.inf, 0.0)
-            if self.m_differentials:
+            ray.maxt = dr.select(valid, dr.inf, 0.0)  # zero length outside the circle
+            mask = mi.Float(dr.select(valid & active, 1.0, 0.0))
+            if self.m_spectral:
+                wavelengths, wav_weight = self.sample_wavelengths(
+                    dr.zeros(mi.SurfaceInteraction3f), sample1, active
+                )
+                ray.wavelengths = wavelengths
+                weight = wav_weight * mask
+            else:
+                weight = mi.Spectrum(mask)
+            if differentials:
+                # Neighbouring pixels (u + 1, v) and (u, v + 1).
                 dx, _ = self._direction(du + 1.0, dv)
                 dy, _ = self._direction(du, dv + 1.0)
                 ray.o_x = o
@@ -206,8 +251,14 @@ def _define_class(mi, dr):
                 ray.d_x = to_world @ dx
                 ray.d_y = to_world @ dy
                 ray.has_differentials = True
-            weight = mi.Spectrum(dr.select(valid & active, 1.0, 0.0))
             return ray, weight
+
+        # -- Sensor interface -----------------------------------------------------
+        def sample_ray(self, time, sample1, sample2, sample3, active=True):
+            return self._sample(mi.Ray3f(), time, sample1, sample2, active, False)
+
+        def sample_ray_differential(self, time, sample1, sample2, sample3, active=True):
+            return self._sample(mi.RayDifferential3f(), time, sample1, sample2, active, self.m_differentials)
 
         def bbox(self):
             p = self.m_to_world @ mi.ScalarPoint3f(0.0, 0.0, 0.0)
@@ -266,14 +317,14 @@ def _scaled_lens(lens: Lens, width: int | None, height: int | None) -> Lens:
     if (w, h) == (lens.width, lens.height):
         return lens
     sx, sy = w / lens.width, h / lens.height
-    if abs(sx - sy) > 1e-9 * max(sx, sy) and round(lens.height * sx) != h:
+    # Uniform scale (up to rounding the height to whole pixels): square pixels stay square.
+    if round(lens.height * sx) != h:
         raise InputError(
             f"width, height: {w}x{h} does not scale the lens image {lens.width}x{lens.height} uniformly"
         )
-    s = sx
     return lens.replace(
-        f_px=lens.f_px * s,
-        cx=(lens.cx + 0.5) * s - 0.5,
+        f_px=lens.f_px * sx,
+        cx=(lens.cx + 0.5) * sx - 0.5,
         cy=(lens.cy + 0.5) * sy - 0.5,
         width=w,
         height=h,

@@ -255,6 +255,15 @@ def test_outside_circle_is_black(mi, sensor_mod):
                        "room": {"type": "sphere", "radius": 10.0, "flip_normals": True}, "sensor": sd})
     assert np.all(aov[outside] == 0.0)
     assert np.allclose(aov[inside][:, 0], 10.0, rtol=1e-4)
+    # A crop window renders the same pixels of the same lens.
+    crop = {"crop_offset_x": 10, "crop_offset_y": 20, "crop_width": 40, "crop_height": 30}
+    sd_crop = sensor_mod.sensor_dict(Camera(lens), [0, 0, 0], spp=4, film_extra=crop)
+    img = _render(mi, {"type": "scene", "sky": {"type": "constant"}, "integrator": {"type": "path"},
+                       "sensor": sd_crop})
+    assert img.shape[:2] == (30, 40)
+    assert np.all(img[outside[20:50, 10:50]] == 0.0)
+    assert np.allclose(img[inside[20:50, 10:50]], 1.0, atol=1e-5)
+    assert outside[20:50, 10:50].any() and inside[20:50, 10:50].any()
 
 
 @pytest.mark.parametrize(
@@ -275,6 +284,28 @@ def test_invalid_properties_raise(mi, props, message):
         mi.load_dict(d)
 
 
+@pytest.mark.parametrize(
+    "to_world, message",
+    [
+        ([[1, 0, 0, 0], [0, 1, 0, 0], [0, 0, 2, 0], [0, 0, 0, 1]], r"to_world: expected a rotation"),
+        ([[1, 0, 0, 0], [0, 1, 0, 0], [0, 0, -1, 0], [0, 0, 0, 1]], r"right-handed"),
+    ],
+)
+def test_bad_to_world_raises(mi, to_world, message):
+    d = {"type": "allsky_fisheye", "f_px": 10.0, "to_world": mi.ScalarTransform4f(to_world),
+         "film": {"type": "hdrfilm", "width": 8, "height": 8}}
+    with pytest.raises(RuntimeError, match=message):
+        mi.load_dict(d)
+
+
+def test_newton_iterations(sensor_mod):
+    """Iteration count grows with distortion and focal length; all converge quickly."""
+    mild = sensor_mod.newton_iterations(100.0, 190.0, (-0.03, 0.004, -0.0005, 0.0))
+    strong = sensor_mod.newton_iterations(1000.0, 190.0, (-0.1, 0.02, -0.001, 0.0))
+    assert 1 <= mild <= strong <= 10
+    assert sensor_mod.newton_iterations(100.0, 180.0, (0.0, 0.0, 0.0, 0.0)) == 2
+
+
 def test_sensor_dict_bad_input(sensor_mod):
     cam = Camera(Lens.from_fov("equidistant", 180.0, 30.0, 64, 64))
     with pytest.raises(InputError, match=r"position_enu_m: expected 3 finite ENU coordinates"):
@@ -293,7 +324,7 @@ def test_ray_directions_match_lens(mi, sensor_mod, projection):
     import drjit as dr
 
     fov = {"orthographic": 180.0, "rectilinear": 150.0}.get(projection, 190.0)
-    k = (-0.03, 0.004, -0.0005, 0.0) if projection == "polynomial" else ()
+    k = (-0.1, 0.02, -0.001, 0.0) if projection == "polynomial" else ()
     if projection == "rectilinear":
         lens = Lens("rectilinear", 20.0, 31.2, 32.7, 64, 64, fov)
     else:
