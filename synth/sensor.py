@@ -6,7 +6,20 @@ sample it computes the pixel coordinate, inverts the radial mapping r = g(θ)
 and emits a ray from the pinhole along that direction. It supports every
 projection of :data:`allsky_core.lens.PROJECTIONS` (equidistant, equisolid,
 orthographic, stereographic, rectilinear and the Kannala-Brandt polynomial,
-inverted by Newton iterations in Dr.Jit).
+inverted by safeguarded Newton iterations in Dr.Jit; Kannala & Brandt 2006,
+doi:10.1109/TPAMI.2006.153).
+
+Plugin properties
+-----------------
+``projection`` (str, default ``"equidistant"``), ``f_px`` (focal length [px],
+required), ``cx``, ``cy`` (principal point [px], default the image centre),
+``fov_deg`` (full field of view [deg], default 180), ``k1`` .. ``k4``
+(Kannala-Brandt coefficients, ``polynomial`` only [-]), ``to_world``
+(camera-to-world rotation + translation), ``differentials`` (bool, default
+true: ray differentials towards the pixels (u + 1, v) and (u, v + 1)), plus
+the usual ``film`` and ``sampler``. Bad values raise
+:class:`SensorPropertyError` (Mitsuba's loader re-raises it as a
+``RuntimeError`` carrying the same message).
 
 Frames and image orientation
 ----------------------------
@@ -369,7 +382,7 @@ def sensor_dict(
 
     Parameters
     ----------
-    camera : allsky_core.Camera
+    camera : allsky_core.Camera or allsky_core.calibration.Calibration
         Lens (projection, f, principal point, fov, image size) and mount.
     position_enu_m : array_like of shape (3,)
         Pinhole position in the scene ENU frame [m].
@@ -391,6 +404,7 @@ def sensor_dict(
         For ``mi.load_dict`` or as the ``sensor`` entry of a scene dict (needs
         :func:`register`, i.e. ``init_mitsuba()``, before loading).
     """
+    camera = getattr(camera, "camera", camera)  # a Calibration carries its Camera
     lens = _scaled_lens(camera.lens, width, height)
     if not (isinstance(spp, (int, np.integer)) and spp > 0):
         raise InputError(f"spp: expected a positive integer number of samples per pixel, got {spp!r}")
