@@ -426,10 +426,19 @@ def expected_electrons(
     return irr * k, info
 
 
+#: Above this expected count [e⁻] shot noise (relative 1e-6) is not drawn: numpy's
+#: Poisson sampler refuses huge means, and such pixels saturate anyway.
+_POISSON_MAX_E = 1e12
+
+
 def add_shot_noise(mu_e: np.ndarray, rng: np.random.Generator) -> np.ndarray:
-    """Poisson photo-electron counts for expected counts ``mu_e`` [e⁻] (float64)."""
+    """Poisson photo-electron counts for expected counts ``mu_e`` [e⁻] (float64).
+
+    Means above 1e12 e⁻ (far beyond any full well) are kept as they are.
+    """
     lam = np.clip(mu_e, 0.0, None)
-    return rng.poisson(lam).astype(np.float64)
+    n = rng.poisson(np.minimum(lam, _POISSON_MAX_E)).astype(np.float64)
+    return np.where(lam > _POISSON_MAX_E, lam, n)
 
 
 def add_read_noise(charge_e: np.ndarray, read_noise_e: float, rng: np.random.Generator) -> np.ndarray:
@@ -484,6 +493,77 @@ def bloom_column(excess_e: np.ndarray, charge_e: np.ndarray, full_well_e: float)
     return q2.reshape(q.shape), lost
 
 
+#: Rounds of settling isolated blobs and merging touching ones before the
+#: region-by-region fallback of :func:`bloom_radial`.
+_BLOOM_MAX_ROUNDS = 8
+
+
+def _fill_rings(key: np.ndarray, dist: np.ndarray, room: np.ndarray, amount: np.ndarray) -> np.ndarray:
+    """Charge given to each candidate pixel when every group fills its rings in order.
+
+    Parameters
+    ----------
+    key : ndarray of int, shape (N,)
+        Group (saturated region) of each candidate pixel, 0..G-1.
+    dist : ndarray of float, shape (N,)
+        Distance of the pixel from its region [px].
+    room : ndarray of float, shape (N,)
+        Room left in the pixel [e⁻].
+    amount : ndarray of float, shape (G,)
+        Charge each group has to place [e⁻].
+
+    Returns
+    -------
+    ndarray of float, shape (N,)
+        Charge given to each pixel [e⁻]: whole rings (equal ``key`` and
+        ``dist``) are filled nearest first, the last one by the same fraction
+        of each pixel's room.
+    """
+    give = np.zeros(room.shape)
+    if room.size == 0:
+        return give
+    order = np.lexsort((dist, key))
+    k, d, rm = key[order], dist[order], room[order]
+    new_ring = np.r_[True, (np.diff(k) != 0) | (np.diff(d) > 1e-9)]
+    ring_start = np.flatnonzero(new_ring)
+    ring_key = k[ring_start]
+    ring_room = np.add.reduceat(rm, ring_start)
+    cum = np.cumsum(ring_room)
+    # room of earlier rings of the same group
+    group_first = np.r_[True, np.diff(ring_key) != 0]
+    offset = np.maximum.accumulate(np.where(group_first, cum - ring_room, 0.0))
+    before = cum - ring_room - offset
+    frac = np.clip((amount[ring_key] - before) / ring_room, 0.0, 1.0)
+    ring_of = np.cumsum(new_ring) - 1
+    give[order] = rm * frac[ring_of]
+    return give
+
+
+def _bloom_region(
+    q: np.ndarray, region: np.ndarray, bbox: tuple[slice, slice], amount: float, full_well_e: float, rmax: float
+) -> float:
+    """Place ``amount`` [e⁻] around one region in ``q`` (in place); return what found no room."""
+    from scipy import ndimage  # noqa: PLC0415
+
+    h, w = q.shape
+    guess = math.sqrt(amount / full_well_e / math.pi) + 2.0
+    pad = int(math.ceil(min(guess, rmax + 1.0)))
+    while True:
+        r0, r1 = max(bbox[0].start - pad, 0), min(bbox[0].stop + pad, h)
+        c0, c1 = max(bbox[1].start - pad, 0), min(bbox[1].stop + pad, w)
+        reg = region[r0:r1, c0:c1]
+        dist = ndimage.distance_transform_edt(~reg)
+        room = np.maximum(full_well_e - q[r0:r1, c0:c1], 0.0)
+        ok = (dist > 0) & (dist <= rmax) & (room > 0)
+        whole = r0 == 0 and c0 == 0 and r1 == h and c1 == w
+        if room[ok].sum() >= amount or whole or pad >= rmax + 1.0:
+            break
+        pad *= 2
+    give = _fill_rings(np.zeros(int(ok.sum()), dtype=np.intp), dist[ok], room[ok], np.array([amount]))
+    q[r0:r1, c0:c1][ok] += give
+    return max(amount - float(give.sum()), 0.0)
+
+
 def bloom_radial(
     excess_e: np.ndarray, charge_e: np.ndarray, full_well_e: float, max_radius_px: float | None = None
 ) -> tuple[np.ndarray, float]:
@@ -493,9 +573,17 @@ def bloom_radial(
     excess to the pixels around it in order of Euclidean distance from the
     region: every ring (pixels at equal distance) is filled to full well
     before the next one; the last ring is filled by the same fraction of
-    each pixel's room, so the blob stays symmetric. Regions are treated one
-    after another (largest excess first). Charge with no room within
-    ``max_radius_px`` (or on the whole sensor) is returned as not placed.
+    each pixel's room, so the blob stays symmetric. Charge with no room
+    within ``max_radius_px`` (or on the whole sensor) is returned as not
+    placed.
+
+    Implementation: one vectorised pass over a Euclidean distance transform
+    fills, for every region at once, the pixels nearer to it than to any
+    other region (its Voronoi cell). That result is kept for regions whose
+    blob stays clear of their cell boundary, where it equals the isolated
+    fill; the other regions (a sun next to bright cloud edges) are redone one
+    after another, largest first, each filling rings around itself on the
+    charge left by the others, so a big blob swallows a small neighbour.
 
     Parameters
     ----------
@@ -519,57 +607,68 @@ def bloom_radial(
 
     q = np.array(charge_e, dtype=np.float64, copy=True)
     ex = np.asarray(excess_e, dtype=np.float64)
-    h, w = q.shape
-    labels, n = ndimage.label(ex > 0, structure=np.ones((3, 3), dtype=bool))
+    eight = np.ones((3, 3), dtype=bool)
+    groups, n = ndimage.label(ex > 0, structure=eight)
     if n == 0:
         return q, 0.0
-    totals = ndimage.sum_labels(ex, labels, index=np.arange(1, n + 1))
-    slices = ndimage.find_objects(labels)
-    unplaced = 0.0
     rmax = math.inf if max_radius_px is None else float(max_radius_px)
-    for idx in np.argsort(-totals, kind="stable"):
-        lab = idx + 1
-        remaining = float(totals[idx])
-        sl = slices[idx]
-        # grow a window around the region until it holds enough room
-        guess = math.sqrt(remaining / full_well_e / math.pi) + 2.0
-        pad = int(min(math.ceil(guess), math.ceil(rmax) + 1 if math.isfinite(rmax) else guess + 1))
-        while True:
-            r0, r1 = max(sl[0].start - pad, 0), min(sl[0].stop + pad, h)
-            c0, c1 = max(sl[1].start - pad, 0), min(sl[1].stop + pad, w)
-            region = labels[r0:r1, c0:c1] == lab
-            dist = ndimage.distance_transform_edt(~region)
-            room = np.maximum(full_well_e - q[r0:r1, c0:c1], 0.0)
-            ok = (dist > 0) & (dist <= rmax) & (room > 0)
-            whole = r0 == 0 and c0 == 0 and r1 == h and c1 == w
-            reach_limited = math.isfinite(rmax) and pad >= rmax + 1
-            if room[ok].sum() >= remaining or whole or reach_limited:
-                break
-            pad *= 2
-        d = dist[ok]
-        rm = room[ok]
-        order = np.argsort(d, kind="stable")
-        d, rm = d[order], rm[order]
-        # ring boundaries: runs of equal distance
-        ring_start = np.flatnonzero(np.r_[True, np.diff(d) > 1e-9])
-        ring_room = np.add.reduceat(rm, ring_start) if rm.size else np.zeros(0)
-        cum = np.cumsum(ring_room)
-        give = np.zeros_like(rm)
-        full_rings = int(np.searchsorted(cum, remaining, side="left"))
-        if full_rings >= ring_room.size:  # not enough room: fill everything
-            give[:] = rm
-            unplaced += remaining - float(rm.sum())
-        else:
-            end_full = ring_start[full_rings]
-            give[:end_full] = rm[:end_full]
-            placed = float(cum[full_rings - 1]) if full_rings > 0 else 0.0
-            stop = ring_start[full_rings + 1] if full_rings + 1 < ring_start.size else rm.size
-            frac = (remaining - placed) / float(ring_room[full_rings])
-            give[end_full:stop] = rm[end_full:stop] * frac
-        add = np.zeros_like(room)
-        idx_ok = np.flatnonzero(ok.ravel())[order]
-        add.ravel()[idx_ok] = give
-        q[r0:r1, c0:c1] += add
+    amount = np.asarray(ndimage.sum_labels(ex, groups, index=np.arange(1, n + 1)), dtype=np.float64)
+    unplaced = 0.0
+    qf = q.reshape(-1)  # a view: q is a fresh C-contiguous copy
+    for _ in range(_BLOOM_MAX_ROUNDS):
+        src = groups > 0
+        dist, (iy, ix) = ndimage.distance_transform_edt(~src, return_indices=True)
+        owner = groups[iy, ix]  # 1..n: the nearest region (its Voronoi cell)
+        room = np.maximum(full_well_e - q, 0.0)
+        cand = (~src) & (dist <= rmax) & (room > 0)
+        key = owner[cand] - 1
+        dcand = dist[cand]
+        give = _fill_rings(key, dcand, room[cand], amount)
+        placed = np.bincount(key, weights=give, minlength=n)
+        reach = np.zeros(n)
+        np.maximum.at(reach, key[give > 0], dcand[give > 0])
+        left = amount - placed > 1e-9 * np.maximum(amount, 1.0)
+        reach[left] = rmax
+        # distance from region k to its cell boundary; a fill that stays clear of it is the
+        # isolated fill (the nearest pixel of another cell is at most one step further out)
+        edge = np.zeros(owner.shape, dtype=bool)
+        edge[:-1] |= owner[:-1] != owner[1:]
+        edge[1:] |= owner[1:] != owner[:-1]
+        edge[:, :-1] |= owner[:, :-1] != owner[:, 1:]
+        edge[:, 1:] |= owner[:, 1:] != owner[:, :-1]
+        inradius = np.full(n, np.inf)
+        if edge.any():
+            np.minimum.at(inradius, owner[edge] - 1, dist[edge])
+        accept = reach < inradius - 1.0
+        acc_pix = accept[key]
+        qf[np.flatnonzero(cand.ravel())[acc_pix]] += give[acc_pix]
+        unplaced += float(np.clip(amount[accept] - placed[accept], 0.0, None).sum())
+        if accept.all():
+            return np.minimum(q, full_well_e, out=q), unplaced
+        # regions whose blobs would meet are merged into clusters that fill rings around their union
+        conflicted = ~accept
+        zone = conflicted[owner - 1] & (dist <= reach[owner - 1] + 2.0)
+        merged, m = ndimage.label(zone, structure=eight)
+        in_conflict = src & conflicted[np.maximum(groups, 1) - 1]
+        new_groups = np.where(in_conflict, merged, 0)
+        rep = np.zeros(n + 1, dtype=np.intp)  # old region -> merged cluster (regions are connected)
+        rep[groups[in_conflict]] = merged[in_conflict]
+        old_ids = np.flatnonzero(conflicted) + 1
+        new_amount = np.zeros(m + 1)
+        np.add.at(new_amount, rep[old_ids], amount[old_ids - 1])
+        if not accept.any() and m == conflicted.sum():
+            break  # nothing settled and nothing merged: finish region by region
+        keep = np.unique(new_groups[new_groups > 0])
+        relabel = np.zeros(m + 1, dtype=np.intp)
+        relabel[keep] = np.arange(1, keep.size + 1)
+        groups = relabel[new_groups]
+        amount = new_amount[keep]
+        n = keep.size
+    # the rest, one cluster after another, largest first, each on the charge left by the others
+    slices = ndimage.find_objects(groups)
+    for idx in np.argsort(-amount, kind="stable"):
+        if slices[idx] is not None and amount[idx] > 0:
+            unplaced += _bloom_region(q, groups == idx + 1, slices[idx], float(amount[idx]), full_well_e, rmax)
     np.minimum(q, full_well_e, out=q)  # guard against round-off above full well
     return q, unplaced
 

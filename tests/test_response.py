@@ -251,6 +251,29 @@ class TestBloom:
         w = q[10:31, 10:31]
         assert np.allclose(w, np.rot90(w)) and np.allclose(w, w.T)
 
+    def test_radial_bloom_two_regions_share_and_conserve(self):
+        """A big spill next to a small one outgrows its own Voronoi cell and continues past it."""
+        q0 = np.full((101, 101), 20.0)
+        q0[50, 50] = 100.0 + 50000.0  # needs 625 px of 80 e- room: radius ~14 px
+        q0[50, 54] = 100.0 + 800.0  # needs 10 px
+        q, unplaced = bloom_radial(np.maximum(q0 - self.FW, 0), np.minimum(q0, self.FW), self.FW)
+        assert unplaced == pytest.approx(0.0, abs=1e-6)
+        assert q.sum() == pytest.approx(q0.sum(), rel=1e-12)
+        assert q.max() <= self.FW
+        full = np.argwhere(q == self.FW)
+        assert full[:, 1].max() >= 64  # beyond the small spot, on the far side of the big one's cell
+        assert np.hypot(full[:, 0] - 50, full[:, 1] - 51).max() < 17
+
+    def test_radial_bloom_many_regions_conserve(self):
+        rng = np.random.default_rng(5)
+        q0 = rng.uniform(0, 90, (64, 64))
+        spots = rng.integers(0, 64, (40, 2))
+        q0[spots[:, 0], spots[:, 1]] = rng.uniform(100, 3000, 40)
+        q, unplaced = bloom_radial(np.maximum(q0 - self.FW, 0), np.minimum(q0, self.FW), self.FW, max_radius_px=None)
+        assert unplaced == 0.0 or unplaced == pytest.approx(0.0, abs=1e-6)
+        assert q.sum() == pytest.approx(q0.sum(), rel=1e-12)
+        assert q.max() <= self.FW and np.all(q >= np.minimum(q0, self.FW))
+
     def test_radial_bloom_respects_max_radius(self):
         q0 = np.full((41, 41), 20.0)
         q0[20, 20] = 1e6
