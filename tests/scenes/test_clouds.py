@@ -1,0 +1,128 @@
+"""Cumulus meshes, density grids and random cloud fields."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+
+from synth.clouds import CloudError, cumulus_mesh, density_grid, place_field
+from synth.scene import CloudField
+
+
+def winding_number(mesh, points):
+    """Generalised winding number of a closed mesh at points (1 inside, 0 outside).
+
+    Jacobson, Kavan and Sorkine-Hornung (2013), Robust inside-outside segmentation
+    using generalized winding numbers, ACM TOG 32(4). doi:10.1145/2461912.2461916
+    """
+    tri = mesh.vertices[mesh.faces]
+    out = np.empty(len(points))
+    for i, p in enumerate(points):
+        a, b, c = (tri[:, k] - p for k in range(3))
+        la, lb, lc = (np.linalg.norm(x, axis=1) for x in (a, b, c))
+        num = np.einsum("ij,ij->i", a, np.cross(b, c))
+        den = la * lb * lc + np.einsum("ij,ij->i", a, b) * lc + np.einsum("ij,ij->i", b, c) * la + np.einsum(
+            "ij,ij->i", c, a
+        ) * lb
+        out[i] = np.sum(2 * np.arctan2(num, den)) / (4 * np.pi)
+    return out
+
+
+@pytest.mark.parametrize(
+    "seed, base, top, width",
+    [(0, 1000.0, 1800.0, 900.0), (3, 1500.0, 1700.0, 2000.0), (7, 800.0, 3800.0, 500.0)],
+)
+def test_mesh_watertight_flat_base_and_box(seed, base, top, width):
+    g = cumulus_mesh((120.0, -40.0), base, top, width, seed=seed)
+    m = g.mesh
+    assert m.is_watertight
+    assert m.is_winding_consistent
+    assert m.volume > 0  # outward normals
+    z = m.vertices[:, 2]
+    assert z.min() == base  # exactly the base altitude
+    assert z.max() == pytest.approx(top, abs=1e-6)
+    lo, hi = m.bounds
+    assert hi[0] - lo[0] == pytest.approx(width, rel=1e-9)
+    assert hi[1] - lo[1] == pytest.approx(width, rel=1e-9)
+    assert (lo[:2] + hi[:2]) / 2 == pytest.approx([120.0, -40.0], abs=1e-6)
+    # The base is flat: a broad set of vertices lies exactly on the plane,
+    # and the faces there are horizontal with the normal pointing down.
+    on_base = z == base
+    assert on_base.sum() > 20
+    base_faces = np.all(on_base[m.faces], axis=1)
+    assert base_faces.sum() > 20
+    assert np.all(m.face_normals[base_faces][:, 2] < -0.999)
+    # A cauliflower top: the top is well narrower than the base is wide.
+    upper = m.vertices[z > base + 0.9 * (top - base)]
+    assert np.ptp(upper[:, 0]) < 0.8 * width
+
+
+def test_mesh_deterministic_per_seed():
+    a = cumulus_mesh((0, 0), 1000.0, 1600.0, 700.0, seed=5).mesh
+    b = cumulus_mesh((0, 0), 1000.0, 1600.0, 700.0, seed=5).mesh
+    c = cumulus_mesh((0, 0), 1000.0, 1600.0, 700.0, seed=6).mesh
+    assert np.array_equal(a.vertices, b.vertices)
+    assert a.vertices.shape != c.vertices.shape or not np.array_equal(a.vertices, c.vertices)
+
+
+def test_mesh_rejects_bad_box():
+    with pytest.raises(CloudError, match=r"top_z_m \(900\) must be above base_z_m \(1000\)"):
+        cumulus_mesh((0, 0), 1000.0, 900.0, 500.0)
+
+
+def test_translated_moves_everything():
+    g = cumulus_mesh((0, 0), 1000.0, 1600.0, 700.0, seed=1)
+    t = g.translated([50.0, -20.0, 0.0])
+    assert t.mesh.bounds[0] == pytest.approx(g.mesh.bounds[0] + [50.0, -20.0, 0.0])
+    assert t.centre_enu_m == (50.0, -20.0, 1000.0)
+    p = np.array([[10.0, 10.0, 1300.0]])
+    assert t.to_normalised(p + [50.0, -20.0, 0.0]) == pytest.approx(g.to_normalised(p))
+
+
+def test_density_zero_below_base_and_outside_mesh():
+    g = cumulus_mesh((0, 0), 1000.0, 1700.0, 800.0, seed=2)
+    dens, bmin, bmax = density_grid(g, resolution=32)
+    assert dens.dtype == np.float32 and dens.min() >= 0.0 and 0.5 < dens.max() <= 1.0
+    nz, ny, nx = dens.shape
+    zs = bmin[2] + (np.arange(nz) + 0.5) / nz * (bmax[2] - bmin[2])
+    ys = bmin[1] + (np.arange(ny) + 0.5) / ny * (bmax[1] - bmin[1])
+    xs = bmin[0] + (np.arange(nx) + 0.5) / nx * (bmax[0] - bmin[0])
+    Z, Y, X = np.meshgrid(zs, ys, xs, indexing="ij")
+    pts = np.stack([X, Y, Z], -1).reshape(-1, 3)
+    rng = np.random.default_rng(0)
+    idx = rng.choice(len(pts), 1500, replace=False)
+    inside = winding_number(g.mesh, pts[idx]) > 0.5
+    d = dens.reshape(-1)[idx]
+    # Density only inside the mesh (soft edge: nothing dense outside).
+    assert inside.sum() > 100 and (~inside).sum() > 100
+    assert d[~inside].max() < 0.1
+    assert np.mean(d[inside] > 0) > 0.95
+    assert np.all(dens[Z < 1000.0] == 0.0)
+    assert d[inside].mean() > 0.3
+
+
+def test_field_count_non_overlapping():
+    f = CloudField(count=12, extent_m=8000.0, width_m=(400.0, 900.0), seed=3)
+    clouds = place_field(f)
+    assert len(clouds) == 12
+    for i, a in enumerate(clouds):
+        assert a["base_altitude_m"] < a["top_altitude_m"]
+        for b in clouds[i + 1:]:
+            d = math.dist(a["centre_enu_m"], b["centre_enu_m"])
+            assert d >= (a["width_m"] + b["width_m"]) / 2 + f.gap_m
+    assert place_field(f) == clouds  # deterministic
+
+
+def test_field_cloud_fraction_reached():
+    f = CloudField(cloud_fraction=0.25, extent_m=6000.0, width_m=(500.0, 1000.0), seed=1)
+    clouds = place_field(f)
+    cover = sum(math.pi * (c["width_m"] / 2) ** 2 for c in clouds) / 6000.0**2
+    assert 0.25 <= cover < 0.25 + math.pi * 500.0**2 / 6000.0**2 + 1e-9
+
+
+def test_field_impossible_raises():
+    f = CloudField(count=200, extent_m=2000.0, width_m=(500.0, 600.0), seed=1)
+    with pytest.raises(CloudError, match=r"cannot place count 200 without overlaps in extent_m 2000"):
+        place_field(f)
