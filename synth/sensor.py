@@ -245,7 +245,7 @@ def _define_class(mi, dr):
             ray.time = time
             ray.o = o
             ray.d = to_world @ d
-            ray.maxt = dr.select(valid, dr.inf, 0.0)  # zero length outside the circle
+            ray.maxt = dr.select(valid, dr.largest(mi.Float), 0.0)  # zero length outside the circle
             mask = mi.Float(dr.select(valid & active, 1.0, 0.0))
             if self.m_spectral:
                 wavelengths, wav_weight = self.sample_wavelengths(

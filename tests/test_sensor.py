@@ -237,6 +237,19 @@ def test_default_orientation(mi, sensor_mod):
     assert north[1] < lens.cy - 30 and abs(north[0] - lens.cx) < MARKER_TOL_PX
 
 
+def test_sunsky_sun_lands_on_projected_pixel(mi, sensor_mod):
+    """Mitsuba's ``sunsky`` sun (0.5 deg disc) appears in the pixel of Camera.project(sun direction)."""
+    cam = Camera(Lens.from_fov("equidistant", 180.0, 120.0, 256, 256), Mount(30.0, 3.0, 120.0))
+    sun = enu_from_zenith_azimuth(math.radians(40.0), math.radians(135.0))
+    scene = {"type": "scene", "integrator": {"type": "path", "max_depth": 2},
+             "sky": {"type": "sunsky", "sun_direction": sun.tolist()},
+             "sensor": sensor_mod.sensor_dict(cam, [0, 0, 0], spp=16, sampler="stratified")}
+    lum = _render(mi, scene).sum(axis=-1)
+    row, col = np.unravel_index(np.argmax(lum), lum.shape)
+    expected = cam.project(sun)[0]
+    assert (col, row) == tuple(np.round(expected).astype(int))
+
+
 # -- d. outside the image circle, bad properties ----------------------------------
 def test_outside_circle_is_black(mi, sensor_mod):
     lens = Lens.from_fov("equisolid", 180.0, 25.0, 64, 64)
