@@ -84,6 +84,8 @@ def build_parser() -> argparse.ArgumentParser:
     pl.add_argument("--heading-sigma", type=float, default=1.0, help="heading accuracy, 1 sigma [deg]")
     pl.add_argument("--pixel-sigma", type=float, default=0.5, help="matching accuracy, 1 sigma [px]")
     pl.add_argument("--out", default="plan", help="output directory for the map, plot and JSON")
+    pl.add_argument("--max-zenith", type=float, default=70.0, help="sky region: zenith angle from the midpoint [deg]")
+    pl.add_argument("--grid", type=int, default=41, help="grid points per axis of each map")
     return p
 
 

@@ -131,39 +131,42 @@ def mount_covariance(heading_sigma_deg: float, tilt_sigma_deg: float) -> np.ndar
 def calibration_covariance(calibration) -> np.ndarray:
     """6x6 covariance of :data:`CALIBRATION_PARAMETERS` from a calibration result.
 
-    Accepts a ``Calibration`` (uses ``.covariance``), a dict ``{"names": [...],
-    "matrix": [[...]]}``, a dict of dicts ``{name: {name: value}}`` or a (6, 6)
-    array in :data:`CALIBRATION_PARAMETERS` order. Names understood besides
-    ours: ``cx``, ``cy``, ``f``, ``heading``, ``tilt_east``, ``tilt_north``
-    (with or without unit suffix). Parameters the calibration does not
-    report get zero variance. Angles in radians (``*_rad``) are converted to deg.
+    Accepts an :class:`allsky_core.calibration.Calibration` (``parameter_names``
+    and ``covariance``), a dict ``{"names": [...], "matrix": [[...]]}``, a dict
+    of dicts ``{name: {name: value}}`` or a (6, 6) array in
+    :data:`CALIBRATION_PARAMETERS` order. Names understood: ``cx``, ``cy``,
+    ``f``, ``heading``, ``tilt_east``, ``tilt_north`` with or without a unit
+    suffix (``_px``, ``_deg``; ``_rad`` is converted to degrees). Other
+    parameters (polynomial ``k1``...) are dropped; NaN entries (parameters the
+    calibration held fixed) and unreported parameters get zero variance.
     """
+    names = getattr(calibration, "parameter_names", None)
     cov = getattr(calibration, "covariance", calibration)
     if cov is None:
         raise InputError("calibration.covariance: the calibration carries no covariance")
-    if isinstance(cov, np.ndarray) or isinstance(cov, (list, tuple)):
+    if names is not None:
+        names = list(names)
+        mat = np.nan_to_num(np.asarray(cov, dtype=float), nan=0.0)
+    elif isinstance(cov, (np.ndarray, list, tuple)):
         return check_covariance("calibration.covariance", cov, 6)
-    if not isinstance(cov, dict):
-        raise InputError(f"calibration.covariance: expected a dict or a (6, 6) array, got {type(cov).__name__}")
-    if "names" in cov and "matrix" in cov:
+    elif isinstance(cov, dict) and "names" in cov and "matrix" in cov:
         names = list(cov["names"])
-        mat = np.asarray(cov["matrix"], dtype=float)
-    else:
+        mat = np.nan_to_num(np.asarray(cov["matrix"], dtype=float), nan=0.0)
+    elif isinstance(cov, dict):
         names = list(cov)
         mat = np.array([[float(cov[a].get(b, 0.0)) for b in names] for a in names])
+    else:
+        raise InputError(f"calibration.covariance: expected a dict or a (6, 6) array, got {type(cov).__name__}")
     check_covariance("calibration.covariance", mat, len(names))
     out = np.zeros((6, 6))
     idx, scale = [], []
     for n in names:
         base = n.lower()
-        s = 1.0
-        if base.endswith("_rad"):
-            s = math.degrees(1.0)
+        s = math.degrees(1.0) if base.endswith("_rad") else 1.0
         for suffix in ("_px", "_deg", "_rad"):
             if base.endswith(suffix):
                 base = base[: -len(suffix)]
-        key = {"cx": 0, "cy": 1, "f": 2, "heading": 3, "tilt_east": 4, "tilt_north": 5}.get(base)
-        idx.append(key)
+        idx.append({"cx": 0, "cy": 1, "f": 2, "heading": 3, "tilt_east": 4, "tilt_north": 5}.get(base))
         scale.append(s)
     for i, (a, sa) in enumerate(zip(idx, scale)):
         for j, (b, sb) in enumerate(zip(idx, scale)):
@@ -305,10 +308,10 @@ def stereo_points(rig: StereoRig, x) -> np.ndarray:
 def wind_points(camera, x, dt_s: float, position_enu_m=(0.0, 0.0, 0.0)) -> np.ndarray:
     """One-camera cloud point at the first frame from two frames and the wind (thesis 2.2.1.1).
 
-    The cloud point seen at time 1 along ray 1 has moved by ``D = speed · dt``
-    towards ``wind_direction + 180°`` at time 2, so ray 2, shifted back by ``-D``,
-    is a second view of the time-1 point; both rays are intersected with
-    :func:`triangulate_rays` (the thesis's eq. 2.1-2.2 in 3-D).
+    Uses the geometry estimator :func:`allsky_core.geometry.cloudbase_one.heights_from_tracks`
+    (the thesis's eq. 2.1-2.2 in vector form: ``h (q2 - q1) = W`` with
+    ``q = tan θ (sin φ, cos φ)`` and the wind displacement W), then places the
+    point on the ray of frame 1 at that height.
 
     Parameters
     ----------
@@ -324,8 +327,10 @@ def wind_points(camera, x, dt_s: float, position_enu_m=(0.0, 0.0, 0.0)) -> np.nd
     Returns
     -------
     ndarray of shape (N, 3)
-        Cloud point at time 1 in ENU [m].
+        Cloud point at time 1 in ENU [m]; NaN rows where the height is not positive.
     """
+    from allsky_core.geometry.cloudbase_one import heights_from_tracks
+
     x = np.atleast_2d(np.asarray(x, dtype=float))
     if x.shape[1] != 12:
         raise InputError(f"x: expected wind input rows of 12 values, got shape {x.shape}")
@@ -335,10 +340,14 @@ def wind_points(camera, x, dt_s: float, position_enu_m=(0.0, 0.0, 0.0)) -> np.nd
     d1 = directions_of_pixels(camera, x[:, 0:2], x[:, 6:12])
     d2 = directions_of_pixels(camera, x[:, 2:4], x[:, 6:12])
     to = np.radians(x[:, 5] + 180.0)
-    disp = (x[:, 4] * dt_s)[:, None] * np.stack([np.sin(to), np.cos(to), np.zeros_like(to)], axis=-1)
-    origins = np.stack([np.broadcast_to(o, disp.shape), o - disp])
-    pts, _ = triangulate_rays(origins, np.stack([d1, d2]))
-    return pts
+    disp = (x[:, 4] * dt_s)[:, None] * np.stack([np.sin(to), np.cos(to)], axis=-1)
+    h = np.empty(x.shape[0])
+    # heights_from_tracks takes one displacement: group rows by their wind.
+    uniq, inv = _groups(disp)
+    for g, w in enumerate(uniq):
+        sel = inv == g
+        h[sel] = heights_from_tracks(d1[sel], d2[sel], w, max_angle_deg=180.0)[0]
+    return o + (h / d1[:, 2])[:, None] * d1
 
 
 def points_at_altitude(camera, x, position_enu_m=(0.0, 0.0, 0.0)) -> np.ndarray:
