@@ -29,9 +29,15 @@ from pathlib import Path
 
 import numpy as np
 
-from allsky_core.errors import InputError
+from allsky_core.errors import InputError, NoDetectionError
 from synth.harness.observation import SceneObservation, load_observation
 from synth.harness.records import ESTIMATES_FORMAT, failed, record
+
+#: Heading of the nominal mount (north at the image top, docs/conventions.md) [deg].
+NOMINAL_HEADING_DEG = 0.0
+
+#: Heading accuracy of a compass-aligned mount, used when the sun is hidden (thesis section 3.1.1) [deg].
+COMPASS_SIGMA_DEG = 1.0
 
 #: Estimator presets of the ``method`` option.
 METHOD_PRESETS = ("auto", "thesis")
@@ -170,36 +176,109 @@ def _cov_sigma(cal, *names):
     return None
 
 
+def _calibration_function(name: str):
+    for modname in ("allsky_core.calibration", f"allsky_core.calibration.{'auto' if name == 'auto_calibrate' else 'thesis'}"):
+        mod = _module(modname)
+        fn = getattr(mod, name, None) if mod is not None else None
+        if fn is not None:
+            return fn
+    raise InputError(f"allsky_core.calibration has no {name}")
+
+
+def thesis_calibrate(image_uint8, lens_spec: dict, heading_deg: float = 0.0):
+    """The thesis's calibration (appendix A lines 9-26) with the horizon points found automatically.
+
+    The thesis clicked five horizon points; here they are the edge points of the image circle
+    (FOV <= 180 deg) or of the sky/ground horizon (FOV > 180 deg, searched near the radius the
+    nominal projection predicts). The heading is the compass reading of a north-up mount.
+
+    Returns
+    -------
+    ThesisCalibration
+        Its ``corrected_camera`` carries the 1.25 factor (thesis section 3.1.2.2).
+    """
+    from allsky_core.calibration.edges import detect_horizon, detect_image_circle  # noqa: PLC0415
+    from allsky_core.lens import radius_from_theta  # noqa: PLC0415
+
+    h, w = image_uint8.shape[:2]
+    circle = detect_image_circle(image_uint8)
+    pts = circle.points_px
+    fov = float(lens_spec["fov_deg"])
+    if fov > 180.0:
+        proj = lens_spec.get("projection", "equidistant")
+        proj = proj if proj in ("equidistant", "equisolid", "orthographic", "stereographic") else "equidistant"
+        g90 = float(radius_from_theta(proj, math.pi / 2, 1.0))
+        gmax = float(radius_from_theta(proj, math.radians(fov) / 2, 1.0))
+        guess = circle.radius_px * g90 / gmax
+        hz = detect_horizon(image_uint8, circle.centre, guess, outer_limit_px=0.5 * (guess + circle.radius_px))
+        pts = np.asarray(hz.points_px)[np.asarray(hz.inliers)] if getattr(hz, "inliers", None) is not None \
+            else hz.points_px
+    fn = _calibration_function("thesis_calibration")
+    return fn(pts, w, h, heading_deg=heading_deg)
+
+
+def _tilt_sigma(cal, mount):
+    try:
+        se, sn = cal.sigma("tilt_east_deg"), cal.sigma("tilt_north_deg")
+    except Exception:  # noqa: BLE001
+        return None
+    if not (np.isfinite(se) and np.isfinite(sn)):
+        return None
+    te, tn = cal.values["tilt_east_deg"], cal.values["tilt_north_deg"]
+    t = math.hypot(te, tn)
+    if t < 1e-6:
+        return max(se, sn)
+    return math.sqrt((te * se) ** 2 + (tn * sn) ** 2) / t
+
+
 def _calibrate_station(ctx: Context, st) -> list:
-    cal_mod = _module("allsky_core.calibration")
-    if cal_mod is None:
-        raise InputError("allsky_core.calibration is not installed")
-    fr = st.frames[0]
-    args = (fr.image, dict(st.lens_spec), fr.utc, st.latitude_deg, st.longitude_deg, st.altitude_m)
-    if ctx.options.method == "thesis":
-        fn = getattr(cal_mod, "thesis_calibrate", None) or getattr(cal_mod, "thesis_calibration", None)
-        if fn is None:
-            raise InputError("allsky_core.calibration has no thesis calibration (thesis_calibrate)")
-        cal = fn(*args)
-    else:
-        cal = cal_mod.auto_calibrate(*args)
-    ctx.calibrations[st.name] = cal
     from synth.harness.score import camera_quantities  # noqa: PLC0415 (pure camera maths, no truth)
 
+    fr = st.frames[0]
+    if ctx.options.method == "thesis":
+        tc = thesis_calibrate(fr.image, st.lens_spec)
+        cam = tc.corrected_camera
+        ctx.calibrations[st.name] = cam
+        q = camera_quantities(tc.camera)
+        # The thesis had no least-squares precision; the compass was +-1 deg (section 3.1.1).
+        sig = {"heading_deg": 1.0}
+        diag = {"projection": "equidistant (assumed)", "deg_per_px": tc.deg_per_px,
+                "correction_factor": tc.correction_factor, "circle_radius_px": tc.circle_radius_px}
+        return [record("calibration", "thesis", k, st.name, v, sig.get(k),
+                       sigma_source="compass" if k in sig else "none", diagnostics=diag)
+                for k, v in q.items() if v is not None]
+    fn = _calibration_function("auto_calibrate")
+    args = (fr.image, dict(st.lens_spec), fr.utc, st.latitude_deg, st.longitude_deg, st.altitude_m)
+    try:
+        cal = fn(*args)
+        method = str(getattr(cal, "method", "auto"))
+    except NoDetectionError as exc:
+        if "compass" not in str(exc):
+            raise
+        # The sun is hidden: fall back on the nominal north-up mount read with a compass
+        # (+-1 deg, the thesis's digital compass, section 3.1.1).
+        cal = fn(*args, compass_heading_deg=NOMINAL_HEADING_DEG, compass_sigma_deg=COMPASS_SIGMA_DEG)
+        method = f"{getattr(cal, 'method', 'auto')}+compass"
+    ctx.calibrations[st.name] = cal
     cam = getattr(cal, "camera", cal)
     q = camera_quantities(cam)
-    method = str(getattr(cal, "method", ctx.options.method))
-    resid = getattr(cal, "residuals_px", None)
-    rms = float(np.sqrt(np.nanmean(np.square(resid)))) if resid is not None and np.size(resid) else None
     diag = {"projection": cam.lens.projection, "fov_deg": cam.lens.fov_deg, "f_px": cam.lens.f_px,
-            "residual_rms_px": rms}
-    sig = {
-        "zenith_u_px": _cov_sigma(cal, "zenith_u_px", "cx", "cx_px", "u0"),
-        "zenith_v_px": _cov_sigma(cal, "zenith_v_px", "cy", "cy_px", "v0"),
-        "horizon_radius_px": _cov_sigma(cal, "horizon_radius_px", "radius_px", "r", "radius"),
-        "heading_deg": _cov_sigma(cal, "heading_deg", "heading"),
-        "tilt_deg": _cov_sigma(cal, "tilt_deg", "tilt"),
-    }
+            "rmse_px": getattr(cal, "rmse_px", None),
+            **{k: v for k, v in (getattr(cal, "diagnostics", {}) or {}).items()
+               if k in ("heading_source", "tilt_source", "projection_source")}}
+
+    def sd(name):
+        try:
+            v = cal.sigma(name)
+        except Exception:  # noqa: BLE001
+            v = _cov_sigma(cal, name)
+        return float(v) if v is not None and np.isfinite(v) else None
+
+    s_f = sd("f_px")
+    g90 = float(cam.lens.radius(math.pi / 2)) / cam.lens.f_px
+    sig = {"zenith_u_px": sd("cx"), "zenith_v_px": sd("cy"),
+           "horizon_radius_px": None if s_f is None else s_f * g90,
+           "heading_deg": sd("heading_deg"), "tilt_deg": _tilt_sigma(cal, cam.mount)}
     return [record("calibration", method, k, st.name, v, sig[k], diagnostics=diag) for k, v in q.items()
             if v is not None]
 

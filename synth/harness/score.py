@@ -327,7 +327,10 @@ def format_table(scores: list, columns=TABLE_COLUMNS) -> str:
     """A readable fixed-width table of score records (failed estimators show their reason)."""
     rows, notes = [], []
     for s in scores:
-        rows.append([_fmt(s.get(c)) for c in columns])
+        row = [_fmt(s.get(c)) for c in columns]
+        if s.get("definition") and "quantity" in columns:
+            row[columns.index("quantity")] += f"[{s['definition']}]"
+        rows.append(row)
         notes.append("" if s.get("status") in ("ok", None) else f"  [{s['status']}: {s.get('reason') or ''}]"[:100])
     widths = [max(len(c), *(len(r[i]) for r in rows)) if rows else len(c) for i, c in enumerate(columns)]
     line = "  ".join(c.ljust(w) for c, w in zip(columns, widths))

@@ -534,9 +534,16 @@ class _Runner:
 
             n = drjit_threads_for(workers)
             self.threads = n
+            env = {"ALLSKY_DRJIT_THREADS": str(n)}
+            try:  # probe libLLVM once here rather than once per worker
+                from synth.backend import choose_variant, find_libllvm  # noqa: PLC0415
+
+                if choose_variant().startswith("llvm"):
+                    env["DRJIT_LIBLLVM_PATH"] = find_libllvm()
+            except AllskyError:
+                pass  # each worker reports the missing backend in its case record
             self.cluster = LocalCluster(n_workers=workers, threads_per_worker=1, processes=True,
-                                        dashboard_address=None, env={"ALLSKY_DRJIT_THREADS": str(n)},
-                                        silence_logs=40)
+                                        dashboard_address=None, env=env, silence_logs=40)
             self.client = Client(self.cluster, set_as_default=False)
             self.client.register_plugin(_drjit_plugin({}, n))
         else:
@@ -559,7 +566,7 @@ class _Runner:
         from distributed import as_completed  # noqa: PLC0415
 
         futs = {self.client.submit(run_case, t, key=f"case-{t['case_id']}", pure=False): t for t in tasks}
-        for fut in as_completed(futs):
+        for fut in as_completed(list(futs), loop=self.client.loop):
             t = futs[fut]
             try:
                 on_done(t, fut.result(), None)
