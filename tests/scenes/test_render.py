@@ -1,0 +1,253 @@
+"""End-to-end renders at tiny sizes: files, truth against the image, sun position, atomicity."""
+
+from __future__ import annotations
+
+import copy
+import json
+import math
+import subprocess
+import sys
+
+import numpy as np
+import pytest
+from scipy import ndimage
+
+from synth.io import read_exr, read_image, read_json
+from synth.render import render_scene
+from synth.scene import load_scene, read_scene_dict
+
+SIZE = 96
+
+
+def pair_dict(**render):
+    d, _ = read_scene_dict("test_pair")
+    d = copy.deepcopy(d)
+    d["render"].update(render)
+    return d
+
+
+@pytest.fixture(scope="module")
+def pair_dir(tmp_path_factory):
+    out = tmp_path_factory.mktemp("r") / "test_pair"
+    return render_scene("test_pair", out, size=SIZE, progress=False)
+
+
+def test_directory_layout(pair_dir):
+    assert (pair_dir / "scene.toml").exists()
+    load_scene(pair_dir / "scene.toml")  # the resolved scene is itself a valid scene
+    for st in ("A", "B"):
+        for f in ("observation.json", "frame_000.png", "frame_000.exr", "truth/truth.json", "truth/frame_000.npz"):
+            assert (pair_dir / st / f).exists(), f
+        img = read_image(pair_dir / st / "frame_000.png")
+        assert img.shape == (SIZE, SIZE, 3) and img.dtype == np.uint8
+        t = np.load(pair_dir / st / "truth" / "frame_000.npz")
+        assert t["cloud_id"].dtype == np.int16 and t["cloud_id"].shape == (SIZE, SIZE)
+        assert t["position_enu_m"].dtype == np.float32 and t["position_enu_m"].shape == (SIZE, SIZE, 3)
+        assert t["altitude_m"].shape == (SIZE, SIZE)
+        cid = t["cloud_id"]
+        assert set(np.unique(cid)) >= {-2, -1, 0, 1}
+        # Sky has no position; cloud hits lie between the base and top of their cloud.
+        assert np.all(np.isnan(t["altitude_m"][cid == 0]))
+        truth = read_json(pair_dir / st / "truth" / "truth.json")
+        for c in truth["frames"][0]["clouds"]:
+            alt = t["altitude_m"][cid == c["id"]]
+            if alt.size:
+                assert alt.min() >= c["base_altitude_m"] - 0.5 and alt.max() <= c["top_altitude_m"] + 0.5
+        gz = t["altitude_m"][cid == -1]
+        assert np.allclose(gz, 20.0, atol=0.01)  # ground at the site altitude
+
+
+def test_observation_holds_no_truth(pair_dir):
+    obs = json.loads((pair_dir / "A" / "observation.json").read_text())
+    assert set(obs) == {"format", "scene", "station", "position", "lens", "wind", "frames"}
+    assert obs["format"] == "allsky-observation/1"
+    assert set(obs["lens"]) == {"projection", "fov_deg", "width", "height"}
+    assert set(obs["position"]) == {"latitude_deg", "longitude_deg", "altitude_m"}
+    assert set(obs["frames"][0]) == {"utc", "image", "radiance"}
+    text = json.dumps(obs)
+    for word in ("f_px", "cx", "heading", "tilt", "cloud", "sun", "truth", "base_altitude"):
+        assert word not in text
+    assert obs["position"]["altitude_m"] == pytest.approx(22.0, abs=1e-6)
+    assert obs["wind"] == {"speed_mps": 8.0, "direction_deg": 250.0}
+
+
+def test_truth_record(pair_dir):
+    t = read_json(pair_dir / "B" / "truth" / "truth.json")
+    assert t["format"] == "allsky-truth/1"
+    assert t["position_enu_m"] == [500.0, 0.0, 2.0]
+    f = t["frames"][0]
+    cf = f["cloud_fraction"]
+    assert cf["zenith_mask_deg"] == 70.0
+    for k in ("pixel_count", "area", "solid_angle"):
+        assert 0.0 < cf[k] < 1.0
+    cid = np.load(pair_dir / "B" / "truth" / "frame_000.npz")["cloud_id"]
+    assert sum(c["visible_pixels"] for c in f["clouds"]) == np.count_nonzero(cid > 0)
+    assert [c["id"] for c in f["clouds"]] == [1, 2, 3]
+    assert f["clouds"][0]["centre_enu_m"] == [250.0, 300.0, 1180.0]
+
+
+def test_truth_mask_matches_rendered_clouds(tmp_path):
+    """Cloud pixels found by differencing a cloudy and a clear render agree with truth cloud_id."""
+    d = pair_dict(spp=8)
+    for st in d["stations"]:
+        st["sensor"]["noise"] = False
+    clear = copy.deepcopy(d)
+    clear["clouds"] = []
+    a = render_scene(d, tmp_path / "cloudy", size=SIZE, stations=["A"], progress=False)
+    b = render_scene(clear, tmp_path / "clear", size=SIZE, stations=["A"], progress=False)
+    la = read_exr(a / "A" / "frame_000.exr").mean(-1)
+    lb = read_exr(b / "A" / "frame_000.exr").mean(-1)
+    cid = np.load(a / "A" / "truth" / "frame_000.npz")["cloud_id"]
+    look = (cid >= 0)  # sky or cloud (the ground changes with cloud shadows)
+    seen = np.abs(la - lb) > 0.05 * lb
+    truth = cid > 0
+    edge = ndimage.binary_dilation(truth, iterations=1) & ~ndimage.binary_erosion(truth, iterations=1)
+    m = look & ~edge
+    agree = np.mean(seen[m] == truth[m])
+    assert truth[m].sum() > 100
+    assert agree >= 0.99, agree
+
+
+def _sun_scene(zen, az, heading=0.0, tilt=0.0, tilt_az=0.0, size=128):
+    d = pair_dict(spp=32)
+    d["clouds"] = []
+    # A sun disc of 2.5 deg covers a few pixels, so its centroid is well defined at 128 px.
+    d["sky"]["sun_aperture_deg"] = 2.5
+    d["time"] = {"utc": "2026-06-21T11:00:00Z", "sun": {"zenith_deg": zen, "azimuth_deg": az}}
+    d["stations"] = [d["stations"][0]]
+    d["stations"][0]["camera"].update(size=size, heading_deg=heading, tilt_deg=tilt, tilt_azimuth_deg=tilt_az)
+    return d
+
+
+def _brightest_blob(radiance):
+    lum = radiance.mean(-1)
+    thr = lum.max() * 0.2
+    lab, n = ndimage.label(lum > thr)
+    k = lab[np.unravel_index(np.argmax(lum), lum.shape)]
+    v, u = np.nonzero(lab == k)
+    w = lum[v, u]
+    return np.array([np.sum(u * w) / w.sum(), np.sum(v * w) / w.sum()])
+
+
+@pytest.mark.parametrize(
+    "zen, az, heading, tilt, tilt_az",
+    [(40.0, 120.0, 0.0, 0.0, 0.0), (65.0, 250.0, 30.0, 0.0, 0.0), (20.0, 10.0, -50.0, 8.0, 90.0)],
+)
+def test_sun_lands_at_predicted_pixel(tmp_path, zen, az, heading, tilt, tilt_az):
+    out = render_scene(_sun_scene(zen, az, heading, tilt, tilt_az), tmp_path / "s", progress=False)
+    rad = read_exr(out / "A" / "frame_000.exr")
+    pred = read_json(out / "A" / "truth" / "truth.json")["frames"][0]["sun"]["pixel"]
+    blob = _brightest_blob(rad)
+    assert np.hypot(*(blob - pred)) < 0.75, (blob, pred)
+
+
+def test_sun_in_the_east_is_left_of_centre(tmp_path):
+    """Independent of Camera: heading 0 puts north up and east left (docs/conventions.md)."""
+    out = render_scene(_sun_scene(45.0, 90.0), tmp_path / "s", progress=False)
+    u, v = _brightest_blob(read_exr(out / "A" / "frame_000.exr"))
+    c = (128 - 1) / 2
+    f = 64 / math.radians(95.0)  # equidistant, 190 deg filling the 128 px circle
+    assert u == pytest.approx(c - f * math.radians(45.0), abs=0.75)
+    assert v == pytest.approx(c, abs=0.75)
+
+
+def test_sequence_clouds_move_with_the_wind(tmp_path):
+    d = pair_dict(spp=2)
+    d["time"] = {"times": ["2026-06-21T11:00:00Z", "2026-06-21T11:01:00Z"]}
+    d["wind"] = {"speed_mps": 10.0, "direction_deg": 270.0}  # from the west: clouds go east
+    d["clouds"] = d["clouds"][:1]
+    out = render_scene(d, tmp_path / "seq", size=64, stations=["A"], progress=False)
+    t = read_json(out / "A" / "truth" / "truth.json")
+    assert len(t["frames"]) == 2
+    assert t["frames"][0]["clouds"][0]["displacement_m"] == [0.0, 0.0, 0.0]
+    assert t["frames"][1]["clouds"][0]["displacement_m"] == pytest.approx([600.0, 0.0, 0.0], abs=1e-6)
+    assert t["frames"][1]["clouds"][0]["centre_enu_m"][0] == pytest.approx(850.0)
+    obs = read_json(out / "A" / "observation.json")
+    assert [f["image"] for f in obs["frames"]] == ["frame_000.png", "frame_001.png"]
+    c0 = ndimage.center_of_mass(np.load(out / "A" / "truth" / "frame_000.npz")["cloud_id"] == 1)
+    c1 = ndimage.center_of_mass(np.load(out / "A" / "truth" / "frame_001.npz")["cloud_id"] == 1)
+    assert c1[1] < c0[1] - 3  # moved east = left in the image
+
+
+def test_same_seed_bit_identical(tmp_path):
+    d = pair_dict(spp=3)
+    for st in d["stations"]:
+        st["sensor"]["noise"] = True
+    a = render_scene(d, tmp_path / "a", size=48, progress=False)
+    b = render_scene(d, tmp_path / "b", size=48, progress=False)
+    c = render_scene(d, tmp_path / "c", size=48, seed=99, progress=False)
+    for st in ("A", "B"):
+        assert (a / st / "frame_000.png").read_bytes() == (b / st / "frame_000.png").read_bytes()
+        assert (a / st / "truth" / "frame_000.npz").read_bytes() == (b / st / "truth" / "frame_000.npz").read_bytes()
+    assert (a / "A" / "frame_000.png").read_bytes() != (c / "A" / "frame_000.png").read_bytes()
+
+
+def test_failing_render_leaves_nothing(tmp_path, monkeypatch):
+    import synth.render as r
+
+    calls = {"n": 0}
+    real = r.cast_truth
+
+    def failing(*args, **kw):
+        calls["n"] += 1
+        if calls["n"] == 2:
+            raise RuntimeError("disk on fire")
+        return real(*args, **kw)
+
+    monkeypatch.setattr(r, "cast_truth", failing)
+    out = tmp_path / "out"
+    with pytest.raises(RuntimeError, match="disk on fire"):
+        render_scene("test_pair", out, size=32, progress=False)
+    assert not out.exists()
+    assert list(tmp_path.iterdir()) == []  # no temporary sibling left either
+    # An existing render directory survives a failed re-render untouched.
+    out.mkdir()
+    (out / "keep.txt").write_text("old")
+    calls["n"] = 0
+    with pytest.raises(RuntimeError):
+        render_scene("test_pair", out, size=32, progress=False)
+    assert (out / "keep.txt").read_text() == "old"
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["out"]
+
+
+def test_calibration_grid_markers(tmp_path):
+    out = render_scene("calib_grid", tmp_path / "g", size=192, progress=False)
+    t = read_json(out / "A" / "truth" / "truth.json")
+    markers = t["frames"][0]["markers"]
+    assert len(markers) == 31 * 31
+    mid = markers[(31 * 31) // 2]
+    assert mid["position_enu_m"] == pytest.approx([0.0, 0.0, 1.3])
+    spacing = np.diff([m["position_enu_m"][0] for m in markers[:31]])
+    assert spacing == pytest.approx(np.full(30, 0.04))
+    rad = read_exr(out / "A" / "frame_000.exr").mean(-1)
+    # Every marker within 45 deg of the zenith shows as a bright spot centred on its true pixel.
+    errs = []
+    for m in markers:
+        if m["zenith_deg"] > 45.0:
+            continue
+        u, v = m["pixel"]
+        u0, v0 = int(round(u)), int(round(v))
+        win = rad[v0 - 2 : v0 + 3, u0 - 2 : u0 + 3]
+        vv, uu = np.mgrid[v0 - 2 : v0 + 3, u0 - 2 : u0 + 3]
+        w = np.where(win > 0.5 * win.max(), win, 0.0)
+        errs.append(np.hypot((uu * w).sum() / w.sum() - u, (vv * w).sum() / w.sum() - v))
+    assert len(errs) > 100
+    assert np.median(errs) < 0.3 and np.max(errs) < 1.0
+
+
+def test_cli_exit_codes(tmp_path):
+    def run(*args):
+        return subprocess.run([sys.executable, "-m", "synth.cli", *args], capture_output=True, text=True)
+
+    bad = tmp_path / "bad.toml"
+    bad.write_text('name = "x"\n[site]\nlatitude_deg = 1\nlongitude_deg = 2\nbogus = 3\n')
+    r = run("render", str(bad), "--out", str(tmp_path / "o"))
+    assert r.returncode == 2 and "site.bogus: unknown key" in r.stderr
+    r = run("render", "test_pair", "--size", "0", "--out", str(tmp_path / "o"))
+    assert r.returncode == 2 and "render.size" in r.stderr
+    r = run("render", "test_pair", "--stations", "Z", "--out", str(tmp_path / "o"))
+    assert r.returncode == 2 and "no station named 'Z'" in r.stderr
+    assert not (tmp_path / "o").exists()
+    r = run("render", "test_pair", "--size", "32", "--spp", "1", "--stations", "A", "--out", str(tmp_path / "o"))
+    assert r.returncode == 0, r.stderr
+    assert (tmp_path / "o" / "A" / "frame_000.png").exists() and not (tmp_path / "o" / "B").exists()
