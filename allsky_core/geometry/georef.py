@@ -1,0 +1,510 @@
+"""Geo-referencing onto the cloud-base plane (``fe2recti``), cloud location and width.
+
+Thesis section 2.2.2, 3.1.4 and appendix D map each fisheye pixel forward to
+the plane (leaving holes, and with the empirical 1.25 factor). Here the map is
+built backwards: every map pixel is a point of the horizontal plane at the
+cloud base; its direction from the camera is projected with the calibrated
+:class:`Camera` and the image is sampled there with ``cv2.remap``, so the map
+has no holes. The map is north-up (row 0 = north edge, column 0 = west edge)
+with an affine transform to ENU, and pymap3d turns ENU into latitude and
+longitude.
+
+Cloud location (section 2.2.4): the centroid of the cloud's footprint on the
+plane, with distance and bearing from the station. Width: eq. 2.4,
+``w = sqrt((x1 - x2)^2 + (y1 - y2)^2)`` between the two points spanning the
+cloud across the line of sight (the edges a person would click), and the
+maximum Feret diameter of the footprint.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+
+import cv2
+import numpy as np
+
+from allsky_core.errors import BelowHorizonError, InputError, NoDetectionError
+from allsky_core.geometry._common import (
+    as_camera,
+    as_position,
+    check_image,
+    check_image_camera,
+    cloud_mask as _cloud_mask,
+    enu_to_geodetic,
+    horizontal_plane_hit,
+    label_clouds,
+    representative_pixel,
+    stations_enu,
+)
+
+__all__ = [
+    "GeoMap",
+    "georeference",
+    "pixels_to_plane",
+    "distance_bearing",
+    "width_eq24",
+    "max_feret",
+    "CloudLocation",
+    "locate_clouds",
+]
+
+
+@dataclasses.dataclass(frozen=True)
+class GeoMap:
+    """An image resampled onto a horizontal plane, north up.
+
+    Attributes
+    ----------
+    image : ndarray, shape (M, N) or (M, N, 3)
+        Map; pixels outside the camera's view are 0.
+    valid : ndarray of bool, shape (M, N)
+        Map pixels inside the view.
+    transform : ndarray of shape (2, 3)
+        Affine map pixel -> ENU: ``[east, north] = T @ [col, row, 1]`` [m].
+    height_m : float
+        ENU up of the plane [m].
+    altitude_m : float
+        Altitude of the plane above sea level [m].
+    m_per_px : float
+        Map resolution [m/px].
+    station_enu_m : ndarray of shape (3,)
+        The camera's position in the ENU frame [m].
+    reference : tuple of float
+        Origin of the ENU frame (latitude_deg, longitude_deg, altitude_m).
+    """
+
+    image: np.ndarray
+    valid: np.ndarray
+    transform: np.ndarray
+    height_m: float
+    altitude_m: float
+    m_per_px: float
+    station_enu_m: np.ndarray
+    reference: tuple
+
+    @property
+    def shape(self):
+        return self.valid.shape
+
+    def enu(self, cols, rows) -> np.ndarray:
+        """ENU points (east, north, up) of map pixels [m]."""
+        c = np.asarray(cols, float)
+        r = np.asarray(rows, float)
+        e = self.transform[0, 0] * c + self.transform[0, 1] * r + self.transform[0, 2]
+        n = self.transform[1, 0] * c + self.transform[1, 1] * r + self.transform[1, 2]
+        return np.stack([e, n, np.full_like(e, self.height_m)], axis=-1)
+
+    def pixel(self, east_m, north_m):
+        """Map pixel (col, row) of ENU east, north [px]."""
+        a = self.transform[:, :2]
+        t = self.transform[:, 2]
+        en = np.stack([np.asarray(east_m, float), np.asarray(north_m, float)], axis=-1) - t
+        cr = en @ np.linalg.inv(a).T
+        return cr[..., 0], cr[..., 1]
+
+    def latlon(self, cols, rows):
+        """Latitude and longitude of map pixels [deg] (pymap3d ``enu2geodetic``)."""
+        lat, lon, _ = enu_to_geodetic(self.enu(cols, rows), self.reference)
+        return lat, lon
+
+    def latlon_transform(self) -> np.ndarray:
+        """Affine map pixel -> (latitude, longitude), linearised at the map centre, shape (2, 3) [deg]."""
+        h, w = self.shape
+        c0, r0 = (w - 1) / 2, (h - 1) / 2
+        la0, lo0 = self.latlon(c0, r0)
+        la1, lo1 = self.latlon(c0 + 1, r0)
+        la2, lo2 = self.latlon(c0, r0 + 1)
+        a = np.array([[la1 - la0, la2 - la0], [lo1 - lo0, lo2 - lo0]], float)
+        t = np.array([la0, lo0], float) - a @ np.array([c0, r0])
+        return np.column_stack([a, t])
+
+    def distance_bearing(self, cols, rows):
+        """Horizontal distance [m], bearing [deg, clockwise from north] and slant range [m] from the station."""
+        return distance_bearing(self.enu(cols, rows), self.station_enu_m)
+
+
+def distance_bearing(points_enu_m, station_enu_m=(0.0, 0.0, 0.0)):
+    """Horizontal distance [m], bearing from north [deg] and slant range [m] of ENU points from a station."""
+    d = np.asarray(points_enu_m, float) - np.asarray(station_enu_m, float)
+    dist = np.hypot(d[..., 0], d[..., 1])
+    bearing = np.mod(np.degrees(np.arctan2(d[..., 0], d[..., 1])), 360.0)
+    return dist, bearing, np.linalg.norm(d, axis=-1)
+
+
+def _plane_height(cloud_base_altitude_m, reference, station_enu_m):
+    h = float(cloud_base_altitude_m) - as_position(reference)[2]
+    if not np.isfinite(h):
+        raise InputError(f"cloud_base_altitude_m: expected a finite altitude [m], got {cloud_base_altitude_m!r}")
+    if h <= station_enu_m[2]:
+        raise BelowHorizonError(
+            f"cloud_base_altitude_m: {cloud_base_altitude_m:g} m is not above the camera "
+            f"({as_position(reference)[2] + station_enu_m[2]:g} m); the plane is beyond the horizon"
+        )
+    return h
+
+
+def pixels_to_plane(pixels, calibration, cloud_base_altitude_m: float, position, reference=None):
+    """ENU points where pixels' rays meet the cloud-base plane.
+
+    Parameters
+    ----------
+    pixels : array_like of shape (..., 2)
+        (u, v) [px].
+    calibration : Calibration or Camera
+    cloud_base_altitude_m : float
+        Altitude of the plane above sea level [m].
+    position : position
+        The camera's GPS position [deg, deg, m].
+    reference : position, optional
+        ENU origin; the camera's position by default.
+
+    Raises
+    ------
+    BelowHorizonError
+        A pixel outside the image circle or whose ray does not rise to the plane.
+    """
+    cam = as_camera(calibration)
+    ref = position if reference is None else reference
+    st = stations_enu([position], reference=ref)[0]
+    h = _plane_height(cloud_base_altitude_m, ref, st)
+    d, valid = cam.unproject(pixels)
+    p = horizontal_plane_hit(st, d, h)
+    bad = ~valid | ~np.isfinite(p[..., 0])
+    if np.any(bad):
+        first = np.asarray(pixels, float).reshape(-1, 2)[np.flatnonzero(bad.ravel())[0]]
+        raise BelowHorizonError(
+            f"pixels: {int(bad.sum())} pixel(s) (first {first.tolist()}) do not see the plane at "
+            f"{cloud_base_altitude_m:g} m (outside the image circle or at or below the horizon)"
+        )
+    return p
+
+
+def georeference(
+    image,
+    calibration,
+    cloud_base_altitude_m: float,
+    position,
+    *,
+    m_per_px: float | None = None,
+    extent_m=None,
+    max_zenith_deg: float = 75.0,
+    reference=None,
+    interpolation: str | None = None,
+) -> GeoMap:
+    """Resample an all-sky image onto the horizontal plane at the cloud base (``fe2recti``, no holes).
+
+    Parameters
+    ----------
+    image : ndarray, shape (H, W), (H, W, 3) or bool mask
+        The camera's image (or a mask / label image) [DN].
+    calibration : Calibration or Camera
+    cloud_base_altitude_m : float
+        Altitude of the plane above sea level [m].
+    position : position
+        The camera's GPS position [deg, deg, m].
+    m_per_px : float, optional
+        Map resolution [m/px]; by default the camera's resolution at the
+        zenith (one image pixel's footprint straight up).
+    extent_m : float or (e_min, e_max, n_min, n_max), optional
+        Half-width of a square map centred on the station, or explicit
+        bounds in ENU [m]; by default out to ``max_zenith_deg``.
+    max_zenith_deg : float
+        Default extent [deg].
+    reference : position, optional
+        ENU origin of the map (e.g. the first station of a network); the camera's position by default.
+    interpolation : str, optional
+        ``"linear"`` (default for images) or ``"nearest"`` (default for bool and integer label images).
+
+    Returns
+    -------
+    GeoMap
+
+    Raises
+    ------
+    BelowHorizonError
+        The plane is not above the camera.
+    InputError
+        Bad resolution or extent, or a map larger than 16 Mpx.
+    """
+    cam = as_camera(calibration)
+    img = np.asarray(image)
+    if img.ndim not in (2, 3):
+        raise InputError(f"image: expected shape (H, W) or (H, W, 3), got {img.shape}")
+    check_image_camera(img, cam, "image")
+    ref = as_position(position if reference is None else reference, "reference")
+    st = stations_enu([position], reference=ref)[0]
+    h = _plane_height(cloud_base_altitude_m, ref, st)
+    dh = h - st[2]
+    if m_per_px is None:
+        m_per_px = dh / float(cam.lens.radius(1e-3) / 1e-3)
+    if not (np.isfinite(m_per_px) and m_per_px > 0):
+        raise InputError(f"m_per_px: expected a positive resolution [m/px], got {m_per_px!r}")
+    if extent_m is None:
+        half = dh * math.tan(math.radians(max_zenith_deg))
+        bounds = (st[0] - half, st[0] + half, st[1] - half, st[1] + half)
+    elif np.isscalar(extent_m):
+        if not extent_m > 0:
+            raise InputError(f"extent_m: expected a positive half-width [m], got {extent_m!r}")
+        bounds = (st[0] - extent_m, st[0] + extent_m, st[1] - extent_m, st[1] + extent_m)
+    else:
+        bounds = tuple(float(x) for x in extent_m)
+        if len(bounds) != 4 or not (bounds[1] > bounds[0] and bounds[3] > bounds[2]):
+            raise InputError(f"extent_m: expected (e_min, e_max, n_min, n_max) with max > min, got {extent_m!r}")
+    e0, e1, n0, n1 = bounds
+    ncol = int(math.ceil((e1 - e0) / m_per_px))
+    nrow = int(math.ceil((n1 - n0) / m_per_px))
+    if ncol * nrow > 16_000_000:
+        raise InputError(f"m_per_px: a {ncol}x{nrow} map is too large; choose a coarser resolution or smaller extent")
+    # pixel centres: column c at east e0 + (c + 0.5) m_per_px; row r at north n1 - (r + 0.5) m_per_px
+    transform = np.array([[m_per_px, 0.0, e0 + 0.5 * m_per_px], [0.0, -m_per_px, n1 - 0.5 * m_per_px]])
+    cols, rows = np.meshgrid(np.arange(ncol, dtype=float), np.arange(nrow, dtype=float))
+    e = transform[0, 0] * cols + transform[0, 2]
+    n = transform[1, 1] * rows + transform[1, 2]
+    pts = np.stack([e - st[0], n - st[1], np.full_like(e, dh)], axis=-1)
+    pix, valid = cam.project(pts)
+    mu = np.where(valid, pix[..., 0], -1e6).astype(np.float32)
+    mv = np.where(valid, pix[..., 1], -1e6).astype(np.float32)
+    if interpolation is None:
+        interpolation = "nearest" if (img.dtype == bool or np.issubdtype(img.dtype, np.integer) and img.dtype != np.uint8) else "linear"
+    flag = {"linear": cv2.INTER_LINEAR, "nearest": cv2.INTER_NEAREST}.get(interpolation)
+    if flag is None:
+        raise InputError(f"interpolation: expected 'linear' or 'nearest', got {interpolation!r}")
+    src = img
+    if img.dtype == bool:
+        src = img.astype(np.uint8)
+    elif img.dtype not in (np.uint8, np.float32) :
+        src = img.astype(np.float32)
+    out = cv2.remap(src, mu, mv, flag, borderMode=cv2.BORDER_CONSTANT, borderValue=0)
+    if img.dtype == bool:
+        out = out.astype(bool)
+    elif out.dtype != img.dtype and np.issubdtype(img.dtype, np.integer):
+        out = np.round(out).astype(img.dtype)
+    out[~valid] = 0
+    return GeoMap(out, valid, transform, float(h), float(h + ref[2]), float(m_per_px), st, ref)
+
+
+# -- width -------------------------------------------------------------------------------------
+
+
+def width_eq24(point_1, point_2) -> float:
+    """Thesis eq. 2.4: ``w = sqrt((x1 - x2)^2 + (y1 - y2)^2)`` between two points spanning the cloud [m]."""
+    (x1, y1), (x2, y2) = np.asarray(point_1, float)[:2], np.asarray(point_2, float)[:2]
+    return float(math.hypot(x1 - x2, y1 - y2))
+
+
+def max_feret(points_en_m):
+    """Maximum Feret diameter of 2-D points (largest distance between two hull points).
+
+    Returns
+    -------
+    diameter_m : float
+    endpoints : ndarray of shape (2, 2)
+    """
+    p = np.asarray(points_en_m, float)
+    if p.shape[0] < 2:
+        return 0.0, np.repeat(p[:1], 2, axis=0) if p.size else np.zeros((2, 2))
+    hull = cv2.convexHull(p.astype(np.float32)).reshape(-1, 2).astype(float)
+    d = np.linalg.norm(hull[:, None] - hull[None], axis=-1)
+    i, j = np.unravel_index(np.argmax(d), d.shape)
+    return float(d[i, j]), np.array([hull[i], hull[j]])
+
+
+@dataclasses.dataclass(frozen=True)
+class CloudLocation:
+    """Location and width of one cloud on the cloud-base plane (thesis section 2.2.4).
+
+    Attributes
+    ----------
+    cloud : str
+        Label ``"<station>:<k>"`` (k-th largest region of the image).
+    pixel : tuple of float
+        Representative pixel (u, v) in the image [px].
+    centroid_enu_m : ndarray (3,)
+        Footprint centroid on the plane, ENU of the reference [m].
+    latitude_deg, longitude_deg : float
+        Centroid [deg].
+    distance_m, bearing_deg, slant_range_m : float
+        From the station: horizontal distance [m], bearing [deg], slant range [m].
+    zenith_deg : float
+        Zenith angle of the centroid from the station [deg].
+    area_m2 : float
+        Footprint area on the plane [m^2].
+    width_eq24_m : float
+        Eq. 2.4 between the extreme footprint points across the line of sight [m].
+    width_feret_m : float
+        Maximum Feret diameter of the footprint [m].
+    eq24_points_enu_m, feret_points_enu_m : ndarray (2, 2)
+        The two points (east, north) of each width [m].
+    sigma_position_m : float
+        Horizontal position uncertainty from ``cloud_base_sigma_m`` (the
+        plane height error scales the range) [m].
+    diagnostics : dict
+        ``n_map_px``, ``m_per_px``, ``cloud_base_altitude_m``.
+    """
+
+    cloud: str
+    pixel: tuple
+    centroid_enu_m: np.ndarray
+    latitude_deg: float
+    longitude_deg: float
+    distance_m: float
+    bearing_deg: float
+    slant_range_m: float
+    zenith_deg: float
+    area_m2: float
+    width_eq24_m: float
+    width_feret_m: float
+    eq24_points_enu_m: np.ndarray
+    feret_points_enu_m: np.ndarray
+    sigma_position_m: float
+    diagnostics: dict = dataclasses.field(default_factory=dict)
+
+    def records(self, station: str) -> list[dict]:
+        """Records for ``estimates.json``: location (distance, bearing, lat/lon) and widths."""
+        base = {"estimator": "cloud_location", "station": station, "cloud": self.cloud,
+                "pixel": [float(self.pixel[0]), float(self.pixel[1])]}
+        diag = {k: v for k, v in self.diagnostics.items()}
+        rel = self.sigma_position_m / max(self.distance_m, 1e-9)
+        out = [
+            {**base, "method": "georef_centroid", "quantity": "cloud_east_m", "estimate": float(self.centroid_enu_m[0]),
+             "sigma": self.sigma_position_m * abs(self.centroid_enu_m[0]) / max(self.distance_m, 1e-9), "diagnostics": diag},
+            {**base, "method": "georef_centroid", "quantity": "cloud_north_m", "estimate": float(self.centroid_enu_m[1]),
+             "sigma": self.sigma_position_m * abs(self.centroid_enu_m[1]) / max(self.distance_m, 1e-9), "diagnostics": diag},
+            {**base, "method": "georef_centroid", "quantity": "cloud_distance_m", "estimate": self.distance_m,
+             "sigma": self.sigma_position_m, "diagnostics": diag},
+            {**base, "method": "georef_centroid", "quantity": "cloud_latitude_deg", "estimate": self.latitude_deg,
+             "sigma": None, "diagnostics": diag},
+            {**base, "method": "georef_centroid", "quantity": "cloud_longitude_deg", "estimate": self.longitude_deg,
+             "sigma": None, "diagnostics": diag},
+            {**base, "estimator": "cloud_width", "method": "eq24_cross_track", "quantity": "cloud_width_m",
+             "estimate": self.width_eq24_m, "sigma": self.width_eq24_m * rel, "diagnostics": diag},
+            {**base, "estimator": "cloud_width", "method": "max_feret", "quantity": "cloud_width_m",
+             "estimate": self.width_feret_m, "sigma": self.width_feret_m * rel, "diagnostics": diag},
+        ]
+        return out
+
+
+def locate_clouds(
+    image,
+    calibration,
+    cloud_base_altitude_m,
+    position,
+    *,
+    station: str = "A",
+    mask=None,
+    segmentation: str = "hyta",
+    cloud_base_sigma_m: float = 0.0,
+    reference=None,
+    max_zenith_deg: float = 75.0,
+    min_pixels: int = 20,
+    map_px: int = 200,
+) -> tuple:
+    """Locate every cloud of an image on the cloud-base plane, with its widths.
+
+    Parameters
+    ----------
+    image : ndarray, shape (H, W, 3)
+        sRGB image [DN].
+    calibration : Calibration or Camera
+    cloud_base_altitude_m : float or mapping
+        Cloud-base altitude above sea level [m]: one for all clouds, or a
+        mapping label -> altitude (labels ``"<station>:<k>"``; missing labels use ``"scene"``).
+    position : position
+        The camera's GPS position [deg, deg, m].
+    station : str
+        Station name for labels.
+    mask : ndarray of bool, optional
+        Cloud pixels; by default :func:`allsky_core.cloudiness.segment`.
+    cloud_base_sigma_m : float
+        Uncertainty of the cloud base, propagated to positions [m].
+    reference : position, optional
+        ENU origin; the camera's position by default.
+    max_zenith_deg : float
+        Cloud pixels beyond this zenith angle are ignored [deg].
+    min_pixels : int
+        Smallest cloud region [px].
+    map_px : int
+        Each cloud is resampled on a map about ``map_px`` pixels across [px].
+
+    Returns
+    -------
+    tuple of CloudLocation
+        In label order (largest region first).
+
+    Raises
+    ------
+    NoDetectionError
+        No cloud region.
+    BelowHorizonError
+        The plane is not above the camera.
+    """
+    cam = as_camera(calibration)
+    img = check_image(image)
+    check_image_camera(img, cam, "image")
+    ref = as_position(position if reference is None else reference, "reference")
+    st = stations_enu([position], reference=ref)[0]
+    m = _cloud_mask(img, cam, segmentation, max_zenith_deg) if mask is None else np.asarray(mask, bool)
+    from allsky_core.geometry._common import view_mask
+
+    m = m & view_mask(cam, max_zenith_deg)
+    labels, n = label_clouds(m, min_pixels)
+    if n == 0:
+        raise NoDetectionError(f"image: no cloud region of at least {min_pixels} px inside {max_zenith_deg:g} deg zenith")
+    grid = cam.lens.pixel_grid()
+    dirs, valid = cam.unproject(grid)
+    out = []
+    for k in range(1, n + 1):
+        label = f"{station}:{k}"
+        if isinstance(cloud_base_altitude_m, dict):
+            alt = cloud_base_altitude_m.get(label, cloud_base_altitude_m.get("scene"))
+            if alt is None:
+                continue
+        else:
+            alt = cloud_base_altitude_m
+        h = _plane_height(alt, ref, st)
+        sel = (labels == k) & valid
+        g = horizontal_plane_hit(st, dirs[sel], h)
+        g = g[np.isfinite(g[:, 0])]
+        pad = 2.0
+        e0, e1 = g[:, 0].min(), g[:, 0].max()
+        n0, n1 = g[:, 1].min(), g[:, 1].max()
+        span = max(e1 - e0, n1 - n0, 1.0)
+        res = span / map_px
+        gm = georeference((labels == k), cam, alt, position, m_per_px=res, reference=ref,
+                          extent_m=(e0 - pad * res * 4, e1 + pad * res * 4, n0 - pad * res * 4, n1 + pad * res * 4))
+        rr, cc = np.nonzero(gm.image)
+        if rr.size == 0:
+            continue
+        en = gm.enu(cc, rr)[:, :2]
+        c = en.mean(axis=0)
+        centroid = np.array([c[0], c[1], h])
+        dist, bearing, slant = distance_bearing(centroid, st)
+        zen = math.degrees(math.atan2(dist, h - st[2]))
+        # eq. 2.4: extremes across the line of sight
+        los = (c - st[:2]) / max(np.linalg.norm(c - st[:2]), 1e-9)
+        across = np.array([-los[1], los[0]]) if np.linalg.norm(c - st[:2]) > 1e-6 else np.array([1.0, 0.0])
+        s = (en - c) @ across
+        p1, p2 = en[np.argmin(s)], en[np.argmax(s)]
+        feret, fp = max_feret(en)
+        lat, lon, _ = enu_to_geodetic(centroid, ref)
+        sig = float(cloud_base_sigma_m) * dist / max(h - st[2], 1e-9)
+        out.append(CloudLocation(
+            cloud=label,
+            pixel=tuple(representative_pixel(labels, k)),
+            centroid_enu_m=centroid,
+            latitude_deg=float(lat),
+            longitude_deg=float(lon),
+            distance_m=float(dist),
+            bearing_deg=float(bearing),
+            slant_range_m=float(slant),
+            zenith_deg=zen,
+            area_m2=float(rr.size * res * res),
+            width_eq24_m=width_eq24(p1, p2) + res,
+            width_feret_m=feret + res,
+            eq24_points_enu_m=np.array([p1, p2]),
+            feret_points_enu_m=fp,
+            sigma_position_m=sig,
+            diagnostics={"n_map_px": int(rr.size), "m_per_px": float(res), "cloud_base_altitude_m": float(alt)},
+        ))
+    return tuple(out)
