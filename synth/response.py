@@ -80,6 +80,10 @@ __all__ = [
 _LUMA = np.array([0.2126, 0.7152, 0.0722])
 
 
+#: Stored value of an unlimited ``bloom_max_radius_px`` [px].
+_UNLIMITED_RADIUS_PX = 1e9
+
+
 class ResponseSettingsError(InputError):
     """The camera-response settings (``[stations.sensor]``) are invalid."""
 
@@ -123,9 +127,16 @@ class ResponseSettings(BaseModel):
         How excess charge spreads from saturated pixels.
     bloom_spill_fraction : float
         Fraction of the excess charge that spills; the rest is drained [-].
-    bloom_max_radius_px : float or None
+        With auto exposure a sub-pixel sun holds ~1e5 x full well, scaling
+        with the pixel count, so the blob covers a fixed fraction of the
+        image whatever its size: 0.001 gives a saturated sun about 8-13 %
+        of the image-circle diameter across (blue channel largest, as it has
+        least room left above a blue sky), like the glare-and-bloom disc of
+        real all-sky images.
+    bloom_max_radius_px : float
         Radial bloom reaches at most this far from the saturated region [px];
-        charge with no room within it is drained. None: no limit.
+        charge with no room within it is drained. Default, None or inf: no
+        limit (stored as 1e9, finite, so TOML and JSON keep it).
     vignetting : {"none", "cos4", "polynomial"}
         Relative-illumination model.
     vignetting_cos_power : float
@@ -155,8 +166,8 @@ class ResponseSettings(BaseModel):
     noise: bool = True
     noise_seed: int = Field(default=0, ge=0)
     bloom: Literal["none", "column", "radial"] = "radial"
-    bloom_spill_fraction: float = Field(default=0.01, ge=0.0, le=1.0)
-    bloom_max_radius_px: float | None = Field(default=24.0, gt=0.0)
+    bloom_spill_fraction: float = Field(default=0.001, ge=0.0, le=1.0)
+    bloom_max_radius_px: float = Field(default=_UNLIMITED_RADIUS_PX, gt=0.0, allow_inf_nan=False)
     vignetting: Literal["none", "cos4", "polynomial"] = "none"
     vignetting_cos_power: float = Field(default=4.0, ge=0.0, allow_inf_nan=False)
     vignetting_coeffs: tuple[float, ...] = Field(default=(), max_length=6)
@@ -178,6 +189,9 @@ class ResponseSettings(BaseModel):
                     f"exposure_ev={d['exposure_ev']!r}, auto_exposure_percentile={d['auto_exposure_percentile']!r}"
                 )
             d["auto_exposure_percentile"] = None
+        radius = d.get("bloom_max_radius_px", 0.0)
+        if radius is None or (isinstance(radius, float) and radius == math.inf):
+            d["bloom_max_radius_px"] = _UNLIMITED_RADIUS_PX
         if isinstance(d.get("bloom"), bool):
             d["bloom"] = "radial" if d["bloom"] else "none"
         if isinstance(d.get("format"), str) and d["format"].lower() == "jpg":

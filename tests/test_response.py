@@ -169,7 +169,8 @@ class TestExposure:
         rad = np.full((128, 128, 3), 0.05) * np.array([0.5, 0.7, 1.0])
         # sun: radiance 1e5 x the sky over a disc of 0.2 px (0.53 deg at 0.67 deg/px)
         rad[40, 70] = 0.2 * 5e3
-        img, info = apply_response(rad, ResponseSettings(), seed=0, lens=lens)
+        s = ResponseSettings(bloom_spill_fraction=0.01, bloom_max_radius_px=24.0)
+        img, info = apply_response(rad, s, seed=0, lens=lens)
         assert np.all(img[40, 70] == 255)
         # auto exposure puts the blue sky at 0.8 full well: k = 8000 e- / 0.05 = 1.6e5 e- per unit.
         # 1 % of the sun's 1.6e8 e- excess spills: 1.6e6 e- fill ~800 blue pixels with 2000 e- of
@@ -384,3 +385,35 @@ class TestMaskAndInputs:
         assert info["exposure_mode"] == "fixed"
         with pytest.raises(ResponseSettingsError, match="full_well_e"):
             apply_response(_flat(8, 8), {"full_well_e": 0})
+
+
+# ----------------------------------------------------------------------------- serialisation and processes
+class TestSerialisation:
+    def test_unlimited_radius_survives_toml_and_json(self):
+        import json
+
+        import tomli_w
+        import tomllib
+
+        s = ResponseSettings(bloom_max_radius_px=None, exposure_ev=-1.0)
+        assert s.bloom_max_radius_px == ResponseSettings(bloom_max_radius_px=float("inf")).bloom_max_radius_px
+        dumped = {k: v for k, v in s.model_dump(mode="json").items() if v is not None}  # what a scene writes
+        assert ResponseSettings.from_dict(tomllib.loads(tomli_w.dumps(dumped))) == s
+        assert ResponseSettings.from_dict(json.loads(json.dumps(s.to_dict()))) == s
+
+    def test_bit_identical_in_a_fresh_process(self):
+        """The noise stream depends only on (noise_seed, seed): a new interpreter gives the same bytes."""
+        import subprocess
+        import sys
+
+        code = (
+            "import numpy as np, sys;"
+            "from synth.response import ResponseSettings, apply_response;"
+            "rad = np.linspace(0, 1, 32 * 32 * 3).reshape(32, 32, 3);"
+            "img, _ = apply_response(rad, ResponseSettings(noise_seed=9), seed=4);"
+            "sys.stdout.write(img.tobytes().hex())"
+        )
+        out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True).stdout
+        rad = np.linspace(0, 1, 32 * 32 * 3).reshape(32, 32, 3)
+        img, _ = apply_response(rad, ResponseSettings(noise_seed=9), seed=4)
+        assert out == img.tobytes().hex()
