@@ -1,0 +1,48 @@
+"""Camera calibration: image circle and horizon, lens projection, orientation, precision.
+
+Pure numpy / scipy / OpenCV (pvlib for the sun's position). Public API:
+
+* :class:`Calibration` - frozen result (camera, covariance, residuals), JSON round trip.
+* :func:`auto_calibrate` - one sky image: circle -> principal point and scale, sun -> heading.
+* :func:`calibrate_grid` - marker grid at known 3-D positions -> full camera, projection chosen by BIC.
+* :func:`calibrate_sun_track` - sun centroids at known UTC times -> full camera.
+* :func:`fit_camera`, :func:`select_projection` - the least-squares adjustment itself.
+* :func:`fit_circle_pratt`, :func:`fit_circle_taubin`, :func:`fit_circle_geometric`,
+  :func:`fit_circle_robust`, :func:`detect_image_circle`, :func:`detect_horizon`.
+* :func:`zenith_azimuth_maps`, :func:`zenith_sigma_map`.
+* :func:`thesis_calibration`, :class:`ThesisCalibration` - the thesis's method, for bias studies.
+"""
+
+from allsky_core.calibration.auto import auto_calibrate  # noqa: F401
+from allsky_core.calibration.circle import (  # noqa: F401
+    CircleFit,
+    fit_circle_geometric,
+    fit_circle_pratt,
+    fit_circle_robust,
+    fit_circle_taubin,
+)
+from allsky_core.calibration.edges import (  # noqa: F401
+    detect_horizon,
+    detect_image_circle,
+    radial_edge_points,
+    srgb_to_linear,
+)
+from allsky_core.calibration.grid import GridLayout, calibrate_grid, detect_markers, match_markers  # noqa: F401
+from allsky_core.calibration.maps import zenith_azimuth_maps, zenith_sigma_map  # noqa: F401
+from allsky_core.calibration.model import (  # noqa: F401
+    CameraFit,
+    ProjectionSelection,
+    fit_camera,
+    select_projection,
+)
+from allsky_core.calibration.opencv import kannala_brandt_opencv, project_points_opencv  # noqa: F401
+from allsky_core.calibration.result import Calibration, calibration_from_fit  # noqa: F401
+from allsky_core.calibration.sun import (  # noqa: F401
+    SunDetection,
+    detect_sun,
+    heading_from_sun,
+    sun_direction_enu,
+    sun_zenith_azimuth,
+)
+from allsky_core.calibration.suntrack import calibrate_sun_track  # noqa: F401
+from allsky_core.calibration.thesis import ThesisCalibration, ThesisCorrectedCamera, thesis_calibration  # noqa: F401

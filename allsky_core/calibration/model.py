@@ -1,0 +1,455 @@
+"""Least-squares fit of a fisheye camera to known directions (generalised collinearity).
+
+Seed 001 (De Lama Blasco 2017, sections 2.1.2 and 2.1.5) writes the
+collinearity equations ``l = F(x)`` of a pinhole camera, linearises them and
+solves ``A dx = L + v`` by least squares; the precision of the unknowns is the
+inverse normal matrix scaled by the a-posteriori variance factor. Here ``F`` is
+a fisheye camera (``docs/conventions.md``): the pixel of an ENU direction ``d``
+is ``c + g(theta) (cos psi, sin psi)`` with ``(theta, psi)`` the polar angles of
+``R^T d``, ``g`` one of the projection families or the Kannala-Brandt
+polynomial, and ``R = R_tilt R_heading`` the mount rotation.
+
+Unknowns: principal point ``cx, cy`` [px], scale ``f_px`` [px], polynomial
+coefficients ``k1..kn`` [-] (``polynomial`` only), ``heading_deg`` and the tilt
+vector ``tilt_east_deg, tilt_north_deg`` (the optical axis leans by
+``hypot(te, tn)`` towards azimuth ``atan2(te, tn)``; this parameterisation is
+smooth through zero tilt).
+
+The covariance of the unknowns is ``sigma0^2 N^-1`` with ``N = J^T J`` and
+``sigma0^2 = v^T v / (n - u)`` (n observations = 2 per point, u unknowns).
+Projections are chosen among candidates by the Bayesian (or Akaike)
+information criterion of the Gaussian likelihood, ``n ln(v^T v / n) + u ln n``.
+
+References
+----------
+Kannala, J. and Brandt, S. S. (2006). IEEE TPAMI 28(8), 1335-1340.
+doi:10.1109/TPAMI.2006.153
+Schwarz, G. (1978). Estimating the dimension of a model. Ann. Stat. 6(2),
+461-464. doi:10.1214/aos/1176344136
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+
+import numpy as np
+from scipy.optimize import least_squares
+from scipy.spatial.transform import Rotation
+
+from allsky_core.camera import Camera, Mount, zenith_azimuth_from_enu
+from allsky_core.errors import DegenerateGeometryError, InputError, TooFewPointsError
+from allsky_core.lens import FISHEYE_PROJECTIONS, Lens, dradius_dtheta, radius_from_theta
+
+#: Candidate projections for :func:`select_projection`: the four families and
+#: Kannala-Brandt polynomials with 1 to 4 coefficients.
+DEFAULT_CANDIDATES = tuple((p, 0) for p in FISHEYE_PROJECTIONS) + tuple(("polynomial", n) for n in (1, 2, 3, 4))
+
+
+def parameter_names(projection: str, n_k: int = 0) -> list:
+    """Names of the unknowns, in the order of the parameter vector."""
+    ks = [f"k{i + 1}" for i in range(n_k)] if projection == "polynomial" else []
+    return ["cx", "cy", "f_px", *ks, "heading_deg", "tilt_east_deg", "tilt_north_deg"]
+
+
+def rotation_from_angles(heading_deg: float, tilt_east_deg: float, tilt_north_deg: float) -> np.ndarray:
+    """Camera-to-ENU rotation ``R_tilt @ R_heading`` of :class:`~allsky_core.camera.Mount` (3, 3)."""
+    r_heading = Mount(heading_deg=float(np.mod(heading_deg, 360.0))).rotation
+    rotvec = np.radians([-tilt_north_deg, tilt_east_deg, 0.0])
+    return Rotation.from_rotvec(rotvec).as_matrix() @ r_heading
+
+
+def mount_from_angles(heading_deg: float, tilt_east_deg: float, tilt_north_deg: float) -> Mount:
+    """The :class:`Mount` of a heading and a tilt vector [deg]."""
+    tilt = math.hypot(tilt_east_deg, tilt_north_deg)
+    az = math.degrees(math.atan2(tilt_east_deg, tilt_north_deg)) % 360.0 if tilt > 0 else 0.0
+    return Mount(heading_deg=float(np.mod(heading_deg, 360.0)), tilt_deg=float(tilt), tilt_azimuth_deg=float(az))
+
+
+def tilt_vector_from_mount(mount: Mount) -> tuple:
+    """(tilt_east_deg, tilt_north_deg) of a mount [deg]."""
+    a = math.radians(mount.tilt_azimuth_deg)
+    return mount.tilt_deg * math.sin(a), mount.tilt_deg * math.cos(a)
+
+
+def camera_to_parameters(camera: Camera, n_k: int | None = None) -> np.ndarray:
+    """Parameter vector of a camera (see :func:`parameter_names`)."""
+    lens = camera.lens
+    te, tn = tilt_vector_from_mount(camera.mount)
+    ks = []
+    if lens.projection == "polynomial":
+        n_k = len(lens.k) if n_k is None else n_k
+        ks = list(lens.k[:n_k]) + [0.0] * max(0, n_k - len(lens.k))
+    return np.array([lens.cx, lens.cy, lens.f_px, *ks, camera.mount.heading_deg, te, tn], float)
+
+
+def project_parameters(x, projection: str, directions_enu) -> np.ndarray:
+    """Pixels (u, v) of ENU directions for a parameter vector, without field-of-view clipping.
+
+    Parameters
+    ----------
+    x : array_like
+        Parameter vector (see :func:`parameter_names`).
+    projection : str
+        Projection family or ``polynomial``.
+    directions_enu : array_like of shape (N, 3)
+        Directions in ENU [-].
+
+    Returns
+    -------
+    ndarray of shape (N, 2)
+        (u, v) [px].
+    """
+    x = np.asarray(x, float)
+    cx, cy, f = x[0], x[1], x[2]
+    k = x[3:-3] if projection == "polynomial" else ()
+    R = rotation_from_angles(x[-3], x[-2], x[-1])
+    d = np.asarray(directions_enu, float) @ R
+    d = d / np.linalg.norm(d, axis=-1, keepdims=True)
+    theta = np.arccos(np.clip(d[:, 2], -1.0, 1.0))
+    psi = np.arctan2(d[:, 1], d[:, 0])
+    r = radius_from_theta(projection, theta, f, k)
+    return np.stack([cx + r * np.cos(psi), cy + r * np.sin(psi)], axis=1)
+
+
+@dataclasses.dataclass(frozen=True)
+class CameraFit:
+    """Result of one least-squares camera fit.
+
+    Attributes
+    ----------
+    camera : Camera
+        The fitted camera (lens with principal point, scale, projection, fov; mount).
+    projection : str
+        Projection fitted.
+    parameter_names : tuple of str
+        Names of the unknowns.
+    parameters : ndarray of shape (u,)
+        Estimated unknowns (units in the names: px, -, deg).
+    covariance : ndarray of shape (u, u)
+        ``sigma0^2 N^-1`` in the units of the parameters.
+    sigma0_px : float
+        A-posteriori standard deviation of unit weight [px] (of one coordinate).
+    residuals_px : ndarray of shape (N, 2)
+        Observed minus computed pixel of every point (NaN-free; outliers included) [px].
+    inliers : ndarray of bool, shape (N,)
+        Points kept by the adjustment.
+    rmse_px : float
+        Root-mean-square of the inliers' 2-D residual lengths [px].
+    n_observations, n_unknowns : int
+        2 x inliers, and u.
+    aic, bic : float
+        Information criteria of the Gaussian likelihood [-].
+    """
+
+    camera: Camera
+    projection: str
+    parameter_names: tuple
+    parameters: np.ndarray
+    covariance: np.ndarray
+    sigma0_px: float
+    residuals_px: np.ndarray
+    inliers: np.ndarray
+    rmse_px: float
+    n_observations: int
+    n_unknowns: int
+    aic: float
+    bic: float
+
+    @property
+    def standard_errors(self) -> dict:
+        """Standard error of every unknown, by name."""
+        return {n: float(np.sqrt(self.covariance[i, i])) for i, n in enumerate(self.parameter_names)}
+
+    @property
+    def values(self) -> dict:
+        """Estimated unknowns, by name."""
+        return {n: float(self.parameters[i]) for i, n in enumerate(self.parameter_names)}
+
+    def covariance_dict(self) -> dict:
+        """Covariance as ``{"names": [...], "matrix": [[...]]}``."""
+        return {"names": list(self.parameter_names), "matrix": self.covariance.tolist()}
+
+
+def _jacobian(fun, x, steps):
+    cols = []
+    for i, h in enumerate(steps):
+        xp, xm = x.copy(), x.copy()
+        xp[i] += h
+        xm[i] -= h
+        cols.append((fun(xp) - fun(xm)) / (2 * h))
+    return np.stack(cols, axis=1)
+
+
+def initial_heading_deg(directions_enu, pixels_px, cx: float, cy: float) -> float:
+    """Rough heading: circular mean of true azimuth minus the heading-0 pixel azimuth [deg]."""
+    _, az = zenith_azimuth_from_enu(np.asarray(directions_enu, float))
+    p = np.asarray(pixels_px, float)
+    du, dv = p[:, 0] - cx, p[:, 1] - cy
+    a0 = np.arctan2(-du, -dv)
+    r = np.hypot(du, dv)
+    far = r > 0.2 * np.max(r)
+    return math.degrees(np.angle(np.mean(np.exp(1j * (az - a0)[far])))) % 360.0
+
+
+def _initial_parameters(dirs, pix, projection, n_k, width, height, fov_deg, initial):
+    ks = [0.0] * n_k if projection == "polynomial" else []
+    zen, az = zenith_azimuth_from_enu(dirs)
+    if initial is not None:
+        x_init = camera_to_parameters(initial, n_k if initial.lens.projection == "polynomial" else None)
+        cx0, cy0 = x_init[0], x_init[1]
+        if initial.lens.projection == projection:
+            return x_init if projection != "polynomial" or len(x_init) == len(ks) + 6 else \
+                np.array([*x_init[:3], *ks, *x_init[-3:]])
+        # Same image-circle radius, another projection.
+        half = math.radians(min(fov_deg, 180.0) if projection == "orthographic" else fov_deg) / 2
+        r_circ = float(radius_from_theta(initial.lens.projection, half, initial.lens.f_px, initial.lens.k))
+        f0 = r_circ / float(radius_from_theta(projection, half, 1.0))
+        return np.array([cx0, cy0, f0, *ks, *x_init[-3:]])
+    cx0, cy0 = (width - 1) / 2.0, (height - 1) / 2.0
+    du, dv = pix[:, 0] - cx0, pix[:, 1] - cy0
+    g1 = radius_from_theta("equidistant" if projection == "polynomial" else projection, zen, 1.0)
+    r = np.hypot(du, dv)
+    f0 = float(np.sum(r * g1) / np.sum(g1 * g1))
+    # Heading: azimuth of each pixel for heading 0 (north up, east left) versus its true azimuth.
+    a0 = np.arctan2(-du, -dv)
+    far = r > 0.05 * max(width, height)
+    h = np.angle(np.mean(np.exp(1j * (az - a0)[far if far.sum() >= 2 else slice(None)])))
+    return np.array([cx0, cy0, f0, *ks, math.degrees(h) % 360.0, 0.0, 0.0])
+
+
+def fit_camera(directions_enu, pixels_px, projection: str, width: int, height: int, fov_deg: float,
+               *, n_k: int = 4, initial: Camera | None = None, fit_tilt: bool = True,
+               reject_outliers: bool = True, rejection_chi2: float = 13.8, use=None) -> CameraFit:
+    """Fit a fisheye camera to points of known direction (generalised collinearity, seed 001 eq. 2-3).
+
+    Parameters
+    ----------
+    directions_enu : array_like of shape (N, 3)
+        Known directions from the camera to each point, in ENU [-].
+    pixels_px : array_like of shape (N, 2)
+        Measured pixels (u, v) of the points [px].
+    projection : str
+        ``equidistant``, ``equisolid``, ``orthographic``, ``stereographic`` or ``polynomial``.
+    width, height : int
+        Image size [px].
+    fov_deg : float
+        Nominal full field of view of the lens (sets the image circle of the result) [deg].
+    n_k : int
+        Number of Kannala-Brandt coefficients for ``polynomial`` (1 to 4) [-].
+    initial : Camera, optional
+        Starting camera; by default the image centre, a radial-scale estimate and
+        the mean azimuth offset.
+    fit_tilt : bool
+        Estimate the tilt vector (otherwise held at the initial value) [-].
+    reject_outliers : bool
+        Drop points whose squared standardised residual exceeds ``rejection_chi2``
+        (chi-square, 2 degrees of freedom, 99.9 % by default) and refit [-].
+    use : array_like of bool, shape (N,), optional
+        Points allowed in the adjustment (default all); the others only get residuals.
+
+    Returns
+    -------
+    CameraFit
+
+    Raises
+    ------
+    TooFewPointsError
+        Fewer points than needed for the unknowns plus redundancy.
+    DegenerateGeometryError
+        Collinear points or a singular normal matrix.
+    """
+    dirs = np.asarray(directions_enu, float)
+    pix = np.asarray(pixels_px, float)
+    if dirs.ndim != 2 or dirs.shape[1] != 3:
+        raise InputError(f"directions_enu: expected shape (N, 3), got {dirs.shape}")
+    if pix.shape != (len(dirs), 2):
+        raise InputError(f"pixels_px: expected shape ({len(dirs)}, 2) to match directions_enu, got {pix.shape}")
+    if not (np.all(np.isfinite(dirs)) and np.all(np.isfinite(pix))):
+        raise InputError("directions_enu/pixels_px: contain NaN or infinite values")
+    if projection not in FISHEYE_PROJECTIONS + ("polynomial",):
+        raise InputError(f"projection: {projection!r} is not a fisheye family or 'polynomial'")
+    if projection == "orthographic" and fov_deg > 180.0:
+        raise InputError(f"fov_deg: orthographic lenses cannot see {fov_deg:g} deg (at most 180)")
+    n_k = int(n_k) if projection == "polynomial" else 0
+    if projection == "polynomial" and not 1 <= n_k <= 4:
+        raise InputError(f"n_k: expected 1 to 4 polynomial coefficients, got {n_k}")
+    names = parameter_names(projection, n_k)
+    u = len(names) - (0 if fit_tilt else 2)
+    n_pts = len(dirs)
+    if 2 * n_pts < u + 2:
+        raise TooFewPointsError(
+            f"pixels_px: {n_pts} points give {2 * n_pts} observations; {projection} with {u} unknowns "
+            f"needs at least {(u + 3) // 2} points"
+        )
+    centred = pix - pix.mean(axis=0)
+    sv = np.linalg.svd(centred, compute_uv=False)
+    if sv[0] == 0 or sv[1] / sv[0] < 1e-3:
+        raise DegenerateGeometryError(
+            f"pixels_px: the {n_pts} points are collinear in the image (singular values {sv[0]:.3g}, {sv[1]:.3g})"
+        )
+
+    x0 = _initial_parameters(dirs, pix, projection, n_k, width, height, fov_deg, initial)
+    free = np.ones(len(names), bool)
+    if not fit_tilt:
+        free[-2:] = False
+
+    inl = np.ones(n_pts, bool) if use is None else np.asarray(use, bool).copy()
+    allowed = inl.copy()
+    for _round in range(6):
+        d_in, p_in = dirs[inl], pix[inl]
+
+        def resid(xf, d_in=d_in, p_in=p_in):
+            x = x0.copy()
+            x[free] = xf
+            return (p_in - project_parameters(x, projection, d_in)).ravel()
+
+        sol = least_squares(resid, x0[free], method="lm", x_scale="jac", xtol=1e-13, ftol=1e-13, gtol=1e-13,
+                            max_nfev=4000)
+        x0 = x0.copy()
+        x0[free] = sol.x
+        v_all = pix - project_parameters(x0, projection, dirs)
+        dof = 2 * int(inl.sum()) - u
+        s02 = float(np.sum(v_all[inl] ** 2)) / max(dof, 1)
+        if not reject_outliers or dof < 10:
+            break
+        new = (np.sum(v_all ** 2, axis=1) / s02 <= rejection_chi2) & allowed
+        if np.array_equal(new, inl) or new.sum() < (u + 3) // 2 + 3:
+            break
+        inl = new
+    if not np.all(np.isfinite(x0)):
+        raise DegenerateGeometryError(f"{projection}: the adjustment diverged")
+
+    d_in, p_in = dirs[inl], pix[inl]
+    steps = np.array([1e-4, 1e-4, 1e-4 * max(abs(x0[2]), 1.0), *([1e-6] * n_k), 1e-5, 1e-5, 1e-5])[free]
+
+    def model(xf):
+        x = x0.copy()
+        x[free] = xf
+        return project_parameters(x, projection, d_in).ravel()
+
+    J = _jacobian(model, x0[free], steps)
+    Nm = J.T @ J
+    scale = np.sqrt(np.diag(Nm))
+    if np.any(scale == 0):
+        raise DegenerateGeometryError(f"{projection}: some unknowns do not affect the pixels: {np.array(names)[free][scale == 0]}")
+    Ns = Nm / np.outer(scale, scale)
+    cond = np.linalg.cond(Ns)
+    if not np.isfinite(cond) or cond > 1e12:
+        raise DegenerateGeometryError(
+            f"{projection}: the normal matrix is singular (condition {cond:.3g}); the points do not determine "
+            f"all of {[n for n, f_ in zip(names, free) if f_]}"
+        )
+    q = np.linalg.inv(Ns) / np.outer(scale, scale)
+    v = pix - project_parameters(x0, projection, dirs)
+    n_obs = 2 * int(inl.sum())
+    rss = float(np.sum(v[inl] ** 2))
+    dof = n_obs - u
+    s02 = rss / max(dof, 1)
+    cov = np.zeros((len(names), len(names)))
+    cov[np.ix_(free, free)] = s02 * q
+    ll = n_obs * math.log(max(rss, 1e-300) / n_obs)
+    aic = ll + 2 * u
+    bic = ll + u * math.log(n_obs)
+
+    camera = _camera_from_parameters(x0, projection, width, height, fov_deg)
+    return CameraFit(camera, projection, tuple(names), x0, cov, math.sqrt(s02), v, inl,
+                     float(np.sqrt(np.mean(np.sum(v[inl] ** 2, axis=1)))), n_obs, u, aic, bic)
+
+
+def _camera_from_parameters(x, projection, width, height, fov_deg):
+    k = tuple(x[3:-3]) if projection == "polynomial" else ()
+    fov = float(fov_deg)
+    if projection == "polynomial":
+        # Keep the nominal field of view unless the fitted polynomial turns over before it.
+        t = np.linspace(0.0, math.radians(fov) / 2, 2048)
+        bad = np.nonzero(dradius_dtheta("polynomial", t, 1.0, k) <= 0)[0]
+        if len(bad):
+            fov = 2 * math.degrees(t[max(bad[0] - 1, 1)])
+    lens = Lens(projection, float(x[2]), float(x[0]), float(x[1]), int(width), int(height), fov, k)
+    return Camera(lens, mount_from_angles(x[-3], x[-2], x[-1]))
+
+
+@dataclasses.dataclass(frozen=True)
+class ProjectionSelection:
+    """Candidate fits ranked by an information criterion.
+
+    Attributes
+    ----------
+    best : CameraFit
+        The fit with the lowest criterion.
+    fits : dict
+        ``"equidistant"``, ..., ``"polynomial-2"`` -> :class:`CameraFit`.
+    scores : dict
+        Candidate name -> criterion value [-].
+    criterion : str
+        ``"bic"`` or ``"aic"``.
+    failed : dict
+        Candidate name -> reason, for candidates that could not be fitted.
+    """
+
+    best: CameraFit
+    fits: dict
+    scores: dict
+    criterion: str
+    failed: dict
+
+    @property
+    def best_name(self) -> str:
+        return min(self.scores, key=self.scores.get)
+
+
+def candidate_name(projection: str, n_k: int = 0) -> str:
+    """``"equisolid"`` or ``"polynomial-3"``."""
+    return f"polynomial-{n_k}" if projection == "polynomial" else projection
+
+
+def select_projection(directions_enu, pixels_px, width: int, height: int, fov_deg: float,
+                      *, candidates=DEFAULT_CANDIDATES, criterion: str = "bic", initial: Camera | None = None,
+                      fit_tilt: bool = True, reject_outliers: bool = True) -> ProjectionSelection:
+    """Fit every candidate projection and keep the one with the lowest information criterion.
+
+    Parameters
+    ----------
+    directions_enu, pixels_px, width, height, fov_deg
+        As :func:`fit_camera`.
+    candidates : sequence of (projection, n_k)
+        Candidates; orthographic is skipped when ``fov_deg > 180`` [-].
+    criterion : str
+        ``"bic"`` (Schwarz 1978) or ``"aic"``.
+
+    Raises
+    ------
+    TooFewPointsError, DegenerateGeometryError
+        When no candidate can be fitted; the first candidate's error is raised.
+    """
+    if criterion not in ("bic", "aic"):
+        raise InputError(f"criterion: expected 'bic' or 'aic', got {criterion!r}")
+    fits, scores, failed = {}, {}, {}
+    first_error = None
+    use = None
+    if reject_outliers:
+        # Outliers are found once, by the most flexible candidate (which fits every family), so that
+        # all candidates are compared on the same points.
+        proj_f, nk_f = max(candidates, key=lambda c: c[1] if c[0] == "polynomial" else -1)
+        flexible = fit_camera(directions_enu, pixels_px, proj_f, width, height, fov_deg, n_k=max(nk_f, 1),
+                              initial=initial, fit_tilt=fit_tilt, reject_outliers=True)
+        use = flexible.inliers
+    for proj, n_k in candidates:
+        name = candidate_name(proj, n_k)
+        if proj == "orthographic" and fov_deg > 180.0:
+            failed[name] = f"orthographic cannot cover fov {fov_deg:g} deg"
+            continue
+        try:
+            fit = fit_camera(directions_enu, pixels_px, proj, width, height, fov_deg, n_k=max(n_k, 1),
+                             initial=initial, fit_tilt=fit_tilt, reject_outliers=False, use=use)
+        except (TooFewPointsError, DegenerateGeometryError, InputError) as exc:
+            failed[name] = str(exc)
+            first_error = first_error or exc
+            continue
+        fits[name] = fit
+        scores[name] = fit.bic if criterion == "bic" else fit.aic
+    if not fits:
+        raise first_error
+    best = min(scores, key=scores.get)
+    return ProjectionSelection(fits[best], fits, scores, criterion, failed)

@@ -1,0 +1,262 @@
+"""The sun as a calibration target: SPA directions, robust centroids, sun-track fits.
+
+The sun's direction at a known UTC time and site comes from the NREL Solar
+Position Algorithm (Reda and Andreas 2004) as implemented in pvlib. Its pixel is
+the centroid of the saturated core of the (bloomed) sun blob. A sequence of N
+such frames is a sun track: N points of known direction for
+:func:`allsky_core.calibration.model.select_projection`, which then yields
+the projection, principal point, scale, heading and tilt together (cf. Urquhart
+et al. 2016). A single frame gives the heading once the lens is known
+(:func:`heading_from_sun`), replacing the thesis's digital compass (+-1 deg,
+thesis section 1.4 and section 3.1).
+
+References
+----------
+Reda, I. and Andreas, A. (2004). Solar position algorithm for solar radiation
+applications. Solar Energy 76(5), 577-589. doi:10.1016/j.solener.2003.12.003
+Urquhart, B., Kurtz, B. and Kleissl, J. (2016). Sky camera geometric calibration
+using solar observations. Atmos. Meas. Tech. 9, 4279-4294.
+doi:10.5194/amt-9-4279-2016
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+
+import numpy as np
+from scipy import ndimage
+
+from allsky_core.camera import Camera, enu_from_zenith_azimuth, zenith_azimuth_from_enu
+from allsky_core.errors import ImageShapeError, InputError, NoDetectionError
+
+
+def sun_zenith_azimuth(utc, latitude_deg: float, longitude_deg: float, altitude_m: float = 0.0,
+                       apparent: bool = True):
+    """Sun zenith angle and azimuth from the NREL SPA (pvlib).
+
+    Parameters
+    ----------
+    utc : str or sequence of str
+        Times, ISO 8601 UTC (``2026-06-21T10:30:00Z``).
+    latitude_deg, longitude_deg : float
+        Site [deg] (WGS-84, east positive).
+    altitude_m : float
+        Site altitude above sea level [m].
+    apparent : bool
+        Refraction-corrected (apparent) zenith angle, what a camera sees; otherwise geometric [-].
+
+    Returns
+    -------
+    zenith_deg, azimuth_deg : ndarray
+        Zenith angle and azimuth clockwise from north [deg].
+    """
+    import pandas as pd
+    import pvlib
+
+    single = isinstance(utc, str)
+    times = [utc] if single else list(utc)
+    try:
+        idx = pd.DatetimeIndex([pd.Timestamp(t) for t in times])
+    except (ValueError, TypeError) as exc:
+        raise InputError(f"utc: expected ISO 8601 UTC times, got {times!r}") from exc
+    idx = idx.tz_localize("UTC") if idx.tz is None else idx.tz_convert("UTC")
+    sp = pvlib.solarposition.spa_python(idx, latitude_deg, longitude_deg, altitude=altitude_m)
+    zen = sp["apparent_zenith" if apparent else "zenith"].to_numpy(float)
+    az = sp["azimuth"].to_numpy(float)
+    if single:
+        return float(zen[0]), float(az[0])
+    return zen, az
+
+
+def sun_direction_enu(utc, latitude_deg: float, longitude_deg: float, altitude_m: float = 0.0,
+                      apparent: bool = True) -> np.ndarray:
+    """Unit ENU vector(s) towards the sun (see :func:`sun_zenith_azimuth`) [-]."""
+    zen, az = sun_zenith_azimuth(utc, latitude_deg, longitude_deg, altitude_m, apparent)
+    return enu_from_zenith_azimuth(np.radians(zen), np.radians(az))
+
+
+@dataclasses.dataclass(frozen=True)
+class SunDetection:
+    """A detected sun in one image.
+
+    Attributes
+    ----------
+    pixel : ndarray of shape (2,)
+        Centroid (u, v) of the saturated core [px].
+    sigma_px : float
+        Standard error of each centroid coordinate, from the core's size and the
+        quantisation of its outline [px].
+    area_px : int
+        Pixels in the saturated core [px^2].
+    roundness : float
+        Core area over the area of the circle through its farthest pixel, 1 for a disk [-].
+    """
+
+    pixel: np.ndarray
+    sigma_px: float
+    area_px: int
+    roundness: float
+
+
+def check_image(image, name: str = "image", shape=None) -> np.ndarray:
+    """Validate an 8-bit RGB image of shape (H, W, 3) (and, optionally, its (H, W))."""
+    if not isinstance(image, np.ndarray):
+        raise ImageShapeError(f"{name}: expected a numpy array, got {type(image).__name__}")
+    if image.dtype != np.uint8:
+        raise ImageShapeError(f"{name}: expected dtype uint8, got {image.dtype}")
+    if image.ndim != 3 or image.shape[2] != 3:
+        raise ImageShapeError(f"{name}: expected shape (H, W, 3), got {image.shape}")
+    if shape is not None and tuple(image.shape[:2]) != tuple(shape):
+        raise ImageShapeError(f"{name}: expected (H, W) = {tuple(shape)} from the lens spec, got {image.shape[:2]}")
+    return image
+
+
+def detect_sun(image_uint8, *, saturation_level: int = 250, valid_mask=None, near_px=None,
+               search_radius_px: float | None = None, max_area_fraction: float = 0.01,
+               min_roundness: float = 0.35) -> SunDetection:
+    """Find the sun: the most compact saturated blob, and its centroid.
+
+    Bloom spreads a saturated sun symmetrically, so the centroid of the flat
+    saturated core (all three channels >= ``saturation_level``) is a robust
+    estimate of the sun's pixel; clouds touching the sun make the core
+    lopsided and are rejected by ``min_roundness``.
+
+    Parameters
+    ----------
+    image_uint8 : ndarray of shape (H, W, 3), uint8
+        sRGB image.
+    saturation_level : int
+        Level in every channel counted as saturated [DN].
+    valid_mask : ndarray of bool, shape (H, W), optional
+        Pixels that may hold the sun (e.g. inside the image circle).
+    near_px : array_like of shape (2,), optional
+        Predicted sun pixel; with ``search_radius_px``, only blobs that close count [px].
+    max_area_fraction : float
+        Largest blob area, as a fraction of the image [-].
+    min_roundness : float
+        Smallest accepted roundness [-].
+
+    Raises
+    ------
+    ImageShapeError
+        Not an (H, W, 3) uint8 image.
+    NoDetectionError
+        No saturated compact blob.
+    """
+    img = check_image(image_uint8, "image_uint8")
+    sat = np.all(img >= saturation_level, axis=2)
+    if valid_mask is not None:
+        sat &= np.asarray(valid_mask, bool)
+    labels, n = ndimage.label(sat, structure=np.ones((3, 3)))
+    if n == 0:
+        raise NoDetectionError(f"image_uint8: no pixel is saturated (>= {saturation_level} in R, G and B); no sun")
+    idx = np.arange(1, n + 1)
+    areas = ndimage.sum(np.ones_like(labels), labels, idx)
+    cents = np.array(ndimage.center_of_mass(np.ones_like(labels, float), labels, idx)).reshape(-1, 2)
+    h, w = sat.shape
+    best, best_area = None, -1
+    reasons = []
+    for i, (a, (rc, cc)) in enumerate(zip(areas, cents)):
+        if a > max_area_fraction * h * w:
+            reasons.append(f"blob of {int(a)} px too large")
+            continue
+        if near_px is not None and search_radius_px is not None:
+            if math.hypot(cc - near_px[0], rc - near_px[1]) > search_radius_px:
+                continue
+        rr, cols = np.nonzero(labels == i + 1)
+        rmax = np.max(np.hypot(rr - rc, cols - cc)) + 0.5
+        roundness = a / (math.pi * rmax * rmax)
+        if roundness < min_roundness:
+            reasons.append(f"blob at ({cc:.0f}, {rc:.0f}) not round ({roundness:.2f})")
+            continue
+        if a > best_area:
+            best, best_area = (i, cc, rc, roundness), a
+    if best is None:
+        why = "; ".join(reasons[:3]) or "no saturated blob near the predicted position"
+        raise NoDetectionError(f"image_uint8: no sun found ({why})")
+    i, cc, rc, roundness = best
+    # Sub-pixel refinement: weight the core plus its partially saturated rim by the
+    # excess over a local background (symmetric bloom keeps the centroid).
+    rr, cols = np.nonzero(labels == i + 1)
+    rad = np.max(np.hypot(rr - rc, cols - cc)) + 3.0
+    r0, r1 = int(max(rc - rad, 0)), int(min(rc + rad + 1, h))
+    c0, c1 = int(max(cc - rad, 0)), int(min(cc + rad + 1, w))
+    patch = img[r0:r1, c0:c1].astype(float).min(axis=2)
+    vv, uu = np.mgrid[r0:r1, c0:c1]
+    inside = np.hypot(vv - rc, uu - cc) <= rad
+    lo = float(saturation_level) * 0.5
+    wgt = np.clip((patch - lo) / (saturation_level - lo), 0.0, 1.0) * inside
+    if wgt.sum() > 0:
+        cc = float(np.sum(wgt * uu) / wgt.sum())
+        rc = float(np.sum(wgt * vv) / wgt.sum())
+    # Centroid precision of a binary core of perimeter P: about sqrt(P / 12) / A px per axis.
+    perim = max(2 * math.pi * math.sqrt(best_area / math.pi), 1.0)
+    sigma = max(math.sqrt(perim / 12.0) / best_area, 0.02)
+    return SunDetection(np.array([cc, rc]), float(sigma), int(best_area), float(roundness))
+
+
+def heading_from_sun(camera: Camera, sun_pixel_px, utc: str, latitude_deg: float, longitude_deg: float,
+                     altitude_m: float = 0.0, *, pixel_cov_px2=None, centre_cov_px2=None):
+    """Heading that puts the SPA sun azimuth at the detected sun pixel.
+
+    With the mount's tilt held, the pixel's azimuth is computed for heading 0;
+    the heading is the SPA azimuth minus that (a rotation about the vertical is a
+    pure azimuth offset). The standard error propagates the sun pixel's and the
+    principal point's covariances (numerical Jacobian).
+
+    Parameters
+    ----------
+    camera : Camera
+        Calibrated lens; its heading is ignored, its tilt kept.
+    sun_pixel_px : array_like of shape (2,)
+        Detected sun (u, v) [px].
+    utc : str
+        Time of the image, ISO 8601 UTC.
+    latitude_deg, longitude_deg, altitude_m : float
+        Site [deg, deg, m].
+    pixel_cov_px2, centre_cov_px2 : array_like of shape (2, 2), optional
+        Covariances of the sun pixel and of the principal point [px^2].
+
+    Returns
+    -------
+    heading_deg, sigma_heading_deg : float
+        Heading in [0, 360) and its standard error [deg].
+    """
+    from allsky_core.camera import Mount
+
+    zen_sun, az_sun = sun_zenith_azimuth(utc, latitude_deg, longitude_deg, altitude_m)
+    if zen_sun > 90.5:
+        raise NoDetectionError(f"utc: at {utc} the sun is below the horizon (zenith {zen_sun:.1f} deg)")
+
+    # R = R_tilt R_heading: for a fixed tilt the pixel's azimuth is not exactly the
+    # heading-0 azimuth plus the heading, so iterate h <- h + (SPA azimuth - azimuth(h)).
+    x = np.array([*np.asarray(sun_pixel_px, float), camera.lens.cx, camera.lens.cy])
+
+    def solve(vec):
+        h = 0.0
+        for _ in range(20):
+            lens = camera.lens.replace(cx=vec[2], cy=vec[3])
+            cam = Camera(lens, Mount(h % 360.0, camera.mount.tilt_deg, camera.mount.tilt_azimuth_deg))
+            d, valid = cam.unproject(np.array(vec[:2]))
+            if not valid:
+                raise NoDetectionError(f"sun_pixel_px: {tuple(vec[:2])} lies outside the image circle")
+            _, a = zenith_azimuth_from_enu(d)
+            dh = ((az_sun - math.degrees(float(a)) + 180.0) % 360.0) - 180.0
+            h += dh
+            if abs(dh) < 1e-10:
+                break
+        return h % 360.0
+
+    h = solve(x)
+    cov = np.zeros((4, 4))
+    if pixel_cov_px2 is not None:
+        cov[:2, :2] = np.asarray(pixel_cov_px2, float)
+    if centre_cov_px2 is not None:
+        cov[2:, 2:] = np.asarray(centre_cov_px2, float)
+    J = np.zeros(4)
+    for i in range(4):
+        e = np.zeros(4)
+        e[i] = 1e-3
+        J[i] = (((solve(x + e) - solve(x - e)) + 180.0) % 360.0 - 180.0) / 2e-3
+    return float(h), float(math.sqrt(J @ cov @ J))
