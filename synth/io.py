@@ -17,6 +17,7 @@ was wrong (missing, corrupt, not an image, unexpected shape).
 from __future__ import annotations
 
 import contextlib
+import datetime as _dt
 import io
 import json
 import math
@@ -293,7 +294,8 @@ def atomic_write_exr(path: str | os.PathLike, radiance: np.ndarray) -> Path:
 # JSON and NPZ
 # --------------------------------------------------------------------------
 def to_jsonable(obj: Any) -> Any:
-    """Convert ``obj`` to plain JSON types: NaN/inf -> None, numpy -> Python, Path -> str.
+    """Convert ``obj`` to plain JSON types: NaN/inf -> None, numpy -> Python, Path -> str,
+    datetime -> ``2026-06-21T10:30:00Z`` (UTC; naive datetimes are taken as UTC).
 
     Mappings become dicts with string keys, tuples/sets/arrays become lists.
     Raises :class:`InputError` naming the type for anything else.
@@ -317,6 +319,12 @@ def to_jsonable(obj: Any) -> Any:
         return [to_jsonable(v) for v in sorted(obj)]
     if isinstance(obj, os.PathLike):
         return os.fspath(obj)
+    if isinstance(obj, _dt.datetime):  # UTC, ISO 8601 with Z (naive datetimes are UTC)
+        if obj.tzinfo is not None:
+            obj = obj.astimezone(_dt.timezone.utc).replace(tzinfo=None)
+        return obj.isoformat().replace("+00:00", "") + "Z"
+    if isinstance(obj, _dt.date):
+        return obj.isoformat()
     if hasattr(obj, "model_dump"):  # pydantic models
         return to_jsonable(obj.model_dump(mode="json"))
     raise InputError(f"cannot write {type(obj).__name__} to JSON: {obj!r:.80}")

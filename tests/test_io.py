@@ -107,6 +107,7 @@ class TestEXR:
         assert back.dtype == np.float32 and back.shape == rad.shape
         assert np.array_equal(back, rad, equal_nan=True)
         assert _siblings(p) == ["r.exr"]
+        assert atomic_write_exr(tmp_path / "s.exr", rad).read_bytes() == p.read_bytes()
 
     def test_refuses_uint8(self, tmp_path):
         with pytest.raises(ImageShapeError, match="float"):
@@ -132,6 +133,14 @@ class TestJSON:
         assert text.startswith('{\n  "a": [')
         assert json.loads(text) == {"a": [None, None, 3], "b": 1.5, "c": [0, 1], "d": [True, None]}
         assert read_json(p) == json.loads(text)
+
+    def test_datetime_utc_z(self, tmp_path):
+        import datetime as dt
+
+        cest = dt.timezone(dt.timedelta(hours=2))
+        obj = {"naive": dt.datetime(2026, 6, 21, 10, 30), "aware": dt.datetime(2026, 6, 21, 12, 30, tzinfo=cest)}
+        back = read_json(atomic_write_json(tmp_path / "t.json", obj))
+        assert back == {"naive": "2026-06-21T10:30:00Z", "aware": "2026-06-21T10:30:00Z"}
 
     def test_unserialisable(self, tmp_path):
         with pytest.raises(InputError, match="object"):

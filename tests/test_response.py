@@ -193,6 +193,24 @@ class TestBloom:
         q[50, 20] = peak
         return q
 
+    def test_overexposed_flat_field_saturates_everywhere(self):
+        s = ResponseSettings(exposure_ev=3.0, bloom="column")  # 8 x full well
+        img, info = apply_response(_flat(16, 16, 1.0), s, seed=2)
+        assert np.all(img == 255)
+        assert info["saturated_fraction"] == 1.0 and info["clipped_fraction"] == 1.0
+        # nowhere to spill: the excess runs off the column ends (no drain in column mode at spill 1)
+        assert info["lost_edge_e"] + info["drained_e"] == pytest.approx(info["excess_e"], rel=1e-12)
+
+    def test_full_well_level_maps_to_white(self):
+        """Charge at full well reads 1.0 (255); 3 DN of 4095 below it reads 254.8 -> 255, 1/2 -> 128."""
+        s = ResponseSettings(
+            exposure_ev=0.0, noise=False, bloom="none", full_well_e=4095.0, gain_e_per_dn=1.0, srgb=False
+        )
+        img, _ = apply_response(np.array([[[1.0, 1.0 - 3.0 / 4095, 0.25]]]), s)
+        assert img[0, 0].tolist() == [255, 255, 64]  # 0.25 x 255 = 63.75 -> 64
+        img, _ = apply_response(np.array([[[1.0 - 6.0 / 4095, 1.0 - 9.0 / 4095, 0.0]]]), s)
+        assert img[0, 0].tolist() == [255, 254, 0]  # 254.63 -> 255, 254.44 -> 254
+
     def test_clip_at_full_well_without_bloom(self):
         s = ResponseSettings(full_well_e=self.FW, bloom="none")
         q, info = clip_and_bloom(self._spot(), s)
