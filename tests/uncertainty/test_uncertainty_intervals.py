@@ -1,0 +1,91 @@
+"""Uncertain / Interval helpers, propagation against finite differences and Monte Carlo on analytic cases."""
+
+import math
+
+import numpy as np
+import pytest
+
+from allsky_core.errors import InputError
+from allsky_core.uncertainty import (
+    Interval,
+    Uncertain,
+    ci95_from_sigma,
+    interval_from_ellipse_bounds,
+    interval_from_samples,
+    monte_carlo,
+    numerical_jacobian,
+    propagate,
+    propagate_independent,
+)
+
+
+def test_uncertain_defaults_to_gaussian_ci95():
+    u = Uncertain(1000.0, 10.0, unit="m")
+    assert u.ci95.as_list() == pytest.approx([1000 - 19.59964, 1000 + 19.59964])
+    assert u.to_record() == {"estimate": 1000.0, "sigma": 10.0, "ci95": pytest.approx(u.ci95.as_list())}
+    assert u.relative_sigma == pytest.approx(0.01)
+
+
+def test_bad_sigmas_and_intervals():
+    with pytest.raises(InputError, match="sigma"):
+        Uncertain(1.0, -1.0)
+    with pytest.raises(InputError, match="sigma"):
+        ci95_from_sigma(1.0, float("nan"))
+    with pytest.raises(InputError, match="lo <= hi"):
+        Interval(2.0, 1.0)
+    with pytest.raises(InputError, match="covariance"):
+        propagate(lambda x: x, [1.0, 2.0], [[1.0, 2.0], [2.0, 1.0]])  # not positive semi-definite
+    with pytest.raises(InputError, match="sigma"):
+        propagate_independent(lambda x: x, [1.0], [0.0 - 1e-3])
+    with pytest.raises(InputError, match="samples"):
+        interval_from_samples([1.0, 2.0])
+
+
+def test_numerical_jacobian_matches_analytic():
+    f = lambda x: np.array([x[0] * x[1] ** 2, math.sin(x[2]) * x[0]])
+    x = np.array([1.3, -0.7, 0.4])
+    j = np.array([[x[1] ** 2, 2 * x[0] * x[1], 0], [math.sin(x[2]), 0, x[0] * math.cos(x[2])]])
+    np.testing.assert_allclose(numerical_jacobian(f, x), j, rtol=1e-8, atol=1e-10)
+
+
+def test_linear_propagation_is_exact_and_matches_monte_carlo():
+    a = np.array([[1.0, 2.0, 0.0], [0.5, -1.0, 3.0]])
+    c = np.array([[1.0, 0.3, 0.0], [0.3, 2.0, -0.4], [0.0, -0.4, 0.5]])
+    r = propagate(lambda x: a @ x, [1.0, 2.0, 3.0], c)
+    np.testing.assert_allclose(r.covariance, a @ c @ a.T, rtol=1e-8)
+    s = monte_carlo(lambda X: X @ a.T, [1.0, 2.0, 3.0], c, 20000, rng=3, vectorised=True)
+    np.testing.assert_allclose(np.cov(s.T), r.covariance, rtol=0.05, atol=0.05)
+
+
+def test_independent_quadrature_drops_correlation():
+    """f = x1 + x2 with corr -1: full σ is 0, quadrature gives sqrt(2)."""
+    c = np.array([[1.0, -1.0], [-1.0, 1.0]])
+    f = lambda x: np.array([x[0] + x[1]])
+    assert propagate(f, [0.0, 0.0], c).sigma[0] == pytest.approx(0.0, abs=1e-6)
+    assert propagate_independent(f, [0.0, 0.0], [1.0, 1.0]).sigma[0] == pytest.approx(math.sqrt(2))
+
+
+def test_ellipse_bounds_exact_for_reciprocal():
+    """z = b / d with d ~ N(d0, s): the 95 % interval is [b/(d0+1.96 s), b/(d0-1.96 s)], skewed."""
+    b, d0, s = 1000.0, 0.5, 0.08
+    iv = interval_from_ellipse_bounds(lambda x: b / x[0], [d0], [[s * s]])
+    assert iv.lo == pytest.approx(b / (d0 + 1.959964 * s), rel=1e-6)
+    assert iv.hi == pytest.approx(b / (d0 - 1.959964 * s), rel=1e-6)
+    assert iv.hi - b / d0 > b / d0 - iv.lo  # skewed upwards
+    rng = np.random.default_rng(0)
+    z = b / rng.normal(d0, s, 20000)
+    assert np.mean(iv.contains(z)) == pytest.approx(0.95, abs=0.01)
+    # The Gaussian interval of the linearised σ covers less on the long side.
+    g = ci95_from_sigma(b / d0, b * s / d0**2)
+    assert np.mean(z > g.hi) > 2 * np.mean(z > iv.hi)
+    pct = interval_from_samples(z)
+    assert pct.lo == pytest.approx(iv.lo, rel=0.02) and pct.hi == pytest.approx(iv.hi, rel=0.02)
+
+
+def test_ellipse_bounds_two_inputs_linear_combination():
+    """g = exp(x1 + 2 x2): monotonic in a linear combination, so the ellipse bound is exact."""
+    c = np.array([[0.01, 0.002], [0.002, 0.02]])
+    v = 1 * 0.01 + 4 * 0.02 + 2 * 2 * 0.002
+    iv = interval_from_ellipse_bounds(lambda x: math.exp(x[0] + 2 * x[1]), [0.0, 0.0], c)
+    assert iv.lo == pytest.approx(math.exp(-1.959964 * math.sqrt(v)), rel=1e-5)
+    assert iv.hi == pytest.approx(math.exp(1.959964 * math.sqrt(v)), rel=1e-5)
