@@ -1,0 +1,119 @@
+"""Study files, case expansion, bad input and a tiny sweep run in-process."""
+
+import json
+import os
+
+import pytest
+
+from synth.cli import main
+from synth.harness.factors import StudyError, apply_scene_factors
+from synth.harness.study import expand_cases, load_study, run_study
+
+TINY = """
+name = "tiny"
+scene = "test_pair"
+[render]
+size = 40
+spp = 1
+[factors]
+projection = ["equidistant", "stereographic"]
+cloud_base_m = [1000, 2000]
+"""
+
+
+def _study(tmp_path, text=TINY, name="tiny.toml"):
+    p = tmp_path / name
+    p.write_text(text)
+    return p
+
+
+def test_builtin_studies_load_and_expand():
+    sizes = {}
+    for name in ("lens-comparison", "baseline", "mounting", "thesis-reproduction"):
+        for profile in (None, "small"):
+            spec = load_study(name, profile=profile)
+            cases = expand_cases(spec)
+            assert len({c.case_id for c in cases}) == len(cases) == spec.n_cases
+            sizes[(name, profile)] = len(cases)
+    assert sizes[("lens-comparison", None)] == 4 * 6 * 3
+    assert set(load_study("thesis-reproduction").factors["method"]) == {"thesis", "auto"}
+
+
+def test_case_ids_are_stable_and_change_with_the_case(tmp_path):
+    a = expand_cases(load_study(_study(tmp_path)))
+    b = expand_cases(load_study(_study(tmp_path)))
+    assert [c.case_id for c in a] == [c.case_id for c in b]
+    c = expand_cases(load_study(_study(tmp_path, TINY.replace("spp = 1", "spp = 2"), "t2.toml")))
+    assert not {x.case_id for x in a} & {x.case_id for x in c}
+
+
+def test_factors_edit_the_scene():
+    spec = load_study("baseline")
+    scene = apply_scene_factors(spec.scene, {"baseline_m": 1000, "cloud_base_m": 2000, "tilt_deg": 2.0,
+                                             "projection": "equisolid", "seed": 7})
+    a, b = scene["stations"][0]["enu_m"], scene["stations"][1]["enu_m"]
+    assert ((b[0] - a[0]) ** 2 + (b[1] - a[1]) ** 2) ** 0.5 == pytest.approx(1000.0)
+    assert all(c["base_altitude_m"] == 2020.0 and c["top_altitude_m"] > 2020.0 for c in scene["clouds"])
+    assert all(s["camera"]["tilt_deg"] == 2.0 and s["camera"]["projection"] == "equisolid" for s in scene["stations"])
+    assert scene["render"]["seed"] == 7
+    from synth.scene import load_scene
+
+    load_scene(scene)  # still a valid scene
+
+
+@pytest.mark.parametrize("text, match", [
+    (TINY.replace("cloud_base_m =", "cloud_bse_m ="), "unknown factor 'cloud_bse_m'"),
+    (TINY.replace("[1000, 2000]", "[]"), "cloud_base_m: empty range"),
+    (TINY.replace("[1000, 2000]", "1000"), "expected a list"),
+    (TINY + "\n[nonsense]\nx = 1\n", "unknown key"),
+    (TINY.replace('scene = "test_pair"', 'scene = "no_such_scene"'), "scene"),
+])
+def test_bad_study_files(tmp_path, text, match, capsys):
+    p = _study(tmp_path, text, "bad.toml")
+    with pytest.raises(StudyError, match=match):
+        load_study(p)
+    out = tmp_path / "out"
+    out.mkdir()
+    (out / "results.csv").write_text("previous results\n")
+    assert main(["study", str(p), "--out", str(out), "--workers", "0"]) == 2
+    assert match.split("'")[0].split(":")[0] in capsys.readouterr().err
+    assert (out / "results.csv").read_text() == "previous results\n"
+    assert sorted(os.listdir(out)) == ["results.csv"]
+
+
+def test_unknown_profile(tmp_path):
+    with pytest.raises(StudyError, match="unknown profile 'big'"):
+        load_study(_study(tmp_path), profile="big")
+
+
+def test_dead_scheduler_is_a_clear_error(tmp_path, capsys):
+    out = tmp_path / "out"
+    out.mkdir()
+    (out / "results.csv").write_text("previous results\n")
+    import time
+
+    t0 = time.monotonic()
+    assert main(["study", str(_study(tmp_path)), "--out", str(out), "--scheduler", "tcp://127.0.0.1:9"]) == 2
+    assert time.monotonic() - t0 < 30
+    assert "no Dask scheduler answered" in capsys.readouterr().err
+    assert sorted(os.listdir(out)) == ["results.csv"]
+    assert (out / "results.csv").read_text() == "previous results\n"
+
+
+def test_tiny_study_in_process_and_resume(tmp_path):
+    spec = load_study(_study(tmp_path))
+    out = tmp_path / "out"
+    res = run_study(spec, out, workers=0, progress=False)
+    assert res.n_cases == 4 and res.n_run == 4 and res.n_errors == 0
+    import pandas as pd
+
+    df = pd.read_csv(res.results_csv)
+    assert set(df["case_id"]) == {c.case_id for c in expand_cases(spec)}
+    assert {"projection", "cloud_base_m", "estimator", "quantity", "error"} <= set(df.columns)
+    assert (out / "results.parquet").exists() and (out / "report.md").exists()
+    report = (out / "report.md").read_text()
+    assert "median" in report.lower() and "P95" in report
+    marks = {p.parent.name: json.loads(p.read_text())["run"] for p in out.glob("cases/*/done.json")}
+    again = run_study(spec, out, workers=0, progress=False)
+    assert again.n_skipped == 4 and again.n_run == 0
+    assert marks == {p.parent.name: json.loads(p.read_text())["run"] for p in out.glob("cases/*/done.json")}
