@@ -493,6 +493,92 @@ def run_cloud_base_network(ctx: Context) -> None:
         _guard(ctx, "cloud_base_network", "network_sparse", label, network_rays, quantity="cloud_base_altitude_m")
 
 
+# -- 6. position and width ------------------------------------------------------------
+
+
+def _best_base_records(ctx: Context, station: str):
+    """Scene record and per-cloud records (label -> record) of the best cloud-base method for a station."""
+    scene = ctx.scene_base(station)
+    if scene is None:
+        return None, {}
+    per_cloud = {r["cloud"]: r for r in ctx.cloud_bases
+                 if r["estimator"] == scene["estimator"] and r["method"] == scene["method"]
+                 and r["station"] == scene["station"] and r.get("cloud") not in (None, "scene")
+                 and str(r["cloud"]).startswith(f"{station}:")}
+    return scene, per_cloud
+
+
+def _locate_station(ctx: Context, st) -> list:
+    geo = _geometry("georef")
+    scene, per_cloud = _best_base_records(ctx, st.name)
+    if scene is None:
+        raise InputError(f"station {st.name}: no cloud-base estimate to put the clouds on")
+    cam = ctx.camera(st.name)
+    ref = _position(ctx.obs.reference)
+    kw = dict(station=st.name, segmentation=ctx.options.segmentation, reference=ref,
+              cloud_base_sigma_m=scene["sigma"] or 0.0)
+    img = st.frames[0].image
+    locs = geo.locate_clouds(img, cam, scene["estimate"], _position(st), **kw)
+    # Use a cloud's own base where the base estimator labelled the same region (same representative pixel).
+    own = {}
+    for loc in locs:
+        r = per_cloud.get(loc.cloud)
+        if r is not None and r.get("pixel") and math.hypot(r["pixel"][0] - loc.pixel[0],
+                                                            r["pixel"][1] - loc.pixel[1]) < 1.5:
+            own[loc.cloud] = r["estimate"]
+    if own:
+        locs = geo.locate_clouds(img, cam, {"scene": scene["estimate"], **own}, _position(st), **kw)
+    src = f"{scene['estimator']}/{scene['method']}"
+    out = []
+    for loc in locs:
+        for r in loc.records(st.name):
+            r["diagnostics"] = {**r.get("diagnostics", {}), "cloud_base_from": src,
+                                "own_cloud_base": loc.cloud in own}
+            if ctx.options.method == "thesis":
+                r["method"] = f"thesis_{r['method']}"
+            out.append(normalise(r))
+    return out
+
+
+def run_location(ctx: Context) -> None:
+    for st in ctx.obs.stations:
+        if st.name not in ctx.calibrations:
+            continue
+        method = "thesis_georef" if ctx.options.method == "thesis" else "georef"
+        _guard(ctx, "cloud_location", method, st.name, lambda st=st: _locate_station(ctx, st),
+               quantity="cloud_distance_m")
+
+
+# -- 7. cloud top ------------------------------------------------------------------
+
+
+def run_cloud_top(ctx: Context) -> None:
+    mod = _module("allsky_core.geometry.cloudtop")
+    if mod is None:
+        return
+    fn = getattr(mod, "cloud_top_xor", None) or getattr(mod, "cloud_top", None)
+    if fn is None:
+        return
+    for a_name, b_name in pairs([s.name for s in ctx.obs.stations]):
+        a, b = ctx.obs.station(a_name), ctx.obs.station(b_name)
+        label = f"{a_name}+{b_name}"
+
+        def top(a=a, b=b, label=label):
+            scene, _ = _best_base_records(ctx, a.name)
+            if scene is None:
+                raise InputError(f"pair {label}: no cloud-base estimate for the cloud top")
+            res = fn(a.frames[0].image, b.frames[0].image, ctx.camera(a.name), ctx.camera(b.name),
+                     _position(a), _position(b), cloud_base_altitude_m=scene["estimate"],
+                     stations=(a.name, b.name), segmentation=ctx.options.segmentation)
+            results = res if isinstance(res, (list, tuple)) else [res]
+            out = []
+            for r in results:
+                out += [normalise(x) for x in r.records(label)]
+            return out
+
+        _guard(ctx, "cloud_top", "xor", label, top, quantity="cloud_top_altitude_m")
+
+
 # -- registry --------------------------------------------------------------------------
 
 #: The pipeline, in order. Each entry: (name, function(ctx)).
@@ -502,6 +588,8 @@ PIPELINE = [
     ("cloud_base_one_camera", run_cloud_base_one_camera),
     ("cloud_base_network", run_cloud_base_network),
     ("cloudiness", run_cloudiness),
+    ("cloud_location", run_location),
+    ("cloud_top", run_cloud_top),
 ]
 
 

@@ -39,6 +39,8 @@ CLOUD_QUANTITIES = {
     "cloud_east_m": None,
     "cloud_north_m": None,
     "cloud_distance_m": None,
+    "cloud_latitude_deg": "centre_latitude_deg",
+    "cloud_longitude_deg": "centre_longitude_deg",
 }
 
 CLOUD_FRACTION_DEFINITIONS = ("pixel_count", "area", "solid_angle")
@@ -223,7 +225,12 @@ def score_record(rec: dict, truth: dict, positions: dict, reference: str) -> dic
                 if t is None:
                     out.update(status="unscored", reason=f"truth has no {CLOUD_QUANTITIES[q]}")
                     return out
-                ref_value = t - station_alt if q.endswith("altitude_m") else t
+                if q.endswith("altitude_m"):
+                    ref_value = t - station_alt
+                elif q.endswith("_deg"):
+                    ref_value = None
+                else:
+                    ref_value = t
             else:
                 ref_geo = positions[reference] if q in ("cloud_east_m", "cloud_north_m") else positions[station]
                 en = _cloud_enu(cl, ref_geo)
