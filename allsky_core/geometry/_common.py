@@ -177,8 +177,30 @@ def cloud_mask(image, camera: Camera, method: str = "hyta", max_zenith_deg: floa
     return segment(img, method=method, valid_mask=view_mask(camera, max_zenith_deg))
 
 
-def label_clouds(mask, min_pixels: int = 20):
+def clean_mask(mask, radius_px: int = 1) -> np.ndarray:
+    """Remove speckle from a cloud mask: opening then closing with a disc, holes filled."""
+    m = np.asarray(mask, bool)
+    if radius_px <= 0:
+        return m
+    st = cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (2 * radius_px + 1, 2 * radius_px + 1))
+    u = m.astype(np.uint8)
+    u = cv2.morphologyEx(u, cv2.MORPH_OPEN, st)
+    u = cv2.morphologyEx(u, cv2.MORPH_CLOSE, st)
+    return ndimage.binary_fill_holes(u.astype(bool))
+
+
+def smooth(gray, sigma_px: float):
+    """Gaussian smoothing of a grey image (suppresses pixel noise before matching) [px]."""
+    g = np.asarray(gray, np.float32)
+    if sigma_px <= 0:
+        return g
+    return cv2.GaussianBlur(g, (0, 0), sigma_px)
+
+
+def label_clouds(mask, min_pixels: int = 20, clean_radius_px: int = 1):
     """Connected cloud regions (8-connectivity) of at least ``min_pixels`` pixels.
+
+    The mask is first cleaned by :func:`clean_mask` (``clean_radius_px``).
 
     Returns
     -------
@@ -187,7 +209,7 @@ def label_clouds(mask, min_pixels: int = 20):
     n : int
         Number of regions.
     """
-    lab, n = ndimage.label(np.asarray(mask, bool), structure=np.ones((3, 3)))
+    lab, n = ndimage.label(clean_mask(mask, clean_radius_px), structure=np.ones((3, 3)))
     if n == 0:
         return lab.astype(np.int32), 0
     sizes = np.bincount(lab.ravel())[1:]

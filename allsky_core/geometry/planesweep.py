@@ -40,6 +40,7 @@ from allsky_core.geometry._common import (
     representative_pixel,
     stations_enu,
     to_gray_u8,
+    smooth,
 )
 from allsky_core.geometry.results import CloudBaseEstimate, CloudBaseResult
 
@@ -104,6 +105,8 @@ def zncc_map(a, b, window_px: int = 7, eps: float = 1e-3):
 
 
 def _parabola_peak(x, y):
+    if not np.any(np.isfinite(y)):
+        return math.nan, False
     i = int(np.nanargmax(y))
     if i == 0 or i == len(y) - 1 or not np.all(np.isfinite(y[i - 1 : i + 2])):
         return float(x[i]), False
@@ -116,6 +119,27 @@ def _parabola_peak(x, y):
     t = 0.5 * (y0 - y2) / den
     lx = np.log(x1) + t * (np.log(x2) - np.log(x0)) / 2
     return float(np.exp(lx)), True
+
+
+def _combine_clouds(clouds, pooled, alt0):
+    """Scene estimate: median of the per-cloud heights weighted by their scored pixels."""
+    h = np.array([c.height_m for c in clouds])
+    w = np.array([max(c.n_points, 1) for c in clouds], float)
+    sg = np.array([c.sigma_m if np.isfinite(c.sigma_m) else np.nan for c in clouds])
+    order = np.argsort(h)
+    cw = np.cumsum(w[order]) / w.sum()
+    med = float(h[order][np.searchsorted(cw, 0.5)])
+    spread = float(np.sum(w * np.abs(h - med)) / w.sum() * 1.2533) if h.size > 1 else clouds[0].spread_m
+    with np.errstate(invalid="ignore"):
+        sigma = float(1.2533 * np.sqrt(np.nansum((w * sg) ** 2)) / w.sum()) if np.any(np.isfinite(sg)) else math.nan
+    if h.size == 1:
+        sigma = clouds[0].sigma_m
+    return CloudBaseEstimate(
+        cloud="scene", pixel=clouds[int(np.argmax(w))].pixel, altitude_m=med + alt0, height_m=med,
+        sigma_m=sigma, spread_m=spread, ci95=(med + alt0 - 1.96 * sigma, med + alt0 + 1.96 * sigma),
+        n_points=int(w.sum()),
+        diagnostics={"n_clouds": int(h.size), "pooled_height_m": pooled.height_m, "combined": "weighted_median"},
+    )
 
 
 def cloud_base_plane_sweep(
@@ -132,7 +156,9 @@ def cloud_base_plane_sweep(
     n_coarse: int = 50,
     n_fine: int = 15,
     max_zenith_deg: float = 70.0,
-    window_px: int = 7,
+    window_px: int = 9,
+    smooth_px: float = 1.0,
+    target: str = "base",
     min_texture: float = 2.0,
     tile_px: int = 24,
     min_pixels: int = 20,
@@ -166,6 +192,14 @@ def cloud_base_plane_sweep(
         Extent of the map around the first station [deg].
     window_px : int
         ZNCC window [map px].
+    target : str
+        ``"base"`` (default): score only the part of each cloud facing away
+        from every station, whose outline is the cloud's base edge in all
+        views (the near outline is formed by the sides and tops, which lie
+        higher); ``"all"``: the whole cloud (its silhouette height).
+    smooth_px : float
+        Gaussian smoothing of the images before resampling (pixel noise of
+        renders and sensors is not shared between stations) [image px].
     min_texture : float
         Smallest local standard deviation, in grey levels, for a map pixel to count [DN].
     tile_px : int
@@ -215,7 +249,7 @@ def cloud_base_plane_sweep(
     labels, n_clouds = label_clouds(m0, min_pixels)
     if n_clouds == 0:
         raise NoDetectionError(f"images[0]: no cloud region of at least {min_pixels} px")
-    grays = [to_gray_u8(im).astype(np.float32) for im in imgs]
+    grays = [smooth(to_gray_u8(im), smooth_px) for im in imgs]
     qe, qn = slope_grid(cams[0], max_zenith_deg, max_px=max_map_px)
     # reference map: independent of height
     mu0, mv0, val0 = plane_maps(cams[0], enu[0], 1.0, qe, qn)
@@ -235,32 +269,66 @@ def cloud_base_plane_sweep(
             ws.append(w)
         return np.mean(zs, axis=0), np.sum(ws, axis=0)
 
+    if target not in ("base", "all"):
+        raise InputError(f"target: expected 'base' or 'all', got {target!r}")
     if heights_m is None:
         hs = np.geomspace(min_height_m, max_height_m, n_coarse)
     else:
         hs = np.sort(np.asarray(heights_m, float))
         if hs.size < 3 or np.any(hs <= 0):
             raise InputError(f"heights_m: expected at least 3 positive heights [m], got {hs}")
-    regions = [("scene", lab_map > 0)] + [(f"{names[0]}:{k}", lab_map == k) for k in range(1, n_clouds + 1)]
-    coarse = np.zeros((len(regions), hs.size))
+    # Regions: each cloud's map pixels (rows, cols, ground slopes); the scene is their union.
+    horiz = enu[:, :2] - enu[0, :2]
+    regions = []
+    for k in range(1, n_clouds + 1):
+        rr, cc = np.nonzero(lab_map == k)
+        if rr.size:
+            q = np.stack([qe[rr, cc], qn[rr, cc]], axis=-1)
+            regions.append((f"{names[0]}:{k}", k, rr, cc, q, q.mean(axis=0)))
+    if regions:
+        regions.insert(0, ("scene", 1, np.concatenate([r[2] for r in regions]), np.concatenate([r[3] for r in regions]),
+                           np.concatenate([r[4] for r in regions]), None))
+        # the scene's "far" test is done per cloud: keep each pixel's own cloud centroid
+        regions[0] = regions[0][:5] + (np.concatenate([np.repeat(r[5][None], r[2].size, 0) for r in regions[1:]]),)
+    else:
+        raise NoOverlapError("images[0]: no cloud pixel inside the map")
+
+    def select(reg, h):
+        """Pixels of a region used at height h: all, or (target='base') the part facing away from every station."""
+        _, _, rr, cc, q, c = reg
+        if target == "all":
+            return np.ones(rr.size, bool)
+        c = np.broadcast_to(c, q.shape)
+        keep = np.ones(rr.size, bool)
+        for k in range(len(imgs)):
+            qk = horiz[k] / max(h - enu[k, 2], 1e-6)
+            away = c - qk
+            nrm = np.linalg.norm(away, axis=-1)
+            far = np.sum((q - c) * away, axis=-1) > 0
+            keep &= far | (nrm < 1e-9)
+        return keep
+
+    coarse = np.full((len(regions), hs.size), np.nan)
     counts = np.zeros((len(regions), hs.size))
     for j, h in enumerate(hs):
         z, w = score_maps(h)
-        for r, (_, reg) in enumerate(regions):
-            sel = reg & (w > 0)
+        for r, reg in enumerate(regions):
+            rr, cc = reg[2], reg[3]
+            sel = select(reg, h) & (w[rr, cc] > 0)
             counts[r, j] = sel.sum()
-            coarse[r, j] = z[sel].sum() / max(sel.sum(), 1) if sel.any() else np.nan
+            if sel.any():
+                coarse[r, j] = z[rr[sel], cc[sel]].mean()
     if np.nanmax(counts[0]) < min_overlap_px:
         raise NoOverlapError(
             f"images: at most {int(np.nanmax(counts[0]))} textured cloud map pixels are seen by every station; "
             f"expected at least {min_overlap_px} (the views do not overlap)"
         )
     # tiles for the bootstrap
-    ty, tx = np.indices(qe.shape) // tile_px
-    tile_id = ty * (qe.shape[1] // tile_px + 1) + tx
+    tile_w = qe.shape[1] // tile_px + 1
     rng = np.random.default_rng(seed)
     estimates = []
-    for r, (name, reg) in enumerate(regions):
+    for r, reg in enumerate(regions):
+        name, k, rr, cc = reg[:4]
         if r > 0 and (np.nanmax(counts[r]) < min_overlap_px or not np.any(np.isfinite(coarse[r]))):
             continue
         sc = np.where(counts[r] >= min(min_overlap_px, np.nanmax(counts[r])), coarse[r], np.nan)
@@ -269,38 +337,40 @@ def cloud_base_plane_sweep(
         i = int(np.nanargmax(sc))
         lo, hi = hs[max(i - 1, 0)], hs[min(i + 1, hs.size - 1)]
         fine_h = np.geomspace(lo, hi, n_fine)
-        rows, cols = np.nonzero(reg)
         pad = window_px
-        box = (slice(max(rows.min() - pad, 0), rows.max() + pad + 1),
-               slice(max(cols.min() - pad, 0), cols.max() + pad + 1))
-        reg_b, tile_b = reg[box], tile_id[box]
-        tiles = np.unique(tile_b[reg_b])
+        r0, c0 = max(rr.min() - pad, 0), max(cc.min() - pad, 0)
+        box = (slice(r0, rr.max() + pad + 1), slice(c0, cc.max() + pad + 1))
+        tile_of = (rr // tile_px) * tile_w + cc // tile_px
+        tiles = np.unique(tile_of)
+        tid = np.searchsorted(tiles, tile_of)
         tile_sums = np.zeros((tiles.size, n_fine))
         tile_cnt = np.zeros((tiles.size, n_fine))
         for j, h in enumerate(fine_h):
             z, w = score_maps(h, box)
-            sel = reg_b & (w > 0)
-            tid = np.searchsorted(tiles, tile_b[sel])
-            tile_sums[:, j] = np.bincount(tid, weights=z[sel], minlength=tiles.size)
-            tile_cnt[:, j] = np.bincount(tid, minlength=tiles.size)
+            sel = select(reg, h) & (w[rr - r0, cc - c0] > 0)
+            tile_sums[:, j] = np.bincount(tid[sel], weights=z[rr[sel] - r0, cc[sel] - c0], minlength=tiles.size)
+            tile_cnt[:, j] = np.bincount(tid[sel], minlength=tiles.size)
+
         def peak(ts, tc):
             with np.errstate(invalid="ignore", divide="ignore"):
                 y = ts.sum(0) / tc.sum(0)
             return _parabola_peak(fine_h, y)
+
         h_best, refined = peak(tile_sums, tile_cnt)
         boots = []
         if tiles.size >= 3:
             for _ in range(n_bootstrap):
                 pick = rng.integers(0, tiles.size, tiles.size)
                 boots.append(peak(tile_sums[pick], tile_cnt[pick])[0])
-        sigma = float(np.std(boots, ddof=1)) if boots else math.nan
-        # spread: heights preferred by individual tiles
+        boots = np.asarray(boots, float)
+        boots = boots[np.isfinite(boots)]
+        sigma = float(np.std(boots, ddof=1)) if boots.size >= 2 else math.nan
+        used = tile_cnt.sum(1) > 0
         with np.errstate(invalid="ignore", divide="ignore"):
-            per_tile = fine_h[np.nanargmax(np.where(tile_cnt > 0, tile_sums / np.maximum(tile_cnt, 1), -np.inf), axis=1)]
-        spread = float(np.median(np.abs(per_tile - np.median(per_tile))) * 1.4826)
+            per_tile = fine_h[np.argmax(np.where(tile_cnt[used] > 0, tile_sums[used] / np.maximum(tile_cnt[used], 1), -np.inf), axis=1)]
+        spread = float(np.median(np.abs(per_tile - np.median(per_tile))) * 1.4826) if per_tile.size else math.nan
         with np.errstate(invalid="ignore", divide="ignore"):
             fine_curve = tile_sums.sum(0) / tile_cnt.sum(0)
-        k = 1 if name == "scene" else int(name.split(":")[1])
         estimates.append(CloudBaseEstimate(
             cloud=name,
             pixel=tuple(representative_pixel(labels, k)),
@@ -310,19 +380,25 @@ def cloud_base_plane_sweep(
             spread_m=spread,
             ci95=(h_best + alt0 - 1.96 * sigma, h_best + alt0 + 1.96 * sigma),
             n_points=int(tile_cnt.sum(0).max()),
-            diagnostics={"peak_zncc": float(np.nanmax(fine_curve)), "refined": refined,
-                         "n_tiles": int(tiles.size), "coarse_peak_m": float(hs[i])},
+            diagnostics={"peak_zncc": float(np.nanmax(fine_curve)) if np.any(np.isfinite(fine_curve)) else math.nan,
+                         "refined": refined, "n_tiles": int(used.sum()), "coarse_peak_m": float(hs[i]),
+                         "at_sweep_limit": bool(i == 0 or i == hs.size - 1), "target": target},
         ))
     if not estimates or estimates[0].cloud != "scene":
         raise NoOverlapError("images: no overlapping textured cloud pixels at any candidate height")
+    pooled = estimates[0]
+    clouds = [e for e in estimates[1:] if np.isfinite(e.height_m) and not e.diagnostics["at_sweep_limit"]]
+    rejected = [e.cloud for e in estimates[1:] if e not in clouds]
+    scene = _combine_clouds(clouds, pooled, alt0) if clouds else pooled
     return CloudBaseResult(
         method="plane_sweep",
-        scene=estimates[0],
-        clouds=tuple(estimates[1:]),
+        scene=scene,
+        clouds=tuple(clouds),
         points_enu_m=np.zeros((0, 3)),
         residuals=np.zeros(0),
         n_matches=int(np.nanmax(counts[0])),
         n_inliers=int(estimates[0].n_points),
         diagnostics={"stations": "+".join(names), "heights_m": hs, "score": coarse[0],
-                     "map_px": int(qe.shape[0]), "stations_enu_m": enu.tolist()},
+                     "map_px": int(qe.shape[0]), "stations_enu_m": enu.tolist(),
+                     "pooled_height_m": pooled.height_m, "rejected_clouds": rejected},
     )
