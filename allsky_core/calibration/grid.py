@@ -46,11 +46,14 @@ class GridLayout:
         Marker spacing [m].
     count : int
         Markers per row and per column [-].
+    marker_radius_m : float
+        Radius of each (disk) marker; 0 for point targets [m].
     """
 
     height_m: float = 0.30
     spacing_m: float = 0.04
     count: int = 31
+    marker_radius_m: float = 0.006
 
     def __post_init__(self):
         if not self.height_m > 0:
@@ -70,9 +73,17 @@ class GridLayout:
         yy, xx = np.meshgrid(k[::-1], k, indexing="ij")
         return np.stack([xx, yy, np.full_like(xx, self.height_m)], axis=-1).reshape(-1, 3)
 
+    def outlines_enu_m(self, n_vertices: int = 16) -> np.ndarray | None:
+        """Rim points of every marker disk (count**2, n_vertices, 3) [m], or None for point targets."""
+        if self.marker_radius_m <= 0:
+            return None
+        a = 2 * np.pi * np.arange(n_vertices) / n_vertices
+        ring = np.stack([np.cos(a), np.sin(a), np.zeros_like(a)], axis=-1) * self.marker_radius_m
+        return self.positions_enu_m()[:, None, :] + ring[None]
+
     @classmethod
     def from_dict(cls, d: dict) -> "GridLayout":
-        keys = {"height_m", "spacing_m", "count"}
+        keys = {"height_m", "spacing_m", "count", "marker_radius_m"}
         return cls(**{k: d[k] for k in keys if k in d})
 
 
@@ -115,10 +126,12 @@ def detect_markers(image_uint8, *, valid_mask=None, max_marker_px: int = 15, k_s
     if n == 0:
         return MarkerDetections(np.zeros((0, 2)), np.zeros(0), np.zeros(0))
     idx = np.arange(1, n + 1)
-    # Grow each blob by one pixel so the centroid sees its whole rim.
-    grown = ndimage.grey_dilation(labels, size=(3, 3))
+    # Grow each blob by two pixels so the centroid sees its whole anti-aliased rim, and weight by the
+    # background-subtracted signal without a threshold (a threshold would cut the rim unevenly where the
+    # projection compresses one side of the blob).
+    grown = ndimage.grey_dilation(labels, size=(5, 5))
     grown = np.where(labels > 0, labels, grown)
-    w = np.clip(th - 0.5 * thr, 0.0, None)
+    w = th
     area = ndimage.sum(np.ones_like(lum), labels, idx)
     wsum = ndimage.sum(w, grown, idx)
     vv, uu = np.mgrid[0 : lum.shape[0], 0 : lum.shape[1]]
@@ -245,7 +258,9 @@ def calibrate_grid(image_uint8, lens_spec: dict, layout: GridLayout | None = Non
     """
     spec = _check_spec(lens_spec)
     img = check_image(image_uint8, "image_uint8", (spec["height"], spec["width"]))
-    mk = (layout or GridLayout()).positions_enu_m() if markers_enu_m is None else np.asarray(markers_enu_m, float)
+    layout = layout or GridLayout()
+    mk = layout.positions_enu_m() if markers_enu_m is None else np.asarray(markers_enu_m, float)
+    outl = layout.outlines_enu_m() if markers_enu_m is None else None
     guess = nominal_camera(img, spec, heading_prior_deg)
     dets = detect_markers(img)
     if len(dets.pixels_px) < 6:
@@ -254,7 +269,8 @@ def calibrate_grid(image_uint8, lens_spec: dict, layout: GridLayout | None = Non
     if len(im) < 8:
         raise TooFewPointsError(f"image_uint8: only {len(im)} grid markers matched (need 8)")
     sel = select_projection(mk[im], dets.pixels_px[idet], spec["width"], spec["height"], spec["fov_deg"],
-                            candidates=candidates, criterion=criterion)
+                            candidates=candidates, criterion=criterion,
+                            outlines_enu=None if outl is None else outl[im])
     return calibration_from_fit(sel.best, "grid", {
         "criterion": criterion, "scores": sel.scores, "failed": sel.failed, "n_blobs": int(len(dets.pixels_px)),
         "n_matched": int(len(im)), "marker_index": im.tolist(),

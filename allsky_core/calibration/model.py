@@ -112,6 +112,33 @@ def project_parameters(x, projection: str, directions_enu) -> np.ndarray:
     return np.stack([cx + r * np.cos(psi), cy + r * np.sin(psi)], axis=1)
 
 
+def _polygon_centroid(poly):
+    """Area centroids (N, 2) of polygons (N, K, 2) (shoelace formula)."""
+    x, y = poly[..., 0], poly[..., 1]
+    x1, y1 = np.roll(x, -1, axis=1), np.roll(y, -1, axis=1)
+    cr = x * y1 - x1 * y
+    a = cr.sum(axis=1) / 2.0
+    cx = ((x + x1) * cr).sum(axis=1) / (6.0 * a)
+    cy = ((y + y1) * cr).sum(axis=1) / (6.0 * a)
+    return np.stack([cx, cy], axis=1)
+
+
+def project_targets(x, projection: str, directions_enu, outlines_enu=None) -> np.ndarray:
+    """Model pixels of targets: the projected direction, or the area centroid of the projected outline.
+
+    A finite target (a marker disk) images as a blob whose brightness centroid is
+    the area centroid of its projected outline, not the projection of its centre
+    (about 0.02 px apart for 6 mm markers at 30 cm); ``outlines_enu`` (N, K, 3)
+    gives K directions around each target's rim.
+    """
+    if outlines_enu is None:
+        return project_parameters(x, projection, directions_enu)
+    o = np.asarray(outlines_enu, float)
+    n, k, _ = o.shape
+    pix = project_parameters(x, projection, o.reshape(-1, 3)).reshape(n, k, 2)
+    return _polygon_centroid(pix)
+
+
 @dataclasses.dataclass(frozen=True)
 class CameraFit:
     """Result of one least-squares camera fit.
@@ -220,7 +247,8 @@ def _initial_parameters(dirs, pix, projection, n_k, width, height, fov_deg, init
 
 def fit_camera(directions_enu, pixels_px, projection: str, width: int, height: int, fov_deg: float,
                *, n_k: int = 4, initial: Camera | None = None, fit_tilt: bool = True,
-               reject_outliers: bool = True, rejection_chi2: float = 13.8, use=None) -> CameraFit:
+               reject_outliers: bool = True, rejection_chi2: float = 13.8, use=None,
+               outlines_enu=None, offsets_px=None) -> CameraFit:
     """Fit a fisheye camera to points of known direction (generalised collinearity, seed 001 eq. 2-3).
 
     Parameters
@@ -247,6 +275,12 @@ def fit_camera(directions_enu, pixels_px, projection: str, width: int, height: i
         (chi-square, 2 degrees of freedom, 99.9 % by default) and refit [-].
     use : array_like of bool, shape (N,), optional
         Points allowed in the adjustment (default all); the others only get residuals.
+    outlines_enu : array_like of shape (N, K, 3), optional
+        Rim directions of finite targets; their model pixel is the projected
+        outline's area centroid (see :func:`project_targets`).
+    offsets_px : array_like of shape (N, 2), optional
+        Fixed offsets added to the projected directions (a precomputed
+        outline-centroid correction; cheaper than ``outlines_enu``) [px].
 
     Returns
     -------
@@ -290,6 +324,15 @@ def fit_camera(directions_enu, pixels_px, projection: str, width: int, height: i
         )
 
     x0 = _initial_parameters(dirs, pix, projection, n_k, width, height, fov_deg, initial)
+    outl = None if outlines_enu is None else np.asarray(outlines_enu, float)
+    if outl is not None and (outl.ndim != 3 or outl.shape[0] != n_pts or outl.shape[2] != 3):
+        raise InputError(f"outlines_enu: expected shape ({n_pts}, K, 3), got {outl.shape}")
+
+    offs = np.zeros_like(pix) if offsets_px is None else np.asarray(offsets_px, float).reshape(pix.shape)
+
+    def proj_sel(x, sel):
+        return project_targets(x, projection, dirs[sel], None if outl is None else outl[sel]) + offs[sel]
+
     free = np.ones(len(names), bool)
     if not fit_tilt:
         free[-2:] = False
@@ -297,18 +340,18 @@ def fit_camera(directions_enu, pixels_px, projection: str, width: int, height: i
     inl = np.ones(n_pts, bool) if use is None else np.asarray(use, bool).copy()
     allowed = inl.copy()
     for _round in range(6):
-        d_in, p_in = dirs[inl], pix[inl]
+        sel_in, p_in = inl.copy(), pix[inl]
 
-        def resid(xf, d_in=d_in, p_in=p_in):
+        def resid(xf, sel_in=sel_in, p_in=p_in):
             x = x0.copy()
             x[free] = xf
-            return (p_in - project_parameters(x, projection, d_in)).ravel()
+            return (p_in - proj_sel(x, sel_in)).ravel()
 
         sol = least_squares(resid, x0[free], method="lm", x_scale="jac", xtol=1e-13, ftol=1e-13, gtol=1e-13,
                             max_nfev=4000)
         x0 = x0.copy()
         x0[free] = sol.x
-        v_all = pix - project_parameters(x0, projection, dirs)
+        v_all = pix - proj_sel(x0, slice(None))
         dof = 2 * int(inl.sum()) - u
         s02 = float(np.sum(v_all[inl] ** 2)) / max(dof, 1)
         if not reject_outliers or dof < 10:
@@ -320,13 +363,12 @@ def fit_camera(directions_enu, pixels_px, projection: str, width: int, height: i
     if not np.all(np.isfinite(x0)):
         raise DegenerateGeometryError(f"{projection}: the adjustment diverged")
 
-    d_in, p_in = dirs[inl], pix[inl]
     steps = np.array([1e-4, 1e-4, 1e-4 * max(abs(x0[2]), 1.0), *([1e-6] * n_k), 1e-5, 1e-5, 1e-5])[free]
 
     def model(xf):
         x = x0.copy()
         x[free] = xf
-        return project_parameters(x, projection, d_in).ravel()
+        return proj_sel(x, inl).ravel()
 
     J = _jacobian(model, x0[free], steps)
     Nm = J.T @ J
@@ -341,7 +383,7 @@ def fit_camera(directions_enu, pixels_px, projection: str, width: int, height: i
             f"all of {[n for n, f_ in zip(names, free) if f_]}"
         )
     q = np.linalg.inv(Ns) / np.outer(scale, scale)
-    v = pix - project_parameters(x0, projection, dirs)
+    v = pix - proj_sel(x0, slice(None))
     n_obs = 2 * int(inl.sum())
     rss = float(np.sum(v[inl] ** 2))
     dof = n_obs - u
@@ -406,7 +448,7 @@ def candidate_name(projection: str, n_k: int = 0) -> str:
 
 def select_projection(directions_enu, pixels_px, width: int, height: int, fov_deg: float,
                       *, candidates=DEFAULT_CANDIDATES, criterion: str = "bic", initial: Camera | None = None,
-                      fit_tilt: bool = True, reject_outliers: bool = True) -> ProjectionSelection:
+                      fit_tilt: bool = True, reject_outliers: bool = True, outlines_enu=None) -> ProjectionSelection:
     """Fit every candidate projection and keep the one with the lowest information criterion.
 
     Parameters
@@ -417,6 +459,8 @@ def select_projection(directions_enu, pixels_px, width: int, height: int, fov_de
         Candidates; orthographic is skipped when ``fov_deg > 180`` [-].
     criterion : str
         ``"bic"`` (Schwarz 1978) or ``"aic"``.
+    outlines_enu : array_like of shape (N, K, 3), optional
+        Rim directions of finite targets (see :func:`fit_camera`).
 
     Raises
     ------
@@ -428,12 +472,19 @@ def select_projection(directions_enu, pixels_px, width: int, height: int, fov_de
     fits, scores, failed = {}, {}, {}
     first_error = None
     use = None
+    offsets = None
+    proj_f, nk_f = max(candidates, key=lambda c: c[1] if c[0] == "polynomial" else -1)
+    if outlines_enu is not None:
+        # Finite targets: the outline-centroid offsets, from a flexible fit, are held fixed for all candidates.
+        rough = fit_camera(directions_enu, pixels_px, proj_f, width, height, fov_deg, n_k=max(nk_f, 1),
+                           initial=initial, fit_tilt=fit_tilt, reject_outliers=reject_outliers)
+        offsets = (project_targets(rough.parameters, rough.projection, directions_enu, outlines_enu)
+                   - project_parameters(rough.parameters, rough.projection, directions_enu))
     if reject_outliers:
         # Outliers are found once, by the most flexible candidate (which fits every family), so that
         # all candidates are compared on the same points.
-        proj_f, nk_f = max(candidates, key=lambda c: c[1] if c[0] == "polynomial" else -1)
         flexible = fit_camera(directions_enu, pixels_px, proj_f, width, height, fov_deg, n_k=max(nk_f, 1),
-                              initial=initial, fit_tilt=fit_tilt, reject_outliers=True)
+                              initial=initial, fit_tilt=fit_tilt, reject_outliers=True, offsets_px=offsets)
         use = flexible.inliers
     for proj, n_k in candidates:
         name = candidate_name(proj, n_k)
@@ -442,7 +493,8 @@ def select_projection(directions_enu, pixels_px, width: int, height: int, fov_de
             continue
         try:
             fit = fit_camera(directions_enu, pixels_px, proj, width, height, fov_deg, n_k=max(n_k, 1),
-                             initial=initial, fit_tilt=fit_tilt, reject_outliers=False, use=use)
+                             initial=initial, fit_tilt=fit_tilt, reject_outliers=False, use=use,
+                             offsets_px=offsets)
         except (TooFewPointsError, DegenerateGeometryError, InputError) as exc:
             failed[name] = str(exc)
             first_error = first_error or exc
