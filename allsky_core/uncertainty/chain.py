@@ -57,6 +57,8 @@ __all__ = [
     "calibration_covariance",
     "mount_covariance",
     "directions_of_pixels",
+    "mount_rotations",
+    "project_rows",
     "zenith_azimuth_of_pixels",
     "StereoRig",
     "stereo_points",
@@ -211,18 +213,80 @@ def directions_of_pixels(camera, pixels, params=None) -> np.ndarray:
     else:
         if params.shape != (n, 6):
             raise InputError(f"params: expected shape (6,) or ({n}, 6), got {params.shape}")
+        # Same as Camera.unproject per row (lens.unproject, then R @ d_cam), grouped by
+        # lens parameters so each lens is built once; rotations come from Mount.rotation.
         d = np.empty((n, 3))
         valid = np.empty(n, bool)
-        uniq, inv = _groups(params)
+        uniq, inv = _groups(params[:, :3])
+        rots = mount_rotations(params[:, 3:])
         for g, p in enumerate(uniq):
             sel = inv == g
-            d[sel], valid[sel] = camera_with_params(cam, p).unproject(pix[sel])
+            lens = cam.lens.replace(cx=float(p[0]), cy=float(p[1]), f_px=float(p[2]))
+            dc, valid[sel] = lens.unproject(pix[sel])
+            d[sel] = np.einsum("nij,nj->ni", rots[sel], dc)
     if not np.all(valid):
         i = int(np.flatnonzero(~valid)[0])
         raise BelowHorizonError(
             f"pixels: pixel {pix[i].tolist()} lies outside the image circle (field of view {cam.lens.fov_deg:g} deg)"
         )
     return d
+
+
+def mount_rotations(mount_params) -> np.ndarray:
+    """Camera-to-ENU rotations of :class:`Mount` for rows ``[heading_deg, tilt_east_deg, tilt_north_deg]``, (N, 3, 3).
+
+    Vectorised form of :attr:`Mount.rotation` (``R_tilt @ R_heading``; the tilt
+    is a rotation by the vector ``(-tilt_north, tilt_east, 0)``); tested equal to it.
+    """
+    m = np.atleast_2d(np.asarray(mount_params, dtype=float))
+    h = np.radians(m[:, 0])
+    ch_, sh = np.cos(h), np.sin(h)
+    rh = np.zeros((m.shape[0], 3, 3))
+    rh[:, 0, 0], rh[:, 0, 1] = -ch_, -sh
+    rh[:, 1, 0], rh[:, 1, 1] = sh, -ch_
+    rh[:, 2, 2] = 1.0
+    w = np.stack([-np.radians(m[:, 2]), np.radians(m[:, 1]), np.zeros(m.shape[0])], axis=-1)
+    ang = np.linalg.norm(w, axis=-1)
+    axis = w / np.where(ang > 0, ang, 1.0)[:, None]
+    k = np.zeros((m.shape[0], 3, 3))
+    k[:, 0, 1], k[:, 0, 2] = -axis[:, 2], axis[:, 1]
+    k[:, 1, 0], k[:, 1, 2] = axis[:, 2], -axis[:, 0]
+    k[:, 2, 0], k[:, 2, 1] = -axis[:, 1], axis[:, 0]
+    rt = np.eye(3) + np.sin(ang)[:, None, None] * k + (1 - np.cos(ang))[:, None, None] * (k @ k)
+    return rt @ rh
+
+
+def project_rows(camera, points_rel_enu_m, params) -> tuple:
+    """Pixels of points (relative to the camera) through per-row calibration parameters.
+
+    Same as ``camera_with_params(camera, params[i]).project(points[i])`` for every
+    row i, grouped by lens parameters.
+
+    Parameters
+    ----------
+    camera : Camera or Calibration
+    points_rel_enu_m : array_like of shape (N, 3)
+        Points or directions relative to the camera in ENU [m].
+    params : array_like of shape (N, 6)
+        Calibration parameters per row.
+
+    Returns
+    -------
+    pixels : ndarray of shape (N, 2) [px]; valid : ndarray of bool, shape (N,)
+    """
+    cam = getattr(camera, "camera", camera)
+    p = np.atleast_2d(np.asarray(points_rel_enu_m, dtype=float))
+    q = np.atleast_2d(np.asarray(params, dtype=float))
+    rots = mount_rotations(q[:, 3:])
+    dc = np.einsum("nji,nj->ni", rots, p)  # R^T d
+    pix = np.empty((p.shape[0], 2))
+    valid = np.empty(p.shape[0], bool)
+    uniq, inv = _groups(q[:, :3])
+    for g, lp in enumerate(uniq):
+        sel = inv == g
+        lens = cam.lens.replace(cx=float(lp[0]), cy=float(lp[1]), f_px=float(lp[2]))
+        pix[sel], valid[sel] = lens.project(dc[sel])
+    return pix, valid
 
 
 def zenith_azimuth_of_pixels(camera, pixels, params=None):
@@ -459,12 +523,12 @@ def ellipse_bounds_rows(func, x, jac, cov_inputs, level: float = 0.95):
     -------
     lo, hi : ndarray of shape (N, m)
     """
-    from scipy.stats import norm
+    from scipy.special import ndtri
 
     x = np.atleast_2d(np.asarray(x, dtype=float))
     c = np.asarray(cov_inputs, dtype=float)
     c = np.broadcast_to(c, (x.shape[0],) + c.shape[-2:])
-    z = float(norm.ppf(0.5 + level / 2.0)) if level != 0.95 else Z95
+    z = float(ndtri(0.5 + level / 2.0)) if level != 0.95 else Z95
     n, m = x.shape[0], jac.shape[1]
     lo, hi = np.empty((n, m)), np.empty((n, m))
     for i in range(m):

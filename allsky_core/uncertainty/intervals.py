@@ -187,9 +187,9 @@ def ci95_from_sigma(value: float, sigma: float, level: float = 0.95) -> Interval
         Coverage probability [-].
     """
     check_sigma("sigma", sigma, allow_zero=True)
-    from scipy.stats import norm
+    from scipy.special import ndtri
 
-    z = Z95 if level == 0.95 else float(norm.ppf(0.5 + level / 2.0))
+    z = Z95 if level == 0.95 else float(ndtri(0.5 + level / 2.0))
     return Interval(float(value) - z * float(sigma), float(value) + z * float(sigma), level, "gaussian")
 
 
@@ -225,7 +225,7 @@ def interval_from_ellipse_bounds(
     rel_step : float
         Relative finite-difference step (see :func:`propagation.numerical_jacobian`) [-].
     """
-    from scipy.stats import norm
+    from scipy.special import ndtri
 
     from allsky_core.uncertainty.propagation import numerical_jacobian
 
@@ -239,7 +239,7 @@ def interval_from_ellipse_bounds(
     y0 = float(func(x))
     if var <= 0:
         return Interval(y0, y0, level, "ellipse_bounds")
-    z = float(norm.ppf(0.5 + level / 2.0))
+    z = float(ndtri(0.5 + level / 2.0))
     step = z * (c @ j) / math.sqrt(var)
     a, b = float(func(x + step)), float(func(x - step))
     return Interval(min(a, b), max(a, b), level, "ellipse_bounds")

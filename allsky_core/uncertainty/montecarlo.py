@@ -67,18 +67,18 @@ def simulate_stereo_observations(rig, point_enu_m, n_trials, *, pixel_sigma_px, 
     """
     rng = np.random.default_rng(rng)
     p = np.asarray(point_enu_m, dtype=float)
-    out_a, out_b = [], []
-    for cam, pos, out in ((rig.camera_a, rig.position_a_enu_m, out_a), (rig.camera_b, rig.position_b_enu_m, out_b)):
-        nominal = ch.camera_params(cam)
-        for _ in range(int(n_trials)):
-            q = nominal.copy()
-            q[3] += rng.normal(0.0, heading_sigma_deg) if heading_sigma_deg > 0 else 0.0
-            if tilt_sigma_deg > 0:
-                q[4:6] += rng.normal(0.0, tilt_sigma_deg, 2)
-            pix, valid = ch.camera_with_params(cam, q).project(p - np.asarray(pos))
-            out.append(pix if valid else np.full(2, np.nan))
-    pa = np.array(out_a) + rng.normal(0.0, pixel_sigma_px, (int(n_trials), 2))
-    pb = np.array(out_b) + rng.normal(0.0, pixel_sigma_px, (int(n_trials), 2))
+    n = int(n_trials)
+    out = []
+    for cam, pos in ((rig.camera_a, rig.position_a_enu_m), (rig.camera_b, rig.position_b_enu_m)):
+        q = np.tile(ch.camera_params(cam), (n, 1))
+        q[:, 3] += rng.normal(0.0, heading_sigma_deg, n) if heading_sigma_deg > 0 else 0.0
+        if tilt_sigma_deg > 0:
+            q[:, 4:6] += rng.normal(0.0, tilt_sigma_deg, (n, 2))
+        pix, valid = ch.project_rows(cam, np.tile(p - np.asarray(pos), (n, 1)), q)
+        pix[~valid] = np.nan
+        out.append(pix)
+    pa = out[0] + rng.normal(0.0, pixel_sigma_px, (n, 2))
+    pb = out[1] + rng.normal(0.0, pixel_sigma_px, (n, 2))
     ok = np.all(np.isfinite(pa), axis=1) & np.all(np.isfinite(pb), axis=1)
     # Keep only pixels that are still inside both image circles after noise.
     for cam, pix in ((rig.camera_a, pa), (rig.camera_b, pb)):

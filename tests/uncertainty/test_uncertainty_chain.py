@@ -143,3 +143,33 @@ def test_bad_input(cam, rig):
         ch.mount_covariance(-1.0, 0.5)
     with pytest.raises(InputError, match="dt_s"):
         ch.wind_points(cam, np.zeros((1, 12)), 0.0)
+
+
+def test_row_functions_equal_camera_methods(cam):
+    """The grouped per-row unprojection/projection equal Camera.unproject/project with the same parameters."""
+    rng = np.random.default_rng(3)
+    q = np.tile(ch.camera_params(cam), (6, 1))
+    q[:, :3] += rng.normal(0, 1.0, (6, 3))
+    q[:, 3:] += rng.normal(0, 2.0, (6, 3))
+    q[:3, :3] = q[0, :3]  # some rows share a lens
+    pix = np.array([[256.0, 256.0], [300.0, 200.0], [100.0, 300.0], [400.0, 380.0], [250.0, 60.0], [200.0, 256.0]])
+    d = ch.directions_of_pixels(cam, pix, q)
+    pts = np.array([[100.0, 200.0, 1000.0], [-500.0, 30.0, 900.0], [0.0, 0.0, 1.0], [800.0, -600.0, 500.0],
+                    [10.0, 10.0, 3000.0], [-2000.0, 100.0, 1500.0]])
+    pp, ok = ch.project_rows(cam, pts, q)
+    for i in range(6):
+        c = ch.camera_with_params(cam, q[i])
+        np.testing.assert_allclose(d[i], c.unproject(pix[i : i + 1])[0][0], atol=1e-13)
+        np.testing.assert_allclose(pp[i], c.project(pts[i : i + 1])[0][0], atol=1e-9)
+    assert ok.all()
+
+
+def test_mount_rotations_equal_mount_rotation():
+    from allsky_core import Mount
+
+    rows = np.array([[0.0, 0.0, 0.0], [37.0, 0.0, 0.0], [-120.0, 3.0, -4.0], [400.0, 0.0, 10.0], [5.0, 1e-7, 0.0]])
+    r = ch.mount_rotations(rows)
+    for i, (h, te, tn) in enumerate(rows):
+        t = math.hypot(te, tn)
+        m = Mount(h, t, math.degrees(math.atan2(te, tn)) if t > 0 else 0.0)
+        np.testing.assert_allclose(r[i], m.rotation, atol=1e-13)

@@ -73,16 +73,20 @@ def test_bundle_uncalibrated_never_more_precise(cam):
 
 
 def test_systematic_errors_raise_the_variance_factor():
-    rows = studies.error_type_study(size_px=256, n_repeats=2, n_control=12)
+    """Pixel σ 0.2 px; unmodelled distortion of ~2 px at 80° and a 1° / 0.5° mounting offset."""
+    rows = studies.error_type_study(size_px=256, sigma_px=0.2, n_repeats=2, n_control=12)
     by = {(r["errors"], r["scheme"]): r for r in rows}
     assert by[("none", "calibrated")]["rms_error_up_m"] < 1e-6
-    assert by[("random", "calibrated")]["mean_sigma0_sq"] == pytest.approx(1.0, abs=0.35)
-    # unmodelled distortion is seen in the residuals of the self-calibrating adjustment ...
-    assert by[("random+systematic", "uncalibrated")]["mean_sigma0_sq"] > by[("random", "uncalibrated")]["mean_sigma0_sq"]
-    # ... and the mounting offset biases the unadjusted (nominal) estimate far more than pixel noise does
-    assert by[("systematic", "nominal")]["rms_error_up_m"] > 3 * by[("random", "nominal")]["rms_error_up_m"]
-    # a calibrated lens with the mount adjusted removes the systematic error completely
+    for scheme in ("calibrated", "uncalibrated"):
+        assert by[("random", scheme)]["mean_sigma0_sq"] == pytest.approx(1.0, abs=0.35)
+    # unmodelled distortion shows in the residuals of the self-calibrating adjustment (σ̂0² ≫ 1) ...
+    assert by[("random+systematic", "uncalibrated")]["mean_sigma0_sq"] > 2.0
+    # ... but not for a calibrated lens, where the adjusted mount absorbs the mounting offset
+    assert by[("random+systematic", "calibrated")]["mean_sigma0_sq"] == pytest.approx(1.0, abs=0.35)
     assert by[("systematic", "calibrated")]["rms_error_up_m"] < 1e-3
+    # without any adjustment the mounting offset biases the cloud base far beyond its a-priori σ
+    assert by[("systematic", "nominal")]["rms_error_up_m"] > 4 * by[("systematic", "calibrated")]["sigma_up_apriori_m"]
+    assert by[("systematic", "uncalibrated")]["rms_error_up_m"] < by[("systematic", "nominal")]["rms_error_up_m"] / 3
 
 
 def test_lsq_errors(cam):
