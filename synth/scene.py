@@ -326,8 +326,8 @@ class RenderSpec(_Model):
     representation: Literal["surface", "volume"] = "surface"
     #: diffuse reflectance of surface clouds [-]
     cloud_reflectance: float = Field(0.85, ge=0.0, le=1.0)
-    #: peak extinction coefficient of volume clouds [1/m] (0.05 -> optical depth ~20 per km)
-    cloud_extinction_per_m: float = Field(0.05, gt=0.0, le=10.0)
+    #: peak extinction coefficient of volume clouds [1/m] (0.04: optical depth ~15-30 through a cumulus)
+    cloud_extinction_per_m: float = Field(0.04, gt=0.0, le=10.0)
     #: single-scattering albedo of volume clouds [-]
     cloud_albedo: float = Field(0.99, ge=0.0, le=1.0)
     #: Henyey-Greenstein asymmetry of cloud droplets [-]
