@@ -11,7 +11,7 @@ vs full propagation.
 
 Writes renders/studies/uncertainty/mc_validation.png and mc_validation.json.
 
-    .venv/bin/python bench/uncertainty_montecarlo.py [--trials 1500] [--out DIR]
+    .venv/bin/python bench/uncertainty_montecarlo.py [--trials 2000] [--out DIR]
 """
 
 from __future__ import annotations
@@ -178,7 +178,7 @@ def figure(rows, out):
 
 def main(argv=None):
     ap = argparse.ArgumentParser(description=__doc__)
-    ap.add_argument("--trials", type=int, default=1500)
+    ap.add_argument("--trials", type=int, default=2000)
     ap.add_argument("--size", type=int, default=512)
     ap.add_argument("--baseline", type=float, default=1000.0)
     ap.add_argument("--base", type=float, default=1500.0)
