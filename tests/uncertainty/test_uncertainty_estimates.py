@@ -1,0 +1,87 @@
+"""Cloud-level uncertainty (random part averages, calibration part does not), estimates.json records,
+and the calibration engineer's covariance flowing into the chain."""
+
+import math
+
+import numpy as np
+import pytest
+
+from allsky_core import Camera, Lens
+from allsky_core.camera import enu_from_zenith_azimuth, zenith_azimuth_from_enu
+from allsky_core.errors import InputError
+from allsky_core.uncertainty import Uncertain
+from allsky_core.uncertainty import chain as ch
+from allsky_core.uncertainty import estimates as es
+
+
+@pytest.fixture(scope="module")
+def cam():
+    return Camera(Lens.from_fov("equidistant", 190.0, 250.0, 512, 512))
+
+
+def test_cloud_mean_monte_carlo(cam):
+    """20 features of one cloud; mount errors common to all, pixel noise independent; mean aggregate."""
+    rng = np.random.default_rng(4)
+    rig = ch.StereoRig(cam, cam, (0, 0, 0), (1000.0, 0, 0))
+    m = 20
+    P = np.c_[rng.uniform(200, 800, m), rng.uniform(-300, 300, m), np.full(m, 1500.0)]
+    pa, pb, _ = rig.project(P)
+    cm = ch.mount_covariance(1.0, 0.5)
+    pred = es.stereo_cloud_uncertain(cam, cam, (0, 0, 0), (1000.0, 0, 0), pa, pb, pixel_sigma_px=0.5,
+                                     cov_cal_a=cm, cov_cal_b=cm, aggregate="mean")
+    assert pred["sigma_common_m"][2] > 5 * pred["sigma_random_m"][2]  # the common part dominates
+    est = []
+    for _ in range(600):
+        obs = []
+        for c, pos in ((rig.camera_a, rig.position_a_enu_m), (rig.camera_b, rig.position_b_enu_m)):
+            q = ch.camera_params(c).copy()
+            q[3] += rng.normal(0, 1.0)
+            q[4:6] += rng.normal(0, 0.5, 2)
+            pix, _ = ch.project_rows(c, P - np.asarray(pos), np.tile(q, (m, 1)))
+            obs.append(pix + rng.normal(0, 0.5, pix.shape))
+        x = rig.nominal_inputs(obs[0], obs[1])
+        est.append(ch.stereo_points(rig, x).mean(axis=0))
+    est = np.array(est)
+    assert est[:, 2].std(ddof=1) == pytest.approx(pred["cloud_base_altitude_m"].sigma, rel=0.12)
+    assert est[:, 0].std(ddof=1) == pytest.approx(pred["east_m"].sigma, rel=0.12)
+
+
+def test_estimate_record(cam):
+    u = Uncertain(1520.0, 30.0, unit="m")
+    rec = es.estimate_record("cloud_base", "stereo_sparse", "cloud_base_altitude_m", "A+B", "A:1", (10.0, 20.0), u)
+    assert rec["estimate"] == 1520.0 and rec["sigma"] == 30.0
+    assert rec["ci95"] == pytest.approx([1520 - 58.799, 1520 + 58.799], abs=1e-3)
+    assert rec["pixel"] == [10.0, 20.0] and rec["diagnostics"]["ci95_method"] == "gaussian"
+    with pytest.raises(InputError, match="Uncertain"):
+        es.estimate_record("a", "b", "c", "d", "e", None, 3.0)
+    with pytest.raises(InputError, match="aggregate"):
+        es.stereo_cloud_uncertain(cam, cam, (0, 0, 0), (1000, 0, 0), [[256, 256]], [[200, 256]],
+                                  pixel_sigma_px=0.5, aggregate="mode")
+
+
+def test_calibration_fit_covariance_into_chain(cam):
+    """fit_camera's covariance -> chain.calibration_covariance -> zenith σ equals the calibration's own map."""
+    from allsky_core.calibration.maps import zenith_sigma_map
+    from allsky_core.calibration.model import fit_camera
+    from allsky_core.calibration.result import Calibration
+
+    rng = np.random.default_rng(7)
+    true = ch.camera_with_params(cam, [257.0, 254.0, cam.lens.f_px * 1.01, 20.0, 0.4, -0.3])
+    zen = np.radians(rng.uniform(5, 85, 60))
+    az = np.radians(rng.uniform(0, 360, 60))
+    d = enu_from_zenith_azimuth(zen, az)
+    pix = true.project(d)[0] + rng.normal(0, 0.3, (60, 2))
+    fit = fit_camera(d, pix, "equidistant", 512, 512, 190.0, initial=cam.__class__(cam.lens, true.mount))
+    cal = Calibration(fit.camera, "test", fit.parameter_names, fit.parameters, fit.covariance)
+    cov6 = ch.calibration_covariance(cal)
+    assert cov6[0, 0] == pytest.approx(fit.covariance[0, 0]) and cov6[3, 3] > 0
+    p = np.array([[300.0, 180.0]])
+    x = np.hstack([p, ch.camera_params(cal)[None]])
+
+    def zenith(xx):
+        return zenith_azimuth_from_enu(ch.directions_of_pixels(cal, xx[:, :2], xx[:, 2:]))[0][:, None]
+
+    j = ch.jacobian_rows(zenith, x, np.array([1e-3, 1e-3, 1e-3, 1e-3, 1e-3, 1e-4, 1e-4, 1e-4]))[0]
+    sig_chain = math.sqrt(float(j[0, 2:] @ cov6 @ j[0, 2:]))
+    sig_map = zenith_sigma_map(cal, step_px=1)[180, 300]
+    assert sig_chain == pytest.approx(sig_map, rel=0.02)
