@@ -99,11 +99,12 @@ def _smooth_min(a, b, k):
     return b + (a - b) * h - k * h * (1.0 - h)
 
 
-def shape_sdf(shape: CloudShape, x, y, z, vscale: float = 1.0):
-    """Signed distance (negative inside) of the cut cloud in normalised units.
+def shape_sdf(shape: CloudShape, x, y, z, vscale: float = 1.0, cut: bool = True):
+    """Signed distance (negative inside) of the cloud in normalised units.
 
     ``vscale`` stretches z before measuring distances, so spheres look round
-    after the (anisotropic) rescaling to metres.
+    after the (anisotropic) rescaling to metres. ``cut`` intersects the body
+    with the half-space above the base plane z = 0.
     """
     d = None
     for (cx, cy, cz), rho in zip(shape.centres, shape.radii):
@@ -112,7 +113,7 @@ def shape_sdf(shape: CloudShape, x, y, z, vscale: float = 1.0):
     # Cauliflower texture: small bumps on the upper surface only.
     bumps = 0.025 * np.sin(17.0 * x + 3.0) * np.sin(19.0 * y + 1.0) * np.sin(23.0 * z * vscale + 2.0)
     d = d + bumps * np.clip(z / 0.3, 0.0, 1.0)
-    return np.maximum(d, -z)  # cut by the base plane z = 0
+    return np.maximum(d, -z) if cut else d
 
 
 @dataclasses.dataclass(frozen=True)
@@ -279,7 +280,9 @@ def density_grid(geom: CloudGeometry, resolution: int = 64, seed: int | None = N
     Returns
     -------
     density : ndarray of shape (Z, Y, X), float32
-        Zero outside the mesh and below the base [-].
+        Zero outside the mesh and below the base; samples at cell centres
+        (Mitsuba's ``gridvolume`` convention), the lowest row half a cell
+        above the base [-].
     bbox_min, bbox_max : ndarray of shape (3,)
         ENU box the grid spans (cell-centred samples) [m].
     """
@@ -296,7 +299,10 @@ def density_grid(geom: CloudGeometry, resolution: int = 64, seed: int | None = N
     p = geom.to_normalised(np.stack([X, Y, Z], axis=-1))
     # The mesh was rescaled from the raw normalised frame: go back to it.
     vscale = shape_vscale(geom.width_m, geom.top_z_m - geom.base_z_m)
-    sdf = shape_sdf(geom.shape, p[..., 0], p[..., 1], p[..., 2], vscale)
+    # Soft sides and top (the body's distance field), but a sharp flat base:
+    # the lowest cells are dense right down to the base plane, so the visible
+    # base is the true base (within a fraction of a cell).
+    sdf = shape_sdf(geom.shape, p[..., 0], p[..., 1], p[..., 2], vscale, cut=False)
     inside = np.clip(-sdf / EDGE_SOFTNESS, 0.0, 1.0)
     noise = fractal_noise((nz, ny, nx), seed if seed is not None else geom.id * 7919 + 13)
     dens = inside * (0.35 + 0.65 * noise)

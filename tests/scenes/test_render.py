@@ -86,9 +86,14 @@ def test_truth_record(pair_dir):
     assert f["clouds"][0]["centre_enu_m"] == [250.0, 300.0, 1180.0]
 
 
-def test_truth_mask_matches_rendered_clouds(tmp_path):
-    """Cloud pixels found by differencing a cloudy and a clear render agree with truth cloud_id."""
-    d = pair_dict(spp=8)
+@pytest.mark.parametrize("representation, min_agree", [("surface", 0.99), ("volume", 0.98)])
+def test_truth_mask_matches_rendered_clouds(tmp_path, representation, min_agree):
+    """Cloud pixels found by differencing a cloudy and a clear render agree with truth cloud_id.
+
+    Volume clouds have soft sides (the density ramps up inside the mesh), so a
+    few thin edge pixels barely change the radiance: the bound is lower.
+    """
+    d = pair_dict(spp=8, representation=representation, max_depth=16)
     for st in d["stations"]:
         st["sensor"]["noise"] = False
     clear = copy.deepcopy(d)
@@ -105,7 +110,7 @@ def test_truth_mask_matches_rendered_clouds(tmp_path):
     m = look & ~edge
     agree = np.mean(seen[m] == truth[m])
     assert truth[m].sum() > 100
-    assert agree >= 0.99, agree
+    assert agree >= min_agree, agree
 
 
 def _sun_scene(zen, az, heading=0.0, tilt=0.0, tilt_az=0.0, size=128):
