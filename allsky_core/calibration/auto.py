@@ -29,7 +29,7 @@ from scipy.optimize import least_squares
 from allsky_core.calibration.circle import CircleFit
 from allsky_core.calibration.edges import detect_horizon, detect_image_circle
 from allsky_core.calibration.grid import _check_spec
-from allsky_core.calibration.model import mount_from_angles
+from allsky_core.calibration.model import mount_from_angles, tilt_vector_from_mount
 from allsky_core.calibration.result import Calibration
 from allsky_core.calibration.sun import check_image, detect_sun, heading_from_sun, sun_zenith_azimuth
 from allsky_core.camera import Camera, Mount, zenith_azimuth_from_enu
@@ -190,9 +190,10 @@ def auto_calibrate(image_uint8, lens_spec: dict, utc: str, latitude_deg: float, 
             raise NoDetectionError(f"utc: the sun is below the horizon at {utc} (zenith {zen_sun:.1f} deg)")
         valid = np.isfinite(cam0.lens.unproject(cam0.lens.pixel_grid())[0][..., 0])
         sun = detect_sun(img, valid_mask=valid)
-        heading, s_h = heading_from_sun(cam0, sun.pixel, utc, latitude_deg, longitude_deg, altitude_m,
-                                        pixel_cov_px2=np.eye(2) * sun.sigma_px ** 2,
-                                        centre_cov_px2=cov[:2, :2] if np.all(np.isfinite(cov[:2, :2])) else None)
+        sh = heading_from_sun(cam0, sun.pixel, utc, latitude_deg, longitude_deg, altitude_m,
+                              pixel_cov_px2=np.eye(2) * sun.sigma_px ** 2,
+                              centre_cov_px2=cov[:2, :2] if np.all(np.isfinite(cov[:2, :2])) else None)
+        heading, s_h, mount = sh.heading_deg, sh.sigma_heading_deg, sh.mount
         diag["heading_source"] = "sun"
         diag["sun_pixel_px"] = sun.pixel.tolist()
         diag["sun_sigma_px"] = sun.sigma_px
@@ -200,6 +201,9 @@ def auto_calibrate(image_uint8, lens_spec: dict, utc: str, latitude_deg: float, 
         if compass_heading_deg is None:
             raise NoDetectionError(f"{exc}; give compass_heading_deg to calibrate without the sun") from exc
         heading, s_h = float(compass_heading_deg) % 360.0, float(compass_sigma_deg)
+        from allsky_core.calibration.model import angles_from_rotation, rotate_about_vertical
+
+        mount = mount_from_angles(*angles_from_rotation(rotate_about_vertical(mount0.rotation, heading)))
         diag["heading_source"] = f"compass (sun not used: {exc})"
     cov[3, 3] = s_h ** 2
     for i in range(6):
@@ -208,8 +212,14 @@ def auto_calibrate(image_uint8, lens_spec: dict, utc: str, latitude_deg: float, 
                 cov[i, j] = np.nan
     cov = np.where(np.isnan(cov) & (np.eye(6) == 0) & np.isfinite(np.diag(cov))[:, None]
                    & np.isfinite(np.diag(cov))[None, :], 0.0, cov)
-    camera = Camera(lens, mount_from_angles(heading, tilt[0], tilt[1]))
-    params = [cx, cy, f, heading, tilt[0], tilt[1]]
+    # The horizon gave the tilt relative to the image axes (heading 0); the turn keeps it, in ENU.
+    camera = Camera(lens, mount)
+    te, tn = tilt_vector_from_mount(mount)
+    if np.all(np.isfinite(cov[4:, 4:])):
+        a = math.radians(heading)
+        rot = np.array([[math.cos(a), math.sin(a)], [-math.sin(a), math.cos(a)]])
+        cov[4:, 4:] = rot @ cov[4:, 4:] @ rot.T
+    params = [cx, cy, f, heading, te, tn]
     return Calibration(camera, "auto", tuple(names), np.array(params, float), cov, residuals,
                        float("nan"), float(np.sqrt(np.mean(np.sum(residuals ** 2, axis=1)))) if len(residuals)
                        else float("nan"), diag)

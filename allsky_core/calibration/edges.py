@@ -237,7 +237,7 @@ def detect_image_circle(image_uint8, *, n_rays: int = 720, window_px: float = 2.
 
 def detect_horizon(image_uint8, centre_px, radius_guess_px: float, *, outer_limit_px: float | None = None,
                    band: float = 0.08, n_rays: int = 720, channel: str = "blue",
-                   window_px: float = 2.0) -> CircleFit:
+                   window_px: float = 1.5) -> CircleFit:
     """Horizon ring (sky above, ground below) of a fisheye image with FOV > 180 deg.
 
     Parameters
@@ -256,6 +256,9 @@ def detect_horizon(image_uint8, centre_px, radius_guess_px: float, *, outer_limi
         ``"blue"`` (linear blue, best sky/ground contrast) or ``"luminance"``.
     window_px : float
         Half-width of the integration window, and length of the level windows [px].
+        Narrow (1.5 px) because rendered skies darken within a pixel or two of the
+        horizon (environment-map interpolation); a wider window counts that as
+        part of the edge and pulls the ring inwards (-0.2 % at 2 px, 256 px images).
 
     Returns
     -------

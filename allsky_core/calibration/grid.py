@@ -48,12 +48,16 @@ class GridLayout:
         Markers per row and per column [-].
     marker_radius_m : float
         Radius of each (disk) marker; 0 for point targets [m].
+    marker_standoff_m : float
+        Markers hang this far below the plate at ``height_m`` (``synth.render``
+        builds them 1 mm below the plate; 0 for markers printed on it) [m].
     """
 
     height_m: float = 0.30
     spacing_m: float = 0.04
     count: int = 31
     marker_radius_m: float = 0.006
+    marker_standoff_m: float = 0.001
 
     def __post_init__(self):
         if not self.height_m > 0:
@@ -71,7 +75,8 @@ class GridLayout:
         """
         k = (np.arange(self.count) - (self.count - 1) / 2.0) * self.spacing_m
         yy, xx = np.meshgrid(k[::-1], k, indexing="ij")
-        return np.stack([xx, yy, np.full_like(xx, self.height_m)], axis=-1).reshape(-1, 3)
+        z = self.height_m - self.marker_standoff_m
+        return np.stack([xx, yy, np.full_like(xx, z)], axis=-1).reshape(-1, 3)
 
     def outlines_enu_m(self, n_vertices: int = 16) -> np.ndarray | None:
         """Rim points of every marker disk (count**2, n_vertices, 3) [m], or None for point targets."""
@@ -83,7 +88,7 @@ class GridLayout:
 
     @classmethod
     def from_dict(cls, d: dict) -> "GridLayout":
-        keys = {"height_m", "spacing_m", "count", "marker_radius_m"}
+        keys = {"height_m", "spacing_m", "count", "marker_radius_m", "marker_standoff_m"}
         return cls(**{k: d[k] for k in keys if k in d})
 
 
@@ -272,7 +277,7 @@ def calibrate_grid(image_uint8, lens_spec: dict, layout: GridLayout | None = Non
                             candidates=candidates, criterion=criterion,
                             outlines_enu=None if outl is None else outl[im])
     return calibration_from_fit(sel.best, "grid", {
-        "criterion": criterion, "scores": sel.scores, "failed": sel.failed, "n_blobs": int(len(dets.pixels_px)),
+        "candidate": sel.best_name, "criterion": criterion, "scores": sel.scores, "failed": sel.failed, "n_blobs": int(len(dets.pixels_px)),
         "n_matched": int(len(im)), "marker_index": im.tolist(),
         "rmse_px_by_candidate": {k: f.rmse_px for k, f in sel.fits.items()},
     })

@@ -37,9 +37,9 @@ import numpy as np
 from scipy.optimize import least_squares
 from scipy.spatial.transform import Rotation
 
-from allsky_core.camera import Camera, Mount, zenith_azimuth_from_enu
+from allsky_core.camera import Camera, Mount, enu_from_zenith_azimuth, zenith_azimuth_from_enu
 from allsky_core.errors import DegenerateGeometryError, InputError, TooFewPointsError
-from allsky_core.lens import FISHEYE_PROJECTIONS, Lens, dradius_dtheta, radius_from_theta
+from allsky_core.lens import FISHEYE_PROJECTIONS, Lens, dradius_dtheta, radius_from_theta, theta_from_radius
 
 #: Candidate projections for :func:`select_projection`: the four families and
 #: Kannala-Brandt polynomials with 1 to 4 coefficients.
@@ -64,6 +64,27 @@ def mount_from_angles(heading_deg: float, tilt_east_deg: float, tilt_north_deg: 
     tilt = math.hypot(tilt_east_deg, tilt_north_deg)
     az = math.degrees(math.atan2(tilt_east_deg, tilt_north_deg)) % 360.0 if tilt > 0 else 0.0
     return Mount(heading_deg=float(np.mod(heading_deg, 360.0)), tilt_deg=float(tilt), tilt_azimuth_deg=float(az))
+
+
+def angles_from_rotation(R) -> tuple:
+    """(heading_deg, tilt_east_deg, tilt_north_deg) of a camera-to-ENU rotation ``R_tilt @ R_heading``."""
+    R = np.asarray(R, float)
+    axis = R[:, 2]
+    tilt = math.degrees(math.acos(max(-1.0, min(1.0, axis[2]))))
+    az = math.atan2(axis[0], axis[1])
+    te, tn = tilt * math.sin(az), tilt * math.cos(az)
+    r_tilt = Rotation.from_rotvec(np.radians([-tn, te, 0.0])).as_matrix()
+    r_head = r_tilt.T @ R
+    y_cam = r_head[:, 1]  # image-down = (-sin h, -cos h, 0)
+    heading = math.degrees(math.atan2(-y_cam[0], -y_cam[1])) % 360.0
+    return heading, te, tn
+
+
+def rotate_about_vertical(R, angle_deg: float) -> np.ndarray:
+    """``Rz @ R``: the rotation turned clockwise seen from above (azimuths grow by ``angle_deg``)."""
+    a = math.radians(angle_deg)
+    rz = np.array([[math.cos(a), math.sin(a), 0.0], [-math.sin(a), math.cos(a), 0.0], [0.0, 0.0, 1.0]])
+    return rz @ np.asarray(R, float)
 
 
 def tilt_vector_from_mount(mount: Mount) -> tuple:
@@ -156,7 +177,8 @@ class CameraFit:
     covariance : ndarray of shape (u, u)
         ``sigma0^2 N^-1`` in the units of the parameters.
     sigma0_px : float
-        A-posteriori standard deviation of unit weight [px] (of one coordinate).
+        A-posteriori standard deviation of unit weight: [px] of one coordinate for
+        unweighted fits, unitless when ``pixel_sigma_px`` was given.
     residuals_px : ndarray of shape (N, 2)
         Observed minus computed pixel of every point (NaN-free; outliers included) [px].
     inliers : ndarray of bool, shape (N,)
@@ -248,7 +270,8 @@ def _initial_parameters(dirs, pix, projection, n_k, width, height, fov_deg, init
 def fit_camera(directions_enu, pixels_px, projection: str, width: int, height: int, fov_deg: float,
                *, n_k: int = 4, initial: Camera | None = None, fit_tilt: bool = True,
                reject_outliers: bool = True, rejection_chi2: float = 13.8, use=None,
-               outlines_enu=None, offsets_px=None) -> CameraFit:
+               outlines_enu=None, offsets_px=None, pixel_sigma_px=None, horizon_circle=None,
+               priors=None) -> CameraFit:
     """Fit a fisheye camera to points of known direction (generalised collinearity, seed 001 eq. 2-3).
 
     Parameters
@@ -281,6 +304,19 @@ def fit_camera(directions_enu, pixels_px, projection: str, width: int, height: i
     offsets_px : array_like of shape (N, 2), optional
         Fixed offsets added to the projected directions (a precomputed
         outline-centroid correction; cheaper than ``outlines_enu``) [px].
+    pixel_sigma_px : float or array_like of shape (N,), optional
+        A-priori standard error of each point's coordinates; residuals are
+        weighted by its inverse (then ``sigma0`` is unitless, ~1 if it is right) [px].
+    horizon_circle : tuple, optional
+        ``(cx, cy, radius_px, sigma_centre_px, sigma_radius_px)`` of a detected
+        horizon ring (zenith 90 deg): three more observations, compared with the
+        circle through the model's projection of the horizon (a combined
+        adjustment with the horizon, which pins tilt and scale). The ring enters
+        as its circle rather than as hundreds of edge points, whose errors are
+        correlated around the ring [px].
+    priors : dict, optional
+        ``name -> (value, sigma)``: prior observations of unknowns (e.g. the
+        principal point from the image circle) [units of the unknown].
 
     Returns
     -------
@@ -327,11 +363,42 @@ def fit_camera(directions_enu, pixels_px, projection: str, width: int, height: i
     outl = None if outlines_enu is None else np.asarray(outlines_enu, float)
     if outl is not None and (outl.ndim != 3 or outl.shape[0] != n_pts or outl.shape[2] != 3):
         raise InputError(f"outlines_enu: expected shape ({n_pts}, K, 3), got {outl.shape}")
-
     offs = np.zeros_like(pix) if offsets_px is None else np.asarray(offsets_px, float).reshape(pix.shape)
+    sig_p = np.ones(n_pts) if pixel_sigma_px is None else np.broadcast_to(np.asarray(pixel_sigma_px, float),
+                                                                          (n_pts,)).copy()
+    if np.any(~(sig_p > 0)):
+        raise InputError("pixel_sigma_px: expected positive standard errors")
+    hz = None if horizon_circle is None else tuple(float(v) for v in horizon_circle)
+    if hz is not None and (len(hz) != 5 or not (hz[3] > 0 and hz[4] > 0)):
+        raise InputError(f"horizon_circle: expected (cx, cy, radius, sigma_centre > 0, sigma_radius > 0), got {hz}")
+    ring = enu_from_zenith_azimuth(np.full(90, math.pi / 2), np.linspace(0, 2 * math.pi, 90, endpoint=False))
+    pri = []
+    for name, (val, sg) in (priors or {}).items():
+        if name not in names:
+            raise InputError(f"priors: {name!r} is not an unknown of {projection}; expected one of {names}")
+        if not sg > 0:
+            raise InputError(f"priors: standard error of {name!r} must be positive, got {sg!r}")
+        pri.append((names.index(name), float(val), float(sg)))
 
     def proj_sel(x, sel):
         return project_targets(x, projection, dirs[sel], None if outl is None else outl[sel]) + offs[sel]
+
+    def horizon_resid(x):
+        # The model's horizon ring, as a circle (Kasa's linear fit to 90 projected points) [px].
+        p = project_parameters(x, projection, ring)
+        A = np.column_stack([p[:, 0], p[:, 1], np.ones(len(p))])
+        sol, *_ = np.linalg.lstsq(A, (p ** 2).sum(axis=1), rcond=None)
+        cxm, cym = sol[0] / 2, sol[1] / 2
+        rm = math.sqrt(max(sol[2] + cxm ** 2 + cym ** 2, 0.0))
+        return np.array([(cxm - hz[0]) / hz[3], (cym - hz[1]) / hz[3], (rm - hz[2]) / hz[4]])
+
+    def weighted(x, sel):
+        parts = [((pix[sel] - proj_sel(x, sel)) / sig_p[sel, None]).ravel()]
+        if hz is not None:
+            parts.append(horizon_resid(x))
+        if pri:
+            parts.append(np.array([(x[i] - v) / sg for i, v, sg in pri]))
+        return np.concatenate(parts)
 
     free = np.ones(len(names), bool)
     if not fit_tilt:
@@ -340,23 +407,24 @@ def fit_camera(directions_enu, pixels_px, projection: str, width: int, height: i
     inl = np.ones(n_pts, bool) if use is None else np.asarray(use, bool).copy()
     allowed = inl.copy()
     for _round in range(6):
-        sel_in, p_in = inl.copy(), pix[inl]
+        sel_in = inl.copy()
 
-        def resid(xf, sel_in=sel_in, p_in=p_in):
+        def resid(xf, sel_in=sel_in):
             x = x0.copy()
             x[free] = xf
-            return (p_in - proj_sel(x, sel_in)).ravel()
+            return weighted(x, sel_in)
 
         sol = least_squares(resid, x0[free], method="lm", x_scale="jac", xtol=1e-13, ftol=1e-13, gtol=1e-13,
                             max_nfev=4000)
         x0 = x0.copy()
         x0[free] = sol.x
-        v_all = pix - proj_sel(x0, slice(None))
-        dof = 2 * int(inl.sum()) - u
-        s02 = float(np.sum(v_all[inl] ** 2)) / max(dof, 1)
-        if not reject_outliers or dof < 10:
+        w_all = (pix - proj_sel(x0, slice(None))) / sig_p[:, None]
+        n_res = len(resid(sol.x))
+        dof = n_res - u
+        s02 = float(np.sum(resid(sol.x) ** 2)) / max(dof, 1)
+        if not reject_outliers or 2 * int(inl.sum()) - u < 10:
             break
-        new = (np.sum(v_all ** 2, axis=1) / s02 <= rejection_chi2) & allowed
+        new = (np.sum(w_all ** 2, axis=1) / s02 <= rejection_chi2) & allowed
         if np.array_equal(new, inl) or new.sum() < (u + 3) // 2 + 3:
             break
         inl = new
@@ -368,13 +436,14 @@ def fit_camera(directions_enu, pixels_px, projection: str, width: int, height: i
     def model(xf):
         x = x0.copy()
         x[free] = xf
-        return proj_sel(x, inl).ravel()
+        return weighted(x, inl)
 
     J = _jacobian(model, x0[free], steps)
     Nm = J.T @ J
     scale = np.sqrt(np.diag(Nm))
     if np.any(scale == 0):
-        raise DegenerateGeometryError(f"{projection}: some unknowns do not affect the pixels: {np.array(names)[free][scale == 0]}")
+        raise DegenerateGeometryError(
+            f"{projection}: some unknowns do not affect the pixels: {np.array(names)[free][scale == 0]}")
     Ns = Nm / np.outer(scale, scale)
     cond = np.linalg.cond(Ns)
     if not np.isfinite(cond) or cond > 1e12:
@@ -384,8 +453,9 @@ def fit_camera(directions_enu, pixels_px, projection: str, width: int, height: i
         )
     q = np.linalg.inv(Ns) / np.outer(scale, scale)
     v = pix - proj_sel(x0, slice(None))
-    n_obs = 2 * int(inl.sum())
-    rss = float(np.sum(v[inl] ** 2))
+    wres = weighted(x0, inl)
+    n_obs = len(wres)
+    rss = float(wres @ wres)
     dof = n_obs - u
     s02 = rss / max(dof, 1)
     cov = np.zeros((len(names), len(names)))
@@ -419,7 +489,7 @@ class ProjectionSelection:
     Attributes
     ----------
     best : CameraFit
-        The fit with the lowest criterion.
+        The chosen fit: fewest unknowns within ``margin`` of the lowest criterion.
     fits : dict
         ``"equidistant"``, ..., ``"polynomial-2"`` -> :class:`CameraFit`.
     scores : dict
@@ -428,6 +498,8 @@ class ProjectionSelection:
         ``"bic"`` or ``"aic"``.
     failed : dict
         Candidate name -> reason, for candidates that could not be fitted.
+    best_name : str
+        Name of the chosen candidate.
     """
 
     best: CameraFit
@@ -435,10 +507,7 @@ class ProjectionSelection:
     scores: dict
     criterion: str
     failed: dict
-
-    @property
-    def best_name(self) -> str:
-        return min(self.scores, key=self.scores.get)
+    best_name: str
 
 
 def candidate_name(projection: str, n_k: int = 0) -> str:
@@ -448,7 +517,8 @@ def candidate_name(projection: str, n_k: int = 0) -> str:
 
 def select_projection(directions_enu, pixels_px, width: int, height: int, fov_deg: float,
                       *, candidates=DEFAULT_CANDIDATES, criterion: str = "bic", initial: Camera | None = None,
-                      fit_tilt: bool = True, reject_outliers: bool = True, outlines_enu=None) -> ProjectionSelection:
+                      fit_tilt: bool = True, reject_outliers: bool = True, outlines_enu=None,
+                      margin: float = 2.0, **weights) -> ProjectionSelection:
     """Fit every candidate projection and keep the one with the lowest information criterion.
 
     Parameters
@@ -461,6 +531,13 @@ def select_projection(directions_enu, pixels_px, width: int, height: int, fov_de
         ``"bic"`` (Schwarz 1978) or ``"aic"``.
     outlines_enu : array_like of shape (N, K, 3), optional
         Rim directions of finite targets (see :func:`fit_camera`).
+    margin : float
+        Candidates within this criterion difference of the lowest count as equally
+        supported and the one with fewest unknowns is chosen (a difference below 2
+        is "not worth more than a bare mention", Kass and Raftery 1995,
+        doi:10.1080/01621459.1995.10476572) [-].
+    **weights
+        ``pixel_sigma_px``, ``horizon_circle``, ``priors`` of :func:`fit_camera`.
 
     Raises
     ------
@@ -477,14 +554,15 @@ def select_projection(directions_enu, pixels_px, width: int, height: int, fov_de
     if outlines_enu is not None:
         # Finite targets: the outline-centroid offsets, from a flexible fit, are held fixed for all candidates.
         rough = fit_camera(directions_enu, pixels_px, proj_f, width, height, fov_deg, n_k=max(nk_f, 1),
-                           initial=initial, fit_tilt=fit_tilt, reject_outliers=reject_outliers)
+                           initial=initial, fit_tilt=fit_tilt, reject_outliers=reject_outliers, **weights)
         offsets = (project_targets(rough.parameters, rough.projection, directions_enu, outlines_enu)
                    - project_parameters(rough.parameters, rough.projection, directions_enu))
     if reject_outliers:
         # Outliers are found once, by the most flexible candidate (which fits every family), so that
         # all candidates are compared on the same points.
         flexible = fit_camera(directions_enu, pixels_px, proj_f, width, height, fov_deg, n_k=max(nk_f, 1),
-                              initial=initial, fit_tilt=fit_tilt, reject_outliers=True, offsets_px=offsets)
+                              initial=initial, fit_tilt=fit_tilt, reject_outliers=True, offsets_px=offsets,
+                              **weights)
         use = flexible.inliers
     for proj, n_k in candidates:
         name = candidate_name(proj, n_k)
@@ -494,7 +572,7 @@ def select_projection(directions_enu, pixels_px, width: int, height: int, fov_de
         try:
             fit = fit_camera(directions_enu, pixels_px, proj, width, height, fov_deg, n_k=max(n_k, 1),
                              initial=initial, fit_tilt=fit_tilt, reject_outliers=False, use=use,
-                             offsets_px=offsets)
+                             offsets_px=offsets, **weights)
         except (TooFewPointsError, DegenerateGeometryError, InputError) as exc:
             failed[name] = str(exc)
             first_error = first_error or exc
@@ -503,5 +581,12 @@ def select_projection(directions_enu, pixels_px, width: int, height: int, fov_de
         scores[name] = fit.bic if criterion == "bic" else fit.aic
     if not fits:
         raise first_error
-    best = min(scores, key=scores.get)
-    return ProjectionSelection(fits[best], fits, scores, criterion, failed)
+    best = _parsimonious(scores, fits, margin)
+    return ProjectionSelection(fits[best], fits, scores, criterion, failed, best)
+
+
+def _parsimonious(scores, fits, margin):
+    """Fewest unknowns among candidates within ``margin`` of the lowest criterion (then the lowest)."""
+    lowest = min(scores.values())
+    close = [n for n in scores if scores[n] <= lowest + margin]
+    return min(close, key=lambda n: (fits[n].n_unknowns, scores[n]))

@@ -83,10 +83,12 @@ class SunDetection:
     Attributes
     ----------
     pixel : ndarray of shape (2,)
-        Centroid (u, v) of the saturated core [px].
+        Centroid (u, v) of the saturated blob, averaged over the R, G, B channels [px].
     sigma_px : float
-        Standard error of each centroid coordinate, from the core's size and the
-        quantisation of its outline [px].
+        Standard error of each centroid coordinate: a sun smaller than a pixel
+        saturates whole pixels, so its centroid is quantised; modelled as the
+        larger of a uniform +-0.5 px error spread over the sun's width in pixels
+        and the outline-quantisation error of the blob [px].
     area_px : int
         Pixels in the saturated core [px^2].
     roundness : float
@@ -114,7 +116,7 @@ def check_image(image, name: str = "image", shape=None) -> np.ndarray:
 
 def detect_sun(image_uint8, *, saturation_level: int = 250, valid_mask=None, near_px=None,
                search_radius_px: float | None = None, max_area_fraction: float = 0.01,
-               min_roundness: float = 0.35) -> SunDetection:
+               min_roundness: float = 0.35, sun_width_px: float = 1.0) -> SunDetection:
     """Find the sun: the most compact saturated blob, and its centroid.
 
     Bloom spreads a saturated sun symmetrically, so the centroid of the flat
@@ -136,6 +138,9 @@ def detect_sun(image_uint8, *, saturation_level: int = 250, valid_mask=None, nea
         Largest blob area, as a fraction of the image [-].
     min_roundness : float
         Smallest accepted roundness [-].
+    sun_width_px : float
+        Quantisation scale of the saturated source region, about max(1, sun
+        diameter in pixels) ... set 0 to model only the outline noise [px].
 
     Raises
     ------
@@ -176,39 +181,67 @@ def detect_sun(image_uint8, *, saturation_level: int = 250, valid_mask=None, nea
         why = "; ".join(reasons[:3]) or "no saturated blob near the predicted position"
         raise NoDetectionError(f"image_uint8: no sun found ({why})")
     i, cc, rc, roundness = best
-    # Sub-pixel refinement: weight the core plus its partially saturated rim by the
-    # excess over a local background (symmetric bloom keeps the centroid).
+    # Centroid: bloom fills rings of pixels around the saturated source pixels, symmetrically, so the
+    # centroid of each channel's saturated blob is the centroid of the pixels the sun touches. The three
+    # channels bloom by different amounts; their blob centroids are averaged. Sky pixels get no weight
+    # (a background gradient would pull a weighted centroid).
     rr, cols = np.nonzero(labels == i + 1)
-    rad = np.max(np.hypot(rr - rc, cols - cc)) + 3.0
-    r0, r1 = int(max(rc - rad, 0)), int(min(rc + rad + 1, h))
-    c0, c1 = int(max(cc - rad, 0)), int(min(cc + rad + 1, w))
-    patch = img[r0:r1, c0:c1].astype(float).min(axis=2)
-    vv, uu = np.mgrid[r0:r1, c0:c1]
-    inside = np.hypot(vv - rc, uu - cc) <= rad
-    lo = float(saturation_level) * 0.5
-    wgt = np.clip((patch - lo) / (saturation_level - lo), 0.0, 1.0) * inside
-    if wgt.sum() > 0:
-        cc = float(np.sum(wgt * uu) / wgt.sum())
-        rc = float(np.sum(wgt * vv) / wgt.sum())
-    # Centroid precision of a binary core of perimeter P: about sqrt(P / 12) / A px per axis.
+    seed_r, seed_c = rr[0], cols[0]
+    cents_ch = []
+    for ch in range(3):
+        lab_ch, _ = ndimage.label(img[..., ch] >= saturation_level, structure=np.ones((3, 3)))
+        k = lab_ch[seed_r, seed_c]
+        if k == 0:
+            continue
+        m = lab_ch == k
+        if m.sum() > max_area_fraction * h * w:
+            continue
+        vv, uu = np.nonzero(m)
+        cents_ch.append((uu.mean(), vv.mean()))
+    if cents_ch:
+        cc, rc = np.mean(np.array(cents_ch), axis=0)
+    # Centroid precision of a binary blob of perimeter P: about sqrt(P / 12) / A px per axis; a source
+    # region of whole pixels adds up to 1/sqrt(12) px (sun width ~ 1 px), whatever the blob's size.
     perim = max(2 * math.pi * math.sqrt(best_area / math.pi), 1.0)
-    sigma = max(math.sqrt(perim / 12.0) / best_area, 0.02)
+    sigma = math.hypot(math.sqrt(perim / 12.0) / best_area, sun_width_px / math.sqrt(12.0) if sun_width_px
+                       else 0.0)
+    sigma = max(sigma, 0.02)
     return SunDetection(np.array([cc, rc]), float(sigma), int(best_area), float(roundness))
 
 
-def heading_from_sun(camera: Camera, sun_pixel_px, utc: str, latitude_deg: float, longitude_deg: float,
-                     altitude_m: float = 0.0, *, pixel_cov_px2=None, centre_cov_px2=None):
-    """Heading that puts the SPA sun azimuth at the detected sun pixel.
+@dataclasses.dataclass(frozen=True)
+class SunHeading:
+    """Orientation from the sun: heading, its standard error, and the turned mount.
 
-    With the mount's tilt held, the pixel's azimuth is computed for heading 0;
-    the heading is the SPA azimuth minus that (a rotation about the vertical is a
-    pure azimuth offset). The standard error propagates the sun pixel's and the
-    principal point's covariances (numerical Jacobian).
+    Attributes
+    ----------
+    heading_deg : float
+        Heading of image-up, in [0, 360) [deg].
+    sigma_heading_deg : float
+        Its standard error [deg].
+    mount : Mount
+        The input camera's mount turned about the vertical so that the sun pixel
+        points at the SPA sun (tilt vector expressed in ENU).
+    """
+
+    heading_deg: float
+    sigma_heading_deg: float
+    mount: object
+
+
+def heading_from_sun(camera: Camera, sun_pixel_px, utc: str, latitude_deg: float, longitude_deg: float,
+                     altitude_m: float = 0.0, *, pixel_cov_px2=None, centre_cov_px2=None) -> SunHeading:
+    """Turn a camera about the vertical so that its sun pixel points at the SPA sun's azimuth.
+
+    A turn about the vertical adds a constant to every azimuth, so the turn is
+    the SPA azimuth minus the azimuth of the sun pixel's ray; the camera's tilt
+    (relative to its own image axes) is kept. The standard error propagates the
+    sun pixel's and the principal point's covariances (numerical Jacobian).
 
     Parameters
     ----------
     camera : Camera
-        Calibrated lens; its heading is ignored, its tilt kept.
+        Calibrated lens and a mount whose heading may be wrong.
     sun_pixel_px : array_like of shape (2,)
         Detected sun (u, v) [px].
     utc : str
@@ -220,35 +253,26 @@ def heading_from_sun(camera: Camera, sun_pixel_px, utc: str, latitude_deg: float
 
     Returns
     -------
-    heading_deg, sigma_heading_deg : float
-        Heading in [0, 360) and its standard error [deg].
+    SunHeading
     """
-    from allsky_core.camera import Mount
+    from allsky_core.calibration.model import angles_from_rotation, mount_from_angles, rotate_about_vertical
 
     zen_sun, az_sun = sun_zenith_azimuth(utc, latitude_deg, longitude_deg, altitude_m)
     if zen_sun > 90.5:
         raise NoDetectionError(f"utc: at {utc} the sun is below the horizon (zenith {zen_sun:.1f} deg)")
+    R0 = camera.mount.rotation
 
-    # R = R_tilt R_heading: for a fixed tilt the pixel's azimuth is not exactly the
-    # heading-0 azimuth plus the heading, so iterate h <- h + (SPA azimuth - azimuth(h)).
+    def turn(vec):
+        lens = camera.lens.replace(cx=vec[2], cy=vec[3])
+        d_cam, valid = lens.unproject(np.array(vec[:2]))
+        if not valid:
+            raise NoDetectionError(f"sun_pixel_px: {tuple(vec[:2])} lies outside the image circle")
+        _, a = zenith_azimuth_from_enu(R0 @ d_cam)
+        return ((az_sun - math.degrees(float(a)) + 180.0) % 360.0) - 180.0
+
     x = np.array([*np.asarray(sun_pixel_px, float), camera.lens.cx, camera.lens.cy])
-
-    def solve(vec):
-        h = 0.0
-        for _ in range(20):
-            lens = camera.lens.replace(cx=vec[2], cy=vec[3])
-            cam = Camera(lens, Mount(h % 360.0, camera.mount.tilt_deg, camera.mount.tilt_azimuth_deg))
-            d, valid = cam.unproject(np.array(vec[:2]))
-            if not valid:
-                raise NoDetectionError(f"sun_pixel_px: {tuple(vec[:2])} lies outside the image circle")
-            _, a = zenith_azimuth_from_enu(d)
-            dh = ((az_sun - math.degrees(float(a)) + 180.0) % 360.0) - 180.0
-            h += dh
-            if abs(dh) < 1e-10:
-                break
-        return h % 360.0
-
-    h = solve(x)
+    dh = turn(x)
+    heading, te, tn = angles_from_rotation(rotate_about_vertical(R0, dh))
     cov = np.zeros((4, 4))
     if pixel_cov_px2 is not None:
         cov[:2, :2] = np.asarray(pixel_cov_px2, float)
@@ -258,5 +282,5 @@ def heading_from_sun(camera: Camera, sun_pixel_px, utc: str, latitude_deg: float
     for i in range(4):
         e = np.zeros(4)
         e[i] = 1e-3
-        J[i] = (((solve(x + e) - solve(x - e)) + 180.0) % 360.0 - 180.0) / 2e-3
-    return float(h), float(math.sqrt(J @ cov @ J))
+        J[i] = (((turn(x + e) - turn(x - e)) + 180.0) % 360.0 - 180.0) / 2e-3
+    return SunHeading(float(heading), float(math.sqrt(J @ cov @ J)), mount_from_angles(heading, te, tn))
