@@ -148,6 +148,54 @@ def width_section(args, rng):
     return {"sigma_full_m": float(full.sigma[0, 0]), "sigma_independent_m": float(ind.sigma[0]), "sigma_mc_m": float(emp)}
 
 
+def calibration_section(args, rng):
+    """calibration -> zenith map -> cloud base with the calibration estimator itself (fit_camera) in the loop."""
+    from allsky_core.calibration.model import fit_camera
+    from allsky_core.calibration.result import Calibration
+    from allsky_core.camera import enu_from_zenith_azimuth
+
+    n_ctrl, n = 30, args.calibration_trials
+    print(f"\ncalibration in the loop: each trial fits both cameras to {n_ctrl} control directions "
+          f"(pixel σ {args.pixel_sigma} px) with allsky_core.calibration.model.fit_camera, then triangulates; "
+          f"{n} trials")
+    out = []
+    P = np.array([700.0, 900.0, args.base])
+    for proj, fov in LENSES:
+        cam = Camera(Lens.from_fov(proj, fov, args.size / 2 - 1, args.size, args.size))
+        trues = [ch.camera_with_params(cam, ch.camera_params(cam) + [1.5, -1.0, 0.8, 12.0, 0.6, -0.4]),
+                 ch.camera_with_params(cam, ch.camera_params(cam) + [-0.7, 1.2, -0.5, -7.0, -0.3, 0.5])]
+        pos = [np.zeros(3), np.array([args.baseline, 0.0, 0.0])]
+        est, sig, inside = [], [], []
+        pred = None
+        for t in range(n):
+            cals = []
+            for tc in trues:
+                d = enu_from_zenith_azimuth(np.radians(rng.uniform(3, 85, n_ctrl)), np.radians(rng.uniform(0, 360, n_ctrl)))
+                pix = tc.project(d)[0] + rng.normal(0, args.pixel_sigma, (n_ctrl, 2))
+                f = fit_camera(d, pix, proj, args.size, args.size, fov, reject_outliers=False)
+                cals.append(Calibration(f.camera, "fit", f.parameter_names, f.parameters, f.covariance))
+            obs = [tc.project((P - o)[None])[0] + rng.normal(0, args.pixel_sigma, (1, 2)) for tc, o in zip(trues, pos)]
+            rig = ch.StereoRig(cals[0], cals[1], tuple(pos[0]), tuple(pos[1]))
+            r = ch.stereo_uncertainty(rig, obs[0], obs[1], pixel_sigma_px=args.pixel_sigma,
+                                      cov_cal_a=ch.calibration_covariance(cals[0]),
+                                      cov_cal_b=ch.calibration_covariance(cals[1]), intervals=False)
+            est.append(r.value[0])
+            sig.append(r.sigma[0])
+            if pred is None:
+                pred = r.sigma[0]
+        est, sig = np.array(est), np.array(sig)
+        emp = est.std(axis=0, ddof=1)
+        ratio = sig.mean(axis=0) / emp
+        cover = np.mean(np.abs(est - P) <= Z95 * sig, axis=0)
+        bias = est.mean(axis=0) - P
+        print(f"  {proj:14s} σ ratio E {ratio[0]:.3f} N {ratio[1]:.3f} U {ratio[2]:.3f}; coverage {cover.round(3).tolist()}; "
+              f"σU pred {sig[:, 2].mean():.1f} m, emp {emp[2]:.1f} m, bias U {bias[2]:.1f} m")
+        out.append({"lens": proj, "sigma_ratio_enu": ratio.tolist(), "coverage_enu": cover.tolist(),
+                    "predicted_sigma_enu_m": sig.mean(axis=0).tolist(), "empirical_sigma_enu_m": emp.tolist(),
+                    "bias_enu_m": bias.tolist()})
+    return out
+
+
 def figure(rows, out):
     fig, axes = plt.subplots(1, 2, figsize=(10, 4), dpi=90)
     marks = {"equidistant": "o", "equisolid": "s", "orthographic": "^", "stereographic": "D"}
@@ -185,6 +233,7 @@ def main(argv=None):
     ap.add_argument("--pixel-sigma", type=float, default=0.5)
     ap.add_argument("--heading-sigma", type=float, default=1.0)
     ap.add_argument("--tilt-sigma", type=float, default=0.5)
+    ap.add_argument("--calibration-trials", type=int, default=200)
     ap.add_argument("--seed", type=int, default=2026)
     ap.add_argument("--out", default="renders/studies/uncertainty")
     a = ap.parse_args(argv)
@@ -193,7 +242,7 @@ def main(argv=None):
     rng = np.random.default_rng(a.seed)
     rows = stereo_section(a, rng)
     doc = {"settings": vars(a), "stereo": rows, "skewed": skewed_section(a, rng), "wind": wind_section(a, rng),
-           "width": width_section(a, rng)}
+           "width": width_section(a, rng), "calibration_in_the_loop": calibration_section(a, rng)}
     figure(rows, out)
     (out / "mc_validation.json").write_text(json.dumps(doc, indent=1))
     print(f"\nwrote {out / 'mc_validation.png'} and {out / 'mc_validation.json'}")

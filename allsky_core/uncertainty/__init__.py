@@ -9,7 +9,10 @@
 * :mod:`~allsky_core.uncertainty.lsq` - least-squares adjustment precision (a-posteriori variance
   factor, parameter covariance) for triangulation and calibration;
 * :mod:`~allsky_core.uncertainty.montecarlo` - Monte Carlo validation of the predictions;
-* :mod:`~allsky_core.uncertainty.planning` - predicted uncertainty maps and a recommended baseline.
+* :mod:`~allsky_core.uncertainty.planning` - predicted uncertainty maps and a recommended baseline;
+* :mod:`~allsky_core.uncertainty.studies` - factor studies after seed 001 (calibration, error types, geometry);
+* :mod:`~allsky_core.uncertainty.estimates` - cloud-level σ (random + common calibration part) and
+  ``estimates.json`` records with ``sigma`` and ``ci95``.
 """
 
 from allsky_core.uncertainty.intervals import (  # noqa: F401

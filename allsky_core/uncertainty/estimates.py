@@ -25,7 +25,7 @@ import numpy as np
 
 from allsky_core.errors import InputError, TooFewPointsError
 from allsky_core.uncertainty import chain as ch
-from allsky_core.uncertainty.intervals import Interval, Uncertain, ci95_from_sigma
+from allsky_core.uncertainty.intervals import Uncertain
 
 __all__ = ["estimate_record", "stereo_points_uncertain", "stereo_cloud_uncertain", "calibration_cov_or_zero"]
 

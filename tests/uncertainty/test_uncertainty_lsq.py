@@ -1,6 +1,5 @@
 """Least-squares precision (seed 001): variance factor, parameter covariance, bundle with control directions."""
 
-import math
 
 import numpy as np
 import pytest

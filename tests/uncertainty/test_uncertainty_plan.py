@@ -1,7 +1,6 @@
 """Planning maps, baseline recommendation and the ``allsky plan`` command."""
 
 import json
-import math
 
 import numpy as np
 import pytest
