@@ -1,0 +1,86 @@
+"""``allsky calibrate DIR [--out JSON]``: calibrate a camera from a grid or sun-track render directory.
+
+Reads only ``observation.json`` and the 8-bit images of each station (never
+``truth/``). The kind of calibration follows from the data:
+
+* several frames: a sun track (:func:`allsky_core.calibration.calibrate_sun_track`);
+* one frame showing the marker grid: grid calibration
+  (:func:`allsky_core.calibration.calibrate_grid`); the grid's layout is the
+  field team's known set-up, read from ``observation.json``'s
+  ``calibration_grid`` when present, otherwise the thesis's (4 cm spacing,
+  30 cm above the lens, 31 x 31 markers of 6 mm radius);
+* otherwise one sky image: :func:`allsky_core.calibration.auto_calibrate`.
+
+Writes ``<station>/calibration.json`` (or ``--out`` for a single station) and
+prints a summary.
+"""
+
+from __future__ import annotations
+
+import pathlib
+
+from allsky_core.errors import InputError, NoDetectionError, TooFewPointsError
+
+
+def _stations(root: pathlib.Path):
+    if (root / "observation.json").is_file():
+        return [root]
+    found = sorted(p.parent for p in root.glob("*/observation.json"))
+    if not found:
+        raise InputError(f"{root}: no observation.json here or in its station folders")
+    return found
+
+
+def calibrate_station(station_dir: pathlib.Path):
+    """Calibrate one station folder; returns a :class:`~allsky_core.calibration.Calibration`."""
+    from allsky_core.calibration import GridLayout, auto_calibrate, calibrate_grid, calibrate_sun_track
+    from synth.io import read_image, read_json
+
+    obs = read_json(station_dir / "observation.json")
+    if not isinstance(obs, dict) or obs.get("format") != "allsky-observation/1":
+        raise InputError(f"{station_dir / 'observation.json'}: expected format 'allsky-observation/1'")
+    for key in ("lens", "position", "frames"):
+        if key not in obs:
+            raise InputError(f"{station_dir / 'observation.json'}: missing field {key!r}")
+    spec, pos, frames = obs["lens"], obs["position"], obs["frames"]
+    if not frames:
+        raise InputError(f"{station_dir / 'observation.json'}: 'frames' is empty")
+    images = [read_image(station_dir / f["image"]) for f in frames]
+    utc = [f["utc"] for f in frames]
+    lat, lon, alt = pos["latitude_deg"], pos["longitude_deg"], pos["altitude_m"]
+    if len(images) > 1:
+        return calibrate_sun_track(images, utc, spec, lat, lon, alt)
+    layout = GridLayout.from_dict(obs["calibration_grid"]) if isinstance(obs.get("calibration_grid"), dict) \
+        else GridLayout()
+    try:
+        return calibrate_grid(images[0], spec, layout)
+    except (NoDetectionError, TooFewPointsError) as grid_error:
+        try:
+            return auto_calibrate(images[0], spec, utc[0], lat, lon, alt)
+        except NoDetectionError as exc:
+            raise NoDetectionError(f"{station_dir}: neither a grid ({grid_error}) nor a sky ({exc})") from exc
+
+
+def _summary(name, cal) -> str:
+    cam = cal.camera
+    se = cal.standard_errors
+    lines = [f"{name}: {cal.method}, projection {cam.lens.projection}, reprojection RMSE {cal.rmse_px:.3f} px"]
+    for key in cal.parameter_names:
+        lines.append(f"  {key:16s} {cal.values[key]:12.5f} +- {se[key]:.5f}")
+    return "\n".join(lines)
+
+
+def run(args) -> int:
+    root = pathlib.Path(args.dir)
+    if not root.exists():
+        raise FileNotFoundError(f"{root}: no such directory")
+    stations = _stations(root)
+    if args.out and len(stations) > 1:
+        raise InputError(f"--out: {root} holds {len(stations)} stations; omit --out to write one file per station")
+    for sdir in stations:
+        cal = calibrate_station(sdir)
+        out = pathlib.Path(args.out) if args.out else sdir / "calibration.json"
+        cal.to_json(out)
+        print(_summary(sdir.name, cal))
+        print(f"  written to {out}")
+    return 0
