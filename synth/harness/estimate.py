@@ -89,6 +89,7 @@ class Context:
     calibrations: dict = dataclasses.field(default_factory=dict)
     failures: dict = dataclasses.field(default_factory=dict)
     cloud_masks: dict = dataclasses.field(default_factory=dict)
+    cloudiness: dict = dataclasses.field(default_factory=dict)
     cloud_bases: list = dataclasses.field(default_factory=list)
     records: list = dataclasses.field(default_factory=list)
     timing_s: dict = dataclasses.field(default_factory=dict)
@@ -309,6 +310,7 @@ def _cloudiness_frame(ctx: Context, st, fr) -> list:
         kw["cloud_base_altitude_m"] = base["estimate"]
     res = cl.analyse_cloudiness(fr.image, cam, method=method, **kw)
     ctx.cloud_masks[(st.name, fr.index)] = res.segmentation.cloud & res.masks.valid
+    ctx.cloudiness[(st.name, fr.index)] = res
     others = []
     for m in _SPREAD_METHODS:
         if m == method:
@@ -552,31 +554,46 @@ def run_location(ctx: Context) -> None:
 # -- 7. cloud top ------------------------------------------------------------------
 
 
+def _cloud_top_pair(ctx: Context, a, b, method: str) -> list:
+    mod = _geometry("cloudtop")
+    locs = [r for r in ctx.records if r["estimator"] == "cloud_location" and r["status"] == "ok"
+            and r["quantity"] == "cloud_distance_m" and r["station"] == a.name]
+    if not locs:
+        raise InputError(f"station {a.name}: no located cloud to measure the top of")
+    out, errors = [], []
+    for loc in locs:
+        base = loc["diagnostics"].get("cloud_base_altitude_m")
+        try:
+            if method == "xor_exclusion":
+                est = mod.cloud_top_xor(a.frames[0].image, b.frames[0].image, ctx.camera(a.name), ctx.camera(b.name),
+                                        _position(a), _position(b), base, loc["pixel"], cloud=loc["cloud"],
+                                        segmentation=ctx.options.segmentation)
+            else:
+                est = mod.cloud_top_direct(a.frames[0].image, ctx.camera(a.name), _position(a), loc["pixel"],
+                                           loc["estimate"], cloud=loc["cloud"], distance_sigma_m=loc["sigma"] or 0.0,
+                                           segmentation=ctx.options.segmentation)
+        except Exception as exc:  # noqa: BLE001 (per-cloud failures are summarised below)
+            errors.append(f"{loc['cloud']}: {type(exc).__name__}: {exc}")
+            continue
+        r = normalise(est.record(f"{a.name}+{b.name}" if method == "xor_exclusion" else a.name))
+        r["diagnostics"]["cloud_base_altitude_m"] = base
+        out.append(r)
+    if not out:
+        raise NoDetectionError(f"no cloud top measured ({'; '.join(errors)[:400]})")
+    if errors:
+        for r in out:
+            r["diagnostics"]["failed_clouds"] = errors
+    return out
+
+
 def run_cloud_top(ctx: Context) -> None:
-    mod = _module("allsky_core.geometry.cloudtop")
-    if mod is None:
+    if ctx.options.method == "thesis" or len(ctx.obs.stations) < 2:
         return
-    fn = getattr(mod, "cloud_top_xor", None) or getattr(mod, "cloud_top", None)
-    if fn is None:
-        return
-    for a_name, b_name in pairs([s.name for s in ctx.obs.stations]):
-        a, b = ctx.obs.station(a_name), ctx.obs.station(b_name)
-        label = f"{a_name}+{b_name}"
-
-        def top(a=a, b=b, label=label):
-            scene, _ = _best_base_records(ctx, a.name)
-            if scene is None:
-                raise InputError(f"pair {label}: no cloud-base estimate for the cloud top")
-            res = fn(a.frames[0].image, b.frames[0].image, ctx.camera(a.name), ctx.camera(b.name),
-                     _position(a), _position(b), cloud_base_altitude_m=scene["estimate"],
-                     stations=(a.name, b.name), segmentation=ctx.options.segmentation)
-            results = res if isinstance(res, (list, tuple)) else [res]
-            out = []
-            for r in results:
-                out += [normalise(x) for x in r.records(label)]
-            return out
-
-        _guard(ctx, "cloud_top", "xor", label, top, quantity="cloud_top_altitude_m")
+    a, b = ctx.obs.stations[0], ctx.obs.stations[1]
+    _guard(ctx, "cloud_top", "xor_exclusion", f"{a.name}+{b.name}",
+           lambda: _cloud_top_pair(ctx, a, b, "xor_exclusion"), quantity="cloud_top_altitude_m")
+    _guard(ctx, "cloud_top", "direct_elevation", a.name,
+           lambda: _cloud_top_pair(ctx, a, b, "direct_elevation"), quantity="cloud_top_altitude_m")
 
 
 # -- registry --------------------------------------------------------------------------
@@ -593,7 +610,8 @@ PIPELINE = [
 ]
 
 
-def estimate_scene(obs: SceneObservation, options: EstimateOptions | None = None) -> dict:
+def estimate_scene(obs: SceneObservation, options: EstimateOptions | None = None, *,
+                   artifacts: dict | None = None) -> dict:
     """Run every estimator on an observed scene.
 
     Parameters
@@ -602,6 +620,9 @@ def estimate_scene(obs: SceneObservation, options: EstimateOptions | None = None
         Images and field metadata only (no path, no truth).
     options : EstimateOptions, optional
         Estimator presets.
+    artifacts : dict, optional
+        Filled with the in-memory products for reports: ``calibrations`` (station -> Calibration
+        or Camera) and ``cloudiness`` ((station, frame) -> CloudinessResult).
 
     Returns
     -------
@@ -616,6 +637,8 @@ def estimate_scene(obs: SceneObservation, options: EstimateOptions | None = None
     t0 = time.perf_counter()
     for _name, fn in PIPELINE:
         fn(ctx)
+    if artifacts is not None:
+        artifacts.update(calibrations=dict(ctx.calibrations), cloudiness=dict(ctx.cloudiness))
     return {
         "format": ESTIMATES_FORMAT,
         "scene": obs.scene,
@@ -631,13 +654,15 @@ def estimate_scene(obs: SceneObservation, options: EstimateOptions | None = None
     }
 
 
-def estimate_dir(scene_dir, options: EstimateOptions | None = None) -> Path:
+def estimate_dir(scene_dir, options: EstimateOptions | None = None, *, artifacts: dict | None = None) -> Path:
     """``allsky estimate DIR``: load the observation, run :func:`estimate_scene`, write ``DIR/estimates.json``."""
     from synth.harness.io import atomic_write_json  # noqa: PLC0415
 
     scene_dir = Path(scene_dir)
     obs = load_observation(scene_dir)
-    doc = estimate_scene(obs, options)
+    doc = estimate_scene(obs, options, artifacts=artifacts)
+    if artifacts is not None:
+        artifacts["observation"] = obs
     return atomic_write_json(scene_dir / "estimates.json", doc)
 
 

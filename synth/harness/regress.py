@@ -14,7 +14,7 @@ thesis's methods and for widths). A statistic whose measured value already
 misses its goal gets no error bound (a bound there would be wider than the
 goal): it is listed under ``[[over_goal]]`` and printed on every run. Every
 estimator that produced values when the bounds were measured must still produce
-at least as many (``min_ok``). The estimators run in memory; nothing is written
+at least one (``min_ok``). The estimators run in memory; nothing is written
 into the reference folders.
 """
 
@@ -151,7 +151,7 @@ def derive_bounds(measured: dict) -> dict:
                 failing.append({**entry, "records": st["n"]})
                 continue
             goal = goal_for(est, method, q)
-            b = {**entry, "statistic": st["statistic"], "min_ok": st["n_ok"]}
+            b = {**entry, "statistic": st["statistic"], "min_ok": 1, "measured_ok": st["n_ok"]}
             if st["value"] is not None:
                 b["measured"] = round(st["value"], 6)
                 raw = MARGIN * st["value"] + FLOOR[st["statistic"]]

@@ -1,0 +1,64 @@
+"""`allsky regress` on the committed reference renders."""
+
+import shutil
+import tomllib
+
+import pytest
+
+from synth.cli import main
+from synth.harness.regress import REFERENCE_DIR, derive_bounds, goal_for, regress
+
+
+def test_bounds_never_wider_than_goals():
+    doc = tomllib.loads((REFERENCE_DIR / "bounds.toml").read_text())
+    assert doc["bound"], "no bounds committed"
+    for b in doc["bound"]:
+        goal = goal_for(b["estimator"], b["method"], b["quantity"])
+        if goal is not None and "max" in b:
+            assert b["max"] <= goal + 1e-12, b
+        if "max" in b:
+            assert b["max"] >= b["measured"], b
+    for o in doc["over_goal"]:
+        assert o["measured"] > o["goal"]
+
+
+def test_derive_bounds_caps_at_goal_and_lists_misses():
+    stats = {"c": {("cloud_base", "plane_sweep", "cloud_base_altitude_m"):
+                   {"statistic": "median_abs_rel_error", "value": 0.015, "n_ok": 4, "n": 4},
+                   ("cloud_base", "stereo_sparse", "cloud_base_altitude_m"):
+                   {"statistic": "median_abs_rel_error", "value": 0.004, "n_ok": 3, "n": 3},
+                   ("cloud_base", "one_camera_tracking", "cloud_base_altitude_m"):
+                   {"statistic": "median_abs_rel_error", "value": 0.2, "n_ok": 2, "n": 2},
+                   ("cloud_top", "xor_exclusion", "cloud_top_altitude_m"):
+                   {"statistic": "median_abs_rel_error", "value": None, "n_ok": 0, "n": 1}}}
+    doc = derive_bounds(stats)
+    by = {(b["method"]): b for b in doc["bound"]}
+    assert by["plane_sweep"]["max"] == pytest.approx(0.02)  # 1.5 x 0.015 + 0.002 capped at the 2 % goal
+    assert by["stereo_sparse"]["max"] == pytest.approx(1.5 * 0.004 + 0.002)
+    assert "max" not in by["one_camera_tracking"] and by["one_camera_tracking"]["min_ok"] == 1
+    assert [o["method"] for o in doc["over_goal"]] == ["one_camera_tracking"]
+    assert [f["method"] for f in doc["failing"]] == ["xor_exclusion"]
+
+
+@pytest.mark.slow
+def test_regress_passes_on_committed_references(capsys):
+    assert main(["regress"]) == 0
+    out = capsys.readouterr().out
+    assert "-> PASS" in out
+
+
+def test_regress_fails_when_a_bound_is_broken(tmp_path):
+    ref = tmp_path / "ref"
+    shutil.copytree(REFERENCE_DIR / "equidistant-1000", ref / "equidistant-1000")
+    text = (REFERENCE_DIR / "bounds.toml").read_text()
+    doc = tomllib.loads(text)
+    mine = [b for b in doc["bound"] if b["case"] == "equidistant-1000" and "max" in b]
+    assert mine
+    import tomli_w
+
+    for b in mine:
+        b["max"] = b["measured"] * 0.5 - 1e-9  # impossible to hold
+    (ref / "bounds.toml").write_text(tomli_w.dumps({"bound": mine, "over_goal": [], "failing": []}))
+    res = regress(ref, workers=1)
+    assert not res.passed
+    assert main(["regress", "--reference", str(ref)]) == 1
