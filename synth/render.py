@@ -155,6 +155,24 @@ def _mi_mesh(mi, dr, name: str, vertices, faces, bsdf=None, interior=None, emitt
     return m
 
 
+def cloud_optics(scene: Scene) -> tuple[float, float, float]:
+    """Peak extinction [1/m], single-scattering albedo [-] and HG asymmetry [-] the renderer uses.
+
+    With ``render.similarity_g`` below ``render.cloud_g`` the scattering
+    coefficient is scaled so that the transport coefficient σ_s (1 − g) stays
+    the same (first-order similarity relation; Wyman, Patterson and Bohren
+    1989, J. Math. Phys. 30, 2371, doi:10.1063/1.528566; Zhao, Ramamoorthi and
+    Bala 2014, ACM TOG 33(4), doi:10.1145/2601097.2601104); absorption is kept.
+    """
+    r = scene.render
+    sigma_t, albedo, g = float(r.cloud_extinction_per_m), float(r.cloud_albedo), float(r.cloud_g)
+    if r.similarity_g < g:
+        sigma_s = sigma_t * albedo * (1.0 - g) / (1.0 - r.similarity_g)
+        sigma_a = sigma_t * (1.0 - albedo)
+        sigma_t, albedo, g = sigma_s + sigma_a, sigma_s / (sigma_s + sigma_a), float(r.similarity_g)
+    return sigma_t, albedo, g
+
+
 @dataclasses.dataclass
 class _Built:
     scene: object
@@ -204,6 +222,7 @@ def build_mitsuba_scene(
         }
         codes_by_name["ground"] = _truth.GROUND
     disp = cloud_displacement_m(scene, utc)
+    sigma_t, albedo, g_phase = cloud_optics(scene)
     white = mi.load_dict({"type": "diffuse", "reflectance": {"type": "rgb", "value": [r.cloud_reflectance] * 3}})
     null = None
     for g, c in zip(geoms, clouds):
@@ -216,15 +235,15 @@ def build_mitsuba_scene(
             medium = mi.load_dict(
                 {
                     "type": "heterogeneous",
-                    "albedo": float(r.cloud_albedo),
-                    "scale": float(r.cloud_extinction_per_m),
+                    "albedo": albedo,
+                    "scale": sigma_t,
                     "sigma_t": {
                         "type": "gridvolume",
                         "grid": mi.VolumeGrid(dens[..., None]),
                         "to_world": mi.ScalarTransform4f().translate(bmin.tolist()).scale((bmax - bmin).tolist()),
                         "filter_type": "trilinear",
                     },
-                    "phase": {"type": "hg", "g": float(r.cloud_g)},
+                    "phase": {"type": "hg", "g": g_phase},
                 }
             )
             if null is None:

@@ -332,6 +332,11 @@ class RenderSpec(_Model):
     cloud_albedo: float = Field(0.99, ge=0.0, le=1.0)
     #: Henyey-Greenstein asymmetry of cloud droplets [-]
     cloud_g: float = Field(0.85, gt=-1.0, lt=1.0)
+    #: render volume clouds with this smaller asymmetry and the scattering coefficient
+    #: scaled by (1 - cloud_g) / (1 - similarity_g), keeping the transport coefficient
+    #: sigma_s (1 - g) (first-order similarity relation): far fewer scattering events
+    #: and about half the noise per sample; a value >= cloud_g renders cloud_g as it is [-]
+    similarity_g: float = Field(0.5, ge=0.0, lt=1.0)
     #: density-grid cells across a volume cloud [-]
     volume_resolution: int = Field(64, ge=8, le=512)
 

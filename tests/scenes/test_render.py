@@ -256,3 +256,17 @@ def test_cli_exit_codes(tmp_path):
     r = run("render", "test_pair", "--size", "32", "--spp", "1", "--stations", "A", "--out", str(tmp_path / "o"))
     assert r.returncode == 0, r.stderr
     assert (tmp_path / "o" / "A" / "frame_000.png").exists() and not (tmp_path / "o" / "B").exists()
+
+
+def test_cloud_optics_similarity_keeps_transport_coefficient():
+    from synth.render import cloud_optics
+
+    d = pair_dict()
+    d["render"].update(cloud_extinction_per_m=0.04, cloud_albedo=0.99, cloud_g=0.85, similarity_g=0.5)
+    st, alb, g = cloud_optics(load_scene(d))
+    assert g == 0.5
+    assert st * alb * (1 - g) == pytest.approx(0.04 * 0.99 * (1 - 0.85))  # sigma_s (1 - g)
+    assert st * (1 - alb) == pytest.approx(0.04 * 0.01)  # absorption unchanged
+    d["render"]["similarity_g"] = 0.85  # >= cloud_g: the physical phase function as it is
+    s = load_scene(d)
+    assert cloud_optics(s) == (0.04, 0.99, 0.85)
