@@ -170,6 +170,21 @@ def fig_minimum(out):
     return minima
 
 
+def resolution_crossing():
+    """Zenith angle where the characteristic resolution res/r exceeds the total σr/r (thesis: 65-75°)."""
+    kw = dict(sigma_altitude_m=100.0, sigma_theta_rad=math.radians(1.0), sigma_zenith_rad=math.radians(1.0))
+    out = {}
+    for n in N_PIXELS:
+        incl, res = th.pixel_footprint(FOV_DEG, n, Z_M, 89.5)
+        p = np.radians(incl)
+        r = Z_M * np.tan(p)
+        for label, total in (("thesis θ=45°", th.sensitivity_terms_thesis(Z_M, p, math.radians(45), **kw)["total"]),
+                             ("full", th.sensitivity_terms_full(Z_M, p, **kw)["total"])):
+            above = np.flatnonzero(res / r > total / r)
+            out[(n, label)] = float(incl[above[0]]) if above.size else float("nan")
+    return out
+
+
 def main(argv=None):
     ap = argparse.ArgumentParser(description=__doc__)
     ap.add_argument("--out", default="renders/studies/uncertainty")
@@ -193,6 +208,9 @@ def main(argv=None):
     print("zenith angle of the minimum of sigma_r / r:")
     for k, v in minima.items():
         print(f"  {k:40s} {v:6.2f} deg")
+    print("zenith angle where the pixel footprint exceeds σr (σz 100 m, σθ = σφ = 1°, z 1000 m):")
+    for (n, label), v in resolution_crossing().items():
+        print(f"  N={n:5d} {label:13s} {v:6.2f} deg")
     for p in sorted(out.glob("*.png")):
         print(f"wrote {p} ({p.stat().st_size // 1024} KiB)")
 

@@ -27,7 +27,8 @@ from allsky_core.errors import InputError, TooFewPointsError
 from allsky_core.uncertainty import chain as ch
 from allsky_core.uncertainty.intervals import Uncertain
 
-__all__ = ["estimate_record", "stereo_points_uncertain", "stereo_cloud_uncertain", "calibration_cov_or_zero"]
+__all__ = ["estimate_record", "stereo_points_uncertain", "stereo_cloud_uncertain", "stereo_cloud_uncertain_from_points",
+           "calibration_cov_or_zero"]
 
 
 def estimate_record(estimator: str, method: str, quantity: str, station: str, cloud: str, pixel, value: Uncertain,
@@ -142,3 +143,31 @@ def stereo_cloud_uncertain(cal_a, cal_b, position_a_enu_m, position_b_enu_m, pix
         "calibration_included": bool(included),
         "n_points": int(m),
     }
+
+
+def stereo_cloud_uncertain_from_points(points_enu_m, cal_a, cal_b, position_a_enu_m, position_b_enu_m, *,
+                                       pixel_sigma_px: float, station_altitude_m: float = 0.0, cov_cal_a=None,
+                                       cov_cal_b=None, aggregate: str = "median") -> dict:
+    """As :func:`stereo_cloud_uncertain`, for the triangulated feature points of an estimator.
+
+    The points (e.g. ``CloudBaseResult.points_enu_m`` of one cloud) are
+    projected back into both cameras to get the pixels the Jacobians are
+    evaluated at; points outside either field of view are dropped.
+
+    Parameters
+    ----------
+    points_enu_m : array_like of shape (M, 3)
+        Triangulated feature points of one cloud, ENU of the first station [m].
+    Other parameters as :func:`stereo_cloud_uncertain`.
+    """
+    p = np.atleast_2d(np.asarray(points_enu_m, dtype=float))
+    if p.ndim != 2 or p.shape[1] != 3:
+        raise InputError(f"points_enu_m: expected shape (M, 3), got {p.shape}")
+    p = p[np.all(np.isfinite(p), axis=1)]
+    rig = ch.StereoRig(cal_a, cal_b, tuple(position_a_enu_m), tuple(position_b_enu_m))
+    pa, pb, ok = rig.project(p)
+    if not ok.any():
+        raise TooFewPointsError("points_enu_m: no point lies inside both cameras' fields of view")
+    return stereo_cloud_uncertain(cal_a, cal_b, position_a_enu_m, position_b_enu_m, pa[ok], pb[ok],
+                                  pixel_sigma_px=pixel_sigma_px, station_altitude_m=station_altitude_m,
+                                  cov_cal_a=cov_cal_a, cov_cal_b=cov_cal_b, aggregate=aggregate)

@@ -85,3 +85,19 @@ def test_calibration_fit_covariance_into_chain(cam):
     sig_chain = math.sqrt(float(j[0, 2:] @ cov6 @ j[0, 2:]))
     sig_map = zenith_sigma_map(cal, step_px=1)[180, 300]
     assert sig_chain == pytest.approx(sig_map, rel=0.02)
+
+
+def test_cloud_from_points_equals_from_pixels(cam):
+    rig = ch.StereoRig(cam, cam, (0, 0, 0), (1000.0, 0, 0))
+    P = np.array([[300.0, 100.0, 1500.0], [500.0, -200.0, 1520.0], [650.0, 50.0, 1490.0], [np.nan, 0, 0]])
+    pa, pb, _ = rig.project(P[:3])
+    cm = ch.mount_covariance(1.0, 0.5)
+    a = es.stereo_cloud_uncertain(cam, cam, (0, 0, 0), (1000.0, 0, 0), pa, pb, pixel_sigma_px=0.5,
+                                  cov_cal_a=cm, cov_cal_b=cm, station_altitude_m=10.0)
+    b = es.stereo_cloud_uncertain_from_points(P, cam, cam, (0, 0, 0), (1000.0, 0, 0), pixel_sigma_px=0.5,
+                                              cov_cal_a=cm, cov_cal_b=cm, station_altitude_m=10.0)
+    assert b["n_points"] == 3
+    assert b["cloud_base_altitude_m"].value == pytest.approx(1510.0)
+    assert b["cloud_base_altitude_m"].sigma == pytest.approx(a["cloud_base_altitude_m"].sigma, rel=1e-9)
+    assert not es.stereo_cloud_uncertain(cam, cam, (0, 0, 0), (1000.0, 0, 0), pa, pb,
+                                         pixel_sigma_px=0.5)["calibration_included"]
