@@ -90,13 +90,15 @@ class Context:
     failures: dict = dataclasses.field(default_factory=dict)
     cloud_masks: dict = dataclasses.field(default_factory=dict)
     cloudiness: dict = dataclasses.field(default_factory=dict)
+    thesis: dict = dataclasses.field(default_factory=dict)
     cloud_bases: list = dataclasses.field(default_factory=list)
     records: list = dataclasses.field(default_factory=list)
     timing_s: dict = dataclasses.field(default_factory=dict)
 
     def scene_base(self, station: str | None = None):
         """The best scene-level cloud-base record involving ``station`` (network, then pairs), or None."""
-        order = ("network_sparse", "plane_sweep", "stereo_sparse", "one_camera_tracking", "thesis_cldbase2")
+        order = ("network_sparse", "plane_sweep", "stereo_sparse", "thesis_cldbase2", "one_camera_tracking",
+                 "thesis_camera_one_camera_tracking")
         cands = [r for r in self.cloud_bases if r.get("cloud") == "scene"
                  and (station is None or station in str(r["station"]).split("+"))]
         cands.sort(key=lambda r: (r["estimator"] != "cloud_base_network",
@@ -240,6 +242,7 @@ def _calibrate_station(ctx: Context, st) -> list:
         tc = thesis_calibrate(fr.image, st.lens_spec)
         cam = tc.corrected_camera
         ctx.calibrations[st.name] = cam
+        ctx.thesis[st.name] = tc
         q = camera_quantities(tc.camera)
         # The thesis had no least-squares precision; the compass was +-1 deg (section 3.1.1).
         sig = {"heading_deg": 1.0}
@@ -384,37 +387,57 @@ def _result_records(ctx: Context, res, station: str, estimator: str = "cloud_bas
     return recs
 
 
+def _thesis_crop(tc, image):
+    """The thesis's square crop (appendix A lines 14-16) of an image, and its (u, v) offset [px]."""
+    r1, r2, c1, c2 = tc.crop_matlab
+    return image[r1 - 1:r2, c1 - 1:c2], np.array([c1 - 1, r1 - 1], float)
+
+
+def _robust_median(values, name: str):
+    from allsky_core.geometry._common import bootstrap_sigma  # noqa: PLC0415
+
+    v = np.asarray(values, float)
+    v = v[np.isfinite(v) & (v > 0)]
+    if v.size < 3:
+        raise NoDetectionError(f"{name}: only {v.size} usable matched points; expected at least 3")
+    med = np.median(v)
+    mad = 1.4826 * np.median(np.abs(v - med))
+    keep = v[np.abs(v - med) <= 3 * mad] if mad > 0 else v
+    return float(np.median(keep)), float(bootstrap_sigma(keep, np.median)), float(mad), int(keep.size), int(v.size)
+
+
 def _thesis_pair(ctx: Context, a, b) -> list:
-    """The thesis's ``cldbase2`` (1.25 factor, equidistant 180 deg over the diagonal) on automatic matches."""
+    """The thesis's ``cldbase2`` (appendix C; 1.25 factor, equidistant 180 deg over the crop's diagonal).
+
+    The thesis clicked one common point; here every SIFT match between the two square
+    crops (no geometric check: the thesis model has none) gives one ``cldbase2`` value and
+    the median over the matches, after a 3-MAD outlier cut, is the scene's cloud base.
+    """
     two = _geometry("cloudbase_two")
     one = _geometry("cloudbase_one")
-    res = two.cloud_base_stereo_sparse(a.frames[0].image, b.frames[0].image, ctx.camera(a.name),
-                                       ctx.camera(b.name), _position(a), _position(b), stations=(a.name, b.name),
-                                       segmentation=ctx.options.segmentation)
-    pa, pb = np.asarray(res.diagnostics["pixels_a"]), np.asarray(res.diagnostics["pixels_b"])
-    h, w = a.image_shape
-    inc = one.thesis_inclination_map(h, w)
+    feats = _geometry("features")
+    from allsky_core.cloudiness import segment  # noqa: PLC0415
+
+    ta, tb = ctx.thesis[a.name], ctx.thesis[b.name]
+    ca, off_a = _thesis_crop(ta, a.frames[0].image)
+    cb, _ = _thesis_crop(tb, b.frames[0].image)
+    if ca.shape != cb.shape:
+        raise InputError(f"thesis crops differ in size: {ca.shape[:2]} at {a.name}, {cb.shape[:2]} at {b.name}")
+    seg = "hsv_thesis"
+    m = feats.sift_matches(ca, cb, segment(ca, seg), segment(cb, seg))
+    inc = one.thesis_inclination_map(*ca.shape[:2])
     baseline = float(np.linalg.norm(ctx.positions_enu_m[b.name] - ctx.positions_enu_m[a.name]))
-    vals, keep = [], []
-    for i, (p1, p2) in enumerate(zip(pa, pb)):
+    vals = []
+    for p1, p2 in zip(m.pixels_a, m.pixels_b):
         try:
             vals.append(two.thesis_cldbase2(p1, p2, baseline, inc)[0])
-            keep.append(i)
         except InputError:
             continue
-    vals = np.asarray(vals, float)
-    ok = np.isfinite(vals) & (vals > 0)
-    if ok.sum() < 3:
-        raise InputError(f"thesis cldbase2: only {int(ok.sum())} usable matched points")
-    from allsky_core.geometry._common import bootstrap_sigma, robust_location  # noqa: PLC0415
-
-    v = vals[ok]
-    med, spread = robust_location(v)
-    sig = bootstrap_sigma(v, np.median)
-    pix = pa[np.asarray(keep)[ok]]
+    med, sig, mad, n_keep, n = _robust_median(vals, "thesis cldbase2")
     rec = record("cloud_base", "thesis_cldbase2", "cloud_base_altitude_m", f"{a.name}+{b.name}",
-                 float(np.median(v)) + a.altitude_m, sig, cloud="scene", pixel=tuple(np.median(pix, axis=0)),
-                 sigma_source="bootstrap", diagnostics={"n_points": int(v.size), "spread_m": spread, "factor": 1.25})
+                 med + a.altitude_m, sig, cloud="scene", sigma_source="bootstrap",
+                 diagnostics={"n_matches": len(m), "n_points": n, "n_kept": n_keep, "mad_m": mad,
+                              "factor": ta.correction_factor, "crop_offset_px": off_a.tolist()})
     ctx.cloud_bases.append(rec)
     return [rec]
 
@@ -464,9 +487,14 @@ def run_cloud_base_one_camera(ctx: Context) -> None:
                                             _utc_seconds(f2.utc) - _utc_seconds(f1.utc), st.wind["speed_mps"],
                                             st.wind["direction_deg"], station_altitude_m=st.altitude_m,
                                             station=st.name, segmentation=ctx.options.segmentation)
-            return _result_records(ctx, res, st.name)
+            recs = _result_records(ctx, res, st.name)
+            if ctx.options.method == "thesis":
+                for r in recs:
+                    r["method"] = f"thesis_camera_{r['method']}"
+            return recs
 
-        _guard(ctx, "cloud_base", "one_camera_tracking", st.name, one, quantity="cloud_base_altitude_m")
+        method = "one_camera_tracking" if ctx.options.method != "thesis" else "thesis_camera_one_camera_tracking"
+        _guard(ctx, "cloud_base", method, st.name, one, quantity="cloud_base_altitude_m")
 
 
 def run_cloud_base_network(ctx: Context) -> None:
