@@ -250,15 +250,20 @@ def thesis_inclination_map(height: int, width: int) -> np.ndarray:
     """
     diag = math.hypot(height, width)
     dangle = 180.0 / diag
-    x0 = np.arange(1, width + 1)[None, :] - round(width / 2)
-    y0 = np.arange(1, height + 1)[:, None] - round(height / 2)
+    x0 = np.arange(1, width + 1)[None, :] - _mround(width / 2)
+    y0 = np.arange(1, height + 1)[:, None] - _mround(height / 2)
     return np.hypot(x0, y0) * dangle
+
+
+def _mround(x):
+    """Matlab's round: halves away from zero."""
+    return int(math.floor(abs(x) + 0.5)) * (1 if x >= 0 else -1)
 
 
 def _matlab_lookup(inclination_deg, u, v):
     # Matlab: inc_ang(round(y), round(x)) with 1-based x = u + 1, y = v + 1.
     h, w = inclination_deg.shape
-    r, c = int(round(v + 1)) - 1, int(round(u + 1)) - 1
+    r, c = _mround(v + 1) - 1, _mround(u + 1) - 1
     if not (0 <= r < h and 0 <= c < w):
         raise BelowHorizonError(f"pixel ({u:g}, {v:g}) is outside the {w}x{h} inclination map")
     return float(inclination_deg[r, c])

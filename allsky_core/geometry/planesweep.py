@@ -193,13 +193,16 @@ def cloud_base_plane_sweep(
     window_px : int
         ZNCC window [map px].
     target : str
-        ``"base"`` (default): score only the part of each cloud facing away
-        from every station, whose outline is the cloud's base edge in all
-        views (the near outline is formed by the sides and tops, which lie
-        higher); ``"all"``: the whole cloud (its silhouette height).
+        ``"base"`` (default): leave out the near outline of each cloud (map
+        pixels within ``window_px`` of the outline on the side facing a
+        station): the near outline is formed by the sides and tops, which lie
+        higher, while the far outline is the base edge in all views and the
+        interior is mostly base seen from below; ``"all"``: the whole cloud.
     smooth_px : float
-        Gaussian smoothing of the images before resampling (pixel noise of
-        renders and sensors is not shared between stations) [image px].
+        Gaussian smoothing of the resampled maps, the same for every station
+        (pixel noise of renders and sensors is not shared between stations;
+        smoothing the fisheye images instead would blur the plane
+        differently in each view and bias the peak) [map px].
     min_texture : float
         Smallest local standard deviation, in grey levels, for a map pixel to count [DN].
     tile_px : int
@@ -249,11 +252,11 @@ def cloud_base_plane_sweep(
     labels, n_clouds = label_clouds(m0, min_pixels)
     if n_clouds == 0:
         raise NoDetectionError(f"images[0]: no cloud region of at least {min_pixels} px")
-    grays = [smooth(to_gray_u8(im), smooth_px) for im in imgs]
+    grays = [to_gray_u8(im).astype(np.float32) for im in imgs]
     qe, qn = slope_grid(cams[0], max_zenith_deg, max_px=max_map_px)
     # reference map: independent of height
     mu0, mv0, val0 = plane_maps(cams[0], enu[0], 1.0, qe, qn)
-    ref = cv2.remap(grays[0], mu0, mv0, cv2.INTER_LINEAR, borderValue=0.0)
+    ref = smooth(cv2.remap(grays[0], mu0, mv0, cv2.INTER_LINEAR, borderValue=0.0), smooth_px)
     lab_map = cv2.remap(labels.astype(np.float32), mu0, mv0, cv2.INTER_NEAREST, borderValue=0.0).astype(int)
     lab_map[~val0] = 0
 
@@ -262,7 +265,7 @@ def cloud_base_plane_sweep(
         zs, ws = [], []
         for k in range(1, len(imgs)):
             mu, mv, val = plane_maps(cams[k], enu[k], height, qe[sl], qn[sl])
-            other = cv2.remap(grays[k], mu, mv, cv2.INTER_LINEAR, borderValue=0.0)
+            other = smooth(cv2.remap(grays[k], mu, mv, cv2.INTER_LINEAR, borderValue=0.0), smooth_px)
             z, sa, sb = zncc_map(ref[sl], other, window_px)
             w = val0[sl] & val & (sa > min_texture) & (sb > min_texture) & (lab_map[sl] > 0)
             zs.append(np.where(w, z, 0.0))
@@ -279,6 +282,9 @@ def cloud_base_plane_sweep(
             raise InputError(f"heights_m: expected at least 3 positive heights [m], got {hs}")
     # Regions: each cloud's map pixels (rows, cols, ground slopes); the scene is their union.
     horiz = enu[:, :2] - enu[0, :2]
+    from scipy import ndimage
+
+    edge_dist = ndimage.distance_transform_edt(lab_map > 0)
     regions = []
     for k in range(1, n_clouds + 1):
         rr, cc = np.nonzero(lab_map == k)
@@ -299,6 +305,7 @@ def cloud_base_plane_sweep(
         if target == "all":
             return np.ones(rr.size, bool)
         c = np.broadcast_to(c, q.shape)
+        interior = edge_dist[rr, cc] > window_px
         keep = np.ones(rr.size, bool)
         for k in range(len(imgs)):
             qk = horiz[k] / max(h - enu[k, 2], 1e-6)
@@ -306,7 +313,7 @@ def cloud_base_plane_sweep(
             nrm = np.linalg.norm(away, axis=-1)
             far = np.sum((q - c) * away, axis=-1) > 0
             keep &= far | (nrm < 1e-9)
-        return keep
+        return keep | interior
 
     coarse = np.full((len(regions), hs.size), np.nan)
     counts = np.zeros((len(regions), hs.size))

@@ -1,0 +1,269 @@
+"""Geometry estimators on analytic skies (geometry_skysim: textured cloud planes and box clouds
+drawn through the lens model, no Mitsuba). Expected values are the geometry the images were drawn with."""
+
+import json
+import math
+
+import numpy as np
+import pymap3d
+import pytest
+
+import geometry_skysim as sky
+from allsky_core.errors import (
+    BelowHorizonError,
+    DegenerateGeometryError,
+    ImageShapeError,
+    InputError,
+    NoDetectionError,
+    NoOverlapError,
+)
+from allsky_core.geometry import (
+    cloud_base_network,
+    cloud_base_one_camera,
+    cloud_base_plane_sweep,
+    cloud_base_stereo_sparse,
+    cloud_top_direct,
+    cloud_top_xor,
+    georeference,
+    locate_clouds,
+    pixels_to_plane,
+    thesis_cldbase1,
+    thesis_cldbase2,
+    thesis_inclination_map,
+    wind_displacement_m,
+)
+
+SITE = (53.33, -9.90, 20.0)
+PROJ = ["equidistant", "equisolid", "orthographic", "stereographic"]
+
+
+def pos(e, n, u=0.0):
+    return pymap3d.enu2geodetic(e, n, u, *SITE)
+
+
+@pytest.fixture(scope="module")
+def field():
+    return sky.plane_field(seed=2)
+
+
+# -- one camera ---------------------------------------------------------------------------------
+
+@pytest.mark.parametrize("proj", PROJ)
+def test_one_camera_exact_wind(proj, field):
+    cam = sky.camera(proj, 256)
+    h, v, wdir, dt = 1500.0, 10.0, 250.0, 30.0
+    w = wind_displacement_m(v, wdir, dt)
+    a = sky.render_plane(cam, [0, 0, 0], h, field)
+    b = sky.render_plane(cam, [0, 0, 0], h, field, shift_m=w)
+    r = cloud_base_one_camera(a, b, cam, dt, v, wdir, station_altitude_m=SITE[2])
+    assert abs(r.altitude_m - SITE[2] - h) / h < 0.05
+    assert r.n_inliers >= 20 and np.isfinite(r.sigma_m) and r.clouds
+    assert abs(r.scene.height_m - h) < 4 * r.sigma_m + 0.01 * h
+
+
+def test_wind_displacement_direction():
+    # wind from the west (270 deg) carries clouds east
+    np.testing.assert_allclose(wind_displacement_m(10.0, 270.0, 60.0), [600.0, 0.0], atol=1e-9)
+
+
+def test_one_camera_bad_input(field):
+    cam = sky.camera("equidistant", 128)
+    a = sky.render_plane(cam, [0, 0, 0], 1500, field)
+    with pytest.raises(InputError, match="dt_s"):
+        cloud_base_one_camera(a, a, cam, 0.0, 10.0, 250.0)
+    with pytest.raises(InputError, match="wind_speed_mps"):
+        cloud_base_one_camera(a, a, cam, 30.0, 0.0, 250.0)
+    with pytest.raises(ImageShapeError, match="image_2"):
+        cloud_base_one_camera(a, a[:100], cam, 30.0, 10.0, 250.0)
+    blank = np.zeros_like(a) + sky.SKY.astype(np.uint8)
+    with pytest.raises(NoDetectionError):
+        cloud_base_one_camera(blank, blank, cam, 30.0, 10.0, 250.0, cloud_mask=np.zeros(a.shape[:2], bool))
+
+
+def test_thesis_cldbase1_matches_law_of_sines():
+    inc = thesis_inclination_map(201, 201)
+    row = 100  # Matlab row 101 = centre row
+    # case 2: the cloud crosses the N-S line; symmetric points -> h = vt / (2 tan i)
+    c1, c2 = 100 - 60, 100 + 60
+    i = inc[row, c1]
+    assert inc[row, c2] == pytest.approx(i)
+    h = thesis_cldbase1((c1, row), (c2, row), 10.0, 100.0, inc)
+    assert h == pytest.approx(1000.0 / (2 * math.tan(math.radians(i))), rel=1e-12)
+    # case 1: both on the east (left), moving towards the centre: h = vt / (tan i1 - tan i2)
+    c1, c2 = 100 - 80, 100 - 40
+    i1, i2 = inc[row, c1], inc[row, c2]
+    h = thesis_cldbase1((c1, row), (c2, row), 10.0, 100.0, inc)
+    t = math.tan
+    assert h == pytest.approx(1000.0 / (t(math.radians(i1)) - t(math.radians(i2))), rel=1e-12)
+    with pytest.raises(InputError, match="dt_s"):
+        thesis_cldbase1((c1, row), (c2, row), 10.0, 0.0, inc)
+
+
+def test_thesis_cldbase2_formula():
+    inc = np.full((100, 100), 30.0)
+    # rp1 from centre (50, 50) in Matlab coordinates: pixel (u, v) = (69, 49) -> (70, 50): rp = 20
+    cb1, cb2 = thesis_cldbase2((69, 49), (59, 49), 500.0, inc)
+    assert cb1 == pytest.approx(1.25 * 20 / math.tan(math.radians(30)) * 500 / 10)
+    assert cb2 == pytest.approx(1.25 * 10 / math.tan(math.radians(30)) * 500 / 10)
+    with pytest.raises(DegenerateGeometryError, match="baseline_m"):
+        thesis_cldbase2((69, 49), (59, 49), 0.0, inc)
+    with pytest.raises(DegenerateGeometryError, match="disparity"):
+        thesis_cldbase2((69, 49), (69, 49), 500.0, inc)
+
+
+# -- two cameras --------------------------------------------------------------------------------
+
+@pytest.mark.parametrize("proj", PROJ)
+@pytest.mark.parametrize("h", [1500.0, 3000.0])
+def test_stereo_sparse_plane(proj, h, field):
+    cam = sky.camera(proj, 256)
+    a = sky.render_plane(cam, [0, 0, 0], h, field)
+    b = sky.render_plane(cam, [500, 0, 0], h, field)
+    r = cloud_base_stereo_sparse(a, b, cam, cam, SITE, pos(500, 0), base_statistic="median")
+    assert abs(r.altitude_m - SITE[2] - h) / h < 0.02
+    assert r.n_inliers >= 20
+    assert np.median(r.residuals) < 0.005 * h  # miss distances
+    assert r.diagnostics["baseline_length_m"] == pytest.approx(500.0, abs=0.01)
+    json.dumps(r.records("A+B"))
+
+
+def test_stereo_sparse_bad_input(field):
+    cam = sky.camera("equidistant", 128)
+    a = sky.render_plane(cam, [0, 0, 0], 1500, field)
+    with pytest.raises(DegenerateGeometryError, match="baseline"):
+        cloud_base_stereo_sparse(a, a, cam, cam, SITE, SITE)
+    with pytest.raises(ImageShapeError, match="image_b"):
+        cloud_base_stereo_sparse(a, a[:, :120], cam, cam, SITE, pos(500, 0))
+    blank = np.zeros_like(a) + sky.SKY.astype(np.uint8)
+    with pytest.raises(NoDetectionError):
+        cloud_base_stereo_sparse(blank, blank, cam, cam, SITE, pos(500, 0),
+                                 mask_a=np.zeros(a.shape[:2], bool), mask_b=np.zeros(a.shape[:2], bool))
+
+
+@pytest.mark.parametrize("proj", ["equidistant", "orthographic"])
+@pytest.mark.parametrize("h", [500.0, 3000.0])
+def test_plane_sweep_plane(proj, h, field):
+    cam = sky.camera(proj, 256)
+    a = sky.render_plane(cam, [0, 0, 0], h, field)
+    b = sky.render_plane(cam, [500, 0, 0], h, field)
+    r = cloud_base_plane_sweep([a, b], [cam, cam], [SITE, pos(500, 0)])
+    assert abs(r.altitude_m - SITE[2] - h) / h < 0.02
+    assert len(r.clouds) >= 1 and np.isfinite(r.sigma_m)
+    errs = [abs(c.height_m - h) / h for c in r.clouds]
+    assert np.median(errs) < 0.02
+
+
+def test_plane_sweep_no_overlap(field):
+    cam = sky.camera("equidistant", 128)
+    narrow = sky.camera("equidistant", 128, fov_deg=120.0)
+    a = sky.render_plane(cam, [0, 0, 0], 1500, field)
+    b = sky.render_plane(narrow, [60000, 0, 0], 1500, field)
+    with pytest.raises(NoOverlapError, match="do not overlap"):
+        cloud_base_plane_sweep([a, b], [cam, narrow], [SITE, pos(60000, 0)])
+    with pytest.raises(InputError, match="at least 2"):
+        cloud_base_plane_sweep([a], [cam], [SITE])
+
+
+def test_network_three_stations(field):
+    cam = sky.camera("equisolid", 256)
+    st = [[0, 0, 0], [500, 0, 0], [0, 500, 0]]
+    h = 1500.0
+    imgs = [sky.render_plane(cam, p, h, field) for p in st]
+    r = cloud_base_network(imgs, [cam] * 3, [pos(*p) for p in st], base_statistic="median")
+    assert abs(r.altitude_m - SITE[2] - h) / h < 0.02
+    assert r.diagnostics["points_by_rays"].get(3, 0) > 10  # features seen by all three
+    with pytest.raises(InputError, match="at least 3"):
+        cloud_base_network(imgs[:2], [cam] * 2, [pos(*p) for p in st[:2]])
+
+
+# -- geo-referencing ------------------------------------------------------------------------------
+
+BOXES = [([800, -300, 1480], [1400, 300, 1481]), ([-2000, 1500, 1480], [-1500, 2300, 1481])]
+
+
+@pytest.mark.parametrize("proj", PROJ)
+def test_locate_clouds_within_2_percent_of_range(proj):
+    cam = sky.camera(proj, 256)
+    img = sky.render_boxes(cam, [0, 0, 0], BOXES, ss=2)
+    locs = locate_clouds(img, cam, 1500.0, SITE)
+    truth = {0: np.array([1100.0, 0.0]), 1: np.array([-1750.0, 1900.0])}
+    assert len(locs) == 2
+    for L in locs:
+        k = min(truth, key=lambda k: np.linalg.norm(truth[k] - L.centroid_enu_m[:2]))
+        err = np.linalg.norm(truth[k] - L.centroid_enu_m[:2])
+        assert err < 0.02 * np.linalg.norm(truth[k])
+        assert L.zenith_deg < 70
+    big = min(locs, key=lambda L: abs(L.centroid_enu_m[0] - 1100))
+    assert big.area_m2 == pytest.approx(600 * 600, rel=0.08)
+    # widths are limited by the image resolution: allow 3 pixel footprints at the cloud's range
+    # (the box's corners are rounded by the mask cleaning)
+    from allsky_core.geometry.cloudbase_two import _angle_per_px
+
+    d = np.array([1100.0, 0.0, 1480.0])
+    px_m = np.linalg.norm(d) * float(_angle_per_px(cam, d / np.linalg.norm(d))) / (d[2] / np.linalg.norm(d))
+    assert abs(big.width_feret_m - 600 * math.sqrt(2)) < 3 * px_m
+    assert abs(big.width_eq24_m - 600) < 3 * px_m
+    assert big.bearing_deg == pytest.approx(90.0, abs=1.0)
+    json.dumps(big.records("A"))
+
+
+def test_georeference_transforms():
+    cam = sky.camera("equidistant", 128)
+    img = sky.render_boxes(cam, [0, 0, 0], BOXES, ss=1)
+    gm = georeference(img, cam, 1500.0, SITE, m_per_px=20.0, extent_m=2000.0)
+    assert gm.shape == (200, 200) and gm.valid.all()
+    e, n = 1234.0, -567.0
+    c, r = gm.pixel(e, n)
+    np.testing.assert_allclose(gm.enu(c, r)[:2], [e, n], atol=1e-9)
+    lat, lon = gm.latlon(c, r)
+    lat2, lon2, _ = pymap3d.enu2geodetic(e, n, 1480.0, *SITE)
+    assert lat == pytest.approx(lat2, abs=1e-9) and lon == pytest.approx(lon2, abs=1e-9)
+    dist, bearing, _ = gm.distance_bearing(c, r)
+    assert dist == pytest.approx(math.hypot(e, n)) and bearing == pytest.approx(math.degrees(math.atan2(e, n)) % 360)
+    # the box at 800..1400 east lands there on the map
+    c0, r0 = gm.pixel(1100.0, 0.0)
+    assert gm.image[int(r0), int(c0), 0] > 120  # base grey ~150, sky red 60
+    c1, r1 = gm.pixel(0.0, 0.0)
+    assert gm.image[int(r1), int(c1), 0] < 80
+
+
+def test_georeference_bad_input():
+    cam = sky.camera("equidistant", 128)
+    img = np.zeros((128, 128, 3), np.uint8)
+    with pytest.raises(BelowHorizonError, match="not above the camera"):
+        georeference(img, cam, 10.0, SITE)
+    with pytest.raises(ImageShapeError, match="image"):
+        georeference(img[:64], cam, 1500.0, SITE)
+    with pytest.raises(BelowHorizonError, match="do not see the plane"):
+        pixels_to_plane([[0.0, 0.0]], cam, 1500.0, SITE)  # corner: outside the image circle
+
+
+# -- cloud top ------------------------------------------------------------------------------------
+
+@pytest.mark.parametrize("proj", ["equidistant", "stereographic"])
+def test_cloud_top_xor_box(proj):
+    cam = sky.camera(proj, 256)
+    box = ([1200, -300, 1500], [1800, 300, 2200])
+    ia = sky.render_boxes(cam, [0, 0, 0], [box])
+    ib = sky.render_boxes(cam, [500, 0, 0], [box])
+    mid = np.array([1500.0, 0.0, 1500.0])
+    pix, _ = cam.project(mid / np.linalg.norm(mid))
+    site0 = (SITE[0], SITE[1], 0.0)
+    r = cloud_top_xor(ia, ib, cam, cam, site0, pymap3d.enu2geodetic(500, 0, 0, *site0), 1500.0, pix)
+    assert abs(r.top_altitude_m - 2200) / 2200 < 0.15
+    assert r.interval_m[0] <= 2200 <= r.interval_m[1]
+    assert r.diagnostics["side_px"] > 0
+    d = cloud_top_direct(ia, cam, site0, pix, 1200.0)  # distance of the near wall
+    assert abs(d.top_altitude_m - 2200) / 2200 < 0.05
+    assert d.interval_m[0] <= 2200 <= d.interval_m[1]
+
+
+def test_cloud_top_no_side():
+    cam = sky.camera("equidistant", 128)
+    flat = ([-300, -300, 1500], [800, 300, 1501])  # a thin sheet over both cameras: no side
+    ia = sky.render_boxes(cam, [0, 0, 0], [flat], ss=1)
+    ib = sky.render_boxes(cam, [500, 0, 0], [flat], ss=1)
+    pix, _ = cam.project(np.array([250.0, 0.0, 1500.0]) / np.linalg.norm([250.0, 0.0, 1500.0]))
+    site0 = (SITE[0], SITE[1], 0.0)
+    with pytest.raises(NoDetectionError, match="no cloud side"):
+        cloud_top_xor(ia, ib, cam, cam, site0, pymap3d.enu2geodetic(500, 0, 0, *site0), 1500.0, pix)
