@@ -148,11 +148,22 @@ def fig_minimum(out):
     models["σφ = 10 % of φ (fig. 1.11)"] = dict(sigma_zenith_rad=lambda p: 0.1 * p)
     fig, ax = plt.subplots(figsize=(7, 4.5), dpi=100)
     minima = {}
-    for label, kw in models.items():
+    styles = ["-", "-", ":", "-", "-", "-", "-"]
+    for (label, kw), ls in zip(models.items(), styles):
         y = th.relative_sigma_r(phi, **kw)
         zmin = th.zenith_of_minimum_relative_sigma(**kw)
         minima[label] = zmin
-        ax.plot(np.degrees(phi), y / np.nanmin(y), label=f"{label}: min at {zmin:.1f}°")
+        ax.plot(np.degrees(phi), y / np.nanmin(y), ls=ls, lw=2 if ls == ":" else 1.2, label=f"{label}: min at {zmin:.1f}°")
+    # The quantity the system estimates: the two-camera cloud base, across the baseline.
+    from allsky_core.uncertainty import planning as pl
+
+    spec = pl.PlanSpec("equidistant", 190.0, 1024, 0.5, 1.0, 0.5, 1500.0, 1500.0, 80.0)
+    zen = np.linspace(0.0, 80.0, 81)
+    pts = np.stack([np.full_like(zen, 500.0), 1500.0 * np.tan(np.radians(zen)), np.full_like(zen, 1500.0)], axis=-1)
+    rel = pl.predict_points(spec, 1000.0, pts).sigma[:, 2] / 1500.0
+    minima["two-camera cloud base (1 km baseline)"] = float(zen[np.argmin(rel)])
+    ax.plot(zen, rel / rel.min(), "k:", lw=2,
+            label=f"two-camera cloud base σ/base (b 1 km, 0.5 px, 1°/0.5°): min at {zen[np.argmin(rel)]:.0f}°")
     y = th.relative_sigma_r(phi, sigma_zenith_rad=one, normalise="slant")
     minima["σφ = 1°, σr / slant range"] = th.zenith_of_minimum_relative_sigma(sigma_zenith_rad=one, normalise="slant")
     ax.plot(np.degrees(phi), y / y.min(), "k--", label=f"σφ = 1°, σr / slant range: min at {minima['σφ = 1°, σr / slant range']:.1f}°")
@@ -210,7 +221,7 @@ def main(argv=None):
         print(f"  {k:40s} {v:6.2f} deg")
     print("zenith angle where the pixel footprint exceeds σr (σz 100 m, σθ = σφ = 1°, z 1000 m):")
     for (n, label), v in resolution_crossing().items():
-        print(f"  N={n:5d} {label:13s} {v:6.2f} deg")
+        print(f"  N={n:5d} {label:13s} " + (f"{v:6.2f} deg" if np.isfinite(v) else "not up to 89.5 deg (Δφ_pix < σφ)"))
     for p in sorted(out.glob("*.png")):
         print(f"wrote {p} ({p.stat().st_size // 1024} KiB)")
 

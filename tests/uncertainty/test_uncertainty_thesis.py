@@ -121,3 +121,17 @@ def test_bad_input():
         th.sigma_zenith_from_pixel("equidistant", 0.5, 300.0, 0.0)
     with pytest.raises(InputError, match="normalise"):
         th.relative_sigma_r(0.5, sigma_zenith_rad=DEG, normalise="nope")
+
+
+def test_figure_script_writes_pngs(tmp_path):
+    import importlib.util
+    import pathlib
+
+    path = pathlib.Path(__file__).resolve().parents[2] / "bench" / "uncertainty_figures.py"
+    spec = importlib.util.spec_from_file_location("uncertainty_figures", path)
+    mod = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(mod)
+    mod.main(["--out", str(tmp_path)])
+    for name in ("fig_1_10_resolution", "fig_1_11_sigma_r", "fig_1_12_sensitivity", "thesis_vs_full_sigma_r",
+                 "relative_uncertainty_minimum"):
+        assert (tmp_path / f"{name}.png").stat().st_size > 10_000
