@@ -9,6 +9,31 @@ sea level, azimuths clockwise from north, wind directions meteorological
 
 Use :func:`load_scene` with a path, the name of a built-in scene
 (``scenes/<name>.toml``) or a dict of the same structure.
+
+Schema (TOML tables; every key optional unless marked *required*)
+-----------------------------------------------------------------
+``name`` *required*, ``description``
+``[site]`` latitude_deg*, longitude_deg*, altitude_m (metres above sea level; ENU origin)
+``[time]`` ``utc = "2026-06-21T10:30:00Z"`` or ``times = [...]`` (a sequence), and
+    optionally ``sun = {zenith_deg, azimuth_deg}`` instead of the ephemeris (pvlib SPA)
+``[sky]`` turbidity, albedo, sun_scale, sky_scale, sun_aperture_deg (Mitsuba ``sunsky``)
+``[ground]`` albedo, size_m, enabled (a plane at the site altitude, ENU z = 0)
+``[[stations]]`` name*, ``enu_m = [e, n, u]`` or latitude_deg/longitude_deg/altitude_m;
+    ``[stations.camera]`` projection, fov_deg, size or width/height, radius_px or fill,
+    k (polynomial), principal_offset_px, heading_deg, tilt_deg, tilt_azimuth_deg;
+    ``[stations.sensor]`` :class:`synth.response.ResponseSettings` (exposure_ev or
+    auto_exposure_percentile, full_well_e, read_noise_e, gain_e_per_dn, noise, noise_seed,
+    bloom, vignetting, format png/jpeg, jpeg_quality, ...)
+``[[clouds]]`` ``type = "cumulus"``: centre_enu_m = [e, n] or latitude_deg/longitude_deg,
+    base_altitude_m*, top_altitude_m*, width_m*, seed, representation;
+    ``type = "field"``: count or cloud_fraction, base_altitude_m = [lo, hi],
+    thickness_m = [lo, hi], width_m = [lo, hi], extent_m, centre_enu_m, gap_m, seed, representation
+``[wind]`` speed_mps*, direction_deg* (meteorological: where it blows from)
+``[render]`` size, spp, seed, max_depth, representation ("surface" | "volume"),
+    cloud_reflectance, cloud_extinction_per_m, cloud_albedo, cloud_g, similarity_g,
+    volume_resolution
+``[calibration_grid]`` station, height_m, spacing_m, count, marker_radius_m, radiance,
+    plate_albedo, plate_margin_m (thesis section 3.1.2.2)
 """
 
 from __future__ import annotations
@@ -394,6 +419,15 @@ class Scene(_Model):
                 raise ValueError(
                     f"calibration_grid.station: {self.calibration_grid.station!r} is not one of {names}"
                 )
+        # A random field must be placeable (non-overlapping clouds, clear of the stations).
+        from synth.clouds import CloudError, place_field  # noqa: PLC0415
+
+        for j, c in enumerate(self.clouds):
+            if isinstance(c, CloudField):
+                try:
+                    place_field(c, [self.station_enu_m(s) for s in self.stations], self.site.altitude_m)
+                except CloudError as exc:
+                    raise ValueError(f"clouds[{j}]: {exc}") from None
         # A station inside a cloud (the cloud's bounding cylinder).
         for i, s in enumerate(self.stations):
             p = self.station_enu_m(s)

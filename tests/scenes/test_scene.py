@@ -141,3 +141,15 @@ def test_wind_velocity_blows_downwind():
     s = load_scene(scene_with(wind={"speed_mps": 10.0, "direction_deg": 270.0}))
     v = s.wind.velocity_enu_mps  # from the west -> towards the east
     assert v == pytest.approx([10.0, 0.0, 0.0], abs=1e-9)
+
+
+def test_impossible_cloud_field_fails_on_load():
+    d = scene_with(clouds=[{"type": "field", "count": 300, "extent_m": 3000.0, "width_m": [500.0, 800.0]}])
+    with pytest.raises(SceneError, match=r"clouds\[0\]: clouds field \(seed 0\): cannot place count 300"):
+        load_scene(d)
+
+
+def test_field_needs_count_or_fraction():
+    d = scene_with(clouds=[{"type": "field", "extent_m": 3000.0}])
+    with pytest.raises(SceneError, match=r"clouds\[0\]\.field: give exactly one of 'count' or 'cloud_fraction'"):
+        load_scene(d)
