@@ -16,6 +16,8 @@ quadrilaterals, shoelace formula).
 
 from __future__ import annotations
 
+import functools
+
 import numpy as np
 
 from allsky_core.camera import Camera
@@ -65,12 +67,35 @@ def _jacobian_solid_angle(camera):
     return np.where(ok, om, np.nan)
 
 
+def _cached(fn):
+    """Cache a per-camera map (cameras are frozen, hashable dataclasses); results are read-only."""
+    cached = functools.lru_cache(maxsize=8)(lambda cam, *a: _readonly(fn(cam, *a)))
+
+    @functools.wraps(fn)
+    def wrapper(camera, *args):
+        cam = as_camera(camera)
+        try:
+            return cached(cam, *args)
+        except TypeError:  # unhashable camera-like object
+            return fn(cam, *args)
+
+    wrapper.cache_clear = cached.cache_clear
+    return wrapper
+
+
+def _readonly(a):
+    a.setflags(write=False)
+    return a
+
+
+@_cached
 def pixel_solid_angles(camera) -> np.ndarray:
     """Solid angle of every pixel, shape (H, W) [sr]; NaN outside the image circle.
 
     Each pixel is the spherical quadrilateral of its four corner directions,
     split into two triangles (Van Oosterom and Strackee 1983). Pixels with a
     corner outside the image circle use the projection's Jacobian at their centre.
+    Results are cached per camera, and read-only.
     """
     d, ok = corner_directions(camera)
     a, b, c, e = d[:-1, :-1], d[:-1, 1:], d[1:, 1:], d[1:, :-1]
@@ -80,6 +105,7 @@ def pixel_solid_angles(camera) -> np.ndarray:
     return np.where(corners_ok, om, _jacobian_solid_angle(camera))
 
 
+@_cached
 def pixel_footprint_areas(camera, height_m: float) -> np.ndarray:
     """Area of every pixel's footprint on the horizontal plane ``height_m`` above the camera, (H, W) [m²].
 
@@ -88,6 +114,7 @@ def pixel_footprint_areas(camera, height_m: float) -> np.ndarray:
     shoelace formula (thesis eq. 2.6, Appendix A lines 299-307). Pixels with a
     corner outside the image circle use dA = h² / cos³θ dΩ at their centre.
     NaN for pixels whose rays do not reach the plane (θ >= 90°) or outside the image circle.
+    Results are cached per camera and height, and read-only.
 
     Parameters
     ----------
