@@ -25,7 +25,7 @@ import pathlib
 import numpy as np
 
 from allsky_core.camera import Camera, zenith_azimuth_from_enu
-from allsky_core.errors import AllskyError, InputError
+from allsky_core.errors import AllskyError
 from synth import truth as _truth
 from synth.clouds import CloudGeometry, cumulus_mesh, density_grid, place_field
 from synth.scene import CloudField, Cumulus, Scene, SceneError, format_utc, load_scene
