@@ -167,14 +167,36 @@ def view_mask(camera: Camera, max_zenith_deg: float | None = None) -> np.ndarray
         return np.isfinite(zen) & (np.degrees(zen) < lim)
 
 
-def cloud_mask(image, camera: Camera, method: str = "hyta", max_zenith_deg: float | None = None) -> np.ndarray:
-    """Cloud pixels of an sRGB image: :func:`allsky_core.cloudiness.segment` inside the view."""
+def sun_exclusion(camera: Camera, utc, position, radius_deg: float) -> np.ndarray:
+    """Pixels within ``radius_deg`` of the sun (pvlib SPA through
+    :func:`allsky_core.cloudiness.masks.sun_position`): circumsolar glare is
+    bright and white and segments as cloud, but has no parallax."""
+    from allsky_core.cloudiness.masks import angular_distance_map, sun_position
+
+    lat, lon, alt = as_position(position)
+    sp = sun_position(utc, lat, lon, alt)
+    zen, az = (sp["zenith_deg"], sp["azimuth_deg"]) if isinstance(sp, dict) else (sp[0], sp[1])
+    ang = angular_distance_map(camera, float(zen), float(az))
+    with np.errstate(invalid="ignore"):
+        return ang <= math.radians(radius_deg)
+
+
+def cloud_mask(image, camera: Camera, method: str = "hyta", max_zenith_deg: float | None = None,
+               utc=None, position=None, sun_exclusion_deg: float = 20.0) -> np.ndarray:
+    """Cloud pixels of an sRGB image: :func:`allsky_core.cloudiness.segment` inside the view.
+
+    With ``utc`` and ``position`` the circumsolar disc of ``sun_exclusion_deg``
+    is left out (see :func:`sun_exclusion`).
+    """
     from allsky_core.cloudiness import segment
 
     img = check_image(image)
     if img.dtype != np.uint8 or img.ndim != 3:
         raise ImageShapeError(f"image: cloud segmentation needs an (H, W, 3) uint8 sRGB image, got {img.shape} {img.dtype}")
-    return segment(img, method=method, valid_mask=view_mask(camera, max_zenith_deg))
+    valid = view_mask(camera, max_zenith_deg)
+    if utc is not None and position is not None and sun_exclusion_deg > 0:
+        valid &= ~sun_exclusion(camera, utc, position, sun_exclusion_deg)
+    return segment(img, method=method, valid_mask=valid)
 
 
 def clean_mask(mask, radius_px: int = 1) -> np.ndarray:

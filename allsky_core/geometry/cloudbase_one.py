@@ -131,6 +131,9 @@ def cloud_base_one_camera(
     min_pixels: int = 20,
     min_tracks: int = 3,
     max_angle_deg: float = 30.0,
+    utc=None,
+    position=None,
+    sun_exclusion_deg: float = 20.0,
 ) -> CloudBaseResult:
     """Cloud-base altitude from two frames of one camera and the wind (thesis eq. 2.1-2.2, vector form).
 
@@ -162,6 +165,14 @@ def cloud_base_one_camera(
         Fewest accepted tracks for a cloud (and the scene) [-].
     max_angle_deg : float
         See :func:`heights_from_tracks` [deg].
+    utc : str, optional
+        Time of the (first) image, ISO 8601 UTC; when given, the circumsolar
+        disc of ``sun_exclusion_deg`` is removed from the cloud masks (glare
+        segments as cloud but has no parallax).
+    sun_exclusion_deg : float
+        Radius of that disc [deg].
+    position : position, optional
+        The station's GPS position, needed with ``utc`` [deg, deg, m].
 
     Returns
     -------
@@ -186,7 +197,8 @@ def cloud_base_one_camera(
 
         raise ImageShapeError(f"image_2: shape {im2.shape} differs from image_1 {im1.shape}")
     check_image_camera(im1, cam, "image_1")
-    mask = _cloud_mask(im1, cam, segmentation, max_zenith_deg) if cloud_mask is None else np.asarray(cloud_mask, bool)
+    mask = (_cloud_mask(im1, cam, segmentation, max_zenith_deg, utc, position, sun_exclusion_deg)
+            if cloud_mask is None else np.asarray(cloud_mask, bool))
     labels, n_clouds = label_clouds(mask, min_pixels)
     if n_clouds == 0:
         raise NoDetectionError(f"image_1: no cloud region of at least {min_pixels} px to track")

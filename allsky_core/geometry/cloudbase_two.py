@@ -228,6 +228,8 @@ def cloud_base_stereo_sparse(
     min_pixels: int = 20,
     min_points: int = 3,
     seed: int = 0,
+    utc=None,
+    sun_exclusion_deg: float = 20.0,
 ) -> CloudBaseResult:
     """Cloud-base altitude by sparse stereo between two calibrated all-sky cameras.
 
@@ -267,6 +269,12 @@ def cloud_base_stereo_sparse(
         Smallest cloud region [px] and fewest triangulated points per estimate [-].
     seed : int
         RANSAC seed.
+    utc : str, optional
+        Time of the (first) image, ISO 8601 UTC; when given, the circumsolar
+        disc of ``sun_exclusion_deg`` is removed from the cloud masks (glare
+        segments as cloud but has no parallax).
+    sun_exclusion_deg : float
+        Radius of that disc [deg].
 
     Returns
     -------
@@ -292,8 +300,10 @@ def cloud_base_stereo_sparse(
     check_image_camera(ib, cam_b, "image_b")
     b = baseline_enu(position_a, position_b)
     alt0 = as_position(position_a)[2]
-    ma = _cloud_mask(ia, cam_a, segmentation, max_zenith_deg) if mask_a is None else np.asarray(mask_a, bool)
-    mb = _cloud_mask(ib, cam_b, segmentation, max_zenith_deg) if mask_b is None else np.asarray(mask_b, bool)
+    ma = (_cloud_mask(ia, cam_a, segmentation, max_zenith_deg, utc, position_a, sun_exclusion_deg)
+          if mask_a is None else np.asarray(mask_a, bool))
+    mb = (_cloud_mask(ib, cam_b, segmentation, max_zenith_deg, utc, position_b, sun_exclusion_deg)
+          if mask_b is None else np.asarray(mask_b, bool))
     labels, n_clouds = label_clouds(ma, min_pixels)
     if n_clouds == 0 or not mb.any():
         raise NoDetectionError(f"image_a/image_b: no cloud region of at least {min_pixels} px in one of the images")

@@ -133,6 +133,8 @@ def cloud_top_xor(
     extent_m: float | None = None,
     search_px: int = 6,
     strip_px: int = 3,
+    utc=None,
+    sun_exclusion_deg: float = 20.0,
 ) -> CloudTopEstimate:
     """Cloud-top altitude by XOR exclusion of two views on the cloud-base plane.
 
@@ -160,6 +162,12 @@ def cloud_top_xor(
         Template search radius around the predicted place [map px].
     strip_px : int
         Half-width of the strip along A's line of sight used for P1-P3 [map px].
+    utc : str, optional
+        Time of the (first) image, ISO 8601 UTC; when given, the circumsolar
+        disc of ``sun_exclusion_deg`` is removed from the cloud masks (glare
+        segments as cloud but has no parallax).
+    sun_exclusion_deg : float
+        Radius of that disc [deg].
 
     Raises
     ------
@@ -176,8 +184,8 @@ def cloud_top_xor(
     check_image_camera(ib, cam_b, "image_b")
     ref = as_position(position_a)
     st_a, st_b = stations_enu([position_a, position_b])
-    ma = _cloud_mask(ia, cam_a, segmentation, 85.0) if mask_a is None else np.asarray(mask_a, bool)
-    mb = _cloud_mask(ib, cam_b, segmentation, 85.0) if mask_b is None else np.asarray(mask_b, bool)
+    ma = _cloud_mask(ia, cam_a, segmentation, 85.0, utc, position_a, sun_exclusion_deg) if mask_a is None else np.asarray(mask_a, bool)
+    mb = _cloud_mask(ib, cam_b, segmentation, 85.0, utc, position_b, sun_exclusion_deg) if mask_b is None else np.asarray(mask_b, bool)
     ma, mb = clean_mask(ma), clean_mask(mb)
     p = pixels_to_plane(np.asarray(pixel_a, float), cam_a, cloud_base_altitude_m, position_a)
     # the cloud's extent on the plane, from A's region around the common point
@@ -282,6 +290,8 @@ def cloud_top_direct(
     segmentation: str = "hyta",
     distance_sigma_m: float = 0.0,
     strip_deg: float = 3.0,
+    utc=None,
+    sun_exclusion_deg: float = 20.0,
 ) -> CloudTopEstimate:
     """Cloud-top altitude from the elevation of the cloud's top edge and its triangulated distance.
 
@@ -316,7 +326,7 @@ def cloud_top_direct(
     if not (np.isfinite(horizontal_distance_m) and horizontal_distance_m > 0):
         raise InputError(f"horizontal_distance_m: expected a positive distance [m], got {horizontal_distance_m!r}")
     ref = as_position(position)
-    m = _cloud_mask(img, cam, segmentation, 85.0) if mask is None else np.asarray(mask, bool)
+    m = _cloud_mask(img, cam, segmentation, 85.0, utc, position, sun_exclusion_deg) if mask is None else np.asarray(mask, bool)
     u, v = (int(round(x)) for x in pixel)
     comp = _component_at(clean_mask(m), (v, u))
     vv, uu = np.nonzero(comp)

@@ -55,8 +55,11 @@ class Matches:
         )
 
 
-def _enhance(gray: np.ndarray) -> np.ndarray:
-    # Cloud texture is faint: local contrast equalisation brings it out.
+def _enhance(gray: np.ndarray, smooth_px: float = 0.0) -> np.ndarray:
+    # Pixel noise (shot noise, render noise) is not shared between images:
+    # smooth it away, then bring out the faint cloud texture with CLAHE.
+    if smooth_px > 0:
+        gray = cv2.GaussianBlur(gray, (0, 0), smooth_px)
     clahe = cv2.createCLAHE(clipLimit=3.0, tileGridSize=(4, 4))
     return clahe.apply(gray)
 
@@ -84,6 +87,7 @@ def sift_matches(
     contrast_threshold: float = 0.01,
     upscale: float = 2.0,
     mutual: bool = True,
+    smooth_px: float = 1.0,
 ) -> Matches:
     """SIFT keypoints on cloud pixels, matched with Lowe's ratio test.
 
@@ -106,6 +110,8 @@ def sift_matches(
         have few keypoints otherwise); pixels are reported in the original scale [-].
     mutual : bool
         Keep only matches that are also the best match from B to A.
+    smooth_px : float
+        Gaussian smoothing before detection [px].
 
     Returns
     -------
@@ -116,7 +122,7 @@ def sift_matches(
     NoDetectionError
         If either image has fewer than 2 keypoints or no match survives.
     """
-    ga, gb = _enhance(to_gray_u8(image_a)), _enhance(to_gray_u8(image_b))
+    ga, gb = _enhance(to_gray_u8(image_a), smooth_px), _enhance(to_gray_u8(image_b), smooth_px)
     ma = _mask_u8(mask_a, ga.shape, 2)
     mb = _mask_u8(mask_b, gb.shape, 2)
     if upscale != 1.0:
@@ -191,7 +197,8 @@ def track_lk(
     min_distance_px: float = 3.0,
     window_px: int = 15,
     levels: int = 3,
-    max_fb_error_px: float = 0.5,
+    max_fb_error_px: float = 1.0,
+    smooth_px: float = 1.0,
 ) -> Matches:
     """Track corners of image 1 into image 2 with pyramidal Lucas-Kanade optical flow.
 
@@ -210,13 +217,15 @@ def track_lk(
         LK window [px] and pyramid levels [-].
     max_fb_error_px : float
         Forward-backward consistency limit [px].
+    smooth_px : float
+        Gaussian smoothing of both frames before tracking [px].
 
     Raises
     ------
     NoDetectionError
         If no corner is found or no track survives.
     """
-    g1, g2 = _enhance(to_gray_u8(image_1)), _enhance(to_gray_u8(image_2))
+    g1, g2 = _enhance(to_gray_u8(image_1), smooth_px), _enhance(to_gray_u8(image_2), smooth_px)
     m = _mask_u8(mask_1, g1.shape, 0)
     p0 = cv2.goodFeaturesToTrack(g1, max_corners, quality, min_distance_px, mask=m, blockSize=5)
     if p0 is None or len(p0) == 0:

@@ -399,6 +399,8 @@ def locate_clouds(
     max_zenith_deg: float = 75.0,
     min_pixels: int = 20,
     map_px: int = 200,
+    utc=None,
+    sun_exclusion_deg: float = 20.0,
 ) -> tuple:
     """Locate every cloud of an image on the cloud-base plane, with its widths.
 
@@ -426,6 +428,12 @@ def locate_clouds(
         Smallest cloud region [px].
     map_px : int
         Each cloud is resampled on a map about ``map_px`` pixels across [px].
+    utc : str, optional
+        Time of the (first) image, ISO 8601 UTC; when given, the circumsolar
+        disc of ``sun_exclusion_deg`` is removed from the cloud masks (glare
+        segments as cloud but has no parallax).
+    sun_exclusion_deg : float
+        Radius of that disc [deg].
 
     Returns
     -------
@@ -444,7 +452,8 @@ def locate_clouds(
     check_image_camera(img, cam, "image")
     ref = as_position(position if reference is None else reference, "reference")
     st = stations_enu([position], reference=ref)[0]
-    m = _cloud_mask(img, cam, segmentation, max_zenith_deg) if mask is None else np.asarray(mask, bool)
+    m = (_cloud_mask(img, cam, segmentation, max_zenith_deg, utc, position, sun_exclusion_deg)
+         if mask is None else np.asarray(mask, bool))
     from allsky_core.geometry._common import view_mask
 
     m = m & view_mask(cam, max_zenith_deg)

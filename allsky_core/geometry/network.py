@@ -61,6 +61,8 @@ def cloud_base_network(
     min_angle_deg: float = 2.0,
     min_pixels: int = 20,
     min_points: int = 3,
+    utc=None,
+    sun_exclusion_deg: float = 20.0,
 ) -> CloudBaseResult:
     """Cloud-base altitude from features triangulated by every station that sees them.
 
@@ -80,6 +82,12 @@ def cloud_base_network(
     max_miss_px : float
         Points whose RMS miss distance exceeds this many pixels' worth of
         angle at their range are rejected [px].
+    utc : str, optional
+        Time of the (first) image, ISO 8601 UTC; when given, the circumsolar
+        disc of ``sun_exclusion_deg`` is removed from the cloud masks (glare
+        segments as cloud but has no parallax).
+    sun_exclusion_deg : float
+        Radius of that disc [deg].
 
     Returns
     -------
@@ -111,7 +119,8 @@ def cloud_base_network(
     enu = stations_enu(positions)
     alt0 = as_position(positions[0])[2]
     if masks is None:
-        masks = [_cloud_mask(im, c, segmentation, max_zenith_deg) for im, c in zip(imgs, cams)]
+        masks = [_cloud_mask(im, c, segmentation, max_zenith_deg, utc, p, sun_exclusion_deg)
+                 for im, c, p in zip(imgs, cams, positions)]
     labels, n_clouds = label_clouds(masks[0], min_pixels)
     if n_clouds == 0:
         raise NoDetectionError(f"images[0]: no cloud region of at least {min_pixels} px")

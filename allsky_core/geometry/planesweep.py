@@ -166,6 +166,8 @@ def cloud_base_plane_sweep(
     max_map_px: int = 400,
     n_bootstrap: int = 100,
     seed: int = 0,
+    utc=None,
+    sun_exclusion_deg: float = 20.0,
 ) -> CloudBaseResult:
     """Cloud-base altitude by plane sweep over two or more stations.
 
@@ -211,6 +213,12 @@ def cloud_base_plane_sweep(
         Smallest cloud region [image px]; fewest scored map pixels [map px].
     max_map_px : int
         Largest map side [px].
+    utc : str, optional
+        Time of the (first) image, ISO 8601 UTC; when given, the circumsolar
+        disc of ``sun_exclusion_deg`` is removed from the cloud masks (glare
+        segments as cloud but has no parallax).
+    sun_exclusion_deg : float
+        Radius of that disc [deg].
 
     Returns
     -------
@@ -248,7 +256,8 @@ def cloud_base_plane_sweep(
         baseline_enu(positions[0], positions[i])  # raises on a zero baseline
     alt0 = as_position(positions[0])[2]
     names = list(stations) if stations is not None else [chr(ord("A") + i) for i in range(len(imgs))]
-    m0 = _cloud_mask(imgs[0], cams[0], segmentation, max_zenith_deg) if mask is None else np.asarray(mask, bool)
+    m0 = (_cloud_mask(imgs[0], cams[0], segmentation, max_zenith_deg, utc, positions[0], sun_exclusion_deg)
+          if mask is None else np.asarray(mask, bool))
     labels, n_clouds = label_clouds(m0, min_pixels)
     if n_clouds == 0:
         raise NoDetectionError(f"images[0]: no cloud region of at least {min_pixels} px")

@@ -1,0 +1,194 @@
+"""Geometry estimators on fresh small renders: figures for the goals of the geometry work.
+
+Renders (``synth.render.render_scene``) one two-station scene per projection
+and representation: stations A and B 500 m apart east-west, three cumulus with
+bases 500, 1500 and 3000 m above sea level, two frames 60 s apart with an 8 m/s
+wind; images 256 px, sensor noise on. Then runs, with the true camera as the
+calibration (so that only the geometry is measured) and the observation's
+wind and GPS positions:
+
+* one-camera cloud base (frames 0 and 1 of A, exact wind);
+* two-camera cloud base: sparse stereo and plane sweep (frame 0);
+* cloud position (centroid on the plane at the plane-sweep base) vs the true
+  base centre, as a fraction of the range;
+* cloud top: XOR exclusion and top-edge elevation, at the plane-sweep base.
+
+Each estimate is associated with a true cloud through ``truth/frame_000.npz:cloud_id``
+at its representative pixel. Prints one line per estimate and a summary.
+
+Usage: ``python bench/bench_geometry.py [--out DIR] [--spp N] [--size PX] [--proj P ...] [--rep surface volume]``
+"""
+
+from __future__ import annotations
+
+import argparse
+import copy
+import json
+import pathlib
+import sys
+import tempfile
+import time
+
+import numpy as np
+
+ROOT = pathlib.Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(ROOT))
+
+from allsky_core import Camera  # noqa: E402
+from allsky_core.geometry import (  # noqa: E402
+    cloud_base_one_camera,
+    cloud_base_plane_sweep,
+    cloud_base_stereo_sparse,
+    cloud_top_direct,
+    cloud_top_xor,
+    locate_clouds,
+)
+from synth.io import read_image  # noqa: E402
+
+CLOUDS = [
+    {"type": "cumulus", "centre_enu_m": [250.0, 450.0], "base_altitude_m": 500.0, "top_altitude_m": 800.0, "width_m": 300.0, "seed": 1},
+    {"type": "cumulus", "centre_enu_m": [-900.0, -700.0], "base_altitude_m": 1500.0, "top_altitude_m": 2300.0, "width_m": 800.0, "seed": 2},
+    {"type": "cumulus", "centre_enu_m": [-1900.0, 1300.0], "base_altitude_m": 3000.0, "top_altitude_m": 3800.0, "width_m": 1200.0, "seed": 3},
+]
+
+
+def scene_dict(projection, representation, size, spp):
+    from synth.scene import read_scene_dict
+
+    d, _ = read_scene_dict("test_pair")
+    d = copy.deepcopy(d)
+    d["name"] = f"bench_geometry_{projection}_{representation}"
+    d["time"] = {"times": ["2026-06-21T11:00:00Z", "2026-06-21T11:01:00Z"]}
+    d["clouds"] = copy.deepcopy(CLOUDS)
+    d["render"].update({"representation": representation, "spp": spp, "max_depth": 32 if representation == "volume" else 4})
+    for i, st in enumerate(d["stations"]):
+        st["camera"].update({"projection": projection, "size": size,
+                             "fov_deg": 180.0 if projection == "orthographic" else 190.0})
+        st["sensor"] = {"noise": True, "noise_seed": 11 + i}
+    return d
+
+
+def load_station(rd, st, frame=0):
+    obs = json.loads((rd / st / "observation.json").read_text())
+    tr = json.loads((rd / st / "truth" / "truth.json").read_text())
+    img = read_image(rd / st / obs["frames"][frame]["image"])
+    npz = np.load(rd / st / "truth" / f"frame_{frame:03d}.npz")
+    return obs, tr, img, npz
+
+
+def truth_of(npz, tr, pixel, frame=0):
+    if pixel is None:
+        return None
+    u, v = pixel
+    k = int(npz["cloud_id"][int(round(v)), int(round(u))])
+    for c in tr["frames"][frame]["clouds"]:
+        if c["id"] == k:
+            return c
+    return None
+
+
+def run_case(rd, rows, tag):
+    oa, ta, ia, na = load_station(rd, "A")
+    ob, tb, ib, nb = load_station(rd, "B")
+    _, _, ia1, _ = load_station(rd, "A", 1)
+    ca, cb = Camera.from_dict(ta["camera"]), Camera.from_dict(tb["camera"])
+    pa, pb = oa["position"], ob["position"]
+
+    def add(method, quantity, est, truth, extra=""):
+        rel = (est - truth) / truth if truth else float("nan")
+        rows.append((tag, method, quantity, est, truth, rel, extra))
+        print(f"{tag:28s} {method:22s} {quantity:10s} est {est:9.1f} truth {truth:9.1f} rel {rel:+.3f} {extra}", flush=True)
+
+    def bases(method, fn):
+        t = time.perf_counter()
+        try:
+            r = fn()
+        except Exception as e:  # report, do not hide
+            print(f"{tag:28s} {method:22s} FAILED {type(e).__name__}: {e}", flush=True)
+            rows.append((tag, method, "base", float("nan"), float("nan"), float("nan"), f"failed {type(e).__name__}"))
+            return None
+        dt = time.perf_counter() - t
+        for c in r.clouds:
+            tc = truth_of(na, ta, c.pixel)
+            if tc is None:
+                continue
+            add(method, "base", c.altitude_m, tc["base_altitude_m"], f"sigma {c.sigma_m:.0f} n {c.n_points} {dt:.1f}s")
+        return r
+
+    wind = oa["wind"]
+    utc = oa["frames"][0]["utc"]
+    bases("one_camera_tracking", lambda: cloud_base_one_camera(
+        ia, ia1, ca, 60.0, wind["speed_mps"], wind["direction_deg"], station_altitude_m=pa["altitude_m"],
+        utc=utc, position=pa))
+    bases("stereo_sparse", lambda: cloud_base_stereo_sparse(ia, ib, ca, cb, pa, pb, utc=utc))
+    sw = bases("plane_sweep", lambda: cloud_base_plane_sweep([ia, ib], [ca, cb], [pa, pb], utc=utc))
+    if sw is None:
+        return
+    alts = {c.cloud: c.altitude_m for c in sw.clouds}
+    alts["scene"] = sw.altitude_m
+    try:
+        locs = locate_clouds(ia, ca, alts, pa, utc=utc)
+    except Exception as e:
+        print(f"{tag:28s} location FAILED {type(e).__name__}: {e}")
+        return
+    site_alt = pa["altitude_m"] - ta["position_enu_m"][2]
+    for L in locs:
+        tc = truth_of(na, ta, L.pixel)
+        if tc is None:
+            continue
+        true_c = np.array(tc["centre_enu_m"][:2]) - np.array(ta["position_enu_m"][:2])
+        err = float(np.linalg.norm(L.centroid_enu_m[:2] - true_c))
+        rng = float(np.linalg.norm(true_c))
+        rows.append((tag, "georef_centroid", "position", err, rng, err / max(rng, 1e-9), f"zenith {L.zenith_deg:.0f}"))
+        print(f"{tag:28s} {'georef_centroid':22s} position   err {err:7.1f} m of range {rng:7.1f} m = {err / max(rng, 1e-9):.3f}  zenith {L.zenith_deg:.0f} deg  width eq24 {L.width_eq24_m:.0f} feret {L.width_feret_m:.0f} true {tc['width_m']:.0f}", flush=True)
+        for method, fn in (
+            ("xor_exclusion", lambda: cloud_top_xor(ia, ib, ca, cb, pa, pb, L.diagnostics["cloud_base_altitude_m"], L.pixel, utc=utc)),
+            ("direct_elevation", lambda: cloud_top_direct(ia, ca, pa, L.pixel, L.distance_m, utc=utc)),
+        ):
+            try:
+                r = fn()
+            except Exception as e:
+                print(f"{tag:28s} {method:22s} top FAILED {type(e).__name__}: {e}")
+                rows.append((tag, method, "top", float("nan"), tc["top_altitude_m"], float("nan"), "failed"))
+                continue
+            inside = r.interval_m[0] <= tc["top_altitude_m"] <= r.interval_m[1]
+            add(method, "top", r.top_altitude_m, tc["top_altitude_m"],
+                f"interval [{r.interval_m[0]:.0f}, {r.interval_m[1]:.0f}] contains truth: {inside}")
+    del site_alt
+
+
+def main(argv=None):
+    ap = argparse.ArgumentParser()
+    ap.add_argument("--out", default=None)
+    ap.add_argument("--spp", type=int, default=16)
+    ap.add_argument("--size", type=int, default=256)
+    ap.add_argument("--proj", nargs="*", default=["equidistant", "equisolid", "orthographic", "stereographic"])
+    ap.add_argument("--rep", nargs="*", default=["surface", "volume"])
+    a = ap.parse_args(argv)
+    out = pathlib.Path(a.out or tempfile.mkdtemp(prefix="bench_geometry_"))
+    from synth.render import render_scene
+    from synth.scene import load_scene
+
+    rows = []
+    for rep in a.rep:
+        for proj in a.proj:
+            rd = out / f"{proj}_{rep}_{a.size}_{a.spp}"
+            if not (rd / "B" / "observation.json").exists():
+                t = time.perf_counter()
+                render_scene(load_scene(scene_dict(proj, rep, a.size, a.spp)), rd, progress=False)
+                print(f"rendered {rd.name} in {time.perf_counter() - t:.0f} s", flush=True)
+            run_case(rd, rows, f"{proj}/{rep}")
+    print("\nsummary (median |relative error|, count)")
+    import collections
+
+    g = collections.defaultdict(list)
+    for tag, method, q, est, truth, rel, extra in rows:
+        g[(tag.split("/")[1], method, q)].append(abs(rel))
+    for k, v in sorted(g.items()):
+        v = np.asarray(v, float)
+        ok = v[np.isfinite(v)]
+        print(f"{k[0]:8s} {k[1]:22s} {k[2]:9s} median {np.median(ok) if ok.size else float('nan'):.3f}  n {ok.size}/{v.size}")
+
+
+if __name__ == "__main__":
+    main()
