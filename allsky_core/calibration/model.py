@@ -18,7 +18,8 @@ smooth through zero tilt).
 The covariance of the unknowns is ``sigma0^2 N^-1`` with ``N = J^T J`` and
 ``sigma0^2 = v^T v / (n - u)`` (n observations = 2 per point, u unknowns).
 Projections are chosen among candidates by the Bayesian (or Akaike)
-information criterion of the Gaussian likelihood, ``n ln(v^T v / n) + u ln n``.
+information criterion of the Gaussian likelihood, ``n ln(v^T v / n) + u ln n``
+(noise level unknown) or ``v^T P v + u ln n`` (known standard errors).
 
 References
 ----------
@@ -460,7 +461,13 @@ def fit_camera(directions_enu, pixels_px, projection: str, width: int, height: i
     s02 = rss / max(dof, 1)
     cov = np.zeros((len(names), len(names)))
     cov[np.ix_(free, free)] = s02 * q
-    ll = n_obs * math.log(max(rss, 1e-300) / n_obs)
+    if pixel_sigma_px is None:
+        # Unknown noise level: -2 ln L of the Gaussian with its variance estimated.
+        ll = n_obs * math.log(max(rss, 1e-300) / n_obs)
+    else:
+        # Known standard errors: -2 ln L is the chi-square of the weighted residuals (small samples,
+        # such as a nine-frame sun track, are not served well by the estimated-variance form).
+        ll = rss
     aic = ll + 2 * u
     bic = ll + u * math.log(n_obs)
 
