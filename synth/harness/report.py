@@ -52,38 +52,70 @@ def _metric(sub):
     return rel if rel.notna().any() else sub["error"].abs()
 
 
+LENS_COLOURS = {"equidistant": "C0", "equisolid": "C1", "orthographic": "C2", "stereographic": "C3",
+                "polynomial": "C4", "rectilinear": "C5"}
+
+
+def _panels(d, quantities, max_panels: int = 12):
+    """(quantity, estimator/method) panels that have data, in quantity order."""
+    out = []
+    for q in quantities:
+        dq = d[d["quantity"] == q]
+        for em in sorted(set(dq["em"])):
+            out.append((q, em))
+    return out[:max_panels]
+
+
+def _grid(plt, n, w=4.2, h=3.3, ncols=4):
+    ncols = min(ncols, n)
+    nrows = int(math.ceil(n / ncols))
+    fig, axes = plt.subplots(nrows, ncols, figsize=(w * ncols, h * nrows), squeeze=False)
+    for ax in axes.ravel()[n:]:
+        ax.set_visible(False)
+    return fig, axes.ravel()
+
+
+def _group_key(d):
+    lens = _lens_col(d)
+    return lens, (lambda g: LENS_COLOURS.get(str(g), None))
+
+
 def plot_vs_factor(df, factor: str, quantities, path: Path, title: str, xlabel: str):
-    """Median |relative error| (or |error|) vs a factor, one line per lens and estimator."""
+    """Median |relative error| (or |error|) vs a factor: one panel per quantity and estimator, one line per lens."""
     plt = _plt()
     d = _ok(df)
     d = d[d["quantity"].isin(quantities)] if not d.empty else d
-    if d.empty or factor not in d.columns or d[factor].nunique() < 1:
+    if d.empty or factor not in d.columns:
         return None
     d = d.assign(em=_label(d), m=_metric(d))
-    qs = [q for q in quantities if q in set(d["quantity"])]
-    fig, axes = plt.subplots(1, len(qs), figsize=(5.2 * len(qs), 3.8), squeeze=False)
-    lens = _lens_col(d)
-    for ax, q in zip(axes[0], qs):
-        dq = d[d["quantity"] == q]
-        groups = dq.groupby(["em"] + ([lens] if lens else []))
-        for key, g in groups:
-            key = key if isinstance(key, tuple) else (key,)
-            s = g.groupby(factor)["m"].median().sort_index()
-            ax.plot(s.index.astype(float), s.values * (100 if g["rel_error"].notna().any() else 1), "o-",
-                    label=" ".join(str(k) for k in key), ms=3)
+    panels = _panels(d, quantities)
+    if not panels:
+        return None
+    fig, axes = _grid(plt, len(panels))
+    lens, colour = _group_key(d)
+    for ax, (q, em) in zip(axes, panels):
+        dq = d[(d["quantity"] == q) & (d["em"] == em)]
         rel = dq["rel_error"].notna().any()
-        ax.set_xlabel(xlabel)
-        ax.set_ylabel("median |relative error| [%]" if rel else "median |error|")
-        ax.set_title(q, fontsize=9)
+        for key, g in (dq.groupby(lens) if lens else [("all", dq)]):
+            s = g.groupby(factor)["m"].median().sort_index()
+            lo = g.groupby(factor)["m"].quantile(0.95).sort_index()
+            scale = 100 if rel else 1
+            ax.plot(s.index.astype(float), s.values * scale, "o-", ms=3, color=colour(key), label=str(key))
+            ax.plot(lo.index.astype(float), lo.values * scale, ":", color=colour(key), lw=0.8)
+        ax.set_xlabel(xlabel, fontsize=8)
+        ax.set_ylabel("|relative error| [%]" if rel else "|error|", fontsize=8)
+        ax.set_title(f"{q}\n{em}", fontsize=8)
         ax.grid(alpha=0.3)
-        ax.set_yscale("log") if (dq["m"] > 0).all() and dq["m"].max() / max(dq["m"].min(), 1e-12) > 50 else None
-    axes[0][-1].legend(fontsize=6, loc="best")
-    fig.suptitle(title, fontsize=10)
+        if (dq["m"] > 0).any() and dq["m"].max() / max(dq["m"][dq["m"] > 0].min(), 1e-12) > 30:
+            ax.set_yscale("log")
+        ax.legend(fontsize=6)
+    fig.suptitle(f"{title} (solid: median, dotted: P95)", fontsize=10)
+    fig.tight_layout()
     return _save(fig, path)
 
 
 def plot_vs_zenith(df, path: Path):
-    """Relative error vs the zenith angle of the scored pixel, per lens."""
+    """Relative error vs the zenith angle of the scored pixel: one panel per quantity and estimator."""
     plt = _plt()
     d = _ok(df)
     if d.empty or "zenith_deg" not in d:
@@ -92,21 +124,57 @@ def plot_vs_zenith(df, path: Path):
     if d.empty:
         return None
     d = d.assign(em=_label(d))
-    qs = [q for q in GEOMETRY if q in set(d["quantity"])]
-    fig, axes = plt.subplots(1, len(qs), figsize=(5 * len(qs), 3.8), squeeze=False)
-    lens = _lens_col(d)
-    for ax, q in zip(axes[0], qs):
-        dq = d[d["quantity"] == q]
-        for key, g in dq.groupby(["em"] + ([lens] if lens else [])):
-            key = key if isinstance(key, tuple) else (key,)
-            ax.scatter(g["zenith_deg"], 100 * g["rel_error"], s=8, alpha=0.7, label=" ".join(map(str, key)))
+    panels = _panels(d, GEOMETRY)
+    fig, axes = _grid(plt, len(panels))
+    lens, colour = _group_key(d)
+    for ax, (q, em) in zip(axes, panels):
+        dq = d[(d["quantity"] == q) & (d["em"] == em)]
+        for key, g in (dq.groupby(lens) if lens else [("all", dq)]):
+            ax.scatter(g["zenith_deg"], 100 * g["rel_error"], s=8, alpha=0.7, color=colour(key), label=str(key))
         ax.axhline(0, color="k", lw=0.5)
-        ax.set_xlabel("zenith angle of the cloud pixel [deg]")
-        ax.set_ylabel("relative error [%]")
-        ax.set_title(q, fontsize=9)
+        ax.set_xlabel("zenith angle of the cloud pixel [deg]", fontsize=8)
+        ax.set_ylabel("relative error [%]", fontsize=8)
+        ax.set_title(f"{q}\n{em}", fontsize=8)
         ax.grid(alpha=0.3)
-    axes[0][-1].legend(fontsize=6)
+        ax.legend(fontsize=6)
     fig.suptitle("error vs zenith angle", fontsize=10)
+    fig.tight_layout()
+    return _save(fig, path)
+
+
+def plot_bias(df, path: Path, quantities=("cloud_base_altitude_m", "cloud_distance_m", "cloud_width_m",
+                                           "cloud_top_altitude_m")):
+    """Median signed relative error (bias) per lens, one bar per estimator/method, one panel per quantity."""
+    plt = _plt()
+    d = _ok(df)
+    if d.empty:
+        return None
+    d = d[d["quantity"].isin(quantities) & d["rel_error"].notna()]
+    if d.empty:
+        return None
+    d = d.assign(em=_label(d))
+    lens = _lens_col(d)
+    qs = [q for q in quantities if q in set(d["quantity"])]
+    fig, axes = _grid(plt, len(qs), w=5.2, h=3.8, ncols=2)
+    for ax, q in zip(axes, qs):
+        dq = d[d["quantity"] == q]
+        lenses = sorted(set(dq[lens])) if lens else ["all"]
+        ems = sorted(set(dq["em"]))
+        width = 0.8 / max(len(ems), 1)
+        for i, em in enumerate(ems):
+            vals = []
+            for L in lenses:
+                g = dq[(dq["em"] == em) & ((dq[lens] == L) if lens else True)]
+                vals.append(100 * g["rel_error"].median() if len(g) else np.nan)
+            ax.bar(np.arange(len(lenses)) + (i - (len(ems) - 1) / 2) * width, vals, width, label=em)
+        ax.axhline(0, color="k", lw=0.6)
+        ax.set_xticks(range(len(lenses)), lenses, fontsize=7)
+        ax.set_ylabel("median signed relative error [%]", fontsize=8)
+        ax.set_title(q, fontsize=9)
+        ax.grid(alpha=0.3, axis="y")
+        ax.legend(fontsize=6)
+    fig.suptitle("bias per lens (median of estimate - truth, relative)", fontsize=10)
+    fig.tight_layout()
     return _save(fig, path)
 
 
@@ -208,6 +276,7 @@ def write_study_report(out_dir, spec, cases) -> Path:
                 figs.append((f"Error vs mounting error ({f})", plot_vs_factor(
                     df, f, list(GEOMETRY) + list(CALIBRATION), fig_dir / f"error_vs_{f}.png",
                     f"error vs mounting error ({f})", lab)))
+        figs.append(("Bias per lens", plot_bias(df, fig_dir / "bias_per_lens.png")))
         figs.append(("Calibration residuals", plot_calibration(df, fig_dir / "calibration_residuals.png")))
     summ = summary_table(df) if not df.empty and "quantity" in df else pd.DataFrame()
     if not summ.empty:

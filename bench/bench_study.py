@@ -1,0 +1,128 @@
+"""Benchmark of the study engine; prints figures (not a test).
+
+Parts (run one at a time; each stays around two minutes on a 2-core machine):
+
+* ``lens``: the ``lens-comparison`` study, profile ``small`` (4 projections x 3 altitudes,
+  96 px, 4 spp), on 2 local Dask workers; copies its report and figures to
+  ``renders/studies/lens-comparison-small/``.
+* ``thesis``: the ``thesis-reproduction`` study, profile ``small`` (4 projections x 2 methods);
+  report to ``renders/studies/thesis-reproduction-small/``.
+* ``scaling``: the same 6-case sweep with 1 and then 2 workers, from scratch: wall time, cost
+  per case, parallel efficiency T1 / (2 T2), peak RSS per worker process.
+* ``others``: the ``baseline`` and ``mounting`` studies at their small profiles.
+
+Usage: ``python bench/bench_study.py [lens|thesis|scaling|others ...]`` (default: all).
+"""
+
+from __future__ import annotations
+
+import shutil
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+import pandas as pd
+
+REPO = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(REPO))
+
+from synth.harness.study import available_cores, load_study, parse_study, run_study  # noqa: E402
+
+KEEP = ("report.md", "summary.csv", "results.csv", "cases.csv")
+
+
+def _publish(out: Path, dest: Path):
+    """Copy the report, tables and figures (not the case renders) to a committed folder."""
+    if dest.exists():
+        shutil.rmtree(dest)
+    dest.mkdir(parents=True)
+    for name in KEEP:
+        if (out / name).exists():
+            shutil.copy2(out / name, dest / name)
+    if (out / "figures").is_dir():
+        shutil.copytree(out / "figures", dest / "figures")
+
+
+def _case_stats(out: Path) -> dict:
+    cases = pd.read_csv(out / "cases.csv")
+    t = cases[["render_s", "estimate_s", "score_s"]].sum(axis=1)
+    return {"n": len(cases), "median_case_s": float(t.median()), "mean_case_s": float(t.mean()),
+            "render_s": float(cases["render_s"].median()), "estimate_s": float(cases["estimate_s"].median()),
+            "peak_rss_mb": cases.groupby("pid")["peak_rss_mb"].max().to_dict(),
+            "failed": int((cases["status"] != "ok").sum())}
+
+
+def run_builtin(name: str, workers: int = 2, profile: str = "small"):
+    spec = load_study(name, profile=profile)
+    # The case renders stay in an ignored folder (a rerun resumes there); only the report is published.
+    work = REPO / "renders" / "bench-work" / f"{name}-{profile}"
+    t0 = time.perf_counter()
+    res = run_study(spec, work, workers=workers, progress=False)
+    wall = time.perf_counter() - t0
+    st = _case_stats(work)
+    dest = REPO / "renders" / "studies" / f"{name}-{profile}"
+    _publish(work, dest)
+    print(f"{name} ({profile}): {res.n_cases} cases on {workers} workers in {wall:.1f} s "
+          f"({wall / res.n_cases:.2f} s wall per case); per case in the worker: median {st['median_case_s']:.2f} s "
+          f"(render {st['render_s']:.2f} s, estimate {st['estimate_s']:.2f} s); failed cases {st['failed']}; "
+          f"peak RSS per worker [MB]: {', '.join(f'{v:.0f}' for v in st['peak_rss_mb'].values())}")
+    if res.n_skipped:
+        print(f"  ({res.n_skipped} cases were already done in {work}; the timing covers only the rest)")
+    print(f"  report: {dest / 'report.md'}")
+    return wall, st
+
+
+SCALING = """
+name = "scaling"
+scene = "scenes/studies/scenes/pair.toml"
+[render]
+size = 96
+spp = 4
+[factors]
+projection = ["equidistant", "equisolid", "stereographic"]
+cloud_base_m = [1000, 2500]
+"""
+
+
+def scaling():
+    import tomllib
+
+    spec = parse_study(tomllib.loads(SCALING.replace("scenes/studies/scenes/pair.toml",
+                                                     str(REPO / "scenes/studies/scenes/pair.toml"))))
+    walls, stats = {}, {}
+    for w in (1, 2):
+        work = Path(tempfile.mkdtemp(prefix=f"bench-scaling-{w}-"))
+        t0 = time.perf_counter()
+        run_study(spec, work / "s", workers=w, progress=False, report=False)
+        walls[w] = time.perf_counter() - t0
+        stats[w] = _case_stats(work / "s")
+        shutil.rmtree(work, ignore_errors=True)
+    n = spec.n_cases
+    eff = walls[1] / (2 * walls[2])
+    print(f"scaling: {n} cases (96 px, 4 spp, 2 stations x 2 frames), {available_cores()} cores")
+    for w in (1, 2):
+        print(f"  {w} worker(s): wall {walls[w]:.1f} s = {walls[w] / n:.2f} s per case (incl. cluster start); "
+              f"median case in the worker {stats[w]['median_case_s']:.2f} s; peak RSS per worker "
+              f"[MB]: {', '.join(f'{v:.0f}' for v in stats[w]['peak_rss_mb'].values())}")
+    print(f"  parallel efficiency T1 / (2 T2) = {eff:.2f}  (speed-up {walls[1] / walls[2]:.2f}x)")
+
+
+def main(parts):
+    parts = parts or ["lens", "thesis", "scaling", "others"]
+    for p in parts:
+        if p == "lens":
+            run_builtin("lens-comparison")
+        elif p == "thesis":
+            run_builtin("thesis-reproduction")
+        elif p == "scaling":
+            scaling()
+        elif p == "others":
+            run_builtin("baseline")
+            run_builtin("mounting")
+        else:
+            raise SystemExit(f"unknown part {p!r}; expected lens, thesis, scaling or others")
+
+
+if __name__ == "__main__":
+    main(sys.argv[1:])
