@@ -10,7 +10,7 @@ from synth.harness.study import load_study, run_study
 
 def run(args) -> int:
     spec = load_study(args.study, profile=getattr(args, "profile", None))
-    out = Path(args.out) if args.out else Path("renders") / "studies" / (
+    out = Path(args.out) if args.out else Path("renders") / "study" / (
         spec.name + (f"-{spec.profile}" if spec.profile else ""))
     res = run_study(spec, out, workers=args.workers, scheduler=args.scheduler,
                     progress=not getattr(args, "no_progress", False))
