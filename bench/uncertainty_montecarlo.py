@@ -77,6 +77,42 @@ def stereo_section(args, rng):
     return rows
 
 
+def lens_comparison_section(args, rng):
+    """The lens-comparison study's set-up: 180° lenses, 256 px, bases 500-3000 m, baseline 500 m."""
+    print("\nlens-comparison set-up (scenes/studies/lens-comparison.toml): 180° fov, 256 px, baseline 500 m; "
+          "points at 0/30/60° zenith from the midpoint")
+    print(f"{'lens':14s} {'base':>5s} {'zen':>4s} {'rel σU':>7s} {'ratio E':>7s} {'ratio N':>7s} {'ratio U':>7s} "
+          f"{'cov U':>6s} {'covU ell':>8s}")
+    rows = []
+    for proj, _ in LENSES:
+        cam = Camera(Lens.from_fov(proj, 180.0, 127.0, 256, 256))
+        rig = ch.StereoRig(cam, cam, (0, 0, 0), (500.0, 0, 0))
+        for h in (500.0, 1500.0, 3000.0):
+            zs = (0.0, 30.0, 60.0)
+            P = np.array([[250.0 + h * math.tan(math.radians(z)) * 0.5, h * math.tan(math.radians(z)) * math.sqrt(0.75), h]
+                          for z in zs])
+            v = mc.validate_stereo(rig, P, pixel_sigma_px=args.pixel_sigma, heading_sigma_deg=args.heading_sigma,
+                                   tilt_sigma_deg=args.tilt_sigma, n_trials=args.trials // 2, rng=rng)
+            for i, z in enumerate(zs):
+                rel = v.predicted_sigma_m[i, 2] / h
+                r = v.sigma_ratio[i]
+                print(f"{proj:14s} {h:5.0f} {z:4.0f} {100 * rel:6.1f}% {r[0]:7.3f} {r[1]:7.3f} {r[2]:7.3f} "
+                      f"{v.coverage_gaussian[i, 2]:6.3f} {v.coverage_ellipse[i, 2]:8.3f}")
+                rows.append({"lens": proj, "base_m": h, "zenith_deg": z, "relative_sigma_base": float(rel),
+                             "sigma_ratio_enu": r.tolist(), "coverage_gaussian_enu": v.coverage_gaussian[i].tolist(),
+                             "coverage_ellipse_enu": v.coverage_ellipse[i].tolist()})
+    ok = [r for r in rows if r["relative_sigma_base"] <= 0.2]
+    bad = [r for r in rows if r["relative_sigma_base"] > 0.2]
+    if ok:
+        rr = np.array([r["sigma_ratio_enu"] for r in ok])
+        print(f"  predicted relative σ_base <= 20 % ({len(ok)} cases): σ ratio {rr.min():.3f} .. {rr.max():.3f}")
+    for r in bad:
+        print(f"  first-order breaks down: {r['lens']} base {r['base_m']:.0f} m at {r['zenith_deg']:.0f}° "
+              f"(relative σ {100 * r['relative_sigma_base']:.0f} %): σ ratio U {r['sigma_ratio_enu'][2]:.2f}, "
+              f"coverage Gaussian {r['coverage_gaussian_enu'][2]:.3f}, ellipse {r['coverage_ellipse_enu'][2]:.3f}")
+    return rows
+
+
 def skewed_section(args, rng):
     print("\nskewed case: baseline 150 m, point at 45° zenith, 2500 m base, pixel noise only (1 px)")
     cam = Camera(Lens.from_fov("equidistant", 190.0, args.size / 2 - 1, args.size, args.size))
@@ -241,7 +277,8 @@ def main(argv=None):
     out.mkdir(parents=True, exist_ok=True)
     rng = np.random.default_rng(a.seed)
     rows = stereo_section(a, rng)
-    doc = {"settings": vars(a), "stereo": rows, "skewed": skewed_section(a, rng), "wind": wind_section(a, rng),
+    doc = {"settings": vars(a), "stereo": rows, "lens_comparison": lens_comparison_section(a, rng),
+           "skewed": skewed_section(a, rng), "wind": wind_section(a, rng),
            "width": width_section(a, rng), "calibration_in_the_loop": calibration_section(a, rng)}
     figure(rows, out)
     (out / "mc_validation.json").write_text(json.dumps(doc, indent=1))

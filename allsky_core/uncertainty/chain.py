@@ -522,6 +522,8 @@ def ellipse_bounds_rows(func, x, jac, cov_inputs, level: float = 0.95):
     Returns
     -------
     lo, hi : ndarray of shape (N, m)
+        Bounds; ``+inf`` (``-inf``) where the far end of the ellipse passes a
+        singularity of the estimator (rays that no longer converge).
     """
     from scipy.special import ndtri
 
@@ -531,12 +533,25 @@ def ellipse_bounds_rows(func, x, jac, cov_inputs, level: float = 0.95):
     z = float(ndtri(0.5 + level / 2.0)) if level != 0.95 else Z95
     n, m = x.shape[0], jac.shape[1]
     lo, hi = np.empty((n, m)), np.empty((n, m))
+    v0 = np.asarray(func(x))
     for i in range(m):
         cj = np.einsum("kij,kj->ki", c, jac[:, i, :])  # C J_iᵀ
         var = np.einsum("ki,ki->k", jac[:, i, :], cj)
         step = z * cj / np.sqrt(np.where(var > 0, var, 1.0))[:, None]
         a, b = np.asarray(func(x + step))[:, i], np.asarray(func(x - step))[:, i]
-        lo[:, i], hi[:, i] = np.minimum(a, b), np.maximum(a, b)
+        lo[:, i], hi[:, i] = _bounds_around(a, b, v0[:, i])
+    return lo, hi
+
+
+def _bounds_around(a, b, v):
+    """Sort two bound values; if both lie on one side of the estimate v, the function passed a
+    singularity between them (e.g. parallel rays: z = b / disparity with the disparity crossing 0),
+    so the interval is unbounded on the other side."""
+    lo, hi = np.minimum(a, b), np.maximum(a, b)
+    below = (a < v) & (b < v)
+    above = (a > v) & (b > v)
+    lo = np.where(below, hi, np.where(above, -np.inf, lo))
+    hi = np.where(below, np.inf, np.where(above, np.minimum(a, b), hi))
     return lo, hi
 
 

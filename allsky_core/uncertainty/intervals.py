@@ -104,7 +104,8 @@ class Interval:
     Parameters
     ----------
     lo, hi : float
-        Bounds [unit of the quantity].
+        Bounds [unit of the quantity]; ``-inf`` / ``+inf`` for an unbounded side
+        (e.g. a cloud base whose rays may be parallel within the input ellipse).
     level : float
         Coverage probability, e.g. 0.95 [-].
     method : str
@@ -117,8 +118,8 @@ class Interval:
     method: str = "gaussian"
 
     def __post_init__(self):
-        if not (math.isfinite(self.lo) and math.isfinite(self.hi)) or self.hi < self.lo:
-            raise InputError(f"Interval: expected finite lo <= hi, got [{self.lo!r}, {self.hi!r}]")
+        if math.isnan(self.lo) or math.isnan(self.hi) or self.hi < self.lo or self.lo == math.inf or self.hi == -math.inf:
+            raise InputError(f"Interval: expected lo <= hi (an infinite bound marks an unbounded side), got [{self.lo!r}, {self.hi!r}]")
         if not 0 < self.level < 1:
             raise InputError(f"Interval.level: expected 0 < level < 1, got {self.level!r}")
 
@@ -242,7 +243,12 @@ def interval_from_ellipse_bounds(
     z = float(ndtri(0.5 + level / 2.0))
     step = z * (c @ j) / math.sqrt(var)
     a, b = float(func(x + step)), float(func(x - step))
-    return Interval(min(a, b), max(a, b), level, "ellipse_bounds")
+    lo, hi = min(a, b), max(a, b)
+    if a < y0 and b < y0:  # passed a singularity towards +inf (e.g. disparity through zero)
+        lo, hi = hi, math.inf
+    elif a > y0 and b > y0:
+        lo, hi = -math.inf, lo
+    return Interval(lo, hi, level, "ellipse_bounds")
 
 
 def interval_from_samples(samples, level: float = 0.95) -> Interval:

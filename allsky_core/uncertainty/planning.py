@@ -37,7 +37,13 @@ from allsky_core.lens import Lens
 from allsky_core.uncertainty import chain as ch
 from allsky_core.uncertainty.intervals import check_sigma
 
-__all__ = ["PlanSpec", "SkyMap", "predict_map", "predict_points", "recommend_baseline", "BaselineChoice"]
+__all__ = ["PlanSpec", "SkyMap", "predict_map", "predict_points", "recommend_baseline", "BaselineChoice",
+           "FIRST_ORDER_LIMIT"]
+
+#: Predicted relative base σ above which the first-order σ underestimates the Monte Carlo σ by more
+#: than ~15 % (bench/uncertainty_montecarlo.py: ratio 0.84 at 20 %, 0.74 at 28 %); intervals from the
+#: input-ellipse bounds still cover 94-95 % there.
+FIRST_ORDER_LIMIT = 0.2
 
 
 @dataclasses.dataclass(frozen=True)
@@ -202,6 +208,7 @@ class SkyMap:
             "median_sigma_horizontal_m": float(np.median(hz)),
             "p95_sigma_horizontal_m": float(np.percentile(hz, 95)),
             "sigma_base_at_midpoint_zenith_m": float(_centre(self.sigma_base_m)),
+            "fraction_beyond_first_order_limit": float(np.mean(rel > FIRST_ORDER_LIMIT)),
         }
 
 

@@ -89,3 +89,25 @@ def test_ellipse_bounds_two_inputs_linear_combination():
     iv = interval_from_ellipse_bounds(lambda x: math.exp(x[0] + 2 * x[1]), [0.0, 0.0], c)
     assert iv.lo == pytest.approx(math.exp(-1.959964 * math.sqrt(v)), rel=1e-5)
     assert iv.hi == pytest.approx(math.exp(1.959964 * math.sqrt(v)), rel=1e-5)
+
+
+def test_ellipse_bounds_unbounded_when_disparity_can_vanish():
+    """z = b / d with d0 = 1.5 σ: the far end of the 95 % range has d < 0, so the interval is [b/(d0+1.96σ), inf)."""
+    b, d0, s = 1000.0, 0.15, 0.1
+    iv = interval_from_ellipse_bounds(lambda x: b / x[0], [d0], [[s * s]])
+    assert iv.hi == math.inf
+    assert iv.lo == pytest.approx(b / (d0 + 1.959964 * s), rel=1e-6)
+    # Coverage of the true z = b / d0 by intervals computed at each estimate b / d̂, for d̂ > 0 (a
+    # negative disparity is no estimate). The interval contains z iff |d̂ - d0| <= 1.96 σ, so the
+    # conditional coverage is (0.95 - P(-0.46 σ < d̂ - d0 ... d̂ <= 0)) / P(d̂ > 0):
+    # (0.95 - (Φ(-1.5) - Φ(-1.96))) / (1 - Φ(-1.5)) = 0.9732.
+    from scipy.special import ndtr
+
+    expect = (0.95 - (ndtr(-1.5) - ndtr(-1.959964))) / (1 - ndtr(-1.5))
+    rng = np.random.default_rng(1)
+    d_hat = rng.normal(d0, s, 3000)
+    d_hat = d_hat[d_hat > 0]
+    hit = [interval_from_ellipse_bounds(lambda x: b / x[0], [d], [[s * s]]).contains(b / d0) for d in d_hat]
+    assert np.mean(hit) == pytest.approx(expect, abs=0.01)
+    with pytest.raises(InputError, match="lo <= hi"):
+        Interval(math.inf, math.inf)
