@@ -472,7 +472,7 @@ def width_at_altitude(camera, x, position_enu_m=(0.0, 0.0, 0.0)) -> np.ndarray:
 
 
 # -- Jacobians, covariance and intervals for row functions --------------------------------
-def _steps_for(n_inputs: int, layout: str) -> np.ndarray:
+def _steps_for(layout: str) -> np.ndarray:
     if layout == "stereo":
         return np.concatenate([[PIXEL_STEP_PX] * 4, _CAL_STEPS, _CAL_STEPS])
     if layout == "wind":
@@ -639,7 +639,7 @@ def stereo_uncertainty(
     cov = _block_cov(pixel_sigma_px, 4, [z6 if cov_cal_a is None else cov_cal_a, z6 if cov_cal_b is None else cov_cal_b])
     x = rig.nominal_inputs(pix_a, pix_b)
     f = lambda xx: stereo_points(rig, xx)
-    return _finish(f, x, _steps_for(16, "stereo"), cov, ("east_m", "north_m", "up_m"), intervals)
+    return _finish(f, x, _steps_for("stereo"), cov, ("east_m", "north_m", "up_m"), intervals)
 
 
 def wind_uncertainty(
@@ -671,7 +671,7 @@ def wind_uncertainty(
     x = np.hstack([p1, p2, np.full((n, 1), wind_speed_mps), np.full((n, 1), wind_direction_deg),
                    np.broadcast_to(camera_params(camera), (n, 6))])
     f = lambda xx: wind_points(camera, xx, dt_s, position_enu_m)
-    return _finish(f, x, _steps_for(12, "wind"), cov, ("east_m", "north_m", "up_m"), intervals)
+    return _finish(f, x, _steps_for("wind"), cov, ("east_m", "north_m", "up_m"), intervals)
 
 
 def position_uncertainty(
@@ -703,7 +703,7 @@ def position_uncertainty(
     x = np.hstack([pix, np.broadcast_to(np.asarray(height_m, float), (n,))[:, None],
                    np.broadcast_to(camera_params(camera), (n, 6))])
     f = lambda xx: points_at_altitude(camera, xx, position_enu_m)[:, :2]
-    return _finish(f, x, _steps_for(9, "position"), cov, ("east_m", "north_m"), False)
+    return _finish(f, x, _steps_for("position"), cov, ("east_m", "north_m"), False)
 
 
 def width_uncertainty(
@@ -724,4 +724,4 @@ def width_uncertainty(
     x = np.hstack([p1, p2, np.broadcast_to(np.asarray(height_m, float), (n,))[:, None],
                    np.broadcast_to(camera_params(camera), (n, 6))])
     f = lambda xx: width_at_altitude(camera, xx, position_enu_m)
-    return _finish(f, x, _steps_for(11, "width"), cov, ("width_m",), False)
+    return _finish(f, x, _steps_for("width"), cov, ("width_m",), False)
