@@ -173,3 +173,19 @@ def test_mount_rotations_equal_mount_rotation():
         t = math.hypot(te, tn)
         m = Mount(h, t, math.degrees(math.atan2(te, tn)) if t > 0 else 0.0)
         np.testing.assert_allclose(r[i], m.rotation, atol=1e-13)
+
+
+def test_wind_chain_monte_carlo(cam):
+    """Pixel noise and wind speed/direction errors through the geometry's heights_from_tracks."""
+    P, disp = np.array([[400.0, 600.0, 1500.0]]), np.array([600.0, 0.0, 0.0])
+    p1, p2 = cam.project(P)[0], cam.project(P + disp)[0]
+    r = ch.wind_uncertainty(cam, p1, p2, 10.0, 270.0, 60.0, pixel_sigma_px=0.5, wind_speed_sigma_mps=1.0,
+                            wind_direction_sigma_deg=5.0, intervals=False)
+    rng = np.random.default_rng(8)
+    n = 3000
+    x = np.hstack([p1, p2, [[10.0, 270.0]], ch.camera_params(cam)[None]]).repeat(n, axis=0)
+    x[:, :4] += rng.normal(0, 0.5, (n, 4))
+    x[:, 4] += rng.normal(0, 1.0, n)
+    x[:, 5] += rng.normal(0, 5.0, n)
+    est = ch.wind_points(cam, x, 60.0)
+    np.testing.assert_allclose(est.std(axis=0, ddof=1), r.sigma[0], rtol=0.08)
