@@ -332,6 +332,22 @@ def cast_truth(built: _Built, camera: Camera, position_enu_m) -> dict:
     return out
 
 
+def cast_code(built: _Built, origin_enu_m, direction_enu) -> int:
+    """cloud_id code of the first thing a ray from ``origin_enu_m`` hits (0: sky)."""
+    from synth.backend import init_mitsuba  # noqa: PLC0415
+
+    mi = init_mitsuba()
+    import drjit as dr  # noqa: PLC0415
+
+    o = np.asarray(origin_enu_m, np.float32).reshape(3, 1)
+    d = np.asarray(direction_enu, np.float32).reshape(3, 1)
+    si = built.scene.ray_intersect(mi.Ray3f(mi.Point3f(o), mi.Vector3f(d)))
+    if not bool(np.array(si.is_valid())[0]):
+        return _truth.SKY
+    sid = int(np.array(dr.reinterpret_array(mi.UInt32, si.shape))[0])
+    return int(built.shape_codes.get(sid, _truth.GROUND))
+
+
 # -- the camera response -----------------------------------------------------------------------
 
 
@@ -467,8 +483,10 @@ def render_scene(
                                        jpeg_quality=s.sensor.jpeg_quality)
                     atomic_write_exr(sdir / f"frame_{fi:03d}.exr", radiance)
                     t = cast_truth(built, cam, pos[s.name])
+                    sun_code = cast_code(built, pos[s.name], sun_dir)
                     t["altitude_m"] = (t["position_enu_m"][..., 2] + scene.site.altitude_m).astype(np.float32)
                     atomic_write_npz(sdir / "truth" / f"frame_{fi:03d}.npz", **t)
+                    t["sun_occluded_by"] = None if sun_code == _truth.SKY else int(sun_code)
                     frames_obs[s.name].append(
                         {"utc": format_utc(utc), "image": f"frame_{fi:03d}.{ext}", "radiance": f"frame_{fi:03d}.exr"}
                     )
@@ -525,7 +543,13 @@ def _frame_truth(scene, fi, utc, cam, pos, t, clouds, geoms, disp, sun, sun_dir,
     rec = {
         "utc": format_utc(utc),
         "arrays": f"frame_{fi:03d}.npz",
-        "sun": {"zenith_deg": sun[0], "azimuth_deg": sun[1], "pixel": _truth.sun_pixel(cam, sun_dir)},
+        "sun": {
+            "zenith_deg": sun[0],
+            "azimuth_deg": sun[1],
+            # below the horizon the ground hides it, even inside a > 180 deg field of view
+            "pixel": _truth.sun_pixel(cam, sun_dir) if not (scene.ground.enabled and sun[0] >= 90.0) else None,
+            "occluded_by": t.get("sun_occluded_by"),
+        },
         "cloud_fraction": {**_truth.cloud_fraction(cid, cam, plane_height_m=plane), "plane_height_m": plane},
         "response": info,
         "clouds": [],

@@ -270,3 +270,19 @@ def test_cloud_optics_similarity_keeps_transport_coefficient():
     d["render"]["similarity_g"] = 0.85  # >= cloud_g: the physical phase function as it is
     s = load_scene(d)
     assert cloud_optics(s) == (0.04, 0.99, 0.85)
+
+
+def test_sun_occlusion_and_below_horizon(tmp_path):
+    d = _sun_scene(30.0, 180.0, size=48)
+    # A cloud straight towards the sun: base 1200 m above the site, so its centre is
+    # 1180 m tan(30 deg) south of station A (2 m above the site).
+    h = 1200.0 - 20.0 - 2.0
+    d["clouds"] = [{"type": "cumulus", "centre_enu_m": [0.0, -h * math.tan(math.radians(30.0))],
+                    "base_altitude_m": 1200.0, "top_altitude_m": 1700.0, "width_m": 600.0, "seed": 1}]
+    out = render_scene(d, tmp_path / "o", progress=False)
+    sun = read_json(out / "A" / "truth" / "truth.json")["frames"][0]["sun"]
+    assert sun["occluded_by"] == 1 and sun["pixel"] is not None
+    d = _sun_scene(92.0, 180.0, size=48)  # inside the 190 deg field, but under the ground plane
+    out = render_scene(d, tmp_path / "p", progress=False)
+    sun = read_json(out / "A" / "truth" / "truth.json")["frames"][0]["sun"]
+    assert sun["pixel"] is None and sun["occluded_by"] == -1
