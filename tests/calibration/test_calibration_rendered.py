@@ -1,0 +1,170 @@
+"""Calibration on small rendered images (Mitsuba, with the camera response's sensor noise).
+
+The built-in scenes ``calib_grid`` and ``sun_track`` (equidistant, FOV 190 deg) are
+rendered once per module at 256 px. Estimators read only observation.json and the
+8-bit images; truth/truth.json is read here only to score them.
+A slow sweep renders both scenes for the four projection families at FOV 180 deg.
+"""
+
+import json
+import math
+import pathlib
+
+import numpy as np
+import pytest
+
+from allsky_core import Camera
+from allsky_core.calibration import (
+    Calibration,
+    GridLayout,
+    auto_calibrate,
+    calibrate_grid,
+    calibrate_sun_track,
+    detect_horizon,
+    detect_image_circle,
+)
+from allsky_core.calibration.model import camera_to_parameters
+from allsky_core.lens import radius_from_theta
+
+SIZE = 256
+
+
+def _render(name, out, **dict_overrides):
+    from synth.render import render_scene
+    from synth.scene import read_scene_dict
+
+    data, _ = read_scene_dict(name)
+    for key, value in dict_overrides.items():
+        data["stations"][0]["camera"][key] = value
+    return render_scene(data, out, size=SIZE, progress=False)
+
+
+def _load(root):
+    from synth.io import read_image
+
+    sdir = pathlib.Path(root) / "A"
+    obs = json.loads((sdir / "observation.json").read_text())
+    truth = json.loads((sdir / "truth" / "truth.json").read_text())
+    images = [read_image(sdir / f["image"]) for f in obs["frames"]]
+    return obs, truth, images
+
+
+@pytest.fixture(scope="module")
+def grid_render(tmp_path_factory):
+    return _load(_render("calib_grid", tmp_path_factory.mktemp("r") / "calib_grid"))
+
+
+@pytest.fixture(scope="module")
+def sun_render(tmp_path_factory):
+    return _load(_render("sun_track", tmp_path_factory.mktemp("r") / "sun_track"))
+
+
+def _truth_vector(truth, names):
+    cam = Camera.from_dict(truth["camera"])
+    return dict(zip(names, camera_to_parameters(cam))), cam
+
+
+def _grid_cal(obs, images):
+    return calibrate_grid(images[0], obs["lens"], GridLayout())
+
+
+def _track_cal(obs, images):
+    p = obs["position"]
+    return calibrate_sun_track(images, [f["utc"] for f in obs["frames"]], obs["lens"],
+                               p["latitude_deg"], p["longitude_deg"], p["altitude_m"])
+
+
+def _check_goals(cal, truth, heading_tol=0.1, tilt_tol=0.1):
+    tr, cam = _truth_vector(truth, cal.parameter_names)
+    v = cal.values
+    assert cal.diagnostics["candidate"] == cam.lens.projection, cal.diagnostics["scores"]
+    assert cal.rmse_px <= 0.3
+    zen_est = cal.zenith_pixel
+    zen_true, _ = cam.project(np.array([0.0, 0.0, 1.0]))
+    assert math.hypot(*(zen_est - zen_true)) <= 0.2
+    assert abs((v["heading_deg"] - tr["heading_deg"] + 180) % 360 - 180) <= heading_tol
+    assert math.hypot(v["tilt_east_deg"] - tr["tilt_east_deg"], v["tilt_north_deg"] - tr["tilt_north_deg"]) <= tilt_tol
+
+
+def test_rendered_grid_meets_the_goals(grid_render):
+    obs, truth, images = grid_render
+    _check_goals(_grid_cal(obs, images), truth)
+
+
+def test_rendered_sun_track(sun_render):
+    obs, truth, images = sun_render
+    cal = _track_cal(obs, images)
+    assert cal.diagnostics["frames_used"] == list(range(9))
+    # At 256 px the sun (0.53 deg) is 0.7 px wide and saturates whole pixels, so each centroid is
+    # quantised (~0.2 px): the heading comes out at about 0.1 deg (0.109 deg measured), tilt well below.
+    _check_goals(cal, truth, heading_tol=0.15)
+    tr, _ = _truth_vector(truth, cal.parameter_names)
+    assert abs(cal.values["heading_deg"] - tr["heading_deg"]) <= 3 * cal.sigma("heading_deg")
+
+
+def test_rendered_horizon_and_image_circle(sun_render):
+    obs, truth, images = sun_render
+    cam = Camera.from_dict(truth["camera"])
+    az = np.linspace(0, 2 * np.pi, 720, endpoint=False)
+    hp, _ = cam.project(np.stack([np.sin(az), np.cos(az), np.zeros_like(az)], axis=-1))
+    A = np.column_stack([hp, np.ones(len(hp))])
+    s, *_ = np.linalg.lstsq(A, (hp ** 2).sum(1), rcond=None)
+    zen_px, r90 = np.array([s[0] / 2, s[1] / 2]), math.sqrt(s[2] + s[0] ** 2 / 4 + s[1] ** 2 / 4)
+    ratio = 90.0 / 95.0
+    for img in images:
+        c = detect_image_circle(img)
+        assert math.hypot(c.cx - cam.lens.cx, c.cy - cam.lens.cy) <= 0.2
+        assert abs(c.radius_px / cam.lens.radius_px - 1) <= 0.002
+        hz = detect_horizon(img, c.centre, c.radius_px * ratio, outer_limit_px=0.5 * c.radius_px * (1 + ratio))
+        assert math.hypot(hz.cx - zen_px[0], hz.cy - zen_px[1]) <= 0.2
+        assert abs(hz.radius_px / r90 - 1) <= 0.002
+
+
+def test_rendered_auto_calibration(sun_render):
+    obs, truth, images = sun_render
+    p = obs["position"]
+    cam = Camera.from_dict(truth["camera"])
+    for i in (3, 6):
+        cal = auto_calibrate(images[i], obs["lens"], obs["frames"][i]["utc"], p["latitude_deg"],
+                             p["longitude_deg"], p["altitude_m"])
+        zen_true, _ = cam.project(np.array([0.0, 0.0, 1.0]))
+        assert math.hypot(*(cal.zenith_pixel - zen_true)) <= 0.2
+        assert abs(cal.values["f_px"] / cam.lens.f_px - 1) <= 0.002
+        dh = (cal.values["heading_deg"] - cam.mount.heading_deg + 180) % 360 - 180
+        assert abs(dh) <= 3 * cal.sigma("heading_deg")
+        tr, _ = _truth_vector(truth, cal.parameter_names)
+        assert math.hypot(cal.values["tilt_east_deg"] - tr["tilt_east_deg"],
+                          cal.values["tilt_north_deg"] - tr["tilt_north_deg"]) <= 0.1
+
+
+def test_cli_calibrate(grid_render, sun_render, tmp_path, capsys):
+    from synth.cli import main
+
+    obs, truth, images = sun_render
+    # Rebuild a minimal render directory: observation.json and images only (no truth).
+    from synth.io import atomic_write_png
+
+    d = tmp_path / "track" / "A"
+    d.mkdir(parents=True)
+    (d / "observation.json").write_text(json.dumps(obs))
+    for f, img in zip(obs["frames"], images):
+        atomic_write_png(d / f["image"], img)
+    out = tmp_path / "cal.json"
+    assert main(["calibrate", str(tmp_path / "track"), "--out", str(out)]) == 0
+    cal = Calibration.from_json(out)
+    assert cal.method == "sun_track" and cal.camera.lens.projection == "equidistant"
+    assert "sun_track" in capsys.readouterr().out
+    assert main(["calibrate", str(tmp_path / "nothing-here")]) == 2
+    (tmp_path / "empty").mkdir()
+    assert main(["calibrate", str(tmp_path / "empty")]) == 2
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("projection", ["equidistant", "equisolid", "orthographic", "stereographic"])
+def test_rendered_family_sweep_fov_180(projection, tmp_path):
+    """Both sources identify every family at FOV 180 deg (8 renders, about a minute)."""
+    g = _load(_render("calib_grid", tmp_path / "g", projection=projection, fov_deg=180.0))
+    _check_goals(_grid_cal(g[0], g[2]), g[1])
+    s = _load(_render("sun_track", tmp_path / "s", projection=projection, fov_deg=180.0))
+    cal = _track_cal(s[0], s[2])
+    _check_goals(cal, s[1], heading_tol=0.15, tilt_tol=0.3)
