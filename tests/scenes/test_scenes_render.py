@@ -286,3 +286,22 @@ def test_sun_occlusion_and_below_horizon(tmp_path):
     out = render_scene(d, tmp_path / "p", progress=False)
     sun = read_json(out / "A" / "truth" / "truth.json")["frames"][0]["sun"]
     assert sun["pixel"] is None and sun["occluded_by"] == -1
+
+
+def test_random_field_and_non_square_camera(tmp_path):
+    d = pair_dict(spp=2)
+    d["clouds"] = [{"type": "field", "count": 5, "extent_m": 5000.0, "width_m": [400.0, 700.0],
+                    "base_altitude_m": [1000.0, 1500.0], "thickness_m": [300.0, 600.0], "seed": 4}]
+    d["stations"] = [d["stations"][0]]
+    d["stations"][0]["camera"] = {"projection": "equisolid", "fov_deg": 180.0, "width": 80, "height": 60}
+    out = render_scene(d, tmp_path / "f", progress=False)
+    resolved = load_scene(out / "scene.toml")
+    assert [c.type for c in resolved.clouds] == ["cumulus"] * 5  # the field, expanded as rendered
+    t = read_json(out / "A" / "truth" / "truth.json")
+    assert [c["id"] for c in t["frames"][0]["clouds"]] == [1, 2, 3, 4, 5]
+    assert t["camera"]["lens"]["width"] == 80 and t["camera"]["lens"]["height"] == 60
+    assert read_image(out / "A" / "frame_000.png").shape == (60, 80, 3)
+    cid = np.load(out / "A" / "truth" / "frame_000.npz")["cloud_id"]
+    assert cid.shape == (60, 80)
+    # A 180 deg circle filling the 60 px height: the corners are outside it.
+    assert cid[0, 0] == -2 and cid[30, 40] != -2

@@ -153,3 +153,13 @@ def test_field_needs_count_or_fraction():
     d = scene_with(clouds=[{"type": "field", "extent_m": 3000.0}])
     with pytest.raises(SceneError, match=r"clouds\[0\]\.field: give exactly one of 'count' or 'cloud_fraction'"):
         load_scene(d)
+
+
+def test_cloud_centre_from_latitude_longitude():
+    s = load_scene(BASE)
+    lat, lon, _ = s.enu_to_geodetic([400.0, -300.0, 0.0])
+    c = dict(BASE["clouds"][0])
+    c.pop("centre_enu_m")
+    c.update(latitude_deg=lat, longitude_deg=lon, base_altitude_m=1500.0, top_altitude_m=2000.0)
+    s2 = load_scene({**BASE, "clouds": [c]})
+    assert s2.cloud_centre_enu_m(s2.clouds[0]) == pytest.approx((400.0, -300.0), abs=0.01)
