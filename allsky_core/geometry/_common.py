@@ -199,16 +199,27 @@ def cloud_mask(image, camera: Camera, method: str = "hyta", max_zenith_deg: floa
     return segment(img, method=method, valid_mask=valid)
 
 
-def clean_mask(mask, radius_px: int = 1) -> np.ndarray:
-    """Remove speckle from a cloud mask: opening then closing with a disc, holes filled."""
+def clean_mask(mask, radius_px: int = 1, max_hole_px: int = 64) -> np.ndarray:
+    """Remove speckle from a cloud mask: opening then closing with a disc, small holes filled.
+
+    Only holes up to ``max_hole_px`` are filled: a ring of haze near the
+    horizon must not turn the whole sky inside it into cloud.
+    """
     m = np.asarray(mask, bool)
     if radius_px <= 0:
         return m
     st = cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (2 * radius_px + 1, 2 * radius_px + 1))
     u = m.astype(np.uint8)
     u = cv2.morphologyEx(u, cv2.MORPH_OPEN, st)
-    u = cv2.morphologyEx(u, cv2.MORPH_CLOSE, st)
-    return ndimage.binary_fill_holes(u.astype(bool))
+    u = cv2.morphologyEx(u, cv2.MORPH_CLOSE, st).astype(bool)
+    holes = ndimage.binary_fill_holes(u) & ~u
+    lab, n = ndimage.label(holes)
+    if n:
+        sizes = np.bincount(lab.ravel())
+        small = sizes <= max_hole_px
+        small[0] = False
+        u |= small[lab]
+    return u
 
 
 def smooth(gray, sigma_px: float):

@@ -131,6 +131,8 @@ def cloud_base_one_camera(
     min_pixels: int = 20,
     min_tracks: int = 3,
     max_angle_deg: float = 30.0,
+    base_statistic: str = "lower_mode",
+    base_quantile: float = 0.25,
     utc=None,
     position=None,
     sun_exclusion_deg: float = 20.0,
@@ -165,6 +167,12 @@ def cloud_base_one_camera(
         Fewest accepted tracks for a cloud (and the scene) [-].
     max_angle_deg : float
         See :func:`heights_from_tracks` [deg].
+    base_statistic : str
+        ``"lower_mode"`` (default: the lowest prominent mode; features on a
+        cloud's outline and sides lie above its base and give their own
+        height), ``"quantile"`` (a low quantile) or ``"median"``.
+    base_quantile : float
+        Quantile for ``"quantile"`` [-].
     utc : str, optional
         Time of the (first) image, ISO 8601 UTC; when given, the circumsolar
         disc of ``sun_exclusion_deg`` is removed from the cloud masks (glare
@@ -231,11 +239,14 @@ def cloud_base_one_camera(
         if sel.sum() < min_tracks:
             continue
         clouds.append(aggregate(h[sel], station_altitude_m=station_altitude_m, cloud=f"{station}:{k}",
-                                pixel=representative_pixel(labels, k),
-                                diagnostics={"median_residual_m": float(np.median(res[sel]))}))
+                                pixel=representative_pixel(labels, k), statistic=base_statistic,
+                                quantile=base_quantile,
+                                diagnostics={"median_residual_m": float(np.median(res[sel])),
+                                             "median_height_m": float(np.median(h[sel]))}))
     scene = aggregate(h[good], station_altitude_m=station_altitude_m, cloud="scene",
-                      pixel=representative_pixel(labels, 1),
-                      diagnostics={"median_residual_m": float(np.median(res[good]))})
+                      pixel=representative_pixel(labels, 1), statistic=base_statistic, quantile=base_quantile,
+                      diagnostics={"median_residual_m": float(np.median(res[good])),
+                                   "median_height_m": float(np.median(h[good]))})
     pts = np.full((len(m), 3), np.nan)
     with np.errstate(invalid="ignore", divide="ignore"):
         pts[:, :] = d1 * (h / d1[:, 2])[:, None]

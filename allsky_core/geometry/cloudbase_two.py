@@ -221,7 +221,7 @@ def cloud_base_stereo_sparse(
     epipolar_threshold_px: float = 1.5,
     refine_rotation: bool = False,
     subpixel: bool = True,
-    base_statistic: str = "quantile",
+    base_statistic: str = "lower_mode",
     base_quantile: float = 0.25,
     max_zenith_deg: float = 80.0,
     min_angle_deg: float = 2.0,
@@ -256,8 +256,9 @@ def cloud_base_stereo_sparse(
     subpixel : bool
         Refine B's match positions by Lucas-Kanade.
     base_statistic : str
-        ``"quantile"`` (lower envelope, default) or ``"median"`` of the
-        triangulated heights of a cloud.
+        ``"lower_mode"`` (default: the lowest prominent mode of the
+        triangulated heights, see :func:`allsky_core.geometry.results.lower_mode`),
+        ``"quantile"`` (a low quantile) or ``"median"``.
     base_quantile : float
         Quantile for ``"quantile"`` [-].
     max_zenith_deg : float

@@ -184,8 +184,8 @@ def cloud_top_xor(
     check_image_camera(ib, cam_b, "image_b")
     ref = as_position(position_a)
     st_a, st_b = stations_enu([position_a, position_b])
-    ma = _cloud_mask(ia, cam_a, segmentation, 85.0, utc, position_a, sun_exclusion_deg) if mask_a is None else np.asarray(mask_a, bool)
-    mb = _cloud_mask(ib, cam_b, segmentation, 85.0, utc, position_b, sun_exclusion_deg) if mask_b is None else np.asarray(mask_b, bool)
+    ma = _cloud_mask(ia, cam_a, segmentation, 80.0, utc, position_a, sun_exclusion_deg) if mask_a is None else np.asarray(mask_a, bool)
+    mb = _cloud_mask(ib, cam_b, segmentation, 80.0, utc, position_b, sun_exclusion_deg) if mask_b is None else np.asarray(mask_b, bool)
     ma, mb = clean_mask(ma), clean_mask(mb)
     p = pixels_to_plane(np.asarray(pixel_a, float), cam_a, cloud_base_altitude_m, position_a)
     # the cloud's extent on the plane, from A's region around the common point
@@ -326,7 +326,7 @@ def cloud_top_direct(
     if not (np.isfinite(horizontal_distance_m) and horizontal_distance_m > 0):
         raise InputError(f"horizontal_distance_m: expected a positive distance [m], got {horizontal_distance_m!r}")
     ref = as_position(position)
-    m = _cloud_mask(img, cam, segmentation, 85.0, utc, position, sun_exclusion_deg) if mask is None else np.asarray(mask, bool)
+    m = _cloud_mask(img, cam, segmentation, 80.0, utc, position, sun_exclusion_deg) if mask is None else np.asarray(mask, bool)
     u, v = (int(round(x)) for x in pixel)
     comp = _component_at(clean_mask(m), (v, u))
     vv, uu = np.nonzero(comp)

@@ -55,7 +55,7 @@ def cloud_base_network(
     ratio: float = 0.8,
     epipolar_threshold_px: float = 1.5,
     max_miss_px: float = 3.0,
-    base_statistic: str = "quantile",
+    base_statistic: str = "lower_mode",
     base_quantile: float = 0.25,
     max_zenith_deg: float = 80.0,
     min_angle_deg: float = 2.0,

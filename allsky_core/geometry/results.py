@@ -136,6 +136,37 @@ def _jsonable(v):
     return v
 
 
+def lower_mode(values, min_relative_density: float = 0.3) -> float:
+    """Lowest prominent mode of a sample (Gaussian kernel density, Silverman bandwidth) [unit of values].
+
+    Heights of features on a cloud are its base plus positive offsets (sides,
+    tops) plus noise: the lowest mode holding at least
+    ``min_relative_density`` of the highest density is the base, unbiased for
+    a flat base with symmetric noise (a low quantile is biased low there).
+    """
+    v = np.sort(np.asarray(values, float))
+    v = v[np.isfinite(v)]
+    if v.size < 3:
+        return float(np.median(v)) if v.size else math.nan
+    q25, q75 = np.quantile(v, [0.25, 0.75])
+    sd = min(np.std(v), (q75 - q25) / 1.349) or np.std(v) or 1e-9
+    bw = 1.06 * sd * v.size ** -0.2
+    grid = np.linspace(v[0] - 2 * bw, v[-1] + 2 * bw, 512)
+    dens = np.exp(-0.5 * ((grid[:, None] - v[None]) / bw) ** 2).sum(axis=1)
+    peaks = np.flatnonzero((dens[1:-1] >= dens[:-2]) & (dens[1:-1] >= dens[2:])) + 1
+    peaks = peaks[dens[peaks] >= min_relative_density * dens.max()]
+    if peaks.size == 0:
+        return float(grid[int(np.argmax(dens))])
+    i = int(peaks[0])
+    # refine by a parabola through the peak
+    if 0 < i < grid.size - 1:
+        y0, y1, y2 = dens[i - 1 : i + 2]
+        den = y0 - 2 * y1 + y2
+        if den < 0:
+            return float(grid[i] + 0.5 * (y0 - y2) / den * (grid[1] - grid[0]))
+    return float(grid[i])
+
+
 def aggregate(values_m, *, station_altitude_m: float, cloud: str, pixel, statistic="median",
               quantile: float = 0.5, diagnostics=None, seed: int = 0) -> CloudBaseEstimate:
     """A :class:`CloudBaseEstimate` from individual heights above the station.
@@ -147,8 +178,9 @@ def aggregate(values_m, *, station_altitude_m: float, cloud: str, pixel, statist
     station_altitude_m : float
         Altitude of the ENU origin above sea level [m].
     statistic : str
-        ``"median"`` or ``"quantile"`` (the ``quantile`` of the values, used to
-        target the lower envelope of triangulated points) [-].
+        ``"median"``, ``"lower_mode"`` (:func:`lower_mode`, the default of the
+        estimators: targets the base below features on sides and tops) or
+        ``"quantile"`` (the ``quantile`` of the values) [-].
     quantile : float
         Quantile for ``statistic="quantile"`` [-].
     """
@@ -159,6 +191,9 @@ def aggregate(values_m, *, station_altitude_m: float, cloud: str, pixel, statist
     if statistic == "median":
         def fn(x):
             return float(np.median(x))
+    elif statistic == "lower_mode":
+        def fn(x):
+            return lower_mode(x)
     else:
         def fn(x):
             return float(np.quantile(x, quantile))
