@@ -157,9 +157,10 @@ def test_field_needs_count_or_fraction():
 
 def test_cloud_centre_from_latitude_longitude():
     s = load_scene(BASE)
-    lat, lon, _ = s.enu_to_geodetic([400.0, -300.0, 0.0])
+    lat, lon, alt = s.enu_to_geodetic([400.0, -300.0, 1480.0])  # the base, 1500 m above sea level
+    assert alt == pytest.approx(1500.0, abs=0.1)
     c = dict(BASE["clouds"][0])
     c.pop("centre_enu_m")
     c.update(latitude_deg=lat, longitude_deg=lon, base_altitude_m=1500.0, top_altitude_m=2000.0)
     s2 = load_scene({**BASE, "clouds": [c]})
-    assert s2.cloud_centre_enu_m(s2.clouds[0]) == pytest.approx((400.0, -300.0), abs=0.01)
+    assert s2.cloud_centre_enu_m(s2.clouds[0]) == pytest.approx((400.0, -300.0), abs=1e-3)
