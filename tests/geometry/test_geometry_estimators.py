@@ -267,3 +267,27 @@ def test_cloud_top_no_side():
     site0 = (SITE[0], SITE[1], 0.0)
     with pytest.raises(NoDetectionError, match="no cloud side"):
         cloud_top_xor(ia, ib, cam, cam, site0, pymap3d.enu2geodetic(500, 0, 0, *site0), 1500.0, pix)
+
+
+def test_lower_mode_targets_the_base():
+    from allsky_core.geometry.results import lower_mode
+
+    rng = np.random.default_rng(0)
+    base = 1000 + rng.normal(0, 5, 150)
+    sides = rng.uniform(1000, 1600, 200)  # features on sides and tops
+    v = np.concatenate([base, sides])
+    assert np.median(v) > 1050  # the median is pulled up by the sides
+    # the lowest mode stays near the base (the sides' density on its upper flank biases it a little)
+    assert abs(lower_mode(v) - 1000) < 0.2 * (np.median(v) - 1000)
+    assert abs(lower_mode(base) - 1000) < 3  # flat base: unbiased
+
+
+def test_sun_exclusion_disc():
+    from allsky_core.geometry._common import sun_exclusion
+
+    cam = sky.camera("equidistant", 128)
+    m = sun_exclusion(cam, "2026-06-21T12:00:00Z", SITE, 20.0)
+    assert 0 < m.mean() < 0.2
+    # the excluded disc lies towards the south at midday in June at 53 N (image bottom)
+    rows = np.nonzero(m)[0]
+    assert rows.mean() > 64
