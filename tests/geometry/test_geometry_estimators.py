@@ -291,3 +291,17 @@ def test_sun_exclusion_disc():
     # the excluded disc lies towards the south at midday in June at 53 N (image bottom)
     rows = np.nonzero(m)[0]
     assert rows.mean() > 64
+
+
+def test_stereo_ransac_recovers_heading_error(field):
+    # camera B is mounted 1 deg off in heading; the estimator is given heading 0
+    cam = sky.camera("equidistant", 256)
+    cam_b_true = sky.camera("equidistant", 256, heading_deg=1.0)
+    h = 3000.0
+    a = sky.render_plane(cam, [0, 0, 0], h, field)
+    b = sky.render_plane(cam_b_true, [500, 0, 0], h, field)
+    plain = cloud_base_stereo_sparse(a, b, cam, cam, SITE, pos(500, 0), epipolar_threshold_px=3.0)
+    refined = cloud_base_stereo_sparse(a, b, cam, cam, SITE, pos(500, 0), refine_rotation=True)
+    assert abs(plain.altitude_m - SITE[2] - h) / h > 0.03  # the heading error biases the base
+    assert abs(refined.altitude_m - SITE[2] - h) / h < 0.01
+    assert abs(abs(refined.diagnostics["rotation_b_deg"][2]) - 1.0) < 0.1
