@@ -65,7 +65,8 @@ class EdgePoints:
 
 def radial_edge_points(signal, centre_px, r_min_px: float, r_max_px: float, *, n_rays: int = 720,
                        step_px: float = 0.25, window_px: float = 3.0, level_px: float = 3.0,
-                       min_relative_contrast: float = 0.3, mode: str = "strongest") -> EdgePoints:
+                       min_relative_contrast: float = 0.3, mode: str = "strongest",
+                       outermost_fraction: float = 0.1) -> EdgePoints:
     """Falling edges (bright inside, dark outside) along rays from a centre.
 
     Parameters
@@ -89,8 +90,10 @@ def radial_edge_points(signal, centre_px, r_min_px: float, r_max_px: float, *, n
         Edges weaker than this fraction of the median edge contrast are dropped [-].
     mode : str
         ``"strongest"``: the steepest fall in the band; ``"outermost"``: the
-        outermost fall at least a tenth as steep as the steepest (the image
-        circle, beyond a darker ground ring).
+        outermost fall at least ``outermost_fraction`` as steep as the steepest
+        (the image circle, beyond a darker ground ring).
+    outermost_fraction : float
+        See ``mode`` [-].
 
     The inside level is extrapolated linearly from the samples inside the
     window (sky brightening towards the horizon, vignetting), the outside level
@@ -121,7 +124,7 @@ def radial_edge_points(signal, centre_px, r_min_px: float, r_max_px: float, *, n
         i_edge = np.argmin(grad, axis=1)
     elif mode == "outermost":
         gmin = np.min(grad, axis=1, keepdims=True)
-        strong = grad <= 0.1 * gmin
+        strong = grad <= outermost_fraction * gmin
         last = len(radii) - 1 - np.argmax(strong[:, ::-1], axis=1)
         nb = int(round(2.0 / step_px))
         i_edge = np.array([max(lst - nb, 0) + int(np.argmin(grad[j, max(lst - nb, 0) : lst + 1]))
@@ -180,7 +183,8 @@ def _fit(points, what, minimum=12):
         raise NoDetectionError(f"image_uint8: the {what} edge points do not form a circle ({exc})") from exc
 
 
-def detect_image_circle(image_uint8, *, n_rays: int = 720, window_px: float = 2.0) -> CircleFit:
+def detect_image_circle(image_uint8, *, n_rays: int = 720, window_px: float = 1.0,
+                        outermost_fraction: float = 0.03) -> CircleFit:
     """Image circle of a fisheye image: the edge between the lit disk and the dark frame.
 
     Parameters
@@ -191,6 +195,11 @@ def detect_image_circle(image_uint8, *, n_rays: int = 720, window_px: float = 2.
         Radial profiles [-].
     window_px : float
         Half-width of the integration window, and length of the level windows [px].
+        Narrow, so that the inside level is the ground's where a sliver of dark
+        ground lies just inside the circle (FOV near 180 deg and a tilted camera).
+    outermost_fraction : float
+        The edge is the outermost fall at least this fraction as steep as the
+        steepest along the ray (a dark ground's fall to black is weak) [-].
 
     Returns
     -------
@@ -229,7 +238,7 @@ def detect_image_circle(image_uint8, *, n_rays: int = 720, window_px: float = 2.
     fit = None
     for band in (0.15, 0.04):
         pts = radial_edge_points(lum, centre, r0 * (1 - band), r0 * (1 + band), n_rays=n_rays, mode="outermost",
-                                 window_px=window_px, level_px=window_px)
+                                 window_px=window_px, level_px=window_px, outermost_fraction=outermost_fraction)
         fit = _fit(pts, "image-circle")
         centre, r0 = fit.centre, fit.radius_px
     return fit
