@@ -99,6 +99,7 @@ def analyse_cloudiness(
     cloud_base_altitude_m: float | None = None,
     obstacles=None,
     sun_kwargs: dict | None = None,
+    clear_library=None,
     **method_params,
 ) -> CloudinessResult:
     """Masks, segmentation and cloud fractions of one frame.
@@ -131,6 +132,9 @@ def analyse_cloudiness(
         Fixed-obstacle mask.
     sun_kwargs : dict, optional
         Passed to :func:`~allsky_core.cloudiness.masks.sun_glare_mask`.
+    clear_library : ClearSkyLibrary, optional
+        For ``method="csl"`` without ``clear_reference``: the entry nearest to
+        the sun position is used (Ghonima et al. 2012).
     **method_params
         Passed to the segmentation method.
     """
@@ -150,6 +154,12 @@ def analyse_cloudiness(
         cam, image_uint8=img, zenith_max_deg=zenith_max_deg, sun_zenith_deg=sun_zenith_deg,
         sun_azimuth_deg=sun_azimuth_deg, obstacles=obstacles, sun_kwargs=sun_kwargs,
     )
+    if method == "csl" and "clear_reference" not in method_params:
+        if clear_library is None:
+            raise InputError("clear_reference: method 'csl' needs a clear_reference image or a clear_library")
+        if sun_zenith_deg is None:
+            raise InputError("sun_zenith_deg: choosing a clear_library entry needs the sun position (or utc)")
+        method_params = {**method_params, "clear_reference": clear_library.reference(sun_zenith_deg, sun_azimuth_deg)}
     seg = segment_result(img, method, masks.valid, **method_params)
     diag = {"method": seg.method, "threshold": seg.threshold, **masks.counts}
     fr = cloud_fractions(

@@ -156,6 +156,20 @@ class TestOverlayAndAnalysis:
         assert res.sun_zenith_deg == pytest.approx(z)
         assert res.masks.sun.any()
 
+    def test_csl_with_a_library(self):
+        from allsky_core.cloudiness import ClearSkyLibrary
+
+        cam = make_camera("equidistant", 96)
+        img, truth, _ = draw_sky(cam, PARTLY, sun=SUN, seed=2)
+        lib = ClearSkyLibrary.from_images([(SUN[0] + 3.0, SUN[1] - 4.0, draw_sky(cam, (), sun=SUN, seed=3)[0]),
+                                           (70.0, 250.0, draw_sky(cam, (), sun=(70.0, 250.0), seed=4)[0])])
+        res = analyse_cloudiness(img, cam, method="csl", clear_library=lib, sun_zenith_deg=SUN[0],
+                                 sun_azimuth_deg=SUN[1])
+        v = res.masks.valid
+        assert (res.segmentation.cloud == truth)[v].mean() > 0.98
+        with pytest.raises(InputError, match="needs a clear_reference image or a clear_library"):
+            analyse_cloudiness(img, cam, method="csl")
+
     def test_overlay_bad_input(self, tmp_path):
         img = np.full((16, 16, 3), 100, np.uint8)
         with pytest.raises(MaskShapeError, match="cloud_mask"):
