@@ -220,6 +220,48 @@ def thesis_calibrate(image_uint8, lens_spec: dict, heading_deg: float = 0.0):
     return fn(pts, w, h, heading_deg=heading_deg)
 
 
+#: Zenith angles at which the calibrated zenith-angle map is sampled and scored [deg].
+PROBE_ZENITH_DEG = (10.0, 20.0, 30.0, 40.0, 50.0, 60.0, 70.0)
+
+
+def zenith_map_records(method: str, station: str, camera, sigma_f_px=None, diagnostics=None) -> list:
+    """Records of the calibrated zenith-angle map at probe pixels (thesis ``inc_ang`` replaced).
+
+    For each probe zenith angle θ the pixel the calibrated camera puts at (θ, azimuth 0)
+    is recorded with ``pixel_zenith_deg`` = θ and ``distance_per_height`` = tan θ: the
+    horizontal distance per metre of height the model implies there. Scored against the
+    true camera, the relative error of ``distance_per_height`` is the distance bias at a
+    known cloud base (the thesis's 25 %-type bias, section 3.1.2.2).
+    """
+    from allsky_core.camera import enu_from_zenith_azimuth  # noqa: PLC0415
+    from allsky_core.lens import dradius_dtheta  # noqa: PLC0415
+
+    lens = camera.lens
+    out = []
+    for zd in PROBE_ZENITH_DEG:
+        th = math.radians(zd)
+        pix, valid = camera.project(enu_from_zenith_azimuth(th, 0.0)[None, :])
+        if not valid[0]:
+            continue
+        d_cam, ok = camera.unproject(pix)
+        if not ok[0]:
+            continue
+        th_model = math.acos(max(-1.0, min(1.0, float(d_cam[0, 2]))))
+        sig = None
+        if sigma_f_px is not None and type(camera).__name__ == "Camera":
+            g = float(lens.radius(th)) / lens.f_px
+            gp = float(dradius_dtheta(lens.projection, th, 1.0, lens.k))
+            sig = abs(g / (lens.f_px * gp)) * sigma_f_px  # d theta / d f * sigma_f
+        diag = {"probe_zenith_deg": zd, **(diagnostics or {})}
+        out.append(record("calibration", method, "pixel_zenith_deg", station, math.degrees(th_model),
+                          None if sig is None else math.degrees(sig), pixel=tuple(pix[0]),
+                          sigma_source="propagation" if sig is not None else "none", diagnostics=diag))
+        out.append(record("calibration", method, "distance_per_height", station, math.tan(th_model),
+                          None if sig is None else sig / math.cos(th_model) ** 2, pixel=tuple(pix[0]),
+                          sigma_source="propagation" if sig is not None else "none", diagnostics=diag))
+    return out
+
+
 def _tilt_sigma(cal, mount):
     try:
         se, sn = cal.sigma("tilt_east_deg"), cal.sigma("tilt_north_deg")
@@ -250,7 +292,7 @@ def _calibrate_station(ctx: Context, st) -> list:
                 "correction_factor": tc.correction_factor, "circle_radius_px": tc.circle_radius_px}
         return [record("calibration", "thesis", k, st.name, v, sig.get(k),
                        sigma_source="compass" if k in sig else "none", diagnostics=diag)
-                for k, v in q.items() if v is not None]
+                for k, v in q.items() if v is not None] + zenith_map_records("thesis", st.name, cam)
     fn = _calibration_function("auto_calibrate")
     args = (fr.image, dict(st.lens_spec), fr.utc, st.latitude_deg, st.longitude_deg, st.altitude_m)
     try:
@@ -284,7 +326,7 @@ def _calibrate_station(ctx: Context, st) -> list:
            "horizon_radius_px": None if s_f is None else s_f * g90,
            "heading_deg": sd("heading_deg"), "tilt_deg": _tilt_sigma(cal, cam.mount)}
     return [record("calibration", method, k, st.name, v, sig[k], diagnostics=diag) for k, v in q.items()
-            if v is not None]
+            if v is not None] + zenith_map_records(method, st.name, cam, s_f)
 
 
 def run_calibration(ctx: Context) -> None:

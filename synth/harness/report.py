@@ -13,7 +13,7 @@ from synth.harness.io import atomic_write_bytes, atomic_write_text
 CLOUD_BASE = "cloud_base_altitude_m"
 CALIBRATION = ("zenith_u_px", "zenith_v_px", "horizon_radius_px", "heading_deg", "tilt_deg")
 GEOMETRY = ("cloud_base_altitude_m", "cloud_distance_m", "cloud_east_m", "cloud_north_m", "cloud_width_m",
-            "cloud_top_altitude_m")
+            "cloud_top_altitude_m", "distance_per_height")
 
 
 def _plt():
@@ -142,8 +142,8 @@ def plot_vs_zenith(df, path: Path):
     return _save(fig, path)
 
 
-def plot_bias(df, path: Path, quantities=("cloud_base_altitude_m", "cloud_distance_m", "cloud_width_m",
-                                           "cloud_top_altitude_m")):
+def plot_bias(df, path: Path, quantities=("distance_per_height", "cloud_base_altitude_m", "cloud_distance_m",
+                                           "cloud_width_m", "cloud_top_altitude_m")):
     """Median signed relative error (bias) per lens, one bar per estimator/method, one panel per quantity."""
     plt = _plt()
     d = _ok(df)

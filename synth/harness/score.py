@@ -185,6 +185,15 @@ def score_record(rec: dict, truth: dict, positions: dict, reference: str) -> dic
         wrap = q == "heading_deg"
         if q == "horizon_radius_px":
             ref_value = t
+    elif q in ("pixel_zenith_deg", "distance_per_height"):
+        pix = rec.get("pixel")
+        zt = _pixel_zenith_deg(ts, pix)
+        if zt is None:
+            out.update(status="unscored", reason="the probe pixel is outside the true image circle")
+            return out
+        out["zenith_deg"] = zt
+        t = zt if q == "pixel_zenith_deg" else math.tan(math.radians(zt))
+        ref_value = t if q == "distance_per_height" else None
     elif q == "cloud_fraction" or q.startswith("cloud_fraction"):
         definition = (rec.get("diagnostics") or {}).get("definition", "pixel_count")
         if q != "cloud_fraction":

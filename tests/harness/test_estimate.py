@@ -1,0 +1,79 @@
+"""The estimate pipeline runs every applicable estimator and records failures with their reason."""
+
+import json
+
+import pytest
+
+from allsky_core.errors import InputError
+from fake_render import make_render_dir
+from synth.harness.estimate import EstimateOptions, estimate_dir, estimate_scene
+from synth.harness.observation import load_observation
+from synth.harness.records import Z95
+
+
+def _add_wind(root):
+    for st in ("A", "B", "C"):
+        p = root / st / "observation.json"
+        if p.exists():
+            doc = json.loads(p.read_text())
+            doc["wind"] = {"speed_mps": 8.0, "direction_deg": 270.0}
+            p.write_text(json.dumps(doc))
+
+
+def test_every_estimator_is_run_or_recorded_as_failed(tmp_path):
+    root = make_render_dir(tmp_path / "net", stations=(("A", 0.0), ("B", 500.0), ("C", 1000.0)), frames=2)
+    _add_wind(root)
+    doc = estimate_scene(load_observation(root))
+    seen = {(r["estimator"], r["method"]) for r in doc["records"]}
+    for est, method in [("calibration", "auto"), ("cloud_base", "stereo_sparse"), ("cloud_base", "plane_sweep"),
+                        ("cloud_base", "one_camera_tracking"), ("cloud_base_network", "plane_sweep"),
+                        ("cloudiness", "hyta"), ("cloud_location", "georef")]:
+        assert any(e == est and (m == method or m.startswith(method)) for e, m in seen) or any(
+            r["estimator"] == est and r["status"] == "failed" for r in doc["records"]), (est, method, seen)
+    pairs = {r["station"] for r in doc["records"] if r["estimator"] == "cloud_base" and "sparse" in r["method"]}
+    assert {"A+B", "A+C", "B+C"} <= pairs
+    for r in doc["records"]:
+        assert r["status"] in ("ok", "failed")
+        if r["status"] == "failed":
+            assert r["reason"] and r["estimate"] is None
+        else:
+            assert r["estimate"] is not None
+            if r["sigma"] is not None and r["sigma_source"] in ("estimator", "method_spread", "compass"):
+                lo, hi = r["ci95"]
+                assert lo <= r["estimate"] <= hi
+
+
+def test_thesis_preset_uses_the_thesis_methods(tiny_render):
+    doc = estimate_scene(load_observation(tiny_render), EstimateOptions(method="thesis"))
+    methods = {(r["estimator"], r["method"]) for r in doc["records"]}
+    assert ("calibration", "thesis") in methods
+    assert ("cloud_base", "thesis_cldbase2") in methods
+    assert ("cloudiness", "hsv_thesis") in methods
+    assert doc["options"]["method"] == "thesis"
+
+
+def test_estimates_file_format(tiny_render, tmp_path):
+    import shutil
+
+    d = tmp_path / "r"
+    shutil.copytree(tiny_render, d)
+    path = estimate_dir(d)
+    doc = json.loads(path.read_text())
+    assert doc["format"] == "allsky-estimates/1" and doc["scene"] == "test_pair"
+    assert doc["reference_station"] == "A" and set(doc["stations"]) == {"A", "B"}
+    ok = [r for r in doc["records"] if r["status"] == "ok"]
+    assert ok
+    for r in ok:
+        for key in ("estimator", "method", "quantity", "station", "cloud", "pixel", "estimate", "sigma", "ci95",
+                    "diagnostics"):
+            assert key in r
+        if r["sigma"] is not None and r["ci95"] is not None and r["sigma_source"] == "estimator" \
+                and r["estimator"] == "calibration":
+            assert r["ci95"][1] - r["ci95"][0] == pytest.approx(2 * Z95 * r["sigma"])
+
+
+def test_bad_options():
+    with pytest.raises(InputError, match="method"):
+        EstimateOptions(method="magic")
+    with pytest.raises(InputError, match="unknown keys"):
+        EstimateOptions.from_dict({"methd": "auto"})
