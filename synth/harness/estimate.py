@@ -277,7 +277,7 @@ def _tilt_sigma(cal, mount):
 
 
 def _calibrate_station(ctx: Context, st) -> list:
-    from synth.harness.score import camera_quantities  # noqa: PLC0415 (pure camera maths, no truth)
+    from synth.harness.records import camera_quantities  # noqa: PLC0415
 
     fr = st.frames[0]
     if ctx.options.method == "thesis":

@@ -141,3 +141,16 @@ def failed(estimator: str, method: str, station: str, exc_or_reason, *, quantity
         "sigma_source": "none",
         "diagnostics": diag,
     }
+
+
+def camera_quantities(camera) -> dict:
+    """The scored calibration quantities of a camera: zenith pixel, horizon radius, heading, tilt."""
+    pix, valid = camera.project(np.array([[0.0, 0.0, 1.0]]))
+    lens = camera.lens
+    return {
+        "zenith_u_px": float(pix[0, 0]) if valid[0] else None,
+        "zenith_v_px": float(pix[0, 1]) if valid[0] else None,
+        "horizon_radius_px": float(lens.radius(math.pi / 2)),
+        "heading_deg": float(camera.mount.heading_deg),
+        "tilt_deg": float(camera.mount.tilt_deg),
+    }

@@ -25,7 +25,7 @@ from pathlib import Path
 import numpy as np
 
 from allsky_core.errors import InputError
-from synth.harness.records import _num
+from synth.harness.records import _num, camera_quantities  # noqa: F401 (re-exported)
 from synth.harness.truth import MissingTruthError, load_truth
 
 #: Calibration quantities and how to read their truth from a Camera.
@@ -48,19 +48,6 @@ CLOUD_FRACTION_DEFINITIONS = ("pixel_count", "area", "solid_angle")
 #: Columns printed by :func:`format_table`.
 TABLE_COLUMNS = ("estimator", "method", "quantity", "station", "cloud", "estimate", "truth", "error",
                  "rel_error", "uncertainty")
-
-
-def camera_quantities(camera) -> dict:
-    """The scored calibration quantities of a camera: zenith pixel, horizon radius, heading, tilt."""
-    pix, valid = camera.project(np.array([[0.0, 0.0, 1.0]]))
-    lens = camera.lens
-    return {
-        "zenith_u_px": float(pix[0, 0]) if valid[0] else None,
-        "zenith_v_px": float(pix[0, 1]) if valid[0] else None,
-        "horizon_radius_px": float(lens.radius(math.pi / 2)),
-        "heading_deg": float(camera.mount.heading_deg),
-        "tilt_deg": float(camera.mount.tilt_deg),
-    }
 
 
 def read_station_positions(scene_dir) -> dict:

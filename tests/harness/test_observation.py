@@ -93,3 +93,14 @@ def test_estimate_never_reads_truth(tiny_render, tmp_path):
 def test_estimate_rejects_non_observation():
     with pytest.raises(InputError, match="SceneObservation"):
         estimate_scene("renders/test_pair")
+
+
+def test_estimate_pipeline_does_not_import_the_truth_reader():
+    import subprocess
+
+    from conftest import PY, REPO
+
+    code = ("import sys, synth.harness.estimate, synth.harness.observation; "
+            "print('synth.harness.truth' in sys.modules, 'synth.harness.score' in sys.modules)")
+    out = subprocess.run([PY, "-c", code], cwd=REPO, capture_output=True, text=True, check=True).stdout.split()
+    assert out == ["False", "False"]
