@@ -39,6 +39,7 @@ from allsky_core.calibration.opencv import kannala_brandt_opencv, project_points
 from allsky_core.calibration.result import Calibration, calibration_from_fit  # noqa: F401
 from allsky_core.calibration.sun import (  # noqa: F401
     SunDetection,
+    SunHeading,
     detect_sun,
     heading_from_sun,
     sun_direction_enu,

@@ -32,7 +32,7 @@ from allsky_core.calibration.grid import _check_spec
 from allsky_core.calibration.model import mount_from_angles, tilt_vector_from_mount
 from allsky_core.calibration.result import Calibration
 from allsky_core.calibration.sun import check_image, detect_sun, heading_from_sun, sun_zenith_azimuth
-from allsky_core.camera import Camera, Mount, zenith_azimuth_from_enu
+from allsky_core.camera import Camera, zenith_azimuth_from_enu
 from allsky_core.errors import InputError, NoDetectionError
 from allsky_core.lens import Lens, dradius_dtheta, radius_from_theta
 

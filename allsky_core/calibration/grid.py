@@ -16,7 +16,6 @@ alone is known only modulo 90 deg; the nearest solution to a prior heading
 from __future__ import annotations
 
 import dataclasses
-import math
 
 import numpy as np
 from scipy import ndimage

@@ -52,7 +52,6 @@ def zenith_sigma_map(calibration, step_px: int = 8) -> np.ndarray:
     ndarray of shape (H, W)
         [rad]; NaN outside the image circle or where a parameter's variance is unknown.
     """
-    from allsky_core.calibration.model import project_parameters  # noqa: F401  (documented pairing)
     from allsky_core.calibration.model import mount_from_angles
     from allsky_core.lens import Lens
 

@@ -40,7 +40,7 @@ from scipy.spatial.transform import Rotation
 
 from allsky_core.camera import Camera, Mount, enu_from_zenith_azimuth, zenith_azimuth_from_enu
 from allsky_core.errors import DegenerateGeometryError, InputError, TooFewPointsError
-from allsky_core.lens import FISHEYE_PROJECTIONS, Lens, dradius_dtheta, radius_from_theta, theta_from_radius
+from allsky_core.lens import FISHEYE_PROJECTIONS, Lens, dradius_dtheta, radius_from_theta
 
 #: Candidate projections for :func:`select_projection`: the four families and
 #: Kannala-Brandt polynomials with 1 to 4 coefficients.

@@ -1,0 +1,190 @@
+"""Calibration figures: accuracy against the issue-3 goals, and timings.
+
+Run ``.venv/bin/python bench/bench_calibration.py [--rendered]``. Analytic
+cases use tests/calibration/calib_skysim.py (supersampled sky through a known
+Camera, Poisson-Gaussian noise, 8 bit); ``--rendered`` also renders the
+built-in ``calib_grid`` and ``sun_track`` scenes at 256 px (about 15 s).
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import pathlib
+import sys
+import tempfile
+import time
+
+import numpy as np
+
+ROOT = pathlib.Path(__file__).resolve().parent.parent
+sys.path.insert(0, str(ROOT / "tests" / "calibration"))
+
+import calib_skysim as S  # noqa: E402
+
+from allsky_core import Camera, Lens, Mount  # noqa: E402
+from allsky_core.calibration import (  # noqa: E402
+    GridLayout,
+    auto_calibrate,
+    calibrate_grid,
+    calibrate_sun_track,
+    detect_horizon,
+    detect_image_circle,
+    fit_camera,
+    select_projection,
+    sun_direction_enu,
+    thesis_calibration,
+)
+from allsky_core.calibration.model import camera_to_parameters, parameter_names  # noqa: E402
+from allsky_core.lens import radius_from_theta  # noqa: E402
+
+FAM = ("equidistant", "equisolid", "orthographic", "stereographic")
+LAT, LON, ALT = 53.28, -9.06, 20.0
+
+
+def horizon_truth(cam):
+    az = np.linspace(0, 2 * np.pi, 720, endpoint=False)
+    p, _ = cam.project(np.stack([np.sin(az), np.cos(az), np.zeros_like(az)], axis=-1))
+    A = np.column_stack([p, np.ones(len(p))])
+    s, *_ = np.linalg.lstsq(A, (p ** 2).sum(1), rcond=None)
+    return np.array([s[0] / 2, s[1] / 2]), math.sqrt(s[2] + s[0] ** 2 / 4 + s[1] ** 2 / 4)
+
+
+def circles():
+    print("== image circle (FOV <= 180) and horizon (FOV > 180, trees and masts), analytic 256 px")
+    for fov in (160.0, 180.0):
+        for p in FAM:
+            cam = S.camera(p, fov)
+            t = time.perf_counter()
+            c = detect_image_circle(S.render(cam, seed=1, ss=3))
+            print(f"  circle  {p:13s} {fov:5.0f}  zenith err {math.hypot(c.cx - cam.lens.cx, c.cy - cam.lens.cy):.3f} px"
+                  f"  radius err {100 * (c.radius_px / cam.lens.radius_px - 1):+.3f} %  ({time.perf_counter() - t:.2f} s)")
+    for fov in (190.0, 200.0):
+        for p in FAM[:2] + FAM[3:]:
+            cam = S.camera(p, fov, tilt_deg=0.8, tilt_azimuth_deg=40.0)
+            img = S.render(cam, seed=2, ss=3, obstacles=[(30.0, 10.0, 8.0), (200.0, 3.0, 20.0), (100.0, 20.0, 4.0)])
+            c = detect_image_circle(img)
+            ratio = float(radius_from_theta(p, math.pi / 2, 1) / radius_from_theta(p, math.radians(fov / 2), 1))
+            hz = detect_horizon(img, c.centre, c.radius_px * ratio, outer_limit_px=0.5 * c.radius_px * (1 + ratio))
+            z, r = horizon_truth(cam)
+            print(f"  horizon {p:13s} {fov:5.0f}  zenith err {math.hypot(hz.cx - z[0], hz.cy - z[1]):.3f} px"
+                  f"  radius err {100 * (hz.radius_px / r - 1):+.3f} %  sigma {hz.sigma_cx:.3f} px")
+
+
+def points():
+    print("== projection choice and orientation from points (noise 0.1 px), analytic")
+    mk = GridLayout(marker_standoff_m=0.0).positions_enu_m()
+    utc = [f"2026-06-21T{h:02d}:00:00Z" for h in range(5, 20)]
+    sun = sun_direction_enu(utc, LAT, LON, ALT)
+    ok_grid = ok_track = n = 0
+    for fov in (160.0, 180.0, 190.0):
+        for p in FAM:
+            if p == "orthographic" and fov > 180:
+                continue
+            cam = Camera(Lens.from_fov(p, fov, 120.3, 256, 256, 128.9, 126.2), Mount(12.0, 0.6, 60.0))
+            tr = camera_to_parameters(cam)
+            rng = np.random.default_rng(1)
+            pix, ok = cam.project(mk)
+            zen = np.degrees(np.arccos(mk[:, 2] / np.linalg.norm(mk, axis=1)))
+            keep = ok & (zen < 60)
+            sel = select_projection(mk[keep], pix[keep] + rng.normal(0, 0.1, pix[keep].shape), 256, 256, fov)
+            e = sel.best.parameters - tr if sel.best_name == p else np.full(6, np.nan)
+            pix, ok = cam.project(sun)
+            keep = ok & (sun[:, 2] > 0.05)
+            pri = {"cx": (cam.lens.cx, 0.05), "cy": (cam.lens.cy, 0.05)}
+            sel2 = select_projection(sun[keep], pix[keep] + rng.normal(0, 0.1, pix[keep].shape), 256, 256, fov,
+                                     pixel_sigma_px=0.1, priors=pri)
+            e2 = sel2.best.parameters - tr if sel2.best_name == p else np.full(6, np.nan)
+            n += 1
+            ok_grid += sel.best_name == p
+            ok_track += sel2.best_name == p
+            print(f"  {p:13s} {fov:5.0f}  grid -> {sel.best_name:13s} rmse {sel.best.rmse_px:.3f} heading err "
+                  f"{e[3]:+.4f} tilt err {math.hypot(e[4], e[5]):.4f} | track -> {sel2.best_name:13s} rmse "
+                  f"{sel2.best.rmse_px:.3f} heading err {e2[3]:+.4f} tilt err {math.hypot(e2[4], e2[5]):.4f} deg")
+    print(f"  identified: grid {ok_grid}/{n}, sun track {ok_track}/{n}")
+    cam = Camera(Lens.from_fov("equisolid", 180.0, 120.3, 256, 256, 128.9, 126.2), Mount(12.0, 0.6, 60.0))
+    tr = camera_to_parameters(cam)
+    pix0, ok = cam.project(mk)
+    zen = np.degrees(np.arccos(mk[:, 2] / np.linalg.norm(mk, axis=1)))
+    keep = ok & (zen < 60)
+    z = []
+    for seed in range(30):
+        rng = np.random.default_rng(200 + seed)
+        f = fit_camera(mk[keep], pix0[keep] + rng.normal(0, 0.15, pix0[keep].shape), "equisolid", 256, 256, 180.0)
+        z.append((f.parameters - tr) / np.sqrt(np.diag(f.covariance)))
+    std = np.std(np.array(z), axis=0)
+    print("  z-score std over 30 seeds (grid, equisolid):",
+          ", ".join(f"{k} {v:.2f}" for k, v in zip(parameter_names("equisolid"), std)))
+
+
+def thesis_bias():
+    print("== thesis calibration (equidistant, 90 deg at the horizon circle): worst zenith-angle bias")
+    for fov in (180.0, 190.0):
+        for p in FAM:
+            if p == "orthographic" and fov > 180:
+                continue
+            cam = Camera(Lens.from_fov(p, fov, 120.0, 256, 256, 127.3, 128.6))
+            az = np.linspace(0.3, 2 * np.pi + 0.3, 5, endpoint=False)
+            hp, _ = cam.project(np.stack([np.sin(az), np.cos(az), np.zeros_like(az)], axis=-1))
+            tc = thesis_calibration(hp, 256, 256)
+            zt, _ = cam.zenith_azimuth_maps()
+            for corrected in (False, True):
+                zh, _ = tc.zenith_azimuth_maps(corrected=corrected)
+                ok = np.isfinite(zt) & np.isfinite(zh)
+                b = np.degrees(zh - zt)[ok]
+                print(f"  {p:13s} fov {fov:5.0f} {'with 1.25' if corrected else 'plain    '}: worst {np.max(np.abs(b)):6.2f}"
+                      f" deg, mean {np.mean(b):+6.2f} deg")
+
+
+def rendered():
+    from synth.io import read_image
+    from synth.render import render_scene
+
+    print("== rendered scenes, 256 px (Mitsuba, camera response with sensor noise)")
+    with tempfile.TemporaryDirectory() as tmp:
+        for name in ("calib_grid", "sun_track"):
+            t = time.perf_counter()
+            root = render_scene(name, pathlib.Path(tmp) / name, size=256, progress=False)
+            t_render = time.perf_counter() - t
+            sdir = root / "A"
+            obs = json.loads((sdir / "observation.json").read_text())
+            truth = json.loads((sdir / "truth" / "truth.json").read_text())
+            cam = Camera.from_dict(truth["camera"])
+            imgs = [read_image(sdir / f["image"]) for f in obs["frames"]]
+            p = obs["position"]
+            t = time.perf_counter()
+            if name == "calib_grid":
+                cal = calibrate_grid(imgs[0], obs["lens"], GridLayout())
+            else:
+                cal = calibrate_sun_track(imgs, [f["utc"] for f in obs["frames"]], obs["lens"], p["latitude_deg"],
+                                          p["longitude_deg"], p["altitude_m"])
+            t_cal = time.perf_counter() - t
+            tr = dict(zip(cal.parameter_names, camera_to_parameters(cam)))
+            v = cal.values
+            zt, _ = cam.project(np.array([0.0, 0.0, 1.0]))
+            print(f"  {name}: render {t_render:.1f} s, calibrate {t_cal:.1f} s, projection {cal.diagnostics['candidate']}"
+                  f" (true {cam.lens.projection}), rmse {cal.rmse_px:.3f} px, zenith err "
+                  f"{math.hypot(*(cal.zenith_pixel - zt)):.3f} px, f err {100 * (v['f_px'] / tr['f_px'] - 1):+.3f} %, "
+                  f"heading err {v['heading_deg'] - tr['heading_deg']:+.4f} +- {cal.sigma('heading_deg'):.4f} deg, "
+                  f"tilt err {math.hypot(v['tilt_east_deg'] - tr['tilt_east_deg'], v['tilt_north_deg'] - tr['tilt_north_deg']):.4f} deg")
+            if name == "sun_track":
+                for i in (3, 6):
+                    a = auto_calibrate(imgs[i], obs["lens"], obs["frames"][i]["utc"], p["latitude_deg"],
+                                       p["longitude_deg"], p["altitude_m"])
+                    z, r = horizon_truth(cam)
+                    print(f"  auto frame {i}: zenith err {math.hypot(*(a.zenith_pixel - zt)):.3f} px, horizon radius err "
+                          f"{100 * (a.diagnostics['horizon_radius_px'] / r - 1):+.3f} %, heading err "
+                          f"{a.values['heading_deg'] - tr['heading_deg']:+.3f} +- {a.sigma('heading_deg'):.3f} deg, tilt err "
+                          f"{math.hypot(a.values['tilt_east_deg'] - tr['tilt_east_deg'], a.values['tilt_north_deg'] - tr['tilt_north_deg']):.3f} deg")
+
+
+if __name__ == "__main__":
+    ap = argparse.ArgumentParser(description=__doc__)
+    ap.add_argument("--rendered", action="store_true", help="also render and calibrate the built-in scenes")
+    a = ap.parse_args()
+    circles()
+    points()
+    thesis_bias()
+    if a.rendered:
+        rendered()
