@@ -3,7 +3,7 @@
 Thesis sections 2.2.5 and 3.1.6. Pure numpy / scipy / OpenCV / scikit-image.
 
 * :func:`segment` / :func:`segment_result` with the methods of :data:`METHODS`
-  (``hsv_thesis``, ``rbr``, ``hyta``, ``csl``);
+  (``hsv_thesis``, ``rbr``, ``hyta``, ``csl``, ``clear_sky_fit``);
 * :func:`sky_masks` (horizon, sun glare, obstacles);
 * :func:`cloud_fraction` by pixel count, area on the cloud-base plane, solid angle; :func:`okta`;
 * :func:`write_overlay_png`;
@@ -28,6 +28,7 @@ from allsky_core.cloudiness.segmentation import (  # noqa: F401
     segment,
     segment_result,
 )
+from allsky_core.cloudiness.clearsky_fit import segment_clear_sky_fit  # noqa: F401  (registers "clear_sky_fit")
 from allsky_core.cloudiness.masks import (  # noqa: F401
     DEFAULT_ZENITH_MAX_DEG,
     SkyMasks,

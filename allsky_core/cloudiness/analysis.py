@@ -160,6 +160,9 @@ def analyse_cloudiness(
         if sun_zenith_deg is None:
             raise InputError("sun_zenith_deg: choosing a clear_library entry needs the sun position (or utc)")
         method_params = {**method_params, "clear_reference": clear_library.reference(sun_zenith_deg, sun_azimuth_deg)}
+    if method == "clear_sky_fit":
+        method_params = {"camera": cam, "sun_zenith_deg": sun_zenith_deg, "sun_azimuth_deg": sun_azimuth_deg,
+                         **method_params}
     seg = segment_result(img, method, masks.valid, **method_params)
     diag = {"method": seg.method, "threshold": seg.threshold, **masks.counts}
     fr = cloud_fractions(

@@ -14,7 +14,7 @@ sys.path.insert(0, str(pathlib.Path(__file__).parent))
 from cloudiness_rendered import load_cases, score_case  # noqa: E402
 
 DATA = pathlib.Path(__file__).parent / "data" / "rendered"
-METHODS = ("hsv_thesis", "rbr", "hyta", "csl")
+METHODS = ("hsv_thesis", "rbr", "hyta", "csl", "clear_sky_fit")
 
 
 def fixture_cases(rep):

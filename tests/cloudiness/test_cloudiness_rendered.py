@@ -25,7 +25,9 @@ from cloudiness_rendered import load_cases, score_case
 
 DATA = pathlib.Path(__file__).parent / "data" / "rendered"
 BEST = "csl"
-METHODS = ("hsv_thesis", "rbr", "hyta", "csl")
+#: Methods claimed to meet the goals: the clear-sky library difference and the self-fitted clear sky.
+GOAL_METHODS = ("csl", "clear_sky_fit")
+METHODS = ("hsv_thesis", "rbr", "hyta", "csl", "clear_sky_fit")
 
 
 def _cases():
@@ -90,19 +92,21 @@ def _goal_params():
     return params
 
 
+@pytest.mark.parametrize("method", GOAL_METHODS)
 @pytest.mark.parametrize("name", _goal_params())
-def test_best_method_meets_goals(name):
-    r = _score(name, BEST)
+def test_best_method_meets_goals(name, method):
+    r = _score(name, method)
     assert r["accuracy"] >= 0.95, r
     for d in ("pixel_count", "area", "solid_angle"):
         assert abs(r[f"err_{d}"]) <= 0.03, (d, r)
 
 
+@pytest.mark.parametrize("method", GOAL_METHODS)
 @pytest.mark.parametrize("name", [c for c in CASES if "/broken_" in c and not c.endswith("_256")])
-def test_best_method_fraction_on_128px_broken_skies(name):
+def test_best_method_fraction_on_128px_broken_skies(name, method):
     # The fraction goal holds at 128 px even where the accuracy is at its limit:
     # edge errors go both ways.
-    r = _score(name, BEST)
+    r = _score(name, method)
     assert r["accuracy"] >= 0.93, r
     for d in ("pixel_count", "area", "solid_angle"):
         assert abs(r[f"err_{d}"]) <= 0.03, (d, r)
@@ -128,8 +132,8 @@ def test_thesis_hsv_rule_error_is_visible():
     # sky cloud, so the rule over-counts cloud in every case that has clear sky.
     cases = [c for c in CASES if not c.startswith("surface/overcast")]
     hsv = _mean_abs_err("hsv_thesis", cases)
-    best = _mean_abs_err(BEST, cases)
-    assert hsv > 0.2 > 0.03 > best
+    for m in GOAL_METHODS:
+        assert hsv > 0.2 > 0.03 > _mean_abs_err(m, cases)
     clear = [c for c in cases if "/clear_" in c]
     assert min(_score(c, "hsv_thesis")["err_solid_angle"] for c in clear) > 0.3
 

@@ -65,7 +65,7 @@ class TestSegmentOnDrawnSkies:
         assert cl < r.threshold < sk
 
     def test_registry_lists_every_method(self):
-        assert {"hsv_thesis", "rbr", "hyta", "csl"} <= set(METHODS)
+        assert {"hsv_thesis", "rbr", "hyta", "csl", "clear_sky_fit"} <= set(METHODS)
 
 
 class TestHyta:
@@ -110,6 +110,37 @@ class TestHyta:
         best = cands[np.argmin([eta(c) for c in cands])]
         assert t == pytest.approx(best, abs=2.0 / 256 + 0.002)
         assert 0.02 < t < 0.35
+
+
+class TestClearSkyFit:
+    def test_recovers_drawn_clouds_where_hyta_splits_the_gradient(self, partly):
+        cam, img, truth, masks = partly
+        r = segment_result(img, "clear_sky_fit", masks.valid, camera=cam, sun_zenith_deg=SUN[0],
+                           sun_azimuth_deg=SUN[1])
+        assert (r.cloud == truth)[masks.valid].mean() >= 0.99
+        assert r.diagnostics["overcast"] is False and r.diagnostics["uses_sun"] is True
+
+    def test_clear_gradient_sky_is_clear(self):
+        cam = make_camera("equidistant", 96)
+        img, _, _ = draw_sky(cam, (), sun=SUN)
+        valid = sky_masks(cam, image_uint8=img, sun_zenith_deg=SUN[0], sun_azimuth_deg=SUN[1]).valid
+        r = segment_result(img, "clear_sky_fit", valid, camera=cam, sun_zenith_deg=SUN[0], sun_azimuth_deg=SUN[1])
+        assert r.n_cloud / (r.n_cloud + r.n_clear) < 0.01
+        assert segment_result(img, "hyta", valid).n_cloud > 10 * max(r.n_cloud, 1)
+
+    def test_overcast_falls_back_to_fixed_ratio(self):
+        cam = make_camera("orthographic", 96)
+        img, _, _ = draw_sky(cam, ((0.0, 0.0, 100.0, 190.0),), sun=None)
+        valid = sky_masks(cam).valid
+        r = segment_result(img, "clear_sky_fit", valid, camera=cam)
+        assert r.diagnostics["overcast"] is True and r.diagnostics["uses_sun"] is False
+        assert r.threshold == pytest.approx(0.6) and r.n_clear == 0
+
+    def test_camera_must_match_image(self):
+        cam = make_camera("equidistant", 64)
+        img, _, _ = draw_sky(make_camera("equidistant", 32), PARTLY)
+        with pytest.raises(MaskShapeError, match="differs from the camera"):
+            segment(img, "clear_sky_fit", camera=cam)
 
 
 class TestHsvThesis:
