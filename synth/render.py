@@ -332,6 +332,49 @@ def cast_truth(built: _Built, camera: Camera, position_enu_m) -> dict:
     return out
 
 
+#: Samples per pixel in the window around the sun, per sample of the image.
+SUN_WINDOW_SPP_FACTOR = 64
+#: At least this many samples per pixel around the sun.
+SUN_WINDOW_MIN_SPP = 16384
+#: Stratified pixel positions: the disc's share of a pixel converges as N^-3/4, not N^-1/2.
+SUN_WINDOW_SAMPLER = "multijitter"
+
+
+def sun_window_spp(spp: int) -> int:
+    """Samples per pixel in the window around the sun [-]."""
+    return int(max(SUN_WINDOW_MIN_SPP, SUN_WINDOW_SPP_FACTOR * spp))
+
+
+def sun_window(scene: Scene, camera: Camera, utc) -> tuple[int, int, int, int] | None:
+    """Pixel window (x0, y0, width, height) around the sun's image, or None when it is not in view.
+
+    The sun's disc (0.53 deg) covers about a pixel: at a few samples per pixel
+    a camera ray hits it only by chance, so the sun would flicker in and out of
+    the image. The window is rendered again with many more samples
+    (:func:`sun_window_spp`) and pasted in, so the sun's pixels converge like
+    a real sensor's area integral.
+    """
+    zen, _ = scene.sun(utc)
+    if scene.sky.sun_scale <= 0 or (scene.ground.enabled and zen >= 90.0):
+        return None
+    pix = _truth.sun_pixel(camera, scene.sun_direction_enu(utc))
+    if pix is None:
+        return None
+    lens = camera.lens
+    # radius of the disc in pixels (local scale of the mapping at that zenith angle), plus a margin
+    theta = float(np.arccos(np.clip((camera.mount.rotation.T @ scene.sun_direction_enu(utc))[2], -1, 1)))
+    from allsky_core.lens import dradius_dtheta  # noqa: PLC0415
+
+    scale = float(max(dradius_dtheta(lens.projection, theta, lens.f_px, lens.k), lens.radius(theta) / max(np.sin(theta), 1e-6)))
+    k = int(math.ceil(scale * math.radians(scene.sky.sun_aperture_deg) / 2.0)) + 1
+    u, v = int(round(pix[0])), int(round(pix[1]))
+    x0, y0 = max(0, u - k), max(0, v - k)
+    x1, y1 = min(lens.width, u + k + 1), min(lens.height, v + k + 1)
+    if x1 <= x0 or y1 <= y0:
+        return None
+    return x0, y0, x1 - x0, y1 - y0
+
+
 def cast_code(built: _Built, origin_enu_m, direction_enu) -> int:
     """cloud_id code of the first thing a ray from ``origin_enu_m`` hits (0: sky)."""
     from synth.backend import init_mitsuba  # noqa: PLC0415
@@ -463,6 +506,17 @@ def render_scene(
                     )
                     for si, s in enumerate(scene.stations)
                 }
+                sun_windows = {}
+                for si, s in enumerate(scene.stations):
+                    win = sun_window(scene, cams[s.name], utc)
+                    if win is not None:
+                        sun_windows[s.name] = win
+                        sensors[f"sunwin_{s.name}"] = sensor_dict(
+                            cams[s.name], pos[s.name], spp=sun_window_spp(r.spp),
+                            sampler=SUN_WINDOW_SAMPLER, seed=_frame_seed(r.seed + 7, fi, si),
+                            film_extra={"crop_offset_x": win[0], "crop_offset_y": win[1],
+                                        "crop_width": win[2], "crop_height": win[3]},
+                        )
                 built = build_mitsuba_scene(scene, utc, geoms, clouds, sensors, densities)
                 by_id = {x.id(): x for x in built.scene.sensors()}
                 zen_deg, az_deg = scene.sun(utc)
@@ -476,6 +530,14 @@ def render_scene(
                     except Exception as exc:  # Mitsuba raises bare exceptions
                         raise RenderError(f"scene {scene.name!r}, station {s.name!r}, frame {fi}: {exc}") from exc
                     radiance = np.array(img, dtype=np.float32)[..., :3]
+                    if s.name in sun_windows:
+                        x0, y0, w, h = sun_windows[s.name]
+                        try:
+                            patch = mi.render(built.scene, sensor=by_id[f"sunwin_{s.name}"],
+                                              seed=_frame_seed(r.seed + 7, fi, si), spp=sun_window_spp(r.spp))
+                        except Exception as exc:  # Mitsuba raises bare exceptions
+                            raise RenderError(f"scene {scene.name!r}, station {s.name!r}, frame {fi}: {exc}") from exc
+                        radiance[y0 : y0 + h, x0 : x0 + w] = np.array(patch, dtype=np.float32)[..., :3]
                     image, info = apply_camera_response(radiance, s.sensor, fseed, cam)
                     ext = "jpg" if s.sensor.format == "jpeg" else "png"
                     sdir = tmp / s.name

@@ -305,3 +305,30 @@ def test_random_field_and_non_square_camera(tmp_path):
     assert cid.shape == (60, 80)
     # A 180 deg circle filling the 60 px height: the corners are outside it.
     assert cid[0, 0] == -2 and cid[30, 40] != -2
+
+
+def _sun_flux(out, out_nosun):
+    """(radiance with sun - without sun) x pixel solid angle, summed within 3 px of the sun [W m^-2]."""
+    from synth.truth import pixel_solid_angles
+
+    s = load_scene(out / "scene.toml")
+    rad = read_exr(out / "A" / "frame_000.exr").mean(-1) - read_exr(out_nosun / "A" / "frame_000.exr").mean(-1)
+    u, v = read_json(out / "A" / "truth" / "truth.json")["frames"][0]["sun"]["pixel"]
+    vv, uu = np.mgrid[0 : rad.shape[0], 0 : rad.shape[1]]
+    near = np.hypot(uu - u, vv - v) <= 3.0
+    return float(np.sum(rad[near] * pixel_solid_angles(s.camera(s.stations[0]))[near]))
+
+
+def test_sun_flux_independent_of_resolution_and_spp(tmp_path):
+    """The sun's disc (about a pixel) is integrated like a sensor pixel does, even at 1-2 spp."""
+    fluxes = []
+    for size, spp in ((64, 2), (160, 1), (160, 8)):
+        d = _sun_scene(35.0, 150.0, size=size)
+        d["sky"]["sun_aperture_deg"] = 0.5358
+        d["render"]["spp"] = spp
+        out = render_scene(d, tmp_path / f"s{size}_{spp}", progress=False)
+        d["sky"]["sun_scale"] = 0.0
+        nosun = render_scene(d, tmp_path / f"n{size}_{spp}", progress=False)
+        fluxes.append(_sun_flux(out, nosun))
+    assert fluxes[0] > 0
+    assert np.ptp(fluxes) / np.mean(fluxes) < 0.03, fluxes
