@@ -10,8 +10,6 @@ import pathlib
 import sys
 import time
 
-import numpy as np
-
 sys.path.insert(0, str(pathlib.Path(__file__).resolve().parents[1] / "tests" / "cloudiness"))
 
 from cloudiness_synthetic import PARTLY, draw_sky, make_camera  # noqa: E402

@@ -6,7 +6,7 @@ import dataclasses
 
 import numpy as np
 
-from allsky_core.cloudiness.fraction import CloudFraction, cloud_fractions
+from allsky_core.cloudiness.fraction import cloud_fractions
 from allsky_core.cloudiness.masks import DEFAULT_ZENITH_MAX_DEG, SkyMasks, sky_masks, sun_position
 from allsky_core.cloudiness.overlay import write_overlay_png
 from allsky_core.cloudiness.pixelgeometry import as_camera

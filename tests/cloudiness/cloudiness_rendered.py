@@ -16,11 +16,7 @@ import numpy as np
 from PIL import Image
 
 from allsky_core import Camera
-from allsky_core.cloudiness import (
-    ClearSkyLibrary,
-    analyse_cloudiness,
-    segment_result,
-)
+from allsky_core.cloudiness import analyse_cloudiness
 
 
 @dataclasses.dataclass
@@ -75,7 +71,7 @@ def score_case(case: Case, method: str, **params) -> dict:
     res = analyse_cloudiness(
         case.image, case.camera, method=method, utc=case.utc, latitude_deg=case.latitude_deg,
         longitude_deg=case.longitude_deg, station_altitude_m=case.altitude_m,
-        cloud_base_altitude_m=base + 0.0, **params,
+        cloud_base_altitude_m=base, **params,
     )
     cid = case.cloud_id
     truth_cloud = cid > 0

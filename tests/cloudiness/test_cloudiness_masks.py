@@ -137,6 +137,11 @@ class TestOverlayAndAnalysis:
         assert res.fractions["pixel_count"].cloud_fraction == pytest.approx(truth[v].mean(), abs=0.01)
         d = res.to_dict()
         assert d["method"] == "hyta" and d["fractions"]["area"]["unit"] == "m2"
+        import json
+
+        json.dumps(d)
+        fit = analyse_cloudiness(img, cam, method="clear_sky_fit", sun_zenith_deg=SUN[0], sun_azimuth_deg=SUN[1])
+        assert json.loads(json.dumps(fit.to_dict()))["segmentation_diagnostics"]["uses_sun"] is True
         path = res.write_overlay(tmp_path / "overlay.png", img)
         back = np.asarray(Image.open(path).convert("RGB"))
         assert back.shape == img.shape

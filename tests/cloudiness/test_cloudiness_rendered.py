@@ -149,3 +149,22 @@ def test_overlay_of_a_rendered_case(tmp_path):
     back = np.asarray(Image.open(p).convert("RGB"))
     assert back.shape == c.image.shape
     assert res.masks.sun_pixel is not None and res.masks.sun.any()
+
+
+def test_sun_glare_mask_on_renders():
+    # The sun from the ephemeris lands on the rendered sun: every saturated pixel within
+    # 5 deg of it is masked, and the mask stays a small disc (not the whole circumsolar sky).
+    from allsky_core.cloudiness import sun_glare_mask, sun_position
+    from allsky_core.cloudiness.masks import angular_distance_map
+
+    n_sat_total = 0
+    for name in CASES:
+        c = _case(name)
+        sz, sa = sun_position(c.utc, c.latitude_deg, c.longitude_deg, c.altitude_m)
+        sm = sun_glare_mask(c.image, c.camera, sz, sa)
+        ang = np.degrees(angular_distance_map(c.camera, sz, sa))
+        sat = (c.image.min(axis=2) >= 250) & (ang <= 5.0)
+        assert not (sat & ~sm.mask).any(), name
+        assert sm.pixel is not None and sm.radius_deg < 8.0, (name, sm.radius_deg)
+        n_sat_total += sm.n_saturated
+    assert n_sat_total > 0
