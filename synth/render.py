@@ -3,7 +3,15 @@
 The Mitsuba world frame is the ENU frame of the scene's site (x east, y north,
 z up, metres). Mitsuba's ``sunsky`` emitter is z-up in its local frame and is
 given the sun direction in ENU with an identity ``to_world`` (checked by
-``tests/test_render.py``: the sun lands at ``Camera.project(sun direction)``).
+``tests/scenes/test_scenes_render.py``: the sun lands at
+``Camera.project(sun direction)``).
+
+Integrators: ``path`` for surface clouds (diffuse white meshes), ``volpath``
+for volume clouds (heterogeneous media inside the cloud meshes, null
+boundaries; rendered with the similarity relation of :func:`cloud_optics`).
+The few pixels around the sun are rendered again with many stratified samples
+(:func:`sun_window`), so the sub-pixel solar disc is integrated as a sensor
+pixel would, whatever the image's samples per pixel.
 
 Per station and frame :func:`render_scene` writes, following ``docs/formats.md``:
 the 8-bit image (:func:`synth.response.apply_response`), the linear radiance
