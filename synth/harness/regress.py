@@ -46,7 +46,7 @@ def statistic_for(quantity: str) -> str:
     """The score statistic bounded for a quantity."""
     if quantity in ("zenith_u_px", "zenith_v_px"):
         return "max_abs_error_px"
-    if quantity in ("heading_deg", "tilt_deg"):
+    if quantity in ("heading_deg", "tilt_deg", "pixel_zenith_deg"):
         return "max_abs_error_deg"
     if quantity == "horizon_radius_px":
         return "max_abs_rel_error"
@@ -60,7 +60,8 @@ def goal_for(estimator: str, method: str, quantity: str):
 
     Sources: calibration (zenith pixel <= 0.2 px, horizon radius <= 0.2 %, heading and
     tilt <= 0.1 deg), geometry (two-camera base median <= 2 %, one-camera <= 5 %, top
-    within 15 %, position within 2 % of range), cloudiness (cloud fraction <= 3 points).
+    within 15 %, position within 2 % of range, which also bounds the distance per height of the
+    calibrated zenith-angle map), cloudiness (cloud fraction <= 3 points).
     """
     if "thesis" in method:
         return None
@@ -76,7 +77,7 @@ def goal_for(estimator: str, method: str, quantity: str):
         return 0.05 if method == "one_camera_tracking" else 0.02
     if quantity == "cloud_top_altitude_m":
         return 0.15
-    if quantity in ("cloud_east_m", "cloud_north_m", "cloud_distance_m"):
+    if quantity in ("cloud_east_m", "cloud_north_m", "cloud_distance_m", "distance_per_height"):
         return 0.02
     return None
 

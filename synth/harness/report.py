@@ -299,6 +299,17 @@ def write_study_report(out_dir, spec, cases) -> Path:
               "Relative errors are against the height above the station (altitudes) or the true value "
               "(distances, widths, radii, fractions); `median_rel_bias_pct` is the median signed relative "
               "error.", "", _md_table(summ)]
+    d = _ok(df) if not df.empty and "quantity" in df else df
+    if not d.empty and (d["quantity"] == "distance_per_height").any():
+        dd = d[d["quantity"] == "distance_per_height"].assign(em=_label(d))
+        lens = _lens_col(dd)
+        piv = (dd.groupby([lens, "em"] if lens else ["em"])["rel_error"].median() * 100).unstack("em")
+        piv = piv.reset_index() if lens else piv.reset_index(drop=True)
+        lines += ["## Distance bias of the calibrated projection at a known cloud base", "",
+                  "Median signed relative error [%] of `distance_per_height` = tan(zenith angle) that each "
+                  "calibration assigns to probe pixels at 10-70 deg, against the true lens: the error a "
+                  "horizontal distance gets from the projection model alone (thesis section 3.1.2.2).", "",
+                  _md_table(piv)]
     if not df.empty and "status" in df:
         fails = df[df["status"] == "failed"]
         if not fails.empty:
