@@ -362,7 +362,10 @@ def place_field(field, exclude_enu_m=(), site_altitude_m: float = 0.0):
         if any(math.hypot(x - px, y - py) < r + pr + field.gap_m for px, py, pr in placed):
             continue
         base = rng.uniform(*field.base_altitude_m)
-        top = base + rng.uniform(*field.thickness_m)
+        if field.top_altitude_m is not None:
+            top = rng.uniform(*field.top_altitude_m)
+        else:
+            top = base + rng.uniform(*(field.thickness_m or (500.0, 1500.0)))
         bad = False
         for p in exclude_enu_m:
             z = p[2] + site_altitude_m

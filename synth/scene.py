@@ -27,7 +27,7 @@ Schema (TOML tables; every key optional unless marked *required*)
 ``[[clouds]]`` ``type = "cumulus"``: centre_enu_m = [e, n] or latitude_deg/longitude_deg,
     base_altitude_m*, top_altitude_m*, width_m*, seed, representation;
     ``type = "field"``: count or cloud_fraction, base_altitude_m = [lo, hi],
-    thickness_m = [lo, hi], width_m = [lo, hi], extent_m, centre_enu_m, gap_m, seed, representation
+    thickness_m = [lo, hi] (default [500, 1500]) or top_altitude_m = [lo, hi], width_m = [lo, hi], extent_m, centre_enu_m, gap_m, seed, representation
 ``[wind]`` speed_mps*, direction_deg* (meteorological: where it blows from)
 ``[render]`` size, spp, seed, max_depth, representation ("surface" | "volume"),
     cloud_reflectance, cloud_extinction_per_m, cloud_albedo, cloud_g, similarity_g,
@@ -306,7 +306,9 @@ class CloudField(_Model):
     count: Optional[int] = Field(None, ge=0, le=500)
     cloud_fraction: Optional[float] = Field(None, ge=0.0, le=0.6)
     base_altitude_m: tuple[float, float] = (1000.0, 2000.0)
-    thickness_m: tuple[float, float] = (500.0, 1500.0)
+    #: thickness range, or give ``top_altitude_m = [lo, hi]`` instead (lo above the highest base)
+    thickness_m: Optional[tuple[float, float]] = None
+    top_altitude_m: Optional[tuple[float, float]] = None
     width_m: tuple[float, float] = (400.0, 1500.0)
     extent_m: float = Field(8000.0, gt=0.0)
     centre_enu_m: tuple[float, float] = (0.0, 0.0)
@@ -318,7 +320,16 @@ class CloudField(_Model):
     def _check(self):
         if (self.count is None) == (self.cloud_fraction is None):
             raise ValueError("give exactly one of 'count' or 'cloud_fraction'")
-        for name in ("base_altitude_m", "thickness_m", "width_m"):
+        if self.thickness_m is not None and self.top_altitude_m is not None:
+            raise ValueError("give either 'thickness_m' or 'top_altitude_m', not both")
+        if self.top_altitude_m is not None and self.top_altitude_m[0] <= self.base_altitude_m[1]:
+            raise ValueError(
+                f"top_altitude_m: lowest top ({self.top_altitude_m[0]:g}) must be above the highest base "
+                f"({self.base_altitude_m[1]:g})"
+            )
+        for name in ("base_altitude_m", "thickness_m", "top_altitude_m", "width_m"):
+            if getattr(self, name) is None:
+                continue
             lo, hi = getattr(self, name)
             if not 0 < lo <= hi:
                 raise ValueError(f"{name}: expected a range [lo, hi] with 0 < lo <= hi, got [{lo:g}, {hi:g}]")

@@ -126,3 +126,10 @@ def test_field_impossible_raises():
     f = CloudField(count=200, extent_m=2000.0, width_m=(500.0, 600.0), seed=1)
     with pytest.raises(CloudError, match=r"cannot place count 200 without overlaps in extent_m 2000"):
         place_field(f)
+
+
+def test_field_top_altitude_range():
+    f = CloudField(count=6, extent_m=8000.0, base_altitude_m=(1000.0, 1200.0), top_altitude_m=(1800.0, 2200.0),
+                   width_m=(400.0, 600.0), seed=2)
+    for c in place_field(f):
+        assert 1000.0 <= c["base_altitude_m"] <= 1200.0 and 1800.0 <= c["top_altitude_m"] <= 2200.0

@@ -164,3 +164,10 @@ def test_cloud_centre_from_latitude_longitude():
     c.update(latitude_deg=lat, longitude_deg=lon, base_altitude_m=1500.0, top_altitude_m=2000.0)
     s2 = load_scene({**BASE, "clouds": [c]})
     assert s2.cloud_centre_enu_m(s2.clouds[0]) == pytest.approx((400.0, -300.0), abs=1e-3)
+
+
+def test_field_top_range_must_clear_the_bases():
+    d = scene_with(clouds=[{"type": "field", "count": 3, "base_altitude_m": [1000.0, 1500.0],
+                            "top_altitude_m": [1400.0, 2000.0]}])
+    with pytest.raises(SceneError, match=r"clouds\[0\]\.field: top_altitude_m: lowest top \(1400\) must be above"):
+        load_scene(d)
