@@ -11,7 +11,11 @@ wind and GPS positions:
 * two-camera cloud base: sparse stereo and plane sweep (frame 0);
 * cloud position (centroid on the plane at the plane-sweep base) vs the true
   base centre, as a fraction of the range;
-* cloud top: XOR exclusion and top-edge elevation, at the plane-sweep base.
+* cloud top: XOR exclusion and top-edge elevation, at the plane-sweep base;
+* for comparison: plane sweep over whole clouds (``target="all"``), the median
+  of tracked features (printed next to the lower-mode estimate), and the
+  location at the TRUE base (a diagnostic of the geo-referencing alone; the
+  truth is passed by this script, no estimator reads it).
 
 Each estimate is associated with a true cloud through ``truth/frame_000.npz:cloud_id``
 at its representative pixel. Prints one line per estimate and a summary.
@@ -52,7 +56,7 @@ CLOUDS = [
 ]
 
 
-def scene_dict(projection, representation, size, spp):
+def scene_dict(projection, representation, size, spp, noise=True):
     from synth.scene import read_scene_dict
 
     d, _ = read_scene_dict("test_pair")
@@ -64,7 +68,7 @@ def scene_dict(projection, representation, size, spp):
     for i, st in enumerate(d["stations"]):
         st["camera"].update({"projection": projection, "size": size,
                              "fov_deg": 180.0 if projection == "orthographic" else 190.0})
-        st["sensor"] = {"noise": True, "noise_seed": 11 + i}
+        st["sensor"] = {"noise": bool(noise), "noise_seed": 11 + i}
     return d
 
 
@@ -112,7 +116,9 @@ def run_case(rd, rows, tag):
             tc = truth_of(na, ta, c.pixel)
             if tc is None:
                 continue
-            add(method, "base", c.altitude_m, tc["base_altitude_m"], f"sigma {c.sigma_m:.0f} n {c.n_points} {dt:.1f}s")
+            med = c.diagnostics.get("median_height_m")
+            extra = f" median-of-features {med + c.altitude_m - c.height_m:.0f}" if med is not None else ""
+            add(method, "base", c.altitude_m, tc["base_altitude_m"], f"sigma {c.sigma_m:.0f} n {c.n_points} {dt:.1f}s{extra}")
         return r
 
     wind = oa["wind"]
@@ -121,6 +127,7 @@ def run_case(rd, rows, tag):
         ia, ia1, ca, 60.0, wind["speed_mps"], wind["direction_deg"], station_altitude_m=pa["altitude_m"],
         utc=utc, position=pa))
     bases("stereo_sparse", lambda: cloud_base_stereo_sparse(ia, ib, ca, cb, pa, pb, utc=utc))
+    bases("plane_sweep_all", lambda: cloud_base_plane_sweep([ia, ib], [ca, cb], [pa, pb], utc=utc, target="all"))
     sw = bases("plane_sweep", lambda: cloud_base_plane_sweep([ia, ib], [ca, cb], [pa, pb], utc=utc))
     if sw is None:
         return
@@ -131,7 +138,26 @@ def run_case(rd, rows, tag):
     except Exception as e:
         print(f"{tag:28s} location FAILED {type(e).__name__}: {e}")
         return
-    site_alt = pa["altitude_m"] - ta["position_enu_m"][2]
+    # Diagnostic of the geo-referencing alone: the same clouds located at their TRUE base
+    # (truth given to the bench's call, never read by an estimator).
+    true_alts = {}
+    for lab in alts:
+        if lab == "scene":
+            continue
+        c = next((c for c in sw.clouds if c.cloud == lab), None)
+        tc = truth_of(na, ta, c.pixel) if c is not None else None
+        if tc is not None:
+            true_alts[lab] = tc["base_altitude_m"]
+    if true_alts:
+        for L in locate_clouds(ia, ca, true_alts, pa, utc=utc):
+            tc = truth_of(na, ta, L.pixel)
+            if tc is None:
+                continue
+            true_c = np.array(tc["centre_enu_m"][:2]) - np.array(ta["position_enu_m"][:2])
+            err = float(np.linalg.norm(L.centroid_enu_m[:2] - true_c))
+            rng = float(np.linalg.norm(true_c))
+            rows.append((tag, "georef_centroid_truebase", "position", err, rng, err / max(rng, 1e-9), ""))
+            print(f"{tag:28s} {'georef_at_true_base':22s} position   err {err:7.1f} m of range {rng:7.1f} m = {err / max(rng, 1e-9):.3f}  zenith {L.zenith_deg:.0f} deg  width eq24 {L.width_eq24_m:.0f} feret {L.width_feret_m:.0f} true {tc['width_m']:.0f}", flush=True)
     for L in locs:
         tc = truth_of(na, ta, L.pixel)
         if tc is None:
@@ -154,7 +180,6 @@ def run_case(rd, rows, tag):
             inside = r.interval_m[0] <= tc["top_altitude_m"] <= r.interval_m[1]
             add(method, "top", r.top_altitude_m, tc["top_altitude_m"],
                 f"interval [{r.interval_m[0]:.0f}, {r.interval_m[1]:.0f}] contains truth: {inside}")
-    del site_alt
 
 
 def main(argv=None):
@@ -164,6 +189,7 @@ def main(argv=None):
     ap.add_argument("--size", type=int, default=256)
     ap.add_argument("--proj", nargs="*", default=["equidistant", "equisolid", "orthographic", "stereographic"])
     ap.add_argument("--rep", nargs="*", default=["surface", "volume"])
+    ap.add_argument("--no-noise", action="store_true", help="sensor noise off")
     a = ap.parse_args(argv)
     out = pathlib.Path(a.out or tempfile.mkdtemp(prefix="bench_geometry_"))
     from synth.render import render_scene
@@ -172,22 +198,28 @@ def main(argv=None):
     rows = []
     for rep in a.rep:
         for proj in a.proj:
-            rd = out / f"{proj}_{rep}_{a.size}_{a.spp}"
+            rd = out / f"{proj}_{rep}_{a.size}_{a.spp}{'_nonoise' if a.no_noise else ''}"
             if not (rd / "B" / "observation.json").exists():
                 t = time.perf_counter()
-                render_scene(load_scene(scene_dict(proj, rep, a.size, a.spp)), rd, progress=False)
+                render_scene(load_scene(scene_dict(proj, rep, a.size, a.spp, not a.no_noise)), rd, progress=False)
                 print(f"rendered {rd.name} in {time.perf_counter() - t:.0f} s", flush=True)
             run_case(rd, rows, f"{proj}/{rep}")
     print("\nsummary (median |relative error|, count)")
     import collections
 
     g = collections.defaultdict(list)
+    cover = collections.defaultdict(list)
     for tag, method, q, est, truth, rel, extra in rows:
         g[(tag.split("/")[1], method, q)].append(abs(rel))
+        if "contains truth" in extra:
+            cover[(tag.split("/")[1], method)].append(extra.endswith("True"))
     for k, v in sorted(g.items()):
         v = np.asarray(v, float)
         ok = v[np.isfinite(v)]
-        print(f"{k[0]:8s} {k[1]:22s} {k[2]:9s} median {np.median(ok) if ok.size else float('nan'):.3f}  n {ok.size}/{v.size}")
+        print(f"{k[0]:8s} {k[1]:24s} {k[2]:9s} median {np.median(ok) if ok.size else float('nan'):.3f}  "
+              f"max {np.max(ok) if ok.size else float('nan'):.3f}  n {ok.size}/{v.size}")
+    for k, v in sorted(cover.items()):
+        print(f"{k[0]:8s} {k[1]:24s} interval contains the truth in {sum(v)}/{len(v)}")
 
 
 if __name__ == "__main__":

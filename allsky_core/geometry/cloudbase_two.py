@@ -33,7 +33,7 @@ import math
 
 import numpy as np
 
-from allsky_core.errors import DegenerateGeometryError, ImageShapeError, InputError, NoDetectionError, NoOverlapError
+from allsky_core.errors import DegenerateGeometryError, NoDetectionError, NoOverlapError
 from allsky_core.geometry._common import (
     as_camera,
     baseline_enu,

@@ -39,7 +39,7 @@ from allsky_core.geometry._common import (
 from allsky_core.geometry.cloudbase_two import _angle_per_px, ransac_epipolar
 from allsky_core.geometry.features import refine_matches_lk, sift_matches
 from allsky_core.geometry.results import CloudBaseResult, aggregate
-from allsky_core.geometry.triangulate import ray_miss_distances, triangulate_rays
+from allsky_core.geometry.triangulate import triangulate_rays
 
 __all__ = ["cloud_base_network"]
 

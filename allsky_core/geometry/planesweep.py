@@ -29,7 +29,7 @@ import math
 import cv2
 import numpy as np
 
-from allsky_core.errors import ImageShapeError, InputError, NoDetectionError, NoOverlapError
+from allsky_core.errors import InputError, NoDetectionError, NoOverlapError
 from allsky_core.geometry._common import (
     as_camera,
     as_position,
