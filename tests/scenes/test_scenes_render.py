@@ -332,3 +332,27 @@ def test_sun_flux_independent_of_resolution_and_spp(tmp_path):
         fluxes.append(_sun_flux(out, nosun))
     assert fluxes[0] > 0
     assert np.ptp(fluxes) / np.mean(fluxes) < 0.03, fluxes
+
+
+def test_volume_cloud_bright_top_dark_base(tmp_path):
+    """A sunlit cumulus seen from the side: its upper quarter is brighter than its base, and brighter than the sky."""
+    d = pair_dict(spp=16, representation="volume", max_depth=64)
+    d["stations"] = [d["stations"][0]]
+    d["stations"][0]["sensor"]["noise"] = False
+    d["stations"][0]["camera"]["size"] = 160
+    d["time"] = {"utc": "2026-06-21T11:00:00Z", "sun": {"zenith_deg": 40.0, "azimuth_deg": 180.0}}
+    d["clouds"] = [{"type": "cumulus", "centre_enu_m": [0.0, 2500.0], "base_altitude_m": 1000.0,
+                    "top_altitude_m": 2000.0, "width_m": 1000.0, "seed": 3}]
+    out = render_scene(d, tmp_path / "side", progress=False)
+    rad = read_exr(out / "A" / "frame_000.exr").mean(-1)
+    t = np.load(out / "A" / "truth" / "frame_000.npz")
+    cid, alt = t["cloud_id"], t["altitude_m"]
+    m = cid == 1
+    a, r = alt[m], rad[m]
+    top, base = r[a > np.percentile(a, 75)].mean(), r[a < np.percentile(a, 25)].mean()
+    s = load_scene(out / "scene.toml")
+    zen, az = s.camera(s.stations[0]).zenith_azimuth_maps()
+    zd, ad = np.degrees(zen), np.degrees(az)
+    sky = rad[(cid == 0) & (zd > 50) & (zd < 70) & ((ad < 20) | (ad > 340))].mean()  # beside the cloud
+    assert top > 1.1 * base, (top, base)
+    assert r.mean() > 1.3 * sky, (r.mean(), sky)
