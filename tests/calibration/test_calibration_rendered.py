@@ -96,8 +96,9 @@ def test_rendered_sun_track(sun_render):
     cal = _track_cal(obs, images)
     assert cal.diagnostics["frames_used"] == list(range(9))
     # At 256 px the sun (0.53 deg) is 0.7 px wide and saturates whole pixels, so each centroid is
-    # quantised (~0.2 px): the heading comes out at about 0.1 deg (0.109 deg measured), tilt well below.
-    _check_goals(cal, truth, heading_tol=0.15)
+    # quantised (~0.2 px); with the image circle and horizon ring in the adjustment the goals hold
+    # (measured: heading +0.037 +- 0.043 deg, tilt 0.066 deg, RMSE 0.215 px).
+    _check_goals(cal, truth)
     tr, _ = _truth_vector(truth, cal.parameter_names)
     assert abs(cal.values["heading_deg"] - tr["heading_deg"]) <= 3 * cal.sigma("heading_deg")
 
