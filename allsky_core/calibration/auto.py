@@ -13,8 +13,9 @@
    (:func:`allsky_core.calibration.sun.heading_from_sun`), replacing the
    thesis's +-1 deg compass.
 
-Uncertainties are propagated from the circle fits' covariances and the sun
-centroid's standard error. What a single image cannot give (the projection
+Uncertainties are propagated from the circle fits' covariances (plus the
+systematic edge error measured on renders, :data:`EDGE_SYSTEMATIC_PX`) and the
+sun centroid's standard error. What a single image cannot give (the projection
 family, the tilt of a FOV <= 180 deg lens) is taken from the data sheet or
 set to zero, and reported so in ``diagnostics``.
 """
@@ -27,7 +28,12 @@ import numpy as np
 from scipy.optimize import least_squares
 
 from allsky_core.calibration.circle import CircleFit
-from allsky_core.calibration.edges import detect_horizon, detect_image_circle
+from allsky_core.calibration.edges import (
+    EDGE_SYSTEMATIC_PX,
+    HORIZON_RADIUS_SYSTEMATIC,
+    detect_horizon,
+    detect_image_circle,
+)
 from allsky_core.calibration.grid import _check_spec
 from allsky_core.calibration.model import mount_from_angles, tilt_vector_from_mount
 from allsky_core.calibration.result import Calibration
@@ -137,7 +143,7 @@ def auto_calibrate(image_uint8, lens_spec: dict, utc: str, latitude_deg: float, 
     if fov <= 180.0:
         g = float(radius_from_theta(proj_fit, half, 1.0))
         cx, cy, f = circle.cx, circle.cy, circle.radius_px / g
-        c3 = np.array(circle.covariance)
+        c3 = np.array(circle.covariance) + np.diag([EDGE_SYSTEMATIC_PX ** 2] * 3)
         jac = np.diag([1.0, 1.0, 1.0 / g])
         cov[:3, :3] = jac @ c3 @ jac.T
         residuals = _radial_residuals(circle, _points_of(circle))
@@ -160,7 +166,8 @@ def auto_calibrate(image_uint8, lens_spec: dict, utc: str, latitude_deg: float, 
         diag["zenith_pixel"] = [hz.cx, hz.cy]
         diag["horizon_radius_px"] = hz.radius_px
         f = hz.radius_px / g90
-        c3 = np.array(hz.covariance)
+        c3 = np.array(hz.covariance) + np.diag([EDGE_SYSTEMATIC_PX ** 2, EDGE_SYSTEMATIC_PX ** 2,
+                                                (HORIZON_RADIUS_SYSTEMATIC * hz.radius_px) ** 2])
         if circle is not None:
             # Principal point from the image circle; f from the horizon; tilt from their offset.
             cx, cy = circle.cx, circle.cy
@@ -169,7 +176,12 @@ def auto_calibrate(image_uint8, lens_spec: dict, utc: str, latitude_deg: float, 
             lens0 = Lens(proj_fit, f, cx, cy, w, h, fov)
             pts = _points_of(hz)[hz.inliers]
             tilt, tcov = _tilt_from_horizon(lens0, pts)
-            cov[:2, :2] = np.array(circle.covariance)[:2, :2]
+            # Both centres carry the edge systematic; their difference is the tilt.
+            s_sys = math.degrees(math.sqrt(2.0) * EDGE_SYSTEMATIC_PX
+                                 / float(dradius_dtheta(proj_fit, math.pi / 2, f)) if proj_fit != "orthographic"
+                                 else math.sqrt(2.0) * EDGE_SYSTEMATIC_PX / f)
+            tcov = tcov + np.eye(2) * s_sys ** 2
+            cov[:2, :2] = np.array(circle.covariance)[:2, :2] + np.eye(2) * EDGE_SYSTEMATIC_PX ** 2
             cov[2, 2] = c3[2, 2] / g90 ** 2
             cov[4:, 4:] = tcov
             diag["tilt_source"] = "horizon ring versus image circle"

@@ -29,6 +29,13 @@ from allsky_core.calibration.sun import check_image
 from allsky_core.errors import DegenerateGeometryError, InputError, NoDetectionError, TooFewPointsError
 
 
+#: Systematic error of an edge-derived circle centre, measured on rendered images (256 px: image-circle
+#: and horizon centres off by up to 0.1 px while their fits claim 0.005 px) [px].
+EDGE_SYSTEMATIC_PX = 0.05
+#: Relative systematic error of a detected horizon radius (renders: -0.06 % to -0.11 %) [-].
+HORIZON_RADIUS_SYSTEMATIC = 0.001
+
+
 def srgb_to_linear(image_uint8) -> np.ndarray:
     """Decode 8-bit sRGB (IEC 61966-2-1) to linear values in [0, 1], float64, same shape."""
     c = np.asarray(image_uint8, dtype=np.float64) / 255.0

@@ -99,15 +99,14 @@ def calibrate_sun_track(images_uint8, utc, lens_spec: dict, latitude_deg: float,
     })
 
 
-#: Systematic error of an edge-derived circle centre, measured on rendered images (256 px:
-#: image-circle centres off by up to 0.1 px, horizon radii by up to 0.1 %) [px].
-EDGE_SYSTEMATIC_PX = 0.05
-#: Relative systematic error of a detected horizon radius (renders: -0.06 % to -0.11 %) [-].
-HORIZON_RADIUS_SYSTEMATIC = 0.001
-
 
 def _ring_observations(image, spec, extra):
-    from allsky_core.calibration.edges import detect_horizon, detect_image_circle
+    from allsky_core.calibration.edges import (
+        EDGE_SYSTEMATIC_PX,
+        HORIZON_RADIUS_SYSTEMATIC,
+        detect_horizon,
+        detect_image_circle,
+    )
     from allsky_core.lens import radius_from_theta
 
     out = {}
