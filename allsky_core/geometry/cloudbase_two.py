@@ -15,8 +15,9 @@ calibration's heading or tilt error). Inliers are triangulated by the
 least-squares closest point of the two rays, with the miss distance.
 
 Features on a cloud's sides and top lie above its base, so the per-cloud base
-is by default a low quantile (the lower envelope) of the triangulated
-heights, not their median; both are reported.
+is by default the lowest prominent mode of the triangulated heights
+(:func:`allsky_core.geometry.results.lower_mode`), not their median; the
+median is reported in the diagnostics.
 
 References
 ----------

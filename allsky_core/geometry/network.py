@@ -6,8 +6,8 @@ its SIFT features are matched to every other station (ratio test, spherical
 epipolar check per pair, see :mod:`allsky_core.geometry.cloudbase_two`), and
 every feature seen by K >= 2 stations is triangulated from all its K rays at
 once by :func:`allsky_core.geometry.triangulate.triangulate_rays`. Per cloud of
-the hub image the base is the lower envelope (a low quantile) of the
-triangulated heights, as for a pair. The joint plane sweep over all stations
+the hub image the base is the lowest prominent mode of the triangulated
+heights, as for a pair. The joint plane sweep over all stations
 is :func:`allsky_core.geometry.planesweep.cloud_base_plane_sweep` with more
 than two images.
 
