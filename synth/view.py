@@ -54,7 +54,10 @@ def view_scene(scene, out_png, *, frame: int = 0, window_size=(1200, 900)) -> pa
     disp = cloud_displacement_m(scene, utc)
     stations = [(s, scene.station_enu_m(s)) for s in scene.stations]
 
+    markers = calibration_markers(scene)
     pts = [p for _, p in stations] + [g.bounds[i] + disp for g in geoms for i in (0, 1)]
+    if markers is not None:
+        pts += [markers[0].min(axis=0), markers[0].max(axis=0)]
     pts = np.array(pts)
     lo, hi = pts.min(axis=0), pts.max(axis=0)
     span = float(max(hi[0] - lo[0], hi[1] - lo[1], 1000.0 if geoms else 2.0))
@@ -74,6 +77,8 @@ def view_scene(scene, out_png, *, frame: int = 0, window_size=(1200, 900)) -> pa
         pl.add_point_labels([[*(np.asarray(g.centre_enu_m[:2]) + disp[:2]), b[2]]], [f"cloud {c.id}"],
                             font_size=12, point_size=1, shape_opacity=0.3)
     bases = [g.base_z_m for g in geoms]
+    if markers is not None:
+        bases.append(float(markers[0][:, 2].min()))
     cone_h = float(min(bases)) if bases else span / 4
     marker = max(span / 150.0, 0.01)
     for s, p in stations:
@@ -90,8 +95,12 @@ def view_scene(scene, out_png, *, frame: int = 0, window_size=(1200, 900)) -> pa
         pl.add_mesh(cone.extract_feature_edges(boundary_edges=True, feature_edges=False, manifold_edges=False),
                     color="darkorange", line_width=2)
         pl.add_point_labels([p], [s.name], font_size=16, text_color="red", point_size=1, shape_opacity=0.3)
-    markers = calibration_markers(scene)
     if markers is not None:
+        g = scene.calibration_grid
+        c = markers[0].mean(axis=0)
+        ext = (g.count - 1) * g.spacing_m + 2 * (g.plate_margin_m + g.marker_radius_m)
+        pl.add_mesh(pv.Plane(center=c + [0, 0, 0.001], direction=(0, 0, 1), i_size=ext, j_size=ext),
+                    color="#303030", opacity=0.8)
         pl.add_points(markers[0], color="yellow", point_size=4, render_points_as_spheres=True)
     sun = scene.sun_direction_enu(utc)
     zen, az = scene.sun(utc)
