@@ -356,3 +356,14 @@ def test_volume_cloud_bright_top_dark_base(tmp_path):
     sky = rad[(cid == 0) & (zd > 50) & (zd < 70) & ((ad < 20) | (ad > 340))].mean()  # beside the cloud
     assert top > 1.1 * base, (top, base)
     assert r.mean() > 1.3 * sky, (r.mean(), sky)
+
+
+def test_jpeg_output(tmp_path):
+    d = pair_dict(spp=1)
+    d["stations"] = [d["stations"][0]]
+    d["stations"][0]["sensor"].update(format="jpeg", jpeg_quality=80)
+    out = render_scene(d, tmp_path / "j", size=32, progress=False)
+    obs = read_json(out / "A" / "observation.json")
+    assert obs["frames"][0]["image"] == "frame_000.jpg"
+    assert (out / "A" / "frame_000.jpg").read_bytes()[:3] == b"\xff\xd8\xff"
+    assert read_image(out / "A" / "frame_000.jpg").shape == (32, 32, 3)
