@@ -606,6 +606,13 @@ def _locate_station(ctx: Context, st) -> list:
         for r in loc.records(st.name):
             r["diagnostics"] = {**r.get("diagnostics", {}), "cloud_base_from": src,
                                 "own_cloud_base": loc.cloud in own}
+            if r["quantity"] in ("cloud_latitude_deg", "cloud_longitude_deg") and r.get("sigma") is None:
+                # horizontal position sigma [m] as degrees (WGS-84 mean radius, local scale)
+                m_per_deg = 6_371_008.8 * math.pi / 180.0
+                if r["quantity"] == "cloud_longitude_deg":
+                    m_per_deg *= max(math.cos(math.radians(loc.latitude_deg)), 1e-6)
+                r["sigma"] = loc.sigma_position_m / m_per_deg
+                r["sigma_source"] = "propagation"
             if ctx.options.method == "thesis":
                 r["method"] = f"thesis_{r['method']}"
             out.append(normalise(r))

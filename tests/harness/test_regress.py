@@ -48,17 +48,22 @@ def test_regress_passes_on_committed_references(capsys):
 
 
 def test_regress_fails_when_a_bound_is_broken(tmp_path):
-    ref = tmp_path / "ref"
-    shutil.copytree(REFERENCE_DIR / "equidistant-1000", ref / "equidistant-1000")
-    text = (REFERENCE_DIR / "bounds.toml").read_text()
-    doc = tomllib.loads(text)
-    mine = [b for b in doc["bound"] if b["case"] == "equidistant-1000" and "max" in b]
-    assert mine
+    """A reference whose estimator no longer produces values, or whose error exceeds its bound, fails."""
     import tomli_w
 
-    for b in mine:
-        b["max"] = b["measured"] * 0.5 - 1e-9  # impossible to hold
-    (ref / "bounds.toml").write_text(tomli_w.dumps({"bound": mine, "over_goal": [], "failing": []}))
+    from fake_render import make_render_dir
+
+    ref = tmp_path / "ref"
+    make_render_dir(ref / "fake", size=48)
+    bounds = {"bound": [
+        {"case": "fake", "estimator": "calibration", "method": "auto+compass", "quantity": "zenith_u_px",
+         "statistic": "max_abs_error_px", "min_ok": 1, "max": -1.0},
+        {"case": "fake", "estimator": "cloud_top", "method": "xor_exclusion", "quantity": "cloud_top_altitude_m",
+         "statistic": "median_abs_rel_error", "min_ok": 1},
+    ], "over_goal": [], "failing": []}
+    (ref / "bounds.toml").write_text(tomli_w.dumps(bounds))
     res = regress(ref, workers=1)
     assert not res.passed
+    assert all(not r["ok"] for r in res.rows)
     assert main(["regress", "--reference", str(ref)]) == 1
+    assert not (ref / "fake" / "estimates.json").exists()  # regress writes nothing into the references

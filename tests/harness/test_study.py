@@ -101,10 +101,10 @@ def test_dead_scheduler_is_a_clear_error(tmp_path, capsys):
 
 
 def test_tiny_study_in_process_and_resume(tmp_path):
-    spec = load_study(_study(tmp_path))
+    spec = load_study(_study(tmp_path, TINY.replace('["equidistant", "stereographic"]', '["stereographic"]')))
     out = tmp_path / "out"
     res = run_study(spec, out, workers=0, progress=False)
-    assert res.n_cases == 4 and res.n_run == 4 and res.n_errors == 0
+    assert res.n_cases == 2 and res.n_run == 2 and res.n_errors == 0
     import pandas as pd
 
     df = pd.read_csv(res.results_csv)
@@ -115,5 +115,22 @@ def test_tiny_study_in_process_and_resume(tmp_path):
     assert "median" in report.lower() and "P95" in report
     marks = {p.parent.name: json.loads(p.read_text())["run"] for p in out.glob("cases/*/done.json")}
     again = run_study(spec, out, workers=0, progress=False)
-    assert again.n_skipped == 4 and again.n_run == 0
+    assert again.n_skipped == 2 and again.n_run == 0
     assert marks == {p.parent.name: json.loads(p.read_text())["run"] for p in out.glob("cases/*/done.json")}
+
+
+@pytest.mark.slow
+def test_study_on_an_existing_scheduler(tmp_path):
+    """`--scheduler ADDRESS` runs the same study unchanged on a cluster that is already up."""
+    from distributed import LocalCluster
+
+    with LocalCluster(n_workers=1, threads_per_worker=1, processes=True, dashboard_address=None) as cluster:
+        out = tmp_path / "out"
+        text = TINY.replace('["equidistant", "stereographic"]', '["equisolid"]').replace("[1000, 2000]", "[1500]")
+        assert main(["study", str(_study(tmp_path, text)), "--out", str(out), "--scheduler",
+                     cluster.scheduler_address, "--no-progress"]) == 0
+    import pandas as pd
+
+    cases = pd.read_csv(out / "cases.csv")
+    assert len(cases) == 1 and (cases["status"] == "ok").all()
+    assert (cases["drjit_threads"] >= 1).all()

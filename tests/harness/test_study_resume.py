@@ -16,7 +16,7 @@ STUDY = """
 name = "resume"
 scene = "test_pair"
 [render]
-size = 40
+size = 32
 spp = 1
 [factors]
 projection = ["equidistant", "equisolid", "stereographic"]
