@@ -498,7 +498,9 @@ def run_cloud_base_two_camera(ctx: Context) -> None:
             res = two.cloud_base_stereo_sparse(a.frames[0].image, b.frames[0].image, ctx.camera(a.name),
                                                ctx.camera(b.name), _position(a), _position(b),
                                                stations=(a.name, b.name), segmentation=ctx.options.segmentation)
-            return _result_records(ctx, res, label)
+            recs = _result_records(ctx, res, label)
+            _add_propagated_sigma(ctx, a, b, res, recs)
+            return recs
 
         def sweep(a=a, b=b, label=label):
             ps = _geometry("planesweep")
@@ -509,6 +511,40 @@ def run_cloud_base_two_camera(ctx: Context) -> None:
 
         _guard(ctx, "cloud_base", "stereo_sparse", label, sparse, quantity="cloud_base_altitude_m")
         _guard(ctx, "cloud_base", "plane_sweep", label, sweep, quantity="cloud_base_altitude_m")
+
+
+#: Matching accuracy assumed for the first-order propagation of stereo points, 1 sigma [px].
+MATCH_SIGMA_PX = 0.5
+
+
+def _add_propagated_sigma(ctx: Context, a, b, res, recs) -> None:
+    """First-order sigma of the scene's stereo base (pixel noise + calibration covariance), in diagnostics.
+
+    ``allsky_core.uncertainty.estimates.stereo_cloud_uncertain`` (GUM: random part averaging down,
+    calibration part common to all features); the record's own sigma stays the estimator's.
+    """
+    unc = _module("allsky_core.uncertainty.estimates")
+    fn = getattr(unc, "stereo_cloud_uncertain", None) if unc is not None else None
+    pa, pb = res.diagnostics.get("pixels_a"), res.diagnostics.get("pixels_b")
+    if fn is None or pa is None or pb is None:
+        return
+    try:
+        u = fn(ctx.calibrations[a.name], ctx.calibrations[b.name], ctx.positions_enu_m[a.name],
+               ctx.positions_enu_m[b.name], np.asarray(pa), np.asarray(pb), pixel_sigma_px=MATCH_SIGMA_PX,
+               station_altitude_m=a.altitude_m)
+    except Exception as exc:  # noqa: BLE001 (diagnostic only)
+        for r in recs:
+            if r.get("cloud") == "scene":
+                r["diagnostics"]["sigma_propagated_error"] = f"{type(exc).__name__}: {exc}"
+        return
+    base = u["cloud_base_altitude_m"]
+    for r in recs:
+        if r.get("cloud") == "scene":
+            r["diagnostics"].update(sigma_propagated_m=float(base.sigma),
+                                    sigma_random_m=float(u["sigma_random_m"][2]),
+                                    sigma_common_m=float(u["sigma_common_m"][2]),
+                                    calibration_in_propagation=bool(u["calibration_included"]),
+                                    match_sigma_px=MATCH_SIGMA_PX)
 
 
 def _utc_seconds(utc: str) -> float:
