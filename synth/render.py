@@ -489,6 +489,7 @@ def render_scene(
         for g, c in zip(geoms, clouds)
         if c.representation == "volume"
     }
+    rep_by_id = {c.id: c.representation for c in clouds}
     cams = {s.name: scene.camera(s) for s in scene.stations}
     pos = {s.name: scene.station_enu_m(s) for s in scene.stations}
     times = scene.frames_utc
@@ -538,7 +539,10 @@ def render_scene(
                     except Exception as exc:  # Mitsuba raises bare exceptions
                         raise RenderError(f"scene {scene.name!r}, station {s.name!r}, frame {fi}: {exc}") from exc
                     radiance = np.array(img, dtype=np.float32)[..., :3]
-                    if s.name in sun_windows:
+                    sun_code = cast_code(built, pos[s.name], sun_dir)
+                    # Behind an opaque (surface) cloud or the ground nothing of the disc shows.
+                    opaque = sun_code == _truth.GROUND or (sun_code > 0 and rep_by_id[sun_code] == "surface")
+                    if s.name in sun_windows and not opaque:
                         x0, y0, w, h = sun_windows[s.name]
                         try:
                             patch = mi.render(built.scene, sensor=by_id[f"sunwin_{s.name}"],
@@ -553,7 +557,6 @@ def render_scene(
                                        jpeg_quality=s.sensor.jpeg_quality)
                     atomic_write_exr(sdir / f"frame_{fi:03d}.exr", radiance)
                     t = cast_truth(built, cam, pos[s.name])
-                    sun_code = cast_code(built, pos[s.name], sun_dir)
                     t["altitude_m"] = (t["position_enu_m"][..., 2] + scene.site.altitude_m).astype(np.float32)
                     atomic_write_npz(sdir / "truth" / f"frame_{fi:03d}.npz", **t)
                     t["sun_occluded_by"] = None if sun_code == _truth.SKY else int(sun_code)
