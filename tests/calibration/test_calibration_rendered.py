@@ -173,3 +173,24 @@ def test_rendered_family_sweep_fov_180(projection, tmp_path):
     # of the goals (measured: zenith 0.04-0.21 px, heading up to 0.14 deg, tilt 0.06-0.14 deg).
     # These bounds are those measurements, not the goals, which hold at FOV 190 (tests above).
     _check_goals(cal, s[1], heading_tol=0.2, tilt_tol=0.2, zenith_tol=0.3)
+
+
+@pytest.mark.slow
+def test_rendered_grid_standard_errors_are_consistent_over_seeds(tmp_path):
+    """30 renders of calib_grid with different render and sensor-noise seeds (about 90 s).
+
+    Measured: z-score std cx 1.13, cy 1.00, f 0.74, heading 1.23, tilt_e 1.10, tilt_n 0.97; z means
+    -1.04 (cx) and +0.92 (tilt_east), a small correlated bias (about 0.03 px, 0.02 deg) of the renders.
+    """
+    z = []
+    for seed in range(30):
+        from synth.render import render_scene
+
+        obs, truth, images = _load(render_scene("calib_grid", tmp_path / f"g{seed}", size=SIZE, seed=seed + 1,
+                                                progress=False))
+        cal = _grid_cal(obs, images)
+        assert cal.diagnostics["candidate"] == "equidistant"
+        tr = camera_to_parameters(Camera.from_dict(truth["camera"]))
+        z.append((cal.parameters - tr) / np.sqrt(np.diag(cal.covariance)))
+    std = np.std(np.array(z), axis=0)
+    assert np.all((std > 0.7) & (std < 1.4)), std
