@@ -303,8 +303,10 @@ def write_study_report(out_dir, spec, cases) -> Path:
     if not d.empty and (d["quantity"] == "distance_per_height").any():
         dd = d[d["quantity"] == "distance_per_height"].assign(em=_label(d))
         lens = _lens_col(dd)
-        piv = (dd.groupby([lens, "em"] if lens else ["em"])["rel_error"].median() * 100).unstack("em")
-        piv = piv.reset_index() if lens else piv.reset_index(drop=True)
+        if lens:
+            piv = (dd.groupby([lens, "em"])["rel_error"].median() * 100).unstack("em").reset_index()
+        else:
+            piv = (dd.groupby("em")["rel_error"].median() * 100).to_frame().T.reset_index(drop=True)
         lines += ["## Distance bias of the calibrated projection at a known cloud base", "",
                   "Median signed relative error [%] of `distance_per_height` = tan(zenith angle) that each "
                   "calibration assigns to probe pixels at 10-70 deg, against the true lens: the error a "
