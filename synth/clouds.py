@@ -46,16 +46,13 @@ class CloudShape:
     smooth: float = 0.06
 
 
-def cloud_shape(seed: int, aspect: float = 1.0) -> CloudShape:
+def cloud_shape(seed: int) -> CloudShape:
     """Random sphere set of a cumulus (deterministic for a seed).
 
     Parameters
     ----------
     seed : int
         Shape seed [-].
-    aspect : float
-        Thickness / half-width of the real cloud, used to keep turrets round
-        after the anisotropic rescaling [-].
     """
     rng = np.random.default_rng(seed)
     c, r = [], []
