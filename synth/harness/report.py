@@ -299,8 +299,8 @@ def write_study_report(out_dir, spec, cases) -> Path:
               "Relative errors are against the height above the station (altitudes) or the true value "
               "(distances, widths, radii, fractions); `median_rel_bias_pct` is the median signed relative "
               "error.", "", _md_table(summ)]
-    d = _ok(df) if not df.empty and "quantity" in df else df
-    if not d.empty and (d["quantity"] == "distance_per_height").any():
+    d = _ok(df) if not df.empty and "quantity" in df else df.iloc[0:0]
+    if not d.empty and "quantity" in d and (d["quantity"] == "distance_per_height").any():
         dd = d[d["quantity"] == "distance_per_height"].assign(em=_label(d))
         lens = _lens_col(dd)
         if lens:
@@ -312,11 +312,14 @@ def write_study_report(out_dir, spec, cases) -> Path:
                   "calibration assigns to probe pixels at 10-70 deg, against the true lens: the error a "
                   "horizontal distance gets from the projection model alone (thesis section 3.1.2.2).", "",
                   _md_table(piv)]
-    if not df.empty and "status" in df:
+    if not df.empty and "status" in df and "estimator" in df:
         fails = df[df["status"] == "failed"]
         if not fails.empty:
             fr = fails.groupby(["estimator", "method", "reason"], dropna=False).size().reset_index(name="records")
             lines += ["## Estimators that failed", "", _md_table(fr)]
+    if not cf.empty and (cf["status"] != "ok").any():
+        bad = cf[cf["status"] != "ok"][["case_id", "status", "reason"]]
+        lines += ["## Cases that failed", "", _md_table(bad)]
     lines += ["## Figures", ""]
     for title, p in figs:
         if p is None:

@@ -134,3 +134,14 @@ def test_study_on_an_existing_scheduler(tmp_path):
     cases = pd.read_csv(out / "cases.csv")
     assert len(cases) == 1 and (cases["status"] == "ok").all()
     assert (cases["drjit_threads"] >= 1).all()
+
+
+def test_a_case_whose_scene_fails_is_recorded_as_failed(tmp_path):
+    text = TINY.replace('projection = ["equidistant", "stereographic"]', 'fov_deg = [250.0]').replace(
+        "[1000, 2000]", "[1000]")
+    spec = load_study(_study(tmp_path, text))
+    res = run_study(spec, tmp_path / "out", workers=0, progress=False)
+    assert res.n_cases == 1 and res.n_failed == 1 and res.n_errors == 0
+    (case,) = list((tmp_path / "out" / "cases").glob("*/case.json"))
+    rec = json.loads(case.read_text())
+    assert rec["status"] == "failed" and "fov_deg" in rec["reason"]
