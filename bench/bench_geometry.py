@@ -12,7 +12,9 @@ wind and GPS positions:
 * cloud position (centroid on the plane at the plane-sweep base) vs the true
   base centre, as a fraction of the range;
 * cloud top: XOR exclusion and top-edge elevation, at the plane-sweep base;
-* for comparison: plane sweep over whole clouds (``target="all"``), the median
+* the default plane sweep is ``target="edge"`` (far outline, lower quartile of
+  per-pixel heights); for comparison the previous ZNCC sweep over the cloud
+  minus its near outline (``target="base"``), the sweep over whole clouds (``target="all"``), the median
   of tracked features (printed next to the lower-mode estimate), and the
   location at the TRUE base (a diagnostic of the geo-referencing alone; the
   truth is passed by this script, no estimator reads it).
@@ -128,6 +130,7 @@ def run_case(rd, rows, tag):
         utc=utc, position=pa))
     bases("stereo_sparse", lambda: cloud_base_stereo_sparse(ia, ib, ca, cb, pa, pb, utc=utc))
     bases("plane_sweep_all", lambda: cloud_base_plane_sweep([ia, ib], [ca, cb], [pa, pb], utc=utc, target="all"))
+    bases("plane_sweep_zncc_base", lambda: cloud_base_plane_sweep([ia, ib], [ca, cb], [pa, pb], utc=utc, target="base"))
     sw = bases("plane_sweep", lambda: cloud_base_plane_sweep([ia, ib], [ca, cb], [pa, pb], utc=utc))
     if sw is None:
         return

@@ -12,6 +12,20 @@ the peak, a fine sweep around it and a parabola through the three best fine
 scores refine it, per cloud and for the scene. The uncertainty is the
 bootstrap spread of the peak over map tiles of ``tile_px``.
 
+Default ``target="edge"`` (isolated clouds): on rendered cumulus the interior
+of the base carries almost no texture (a smooth brightness gradient, ZNCC
+curves flat within 0.1 over +-15 % of height) and ZNCC locks onto the
+silhouette, formed by the sides: 10-13 % high. The far outline of a cloud
+(outward normal facing away from every station) is the base's edge in all
+views, so the sweep compares the reprojected cloud MASKS there: per far-edge
+map pixel, the height minimising the local mask mismatch (5 px box of
+``|mask_A - mask_B(h)|``, log-spaced fine sweep, parabola), then the lower
+quartile of these heights (the rounded base edge lies some 2-4 % above the
+flat base; the base is the lowest consistent height). The quartile was chosen
+on the rendered benchmark (``bench/bench_geometry.py``). On a continuous
+textured layer this target is wrong (far outlines are random there): use
+``target="base"``.
+
 With more than two stations the score is the mean ZNCC of every other
 station's map against the first's (a joint sweep for a network).
 
@@ -25,6 +39,7 @@ Thesis (seed 000), section 2.2.2 (geo-referencing onto the cloud-base plane).
 from __future__ import annotations
 
 import math
+import warnings
 
 import cv2
 import numpy as np
@@ -42,7 +57,7 @@ from allsky_core.geometry._common import (
     to_gray_u8,
     smooth,
 )
-from allsky_core.geometry.results import CloudBaseEstimate, CloudBaseResult
+from allsky_core.geometry.results import CloudBaseEstimate, CloudBaseResult, lower_mode
 
 __all__ = ["slope_grid", "plane_maps", "zncc_map", "cloud_base_plane_sweep"]
 
@@ -158,7 +173,9 @@ def cloud_base_plane_sweep(
     max_zenith_deg: float = 70.0,
     window_px: int = 9,
     smooth_px: float = 1.0,
-    target: str = "base",
+    target: str = "edge",
+    edge_quantile: float | None = 0.25,
+    far_cos: float = 0.5,
     min_texture: float = 2.0,
     tile_px: int = 24,
     min_pixels: int = 20,
@@ -195,11 +212,19 @@ def cloud_base_plane_sweep(
     window_px : int
         ZNCC window [map px].
     target : str
-        ``"base"`` (default): leave out the near outline of each cloud (map
+        ``"edge"`` (default): far-outline mask sweep for isolated clouds
+        (module notes); falls back to ``"base"`` when no cloud has a far
+        outline; ``"base"``: ZNCC sweep leaving out the near outline of each cloud (map
         pixels within ``window_px`` of the outline on the side facing a
         station): the near outline is formed by the sides and tops, which lie
         higher, while the far outline is the base edge in all views and the
         interior is mostly base seen from below; ``"all"``: the whole cloud.
+    edge_quantile : float or None
+        Quantile of the per-pixel far-outline heights (``target="edge"``);
+        None: the lower mode (:func:`~allsky_core.geometry.results.lower_mode`) [-].
+    far_cos : float
+        A far-outline pixel's outward normal makes an angle with the
+        direction from every station whose cosine exceeds this [-].
     smooth_px : float
         Gaussian smoothing of the resampled maps, the same for every station
         (pixel noise of renders and sensors is not shared between stations;
@@ -268,6 +293,20 @@ def cloud_base_plane_sweep(
     ref = smooth(cv2.remap(grays[0], mu0, mv0, cv2.INTER_LINEAR, borderValue=0.0), smooth_px)
     lab_map = cv2.remap(labels.astype(np.float32), mu0, mv0, cv2.INTER_NEAREST, borderValue=0.0).astype(int)
     lab_map[~val0] = 0
+    if target not in ("edge", "base", "all"):
+        raise InputError(f"target: expected 'edge', 'base' or 'all', got {target!r}")
+    if edge_quantile is not None and not 0.0 < edge_quantile < 1.0:
+        raise InputError(f"edge_quantile: expected a quantile in (0, 1), got {edge_quantile!r}")
+    if target == "edge":
+        res = _edge_result(imgs, cams, enu, positions, names, labels, lab_map, val0, qe, qn, alt0,
+                           segmentation=segmentation, max_zenith_deg=max_zenith_deg, utc=utc,
+                           sun_exclusion_deg=sun_exclusion_deg, heights_m=heights_m, min_height_m=min_height_m,
+                           max_height_m=max_height_m, n_coarse=n_coarse, far_cos=far_cos,
+                           quantile=edge_quantile, min_overlap_px=min_overlap_px, n_bootstrap=n_bootstrap,
+                           seed=seed)
+        if res is not None:
+            return res
+        target = "base"  # too little far outline: fall back to the ZNCC sweep
 
     def score_maps(height, box=None):
         sl = (slice(None), slice(None)) if box is None else box
@@ -281,8 +320,6 @@ def cloud_base_plane_sweep(
             ws.append(w)
         return np.mean(zs, axis=0), np.sum(ws, axis=0)
 
-    if target not in ("base", "all"):
-        raise InputError(f"target: expected 'base' or 'all', got {target!r}")
     if heights_m is None:
         hs = np.geomspace(min_height_m, max_height_m, n_coarse)
     else:
@@ -416,5 +453,174 @@ def cloud_base_plane_sweep(
         n_inliers=int(estimates[0].n_points),
         diagnostics={"stations": "+".join(names), "heights_m": hs, "score": coarse[0],
                      "map_px": int(qe.shape[0]), "stations_enu_m": enu.tolist(),
+                     "pooled_height_m": pooled.height_m, "rejected_clouds": rejected},
+    )
+
+
+def _outward_normals(mask, sigma_px: float = 1.5):
+    """Unit outward normal (east, north) of a map mask's outline, and the gradient magnitude [1/px].
+
+    The map is north-up (row 0 north, column 0 west), so east = +column and north = -row.
+    """
+    f = cv2.GaussianBlur(mask.astype(np.float32), (0, 0), sigma_px)
+    gy, gx = np.gradient(f)
+    g = np.hypot(gx, gy) + 1e-9
+    return -gx / g, gy / g, g
+
+
+def _log_parabola(hs, cost):
+    """Per-column sub-grid minimum of cost curves (rows = log-spaced heights hs)."""
+    i = np.argmin(cost, axis=0)
+    n = hs.size
+    ok = (i > 0) & (i < n - 1)
+    j = np.clip(i, 1, n - 2)
+    cols = np.arange(cost.shape[1])
+    y0, y1, y2 = cost[j - 1, cols], cost[j, cols], cost[j + 1, cols]
+    den = y0 - 2 * y1 + y2
+    with np.errstate(invalid="ignore", divide="ignore"):
+        t = np.where(den > 0, 0.5 * (y0 - y2) / den, 0.0)
+    t = np.clip(t, -0.5, 0.5)
+    lh = np.log(hs)
+    step = (lh[-1] - lh[0]) / (n - 1)
+    out = np.exp(lh[j] + t * step)
+    return np.where(ok, out, np.nan), cost[i, cols]
+
+
+def _far_edge_sweep(lab_map, val0, other_masks, cams, enu, qe, qn, hs, names, labels, alt0, *,
+                    far_cos, quantile, fine_span, n_fine, cost_box_px, max_cost, min_edge_px,
+                    n_bootstrap, seed, tile_px):
+    """Per-cloud base heights from the far outline (see :func:`cloud_base_plane_sweep`, ``target="edge"``).
+
+    Returns a list of (label, k, heights, weights-free per-pixel heights, tiles, coarse cost) per cloud.
+    """
+    seg = lab_map > 0
+    f0 = cv2.GaussianBlur(seg.astype(np.float32), (0, 0), 1.0)
+    ne, nn, _ = _outward_normals(seg)
+    edge = seg & ~cv2.erode(seg.astype(np.uint8), np.ones((3, 3), np.uint8)).astype(bool)
+    qnorm = np.hypot(qe, qn) + 1e-9
+    far0 = (ne * qe + nn * qn) / qnorm > far_cos
+    horiz = enu[:, :2] - enu[0, :2]
+
+    def far_k(k, h):
+        qk = horiz[k] / max(h - (enu[k, 2] - enu[0, 2]), 1e-6)
+        de, dn = qe - qk[0], qn - qk[1]
+        return (ne * de + nn * dn) / (np.hypot(de, dn) + 1e-9) > far_cos
+
+    def cost_map(k, h, sl=(slice(None), slice(None))):
+        mu, mv, val = plane_maps(cams[k], enu[k], h + alt0, qe[sl], qn[sl])
+        mk = cv2.remap(other_masks[k].astype(np.float32), mu, mv, cv2.INTER_LINEAR, borderValue=0.0) > 0.5
+        fk = cv2.GaussianBlur((mk & val).astype(np.float32), (0, 0), 1.0)
+        c = cv2.boxFilter(np.abs(f0[sl] - fk), -1, (cost_box_px, cost_box_px))
+        return c, val
+
+    n_lab = int(lab_map.max())
+    sel0 = [edge & far0 & (lab_map == k) for k in range(n_lab + 1)]
+    coarse = np.full((n_lab + 1, hs.size), np.nan)
+    for j, h in enumerate(hs):
+        tot = np.zeros((n_lab + 1,))
+        cnt = np.zeros((n_lab + 1,))
+        for k in range(1, len(cams)):
+            c, val = cost_map(k, h)
+            s = edge & far0 & far_k(k, h) & val & val0
+            lab = lab_map[s]
+            tot += np.bincount(lab, weights=c[s], minlength=n_lab + 1)
+            cnt += np.bincount(lab, minlength=n_lab + 1)
+        with np.errstate(invalid="ignore", divide="ignore"):
+            coarse[:, j] = np.where(cnt >= min_edge_px, tot / np.maximum(cnt, 1), np.nan)
+    out = []
+    rng = np.random.default_rng(seed)
+    pad = cost_box_px + 4
+    for k_lab in range(1, n_lab + 1):
+        cc = coarse[k_lab]
+        if not np.any(np.isfinite(cc)):
+            continue
+        i0 = int(np.nanargmin(cc))
+        h0 = float(hs[i0])
+        at_limit = i0 == 0 or i0 == hs.size - 1
+        fh = np.geomspace(h0 / fine_span, h0 * fine_span, n_fine)
+        rr, cc_ = np.nonzero(sel0[k_lab])
+        if rr.size < min_edge_px:
+            continue
+        r0, c0 = max(rr.min() - pad, 0), max(cc_.min() - pad, 0)
+        box = (slice(r0, rr.max() + pad + 1), slice(c0, cc_.max() + pad + 1))
+        hts, tls = [], []
+        for k in range(1, len(cams)):
+            s = sel0[k_lab] & far_k(k, h0)
+            ri, ci = np.nonzero(s[box])
+            if ri.size < min_edge_px:
+                continue
+            C = np.empty((fh.size, ri.size))
+            V = np.ones(ri.size, bool)
+            for j, h in enumerate(fh):
+                c, val = cost_map(k, h, box)
+                C[j] = c[ri, ci]
+                V &= val[ri, ci]
+            hp, cmin = _log_parabola(fh, C)
+            good = V & np.isfinite(hp) & (cmin < max_cost)
+            hts.append(hp[good])
+            tls.append(((ri[good] + r0) // tile_px) * 100000 + (ci[good] + c0) // tile_px + k * 10**10)
+        if not hts:
+            continue
+        hp = np.concatenate(hts)
+        tl = np.concatenate(tls)
+        if hp.size < min_edge_px:
+            continue
+        stat = (lambda x: float(np.quantile(x, quantile))) if quantile is not None else lower_mode
+        est = stat(hp)
+        tiles, tid = np.unique(tl, return_inverse=True)
+        boots = []
+        if tiles.size >= 3:
+            groups = [hp[tid == t] for t in range(tiles.size)]
+            for _ in range(n_bootstrap):
+                pick = rng.integers(0, tiles.size, tiles.size)
+                boots.append(stat(np.concatenate([groups[p] for p in pick])))
+        sigma = float(np.std(boots, ddof=1)) if len(boots) >= 2 else math.nan
+        med = float(np.median(hp))
+        spread = float(np.median(np.abs(hp - med)) * 1.4826)
+        out.append(CloudBaseEstimate(
+            cloud=f"{names[0]}:{k_lab}", pixel=tuple(representative_pixel(labels, k_lab)),
+            altitude_m=est + alt0, height_m=est, sigma_m=sigma, spread_m=spread,
+            ci95=(est + alt0 - 1.96 * sigma, est + alt0 + 1.96 * sigma), n_points=int(hp.size),
+            diagnostics={"target": "edge", "coarse_peak_m": h0, "at_sweep_limit": bool(at_limit),
+                         "median_height_m": med, "quantile": quantile, "n_tiles": int(tiles.size),
+                         "min_coarse_cost": float(np.nanmin(cc))},
+        ))
+    return out, coarse
+
+
+def _edge_result(imgs, cams, enu, positions, names, labels, lab_map, val0, qe, qn, alt0, *, segmentation,
+                 max_zenith_deg, utc, sun_exclusion_deg, heights_m, min_height_m, max_height_m, n_coarse,
+                 far_cos, quantile, min_overlap_px, n_bootstrap, seed):
+    """``target="edge"``: the CloudBaseResult, or None when no cloud has enough far outline."""
+    masks = [None] + [_cloud_mask(imgs[k], cams[k], segmentation, max_zenith_deg, utc, positions[k], sun_exclusion_deg)
+                      for k in range(1, len(imgs))]
+    if heights_m is None:
+        hs = np.geomspace(min_height_m, max_height_m, n_coarse)
+    else:
+        hs = np.sort(np.asarray(heights_m, float))
+        if hs.size < 3 or np.any(hs <= 0):
+            raise InputError(f"heights_m: expected at least 3 positive heights [m], got {hs}")
+    est, coarse = _far_edge_sweep(lab_map, val0, masks, cams, enu, qe, qn, hs, names, labels, alt0,
+                                  far_cos=far_cos, quantile=quantile, fine_span=1.4, n_fine=41, cost_box_px=5,
+                                  max_cost=0.3, min_edge_px=8, n_bootstrap=n_bootstrap, seed=seed, tile_px=8)
+    clouds = [e for e in est if np.isfinite(e.height_m) and not e.diagnostics["at_sweep_limit"]]
+    if not clouds:
+        return None
+    rejected = [e.cloud for e in est if e not in clouds]
+    pooled = max(clouds, key=lambda e: e.n_points)
+    scene = _combine_clouds(clouds, pooled, alt0)
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", RuntimeWarning)
+        scene_curve = np.nanmean(coarse[1:], axis=0)
+    return CloudBaseResult(
+        method="plane_sweep",
+        scene=scene,
+        clouds=tuple(clouds),
+        points_enu_m=np.zeros((0, 3)),
+        residuals=np.zeros(0),
+        n_matches=int(sum(e.n_points for e in est)),
+        n_inliers=int(sum(e.n_points for e in clouds)),
+        diagnostics={"stations": "+".join(names), "heights_m": hs, "score": -scene_curve,
+                     "map_px": int(qe.shape[0]), "stations_enu_m": enu.tolist(), "target": "edge",
                      "pooled_height_m": pooled.height_m, "rejected_clouds": rejected},
     )

@@ -143,10 +143,11 @@ def test_stereo_sparse_bad_input(field):
 @pytest.mark.parametrize("proj", ["equidistant", "orthographic"])
 @pytest.mark.parametrize("h", [500.0, 3000.0])
 def test_plane_sweep_plane(proj, h, field):
+    # A textured layer: the ZNCC sweep (target="base"); the far-outline default is for isolated clouds.
     cam = sky.camera(proj, 256)
     a = sky.render_plane(cam, [0, 0, 0], h, field)
     b = sky.render_plane(cam, [500, 0, 0], h, field)
-    r = cloud_base_plane_sweep([a, b], [cam, cam], [SITE, pos(500, 0)])
+    r = cloud_base_plane_sweep([a, b], [cam, cam], [SITE, pos(500, 0)], target="base")
     assert abs(r.altitude_m - SITE[2] - h) / h < 0.02
     assert len(r.clouds) >= 1 and np.isfinite(r.sigma_m)
     errs = [abs(c.height_m - h) / h for c in r.clouds]
