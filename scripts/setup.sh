@@ -4,7 +4,10 @@
 set -euo pipefail
 cd "$(dirname "$0")/.."
 
-if ! ls /usr/lib/x86_64-linux-gnu/libLLVM-19.so* /usr/lib/aarch64-linux-gnu/libLLVM-19.so* >/dev/null 2>&1; then
+have_llvm19() {
+    compgen -G "/usr/lib/*-linux-gnu/libLLVM-19.so*" >/dev/null || compgen -G "/usr/lib/*-linux-gnu/libLLVM.so.19*" >/dev/null
+}
+if ! have_llvm19; then
     echo "setup: installing libllvm19 (Dr.Jit's LLVM backend needs LLVM >= 16)" >&2
     SUDO=""; [ "$(id -u)" -ne 0 ] && SUDO="sudo"
     $SUDO apt-get update -qq
