@@ -58,14 +58,22 @@ CLOUDS = [
 ]
 
 
-def scene_dict(projection, representation, size, spp, noise=True):
+#: A second cloud set (other shapes, places and azimuths) that no parameter was chosen on.
+CLOUDS_VALIDATION = [
+    {"type": "cumulus", "centre_enu_m": [-400.0, 250.0], "base_altitude_m": 500.0, "top_altitude_m": 850.0, "width_m": 350.0, "seed": 14},
+    {"type": "cumulus", "centre_enu_m": [1200.0, 600.0], "base_altitude_m": 1500.0, "top_altitude_m": 2200.0, "width_m": 700.0, "seed": 15},
+    {"type": "cumulus", "centre_enu_m": [-1800.0, -1200.0], "base_altitude_m": 3000.0, "top_altitude_m": 3900.0, "width_m": 1100.0, "seed": 16},
+]
+
+
+def scene_dict(projection, representation, size, spp, noise=True, clouds=None):
     from synth.scene import read_scene_dict
 
     d, _ = read_scene_dict("test_pair")
     d = copy.deepcopy(d)
     d["name"] = f"bench_geometry_{projection}_{representation}"
     d["time"] = {"times": ["2026-06-21T11:00:00Z", "2026-06-21T11:01:00Z"]}
-    d["clouds"] = copy.deepcopy(CLOUDS)
+    d["clouds"] = copy.deepcopy(CLOUDS if clouds is None else clouds)
     d["render"].update({"representation": representation, "spp": spp, "max_depth": 32 if representation == "volume" else 4})
     for i, st in enumerate(d["stations"]):
         st["camera"].update({"projection": projection, "size": size,
@@ -193,6 +201,8 @@ def main(argv=None):
     ap.add_argument("--proj", nargs="*", default=["equidistant", "equisolid", "orthographic", "stereographic"])
     ap.add_argument("--rep", nargs="*", default=["surface", "volume"])
     ap.add_argument("--no-noise", action="store_true", help="sensor noise off")
+    ap.add_argument("--clouds", choices=["bench", "validation"], default="bench",
+                    help="cloud set: the benchmark's, or the validation set no parameter was chosen on")
     a = ap.parse_args(argv)
     out = pathlib.Path(a.out or tempfile.mkdtemp(prefix="bench_geometry_"))
     from synth.render import render_scene
@@ -201,10 +211,11 @@ def main(argv=None):
     rows = []
     for rep in a.rep:
         for proj in a.proj:
-            rd = out / f"{proj}_{rep}_{a.size}_{a.spp}{'_nonoise' if a.no_noise else ''}"
+            rd = out / f"{proj}_{rep}_{a.size}_{a.spp}{'_nonoise' if a.no_noise else ''}{'_val' if a.clouds == 'validation' else ''}"
             if not (rd / "B" / "observation.json").exists():
                 t = time.perf_counter()
-                render_scene(load_scene(scene_dict(proj, rep, a.size, a.spp, not a.no_noise)), rd, progress=False)
+                render_scene(load_scene(scene_dict(proj, rep, a.size, a.spp, not a.no_noise,
+                                                  CLOUDS_VALIDATION if a.clouds == "validation" else None)), rd, progress=False)
                 print(f"rendered {rd.name} in {time.perf_counter() - t:.0f} s", flush=True)
             run_case(rd, rows, f"{proj}/{rep}")
     print("\nsummary (median |relative error|, count)")

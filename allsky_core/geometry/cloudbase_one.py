@@ -136,6 +136,8 @@ def cloud_base_one_camera(
     utc=None,
     position=None,
     sun_exclusion_deg: float = 20.0,
+    approach: str = "edge",
+    edge_quantile: float | None = 0.25,
 ) -> CloudBaseResult:
     """Cloud-base altitude from two frames of one camera and the wind (thesis eq. 2.1-2.2, vector form).
 
@@ -181,6 +183,17 @@ def cloud_base_one_camera(
         Radius of that disc [deg].
     position : position, optional
         The station's GPS position, needed with ``utc`` [deg, deg, m].
+    approach : str
+        ``"edge"`` (default): far-outline sweep over height. A cloud carried
+        by the wind W seen at time 2 from the camera is the cloud at time 1
+        seen from a virtual camera at -W, so the two frames form a stereo
+        pair with baseline -W and :func:`allsky_core.geometry.planesweep.cloud_base_plane_sweep`'s
+        ``target="edge"`` applies (the far outline is the base's edge, the
+        tracked features of ``"tracking"`` lie on the sides). Falls back to
+        ``"tracking"`` when no cloud has a far outline. ``"tracking"``:
+        feature tracks and eq. 2.1-2.2 per feature.
+    edge_quantile : float or None
+        Quantile of the far-outline heights for ``"edge"`` (None: lower mode) [-].
 
     Returns
     -------
@@ -210,6 +223,13 @@ def cloud_base_one_camera(
     labels, n_clouds = label_clouds(mask, min_pixels)
     if n_clouds == 0:
         raise NoDetectionError(f"image_1: no cloud region of at least {min_pixels} px to track")
+    if approach not in ("edge", "tracking"):
+        raise InputError(f"approach: expected 'edge' or 'tracking', got {approach!r}")
+    if approach == "edge":
+        res = _edge_one_camera(im1, im2, cam, labels, disp, station_altitude_m, station, segmentation, utc,
+                               position, sun_exclusion_deg, edge_quantile)
+        if res is not None:
+            return res
     if tracker == "lk":
         m = track_lk(im1, im2, labels > 0)
     elif tracker == "sift":
@@ -259,6 +279,41 @@ def cloud_base_one_camera(
         n_matches=len(m),
         n_inliers=int(good.sum()),
         diagnostics={"tracker": tracker, "displacement_m": disp.tolist(), "n_clouds": n_clouds},
+    )
+
+
+def _edge_one_camera(im1, im2, cam, labels, disp, alt0, station, segmentation, utc, position, sun_exclusion_deg,
+                     quantile):
+    """Far-outline sweep of two frames as a stereo pair with the virtual baseline -W; None if no far outline."""
+    import cv2
+
+    from allsky_core.geometry.planesweep import _combine_clouds, _far_edge_sweep, plane_maps, slope_grid
+
+    max_zen = 70.0
+    m2 = _cloud_mask(im2, cam, segmentation, max_zen, utc, position, sun_exclusion_deg)
+    enu = np.array([[0.0, 0.0, 0.0], [-disp[0], -disp[1], 0.0]])
+    qe, qn = slope_grid(cam, max_zen)
+    mu0, mv0, val0 = plane_maps(cam, enu[0], 1.0, qe, qn)
+    lab_map = cv2.remap(labels.astype(np.float32), mu0, mv0, cv2.INTER_NEAREST, borderValue=0.0).astype(int)
+    lab_map[~val0] = 0
+    hs = np.geomspace(150.0, 8000.0, 50)
+    est, _ = _far_edge_sweep(lab_map, val0, [None, m2], [cam, cam], enu, qe, qn, hs, [station], labels, alt0,
+                             far_cos=0.5, quantile=quantile, fine_span=1.4, n_fine=41, cost_box_px=5, max_cost=0.3,
+                             min_edge_px=8, n_bootstrap=100, seed=0, tile_px=8)
+    clouds = [e for e in est if np.isfinite(e.height_m) and not e.diagnostics["at_sweep_limit"]]
+    if not clouds:
+        return None
+    scene = _combine_clouds(clouds, max(clouds, key=lambda e: e.n_points), alt0)
+    return CloudBaseResult(
+        method="one_camera_tracking",
+        scene=scene,
+        clouds=tuple(clouds),
+        points_enu_m=np.zeros((0, 3)),
+        residuals=np.zeros(0),
+        n_matches=int(sum(e.n_points for e in est)),
+        n_inliers=int(sum(e.n_points for e in clouds)),
+        diagnostics={"approach": "edge", "displacement_m": disp.tolist(), "n_clouds": int(labels.max()),
+                     "rejected_clouds": [e.cloud for e in est if e not in clouds]},
     )
 
 

@@ -55,7 +55,8 @@ def test_one_camera_exact_wind(proj, field):
     w = wind_displacement_m(v, wdir, dt)
     a = sky.render_plane(cam, [0, 0, 0], h, field)
     b = sky.render_plane(cam, [0, 0, 0], h, field, shift_m=w)
-    r = cloud_base_one_camera(a, b, cam, dt, v, wdir, station_altitude_m=SITE[2])
+    # A textured layer: feature tracking; the far-outline default is for isolated clouds.
+    r = cloud_base_one_camera(a, b, cam, dt, v, wdir, station_altitude_m=SITE[2], approach="tracking")
     assert abs(r.altitude_m - SITE[2] - h) / h < 0.05
     assert r.n_inliers >= 20 and np.isfinite(r.sigma_m) and r.clouds
     assert abs(r.scene.height_m - h) < 4 * r.sigma_m + 0.01 * h
