@@ -55,20 +55,43 @@ class EstimateOptions:
         which assume an equidistant lens with 180 deg over the inscribed square's diagonal
         and apply the 1.25 factor (thesis section 3.1.2, appendix A lines 21-26, ``cldbase2``).
     segmentation : str
-        Cloud segmentation method for cloudiness and cloud masks.
+        Cloud segmentation method for the cloud fraction and for the cloud masks every
+        geometry estimator uses. ``clear_sky_fit`` (default) fits the clear sky's R/B to
+        the frame by zenith and sun angle and needs the camera and the sun position (SPA),
+        so the pipeline segments each frame once (:mod:`synth.harness.masks`). HYTA's
+        bimodality test fails on clear skies (the zenith-to-horizon colour gradient) and
+        over-states cloud fraction by +17..+27 points in the studies; it stays available.
     zenith_max_deg : float
         Horizon cut for cloud fraction and cloud selection [deg].
+    compare_segmentations : tuple of str
+        Further segmentation methods whose cloud fraction is recorded (and scored) next to
+        the main one, so that every report shows their errors (the thesis's HSV rule included).
+    sun_exclusion_deg : float
+        Radius of the disc around the sun (SPA) removed from the geometry estimators' cloud
+        masks: circumsolar glare segments as cloud but has no parallax [deg].
     """
 
     method: str = "auto"
-    segmentation: str = "hyta"
+    segmentation: str = "clear_sky_fit"
     zenith_max_deg: float = 70.0
+    compare_segmentations: tuple = ("hyta", "rbr", "hsv_thesis")
+    sun_exclusion_deg: float = 20.0
 
     def __post_init__(self):
         if self.method not in METHOD_PRESETS:
             raise InputError(f"method: unknown estimator preset {self.method!r}; expected one of {METHOD_PRESETS}")
         if not 0 < self.zenith_max_deg <= 90:
             raise InputError(f"zenith_max_deg: expected 0 < value <= 90 deg, got {self.zenith_max_deg!r}")
+        if not 0 <= self.sun_exclusion_deg < 90:
+            raise InputError(f"sun_exclusion_deg: expected 0 <= value < 90 deg, got {self.sun_exclusion_deg!r}")
+        from allsky_core.cloudiness import METHODS  # noqa: PLC0415
+
+        segs = (self.segmentation, *self.compare_segmentations)
+        bad = [m for m in segs if m not in METHODS or m == "csl"]
+        if bad:
+            raise InputError(f"segmentation: unknown or unusable method(s) {bad}; expected some of "
+                             f"{sorted(m for m in METHODS if m != 'csl' and not m.startswith('harness'))}")
+        object.__setattr__(self, "compare_segmentations", tuple(self.compare_segmentations))
 
     @classmethod
     def from_dict(cls, d: dict | None) -> "EstimateOptions":
@@ -94,6 +117,20 @@ class Context:
     cloud_bases: list = dataclasses.field(default_factory=list)
     records: list = dataclasses.field(default_factory=list)
     timing_s: dict = dataclasses.field(default_factory=dict)
+    seg_names: dict = dataclasses.field(default_factory=dict)
+    frame_masks: object = None
+
+    def seg(self, station: str) -> str:
+        """Segmentation name to pass to the geometry estimators for ``station``'s frames."""
+        return self.seg_names.get(station, self.main_segmentation)
+
+    @property
+    def main_segmentation(self) -> str:
+        return "hsv_thesis" if self.options.method == "thesis" else self.options.segmentation
+
+    def geo_kw(self, st, frame: int = 0) -> dict:
+        """``utc`` (and sun-disc radius) for the geometry estimators' circumsolar exclusion."""
+        return {"utc": st.frames[frame].utc, "sun_exclusion_deg": self.options.sun_exclusion_deg}
 
     def scene_base(self, station: str | None = None):
         """The best scene-level cloud-base record involving ``station`` (network, then pairs), or None."""
@@ -338,40 +375,82 @@ def run_calibration(ctx: Context) -> None:
 
 # -- 2. cloudiness -------------------------------------------------------------------
 
-#: Methods whose spread gives the cloud-fraction sigma (the segmentation is the dominant error).
-_SPREAD_METHODS = ("hyta", "rbr")
+#: 1-sigma of the clear_sky_fit cloud fraction: its error on the rendered fixtures was
+#: <= 2.3 percentage points (98.3-98.6 % pixel accuracy; allsky_core.cloudiness bench) [-].
+CLEAR_SKY_FIT_SIGMA = 0.025
+
+#: Floor of any cloud-fraction sigma (one percentage point) [-].
+CLOUD_FRACTION_SIGMA_FLOOR = 0.01
 
 
-def _cloudiness_frame(ctx: Context, st, fr) -> list:
+#: Segmentation by name used when a camera-aware segmentation failed on a station.
+FALLBACK_SEGMENTATION = "hyta"
+
+
+def _segment_station(ctx: Context, st) -> None:
+    """Segment every frame of a station once with the main method; register the masks."""
+    from synth.harness.masks import CAMERA_METHODS, segment_frame  # noqa: PLC0415
+
+    method = ctx.main_segmentation
+    cam = ctx.camera(st.name)
+    for fr in st.frames:
+        m = segment_frame(fr.image, cam, method, utc=fr.utc, latitude_deg=st.latitude_deg,
+                          longitude_deg=st.longitude_deg, altitude_m=st.altitude_m)
+        ctx.cloud_masks[(st.name, fr.index)] = m
+        if method in CAMERA_METHODS:
+            ctx.seg_names[st.name] = ctx.frame_masks.add(fr.image, m, method)
+
+
+def run_segmentation(ctx: Context) -> None:
+    """Segment every calibrated station's frames once; a failure is recorded and the station's
+    estimators fall back on segmenting by name."""
+    for st in ctx.obs.stations:
+        if st.name not in ctx.calibrations:
+            continue
+        t0 = time.perf_counter()
+        try:
+            _segment_station(ctx, st)
+        except Exception as exc:  # noqa: BLE001 (recorded, never dropped)
+            ctx.records.append(failed("segmentation", ctx.main_segmentation, st.name, exc))
+            from synth.harness.masks import CAMERA_METHODS  # noqa: PLC0415
+
+            if ctx.main_segmentation in CAMERA_METHODS:
+                ctx.seg_names[st.name] = FALLBACK_SEGMENTATION
+        key = f"segmentation/{ctx.main_segmentation}/{st.name}"
+        ctx.timing_s[key] = ctx.timing_s.get(key, 0.0) + time.perf_counter() - t0
+
+
+def _cloudiness_frame(ctx: Context, st, fr, method: str) -> list:
     cl = _module("allsky_core.cloudiness")
     if cl is None:
         raise InputError("allsky_core.cloudiness is not installed")
     cam = ctx.camera(st.name)
-    method = "hsv_thesis" if ctx.options.method == "thesis" else ctx.options.segmentation
     kw = dict(zenith_max_deg=ctx.options.zenith_max_deg, utc=fr.utc, latitude_deg=st.latitude_deg,
               longitude_deg=st.longitude_deg, station_altitude_m=st.altitude_m)
     base = ctx.scene_base(st.name)
     if base is not None:
         kw["cloud_base_altitude_m"] = base["estimate"]
     res = cl.analyse_cloudiness(fr.image, cam, method=method, **kw)
-    ctx.cloud_masks[(st.name, fr.index)] = res.segmentation.cloud & res.masks.valid
-    ctx.cloudiness[(st.name, fr.index)] = res
-    others = []
-    for m in _SPREAD_METHODS:
-        if m == method:
-            continue
-        try:
-            others.append(cl.analyse_cloudiness(fr.image, cam, method=m, **kw).fractions)
-        except Exception:  # noqa: BLE001 (a spread method that fails only narrows the spread)
-            pass
+    main = method == ctx.main_segmentation
+    if main:
+        ctx.cloudiness[(st.name, fr.index)] = res
+        ref = None
+    else:
+        ref = ctx.cloudiness.get((st.name, fr.index))
     out = []
     for definition, frac in res.fractions.items():
-        vals = [frac.cloud_fraction] + [o[definition].cloud_fraction for o in others if definition in o]
-        # 1 sigma: half the spread between segmentation methods, floored at 1 percentage point.
-        sigma = max(0.01, (max(vals) - min(vals)) / 2.0)
+        if main:
+            # The validated method: its measured error on renders; others: their disagreement with it.
+            sigma = CLEAR_SKY_FIT_SIGMA if method == "clear_sky_fit" else CLOUD_FRACTION_SIGMA_FLOOR
+            source = "validation" if method == "clear_sky_fit" else "floor"
+        elif ref is not None and definition in ref.fractions:
+            sigma = max(CLOUD_FRACTION_SIGMA_FLOOR, abs(frac.cloud_fraction - ref.fractions[definition].cloud_fraction))
+            source = f"difference_to_{ctx.main_segmentation}"
+        else:
+            sigma, source = CLOUD_FRACTION_SIGMA_FLOOR, "floor"
         out.append(record("cloudiness", method, "cloud_fraction", st.name, frac.cloud_fraction, sigma,
-                          frame=fr.index, sigma_source="method_spread",
-                          diagnostics={"definition": definition, "okta": frac.okta,
+                          frame=fr.index, sigma_source=source,
+                          diagnostics={"definition": definition, "okta": frac.okta, "main": main,
                                        "cloud_base_from": None if base is None else
                                        f"{base['estimator']}/{base['method']}",
                                        "thesis_cloudiness": frac.thesis_cloudiness,
@@ -380,10 +459,12 @@ def _cloudiness_frame(ctx: Context, st, fr) -> list:
 
 
 def run_cloudiness(ctx: Context) -> None:
+    methods = [ctx.main_segmentation] + [m for m in ctx.options.compare_segmentations if m != ctx.main_segmentation]
     for st in ctx.obs.stations:
         for fr in st.frames:
-            method = "hsv_thesis" if ctx.options.method == "thesis" else ctx.options.segmentation
-            _guard(ctx, "cloudiness", method, st.name, lambda st=st, fr=fr: _cloudiness_frame(ctx, st, fr))
+            for method in methods:
+                _guard(ctx, "cloudiness", method, st.name,
+                       lambda st=st, fr=fr, method=method: _cloudiness_frame(ctx, st, fr, method))
 
 
 # -- 3-5. cloud base ------------------------------------------------------------------
@@ -421,8 +502,10 @@ def normalise(rec: dict, **defaults) -> dict:
     return out
 
 
-def _result_records(ctx: Context, res, station: str, estimator: str = "cloud_base") -> list:
+def _result_records(ctx: Context, res, station: str, estimator: str = "cloud_base", stations=None) -> list:
     recs = [normalise(r) for r in res.records(station, estimator=estimator)]
+    if stations:
+        _add_calibration_sigma(ctx, recs, stations, res)
     for r in recs:
         if r["status"] == "ok" and r["quantity"] == "cloud_base_altitude_m":
             ctx.cloud_bases.append(r)
@@ -497,8 +580,9 @@ def run_cloud_base_two_camera(ctx: Context) -> None:
             two = _geometry("cloudbase_two")
             res = two.cloud_base_stereo_sparse(a.frames[0].image, b.frames[0].image, ctx.camera(a.name),
                                                ctx.camera(b.name), _position(a), _position(b),
-                                               stations=(a.name, b.name), segmentation=ctx.options.segmentation)
-            recs = _result_records(ctx, res, label)
+                                               stations=(a.name, b.name), segmentation=ctx.seg(a.name),
+                                               **ctx.geo_kw(a))
+            recs = _result_records(ctx, res, label, stations=(a, b))
             _add_propagated_sigma(ctx, a, b, res, recs)
             return recs
 
@@ -506,8 +590,9 @@ def run_cloud_base_two_camera(ctx: Context) -> None:
             ps = _geometry("planesweep")
             res = ps.cloud_base_plane_sweep([a.frames[0].image, b.frames[0].image],
                                             [ctx.camera(a.name), ctx.camera(b.name)], [_position(a), _position(b)],
-                                            stations=(a.name, b.name), segmentation=ctx.options.segmentation)
-            return _result_records(ctx, res, label)
+                                            stations=(a.name, b.name), segmentation=ctx.seg(a.name),
+                                            **ctx.geo_kw(a))
+            return _result_records(ctx, res, label, stations=(a, b))
 
         _guard(ctx, "cloud_base", "stereo_sparse", label, sparse, quantity="cloud_base_altitude_m")
         _guard(ctx, "cloud_base", "plane_sweep", label, sweep, quantity="cloud_base_altitude_m")
@@ -515,6 +600,67 @@ def run_cloud_base_two_camera(ctx: Context) -> None:
 
 #: Matching accuracy assumed for the first-order propagation of stereo points, 1 sigma [px].
 MATCH_SIGMA_PX = 0.5
+
+#: Most pixels of a cloud used for the calibration part of its sigma [-].
+_MAX_SIGMA_PIXELS = 200
+
+
+def _record_pixels(rec: dict, recs: list, res) -> np.ndarray:
+    """Pixels (first station's image) a base record stands for: its blob or pixel; all clouds for the scene."""
+    if rec.get("cloud") == "scene":
+        pix = [r["pixel"] for r in recs if r.get("cloud") != "scene" and r.get("pixel")]
+        pa = (getattr(res, "diagnostics", {}) or {}).get("pixels_a")
+        if pa is not None and len(pa):
+            pix = list(np.asarray(pa, float)[:, :2])
+        if not pix and rec.get("pixel"):
+            pix = [rec["pixel"]]
+    else:
+        pix = rec.get("blob") or ([rec["pixel"]] if rec.get("pixel") else [])
+    p = np.asarray(pix, float).reshape(-1, 2)
+    if p.shape[0] > _MAX_SIGMA_PIXELS:
+        p = p[np.linspace(0, p.shape[0] - 1, _MAX_SIGMA_PIXELS).astype(int)]
+    return p
+
+
+def _add_calibration_sigma(ctx: Context, recs: list, stations, res) -> None:
+    """Every cloud-base record's sigma and ci95 = estimator spread (+) calibration covariance.
+
+    See :mod:`synth.harness.uncertainty`. Two or more stations: the common part of the
+    stereo propagation at points on the estimated base along the record's pixels (for a
+    network, the smallest over the pairs with the first station, to first order a network
+    is at least as good as its best pair). One station: the one-camera scale/zenith model.
+    """
+    from synth.harness import uncertainty as hu  # noqa: PLC0415
+
+    sts = [ctx.obs.station(n) if isinstance(n, str) else n for n in stations]
+    ref_alt = ctx.obs.reference.altitude_m
+    for r in recs:
+        if r["status"] != "ok" or r["quantity"] != "cloud_base_altitude_m":
+            continue
+        pix = _record_pixels(r, recs, res)
+        try:
+            if len(sts) >= 2:
+                a = sts[0]
+                sig, inc = None, False
+                for b in sts[1:]:
+                    sc, ib = hu.stereo_common_sigma_m(ctx.calibrations[a.name], ctx.calibrations[b.name],
+                                                      ctx.positions_enu_m[a.name], ctx.positions_enu_m[b.name],
+                                                      pix, r["estimate"] - ref_alt, MATCH_SIGMA_PX)
+                    if sc is not None and (sig is None or sc < sig):
+                        sig, inc = sc, ib
+                if sig is None:
+                    raise NoDetectionError("no pixel of the record lies on the base plane in both views")
+                hu.combine(r, sig, "calibration", calibration_in_propagation=inc, match_sigma_px=MATCH_SIGMA_PX)
+            else:
+                st = sts[0]
+                cam = getattr(ctx.calibrations[st.name], "camera", ctx.calibrations[st.name])
+                d, ok = cam.unproject(pix) if len(pix) else (np.zeros((0, 3)), np.zeros(0, bool))
+                zen = float(np.median(np.arccos(np.clip(d[ok][:, 2], -1, 1)))) if ok.any() else math.radians(30.0)
+                sc = hu.one_camera_common_sigma_m(ctx.calibrations[st.name], r["estimate"] - st.altitude_m, zen)
+                hu.combine(r, sc, "calibration", calibration_model="one_camera_scale_zenith",
+                           calibration_zenith_deg=math.degrees(zen))
+        except Exception as exc:  # noqa: BLE001 (the estimator's own sigma stays; the reason is kept)
+            r["diagnostics"]["sigma_calibration_error"] = f"{type(exc).__name__}: {exc}"
 
 
 def _add_propagated_sigma(ctx: Context, a, b, res, recs) -> None:
@@ -564,8 +710,9 @@ def run_cloud_base_one_camera(ctx: Context) -> None:
             res = mod.cloud_base_one_camera(f1.image, f2.image, ctx.camera(st.name),
                                             _utc_seconds(f2.utc) - _utc_seconds(f1.utc), st.wind["speed_mps"],
                                             st.wind["direction_deg"], station_altitude_m=st.altitude_m,
-                                            station=st.name, segmentation=ctx.options.segmentation)
-            recs = _result_records(ctx, res, st.name)
+                                            station=st.name, segmentation=ctx.seg(st.name),
+                                            position=_position(st), **ctx.geo_kw(st))
+            recs = _result_records(ctx, res, st.name, stations=(st,))
             if ctx.options.method == "thesis":
                 for r in recs:
                     r["method"] = f"thesis_camera_{r['method']}"
@@ -585,8 +732,8 @@ def run_cloud_base_network(ctx: Context) -> None:
         ps = _geometry("planesweep")
         res = ps.cloud_base_plane_sweep([s.frames[0].image for s in sts], [ctx.camera(s.name) for s in sts],
                                         [_position(s) for s in sts], stations=tuple(s.name for s in sts),
-                                        segmentation=ctx.options.segmentation)
-        return _result_records(ctx, res, label, estimator="cloud_base_network")
+                                        segmentation=ctx.seg(sts[0].name), **ctx.geo_kw(sts[0]))
+        return _result_records(ctx, res, label, estimator="cloud_base_network", stations=sts)
 
     _guard(ctx, "cloud_base_network", "plane_sweep", label, network_sweep, quantity="cloud_base_altitude_m")
     net = _module("allsky_core.geometry.network")
@@ -595,8 +742,8 @@ def run_cloud_base_network(ctx: Context) -> None:
         def network_rays():
             res = fn([s.frames[0].image for s in sts], [ctx.camera(s.name) for s in sts],
                      [_position(s) for s in sts], stations=tuple(s.name for s in sts),
-                     segmentation=ctx.options.segmentation)
-            return _result_records(ctx, res, label, estimator="cloud_base_network")
+                     segmentation=ctx.seg(sts[0].name), **ctx.geo_kw(sts[0]))
+            return _result_records(ctx, res, label, estimator="cloud_base_network", stations=sts)
 
         _guard(ctx, "cloud_base_network", "network_sparse", label, network_rays, quantity="cloud_base_altitude_m")
 
@@ -623,7 +770,7 @@ def _locate_station(ctx: Context, st) -> list:
         raise InputError(f"station {st.name}: no cloud-base estimate to put the clouds on")
     cam = ctx.camera(st.name)
     ref = _position(ctx.obs.reference)
-    kw = dict(station=st.name, segmentation=ctx.options.segmentation, reference=ref,
+    kw = dict(station=st.name, segmentation=ctx.seg(st.name), reference=ref, **ctx.geo_kw(st),
               cloud_base_sigma_m=scene["sigma"] or 0.0)
     img = st.frames[0].image
     locs = geo.locate_clouds(img, cam, scene["estimate"], _position(st), **kw)
@@ -637,22 +784,53 @@ def _locate_station(ctx: Context, st) -> list:
     if own:
         locs = geo.locate_clouds(img, cam, {"scene": scene["estimate"], **own}, _position(st), **kw)
     src = f"{scene['estimator']}/{scene['method']}"
+    own_sigma = {r["cloud"]: r.get("sigma") for r in per_cloud.values()}
     out = []
     for loc in locs:
+        sig = _location_sigmas(ctx, st, loc, own_sigma.get(loc.cloud) if loc.cloud in own else scene["sigma"])
         for r in loc.records(st.name):
             r["diagnostics"] = {**r.get("diagnostics", {}), "cloud_base_from": src,
-                                "own_cloud_base": loc.cloud in own}
-            if r["quantity"] in ("cloud_latitude_deg", "cloud_longitude_deg") and r.get("sigma") is None:
-                # horizontal position sigma [m] as degrees (WGS-84 mean radius, local scale)
-                m_per_deg = 6_371_008.8 * math.pi / 180.0
-                if r["quantity"] == "cloud_longitude_deg":
-                    m_per_deg *= max(math.cos(math.radians(loc.latitude_deg)), 1e-6)
-                r["sigma"] = loc.sigma_position_m / m_per_deg
-                r["sigma_source"] = "propagation"
+                                "own_cloud_base": loc.cloud in own, **sig["diagnostics"]}
+            if r["quantity"] == "cloud_width_m":
+                r["sigma"] = sig["_width"]["eq24" if r["method"] == "eq24_cross_track" else "feret"]
+                r["sigma_source"] = "propagation(base+calibration)"
+                r.pop("ci95", None)
+            elif sig.get(r["quantity"]) is not None:
+                r["sigma"] = sig[r["quantity"]]
+                r["sigma_source"] = "propagation(base+calibration)"
+                r.pop("ci95", None)
             if ctx.options.method == "thesis":
                 r["method"] = f"thesis_{r['method']}"
             out.append(normalise(r))
     return out
+
+
+def _location_sigmas(ctx: Context, st, loc, sigma_base_m) -> dict:
+    """1-sigma of a located cloud's position and widths from its base sigma and the station's calibration.
+
+    Radial (range) and cross-range parts from :func:`synth.harness.uncertainty.position_sigmas_m`,
+    rotated to east/north at the cloud's bearing; widths scale with height and focal length,
+    plus one map cell. Quantity -> sigma, in the record's unit; ``diagnostics`` notes the parts.
+    """
+    from synth.harness import uncertainty as hu  # noqa: PLC0415
+
+    cal = ctx.calibrations[st.name]
+    base = float(loc.diagnostics.get("cloud_base_altitude_m"))
+    h = base - st.altitude_m
+    sh = float(sigma_base_m or 0.0)
+    radial, cross = hu.position_sigmas_m(cal, loc.distance_m, h, sh)
+    b = math.radians(loc.bearing_deg)
+    se = math.hypot(radial * math.sin(b), cross * math.cos(b))
+    sn = math.hypot(radial * math.cos(b), cross * math.sin(b))
+    m_per_deg = 6_371_008.8 * math.pi / 180.0  # WGS-84 mean radius, local scale
+    rel_w = math.hypot(sh / max(h, 1e-9), hu.scale_rel_sigma(cal))
+    cell = float(loc.diagnostics.get("m_per_px", 0.0))
+    width = {"eq24": math.hypot(loc.width_eq24_m * rel_w, cell), "feret": math.hypot(loc.width_feret_m * rel_w, cell)}
+    return {"cloud_east_m": se, "cloud_north_m": sn, "cloud_distance_m": radial,
+            "cloud_latitude_deg": sn / m_per_deg,
+            "cloud_longitude_deg": se / (m_per_deg * max(math.cos(math.radians(loc.latitude_deg)), 1e-6)),
+            "_width": width,
+            "diagnostics": {"sigma_radial_m": radial, "sigma_cross_range_m": cross, "sigma_base_used_m": sh}}
 
 
 def run_location(ctx: Context) -> None:
@@ -680,11 +858,11 @@ def _cloud_top_pair(ctx: Context, a, b, method: str) -> list:
             if method == "xor_exclusion":
                 est = mod.cloud_top_xor(a.frames[0].image, b.frames[0].image, ctx.camera(a.name), ctx.camera(b.name),
                                         _position(a), _position(b), base, loc["pixel"], cloud=loc["cloud"],
-                                        segmentation=ctx.options.segmentation)
+                                        segmentation=ctx.seg(a.name), **ctx.geo_kw(a))
             else:
                 est = mod.cloud_top_direct(a.frames[0].image, ctx.camera(a.name), _position(a), loc["pixel"],
                                            loc["estimate"], cloud=loc["cloud"], distance_sigma_m=loc["sigma"] or 0.0,
-                                           segmentation=ctx.options.segmentation)
+                                           segmentation=ctx.seg(a.name), **ctx.geo_kw(a))
         except Exception as exc:  # noqa: BLE001 (per-cloud failures are summarised below)
             errors.append(f"{loc['cloud']}: {type(exc).__name__}: {exc}")
             continue
@@ -714,6 +892,7 @@ def run_cloud_top(ctx: Context) -> None:
 #: The pipeline, in order. Each entry: (name, function(ctx)).
 PIPELINE = [
     ("calibration", run_calibration),
+    ("segmentation", run_segmentation),
     ("cloud_base_two_camera", run_cloud_base_two_camera),
     ("cloud_base_one_camera", run_cloud_base_one_camera),
     ("cloud_base_network", run_cloud_base_network),
@@ -746,10 +925,14 @@ def estimate_scene(obs: SceneObservation, options: EstimateOptions | None = None
     if not isinstance(obs, SceneObservation):
         raise InputError(f"obs: expected a SceneObservation, got {type(obs).__name__}")
     options = options or EstimateOptions()
+    from synth.harness.masks import FrameMasks  # noqa: PLC0415
+
     ctx = Context(obs=obs, options=options, positions_enu_m=obs.positions_enu_m())
     t0 = time.perf_counter()
-    for _name, fn in PIPELINE:
-        fn(ctx)
+    with FrameMasks() as fm:
+        ctx.frame_masks = fm
+        for _name, fn in PIPELINE:
+            fn(ctx)
     if artifacts is not None:
         artifacts.update(calibrations=dict(ctx.calibrations), cloudiness=dict(ctx.cloudiness))
     return {

@@ -11,8 +11,10 @@ from the measured scores:
 
 where *goal* is the target of the issue that owns the estimator (none for the
 thesis's methods and for widths). A statistic whose measured value already
-misses its goal gets no error bound (a bound there would be wider than the
-goal): it is listed under ``[[over_goal]]`` and printed on every run. Every
+misses its goal still gets a regression bound, ``MARGIN x measured + FLOOR``
+(wider than the goal, so the bound carries ``over_goal = true``), so that it
+getting worse fails the regression too; it is also listed under
+``[[over_goal]]`` and printed on every run. Every
 estimator that produced values when the bounds were measured must still produce
 at least one (``min_ok``). The estimators run in memory; nothing is written
 into the reference folders.
@@ -157,7 +159,11 @@ def derive_bounds(measured: dict) -> dict:
                 b["measured"] = round(st["value"], 6)
                 raw = MARGIN * st["value"] + FLOOR[st["statistic"]]
                 if goal is not None and st["value"] > goal:
+                    # Misses its goal: a regression bound all the same, flagged.
                     over.append({**entry, "statistic": st["statistic"], "measured": b["measured"], "goal": goal})
+                    b["max"] = round(raw, 6)
+                    b["goal"] = goal
+                    b["over_goal"] = True
                 else:
                     b["max"] = round(min(raw, goal) if goal is not None else raw, 6)
                     if goal is not None:
@@ -194,8 +200,8 @@ def regress(ref_dir=REFERENCE_DIR, *, update: bool = False, workers: int = 2) ->
 
         doc = derive_bounds(measured)
         header = ("# Score bounds of the reference renders, measured by `allsky regress --update-bounds`.\n"
-                  f"# bound max = min(goal, {MARGIN} x measured + floor); statistics that miss their goal are\n"
-                  "# listed under over_goal (no error bound there, only min_ok).\n")
+                  f"# bound max = min(goal, {MARGIN} x measured + floor); a statistic that misses its goal gets\n"
+                  f"# max = {MARGIN} x measured + floor with over_goal = true, and is listed under over_goal.\n")
         atomic_write_text(ref / "bounds.toml", header + tomli_w.dumps(doc))
     bounds = load_bounds(ref)
     rows = []
@@ -221,6 +227,8 @@ def format_result(res: RegressResult) -> str:
     for r in res.rows:
         v = "-" if r["value"] is None else f"{r['value']:.4g}"
         bound = f"<= {r['max']:.4g}" if "max" in r else "(no error bound)"
+        if r.get("over_goal"):
+            bound += f" [over goal {r['goal']:g}]"
         lines.append(f"{'PASS' if r['ok'] else 'FAIL'}  {r['case']:<24} {r['estimator']}/{r['method']}/{r['quantity']:<22} "
                      f"{r['statistic']} {v} {bound}  n={r['n_ok']}" + (f"  [{'; '.join(r['problems'])}]"
                                                                        if r["problems"] else ""))

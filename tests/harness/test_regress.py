@@ -6,7 +6,7 @@ import tomllib
 import pytest
 
 from synth.cli import main
-from synth.harness.regress import REFERENCE_DIR, derive_bounds, goal_for, regress
+from synth.harness.regress import FLOOR, REFERENCE_DIR, derive_bounds, goal_for, regress
 
 
 def test_bounds_never_wider_than_goals():
@@ -14,8 +14,11 @@ def test_bounds_never_wider_than_goals():
     assert doc["bound"], "no bounds committed"
     for b in doc["bound"]:
         goal = goal_for(b["estimator"], b["method"], b["quantity"])
-        if goal is not None and "max" in b:
+        if goal is not None and "max" in b and not b.get("over_goal"):
             assert b["max"] <= goal + 1e-12, b
+        if b.get("over_goal"):
+            assert b["measured"] > goal and b["max"] == pytest.approx(1.5 * b["measured"] + FLOOR[b["statistic"]],
+                                                                      abs=2e-6), b
         if "max" in b:
             assert b["max"] >= b["measured"], b
     for o in doc["over_goal"]:
@@ -35,7 +38,10 @@ def test_derive_bounds_caps_at_goal_and_lists_misses():
     by = {(b["method"]): b for b in doc["bound"]}
     assert by["plane_sweep"]["max"] == pytest.approx(0.02)  # 1.5 x 0.015 + 0.002 capped at the 2 % goal
     assert by["stereo_sparse"]["max"] == pytest.approx(1.5 * 0.004 + 0.002)
-    assert "max" not in by["one_camera_tracking"] and by["one_camera_tracking"]["min_ok"] == 1
+    # Over its 5 % goal: still a regression bound (1.5 x measured + floor), flagged.
+    assert by["one_camera_tracking"]["max"] == pytest.approx(1.5 * 0.2 + 0.002)
+    assert by["one_camera_tracking"]["over_goal"] is True and by["one_camera_tracking"]["min_ok"] == 1
+    assert "over_goal" not in by["plane_sweep"] and "over_goal" not in by["stereo_sparse"]
     assert [o["method"] for o in doc["over_goal"]] == ["one_camera_tracking"]
     assert [f["method"] for f in doc["failing"]] == ["xor_exclusion"]
 
@@ -60,10 +66,16 @@ def test_regress_fails_when_a_bound_is_broken(tmp_path):
          "statistic": "max_abs_error_px", "min_ok": 1, "max": -1.0},
         {"case": "fake", "estimator": "cloud_top", "method": "xor_exclusion", "quantity": "cloud_top_altitude_m",
          "statistic": "median_abs_rel_error", "min_ok": 1},
+        # a statistic over its goal still has a regression bound; getting worse than it fails
+        {"case": "fake", "estimator": "calibration", "method": "auto+compass", "quantity": "zenith_v_px",
+         "statistic": "max_abs_error_px", "min_ok": 1, "max": -1.0, "goal": 0.2, "over_goal": True},
     ], "over_goal": [], "failing": []}
     (ref / "bounds.toml").write_text(tomli_w.dumps(bounds))
     res = regress(ref, workers=1)
     assert not res.passed
     assert all(not r["ok"] for r in res.rows)
+    from synth.harness.regress import format_result
+
+    assert "[over goal 0.2]" in format_result(res)
     assert main(["regress", "--reference", str(ref)]) == 1
     assert not (ref / "fake" / "estimates.json").exists()  # regress writes nothing into the references
