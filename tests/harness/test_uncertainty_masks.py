@@ -1,0 +1,91 @@
+"""Per-frame masks shared by the estimators, and the sigma of the geometry records (estimator (+) calibration)."""
+
+import math
+
+import numpy as np
+import pytest
+
+from allsky_core.errors import InputError
+from synth.harness import uncertainty as hu
+from synth.harness.estimate import EstimateOptions, estimate_scene
+from synth.harness.masks import FRAME_MASK_METHOD, FrameMasks
+from synth.harness.observation import load_observation
+from synth.harness.records import Z95
+
+
+def test_frame_mask_lookup_returns_the_stored_mask_within_the_valid_pixels():
+    from allsky_core.cloudiness import segment
+
+    rng = np.random.default_rng(0)
+    img = rng.integers(0, 255, (16, 20, 3), dtype=np.uint8)
+    mask = rng.random((16, 20)) > 0.5
+    valid = np.zeros((16, 20), bool)
+    valid[4:12] = True
+    with FrameMasks() as fm:
+        assert fm.add(img, mask, "clear_sky_fit") == FRAME_MASK_METHOD
+        out = segment(img.copy(), FRAME_MASK_METHOD, valid_mask=valid)  # a copy of the frame is recognised
+        assert np.array_equal(out, mask & valid)
+    with pytest.raises(InputError, match="not segmented by the pipeline"):
+        segment(img, FRAME_MASK_METHOD)  # forgotten after the run
+    with FrameMasks() as fm, pytest.raises(InputError, match="mask: shape"):
+        fm.add(img, mask[:5], "clear_sky_fit")
+
+
+def test_combine_adds_the_common_part_in_quadrature_and_widens_the_interval():
+    rec = {"estimate": 1000.0, "sigma": 30.0, "ci95": [950.0, 1070.0], "sigma_source": "bootstrap",
+           "diagnostics": {}}
+    hu.combine(rec, 40.0, "calibration")
+    assert rec["sigma"] == pytest.approx(50.0)
+    assert rec["ci95"][0] == pytest.approx(1000.0 - math.hypot(50.0, Z95 * 40.0))
+    assert rec["ci95"][1] == pytest.approx(1000.0 + math.hypot(70.0, Z95 * 40.0))
+    assert rec["sigma_source"] == "bootstrap+calibration"
+    assert rec["diagnostics"]["sigma_estimator"] == 30.0 and rec["diagnostics"]["sigma_calibration"] == 40.0
+    # no own sigma: the interval is the normal one of the common part
+    rec = {"estimate": 10.0, "sigma": None, "diagnostics": {}}
+    hu.combine(rec, 2.0, "calibration")
+    assert rec["sigma"] == pytest.approx(2.0) and rec["ci95"] == pytest.approx([10 - Z95 * 2, 10 + Z95 * 2])
+
+
+def test_position_sigma_grows_with_range_and_heading_error():
+    from allsky_core.camera import Camera
+
+    cam = Camera.from_dict({"lens": {"projection": "equidistant", "width": 64, "height": 64, "fov_deg": 180.0,
+                                     "f_px": 20.0, "cx": 31.5, "cy": 31.5}})
+
+    class Cal:  # a calibration with a covariance in the uncertainty chain's names
+        camera = cam
+        parameter_names = ["cx_px", "cy_px", "f_px", "heading_deg", "tilt_east_deg", "tilt_north_deg"]
+        covariance = np.diag([0.0, 0.0, 0.0, 1.0, 0.0, 0.0])
+
+    r1, c1 = hu.position_sigmas_m(Cal(), 500.0, 1000.0, 10.0)
+    r2, c2 = hu.position_sigmas_m(Cal(), 1000.0, 1000.0, 10.0)
+    assert r1 == pytest.approx(500.0 * 10.0 / 1000.0)  # no angular error: the base error scales the range
+    assert c1 == pytest.approx(500.0 * math.radians(1.0)) and c2 == pytest.approx(2 * c1)
+    assert r2 > r1
+
+
+def test_every_value_has_a_sigma_and_interval_and_all_segmentations_are_scored(tiny_render):
+    doc = estimate_scene(load_observation(tiny_render))
+    ok = [r for r in doc["records"] if r["status"] == "ok"]
+    assert ok
+    geo = [r for r in ok if r["estimator"] in ("cloud_base", "cloud_location", "cloud_width")]
+    for r in ok:
+        if r["estimator"] == "calibration" and r["quantity"] == "tilt_deg":
+            continue  # a calibration that holds the tilt fixed reports no tilt sigma
+        assert r["sigma"] is not None and r["sigma"] > 0, r
+        lo, hi = r["ci95"]
+        assert lo <= r["estimate"] <= hi, r
+    for r in geo:
+        assert "calibration" in r["sigma_source"], r
+    methods = {r["method"] for r in ok if r["estimator"] == "cloudiness"}
+    assert {"clear_sky_fit", "hyta", "rbr", "hsv_thesis"} <= methods
+    assert doc["options"]["segmentation"] == "clear_sky_fit"
+
+
+def test_unknown_segmentation_is_rejected():
+    with pytest.raises(InputError, match="segmentation: unknown"):
+        EstimateOptions(segmentation="otsu")
+    with pytest.raises(InputError, match="segmentation: unknown"):
+        EstimateOptions(compare_segmentations=("hyta", "nope"))
+    with pytest.raises(InputError, match="sun_exclusion_deg"):
+        EstimateOptions(sun_exclusion_deg=-1.0)
