@@ -35,9 +35,9 @@ from allsky_core.calibration.edges import (
     detect_image_circle,
 )
 from allsky_core.calibration.grid import _check_spec
-from allsky_core.calibration.model import mount_from_angles, tilt_vector_from_mount
+from allsky_core.calibration.model import angles_from_rotation, mount_from_angles, tilt_vector_from_mount
 from allsky_core.calibration.result import Calibration
-from allsky_core.calibration.sun import check_image, detect_sun, heading_from_sun, sun_zenith_azimuth
+from allsky_core.calibration.sun import check_image, detect_sun, sun_direction_enu, sun_zenith_azimuth
 from allsky_core.camera import Camera, zenith_azimuth_from_enu
 from allsky_core.errors import InputError, NoDetectionError
 from allsky_core.lens import Lens, dradius_dtheta, radius_from_theta
@@ -81,7 +81,8 @@ def _tilt_from_horizon(lens: Lens, points_px):
 
 def auto_calibrate(image_uint8, lens_spec: dict, utc: str, latitude_deg: float, longitude_deg: float,
                    altitude_m: float = 0.0, *, compass_heading_deg: float | None = None,
-                   compass_sigma_deg: float = 1.0) -> Calibration:
+                   compass_sigma_deg: float = 1.0, extra_frames=(), tilt_prior_sigma_deg: float = 1.0,
+                   sun_min_area_px: int = 5, sun_ring_sigmas: float = 3.0) -> Calibration:
     """Calibrate from one sky image: circle -> principal point and scale; sun -> heading.
 
     Parameters
@@ -100,19 +101,36 @@ def auto_calibrate(image_uint8, lens_spec: dict, utc: str, latitude_deg: float, 
         without it a hidden sun raises :class:`NoDetectionError`.
     compass_sigma_deg : float
         Standard error of that heading (thesis: 1 deg) [deg].
+    extra_frames : sequence of (ndarray, str)
+        More ``(image_uint8, utc)`` frames of the same camera (same mount): each
+        verified sun adds two observations to the heading and tilt adjustment.
+    tilt_prior_sigma_deg : float
+        Standard error of each tilt component where the image cannot show the tilt
+        (FOV <= 180 deg, or no image circle): the level mounting's accuracy [deg].
+        The sun's zenith angle then refines the tilt towards the sun.
+    sun_min_area_px : int
+        Smallest saturated sun core [px^2]: a saturated sun blooms, while a single
+        saturated pixel may be a cloud edge or render noise.
+    sun_ring_sigmas : float
+        Half-width of the ring of the SPA zenith angle on which a sun candidate
+        must lie, in standard deviations of the tilt prior and a 1 px centroid error [-].
 
     Returns
     -------
     Calibration
         ``method="auto"``, parameters ``cx, cy, f_px, heading_deg, tilt_east_deg,
-        tilt_north_deg`` with their covariance (NaN rows for what was assumed).
+        tilt_north_deg`` with their covariance. With the sun, it is that of the
+        least-squares adjustment of the sun pixels with the circle fit and tilt
+        prior; with a compass, the compass sigma and the tilt prior.
 
     Raises
     ------
     ImageShapeError
         Image not (height, width, 3) uint8.
     NoDetectionError
-        No image circle / horizon, or no sun (and no compass heading).
+        No image circle / horizon, or no verified sun in any frame (and no
+        compass heading): a candidate off the ring of the SPA zenith angle, too
+        small, not round, or frames that disagree is not taken for the sun.
     """
     spec = _check_spec(lens_spec)
     img = check_image(image_uint8, "image_uint8", (spec["height"], spec["width"]))
@@ -193,48 +211,179 @@ def auto_calibrate(image_uint8, lens_spec: dict, utc: str, latitude_deg: float, 
         residuals = _radial_residuals(hz, _points_of(hz))
 
     lens = Lens(proj_fit, float(f), float(cx), float(cy), w, h, fov)
-    mount0 = mount_from_angles(0.0, tilt[0], tilt[1])
-    cam0 = Camera(lens, mount0)
-    zen_sun, az_sun = sun_zenith_azimuth(utc, latitude_deg, longitude_deg, altitude_m)
-    diag["sun_spa"] = {"zenith_deg": zen_sun, "azimuth_deg": az_sun}
-    try:
-        if zen_sun > 90.5:
-            raise NoDetectionError(f"utc: the sun is below the horizon at {utc} (zenith {zen_sun:.1f} deg)")
-        valid = np.isfinite(cam0.lens.unproject(cam0.lens.pixel_grid())[0][..., 0])
-        sun = detect_sun(img, valid_mask=valid)
-        sh = heading_from_sun(cam0, sun.pixel, utc, latitude_deg, longitude_deg, altitude_m,
-                              pixel_cov_px2=np.eye(2) * sun.sigma_px ** 2,
-                              centre_cov_px2=cov[:2, :2] if np.all(np.isfinite(cov[:2, :2])) else None)
-        heading, s_h, mount = sh.heading_deg, sh.sigma_heading_deg, sh.mount
-        diag["heading_source"] = "sun"
-        diag["sun_pixel_px"] = sun.pixel.tolist()
-        diag["sun_sigma_px"] = sun.sigma_px
-    except NoDetectionError as exc:
+    # Tilt prior in the image-axis frame (heading 0): the horizon's, or level +- the mounting accuracy.
+    tilt_from_horizon = bool(np.all(np.isfinite(cov[4:, 4:])))
+    tilt_cov = cov[4:, 4:].copy() if tilt_from_horizon else np.eye(2) * float(tilt_prior_sigma_deg) ** 2
+    if not tilt_from_horizon:
+        diag["tilt_source"] += f"; prior 0 +- {float(tilt_prior_sigma_deg):g} deg (mounting accuracy)"
+    tilt = np.asarray(tilt, float)
+    frames = [(img, utc)] + [(check_image(im, "extra_frames[i].image", (h, w)), str(u)) for im, u in extra_frames]
+    obs, why = _sun_observations(lens, tilt, tilt_cov, frames, latitude_deg, longitude_deg, altitude_m,
+                                 min_area_px=sun_min_area_px, ring_sigmas=sun_ring_sigmas)
+    diag["sun_frames"] = [o[3] for o in obs] if obs else []
+    diag["sun_rejected"] = why
+    prior_x = np.array([cx, cy, f, 0.0, tilt[0], tilt[1]], float)
+    prior_c = np.zeros((6, 6))
+    prior_c[:3, :3] = np.nan_to_num(cov[:3, :3], nan=0.0)
+    prior_c[4:, 4:] = tilt_cov
+    mount = None
+    if obs:
+        try:
+            x, cx6, sun_res, fit_diag = _fit_orientation(lens, prior_x, prior_c, obs)
+            diag.update(fit_diag)
+            lens = lens.replace(cx=float(x[0]), cy=float(x[1]), f_px=float(x[2]))
+            mount = mount_from_angles(*angles_from_rotation(_rotation(x)))
+            cx, cy, f = float(x[0]), float(x[1]), float(x[2])
+            heading = mount.heading_deg
+            cov = cx6
+            diag["heading_source"] = "sun" if len(obs) == 1 else f"sun ({len(obs)} frames)"
+            diag["sun_pixel_px"] = obs[0][0].tolist()
+            diag["sun_sigma_px"] = float(obs[0][1])
+            diag["sun_residuals_px"] = sun_res.tolist()
+            if not tilt_from_horizon:
+                diag["tilt_source"] += "; sun zenith angle in the adjustment (the tilt towards the sun)"
+        except NoDetectionError as exc:
+            why = why + [str(exc)]
+    if mount is None:
+        exc = "; ".join(why) or "no frame"
         if compass_heading_deg is None:
-            raise NoDetectionError(f"{exc}; give compass_heading_deg to calibrate without the sun") from exc
+            raise NoDetectionError(f"sun not found ({exc}); give compass_heading_deg to calibrate without the sun")
         heading, s_h = float(compass_heading_deg) % 360.0, float(compass_sigma_deg)
-        from allsky_core.calibration.model import angles_from_rotation, rotate_about_vertical
+        from allsky_core.calibration.model import rotate_about_vertical
 
+        mount0 = mount_from_angles(0.0, tilt[0], tilt[1])
         mount = mount_from_angles(*angles_from_rotation(rotate_about_vertical(mount0.rotation, heading)))
         diag["heading_source"] = f"compass (sun not used: {exc})"
-    cov[3, 3] = s_h ** 2
-    for i in range(6):
-        for j in range(6):
-            if i != j and not (np.isfinite(cov[i, i]) and np.isfinite(cov[j, j])):
-                cov[i, j] = np.nan
-    cov = np.where(np.isnan(cov) & (np.eye(6) == 0) & np.isfinite(np.diag(cov))[:, None]
-                   & np.isfinite(np.diag(cov))[None, :], 0.0, cov)
-    # The horizon gave the tilt relative to the image axes (heading 0); the turn keeps it, in ENU.
-    camera = Camera(lens, mount)
-    te, tn = tilt_vector_from_mount(mount)
-    if np.all(np.isfinite(cov[4:, 4:])):
+        cov[3, 3] = s_h ** 2
+        cov[4:, 4:] = tilt_cov
+        for i in range(6):
+            for j in range(6):
+                if i != j and not (np.isfinite(cov[i, i]) and np.isfinite(cov[j, j])):
+                    cov[i, j] = np.nan
+        cov = np.where(np.isnan(cov) & (np.eye(6) == 0) & np.isfinite(np.diag(cov))[:, None]
+                       & np.isfinite(np.diag(cov))[None, :], 0.0, cov)
+        # The tilt prior is relative to the image axes (heading 0); the turn keeps it, in ENU.
         a = math.radians(heading)
         rot = np.array([[math.cos(a), math.sin(a)], [-math.sin(a), math.cos(a)]])
         cov[4:, 4:] = rot @ cov[4:, 4:] @ rot.T
-    params = [cx, cy, f, heading, te, tn]
+    camera = Camera(lens, mount)
+    te, tn = tilt_vector_from_mount(mount)
+    diag["zenith_pixel"] = camera.project(np.array([0.0, 0.0, 1.0]))[0].tolist()
+    params = [cx, cy, f, mount.heading_deg, te, tn]
     return Calibration(camera, "auto", tuple(names), np.array(params, float), cov, residuals,
                        float("nan"), float(np.sqrt(np.mean(np.sum(residuals ** 2, axis=1)))) if len(residuals)
                        else float("nan"), diag)
+
+
+def _rotation(x):
+    """Camera-to-ENU rotation of ``x = (cx, cy, f, heading, tilt_a, tilt_b)``, tilt in the image-axis frame."""
+    from allsky_core.calibration.model import rotate_about_vertical, rotation_from_angles
+
+    return rotate_about_vertical(rotation_from_angles(0.0, x[4], x[5]), x[3])
+
+
+def _sun_observations(lens: Lens, tilt, tilt_cov, frames, lat, lon, alt, *, min_area_px: int, ring_sigmas: float):
+    """Verified sun pixels of each frame: ``[(pixel, sigma_px, sun_enu, frame_index)]`` and the reasons for the rest.
+
+    A candidate must be a compact, round saturated core of at least ``min_area_px``
+    pixels lying on the ring of the SPA zenith angle: the sun's zenith angle is
+    known whatever the heading, so with the principal point, scale and the tilt
+    prior, the candidate's zenith angle must match it within ``ring_sigmas``
+    standard deviations (tilt prior plus a 1 px centroid error).
+    """
+    cam0 = Camera(lens, mount_from_angles(0.0, float(tilt[0]), float(tilt[1])))
+    valid = np.isfinite(lens.unproject(lens.pixel_grid())[0][..., 0])
+    s_tilt = math.sqrt(max(float(np.max(np.linalg.eigvalsh(tilt_cov))), 0.0))
+    out, why = [], []
+    for k, (im, t) in enumerate(frames):
+        zen_sun, az_sun = sun_zenith_azimuth(t, lat, lon, alt)
+        if zen_sun > 90.5:
+            why.append(f"frame {k}: the sun is below the horizon at {t} (zenith {zen_sun:.1f} deg)")
+            continue
+        th = math.radians(min(zen_sun, 89.0))
+        gp = float(dradius_dtheta(lens.projection, th, lens.f_px, lens.k))
+        s_pix = math.degrees(1.0 / gp)
+        tol = ring_sigmas * math.hypot(s_tilt, s_pix)
+
+        def accept(pix, zen_sun=zen_sun, tol=tol):
+            d, ok = cam0.lens.unproject(np.asarray(pix, float))
+            if not ok:
+                return "outside the image circle"
+            zc, _ = zenith_azimuth_from_enu(cam0.mount.rotation @ d)
+            dz = math.degrees(float(zc)) - zen_sun
+            if abs(dz) > tol:
+                return f"zenith {math.degrees(float(zc)):.1f} deg, SPA sun {zen_sun:.1f} +- {tol:.1f} deg"
+            return ""
+
+        try:
+            sun = detect_sun(im, valid_mask=valid, min_area_px=min_area_px, accept=accept)
+        except NoDetectionError as exc:
+            why.append(f"frame {k}: {exc}")
+            continue
+        out.append((sun.pixel, sun.sigma_px, sun_direction_enu(t, lat, lon, alt), k))
+    return out, why
+
+
+def _fit_orientation(lens: Lens, prior_x, prior_c, obs):
+    """Least-squares heading and tilt (and principal point, scale) from sun pixels with priors.
+
+    Unknowns ``(cx, cy, f, heading, tilt_a, tilt_b)``; observations: each sun
+    pixel (2 per frame, standard error ``sigma_px``) and the priors (circle fit
+    for cx, cy, f; horizon or mounting accuracy for the tilt; none on the heading).
+    The covariance is the inverse normal matrix of the whitened system (seed 001's
+    adjustment). A frame whose residual exceeds 4 sigma disagrees with the others
+    (a wrong candidate), and the sun is then rejected as a whole.
+    """
+    pix = np.array([o[0] for o in obs], float)
+    sig = np.array([o[1] for o in obs], float)
+    dirs = np.array([o[2] for o in obs], float)
+    has_prior = np.diag(prior_c) > 0
+    idx = np.nonzero(has_prior)[0]
+    L = np.linalg.cholesky(np.linalg.inv(prior_c[np.ix_(idx, idx)]))
+
+    def project(x):
+        lz = lens.replace(cx=float(x[0]), cy=float(x[1]), f_px=float(x[2]))
+        p, _ = lz.project(dirs @ _rotation(x))  # rows: R.T @ d
+        return p
+
+    def resid(x):
+        r_obs = ((project(x) - pix) / sig[:, None]).ravel()
+        r_pri = L.T @ (x[idx] - prior_x[idx])
+        return np.concatenate([r_obs, r_pri])
+
+    # Start: the heading that puts the first sun pixel at the SPA azimuth.
+    x0 = prior_x.copy()
+    cam0 = Camera(lens, mount_from_angles(0.0, x0[4], x0[5]))
+    d_cam, _ = lens.unproject(pix[0])
+    _, a_pix = zenith_azimuth_from_enu(cam0.mount.rotation @ d_cam)
+    _, a_sun = zenith_azimuth_from_enu(dirs[0])
+    x0[3] = math.degrees(float(a_sun - a_pix))
+    sol = least_squares(resid, x0, method="lm", x_scale=np.array([1.0, 1.0, 1.0, 1.0, 1.0, 1.0]))
+    x = sol.x
+    J = sol.jac
+    cov_x = np.linalg.inv(J.T @ J)
+    res_px = project(x) - pix
+    z = np.hypot(*res_px.T) / sig
+    if len(obs) > 1 and np.max(z) > 4.0:
+        raise NoDetectionError(f"sun frames disagree (residuals {np.round(z, 1).tolist()} sigma): a candidate "
+                               "is not the sun")
+
+    def out(xx):
+        hd, te, tn = angles_from_rotation(_rotation(xx))
+        return np.array([xx[0], xx[1], xx[2], hd, te, tn])
+
+    y = out(x)
+    G = np.zeros((6, 6))
+    for i in range(6):
+        e = np.zeros(6)
+        e[i] = 1e-4
+        d = (out(x + e) - out(x - e)) / 2e-4
+        d[3] = (((out(x + e)[3] - out(x - e)[3]) + 180.0) % 360.0 - 180.0) / 2e-4
+        G[:, i] = d
+    cov_y = G @ cov_x @ G.T
+    x_out = x.copy()
+    x_out[3] = y[3]
+    return x_out, cov_y, res_px, {"sun_fit_max_sigma": float(np.max(z)), "sun_frames_used": len(obs)}
 
 
 def _points_of(c: CircleFit) -> np.ndarray:

@@ -114,10 +114,121 @@ def check_image(image, name: str = "image", shape=None) -> np.ndarray:
     return image
 
 
+@dataclasses.dataclass(frozen=True)
+class SunCandidate:
+    """A saturated blob that may be the sun (see :func:`sun_candidates`).
+
+    Attributes
+    ----------
+    pixel : ndarray of shape (2,)
+        Centroid (u, v) of the blob (channel-averaged, as :class:`SunDetection`) [px].
+    sigma_px : float
+        Standard error of each centroid coordinate (as :class:`SunDetection`) [px].
+    area_px : int
+        Pixels in the blob saturated in all three channels [px^2].
+    roundness : float
+        Area over the area of the circle through its farthest pixel [-].
+    rejected : str
+        Why it cannot be the sun ("" when it passed the shape checks).
+    """
+
+    pixel: np.ndarray
+    sigma_px: float
+    area_px: int
+    roundness: float
+    rejected: str
+
+
+def sun_candidates(image_uint8, *, saturation_level: int = 250, valid_mask=None, max_area_fraction: float = 0.01,
+                   min_roundness: float = 0.35, min_area_px: int = 1, sun_width_px: float = 1.0) -> list:
+    """Every saturated blob of an image, with its centroid and the shape checks it failed.
+
+    The checks are those of :func:`detect_sun`: a sun core is saturated in all
+    three channels, compact (at most ``max_area_fraction`` of the image, at least
+    ``min_area_px``: a sun that saturates blooms over several pixels, while a single
+    saturated pixel is as likely a bright cloud edge or render noise) and round.
+
+    Parameters
+    ----------
+    image_uint8 : ndarray of shape (H, W, 3), uint8
+        sRGB image.
+    saturation_level : int
+        Level in every channel counted as saturated [DN].
+    valid_mask : ndarray of bool, shape (H, W), optional
+        Pixels that may hold the sun.
+    max_area_fraction : float
+        Largest blob area, as a fraction of the image [-].
+    min_roundness : float
+        Smallest accepted roundness [-].
+    min_area_px : int
+        Smallest accepted blob area [px^2].
+    sun_width_px : float
+        Quantisation scale of the saturated source region (see :func:`detect_sun`) [px].
+
+    Returns
+    -------
+    list of SunCandidate
+        Largest blob first.
+    """
+    img = check_image(image_uint8, "image_uint8")
+    sat = np.all(img >= saturation_level, axis=2)
+    if valid_mask is not None:
+        sat &= np.asarray(valid_mask, bool)
+    labels, n = ndimage.label(sat, structure=np.ones((3, 3)))
+    if n == 0:
+        return []
+    idx = np.arange(1, n + 1)
+    areas = ndimage.sum(np.ones_like(labels), labels, idx)
+    objs = ndimage.find_objects(labels)
+    h, w = sat.shape
+    chan_labels = [ndimage.label(img[..., ch] >= saturation_level, structure=np.ones((3, 3)))[0] for ch in range(3)]
+    out = []
+    for i in np.argsort(-areas, kind="stable"):
+        a = int(areas[i])
+        sl = objs[i]
+        rr, cols = np.nonzero(labels[sl] == i + 1)
+        rr = rr + sl[0].start
+        cols = cols + sl[1].start
+        rc, cc = rr.mean(), cols.mean()
+        rmax = np.max(np.hypot(rr - rc, cols - cc)) + 0.5
+        roundness = a / (math.pi * rmax * rmax)
+        why = ""
+        if a > max_area_fraction * h * w:
+            why = f"blob of {a} px too large"
+        elif a < min_area_px:
+            why = f"blob of {a} px smaller than {min_area_px} px"
+        elif roundness < min_roundness:
+            why = f"not round ({roundness:.2f})"
+        # Centroid: bloom fills rings of pixels around the saturated source pixels, symmetrically, so the
+        # centroid of each channel's saturated blob is the centroid of the pixels the sun touches. The three
+        # channels bloom by different amounts; their blob centroids are averaged. Sky pixels get no weight
+        # (a background gradient would pull a weighted centroid).
+        cents_ch = []
+        if not why:
+            for lab_ch in chan_labels:
+                k = lab_ch[rr[0], cols[0]]
+                if k == 0:
+                    continue
+                m = lab_ch == k
+                if m.sum() > max_area_fraction * h * w:
+                    continue
+                vv, uu = np.nonzero(m)
+                cents_ch.append((uu.mean(), vv.mean()))
+        if cents_ch:
+            cc, rc = np.mean(np.array(cents_ch), axis=0)
+        # Centroid precision of a binary blob of perimeter P: about sqrt(P / 12) / A px per axis; a source
+        # region of whole pixels adds up to 1/sqrt(12) px (sun width ~ 1 px), whatever the blob's size.
+        perim = max(2 * math.pi * math.sqrt(a / math.pi), 1.0)
+        sigma = math.hypot(math.sqrt(perim / 12.0) / a, sun_width_px / math.sqrt(12.0) if sun_width_px else 0.0)
+        out.append(SunCandidate(np.array([cc, rc], float), float(max(sigma, 0.02)), a, float(roundness), why))
+    return out
+
+
 def detect_sun(image_uint8, *, saturation_level: int = 250, valid_mask=None, near_px=None,
                search_radius_px: float | None = None, max_area_fraction: float = 0.01,
-               min_roundness: float = 0.35, sun_width_px: float = 1.0) -> SunDetection:
-    """Find the sun: the most compact saturated blob, and its centroid.
+               min_roundness: float = 0.35, sun_width_px: float = 1.0, min_area_px: int = 1,
+               accept=None) -> SunDetection:
+    """Find the sun: the largest compact, round saturated blob, and its centroid.
 
     Bloom spreads a saturated sun symmetrically, so the centroid of the flat
     saturated core (all three channels >= ``saturation_level``) is a robust
@@ -141,72 +252,38 @@ def detect_sun(image_uint8, *, saturation_level: int = 250, valid_mask=None, nea
     sun_width_px : float
         Quantisation scale of the saturated source region, about max(1, sun
         diameter in pixels) ... set 0 to model only the outline noise [px].
+    min_area_px : int
+        Smallest accepted blob area [px^2] (see :func:`sun_candidates`).
+    accept : callable, optional
+        ``accept(pixel_uv) -> str``: a further check of each candidate
+        (e.g. that it lies on the ring of the SPA zenith angle); an empty string
+        accepts, otherwise the reason for rejecting it.
 
     Raises
     ------
     ImageShapeError
         Not an (H, W, 3) uint8 image.
     NoDetectionError
-        No saturated compact blob.
+        No saturated compact blob (that passes ``accept``).
     """
-    img = check_image(image_uint8, "image_uint8")
-    sat = np.all(img >= saturation_level, axis=2)
-    if valid_mask is not None:
-        sat &= np.asarray(valid_mask, bool)
-    labels, n = ndimage.label(sat, structure=np.ones((3, 3)))
-    if n == 0:
+    cands = sun_candidates(image_uint8, saturation_level=saturation_level, valid_mask=valid_mask,
+                           max_area_fraction=max_area_fraction, min_roundness=min_roundness,
+                           min_area_px=min_area_px, sun_width_px=sun_width_px)
+    if not cands:
         raise NoDetectionError(f"image_uint8: no pixel is saturated (>= {saturation_level} in R, G and B); no sun")
-    idx = np.arange(1, n + 1)
-    areas = ndimage.sum(np.ones_like(labels), labels, idx)
-    cents = np.array(ndimage.center_of_mass(np.ones_like(labels, float), labels, idx)).reshape(-1, 2)
-    h, w = sat.shape
-    best, best_area = None, -1
     reasons = []
-    for i, (a, (rc, cc)) in enumerate(zip(areas, cents)):
-        if a > max_area_fraction * h * w:
-            reasons.append(f"blob of {int(a)} px too large")
-            continue
-        if near_px is not None and search_radius_px is not None:
-            if math.hypot(cc - near_px[0], rc - near_px[1]) > search_radius_px:
-                continue
-        rr, cols = np.nonzero(labels == i + 1)
-        rmax = np.max(np.hypot(rr - rc, cols - cc)) + 0.5
-        roundness = a / (math.pi * rmax * rmax)
-        if roundness < min_roundness:
-            reasons.append(f"blob at ({cc:.0f}, {rc:.0f}) not round ({roundness:.2f})")
-            continue
-        if a > best_area:
-            best, best_area = (i, cc, rc, roundness), a
-    if best is None:
-        why = "; ".join(reasons[:3]) or "no saturated blob near the predicted position"
-        raise NoDetectionError(f"image_uint8: no sun found ({why})")
-    i, cc, rc, roundness = best
-    # Centroid: bloom fills rings of pixels around the saturated source pixels, symmetrically, so the
-    # centroid of each channel's saturated blob is the centroid of the pixels the sun touches. The three
-    # channels bloom by different amounts; their blob centroids are averaged. Sky pixels get no weight
-    # (a background gradient would pull a weighted centroid).
-    rr, cols = np.nonzero(labels == i + 1)
-    seed_r, seed_c = rr[0], cols[0]
-    cents_ch = []
-    for ch in range(3):
-        lab_ch, _ = ndimage.label(img[..., ch] >= saturation_level, structure=np.ones((3, 3)))
-        k = lab_ch[seed_r, seed_c]
-        if k == 0:
-            continue
-        m = lab_ch == k
-        if m.sum() > max_area_fraction * h * w:
-            continue
-        vv, uu = np.nonzero(m)
-        cents_ch.append((uu.mean(), vv.mean()))
-    if cents_ch:
-        cc, rc = np.mean(np.array(cents_ch), axis=0)
-    # Centroid precision of a binary blob of perimeter P: about sqrt(P / 12) / A px per axis; a source
-    # region of whole pixels adds up to 1/sqrt(12) px (sun width ~ 1 px), whatever the blob's size.
-    perim = max(2 * math.pi * math.sqrt(best_area / math.pi), 1.0)
-    sigma = math.hypot(math.sqrt(perim / 12.0) / best_area, sun_width_px / math.sqrt(12.0) if sun_width_px
-                       else 0.0)
-    sigma = max(sigma, 0.02)
-    return SunDetection(np.array([cc, rc]), float(sigma), int(best_area), float(roundness))
+    for c in cands:
+        why = c.rejected
+        if not why and near_px is not None and search_radius_px is not None:
+            if math.hypot(c.pixel[0] - near_px[0], c.pixel[1] - near_px[1]) > search_radius_px:
+                why = "far from the predicted position"
+        if not why and accept is not None:
+            why = accept(c.pixel)
+        if not why:
+            return SunDetection(c.pixel, c.sigma_px, c.area_px, c.roundness)
+        reasons.append(f"blob at ({c.pixel[0]:.0f}, {c.pixel[1]:.0f}): {why}")
+    raise NoDetectionError(f"image_uint8: no sun found among {len(cands)} saturated blobs ("
+                           + "; ".join(reasons[:3]) + ("; ..." if len(reasons) > 3 else "") + ")")
 
 
 @dataclasses.dataclass(frozen=True)

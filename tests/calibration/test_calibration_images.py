@@ -108,7 +108,19 @@ def test_auto_calibrate(projection, fov, tmp_path):
     cal = auto_calibrate(S.render(cam, seed=4, ss=3, sun_dir=sd), spec(projection, fov), UTC, LAT, LON, ALT)
     v = cal.values
     assert cal.method == "auto" and cal.camera.lens.projection == projection
-    assert math.hypot(*(cal.zenith_pixel - cam.project(np.array([0.0, 0.0, 1.0]))[0])) <= 0.2
+    assert math.hypot(cal.camera.lens.cx - cam.lens.cx, cal.camera.lens.cy - cam.lens.cy) <= 0.2
+    dz = math.hypot(*(cal.zenith_pixel - cam.project(np.array([0.0, 0.0, 1.0]))[0]))
+    tilt = math.hypot(v["tilt_east_deg"], v["tilt_north_deg"])  # true tilt 0
+    s_tilt = math.sqrt(cal.covariance_of(["tilt_east_deg"])[0, 0] + cal.covariance_of(["tilt_north_deg"])[0, 0])
+    if fov > 180.0:
+        # The horizon ring inside the image gives the tilt, hence the zenith pixel.
+        assert dz <= 0.2 and s_tilt < 0.3
+    else:
+        # The image circle does not show the tilt: a 1 deg mounting prior, refined towards the sun by
+        # the sun's zenith angle; the zenith pixel is off by f * tilt, within the reported error.
+        assert 0.5 < s_tilt < 1.5 and "prior" in cal.diagnostics["tilt_source"]
+        assert tilt <= 3 * s_tilt / math.sqrt(2)
+        assert dz <= cam.lens.f_px * math.radians(3 * s_tilt)
     assert abs(v["f_px"] / cam.lens.f_px - 1) <= 0.002
     # One sub-pixel sun at 256 px: heading to a few tenths of a degree, within its reported error.
     dh = (v["heading_deg"] - 23.0 + 180) % 360 - 180
