@@ -401,6 +401,7 @@ def locate_clouds(
     map_px: int = 200,
     utc=None,
     sun_exclusion_deg: float = 20.0,
+    centroid: str = "far_edge",
 ) -> tuple:
     """Locate every cloud of an image on the cloud-base plane, with its widths.
 
@@ -434,6 +435,17 @@ def locate_clouds(
         segments as cloud but has no parallax).
     sun_exclusion_deg : float
         Radius of that disc [deg].
+    centroid : str
+        ``"far_edge"`` (default): the cloud's centre from its far outline and
+        its width across the line of sight, ``c = far - w/2`` along the line
+        of sight and the middle of the lateral extremes across it. Seen from
+        below, the sides and tops of a cumulus project onto the base plane
+        between the cloud and the station, so the footprint's centroid is
+        pulled toward the station (10 % of the range on the rendered
+        benchmark at the true base); the far outline is the base's far edge
+        and the lateral outline its widest extent. Assumes a footprint as long
+        as it is wide. ``"footprint"``: the centroid of the whole footprint
+        (thesis section 2.2.4).
 
     Returns
     -------
@@ -447,6 +459,9 @@ def locate_clouds(
     BelowHorizonError
         The plane is not above the camera.
     """
+    mode = centroid
+    if mode not in ("far_edge", "footprint"):
+        raise InputError(f"centroid: expected 'far_edge' or 'footprint', got {mode!r}")
     cam = as_camera(calibration)
     img = check_image(image)
     check_image_camera(img, cam, "image")
@@ -487,6 +502,14 @@ def locate_clouds(
             continue
         en = gm.enu(cc, rr)[:, :2]
         c = en.mean(axis=0)
+        if mode == "far_edge" and np.linalg.norm(c - st[:2]) > span:
+            los = (c - st[:2]) / np.linalg.norm(c - st[:2])
+            acr = np.array([-los[1], los[0]])
+            s_los = (en - st[:2]) @ los
+            s_acr = (en - c) @ acr
+            lo, hi = s_acr.min() - res / 2, s_acr.max() + res / 2
+            far = s_los.max() + res / 2
+            c = st[:2] + los * (far - (hi - lo) / 2) + acr * ((hi + lo) / 2)
         centroid = np.array([c[0], c[1], h])
         dist, bearing, slant = distance_bearing(centroid, st)
         zen = math.degrees(math.atan2(dist, h - st[2]))
@@ -514,6 +537,7 @@ def locate_clouds(
             eq24_points_enu_m=np.array([p1, p2]),
             feret_points_enu_m=fp,
             sigma_position_m=sig,
-            diagnostics={"n_map_px": int(rr.size), "m_per_px": float(res), "cloud_base_altitude_m": float(alt)},
+            diagnostics={"n_map_px": int(rr.size), "m_per_px": float(res), "cloud_base_altitude_m": float(alt),
+                         "centroid": mode},
         ))
     return tuple(out)

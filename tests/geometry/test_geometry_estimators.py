@@ -187,7 +187,8 @@ BOXES = [([800, -300, 1480], [1400, 300, 1481]), ([-2000, 1500, 1480], [-1500, 2
 def test_locate_clouds_within_2_percent_of_range(proj):
     cam = sky.camera(proj, 256)
     img = sky.render_boxes(cam, [0, 0, 0], BOXES, ss=2)
-    locs = locate_clouds(img, cam, 1500.0, SITE)
+    # Flat plates (no sides): the whole footprint is the cloud; the far-edge default is for 3-D clouds.
+    locs = locate_clouds(img, cam, 1500.0, SITE, centroid="footprint")
     truth = {0: np.array([1100.0, 0.0]), 1: np.array([-1750.0, 1900.0])}
     assert len(locs) == 2
     for L in locs:
