@@ -227,6 +227,9 @@ def summary_table(df):
             "median_rel_bias_pct": 100 * r.median() if r.notna().any() else math.nan,
             "ci95_coverage_pct": 100 * g["covered"].dropna().astype(bool).mean() if g["covered"].notna().any()
             else math.nan,
+            # records on a region where true clouds touch (a segmentation merge, see synth.harness.score)
+            "merged_pct": 100 * g["merged"].dropna().astype(bool).mean()
+            if "merged" in g and g["merged"].notna().any() else math.nan,
         })
 
     return d.groupby(keys, dropna=False).apply(agg, include_groups=False).reset_index()
@@ -298,7 +301,9 @@ def write_study_report(out_dir, spec, cases) -> Path:
     lines += ["## Summary: median and P95 error per estimator and lens", "",
               "Relative errors are against the height above the station (altitudes) or the true value "
               "(distances, widths, radii, fractions); `median_rel_bias_pct` is the median signed relative "
-              "error.", "", _md_table(summ)]
+              "error; `merged_pct` the share of per-cloud records on an image region where true clouds touch "
+              "(the segmentation cannot separate them; scored against the cloud at the record's pixel).", "",
+              _md_table(summ)]
     d = _ok(df) if not df.empty and "quantity" in df else df.iloc[0:0]
     if not d.empty and "quantity" in d and (d["quantity"] == "distance_per_height").any():
         dd = d[d["quantity"] == "distance_per_height"].assign(em=_label(d))

@@ -10,7 +10,7 @@ from synth.harness.io import atomic_write_bytes, atomic_write_text
 #: Score-record columns kept in the results table.
 SCORE_COLUMNS = ("estimator", "method", "quantity", "station", "cloud", "frame", "status", "estimate", "truth",
                  "error", "abs_error", "rel_error", "uncertainty", "covered", "z_score", "true_cloud",
-                 "association", "zenith_deg", "definition", "reason")
+                 "association", "merged", "zenith_deg", "definition", "reason")
 
 
 def load_case_records(out_dir, cases=None) -> list:

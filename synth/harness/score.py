@@ -13,6 +13,19 @@ to [-180, 180) deg; ``rel_error = error / reference`` where the reference is
 the height above the station for altitudes, the truth itself for distances,
 widths, radii and cloud fractions, and undefined (None) for angles and pixel
 coordinates.
+
+Truth definitions of the per-cloud quantities (``synth/render.py``, ``synth/clouds.py``):
+``width_m`` is the side of the cumulus's horizontal bounding box (its footprint
+diameter), ``centre_*`` the centre of its base footprint at ``base_altitude_m``.
+The location estimators put the cloud's whole silhouette on the base plane (thesis
+section 2.2.4, flat-cloud assumption): the centroid of that footprint shifts towards
+the camera and its along-sight extent grows with the cloud's thickness; eq. 2.4 measures
+across the line of sight (between the bounding-box side and its diagonal for the true
+footprint), the maximum Feret diameter the largest extent. These are the estimators'
+errors and are scored as such, against the physical truth. Where true clouds touch in
+the image (one connected region of ``cloud_id``) the record is still compared with the
+cloud at its pixel and carries ``merged_true_clouds`` (association ``...+merged``), so
+reports can separate segmentation merges from geometry errors.
 """
 
 from __future__ import annotations
@@ -108,6 +121,36 @@ def associate(truth_station, frame: int, pixel=None, blob=None, search_px: int =
     return None, "unmatched"
 
 
+def true_clouds_in_region(truth_station, frame: int, pixel) -> list:
+    """Ids of the true clouds in the connected cloudy region (8-connectivity of ``cloud_id > 0``) at ``pixel``.
+
+    More than one id means the true clouds touch in this image: no segmentation can
+    separate them, and an estimator's region there is the union of several clouds.
+    """
+    from scipy import ndimage  # noqa: PLC0415
+
+    if pixel is None:
+        return []
+    ids = truth_station.arrays(frame)["cloud_id"]
+    c, r = int(round(float(pixel[0]))), int(round(float(pixel[1])))
+    h, w = ids.shape
+    if not (0 <= r < h and 0 <= c < w):
+        return []
+    key = ("_regions", frame)
+    cache = truth_station.__dict__.setdefault("_region_cache", {})
+    if key not in cache:
+        cache[key] = ndimage.label(ids > 0, structure=np.ones((3, 3), bool))[0]
+    lab = cache[key]
+    k = lab[r, c]
+    if k == 0:
+        win = lab[max(0, r - 2): r + 3, max(0, c - 2): c + 3]
+        pos = win[win > 0]
+        if not pos.size:
+            return []
+        k = np.bincount(pos).argmax()
+    return sorted(int(v) for v in np.unique(ids[lab == k]) if v > 0)
+
+
 def _pixel_zenith_deg(truth_station, pixel):
     if pixel is None:
         return None
@@ -147,7 +190,7 @@ def _base_score(rec: dict) -> dict:
     out.update(status=rec.get("status", "ok"), estimate=_num(rec.get("estimate")), truth=None, error=None,
                abs_error=None, rel_error=None, uncertainty=_num(rec.get("sigma")), ci95=rec.get("ci95"),
                covered=None, z_score=None, true_cloud=None, association=None, zenith_deg=None,
-               reason=rec.get("reason"), definition=None)
+               reason=rec.get("reason"), definition=None, merged_true_clouds=None, merged=None)
     return out
 
 
@@ -216,6 +259,13 @@ def score_record(rec: dict, truth: dict, positions: dict, reference: str) -> dic
                 return out
             cl = clouds[cid]
             out["true_cloud"] = cid
+            region = true_clouds_in_region(ts, frame, rec.get("pixel"))
+            if len(region) > 1:
+                # Compared with the cloud at the record's pixel all the same: the merge is the
+                # estimator's (segmentation's) error, flagged so reports can show it.
+                out["merged_true_clouds"] = region
+                out["association"] = f"{how}+merged"
+            out["merged"] = len(region) > 1
             if CLOUD_QUANTITIES[q]:
                 t = cl[CLOUD_QUANTITIES[q]]
                 if t is None:

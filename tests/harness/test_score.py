@@ -106,3 +106,24 @@ def test_score_on_a_rendered_scene(tiny_render, tmp_path, capsys):
                 else s["estimate"] - s["truth"])
     ok_q = {s["quantity"] for s in scores if s["status"] == "ok"}
     assert {"zenith_u_px", "horizon_radius_px", "cloud_fraction"} <= ok_q
+
+
+def test_touching_true_clouds_are_flagged_as_merged():
+    import numpy as np
+
+    from synth.harness.score import true_clouds_in_region
+
+    ids = np.zeros((10, 10), np.int32)
+    ids[1:4, 1:4] = 1
+    ids[1:4, 4:7] = 2  # touches cloud 1
+    ids[7:9, 7:9] = 3
+
+    class FakeTruth:
+        def arrays(self, frame):
+            return {"cloud_id": ids}
+
+    t = FakeTruth()
+    assert true_clouds_in_region(t, 0, (2.0, 2.0)) == [1, 2]
+    assert true_clouds_in_region(t, 0, (8.0, 8.0)) == [3]
+    assert true_clouds_in_region(t, 0, (6.0, 8.0)) == [3]  # sky pixel next to a cloud
+    assert true_clouds_in_region(t, 0, (0.0, 9.0)) == []
