@@ -299,6 +299,66 @@ def zenith_map_records(method: str, station: str, camera, sigma_f_px=None, diagn
     return out
 
 
+#: A sun heading further than this from the compass reading is rejected; at least this [deg] ...
+COMPASS_GATE_MIN_DEG = 10.0
+#: ... and at least this many combined standard deviations (sun fit (+) compass) [-].
+COMPASS_GATE_SIGMAS = 5.0
+#: Tilt prior of a levelled mount when the sun's solution is rejected, per component, 1 sigma [deg].
+LEVEL_SIGMA_DEG = 1.0
+
+
+def _heading_sigma(cal):
+    try:
+        v = float(cal.sigma("heading_deg"))
+    except Exception:  # noqa: BLE001
+        v = _cov_sigma(cal, "heading_deg")
+    return v if v is not None and np.isfinite(v) else None
+
+
+def compass_gate(cal, compass_heading_deg: float = NOMINAL_HEADING_DEG, compass_sigma_deg: float = COMPASS_SIGMA_DEG):
+    """The compass-mount calibration when the sun's heading contradicts the compass, else None.
+
+    A zero-click heading from a misdetected sun (a bright cloud edge taken for the sun) can be
+    off by tens of degrees with a small sigma. The field team knows the mount's compass
+    reading (north-up, +-1 deg, thesis section 3.1.1); a sun heading further from it than
+    ``max(COMPASS_GATE_MIN_DEG, COMPASS_GATE_SIGMAS x sqrt(sigma_sun^2 + sigma_compass^2))`` is
+    rejected and the mount becomes the compass heading on a level mount (tilt 0 +-
+    ``LEVEL_SIGMA_DEG`` per component); lens parameters and their covariance are kept.
+    Calibrations whose heading already came from the compass pass unchanged.
+    """
+    from allsky_core.calibration.model import mount_from_angles  # noqa: PLC0415
+    from allsky_core.camera import Camera  # noqa: PLC0415
+
+    names = list(getattr(cal, "parameter_names", ()) or ())
+    if "heading_deg" not in names or not hasattr(cal, "camera"):
+        return None
+    src = str((getattr(cal, "diagnostics", {}) or {}).get("heading_source", ""))
+    if src.startswith("compass"):
+        return None
+    s_sun = _heading_sigma(cal) or 0.0
+    gate = max(COMPASS_GATE_MIN_DEG, COMPASS_GATE_SIGMAS * math.hypot(s_sun, compass_sigma_deg))
+    diff = (cal.camera.mount.heading_deg - compass_heading_deg + 180.0) % 360.0 - 180.0
+    if abs(diff) <= gate:
+        return None
+    mount = mount_from_angles(compass_heading_deg % 360.0, 0.0, 0.0)
+    cov = np.array(cal.covariance, float, copy=True)
+    params = np.array(cal.parameters, float, copy=True)
+    for n, val, sig in (("heading_deg", compass_heading_deg % 360.0, compass_sigma_deg),
+                        ("tilt_east_deg", 0.0, LEVEL_SIGMA_DEG), ("tilt_north_deg", 0.0, LEVEL_SIGMA_DEG)):
+        if n in names:
+            i = names.index(n)
+            params[i] = val
+            cov[i, :] = 0.0
+            cov[:, i] = 0.0
+            cov[i, i] = sig ** 2
+    diag = {**(getattr(cal, "diagnostics", {}) or {}),
+            "heading_source": f"compass (sun heading {cal.camera.mount.heading_deg:.1f} deg rejected: "
+                              f"{diff:+.1f} deg from the compass, gate {gate:.1f} deg)",
+            "tilt_source": "level mount prior (sun solution rejected)", "compass_gate_deg": gate}
+    return dataclasses.replace(cal, camera=Camera(cal.camera.lens, mount), parameters=params, covariance=cov,
+                               diagnostics=diag)
+
+
 def _tilt_sigma(cal, mount):
     try:
         se, sn = cal.sigma("tilt_east_deg"), cal.sigma("tilt_north_deg")
@@ -332,8 +392,14 @@ def _calibrate_station(ctx: Context, st) -> list:
                 for k, v in q.items() if v is not None] + zenith_map_records("thesis", st.name, cam)
     fn = _calibration_function("auto_calibrate")
     args = (fr.image, dict(st.lens_spec), fr.utc, st.latitude_deg, st.longitude_deg, st.altitude_m)
+    extra = [(f.image, f.utc) for f in st.frames[1:]]
     try:
-        cal = fn(*args)
+        try:
+            cal = fn(*args, extra_frames=extra)
+        except TypeError as exc:  # an auto_calibrate without extra_frames
+            if "extra_frames" not in str(exc):
+                raise
+            cal = fn(*args)
         method = str(getattr(cal, "method", "auto"))
     except NoDetectionError as exc:
         if "compass" not in str(exc):
@@ -342,6 +408,18 @@ def _calibrate_station(ctx: Context, st) -> list:
         # (+-1 deg, the thesis's digital compass, section 3.1.1).
         cal = fn(*args, compass_heading_deg=NOMINAL_HEADING_DEG, compass_sigma_deg=COMPASS_SIGMA_DEG)
         method = f"{getattr(cal, 'method', 'auto')}+compass"
+    rejected = []
+    gated = compass_gate(cal)
+    if gated is not None:
+        # The sun's heading contradicts the compass: it is recorded (and scored) as rejected, and
+        # the other estimators get the compass mount.
+        rejected = [record("calibration", f"{method}_sun_rejected", k, st.name, v,
+                           _tilt_sigma(cal, cal.camera.mount) if k == "tilt_deg" else _heading_sigma(cal),
+                           diagnostics={"heading_source": (getattr(cal, "diagnostics", {}) or {}).get("heading_source"),
+                                        "compass_heading_deg": NOMINAL_HEADING_DEG,
+                                        "compass_gate_deg": gated.diagnostics.get("compass_gate_deg")})
+                    for k, v in camera_quantities(cal.camera).items() if k in ("heading_deg", "tilt_deg")]
+        cal, method = gated, f"{method}+compass"
     ctx.calibrations[st.name] = cal
     cam = getattr(cal, "camera", cal)
     q = camera_quantities(cam)
@@ -363,7 +441,7 @@ def _calibrate_station(ctx: Context, st) -> list:
            "horizon_radius_px": None if s_f is None else s_f * g90,
            "heading_deg": sd("heading_deg"), "tilt_deg": _tilt_sigma(cal, cam.mount)}
     return [record("calibration", method, k, st.name, v, sig[k], diagnostics=diag) for k, v in q.items()
-            if v is not None] + zenith_map_records(method, st.name, cam, s_f)
+            if v is not None] + zenith_map_records(method, st.name, cam, s_f) + rejected
 
 
 def run_calibration(ctx: Context) -> None:

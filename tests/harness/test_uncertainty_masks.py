@@ -89,3 +89,32 @@ def test_unknown_segmentation_is_rejected():
         EstimateOptions(compare_segmentations=("hyta", "nope"))
     with pytest.raises(InputError, match="sun_exclusion_deg"):
         EstimateOptions(sun_exclusion_deg=-1.0)
+
+
+def test_compass_gate_rejects_a_sun_heading_that_contradicts_the_compass():
+    import dataclasses
+
+    from allsky_core.calibration import Calibration
+    from allsky_core.calibration.model import mount_from_angles
+    from allsky_core.camera import Camera
+    from synth.harness.estimate import COMPASS_GATE_MIN_DEG, compass_gate
+
+    lens = Camera.from_dict({"lens": {"projection": "equidistant", "width": 64, "height": 64, "fov_deg": 180.0,
+                                      "f_px": 20.0, "cx": 31.5, "cy": 31.5}}).lens
+    names = ("cx_px", "cy_px", "f_px", "heading_deg", "tilt_east_deg", "tilt_north_deg")
+
+    def cal(heading, source="sun"):
+        m = mount_from_angles(heading, 0.3, -0.2)
+        return Calibration(Camera(lens, m), "auto", names, np.array([31.5, 31.5, 20.0, heading, 0.3, -0.2]),
+                           np.diag([0.01, 0.01, 0.01, 0.25, 0.04, 0.04]), diagnostics={"heading_source": source})
+
+    assert compass_gate(cal(3.0)) is None  # a mounting error within the gate is the sun's to measure
+    assert compass_gate(cal(357.0)) is None  # wrapped
+    assert compass_gate(cal(128.0, source="compass (sun hidden)")) is None
+    g = compass_gate(cal(128.0))
+    assert g is not None and g.camera.mount.heading_deg == pytest.approx(0.0, abs=1e-9)
+    assert g.camera.mount.tilt_deg == pytest.approx(0.0, abs=1e-9)
+    assert g.sigma("heading_deg") == pytest.approx(1.0) and g.sigma("tilt_east_deg") == pytest.approx(1.0)
+    assert g.sigma("cx_px") == pytest.approx(0.1)  # lens part kept
+    assert "rejected" in g.diagnostics["heading_source"]
+    assert compass_gate(cal(COMPASS_GATE_MIN_DEG + 1.0)) is not None
