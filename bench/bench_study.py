@@ -11,7 +11,9 @@ Parts (run one at a time; each stays around two minutes on a 2-core machine):
   per case, parallel efficiency T1 / (2 T2), peak RSS per worker process.
 * ``others``: the ``baseline`` and ``mounting`` studies at their small profiles.
 
-Usage: ``python bench/bench_study.py [lens|thesis|scaling|others ...]`` (default: all).
+Usage: ``python bench/bench_study.py [--resume] [lens|thesis|scaling|others ...]`` (default: all).
+Each study starts from scratch (its work folder ``renders/bench-work/<study>-small`` is removed
+first: finished cases there were estimated by older code); ``--resume`` keeps them.
 """
 
 from __future__ import annotations
@@ -53,10 +55,12 @@ def _case_stats(out: Path) -> dict:
             "failed": int((cases["status"] != "ok").sum())}
 
 
-def run_builtin(name: str, workers: int = 2, profile: str = "small"):
+def run_builtin(name: str, workers: int = 2, profile: str = "small", resume: bool = False):
     spec = load_study(name, profile=profile)
-    # The case renders stay in an ignored folder (a rerun resumes there); only the report is published.
+    # The case renders stay in an ignored folder; only the report is published.
     work = REPO / "renders" / "bench-work" / f"{name}-{profile}"
+    if work.exists() and not resume:
+        shutil.rmtree(work)
     t0 = time.perf_counter()
     res = run_study(spec, work, workers=workers, progress=False)
     wall = time.perf_counter() - t0
@@ -109,17 +113,18 @@ def scaling():
 
 
 def main(parts):
-    parts = parts or ["lens", "thesis", "scaling", "others"]
+    resume = "--resume" in parts
+    parts = [p for p in parts if p != "--resume"] or ["lens", "thesis", "scaling", "others"]
     for p in parts:
         if p == "lens":
-            run_builtin("lens-comparison")
+            run_builtin("lens-comparison", resume=resume)
         elif p == "thesis":
-            run_builtin("thesis-reproduction")
+            run_builtin("thesis-reproduction", resume=resume)
         elif p == "scaling":
             scaling()
         elif p == "others":
-            run_builtin("baseline")
-            run_builtin("mounting")
+            run_builtin("baseline", resume=resume)
+            run_builtin("mounting", resume=resume)
         else:
             raise SystemExit(f"unknown part {p!r}; expected lens, thesis, scaling or others")
 

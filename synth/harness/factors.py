@@ -193,7 +193,7 @@ FACTORS = {f.name: f for f in (
     Factor("seed", "scene", _set_seed, "cloud field, render and noise seed [-]"),
     Factor("representation", "scene", _set_representation, "cloud representation: surface or volume"),
     Factor("method", "estimate", None, "estimator preset: 'auto' (our calibration) or 'thesis'"),
-    Factor("segmentation", "estimate", None, "cloud segmentation method (hyta, rbr, hsv_thesis)"),
+    Factor("segmentation", "estimate", None, "cloud segmentation method (clear_sky_fit, hyta, rbr, hsv_thesis)"),
 )}
 
 
