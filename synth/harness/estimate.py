@@ -67,8 +67,14 @@ class EstimateOptions:
         Further segmentation methods whose cloud fraction is recorded (and scored) next to
         the main one, so that every report shows their errors (the thesis's HSV rule included).
     sun_exclusion_deg : float
-        Radius of the disc around the sun (SPA) removed from the geometry estimators' cloud
+        Radius of the disc around the sun (SPA) removed from the cloud-base estimators' cloud
         masks: circumsolar glare segments as cloud but has no parallax [deg].
+    sun_exclusion_location_deg : float
+        The same for cloud location, width and top (0 = none). A cloud that reaches into the
+        disc is cut there, so its footprint centroid and widths are wrong: on the reference pair
+        ``equidistant-1000`` a cloud 7 deg from the sun seen from B was located 55 % short and
+        70 % narrow with 20 deg, 5 % and 2 % (Feret) without; ``clear_sky_fit`` models the
+        circumsolar sky, so glare is not taken for cloud there [deg].
     """
 
     method: str = "auto"
@@ -76,14 +82,17 @@ class EstimateOptions:
     zenith_max_deg: float = 70.0
     compare_segmentations: tuple = ("hyta", "rbr", "hsv_thesis")
     sun_exclusion_deg: float = 20.0
+    sun_exclusion_location_deg: float = 0.0
 
     def __post_init__(self):
         if self.method not in METHOD_PRESETS:
             raise InputError(f"method: unknown estimator preset {self.method!r}; expected one of {METHOD_PRESETS}")
         if not 0 < self.zenith_max_deg <= 90:
             raise InputError(f"zenith_max_deg: expected 0 < value <= 90 deg, got {self.zenith_max_deg!r}")
-        if not 0 <= self.sun_exclusion_deg < 90:
-            raise InputError(f"sun_exclusion_deg: expected 0 <= value < 90 deg, got {self.sun_exclusion_deg!r}")
+        for name in ("sun_exclusion_deg", "sun_exclusion_location_deg"):
+            v = getattr(self, name)
+            if not 0 <= v < 90:
+                raise InputError(f"{name}: expected 0 <= value < 90 deg, got {v!r}")
         from allsky_core.cloudiness import METHODS  # noqa: PLC0415
 
         segs = (self.segmentation, *self.compare_segmentations)
@@ -128,9 +137,10 @@ class Context:
     def main_segmentation(self) -> str:
         return "hsv_thesis" if self.options.method == "thesis" else self.options.segmentation
 
-    def geo_kw(self, st, frame: int = 0) -> dict:
+    def geo_kw(self, st, frame: int = 0, location: bool = False) -> dict:
         """``utc`` (and sun-disc radius) for the geometry estimators' circumsolar exclusion."""
-        return {"utc": st.frames[frame].utc, "sun_exclusion_deg": self.options.sun_exclusion_deg}
+        r = self.options.sun_exclusion_location_deg if location else self.options.sun_exclusion_deg
+        return {"utc": st.frames[frame].utc, "sun_exclusion_deg": r}
 
     def scene_base(self, station: str | None = None):
         """The best scene-level cloud-base record involving ``station`` (network, then pairs), or None."""
@@ -848,7 +858,7 @@ def _locate_station(ctx: Context, st) -> list:
         raise InputError(f"station {st.name}: no cloud-base estimate to put the clouds on")
     cam = ctx.camera(st.name)
     ref = _position(ctx.obs.reference)
-    kw = dict(station=st.name, segmentation=ctx.seg(st.name), reference=ref, **ctx.geo_kw(st),
+    kw = dict(station=st.name, segmentation=ctx.seg(st.name), reference=ref, **ctx.geo_kw(st, location=True),
               cloud_base_sigma_m=scene["sigma"] or 0.0)
     img = st.frames[0].image
     locs = geo.locate_clouds(img, cam, scene["estimate"], _position(st), **kw)
@@ -936,11 +946,11 @@ def _cloud_top_pair(ctx: Context, a, b, method: str) -> list:
             if method == "xor_exclusion":
                 est = mod.cloud_top_xor(a.frames[0].image, b.frames[0].image, ctx.camera(a.name), ctx.camera(b.name),
                                         _position(a), _position(b), base, loc["pixel"], cloud=loc["cloud"],
-                                        segmentation=ctx.seg(a.name), **ctx.geo_kw(a))
+                                        segmentation=ctx.seg(a.name), **ctx.geo_kw(a, location=True))
             else:
                 est = mod.cloud_top_direct(a.frames[0].image, ctx.camera(a.name), _position(a), loc["pixel"],
                                            loc["estimate"], cloud=loc["cloud"], distance_sigma_m=loc["sigma"] or 0.0,
-                                           segmentation=ctx.seg(a.name), **ctx.geo_kw(a))
+                                           segmentation=ctx.seg(a.name), **ctx.geo_kw(a, location=True))
         except Exception as exc:  # noqa: BLE001 (per-cloud failures are summarised below)
             errors.append(f"{loc['cloud']}: {type(exc).__name__}: {exc}")
             continue

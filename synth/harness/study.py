@@ -62,7 +62,8 @@ CASE = "case.json"
 
 _TOP_KEYS = {"name", "description", "scene", "render", "fixed", "estimate", "factors", "profiles", "report"}
 _RENDER_KEYS = {"size", "spp", "seed", "max_depth", "representation"}
-_ESTIMATE_KEYS = {"method", "segmentation", "zenith_max_deg", "compare_segmentations", "sun_exclusion_deg"}
+_ESTIMATE_KEYS = {"method", "segmentation", "zenith_max_deg", "compare_segmentations", "sun_exclusion_deg",
+                  "sun_exclusion_location_deg"}
 
 
 @dataclasses.dataclass(frozen=True)
