@@ -7,10 +7,13 @@ wind; images 256 px, sensor noise on. Then runs, with the true camera as the
 calibration (so that only the geometry is measured) and the observation's
 wind and GPS positions:
 
-* one-camera cloud base (frames 0 and 1 of A, exact wind);
+* one-camera cloud base (frames 0 and 1 of A, exact wind): far-outline sweep
+  (default) and feature tracking;
 * two-camera cloud base: sparse stereo and plane sweep (frame 0);
-* cloud position (centroid on the plane at the plane-sweep base) vs the true
-  base centre, as a fraction of the range;
+* cloud position (``centroid="far_edge"``, the default, and the footprint
+  centroid) on the plane at the plane-sweep base vs the true centre
+  (``centre_enu_m``: the middle of the cloud's horizontal extent, which the
+  scorer uses), as a fraction of the range;
 * cloud top: XOR exclusion and top-edge elevation, at the plane-sweep base;
 * the default plane sweep is ``target="edge"`` (far outline, lower quartile of
   per-pixel heights); for comparison the previous ZNCC sweep over the cloud
@@ -133,9 +136,12 @@ def run_case(rd, rows, tag):
 
     wind = oa["wind"]
     utc = oa["frames"][0]["utc"]
-    bases("one_camera_tracking", lambda: cloud_base_one_camera(
+    bases("one_camera_edge", lambda: cloud_base_one_camera(
         ia, ia1, ca, 60.0, wind["speed_mps"], wind["direction_deg"], station_altitude_m=pa["altitude_m"],
         utc=utc, position=pa))
+    bases("one_camera_tracking", lambda: cloud_base_one_camera(
+        ia, ia1, ca, 60.0, wind["speed_mps"], wind["direction_deg"], station_altitude_m=pa["altitude_m"],
+        utc=utc, position=pa, approach="tracking"))
     bases("stereo_sparse", lambda: cloud_base_stereo_sparse(ia, ib, ca, cb, pa, pb, utc=utc))
     bases("plane_sweep_all", lambda: cloud_base_plane_sweep([ia, ib], [ca, cb], [pa, pb], utc=utc, target="all"))
     bases("plane_sweep_zncc_base", lambda: cloud_base_plane_sweep([ia, ib], [ca, cb], [pa, pb], utc=utc, target="base"))
@@ -146,6 +152,26 @@ def run_case(rd, rows, tag):
     alts["scene"] = sw.altitude_m
     try:
         locs = locate_clouds(ia, ca, alts, pa, utc=utc)
+        outl = {c.cloud: c.diagnostics["median_height_m"] + pa["altitude_m"] for c in sw.clouds
+                if "median_height_m" in c.diagnostics}
+        for L in locate_clouds(ia, ca, alts, pa, utc=utc, outline_altitude_m=outl):
+            tc = truth_of(na, ta, L.pixel)
+            if tc is None:
+                continue
+            true_c = np.array(tc["centre_enu_m"][:2]) - np.array(ta["position_enu_m"][:2])
+            err = float(np.linalg.norm(L.centroid_enu_m[:2] - true_c))
+            rng = float(np.linalg.norm(true_c))
+            rows.append((tag, "georef_far_outline_alt", "position", err, rng, err / max(rng, 1e-9), ""))
+            print(f"{tag:28s} {'georef_far_outline_alt':22s} position   err {err:7.1f} m of range {rng:7.1f} m = {err / max(rng, 1e-9):.3f}", flush=True)
+        for L in locate_clouds(ia, ca, alts, pa, utc=utc, centroid="footprint"):
+            tc = truth_of(na, ta, L.pixel)
+            if tc is None:
+                continue
+            true_c = np.array(tc["centre_enu_m"][:2]) - np.array(ta["position_enu_m"][:2])
+            err = float(np.linalg.norm(L.centroid_enu_m[:2] - true_c))
+            rng = float(np.linalg.norm(true_c))
+            rows.append((tag, "georef_footprint", "position", err, rng, err / max(rng, 1e-9), ""))
+            print(f"{tag:28s} {'georef_footprint':22s} position   err {err:7.1f} m of range {rng:7.1f} m = {err / max(rng, 1e-9):.3f}", flush=True)
     except Exception as e:
         print(f"{tag:28s} location FAILED {type(e).__name__}: {e}")
         return

@@ -402,6 +402,7 @@ def locate_clouds(
     utc=None,
     sun_exclusion_deg: float = 20.0,
     centroid: str = "far_edge",
+    outline_altitude_m=None,
 ) -> tuple:
     """Locate every cloud of an image on the cloud-base plane, with its widths.
 
@@ -446,6 +447,15 @@ def locate_clouds(
         and the lateral outline its widest extent. Assumes a footprint as long
         as it is wide. ``"footprint"``: the centroid of the whole footprint
         (thesis section 2.2.4).
+    outline_altitude_m : float or mapping, optional
+        Altitude of the cloud's far outline above sea level [m] (one value or
+        label -> altitude, like ``cloud_base_altitude_m``), e.g. the median
+        far-outline height of the plane sweep
+        (``CloudBaseEstimate.diagnostics["median_height_m"]`` + station
+        altitude): the outline of a cumulus lies a few per cent above its
+        flat base, and a far edge put on the base plane falls short of the
+        cloud by that fraction. With ``"far_edge"`` the centre is placed on
+        the plane at this altitude; by default at the base.
 
     Returns
     -------
@@ -510,6 +520,14 @@ def locate_clouds(
             lo, hi = s_acr.min() - res / 2, s_acr.max() + res / 2
             far = s_los.max() + res / 2
             c = st[:2] + los * (far - (hi - lo) / 2) + acr * ((hi + lo) / 2)
+            if outline_altitude_m is not None:
+                oa_ = (outline_altitude_m.get(label, outline_altitude_m.get("scene"))
+                       if isinstance(outline_altitude_m, dict) else outline_altitude_m)
+                if oa_ is not None:
+                    ho = _plane_height(float(oa_), ref, st)
+                    if not ho > st[2]:
+                        raise BelowHorizonError(f"outline_altitude_m: {oa_} m is not above the camera")
+                    c = st[:2] + (c - st[:2]) * (ho - st[2]) / (h - st[2])
         centroid = np.array([c[0], c[1], h])
         dist, bearing, slant = distance_bearing(centroid, st)
         zen = math.degrees(math.atan2(dist, h - st[2]))

@@ -109,7 +109,7 @@ def test_one_camera_base_far_outline(scenes):
 def test_position_far_edge_beats_footprint(scenes):
     from allsky_core.geometry import cloud_base_plane_sweep, locate_clouds
 
-    far, foot = [], []
+    far, foot, outline = [], [], []
     for rd in scenes:
         oa, ta, ca, ia, npz = _load(rd, "A")
         ob, _, cb, ib, _ = _load(rd, "B")
@@ -117,6 +117,12 @@ def test_position_far_edge_beats_footprint(scenes):
         sw = cloud_base_plane_sweep([ia, ib], [ca, cb], [oa["position"], ob["position"]], utc=utc)
         alts = {c.cloud: c.altitude_m for c in sw.clouds}
         alts["scene"] = sw.altitude_m
+        outl = {c.cloud: c.diagnostics["median_height_m"] + oa["position"]["altitude_m"] for c in sw.clouds}
+        for L in locate_clouds(ia, ca, alts, oa["position"], utc=utc, outline_altitude_m=outl):
+            t = _truth(npz, ta, L.pixel)
+            if t is not None:
+                c = np.array(t["centre_enu_m"][:2]) - np.array(ta["position_enu_m"][:2])
+                outline.append(np.linalg.norm(L.centroid_enu_m[:2] - c) / np.linalg.norm(c))
         for mode, acc in (("far_edge", far), ("footprint", foot)):
             for L in locate_clouds(ia, ca, alts, oa["position"], utc=utc, centroid=mode):
                 t = _truth(npz, ta, L.pixel)
@@ -125,6 +131,8 @@ def test_position_far_edge_beats_footprint(scenes):
                 c = np.array(t["centre_enu_m"][:2]) - np.array(ta["position_enu_m"][:2])
                 acc.append(np.linalg.norm(L.centroid_enu_m[:2] - c) / np.linalg.norm(c))
     assert len(far) >= 5
-    # measured: far edge median 5.5 % (worst 7.7 %), footprint 11.3 %; the goal, 2 %, is NOT met
+    # measured: far edge median 5.5 % (worst 7.7 %), with the far outline's altitude 5.4 % (worst 8.4 %),
+    # footprint 11.3 %; the goal, 2 %, is NOT met
     assert np.median(far) < 0.08
+    assert np.median(outline) < 0.08
     assert np.median(far) < 0.7 * np.median(foot)
