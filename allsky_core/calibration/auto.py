@@ -82,7 +82,7 @@ def _tilt_from_horizon(lens: Lens, points_px):
 def auto_calibrate(image_uint8, lens_spec: dict, utc: str, latitude_deg: float, longitude_deg: float,
                    altitude_m: float = 0.0, *, compass_heading_deg: float | None = None,
                    compass_sigma_deg: float = 1.0, extra_frames=(), tilt_prior_sigma_deg: float = 1.0,
-                   sun_min_area_px: int = 5, sun_ring_sigmas: float = 3.0) -> Calibration:
+                   sun_min_area_px: int | None = None, sun_ring_sigmas: float = 3.0) -> Calibration:
     """Calibrate from one sky image: circle -> principal point and scale; sun -> heading.
 
     Parameters
@@ -108,9 +108,12 @@ def auto_calibrate(image_uint8, lens_spec: dict, utc: str, latitude_deg: float, 
         Standard error of each tilt component where the image cannot show the tilt
         (FOV <= 180 deg, or no image circle): the level mounting's accuracy [deg].
         The sun's zenith angle then refines the tilt towards the sun.
-    sun_min_area_px : int
-        Smallest saturated sun core [px^2]: a saturated sun blooms, while a single
-        saturated pixel may be a cloud edge or render noise.
+    sun_min_area_px : int, optional
+        Smallest saturated sun core [px^2]: a saturated sun blooms, while small
+        saturated specks are bright cloud edges or render noise. Default
+        ``max(3, 5 (min(W, H) / 128)^2)``, from rendered study scenes (bloomed sun
+        cores 9-30 px at 128 px and 29-132 px at 256 px; cloud specks 1-3 px at
+        128 px and up to 8 px at 256 px).
     sun_ring_sigmas : float
         Half-width of the ring of the SPA zenith angle on which a sun candidate
         must lie, in standard deviations of the tilt prior and a 1 px centroid error [-].
@@ -218,6 +221,9 @@ def auto_calibrate(image_uint8, lens_spec: dict, utc: str, latitude_deg: float, 
         diag["tilt_source"] += f"; prior 0 +- {float(tilt_prior_sigma_deg):g} deg (mounting accuracy)"
     tilt = np.asarray(tilt, float)
     frames = [(img, utc)] + [(check_image(im, "extra_frames[i].image", (h, w)), str(u)) for im, u in extra_frames]
+    if sun_min_area_px is None:
+        sun_min_area_px = max(3, int(round(5.0 * (min(w, h) / 128.0) ** 2)))
+    diag["sun_min_area_px"] = int(sun_min_area_px)
     obs, why = _sun_observations(lens, tilt, tilt_cov, frames, latitude_deg, longitude_deg, altitude_m,
                                  min_area_px=sun_min_area_px, ring_sigmas=sun_ring_sigmas)
     diag["sun_frames"] = [o[3] for o in obs] if obs else []

@@ -32,8 +32,9 @@ from allsky_core.errors import DegenerateGeometryError, InputError, NoDetectionE
 #: Systematic error of an edge-derived circle centre, measured on rendered images (256 px: image-circle
 #: and horizon centres off by up to 0.1 px while their fits claim 0.005 px) [px].
 EDGE_SYSTEMATIC_PX = 0.05
-#: Relative systematic error of a detected horizon radius (renders: -0.06 % to -0.11 %) [-].
-HORIZON_RADIUS_SYSTEMATIC = 0.001
+#: Relative systematic error of a detected horizon radius (renders with a 1 px edge window: -0.04 % at
+#: 256 px, -0.15 % at 128 px, level camera; see :func:`detect_horizon`) [-].
+HORIZON_RADIUS_SYSTEMATIC = 0.0015
 
 
 def srgb_to_linear(image_uint8) -> np.ndarray:
@@ -253,7 +254,7 @@ def detect_image_circle(image_uint8, *, n_rays: int = 720, window_px: float = 1.
 
 def detect_horizon(image_uint8, centre_px, radius_guess_px: float, *, outer_limit_px: float | None = None,
                    band: float = 0.08, n_rays: int = 720, channel: str = "blue",
-                   window_px: float = 1.5) -> CircleFit:
+                   window_px: float = 1.0) -> CircleFit:
     """Horizon ring (sky above, ground below) of a fisheye image with FOV > 180 deg.
 
     Parameters
@@ -272,9 +273,12 @@ def detect_horizon(image_uint8, centre_px, radius_guess_px: float, *, outer_limi
         ``"blue"`` (linear blue, best sky/ground contrast) or ``"luminance"``.
     window_px : float
         Half-width of the integration window, and length of the level windows [px].
-        Narrow (1.5 px) because rendered skies darken within a pixel or two of the
+        Narrow (1 px) because rendered skies darken within a pixel or two of the
         horizon (environment-map interpolation); a wider window counts that as
-        part of the edge and pulls the ring inwards (-0.2 % at 2 px, 256 px images).
+        part of the edge and pulls the ring inwards, more so at low resolution
+        (rendered study scenes, FOV 190 deg, level camera, blue channel: mean radius
+        error -0.15 % at 1 px, -0.37 % at 1.5 px, -0.44 % at 2 px for 128 px images;
+        -0.04 %, -0.11 %, -0.21 % for 256 px).
 
     Returns
     -------
