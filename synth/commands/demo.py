@@ -7,7 +7,7 @@ from pathlib import Path
 
 from synth.harness.estimate import estimate_dir
 from synth.harness.scene_report import write_scene_report
-from synth.harness.score import format_table, score_dir
+from synth.harness.score import format_table, score_dir, scorecard
 
 
 def run(args) -> int:
@@ -30,5 +30,8 @@ def run(args) -> int:
     print(f"render {t1 - t0:.1f} s, estimate {t2 - t1:.1f} s, score and report {time.perf_counter() - t2:.1f} s")
     print(f"estimates: {est_path}")
     print(f"scores: {render_dir / 'score.json'}")
+    print()
+    print(f"Scorecard of the default scene ({render_dir}):")
+    print(scorecard(scores))
     print(f"report: {report}")
     return 0

@@ -423,13 +423,14 @@ def _calibrate_station(ctx: Context, st) -> list:
     if gated is not None:
         # The sun's heading contradicts the compass: it is recorded (and scored) as rejected, and
         # the other estimators get the compass mount.
-        rejected = [record("calibration", f"{method}_sun_rejected", k, st.name, v,
+        rejected = [record("calibration", f"{getattr(cal, 'method', 'auto')}_sun_rejected", k, st.name, v,
                            _tilt_sigma(cal, cal.camera.mount) if k == "tilt_deg" else _heading_sigma(cal),
                            diagnostics={"heading_source": (getattr(cal, "diagnostics", {}) or {}).get("heading_source"),
                                         "compass_heading_deg": NOMINAL_HEADING_DEG,
                                         "compass_gate_deg": gated.diagnostics.get("compass_gate_deg")})
                     for k, v in camera_quantities(cal.camera).items() if k in ("heading_deg", "tilt_deg")]
-        cal, method = gated, f"{method}+compass"
+        cal = gated
+        method = method if method.endswith("+compass") else f"{method}+compass"
     ctx.calibrations[st.name] = cal
     cam = getattr(cal, "camera", cal)
     q = camera_quantities(cam)

@@ -392,3 +392,34 @@ def format_table(scores: list, columns=TABLE_COLUMNS) -> str:
     ok = sum(1 for s in scores if s.get("status") == "ok")
     out.append(f"{ok} of {len(scores)} records scored")
     return "\n".join(out)
+
+
+def scorecard(scores: list) -> str:
+    """A compact summary of score records: one line per estimator/method/quantity.
+
+    Columns: records scored of all, median and largest |error| (quantity unit), median
+    |relative error| [%], share of 95 % intervals that hold the truth [%], records that
+    failed or could not be scored.
+    """
+    groups: dict = {}
+    for s in scores:
+        key = (s.get("estimator") or "-", s.get("method") or "-", s.get("quantity") or "-")
+        groups.setdefault(key, []).append(s)
+    cols = ("estimator", "method", "quantity", "scored", "median_abs_error", "max_abs_error",
+            "median_abs_rel_%", "ci95_cover_%", "not_scored")
+    rows = []
+    for key, rs in groups.items():
+        ok = [r for r in rs if r.get("status") == "ok" and r.get("error") is not None]
+        err = [abs(r["error"]) for r in ok]
+        rel = [abs(r["rel_error"]) for r in ok if r.get("rel_error") is not None]
+        cov = [bool(r["covered"]) for r in ok if r.get("covered") is not None]
+        rows.append([*key, f"{len(ok)}/{len(rs)}", _fmt(float(np.median(err))) if err else "-",
+                     _fmt(float(max(err))) if err else "-", _fmt(100 * float(np.median(rel))) if rel else "-",
+                     _fmt(100 * float(np.mean(cov))) if cov else "-",
+                     ", ".join(f"{k} {v}" for k, v in Counter(r.get("status") for r in rs
+                                                               if r.get("status") != "ok").items()) or "-"])
+    widths = [max(len(c), *(len(r[i]) for r in rows)) if rows else len(c) for i, c in enumerate(cols)]
+    out = ["  ".join(c.ljust(w) for c, w in zip(cols, widths))]
+    out.append("-" * len(out[0]))
+    out += ["  ".join(x.ljust(w) for x, w in zip(r, widths)) for r in rows]
+    return "\n".join(out)
