@@ -25,7 +25,25 @@ wind and GPS positions:
 Each estimate is associated with a true cloud through ``truth/frame_000.npz:cloud_id``
 at its representative pixel. Prints one line per estimate and a summary.
 
-Usage: ``python bench/bench_geometry.py [--out DIR] [--spp N] [--size PX] [--proj P ...] [--rep surface volume]``
+Measured (256 px, 16 spp, noise on, true cameras; median |relative error| over
+4 projections x 3 clouds, surface / volume; "before" = the ZNCC sweep, feature
+tracking and footprint centroid that were the defaults):
+
+=============================  ==========================  ==========================
+quantity                       bench clouds                validation clouds
+=============================  ==========================  ==========================
+two-camera base (plane_sweep)  0.119/0.104 -> 0.021/0.017  0.277/0.086 -> 0.027/0.032
+one-camera base, exact wind    0.127/0.125 -> 0.032/0.043  0.082/0.113 -> 0.023/0.034
+position / range (est. base)   0.077/0.112 -> 0.043/0.038  0.095/0.111 -> 0.021/0.031
+=============================  ==========================  ==========================
+
+(position "before" is the footprint centroid at the new base; at the old, too
+high base it was 0.072/0.036 by compensation of two errors). Sparse SIFT
+stereo still fails on most renders (too few consistent matches); XOR cloud
+top got worse (0.091/0.064 -> 0.128/0.160: with the base no longer 10 % high
+its own low bias shows).
+
+Usage: ``python bench/bench_geometry.py [--out DIR] [--spp N] [--size PX] [--proj P ...] [--rep surface volume] [--clouds bench|validation]``
 """
 
 from __future__ import annotations
