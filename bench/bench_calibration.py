@@ -1,9 +1,15 @@
 """Calibration figures: accuracy against the issue-3 goals, and timings.
 
-Run ``.venv/bin/python bench/bench_calibration.py [--rendered]``. Analytic
-cases use tests/calibration/calib_skysim.py (supersampled sky through a known
-Camera, Poisson-Gaussian noise, 8 bit); ``--rendered`` also renders the
-built-in ``calib_grid`` and ``sun_track`` scenes at 256 px (about 15 s).
+Run ``.venv/bin/python bench/bench_calibration.py [--rendered] [--study] [--sweeps]``.
+Analytic cases use tests/calibration/calib_skysim.py (supersampled sky through a
+known Camera, Poisson-Gaussian noise, 8 bit); ``--rendered`` also renders the
+built-in ``calib_grid`` and ``sun_track`` scenes at 256 px (about 15 s);
+``--study`` renders 20 study-like scenes (``scenes/studies/scenes/pair.toml``
+with clouds, two stations, two frames; 128 and 256 px, 4 spp; about 2 min) and
+scores ``auto_calibrate`` on every station and frame (heading median and P95,
+horizon radius, hidden suns); ``--sweeps`` runs the long rendered sweeps that
+were tests (four families at FOV 180 from grid and sun track; 30 grid seeds for
+the z-scores; about 3 min).
 """
 
 from __future__ import annotations
@@ -179,12 +185,142 @@ def rendered():
                           f"{math.hypot(a.values['tilt_east_deg'] - tr['tilt_east_deg'], a.values['tilt_north_deg'] - tr['tilt_north_deg']):.3f} deg")
 
 
+def study_cases():
+    """Factor values of the study-like scenes (pair.toml): FOV 180 lenses and tilted FOV 190 cameras."""
+    cases = [dict(projection=p, fov_deg=180.0, seed=s, cloud_base_m=1500)
+             for p in FAM for s in (1, 2)]
+    cases += [dict(fov_deg=190.0, tilt_deg=t, heading_deg=h, seed=s)
+              for t, h, s in ((0.0, 0.0, 1), (1.5, 5.0, 2), (3.0, 0.0, 3), (1.5, 0.0, 4))]
+    # Low clouds: the sun is near or behind a cloud for station B.
+    cases += [dict(projection=p, fov_deg=180.0, seed=s, cloud_base_m=500)
+              for p in ("equidistant", "stereographic") for s in (1, 2, 3)]
+    cases += [dict(fov_deg=190.0, tilt_deg=2.0, seed=s, cloud_base_m=500) for s in (1, 2)]
+    return cases
+
+
+def study(sizes=(128, 256)):
+    import tomllib
+
+    from synth.harness.factors import apply_scene_factors
+    from synth.io import read_image
+    from synth.render import render_scene
+
+    from allsky_core.calibration.model import tilt_vector_from_mount
+    from allsky_core.errors import NoDetectionError
+
+    base = tomllib.loads((ROOT / "scenes" / "studies" / "scenes" / "pair.toml").read_text())
+    print("== auto_calibrate on study-like scenes (pair.toml, clouds, noise, 4 spp); truth read only to score")
+    with tempfile.TemporaryDirectory() as tmp:
+        for size in sizes:
+            rows = {"single": [], "two frames": []}
+            t_render = 0.0
+            for k, c in enumerate(study_cases()):
+                t = time.perf_counter()
+                root = render_scene(apply_scene_factors(base, c), pathlib.Path(tmp) / f"{size}_{k}", size=size,
+                                    spp=4, progress=False)
+                t_render += time.perf_counter() - t
+                for st in ("A", "B"):
+                    sdir = root / st
+                    obs = json.loads((sdir / "observation.json").read_text())
+                    cam = Camera.from_dict(json.loads((sdir / "truth" / "truth.json").read_text())["camera"])
+                    imgs = [read_image(sdir / f["image"]) for f in obs["frames"]]
+                    utcs = [f["utc"] for f in obs["frames"]]
+                    p = obs["position"]
+                    runs = [("single", i, {}) for i in range(len(imgs))]
+                    runs.append(("two frames", 0, {"extra_frames": list(zip(imgs[1:], utcs[1:]))}))
+                    for mode, i, kw in runs:
+                        args = (imgs[i], obs["lens"], utcs[i], p["latitude_deg"], p["longitude_deg"], p["altitude_m"])
+                        try:
+                            cal = auto_calibrate(*args, **kw)
+                            sun = True
+                        except NoDetectionError:
+                            cal = auto_calibrate(*args, compass_heading_deg=0.0, **kw)
+                            sun = False
+                        dh = (cal.values["heading_deg"] - cam.mount.heading_deg + 180) % 360 - 180
+                        te, tn = tilt_vector_from_mount(cam.mount)
+                        dt = math.hypot(cal.values["tilt_east_deg"] - te, cal.values["tilt_north_deg"] - tn)
+                        rows[mode].append((sun, dh, cal.sigma("heading_deg"), cal.values["f_px"] / cam.lens.f_px - 1,
+                                           dt, c["fov_deg"]))
+            print(f"  {size} px ({len(study_cases())} scenes x 2 stations, render {t_render:.0f} s):")
+            for mode, rr in rows.items():
+                a = np.array([r[:5] for r in rr], float)
+                fov = np.array([r[5] for r in rr])
+                sun = a[:, 0] > 0
+                dh = np.abs(a[sun, 1])
+                z = a[sun, 1] / a[sun, 2]
+                print(f"    {mode:10s}: sun used {sun.sum()}/{len(a)} (else compass); heading |err| median "
+                      f"{np.median(dh):.3f} P95 {np.percentile(dh, 95):.3f} max {dh.max():.3f} deg, sigma median "
+                      f"{np.median(a[sun, 2]):.3f} deg, |z| > 3: {int(np.sum(np.abs(z) > 3))}")
+                for lab, m in (("FOV 180 image circle", fov <= 180), ("FOV 190 horizon", fov > 180)):
+                    dr = 100 * a[m, 3]
+                    print(f"      {lab}: scale (horizon radius) err mean {dr.mean():+.3f} % [{dr.min():+.3f}, "
+                          f"{dr.max():+.3f}]; tilt err median {np.median(a[m, 4]):.3f} max {a[m, 4].max():.3f} deg")
+
+
+def sweeps():
+    """The long rendered sweeps (formerly slow tests), printing figures against the goals."""
+    from synth.io import read_image
+    from synth.render import render_scene
+    from synth.scene import read_scene_dict
+
+    def load(root):
+        sdir = pathlib.Path(root) / "A"
+        obs = json.loads((sdir / "observation.json").read_text())
+        truth = json.loads((sdir / "truth" / "truth.json").read_text())
+        return obs, Camera.from_dict(truth["camera"]), [read_image(sdir / f["image"]) for f in obs["frames"]]
+
+    def errs(cal, cam):
+        tr = dict(zip(cal.parameter_names, camera_to_parameters(cam)))
+        v = cal.values
+        zt, _ = cam.project(np.array([0.0, 0.0, 1.0]))
+        return (cal.diagnostics["candidate"], cal.rmse_px, math.hypot(*(cal.zenith_pixel - zt)),
+                v["heading_deg"] - tr["heading_deg"],
+                math.hypot(v["tilt_east_deg"] - tr["tilt_east_deg"], v["tilt_north_deg"] - tr["tilt_north_deg"]))
+
+    print("== rendered family sweep, FOV 180, 256 px (goals: family 4/4, rmse 0.3 px, zenith 0.2 px, "
+          "heading and tilt 0.1 deg)")
+    with tempfile.TemporaryDirectory() as tmp:
+        for proj in FAM:
+            for name in ("calib_grid", "sun_track"):
+                data, _ = read_scene_dict(name)
+                data["stations"][0]["camera"].update(projection=proj, fov_deg=180.0)
+                obs, cam, imgs = load(render_scene(data, pathlib.Path(tmp) / f"{name}_{proj}", size=256,
+                                                   progress=False))
+                if name == "calib_grid":
+                    cal = calibrate_grid(imgs[0], obs["lens"], GridLayout())
+                else:
+                    p = obs["position"]
+                    cal = calibrate_sun_track(imgs, [f["utc"] for f in obs["frames"]], obs["lens"],
+                                              p["latitude_deg"], p["longitude_deg"], p["altitude_m"])
+                c, rmse, dz, dh, dt = errs(cal, cam)
+                print(f"  {proj:13s} {name:10s} -> {c:13s} rmse {rmse:.3f} px, zenith {dz:.3f} px, heading "
+                      f"{dh:+.3f} deg, tilt {dt:.3f} deg")
+        print("== z-scores of the grid calibration over 30 render and noise seeds (256 px; consistent: std ~1)")
+        z = []
+        for seed in range(30):
+            obs, cam, imgs = load(render_scene("calib_grid", pathlib.Path(tmp) / f"g{seed}", size=256,
+                                               seed=seed + 1, progress=False))
+            cal = calibrate_grid(imgs[0], obs["lens"], GridLayout())
+            z.append((cal.parameters - camera_to_parameters(cam)) / np.sqrt(np.diag(cal.covariance)))
+        z = np.array(z)
+        print("  z std  " + ", ".join(f"{n} {v:.2f}" for n, v in zip(cal.parameter_names, z.std(axis=0))))
+        print("  z mean " + ", ".join(f"{n} {v:+.2f}" for n, v in zip(cal.parameter_names, z.mean(axis=0))))
+
+
 if __name__ == "__main__":
     ap = argparse.ArgumentParser(description=__doc__)
     ap.add_argument("--rendered", action="store_true", help="also render and calibrate the built-in scenes")
+    ap.add_argument("--study", action="store_true", help="score auto_calibrate on rendered study-like scenes")
+    ap.add_argument("--sweeps", action="store_true", help="the long rendered sweeps (family, 30 seeds)")
+    ap.add_argument("--only", action="store_true", help="skip the analytic figures")
     a = ap.parse_args()
-    circles()
-    points()
-    thesis_bias()
+    if not a.only:
+        circles()
+        points()
+        thesis_bias()
     if a.rendered:
         rendered()
+    if a.study:
+        study()
+    if a.sweeps:
+        sweeps()

@@ -9,15 +9,27 @@
    circle or 90 deg at the horizon. For FOV > 180 deg with both rings visible,
    the principal point is the image circle's centre and the tilt is the
    least-squares rotation that puts the horizon points at zenith 90 deg.
-3. The heading puts the SPA sun azimuth at the sun's centroid
-   (:func:`allsky_core.calibration.sun.heading_from_sun`), replacing the
-   thesis's +-1 deg compass.
+3. The sun is verified before it is used: a saturated, compact, round core of
+   a bloomed size, lying on the ring of the SPA zenith angle (the sun's zenith
+   angle is known whatever the heading, so with the principal point, scale and
+   tilt prior its radius in the image is known). A speck of bright cloud, a
+   blob off that ring, or frames that disagree are not taken for the sun; a
+   hidden sun raises :class:`NoDetectionError` so the caller can fall back on a
+   compass (thesis: +-1 deg).
+4. Heading and tilt are then adjusted by least squares from the sun pixels of
+   every frame given (``extra_frames``), with the circle fit (principal point,
+   scale) and the tilt as priors: the horizon ring's tilt for FOV > 180 deg
+   with both rings, else level +- ``tilt_prior_sigma_deg`` (the mounting
+   accuracy), which the sun's zenith angle refines towards the sun. Each sun
+   gives two constraints (zenith and azimuth), cf. Urquhart et al. (2016),
+   doi:10.5194/amt-9-4279-2016.
 
 Uncertainties are propagated from the circle fits' covariances (plus the
 systematic edge error measured on renders, :data:`EDGE_SYSTEMATIC_PX`) and the
 sun centroid's standard error. What a single image cannot give (the projection
-family, the tilt of a FOV <= 180 deg lens) is taken from the data sheet or
-set to zero, and reported so in ``diagnostics``.
+family; the tilt of a FOV <= 180 deg lens across the sun's azimuth) is taken
+from the data sheet or the tilt prior, and reported so in ``diagnostics`` and in
+the covariance (the unknown tilt widens the heading's standard error).
 """
 
 from __future__ import annotations
@@ -220,7 +232,11 @@ def auto_calibrate(image_uint8, lens_spec: dict, utc: str, latitude_deg: float, 
     if not tilt_from_horizon:
         diag["tilt_source"] += f"; prior 0 +- {float(tilt_prior_sigma_deg):g} deg (mounting accuracy)"
     tilt = np.asarray(tilt, float)
-    frames = [(img, utc)] + [(check_image(im, "extra_frames[i].image", (h, w)), str(u)) for im, u in extra_frames]
+    frames = [(img, utc)]
+    for k, fr in enumerate(extra_frames):
+        if not isinstance(fr, (tuple, list)) or len(fr) != 2:
+            raise InputError(f"extra_frames[{k}]: expected an (image_uint8, utc) pair, got {type(fr).__name__}")
+        frames.append((check_image(fr[0], f"extra_frames[{k}] image", (h, w)), str(fr[1])))
     if sun_min_area_px is None:
         sun_min_area_px = max(3, int(round(5.0 * (min(w, h) / 128.0) ** 2)))
     diag["sun_min_area_px"] = int(sun_min_area_px)

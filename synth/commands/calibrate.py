@@ -3,7 +3,11 @@
 Reads only ``observation.json`` and the 8-bit images of each station (never
 ``truth/``). The kind of calibration follows from the data:
 
-* several frames: a sun track (:func:`allsky_core.calibration.calibrate_sun_track`);
+* several frames whose SPA sun directions span at least
+  :data:`SUN_TRACK_MIN_SPREAD_DEG`: a sun track
+  (:func:`allsky_core.calibration.calibrate_sun_track`); frames closer in time
+  (e.g. a study's two frames 60 s apart) go to ``auto_calibrate`` together
+  (``extra_frames``), each verified sun adding to the heading and tilt;
 * one frame showing the marker grid: grid calibration
   (:func:`allsky_core.calibration.calibrate_grid`); the grid's layout is the
   field team's known set-up, read from ``observation.json``'s
@@ -17,9 +21,16 @@ prints a summary.
 
 from __future__ import annotations
 
+import math
 import pathlib
 
+import numpy as np
+
 from allsky_core.errors import InputError, NoDetectionError, TooFewPointsError
+
+
+#: Smallest angle the sun must move over the frames for a sun-track calibration [deg].
+SUN_TRACK_MIN_SPREAD_DEG = 10.0
 
 
 def _stations(root: pathlib.Path):
@@ -49,7 +60,15 @@ def calibrate_station(station_dir: pathlib.Path):
     utc = [f["utc"] for f in frames]
     lat, lon, alt = pos["latitude_deg"], pos["longitude_deg"], pos["altitude_m"]
     if len(images) > 1:
-        return calibrate_sun_track(images, utc, spec, lat, lon, alt)
+        # A sun track needs the sun to move across the sky; frames minutes apart (the study renders)
+        # only add sun observations to the zero-click calibration.
+        from allsky_core.calibration import sun_direction_enu
+
+        d = sun_direction_enu(utc, lat, lon, alt)
+        spread = math.degrees(math.acos(float(np.clip(np.min(d @ d[0]), -1.0, 1.0))))
+        if spread >= SUN_TRACK_MIN_SPREAD_DEG:
+            return calibrate_sun_track(images, utc, spec, lat, lon, alt)
+        return auto_calibrate(images[0], spec, utc[0], lat, lon, alt, extra_frames=list(zip(images[1:], utc[1:])))
     layout = GridLayout.from_dict(obs["calibration_grid"]) if isinstance(obs.get("calibration_grid"), dict) \
         else GridLayout()
     try:

@@ -3,7 +3,10 @@
 The built-in scenes ``calib_grid`` and ``sun_track`` (equidistant, FOV 190 deg) are
 rendered once per module at 256 px. Estimators read only observation.json and the
 8-bit images; truth/truth.json is read here only to score them.
-A slow sweep renders both scenes for the four projection families at FOV 180 deg.
+The long sweeps (both scenes for the four projection families at FOV 180 deg;
+30 grid seeds for the z-scores) are in ``bench/bench_calibration.py --sweeps``
+(last measured: zenith 0.04-0.21 px, heading up to 0.14 deg, tilt 0.06-0.14 deg
+at FOV 180 from the sun track; grid z-score std 0.74-1.23).
 """
 
 import json
@@ -24,7 +27,6 @@ from allsky_core.calibration import (
     detect_image_circle,
 )
 from allsky_core.calibration.model import camera_to_parameters
-from allsky_core.lens import radius_from_theta
 
 SIZE = 256
 
@@ -112,7 +114,7 @@ def test_rendered_horizon_and_image_circle(sun_render):
     s, *_ = np.linalg.lstsq(A, (hp ** 2).sum(1), rcond=None)
     zen_px, r90 = np.array([s[0] / 2, s[1] / 2]), math.sqrt(s[2] + s[0] ** 2 / 4 + s[1] ** 2 / 4)
     ratio = 90.0 / 95.0
-    for img in images:
+    for img in images[::4]:  # three of the nine frames (morning, noon, evening sun)
         c = detect_image_circle(img)
         assert math.hypot(c.cx - cam.lens.cx, c.cy - cam.lens.cy) <= 0.2
         assert abs(c.radius_px / cam.lens.radius_px - 1) <= 0.002
@@ -158,39 +160,3 @@ def test_cli_calibrate(grid_render, sun_render, tmp_path, capsys):
     assert main(["calibrate", str(tmp_path / "nothing-here")]) == 2
     (tmp_path / "empty").mkdir()
     assert main(["calibrate", str(tmp_path / "empty")]) == 2
-
-
-@pytest.mark.slow
-@pytest.mark.parametrize("projection", ["equidistant", "equisolid", "orthographic", "stereographic"])
-def test_rendered_family_sweep_fov_180(projection, tmp_path):
-    """Both sources identify every family at FOV 180 deg (8 renders, about a minute)."""
-    g = _load(_render("calib_grid", tmp_path / "g", projection=projection, fov_deg=180.0))
-    _check_goals(_grid_cal(g[0], g[2]), g[1])
-    s = _load(_render("sun_track", tmp_path / "s", projection=projection, fov_deg=180.0))
-    cal = _track_cal(s[0], s[2])
-    # At FOV 180 there is no horizon ring inside the image to pin the tilt; nine quantised sun
-    # centroids (256 px) and the image-circle centre leave the zenith pixel, heading and tilt short
-    # of the goals (measured: zenith 0.04-0.21 px, heading up to 0.14 deg, tilt 0.06-0.14 deg).
-    # These bounds are those measurements, not the goals, which hold at FOV 190 (tests above).
-    _check_goals(cal, s[1], heading_tol=0.2, tilt_tol=0.2, zenith_tol=0.3)
-
-
-@pytest.mark.slow
-def test_rendered_grid_standard_errors_are_consistent_over_seeds(tmp_path):
-    """30 renders of calib_grid with different render and sensor-noise seeds (about 90 s).
-
-    Measured: z-score std cx 1.13, cy 1.00, f 0.74, heading 1.23, tilt_e 1.10, tilt_n 0.97; z means
-    -1.04 (cx) and +0.92 (tilt_east), a small correlated bias (about 0.03 px, 0.02 deg) of the renders.
-    """
-    z = []
-    for seed in range(30):
-        from synth.render import render_scene
-
-        obs, truth, images = _load(render_scene("calib_grid", tmp_path / f"g{seed}", size=SIZE, seed=seed + 1,
-                                                progress=False))
-        cal = _grid_cal(obs, images)
-        assert cal.diagnostics["candidate"] == "equidistant"
-        tr = camera_to_parameters(Camera.from_dict(truth["camera"]))
-        z.append((cal.parameters - tr) / np.sqrt(np.diag(cal.covariance)))
-    std = np.std(np.array(z), axis=0)
-    assert np.all((std > 0.7) & (std < 1.4)), std

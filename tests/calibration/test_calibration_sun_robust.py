@@ -202,3 +202,14 @@ def test_rendered_study_scene_two_frames(study_render):
         assert cal.diagnostics["heading_source"].startswith("sun")
         dh = _dh(cal, cam.mount.heading_deg)
         assert abs(dh) <= 3 * cal.sigma("heading_deg") and abs(dh) <= 1.0, (name, dh)
+
+
+def test_extra_frames_must_be_image_utc_pairs():
+    from allsky_core.errors import ImageShapeError, InputError
+
+    cam = S.camera(size=SIZE)
+    img = S.render(cam, seed=8, ss=1, sun_dir=sun_direction_enu(UTC, LAT, LON, ALT), sun_radius_deg=SUN_DEG)
+    with pytest.raises(InputError, match=r"extra_frames\[0\].*pair"):
+        auto_calibrate(img, spec(), UTC, LAT, LON, ALT, extra_frames=[img])
+    with pytest.raises(ImageShapeError, match=r"extra_frames\[0\] image"):
+        auto_calibrate(img, spec(), UTC, LAT, LON, ALT, extra_frames=[(img[:64], UTC2)])
