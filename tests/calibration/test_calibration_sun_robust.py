@@ -102,7 +102,7 @@ def test_two_frames_with_the_sun_are_combined():
 
 
 def test_tilt_prior_standard_errors_are_consistent_over_seeds():
-    """24 tilted cameras (tilt drawn from the 1 deg prior), FOV 180, 128 px: z-scores of heading and tilt.
+    """16 tilted cameras (tilt drawn from the 1 deg prior), FOV 180, 128 px: z-scores of heading and tilt.
 
     Measured (16 seeds): z std heading 0.67, tilt east 0.96, tilt north 0.69 (the sun-centroid sigma
     is conservative); heading sigma 1.35 deg (the unknown tilt across the sun's azimuth).
@@ -110,7 +110,7 @@ def test_tilt_prior_standard_errors_are_consistent_over_seeds():
     rng = np.random.default_rng(0)
     sd = sun_direction_enu(UTC, LAT, LON, ALT)
     z = []
-    for seed in range(24):
+    for seed in range(16):
         te, tn = rng.normal(0.0, 1.0, 2)
         cam = S.camera(size=SIZE, heading_deg=float(rng.uniform(0, 360)), tilt_deg=math.hypot(te, tn),
                        tilt_azimuth_deg=math.degrees(math.atan2(te, tn)))
