@@ -242,6 +242,8 @@ def auto_calibrate(image_uint8, lens_spec: dict, utc: str, latitude_deg: float, 
     diag["sun_min_area_px"] = int(sun_min_area_px)
     obs, why = _sun_observations(lens, tilt, tilt_cov, frames, latitude_deg, longitude_deg, altitude_m,
                                  min_area_px=sun_min_area_px, ring_sigmas=sun_ring_sigmas)
+    zen0, az0 = sun_zenith_azimuth(utc, latitude_deg, longitude_deg, altitude_m)
+    diag["sun_spa"] = {"zenith_deg": zen0, "azimuth_deg": az0}
     diag["sun_frames"] = [o[3] for o in obs] if obs else []
     diag["sun_rejected"] = why
     prior_x = np.array([cx, cy, f, 0.0, tilt[0], tilt[1]], float)
