@@ -31,7 +31,7 @@ import numpy as np
 
 from allsky_core.errors import InputError, NoDetectionError
 from synth.harness.observation import SceneObservation, load_observation
-from synth.harness.records import ESTIMATES_FORMAT, failed, record
+from synth.harness.records import ESTIMATES_FORMAT, _num, failed, record
 
 #: Heading of the nominal mount (north at the image top, docs/conventions.md) [deg].
 NOMINAL_HEADING_DEG = 0.0
@@ -235,7 +235,7 @@ def _calibration_function(name: str):
     raise InputError(f"allsky_core.calibration has no {name}")
 
 
-def thesis_calibrate(image_uint8, lens_spec: dict, heading_deg: float = 0.0):
+def thesis_calibrate(image_uint8, lens_spec: dict, heading_deg: float = 0.0, *, return_points: bool = False):
     """The thesis's calibration (appendix A lines 9-26) with the horizon points found automatically.
 
     The thesis clicked five horizon points; here they are the edge points of the image circle
@@ -245,7 +245,8 @@ def thesis_calibrate(image_uint8, lens_spec: dict, heading_deg: float = 0.0):
     Returns
     -------
     ThesisCalibration
-        Its ``corrected_camera`` carries the 1.25 factor (thesis section 3.1.2.2).
+        Its ``corrected_camera`` carries the 1.25 factor (thesis section 3.1.2.2). With
+        ``return_points``, ``(ThesisCalibration, points_px (N, 2))``: the horizon points used.
     """
     from allsky_core.calibration.edges import detect_horizon, detect_image_circle  # noqa: PLC0415
     from allsky_core.lens import radius_from_theta  # noqa: PLC0415
@@ -264,14 +265,32 @@ def thesis_calibrate(image_uint8, lens_spec: dict, heading_deg: float = 0.0):
         pts = np.asarray(hz.points_px)[np.asarray(hz.inliers)] if getattr(hz, "inliers", None) is not None \
             else hz.points_px
     fn = _calibration_function("thesis_calibration")
-    return fn(pts, w, h, heading_deg=heading_deg)
+    tc = fn(pts, w, h, heading_deg=heading_deg)
+    return (tc, np.asarray(pts, float)) if return_points else tc
+
+
+def circle_fit_sigmas(points_px, cx: float, cy: float, radius_px: float) -> tuple:
+    """1-sigma of a fitted circle's centre (per coordinate) and radius from its points' scatter [px].
+
+    Residual RMS s of the radial distances (N - 3 degrees of freedom); for points spread round
+    the circle the least-squares centre has sigma s sqrt(2/N) per coordinate and the radius s / sqrt(N).
+    """
+    p = np.asarray(points_px, float).reshape(-1, 2)
+    n = p.shape[0]
+    if n < 4:
+        return None, None
+    res = np.hypot(p[:, 0] - cx, p[:, 1] - cy) - radius_px
+    s = float(np.sqrt(np.sum(res ** 2) / (n - 3)))
+    s = max(s, 1.0 / math.sqrt(12.0))  # at least pixel quantisation
+    return s * math.sqrt(2.0 / n), s / math.sqrt(n)
 
 
 #: Zenith angles at which the calibrated zenith-angle map is sampled and scored [deg].
 PROBE_ZENITH_DEG = (10.0, 20.0, 30.0, 40.0, 50.0, 60.0, 70.0)
 
 
-def zenith_map_records(method: str, station: str, camera, sigma_f_px=None, diagnostics=None) -> list:
+def zenith_map_records(method: str, station: str, camera, sigma_f_px=None, diagnostics=None,
+                       sigma_scale_rel=None) -> list:
     """Records of the calibrated zenith-angle map at probe pixels (thesis ``inc_ang`` replaced).
 
     For each probe zenith angle θ the pixel the calibrated camera puts at (θ, azimuth 0)
@@ -299,6 +318,8 @@ def zenith_map_records(method: str, station: str, camera, sigma_f_px=None, diagn
             g = float(lens.radius(th)) / lens.f_px
             gp = float(dradius_dtheta(lens.projection, th, 1.0, lens.k))
             sig = abs(g / (lens.f_px * gp)) * sigma_f_px  # d theta / d f * sigma_f
+        elif sigma_scale_rel is not None:
+            sig = th_model * sigma_scale_rel  # a linear (equidistant) model: theta scales with 1 / radius
         diag = {"probe_zenith_deg": zd, **(diagnostics or {})}
         out.append(record("calibration", method, "pixel_zenith_deg", station, math.degrees(th_model),
                           None if sig is None else math.degrees(sig), pixel=tuple(pix[0]),
@@ -388,18 +409,25 @@ def _calibrate_station(ctx: Context, st) -> list:
 
     fr = st.frames[0]
     if ctx.options.method == "thesis":
-        tc = thesis_calibrate(fr.image, st.lens_spec)
+        tc, pts = thesis_calibrate(fr.image, st.lens_spec, return_points=True)
         cam = tc.corrected_camera
         ctx.calibrations[st.name] = cam
         ctx.thesis[st.name] = tc
         q = camera_quantities(tc.camera)
-        # The thesis had no least-squares precision; the compass was +-1 deg (section 3.1.1).
-        sig = {"heading_deg": 1.0}
-        diag = {"projection": "equidistant (assumed)", "deg_per_px": tc.deg_per_px,
+        # The thesis had no least-squares precision: the circle fit's scatter gives the centre and
+        # radius sigma, the compass was +-1 deg (section 3.1.1), the mount is taken as level (+-1 deg).
+        s_c, s_r = circle_fit_sigmas(pts, tc.circle_cx, tc.circle_cy, tc.circle_radius_px)
+        g90 = float(tc.camera.lens.radius(math.pi / 2))
+        s_h = None if s_r is None else s_r * g90 / tc.circle_radius_px
+        sig = {"heading_deg": COMPASS_SIGMA_DEG, "zenith_u_px": s_c, "zenith_v_px": s_c, "horizon_radius_px": s_h,
+               "tilt_deg": LEVEL_SIGMA_DEG}
+        src = {"heading_deg": "compass", "tilt_deg": "level_prior"}
+        diag = {"projection": "equidistant (assumed)", "deg_per_px": tc.deg_per_px, "n_horizon_points": len(pts),
                 "correction_factor": tc.correction_factor, "circle_radius_px": tc.circle_radius_px}
         return [record("calibration", "thesis", k, st.name, v, sig.get(k),
-                       sigma_source="compass" if k in sig else "none", diagnostics=diag)
-                for k, v in q.items() if v is not None] + zenith_map_records("thesis", st.name, cam)
+                       sigma_source=src.get(k, "circle_fit"), diagnostics=diag)
+                for k, v in q.items() if v is not None] + zenith_map_records(
+                    "thesis", st.name, cam, sigma_scale_rel=None if s_r is None else s_r / tc.circle_radius_px)
     fn = _calibration_function("auto_calibrate")
     args = (fr.image, dict(st.lens_spec), fr.utc, st.latitude_deg, st.longitude_deg, st.altitude_m)
     extra = [(f.image, f.utc) for f in st.frames[1:]]
@@ -727,6 +755,10 @@ def _add_calibration_sigma(ctx: Context, recs: list, stations, res) -> None:
         if r["status"] != "ok" or r["quantity"] != "cloud_base_altitude_m":
             continue
         pix = _record_pixels(r, recs, res)
+        spread = _num(r["diagnostics"].get("spread_m"))
+        if r.get("sigma") is None and spread is not None and spread > 0:
+            # The estimator gave no sigma for this cloud: its points' spread (not divided by sqrt(n)).
+            r["sigma"], r["sigma_source"], r["ci95"] = spread, "spread", None
         try:
             if len(sts) >= 2:
                 a = sts[0]

@@ -118,3 +118,28 @@ def test_compass_gate_rejects_a_sun_heading_that_contradicts_the_compass():
     assert g.sigma("cx_px") == pytest.approx(0.1)  # lens part kept
     assert "rejected" in g.diagnostics["heading_source"]
     assert compass_gate(cal(COMPASS_GATE_MIN_DEG + 1.0)) is not None
+
+
+def test_thesis_preset_values_have_a_sigma_too(tiny_render):
+    doc = estimate_scene(load_observation(tiny_render), EstimateOptions(method="thesis"))
+    ok = [r for r in doc["records"] if r["status"] == "ok"]
+    assert any(r["estimator"] == "calibration" for r in ok)
+    for r in ok:
+        assert r["sigma"] is not None and r["sigma"] > 0 and r["ci95"] is not None, r
+
+
+def test_circle_fit_sigmas_shrink_with_more_points():
+    from synth.harness.estimate import circle_fit_sigmas
+
+    rng = np.random.default_rng(1)
+
+    def pts(n):
+        a = np.linspace(0, 2 * np.pi, n, endpoint=False)
+        r = 100.0 + rng.normal(0.0, 2.0, n)
+        return np.c_[50 + r * np.cos(a), 60 + r * np.sin(a)]
+
+    c1, r1 = circle_fit_sigmas(pts(20), 50.0, 60.0, 100.0)
+    c2, r2 = circle_fit_sigmas(pts(2000), 50.0, 60.0, 100.0)
+    assert r2 == pytest.approx(2.0 / math.sqrt(2000), rel=0.1) and c2 == pytest.approx(2.0 * math.sqrt(2 / 2000), rel=0.1)
+    assert c1 > c2 and r1 > r2
+    assert circle_fit_sigmas(pts(3), 50.0, 60.0, 100.0) == (None, None)
