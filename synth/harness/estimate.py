@@ -8,14 +8,25 @@ which cannot open ``truth/``). Output is an ``allsky-estimates/1`` document
 Estimators, in order (each one that fails on this scene becomes a record with
 ``status = "failed"`` and the reason):
 
-1. calibration per station (``allsky_core.calibration.auto_calibrate``, or the
-   thesis's method with ``method = "thesis"``);
-2. cloudiness per station and frame (``allsky_core.cloudiness.analyse_cloudiness``);
+1. calibration per station (``allsky_core.calibration.auto_calibrate`` with the station's
+   other frames as ``extra_frames``, or the thesis's method with ``method = "thesis"``); a sun
+   heading that contradicts the compass reading of the north-up mount is recorded as
+   ``<method>_sun_rejected`` (and scored) and the other estimators get the compass mount
+   (:func:`compass_gate`);
+2. one segmentation per frame (default ``clear_sky_fit``, with the camera and the SPA sun),
+   shared by every estimator below (:mod:`synth.harness.masks`);
 3. cloud base from two cameras, per station pair (``allsky_core.geometry``);
 4. cloud base from one camera, per station with 2+ frames and a measured wind;
 5. cloud base from the network, with 3+ stations;
-6. geo-referenced cloud position and width at the estimated base;
-7. cloud top height.
+6. cloudiness per station and frame (``allsky_core.cloudiness.analyse_cloudiness``) with the
+   main segmentation and, for comparison, ``compare_segmentations`` (HYTA, R/B, the thesis's HSV rule);
+7. geo-referenced cloud position and width at the estimated base;
+8. cloud top height.
+
+The geometry estimators get the frame's UTC so that the circumsolar disc is cut from their
+cloud masks (cloud bases only, see :class:`EstimateOptions`). Every cloud-base, position and
+width record's sigma and ci95 combine the estimator's own spread with each station's
+calibration covariance (:mod:`synth.harness.uncertainty`); ``sigma_source`` names the parts.
 """
 
 from __future__ import annotations
