@@ -146,7 +146,15 @@ class Context:
 
     @property
     def main_segmentation(self) -> str:
-        return "hsv_thesis" if self.options.method == "thesis" else self.options.segmentation
+        """The segmentation of the cloud masks and the main cloud fraction.
+
+        The ``thesis`` preset keeps it too: its geometry then differs from ours only by the
+        thesis's lens model (equidistant, 180 deg over the crop diagonal, 1.25 factor), which is
+        what the thesis-reproduction study isolates; the thesis's HSV rule, which takes
+        about half of a clear sky for cloud on the renders, is scored as a cloud fraction
+        (``compare_segmentations``) and still drives the thesis's own ``cldbase2`` matching.
+        """
+        return self.options.segmentation
 
     def geo_kw(self, st, frame: int = 0, location: bool = False) -> dict:
         """``utc`` (and sun-disc radius) for the geometry estimators' circumsolar exclusion."""
