@@ -79,3 +79,19 @@ def test_regress_fails_when_a_bound_is_broken(tmp_path):
     assert "[over goal 0.2]" in format_result(res)
     assert main(["regress", "--reference", str(ref)]) == 1
     assert not (ref / "fake" / "estimates.json").exists()  # regress writes nothing into the references
+
+
+def test_update_bounds_then_regress_passes(tmp_path):
+    """`allsky regress --update-bounds` re-measures the bounds (over-goal ones flagged) and then passes."""
+    from fake_render import make_render_dir
+
+    ref = tmp_path / "ref"
+    make_render_dir(ref / "fake", size=48)
+    assert main(["regress", "--reference", str(ref), "--update-bounds"]) == 0
+    doc = tomllib.loads((ref / "bounds.toml").read_text())
+    assert doc["bound"]
+    over = {(o["estimator"], o["method"], o["quantity"]) for o in doc["over_goal"]}
+    for b in doc["bound"]:
+        if (b["estimator"], b["method"], b["quantity"]) in over:
+            assert b["over_goal"] is True and "max" in b
+    assert regress(ref, workers=1).passed
