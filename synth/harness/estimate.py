@@ -899,8 +899,70 @@ def _best_base_records(ctx: Context, station: str):
     per_cloud = {r["cloud"]: r for r in ctx.cloud_bases
                  if r["estimator"] == scene["estimator"] and r["method"] == scene["method"]
                  and r["station"] == scene["station"] and r.get("cloud") not in (None, "scene")
-                 and str(r["cloud"]).startswith(f"{station}:")}
+                 and r.get("pixel")}
     return scene, per_cloud
+
+
+#: Zenith limit of the located clouds (``locate_clouds``' default) [deg].
+LOCATE_ZENITH_MAX_DEG = 75.0
+
+
+def _match_own_bases(ctx: Context, st, locs, per_cloud: dict) -> dict:
+    """Located cloud label -> the per-cloud base record of the same cloud, where one exists.
+
+    A per-cloud base's representative pixel (in its first station's image) is put on its own
+    base plane and projected into this station's image; the record belongs to the located
+    cloud whose connected region of this station's mask holds that pixel (labels of different
+    estimators need not agree). Several bases on one region (touching clouds): the one with
+    the smallest sigma.
+    """
+    from scipy import ndimage  # noqa: PLC0415
+
+    from synth.harness import uncertainty as hu  # noqa: PLC0415
+
+    mask = ctx.cloud_masks.get((st.name, 0))
+    if mask is None or not per_cloud:
+        return {}
+    cam = getattr(ctx.calibrations[st.name], "camera", ctx.calibrations[st.name])
+    zen, _ = cam.zenith_azimuth_maps()
+    with np.errstate(invalid="ignore"):
+        lab = ndimage.label(mask & (np.degrees(zen) < LOCATE_ZENITH_MAX_DEG), structure=np.ones((3, 3), bool))[0]
+    h, w = lab.shape
+
+    def component(pix):
+        c, r = int(round(float(pix[0]))), int(round(float(pix[1])))
+        win = lab[max(0, r - 2): r + 3, max(0, c - 2): c + 3] if (0 <= r < h and 0 <= c < w) else lab[:0, :0]
+        if 0 <= r < h and 0 <= c < w and lab[r, c]:
+            return int(lab[r, c])
+        pos = win[win > 0]
+        return int(np.bincount(pos).argmax()) if pos.size else 0
+
+    loc_comp = {loc.cloud: component(loc.pixel) for loc in locs}
+    ref_alt = ctx.obs.reference.altitude_m
+    cands: dict = {}
+    for r in per_cloud.values():
+        first = str(r["station"]).split("+")[0]
+        if first == st.name:
+            pix = r["pixel"]
+        elif first in ctx.calibrations:
+            pts = hu.plane_points(ctx.calibrations[first], ctx.positions_enu_m[first], [r["pixel"]],
+                                  r["estimate"] - ref_alt)
+            if not len(pts):
+                continue
+            d = pts[0] - np.asarray(ctx.positions_enu_m[st.name], float)
+            p, ok = cam.project((d / np.linalg.norm(d))[None, :])
+            if not ok[0]:
+                continue
+            pix = p[0]
+        else:
+            continue
+        k = component(pix)
+        if k == 0:
+            continue
+        for label, kc in loc_comp.items():
+            if kc == k:
+                cands.setdefault(label, []).append(r)
+    return {label: min(rs, key=lambda x: x.get("sigma") or math.inf) for label, rs in cands.items()}
 
 
 def _locate_station(ctx: Context, st) -> list:
@@ -914,23 +976,19 @@ def _locate_station(ctx: Context, st) -> list:
               cloud_base_sigma_m=scene["sigma"] or 0.0)
     img = st.frames[0].image
     locs = geo.locate_clouds(img, cam, scene["estimate"], _position(st), **kw)
-    # Use a cloud's own base where the base estimator labelled the same region (same representative pixel).
-    own = {}
-    for loc in locs:
-        r = per_cloud.get(loc.cloud)
-        if r is not None and r.get("pixel") and math.hypot(r["pixel"][0] - loc.pixel[0],
-                                                            r["pixel"][1] - loc.pixel[1]) < 1.5:
-            own[loc.cloud] = r["estimate"]
+    # Use a cloud's own base where the base estimator measured the same cloud.
+    own = _match_own_bases(ctx, st, locs, per_cloud)
     if own:
-        locs = geo.locate_clouds(img, cam, {"scene": scene["estimate"], **own}, _position(st), **kw)
+        locs = geo.locate_clouds(img, cam, {"scene": scene["estimate"], **{k: r["estimate"] for k, r in own.items()}},
+                                 _position(st), **kw)
     src = f"{scene['estimator']}/{scene['method']}"
-    own_sigma = {r["cloud"]: r.get("sigma") for r in per_cloud.values()}
     out = []
     for loc in locs:
-        sig = _location_sigmas(ctx, st, loc, own_sigma.get(loc.cloud) if loc.cloud in own else scene["sigma"])
+        sig = _location_sigmas(ctx, st, loc, own[loc.cloud].get("sigma") if loc.cloud in own else scene["sigma"])
         for r in loc.records(st.name):
             r["diagnostics"] = {**r.get("diagnostics", {}), "cloud_base_from": src,
-                                "own_cloud_base": loc.cloud in own, **sig["diagnostics"]}
+                                "own_cloud_base": own[loc.cloud]["cloud"] if loc.cloud in own else None,
+                                **sig["diagnostics"]}
             if r["quantity"] == "cloud_width_m":
                 r["sigma"] = sig["_width"]["eq24" if r["method"] == "eq24_cross_track" else "feret"]
                 r["sigma_source"] = "propagation(base+calibration)"
