@@ -16,7 +16,7 @@ import pymap3d
 from scipy import ndimage
 
 from allsky_core.camera import Camera
-from allsky_core.errors import DegenerateGeometryError, ImageShapeError, InputError
+from allsky_core.errors import DegenerateGeometryError, ImageShapeError, InputError, NoDetectionError
 
 #: MAD -> standard deviation for a normal distribution.
 MAD_TO_SIGMA = 1.4826
@@ -274,3 +274,65 @@ def horizontal_plane_hit(origins_enu_m, directions, height_enu_m):
     bad = ~(t > 0) | ~np.isfinite(t)
     p[bad] = np.nan
     return p
+
+
+# -- input checks shared by the estimators ---------------------------------------------------------
+
+
+def check_views(images, calibrations, names):
+    """Cameras and checked images of one or more stations.
+
+    All calibrations are converted first (:func:`as_camera`), then all images
+    checked (:func:`check_image`), then each image against its camera
+    (:func:`check_image_camera`); ``names`` label the images in the errors.
+
+    Returns
+    -------
+    cameras : list of Camera
+    images : list of ndarray
+    """
+    cams = [as_camera(c) for c in calibrations]
+    imgs = [check_image(im, name) for im, name in zip(images, names)]
+    for im, cam, name in zip(imgs, cams, names):
+        check_image_camera(im, cam, name)
+    return cams, imgs
+
+
+def check_station_lists(images, calibrations, positions) -> int:
+    """Number of stations; raises if images, calibrations and positions differ in length."""
+    n = len(images)
+    if not (n == len(calibrations) == len(positions)):
+        raise InputError(
+            f"images/calibrations/positions: expected equal lengths, got {n}, {len(calibrations)}, {len(positions)}"
+        )
+    return n
+
+
+def station_names(stations, n: int) -> list:
+    """The given station names, or ``A, B, C, ...`` for ``n`` stations."""
+    return list(stations) if stations is not None else [chr(ord("A") + i) for i in range(n)]
+
+
+def check_baselines(positions) -> None:
+    """Raise :class:`DegenerateGeometryError` if a station coincides with the first (see :func:`baseline_enu`)."""
+    for i in range(1, len(positions)):
+        baseline_enu(positions[0], positions[i])
+
+
+def mask_or_segment(mask, image, camera: Camera, segmentation: str, max_zenith_deg, utc, position,
+                    sun_exclusion_deg: float) -> np.ndarray:
+    """The given cloud mask as bool, or :func:`cloud_mask` of the image when ``mask`` is None."""
+    if mask is None:
+        return cloud_mask(image, camera, segmentation, max_zenith_deg, utc, position, sun_exclusion_deg)
+    return np.asarray(mask, bool)
+
+
+def label_clouds_or_raise(mask, min_pixels: int, name: str, detail: str = ""):
+    """:func:`label_clouds`, raising :class:`NoDetectionError` when no region is large enough.
+
+    The message is ``"{name}: no cloud region of at least {min_pixels} px{detail}"``.
+    """
+    labels, n = label_clouds(mask, min_pixels)
+    if n == 0:
+        raise NoDetectionError(f"{name}: no cloud region of at least {min_pixels} px{detail}")
+    return labels, n

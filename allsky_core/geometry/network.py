@@ -25,15 +25,15 @@ import numpy as np
 
 from allsky_core.errors import InputError, NoDetectionError, NoOverlapError
 from allsky_core.geometry._common import (
-    as_camera,
     as_position,
-    baseline_enu,
-    check_image,
-    check_image_camera,
+    check_baselines,
+    check_station_lists,
+    check_views,
     cloud_mask as _cloud_mask,
-    label_clouds,
+    label_clouds_or_raise,
     representative_pixel,
     robust_location,
+    station_names,
     stations_enu,
 )
 from allsky_core.geometry.cloudbase_two import _angle_per_px, ransac_epipolar
@@ -104,26 +104,18 @@ def cloud_base_network(
     NoDetectionError, NoOverlapError
         As for a pair, when no feature is seen by two stations.
     """
-    n = len(images)
-    if not (n == len(calibrations) == len(positions)):
-        raise InputError(f"images/calibrations/positions: expected equal lengths, got {n}, {len(calibrations)}, {len(positions)}")
+    n = check_station_lists(images, calibrations, positions)
     if n < 3:
         raise InputError(f"images: a network needs at least 3 stations, got {n}")
-    names = list(stations) if stations is not None else [chr(ord("A") + i) for i in range(n)]
-    cams = [as_camera(c) for c in calibrations]
-    imgs = [check_image(im, f"images[{i}]") for i, im in enumerate(images)]
-    for i, (im, c) in enumerate(zip(imgs, cams)):
-        check_image_camera(im, c, f"images[{i}]")
-    for i in range(1, n):
-        baseline_enu(positions[0], positions[i])
+    names = station_names(stations, n)
+    cams, imgs = check_views(images, calibrations, [f"images[{i}]" for i in range(n)])
+    check_baselines(positions)
     enu = stations_enu(positions)
     alt0 = as_position(positions[0])[2]
     if masks is None:
         masks = [_cloud_mask(im, c, segmentation, max_zenith_deg, utc, p, sun_exclusion_deg)
                  for im, c, p in zip(imgs, cams, positions)]
-    labels, n_clouds = label_clouds(masks[0], min_pixels)
-    if n_clouds == 0:
-        raise NoDetectionError(f"images[0]: no cloud region of at least {min_pixels} px")
+    labels, n_clouds = label_clouds_or_raise(masks[0], min_pixels, "images[0]")
     cz = math.cos(math.radians(max_zenith_deg))
     seen: dict = {}  # hub pixel -> {station index: pixel}
     pair_inliers = {}

@@ -44,15 +44,17 @@ import warnings
 import cv2
 import numpy as np
 
-from allsky_core.errors import InputError, NoDetectionError, NoOverlapError
+from allsky_core.errors import InputError, NoOverlapError
 from allsky_core.geometry._common import (
-    as_camera,
     as_position,
-    check_image,
-    check_image_camera,
+    check_baselines,
+    check_station_lists,
+    check_views,
     cloud_mask as _cloud_mask,
-    label_clouds,
+    label_clouds_or_raise,
+    mask_or_segment,
     representative_pixel,
+    station_names,
     stations_enu,
     to_gray_u8,
     smooth,
@@ -264,28 +266,16 @@ def cloud_base_plane_sweep(
     NoOverlapError
         No cloud pixel is seen by the other stations.
     """
-    if not (len(images) == len(calibrations) == len(positions)):
-        raise InputError(
-            f"images/calibrations/positions: expected equal lengths, got {len(images)}, {len(calibrations)}, {len(positions)}"
-        )
-    if len(images) < 2:
-        raise InputError(f"images: expected at least 2 stations for a plane sweep, got {len(images)}")
-    cams = [as_camera(c) for c in calibrations]
-    imgs = [check_image(im, f"images[{i}]") for i, im in enumerate(images)]
-    for i, (im, c) in enumerate(zip(imgs, cams)):
-        check_image_camera(im, c, f"images[{i}]")
+    n = check_station_lists(images, calibrations, positions)
+    if n < 2:
+        raise InputError(f"images: expected at least 2 stations for a plane sweep, got {n}")
+    cams, imgs = check_views(images, calibrations, [f"images[{i}]" for i in range(n)])
     enu = stations_enu(positions)
-    from allsky_core.geometry._common import baseline_enu
-
-    for i in range(1, len(positions)):
-        baseline_enu(positions[0], positions[i])  # raises on a zero baseline
+    check_baselines(positions)  # raises on a zero baseline
     alt0 = as_position(positions[0])[2]
-    names = list(stations) if stations is not None else [chr(ord("A") + i) for i in range(len(imgs))]
-    m0 = (_cloud_mask(imgs[0], cams[0], segmentation, max_zenith_deg, utc, positions[0], sun_exclusion_deg)
-          if mask is None else np.asarray(mask, bool))
-    labels, n_clouds = label_clouds(m0, min_pixels)
-    if n_clouds == 0:
-        raise NoDetectionError(f"images[0]: no cloud region of at least {min_pixels} px")
+    names = station_names(stations, n)
+    m0 = mask_or_segment(mask, imgs[0], cams[0], segmentation, max_zenith_deg, utc, positions[0], sun_exclusion_deg)
+    labels, n_clouds = label_clouds_or_raise(m0, min_pixels, "images[0]")
     grays = [to_gray_u8(im).astype(np.float32) for im in imgs]
     qe, qn = slope_grid(cams[0], max_zenith_deg, max_px=max_map_px)
     # reference map: independent of height
