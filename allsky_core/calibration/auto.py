@@ -348,6 +348,29 @@ def _sun_observations(lens: Lens, tilt, tilt_cov, frames, lat, lon, alt, *, min_
     return out, why
 
 
+#: Share of a sun centroid's error common to frames whose sun lies on the same pixels [-]
+#: (quantisation of the saturated core and bloom asymmetry repeat from frame to frame).
+SUN_COMMON_FRACTION = 0.95
+#: Distance of two frames' sun pixels over which their common centroid error decorrelates [px].
+SUN_CORRELATION_PX = 1.0
+
+
+def sun_observation_correlation(pixels_px) -> np.ndarray:
+    """Correlation matrix of the sun-centroid errors of N frames (N, N) [-].
+
+    ``rho_ij = SUN_COMMON_FRACTION * exp(-d_ij^2 / (2 SUN_CORRELATION_PX^2))`` off
+    the diagonal, ``d_ij`` the distance of the two sun pixels [px]: two frames a
+    minute apart (sun moved a fraction of a pixel) carry nearly the same
+    centroid error, frames far apart independent ones. Gaussian kernel, so the
+    matrix is positive definite.
+    """
+    p = np.asarray(pixels_px, float).reshape(-1, 2)
+    d2 = np.sum((p[:, None, :] - p[None, :, :]) ** 2, axis=-1)
+    rho = SUN_COMMON_FRACTION * np.exp(-d2 / (2.0 * SUN_CORRELATION_PX ** 2))
+    np.fill_diagonal(rho, 1.0)
+    return rho
+
+
 def _fit_orientation(lens: Lens, prior_x, prior_c, obs):
     """Least-squares heading and tilt (and principal point, scale) from sun pixels with priors.
 
@@ -370,8 +393,15 @@ def _fit_orientation(lens: Lens, prior_x, prior_c, obs):
         p, _ = lz.project(dirs @ _rotation(x))  # rows: R.T @ d
         return p
 
+    # Frames a minute apart put the sun on nearly the same pixels: their centroid errors
+    # (quantisation of the saturated core, bloom asymmetry) are common, not independent,
+    # and must not be averaged down. Correlation between frames i, j: SUN_COMMON_FRACTION
+    # * exp(-d_ij^2 / (2 SUN_CORRELATION_PX^2)), d_ij the distance of their sun pixels [px].
+    Ls = np.linalg.cholesky(sun_observation_correlation(pix) * np.outer(sig, sig))
+
     def resid(x):
-        r_obs = ((project(x) - pix) / sig[:, None]).ravel()
+        d = project(x) - pix
+        r_obs = np.linalg.solve(Ls, d).T.ravel()  # whitened u (all frames), then v
         r_pri = L.T @ (x[idx] - prior_x[idx])
         return np.concatenate([r_obs, r_pri])
 
@@ -387,7 +417,7 @@ def _fit_orientation(lens: Lens, prior_x, prior_c, obs):
     J = sol.jac
     cov_x = np.linalg.inv(J.T @ J)
     res_px = project(x) - pix
-    z = np.hypot(*res_px.T) / sig
+    z = np.hypot(*res_px.T) / sig  # per frame, unwhitened: a wrong candidate stands out alone
     if len(obs) > 1 and np.max(z) > 4.0:
         raise NoDetectionError(f"sun frames disagree (residuals {np.round(z, 1).tolist()} sigma): a candidate "
                                "is not the sun")
