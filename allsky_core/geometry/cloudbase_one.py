@@ -31,7 +31,8 @@ from allsky_core.geometry._common import (
     check_image,
     check_image_camera,
     cloud_mask as _cloud_mask,
-    label_clouds,
+    label_clouds_or_raise,
+    mask_or_segment,
     representative_pixel,
 )
 from allsky_core.geometry.features import sift_matches, track_lk
@@ -218,11 +219,8 @@ def cloud_base_one_camera(
 
         raise ImageShapeError(f"image_2: shape {im2.shape} differs from image_1 {im1.shape}")
     check_image_camera(im1, cam, "image_1")
-    mask = (_cloud_mask(im1, cam, segmentation, max_zenith_deg, utc, position, sun_exclusion_deg)
-            if cloud_mask is None else np.asarray(cloud_mask, bool))
-    labels, n_clouds = label_clouds(mask, min_pixels)
-    if n_clouds == 0:
-        raise NoDetectionError(f"image_1: no cloud region of at least {min_pixels} px to track")
+    mask = mask_or_segment(cloud_mask, im1, cam, segmentation, max_zenith_deg, utc, position, sun_exclusion_deg)
+    labels, n_clouds = label_clouds_or_raise(mask, min_pixels, "image_1", " to track")
     if approach not in ("edge", "tracking"):
         raise InputError(f"approach: expected 'edge' or 'tracking', got {approach!r}")
     if approach == "edge":

@@ -36,12 +36,10 @@ import numpy as np
 
 from allsky_core.errors import DegenerateGeometryError, NoDetectionError, NoOverlapError
 from allsky_core.geometry._common import (
-    as_camera,
     baseline_enu,
-    check_image,
-    check_image_camera,
-    cloud_mask as _cloud_mask,
+    check_views,
     label_clouds,
+    mask_or_segment,
     representative_pixel,
     robust_location,
     as_position,
@@ -296,16 +294,11 @@ def cloud_base_stereo_sparse(
     NoOverlapError
         Matches exist but none triangulates in front of both cameras.
     """
-    cam_a, cam_b = as_camera(calibration_a), as_camera(calibration_b)
-    ia, ib = check_image(image_a, "image_a"), check_image(image_b, "image_b")
-    check_image_camera(ia, cam_a, "image_a")
-    check_image_camera(ib, cam_b, "image_b")
+    (cam_a, cam_b), (ia, ib) = check_views((image_a, image_b), (calibration_a, calibration_b), ("image_a", "image_b"))
     b = baseline_enu(position_a, position_b)
     alt0 = as_position(position_a)[2]
-    ma = (_cloud_mask(ia, cam_a, segmentation, max_zenith_deg, utc, position_a, sun_exclusion_deg)
-          if mask_a is None else np.asarray(mask_a, bool))
-    mb = (_cloud_mask(ib, cam_b, segmentation, max_zenith_deg, utc, position_b, sun_exclusion_deg)
-          if mask_b is None else np.asarray(mask_b, bool))
+    ma = mask_or_segment(mask_a, ia, cam_a, segmentation, max_zenith_deg, utc, position_a, sun_exclusion_deg)
+    mb = mask_or_segment(mask_b, ib, cam_b, segmentation, max_zenith_deg, utc, position_b, sun_exclusion_deg)
     labels, n_clouds = label_clouds(ma, min_pixels)
     if n_clouds == 0 or not mb.any():
         raise NoDetectionError(f"image_a/image_b: no cloud region of at least {min_pixels} px in one of the images")

@@ -44,12 +44,10 @@ from scipy import ndimage
 
 from allsky_core.errors import InputError, NoDetectionError, NoOverlapError
 from allsky_core.geometry._common import (
-    as_camera,
     as_position,
-    check_image,
-    check_image_camera,
+    check_views,
     clean_mask,
-    cloud_mask as _cloud_mask,
+    mask_or_segment,
     stations_enu,
 )
 from allsky_core.geometry.georef import georeference, pixels_to_plane
@@ -178,14 +176,11 @@ def cloud_top_xor(
     NoDetectionError
         No side is left after the exclusion (A is under the cloud or sees no side).
     """
-    cam_a, cam_b = as_camera(calibration_a), as_camera(calibration_b)
-    ia, ib = check_image(image_a, "image_a"), check_image(image_b, "image_b")
-    check_image_camera(ia, cam_a, "image_a")
-    check_image_camera(ib, cam_b, "image_b")
+    (cam_a, cam_b), (ia, ib) = check_views((image_a, image_b), (calibration_a, calibration_b), ("image_a", "image_b"))
     ref = as_position(position_a)
     st_a, st_b = stations_enu([position_a, position_b])
-    ma = _cloud_mask(ia, cam_a, segmentation, 80.0, utc, position_a, sun_exclusion_deg) if mask_a is None else np.asarray(mask_a, bool)
-    mb = _cloud_mask(ib, cam_b, segmentation, 80.0, utc, position_b, sun_exclusion_deg) if mask_b is None else np.asarray(mask_b, bool)
+    ma = mask_or_segment(mask_a, ia, cam_a, segmentation, 80.0, utc, position_a, sun_exclusion_deg)
+    mb = mask_or_segment(mask_b, ib, cam_b, segmentation, 80.0, utc, position_b, sun_exclusion_deg)
     ma, mb = clean_mask(ma), clean_mask(mb)
     p = pixels_to_plane(np.asarray(pixel_a, float), cam_a, cloud_base_altitude_m, position_a)
     # the cloud's extent on the plane, from A's region around the common point
@@ -320,13 +315,11 @@ def cloud_top_direct(
         ``method="direct_elevation"``; the interval combines one pixel of
         elevation and ``distance_sigma_m`` (x 1.96).
     """
-    cam = as_camera(calibration)
-    img = check_image(image)
-    check_image_camera(img, cam, "image")
+    (cam,), (img,) = check_views((image,), (calibration,), ("image",))
     if not (np.isfinite(horizontal_distance_m) and horizontal_distance_m > 0):
         raise InputError(f"horizontal_distance_m: expected a positive distance [m], got {horizontal_distance_m!r}")
     ref = as_position(position)
-    m = _cloud_mask(img, cam, segmentation, 80.0, utc, position, sun_exclusion_deg) if mask is None else np.asarray(mask, bool)
+    m = mask_or_segment(mask, img, cam, segmentation, 80.0, utc, position, sun_exclusion_deg)
     u, v = (int(round(x)) for x in pixel)
     comp = _component_at(clean_mask(m), (v, u))
     vv, uu = np.nonzero(comp)

@@ -24,18 +24,19 @@ import math
 import cv2
 import numpy as np
 
-from allsky_core.errors import BelowHorizonError, InputError, NoDetectionError
+from allsky_core.errors import BelowHorizonError, InputError
 from allsky_core.geometry._common import (
     as_camera,
     as_position,
-    check_image,
     check_image_camera,
-    cloud_mask as _cloud_mask,
+    check_views,
     enu_to_geodetic,
     horizontal_plane_hit,
-    label_clouds,
+    label_clouds_or_raise,
+    mask_or_segment,
     representative_pixel,
     stations_enu,
+    view_mask,
 )
 
 __all__ = [
@@ -472,19 +473,12 @@ def locate_clouds(
     mode = centroid
     if mode not in ("far_edge", "footprint"):
         raise InputError(f"centroid: expected 'far_edge' or 'footprint', got {mode!r}")
-    cam = as_camera(calibration)
-    img = check_image(image)
-    check_image_camera(img, cam, "image")
+    (cam,), (img,) = check_views((image,), (calibration,), ("image",))
     ref = as_position(position if reference is None else reference, "reference")
     st = stations_enu([position], reference=ref)[0]
-    m = (_cloud_mask(img, cam, segmentation, max_zenith_deg, utc, position, sun_exclusion_deg)
-         if mask is None else np.asarray(mask, bool))
-    from allsky_core.geometry._common import view_mask
-
+    m = mask_or_segment(mask, img, cam, segmentation, max_zenith_deg, utc, position, sun_exclusion_deg)
     m = m & view_mask(cam, max_zenith_deg)
-    labels, n = label_clouds(m, min_pixels)
-    if n == 0:
-        raise NoDetectionError(f"image: no cloud region of at least {min_pixels} px inside {max_zenith_deg:g} deg zenith")
+    labels, n = label_clouds_or_raise(m, min_pixels, "image", f" inside {max_zenith_deg:g} deg zenith")
     grid = cam.lens.pixel_grid()
     dirs, valid = cam.unproject(grid)
     out = []
