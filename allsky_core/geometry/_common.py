@@ -336,3 +336,11 @@ def label_clouds_or_raise(mask, min_pixels: int, name: str, detail: str = ""):
     if n == 0:
         raise NoDetectionError(f"{name}: no cloud region of at least {min_pixels} px{detail}")
     return labels, n
+
+
+def labels_at(labels, pixels, camera: Camera) -> np.ndarray:
+    """Region label at each pixel (u, v), rounded to the nearest pixel and clipped to the camera's image [px]."""
+    p = np.asarray(pixels)
+    ui = np.clip(np.round(p[:, 0]).astype(int), 0, camera.lens.width - 1)
+    vi = np.clip(np.round(p[:, 1]).astype(int), 0, camera.lens.height - 1)
+    return labels[vi, ui]

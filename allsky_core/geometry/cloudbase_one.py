@@ -32,6 +32,7 @@ from allsky_core.geometry._common import (
     check_image_camera,
     cloud_mask as _cloud_mask,
     label_clouds_or_raise,
+    labels_at,
     mask_or_segment,
     representative_pixel,
 )
@@ -248,9 +249,7 @@ def cloud_base_one_camera(
             f"image_1/image_2: {int(good.sum())} of {len(m)} tracks move with the wind "
             f"({wind_direction_deg:g} deg, {wind_speed_mps:g} m/s); expected at least {min_tracks}"
         )
-    ui = np.clip(np.round(m.pixels_a[:, 0]).astype(int), 0, cam.lens.width - 1)
-    vi = np.clip(np.round(m.pixels_a[:, 1]).astype(int), 0, cam.lens.height - 1)
-    lab_of = labels[vi, ui]
+    lab_of = labels_at(labels, m.pixels_a, cam)
     clouds = []
     for k in range(1, n_clouds + 1):
         sel = good & (lab_of == k)

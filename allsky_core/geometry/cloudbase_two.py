@@ -39,6 +39,7 @@ from allsky_core.geometry._common import (
     baseline_enu,
     check_views,
     label_clouds,
+    labels_at,
     mask_or_segment,
     representative_pixel,
     robust_location,
@@ -335,9 +336,7 @@ def cloud_base_stereo_sparse(
             "the views do not share this sky"
         )
     h = pts[front, 2]
-    ui = np.clip(np.round(m.pixels_a[idx][front, 0]).astype(int), 0, cam_a.lens.width - 1)
-    vi = np.clip(np.round(m.pixels_a[idx][front, 1]).astype(int), 0, cam_a.lens.height - 1)
-    lab_of = labels[vi, ui]
+    lab_of = labels_at(labels, m.pixels_a[idx][front], cam_a)
     label = f"{stations[0]}+{stations[1]}"
     clouds = []
     kw = dict(statistic=base_statistic, quantile=base_quantile, station_altitude_m=alt0)

@@ -31,6 +31,7 @@ from allsky_core.geometry._common import (
     check_views,
     cloud_mask as _cloud_mask,
     label_clouds_or_raise,
+    labels_at,
     representative_pixel,
     robust_location,
     station_names,
@@ -170,9 +171,7 @@ def cloud_base_network(
     if good.sum() < min_points:
         raise NoDetectionError(f"images: {int(good.sum())} features triangulated consistently; expected at least {min_points}")
     h = pts[good, 2]
-    ui = np.clip(np.round(pix_a[good, 0]).astype(int), 0, cams[0].lens.width - 1)
-    vi = np.clip(np.round(pix_a[good, 1]).astype(int), 0, cams[0].lens.height - 1)
-    lab_of = labels[vi, ui]
+    lab_of = labels_at(labels, pix_a[good], cams[0])
     kw = dict(statistic=base_statistic, quantile=base_quantile, station_altitude_m=alt0)
     clouds = []
     for c in range(1, n_clouds + 1):
