@@ -284,7 +284,7 @@ def _edge_one_camera(im1, im2, cam, labels, disp, alt0, station, segmentation, u
     """Far-outline sweep of two frames as a stereo pair with the virtual baseline -W; None if no far outline."""
     import cv2
 
-    from allsky_core.geometry.planesweep import _combine_clouds, _far_edge_sweep, plane_maps, slope_grid
+    from allsky_core.geometry.planesweep import _edge_base_result, _edge_clouds, plane_maps, slope_grid
 
     max_zen = 70.0
     m2 = _cloud_mask(im2, cam, segmentation, max_zen, utc, position, sun_exclusion_deg)
@@ -294,23 +294,15 @@ def _edge_one_camera(im1, im2, cam, labels, disp, alt0, station, segmentation, u
     lab_map = cv2.remap(labels.astype(np.float32), mu0, mv0, cv2.INTER_NEAREST, borderValue=0.0).astype(int)
     lab_map[~val0] = 0
     hs = np.geomspace(150.0, 8000.0, 50)
-    est, _ = _far_edge_sweep(lab_map, val0, [None, m2], [cam, cam], enu, qe, qn, hs, [station], labels, alt0,
-                             far_cos=0.5, quantile=quantile, fine_span=1.4, n_fine=41, cost_box_px=5, max_cost=0.3,
-                             min_edge_px=8, n_bootstrap=100, seed=0, tile_px=8)
-    clouds = [e for e in est if np.isfinite(e.height_m) and not e.diagnostics["at_sweep_limit"]]
-    if not clouds:
+    edge = _edge_clouds(lab_map, val0, [None, m2], [cam, cam], enu, qe, qn, hs, [station], labels, alt0,
+                        far_cos=0.5, quantile=quantile, n_bootstrap=100, seed=0)
+    if edge is None:
         return None
-    scene = _combine_clouds(clouds, max(clouds, key=lambda e: e.n_points), alt0)
-    return CloudBaseResult(
-        method="one_camera_tracking",
-        scene=scene,
-        clouds=tuple(clouds),
-        points_enu_m=np.zeros((0, 3)),
-        residuals=np.zeros(0),
-        n_matches=int(sum(e.n_points for e in est)),
-        n_inliers=int(sum(e.n_points for e in clouds)),
-        diagnostics={"approach": "edge", "displacement_m": disp.tolist(), "n_clouds": int(labels.max()),
-                     "rejected_clouds": [e.cloud for e in est if e not in clouds]},
+    est, _, clouds, _, scene, rejected = edge
+    return _edge_base_result(
+        "one_camera_tracking", est, clouds, scene,
+        {"approach": "edge", "displacement_m": disp.tolist(), "n_clouds": int(labels.max()),
+         "rejected_clouds": rejected},
     )
 
 

@@ -590,6 +590,35 @@ def _edge_result(imgs, cams, enu, positions, names, labels, lab_map, val0, qe, q
         hs = np.sort(np.asarray(heights_m, float))
         if hs.size < 3 or np.any(hs <= 0):
             raise InputError(f"heights_m: expected at least 3 positive heights [m], got {hs}")
+    edge = _edge_clouds(lab_map, val0, masks, cams, enu, qe, qn, hs, names, labels, alt0, far_cos=far_cos,
+                        quantile=quantile, n_bootstrap=n_bootstrap, seed=seed)
+    if edge is None:
+        return None
+    est, coarse, clouds, pooled, scene, rejected = edge
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", RuntimeWarning)
+        scene_curve = np.nanmean(coarse[1:], axis=0)
+    return _edge_base_result(
+        "plane_sweep", est, clouds, scene,
+        {"stations": "+".join(names), "heights_m": hs, "score": -scene_curve,
+         "map_px": int(qe.shape[0]), "stations_enu_m": enu.tolist(), "target": "edge",
+         "pooled_height_m": pooled.height_m, "rejected_clouds": rejected},
+    )
+
+
+def _edge_clouds(lab_map, val0, masks, cams, enu, qe, qn, hs, names, labels, alt0, *, far_cos, quantile,
+                 n_bootstrap, seed):
+    """:func:`_far_edge_sweep` with the fixed settings of ``target="edge"``, and the clouds it accepts.
+
+    Returns
+    -------
+    tuple or None
+        ``(est, coarse, clouds, pooled, scene, rejected)``: every cloud's
+        estimate and the coarse cost curves, the accepted clouds (finite and
+        not at a sweep limit), the largest of them, the scene estimate
+        (:func:`_combine_clouds`) and the labels of the rejected clouds;
+        None when no cloud is accepted.
+    """
     est, coarse = _far_edge_sweep(lab_map, val0, masks, cams, enu, qe, qn, hs, names, labels, alt0,
                                   far_cos=far_cos, quantile=quantile, fine_span=1.4, n_fine=41, cost_box_px=5,
                                   max_cost=0.3, min_edge_px=8, n_bootstrap=n_bootstrap, seed=seed, tile_px=8)
@@ -598,19 +627,18 @@ def _edge_result(imgs, cams, enu, positions, names, labels, lab_map, val0, qe, q
         return None
     rejected = [e.cloud for e in est if e not in clouds]
     pooled = max(clouds, key=lambda e: e.n_points)
-    scene = _combine_clouds(clouds, pooled, alt0)
-    with warnings.catch_warnings():
-        warnings.simplefilter("ignore", RuntimeWarning)
-        scene_curve = np.nanmean(coarse[1:], axis=0)
+    return est, coarse, clouds, pooled, _combine_clouds(clouds, pooled, alt0), rejected
+
+
+def _edge_base_result(method, est, clouds, scene, diagnostics) -> CloudBaseResult:
+    """The CloudBaseResult of a far-outline sweep (no triangulated points; inliers are the accepted clouds' pixels)."""
     return CloudBaseResult(
-        method="plane_sweep",
+        method=method,
         scene=scene,
         clouds=tuple(clouds),
         points_enu_m=np.zeros((0, 3)),
         residuals=np.zeros(0),
         n_matches=int(sum(e.n_points for e in est)),
         n_inliers=int(sum(e.n_points for e in clouds)),
-        diagnostics={"stations": "+".join(names), "heights_m": hs, "score": -scene_curve,
-                     "map_px": int(qe.shape[0]), "stations_enu_m": enu.tolist(), "target": "edge",
-                     "pooled_height_m": pooled.height_m, "rejected_clouds": rejected},
+        diagnostics=diagnostics,
     )
