@@ -133,6 +133,12 @@ def distance_bearing(points_enu_m, station_enu_m=(0.0, 0.0, 0.0)):
     return dist, bearing, np.linalg.norm(d, axis=-1)
 
 
+def _frame(position, reference):
+    """ENU origin (the camera's position unless ``reference`` is given) and the camera's ENU position [deg, deg, m; m]."""
+    ref = as_position(position if reference is None else reference, "reference")
+    return ref, stations_enu([position], reference=ref)[0]
+
+
 def _plane_height(cloud_base_altitude_m, reference, station_enu_m):
     h = float(cloud_base_altitude_m) - as_position(reference)[2]
     if not np.isfinite(h):
@@ -233,8 +239,7 @@ def georeference(
     if img.ndim not in (2, 3):
         raise InputError(f"image: expected shape (H, W) or (H, W, 3), got {img.shape}")
     check_image_camera(img, cam, "image")
-    ref = as_position(position if reference is None else reference, "reference")
-    st = stations_enu([position], reference=ref)[0]
+    ref, st = _frame(position, reference)
     h = _plane_height(cloud_base_altitude_m, ref, st)
     dh = h - st[2]
     if m_per_px is None:
@@ -474,8 +479,7 @@ def locate_clouds(
     if mode not in ("far_edge", "footprint"):
         raise InputError(f"centroid: expected 'far_edge' or 'footprint', got {mode!r}")
     (cam,), (img,) = check_views((image,), (calibration,), ("image",))
-    ref = as_position(position if reference is None else reference, "reference")
-    st = stations_enu([position], reference=ref)[0]
+    ref, st = _frame(position, reference)
     m = mask_or_segment(mask, img, cam, segmentation, max_zenith_deg, utc, position, sun_exclusion_deg)
     m = m & view_mask(cam, max_zenith_deg)
     labels, n = label_clouds_or_raise(m, min_pixels, "image", f" inside {max_zenith_deg:g} deg zenith")
