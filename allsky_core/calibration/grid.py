@@ -22,7 +22,7 @@ from scipy import ndimage
 from scipy.spatial import cKDTree
 
 from allsky_core.calibration.edges import detect_image_circle, luminance_linear
-from allsky_core.calibration.model import DEFAULT_CANDIDATES, fit_camera, select_projection
+from allsky_core.calibration.model import DEFAULT_CANDIDATES, fit_camera, project_targets, select_projection
 from allsky_core.calibration.result import Calibration, calibration_from_fit
 from allsky_core.calibration.sun import check_image
 from allsky_core.camera import Camera, Mount
@@ -232,7 +232,7 @@ def match_markers(detections_px, markers_enu_m, camera_guess: Camera, *, heading
 
 def calibrate_grid(image_uint8, lens_spec: dict, layout: GridLayout | None = None, *,
                    markers_enu_m=None, heading_prior_deg: float = 0.0, candidates=DEFAULT_CANDIDATES,
-                   criterion: str = "bic") -> Calibration:
+                   criterion: str = "bic", centroid_systematic_px: float | None = None) -> Calibration:
     """Calibrate a camera from one image of the marker grid.
 
     Parameters
@@ -249,6 +249,10 @@ def calibrate_grid(image_uint8, lens_spec: dict, layout: GridLayout | None = Non
         Heading the grid solution is taken nearest to (grid symmetry: 90 deg) [deg].
     candidates, criterion
         Passed to :func:`select_projection`.
+    centroid_systematic_px : float, optional
+        Standard error of the fixed (pixel-phase) part of each marker centroid,
+        correlated between neighbouring markers (see :func:`centroid_systematic_covariance`);
+        default :func:`grid_centroid_systematic_px` of the image size, 0 to leave it out [px].
 
     Returns
     -------
@@ -262,6 +266,10 @@ def calibrate_grid(image_uint8, lens_spec: dict, layout: GridLayout | None = Non
     """
     spec = _check_spec(lens_spec)
     img = check_image(image_uint8, "image_uint8", (spec["height"], spec["width"]))
+    s_sys = grid_centroid_systematic_px(spec["width"], spec["height"]) if centroid_systematic_px is None \
+        else float(centroid_systematic_px)
+    if not (np.isfinite(s_sys) and s_sys >= 0):
+        raise InputError(f"centroid_systematic_px: expected a standard error >= 0 px, got {centroid_systematic_px!r}")
     layout = layout or GridLayout()
     mk = layout.positions_enu_m() if markers_enu_m is None else np.asarray(markers_enu_m, float)
     outl = layout.outlines_enu_m() if markers_enu_m is None else None
@@ -275,11 +283,87 @@ def calibrate_grid(image_uint8, lens_spec: dict, layout: GridLayout | None = Non
     sel = select_projection(mk[im], dets.pixels_px[idet], spec["width"], spec["height"], spec["fov_deg"],
                             candidates=candidates, criterion=criterion,
                             outlines_enu=None if outl is None else outl[im])
-    return calibration_from_fit(sel.best, "grid", {
+    fit = sel.best
+    if s_sys > 0:
+        inl = np.asarray(fit.inliers, bool)
+        c_sys = centroid_systematic_covariance(fit.parameters, fit.projection, mk[im][inl],
+                                               None if outl is None else outl[im][inl], s_sys)
+        fit = dataclasses.replace(fit, covariance=np.asarray(fit.covariance) + c_sys)
+    return calibration_from_fit(fit, "grid", {
+        "centroid_systematic_px": s_sys,
         "candidate": sel.best_name, "criterion": criterion, "scores": sel.scores, "failed": sel.failed, "n_blobs": int(len(dets.pixels_px)),
         "n_matched": int(len(im)), "marker_index": im.tolist(),
         "rmse_px_by_candidate": {k: f.rmse_px for k, f in sel.fits.items()},
     })
+
+
+#: Fixed part of a marker centroid's error at 256 px, correlated over neighbouring markers [px]:
+#: the markers' pixel phase repeats from render to render, so this part does not average over
+#: noise seeds. Measured on ``scenes/calib_grid.toml`` (10 noise seeds, truth read only to
+#: measure): 0.025 px rms at 256 px, 0.040 px at 128 px (about the square root of the size).
+GRID_CENTROID_SYSTEMATIC_PX_256 = 0.025
+#: Correlation length of that error, in marker spacings (Gaussian kernel) [-].
+GRID_CENTROID_CORRELATION_SPACINGS = 2.0
+
+
+def grid_centroid_systematic_px(width: int, height: int) -> float:
+    """Fixed centroid error of the grid markers for an image size [px]: 0.025 px x sqrt(256 / min(w, h))."""
+    return GRID_CENTROID_SYSTEMATIC_PX_256 * float(np.sqrt(256.0 / min(int(width), int(height))))
+
+
+def centroid_systematic_covariance(parameters, projection: str, markers_enu_m, outlines_enu_m, sigma_px: float,
+                                   correlation_spacings: float = GRID_CENTROID_CORRELATION_SPACINGS) -> np.ndarray:
+    """Covariance of the fitted parameters from a correlated fixed centroid error (u, u).
+
+    The adjustment's covariance (``sigma0^2 N^-1``) treats the centroid errors as
+    independent. Part of them is fixed by where each marker falls on the pixel
+    grid; neighbours share it (the pixel phase changes slowly across the grid),
+    and the part along the weakly determined principal-point/tilt combination
+    is absorbed by the fit, unseen in the residuals. Rendered 30-seed z-scores
+    at 256 px had means of -2.3 (cx) and +2.1 (tilt east) without this term.
+    It is propagated as ``sigma^2 G^T K G`` with ``G = N^-1 J^T`` the
+    least-squares gain and ``K`` a Gaussian correlation over
+    ``correlation_spacings`` marker spacings (in pixels), for u and v apart
+    (seed 001: an a-priori covariance of the observations propagated through the
+    adjustment).
+
+    Parameters
+    ----------
+    parameters : array_like of shape (u,)
+        Fitted parameters (:class:`~allsky_core.calibration.model.CameraFit`) [mixed].
+    projection : str
+        Projection of the fit.
+    markers_enu_m : array_like of shape (N, 3)
+        Matched markers used in the fit [m].
+    outlines_enu_m : array_like of shape (N, K, 3) or None
+        Their rims [m].
+    sigma_px : float
+        Standard error of the fixed centroid error [px].
+    correlation_spacings : float
+        Correlation length in marker spacings [-].
+    """
+    x = np.asarray(parameters, float)
+    mk = np.asarray(markers_enu_m, float)
+
+    def f(xx):
+        return project_targets(xx, projection, mk, outlines_enu_m)
+
+    p0 = f(x)
+    J = np.zeros((p0.size, len(x)))
+    for i in range(len(x)):
+        h = 1e-5 * max(1.0, abs(x[i]))
+        e = np.zeros(len(x))
+        e[i] = h
+        J[:, i] = ((f(x + e) - f(x - e)) / (2 * h)).ravel()
+    d2 = np.sum((p0[:, None, :] - p0[None, :, :]) ** 2, axis=-1)
+    np.fill_diagonal(d2, np.inf)
+    spacing = float(np.median(np.sqrt(d2.min(axis=1))))
+    np.fill_diagonal(d2, 0.0)
+    K = np.exp(-d2 / (2.0 * (correlation_spacings * spacing) ** 2))
+    Ju, Jv = J[0::2], J[1::2]
+    M = Ju.T @ K @ Ju + Jv.T @ K @ Jv
+    q = np.linalg.pinv(J.T @ J)
+    return float(sigma_px) ** 2 * (q @ M @ q)
 
 
 def _check_spec(lens_spec):

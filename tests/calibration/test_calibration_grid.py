@@ -8,7 +8,7 @@ import pytest
 import calib_skysim as S
 from allsky_core.calibration import GridLayout, calibrate_grid, detect_markers
 from allsky_core.calibration.model import camera_to_parameters
-from allsky_core.errors import ImageShapeError, NoDetectionError
+from allsky_core.errors import ImageShapeError, InputError, NoDetectionError
 
 # Analytic markers are disks exactly at the plate (no stand-off).
 LAYOUT = GridLayout(height_m=0.30, spacing_m=0.04, count=31, marker_radius_m=0.006, marker_standoff_m=0.0)
@@ -53,3 +53,25 @@ def test_grid_wrong_image():
     with pytest.raises(ImageShapeError, match="uint8"):
         calibrate_grid(np.zeros((256, 256, 3), np.uint16),
                        {"projection": "equidistant", "fov_deg": 180.0, "width": 256, "height": 256})
+
+
+def test_grid_covariance_holds_the_correlated_centroid_systematic():
+    cam = S.camera("equidistant", 180.0, heading_deg=12.0, tilt_deg=0.5, tilt_azimuth_deg=70.0)
+    img = S.render(cam, seed=3, ss=3, grid=GRID)
+    sp = {"projection": "equidistant", "fov_deg": 180.0, "width": 256, "height": 256}
+    bare = calibrate_grid(img, sp, LAYOUT, centroid_systematic_px=0.0)
+    cal = calibrate_grid(img, sp, LAYOUT)
+    assert cal.diagnostics["centroid_systematic_px"] == pytest.approx(0.025)
+    assert np.allclose(cal.parameters, bare.parameters)
+    c, b = np.diag(cal.covariance), np.diag(bare.covariance)
+    assert np.all(c >= b) and c[0] > 1.5 * b[0]  # the principal point / tilt combination widens most
+    np.linalg.cholesky(cal.covariance)  # still positive definite
+    tr = camera_to_parameters(cam)
+    assert np.all(np.abs(cal.parameters - tr) <= 3.5 * np.sqrt(c))
+
+
+def test_grid_centroid_systematic_must_be_non_negative():
+    with pytest.raises(InputError, match="centroid_systematic_px"):
+        calibrate_grid(np.zeros((256, 256, 3), np.uint8),
+                       {"projection": "equidistant", "fov_deg": 180.0, "width": 256, "height": 256},
+                       centroid_systematic_px=-1.0)

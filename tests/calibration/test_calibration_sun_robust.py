@@ -213,3 +213,25 @@ def test_extra_frames_must_be_image_utc_pairs():
         auto_calibrate(img, spec(), UTC, LAT, LON, ALT, extra_frames=[img])
     with pytest.raises(ImageShapeError, match=r"extra_frames\[0\] image"):
         auto_calibrate(img, spec(), UTC, LAT, LON, ALT, extra_frames=[(img[:64], UTC2)])
+
+
+def test_close_frames_do_not_average_down_the_common_sun_error():
+    # Two frames a minute apart put the sun on nearly the same pixels: their centroid errors are
+    # common, so the second frame must not shrink the heading's standard error by sqrt(2).
+    cam = S.camera("equisolid", 190.0, heading_deg=-12.0, size=SIZE)
+    imgs = [S.render(cam, seed=5 + i, ss=2, sun_dir=sun_direction_enu(t, LAT, LON, ALT), sun_radius_deg=SUN_DEG)
+            for i, t in enumerate((UTC, UTC2))]
+    one = auto_calibrate(imgs[0], spec("equisolid", 190.0), UTC, LAT, LON, ALT)
+    two = auto_calibrate(imgs[0], spec("equisolid", 190.0), UTC, LAT, LON, ALT, extra_frames=[(imgs[1], UTC2)])
+    assert two.sigma("heading_deg") > 0.9 * one.sigma("heading_deg")
+    assert two.sigma("tilt_east_deg") > 0.9 * one.sigma("tilt_east_deg")
+
+
+def test_sun_observation_correlation_is_a_correlation_matrix():
+    from allsky_core.calibration.auto import SUN_COMMON_FRACTION, sun_observation_correlation
+
+    rho = sun_observation_correlation([[10.0, 10.0], [10.2, 10.1], [40.0, 10.0]])
+    assert np.allclose(np.diag(rho), 1.0) and np.allclose(rho, rho.T)
+    assert rho[0, 1] > 0.9 * SUN_COMMON_FRACTION  # a fifth of a pixel apart: nearly the same error
+    assert rho[0, 2] < 1e-6  # 30 px apart: independent
+    assert np.all(np.linalg.eigvalsh(rho) > 0)
