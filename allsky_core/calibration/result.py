@@ -123,6 +123,54 @@ class Calibration:
         pix, _ = self.camera.project(np.array([0.0, 0.0, 1.0]))
         return pix
 
+    def pixel_zenith_sigma_deg(self, pixels_px) -> np.ndarray:
+        """Standard error of the zenith angle the calibration gives at fixed pixels (N,) [deg].
+
+        Full first-order propagation of the covariance (principal point, scale,
+        coefficients, heading and tilt: a tilt error moves every pixel's zenith
+        angle, a scale error the far ones most), by a numerical Jacobian of the
+        unprojected pixel's zenith angle (seed 001: the law of propagation of
+        variances). NaN where the covariance is not known.
+
+        Parameters
+        ----------
+        pixels_px : array_like of shape (N, 2) or (2,)
+            Pixels (u, v) [px].
+
+        Raises
+        ------
+        InputError
+            The parameters are not ``(cx, cy, f_px, [k...], heading_deg, tilt_east_deg, tilt_north_deg)``.
+        """
+        from allsky_core.calibration.model import _camera_from_parameters, parameter_names  # noqa: PLC0415
+
+        lens = self.camera.lens
+        names = list(self.parameter_names)
+        if names != parameter_names(lens.projection, len(lens.k)):
+            raise InputError(f"parameter_names: {names} are not those of a {lens.projection} camera model; "
+                             "cannot propagate to the pixel zenith angle")
+        pix = np.asarray(pixels_px, float).reshape(-1, 2)
+        x = np.asarray(self.parameters, float)
+
+        def zen(xx):
+            cam = _camera_from_parameters(xx, lens.projection, lens.width, lens.height, lens.fov_deg)
+            d, _ = cam.unproject(pix)
+            return np.degrees(np.arccos(np.clip(d[:, 2], -1.0, 1.0)))
+
+        G = np.zeros((len(pix), len(x)))
+        for i in range(len(x)):
+            h = 1e-4 * max(1.0, abs(x[i])) if names[i] in ("cx", "cy", "f_px") else 1e-5
+            e = np.zeros(len(x))
+            e[i] = h
+            G[:, i] = (zen(x + e) - zen(x - e)) / (2 * h)
+        C = np.array(self.covariance, float)
+        used = np.any(G != 0, axis=0)
+        Cu = C[np.ix_(used, used)]
+        if not np.all(np.isfinite(Cu)):
+            return np.full(len(pix), np.nan)
+        v = np.einsum("ni,ij,nj->n", G[:, used], Cu, G[:, used])
+        return np.sqrt(np.maximum(v, 0.0))
+
     def zenith_azimuth_maps(self):
         """Zenith-angle and azimuth maps of every pixel, each (H, W) [rad]; NaN outside the image circle."""
         return self.camera.zenith_azimuth_maps()

@@ -186,3 +186,27 @@ def test_bad_inputs():
         fit_camera(np.ones((9, 3)), np.random.default_rng(0).random((9, 2)), "orthographic", SIZE, SIZE, 190.0)
     with pytest.raises(InputError, match="n_k"):
         fit_camera(np.ones((9, 3)), np.random.default_rng(0).random((9, 2)), "polynomial", SIZE, SIZE, 190.0, n_k=7)
+
+
+def test_pixel_zenith_sigma_propagates_scale_and_tilt():
+    from allsky_core.calibration import Calibration
+    from allsky_core.calibration.model import camera_to_parameters, mount_from_angles
+    from allsky_core.camera import Camera
+    from allsky_core.lens import Lens
+
+    cam = Camera(Lens("equidistant", 80.0, 128.0, 127.0, 256, 256, 180.0), mount_from_angles(0.0, 0.0, 0.0))
+    names = ("cx", "cy", "f_px", "heading_deg", "tilt_east_deg", "tilt_north_deg")
+    x = camera_to_parameters(cam)
+    pix = np.array([[128.0 + 80.0 * np.radians(40.0), 127.0]])  # 40 deg off the zenith along +u
+
+    def cal(cov):
+        return Calibration(cam, "test", names, x, np.asarray(cov, float), np.zeros((0, 2)), 1.0, 0.0, {})
+
+    # Scale only: theta = r / f, so sigma_theta = theta * sigma_f / f.
+    s = cal(np.diag([0, 0, 0.8 ** 2, 0, 0, 0])).pixel_zenith_sigma_deg(pix)
+    assert s[0] == pytest.approx(40.0 * 0.8 / 80.0, rel=1e-3)
+    # Tilt only (0.3 deg per component): a pixel's zenith angle moves by the tilt along its azimuth.
+    s = cal(np.diag([0, 0, 0, 0, 0.3 ** 2, 0.3 ** 2])).pixel_zenith_sigma_deg(pix)
+    assert s[0] == pytest.approx(0.3, rel=2e-2)
+    # Unknown covariance: NaN, not a false precision.
+    assert np.isnan(cal(np.full((6, 6), np.nan)).pixel_zenith_sigma_deg(pix)[0])
