@@ -192,6 +192,11 @@ def cloud_top_xor(
     dirs, _ = cam_a.unproject(np.stack([uu, vv], -1).astype(float))
     g = horizontal_plane_hit(st_a, dirs, p[2])
     g = g[np.isfinite(g[:, 0])]
+    if g.size == 0:
+        raise NoDetectionError(
+            f"pixel_a: no cloud region of camera A at ({pixel_a[0]:.1f}, {pixel_a[1]:.1f}) px "
+            "reaches the cloud-base plane"
+        )
     if extent_m is None:
         extent_m = 1.5 * max(float(np.max(np.hypot(g[:, 0] - p[0], g[:, 1] - p[1]))), 50.0)
     if m_per_px is None:

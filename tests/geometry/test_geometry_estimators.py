@@ -308,3 +308,13 @@ def test_stereo_ransac_recovers_heading_error(field):
     assert abs(plain.altitude_m - SITE[2] - h) / h > 0.03  # the heading error biases the base
     assert abs(refined.altitude_m - SITE[2] - h) / h < 0.01
     assert abs(abs(refined.diagnostics["rotation_b_deg"][2]) - 1.0) < 0.1
+
+
+def test_cloud_top_clear_sky_is_a_named_error():
+    cam = sky.camera("equidistant", 128)
+    ia = sky.render_boxes(cam, [0, 0, 0], [], ss=1)
+    ib = sky.render_boxes(cam, [500, 0, 0], [], ss=1)
+    pix, _ = cam.project(np.array([250.0, 0.0, 1500.0]) / np.linalg.norm([250.0, 0.0, 1500.0]))
+    site0 = (SITE[0], SITE[1], 0.0)
+    with pytest.raises(NoDetectionError, match="no cloud region"):
+        cloud_top_xor(ia, ib, cam, cam, site0, pymap3d.enu2geodetic(500, 0, 0, *site0), 1500.0, pix)
