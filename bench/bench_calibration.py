@@ -9,7 +9,11 @@ with clouds, two stations, two frames; 128 and 256 px, 4 spp; about 2 min) and
 scores ``auto_calibrate`` on every station and frame (heading median and P95,
 horizon radius, hidden suns); ``--sweeps`` runs the long rendered sweeps that
 were tests (four families at FOV 180 from grid and sun track; 30 grid seeds for
-the z-scores; about 3 min).
+the z-scores; about 3 min); ``--coverage`` renders 8 pair.toml scenes (128 px,
+4 spp; about 20 s) and prints ``auto_calibrate``'s z-scores with one and two
+frames and the 95 % coverage of the pixel zenith angle, with the scale-only
+sigma and with :meth:`Calibration.pixel_zenith_sigma_deg`, plus 12 grid seeds
+at 128 px and 10 at 256 px (z-scores with and without the centroid systematic).
 """
 
 from __future__ import annotations
@@ -307,11 +311,82 @@ def sweeps():
         print("  z mean " + ", ".join(f"{n} {v:+.2f}" for n, v in zip(cal.parameter_names, z.mean(axis=0))))
 
 
+def coverage():
+    """Consistency of the reported standard errors over render/noise seeds (truth read only to score)."""
+    import tomllib
+
+    from synth.harness.estimate import zenith_map_records
+    from synth.harness.factors import apply_scene_factors
+    from synth.io import read_image
+    from synth.render import render_scene
+
+    from allsky_core.calibration.model import tilt_vector_from_mount
+
+    base = tomllib.loads((ROOT / "scenes" / "studies" / "scenes" / "pair.toml").read_text())
+    cases = [dict(projection=p, fov_deg=180.0, seed=s, cloud_base_m=1500)
+             for p in ("equidistant", "equisolid", "stereographic") for s in (1, 2)]
+    cases += [dict(fov_deg=190.0, tilt_deg=t, heading_deg=h, seed=s) for t, h, s in ((0.0, 0.0, 1), (1.5, 5.0, 2))]
+    names = ("cx", "cy", "f_px", "heading_deg", "tilt_east_deg", "tilt_north_deg")
+    print("== auto_calibrate z-scores over 8 pair.toml scenes x 2 stations (128 px, 4 spp; consistent: rms <~ 1)")
+    with tempfile.TemporaryDirectory() as tmp:
+        stations = []
+        for k, c in enumerate(cases):
+            root = render_scene(apply_scene_factors(base, c), pathlib.Path(tmp) / f"c{k}", size=128, spp=4,
+                                progress=False)
+            for st in ("A", "B"):
+                sdir = root / st
+                obs = json.loads((sdir / "observation.json").read_text())
+                cam = Camera.from_dict(json.loads((sdir / "truth" / "truth.json").read_text())["camera"])
+                stations.append((obs, cam, [read_image(sdir / f["image"]) for f in obs["frames"]]))
+        for mode in ("single", "two frames"):
+            z, cov_f, cov_full = [], [], []
+            for obs, cam, imgs in stations:
+                p, utcs = obs["position"], [f["utc"] for f in obs["frames"]]
+                kw = {} if mode == "single" else {"extra_frames": list(zip(imgs[1:], utcs[1:]))}
+                cal = auto_calibrate(imgs[0], obs["lens"], utcs[0], p["latitude_deg"], p["longitude_deg"],
+                                     p["altitude_m"], **kw)
+                te, tn = tilt_vector_from_mount(cam.mount)
+                e = cal.parameters - np.array([cam.lens.cx, cam.lens.cy, cam.lens.f_px, cam.mount.heading_deg, te, tn])
+                e[3] = (e[3] + 180.0) % 360.0 - 180.0
+                z.append(e / np.sqrt(np.diag(cal.covariance)))
+                recs = [r for r in zenith_map_records("auto", "A", cal.camera, sigma_f_px=cal.sigma("f_px"))
+                        if r["quantity"] == "pixel_zenith_deg"]
+                full = cal.pixel_zenith_sigma_deg(np.array([r["pixel"] for r in recs]))
+                for r, sf in zip(recs, full):
+                    d, _ = cam.unproject(np.array([r["pixel"]]))
+                    err = r["estimate"] - math.degrees(math.acos(d[0, 2]))
+                    cov_f.append(abs(err) <= 1.96 * r["sigma"])
+                    cov_full.append(abs(err) <= 1.96 * sf)
+            z = np.array(z)
+            print(f"  {mode:10s}: z rms " + ", ".join(f"{n} {v:.2f}" for n, v in zip(names, np.sqrt(np.mean(z ** 2, 0))))
+                  + f"; pixel zenith 95 % coverage: scale-only sigma {np.mean(cov_f):.2f}, full propagation "
+                  f"{np.mean(cov_full):.2f}")
+        for size, n in ((128, 12), (256, 10)):
+            rows = {0.0: [], None: []}
+            for seed in range(n):
+                root = render_scene("calib_grid", pathlib.Path(tmp) / f"g{size}_{seed}", size=size, seed=seed + 1,
+                                    progress=False)
+                sdir = root / "A"
+                obs = json.loads((sdir / "observation.json").read_text())
+                cam = Camera.from_dict(json.loads((sdir / "truth" / "truth.json").read_text())["camera"])
+                img = read_image(sdir / obs["frames"][0]["image"])
+                for s_sys in rows:
+                    cal = calibrate_grid(img, obs["lens"], GridLayout(), centroid_systematic_px=s_sys)
+                    rows[s_sys].append((cal.parameters - camera_to_parameters(cam)) / np.sqrt(np.diag(cal.covariance)))
+            for s_sys, zz in rows.items():
+                zz = np.array(zz)
+                lab = "without systematic" if s_sys == 0.0 else "with systematic   "
+                print(f"  grid {size} px, {n} seeds, {lab}: z mean " + ", ".join(
+                    f"{nm} {v:+.2f}" for nm, v in zip(cal.parameter_names, zz.mean(0))) + "; z rms " + ", ".join(
+                    f"{v:.2f}" for v in np.sqrt(np.mean(zz ** 2, 0))))
+
+
 if __name__ == "__main__":
     ap = argparse.ArgumentParser(description=__doc__)
     ap.add_argument("--rendered", action="store_true", help="also render and calibrate the built-in scenes")
     ap.add_argument("--study", action="store_true", help="score auto_calibrate on rendered study-like scenes")
     ap.add_argument("--sweeps", action="store_true", help="the long rendered sweeps (family, 30 seeds)")
+    ap.add_argument("--coverage", action="store_true", help="z-scores and coverage over seeds (about 1 min)")
     ap.add_argument("--only", action="store_true", help="skip the analytic figures")
     a = ap.parse_args()
     if not a.only:
@@ -324,3 +399,5 @@ if __name__ == "__main__":
         study()
     if a.sweeps:
         sweeps()
+    if a.coverage:
+        coverage()

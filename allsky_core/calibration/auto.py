@@ -91,6 +91,13 @@ def _tilt_from_horizon(lens: Lens, points_px):
     return sol.x, cov
 
 
+#: Systematic error of the image circle's radius (FOV <= 180 deg), measured on rendered study scenes
+#: (pair.toml, 4 spp, noise; 8 station images per size): +0.054 to +0.095 px at 128 px (mean +0.074),
+#: -0.009 to -0.023 px at 256 px, while the circle fit claims 0.008-0.012 px. Without it the scale's
+#: z-scores at 128 px had a mean of +0.84 (the edge window's rim quantisation) [px].
+IMAGE_CIRCLE_RADIUS_SYSTEMATIC_PX = 0.08
+
+
 def auto_calibrate(image_uint8, lens_spec: dict, utc: str, latitude_deg: float, longitude_deg: float,
                    altitude_m: float = 0.0, *, compass_heading_deg: float | None = None,
                    compass_sigma_deg: float = 1.0, extra_frames=(), tilt_prior_sigma_deg: float = 1.0,
@@ -176,7 +183,7 @@ def auto_calibrate(image_uint8, lens_spec: dict, utc: str, latitude_deg: float, 
     if fov <= 180.0:
         g = float(radius_from_theta(proj_fit, half, 1.0))
         cx, cy, f = circle.cx, circle.cy, circle.radius_px / g
-        c3 = np.array(circle.covariance) + np.diag([EDGE_SYSTEMATIC_PX ** 2] * 3)
+        c3 = np.array(circle.covariance) + np.diag([EDGE_SYSTEMATIC_PX ** 2] * 2 + [IMAGE_CIRCLE_RADIUS_SYSTEMATIC_PX ** 2])
         jac = np.diag([1.0, 1.0, 1.0 / g])
         cov[:3, :3] = jac @ c3 @ jac.T
         residuals = _radial_residuals(circle, _points_of(circle))
