@@ -309,7 +309,7 @@ PROBE_ZENITH_DEG = (10.0, 20.0, 30.0, 40.0, 50.0, 60.0, 70.0)
 
 
 def zenith_map_records(method: str, station: str, camera, sigma_f_px=None, diagnostics=None,
-                       sigma_scale_rel=None) -> list:
+                       sigma_scale_rel=None, calibration=None) -> list:
     """Records of the calibrated zenith-angle map at probe pixels (thesis ``inc_ang`` replaced).
 
     For each probe zenith angle θ the pixel the calibrated camera puts at (θ, azimuth 0)
@@ -317,6 +317,10 @@ def zenith_map_records(method: str, station: str, camera, sigma_f_px=None, diagn
     horizontal distance per metre of height the model implies there. Scored against the
     true camera, the relative error of ``distance_per_height`` is the distance bias at a
     known cloud base (the thesis's 25 %-type bias, section 3.1.2.2).
+
+    With a ``calibration`` that propagates its full covariance
+    (``Calibration.pixel_zenith_sigma_deg``: principal point, scale, heading and
+    tilt), that σ is used; otherwise the scale-only σ from ``sigma_f_px``.
     """
     from allsky_core.camera import enu_from_zenith_azimuth  # noqa: PLC0415
     from allsky_core.lens import dradius_dtheta  # noqa: PLC0415
@@ -333,7 +337,10 @@ def zenith_map_records(method: str, station: str, camera, sigma_f_px=None, diagn
             continue
         th_model = math.acos(max(-1.0, min(1.0, float(d_cam[0, 2]))))
         sig = None
-        if sigma_f_px is not None and type(camera).__name__ == "Camera":
+        full = _full_zenith_sigma_rad(calibration, pix[0])
+        if full is not None:
+            sig = full
+        elif sigma_f_px is not None and type(camera).__name__ == "Camera":
             g = float(lens.radius(th)) / lens.f_px
             gp = float(dradius_dtheta(lens.projection, th, 1.0, lens.k))
             sig = abs(g / (lens.f_px * gp)) * sigma_f_px  # d theta / d f * sigma_f
@@ -347,6 +354,15 @@ def zenith_map_records(method: str, station: str, camera, sigma_f_px=None, diagn
                           None if sig is None else sig / math.cos(th_model) ** 2, pixel=tuple(pix[0]),
                           sigma_source="propagation" if sig is not None else "none", diagnostics=diag))
     return out
+
+
+def _full_zenith_sigma_rad(calibration, pixel):
+    """Full-covariance zenith-angle σ of a calibration at one pixel [rad], or None."""
+    fn = getattr(calibration, "pixel_zenith_sigma_deg", None)
+    if fn is None:
+        return None
+    s = float(np.atleast_1d(fn(np.asarray(pixel, float)))[0])
+    return math.radians(s) if np.isfinite(s) else None
 
 
 #: A sun heading further than this from the compass reading is rejected; at least this [deg] ...
@@ -499,7 +515,7 @@ def _calibrate_station(ctx: Context, st) -> list:
            "horizon_radius_px": None if s_f is None else s_f * g90,
            "heading_deg": sd("heading_deg"), "tilt_deg": _tilt_sigma(cal, cam.mount)}
     return [record("calibration", method, k, st.name, v, sig[k], diagnostics=diag) for k, v in q.items()
-            if v is not None] + zenith_map_records(method, st.name, cam, s_f) + rejected
+            if v is not None] + zenith_map_records(method, st.name, cam, s_f, calibration=cal) + rejected
 
 
 def run_calibration(ctx: Context) -> None:
