@@ -1,5 +1,5 @@
 """Cloud-level uncertainty (random part averages, calibration part does not), estimates.json records,
-and the calibration engineer's covariance flowing into the chain."""
+and the calibration's covariance flowing into the chain."""
 
 import math
 
