@@ -84,7 +84,7 @@ def _umask_mode(mode: int = 0o666) -> int:
     return mode & ~umask
 
 
-def _fsync_directory(directory: Path) -> None:
+def fsync_directory(directory: Path) -> None:
     """Flush a directory entry to disk where the platform supports it."""
     try:
         fd = os.open(directory, os.O_RDONLY)
@@ -128,7 +128,7 @@ def _atomic_path(path: str | os.PathLike, suffix: str = ".tmp") -> Iterator[Path
         with contextlib.suppress(FileNotFoundError):
             tmp.unlink()
         raise
-    _fsync_directory(parent)
+    fsync_directory(parent)
 
 
 def atomic_write_bytes(path: str | os.PathLike, data: bytes) -> Path:
@@ -424,7 +424,7 @@ def atomic_directory(final_path: str | os.PathLike) -> Iterator[Path]:
         raise
     if backup is not None:
         shutil.rmtree(backup, ignore_errors=True)
-    _fsync_directory(parent)
+    fsync_directory(parent)
 
 
 # --------------------------------------------------------------------------

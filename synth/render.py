@@ -38,9 +38,7 @@ from synth import truth as _truth
 from synth.clouds import CloudGeometry, cumulus_mesh, density_grid, place_field
 from synth.scene import CloudField, Cumulus, Scene, SceneError, format_utc, load_scene
 
-#: Format tags of docs/formats.md.
-OBSERVATION_FORMAT = "allsky-observation/1"
-TRUTH_FORMAT = "allsky-truth/1"
+from synth.formats import OBSERVATION_FORMAT, TRUTH_FORMAT  # noqa: F401 (re-exported)
 
 
 class RenderError(AllskyError):

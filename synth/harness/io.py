@@ -1,45 +1,23 @@
 """Atomic writes for the harness's own files (estimates, scores, case records, reports).
 
-A file is written to a temporary name in the same folder, flushed and fsynced,
-then renamed over the target, so a reader (or a study restarted after a kill)
-sees either the old file or the complete new one, never half of one.
+Thin layer over :mod:`synth.io` (temporary sibling, fsync, ``os.replace``): a
+reader, or a study restarted after a kill, sees either the old file or the
+complete new one, never half of one. Unlike :mod:`synth.io` these writers
+create the target's folder, and JSON is written in the harness's layout.
 """
 
 from __future__ import annotations
 
 import json
-import os
-import tempfile
 from pathlib import Path
 
-
-def _umask() -> int:
-    mask = os.umask(0)
-    os.umask(mask)
-    return mask
-
-
-_UMASK = _umask()
+from synth import io as _io
 
 
 def atomic_write_bytes(path, data: bytes) -> Path:
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
-    try:
-        os.chmod(tmp, 0o666 & ~_UMASK)  # mkstemp makes 0600; give the file the usual mode
-        with os.fdopen(fd, "wb") as f:
-            f.write(data)
-            f.flush()
-            os.fsync(f.fileno())
-        os.replace(tmp, path)
-    except BaseException:
-        try:
-            os.unlink(tmp)
-        except FileNotFoundError:
-            pass
-        raise
-    return path
+    return _io.atomic_write_bytes(path, data)
 
 
 def atomic_write_text(path, text: str) -> Path:
@@ -54,13 +32,4 @@ def atomic_write_json(path, obj) -> Path:
 
 def fsync_dir(path) -> None:
     """Flush a directory entry (after a rename) where the platform allows it."""
-    try:
-        fd = os.open(path, os.O_RDONLY)
-    except OSError:
-        return
-    try:
-        os.fsync(fd)
-    except OSError:
-        pass
-    finally:
-        os.close(fd)
+    _io.fsync_directory(Path(path))

@@ -21,8 +21,7 @@ import numpy as np
 
 from allsky_core.errors import InputError
 
-#: The observation format this loader reads.
-OBSERVATION_FORMAT = "allsky-observation/1"
+from synth.formats import OBSERVATION_FORMAT
 
 #: Folder names the loader never enters.
 FORBIDDEN_PARTS = ("truth",)

@@ -12,8 +12,7 @@ import traceback
 
 import numpy as np
 
-#: Format tag of ``estimates.json``.
-ESTIMATES_FORMAT = "allsky-estimates/1"
+from synth.formats import ESTIMATES_FORMAT  # noqa: F401 (re-exported)
 
 #: z-value of a two-sided 95 % normal interval [-].
 Z95 = 1.959963984540054

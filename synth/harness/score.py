@@ -39,6 +39,7 @@ import numpy as np
 
 from allsky_core.errors import InputError
 from synth.harness.records import _num, camera_quantities  # noqa: F401 (re-exported)
+from synth.formats import ESTIMATES_FORMAT
 from synth.harness.truth import MissingTruthError, load_truth
 
 #: Calibration quantities and how to read their truth from a Camera.
@@ -319,8 +320,8 @@ def read_estimates(scene_dir) -> dict:
     if not path.is_file():
         raise InputError(f"{path}: missing; run `allsky estimate {scene_dir}` first")
     doc = json.loads(path.read_text())
-    if doc.get("format") != "allsky-estimates/1":
-        raise InputError(f"{path}: format must be 'allsky-estimates/1', got {doc.get('format')!r}")
+    if doc.get("format") != ESTIMATES_FORMAT:
+        raise InputError(f"{path}: format must be {ESTIMATES_FORMAT!r}, got {doc.get('format')!r}")
     return doc
 
 

@@ -15,7 +15,7 @@ import numpy as np
 
 from allsky_core.errors import InputError
 
-TRUTH_FORMAT = "allsky-truth/1"
+from synth.formats import TRUTH_FORMAT  # noqa: F401 (re-exported)
 
 
 class MissingTruthError(InputError):
