@@ -13,7 +13,8 @@ Parts (run one at a time; each stays around two minutes on a 2-core machine):
 
 Usage: ``python bench/bench_study.py [--resume] [lens|thesis|scaling|others ...]`` (default: all).
 Each study starts from scratch (its work folder ``renders/bench-work/<study>-small`` is removed
-first: finished cases there were estimated by older code); ``--resume`` keeps them.
+first); ``--resume`` keeps them (a finished case made by other code is run again: see the code
+fingerprint in :mod:`synth.harness.study`).
 """
 
 from __future__ import annotations

@@ -14,6 +14,13 @@ leftovers, never a half-finished case that looks done; a restart skips the
 complete cases, deletes the leftovers and runs the rest. The results table is
 rebuilt from the case records every time, so nothing is lost.
 
+Code fingerprint: the case id hashes what a case *is* (scene and estimate options), not
+the code that ran it. ``done.json`` therefore also records :func:`code_fingerprint`
+(package version and a hash of every ``allsky_core`` and ``synth`` source file); on a
+restart a finished case whose fingerprint differs from the current code's (or that has
+none) is logged and run again, so a changed estimator never silently reuses stale results.
+``ALLSKY_STUDY_FINGERPRINT`` pins the fingerprint (see :func:`run_study`).
+
 Study file::
 
     name = "lens-comparison"
@@ -59,6 +66,12 @@ STUDIES_DIR = Path(__file__).resolve().parents[2] / "scenes" / "studies"
 #: Names inside a finished case folder.
 DONE = "done.json"
 CASE = "case.json"
+
+#: Packages whose source files make up the code fingerprint of a finished case.
+FINGERPRINT_PACKAGES = ("allsky_core", "synth")
+#: Environment variable that pins the code fingerprint of a study run.
+FINGERPRINT_ENV = "ALLSKY_STUDY_FINGERPRINT"
+_REPO = Path(__file__).resolve().parents[2]
 
 _TOP_KEYS = {"name", "description", "scene", "render", "fixed", "estimate", "factors", "profiles", "report"}
 _RENDER_KEYS = {"size", "spp", "seed", "max_depth", "representation"}
@@ -129,7 +142,11 @@ class Case:
 
 @dataclasses.dataclass(frozen=True)
 class StudyResult:
-    """What :func:`run_study` did."""
+    """What :func:`run_study` did.
+
+    ``n_stale``: finished cases whose code fingerprint differed from the current code's
+    (they are run again, and counted in ``n_run``, unless ``rerun_stale`` was False).
+    """
 
     out_dir: Path
     n_cases: int
@@ -141,6 +158,47 @@ class StudyResult:
     report: Path | None
     wall_s: float
     errors: tuple = ()
+    n_stale: int = 0
+    fingerprint: str | None = None
+
+
+def code_fingerprint(packages=FINGERPRINT_PACKAGES, root: Path | None = None) -> str:
+    """Fingerprint of the code a case runs: ``"<version>+<sha1[:16]>"``.
+
+    The SHA-1 covers the relative path and the bytes of every ``*.py`` file under each
+    package folder (sorted, ``__pycache__`` excluded), so any edit of an estimator, the
+    renderer or the harness changes it; comments and docstrings count too (a cheap,
+    conservative rule: a needless re-run costs time, a missed one costs honesty).
+
+    Parameters
+    ----------
+    packages : sequence of str
+        Package folder names under ``root`` [-].
+    root : path, optional
+        Folder holding the packages (default: the repository root) [-].
+
+    Raises
+    ------
+    StudyError
+        A package folder does not exist.
+    """
+    root = Path(root) if root is not None else _REPO
+    h = hashlib.sha1()
+    for pkg in packages:
+        d = root / pkg
+        if not d.is_dir():
+            raise StudyError(f"code_fingerprint: package folder {d} not found; expected one of {list(packages)}")
+        for f in sorted(p for p in d.rglob("*.py") if "__pycache__" not in p.parts):
+            h.update(f.relative_to(root).as_posix().encode() + b"\0")
+            h.update(f.read_bytes())
+            h.update(b"\0")
+    try:
+        from importlib.metadata import PackageNotFoundError, version  # noqa: PLC0415
+
+        ver = version("allsky")
+    except PackageNotFoundError:
+        ver = "0"
+    return f"{ver}+{h.hexdigest()[:16]}"
 
 
 def resolve_study_path(source) -> Path:
@@ -347,7 +405,8 @@ def run_case(task: dict) -> dict:
     from synth.harness.score import score_dir  # noqa: PLC0415
 
     final = Path(task["case_dir"])
-    if (final / DONE).is_file():
+    fingerprint = task.get("fingerprint")
+    if (final / DONE).is_file() and (fingerprint is None or done_fingerprint(final) == fingerprint):
         return json.loads((final / CASE).read_text())
     final.parent.mkdir(parents=True, exist_ok=True)
     tmp = final.parent / f".{final.name}.tmp-{os.getpid()}-{uuid.uuid4().hex[:6]}"
@@ -383,13 +442,20 @@ def run_case(task: dict) -> dict:
     rec["peak_rss_mb"] = _peak_rss_mb()
     rec["scores"] = scores
     rec["finished_utc"] = time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime())
+    rec["fingerprint"] = fingerprint
     atomic_write_json(tmp / CASE, rec)
     atomic_write_json(tmp / DONE, {"case_id": task["case_id"], "status": rec["status"],
-                                    "finished_utc": rec["finished_utc"], "run": uuid.uuid4().hex})
-    if final.exists():  # an incomplete leftover without a marker
-        shutil.rmtree(final)
+                                    "finished_utc": rec["finished_utc"], "run": uuid.uuid4().hex,
+                                    "fingerprint": fingerprint})
+    old = None
+    if final.exists():  # a stale finished case, or an incomplete leftover without a marker
+        # moved aside first (atomic), so a kill never leaves a folder with a marker but no record
+        old = final.parent / f".{final.name}.tmp-stale-{uuid.uuid4().hex[:6]}"
+        os.rename(final, old)
     os.rename(tmp, final)
     fsync_dir(final.parent)
+    if old is not None:
+        shutil.rmtree(old, ignore_errors=True)
     return rec
 
 
@@ -439,8 +505,21 @@ def _pid_alive(pid: int) -> bool:
         return True
 
 
-def case_done(cases_dir: Path, case: Case) -> bool:
-    return (cases_dir / case.case_id / DONE).is_file()
+def done_fingerprint(case_dir: Path) -> str | None:
+    """The code fingerprint recorded in a finished case's ``done.json`` (None: none, or unreadable)."""
+    try:
+        fp = json.loads((Path(case_dir) / DONE).read_text()).get("fingerprint")
+    except (OSError, ValueError, AttributeError):
+        return None
+    return fp if isinstance(fp, str) else None
+
+
+def case_done(cases_dir: Path, case: Case, fingerprint: str | None = None) -> bool:
+    """Whether a case is finished; with ``fingerprint``, finished by that code (see :func:`code_fingerprint`)."""
+    d = cases_dir / case.case_id
+    if not (d / DONE).is_file():
+        return False
+    return fingerprint is None or done_fingerprint(d) == fingerprint
 
 
 def clean_leftovers(cases_dir: Path) -> int:
@@ -582,7 +661,8 @@ class _Runner:
 
 
 def run_study(spec: StudySpec, out_dir, *, workers: int = 1, scheduler: str | None = None,
-              progress: bool = True, scheduler_timeout_s: float = 5.0, report: bool = True) -> StudyResult:
+              progress: bool = True, scheduler_timeout_s: float = 5.0, report: bool = True,
+              rerun_stale: bool = True, fingerprint: str | None = None) -> StudyResult:
     """Run (or resume) a study; returns a :class:`StudyResult`.
 
     Parameters
@@ -601,6 +681,14 @@ def run_study(spec: StudySpec, out_dir, *, workers: int = 1, scheduler: str | No
         How long to wait for ``scheduler`` to answer [s].
     report : bool
         Write plots and the report.
+    rerun_stale : bool
+        Run finished cases again whose recorded code fingerprint differs from ``fingerprint``
+        (default). False keeps them (each one is still logged as stale).
+    fingerprint : str, optional
+        Code fingerprint of this run (default: the environment variable
+        ``ALLSKY_STUDY_FINGERPRINT`` when set, else :func:`code_fingerprint`). Pinning it
+        reuses finished cases across code edits on purpose (tests on a working tree
+        that others edit; a comment-only change).
     """
     from synth.harness.report import write_study_report  # noqa: PLC0415
     from synth.harness.results import rebuild_results  # noqa: PLC0415
@@ -611,7 +699,19 @@ def run_study(spec: StudySpec, out_dir, *, workers: int = 1, scheduler: str | No
     out = Path(out_dir)
     cases = expand_cases(spec)
     cases_dir = out / "cases"
-    pending = [c for c in cases if not case_done(cases_dir, c)]
+    fingerprint = fingerprint or os.environ.get(FINGERPRINT_ENV) or code_fingerprint()
+    pending, stale = [], []
+    for c in cases:
+        if not case_done(cases_dir, c):
+            pending.append(c)
+        elif done_fingerprint(cases_dir / c.case_id) != fingerprint:
+            stale.append(c)
+            old = done_fingerprint(cases_dir / c.case_id)
+            print(f"case {c.case_id}: finished by code {old or '(no fingerprint)'}, current code is {fingerprint}: "
+                  + ("running it again" if rerun_stale else "kept (rerun_stale=False)"), file=sys.stderr, flush=True)
+            if rerun_stale:
+                pending.append(c)
+    pending.sort(key=lambda c: c.index)
     n_skipped = len(cases) - len(pending)
     errors, failed = [], [0]
     runner = _Runner(workers, scheduler, scheduler_timeout_s) if pending else None  # connect before writing
@@ -624,11 +724,14 @@ def run_study(spec: StudySpec, out_dir, *, workers: int = 1, scheduler: str | No
             where = (f"scheduler {scheduler}" if scheduler else
                      f"{workers} local worker(s), {runner.threads if runner else '-'} Dr.Jit thread(s) each"
                      if workers else "this process")
-            print(f"study {spec.name}: {len(cases)} cases, {n_skipped} already done, {len(pending)} to run "
-                  f"on {where}", file=sys.stderr, flush=True)
+            n_rerun = len(stale) if rerun_stale else 0
+            print(f"study {spec.name}: {len(cases)} cases, {n_skipped} already done, {len(pending)} to run"
+                  + (f" ({n_rerun} of them finished by other code)" if n_rerun else "")
+                  + f" on {where}; code {fingerprint}", file=sys.stderr, flush=True)
             if pending:
                 tasks = [{"case_id": c.case_id, "index": c.index, "case_dir": str((cases_dir / c.case_id).resolve()),
-                          "scene": c.scene, "estimate": c.estimate, "values": c.values, "study": spec.name}
+                          "scene": c.scene, "estimate": c.estimate, "values": c.values, "study": spec.name,
+                          "fingerprint": fingerprint}
                          for c in pending]
                 bar = None
                 if progress:
@@ -658,4 +761,5 @@ def run_study(spec: StudySpec, out_dir, *, workers: int = 1, scheduler: str | No
         if runner is not None:
             runner.close()
     return StudyResult(out, len(cases), n_skipped, len(pending) - len(errors), failed[0], len(errors),
-                       table_path, report_path, time.perf_counter() - t_start, tuple(errors))
+                       table_path, report_path, time.perf_counter() - t_start, tuple(errors), len(stale),
+                       fingerprint)

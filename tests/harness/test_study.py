@@ -103,7 +103,7 @@ def test_dead_scheduler_is_a_clear_error(tmp_path, capsys):
 def test_tiny_study_in_process_and_resume(tmp_path):
     spec = load_study(_study(tmp_path, TINY.replace('["equidistant", "stereographic"]', '["stereographic"]')))
     out = tmp_path / "out"
-    res = run_study(spec, out, workers=0, progress=False)
+    res = run_study(spec, out, workers=0, progress=False, fingerprint="tiny-code")
     assert res.n_cases == 2 and res.n_run == 2 and res.n_errors == 0
     import pandas as pd
 
@@ -114,7 +114,7 @@ def test_tiny_study_in_process_and_resume(tmp_path):
     report = (out / "report.md").read_text()
     assert "median" in report.lower() and "P95" in report
     marks = {p.parent.name: json.loads(p.read_text())["run"] for p in out.glob("cases/*/done.json")}
-    again = run_study(spec, out, workers=0, progress=False)
+    again = run_study(spec, out, workers=0, progress=False, fingerprint="tiny-code")
     assert again.n_skipped == 2 and again.n_run == 0
     assert marks == {p.parent.name: json.loads(p.read_text())["run"] for p in out.glob("cases/*/done.json")}
 

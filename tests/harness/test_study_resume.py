@@ -42,7 +42,10 @@ def test_kill_and_resume(tmp_path):
     out = tmp_path / "out"
     cmd = [PY, "-m", "synth.cli", "study", str(study), "--workers", "1", "--out", str(out), "--no-progress"]
     expected = {c.case_id for c in expand_cases(load_study(study))}
-    proc = subprocess.Popen(cmd, cwd=REPO, start_new_session=True, stdout=subprocess.PIPE, stderr=subprocess.STDOUT)
+    # the fingerprint is pinned: the resume under test is by marker, and the working tree may change meanwhile
+    env = {**os.environ, "ALLSKY_STUDY_FINGERPRINT": "resume-test"}
+    proc = subprocess.Popen(cmd, cwd=REPO, start_new_session=True, stdout=subprocess.PIPE, stderr=subprocess.STDOUT,
+                            env=env)
     try:
         t0 = time.monotonic()
         while len(_done(out)) < 2:
@@ -57,12 +60,14 @@ def test_kill_and_resume(tmp_path):
     before = _done(out)
     assert 2 <= len(before) < len(expected), "the kill must come mid-sweep"
 
-    rerun = subprocess.run(cmd, cwd=REPO, capture_output=True, text=True, timeout=300, start_new_session=True)
+    rerun = subprocess.run(cmd, cwd=REPO, capture_output=True, text=True, timeout=300, start_new_session=True,
+                           env=env)
     assert rerun.returncode == 0, rerun.stdout + rerun.stderr
     assert f"{len(before)} already done" in rerun.stderr
     after = _done(out)
     assert set(after) == expected
     assert all(after[k] == v for k, v in before.items()), "finished cases were run again"
+    assert {json.loads(p.read_text())["fingerprint"] for p in (out / "cases").glob("*/done.json")} == {"resume-test"}
     leftovers = [p.name for p in (out / "cases").iterdir() if p.name not in expected]
     assert leftovers == []
     cases = pd.read_csv(out / "cases.csv")
