@@ -49,6 +49,7 @@ from allsky_core.geometry._common import (
     clean_mask,
     mask_or_segment,
     stations_enu,
+    view_mask,
 )
 from allsky_core.geometry.georef import georeference, pixels_to_plane
 
@@ -133,6 +134,12 @@ def cloud_top_xor(
     strip_px: int = 3,
     utc=None,
     sun_exclusion_deg: float = 20.0,
+    geometry: str = "thesis",
+    cloud_base_sigma_m: float = 0.0,
+    strip_deg: float = 3.0,
+    outline_altitude_m: float | None = None,
+    max_zenith_deg: float = 75.0,
+    outline_rise: float = 0.2,
 ) -> CloudTopEstimate:
     """Cloud-top altitude by XOR exclusion of two views on the cloud-base plane.
 
@@ -166,9 +173,44 @@ def cloud_top_xor(
         segments as cloud but has no parallax).
     sun_exclusion_deg : float
         Radius of that disc [deg].
+    geometry : str
+        ``"thesis"`` (default, kept for existing callers): the P1-P3 reading
+        of fig. 2.6 (middle of the vertical side at P2 and the apex over P3,
+        P2 and P3 from the common footprint), ``method="xor_exclusion_thesis"``;
+        low by 13-19 % on rendered cumulus, its interval rarely holds the truth.
+        ``"dome"`` (recommended for cumulus; used by the harness and the
+        benchmark): the top over the footprint centre from each camera's
+        tangent ray over the top and the footprint's far edge and width,
+        combined over both cameras (see the module notes),
+        ``method="xor_exclusion"``.
+    cloud_base_sigma_m : float
+        Uncertainty (1 sigma) of ``cloud_base_altitude_m``, propagated to the
+        interval (``"dome"`` only) [m].
+    strip_deg : float
+        Azimuth half-width around the cloud centre's azimuth in which the top
+        edge is searched in each image (``"dome"`` only) [deg].
+    outline_altitude_m : float, optional
+        Altitude of the cloud's far and lateral outline above sea level [m],
+        e.g. the plane sweep's median far-outline height
+        (``CloudBaseEstimate.diagnostics["median_height_m"]`` + station
+        altitude). A cumulus is widest above its base: its outline, put on
+        the base plane, falls short of the cloud by the ratio of the two
+        heights, and so does the centre found from it (``"dome"`` only; by
+        default the outline is taken at the base).
+    outline_rise : float
+        Without ``outline_altitude_m``, the upper end of the interval lets the
+        outline lie up to this fraction of the cloud's thickness above the
+        base (on the rendered benchmark the plane sweep's median far outline
+        is 1-10 % of the base height above the base) [-].
+    max_zenith_deg : float
+        Cloud pixels beyond this zenith angle are ignored, as in
+        :func:`~allsky_core.geometry.georef.locate_clouds` (near the horizon
+        clouds merge with each other and with haze) [deg].
 
     Raises
     ------
+    InputError
+        ``geometry`` is not one of ``"dome"``, ``"thesis"``, or the base sigma is negative.
     BelowHorizonError
         The common point does not see the plane.
     NoOverlapError
@@ -176,12 +218,22 @@ def cloud_top_xor(
     NoDetectionError
         No side is left after the exclusion (A is under the cloud or sees no side).
     """
+    if geometry not in ("dome", "thesis"):
+        raise InputError(f"geometry: expected 'dome' or 'thesis', got {geometry!r}")
+    if outline_altitude_m is not None and not (np.isfinite(outline_altitude_m) and outline_altitude_m >= cloud_base_altitude_m):
+        raise InputError(f"outline_altitude_m: expected an altitude at or above the cloud base "
+                         f"({cloud_base_altitude_m:g} m), got {outline_altitude_m!r}")
+    if not (np.isfinite(outline_rise) and 0.0 <= outline_rise <= 1.0):
+        raise InputError(f"outline_rise: expected a fraction in [0, 1], got {outline_rise!r}")
+    if not (np.isfinite(cloud_base_sigma_m) and cloud_base_sigma_m >= 0):
+        raise InputError(f"cloud_base_sigma_m: expected a non-negative sigma [m], got {cloud_base_sigma_m!r}")
     (cam_a, cam_b), (ia, ib) = check_views((image_a, image_b), (calibration_a, calibration_b), ("image_a", "image_b"))
     ref = as_position(position_a)
     st_a, st_b = stations_enu([position_a, position_b])
-    ma = mask_or_segment(mask_a, ia, cam_a, segmentation, 80.0, utc, position_a, sun_exclusion_deg)
-    mb = mask_or_segment(mask_b, ib, cam_b, segmentation, 80.0, utc, position_b, sun_exclusion_deg)
-    ma, mb = clean_mask(ma), clean_mask(mb)
+    ma = mask_or_segment(mask_a, ia, cam_a, segmentation, max_zenith_deg, utc, position_a, sun_exclusion_deg)
+    mb = mask_or_segment(mask_b, ib, cam_b, segmentation, max_zenith_deg, utc, position_b, sun_exclusion_deg)
+    ma = clean_mask(ma & view_mask(cam_a, max_zenith_deg))
+    mb = clean_mask(mb & view_mask(cam_b, max_zenith_deg))
     p = pixels_to_plane(np.asarray(pixel_a, float), cam_a, cloud_base_altitude_m, position_a)
     # the cloud's extent on the plane, from A's region around the common point
     u, v = (int(round(x)) for x in pixel_a)
@@ -230,6 +282,15 @@ def cloud_top_xor(
     bvec = st_b[:2] - st_a[:2]
     along = float((cen - st_a[:2]) @ bvec / (bvec @ bvec))
     between = 0.0 < along < 1.0
+    if geometry == "dome":
+        return _dome_top(
+            cloud=cloud, pixel_a=pixel_a, cams=(cam_a, cam_b), masks=(comp, mb), stations=(st_a, st_b),
+            sil=(Ab, Bs), common=common, gm=gm_a, p=p, z0=z0, base_altitude_m=float(cloud_base_altitude_m),
+            base_sigma_m=float(cloud_base_sigma_m),
+            outline_altitude_m=float(cloud_base_altitude_m if outline_altitude_m is None else outline_altitude_m),
+            outline_rise=0.0 if outline_altitude_m is not None else float(outline_rise), m_per_px=float(m_per_px), strip_deg=float(strip_deg),
+            between=between, diag={"template_offset_px": list(off), "template_score": float(res.max()),
+                                   "common_px": int(common.sum()), "m_per_px": float(m_per_px)})
     tries = []
     for role, sil_mask, st in (("A", Ab, st_a), ("B", Bs, st_b)):
         side = sil_mask & ~common  # the XOR, on the side of the camera that sees it
@@ -263,7 +324,7 @@ def cloud_top_xor(
     est = 0.5 * (h_b * r_p2 / r_p1 + h_b * r_p3 / r_p1)
     res_score = float(res.max())
     return CloudTopEstimate(
-        method="xor_exclusion",
+        method="xor_exclusion_thesis",
         cloud=cloud,
         pixel=(float(pixel_a[0]), float(pixel_a[1])),
         top_altitude_m=z0 + est,
@@ -356,4 +417,138 @@ def cloud_top_direct(
         interval_m=(ref[2] + lo, ref[2] + hi),
         base_altitude_m=math.nan,
         diagnostics={"top_elevation_deg": math.degrees(e), "horizontal_distance_m": float(horizontal_distance_m)},
+    )
+
+
+def _top_edge_elevation(camera, mask, station_enu, centre_enu, strip_deg):
+    """Elevation of a cloud's top edge at the azimuth of its centre, and one pixel's angle [rad].
+
+    The highest pixel centre of the cloud's region within ``strip_deg`` of the
+    centre's azimuth, raised by half a pixel: a pixel is cloud when the edge
+    passes beyond its centre, so the edge lies on average half a pixel
+    beyond the last cloud pixel's centre.
+    """
+    d = np.asarray(centre_enu, float) - station_enu
+    (pix,), ok = camera.project((d / np.linalg.norm(d))[None])
+    if not ok[0]:
+        return None
+    u, v = (int(round(float(x))) for x in pix)
+    h, w = mask.shape
+    comp = _component_at(mask, (min(max(v, 0), h - 1), min(max(u, 0), w - 1)))
+    vv, uu = np.nonzero(comp)
+    if vv.size == 0:
+        return None
+    dirs, okd = camera.unproject(np.stack([uu, vv], -1).astype(float))
+    dirs = dirs[okd]
+    if dirs.size == 0:
+        return None
+    az = np.arctan2(dirs[:, 0], dirs[:, 1])
+    az0 = math.atan2(d[0], d[1])
+    sel = np.abs((az - az0 + np.pi) % (2 * np.pi) - np.pi) <= math.radians(strip_deg)
+    if not sel.any():
+        return None
+    elev = np.arcsin(np.clip(dirs[sel, 2], -1.0, 1.0))
+    i = int(np.argmax(elev))
+    from allsky_core.geometry.cloudbase_two import _angle_per_px
+
+    dpx = float(_angle_per_px(camera, dirs[sel][i]))
+    return float(elev[i]) + 0.5 * dpx, dpx
+
+
+def _dome_top(*, cloud, pixel_a, cams, masks, stations, sil, common, gm, p, z0, base_altitude_m, base_sigma_m,
+              outline_altitude_m, outline_rise, m_per_px, strip_deg, between, diag):
+    """The ``"dome"`` geometry of :func:`cloud_top_xor` (see the module notes)."""
+    rr, cc = np.nonzero(common)
+    en_common = gm.enu(cc, rr)[:, :2]
+    cell = m_per_px
+    per, skipped = {}, {}
+    for role, cam, mask, st, sil_mask in zip("AB", cams, masks, stations, sil):
+        h_b = p[2] - st[2]
+        if h_b <= 0:
+            skipped[role] = "the plane is not above the camera"
+            continue
+        # centre of the footprint from its far edge and its width across the line of sight
+        centre = en_common.mean(axis=0)
+        r0, r_c, half_w = 0.0, 0.0, 1.0
+        for _ in range(2):
+            los = centre - st[:2]
+            r0 = float(np.linalg.norm(los))
+            if r0 < 1e-6:
+                break
+            los = los / r0
+            across = np.array([-los[1], los[0]])
+            e = en_common - st[:2]
+            a_, c_ = e @ los, e @ across
+            half_w = 0.5 * (float(c_.max() - c_.min()) + cell)
+            mid = 0.5 * float(c_.max() + c_.min())
+            in_strip = np.abs(c_ - mid) <= max(0.25 * half_w, 2 * cell)
+            r_far = float(a_[in_strip].max()) + 0.5 * cell
+            r_c = r_far - half_w
+            centre = st[:2] + los * r_c + across * mid
+        # the outline lies at the outline's height, not on the base plane: scale from the station
+        k_out = (outline_altitude_m - base_altitude_m + h_b) / h_b
+        r_far, half_w, r_c = k_out * r_far, k_out * half_w, k_out * r_c
+        if r0 < 1e-6 or r_c <= half_w:
+            skipped[role] = f"under the cloud (centre {r_c:.0f} m away, half-width {half_w:.0f} m)"
+            continue  # the camera is under the cloud: it sees no side over the centre
+        # the side left by the XOR exclusion, along this camera's line of sight
+        r_s, c_s = np.nonzero(sil_mask)
+        es = gm.enu(c_s, r_s)[:, :2] - st[:2]
+        near_sil = float((es @ los)[np.abs(es @ across - mid) <= max(0.25 * half_w, 2 * cell)].min())
+        near_com = float(a_[in_strip].min())
+        edge = _top_edge_elevation(cam, mask, st, np.array([*centre, p[2]]), strip_deg)
+        if edge is None:
+            skipped[role] = "no cloud region at the centre's azimuth in its image"
+            continue
+        eps, dpx = edge
+        if eps >= math.radians(89.0):
+            skipped[role] = "top edge at the zenith"
+            continue
+        s = math.tan(eps)
+        zb = s * r_c - h_b  # height above the base of the tangent ray over the centre
+        if zb < cell:
+            skipped[role] = f"top edge ray {zb:.0f} m above the base over the centre ({r_c:.0f} m away)"
+            continue  # the top edge is not above the base over the centre: no side seen
+        u = s * half_w
+        h_par = 0.5 * (zb + math.sqrt(max(zb * zb - u * u, 0.0)))
+        # 95 % half-widths of the measurement: one pixel of elevation; one map cell of
+        # far edge and width; the base (r_c scales with the plane height)
+        d_tan = 0.5 * (math.tan(min(eps + dpx, math.radians(89.5))) - math.tan(eps - dpx))
+        d_rc = math.hypot(1.5 * cell, 1.96 * base_sigma_m * r_c / h_b)
+        d_z = math.hypot(s * d_rc, r_c * d_tan)
+        per[role] = {"est": base_altitude_m + h_par,
+                     "lo": base_altitude_m + max(zb - u, 0.0) - d_z - s * cell,
+                     "hi": base_altitude_m + s * r_c * (1.0 + outline_rise * zb / h_b) - h_b + d_z,
+                     "cone": base_altitude_m + zb, "box": base_altitude_m + max(zb - u, 0.0),
+                     "r_c_m": r_c, "half_width_m": half_w, "r_far_m": r_far, "r_p1_m": h_b / s,
+                     "top_elevation_deg": math.degrees(eps), "side_m": near_com - near_sil, "outline_scale": k_out}
+    if not per:
+        raise NoDetectionError(
+            "image_a/image_b: no cloud side left after the XOR exclusion; "
+            "neither camera sees a side of this cloud from beside it ("
+            + "; ".join(f"{k}: {v}" for k, v in skipped.items()) + ")"
+        )
+    lo = max(v["lo"] for v in per.values())
+    hi = min(v["hi"] for v in per.values())
+    if lo > hi:  # the two cameras disagree beyond their intervals: keep both
+        lo = min(v["lo"] for v in per.values())
+        hi = max(v["hi"] for v in per.values())
+    est = float(np.clip(np.mean([v["est"] for v in per.values()]), lo, hi))
+    d = dict(diag)
+    d.update({"geometry": "dome", "side_seen_by": "+".join(per), "between_cameras": between, "skipped": skipped,
+              "vertical_side_altitude_m": max(v["box"] for v in per.values()),
+              "dome_altitude_m": min(v["cone"] for v in per.values())})
+    for role, v in per.items():
+        for k in ("est", "r_c_m", "r_far_m", "half_width_m", "outline_scale", "r_p1_m", "top_elevation_deg", "side_m", "box", "cone"):
+            d[f"{role.lower()}_{k}"] = float(v[k])
+    first = per.get("A", next(iter(per.values())))
+    d.update({"r_p1_m": first["r_p1_m"], "r_p3_m": first["r_c_m"], "side_px": int(round(first["side_m"] / m_per_px))})
+    return CloudTopEstimate(
+        method="xor_exclusion",
+        cloud=cloud,
+        pixel=(float(pixel_a[0]), float(pixel_a[1])),
+        top_altitude_m=est,
+        interval_m=(float(lo), float(hi)),
+        base_altitude_m=base_altitude_m,
+        diagnostics=d,
     )

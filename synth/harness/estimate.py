@@ -1072,7 +1072,10 @@ def _cloud_top_pair(ctx: Context, a, b, method: str) -> list:
             if method == "xor_exclusion":
                 est = mod.cloud_top_xor(a.frames[0].image, b.frames[0].image, ctx.camera(a.name), ctx.camera(b.name),
                                         _position(a), _position(b), base, loc["pixel"], cloud=loc["cloud"],
-                                        segmentation=ctx.seg(a.name), **ctx.geo_kw(a, location=True))
+                                        segmentation=ctx.seg(a.name), **ctx.geo_kw(a, location=True),
+                                        # cloud top: dome geometry and the base's sigma (cloudtop.py)
+                                        geometry="dome",
+                                        cloud_base_sigma_m=float(loc["diagnostics"].get("sigma_base_used_m") or 0.0))
             else:
                 est = mod.cloud_top_direct(a.frames[0].image, ctx.camera(a.name), _position(a), loc["pixel"],
                                            loc["estimate"], cloud=loc["cloud"], distance_sigma_m=loc["sigma"] or 0.0,
