@@ -8,6 +8,17 @@ The empirical σ of the estimates is compared with the first-order σ of
 :func:`chain.stereo_uncertainty`, and the 95 % intervals (computed at each
 trial's own estimate, as an estimator would) are checked for coverage.
 
+Estimates the estimator would reject (rays that meet behind a camera: the
+parallax changed sign) are dropped, as :mod:`allsky_core.geometry.cloudbase_two`
+does. A cloud base ∝ 1/parallax is heavy-tailed: its sample σ is dominated by
+a few far trials and is unstable from one run to the next (with a Gaussian
+parallax its variance does not exist), so a robust spread (half the central
+68.27 % interval, :func:`allsky_core.uncertainty.nonlinear.robust_sigma`) is
+reported beside it. With ``propagation="sampled"`` or ``"auto"`` the
+non-linear propagation of :func:`chain.stereo_uncertainty` is validated too:
+its robust σ and sample σ at the true point, and the coverage of its
+intervals at each trial's estimate.
+
 References
 ----------
 JCGM 101:2008 (GUM Supplement 1), section 8 (validation of the GUM
@@ -41,6 +52,13 @@ class StereoValidation:
     coverage_gaussian : fraction of trials whose ``estimate ± 1.96 σ`` (σ at the estimate) contains the truth [-].
     coverage_ellipse : same for the input-ellipse-bound interval [-].
     n_trials : int
+    empirical_robust_sigma_m : half the central 68.27 % interval of the estimates [m].
+    n_valid : ndarray of shape (P,), trials whose estimate the estimator accepts.
+    propagation : str, the non-linear propagation validated (``"first_order"``: none).
+    predicted_robust_sigma_m : σ of that propagation at the true point (its robust σ on sampled rows) [m].
+    predicted_sample_sigma_m : its sample σ at the true point (NaN on first-order rows) [m].
+    coverage_propagation : coverage of its intervals at each trial's estimate [-].
+    sampled_share : share of the trials whose interval was sampled (``"auto"``) [-], shape (P,).
     """
 
     truth_enu_m: np.ndarray
@@ -50,15 +68,41 @@ class StereoValidation:
     coverage_gaussian: np.ndarray
     coverage_ellipse: np.ndarray
     n_trials: int
+    empirical_robust_sigma_m: np.ndarray | None = None
+    n_valid: np.ndarray | None = None
+    propagation: str = "first_order"
+    predicted_robust_sigma_m: np.ndarray | None = None
+    predicted_sample_sigma_m: np.ndarray | None = None
+    coverage_propagation: np.ndarray | None = None
+    sampled_share: np.ndarray | None = None
 
     @property
     def sigma_ratio(self) -> np.ndarray:
         """predicted / empirical σ, shape (P, 3) [-]."""
         return self.predicted_sigma_m / self.empirical_sigma_m
 
+    @property
+    def robust_ratio(self) -> np.ndarray:
+        """first-order σ / empirical robust σ, shape (P, 3) [-]."""
+        return self.predicted_sigma_m / self.empirical_robust_sigma_m
 
-def simulate_stereo_observations(rig, point_enu_m, n_trials, *, pixel_sigma_px, heading_sigma_deg, tilt_sigma_deg, rng):
-    """Noisy pixels of one point in both cameras under random mount errors.
+    @property
+    def propagation_robust_ratio(self) -> np.ndarray:
+        """robust σ of the validated propagation / empirical robust σ, shape (P, 3) [-]."""
+        return self.predicted_robust_sigma_m / self.empirical_robust_sigma_m
+
+    @property
+    def propagation_sample_ratio(self) -> np.ndarray:
+        """sample σ of the validated propagation / empirical sample σ, shape (P, 3) [-] (noisy: heavy tails)."""
+        return self.predicted_sample_sigma_m / self.empirical_sigma_m
+
+
+def simulate_stereo_observations(rig, point_enu_m, n_trials, *, pixel_sigma_px, heading_sigma_deg, tilt_sigma_deg, rng,
+                                 gps_sigma_m=(0.0, 0.0)):
+    """Noisy pixels of one point in both cameras under random mount errors (and station-position errors).
+
+    ``gps_sigma_m`` = (horizontal per component, vertical) 1σ of each station's true
+    position about the surveyed one [m]: the pixels are those of the true stations.
 
     Returns
     -------
@@ -68,13 +112,17 @@ def simulate_stereo_observations(rig, point_enu_m, n_trials, *, pixel_sigma_px, 
     rng = np.random.default_rng(rng)
     p = np.asarray(point_enu_m, dtype=float)
     n = int(n_trials)
+    gh, gv = (float(v) for v in check_sigma("gps_sigma_m", np.broadcast_to(gps_sigma_m, (2,)), allow_zero=True))
     out = []
     for cam, pos in ((rig.camera_a, rig.position_a_enu_m), (rig.camera_b, rig.position_b_enu_m)):
         q = np.tile(ch.camera_params(cam), (n, 1))
         q[:, 3] += rng.normal(0.0, heading_sigma_deg, n) if heading_sigma_deg > 0 else 0.0
         if tilt_sigma_deg > 0:
             q[:, 4:6] += rng.normal(0.0, tilt_sigma_deg, (n, 2))
-        pix, valid = ch.project_rows(cam, np.tile(p - np.asarray(pos), (n, 1)), q)
+        true_pos = np.tile(np.asarray(pos), (n, 1))
+        if gh > 0 or gv > 0:
+            true_pos = true_pos + rng.normal(0.0, 1.0, (n, 3)) * [gh, gh, gv]
+        pix, valid = ch.project_rows(cam, p - true_pos, q)
         pix[~valid] = np.nan
         out.append(pix)
     pa = out[0] + rng.normal(0.0, pixel_sigma_px, (n, 2))
@@ -98,6 +146,10 @@ def validate_stereo(
     n_trials: int = 1000,
     rng=None,
     ellipse_intervals: bool = True,
+    propagation: str = "first_order",
+    n_samples_truth: int = 4000,
+    n_samples_trial: int = 200,
+    gps_sigma_m=(0.0, 0.0),
 ) -> StereoValidation:
     """Monte Carlo validation of :func:`chain.stereo_uncertainty` at several true points.
 
@@ -114,33 +166,70 @@ def validate_stereo(
     rng : numpy.random.Generator or int, optional
     ellipse_intervals : bool
         Also compute the input-ellipse-bound intervals (slower: one camera per trial).
+    propagation : {"first_order", "sampled", "auto"}
+        Also validate this propagation of :func:`chain.stereo_uncertainty`.
+    n_samples_truth, n_samples_trial : int
+        Samples of the sampled propagation at the true point (predicted σ) and at
+        each trial's estimate (intervals).
+    gps_sigma_m : pair of float
+        Station-position error, 1σ (horizontal per component, vertical) [m]; simulated and
+        propagated (:func:`chain.gps_covariance`).
     """
     ps = float(check_sigma("pixel_sigma_px", pixel_sigma_px, allow_zero=True))
     hs = float(check_sigma("heading_sigma_deg", heading_sigma_deg, allow_zero=True))
     ts = float(check_sigma("tilt_sigma_deg", tilt_sigma_deg, allow_zero=True))
-    if ps == hs == ts == 0:
-        raise InputError("pixel_sigma_px, heading_sigma_deg, tilt_sigma_deg: at least one must be > 0")
+    gh, gv = (float(v) for v in check_sigma("gps_sigma_m", np.broadcast_to(gps_sigma_m, (2,)), allow_zero=True))
+    if ps == hs == ts == gh == gv == 0:
+        raise InputError("pixel_sigma_px, heading_sigma_deg, tilt_sigma_deg, gps_sigma_m: at least one must be > 0")
     rng = np.random.default_rng(rng)
     pts = np.atleast_2d(np.asarray(points_enu_m, dtype=float))
     cov_m = ch.mount_covariance(hs, ts)
-    pred, emp, bias, cg, ce = [], [], [], [], []
+    if propagation not in ("first_order", "sampled", "auto"):
+        raise InputError(f"propagation: expected 'first_order', 'sampled' or 'auto', got {propagation!r}")
+    from allsky_core.uncertainty.nonlinear import robust_sigma
+
+    # Separate stream for the sampled propagation: the simulated trials do not depend on `propagation`.
+    rng_prop = np.random.default_rng(rng.integers(2**63))
+    pred, emp, rob, bias, cg, ce, nv = [], [], [], [], [], [], []
+    prs, pss, cp, share = [], [], [], []
+    kw = dict(pixel_sigma_px=ps, cov_cal_a=cov_m, cov_cal_b=cov_m)
+    if gh > 0 or gv > 0:
+        kw.update(cov_position_a=ch.gps_covariance(gh, gv), cov_position_b=ch.gps_covariance(gh, gv))
     for p in pts:
         pa0, pb0, valid = rig.project(p[None])
         if not valid[0]:
             raise InputError(f"points_enu_m: point {p.tolist()} is outside a camera's field of view")
-        pr = ch.stereo_uncertainty(rig, pa0, pb0, pixel_sigma_px=ps, cov_cal_a=cov_m, cov_cal_b=cov_m, intervals=False)
+        pr = ch.stereo_uncertainty(rig, pa0, pb0, intervals=False, **kw)
         pa, pb = simulate_stereo_observations(
-            rig, p, n_trials, pixel_sigma_px=ps, heading_sigma_deg=hs, tilt_sigma_deg=ts, rng=rng
+            rig, p, n_trials, pixel_sigma_px=ps, heading_sigma_deg=hs, tilt_sigma_deg=ts, rng=rng, gps_sigma_m=(gh, gv)
         )
-        res = ch.stereo_uncertainty(rig, pa, pb, pixel_sigma_px=ps, cov_cal_a=cov_m, cov_cal_b=cov_m,
-                                    intervals=ellipse_intervals)
+        # The estimator's rule: rays must meet in front of both cameras.
+        keep = np.all(np.isfinite(ch.stereo_points(rig, rig.nominal_inputs(pa, pb), front_only=True)), axis=1)
+        pa, pb = pa[keep], pb[keep]
+        res = ch.stereo_uncertainty(rig, pa, pb, intervals=ellipse_intervals, **kw)
         est, s = res.value, res.sigma
         pred.append(pr.sigma[0])
         emp.append(est.std(axis=0, ddof=1))
+        rob.append(robust_sigma(est, axis=0))
+        nv.append(est.shape[0])
         bias.append(est.mean(axis=0) - p)
         cg.append(np.mean(np.abs(est - p) <= Z95 * s, axis=0))
         if ellipse_intervals:
             ce.append(np.mean((res.ci95_lo <= p) & (p <= res.ci95_hi), axis=0))
         else:
             ce.append(np.full(3, np.nan))
-    return StereoValidation(pts, np.array(pred), np.array(emp), np.array(bias), np.array(cg), np.array(ce), int(n_trials))
+        if propagation != "first_order":
+            t = ch.stereo_uncertainty(rig, pa0, pb0, intervals=False, propagation=propagation,
+                                      n_samples=n_samples_truth, rng=rng_prop, **kw)
+            prs.append(t.robust_sigma[0])
+            pss.append(t.sample_sigma[0])
+            r = ch.stereo_uncertainty(rig, pa, pb, intervals=ellipse_intervals, propagation=propagation,
+                                      n_samples=n_samples_trial, rng=rng_prop, sample_common=False, **kw)
+            cp.append(np.mean((r.ci95_lo <= p) & (p <= r.ci95_hi), axis=0))
+            share.append(np.mean(r.method == "sampled"))
+    extra = {}
+    if propagation != "first_order":
+        extra = dict(predicted_robust_sigma_m=np.array(prs), predicted_sample_sigma_m=np.array(pss),
+                     coverage_propagation=np.array(cp), sampled_share=np.array(share))
+    return StereoValidation(pts, np.array(pred), np.array(emp), np.array(bias), np.array(cg), np.array(ce),
+                            int(n_trials), np.array(rob), np.array(nv), propagation, **extra)
