@@ -28,6 +28,38 @@ cloud the tangent point lies beyond P2), a dome with its apex over P3 at most
 ``h_b r_P3 / r_P1`` (upper bound: a tangent ray passes above a convex body's
 apex). The estimate is the middle of that interval.
 
+That is ``geometry="thesis"``. On rendered cumulus it is 13-19 % low and
+its interval misses the truth: with a 500 m baseline most clouds are not
+between the cameras, B's side then overlaps A's, the common footprint's near
+end (P2) falls far short of the base's near edge and its centroid (P3) short
+of the centre; and the middle of [P2, P3] is itself low for a dome.
+
+``geometry="dome"`` keeps the exclusion (the common footprint A AND B is the
+base with the sides removed) but measures, for each camera c whose ray over
+the top passes above the base at the centre:
+
+* ``s = tan(eps)``, the slope of c's ray over the top: the highest cloud pixel
+  at the azimuth of the centre, plus half a pixel (the edge lies on average
+  half a pixel beyond the last cloud pixel's centre); the slope does not
+  depend on the base height;
+* the centre ``r_c = r_far - R`` from the common footprint's far edge and
+  its half-width R across the line of sight (the far edge is the base's far
+  edge: sides project towards the camera), optionally scaled by the
+  outline's height over the base (``outline_altitude_m``);
+* ``Z = s r_c - h_b``: the height above the base of the ray over the centre.
+
+Any cloud inside its bounding box with the top over the centre has a top
+between ``Z - s R`` (a box: the ray grazes its near top edge) and ``Z`` (a
+cone: the ray grazes the apex). The estimate is a paraboloid dome
+``z = H (1 - x^2 / R^2)``, whose tangent of slope s passes ``s^2 R^2 / (4 H)``
+above the apex: ``H = (Z + sqrt(Z^2 - s^2 R^2)) / 2``. The two cameras'
+estimates are averaged and their intervals intersected. The interval adds
+one pixel of elevation, 1.5 map cells of far edge and width, the base's
+sigma (``r_c`` scales with the plane height) and, without an outline
+height, an outline up to ``outline_rise`` of the thickness above the base.
+A box-shaped cloud is overestimated by the dome (its top is the interval's
+lower end).
+
 Direct alternative (:func:`cloud_top_direct`): the elevation ε of the top
 edge in A's image and the triangulated horizontal distance D of the cloud:
 ``h_t = h_b_station + D tan ε``.
@@ -488,7 +520,10 @@ def _dome_top(*, cloud, pixel_a, cams, masks, stations, sil, common, gm, p, z0, 
         # the outline lies at the outline's height, not on the base plane: scale from the station
         k_out = (outline_altitude_m - base_altitude_m + h_b) / h_b
         r_far, half_w, r_c = k_out * r_far, k_out * half_w, k_out * r_c
-        if r0 < 1e-6 or r_c <= half_w:
+        sc_, sr_ = (int(round(float(x))) for x in gm.pixel(st[0], st[1]))
+        under = 0 <= sr_ < common.shape[0] and 0 <= sc_ < common.shape[1] and bool(
+            common[max(sr_ - 1, 0):sr_ + 2, max(sc_ - 1, 0):sc_ + 2].any())
+        if under or r0 < 1e-6 or r_c <= half_w:
             skipped[role] = f"under the cloud (centre {r_c:.0f} m away, half-width {half_w:.0f} m)"
             continue  # the camera is under the cloud: it sees no side over the centre
         # the side left by the XOR exclusion, along this camera's line of sight
