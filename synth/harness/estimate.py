@@ -51,7 +51,7 @@ NOMINAL_HEADING_DEG = 0.0
 COMPASS_SIGMA_DEG = 1.0
 
 #: Estimator presets of the ``method`` option.
-METHOD_PRESETS = ("auto", "thesis")
+METHOD_PRESETS = ("auto", "thesis", "level")
 
 
 @dataclasses.dataclass(frozen=True)
@@ -65,6 +65,9 @@ class EstimateOptions:
         from the sun) and our geometry estimators. ``"thesis"``: the thesis's estimators,
         which assume an equidistant lens with 180 deg over the inscribed square's diagonal
         and apply the 1.25 factor (thesis section 3.1.2, appendix A lines 21-26, ``cldbase2``).
+        ``"level"``: our geometry estimators on the field team's assumed mount: the nominal
+        projection on the detected image circle, a level, north-up camera (:func:`level_calibrate`;
+        the thesis's mounting, section 3.1.1), so a levelling or heading error reaches every estimate.
     segmentation : str
         Cloud segmentation method for the cloud fraction and for the cloud masks every
         geometry estimator uses. ``clear_sky_fit`` (default) fits the clear sky's R/B to
@@ -288,6 +291,95 @@ def thesis_calibrate(image_uint8, lens_spec: dict, heading_deg: float = 0.0, *, 
     return (tc, np.asarray(pts, float)) if return_points else tc
 
 
+#: 1-sigma of the data sheet's image circle (centre and radius) when none is detected [px].
+NOMINAL_CIRCLE_SIGMA_PX = 1.0
+
+
+def level_calibrate(image_uint8, lens_spec: dict, utc: str | None = None, latitude_deg: float | None = None,
+                    longitude_deg: float | None = None, altitude_m: float = 0.0, *, extra_frames=(),
+                    heading_deg: float = NOMINAL_HEADING_DEG, heading_sigma_deg: float = COMPASS_SIGMA_DEG,
+                    tilt_sigma_deg: float = None, **_ignored):
+    """The assumed mount: nominal lens on the detected image circle, level and north-up (``method = "level"``).
+
+    What a field team has without a sun or horizon fit (thesis section 3.1.1: the camera is
+    levelled and turned north with a digital compass): the image circle gives the principal
+    point and the scale ``f = r / g(fov / 2)`` of the data sheet's projection, the mount is
+    taken as heading ``heading_deg`` and tilt 0. The covariance carries the circle fit (with
+    the rendered edge systematics of :mod:`allsky_core.calibration.auto`), the compass
+    ``heading_sigma_deg`` and the level prior ``tilt_sigma_deg`` per tilt component, so that
+    the cloud-base and position sigmas account for the assumption. Where no image circle is
+    found (small images), the data sheet's circle is used: centred and inscribed in the sensor,
+    +- ``NOMINAL_CIRCLE_SIGMA_PX``. The signature follows ``auto_calibrate`` (time and
+    position are not used).
+
+    Parameters
+    ----------
+    image_uint8 : ndarray of shape (H, W, 3), uint8
+        sRGB sky image.
+    lens_spec : dict
+        Nominal lens: ``projection``, ``fov_deg``, ``width``, ``height`` [-, deg, px, px].
+    heading_deg : float
+        Assumed heading (the compass reading of a north-up mount) [deg].
+    heading_sigma_deg : float
+        Its 1-sigma [deg].
+    tilt_sigma_deg : float, optional
+        1-sigma of each tilt component of the level mount (default ``LEVEL_SIGMA_DEG``) [deg].
+
+    Returns
+    -------
+    Calibration
+        ``method = "level"``, parameters ``cx, cy, f_px, heading_deg, tilt_east_deg, tilt_north_deg``.
+
+    Raises
+    ------
+    InputError
+        ``lens_spec`` incomplete or not a fisheye projection.
+    """
+    from allsky_core.calibration.auto import EDGE_SYSTEMATIC_PX, IMAGE_CIRCLE_RADIUS_SYSTEMATIC_PX  # noqa: PLC0415
+    from allsky_core.calibration.edges import detect_image_circle  # noqa: PLC0415
+    from allsky_core.calibration.model import mount_from_angles  # noqa: PLC0415
+    from allsky_core.calibration.result import Calibration  # noqa: PLC0415
+    from allsky_core.camera import Camera  # noqa: PLC0415
+    from allsky_core.lens import Lens, radius_from_theta  # noqa: PLC0415
+
+    if not isinstance(lens_spec, dict) or not {"projection", "fov_deg", "width", "height"} <= set(lens_spec):
+        raise InputError(f"lens_spec: expected projection, fov_deg, width and height; got {lens_spec!r}")
+    proj = str(lens_spec["projection"])
+    if proj == "polynomial":
+        proj = "equidistant"  # no coefficients on a data sheet: the nearest family
+    if proj not in ("equidistant", "equisolid", "orthographic", "stereographic"):
+        raise InputError(f"lens_spec.projection: {proj!r} is not a fisheye projection")
+    fov = float(lens_spec["fov_deg"])
+    w, h = int(lens_spec["width"]), int(lens_spec["height"])
+    tilt_sigma_deg = LEVEL_SIGMA_DEG if tilt_sigma_deg is None else float(tilt_sigma_deg)
+    try:
+        circle = detect_image_circle(image_uint8)
+        cx, cy, r = circle.cx, circle.cy, circle.radius_px
+        c3 = np.nan_to_num(np.array(circle.covariance, float), nan=0.0) + np.diag(
+            [EDGE_SYSTEMATIC_PX ** 2] * 2 + [IMAGE_CIRCLE_RADIUS_SYSTEMATIC_PX ** 2])
+        circle_diag = {"cx": cx, "cy": cy, "radius_px": r}
+    except NoDetectionError as exc:
+        # The data sheet's image circle: centred and inscribed in the sensor, +- NOMINAL_CIRCLE_SIGMA_PX.
+        cx, cy, r = (w - 1) / 2.0, (h - 1) / 2.0, min(w, h) / 2.0
+        c3 = np.eye(3) * NOMINAL_CIRCLE_SIGMA_PX ** 2
+        circle_diag = f"not found ({exc}); nominal circle inscribed in the sensor"
+    g = float(radius_from_theta(proj, math.radians(fov) / 2, 1.0))
+    f = r / g
+    cov = np.zeros((6, 6))
+    jac = np.diag([1.0, 1.0, 1.0 / g])
+    cov[:3, :3] = jac @ c3 @ jac.T
+    cov[3, 3] = float(heading_sigma_deg) ** 2
+    cov[4, 4] = cov[5, 5] = tilt_sigma_deg ** 2
+    heading = float(heading_deg) % 360.0
+    cam = Camera(Lens(proj, float(f), float(cx), float(cy), w, h, fov), mount_from_angles(heading, 0.0, 0.0))
+    diag = {"projection_source": "lens_spec", "projection": proj,
+            "heading_source": f"compass (assumed north-up mount, {heading:g} +- {heading_sigma_deg:g} deg)",
+            "tilt_source": f"assumed level (+- {tilt_sigma_deg:g} deg per component)",
+            "image_circle": circle_diag}
+    return Calibration(cam, "level", ("cx", "cy", "f_px", "heading_deg", "tilt_east_deg", "tilt_north_deg"),
+                       np.array([cx, cy, f, heading, 0.0, 0.0], float), cov, diagnostics=diag)
+
+
 def circle_fit_sigmas(points_px, cx: float, cy: float, radius_px: float) -> tuple:
     """1-sigma of a fitted circle's centre (per coordinate) and radius from its points' scatter [px].
 
@@ -463,7 +555,7 @@ def _calibrate_station(ctx: Context, st) -> list:
                        sigma_source=src.get(k, "circle_fit"), diagnostics=diag)
                 for k, v in q.items() if v is not None] + zenith_map_records(
                     "thesis", st.name, cam, sigma_scale_rel=None if s_r is None else s_r / tc.circle_radius_px)
-    fn = _calibration_function("auto_calibrate")
+    fn = level_calibrate if ctx.options.method == "level" else _calibration_function("auto_calibrate")
     args = (fr.image, dict(st.lens_spec), fr.utc, st.latitude_deg, st.longitude_deg, st.altitude_m)
     extra = [(f.image, f.utc) for f in st.frames[1:]]
     try:

@@ -119,6 +119,24 @@ def _set_tilt_azimuth(scene, v):
         _cam(s)["tilt_azimuth_deg"] = float(v)
 
 
+def _set_tilt_stations(scene, v):
+    """Which stations keep the tilt: ``"all"`` or station names joined by ``+`` (``"B"``, ``"A+C"``); the others
+    are levelled (applied after ``tilt_deg``). Independent levelling errors tilt the stations differently, which a
+    stereo base feels at first order; a tilt common to all stations mostly moves the clouds sideways."""
+    if str(v) == "all":
+        return
+    names = [n for n in str(v).split("+") if n]
+    st = _stations(scene)
+    known = [s.get("name") for s in st]
+    bad = [n for n in names if n not in known]
+    if not names or bad:
+        raise StudyError(f"tilt_stations: unknown station(s) {bad or [v]}; expected 'all' or names of {known} "
+                         "joined by '+'")
+    for s in st:
+        if s.get("name") not in names:
+            _cam(s)["tilt_deg"] = 0.0
+
+
 def _set_noise(scene, v):
     """Sensor noise level: 0 turns noise off; otherwise it scales the relative shot and read noise."""
     x = float(v)
@@ -187,6 +205,7 @@ FACTORS = {f.name: f for f in (
     Factor("heading_deg", "scene", _set_heading, "true heading (mounting error vs north-up) [deg]"),
     Factor("tilt_deg", "scene", _set_tilt, "true tilt (levelling error) [deg]"),
     Factor("tilt_azimuth_deg", "scene", _set_tilt_azimuth, "azimuth the tilt leans towards [deg]"),
+    Factor("tilt_stations", "scene", _set_tilt_stations, "stations the tilt applies to: 'all' or names joined by '+'"),
     Factor("noise", "scene", _set_noise, "sensor noise scale (0 = off, 1 = nominal) [-]"),
     Factor("size", "scene", _set_size, "image size (resolution) [px]"),
     Factor("spp", "scene", _set_spp, "samples per pixel [-]"),

@@ -40,6 +40,22 @@ def _label(df):
     return (df["estimator"].astype(str) + "/" + df["method"].astype(str)).rename("estimator_method")
 
 
+def _varies(df, col) -> bool:
+    return col in df.columns and df[col].dropna().nunique() > 1
+
+
+def _panel_label(df):
+    """Panel key of a record: ``estimator/method``; a calibration record of the case's own preset
+    (``auto``, ``auto+compass``, ``level``, ...) is plain ``calibration`` when the study varies the
+    preset, so that the presets' calibration errors share a panel, one line each."""
+    em = _label(df)
+    if _varies(df, "preset"):
+        own = (df["estimator"] == "calibration") & ((df["method"] == df["preset"])
+                                                   | (df["method"] == df["preset"].astype(str) + "+compass"))
+        em = em.where(~own, "calibration")
+    return em
+
+
 def _ok(df):
     if df.empty or "status" not in df:
         return df.iloc[0:0]
@@ -47,21 +63,33 @@ def _ok(df):
 
 
 def _metric(sub):
-    """|rel_error| when defined, else |error| (with its unit from the quantity name)."""
+    """|rel_error| where defined, else |error| (with its unit from the quantity name), per record.
+
+    A quantity has a relative error for all of its records or for none (heading, tilt and the
+    zenith pixel have none), so a panel of one quantity never mixes the two.
+    """
     rel = sub["rel_error"].abs()
-    return rel if rel.notna().any() else sub["error"].abs()
+    return rel.where(sub["rel_error"].notna(), sub["error"].abs())
 
 
 LENS_COLOURS = {"equidistant": "C0", "equisolid": "C1", "orthographic": "C2", "stereographic": "C3",
                 "polynomial": "C4", "rectilinear": "C5"}
 
 
-def _panels(d, quantities, max_panels: int = 12):
-    """(quantity, estimator/method) panels that have data, in quantity order."""
+def _panels(d, quantities, max_panels: int = 12, value: str | None = None):
+    """(quantity, estimator/method) panels that have data, in quantity order.
+
+    With ``value``, a panel whose records have no finite ``value`` is left out (an empty
+    panel says nothing); at most ``max_panels``.
+    """
     out = []
     for q in quantities:
         dq = d[d["quantity"] == q]
         for em in sorted(set(dq["em"])):
+            if value is not None:
+                v = dq.loc[dq["em"] == em, value].astype(float)
+                if not np.isfinite(v).any():
+                    continue
             out.append((q, em))
     return out[:max_panels]
 
@@ -75,35 +103,54 @@ def _grid(plt, n, w=4.2, h=3.3, ncols=4):
     return fig, axes.ravel()
 
 
+PRESET_COLOURS = {"auto": "C0", "level": "C3", "thesis": "C2"}
+PRESET_STYLES = {"auto": "-", "level": "--", "thesis": "-."}
+
+
 def _group_key(d):
+    """Column the lines of a panel are grouped by (lens, estimate preset or both; None: one line) and
+    the (colour, linestyle) of a group."""
     lens = _lens_col(d)
-    return lens, (lambda g: LENS_COLOURS.get(str(g), None))
+    preset = "preset" if _varies(d, "preset") else None
+    if lens and preset:
+        d["lens_preset"] = d[lens].astype(str) + "/" + d[preset].astype(str)
+        return "lens_preset", (lambda g: (LENS_COLOURS.get(str(g).split("/")[0]),
+                                          PRESET_STYLES.get(str(g).split("/")[-1], "-")))
+    if preset:
+        return preset, (lambda g: (PRESET_COLOURS.get(str(g)), "-"))
+    return lens, (lambda g: (LENS_COLOURS.get(str(g), None), "-"))
 
 
-def plot_vs_factor(df, factor: str, quantities, path: Path, title: str, xlabel: str):
-    """Median |relative error| (or |error|) vs a factor: one panel per quantity and estimator, one line per lens."""
+def plot_vs_factor(df, factor: str, quantities, path: Path, title: str, xlabel: str, max_panels: int = 12):
+    """Median |relative error| (or |error|) vs a factor: one panel per quantity and estimator with data,
+    one line per lens and/or estimate preset (when the study varies them); empty panels are left out."""
     plt = _plt()
     d = _ok(df)
     d = d[d["quantity"].isin(quantities)] if not d.empty else d
     if d.empty or factor not in d.columns:
         return None
-    d = d.assign(em=_label(d), m=_metric(d))
-    panels = _panels(d, quantities)
+    d = d.assign(em=_panel_label(d), m=_metric(d))
+    panels = _panels(d, quantities, max_panels=max_panels, value="m")
     if not panels:
         return None
     fig, axes = _grid(plt, len(panels))
-    lens, colour = _group_key(d)
+    lens, style = _group_key(d)
     for ax, (q, em) in zip(axes, panels):
         dq = d[(d["quantity"] == q) & (d["em"] == em)]
         rel = dq["rel_error"].notna().any()
         for key, g in (dq.groupby(lens) if lens else [("all", dq)]):
+            g = g[np.isfinite(g["m"].astype(float))]
+            if g.empty:
+                continue
             s = g.groupby(factor)["m"].median().sort_index()
             lo = g.groupby(factor)["m"].quantile(0.95).sort_index()
             scale = 100 if rel else 1
-            ax.plot(s.index.astype(float), s.values * scale, "o-", ms=3, color=colour(key), label=str(key))
-            ax.plot(lo.index.astype(float), lo.values * scale, ":", color=colour(key), lw=0.8)
+            colour, ls = style(key)
+            ax.plot(s.index.astype(float), s.values * scale, "o" + ls, ms=3, color=colour, label=str(key))
+            ax.plot(lo.index.astype(float), lo.values * scale, ":", color=colour, lw=0.8)
         ax.set_xlabel(xlabel, fontsize=8)
-        ax.set_ylabel("|relative error| [%]" if rel else "|error|", fontsize=8)
+        unit = " [deg]" if q.endswith("_deg") else " [px]" if q.endswith("_px") else ""
+        ax.set_ylabel("|relative error| [%]" if rel else f"|error|{unit}", fontsize=8)
         ax.set_title(f"{q}\n{em}", fontsize=8)
         ax.grid(alpha=0.3)
         if (dq["m"] > 0).any() and dq["m"].max() / max(dq["m"][dq["m"] > 0].min(), 1e-12) > 30:
@@ -123,14 +170,16 @@ def plot_vs_zenith(df, path: Path):
     d = d[d["quantity"].isin(GEOMETRY) & d["zenith_deg"].notna() & d["rel_error"].notna()]
     if d.empty:
         return None
-    d = d.assign(em=_label(d))
-    panels = _panels(d, GEOMETRY)
+    d = d.assign(em=_panel_label(d))
+    panels = _panels(d, GEOMETRY, value="rel_error")
+    if not panels:
+        return None
     fig, axes = _grid(plt, len(panels))
-    lens, colour = _group_key(d)
+    lens, style = _group_key(d)
     for ax, (q, em) in zip(axes, panels):
         dq = d[(d["quantity"] == q) & (d["em"] == em)]
         for key, g in (dq.groupby(lens) if lens else [("all", dq)]):
-            ax.scatter(g["zenith_deg"], 100 * g["rel_error"], s=8, alpha=0.7, color=colour(key), label=str(key))
+            ax.scatter(g["zenith_deg"], 100 * g["rel_error"], s=8, alpha=0.7, color=style(key)[0], label=str(key))
         ax.axhline(0, color="k", lw=0.5)
         ax.set_xlabel("zenith angle of the cloud pixel [deg]", fontsize=8)
         ax.set_ylabel("relative error [%]", fontsize=8)
@@ -152,7 +201,10 @@ def plot_bias(df, path: Path, quantities=("distance_per_height", "cloud_base_alt
     d = d[d["quantity"].isin(quantities) & d["rel_error"].notna()]
     if d.empty:
         return None
-    d = d.assign(em=_label(d))
+    em = _label(d)
+    if _varies(d, "preset"):
+        em = em + " [" + d["preset"].astype(str) + "]"
+    d = d.assign(em=em)
     lens = _lens_col(d)
     qs = [q for q in quantities if q in set(d["quantity"])]
     fig, axes = _grid(plt, len(qs), w=5.2, h=3.8, ncols=2)
@@ -206,16 +258,52 @@ def plot_calibration(df, path: Path):
     return _save(fig, path)
 
 
+#: Quantities of the mounting-error figures and tables, in panel order.
+MOUNTING = ("cloud_base_altitude_m", "cloud_distance_m", "cloud_east_m", "cloud_north_m", "tilt_deg", "heading_deg",
+            "zenith_u_px", "zenith_v_px", "distance_per_height", "cloud_width_m", "cloud_top_altitude_m")
+
+
+def factor_table(df, factor: str, quantities=MOUNTING[:6]):
+    """Median |relative error| [%] (|error| in the quantity's unit where it has no relative error)
+    per quantity, estimator/method and estimate preset (rows) and value of ``factor`` (columns).
+
+    Calibration records of each case's own preset are labelled ``calibration`` (see
+    :func:`_panel_label`); the last column ``n`` counts the records of the row.
+    """
+    import pandas as pd  # noqa: PLC0415
+
+    d = _ok(df)
+    if d.empty or factor not in d.columns:
+        return pd.DataFrame()
+    d = d[d["quantity"].isin(quantities)]
+    if d.empty:
+        return pd.DataFrame()
+    d = d.assign(em=_panel_label(d), m=_metric(d), preset=d["preset"] if "preset" in d else "auto")
+    rows = []
+    for q in [q for q in quantities if q in set(d["quantity"])]:
+        dq = d[d["quantity"] == q]
+        rel = dq["rel_error"].notna().any()
+        unit = "%" if rel else ("deg" if q.endswith("_deg") else "px" if q.endswith("_px") else "")
+        for (em, preset), g in dq.groupby(["em", "preset"], sort=True):
+            med = g.groupby(factor)["m"].median() * (100 if rel else 1)
+            row = {"quantity": q, "estimator/method": em, "preset": preset, "unit": unit}
+            for v in sorted(d[factor].dropna().unique()):
+                row[f"{factor}={v:g}" if isinstance(v, (int, float)) else f"{factor}={v}"] = float(med.get(v, math.nan))
+            row["n"] = len(g)
+            rows.append(row)
+    return pd.DataFrame(rows)
+
+
 def summary_table(df):
     """Median and P95 of |error| and |relative error|, and the median signed relative error (bias),
-    per estimator, method, quantity and lens."""
+    per estimator, method, quantity, lens and (when the study varies it) estimate preset."""
     import pandas as pd  # noqa: PLC0415
 
     d = _ok(df)
     if d.empty:
         return pd.DataFrame()
     lens = _lens_col(d)
-    keys = ["estimator", "method", "quantity"] + ([lens] if lens else [])
+    keys = ["estimator", "method", "quantity"] + ([lens] if lens else []) + (["preset"] if _varies(d, "preset") else [])
 
     def agg(g):
         e, r = g["error"].abs(), g["rel_error"]
@@ -277,8 +365,8 @@ def write_study_report(out_dir, spec, cases) -> Path:
         for f, lab in (("tilt_deg", "tilt (levelling error) [deg]"), ("heading_deg", "heading error [deg]")):
             if f in df:
                 figs.append((f"Error vs mounting error ({f})", plot_vs_factor(
-                    df, f, list(GEOMETRY) + list(CALIBRATION), fig_dir / f"error_vs_{f}.png",
-                    f"error vs mounting error ({f})", lab)))
+                    df, f, list(MOUNTING) + [q for q in GEOMETRY + CALIBRATION if q not in MOUNTING],
+                    fig_dir / f"error_vs_{f}.png", f"error vs mounting error ({f})", lab, max_panels=16)))
         figs.append(("Bias per lens", plot_bias(df, fig_dir / "bias_per_lens.png")))
         figs.append(("Calibration residuals", plot_calibration(df, fig_dir / "calibration_residuals.png")))
     summ = summary_table(df) if not df.empty and "quantity" in df else pd.DataFrame()
@@ -304,6 +392,18 @@ def write_study_report(out_dir, spec, cases) -> Path:
               "error; `merged_pct` the share of per-cloud records on an image region where true clouds touch "
               "(the segmentation cannot separate them; scored against the cloud at the record's pixel).", "",
               _md_table(summ)]
+    if not df.empty and "quantity" in df:
+        for f in ("tilt_deg", "heading_deg"):
+            if f in df and df[f].nunique() > 1:
+                ft = factor_table(df, f)
+                if not ft.empty:
+                    lines += [f"## Error vs mounting error ({f})", "",
+                              f"Median |relative error| [%] (heading and tilt: median |error| [deg]) per value of "
+                              f"`{f}`, over the other factors; `preset` is the estimate preset: `auto` estimates "
+                              "the mount (heading from the sun, tilt from the horizon where the field of view "
+                              "shows it), `level` assumes a level, north-up mount, `thesis` the thesis's "
+                              "estimators on a level, north-up mount. The thesis found the inclination the "
+                              "dominant uncertainty (section 1.4).", "", _md_table(ft)]
     d = _ok(df) if not df.empty and "quantity" in df else df.iloc[0:0]
     if not d.empty and "quantity" in d and (d["quantity"] == "distance_per_height").any():
         dd = d[d["quantity"] == "distance_per_height"].assign(em=_label(d))

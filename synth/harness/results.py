@@ -24,13 +24,20 @@ def load_case_records(out_dir, cases=None) -> list:
 
 
 def results_frame(records: list):
-    """One row per score record per case, with the case's factor values as columns (pandas)."""
+    """One row per score record per case, with the case's factor values as columns (pandas).
+
+    ``preset`` is the case's estimate preset (``auto``, ``thesis``, ``level``); the score
+    records' ``method`` column (the estimator's method) wins over a ``method`` factor.
+    """
     import pandas as pd  # noqa: PLC0415
 
     rows = []
     for rec in records:
+        # ``preset``: the case's estimate preset (EstimateOptions.method); a ``method`` factor's value
+        # would otherwise be hidden under the score records' own ``method`` column.
         base = {"case_id": rec["case_id"], "case_index": rec.get("index"), "case_status": rec["status"],
-                **{f"{k}": v for k, v in rec["values"].items()}}
+                **{f"{k}": v for k, v in rec["values"].items()},
+                "preset": (rec.get("estimate_options") or {}).get("method", rec["values"].get("method", "auto"))}
         if not rec.get("scores"):
             rows.append({**base, "status": rec["status"], "reason": rec.get("reason")})
             continue

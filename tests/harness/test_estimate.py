@@ -77,3 +77,32 @@ def test_bad_options():
         EstimateOptions(method="magic")
     with pytest.raises(InputError, match="unknown keys"):
         EstimateOptions.from_dict({"methd": "auto"})
+
+
+def test_level_preset_assumes_a_level_north_up_mount(tiny_render):
+    """``method = "level"``: nominal lens on the image circle, heading 0 +- 1 deg, tilt 0 +- 1 deg, our estimators."""
+    doc = estimate_scene(load_observation(tiny_render), EstimateOptions(method="level"))
+    cal = {(r["station"], r["quantity"]): r for r in doc["records"]
+           if r["estimator"] == "calibration" and r["status"] == "ok"}
+    assert {r["method"] for r in cal.values()} == {"level"}
+    for st in ("A", "B"):
+        assert cal[(st, "heading_deg")]["estimate"] == 0.0 and cal[(st, "heading_deg")]["sigma"] == 1.0
+        assert cal[(st, "tilt_deg")]["estimate"] == 0.0 and cal[(st, "tilt_deg")]["sigma"] == 1.0
+        assert cal[(st, "zenith_u_px")]["estimate"] == pytest.approx(31.5, abs=0.5)  # 64 px image circle centre
+    methods = {(r["estimator"], r["method"]) for r in doc["records"]}
+    assert ("cloud_base", "plane_sweep") in methods and ("calibration", "thesis") not in methods
+    assert doc["options"]["method"] == "level"
+
+
+def test_level_calibrate_bad_lens_spec():
+    import numpy as np
+
+    from synth.harness.estimate import level_calibrate
+
+    img = np.zeros((32, 32, 3), np.uint8)
+    with pytest.raises(InputError, match="lens_spec"):
+        level_calibrate(img, {"projection": "equidistant"})
+    with pytest.raises(InputError, match="rectilinear"):
+        level_calibrate(img, {"projection": "rectilinear", "fov_deg": 90.0, "width": 32, "height": 32})
+    with pytest.raises(InputError, match="level"):
+        EstimateOptions(method="tilted")

@@ -61,6 +61,16 @@ def test_factors_edit_the_scene():
     load_scene(scene)  # still a valid scene
 
 
+def test_tilt_stations_levels_the_other_stations():
+    spec = load_study("mounting", profile="small")
+    assert spec.factors["method"] == ["auto", "level"] and spec.factors["tilt_stations"] == ["B"]
+    tilt = {k: [s["camera"]["tilt_deg"] for s in apply_scene_factors(spec.scene, {"tilt_deg": 2.0, "tilt_stations": k})
+                ["stations"]] for k in ("all", "B", "A+B")}
+    assert tilt == {"all": [2.0, 2.0], "B": [0.0, 2.0], "A+B": [2.0, 2.0]}
+    with pytest.raises(StudyError, match="tilt_stations: unknown station.*'C'"):
+        apply_scene_factors(spec.scene, {"tilt_deg": 2.0, "tilt_stations": "C"})
+
+
 @pytest.mark.parametrize("text, match", [
     (TINY.replace("cloud_base_m =", "cloud_bse_m ="), "unknown factor 'cloud_bse_m'"),
     (TINY.replace("[1000, 2000]", "[]"), "cloud_base_m: empty range"),
