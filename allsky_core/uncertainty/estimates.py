@@ -25,7 +25,7 @@ import numpy as np
 
 from allsky_core.errors import InputError, TooFewPointsError
 from allsky_core.uncertainty import chain as ch
-from allsky_core.uncertainty.intervals import Uncertain
+from allsky_core.uncertainty.intervals import Interval, Uncertain, check_covariance
 
 __all__ = ["estimate_record", "stereo_points_uncertain", "stereo_cloud_uncertain", "stereo_cloud_uncertain_from_points",
            "calibration_cov_or_zero"]
@@ -94,7 +94,9 @@ def stereo_points_uncertain(cal_a, cal_b, position_a_enu_m, position_b_enu_m, pi
 
 def stereo_cloud_uncertain(cal_a, cal_b, position_a_enu_m, position_b_enu_m, pix_a, pix_b, *, pixel_sigma_px: float,
                            station_altitude_m: float = 0.0, cov_cal_a=None, cov_cal_b=None,
-                           aggregate: str = "median") -> dict:
+                           aggregate: str = "median", propagation: str = "first_order", n_samples: int = 400,
+                           rng=None, cov_position_a=None, cov_position_b=None,
+                           sampled_above_rel_sigma: float = 0.10) -> dict:
     """Cloud-level base altitude, east and north from M matched features, each an :class:`Uncertain`.
 
     Parameters
@@ -104,13 +106,32 @@ def stereo_cloud_uncertain(cal_a, cal_b, position_a_enu_m, position_b_enu_m, pix
         Altitude of the ENU origin above sea level, added to the base [m].
     aggregate : {"median", "mean"}
         How the features are combined.
+    propagation : {"first_order", "sampled", "auto"}
+        ``"sampled"``: the calibration (common to all features), the station positions
+        and every feature's pixel noise are drawn together, all features are
+        triangulated with the estimator's rules and aggregated per draw
+        (:func:`allsky_core.uncertainty.nonlinear.sample_rows`); σ is the robust σ
+        (half the central 68.27 % interval), ci95 the percentile interval.
+        ``"auto"``: sampled where the first-order relative σ of the base exceeds
+        ``sampled_above_rel_sigma``. The first-order σ stays in ``sigma_first_order_m``.
+    n_samples : int
+        Draws of the sampled propagation.
+    rng : numpy.random.Generator or int, optional
+    cov_position_a, cov_position_b : array_like of shape (3, 3), optional
+        Station-position (GPS) covariance [m²] (:func:`chain.gps_covariance`).
+    sampled_above_rel_sigma : float
+        Threshold of ``"auto"`` [-].
 
     Returns
     -------
     dict
         ``{"cloud_base_altitude_m": Uncertain, "east_m": Uncertain, "north_m": Uncertain,
-        "sigma_random_m": (3,), "sigma_common_m": (3,), "calibration_included": bool, "n_points": M}``.
+        "sigma_random_m": (3,), "sigma_common_m": (3,), "calibration_included": bool, "n_points": M,
+        "propagation": "first_order" | "sampled", "sigma_first_order_m": (3,)}``; sampled also
+        ``"sigma_sample_m": (3,)`` (sample σ) and ``"valid_fraction"``.
     """
+    if propagation not in ("first_order", "sampled", "auto"):
+        raise InputError(f"propagation: expected 'first_order', 'sampled' or 'auto', got {propagation!r}")
     if aggregate not in ("median", "mean"):
         raise InputError(f"aggregate: expected 'median' or 'mean', got {aggregate!r}")
     res, included = stereo_points_uncertain(cal_a, cal_b, position_a_enu_m, position_b_enu_m, pix_a, pix_b,
@@ -130,19 +151,91 @@ def stereo_cloud_uncertain(cal_a, cal_b, position_a_enu_m, position_b_enu_m, pix
         rand = rand * (math.pi / 2.0)
     jbar = jc.mean(axis=0)
     common = jbar @ ccal @ jbar.T
+    rig = ch.StereoRig(cal_a, cal_b, tuple(position_a_enu_m), tuple(position_b_enu_m))
+    positions = cov_position_a is not None or cov_position_b is not None
+    cpos = np.zeros((6, 6))
+    if positions:
+        for i, c in enumerate((cov_position_a, cov_position_b)):
+            if c is not None:
+                cpos[3 * i : 3 * i + 3, 3 * i : 3 * i + 3] = check_covariance(f"cov_position_{'ab'[i]}", c, 3)
+        x_full = rig.nominal_inputs(pix_a, pix_b, positions=True)
+        jpos = ch.jacobian_rows(lambda xx: ch.stereo_points(rig, np.hstack([x_full[:, :16], xx]), positions=True),
+                                x_full[:, 16:], np.full(6, ch.POSITION_STEP_M))
+        jpbar = jpos.mean(axis=0)
+        common = common + jpbar @ cpos @ jpbar.T
     cov = rand + common
     val = np.median(res.value, axis=0) if aggregate == "median" else res.value.mean(axis=0)
     s = np.sqrt(np.clip(np.diag(cov), 0.0, None))
-    up = Uncertain(float(val[2] + station_altitude_m), float(s[2]), unit="m")
+    s_first = s.copy()
+    ci = [None, None, None]
+    method, extra = "first_order", {}
+    rel = s[2] / max(abs(val[2] - 0.5 * (rig.position_a_enu_m[2] + rig.position_b_enu_m[2])), 1e-9)
+    if propagation == "sampled" or (propagation == "auto" and rel > float(sampled_above_rel_sigma)):
+        sp = _sample_cloud(rig, pix_a, pix_b, float(pixel_sigma_px), ca, cb, cpos if positions else None,
+                           aggregate, n_samples, rng)
+        if np.all(np.isfinite(sp.robust_sigma[0])):
+            method = "sampled"
+            s = sp.robust_sigma[0]
+            off = np.array([0.0, 0.0, station_altitude_m])
+            ci = [Interval(float(lo), float(hi), 0.95, "percentile")
+                  for lo, hi in zip(sp.ci95_lo[0] + off, sp.ci95_hi[0] + off)]
+            extra = {"sigma_sample_m": sp.sigma[0], "valid_fraction": float(sp.valid_fraction[0])}
+    up = Uncertain(float(val[2] + station_altitude_m), float(s[2]), ci95=_inside(ci[2], val[2] + station_altitude_m),
+                   unit="m")
     return {
         "cloud_base_altitude_m": up,
-        "east_m": Uncertain(float(val[0]), float(s[0]), unit="m"),
-        "north_m": Uncertain(float(val[1]), float(s[1]), unit="m"),
+        "east_m": Uncertain(float(val[0]), float(s[0]), ci95=_inside(ci[0], val[0]), unit="m"),
+        "north_m": Uncertain(float(val[1]), float(s[1]), ci95=_inside(ci[1], val[1]), unit="m"),
         "sigma_random_m": np.sqrt(np.diag(rand)),
         "sigma_common_m": np.sqrt(np.clip(np.diag(common), 0, None)),
         "calibration_included": bool(included),
         "n_points": int(m),
+        "propagation": method,
+        "sigma_first_order_m": s_first,
+        **extra,
     }
+
+
+def _inside(interval, value):
+    """The percentile interval, widened to contain the estimate itself (a median of few features may sit outside)."""
+    if interval is None:
+        return None
+    return Interval(min(interval.lo, float(value)), max(interval.hi, float(value)), interval.level, interval.method)
+
+
+def _sample_cloud(rig, pix_a, pix_b, pixel_sigma_px, cov_a, cov_b, cov_pos, aggregate, n_samples, rng):
+    """Sampled propagation of a cloud's aggregated point: calibration and positions common, pixel noise per feature."""
+    from allsky_core.uncertainty.nonlinear import sample_rows
+
+    pa, pb = np.atleast_2d(pix_a).astype(float), np.atleast_2d(pix_b).astype(float)
+    m = pa.shape[0]
+    qa, qb = ch.camera_params(rig.camera_a), ch.camera_params(rig.camera_b)
+    pos = cov_pos is not None
+    x = np.concatenate([np.hstack([pa, pb]).ravel(), qa, qb] + ([np.r_[rig.position_a_enu_m, rig.position_b_enu_m]]
+                                                               if pos else []))
+    n = x.size
+    cov = np.zeros((n, n))
+    cov[: 4 * m, : 4 * m] = np.eye(4 * m) * pixel_sigma_px**2
+    cov[4 * m : 4 * m + 6, 4 * m : 4 * m + 6] = cov_a
+    cov[4 * m + 6 : 4 * m + 12, 4 * m + 6 : 4 * m + 12] = cov_b
+    if pos:
+        cov[4 * m + 12 :, 4 * m + 12 :] = cov_pos
+    agg = np.nanmedian if aggregate == "median" else np.nanmean
+
+    def f(xx):
+        k = xx.shape[0]
+        pix = xx[:, : 4 * m].reshape(k, m, 4)
+        rest = np.broadcast_to(xx[:, None, 4 * m :], (k, m, n - 4 * m))
+        rows = np.concatenate([pix, rest], axis=2).reshape(k * m, -1)
+        pts = ch.stereo_points(rig, rows, positions=pos, front_only=True).reshape(k, m, 3)
+        ok = np.all(np.isfinite(pts), axis=2).sum(axis=1) > 0
+        out = np.full((k, 3), np.nan)
+        if ok.any():
+            with np.errstate(all="ignore"):
+                out[ok] = agg(pts[ok], axis=1)
+        return out
+
+    return sample_rows(f, x[None], cov, n_samples=n_samples, rng=rng)
 
 
 def stereo_cloud_uncertain_from_points(points_enu_m, cal_a, cal_b, position_a_enu_m, position_b_enu_m, *,

@@ -101,3 +101,70 @@ def test_cloud_from_points_equals_from_pixels(cam):
     assert b["cloud_base_altitude_m"].sigma == pytest.approx(a["cloud_base_altitude_m"].sigma, rel=1e-9)
     assert not es.stereo_cloud_uncertain(cam, cam, (0, 0, 0), (1000.0, 0, 0), pa, pb,
                                          pixel_sigma_px=0.5)["calibration_included"]
+
+
+def _cloud_trials(rig, P, n, rng, pixel=0.5, heading=1.0, tilt=0.5, aggregate=np.median):
+    est = []
+    m = P.shape[0]
+    for _ in range(n):
+        obs = []
+        for c, pos in ((rig.camera_a, rig.position_a_enu_m), (rig.camera_b, rig.position_b_enu_m)):
+            q = ch.camera_params(c).copy()
+            q[3] += rng.normal(0, heading)
+            q[4:6] += rng.normal(0, tilt, 2)
+            pix, _ = ch.project_rows(c, P - np.asarray(pos), np.tile(q, (m, 1)))
+            obs.append(pix + rng.normal(0, pixel, pix.shape))
+        pts = ch.stereo_points(rig, rig.nominal_inputs(obs[0], obs[1]), front_only=True)
+        est.append(aggregate(pts[np.all(np.isfinite(pts), axis=1)], axis=0))
+    return np.array(est)
+
+
+def test_cloud_sampled_matches_first_order_where_linear(cam):
+    rng = np.random.default_rng(5)
+    rig = ch.StereoRig(cam, cam, (0, 0, 0), (1000.0, 0, 0))
+    P = np.c_[rng.uniform(200, 800, 12), rng.uniform(-300, 300, 12), np.full(12, 1500.0)]
+    pa, pb, _ = rig.project(P)
+    cm = ch.mount_covariance(1.0, 0.5)
+    kw = dict(pixel_sigma_px=0.5, cov_cal_a=cm, cov_cal_b=cm, station_altitude_m=100.0)
+    fo = es.stereo_cloud_uncertain(cam, cam, (0, 0, 0), (1000.0, 0, 0), pa, pb, **kw)
+    sa = es.stereo_cloud_uncertain(cam, cam, (0, 0, 0), (1000.0, 0, 0), pa, pb, propagation="sampled", rng=1, **kw)
+    au = es.stereo_cloud_uncertain(cam, cam, (0, 0, 0), (1000.0, 0, 0), pa, pb, propagation="auto", **kw)
+    assert fo["propagation"] == "first_order" and au["propagation"] == "first_order" and sa["propagation"] == "sampled"
+    b = sa["cloud_base_altitude_m"]
+    assert b.sigma == pytest.approx(fo["cloud_base_altitude_m"].sigma, rel=0.12)
+    assert b.ci95.method == "percentile" and b.ci95.lo < b.value < b.ci95.hi
+    assert b.ci95.lo == pytest.approx(b.value - 1.96 * b.sigma, rel=0.03)  # altitude includes the 100 m station
+    with pytest.raises(InputError, match="propagation"):
+        es.stereo_cloud_uncertain(cam, cam, (0, 0, 0), (1000.0, 0, 0), pa, pb, pixel_sigma_px=0.5, propagation="x")
+
+
+def test_cloud_sampled_in_the_far_corner():
+    """15 features at 3000 m, 60° zenith, baseline 500 m, 180° lens at 256 px: the common calibration part is
+    strongly non-linear; the sampled robust σ follows the Monte Carlo, the interval is skewed upwards."""
+    cam = Camera(Lens.from_fov("equidistant", 180.0, 127.0, 256, 256))
+    rig = ch.StereoRig(cam, cam, (0, 0, 0), (500.0, 0, 0))
+    rng = np.random.default_rng(6)
+    c = np.array([250.0 + 2598.0, 4500.0, 3000.0])
+    P = c + np.c_[rng.uniform(-200, 200, 15), rng.uniform(-200, 200, 15), np.zeros(15)]
+    pa, pb, _ = rig.project(P)
+    cm = ch.mount_covariance(1.0, 0.5)
+    sa = es.stereo_cloud_uncertain(cam, cam, (0, 0, 0), (500.0, 0, 0), pa, pb, pixel_sigma_px=0.5, cov_cal_a=cm,
+                                   cov_cal_b=cm, propagation="auto", n_samples=2000, rng=2)
+    assert sa["propagation"] == "sampled"
+    from allsky_core.uncertainty.nonlinear import robust_sigma
+
+    est = _cloud_trials(rig, P, 800, rng)
+    b = sa["cloud_base_altitude_m"]
+    assert b.sigma == pytest.approx(float(robust_sigma(est[:, 2])), rel=0.12)
+    assert b.ci95.hi - b.value > 1.5 * (b.value - b.ci95.lo)
+
+
+def test_cloud_gps_covariance_adds_to_the_common_part(cam):
+    rig = ch.StereoRig(cam, cam, (0, 0, 0), (1000.0, 0, 0))
+    P = np.array([[500.0, 0.0, 2000.0], [520.0, 30.0, 2000.0]])
+    pa, pb, _ = rig.project(P)
+    g = ch.gps_covariance(3.0, 0.0)
+    out = es.stereo_cloud_uncertain(cam, cam, (0, 0, 0), (1000.0, 0, 0), pa, pb, pixel_sigma_px=0.0,
+                                    cov_position_a=np.zeros((3, 3)), cov_position_b=g)
+    # Baseline error only: σh = h / B σ (zenith of the midpoint, to first order for both features).
+    assert out["sigma_common_m"][2] == pytest.approx(2000.0 / 1000.0 * 3.0, rel=0.02)
