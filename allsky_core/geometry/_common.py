@@ -344,3 +344,52 @@ def labels_at(labels, pixels, camera: Camera) -> np.ndarray:
     ui = np.clip(np.round(p[:, 0]).astype(int), 0, camera.lens.width - 1)
     vi = np.clip(np.round(p[:, 1]).astype(int), 0, camera.lens.height - 1)
     return labels[vi, ui]
+
+
+def soft_cloud_mask(image, mask, band_px: int = 2) -> np.ndarray:
+    """Grey-level (sub-pixel) version of a binary cloud mask, in [0, 1] [-].
+
+    Inside a band of ``band_px`` pixels around the mask's outline the value
+    is a linear ramp of the normalised blue-red ratio NBRR = (B - R)/(B + R)
+    (Li et al. 2011, doi:10.1175/JTECH-D-11-00009.1) between its median on
+    the cloud side of the outline (1) and on the clear side (0): a pixel
+    half covered by cloud has an NBRR about half-way, so the 0.5 level of
+    the resampled soft mask locates the outline to a fraction of a pixel,
+    where the binary mask moves in whole pixels. Away from the outline the
+    binary mask is kept. When the two sides do not differ in NBRR (no
+    contrast) the binary mask is returned as float.
+
+    Parameters
+    ----------
+    image : ndarray of uint8, shape (H, W, 3)
+        sRGB image [DN].
+    mask : ndarray of bool, shape (H, W)
+        Binary cloud mask of that image.
+    band_px : int
+        Half-width of the band around the outline [px].
+    """
+    m = np.asarray(mask, bool)
+    out = m.astype(np.float32)
+    img = np.asarray(image)
+    if img.ndim != 3 or img.shape[:2] != m.shape or not m.any():
+        return out
+    f = img.astype(np.float32)
+    with np.errstate(divide="ignore", invalid="ignore"):
+        nbrr = (f[..., 2] - f[..., 0]) / (f[..., 2] + f[..., 0])
+    k = np.ones((3, 3), np.uint8)
+    u8 = m.astype(np.uint8)
+    e1, d1 = cv2.erode(u8, k), cv2.dilate(u8, k)
+    inner = e1.astype(bool) & ~cv2.erode(e1, k).astype(bool)   # cloud pixels one pixel inside the outline
+    outer = ~d1.astype(bool) & cv2.dilate(d1, k).astype(bool)  # clear pixels one pixel outside it
+    a, b = nbrr[inner & np.isfinite(nbrr)], nbrr[outer & np.isfinite(nbrr)]
+    if a.size < 4 or b.size < 4:
+        return out
+    lo, hi = float(np.median(a)), float(np.median(b))  # cloud: low NBRR; clear: high
+    if not hi - lo > 1e-3:
+        return out
+    kb = np.ones((2 * band_px + 1, 2 * band_px + 1), np.uint8)
+    band = cv2.dilate(u8, kb).astype(bool) & ~cv2.erode(u8, kb).astype(bool)
+    ramp = np.clip((hi - nbrr) / (hi - lo), 0.0, 1.0)
+    ok = band & np.isfinite(ramp)
+    out[ok] = ramp[ok]
+    return out

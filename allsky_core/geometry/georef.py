@@ -316,6 +316,23 @@ def max_feret(points_en_m):
     return float(d[i, j]), np.array([hull[i], hull[j]])
 
 
+# Shape terms of the location's uncertainty. The far-edge centre assumes a footprint as long as
+# it is wide and a lateral outline centred on the cloud; real cumulus are neither, and the widths
+# see the bulges above the base. Chosen so that 95 % intervals cover the truth in 95 % of the 48
+# clouds of ``bench/bench_geometry.py`` (4 projections x surface/volume x benchmark/validation
+# clouds, plane-sweep base and far-outline altitude, sub-pixel outline): the errors there were,
+# per metre of cross-track width, 0.065 rms along the line of sight (base error included),
+# 0.036 rms across it, and the widths -9 % +- 7 % (eq. 2.4).
+#: Position, 1 sigma along the line of sight, per metre of cross-track width (``centroid="far_edge"``) [-].
+SHAPE_SIGMA_ALONG = 0.05
+#: The same for ``centroid="footprint"`` [-].
+SHAPE_SIGMA_ALONG_FOOTPRINT = 0.05
+#: Position, 1 sigma across the line of sight, per metre of cross-track width [-].
+SHAPE_SIGMA_ACROSS = 0.03
+#: Widths, 1 sigma relative to the width [-].
+SHAPE_SIGMA_WIDTH_REL = 0.10
+
+
 @dataclasses.dataclass(frozen=True)
 class CloudLocation:
     """Location and width of one cloud on the cloud-base plane (thesis section 2.2.4).
@@ -345,6 +362,13 @@ class CloudLocation:
     sigma_position_m : float
         Horizontal position uncertainty from ``cloud_base_sigma_m`` (the
         plane height error scales the range) [m].
+    sigma_shape_along_m, sigma_shape_across_m : float
+        Shape term of the centre's uncertainty, 1 sigma along and across
+        the line of sight (``SHAPE_SIGMA_ALONG`` / ``SHAPE_SIGMA_ACROSS`` x
+        the cross-track width; module notes) [m]; to be combined with
+        ``sigma_position_m`` and any calibration term in quadrature.
+    sigma_shape_width_rel : float
+        Shape term of the widths, 1 sigma relative to the width [-].
     diagnostics : dict
         ``n_map_px``, ``m_per_px``, ``cloud_base_altitude_m``.
     """
@@ -365,20 +389,27 @@ class CloudLocation:
     feret_points_enu_m: np.ndarray
     sigma_position_m: float
     diagnostics: dict = dataclasses.field(default_factory=dict)
+    sigma_shape_along_m: float = 0.0
+    sigma_shape_across_m: float = 0.0
+    sigma_shape_width_rel: float = 0.0
 
     def records(self, station: str) -> list[dict]:
         """Records for ``estimates.json``: location (distance, bearing, lat/lon) and widths."""
         base = {"estimator": "cloud_location", "station": station, "cloud": self.cloud,
                 "pixel": [float(self.pixel[0]), float(self.pixel[1])]}
         diag = {k: v for k, v in self.diagnostics.items()}
-        rel = self.sigma_position_m / max(self.distance_m, 1e-9)
+        rel = math.hypot(self.sigma_position_m / max(self.distance_m, 1e-9), self.sigma_shape_width_rel)
+        radial = math.hypot(self.sigma_position_m, self.sigma_shape_along_m)
+        cross = self.sigma_shape_across_m
+        b = math.radians(self.bearing_deg)
+        se, sn = math.hypot(radial * math.sin(b), cross * math.cos(b)), math.hypot(radial * math.cos(b), cross * math.sin(b))
         out = [
             {**base, "method": "georef_centroid", "quantity": "cloud_east_m", "estimate": float(self.centroid_enu_m[0]),
-             "sigma": self.sigma_position_m * abs(self.centroid_enu_m[0]) / max(self.distance_m, 1e-9), "diagnostics": diag},
+             "sigma": se, "diagnostics": diag},
             {**base, "method": "georef_centroid", "quantity": "cloud_north_m", "estimate": float(self.centroid_enu_m[1]),
-             "sigma": self.sigma_position_m * abs(self.centroid_enu_m[1]) / max(self.distance_m, 1e-9), "diagnostics": diag},
+             "sigma": sn, "diagnostics": diag},
             {**base, "method": "georef_centroid", "quantity": "cloud_distance_m", "estimate": self.distance_m,
-             "sigma": self.sigma_position_m, "diagnostics": diag},
+             "sigma": radial, "diagnostics": diag},
             {**base, "method": "georef_centroid", "quantity": "cloud_latitude_deg", "estimate": self.latitude_deg,
              "sigma": None, "diagnostics": diag},
             {**base, "method": "georef_centroid", "quantity": "cloud_longitude_deg", "estimate": self.longitude_deg,
@@ -510,6 +541,7 @@ def locate_clouds(
             continue
         en = gm.enu(cc, rr)[:, :2]
         c = en.mean(axis=0)
+        scale_o = 1.0  # outline plane / base plane (ranges from the station scale with the height)
         if mode == "far_edge" and np.linalg.norm(c - st[:2]) > span:
             los = (c - st[:2]) / np.linalg.norm(c - st[:2])
             acr = np.array([-los[1], los[0]])
@@ -525,18 +557,24 @@ def locate_clouds(
                     ho = _plane_height(float(oa_), ref, st)
                     if not ho > st[2]:
                         raise BelowHorizonError(f"outline_altitude_m: {oa_} m is not above the camera")
-                    c = st[:2] + (c - st[:2]) * (ho - st[2]) / (h - st[2])
+                    scale_o = (ho - st[2]) / (h - st[2])
+                    c = st[:2] + (c - st[:2]) * scale_o
         centroid = np.array([c[0], c[1], h])
         dist, bearing, slant = distance_bearing(centroid, st)
         zen = math.degrees(math.atan2(dist, h - st[2]))
         # eq. 2.4: extremes across the line of sight
         los = (c - st[:2]) / max(np.linalg.norm(c - st[:2]), 1e-9)
         across = np.array([-los[1], los[0]]) if np.linalg.norm(c - st[:2]) > 1e-6 else np.array([1.0, 0.0])
-        s = (en - c) @ across
-        p1, p2 = en[np.argmin(s)], en[np.argmax(s)]
-        feret, fp = max_feret(en)
+        # widths on the outline's plane: the lateral outline, like the far one, is the cloud's
+        # widest extent, above the flat base
+        en_w = st[:2] + (en - st[:2]) * scale_o
+        s = (en_w - c) @ across
+        p1, p2 = en_w[np.argmin(s)], en_w[np.argmax(s)]
+        feret, fp = max_feret(en_w)
+        w_eq24 = width_eq24(p1, p2) + res * scale_o
         lat, lon, _ = enu_to_geodetic(centroid, ref)
         sig = float(cloud_base_sigma_m) * dist / max(h - st[2], 1e-9)
+        k_along, k_across = SHAPE_SIGMA_ALONG if mode == "far_edge" else SHAPE_SIGMA_ALONG_FOOTPRINT, SHAPE_SIGMA_ACROSS
         out.append(CloudLocation(
             cloud=label,
             pixel=tuple(representative_pixel(labels, k)),
@@ -548,12 +586,15 @@ def locate_clouds(
             slant_range_m=float(slant),
             zenith_deg=zen,
             area_m2=float(rr.size * res * res),
-            width_eq24_m=width_eq24(p1, p2) + res,
-            width_feret_m=feret + res,
+            width_eq24_m=w_eq24,
+            width_feret_m=feret + res * scale_o,
             eq24_points_enu_m=np.array([p1, p2]),
             feret_points_enu_m=fp,
             sigma_position_m=sig,
             diagnostics={"n_map_px": int(rr.size), "m_per_px": float(res), "cloud_base_altitude_m": float(alt),
-                         "centroid": mode},
+                         "centroid": mode, "outline_scale": float(scale_o)},
+            sigma_shape_along_m=float(k_along * w_eq24),
+            sigma_shape_across_m=float(k_across * w_eq24),
+            sigma_shape_width_rel=float(SHAPE_SIGMA_WIDTH_REL),
         ))
     return tuple(out)

@@ -58,6 +58,7 @@ from allsky_core.geometry._common import (
     stations_enu,
     to_gray_u8,
     smooth,
+    soft_cloud_mask,
 )
 from allsky_core.geometry.results import CloudBaseEstimate, CloudBaseResult, lower_mode
 
@@ -176,7 +177,7 @@ def cloud_base_plane_sweep(
     window_px: int = 9,
     smooth_px: float = 1.0,
     target: str = "edge",
-    edge_quantile: float | None = 0.25,
+    edge_quantile: float | None = 0.2,
     far_cos: float = 0.5,
     min_texture: float = 2.0,
     tile_px: int = 24,
@@ -187,6 +188,7 @@ def cloud_base_plane_sweep(
     seed: int = 0,
     utc=None,
     sun_exclusion_deg: float = 20.0,
+    subpixel: bool = True,
 ) -> CloudBaseResult:
     """Cloud-base altitude by plane sweep over two or more stations.
 
@@ -293,7 +295,7 @@ def cloud_base_plane_sweep(
                            sun_exclusion_deg=sun_exclusion_deg, heights_m=heights_m, min_height_m=min_height_m,
                            max_height_m=max_height_m, n_coarse=n_coarse, far_cos=far_cos,
                            quantile=edge_quantile, min_overlap_px=min_overlap_px, n_bootstrap=n_bootstrap,
-                           seed=seed)
+                           seed=seed, subpixel=subpixel)
         if res is not None:
             return res
         target = "base"  # too little far outline: fall back to the ZNCC sweep
@@ -478,13 +480,15 @@ def _log_parabola(hs, cost):
 
 def _far_edge_sweep(lab_map, val0, other_masks, cams, enu, qe, qn, hs, names, labels, alt0, *,
                     far_cos, quantile, fine_span, n_fine, cost_box_px, max_cost, min_edge_px,
-                    n_bootstrap, seed, tile_px):
+                    n_bootstrap, seed, tile_px, ref_soft=None):
     """Per-cloud base heights from the far outline (see :func:`cloud_base_plane_sweep`, ``target="edge"``).
 
     Returns a list of (label, k, heights, weights-free per-pixel heights, tiles, coarse cost) per cloud.
     """
     seg = lab_map > 0
-    f0 = cv2.GaussianBlur(seg.astype(np.float32), (0, 0), 1.0)
+    # reference outline: the binary map, or (sub-pixel) the resampled soft mask of the first image
+    f0 = cv2.GaussianBlur(seg.astype(np.float32) if ref_soft is None else np.asarray(ref_soft, np.float32),
+                          (0, 0), 1.0)
     ne, nn, _ = _outward_normals(seg)
     edge = seg & ~cv2.erode(seg.astype(np.uint8), np.ones((3, 3), np.uint8)).astype(bool)
     qnorm = np.hypot(qe, qn) + 1e-9
@@ -498,8 +502,11 @@ def _far_edge_sweep(lab_map, val0, other_masks, cams, enu, qe, qn, hs, names, la
 
     def cost_map(k, h, sl=(slice(None), slice(None))):
         mu, mv, val = plane_maps(cams[k], enu[k], h + alt0, qe[sl], qn[sl])
-        mk = cv2.remap(other_masks[k].astype(np.float32), mu, mv, cv2.INTER_LINEAR, borderValue=0.0) > 0.5
-        fk = cv2.GaussianBlur((mk & val).astype(np.float32), (0, 0), 1.0)
+        src = other_masks[k]
+        mk = cv2.remap(src.astype(np.float32), mu, mv, cv2.INTER_LINEAR, borderValue=0.0)
+        if src.dtype == bool:
+            mk = (mk > 0.5).astype(np.float32)  # binary mask: whole-pixel outline
+        fk = cv2.GaussianBlur(np.where(val, mk, 0.0).astype(np.float32), (0, 0), 1.0)
         c = cv2.boxFilter(np.abs(f0[sl] - fk), -1, (cost_box_px, cost_box_px))
         return c, val
 
@@ -572,7 +579,8 @@ def _far_edge_sweep(lab_map, val0, other_masks, cams, enu, qe, qn, hs, names, la
             altitude_m=est + alt0, height_m=est, sigma_m=sigma, spread_m=spread,
             ci95=(est + alt0 - 1.96 * sigma, est + alt0 + 1.96 * sigma), n_points=int(hp.size),
             diagnostics={"target": "edge", "coarse_peak_m": h0, "at_sweep_limit": bool(at_limit),
-                         "median_height_m": med, "quantile": quantile, "n_tiles": int(tiles.size),
+                         "median_height_m": med, "median_altitude_m": med + alt0, "quantile": quantile,
+                         "n_tiles": int(tiles.size),
                          "min_coarse_cost": float(np.nanmin(cc))},
         ))
     return out, coarse
@@ -580,7 +588,7 @@ def _far_edge_sweep(lab_map, val0, other_masks, cams, enu, qe, qn, hs, names, la
 
 def _edge_result(imgs, cams, enu, positions, names, labels, lab_map, val0, qe, qn, alt0, *, segmentation,
                  max_zenith_deg, utc, sun_exclusion_deg, heights_m, min_height_m, max_height_m, n_coarse,
-                 far_cos, quantile, min_overlap_px, n_bootstrap, seed):
+                 far_cos, quantile, min_overlap_px, n_bootstrap, seed, subpixel=False):
     """``target="edge"``: the CloudBaseResult, or None when no cloud has enough far outline."""
     masks = [None] + [_cloud_mask(imgs[k], cams[k], segmentation, max_zenith_deg, utc, positions[k], sun_exclusion_deg)
                       for k in range(1, len(imgs))]
@@ -590,8 +598,14 @@ def _edge_result(imgs, cams, enu, positions, names, labels, lab_map, val0, qe, q
         hs = np.sort(np.asarray(heights_m, float))
         if hs.size < 3 or np.any(hs <= 0):
             raise InputError(f"heights_m: expected at least 3 positive heights [m], got {hs}")
+    ref_soft = None
+    if subpixel:
+        masks = [None] + [soft_cloud_mask(imgs[k], masks[k]) for k in range(1, len(imgs))]
+        mu0, mv0, _ = plane_maps(cams[0], enu[0], 1.0, qe, qn)
+        soft0 = soft_cloud_mask(imgs[0], labels > 0)
+        ref_soft = np.where(val0, cv2.remap(soft0, mu0, mv0, cv2.INTER_LINEAR, borderValue=0.0), 0.0)
     edge = _edge_clouds(lab_map, val0, masks, cams, enu, qe, qn, hs, names, labels, alt0, far_cos=far_cos,
-                        quantile=quantile, n_bootstrap=n_bootstrap, seed=seed)
+                        quantile=quantile, n_bootstrap=n_bootstrap, seed=seed, ref_soft=ref_soft)
     if edge is None:
         return None
     est, coarse, clouds, pooled, scene, rejected = edge
@@ -607,7 +621,7 @@ def _edge_result(imgs, cams, enu, positions, names, labels, lab_map, val0, qe, q
 
 
 def _edge_clouds(lab_map, val0, masks, cams, enu, qe, qn, hs, names, labels, alt0, *, far_cos, quantile,
-                 n_bootstrap, seed):
+                 n_bootstrap, seed, ref_soft=None):
     """:func:`_far_edge_sweep` with the fixed settings of ``target="edge"``, and the clouds it accepts.
 
     Returns
@@ -621,7 +635,8 @@ def _edge_clouds(lab_map, val0, masks, cams, enu, qe, qn, hs, names, labels, alt
     """
     est, coarse = _far_edge_sweep(lab_map, val0, masks, cams, enu, qe, qn, hs, names, labels, alt0,
                                   far_cos=far_cos, quantile=quantile, fine_span=1.4, n_fine=41, cost_box_px=5,
-                                  max_cost=0.3, min_edge_px=8, n_bootstrap=n_bootstrap, seed=seed, tile_px=8)
+                                  max_cost=0.3, min_edge_px=8, n_bootstrap=n_bootstrap, seed=seed, tile_px=8,
+                                  ref_soft=ref_soft)
     clouds = [e for e in est if np.isfinite(e.height_m) and not e.diagnostics["at_sweep_limit"]]
     if not clouds:
         return None

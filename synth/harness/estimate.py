@@ -1087,8 +1087,11 @@ def _locate_station(ctx: Context, st) -> list:
     # Use a cloud's own base where the base estimator measured the same cloud.
     own = _match_own_bases(ctx, st, locs, per_cloud)
     if own:
+        # far-edge centres and widths on the plane of the far outline (plane sweep's median outline altitude)
+        outline = {k: r["diagnostics"]["median_altitude_m"] for k, r in own.items()
+                   if _num((r.get("diagnostics") or {}).get("median_altitude_m")) is not None}
         locs = geo.locate_clouds(img, cam, {"scene": scene["estimate"], **{k: r["estimate"] for k, r in own.items()}},
-                                 _position(st), **kw)
+                                 _position(st), **kw, **({"outline_altitude_m": outline} if outline else {}))
     src = f"{scene['estimator']}/{scene['method']}"
     out = []
     for loc in locs:
@@ -1125,11 +1128,14 @@ def _location_sigmas(ctx: Context, st, loc, sigma_base_m) -> dict:
     h = base - st.altitude_m
     sh = float(sigma_base_m or 0.0)
     radial, cross = hu.position_sigmas_m(cal, loc.distance_m, h, sh)
+    # the locator's shape term (far-edge model: footprint length and lateral centre, widths' bulges)
+    radial = math.hypot(radial, getattr(loc, "sigma_shape_along_m", 0.0))
+    cross = math.hypot(cross, getattr(loc, "sigma_shape_across_m", 0.0))
     b = math.radians(loc.bearing_deg)
     se = math.hypot(radial * math.sin(b), cross * math.cos(b))
     sn = math.hypot(radial * math.cos(b), cross * math.sin(b))
     m_per_deg = 6_371_008.8 * math.pi / 180.0  # WGS-84 mean radius, local scale
-    rel_w = math.hypot(sh / max(h, 1e-9), hu.scale_rel_sigma(cal))
+    rel_w = math.hypot(sh / max(h, 1e-9), hu.scale_rel_sigma(cal), getattr(loc, "sigma_shape_width_rel", 0.0))
     cell = float(loc.diagnostics.get("m_per_px", 0.0))
     width = {"eq24": math.hypot(loc.width_eq24_m * rel_w, cell), "feret": math.hypot(loc.width_feret_m * rel_w, cell)}
     return {"cloud_east_m": se, "cloud_north_m": sn, "cloud_distance_m": radial,
