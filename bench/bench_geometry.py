@@ -39,9 +39,18 @@ position / range (est. base)   0.077/0.112 -> 0.043/0.038  0.095/0.111 -> 0.021/
 
 (position "before" is the footprint centroid at the new base; at the old, too
 high base it was 0.072/0.036 by compensation of two errors). Sparse SIFT
-stereo still fails on most renders (too few consistent matches); XOR cloud
-top got worse (0.091/0.064 -> 0.128/0.160: with the base no longer 10 % high
-its own low bias shows).
+stereo still fails on most renders (too few consistent matches).
+
+Cloud top (median |rel. error| of the top, max, intervals holding the truth; 4
+projections x 3 clouds, at the plane-sweep base): the thesis's P2-P3 reading
+(``geometry="thesis"``) is low, volume 0.154 (max 0.200, 3/12) bench /
+0.175 (max 0.225, 2/8) validation, surface 0.141 / 0.172 (6/12, 3/12), and fails on 1-5 of 12
+(no side left when both cameras see the same side). The dome geometry
+(``geometry="dome"``, printed as ``xor_exclusion``): volume 0.053 (max 0.148,
+12/12) bench / 0.033 (max 0.083, 12/12) validation; surface 0.029 (max 0.051, 12/12) / 0.054
+(max 0.114, 12/12) (surface: same pipeline without the base sigma). Direct
+top-edge elevation: volume 0.030 (max 0.071) / 0.067 (max 0.158), but its
+interval (one pixel and the distance sigma) holds the truth in 7/12 / 2/12.
 
 Usage: ``python bench/bench_geometry.py [--out DIR] [--spp N] [--size PX] [--proj P ...] [--rep surface volume] [--clouds bench|validation]``
 """
@@ -222,8 +231,12 @@ def run_case(rd, rows, tag):
         rng = float(np.linalg.norm(true_c))
         rows.append((tag, "georef_centroid", "position", err, rng, err / max(rng, 1e-9), f"zenith {L.zenith_deg:.0f}"))
         print(f"{tag:28s} {'georef_centroid':22s} position   err {err:7.1f} m of range {rng:7.1f} m = {err / max(rng, 1e-9):.3f}  zenith {L.zenith_deg:.0f} deg  width eq24 {L.width_eq24_m:.0f} feret {L.width_feret_m:.0f} true {tc['width_m']:.0f}", flush=True)
+        sig_b = next((c.sigma_m for c in sw.clouds if c.cloud == L.cloud), sw.sigma_m)
         for method, fn in (
-            ("xor_exclusion", lambda: cloud_top_xor(ia, ib, ca, cb, pa, pb, L.diagnostics["cloud_base_altitude_m"], L.pixel, utc=utc)),
+            ("xor_exclusion", lambda: cloud_top_xor(ia, ib, ca, cb, pa, pb, L.diagnostics["cloud_base_altitude_m"], L.pixel,
+                                                    utc=utc, geometry="dome", cloud_base_sigma_m=sig_b)),
+            ("xor_exclusion_thesis", lambda: cloud_top_xor(ia, ib, ca, cb, pa, pb, L.diagnostics["cloud_base_altitude_m"],
+                                                           L.pixel, utc=utc, geometry="thesis")),
             ("direct_elevation", lambda: cloud_top_direct(ia, ca, pa, L.pixel, L.distance_m, utc=utc)),
         ):
             try:
