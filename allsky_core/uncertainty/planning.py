@@ -40,9 +40,12 @@ from allsky_core.uncertainty.intervals import check_sigma
 __all__ = ["PlanSpec", "SkyMap", "predict_map", "predict_points", "recommend_baseline", "BaselineChoice",
            "FIRST_ORDER_LIMIT"]
 
-#: Predicted relative base σ above which the first-order σ underestimates the Monte Carlo σ by more
-#: than ~15 % (bench/uncertainty_montecarlo.py: ratio 0.84 at 20 %, 0.74 at 28 %); intervals from the
-#: input-ellipse bounds still cover 94-95 % there.
+#: Predicted relative base σ above which the base (∝ 1/parallax) is strongly skewed and heavy-tailed:
+#: the first-order σ falls below the Monte Carlo sample σ (bench/uncertainty_montecarlo.py, lens-comparison
+#: set-up at ~30 %: ratio 0.37-0.87, the sample σ itself unstable) though it stays within +4..+12 % of the
+#: robust spread, and the Gaussian ±1.96 σ covers only 88-90 %. ``propagation="auto"`` of
+#: ``chain.stereo_uncertainty`` and ``estimates.stereo_cloud_uncertain`` samples such points (from 10 %:
+#: :data:`chain.SAMPLED_ABOVE_REL_SIGMA`): robust σ, percentile interval, coverage 94-95 %.
 FIRST_ORDER_LIMIT = 0.2
 
 

@@ -140,7 +140,8 @@ def run(args) -> int:
                   f"({100 * s['median_relative_sigma_base']:.1f} %), median σ_horizontal {s['median_sigma_horizontal_m']:7.1f} m, "
                   f"coverage {100 * s['coverage']:.0f} %"
                   + (f", {100 * s['fraction_beyond_first_order_limit']:.0f} % of points beyond the first-order limit "
-                     f"(relative σ > {100 * pl.FIRST_ORDER_LIMIT:.0f} %: σ underestimated)"
+                     f"(relative σ > {100 * pl.FIRST_ORDER_LIMIT:.0f} %: skewed, heavy-tailed base; "
+                     f"first-order σ below the sample σ, use propagation='auto')"
                      if s["fraction_beyond_first_order_limit"] > 0 else ""))
         else:
             print(f"  base {s['base_m']:7.0f} m: no point within {spec.max_zenith_deg:g} deg of both cameras")

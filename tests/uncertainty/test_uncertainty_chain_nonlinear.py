@@ -185,3 +185,18 @@ def test_front_only_rejects_diverging_rays(rig):
     outside = rig.nominal_inputs(pa, pb)
     outside[0, 0] = 1000.0
     assert np.all(np.isnan(ch.stereo_points(rig, outside, front_only=True)))
+
+
+def test_bad_calibration_rows(rig, poly):
+    with pytest.raises(InputError, match="expected 6 calibration parameters"):
+        ch.directions_of_pixels(rig.camera_a, [[128.0, 128.0]], np.zeros((1, 8)))
+    with pytest.raises(InputError, match="6 or 8"):
+        ch.directions_of_pixels(poly, [[128.0, 128.0]], np.zeros((1, 7)))
+    with pytest.raises(InputError, match="params"):
+        ch.camera_with_params(poly, np.r_[ch.camera_params(poly), 0.1])
+    with pytest.raises(InputError, match="outside"):
+        ch.directions_of_pixels(poly, [[128.0, 128.0]], outside="clip")
+    with pytest.raises(InputError, match="n_k"):
+        ch.stereo_layout((-1, 0))
+    with pytest.raises(InputError, match="22 values"):
+        ch.stereo_points(rig, np.zeros((1, 16)), positions=True)
