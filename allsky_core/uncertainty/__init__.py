@@ -4,8 +4,10 @@
 * :mod:`~allsky_core.uncertainty.thesis` - the thesis's section 1.4 analysis (eq. 1.21-1.33)
   and its full-covariance version;
 * :mod:`~allsky_core.uncertainty.propagation` - first-order propagation (full Jacobian) and Monte Carlo;
+* :mod:`~allsky_core.uncertainty.nonlinear` - sampled propagation (robust σ, percentile intervals) and the
+  unscented transform, where first order fails (cloud base ∝ 1/parallax at large relative σ);
 * :mod:`~allsky_core.uncertainty.chain` - estimator chains calibration -> zenith map -> cloud base ->
-  position -> width, with their covariance;
+  position -> width, with their covariance (station GPS error and polynomial k included on request);
 * :mod:`~allsky_core.uncertainty.lsq` - least-squares adjustment precision (a-posteriori variance
   factor, parameter covariance) for triangulation and calibration;
 * :mod:`~allsky_core.uncertainty.montecarlo` - Monte Carlo validation of the predictions;

@@ -200,3 +200,22 @@ def test_bad_calibration_rows(rig, poly):
         ch.stereo_layout((-1, 0))
     with pytest.raises(InputError, match="22 values"):
         ch.stereo_points(rig, np.zeros((1, 16)), positions=True)
+
+
+def test_calibration_covariance_with_k_from_a_polynomial_fit(poly):
+    """fit_camera (n_k = 2) -> Calibration -> calibration_covariance(include_k=True): the k block is the fit's."""
+    from allsky_core.calibration.model import fit_camera
+    from allsky_core.calibration.result import Calibration
+    from allsky_core.camera import enu_from_zenith_azimuth
+
+    rng = np.random.default_rng(3)
+    d = enu_from_zenith_azimuth(np.radians(rng.uniform(3, 88, 30)), np.radians(rng.uniform(0, 360, 30)))
+    pix = poly.project(d)[0] + rng.normal(0, 0.5, (30, 2))
+    f = fit_camera(d, pix, "polynomial", 256, 256, 180.0, n_k=2, reject_outliers=False)
+    cal = Calibration(f.camera, "fit", f.parameter_names, f.parameters, f.covariance)
+    c = ch.calibration_covariance(cal, include_k=True)
+    names = list(f.parameter_names)
+    ik = [names.index("k1"), names.index("k2")]
+    np.testing.assert_allclose(c[6:, 6:], np.asarray(f.covariance)[np.ix_(ik, ik)])
+    np.testing.assert_allclose(c[2, 6:], np.asarray(f.covariance)[names.index("f_px"), ik])
+    assert ch.camera_params(cal, include_k=True).size == 8
