@@ -240,7 +240,7 @@ def _sample_cloud(rig, pix_a, pix_b, pixel_sigma_px, cov_a, cov_b, cov_pos, aggr
 
 def stereo_cloud_uncertain_from_points(points_enu_m, cal_a, cal_b, position_a_enu_m, position_b_enu_m, *,
                                        pixel_sigma_px: float, station_altitude_m: float = 0.0, cov_cal_a=None,
-                                       cov_cal_b=None, aggregate: str = "median") -> dict:
+                                       cov_cal_b=None, aggregate: str = "median", **propagation_kw) -> dict:
     """As :func:`stereo_cloud_uncertain`, for the triangulated feature points of an estimator.
 
     The points (e.g. ``CloudBaseResult.points_enu_m`` of one cloud) are
@@ -251,7 +251,8 @@ def stereo_cloud_uncertain_from_points(points_enu_m, cal_a, cal_b, position_a_en
     ----------
     points_enu_m : array_like of shape (M, 3)
         Triangulated feature points of one cloud, ENU of the first station [m].
-    Other parameters as :func:`stereo_cloud_uncertain`.
+    Other parameters as :func:`stereo_cloud_uncertain` (``propagation``, ``n_samples``, ``rng``,
+    ``cov_position_a``, ``cov_position_b``, ``sampled_above_rel_sigma`` are passed on).
     """
     p = np.atleast_2d(np.asarray(points_enu_m, dtype=float))
     if p.ndim != 2 or p.shape[1] != 3:
@@ -263,4 +264,4 @@ def stereo_cloud_uncertain_from_points(points_enu_m, cal_a, cal_b, position_a_en
         raise TooFewPointsError("points_enu_m: no point lies inside both cameras' fields of view")
     return stereo_cloud_uncertain(cal_a, cal_b, position_a_enu_m, position_b_enu_m, pa[ok], pb[ok],
                                   pixel_sigma_px=pixel_sigma_px, station_altitude_m=station_altitude_m,
-                                  cov_cal_a=cov_cal_a, cov_cal_b=cov_cal_b, aggregate=aggregate)
+                                  cov_cal_a=cov_cal_a, cov_cal_b=cov_cal_b, aggregate=aggregate, **propagation_kw)

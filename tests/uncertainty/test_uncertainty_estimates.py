@@ -168,3 +168,13 @@ def test_cloud_gps_covariance_adds_to_the_common_part(cam):
                                     cov_position_a=np.zeros((3, 3)), cov_position_b=g)
     # Baseline error only: σh = h / B σ (zenith of the midpoint, to first order for both features).
     assert out["sigma_common_m"][2] == pytest.approx(2000.0 / 1000.0 * 3.0, rel=0.02)
+
+
+def test_cloud_from_points_passes_the_propagation_on():
+    cam = Camera(Lens.from_fov("equidistant", 180.0, 127.0, 256, 256))
+    c = np.array([250.0 + 2598.0, 4500.0, 3000.0])
+    P = c + np.c_[np.linspace(-150, 150, 6), np.linspace(100, -100, 6), np.zeros(6)]
+    cm = ch.mount_covariance(1.0, 0.5)
+    u = es.stereo_cloud_uncertain_from_points(P, cam, cam, (0, 0, 0), (500.0, 0, 0), pixel_sigma_px=0.5,
+                                              cov_cal_a=cm, cov_cal_b=cm, propagation="auto", n_samples=200, rng=1)
+    assert u["propagation"] == "sampled" and u["cloud_base_altitude_m"].ci95.method == "percentile"
