@@ -49,7 +49,13 @@ from allsky_core.calibration.edges import (
 from allsky_core.calibration.grid import _check_spec
 from allsky_core.calibration.model import angles_from_rotation, mount_from_angles, tilt_vector_from_mount
 from allsky_core.calibration.result import Calibration
-from allsky_core.calibration.sun import check_image, detect_sun, sun_direction_enu, sun_zenith_azimuth
+from allsky_core.calibration.sun import (
+    check_image,
+    detect_sun,
+    sun_direction_enu,
+    sun_quantisation_sigma_px,
+    sun_zenith_azimuth,
+)
 from allsky_core.camera import Camera, zenith_azimuth_from_enu
 from allsky_core.errors import InputError, NoDetectionError
 from allsky_core.lens import Lens, dradius_dtheta, radius_from_theta
@@ -101,7 +107,8 @@ IMAGE_CIRCLE_RADIUS_SYSTEMATIC_PX = 0.08
 def auto_calibrate(image_uint8, lens_spec: dict, utc: str, latitude_deg: float, longitude_deg: float,
                    altitude_m: float = 0.0, *, compass_heading_deg: float | None = None,
                    compass_sigma_deg: float = 1.0, extra_frames=(), tilt_prior_sigma_deg: float = 1.0,
-                   sun_min_area_px: int | None = None, sun_ring_sigmas: float = 3.0) -> Calibration:
+                   sun_min_area_px: int | None = None, sun_ring_sigmas: float = 3.0,
+                   sun_sigma: str = "quantisation") -> Calibration:
     """Calibrate from one sky image: circle -> principal point and scale; sun -> heading.
 
     Parameters
@@ -136,6 +143,12 @@ def auto_calibrate(image_uint8, lens_spec: dict, utc: str, latitude_deg: float, 
     sun_ring_sigmas : float
         Half-width of the ring of the SPA zenith angle on which a sun candidate
         must lie, in standard deviations of the tilt prior and a 1 px centroid error [-].
+    sun_sigma : {"quantisation", "blob"}
+        Standard error of a sun centroid: the expected quantisation error of a
+        saturated core on this lens
+        (:func:`~allsky_core.calibration.sun.sun_quantisation_sigma_px`, 0.15-0.21 px;
+        measured 0.15-0.21 px rms on renders) or the +-0.5 px blob model of
+        :func:`detect_sun` (about 0.3 px) [-].
 
     Returns
     -------
@@ -155,6 +168,8 @@ def auto_calibrate(image_uint8, lens_spec: dict, utc: str, latitude_deg: float, 
         small, not round, or frames that disagree is not taken for the sun.
     """
     spec = _check_spec(lens_spec)
+    if sun_sigma not in ("quantisation", "blob"):
+        raise InputError(f"sun_sigma: expected 'quantisation' or 'blob', got {sun_sigma!r}")
     img = check_image(image_uint8, "image_uint8", (spec["height"], spec["width"]))
     proj, fov = spec["projection"], spec["fov_deg"]
     if proj not in ("equidistant", "equisolid", "orthographic", "stereographic", "polynomial"):
@@ -248,7 +263,7 @@ def auto_calibrate(image_uint8, lens_spec: dict, utc: str, latitude_deg: float, 
         sun_min_area_px = max(3, int(round(5.0 * (min(w, h) / 128.0) ** 2)))
     diag["sun_min_area_px"] = int(sun_min_area_px)
     obs, why = _sun_observations(lens, tilt, tilt_cov, frames, latitude_deg, longitude_deg, altitude_m,
-                                 min_area_px=sun_min_area_px, ring_sigmas=sun_ring_sigmas)
+                                 min_area_px=sun_min_area_px, ring_sigmas=sun_ring_sigmas, sun_sigma=sun_sigma)
     zen0, az0 = sun_zenith_azimuth(utc, latitude_deg, longitude_deg, altitude_m)
     diag["sun_spa"] = {"zenith_deg": zen0, "azimuth_deg": az0}
     diag["sun_frames"] = [o[3] for o in obs] if obs else []
@@ -313,7 +328,8 @@ def _rotation(x):
     return rotate_about_vertical(rotation_from_angles(0.0, x[4], x[5]), x[3])
 
 
-def _sun_observations(lens: Lens, tilt, tilt_cov, frames, lat, lon, alt, *, min_area_px: int, ring_sigmas: float):
+def _sun_observations(lens: Lens, tilt, tilt_cov, frames, lat, lon, alt, *, min_area_px: int, ring_sigmas: float,
+                      sun_sigma: str = "quantisation"):
     """Verified sun pixels of each frame: ``[(pixel, sigma_px, sun_enu, frame_index)]`` and the reasons for the rest.
 
     A candidate must be a compact, round saturated core of at least ``min_area_px``
@@ -351,7 +367,8 @@ def _sun_observations(lens: Lens, tilt, tilt_cov, frames, lat, lon, alt, *, min_
         except NoDetectionError as exc:
             why.append(f"frame {k}: {exc}")
             continue
-        out.append((sun.pixel, sun.sigma_px, sun_direction_enu(t, lat, lon, alt), k))
+        sg = sun_quantisation_sigma_px(lens, sun.pixel) if sun_sigma == "quantisation" else sun.sigma_px
+        out.append((sun.pixel, sg, sun_direction_enu(t, lat, lon, alt), k))
     return out, why
 
 

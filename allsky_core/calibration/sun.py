@@ -361,3 +361,64 @@ def heading_from_sun(camera: Camera, sun_pixel_px, utc: str, latitude_deg: float
         e[i] = 1e-3
         J[i] = (((turn(x + e) - turn(x - e)) + 180.0) % 360.0 - 180.0) / 2e-3
     return SunHeading(float(heading), float(math.sqrt(J @ cov @ J)), mount_from_angles(heading, te, tn))
+
+
+#: Apparent angular radius of the solar disc (mean; 0.2633 to 0.2717 deg over the year) [deg].
+SUN_RADIUS_DEG = 0.2666
+
+
+def sun_quantisation_sigma_px(lens, pixel_px, *, sun_radius_deg: float = SUN_RADIUS_DEG,
+                              min_sigma_px: float = 0.02) -> float:
+    """Expected centroid error per image axis of a saturated, bloomed sun core [px].
+
+    The sun is far brighter than full well, so every pixel its disc touches
+    saturates, and bloom spills the pooled excess of that pixel set in rings
+    around it (``synth/response.py``; an anti-blooming sensor behaves alike):
+    the blob is symmetric about the set of touched pixels, whatever the disc's
+    sub-pixel position. Along one image axis the disc's image has extent ``D``
+    [px]; it touches ``n = floor(D) + 1`` or ``+ 2`` pixels, and its centre is
+    then uniform on an interval of width ``1 - |n - 1 - D|`` about the set's
+    midpoint. Averaged over sub-pixel positions, the centroid's variance is
+    ``((1 - phi)^3 + phi^3) / 12`` with ``phi = D - floor(D)`` (from 1/12 for
+    whole-pixel ``D`` down to 1/48 for ``phi = 1/2``). Measured on sun-track
+    renders (FOV 180 and 190, 128 and 256 px): centroid error rms 0.15-0.23 px
+    per axis, this model 0.16-0.21 px.
+
+    ``D`` along u and v follows from the lens's local scale at the sun pixel:
+    radially ``dr/dtheta``, tangentially ``r / sin(theta)`` [px/rad].
+
+    Parameters
+    ----------
+    lens : Lens
+        Nominal or calibrated lens (its principal point and scale) [-].
+    pixel_px : array_like of shape (2,)
+        Sun pixel (u, v) [px].
+    sun_radius_deg : float
+        Apparent radius of the disc [deg].
+    min_sigma_px : float
+        Lower bound [px].
+
+    Returns
+    -------
+    float
+        Root mean square of the u and v standard errors [px].
+    """
+    from allsky_core.lens import dradius_dtheta
+
+    p = np.asarray(pixel_px, float).reshape(2)
+    d, ok = lens.unproject(p)
+    if not bool(np.all(ok)):
+        raise NoDetectionError(f"pixel_px: {tuple(p)} lies outside the image circle")
+    theta = float(np.arccos(np.clip(np.asarray(d, float).reshape(3)[2], -1.0, 1.0)))
+    a = math.radians(sun_radius_deg)
+    g_rad = abs(float(dradius_dtheta(lens.projection, theta, lens.f_px, lens.k)))
+    g_tan = float(lens.radius(theta)) / math.sin(theta) if theta > 1e-6 else g_rad
+    du, dv = p[0] - lens.cx, p[1] - lens.cy
+    rho = math.hypot(du, dv)
+    c, s = (du / rho, dv / rho) if rho > 1e-9 else (1.0, 0.0)
+    var = []
+    for cu, su in ((c, s), (s, c)):  # extent along u: radial share c, tangential share s; along v swapped
+        ext = 2.0 * a * math.hypot(g_rad * cu, g_tan * su)
+        phi = ext - math.floor(ext)
+        var.append(((1.0 - phi) ** 3 + phi ** 3) / 12.0)
+    return float(max(math.sqrt(0.5 * (var[0] + var[1])), min_sigma_px))

@@ -10,19 +10,23 @@ doi:10.5194/amt-9-4279-2016).
 
 from __future__ import annotations
 
+import dataclasses
+
 import numpy as np
 
 from allsky_core.calibration.grid import _check_spec, nominal_camera
 from allsky_core.calibration.model import DEFAULT_CANDIDATES, initial_heading_deg, select_projection
 from allsky_core.camera import Camera, Mount
 from allsky_core.calibration.result import Calibration, calibration_from_fit
-from allsky_core.calibration.sun import check_image, detect_sun, sun_direction_enu
+from allsky_core.calibration.sun import check_image, detect_sun, sun_direction_enu, sun_quantisation_sigma_px
 from allsky_core.errors import InputError, NoDetectionError, TooFewPointsError
 
 
 def calibrate_sun_track(images_uint8, utc, lens_spec: dict, latitude_deg: float, longitude_deg: float,
                         altitude_m: float = 0.0, *, candidates=DEFAULT_CANDIDATES, criterion: str = "bic",
-                        heading_prior_deg: float = 0.0, use_rings: bool = True) -> Calibration:
+                        heading_prior_deg: float = 0.0, use_rings: bool = True,
+                        sun_sigma: str = "quantisation", variance_factor: str = "at_least_one",
+                        rim_margin_px: float = 2.0, rejection_chi2: float = 13.8) -> Calibration:
     """Calibrate a camera from the sun's positions in a sequence of images.
 
     Parameters
@@ -44,6 +48,28 @@ def calibrate_sun_track(images_uint8, utc, lens_spec: dict, latitude_deg: float,
         FOV > 180 deg, the horizon ring's circle as observations (zenith 90 deg)
         (a combined adjustment; a one-day track alone leaves tilt and principal
         point strongly correlated) [-].
+    sun_sigma : {"quantisation", "blob"}
+        Standard error of each sun centroid: ``"quantisation"``, the expected
+        error of a saturated core whose disc touches whole pixels
+        (:func:`~allsky_core.calibration.sun.sun_quantisation_sigma_px`, from the
+        nominal lens; rendered tracks: z rms 0.8-1.0 per axis), or ``"blob"``,
+        the conservative +-0.5 px model of :func:`detect_sun` (about 0.3 px).
+    variance_factor : {"at_least_one", "estimated"}
+        Covariance ``max(s0^2, 1) N^-1`` (the a-priori standard errors hold
+        unless the residuals show more scatter; nine frames estimate ``s0`` only
+        to about +-20 %, and ``s0 < 1`` also shrank the image-circle prior) or
+        the classical ``s0^2 N^-1``.
+    rim_margin_px : float
+        Frames whose sun lies closer than this to the image circle's rim are
+        skipped: the rim clips the bloomed core and its centroid (an
+        orthographic FOV 180 lens puts a sun at zenith 84 deg 0.7 px from the
+        rim at 256 px) [px].
+    rejection_chi2 : float
+        With ``sun_sigma="quantisation"``, a frame whose squared residual over
+        its a-priori standard error exceeds this (chi-square, 2 degrees of
+        freedom, 99.9 %) is dropped and the track refitted, worst first, while
+        more than five frames remain (a low sun in saturated horizon glow: 2-5 px
+        off on orthographic renders) [-].
 
     Returns
     -------
@@ -58,6 +84,10 @@ def calibrate_sun_track(images_uint8, utc, lens_spec: dict, latitude_deg: float,
         Too few frames with a sun for the unknowns.
     """
     spec = _check_spec(lens_spec)
+    if sun_sigma not in ("quantisation", "blob"):
+        raise InputError(f"sun_sigma: expected 'quantisation' or 'blob', got {sun_sigma!r}")
+    if variance_factor not in ("at_least_one", "estimated"):
+        raise InputError(f"variance_factor: expected 'at_least_one' or 'estimated', got {variance_factor!r}")
     images = list(images_uint8)
     times = [utc] if isinstance(utc, str) else list(utc)
     if len(images) != len(times):
@@ -66,6 +96,7 @@ def calibrate_sun_track(images_uint8, utc, lens_spec: dict, latitude_deg: float,
         raise TooFewPointsError("images_uint8: no images given")
     dirs = sun_direction_enu(times, latitude_deg, longitude_deg, altitude_m)
     pts, sig, used, skipped = [], [], [], {}
+    rim = None
     for i, (img, t) in enumerate(zip(images, times)):
         check_image(img, f"images_uint8[{i}]", (spec["height"], spec["width"]))
         if dirs[i][2] < -0.01:
@@ -76,26 +107,60 @@ def calibrate_sun_track(images_uint8, utc, lens_spec: dict, latitude_deg: float,
         except NoDetectionError as exc:
             skipped[i] = str(exc)
             continue
+        if rim is None:
+            rim = nominal_camera(img, spec).lens
+        # Distance from the rim: of the blob, and of the SPA zenith angle's ring on the nominal lens.
+        theta = float(np.arccos(np.clip(dirs[i][2], -1.0, 1.0)))
+        gap = min(rim.radius_px - float(np.hypot(det.pixel[0] - rim.cx, det.pixel[1] - rim.cy)),
+                  rim.radius_px - float(rim.radius(theta)) if theta < rim.theta_max_rad else 0.0)
+        if gap < rim_margin_px:
+            # The image circle's rim cuts the bloomed core (an orthographic lens squeezes a low sun onto it).
+            skipped[i] = f"sun {gap:.1f} px from the image circle's rim (< {rim_margin_px:g} px): core clipped"
+            continue
         pts.append(det.pixel)
         sig.append(det.sigma_px)
         used.append(i)
     if not used:
         raise NoDetectionError(f"images_uint8: the sun is hidden or absent in every one of the {len(images)} frames")
     pts = np.array(pts)
-    sig = np.array(sig)
     guess = nominal_camera(images[used[0]], spec, heading_prior_deg)
+    if sun_sigma == "quantisation":
+        sig = [sun_quantisation_sigma_px(guess.lens, p) if guess.lens.unproject(p)[1] else s
+               for p, s in zip(pts, sig)]
+    sig = np.array(sig, float)
     h0 = initial_heading_deg(dirs[used], pts, guess.lens.cx, guess.lens.cy)
     guess = Camera(guess.lens, Mount(heading_deg=h0))
     weights = {"pixel_sigma_px": sig}
     extra = {}
     if use_rings:
         weights.update(_ring_observations(images[used[0]], spec, extra))
-    sel = select_projection(dirs[used], pts, spec["width"], spec["height"], spec["fov_deg"],
-                            candidates=candidates, criterion=criterion, initial=guess, **weights)
-    return calibration_from_fit(sel.best, "sun_track", {
+    keep = np.ones(len(used), bool)
+    while True:
+        w = dict(weights, pixel_sigma_px=sig[keep])
+        sel = select_projection(dirs[used][keep], pts[keep], spec["width"], spec["height"], spec["fov_deg"],
+                                candidates=candidates, criterion=criterion, initial=guess, **w)
+        # A sun centroid off by many of its a-priori standard errors (a core in saturated horizon glow,
+        # a clipped or cloud-cut core) is not the sun's centre: drop the worst one and refit. The
+        # adjustment's own rejection scales by s0, which that one frame inflates.
+        chi2 = np.sum((sel.best.residuals_px / sig[keep][:, None]) ** 2, axis=1)
+        worst = int(np.argmax(chi2))
+        if sun_sigma != "quantisation" or chi2[worst] <= rejection_chi2 or keep.sum() <= 5:
+            break
+        k = np.flatnonzero(keep)[worst]
+        skipped[used[k]] = (f"sun centroid residual {np.sqrt(chi2[worst]):.1f} sigma ({sig[k]:.2f} px): "
+                            "not the sun's centre")
+        keep[k] = False
+    used = [u for u, k in zip(used, keep) if k]
+    pts, sig = pts[keep], sig[keep]
+    fit = sel.best
+    s02 = float(fit.sigma0_px) ** 2
+    if variance_factor == "at_least_one" and s02 > 0:
+        fit = dataclasses.replace(fit, covariance=fit.covariance * (max(s02, 1.0) / s02))
+    return calibration_from_fit(fit, "sun_track", {
         "candidate": sel.best_name, "criterion": criterion, "scores": sel.scores, "failed": sel.failed, "frames_used": used,
         "frames_skipped": {str(k): v for k, v in skipped.items()},
-        "sun_pixels_px": pts.tolist(), "sun_sigma_px": sig.tolist(), **extra, "rmse_px_by_candidate": {k: f.rmse_px for k, f in sel.fits.items()},
+        "sun_pixels_px": pts.tolist(), "sun_sigma_px": sig.tolist(), "sun_sigma_model": sun_sigma,
+        "variance_factor": variance_factor, "sigma0": float(sel.best.sigma0_px), **extra, "rmse_px_by_candidate": {k: f.rmse_px for k, f in sel.fits.items()},
     })
 
 
