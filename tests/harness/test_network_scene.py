@@ -4,10 +4,13 @@ Render (128 px, 4 spp, surface clouds, no noise) -> estimate -> score through th
 network records must exist for the station triple, be scored against the truth of the first
 station's clouds, and be no worse than the pairs they are built from where that is expected.
 
-Measured on this render (equilateral triangle, 500 m sides, base 1200 m above the site):
-scene-level base, relative error against the height above the station:
-pair plane sweep A+B -1.7 %, A+C +3.9 %, B+C +1.3 %; network plane sweep A+B+C -1.7 %;
-network sparse (SIFT rays from all stations) +15.7 % with sigma 70 m (not covered).
+Measured on this render (equilateral triangle, 500 m sides, base 1200 m above the site),
+scene-level base, relative error against the height above the station, with the plane sweep
+of 2026-12-13 (sub-pixel far outline): pair plane sweep A+B +1.4 %, A+C +3.1 %, B+C +1.0 %
+(sigma 27, 19, 25 m); network plane sweep A+B+C +1.9 % (sigma 16 m); network sparse (SIFT
+rays from all stations) +15.7 % with sigma 70 m (not covered), pair sparse B+C +3.0 % (A+B
+and A+C find too few matches at 128 px). The earlier plane sweep gave -1.7 / +3.9 / +1.3 %
+for the pairs and -1.7 % for the network.
 """
 
 import json
@@ -65,7 +68,7 @@ def test_network_sweep_is_as_good_as_its_pairs(triplet):
     pairs = {p: _scene_base(scores, "cloud_base", "plane_sweep", p) for p in ("A+B", "A+C", "B+C")}
     net = _scene_base(scores, "cloud_base_network", "plane_sweep", "A+B+C")
     pair_err = sorted(abs(s["rel_error"]) for s in pairs.values())
-    # measured: network 1.7 %, pairs 1.3 / 1.7 / 3.9 %: the joint sweep is no worse than the worst pair
+    # measured: network 1.9 %, pairs 1.0 / 1.4 / 3.1 %: the joint sweep is no worse than the worst pair
     assert abs(net["rel_error"]) <= pair_err[-1], (net["rel_error"], pair_err)
     assert abs(net["rel_error"]) < 0.03
     assert net["covered"] is True
@@ -75,7 +78,8 @@ def test_network_sweep_is_as_good_as_its_pairs(triplet):
 
 @pytest.mark.slow
 def test_network_sparse_is_scored_honestly(triplet):
-    """The sparse network base is the weakest estimate here (few SIFT features at 128 px): +15.7 %."""
+    """The sparse network base is the weakest estimate here (few SIFT features at 128 px): +15.7 %, outside
+    its ci95 (sigma 70 m): recorded as not covered, not hidden."""
     _, scores = triplet
     s = _scene_base(scores, "cloud_base_network", "network_sparse", "A+B+C")
     assert abs(s["rel_error"]) < 0.25  # measured +15.7 %
