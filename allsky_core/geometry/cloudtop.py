@@ -53,7 +53,9 @@ between ``Z - s R`` (a box: the ray grazes its near top edge) and ``Z`` (a
 cone: the ray grazes the apex). The estimate is a paraboloid dome
 ``z = H (1 - x^2 / R^2)``, whose tangent of slope s passes ``s^2 R^2 / (4 H)``
 above the apex: ``H = (Z + sqrt(Z^2 - s^2 R^2)) / 2``. The two cameras'
-estimates are averaged and their intervals intersected. The interval adds
+estimates are weighted by their intervals' inverse squared widths and the
+intervals intersected; where they do not overlap, one view is wrong (a
+merged region, a camera nearly under the cloud) and the narrower is kept. The interval adds
 one pixel of elevation, 1.5 map cells of far edge and width, the base's
 sigma (``r_c`` scales with the plane height) and, without an outline
 height, an outline up to ``outline_rise`` of the thickness above the base.
@@ -453,38 +455,51 @@ def cloud_top_direct(
 
 
 def _top_edge_elevation(camera, mask, station_enu, centre_enu, strip_deg):
-    """Elevation of a cloud's top edge at the azimuth of its centre, and one pixel's angle [rad].
+    """Elevation of a cloud's top edge above its centre, and one pixel's angle [rad].
 
-    The highest pixel centre of the cloud's region within ``strip_deg`` of the
-    centre's azimuth, raised by half a pixel: a pixel is cloud when the edge
-    passes beyond its centre, so the edge lies on average half a pixel
-    beyond the last cloud pixel's centre.
+    Walks up in elevation from the centre of the base (seen from the
+    station) along a few azimuths within ``strip_deg`` of the centre's, in
+    steps of a third of a pixel, and stops at the first sky pixel: the top
+    edge is the highest edge reached (between the last cloud and the first
+    sky sample). A cloud region merged with another above it, or a camera
+    nearly under the cloud whose region spans the zenith, cannot put the
+    edge on the other cloud as the highest pixel of the region would.
     """
-    d = np.asarray(centre_enu, float) - station_enu
-    (pix,), ok = camera.project((d / np.linalg.norm(d))[None])
-    if not ok[0]:
-        return None
-    u, v = (int(round(float(x))) for x in pix)
-    h, w = mask.shape
-    comp = _component_at(mask, (min(max(v, 0), h - 1), min(max(u, 0), w - 1)))
-    vv, uu = np.nonzero(comp)
-    if vv.size == 0:
-        return None
-    dirs, okd = camera.unproject(np.stack([uu, vv], -1).astype(float))
-    dirs = dirs[okd]
-    if dirs.size == 0:
-        return None
-    az = np.arctan2(dirs[:, 0], dirs[:, 1])
-    az0 = math.atan2(d[0], d[1])
-    sel = np.abs((az - az0 + np.pi) % (2 * np.pi) - np.pi) <= math.radians(strip_deg)
-    if not sel.any():
-        return None
-    elev = np.arcsin(np.clip(dirs[sel, 2], -1.0, 1.0))
-    i = int(np.argmax(elev))
     from allsky_core.geometry.cloudbase_two import _angle_per_px
 
-    dpx = float(_angle_per_px(camera, dirs[sel][i]))
-    return float(elev[i]) + 0.5 * dpx, dpx
+    d = np.asarray(centre_enu, float) - station_enu
+    d = d / np.linalg.norm(d)
+    e0 = math.asin(float(np.clip(d[2], -1.0, 1.0)))
+    az0 = math.atan2(d[0], d[1])
+    dpx = float(_angle_per_px(camera, d))
+    step = dpx / 3.0
+    es = np.arange(e0, math.radians(89.9), step)
+    if es.size < 2:
+        return None
+    h, w = mask.shape
+    best = None
+    for daz in np.linspace(-strip_deg, strip_deg, 7):
+        az = az0 + math.radians(daz)
+        dirs = np.stack([np.cos(es) * math.sin(az), np.cos(es) * math.cos(az), np.sin(es)], -1)
+        pix, ok = camera.project(dirs)
+        u = np.rint(pix[:, 0]).astype(int)
+        v = np.rint(pix[:, 1]).astype(int)
+        ok = ok & (u >= 0) & (u < w) & (v >= 0) & (v < h)
+        cloud = np.zeros(es.size, bool)
+        cloud[ok] = mask[v[ok], u[ok]]
+        first = np.argmax(cloud)
+        if not cloud[first]:
+            continue
+        gap = np.nonzero(~cloud[first:])[0]
+        if gap.size == 0:
+            continue  # cloud up to the zenith: no top edge on this azimuth
+        k = first + int(gap[0])
+        e = 0.5 * (es[k - 1] + es[k])
+        best = e if best is None else max(best, e)
+    if best is None:
+        return None
+    return float(best), float(_angle_per_px(camera, np.array([math.cos(best) * math.sin(az0),
+                                                             math.cos(best) * math.cos(az0), math.sin(best)])))
 
 
 def _dome_top(*, cloud, pixel_a, cams, masks, stations, sil, common, gm, p, z0, base_altitude_m, base_sigma_m,
@@ -541,6 +556,10 @@ def _dome_top(*, cloud, pixel_a, cams, masks, stations, sil, common, gm, p, z0, 
             continue
         s = math.tan(eps)
         zb = s * r_c - h_b  # height above the base of the tangent ray over the centre
+        if h_b / s > r_c - half_w - cell:
+            skipped[role] = (f"sees no side: the top edge ray meets the base plane {h_b / s:.0f} m away, "
+                             f"beyond the near edge of the base ({r_c - half_w:.0f} m)")
+            continue
         if zb < cell:
             skipped[role] = f"top edge ray {zb:.0f} m above the base over the centre ({r_c:.0f} m away)"
             continue  # the top edge is not above the base over the centre: no side seen
@@ -563,13 +582,23 @@ def _dome_top(*, cloud, pixel_a, cams, masks, stations, sil, common, gm, p, z0, 
             "neither camera sees a side of this cloud from beside it ("
             + "; ".join(f"{k}: {v}" for k, v in skipped.items()) + ")"
         )
+    # Both cameras bound the same top: intersect their intervals and weight their estimates
+    # by 1 / half-width^2. Intervals that do not overlap mean one view is wrong (a merged
+    # region, a view from nearly under the cloud): keep the better-conditioned one.
     lo = max(v["lo"] for v in per.values())
     hi = min(v["hi"] for v in per.values())
-    if lo > hi:  # the two cameras disagree beyond their intervals: keep both
-        lo = min(v["lo"] for v in per.values())
-        hi = max(v["hi"] for v in per.values())
-    est = float(np.clip(np.mean([v["est"] for v in per.values()]), lo, hi))
+    dropped = None
+    if lo > hi:
+        keep = min(per, key=lambda k: per[k]["hi"] - per[k]["lo"])
+        dropped = next(k for k in per if k != keep)
+        lo, hi = per[keep]["lo"], per[keep]["hi"]
+        used = {keep: per[keep]}
+    else:
+        used = per
+    wts = np.array([1.0 / max(v["hi"] - v["lo"], 1e-6) ** 2 for v in used.values()])
+    est = float(np.clip(np.sum(wts * [v["est"] for v in used.values()]) / wts.sum(), lo, hi))
     d = dict(diag)
+    d["inconsistent_camera_dropped"] = dropped
     d.update({"geometry": "dome", "side_seen_by": "+".join(per), "between_cameras": between, "skipped": skipped,
               "vertical_side_altitude_m": max(v["box"] for v in per.values()),
               "dome_altitude_m": min(v["cone"] for v in per.values())})

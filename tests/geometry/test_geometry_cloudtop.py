@@ -125,7 +125,8 @@ def test_base_sigma_and_outline_widen_and_shift():
     plain = _run("paraboloid", (-900.0, -700.0), size=128)
     wide = _run("paraboloid", (-900.0, -700.0), size=128, cloud_base_sigma_m=50.0)
     assert wide.interval_m[0] < plain.interval_m[0] and wide.interval_m[1] > plain.interval_m[1]
-    assert wide.top_altitude_m == pytest.approx(plain.top_altitude_m)
+    # the base sigma only re-weights the two cameras' estimates
+    assert wide.top_altitude_m == pytest.approx(plain.top_altitude_m, rel=0.02)
     # an outline above the base moves the centre, and with it the top, outwards
     up = _run("paraboloid", (-900.0, -700.0), size=128, outline_altitude_m=1600.0)
     assert up.top_altitude_m > plain.top_altitude_m
