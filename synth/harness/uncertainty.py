@@ -79,8 +79,12 @@ def scale_rel_sigma(cal) -> float:
     return cal_sigmas(cal)["f"] / max(cam.lens.f_px, 1e-9)
 
 
-def combine(rec: dict, sigma_common, source: str, **diag) -> dict:
-    """Add a common (calibration) σ to a record in quadrature; widen its ci95; note the parts."""
+def combine(rec: dict, sigma_common, source: str, *, common_half95=None, **diag) -> dict:
+    """Add a common (calibration) σ to a record in quadrature; widen its ci95; note the parts.
+
+    ``common_half95`` (below, above) [unit], when given, are the common part's own 95 %
+    half-widths (a skewed, sampled propagation); otherwise ``Z95 σ_common`` on both sides.
+    """
     est, s0 = _num(rec.get("estimate")), _num(rec.get("sigma"))
     sc = _num(sigma_common)
     if est is None:
@@ -89,12 +93,13 @@ def combine(rec: dict, sigma_common, source: str, **diag) -> dict:
         sc = 0.0
     s_own = 0.0 if s0 is None else s0
     total = math.hypot(s_own, sc)
+    c_lo, c_hi = (Z95 * sc, Z95 * sc) if common_half95 is None else (float(common_half95[0]), float(common_half95[1]))
     ci = rec.get("ci95")
     if ci and _num(ci[0]) is not None and _num(ci[1]) is not None and s0 is not None:
-        lo = est - math.hypot(est - float(ci[0]), Z95 * sc)
-        hi = est + math.hypot(float(ci[1]) - est, Z95 * sc)
+        lo = est - math.hypot(est - float(ci[0]), c_lo)
+        hi = est + math.hypot(float(ci[1]) - est, c_hi)
     else:
-        lo, hi = est - Z95 * total, est + Z95 * total
+        lo, hi = est - math.hypot(Z95 * s_own, c_lo), est + math.hypot(Z95 * s_own, c_hi)
     own_src = rec.get("sigma_source") if s0 is not None else "none"
     rec["sigma"] = total if total > 0 else None
     rec["ci95"] = [lo, hi] if total > 0 else None
@@ -116,18 +121,51 @@ def plane_points(cal, station_enu_m, pixels, plane_up_m: float) -> np.ndarray:
     return p[t > 0]
 
 
-def stereo_common_sigma_m(cal_a, cal_b, enu_a, enu_b, pixels_a, plane_up_m: float, pixel_sigma_px: float):
-    """Calibration part of the base σ for two stations, at points on the base plane along ``pixels_a`` [m].
+def stereo_common_uncertainty(cal_a, cal_b, enu_a, enu_b, pixels_a, plane_up_m: float, pixel_sigma_px: float,
+                              *, propagation: str = "auto", rng=0) -> dict | None:
+    """Calibration part of the base uncertainty for two stations, at points on the base plane along ``pixels_a``.
 
-    Returns (sigma_common_m, calibration_included) or (None, False) when no point is usable.
+    ``propagation="auto"`` (:func:`allsky_core.uncertainty.estimates.stereo_cloud_uncertain`) samples
+    the inputs where the first-order relative σ of the base exceeds 10 %: the base is then skewed
+    (h ~ B / parallax) and the common part's 95 % half-widths below and above the estimate differ.
+    They are what is left of the sampled percentile interval after the random part
+    (``Z95 σ_random``) is taken out in quadrature.
+
+    Returns
+    -------
+    dict or None
+        ``{"sigma_m", "calibration_included", "propagation", "half95_m": (below, above) or None}``;
+        None when no point is usable.
     """
     from allsky_core.uncertainty.estimates import stereo_cloud_uncertain_from_points  # noqa: PLC0415
 
     pts = plane_points(cal_a, enu_a, pixels_a, plane_up_m)
     if pts.shape[0] == 0:
+        return None
+    u = stereo_cloud_uncertain_from_points(pts, cal_a, cal_b, enu_a, enu_b, pixel_sigma_px=pixel_sigma_px,
+                                           propagation=propagation, rng=rng)
+    out = {"sigma_m": float(u["sigma_common_m"][2]), "calibration_included": bool(u["calibration_included"]),
+           "propagation": u["propagation"], "half95_m": None}
+    if u["propagation"] == "sampled":
+        b = u["cloud_base_altitude_m"]
+        sr = Z95 * float(u["sigma_random_m"][2])
+        below = math.sqrt(max((b.value - b.ci95.lo) ** 2 - sr**2, 0.0))
+        above = math.sqrt(max((b.ci95.hi - b.value) ** 2 - sr**2, 0.0))
+        out["half95_m"] = (below, above)
+        out["sigma_m"] = math.sqrt(max(float(b.sigma) ** 2 - float(u["sigma_random_m"][2]) ** 2, 0.0))
+    return out
+
+
+def stereo_common_sigma_m(cal_a, cal_b, enu_a, enu_b, pixels_a, plane_up_m: float, pixel_sigma_px: float):
+    """First-order calibration part of the base σ for two stations (see :func:`stereo_common_uncertainty`) [m].
+
+    Returns (sigma_common_m, calibration_included) or (None, False) when no point is usable.
+    """
+    u = stereo_common_uncertainty(cal_a, cal_b, enu_a, enu_b, pixels_a, plane_up_m, pixel_sigma_px,
+                                  propagation="first_order")
+    if u is None:
         return None, False
-    u = stereo_cloud_uncertain_from_points(pts, cal_a, cal_b, enu_a, enu_b, pixel_sigma_px=pixel_sigma_px)
-    return float(u["sigma_common_m"][2]), bool(u["calibration_included"])
+    return u["sigma_m"], u["calibration_included"]
 
 
 def one_camera_common_sigma_m(cal, height_m: float, zenith_rad: float) -> float:

@@ -46,6 +46,41 @@ def test_combine_adds_the_common_part_in_quadrature_and_widens_the_interval():
     assert rec["sigma"] == pytest.approx(2.0) and rec["ci95"] == pytest.approx([10 - Z95 * 2, 10 + Z95 * 2])
 
 
+def test_combine_takes_asymmetric_common_half_widths():
+    rec = {"estimate": 1000.0, "sigma": 30.0, "ci95": [950.0, 1070.0], "diagnostics": {}}
+    hu.combine(rec, 40.0, "calibration", common_half95=(60.0, 120.0))
+    assert rec["ci95"][0] == pytest.approx(1000.0 - math.hypot(50.0, 60.0))
+    assert rec["ci95"][1] == pytest.approx(1000.0 + math.hypot(70.0, 120.0))
+
+
+def test_stereo_common_uncertainty_is_skewed_upwards_for_a_far_high_cloud():
+    """3000 m base at 60 deg zenith, 500 m baseline, 0.2 deg tilt and heading sigma: h ~ B / parallax, longer upper tail."""
+    from allsky_core.camera import Camera
+
+    def cal():
+        cam = Camera.from_dict({"lens": {"projection": "equidistant", "width": 128, "height": 128, "fov_deg": 180.0,
+                                         "f_px": 128 / math.pi, "cx": 63.5, "cy": 63.5}})
+
+        class Cal:
+            camera = cam
+            parameter_names = ["cx_px", "cy_px", "f_px", "heading_deg", "tilt_east_deg", "tilt_north_deg"]
+            covariance = np.diag([0.04, 0.04, 0.01, 0.04, 0.04, 0.04])
+        return Cal()
+
+    a, b = cal(), cal()
+    h = 3000.0
+    target = np.array([h * math.tan(math.radians(60.0)), 0.0, h])
+    px, _ = a.camera.project((target / np.linalg.norm(target))[None])
+    first = hu.stereo_common_uncertainty(a, b, (0, 0, 0), (500.0, 0, 0), px, h, 0.3, propagation="first_order")
+    auto = hu.stereo_common_uncertainty(a, b, (0, 0, 0), (500.0, 0, 0), px, h, 0.3, propagation="auto")
+    assert first["propagation"] == "first_order" and first["half95_m"] is None
+    assert first["sigma_m"] / h > 0.10  # in the regime where first order is not trusted
+    assert auto["propagation"] == "sampled"
+    below, above = auto["half95_m"]
+    assert above > 1.2 * below  # the interval reaches further up than down
+    assert hu.stereo_common_sigma_m(a, b, (0, 0, 0), (500.0, 0, 0), px, h, 0.3)[0] == pytest.approx(first["sigma_m"])
+
+
 def test_position_sigma_grows_with_range_and_heading_error():
     from allsky_core.camera import Camera
 
