@@ -889,16 +889,18 @@ def _add_calibration_sigma(ctx: Context, recs: list, stations, res) -> None:
         try:
             if len(sts) >= 2:
                 a = sts[0]
-                sig, inc = None, False
+                best = None
                 for b in sts[1:]:
-                    sc, ib = hu.stereo_common_sigma_m(ctx.calibrations[a.name], ctx.calibrations[b.name],
-                                                      ctx.positions_enu_m[a.name], ctx.positions_enu_m[b.name],
-                                                      pix, r["estimate"] - ref_alt, MATCH_SIGMA_PX)
-                    if sc is not None and (sig is None or sc < sig):
-                        sig, inc = sc, ib
-                if sig is None:
+                    u = hu.stereo_common_uncertainty(ctx.calibrations[a.name], ctx.calibrations[b.name],
+                                                     ctx.positions_enu_m[a.name], ctx.positions_enu_m[b.name],
+                                                     pix, r["estimate"] - ref_alt, MATCH_SIGMA_PX)
+                    if u is not None and (best is None or u["sigma_m"] < best["sigma_m"]):
+                        best = u
+                if best is None:
                     raise NoDetectionError("no pixel of the record lies on the base plane in both views")
-                hu.combine(r, sig, "calibration", calibration_in_propagation=inc, match_sigma_px=MATCH_SIGMA_PX)
+                hu.combine(r, best["sigma_m"], "calibration", common_half95=best["half95_m"],
+                           calibration_in_propagation=best["calibration_included"],
+                           calibration_propagation=best["propagation"], match_sigma_px=MATCH_SIGMA_PX)
             else:
                 st = sts[0]
                 cam = getattr(ctx.calibrations[st.name], "camera", ctx.calibrations[st.name])
