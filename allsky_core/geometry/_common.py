@@ -353,9 +353,12 @@ def soft_cloud_mask(image, mask, band_px: int = 2) -> np.ndarray:
     is a linear ramp of the normalised blue-red ratio NBRR = (B - R)/(B + R)
     (Li et al. 2011, doi:10.1175/JTECH-D-11-00009.1) between its median on
     the cloud side of the outline (1) and on the clear side (0): a pixel
-    half covered by cloud has an NBRR about half-way, so the 0.5 level of
-    the resampled soft mask locates the outline to a fraction of a pixel,
-    where the binary mask moves in whole pixels. Away from the outline the
+    partly covered by cloud has an NBRR in between (not linear in the
+    cover, but monotonic, and the same in every view), so the soft mask
+    moves continuously with the outline, where the binary mask moves in
+    whole pixels. (The blue-red difference B - R, linear in the cover,
+    did worse on the rendered benchmark: NBRR is insensitive to the
+    brightness of the shaded base.) Away from the outline the
     binary mask is kept. When the two sides do not differ in NBRR (no
     contrast) the binary mask is returned as float.
 
@@ -371,7 +374,7 @@ def soft_cloud_mask(image, mask, band_px: int = 2) -> np.ndarray:
     m = np.asarray(mask, bool)
     out = m.astype(np.float32)
     img = np.asarray(image)
-    if img.ndim != 3 or img.shape[:2] != m.shape or not m.any():
+    if img.ndim != 3 or img.shape[2] < 3 or img.shape[:2] != m.shape or not m.any():
         return out
     f = img.astype(np.float32)
     with np.errstate(divide="ignore", invalid="ignore"):

@@ -322,11 +322,12 @@ def max_feret(points_en_m):
 # clouds of ``bench/bench_geometry.py`` (4 projections x surface/volume x benchmark/validation
 # clouds, plane-sweep base and far-outline altitude, sub-pixel outline): the errors there were,
 # per metre of cross-track width, 0.065 rms along the line of sight (base error included),
-# 0.036 rms across it, and the widths -9 % +- 7 % (eq. 2.4).
+# 0.036 rms across it, and the widths -9 % +- 7 % (eq. 2.4); the footprint centroid, pulled toward
+# the station by the sides, -0.20 mean and 0.21 rms along the line of sight.
 #: Position, 1 sigma along the line of sight, per metre of cross-track width (``centroid="far_edge"``) [-].
 SHAPE_SIGMA_ALONG = 0.05
 #: The same for ``centroid="footprint"`` [-].
-SHAPE_SIGMA_ALONG_FOOTPRINT = 0.05
+SHAPE_SIGMA_ALONG_FOOTPRINT = 0.15
 #: Position, 1 sigma across the line of sight, per metre of cross-track width [-].
 SHAPE_SIGMA_ACROSS = 0.03
 #: Widths, 1 sigma relative to the width [-].
@@ -491,8 +492,9 @@ def locate_clouds(
         (``CloudBaseEstimate.diagnostics["median_height_m"]`` + station
         altitude): the outline of a cumulus lies a few per cent above its
         flat base, and a far edge put on the base plane falls short of the
-        cloud by that fraction. With ``"far_edge"`` the centre is placed on
-        the plane at this altitude; by default at the base.
+        cloud by that fraction. With ``"far_edge"`` the centre and the widths
+        are placed on the plane at this altitude (the lateral outline, too,
+        is the cloud's widest extent above the base); by default at the base.
 
     Returns
     -------
@@ -505,6 +507,16 @@ def locate_clouds(
         No cloud region.
     BelowHorizonError
         The plane is not above the camera.
+
+    Notes
+    -----
+    Every location carries a shape term of its uncertainty
+    (``sigma_shape_along_m``, ``sigma_shape_across_m``,
+    ``sigma_shape_width_rel``; module constants ``SHAPE_SIGMA_*``): the
+    far-edge model's errors on rendered cumulus, proportional to the
+    cloud's cross-track width, which the cloud-base sigma does not carry.
+    :meth:`CloudLocation.records` combines them with ``sigma_position_m`` in
+    quadrature.
     """
     mode = centroid
     if mode not in ("far_edge", "footprint"):

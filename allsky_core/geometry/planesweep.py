@@ -20,9 +20,15 @@ silhouette, formed by the sides: 10-13 % high. The far outline of a cloud
 views, so the sweep compares the reprojected cloud MASKS there: per far-edge
 map pixel, the height minimising the local mask mismatch (5 px box of
 ``|mask_A - mask_B(h)|``, log-spaced fine sweep, parabola), then the lower
-quartile of these heights (the rounded base edge lies some 2-4 % above the
-flat base; the base is the lowest consistent height). The quartile was chosen
-on the rendered benchmark (``bench/bench_geometry.py``). On a continuous
+quantile 0.20 of these heights (the rounded base edge lies some 2-4 % above the
+flat base; the base is the lowest consistent height). The masks are
+grey-level near their outline (``subpixel=True``,
+:func:`~allsky_core.geometry._common.soft_cloud_mask`): a binary outline
+moves in whole pixels, which at 128-256 px is several per cent of the
+parallax of a cloud a few kilometres away (box clouds at 128 px: 6-14 %
+low with binary outlines, 1-4 % with grey-level ones). The quantile was
+chosen on the rendered benchmark (``bench/bench_geometry.py``, both of its
+cloud sets) after the change to grey-level outlines. On a continuous
 textured layer this target is wrong (far outlines are random there): use
 ``target="base"``.
 
@@ -248,12 +254,19 @@ def cloud_base_plane_sweep(
         segments as cloud but has no parallax).
     sun_exclusion_deg : float
         Radius of that disc [deg].
+    subpixel : bool
+        ``target="edge"``: compare grey-level (sub-pixel) outlines instead of
+        binary masks (module notes).
 
     Returns
     -------
     CloudBaseResult
         ``method="plane_sweep"``; ``diagnostics["heights_m"]`` and
-        ``["score"]`` hold the scene's coarse score curve.
+        ``["score"]`` hold the scene's coarse score curve. With ``target="edge"``
+        each cloud's ``diagnostics`` holds ``median_height_m`` and
+        ``median_altitude_m``, the median height (above the first station) and
+        altitude of its far outline, for
+        :func:`~allsky_core.geometry.georef.locate_clouds`' ``outline_altitude_m``.
 
     Raises
     ------

@@ -318,3 +318,84 @@ def test_cloud_top_clear_sky_is_a_named_error():
     site0 = (SITE[0], SITE[1], 0.0)
     with pytest.raises(NoDetectionError, match="no cloud region"):
         cloud_top_xor(ia, ib, cam, cam, site0, pymap3d.enu2geodetic(500, 0, 0, *site0), 1500.0, pix)
+
+
+# -- sub-pixel outline and shape uncertainty ------------------------------------------------------
+
+def test_soft_cloud_mask_moves_with_the_outline_below_a_pixel():
+    from allsky_core.geometry._common import soft_cloud_mask
+
+    # A straight cloud edge at x0 + t (t = 0 ... 0.9 px), anti-aliased: cloud grey left of it, blue sky right.
+    n = 32
+    xx = np.arange(n, dtype=float)[None, :].repeat(n, 0)
+    soft_pos, bin_pos = [], []
+    for t in np.arange(10) / 10:
+        cover = np.clip(15.0 + t - xx + 0.5, 0.0, 1.0)  # pixel [x-0.5, x+0.5] covered left of 15 + t
+        img = np.clip(np.round((1 - cover)[..., None] * sky.SKY + cover[..., None] * 200.0), 0, 255).astype(np.uint8)
+        f = img.astype(float)
+        nbrr = (f[..., 2] - f[..., 0]) / (f[..., 2] + f[..., 0])
+        binary = nbrr < 0.5 * (np.nanmin(nbrr) + np.nanmax(nbrr))
+        soft = soft_cloud_mask(img, binary)
+        assert soft.dtype == np.float32 and soft.min() >= 0 and soft.max() <= 1
+        soft_pos.append(soft[8:24].sum(1).mean() - t)  # edge position minus the true shift
+        bin_pos.append(binary[8:24].sum(1).mean() - t)
+    # the binary edge moves in whole pixels (a staircase: residual spread ~0.29 px); the soft one follows t
+    assert np.std(bin_pos) > 0.2
+    assert np.std(soft_pos) < 0.1
+    assert np.ptp(soft_pos) < 0.35
+    assert np.array_equal(soft_cloud_mask(img[..., :2], binary), binary.astype(np.float32))  # no colour: binary
+
+
+def test_plane_sweep_subpixel_outline_on_boxes():
+    # Box clouds at 128 px: the far outline is the far base edge exactly. With whole-pixel (binary) outlines
+    # the sweep was 6-14 % low here; the grey-level outline (default) brings it to 1-4 %.
+    cam = sky.camera("equidistant", 128)
+    errs = {}
+    for h in (1500.0, 2800.0):
+        w = 0.35 * h
+        boxes = [([0.6 * h, 0.3 * h, h], [0.6 * h + w, 0.3 * h + w, 1.4 * h]),
+                 ([-0.9 * h - w, -0.5 * h - w, h], [-0.9 * h, -0.5 * h, 1.4 * h])]
+        a = sky.render_boxes(cam, [0, 0, 0], boxes)
+        b = sky.render_boxes(cam, [500, 0, 0], boxes)
+        for sp in (False, True):
+            r = cloud_base_plane_sweep([a, b], [cam, cam], [SITE, pos(500, 0)], subpixel=sp)
+            assert len(r.clouds) == 2
+            errs.setdefault(sp, []).extend(abs(c.height_m - h) / h for c in r.clouds)
+            assert all(c.diagnostics["median_altitude_m"] == pytest.approx(c.diagnostics["median_height_m"] + SITE[2])
+                       for c in r.clouds)
+    assert np.median(errs[True]) < 0.03 and max(errs[True]) < 0.05
+    assert np.median(errs[True]) < 0.5 * np.median(errs[False])
+
+
+def test_locate_clouds_shape_sigma_and_outline_plane():
+    from allsky_core.geometry import georef
+
+    cam = sky.camera("equidistant", 256)
+    boxes = [([1200, -300, 1480], [1800, 300, 1900])]
+    img = sky.render_boxes(cam, [0, 0, 0], boxes)
+    (L,) = locate_clouds(img, cam, 1500.0, SITE, cloud_base_sigma_m=30.0)
+    (Lo,) = locate_clouds(img, cam, 1500.0, SITE, cloud_base_sigma_m=30.0, outline_altitude_m=1580.0)
+    h = 1500.0 - SITE[2]
+    ratio = (1580.0 - SITE[2]) / h
+    # Far edge and widths move out to the outline's plane together (ranges scale with the height).
+    assert Lo.distance_m == pytest.approx(L.distance_m * ratio, rel=1e-6)
+    assert Lo.width_eq24_m == pytest.approx(L.width_eq24_m * ratio, rel=1e-6)
+    assert Lo.diagnostics["outline_scale"] == pytest.approx(ratio)
+    # a box is as long as it is wide and its far outline is its base edge: the far-edge centre is right
+    assert np.linalg.norm(L.centroid_enu_m[:2] - [1500.0, 0.0]) < 0.02 * 1500.0
+    # The shape term scales with the cross-track width and enters the records' sigmas in quadrature.
+    assert L.sigma_shape_along_m == pytest.approx(georef.SHAPE_SIGMA_ALONG * L.width_eq24_m)
+    assert L.sigma_shape_across_m == pytest.approx(georef.SHAPE_SIGMA_ACROSS * L.width_eq24_m)
+    assert L.sigma_position_m == pytest.approx(30.0 * L.distance_m / h)
+    rec = {(r["method"], r["quantity"]): r for r in L.records("A")}
+    assert rec[("georef_centroid", "cloud_distance_m")]["sigma"] == pytest.approx(
+        math.hypot(L.sigma_position_m, L.sigma_shape_along_m))
+    se = rec[("georef_centroid", "cloud_east_m")]["sigma"]
+    sn = rec[("georef_centroid", "cloud_north_m")]["sigma"]
+    assert math.hypot(se, sn) == pytest.approx(math.hypot(math.hypot(L.sigma_position_m, L.sigma_shape_along_m),
+                                                          L.sigma_shape_across_m), rel=1e-9)
+    w = rec[("eq24_cross_track", "cloud_width_m")]
+    assert w["sigma"] == pytest.approx(L.width_eq24_m * math.hypot(L.sigma_position_m / L.distance_m,
+                                                                   georef.SHAPE_SIGMA_WIDTH_REL))
+    with pytest.raises(BelowHorizonError, match="not above the camera"):
+        locate_clouds(img, cam, 1500.0, SITE, outline_altitude_m=10.0)
