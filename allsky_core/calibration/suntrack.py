@@ -133,7 +133,7 @@ def calibrate_sun_track(images_uint8, utc, lens_spec: dict, latitude_deg: float,
     weights = {"pixel_sigma_px": sig}
     extra = {}
     if use_rings:
-        weights.update(_ring_observations(images[used[0]], spec, extra))
+        weights.update(_ring_observations([images[i] for i in used], spec, extra))
     keep = np.ones(len(used), bool)
     while True:
         w = dict(weights, pixel_sigma_px=sig[keep])
@@ -165,7 +165,21 @@ def calibrate_sun_track(images_uint8, utc, lens_spec: dict, latitude_deg: float,
 
 
 
-def _ring_observations(image, spec, extra):
+def _combine(values, sigmas, systematic):
+    """Median of per-frame circle values, its standard error and the systematic edge error [px].
+
+    Frames differ by noise, and by glare of a low sun or clouds at the rim (one frame's image-circle
+    centre was 0.17 px off at 128 px, the median of nine 0.07 px); the median rejects those. Its
+    standard error is the larger of the frames' spread over sqrt(n) and a single fit's, since the
+    frames share the same rim pixels (their noise is independent, the rim quantisation is not).
+    """
+    v = np.asarray(values, float)
+    n = len(v)
+    spread = 1.2533 * float(np.std(v, ddof=1)) / np.sqrt(n) if n > 1 else 0.0
+    return float(np.median(v)), float(np.hypot(max(spread, float(np.median(sigmas))), systematic))
+
+
+def _ring_observations(images, spec, extra):
     from allsky_core.calibration.edges import (
         EDGE_SYSTEMATIC_PX,
         HORIZON_RADIUS_SYSTEMATIC,
@@ -174,28 +188,45 @@ def _ring_observations(image, spec, extra):
     )
     from allsky_core.lens import radius_from_theta
 
+    if isinstance(images, np.ndarray):
+        images = [images]
     out = {}
-    try:
-        c = detect_image_circle(image)
-    except NoDetectionError as exc:
-        extra["image_circle"] = f"not used: {exc}"
+    circles, why = [], ""
+    for img in images:
+        try:
+            circles.append(detect_image_circle(img))
+        except NoDetectionError as exc:
+            why = str(exc)
+    if not circles:
+        extra["image_circle"] = f"not used: {why}"
         return out
-    s_c = float(np.hypot(c.sigma_cx, EDGE_SYSTEMATIC_PX))
-    out["priors"] = {"cx": (c.cx, s_c), "cy": (c.cy, s_c)}
-    extra["image_circle"] = {"cx": c.cx, "cy": c.cy, "radius_px": c.radius_px, "sigma_px": s_c}
+    cx, s_cx = _combine([c.cx for c in circles], [c.sigma_cx for c in circles], EDGE_SYSTEMATIC_PX)
+    cy, s_cy = _combine([c.cy for c in circles], [c.sigma_cy for c in circles], EDGE_SYSTEMATIC_PX)
+    radius = float(np.median([c.radius_px for c in circles]))
+    s_c = max(s_cx, s_cy)
+    out["priors"] = {"cx": (cx, s_c), "cy": (cy, s_c)}
+    extra["image_circle"] = {"cx": cx, "cy": cy, "radius_px": radius, "sigma_px": s_c, "n_frames": len(circles)}
     fov = spec["fov_deg"]
     if fov > 180.0 and spec["projection"] != "orthographic":
         proj = spec["projection"] if spec["projection"] != "polynomial" else "equidistant"
         ratio = float(radius_from_theta(proj, np.pi / 2, 1.0) / radius_from_theta(proj, np.radians(fov) / 2, 1.0))
-        try:
-            hz = detect_horizon(image, c.centre, c.radius_px * ratio,
-                                outer_limit_px=0.5 * (c.radius_px * (1 + ratio)))
-        except NoDetectionError as exc:
-            extra["horizon"] = f"not used: {exc}"
+        hzs = []
+        for img in images:
+            try:
+                hzs.append(detect_horizon(img, np.array([cx, cy]), radius * ratio,
+                                          outer_limit_px=0.5 * (radius * (1 + ratio))))
+            except NoDetectionError as exc:
+                why = str(exc)
+        if not hzs:
+            extra["horizon"] = f"not used: {why}"
             return out
-        s_c = float(np.hypot(hz.sigma_cx, EDGE_SYSTEMATIC_PX))
-        s_r = float(np.hypot(hz.sigma_radius_px, HORIZON_RADIUS_SYSTEMATIC * hz.radius_px))
-        out["horizon_circle"] = (hz.cx, hz.cy, hz.radius_px, s_c, s_r)
-        extra["horizon"] = {"cx": hz.cx, "cy": hz.cy, "radius_px": hz.radius_px, "n_points": int(hz.inliers.sum()),
-                            "sigma_centre_px": s_c, "sigma_radius_px": s_r}
+        hx, s_hx = _combine([h.cx for h in hzs], [h.sigma_cx for h in hzs], EDGE_SYSTEMATIC_PX)
+        hy, s_hy = _combine([h.cy for h in hzs], [h.sigma_cy for h in hzs], EDGE_SYSTEMATIC_PX)
+        hr = float(np.median([h.radius_px for h in hzs]))
+        _, s_hr = _combine([h.radius_px for h in hzs], [h.sigma_radius_px for h in hzs],
+                           HORIZON_RADIUS_SYSTEMATIC * hr)
+        s_h = max(s_hx, s_hy)
+        out["horizon_circle"] = (hx, hy, hr, s_h, s_hr)
+        extra["horizon"] = {"cx": hx, "cy": hy, "radius_px": hr, "n_points": int(sum(h.inliers.sum() for h in hzs)),
+                            "sigma_centre_px": s_h, "sigma_radius_px": s_hr, "n_frames": len(hzs)}
     return out
