@@ -80,9 +80,10 @@ def test_two_camera_base_far_outline(scenes):
         zncc += _base_errors(rd, cloud_base_plane_sweep(*args, utc=utc, target="base"))
     edge, zncc = np.abs(edge), np.abs(zncc)
     assert edge.size >= 5
-    # measured: median 2.6 %, worst 6.4 % (256 px bench: 1.9 %); the ZNCC sweep (target="base"): 50 % here
-    assert np.median(edge) < 0.04
-    assert np.max(edge) < 0.10
+    # measured: median 2.3 %, worst 3.4 % with grey-level outlines (binary outlines and quantile 0.25:
+    # 2.6 %, worst 6.4 %; 256 px bench: 1.7 %); the ZNCC sweep (target="base"): 50 % here
+    assert np.median(edge) < 0.035
+    assert np.max(edge) < 0.06
     assert np.median(zncc) > 2 * np.median(edge)
 
 
@@ -109,7 +110,7 @@ def test_one_camera_base_far_outline(scenes):
 def test_position_far_edge_beats_footprint(scenes):
     from allsky_core.geometry import cloud_base_plane_sweep, locate_clouds
 
-    far, foot, outline = [], [], []
+    far, foot, outline, covered, width_covered = [], [], [], [], []
     for rd in scenes:
         oa, ta, ca, ia, npz = _load(rd, "A")
         ob, _, cb, ib, _ = _load(rd, "B")
@@ -117,12 +118,21 @@ def test_position_far_edge_beats_footprint(scenes):
         sw = cloud_base_plane_sweep([ia, ib], [ca, cb], [oa["position"], ob["position"]], utc=utc)
         alts = {c.cloud: c.altitude_m for c in sw.clouds}
         alts["scene"] = sw.altitude_m
-        outl = {c.cloud: c.diagnostics["median_height_m"] + oa["position"]["altitude_m"] for c in sw.clouds}
-        for L in locate_clouds(ia, ca, alts, oa["position"], utc=utc, outline_altitude_m=outl):
-            t = _truth(npz, ta, L.pixel)
-            if t is not None:
+        outl = {c.cloud: c.diagnostics["median_altitude_m"] for c in sw.clouds}
+        for cb_ in sw.clouds:  # each cloud on its own base, with that base's sigma
+            for L in locate_clouds(ia, ca, {cb_.cloud: cb_.altitude_m}, oa["position"], utc=utc,
+                                   outline_altitude_m=outl, cloud_base_sigma_m=cb_.sigma_m):
+                t = _truth(npz, ta, L.pixel) if L.cloud == cb_.cloud else None
+                if t is None:
+                    continue
                 c = np.array(t["centre_enu_m"][:2]) - np.array(ta["position_enu_m"][:2])
                 outline.append(np.linalg.norm(L.centroid_enu_m[:2] - c) / np.linalg.norm(c))
+                rec = {(r["method"], r["quantity"]): r for r in L.records("A")}
+                for q, truth in (("cloud_distance_m", np.linalg.norm(c)), ("cloud_east_m", c[0]), ("cloud_north_m", c[1])):
+                    r = rec[("georef_centroid", q)]
+                    covered.append(abs(r["estimate"] - truth) <= 1.96 * r["sigma"])
+                w = rec[("eq24_cross_track", "cloud_width_m")]
+                width_covered.append(abs(w["estimate"] - t["width_m"]) <= 1.96 * w["sigma"])
         for mode, acc in (("far_edge", far), ("footprint", foot)):
             for L in locate_clouds(ia, ca, alts, oa["position"], utc=utc, centroid=mode):
                 t = _truth(npz, ta, L.pixel)
@@ -131,8 +141,13 @@ def test_position_far_edge_beats_footprint(scenes):
                 c = np.array(t["centre_enu_m"][:2]) - np.array(ta["position_enu_m"][:2])
                 acc.append(np.linalg.norm(L.centroid_enu_m[:2] - c) / np.linalg.norm(c))
     assert len(far) >= 5
-    # measured: far edge median 5.5 % (worst 7.7 %), with the far outline's altitude 5.4 % (worst 8.4 %),
-    # footprint 11.3 %; the goal, 2 %, is NOT met
-    assert np.median(far) < 0.08
-    assert np.median(outline) < 0.08
+    # measured: far edge median 2.8 % (worst 6.7 %), on the far outline's plane 2.4 % (worst 9.5 %),
+    # footprint 9.6 %; the goal, 2 %, is NOT met (before the grey-level outline and the outline
+    # plane for the widths: 5.5 % and 5.4 %)
+    assert np.median(far) < 0.04
+    assert np.median(outline) < 0.04
     assert np.median(far) < 0.7 * np.median(foot)
+    # 95 % intervals with the shape term (the base sigma alone covered 73 % on the 256 px bench): measured 16 of 18
+    # position intervals (distance, east, north of 6 clouds) and 6 of 6 widths
+    assert len(covered) >= 15 and np.mean(covered) >= 0.8
+    assert np.mean(width_covered) >= 0.8
