@@ -387,6 +387,9 @@ def cloud_top_direct(
     strip_deg: float = 3.0,
     utc=None,
     sun_exclusion_deg: float = 20.0,
+    cloud_base_altitude_m: float | None = None,
+    half_width_m: float | None = None,
+    outline_rise: float = 0.2,
 ) -> CloudTopEstimate:
     """Cloud-top altitude from the elevation of the cloud's top edge and its triangulated distance.
 
@@ -408,16 +411,35 @@ def cloud_top_direct(
         Uncertainty of the distance, propagated to the interval [m].
     strip_deg : float
         Azimuth half-width around the cloud's azimuth in which the top edge is searched [deg].
+    cloud_base_altitude_m : float, optional
+        Cloud-base altitude above sea level [m]; with ``half_width_m``, the
+        dome geometry of :func:`cloud_top_xor` is applied to the ray over the
+        top at the distance ``D``: the estimate is the paraboloid dome and the
+        interval runs from a box to a cone (plus ``outline_rise``).
+    half_width_m : float, optional
+        Half the cloud's width across the line of sight (e.g. half of
+        :attr:`CloudLocation.width_eq24_m`) [m].
+    outline_rise : float
+        As in :func:`cloud_top_xor` (dome geometry only) [-].
 
     Returns
     -------
     CloudTopEstimate
-        ``method="direct_elevation"``; the interval combines one pixel of
-        elevation and ``distance_sigma_m`` (x 1.96).
+        ``method="direct_elevation"``. Plain: ``h = D tan(eps)``, the height
+        of the ray over the top at the distance D, which is the top only for a
+        cone-shaped cloud whose apex lies at D (high for a dome); the interval
+        combines one pixel of elevation and ``distance_sigma_m`` (x 1.96)
+        only. With ``cloud_base_altitude_m`` and ``half_width_m``: the dome
+        estimate and the box-to-cone interval.
     """
     (cam,), (img,) = check_views((image,), (calibration,), ("image",))
     if not (np.isfinite(horizontal_distance_m) and horizontal_distance_m > 0):
         raise InputError(f"horizontal_distance_m: expected a positive distance [m], got {horizontal_distance_m!r}")
+    if (cloud_base_altitude_m is None) != (half_width_m is None):
+        raise InputError("cloud_base_altitude_m, half_width_m: give both (dome geometry) or neither, "
+                         f"got {cloud_base_altitude_m!r} and {half_width_m!r}")
+    if half_width_m is not None and not (np.isfinite(half_width_m) and half_width_m > 0):
+        raise InputError(f"half_width_m: expected a positive half-width [m], got {half_width_m!r}")
     ref = as_position(position)
     m = mask_or_segment(mask, img, cam, segmentation, 80.0, utc, position, sun_exclusion_deg)
     u, v = (int(round(x)) for x in pixel)
@@ -443,14 +465,42 @@ def cloud_top_direct(
     z = horizontal_distance_m * math.tan(e)
     lo = (horizontal_distance_m - 1.96 * distance_sigma_m) * math.tan(e - de)
     hi = (horizontal_distance_m + 1.96 * distance_sigma_m) * math.tan(e + de)
+    diag = {"top_elevation_deg": math.degrees(e), "horizontal_distance_m": float(horizontal_distance_m)}
+    if half_width_m is not None:
+        h_b = float(cloud_base_altitude_m) - ref[2]
+        if h_b <= 0:
+            raise InputError(f"cloud_base_altitude_m: expected a base above the camera ({ref[2]:g} m), "
+                             f"got {cloud_base_altitude_m!r}")
+        # the top edge above the centre: walk up from the base at the distance D
+        centre = np.array([horizontal_distance_m * math.sin(az0), horizontal_distance_m * math.cos(az0), h_b])
+        edge = _top_edge_elevation(cam, clean_mask(m), np.zeros(3), centre, strip_deg)
+        if edge is None:
+            raise NoDetectionError(f"image: no top edge above the cloud at pixel {pixel} (cloud up to the zenith)")
+        e, de = edge
+        diag["top_elevation_deg"] = math.degrees(e)
+        s = math.tan(e)
+        zb = s * horizontal_distance_m - h_b
+        if zb <= 0:
+            raise NoDetectionError(
+                f"image: the top edge ray ({math.degrees(e):.1f} deg) passes below the base at the cloud's "
+                f"distance {horizontal_distance_m:.0f} m; the camera sees no side of the cloud")
+        u_ = s * half_width_m
+        h_par = 0.5 * (zb + math.sqrt(max(zb * zb - u_ * u_, 0.0)))
+        d_tan = 0.5 * (math.tan(min(e + de, math.radians(89.5))) - math.tan(e - de))
+        d_z = math.hypot(1.96 * distance_sigma_m * s, horizontal_distance_m * d_tan)
+        z = h_b + h_par
+        lo = h_b + max(zb - u_ - d_z, 0.0)  # the top is above the base
+        hi = s * horizontal_distance_m * (1.0 + outline_rise * zb / h_b) + d_z
+        diag.update({"geometry": "dome", "cone_altitude_m": ref[2] + h_b + zb,
+                     "box_altitude_m": ref[2] + h_b + max(zb - u_, 0.0)})
     return CloudTopEstimate(
         method="direct_elevation",
         cloud=cloud,
         pixel=(float(pixel[0]), float(pixel[1])),
         top_altitude_m=ref[2] + z,
         interval_m=(ref[2] + lo, ref[2] + hi),
-        base_altitude_m=math.nan,
-        diagnostics={"top_elevation_deg": math.degrees(e), "horizontal_distance_m": float(horizontal_distance_m)},
+        base_altitude_m=math.nan if cloud_base_altitude_m is None else float(cloud_base_altitude_m),
+        diagnostics=diag,
     )
 
 
@@ -556,10 +606,9 @@ def _dome_top(*, cloud, pixel_a, cams, masks, stations, sil, common, gm, p, z0, 
             continue
         s = math.tan(eps)
         zb = s * r_c - h_b  # height above the base of the tangent ray over the centre
-        if h_b / s > r_c - half_w - cell:
-            skipped[role] = (f"sees no side: the top edge ray meets the base plane {h_b / s:.0f} m away, "
-                             f"beyond the near edge of the base ({r_c - half_w:.0f} m)")
-            continue
+        # A ray over the top that meets the base plane at or beyond the base's near edge may
+        # be the base's near edge itself: then it bounds the top from above only.
+        sees_side = h_b / s <= r_c - half_w - cell
         if zb < cell:
             skipped[role] = f"top edge ray {zb:.0f} m above the base over the centre ({r_c:.0f} m away)"
             continue  # the top edge is not above the base over the centre: no side seen
@@ -571,11 +620,12 @@ def _dome_top(*, cloud, pixel_a, cams, masks, stations, sil, common, gm, p, z0, 
         d_rc = math.hypot(1.5 * cell, 1.96 * base_sigma_m * r_c / h_b)
         d_z = math.hypot(s * d_rc, r_c * d_tan)
         per[role] = {"est": base_altitude_m + h_par,
-                     "lo": base_altitude_m + max(zb - u, 0.0) - d_z - s * cell,
+                     "lo": base_altitude_m + (max(zb - u, 0.0) - d_z - s * cell if sees_side else 0.0),
                      "hi": base_altitude_m + s * r_c * (1.0 + outline_rise * zb / h_b) - h_b + d_z,
                      "cone": base_altitude_m + zb, "box": base_altitude_m + max(zb - u, 0.0),
                      "r_c_m": r_c, "half_width_m": half_w, "r_far_m": r_far, "r_p1_m": h_b / s,
-                     "top_elevation_deg": math.degrees(eps), "side_m": near_com - near_sil, "outline_scale": k_out}
+                     "top_elevation_deg": math.degrees(eps), "side_m": near_com - near_sil, "outline_scale": k_out,
+                     "sees_side": sees_side}
     if not per:
         raise NoDetectionError(
             "image_a/image_b: no cloud side left after the XOR exclusion; "
@@ -603,6 +653,7 @@ def _dome_top(*, cloud, pixel_a, cams, masks, stations, sil, common, gm, p, z0, 
               "vertical_side_altitude_m": max(v["box"] for v in per.values()),
               "dome_altitude_m": min(v["cone"] for v in per.values())})
     for role, v in per.items():
+        d[f"{role.lower()}_sees_side"] = bool(v["sees_side"])
         for k in ("est", "r_c_m", "r_far_m", "half_width_m", "outline_scale", "r_p1_m", "top_elevation_deg", "side_m", "box", "cone"):
             d[f"{role.lower()}_{k}"] = float(v[k])
     first = per.get("A", next(iter(per.values())))

@@ -1177,9 +1177,14 @@ def _cloud_top_pair(ctx: Context, a, b, method: str) -> list:
                                         geometry="dome",
                                         cloud_base_sigma_m=float(loc["diagnostics"].get("sigma_base_used_m") or 0.0))
             else:
+                # cloud top: dome geometry with the cross-track width where the location has one (cloudtop.py)
+                wid = next((r["estimate"] for r in ctx.records if r["estimator"] == "cloud_width"
+                            and r["status"] == "ok" and r["method"] == "eq24_cross_track"
+                            and r["station"] == a.name and r["cloud"] == loc["cloud"]), None)
+                dome = {"cloud_base_altitude_m": base, "half_width_m": 0.5 * wid} if wid and base else {}
                 est = mod.cloud_top_direct(a.frames[0].image, ctx.camera(a.name), _position(a), loc["pixel"],
                                            loc["estimate"], cloud=loc["cloud"], distance_sigma_m=loc["sigma"] or 0.0,
-                                           segmentation=ctx.seg(a.name), **ctx.geo_kw(a, location=True))
+                                           segmentation=ctx.seg(a.name), **ctx.geo_kw(a, location=True), **dome)
         except Exception as exc:  # noqa: BLE001 (per-cloud failures are summarised below)
             errors.append(f"{loc['cloud']}: {type(exc).__name__}: {exc}")
             continue
