@@ -154,3 +154,23 @@ def test_bad_options_are_named(kw, match):
     img = np.zeros((64, 64, 3), np.uint8)
     with pytest.raises(InputError, match=match):
         cloud_top_xor(img, img, cam, cam, SITE0, B_POS, 1500.0, (32, 32), **kw)
+
+
+def test_direct_elevation_with_dome_geometry():
+    from allsky_core.geometry import cloud_top_direct
+
+    cam = sky.camera("equidistant", 192)
+    centre, base, height, radius = (-900.0, -700.0), 1500.0, 700.0, 350.0
+    ia = render_dome(cam, [0, 0, 0], centre, base, height, radius)
+    pix = _pixel(cam, [centre[0], centre[1], base])
+    dist = float(np.hypot(*centre))
+    plain = cloud_top_direct(ia, cam, SITE0, pix, dist)
+    dome = cloud_top_direct(ia, cam, SITE0, pix, dist, cloud_base_altitude_m=base, half_width_m=radius)
+    top = base + height
+    # plain: the ray over the top at the centre's distance, above the apex of a dome
+    assert plain.top_altitude_m > top
+    assert abs(dome.top_altitude_m - top) / top < 0.06
+    assert base <= dome.interval_m[0] <= top <= dome.interval_m[1]
+    assert dome.diagnostics["box_altitude_m"] < top < dome.diagnostics["cone_altitude_m"] + 50.0
+    with pytest.raises(InputError, match="give both"):
+        cloud_top_direct(ia, cam, SITE0, pix, dist, half_width_m=radius)
