@@ -62,9 +62,21 @@ height, an outline up to ``outline_rise`` of the thickness above the base.
 A box-shaped cloud is overestimated by the dome (its top is the interval's
 lower end).
 
+Truth (``synth/clouds.py``): ``top_altitude_m`` is the highest point of the
+cumulus mesh, its dome's apex (the volume render's density fades to zero at
+the mesh surface, so its visible top is a little lower); the scorer
+(``synth/harness/score.py``) divides the error by the top's height above the
+station. The thesis's "cloud height" (section 3.1.5, "within 15 % of the
+actual height" in the lab) was measured on styrofoam boxes over a yellow
+background; it does not say whether that height is the boxes' top above the
+cameras or their thickness. Here the top's altitude is estimated and scored
+as a height above the station.
+
 Direct alternative (:func:`cloud_top_direct`): the elevation ε of the top
 edge in A's image and the triangulated horizontal distance D of the cloud:
-``h_t = h_b_station + D tan ε``.
+``h_t = h_b_station + D tan ε``: the ray over the top at D, the top of a cone
+(high for a dome). Given the base and the half-width across the line of
+sight it applies the dome geometry above to that ray (one camera).
 """
 
 from __future__ import annotations
@@ -97,7 +109,7 @@ class CloudTopEstimate:
     Attributes
     ----------
     method : str
-        ``"xor_exclusion"`` or ``"direct_elevation"``.
+        ``"xor_exclusion"`` (dome geometry), ``"xor_exclusion_thesis"`` or ``"direct_elevation"``.
     cloud : str
         Label of the cloud.
     pixel : tuple of float
