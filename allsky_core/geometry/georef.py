@@ -323,7 +323,9 @@ def max_feret(points_en_m):
 # clouds, plane-sweep base and far-outline altitude, sub-pixel outline): the errors there were,
 # per metre of cross-track width, 0.065 rms along the line of sight (base error included),
 # 0.036 rms across it, and the widths -9 % +- 7 % (eq. 2.4); the footprint centroid, pulled toward
-# the station by the sides, -0.20 mean and 0.21 rms along the line of sight.
+# the station by the sides, -0.20 mean and 0.21 rms along the line of sight. Coverage there with
+# these values: distance, east, north 46/48 each, eq. 2.4 width 45/48 (its sigma is relative to
+# the estimate, which is low, hence 0.12), Feret width 48/48.
 #: Position, 1 sigma along the line of sight, per metre of cross-track width (``centroid="far_edge"``) [-].
 SHAPE_SIGMA_ALONG = 0.05
 #: The same for ``centroid="footprint"`` [-].
@@ -331,7 +333,7 @@ SHAPE_SIGMA_ALONG_FOOTPRINT = 0.15
 #: Position, 1 sigma across the line of sight, per metre of cross-track width [-].
 SHAPE_SIGMA_ACROSS = 0.03
 #: Widths, 1 sigma relative to the width [-].
-SHAPE_SIGMA_WIDTH_REL = 0.10
+SHAPE_SIGMA_WIDTH_REL = 0.12
 
 
 @dataclasses.dataclass(frozen=True)
