@@ -38,7 +38,34 @@ position / range (est. base)   0.077/0.112 -> 0.043/0.038  0.095/0.111 -> 0.021/
 =============================  ==========================  ==========================
 
 (position "before" is the footprint centroid at the new base; at the old, too
-high base it was 0.072/0.036 by compensation of two errors). Sparse SIFT
+high base it was 0.072/0.036 by compensation of two errors).
+
+Grey-level (sub-pixel) outlines in the plane sweep (``subpixel=True``, quantile
+0.25 -> 0.20) and far-edge centres and widths on the far outline's plane
+(``outline_altitude_m``, which the harness now passes); same settings, surface
+/ volume, this script's metric (relative to the base altitude above sea level):
+
+==================================  ==========================  ==========================
+quantity                            bench clouds                validation clouds
+==================================  ==========================  ==========================
+two-camera base (plane_sweep)       0.021/0.017 -> 0.012/0.020  0.027/0.032 -> 0.017/0.017
+  worst cloud                       0.061/0.162 -> 0.030/0.128  0.044/0.084 -> 0.045/0.057
+position / range (harness path)     0.043/0.038 -> 0.023/0.035  0.021/0.031 -> 0.025/0.033
+==================================  ==========================  ==========================
+
+("harness path": before, ``georef_centroid`` at the plane-sweep base; after,
+``georef_far_outline_alt``.) Over all 48 clouds with the height above the
+station as the reference: base 2.24 % -> 1.74 % (per projection, equidistant
+1.9 -> 2.0, equisolid 1.4 -> 1.7, orthographic 3.0 -> 1.4, stereographic 2.4 ->
+2.6 %), position 3.5 % -> 2.5 % (2.4-2.8 % per projection): the 2 % position
+goal is not met, and the position got slightly worse on the validation clouds.
+95 % intervals of ``locate_clouds``' records (plane-sweep sigma per cloud, true
+cameras) covered the truth, before -> after the shape term
+(``georef.SHAPE_SIGMA_*``, chosen on these 48 clouds): distance 35 -> 46,
+east 32 -> 46, north 33 -> 46, eq. 2.4 width 9 -> 45, Feret width 13 -> 48 of
+48. The worst base error (orthographic, volume, 3000 m: -13 %) comes from a
+broad lower tail of the per-pixel outline heights (a fifth of them 13-20 %
+low), not from quantisation. Sparse SIFT
 stereo still fails on most renders (too few consistent matches).
 
 Cloud top (median |rel. error| of the top, max, intervals holding the truth; 4
@@ -237,7 +264,10 @@ def run_case(rd, rows, tag):
                                                     utc=utc, geometry="dome", cloud_base_sigma_m=sig_b)),
             ("xor_exclusion_thesis", lambda: cloud_top_xor(ia, ib, ca, cb, pa, pb, L.diagnostics["cloud_base_altitude_m"],
                                                            L.pixel, utc=utc, geometry="thesis")),
-            ("direct_elevation", lambda: cloud_top_direct(ia, ca, pa, L.pixel, L.distance_m, utc=utc)),
+            ("direct_elevation", lambda: cloud_top_direct(ia, ca, pa, L.pixel, L.distance_m, utc=utc,
+                                                          cloud_base_altitude_m=L.diagnostics["cloud_base_altitude_m"],
+                                                          half_width_m=0.5 * L.width_eq24_m)),
+            ("direct_elevation_plain", lambda: cloud_top_direct(ia, ca, pa, L.pixel, L.distance_m, utc=utc)),
         ):
             try:
                 r = fn()
