@@ -38,7 +38,8 @@ position / range (est. base)   0.077/0.112 -> 0.043/0.038  0.095/0.111 -> 0.021/
 =============================  ==========================  ==========================
 
 (position "before" is the footprint centroid at the new base; at the old, too
-high base it was 0.072/0.036 by compensation of two errors).
+high base it was 0.072/0.036 by compensation of two errors). Sparse SIFT
+stereo still fails on most renders (too few consistent matches).
 
 Grey-level (sub-pixel) outlines in the plane sweep (``subpixel=True``, quantile
 0.25 -> 0.20) and far-edge centres and widths on the far outline's plane
@@ -65,8 +66,7 @@ cameras) covered the truth, before -> after the shape term
 east 32 -> 46, north 33 -> 46, eq. 2.4 width 9 -> 45, Feret width 13 -> 48 of
 48. The worst base error (orthographic, volume, 3000 m: -13 %) comes from a
 broad lower tail of the per-pixel outline heights (a fifth of them 13-20 %
-low), not from quantisation. Sparse SIFT
-stereo still fails on most renders (too few consistent matches).
+low), not from quantisation.
 
 Cloud top (median |rel. error| of the top, max, intervals holding the truth; 4
 projections x 3 clouds, at the plane-sweep base): the thesis's P2-P3 reading
