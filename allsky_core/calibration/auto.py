@@ -108,7 +108,7 @@ def auto_calibrate(image_uint8, lens_spec: dict, utc: str, latitude_deg: float, 
                    altitude_m: float = 0.0, *, compass_heading_deg: float | None = None,
                    compass_sigma_deg: float = 1.0, extra_frames=(), tilt_prior_sigma_deg: float = 1.0,
                    sun_min_area_px: int | None = None, sun_ring_sigmas: float = 3.0,
-                   sun_sigma: str = "quantisation") -> Calibration:
+                   sun_sigma: str = "blob") -> Calibration:
     """Calibrate from one sky image: circle -> principal point and scale; sun -> heading.
 
     Parameters
@@ -143,12 +143,18 @@ def auto_calibrate(image_uint8, lens_spec: dict, utc: str, latitude_deg: float, 
     sun_ring_sigmas : float
         Half-width of the ring of the SPA zenith angle on which a sun candidate
         must lie, in standard deviations of the tilt prior and a 1 px centroid error [-].
-    sun_sigma : {"quantisation", "blob"}
-        Standard error of a sun centroid: the expected quantisation error of a
+    sun_sigma : {"blob", "quantisation"}
+        Standard error of a sun centroid: the +-0.5 px blob model of
+        :func:`detect_sun` (about 0.3 px; conservative: rendered centroid
+        errors are 0.15-0.21 px rms), or the expected quantisation error of a
         saturated core on this lens
-        (:func:`~allsky_core.calibration.sun.sun_quantisation_sigma_px`, 0.15-0.21 px;
-        measured 0.15-0.21 px rms on renders) or the +-0.5 px blob model of
-        :func:`detect_sun` (about 0.3 px) [-].
+        (:func:`~allsky_core.calibration.sun.sun_quantisation_sigma_px`). The
+        blob model is the default: with one frame or two close frames (one
+        common centroid error) the sun then pulls the principal point and tilt
+        less from the image circle; with the quantisation weights the zenith
+        pixel of the reference renders (FOV 180, 256 px) was off by up to
+        0.27 px instead of 0.23 px (heading z rms over sun-track frames at
+        FOV 190: 0.8 instead of 0.45) [-].
 
     Returns
     -------
@@ -329,7 +335,7 @@ def _rotation(x):
 
 
 def _sun_observations(lens: Lens, tilt, tilt_cov, frames, lat, lon, alt, *, min_area_px: int, ring_sigmas: float,
-                      sun_sigma: str = "quantisation"):
+                      sun_sigma: str = "blob"):
     """Verified sun pixels of each frame: ``[(pixel, sigma_px, sun_enu, frame_index)]`` and the reasons for the rest.
 
     A candidate must be a compact, round saturated core of at least ``min_area_px``

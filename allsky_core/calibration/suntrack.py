@@ -26,7 +26,8 @@ def calibrate_sun_track(images_uint8, utc, lens_spec: dict, latitude_deg: float,
                         altitude_m: float = 0.0, *, candidates=DEFAULT_CANDIDATES, criterion: str = "bic",
                         heading_prior_deg: float = 0.0, use_rings: bool = True,
                         sun_sigma: str = "quantisation", variance_factor: str = "at_least_one",
-                        rim_margin_px: float = 2.0, rejection_chi2: float = 13.8) -> Calibration:
+                        rim_margin_px: float = 2.0, rejection_chi2: float = 13.8,
+                        ring_frames: int = 9) -> Calibration:
     """Calibrate a camera from the sun's positions in a sequence of images.
 
     Parameters
@@ -47,7 +48,11 @@ def calibrate_sun_track(images_uint8, utc, lens_spec: dict, latitude_deg: float,
         Add the image circle's centre as a prior on the principal point and, for
         FOV > 180 deg, the horizon ring's circle as observations (zenith 90 deg)
         (a combined adjustment; a one-day track alone leaves tilt and principal
-        point strongly correlated) [-].
+        point strongly correlated). The circles are the medians over up to
+        ``ring_frames`` frames with a sun, evenly spread (glare of a low sun
+        moved one frame's image-circle centre by 0.17 px at 128 px) [-].
+    ring_frames : int
+        Most frames whose image circle and horizon are detected [-].
     sun_sigma : {"quantisation", "blob"}
         Standard error of each sun centroid: ``"quantisation"``, the expected
         error of a saturated core whose disc touches whole pixels
@@ -88,6 +93,8 @@ def calibrate_sun_track(images_uint8, utc, lens_spec: dict, latitude_deg: float,
         raise InputError(f"sun_sigma: expected 'quantisation' or 'blob', got {sun_sigma!r}")
     if variance_factor not in ("at_least_one", "estimated"):
         raise InputError(f"variance_factor: expected 'at_least_one' or 'estimated', got {variance_factor!r}")
+    if int(ring_frames) < 1:
+        raise InputError(f"ring_frames: expected at least 1 frame, got {ring_frames!r}")
     images = list(images_uint8)
     times = [utc] if isinstance(utc, str) else list(utc)
     if len(images) != len(times):
@@ -133,7 +140,8 @@ def calibrate_sun_track(images_uint8, utc, lens_spec: dict, latitude_deg: float,
     weights = {"pixel_sigma_px": sig}
     extra = {}
     if use_rings:
-        weights.update(_ring_observations([images[i] for i in used], spec, extra))
+        ring_idx = sorted({used[int(k)] for k in np.round(np.linspace(0, len(used) - 1, min(len(used), ring_frames)))})
+        weights.update(_ring_observations([images[i] for i in ring_idx], spec, extra))
     keep = np.ones(len(used), bool)
     while True:
         w = dict(weights, pixel_sigma_px=sig[keep])

@@ -115,3 +115,15 @@ def test_sun_track_option_errors(track):
         calibrate_sun_track(imgs, times, spec, LAT, LON, ALT, sun_sigma="exact")
     with pytest.raises(InputError, match="variance_factor: expected 'at_least_one' or 'estimated', got 'one'"):
         calibrate_sun_track(imgs, times, spec, LAT, LON, ALT, variance_factor="one")
+    with pytest.raises(InputError, match="ring_frames: expected at least 1 frame, got 0"):
+        calibrate_sun_track(imgs, times, spec, LAT, LON, ALT, ring_frames=0)
+
+
+def test_sun_track_rings_are_medians_over_frames(track):
+    cam, imgs, times, spec = track
+    cal = calibrate_sun_track(imgs, times, spec, LAT, LON, ALT, ring_frames=3)
+    assert cal.diagnostics["image_circle"]["n_frames"] == 3 and cal.diagnostics["horizon"]["n_frames"] == 3
+    one = calibrate_sun_track(imgs, times, spec, LAT, LON, ALT, ring_frames=1)
+    assert one.diagnostics["image_circle"]["n_frames"] == 1
+    # The principal point prior: a single fit's error and the edge systematic, never below it.
+    assert cal.diagnostics["image_circle"]["sigma_px"] >= 0.05
