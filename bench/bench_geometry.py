@@ -68,16 +68,25 @@ east 32 -> 46, north 33 -> 46, eq. 2.4 width 9 -> 45, Feret width 13 -> 48 of
 broad lower tail of the per-pixel outline heights (a fifth of them 13-20 %
 low), not from quantisation.
 
-Cloud top (median |rel. error| of the top, max, intervals holding the truth; 4
-projections x 3 clouds, at the plane-sweep base): the thesis's P2-P3 reading
-(``geometry="thesis"``) is low, volume 0.154 (max 0.200, 3/12) bench /
-0.175 (max 0.225, 2/8) validation, surface 0.141 / 0.172 (6/12, 3/12), and fails on 1-5 of 12
-(no side left when both cameras see the same side). The dome geometry
-(``geometry="dome"``, printed as ``xor_exclusion``): volume 0.053 (max 0.148,
-12/12) bench / 0.033 (max 0.083, 12/12) validation; surface 0.029 (max 0.051, 12/12) / 0.054
-(max 0.114, 12/12) (surface: same pipeline without the base sigma). Direct
-top-edge elevation: volume 0.030 (max 0.071) / 0.067 (max 0.158), but its
-interval (one pixel and the distance sigma) holds the truth in 7/12 / 2/12.
+Cloud top (at the plane-sweep base; median / max |relative error| of the top,
+intervals holding the truth of clouds measured; bench clouds | validation clouds):
+
+=================================  ===========================  ===========================
+method                             volume                       surface
+=================================  ===========================  ===========================
+XOR, thesis P2-P3 (``"thesis"``)   0.156/0.209 4/11 | 0.175/    0.135/0.153 7/12 | 0.168/
+                                   0.225 2/8                    0.204 3/8
+XOR, dome (``xor_exclusion``)      0.054/0.177 12/12 | 0.028/   0.024/0.087 12/12 | 0.030/
+                                   0.083 12/12                  0.115 12/12
+direct elevation, plain            0.027/0.090 7/12 | 0.067/    0.031/0.094 4/12 | 0.119/
+                                   0.158 2/12                   0.191 1/12
+direct elevation, dome             0.075/0.197 11/12 | 0.038/   0.024/0.080 12/12 | 0.090/
+                                   0.120 12/12                  0.149 12/12
+=================================  ===========================  ===========================
+
+The thesis reading fails (no side left) where both cameras see the same
+side. The one dome XOR top over 15 % (orthographic, 3000 m: -0.177) sits on a
+base 13 % low; its interval (with the base sigma) holds the truth.
 
 Usage: ``python bench/bench_geometry.py [--out DIR] [--spp N] [--size PX] [--proj P ...] [--rep surface volume] [--clouds bench|validation]``
 """
