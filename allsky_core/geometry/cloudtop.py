@@ -55,7 +55,10 @@ cone: the ray grazes the apex). The estimate is a paraboloid dome
 above the apex: ``H = (Z + sqrt(Z^2 - s^2 R^2)) / 2``. The two cameras'
 estimates are weighted by their intervals' inverse squared widths and the
 intervals intersected; where they do not overlap, one view is wrong (a
-merged region, a camera nearly under the cloud) and the narrower is kept. The interval adds
+merged region, a camera nearly under the cloud) and the narrower is kept. A
+view whose top edge is within 10 deg of the zenith is left out when the other
+camera sees the top more obliquely (one pixel there changes tan(eps) by more
+than 10 %, and a camera nearly under the cloud sees mostly its base). The interval adds
 one pixel of elevation, 1.5 map cells of far edge and width, the base's
 sigma (``r_c`` scales with the plane height) and, without an outline
 height, an outline up to ``outline_rise`` of the thickness above the base.
@@ -644,6 +647,13 @@ def _dome_top(*, cloud, pixel_a, cams, masks, stations, sil, common, gm, p, z0, 
             "neither camera sees a side of this cloud from beside it ("
             + "; ".join(f"{k}: {v}" for k, v in skipped.items()) + ")"
         )
+    # A view whose ray over the top is within 10 deg of the zenith (the camera nearly under
+    # the cloud: one pixel changes tan(eps) by more than 10 %, and its region there is mostly
+    # base) is used only when no camera sees the top more obliquely.
+    oblique = {k: v for k, v in per.items() if v["top_elevation_deg"] <= 80.0}
+    steep_dropped = sorted(set(per) - set(oblique)) if oblique else []
+    if oblique:
+        per = oblique
     # Both cameras bound the same top: intersect their intervals and weight their estimates
     # by 1 / half-width^2. Intervals that do not overlap mean one view is wrong (a merged
     # region, a view from nearly under the cloud): keep the better-conditioned one.
@@ -661,6 +671,7 @@ def _dome_top(*, cloud, pixel_a, cams, masks, stations, sil, common, gm, p, z0, 
     est = float(np.clip(np.sum(wts * [v["est"] for v in used.values()]) / wts.sum(), lo, hi))
     d = dict(diag)
     d["inconsistent_camera_dropped"] = dropped
+    d["steep_camera_dropped"] = "+".join(steep_dropped) or None
     d.update({"geometry": "dome", "side_seen_by": "+".join(per), "between_cameras": between, "skipped": skipped,
               "vertical_side_altitude_m": max(v["box"] for v in per.values()),
               "dome_altitude_m": min(v["cone"] for v in per.values())})
