@@ -174,3 +174,13 @@ def test_direct_elevation_with_dome_geometry():
     assert dome.diagnostics["box_altitude_m"] < top < dome.diagnostics["cone_altitude_m"] + 50.0
     with pytest.raises(InputError, match="give both"):
         cloud_top_direct(ia, cam, SITE0, pix, dist, half_width_m=radius)
+
+
+def test_view_near_the_zenith_is_left_out():
+    # B is nearly under the cloud (its ray over the top within 10 deg of the zenith); A sees it obliquely
+    top = 1500.0 + 700.0
+    r = _run("paraboloid", (500.0, 550.0), radius=300.0)
+    assert r.diagnostics["steep_camera_dropped"] == "B"
+    assert r.diagnostics["side_seen_by"] == "A"
+    assert abs(r.top_altitude_m - top) / top < 0.15  # one oblique view: about +9 % here
+    assert r.interval_m[0] <= top <= r.interval_m[1]
