@@ -13,7 +13,40 @@ the z-scores; about 3 min); ``--coverage`` renders 8 pair.toml scenes (128 px,
 4 spp; about 20 s) and prints ``auto_calibrate``'s z-scores with one and two
 frames and the 95 % coverage of the pixel zenith angle, with the scale-only
 sigma and with :meth:`Calibration.pixel_zenith_sigma_deg`, plus 12 grid seeds
-at 128 px and 10 at 256 px (z-scores with and without the centroid systematic).
+at 128 px and 10 at 256 px (z-scores with and without the centroid systematic);
+``--suntrack`` renders eight variants of ``sun_track`` (four families at FOV 180
+level, FOV 190 tilted 1.5 deg, FOV 180 tilted 1 deg, stereographic FOV 190) with
+two noise seeds at 128 and 256 px (about 4 min; ``--frames N`` for N frames from
+05 to 19 UTC) and prints the sun-track heading and tilt errors, z-scores, 95 %
+coverage, and ``auto_calibrate`` on three single frames of each.
+
+Last measured (``--suntrack``, 9 frames; truth only to score):
+
+* 128 px: heading |err| median 0.043 / max 0.090 deg (FOV 180), 0.060 / 0.119
+  (FOV 190); tilt median 0.120 / max 0.146 deg (FOV 180 level: the zenith pixel
+  must be known to 0.07 px, nine 0.15 px sun centroids and the image circle do
+  not reach that), 0.036 / 0.150 (FOV 190, horizon ring); z rms 0.39-0.71,
+  coverage 1.00 (conservative: the 0.05 px edge systematic of the principal
+  point prior is a floor, typical errors are 0.02-0.03 px).
+* 256 px: heading median 0.029 / max 0.067 deg (FOV 180), 0.044 / 0.068
+  (FOV 190); tilt median 0.071 / max 0.092 deg (FOV 180), 0.027 / 0.050
+  (FOV 190); z rms 0.48-0.73, coverage 1.00.
+* Before the quantisation sigma, the ``max(s0^2, 1)`` variance factor and the
+  per-frame median rings (same renders, three seeds): z rms 2.1-2.7 for cx,
+  cy and the east tilt at 128 px (coverage 0.62-0.75; s0 < 1 shrank the
+  image-circle prior), tilt up to 0.55 deg at 128 px (FOV 190 tilted: one
+  frame's glare moved the image-circle prior 0.17 px) and heading up to
+  0.27 deg at 256 px (orthographic: a low sun in saturated horizon glow, now
+  dropped as 10 sigma off).
+* 29 frames (``--frames 29``, one seed, 128 px): heading max 0.061 deg, tilt
+  median 0.067 / max 0.159 deg, but the projection family 6/8 (polynomial
+  preferred for the equidistant and stereographic tracks).
+* Single images (``--study``): heading median 0.12 / P95 0.30 deg at 256 px,
+  0.26 / 0.67 deg at 128 px; the sun centroid is at its information limit
+  there (bloom pools the excess of the touched pixels: only the set of pixels
+  the 0.53 deg disc touches is seen, 0.15-0.21 px rms per axis, see
+  :func:`allsky_core.calibration.sun.sun_quantisation_sigma_px`; a fit of the
+  circumsolar aureole outside the bloom was 0.5-1 px off).
 """
 
 from __future__ import annotations
@@ -381,12 +414,101 @@ def coverage():
                     f"{v:.2f}" for v in np.sqrt(np.mean(zz ** 2, 0))))
 
 
+SUNTRACK_CONFIGS = (
+    [dict(projection=p, fov_deg=180.0, tilt_deg=0.0, heading_deg=12.0, tilt_azimuth_deg=0.0) for p in FAM]
+    + [dict(projection=p, fov_deg=190.0, tilt_deg=1.5, heading_deg=12.0, tilt_azimuth_deg=60.0)
+       for p in ("equidistant", "equisolid")]
+    + [dict(projection="equidistant", fov_deg=180.0, tilt_deg=1.0, heading_deg=-30.0, tilt_azimuth_deg=200.0),
+       dict(projection="stereographic", fov_deg=190.0, tilt_deg=0.0, heading_deg=100.0, tilt_azimuth_deg=0.0)])
+
+
+def suntrack(sizes=(128, 256), seeds=(1, 2), n_frames=None):
+    """Sun-track calibration over geometries and noise seeds: accuracy, z-scores, coverage (truth only to score).
+
+    Eight variants of ``scenes/sun_track.toml`` (four families at FOV 180 level; FOV 190 tilted 1.5 deg;
+    FOV 180 tilted 1 deg; stereographic FOV 190), each with ``seeds`` render/noise seeds; the nine frames
+    of the scene, or ``n_frames`` evenly from 05:00 to 19:00 UTC. Also ``auto_calibrate`` on frames 2, 4, 6.
+    """
+    from synth.io import read_image
+    from synth.render import render_scene
+    from synth.scene import read_scene_dict
+
+    from allsky_core.calibration.model import tilt_vector_from_mount
+
+    names = ("cx", "cy", "heading_deg", "tilt_east_deg", "tilt_north_deg")
+    label = f"{n_frames} frames 05-19 UTC" if n_frames else "the scene's 9 frames"
+    print(f"== sun track over {len(SUNTRACK_CONFIGS)} geometries x {len(seeds)} seeds ({label}; goals: heading and "
+          "tilt 0.1 deg, z rms ~1)")
+    with tempfile.TemporaryDirectory() as tmp:
+        for size in sizes:
+            rows, autos = [], []
+            t0 = time.perf_counter()
+            for k, c in enumerate(SUNTRACK_CONFIGS):
+                for seed in seeds:
+                    data, _ = read_scene_dict("sun_track")
+                    data["stations"][0]["camera"].update(c)
+                    data["stations"][0]["sensor"]["noise_seed"] = 31 + seed
+                    if n_frames:
+                        step = 14 * 60 // (n_frames - 1)
+                        data["time"]["times"] = [f"2026-06-21T{5 + k2 * step // 60:02d}:{k2 * step % 60:02d}:00Z"
+                                                 for k2 in range(n_frames)]
+                    sdir = render_scene(data, pathlib.Path(tmp) / f"{size}_{k}_{seed}", size=size, seed=seed,
+                                        progress=False) / "A"
+                    obs = json.loads((sdir / "observation.json").read_text())
+                    cam = Camera.from_dict(json.loads((sdir / "truth" / "truth.json").read_text())["camera"])
+                    imgs = [read_image(sdir / f["image"]) for f in obs["frames"]]
+                    p, utcs = obs["position"], [f["utc"] for f in obs["frames"]]
+                    cal = calibrate_sun_track(imgs, utcs, obs["lens"], p["latitude_deg"], p["longitude_deg"],
+                                              p["altitude_m"])
+                    tr = dict(zip(cal.parameter_names, camera_to_parameters(cam)))
+                    e = np.array([cal.values[n] - tr[n] for n in names])
+                    e[2] = (e[2] + 180.0) % 360.0 - 180.0
+                    zt, _ = cam.project(np.array([0.0, 0.0, 1.0]))
+                    rows.append((e, np.array([cal.sigma(n) for n in names]), c["fov_deg"],
+                                 cal.diagnostics["candidate"] == cam.lens.projection, cal.rmse_px,
+                                 math.hypot(*(cal.zenith_pixel - zt))))
+                    te, tn = tilt_vector_from_mount(cam.mount)
+                    for i in (2, 4, 6):
+                        try:
+                            a = auto_calibrate(imgs[i], obs["lens"], utcs[i], p["latitude_deg"], p["longitude_deg"],
+                                               p["altitude_m"])
+                        except Exception:  # noqa: BLE001 - a hidden or clipped sun: counted, not scored
+                            continue
+                        dh = (a.values["heading_deg"] - cam.mount.heading_deg + 180.0) % 360.0 - 180.0
+                        dt = math.hypot(a.values["tilt_east_deg"] - te, a.values["tilt_north_deg"] - tn)
+                        autos.append((dh, a.sigma("heading_deg"), dt, c["fov_deg"]))
+            E = np.array([r[0] for r in rows])
+            S_ = np.array([r[1] for r in rows])
+            Z = E / S_
+            fov = np.array([r[2] for r in rows])
+            tilt = np.hypot(E[:, 3], E[:, 4])
+            print(f"  {size} px ({len(rows)} tracks, {time.perf_counter() - t0:.0f} s): family "
+                  f"{sum(r[3] for r in rows)}/{len(rows)}, rmse median {np.median([r[4] for r in rows]):.3f} px, "
+                  f"zenith err median {np.median([r[5] for r in rows]):.3f} max {max(r[5] for r in rows):.3f} px")
+            for lab, m in (("FOV 180", fov <= 180), ("FOV 190", fov > 180)):
+                print(f"    {lab}: heading |err| median {np.median(np.abs(E[m, 2])):.3f} max {np.abs(E[m, 2]).max():.3f}"
+                      f" deg; tilt err median {np.median(tilt[m]):.3f} max {tilt[m].max():.3f} deg")
+            print("    z mean " + ", ".join(f"{n} {v:+.2f}" for n, v in zip(names, Z.mean(0))))
+            print("    z rms  " + ", ".join(f"{n} {v:.2f}" for n, v in zip(names, np.sqrt(np.mean(Z ** 2, 0)))))
+            print("    |z| < 1.96 (95 % coverage) " + ", ".join(f"{n} {v:.2f}" for n, v in
+                                                           zip(names, np.mean(np.abs(Z) < 1.96, 0))))
+            A = np.array(autos)
+            for lab, m in (("FOV 180", A[:, 3] <= 180), ("FOV 190", A[:, 3] > 180)):
+                dh = np.abs(A[m, 0])
+                z = A[m, 0] / A[m, 1]
+                print(f"    auto_calibrate, one frame, {lab} ({m.sum()}): heading |err| median {np.median(dh):.3f} "
+                      f"P95 {np.percentile(dh, 95):.3f} deg, sigma median {np.median(A[m, 1]):.3f} deg, z rms "
+                      f"{np.sqrt(np.mean(z ** 2)):.2f}; tilt err median {np.median(A[m, 2]):.3f} deg")
+
+
 if __name__ == "__main__":
     ap = argparse.ArgumentParser(description=__doc__)
     ap.add_argument("--rendered", action="store_true", help="also render and calibrate the built-in scenes")
     ap.add_argument("--study", action="store_true", help="score auto_calibrate on rendered study-like scenes")
     ap.add_argument("--sweeps", action="store_true", help="the long rendered sweeps (family, 30 seeds)")
     ap.add_argument("--coverage", action="store_true", help="z-scores and coverage over seeds (about 1 min)")
+    ap.add_argument("--suntrack", action="store_true", help="sun-track z-scores over geometries and seeds")
+    ap.add_argument("--frames", type=int, default=None, help="with --suntrack: frames from 05 to 19 UTC")
     ap.add_argument("--only", action="store_true", help="skip the analytic figures")
     a = ap.parse_args()
     if not a.only:
@@ -401,3 +523,5 @@ if __name__ == "__main__":
         sweeps()
     if a.coverage:
         coverage()
+    if a.suntrack:
+        suntrack(n_frames=a.frames)

@@ -6,7 +6,8 @@ rendered once per module at 256 px. Estimators read only observation.json and th
 The long sweeps (both scenes for the four projection families at FOV 180 deg;
 30 grid seeds for the z-scores) are in ``bench/bench_calibration.py --sweeps``
 (last measured: zenith 0.04-0.21 px, heading up to 0.14 deg, tilt 0.06-0.14 deg
-at FOV 180 from the sun track; grid z-score std 0.74-1.23).
+at FOV 180 from the sun track; grid z-score std 0.74-1.23); sun-track z-scores over
+geometries and seeds in ``--suntrack``.
 """
 
 import json
@@ -98,8 +99,9 @@ def test_rendered_sun_track(sun_render):
     cal = _track_cal(obs, images)
     assert cal.diagnostics["frames_used"] == list(range(9))
     # At 256 px the sun (0.53 deg) is 0.7 px wide and saturates whole pixels, so each centroid is
-    # quantised (~0.2 px); with the image circle and horizon ring in the adjustment the goals hold
-    # (measured: heading +0.037 +- 0.043 deg, tilt 0.066 deg, RMSE 0.215 px).
+    # quantised (~0.2 px, sun_quantisation_sigma_px); with the image circle and horizon ring (medians
+    # over the frames) in the adjustment the goals hold (measured: heading +0.043 +- 0.057 deg,
+    # tilt 0.031 deg, RMSE 0.212 px).
     _check_goals(cal, truth)
     tr, _ = _truth_vector(truth, cal.parameter_names)
     assert abs(cal.values["heading_deg"] - tr["heading_deg"]) <= 3 * cal.sigma("heading_deg")
