@@ -6,6 +6,7 @@ Pure numpy / scipy / OpenCV (pvlib for the sun's position). Public API:
 * :func:`auto_calibrate` - one sky image: circle -> principal point and scale, sun -> heading.
 * :func:`calibrate_grid` - marker grid at known 3-D positions -> full camera, projection chosen by BIC.
 * :func:`calibrate_sun_track` - sun centroids at known UTC times -> full camera.
+* :func:`sun_quantisation_sigma_px` - expected centroid error of a saturated, bloomed sun on a lens.
 * :func:`fit_camera`, :func:`select_projection` - the least-squares adjustment itself.
 * :func:`fit_circle_pratt`, :func:`fit_circle_taubin`, :func:`fit_circle_geometric`,
   :func:`fit_circle_robust`, :func:`detect_image_circle`, :func:`detect_horizon`.
@@ -43,6 +44,7 @@ from allsky_core.calibration.sun import (  # noqa: F401
     detect_sun,
     heading_from_sun,
     sun_direction_enu,
+    sun_quantisation_sigma_px,
     sun_zenith_azimuth,
 )
 from allsky_core.calibration.suntrack import calibrate_sun_track  # noqa: F401
