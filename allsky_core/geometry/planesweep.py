@@ -493,15 +493,20 @@ def _log_parabola(hs, cost):
 
 def _far_edge_sweep(lab_map, val0, other_masks, cams, enu, qe, qn, hs, names, labels, alt0, *,
                     far_cos, quantile, fine_span, n_fine, cost_box_px, max_cost, min_edge_px,
-                    n_bootstrap, seed, tile_px, ref_soft=None):
+                    n_bootstrap, seed, tile_px, ref_soft=None, soft_masks=None):
     """Per-cloud base heights from the far outline (see :func:`cloud_base_plane_sweep`, ``target="edge"``).
+
+    The coarse sweep (which clouds are accepted, and near which height) always compares the binary
+    masks; with ``ref_soft`` (the first image's soft mask on the map) and ``soft_masks`` (the other
+    images' soft masks) the fine per-pixel sweep compares grey-level outlines.
 
     Returns a list of (label, k, heights, weights-free per-pixel heights, tiles, coarse cost) per cloud.
     """
     seg = lab_map > 0
-    # reference outline: the binary map, or (sub-pixel) the resampled soft mask of the first image
-    f0 = cv2.GaussianBlur(seg.astype(np.float32) if ref_soft is None else np.asarray(ref_soft, np.float32),
-                          (0, 0), 1.0)
+    f0_bin = cv2.GaussianBlur(seg.astype(np.float32), (0, 0), 1.0)
+    # reference outline of the fine sweep: the binary map, or (sub-pixel) the resampled soft mask
+    f0_fine = f0_bin if ref_soft is None else cv2.GaussianBlur(np.asarray(ref_soft, np.float32), (0, 0), 1.0)
+    fine_masks = other_masks if soft_masks is None else soft_masks
     ne, nn, _ = _outward_normals(seg)
     edge = seg & ~cv2.erode(seg.astype(np.uint8), np.ones((3, 3), np.uint8)).astype(bool)
     qnorm = np.hypot(qe, qn) + 1e-9
@@ -513,14 +518,14 @@ def _far_edge_sweep(lab_map, val0, other_masks, cams, enu, qe, qn, hs, names, la
         de, dn = qe - qk[0], qn - qk[1]
         return (ne * de + nn * dn) / (np.hypot(de, dn) + 1e-9) > far_cos
 
-    def cost_map(k, h, sl=(slice(None), slice(None))):
+    def cost_map(k, h, sl=(slice(None), slice(None)), fine=False):
         mu, mv, val = plane_maps(cams[k], enu[k], h + alt0, qe[sl], qn[sl])
-        src = other_masks[k]
+        src = (fine_masks if fine else other_masks)[k]
         mk = cv2.remap(src.astype(np.float32), mu, mv, cv2.INTER_LINEAR, borderValue=0.0)
         if src.dtype == bool:
             mk = (mk > 0.5).astype(np.float32)  # binary mask: whole-pixel outline
         fk = cv2.GaussianBlur(np.where(val, mk, 0.0).astype(np.float32), (0, 0), 1.0)
-        c = cv2.boxFilter(np.abs(f0[sl] - fk), -1, (cost_box_px, cost_box_px))
+        c = cv2.boxFilter(np.abs((f0_fine if fine else f0_bin)[sl] - fk), -1, (cost_box_px, cost_box_px))
         return c, val
 
     n_lab = int(lab_map.max())
@@ -547,28 +552,38 @@ def _far_edge_sweep(lab_map, val0, other_masks, cams, enu, qe, qn, hs, names, la
         i0 = int(np.nanargmin(cc))
         h0 = float(hs[i0])
         at_limit = i0 == 0 or i0 == hs.size - 1
-        fh = np.geomspace(h0 / fine_span, h0 * fine_span, n_fine)
         rr, cc_ = np.nonzero(sel0[k_lab])
         if rr.size < min_edge_px:
             continue
         r0, c0 = max(rr.min() - pad, 0), max(cc_.min() - pad, 0)
         box = (slice(r0, rr.max() + pad + 1), slice(c0, cc_.max() + pad + 1))
-        hts, tls = [], []
-        for k in range(1, len(cams)):
-            s = sel0[k_lab] & far_k(k, h0)
-            ri, ci = np.nonzero(s[box])
-            if ri.size < min_edge_px:
-                continue
-            C = np.empty((fh.size, ri.size))
-            V = np.ones(ri.size, bool)
-            for j, h in enumerate(fh):
-                c, val = cost_map(k, h, box)
-                C[j] = c[ri, ci]
-                V &= val[ri, ci]
-            hp, cmin = _log_parabola(fh, C)
-            good = V & np.isfinite(hp) & (cmin < max_cost)
-            hts.append(hp[good])
-            tls.append(((ri[good] + r0) // tile_px) * 100000 + (ci[good] + c0) // tile_px + k * 10**10)
+
+        def fine_pass(h_c):
+            fh = np.geomspace(h_c / fine_span, h_c * fine_span, n_fine)
+            hts, tls = [], []
+            for k in range(1, len(cams)):
+                s = sel0[k_lab] & far_k(k, h_c)
+                ri, ci = np.nonzero(s[box])
+                if ri.size < min_edge_px:
+                    continue
+                C = np.empty((fh.size, ri.size))
+                V = np.ones(ri.size, bool)
+                for j, h in enumerate(fh):
+                    c, val = cost_map(k, h, box, fine=True)
+                    C[j] = c[ri, ci]
+                    V &= val[ri, ci]
+                hp, cmin = _log_parabola(fh, C)
+                good = V & np.isfinite(hp) & (cmin < max_cost)
+                hts.append(hp[good])
+                tls.append(((ri[good] + r0) // tile_px) * 100000 + (ci[good] + c0) // tile_px + k * 10**10)
+            return hts, tls
+
+        hts, tls = fine_pass(h0)
+        if soft_masks is not None and hts and sum(x.size for x in hts) >= min_edge_px:
+            # the coarse (binary) peak can sit whole pixels of parallax off: centre the grey-level pass again
+            h1 = float(np.median(np.concatenate(hts)))
+            if abs(math.log(h1 / h0)) > math.log(1.05):
+                hts, tls = fine_pass(h1)
         if not hts:
             continue
         hp = np.concatenate(hts)
@@ -611,14 +626,15 @@ def _edge_result(imgs, cams, enu, positions, names, labels, lab_map, val0, qe, q
         hs = np.sort(np.asarray(heights_m, float))
         if hs.size < 3 or np.any(hs <= 0):
             raise InputError(f"heights_m: expected at least 3 positive heights [m], got {hs}")
-    ref_soft = None
+    ref_soft = soft = None
     if subpixel:
-        masks = [None] + [soft_cloud_mask(imgs[k], masks[k]) for k in range(1, len(imgs))]
+        soft = [None] + [soft_cloud_mask(imgs[k], masks[k]) for k in range(1, len(imgs))]
         mu0, mv0, _ = plane_maps(cams[0], enu[0], 1.0, qe, qn)
         soft0 = soft_cloud_mask(imgs[0], labels > 0)
         ref_soft = np.where(val0, cv2.remap(soft0, mu0, mv0, cv2.INTER_LINEAR, borderValue=0.0), 0.0)
     edge = _edge_clouds(lab_map, val0, masks, cams, enu, qe, qn, hs, names, labels, alt0, far_cos=far_cos,
-                        quantile=quantile, n_bootstrap=n_bootstrap, seed=seed, ref_soft=ref_soft)
+                        quantile=quantile, n_bootstrap=n_bootstrap, seed=seed, ref_soft=ref_soft,
+                        soft_masks=soft)
     if edge is None:
         return None
     est, coarse, clouds, pooled, scene, rejected = edge
@@ -634,7 +650,7 @@ def _edge_result(imgs, cams, enu, positions, names, labels, lab_map, val0, qe, q
 
 
 def _edge_clouds(lab_map, val0, masks, cams, enu, qe, qn, hs, names, labels, alt0, *, far_cos, quantile,
-                 n_bootstrap, seed, ref_soft=None):
+                 n_bootstrap, seed, ref_soft=None, soft_masks=None):
     """:func:`_far_edge_sweep` with the fixed settings of ``target="edge"``, and the clouds it accepts.
 
     Returns
@@ -649,7 +665,7 @@ def _edge_clouds(lab_map, val0, masks, cams, enu, qe, qn, hs, names, labels, alt
     est, coarse = _far_edge_sweep(lab_map, val0, masks, cams, enu, qe, qn, hs, names, labels, alt0,
                                   far_cos=far_cos, quantile=quantile, fine_span=1.4, n_fine=41, cost_box_px=5,
                                   max_cost=0.3, min_edge_px=8, n_bootstrap=n_bootstrap, seed=seed, tile_px=8,
-                                  ref_soft=ref_soft)
+                                  ref_soft=ref_soft, soft_masks=soft_masks)
     clouds = [e for e in est if np.isfinite(e.height_m) and not e.diagnostics["at_sweep_limit"]]
     if not clouds:
         return None

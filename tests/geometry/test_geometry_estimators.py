@@ -399,3 +399,16 @@ def test_locate_clouds_shape_sigma_and_outline_plane():
                                                                    georef.SHAPE_SIGMA_WIDTH_REL))
     with pytest.raises(BelowHorizonError, match="not above the camera"):
         locate_clouds(img, cam, 1500.0, SITE, outline_altitude_m=10.0)
+
+
+def test_plane_sweep_default_on_a_layer_falls_back_with_grey_level_outlines():
+    # A continuous layer at 500 m has no usable far outline: the far-outline sweep rejects it and the
+    # ZNCC sweep answers. The grey-level outline only refines the per-pixel heights; when the coarse
+    # sweep also compared soft masks it accepted a false minimum here (+187 %).
+    field = sky.plane_field(seed=5)
+    cam = sky.camera("equidistant", 256)
+    h = 500.0
+    a = sky.render_plane(cam, [0, 0, 0], h, field)
+    b = sky.render_plane(cam, [500, 0, 0], h, field)
+    r = cloud_base_plane_sweep([a, b], [cam, cam], [SITE, pos(500, 0)])
+    assert abs(r.altitude_m - SITE[2] - h) / h < 0.02
