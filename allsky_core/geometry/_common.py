@@ -230,10 +230,145 @@ def smooth(gray, sigma_px: float):
     return cv2.GaussianBlur(g, (0, 0), sigma_px)
 
 
-def label_clouds(mask, min_pixels: int = 20, clean_radius_px: int = 1):
+#: Splitting of connected cloud regions made of several clouds (see :func:`split_regions`):
+#: ``"none"`` keeps each connected region as one cloud.
+SPLIT_METHODS = ("none", "watershed")
+DEFAULT_SPLIT = "none"
+
+
+def _pair_saddles(parts, dist):
+    """Highest distance-transform value on the border of each pair of touching parts.
+
+    Returns a dict ``{(a, b): saddle}`` with ``a < b`` [px]: the larger of the
+    two distances at the best-connected pair of 4-neighbour pixels, one in each
+    part (the half-width of the neck between them).
+    """
+    sad = {}
+    for sl_a, sl_b in (((slice(None), slice(None, -1)), (slice(None), slice(1, None))),
+                       ((slice(None, -1), slice(None)), (slice(1, None), slice(None)))):
+        la, lb = parts[sl_a], parts[sl_b]
+        sel = (la != lb) & (la > 0) & (lb > 0)
+        if not sel.any():
+            continue
+        a, b = la[sel], lb[sel]
+        v = np.minimum(dist[sl_a][sel], dist[sl_b][sel])
+        lo, hi = np.minimum(a, b), np.maximum(a, b)
+        for x, y, s in zip(lo.tolist(), hi.tolist(), v.tolist()):
+            if s > sad.get((x, y), -1.0):
+                sad[(x, y)] = s
+    return sad
+
+
+def split_regions(region, min_pixels: int = 20, neck_ratio: float = 0.6, h_px: float = 1.5):
+    """Split one connected cloud region at its necks (distance-transform watershed).
+
+    Touching cumuli in an all-sky image form one connected region of the cloud
+    mask joined by a narrow neck. The Euclidean distance to the clear sky has
+    one maximum per cloud body; markers are its h-maxima (Soille 2003,
+    *Morphological Image Analysis*, section 6.3.4: maxima standing at least
+    ``h_px`` above their surroundings), the region is cut along the watershed
+    of the negated distance (Beucher & Meyer 1993, the classical
+    marker-controlled watershed for touching blobs), and pairs of parts are
+    merged back, best-connected first, while the neck between them is wider
+    than ``neck_ratio`` times the smaller part's inscribed radius or a part is
+    smaller than ``min_pixels``. The neck criterion keeps one lumpy cumulus
+    whole: its lobes are joined by necks nearly as wide as the lobes.
+
+    Parameters
+    ----------
+    region : ndarray of bool, shape (H, W)
+        One connected region [-].
+    min_pixels : int
+        Smallest part kept on its own [px].
+    neck_ratio : float
+        Largest neck half-width, as a fraction of the smaller part's largest
+        inscribed radius, at which two parts stay apart [-].
+    h_px : float
+        Height of a distance maximum above its saddle to make a marker [px].
+
+    Returns
+    -------
+    parts : ndarray of int32, shape (H, W)
+        0 outside the region, 1..m for the parts.
+    m : int
+        Number of parts (1 when the region is not split).
+    """
+    from skimage.morphology import h_maxima
+    from skimage.segmentation import watershed
+
+    r = np.asarray(region, bool)
+    one = r.astype(np.int32)
+    if r.sum() < 2 * min_pixels:
+        return one, 1
+    pad = np.pad(r, 1)
+    dist = cv2.distanceTransform(pad.astype(np.uint8), cv2.DIST_L2, cv2.DIST_MASK_PRECISE)[1:-1, 1:-1]
+    # h-maxima on a fixed-point copy of the distance (skimage works on integers exactly)
+    scale = 16.0
+    q = np.round(dist * scale).astype(np.int32)
+    peaks = h_maxima(q, max(1, int(round(h_px * scale)))).astype(bool) & r
+    markers, nm = ndimage.label(peaks, structure=np.ones((3, 3)))
+    if nm < 2:
+        return one, 1
+    parts = watershed(-dist, markers, mask=r, connectivity=2).astype(np.int32)
+    peak = ndimage.maximum(dist, parts, index=np.arange(nm + 1))
+    size = np.bincount(parts.ravel(), minlength=nm + 1).astype(float)
+    peak = np.asarray(peak, float)
+    alive = set(range(1, nm + 1))
+    parent = np.arange(nm + 1)
+    while len(alive) > 1:
+        sad = _pair_saddles(parts, dist)
+        best, best_key = -np.inf, None
+        for (a, b), s in sad.items():
+            small = min(peak[a], peak[b])
+            tiny = min(size[a], size[b]) < min_pixels
+            score = np.inf if tiny else s / max(small, 1e-6)
+            if score > best:
+                best, best_key = score, (a, b)
+        if best_key is None or best < neck_ratio:
+            break
+        a, b = best_key
+        parts[parts == b] = a
+        peak[a] = max(peak[a], peak[b])
+        size[a] += size[b]
+        alive.discard(b)
+        parent[b] = a
+    if len(alive) == 1:
+        return one, 1
+    ids = sorted(alive)
+    remap = np.zeros(nm + 1, np.int32)
+    remap[ids] = np.arange(1, len(ids) + 1)
+    return remap[parts], len(ids)
+
+
+def _check_split(split) -> str:
+    s = DEFAULT_SPLIT if split is None else split
+    if s not in SPLIT_METHODS:
+        raise InputError(f"split: expected one of {', '.join(SPLIT_METHODS)}, got {split!r}")
+    return s
+
+
+def _split_all(lab, n, min_pixels):
+    """:func:`split_regions` applied to every region of a label image (in its bounding box)."""
+    out = np.zeros_like(lab, dtype=np.int32)
+    nxt = 0
+    for k, sl in enumerate(ndimage.find_objects(lab), start=1):
+        if sl is None:
+            continue
+        reg = lab[sl] == k
+        parts, m = split_regions(reg, min_pixels)
+        view = out[sl]
+        view[parts > 0] = parts[parts > 0] + nxt
+        nxt += m
+    return out, nxt
+
+
+def label_clouds(mask, min_pixels: int = 20, clean_radius_px: int = 1, split: str | None = None):
     """Connected cloud regions (8-connectivity) of at least ``min_pixels`` pixels.
 
     The mask is first cleaned by :func:`clean_mask` (``clean_radius_px``).
+    With ``split="watershed"`` each region is cut at its necks into the
+    clouds it is made of (:func:`split_regions`); ``split=None`` uses
+    :data:`DEFAULT_SPLIT`.
 
     Returns
     -------
@@ -242,7 +377,10 @@ def label_clouds(mask, min_pixels: int = 20, clean_radius_px: int = 1):
     n : int
         Number of regions.
     """
+    method = _check_split(split)
     lab, n = ndimage.label(clean_mask(mask, clean_radius_px), structure=np.ones((3, 3)))
+    if n and method == "watershed":
+        lab, n = _split_all(lab, n, min_pixels)
     if n == 0:
         return lab.astype(np.int32), 0
     sizes = np.bincount(lab.ravel())[1:]
@@ -327,12 +465,13 @@ def mask_or_segment(mask, image, camera: Camera, segmentation: str, max_zenith_d
     return np.asarray(mask, bool)
 
 
-def label_clouds_or_raise(mask, min_pixels: int, name: str, detail: str = ""):
+def label_clouds_or_raise(mask, min_pixels: int, name: str, detail: str = "", split: str | None = None):
     """:func:`label_clouds`, raising :class:`NoDetectionError` when no region is large enough.
 
     The message is ``"{name}: no cloud region of at least {min_pixels} px{detail}"``.
+    ``split`` as in :func:`label_clouds`.
     """
-    labels, n = label_clouds(mask, min_pixels)
+    labels, n = label_clouds(mask, min_pixels, split=split)
     if n == 0:
         raise NoDetectionError(f"{name}: no cloud region of at least {min_pixels} px{detail}")
     return labels, n
