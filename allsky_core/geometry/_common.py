@@ -234,6 +234,9 @@ def smooth(gray, sigma_px: float):
 #: ``"none"`` keeps each connected region as one cloud.
 SPLIT_METHODS = ("none", "watershed")
 DEFAULT_SPLIT = "none"
+#: Neck criterion and marker height of the ``"watershed"`` split (:func:`split_regions`) [-], [px].
+SPLIT_NECK_RATIO = 0.7
+SPLIT_H_PX = 1.0
 
 
 def _pair_saddles(parts, dist):
@@ -259,7 +262,7 @@ def _pair_saddles(parts, dist):
     return sad
 
 
-def split_regions(region, min_pixels: int = 20, neck_ratio: float = 0.6, h_px: float = 1.5):
+def split_regions(region, min_pixels: int = 20, neck_ratio: float = 0.7, h_px: float = 1.0):
     """Split one connected cloud region at its necks (distance-transform watershed).
 
     Touching cumuli in an all-sky image form one connected region of the cloud
@@ -355,7 +358,7 @@ def _split_all(lab, n, min_pixels):
         if sl is None:
             continue
         reg = lab[sl] == k
-        parts, m = split_regions(reg, min_pixels)
+        parts, m = split_regions(reg, min_pixels, SPLIT_NECK_RATIO, SPLIT_H_PX)
         view = out[sl]
         view[parts > 0] = parts[parts > 0] + nxt
         nxt += m

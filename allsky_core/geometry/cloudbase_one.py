@@ -131,6 +131,7 @@ def cloud_base_one_camera(
     tracker: str = "lk",
     max_zenith_deg: float = 80.0,
     min_pixels: int = 20,
+    split: str | None = None,
     min_tracks: int = 3,
     max_angle_deg: float = 30.0,
     base_statistic: str = "lower_mode",
@@ -167,6 +168,9 @@ def cloud_base_one_camera(
         Features farther from the zenith are ignored (tan θ diverges) [deg].
     min_pixels : int
         Smallest cloud region reported on its own [px].
+    split : {{'none', 'watershed'}}, optional
+        Splitting of touching cloud regions (:func:`allsky_core.geometry._common.label_clouds`);
+        ``None`` uses ``DEFAULT_SPLIT`` of that module [-].
     min_tracks : int
         Fewest accepted tracks for a cloud (and the scene) [-].
     max_angle_deg : float
@@ -221,7 +225,7 @@ def cloud_base_one_camera(
         raise ImageShapeError(f"image_2: shape {im2.shape} differs from image_1 {im1.shape}")
     check_image_camera(im1, cam, "image_1")
     mask = mask_or_segment(cloud_mask, im1, cam, segmentation, max_zenith_deg, utc, position, sun_exclusion_deg)
-    labels, n_clouds = label_clouds_or_raise(mask, min_pixels, "image_1", " to track")
+    labels, n_clouds = label_clouds_or_raise(mask, min_pixels, "image_1", " to track", split=split)
     if approach not in ("edge", "tracking"):
         raise InputError(f"approach: expected 'edge' or 'tracking', got {approach!r}")
     if approach == "edge":

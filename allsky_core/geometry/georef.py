@@ -438,6 +438,7 @@ def locate_clouds(
     reference=None,
     max_zenith_deg: float = 75.0,
     min_pixels: int = 20,
+    split: str | None = None,
     map_px: int = 200,
     utc=None,
     sun_exclusion_deg: float = 20.0,
@@ -468,6 +469,9 @@ def locate_clouds(
         Cloud pixels beyond this zenith angle are ignored [deg].
     min_pixels : int
         Smallest cloud region [px].
+    split : {{'none', 'watershed'}}, optional
+        Splitting of touching cloud regions (:func:`allsky_core.geometry._common.label_clouds`);
+        ``None`` uses ``DEFAULT_SPLIT`` of that module [-].
     map_px : int
         Each cloud is resampled on a map about ``map_px`` pixels across [px].
     utc : str, optional
@@ -527,7 +531,8 @@ def locate_clouds(
     ref, st = _frame(position, reference)
     m = mask_or_segment(mask, img, cam, segmentation, max_zenith_deg, utc, position, sun_exclusion_deg)
     m = m & view_mask(cam, max_zenith_deg)
-    labels, n = label_clouds_or_raise(m, min_pixels, "image", f" inside {max_zenith_deg:g} deg zenith")
+    labels, n = label_clouds_or_raise(m, min_pixels, "image", f" inside {max_zenith_deg:g} deg zenith",
+                                  split=split)
     grid = cam.lens.pixel_grid()
     dirs, valid = cam.unproject(grid)
     out = []

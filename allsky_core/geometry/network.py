@@ -61,6 +61,7 @@ def cloud_base_network(
     max_zenith_deg: float = 80.0,
     min_angle_deg: float = 2.0,
     min_pixels: int = 20,
+    split: str | None = None,
     min_points: int = 3,
     utc=None,
     sun_exclusion_deg: float = 20.0,
@@ -80,6 +81,9 @@ def cloud_base_network(
         Cloud masks; by default :func:`allsky_core.cloudiness.segment`.
     ratio, epipolar_threshold_px, base_statistic, base_quantile, max_zenith_deg, min_angle_deg, min_pixels, min_points
         As in :func:`allsky_core.geometry.cloudbase_two.cloud_base_stereo_sparse`.
+    split : {{'none', 'watershed'}}, optional
+        Splitting of touching cloud regions (:func:`allsky_core.geometry._common.label_clouds`);
+        ``None`` uses ``DEFAULT_SPLIT`` of that module [-].
     max_miss_px : float
         Points whose RMS miss distance exceeds this many pixels' worth of
         angle at their range are rejected [px].
@@ -116,7 +120,7 @@ def cloud_base_network(
     if masks is None:
         masks = [_cloud_mask(im, c, segmentation, max_zenith_deg, utc, p, sun_exclusion_deg)
                  for im, c, p in zip(imgs, cams, positions)]
-    labels, n_clouds = label_clouds_or_raise(masks[0], min_pixels, "images[0]")
+    labels, n_clouds = label_clouds_or_raise(masks[0], min_pixels, "images[0]", split=split)
     cz = math.cos(math.radians(max_zenith_deg))
     seen: dict = {}  # hub pixel -> {station index: pixel}
     pair_inliers = {}

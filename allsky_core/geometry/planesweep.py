@@ -188,6 +188,7 @@ def cloud_base_plane_sweep(
     min_texture: float = 2.0,
     tile_px: int = 24,
     min_pixels: int = 20,
+    split: str | None = None,
     min_overlap_px: int = 50,
     max_map_px: int = 400,
     n_bootstrap: int = 100,
@@ -246,6 +247,9 @@ def cloud_base_plane_sweep(
         Tile size for the bootstrap uncertainty [map px].
     min_pixels, min_overlap_px : int
         Smallest cloud region [image px]; fewest scored map pixels [map px].
+    split : {{'none', 'watershed'}}, optional
+        Splitting of touching cloud regions (:func:`allsky_core.geometry._common.label_clouds`);
+        ``None`` uses ``DEFAULT_SPLIT`` of that module [-].
     max_map_px : int
         Largest map side [px].
     utc : str, optional
@@ -290,7 +294,7 @@ def cloud_base_plane_sweep(
     alt0 = as_position(positions[0])[2]
     names = station_names(stations, n)
     m0 = mask_or_segment(mask, imgs[0], cams[0], segmentation, max_zenith_deg, utc, positions[0], sun_exclusion_deg)
-    labels, n_clouds = label_clouds_or_raise(m0, min_pixels, "images[0]")
+    labels, n_clouds = label_clouds_or_raise(m0, min_pixels, "images[0]", split=split)
     grays = [to_gray_u8(im).astype(np.float32) for im in imgs]
     qe, qn = slope_grid(cams[0], max_zenith_deg, max_px=max_map_px)
     # reference map: independent of height

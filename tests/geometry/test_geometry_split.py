@@ -73,3 +73,25 @@ def test_split_regions_single_region_and_bad_split_name():
         label_clouds(disc(64, 64, 10), split="magic")
     with pytest.raises(NoDetectionError, match="images\\[0\\]"):
         label_clouds_or_raise(np.zeros((32, 32), bool), 20, "images[0]", split="watershed")
+
+
+def test_locate_clouds_split_option_on_two_plates_joined_by_a_neck():
+    """Two flat plates at 1500 m touching along a 50 m strip: one region, two clouds with the split."""
+    import geometry_skysim as sky
+    from allsky_core.geometry import locate_clouds
+
+    site = (53.33, -9.90, 20.0)
+    cam = sky.camera("equidistant", 256)
+    plates = [([500, -300, 1480], [1100, 300, 1481]), ([1100, 250, 1480], [1700, 850, 1481])]
+    img = sky.render_boxes(cam, [0, 0, 0], plates, ss=2)
+    whole = locate_clouds(img, cam, 1500.0, site, centroid="footprint", split="none")
+    parts = locate_clouds(img, cam, 1500.0, site, centroid="footprint", split="watershed")
+    assert len(whole) == 1 and len(parts) == 2
+    truth = [np.array([800.0, 0.0]), np.array([1400.0, 550.0])]
+    for t in truth:
+        err = min(np.linalg.norm(L.centroid_enu_m[:2] - t) for L in parts)
+        assert err < 0.03 * np.linalg.norm(t)
+    # the merged record sits between the two plates and is about twice as wide
+    assert whole[0].width_feret_m > 1.5 * max(L.width_feret_m for L in parts)
+    with pytest.raises(InputError, match="split"):
+        locate_clouds(img, cam, 1500.0, site, split="magic")
