@@ -149,18 +149,37 @@ class CloudTopEstimate:
                 "diagnostics": {k: (float(v) if isinstance(v, (np.floating, float)) else v) for k, v in self.diagnostics.items()}}
 
 
-def _component_at(mask, rc):
-    lab, _ = ndimage.label(mask, structure=np.ones((3, 3)))
-    r, c = rc
-    k = lab[r, c]
+def _label_at(lab, r, c):
+    """Label at (r, c), or of the nearest labelled pixel; 0 when nothing is labelled."""
+    h, w = lab.shape
+    k = lab[r, c] if (0 <= r < h and 0 <= c < w) else 0
     if k == 0:
-        # nearest component pixel
         rr, cc = np.nonzero(lab)
         if rr.size == 0:
-            return np.zeros_like(mask)
+            return 0
         i = int(np.argmin((rr - r) ** 2 + (cc - c) ** 2))
         k = lab[rr[i], cc[i]]
-    return lab == k
+    return k
+
+
+def _component_at(mask, rc, split: str = "none"):
+    """The connected cloud region at (row, col) (or nearest it); with ``split="watershed"`` only
+    its part at that pixel, as :func:`allsky_core.geometry._common.label_clouds` cuts touching clouds."""
+    from allsky_core.geometry._common import SPLIT_METHODS, split_regions  # noqa: PLC0415
+
+    if split not in SPLIT_METHODS:
+        raise InputError(f"split: expected one of {', '.join(SPLIT_METHODS)}, got {split!r}")
+    lab, _ = ndimage.label(mask, structure=np.ones((3, 3)))
+    r, c = rc
+    k = _label_at(lab, r, c)
+    if k == 0:
+        return np.zeros_like(mask, dtype=bool)
+    comp = lab == k
+    if split == "watershed":
+        parts, n_parts = split_regions(comp)
+        if n_parts > 1:
+            comp = parts == _label_at(parts, r, c)
+    return comp
 
 
 def cloud_top_xor(
@@ -189,6 +208,7 @@ def cloud_top_xor(
     outline_altitude_m: float | None = None,
     max_zenith_deg: float = 75.0,
     outline_rise: float = 0.2,
+    split: str = "none",
 ) -> CloudTopEstimate:
     """Cloud-top altitude by XOR exclusion of two views on the cloud-base plane.
 
@@ -286,7 +306,7 @@ def cloud_top_xor(
     p = pixels_to_plane(np.asarray(pixel_a, float), cam_a, cloud_base_altitude_m, position_a)
     # the cloud's extent on the plane, from A's region around the common point
     u, v = (int(round(x)) for x in pixel_a)
-    comp = _component_at(ma, (v, u))
+    comp = _component_at(ma, (v, u), split)
     vv, uu = np.nonzero(comp)
     from allsky_core.geometry._common import horizontal_plane_hit
 
@@ -318,7 +338,7 @@ def cloud_top_xor(
     Bs = np.roll(np.roll(B, -off[1], axis=0), -off[0], axis=1).astype(bool)
     pc, pr = gm_a.pixel(p[0], p[1])
     if Bs.any():
-        Bs = _component_at(Bs, (int(round(float(pr))), int(round(float(pc)))))  # B's view of this cloud only
+        Bs = _component_at(Bs, (int(round(float(pr))), int(round(float(pc)))), split)  # B's view of this cloud only
     Ab = A.astype(bool)
     common = Ab & Bs
     if common.sum() == 0:
@@ -405,6 +425,7 @@ def cloud_top_direct(
     cloud_base_altitude_m: float | None = None,
     half_width_m: float | None = None,
     outline_rise: float = 0.2,
+    split: str = "none",
 ) -> CloudTopEstimate:
     """Cloud-top altitude from the elevation of the cloud's top edge and its triangulated distance.
 
@@ -458,7 +479,7 @@ def cloud_top_direct(
     ref = as_position(position)
     m = mask_or_segment(mask, img, cam, segmentation, 80.0, utc, position, sun_exclusion_deg)
     u, v = (int(round(x)) for x in pixel)
-    comp = _component_at(clean_mask(m), (v, u))
+    comp = _component_at(clean_mask(m), (v, u), split)
     vv, uu = np.nonzero(comp)
     if vv.size == 0:
         raise NoDetectionError(f"image: no cloud at pixel {pixel}")

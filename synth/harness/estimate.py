@@ -89,6 +89,14 @@ class EstimateOptions:
         ``equidistant-1000`` a cloud 7 deg from the sun seen from B was located 55 % short and
         70 % narrow with 20 deg, 5 % and 2 % (Feret) without; ``clear_sky_fit`` models the
         circumsolar sky, so glare is not taken for cloud there [deg].
+    location_split : str
+        How cloud location and width split a cloud region in which several clouds touch
+        (``allsky_core.geometry._common.SPLIT_METHODS``): ``"watershed"`` (default) cuts it at
+        necks of the distance transform; ``"none"`` keeps each connected region whole. On the
+        small lens-comparison renders the watershed took the median distance error from
+        11.3 % to 5.9 % and the eq. 2.4 width error from 13.8 % to 7.6 %, with no cloud cut in
+        two; the cloud-base estimators keep whole regions (their outline statistics got worse
+        on the split parts: plane sweep 1.8 -> 2.1 % median).
     """
 
     method: str = "auto"
@@ -97,10 +105,15 @@ class EstimateOptions:
     compare_segmentations: tuple = ("hyta", "rbr", "hsv_thesis")
     sun_exclusion_deg: float = 20.0
     sun_exclusion_location_deg: float = 0.0
+    location_split: str = "watershed"
 
     def __post_init__(self):
         if self.method not in METHOD_PRESETS:
             raise InputError(f"method: unknown estimator preset {self.method!r}; expected one of {METHOD_PRESETS}")
+        from allsky_core.geometry._common import SPLIT_METHODS  # noqa: PLC0415
+
+        if self.location_split not in SPLIT_METHODS:
+            raise InputError(f"location_split: expected one of {SPLIT_METHODS}, got {self.location_split!r}")
         if not 0 < self.zenith_max_deg <= 90:
             raise InputError(f"zenith_max_deg: expected 0 < value <= 90 deg, got {self.zenith_max_deg!r}")
         for name in ("sun_exclusion_deg", "sun_exclusion_location_deg"):
@@ -135,6 +148,8 @@ class Context:
     calibrations: dict = dataclasses.field(default_factory=dict)
     failures: dict = dataclasses.field(default_factory=dict)
     cloud_masks: dict = dataclasses.field(default_factory=dict)
+    #: station -> location records of whole (unsplit) cloud regions, the cloud top's anchors
+    top_anchors: dict = dataclasses.field(default_factory=dict)
     cloudiness: dict = dataclasses.field(default_factory=dict)
     thesis: dict = dataclasses.field(default_factory=dict)
     cloud_bases: list = dataclasses.field(default_factory=list)
@@ -1076,6 +1091,19 @@ def _match_own_bases(ctx: Context, st, locs, per_cloud: dict) -> dict:
 
 
 def _locate_station(ctx: Context, st) -> list:
+    """Location and width records of a station's clouds, split at necks by ``location_split``.
+
+    The cloud top measures whole regions (its XOR and top-edge walk need the region's full
+    outline; on split parts the reference pairs' tops got worse, 3-7 % -> 17-20 % at 2500 m),
+    so the unsplit locations are kept in ``ctx.top_anchors`` for it.
+    """
+    split = ctx.options.location_split
+    recs = _location_records(ctx, st, split)
+    ctx.top_anchors[st.name] = recs if split == "none" else _location_records(ctx, st, "none")
+    return recs
+
+
+def _location_records(ctx: Context, st, split: str) -> list:
     geo = _geometry("georef")
     scene, per_cloud = _best_base_records(ctx, st.name)
     if scene is None:
@@ -1083,7 +1111,7 @@ def _locate_station(ctx: Context, st) -> list:
     cam = ctx.camera(st.name)
     ref = _position(ctx.obs.reference)
     kw = dict(station=st.name, segmentation=ctx.seg(st.name), reference=ref, **ctx.geo_kw(st, location=True),
-              cloud_base_sigma_m=scene["sigma"] or 0.0)
+              cloud_base_sigma_m=scene["sigma"] or 0.0, split=split)
     img = st.frames[0].image
     locs = geo.locate_clouds(img, cam, scene["estimate"], _position(st), **kw)
     # Use a cloud's own base where the base estimator measured the same cloud.
@@ -1161,7 +1189,8 @@ def run_location(ctx: Context) -> None:
 
 def _cloud_top_pair(ctx: Context, a, b, method: str) -> list:
     mod = _geometry("cloudtop")
-    locs = [r for r in ctx.records if r["estimator"] == "cloud_location" and r["status"] == "ok"
+    anchors = ctx.top_anchors.get(a.name, ctx.records)
+    locs = [r for r in anchors if r["estimator"] == "cloud_location" and r["status"] == "ok"
             and r["quantity"] == "cloud_distance_m" and r["station"] == a.name]
     if not locs:
         raise InputError(f"station {a.name}: no located cloud to measure the top of")
@@ -1178,7 +1207,7 @@ def _cloud_top_pair(ctx: Context, a, b, method: str) -> list:
                                         cloud_base_sigma_m=float(loc["diagnostics"].get("sigma_base_used_m") or 0.0))
             else:
                 # cloud top: dome geometry with the cross-track width where the location has one (cloudtop.py)
-                wid = next((r["estimate"] for r in ctx.records if r["estimator"] == "cloud_width"
+                wid = next((r["estimate"] for r in anchors if r["estimator"] == "cloud_width"
                             and r["status"] == "ok" and r["method"] == "eq24_cross_track"
                             and r["station"] == a.name and r["cloud"] == loc["cloud"]), None)
                 dome = {"cloud_base_altitude_m": base, "half_width_m": 0.5 * wid} if wid and base else {}

@@ -95,3 +95,17 @@ def test_locate_clouds_split_option_on_two_plates_joined_by_a_neck():
     assert whole[0].width_feret_m > 1.5 * max(L.width_feret_m for L in parts)
     with pytest.raises(InputError, match="split"):
         locate_clouds(img, cam, 1500.0, site, split="magic")
+
+
+def test_cloud_top_component_follows_the_split():
+    from allsky_core.geometry.cloudtop import _component_at
+
+    m = disc(45, 64, 20) | disc(80, 64, 18)
+    whole = _component_at(m, (64, 80))
+    part = _component_at(m, (64, 80), "watershed")
+    assert np.array_equal(whole, m)
+    assert part[64, 80] and not part[64, 45] and part.sum() < 0.6 * m.sum()
+    lone = disc(64, 64, 20)
+    assert np.array_equal(_component_at(lone, (64, 64), "watershed"), lone)
+    with pytest.raises(InputError, match="split: expected one of"):
+        _component_at(m, (64, 80), "kmeans")

@@ -106,3 +106,12 @@ def test_level_calibrate_bad_lens_spec():
         level_calibrate(img, {"projection": "rectilinear", "fov_deg": 90.0, "width": 32, "height": 32})
     with pytest.raises(InputError, match="level"):
         EstimateOptions(method="tilted")
+
+
+def test_location_split_option_is_validated():
+    from synth.harness.estimate import EstimateOptions
+
+    assert EstimateOptions().location_split == "watershed"
+    assert EstimateOptions.from_dict({"location_split": "none"}).location_split == "none"
+    with pytest.raises(InputError, match="location_split: expected one of"):
+        EstimateOptions(location_split="kmeans")
