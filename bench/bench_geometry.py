@@ -213,28 +213,30 @@ def run_case(rd, rows, tag):
         return
     alts = {c.cloud: c.altitude_m for c in sw.clouds}
     alts["scene"] = sw.altitude_m
+
+    def score_position(L, key, label, widths=False, note=""):
+        """Position error of a located cloud against its true centre (rows + print); its truth, or None."""
+        tc = truth_of(na, ta, L.pixel)
+        if tc is None:
+            return None
+        true_c = np.array(tc["centre_enu_m"][:2]) - np.array(ta["position_enu_m"][:2])
+        err = float(np.linalg.norm(L.centroid_enu_m[:2] - true_c))
+        rng = float(np.linalg.norm(true_c))
+        rows.append((tag, key, "position", err, rng, err / max(rng, 1e-9), note))
+        extra = (f"  zenith {L.zenith_deg:.0f} deg  width eq24 {L.width_eq24_m:.0f} feret {L.width_feret_m:.0f} "
+                 f"true {tc['width_m']:.0f}") if widths else ""
+        print(f"{tag:28s} {label:22s} position   err {err:7.1f} m of range {rng:7.1f} m = {err / max(rng, 1e-9):.3f}{extra}",
+              flush=True)
+        return tc
+
     try:
         locs = locate_clouds(ia, ca, alts, pa, utc=utc)
         outl = {c.cloud: c.diagnostics["median_height_m"] + pa["altitude_m"] for c in sw.clouds
                 if "median_height_m" in c.diagnostics}
         for L in locate_clouds(ia, ca, alts, pa, utc=utc, outline_altitude_m=outl):
-            tc = truth_of(na, ta, L.pixel)
-            if tc is None:
-                continue
-            true_c = np.array(tc["centre_enu_m"][:2]) - np.array(ta["position_enu_m"][:2])
-            err = float(np.linalg.norm(L.centroid_enu_m[:2] - true_c))
-            rng = float(np.linalg.norm(true_c))
-            rows.append((tag, "georef_far_outline_alt", "position", err, rng, err / max(rng, 1e-9), ""))
-            print(f"{tag:28s} {'georef_far_outline_alt':22s} position   err {err:7.1f} m of range {rng:7.1f} m = {err / max(rng, 1e-9):.3f}", flush=True)
+            score_position(L, "georef_far_outline_alt", "georef_far_outline_alt")
         for L in locate_clouds(ia, ca, alts, pa, utc=utc, centroid="footprint"):
-            tc = truth_of(na, ta, L.pixel)
-            if tc is None:
-                continue
-            true_c = np.array(tc["centre_enu_m"][:2]) - np.array(ta["position_enu_m"][:2])
-            err = float(np.linalg.norm(L.centroid_enu_m[:2] - true_c))
-            rng = float(np.linalg.norm(true_c))
-            rows.append((tag, "georef_footprint", "position", err, rng, err / max(rng, 1e-9), ""))
-            print(f"{tag:28s} {'georef_footprint':22s} position   err {err:7.1f} m of range {rng:7.1f} m = {err / max(rng, 1e-9):.3f}", flush=True)
+            score_position(L, "georef_footprint", "georef_footprint")
     except Exception as e:
         print(f"{tag:28s} location FAILED {type(e).__name__}: {e}")
         return
@@ -250,23 +252,11 @@ def run_case(rd, rows, tag):
             true_alts[lab] = tc["base_altitude_m"]
     if true_alts:
         for L in locate_clouds(ia, ca, true_alts, pa, utc=utc):
-            tc = truth_of(na, ta, L.pixel)
-            if tc is None:
-                continue
-            true_c = np.array(tc["centre_enu_m"][:2]) - np.array(ta["position_enu_m"][:2])
-            err = float(np.linalg.norm(L.centroid_enu_m[:2] - true_c))
-            rng = float(np.linalg.norm(true_c))
-            rows.append((tag, "georef_centroid_truebase", "position", err, rng, err / max(rng, 1e-9), ""))
-            print(f"{tag:28s} {'georef_at_true_base':22s} position   err {err:7.1f} m of range {rng:7.1f} m = {err / max(rng, 1e-9):.3f}  zenith {L.zenith_deg:.0f} deg  width eq24 {L.width_eq24_m:.0f} feret {L.width_feret_m:.0f} true {tc['width_m']:.0f}", flush=True)
+            score_position(L, "georef_centroid_truebase", "georef_at_true_base", widths=True)
     for L in locs:
-        tc = truth_of(na, ta, L.pixel)
+        tc = score_position(L, "georef_centroid", "georef_centroid", widths=True, note=f"zenith {L.zenith_deg:.0f}")
         if tc is None:
             continue
-        true_c = np.array(tc["centre_enu_m"][:2]) - np.array(ta["position_enu_m"][:2])
-        err = float(np.linalg.norm(L.centroid_enu_m[:2] - true_c))
-        rng = float(np.linalg.norm(true_c))
-        rows.append((tag, "georef_centroid", "position", err, rng, err / max(rng, 1e-9), f"zenith {L.zenith_deg:.0f}"))
-        print(f"{tag:28s} {'georef_centroid':22s} position   err {err:7.1f} m of range {rng:7.1f} m = {err / max(rng, 1e-9):.3f}  zenith {L.zenith_deg:.0f} deg  width eq24 {L.width_eq24_m:.0f} feret {L.width_feret_m:.0f} true {tc['width_m']:.0f}", flush=True)
         sig_b = next((c.sigma_m for c in sw.clouds if c.cloud == L.cloud), sw.sigma_m)
         for method, fn in (
             ("xor_exclusion", lambda: cloud_top_xor(ia, ib, ca, cb, pa, pb, L.diagnostics["cloud_base_altitude_m"], L.pixel,

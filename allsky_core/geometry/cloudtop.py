@@ -165,10 +165,9 @@ def _label_at(lab, r, c):
 def _component_at(mask, rc, split: str = "none"):
     """The connected cloud region at (row, col) (or nearest it); with ``split="watershed"`` only
     its part at that pixel, as :func:`allsky_core.geometry._common.label_clouds` cuts touching clouds."""
-    from allsky_core.geometry._common import SPLIT_METHODS, split_regions  # noqa: PLC0415
+    from allsky_core.geometry._common import SPLIT_H_PX, SPLIT_NECK_RATIO, _check_split, split_regions  # noqa: PLC0415
 
-    if split not in SPLIT_METHODS:
-        raise InputError(f"split: expected one of {', '.join(SPLIT_METHODS)}, got {split!r}")
+    split = _check_split(split)
     lab, _ = ndimage.label(mask, structure=np.ones((3, 3)))
     r, c = rc
     k = _label_at(lab, r, c)
@@ -176,7 +175,7 @@ def _component_at(mask, rc, split: str = "none"):
         return np.zeros_like(mask, dtype=bool)
     comp = lab == k
     if split == "watershed":
-        parts, n_parts = split_regions(comp)
+        parts, n_parts = split_regions(comp, neck_ratio=SPLIT_NECK_RATIO, h_px=SPLIT_H_PX)
         if n_parts > 1:
             comp = parts == _label_at(parts, r, c)
     return comp

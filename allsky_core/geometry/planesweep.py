@@ -329,12 +329,7 @@ def cloud_base_plane_sweep(
             ws.append(w)
         return np.mean(zs, axis=0), np.sum(ws, axis=0)
 
-    if heights_m is None:
-        hs = np.geomspace(min_height_m, max_height_m, n_coarse)
-    else:
-        hs = np.sort(np.asarray(heights_m, float))
-        if hs.size < 3 or np.any(hs <= 0):
-            raise InputError(f"heights_m: expected at least 3 positive heights [m], got {hs}")
+    hs = _sweep_heights(heights_m, min_height_m, max_height_m, n_coarse)
     # Regions: each cloud's map pixels (rows, cols, ground slopes); the scene is their union.
     horiz = enu[:, :2] - enu[0, :2]
     from scipy import ndimage
@@ -618,18 +613,23 @@ def _far_edge_sweep(lab_map, val0, other_masks, cams, enu, qe, qn, hs, names, la
     return out, coarse
 
 
+def _sweep_heights(heights_m, min_height_m, max_height_m, n_coarse) -> np.ndarray:
+    """Candidate heights above the reference station [m]: ``heights_m`` sorted, or a geometric grid."""
+    if heights_m is None:
+        return np.geomspace(min_height_m, max_height_m, n_coarse)
+    hs = np.sort(np.asarray(heights_m, float))
+    if hs.size < 3 or np.any(hs <= 0):
+        raise InputError(f"heights_m: expected at least 3 positive heights [m], got {hs}")
+    return hs
+
+
 def _edge_result(imgs, cams, enu, positions, names, labels, lab_map, val0, qe, qn, alt0, *, segmentation,
                  max_zenith_deg, utc, sun_exclusion_deg, heights_m, min_height_m, max_height_m, n_coarse,
                  far_cos, quantile, min_overlap_px, n_bootstrap, seed, subpixel=False):
     """``target="edge"``: the CloudBaseResult, or None when no cloud has enough far outline."""
     masks = [None] + [_cloud_mask(imgs[k], cams[k], segmentation, max_zenith_deg, utc, positions[k], sun_exclusion_deg)
                       for k in range(1, len(imgs))]
-    if heights_m is None:
-        hs = np.geomspace(min_height_m, max_height_m, n_coarse)
-    else:
-        hs = np.sort(np.asarray(heights_m, float))
-        if hs.size < 3 or np.any(hs <= 0):
-            raise InputError(f"heights_m: expected at least 3 positive heights [m], got {hs}")
+    hs = _sweep_heights(heights_m, min_height_m, max_height_m, n_coarse)
     ref_soft = soft = None
     if subpixel:
         soft = [None] + [soft_cloud_mask(imgs[k], masks[k]) for k in range(1, len(imgs))]
