@@ -115,6 +115,7 @@ from allsky_core.geometry import (  # noqa: E402
     cloud_top_xor,
     locate_clouds,
 )
+from allsky_core.geometry.georef import locate_clouds_pair  # noqa: E402
 from synth.io import read_image  # noqa: E402
 
 CLOUDS = [
@@ -237,6 +238,10 @@ def run_case(rd, rows, tag):
             score_position(L, "georef_far_outline_alt", "georef_far_outline_alt")
         for L in locate_clouds(ia, ca, alts, pa, utc=utc, centroid="footprint"):
             score_position(L, "georef_footprint", "georef_footprint")
+        # two cameras: far-edge range and both stations' tangent-plane bisectors (georef.locate_clouds_pair)
+        for L in locate_clouds_pair([ia, ib], [ca, cb], alts, [pa, pb], utc=utc, outline_altitude_m=outl):
+            score_position(L, "georef_pair_tangent", "georef_pair_tangent",
+                           note=f"view angle {L.diagnostics.get('view_angle_deg') or float('nan'):.0f}")
     except Exception as e:
         print(f"{tag:28s} location FAILED {type(e).__name__}: {e}")
         return

@@ -24,10 +24,11 @@ import math
 import cv2
 import numpy as np
 
-from allsky_core.errors import BelowHorizonError, InputError
+from allsky_core.errors import BelowHorizonError, ImageShapeError, InputError, NoOverlapError
 from allsky_core.geometry._common import (
     as_camera,
     as_position,
+    check_baselines,
     check_image_camera,
     check_views,
     enu_to_geodetic,
@@ -48,6 +49,8 @@ __all__ = [
     "max_feret",
     "CloudLocation",
     "locate_clouds",
+    "locate_clouds_pair",
+    "NoPartnerCloudError",
 ]
 
 
@@ -616,4 +619,220 @@ def locate_clouds(
             sigma_shape_across_m=float(k_across * w_eq24),
             sigma_shape_width_rel=float(SHAPE_SIGMA_WIDTH_REL),
         ))
+    return tuple(out)
+
+
+# -- two cameras -------------------------------------------------------------------------------
+
+
+class NoPartnerCloudError(NoOverlapError):
+    """No cloud of the first camera is seen by the second camera (their cloud masks never overlap on the base plane)."""
+
+
+def _region_footprint(region, cam, position, ref, st, h, map_px):
+    """Map points (east, north) of an image region on the plane ``up = h`` and the map resolution [m], [m/px]."""
+    dirs, valid = cam.unproject(cam.lens.pixel_grid())
+    g = horizontal_plane_hit(st, dirs[region & valid], h)
+    g = g[np.isfinite(g[:, 0])]
+    if g.shape[0] == 0:
+        return np.zeros((0, 2)), 1.0
+    e0, e1 = g[:, 0].min(), g[:, 0].max()
+    n0, n1 = g[:, 1].min(), g[:, 1].max()
+    res = max(e1 - e0, n1 - n0, 1.0) / map_px
+    gm = georeference(region, cam, h + ref[2], position, m_per_px=res, reference=ref,
+                      extent_m=(e0 - 8 * res, e1 + 8 * res, n0 - 8 * res, n1 + 8 * res))
+    rr, cc = np.nonzero(gm.image)
+    return gm.enu(cc, rr)[:, :2], float(res)
+
+
+def _tangent_bisector(points_en_m, station_en_m, res_m):
+    """Bisector of the two vertical tangent planes through a station around a footprint.
+
+    The azimuths of the extreme rays (each map cell padded by half a cell) bound the cloud
+    whatever the height of the points that make them: a ray's azimuth does not change along
+    the ray. Returns the unit direction of the bisector (east, north) and the half angle [rad].
+    """
+    d = np.asarray(points_en_m, float) - station_en_m
+    c0 = d.mean(axis=0)
+    u = c0 / max(np.linalg.norm(c0), 1e-9)
+    ang = np.arctan2(u[0] * d[:, 1] - u[1] * d[:, 0], d @ u)
+    pad = 0.5 * res_m / np.maximum(np.linalg.norm(d, axis=1), 1e-9)
+    lo, hi = float((ang - pad).min()), float((ang + pad).max())
+    am = 0.5 * (lo + hi)
+    ub = np.array([u[0] * math.cos(am) - u[1] * math.sin(am), u[0] * math.sin(am) + u[1] * math.cos(am)])
+    return ub, 0.5 * (hi - lo)
+
+
+def locate_clouds_pair(
+    images,
+    calibrations,
+    cloud_base_altitude_m,
+    positions,
+    *,
+    stations=("A", "B"),
+    masks=None,
+    segmentation: str = "hyta",
+    cloud_base_sigma_m: float = 0.0,
+    reference=None,
+    max_zenith_deg: float = 75.0,
+    min_pixels: int = 20,
+    split: str | None = None,
+    map_px: int = 200,
+    utc=None,
+    sun_exclusion_deg: float = 20.0,
+    outline_altitude_m=None,
+) -> tuple:
+    """Locate the first camera's clouds with the help of a second camera (tangent-plane triangulation).
+
+    Each cloud of the first image is located by :func:`locate_clouds`
+    (``centroid="far_edge"``, on ``outline_altitude_m``). The same cloud
+    is found in the second image by projecting its footprint on its base
+    plane into the second camera (the region holding most of it). Each
+    camera then gives the two vertical planes through the station that
+    touch the cloud (the azimuths of its extreme pixels: exact whatever
+    the height of the points that make them, unlike the lateral extremes
+    of a footprint on a plane); their bisector is a line through the
+    cloud. The centre is the weighted least-squares point of three lines:
+    the first camera's far-edge position along its bisector (1 sigma
+    ``SHAPE_SIGMA_ALONG`` x width) and the two bisectors (1 sigma
+    ``SHAPE_SIGMA_ACROSS`` x width each). With a wide angle between the
+    two views (a near cloud, or one off the baseline's axis) the
+    bisectors triangulate the centre; with a narrow one (distant clouds)
+    the far-edge range remains and the bisectors fix the cross-track
+    position. This is two-view silhouette (visual-hull) geometry reduced
+    to its tangent planes (Laurentini 1994, doi:10.1109/34.273735); the
+    thesis (section 2.2.4) locates clouds from one camera only.
+
+    Parameters
+    ----------
+    images : sequence of two ndarray, shape (H, W, 3)
+        sRGB images of the two stations at the same time [DN].
+    calibrations : sequence of two Calibration or Camera
+    cloud_base_altitude_m : float or mapping
+        Cloud-base altitude above sea level [m], as for :func:`locate_clouds`
+        (labels of the first station).
+    positions : sequence of two position
+        The cameras' GPS positions [deg, deg, m].
+    stations : (str, str)
+        Station names for labels [-].
+    masks : (ndarray of bool, ndarray of bool), optional
+        Cloud pixels of each image; by default segmented.
+    cloud_base_sigma_m : float
+        Uncertainty of the cloud base, propagated to positions [m].
+    reference : position, optional
+        ENU origin; the first camera's position by default.
+    max_zenith_deg, min_pixels, split, map_px, utc, sun_exclusion_deg, outline_altitude_m
+        As for :func:`locate_clouds` [deg, px, -, px, -, deg, m].
+
+    Returns
+    -------
+    tuple of CloudLocation
+        The first station's clouds, in its label order; ``diagnostics``
+        adds ``centroid="pair_tangent"``, ``partner_cloud`` (the second
+        station's label, None where the cloud has no partner: then the
+        one-camera location is kept), ``view_angle_deg`` (between the two
+        bisectors) and ``one_camera_enu_m``. ``sigma_shape_along_m`` /
+        ``sigma_shape_across_m`` are the least-squares standard errors
+        along and across the line of sight.
+
+    Raises
+    ------
+    InputError
+        Not two images, calibrations and positions.
+    ImageShapeError
+        An image that does not match its calibration.
+    DegenerateGeometryError
+        The two stations coincide (zero baseline).
+    NoPartnerCloudError
+        No cloud of the first image overlaps a cloud of the second on its base plane.
+    NoDetectionError, BelowHorizonError
+        As for :func:`locate_clouds`.
+    """
+    if len(images) != 2 or len(calibrations) != 2 or len(positions) != 2:
+        raise InputError(f"images/calibrations/positions: expected two of each, got {len(images)}, "
+                         f"{len(calibrations)}, {len(positions)}")
+    names = tuple(stations)
+    if len(names) != 2:
+        raise InputError(f"stations: expected two names, got {stations!r}")
+    cams, imgs = check_views(images, calibrations, (f"images[0] ({names[0]})", f"images[1] ({names[1]})"))
+    check_baselines(positions)
+    ref = as_position(positions[0] if reference is None else reference, "reference")
+    st = stations_enu(positions, reference=ref)
+    msk = (None, None) if masks is None else masks
+    if len(msk) != 2:
+        raise InputError(f"masks: expected two masks or None, got {len(msk)}")
+    locs = locate_clouds(imgs[0], cams[0], cloud_base_altitude_m, positions[0], station=names[0], mask=msk[0],
+                         segmentation=segmentation, cloud_base_sigma_m=cloud_base_sigma_m, reference=ref,
+                         max_zenith_deg=max_zenith_deg, min_pixels=min_pixels, split=split, map_px=map_px, utc=utc,
+                         sun_exclusion_deg=sun_exclusion_deg, centroid="far_edge",
+                         outline_altitude_m=outline_altitude_m)
+    labels = []
+    for i in range(2):
+        m = mask_or_segment(msk[i], imgs[i], cams[i], segmentation, max_zenith_deg, utc, positions[i],
+                            sun_exclusion_deg)
+        if m.shape != imgs[i].shape[:2]:
+            raise ImageShapeError(f"masks[{i}]: expected shape {imgs[i].shape[:2]}, got {m.shape}")
+        m = m & view_mask(cams[i], max_zenith_deg)
+        labels.append(label_clouds_or_raise(m, min_pixels, f"images[{i}] ({names[i]})",
+                                            f" inside {max_zenith_deg:g} deg zenith", split=split)[0])
+    out, n_pair = [], 0
+    for loc in locs:
+        k = int(loc.cloud.rsplit(":", 1)[1])
+        h = float(loc.centroid_enu_m[2])
+        ena, res_a = _region_footprint(labels[0] == k, cams[0], positions[0], ref, st[0], h, map_px)
+        partner = None
+        if ena.shape[0]:
+            pts = np.column_stack([ena, np.full(ena.shape[0], h)]) - st[1]
+            pix, ok = cams[1].project(pts)
+            lb = labels[1]
+            ui = np.clip(np.round(pix[ok, 0]).astype(int), 0, lb.shape[1] - 1)
+            vi = np.clip(np.round(pix[ok, 1]).astype(int), 0, lb.shape[0] - 1)
+            ov = np.bincount(lb[vi, ui], minlength=int(lb.max()) + 1)
+            ov[0] = 0
+            if ov.size > 1 and ov.max() > 0:
+                partner = int(ov.argmax())
+        if partner is None:
+            out.append(dataclasses.replace(loc, diagnostics={**loc.diagnostics, "centroid": "pair_tangent",
+                                                             "partner_cloud": None}))
+            continue
+        enb, res_b = _region_footprint(labels[1] == partner, cams[1], positions[1], ref, st[1], h, map_px)
+        ua, _ = _tangent_bisector(ena, st[0, :2], res_a)
+        ub, _ = _tangent_bisector(enb, st[1, :2], res_b)
+        va, vb = np.array([-ua[1], ua[0]]), np.array([-ub[1], ub[0]])
+        c1 = np.asarray(loc.centroid_enu_m[:2], float)
+        w = max(loc.width_eq24_m, 1e-6)
+        s_al, s_ac = SHAPE_SIGMA_ALONG * w, SHAPE_SIGMA_ACROSS * w
+        mat = np.array([ua, va, vb])
+        y = np.array([ua @ c1, va @ st[0, :2], vb @ st[1, :2]])
+        wt = np.array([1 / s_al ** 2, 1 / s_ac ** 2, 1 / s_ac ** 2])
+        normal_inv = np.linalg.inv(mat.T @ (wt[:, None] * mat))
+        c = normal_inv @ (mat.T @ (wt * y))
+        # Covariance (sandwich): the two bisectors' shape errors are not independent; two
+        # cameras that see the cloud from nearly the same direction see the same side of it,
+        # so their errors are taken to correlate as the cosine of the angle between the views.
+        rho = float(np.clip(ua @ ub, 0.0, 1.0))
+        err_cov = np.diag([s_al ** 2, s_ac ** 2, s_ac ** 2])
+        err_cov[1, 2] = err_cov[2, 1] = rho * s_ac ** 2
+        gain = normal_inv @ (mat.T * wt)
+        cov = gain @ err_cov @ gain.T
+        centroid = np.array([c[0], c[1], h])
+        dist, bearing, slant = distance_bearing(centroid, st[0])
+        zen = math.degrees(math.atan2(dist, h - st[0, 2]))
+        r_hat = (c - st[0, :2]) / max(np.linalg.norm(c - st[0, :2]), 1e-9)
+        x_hat = np.array([-r_hat[1], r_hat[0]])
+        lat, lon, _ = enu_to_geodetic(centroid, ref)
+        n_pair += 1
+        out.append(dataclasses.replace(
+            loc, centroid_enu_m=centroid, latitude_deg=float(lat), longitude_deg=float(lon), distance_m=float(dist),
+            bearing_deg=float(bearing), slant_range_m=float(slant), zenith_deg=zen,
+            sigma_position_m=float(cloud_base_sigma_m) * float(dist) / max(h - st[0, 2], 1e-9),
+            sigma_shape_along_m=float(math.sqrt(r_hat @ cov @ r_hat)),
+            sigma_shape_across_m=float(math.sqrt(x_hat @ cov @ x_hat)),
+            diagnostics={**loc.diagnostics, "centroid": "pair_tangent", "partner_cloud": f"{names[1]}:{partner}",
+                         "view_angle_deg": float(math.degrees(math.acos(float(np.clip(ua @ ub, -1.0, 1.0))))),
+                         "one_camera_enu_m": [float(c1[0]), float(c1[1])]}))
+    if n_pair == 0:
+        raise NoPartnerCloudError(
+            f"images[1] ({names[1]}): none of the {len(locs)} cloud(s) of {names[0]} overlaps a cloud of "
+            f"{names[1]} on its base plane; expected two views of the same sky")
     return tuple(out)

@@ -1,0 +1,146 @@
+"""Two-camera cloud location (``georef.locate_clouds_pair``) on analytic renders.
+
+An ellipsoidal cloud elongated along the first camera's line of sight: the
+one-camera far-edge centre (``far - width/2``) assumes a footprint as long as
+it is wide and falls short of the truth by half the excess length; the second
+camera's tangent-plane bisector sees the length from the side.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pymap3d
+import pytest
+
+from allsky_core.errors import DegenerateGeometryError, ImageShapeError, InputError, NoOverlapError
+from allsky_core.geometry.georef import NoPartnerCloudError, locate_clouds, locate_clouds_pair
+
+import geometry_skysim as sky
+
+SITE0 = (53.28, -9.06, 0.0)
+_lat, _lon, _ = pymap3d.enu2geodetic(500.0, 0.0, 0.0, *SITE0)
+SITE_B = (float(_lat), float(_lon), 0.0)
+
+
+def render_ellipsoid(cam, station_enu, centre, base_m, a_m, b_m, height_m, azimuth_deg=0.0, ss=2):
+    """uint8 RGB image of a half-ellipsoid cloud above ``base_m``: semi-axes ``a_m`` along
+    ``azimuth_deg`` (clockwise from north), ``b_m`` across it, ``height_m`` up; base grey 150, top white 235."""
+    h, w = cam.lens.height, cam.lens.width
+    off = (np.arange(ss) + 0.5) / ss - 0.5
+    acc = np.zeros((h, w, 3))
+    grid = cam.lens.pixel_grid()
+    o = np.asarray(station_enu, float) - [centre[0], centre[1], base_m]
+    az = math.radians(azimuth_deg)
+    ax_a = np.array([math.sin(az), math.cos(az), 0.0])  # major axis (east, north)
+    ax_b = np.array([math.cos(az), -math.sin(az), 0.0])
+    scale = np.array([a_m, b_m, height_m])
+
+    def to_unit(v):
+        return np.stack([v @ ax_a, v @ ax_b, v[..., 2]], axis=-1) / scale
+
+    ou = to_unit(o)
+    for du in off:
+        for dv in off:
+            d, valid = cam.unproject(grid + [du, dv])
+            col = np.where(valid[..., None], sky.SKY, 0.0)
+            du_ = to_unit(d)
+            with np.errstate(divide="ignore", invalid="ignore"):
+                tb = -ou[2] / du_[..., 2]
+                xb, yb = ou[0] + tb * du_[..., 0], ou[1] + tb * du_[..., 1]
+                base_hit = valid & (tb > 0) & (xb**2 + yb**2 <= 1.0)
+                a = np.sum(du_**2, axis=-1)
+                b = 2 * np.sum(ou * du_, axis=-1)
+                c = float(ou @ ou) - 1.0
+                disc = b * b - 4 * a * c
+                t = (-b - np.sqrt(disc)) / (2 * a)
+                z = ou[2] + t * du_[..., 2]
+                top_hit = valid & (disc >= 0) & (t > 0) & (z >= 0)
+            col = np.where(top_hit[..., None], 235.0, col)
+            col = np.where(base_hit[..., None], 150.0, col)
+            acc += col
+    return np.clip(np.round(acc / ss**2), 0, 255).astype(np.uint8)
+
+
+def _mask(img):
+    return img[..., 0] > 100  # sky red is 60, cloud faces 150-235
+
+
+@pytest.fixture(scope="module")
+def elongated():
+    cam = sky.camera("equidistant", 160)
+    centre = (0.0, 800.0)  # due north of A; B sees it 32 deg off A's line of sight
+    kw = dict(centre=centre, base_m=1000.0, a_m=400.0, b_m=200.0, height_m=300.0, azimuth_deg=0.0)
+    ia = render_ellipsoid(cam, [0.0, 0.0, 0.0], **kw)
+    ib = render_ellipsoid(cam, [500.0, 0.0, 0.0], **kw)
+    return cam, ia, ib, np.array(centre)
+
+
+def test_pair_beats_one_camera_on_an_elongated_cloud(elongated):
+    cam, ia, ib, centre = elongated
+    ma, mb = _mask(ia), _mask(ib)
+    one = locate_clouds(ia, cam, 1000.0, SITE0, mask=ma)
+    pair = locate_clouds_pair([ia, ib], [cam, cam], 1000.0, [SITE0, SITE_B], masks=(ma, mb))
+    assert len(one) == len(pair) == 1
+    e1 = np.linalg.norm(one[0].centroid_enu_m[:2] - centre)
+    e2 = np.linalg.norm(pair[0].centroid_enu_m[:2] - centre)
+    # one camera: the far edge (1200 m) minus half the cross-track width (200 m) = 1000 m, 200 m long
+    assert e1 > 150.0
+    assert e2 < 0.7 * e1
+    d = pair[0].diagnostics
+    assert d["centroid"] == "pair_tangent" and d["partner_cloud"] == "B:1"
+    # the bisectors are those of the vertical planes through each station tangent to the base ellipse
+    # (the widest section of a half-ellipsoid): A's is due north, B's from the ellipse's extreme azimuths
+    phi = np.linspace(0.0, 2 * np.pi, 20001)
+    az_b = np.degrees(np.arctan2(200.0 * np.cos(phi) - 500.0, 800.0 + 400.0 * np.sin(phi)))
+    assert d["view_angle_deg"] == pytest.approx(-0.5 * (az_b.min() + az_b.max()), abs=1.0)
+    assert d["one_camera_enu_m"] == pytest.approx(one[0].centroid_enu_m[:2].tolist())
+    # the least-squares errors: the second view shortens the along-track sigma, not below the
+    # cross-track one of a single bisector, and the records carry them
+    assert 0 < pair[0].sigma_shape_along_m < one[0].sigma_shape_along_m
+    recs = {r["quantity"]: r for r in pair[0].records("A")}
+    assert recs["cloud_distance_m"]["estimate"] == pytest.approx(pair[0].distance_m)
+    assert recs["cloud_distance_m"]["sigma"] == pytest.approx(pair[0].sigma_shape_along_m)
+
+
+def test_pair_matches_one_camera_on_a_round_dome():
+    # a round cloud: both locations are right; the pair must not make it worse
+    cam = sky.camera("equidistant", 128)
+    centre = (-300.0, 900.0)
+    kw = dict(centre=centre, base_m=1000.0, a_m=250.0, b_m=250.0, height_m=250.0)
+    ia = render_ellipsoid(cam, [0.0, 0.0, 0.0], **kw)
+    ib = render_ellipsoid(cam, [500.0, 0.0, 0.0], **kw)
+    one = locate_clouds(ia, cam, 1000.0, SITE0, mask=_mask(ia))[0]
+    pair = locate_clouds_pair([ia, ib], [cam, cam], 1000.0, [SITE0, SITE_B], masks=(_mask(ia), _mask(ib)))[0]
+    rng = math.hypot(*centre)
+    e1 = np.linalg.norm(one.centroid_enu_m[:2] - centre) / rng
+    e2 = np.linalg.norm(pair.centroid_enu_m[:2] - centre) / rng
+    assert e2 < 0.02
+    assert e2 <= e1 + 0.005
+
+
+def test_no_common_cloud_raises(elongated):
+    cam, ia, _, _ = elongated
+    # B sees another cloud, south of the baseline: nothing of A's cloud in B's mask
+    ib = render_ellipsoid(cam, [500.0, 0.0, 0.0], centre=(500.0, -900.0), base_m=1000.0, a_m=200.0, b_m=200.0,
+                          height_m=200.0)
+    with pytest.raises(NoPartnerCloudError, match=r"images\[1\] \(B\).*overlaps"):
+        locate_clouds_pair([ia, ib], [cam, cam], 1000.0, [SITE0, SITE_B], masks=(_mask(ia), _mask(ib)))
+    assert issubclass(NoPartnerCloudError, NoOverlapError)
+
+
+def test_zero_baseline_raises(elongated):
+    cam, ia, ib, _ = elongated
+    with pytest.raises(DegenerateGeometryError, match="baseline"):
+        locate_clouds_pair([ia, ib], [cam, cam], 1000.0, [SITE0, SITE0], masks=(_mask(ia), _mask(ib)))
+
+
+def test_bad_shapes_and_counts_raise(elongated):
+    cam, ia, ib, _ = elongated
+    with pytest.raises(ImageShapeError, match=r"images\[1\] \(B\).*128x128 px.*160x160"):
+        locate_clouds_pair([ia, ib[:128, :128]], [cam, cam], 1000.0, [SITE0, SITE_B])
+    with pytest.raises(ImageShapeError, match=r"masks\[1\]"):
+        locate_clouds_pair([ia, ib], [cam, cam], 1000.0, [SITE0, SITE_B], masks=(_mask(ia), _mask(ib)[:100]))
+    with pytest.raises(InputError, match="expected two of each"):
+        locate_clouds_pair([ia], [cam], 1000.0, [SITE0])
