@@ -19,9 +19,10 @@ silhouette, formed by the sides: 10-13 % high. The far outline of a cloud
 (outward normal facing away from every station) is the base's edge in all
 views, so the sweep compares the reprojected cloud MASKS there: per far-edge
 map pixel, the height minimising the local mask mismatch (5 px box of
-``|mask_A - mask_B(h)|``, log-spaced fine sweep, parabola), then the lower
-quantile 0.20 of these heights (the rounded base edge lies some 2-4 % above the
-flat base; the base is the lowest consistent height). The masks are
+``|mask_A - mask_B(h)|``, log-spaced fine sweep, parabola), then a lower
+quantile (0.05) of the heights of the near-frontier pixels (below; the
+rounded base edge lies some 2-4 % above the flat base; the base is the
+lowest consistent height). The masks are
 grey-level near their outline (``subpixel=True``,
 :func:`~allsky_core.geometry._common.soft_cloud_mask`): a binary outline
 moves in whole pixels, which at 128-256 px is several per cent of the
@@ -32,6 +33,23 @@ cloud sets) after the change to grey-level outlines. On a continuous
 textured layer this target is wrong (far outlines are random there): use
 ``target="base"``.
 
+Only near-frontier pixels enter that quantile (``frontier_cos=0.8``: the
+outline normal on the map within 37 deg of the baseline). A silhouette is
+the contour generator of its own view; two views' silhouettes meet on the
+surface only at frontier points, where the surface's tangent plane holds
+the baseline (Cipolla & Giblin 2000, ch. 6): on the plane map, where the
+outline normal is along the baseline, the direction in which a change of
+height moves the other view's outline. Elsewhere the two outlines are
+different parts of the cloud, and an offset ``d`` between them (in ground
+slope) gives a height error ``d h / |n . b|`` that grows as the normal turns
+across the baseline. On the benchmark's volume clouds at 3000 m the
+per-pixel heights on outline arcs 50-70 deg off the baseline were 10-25 %
+low (the -13 % orthographic outlier) and a plain lower quantile of all
+pixels ran low at 3000 m and high at 500-1500 m. The near-frontier heights
+are tight (about 4 % spread) but sit on the rounded base edge, 1-3 % above
+the base: their spread (MAD of the far-outline heights) is added to the
+bootstrap sigma.
+
 With more than two stations the score is the mean ZNCC of every other
 station's map against the first's (a joint sweep for a network).
 
@@ -39,6 +57,8 @@ References
 ----------
 Collins, R. T. (1996). A space-sweep approach to true multi-image matching.
 CVPR 1996, 358-363. doi:10.1109/CVPR.1996.517097
+Cipolla, R., Giblin, P. (2000). Visual Motion of Curves and Surfaces.
+Cambridge University Press (frontier points: ch. 6).
 Thesis (seed 000), section 2.2.2 (geo-referencing onto the cloud-base plane).
 """
 
@@ -183,7 +203,7 @@ def cloud_base_plane_sweep(
     window_px: int = 9,
     smooth_px: float = 1.0,
     target: str = "edge",
-    edge_quantile: float | None = 0.2,
+    edge_quantile: float | None = 0.05,
     far_cos: float = 0.5,
     min_texture: float = 2.0,
     tile_px: int = 24,
@@ -196,6 +216,7 @@ def cloud_base_plane_sweep(
     utc=None,
     sun_exclusion_deg: float = 20.0,
     subpixel: bool = True,
+    frontier_cos: float | None = 0.8,
 ) -> CloudBaseResult:
     """Cloud-base altitude by plane sweep over two or more stations.
 
@@ -231,8 +252,11 @@ def cloud_base_plane_sweep(
         higher, while the far outline is the base edge in all views and the
         interior is mostly base seen from below; ``"all"``: the whole cloud.
     edge_quantile : float or None
-        Quantile of the per-pixel far-outline heights (``target="edge"``);
-        None: the lower mode (:func:`~allsky_core.geometry.results.lower_mode`) [-].
+        Quantile of the per-pixel far-outline heights (``target="edge"``) of
+        the near-frontier pixels (``frontier_cos``); None: the lower mode
+        (:func:`~allsky_core.geometry.results.lower_mode`). 0.05 was chosen
+        on the benchmark's bench clouds with ``frontier_cos=0.8``; with
+        ``frontier_cos=None`` the previous setting was 0.2 [-].
     far_cos : float
         A far-outline pixel's outward normal makes an angle with the
         direction from every station whose cosine exceeds this [-].
@@ -261,6 +285,12 @@ def cloud_base_plane_sweep(
     subpixel : bool
         ``target="edge"``: compare grey-level (sub-pixel) outlines instead of
         binary masks (module notes).
+    frontier_cos : float or None
+        ``target="edge"``: use the far-outline pixels whose outline normal
+        on the map makes an angle with the baseline whose |cos| exceeds this
+        (near-frontier pixels, module notes), and add the spread of the
+        outline heights to each cloud's sigma; None: every far-outline pixel
+        and the bootstrap sigma alone (the previous behaviour) [-].
 
     Returns
     -------
@@ -312,7 +342,7 @@ def cloud_base_plane_sweep(
                            sun_exclusion_deg=sun_exclusion_deg, heights_m=heights_m, min_height_m=min_height_m,
                            max_height_m=max_height_m, n_coarse=n_coarse, far_cos=far_cos,
                            quantile=edge_quantile, min_overlap_px=min_overlap_px, n_bootstrap=n_bootstrap,
-                           seed=seed, subpixel=subpixel)
+                           seed=seed, subpixel=subpixel, frontier_cos=frontier_cos)
         if res is not None:
             return res
         target = "base"  # too little far outline: fall back to the ZNCC sweep
@@ -490,14 +520,67 @@ def _log_parabola(hs, cost):
     return np.where(ok, out, np.nan), cost[i, cols]
 
 
+def _weighted_quantile(values, weights, q: float) -> float:
+    """Quantile ``q`` of ``values`` with ``weights`` (midpoints of the cumulative weight, linear between) [unit of values]."""
+    v = np.asarray(values, float)
+    w = np.asarray(weights, float)
+    o = np.argsort(v)
+    v, w = v[o], w[o]
+    c = (np.cumsum(w) - 0.5 * w) / w.sum()
+    return float(np.interp(q, c, v))
+
+
+def _outline_precision(cams, k, enu, h_c, alt0, qe, qn, sl, ri, ci, ne, nn, mu0, mv0):
+    """Per-pixel weight of a far-outline height, and the |cos| of its outline normal to the baseline.
+
+    Changing the plane height by d(log h) moves station k's outline on the
+    map by ``b d(log h) / h`` (``b`` the horizontal baseline, ``h`` the
+    height above station k): along the outline normal ``n`` that is
+    ``|n . b| / h`` in ground slope. An outline noise of 1 image pixel in
+    camera c moves the map outline by ``|J_c^-T n|`` map pixels along ``n``
+    (``J_c`` the Jacobian of image pixels per map pixel, from the remap
+    coordinates, so any lens and mount), hence
+    ``var(log h) ~ (|J_0^-T n|^2 + |J_k^-T n|^2) / (|n . b| / (h dq))^2``
+    (``dq`` the slope per map pixel) per px^2 of outline noise. Returns its
+    inverse (the weight) and ``|n . b| / |b|`` per pixel.
+    """
+    dq = abs(float(qe[0, 1] - qe[0, 0])) or 1e-9
+    horiz = enu[k, :2] - enu[0, :2]
+    hk = max(h_c - (enu[k, 2] - enu[0, 2]), 1e-6)
+    n2 = np.stack([ne[sl][ri, ci], nn[sl][ri, ci]], axis=-1)
+    s = np.abs(n2 @ horiz) / hk / dq  # map px of outline shift along n per unit log h
+    cosb = np.abs(n2 @ horiz) / (np.hypot(*horiz) + 1e-12)
+    mu, mv, _ = plane_maps(cams[k], enu[k], h_c, qe[sl], qn[sl])
+    var = np.zeros(ri.size)
+    # map (row, col): east = +col, north = -row, so n = (east, north) is (d col, d row) = (n_e, -n_n)
+    nm = np.stack([n2[:, 0], -n2[:, 1]], axis=-1)
+    for u, v in ((mu0[sl], mv0[sl]), (mu, mv)):
+        du_r, du_c = np.gradient(u.astype(float))
+        dv_r, dv_c = np.gradient(v.astype(float))
+        J = np.stack([np.stack([du_c[ri, ci], du_r[ri, ci]], -1), np.stack([dv_c[ri, ci], dv_r[ri, ci]], -1)], -2)
+        ok = np.all(np.abs(J) < 1e3, axis=(-2, -1)) & (np.abs(np.linalg.det(J)) > 1e-9)
+        J = np.where(ok[:, None, None], J, np.eye(2))
+        m = np.linalg.solve(np.swapaxes(J, -1, -2), nm[..., None])[..., 0]  # J^-T n
+        var += np.where(ok, np.sum(m * m, -1), np.inf)
+    with np.errstate(divide="ignore"):
+        w = s * s / var
+    return np.where(np.isfinite(w), w, 0.0), cosb
+
+
 def _far_edge_sweep(lab_map, val0, other_masks, cams, enu, qe, qn, hs, names, labels, alt0, *,
                     far_cos, quantile, fine_span, n_fine, cost_box_px, max_cost, min_edge_px,
-                    n_bootstrap, seed, tile_px, ref_soft=None, soft_masks=None):
+                    n_bootstrap, seed, tile_px, ref_soft=None, soft_masks=None, frontier_cos=None):
     """Per-cloud base heights from the far outline (see :func:`cloud_base_plane_sweep`, ``target="edge"``).
 
     The coarse sweep (which clouds are accepted, and near which height) always compares the binary
     masks; with ``ref_soft`` (the first image's soft mask on the map) and ``soft_masks`` (the other
     images' soft masks) the fine per-pixel sweep compares grey-level outlines.
+
+    With ``frontier_cos`` (a cosine), the estimate is the quantile of the pixels whose outline
+    normal makes an angle with the baseline whose |cos| exceeds it (near-frontier pixels;
+    :func:`cloud_base_plane_sweep`, module notes); when fewer than ``min_edge_px`` are left, the
+    quantile of all pixels weighted by their precision (:func:`_outline_precision`). None: the
+    plain quantile of all pixels.
 
     Returns a list of (label, k, heights, weights-free per-pixel heights, tiles, coarse cost) per cloud.
     """
@@ -507,6 +590,8 @@ def _far_edge_sweep(lab_map, val0, other_masks, cams, enu, qe, qn, hs, names, la
     f0_fine = f0_bin if ref_soft is None else cv2.GaussianBlur(np.asarray(ref_soft, np.float32), (0, 0), 1.0)
     fine_masks = other_masks if soft_masks is None else soft_masks
     ne, nn, _ = _outward_normals(seg)
+    mu_ref, mv_ref = (plane_maps(cams[0], enu[0], 1.0, qe, qn)[:2] if frontier_cos is not None
+                      else (None, None))
     edge = seg & ~cv2.erode(seg.astype(np.uint8), np.ones((3, 3), np.uint8)).astype(bool)
     qnorm = np.hypot(qe, qn) + 1e-9
     far0 = (ne * qe + nn * qn) / qnorm > far_cos
@@ -518,7 +603,7 @@ def _far_edge_sweep(lab_map, val0, other_masks, cams, enu, qe, qn, hs, names, la
         return (ne * de + nn * dn) / (np.hypot(de, dn) + 1e-9) > far_cos
 
     def cost_map(k, h, sl=(slice(None), slice(None)), fine=False):
-        mu, mv, val = plane_maps(cams[k], enu[k], h + alt0, qe[sl], qn[sl])
+        mu, mv, val = plane_maps(cams[k], enu[k], h, qe[sl], qn[sl])  # h: height above the first station
         src = (fine_masks if fine else other_masks)[k]
         mk = cv2.remap(src.astype(np.float32), mu, mv, cv2.INTER_LINEAR, borderValue=0.0)
         if src.dtype == bool:
@@ -559,7 +644,7 @@ def _far_edge_sweep(lab_map, val0, other_masks, cams, enu, qe, qn, hs, names, la
 
         def fine_pass(h_c):
             fh = np.geomspace(h_c / fine_span, h_c * fine_span, n_fine)
-            hts, tls = [], []
+            hts, tls, wts, fro = [], [], [], []
             for k in range(1, len(cams)):
                 s = sel0[k_lab] & far_k(k, h_c)
                 ri, ci = np.nonzero(s[box])
@@ -575,39 +660,69 @@ def _far_edge_sweep(lab_map, val0, other_masks, cams, enu, qe, qn, hs, names, la
                 good = V & np.isfinite(hp) & (cmin < max_cost)
                 hts.append(hp[good])
                 tls.append(((ri[good] + r0) // tile_px) * 100000 + (ci[good] + c0) // tile_px + k * 10**10)
-            return hts, tls
+                if frontier_cos is not None:
+                    w, cb = _outline_precision(cams, k, enu, h_c, alt0, qe, qn, box, ri[good], ci[good], ne, nn,
+                                               mu_ref, mv_ref)
+                    wts.append(w)
+                    fro.append(cb > frontier_cos)
+            return hts, tls, wts, fro
 
-        hts, tls = fine_pass(h0)
+        hts, tls, wts, fro = fine_pass(h0)
         if soft_masks is not None and hts and sum(x.size for x in hts) >= min_edge_px:
             # the coarse (binary) peak can sit whole pixels of parallax off: centre the grey-level pass again
             h1 = float(np.median(np.concatenate(hts)))
             if abs(math.log(h1 / h0)) > math.log(1.05):
-                hts, tls = fine_pass(h1)
+                hts, tls, wts, fro = fine_pass(h1)
         if not hts:
             continue
         hp = np.concatenate(hts)
         tl = np.concatenate(tls)
         if hp.size < min_edge_px:
             continue
-        stat = (lambda x: float(np.quantile(x, quantile))) if quantile is not None else lower_mode
-        est = stat(hp)
-        tiles, tid = np.unique(tl, return_inverse=True)
+        n_frontier = 0
+        use, wt = np.ones(hp.size, bool), None
+        if frontier_cos is not None:
+            wt = np.concatenate(wts)
+            use = np.concatenate(fro) & (wt > 0)
+            n_frontier = int(use.sum())
+            if n_frontier >= min_edge_px:
+                wt = None  # near-frontier pixels: their precisions differ little, a plain quantile
+            else:
+                use = wt > 0  # too few: every pixel, weighted by its precision
+            if not use.any():
+                use, wt = np.ones(hp.size, bool), None
+
+        def stat(x, w):
+            if quantile is None:
+                return lower_mode(x)
+            return float(np.quantile(x, quantile)) if w is None else _weighted_quantile(x, w, quantile)
+
+        hu, wu = hp[use], (wt[use] if wt is not None else None)
+        est = stat(hu, wu)
+        tiles, tid = np.unique(tl[use], return_inverse=True)
         boots = []
         if tiles.size >= 3:
-            groups = [hp[tid == t] for t in range(tiles.size)]
+            groups = [np.flatnonzero(tid == t) for t in range(tiles.size)]
             for _ in range(n_bootstrap):
                 pick = rng.integers(0, tiles.size, tiles.size)
-                boots.append(stat(np.concatenate([groups[p] for p in pick])))
+                ix = np.concatenate([groups[p] for p in pick])
+                boots.append(stat(hu[ix], wu[ix] if wu is not None else None))
         sigma = float(np.std(boots, ddof=1)) if len(boots) >= 2 else math.nan
         med = float(np.median(hp))
         spread = float(np.median(np.abs(hp - med)) * 1.4826)
+        sigma_sampling = sigma
+        if frontier_cos is not None:
+            # shape term: the far outline's height varies around the cloud (rounded edges, bulging
+            # sides) by its spread, and where on it the base edge lies is unknown
+            sigma = float(math.hypot(sigma if np.isfinite(sigma) else 0.0, spread))
         out.append(CloudBaseEstimate(
             cloud=f"{names[0]}:{k_lab}", pixel=tuple(representative_pixel(labels, k_lab)),
             altitude_m=est + alt0, height_m=est, sigma_m=sigma, spread_m=spread,
             ci95=(est + alt0 - 1.96 * sigma, est + alt0 + 1.96 * sigma), n_points=int(hp.size),
             diagnostics={"target": "edge", "coarse_peak_m": h0, "at_sweep_limit": bool(at_limit),
                          "median_height_m": med, "median_altitude_m": med + alt0, "quantile": quantile,
-                         "n_tiles": int(tiles.size),
+                         "n_tiles": int(tiles.size), "n_frontier": n_frontier, "frontier_cos": frontier_cos,
+                         "sigma_sampling_m": sigma_sampling,
                          "min_coarse_cost": float(np.nanmin(cc))},
         ))
     return out, coarse
@@ -625,7 +740,7 @@ def _sweep_heights(heights_m, min_height_m, max_height_m, n_coarse) -> np.ndarra
 
 def _edge_result(imgs, cams, enu, positions, names, labels, lab_map, val0, qe, qn, alt0, *, segmentation,
                  max_zenith_deg, utc, sun_exclusion_deg, heights_m, min_height_m, max_height_m, n_coarse,
-                 far_cos, quantile, min_overlap_px, n_bootstrap, seed, subpixel=False):
+                 far_cos, quantile, min_overlap_px, n_bootstrap, seed, subpixel=False, frontier_cos=None):
     """``target="edge"``: the CloudBaseResult, or None when no cloud has enough far outline."""
     masks = [None] + [_cloud_mask(imgs[k], cams[k], segmentation, max_zenith_deg, utc, positions[k], sun_exclusion_deg)
                       for k in range(1, len(imgs))]
@@ -638,7 +753,7 @@ def _edge_result(imgs, cams, enu, positions, names, labels, lab_map, val0, qe, q
         ref_soft = np.where(val0, cv2.remap(soft0, mu0, mv0, cv2.INTER_LINEAR, borderValue=0.0), 0.0)
     edge = _edge_clouds(lab_map, val0, masks, cams, enu, qe, qn, hs, names, labels, alt0, far_cos=far_cos,
                         quantile=quantile, n_bootstrap=n_bootstrap, seed=seed, ref_soft=ref_soft,
-                        soft_masks=soft)
+                        soft_masks=soft, frontier_cos=frontier_cos)
     if edge is None:
         return None
     est, coarse, clouds, pooled, scene, rejected = edge
@@ -654,7 +769,7 @@ def _edge_result(imgs, cams, enu, positions, names, labels, lab_map, val0, qe, q
 
 
 def _edge_clouds(lab_map, val0, masks, cams, enu, qe, qn, hs, names, labels, alt0, *, far_cos, quantile,
-                 n_bootstrap, seed, ref_soft=None, soft_masks=None):
+                 n_bootstrap, seed, ref_soft=None, soft_masks=None, frontier_cos=None):
     """:func:`_far_edge_sweep` with the fixed settings of ``target="edge"``, and the clouds it accepts.
 
     Returns
@@ -669,7 +784,7 @@ def _edge_clouds(lab_map, val0, masks, cams, enu, qe, qn, hs, names, labels, alt
     est, coarse = _far_edge_sweep(lab_map, val0, masks, cams, enu, qe, qn, hs, names, labels, alt0,
                                   far_cos=far_cos, quantile=quantile, fine_span=1.4, n_fine=41, cost_box_px=5,
                                   max_cost=0.3, min_edge_px=8, n_bootstrap=n_bootstrap, seed=seed, tile_px=8,
-                                  ref_soft=ref_soft, soft_masks=soft_masks)
+                                  ref_soft=ref_soft, soft_masks=soft_masks, frontier_cos=frontier_cos)
     clouds = [e for e in est if np.isfinite(e.height_m) and not e.diagnostics["at_sweep_limit"]]
     if not clouds:
         return None

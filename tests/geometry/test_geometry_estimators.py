@@ -412,3 +412,51 @@ def test_plane_sweep_default_on_a_layer_falls_back_with_grey_level_outlines():
     b = sky.render_plane(cam, [500, 0, 0], h, field)
     r = cloud_base_plane_sweep([a, b], [cam, cam], [SITE, pos(500, 0)])
     assert abs(r.altitude_m - SITE[2] - h) / h < 0.02
+
+
+def _two_boxes(h):
+    w = 0.35 * h
+    return [([0.6 * h, 0.3 * h, h], [0.6 * h + w, 0.3 * h + w, 1.4 * h]),
+            ([-0.9 * h - w, -0.5 * h - w, h], [-0.9 * h, -0.5 * h, 1.4 * h])]
+
+
+def test_plane_sweep_edge_height_does_not_depend_on_the_station_altitude():
+    # The far-outline sweep once put the other station's plane at h + station altitude: the height came out
+    # low by the station altitude (22 m, 4.6 % of a 478 m base, on the rendered benchmark).
+    cam = sky.camera("equidistant", 128)
+    h = 1500.0
+    a = sky.render_boxes(cam, [0, 0, 0], _two_boxes(h))
+    b = sky.render_boxes(cam, [500, 0, 0], _two_boxes(h))
+    heights = []
+    for alt in (0.0, 400.0):
+        site = (SITE[0], SITE[1], alt)
+        r = cloud_base_plane_sweep([a, b], [cam, cam], [site, pymap3d.enu2geodetic(500, 0, 0, *site)])
+        heights.append(sorted(c.height_m for c in r.clouds))
+        assert all(c.altitude_m == pytest.approx(c.height_m + alt) for c in r.clouds)
+    assert np.allclose(heights[0], heights[1], atol=1.0)
+    assert all(abs(x - h) / h < 0.02 for x in heights[0])
+
+
+def test_plane_sweep_frontier_pixels_on_boxes():
+    # Box clouds at 128 px: every far outline is the base edge, but where the outline normal is across the
+    # baseline (the north faces, |cos| ~ 0) a change of height slides the other view's outline along itself:
+    # those per-pixel heights are noise. The quantile of all pixels was 4.6 % low on the north-east box at
+    # 1500 m; the near-frontier pixels (default frontier_cos=0.8) give the base within 2.5 %, and each
+    # cloud's 95 % interval holds it.
+    cam = sky.camera("equidistant", 128)
+    new, old = [], []
+    for h in (1500.0, 2800.0):
+        a = sky.render_boxes(cam, [0, 0, 0], _two_boxes(h))
+        b = sky.render_boxes(cam, [500, 0, 0], _two_boxes(h))
+        r = cloud_base_plane_sweep([a, b], [cam, cam], [SITE, pos(500, 0)])
+        p = cloud_base_plane_sweep([a, b], [cam, cam], [SITE, pos(500, 0)], frontier_cos=None, edge_quantile=0.2)
+        assert len(r.clouds) == len(p.clouds) == 2
+        for c in r.clouds:
+            assert c.diagnostics["n_frontier"] >= 8 and c.diagnostics["frontier_cos"] == 0.8
+            assert abs(c.height_m - h) <= 1.96 * c.sigma_m
+            assert not c.sigma_m < c.diagnostics["sigma_sampling_m"]  # sampling (NaN: too few tiles) + shape
+            new.append(abs(c.height_m - h) / h)
+        old.extend(abs(c.height_m - h) / h for c in p.clouds)
+        assert all(c.diagnostics["n_frontier"] == 0 for c in p.clouds)
+    assert max(new) < 0.025 and np.median(new) < 0.015
+    assert max(old) > 0.04  # the all-pixel quantile on the same boxes
