@@ -64,9 +64,39 @@ goal is not met, and the position got slightly worse on the validation clouds.
 cameras) covered the truth, before -> after the shape term
 (``georef.SHAPE_SIGMA_*``, chosen on these 48 clouds): distance 35 -> 46,
 east 32 -> 46, north 33 -> 46, eq. 2.4 width 9 -> 45, Feret width 13 -> 48 of
-48. The worst base error (orthographic, volume, 3000 m: -13 %) comes from a
+48. The worst base error (orthographic, volume, 3000 m: -13 %) came from a
 broad lower tail of the per-pixel outline heights (a fifth of them 13-20 %
 low), not from quantisation.
+
+Far-outline sweep, two changes (``planesweep`` module notes): the other
+station's plane had been put at the height plus the station altitude (heights
+22 m low: -4.6 % at 500 m, hiding part of the outline's rise above the
+base), and the quantile now takes only near-frontier pixels (outline normal
+within 37 deg of the baseline; ``frontier_cos=0.8``, quantile 0.2 -> 0.05,
+chosen on the bench clouds) with the outline-height spread in the sigma.
+Height above the station as the reference, surface / volume, before -> after:
+
+==================================  ==========================  ==========================
+plane_sweep base                    bench clouds                validation clouds
+==================================  ==========================  ==========================
+median |rel. error|                 0.012/0.021 -> 0.030/0.021  0.018/0.018 -> 0.015/0.025
+worst cloud                         0.031/0.129 -> 0.062/0.083  0.047/0.058 -> 0.032/0.095
+95 % interval holds the truth       8/10 -> 9/11 of 12          8/11 -> 12/11 of 12
+==================================  ==========================  ==========================
+
+Over all 48 clouds 1.74 % -> 2.19 % (volume per projection, both sets:
+equidistant 2.3 -> 4.2, equisolid 1.4 -> 3.0, orthographic 1.5 -> 1.6,
+stereographic 2.6 -> 2.8 %; with the altitude fix alone, all pixels and
+quantile 0.2: 3.3 % volume, 2.7 % surface, worst 12.5 %). The mean signed
+error per base height and cloud set is now 0 to +5 % at every height (the
+near-frontier outline is the rounded base edge, above the base); on the
+volume clouds it was 0 to +3 % at 500-1500 m and -3 to -5 % at 3000 m. The
+2 % goal per projection is not met. The
+one-camera edge approach shares the sweep and the altitude fix: 3.0 % ->
+4.5 % over the 48 clouds (its quantile 0.25 was chosen with the offset).
+The position and cloud-top figures above predate both changes; after them,
+``georef_far_outline_alt`` (this script's metric, bench / validation) went
+0.035/0.033 -> 0.038/0.047 (volume) and 0.023/0.025 -> 0.027/0.031 (surface).
 
 Cloud top (at the plane-sweep base; median / max |relative error| of the top,
 intervals holding the truth of clouds measured; bench clouds | validation clouds):
