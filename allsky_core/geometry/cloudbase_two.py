@@ -30,11 +30,13 @@ Fischler, M. A. and Bolles, R. C. (1981). Random sample consensus. CACM 24(6),
 
 from __future__ import annotations
 
+import dataclasses
 import math
 
+import cv2
 import numpy as np
 
-from allsky_core.errors import DegenerateGeometryError, NoDetectionError, NoOverlapError
+from allsky_core.errors import DegenerateGeometryError, InputError, NoDetectionError, NoOverlapError
 from allsky_core.geometry._common import (
     baseline_enu,
     check_views,
@@ -44,8 +46,11 @@ from allsky_core.geometry._common import (
     representative_pixel,
     robust_location,
     as_position,
+    soft_cloud_mask,
+    to_gray_u8,
 )
-from allsky_core.geometry.features import refine_matches_lk, sift_matches
+from allsky_core.geometry.features import lk_track_points, refine_matches_lk, sift_matches, track_lk_both_ways
+from allsky_core.geometry.planesweep import plane_maps
 from allsky_core.geometry.results import CloudBaseResult, aggregate
 from allsky_core.geometry.triangulate import triangulate_rays
 
@@ -53,6 +58,15 @@ __all__ = [
     "epipolar_residual_rad",
     "ransac_epipolar",
     "triangulate_matches",
+    "PlaneGrid",
+    "cloud_plane_grid",
+    "plane_grid_rays",
+    "coarse_plane_height",
+    "far_outline_band",
+    "cloud_shape",
+    "plane_check",
+    "rectified_matches",
+    "RectifiedMatches",
     "cloud_base_stereo_sparse",
     "thesis_cldbase2",
 ]
@@ -205,6 +219,565 @@ def triangulate_matches(pixels_a, pixels_b, camera_a, camera_b, station_enu_a, s
     return pts, miss, ang
 
 
+# -- matching on a common horizontal plane ---------------------------------------------------------
+
+
+@dataclasses.dataclass(frozen=True)
+class PlaneGrid:
+    """A north-up grid of ground slopes q = (east, north) / up around one cloud, seen from station A.
+
+    Map pixel (x, y) = (column, row) is the slope ``(east0 + step x, north0 - step y)``;
+    on the plane ``up = h`` it is the point ``h (q_e, q_n, 1)`` in A's ENU frame.
+
+    Attributes
+    ----------
+    qe, qn : ndarray of shape (M, N)
+        East and north slope of each map pixel [-].
+    east0, north0 : float
+        Slope of map pixel (0, 0) [-].
+    step : float
+        Slope per map pixel [-].
+    """
+
+    qe: np.ndarray
+    qn: np.ndarray
+    east0: float
+    north0: float
+    step: float
+
+    @property
+    def shape(self):
+        return self.qe.shape
+
+    def slopes(self, pixels):
+        """Slopes (q_e, q_n) of map pixels (x, y) [-], linear in x and y (the grid is uniform)."""
+        p = np.asarray(pixels, float)
+        return np.stack([self.east0 + self.step * p[..., 0], self.north0 - self.step * p[..., 1]], axis=-1)
+
+
+def cloud_plane_grid(camera_a, region, *, oversample: float = 1.5, margin_px: int = 12, max_px: int = 256):
+    """A :class:`PlaneGrid` covering an image region of camera A, plus a margin.
+
+    The step is the median, over the region, of the slope change across one
+    image pixel (the finer of the two image directions), divided by
+    ``oversample``; a larger step keeps the map within ``max_px``.
+
+    Parameters
+    ----------
+    camera_a : Camera
+        Camera of station A (the ENU origin).
+    region : ndarray of bool, shape (H, W)
+        Pixels of the cloud in A's image.
+    oversample : float
+        Map pixels per image pixel at the cloud [-].
+    margin_px : int
+        Map pixels added around the region's extent [px].
+    max_px : int
+        Largest map side [px].
+
+    Returns
+    -------
+    PlaneGrid or None
+        None when fewer than 3 region pixels look more than 3 deg above the horizon.
+    """
+    vv, uu = np.nonzero(region)
+    pix = np.stack([uu, vv], -1).astype(float)
+    d0, ok0 = camera_a.unproject(pix)
+    d1, ok1 = camera_a.unproject(pix + [1.0, 0.0])
+    d2, ok2 = camera_a.unproject(pix + [0.0, 1.0])
+    up = 0.05  # about 3 deg above the horizon
+    ok = ok0 & ok1 & ok2 & (d0[:, 2] > up) & (d1[:, 2] > up) & (d2[:, 2] > up)
+    if ok.sum() < 3:
+        return None
+    q0, q1, q2 = (d[ok, :2] / d[ok, 2:] for d in (d0, d1, d2))
+    dq = np.minimum(np.linalg.norm(q1 - q0, axis=1), np.linalg.norm(q2 - q0, axis=1))
+    lo, hi = q0.min(axis=0), q0.max(axis=0)
+    step = max(float(np.median(dq)) / oversample, float((hi - lo).max()) / max(max_px - 2 * margin_px, 1))
+    ne = int(math.ceil((hi[0] - lo[0]) / step)) + 2 * margin_px + 1
+    nn = int(math.ceil((hi[1] - lo[1]) / step)) + 2 * margin_px + 1
+    e0, n0 = lo[0] - margin_px * step, hi[1] + margin_px * step
+    qe, qn = np.meshgrid(e0 + step * np.arange(ne), n0 - step * np.arange(nn))
+    return PlaneGrid(qe, qn, float(e0), float(n0), float(step))
+
+
+def plane_grid_rays(grid: PlaneGrid, pixels_map, height_m: float, station_enu_m):
+    """Unit ENU rays from a station through map pixels of a plane grid: the inverse of :func:`plane_maps`.
+
+    Map pixel (x, y) is the plane point ``height_m (q_e, q_n, 1)`` (A's ENU
+    frame); the ray is the direction from ``station_enu_m`` to it, the ray that
+    :func:`~allsky_core.geometry.planesweep.plane_maps` sampled for that map pixel.
+
+    Parameters
+    ----------
+    grid : PlaneGrid
+    pixels_map : array_like of shape (N, 2)
+        (x, y) on the map [map px].
+    height_m : float
+        Height of the plane above station A [m].
+    station_enu_m : array_like of shape (3,)
+        Station position in A's ENU frame [m].
+
+    Returns
+    -------
+    ndarray of shape (N, 3)
+        Unit directions [-].
+    """
+    q = grid.slopes(pixels_map)
+    p = np.concatenate([height_m * q, np.full(q.shape[:-1] + (1,), float(height_m))], axis=-1)
+    r = p - np.asarray(station_enu_m, float)
+    return r / np.linalg.norm(r, axis=-1, keepdims=True)
+
+
+def coarse_plane_height(region_map, valid_a, mask_b, camera_b, station_b_enu_m, grid: PlaneGrid, heights_m):
+    """The candidate plane height at which B's cloud mask best overlaps A's cloud region (intersection over union).
+
+    Only a starting plane for the matching: the heights come from the
+    triangulated rays, not from this plane.
+
+    Parameters
+    ----------
+    region_map : ndarray of float, shape (M, N)
+        A's cloud region on the grid (0 or 1) [-].
+    valid_a : ndarray of bool, shape (M, N)
+        Map pixels inside A's view.
+    mask_b : ndarray of bool, shape (H, W)
+        B's cloud mask in B's image.
+    camera_b : Camera
+    station_b_enu_m : array_like of shape (3,)
+        B in A's ENU frame [m].
+    grid : PlaneGrid
+    heights_m : array_like
+        Candidate heights above A [m].
+
+    Returns
+    -------
+    height_m : float
+        Best candidate [m]; NaN if no candidate overlaps.
+    iou : ndarray
+        Intersection over union for each candidate [-].
+    """
+    fb = np.asarray(mask_b, np.float32)
+    hs = np.asarray(heights_m, float)
+    iou = np.zeros(hs.size)
+    for j, h in enumerate(hs):
+        mu, mv, val = plane_maps(camera_b, station_b_enu_m, h, grid.qe, grid.qn)
+        mb = cv2.remap(fb, mu, mv, cv2.INTER_LINEAR, borderValue=0.0)
+        w = val & valid_a
+        union = float(np.sum(np.maximum(region_map, mb)[w]))
+        iou[j] = float(np.sum(np.minimum(region_map, mb)[w])) / union if union > 0 else 0.0
+    if not np.any(iou > 0):
+        return math.nan, iou
+    return float(hs[int(np.argmax(iou))]), iou
+
+
+def far_outline_band(region_map, grid: PlaneGrid, height_m: float, stations_enu_m, *, far_cos: float = 0.5,
+                     sigma_px: float = 1.5, dilate_px: int = 2, min_gradient: float = 0.02):
+    """Map pixels on the far outline of a cloud region: outward normal facing away from every station.
+
+    The far outline of a cloud with a flat base is the base's edge in every
+    view (:mod:`~allsky_core.geometry.planesweep` module notes); the near
+    outline is formed by the sides and top, which each station sees from its
+    own side.
+
+    Parameters
+    ----------
+    region_map : ndarray, shape (M, N)
+        The cloud region on the grid (0/1 or grey) [-].
+    grid : PlaneGrid
+    height_m : float
+        Plane height above A used for the directions from the stations [m].
+    stations_enu_m : sequence of array_like (3,)
+        Station positions in A's ENU frame [m].
+    far_cos : float
+        The cosine between the outward normal and the horizontal direction
+        from each station must exceed this [-].
+    sigma_px : float
+        Smoothing of the region before its gradient [map px].
+    dilate_px : int
+        The band reaches this far outside the region [map px].
+    min_gradient : float
+        Smallest gradient magnitude of the smoothed region [1/map px].
+
+    Returns
+    -------
+    ndarray of bool, shape (M, N)
+    """
+    f = cv2.GaussianBlur(np.asarray(region_map, np.float32), (0, 0), sigma_px)
+    gy, gx = np.gradient(f)
+    ne, nn = -gx, gy  # outward normal (east, north): the map is north-up
+    gm = np.hypot(ne, nn) + 1e-12
+    e, n = height_m * grid.qe, height_m * grid.qn
+    far = gm > min_gradient
+    for st in stations_enu_m:
+        de, dn = e - st[0], n - st[1]
+        far &= (ne * de + nn * dn) / (gm * (np.hypot(de, dn) + 1e-9)) > far_cos
+    k = cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (2 * dilate_px + 1, 2 * dilate_px + 1))
+    near_region = cv2.dilate((np.asarray(region_map) > 0.5).astype(np.uint8), k).astype(bool)
+    return far & near_region
+
+
+def _outline_bands(region, grid, h0, stations, far_cos, valid):
+    """(whole outline, far outline, near outline) bands of a map region, inside ``valid``."""
+    outline = far_outline_band(region, grid, h0, stations, far_cos=-2.0) & valid
+    far = far_outline_band(region, grid, h0, stations, far_cos=far_cos) & valid
+    near = outline & ~far_outline_band(region, grid, h0, stations, far_cos=0.0)
+    return outline, far, near
+
+
+def plane_check(matches, grid: PlaneGrid, height_m: float, baseline_m, map_a, image_b, camera_b, *,
+                shift_px: float = 3.0, tolerance_px: float = 1.0, window_px: int = 11, levels: int = 2,
+                smooth_px: float = 1.0) -> np.ndarray:
+    """Which tracks on the plane maps do not depend on the plane: track again on a second plane.
+
+    A tracker that does not lock onto the structure (a corner on a straight
+    outline parallel to the baseline, a flat patch) returns a flow near zero,
+    and zero flow on the plane maps is a pair of rays that meet on that plane:
+    the epipolar constraint holds and the height is the plane's. So every
+    track is repeated on B's map for a second plane, where each ray of B
+    lies ``shift_px`` map pixels further along the baseline: a corner seeded
+    in A is tracked from A's map (which does not depend on the plane) into
+    that map, a corner seeded in B from its predicted position there into
+    A's map, both without an initial flow; the track is kept when it lands
+    within ``tolerance_px`` of where the first track's rays predict.
+
+    Parameters
+    ----------
+    matches : Matches
+        Tracks on A's map and on B's map at ``height_m`` (``seeded_in`` set) [map px].
+    grid : PlaneGrid
+    height_m : float
+        Plane of the first tracking, above A [m].
+    baseline_m : array_like (3,)
+        B in A's ENU frame [m].
+    map_a : ndarray of uint8
+        A's map (as tracked).
+    image_b : ndarray (H, W)
+        The image of B that was resampled into B's map [DN].
+    camera_b : Camera
+    shift_px, tolerance_px : float
+        Shift between the two planes and largest disagreement [map px].
+    window_px, levels, smooth_px
+        Lucas-Kanade settings, as for the first tracking.
+
+    Returns
+    -------
+    ndarray of bool, shape (M,)
+        All True when the baseline is vertical (no shift along it).
+    """
+    b = np.asarray(baseline_m, float)
+    n = len(matches)
+    bh = float(np.hypot(b[0], b[1]))
+    if n == 0 or bh < 1e-6 or shift_px <= 0:
+        return np.ones(n, bool)
+    h1 = 1.0 / (1.0 / height_m + shift_px * grid.step / bh)
+    mu, mv, _ = plane_maps(camera_b, b, h1, grid.qe, grid.qn)
+    map_b1 = np.clip(cv2.remap(np.asarray(image_b, np.float32), mu, mv, cv2.INTER_LINEAR, borderValue=0.0),
+                     0, 255).astype(np.uint8)
+    rb = plane_grid_rays(grid, matches.pixels_b, height_m, b)
+    with np.errstate(divide="ignore", invalid="ignore"):
+        t = (h1 - b[2]) / rb[:, 2]
+    p = b + t[:, None] * rb
+    pred = np.stack([(p[:, 0] / h1 - grid.east0) / grid.step, (grid.north0 - p[:, 1] / h1) / grid.step], axis=-1)
+    src = np.zeros(n, int) if matches.seeded_in is None else np.asarray(matches.seeded_in)
+    keep = np.zeros(n, bool)
+    lk = dict(window_px=window_px, levels=levels, smooth_px=smooth_px, max_fb_error_px=tolerance_px)
+    fa, fb = src == 0, src == 1
+    if fa.any():
+        q, ok = lk_track_points(map_a, map_b1, matches.pixels_a[fa], **lk)
+        keep[fa] = ok & (np.linalg.norm(q - pred[fa], axis=1) < tolerance_px)
+    if fb.any():
+        good = np.all(np.isfinite(pred[fb]), axis=1)
+        q, ok = lk_track_points(map_b1, map_a, np.where(good[:, None], pred[fb], 0.0), **lk)
+        keep[fb] = good & ok & (np.linalg.norm(q - matches.pixels_a[fb], axis=1) < tolerance_px)
+    return keep
+
+
+@dataclasses.dataclass(frozen=True)
+class RectifiedMatches:
+    """Correspondences found on a common horizontal plane, as rays of the two stations.
+
+    Attributes
+    ----------
+    rays_a, rays_b : ndarray of shape (M, 3)
+        Unit ENU directions from A and from B [-].
+    pixels_a, pixels_b : ndarray of shape (M, 2)
+        The same points in A's and B's images (u, v) [px].
+    cloud : ndarray of int, shape (M,)
+        Cloud region (label in A's image) whose map each match was found on [-].
+    plane_height_m : dict
+        Plane height (above A) each cloud was reprojected onto [m].
+    n_tracks : dict
+        Matches per cloud [-].
+    n_keypoints : tuple of int
+        Corners seeded in A's and in B's maps, all clouds [-].
+    n_plane_check : tuple of int
+        Tracks before and after the plane check (:func:`plane_check`) [-].
+    side : ndarray of int, shape (M,)
+        Where the match was seeded on its cloud's outline: 1 far outline
+        (facing away from both stations), 0 near outline (facing a station),
+        -1 neither or not on the outline.
+    """
+
+    rays_a: np.ndarray
+    rays_b: np.ndarray
+    pixels_a: np.ndarray
+    pixels_b: np.ndarray
+    cloud: np.ndarray
+    plane_height_m: dict
+    n_tracks: dict
+    n_keypoints: tuple
+    n_plane_check: tuple = (0, 0)
+    side: np.ndarray | None = None
+
+    def __len__(self) -> int:
+        return int(self.rays_a.shape[0])
+
+
+#: Coarse candidate planes for the reprojection: log-spaced heights above station A [m].
+SEARCH_HEIGHTS_M = np.geomspace(150.0, 8000.0, 40)
+
+
+def rectified_matches(image_a, image_b, camera_a, camera_b, baseline_m, labels, mask_b, *,
+                      plane_height_m=None, search_heights_m=None, matcher: str = "lk", seeds: str = "outline",
+                      track_image: str = "mask", bidirectional: bool = True, ratio: float = 0.8,
+                      window_px: int = 11, levels: int = 2, max_fb_error_px: float = 1.0, smooth_px: float = 1.0,
+                      far_cos: float = 0.5, oversample: float = 1.5, max_map_px: int = 256,
+                      plane_check_px: float = 3.0) -> RectifiedMatches:
+    """Match each cloud of A in images of both stations reprojected onto one horizontal plane.
+
+    For each cloud region k of A: a :class:`PlaneGrid` around it
+    (:func:`cloud_plane_grid`); a plane height h_k above A (given, or the
+    coarse mask overlap maximum :func:`coarse_plane_height`); both images
+    resampled onto that plane (:func:`~allsky_core.geometry.planesweep.plane_maps`,
+    ``cv2.remap``). On this plane a horizontal surface at any height H looks
+    the same from A and from B up to a shift ``b (1/h - 1/H)`` along the
+    baseline: fisheye distortion and the different view directions are gone
+    and the disparity is small. Correspondences there (corners tracked by
+    pyramidal Lucas-Kanade with a forward-backward check, or SIFT with
+    Lowe's ratio test) are mapped back to each station's rays through the
+    plane (:func:`plane_grid_rays`); the plane only guides the search, the
+    height comes from triangulating these rays.
+
+    Parameters
+    ----------
+    image_a, image_b : ndarray, shape (H, W, 3)
+        sRGB images of A and B [DN].
+    camera_a, camera_b : Camera
+    baseline_m : array_like of shape (3,)
+        B in A's ENU frame [m].
+    labels : ndarray of int, shape (H, W)
+        Cloud regions of A (1..n), :func:`~allsky_core.geometry._common.label_clouds`.
+    mask_b : ndarray of bool, shape (H, W)
+        Cloud pixels of B.
+    plane_height_m : float or mapping, optional
+        Plane height above A for every cloud, or per cloud label (missing
+        labels are searched) [m]; by default :func:`coarse_plane_height` over
+        ``search_heights_m``.
+    search_heights_m : array_like, optional
+        Candidates of the coarse search [m]; :data:`SEARCH_HEIGHTS_M` by default.
+    matcher : str
+        ``"lk"``: corners tracked both ways by pyramidal Lucas-Kanade
+        (:func:`~allsky_core.geometry.features.track_lk_both_ways`);
+        ``"sift"``: SIFT on the reprojected images with Lowe's ratio test and
+        mutual best matches (:func:`~allsky_core.geometry.features.sift_matches`).
+    seeds : str
+        ``"far"``: corners on the far outline only (:func:`far_outline_band`,
+        for isolated clouds whose base edge is their far outline); ``"all"``:
+        anywhere on the cloud (a textured layer). ``matcher="lk"`` only.
+    track_image : str
+        ``"mask"``: track the grey-level cloud masks
+        (:func:`~allsky_core.geometry._common.soft_cloud_mask`: outline
+        shape, insensitive to the shading of the base); ``"grey"``: the luma.
+    bidirectional : bool
+        Also seed corners in B's map and track them into A's (``"lk"``).
+    ratio : float
+        Lowe's ratio for ``"sift"`` [-].
+    window_px, levels, max_fb_error_px, smooth_px
+        Lucas-Kanade window [map px], pyramid levels [-], forward-backward
+        limit [map px], smoothing before tracking [map px].
+    far_cos : float
+        See :func:`far_outline_band` [-].
+    oversample, max_map_px
+        See :func:`cloud_plane_grid` [-], [px].
+
+    Returns
+    -------
+    RectifiedMatches
+
+    Raises
+    ------
+    InputError
+        Unknown ``matcher``, ``seeds`` or ``track_image``, or a plane height that is not positive.
+    NoDetectionError
+        No match on any cloud.
+    """
+    if matcher not in ("lk", "sift"):
+        raise InputError(f"matcher: expected 'lk', 'sift' or 'sift_raw', got {matcher!r}")
+    if seeds not in ("outline", "far", "all"):
+        raise InputError(f"seeds: expected 'outline', 'far' or 'all', got {seeds!r}")
+    if track_image not in ("mask", "grey", "both"):
+        raise InputError(f"track_image: expected 'mask', 'grey' or 'both', got {track_image!r}")
+    b = np.asarray(baseline_m, float)
+    zero = np.zeros(3)
+    hs = SEARCH_HEIGHTS_M if search_heights_m is None else np.asarray(search_heights_m, float)
+    mask_a = labels > 0
+    mask_b = np.asarray(mask_b, bool)
+    src_a, src_b = to_gray_u8(image_a).astype(np.float32), to_gray_u8(image_b).astype(np.float32)
+    if track_image in ("mask", "both"):
+        soft_a = np.clip(soft_cloud_mask(image_a, mask_a) * 255.0, 0, 255).astype(np.float32)
+        soft_b = np.clip(soft_cloud_mask(image_b, mask_b) * 255.0, 0, 255).astype(np.float32)
+        if track_image == "both":
+            soft_a, soft_b = 0.5 * (soft_a + src_a), 0.5 * (soft_b + src_b)
+        src_a, src_b = soft_a, soft_b
+    lab_f = labels.astype(np.float32)
+    fb = mask_b.astype(np.float32)
+    ker = cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (5, 5))
+    grow = cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (17, 17))
+    out = {key: [] for key in ("ra", "rb", "k", "side")}
+    heights, n_tracks, n_kp, n_checked = {}, {}, [0, 0], [0, 0]
+    for k in range(1, int(labels.max()) + 1):
+        grid = cloud_plane_grid(camera_a, labels == k, oversample=oversample, max_px=max_map_px)
+        if grid is None:
+            continue
+        mua, mva, vala = plane_maps(camera_a, zero, 1.0, grid.qe, grid.qn)
+        region = (cv2.remap(lab_f, mua, mva, cv2.INTER_NEAREST, borderValue=0.0) == k).astype(np.float32)
+        region[~vala] = 0.0
+        if not region.any():
+            continue
+        if isinstance(plane_height_m, dict) and k in plane_height_m:
+            h0 = float(plane_height_m[k])
+        elif plane_height_m is not None and not isinstance(plane_height_m, dict):
+            h0 = float(plane_height_m)
+        else:
+            h0, _ = coarse_plane_height(region, vala, mask_b, camera_b, b, grid, hs)
+            if not np.isfinite(h0):
+                continue
+        if not (np.isfinite(h0) and h0 > 0):
+            raise InputError(f"plane_height_m: expected a positive height above station A [m], got {h0!r} for cloud {k}")
+        mub, mvb, valb = plane_maps(camera_b, b, h0, grid.qe, grid.qn)
+        map_a = np.clip(cv2.remap(src_a, mua, mva, cv2.INTER_LINEAR, borderValue=0.0), 0, 255).astype(np.uint8)
+        map_b = np.clip(cv2.remap(src_b, mub, mvb, cv2.INTER_LINEAR, borderValue=0.0), 0, 255).astype(np.uint8)
+        try:
+            if matcher == "lk":
+                lk = dict(window_px=window_px, levels=levels, max_fb_error_px=max_fb_error_px, smooth_px=smooth_px,
+                          quality=0.01, min_distance_px=3.0)
+                mb_map = cv2.remap(fb, mub, mvb, cv2.INTER_LINEAR, borderValue=0.0) > 0.5
+                region_b = (mb_map & cv2.dilate(region.astype(np.uint8), grow).astype(bool)).astype(np.float32)
+                bands = [_outline_bands(reg, grid, h0, (zero, b), far_cos, val)
+                         for reg, val in ((region, vala), (region_b, valb))]
+                if seeds == "far":
+                    seed_a, seed_b = bands[0][1], bands[1][1]
+                elif seeds == "outline":
+                    seed_a, seed_b = bands[0][0], bands[1][0]
+                else:
+                    seed_a = cv2.dilate(region.astype(np.uint8), ker).astype(bool) & vala
+                    seed_b = cv2.dilate(region_b.astype(np.uint8), ker).astype(bool) & valb
+                m = track_lk_both_ways(map_a, map_b, seed_a, seed_b if bidirectional else None, **lk)
+            else:
+                seed_a = cv2.dilate(region.astype(np.uint8), ker).astype(bool) & vala
+                mb_map = cv2.remap(fb, mub, mvb, cv2.INTER_LINEAR, borderValue=0.0) > 0.5
+                seed_b = cv2.dilate(mb_map.astype(np.uint8), ker).astype(bool) & valb
+                m = sift_matches(map_a, map_b, seed_a, seed_b, ratio=ratio)
+        except NoDetectionError:
+            continue
+        # keep matches inside both maps' views
+        ok = np.ones(len(m), bool)
+        for pix, val in ((m.pixels_a, vala), (m.pixels_b, valb)):
+            xi = np.round(pix[:, 0]).astype(int)
+            yi = np.round(pix[:, 1]).astype(int)
+            inside = (xi >= 0) & (yi >= 0) & (xi < val.shape[1]) & (yi < val.shape[0])
+            ok &= inside
+            ok[inside] &= val[yi[inside], xi[inside]]
+        m = m.subset(ok)
+        side = np.full(len(m), -1)
+        if matcher == "lk" and len(m):
+            for i, (_, far_i, near_i) in enumerate(bands):
+                sel = m.seeded_in == i
+                pix = (m.pixels_a if i == 0 else m.pixels_b)[sel]
+                xi = np.clip(np.round(pix[:, 0]).astype(int), 0, far_i.shape[1] - 1)
+                yi = np.clip(np.round(pix[:, 1]).astype(int), 0, far_i.shape[0] - 1)
+                side[sel] = np.where(far_i[yi, xi], 1, np.where(near_i[yi, xi], 0, -1))
+        if matcher == "lk" and plane_check_px > 0 and len(m):
+            keep = plane_check(m, grid, h0, b, map_a, src_b, camera_b, shift_px=plane_check_px,
+                               tolerance_px=max_fb_error_px, window_px=window_px, levels=levels, smooth_px=smooth_px)
+            n_checked[0] += len(m)
+            m, side = m.subset(keep), side[keep]
+            n_checked[1] += len(m)
+        n_kp[0] += m.n_keypoints[0]
+        n_kp[1] += m.n_keypoints[1] if len(m.n_keypoints) > 1 else 0
+        heights[k] = h0
+        n_tracks[k] = len(m)
+        if not len(m):
+            continue
+        out["ra"].append(plane_grid_rays(grid, m.pixels_a, h0, zero))
+        out["rb"].append(plane_grid_rays(grid, m.pixels_b, h0, b))
+        out["k"].append(np.full(len(m), k))
+        out["side"].append(side)
+    if not out["ra"]:
+        raise NoDetectionError(
+            f"image_a/image_b: no correspondence on the reprojected cloud maps of {int(labels.max())} cloud(s) "
+            f"(matcher {matcher!r}, seeds {seeds!r})"
+        )
+    ra, rb = np.concatenate(out["ra"]), np.concatenate(out["rb"])
+    pa, _ = camera_a.project(ra)
+    pb, _ = camera_b.project(rb)
+    return RectifiedMatches(ra, rb, pa, pb, np.concatenate(out["k"]), heights, n_tracks, tuple(n_kp), tuple(n_checked),
+                            np.concatenate(out["side"]))
+
+
+def cloud_shape(heights_m, cloud, side, n_clouds: int, *, min_points: int = 3, flat_tolerance: float = 0.04):
+    """Whether the clouds are 3-D (near outline above the far outline) or flat (one height all round).
+
+    The far outline of a 3-D cloud is its base's edge in every view; its near
+    outline is formed by the sides and top, which each station sees from its
+    own side, so matches there triangulate higher (on the benchmark's
+    cumulus 4-28 % of the base height, median 9 %). A flat cloud (a layer
+    patch, a thin plate) has its outline at one height all round. Per cloud
+    with at least ``min_points`` near and far matches, the relative
+    difference of the median heights, (near - far) / far, is taken; the
+    clouds are ``"3d"`` when the median of these exceeds ``flat_tolerance``,
+    ``"flat"`` otherwise, and ``"3d"`` (isolated clouds) when no cloud has both.
+
+    Parameters
+    ----------
+    heights_m : ndarray of shape (M,)
+        Triangulated heights above A [m].
+    cloud : ndarray of int, shape (M,)
+        Cloud label of each point [-].
+    side : ndarray of int, shape (M,) or None
+        Outline side of each point (:class:`RectifiedMatches`); None: not known.
+    n_clouds : int
+        Number of cloud labels [-].
+    min_points : int
+        Fewest near and far points for a cloud to count [-].
+    flat_tolerance : float
+        Largest relative near-far difference of a flat cloud [-].
+
+    Returns
+    -------
+    shape : str
+        ``"3d"``, ``"flat"`` or ``"unknown"`` (``side`` is None).
+    difference : float
+        The median relative difference (NaN when no cloud counts) [-].
+    per_cloud : dict
+        Relative difference per cloud label [-].
+    """
+    if side is None:
+        return "unknown", math.nan, {}
+    h = np.asarray(heights_m, float)
+    diffs = {}
+    for k in range(1, n_clouds + 1):
+        far = (cloud == k) & (side == 1)
+        near = (cloud == k) & (side == 0)
+        if far.sum() >= min_points and near.sum() >= min_points:
+            mf = float(np.median(h[far]))
+            diffs[k] = (float(np.median(h[near])) - mf) / mf
+    if not diffs:
+        return "3d", math.nan, diffs
+    d = float(np.median(list(diffs.values())))
+    return ("3d" if d > flat_tolerance else "flat"), d, diffs
+
+
 def cloud_base_stereo_sparse(
     image_a,
     image_b,
@@ -221,8 +794,8 @@ def cloud_base_stereo_sparse(
     epipolar_threshold_px: float = 1.5,
     refine_rotation: bool = False,
     subpixel: bool = True,
-    base_statistic: str = "lower_mode",
-    base_quantile: float = 0.25,
+    base_statistic: str = "auto",
+    base_quantile: float = 0.2,
     max_zenith_deg: float = 80.0,
     min_angle_deg: float = 2.0,
     min_pixels: int = 20,
@@ -230,8 +803,29 @@ def cloud_base_stereo_sparse(
     seed: int = 0,
     utc=None,
     sun_exclusion_deg: float = 20.0,
+    matcher: str = "lk",
+    seeds: str = "outline",
+    track_image: str = "mask",
+    bidirectional: bool = True,
+    plane_height_m=None,
+    search_heights_m=None,
+    lk_window_px: int = 11,
+    max_fb_error_px: float = 1.0,
+    flat_tolerance: float = 0.04,
 ) -> CloudBaseResult:
     """Cloud-base altitude by sparse stereo between two calibrated all-sky cameras.
+
+    By default (``matcher="lk"``) each cloud of A is matched on a common
+    horizontal plane (:func:`rectified_matches`): both images are reprojected
+    onto a plane at a coarse height of that cloud, corners of the far outline
+    (the base's edge) of either view are tracked into the other by pyramidal
+    Lucas-Kanade with a forward-backward check, and mapped back to the rays
+    of A and B. The rays then pass the spherical epipolar RANSAC
+    (:func:`ransac_epipolar`) and are triangulated by the least-squares
+    closest point (:func:`~allsky_core.geometry.triangulate.triangulate_rays`);
+    the plane only guides the search. ``matcher="sift_raw"`` is the earlier
+    path: SIFT on the fisheye images themselves (raw descriptors fail on
+    renders: distortion and view direction differ between the stations).
 
     Parameters
     ----------
@@ -248,17 +842,23 @@ def cloud_base_stereo_sparse(
     segmentation : str
         Segmentation method when a mask is not given.
     ratio : float
-        Lowe's ratio [-].
+        Lowe's ratio (``matcher="sift"`` and ``"sift_raw"``) [-].
     epipolar_threshold_px : float
         Largest epipolar residual, in pixels of image A at the feature [px].
     refine_rotation : bool
         Estimate a small rotation of camera B in the RANSAC (calibration errors).
     subpixel : bool
-        Refine B's match positions by Lucas-Kanade.
+        ``matcher="sift_raw"``: refine B's match positions by Lucas-Kanade
+        (the other matchers are sub-pixel already).
     base_statistic : str
-        ``"lower_mode"`` (default: the lowest prominent mode of the
-        triangulated heights, see :func:`allsky_core.geometry.results.lower_mode`),
-        ``"quantile"`` (a low quantile) or ``"median"``.
+        ``"quantile"`` (default: the ``base_quantile`` of a cloud's heights),
+        ``"lower_mode"`` (the lowest prominent mode,
+        :func:`allsky_core.geometry.results.lower_mode`) or ``"median"``.
+        The visible far outline of a rendered cumulus lies on the rounding
+        of its base edge, a few per cent above the flat base (as in the plane
+        sweep's far-outline heights); the quantile 0.2 was chosen on the
+        benchmark's bench clouds (module notes). Use ``"median"`` for a flat
+        textured layer.
     base_quantile : float
         Quantile for ``"quantile"`` [-].
     max_zenith_deg : float
@@ -276,16 +876,37 @@ def cloud_base_stereo_sparse(
         segments as cloud but has no parallax).
     sun_exclusion_deg : float
         Radius of that disc [deg].
+    matcher : str
+        ``"lk"`` (default), ``"sift"`` (SIFT with the ratio test on the
+        reprojected images) or ``"sift_raw"`` (SIFT on the fisheye images).
+    seeds, track_image, bidirectional
+        Where corners are seeded (``"far"`` outline or ``"all"`` of a cloud),
+        what is tracked (``"mask"``: grey-level cloud masks, or ``"grey"``),
+        and whether B's corners are tracked into A as well; see
+        :func:`rectified_matches`.
+    plane_height_m : float or mapping, optional
+        Height of the reprojection plane above A, for all clouds or per cloud
+        label of A; by default a coarse search per cloud (:func:`coarse_plane_height`) [m].
+    search_heights_m : array_like, optional
+        Candidate heights of that search [m].
+    lk_window_px, max_fb_error_px : int, float
+        Lucas-Kanade window and forward-backward limit on the plane maps [map px].
 
     Returns
     -------
     CloudBaseResult
         ``method="stereo_sparse"``; ``residuals`` are the miss distances [m];
-        per cloud diagnostics include the median of the heights, the
-        median miss distance and the epipolar residuals.
+        ``n_matches`` the correspondences before the epipolar check and
+        ``n_inliers`` those triangulated; per cloud diagnostics include the
+        median of the heights, the median miss distance, the median epipolar
+        residual and (rectified matchers) the plane height and the number of
+        tracks.
 
     Raises
     ------
+    InputError
+        Unknown ``matcher``, ``seeds``, ``track_image`` or ``base_statistic``,
+        a quantile outside (0, 1), or a plane height that is not positive.
     DegenerateGeometryError
         Zero baseline.
     ImageShapeError
@@ -295,6 +916,13 @@ def cloud_base_stereo_sparse(
     NoOverlapError
         Matches exist but none triangulates in front of both cameras.
     """
+    if matcher not in ("lk", "sift", "sift_raw"):
+        raise InputError(f"matcher: expected 'lk', 'sift' or 'sift_raw', got {matcher!r}")
+    if base_statistic not in ("auto", "quantile", "lower_mode", "median"):
+        raise InputError(
+            f"base_statistic: expected 'auto', 'quantile', 'lower_mode' or 'median', got {base_statistic!r}")
+    if base_statistic == "quantile" and not 0.0 < base_quantile < 1.0:
+        raise InputError(f"base_quantile: expected a quantile in (0, 1), got {base_quantile!r}")
     (cam_a, cam_b), (ia, ib) = check_views((image_a, image_b), (calibration_a, calibration_b), ("image_a", "image_b"))
     b = baseline_enu(position_a, position_b)
     alt0 = as_position(position_a)[2]
@@ -303,15 +931,31 @@ def cloud_base_stereo_sparse(
     labels, n_clouds = label_clouds(ma, min_pixels)
     if n_clouds == 0 or not mb.any():
         raise NoDetectionError(f"image_a/image_b: no cloud region of at least {min_pixels} px in one of the images")
-    m = sift_matches(ia, ib, labels > 0, mb, ratio=ratio)
-    if subpixel:
-        m = refine_matches_lk(ia, ib, m)
-    da, va = cam_a.unproject(m.pixels_a)
-    db, vb = cam_b.unproject(m.pixels_b)
+    extra = {}
+    if matcher == "sift_raw":
+        m = sift_matches(ia, ib, labels > 0, mb, ratio=ratio)
+        if subpixel:
+            m = refine_matches_lk(ia, ib, m)
+        da, va = cam_a.unproject(m.pixels_a)
+        db, vb = cam_b.unproject(m.pixels_b)
+        pix_a, pix_b, n_kp, n_m = m.pixels_a, m.pixels_b, m.n_keypoints, len(m)
+        cloud_of = None
+    else:
+        rm = rectified_matches(ia, ib, cam_a, cam_b, b, labels, mb, plane_height_m=plane_height_m,
+                               search_heights_m=search_heights_m, matcher=matcher, seeds=seeds,
+                               track_image=track_image, bidirectional=bidirectional, ratio=ratio,
+                               window_px=lk_window_px, max_fb_error_px=max_fb_error_px)
+        da, db = rm.rays_a, rm.rays_b
+        va = vb = np.ones(len(rm), bool)
+        pix_a, pix_b, n_kp, n_m = rm.pixels_a, rm.pixels_b, rm.n_keypoints, len(rm)
+        cloud_of = rm.cloud
+        extra = {"plane_height_m": {str(k): v for k, v in rm.plane_height_m.items()},
+                 "n_tracks": {str(k): v for k, v in rm.n_tracks.items()},
+                 "n_plane_check": list(rm.n_plane_check)}
     cz = math.cos(math.radians(max_zenith_deg))
     ok = va & vb & (da[:, 2] > cz) & (db[:, 2] > cz)
     if ok.sum() < min_points:
-        raise NoDetectionError(f"image_a/image_b: {int(ok.sum())} of {len(m)} matches inside {max_zenith_deg:g} deg zenith")
+        raise NoDetectionError(f"image_a/image_b: {int(ok.sum())} of {n_m} matches inside {max_zenith_deg:g} deg zenith")
     idx = np.flatnonzero(ok)
     thr = epipolar_threshold_px * _angle_per_px(cam_a, da[idx])
     inl, omega, epi = ransac_epipolar(da[idx], db[idx], b, thr, refine_rotation=refine_rotation, seed=seed)
@@ -321,7 +965,7 @@ def cloud_base_stereo_sparse(
     use = inl & (ang > math.radians(min_angle_deg))
     if use.sum() < min_points:
         raise NoDetectionError(
-            f"image_a/image_b: {int(use.sum())} of {len(m)} matches satisfy the epipolar constraint "
+            f"image_a/image_b: {int(use.sum())} of {n_m} matches satisfy the epipolar constraint "
             f"within {epipolar_threshold_px:g} px with a triangulation angle > {min_angle_deg:g} deg; "
             f"expected at least {min_points}"
         )
@@ -336,28 +980,45 @@ def cloud_base_stereo_sparse(
             "the views do not share this sky"
         )
     h = pts[front, 2]
-    lab_of = labels_at(labels, m.pixels_a[idx][front], cam_a)
+    if cloud_of is None:
+        lab_of = labels_at(labels, pix_a[idx][front], cam_a)
+    else:
+        lab_of = cloud_of[idx][front]
     label = f"{stations[0]}+{stations[1]}"
+    side = None if cloud_of is None else rm.side[idx][front]
+    shape, near_minus_far, diffs = cloud_shape(h, lab_of, side, n_clouds, min_points=min_points,
+                                               flat_tolerance=flat_tolerance)
+    base_pts = side == 1 if shape == "3d" and side is not None else np.ones(h.size, bool)
+    statistic = base_statistic
+    if statistic == "auto":
+        statistic = {"3d": "quantile", "flat": "median"}.get(shape, "lower_mode")
     clouds = []
-    kw = dict(statistic=base_statistic, quantile=base_quantile, station_altitude_m=alt0)
+    kw = dict(statistic=statistic, quantile=base_quantile, station_altitude_m=alt0)
     for k in range(1, n_clouds + 1):
-        sel = lab_of == k
+        sel = (lab_of == k) & base_pts
         if sel.sum() < min_points:
             continue
         med, _ = robust_location(h[sel])
+        diag = {"median_height_m": med, "median_miss_m": float(np.median(miss[front][sel])),
+                "median_epipolar_rad": float(np.median(epi[front][sel])), "n_matched": int(np.sum(lab_of == k))}
+        if cloud_of is not None:
+            diag.update(plane_height_m=rm.plane_height_m.get(k, math.nan), n_tracks=rm.n_tracks.get(k, 0),
+                        near_minus_far=diffs.get(k, math.nan))
         clouds.append(aggregate(h[sel], cloud=f"{stations[0]}:{k}", pixel=representative_pixel(labels, k),
-                                diagnostics={"median_height_m": med, "median_miss_m": float(np.median(miss[front][sel])),
-                                             "median_epipolar_rad": float(np.median(epi[front][sel]))}, **kw))
-    med, _ = robust_location(h)
-    scene = aggregate(h, cloud="scene", pixel=representative_pixel(labels, 1),
+                                diagnostics=diag, **kw))
+    if base_pts.sum() < min_points:
+        base_pts = np.ones(h.size, bool)
+    med, _ = robust_location(h[base_pts])
+    scene = aggregate(h[base_pts], cloud="scene", pixel=representative_pixel(labels, 1),
                       diagnostics={"median_height_m": med, "median_miss_m": float(np.median(miss[front]))}, **kw)
+    extra.update(cloud_shape=shape, near_minus_far=near_minus_far, base_points=int(base_pts.sum()))
     return CloudBaseResult(
         method="stereo_sparse",
         scene=scene,
         clouds=tuple(clouds),
         points_enu_m=pts[front],
         residuals=miss[front],
-        n_matches=len(m),
+        n_matches=n_m,
         n_inliers=int(front.sum()),
         diagnostics={
             "stations": label,
@@ -365,11 +1026,14 @@ def cloud_base_stereo_sparse(
             "baseline_length_m": float(np.linalg.norm(b)),
             "rotation_b_deg": np.degrees(omega).tolist(),
             "n_epipolar_inliers": int(inl.sum()),
-            "n_keypoints": list(m.n_keypoints),
-            "base_statistic": base_statistic,
+            "n_keypoints": list(n_kp),
+            "matcher": matcher,
+            "base_statistic": statistic,
             "base_quantile": base_quantile,
-            "pixels_a": m.pixels_a[idx][front],
-            "pixels_b": m.pixels_b[idx][front],
+            "median_miss_m": float(np.median(miss[front])),
+            "pixels_a": pix_a[idx][front],
+            "pixels_b": pix_b[idx][front],
+            **extra,
         },
     )
 

@@ -37,6 +37,9 @@ class Matches:
         ``"sift"`` or ``"lk"``.
     n_keypoints : tuple of int
         Keypoints found in A and B (SIFT) or corners seeded in A (LK).
+    seeded_in : ndarray of int, shape (M,), optional
+        0 where the match was seeded in A, 1 where in B
+        (:func:`track_lk_both_ways`); None otherwise.
     """
 
     pixels_a: np.ndarray
@@ -44,6 +47,7 @@ class Matches:
     score: np.ndarray
     method: str
     n_keypoints: tuple
+    seeded_in: np.ndarray | None = None
 
     def __len__(self) -> int:
         return int(self.pixels_a.shape[0])
@@ -51,7 +55,8 @@ class Matches:
     def subset(self, keep) -> "Matches":
         keep = np.asarray(keep)
         return dataclasses.replace(
-            self, pixels_a=self.pixels_a[keep], pixels_b=self.pixels_b[keep], score=self.score[keep]
+            self, pixels_a=self.pixels_a[keep], pixels_b=self.pixels_b[keep], score=self.score[keep],
+            seeded_in=None if self.seeded_in is None else self.seeded_in[keep],
         )
 
 
@@ -241,3 +246,97 @@ def track_lk(
             f"image_1/image_2: none of {len(p0)} corners tracked with forward-backward error < {max_fb_error_px:g} px"
         )
     return Matches(p0.reshape(-1, 2)[ok].astype(float), p1.reshape(-1, 2)[ok].astype(float), fb[ok], "lk", (len(p0),))
+
+
+def track_lk_both_ways(
+    image_a,
+    image_b,
+    seeds_a=None,
+    seeds_b=None,
+    **track_kw,
+) -> Matches:
+    """Corners seeded in A tracked into B, and corners seeded in B tracked into A (:func:`track_lk`).
+
+    Both sets are returned as pairs (pixel in A, pixel in B). Used on images
+    reprojected onto a common plane (sparse stereo), where a corner of either
+    view's cloud outline is a candidate correspondence.
+
+    Parameters
+    ----------
+    image_a, image_b : ndarray
+        The two images [DN].
+    seeds_a, seeds_b : ndarray of bool, optional
+        Where to seed corners in A and in B; ``seeds_b=None`` tracks one way only.
+    **track_kw
+        Settings of :func:`track_lk` (window, levels, forward-backward limit, smoothing).
+
+    Returns
+    -------
+    Matches
+        ``method="lk"``; ``score`` is the forward-backward error [px];
+        ``n_keypoints`` = (corners seeded in A, corners seeded in B);
+        ``seeded_in`` says which.
+
+    Raises
+    ------
+    NoDetectionError
+        If neither direction gives a track.
+    """
+    parts, n_kp, errors = [], [0, 0], []
+    for i, (src, dst, seeds) in enumerate(((image_a, image_b, seeds_a), (image_b, image_a, seeds_b))):
+        if i == 1 and seeds_b is None:
+            break
+        try:
+            m = track_lk(src, dst, seeds, **track_kw)
+        except NoDetectionError as e:
+            errors.append(str(e))
+            continue
+        n_kp[i] = m.n_keypoints[0]
+        parts.append((m.pixels_a, m.pixels_b, m.score, np.full(len(m), i)) if i == 0
+                     else (m.pixels_b, m.pixels_a, m.score, np.full(len(m), i)))
+    if not parts:
+        raise NoDetectionError("image_a/image_b: no corner tracked in either direction (" + "; ".join(errors) + ")")
+    return Matches(
+        np.concatenate([q[0] for q in parts]),
+        np.concatenate([q[1] for q in parts]),
+        np.concatenate([q[2] for q in parts]),
+        "lk",
+        tuple(n_kp),
+        np.concatenate([q[3] for q in parts]),
+    )
+
+
+def lk_track_points(image_1, image_2, points_1, *, window_px: int = 15, levels: int = 3,
+                    smooth_px: float = 1.0, max_fb_error_px: float = 1.0):
+    """Track given points of image 1 into image 2 (pyramidal Lucas-Kanade, no initial flow).
+
+    The frames are prepared as in :func:`track_lk` (smoothing, CLAHE); a
+    track counts when LK converges both ways and the forward-backward error
+    is below ``max_fb_error_px``.
+
+    Parameters
+    ----------
+    image_1, image_2 : ndarray
+        Images [DN].
+    points_1 : array_like of shape (N, 2)
+        (x, y) in image 1 [px].
+    window_px, levels, smooth_px, max_fb_error_px
+        As in :func:`track_lk` [px, -, px, px].
+
+    Returns
+    -------
+    points_2 : ndarray of shape (N, 2)
+        Tracked positions in image 2 [px].
+    ok : ndarray of bool, shape (N,)
+    """
+    p0 = np.asarray(points_1, np.float32).reshape(-1, 1, 2)
+    if p0.shape[0] == 0:
+        return np.zeros((0, 2)), np.zeros(0, bool)
+    g1, g2 = _enhance(to_gray_u8(image_1), smooth_px), _enhance(to_gray_u8(image_2), smooth_px)
+    lk = dict(winSize=(window_px, window_px), maxLevel=levels,
+              criteria=(cv2.TERM_CRITERIA_EPS | cv2.TERM_CRITERIA_COUNT, 40, 0.01))
+    p1, st, _ = cv2.calcOpticalFlowPyrLK(g1, g2, p0, None, **lk)
+    p0b, stb, _ = cv2.calcOpticalFlowPyrLK(g2, g1, p1, None, **lk)
+    fb = np.linalg.norm((p0 - p0b).reshape(-1, 2), axis=1)
+    ok = (st.ravel() == 1) & (stb.ravel() == 1) & (fb < max_fb_error_px)
+    return p1.reshape(-1, 2).astype(float), ok
