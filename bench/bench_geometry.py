@@ -38,8 +38,17 @@ position / range (est. base)   0.077/0.112 -> 0.043/0.038  0.095/0.111 -> 0.021/
 =============================  ==========================  ==========================
 
 (position "before" is the footprint centroid at the new base; at the old, too
-high base it was 0.072/0.036 by compensation of two errors). Sparse SIFT
-stereo still fails on most renders (too few consistent matches).
+high base it was 0.072/0.036 by compensation of two errors).
+
+Sparse stereo (``cloud_base_stereo_sparse``): SIFT on the fisheye images
+(``matcher="sift_raw"``, the earlier default) ran on 4 of 8 cases per cloud
+set and scored 1 of 24 clouds (bench and validation alike). Matched on a
+common horizontal plane (``matcher="lk"``, the default: outline corners tracked
+both ways, spherical epipolar RANSAC, closest-point triangulation, 0.2
+quantile of the far-outline heights) it runs on 8 of 8 and scores, median /
+max |relative error|, surface | volume: bench 12/12 clouds 0.023/0.063 |
+11/12 0.031/0.078; validation 10/12 0.023/0.065 | 11/12 0.073/0.112 (the
+volume clouds' fuzzy outlines: 500 m bases 7-11 % high).
 
 Grey-level (sub-pixel) outlines in the plane sweep (``subpixel=True``, quantile
 0.25 -> 0.20) and far-edge centres and widths on the far outline's plane
