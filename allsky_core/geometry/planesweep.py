@@ -46,9 +46,13 @@ across the baseline. On the benchmark's volume clouds at 3000 m the
 per-pixel heights on outline arcs 50-70 deg off the baseline were 10-25 %
 low (the -13 % orthographic outlier) and a plain lower quantile of all
 pixels ran low at 3000 m and high at 500-1500 m. The near-frontier heights
-are tight (about 4 % spread) but sit on the rounded base edge, 1-3 % above
-the base: their spread (MAD of the far-outline heights) is added to the
-bootstrap sigma.
+are tight (about 4 % spread) but sit on the rounded base edge, above the
+base (the estimate 0 to +5 %, +2 % on average, on the benchmark's 48
+clouds): the spread of the far-outline heights (MAD) is added to the
+bootstrap sigma. A cloud with too few near-frontier pixels (one between the
+stations in the baseline direction: its common far outline runs along the
+baseline) falls back to all its far-outline pixels weighted by their
+precision.
 
 With more than two stations the score is the mean ZNCC of every other
 station's map against the first's (a joint sweep for a network).
