@@ -4,9 +4,33 @@ Thesis section 2.2.1.2, eq. 2.3 and appendix C compare pixel distances with
 an empirical 1.25 factor for the fisheye projection. Here each matched feature
 gives two calibrated rays, from stations whose baseline comes from their GPS
 positions through pymap3d (``geodetic2enu``, WGS-84; the thesis used a
-haversine distance). Matches pass Lowe's ratio test and the epipolar constraint
-on the sphere: the rays r1, r2 and the baseline b are coplanar,
-``r1 · (b × r2) = 0``; the residual angle of r1 out of the epipolar plane is
+haversine distance).
+
+Correspondences (default ``matcher="lk"``, :func:`rectified_matches`). SIFT
+descriptors of the fisheye images fail on rendered clouds: the distortion and
+the different view directions change a cloud's look between the stations,
+and the smooth bases carry little texture (render and sensor noise is not
+shared). So each cloud of A is reprojected, in both images, onto one
+horizontal plane at a coarse height of that cloud (the maximum overlap of
+the two cloud masks over 40 log-spaced planes); there a horizontal surface
+at any height looks the same from both stations up to a small shift along
+the baseline. Corners of the cloud's grey-level mask outline are seeded in
+each view's map and tracked into the other by pyramidal Lucas-Kanade, kept
+when the forward-backward error is under 1 map pixel and when tracking again
+onto a second plane (every ray of B 3 map pixels further along the baseline)
+lands where the first track's rays predict (:func:`plane_check`: a tracker
+that does not lock returns a flow near zero, which would put the point on the
+chosen plane). Matches are mapped back through the plane to the two stations'
+rays (:func:`plane_grid_rays`, the inverse of the reprojection), so the
+heights come from the rays, not from the plane (a plane 30 % off moves the
+analytic box bases by at most 1.8 % in three projections, 3.7 % in the
+stereographic one). ``matcher="sift"`` matches SIFT with Lowe's
+ratio test on the same maps; ``matcher="sift_raw"`` is the earlier SIFT on
+the fisheye images.
+
+Geometric check: the epipolar constraint on the sphere, the rays r1, r2 and
+the baseline b are coplanar, ``r1 · (b × r2) = 0``; the residual angle of r1
+out of the epipolar plane is
 
     e = |r1 · (b̂ × r2)| / |b̂ × r2|      [rad],
 
@@ -14,10 +38,27 @@ tested with RANSAC, optionally over a small rotation of camera B (its
 calibration's heading or tilt error). Inliers are triangulated by the
 least-squares closest point of the two rays, with the miss distance.
 
-Features on a cloud's sides and top lie above its base, so the per-cloud base
-is by default the lowest prominent mode of the triangulated heights
-(:func:`allsky_core.geometry.results.lower_mode`), not their median; the
-median is reported in the diagnostics.
+Base per cloud. The far outline of an isolated cloud (outward normal facing
+away from both stations) is its base's edge in both views; the near outline
+is its sides and top, seen from each station's own side, and triangulates
+higher. For 3-D clouds (``cloud_type="3d"``, the default) the base is the
+0.2 quantile of the far-outline heights (the visible outline of a rendered
+cumulus lies on the rounding of its base edge: the median far-outline height
+of the bench clouds is 4.6 % above the base, -1.7 to +11.6 %; the quantile
+was chosen on the geometry benchmark's bench clouds, over 0.1-0.3 and the
+lower mode and median), for a flat layer (``cloud_type="flat"``) the median
+of all outline heights. :func:`cloud_shape` compares near and far outline
+heights (``cloud_type="auto"``); its verdict is always in the diagnostics.
+
+Measured on the geometry benchmark (``bench/bench_geometry.py``: 256 px,
+16 spp, noise, 500 m baseline, true cameras; 4 projections x 3 cumulus):
+raw SIFT ran on 4 of 8 cases and scored 1 of 24 clouds (bench and validation
+clouds alike); matched on the plane it runs on all 8 and scores, median /
+max |relative error|, bench clouds surface 12/12 0.023/0.063, volume 11/12
+0.031/0.078; validation clouds surface 10/12 0.023/0.065, volume 11/12
+0.073/0.112 (the fuzzy volume outlines put the 500 m bases 7-11 % high).
+On a textured layer with camera B's heading 1 deg off, the outline tracks
+recover only part of the rotation (0.8 deg); raw SIFT recovers it.
 
 References
 ----------
@@ -26,6 +67,13 @@ Hartley, R. and Zisserman, A. (2004). Multiple View Geometry in Computer Vision,
 2nd ed., ch. 9 and 12. doi:10.1017/CBO9780511811685
 Fischler, M. A. and Bolles, R. C. (1981). Random sample consensus. CACM 24(6),
 381-395. doi:10.1145/358669.358692
+Collins, R. T. (1996). A space-sweep approach to true multi-image matching.
+CVPR 1996, 358-363. doi:10.1109/CVPR.1996.517097 (reprojection onto planes)
+Bouguet, J.-Y. (2001). Pyramidal implementation of the affine Lucas Kanade
+feature tracker. Intel Corporation.
+Kalal, Z., Mikolajczyk, K. and Matas, J. (2010). Forward-backward error:
+automatic detection of tracking failures. ICPR 2010, 2756-2759.
+doi:10.1109/ICPR.2010.675
 """
 
 from __future__ import annotations
@@ -581,9 +629,11 @@ def rectified_matches(image_a, image_b, camera_a, camera_b, baseline_m, labels, 
         ``"sift"``: SIFT on the reprojected images with Lowe's ratio test and
         mutual best matches (:func:`~allsky_core.geometry.features.sift_matches`).
     seeds : str
-        ``"far"``: corners on the far outline only (:func:`far_outline_band`,
-        for isolated clouds whose base edge is their far outline); ``"all"``:
-        anywhere on the cloud (a textured layer). ``matcher="lk"`` only.
+        ``"outline"``: corners on the whole outline, each match labelled far
+        or near (:attr:`RectifiedMatches.side`, :func:`far_outline_band`);
+        ``"far"``: on the far outline only (the base's edge of an isolated
+        cloud); ``"all"``: anywhere on the cloud (a textured layer).
+        ``matcher="lk"`` only.
     track_image : str
         ``"mask"``: track the grey-level cloud masks
         (:func:`~allsky_core.geometry._common.soft_cloud_mask`: outline
@@ -612,7 +662,7 @@ def rectified_matches(image_a, image_b, camera_a, camera_b, baseline_m, labels, 
         No match on any cloud.
     """
     if matcher not in ("lk", "sift"):
-        raise InputError(f"matcher: expected 'lk', 'sift' or 'sift_raw', got {matcher!r}")
+        raise InputError(f"matcher: expected 'lk' or 'sift', got {matcher!r}")
     if seeds not in ("outline", "far", "all"):
         raise InputError(f"seeds: expected 'outline', 'far' or 'all', got {seeds!r}")
     if track_image not in ("mask", "grey", "both"):
@@ -811,6 +861,7 @@ def cloud_base_stereo_sparse(
     search_heights_m=None,
     lk_window_px: int = 11,
     max_fb_error_px: float = 1.0,
+    cloud_type: str = "3d",
     flat_tolerance: float = 0.04,
 ) -> CloudBaseResult:
     """Cloud-base altitude by sparse stereo between two calibrated all-sky cameras.
@@ -851,14 +902,16 @@ def cloud_base_stereo_sparse(
         ``matcher="sift_raw"``: refine B's match positions by Lucas-Kanade
         (the other matchers are sub-pixel already).
     base_statistic : str
-        ``"quantile"`` (default: the ``base_quantile`` of a cloud's heights),
-        ``"lower_mode"`` (the lowest prominent mode,
-        :func:`allsky_core.geometry.results.lower_mode`) or ``"median"``.
-        The visible far outline of a rendered cumulus lies on the rounding
-        of its base edge, a few per cent above the flat base (as in the plane
-        sweep's far-outline heights); the quantile 0.2 was chosen on the
-        benchmark's bench clouds (module notes). Use ``"median"`` for a flat
-        textured layer.
+        ``"auto"`` (default): for 3-D clouds (``cloud_type``) the
+        ``base_quantile`` of the far-outline heights, for flat clouds (a
+        layer) the median of all outline heights, and for ``"sift"`` /
+        ``"sift_raw"`` (no outline sides) the lower mode. Otherwise
+        ``"quantile"``, ``"lower_mode"`` (the lowest prominent mode,
+        :func:`allsky_core.geometry.results.lower_mode`) or ``"median"``, on
+        the same points. The visible far outline of a rendered cumulus lies on
+        the rounding of its base edge, a few per cent above the flat base (as
+        in the plane sweep's far-outline heights); the quantile 0.2 was chosen
+        on the benchmark's bench clouds (module notes).
     base_quantile : float
         Quantile for ``"quantile"`` [-].
     max_zenith_deg : float
@@ -880,7 +933,8 @@ def cloud_base_stereo_sparse(
         ``"lk"`` (default), ``"sift"`` (SIFT with the ratio test on the
         reprojected images) or ``"sift_raw"`` (SIFT on the fisheye images).
     seeds, track_image, bidirectional
-        Where corners are seeded (``"far"`` outline or ``"all"`` of a cloud),
+        Where corners are seeded (the whole ``"outline"``, labelled far or
+        near, the ``"far"`` outline only, or ``"all"`` of a cloud),
         what is tracked (``"mask"``: grey-level cloud masks, or ``"grey"``),
         and whether B's corners are tracked into A as well; see
         :func:`rectified_matches`.
@@ -891,6 +945,16 @@ def cloud_base_stereo_sparse(
         Candidate heights of that search [m].
     lk_window_px, max_fb_error_px : int, float
         Lucas-Kanade window and forward-backward limit on the plane maps [map px].
+    cloud_type : str
+        ``"3d"`` (default: isolated clouds; the base from the far outline),
+        ``"flat"`` (a layer: the whole outline) or ``"auto"``
+        (:func:`cloud_shape` decides from the near-minus-far outline heights;
+        it is not reliable enough to be the default: the scenes' values were
+        0.065-0.12 on the benchmark's cumulus but 0.025 on one reference pair
+        of cumulus, and 0.00-0.03 on analytic layers). ``matcher="lk"`` only.
+    flat_tolerance : float
+        ``cloud_type="auto"``: largest relative near-minus-far outline height
+        of flat clouds [-].
 
     Returns
     -------
@@ -921,6 +985,8 @@ def cloud_base_stereo_sparse(
     if base_statistic not in ("auto", "quantile", "lower_mode", "median"):
         raise InputError(
             f"base_statistic: expected 'auto', 'quantile', 'lower_mode' or 'median', got {base_statistic!r}")
+    if cloud_type not in ("3d", "flat", "auto"):
+        raise InputError(f"cloud_type: expected '3d', 'flat' or 'auto', got {cloud_type!r}")
     if base_statistic == "quantile" and not 0.0 < base_quantile < 1.0:
         raise InputError(f"base_quantile: expected a quantile in (0, 1), got {base_quantile!r}")
     (cam_a, cam_b), (ia, ib) = check_views((image_a, image_b), (calibration_a, calibration_b), ("image_a", "image_b"))
@@ -988,6 +1054,9 @@ def cloud_base_stereo_sparse(
     side = None if cloud_of is None else rm.side[idx][front]
     shape, near_minus_far, diffs = cloud_shape(h, lab_of, side, n_clouds, min_points=min_points,
                                                flat_tolerance=flat_tolerance)
+    verdict = shape
+    if shape != "unknown" and cloud_type != "auto":
+        shape = cloud_type
     base_pts = side == 1 if shape == "3d" and side is not None else np.ones(h.size, bool)
     statistic = base_statistic
     if statistic == "auto":
@@ -1011,7 +1080,8 @@ def cloud_base_stereo_sparse(
     med, _ = robust_location(h[base_pts])
     scene = aggregate(h[base_pts], cloud="scene", pixel=representative_pixel(labels, 1),
                       diagnostics={"median_height_m": med, "median_miss_m": float(np.median(miss[front]))}, **kw)
-    extra.update(cloud_shape=shape, near_minus_far=near_minus_far, base_points=int(base_pts.sum()))
+    extra.update(cloud_shape=shape, cloud_type=cloud_type, cloud_shape_test=verdict, near_minus_far=near_minus_far,
+                 base_points=int(base_pts.sum()))
     return CloudBaseResult(
         method="stereo_sparse",
         scene=scene,

@@ -120,7 +120,7 @@ def test_box_clouds_base(boxes, box_results, plane_factor):
     # Measured (equidistant, orthographic; searched plane and +-30 %): -1.7 .. +1.0 %.
     cam, _, _ = boxes
     r = box_results[plane_factor]
-    assert r.diagnostics["cloud_shape"] == "3d"  # tops above the base: the near outline is higher
+    assert r.diagnostics["cloud_shape_test"] == "3d"  # tops above the base: the near outline is higher
     assert len(r.clouds) == 2
     for c in r.clouds:
         h = true_base(cam, c.pixel)
@@ -156,16 +156,22 @@ def test_box_clouds_default_statistic(boxes):
 
 
 @pytest.mark.parametrize("h", [1500.0, 3000.0])
-def test_layer_is_flat_and_uses_the_median(h):
+def test_layer_flat_and_auto(h):
     field = sky.plane_field(seed=2)
     cam = sky.camera("equidistant", 256)
     a = sky.render_plane(cam, [0, 0, 0], h, field)
     b = sky.render_plane(cam, B_ENU, h, field)
+    for cloud_type in ("flat", "auto"):
+        r = cloud_base_stereo_sparse(a, b, cam, cam, SITE, pos(*B_ENU), cloud_type=cloud_type)
+        # the near and far outline of a layer patch are at one height: measured 0.0-0.5 %
+        assert r.diagnostics["cloud_shape_test"] == "flat" and abs(r.diagnostics["near_minus_far"]) < 0.01
+        assert r.diagnostics["cloud_shape"] == "flat" and r.diagnostics["base_statistic"] == "median"
+        # measured 0.0-0.2 % for the scene
+        assert abs(r.altitude_m - SITE[2] - h) / h < 0.01
+        assert r.n_inliers >= 50
+    # the default (isolated 3-D clouds) uses the far outline's 0.2 quantile: low on a layer
     r = cloud_base_stereo_sparse(a, b, cam, cam, SITE, pos(*B_ENU))
-    assert r.diagnostics["cloud_shape"] == "flat" and r.diagnostics["base_statistic"] == "median"
-    # measured 0.0-0.2 % for the scene
-    assert abs(r.altitude_m - SITE[2] - h) / h < 0.01
-    assert r.n_inliers >= 50
+    assert r.diagnostics["cloud_shape"] == "3d" and r.diagnostics["base_statistic"] == "quantile"
 
 
 def test_rotation_of_b_with_raw_sift():
@@ -220,6 +226,8 @@ def test_bad_input():
         cloud_base_stereo_sparse(a, b, cam, cam, SITE, pos(*B_ENU), base_statistic="quantile", base_quantile=1.5)
     with pytest.raises(InputError, match="seeds: expected"):
         cloud_base_stereo_sparse(a, b, cam, cam, SITE, pos(*B_ENU), seeds="corners")
+    with pytest.raises(InputError, match="cloud_type: expected"):
+        cloud_base_stereo_sparse(a, b, cam, cam, SITE, pos(*B_ENU), cloud_type="cumulus")
     with pytest.raises(InputError, match="track_image: expected"):
         cloud_base_stereo_sparse(a, b, cam, cam, SITE, pos(*B_ENU), track_image="rgb")
     with pytest.raises(InputError, match="plane_height_m: expected a positive height"):
