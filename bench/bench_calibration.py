@@ -422,12 +422,19 @@ SUNTRACK_CONFIGS = (
        dict(projection="stereographic", fov_deg=190.0, tilt_deg=0.0, heading_deg=100.0, tilt_azimuth_deg=0.0)])
 
 
-def suntrack(sizes=(128, 256), seeds=(1, 2), n_frames=None):
+def suntrack(sizes=(128, 256), seeds=(1, 2), n_frames=None, cache=None, dump=None, jitter=False,
+             **track_options):
     """Sun-track calibration over geometries and noise seeds: accuracy, z-scores, coverage (truth only to score).
 
     Eight variants of ``scenes/sun_track.toml`` (four families at FOV 180 level; FOV 190 tilted 1.5 deg;
     FOV 180 tilted 1 deg; stereographic FOV 190), each with ``seeds`` render/noise seeds; the nine frames
     of the scene, or ``n_frames`` evenly from 05:00 to 19:00 UTC. Also ``auto_calibrate`` on frames 2, 4, 6.
+    ``cache``: a directory where the renders are kept and reused (``<size>_<geometry>_<seed>_<frames>``);
+    ``dump``: a JSON file for the per-track errors and standard errors; ``track_options`` go to
+    :func:`calibrate_sun_track`. The sun centroid's and the rim's quantisation errors repeat for the
+    same geometry whatever the noise seed (two seeds gave nearly equal errors); ``jitter`` moves, per
+    seed, the principal point by up to +-2 px (at 512 px), the heading by up to +-15 deg and all frame
+    times by up to +-30 min, so that the seeds are independent samples of those errors.
     """
     from synth.io import read_image
     from synth.render import render_scene
@@ -439,7 +446,11 @@ def suntrack(sizes=(128, 256), seeds=(1, 2), n_frames=None):
     label = f"{n_frames} frames 05-19 UTC" if n_frames else "the scene's 9 frames"
     print(f"== sun track over {len(SUNTRACK_CONFIGS)} geometries x {len(seeds)} seeds ({label}; goals: heading and "
           "tilt 0.1 deg, z rms ~1)")
+    dumped = []
     with tempfile.TemporaryDirectory() as tmp:
+        if cache is not None:
+            tmp = pathlib.Path(cache)
+            tmp.mkdir(parents=True, exist_ok=True)
         for size in sizes:
             rows, autos = [], []
             t0 = time.perf_counter()
@@ -452,21 +463,40 @@ def suntrack(sizes=(128, 256), seeds=(1, 2), n_frames=None):
                         step = 14 * 60 // (n_frames - 1)
                         data["time"]["times"] = [f"2026-06-21T{5 + k2 * step // 60:02d}:{k2 * step % 60:02d}:00Z"
                                                  for k2 in range(n_frames)]
-                    sdir = render_scene(data, pathlib.Path(tmp) / f"{size}_{k}_{seed}", size=size, seed=seed,
-                                        progress=False) / "A"
+                    if jitter:
+                        import datetime as _dt
+
+                        rng = np.random.default_rng(1000 * k + seed)
+                        cam_d = data["stations"][0]["camera"]
+                        cam_d["principal_offset_px"] = [float(v + rng.uniform(-2.0, 2.0))
+                                                        for v in cam_d["principal_offset_px"]]
+                        cam_d["heading_deg"] = float(cam_d["heading_deg"] + rng.uniform(-15.0, 15.0))
+                        shift = _dt.timedelta(minutes=int(rng.integers(-30, 31)))
+                        data["time"]["times"] = [
+                            (_dt.datetime.fromisoformat(t.replace("Z", "+00:00")) + shift).strftime("%Y-%m-%dT%H:%M:%SZ")
+                            for t in data["time"]["times"]]
+                    rdir = pathlib.Path(tmp) / f"{size}_{k}_{seed}_{n_frames or 9}{'j' if jitter else ''}"
+                    if not (rdir / "A" / "observation.json").exists():
+                        render_scene(data, rdir, size=size, seed=seed, progress=False)
+                    sdir = rdir / "A"
                     obs = json.loads((sdir / "observation.json").read_text())
                     cam = Camera.from_dict(json.loads((sdir / "truth" / "truth.json").read_text())["camera"])
                     imgs = [read_image(sdir / f["image"]) for f in obs["frames"]]
                     p, utcs = obs["position"], [f["utc"] for f in obs["frames"]]
                     cal = calibrate_sun_track(imgs, utcs, obs["lens"], p["latitude_deg"], p["longitude_deg"],
-                                              p["altitude_m"])
-                    tr = dict(zip(cal.parameter_names, camera_to_parameters(cam)))
+                                              p["altitude_m"], **track_options)
+                    tr = dict(zip(parameter_names(cam.lens.projection), camera_to_parameters(cam)))
                     e = np.array([cal.values[n] - tr[n] for n in names])
                     e[2] = (e[2] + 180.0) % 360.0 - 180.0
+                    dumped.append({"size": size, "geometry": k, "seed": seed, **c, "error": e.tolist(),
+                                   "sigma": [cal.sigma(n) for n in names], "candidate": cal.diagnostics["candidate"],
+                                   "scores": cal.diagnostics["scores"], "frames_used": cal.diagnostics["frames_used"],
+                                   "image_circle": cal.diagnostics.get("image_circle"),
+                                   "horizon": cal.diagnostics.get("horizon")})
                     zt, _ = cam.project(np.array([0.0, 0.0, 1.0]))
                     rows.append((e, np.array([cal.sigma(n) for n in names]), c["fov_deg"],
                                  cal.diagnostics["candidate"] == cam.lens.projection, cal.rmse_px,
-                                 math.hypot(*(cal.zenith_pixel - zt))))
+                                 math.hypot(*(cal.zenith_pixel - zt)), cal.diagnostics["candidate"]))
                     te, tn = tilt_vector_from_mount(cam.mount)
                     for i in (2, 4, 6):
                         try:
@@ -488,6 +518,13 @@ def suntrack(sizes=(128, 256), seeds=(1, 2), n_frames=None):
             for lab, m in (("FOV 180", fov <= 180), ("FOV 190", fov > 180)):
                 print(f"    {lab}: heading |err| median {np.median(np.abs(E[m, 2])):.3f} max {np.abs(E[m, 2]).max():.3f}"
                       f" deg; tilt err median {np.median(tilt[m]):.3f} max {tilt[m].max():.3f} deg")
+            wrong = sorted(f"{r[6]}" for r in rows if not r[3])
+            if wrong:
+                print("    chosen instead of the true family: " + ", ".join(wrong))
+            zg = [Z[:, 0], Z[:, 1], Z[:, 2], Z[:, 3:].ravel()]
+            print("    per group (cx, cy, heading, tilt both axes): z rms " + ", ".join(
+                f"{np.sqrt(np.mean(z ** 2)):.2f}" for z in zg) + "; 95 % coverage " + ", ".join(
+                f"{np.mean(np.abs(z) < 1.96):.2f}" for z in zg))
             print("    z mean " + ", ".join(f"{n} {v:+.2f}" for n, v in zip(names, Z.mean(0))))
             print("    z rms  " + ", ".join(f"{n} {v:.2f}" for n, v in zip(names, np.sqrt(np.mean(Z ** 2, 0)))))
             print("    |z| < 1.96 (95 % coverage) " + ", ".join(f"{n} {v:.2f}" for n, v in
@@ -499,6 +536,8 @@ def suntrack(sizes=(128, 256), seeds=(1, 2), n_frames=None):
                 print(f"    auto_calibrate, one frame, {lab} ({m.sum()}): heading |err| median {np.median(dh):.3f} "
                       f"P95 {np.percentile(dh, 95):.3f} deg, sigma median {np.median(A[m, 1]):.3f} deg, z rms "
                       f"{np.sqrt(np.mean(z ** 2)):.2f}; tilt err median {np.median(A[m, 2]):.3f} deg")
+    if dump is not None:
+        pathlib.Path(dump).write_text(json.dumps(dumped, indent=1, default=str))
 
 
 if __name__ == "__main__":
@@ -509,6 +548,12 @@ if __name__ == "__main__":
     ap.add_argument("--coverage", action="store_true", help="z-scores and coverage over seeds (about 1 min)")
     ap.add_argument("--suntrack", action="store_true", help="sun-track z-scores over geometries and seeds")
     ap.add_argument("--frames", type=int, default=None, help="with --suntrack: frames from 05 to 19 UTC")
+    ap.add_argument("--seeds", type=int, default=2, help="with --suntrack: noise seeds per geometry")
+    ap.add_argument("--jitter", action="store_true",
+                    help="with --suntrack: move principal point, heading and times per seed (independent samples)")
+    ap.add_argument("--sizes", default="128,256", help="with --suntrack: image sizes, comma-separated [px]")
+    ap.add_argument("--cache", default=None, help="with --suntrack: keep and reuse the renders in this directory")
+    ap.add_argument("--dump", default=None, help="with --suntrack: write the per-track errors to this JSON file")
     ap.add_argument("--only", action="store_true", help="skip the analytic figures")
     a = ap.parse_args()
     if not a.only:
@@ -524,4 +569,5 @@ if __name__ == "__main__":
     if a.coverage:
         coverage()
     if a.suntrack:
-        suntrack(n_frames=a.frames)
+        suntrack(sizes=tuple(int(v) for v in a.sizes.split(",")), seeds=tuple(range(1, a.seeds + 1)),
+                 n_frames=a.frames, cache=a.cache, dump=a.dump, jitter=a.jitter)

@@ -7,9 +7,11 @@ Pure numpy / scipy / OpenCV (pvlib for the sun's position). Public API:
 * :func:`calibrate_grid` - marker grid at known 3-D positions -> full camera, projection chosen by BIC.
 * :func:`calibrate_sun_track` - sun centroids at known UTC times -> full camera.
 * :func:`sun_quantisation_sigma_px` - expected centroid error of a saturated, bloomed sun on a lens.
-* :func:`fit_camera`, :func:`select_projection` - the least-squares adjustment itself.
+* :func:`fit_camera`, :func:`select_projection` - the least-squares adjustment itself;
+  :func:`normalised_residual_chi2` - each point's residual over its standard error and redundancy.
 * :func:`fit_circle_pratt`, :func:`fit_circle_taubin`, :func:`fit_circle_geometric`,
-  :func:`fit_circle_robust`, :func:`detect_image_circle`, :func:`detect_horizon`.
+  :func:`fit_circle_robust`, :func:`detect_image_circle`, :func:`detect_horizon`,
+  :func:`edge_centre_sigma_px` (a circle centre's standard error from a sector jackknife).
 * :func:`zenith_azimuth_maps`, :func:`zenith_sigma_map`.
 * :func:`thesis_calibration`, :class:`ThesisCalibration` - the thesis's method, for bias studies.
 """
@@ -25,6 +27,7 @@ from allsky_core.calibration.circle import (  # noqa: F401
 from allsky_core.calibration.edges import (  # noqa: F401
     detect_horizon,
     detect_image_circle,
+    edge_centre_sigma_px,
     radial_edge_points,
     srgb_to_linear,
 )
@@ -34,6 +37,7 @@ from allsky_core.calibration.model import (  # noqa: F401
     CameraFit,
     ProjectionSelection,
     fit_camera,
+    normalised_residual_chi2,
     select_projection,
 )
 from allsky_core.calibration.opencv import kannala_brandt_opencv, project_points_opencv  # noqa: F401

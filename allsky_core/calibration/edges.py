@@ -24,7 +24,7 @@ import math
 import numpy as np
 from scipy import ndimage
 
-from allsky_core.calibration.circle import CircleFit, fit_circle_robust
+from allsky_core.calibration.circle import CircleFit, fit_circle_geometric, fit_circle_robust
 from allsky_core.calibration.sun import check_image
 from allsky_core.errors import DegenerateGeometryError, InputError, NoDetectionError, TooFewPointsError
 
@@ -32,6 +32,13 @@ from allsky_core.errors import DegenerateGeometryError, InputError, NoDetectionE
 #: Systematic error of an edge-derived circle centre, measured on rendered images (256 px: image-circle
 #: and horizon centres off by up to 0.1 px while their fits claim 0.005 px) [px].
 EDGE_SYSTEMATIC_PX = 0.05
+#: Floor of the standard error of an edge-derived circle centre, added to the sector jackknife of
+#: :func:`edge_centre_sigma_px` [px]: a shift shared by every sector of the ring (the pixel-area sampling
+#: of the rim and the edge window repeat all round), which neither the residuals nor the jackknife can
+#: show. Rendered sun tracks with nothing on the rim (level cameras, FOV 180 and 190, 128 and 256 px,
+#: two noise seeds): image-circle centres 0.002-0.023 px off, with the same sign for both seeds, where
+#: the jackknife gives 0.007-0.019 px.
+EDGE_SYSTEMATIC_FLOOR_PX = 0.015
 #: Relative systematic error of a detected horizon radius (renders with a 1 px edge window: -0.04 % at
 #: 256 px, -0.15 % at 128 px, level camera; see :func:`detect_horizon`) [-].
 HORIZON_RADIUS_SYSTEMATIC = 0.0015
@@ -141,29 +148,34 @@ def radial_edge_points(signal, centre_px, r_min_px: float, r_max_px: float, *, n
         raise InputError(f"mode: expected 'strongest' or 'outermost', got {mode!r}")
     nw = int(round(window_px / step_px))
     nl = int(round(level_px / step_px))
-    pts, angs, cons = [], [], []
-    for j in range(len(ang)):
-        i = i_edge[j]
-        a, b = i - nw, i + nw
-        if a - nl < 0 or b + nl >= len(radii):
-            continue
-        seg = prof[j, a - nl : b + nl + 1]
-        if not np.all(np.isfinite(seg)):
-            continue  # the ray leaves the image
-        lo = np.median(prof[j, b : b + nl + 1])
-        ri = radii[a - nl : a + 1]
-        slope, icpt = np.polyfit(ri, prof[j, a - nl : a + 1], 1)
-        hi = icpt + slope * radii[a : b + 1]
-        c = float(np.median(prof[j, a - nl : a + 1])) - lo
-        if not c > 0 or np.any(hi - lo <= 0.2 * c):
-            continue
-        p = (prof[j, a : b + 1] - lo) / (hi - lo)
-        r_edge = radii[a] + np.trapezoid(p, dx=step_px)
-        if not (radii[a] <= r_edge <= radii[b]):
-            continue
-        pts.append((centre_px[0] + r_edge * math.cos(ang[j]), centre_px[1] + r_edge * math.sin(ang[j])))
-        angs.append(ang[j])
-        cons.append(c)
+    # Every ray at once: the window a..b around the rough edge, the inside levels a-nl..a, the outside b..b+nl.
+    i_edge = np.asarray(i_edge, int)
+    a_idx, b_idx = i_edge - nw, i_edge + nw
+    ok = (a_idx - nl >= 0) & (b_idx + nl < len(radii))
+    rows = np.flatnonzero(ok)
+    a_r, b_r = a_idx[rows], b_idx[rows]
+    seg = prof[rows[:, None], a_r[:, None] + np.arange(-nl, 2 * nw + nl + 1)[None, :]]
+    ok = np.all(np.isfinite(seg), axis=1)  # else the ray leaves the image
+    rows, a_r, b_r, seg = rows[ok], a_r[ok], b_r[ok], seg[ok]
+    inside = seg[:, : nl + 1]                      # prof[j, a - nl : a + 1]
+    window = seg[:, nl : nl + 2 * nw + 1]          # prof[j, a : b + 1]
+    outside = seg[:, nl + 2 * nw :]                # prof[j, b : b + nl + 1]
+    lo = np.median(outside, axis=1)
+    ri = radii[a_r[:, None] + np.arange(-nl, 1)[None, :]]
+    rw = radii[a_r[:, None] + np.arange(0, 2 * nw + 1)[None, :]]
+    # Linear least squares of the inside samples against radius (the inside level, extrapolated).
+    rm, sm = ri.mean(axis=1, keepdims=True), inside.mean(axis=1, keepdims=True)
+    slope = np.sum((ri - rm) * (inside - sm), axis=1) / np.sum((ri - rm) ** 2, axis=1)
+    hi = sm + slope[:, None] * (rw - rm)
+    c = np.median(inside, axis=1) - lo
+    with np.errstate(divide="ignore", invalid="ignore"):
+        good = (c > 0) & np.all(hi - lo[:, None] > 0.2 * c[:, None], axis=1)
+        prof_n = (window - lo[:, None]) / (hi - lo[:, None])
+        r_edge = radii[a_r] + np.trapezoid(prof_n, dx=step_px, axis=1)
+    good &= (radii[a_r] <= r_edge) & (r_edge <= radii[b_r])
+    rows, r_edge, c = rows[good], r_edge[good], c[good]
+    pts = np.stack([centre_px[0] + r_edge * np.cos(ang[rows]), centre_px[1] + r_edge * np.sin(ang[rows])], axis=1)
+    angs, cons = ang[rows], c
     pts, angs, cons = np.array(pts).reshape(-1, 2), np.array(angs), np.array(cons)
     if len(cons):
         keep = cons >= min_relative_contrast * np.median(cons)
@@ -313,3 +325,64 @@ def detect_horizon(image_uint8, centre_px, radius_guess_px: float, *, outer_limi
         if outer_limit_px is not None:
             r_hi = min(r_hi, outer_limit_px)
     return fit
+
+
+def edge_centre_sigma_px(fit: CircleFit, sectors: int = 8, floor_px: float = 0.0) -> np.ndarray:
+    """Standard errors of a circle's centre from a delete-a-sector jackknife of its edge points [px].
+
+    The edge points' errors are correlated around the ring (a sliver of dark ground inside the image
+    circle of a tilted camera, glare of a low sun, trees on the horizon pull whole arcs), so the
+    least-squares covariance of :func:`~allsky_core.calibration.circle.fit_circle_geometric`, which
+    treats the points as independent, claims 0.01 px where rendered centres are off by up to 0.07 px.
+    The ring is cut into ``sectors`` equal sectors (image axes as origin) and refitted without each in
+    turn; the grouped jackknife variance ``(G - 1) / G sum_g (c_(g) - c_bar)^2`` (Quenouille 1956,
+    Tukey 1958; grouped: Efron and Stein 1981, doi:10.1214/aos/1176345462) is consistent for errors
+    that are correlated within a sector and independent between sectors. An error common to all
+    sectors is not seen: ``floor_px`` is added in quadrature (see :data:`EDGE_SYSTEMATIC_FLOOR_PX`).
+
+    Parameters
+    ----------
+    fit : CircleFit
+        A fit with its points (:func:`detect_image_circle`, :func:`detect_horizon`).
+    sectors : int
+        Number of sectors G, at least 4 [-].
+    floor_px : float
+        Standard error added in quadrature [px].
+
+    Returns
+    -------
+    ndarray of shape (2,)
+        Standard errors of (cx, cy) [px]; never below the fit's own.
+
+    Raises
+    ------
+    InputError
+        ``sectors`` below 4, a negative floor, or a fit without points.
+    TooFewPointsError
+        Fewer than 4 sectors hold inliers.
+    """
+    if int(sectors) < 4:
+        raise InputError(f"sectors: expected at least 4 sectors, got {sectors!r}")
+    if not floor_px >= 0:
+        raise InputError(f"floor_px: expected a non-negative standard error, got {floor_px!r}")
+    if fit.points_px is None:
+        raise InputError("fit: the circle fit carries no edge points (points_px is None)")
+    p = np.asarray(fit.points_px, float)[np.asarray(fit.inliers, bool)]
+    g = int(sectors)
+    phi = np.arctan2(p[:, 1] - fit.cy, p[:, 0] - fit.cx)
+    lab = np.floor((phi + math.pi) / (2 * math.pi) * g).astype(int) % g
+    filled = [k for k in range(g) if np.any(lab == k)]
+    if len(filled) < 4:
+        raise TooFewPointsError(f"fit: the edge points fill only {len(filled)} of {g} sectors (need 4)")
+    est = []
+    for k in filled:
+        keep = lab != k
+        if keep.sum() < 4:
+            continue
+        f = fit_circle_geometric(p[keep], initial=fit)
+        est.append((f.cx, f.cy))
+    est = np.array(est)
+    n = len(est)
+    jk = np.sqrt((n - 1) / n * np.sum((est - est.mean(axis=0)) ** 2, axis=0))
+    own = np.array([fit.sigma_cx, fit.sigma_cy])
+    return np.hypot(np.maximum(jk, own), float(floor_px))

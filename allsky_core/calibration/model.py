@@ -476,6 +476,56 @@ def fit_camera(directions_enu, pixels_px, projection: str, width: int, height: i
                      float(np.sqrt(np.mean(np.sum(v[inl] ** 2, axis=1)))), n_obs, u, aic, bic)
 
 
+def normalised_residual_chi2(fit: CameraFit, directions_enu, pixel_sigma_px=None) -> np.ndarray:
+    """Squared residual of every point over its own standard error, with its redundancy (2 dof) [-].
+
+    ``w_i^2 = v_i^T (Q_vv)_ii^-1 v_i`` with ``Q_vv = P^-1 - A N^-1 A^T`` the cofactor matrix of the
+    residuals: a point that alone fixes some unknowns (a sun near the image circle's rim, the only one
+    beyond 80 deg, with a polynomial free to bend there) has redundancy ``1 - h_ii`` near 0, so its
+    plain residual is small whatever its error; dividing by the redundancy shows it (Baarda's
+    normalised residual, Baarda 1968, Netherlands Geodetic Commission, Publ. Geodesy 2(5); the
+    studentised residual of regression, Cook and Weisberg 1982, ISBN 0-412-24280-X).
+
+    Parameters
+    ----------
+    fit : CameraFit
+        A fit of ``directions_enu`` (all unknowns free, no target outlines or offsets).
+    directions_enu : array_like of shape (N, 3)
+        The directions fitted [-].
+    pixel_sigma_px : float or array_like of shape (N,), optional
+        The a-priori standard errors the fit used (default 1) [px].
+
+    Returns
+    -------
+    ndarray of shape (N,)
+        ``w_i^2`` in units of the a-priori variance (not divided by ``sigma0^2``) [-]; 0 for
+        points the fit did not use.
+    """
+    dirs = np.asarray(directions_enu, float)
+    x = np.asarray(fit.parameters, float)
+    n = len(dirs)
+    sig = np.ones(n) if pixel_sigma_px is None else np.broadcast_to(np.asarray(pixel_sigma_px, float), (n,))
+    n_k = len(x) - 6
+    steps = np.array([1e-4, 1e-4, 1e-4 * max(abs(x[2]), 1.0), *([1e-6] * n_k), 1e-5, 1e-5, 1e-5])
+    J = np.zeros((n, 2, len(x)))
+    for i, h in enumerate(steps):
+        xp, xm = x.copy(), x.copy()
+        xp[i] += h
+        xm[i] -= h
+        J[:, :, i] = (project_parameters(xp, fit.projection, dirs) - project_parameters(xm, fit.projection, dirs)) / (2 * h)
+    J /= sig[:, None, None]
+    s02 = float(fit.sigma0_px) ** 2
+    q = np.asarray(fit.covariance, float) / (s02 if s02 > 0 else 1.0)
+    H = np.einsum("nak,kl,nbl->nab", J, q, J)
+    v = np.asarray(fit.residuals_px, float) / sig[:, None]
+    R = np.eye(2)[None] - H
+    out = np.zeros(n)
+    for i in range(n):
+        if fit.inliers[i]:
+            out[i] = float(v[i] @ np.linalg.solve(R[i], v[i])) if np.linalg.det(R[i]) > 1e-9 else np.inf
+    return out
+
+
 def _camera_from_parameters(x, projection, width, height, fov_deg):
     k = tuple(x[3:-3]) if projection == "polynomial" else ()
     fov = float(fov_deg)

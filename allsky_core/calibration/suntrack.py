@@ -15,10 +15,21 @@ import dataclasses
 import numpy as np
 
 from allsky_core.calibration.grid import _check_spec, nominal_camera
-from allsky_core.calibration.model import DEFAULT_CANDIDATES, initial_heading_deg, select_projection
+from allsky_core.calibration.model import (
+    DEFAULT_CANDIDATES,
+    initial_heading_deg,
+    normalised_residual_chi2,
+    select_projection,
+)
 from allsky_core.camera import Camera, Mount
 from allsky_core.calibration.result import Calibration, calibration_from_fit
-from allsky_core.calibration.sun import check_image, detect_sun, sun_direction_enu, sun_quantisation_sigma_px
+from allsky_core.calibration.sun import (
+    SUN_RADIUS_DEG,
+    check_image,
+    detect_sun,
+    sun_direction_enu,
+    sun_quantisation_sigma_px,
+)
 from allsky_core.errors import InputError, NoDetectionError, TooFewPointsError
 
 
@@ -27,7 +38,8 @@ def calibrate_sun_track(images_uint8, utc, lens_spec: dict, latitude_deg: float,
                         heading_prior_deg: float = 0.0, use_rings: bool = True,
                         sun_sigma: str = "quantisation", variance_factor: str = "at_least_one",
                         rim_margin_px: float = 2.0, rejection_chi2: float = 13.8,
-                        ring_frames: int = 9) -> Calibration:
+                        ring_frames: int = 9, edge_sigma: str = "jackknife",
+                        sun_radius_deg: float = SUN_RADIUS_DEG) -> Calibration:
     """Calibrate a camera from the sun's positions in a sequence of images.
 
     Parameters
@@ -48,17 +60,31 @@ def calibrate_sun_track(images_uint8, utc, lens_spec: dict, latitude_deg: float,
         Add the image circle's centre as a prior on the principal point and, for
         FOV > 180 deg, the horizon ring's circle as observations (zenith 90 deg)
         (a combined adjustment; a one-day track alone leaves tilt and principal
-        point strongly correlated). The circles are the medians over up to
-        ``ring_frames`` frames with a sun, evenly spread (glare of a low sun
-        moved one frame's image-circle centre by 0.17 px at 128 px) [-].
+        point strongly correlated). The circles are the medians over the up to
+        ``ring_frames`` frames with the highest sun (glare of a low sun pulls the
+        rim: one frame's image-circle centre was 0.17 px off at 128 px, 0.48 px
+        at 5 deg elevation) [-].
     ring_frames : int
         Most frames whose image circle and horizon are detected [-].
+    edge_sigma : {"jackknife", "fixed"}
+        Standard error of the image circle's and horizon's centres: ``"jackknife"``,
+        from the edge points of each frame (a delete-a-sector jackknife, which sees
+        arcs pulled by ground slivers or glare, with the
+        :data:`~allsky_core.calibration.edges.EDGE_SYSTEMATIC_FLOOR_PX` floor in
+        quadrature: :func:`~allsky_core.calibration.edges.edge_centre_sigma_px`), or
+        ``"fixed"``, the fit's own error with the 0.05 px
+        :data:`~allsky_core.calibration.edges.EDGE_SYSTEMATIC_PX` (rendered tracks:
+        z rms 0.4-0.7 and coverage 1.00, too conservative: typical centre errors are
+        0.005-0.025 px).
     sun_sigma : {"quantisation", "blob"}
         Standard error of each sun centroid: ``"quantisation"``, the expected
         error of a saturated core whose disc touches whole pixels
         (:func:`~allsky_core.calibration.sun.sun_quantisation_sigma_px`, from the
         nominal lens; rendered tracks: z rms 0.8-1.0 per axis), or ``"blob"``,
         the conservative +-0.5 px model of :func:`detect_sun` (about 0.3 px).
+    sun_radius_deg : float
+        Apparent radius of the disc for the ``"quantisation"`` model (the sun's by
+        default; larger for a test lamp or a synthetic disc) [deg].
     variance_factor : {"at_least_one", "estimated"}
         Covariance ``max(s0^2, 1) N^-1`` (the a-priori standard errors hold
         unless the residuals show more scatter; nine frames estimate ``s0`` only
@@ -71,10 +97,13 @@ def calibrate_sun_track(images_uint8, utc, lens_spec: dict, latitude_deg: float,
         rim at 256 px) [px].
     rejection_chi2 : float
         With ``sun_sigma="quantisation"``, a frame whose squared residual over
-        its a-priori standard error exceeds this (chi-square, 2 degrees of
-        freedom, 99.9 %) is dropped and the track refitted, worst first, while
-        more than five frames remain (a low sun in saturated horizon glow: 2-5 px
-        off on orthographic renders) [-].
+        its a-priori standard error and its redundancy
+        (:func:`~allsky_core.calibration.model.normalised_residual_chi2`) exceeds
+        this (chi-square, 2 degrees of freedom, 99.9 %) is dropped and the track
+        refitted, worst first, while more than five frames remain (a low sun in
+        saturated horizon glow: 2-5 px off on orthographic renders; a sun 3 px
+        from the rim of a FOV 180 lens, 1 px off, which a polynomial bent to
+        when its plain residual was used, and then won the selection) [-].
 
     Returns
     -------
@@ -93,6 +122,8 @@ def calibrate_sun_track(images_uint8, utc, lens_spec: dict, latitude_deg: float,
         raise InputError(f"sun_sigma: expected 'quantisation' or 'blob', got {sun_sigma!r}")
     if variance_factor not in ("at_least_one", "estimated"):
         raise InputError(f"variance_factor: expected 'at_least_one' or 'estimated', got {variance_factor!r}")
+    if edge_sigma not in ("jackknife", "fixed"):
+        raise InputError(f"edge_sigma: expected 'jackknife' or 'fixed', got {edge_sigma!r}")
     if int(ring_frames) < 1:
         raise InputError(f"ring_frames: expected at least 1 frame, got {ring_frames!r}")
     images = list(images_uint8)
@@ -132,7 +163,7 @@ def calibrate_sun_track(images_uint8, utc, lens_spec: dict, latitude_deg: float,
     pts = np.array(pts)
     guess = nominal_camera(images[used[0]], spec, heading_prior_deg)
     if sun_sigma == "quantisation":
-        sig = [sun_quantisation_sigma_px(guess.lens, p) if guess.lens.unproject(p)[1] else s
+        sig = [sun_quantisation_sigma_px(guess.lens, p, sun_radius_deg=sun_radius_deg) if guess.lens.unproject(p)[1] else s
                for p, s in zip(pts, sig)]
     sig = np.array(sig, float)
     h0 = initial_heading_deg(dirs[used], pts, guess.lens.cx, guess.lens.cy)
@@ -140,24 +171,17 @@ def calibrate_sun_track(images_uint8, utc, lens_spec: dict, latitude_deg: float,
     weights = {"pixel_sigma_px": sig}
     extra = {}
     if use_rings:
-        ring_idx = sorted({used[int(k)] for k in np.round(np.linspace(0, len(used) - 1, min(len(used), ring_frames)))})
-        weights.update(_ring_observations([images[i] for i in ring_idx], spec, extra))
-    keep = np.ones(len(used), bool)
-    while True:
-        w = dict(weights, pixel_sigma_px=sig[keep])
-        sel = select_projection(dirs[used][keep], pts[keep], spec["width"], spec["height"], spec["fov_deg"],
-                                candidates=candidates, criterion=criterion, initial=guess, **w)
-        # A sun centroid off by many of its a-priori standard errors (a core in saturated horizon glow,
-        # a clipped or cloud-cut core) is not the sun's centre: drop the worst one and refit. The
-        # adjustment's own rejection scales by s0, which that one frame inflates.
-        chi2 = np.sum((sel.best.residuals_px / sig[keep][:, None]) ** 2, axis=1)
-        worst = int(np.argmax(chi2))
-        if sun_sigma != "quantisation" or chi2[worst] <= rejection_chi2 or keep.sum() <= 5:
-            break
-        k = np.flatnonzero(keep)[worst]
-        skipped[used[k]] = (f"sun centroid residual {np.sqrt(chi2[worst]):.1f} sigma ({sig[k]:.2f} px): "
+        # The frames with the highest sun: a low sun's glare pulls the rim near it (image-circle centre
+        # 0.48 px off at 5 deg elevation, 0.13 px at 17 deg, 0.03-0.05 px above 40 deg; 128 px, FOV 190).
+        elev = dirs[used][:, 2]
+        ring_idx = sorted(used[int(k)] for k in np.argsort(-elev, kind="stable")[: min(len(used), int(ring_frames))])
+        weights.update(_ring_observations([images[i] for i in ring_idx], spec, extra, edge_sigma=edge_sigma))
+    sel, keep, dropped = _select_rejecting(dirs[used], pts, sig, spec, weights, candidates=candidates,
+                                           criterion=criterion, initial=guess, rejection_chi2=rejection_chi2,
+                                           reject=sun_sigma == "quantisation")
+    for k, c2 in dropped.items():
+        skipped[used[k]] = (f"sun centroid residual {np.sqrt(c2):.1f} sigma ({sig[k]:.2f} px): "
                             "not the sun's centre")
-        keep[k] = False
     used = [u for u, k in zip(used, keep) if k]
     pts, sig = pts[keep], sig[keep]
     fit = sel.best
@@ -171,6 +195,59 @@ def calibrate_sun_track(images_uint8, utc, lens_spec: dict, latitude_deg: float,
         "variance_factor": variance_factor, "sigma0": float(sel.best.sigma0_px), **extra, "rmse_px_by_candidate": {k: f.rmse_px for k, f in sel.fits.items()},
     })
 
+
+
+def _select_rejecting(dirs, pts, sig, spec, weights, *, candidates=DEFAULT_CANDIDATES, criterion="bic",
+                      initial=None, rejection_chi2=13.8, reject=True, min_frames=5):
+    """Projection selection on sun pixels, dropping the worst frame while it is an outlier.
+
+    Returns the :class:`ProjectionSelection` on the kept frames, the mask of kept frames and
+    ``{index: normalised squared residual}`` of the dropped ones.
+    """
+    keep = np.ones(len(pts), bool)
+    dropped = {}
+    while True:
+        w = dict(weights, pixel_sigma_px=sig[keep])
+        sel = select_projection(dirs[keep], pts[keep], spec["width"], spec["height"], spec["fov_deg"],
+                                candidates=candidates, criterion=criterion, initial=initial, **w)
+        # A sun centroid off by many of its a-priori standard errors (a core in saturated horizon glow,
+        # a clipped or cloud-cut core) is not the sun's centre: drop the worst one and refit. The
+        # adjustment's own rejection scales by s0, which that one frame inflates.
+        chi2 = _rejection_chi2(sel, dirs[keep], sig[keep])
+        worst = int(np.argmax(chi2))
+        if not reject or chi2[worst] <= rejection_chi2 or keep.sum() <= min_frames:
+            return sel, keep, dropped
+        k = int(np.flatnonzero(keep)[worst])
+        dropped[k] = float(chi2[worst])
+        keep[k] = False
+
+
+def _rejection_chi2(sel, dirs, sig, level=0.999):
+    """Normalised squared residual of every frame, under the model that judges outliers [-].
+
+    Each frame's residual is taken over its own standard error and its redundancy
+    (:func:`~allsky_core.calibration.model.normalised_residual_chi2`). The judge is the chosen
+    candidate, unless that is a polynomial while the best projection family fits the other frames
+    (its chi-square without the worst frame below the ``level`` quantile): a polynomial bends to a
+    lone sun near the rim of a FOV 180 lens (bloom cut by the rim, 0.6-1.1 px off on 128 px renders;
+    normalised residual 25-40 under the family, 5-10 under the polynomial, whose redundancy there is
+    0.3) and so hides the outlier it then wins the selection by (29-frame tracks: 7 of 16 polynomial).
+    Judged by the family, that frame is dropped and every candidate is compared on the same frames.
+    """
+    from scipy.stats import chi2 as chi2_dist
+
+    best = sel.best
+    w = normalised_residual_chi2(best, dirs, sig)
+    families = [n for n in sel.fits if not n.startswith("polynomial")]
+    if not sel.best_name.startswith("polynomial") or not families:
+        return w
+    fam = sel.fits[min(families, key=lambda n: sel.scores[n])]
+    w_f = normalised_residual_chi2(fam, dirs, sig)
+    dof = fam.n_observations - fam.n_unknowns - 2
+    rss_rest = float(fam.sigma0_px) ** 2 * (fam.n_observations - fam.n_unknowns) - float(np.max(w_f))
+    if dof > 0 and rss_rest <= chi2_dist.ppf(level, dof):
+        return w_f
+    return w
 
 
 def _combine(values, sigmas, systematic):
@@ -187,9 +264,24 @@ def _combine(values, sigmas, systematic):
     return float(np.median(v)), float(np.hypot(max(spread, float(np.median(sigmas))), systematic))
 
 
-def _ring_observations(images, spec, extra):
+def _centre_sigmas(fits, edge_sigma):
+    """Per-frame standard errors of (cx, cy) of circle fits (N, 2), and the systematic to add [px]."""
+    from allsky_core.calibration.edges import EDGE_SYSTEMATIC_FLOOR_PX, EDGE_SYSTEMATIC_PX, edge_centre_sigma_px
+
+    if edge_sigma == "fixed":
+        return np.array([[c.sigma_cx, c.sigma_cy] for c in fits]), EDGE_SYSTEMATIC_PX
+    out = []
+    for c in fits:
+        try:
+            out.append(edge_centre_sigma_px(c))
+        except TooFewPointsError:
+            # Too little of the ring for a jackknife: the fit's own error and the fixed systematic.
+            out.append(np.hypot([c.sigma_cx, c.sigma_cy], EDGE_SYSTEMATIC_PX))
+    return np.array(out), EDGE_SYSTEMATIC_FLOOR_PX
+
+
+def _ring_observations(images, spec, extra, edge_sigma="jackknife"):
     from allsky_core.calibration.edges import (
-        EDGE_SYSTEMATIC_PX,
         HORIZON_RADIUS_SYSTEMATIC,
         detect_horizon,
         detect_image_circle,
@@ -208,12 +300,14 @@ def _ring_observations(images, spec, extra):
     if not circles:
         extra["image_circle"] = f"not used: {why}"
         return out
-    cx, s_cx = _combine([c.cx for c in circles], [c.sigma_cx for c in circles], EDGE_SYSTEMATIC_PX)
-    cy, s_cy = _combine([c.cy for c in circles], [c.sigma_cy for c in circles], EDGE_SYSTEMATIC_PX)
+    sc, sys_c = _centre_sigmas(circles, edge_sigma)
+    cx, s_cx = _combine([c.cx for c in circles], sc[:, 0], sys_c)
+    cy, s_cy = _combine([c.cy for c in circles], sc[:, 1], sys_c)
     radius = float(np.median([c.radius_px for c in circles]))
     s_c = max(s_cx, s_cy)
     out["priors"] = {"cx": (cx, s_c), "cy": (cy, s_c)}
-    extra["image_circle"] = {"cx": cx, "cy": cy, "radius_px": radius, "sigma_px": s_c, "n_frames": len(circles)}
+    extra["image_circle"] = {"cx": cx, "cy": cy, "radius_px": radius, "sigma_px": s_c, "n_frames": len(circles),
+                             "edge_sigma": edge_sigma}
     fov = spec["fov_deg"]
     if fov > 180.0 and spec["projection"] != "orthographic":
         proj = spec["projection"] if spec["projection"] != "polynomial" else "equidistant"
@@ -228,8 +322,9 @@ def _ring_observations(images, spec, extra):
         if not hzs:
             extra["horizon"] = f"not used: {why}"
             return out
-        hx, s_hx = _combine([h.cx for h in hzs], [h.sigma_cx for h in hzs], EDGE_SYSTEMATIC_PX)
-        hy, s_hy = _combine([h.cy for h in hzs], [h.sigma_cy for h in hzs], EDGE_SYSTEMATIC_PX)
+        sh, sys_h = _centre_sigmas(hzs, edge_sigma)
+        hx, s_hx = _combine([h.cx for h in hzs], sh[:, 0], sys_h)
+        hy, s_hy = _combine([h.cy for h in hzs], sh[:, 1], sys_h)
         hr = float(np.median([h.radius_px for h in hzs]))
         _, s_hr = _combine([h.radius_px for h in hzs], [h.sigma_radius_px for h in hzs],
                            HORIZON_RADIUS_SYSTEMATIC * hr)

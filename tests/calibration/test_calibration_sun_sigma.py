@@ -125,5 +125,10 @@ def test_sun_track_rings_are_medians_over_frames(track):
     assert cal.diagnostics["image_circle"]["n_frames"] == 3 and cal.diagnostics["horizon"]["n_frames"] == 3
     one = calibrate_sun_track(imgs, times, spec, LAT, LON, ALT, ring_frames=1)
     assert one.diagnostics["image_circle"]["n_frames"] == 1
-    # The principal point prior: a single fit's error and the edge systematic, never below it.
-    assert cal.diagnostics["image_circle"]["sigma_px"] >= 0.05
+    # The principal point prior: the frames' jackknife error and the common-shift floor, never below it;
+    # with edge_sigma="fixed" the fit's own error and the 0.05 px systematic.
+    from allsky_core.calibration.edges import EDGE_SYSTEMATIC_FLOOR_PX, EDGE_SYSTEMATIC_PX
+
+    assert cal.diagnostics["image_circle"]["sigma_px"] >= EDGE_SYSTEMATIC_FLOOR_PX
+    fixed = calibrate_sun_track(imgs, times, spec, LAT, LON, ALT, ring_frames=3, edge_sigma="fixed")
+    assert fixed.diagnostics["image_circle"]["sigma_px"] >= EDGE_SYSTEMATIC_PX
