@@ -13,7 +13,8 @@ wind and GPS positions:
 * cloud position (``centroid="far_edge"``, the default, and the footprint
   centroid) on the plane at the plane-sweep base vs the true centre
   (``centre_enu_m``: the middle of the cloud's horizontal extent, which the
-  scorer uses), as a fraction of the range;
+  scorer uses), as a fraction of the range; and from both cameras
+  (``georef.locate_clouds_pair``, row ``georef_pair_tangent``);
 * cloud top: XOR exclusion and top-edge elevation, at the plane-sweep base;
 * the default plane sweep is ``target="edge"`` (far outline, lower quartile of
   per-pixel heights); for comparison the previous ZNCC sweep over the cloud
@@ -106,6 +107,34 @@ one-camera edge approach shares the sweep and the altitude fix: 3.0 % ->
 The position and cloud-top figures above predate both changes; after them,
 ``georef_far_outline_alt`` (this script's metric, bench / validation) went
 0.035/0.033 -> 0.038/0.047 (volume) and 0.023/0.025 -> 0.027/0.031 (surface).
+
+Two-camera position (``georef.locate_clouds_pair``, ``georef_pair_tangent``;
+same sweep): A's far-edge range and the bisectors of both stations' vertical
+tangent planes (a ray's azimuth does not depend on its height), weighted least
+squares with the ``SHAPE_SIGMA_*`` values as weights (no new parameter). The
+bisectors triangulate the centre where the views differ (the 500 m bench
+cloud: 59 deg) and fix the cross-track position elsewhere (6-16 deg).
+|error| / range, median per projection (equidistant, equisolid, orthographic,
+stereographic) / worst, one camera (``georef_far_outline_alt``) -> two:
+
+=======================  ==============================  ==============================
+position / range         bench clouds                    validation clouds
+=======================  ==============================  ==============================
+surface, one camera      0.030 0.027 0.028 0.024 / 0.052  0.025 0.029 0.034 0.045 / 0.140
+surface, two cameras     0.019 0.018 0.020 0.018 / 0.027  0.017 0.023 0.032 0.041 / 0.134
+volume, one camera       0.043 0.037 0.033 0.028 / 0.080  0.048 0.046 0.026 0.069 / 0.119
+volume, two cameras      0.036 0.019 0.034 0.024 / 0.078  0.042 0.039 0.024 0.068 / 0.116
+all 24, median           0.032 -> 0.020                  0.041 -> 0.037
+within 2 % of the range  4 -> 12 of 24                   4 -> 7 of 24
+=======================  ==============================  ==============================
+
+95 % intervals of the records (plane-sweep sigma per cloud and the shape term,
+true cameras), distance/east/north, one -> two cameras: bench 24/22/24 ->
+24/24/24, validation 23/24/23 -> 23/22/23 of 24. The 2 % goal is still not
+met: the along-track error (the far-edge model's ``far - width/2``) remains,
+largest on the 500 m validation cloud (10-13 %: a base up to 5 % high, and an
+eq. 2.4 width, which sets the offset from the far edge, 15-20 % short), which
+the two cameras see only 16 deg apart.
 
 Cloud top (at the plane-sweep base; median / max |relative error| of the top,
 intervals holding the truth of clouds measured; bench clouds | validation clouds):

@@ -10,7 +10,9 @@ with an affine transform to ENU, and pymap3d turns ENU into latitude and
 longitude.
 
 Cloud location (section 2.2.4): the centroid of the cloud's footprint on the
-plane, with distance and bearing from the station. Width: eq. 2.4,
+plane, with distance and bearing from the station (by default the far-edge
+centre, see :func:`locate_clouds`); with a second station,
+:func:`locate_clouds_pair` adds both cameras' tangent-plane bisectors. Width: eq. 2.4,
 ``w = sqrt((x1 - x2)^2 + (y1 - y2)^2)`` between the two points spanning the
 cloud across the line of sight (the edges a person would click), and the
 maximum Feret diameter of the footprint.
@@ -663,6 +665,14 @@ def _tangent_bisector(points_en_m, station_en_m, res_m):
     return ub, 0.5 * (hi - lo)
 
 
+#: Pairing of a cloud in the two views (:func:`locate_clouds_pair`): the second view's region must
+#: hold at least this share of the first view's footprint (projected on its base plane) [-] ...
+PAIR_MIN_SHARE = 0.5
+#: ... and the two footprints' areas on that plane may differ by at most this factor [-]; otherwise
+#: the cloud is merged with others (or split) in one view and keeps its one-camera location.
+PAIR_MAX_AREA_RATIO = 2.0
+
+
 def locate_clouds_pair(
     images,
     calibrations,
@@ -687,7 +697,11 @@ def locate_clouds_pair(
     Each cloud of the first image is located by :func:`locate_clouds`
     (``centroid="far_edge"``, on ``outline_altitude_m``). The same cloud
     is found in the second image by projecting its footprint on its base
-    plane into the second camera (the region holding most of it). Each
+    plane into the second camera: the region holding most of it, if it
+    holds at least ``PAIR_MIN_SHARE`` of it and the two footprints' areas
+    on that plane agree within ``PAIR_MAX_AREA_RATIO`` (else the cloud is
+    merged with others, or split, in one view, and keeps its one-camera
+    location). Each
     camera then gives the two vertical planes through the station that
     touch the cloud (the azimuths of its extreme pixels: exact whatever
     the height of the points that make them, unlike the lateral extremes
@@ -730,10 +744,14 @@ def locate_clouds_pair(
         The first station's clouds, in its label order; ``diagnostics``
         adds ``centroid="pair_tangent"``, ``partner_cloud`` (the second
         station's label, None where the cloud has no partner: then the
-        one-camera location is kept), ``view_angle_deg`` (between the two
-        bisectors) and ``one_camera_enu_m``. ``sigma_shape_along_m`` /
-        ``sigma_shape_across_m`` are the least-squares standard errors
-        along and across the line of sight.
+        one-camera location is kept), ``partner_area_ratio`` and
+        ``partner_share`` (the pairing tests), ``view_angle_deg`` (between
+        the two bisectors) and ``one_camera_enu_m``.
+        ``sigma_shape_along_m`` / ``sigma_shape_across_m`` are the standard
+        errors of the least-squares centre along and across the line of
+        sight, with the two bisectors' errors correlated as the cosine of
+        the angle between the views (nearly parallel views see the same
+        side of the cloud, so the second one then adds little).
 
     Raises
     ------
@@ -791,11 +809,18 @@ def locate_clouds_pair(
             ov[0] = 0
             if ov.size > 1 and ov.max() > 0:
                 partner = int(ov.argmax())
+                share = float(ov[partner]) / ena.shape[0]
+        enb, res_b = (None, None) if partner is None else _region_footprint(
+            labels[1] == partner, cams[1], positions[1], ref, st[1], h, map_px)
+        area_ratio = math.nan if partner is None else (enb.shape[0] * res_b ** 2) / (ena.shape[0] * res_a ** 2)
+        if partner is not None and not (share >= PAIR_MIN_SHARE and 1 / PAIR_MAX_AREA_RATIO <= area_ratio
+                                        <= PAIR_MAX_AREA_RATIO):
+            partner = None  # another cloud, or this one merged with others (or split) in the second view
         if partner is None:
             out.append(dataclasses.replace(loc, diagnostics={**loc.diagnostics, "centroid": "pair_tangent",
-                                                             "partner_cloud": None}))
+                                                             "partner_cloud": None,
+                                                             "partner_area_ratio": float(area_ratio)}))
             continue
-        enb, res_b = _region_footprint(labels[1] == partner, cams[1], positions[1], ref, st[1], h, map_px)
         ua, _ = _tangent_bisector(ena, st[0, :2], res_a)
         ub, _ = _tangent_bisector(enb, st[1, :2], res_b)
         va, vb = np.array([-ua[1], ua[0]]), np.array([-ub[1], ub[0]])
@@ -830,9 +855,10 @@ def locate_clouds_pair(
             sigma_shape_across_m=float(math.sqrt(x_hat @ cov @ x_hat)),
             diagnostics={**loc.diagnostics, "centroid": "pair_tangent", "partner_cloud": f"{names[1]}:{partner}",
                          "view_angle_deg": float(math.degrees(math.acos(float(np.clip(ua @ ub, -1.0, 1.0))))),
+                         "partner_area_ratio": float(area_ratio), "partner_share": share,
                          "one_camera_enu_m": [float(c1[0]), float(c1[1])]}))
     if n_pair == 0:
         raise NoPartnerCloudError(
             f"images[1] ({names[1]}): none of the {len(locs)} cloud(s) of {names[0]} overlaps a cloud of "
-            f"{names[1]} on its base plane; expected two views of the same sky")
+            f"{names[1]} of similar area on its base plane; expected two views of the same sky")
     return tuple(out)

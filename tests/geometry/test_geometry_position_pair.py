@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import math
 
+import cv2
 import numpy as np
 import pymap3d
 import pytest
@@ -128,6 +129,11 @@ def test_no_common_cloud_raises(elongated):
     with pytest.raises(NoPartnerCloudError, match=r"images\[1\] \(B\).*overlaps"):
         locate_clouds_pair([ia, ib], [cam, cam], 1000.0, [SITE0, SITE_B], masks=(_mask(ia), _mask(ib)))
     assert issubclass(NoPartnerCloudError, NoOverlapError)
+    # the same cloud, merged in B's mask into a region several times its size: not paired either
+    _, _, ib_same, _ = elongated
+    big = cv2.dilate(_mask(ib_same).astype(np.uint8), np.ones((15, 15), np.uint8)).astype(bool)
+    with pytest.raises(NoPartnerCloudError, match="similar area"):
+        locate_clouds_pair([ia, ib_same], [cam, cam], 1000.0, [SITE0, SITE_B], masks=(_mask(ia), big))
 
 
 def test_zero_baseline_raises(elongated):
