@@ -564,6 +564,10 @@ class RectifiedMatches:
         Where the match was seeded on its cloud's outline: 1 far outline
         (facing away from both stations), 0 near outline (facing a station),
         -1 neither or not on the outline.
+    skipped : tuple of int
+        Clouds left out because the coarse plane search found no overlap or
+        its best plane at a limit of the search (haze, glare, a cloud only
+        one station sees) [-].
     """
 
     rays_a: np.ndarray
@@ -576,6 +580,7 @@ class RectifiedMatches:
     n_keypoints: tuple
     n_plane_check: tuple = (0, 0)
     side: np.ndarray | None = None
+    skipped: tuple = ()
 
     def __len__(self) -> int:
         return int(self.rays_a.shape[0])
@@ -620,7 +625,8 @@ def rectified_matches(image_a, image_b, camera_a, camera_b, baseline_m, labels, 
     plane_height_m : float or mapping, optional
         Plane height above A for every cloud, or per cloud label (missing
         labels are searched) [m]; by default :func:`coarse_plane_height` over
-        ``search_heights_m``.
+        ``search_heights_m``; a cloud whose best candidate is the lowest or
+        highest one is left out (:attr:`RectifiedMatches.skipped`).
     search_heights_m : array_like, optional
         Candidates of the coarse search [m]; :data:`SEARCH_HEIGHTS_M` by default.
     matcher : str
@@ -684,7 +690,7 @@ def rectified_matches(image_a, image_b, camera_a, camera_b, baseline_m, labels, 
     ker = cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (5, 5))
     grow = cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (17, 17))
     out = {key: [] for key in ("ra", "rb", "k", "side")}
-    heights, n_tracks, n_kp, n_checked = {}, {}, [0, 0], [0, 0]
+    heights, n_tracks, n_kp, n_checked, skipped = {}, {}, [0, 0], [0, 0], []
     for k in range(1, int(labels.max()) + 1):
         grid = cloud_plane_grid(camera_a, labels == k, oversample=oversample, max_px=max_map_px)
         if grid is None:
@@ -700,7 +706,10 @@ def rectified_matches(image_a, image_b, camera_a, camera_b, baseline_m, labels, 
             h0 = float(plane_height_m)
         else:
             h0, _ = coarse_plane_height(region, vala, mask_b, camera_b, b, grid, hs)
-            if not np.isfinite(h0):
+            if not np.isfinite(h0) or h0 in (hs.min(), hs.max()):
+                # no overlap, or best at a limit of the search: not a cloud both stations see
+                # (haze, glare, or a cloud only one of them sees)
+                skipped.append(k)
                 continue
         if not (np.isfinite(h0) and h0 > 0):
             raise InputError(f"plane_height_m: expected a positive height above station A [m], got {h0!r} for cloud {k}")
@@ -772,7 +781,7 @@ def rectified_matches(image_a, image_b, camera_a, camera_b, baseline_m, labels, 
     pa, _ = camera_a.project(ra)
     pb, _ = camera_b.project(rb)
     return RectifiedMatches(ra, rb, pa, pb, np.concatenate(out["k"]), heights, n_tracks, tuple(n_kp), tuple(n_checked),
-                            np.concatenate(out["side"]))
+                            np.concatenate(out["side"]), tuple(skipped))
 
 
 def cloud_shape(heights_m, cloud, side, n_clouds: int, *, min_points: int = 3, flat_tolerance: float = 0.04):
@@ -940,7 +949,9 @@ def cloud_base_stereo_sparse(
         :func:`rectified_matches`.
     plane_height_m : float or mapping, optional
         Height of the reprojection plane above A, for all clouds or per cloud
-        label of A; by default a coarse search per cloud (:func:`coarse_plane_height`) [m].
+        label of A; by default a coarse search per cloud (:func:`coarse_plane_height`;
+        clouds whose best plane is at a limit of the search are left out,
+        ``diagnostics["skipped_clouds"]``) [m].
     search_heights_m : array_like, optional
         Candidate heights of that search [m].
     lk_window_px, max_fb_error_px : int, float
@@ -1017,7 +1028,8 @@ def cloud_base_stereo_sparse(
         cloud_of = rm.cloud
         extra = {"plane_height_m": {str(k): v for k, v in rm.plane_height_m.items()},
                  "n_tracks": {str(k): v for k, v in rm.n_tracks.items()},
-                 "n_plane_check": list(rm.n_plane_check)}
+                 "n_plane_check": list(rm.n_plane_check),
+                 "skipped_clouds": [f"{stations[0]}:{k}" for k in rm.skipped]}
     cz = math.cos(math.radians(max_zenith_deg))
     ok = va & vb & (da[:, 2] > cz) & (db[:, 2] > cz)
     if ok.sum() < min_points:

@@ -183,6 +183,9 @@ def test_rotation_of_b_with_raw_sift():
     h = 3000.0
     a = sky.render_plane(cam, [0, 0, 0], h, field)
     b = sky.render_plane(sky.camera("equidistant", 256, heading_deg=1.0), B_ENU, h, field)
+    plain = cloud_base_stereo_sparse(a, b, cam, cam, SITE, pos(*B_ENU), matcher="sift_raw", epipolar_threshold_px=3.0,
+                                     base_statistic="lower_mode")
+    assert abs(plain.altitude_m - SITE[2] - h) / h > 0.03  # the heading error biases these matches
     r = cloud_base_stereo_sparse(a, b, cam, cam, SITE, pos(*B_ENU), matcher="sift_raw", refine_rotation=True,
                                  base_statistic="lower_mode")
     assert abs(abs(r.diagnostics["rotation_b_deg"][2]) - 1.0) < 0.1
