@@ -592,7 +592,7 @@ SEARCH_HEIGHTS_M = np.geomspace(150.0, 8000.0, 40)
 
 def rectified_matches(image_a, image_b, camera_a, camera_b, baseline_m, labels, mask_b, *,
                       plane_height_m=None, search_heights_m=None, matcher: str = "lk", seeds: str = "outline",
-                      track_image: str = "mask", bidirectional: bool = True, ratio: float = 0.8,
+                      track_image: str | None = None, bidirectional: bool = True, ratio: float = 0.8,
                       window_px: int = 11, levels: int = 2, max_fb_error_px: float = 1.0, smooth_px: float = 1.0,
                       far_cos: float = 0.5, oversample: float = 1.5, max_map_px: int = 256,
                       plane_check_px: float = 3.0) -> RectifiedMatches:
@@ -640,10 +640,11 @@ def rectified_matches(image_a, image_b, camera_a, camera_b, baseline_m, labels, 
         ``"far"``: on the far outline only (the base's edge of an isolated
         cloud); ``"all"``: anywhere on the cloud (a textured layer).
         ``matcher="lk"`` only.
-    track_image : str
-        ``"mask"``: track the grey-level cloud masks
+    track_image : str, optional
+        ``"mask"`` (default for ``"lk"``): match the grey-level cloud masks
         (:func:`~allsky_core.geometry._common.soft_cloud_mask`: outline
-        shape, insensitive to the shading of the base); ``"grey"``: the luma.
+        shape, insensitive to the shading of the base); ``"grey"`` (default
+        for ``"sift"``): the luma; ``"both"``: their mean.
     bidirectional : bool
         Also seed corners in B's map and track them into A's (``"lk"``).
     ratio : float
@@ -671,6 +672,8 @@ def rectified_matches(image_a, image_b, camera_a, camera_b, baseline_m, labels, 
         raise InputError(f"matcher: expected 'lk' or 'sift', got {matcher!r}")
     if seeds not in ("outline", "far", "all"):
         raise InputError(f"seeds: expected 'outline', 'far' or 'all', got {seeds!r}")
+    if track_image is None:
+        track_image = "mask" if matcher == "lk" else "grey"
     if track_image not in ("mask", "grey", "both"):
         raise InputError(f"track_image: expected 'mask', 'grey' or 'both', got {track_image!r}")
     b = np.asarray(baseline_m, float)
@@ -864,7 +867,7 @@ def cloud_base_stereo_sparse(
     sun_exclusion_deg: float = 20.0,
     matcher: str = "lk",
     seeds: str = "outline",
-    track_image: str = "mask",
+    track_image: str | None = None,
     bidirectional: bool = True,
     plane_height_m=None,
     search_heights_m=None,
@@ -944,7 +947,8 @@ def cloud_base_stereo_sparse(
     seeds, track_image, bidirectional
         Where corners are seeded (the whole ``"outline"``, labelled far or
         near, the ``"far"`` outline only, or ``"all"`` of a cloud),
-        what is tracked (``"mask"``: grey-level cloud masks, or ``"grey"``),
+        what is matched (``"mask"``: grey-level cloud masks, ``"grey"``, ``"both"``;
+        by default the masks for ``"lk"``, the luma for ``"sift"``),
         and whether B's corners are tracked into A as well; see
         :func:`rectified_matches`.
     plane_height_m : float or mapping, optional
@@ -1063,7 +1067,7 @@ def cloud_base_stereo_sparse(
     else:
         lab_of = cloud_of[idx][front]
     label = f"{stations[0]}+{stations[1]}"
-    side = None if cloud_of is None else rm.side[idx][front]
+    side = None if cloud_of is None or matcher != "lk" else rm.side[idx][front]  # SIFT: no outline sides
     shape, near_minus_far, diffs = cloud_shape(h, lab_of, side, n_clouds, min_points=min_points,
                                                flat_tolerance=flat_tolerance)
     verdict = shape
