@@ -17,6 +17,23 @@ h (q2 - q1) = W in the least-squares sense:
 
 with the perpendicular mismatch |h (q2 - q1) - W| as residual. The thesis's
 formula is kept as :func:`thesis_cldbase1` for comparison.
+
+The default ``approach="edge"`` treats the two frames as a stereo pair with
+the virtual baseline -W and runs the far-outline sweep of
+:mod:`~allsky_core.geometry.planesweep` (shared code: the station-altitude
+fix of that sweep moved this approach too; ``approach="tracking"`` never
+calls it). As in the two-camera sweep, only near-frontier outline pixels
+(outline normal within 37 deg of W, ``frontier_cos=0.8``) enter a low
+quantile (0.05), and their spread enters the sigma. On the geometry
+benchmark (bench/bench_geometry.py, 256 px, noise, 4 projections x surface /
+volume, height above the station) this took the median |relative error|
+from 5.5 % to 4.2 % on the bench clouds (where it was chosen) and from 2.4 %
+to 1.5 % on the validation clouds, the 95 % intervals holding the truth in
+10 -> 20 of 24 and 17 -> 21 of 23 clouds. The all-pixel quantile 0.05 had a
+lower bench median (3.4 %) but by opposite errors per height (+4 % at
+1500 m, -10 % at 3000 m, worst 16 %: the non-frontier outline slides along
+itself) and covered 11 of 24. The near-frontier heights still lie on the
+rounded base edge: +3 to +5 % at 500-1500 m on the bench clouds.
 """
 
 from __future__ import annotations
@@ -140,7 +157,10 @@ def cloud_base_one_camera(
     position=None,
     sun_exclusion_deg: float = 20.0,
     approach: str = "edge",
-    edge_quantile: float | None = 0.25,
+    edge_quantile: float | None = 0.05,
+    frontier_cos: float | None = 0.8,
+    subpixel: bool = False,
+    elevation_trend: bool = False,
 ) -> CloudBaseResult:
     """Cloud-base altitude from two frames of one camera and the wind (thesis eq. 2.1-2.2, vector form).
 
@@ -199,7 +219,24 @@ def cloud_base_one_camera(
         ``"tracking"`` when no cloud has a far outline. ``"tracking"``:
         feature tracks and eq. 2.1-2.2 per feature.
     edge_quantile : float or None
-        Quantile of the far-outline heights for ``"edge"`` (None: lower mode) [-].
+        Quantile of the far-outline heights for ``"edge"`` (None: lower mode);
+        0.05 with ``frontier_cos=0.8``, as in the two-camera sweep, chosen on
+        the geometry benchmark's bench clouds (module notes); the previous
+        setting, all pixels, was 0.25 [-].
+    frontier_cos : float or None
+        ``"edge"``: use the far-outline pixels whose outline normal makes an
+        angle with the wind displacement (the virtual baseline) whose |cos|
+        exceeds this (near-frontier pixels, where both frames' outlines are the
+        same cloud point; :func:`~allsky_core.geometry.planesweep.cloud_base_plane_sweep`),
+        and add the outline-height spread to each cloud's sigma; None: every
+        far-outline pixel and the bootstrap sigma alone [-].
+    subpixel : bool
+        ``"edge"``: compare grey-level outlines (as the two-camera sweep);
+        off by default, it did not help the one-camera sweep on the benchmark.
+    elevation_trend : bool
+        ``"edge"``: the base at the lowest-elevation end of the outline-height
+        trend (:func:`~allsky_core.geometry.planesweep._trend_quantile`); off
+        by default (module notes).
 
     Returns
     -------
@@ -230,7 +267,8 @@ def cloud_base_one_camera(
         raise InputError(f"approach: expected 'edge' or 'tracking', got {approach!r}")
     if approach == "edge":
         res = _edge_one_camera(im1, im2, cam, labels, disp, station_altitude_m, station, segmentation, utc,
-                               position, sun_exclusion_deg, edge_quantile)
+                               position, sun_exclusion_deg, edge_quantile, frontier_cos=frontier_cos,
+                               subpixel=subpixel, elevation_trend=elevation_trend)
         if res is not None:
             return res
     if tracker == "lk":
@@ -284,10 +322,11 @@ def cloud_base_one_camera(
 
 
 def _edge_one_camera(im1, im2, cam, labels, disp, alt0, station, segmentation, utc, position, sun_exclusion_deg,
-                     quantile):
+                     quantile, *, frontier_cos=None, subpixel=False, elevation_trend=False):
     """Far-outline sweep of two frames as a stereo pair with the virtual baseline -W; None if no far outline."""
     import cv2
 
+    from allsky_core.geometry._common import soft_cloud_mask
     from allsky_core.geometry.planesweep import _edge_base_result, _edge_clouds, plane_maps, slope_grid
 
     max_zen = 70.0
@@ -298,8 +337,14 @@ def _edge_one_camera(im1, im2, cam, labels, disp, alt0, station, segmentation, u
     lab_map = cv2.remap(labels.astype(np.float32), mu0, mv0, cv2.INTER_NEAREST, borderValue=0.0).astype(int)
     lab_map[~val0] = 0
     hs = np.geomspace(150.0, 8000.0, 50)
+    ref_soft = soft = None
+    if subpixel:
+        soft = [None, soft_cloud_mask(im2, m2)]
+        ref_soft = np.where(val0, cv2.remap(soft_cloud_mask(im1, labels > 0), mu0, mv0, cv2.INTER_LINEAR,
+                                            borderValue=0.0), 0.0)
     edge = _edge_clouds(lab_map, val0, [None, m2], [cam, cam], enu, qe, qn, hs, [station], labels, alt0,
-                        far_cos=0.5, quantile=quantile, n_bootstrap=100, seed=0)
+                        far_cos=0.5, quantile=quantile, n_bootstrap=100, seed=0, ref_soft=ref_soft,
+                        soft_masks=soft, frontier_cos=frontier_cos, elevation_trend=elevation_trend)
     if edge is None:
         return None
     est, _, clouds, _, scene, rejected = edge

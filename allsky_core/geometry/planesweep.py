@@ -221,6 +221,7 @@ def cloud_base_plane_sweep(
     sun_exclusion_deg: float = 20.0,
     subpixel: bool = True,
     frontier_cos: float | None = 0.8,
+    elevation_trend: bool = False,
 ) -> CloudBaseResult:
     """Cloud-base altitude by plane sweep over two or more stations.
 
@@ -295,6 +296,12 @@ def cloud_base_plane_sweep(
         (near-frontier pixels, module notes), and add the spread of the
         outline heights to each cloud's sigma; None: every far-outline pixel
         and the bootstrap sigma alone (the previous behaviour) [-].
+    elevation_trend : bool
+        ``target="edge"`` with near-frontier pixels: model the outline height
+        against the cosine of the ray elevation with a non-increasing line
+        (the tangent point on a rounded base edge comes down toward low
+        elevations, :func:`_trend_quantile`) and take the quantile at the
+        arc's lowest-elevation end instead of the plain quantile [-].
 
     Returns
     -------
@@ -346,7 +353,8 @@ def cloud_base_plane_sweep(
                            sun_exclusion_deg=sun_exclusion_deg, heights_m=heights_m, min_height_m=min_height_m,
                            max_height_m=max_height_m, n_coarse=n_coarse, far_cos=far_cos,
                            quantile=edge_quantile, min_overlap_px=min_overlap_px, n_bootstrap=n_bootstrap,
-                           seed=seed, subpixel=subpixel, frontier_cos=frontier_cos)
+                           seed=seed, subpixel=subpixel, frontier_cos=frontier_cos,
+                           elevation_trend=elevation_trend)
         if res is not None:
             return res
         target = "base"  # too little far outline: fall back to the ZNCC sweep
@@ -571,9 +579,40 @@ def _outline_precision(cams, k, enu, h_c, alt0, qe, qn, sl, ri, ci, ne, nn, mu0,
     return np.where(np.isfinite(w), w, 0.0), cosb
 
 
+def _trend_quantile(heights, cos_elev, q: float, end_q: float = 0.95) -> float:
+    """Base height from outline heights that fall toward low elevations (``elevation_trend``) [m].
+
+    Fits ``h = a + s (c - mean c)`` to the heights ``h`` against ``c = cos(elevation)`` (least
+    squares, three passes dropping residuals beyond 2.5 MAD), with ``s <= 0``: the tangent point of
+    a ray grazing a rounded (undercut) base edge lies ``max(0, z_c - R cos e)`` above the base, so
+    it can only come down toward lower elevations (larger ``c``). Returns the line at the
+    lowest-elevation end of the arc (the ``end_q`` quantile of ``c``) plus the ``q`` quantile of
+    the residuals. With ``s = 0`` this is the plain ``q`` quantile.
+    """
+    h = np.asarray(heights, float)
+    c = np.asarray(cos_elev, float)
+    if h.size < 3 or np.ptp(c) <= 0:
+        return float(np.quantile(h, q))
+    dc = c - c.mean()
+    A = np.stack([np.ones_like(dc), dc], axis=-1)
+    keep = np.ones(h.size, bool)
+    for _ in range(3):
+        co = np.linalg.lstsq(A[keep], h[keep], rcond=None)[0]
+        r = h - A @ co
+        mad = np.median(np.abs(r - np.median(r)))
+        nk = np.abs(r - np.median(r)) <= 2.5 * 1.4826 * mad + 1e-9
+        if nk.sum() < 3:
+            break
+        keep = nk
+    a, s = float(co[0]), min(float(co[1]), 0.0)
+    res = h - (a + s * dc)
+    return float(a + s * (np.quantile(c, end_q) - c.mean()) + np.quantile(res, q))
+
+
 def _far_edge_sweep(lab_map, val0, other_masks, cams, enu, qe, qn, hs, names, labels, alt0, *,
                     far_cos, quantile, fine_span, n_fine, cost_box_px, max_cost, min_edge_px,
-                    n_bootstrap, seed, tile_px, ref_soft=None, soft_masks=None, frontier_cos=None):
+                    n_bootstrap, seed, tile_px, ref_soft=None, soft_masks=None, frontier_cos=None,
+                    elevation_trend=False):
     """Per-cloud base heights from the far outline (see :func:`cloud_base_plane_sweep`, ``target="edge"``).
 
     The coarse sweep (which clouds are accepted, and near which height) always compares the binary
@@ -648,7 +687,7 @@ def _far_edge_sweep(lab_map, val0, other_masks, cams, enu, qe, qn, hs, names, la
 
         def fine_pass(h_c):
             fh = np.geomspace(h_c / fine_span, h_c * fine_span, n_fine)
-            hts, tls, wts, fro = [], [], [], []
+            hts, tls, wts, fro, cos_e = [], [], [], [], []
             for k in range(1, len(cams)):
                 s = sel0[k_lab] & far_k(k, h_c)
                 ri, ci = np.nonzero(s[box])
@@ -663,20 +702,22 @@ def _far_edge_sweep(lab_map, val0, other_masks, cams, enu, qe, qn, hs, names, la
                 hp, cmin = _log_parabola(fh, C)
                 good = V & np.isfinite(hp) & (cmin < max_cost)
                 hts.append(hp[good])
+                sl_good = np.hypot(qe[box][ri[good], ci[good]], qn[box][ri[good], ci[good]])
+                cos_e.append(sl_good / np.sqrt(1.0 + sl_good * sl_good))  # cos(elevation) from station 0
                 tls.append(((ri[good] + r0) // tile_px) * 100000 + (ci[good] + c0) // tile_px + k * 10**10)
                 if frontier_cos is not None:
                     w, cb = _outline_precision(cams, k, enu, h_c, alt0, qe, qn, box, ri[good], ci[good], ne, nn,
                                                mu_ref, mv_ref)
                     wts.append(w)
                     fro.append(cb > frontier_cos)
-            return hts, tls, wts, fro
+            return hts, tls, wts, fro, cos_e
 
-        hts, tls, wts, fro = fine_pass(h0)
+        hts, tls, wts, fro, cos_e = fine_pass(h0)
         if soft_masks is not None and hts and sum(x.size for x in hts) >= min_edge_px:
             # the coarse (binary) peak can sit whole pixels of parallax off: centre the grey-level pass again
             h1 = float(np.median(np.concatenate(hts)))
             if abs(math.log(h1 / h0)) > math.log(1.05):
-                hts, tls, wts, fro = fine_pass(h1)
+                hts, tls, wts, fro, cos_e = fine_pass(h1)
         if not hts:
             continue
         hp = np.concatenate(hts)
@@ -696,13 +737,19 @@ def _far_edge_sweep(lab_map, val0, other_masks, cams, enu, qe, qn, hs, names, la
             if not use.any():
                 use, wt = np.ones(hp.size, bool), None
 
-        def stat(x, w):
+        ce = np.concatenate(cos_e)
+        trend = bool(elevation_trend and quantile is not None and frontier_cos is not None and wt is None
+                     and n_frontier >= min_edge_px)
+
+        def stat(x, w, c=None):
             if quantile is None:
                 return lower_mode(x)
+            if trend:
+                return _trend_quantile(x, c, quantile)
             return float(np.quantile(x, quantile)) if w is None else _weighted_quantile(x, w, quantile)
 
-        hu, wu = hp[use], (wt[use] if wt is not None else None)
-        est = stat(hu, wu)
+        hu, wu, cu = hp[use], (wt[use] if wt is not None else None), ce[use]
+        est = stat(hu, wu, cu)
         tiles, tid = np.unique(tl[use], return_inverse=True)
         boots = []
         if tiles.size >= 3:
@@ -710,7 +757,7 @@ def _far_edge_sweep(lab_map, val0, other_masks, cams, enu, qe, qn, hs, names, la
             for _ in range(n_bootstrap):
                 pick = rng.integers(0, tiles.size, tiles.size)
                 ix = np.concatenate([groups[p] for p in pick])
-                boots.append(stat(hu[ix], wu[ix] if wu is not None else None))
+                boots.append(stat(hu[ix], wu[ix] if wu is not None else None, cu[ix]))
         sigma = float(np.std(boots, ddof=1)) if len(boots) >= 2 else math.nan
         med = float(np.median(hp))
         spread = float(np.median(np.abs(hp - med)) * 1.4826)
@@ -726,7 +773,7 @@ def _far_edge_sweep(lab_map, val0, other_masks, cams, enu, qe, qn, hs, names, la
             diagnostics={"target": "edge", "coarse_peak_m": h0, "at_sweep_limit": bool(at_limit),
                          "median_height_m": med, "median_altitude_m": med + alt0, "quantile": quantile,
                          "n_tiles": int(tiles.size), "n_frontier": n_frontier, "frontier_cos": frontier_cos,
-                         "sigma_sampling_m": sigma_sampling,
+                         "sigma_sampling_m": sigma_sampling, "elevation_trend": trend,
                          "min_coarse_cost": float(np.nanmin(cc))},
         ))
     return out, coarse
@@ -744,7 +791,8 @@ def _sweep_heights(heights_m, min_height_m, max_height_m, n_coarse) -> np.ndarra
 
 def _edge_result(imgs, cams, enu, positions, names, labels, lab_map, val0, qe, qn, alt0, *, segmentation,
                  max_zenith_deg, utc, sun_exclusion_deg, heights_m, min_height_m, max_height_m, n_coarse,
-                 far_cos, quantile, min_overlap_px, n_bootstrap, seed, subpixel=False, frontier_cos=None):
+                 far_cos, quantile, min_overlap_px, n_bootstrap, seed, subpixel=False, frontier_cos=None,
+                 elevation_trend=False):
     """``target="edge"``: the CloudBaseResult, or None when no cloud has enough far outline."""
     masks = [None] + [_cloud_mask(imgs[k], cams[k], segmentation, max_zenith_deg, utc, positions[k], sun_exclusion_deg)
                       for k in range(1, len(imgs))]
@@ -757,7 +805,7 @@ def _edge_result(imgs, cams, enu, positions, names, labels, lab_map, val0, qe, q
         ref_soft = np.where(val0, cv2.remap(soft0, mu0, mv0, cv2.INTER_LINEAR, borderValue=0.0), 0.0)
     edge = _edge_clouds(lab_map, val0, masks, cams, enu, qe, qn, hs, names, labels, alt0, far_cos=far_cos,
                         quantile=quantile, n_bootstrap=n_bootstrap, seed=seed, ref_soft=ref_soft,
-                        soft_masks=soft, frontier_cos=frontier_cos)
+                        soft_masks=soft, frontier_cos=frontier_cos, elevation_trend=elevation_trend)
     if edge is None:
         return None
     est, coarse, clouds, pooled, scene, rejected = edge
@@ -773,7 +821,7 @@ def _edge_result(imgs, cams, enu, positions, names, labels, lab_map, val0, qe, q
 
 
 def _edge_clouds(lab_map, val0, masks, cams, enu, qe, qn, hs, names, labels, alt0, *, far_cos, quantile,
-                 n_bootstrap, seed, ref_soft=None, soft_masks=None, frontier_cos=None):
+                 n_bootstrap, seed, ref_soft=None, soft_masks=None, frontier_cos=None, elevation_trend=False):
     """:func:`_far_edge_sweep` with the fixed settings of ``target="edge"``, and the clouds it accepts.
 
     Returns
@@ -788,7 +836,8 @@ def _edge_clouds(lab_map, val0, masks, cams, enu, qe, qn, hs, names, labels, alt
     est, coarse = _far_edge_sweep(lab_map, val0, masks, cams, enu, qe, qn, hs, names, labels, alt0,
                                   far_cos=far_cos, quantile=quantile, fine_span=1.4, n_fine=41, cost_box_px=5,
                                   max_cost=0.3, min_edge_px=8, n_bootstrap=n_bootstrap, seed=seed, tile_px=8,
-                                  ref_soft=ref_soft, soft_masks=soft_masks, frontier_cos=frontier_cos)
+                                  ref_soft=ref_soft, soft_masks=soft_masks, frontier_cos=frontier_cos,
+                                  elevation_trend=elevation_trend)
     clouds = [e for e in est if np.isfinite(e.height_m) and not e.diagnostics["at_sweep_limit"]]
     if not clouds:
         return None
