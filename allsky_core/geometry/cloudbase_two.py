@@ -58,7 +58,11 @@ max |relative error|, bench clouds surface 12/12 0.023/0.063, volume 11/12
 0.031/0.078; validation clouds surface 10/12 0.023/0.065, volume 11/12
 0.073/0.112 (the fuzzy volume outlines put the 500 m bases 7-11 % high).
 On a textured layer with camera B's heading 1 deg off, the outline tracks
-recover only part of the rotation (0.8 deg); raw SIFT recovers it.
+recover only part of the rotation (0.8 deg), raw SIFT all of it (1.05 deg),
+so ``refine_rotation`` takes it from raw SIFT where there are enough of those
+matches. On the benchmark's isolated clouds there are not, and the rotation
+from the few outline tracks makes the bases worse (true cameras, bench
+clouds: median |relative error| 0.028 -> 0.060): leave it off there.
 
 References
 ----------
@@ -840,6 +844,35 @@ def cloud_shape(heights_m, cloud, side, n_clouds: int, *, min_points: int = 3, f
     return ("3d" if d > flat_tolerance else "flat"), d, diffs
 
 
+#: Fewest epipolar inliers of the raw SIFT matches for them to give camera B's rotation [-].
+MIN_ROTATION_MATCHES = 20
+
+
+def _rotation_from_descriptors(ia, ib, cam_a, cam_b, mask_a, mask_b, b, ratio, threshold_px, max_zenith_deg, seed):
+    """Camera B's small rotation from SIFT matches of the fisheye images (textured skies), or zero.
+
+    Outline tracks on the plane maps see only the part of a rotation normal
+    to each outline (on a textured layer with B's heading 1 deg off they
+    recover 0.8 deg); descriptor matches over the image see all of it. Used
+    when at least :data:`MIN_ROTATION_MATCHES` of them are epipolar inliers.
+    """
+    try:
+        m = refine_matches_lk(ia, ib, sift_matches(ia, ib, mask_a, mask_b, ratio=ratio))
+    except NoDetectionError:
+        return np.zeros(3), 0
+    da, va = cam_a.unproject(m.pixels_a)
+    db, vb = cam_b.unproject(m.pixels_b)
+    cz = math.cos(math.radians(max_zenith_deg))
+    ok = va & vb & (da[:, 2] > cz) & (db[:, 2] > cz)
+    if ok.sum() < MIN_ROTATION_MATCHES:
+        return np.zeros(3), 0
+    thr = threshold_px * _angle_per_px(cam_a, da[ok])
+    inl, omega, _ = ransac_epipolar(da[ok], db[ok], b, thr, refine_rotation=True, seed=seed)
+    if inl.sum() < MIN_ROTATION_MATCHES:
+        return np.zeros(3), 0
+    return omega, int(inl.sum())
+
+
 def cloud_base_stereo_sparse(
     image_a,
     image_b,
@@ -909,7 +942,11 @@ def cloud_base_stereo_sparse(
     epipolar_threshold_px : float
         Largest epipolar residual, in pixels of image A at the feature [px].
     refine_rotation : bool
-        Estimate a small rotation of camera B in the RANSAC (calibration errors).
+        Estimate a small rotation of camera B in the RANSAC (calibration
+        errors). With the plane matchers it comes from SIFT matches of the
+        fisheye images when at least :data:`MIN_ROTATION_MATCHES` are epipolar
+        inliers (textured skies), otherwise from the tracks
+        (``diagnostics["rotation_from"]``).
     subpixel : bool
         ``matcher="sift_raw"``: refine B's match positions by Lucas-Kanade
         (the other matchers are sub-pixel already).
@@ -1040,7 +1077,19 @@ def cloud_base_stereo_sparse(
         raise NoDetectionError(f"image_a/image_b: {int(ok.sum())} of {n_m} matches inside {max_zenith_deg:g} deg zenith")
     idx = np.flatnonzero(ok)
     thr = epipolar_threshold_px * _angle_per_px(cam_a, da[idx])
-    inl, omega, epi = ransac_epipolar(da[idx], db[idx], b, thr, refine_rotation=refine_rotation, seed=seed)
+    omega0, rotation_from = np.zeros(3), "none"
+    if refine_rotation and matcher != "sift_raw":
+        omega0, n_rot = _rotation_from_descriptors(ia, ib, cam_a, cam_b, labels > 0, mb, b, ratio,
+                                                   epipolar_threshold_px, max_zenith_deg, seed)
+        rotation_from = f"sift_raw ({n_rot} inliers)" if n_rot else "tracks"
+    if np.any(omega0):
+        inl, omega, epi = ransac_epipolar(da[idx], db[idx] @ _rodrigues(omega0).T, b, thr, seed=seed)
+        omega = omega0
+    else:
+        inl, omega, epi = ransac_epipolar(da[idx], db[idx], b, thr, refine_rotation=refine_rotation, seed=seed)
+        if refine_rotation:
+            rotation_from = "tracks" if matcher != "sift_raw" else "sift_raw"
+    extra["rotation_from"] = rotation_from
     rb = db[idx] @ _rodrigues(omega).T
     pts, miss = np.full((idx.size, 3), np.nan), np.full(idx.size, np.nan)
     ang = np.arccos(np.clip(np.sum(da[idx] * rb, axis=-1), -1, 1))

@@ -192,6 +192,21 @@ def test_rotation_of_b_with_raw_sift():
     assert abs(r.altitude_m - SITE[2] - h) / h < 0.01
 
 
+def test_rotation_of_b_for_the_plane_matcher_on_a_layer():
+    # Same scene, the default matcher on a flat layer: B's rotation comes from the
+    # raw SIFT matches (the outline tracks alone recover 0.8 of the 1 deg).
+    # Measured: rotation 1.049 deg, base -0.6 %.
+    field = sky.plane_field(seed=2)
+    cam = sky.camera("equidistant", 256)
+    h = 3000.0
+    a = sky.render_plane(cam, [0, 0, 0], h, field)
+    b = sky.render_plane(sky.camera("equidistant", 256, heading_deg=1.0), B_ENU, h, field)
+    r = cloud_base_stereo_sparse(a, b, cam, cam, SITE, pos(*B_ENU), refine_rotation=True, cloud_type="flat")
+    assert r.diagnostics["rotation_from"].startswith("sift_raw")
+    assert abs(abs(r.diagnostics["rotation_b_deg"][2]) - 1.0) < 0.1
+    assert abs(r.altitude_m - SITE[2] - h) / h < 0.01
+
+
 def test_rectified_sift_matcher_runs(boxes):
     cam, a, b = boxes
     from allsky_core.geometry._common import cloud_mask, label_clouds
