@@ -303,8 +303,10 @@ def test_stereo_ransac_recovers_heading_error(field):
     h = 3000.0
     a = sky.render_plane(cam, [0, 0, 0], h, field)
     b = sky.render_plane(cam_b_true, [500, 0, 0], h, field)
-    plain = cloud_base_stereo_sparse(a, b, cam, cam, SITE, pos(500, 0), epipolar_threshold_px=3.0)
-    refined = cloud_base_stereo_sparse(a, b, cam, cam, SITE, pos(500, 0), refine_rotation=True)
+    plain = cloud_base_stereo_sparse(a, b, cam, cam, SITE, pos(500, 0), epipolar_threshold_px=3.0,
+                                     matcher="sift_raw", base_statistic="lower_mode")
+    refined = cloud_base_stereo_sparse(a, b, cam, cam, SITE, pos(500, 0), refine_rotation=True,
+                                       matcher="sift_raw", base_statistic="lower_mode")
     assert abs(plain.altitude_m - SITE[2] - h) / h > 0.03  # the heading error biases the base
     assert abs(refined.altitude_m - SITE[2] - h) / h < 0.01
     assert abs(abs(refined.diagnostics["rotation_b_deg"][2]) - 1.0) < 0.1
