@@ -18,29 +18,43 @@ at 128 px and 10 at 256 px (z-scores with and without the centroid systematic);
 level, FOV 190 tilted 1.5 deg, FOV 180 tilted 1 deg, stereographic FOV 190) with
 two noise seeds at 128 and 256 px (about 4 min; ``--frames N`` for N frames from
 05 to 19 UTC) and prints the sun-track heading and tilt errors, z-scores, 95 %
-coverage, and ``auto_calibrate`` on three single frames of each.
+coverage, and ``auto_calibrate`` on three single frames of each; ``--cache DIR``
+keeps and reuses the renders (then about 1 min), ``--dump FILE`` writes the
+per-track errors, ``--seeds N``, ``--sizes 128,256`` and ``--jitter`` (principal
+point, heading and times drawn per seed, for independent samples).
 
-Last measured (``--suntrack``, 9 frames; truth only to score):
+Last measured (``--suntrack``, 9 frames, 8 geometries x 2 seeds; truth only to score; z rms and 95 %
+coverage per group cx / cy / heading / tilt (both axes)):
 
-* 128 px: heading |err| median 0.043 / max 0.090 deg (FOV 180), 0.060 / 0.119
-  (FOV 190); tilt median 0.120 / max 0.146 deg (FOV 180 level: the zenith pixel
-  must be known to 0.07 px, nine 0.15 px sun centroids and the image circle do
-  not reach that), 0.036 / 0.150 (FOV 190, horizon ring); z rms 0.39-0.71,
-  coverage 1.00 (conservative: the 0.05 px edge systematic of the principal
-  point prior is a floor, typical errors are 0.02-0.03 px).
-* 256 px: heading median 0.029 / max 0.067 deg (FOV 180), 0.044 / 0.068
-  (FOV 190); tilt median 0.071 / max 0.092 deg (FOV 180), 0.027 / 0.050
-  (FOV 190); z rms 0.48-0.73, coverage 1.00.
-* Before the quantisation sigma, the ``max(s0^2, 1)`` variance factor and the
-  per-frame median rings (same renders, three seeds): z rms 2.1-2.7 for cx,
-  cy and the east tilt at 128 px (coverage 0.62-0.75; s0 < 1 shrank the
-  image-circle prior), tilt up to 0.55 deg at 128 px (FOV 190 tilted: one
-  frame's glare moved the image-circle prior 0.17 px) and heading up to
-  0.27 deg at 256 px (orthographic: a low sun in saturated horizon glow, now
-  dropped as 10 sigma off).
-* 29 frames (``--frames 29``, one seed, 128 px): heading max 0.061 deg, tilt
-  median 0.067 / max 0.159 deg, but the projection family 6/8 (polynomial
-  preferred for the equidistant and stereographic tracks).
+* 128 px: heading |err| median 0.042 / max 0.088 deg (FOV 180), 0.061 / 0.105 (FOV 190); tilt median
+  0.115 / max 0.140 deg (FOV 180), 0.026 / 0.062 (FOV 190); z rms 1.18 / 0.73 / 0.66 / 0.72, coverage
+  0.94 / 1.00 / 1.00 / 1.00; family 16/16.
+* 256 px: heading median 0.028 / max 0.067 deg (FOV 180), 0.047 / 0.059 (FOV 190); tilt median
+  0.071 / max 0.088 deg (FOV 180), 0.024 / 0.045 (FOV 190); z rms 0.80 / 0.78 / 0.70 / 0.75, coverage
+  0.94 / 1.00 / 1.00 / 1.00; family 16/16.
+* The two noise seeds of a geometry give nearly the same errors (the sun's and the rim's quantisation
+  repeat), so those are 8 samples; ``--jitter --seeds 4`` (principal point, heading and times drawn per
+  seed; 32 independent tracks per size): z rms 1.25 / 0.73 / 0.77 / 0.82, coverage 0.94 / 0.97 / 1.00 /
+  0.98 at 128 px; 0.90 / 0.72 / 0.73 / 0.82, coverage 0.97 / 1.00 / 1.00 / 0.98 at 256 px; family
+  30/32 and 32/32 (two 9-frame tracks at 128 px chose polynomial-3 by 4.5-5 BIC: no single outlier,
+  several frames 2-2.5 sigma off); heading max 0.171 deg and tilt max 0.257 deg at 128 px.
+* Before the sector jackknife (the fixed 0.05 px ``EDGE_SYSTEMATIC_PX`` floor on the image circle's
+  and horizon's centres, same 9-frame renders): z rms 0.69 / 0.39 / 0.71 / 0.63 at 128 px, 0.60 / 0.50
+  / 0.73 / 0.58 at 256 px, coverage 1.00 everywhere (too conservative: centre errors are 0.002-0.025 px
+  on level cameras).
+* 29 frames (``--frames 29``, 128 px, 2 seeds): heading median 0.019 / max 0.047 deg (FOV 180), 0.040 /
+  0.090 (FOV 190); tilt median 0.053 / max 0.126 deg (FOV 180), 0.034 / 0.058 (FOV 190); z rms 1.12 /
+  0.55 / 0.78 / 0.86, coverage 0.94 / 1.00 / 1.00 / 0.94; family 15/16 (one orthographic track:
+  polynomial-1 by 2.3). Before the outlier judge under the family, 7 of 16 chose a polynomial: a lone
+  sun 3-4 px from a FOV 180 rim (bloom cut by the rim, 0.6-1.1 px off) that a polynomial bends to.
+* Information limit at 128 px, FOV 180 level (a-priori standard errors from the normal matrix, equidistant):
+  tilt 0.081 / 0.100 deg per axis with 9 frames (0.077 / 0.095 with an exact principal point), 0.050 /
+  0.061 with 29 (0.043 / 0.053); heading 0.079 (9) and 0.042 (29). A 2-D tilt within 0.1 deg for 95 %
+  of tracks needs 0.041 deg per axis (2.45 sigma), i.e. 40 (exact principal point) to 55 frames at 128 px (the sun centroid,
+  0.15 px, is 0.23 deg there); heading within 0.1 deg (1.96 sigma) needs about 0.05 deg, i.e. 29 frames.
+  At 256 px, 9 frames: tilt 0.057 / 0.069, heading 0.060 deg.
+* Left: the image circle of a tilted FOV 180 lens (a sliver of ground inside the rim) is 0.06-0.1 px off
+  at 128 px, a bias smooth around the ring that the jackknife sees only in part (cx z up to -4.5).
 * Single images (``--study``): heading median 0.12 / P95 0.30 deg at 256 px,
   0.26 / 0.67 deg at 128 px; the sun centroid is at its information limit
   there (bloom pools the excess of the touched pixels: only the set of pixels
