@@ -104,6 +104,26 @@ volume clouds it was 0 to +3 % at 500-1500 m and -3 to -5 % at 3000 m. The
 2 % goal per projection is not met. The
 one-camera edge approach shares the sweep and the altitude fix: 3.0 % ->
 4.5 % over the 48 clouds (its quantile 0.25 was chosen with the offset).
+It now takes the near-frontier pixels too (the frontier direction is the
+wind displacement; ``frontier_cos=0.8``, quantile 0.25 -> 0.05, chosen on
+the bench clouds, outline spread in the sigma). Height above the station,
+median |rel. error| (95 % intervals holding the truth), before -> after:
+bench 0.055 (10/24) -> 0.042 (20/24), surface / volume 0.056/0.054 ->
+0.044/0.039; validation 0.024 (17/23) -> 0.015 (21/23), surface / volume
+0.028/0.019 -> 0.012/0.039 (worse on the validation volume clouds: the
+fuzzy 500 m cloud, -6..-15 % with a 9-12 % outline spread, intervals
+holding it); per projection over both sets, equidistant 5.5 -> 2.9,
+equisolid 3.1 -> 3.8, orthographic 3.4 -> 2.7, stereographic 5.0 -> 3.9 %;
+worst 10 -> 15 %. The near-frontier heights still sit +3 to +5 % high at
+500-1500 m on the bench clouds (the rounded base edge). Feature tracking
+(``approach="tracking"``) never calls the sweep: its figures did not move.
+``elevation_trend=True`` (the outline height modelled as non-increasing
+toward low elevations, taken at the arc's low-elevation end; off by
+default): plane_sweep bench 0.027 -> 0.025, validation 0.018 -> 0.014
+(surface / volume bench 0.030/0.021 -> 0.025/0.026), intervals 43 -> 42 of
+48, mean signed error +2.9/+1.5 -> +2.6/+0.9 %; one camera bench 0.042 ->
+0.039, validation 0.015 -> 0.015. The frontier arcs span only 2-8 deg of
+elevation, so the trend removes little of the rise above the base corner.
 The position and cloud-top figures above predate both changes; after them,
 ``georef_far_outline_alt`` (this script's metric, bench / validation) went
 0.035/0.033 -> 0.038/0.047 (volume) and 0.023/0.025 -> 0.027/0.031 (surface).
