@@ -236,7 +236,8 @@ def cloud_base_one_camera(
     elevation_trend : bool
         ``"edge"``: the base at the lowest-elevation end of the outline-height
         trend (:func:`~allsky_core.geometry.planesweep._trend_quantile`); off
-        by default (module notes).
+        by default (bench clouds 4.2 -> 3.9 %, validation 1.5 -> 1.5 %; the
+        planesweep module notes).
 
     Returns
     -------

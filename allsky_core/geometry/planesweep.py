@@ -54,6 +54,20 @@ stations in the baseline direction: its common far outline runs along the
 baseline) falls back to all its far-outline pixels weighted by their
 precision.
 
+``elevation_trend=True`` (off by default) models that rise: a cumulus base
+edge is undercut (spheres cut by the flat base), and a ray at elevation e
+grazes a sphere of radius R centred z_c above the base at ``z_c - R cos e``
+above it, or at the base corner when that is below 0, so along the outline
+the height can only come down toward low elevations. The near-frontier
+heights are fitted against ``cos e`` by a line whose slope is clamped to
+<= 0 (:func:`_trend_quantile`) and the quantile is taken at the arc's
+lowest-elevation end. On the benchmark (height above the station, median
+|rel. error|, bench / validation) 0.027 / 0.018 -> 0.025 / 0.014, mean error
++2.9 / +1.5 -> +2.6 / +0.9 %, 95 % intervals 43 -> 42 of 48, but the bench
+volume clouds went 0.021 -> 0.026: a frontier arc spans only 2-8 deg of
+elevation, too little to reach the base corner, so the gain is within the
+scatter of 24 clouds and the default stays off.
+
 With more than two stations the score is the mean ZNCC of every other
 station's map against the first's (a joint sweep for a network).
 
