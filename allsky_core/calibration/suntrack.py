@@ -6,6 +6,15 @@ to :func:`allsky_core.calibration.model.select_projection`, which fits the
 principal point, scale, projection, heading and tilt and picks the projection
 by an information criterion (after Urquhart et al. 2016,
 doi:10.5194/amt-9-4279-2016).
+
+The image circle's centre (and for FOV > 180 deg the horizon ring) enters as a
+prior whose standard error is estimated from the edge points of each frame (a
+delete-a-sector jackknife, :func:`~allsky_core.calibration.edges.edge_centre_sigma_px`,
+with a 0.015 px floor for the shift common to the whole ring). Frames whose sun
+centroid is an outlier are dropped one at a time by their normalised residual
+(:func:`~allsky_core.calibration.model.normalised_residual_chi2`), judged under
+the best projection family when that fits the other frames, so that a polynomial
+cannot win the selection by bending to one bad frame near the rim.
 """
 
 from __future__ import annotations
@@ -256,7 +265,8 @@ def _combine(values, sigmas, systematic):
     Frames differ by noise, and by glare of a low sun or clouds at the rim (one frame's image-circle
     centre was 0.17 px off at 128 px, the median of nine 0.07 px); the median rejects those. Its
     standard error is the larger of the frames' spread over sqrt(n) and a single fit's, since the
-    frames share the same rim pixels (their noise is independent, the rim quantisation is not).
+    frames share the same rim pixels (their noise is independent, the rim quantisation is not); the
+    per-frame errors are the sector jackknife's (or the fits' own with ``edge_sigma="fixed"``).
     """
     v = np.asarray(values, float)
     n = len(v)
