@@ -40,7 +40,7 @@ from pathlib import Path
 
 import numpy as np
 
-from allsky_core.errors import InputError, NoDetectionError
+from allsky_core.errors import InputError, NoDetectionError, NoOverlapError
 from synth.harness.observation import SceneObservation, load_observation
 from synth.harness.records import ESTIMATES_FORMAT, _num, failed, record
 
@@ -1099,13 +1099,11 @@ def _locate_station(ctx: Context, st) -> list:
     """
     split = ctx.options.location_split
     recs = _location_records(ctx, st, split)
-    # >>> two-camera location: the cloud top keeps its one-camera anchors (georef.locate_clouds_pair)
+    # The cloud top keeps one-camera anchors (whole regions, one view).
     ctx.top_anchors[st.name] = _location_records(ctx, st, "none", pair=False)
-    # <<< two-camera location
     return recs
 
 
-# >>> two-camera location (georef.locate_clouds_pair)
 def _location_partner(ctx: Context, st):
     """The first other calibrated station, whose view the location of ``st``'s clouds also uses; or None."""
     return next((o for o in ctx.obs.stations if o.name != st.name and o.name in ctx.calibrations), None)
@@ -1115,10 +1113,8 @@ def _pair_locations(ctx: Context, st, locs, alts, extra: dict, kw: dict):
     """``st``'s clouds located with a second station (``locate_clouds_pair``); ``locs`` where none sees them."""
     geo = _geometry("georef")
     partner = _location_partner(ctx, st)
-    if partner is None or not hasattr(geo, "locate_clouds_pair"):
+    if partner is None:
         return locs
-    from allsky_core.errors import NoOverlapError  # noqa: PLC0415
-
     pkw = {k: v for k, v in kw.items() if k != "station"}
     try:
         return geo.locate_clouds_pair([st.frames[0].image, partner.frames[0].image],
@@ -1127,7 +1123,6 @@ def _pair_locations(ctx: Context, st, locs, alts, extra: dict, kw: dict):
                                       **pkw, **extra)
     except (NoOverlapError, NoDetectionError):  # the partner sees none of these clouds (or no cloud at all)
         return locs
-# <<< two-camera location
 
 
 def _location_records(ctx: Context, st, split: str, pair: bool = True) -> list:
@@ -1149,12 +1144,11 @@ def _location_records(ctx: Context, st, split: str, pair: bool = True) -> list:
                    if _num((r.get("diagnostics") or {}).get("median_altitude_m")) is not None}
         locs = geo.locate_clouds(img, cam, {"scene": scene["estimate"], **{k: r["estimate"] for k, r in own.items()}},
                                  _position(st), **kw, **({"outline_altitude_m": outline} if outline else {}))
-    # >>> two-camera location: the same clouds, their centres from both stations' views
+    # The same clouds, their centres from both stations' views (georef.locate_clouds_pair).
     if pair and ctx.options.method != "thesis":
         alts = {"scene": scene["estimate"], **{k: r["estimate"] for k, r in own.items()}}
         extra = {"outline_altitude_m": outline} if own and outline else {}
         locs = _pair_locations(ctx, st, locs, alts, extra, kw)
-    # <<< two-camera location
     src = f"{scene['estimator']}/{scene['method']}"
     out = []
     for loc in locs:
