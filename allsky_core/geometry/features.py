@@ -192,6 +192,16 @@ def refine_matches_lk(image_a, image_b, matches: Matches, *, window_px: int = 9)
     return dataclasses.replace(matches, pixels_b=pb)
 
 
+def _lk_forward_backward(g1, g2, p0, window_px, levels, max_fb_error_px):
+    """Pyramidal LK from g1 to g2 and back: tracked points, forward-backward errors [px], kept flags."""
+    lk = dict(winSize=(window_px, window_px), maxLevel=levels,
+              criteria=(cv2.TERM_CRITERIA_EPS | cv2.TERM_CRITERIA_COUNT, 40, 0.01))
+    p1, st, _ = cv2.calcOpticalFlowPyrLK(g1, g2, p0, None, **lk)
+    p0b, stb, _ = cv2.calcOpticalFlowPyrLK(g2, g1, p1, None, **lk)
+    fb = np.linalg.norm((p0 - p0b).reshape(-1, 2), axis=1)
+    return p1, fb, (st.ravel() == 1) & (stb.ravel() == 1) & (fb < max_fb_error_px)
+
+
 def track_lk(
     image_1,
     image_2,
@@ -235,12 +245,7 @@ def track_lk(
     p0 = cv2.goodFeaturesToTrack(g1, max_corners, quality, min_distance_px, mask=m, blockSize=5)
     if p0 is None or len(p0) == 0:
         raise NoDetectionError("image_1: no corners found on cloud pixels to track")
-    lk = dict(winSize=(window_px, window_px), maxLevel=levels,
-              criteria=(cv2.TERM_CRITERIA_EPS | cv2.TERM_CRITERIA_COUNT, 40, 0.01))
-    p1, st, _ = cv2.calcOpticalFlowPyrLK(g1, g2, p0, None, **lk)
-    p0b, stb, _ = cv2.calcOpticalFlowPyrLK(g2, g1, p1, None, **lk)
-    fb = np.linalg.norm((p0 - p0b).reshape(-1, 2), axis=1)
-    ok = (st.ravel() == 1) & (stb.ravel() == 1) & (fb < max_fb_error_px)
+    p1, fb, ok = _lk_forward_backward(g1, g2, p0, window_px, levels, max_fb_error_px)
     if not np.any(ok):
         raise NoDetectionError(
             f"image_1/image_2: none of {len(p0)} corners tracked with forward-backward error < {max_fb_error_px:g} px"
@@ -333,10 +338,5 @@ def lk_track_points(image_1, image_2, points_1, *, window_px: int = 15, levels: 
     if p0.shape[0] == 0:
         return np.zeros((0, 2)), np.zeros(0, bool)
     g1, g2 = _enhance(to_gray_u8(image_1), smooth_px), _enhance(to_gray_u8(image_2), smooth_px)
-    lk = dict(winSize=(window_px, window_px), maxLevel=levels,
-              criteria=(cv2.TERM_CRITERIA_EPS | cv2.TERM_CRITERIA_COUNT, 40, 0.01))
-    p1, st, _ = cv2.calcOpticalFlowPyrLK(g1, g2, p0, None, **lk)
-    p0b, stb, _ = cv2.calcOpticalFlowPyrLK(g2, g1, p1, None, **lk)
-    fb = np.linalg.norm((p0 - p0b).reshape(-1, 2), axis=1)
-    ok = (st.ravel() == 1) & (stb.ravel() == 1) & (fb < max_fb_error_px)
+    p1, _, ok = _lk_forward_backward(g1, g2, p0, window_px, levels, max_fb_error_px)
     return p1.reshape(-1, 2).astype(float), ok
