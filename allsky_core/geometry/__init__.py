@@ -5,7 +5,7 @@
 * :mod:`~allsky_core.geometry.cloudbase_two`: two cameras, sparse stereo on the sphere (``cldbase2``).
 * :mod:`~allsky_core.geometry.planesweep`: dense plane sweep over two or more cameras.
 * :mod:`~allsky_core.geometry.network`: three or more stations, multi-ray triangulation.
-* :mod:`~allsky_core.geometry.georef`: geo-referencing onto the base plane (``fe2recti``), location, width.
+* :mod:`~allsky_core.geometry.georef`: geo-referencing onto the base plane (``fe2recti``), location (one or two cameras), width.
 * :mod:`~allsky_core.geometry.cloudtop`: cloud top by XOR exclusion and by top-edge elevation.
 """
 
@@ -31,6 +31,7 @@ from allsky_core.geometry.georef import (  # noqa: F401
     distance_bearing,
     georeference,
     locate_clouds,
+    locate_clouds_pair,
     max_feret,
     pixels_to_plane,
     width_eq24,
