@@ -34,10 +34,11 @@ coverage per group cx / cy / heading / tilt (both axes)):
   0.94 / 1.00 / 1.00 / 1.00; family 16/16.
 * The two noise seeds of a geometry give nearly the same errors (the sun's and the rim's quantisation
   repeat), so those are 8 samples; ``--jitter --seeds 4`` (principal point, heading and times drawn per
-  seed; 32 independent tracks per size): z rms 1.25 / 0.73 / 0.77 / 0.82, coverage 0.94 / 0.97 / 1.00 /
-  0.98 at 128 px; 0.90 / 0.72 / 0.73 / 0.82, coverage 0.97 / 1.00 / 1.00 / 0.98 at 256 px; family
+  seed; 32 independent tracks per size): z rms 0.96 / 0.65 / 0.77 / 0.77, coverage 0.97 / 0.97 / 1.00 /
+  1.00 at 128 px; 0.84 / 0.71 / 0.73 / 0.79, coverage 0.97 / 1.00 / 1.00 / 1.00 at 256 px; family
   30/32 and 32/32 (two 9-frame tracks at 128 px chose polynomial-3 by 4.5-5 BIC: no single outlier,
-  several frames 2-2.5 sigma off); heading max 0.171 deg and tilt max 0.257 deg at 128 px.
+  several frames 2-2.5 sigma off); heading max 0.171 deg and tilt max 0.267 deg at 128 px (with the
+  second pass on the rim, see below).
 * Before the sector jackknife (the fixed 0.05 px ``EDGE_SYSTEMATIC_PX`` floor on the image circle's
   and horizon's centres, same 9-frame renders): z rms 0.69 / 0.39 / 0.71 / 0.63 at 128 px, 0.60 / 0.50
   / 0.73 / 0.58 at 256 px, coverage 1.00 everywhere (too conservative: centre errors are 0.002-0.025 px
@@ -53,8 +54,21 @@ coverage per group cx / cy / heading / tilt (both axes)):
   of tracks needs 0.041 deg per axis (2.45 sigma), i.e. 40 (exact principal point) to 55 frames at 128 px (the sun centroid,
   0.15 px, is 0.23 deg there); heading within 0.1 deg (1.96 sigma) needs about 0.05 deg, i.e. 29 frames.
   At 256 px, 9 frames: tilt 0.057 / 0.069, heading 0.060 deg.
-* Left: the image circle of a tilted FOV 180 lens (a sliver of ground inside the rim) is 0.06-0.1 px off
-  at 128 px, a bias smooth around the ring that the jackknife sees only in part (cx z up to -4.5).
+* The image circle of a tilted FOV 180 lens (a sliver of ground, up to 0.7 px wide at 128 px for 1 deg,
+  inside the low rim) was 0.07 px off (per-frame mean, cx, 128 and 256 px), a bias smooth around the ring
+  that the jackknife saw only in part (cx z up to -4.5): the rim points are pulled in by about 0.3 times
+  the sliver's width. A second pass refits the circle on the rim points that see sky under the first
+  fit's camera (``rim_above_horizon``, :func:`allsky_core.calibration.edges.circle_above_horizon`); with
+  the true camera the per-frame centre error of that geometry is -0.024 / -0.011 px (mean) at 128 px and
+  -0.007 / +0.013 px at 256 px, level cameras unchanged. ``--jitter --seeds 4``, 9 frames, before / after:
+  z rms cx 1.25 / 0.96 (128 px), 0.90 / 0.84 (256 px); tilt coverage 0.98 / 1.00 at both sizes; FOV 180
+  tilt max 0.257 / 0.267 deg, P95 0.232 / 0.218 at 128 px, max 0.178 / 0.152, P95 0.124 / 0.117 at 256 px
+  (the tilted geometry, seeds 1-4: 0.118 0.178 0.053 0.049 / 0.055 0.152 0.065 0.070 deg at 256 px);
+  heading, FOV 190 and the families unchanged. 29 frames at 256 px (``--frames 29 --jitter --seeds 4``):
+  that geometry's seed 2 went from 0.150 to 0.121 deg tilt (sigma 0.043 / 0.050 per axis; the one
+  track of 32 still over 0.1 deg); all tracks: heading max 0.072 / P95 0.055 deg (FOV 180), 0.048 /
+  0.047 (FOV 190), tilt max 0.121 / P95 0.070 (FOV 180), 0.054 / 0.053 (FOV 190); z rms 0.72 / 0.66 /
+  0.88 / 0.72, coverage 0.97 / 1.00 / 0.97 / 0.98; family 32/32.
 * Single images (``--study``): heading median 0.12 / P95 0.30 deg at 256 px,
   0.26 / 0.67 deg at 128 px; the sun centroid is at its information limit
   there (bloom pools the excess of the touched pixels: only the set of pixels

@@ -11,7 +11,8 @@ Pure numpy / scipy / OpenCV (pvlib for the sun's position). Public API:
   :func:`normalised_residual_chi2` - each point's residual over its standard error and redundancy.
 * :func:`fit_circle_pratt`, :func:`fit_circle_taubin`, :func:`fit_circle_geometric`,
   :func:`fit_circle_robust`, :func:`detect_image_circle`, :func:`detect_horizon`,
-  :func:`edge_centre_sigma_px` (a circle centre's standard error from a sector jackknife).
+  :func:`edge_centre_sigma_px` (a circle centre's standard error from a sector jackknife),
+  :func:`circle_above_horizon` (the image circle from the rim points with sky inside them).
 * :func:`zenith_azimuth_maps`, :func:`zenith_sigma_map`.
 * :func:`thesis_calibration`, :class:`ThesisCalibration` - the thesis's method, for bias studies.
 """
@@ -25,6 +26,7 @@ from allsky_core.calibration.circle import (  # noqa: F401
     fit_circle_taubin,
 )
 from allsky_core.calibration.edges import (  # noqa: F401
+    circle_above_horizon,
     detect_horizon,
     detect_image_circle,
     edge_centre_sigma_px,

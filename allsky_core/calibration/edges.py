@@ -327,6 +327,63 @@ def detect_horizon(image_uint8, centre_px, radius_guess_px: float, *, outer_limi
     return fit
 
 
+def circle_above_horizon(fit: CircleFit, camera, *, margin_px: float = 0.05,
+                         min_fraction: float = 0.3) -> CircleFit:
+    """Image circle refitted on the rim points that have sky, not ground, just inside them.
+
+    A tilted lens of FOV near 180 deg sees a sliver of ground inside the rim on its low side, up to
+    ``tilt * R / (fov / 2)`` px wide. Too narrow to be resolved at 128-256 px, it is counted as part of
+    the edge: the integral edge of :func:`radial_edge_points` then locates the flux-equivalent step,
+    about ``w (1 - G / S)`` px inside the rim (sliver width w, ground level G, sky level S), a bias
+    smooth around the ring that moves the centre (rendered sun tracks, equidistant FOV 180 tilted
+    1 deg, rim points against the true circle: -0.05 px where the horizon lies 0.15-0.3 px inside the
+    rim, -0.10 px at 0.3-0.45 px, -0.18 px at 0.6-0.7 px at 128 px, -0.16 and -0.30 px at 256 px;
+    +-0.04 px where it lies outside). With a camera estimate, each point is kept only if the camera's
+    rim at the point's position angle, ``margin_px`` inside, sees above the horizon. A ring with ground all round (FOV > 180
+    deg) is symmetric and returned unchanged, as is one where fewer than ``min_fraction`` of the
+    points (or fewer than 12) would remain.
+
+    Parameters
+    ----------
+    fit : CircleFit
+        Image circle with its points (:func:`detect_image_circle`).
+    camera : Camera
+        Camera estimate (lens and mount), e.g. a first sun-track fit.
+    margin_px : float
+        Distance inside the rim that must see the sky [px].
+    min_fraction : float
+        Least fraction of the inliers to keep for a refit [-].
+
+    Returns
+    -------
+    CircleFit
+        The refitted circle (``points_px`` the original inliers, ``inliers`` those kept), or ``fit``.
+
+    Raises
+    ------
+    InputError
+        A fit without points, or a negative margin.
+    """
+    if fit.points_px is None:
+        raise InputError("fit: the circle fit carries no edge points (points_px is None)")
+    if not margin_px >= 0:
+        raise InputError(f"margin_px: expected a non-negative distance, got {margin_px!r}")
+    p = np.asarray(fit.points_px, float)[np.asarray(fit.inliers, bool)]
+    # The direction on the camera's own rim (radius_px - margin about its principal point) at each
+    # point's position angle: always inside the lens's field, whatever the detected radius.
+    lens = camera.lens
+    c0 = np.array([lens.cx, lens.cy])
+    d = p - c0[None, :]
+    r = np.linalg.norm(d, axis=1)
+    q = c0[None, :] + d * ((float(lens.radius_px) - float(margin_px)) / r)[:, None]
+    dirs, ok = camera.unproject(q)
+    up = np.asarray(ok, bool) & (np.asarray(dirs)[:, 2] > 0)
+    if up.all() or up.sum() < max(12, min_fraction * len(p)):
+        return fit
+    refit = fit_circle_geometric(p, initial=fit, inliers=up)
+    return dataclasses.replace(refit, method=fit.method + "+above-horizon")
+
+
 def edge_centre_sigma_px(fit: CircleFit, sectors: int = 8, floor_px: float = 0.0) -> np.ndarray:
     """Standard errors of a circle's centre from a delete-a-sector jackknife of its edge points [px].
 

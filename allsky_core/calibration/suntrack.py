@@ -20,6 +20,7 @@ cannot win the selection by bending to one bad frame near the rim.
 from __future__ import annotations
 
 import dataclasses
+import math
 
 import numpy as np
 
@@ -48,7 +49,7 @@ def calibrate_sun_track(images_uint8, utc, lens_spec: dict, latitude_deg: float,
                         sun_sigma: str = "quantisation", variance_factor: str = "at_least_one",
                         rim_margin_px: float = 2.0, rejection_chi2: float = 13.8,
                         ring_frames: int = 9, edge_sigma: str = "jackknife",
-                        sun_radius_deg: float = SUN_RADIUS_DEG) -> Calibration:
+                        sun_radius_deg: float = SUN_RADIUS_DEG, rim_above_horizon: bool = True) -> Calibration:
     """Calibrate a camera from the sun's positions in a sequence of images.
 
     Parameters
@@ -104,6 +105,14 @@ def calibrate_sun_track(images_uint8, utc, lens_spec: dict, latitude_deg: float,
         skipped: the rim clips the bloomed core and its centroid (an
         orthographic FOV 180 lens puts a sun at zenith 84 deg 0.7 px from the
         rim at 256 px) [px].
+    rim_above_horizon : bool
+        With ``use_rings``, a second pass: the image circle refitted on the rim
+        points that see sky under the first fit's camera
+        (:func:`~allsky_core.calibration.edges.circle_above_horizon`), and the track
+        refitted, when any rim point has ground inside it by more than 0.05 px
+        plus the first fit's tilt standard error in pixels (a tilted FOV 180 deg
+        lens: a sliver of ground inside the low rim pulls those points in, and
+        the centre 0.07 px off at 128 and 256 px for a 1 deg tilt).
     rejection_chi2 : float
         With ``sun_sigma="quantisation"``, a frame whose squared residual over
         its a-priori standard error and its redundancy
@@ -188,6 +197,25 @@ def calibrate_sun_track(images_uint8, utc, lens_spec: dict, latitude_deg: float,
     sel, keep, dropped = _select_rejecting(dirs[used], pts, sig, spec, weights, candidates=candidates,
                                            criterion=criterion, initial=guess, rejection_chi2=rejection_chi2,
                                            reject=sun_sigma == "quantisation")
+    if use_rings and rim_above_horizon and "priors" in weights:
+        # Second pass: the image circle from the rim points that see sky under the first fit's camera
+        # (a tilted FOV 180 lens has a sliver of ground inside its low rim that pulls those points in).
+        # A point is dropped only where the ground lies inside the rim by more than 0.05 px plus the
+        # first fit's tilt standard error in pixels (a level camera's rim stays whole).
+        se = sel.best.standard_errors
+        cam1 = sel.best.camera
+        tilt_px = (max(se["tilt_east_deg"], se["tilt_north_deg"]) * cam1.lens.radius_px
+                   / max(math.degrees(cam1.lens.theta_max_rad), 1e-9))
+        extra2 = {}
+        w2 = _ring_observations([images[i] for i in ring_idx], spec, extra2, edge_sigma=edge_sigma,
+                                camera=cam1, margin_px=0.05 + float(tilt_px))
+        ic = extra2.get("image_circle")
+        if isinstance(ic, dict) and ic.get("rim_points_dropped", 0) > 0 and "priors" in w2:
+            weights.update(w2)
+            extra.update(extra2)
+            sel, keep, dropped = _select_rejecting(dirs[used], pts, sig, spec, weights, candidates=candidates,
+                                                   criterion=criterion, initial=guess,
+                                                   rejection_chi2=rejection_chi2, reject=sun_sigma == "quantisation")
     for k, c2 in dropped.items():
         skipped[used[k]] = (f"sun centroid residual {np.sqrt(c2):.1f} sigma ({sig[k]:.2f} px): "
                             "not the sun's centre")
@@ -290,9 +318,10 @@ def _centre_sigmas(fits, edge_sigma):
     return np.array(out), EDGE_SYSTEMATIC_FLOOR_PX
 
 
-def _ring_observations(images, spec, extra, edge_sigma="jackknife"):
+def _ring_observations(images, spec, extra, edge_sigma="jackknife", camera=None, margin_px=0.05):
     from allsky_core.calibration.edges import (
         HORIZON_RADIUS_SYSTEMATIC,
+        circle_above_horizon,
         detect_horizon,
         detect_image_circle,
     )
@@ -310,6 +339,11 @@ def _ring_observations(images, spec, extra, edge_sigma="jackknife"):
     if not circles:
         extra["image_circle"] = f"not used: {why}"
         return out
+    n_dropped = 0
+    if camera is not None:
+        refits = [circle_above_horizon(c, camera, margin_px=margin_px) for c in circles]
+        n_dropped = int(sum(int(c.inliers.sum()) - int(r.inliers.sum()) for c, r in zip(circles, refits)))
+        circles = refits
     sc, sys_c = _centre_sigmas(circles, edge_sigma)
     cx, s_cx = _combine([c.cx for c in circles], sc[:, 0], sys_c)
     cy, s_cy = _combine([c.cy for c in circles], sc[:, 1], sys_c)
@@ -317,7 +351,7 @@ def _ring_observations(images, spec, extra, edge_sigma="jackknife"):
     s_c = max(s_cx, s_cy)
     out["priors"] = {"cx": (cx, s_c), "cy": (cy, s_c)}
     extra["image_circle"] = {"cx": cx, "cy": cy, "radius_px": radius, "sigma_px": s_c, "n_frames": len(circles),
-                             "edge_sigma": edge_sigma}
+                             "edge_sigma": edge_sigma, "rim_points_dropped": n_dropped}
     fov = spec["fov_deg"]
     if fov > 180.0 and spec["projection"] != "orthographic":
         proj = spec["projection"] if spec["projection"] != "polynomial" else "equidistant"
