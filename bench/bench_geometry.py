@@ -174,7 +174,12 @@ direct elevation, dome             0.075/0.197 11/12 | 0.038/   0.024/0.080 12/1
 
 The thesis reading fails (no side left) where both cameras see the same
 side. The one dome XOR top over 15 % (orthographic, 3000 m: -0.177) sits on a
-base 13 % low; its interval (with the base sigma) holds the truth.
+base 13 % low; its interval (with the base sigma) holds the truth. After the
+sweep's altitude fix and near-frontier pixels (and the two-camera location,
+which the cloud top does not use), the dome XOR top is, median / max, bench
+clouds surface 0.026/0.086 and volume 0.046/0.086, validation clouds surface
+0.043/0.124 and volume 0.026/0.172, every interval holding the truth (48/48);
+one cloud of 48 is over 15 %.
 
 Usage: ``python bench/bench_geometry.py [--out DIR] [--spp N] [--size PX] [--proj P ...] [--rep surface volume] [--clouds bench|validation]``
 """
