@@ -454,26 +454,45 @@ def far_outline_band(region_map, grid: PlaneGrid, height_m: float, stations_enu_
     -------
     ndarray of bool, shape (M, N)
     """
+    outline, facing = _outline_facing(region_map, grid, height_m, stations_enu_m, sigma_px=sigma_px,
+                                      dilate_px=dilate_px, min_gradient=min_gradient)
+    return outline & (facing > far_cos)
+
+
+def _outline_facing(region_map, grid, height_m, stations_enu_m, *, sigma_px=1.5, dilate_px=2, min_gradient=0.02):
+    """The outline band of a map region and, on it, how far its outward normal faces away from the stations.
+
+    Returns the band (gradient above ``min_gradient``, within ``dilate_px`` of
+    the region) and the smallest, over the stations, cosine between the
+    outward normal and the horizontal direction from the station [-]
+    (:func:`far_outline_band` keeps the band where it exceeds ``far_cos``).
+    """
     f = cv2.GaussianBlur(np.asarray(region_map, np.float32), (0, 0), sigma_px)
     gy, gx = np.gradient(f)
     ne, nn = -gx, gy  # outward normal (east, north): the map is north-up
     gm = np.hypot(ne, nn) + 1e-12
     e, n = height_m * grid.qe, height_m * grid.qn
-    far = gm > min_gradient
+    facing = np.full(gm.shape, np.inf)
     for st in stations_enu_m:
         de, dn = e - st[0], n - st[1]
-        far &= (ne * de + nn * dn) / (gm * (np.hypot(de, dn) + 1e-9)) > far_cos
+        facing = np.minimum(facing, (ne * de + nn * dn) / (gm * (np.hypot(de, dn) + 1e-9)))
     k = cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (2 * dilate_px + 1, 2 * dilate_px + 1))
     near_region = cv2.dilate((np.asarray(region_map) > 0.5).astype(np.uint8), k).astype(bool)
-    return far & near_region
+    return (gm > min_gradient) & near_region, facing
 
 
 def _outline_bands(region, grid, h0, stations, far_cos, valid):
     """(whole outline, far outline, near outline) bands of a map region, inside ``valid``."""
-    outline = far_outline_band(region, grid, h0, stations, far_cos=-2.0) & valid
-    far = far_outline_band(region, grid, h0, stations, far_cos=far_cos) & valid
-    near = outline & ~far_outline_band(region, grid, h0, stations, far_cos=0.0)
+    band, facing = _outline_facing(region, grid, h0, stations)
+    outline = band & valid
+    far = outline & (facing > far_cos)
+    near = outline & ~(facing > 0.0)
     return outline, far, near
+
+
+def _plane_image(src, map_u, map_v):
+    """A float32 image [DN] resampled onto a plane grid (:func:`plane_maps` maps) as uint8, zero outside the view."""
+    return np.clip(cv2.remap(src, map_u, map_v, cv2.INTER_LINEAR, borderValue=0.0), 0, 255).astype(np.uint8)
 
 
 def plane_check(matches, grid: PlaneGrid, height_m: float, baseline_m, map_a, image_b, camera_b, *,
@@ -523,8 +542,7 @@ def plane_check(matches, grid: PlaneGrid, height_m: float, baseline_m, map_a, im
         return np.ones(n, bool)
     h1 = 1.0 / (1.0 / height_m + shift_px * grid.step / bh)
     mu, mv, _ = plane_maps(camera_b, b, h1, grid.qe, grid.qn)
-    map_b1 = np.clip(cv2.remap(np.asarray(image_b, np.float32), mu, mv, cv2.INTER_LINEAR, borderValue=0.0),
-                     0, 255).astype(np.uint8)
+    map_b1 = _plane_image(np.asarray(image_b, np.float32), mu, mv)
     rb = plane_grid_rays(grid, matches.pixels_b, height_m, b)
     with np.errstate(divide="ignore", invalid="ignore"):
         t = (h1 - b[2]) / rb[:, 2]
@@ -695,6 +713,10 @@ def rectified_matches(image_a, image_b, camera_a, camera_b, baseline_m, labels, 
     lab_f = labels.astype(np.float32)
     fb = mask_b.astype(np.float32)
     ker = cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (5, 5))
+
+    def grown(mask, valid):  # a cloud region and a 2 px band around it, inside a map's view
+        return cv2.dilate(mask.astype(np.uint8), ker).astype(bool) & valid
+
     grow = cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (17, 17))
     out = {key: [] for key in ("ra", "rb", "k", "side")}
     heights, n_tracks, n_kp, n_checked, skipped = {}, {}, [0, 0], [0, 0], []
@@ -721,13 +743,12 @@ def rectified_matches(image_a, image_b, camera_a, camera_b, baseline_m, labels, 
         if not (np.isfinite(h0) and h0 > 0):
             raise InputError(f"plane_height_m: expected a positive height above station A [m], got {h0!r} for cloud {k}")
         mub, mvb, valb = plane_maps(camera_b, b, h0, grid.qe, grid.qn)
-        map_a = np.clip(cv2.remap(src_a, mua, mva, cv2.INTER_LINEAR, borderValue=0.0), 0, 255).astype(np.uint8)
-        map_b = np.clip(cv2.remap(src_b, mub, mvb, cv2.INTER_LINEAR, borderValue=0.0), 0, 255).astype(np.uint8)
+        map_a, map_b = _plane_image(src_a, mua, mva), _plane_image(src_b, mub, mvb)
+        mb_map = cv2.remap(fb, mub, mvb, cv2.INTER_LINEAR, borderValue=0.0) > 0.5
         try:
             if matcher == "lk":
                 lk = dict(window_px=window_px, levels=levels, max_fb_error_px=max_fb_error_px, smooth_px=smooth_px,
                           quality=0.01, min_distance_px=3.0)
-                mb_map = cv2.remap(fb, mub, mvb, cv2.INTER_LINEAR, borderValue=0.0) > 0.5
                 region_b = (mb_map & cv2.dilate(region.astype(np.uint8), grow).astype(bool)).astype(np.float32)
                 bands = [_outline_bands(reg, grid, h0, (zero, b), far_cos, val)
                          for reg, val in ((region, vala), (region_b, valb))]
@@ -736,13 +757,10 @@ def rectified_matches(image_a, image_b, camera_a, camera_b, baseline_m, labels, 
                 elif seeds == "outline":
                     seed_a, seed_b = bands[0][0], bands[1][0]
                 else:
-                    seed_a = cv2.dilate(region.astype(np.uint8), ker).astype(bool) & vala
-                    seed_b = cv2.dilate(region_b.astype(np.uint8), ker).astype(bool) & valb
+                    seed_a, seed_b = grown(region, vala), grown(region_b, valb)
                 m = track_lk_both_ways(map_a, map_b, seed_a, seed_b if bidirectional else None, **lk)
             else:
-                seed_a = cv2.dilate(region.astype(np.uint8), ker).astype(bool) & vala
-                mb_map = cv2.remap(fb, mub, mvb, cv2.INTER_LINEAR, borderValue=0.0) > 0.5
-                seed_b = cv2.dilate(mb_map.astype(np.uint8), ker).astype(bool) & valb
+                seed_a, seed_b = grown(region, vala), grown(mb_map, valb)
                 m = sift_matches(map_a, map_b, seed_a, seed_b, ratio=ratio)
         except NoDetectionError:
             continue

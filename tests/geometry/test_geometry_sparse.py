@@ -174,15 +174,22 @@ def test_layer_flat_and_auto(h):
     assert r.diagnostics["cloud_shape"] == "3d" and r.diagnostics["base_statistic"] == "quantile"
 
 
-def test_rotation_of_b_with_raw_sift():
-    # Camera B mounted 1 deg off in heading: on a textured layer the descriptor
-    # matches over the whole image recover it (the outline tracks see only the
-    # part of the rotation normal to each outline).
+@pytest.fixture(scope="module")
+def rotated_b_layer():
+    """A textured layer 3000 m up, camera B mounted 1 deg off in heading: (camera, height [m], image A, image B)."""
     field = sky.plane_field(seed=2)
     cam = sky.camera("equidistant", 256)
     h = 3000.0
     a = sky.render_plane(cam, [0, 0, 0], h, field)
     b = sky.render_plane(sky.camera("equidistant", 256, heading_deg=1.0), B_ENU, h, field)
+    return cam, h, a, b
+
+
+def test_rotation_of_b_with_raw_sift(rotated_b_layer):
+    # Camera B mounted 1 deg off in heading: on a textured layer the descriptor
+    # matches over the whole image recover it (the outline tracks see only the
+    # part of the rotation normal to each outline).
+    cam, h, a, b = rotated_b_layer
     plain = cloud_base_stereo_sparse(a, b, cam, cam, SITE, pos(*B_ENU), matcher="sift_raw", epipolar_threshold_px=3.0,
                                      base_statistic="lower_mode")
     assert abs(plain.altitude_m - SITE[2] - h) / h > 0.03  # the heading error biases these matches
@@ -192,15 +199,11 @@ def test_rotation_of_b_with_raw_sift():
     assert abs(r.altitude_m - SITE[2] - h) / h < 0.01
 
 
-def test_rotation_of_b_for_the_plane_matcher_on_a_layer():
+def test_rotation_of_b_for_the_plane_matcher_on_a_layer(rotated_b_layer):
     # Same scene, the default matcher on a flat layer: B's rotation comes from the
     # raw SIFT matches (the outline tracks alone recover 0.8 of the 1 deg).
     # Measured: rotation 1.049 deg, base -0.6 %.
-    field = sky.plane_field(seed=2)
-    cam = sky.camera("equidistant", 256)
-    h = 3000.0
-    a = sky.render_plane(cam, [0, 0, 0], h, field)
-    b = sky.render_plane(sky.camera("equidistant", 256, heading_deg=1.0), B_ENU, h, field)
+    cam, h, a, b = rotated_b_layer
     r = cloud_base_stereo_sparse(a, b, cam, cam, SITE, pos(*B_ENU), refine_rotation=True, cloud_type="flat")
     assert r.diagnostics["rotation_from"].startswith("sift_raw")
     assert abs(abs(r.diagnostics["rotation_b_deg"][2]) - 1.0) < 0.1
