@@ -533,11 +533,31 @@ def locate_clouds(
     if mode not in ("far_edge", "footprint"):
         raise InputError(f"centroid: expected 'far_edge' or 'footprint', got {mode!r}")
     (cam,), (img,) = check_views((image,), (calibration,), ("image",))
-    ref, st = _frame(position, reference)
+    labels, n = _cloud_labels(mask, img, cam, position, "image", segmentation=segmentation,
+                              max_zenith_deg=max_zenith_deg, utc=utc, sun_exclusion_deg=sun_exclusion_deg,
+                              min_pixels=min_pixels, split=split)
+    return _locate_labelled(labels, n, cam, cloud_base_altitude_m, position, reference, station=station,
+                            cloud_base_sigma_m=cloud_base_sigma_m, map_px=map_px, mode=mode,
+                            outline_altitude_m=outline_altitude_m)
+
+
+def _cloud_labels(mask, img, cam, position, name, *, segmentation, max_zenith_deg, utc, sun_exclusion_deg,
+                  min_pixels, split, mask_name=None):
+    """Cloud regions of one view inside ``max_zenith_deg`` (:func:`locate_clouds`); ``(labels, n)``.
+
+    With ``mask_name``, a mask whose shape differs from the image's raises :class:`ImageShapeError`.
+    """
     m = mask_or_segment(mask, img, cam, segmentation, max_zenith_deg, utc, position, sun_exclusion_deg)
+    if mask_name is not None and m.shape != img.shape[:2]:
+        raise ImageShapeError(f"{mask_name}: expected shape {img.shape[:2]}, got {m.shape}")
     m = m & view_mask(cam, max_zenith_deg)
-    labels, n = label_clouds_or_raise(m, min_pixels, "image", f" inside {max_zenith_deg:g} deg zenith",
-                                  split=split)
+    return label_clouds_or_raise(m, min_pixels, name, f" inside {max_zenith_deg:g} deg zenith", split=split)
+
+
+def _locate_labelled(labels, n, cam, cloud_base_altitude_m, position, reference, *, station, cloud_base_sigma_m,
+                     map_px, mode, outline_altitude_m):
+    """:func:`locate_clouds` of the regions ``1..n`` of ``labels`` (``mode``: its ``centroid``)."""
+    ref, st = _frame(position, reference)
     grid = cam.lens.pixel_grid()
     dirs, valid = cam.unproject(grid)
     out = []
@@ -631,9 +651,12 @@ class NoPartnerCloudError(NoOverlapError):
     """No cloud of the first camera is seen by the second camera (their cloud masks never overlap on the base plane)."""
 
 
-def _region_footprint(region, cam, position, ref, st, h, map_px):
-    """Map points (east, north) of an image region on the plane ``up = h`` and the map resolution [m], [m/px]."""
-    dirs, valid = cam.unproject(cam.lens.pixel_grid())
+def _region_footprint(region, cam, rays, position, ref, st, h, map_px):
+    """Map points (east, north) of an image region on the plane ``up = h`` and the map resolution [m], [m/px].
+
+    ``rays``: ``cam.unproject(cam.lens.pixel_grid())`` (directions and validity).
+    """
+    dirs, valid = rays
     g = horizontal_plane_hit(st, dirs[region & valid], h)
     g = g[np.isfinite(g[:, 0])]
     if g.shape[0] == 0:
@@ -652,7 +675,7 @@ def _tangent_bisector(points_en_m, station_en_m, res_m):
 
     The azimuths of the extreme rays (each map cell padded by half a cell) bound the cloud
     whatever the height of the points that make them: a ray's azimuth does not change along
-    the ray. Returns the unit direction of the bisector (east, north) and the half angle [rad].
+    the ray. Returns the unit direction of the bisector (east, north) [-].
     """
     d = np.asarray(points_en_m, float) - station_en_m
     c0 = d.mean(axis=0)
@@ -662,7 +685,7 @@ def _tangent_bisector(points_en_m, station_en_m, res_m):
     lo, hi = float((ang - pad).min()), float((ang + pad).max())
     am = 0.5 * (lo + hi)
     ub = np.array([u[0] * math.cos(am) - u[1] * math.sin(am), u[0] * math.sin(am) + u[1] * math.cos(am)])
-    return ub, 0.5 * (hi - lo)
+    return ub
 
 
 #: Pairing of a cloud in the two views (:func:`locate_clouds_pair`): the second view's region must
@@ -779,25 +802,21 @@ def locate_clouds_pair(
     msk = (None, None) if masks is None else masks
     if len(msk) != 2:
         raise InputError(f"masks: expected two masks or None, got {len(msk)}")
-    locs = locate_clouds(imgs[0], cams[0], cloud_base_altitude_m, positions[0], station=names[0], mask=msk[0],
-                         segmentation=segmentation, cloud_base_sigma_m=cloud_base_sigma_m, reference=ref,
-                         max_zenith_deg=max_zenith_deg, min_pixels=min_pixels, split=split, map_px=map_px, utc=utc,
-                         sun_exclusion_deg=sun_exclusion_deg, centroid="far_edge",
-                         outline_altitude_m=outline_altitude_m)
-    labels = []
-    for i in range(2):
-        m = mask_or_segment(msk[i], imgs[i], cams[i], segmentation, max_zenith_deg, utc, positions[i],
-                            sun_exclusion_deg)
-        if m.shape != imgs[i].shape[:2]:
-            raise ImageShapeError(f"masks[{i}]: expected shape {imgs[i].shape[:2]}, got {m.shape}")
-        m = m & view_mask(cams[i], max_zenith_deg)
-        labels.append(label_clouds_or_raise(m, min_pixels, f"images[{i}] ({names[i]})",
-                                            f" inside {max_zenith_deg:g} deg zenith", split=split)[0])
+    kw = dict(segmentation=segmentation, max_zenith_deg=max_zenith_deg, utc=utc, sun_exclusion_deg=sun_exclusion_deg,
+              min_pixels=min_pixels, split=split)
+    lab0, n0 = _cloud_labels(msk[0], imgs[0], cams[0], positions[0], "image", mask_name="masks[0]", **kw)
+    locs = _locate_labelled(lab0, n0, cams[0], cloud_base_altitude_m, positions[0], ref, station=names[0],
+                            cloud_base_sigma_m=cloud_base_sigma_m, map_px=map_px, mode="far_edge",
+                            outline_altitude_m=outline_altitude_m)
+    lab1, _ = _cloud_labels(msk[1], imgs[1], cams[1], positions[1], f"images[1] ({names[1]})",
+                            mask_name="masks[1]", **kw)
+    labels = [lab0, lab1]
+    rays = [c.unproject(c.lens.pixel_grid()) for c in cams]
     out, n_pair = [], 0
     for loc in locs:
         k = int(loc.cloud.rsplit(":", 1)[1])
         h = float(loc.centroid_enu_m[2])
-        ena, res_a = _region_footprint(labels[0] == k, cams[0], positions[0], ref, st[0], h, map_px)
+        ena, res_a = _region_footprint(labels[0] == k, cams[0], rays[0], positions[0], ref, st[0], h, map_px)
         partner = None
         if ena.shape[0]:
             pts = np.column_stack([ena, np.full(ena.shape[0], h)]) - st[1]
@@ -811,7 +830,7 @@ def locate_clouds_pair(
                 partner = int(ov.argmax())
                 share = float(ov[partner]) / ena.shape[0]
         enb, res_b = (None, None) if partner is None else _region_footprint(
-            labels[1] == partner, cams[1], positions[1], ref, st[1], h, map_px)
+            labels[1] == partner, cams[1], rays[1], positions[1], ref, st[1], h, map_px)
         area_ratio = math.nan if partner is None else (enb.shape[0] * res_b ** 2) / (ena.shape[0] * res_a ** 2)
         if partner is not None and not (share >= PAIR_MIN_SHARE and 1 / PAIR_MAX_AREA_RATIO <= area_ratio
                                         <= PAIR_MAX_AREA_RATIO):
@@ -821,8 +840,8 @@ def locate_clouds_pair(
                                                              "partner_cloud": None,
                                                              "partner_area_ratio": float(area_ratio)}))
             continue
-        ua, _ = _tangent_bisector(ena, st[0, :2], res_a)
-        ub, _ = _tangent_bisector(enb, st[1, :2], res_b)
+        ua = _tangent_bisector(ena, st[0, :2], res_a)
+        ub = _tangent_bisector(enb, st[1, :2], res_b)
         va, vb = np.array([-ua[1], ua[0]]), np.array([-ub[1], ub[0]])
         c1 = np.asarray(loc.centroid_enu_m[:2], float)
         w = max(loc.width_eq24_m, 1e-6)

@@ -556,7 +556,7 @@ def _weighted_quantile(values, weights, q: float) -> float:
     return float(np.interp(q, c, v))
 
 
-def _outline_precision(cams, k, enu, h_c, alt0, qe, qn, sl, ri, ci, ne, nn, mu0, mv0):
+def _outline_precision(cams, k, enu, h_c, qe, qn, sl, ri, ci, ne, nn, mu0, mv0):
     """Per-pixel weight of a far-outline height, and the |cos| of its outline normal to the baseline.
 
     Changing the plane height by d(log h) moves station k's outline on the
@@ -574,8 +574,9 @@ def _outline_precision(cams, k, enu, h_c, alt0, qe, qn, sl, ri, ci, ne, nn, mu0,
     horiz = enu[k, :2] - enu[0, :2]
     hk = max(h_c - (enu[k, 2] - enu[0, 2]), 1e-6)
     n2 = np.stack([ne[sl][ri, ci], nn[sl][ri, ci]], axis=-1)
-    s = np.abs(n2 @ horiz) / hk / dq  # map px of outline shift along n per unit log h
-    cosb = np.abs(n2 @ horiz) / (np.hypot(*horiz) + 1e-12)
+    nb = np.abs(n2 @ horiz)
+    s = nb / hk / dq  # map px of outline shift along n per unit log h
+    cosb = nb / (np.hypot(*horiz) + 1e-12)
     mu, mv, _ = plane_maps(cams[k], enu[k], h_c, qe[sl], qn[sl])
     var = np.zeros(ri.size)
     # map (row, col): east = +col, north = -row, so n = (east, north) is (d col, d row) = (n_e, -n_n)
@@ -720,7 +721,7 @@ def _far_edge_sweep(lab_map, val0, other_masks, cams, enu, qe, qn, hs, names, la
                 cos_e.append(sl_good / np.sqrt(1.0 + sl_good * sl_good))  # cos(elevation) from station 0
                 tls.append(((ri[good] + r0) // tile_px) * 100000 + (ci[good] + c0) // tile_px + k * 10**10)
                 if frontier_cos is not None:
-                    w, cb = _outline_precision(cams, k, enu, h_c, alt0, qe, qn, box, ri[good], ci[good], ne, nn,
+                    w, cb = _outline_precision(cams, k, enu, h_c, qe, qn, box, ri[good], ci[good], ne, nn,
                                                mu_ref, mv_ref)
                     wts.append(w)
                     fro.append(cb > frontier_cos)

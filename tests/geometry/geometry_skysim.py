@@ -5,6 +5,8 @@
   pixel's ray with the plane (the inverse of geo-referencing), with cv2.remap.
 * :func:`render_boxes`: axis-aligned box clouds ray-cast exactly (slab
   method), 3x3 supersampled, base darker than the sides.
+* :func:`supersample`: the sub-pixel ray loop of such renderers (the mean
+  colour over ``ss`` x ``ss`` offsets).
 """
 
 from __future__ import annotations
@@ -62,42 +64,53 @@ def render_plane(cam: Camera, station_enu, height_m, field, shift_m=(0.0, 0.0)):
     return np.clip(np.round(img), 0, 255).astype(np.uint8)
 
 
+def supersample(cam: Camera, ss, shade):
+    """uint8 RGB image: the mean of ``shade(d, valid)`` over ``ss`` x ``ss`` sub-pixel ray offsets.
+
+    ``shade`` gets the unit ENU ray directions (H, W, 3) and their validity (H, W) of one offset
+    and returns the (H, W, 3) colour [DN].
+    """
+    off = (np.arange(ss) + 0.5) / ss - 0.5
+    acc = np.zeros((cam.lens.height, cam.lens.width, 3))
+    grid = cam.lens.pixel_grid()
+    for du in off:
+        for dv in off:
+            acc += shade(*cam.unproject(grid + [du, dv]))
+    return np.clip(np.round(acc / ss**2), 0, 255).astype(np.uint8)
+
+
 def render_boxes(cam: Camera, station_enu, boxes, ss=3):
     """uint8 RGB image of box clouds; ``boxes`` = list of (lo_enu (3,), hi_enu (3,)).
 
     Faces: base (grey 150), sides (white 235), top (250), plus a brightness
     texture so features exist.
     """
-    h, w = cam.lens.height, cam.lens.width
-    off = (np.arange(ss) + 0.5) / ss - 0.5
-    acc = np.zeros((h, w, 3))
-    grid = cam.lens.pixel_grid()
     o = np.asarray(station_enu, float)
-    for du in off:
-        for dv in off:
-            d, valid = cam.unproject(grid + [du, dv])
-            col = np.where(valid[..., None], SKY, 0.0)
-            best = np.full((h, w), np.inf)
-            for lo, hi in boxes:
-                lo = np.asarray(lo, float) - o
-                hi = np.asarray(hi, float) - o
-                with np.errstate(divide="ignore", invalid="ignore"), warnings.catch_warnings():
-                    warnings.simplefilter("ignore", RuntimeWarning)
-                    t1 = lo / d
-                    t2 = hi / d
-                    tmin = np.nanmax(np.minimum(t1, t2), axis=-1)
-                    tmax = np.nanmin(np.maximum(t1, t2), axis=-1)
-                hit = valid & (tmax >= tmin) & (tmin > 0) & (tmin < best)
-                if not np.any(hit):
-                    continue
-                p = tmin[..., None] * d
-                # which face: the axis whose slab entry equals tmin
-                ent = np.minimum(t1, t2)
-                axis = np.argmax(np.where(np.isfinite(ent), ent, -np.inf), axis=-1)
-                shade = np.where(axis == 2, np.where(d[..., 2] > 0, 150.0, 250.0), 235.0)
-                tex = 12 * np.sin(p[..., 0] / 37.0) * np.sin(p[..., 1] / 29.0 + p[..., 2] / 41.0)
-                c = (shade + tex)[..., None] * np.ones(3)
-                col = np.where(hit[..., None], c, col)
-                best = np.where(hit, tmin, best)
-            acc += col
-    return np.clip(np.round(acc / ss**2), 0, 255).astype(np.uint8)
+
+    def shade(d, valid):
+        col = np.where(valid[..., None], SKY, 0.0)
+        best = np.full(valid.shape, np.inf)
+        for lo, hi in boxes:
+            lo = np.asarray(lo, float) - o
+            hi = np.asarray(hi, float) - o
+            with np.errstate(divide="ignore", invalid="ignore"), warnings.catch_warnings():
+                warnings.simplefilter("ignore", RuntimeWarning)
+                t1 = lo / d
+                t2 = hi / d
+                tmin = np.nanmax(np.minimum(t1, t2), axis=-1)
+                tmax = np.nanmin(np.maximum(t1, t2), axis=-1)
+            hit = valid & (tmax >= tmin) & (tmin > 0) & (tmin < best)
+            if not np.any(hit):
+                continue
+            p = tmin[..., None] * d
+            # which face: the axis whose slab entry equals tmin
+            ent = np.minimum(t1, t2)
+            axis = np.argmax(np.where(np.isfinite(ent), ent, -np.inf), axis=-1)
+            shade_ = np.where(axis == 2, np.where(d[..., 2] > 0, 150.0, 250.0), 235.0)
+            tex = 12 * np.sin(p[..., 0] / 37.0) * np.sin(p[..., 1] / 29.0 + p[..., 2] / 41.0)
+            c = (shade_ + tex)[..., None] * np.ones(3)
+            col = np.where(hit[..., None], c, col)
+            best = np.where(hit, tmin, best)
+        return col
+
+    return supersample(cam, ss, shade)

@@ -37,36 +37,32 @@ def render_cut_spheres(cam, station_enu, spheres, base_m, ss=2):
     ``spheres``: list of (centre (3,), radius). The flat base is grey (150), the rounded sides white
     (235) with a brightness texture; ``ss`` x ``ss`` supersampling.
     """
-    h, w = cam.lens.height, cam.lens.width
-    off = (np.arange(ss) + 0.5) / ss - 0.5
-    acc = np.zeros((h, w, 3))
-    grid = cam.lens.pixel_grid()
     o = np.asarray(station_enu, float)
-    for du in off:
-        for dv in off:
-            d, valid = cam.unproject(grid + [du, dv])
-            col = np.where(valid[..., None], sky.SKY, 0.0)
-            best = np.full((h, w), np.inf)
-            with np.errstate(divide="ignore", invalid="ignore"), warnings.catch_warnings():
-                warnings.simplefilter("ignore", RuntimeWarning)
-                t_plane = (base_m - o[2]) / d[..., 2]
-                for c, r in spheres:
-                    oc = o - np.asarray(c, float)
-                    b = d @ oc
-                    disc = b * b - (oc @ oc - r * r)
-                    t_in, t_out = -b - np.sqrt(disc), -b + np.sqrt(disc)
-                    t_enter = np.maximum(t_in, t_plane)  # below the base plane: enter through the base
-                    hit = valid & (disc > 0) & (d[..., 2] > 0) & (t_enter < t_out) & (t_enter > 0) & (t_enter < best)
-                    if not np.any(hit):
-                        continue
-                    p = o + t_enter[..., None] * d
-                    on_base = t_plane >= t_in
-                    tex = 12 * np.sin(p[..., 0] / 37.0) * np.sin(p[..., 1] / 29.0 + p[..., 2] / 41.0)
-                    shade = np.where(on_base, 150.0, 235.0) + tex
-                    col = np.where(hit[..., None], shade[..., None] * np.ones(3), col)
-                    best = np.where(hit, t_enter, best)
-            acc += col
-    return np.clip(np.round(acc / ss**2), 0, 255).astype(np.uint8)
+
+    def shade(d, valid):
+        col = np.where(valid[..., None], sky.SKY, 0.0)
+        best = np.full(valid.shape, np.inf)
+        with np.errstate(divide="ignore", invalid="ignore"), warnings.catch_warnings():
+            warnings.simplefilter("ignore", RuntimeWarning)
+            t_plane = (base_m - o[2]) / d[..., 2]
+            for c, r in spheres:
+                oc = o - np.asarray(c, float)
+                b = d @ oc
+                disc = b * b - (oc @ oc - r * r)
+                t_in, t_out = -b - np.sqrt(disc), -b + np.sqrt(disc)
+                t_enter = np.maximum(t_in, t_plane)  # below the base plane: enter through the base
+                hit = valid & (disc > 0) & (d[..., 2] > 0) & (t_enter < t_out) & (t_enter > 0) & (t_enter < best)
+                if not np.any(hit):
+                    continue
+                p = o + t_enter[..., None] * d
+                on_base = t_plane >= t_in
+                tex = 12 * np.sin(p[..., 0] / 37.0) * np.sin(p[..., 1] / 29.0 + p[..., 2] / 41.0)
+                shade_ = np.where(on_base, 150.0, 235.0) + tex
+                col = np.where(hit[..., None], shade_[..., None] * np.ones(3), col)
+                best = np.where(hit, t_enter, best)
+        return col
+
+    return sky.supersample(cam, ss, shade)
 
 
 # -- one camera: far-outline sweep with the wind displacement as the baseline --------------------

@@ -28,10 +28,6 @@ SITE_B = (float(_lat), float(_lon), 0.0)
 def render_ellipsoid(cam, station_enu, centre, base_m, a_m, b_m, height_m, azimuth_deg=0.0, ss=2):
     """uint8 RGB image of a half-ellipsoid cloud above ``base_m``: semi-axes ``a_m`` along
     ``azimuth_deg`` (clockwise from north), ``b_m`` across it, ``height_m`` up; base grey 150, top white 235."""
-    h, w = cam.lens.height, cam.lens.width
-    off = (np.arange(ss) + 0.5) / ss - 0.5
-    acc = np.zeros((h, w, 3))
-    grid = cam.lens.pixel_grid()
     o = np.asarray(station_enu, float) - [centre[0], centre[1], base_m]
     az = math.radians(azimuth_deg)
     ax_a = np.array([math.sin(az), math.cos(az), 0.0])  # major axis (east, north)
@@ -42,26 +38,25 @@ def render_ellipsoid(cam, station_enu, centre, base_m, a_m, b_m, height_m, azimu
         return np.stack([v @ ax_a, v @ ax_b, v[..., 2]], axis=-1) / scale
 
     ou = to_unit(o)
-    for du in off:
-        for dv in off:
-            d, valid = cam.unproject(grid + [du, dv])
-            col = np.where(valid[..., None], sky.SKY, 0.0)
-            du_ = to_unit(d)
-            with np.errstate(divide="ignore", invalid="ignore"):
-                tb = -ou[2] / du_[..., 2]
-                xb, yb = ou[0] + tb * du_[..., 0], ou[1] + tb * du_[..., 1]
-                base_hit = valid & (tb > 0) & (xb**2 + yb**2 <= 1.0)
-                a = np.sum(du_**2, axis=-1)
-                b = 2 * np.sum(ou * du_, axis=-1)
-                c = float(ou @ ou) - 1.0
-                disc = b * b - 4 * a * c
-                t = (-b - np.sqrt(disc)) / (2 * a)
-                z = ou[2] + t * du_[..., 2]
-                top_hit = valid & (disc >= 0) & (t > 0) & (z >= 0)
-            col = np.where(top_hit[..., None], 235.0, col)
-            col = np.where(base_hit[..., None], 150.0, col)
-            acc += col
-    return np.clip(np.round(acc / ss**2), 0, 255).astype(np.uint8)
+
+    def shade(d, valid):
+        col = np.where(valid[..., None], sky.SKY, 0.0)
+        du_ = to_unit(d)
+        with np.errstate(divide="ignore", invalid="ignore"):
+            tb = -ou[2] / du_[..., 2]
+            xb, yb = ou[0] + tb * du_[..., 0], ou[1] + tb * du_[..., 1]
+            base_hit = valid & (tb > 0) & (xb**2 + yb**2 <= 1.0)
+            a = np.sum(du_**2, axis=-1)
+            b = 2 * np.sum(ou * du_, axis=-1)
+            c = float(ou @ ou) - 1.0
+            disc = b * b - 4 * a * c
+            t = (-b - np.sqrt(disc)) / (2 * a)
+            z = ou[2] + t * du_[..., 2]
+            top_hit = valid & (disc >= 0) & (t > 0) & (z >= 0)
+        col = np.where(top_hit[..., None], 235.0, col)
+        return np.where(base_hit[..., None], 150.0, col)
+
+    return sky.supersample(cam, ss, shade)
 
 
 def _mask(img):
