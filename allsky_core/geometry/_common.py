@@ -317,7 +317,6 @@ def split_regions(region, min_pixels: int = 20, neck_ratio: float = 0.7, h_px: f
     size = np.bincount(parts.ravel(), minlength=nm + 1).astype(float)
     peak = np.asarray(peak, float)
     alive = set(range(1, nm + 1))
-    parent = np.arange(nm + 1)
     while len(alive) > 1:
         sad = _pair_saddles(parts, dist)
         best, best_key = -np.inf, None
@@ -334,7 +333,6 @@ def split_regions(region, min_pixels: int = 20, neck_ratio: float = 0.7, h_px: f
         peak[a] = max(peak[a], peak[b])
         size[a] += size[b]
         alive.discard(b)
-        parent[b] = a
     if len(alive) == 1:
         return one, 1
     ids = sorted(alive)
