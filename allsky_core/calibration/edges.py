@@ -176,7 +176,6 @@ def radial_edge_points(signal, centre_px, r_min_px: float, r_max_px: float, *, n
     rows, r_edge, c = rows[good], r_edge[good], c[good]
     pts = np.stack([centre_px[0] + r_edge * np.cos(ang[rows]), centre_px[1] + r_edge * np.sin(ang[rows])], axis=1)
     angs, cons = ang[rows], c
-    pts, angs, cons = np.array(pts).reshape(-1, 2), np.array(angs), np.array(cons)
     if len(cons):
         keep = cons >= min_relative_contrast * np.median(cons)
         pts, angs, cons = pts[keep], angs[keep], cons[keep]

@@ -193,7 +193,9 @@ def calibrate_sun_track(images_uint8, utc, lens_spec: dict, latitude_deg: float,
         # 0.48 px off at 5 deg elevation, 0.13 px at 17 deg, 0.03-0.05 px above 40 deg; 128 px, FOV 190).
         elev = dirs[used][:, 2]
         ring_idx = sorted(used[int(k)] for k in np.argsort(-elev, kind="stable")[: min(len(used), int(ring_frames))])
-        weights.update(_ring_observations([images[i] for i in ring_idx], spec, extra, edge_sigma=edge_sigma))
+        ring_images = [images[i] for i in ring_idx]
+        detected = _image_circles(ring_images)  # once: the second pass refits these circles
+        weights.update(_ring_observations(ring_images, spec, extra, edge_sigma=edge_sigma, circles=detected))
     sel, keep, dropped = _select_rejecting(dirs[used], pts, sig, spec, weights, candidates=candidates,
                                            criterion=criterion, initial=guess, rejection_chi2=rejection_chi2,
                                            reject=sun_sigma == "quantisation")
@@ -207,8 +209,8 @@ def calibrate_sun_track(images_uint8, utc, lens_spec: dict, latitude_deg: float,
         tilt_px = (max(se["tilt_east_deg"], se["tilt_north_deg"]) * cam1.lens.radius_px
                    / max(math.degrees(cam1.lens.theta_max_rad), 1e-9))
         extra2 = {}
-        w2 = _ring_observations([images[i] for i in ring_idx], spec, extra2, edge_sigma=edge_sigma,
-                                camera=cam1, margin_px=0.05 + float(tilt_px))
+        w2 = _ring_observations(ring_images, spec, extra2, edge_sigma=edge_sigma, camera=cam1,
+                                margin_px=0.05 + float(tilt_px), circles=detected)
         ic = extra2.get("image_circle")
         if isinstance(ic, dict) and ic.get("rim_points_dropped", 0) > 0 and "priors" in w2:
             weights.update(w2)
@@ -318,24 +320,33 @@ def _centre_sigmas(fits, edge_sigma):
     return np.array(out), EDGE_SYSTEMATIC_FLOOR_PX
 
 
-def _ring_observations(images, spec, extra, edge_sigma="jackknife", camera=None, margin_px=0.05):
-    from allsky_core.calibration.edges import (
-        HORIZON_RADIUS_SYSTEMATIC,
-        circle_above_horizon,
-        detect_horizon,
-        detect_image_circle,
-    )
-    from allsky_core.lens import radius_from_theta
+def _image_circles(images):
+    """Image circles of the frames where one is detected, and the last failure's message."""
+    from allsky_core.calibration.edges import detect_image_circle
 
-    if isinstance(images, np.ndarray):
-        images = [images]
-    out = {}
     circles, why = [], ""
     for img in images:
         try:
             circles.append(detect_image_circle(img))
         except NoDetectionError as exc:
             why = str(exc)
+    return circles, why
+
+
+def _ring_observations(images, spec, extra, edge_sigma="jackknife", camera=None, margin_px=0.05, circles=None):
+    """Image-circle prior and horizon-ring observations from the frames ``images``.
+
+    ``circles`` is ``_image_circles(images)`` when the caller has it already. With ``camera``, the
+    circles are refitted on their rim points above the horizon; when no point is dropped, nothing is
+    returned (the first pass stands).
+    """
+    from allsky_core.calibration.edges import HORIZON_RADIUS_SYSTEMATIC, circle_above_horizon, detect_horizon
+    from allsky_core.lens import radius_from_theta
+
+    if isinstance(images, np.ndarray):
+        images = [images]
+    out = {}
+    circles, why = _image_circles(images) if circles is None else circles
     if not circles:
         extra["image_circle"] = f"not used: {why}"
         return out
@@ -343,6 +354,8 @@ def _ring_observations(images, spec, extra, edge_sigma="jackknife", camera=None,
     if camera is not None:
         refits = [circle_above_horizon(c, camera, margin_px=margin_px) for c in circles]
         n_dropped = int(sum(int(c.inliers.sum()) - int(r.inliers.sum()) for c, r in zip(circles, refits)))
+        if n_dropped == 0:
+            return out
         circles = refits
     sc, sys_c = _centre_sigmas(circles, edge_sigma)
     cx, s_cx = _combine([c.cx for c in circles], sc[:, 0], sys_c)

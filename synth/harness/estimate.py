@@ -1109,12 +1109,12 @@ def _location_partner(ctx: Context, st):
     return next((o for o in ctx.obs.stations if o.name != st.name and o.name in ctx.calibrations), None)
 
 
-def _pair_locations(ctx: Context, st, locs, alts, extra: dict, kw: dict):
-    """``st``'s clouds located with a second station (``locate_clouds_pair``); ``locs`` where none sees them."""
+def _pair_locations(ctx: Context, st, one_camera, alts, extra: dict, kw: dict):
+    """``st``'s clouds located with a second station (``locate_clouds_pair``); ``one_camera()`` where none sees them."""
     geo = _geometry("georef")
     partner = _location_partner(ctx, st)
     if partner is None:
-        return locs
+        return one_camera()
     pkw = {k: v for k, v in kw.items() if k != "station"}
     try:
         return geo.locate_clouds_pair([st.frames[0].image, partner.frames[0].image],
@@ -1122,7 +1122,7 @@ def _pair_locations(ctx: Context, st, locs, alts, extra: dict, kw: dict):
                                       [_position(st), _position(partner)], stations=(st.name, partner.name),
                                       **pkw, **extra)
     except (NoOverlapError, NoDetectionError):  # the partner sees none of these clouds (or no cloud at all)
-        return locs
+        return one_camera()
 
 
 def _location_records(ctx: Context, st, split: str, pair: bool = True) -> list:
@@ -1138,17 +1138,22 @@ def _location_records(ctx: Context, st, split: str, pair: bool = True) -> list:
     locs = geo.locate_clouds(img, cam, scene["estimate"], _position(st), **kw)
     # Use a cloud's own base where the base estimator measured the same cloud.
     own = _match_own_bases(ctx, st, locs, per_cloud)
-    if own:
-        # far-edge centres and widths on the plane of the far outline (plane sweep's median outline altitude)
-        outline = {k: r["diagnostics"]["median_altitude_m"] for k, r in own.items()
-                   if _num((r.get("diagnostics") or {}).get("median_altitude_m")) is not None}
-        locs = geo.locate_clouds(img, cam, {"scene": scene["estimate"], **{k: r["estimate"] for k, r in own.items()}},
-                                 _position(st), **kw, **({"outline_altitude_m": outline} if outline else {}))
-    # The same clouds, their centres from both stations' views (georef.locate_clouds_pair).
+    alts = {"scene": scene["estimate"], **{k: r["estimate"] for k, r in own.items()}}
+    # far-edge centres and widths on the plane of the far outline (plane sweep's median outline altitude)
+    outline = {k: r["diagnostics"]["median_altitude_m"] for k, r in own.items()
+               if _num((r.get("diagnostics") or {}).get("median_altitude_m")) is not None}
+    extra = {"outline_altitude_m": outline} if outline else {}
+    scene_locs = locs
+
+    def one_camera():
+        return geo.locate_clouds(img, cam, alts, _position(st), **kw, **extra) if own else scene_locs
+
+    # The same clouds, their centres from both stations' views (georef.locate_clouds_pair); the
+    # one-camera locations only where that is not used or the partner sees none of them.
     if pair and ctx.options.method != "thesis":
-        alts = {"scene": scene["estimate"], **{k: r["estimate"] for k, r in own.items()}}
-        extra = {"outline_altitude_m": outline} if own and outline else {}
-        locs = _pair_locations(ctx, st, locs, alts, extra, kw)
+        locs = _pair_locations(ctx, st, one_camera, alts, extra, kw)
+    else:
+        locs = one_camera()
     src = f"{scene['estimator']}/{scene['method']}"
     out = []
     for loc in locs:
