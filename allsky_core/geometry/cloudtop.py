@@ -476,9 +476,9 @@ def cloud_top_direct(
     if half_width_m is not None and not (np.isfinite(half_width_m) and half_width_m > 0):
         raise InputError(f"half_width_m: expected a positive half-width [m], got {half_width_m!r}")
     ref = as_position(position)
-    m = mask_or_segment(mask, img, cam, segmentation, 80.0, utc, position, sun_exclusion_deg)
+    m = clean_mask(mask_or_segment(mask, img, cam, segmentation, 80.0, utc, position, sun_exclusion_deg))
     u, v = (int(round(x)) for x in pixel)
-    comp = _component_at(clean_mask(m), (v, u), split)
+    comp = _component_at(m, (v, u), split)
     vv, uu = np.nonzero(comp)
     if vv.size == 0:
         raise NoDetectionError(f"image: no cloud at pixel {pixel}")
@@ -508,7 +508,7 @@ def cloud_top_direct(
                              f"got {cloud_base_altitude_m!r}")
         # the top edge above the centre: walk up from the base at the distance D
         centre = np.array([horizontal_distance_m * math.sin(az0), horizontal_distance_m * math.cos(az0), h_b])
-        edge = _top_edge_elevation(cam, clean_mask(m), np.zeros(3), centre, strip_deg)
+        edge = _top_edge_elevation(cam, m, np.zeros(3), centre, strip_deg)
         if edge is None:
             raise NoDetectionError(f"image: no top edge above the cloud at pixel {pixel} (cloud up to the zenith)")
         e, de = edge
