@@ -1,0 +1,110 @@
+"""The geometric floor of silhouette stereo on the generator's cumulus: ideal frontier heights.
+
+Two cameras see the same point of a cloud's outline only at its frontier
+points, where the surface normal is perpendicular to both viewing rays
+(Cipolla and Giblin 2000, "Visual motion of curves and surfaces"). A
+silhouette method that locates the two outlines perfectly triangulates those
+points, so the lowest lower-side frontier point is the best any outline-based
+cloud base (``planesweep`` ``target="edge"``, ``stereo_sparse``,
+``one_camera_edge``) can do. On a cumulus with rounded sides above a flat base
+it lies above the base: a number of the clouds' shape, not of an estimator.
+
+This script needs no rendering. It builds the benchmark's clouds
+(``bench/bench_geometry.py``: ``CLOUDS`` and ``CLOUDS_VALIDATION``) with
+:func:`synth.clouds.cumulus_mesh`, takes the stations of its scene (A and B
+500 m apart east-west) and, with the scene's wind, the virtual stations of the
+second frame (60 s later the cloud has moved by the wind: equivalent to the
+station moved the other way). For each pair of views it prints the height of
+the lowest mesh vertex whose normal faces down and lies within
+``asin(EPS)`` of both rays' normal planes, relative to the true base height
+above station A.
+
+Run ``.venv/bin/python bench/bench_frontier.py`` (about 10 s).
+
+Last measured (EPS = 0.06; relative to the base height above A; pair A0B0 is
+the two-camera estimators' pair at one time, the minimum is over the six pairs
+of A0, B0, A1, B1):
+
+===========  ======  ======  ============
+cloud set    base    A0B0    min of six
+===========  ======  ======  ============
+bench         500 m  +0.045  +0.037
+bench        1500 m  +0.036  +0.035
+bench        3000 m  +0.005  +0.005
+validation    500 m  +0.026  +0.007
+validation   1500 m  +0.042  +0.006
+validation   3000 m  +0.004  +0.004
+===========  ======  ======  ============
+
+The plane sweep's median error at 256 px (2.2 %) is below this floor's median
+(+3 % on the 500 and 1500 m clouds): there, edge pixels that straddle cloud and
+sky offset part of it. At 512 px the same sweep reads +2 to +5 % on every
+surface cloud (``bench_geometry.py --size 512``).
+"""
+
+from __future__ import annotations
+
+import itertools
+import math
+import pathlib
+import sys
+
+import numpy as np
+
+sys.path.insert(0, str(pathlib.Path(__file__).resolve().parent))
+
+import bench_geometry as bg  # noqa: E402
+from synth.clouds import cumulus_mesh  # noqa: E402
+
+#: Frontier tolerance: |n . ray| below this for both rays [-].
+EPS = 0.06
+#: Time between the benchmark's two frames [s].
+DT_S = 60.0
+
+
+def views(scene):
+    """Station positions (ENU above the site) of frame 0 and the wind-equivalent ones of frame 1 [m]."""
+    wind = scene["wind"]
+    to = math.radians(wind["direction_deg"] + 180.0)  # the wind blows from direction_deg
+    d = wind["speed_mps"] * DT_S * np.array([math.sin(to), math.cos(to), 0.0])
+    out = {}
+    for st in scene["stations"]:
+        p = np.asarray(st["enu_m"], float)
+        out[f"{st['name']}0"] = p
+        out[f"{st['name']}1"] = p - d
+    return out
+
+
+def frontier_heights(cloud, v, eps=EPS):
+    """Lowest frontier height of every pair of views, relative to the base height above the first view.
+
+    Returns a dict ``"<view><view>" -> relative height`` (NaN where a pair has no frontier vertex) [-].
+    """
+    g = cumulus_mesh(cloud["centre_enu_m"], cloud["base_altitude_m"], cloud["top_altitude_m"], cloud["width_m"],
+                     seed=cloud["seed"])
+    p, n = g.mesh.vertices, g.mesh.vertex_normals
+    ref = next(iter(v.values()))
+    h = g.base_z_m - ref[2]
+    out = {}
+    for (ka, pa), (kb, pb) in itertools.combinations(v.items(), 2):
+        ra = (p - pa) / np.linalg.norm(p - pa, axis=1)[:, None]
+        rb = (p - pb) / np.linalg.norm(p - pb, axis=1)[:, None]
+        sel = (np.abs((n * ra).sum(1)) < eps) & (np.abs((n * rb).sum(1)) < eps) & (n[:, 2] < 0)
+        out[ka + kb] = float((p[sel, 2].min() - ref[2] - h) / h) if sel.any() else math.nan
+    return out
+
+
+def main():
+    scene = bg.scene_dict("equidistant", "surface", 256, 16)
+    v = views(scene)
+    print(f"views (ENU, m): " + ", ".join(f"{k} ({p[0]:.0f}, {p[1]:.0f})" for k, p in v.items()))
+    print(f"{'set':10s} {'base':>6s}  {'A0B0':>7s}  {'min of pairs':>12s}  all pairs")
+    for name, clouds in (("bench", bg.CLOUDS), ("validation", bg.CLOUDS_VALIDATION)):
+        for c in clouds:
+            f = frontier_heights(c, v)
+            rest = "  ".join(f"{k} {x:+.3f}" for k, x in f.items())
+            print(f"{name:10s} {c['base_altitude_m']:6.0f}  {f['A0B0']:+7.3f}  {np.nanmin(list(f.values())):+12.3f}  {rest}")
+
+
+if __name__ == "__main__":
+    main()
