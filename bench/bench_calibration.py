@@ -23,7 +23,23 @@ keeps and reuses the renders (then about 1 min), ``--dump FILE`` writes the
 per-track errors, ``--seeds N``, ``--sizes 128,256`` and ``--jitter`` (principal
 point, heading and times drawn per seed, for independent samples).
 
-Last measured (``--suntrack``, 9 frames, 8 geometries x 2 seeds; truth only to score; z rms and 95 %
+Last measured, the scene's 57 frames (the sun every 15 min, 05-19 UTC; ``--suntrack --jitter
+--seeds 4 --sizes 256``: 32 independent tracks over the 8 geometries, about 25 min with rendering,
+2 min from the cache; truth only to score):
+
+* family 32/32; reprojection RMSE median 0.264 / P95 0.295 / max 0.300 px (an orthographic track,
+  0.3004: near its rim the sun is squeezed radially to a fraction of a pixel, so its centroid is
+  quantised); zenith pixel error median 0.022 / max 0.081 px;
+* heading |err| median 0.011 / max 0.033 deg (FOV 180), 0.015 / 0.046 (FOV 190); tilt median
+  0.024 / max 0.090 deg (FOV 180), 0.017 / 0.055 (FOV 190): every track within the 0.1 deg goals;
+* z rms cx / cy / heading / tilt (both axes) 0.72 / 0.71 / 0.84 / 0.72, 95 % coverage 1.00 / 1.00 /
+  0.97 / 1.00 (z mean cy -0.47, heading -0.19, tilt north +0.27);
+* ``auto_calibrate`` on single frames (a quarter, half and three quarters through): heading |err|
+  median 0.17 deg, P95 0.93 (FOV 180) and 0.36 deg (FOV 190).
+
+The figures below are from the earlier nine-frame scene (06-18 UTC every 90 min) and ``--frames N``.
+
+Nine frames (``--suntrack``, 8 geometries x 2 seeds; truth only to score; z rms and 95 %
 coverage per group cx / cy / heading / tilt (both axes)):
 
 * 128 px: heading |err| median 0.042 / max 0.088 deg (FOV 180), 0.061 / 0.105 (FOV 190); tilt median
@@ -240,7 +256,8 @@ def rendered():
                   f"heading err {v['heading_deg'] - tr['heading_deg']:+.4f} +- {cal.sigma('heading_deg'):.4f} deg, "
                   f"tilt err {math.hypot(v['tilt_east_deg'] - tr['tilt_east_deg'], v['tilt_north_deg'] - tr['tilt_north_deg']):.4f} deg")
             if name == "sun_track":
-                for i in (3, 6):
+                utcs = [f["utc"] for f in obs["frames"]]
+                for i in (utcs.index("2026-06-21T10:30:00Z"), utcs.index("2026-06-21T15:00:00Z")):
                     a = auto_calibrate(imgs[i], obs["lens"], obs["frames"][i]["utc"], p["latitude_deg"],
                                        p["longitude_deg"], p["altitude_m"])
                     z, r = horizon_truth(cam)
@@ -370,6 +387,8 @@ def sweeps():
         z = np.array(z)
         print("  z std  " + ", ".join(f"{n} {v:.2f}" for n, v in zip(cal.parameter_names, z.std(axis=0))))
         print("  z mean " + ", ".join(f"{n} {v:+.2f}" for n, v in zip(cal.parameter_names, z.mean(axis=0))))
+        print("  z rms  " + ", ".join(f"{n} {v:.2f}" for n, v in zip(cal.parameter_names,
+                                                                  np.sqrt((z ** 2).mean(axis=0)))))
 
 
 def coverage():
@@ -455,8 +474,9 @@ def suntrack(sizes=(128, 256), seeds=(1, 2), n_frames=None, cache=None, dump=Non
     """Sun-track calibration over geometries and noise seeds: accuracy, z-scores, coverage (truth only to score).
 
     Eight variants of ``scenes/sun_track.toml`` (four families at FOV 180 level; FOV 190 tilted 1.5 deg;
-    FOV 180 tilted 1 deg; stereographic FOV 190), each with ``seeds`` render/noise seeds; the nine frames
-    of the scene, or ``n_frames`` evenly from 05:00 to 19:00 UTC. Also ``auto_calibrate`` on frames 2, 4, 6.
+    FOV 180 tilted 1 deg; stereographic FOV 190), each with ``seeds`` render/noise seeds; the scene's
+    frames, or ``n_frames`` evenly from 05:00 to 19:00 UTC. Also ``auto_calibrate`` on the frames a
+    quarter, half and three quarters through the track.
     ``cache``: a directory where the renders are kept and reused (``<size>_<geometry>_<seed>_<frames>``);
     ``dump``: a JSON file for the per-track errors and standard errors; ``track_options`` go to
     :func:`calibrate_sun_track`. The sun centroid's and the rim's quantisation errors repeat for the
@@ -471,7 +491,7 @@ def suntrack(sizes=(128, 256), seeds=(1, 2), n_frames=None, cache=None, dump=Non
     from allsky_core.calibration.model import tilt_vector_from_mount
 
     names = ("cx", "cy", "heading_deg", "tilt_east_deg", "tilt_north_deg")
-    label = f"{n_frames} frames 05-19 UTC" if n_frames else "the scene's 9 frames"
+    label = f"{n_frames} frames 05-19 UTC" if n_frames else "the scene's frames"
     print(f"== sun track over {len(SUNTRACK_CONFIGS)} geometries x {len(seeds)} seeds ({label}; goals: heading and "
           "tilt 0.1 deg, z rms ~1)")
     dumped = []
@@ -503,7 +523,8 @@ def suntrack(sizes=(128, 256), seeds=(1, 2), n_frames=None, cache=None, dump=Non
                         data["time"]["times"] = [
                             (_dt.datetime.fromisoformat(t.replace("Z", "+00:00")) + shift).strftime("%Y-%m-%dT%H:%M:%SZ")
                             for t in data["time"]["times"]]
-                    rdir = pathlib.Path(tmp) / f"{size}_{k}_{seed}_{n_frames or 9}{'j' if jitter else ''}"
+                    n_t = len(data["time"]["times"])
+                    rdir = pathlib.Path(tmp) / f"{size}_{k}_{seed}_{n_t}{'j' if jitter else ''}"
                     if not (rdir / "A" / "observation.json").exists():
                         render_scene(data, rdir, size=size, seed=seed, progress=False)
                     sdir = rdir / "A"
@@ -520,13 +541,14 @@ def suntrack(sizes=(128, 256), seeds=(1, 2), n_frames=None, cache=None, dump=Non
                                    "sigma": [cal.sigma(n) for n in names], "candidate": cal.diagnostics["candidate"],
                                    "scores": cal.diagnostics["scores"], "frames_used": cal.diagnostics["frames_used"],
                                    "image_circle": cal.diagnostics.get("image_circle"),
-                                   "horizon": cal.diagnostics.get("horizon")})
+                                   "horizon": cal.diagnostics.get("horizon"), "rmse_px": cal.rmse_px})
                     zt, _ = cam.project(np.array([0.0, 0.0, 1.0]))
+                    dumped[-1]["zenith_error_px"] = float(math.hypot(*(cal.zenith_pixel - zt)))
                     rows.append((e, np.array([cal.sigma(n) for n in names]), c["fov_deg"],
                                  cal.diagnostics["candidate"] == cam.lens.projection, cal.rmse_px,
                                  math.hypot(*(cal.zenith_pixel - zt)), cal.diagnostics["candidate"]))
                     te, tn = tilt_vector_from_mount(cam.mount)
-                    for i in (2, 4, 6):
+                    for i in (n_t // 4, n_t // 2, 3 * n_t // 4):
                         try:
                             a = auto_calibrate(imgs[i], obs["lens"], utcs[i], p["latitude_deg"], p["longitude_deg"],
                                                p["altitude_m"])
@@ -541,7 +563,8 @@ def suntrack(sizes=(128, 256), seeds=(1, 2), n_frames=None, cache=None, dump=Non
             fov = np.array([r[2] for r in rows])
             tilt = np.hypot(E[:, 3], E[:, 4])
             print(f"  {size} px ({len(rows)} tracks, {time.perf_counter() - t0:.0f} s): family "
-                  f"{sum(r[3] for r in rows)}/{len(rows)}, rmse median {np.median([r[4] for r in rows]):.3f} px, "
+                  f"{sum(r[3] for r in rows)}/{len(rows)}, rmse median {np.median([r[4] for r in rows]):.3f} max "
+                  f"{max(r[4] for r in rows):.3f} px, "
                   f"zenith err median {np.median([r[5] for r in rows]):.3f} max {max(r[5] for r in rows):.3f} px")
             for lab, m in (("FOV 180", fov <= 180), ("FOV 190", fov > 180)):
                 print(f"    {lab}: heading |err| median {np.median(np.abs(E[m, 2])):.3f} max {np.abs(E[m, 2]).max():.3f}"

@@ -5,9 +5,11 @@ rendered once per module at 256 px. Estimators read only observation.json and th
 8-bit images; truth/truth.json is read here only to score them.
 The long sweeps (both scenes for the four projection families at FOV 180 deg;
 30 grid seeds for the z-scores) are in ``bench/bench_calibration.py --sweeps``
-(last measured: zenith 0.04-0.21 px, heading up to 0.14 deg, tilt 0.06-0.14 deg
-at FOV 180 from the sun track; grid z-score std 0.74-1.23); sun-track z-scores over
-geometries and seeds in ``--suntrack``.
+(last measured, the sun track's 57 frames: family 4 of 4 from both, RMSE 0.045-0.058 px
+(grid) and 0.23-0.30 px (sun track), zenith 0.003-0.042 px, heading within 0.035 deg,
+tilt within 0.042 deg; grid z-scores over 30 noise seeds: rms 0.42-1.01, the seeds'
+errors sharing the markers' quantisation); sun-track z-scores over geometries and
+seeds in ``--suntrack``.
 """
 
 import json
@@ -97,11 +99,12 @@ def test_rendered_grid_meets_the_goals(grid_render):
 def test_rendered_sun_track(sun_render):
     obs, truth, images = sun_render
     cal = _track_cal(obs, images)
-    assert cal.diagnostics["frames_used"] == list(range(9))
+    assert cal.diagnostics["frames_used"] == list(range(len(images)))
     # At 256 px the sun (0.53 deg) is 0.7 px wide and saturates whole pixels, so each centroid is
     # quantised (~0.2 px, sun_quantisation_sigma_px); with the image circle and horizon ring (medians
-    # over the frames) in the adjustment the goals hold (measured: heading +0.043 +- 0.057 deg,
-    # tilt 0.031 deg, RMSE 0.212 px).
+    # over the frames) in the adjustment the goals hold (measured on the scene's 57 frames: heading
+    # +0.044 +- 0.023 deg, tilt 0.023 deg, RMSE 0.258 px; on every 7th frame only, heading +0.097 +-
+    # 0.060 deg: nine suns are at the heading goal's information limit, see bench_calibration.py).
     _check_goals(cal, truth)
     tr, _ = _truth_vector(truth, cal.parameter_names)
     assert abs(cal.values["heading_deg"] - tr["heading_deg"]) <= 3 * cal.sigma("heading_deg")
@@ -116,7 +119,8 @@ def test_rendered_horizon_and_image_circle(sun_render):
     s, *_ = np.linalg.lstsq(A, (hp ** 2).sum(1), rcond=None)
     zen_px, r90 = np.array([s[0] / 2, s[1] / 2]), math.sqrt(s[2] + s[0] ** 2 / 4 + s[1] ** 2 / 4)
     ratio = 90.0 / 95.0
-    for img in images[::4]:  # three of the nine frames (morning, noon, evening sun)
+    n = len(images)
+    for img in (images[n // 6], images[n // 2], images[5 * n // 6]):  # morning, noon and evening sun
         c = detect_image_circle(img)
         assert math.hypot(c.cx - cam.lens.cx, c.cy - cam.lens.cy) <= 0.2
         assert abs(c.radius_px / cam.lens.radius_px - 1) <= 0.002
@@ -129,7 +133,8 @@ def test_rendered_auto_calibration(sun_render):
     obs, truth, images = sun_render
     p = obs["position"]
     cam = Camera.from_dict(truth["camera"])
-    for i in (3, 6):
+    for utc in ("2026-06-21T10:30:00Z", "2026-06-21T15:00:00Z"):
+        i = [f["utc"] for f in obs["frames"]].index(utc)
         cal = auto_calibrate(images[i], obs["lens"], obs["frames"][i]["utc"], p["latitude_deg"],
                              p["longitude_deg"], p["altitude_m"])
         zen_true, _ = cam.project(np.array([0.0, 0.0, 1.0]))
