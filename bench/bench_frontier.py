@@ -2,12 +2,15 @@
 
 Two cameras see the same point of a cloud's outline only at its frontier
 points, where the surface normal is perpendicular to both viewing rays
-(Cipolla and Giblin 2000, "Visual motion of curves and surfaces"). A
-silhouette method that locates the two outlines perfectly triangulates those
-points, so the lowest lower-side frontier point is the best any outline-based
-cloud base (``planesweep`` ``target="edge"``, ``stereo_sparse``,
-``one_camera_edge``) can do. On a cumulus with rounded sides above a flat base
-it lies above the base: a number of the clouds' shape, not of an estimator.
+(Cipolla and Giblin 2000, "Visual motion of curves and surfaces"). An
+outline-based cloud base (``planesweep`` ``target="edge"``, ``stereo_sparse``,
+``one_camera_edge``) that triangulates the same outline point in both views
+finds those points; on a cumulus with rounded sides above a flat base the
+lowest lower-side frontier point lies above the base, by a number of the
+cloud's shape and the viewing geometry, not of an estimator. (Outline pixels
+off the frontier triangulate to points of the visual hull below the surface,
+so an estimator that takes a low quantile of near-frontier heights can read
+lower than this, for the wrong reason.)
 
 This script needs no rendering. It builds the benchmark's clouds
 (``bench/bench_geometry.py``: ``CLOUDS`` and ``CLOUDS_VALIDATION``) with
@@ -36,10 +39,13 @@ validation   1500 m  +0.042  +0.006
 validation   3000 m  +0.004  +0.004
 ===========  ======  ======  ============
 
-The plane sweep's median error at 256 px (2.2 %) is below this floor's median
-(+3 % on the 500 and 1500 m clouds): there, edge pixels that straddle cloud and
-sky offset part of it. At 512 px the same sweep reads +2 to +5 % on every
-surface cloud (``bench_geometry.py --size 512``).
+Against these, the plane sweep (``bench_geometry.py``, true cameras, signed
+error of the altitude; surface clouds, four projections): at 256 px +0.9 to
++5.9 % (bench) and -3.0 to +3.2 % (validation); at 512 px +2.0 to +5.3 % (bench,
+every cloud high, close to the frontier heights) and -0.6 to +2.9 %
+(validation). At 256 px pixel-scale errors of the outlines (pixels that
+straddle cloud and sky) offset part of the rise; at 512 px the sweep follows
+the frontier.
 """
 
 from __future__ import annotations
