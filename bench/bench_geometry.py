@@ -181,6 +181,20 @@ clouds surface 0.026/0.086 and volume 0.046/0.086, validation clouds surface
 0.043/0.124 and volume 0.026/0.172, every interval holding the truth (48/48);
 one cloud of 48 is over 15 %.
 
+At 512 px (``--size 512``; same clouds and settings; median |relative error|,
+surface / volume, bench clouds | validation clouds): plane sweep 0.029/0.042 |
+0.014/0.032; one camera (edge) 0.045/0.054 | 0.016/0.018; sparse stereo
+0.028/0.034 | 0.027/0.035; two-camera position / range 0.019/0.027 |
+0.013/0.041; XOR top 0.019/0.031 | 0.043/0.019, every interval holding the
+truth. Finer pixels do not bring the base closer: every bench surface cloud
+reads +2.0 to +5.3 % high, the rise of the rounded lower edge above the flat
+base at the frontier points (``bench/bench_frontier.py``: +0.5 to +4.5 % on
+these clouds); at 256 px pixel-scale outline errors offset part of that rise,
+so the 256 px medians flatter the method. The one-camera base exceeds its 5 %
+goal on the bench volume clouds at 512 px. A 2 % two-camera base needs a cue
+from the base itself (texture, which these renders' bases lack) or a model of
+the edge's rounding.
+
 Usage: ``python bench/bench_geometry.py [--out DIR] [--spp N] [--size PX] [--proj P ...] [--rep surface volume] [--clouds bench|validation]``
 """
 
