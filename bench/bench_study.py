@@ -10,8 +10,10 @@ Parts (run one at a time; each stays around two minutes on a 2-core machine):
 * ``scaling``: the same 6-case sweep with 1 and then 2 workers, from scratch: wall time, cost
   per case, parallel efficiency T1 / (2 T2), peak RSS per worker process.
 * ``others``: the ``baseline`` and ``mounting`` studies at their small profiles.
+* ``resolution``: the ``resolution`` study, profile ``small`` (128, 256, 512 px x surface, volume).
 
-Usage: ``python bench/bench_study.py [--resume] [lens|thesis|scaling|others ...]`` (default: all).
+Usage: ``python bench/bench_study.py [--resume] [lens|thesis|scaling|others|resolution ...]``
+(default: all).
 Each study starts from scratch (its work folder ``renders/bench-work/<study>-small`` is removed
 first); ``--resume`` keeps them (a finished case made by other code is run again: see the code
 fingerprint in :mod:`synth.harness.study`).
@@ -115,7 +117,7 @@ def scaling():
 
 def main(parts):
     resume = "--resume" in parts
-    parts = [p for p in parts if p != "--resume"] or ["lens", "thesis", "scaling", "others"]
+    parts = [p for p in parts if p != "--resume"] or ["lens", "thesis", "scaling", "others", "resolution"]
     for p in parts:
         if p == "lens":
             run_builtin("lens-comparison", resume=resume)
@@ -126,8 +128,10 @@ def main(parts):
         elif p == "others":
             run_builtin("baseline", resume=resume)
             run_builtin("mounting", resume=resume)
+        elif p == "resolution":
+            run_builtin("resolution", resume=resume)
         else:
-            raise SystemExit(f"unknown part {p!r}; expected lens, thesis, scaling or others")
+            raise SystemExit(f"unknown part {p!r}; expected lens, thesis, scaling, others or resolution")
 
 
 if __name__ == "__main__":

@@ -263,6 +263,12 @@ MOUNTING = ("cloud_base_altitude_m", "cloud_distance_m", "cloud_east_m", "cloud_
             "zenith_u_px", "zenith_v_px", "distance_per_height", "cloud_width_m", "cloud_top_altitude_m")
 
 
+#: Image and render factors that get a table of their own in the report (per cloud representation
+#: where the study varies it too), and the quantities of those tables.
+IMAGE_FACTORS = ("size", "spp", "noise", "representation")
+IMAGE_QUANTITIES = GEOMETRY + ("heading_deg", "tilt_deg", "zenith_u_px", "zenith_v_px")
+
+
 def factor_table(df, factor: str, quantities=MOUNTING[:6]):
     """Median |relative error| [%] (|error| in the quantity's unit where it has no relative error)
     per quantity, estimator/method and estimate preset (rows) and value of ``factor`` (columns).
@@ -404,6 +410,18 @@ def write_study_report(out_dir, spec, cases) -> Path:
                               "shows it), `level` assumes a level, north-up mount, `thesis` the thesis's "
                               "estimators on a level, north-up mount. The thesis found the inclination the "
                               "dominant uncertainty (section 1.4).", "", _md_table(ft)]
+        for f in IMAGE_FACTORS:
+            if f not in df or df[f].nunique() < 2:
+                continue
+            groups = [("", df)]
+            if f != "representation" and "representation" in df and df["representation"].nunique() > 1:
+                groups = [(f", {r} clouds", g) for r, g in df.groupby("representation")]
+            for suffix, g in groups:
+                ft = factor_table(g, f, quantities=IMAGE_QUANTITIES)
+                if not ft.empty:
+                    lines += [f"## Error vs {f}{suffix}", "",
+                              f"Median |relative error| [%] (heading, tilt, zenith pixel: median |error| [deg], "
+                              f"[px]) per value of `{f}`, over the other factors.", "", _md_table(ft)]
     d = _ok(df) if not df.empty and "quantity" in df else df.iloc[0:0]
     if not d.empty and "quantity" in d and (d["quantity"] == "distance_per_height").any():
         dd = d[d["quantity"] == "distance_per_height"].assign(em=_label(d))

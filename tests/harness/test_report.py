@@ -129,3 +129,31 @@ def test_panels_without_data_are_left_out():
     d = df.assign(em=df["estimator"] + "/" + df["method"], m=m)
     panels = _panels(d, ("zenith_u_px", "cloud_base_altitude_m", "cloud_east_m"), value="m")
     assert panels == [("zenith_u_px", "calibration/auto"), ("cloud_base_altitude_m", "cloud_base/plane_sweep")]
+
+
+def test_image_size_tables_split_by_representation(tmp_path):
+    """A study of image size x cloud representation gets one size table per representation."""
+    out = tmp_path / "res"
+    cases = []
+    values = [(s, r) for s in (128, 512) for r in ("surface", "volume")]
+    for i, (size, rep) in enumerate(values):
+        cid = f"s{size}-{rep}"
+        d = out / "cases" / cid
+        d.mkdir(parents=True)
+        # the base error: 2 % (surface) or 4 % (volume) at 128 px, halved at 512 px
+        err = (20.0 if rep == "surface" else 40.0) * (0.5 if size == 512 else 1.0)
+        rec = {"case_id": cid, "index": i, "values": {"size": size, "representation": rep}, "status": "ok",
+               "reason": None, "timing_s": {"render_s": 1.0, "estimate_s": 2.0, "score_s": 0.1},
+               "peak_rss_mb": 400.0, "pid": 1, "drjit_threads": 1,
+               "scores": [_score("cloud_base_altitude_m", 1000 + err, 1000)]}
+        (d / "case.json").write_text(json.dumps(rec))
+        (d / "done.json").write_text(json.dumps({"case_id": cid, "run": "r"}))
+        cases.append(Case(i, cid, {"size": size, "representation": rep}, {}, {}))
+    spec = StudySpec("r", "Resolution test.", {}, "inline", {}, {}, {},
+                     {"size": [128, 512], "representation": ["surface", "volume"]})
+    report = write_study_report(out, spec, cases).read_text()
+    surface = report[report.index("## Error vs size, surface clouds"):report.index("## Error vs size, volume clouds")]
+    volume = report[report.index("## Error vs size, volume clouds"):report.index("## Error vs representation")]
+    assert "size=128 | size=512" in surface
+    assert "| cloud_base_altitude_m | cloud_base/plane_sweep | auto | % | 2 | 1 | 2 |" in surface
+    assert "| cloud_base_altitude_m | cloud_base/plane_sweep | auto | % | 4 | 2 | 2 |" in volume
