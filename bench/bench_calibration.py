@@ -537,16 +537,17 @@ def suntrack(sizes=(128, 256), seeds=(1, 2), n_frames=None, cache=None, dump=Non
                     tr = dict(zip(parameter_names(cam.lens.projection), camera_to_parameters(cam)))
                     e = np.array([cal.values[n] - tr[n] for n in names])
                     e[2] = (e[2] + 180.0) % 360.0 - 180.0
+                    zt, _ = cam.project(np.array([0.0, 0.0, 1.0]))
+                    zen_err = float(math.hypot(*(cal.zenith_pixel - zt)))
                     dumped.append({"size": size, "geometry": k, "seed": seed, **c, "error": e.tolist(),
                                    "sigma": [cal.sigma(n) for n in names], "candidate": cal.diagnostics["candidate"],
                                    "scores": cal.diagnostics["scores"], "frames_used": cal.diagnostics["frames_used"],
                                    "image_circle": cal.diagnostics.get("image_circle"),
-                                   "horizon": cal.diagnostics.get("horizon"), "rmse_px": cal.rmse_px})
-                    zt, _ = cam.project(np.array([0.0, 0.0, 1.0]))
-                    dumped[-1]["zenith_error_px"] = float(math.hypot(*(cal.zenith_pixel - zt)))
+                                   "horizon": cal.diagnostics.get("horizon"), "rmse_px": cal.rmse_px,
+                                   "zenith_error_px": zen_err})
                     rows.append((e, np.array([cal.sigma(n) for n in names]), c["fov_deg"],
                                  cal.diagnostics["candidate"] == cam.lens.projection, cal.rmse_px,
-                                 math.hypot(*(cal.zenith_pixel - zt)), cal.diagnostics["candidate"]))
+                                 zen_err, cal.diagnostics["candidate"]))
                     te, tn = tilt_vector_from_mount(cam.mount)
                     for i in (n_t // 4, n_t // 2, 3 * n_t // 4):
                         try:

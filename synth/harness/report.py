@@ -346,6 +346,15 @@ def _md_table(df, floatfmt="{:.3g}") -> str:
     return "\n".join(lines) + "\n"
 
 
+def _shown_path(source: str) -> str:
+    """A scene file inside this repository relative to its root (reports do not name the machine's folders)."""
+    root = Path(__file__).resolve().parents[2]
+    try:
+        return Path(source).resolve().relative_to(root).as_posix()
+    except (ValueError, OSError):
+        return source
+
+
 def write_study_report(out_dir, spec, cases) -> Path:
     """Plots and ``report.md`` of a study folder (from its rebuilt results table)."""
     import pandas as pd  # noqa: PLC0415
@@ -382,7 +391,7 @@ def write_study_report(out_dir, spec, cases) -> Path:
     n_fail = int((cf["status"] != "ok").sum()) if not cf.empty else 0
     lines = [f"# Study `{spec.name}`" + (f" (profile `{spec.profile}`)" if spec.profile else ""), "",
              spec.description.strip(), "",
-             f"Base scene: `{spec.scene_source}`. Factors: "
+             f"Base scene: `{_shown_path(spec.scene_source)}`. Factors: "
              + ", ".join(f"`{k}` = {v}" for k, v in spec.factors.items()) + ".",
              f"Render settings: {spec.render or 'scene defaults'}; fixed overrides: {spec.fixed or 'none'}; "
              f"estimate options: {spec.estimate or 'defaults'}.", "",

@@ -157,3 +157,14 @@ def test_image_size_tables_split_by_representation(tmp_path):
     assert "size=128 | size=512" in surface
     assert "| cloud_base_altitude_m | cloud_base/plane_sweep | auto | % | 2 | 1 | 2 |" in surface
     assert "| cloud_base_altitude_m | cloud_base/plane_sweep | auto | % | 4 | 2 | 2 |" in volume
+
+
+def test_report_names_a_repository_scene_relative_to_the_repository(tmp_path):
+    from pathlib import Path
+
+    out, spec, cases = _cases(tmp_path, "baseline_m")
+    root = Path(__file__).resolve().parents[2]
+    spec = StudySpec("t", "A test study.", {}, str(root / "scenes" / "pair.toml"), {}, {}, {},
+                     {"baseline_m": [100, 500]})
+    report = write_study_report(out, spec, cases).read_text()
+    assert "Base scene: `scenes/pair.toml`." in report and str(root) not in report
