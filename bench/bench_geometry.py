@@ -195,7 +195,8 @@ goal on the bench volume clouds at 512 px. A 2 % two-camera base needs a cue
 from the base itself (texture, which these renders' bases lack) or a model of
 the edge's rounding.
 
-Usage: ``python bench/bench_geometry.py [--out DIR] [--spp N] [--size PX] [--proj P ...] [--rep surface volume] [--clouds bench|validation]``
+Usage: ``python bench/bench_geometry.py [--out DIR] [--spp N] [--size PX] [--proj P ...] [--rep surface volume]
+[--clouds bench|validation] [--texture C]`` (``--texture``: ``render.cloud_texture`` of the surface clouds)
 """
 
 from __future__ import annotations
@@ -240,7 +241,7 @@ CLOUDS_VALIDATION = [
 ]
 
 
-def scene_dict(projection, representation, size, spp, noise=True, clouds=None):
+def scene_dict(projection, representation, size, spp, noise=True, clouds=None, texture=0.0):
     from synth.scene import read_scene_dict
 
     d, _ = read_scene_dict("test_pair")
@@ -248,7 +249,8 @@ def scene_dict(projection, representation, size, spp, noise=True, clouds=None):
     d["name"] = f"bench_geometry_{projection}_{representation}"
     d["time"] = {"times": ["2026-06-21T11:00:00Z", "2026-06-21T11:01:00Z"]}
     d["clouds"] = copy.deepcopy(CLOUDS if clouds is None else clouds)
-    d["render"].update({"representation": representation, "spp": spp, "max_depth": 32 if representation == "volume" else 4})
+    d["render"].update({"representation": representation, "spp": spp, "max_depth": 32 if representation == "volume" else 4,
+                        "cloud_texture": float(texture)})
     for i, st in enumerate(d["stations"]):
         st["camera"].update({"projection": projection, "size": size,
                              "fov_deg": 180.0 if projection == "orthographic" else 190.0})
@@ -396,6 +398,8 @@ def main(argv=None):
     ap.add_argument("--out", default=None)
     ap.add_argument("--spp", type=int, default=16)
     ap.add_argument("--size", type=int, default=256)
+    ap.add_argument("--texture", type=float, default=0.0,
+                    help="render.cloud_texture of the surface clouds (0: uniform skin)")
     ap.add_argument("--proj", nargs="*", default=["equidistant", "equisolid", "orthographic", "stereographic"])
     ap.add_argument("--rep", nargs="*", default=["surface", "volume"])
     ap.add_argument("--no-noise", action="store_true", help="sensor noise off")
@@ -409,11 +413,13 @@ def main(argv=None):
     rows = []
     for rep in a.rep:
         for proj in a.proj:
-            rd = out / f"{proj}_{rep}_{a.size}_{a.spp}{'_nonoise' if a.no_noise else ''}{'_val' if a.clouds == 'validation' else ''}"
+            rd = out / (f"{proj}_{rep}_{a.size}_{a.spp}{'_nonoise' if a.no_noise else ''}"
+                        f"{'_val' if a.clouds == 'validation' else ''}{f'_tex{a.texture:g}' if a.texture else ''}")
             if not (rd / "B" / "observation.json").exists():
                 t = time.perf_counter()
                 render_scene(load_scene(scene_dict(proj, rep, a.size, a.spp, not a.no_noise,
-                                                  CLOUDS_VALIDATION if a.clouds == "validation" else None)), rd, progress=False)
+                                                  CLOUDS_VALIDATION if a.clouds == "validation" else None,
+                                                  a.texture)), rd, progress=False)
                 print(f"rendered {rd.name} in {time.perf_counter() - t:.0f} s", flush=True)
             run_case(rd, rows, f"{proj}/{rep}")
     print("\nsummary (median |relative error|, count)")

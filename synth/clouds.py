@@ -242,6 +242,40 @@ def cumulus_mesh(
 # -- density ------------------------------------------------------------------------------
 
 
+#: Wavelengths of the surface clouds' skin pattern (:func:`skin_pattern`), largest first [m].
+SKIN_WAVELENGTHS_M = (160.0, 80.0, 40.0, 20.0)
+
+
+def skin_pattern(points_m, seed: int) -> np.ndarray:
+    """A smooth pattern in [-1, 1] over the horizontal position of points on a cloud's skin [-].
+
+    Four octaves (``SKIN_WAVELENGTHS_M``, amplitude halving per octave) of products of two
+    crossed sinusoids, each octave turned and shifted at random (deterministic for a seed): the
+    mottled brightness of a cumulus base, with no single direction or wavelength. It depends on
+    east and north only, so a flat base is patterned all over.
+
+    Parameters
+    ----------
+    points_m : ndarray of shape (N, 3)
+        Points in the cloud's own frame (before any wind displacement) [m].
+    seed : int
+        Pattern seed [-].
+    """
+    p = np.asarray(points_m, float)
+    rng = np.random.default_rng(seed)
+    out = np.zeros(p.shape[0])
+    total = 0.0
+    for i, lam in enumerate(SKIN_WAVELENGTHS_M):
+        k = 2.0 * math.pi / lam
+        ang = rng.uniform(0.0, math.pi)
+        ph = rng.uniform(0.0, 2.0 * math.pi, 2)
+        a, b = math.cos(ang), math.sin(ang)
+        amp = 0.5 ** i
+        out += amp * np.sin(k * (a * p[:, 0] + b * p[:, 1]) + ph[0]) * np.sin(k * (-b * p[:, 0] + a * p[:, 1]) + ph[1])
+        total += amp
+    return out / total
+
+
 def fractal_noise(shape, seed: int, octaves: int = 4, base_cells: int = 4) -> np.ndarray:
     """Smooth fractal value noise in [0, 1] on a grid of ``shape`` [-]."""
     from scipy.ndimage import zoom  # noqa: PLC0415

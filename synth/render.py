@@ -35,7 +35,7 @@ import numpy as np
 from allsky_core.camera import Camera, zenith_azimuth_from_enu
 from allsky_core.errors import AllskyError
 from synth import truth as _truth
-from synth.clouds import CloudGeometry, cumulus_mesh, density_grid, place_field
+from synth.clouds import CloudGeometry, cumulus_mesh, density_grid, place_field, skin_pattern
 from synth.scene import CloudField, Cumulus, Scene, SceneError, format_utc, load_scene
 
 from synth.formats import OBSERVATION_FORMAT, TRUTH_FORMAT  # noqa: F401 (re-exported)
@@ -143,7 +143,9 @@ def _disk_fan(centres: np.ndarray, radius: float, z_offset: float, n_seg: int = 
 # -- Mitsuba scene ------------------------------------------------------------------------------
 
 
-def _mi_mesh(mi, dr, name: str, vertices, faces, bsdf=None, interior=None, emitter=None):
+def _mi_mesh(mi, dr, name: str, vertices, faces, bsdf=None, interior=None, emitter=None, vertex_values=None):
+    """A Mitsuba mesh; ``vertex_values`` (N, 3) become its ``vertex_color`` attribute (a BSDF's
+    ``mesh_attribute`` texture)."""
     props = mi.Properties()
     if bsdf is not None:
         props["bsdf"] = bsdf
@@ -158,6 +160,8 @@ def _mi_mesh(mi, dr, name: str, vertices, faces, bsdf=None, interior=None, emitt
     p["vertex_positions"] = dr.ravel(mi.Point3f(v.T))
     p["faces"] = dr.ravel(mi.Vector3u(f.T))
     p.update()
+    if vertex_values is not None:
+        m.add_attribute("vertex_color", 3, mi.Float(np.ascontiguousarray(vertex_values, np.float32).ravel()))
     return m
 
 
@@ -230,6 +234,7 @@ def build_mitsuba_scene(
     disp = cloud_displacement_m(scene, utc)
     sigma_t, albedo, g_phase = cloud_optics(scene)
     white = mi.load_dict({"type": "diffuse", "reflectance": {"type": "rgb", "value": [r.cloud_reflectance] * 3}})
+    patterned = mi.load_dict({"type": "diffuse", "reflectance": {"type": "mesh_attribute", "name": "vertex_color"}})
     null = None
     for g, c in zip(geoms, clouds):
         gm = g.translated(disp) if np.any(disp) else g
@@ -255,6 +260,12 @@ def build_mitsuba_scene(
             if null is None:
                 null = mi.load_dict({"type": "null"})
             d[name] = _mi_mesh(mi, dr, name, gm.mesh.vertices, gm.mesh.faces, bsdf=null, interior=medium)
+        elif r.cloud_texture > 0.0:
+            # the pattern is fixed to the cloud: computed on its vertices before the wind moves it
+            refl = np.clip(r.cloud_reflectance * (1.0 + r.cloud_texture * skin_pattern(g.mesh.vertices, g.id * 7919 + 17)),
+                           0.0, 1.0)
+            d[name] = _mi_mesh(mi, dr, name, gm.mesh.vertices, gm.mesh.faces, bsdf=patterned,
+                               vertex_values=np.repeat(refl[:, None], 3, axis=1))
         else:
             d[name] = _mi_mesh(mi, dr, name, gm.mesh.vertices, gm.mesh.faces, bsdf=white)
         codes_by_name[name] = c.id

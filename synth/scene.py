@@ -31,7 +31,7 @@ Schema (TOML tables; every key optional unless marked *required*)
 ``[wind]`` speed_mps*, direction_deg* (meteorological: where it blows from)
 ``[render]`` size, spp, seed, max_depth, representation ("surface" | "volume"),
     cloud_reflectance, cloud_extinction_per_m, cloud_albedo, cloud_g, similarity_g,
-    volume_resolution
+    volume_resolution, cloud_texture (surface clouds)
 ``[calibration_grid]`` station, height_m, spacing_m, count, marker_radius_m, radiance,
     plate_albedo, plate_margin_m (thesis section 3.1.2.2)
 """
@@ -375,6 +375,11 @@ class RenderSpec(_Model):
     similarity_g: float = Field(0.5, ge=0.0, lt=1.0)
     #: density-grid cells across a volume cloud [-]
     volume_resolution: int = Field(64, ge=8, le=512)
+    #: contrast of a pattern on surface clouds' skin (0: uniform): the reflectance is
+    #: cloud_reflectance x (1 + cloud_texture x p), p in [-1, 1] a pattern of the horizontal
+    #: position with wavelengths 20-160 m (synth.clouds.skin_pattern) that moves with the cloud:
+    #: the mottled base of a real cumulus, which the uniform skin lacks [-]
+    cloud_texture: float = Field(0.0, ge=0.0, le=0.9)
 
 
 class CalibrationGrid(_Model):

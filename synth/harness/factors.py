@@ -175,6 +175,10 @@ def _set_representation(scene, v):
     scene.setdefault("render", {})["representation"] = str(v)
 
 
+def _set_cloud_texture(scene, v):
+    scene.setdefault("render", {})["cloud_texture"] = float(v)
+
+
 @dataclasses.dataclass(frozen=True)
 class Factor:
     """One sweepable factor.
@@ -211,6 +215,8 @@ FACTORS = {f.name: f for f in (
     Factor("spp", "scene", _set_spp, "samples per pixel [-]"),
     Factor("seed", "scene", _set_seed, "cloud field, render and noise seed [-]"),
     Factor("representation", "scene", _set_representation, "cloud representation: surface or volume"),
+    Factor("cloud_texture", "scene", _set_cloud_texture,
+           "contrast of the pattern on surface clouds' skin (0 = uniform; render.cloud_texture) [-]"),
     Factor("method", "estimate", None, "estimator preset: 'auto' (our calibration) or 'thesis'"),
     Factor("segmentation", "estimate", None, "cloud segmentation method (clear_sky_fit, hyta, rbr, hsv_thesis)"),
 )}

@@ -133,3 +133,20 @@ def test_field_top_altitude_range():
                    width_m=(400.0, 600.0), seed=2)
     for c in place_field(f):
         assert 1000.0 <= c["base_altitude_m"] <= 1200.0 and 1800.0 <= c["top_altitude_m"] <= 2200.0
+
+
+def test_skin_pattern_is_a_smooth_horizontal_pattern():
+    from synth.clouds import SKIN_WAVELENGTHS_M, skin_pattern
+
+    rng = np.random.default_rng(0)
+    p = rng.uniform(-500.0, 500.0, (4000, 3))
+    a = skin_pattern(p, 3)
+    assert a.shape == (4000,) and np.all(np.abs(a) <= 1.0) and a.std() > 0.1
+    assert np.array_equal(a, skin_pattern(p, 3)) and not np.allclose(a, skin_pattern(p, 4))
+    # east and north only: the same at any height
+    q = p.copy()
+    q[:, 2] += 300.0
+    assert np.array_equal(a, skin_pattern(q, 3))
+    # smooth at the scale of the shortest wavelength
+    step = np.array([[min(SKIN_WAVELENGTHS_M) / 50.0, 0.0, 0.0]])
+    assert np.max(np.abs(skin_pattern(p + step, 3) - a)) < 0.2

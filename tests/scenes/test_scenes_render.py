@@ -367,3 +367,23 @@ def test_jpeg_output(tmp_path):
     assert obs["frames"][0]["image"] == "frame_000.jpg"
     assert (out / "A" / "frame_000.jpg").read_bytes()[:3] == b"\xff\xd8\xff"
     assert read_image(out / "A" / "frame_000.jpg").shape == (32, 32, 3)
+
+
+def test_cloud_texture_patterns_surface_clouds_only(tmp_path):
+    """``render.cloud_texture`` modulates the clouds' reflectance and leaves the sky as it was."""
+    d = pair_dict(spp=8)
+    for st in d["stations"]:
+        st["sensor"]["noise"] = False
+    plain = render_scene(d, tmp_path / "plain", size=SIZE, stations=["A"], progress=False)
+    d["render"]["cloud_texture"] = 0.6
+    tex = render_scene(d, tmp_path / "tex", size=SIZE, stations=["A"], progress=False)
+    la = read_exr(plain / "A" / "frame_000.exr").mean(-1)
+    lb = read_exr(tex / "A" / "frame_000.exr").mean(-1)
+    cid = np.load(plain / "A" / "truth" / "frame_000.npz")["cloud_id"]
+    inner = ndimage.binary_erosion(cid > 0, iterations=2)
+    ratio = lb[inner] / la[inner]
+    assert inner.sum() > 100 and ratio.std() > 0.05 and abs(np.median(ratio) - 1.0) < 0.1
+    sky = ~ndimage.binary_dilation(cid > 0, iterations=4) & (cid == 0)
+    assert np.median(np.abs(lb[sky] / la[sky] - 1.0)) < 0.01
+    # the truth does not change
+    assert (np.load(tex / "A" / "truth" / "frame_000.npz")["cloud_id"] == cid).all()
