@@ -24,6 +24,10 @@ to match (the surface clouds' flat bases are evenly shaded; the volume clouds'
 density noise is lost in the path-tracing noise). Over all cloud pixels the
 ZNCC peaks at +5 to +15 % (0.06-0.37): the sides dominate, which is why the
 plane sweep's ``target="base"`` reads +10-15 % high.
+
+With a patterned skin (``bench_geometry.py --rep surface --texture 0.3``,
+256 px, the 12 bench clouds) the base pixels' ZNCC peaks within 4 % of the
+truth on 10 of 12 clouds (+12 % and -14 % on the other two), at 0.19-0.38.
 """
 
 from __future__ import annotations

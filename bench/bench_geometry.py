@@ -195,6 +195,15 @@ goal on the bench volume clouds at 512 px. A 2 % two-camera base needs a cue
 from the base itself (texture, which these renders' bases lack) or a model of
 the edge's rounding.
 
+Surface clouds with a patterned skin (``--texture 0.3``: ``render.cloud_texture``,
+reflectance x (1 + 0.3 p), p in [-1, 1] at 20-160 m; 256 px; median |relative
+error|, uniform -> patterned skin, bench clouds | validation clouds): plane
+sweep 0.030 -> 0.030 | 0.015 -> 0.016; ZNCC sweep over the cloud minus its
+near outline (``target="base"``) 0.119 -> 0.045 | 0.277 -> 0.047; sparse stereo
+0.023 -> 0.019 | 0.023 -> 0.026; one camera 0.043 -> 0.043 | 0.011 -> 0.013;
+two-camera position 0.019 -> 0.021 | 0.027 -> 0.026. The texture lets the ZNCC
+sweep see the cloud, but its plane still averages the sides with the base.
+
 Usage: ``python bench/bench_geometry.py [--out DIR] [--spp N] [--size PX] [--proj P ...] [--rep surface volume]
 [--clouds bench|validation] [--texture C]`` (``--texture``: ``render.cloud_texture`` of the surface clouds)
 """
