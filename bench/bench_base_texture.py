@@ -42,6 +42,7 @@ sys.path.insert(0, str(pathlib.Path(__file__).resolve().parent))
 
 import bench_geometry as bg  # noqa: E402
 from allsky_core import Camera  # noqa: E402
+from allsky_core.geometry.planesweep import zncc_map  # noqa: E402
 
 #: ZNCC window [px].
 WINDOW = 7
@@ -53,14 +54,9 @@ def grey(img):
     return cv2.cvtColor(img, cv2.COLOR_RGB2GRAY).astype(np.float32)
 
 
-def zncc_map(a, b, w=WINDOW):
-    """Windowed zero-mean normalised cross-correlation of two images (NaN in ``b``: no data) [-]."""
-    b0 = np.nan_to_num(b)
-    mu_a, mu_b = cv2.blur(a, (w, w)), cv2.blur(b0, (w, w))
-    var_a = cv2.blur(a * a, (w, w)) - mu_a ** 2
-    var_b = cv2.blur(b0 * b0, (w, w)) - mu_b ** 2
-    cov = cv2.blur(a * b0, (w, w)) - mu_a * mu_b
-    z = cov / np.sqrt(np.maximum(var_a * var_b, 1e-6))
+def zncc_on(a, b):
+    """:func:`allsky_core.geometry.planesweep.zncc_map` of ``a`` and ``b``, NaN where ``b`` has no data [-]."""
+    z, _, _ = zncc_map(a, np.nan_to_num(b).astype(np.float32), WINDOW)
     return np.where(np.isfinite(b), z, np.nan)
 
 
@@ -86,7 +82,7 @@ def run(rd: pathlib.Path):
             uv, _ = cb.project(p.reshape(-1, 3))
             uv = uv.reshape(p.shape[:2] + (2,)).astype(np.float32)
             wb = cv2.remap(gb, uv[..., 0], uv[..., 1], cv2.INTER_LINEAR, borderValue=np.nan)
-            z = zncc_map(ga, wb)
+            z = zncc_on(ga, wb)
             zb.append(float(np.nanmean(z[base])))
             za.append(float(np.nanmean(z[m])))
         i_truth = int(np.argmin(np.abs(RELATIVE_HEIGHTS - 1.0)))

@@ -234,7 +234,7 @@ def build_mitsuba_scene(
     disp = cloud_displacement_m(scene, utc)
     sigma_t, albedo, g_phase = cloud_optics(scene)
     white = mi.load_dict({"type": "diffuse", "reflectance": {"type": "rgb", "value": [r.cloud_reflectance] * 3}})
-    patterned = mi.load_dict({"type": "diffuse", "reflectance": {"type": "mesh_attribute", "name": "vertex_color"}})
+    patterned = None
     null = None
     for g, c in zip(geoms, clouds):
         gm = g.translated(disp) if np.any(disp) else g
@@ -264,6 +264,9 @@ def build_mitsuba_scene(
             # the pattern is fixed to the cloud: computed on its vertices before the wind moves it
             refl = np.clip(r.cloud_reflectance * (1.0 + r.cloud_texture * skin_pattern(g.mesh.vertices, g.id * 7919 + 17)),
                            0.0, 1.0)
+            if patterned is None:
+                patterned = mi.load_dict({"type": "diffuse",
+                                          "reflectance": {"type": "mesh_attribute", "name": "vertex_color"}})
             d[name] = _mi_mesh(mi, dr, name, gm.mesh.vertices, gm.mesh.faces, bsdf=patterned,
                                vertex_values=np.repeat(refl[:, None], 3, axis=1))
         else:

@@ -9,6 +9,7 @@ from pathlib import Path
 import numpy as np
 
 from synth.harness.io import atomic_write_bytes, atomic_write_text
+from synth.harness.study import REPO_ROOT
 
 CLOUD_BASE = "cloud_base_altitude_m"
 CALIBRATION = ("zenith_u_px", "zenith_v_px", "horizon_radius_px", "heading_deg", "tilt_deg")
@@ -348,9 +349,8 @@ def _md_table(df, floatfmt="{:.3g}") -> str:
 
 def _shown_path(source: str) -> str:
     """A scene file inside this repository relative to its root (reports do not name the machine's folders)."""
-    root = Path(__file__).resolve().parents[2]
     try:
-        return Path(source).resolve().relative_to(root).as_posix()
+        return Path(source).resolve().relative_to(REPO_ROOT).as_posix()
     except (ValueError, OSError):
         return source
 

@@ -60,8 +60,10 @@ from pathlib import Path
 from allsky_core.errors import AllskyError
 from synth.harness.factors import FACTORS, StudyError, apply_scene_factors, set_dotted
 
+#: The repository this package runs from (built-in scenes and studies, committed outputs).
+REPO_ROOT = Path(__file__).resolve().parents[2]
 #: Built-in studies.
-STUDIES_DIR = Path(__file__).resolve().parents[2] / "scenes" / "studies"
+STUDIES_DIR = REPO_ROOT / "scenes" / "studies"
 
 #: Names inside a finished case folder.
 DONE = "done.json"
@@ -71,7 +73,6 @@ CASE = "case.json"
 FINGERPRINT_PACKAGES = ("allsky_core", "synth")
 #: Environment variable that pins the code fingerprint of a study run.
 FINGERPRINT_ENV = "ALLSKY_STUDY_FINGERPRINT"
-_REPO = Path(__file__).resolve().parents[2]
 
 _TOP_KEYS = {"name", "description", "scene", "render", "fixed", "estimate", "factors", "profiles", "report"}
 _RENDER_KEYS = {"size", "spp", "seed", "max_depth", "representation"}
@@ -182,7 +183,7 @@ def code_fingerprint(packages=FINGERPRINT_PACKAGES, root: Path | None = None) ->
     StudyError
         A package folder does not exist.
     """
-    root = Path(root) if root is not None else _REPO
+    root = Path(root) if root is not None else REPO_ROOT
     h = hashlib.sha1()
     for pkg in packages:
         d = root / pkg
