@@ -5,7 +5,7 @@ Renders (or reuses) ``bench/bench_geometry.py``'s scenes (stations 500 m apart, 
 cloud sets) at three ``base_rounding`` values of the cumulus generator (:func:`synth.clouds.cloud_shape`):
 1 (the default: the body spheres cut below their equators, an undercut, rounded lower edge), 0.5 and
 0 (sides meeting the flat base at right angles). With the true cameras it runs the two-camera
-plane sweep on the far outline (``target="edge"``) at three lower quantiles of the near-frontier
+plane sweep on the far outline (``target="edge"``) at three lower quantiles of the along-baseline
 outline heights (``edge_quantile``: 0.05, the default, chosen on the default clouds; 0.25; 0.5),
 the ZNCC sweep (``target="base"``) and sparse stereo, and prints, per rounding, representation and
 estimator, the median |relative error| and the median signed error over the 24 clouds (both sets).

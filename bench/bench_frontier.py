@@ -9,7 +9,7 @@ finds those points; on a cumulus with rounded sides above a flat base the
 lowest lower-side frontier point lies above the base, by a number of the
 cloud's shape and the viewing geometry, not of an estimator. (Outline pixels
 off the frontier triangulate to points of the visual hull below the surface,
-so an estimator that takes a low quantile of near-frontier heights can read
+so an estimator that takes a low quantile of along-baseline heights can read
 lower than this, for the wrong reason.)
 
 This script needs no rendering. It builds the benchmark's clouds
@@ -23,6 +23,16 @@ the lowest mesh vertex whose normal faces down and lies within
 above station A.
 
 Run ``.venv/bin/python bench/bench_frontier.py [--base-rounding R ...]`` (about 1 s per rounding).
+
+``--sphere`` shows where on the sweep's plane map the frontier points are, on an analytic
+sphere (:func:`sphere_outline_heights`; 300 m radius, centre 1500 m up and 1500 m north,
+stations 500 m apart east-west). A change of height moves the second view's outline along the
+baseline, so the epipolar lines of the map run along it: the matched outline height equals the
+tangent point's height where the outline normal is perpendicular to the baseline (the frontier
+points: far side -1.2 m, near side +0.7 m), and errs most where the normal is along it, with
+opposite signs on the two sides (+24 m east, -25 m west of the cloud). The sweep's
+``frontier_cos`` pixels are those along-baseline ones: a low quantile of them takes the side
+that errs low.
 
 Last measured (EPS = 0.06; relative to the base height above A; pair A0B0 is
 the two-camera estimators' pair at one time, the minimum is over the six pairs
@@ -121,13 +131,74 @@ def frontier_heights(cloud, v, eps=EPS, base_rounding=1.0):
     return out, shape_figures(g)
 
 
+def sphere_outline_heights(centre=(250.0, 1500.0, 1500.0), radius=300.0, baseline=(500.0, 0.0), n=20000, step=500):
+    """Outline heights of a sphere matched between two views on the plane map, against the true heights.
+
+    Station A at the origin, B at ``baseline`` (east, north; same altitude). The map is the
+    sweep's: ground slope ``q = (east, north) / up`` of A's rays, on which B's outline at a plane
+    height ``h`` is its own slope outline shifted by ``baseline / h`` (along the baseline). For
+    every ``step``-th point of A's outline, the height ``h`` at which B's outline passes through
+    it (moving along the baseline) is compared with the height of A's contour-generator point
+    there (the sphere's tangent point). Returns rows of (outline normal azimuth on the map [deg,
+    from east, counter-clockwise], |cos| of the normal to the baseline [-], matched height [m],
+    tangent-point height [m]).
+    """
+    c = np.asarray(centre, float)
+    b = np.array([baseline[0], baseline[1], 0.0])
+
+    def outline(station):
+        v = c - station
+        d = np.linalg.norm(v)
+        v = v / d
+        half = math.asin(radius / d)
+        u1 = np.cross(v, [0.0, 0.0, 1.0])
+        u1 /= np.linalg.norm(u1)
+        u2 = np.cross(v, u1)
+        t = np.linspace(0.0, 2 * math.pi, n, endpoint=False)
+        ray = math.cos(half) * v + math.sin(half) * (np.cos(t)[:, None] * u1 + np.sin(t)[:, None] * u2)
+        return ray[:, :2] / ray[:, 2:3], station + ray * d * math.cos(half)
+
+    qa, ta = outline(np.zeros(3))
+    qb, _ = outline(b)
+    tang = np.roll(qa, -1, 0) - np.roll(qa, 1, 0)
+    nrm = np.stack([tang[:, 1], -tang[:, 0]], 1)
+    nrm /= np.linalg.norm(nrm, axis=1)[:, None]
+    nrm *= np.sign(np.sum((qa - qa.mean(0)) * nrm, 1))[:, None]
+    bh = b[:2] / np.linalg.norm(b[:2])
+    rows = []
+    # B's outline as segments, in the frame (along the baseline, across it)
+    rot = np.array([bh, [-bh[1], bh[0]]])
+    qa_r, qb_r, n_r = qa @ rot.T, qb @ rot.T, nrm @ rot.T
+    y0, y1 = qb_r[:, 1], np.roll(qb_r[:, 1], -1)
+    x0, x1 = qb_r[:, 0], np.roll(qb_r[:, 0], -1)
+    for i in range(0, n, step):
+        y = qa_r[i, 1]
+        hit = (y0 - y) * (y1 - y) <= 0
+        if not hit.any():
+            continue
+        xs = x0[hit] + (y - y0[hit]) / (y1[hit] - y0[hit] + 1e-15) * (x1[hit] - x0[hit])
+        xb = xs.max() if n_r[i, 0] > 0 else xs.min()  # the same side of B's outline
+        shift = qa_r[i, 0] - xb  # = |baseline| / h
+        h = float(np.linalg.norm(b[:2]) / shift) if shift > 0 else math.nan
+        rows.append((math.degrees(math.atan2(nrm[i, 1], nrm[i, 0])), float(abs(nrm[i] @ bh)), h, float(ta[i, 2])))
+    return rows
+
+
 def main(argv=None):
     import argparse
 
     ap = argparse.ArgumentParser()
     ap.add_argument("--base-rounding", type=float, nargs="*", default=[1.0],
                     help="the clouds' base_rounding (synth.clouds.cloud_shape), one run per value")
+    ap.add_argument("--sphere", action="store_true",
+                    help="instead: a sphere's outline heights matched on the plane map against its tangent points")
     a = ap.parse_args(argv)
+    if a.sphere:
+        print("sphere of 300 m centred (250, 1500) m at 1500 m; A (0, 0), B (500, 0); normal azimuth from east")
+        print(f"{'normal':>7s}  {'|cos n.b|':>9s}  {'matched h':>9s}  {'tangent h':>9s}  {'error':>7s}")
+        for az, cb, h, zt in sphere_outline_heights():
+            print(f"{az:7.1f}  {cb:9.2f}  {h:9.1f}  {zt:9.1f}  {h - zt:+7.1f}")
+        return
     scene = bg.scene_dict("equidistant", "surface", 256, 16)
     v = views(scene)
     print(f"views (ENU, m): " + ", ".join(f"{k} ({p[0]:.0f}, {p[1]:.0f})" for k, p in v.items()))

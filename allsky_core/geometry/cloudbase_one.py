@@ -22,8 +22,9 @@ The default ``approach="edge"`` treats the two frames as a stereo pair with
 the virtual baseline -W and runs the far-outline sweep of
 :mod:`~allsky_core.geometry.planesweep` (shared code: the station-altitude
 fix of that sweep moved this approach too; ``approach="tracking"`` never
-calls it). As in the two-camera sweep, only near-frontier outline pixels
-(outline normal within 37 deg of W, ``frontier_cos=0.8``) enter a low
+calls it). As in the two-camera sweep, only along-baseline outline pixels
+(outline normal within 37 deg of W, ``frontier_cos=0.8``; where the height
+is best conditioned, not frontier points: planesweep module notes) enter a low
 quantile (0.05), and their spread enters the sigma. On the geometry
 benchmark (bench/bench_geometry.py, 256 px, noise, 4 projections x surface /
 volume, height above the station) this took the median |relative error|
@@ -31,8 +32,8 @@ from 5.5 % to 4.2 % on the bench clouds (where it was chosen) and from 2.4 %
 to 1.5 % on the validation clouds, the 95 % intervals holding the truth in
 10 -> 20 of 24 and 17 -> 21 of 23 clouds. The all-pixel quantile 0.05 had a
 lower bench median (3.4 %) but by opposite errors per height (+4 % at
-1500 m, -10 % at 3000 m, worst 16 %: the non-frontier outline slides along
-itself) and covered 11 of 24. The near-frontier heights still lie on the
+1500 m, -10 % at 3000 m, worst 16 %: an outline across W slides along
+itself) and covered 11 of 24. The along-baseline heights still lie on the
 rounded base edge: +3 to +5 % at 500-1500 m on the bench clouds.
 """
 
@@ -226,8 +227,8 @@ def cloud_base_one_camera(
     frontier_cos : float or None
         ``"edge"``: use the far-outline pixels whose outline normal makes an
         angle with the wind displacement (the virtual baseline) whose |cos|
-        exceeds this (near-frontier pixels, where both frames' outlines are the
-        same cloud point; :func:`~allsky_core.geometry.planesweep.cloud_base_plane_sweep`),
+        exceeds this (along-baseline pixels, where a height is best
+        conditioned; :func:`~allsky_core.geometry.planesweep.cloud_base_plane_sweep`),
         and add the outline-height spread to each cloud's sigma; None: every
         far-outline pixel and the bootstrap sigma alone [-].
     subpixel : bool

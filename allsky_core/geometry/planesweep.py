@@ -20,7 +20,7 @@ silhouette, formed by the sides: 10-13 % high. The far outline of a cloud
 views, so the sweep compares the reprojected cloud MASKS there: per far-edge
 map pixel, the height minimising the local mask mismatch (5 px box of
 ``|mask_A - mask_B(h)|``, log-spaced fine sweep, parabola), then a lower
-quantile (0.05) of the heights of the near-frontier pixels (below; the
+quantile (0.05) of the heights of the along-baseline pixels (below; the
 rounded base edge lies some 2-4 % above the flat base; the base is the
 lowest consistent height). The masks are
 grey-level near their outline (``subpixel=True``,
@@ -33,32 +33,41 @@ cloud sets) after the change to grey-level outlines. On a continuous
 textured layer this target is wrong (far outlines are random there): use
 ``target="base"``.
 
-Only near-frontier pixels enter that quantile (``frontier_cos=0.8``: the
-outline normal on the map within 37 deg of the baseline). A silhouette is
-the contour generator of its own view; two views' silhouettes meet on the
-surface only at frontier points, where the surface's tangent plane holds
-the baseline (Cipolla & Giblin 2000, ch. 6): on the plane map, where the
-outline normal is along the baseline, the direction in which a change of
-height moves the other view's outline. Elsewhere the two outlines are
-different parts of the cloud, and an offset ``d`` between them (in ground
-slope) gives a height error ``d h / |n . b|`` that grows as the normal turns
-across the baseline. On the benchmark's volume clouds at 3000 m the
-per-pixel heights on outline arcs 50-70 deg off the baseline were 10-25 %
-low (the -13 % orthographic outlier) and a plain lower quantile of all
-pixels ran low at 3000 m and high at 500-1500 m. The near-frontier heights
-are tight (about 4 % spread) but sit on the rounded base edge, above the
-base (the estimate 0 to +5 %, +2 % on average, on the benchmark's 48
-clouds): the spread of the far-outline heights (MAD) is added to the
-bootstrap sigma. A cloud with too few near-frontier pixels (one between the
-stations in the baseline direction: its common far outline runs along the
-baseline) falls back to all its far-outline pixels weighted by their
-precision.
+Only along-baseline pixels enter that quantile (``frontier_cos=0.8``: the
+outline normal on the map within 37 deg of the baseline; the parameter and
+the ``n_frontier`` diagnostic keep their first names, but these pixels are
+not frontier points). A change of height moves the other view's map along
+the baseline, so there an offset ``d`` between the two outlines (in ground
+slope) gives the smallest height error, ``d h / |n . b|``. Two views'
+silhouettes meet on the surface only at frontier points, where the
+surface's tangent plane holds the baseline (Cipolla & Giblin 2000, ch. 6);
+on a horizontal plane every epipolar line runs parallel to the baseline, so
+the frontier points are where the outline normal is PERPENDICULAR to it,
+where the height is worst conditioned. On the along-baseline pixels the two
+outlines are different contour generators, and on a convex cloud their
+heights err in opposite directions on its two sides
+(``bench/bench_frontier.py --sphere``: a 300 m sphere centred 1500 m up,
+stations 500 m apart: -25 to +25 m, 0 at the frontier points). On the
+benchmark's volume clouds at 3000 m the per-pixel heights on outline arcs
+50-70 deg off the baseline were 10-25 % low (the -13 % orthographic outlier)
+and a plain lower quantile of all pixels ran low at 3000 m and high at
+500-1500 m. The along-baseline heights are tight (about 4 % spread); their
+low quantile takes the side that errs low, below the frontier heights, which
+on the undercut base edge lie above the base (``bench/bench_frontier.py``:
++0.4 to +4.5 %): on the default cumulus the two offsets partly cancel (the
+estimate 0 to +5 %, +2 % on average, on the benchmark's 48 clouds), on a
+square edge they do not (``bench/bench_base_shape.py``: volume clouds
+-5.6 % at ``base_rounding`` 0). The spread of the far-outline heights (MAD)
+is added to the bootstrap sigma. A cloud with too few along-baseline pixels
+(one between the stations in the baseline direction: its common far outline
+runs along the baseline, and holds its frontier point) falls back to all
+its far-outline pixels weighted by their precision.
 
 ``elevation_trend=True`` (off by default) models that rise: a cumulus base
 edge is undercut (spheres cut by the flat base), and a ray at elevation e
 grazes a sphere of radius R centred z_c above the base at ``z_c - R cos e``
 above it, or at the base corner when that is below 0, so along the outline
-the height can only come down toward low elevations. The near-frontier
+the height can only come down toward low elevations. The along-baseline
 heights are fitted against ``cos e`` by a line whose slope is clamped to
 <= 0 (:func:`_trend_quantile`) and the quantile is taken at the arc's
 lowest-elevation end. On the benchmark (height above the station, median
@@ -272,7 +281,7 @@ def cloud_base_plane_sweep(
         interior is mostly base seen from below; ``"all"``: the whole cloud.
     edge_quantile : float or None
         Quantile of the per-pixel far-outline heights (``target="edge"``) of
-        the near-frontier pixels (``frontier_cos``); None: the lower mode
+        the along-baseline pixels (``frontier_cos``); None: the lower mode
         (:func:`~allsky_core.geometry.results.lower_mode`). 0.05 was chosen
         on the benchmark's bench clouds with ``frontier_cos=0.8``; with
         ``frontier_cos=None`` the previous setting was 0.2 [-].
@@ -307,11 +316,11 @@ def cloud_base_plane_sweep(
     frontier_cos : float or None
         ``target="edge"``: use the far-outline pixels whose outline normal
         on the map makes an angle with the baseline whose |cos| exceeds this
-        (near-frontier pixels, module notes), and add the spread of the
+        (along-baseline pixels, not frontier points despite the name; module notes), and add the spread of the
         outline heights to each cloud's sigma; None: every far-outline pixel
         and the bootstrap sigma alone (the previous behaviour) [-].
     elevation_trend : bool
-        ``target="edge"`` with near-frontier pixels: model the outline height
+        ``target="edge"`` with along-baseline pixels: model the outline height
         against the cosine of the ray elevation with a non-increasing line
         (the tangent point on a rounded base edge comes down toward low
         elevations, :func:`_trend_quantile`) and take the quantile at the
@@ -635,7 +644,7 @@ def _far_edge_sweep(lab_map, val0, other_masks, cams, enu, qe, qn, hs, names, la
     images' soft masks) the fine per-pixel sweep compares grey-level outlines.
 
     With ``frontier_cos`` (a cosine), the estimate is the quantile of the pixels whose outline
-    normal makes an angle with the baseline whose |cos| exceeds it (near-frontier pixels;
+    normal makes an angle with the baseline whose |cos| exceeds it (along-baseline pixels;
     :func:`cloud_base_plane_sweep`, module notes); when fewer than ``min_edge_px`` are left, the
     quantile of all pixels weighted by their precision (:func:`_outline_precision`). None: the
     plain quantile of all pixels.
@@ -746,7 +755,7 @@ def _far_edge_sweep(lab_map, val0, other_masks, cams, enu, qe, qn, hs, names, la
             use = np.concatenate(fro) & (wt > 0)
             n_frontier = int(use.sum())
             if n_frontier >= min_edge_px:
-                wt = None  # near-frontier pixels: their precisions differ little, a plain quantile
+                wt = None  # along-baseline pixels: their precisions differ little, a plain quantile
             else:
                 use = wt > 0  # too few: every pixel, weighted by its precision
             if not use.any():

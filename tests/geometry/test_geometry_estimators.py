@@ -443,7 +443,7 @@ def test_plane_sweep_frontier_pixels_on_boxes():
     # Box clouds at 128 px: every far outline is the base edge, but where the outline normal is across the
     # baseline (the north faces, |cos| ~ 0) a change of height slides the other view's outline along itself:
     # those per-pixel heights are noise. The quantile of all pixels was 4.6 % low on the north-east box at
-    # 1500 m; the near-frontier pixels (default frontier_cos=0.8) give the base within 2.5 %, and each
+    # 1500 m; the along-baseline pixels (default frontier_cos=0.8) give the base within 2.5 %, and each
     # cloud's 95 % interval holds it.
     cam = sky.camera("equidistant", 128)
     new, old = [], []

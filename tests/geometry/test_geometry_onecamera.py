@@ -93,7 +93,7 @@ def test_one_camera_edge_height_does_not_depend_on_the_station_altitude():
 
 @pytest.mark.parametrize("wdir", [250.0, 180.0])
 def test_one_camera_edge_uses_near_frontier_pixels_along_the_wind(wdir):
-    # Default: near-frontier outline pixels (outline normal within 37 deg of the wind displacement, the virtual
+    # Default: along-baseline outline pixels (outline normal within 37 deg of the wind displacement, the virtual
     # baseline) and quantile 0.05; on boxes every far outline is the base edge, so the base within 3 % and
     # each cloud's 95 % interval (bootstrap + outline-height spread) holds it, for either wind direction.
     h = 1500.0
@@ -157,7 +157,7 @@ def test_trend_quantile_is_the_plain_quantile_without_a_falling_trend():
 def test_trend_quantile_on_a_plane_sweep_of_cut_spheres():
     # Two cameras 500 m apart, two cumulus-like clouds at 1500 m (three spheres each, R 240-300 m, centres
     # 180-220 m above the flat base that cuts them: a strongly undercut base edge), seen steeply: the
-    # near-frontier outline lies on the rounded edge (measured at 128 px: +4.1 and +2.5 %); the elevation
+    # along-baseline outline lies on the rounded edge (measured at 128 px: +4.1 and +2.5 %); the elevation
     # trend takes the arc's lowest-elevation end and comes closer to the base (+3.2 and +1.2 %), still above.
     cam = sky.camera("equidistant", 128)
     h = 1500.0
@@ -179,6 +179,6 @@ def test_trend_quantile_on_a_plane_sweep_of_cut_spheres():
     et = {c.cloud: (c.height_m - h) / h for c in trend.clouds}
     assert all(c.diagnostics["elevation_trend"] for c in trend.clouds)
     assert not any(c.diagnostics["elevation_trend"] for c in plain.clouds)
-    assert min(ep.values()) > 0.01  # the rounded edge: the plain near-frontier quantile is high on both clouds
+    assert min(ep.values()) > 0.01  # the rounded edge: the plain along-baseline quantile is high on both clouds
     assert all(0.0 < et[k] < ep[k] for k in ep)
     assert np.mean(list(et.values())) < np.mean(list(ep.values())) - 0.005
