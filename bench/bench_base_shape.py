@@ -35,7 +35,7 @@ to 0.25 (0.5) to 0.5 (0). No fixed quantile is within 2 % on all three shapes (t
 0.25: 3.5 %, 1.0 %, 2.7 %), so the two-camera base error on volume clouds is 1-6 % depending on a
 shape that a field campaign does not know.
 
-Usage: ``python bench/bench_base_shape.py [--out DIR] [--rounding R ...] [--rep surface volume]``
+Usage: ``python bench/bench_base_shape.py [--out DIR] [--rounding R ...] [--rep surface volume] [--random N]``
 (about 1 min per rounding and representation once rendered; rendering adds 8 s per scene).
 """
 
@@ -91,19 +91,24 @@ def main(argv=None):
     ap.add_argument("--out", default=None)
     ap.add_argument("--rounding", type=float, nargs="*", default=[1.0, 0.5, 0.0])
     ap.add_argument("--rep", nargs="*", default=["surface", "volume"])
+    ap.add_argument("--random", type=int, default=0, metavar="N",
+                    help="add bench_geometry's random cloud sets random1 ... randomN to the two sets")
     a = ap.parse_args(argv)
+    sets = ["bench", "validation"] + [f"random{i}" for i in range(1, a.random + 1)]
     out = pathlib.Path(a.out or tempfile.mkdtemp(prefix="bench_base_shape_"))
-    print(f"{'rounding':>8s} {'clouds':8s} {'estimator':22s} {'median |rel|':>12s} {'median rel':>10s} {'n':>3s}")
+    print(f"{'rounding':>8s} {'clouds':8s} {'estimator':22s} {'median |rel|':>12s} {'95 % interval':>14s} "
+          f"{'median rel':>10s} {'n':>3s}")
     for rep in a.rep:
         for br in a.rounding:
             pooled = {}
             for proj in PROJECTIONS:
-                for clouds in ("bench", "validation"):
+                for clouds in sets:
                     for k, v in errors(bg.case_dir(out, proj, rep, 256, 16, clouds=clouds, base_rounding=br)).items():
                         pooled.setdefault(k, []).extend(v)
             for k, v in pooled.items():
                 v = np.asarray(v, float)
-                print(f"{br:8.2f} {rep:8s} {k:22s} {np.median(np.abs(v)):12.3f} {np.median(v):+10.3f} {v.size:3d}",
+                med, lo, hi = bg.median_ci(np.abs(v))
+                print(f"{br:8.2f} {rep:8s} {k:22s} {med:12.3f} [{lo:.3f}, {hi:.3f}] {np.median(v):+10.3f} {v.size:3d}",
                       flush=True)
 
 

@@ -81,7 +81,7 @@ low), not from quantisation.
 Far-outline sweep, two changes (``planesweep`` module notes): the other
 station's plane had been put at the height plus the station altitude (heights
 22 m low: -4.6 % at 500 m, hiding part of the outline's rise above the
-base), and the quantile now takes only near-frontier pixels (outline normal
+base), and the quantile now takes only along-baseline pixels (outline normal
 within 37 deg of the baseline; ``frontier_cos=0.8``, quantile 0.2 -> 0.05,
 chosen on the bench clouds) with the outline-height spread in the sigma.
 Height above the station as the reference, surface / volume, before -> after:
@@ -99,12 +99,12 @@ equidistant 2.3 -> 4.2, equisolid 1.4 -> 3.0, orthographic 1.5 -> 1.6,
 stereographic 2.6 -> 2.8 %; with the altitude fix alone, all pixels and
 quantile 0.2: 3.3 % volume, 2.7 % surface, worst 12.5 %). The mean signed
 error per base height and cloud set is now 0 to +5 % at every height (the
-near-frontier outline is the rounded base edge, above the base); on the
+along-baseline outline is the rounded base edge, above the base); on the
 volume clouds it was 0 to +3 % at 500-1500 m and -3 to -5 % at 3000 m. The
 2 % goal per projection is not met. The
 one-camera edge approach shares the sweep and the altitude fix: 3.0 % ->
 4.5 % over the 48 clouds (its quantile 0.25 was chosen with the offset).
-It now takes the near-frontier pixels too (the frontier direction is the
+It now takes the along-baseline pixels too (the baseline direction is the
 wind displacement; ``frontier_cos=0.8``, quantile 0.25 -> 0.05, chosen on
 the bench clouds, outline spread in the sigma). Height above the station,
 median |rel. error| (95 % intervals holding the truth), before -> after:
@@ -114,7 +114,7 @@ bench 0.055 (10/24) -> 0.042 (20/24), surface / volume 0.056/0.054 ->
 fuzzy 500 m cloud, -6..-15 % with a 9-12 % outline spread, intervals
 holding it); per projection over both sets, equidistant 5.5 -> 2.9,
 equisolid 3.1 -> 3.8, orthographic 3.4 -> 2.7, stereographic 5.0 -> 3.9 %;
-worst 10 -> 15 %. The near-frontier heights still sit +3 to +5 % high at
+worst 10 -> 15 %. The along-baseline heights still sit +3 to +5 % high at
 500-1500 m on the bench clouds (the rounded base edge). Feature tracking
 (``approach="tracking"``) never calls the sweep: its figures did not move.
 ``elevation_trend=True`` (the outline height modelled as non-increasing
@@ -175,7 +175,7 @@ direct elevation, dome             0.075/0.197 11/12 | 0.038/   0.024/0.080 12/1
 The thesis reading fails (no side left) where both cameras see the same
 side. The one dome XOR top over 15 % (orthographic, 3000 m: -0.177) sits on a
 base 13 % low; its interval (with the base sigma) holds the truth. After the
-sweep's altitude fix and near-frontier pixels (and the two-camera location,
+sweep's altitude fix and along-baseline pixels (and the two-camera location,
 which the cloud top does not use), the dome XOR top is, median / max, bench
 clouds surface 0.026/0.086 and volume 0.046/0.086, validation clouds surface
 0.043/0.124 and volume 0.026/0.172, every interval holding the truth (48/48);
@@ -212,13 +212,41 @@ surface / volume, rounding 1 -> 0.5: plane sweep 0.030/0.020 -> 0.010/0.028 | 0.
 stereo 0.023/0.031 -> 0.015/0.036 | 0.023/0.073 -> 0.012/0.018; two-camera position / range
 0.019/0.026 -> 0.019/0.027 | 0.027/0.040 -> 0.025/0.031. Volume clouds at rounding 0: plane sweep
 0.080 | 0.022 (11 of 12 bench clouds low, down to -16 %), sparse stereo 0.039 | 0.010, position 0.037 |
-0.030. The sweep's near-frontier quantile (0.05) was chosen on the rounded edge, whose outline
+0.030. The sweep's along-baseline quantile (0.05) was chosen on the rounded edge, whose outline
 lies above the base; on a square edge the same quantile takes the low tail of the outline heights
 (``bench/bench_base_shape.py`` sweeps the quantile against the rounding).
 
+Random cloud sets (``--random N``, :func:`random_clouds`: three cumulus per set, bases 500-3000 m,
+placed and shaped at random; no parameter was chosen on them). The summary gives each median with its
+95 % bootstrap interval over the clouds. With the bench and validation sets and 8 random sets (30 clouds
+per lens and representation; some are not detected or not matched to a true cloud: the count in
+brackets), 256 px, 16 spp, noise, true cameras, median |relative error| (base: of the height above the
+station; position: of the horizontal range; top: of the top altitude):
+
+================================  ==========================  ==========================
+quantity                          surface                     volume
+================================  ==========================  ==========================
+two-camera base, plane sweep      0.027 [0.022, 0.032] (114)  0.041 [0.032, 0.047] (104)
+two-camera base, sparse stereo    0.024 [0.018, 0.029] (108)  0.043 [0.031, 0.049] (95)
+one-camera base, exact wind       0.030 [0.023, 0.035] (112)  0.044 [0.039, 0.048] (102)
+two-camera position / range       0.028 [0.024, 0.038] (118)  0.040 [0.034, 0.049] (108)
+cloud top, XOR (dome)             0.045 [0.037, 0.072] (116)  0.040 [0.031, 0.049] (105)
+================================  ==========================  ==========================
+
+On the random sets alone the plane sweep reads 0.028 [0.024, 0.035] (surface, 90) and 0.045
+[0.035, 0.056] (volume, 80): the 24 clouds of the bench and validation sets (0.020 and 0.025 on
+volume clouds) flattered it, and the bench set is where its quantile was chosen. The errors are
+mostly high (signed median +2.6 % surface, +2.9 % volume) and alike within a cloud across the four
+lenses (one random set's volume clouds +4 to +9 % on every lens): the shape of each cloud's rounded
+lower edge sets them (``bench/bench_frontier.py``). Per lens, volume: 3.6-4.5 %. Cloud top: 107 of
+116 (surface) and 103 of 105 (volume) within 15 %, the intervals holding the truth for 113 and 104.
+The thesis's XOR reading finds no cloud side on 19 and 18 clouds. The 80 cases took 20 min on two
+cores (63 of them rendered, 6.5 s each; the estimators about 10 s per case).
+
 Usage: ``python bench/bench_geometry.py [--out DIR] [--spp N] [--size PX] [--proj P ...] [--rep surface volume]
-[--clouds bench|validation] [--texture C] [--base-rounding R]`` (``--texture``: ``render.cloud_texture`` of the
-surface clouds; ``--base-rounding``: the clouds' ``base_rounding``)
+[--clouds SET ...] [--random N] [--texture C] [--base-rounding R]`` (``--clouds``: ``bench``, ``validation``
+or ``random<seed>``; ``--random N`` adds ``random1`` ... ``randomN``; ``--texture``: ``render.cloud_texture``
+of the surface clouds; ``--base-rounding``: the clouds' ``base_rounding``)
 """
 
 from __future__ import annotations
@@ -226,6 +254,7 @@ from __future__ import annotations
 import argparse
 import copy
 import json
+import math
 import pathlib
 import sys
 import tempfile
@@ -263,6 +292,63 @@ CLOUDS_VALIDATION = [
 ]
 
 
+def random_clouds(seed: int) -> list[dict]:
+    """Three cumulus drawn at random (a cloud set no parameter was chosen on), reproducible from ``seed``.
+
+    Bases log-uniform over the issue's 500-3000 m, widths 0.35-0.7 of the base height (at most 1200 m),
+    thicknesses 0.65-1.0 of the width; centres 15-55 deg from the zenith of both stations (A at the
+    origin, B 500 m east), at azimuths 120 deg apart (plus +-25 deg) so that the clouds stay apart in
+    the images and inside the sweeps' 70 deg maps, neither station under a cloud (centre farther than
+    0.6 widths) and the centre more than 30 deg from the sun of the scene (the estimators mask a 20 deg
+    circumsolar disc).
+    """
+    from allsky_core.calibration.sun import sun_direction_enu
+
+    sun = sun_direction_enu("2026-06-21T11:00:00Z", 53.28, -9.06, 20.0)
+    rng = np.random.default_rng(seed)
+    az0 = rng.uniform(0.0, 360.0)
+    out = []
+    for k in range(3):
+        while True:  # a draw that breaks a rule is drawn again (base and width too: a low cloud may not fit)
+            base = float(np.exp(rng.uniform(np.log(500.0), np.log(3000.0))))
+            width = float(min(1200.0, base * rng.uniform(0.35, 0.7)))
+            thick = width * rng.uniform(0.65, 1.0)
+            h = base - 20.0  # above the stations
+            az = math.radians(az0 + 120.0 * k + rng.uniform(-25.0, 25.0))
+            d = h * math.tan(math.radians(rng.uniform(15.0, 55.0)))
+            e, n = d * math.sin(az), d * math.cos(az)
+            to_sun = math.degrees(math.acos(float(np.dot(sun, np.array([e, n, h]) / math.hypot(d, h)))))
+            db = math.hypot(e - 500.0, n)
+            if math.degrees(math.atan2(db, h)) <= 55.0 and min(d, db) > 0.6 * width and to_sun > 30.0:
+                break
+        out.append({"type": "cumulus", "centre_enu_m": [round(e, 1), round(n, 1)], "base_altitude_m": round(base, 1),
+                    "top_altitude_m": round(base + thick, 1), "width_m": round(width, 1),
+                    "seed": int(rng.integers(100, 10_000))})
+    return out
+
+
+def cloud_set(name: str) -> list[dict]:
+    """The clouds of a named set: ``bench``, ``validation`` or ``random<seed>`` (:func:`random_clouds`)."""
+    if name == "bench":
+        return CLOUDS
+    if name == "validation":
+        return CLOUDS_VALIDATION
+    if name.startswith("random") and name[6:].isdigit():
+        return random_clouds(int(name[6:]))
+    raise ValueError(f"cloud set: expected 'bench', 'validation' or 'random<seed>', got {name!r}")
+
+
+def median_ci(values, n_boot: int = 2000, seed: int = 0) -> tuple[float, float, float]:
+    """Median of ``values`` and its 95 % percentile-bootstrap interval (resampling the clouds)."""
+    v = np.asarray(values, float)
+    v = v[np.isfinite(v)]
+    if v.size == 0:
+        return math.nan, math.nan, math.nan
+    rng = np.random.default_rng(seed)
+    boots = np.median(v[rng.integers(0, v.size, (n_boot, v.size))], axis=1)
+    return float(np.median(v)), float(np.quantile(boots, 0.025)), float(np.quantile(boots, 0.975))
+
+
 def scene_dict(projection, representation, size, spp, noise=True, clouds=None, texture=0.0, base_rounding=1.0):
     from synth.scene import read_scene_dict
 
@@ -286,8 +372,9 @@ def case_dir(out, projection, representation, size, spp, *, noise=True, clouds="
              base_rounding=1.0):
     """The render folder of one case under ``out``, rendered (:func:`scene_dict`) when it is missing."""
     out = pathlib.Path(out)
+    suffix = {"bench": "", "validation": "_val"}.get(clouds, f"_{clouds}")
     rd = out / (f"{projection}_{representation}_{size}_{spp}{'' if noise else '_nonoise'}"
-                f"{'_val' if clouds == 'validation' else ''}{f'_tex{texture:g}' if texture else ''}"
+                f"{suffix}{f'_tex{texture:g}' if texture else ''}"
                 f"{f'_br{base_rounding:g}' if base_rounding != 1.0 else ''}")
     if not (rd / "B" / "observation.json").exists():
         from synth.render import render_scene
@@ -295,7 +382,7 @@ def case_dir(out, projection, representation, size, spp, *, noise=True, clouds="
 
         t = time.perf_counter()
         render_scene(load_scene(scene_dict(projection, representation, size, spp, noise,
-                                           CLOUDS_VALIDATION if clouds == "validation" else None, texture,
+                                           cloud_set(clouds), texture,
                                            base_rounding)), rd, progress=False)
         print(f"rendered {rd.name} in {time.perf_counter() - t:.0f} s", flush=True)
     return rd
@@ -448,17 +535,24 @@ def main(argv=None):
     ap.add_argument("--proj", nargs="*", default=["equidistant", "equisolid", "orthographic", "stereographic"])
     ap.add_argument("--rep", nargs="*", default=["surface", "volume"])
     ap.add_argument("--no-noise", action="store_true", help="sensor noise off")
-    ap.add_argument("--clouds", choices=["bench", "validation"], default="bench",
-                    help="cloud set: the benchmark's, or the validation set no parameter was chosen on")
+    ap.add_argument("--clouds", nargs="*", default=["bench"],
+                    help="cloud sets: bench (the benchmark's), validation (no parameter was chosen on it), "
+                         "random<seed> (random_clouds)")
+    ap.add_argument("--random", type=int, default=0, metavar="N",
+                    help="add the cloud sets random1 ... randomN")
     a = ap.parse_args(argv)
+    sets = list(a.clouds) + [f"random{i}" for i in range(1, a.random + 1)]
+    for name in sets:
+        cloud_set(name)  # fail early on a bad name
     out = pathlib.Path(a.out or tempfile.mkdtemp(prefix="bench_geometry_"))
     rows = []
-    for rep in a.rep:
-        for proj in a.proj:
-            rd = case_dir(out, proj, rep, a.size, a.spp, noise=not a.no_noise, clouds=a.clouds, texture=a.texture,
-                          base_rounding=a.base_rounding)
-            run_case(rd, rows, f"{proj}/{rep}")
-    print("\nsummary (median |relative error|, count)")
+    for name in sets:
+        for rep in a.rep:
+            for proj in a.proj:
+                rd = case_dir(out, proj, rep, a.size, a.spp, noise=not a.no_noise, clouds=name, texture=a.texture,
+                              base_rounding=a.base_rounding)
+                run_case(rd, rows, f"{proj}/{rep}" if len(sets) == 1 else f"{name}:{proj}/{rep}")
+    print("\nsummary (median |relative error| [95 % bootstrap interval over the clouds], max, count)")
     import collections
 
     g = collections.defaultdict(list)
@@ -470,7 +564,8 @@ def main(argv=None):
     for k, v in sorted(g.items()):
         v = np.asarray(v, float)
         ok = v[np.isfinite(v)]
-        print(f"{k[0]:8s} {k[1]:24s} {k[2]:9s} median {np.median(ok) if ok.size else float('nan'):.3f}  "
+        med, lo, hi = median_ci(ok)
+        print(f"{k[0]:8s} {k[1]:24s} {k[2]:9s} median {med:.3f} [{lo:.3f}, {hi:.3f}]  "
               f"max {np.max(ok) if ok.size else float('nan'):.3f}  n {ok.size}/{v.size}")
     for k, v in sorted(cover.items()):
         print(f"{k[0]:8s} {k[1]:24s} interval contains the truth in {sum(v)}/{len(v)}")
