@@ -53,6 +53,7 @@ sys.path.insert(0, str(pathlib.Path(__file__).resolve().parent))
 import bench_geometry as bg  # noqa: E402
 from allsky_core import Camera  # noqa: E402
 from allsky_core.geometry import cloud_base_plane_sweep, cloud_base_stereo_sparse  # noqa: E402
+from synth.harness.report import median_interval  # noqa: E402
 
 PROJECTIONS = ("equidistant", "equisolid", "orthographic", "stereographic")
 QUANTILES = (0.05, 0.25, 0.5)
@@ -107,7 +108,7 @@ def main(argv=None):
                         pooled.setdefault(k, []).extend(v)
             for k, v in pooled.items():
                 v = np.asarray(v, float)
-                med, lo, hi = bg.median_ci(np.abs(v))
+                med, lo, hi = median_interval(np.abs(v))
                 print(f"{br:8.2f} {rep:8s} {k:22s} {med:12.3f} [{lo:.3f}, {hi:.3f}] {np.median(v):+10.3f} {v.size:3d}",
                       flush=True)
 

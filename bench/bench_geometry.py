@@ -275,6 +275,7 @@ from allsky_core.geometry import (  # noqa: E402
     locate_clouds,
 )
 from allsky_core.geometry.georef import locate_clouds_pair  # noqa: E402
+from synth.harness.report import median_interval  # noqa: E402
 from synth.io import read_image  # noqa: E402
 
 CLOUDS = [
@@ -336,17 +337,6 @@ def cloud_set(name: str) -> list[dict]:
     if name.startswith("random") and name[6:].isdigit():
         return random_clouds(int(name[6:]))
     raise ValueError(f"cloud set: expected 'bench', 'validation' or 'random<seed>', got {name!r}")
-
-
-def median_ci(values, n_boot: int = 2000, seed: int = 0) -> tuple[float, float, float]:
-    """Median of ``values`` and its 95 % percentile-bootstrap interval (resampling the clouds)."""
-    v = np.asarray(values, float)
-    v = v[np.isfinite(v)]
-    if v.size == 0:
-        return math.nan, math.nan, math.nan
-    rng = np.random.default_rng(seed)
-    boots = np.median(v[rng.integers(0, v.size, (n_boot, v.size))], axis=1)
-    return float(np.median(v)), float(np.quantile(boots, 0.025)), float(np.quantile(boots, 0.975))
 
 
 def scene_dict(projection, representation, size, spp, noise=True, clouds=None, texture=0.0, base_rounding=1.0):
@@ -564,7 +554,7 @@ def main(argv=None):
     for k, v in sorted(g.items()):
         v = np.asarray(v, float)
         ok = v[np.isfinite(v)]
-        med, lo, hi = median_ci(ok)
+        med, lo, hi = median_interval(ok)
         print(f"{k[0]:8s} {k[1]:24s} {k[2]:9s} median {med:.3f} [{lo:.3f}, {hi:.3f}]  "
               f"max {np.max(ok) if ok.size else float('nan'):.3f}  n {ok.size}/{v.size}")
     for k, v in sorted(cover.items()):

@@ -301,9 +301,29 @@ def factor_table(df, factor: str, quantities=MOUNTING[:6]):
     return pd.DataFrame(rows)
 
 
+def median_interval(values, level: float = 0.95, n_boot: int = 2000, seed: int = 0) -> tuple[float, float, float]:
+    """Median of ``values`` and its percentile-bootstrap interval at ``level`` (resampling the values).
+
+    NaN values are left out; all NaN (or none) gives NaNs. The seed is fixed, so a report is
+    reproducible.
+    """
+    v = np.asarray(values, float)
+    v = v[np.isfinite(v)]
+    if v.size == 0:
+        return math.nan, math.nan, math.nan
+    boots = np.median(v[np.random.default_rng(seed).integers(0, v.size, (n_boot, v.size))], axis=1)
+    tail = (1.0 - level) / 2.0
+    return float(np.median(v)), float(np.quantile(boots, tail)), float(np.quantile(boots, 1.0 - tail))
+
+
 def summary_table(df):
     """Median and P95 of |error| and |relative error|, and the median signed relative error (bias),
-    per estimator, method, quantity, lens and (when the study varies it) estimate preset."""
+    per estimator, method, quantity, lens and (when the study varies it) estimate preset.
+
+    ``median_abs_rel_error_ci95_pct`` is the 95 % bootstrap interval of the median |relative
+    error| over the group's records (:func:`median_interval`): with a few clouds per cell it is
+    wide, and a goal inside it is neither met nor missed.
+    """
     import pandas as pd  # noqa: PLC0415
 
     d = _ok(df)
@@ -314,10 +334,12 @@ def summary_table(df):
 
     def agg(g):
         e, r = g["error"].abs(), g["rel_error"]
+        _, lo, hi = median_interval(100 * r.abs().to_numpy(float))
         return pd.Series({
             "n": len(g),
             "median_abs_error": e.median(), "p95_abs_error": e.quantile(0.95),
             "median_abs_rel_error_pct": 100 * r.abs().median() if r.notna().any() else math.nan,
+            "median_abs_rel_error_ci95_pct": f"{lo:.3g}-{hi:.3g}" if np.isfinite(lo) else "-",
             "p95_abs_rel_error_pct": 100 * r.abs().quantile(0.95) if r.notna().any() else math.nan,
             "median_rel_bias_pct": 100 * r.median() if r.notna().any() else math.nan,
             "ci95_coverage_pct": 100 * g["covered"].dropna().astype(bool).mean() if g["covered"].notna().any()

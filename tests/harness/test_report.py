@@ -2,10 +2,11 @@
 
 import json
 
+import numpy as np
 import pandas as pd
 import pytest
 
-from synth.harness.report import summary_table, write_study_report
+from synth.harness.report import median_interval, summary_table, write_study_report
 from synth.harness.results import rebuild_results
 from synth.harness.study import Case, StudySpec
 
@@ -57,6 +58,23 @@ def test_summary_median_and_p95():
     row = s.iloc[0]
     assert row["n"] == 11 and row["median_abs_error"] == 50 and row["p95_abs_error"] == 95
     assert row["median_abs_rel_error_pct"] == 5.0
+
+
+def test_summary_median_interval():
+    # The bootstrap interval of the median holds the median, narrows as the records grow, and is
+    # reported per group next to the median |relative error|.
+    rng = np.random.default_rng(3)
+    small, large = rng.normal(0.0, 1.0, 12), rng.normal(0.0, 1.0, 1200)
+    m, lo, hi = median_interval(small)
+    assert lo <= m <= hi and lo < hi
+    _, lo2, hi2 = median_interval(large)
+    assert hi2 - lo2 < 0.3 * (hi - lo)
+    assert median_interval([np.nan, 2.0, np.nan]) == (2.0, 2.0, 2.0)
+    assert all(np.isnan(x) for x in median_interval([]))
+    df = pd.DataFrame([_score("cloud_base_altitude_m", 1000 + e, 1000) for e in range(0, 101, 10)])
+    df["projection"] = "equidistant"
+    lo_s, hi_s = map(float, summary_table(df).iloc[0]["median_abs_rel_error_ci95_pct"].split("-"))
+    assert lo_s <= 5.0 <= hi_s and lo_s < hi_s
 
 
 def _abs_score(q, est, truth, em):
