@@ -35,6 +35,25 @@ to 0.25 (0.5) to 0.5 (0). No fixed quantile is within 2 % on all three shapes (t
 0.25: 3.5 %, 1.0 %, 2.7 %), so the two-camera base error on volume clouds is 1-6 % depending on a
 shape that a field campaign does not know.
 
+With four of ``bench_geometry``'s random cloud sets added (``--random 4``: 72 volume clouds, 67 matched
+to a true cloud; 59-60 for sparse stereo), median |relative error| [95 % bootstrap interval] / median
+signed error, volume clouds:
+
+==========================  ===========================  ===========================  ===========================
+estimator                   rounding 1                   rounding 0.5                 rounding 0
+==========================  ===========================  ===========================  ===========================
+plane sweep q = 0.05        0.038 [0.028, 0.052] +0.031  0.022 [0.017, 0.033] -0.011  0.048 [0.028, 0.055] -0.034
+plane sweep q = 0.25        0.044 [0.035, 0.064] +0.044  0.020 [0.013, 0.028] +0.006  0.025 [0.017, 0.044] -0.009
+plane sweep q = 0.5         0.062 [0.051, 0.080] +0.062  0.028 [0.021, 0.032] +0.024  0.026 [0.017, 0.040] +0.013
+ZNCC sweep (base)           0.085 [0.060, 0.099] +0.085  0.057 [0.046, 0.074] +0.053  0.033 [0.023, 0.052] +0.032
+sparse stereo               0.037 [0.030, 0.049] +0.032  0.017 [0.013, 0.024] -0.002  0.032 [0.024, 0.040] -0.026
+==========================  ===========================  ===========================  ===========================
+
+The larger sample keeps the picture: on the default, undercut edge every estimator reads high by the
+edge's rise, and on a square edge the low quantile reads low. At rounding 0.5 (a base that meets the
+sides at a steep angle, still rounded) sparse stereo is 1.7 % and the sweep 2.0-2.2 %. The rendering
+of the 48 new scenes and the 15 estimator runs took 21 min on two cores.
+
 Usage: ``python bench/bench_base_shape.py [--out DIR] [--rounding R ...] [--rep surface volume] [--random N]``
 (about 1 min per rounding and representation once rendered; rendering adds 8 s per scene).
 """

@@ -22,7 +22,8 @@ the lowest mesh vertex whose normal faces down and lies within
 ``asin(EPS)`` of both rays' normal planes, relative to the true base height
 above station A.
 
-Run ``.venv/bin/python bench/bench_frontier.py [--base-rounding R ...]`` (about 1 s per rounding).
+Run ``.venv/bin/python bench/bench_frontier.py [--base-rounding R ...] [--random N] [--sphere]`` (about 1 s
+per rounding and cloud set).
 
 ``--sphere`` shows where on the sweep's plane map the frontier points are, on an analytic
 sphere (:func:`sphere_outline_heights`; 300 m radius, centre 1500 m up and 1500 m north,
@@ -48,6 +49,15 @@ validation    500 m  +0.026  +0.007
 validation   1500 m  +0.042  +0.006
 validation   3000 m  +0.004  +0.004
 ===========  ======  ======  ============
+
+With ``--random 8`` (``bench_geometry``'s random cloud sets: 30 clouds with the two above) the
+A0B0 heights are +0.000 to +0.106, median +0.032, above +0.02 on 20 of 30 clouds: a two-camera
+silhouette method at one time that found every frontier point exactly would still read 3 % high on
+the median cloud of the default shape. The lowest of the six pairs of A0, B0, A1, B1 (both frames,
+with the wind) has a median of +0.0065: more baselines reach lower on the rounded edge. (Triangulating
+the frontier points themselves, the lowest epipolar plane tangent to a cloud in both views of a pair,
+on the exact cloud masks of the 256 px renders scattered by -7 to +100 % per pair: there the outline
+runs along the epipolar line, so the tangent pixel is uncertain by several pixels along it.)
 
 With ``--base-rounding`` (``synth.clouds.cloud_shape``: 1, the default, cuts the body spheres
 below their equators; 0 at them), A0B0 / min of six, both sets: 1.0: +0.004 to +0.045 /
@@ -190,6 +200,8 @@ def main(argv=None):
     ap = argparse.ArgumentParser()
     ap.add_argument("--base-rounding", type=float, nargs="*", default=[1.0],
                     help="the clouds' base_rounding (synth.clouds.cloud_shape), one run per value")
+    ap.add_argument("--random", type=int, default=0, metavar="N",
+                    help="add bench_geometry's random cloud sets random1 ... randomN")
     ap.add_argument("--sphere", action="store_true",
                     help="instead: a sphere's outline heights matched on the plane map against its tangent points")
     a = ap.parse_args(argv)
@@ -204,13 +216,19 @@ def main(argv=None):
     print(f"views (ENU, m): " + ", ".join(f"{k} ({p[0]:.0f}, {p[1]:.0f})" for k, p in v.items()))
     print(f"{'rounding':8s} {'set':10s} {'base':>6s}  {'flat/w':>6s}  {'widest':>6s}  {'A0B0':>7s}  {'min of pairs':>12s}  "
           "all pairs")
+    sets = ["bench", "validation"] + [f"random{i}" for i in range(1, a.random + 1)]
     for br in a.base_rounding:
-        for name, clouds in (("bench", bg.CLOUDS), ("validation", bg.CLOUDS_VALIDATION)):
-            for c in clouds:
+        a0b0 = []
+        for name in sets:
+            for c in bg.cloud_set(name):
                 f, (flat, widest) = frontier_heights(c, v, base_rounding=br)
+                a0b0.append(f["A0B0"])
                 rest = "  ".join(f"{k} {x:+.3f}" for k, x in f.items())
                 print(f"{br:8.2f} {name:10s} {c['base_altitude_m']:6.0f}  {flat:6.2f}  {widest:6.2f}  {f['A0B0']:+7.3f}  "
                       f"{np.nanmin(list(f.values())):+12.3f}  {rest}")
+        x = np.asarray(a0b0, float)
+        print(f"{br:8.2f} A0B0 over {np.isfinite(x).sum()} clouds: median {np.nanmedian(x):+.3f}, "
+              f"{np.nanmin(x):+.3f} to {np.nanmax(x):+.3f}, above +0.02 on {int(np.sum(x > 0.02))}")
 
 
 if __name__ == "__main__":
