@@ -52,7 +52,7 @@ sparse stereo               0.037 [0.030, 0.049] +0.032  0.017 [0.013, 0.024] -0
 The larger sample keeps the picture: on the default, undercut edge every estimator reads high by the
 edge's rise, and on a square edge the low quantile reads low. At rounding 0.5 (a base that meets the
 sides at a steep angle, still rounded) sparse stereo is 1.7 % and the sweep 2.0-2.2 %. The rendering
-of the 48 new scenes and the 15 estimator runs took 21 min on two cores.
+of the 48 new scenes and the estimators on all 72 cases took 21 min on two cores.
 
 Usage: ``python bench/bench_base_shape.py [--out DIR] [--rounding R ...] [--rep surface volume] [--random N]``
 (about 1 min per rounding and representation once rendered; rendering adds 8 s per scene).

@@ -56,7 +56,7 @@ silhouette method at one time that found every frontier point exactly would stil
 the median cloud of the default shape. The lowest of the six pairs of A0, B0, A1, B1 (both frames,
 with the wind) has a median of +0.0065: more baselines reach lower on the rounded edge. (Triangulating
 the frontier points themselves, the lowest epipolar plane tangent to a cloud in both views of a pair,
-on the exact cloud masks of the 256 px renders scattered by -7 to +100 % per pair: there the outline
+on the exact cloud masks of the 256 px renders scattered by -10 to +118 % per pair: there the outline
 runs along the epipolar line, so the tangent pixel is uncertain by several pixels along it.)
 
 With ``--base-rounding`` (``synth.clouds.cloud_shape``: 1, the default, cuts the body spheres
