@@ -297,15 +297,17 @@ def random_clouds(seed: int) -> list[dict]:
     """Three cumulus drawn at random (a cloud set no parameter was chosen on), reproducible from ``seed``.
 
     Bases log-uniform over the issue's 500-3000 m, widths 0.35-0.7 of the base height (at most 1200 m),
-    thicknesses 0.65-1.0 of the width; centres 15-55 deg from the zenith of both stations (A at the
-    origin, B 500 m east), at azimuths 120 deg apart (plus +-25 deg) so that the clouds stay apart in
+    thicknesses 0.65-1.0 of the width; centres 15-55 deg from the zenith of both stations of
+    :func:`scene_dict` (A at the origin, B 500 m east), at azimuths 120 deg apart (plus +-25 deg) so that the clouds stay apart in
     the images and inside the sweeps' 70 deg maps, neither station under a cloud (centre farther than
     0.6 widths) and the centre more than 30 deg from the sun of the scene (the estimators mask a 20 deg
     circumsolar disc).
     """
     from allsky_core.calibration.sun import sun_direction_enu
 
-    sun = sun_direction_enu("2026-06-21T11:00:00Z", 53.28, -9.06, 20.0)
+    d0 = scene_dict("equidistant", "surface", 64, 1, clouds=[])
+    site, stations = d0["site"], [np.asarray(st["enu_m"][:2], float) for st in d0["stations"]]
+    sun = sun_direction_enu(d0["time"]["times"][0], site["latitude_deg"], site["longitude_deg"], site["altitude_m"])
     rng = np.random.default_rng(seed)
     az0 = rng.uniform(0.0, 360.0)
     out = []
@@ -314,13 +316,14 @@ def random_clouds(seed: int) -> list[dict]:
             base = float(np.exp(rng.uniform(np.log(500.0), np.log(3000.0))))
             width = float(min(1200.0, base * rng.uniform(0.35, 0.7)))
             thick = width * rng.uniform(0.65, 1.0)
-            h = base - 20.0  # above the stations
+            h = base - site["altitude_m"]  # above the site
             az = math.radians(az0 + 120.0 * k + rng.uniform(-25.0, 25.0))
             d = h * math.tan(math.radians(rng.uniform(15.0, 55.0)))
             e, n = d * math.sin(az), d * math.cos(az)
             to_sun = math.degrees(math.acos(float(np.dot(sun, np.array([e, n, h]) / math.hypot(d, h)))))
-            db = math.hypot(e - 500.0, n)
-            if math.degrees(math.atan2(db, h)) <= 55.0 and min(d, db) > 0.6 * width and to_sun > 30.0:
+            ranges = [math.hypot(e - st[0], n - st[1]) for st in stations]
+            if (math.degrees(math.atan2(max(ranges), h)) <= 55.0 and min(ranges) > 0.6 * width
+                    and to_sun > 30.0):
                 break
         out.append({"type": "cumulus", "centre_enu_m": [round(e, 1), round(n, 1)], "base_altitude_m": round(base, 1),
                     "top_altitude_m": round(base + thick, 1), "width_m": round(width, 1),
