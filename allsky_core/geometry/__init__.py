@@ -1,7 +1,8 @@
 """Cloud geometry from all-sky cameras (thesis sections 2.2.1-2.2.4, 3.1.2-3.1.5).
 
 * :mod:`~allsky_core.geometry.triangulate`: least-squares closest point of K rays.
-* :mod:`~allsky_core.geometry.cloudbase_one`: one camera, two frames and the wind (``cldbase1``).
+* :mod:`~allsky_core.geometry.cloudbase_one`: one camera, two frames and the wind (``cldbase1``);
+  ``frame_station``: a later frame as one more station (the cloud moved by the wind).
 * :mod:`~allsky_core.geometry.cloudbase_two`: two cameras, sparse stereo on the sphere (``cldbase2``).
 * :mod:`~allsky_core.geometry.planesweep`: dense plane sweep over two or more cameras.
 * :mod:`~allsky_core.geometry.network`: three or more stations, multi-ray triangulation.
@@ -13,6 +14,7 @@ from allsky_core.geometry.triangulate import ray_miss_distances, triangulate_ray
 from allsky_core.geometry.results import CloudBaseEstimate, CloudBaseResult  # noqa: F401
 from allsky_core.geometry.cloudbase_one import (  # noqa: F401
     cloud_base_one_camera,
+    frame_station,
     heights_from_tracks,
     thesis_cldbase1,
     thesis_inclination_map,

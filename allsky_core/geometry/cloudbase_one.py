@@ -46,6 +46,8 @@ import numpy as np
 from allsky_core.errors import BelowHorizonError, DegenerateGeometryError, InputError, NoDetectionError
 from allsky_core.geometry._common import (
     as_camera,
+    as_position,
+    enu_to_geodetic,
     check_image,
     check_image_camera,
     cloud_mask as _cloud_mask,
@@ -59,6 +61,7 @@ from allsky_core.geometry.results import CloudBaseResult, aggregate
 
 __all__ = [
     "wind_displacement_m",
+    "frame_station",
     "heights_from_tracks",
     "cloud_base_one_camera",
     "thesis_inclination_map",
@@ -92,6 +95,40 @@ def wind_displacement_m(wind_speed_mps: float, wind_direction_deg: float, dt_s: 
         raise InputError(f"wind_speed_mps: expected a positive wind speed at cloud level, got {wind_speed_mps!r}")
     to = math.radians(wind_direction_deg + 180.0)
     return wind_speed_mps * dt_s * np.array([math.sin(to), math.cos(to)])
+
+
+def frame_station(position, wind_speed_mps: float, wind_direction_deg: float, dt_s: float):
+    """GPS position from which, at the first frame, the sky looked as it looks from ``position`` ``dt_s`` later.
+
+    A cloud carried by the wind W (:func:`wind_displacement_m`) keeps its shape and height, so a
+    camera at P sees at t + dt what a camera at P - W saw at t. A later frame of a station therefore
+    joins :func:`~allsky_core.geometry.planesweep.cloud_base_plane_sweep` (or a network) as one
+    more station at P - W, with the later image: two cameras and two frames make four views and six
+    baselines, whose frontier points reach further down a cloud's rounded lower edge than one pair's
+    (``bench/bench_frontier.py``). The wind must be the wind at cloud level, as for
+    :func:`cloud_base_one_camera`.
+
+    Parameters
+    ----------
+    position : position
+        The station (latitude_deg, longitude_deg, altitude_m) [deg, deg, m].
+    wind_speed_mps, wind_direction_deg, dt_s : float
+        Wind at cloud level (direction it blows from) and the time from the first frame [m/s, deg, s].
+
+    Returns
+    -------
+    tuple of float
+        (latitude_deg, longitude_deg, altitude_m) of P - W in P's ENU frame (pymap3d) [deg, deg, m].
+
+    Raises
+    ------
+    InputError
+        Δt = 0, no wind, or non-finite values (:func:`wind_displacement_m`).
+    """
+    ref = as_position(position, "position")
+    w = wind_displacement_m(wind_speed_mps, wind_direction_deg, dt_s)
+    lat, lon, alt = enu_to_geodetic(np.array([-w[0], -w[1], 0.0]), ref)
+    return float(lat), float(lon), float(alt)
 
 
 def _ground_slopes(directions):

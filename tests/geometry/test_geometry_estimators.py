@@ -24,9 +24,11 @@ from allsky_core.geometry import (
     cloud_base_stereo_sparse,
     cloud_top_direct,
     cloud_top_xor,
+    frame_station,
     georeference,
     locate_clouds,
     pixels_to_plane,
+    stations_enu,
     thesis_cldbase1,
     thesis_cldbase2,
     thesis_inclination_map,
@@ -437,6 +439,35 @@ def test_plane_sweep_edge_height_does_not_depend_on_the_station_altitude():
         assert all(c.altitude_m == pytest.approx(c.height_m + alt) for c in r.clouds)
     assert np.allclose(heights[0], heights[1], atol=1.0)
     assert all(abs(x - h) / h < 0.02 for x in heights[0])
+
+
+def test_frame_station_is_the_station_moved_against_the_wind():
+    # The cloud moved by W = v dt looks from P as it looked from P - W: the later frame is a station there.
+    w = wind_displacement_m(8.0, 250.0, 60.0)
+    fs = frame_station(SITE, 8.0, 250.0, 60.0)
+    np.testing.assert_allclose(stations_enu([SITE, fs])[1], [-w[0], -w[1], 0.0], atol=1e-3)
+    cam = sky.camera("equidistant", 128)
+    boxes = _two_boxes(1500.0)
+    moved = [(np.add(lo, [w[0], w[1], 0.0]), np.add(hi, [w[0], w[1], 0.0])) for lo, hi in boxes]
+    later = sky.render_boxes(cam, [0, 0, 0], moved)
+    assert np.array_equal(later, sky.render_boxes(cam, [-w[0], -w[1], 0.0], boxes))
+    with pytest.raises(InputError, match="wind_speed_mps"):
+        frame_station(SITE, 0.0, 250.0, 60.0)
+
+
+def test_plane_sweep_with_later_frames_as_stations():
+    # Two cameras and one later frame of each (the clouds moved by the wind) as four stations of one sweep:
+    # every box base within 2.5 %, as with the pair alone.
+    cam = sky.camera("equidistant", 128)
+    h, v, wdir, dt = 1500.0, 8.0, 250.0, 60.0
+    w = wind_displacement_m(v, wdir, dt)
+    boxes = _two_boxes(h)
+    moved = [(np.add(lo, [w[0], w[1], 0.0]), np.add(hi, [w[0], w[1], 0.0])) for lo, hi in boxes]
+    imgs = [sky.render_boxes(cam, st, bx) for bx in (boxes, moved) for st in ([0, 0, 0], [500, 0, 0])]
+    positions = [SITE, pos(500, 0), frame_station(SITE, v, wdir, dt), frame_station(pos(500, 0), v, wdir, dt)]
+    r = cloud_base_plane_sweep(imgs, [cam] * 4, positions)
+    assert len(r.clouds) == 2 and r.diagnostics["stations"] == "A+B+C+D"
+    assert all(abs(c.height_m - h) / h < 0.025 for c in r.clouds)
 
 
 def test_plane_sweep_frontier_pixels_on_boxes():
