@@ -5,7 +5,8 @@ the station moved against the wind (:func:`allsky_core.geometry.frame_station`).
 two frames 60 s apart therefore make four views and six baselines, whose lowest frontier points
 reach further down a cloud's rounded lower edge than one pair's (``bench/bench_frontier.py``: the
 lowest of the six pairs is +0.65 % above the base on the median of 30 clouds, the pair alone
-+3.2 %). This script runs the default far-outline sweep
++3.2 %; the sweep pairs the first view with each of the other three). This script runs the
+default far-outline sweep
 (:func:`~allsky_core.geometry.cloud_base_plane_sweep`) on ``bench/bench_geometry.py``'s renders
 (rendered when missing) with the two stations of the first frame, and with those plus both
 stations' second frames as stations at their wind-shifted positions (the observation's wind and

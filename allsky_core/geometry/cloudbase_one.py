@@ -103,9 +103,9 @@ def frame_station(position, wind_speed_mps: float, wind_direction_deg: float, dt
     A cloud carried by the wind W (:func:`wind_displacement_m`) keeps its shape and height, so a
     camera at P sees at t + dt what a camera at P - W saw at t. A later frame of a station therefore
     joins :func:`~allsky_core.geometry.planesweep.cloud_base_plane_sweep` (or a network) as one
-    more station at P - W, with the later image: two cameras and two frames make four views and six
-    baselines, whose frontier points reach further down a cloud's rounded lower edge than one pair's
-    (``bench/bench_frontier.py``). The wind must be the wind at cloud level, as for
+    more station at P - W, with the later image: two cameras and two frames make four views (the
+    sweep pairs the first with each of the others: three baselines), whose frontier points reach
+    further down a cloud's rounded lower edge than one pair's (``bench/bench_frontier.py``). The wind must be the wind at cloud level, as for
     :func:`cloud_base_one_camera`.
 
     Parameters
