@@ -89,21 +89,7 @@ def errors(rd):
                                                                           edge_quantile=q)) for q in QUANTILES}
     runs["zncc_sweep (base)"] = lambda: cloud_base_plane_sweep([ia, ib], [ca, cb], [pa, pb], utc=utc, target="base")
     runs["stereo_sparse"] = lambda: cloud_base_stereo_sparse(ia, ib, ca, cb, pa, pb, utc=utc)
-    out = {}
-    for name, fn in runs.items():
-        try:
-            r = fn()
-        except Exception as e:  # report, do not hide
-            print(f"  {rd.name}: {name} failed: {type(e).__name__}: {e}", flush=True)
-            out[name] = []
-            continue
-        rel = []
-        for c in r.clouds:
-            tc = bg.truth_of(na, ta, c.pixel)
-            if tc is not None:
-                rel.append((c.altitude_m - tc["base_altitude_m"]) / tc["base_altitude_m"])
-        out[name] = rel
-    return out
+    return bg.base_errors(runs, rd, na, ta)
 
 
 def main(argv=None):

@@ -66,23 +66,9 @@ def errors(rd):
             cams.append(Camera.from_dict(tr["camera"]))
             positions.append(p if f == 0 else frame_station(p, wind["speed_mps"], wind["direction_deg"], float(dt)))
     _, ta, _, na = frames[("A", 0)]
-    h0 = obs_a["position"]["altitude_m"]
-    out = {}
-    for name, k in (("A0 B0", 2), ("A0 B0 A1 B1", 4)):
-        try:
-            r = cloud_base_plane_sweep(imgs[:k], cams[:k], positions[:k], utc=t0)
-        except Exception as e:  # report, do not hide
-            print(f"  {rd.name}: {name} failed: {type(e).__name__}: {e}", flush=True)
-            out[name] = []
-            continue
-        rel = []
-        for c in r.clouds:
-            tc = bg.truth_of(na, ta, c.pixel)
-            if tc is not None:
-                ht = tc["base_altitude_m"] - h0
-                rel.append((c.altitude_m - tc["base_altitude_m"]) / ht)
-        out[name] = rel
-    return out
+    runs = {name: (lambda k=k: cloud_base_plane_sweep(imgs[:k], cams[:k], positions[:k], utc=t0))
+            for name, k in (("A0 B0", 2), ("A0 B0 A1 B1", 4))}
+    return bg.base_errors(runs, rd, na, ta, below_m=obs_a["position"]["altitude_m"])
 
 
 def main(argv=None):

@@ -400,6 +400,30 @@ def truth_of(npz, tr, pixel, frame=0):
     return None
 
 
+def base_errors(runs, rd, npz, truth, below_m=0.0):
+    """Signed relative errors of every run's per-cloud bases, ``(estimate - true base) / (true base - below_m)``.
+
+    ``runs`` maps a name to a callable returning a ``CloudBaseResult`` of station A's frame 0 (``npz``
+    and ``truth`` its truth, :func:`load_station`); a run that raises is reported and gives no errors.
+    Returns ``{name: [error, ...]}``.
+    """
+    out = {}
+    for name, fn in runs.items():
+        try:
+            r = fn()
+        except Exception as e:  # report, do not hide
+            print(f"  {pathlib.Path(rd).name}: {name} failed: {type(e).__name__}: {e}", flush=True)
+            out[name] = []
+            continue
+        rel = []
+        for c in r.clouds:
+            tc = truth_of(npz, truth, c.pixel)
+            if tc is not None:
+                rel.append((c.altitude_m - tc["base_altitude_m"]) / (tc["base_altitude_m"] - below_m))
+        out[name] = rel
+    return out
+
+
 def run_case(rd, rows, tag):
     oa, ta, ia, na = load_station(rd, "A")
     ob, tb, ib, nb = load_station(rd, "B")
