@@ -156,6 +156,27 @@ largest on the 500 m validation cloud (10-13 %: a base up to 5 % high, and an
 eq. 2.4 width, which sets the offset from the far edge, 15-20 % short), which
 the two cameras see only 16 deg apart.
 
+Where the two-camera position error lies. The summary splits it along and
+across the true line of sight (rows ``pos_along``, ``pos_across``, relative to
+the range) and relates the along-track part to the plane-sweep base error of
+the same cloud (Theil-Sen line, Spearman's rank correlation rho). Volume
+clouds, the 10 sets (``--clouds bench validation --random 8``), 104 clouds:
+
+===============  =========  ==========  ==============================  ==========
+base_rounding    along |.|  across |.|  along vs base                   sweep base
+===============  =========  ==========  ==============================  ==========
+1 (the default)  3.2 %      1.4 %       0.23 x base - 0.3 %, rho 0.17   4.0 %
+0.5              4.1 %      1.4 %       0.33 x base + 1.0 %, rho 0.20   2.1 %
+===============  =========  ==========  ==============================  ==========
+
+The error is along the line of sight, and hardly follows the base: a flatter
+lower edge brings the sweep's base to 2.1 % but not the position (4.6 %). With
+the true plan view's far edge and cross-track width, the far-edge model
+itself (``far - width/2``) is within 1.1 % (base_rounding 0.5) and 1.2 % (1)
+of the range on the median cloud (30 clouds each, 18 and 19 within 2 %,
+``--far-edge-floor``): the rest comes from the far edge and width as the
+image outlines give them.
+
 Cloud top (at the plane-sweep base; median / max |relative error| of the top,
 intervals holding the truth of clouds measured; bench clouds | validation clouds):
 
@@ -424,7 +445,39 @@ def base_errors(runs, rd, npz, truth, below_m=0.0):
     return out
 
 
-def run_case(rd, rows, tag):
+def far_edge_floor(sets, base_rounding=1.0):
+    """Error of the far-edge centre model with exact inputs, relative to the range from station A [-].
+
+    For every cloud of the sets, the true mesh's plan view seen from A: its far edge along the line
+    of sight to the true centre, and its extent across it (the width); the model puts the centre
+    half a width in from the far edge. No render: this is the model's own error on the cloud shapes.
+    """
+    from synth.render import build_cloud_geometry, resolve_clouds
+    from synth.scene import load_scene
+
+    errs = []
+    for name in sets:
+        scene = load_scene(scene_dict("equidistant", "volume", 64, 1, clouds=cloud_set(name),
+                                      base_rounding=base_rounding))
+        st = scene.station_enu_m(scene.station("A"))[:2]
+        for g in build_cloud_geometry(scene, resolve_clouds(scene)):
+            v = np.asarray(g.mesh.vertices)[:, :2] - st
+            c = (v.min(axis=0) + v.max(axis=0)) / 2  # the true centre_enu_m
+            rng = float(np.linalg.norm(c))
+            r_hat = c / rng
+            along, across = v @ r_hat, v @ [-r_hat[1], r_hat[0]]
+            errs.append((along.max() - (across.max() - across.min()) / 2 - rng) / rng)
+    return np.asarray(errs)
+
+
+def run_case(rd, rows, tag, links=None):
+    """Run every estimator on one render directory; per-estimate rows into ``rows``.
+
+    ``links``, when given, collects ``(base error, along-track error, across-track error)`` of
+    every cloud located by both cameras (``georef_pair_tangent``), each relative (to the height
+    above the station, and to the range), keyed by the representation: the link between the
+    position and the plane-sweep base.
+    """
     oa, ta, ia, na = load_station(rd, "A")
     ob, tb, ib, nb = load_station(rd, "B")
     _, _, ia1, _ = load_station(rd, "A", 1)
@@ -471,15 +524,31 @@ def run_case(rd, rows, tag):
     alts = {c.cloud: c.altitude_m for c in sw.clouds}
     alts["scene"] = sw.altitude_m
 
+    # the sweep's signed base error per true cloud, relative to the height above the station
+    sweep_rel = {}
+    for c in sw.clouds:
+        tc = truth_of(na, ta, c.pixel)
+        if tc is not None:
+            sweep_rel[tc["id"]] = (c.altitude_m - tc["base_altitude_m"]) / (tc["base_altitude_m"] - pa["altitude_m"])
+
     def score_position(L, key, label, widths=False, note=""):
         """Position error of a located cloud against its true centre (rows + print); its truth, or None."""
         tc = truth_of(na, ta, L.pixel)
         if tc is None:
             return None
         true_c = np.array(tc["centre_enu_m"][:2]) - np.array(ta["position_enu_m"][:2])
-        err = float(np.linalg.norm(L.centroid_enu_m[:2] - true_c))
+        d = L.centroid_enu_m[:2] - true_c
+        err = float(np.linalg.norm(d))
         rng = float(np.linalg.norm(true_c))
         rows.append((tag, key, "position", err, rng, err / max(rng, 1e-9), note))
+        if key == "georef_pair_tangent":
+            # split along / across the true line of sight: which part of the error is the range
+            r_hat = true_c / max(rng, 1e-9)
+            along, across = float(d @ r_hat) / rng, float(d @ [-r_hat[1], r_hat[0]]) / rng
+            rows.append((tag, key, "pos_along", along * rng, rng, along, ""))
+            rows.append((tag, key, "pos_across", across * rng, rng, across, ""))
+            if links is not None and tc["id"] in sweep_rel:
+                links.setdefault(tag.split("/")[1], []).append((sweep_rel[tc["id"]], along, across))
         extra = (f"  zenith {L.zenith_deg:.0f} deg  width eq24 {L.width_eq24_m:.0f} feret {L.width_feret_m:.0f} "
                  f"true {tc['width_m']:.0f}") if widths else ""
         print(f"{tag:28s} {label:22s} position   err {err:7.1f} m of range {rng:7.1f} m = {err / max(rng, 1e-9):.3f}{extra}",
@@ -557,18 +626,27 @@ def main(argv=None):
                          "random<seed> (random_clouds)")
     ap.add_argument("--random", type=int, default=0, metavar="N",
                     help="add the cloud sets random1 ... randomN")
+    ap.add_argument("--far-edge-floor", action="store_true",
+                    help="print the far-edge centre model's error with exact inputs (no render) and stop")
     a = ap.parse_args(argv)
     sets = list(a.clouds) + [f"random{i}" for i in range(1, a.random + 1)]
     for name in sets:
         cloud_set(name)  # fail early on a bad name
+    if a.far_edge_floor:
+        e = far_edge_floor(sets, a.base_rounding)
+        med, lo, hi = median_interval(np.abs(e))
+        print(f"far-edge model with exact inputs, base_rounding {a.base_rounding:g}: |error| / range median "
+              f"{med:.4f} [{lo:.4f}, {hi:.4f}], signed median {np.median(e):+.4f}, within 2 %: "
+              f"{int(np.sum(np.abs(e) < 0.02))}/{e.size}")
+        return
     out = pathlib.Path(a.out or tempfile.mkdtemp(prefix="bench_geometry_"))
-    rows = []
+    rows, links = [], {}
     for name in sets:
         for rep in a.rep:
             for proj in a.proj:
                 rd = case_dir(out, proj, rep, a.size, a.spp, noise=not a.no_noise, clouds=name, texture=a.texture,
                               base_rounding=a.base_rounding)
-                run_case(rd, rows, f"{proj}/{rep}" if len(sets) == 1 else f"{name}:{proj}/{rep}")
+                run_case(rd, rows, f"{proj}/{rep}" if len(sets) == 1 else f"{name}:{proj}/{rep}", links)
     print("\nsummary (median |relative error| [95 % bootstrap interval over the clouds], max, count)")
     import collections
 
@@ -586,6 +664,18 @@ def main(argv=None):
               f"max {np.max(ok) if ok.size else float('nan'):.3f}  n {ok.size}/{v.size}")
     for k, v in sorted(cover.items()):
         print(f"{k[0]:8s} {k[1]:24s} interval contains the truth in {sum(v)}/{len(v)}")
+    from scipy.stats import spearmanr, theilslopes
+
+    print("\ntwo-camera position vs the plane-sweep base (relative errors; along = slope x base + offset, "
+          "Theil-Sen, with Spearman's rank correlation)")
+    for rep, v in sorted(links.items()):
+        b, al, ac = (np.asarray(x, float) for x in zip(*v))
+        if b.size < 3:
+            continue
+        slope, offset, _, _ = theilslopes(al, b)
+        print(f"{rep:8s} n {b.size}  along: median {np.median(al):+.3f}, |.| {np.median(np.abs(al)):.3f}; "
+              f"across |.| {np.median(np.abs(ac)):.3f}; along = {slope:.2f} x base {offset:+.3f} "
+              f"(rho {spearmanr(b, al)[0]:.2f}, residual |.| {np.median(np.abs(al - slope * b - offset)):.3f})")
 
 
 if __name__ == "__main__":
