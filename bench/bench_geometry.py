@@ -175,7 +175,21 @@ the true plan view's far edge and cross-track width, the far-edge model
 itself (``far - width/2``) is within 1.1 % (base_rounding 0.5) and 1.2 % (1)
 of the range on the median cloud (30 clouds each, 18 and 19 within 2 %,
 ``--far-edge-floor``): the rest comes from the far edge and width as the
-image outlines give them.
+image outlines give them (the far edge's error follows the along-track error,
+rho 0.88 on the volume clouds: the far outline lies on the cloud's bulge, at a
+height the base does not give).
+
+The default two-camera position (row ``georef_pair_rays``) triangulates the
+two views' silhouette-centroid rays instead, and uses neither the base nor
+the far edge. Median |error| / range [95 % bootstrap interval], 10 sets,
+tangent planes -> rays: surface 2.8 % [2.4, 3.8] -> 2.4 % [2.1, 2.8] (118
+clouds), volume 4.0 % [3.4, 4.9] -> 2.7 % [2.1, 3.3] (108), volume at
+base_rounding 0.5 4.6 % -> 3.1 % [2.7, 3.7]; along the line of sight
+1.8 % and across it 1.3-1.4 % (surface, volume), the along-track part no
+longer related to the base (rho 0.01-0.04). Its 95 % intervals (the
+``RAY_SIGMA_*`` shape terms, chosen on the bench, validation and random1-4
+sets) hold the truth for 106 of 118 surface and 91 of 108 volume clouds,
+along and across together.
 
 Cloud top (at the plane-sweep base; median / max |relative error| of the top,
 intervals holding the truth of clouds measured; bench clouds | validation clouds):
@@ -541,14 +555,20 @@ def run_case(rd, rows, tag, links=None):
         err = float(np.linalg.norm(d))
         rng = float(np.linalg.norm(true_c))
         rows.append((tag, key, "position", err, rng, err / max(rng, 1e-9), note))
-        if key == "georef_pair_tangent":
+        if key == "georef_pair_rays" and L.diagnostics.get("centroid") == "pair_rays":
+            # the 95 % interval of the centre along and across the line of sight (its shape terms)
+            r_hat = true_c / max(rng, 1e-9)
+            inside = (abs(d @ r_hat) <= 1.96 * L.sigma_shape_along_m
+                      and abs(d @ [-r_hat[1], r_hat[0]]) <= 1.96 * L.sigma_shape_across_m)
+            rows.append((tag, key, "pos_interval", 0.0, 0.0, 0.0, f"interval contains truth: {inside}"))
+        if key in ("georef_pair_tangent", "georef_pair_rays"):
             # split along / across the true line of sight: which part of the error is the range
             r_hat = true_c / max(rng, 1e-9)
             along, across = float(d @ r_hat) / rng, float(d @ [-r_hat[1], r_hat[0]]) / rng
             rows.append((tag, key, "pos_along", along * rng, rng, along, ""))
             rows.append((tag, key, "pos_across", across * rng, rng, across, ""))
             if links is not None and tc["id"] in sweep_rel:
-                links.setdefault(tag.split("/")[1], []).append((sweep_rel[tc["id"]], along, across))
+                links.setdefault((tag.split("/")[1], key), []).append((sweep_rel[tc["id"]], along, across))
         extra = (f"  zenith {L.zenith_deg:.0f} deg  width eq24 {L.width_eq24_m:.0f} feret {L.width_feret_m:.0f} "
                  f"true {tc['width_m']:.0f}") if widths else ""
         print(f"{tag:28s} {label:22s} position   err {err:7.1f} m of range {rng:7.1f} m = {err / max(rng, 1e-9):.3f}{extra}",
@@ -564,9 +584,14 @@ def run_case(rd, rows, tag, links=None):
         for L in locate_clouds(ia, ca, alts, pa, utc=utc, centroid="footprint"):
             score_position(L, "georef_footprint", "georef_footprint")
         # two cameras: far-edge range and both stations' tangent-plane bisectors (georef.locate_clouds_pair)
-        for L in locate_clouds_pair([ia, ib], [ca, cb], alts, [pa, pb], utc=utc, outline_altitude_m=outl):
+        for L in locate_clouds_pair([ia, ib], [ca, cb], alts, [pa, pb], utc=utc, outline_altitude_m=outl,
+                                    centre="tangent"):
             score_position(L, "georef_pair_tangent", "georef_pair_tangent",
                            note=f"view angle {L.diagnostics.get('view_angle_deg') or float('nan'):.0f}")
+        # two cameras, the default: the triangulated centroid rays
+        for L in locate_clouds_pair([ia, ib], [ca, cb], alts, [pa, pb], utc=utc, outline_altitude_m=outl):
+            score_position(L, "georef_pair_rays", "georef_pair_rays",
+                           note=f"ray angle {L.diagnostics.get('ray_angle_deg') or float('nan'):.0f}")
     except Exception as e:
         print(f"{tag:28s} location FAILED {type(e).__name__}: {e}")
         return
@@ -653,7 +678,8 @@ def main(argv=None):
     g = collections.defaultdict(list)
     cover = collections.defaultdict(list)
     for tag, method, q, est, truth, rel, extra in rows:
-        g[(tag.split("/")[1], method, q)].append(abs(rel))
+        if q != "pos_interval":
+            g[(tag.split("/")[1], method, q)].append(abs(rel))
         if "contains truth" in extra:
             cover[(tag.split("/")[1], method)].append(extra.endswith("True"))
     for k, v in sorted(g.items()):
@@ -668,12 +694,12 @@ def main(argv=None):
 
     print("\ntwo-camera position vs the plane-sweep base (relative errors; along = slope x base + offset, "
           "Theil-Sen, with Spearman's rank correlation)")
-    for rep, v in sorted(links.items()):
+    for (rep, key), v in sorted(links.items()):
         b, al, ac = (np.asarray(x, float) for x in zip(*v))
         if b.size < 3:
             continue
         slope, offset, _, _ = theilslopes(al, b)
-        print(f"{rep:8s} n {b.size}  along: median {np.median(al):+.3f}, |.| {np.median(np.abs(al)):.3f}; "
+        print(f"{rep:8s} {key:20s} n {b.size}  along: median {np.median(al):+.3f}, |.| {np.median(np.abs(al)):.3f}; "
               f"across |.| {np.median(np.abs(ac)):.3f}; along = {slope:.2f} x base {offset:+.3f} "
               f"(rho {spearmanr(b, al)[0]:.2f}, residual |.| {np.median(np.abs(al - slope * b - offset)):.3f})")
 

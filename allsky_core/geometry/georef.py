@@ -12,7 +12,8 @@ longitude.
 Cloud location (section 2.2.4): the centroid of the cloud's footprint on the
 plane, with distance and bearing from the station (by default the far-edge
 centre, see :func:`locate_clouds`); with a second station,
-:func:`locate_clouds_pair` adds both cameras' tangent-plane bisectors. Width: eq. 2.4,
+:func:`locate_clouds_pair` triangulates the two views' silhouette-centroid
+rays (or combines the far edge with both cameras' tangent-plane bisectors). Width: eq. 2.4,
 ``w = sqrt((x1 - x2)^2 + (y1 - y2)^2)`` between the two points spanning the
 cloud across the line of sight (the edges a person would click), and the
 maximum Feret diameter of the footprint.
@@ -41,6 +42,7 @@ from allsky_core.geometry._common import (
     stations_enu,
     view_mask,
 )
+from allsky_core.geometry.triangulate import triangulate_rays
 
 __all__ = [
     "GeoMap",
@@ -695,6 +697,36 @@ PAIR_MIN_SHARE = 0.5
 #: the cloud is merged with others (or split) in one view and keeps its one-camera location.
 PAIR_MAX_AREA_RATIO = 2.0
 
+# Shape terms of the ray-triangulated centre (``centre="rays"``). The two views' silhouette
+# centroids are not quite the same point of the cloud: their rays miss each other by ``2 miss``
+# across the epipolar plane, and by an unseen amount within it, which moves the closest point
+# along the rays by that amount over the sine of the angle between them. Chosen, with the miss,
+# so that 95 % intervals cover the truth in 95 % of 132 clouds of ``bench/bench_geometry.py``
+# (bench, validation and random1-4 sets; 4 projections x surface/volume, true cameras): 0.955
+# along and 0.985 across there; on the 77 clouds of random5-8, held out, 0.857 and 0.922.
+#: Centre along the line of sight, 1 sigma x sin(ray angle), per metre of cross-track width,
+#: in quadrature with twice the rays' miss distance [-].
+RAY_SIGMA_ALONG = 0.006
+#: Centre across the line of sight, 1 sigma per metre of cross-track width, in quadrature with
+#: the rays' miss distance [-].
+RAY_SIGMA_ACROSS = 0.028
+#: Views whose centroid rays are closer to parallel than this keep the tangent-plane centre [deg].
+RAY_MIN_ANGLE_DEG = 2.0
+
+
+def _pixel_solid_angles(rays) -> np.ndarray:
+    """Solid angle of every pixel from a camera's unit ray grid ``(directions, valid)`` [sr]."""
+    d = np.nan_to_num(np.asarray(rays[0], float))
+    return np.linalg.norm(np.cross(np.gradient(d, axis=1), np.gradient(d, axis=0)), axis=-1)
+
+
+def _centroid_ray(region, rays, solid_angle) -> np.ndarray:
+    """Unit direction of a region's centroid on the sphere: the solid-angle-weighted mean of its rays [-]."""
+    d, ok = rays
+    sel = region & ok
+    m = (d[sel] * solid_angle[sel, None]).sum(axis=0)
+    return m / max(np.linalg.norm(m), 1e-12)
+
 
 def locate_clouds_pair(
     images,
@@ -714,8 +746,9 @@ def locate_clouds_pair(
     utc=None,
     sun_exclusion_deg: float = 20.0,
     outline_altitude_m=None,
+    centre: str = "rays",
 ) -> tuple:
-    """Locate the first camera's clouds with the help of a second camera (tangent-plane triangulation).
+    """Locate the first camera's clouds with the help of a second camera.
 
     Each cloud of the first image is located by :func:`locate_clouds`
     (``centroid="far_edge"``, on ``outline_altitude_m``). The same cloud
@@ -740,6 +773,24 @@ def locate_clouds_pair(
     to its tangent planes (Laurentini 1994, doi:10.1109/34.273735); the
     thesis (section 2.2.4) locates clouds from one camera only.
 
+    With ``centre="rays"`` (the default) the centre is instead the
+    closest point of the two views' centroid rays (each the
+    solid-angle-weighted mean direction of the cloud's pixels;
+    :func:`~allsky_core.geometry.triangulate.triangulate_rays`). It needs
+    neither the base height nor a model of the footprint: the far-edge
+    centre errs along the line of sight with the height of the far
+    outline, which lies on the cloud's bulge and not on the base plane
+    (``bench/bench_geometry.py``: its along-track error is 3.2 % of the
+    range on the median volume cloud, and hardly follows the base error).
+    Two views' silhouette centroids are the projections of nearly the same
+    point of a compact cloud (exactly so for an ellipsoid seen from far).
+    On the geometry benchmark (10 cloud sets, 256 px, true cameras, median
+    |error| / range): volume clouds 4.0 % (tangent planes) -> 2.6 %
+    (rays), surface clouds 2.7 -> 2.4 %. The centre stays on the base plane
+    (its height is the base's); the triangulated point's own height is in
+    the diagnostics. Where the two rays are within ``RAY_MIN_ANGLE_DEG``
+    of parallel the tangent-plane centre is kept.
+
     Parameters
     ----------
     images : sequence of two ndarray, shape (H, W, 3)
@@ -760,21 +811,29 @@ def locate_clouds_pair(
         ENU origin; the first camera's position by default.
     max_zenith_deg, min_pixels, split, map_px, utc, sun_exclusion_deg, outline_altitude_m
         As for :func:`locate_clouds` [deg, px, -, px, -, deg, m].
+    centre : {'rays', 'tangent'}
+        The centre from the triangulated centroid rays (default) or from the
+        far-edge range and the tangent-plane bisectors [-].
 
     Returns
     -------
     tuple of CloudLocation
         The first station's clouds, in its label order; ``diagnostics``
-        adds ``centroid="pair_tangent"``, ``partner_cloud`` (the second
-        station's label, None where the cloud has no partner: then the
-        one-camera location is kept), ``partner_area_ratio`` and
-        ``partner_share`` (the pairing tests), ``view_angle_deg`` (between
-        the two bisectors) and ``one_camera_enu_m``.
+        adds ``centroid`` (``"pair_rays"`` or ``"pair_tangent"``),
+        ``partner_cloud`` (the second station's label, None where the cloud
+        has no partner: then the one-camera location is kept),
+        ``partner_area_ratio`` and ``partner_share`` (the pairing tests),
+        ``view_angle_deg`` (between the two bisectors), ``one_camera_enu_m``
+        and ``tangent_enu_m`` (the tangent-plane centre); with the rays also
+        ``ray_angle_deg``, ``ray_miss_m`` and ``ray_point_up_m`` (the
+        height of the triangulated point, within the cloud).
         ``sigma_shape_along_m`` / ``sigma_shape_across_m`` are the standard
-        errors of the least-squares centre along and across the line of
-        sight, with the two bisectors' errors correlated as the cosine of
-        the angle between the views (nearly parallel views see the same
-        side of the cloud, so the second one then adds little).
+        errors of the centre along and across the line of sight: for the
+        rays ``RAY_SIGMA_*`` with the miss distance (``sigma_position_m``
+        is 0: the base does not enter); for the tangent planes those of the
+        least-squares centre, with the two bisectors' errors correlated as
+        the cosine of the angle between the views (nearly parallel views
+        see the same side of the cloud, so the second one then adds little).
 
     Raises
     ------
@@ -795,6 +854,8 @@ def locate_clouds_pair(
     names = tuple(stations)
     if len(names) != 2:
         raise InputError(f"stations: expected two names, got {stations!r}")
+    if centre not in ("rays", "tangent"):
+        raise InputError(f"centre: expected 'rays' or 'tangent', got {centre!r}")
     cams, imgs = check_views(images, calibrations, (f"images[0] ({names[0]})", f"images[1] ({names[1]})"))
     check_baselines(positions)
     ref = as_position(positions[0] if reference is None else reference, "reference")
@@ -812,6 +873,7 @@ def locate_clouds_pair(
                             mask_name="masks[1]", **kw)
     labels = [lab0, lab1]
     rays = [c.unproject(c.lens.pixel_grid()) for c in cams]
+    omega = [_pixel_solid_angles(r) for r in rays] if centre == "rays" else None
     out, n_pair = [], 0
     for loc in locs:
         k = int(loc.cloud.rsplit(":", 1)[1])
@@ -836,7 +898,7 @@ def locate_clouds_pair(
                                         <= PAIR_MAX_AREA_RATIO):
             partner = None  # another cloud, or this one merged with others (or split) in the second view
         if partner is None:
-            out.append(dataclasses.replace(loc, diagnostics={**loc.diagnostics, "centroid": "pair_tangent",
+            out.append(dataclasses.replace(loc, diagnostics={**loc.diagnostics, "centroid": f"pair_{centre}",
                                                              "partner_cloud": None,
                                                              "partner_area_ratio": float(area_ratio)}))
             continue
@@ -859,6 +921,18 @@ def locate_clouds_pair(
         err_cov[1, 2] = err_cov[2, 1] = rho * s_ac ** 2
         gain = normal_inv @ (mat.T * wt)
         cov = gain @ err_cov @ gain.T
+        c_tan = c
+        mode, ray_diag = "pair_tangent", {}
+        if centre == "rays":
+            dirs = np.array([_centroid_ray(labels[0] == k, rays[0], omega[0]),
+                             _centroid_ray(labels[1] == partner, rays[1], omega[1])])
+            gamma = math.acos(float(np.clip(dirs[0] @ dirs[1], -1.0, 1.0)))
+            if math.degrees(gamma) >= RAY_MIN_ANGLE_DEG:
+                x, miss = triangulate_rays(st, dirs[:, None, :])
+                c = x[0, :2]
+                mode = "pair_rays"
+                ray_diag = {"ray_angle_deg": math.degrees(gamma), "ray_miss_m": float(miss[0]),
+                            "ray_point_up_m": float(x[0, 2])}
         centroid = np.array([c[0], c[1], h])
         dist, bearing, slant = distance_bearing(centroid, st[0])
         zen = math.degrees(math.atan2(dist, h - st[0, 2]))
@@ -866,16 +940,23 @@ def locate_clouds_pair(
         x_hat = np.array([-r_hat[1], r_hat[0]])
         lat, lon, _ = enu_to_geodetic(centroid, ref)
         n_pair += 1
+        if mode == "pair_rays":
+            m2 = 2.0 * ray_diag["ray_miss_m"]
+            sig_base = 0.0
+            sig_al = math.hypot(m2, RAY_SIGMA_ALONG * w) / math.sin(gamma)
+            sig_ac = math.hypot(0.5 * m2, RAY_SIGMA_ACROSS * w)
+        else:
+            sig_base = float(cloud_base_sigma_m) * float(dist) / max(h - st[0, 2], 1e-9)
+            sig_al, sig_ac = float(math.sqrt(r_hat @ cov @ r_hat)), float(math.sqrt(x_hat @ cov @ x_hat))
         out.append(dataclasses.replace(
             loc, centroid_enu_m=centroid, latitude_deg=float(lat), longitude_deg=float(lon), distance_m=float(dist),
             bearing_deg=float(bearing), slant_range_m=float(slant), zenith_deg=zen,
-            sigma_position_m=float(cloud_base_sigma_m) * float(dist) / max(h - st[0, 2], 1e-9),
-            sigma_shape_along_m=float(math.sqrt(r_hat @ cov @ r_hat)),
-            sigma_shape_across_m=float(math.sqrt(x_hat @ cov @ x_hat)),
-            diagnostics={**loc.diagnostics, "centroid": "pair_tangent", "partner_cloud": f"{names[1]}:{partner}",
+            sigma_position_m=sig_base, sigma_shape_along_m=float(sig_al), sigma_shape_across_m=float(sig_ac),
+            diagnostics={**loc.diagnostics, "centroid": mode, "partner_cloud": f"{names[1]}:{partner}",
                          "view_angle_deg": float(math.degrees(math.acos(float(np.clip(ua @ ub, -1.0, 1.0))))),
                          "partner_area_ratio": float(area_ratio), "partner_share": share,
-                         "one_camera_enu_m": [float(c1[0]), float(c1[1])]}))
+                         "one_camera_enu_m": [float(c1[0]), float(c1[1])],
+                         "tangent_enu_m": [float(c_tan[0]), float(c_tan[1])], **ray_diag}))
     if n_pair == 0:
         raise NoPartnerCloudError(
             f"images[1] ({names[1]}): none of the {len(locs)} cloud(s) of {names[0]} overlaps a cloud of "

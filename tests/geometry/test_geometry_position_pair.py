@@ -3,7 +3,10 @@
 An ellipsoidal cloud elongated along the first camera's line of sight: the
 one-camera far-edge centre (``far - width/2``) assumes a footprint as long as
 it is wide and falls short of the truth by half the excess length; the second
-camera's tangent-plane bisector sees the length from the side.
+camera's tangent-plane bisector sees the length from the side
+(``centre="tangent"``). The default ``centre="rays"`` triangulates the two
+views' silhouette-centroid rays: exact for a centrally symmetric cloud seen
+from far, and without the base height.
 """
 
 from __future__ import annotations
@@ -16,6 +19,7 @@ import pymap3d
 import pytest
 
 from allsky_core.errors import DegenerateGeometryError, ImageShapeError, InputError, NoOverlapError
+from allsky_core.geometry import georef
 from allsky_core.geometry.georef import NoPartnerCloudError, locate_clouds, locate_clouds_pair
 
 import geometry_skysim as sky
@@ -25,9 +29,10 @@ _lat, _lon, _ = pymap3d.enu2geodetic(500.0, 0.0, 0.0, *SITE0)
 SITE_B = (float(_lat), float(_lon), 0.0)
 
 
-def render_ellipsoid(cam, station_enu, centre, base_m, a_m, b_m, height_m, azimuth_deg=0.0, ss=2):
+def render_ellipsoid(cam, station_enu, centre, base_m, a_m, b_m, height_m, azimuth_deg=0.0, ss=2, half=True):
     """uint8 RGB image of a half-ellipsoid cloud above ``base_m``: semi-axes ``a_m`` along
-    ``azimuth_deg`` (clockwise from north), ``b_m`` across it, ``height_m`` up; base grey 150, top white 235."""
+    ``azimuth_deg`` (clockwise from north), ``b_m`` across it, ``height_m`` up; base grey 150, top white 235.
+    ``half=False``: the whole ellipsoid, centred at ``base_m``."""
     o = np.asarray(station_enu, float) - [centre[0], centre[1], base_m]
     az = math.radians(azimuth_deg)
     ax_a = np.array([math.sin(az), math.cos(az), 0.0])  # major axis (east, north)
@@ -52,9 +57,9 @@ def render_ellipsoid(cam, station_enu, centre, base_m, a_m, b_m, height_m, azimu
             disc = b * b - 4 * a * c
             t = (-b - np.sqrt(disc)) / (2 * a)
             z = ou[2] + t * du_[..., 2]
-            top_hit = valid & (disc >= 0) & (t > 0) & (z >= 0)
+            top_hit = valid & (disc >= 0) & (t > 0) & ((z >= 0) | (not half))
         col = np.where(top_hit[..., None], 235.0, col)
-        return np.where(base_hit[..., None], 150.0, col)
+        return np.where((base_hit & half)[..., None], 150.0, col)
 
     return sky.supersample(cam, ss, shade)
 
@@ -77,7 +82,7 @@ def test_pair_beats_one_camera_on_an_elongated_cloud(elongated):
     cam, ia, ib, centre = elongated
     ma, mb = _mask(ia), _mask(ib)
     one = locate_clouds(ia, cam, 1000.0, SITE0, mask=ma)
-    pair = locate_clouds_pair([ia, ib], [cam, cam], 1000.0, [SITE0, SITE_B], masks=(ma, mb))
+    pair = locate_clouds_pair([ia, ib], [cam, cam], 1000.0, [SITE0, SITE_B], masks=(ma, mb), centre="tangent")
     assert len(one) == len(pair) == 1
     e1 = np.linalg.norm(one[0].centroid_enu_m[:2] - centre)
     e2 = np.linalg.norm(pair[0].centroid_enu_m[:2] - centre)
@@ -108,12 +113,81 @@ def test_pair_matches_one_camera_on_a_round_dome():
     ia = render_ellipsoid(cam, [0.0, 0.0, 0.0], **kw)
     ib = render_ellipsoid(cam, [500.0, 0.0, 0.0], **kw)
     one = locate_clouds(ia, cam, 1000.0, SITE0, mask=_mask(ia))[0]
-    pair = locate_clouds_pair([ia, ib], [cam, cam], 1000.0, [SITE0, SITE_B], masks=(_mask(ia), _mask(ib)))[0]
+    pair = locate_clouds_pair([ia, ib], [cam, cam], 1000.0, [SITE0, SITE_B], masks=(_mask(ia), _mask(ib)),
+                              centre="tangent")[0]
     rng = math.hypot(*centre)
     e1 = np.linalg.norm(one.centroid_enu_m[:2] - centre) / rng
     e2 = np.linalg.norm(pair.centroid_enu_m[:2] - centre) / rng
     assert e2 < 0.02
     assert e2 <= e1 + 0.005
+
+
+def _direction(frm, to):
+    d = np.asarray(to, float) - np.asarray(frm, float)
+    return d / np.linalg.norm(d)
+
+
+@pytest.mark.parametrize("axes_m, tol", [((200.0, 200.0, 200.0), 0.015), ((400.0, 200.0, 200.0), 0.06)])
+def test_rays_centre_of_a_whole_ellipsoid(axes_m, tol):
+    # A sees the cloud along its long axis; its far-edge centre and the tangent planes miss the
+    # length, the centroid rays do not need it. Perspective pulls each view's centroid toward the
+    # cloud's near end: 0.9 % of the range on the sphere, 5 % on the 2:1 ellipsoid (measured).
+    cam = sky.camera("equidistant", 160)
+    centre = (0.0, 800.0)
+    kw = dict(centre=centre, base_m=1200.0, a_m=axes_m[0], b_m=axes_m[1], height_m=axes_m[2], half=False)
+    ia = render_ellipsoid(cam, [0.0, 0.0, 0.0], **kw)
+    ib = render_ellipsoid(cam, [500.0, 0.0, 0.0], **kw)
+    masks = (_mask(ia), _mask(ib))
+    rays = locate_clouds_pair([ia, ib], [cam, cam], 1000.0, [SITE0, SITE_B], masks=masks)[0]
+    tangent = locate_clouds_pair([ia, ib], [cam, cam], 1000.0, [SITE0, SITE_B], masks=masks, centre="tangent")[0]
+    rng = math.hypot(*centre)
+    e_rays = np.linalg.norm(rays.centroid_enu_m[:2] - centre) / rng
+    e_tan = np.linalg.norm(tangent.centroid_enu_m[:2] - centre) / rng
+    assert e_rays < tol
+    if axes_m[0] > axes_m[1]:
+        assert e_rays < 0.5 * e_tan  # the tangent-plane centre is 13 % short here
+    d = rays.diagnostics
+    assert d["centroid"] == "pair_rays" and d["partner_cloud"] == "B:1"
+    assert d["tangent_enu_m"] == pytest.approx(tangent.centroid_enu_m[:2].tolist())
+    # the triangulated point is inside the cloud, near its centre; the rays nearly meet
+    assert abs(d["ray_point_up_m"] - 1200.0) < 25.0
+    assert d["ray_miss_m"] < 5.0
+    c3 = [centre[0], centre[1], 1200.0]
+    gamma = math.degrees(math.acos(_direction([0, 0, 0], c3) @ _direction([500.0, 0, 0], c3)))
+    assert d["ray_angle_deg"] == pytest.approx(gamma, abs=1.0)
+    # the centre stays on the given base plane; the base does not enter its sigma
+    assert rays.centroid_enu_m[2] == pytest.approx(1000.0)
+    assert rays.sigma_position_m == 0.0
+    g = math.radians(d["ray_angle_deg"])
+    assert rays.sigma_shape_along_m == pytest.approx(
+        math.hypot(2 * d["ray_miss_m"], georef.RAY_SIGMA_ALONG * rays.width_eq24_m) / math.sin(g))
+    assert rays.sigma_shape_across_m == pytest.approx(
+        math.hypot(d["ray_miss_m"], georef.RAY_SIGMA_ACROSS * rays.width_eq24_m))
+
+
+def test_rays_centre_does_not_use_the_base(elongated):
+    cam, ia, ib, _ = elongated
+    masks = (_mask(ia), _mask(ib))
+    lo = locate_clouds_pair([ia, ib], [cam, cam], 1000.0, [SITE0, SITE_B], masks=masks)[0]
+    hi = locate_clouds_pair([ia, ib], [cam, cam], 1100.0, [SITE0, SITE_B], masks=masks)[0]
+    assert hi.centroid_enu_m[:2] == pytest.approx(lo.centroid_enu_m[:2], abs=1e-6)
+    assert hi.centroid_enu_m[2] == pytest.approx(1100.0)
+
+
+def test_rays_near_parallel_keep_the_tangent_centre(elongated, monkeypatch):
+    cam, ia, ib, _ = elongated
+    masks = (_mask(ia), _mask(ib))
+    tangent = locate_clouds_pair([ia, ib], [cam, cam], 1000.0, [SITE0, SITE_B], masks=masks, centre="tangent")[0]
+    monkeypatch.setattr(georef, "RAY_MIN_ANGLE_DEG", 90.0)
+    kept = locate_clouds_pair([ia, ib], [cam, cam], 1000.0, [SITE0, SITE_B], masks=masks)[0]
+    assert kept.diagnostics["centroid"] == "pair_tangent" and "ray_angle_deg" not in kept.diagnostics
+    assert kept.centroid_enu_m.tolist() == pytest.approx(tangent.centroid_enu_m.tolist())
+
+
+def test_bad_centre_raises(elongated):
+    cam, ia, ib, _ = elongated
+    with pytest.raises(InputError, match=r"centre: expected 'rays' or 'tangent', got 'middle'"):
+        locate_clouds_pair([ia, ib], [cam, cam], 1000.0, [SITE0, SITE_B], centre="middle")
 
 
 def test_no_common_cloud_raises(elongated):
@@ -145,3 +219,21 @@ def test_bad_shapes_and_counts_raise(elongated):
         locate_clouds_pair([ia, ib], [cam, cam], 1000.0, [SITE0, SITE_B], masks=(_mask(ia), _mask(ib)[:100]))
     with pytest.raises(InputError, match="expected two of each"):
         locate_clouds_pair([ia], [cam], 1000.0, [SITE0])
+
+
+def test_harness_sigma_of_the_rays_centre_leaves_out_the_base(elongated):
+    # the harness propagates the base sigma into a far-edge position, not into a triangulated one
+    from types import SimpleNamespace
+
+    from synth.harness.estimate import _location_sigmas
+
+    cam, ia, ib, _ = elongated
+    masks = (_mask(ia), _mask(ib))
+    ctx = SimpleNamespace(calibrations={"A": cam, "B": cam})
+    st = SimpleNamespace(name="A", altitude_m=0.0)
+    for centre, grows in (("rays", False), ("tangent", True)):
+        loc = locate_clouds_pair([ia, ib], [cam, cam], 1000.0, [SITE0, SITE_B], masks=masks, centre=centre)[0]
+        r0 = _location_sigmas(ctx, st, loc, 0.0)["cloud_distance_m"]
+        r50 = _location_sigmas(ctx, st, loc, 50.0)["cloud_distance_m"]
+        assert (r50 > r0 + 10.0) is grows
+        assert r0 == pytest.approx(loc.sigma_shape_along_m)  # a plain camera: no calibration term
