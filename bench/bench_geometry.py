@@ -14,7 +14,8 @@ wind and GPS positions:
   centroid) on the plane at the plane-sweep base vs the true centre
   (``centre_enu_m``: the middle of the cloud's horizontal extent, which the
   scorer uses), as a fraction of the range; and from both cameras
-  (``georef.locate_clouds_pair``, row ``georef_pair_tangent``);
+  (``georef.locate_clouds_pair``: rows ``georef_pair_rays``, the default
+  triangulated centroid rays, and ``georef_pair_tangent``);
 * cloud top: XOR exclusion and top-edge elevation, at the plane-sweep base;
 * the default plane sweep is ``target="edge"`` (far outline, lower quartile of
   per-pixel heights); for comparison the previous ZNCC sweep over the cloud
