@@ -190,7 +190,11 @@ base_rounding 0.5 4.6 % -> 3.1 % [2.7, 3.7]; along the line of sight
 longer related to the base (rho 0.01-0.04). Its 95 % intervals (the
 ``RAY_SIGMA_*`` shape terms, chosen on the bench, validation and random1-4
 sets) hold the truth for 106 of 118 surface and 91 of 108 volume clouds,
-along and across together.
+along and across together. Row ``georef_pair_rays_vs_plan`` scores the same
+centres against the centroid of the true cloud's plan view
+(:func:`plan_centroids`) instead of the middle of its extent, which the
+scorer uses: 1.8 % [1.7, 2.2] (surface) and 2.0 % [1.7, 2.6] (volume); the
+two truths lie 1.4 % of the range apart on the median cloud.
 
 Cloud top (at the plane-sweep base; median / max |relative error| of the top,
 intervals holding the truth of clouds measured; bench clouds | validation clouds):
@@ -460,6 +464,33 @@ def base_errors(runs, rd, npz, truth, below_m=0.0):
     return out
 
 
+def plan_centroids(rd) -> dict:
+    """Centroid (east, north) of every true cloud's plan view (its mesh projected vertically) [m], by id.
+
+    The scorer's ``centre_enu_m`` is the middle of the cloud's horizontal extent; this is the other
+    natural "where is the cloud", computed from the scene of ``rd`` (2 m raster of the triangles).
+    """
+    import cv2  # noqa: PLC0415
+    import tomllib  # noqa: PLC0415
+
+    from synth.render import build_cloud_geometry, resolve_clouds  # noqa: PLC0415
+    from synth.scene import load_scene  # noqa: PLC0415
+
+    scene = load_scene(tomllib.loads((pathlib.Path(rd) / "scene.toml").read_text()))
+    out, px = {}, 2.0
+    for g in build_cloud_geometry(scene, resolve_clouds(scene)):
+        v, f = np.asarray(g.mesh.vertices)[:, :2], np.asarray(g.mesh.faces)
+        lo = v.min(axis=0) - 2 * px
+        n = np.ceil((v.max(axis=0) + 2 * px - lo) / px).astype(int)
+        img = np.zeros((n[1], n[0]), np.uint8)
+        pts = np.round((v - lo) / px * 16).astype(np.int32)  # 4 fractional bits
+        for tri in f:
+            cv2.fillConvexPoly(img, pts[tri], 1, shift=4)
+        yy, xx = np.nonzero(img)
+        out[g.id] = lo + px * (np.array([xx.mean(), yy.mean()]) + 0.5)
+    return out
+
+
 def far_edge_floor(sets, base_rounding=1.0):
     """Error of the far-edge centre model with exact inputs, relative to the range from station A [-].
 
@@ -590,9 +621,16 @@ def run_case(rd, rows, tag, links=None):
             score_position(L, "georef_pair_tangent", "georef_pair_tangent",
                            note=f"view angle {L.diagnostics.get('view_angle_deg') or float('nan'):.0f}")
         # two cameras, the default: the triangulated centroid rays
+        plan = plan_centroids(rd)
         for L in locate_clouds_pair([ia, ib], [ca, cb], alts, [pa, pb], utc=utc, outline_altitude_m=outl):
-            score_position(L, "georef_pair_rays", "georef_pair_rays",
-                           note=f"ray angle {L.diagnostics.get('ray_angle_deg') or float('nan'):.0f}")
+            tc = score_position(L, "georef_pair_rays", "georef_pair_rays",
+                                note=f"ray angle {L.diagnostics.get('ray_angle_deg') or float('nan'):.0f}")
+            if tc is not None:
+                # the same centre against the plan view's centroid instead of the middle of the extent
+                pc = plan[tc["id"]] - np.array(ta["position_enu_m"][:2])
+                err = float(np.linalg.norm(L.centroid_enu_m[:2] - pc))
+                rng = float(np.linalg.norm(np.array(tc["centre_enu_m"][:2]) - ta["position_enu_m"][:2]))
+                rows.append((tag, "georef_pair_rays_vs_plan", "position", err, rng, err / max(rng, 1e-9), ""))
     except Exception as e:
         print(f"{tag:28s} location FAILED {type(e).__name__}: {e}")
         return
