@@ -785,8 +785,9 @@ def locate_clouds_pair(
     Two views' silhouette centroids are the projections of nearly the same
     point of a compact cloud (exactly so for an ellipsoid seen from far).
     On the geometry benchmark (10 cloud sets, 256 px, true cameras, median
-    |error| / range): volume clouds 4.0 % (tangent planes) -> 2.6 %
-    (rays), surface clouds 2.7 -> 2.4 %. The centre stays on the base plane
+    |error| / range): volume clouds 4.0 % (tangent planes) -> 2.7 %
+    (rays), surface clouds 2.8 -> 2.4 %; on a half-ellipsoid dome the
+    tangent planes are closer (0.8 against 2.0 %). The centre stays on the base plane
     (its height is the base's); the triangulated point's own height is in
     the diagnostics. Where the two rays are within ``RAY_MIN_ANGLE_DEG``
     of parallel the tangent-plane centre is kept.

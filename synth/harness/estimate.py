@@ -1189,17 +1189,17 @@ def _location_sigmas(ctx: Context, st, loc, sigma_base_m) -> dict:
     base = float(loc.diagnostics.get("cloud_base_altitude_m"))
     h = base - st.altitude_m
     sh = float(sigma_base_m or 0.0)
-    rays = loc.diagnostics.get("ray_angle_deg") is not None  # centre="rays" with a partner
-    # a centre triangulated from both views' rays does not use the base (widths still do)
-    radial, cross = hu.position_sigmas_m(cal, loc.distance_m, h, 0.0 if rays else sh)
-    if rays:
-        # ... but each camera's direction error moves it along the rays, over the angle between them
+    radial, cross = hu.position_sigmas_m(cal, loc.distance_m, h, sh)
+    if loc.diagnostics.get("ray_angle_deg") is not None:
+        # A centre triangulated from both views' rays (locate_clouds_pair, centre="rays") does not
+        # use the base (the widths still do); each camera's direction error moves it along the
+        # rays, over the sine of the angle between them.
         partner = ctx.calibrations.get(str(loc.diagnostics["partner_cloud"]).split(":")[0], cal)
         th = math.atan2(loc.distance_m, max(h, 1e-9))
         s_dir = [math.hypot(hu.zenith_sigma_rad(c, th), math.radians(hu.cal_sigmas(c)["heading"]) * math.sin(th))
                  for c in (cal, partner)]
         gamma = math.radians(float(loc.diagnostics["ray_angle_deg"]))
-        radial = math.hypot(radial, loc.slant_range_m * math.hypot(*s_dir) / max(math.sin(gamma), 1e-9))
+        radial = loc.slant_range_m * math.hypot(*s_dir) / max(math.sin(gamma), 1e-9)
     # the locator's shape term (far-edge model: footprint length and lateral centre, widths' bulges)
     radial = math.hypot(radial, getattr(loc, "sigma_shape_along_m", 0.0))
     cross = math.hypot(cross, getattr(loc, "sigma_shape_across_m", 0.0))
