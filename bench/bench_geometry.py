@@ -176,8 +176,7 @@ the true plan view's far edge and cross-track width, the far-edge model
 itself (``far - width/2``) is within 1.1 % (base_rounding 0.5) and 1.2 % (1)
 of the range on the median cloud (30 clouds each, 18 and 19 within 2 %,
 ``--far-edge-floor``): the rest comes from the far edge and width as the
-image outlines give them (the far edge's error follows the along-track error,
-rho 0.88 on the volume clouds: the far outline lies on the cloud's bulge, at a
+image outlines give them (the far outline lies on the cloud's bulge, at a
 height the base does not give).
 
 The default two-camera position (row ``georef_pair_rays``) triangulates the
