@@ -820,9 +820,10 @@ def locate_clouds_pair(
     -------
     tuple of CloudLocation
         The first station's clouds, in its label order; ``diagnostics``
-        adds ``centroid`` (``"pair_rays"`` or ``"pair_tangent"``),
-        ``partner_cloud`` (the second station's label, None where the cloud
-        has no partner: then the one-camera location is kept),
+        adds ``centroid`` (``"pair_rays"`` or ``"pair_tangent"``; a cloud
+        without a partner keeps its one-camera location and its
+        ``"far_edge"``), ``partner_cloud`` (the second station's label, None
+        where the cloud has no partner),
         ``partner_area_ratio`` and ``partner_share`` (the pairing tests),
         ``view_angle_deg`` (between the two bisectors), ``one_camera_enu_m``
         and ``tangent_enu_m`` (the tangent-plane centre); with the rays also
@@ -899,8 +900,7 @@ def locate_clouds_pair(
                                         <= PAIR_MAX_AREA_RATIO):
             partner = None  # another cloud, or this one merged with others (or split) in the second view
         if partner is None:
-            out.append(dataclasses.replace(loc, diagnostics={**loc.diagnostics, "centroid": f"pair_{centre}",
-                                                             "partner_cloud": None,
+            out.append(dataclasses.replace(loc, diagnostics={**loc.diagnostics, "partner_cloud": None,
                                                              "partner_area_ratio": float(area_ratio)}))
             continue
         ua = _tangent_bisector(ena, st[0, :2], res_a)

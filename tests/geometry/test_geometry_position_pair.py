@@ -237,3 +237,17 @@ def test_harness_sigma_of_the_rays_centre_leaves_out_the_base(elongated):
         r50 = _location_sigmas(ctx, st, loc, 50.0)["cloud_distance_m"]
         assert (r50 > r0 + 10.0) is grows
         assert r0 == pytest.approx(loc.sigma_shape_along_m)  # a plain camera: no calibration term
+
+
+def test_cloud_without_partner_keeps_its_one_camera_location(elongated):
+    # A sees a second cloud that B does not: it keeps A's far-edge location, and says so
+    cam, ia, ib, _ = elongated
+    other = render_ellipsoid(cam, [0.0, 0.0, 0.0], centre=(-900.0, -300.0), base_m=1000.0, a_m=200.0, b_m=200.0,
+                             height_m=200.0)
+    ia2 = np.maximum(ia, other)
+    one = {L.cloud: L for L in locate_clouds(ia2, cam, 1000.0, SITE0, mask=_mask(ia2))}
+    pair = locate_clouds_pair([ia2, ib], [cam, cam], 1000.0, [SITE0, SITE_B], masks=(_mask(ia2), _mask(ib)))
+    modes = sorted((L.diagnostics["centroid"], L.diagnostics["partner_cloud"]) for L in pair)
+    assert modes == [("far_edge", None), ("pair_rays", "B:1")]
+    alone = next(L for L in pair if L.diagnostics["partner_cloud"] is None)
+    assert alone.centroid_enu_m.tolist() == pytest.approx(one[alone.cloud].centroid_enu_m.tolist())
