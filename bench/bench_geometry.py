@@ -188,8 +188,9 @@ base_rounding 0.5 4.6 % -> 3.1 % [2.7, 3.7]; along the line of sight
 1.8 % and across it 1.3-1.4 % (surface, volume), the along-track part no
 longer related to the base (rho 0.01-0.04). Its 95 % intervals (the
 ``RAY_SIGMA_*`` shape terms, chosen on the bench, validation and random1-4
-sets) hold the truth for 106 of 118 surface and 91 of 108 volume clouds,
-along and across together. Row ``georef_pair_rays_vs_plan`` scores the same
+sets) hold the truth for 105 of 113 surface and 84 of 96 volume clouds that
+both cameras see, along and across together (the other 5 and 12 keep their
+one-camera location, in the row's medians too). Row ``georef_pair_rays_vs_plan`` scores the same
 centres against the centroid of the true cloud's plan view
 (:func:`plan_centroids`) instead of the middle of its extent, which the
 scorer uses: 1.8 % [1.7, 2.2] (surface) and 2.0 % [1.7, 2.6] (volume); the
