@@ -520,9 +520,9 @@ def run_case(rd, rows, tag, links=None):
     """Run every estimator on one render directory; per-estimate rows into ``rows``.
 
     ``links``, when given, collects ``(base error, along-track error, across-track error)`` of
-    every cloud located by both cameras (``georef_pair_tangent``), each relative (to the height
-    above the station, and to the range), keyed by the representation: the link between the
-    position and the plane-sweep base.
+    every cloud located by both cameras (rows ``georef_pair_tangent`` and ``georef_pair_rays``),
+    each relative (to the height above the station, and to the range), keyed by the
+    representation and the row: the link between the position and the plane-sweep base.
     """
     oa, ta, ia, na = load_station(rd, "A")
     ob, tb, ib, nb = load_station(rd, "B")
@@ -587,16 +587,15 @@ def run_case(rd, rows, tag, links=None):
         err = float(np.linalg.norm(d))
         rng = float(np.linalg.norm(true_c))
         rows.append((tag, key, "position", err, rng, err / max(rng, 1e-9), note))
-        if key == "georef_pair_rays" and L.diagnostics.get("centroid") == "pair_rays":
-            # the 95 % interval of the centre along and across the line of sight (its shape terms)
-            r_hat = true_c / max(rng, 1e-9)
-            inside = (abs(d @ r_hat) <= 1.96 * L.sigma_shape_along_m
-                      and abs(d @ [-r_hat[1], r_hat[0]]) <= 1.96 * L.sigma_shape_across_m)
-            rows.append((tag, key, "pos_interval", 0.0, 0.0, 0.0, f"interval contains truth: {inside}"))
         if key in ("georef_pair_tangent", "georef_pair_rays"):
             # split along / across the true line of sight: which part of the error is the range
             r_hat = true_c / max(rng, 1e-9)
             along, across = float(d @ r_hat) / rng, float(d @ [-r_hat[1], r_hat[0]]) / rng
+            if key == "georef_pair_rays" and L.diagnostics.get("centroid") == "pair_rays":
+                # the 95 % interval of the centre along and across the line of sight (its shape terms)
+                inside = (abs(along) * rng <= 1.96 * L.sigma_shape_along_m
+                          and abs(across) * rng <= 1.96 * L.sigma_shape_across_m)
+                rows.append((tag, key, "pos_interval", 0.0, 0.0, 0.0, f"interval contains truth: {inside}"))
             rows.append((tag, key, "pos_along", along * rng, rng, along, ""))
             rows.append((tag, key, "pos_across", across * rng, rng, across, ""))
             if links is not None and tc["id"] in sweep_rel:

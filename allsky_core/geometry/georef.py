@@ -42,6 +42,7 @@ from allsky_core.geometry._common import (
     stations_enu,
     view_mask,
 )
+from allsky_core.cloudiness.pixelgeometry import pixel_solid_angles
 from allsky_core.geometry.triangulate import triangulate_rays
 
 __all__ = [
@@ -714,17 +715,11 @@ RAY_SIGMA_ACROSS = 0.028
 RAY_MIN_ANGLE_DEG = 2.0
 
 
-def _pixel_solid_angles(rays) -> np.ndarray:
-    """Solid angle of every pixel from a camera's unit ray grid ``(directions, valid)`` [sr]."""
-    d = np.nan_to_num(np.asarray(rays[0], float))
-    return np.linalg.norm(np.cross(np.gradient(d, axis=1), np.gradient(d, axis=0)), axis=-1)
-
-
-def _centroid_ray(region, rays, solid_angle) -> np.ndarray:
+def _centroid_ray(region, rays, camera) -> np.ndarray:
     """Unit direction of a region's centroid on the sphere: the solid-angle-weighted mean of its rays [-]."""
     d, ok = rays
     sel = region & ok
-    m = (d[sel] * solid_angle[sel, None]).sum(axis=0)
+    m = (d[sel] * pixel_solid_angles(camera)[sel, None]).sum(axis=0)
     return m / max(np.linalg.norm(m), 1e-12)
 
 
@@ -875,12 +870,12 @@ def locate_clouds_pair(
                             mask_name="masks[1]", **kw)
     labels = [lab0, lab1]
     rays = [c.unproject(c.lens.pixel_grid()) for c in cams]
-    omega = [_pixel_solid_angles(r) for r in rays] if centre == "rays" else None
     out, n_pair = [], 0
     for loc in locs:
         k = int(loc.cloud.rsplit(":", 1)[1])
         h = float(loc.centroid_enu_m[2])
-        ena, res_a = _region_footprint(labels[0] == k, cams[0], rays[0], positions[0], ref, st[0], h, map_px)
+        region_a = labels[0] == k
+        ena, res_a = _region_footprint(region_a, cams[0], rays[0], positions[0], ref, st[0], h, map_px)
         partner = None
         if ena.shape[0]:
             pts = np.column_stack([ena, np.full(ena.shape[0], h)]) - st[1]
@@ -893,8 +888,9 @@ def locate_clouds_pair(
             if ov.size > 1 and ov.max() > 0:
                 partner = int(ov.argmax())
                 share = float(ov[partner]) / ena.shape[0]
+        region_b = None if partner is None else labels[1] == partner
         enb, res_b = (None, None) if partner is None else _region_footprint(
-            labels[1] == partner, cams[1], rays[1], positions[1], ref, st[1], h, map_px)
+            region_b, cams[1], rays[1], positions[1], ref, st[1], h, map_px)
         area_ratio = math.nan if partner is None else (enb.shape[0] * res_b ** 2) / (ena.shape[0] * res_a ** 2)
         if partner is not None and not (share >= PAIR_MIN_SHARE and 1 / PAIR_MAX_AREA_RATIO <= area_ratio
                                         <= PAIR_MAX_AREA_RATIO):
@@ -925,8 +921,7 @@ def locate_clouds_pair(
         c_tan = c
         mode, ray_diag = "pair_tangent", {}
         if centre == "rays":
-            dirs = np.array([_centroid_ray(labels[0] == k, rays[0], omega[0]),
-                             _centroid_ray(labels[1] == partner, rays[1], omega[1])])
+            dirs = np.array([_centroid_ray(region_a, rays[0], cams[0]), _centroid_ray(region_b, rays[1], cams[1])])
             gamma = math.acos(float(np.clip(dirs[0] @ dirs[1], -1.0, 1.0)))
             if math.degrees(gamma) >= RAY_MIN_ANGLE_DEG:
                 x, miss = triangulate_rays(st, dirs[:, None, :])
