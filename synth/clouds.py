@@ -17,6 +17,7 @@ All coordinates here are in the scene's ENU frame (z = metres above the site).
 from __future__ import annotations
 
 import dataclasses
+import functools
 import math
 
 import numpy as np
@@ -145,6 +146,29 @@ class CloudGeometry:
     #: normalised bounds of the raw marching-cubes mesh (min, max), used to fit
     raw_min: np.ndarray
     raw_max: np.ndarray
+
+    @functools.cached_property
+    def plan_centroid_m(self) -> tuple[float, float]:
+        """Area centroid (east, north) of the cloud's plan view, its mesh projected vertically [m].
+
+        Where the cloud is on a map, and what a footprint centroid (thesis section 2.2.4)
+        estimates; ``centre_enu_m`` is instead the middle of the horizontal extent, which a
+        single protruding turret moves. The triangles are rasterised at 1/1000 of the width
+        (8 sub-pixel bits), so the centroid is exact to well under 0.1 % of the width.
+        """
+        import cv2  # noqa: PLC0415
+
+        v, f = np.asarray(self.mesh.vertices)[:, :2], np.asarray(self.mesh.faces)
+        px = self.width_m / 1000.0
+        lo = v.min(axis=0) - 2 * px
+        n = np.ceil((v.max(axis=0) + 2 * px - lo) / px).astype(int)
+        img = np.zeros((n[1], n[0]), np.uint8)
+        tris = np.round((v - lo) / px * 256).astype(np.int32)[f]
+        for tri in tris:  # one at a time: fillPoly on all of them would cancel overlaps by parity
+            cv2.fillConvexPoly(img, tri, 1, shift=8)
+        rows, cols = np.nonzero(img)  # OpenCV puts pixel centres at integer coordinates
+        e, nn = lo + px * np.array([cols.mean(), rows.mean()])
+        return float(e), float(nn)
 
     def translated(self, dxyz) -> "CloudGeometry":
         """The same cloud moved by ``dxyz`` [m]."""

@@ -643,6 +643,8 @@ def _frame_truth(scene, fi, utc, cam, pos, t, clouds, geoms, disp, sun, sun_dir,
     for c, g in zip(clouds, geoms):
         x, y, z = (np.asarray(g.centre_enu_m) + disp).tolist()
         lat, lon, _ = scene.enu_to_geodetic([x, y, z])
+        cx, cy = (np.asarray(g.plan_centroid_m) + disp[:2]).tolist()
+        clat, clon, _ = scene.enu_to_geodetic([cx, cy, z])
         rec["clouds"].append(
             {
                 "id": c.id,
@@ -651,6 +653,9 @@ def _frame_truth(scene, fi, utc, cam, pos, t, clouds, geoms, disp, sun, sun_dir,
                 "centre_enu_m": [x, y, z],
                 "centre_latitude_deg": lat,
                 "centre_longitude_deg": lon,
+                "centroid_enu_m": [cx, cy, z],
+                "centroid_latitude_deg": clat,
+                "centroid_longitude_deg": clon,
                 "width_m": float(c.spec.width_m),
                 "displacement_m": [float(v) for v in disp],
                 "representation": c.representation,

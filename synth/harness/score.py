@@ -16,7 +16,12 @@ coordinates.
 
 Truth definitions of the per-cloud quantities (``synth/render.py``, ``synth/clouds.py``):
 ``width_m`` is the side of the cumulus's horizontal bounding box (its footprint
-diameter), ``centre_*`` the centre of its base footprint at ``base_altitude_m``.
+diameter). The location quantities (east, north, distance, latitude, longitude) are
+scored against ``centroid_*``, the area centroid of the cloud's plan view (its mesh
+projected vertically) at ``base_altitude_m``, the point a footprint centroid estimates;
+truth written before that field existed has only ``centre_*``, the middle of the
+horizontal extent, and is scored against it. The score record's ``definition`` says
+which (``plan_centroid`` or ``extent_centre``).
 The location estimators put the cloud's whole silhouette on the base plane (thesis
 section 2.2.4, flat-cloud assumption): the centroid of that footprint shifts towards
 the camera and its along-sight extent grows with the cloud's thickness; eq. 2.4 measures
@@ -56,6 +61,10 @@ CLOUD_QUANTITIES = {
     "cloud_latitude_deg": "centre_latitude_deg",
     "cloud_longitude_deg": "centre_longitude_deg",
 }
+
+#: Per-cloud quantities scored against the cloud's location (see :func:`_location_truth`).
+LOCATION_QUANTITIES = ("cloud_east_m", "cloud_north_m", "cloud_distance_m", "cloud_latitude_deg",
+                       "cloud_longitude_deg")
 
 CLOUD_FRACTION_DEFINITIONS = ("pixel_count", "area", "solid_angle")
 
@@ -175,15 +184,25 @@ def _visible_base_truth(truth_station, frame: int, zenith_max_deg: float = 70.0)
     return num / den if den else None
 
 
+def _location_truth(cloud: dict) -> tuple[str, str] | None:
+    """The truth field prefix and definition of a cloud's location: the plan-view centroid, or for
+    truth written before it was recorded, the middle of the horizontal extent; None without either."""
+    for prefix, definition in (("centroid", "plan_centroid"), ("centre", "extent_centre")):
+        if cloud.get(f"{prefix}_latitude_deg") is not None:
+            return prefix, definition
+    return None
+
+
 def _cloud_enu(cloud: dict, ref_geodetic):
     import pymap3d  # noqa: PLC0415
 
     lat0, lon0, alt0 = ref_geodetic
-    if cloud.get("centre_latitude_deg") is not None:
-        e, n, _ = pymap3d.geodetic2enu(cloud["centre_latitude_deg"], cloud["centre_longitude_deg"],
-                                       cloud["base_altitude_m"], lat0, lon0, alt0)
-        return float(e), float(n)
-    return None
+    loc = _location_truth(cloud)
+    if loc is None:
+        return None
+    e, n, _ = pymap3d.geodetic2enu(cloud[f"{loc[0]}_latitude_deg"], cloud[f"{loc[0]}_longitude_deg"],
+                                   cloud["base_altitude_m"], lat0, lon0, alt0)
+    return float(e), float(n)
 
 
 def _base_score(rec: dict) -> dict:
@@ -267,10 +286,16 @@ def score_record(rec: dict, truth: dict, positions: dict, reference: str) -> dic
                 out["merged_true_clouds"] = region
                 out["association"] = f"{how}+merged"
             out["merged"] = len(region) > 1
-            if CLOUD_QUANTITIES[q]:
-                t = cl[CLOUD_QUANTITIES[q]]
+            field = CLOUD_QUANTITIES[q]
+            if q in LOCATION_QUANTITIES:
+                loc = _location_truth(cl)
+                out["definition"] = None if loc is None else loc[1]
+                if field and loc is not None:  # latitude, longitude
+                    field = f"{loc[0]}_{q.removeprefix('cloud_')}"
+            if field:
+                t = cl.get(field)
                 if t is None:
-                    out.update(status="unscored", reason=f"truth has no {CLOUD_QUANTITIES[q]}")
+                    out.update(status="unscored", reason=f"truth has no {field}")
                     return out
                 if q.endswith("altitude_m"):
                     ref_value = t - station_alt

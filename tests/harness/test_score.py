@@ -47,6 +47,32 @@ def test_cloud_records_are_associated_through_the_mask(fake_dir):
     assert miss["status"] == "unmatched" and miss["error"] is None
 
 
+def test_locations_are_scored_against_the_plan_view_centroid(fake_dir):
+    import pymap3d
+
+    p1 = true_cloud_pixel(fake_dir, "A", 1)
+    recs = [record("position", "georef", q, "A", v, 10.0, cloud="A:1", pixel=p1)
+            for q, v in (("cloud_east_m", 330.0), ("cloud_distance_m", 700.0), ("cloud_latitude_deg", 53.0))]
+    _write_estimates(fake_dir, recs)
+    old = {s["quantity"]: s for s in score_dir(fake_dir)}
+    assert {s["definition"] for s in old.values()} == {"extent_centre"}  # truth without a centroid
+    # The same truth with the plan-view centroid 40 m east of the extent's middle.
+    for st in ("A", "B"):
+        path = fake_dir / st / "truth" / "truth.json"
+        doc = json.loads(path.read_text())
+        c = doc["frames"][0]["clouds"][0]
+        lat, lon, h = c["centre_latitude_deg"], c["centre_longitude_deg"], c["centre_enu_m"][2]
+        clat, clon, _ = pymap3d.enu2geodetic(40.0, 0.0, 0.0, lat, lon, h)
+        c.update(centroid_enu_m=[c["centre_enu_m"][0] + 40.0, *c["centre_enu_m"][1:]],
+                 centroid_latitude_deg=clat, centroid_longitude_deg=clon)
+        path.write_text(json.dumps(doc))
+    new = {s["quantity"]: s for s in score_dir(fake_dir)}
+    assert {s["definition"] for s in new.values()} == {"plan_centroid"}
+    assert new["cloud_east_m"]["truth"] == pytest.approx(old["cloud_east_m"]["truth"] + 40.0, abs=0.01)
+    assert new["cloud_distance_m"]["truth"] > old["cloud_distance_m"]["truth"]
+    assert new["cloud_latitude_deg"]["truth"] == pytest.approx(clat)
+
+
 def test_scene_level_quantities(fake_dir):
     recs = [
         record("calibration", "auto", "zenith_u_px", "A", 31.7, 0.1),

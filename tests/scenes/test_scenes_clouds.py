@@ -119,6 +119,39 @@ def test_translated_moves_everything():
     assert t.to_normalised(p + [50.0, -20.0, 0.0]) == pytest.approx(g.to_normalised(p))
 
 
+def test_plan_centroid_of_an_l_shape_and_of_a_cumulus():
+    import dataclasses
+
+    import trimesh
+
+    # Two boxes meeting in an L: 200 x 100 m and 100 x 100 m, centroid (250/3, 250/3) m.
+    a = trimesh.creation.box(bounds=[[0, 0, 1000], [200, 100, 1300]])
+    b = trimesh.creation.box(bounds=[[0, 100, 1000], [100, 200, 1300]])
+    g = cumulus_mesh((0, 0), 1000.0, 1300.0, 200.0, seed=1)
+    ell = dataclasses.replace(g, mesh=trimesh.util.concatenate([a, b]))
+    assert ell.plan_centroid_m == pytest.approx((250 / 3, 250 / 3), abs=0.05)
+    assert ell.translated([30.0, -10.0, 0.0]).plan_centroid_m == pytest.approx((250 / 3 + 30, 250 / 3 - 10), abs=0.05)
+    # A cumulus: the centroid of the grid points (2 % of the width apart) inside any vertically
+    # projected triangle (barycentric test), independent of the rasteriser; it is not the middle
+    # of the extent, which the mesh is fitted to.
+    g = cumulus_mesh((120.0, -40.0), 1000.0, 1700.0, 800.0, seed=2)
+    lo, hi = g.mesh.bounds
+    xx, yy = np.meshgrid(np.arange(lo[0] + 8, hi[0], 16.0), np.arange(lo[1] + 8, hi[1], 16.0))
+    pts = np.column_stack([xx.ravel(), yy.ravel()])
+    tri = g.mesh.vertices[g.mesh.faces][:, :, :2]
+    e1, e2 = tri[:, 1] - tri[:, 0], tri[:, 2] - tri[:, 0]
+    det = e1[:, 0] * e2[:, 1] - e1[:, 1] * e2[:, 0]
+    tri, e1, e2, det = tri[det != 0], e1[det != 0], e2[det != 0], det[det != 0]
+    inside = np.zeros(len(pts), bool)
+    for i in range(0, len(pts), 200):
+        d = pts[i:i + 200, None, :] - tri[None, :, 0]
+        u = (d[..., 0] * e2[:, 1] - d[..., 1] * e2[:, 0]) / det
+        v = (e1[:, 0] * d[..., 1] - e1[:, 1] * d[..., 0]) / det
+        inside[i:i + 200] = ((u >= 0) & (v >= 0) & (u + v <= 1)).any(axis=1)
+    assert g.plan_centroid_m == pytest.approx(pts[inside].mean(axis=0), abs=2.0)
+    assert np.hypot(*(np.array(g.plan_centroid_m) - g.centre_enu_m[:2])) > 1.0
+
+
 def test_density_zero_below_base_and_outside_mesh():
     g = cumulus_mesh((0, 0), 1000.0, 1700.0, 800.0, seed=2)
     dens, bmin, bmax = density_grid(g, resolution=32)

@@ -84,6 +84,11 @@ def test_truth_record(pair_dir):
     assert sum(c["visible_pixels"] for c in f["clouds"]) == np.count_nonzero(cid > 0)
     assert [c["id"] for c in f["clouds"]] == [1, 2, 3]
     assert f["clouds"][0]["centre_enu_m"] == [250.0, 300.0, 1180.0]
+    for c in f["clouds"]:  # the plan-view centroid lies inside the cloud's extent, at its base
+        assert abs(c["centroid_enu_m"][0] - c["centre_enu_m"][0]) < c["width_m"] / 4
+        assert abs(c["centroid_enu_m"][1] - c["centre_enu_m"][1]) < c["width_m"] / 4
+        assert c["centroid_enu_m"][2] == c["centre_enu_m"][2]
+        assert -90.0 < c["centroid_latitude_deg"] < 90.0 and -180.0 < c["centroid_longitude_deg"] < 180.0
 
 
 @pytest.mark.parametrize("representation, min_agree", [("surface", 0.99), ("volume", 0.98)])
@@ -167,6 +172,8 @@ def test_sequence_clouds_move_with_the_wind(tmp_path):
     assert t["frames"][0]["clouds"][0]["displacement_m"] == [0.0, 0.0, 0.0]
     assert t["frames"][1]["clouds"][0]["displacement_m"] == pytest.approx([600.0, 0.0, 0.0], abs=1e-6)
     assert t["frames"][1]["clouds"][0]["centre_enu_m"][0] == pytest.approx(850.0)
+    c0, c1 = (t["frames"][k]["clouds"][0]["centroid_enu_m"] for k in (0, 1))
+    assert np.subtract(c1, c0) == pytest.approx([600.0, 0.0, 0.0], abs=1e-6)
     obs = read_json(out / "A" / "observation.json")
     assert [f["image"] for f in obs["frames"]] == ["frame_000.png", "frame_001.png"]
     c0 = ndimage.center_of_mass(np.load(out / "A" / "truth" / "frame_000.npz")["cloud_id"] == 1)
