@@ -315,6 +315,8 @@ from allsky_core.geometry import (  # noqa: E402
     locate_clouds,
 )
 from allsky_core.geometry.georef import locate_clouds_pair  # noqa: E402
+from allsky_core.geometry import DEFAULT_SEGMENTATION  # noqa: E402
+from synth.harness.estimate import EstimateOptions  # noqa: E402
 from synth.harness.report import median_interval  # noqa: E402
 from synth.io import read_image  # noqa: E402
 
@@ -465,30 +467,17 @@ def base_errors(runs, rd, npz, truth, below_m=0.0):
 
 
 def plan_centroids(rd) -> dict:
-    """Centroid (east, north) of every true cloud's plan view (its mesh projected vertically) [m], by id.
+    """Centroid (east, north) of every true cloud's plan view in frame 0, by id, from the scene of ``rd`` [m].
 
-    The scorer's ``centre_enu_m`` is the middle of the cloud's horizontal extent; this is the other
-    natural "where is the cloud", computed from the scene of ``rd`` (2 m raster of the triangles).
+    For renders whose truth predates ``centroid_enu_m`` (:meth:`synth.clouds.CloudGeometry.plan_centroid_m`).
     """
-    import cv2  # noqa: PLC0415
     import tomllib  # noqa: PLC0415
 
     from synth.render import build_cloud_geometry, resolve_clouds  # noqa: PLC0415
     from synth.scene import load_scene  # noqa: PLC0415
 
     scene = load_scene(tomllib.loads((pathlib.Path(rd) / "scene.toml").read_text()))
-    out, px = {}, 2.0
-    for g in build_cloud_geometry(scene, resolve_clouds(scene)):
-        v, f = np.asarray(g.mesh.vertices)[:, :2], np.asarray(g.mesh.faces)
-        lo = v.min(axis=0) - 2 * px
-        n = np.ceil((v.max(axis=0) + 2 * px - lo) / px).astype(int)
-        img = np.zeros((n[1], n[0]), np.uint8)
-        pts = np.round((v - lo) / px * 16).astype(np.int32)  # 4 fractional bits
-        for tri in f:
-            cv2.fillConvexPoly(img, pts[tri], 1, shift=4)
-        yy, xx = np.nonzero(img)
-        out[g.id] = lo + px * (np.array([xx.mean(), yy.mean()]) + 0.5)
-    return out
+    return {g.id: np.array(g.plan_centroid_m) for g in build_cloud_geometry(scene, resolve_clouds(scene))}
 
 
 def far_edge_floor(sets, base_rounding=1.0):
@@ -508,7 +497,7 @@ def far_edge_floor(sets, base_rounding=1.0):
         st = scene.station_enu_m(scene.station("A"))[:2]
         for g in build_cloud_geometry(scene, resolve_clouds(scene)):
             v = np.asarray(g.mesh.vertices)[:, :2] - st
-            c = (v.min(axis=0) + v.max(axis=0)) / 2  # the true centre_enu_m
+            c = np.array(g.plan_centroid_m) - st  # the scorer's location truth
             rng = float(np.linalg.norm(c))
             r_hat = c / rng
             along, across = v @ r_hat, v @ [-r_hat[1], r_hat[0]]
@@ -516,7 +505,7 @@ def far_edge_floor(sets, base_rounding=1.0):
     return np.asarray(errs)
 
 
-def run_case(rd, rows, tag, links=None):
+def run_case(rd, rows, tag, links=None, segmentation="clear_sky_fit"):
     """Run every estimator on one render directory; per-estimate rows into ``rows``.
 
     ``links``, when given, collects ``(base error, along-track error, across-track error)`` of
@@ -555,16 +544,17 @@ def run_case(rd, rows, tag, links=None):
 
     wind = oa["wind"]
     utc = oa["frames"][0]["utc"]
+    sg = {"segmentation": segmentation}
     bases("one_camera_edge", lambda: cloud_base_one_camera(
         ia, ia1, ca, 60.0, wind["speed_mps"], wind["direction_deg"], station_altitude_m=pa["altitude_m"],
-        utc=utc, position=pa))
+        utc=utc, **sg, position=pa))
     bases("one_camera_tracking", lambda: cloud_base_one_camera(
         ia, ia1, ca, 60.0, wind["speed_mps"], wind["direction_deg"], station_altitude_m=pa["altitude_m"],
-        utc=utc, position=pa, approach="tracking"))
-    bases("stereo_sparse", lambda: cloud_base_stereo_sparse(ia, ib, ca, cb, pa, pb, utc=utc))
-    bases("plane_sweep_all", lambda: cloud_base_plane_sweep([ia, ib], [ca, cb], [pa, pb], utc=utc, target="all"))
-    bases("plane_sweep_zncc_base", lambda: cloud_base_plane_sweep([ia, ib], [ca, cb], [pa, pb], utc=utc, target="base"))
-    sw = bases("plane_sweep", lambda: cloud_base_plane_sweep([ia, ib], [ca, cb], [pa, pb], utc=utc))
+        utc=utc, **sg, position=pa, approach="tracking"))
+    bases("stereo_sparse", lambda: cloud_base_stereo_sparse(ia, ib, ca, cb, pa, pb, utc=utc, **sg))
+    bases("plane_sweep_all", lambda: cloud_base_plane_sweep([ia, ib], [ca, cb], [pa, pb], utc=utc, **sg, target="all"))
+    bases("plane_sweep_zncc_base", lambda: cloud_base_plane_sweep([ia, ib], [ca, cb], [pa, pb], utc=utc, **sg, target="base"))
+    sw = bases("plane_sweep", lambda: cloud_base_plane_sweep([ia, ib], [ca, cb], [pa, pb], utc=utc, **sg))
     if sw is None:
         return
     alts = {c.cloud: c.altitude_m for c in sw.clouds}
@@ -577,12 +567,24 @@ def run_case(rd, rows, tag, links=None):
         if tc is not None:
             sweep_rel[tc["id"]] = (c.altitude_m - tc["base_altitude_m"]) / (tc["base_altitude_m"] - pa["altitude_m"])
 
+    plan = {}
+
+    def true_location(tc):
+        """The scorer's location truth of a true cloud, the plan-view centroid, relative to station A [m]."""
+        if "centroid_enu_m" in tc:
+            c = np.array(tc["centroid_enu_m"][:2])
+        else:  # a render from before the truth recorded it
+            if not plan:
+                plan.update(plan_centroids(rd))
+            c = plan[tc["id"]] + np.array(tc["displacement_m"][:2])
+        return c - np.array(ta["position_enu_m"][:2])
+
     def score_position(L, key, label, widths=False, note=""):
-        """Position error of a located cloud against its true centre (rows + print); its truth, or None."""
+        """Position error of a located cloud against its true location (rows + print); its truth, or None."""
         tc = truth_of(na, ta, L.pixel)
         if tc is None:
             return None
-        true_c = np.array(tc["centre_enu_m"][:2]) - np.array(ta["position_enu_m"][:2])
+        true_c = true_location(tc)
         d = L.centroid_enu_m[:2] - true_c
         err = float(np.linalg.norm(d))
         rng = float(np.linalg.norm(true_c))
@@ -607,29 +609,27 @@ def run_case(rd, rows, tag, links=None):
         return tc
 
     try:
-        locs = locate_clouds(ia, ca, alts, pa, utc=utc)
+        locs = locate_clouds(ia, ca, alts, pa, utc=utc, **sg)
         outl = {c.cloud: c.diagnostics["median_height_m"] + pa["altitude_m"] for c in sw.clouds
                 if "median_height_m" in c.diagnostics}
-        for L in locate_clouds(ia, ca, alts, pa, utc=utc, outline_altitude_m=outl):
+        for L in locate_clouds(ia, ca, alts, pa, utc=utc, **sg, outline_altitude_m=outl):
             score_position(L, "georef_far_outline_alt", "georef_far_outline_alt")
-        for L in locate_clouds(ia, ca, alts, pa, utc=utc, centroid="footprint"):
+        for L in locate_clouds(ia, ca, alts, pa, utc=utc, **sg, centroid="footprint"):
             score_position(L, "georef_footprint", "georef_footprint")
         # two cameras: far-edge range and both stations' tangent-plane bisectors (georef.locate_clouds_pair)
-        for L in locate_clouds_pair([ia, ib], [ca, cb], alts, [pa, pb], utc=utc, outline_altitude_m=outl,
+        for L in locate_clouds_pair([ia, ib], [ca, cb], alts, [pa, pb], utc=utc, **sg, outline_altitude_m=outl,
                                     centre="tangent"):
             score_position(L, "georef_pair_tangent", "georef_pair_tangent",
                            note=f"view angle {L.diagnostics.get('view_angle_deg') or float('nan'):.0f}")
         # two cameras, the default: the triangulated centroid rays
-        plan = plan_centroids(rd)
-        for L in locate_clouds_pair([ia, ib], [ca, cb], alts, [pa, pb], utc=utc, outline_altitude_m=outl):
+        for L in locate_clouds_pair([ia, ib], [ca, cb], alts, [pa, pb], utc=utc, **sg, outline_altitude_m=outl):
             tc = score_position(L, "georef_pair_rays", "georef_pair_rays",
                                 note=f"ray angle {L.diagnostics.get('ray_angle_deg') or float('nan'):.0f}")
             if tc is not None:
-                # the same centre against the plan view's centroid instead of the middle of the extent
-                pc = plan[tc["id"]] - np.array(ta["position_enu_m"][:2])
-                err = float(np.linalg.norm(L.centroid_enu_m[:2] - pc))
-                rng = float(np.linalg.norm(np.array(tc["centre_enu_m"][:2]) - ta["position_enu_m"][:2]))
-                rows.append((tag, "georef_pair_rays_vs_plan", "position", err, rng, err / max(rng, 1e-9), ""))
+                # the same centre against the middle of the cloud's extent (the truth until it had a centroid)
+                ce = np.array(tc["centre_enu_m"][:2]) - np.array(ta["position_enu_m"][:2])
+                err, rng = float(np.linalg.norm(L.centroid_enu_m[:2] - ce)), float(np.linalg.norm(ce))
+                rows.append((tag, "georef_pair_rays_vs_extent", "position", err, rng, err / max(rng, 1e-9), ""))
     except Exception as e:
         print(f"{tag:28s} location FAILED {type(e).__name__}: {e}")
         return
@@ -644,7 +644,7 @@ def run_case(rd, rows, tag, links=None):
         if tc is not None:
             true_alts[lab] = tc["base_altitude_m"]
     if true_alts:
-        for L in locate_clouds(ia, ca, true_alts, pa, utc=utc):
+        for L in locate_clouds(ia, ca, true_alts, pa, utc=utc, **sg):
             score_position(L, "georef_centroid_truebase", "georef_at_true_base", widths=True)
     for L in locs:
         tc = score_position(L, "georef_centroid", "georef_centroid", widths=True, note=f"zenith {L.zenith_deg:.0f}")
@@ -653,13 +653,13 @@ def run_case(rd, rows, tag, links=None):
         sig_b = next((c.sigma_m for c in sw.clouds if c.cloud == L.cloud), sw.sigma_m)
         for method, fn in (
             ("xor_exclusion", lambda: cloud_top_xor(ia, ib, ca, cb, pa, pb, L.diagnostics["cloud_base_altitude_m"], L.pixel,
-                                                    utc=utc, geometry="dome", cloud_base_sigma_m=sig_b)),
+                                                    utc=utc, **sg, geometry="dome", cloud_base_sigma_m=sig_b)),
             ("xor_exclusion_thesis", lambda: cloud_top_xor(ia, ib, ca, cb, pa, pb, L.diagnostics["cloud_base_altitude_m"],
-                                                           L.pixel, utc=utc, geometry="thesis")),
-            ("direct_elevation", lambda: cloud_top_direct(ia, ca, pa, L.pixel, L.distance_m, utc=utc,
+                                                           L.pixel, utc=utc, **sg, geometry="thesis")),
+            ("direct_elevation", lambda: cloud_top_direct(ia, ca, pa, L.pixel, L.distance_m, utc=utc, **sg,
                                                           cloud_base_altitude_m=L.diagnostics["cloud_base_altitude_m"],
                                                           half_width_m=0.5 * L.width_eq24_m)),
-            ("direct_elevation_plain", lambda: cloud_top_direct(ia, ca, pa, L.pixel, L.distance_m, utc=utc)),
+            ("direct_elevation_plain", lambda: cloud_top_direct(ia, ca, pa, L.pixel, L.distance_m, utc=utc, **sg)),
         ):
             try:
                 r = fn()
@@ -689,6 +689,9 @@ def main(argv=None):
                          "random<seed> (random_clouds)")
     ap.add_argument("--random", type=int, default=0, metavar="N",
                     help="add the cloud sets random1 ... randomN")
+    ap.add_argument("--segmentation", default=EstimateOptions().segmentation,
+                    help=f"the estimators' cloud segmentation (default {EstimateOptions().segmentation!r}, the "
+                         f"harness's; the estimators' own default is {DEFAULT_SEGMENTATION!r})")
     ap.add_argument("--far-edge-floor", action="store_true",
                     help="print the far-edge centre model's error with exact inputs (no render) and stop")
     a = ap.parse_args(argv)
@@ -709,7 +712,8 @@ def main(argv=None):
             for proj in a.proj:
                 rd = case_dir(out, proj, rep, a.size, a.spp, noise=not a.no_noise, clouds=name, texture=a.texture,
                               base_rounding=a.base_rounding)
-                run_case(rd, rows, f"{proj}/{rep}" if len(sets) == 1 else f"{name}:{proj}/{rep}", links)
+                run_case(rd, rows, f"{proj}/{rep}" if len(sets) == 1 else f"{name}:{proj}/{rep}", links,
+                         segmentation=a.segmentation)
     print("\nsummary (median |relative error| [95 % bootstrap interval over the clouds], max, count)")
     import collections
 

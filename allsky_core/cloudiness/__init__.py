@@ -28,7 +28,10 @@ from allsky_core.cloudiness.segmentation import (  # noqa: F401
     segment,
     segment_result,
 )
-from allsky_core.cloudiness.clearsky_fit import segment_clear_sky_fit  # noqa: F401  (registers "clear_sky_fit")
+from allsky_core.cloudiness.clearsky_fit import (  # noqa: F401  (registers "clear_sky_fit")
+    CAMERA_METHODS,
+    segment_clear_sky_fit,
+)
 from allsky_core.cloudiness.masks import (  # noqa: F401
     DEFAULT_ZENITH_MAX_DEG,
     SkyMasks,

@@ -156,3 +156,7 @@ def segment_clear_sky_fit(
 
 
 register_method("clear_sky_fit", segment_clear_sky_fit)
+
+#: Segmentation methods that need the camera (``camera=``) and take the sun position
+#: (``sun_zenith_deg``, ``sun_azimuth_deg``).
+CAMERA_METHODS = ("clear_sky_fit",)

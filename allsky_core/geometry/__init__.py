@@ -39,4 +39,4 @@ from allsky_core.geometry.georef import (  # noqa: F401
     width_eq24,
 )
 from allsky_core.geometry.cloudtop import CloudTopEstimate, cloud_top_direct, cloud_top_xor  # noqa: F401
-from allsky_core.geometry._common import baseline_enu, stations_enu  # noqa: F401
+from allsky_core.geometry._common import DEFAULT_SEGMENTATION, baseline_enu, stations_enu  # noqa: F401

@@ -21,6 +21,14 @@ from allsky_core.errors import DegenerateGeometryError, ImageShapeError, InputEr
 #: MAD -> standard deviation for a normal distribution.
 MAD_TO_SIGMA = 1.4826
 
+#: Cloud segmentation of the estimators when neither a mask nor a method is given: ``hyta``, which
+#: needs the image only. On rendered skies the camera-aware ``clear_sky_fit`` (the harness's
+#: segmentation) does better: on the geometry benchmark's volume clouds (``bench/bench_geometry.py
+#: --segmentation``) it finds 120 clouds where ``hyta`` finds 108, and the two-camera position error
+#: falls from 2.0 to 1.3 % of the range. It is not the default because it misreads the uniform
+#: analytic skies of the geometry tests (box widths 16-19 % too wide).
+DEFAULT_SEGMENTATION = "hyta"
+
 
 def as_camera(calibration_or_camera) -> Camera:
     """The :class:`Camera` of a ``Calibration`` or a plain ``Camera``."""
@@ -181,22 +189,41 @@ def sun_exclusion(camera: Camera, utc, position, radius_deg: float) -> np.ndarra
         return ang <= math.radians(radius_deg)
 
 
-def cloud_mask(image, camera: Camera, method: str = "hyta", max_zenith_deg: float | None = None,
+def cloud_mask(image, camera: Camera, method: str = DEFAULT_SEGMENTATION, max_zenith_deg: float | None = None,
                utc=None, position=None, sun_exclusion_deg: float = 20.0) -> np.ndarray:
     """Cloud pixels of an sRGB image: :func:`allsky_core.cloudiness.segment` inside the view.
 
     With ``utc`` and ``position`` the circumsolar disc of ``sun_exclusion_deg``
-    is left out (see :func:`sun_exclusion`).
+    is left out (see :func:`sun_exclusion`). A method of
+    :data:`allsky_core.cloudiness.CAMERA_METHODS` (``clear_sky_fit``) is given
+    the camera, and with ``utc`` and ``position`` the sun's position.
     """
-    from allsky_core.cloudiness import segment
+    from allsky_core.cloudiness import CAMERA_METHODS, segment
+    from allsky_core.cloudiness.masks import sun_position
 
     img = check_image(image)
     if img.dtype != np.uint8 or img.ndim != 3:
         raise ImageShapeError(f"image: cloud segmentation needs an (H, W, 3) uint8 sRGB image, got {img.shape} {img.dtype}")
+    params = {}
+    if method in CAMERA_METHODS:
+        params["camera"] = camera
+        if utc is not None and position is not None:
+            lat, lon, alt = as_position(position)
+            sp = sun_position(utc, lat, lon, alt)
+            zen, az = (sp["zenith_deg"], sp["azimuth_deg"]) if isinstance(sp, dict) else (sp[0], sp[1])
+            params.update(sun_zenith_deg=float(zen), sun_azimuth_deg=float(az))
+    valid = segmented_view(camera, max_zenith_deg, utc, position, sun_exclusion_deg)
+    return segment(img, method=method, valid_mask=valid, **params)
+
+
+def segmented_view(camera: Camera, max_zenith_deg: float | None = None, utc=None, position=None,
+                   sun_exclusion_deg: float = 20.0) -> np.ndarray:
+    """The pixels :func:`cloud_mask` segments: :func:`view_mask`, less the circumsolar disc of
+    ``sun_exclusion_deg`` when ``utc`` and ``position`` are given (:func:`sun_exclusion`)."""
     valid = view_mask(camera, max_zenith_deg)
     if utc is not None and position is not None and sun_exclusion_deg > 0:
         valid &= ~sun_exclusion(camera, utc, position, sun_exclusion_deg)
-    return segment(img, method=method, valid_mask=valid)
+    return valid
 
 
 def clean_mask(mask, radius_px: int = 1, max_hole_px: int = 64) -> np.ndarray:

@@ -45,6 +45,7 @@ import numpy as np
 
 from allsky_core.errors import BelowHorizonError, DegenerateGeometryError, InputError, NoDetectionError
 from allsky_core.geometry._common import (
+    DEFAULT_SEGMENTATION,
     as_camera,
     as_position,
     enu_to_geodetic,
@@ -182,7 +183,7 @@ def cloud_base_one_camera(
     station_altitude_m: float = 0.0,
     station: str = "A",
     cloud_mask=None,
-    segmentation: str = "hyta",
+    segmentation: str = DEFAULT_SEGMENTATION,
     tracker: str = "lk",
     max_zenith_deg: float = 80.0,
     min_pixels: int = 20,

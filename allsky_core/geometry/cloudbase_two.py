@@ -90,6 +90,7 @@ import numpy as np
 
 from allsky_core.errors import DegenerateGeometryError, InputError, NoDetectionError, NoOverlapError
 from allsky_core.geometry._common import (
+    DEFAULT_SEGMENTATION,
     baseline_enu,
     check_views,
     label_clouds,
@@ -902,7 +903,7 @@ def cloud_base_stereo_sparse(
     stations=("A", "B"),
     mask_a=None,
     mask_b=None,
-    segmentation: str = "hyta",
+    segmentation: str = DEFAULT_SEGMENTATION,
     ratio: float = 0.8,
     epipolar_threshold_px: float = 1.5,
     refine_rotation: bool = False,

@@ -93,6 +93,7 @@ from scipy import ndimage
 
 from allsky_core.errors import InputError, NoDetectionError, NoOverlapError
 from allsky_core.geometry._common import (
+    DEFAULT_SEGMENTATION,
     as_position,
     check_views,
     clean_mask,
@@ -194,7 +195,7 @@ def cloud_top_xor(
     cloud: str = "A:1",
     mask_a=None,
     mask_b=None,
-    segmentation: str = "hyta",
+    segmentation: str = DEFAULT_SEGMENTATION,
     m_per_px: float | None = None,
     extent_m: float | None = None,
     search_px: int = 6,
@@ -416,7 +417,7 @@ def cloud_top_direct(
     *,
     cloud: str = "A:1",
     mask=None,
-    segmentation: str = "hyta",
+    segmentation: str = DEFAULT_SEGMENTATION,
     distance_sigma_m: float = 0.0,
     strip_deg: float = 3.0,
     utc=None,

@@ -29,6 +29,7 @@ import numpy as np
 
 from allsky_core.errors import BelowHorizonError, ImageShapeError, InputError, NoOverlapError
 from allsky_core.geometry._common import (
+    DEFAULT_SEGMENTATION,
     as_camera,
     as_position,
     check_baselines,
@@ -39,6 +40,7 @@ from allsky_core.geometry._common import (
     label_clouds_or_raise,
     mask_or_segment,
     representative_pixel,
+    segmented_view,
     stations_enu,
     view_mask,
 )
@@ -441,7 +443,7 @@ def locate_clouds(
     *,
     station: str = "A",
     mask=None,
-    segmentation: str = "hyta",
+    segmentation: str = DEFAULT_SEGMENTATION,
     cloud_base_sigma_m: float = 0.0,
     reference=None,
     max_zenith_deg: float = 75.0,
@@ -723,6 +725,27 @@ def _centroid_ray(region, rays, camera) -> np.ndarray:
     return m / max(np.linalg.norm(m), 1e-12)
 
 
+def _seen_by_other(region, rays, station, height_m, other_camera, other_station, other_valid) -> np.ndarray:
+    """The pixels of ``region`` whose point on the plane ``up = height_m`` the other camera segments.
+
+    A cloud cut by the other view's circumsolar disc or zenith limit is cut at different places in
+    the two views; their silhouette centroids are then not the same part of the cloud.
+    """
+    d, ok = rays
+    vi, ui = np.nonzero(region & ok)
+    pts = horizontal_plane_hit(station, d[vi, ui], height_m) - other_station
+    good = np.isfinite(pts).all(axis=1)
+    pix, inside = other_camera.project(np.where(good[:, None], pts, 0.0))
+    h, w = other_valid.shape
+    u, v = np.round(pix[:, 0]), np.round(pix[:, 1])
+    inside &= good & (u >= 0) & (u < w) & (v >= 0) & (v < h)
+    keep = np.zeros(inside.shape, bool)
+    keep[inside] = other_valid[v[inside].astype(int), u[inside].astype(int)]
+    out = np.zeros_like(region)
+    out[vi[keep], ui[keep]] = True
+    return out
+
+
 def locate_clouds_pair(
     images,
     calibrations,
@@ -731,7 +754,7 @@ def locate_clouds_pair(
     *,
     stations=("A", "B"),
     masks=None,
-    segmentation: str = "hyta",
+    segmentation: str = DEFAULT_SEGMENTATION,
     cloud_base_sigma_m: float = 0.0,
     reference=None,
     max_zenith_deg: float = 75.0,
@@ -785,7 +808,11 @@ def locate_clouds_pair(
     tangent planes are closer (0.8 against 2.0 %). The centre stays on the base plane
     (its height is the base's); the triangulated point's own height is in
     the diagnostics. Where the two rays are within ``RAY_MIN_ANGLE_DEG``
-    of parallel the tangent-plane centre is kept.
+    of parallel the tangent-plane centre is kept. Where one view's
+    circumsolar disc or zenith limit cuts the cloud, the two silhouettes
+    are not the same part of it: both regions then keep only the pixels
+    whose points on the base plane and on the plane of the triangulated
+    point the other view segments too, and the rays are triangulated again.
 
     Parameters
     ----------
@@ -822,8 +849,10 @@ def locate_clouds_pair(
         ``partner_area_ratio`` and ``partner_share`` (the pairing tests),
         ``view_angle_deg`` (between the two bisectors), ``one_camera_enu_m``
         and ``tangent_enu_m`` (the tangent-plane centre); with the rays also
-        ``ray_angle_deg``, ``ray_miss_m`` and ``ray_point_up_m`` (the
-        height of the triangulated point, within the cloud).
+        ``ray_angle_deg``, ``ray_miss_m``, ``ray_point_up_m`` (the
+        height of the triangulated point, within the cloud) and
+        ``ray_trimmed_px`` (the pixels each region gave up to the other
+        view's cut).
         ``sigma_shape_along_m`` / ``sigma_shape_across_m`` are the standard
         errors of the centre along and across the line of sight: for the
         rays ``RAY_SIGMA_*`` with the miss distance (``sigma_position_m``
@@ -870,6 +899,7 @@ def locate_clouds_pair(
                             mask_name="masks[1]", **kw)
     labels = [lab0, lab1]
     rays = [c.unproject(c.lens.pixel_grid()) for c in cams]
+    valid = [segmented_view(c, max_zenith_deg, utc, p, sun_exclusion_deg) for c, p in zip(cams, positions)]
     out, n_pair = [], 0
     for loc in locs:
         k = int(loc.cloud.rsplit(":", 1)[1])
@@ -925,10 +955,24 @@ def locate_clouds_pair(
             gamma = math.acos(float(np.clip(dirs[0] @ dirs[1], -1.0, 1.0)))
             if math.degrees(gamma) >= RAY_MIN_ANGLE_DEG:
                 x, miss = triangulate_rays(st, dirs[:, None, :])
+                # Where a view's circumsolar disc or zenith limit cuts the cloud, both views keep
+                # only the part that both segment: a pixel stays if its points on the base plane
+                # and on the plane of the triangulated point both lie in the other view's segmented
+                # zone (the cut may fall at the cloud's bottom or higher up).
+                keep = [region_a, region_b]
+                for height in (h, x[0, 2]):
+                    keep = [keep[0] & _seen_by_other(region_a, rays[0], st[0], height, cams[1], st[1], valid[1]),
+                            keep[1] & _seen_by_other(region_b, rays[1], st[1], height, cams[0], st[0], valid[0])]
+                trimmed = [int(r.sum() - k.sum()) for r, k in zip((region_a, region_b), keep)]
+                if any(trimmed) and min(int(k.sum()) for k in keep) >= min_pixels:
+                    dirs = np.array([_centroid_ray(keep[0], rays[0], cams[0]),
+                                     _centroid_ray(keep[1], rays[1], cams[1])])
+                    gamma = math.acos(float(np.clip(dirs[0] @ dirs[1], -1.0, 1.0)))
+                    x, miss = triangulate_rays(st, dirs[:, None, :])
                 c = x[0, :2]
                 mode = "pair_rays"
                 ray_diag = {"ray_angle_deg": math.degrees(gamma), "ray_miss_m": float(miss[0]),
-                            "ray_point_up_m": float(x[0, 2])}
+                            "ray_point_up_m": float(x[0, 2]), "ray_trimmed_px": trimmed}
         centroid = np.array([c[0], c[1], h])
         dist, bearing, slant = distance_bearing(centroid, st[0])
         zen = math.degrees(math.atan2(dist, h - st[0, 2]))
@@ -939,8 +983,12 @@ def locate_clouds_pair(
         if mode == "pair_rays":
             m2 = 2.0 * ray_diag["ray_miss_m"]
             sig_base = 0.0
-            sig_al = math.hypot(m2, RAY_SIGMA_ALONG * w) / math.sin(gamma)
-            sig_ac = math.hypot(0.5 * m2, RAY_SIGMA_ACROSS * w)
+            # a trimmed centre is that of the part both views keep: the fraction f given up moves it
+            # from the whole cloud's by about f / (1 - f) x half the width, in any direction
+            f = max(ray_diag["ray_trimmed_px"][0] / region_a.sum(), ray_diag["ray_trimmed_px"][1] / region_b.sum())
+            sig_trim = min(f, 0.5) / (1.0 - min(f, 0.5)) * 0.5 * w
+            sig_al = math.hypot(math.hypot(m2, RAY_SIGMA_ALONG * w) / math.sin(gamma), sig_trim)
+            sig_ac = math.hypot(0.5 * m2, RAY_SIGMA_ACROSS * w, sig_trim)
         else:
             sig_base = float(cloud_base_sigma_m) * float(dist) / max(h - st[0, 2], 1e-9)
             sig_al, sig_ac = float(math.sqrt(r_hat @ cov @ r_hat)), float(math.sqrt(x_hat @ cov @ x_hat))

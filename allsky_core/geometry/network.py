@@ -25,6 +25,7 @@ import numpy as np
 
 from allsky_core.errors import InputError, NoDetectionError, NoOverlapError
 from allsky_core.geometry._common import (
+    DEFAULT_SEGMENTATION,
     as_position,
     check_baselines,
     check_station_lists,
@@ -52,7 +53,7 @@ def cloud_base_network(
     *,
     stations=None,
     masks=None,
-    segmentation: str = "hyta",
+    segmentation: str = DEFAULT_SEGMENTATION,
     ratio: float = 0.8,
     epipolar_threshold_px: float = 1.5,
     max_miss_px: float = 3.0,

@@ -99,6 +99,7 @@ import numpy as np
 
 from allsky_core.errors import InputError, NoOverlapError
 from allsky_core.geometry._common import (
+    DEFAULT_SEGMENTATION,
     as_position,
     check_baselines,
     check_station_lists,
@@ -220,7 +221,7 @@ def cloud_base_plane_sweep(
     *,
     stations=None,
     mask=None,
-    segmentation: str = "hyta",
+    segmentation: str = DEFAULT_SEGMENTATION,
     heights_m=None,
     min_height_m: float = 150.0,
     max_height_m: float = 8000.0,

@@ -21,13 +21,12 @@ import threading
 
 import numpy as np
 
+from allsky_core.cloudiness import CAMERA_METHODS  # noqa: F401  (segmentations that need the camera)
 from allsky_core.errors import InputError
 
 #: Name under which the per-frame lookup is registered as a segmentation method.
 FRAME_MASK_METHOD = "harness_frame_mask"
 
-#: Segmentation methods that need the camera and the sun position.
-CAMERA_METHODS = ("clear_sky_fit",)
 
 #: Zenith angle up to which the frame is segmented (the estimators cut tighter) [deg].
 SEGMENT_ZENITH_MAX_DEG = 85.0

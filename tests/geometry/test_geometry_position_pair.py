@@ -251,3 +251,51 @@ def test_cloud_without_partner_keeps_its_one_camera_location(elongated):
     assert modes == [("far_edge", None), ("pair_rays", "B:1")]
     alone = next(L for L in pair if L.diagnostics["partner_cloud"] is None)
     assert alone.centroid_enu_m.tolist() == pytest.approx(one[alone.cloud].centroid_enu_m.tolist())
+
+
+def test_rays_keep_the_part_both_views_segment(monkeypatch):
+    # A sphere 35 deg from A's zenith and 50 deg from B's, both views cut at 52 deg: B segments
+    # only the near part. Untrimmed, A's centroid ray (whole cloud) and B's (near part) are not
+    # the same point of the cloud; trimmed, A keeps only what B's view holds too.
+    cam = sky.camera("equidistant", 160)
+    centre = (-700.0, 0.0)
+    kw = dict(centre=centre, base_m=1000.0, a_m=200.0, b_m=200.0, height_m=200.0, half=False)
+    ia = render_ellipsoid(cam, [0.0, 0.0, 0.0], **kw)
+    ib = render_ellipsoid(cam, [500.0, 0.0, 0.0], **kw)
+    masks = (_mask(ia), _mask(ib))
+    args = ([ia, ib], [cam, cam], 1000.0, [SITE0, SITE_B])
+    whole = locate_clouds_pair(*args, masks=masks)[0]
+    trimmed = locate_clouds_pair(*args, masks=masks, max_zenith_deg=52.0)[0]
+    monkeypatch.setattr(georef, "_seen_by_other", lambda region, *a: region)
+    untrimmed = locate_clouds_pair(*args, masks=masks, max_zenith_deg=52.0)[0]
+    cut_a, cut_b = trimmed.diagnostics["ray_trimmed_px"]
+    assert cut_a > 0.05 * masks[0].sum() and cut_b == 0
+    assert whole.diagnostics["ray_trimmed_px"] == [0, 0]
+    err = {name: np.linalg.norm(loc.centroid_enu_m[:2] - centre) for name, loc in
+           (("trimmed", trimmed), ("untrimmed", untrimmed), ("whole", whole))}
+    assert err["whole"] < 0.015 * 700.0
+    # trimmed: the centroid of the part both segment (26 m off, measured; untrimmed 172 m)
+    assert err["trimmed"] < 0.05 * 700.0 < err["untrimmed"]
+    assert abs(trimmed.diagnostics["ray_point_up_m"] - 1200.0) < 200.0
+
+
+def test_camera_aware_segmentation_by_name(elongated):
+    # clear_sky_fit needs the camera and the sun; the geometry estimators pass both, so it can be
+    # named like the image-only methods (the harness's default segmentation)
+    from allsky_core.cloudiness import segment
+    from allsky_core.cloudiness.masks import sun_position
+    from allsky_core.geometry._common import cloud_mask, view_mask
+
+    cam, ia, ib, centre = elongated
+    utc = "2026-06-21T11:00:00Z"
+    m = cloud_mask(ia, cam, "clear_sky_fit", 75.0, utc, SITE0, 0.0)
+    sp = sun_position(utc, *SITE0)
+    sz, sa = (sp["zenith_deg"], sp["azimuth_deg"]) if isinstance(sp, dict) else sp[:2]
+    direct = segment(ia, method="clear_sky_fit", valid_mask=view_mask(cam, 75.0), camera=cam,
+                     sun_zenith_deg=float(sz), sun_azimuth_deg=float(sa))
+    assert np.array_equal(m, direct)
+    assert (m ^ _mask(ia)).sum() < 0.05 * _mask(ia).sum()  # mixed pixels at the edge go either way
+    by_name = locate_clouds_pair([ia, ib], [cam, cam], 1000.0, [SITE0, SITE_B], segmentation="clear_sky_fit",
+                                 utc=utc, sun_exclusion_deg=0.0)[0]
+    exact = locate_clouds_pair([ia, ib], [cam, cam], 1000.0, [SITE0, SITE_B], masks=(_mask(ia), _mask(ib)))[0]
+    assert by_name.centroid_enu_m[:2] == pytest.approx(exact.centroid_enu_m[:2], abs=0.005 * np.linalg.norm(centre))
