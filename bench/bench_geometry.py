@@ -181,20 +181,36 @@ height the base does not give).
 
 The default two-camera position (row ``georef_pair_rays``) triangulates the
 two views' silhouette-centroid rays instead, and uses neither the base nor
-the far edge. Median |error| / range [95 % bootstrap interval], 10 sets,
-tangent planes -> rays: surface 2.8 % [2.4, 3.8] -> 2.4 % [2.1, 2.8] (118
-clouds), volume 4.0 % [3.4, 4.9] -> 2.7 % [2.1, 3.3] (108), volume at
-base_rounding 0.5 4.6 % -> 3.1 % [2.7, 3.7]; along the line of sight
-1.8 % and across it 1.3-1.4 % (surface, volume), the along-track part no
-longer related to the base (rho 0.01-0.04). Its 95 % intervals (the
-``RAY_SIGMA_*`` shape terms, chosen on the bench, validation and random1-4
-sets) hold the truth for 105 of 113 surface and 84 of 96 volume clouds that
-both cameras see, along and across together (the other 5 and 12 keep their
-one-camera location, in the row's medians too). Row ``georef_pair_rays_vs_plan`` scores the same
-centres against the centroid of the true cloud's plan view
-(:func:`plan_centroids`) instead of the middle of its extent, which the
-scorer uses: 1.8 % [1.7, 2.2] (surface) and 2.0 % [1.7, 2.6] (volume); the
-two truths lie 1.4 % of the range apart on the median cloud.
+the far edge. Positions are scored against the centroid of the true cloud's
+plan view (``centroid_enu_m``, the scorer's truth; :func:`plan_centroids` for
+renders from before it was recorded); row ``georef_pair_rays_vs_extent``
+scores the same centres against the middle of the cloud's extent
+(``centre_enu_m``). Median |error| / range [95 % bootstrap interval], 10 sets,
+surface / volume clouds, with the harness's segmentation (``clear_sky_fit``,
+the default here) and with ``--segmentation hyta`` (the estimators' own
+default):
+
+============================  ===================================  ===================================
+row                           clear_sky_fit (120 / 120 clouds)     hyta (118 / 108 clouds)
+============================  ===================================  ===================================
+georef_pair_rays              1.3 % [1.0, 1.7] / 1.2 % [1.0, 1.6]  1.8 % [1.6, 2.0] / 2.0 % [1.7, 2.5]
+georef_pair_rays_vs_extent    2.1 % / 2.1 %                        2.4 % / 2.6 %
+georef_pair_tangent           3.0 % / 3.4 %                        2.9 % / 3.6 %
+georef_centroid (one camera)  3.1 % / 3.7 %                        3.6 % / 4.7 %
+============================  ===================================  ===================================
+
+Along the line of sight 1.0 % / 1.2 %, across it 0.4 % / 0.6 %
+(clear_sky_fit). Where a view's circumsolar disc or zenith limit cuts a cloud
+the rays keep the part both views segment; with ``hyta`` and its 20 deg sun
+disc, on the 9 volume clouds cut, the median falls from 7.0 to 5.3 % (3.9 %
+when only the triangulated point's plane is used, which does worse on a cloud
+cut at its bottom by the zenith limit: tests/geometry).
+Their 95 % intervals (the ``RAY_SIGMA_*`` shape terms, chosen with ``hyta``
+on the bench, validation and random1-4 sets, and the trimmed fraction) hold
+the truth for 114 of 114 surface and 115 of 115 volume clouds that both
+cameras see with ``clear_sky_fit`` (conservative there), 112 of 113 and 93 of
+96 with ``hyta``; the clouds the second camera does not see keep their
+one-camera location, in the row's medians too.
 
 Cloud top (at the plane-sweep base; median / max |relative error| of the top,
 intervals holding the truth of clouds measured; bench clouds | validation clouds):

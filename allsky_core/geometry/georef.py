@@ -706,7 +706,11 @@ PAIR_MAX_AREA_RATIO = 2.0
 # along the rays by that amount over the sine of the angle between them. Chosen, with the miss,
 # so that 95 % intervals cover the truth in 95 % of 132 clouds of ``bench/bench_geometry.py``
 # (bench, validation and random1-4 sets; 4 projections x surface/volume, true cameras): 0.955
-# along and 0.985 across there; on the 77 clouds of random5-8, held out, 0.857 and 0.922.
+# along and 0.985 across there; on the 77 clouds of random5-8, held out, 0.857 and 0.922 (scored
+# against the middle of the cloud's extent, with ``hyta``). With the trimmed-fraction term, against
+# the plan-view centroid, intervals along and across together hold the truth for 112 of 113 surface
+# and 93 of 96 volume clouds (``hyta``), and for all 114 and 115 with ``clear_sky_fit``, whose
+# smaller errors these terms overstate (not re-chosen).
 #: Centre along the line of sight, 1 sigma x sin(ray angle), per metre of cross-track width,
 #: in quadrature with twice the rays' miss distance [-].
 RAY_SIGMA_ALONG = 0.006
@@ -802,9 +806,10 @@ def locate_clouds_pair(
     range on the median volume cloud, and hardly follows the base error).
     Two views' silhouette centroids are the projections of nearly the same
     point of a compact cloud (exactly so for an ellipsoid seen from far).
-    On the geometry benchmark (10 cloud sets, 256 px, true cameras, median
-    |error| / range): volume clouds 4.0 % (tangent planes) -> 2.7 %
-    (rays), surface clouds 2.8 -> 2.4 %; on a half-ellipsoid dome the
+    On the geometry benchmark (10 cloud sets, 256 px, true cameras,
+    ``clear_sky_fit`` segmentation, median |error| from the centroid of the
+    cloud's plan view / range): volume clouds 3.4 % (tangent planes) ->
+    1.2 % (rays), surface clouds 3.0 -> 1.3 %; on a half-ellipsoid dome the
     tangent planes are closer (0.8 against 2.0 %). The centre stays on the base plane
     (its height is the base's); the triangulated point's own height is in
     the diagnostics. Where the two rays are within ``RAY_MIN_ANGLE_DEG``
@@ -899,7 +904,9 @@ def locate_clouds_pair(
                             mask_name="masks[1]", **kw)
     labels = [lab0, lab1]
     rays = [c.unproject(c.lens.pixel_grid()) for c in cams]
-    valid = [segmented_view(c, max_zenith_deg, utc, p, sun_exclusion_deg) for c, p in zip(cams, positions)]
+    # what each view segments: a given mask is taken as it is, inside the zenith limit
+    valid = [view_mask(c, max_zenith_deg) if m is not None
+             else segmented_view(c, max_zenith_deg, utc, p, sun_exclusion_deg) for c, p, m in zip(cams, positions, msk)]
     out, n_pair = [], 0
     for loc in locs:
         k = int(loc.cloud.rsplit(":", 1)[1])

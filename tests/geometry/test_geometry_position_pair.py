@@ -277,6 +277,10 @@ def test_rays_keep_the_part_both_views_segment(monkeypatch):
     # trimmed: the centroid of the part both segment (26 m off, measured; untrimmed 172 m)
     assert err["trimmed"] < 0.05 * 700.0 < err["untrimmed"]
     assert abs(trimmed.diagnostics["ray_point_up_m"] - 1200.0) < 200.0
+    # its sigma holds the trimmed fraction's shift, and the interval the truth
+    f = cut_a / masks[0].sum()
+    assert trimmed.sigma_shape_across_m >= f / (1 - f) * 0.5 * trimmed.width_eq24_m
+    assert err["trimmed"] < 1.96 * math.hypot(trimmed.sigma_shape_along_m, trimmed.sigma_shape_across_m)
 
 
 def test_camera_aware_segmentation_by_name(elongated):
