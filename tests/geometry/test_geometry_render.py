@@ -125,7 +125,7 @@ def test_position_far_edge_beats_footprint(scenes):
                 t = _truth(npz, ta, L.pixel) if L.cloud == cb_.cloud else None
                 if t is None:
                     continue
-                c = np.array(t["centre_enu_m"][:2]) - np.array(ta["position_enu_m"][:2])
+                c = np.array(t["centroid_enu_m"][:2]) - np.array(ta["position_enu_m"][:2])
                 outline.append(np.linalg.norm(L.centroid_enu_m[:2] - c) / np.linalg.norm(c))
                 rec = {(r["method"], r["quantity"]): r for r in L.records("A")}
                 for q, truth in (("cloud_distance_m", np.linalg.norm(c)), ("cloud_east_m", c[0]), ("cloud_north_m", c[1])):
@@ -138,16 +138,16 @@ def test_position_far_edge_beats_footprint(scenes):
                 t = _truth(npz, ta, L.pixel)
                 if t is None:
                     continue
-                c = np.array(t["centre_enu_m"][:2]) - np.array(ta["position_enu_m"][:2])
+                c = np.array(t["centroid_enu_m"][:2]) - np.array(ta["position_enu_m"][:2])
                 acc.append(np.linalg.norm(L.centroid_enu_m[:2] - c) / np.linalg.norm(c))
     assert len(far) >= 5
-    # measured: far edge median 2.8 % (worst 6.7 %), on the far outline's plane 2.4 % (worst 9.5 %),
-    # footprint 9.6 %; the goal, 2 %, is NOT met (before the grey-level outline and the outline
-    # plane for the widths: 5.5 % and 5.4 %)
+    # measured against the plan-view centroid (the scorer's truth): far edge median 3.2 % (worst 5.0 %), on
+    # the far outline's plane 1.6 % (worst 13.8 %), footprint 8.5 % (against the middle of the extent, before:
+    # 2.8, 2.4 and 9.6 %); one camera does not meet the 2 % goal on the far edge
     assert np.median(far) < 0.04
     assert np.median(outline) < 0.04
     assert np.median(far) < 0.7 * np.median(foot)
-    # 95 % intervals with the shape term (the base sigma alone covered 73 % on the 256 px bench): measured 16 of 18
-    # position intervals (distance, east, north of 6 clouds) and 6 of 6 widths
+    # 95 % intervals with the shape term (the base sigma alone covered 73 % on the 256 px bench): measured 18 of 18
+    # position intervals (distance, east, north of 6 clouds; 16 of 18 against the middle of the extent) and 6 of 6 widths
     assert len(covered) >= 15 and np.mean(covered) >= 0.8
     assert np.mean(width_covered) >= 0.8
