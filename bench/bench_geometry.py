@@ -521,7 +521,7 @@ def far_edge_floor(sets, base_rounding=1.0):
     return np.asarray(errs)
 
 
-def run_case(rd, rows, tag, links=None, segmentation="clear_sky_fit"):
+def run_case(rd, rows, tag, links=None, *, segmentation):
     """Run every estimator on one render directory; per-estimate rows into ``rows``.
 
     ``links``, when given, collects ``(base error, along-track error, across-track error)`` of

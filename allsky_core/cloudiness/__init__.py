@@ -30,6 +30,7 @@ from allsky_core.cloudiness.segmentation import (  # noqa: F401
 )
 from allsky_core.cloudiness.clearsky_fit import (  # noqa: F401  (registers "clear_sky_fit")
     CAMERA_METHODS,
+    camera_method_params,
     segment_clear_sky_fit,
 )
 from allsky_core.cloudiness.masks import (  # noqa: F401

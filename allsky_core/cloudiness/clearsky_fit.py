@@ -160,3 +160,18 @@ register_method("clear_sky_fit", segment_clear_sky_fit)
 #: Segmentation methods that need the camera (``camera=``) and take the sun position
 #: (``sun_zenith_deg``, ``sun_azimuth_deg``).
 CAMERA_METHODS = ("clear_sky_fit",)
+
+
+def camera_method_params(method: str, camera, utc=None, latitude_deg=None, longitude_deg=None,
+                         altitude_m: float = 0.0) -> dict:
+    """Keyword arguments ``method`` needs beside the image: for :data:`CAMERA_METHODS` the camera
+    and, given ``utc`` and the station's position, the sun's position (SPA); none for the others."""
+    if method not in CAMERA_METHODS:
+        return {}
+    params = {"camera": camera}
+    if utc is not None and latitude_deg is not None and longitude_deg is not None:
+        from allsky_core.cloudiness.masks import sun_position  # noqa: PLC0415
+
+        params["sun_zenith_deg"], params["sun_azimuth_deg"] = sun_position(utc, latitude_deg, longitude_deg,
+                                                                             altitude_m)
+    return params

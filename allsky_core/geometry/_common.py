@@ -25,7 +25,7 @@ MAD_TO_SIGMA = 1.4826
 #: needs the image only. On rendered skies the camera-aware ``clear_sky_fit`` (the harness's
 #: segmentation) does better: on the geometry benchmark's volume clouds (``bench/bench_geometry.py
 #: --segmentation``) it finds 120 clouds where ``hyta`` finds 108, and the two-camera position error
-#: falls from 2.0 to 1.3 % of the range. It is not the default because it misreads the uniform
+#: falls from 2.0 to 1.2 % of the range. It is not the default because it misreads the uniform
 #: analytic skies of the geometry tests (box widths 16-19 % too wide).
 DEFAULT_SEGMENTATION = "hyta"
 
@@ -182,9 +182,8 @@ def sun_exclusion(camera: Camera, utc, position, radius_deg: float) -> np.ndarra
     from allsky_core.cloudiness.masks import angular_distance_map, sun_position
 
     lat, lon, alt = as_position(position)
-    sp = sun_position(utc, lat, lon, alt)
-    zen, az = (sp["zenith_deg"], sp["azimuth_deg"]) if isinstance(sp, dict) else (sp[0], sp[1])
-    ang = angular_distance_map(camera, float(zen), float(az))
+    zen, az = sun_position(utc, lat, lon, alt)
+    ang = angular_distance_map(camera, zen, az)
     with np.errstate(invalid="ignore"):
         return ang <= math.radians(radius_deg)
 
@@ -198,20 +197,13 @@ def cloud_mask(image, camera: Camera, method: str = DEFAULT_SEGMENTATION, max_ze
     :data:`allsky_core.cloudiness.CAMERA_METHODS` (``clear_sky_fit``) is given
     the camera, and with ``utc`` and ``position`` the sun's position.
     """
-    from allsky_core.cloudiness import CAMERA_METHODS, segment
-    from allsky_core.cloudiness.masks import sun_position
+    from allsky_core.cloudiness import camera_method_params, segment
 
     img = check_image(image)
     if img.dtype != np.uint8 or img.ndim != 3:
         raise ImageShapeError(f"image: cloud segmentation needs an (H, W, 3) uint8 sRGB image, got {img.shape} {img.dtype}")
-    params = {}
-    if method in CAMERA_METHODS:
-        params["camera"] = camera
-        if utc is not None and position is not None:
-            lat, lon, alt = as_position(position)
-            sp = sun_position(utc, lat, lon, alt)
-            zen, az = (sp["zenith_deg"], sp["azimuth_deg"]) if isinstance(sp, dict) else (sp[0], sp[1])
-            params.update(sun_zenith_deg=float(zen), sun_azimuth_deg=float(az))
+    lat, lon, alt = as_position(position) if position is not None else (None, None, 0.0)
+    params = camera_method_params(method, camera, utc, lat, lon, alt)
     valid = segmented_view(camera, max_zenith_deg, utc, position, sun_exclusion_deg)
     return segment(img, method=method, valid_mask=valid, **params)
 

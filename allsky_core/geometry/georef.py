@@ -970,7 +970,8 @@ def locate_clouds_pair(
                 for height in (h, x[0, 2]):
                     keep = [keep[0] & _seen_by_other(region_a, rays[0], st[0], height, cams[1], st[1], valid[1]),
                             keep[1] & _seen_by_other(region_b, rays[1], st[1], height, cams[0], st[0], valid[0])]
-                trimmed = [int(r.sum() - k.sum()) for r, k in zip((region_a, region_b), keep)]
+                sizes = [int(region_a.sum()), int(region_b.sum())]
+                trimmed = [n - int(k.sum()) for n, k in zip(sizes, keep)]
                 if any(trimmed) and min(int(k.sum()) for k in keep) >= min_pixels:
                     dirs = np.array([_centroid_ray(keep[0], rays[0], cams[0]),
                                      _centroid_ray(keep[1], rays[1], cams[1])])
@@ -978,6 +979,7 @@ def locate_clouds_pair(
                     x, miss = triangulate_rays(st, dirs[:, None, :])
                 c = x[0, :2]
                 mode = "pair_rays"
+                trim_frac = max(t / n for t, n in zip(trimmed, sizes))
                 ray_diag = {"ray_angle_deg": math.degrees(gamma), "ray_miss_m": float(miss[0]),
                             "ray_point_up_m": float(x[0, 2]), "ray_trimmed_px": trimmed}
         centroid = np.array([c[0], c[1], h])
@@ -992,8 +994,8 @@ def locate_clouds_pair(
             sig_base = 0.0
             # a trimmed centre is that of the part both views keep: the fraction f given up moves it
             # from the whole cloud's by about f / (1 - f) x half the width, in any direction
-            f = max(ray_diag["ray_trimmed_px"][0] / region_a.sum(), ray_diag["ray_trimmed_px"][1] / region_b.sum())
-            sig_trim = min(f, 0.5) / (1.0 - min(f, 0.5)) * 0.5 * w
+            f = min(trim_frac, 0.5)
+            sig_trim = f / (1.0 - f) * 0.5 * w
             sig_al = math.hypot(math.hypot(m2, RAY_SIGMA_ALONG * w) / math.sin(gamma), sig_trim)
             sig_ac = math.hypot(0.5 * m2, RAY_SIGMA_ACROSS * w, sig_trim)
         else:

@@ -648,7 +648,8 @@ FALLBACK_SEGMENTATION = "hyta"
 
 def _segment_station(ctx: Context, st) -> None:
     """Segment every frame of a station once with the main method; register the masks."""
-    from synth.harness.masks import CAMERA_METHODS, segment_frame  # noqa: PLC0415
+    from allsky_core.cloudiness import CAMERA_METHODS  # noqa: PLC0415
+    from synth.harness.masks import segment_frame  # noqa: PLC0415
 
     method = ctx.main_segmentation
     cam = ctx.camera(st.name)
@@ -671,7 +672,7 @@ def run_segmentation(ctx: Context) -> None:
             _segment_station(ctx, st)
         except Exception as exc:  # noqa: BLE001 (recorded, never dropped)
             ctx.records.append(failed("segmentation", ctx.main_segmentation, st.name, exc))
-            from synth.harness.masks import CAMERA_METHODS  # noqa: PLC0415
+            from allsky_core.cloudiness import CAMERA_METHODS  # noqa: PLC0415
 
             if ctx.main_segmentation in CAMERA_METHODS:
                 ctx.seg_names[st.name] = FALLBACK_SEGMENTATION

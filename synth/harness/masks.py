@@ -21,7 +21,6 @@ import threading
 
 import numpy as np
 
-from allsky_core.cloudiness import CAMERA_METHODS  # noqa: F401  (segmentations that need the camera)
 from allsky_core.errors import InputError
 
 #: Name under which the per-frame lookup is registered as a segmentation method.
@@ -95,19 +94,13 @@ def segment_frame(image, camera, method: str, *, utc=None, latitude_deg=None, lo
     zenith_max_deg : float
         Pixels beyond this zenith angle are not classified [deg].
     """
-    from allsky_core.cloudiness import segment, sun_position  # noqa: PLC0415
+    from allsky_core.cloudiness import camera_method_params, segment  # noqa: PLC0415
 
     cam = getattr(camera, "camera", camera)
     zen, _ = cam.zenith_azimuth_maps()
     with np.errstate(invalid="ignore"):
         valid = np.isfinite(zen) & (np.degrees(zen) < zenith_max_deg)
-    params = {}
-    if method in CAMERA_METHODS:
-        params["camera"] = cam
-        if utc is not None and latitude_deg is not None and longitude_deg is not None:
-            sp = sun_position(utc, latitude_deg, longitude_deg, altitude_m)
-            sz, sa = (sp["zenith_deg"], sp["azimuth_deg"]) if isinstance(sp, dict) else (sp[0], sp[1])
-            params.update(sun_zenith_deg=float(sz), sun_azimuth_deg=float(sa))
+    params = camera_method_params(method, cam, utc, latitude_deg, longitude_deg, altitude_m)
     return np.asarray(segment(image, method=method, valid_mask=valid, **params), bool)
 
 

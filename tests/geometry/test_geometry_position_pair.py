@@ -293,8 +293,7 @@ def test_camera_aware_segmentation_by_name(elongated):
     cam, ia, ib, centre = elongated
     utc = "2026-06-21T11:00:00Z"
     m = cloud_mask(ia, cam, "clear_sky_fit", 75.0, utc, SITE0, 0.0)
-    sp = sun_position(utc, *SITE0)
-    sz, sa = (sp["zenith_deg"], sp["azimuth_deg"]) if isinstance(sp, dict) else sp[:2]
+    sz, sa = sun_position(utc, *SITE0)
     direct = segment(ia, method="clear_sky_fit", valid_mask=view_mask(cam, 75.0), camera=cam,
                      sun_zenith_deg=float(sz), sun_azimuth_deg=float(sa))
     assert np.array_equal(m, direct)
