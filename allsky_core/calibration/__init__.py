@@ -15,6 +15,8 @@ Pure numpy / scipy / OpenCV (pvlib for the sun's position). Public API:
   :func:`circle_above_horizon` (the image circle from the rim points with sky inside them).
 * :func:`zenith_azimuth_maps`, :func:`zenith_sigma_map`.
 * :func:`thesis_calibration`, :class:`ThesisCalibration` - the thesis's method, for bias studies.
+* :func:`heading_from_partner` - a station's heading from a partner station's view of the same
+  clouds (the spherical epipolar constraint), when the sun is hidden.
 """
 
 from allsky_core.calibration.auto import auto_calibrate  # noqa: F401
@@ -43,6 +45,7 @@ from allsky_core.calibration.model import (  # noqa: F401
     select_projection,
 )
 from allsky_core.calibration.opencv import kannala_brandt_opencv, project_points_opencv  # noqa: F401
+from allsky_core.calibration.relative import PartnerHeading, heading_from_partner  # noqa: F401
 from allsky_core.calibration.result import Calibration, calibration_from_fit  # noqa: F401
 from allsky_core.calibration.sun import (  # noqa: F401
     SunDetection,

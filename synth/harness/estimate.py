@@ -12,7 +12,10 @@ Estimators, in order (each one that fails on this scene becomes a record with
    other frames as ``extra_frames``, or the thesis's method with ``method = "thesis"``); a sun
    heading that contradicts the compass reading of the north-up mount is recorded as
    ``<method>_sun_rejected`` (and scored) and the other estimators get the compass mount
-   (:func:`compass_gate`);
+   (:func:`compass_gate`); a station whose heading fell back on the compass (sun hidden or
+   rejected) then takes it from a partner station with a sun heading, through the epipolar
+   constraint on their matched clouds (``allsky_core.calibration.relative``, method
+   ``<m>+partner``; the compass heading stays as ``<m>+compass_replaced``; ``auto`` only);
 2. one segmentation per frame (default ``clear_sky_fit``, with the camera and the SPA sun),
    shared by every estimator below (:mod:`synth.harness.masks`);
 3. cloud base from two cameras, per station pair (``allsky_core.geometry``);
@@ -602,6 +605,13 @@ def _calibrate_station(ctx: Context, st) -> list:
         cal = gated
         method = method if method.endswith("+compass") else f"{method}+compass"
     ctx.calibrations[st.name] = cal
+    return _calibration_records(st, cal, method) + rejected
+
+
+def _calibration_records(st, cal, method: str) -> list:
+    """The records of a station's (auto or level) calibration: camera quantities and the zenith map."""
+    from synth.harness.records import camera_quantities  # noqa: PLC0415
+
     cam = getattr(cal, "camera", cal)
     q = camera_quantities(cam)
     diag = {"projection": cam.lens.projection, "fov_deg": cam.lens.fov_deg, "f_px": cam.lens.f_px,
@@ -622,7 +632,7 @@ def _calibrate_station(ctx: Context, st) -> list:
            "horizon_radius_px": None if s_f is None else s_f * g90,
            "heading_deg": sd("heading_deg"), "tilt_deg": _tilt_sigma(cal, cam.mount)}
     return [record("calibration", method, k, st.name, v, sig[k], diagnostics=diag) for k, v in q.items()
-            if v is not None] + zenith_map_records(method, st.name, cam, s_f, calibration=cal) + rejected
+            if v is not None] + zenith_map_records(method, st.name, cam, s_f, calibration=cal)
 
 
 def run_calibration(ctx: Context) -> None:
@@ -630,6 +640,57 @@ def run_calibration(ctx: Context) -> None:
         recs = _guard(ctx, "calibration", ctx.options.method, st.name, lambda st=st: _calibrate_station(ctx, st))
         if recs is None:
             ctx.failures[st.name] = ctx.records[-1]["reason"]
+
+
+def _heading_source(cal) -> str:
+    return str((getattr(cal, "diagnostics", {}) or {}).get("heading_source", ""))
+
+
+def _partner_heading(ctx: Context, st) -> list:
+    """Replace a compass heading by one from a partner station's view (``allsky_core.calibration.relative``).
+
+    The partner is the first other station whose heading came from the sun and whose first frame
+    was taken at the same time. The station's calibration records (method ``<m>+compass``) are
+    replaced by the new calibration's (``<m>+partner``); its compass heading stays as a record of
+    method ``<m>+compass_replaced``, so that the report scores both.
+    """
+    from allsky_core.calibration.relative import heading_from_partner  # noqa: PLC0415
+
+    cal = ctx.calibrations[st.name]
+    partner = next((o for o in ctx.obs.stations if o.name != st.name and o.name in ctx.calibrations
+                    and _heading_source(ctx.calibrations[o.name]).startswith("sun")
+                    and o.frames[0].utc == st.frames[0].utc), None)
+    if partner is None:
+        raise NoDetectionError(f"station {st.name}: no station with a sun heading imaged the sky at "
+                               f"{st.frames[0].utc}; the compass heading stays")
+    res = heading_from_partner(st.frames[0].image, cal, partner.frames[0].image, ctx.calibrations[partner.name],
+                               _position(st), _position(partner), segmentation=ctx.main_segmentation,
+                               utc=st.frames[0].utc, sun_exclusion_deg=ctx.options.sun_exclusion_deg,
+                               partner_name=partner.name)
+    old = [r for r in ctx.records if r["estimator"] == "calibration" and r["station"] == st.name
+           and str(r["method"]).endswith("+compass")]
+    base = str(old[0]["method"])[: -len("+compass")] if old else ctx.options.method
+    ctx.records[:] = [r for r in ctx.records if not any(r is o for o in old)]
+    replaced = [dict(r, method=f"{base}+compass_replaced") for r in old if r["quantity"] == "heading_deg"]
+    ctx.calibrations[st.name] = res.calibration
+    recs = _calibration_records(st, res.calibration, f"{base}+partner")
+    for r in recs:
+        if r["quantity"] == "heading_deg":
+            r["diagnostics"] = dict(r.get("diagnostics") or {}, partner=partner.name, turn_deg=res.turn_deg,
+                                    sigma_turn_deg=res.sigma_turn_deg, **res.diagnostics)
+    return recs + replaced
+
+
+def run_partner_heading(ctx: Context) -> None:
+    """Stations whose heading fell back on the compass take it from a partner's view instead (``auto`` only)."""
+    if ctx.options.method != "auto":
+        return
+    for st in ctx.obs.stations:
+        cal = ctx.calibrations.get(st.name)
+        if cal is None or not _heading_source(cal).startswith("compass"):
+            continue
+        _guard(ctx, "calibration", f"{ctx.options.method}+partner", st.name,
+               lambda st=st: _partner_heading(ctx, st), quantity="heading_deg")
 
 
 # -- 2. cloudiness -------------------------------------------------------------------
@@ -1286,6 +1347,7 @@ def run_cloud_top(ctx: Context) -> None:
 #: The pipeline, in order. Each entry: (name, function(ctx)).
 PIPELINE = [
     ("calibration", run_calibration),
+    ("partner_heading", run_partner_heading),
     ("segmentation", run_segmentation),
     ("cloud_base_two_camera", run_cloud_base_two_camera),
     ("cloud_base_one_camera", run_cloud_base_one_camera),

@@ -47,12 +47,14 @@ def _varies(df, col) -> bool:
 
 def _panel_label(df):
     """Panel key of a record: ``estimator/method``; a calibration record of the case's own preset
-    (``auto``, ``auto+compass``, ``level``, ...) is plain ``calibration`` when the study varies the
+    (``auto``, ``auto+compass``, ``auto+partner``, ``level``, ...) is plain ``calibration`` when the study varies the
     preset, so that the presets' calibration errors share a panel, one line each."""
     em = _label(df)
     if _varies(df, "preset"):
+        preset = df["preset"].astype(str)
         own = (df["estimator"] == "calibration") & ((df["method"] == df["preset"])
-                                                   | (df["method"] == df["preset"].astype(str) + "+compass"))
+                                                   | (df["method"] == preset + "+compass")
+                                                   | (df["method"] == preset + "+partner"))
         em = em.where(~own, "calibration")
     return em
 

@@ -1,0 +1,93 @@
+"""A station's heading from its partner's view: error and interval coverage on rendered pairs.
+
+On the render directories of ``bench/bench_geometry.py`` (stations A and B 500 m apart
+east-west, three cumulus, four projections, surface and volume clouds, several cloud sets) it
+gives station B a wrong starting heading (the compass reading of a mount turned by
+``--offsets`` degrees), calls :func:`allsky_core.calibration.relative.heading_from_partner` with
+A's true camera as the partner, and prints per case the heading error and its 1-sigma (the turn's
+sigma; A's heading is exact here), then per representation the median |error|, the largest, and
+how often the truth lies within 1.96 sigma. B's lens and tilt are the truth's: this measures the
+heading step alone.
+
+Run ``.venv/bin/python bench/bench_partner_heading.py --out DIR [--clouds bench validation]
+[--random N] [--offsets 3 -2] [--segmentation clear_sky_fit]`` (DIR as for ``bench_geometry.py``;
+missing renders are made; about 3 s per heading).
+
+Last measured (256 px, 16 spp, noise; bench, validation and random1-8 sets; offsets +3 and -2 deg;
+``clear_sky_fit``; 80 cases per representation)::
+
+    surface  median 0.089 [0.073, 0.118] deg, max 0.364, signed median -0.058; within 1.96 sigma 80/80; failed 0/80; median sigma 0.220
+    volume   median 0.094 [0.065, 0.126] deg, max 0.474, signed median -0.014; within 1.96 sigma 80/80; failed 0/80; median sigma 0.249
+
+A pixel of these images spans about 0.74 deg: the heading is found to an eighth of a pixel.
+"""
+
+from __future__ import annotations
+
+import argparse
+import math
+import pathlib
+import sys
+import time
+
+import numpy as np
+
+sys.path.insert(0, str(pathlib.Path(__file__).resolve().parent))
+
+import bench_geometry as bg  # noqa: E402
+from allsky_core import Camera  # noqa: E402
+from allsky_core.calibration.relative import _turned_camera, heading_from_partner  # noqa: E402
+from synth.harness.report import median_interval  # noqa: E402
+
+
+def main(argv=None):
+    ap = argparse.ArgumentParser()
+    ap.add_argument("--out", required=True)
+    ap.add_argument("--clouds", nargs="*", default=["bench", "validation"])
+    ap.add_argument("--random", type=int, default=0)
+    ap.add_argument("--proj", nargs="*", default=["equidistant", "equisolid", "orthographic", "stereographic"])
+    ap.add_argument("--rep", nargs="*", default=["surface", "volume"])
+    ap.add_argument("--offsets", nargs="*", type=float, default=[3.0, -2.0])
+    ap.add_argument("--segmentation", default="clear_sky_fit")
+    a = ap.parse_args(argv)
+    sets = list(a.clouds) + [f"random{i}" for i in range(1, a.random + 1)]
+    rows = []
+    for name in sets:
+        for rep in a.rep:
+            for proj in a.proj:
+                rd = bg.case_dir(a.out, proj, rep, 256, 16, clouds=name)
+                oa, ta, ia, _ = bg.load_station(rd, "A")
+                ob, tb, ib, _ = bg.load_station(rd, "B")
+                ca, cb = Camera.from_dict(ta["camera"]), Camera.from_dict(tb["camera"])
+                for off in a.offsets:
+                    start = _turned_camera(cb, -off)
+                    t = time.perf_counter()
+                    try:
+                        r = heading_from_partner(ib, start, ia, ca, ob["position"], oa["position"],
+                                                 segmentation=a.segmentation, utc=oa["frames"][0]["utc"])
+                    except Exception as e:  # report, do not hide
+                        print(f"{name}:{proj}/{rep} offset {off:+g}: FAILED {type(e).__name__}: {e}", flush=True)
+                        rows.append((rep, off, math.nan, math.nan))
+                        continue
+                    err = (r.heading_deg - cb.mount.heading_deg + 180.0) % 360.0 - 180.0
+                    rows.append((rep, off, err, r.sigma_turn_deg))
+                    print(f"{name}:{proj}/{rep} offset {off:+g}: error {err:+.3f} deg, sigma {r.sigma_turn_deg:.3f}, "
+                          f"{r.diagnostics['n_inliers']} inliers, {len(r.diagnostics['rounds'])} rounds, "
+                          f"{time.perf_counter() - t:.1f} s", flush=True)
+    print("\nsummary: |heading error| median [95 % bootstrap], max; truth within 1.96 sigma; failures")
+    for rep in a.rep:
+        e = np.array([x[2] for x in rows if x[0] == rep], float)
+        s = np.array([x[3] for x in rows if x[0] == rep], float)
+        ok = np.isfinite(e)
+        if not ok.any():
+            print(f"{rep:8s} no heading")
+            continue
+        med, lo, hi = median_interval(np.abs(e[ok]))
+        cover = int(np.sum(np.abs(e[ok]) <= 1.96 * s[ok]))
+        print(f"{rep:8s} median {med:.3f} [{lo:.3f}, {hi:.3f}] deg, max {np.max(np.abs(e[ok])):.3f}, "
+              f"signed median {np.median(e[ok]):+.3f}; within 1.96 sigma {cover}/{ok.sum()}; "
+              f"failed {int((~ok).sum())}/{e.size}; median sigma {np.median(s[ok]):.3f}")
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,92 @@
+"""The pipeline's partner-heading step: a station whose heading fell back on the compass takes it
+from a partner station with a sun heading (analytic box clouds, no Mitsuba)."""
+
+import sys
+from pathlib import Path
+
+import numpy as np
+import pymap3d
+import pytest
+
+sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "geometry"))
+sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "calibration"))
+
+import geometry_skysim as sky  # noqa: E402
+from test_calibration_partner import B_ENU, SITE, TRUE_HEADING_B, boxes, compass_calibration  # noqa: E402
+
+from synth.harness import estimate as E  # noqa: E402
+from synth.harness.observation import FrameObservation, SceneObservation, StationObservation  # noqa: E402
+
+UTC = "2026-06-21T11:00:00Z"
+
+
+def station(name, enu, image):
+    lat, lon, alt = pymap3d.enu2geodetic(*enu, *SITE)
+    spec = {"projection": "equidistant", "fov_deg": 180.0, "width": 256, "height": 256}
+    return StationObservation(name, float(lat), float(lon), float(alt), spec, None,
+                              (FrameObservation(0, UTC, "frame_000.png", image),))
+
+
+def sun_calibration(cam):
+    cal = compass_calibration(cam, sigma_deg=0.1)
+    return E.dataclasses.replace(cal, diagnostics={"heading_source": "sun"})
+
+
+@pytest.fixture(scope="module")
+def scene():
+    cam_a = sky.camera("equidistant", 256)
+    bx = boxes()
+    img_a = sky.render_boxes(cam_a, [0, 0, 0], bx, ss=2)
+    img_b = sky.render_boxes(sky.camera("equidistant", 256, heading_deg=TRUE_HEADING_B), B_ENU, bx, ss=2)
+    obs = SceneObservation("boxes", (station("A", (0.0, 0.0, 0.0), img_a), station("B", tuple(B_ENU), img_b)))
+    return obs, cam_a
+
+
+def context(obs, cam_a, b_source="compass (sun not used: hidden)", a_source="sun"):
+    ctx = E.Context(obs=obs, options=E.EstimateOptions(segmentation="hyta"), positions_enu_m=obs.positions_enu_m())
+    cal_a = E.dataclasses.replace(sun_calibration(cam_a), diagnostics={"heading_source": a_source})
+    cal_b = E.dataclasses.replace(compass_calibration(sky.camera("equidistant", 256)),
+                                  diagnostics={"heading_source": b_source})
+    ctx.calibrations = {"A": cal_a, "B": cal_b}
+    for name, cal, method in (("A", cal_a, "auto"), ("B", cal_b, "auto+compass")):
+        ctx.records.extend(E._calibration_records(obs.station(name), cal, method))
+    return ctx
+
+
+def test_a_compass_station_takes_its_heading_from_the_sun_station(scene):
+    obs, cam_a = scene
+    ctx = context(obs, cam_a)
+    n_a = sum(r["station"] == "A" for r in ctx.records)
+    E.run_partner_heading(ctx)
+    cal_b = ctx.calibrations["B"]
+    assert abs(cal_b.camera.mount.heading_deg - TRUE_HEADING_B) < 0.15
+    assert cal_b.diagnostics["heading_source"].startswith("partner A")
+    methods = {r["method"] for r in ctx.records if r["station"] == "B"}
+    assert methods == {"auto+partner", "auto+compass_replaced"}
+    head = {r["method"]: r for r in ctx.records if r["station"] == "B" and r["quantity"] == "heading_deg"}
+    assert head["auto+compass_replaced"]["estimate"] == pytest.approx(0.0)
+    assert head["auto+partner"]["estimate"] == pytest.approx(cal_b.camera.mount.heading_deg)
+    assert head["auto+partner"]["sigma"] >= 0.1  # A's heading sigma passes on
+    assert head["auto+partner"]["diagnostics"]["partner"] == "A"
+    assert sum(r["station"] == "A" for r in ctx.records) == n_a  # the partner is untouched
+
+
+def test_without_a_sun_station_the_compass_stays_and_says_why(scene):
+    obs, cam_a = scene
+    ctx = context(obs, cam_a, a_source="compass (sun not used: hidden)")
+    E.run_partner_heading(ctx)
+    assert ctx.calibrations["B"].camera.mount.heading_deg == pytest.approx(0.0)
+    failed = [r for r in ctx.records if r["method"] == "auto+partner"]
+    assert {r["station"] for r in failed} == {"A", "B"}
+    assert all(r["status"] == "failed" and "no station with a sun heading" in r["reason"] for r in failed)
+    assert any(r["method"] == "auto+compass" and r["station"] == "B" for r in ctx.records)
+
+
+def test_the_other_presets_keep_the_compass(scene):
+    obs, cam_a = scene
+    ctx = context(obs, cam_a)
+    ctx.options = E.EstimateOptions(method="level")
+    before = list(ctx.records)
+    E.run_partner_heading(ctx)
+    assert ctx.records == before
+    assert np.isclose(ctx.calibrations["B"].camera.mount.heading_deg, 0.0)
