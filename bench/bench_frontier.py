@@ -87,7 +87,7 @@ import numpy as np
 sys.path.insert(0, str(pathlib.Path(__file__).resolve().parent))
 
 import bench_geometry as bg  # noqa: E402
-from synth.clouds import cumulus_mesh  # noqa: E402
+from synth.clouds import DEFAULT_BASE_ROUNDING, cumulus_mesh  # noqa: E402
 
 #: Frontier tolerance: |n . ray| below this for both rays [-].
 EPS = 0.06
@@ -122,7 +122,7 @@ def shape_figures(g):
     return base_d / g.width_m, (0.5 * (edges[k] + edges[k + 1]) - g.base_z_m) / (g.top_z_m - g.base_z_m)
 
 
-def frontier_heights(cloud, v, eps=EPS, base_rounding=1.0):
+def frontier_heights(cloud, v, eps=EPS, base_rounding=DEFAULT_BASE_ROUNDING):
     """Lowest frontier height of every pair of views, relative to the base height above the first view.
 
     Returns a dict ``"<view><view>" -> relative height`` (NaN where a pair has no frontier vertex) [-].
@@ -198,7 +198,7 @@ def main(argv=None):
     import argparse
 
     ap = argparse.ArgumentParser()
-    ap.add_argument("--base-rounding", type=float, nargs="*", default=[1.0],
+    ap.add_argument("--base-rounding", type=float, nargs="*", default=[DEFAULT_BASE_ROUNDING],
                     help="the clouds' base_rounding (synth.clouds.cloud_shape), one run per value")
     ap.add_argument("--random", type=int, default=0, metavar="N",
                     help="add bench_geometry's random cloud sets random1 ... randomN")

@@ -332,6 +332,7 @@ from allsky_core.geometry import (  # noqa: E402
 )
 from allsky_core.geometry.georef import locate_clouds_pair  # noqa: E402
 from allsky_core.geometry import DEFAULT_SEGMENTATION  # noqa: E402
+from synth.clouds import DEFAULT_BASE_ROUNDING  # noqa: E402
 from synth.harness.estimate import EstimateOptions  # noqa: E402
 from synth.harness.report import median_interval  # noqa: E402
 from synth.io import read_image  # noqa: E402
@@ -400,7 +401,8 @@ def cloud_set(name: str) -> list[dict]:
     raise ValueError(f"cloud set: expected 'bench', 'validation' or 'random<seed>', got {name!r}")
 
 
-def scene_dict(projection, representation, size, spp, noise=True, clouds=None, texture=0.0, base_rounding=1.0):
+def scene_dict(projection, representation, size, spp, noise=True, clouds=None, texture=0.0,
+               base_rounding=DEFAULT_BASE_ROUNDING):
     from synth.scene import read_scene_dict
 
     d, _ = read_scene_dict("test_pair")
@@ -420,13 +422,16 @@ def scene_dict(projection, representation, size, spp, noise=True, clouds=None, t
 
 
 def case_dir(out, projection, representation, size, spp, *, noise=True, clouds="bench", texture=0.0,
-             base_rounding=1.0):
-    """The render folder of one case under ``out``, rendered (:func:`scene_dict`) when it is missing."""
+             base_rounding=DEFAULT_BASE_ROUNDING):
+    """The render folder of one case under ``out``, rendered (:func:`scene_dict`) when it is missing.
+
+    Its name always carries the rounding (``_br0.5``), so a cache made under another default is not
+    taken for this one.
+    """
     out = pathlib.Path(out)
     suffix = {"bench": "", "validation": "_val"}.get(clouds, f"_{clouds}")
     rd = out / (f"{projection}_{representation}_{size}_{spp}{'' if noise else '_nonoise'}"
-                f"{suffix}{f'_tex{texture:g}' if texture else ''}"
-                f"{f'_br{base_rounding:g}' if base_rounding != 1.0 else ''}")
+                f"{suffix}{f'_tex{texture:g}' if texture else ''}_br{base_rounding:g}")
     if not (rd / "B" / "observation.json").exists():
         from synth.render import render_scene
         from synth.scene import load_scene
@@ -496,7 +501,7 @@ def plan_centroids(rd) -> dict:
     return {g.id: np.array(g.plan_centroid_m) for g in build_cloud_geometry(scene, resolve_clouds(scene))}
 
 
-def far_edge_floor(sets, base_rounding=1.0):
+def far_edge_floor(sets, base_rounding=DEFAULT_BASE_ROUNDING):
     """Error of the far-edge centre model with exact inputs, relative to the range from station A [-].
 
     For every cloud of the sets, the true mesh's plan view seen from A: its far edge along the line
@@ -695,8 +700,9 @@ def main(argv=None):
     ap.add_argument("--size", type=int, default=256)
     ap.add_argument("--texture", type=float, default=0.0,
                     help="render.cloud_texture of the surface clouds (0: uniform skin)")
-    ap.add_argument("--base-rounding", type=float, default=1.0,
-                    help="the clouds' base_rounding (1: the generator's undercut lower edge, 0: right-angled)")
+    ap.add_argument("--base-rounding", type=float, default=DEFAULT_BASE_ROUNDING,
+                    help=f"the clouds' base_rounding (default {DEFAULT_BASE_ROUNDING:g}, the generator's; "
+                         "1: undercut lower edge, 0: right-angled)")
     ap.add_argument("--proj", nargs="*", default=["equidistant", "equisolid", "orthographic", "stereographic"])
     ap.add_argument("--rep", nargs="*", default=["surface", "volume"])
     ap.add_argument("--no-noise", action="store_true", help="sensor noise off")

@@ -29,6 +29,12 @@ MESH_RESOLUTION = 56
 #: Normalised thickness of the soft edge of the density [-].
 EDGE_SOFTNESS = 0.08
 
+#: Default rounding of a cumulus's lower edge (:func:`cloud_shape`) [-]. At 0.5 the flat base
+#: spans 0.86-0.92 of the width (rms diameter) and the sides meet it steeply, as the WMO Cloud
+#: Atlas's "nearly horizontal" cumulus base; 1 is the undercut extreme (flat base 0.39-0.76 of
+#: the width, the cloud overhanging it all round), 0 the square one (the cloud widest at its base).
+DEFAULT_BASE_ROUNDING = 0.5
+
 
 class CloudError(InputError):
     """A cloud or cloud field cannot be built as asked."""
@@ -47,7 +53,7 @@ class CloudShape:
     smooth: float = 0.06
 
 
-def cloud_shape(seed: int, base_rounding: float = 1.0) -> CloudShape:
+def cloud_shape(seed: int, base_rounding: float = DEFAULT_BASE_ROUNDING) -> CloudShape:
     """Random sphere set of a cumulus (deterministic for a seed).
 
     Parameters
@@ -65,8 +71,11 @@ def cloud_shape(seed: int, base_rounding: float = 1.0) -> CloudShape:
         base, and the flat base is 90-92 % of the plan view. The WMO
         International Cloud Atlas (WMO-No. 407, II.2.3.1) describes the cumulus
         base as "relatively dark and nearly horizontal": 1 is the undercut
-        extreme of that. The turrets and the random draws do not depend on
-        it, so a seed keeps its plan view.
+        extreme of that. The default, :data:`DEFAULT_BASE_ROUNDING` (0.5), lies
+        between: the flat base is 74-80 % of the plan view (seeds 1, 2, 3, 14)
+        and its rms diameter 0.86-0.92 of the width (0.39-0.76 at 1), the widest
+        extent 14-29 % of the thickness above the base (``bench/bench_frontier.py``). The turrets and the random draws do not
+        depend on it, so a seed keeps its plan view.
     """
     if not 0.0 <= base_rounding <= 1.0:
         raise CloudError(f"base_rounding: expected a fraction in [0, 1], got {base_rounding!r}")
@@ -195,7 +204,7 @@ def cumulus_mesh(
     seed: int = 0,
     cloud_id: int = 1,
     resolution: int = MESH_RESOLUTION,
-    base_rounding: float = 1.0,
+    base_rounding: float = DEFAULT_BASE_ROUNDING,
 ) -> CloudGeometry:
     """A watertight cumulus mesh with a flat base at ``base_z_m``.
 
@@ -215,7 +224,7 @@ def cumulus_mesh(
         Marching-cubes cells across the cloud [-].
     base_rounding : float
         Rounding of the lower edge, 0 (sides meet the base at right angles) to
-        1 (undercut, the default); see :func:`cloud_shape` [-].
+        1 (undercut); :data:`DEFAULT_BASE_ROUNDING` by default; see :func:`cloud_shape` [-].
 
     Returns
     -------

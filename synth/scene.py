@@ -25,7 +25,7 @@ Schema (TOML tables; every key optional unless marked *required*)
     auto_exposure_percentile, full_well_e, read_noise_e, gain_e_per_dn, noise, noise_seed,
     bloom, vignetting, format png/jpeg, jpeg_quality, ...)
 ``[[clouds]]`` ``type = "cumulus"``: centre_enu_m = [e, n] or latitude_deg/longitude_deg,
-    base_altitude_m*, top_altitude_m*, width_m*, seed, base_rounding (0-1), representation;
+    base_altitude_m*, top_altitude_m*, width_m*, seed, base_rounding (0-1, default 0.5), representation;
     ``type = "field"``: count or cloud_fraction, base_altitude_m = [lo, hi],
     thickness_m = [lo, hi] (default [500, 1500]) or top_altitude_m = [lo, hi], width_m = [lo, hi], extent_m, centre_enu_m, gap_m, seed, base_rounding, representation
 ``[wind]`` speed_mps*, direction_deg* (meteorological: where it blows from)
@@ -51,6 +51,7 @@ from pydantic import BaseModel, ConfigDict, Field, ValidationError, field_valida
 from allsky_core.camera import Camera, Mount, enu_from_zenith_azimuth
 from allsky_core.errors import InputError
 from allsky_core.lens import FISHEYE_FOV_RANGE_DEG, PROJECTIONS, Lens
+from synth.clouds import DEFAULT_BASE_ROUNDING
 from synth.response import ResponseSettings
 from synth.sun import solar_position
 
@@ -284,8 +285,8 @@ class Cumulus(_Model):
     width_m: float = Field(gt=10.0, le=20000.0)
     seed: int = Field(0, ge=0)
     #: rounding of the lower edge: 1 undercut (the widest extent above the base), 0 sides meeting the flat base
-    #: at right angles (synth.clouds.cloud_shape)
-    base_rounding: float = Field(1.0, ge=0.0, le=1.0)
+    #: at right angles (synth.clouds.cloud_shape; default synth.clouds.DEFAULT_BASE_ROUNDING, 0.5)
+    base_rounding: float = Field(DEFAULT_BASE_ROUNDING, ge=0.0, le=1.0)
     representation: Optional[Literal["surface", "volume"]] = None
 
     @model_validator(mode="after")
@@ -318,7 +319,7 @@ class CloudField(_Model):
     gap_m: float = Field(50.0, ge=0.0)
     seed: int = Field(0, ge=0)
     #: every placed cloud's base_rounding (see Cumulus)
-    base_rounding: float = Field(1.0, ge=0.0, le=1.0)
+    base_rounding: float = Field(DEFAULT_BASE_ROUNDING, ge=0.0, le=1.0)
     representation: Optional[Literal["surface", "volume"]] = None
 
     @model_validator(mode="after")

@@ -43,6 +43,11 @@ FLOOR = {"median_abs_rel_error": 0.002, "max_abs_rel_error": 0.0002, "max_abs_er
 REFERENCE_CASES = [(p, z) for p in ("equidistant", "equisolid", "orthographic", "stereographic")
                    for z in (1000, 2500)]
 
+#: Lower-edge rounding of the reference pairs' clouds: they were rendered with the generator's
+#: undercut edge (1, the default until the default became ``synth.clouds.DEFAULT_BASE_ROUNDING``),
+#: and a rebuild keeps it so that it renders the committed pairs' clouds [-].
+REFERENCE_BASE_ROUNDING = 1.0
+
 
 def statistic_for(quantity: str) -> str:
     """The score statistic bounded for a quantity."""
@@ -255,7 +260,8 @@ def build_references(ref_dir=REFERENCE_DIR, size: int = 256, spp: int = 16) -> l
     spec = load_study("lens-comparison")
     out = []
     for proj, z in REFERENCE_CASES:
-        scene = apply_scene_factors(spec.scene, {"projection": proj, "cloud_base_m": z, "seed": 1})
+        scene = apply_scene_factors(spec.scene, {"projection": proj, "cloud_base_m": z, "seed": 1,
+                                                 "base_rounding": REFERENCE_BASE_ROUNDING})
         for k, v in spec.fixed.items():
             set_dotted(scene, k, v)
         scene["render"].update({"size": size, "spp": spp})

@@ -2,7 +2,10 @@
 
 Two scenes of ``bench/bench_geometry.py`` (its benchmark clouds and its
 validation clouds: bases 500, 1500 and 3000 m), equidistant lens, 192 px,
-16 spp, sensor noise on, surface clouds (the fastest to render). The bands
+16 spp, sensor noise on, surface clouds (the fastest to render), with the
+undercut lower edge (``base_rounding = 1``) the bands were measured on: they
+guard the estimators against change on fixed clouds, not the generator's
+default shape (0.5, whose figures ``bench/bench_geometry.py`` gives). The bands
 are the measured figures at this size with a margin; at 256 px the benchmark
 gives smaller errors (see the bench). Each estimate is matched to its true
 cloud through ``truth/frame_000.npz:cloud_id`` at its representative pixel;
@@ -25,6 +28,9 @@ pytestmark = pytest.mark.slow
 
 SIZE = 192
 
+#: Lower-edge rounding of the test clouds (see the module notes) [-].
+BASE_ROUNDING = 1.0
+
 
 @pytest.fixture(scope="module")
 def scenes(tmp_path_factory):
@@ -36,7 +42,8 @@ def scenes(tmp_path_factory):
     out = []
     for name, clouds in (("bench", None), ("validation", bg.CLOUDS_VALIDATION)):
         rd = tmp_path_factory.mktemp(f"geo_{name}") / "scene"
-        render_scene(load_scene(bg.scene_dict("equidistant", "surface", SIZE, 16, True, clouds)), rd, progress=False)
+        render_scene(load_scene(bg.scene_dict("equidistant", "surface", SIZE, 16, True, clouds,
+                                              base_rounding=BASE_ROUNDING)), rd, progress=False)
         out.append(rd)
     return out
 

@@ -89,15 +89,19 @@ def _lower_edge(g):
 
 @pytest.mark.parametrize("seed", [1, 2, 3, 14])
 def test_base_rounding_squares_the_lower_edge(seed):
-    """``base_rounding = 0`` cuts the body spheres at their equators: a wider flat base, widest near it."""
-    rounded = cumulus_mesh((0, 0), 1000.0, 1700.0, 800.0, seed=seed)
+    """``base_rounding = 0`` cuts the body spheres at their equators: a wider flat base, widest near it;
+    the default (0.5) lies between the undercut (1) and the square edge."""
+    rounded = cumulus_mesh((0, 0), 1000.0, 1700.0, 800.0, seed=seed, base_rounding=1.0)
+    default = cumulus_mesh((0, 0), 1000.0, 1700.0, 800.0, seed=seed)
     square = cumulus_mesh((0, 0), 1000.0, 1700.0, 800.0, seed=seed, base_rounding=0.0)
     f1, w1 = _lower_edge(rounded)
+    fd, wd = _lower_edge(default)
     f0, w0 = _lower_edge(square)
     assert square.mesh.is_watertight and square.mesh.vertices[:, 2].min() == 1000.0
     assert np.ptp(square.mesh.vertices[:, 0]) == pytest.approx(800.0)
     assert f1 < 0.3 and f0 > 0.85  # the flat base: a small disc -> most of the plan view
     assert w1 > 0.15 and w0 < 0.1  # the undercut's widest extent lies well above the base
+    assert 0.7 < fd < f0 and w0 < wd <= w1  # the default: a nearly horizontal base over most of the plan view
 
 
 def test_base_rounding_out_of_range_raises():
