@@ -262,7 +262,8 @@ def heading_from_partner(
     mask, partner_mask : ndarray of bool, optional
         Cloud pixels; by default segmented (``segmentation``, the geometry estimators'
         default when None) inside ``max_zenith_deg``, less the circumsolar disc when
-        ``utc`` is given.
+        ``utc`` is given. This station's is segmented once, with the starting camera: its
+        disc (and a camera-aware segmentation's sun angles) are off by the heading error.
     partner_heading_sigma_deg : float, optional
         1-sigma of the partner's heading [deg]; by default from its covariance (0 when it
         has none). Its error passes to this station's heading one to one.
