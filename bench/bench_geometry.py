@@ -27,6 +27,32 @@ wind and GPS positions:
 Each estimate is associated with a true cloud through ``truth/frame_000.npz:cloud_id``
 at its representative pixel. Prints one line per estimate and a summary.
 
+Last measured on the generator's default cumulus (``base_rounding`` 0.5,
+``synth.clouds.DEFAULT_BASE_ROUNDING``), segmented by the harness's ``clear_sky_fit``: the
+bench, validation and random1-8 sets (``--clouds bench validation --random 8``), 256 px,
+16 spp, noise, true cameras; median |relative error| [95 % bootstrap] (clouds):
+
+================================  ==========================  ==========================
+quantity                          surface                     volume
+================================  ==========================  ==========================
+two-camera base, plane sweep      0.006 [0.004, 0.007] (116)  0.016 [0.012, 0.019] (116)
+two-camera base, sparse stereo    0.008 [0.007, 0.011] (117)  0.016 [0.013, 0.020] (113)
+one-camera base, exact wind       0.019 [0.015, 0.025] (118)  0.020 [0.016, 0.027] (117)
+two-camera position / range       0.011 [0.009, 0.013] (121)  0.015 [0.013, 0.017] (120)
+  (rays, from the plan centroid)
+cloud top, XOR (dome)             0.046 [0.037, 0.058] (118)  0.036 [0.030, 0.045] (117)
+================================  ==========================  ==========================
+
+Signed medians of the bases -0.4 % / -0.1 % (plane sweep); per lens, volume, plane sweep 1.3 %
+(equidistant), 1.6 % (equisolid), 1.7 % (orthographic), 1.8 % (stereographic). The rays' 95 %
+intervals hold the truth for 115 of 115 and 114 of 115 clouds; the top's for 115 of 118 and 116 of
+117 (113 and 115 within 15 %). The one-camera base's worst cloud is the validation set's 500 m one,
+11-20 % low through every lens on volume clouds: the far-outline quantile (0.05) was chosen on the
+undercut edge.
+
+Everything below was measured at ``base_rounding`` 1 (the undercut edge, the default before 0.5),
+much of it with the estimators' default segmentation ``hyta`` and against the middle of the extent.
+
 Measured (256 px, 16 spp, noise on, true cameras; median |relative error| over
 4 projections x 3 clouds, surface / volume; "before" = the ZNCC sweep, feature
 tracking and footprint centroid that were the defaults):
