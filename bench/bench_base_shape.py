@@ -3,12 +3,15 @@
 Renders (or reuses) ``bench/bench_geometry.py``'s scenes (stations 500 m apart, three cumulus at
 500, 1500 and 3000 m, 256 px, 16 spp, noise on, four projections, surface and volume clouds, both
 cloud sets) at three ``base_rounding`` values of the cumulus generator (:func:`synth.clouds.cloud_shape`):
-1 (the default: the body spheres cut below their equators, an undercut, rounded lower edge), 0.5 and
-0 (sides meeting the flat base at right angles). With the true cameras it runs the two-camera
-plane sweep on the far outline (``target="edge"``) at three lower quantiles of the along-baseline
-outline heights (``edge_quantile``: 0.05, the default, chosen on the default clouds; 0.25; 0.5),
-the ZNCC sweep (``target="base"``) and sparse stereo, and prints, per rounding, representation and
-estimator, the median |relative error| and the median signed error over the 24 clouds (both sets).
+1 (the body spheres cut below their equators, an undercut, rounded lower edge; the default when
+this was measured), 0.5 (the default now) and 0 (sides meeting the flat base at right angles).
+With the true cameras it runs the two-camera plane sweep on the far outline (``target="edge"``) at
+three lower quantiles of the along-baseline outline heights (``edge_quantile``: 0.05, the default,
+chosen on the bench clouds at rounding 1; 0.25; 0.5), the ZNCC sweep (``target="base"``) and sparse
+stereo, and prints, per rounding, representation and estimator, the median |relative error| and
+the median signed error over the 24 clouds (both sets). The figures below were segmented with
+``hyta``; ``bench/bench_geometry.py`` gives the default rounding's with the harness's
+``clear_sky_fit``.
 
 The ideal heights of the lower outline (``bench/bench_frontier.py --base-rounding 1 0.5 0``): +0.4 to
 +4.5 % above the base at 1, 0 to +0.9 % at 0.5, 0 to +1.8 % at 0.

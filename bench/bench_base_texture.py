@@ -16,7 +16,7 @@ Run ``.venv/bin/python bench/bench_base_texture.py DIR [DIR ...]`` on render
 directories (e.g. ``/tmp/geo/equidistant_volume_512_16`` after
 ``bench_geometry.py --out /tmp/geo --size 512``); a few seconds per directory.
 
-Last measured (512 px, 16 spp, noise, the benchmark clouds, 4 projections x
+Last measured (base_rounding 1, the default then; 512 px, 16 spp, noise, the benchmark clouds, 4 projections x
 surface / volume, 24 clouds): over the base pixels the ZNCC is 0.04-0.24 at
 its peak and peaks anywhere from -4 % to +15 % of the height; at the truth it
 is -0.02 to 0.24, barely above its value 6 % off. The bases carry no texture

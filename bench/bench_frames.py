@@ -13,7 +13,7 @@ stations' second frames as stations at their wind-shifted positions (the observa
 the frames' times), with the true cameras. It prints the median |relative error| of the height
 above the station with its 95 % bootstrap interval over the clouds, and the median signed error.
 
-Last measured (256 px, 16 spp, noise, the bench and validation sets and 8 random sets, four lenses,
+Last measured (base_rounding 1, the default then; 256 px, 16 spp, noise, the bench and validation sets and 8 random sets, four lenses,
 default settings; median |rel| [interval] / signed, clouds):
 
 ==========================  ==================================  ==================================

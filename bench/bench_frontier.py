@@ -35,7 +35,7 @@ opposite signs on the two sides (+24 m east, -25 m west of the cloud). The sweep
 ``frontier_cos`` pixels are those along-baseline ones: a low quantile of them takes the side
 that errs low.
 
-Last measured (EPS = 0.06; relative to the base height above A; pair A0B0 is
+Last measured (base_rounding 1 unless named, the default then; EPS = 0.06; relative to the base height above A; pair A0B0 is
 the two-camera estimators' pair at one time, the minimum is over the six pairs
 of A0, B0, A1, B1):
 
@@ -59,7 +59,7 @@ the frontier points themselves, the lowest epipolar plane tangent to a cloud in 
 on the exact cloud masks of the 256 px renders scattered by -10 to +118 % per pair: there the outline
 runs along the epipolar line, so the tangent pixel is uncertain by several pixels along it.)
 
-With ``--base-rounding`` (``synth.clouds.cloud_shape``: 1, the default, cuts the body spheres
+With ``--base-rounding`` (``synth.clouds.cloud_shape``: 1 (the default then) cuts the body spheres
 below their equators; 0 at them), A0B0 / min of six, both sets: 1.0: +0.004 to +0.045 /
 +0.004 to +0.037; 0.5: 0 to +0.009 / 0 to +0.007; 0: 0 to +0.018 / 0 to +0.004 (two pairs
 have no frontier vertex within EPS). The columns ``flat/w`` and ``widest`` give the flat
