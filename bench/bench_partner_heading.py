@@ -13,8 +13,13 @@ Run ``.venv/bin/python bench/bench_partner_heading.py --out DIR [--clouds bench 
 [--random N] [--offsets 3 -2] [--segmentation clear_sky_fit]`` (DIR as for ``bench_geometry.py``;
 missing renders are made; about 3 s per heading).
 
-Last measured (256 px, 16 spp, noise; bench, validation and random1-8 sets; offsets +3 and -2 deg;
-``clear_sky_fit``; 80 cases per representation)::
+Last measured (256 px, 16 spp, noise; bench, validation and random1-8 sets of the default
+cumulus; offsets +3 and -2 deg; ``clear_sky_fit``; 80 cases per representation)::
+
+    surface  median 0.097 [0.073, 0.122] deg, max 0.492, signed median -0.063; within 1.96 sigma 78/80; failed 0/80; median sigma 0.199
+    volume   median 0.129 [0.112, 0.150] deg, max 0.478, signed median -0.005; within 1.96 sigma 80/80; failed 0/80; median sigma 0.249
+
+On the undercut clouds (renders at ``base_rounding`` 1)::
 
     surface  median 0.089 [0.073, 0.118] deg, max 0.364, signed median -0.058; within 1.96 sigma 80/80; failed 0/80; median sigma 0.220
     volume   median 0.094 [0.065, 0.126] deg, max 0.474, signed median -0.014; within 1.96 sigma 80/80; failed 0/80; median sigma 0.249

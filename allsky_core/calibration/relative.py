@@ -21,13 +21,15 @@ each outline, so one round recovers most of the turn but not all of it; the
 rounds repeat until the turn is below ``tolerance_deg``.
 
 Measured (``bench/bench_partner_heading.py``: the geometry benchmark's 256 px, 16 spp noisy
-renders, 10 cloud sets of three cumulus, four projections; B's heading started 3 deg and -2 deg
-off; A's camera exact, so the figures are the step's own): |error| median 0.089 deg [0.073,
-0.118] and largest 0.36 deg on surface clouds, 0.094 deg [0.065, 0.126] and 0.47 deg on volume
-clouds; no failure in 160 cases; the truth within 1.96 sigma in 80 of 80 cases of each (median
-sigma 0.22 and 0.25 deg, so the sigma is cautious). About 1-2 s per heading on two cores. On the
-demo scene (512 px; B mounted 3 deg turned, its sun behind a cloud) B reads 2.80 deg, 0.20 deg
-off, where the compass gave 0 deg.
+renders of the default cumulus, 10 cloud sets of three, four projections; B's heading started
+3 deg and -2 deg off; A's camera exact, so the figures are the step's own): |error| median
+0.097 deg [0.073, 0.122] and largest 0.49 deg on surface clouds, 0.129 deg [0.112, 0.150] and
+0.48 deg on volume clouds; no failure in 160 cases; the truth within 1.96 sigma in 78 of 80 and
+80 of 80 cases (median sigma 0.20 and 0.25 deg). On the undercut clouds (``base_rounding`` 1):
+0.089 and 0.094 deg, 160 of 160 within 1.96 sigma. About 1-2 s per heading on two cores. On
+the demo scene (512 px; B mounted 3 deg turned, its sun behind a cloud) B reads 2.87 deg,
+0.13 deg off, where the compass gave 0 deg. With few clouds the per-cloud turns disagree and
+the sigma grows with them (``test_pair``, two clouds at 192 px: 0.46 deg off, sigma 0.53).
 
 The tilt stays the horizon's: the whole camera (tilt included, which the
 horizon measured in the image's axes) is turned about the vertical, as a
