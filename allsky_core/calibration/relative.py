@@ -117,7 +117,7 @@ def fit_turn(rays_a, rays_b, baseline_m, threshold_rad, *, max_turn_deg: float =
     thr = np.broadcast_to(np.asarray(threshold_rad, float), (ra.shape[0],))
     grid = np.arange(-max_turn_deg, max_turn_deg + 0.5 * step_deg, step_deg)
     res = np.abs(_turned_residual(ra, rb, bu, grid))
-    # Most inliers; among those, the smallest truncated squared residual (MSAC).
+    # MSAC: the smallest sum of squared residuals over their thresholds, each capped at 1 (an outlier).
     cost = np.sum(np.minimum(res / thr, 1.0) ** 2, axis=1)
     turn = float(grid[int(np.argmin(cost))])
     inl = np.abs(_turned_residual(ra, rb, bu, turn)[0]) < thr

@@ -47,12 +47,12 @@ def _varies(df, col) -> bool:
 
 def _panel_label(df):
     """Panel key of a record: ``estimator/method``; a calibration record of the case's own preset
-    (``auto``, ``auto+compass``, ``auto+partner``, ``level``, ...) is plain ``calibration`` when the study varies the
-    preset, so that the presets' calibration errors share a panel, one line each."""
+    (``auto``, ``auto+compass``, ``auto+partner``, ``level``, ...) is plain ``calibration`` when
+    the study varies the preset, so that the presets' calibration errors share a panel, one line each."""
     em = _label(df)
     if _varies(df, "preset"):
         preset = df["preset"].astype(str)
-        own = (df["estimator"] == "calibration") & ((df["method"] == df["preset"])
+        own = (df["estimator"] == "calibration") & ((df["method"] == preset)
                                                    | (df["method"] == preset + "+compass")
                                                    | (df["method"] == preset + "+partner"))
         em = em.where(~own, "calibration")
