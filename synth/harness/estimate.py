@@ -15,7 +15,8 @@ Estimators, in order (each one that fails on this scene becomes a record with
    (:func:`compass_gate`); a station whose heading fell back on the compass (sun hidden or
    rejected) then takes it from a partner station with a sun heading, through the epipolar
    constraint on their matched clouds (``allsky_core.calibration.relative``, method
-   ``<m>+partner``; the compass heading stays as ``<m>+compass_replaced``; ``auto`` only);
+   ``<m>+partner``; the compass heading stays as ``<m>+compass_replaced``), where that heading's
+   sigma is below the compass's (``auto`` only);
 2. one segmentation per frame (default ``clear_sky_fit``, with the camera and the SPA sun),
    shared by every estimator below (:mod:`synth.harness.masks`);
 3. cloud base from two cameras, per station pair (``allsky_core.geometry``);
@@ -650,9 +651,11 @@ def _partner_heading(ctx: Context, st) -> list:
     """Replace a compass heading by one from a partner station's view (``allsky_core.calibration.relative``).
 
     The partner is the first other station whose heading came from the sun and whose first frame
-    was taken at the same time. The station's calibration records (method ``<m>+compass``) are
-    replaced by the new calibration's (``<m>+partner``); its compass heading stays as a record of
-    method ``<m>+compass_replaced``, so that the report scores both.
+    was taken at the same time. When the partner heading's sigma is below the compass's, the
+    station's calibration records (method ``<m>+compass``) are replaced by the new calibration's
+    (``<m>+partner``) and its compass heading stays as a record of method
+    ``<m>+compass_replaced``, so that the report scores both. Otherwise (few clouds, small images)
+    the compass heading stays and the partner's is recorded as ``<m>+partner_unused``.
     """
     from allsky_core.calibration.relative import heading_from_partner  # noqa: PLC0415
 
@@ -670,14 +673,21 @@ def _partner_heading(ctx: Context, st) -> list:
     old = [r for r in ctx.records if r["estimator"] == "calibration" and r["station"] == st.name
            and str(r["method"]).endswith("+compass")]
     base = str(old[0]["method"])[: -len("+compass")] if old else ctx.options.method
+    diag = {"partner": partner.name, "turn_deg": res.turn_deg, "sigma_turn_deg": res.sigma_turn_deg,
+            **res.diagnostics}
+    compass_sigma = _heading_sigma(cal) or COMPASS_SIGMA_DEG
+    if not res.sigma_deg < compass_sigma:
+        diag["reason"] = (f"sigma {res.sigma_deg:.2f} deg is not below the compass's {compass_sigma:.2f} deg: "
+                          "the compass heading stays")
+        return [record("calibration", f"{base}+partner_unused", "heading_deg", st.name, res.heading_deg,
+                       res.sigma_deg, diagnostics=diag)]
     ctx.records[:] = [r for r in ctx.records if not any(r is o for o in old)]
     replaced = [dict(r, method=f"{base}+compass_replaced") for r in old if r["quantity"] == "heading_deg"]
     ctx.calibrations[st.name] = res.calibration
     recs = _calibration_records(st, res.calibration, f"{base}+partner")
     for r in recs:
         if r["quantity"] == "heading_deg":
-            r["diagnostics"] = dict(r.get("diagnostics") or {}, partner=partner.name, turn_deg=res.turn_deg,
-                                    sigma_turn_deg=res.sigma_turn_deg, **res.diagnostics)
+            r["diagnostics"] = dict(r.get("diagnostics") or {}, **diag)
     return recs + replaced
 
 

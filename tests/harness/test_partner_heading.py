@@ -42,10 +42,10 @@ def scene():
     return obs, cam_a
 
 
-def context(obs, cam_a, b_source="compass (sun not used: hidden)", a_source="sun"):
+def context(obs, cam_a, b_source="compass (sun not used: hidden)", a_source="sun", compass_sigma_deg=1.0):
     ctx = E.Context(obs=obs, options=E.EstimateOptions(segmentation="hyta"), positions_enu_m=obs.positions_enu_m())
     cal_a = E.dataclasses.replace(sun_calibration(cam_a), diagnostics={"heading_source": a_source})
-    cal_b = E.dataclasses.replace(compass_calibration(sky.camera("equidistant", 256)),
+    cal_b = E.dataclasses.replace(compass_calibration(sky.camera("equidistant", 256), sigma_deg=compass_sigma_deg),
                                   diagnostics={"heading_source": b_source})
     ctx.calibrations = {"A": cal_a, "B": cal_b}
     for name, cal, method in (("A", cal_a, "auto"), ("B", cal_b, "auto+compass")):
@@ -90,3 +90,17 @@ def test_the_other_presets_keep_the_compass(scene):
     E.run_partner_heading(ctx)
     assert ctx.records == before
     assert np.isclose(ctx.calibrations["B"].camera.mount.heading_deg, 0.0)
+
+
+def test_a_partner_heading_less_precise_than_the_compass_is_recorded_but_not_used(scene):
+    obs, cam_a = scene
+    ctx = context(obs, cam_a, compass_sigma_deg=0.05)  # a compass better than the partner's 0.1 deg heading
+    before = [r for r in ctx.records if r["station"] == "B"]
+    E.run_partner_heading(ctx)
+    assert ctx.calibrations["B"].camera.mount.heading_deg == pytest.approx(0.0)
+    after = [r for r in ctx.records if r["station"] == "B"]
+    assert after[: len(before)] == before  # the compass calibration's records stay
+    (unused,) = after[len(before):]
+    assert unused["method"] == "auto+partner_unused" and unused["status"] == "ok"
+    assert abs(unused["estimate"] - TRUE_HEADING_B) < 0.15
+    assert "not below the compass's 0.05 deg" in unused["diagnostics"]["reason"]
