@@ -9,7 +9,7 @@ Parts (run one at a time; each stays around two minutes on a 2-core machine):
   report to ``renders/studies/thesis-reproduction-small/``.
 * ``scaling``: the same 6-case sweep with 1 and then 2 workers, from scratch: wall time, cost
   per case, parallel efficiency T1 / (2 T2), peak RSS per worker process.
-* ``others``: the ``baseline`` and ``mounting`` studies at their small profiles.
+* ``others``: the ``baseline``, ``mounting`` and ``sun-hidden`` studies at their small profiles.
 * ``resolution``: the ``resolution`` study, profile ``small`` (128, 256, 512 px x surface, volume).
 * ``base_shape``: the ``base_shape`` study, profile ``small`` (base_rounding 1, 0.5, 0 x surface, volume).
 
@@ -130,6 +130,7 @@ def main(parts):
         elif p == "others":
             run_builtin("baseline", resume=resume)
             run_builtin("mounting", resume=resume)
+            run_builtin("sun-hidden", resume=resume)
         elif p == "resolution":
             run_builtin("resolution", resume=resume)
         elif p == "base_shape":

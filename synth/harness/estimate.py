@@ -101,6 +101,9 @@ class EstimateOptions:
         11.3 % to 5.9 % and the eq. 2.4 width error from 13.8 % to 7.6 %, with no cloud cut in
         two; the cloud-base estimators keep whole regions (their outline statistics got worse
         on the split parts: plane sweep 1.8 -> 2.1 % median).
+    partner_heading : bool
+        Let a station whose heading fell back on the compass take it from a partner station with
+        a sun heading (``auto`` only; :func:`run_partner_heading`); False keeps the compass.
     """
 
     method: str = "auto"
@@ -110,6 +113,7 @@ class EstimateOptions:
     sun_exclusion_deg: float = 20.0
     sun_exclusion_location_deg: float = 0.0
     location_split: str = "watershed"
+    partner_heading: bool = True
 
     def __post_init__(self):
         if self.method not in METHOD_PRESETS:
@@ -118,6 +122,8 @@ class EstimateOptions:
 
         if self.location_split not in SPLIT_METHODS:
             raise InputError(f"location_split: expected one of {SPLIT_METHODS}, got {self.location_split!r}")
+        if not isinstance(self.partner_heading, (bool, np.bool_)):
+            raise InputError(f"partner_heading: expected true or false, got {self.partner_heading!r}")
         if not 0 < self.zenith_max_deg <= 90:
             raise InputError(f"zenith_max_deg: expected 0 < value <= 90 deg, got {self.zenith_max_deg!r}")
         for name in ("sun_exclusion_deg", "sun_exclusion_location_deg"):
@@ -692,8 +698,9 @@ def _partner_heading(ctx: Context, st) -> list:
 
 
 def run_partner_heading(ctx: Context) -> None:
-    """Stations whose heading fell back on the compass take it from a partner's view instead (``auto`` only)."""
-    if ctx.options.method != "auto":
+    """Stations whose heading fell back on the compass take it from a partner's view instead (``auto`` only,
+    with ``partner_heading`` on)."""
+    if ctx.options.method != "auto" or not ctx.options.partner_heading:
         return
     for st in ctx.obs.stations:
         cal = ctx.calibrations.get(st.name)

@@ -2,7 +2,7 @@
 
 A factor is applied to a copy of the base scene's dict (the structure of the
 scene TOML, ``synth/scene.py``); the renderer validates the result. Estimate
-factors (``method``, ``segmentation``) change :class:`EstimateOptions` instead.
+factors (``method``, ``segmentation``, ``partner_heading``) change :class:`EstimateOptions` instead.
 """
 
 from __future__ import annotations
@@ -223,10 +223,12 @@ FACTORS = {f.name: f for f in (
     Factor("cloud_texture", "scene", _set_cloud_texture,
            "contrast of the pattern on surface clouds' skin (0 = uniform; render.cloud_texture) [-]"),
     Factor("base_rounding", "scene", _set_base_rounding,
-           "rounding of every cloud's lower edge: 1 undercut (the generator's), 0 sides at right angles to the "
-           "flat base (clouds.base_rounding) [-]"),
+           "rounding of every cloud's lower edge: 1 undercut, 0.5 the generator's default, 0 sides at right "
+           "angles to the flat base (clouds.base_rounding) [-]"),
     Factor("method", "estimate", None, "estimator preset: 'auto' (our calibration) or 'thesis'"),
     Factor("segmentation", "estimate", None, "cloud segmentation method (clear_sky_fit, hyta, rbr, hsv_thesis)"),
+    Factor("partner_heading", "estimate", None,
+           "a station without the sun takes its heading from a partner's view (true) or keeps the compass (false)"),
 )}
 
 

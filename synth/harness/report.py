@@ -271,6 +271,9 @@ MOUNTING = ("cloud_base_altitude_m", "cloud_distance_m", "cloud_east_m", "cloud_
 IMAGE_FACTORS = ("size", "spp", "noise", "cloud_texture", "base_rounding", "representation")
 IMAGE_QUANTITIES = GEOMETRY + ("heading_deg", "tilt_deg", "zenith_u_px", "zenith_v_px")
 
+#: Estimate options that get a table of their own too, and split the mounting-error tables.
+OPTION_FACTORS = ("partner_heading",)
+
 
 def factor_table(df, factor: str, quantities=MOUNTING[:6]):
     """Median |relative error| [%] (|error| in the quantity's unit where it has no relative error)
@@ -432,18 +435,22 @@ def write_study_report(out_dir, spec, cases) -> Path:
               "(the segmentation cannot separate them; scored against the cloud at the record's pixel).", "",
               _md_table(summ)]
     if not df.empty and "quantity" in df:
+        split = next((o for o in OPTION_FACTORS if o in df and df[o].nunique() > 1), None)
         for f in ("tilt_deg", "heading_deg"):
-            if f in df and df[f].nunique() > 1:
-                ft = factor_table(df, f)
+            if f not in df or df[f].nunique() < 2:
+                continue
+            groups = [("", df)] if split is None else [(f", {split} = {v}", g) for v, g in df.groupby(split)]
+            for suffix, g in groups:
+                ft = factor_table(g, f)
                 if not ft.empty:
-                    lines += [f"## Error vs mounting error ({f})", "",
+                    lines += [f"## Error vs mounting error ({f}){suffix}", "",
                               f"Median |relative error| [%] (heading and tilt: median |error| [deg]) per value of "
                               f"`{f}`, over the other factors; `preset` is the estimate preset: `auto` estimates "
                               "the mount (heading from the sun, tilt from the horizon where the field of view "
                               "shows it), `level` assumes a level, north-up mount, `thesis` the thesis's "
                               "estimators on a level, north-up mount. The thesis found the inclination the "
                               "dominant uncertainty (section 1.4).", "", _md_table(ft)]
-        for f in IMAGE_FACTORS:
+        for f in IMAGE_FACTORS + OPTION_FACTORS:
             if f not in df or df[f].nunique() < 2:
                 continue
             groups = [("", df)]

@@ -104,3 +104,25 @@ def test_a_partner_heading_less_precise_than_the_compass_is_recorded_but_not_use
     assert unused["method"] == "auto+partner_unused" and unused["status"] == "ok"
     assert abs(unused["estimate"] - TRUE_HEADING_B) < 0.15
     assert "not below the compass's 0.05 deg" in unused["diagnostics"]["reason"]
+
+
+def test_the_partner_heading_can_be_switched_off(scene):
+    obs, cam_a = scene
+    ctx = context(obs, cam_a)
+    ctx.options = E.EstimateOptions(segmentation="hyta", partner_heading=False)
+    before = list(ctx.records)
+    E.run_partner_heading(ctx)
+    assert ctx.records == before
+    with pytest.raises(E.InputError, match="partner_heading: expected true or false"):
+        E.EstimateOptions(partner_heading="yes")
+
+
+def test_partner_heading_is_a_study_factor():
+    from synth.harness.factors import FACTORS
+    from synth.harness.study import expand_cases, parse_study
+
+    spec = parse_study({"name": "ph", "scene": "test_pair", "factors": {"partner_heading": [True, False]}})
+    cases = expand_cases(spec)
+    assert FACTORS["partner_heading"].target == "estimate"
+    assert [c.estimate["partner_heading"] for c in cases] == [True, False]
+    assert cases[0].case_id.startswith("phTrue") and cases[1].case_id.startswith("phFalse")
