@@ -301,7 +301,7 @@ def auto_calibrate(image_uint8, lens_spec: dict, utc: str, latitude_deg: float, 
         if compass_heading_deg is None:
             raise NoDetectionError(f"sun not found ({exc}); give compass_heading_deg to calibrate without the sun")
         heading, s_h = float(compass_heading_deg) % 360.0, float(compass_sigma_deg)
-        from allsky_core.calibration.model import rotate_about_vertical
+        from allsky_core.calibration.model import rotate_about_vertical, rotate_tilt_covariance
 
         mount0 = mount_from_angles(0.0, tilt[0], tilt[1])
         mount = mount_from_angles(*angles_from_rotation(rotate_about_vertical(mount0.rotation, heading)))
@@ -315,9 +315,7 @@ def auto_calibrate(image_uint8, lens_spec: dict, utc: str, latitude_deg: float, 
         cov = np.where(np.isnan(cov) & (np.eye(6) == 0) & np.isfinite(np.diag(cov))[:, None]
                        & np.isfinite(np.diag(cov))[None, :], 0.0, cov)
         # The tilt prior is relative to the image axes (heading 0); the turn keeps it, in ENU.
-        a = math.radians(heading)
-        rot = np.array([[math.cos(a), math.sin(a)], [-math.sin(a), math.cos(a)]])
-        cov[4:, 4:] = rot @ cov[4:, 4:] @ rot.T
+        cov[4:, 4:] = rotate_tilt_covariance(cov[4:, 4:], heading)
     camera = Camera(lens, mount)
     te, tn = tilt_vector_from_mount(mount)
     diag["zenith_pixel"] = camera.project(np.array([0.0, 0.0, 1.0]))[0].tolist()

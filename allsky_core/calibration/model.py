@@ -88,6 +88,12 @@ def rotate_about_vertical(R, angle_deg: float) -> np.ndarray:
     return rz @ np.asarray(R, float)
 
 
+def rotate_tilt_covariance(cov_en, angle_deg: float) -> np.ndarray:
+    """Covariance of a tilt vector (east, north) turned about the vertical by ``angle_deg`` with its camera."""
+    r = rotate_about_vertical(np.eye(3), angle_deg)[:2, :2]
+    return r @ np.asarray(cov_en, float) @ r.T
+
+
 def tilt_vector_from_mount(mount: Mount) -> tuple:
     """(tilt_east_deg, tilt_north_deg) of a mount [deg]."""
     a = math.radians(mount.tilt_azimuth_deg)

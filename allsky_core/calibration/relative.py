@@ -43,6 +43,13 @@ import math
 
 import numpy as np
 
+from allsky_core.calibration.model import (
+    angles_from_rotation,
+    mount_from_angles,
+    rotate_about_vertical,
+    rotate_tilt_covariance,
+    tilt_vector_from_mount,
+)
 from allsky_core.camera import Camera
 from allsky_core.errors import InputError, NoDetectionError
 
@@ -58,12 +65,6 @@ EPIPOLAR_THRESHOLD_PX = 2.0
 
 #: Grid step of the first search of the turn [deg].
 SEARCH_STEP_DEG = 0.05
-
-
-def _rz(angle_deg: float) -> np.ndarray:
-    """Rotation about the vertical that adds ``angle_deg`` to every azimuth."""
-    a = math.radians(angle_deg)
-    return np.array([[math.cos(a), math.sin(a), 0.0], [-math.sin(a), math.cos(a), 0.0], [0.0, 0.0, 1.0]])
 
 
 def _turned_residual(ra, rb, bu, angles_deg):
@@ -185,8 +186,6 @@ MATCHES_PER_INDEPENDENT = 10
 
 def _turned_camera(camera: Camera, turn_deg: float) -> Camera:
     """``camera`` turned about the vertical by ``turn_deg`` (azimuths grow by it)."""
-    from allsky_core.calibration.model import angles_from_rotation, mount_from_angles, rotate_about_vertical
-
     return Camera(camera.lens, mount_from_angles(*angles_from_rotation(rotate_about_vertical(camera.mount.rotation,
                                                                                              turn_deg))))
 
@@ -210,15 +209,11 @@ def _turned_calibration(calibration, turn_deg: float, sigma_deg: float, source: 
         cov[i, i] = sigma_deg ** 2
         # The tilt vector in ENU turns with the camera.
         if "tilt_east_deg" in names and "tilt_north_deg" in names:
-            from allsky_core.calibration.model import tilt_vector_from_mount
-
             j, k = names.index("tilt_east_deg"), names.index("tilt_north_deg")
             params[j], params[k] = tilt_vector_from_mount(mount)
-            a = math.radians(turn_deg)
-            rot = np.array([[math.cos(a), math.sin(a)], [-math.sin(a), math.cos(a)]])
             sub = cov[np.ix_([j, k], [j, k])]
             if np.all(np.isfinite(sub)):
-                cov[np.ix_([j, k], [j, k])] = rot @ sub @ rot.T
+                cov[np.ix_([j, k], [j, k])] = rotate_tilt_covariance(sub, turn_deg)
     diag = dict(calibration.diagnostics or {})
     diag["heading_source"] = source
     return dataclasses.replace(calibration, camera=new_cam, parameters=params, covariance=cov, diagnostics=diag)
@@ -332,7 +327,7 @@ def heading_from_partner(
         if abs(turn) < tolerance_deg:
             break
     # The last round's inliers, turned like the final camera, give the spread between clouds.
-    rb_final = rb @ _rz(turn).T
+    rb_final = rotate_about_vertical(rb.T, turn).T
     per_cloud, sig_cloud = {}, {}
     for k in np.unique(cloud[inl]):
         sel = inl & (cloud == k)

@@ -687,7 +687,8 @@ def _partner_heading(ctx: Context, st) -> list:
                           "the compass heading stays")
         return [record("calibration", f"{base}+partner_unused", "heading_deg", st.name, res.heading_deg,
                        res.sigma_deg, diagnostics=diag)]
-    ctx.records[:] = [r for r in ctx.records if not any(r is o for o in old)]
+    dropped = {id(r) for r in old}
+    ctx.records[:] = [r for r in ctx.records if id(r) not in dropped]
     replaced = [dict(r, method=f"{base}+compass_replaced") for r in old if r["quantity"] == "heading_deg"]
     ctx.calibrations[st.name] = res.calibration
     recs = _calibration_records(st, res.calibration, f"{base}+partner")
