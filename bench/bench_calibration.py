@@ -225,7 +225,7 @@ def thesis_bias():
 
 
 def rendered():
-    from synth.io import read_image
+    from allsky_core.io import read_image
     from synth.render import render_scene
 
     print("== rendered scenes, 256 px (Mitsuba, camera response with sensor noise)")
@@ -284,7 +284,7 @@ def study(sizes=(128, 256)):
     import tomllib
 
     from synth.harness.factors import apply_scene_factors
-    from synth.io import read_image
+    from allsky_core.io import read_image
     from synth.render import render_scene
 
     from allsky_core.calibration.model import tilt_vector_from_mount
@@ -341,7 +341,7 @@ def study(sizes=(128, 256)):
 
 def sweeps():
     """The long rendered sweeps (formerly slow tests), printing figures against the goals."""
-    from synth.io import read_image
+    from allsky_core.io import read_image
     from synth.render import render_scene
     from synth.scene import read_scene_dict
 
@@ -395,9 +395,9 @@ def coverage():
     """Consistency of the reported standard errors over render/noise seeds (truth read only to score)."""
     import tomllib
 
-    from synth.harness.estimate import zenith_map_records
+    from allsky_core.pipeline.calibrate import zenith_map_records
     from synth.harness.factors import apply_scene_factors
-    from synth.io import read_image
+    from allsky_core.io import read_image
     from synth.render import render_scene
 
     from allsky_core.calibration.model import tilt_vector_from_mount
@@ -484,7 +484,7 @@ def suntrack(sizes=(128, 256), seeds=(1, 2), n_frames=None, cache=None, dump=Non
     seed, the principal point by up to +-2 px (at 512 px), the heading by up to +-15 deg and all frame
     times by up to +-30 min, so that the seeds are independent samples of those errors.
     """
-    from synth.io import read_image
+    from allsky_core.io import read_image
     from synth.render import render_scene
     from synth.scene import read_scene_dict
 

@@ -359,9 +359,9 @@ from allsky_core.geometry import (  # noqa: E402
 from allsky_core.geometry.georef import locate_clouds_pair  # noqa: E402
 from allsky_core.geometry import DEFAULT_SEGMENTATION  # noqa: E402
 from synth.clouds import DEFAULT_BASE_ROUNDING  # noqa: E402
-from synth.harness.estimate import EstimateOptions  # noqa: E402
+from allsky_core.pipeline import EstimateOptions  # noqa: E402
 from synth.harness.report import median_interval  # noqa: E402
-from synth.io import read_image  # noqa: E402
+from allsky_core.io import read_image  # noqa: E402
 
 CLOUDS = [
     {"type": "cumulus", "centre_enu_m": [250.0, 450.0], "base_altitude_m": 500.0, "top_altitude_m": 800.0, "width_m": 300.0, "seed": 1},

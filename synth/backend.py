@@ -123,7 +123,23 @@ def init_mitsuba(variant: str | None = None):
         mi.set_variant(variant)
     except Exception as exc:  # Mitsuba raises bare exceptions here
         raise BackendError(f"Mitsuba variant {variant!r} is not available: {exc}") from exc
-    from synth import sensor  # noqa: PLC0415 (needs the variant)
-
-    sensor.register()
+    for register in _PLUGINS:
+        register()
     return mi
+
+
+#: Functions that register a plugin of ours for the active variant (:func:`add_plugin`).
+_PLUGINS: list = []
+
+
+def add_plugin(register) -> None:
+    """Have :func:`init_mitsuba` call ``register()`` once the variant is set.
+
+    A plugin module calls this when it is imported (:mod:`synth.sensor` does), so
+    this module imports none of them; when Mitsuba is already started, ``register``
+    runs at once. ``register`` must be safe to call again for the same variant.
+    """
+    if register not in _PLUGINS:
+        _PLUGINS.append(register)
+    if init_mitsuba.cache_info().currsize:
+        register()

@@ -20,7 +20,7 @@ from rays through the pixel centres of the true camera (cast with Mitsuba's
 ``ray_intersect`` against the same scene), the sun pixel, and the cloud
 fraction (:mod:`synth.truth`). The render directory is built under a
 temporary sibling name and renamed into place at the end
-(:func:`synth.io.atomic_directory`): on an error nothing half written remains.
+(:func:`allsky_core.io.atomic_directory`): on an error nothing half written remains.
 """
 
 from __future__ import annotations
@@ -38,7 +38,7 @@ from synth import truth as _truth
 from synth.clouds import CloudGeometry, cumulus_mesh, density_grid, place_field, skin_pattern
 from synth.scene import CloudField, Cumulus, Scene, SceneError, format_utc, load_scene
 
-from synth.formats import OBSERVATION_FORMAT, TRUTH_FORMAT  # noqa: F401 (re-exported)
+from allsky_core.formats import OBSERVATION_FORMAT, TRUTH_FORMAT  # noqa: F401 (re-exported)
 
 
 class RenderError(AllskyError):
@@ -472,7 +472,7 @@ def render_scene(
         Mitsuba failed.
     """
     from synth.backend import init_mitsuba  # noqa: PLC0415
-    from synth.io import (  # noqa: PLC0415
+    from allsky_core.io import (  # noqa: PLC0415
         atomic_directory,
         atomic_write_exr,
         atomic_write_image,

@@ -55,6 +55,7 @@ import numpy as np
 
 from allsky_core.errors import InputError
 from allsky_core.lens import _MAX_HALF_FOV_RAD, PROJECTIONS, Lens, radius_from_theta
+from synth import backend
 
 #: Name under which the plugin is registered.
 PLUGIN_NAME = "allsky_fisheye"
@@ -299,7 +300,7 @@ def _define_class(mi, dr):
 def register():
     """Register the ``allsky_fisheye`` sensor for the active Mitsuba variant.
 
-    Call after ``mi.set_variant`` (``synth.backend.init_mitsuba`` does). Calling it
+    Call after ``mi.set_variant``; ``synth.backend.init_mitsuba`` does, as this module adds it with ``backend.add_plugin``. Calling it
     again for the same variant does nothing.
 
     Returns
@@ -408,9 +409,7 @@ def sensor_dict(
     lens = _scaled_lens(camera.lens, width, height)
     if not (isinstance(spp, (int, np.integer)) and spp > 0):
         raise InputError(f"spp: expected a positive integer number of samples per pixel, got {spp!r}")
-    from synth.backend import init_mitsuba  # noqa: PLC0415 (Mitsuba starts only when needed)
-
-    mi = init_mitsuba()
+    mi = backend.init_mitsuba()
 
     film = {
         "type": "hdrfilm",
@@ -435,3 +434,6 @@ def sensor_dict(
     for i, ki in enumerate(lens.k):
         d[f"k{i + 1}"] = float(ki)
     return d
+
+
+backend.add_plugin(register)

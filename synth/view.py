@@ -40,7 +40,7 @@ def view_scene(scene, out_png, *, frame: int = 0, window_size=(1200, 900)) -> pa
     """
     import pyvista as pv  # noqa: PLC0415
 
-    from synth.io import atomic_write_png  # noqa: PLC0415
+    from allsky_core.io import atomic_write_png  # noqa: PLC0415
     from synth.render import build_cloud_geometry, calibration_markers, cloud_displacement_m, resolve_clouds  # noqa: PLC0415
 
     if not isinstance(scene, Scene):

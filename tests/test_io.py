@@ -1,4 +1,4 @@
-"""Tests of synth.io: atomic writers, deterministic bytes, readers' errors."""
+"""Tests of allsky_core.io: atomic writers, deterministic bytes, readers' errors."""
 
 import json
 import os
@@ -7,7 +7,7 @@ import numpy as np
 import pytest
 
 from allsky_core.errors import ImageShapeError, InputError
-from synth.io import (
+from allsky_core.io import (
     ImageReadError,
     JSONReadError,
     ReadError,

@@ -25,7 +25,7 @@ from typing import Callable
 import numpy as np
 
 from allsky_core.errors import InputError
-from allsky_core.uncertainty.intervals import check_covariance
+from allsky_core.uncertainty.checks import check_covariance, check_sigma
 
 __all__ = [
     "numerical_jacobian",
@@ -186,8 +186,6 @@ def propagate_independent(func, x, sigma, *, jacobian=None, steps=None) -> Propa
     sigma : array_like of shape (n,)
         Standard uncertainty of each input, >= 0 [input units].
     """
-    from allsky_core.uncertainty.intervals import check_sigma
-
     x = np.asarray(x, dtype=float).ravel()
     s = check_sigma("sigma", np.broadcast_to(sigma, x.shape), allow_zero=True)
     j = numerical_jacobian(func, x, steps=steps) if jacobian is None else np.atleast_2d(jacobian)

@@ -45,8 +45,8 @@ def _stations(root: pathlib.Path):
 def calibrate_station(station_dir: pathlib.Path):
     """Calibrate one station folder; returns a :class:`~allsky_core.calibration.Calibration`."""
     from allsky_core.calibration import GridLayout, auto_calibrate, calibrate_grid, calibrate_sun_track
-    from synth.formats import OBSERVATION_FORMAT
-    from synth.io import read_image, read_json
+    from allsky_core.formats import OBSERVATION_FORMAT
+    from allsky_core.io import read_image, read_json
 
     obs = read_json(station_dir / "observation.json")
     if not isinstance(obs, dict) or obs.get("format") != OBSERVATION_FORMAT:

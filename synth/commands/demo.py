@@ -5,7 +5,7 @@ from __future__ import annotations
 import time
 from pathlib import Path
 
-from synth.harness.estimate import estimate_dir
+from allsky_core.pipeline import estimate_dir
 from synth.harness.scene_report import write_scene_report
 from synth.harness.score import format_table, score_dir, scorecard
 

@@ -4,7 +4,7 @@ from __future__ import annotations
 
 from collections import Counter
 
-from synth.harness.estimate import estimate_dir
+from allsky_core.pipeline import estimate_dir
 
 
 def run(args) -> int:

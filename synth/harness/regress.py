@@ -31,8 +31,7 @@ from pathlib import Path
 import numpy as np
 
 from allsky_core.errors import InputError
-
-REFERENCE_DIR = Path(__file__).resolve().parents[2] / "renders" / "reference"
+from synth.paths import REFERENCE_DIR
 
 #: Multiplier on the measured statistic, and the absolute floor per statistic unit.
 MARGIN = 1.5
@@ -94,8 +93,8 @@ _SKIP = ("cloud_latitude_deg", "cloud_longitude_deg")
 
 def measure_case(case_dir) -> list:
     """Estimate and score one reference render directory in memory; returns score records."""
-    from synth.harness.estimate import EstimateOptions, estimate_scene  # noqa: PLC0415
-    from synth.harness.observation import load_observation  # noqa: PLC0415
+    from allsky_core.pipeline import EstimateOptions, estimate_scene  # noqa: PLC0415
+    from allsky_core.pipeline.observation import load_observation  # noqa: PLC0415
     from synth.harness.score import read_station_positions, score_estimates  # noqa: PLC0415
     from synth.harness.truth import load_truth  # noqa: PLC0415
 
@@ -201,7 +200,7 @@ def regress(ref_dir=REFERENCE_DIR, *, update: bool = False, workers: int = 2) ->
     if update:
         import tomli_w  # noqa: PLC0415
 
-        from synth.harness.io import atomic_write_text  # noqa: PLC0415
+        from allsky_core.pipeline.io import atomic_write_text  # noqa: PLC0415
 
         doc = derive_bounds(measured)
         header = ("# Score bounds of the reference renders, measured by `allsky regress --update-bounds`.\n"

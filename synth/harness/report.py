@@ -8,8 +8,8 @@ from pathlib import Path
 
 import numpy as np
 
-from synth.harness.io import atomic_write_bytes, atomic_write_text
-from synth.harness.study import REPO_ROOT
+from allsky_core.pipeline.io import atomic_write_bytes, atomic_write_text
+from synth.paths import REPO_ROOT
 
 CLOUD_BASE = "cloud_base_altitude_m"
 CALIBRATION = ("zenith_u_px", "zenith_v_px", "horizon_radius_px", "heading_deg", "tilt_deg")

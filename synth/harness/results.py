@@ -5,7 +5,7 @@ from __future__ import annotations
 import json
 from pathlib import Path
 
-from synth.harness.io import atomic_write_bytes, atomic_write_text
+from allsky_core.pipeline.io import atomic_write_bytes, atomic_write_text
 
 #: Score-record columns kept in the results table.
 SCORE_COLUMNS = ("estimator", "method", "quantity", "station", "cloud", "frame", "status", "estimate", "truth",

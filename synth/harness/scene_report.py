@@ -8,7 +8,7 @@ from pathlib import Path
 
 import numpy as np
 
-from synth.harness.io import atomic_write_bytes, atomic_write_text
+from allsky_core.pipeline.io import atomic_write_bytes, atomic_write_text
 from synth.harness.report import _md_table
 
 

@@ -43,8 +43,8 @@ from pathlib import Path
 import numpy as np
 
 from allsky_core.errors import InputError
-from synth.harness.records import _num, camera_quantities  # noqa: F401 (re-exported)
-from synth.formats import ESTIMATES_FORMAT
+from allsky_core.pipeline.records import _num, camera_quantities  # noqa: F401 (re-exported)
+from allsky_core.formats import ESTIMATES_FORMAT
 from synth.harness.truth import MissingTruthError, load_truth
 
 #: Calibration quantities and how to read their truth from a Camera.
@@ -75,7 +75,7 @@ TABLE_COLUMNS = ("estimator", "method", "quantity", "station", "cloud", "estimat
 
 def read_station_positions(scene_dir) -> dict:
     """Geodetic position of each station from its ``observation.json``: ``{name: (lat, lon, alt)}``."""
-    from synth.harness.observation import station_dirs  # noqa: PLC0415
+    from allsky_core.pipeline.observation import station_dirs  # noqa: PLC0415
 
     out = {}
     for d in station_dirs(scene_dir):
@@ -381,7 +381,7 @@ def score_dir(scene_dir, write: bool = True) -> list:
     estimates = read_estimates(scene_dir)
     scores = score_estimates(estimates, truth, read_station_positions(scene_dir))
     if write:
-        from synth.harness.io import atomic_write_json  # noqa: PLC0415
+        from allsky_core.pipeline.io import atomic_write_json  # noqa: PLC0415
 
         atomic_write_json(scene_dir / "score.json", scores)
     return scores

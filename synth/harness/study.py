@@ -59,11 +59,8 @@ from pathlib import Path
 
 from allsky_core.errors import AllskyError
 from synth.harness.factors import FACTORS, StudyError, apply_scene_factors, set_dotted
+from synth.paths import REPO_ROOT, STUDIES_DIR
 
-#: The repository this package runs from (built-in scenes and studies, committed outputs).
-REPO_ROOT = Path(__file__).resolve().parents[2]
-#: Built-in studies.
-STUDIES_DIR = REPO_ROOT / "scenes" / "studies"
 
 #: Names inside a finished case folder.
 DONE = "done.json"
@@ -99,7 +96,7 @@ class StudySpec:
     fixed : dict
         Dotted-path overrides applied to every case.
     estimate : dict
-        :class:`~synth.harness.estimate.EstimateOptions` fields for every case.
+        :class:`~allsky_core.pipeline.estimate.EstimateOptions` fields for every case.
     factors : dict
         ``{factor: [values...]}`` in file order; every combination is one case.
     profile : str or None
@@ -297,7 +294,7 @@ def parse_study(doc: dict, *, study_path: Path | None = None, profile: str | Non
     render = _check_table(doc.get("render"), f"{where}: render", _RENDER_KEYS)
     fixed = _check_table(doc.get("fixed"), f"{where}: fixed")
     estimate = _check_table(doc.get("estimate"), f"{where}: estimate", _ESTIMATE_KEYS)
-    from synth.harness.estimate import EstimateOptions  # noqa: PLC0415
+    from allsky_core.pipeline import EstimateOptions  # noqa: PLC0415
 
     for k, vals in factors.items():
         if FACTORS[k].target == "estimate":
@@ -401,9 +398,9 @@ def run_case(task: dict) -> dict:
     :class:`AllskyError` is finished with ``status = "failed"`` and the reason; any
     other exception propagates (the case is not marked done and runs again next time).
     """
-    from synth.harness.estimate import EstimateOptions, estimate_scene  # noqa: PLC0415
-    from synth.harness.io import atomic_write_json, fsync_dir  # noqa: PLC0415
-    from synth.harness.observation import load_observation  # noqa: PLC0415
+    from allsky_core.pipeline import EstimateOptions, estimate_scene  # noqa: PLC0415
+    from allsky_core.pipeline.io import atomic_write_json, fsync_dir  # noqa: PLC0415
+    from allsky_core.pipeline.observation import load_observation  # noqa: PLC0415
     from synth.harness.score import score_dir  # noqa: PLC0415
 
     final = Path(task["case_dir"])
@@ -719,7 +716,7 @@ def run_study(spec: StudySpec, out_dir, *, workers: int = 1, scheduler: str | No
     runner = _Runner(workers, scheduler, scheduler_timeout_s) if pending else None  # connect before writing
     try:
         with StudyLock(out):
-            from synth.harness.io import atomic_write_json  # noqa: PLC0415
+            from allsky_core.pipeline.io import atomic_write_json  # noqa: PLC0415
 
             atomic_write_json(out / "study.json", spec.to_dict())
             clean_leftovers(cases_dir)

@@ -15,7 +15,7 @@ import numpy as np
 
 from allsky_core.errors import InputError
 
-from synth.formats import TRUTH_FORMAT  # noqa: F401 (re-exported)
+from allsky_core.formats import TRUTH_FORMAT  # noqa: F401 (re-exported)
 
 
 class MissingTruthError(InputError):
@@ -68,7 +68,7 @@ def load_truth(scene_dir) -> dict:
     MissingTruthError
         When a station folder has no ``truth/truth.json``.
     """
-    from synth.harness.observation import station_dirs  # noqa: PLC0415
+    from allsky_core.pipeline.observation import station_dirs  # noqa: PLC0415
 
     scene_dir = Path(scene_dir)
     dirs = station_dirs(scene_dir)

@@ -38,7 +38,7 @@ def pair(tmp_path_factory):
 
 def _station(rd, name):
     from allsky_core import Camera
-    from synth.io import read_image
+    from allsky_core.io import read_image
 
     obs = json.loads((rd / name / "observation.json").read_text())
     tr = json.loads((rd / name / "truth" / "truth.json").read_text())

@@ -45,7 +45,7 @@ def _render(name, out, **dict_overrides):
 
 
 def _load(root):
-    from synth.io import read_image
+    from allsky_core.io import read_image
 
     sdir = pathlib.Path(root) / "A"
     obs = json.loads((sdir / "observation.json").read_text())
@@ -152,7 +152,7 @@ def test_cli_calibrate(grid_render, sun_render, tmp_path, capsys):
 
     obs, truth, images = sun_render
     # Rebuild a minimal render directory: observation.json and images only (no truth).
-    from synth.io import atomic_write_png
+    from allsky_core.io import atomic_write_png
 
     d = tmp_path / "track" / "A"
     d.mkdir(parents=True)

@@ -152,7 +152,7 @@ def study_render(tmp_path_factory):
     import tomllib
 
     from synth.harness.factors import apply_scene_factors
-    from synth.io import read_image
+    from allsky_core.io import read_image
     from synth.render import render_scene
 
     root = pathlib.Path(__file__).resolve().parents[2]

@@ -225,7 +225,7 @@ def test_harness_sigma_of_the_rays_centre_leaves_out_the_base(elongated):
     # the harness propagates the base sigma into a far-edge position, not into a triangulated one
     from types import SimpleNamespace
 
-    from synth.harness.estimate import _location_sigmas
+    from allsky_core.pipeline.location import _location_sigmas
 
     cam, ia, ib, _ = elongated
     masks = (_mask(ia), _mask(ib))

@@ -50,7 +50,7 @@ def scenes(tmp_path_factory):
 
 def _load(rd, st, frame=0):
     from allsky_core import Camera
-    from synth.io import read_image
+    from allsky_core.io import read_image
 
     obs = json.loads((rd / st / "observation.json").read_text())
     tr = json.loads((rd / st / "truth" / "truth.json").read_text())

@@ -6,9 +6,9 @@ import pytest
 
 from allsky_core.errors import InputError
 from fake_render import make_render_dir
-from synth.harness.estimate import EstimateOptions, estimate_dir, estimate_scene
-from synth.harness.observation import load_observation
-from synth.harness.records import Z95
+from allsky_core.pipeline import EstimateOptions, estimate_dir, estimate_scene
+from allsky_core.pipeline.observation import load_observation
+from allsky_core.pipeline.records import Z95
 
 
 def _add_wind(root):
@@ -97,7 +97,7 @@ def test_level_preset_assumes_a_level_north_up_mount(tiny_render):
 def test_level_calibrate_bad_lens_spec():
     import numpy as np
 
-    from synth.harness.estimate import level_calibrate
+    from allsky_core.pipeline.calibrate import level_calibrate
 
     img = np.zeros((32, 32, 3), np.uint8)
     with pytest.raises(InputError, match="lens_spec"):
@@ -109,7 +109,7 @@ def test_level_calibrate_bad_lens_spec():
 
 
 def test_location_split_option_is_validated():
-    from synth.harness.estimate import EstimateOptions
+    from allsky_core.pipeline import EstimateOptions
 
     assert EstimateOptions().location_split == "watershed"
     assert EstimateOptions.from_dict({"location_split": "none"}).location_split == "none"

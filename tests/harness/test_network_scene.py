@@ -23,7 +23,7 @@ SIZE, SPP = 128, 4
 
 @pytest.fixture(scope="module")
 def triplet(tmp_path_factory):
-    from synth.harness.estimate import estimate_dir
+    from allsky_core.pipeline import estimate_dir
     from synth.harness.score import score_dir
     from synth.render import render_scene
 

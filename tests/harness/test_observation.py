@@ -9,8 +9,8 @@ import pytest
 
 from allsky_core.errors import InputError
 from synth.cli import main
-from synth.harness.estimate import estimate_scene
-from synth.harness.observation import NoObservationError, load_observation
+from allsky_core.pipeline import estimate_scene
+from allsky_core.pipeline.observation import NoObservationError, load_observation
 
 
 def test_loader_builds_observation(fake_dir):
@@ -100,7 +100,7 @@ def test_estimate_pipeline_does_not_import_the_truth_reader():
 
     from conftest import PY, REPO
 
-    code = ("import sys, synth.harness.estimate, synth.harness.observation; "
+    code = ("import sys, allsky_core.pipeline.estimate, allsky_core.pipeline.observation; "
             "print('synth.harness.truth' in sys.modules, 'synth.harness.score' in sys.modules)")
     out = subprocess.run([PY, "-c", code], cwd=REPO, capture_output=True, text=True, check=True).stdout.split()
     assert out == ["False", "False"]

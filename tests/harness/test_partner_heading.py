@@ -14,8 +14,12 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "calibration"))
 import geometry_skysim as sky  # noqa: E402
 from test_calibration_partner import B_ENU, SITE, TRUE_HEADING_B, boxes, compass_calibration  # noqa: E402
 
-from synth.harness import estimate as E  # noqa: E402
-from synth.harness.observation import FrameObservation, SceneObservation, StationObservation  # noqa: E402
+import dataclasses  # noqa: E402
+
+from allsky_core.errors import InputError  # noqa: E402
+from allsky_core.pipeline import calibrate as E  # noqa: E402
+from allsky_core.pipeline.context import Context, EstimateOptions  # noqa: E402
+from allsky_core.pipeline.observation import FrameObservation, SceneObservation, StationObservation  # noqa: E402
 
 UTC = "2026-06-21T11:00:00Z"
 
@@ -29,7 +33,7 @@ def station(name, enu, image):
 
 def sun_calibration(cam):
     cal = compass_calibration(cam, sigma_deg=0.1)
-    return E.dataclasses.replace(cal, diagnostics={"heading_source": "sun"})
+    return dataclasses.replace(cal, diagnostics={"heading_source": "sun"})
 
 
 @pytest.fixture(scope="module")
@@ -43,9 +47,9 @@ def scene():
 
 
 def context(obs, cam_a, b_source="compass (sun not used: hidden)", a_source="sun", compass_sigma_deg=1.0):
-    ctx = E.Context(obs=obs, options=E.EstimateOptions(segmentation="hyta"), positions_enu_m=obs.positions_enu_m())
-    cal_a = E.dataclasses.replace(sun_calibration(cam_a), diagnostics={"heading_source": a_source})
-    cal_b = E.dataclasses.replace(compass_calibration(sky.camera("equidistant", 256), sigma_deg=compass_sigma_deg),
+    ctx = Context(obs=obs, options=EstimateOptions(segmentation="hyta"), positions_enu_m=obs.positions_enu_m())
+    cal_a = dataclasses.replace(sun_calibration(cam_a), diagnostics={"heading_source": a_source})
+    cal_b = dataclasses.replace(compass_calibration(sky.camera("equidistant", 256), sigma_deg=compass_sigma_deg),
                                   diagnostics={"heading_source": b_source})
     ctx.calibrations = {"A": cal_a, "B": cal_b}
     for name, cal, method in (("A", cal_a, "auto"), ("B", cal_b, "auto+compass")):
@@ -85,7 +89,7 @@ def test_without_a_sun_station_the_compass_stays_and_says_why(scene):
 def test_the_other_presets_keep_the_compass(scene):
     obs, cam_a = scene
     ctx = context(obs, cam_a)
-    ctx.options = E.EstimateOptions(method="level")
+    ctx.options = EstimateOptions(method="level")
     before = list(ctx.records)
     E.run_partner_heading(ctx)
     assert ctx.records == before
@@ -109,12 +113,12 @@ def test_a_partner_heading_less_precise_than_the_compass_is_recorded_but_not_use
 def test_the_partner_heading_can_be_switched_off(scene):
     obs, cam_a = scene
     ctx = context(obs, cam_a)
-    ctx.options = E.EstimateOptions(segmentation="hyta", partner_heading=False)
+    ctx.options = EstimateOptions(segmentation="hyta", partner_heading=False)
     before = list(ctx.records)
     E.run_partner_heading(ctx)
     assert ctx.records == before
-    with pytest.raises(E.InputError, match="partner_heading: expected true or false"):
-        E.EstimateOptions(partner_heading="yes")
+    with pytest.raises(InputError, match="partner_heading: expected true or false"):
+        EstimateOptions(partner_heading="yes")
 
 
 def test_partner_heading_is_a_study_factor():

@@ -8,7 +8,7 @@ import pytest
 from allsky_core.errors import InputError
 from fake_render import true_cloud_pixel
 from synth.cli import main
-from synth.harness.records import record
+from allsky_core.pipeline.records import record
 from synth.harness.score import score_dir
 from synth.harness.truth import MissingTruthError
 
@@ -92,7 +92,7 @@ def test_scene_level_quantities(fake_dir):
 
 
 def test_failed_estimators_are_kept(fake_dir):
-    from synth.harness.records import failed
+    from allsky_core.pipeline.records import failed
 
     _write_estimates(fake_dir, [failed("cloud_top", "xor", "A+B", "NoDetectionError: no template match")])
     (s,) = score_dir(fake_dir)

@@ -6,11 +6,11 @@ import numpy as np
 import pytest
 
 from allsky_core.errors import InputError
-from synth.harness import uncertainty as hu
-from synth.harness.estimate import EstimateOptions, estimate_scene
-from synth.harness.masks import FRAME_MASK_METHOD, FrameMasks
-from synth.harness.observation import load_observation
-from synth.harness.records import Z95
+from allsky_core.pipeline import uncertainty as hu
+from allsky_core.pipeline import EstimateOptions, estimate_scene
+from allsky_core.pipeline.masks import FRAME_MASK_METHOD, FrameMasks
+from allsky_core.pipeline.observation import load_observation
+from allsky_core.pipeline.records import Z95
 
 
 def test_frame_mask_lookup_returns_the_stored_mask_within_the_valid_pixels():
@@ -132,7 +132,7 @@ def test_compass_gate_rejects_a_sun_heading_that_contradicts_the_compass():
     from allsky_core.calibration import Calibration
     from allsky_core.calibration.model import mount_from_angles
     from allsky_core.camera import Camera
-    from synth.harness.estimate import COMPASS_GATE_MIN_DEG, compass_gate
+    from allsky_core.pipeline.calibrate import COMPASS_GATE_MIN_DEG, compass_gate
 
     lens = Camera.from_dict({"lens": {"projection": "equidistant", "width": 64, "height": 64, "fov_deg": 180.0,
                                       "f_px": 20.0, "cx": 31.5, "cy": 31.5}}).lens
@@ -164,7 +164,7 @@ def test_thesis_preset_values_have_a_sigma_too(tiny_render):
 
 
 def test_circle_fit_sigmas_shrink_with_more_points():
-    from synth.harness.estimate import circle_fit_sigmas
+    from allsky_core.pipeline.calibrate import circle_fit_sigmas
 
     rng = np.random.default_rng(1)
 

@@ -12,7 +12,7 @@ import numpy as np
 import pytest
 from scipy import ndimage
 
-from synth.io import read_exr, read_image, read_json
+from allsky_core.io import read_exr, read_image, read_json
 from synth.render import render_scene
 from synth.scene import load_scene, read_scene_dict
 

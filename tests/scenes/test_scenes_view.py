@@ -7,7 +7,7 @@ import sys
 
 import numpy as np
 
-from synth.io import read_image
+from allsky_core.io import read_image
 
 
 def test_view_writes_a_picture(tmp_path):

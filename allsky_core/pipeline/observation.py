@@ -21,7 +21,7 @@ import numpy as np
 
 from allsky_core.errors import InputError
 
-from synth.formats import OBSERVATION_FORMAT
+from allsky_core.formats import OBSERVATION_FORMAT
 
 #: Folder names the loader never enters.
 FORBIDDEN_PARTS = ("truth",)
@@ -140,7 +140,7 @@ def _safe_relative(name: str, field: str, path: Path) -> PurePosixPath:
 def read_image_uint8(path: Path) -> np.ndarray:
     """Read an 8-bit RGB image as a uint8 (H, W, 3) array."""
     try:
-        from synth.io import read_image  # noqa: PLC0415
+        from allsky_core.io import read_image  # noqa: PLC0415
 
         img = read_image(path)
     except ImportError:

@@ -1,8 +1,8 @@
 """Atomic writes for the harness's own files (estimates, scores, case records, reports).
 
-Thin layer over :mod:`synth.io` (temporary sibling, fsync, ``os.replace``): a
+Thin layer over :mod:`allsky_core.io` (temporary sibling, fsync, ``os.replace``): a
 reader, or a study restarted after a kill, sees either the old file or the
-complete new one, never half of one. Unlike :mod:`synth.io` these writers
+complete new one, never half of one. Unlike :mod:`allsky_core.io` these writers
 create the target's folder, and JSON is written in the harness's layout.
 """
 
@@ -11,7 +11,7 @@ from __future__ import annotations
 import json
 from pathlib import Path
 
-from synth import io as _io
+from allsky_core import io as _io
 
 
 def atomic_write_bytes(path, data: bytes) -> Path:
@@ -25,7 +25,7 @@ def atomic_write_text(path, text: str) -> Path:
 
 
 def atomic_write_json(path, obj) -> Path:
-    from synth.harness.records import jsonable  # noqa: PLC0415
+    from allsky_core.pipeline.records import jsonable  # noqa: PLC0415
 
     return atomic_write_text(path, json.dumps(jsonable(obj), indent=1, allow_nan=False) + "\n")
 

@@ -28,7 +28,7 @@ import math
 
 import numpy as np
 
-from synth.harness.records import Z95, _num
+from allsky_core.pipeline.records import Z95, _num
 
 
 def cal_sigmas(cal) -> dict:

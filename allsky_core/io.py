@@ -168,7 +168,7 @@ def _check_uint8_image(image: np.ndarray, name: str = "image") -> np.ndarray:
     arr = np.asarray(image)
     if arr.dtype != np.uint8:
         raise ImageShapeError(
-            f"{name} must be uint8 (convert floats with synth.response), got dtype {arr.dtype}"
+            f"{name} must be uint8 (convert floats to 8 bit first), got dtype {arr.dtype}"
         )
     if not (arr.ndim == 2 or (arr.ndim == 3 and arr.shape[2] == 3)):
         raise ImageShapeError(f"{name} must have shape (H, W) or (H, W, 3), got {arr.shape}")

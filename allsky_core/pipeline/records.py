@@ -12,7 +12,7 @@ import traceback
 
 import numpy as np
 
-from synth.formats import ESTIMATES_FORMAT  # noqa: F401 (re-exported)
+from allsky_core.formats import ESTIMATES_FORMAT  # noqa: F401 (re-exported)
 
 #: z-value of a two-sided 95 % normal interval [-].
 Z95 = 1.959963984540054

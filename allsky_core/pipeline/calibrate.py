@@ -1,0 +1,491 @@
+"""Stage 1 of the field pipeline: each station's camera (calibration, compass gate, partner heading)."""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+
+import numpy as np
+
+from allsky_core.errors import InputError, NoDetectionError
+from allsky_core.pipeline.context import COMPASS_SIGMA_DEG, Context, NOMINAL_HEADING_DEG, _guard, _module, _position
+from allsky_core.pipeline.records import record
+
+
+
+
+def _cov_sigma(cal, *names):
+    """1-sigma of the first parameter in ``names`` found in a calibration's covariance."""
+    cov = getattr(cal, "covariance", None)
+    if cov is None:
+        return None
+    sig = getattr(cal, "sigma", None)
+    if isinstance(sig, dict):
+        for n in names:
+            if n in sig and sig[n] is not None:
+                return float(sig[n])
+    if isinstance(cov, dict):
+        if "names" in cov and "matrix" in cov:
+            pn, m = list(cov["names"]), np.asarray(cov["matrix"], float)
+            for n in names:
+                if n in pn:
+                    i = pn.index(n)
+                    return float(math.sqrt(max(m[i, i], 0.0)))
+            return None
+        for n in names:
+            if n in cov:
+                v = cov[n]
+                if isinstance(v, dict):
+                    v = v.get(n)
+                if v is None:
+                    continue
+                v = float(np.asarray(v, float).ravel()[0])
+                return math.sqrt(max(v, 0.0))
+        return None
+    pn = list(getattr(cal, "parameter_names", None) or getattr(cal, "names", None) or [])
+    m = np.asarray(cov, float)
+    for n in names:
+        if n in pn and m.ndim == 2:
+            i = pn.index(n)
+            return float(math.sqrt(max(m[i, i], 0.0)))
+    return None
+
+
+def _calibration_function(name: str):
+    for modname in ("allsky_core.calibration", f"allsky_core.calibration.{'auto' if name == 'auto_calibrate' else 'thesis'}"):
+        mod = _module(modname)
+        fn = getattr(mod, name, None) if mod is not None else None
+        if fn is not None:
+            return fn
+    raise InputError(f"allsky_core.calibration has no {name}")
+
+
+def thesis_calibrate(image_uint8, lens_spec: dict, heading_deg: float = 0.0, *, return_points: bool = False):
+    """The thesis's calibration (appendix A lines 9-26) with the horizon points found automatically.
+
+    The thesis clicked five horizon points; here they are the edge points of the image circle
+    (FOV <= 180 deg) or of the sky/ground horizon (FOV > 180 deg, searched near the radius the
+    nominal projection predicts). The heading is the compass reading of a north-up mount.
+
+    Returns
+    -------
+    ThesisCalibration
+        Its ``corrected_camera`` carries the 1.25 factor (thesis section 3.1.2.2). With
+        ``return_points``, ``(ThesisCalibration, points_px (N, 2))``: the horizon points used.
+    """
+    from allsky_core.calibration.edges import detect_horizon, detect_image_circle  # noqa: PLC0415
+    from allsky_core.lens import radius_from_theta  # noqa: PLC0415
+
+    h, w = image_uint8.shape[:2]
+    circle = detect_image_circle(image_uint8)
+    pts = circle.points_px
+    fov = float(lens_spec["fov_deg"])
+    if fov > 180.0:
+        proj = lens_spec.get("projection", "equidistant")
+        proj = proj if proj in ("equidistant", "equisolid", "orthographic", "stereographic") else "equidistant"
+        g90 = float(radius_from_theta(proj, math.pi / 2, 1.0))
+        gmax = float(radius_from_theta(proj, math.radians(fov) / 2, 1.0))
+        guess = circle.radius_px * g90 / gmax
+        hz = detect_horizon(image_uint8, circle.centre, guess, outer_limit_px=0.5 * (guess + circle.radius_px))
+        pts = np.asarray(hz.points_px)[np.asarray(hz.inliers)] if getattr(hz, "inliers", None) is not None \
+            else hz.points_px
+    fn = _calibration_function("thesis_calibration")
+    tc = fn(pts, w, h, heading_deg=heading_deg)
+    return (tc, np.asarray(pts, float)) if return_points else tc
+
+
+#: 1-sigma of the data sheet's image circle (centre and radius) when none is detected [px].
+NOMINAL_CIRCLE_SIGMA_PX = 1.0
+
+
+def level_calibrate(image_uint8, lens_spec: dict, utc: str | None = None, latitude_deg: float | None = None,
+                    longitude_deg: float | None = None, altitude_m: float = 0.0, *, extra_frames=(),
+                    heading_deg: float = NOMINAL_HEADING_DEG, heading_sigma_deg: float = COMPASS_SIGMA_DEG,
+                    tilt_sigma_deg: float = None, **_ignored):
+    """The assumed mount: nominal lens on the detected image circle, level and north-up (``method = "level"``).
+
+    What a field team has without a sun or horizon fit (thesis section 3.1.1: the camera is
+    levelled and turned north with a digital compass): the image circle gives the principal
+    point and the scale ``f = r / g(fov / 2)`` of the data sheet's projection, the mount is
+    taken as heading ``heading_deg`` and tilt 0. The covariance carries the circle fit (with
+    the rendered edge systematics of :mod:`allsky_core.calibration.auto`), the compass
+    ``heading_sigma_deg`` and the level prior ``tilt_sigma_deg`` per tilt component, so that
+    the cloud-base and position sigmas account for the assumption. Where no image circle is
+    found (small images), the data sheet's circle is used: centred and inscribed in the sensor,
+    +- ``NOMINAL_CIRCLE_SIGMA_PX``. The signature follows ``auto_calibrate`` (time and
+    position are not used).
+
+    Parameters
+    ----------
+    image_uint8 : ndarray of shape (H, W, 3), uint8
+        sRGB sky image.
+    lens_spec : dict
+        Nominal lens: ``projection``, ``fov_deg``, ``width``, ``height`` [-, deg, px, px].
+    heading_deg : float
+        Assumed heading (the compass reading of a north-up mount) [deg].
+    heading_sigma_deg : float
+        Its 1-sigma [deg].
+    tilt_sigma_deg : float, optional
+        1-sigma of each tilt component of the level mount (default ``LEVEL_SIGMA_DEG``) [deg].
+
+    Returns
+    -------
+    Calibration
+        ``method = "level"``, parameters ``cx, cy, f_px, heading_deg, tilt_east_deg, tilt_north_deg``.
+
+    Raises
+    ------
+    InputError
+        ``lens_spec`` incomplete or not a fisheye projection.
+    """
+    from allsky_core.calibration.auto import EDGE_SYSTEMATIC_PX, IMAGE_CIRCLE_RADIUS_SYSTEMATIC_PX  # noqa: PLC0415
+    from allsky_core.calibration.edges import detect_image_circle  # noqa: PLC0415
+    from allsky_core.calibration.model import mount_from_angles  # noqa: PLC0415
+    from allsky_core.calibration.result import Calibration  # noqa: PLC0415
+    from allsky_core.camera import Camera  # noqa: PLC0415
+    from allsky_core.lens import Lens, radius_from_theta  # noqa: PLC0415
+
+    if not isinstance(lens_spec, dict) or not {"projection", "fov_deg", "width", "height"} <= set(lens_spec):
+        raise InputError(f"lens_spec: expected projection, fov_deg, width and height; got {lens_spec!r}")
+    proj = str(lens_spec["projection"])
+    if proj == "polynomial":
+        proj = "equidistant"  # no coefficients on a data sheet: the nearest family
+    if proj not in ("equidistant", "equisolid", "orthographic", "stereographic"):
+        raise InputError(f"lens_spec.projection: {proj!r} is not a fisheye projection")
+    fov = float(lens_spec["fov_deg"])
+    w, h = int(lens_spec["width"]), int(lens_spec["height"])
+    tilt_sigma_deg = LEVEL_SIGMA_DEG if tilt_sigma_deg is None else float(tilt_sigma_deg)
+    try:
+        circle = detect_image_circle(image_uint8)
+        cx, cy, r = circle.cx, circle.cy, circle.radius_px
+        c3 = np.nan_to_num(np.array(circle.covariance, float), nan=0.0) + np.diag(
+            [EDGE_SYSTEMATIC_PX ** 2] * 2 + [IMAGE_CIRCLE_RADIUS_SYSTEMATIC_PX ** 2])
+        circle_diag = {"cx": cx, "cy": cy, "radius_px": r}
+    except NoDetectionError as exc:
+        # The data sheet's image circle: centred and inscribed in the sensor, +- NOMINAL_CIRCLE_SIGMA_PX.
+        cx, cy, r = (w - 1) / 2.0, (h - 1) / 2.0, min(w, h) / 2.0
+        c3 = np.eye(3) * NOMINAL_CIRCLE_SIGMA_PX ** 2
+        circle_diag = f"not found ({exc}); nominal circle inscribed in the sensor"
+    g = float(radius_from_theta(proj, math.radians(fov) / 2, 1.0))
+    f = r / g
+    cov = np.zeros((6, 6))
+    jac = np.diag([1.0, 1.0, 1.0 / g])
+    cov[:3, :3] = jac @ c3 @ jac.T
+    cov[3, 3] = float(heading_sigma_deg) ** 2
+    cov[4, 4] = cov[5, 5] = tilt_sigma_deg ** 2
+    heading = float(heading_deg) % 360.0
+    cam = Camera(Lens(proj, float(f), float(cx), float(cy), w, h, fov), mount_from_angles(heading, 0.0, 0.0))
+    diag = {"projection_source": "lens_spec", "projection": proj,
+            "heading_source": f"compass (assumed north-up mount, {heading:g} +- {heading_sigma_deg:g} deg)",
+            "tilt_source": f"assumed level (+- {tilt_sigma_deg:g} deg per component)",
+            "image_circle": circle_diag}
+    return Calibration(cam, "level", ("cx", "cy", "f_px", "heading_deg", "tilt_east_deg", "tilt_north_deg"),
+                       np.array([cx, cy, f, heading, 0.0, 0.0], float), cov, diagnostics=diag)
+
+
+def circle_fit_sigmas(points_px, cx: float, cy: float, radius_px: float) -> tuple:
+    """1-sigma of a fitted circle's centre (per coordinate) and radius from its points' scatter [px].
+
+    Residual RMS s of the radial distances (N - 3 degrees of freedom); for points spread round
+    the circle the least-squares centre has sigma s sqrt(2/N) per coordinate and the radius s / sqrt(N).
+    """
+    p = np.asarray(points_px, float).reshape(-1, 2)
+    n = p.shape[0]
+    if n < 4:
+        return None, None
+    res = np.hypot(p[:, 0] - cx, p[:, 1] - cy) - radius_px
+    s = float(np.sqrt(np.sum(res ** 2) / (n - 3)))
+    s = max(s, 1.0 / math.sqrt(12.0))  # at least pixel quantisation
+    return s * math.sqrt(2.0 / n), s / math.sqrt(n)
+
+
+#: Zenith angles at which the calibrated zenith-angle map is sampled and scored [deg].
+PROBE_ZENITH_DEG = (10.0, 20.0, 30.0, 40.0, 50.0, 60.0, 70.0)
+
+
+def zenith_map_records(method: str, station: str, camera, sigma_f_px=None, diagnostics=None,
+                       sigma_scale_rel=None, calibration=None) -> list:
+    """Records of the calibrated zenith-angle map at probe pixels (thesis ``inc_ang`` replaced).
+
+    For each probe zenith angle θ the pixel the calibrated camera puts at (θ, azimuth 0)
+    is recorded with ``pixel_zenith_deg`` = θ and ``distance_per_height`` = tan θ: the
+    horizontal distance per metre of height the model implies there. Scored against the
+    true camera, the relative error of ``distance_per_height`` is the distance bias at a
+    known cloud base (the thesis's 25 %-type bias, section 3.1.2.2).
+
+    With a ``calibration`` that propagates its full covariance
+    (``Calibration.pixel_zenith_sigma_deg``: principal point, scale, heading and
+    tilt), that σ is used; otherwise the scale-only σ from ``sigma_f_px``.
+    """
+    from allsky_core.camera import enu_from_zenith_azimuth  # noqa: PLC0415
+    from allsky_core.lens import dradius_dtheta  # noqa: PLC0415
+
+    lens = camera.lens
+    out = []
+    for zd in PROBE_ZENITH_DEG:
+        th = math.radians(zd)
+        pix, valid = camera.project(enu_from_zenith_azimuth(th, 0.0)[None, :])
+        if not valid[0]:
+            continue
+        d_cam, ok = camera.unproject(pix)
+        if not ok[0]:
+            continue
+        th_model = math.acos(max(-1.0, min(1.0, float(d_cam[0, 2]))))
+        sig = None
+        full = _full_zenith_sigma_rad(calibration, pix[0])
+        if full is not None:
+            sig = full
+        elif sigma_f_px is not None and type(camera).__name__ == "Camera":
+            g = float(lens.radius(th)) / lens.f_px
+            gp = float(dradius_dtheta(lens.projection, th, 1.0, lens.k))
+            sig = abs(g / (lens.f_px * gp)) * sigma_f_px  # d theta / d f * sigma_f
+        elif sigma_scale_rel is not None:
+            sig = th_model * sigma_scale_rel  # a linear (equidistant) model: theta scales with 1 / radius
+        diag = {"probe_zenith_deg": zd, **(diagnostics or {})}
+        out.append(record("calibration", method, "pixel_zenith_deg", station, math.degrees(th_model),
+                          None if sig is None else math.degrees(sig), pixel=tuple(pix[0]),
+                          sigma_source="propagation" if sig is not None else "none", diagnostics=diag))
+        out.append(record("calibration", method, "distance_per_height", station, math.tan(th_model),
+                          None if sig is None else sig / math.cos(th_model) ** 2, pixel=tuple(pix[0]),
+                          sigma_source="propagation" if sig is not None else "none", diagnostics=diag))
+    return out
+
+
+def _full_zenith_sigma_rad(calibration, pixel):
+    """Full-covariance zenith-angle σ of a calibration at one pixel [rad], or None."""
+    fn = getattr(calibration, "pixel_zenith_sigma_deg", None)
+    if fn is None:
+        return None
+    s = float(np.atleast_1d(fn(np.asarray(pixel, float)))[0])
+    return math.radians(s) if np.isfinite(s) else None
+
+
+#: A sun heading further than this from the compass reading is rejected; at least this [deg] ...
+COMPASS_GATE_MIN_DEG = 10.0
+#: ... and at least this many combined standard deviations (sun fit (+) compass) [-].
+COMPASS_GATE_SIGMAS = 5.0
+#: Tilt prior of a levelled mount when the sun's solution is rejected, per component, 1 sigma [deg].
+LEVEL_SIGMA_DEG = 1.0
+
+
+def _heading_sigma(cal):
+    try:
+        v = float(cal.sigma("heading_deg"))
+    except Exception:  # noqa: BLE001
+        v = _cov_sigma(cal, "heading_deg")
+    return v if v is not None and np.isfinite(v) else None
+
+
+def compass_gate(cal, compass_heading_deg: float = NOMINAL_HEADING_DEG, compass_sigma_deg: float = COMPASS_SIGMA_DEG):
+    """The compass-mount calibration when the sun's heading contradicts the compass, else None.
+
+    A zero-click heading from a misdetected sun (a bright cloud edge taken for the sun) can be
+    off by tens of degrees with a small sigma. The field team knows the mount's compass
+    reading (north-up, +-1 deg, thesis section 3.1.1); a sun heading further from it than
+    ``max(COMPASS_GATE_MIN_DEG, COMPASS_GATE_SIGMAS x sqrt(sigma_sun^2 + sigma_compass^2))`` is
+    rejected and the mount becomes the compass heading on a level mount (tilt 0 +-
+    ``LEVEL_SIGMA_DEG`` per component); lens parameters and their covariance are kept.
+    Calibrations whose heading already came from the compass pass unchanged.
+    """
+    from allsky_core.calibration.model import mount_from_angles  # noqa: PLC0415
+    from allsky_core.camera import Camera  # noqa: PLC0415
+
+    names = list(getattr(cal, "parameter_names", ()) or ())
+    if "heading_deg" not in names or not hasattr(cal, "camera"):
+        return None
+    src = str((getattr(cal, "diagnostics", {}) or {}).get("heading_source", ""))
+    if src.startswith("compass"):
+        return None
+    s_sun = _heading_sigma(cal) or 0.0
+    gate = max(COMPASS_GATE_MIN_DEG, COMPASS_GATE_SIGMAS * math.hypot(s_sun, compass_sigma_deg))
+    diff = (cal.camera.mount.heading_deg - compass_heading_deg + 180.0) % 360.0 - 180.0
+    if abs(diff) <= gate:
+        return None
+    mount = mount_from_angles(compass_heading_deg % 360.0, 0.0, 0.0)
+    cov = np.array(cal.covariance, float, copy=True)
+    params = np.array(cal.parameters, float, copy=True)
+    for n, val, sig in (("heading_deg", compass_heading_deg % 360.0, compass_sigma_deg),
+                        ("tilt_east_deg", 0.0, LEVEL_SIGMA_DEG), ("tilt_north_deg", 0.0, LEVEL_SIGMA_DEG)):
+        if n in names:
+            i = names.index(n)
+            params[i] = val
+            cov[i, :] = 0.0
+            cov[:, i] = 0.0
+            cov[i, i] = sig ** 2
+    diag = {**(getattr(cal, "diagnostics", {}) or {}),
+            "heading_source": f"compass (sun heading {cal.camera.mount.heading_deg:.1f} deg rejected: "
+                              f"{diff:+.1f} deg from the compass, gate {gate:.1f} deg)",
+            "tilt_source": "level mount prior (sun solution rejected)", "compass_gate_deg": gate}
+    return dataclasses.replace(cal, camera=Camera(cal.camera.lens, mount), parameters=params, covariance=cov,
+                               diagnostics=diag)
+
+
+def _tilt_sigma(cal, mount):
+    try:
+        se, sn = cal.sigma("tilt_east_deg"), cal.sigma("tilt_north_deg")
+    except Exception:  # noqa: BLE001
+        return None
+    if not (np.isfinite(se) and np.isfinite(sn)):
+        return None
+    te, tn = cal.values["tilt_east_deg"], cal.values["tilt_north_deg"]
+    t = math.hypot(te, tn)
+    if t < 1e-6:
+        return max(se, sn)
+    return math.sqrt((te * se) ** 2 + (tn * sn) ** 2) / t
+
+
+def _calibrate_station(ctx: Context, st) -> list:
+    from allsky_core.pipeline.records import camera_quantities  # noqa: PLC0415
+
+    fr = st.frames[0]
+    if ctx.options.method == "thesis":
+        tc, pts = thesis_calibrate(fr.image, st.lens_spec, return_points=True)
+        cam = tc.corrected_camera
+        ctx.calibrations[st.name] = cam
+        ctx.thesis[st.name] = tc
+        q = camera_quantities(tc.camera)
+        # The thesis had no least-squares precision: the circle fit's scatter gives the centre and
+        # radius sigma, the compass was +-1 deg (section 3.1.1), the mount is taken as level (+-1 deg).
+        s_c, s_r = circle_fit_sigmas(pts, tc.circle_cx, tc.circle_cy, tc.circle_radius_px)
+        g90 = float(tc.camera.lens.radius(math.pi / 2))
+        s_h = None if s_r is None else s_r * g90 / tc.circle_radius_px
+        sig = {"heading_deg": COMPASS_SIGMA_DEG, "zenith_u_px": s_c, "zenith_v_px": s_c, "horizon_radius_px": s_h,
+               "tilt_deg": LEVEL_SIGMA_DEG}
+        src = {"heading_deg": "compass", "tilt_deg": "level_prior"}
+        diag = {"projection": "equidistant (assumed)", "deg_per_px": tc.deg_per_px, "n_horizon_points": len(pts),
+                "correction_factor": tc.correction_factor, "circle_radius_px": tc.circle_radius_px}
+        return [record("calibration", "thesis", k, st.name, v, sig.get(k),
+                       sigma_source=src.get(k, "circle_fit"), diagnostics=diag)
+                for k, v in q.items() if v is not None] + zenith_map_records(
+                    "thesis", st.name, cam, sigma_scale_rel=None if s_r is None else s_r / tc.circle_radius_px)
+    fn = level_calibrate if ctx.options.method == "level" else _calibration_function("auto_calibrate")
+    args = (fr.image, dict(st.lens_spec), fr.utc, st.latitude_deg, st.longitude_deg, st.altitude_m)
+    extra = [(f.image, f.utc) for f in st.frames[1:]]
+    try:
+        try:
+            cal = fn(*args, extra_frames=extra)
+        except TypeError as exc:  # an auto_calibrate without extra_frames
+            if "extra_frames" not in str(exc):
+                raise
+            cal = fn(*args)
+        method = str(getattr(cal, "method", "auto"))
+    except NoDetectionError as exc:
+        if "compass" not in str(exc):
+            raise
+        # The sun is hidden: fall back on the nominal north-up mount read with a compass
+        # (+-1 deg, the thesis's digital compass, section 3.1.1).
+        cal = fn(*args, compass_heading_deg=NOMINAL_HEADING_DEG, compass_sigma_deg=COMPASS_SIGMA_DEG)
+        method = f"{getattr(cal, 'method', 'auto')}+compass"
+    rejected = []
+    gated = compass_gate(cal)
+    if gated is not None:
+        # The sun's heading contradicts the compass: it is recorded (and scored) as rejected, and
+        # the other estimators get the compass mount.
+        rejected = [record("calibration", f"{getattr(cal, 'method', 'auto')}_sun_rejected", k, st.name, v,
+                           _tilt_sigma(cal, cal.camera.mount) if k == "tilt_deg" else _heading_sigma(cal),
+                           diagnostics={"heading_source": (getattr(cal, "diagnostics", {}) or {}).get("heading_source"),
+                                        "compass_heading_deg": NOMINAL_HEADING_DEG,
+                                        "compass_gate_deg": gated.diagnostics.get("compass_gate_deg")})
+                    for k, v in camera_quantities(cal.camera).items() if k in ("heading_deg", "tilt_deg")]
+        cal = gated
+        method = method if method.endswith("+compass") else f"{method}+compass"
+    ctx.calibrations[st.name] = cal
+    return _calibration_records(st, cal, method) + rejected
+
+
+def _calibration_records(st, cal, method: str) -> list:
+    """The records of a station's (auto or level) calibration: camera quantities and the zenith map."""
+    from allsky_core.pipeline.records import camera_quantities  # noqa: PLC0415
+
+    cam = getattr(cal, "camera", cal)
+    q = camera_quantities(cam)
+    diag = {"projection": cam.lens.projection, "fov_deg": cam.lens.fov_deg, "f_px": cam.lens.f_px,
+            "rmse_px": getattr(cal, "rmse_px", None),
+            **{k: v for k, v in (getattr(cal, "diagnostics", {}) or {}).items()
+               if k in ("heading_source", "tilt_source", "projection_source")}}
+
+    def sd(name):
+        try:
+            v = cal.sigma(name)
+        except Exception:  # noqa: BLE001
+            v = _cov_sigma(cal, name)
+        return float(v) if v is not None and np.isfinite(v) else None
+
+    s_f = sd("f_px")
+    g90 = float(cam.lens.radius(math.pi / 2)) / cam.lens.f_px
+    sig = {"zenith_u_px": sd("cx"), "zenith_v_px": sd("cy"),
+           "horizon_radius_px": None if s_f is None else s_f * g90,
+           "heading_deg": sd("heading_deg"), "tilt_deg": _tilt_sigma(cal, cam.mount)}
+    return [record("calibration", method, k, st.name, v, sig[k], diagnostics=diag) for k, v in q.items()
+            if v is not None] + zenith_map_records(method, st.name, cam, s_f, calibration=cal)
+
+
+def run_calibration(ctx: Context) -> None:
+    for st in ctx.obs.stations:
+        recs = _guard(ctx, "calibration", ctx.options.method, st.name, lambda st=st: _calibrate_station(ctx, st))
+        if recs is None:
+            ctx.failures[st.name] = ctx.records[-1]["reason"]
+
+
+def _heading_source(cal) -> str:
+    return str((getattr(cal, "diagnostics", {}) or {}).get("heading_source", ""))
+
+
+def _partner_heading(ctx: Context, st) -> list:
+    """Replace a compass heading by one from a partner station's view (``allsky_core.calibration.relative``).
+
+    The partner is the first other station whose heading came from the sun and whose first frame
+    was taken at the same time. When the partner heading's sigma is below the compass's, the
+    station's calibration records (method ``<m>+compass``) are replaced by the new calibration's
+    (``<m>+partner``) and its compass heading stays as a record of method
+    ``<m>+compass_replaced``, so that the report scores both. Otherwise (few clouds, small images)
+    the compass heading stays and the partner's is recorded as ``<m>+partner_unused``.
+    """
+    from allsky_core.calibration.relative import heading_from_partner  # noqa: PLC0415
+
+    cal = ctx.calibrations[st.name]
+    partner = next((o for o in ctx.obs.stations if o.name != st.name and o.name in ctx.calibrations
+                    and _heading_source(ctx.calibrations[o.name]).startswith("sun")
+                    and o.frames[0].utc == st.frames[0].utc), None)
+    if partner is None:
+        raise NoDetectionError(f"station {st.name}: no station with a sun heading imaged the sky at "
+                               f"{st.frames[0].utc}; the compass heading stays")
+    res = heading_from_partner(st.frames[0].image, cal, partner.frames[0].image, ctx.calibrations[partner.name],
+                               _position(st), _position(partner), segmentation=ctx.main_segmentation,
+                               utc=st.frames[0].utc, sun_exclusion_deg=ctx.options.sun_exclusion_deg,
+                               partner_name=partner.name)
+    old = [r for r in ctx.records if r["estimator"] == "calibration" and r["station"] == st.name
+           and str(r["method"]).endswith("+compass")]
+    base = str(old[0]["method"])[: -len("+compass")] if old else ctx.options.method
+    diag = {"partner": partner.name, "turn_deg": res.turn_deg, "sigma_turn_deg": res.sigma_turn_deg,
+            **res.diagnostics}
+    compass_sigma = _heading_sigma(cal) or COMPASS_SIGMA_DEG
+    if not res.sigma_deg < compass_sigma:
+        diag["reason"] = (f"sigma {res.sigma_deg:.2f} deg is not below the compass's {compass_sigma:.2f} deg: "
+                          "the compass heading stays")
+        return [record("calibration", f"{base}+partner_unused", "heading_deg", st.name, res.heading_deg,
+                       res.sigma_deg, diagnostics=diag)]
+    dropped = {id(r) for r in old}
+    ctx.records[:] = [r for r in ctx.records if id(r) not in dropped]
+    replaced = [dict(r, method=f"{base}+compass_replaced") for r in old if r["quantity"] == "heading_deg"]
+    ctx.calibrations[st.name] = res.calibration
+    recs = _calibration_records(st, res.calibration, f"{base}+partner")
+    for r in recs:
+        if r["quantity"] == "heading_deg":
+            r["diagnostics"] = dict(r.get("diagnostics") or {}, **diag)
+    return recs + replaced
+
+
+def run_partner_heading(ctx: Context) -> None:
+    """Stations whose heading fell back on the compass take it from a partner's view instead (``auto`` only,
+    with ``partner_heading`` on)."""
+    if ctx.options.method != "auto" or not ctx.options.partner_heading:
+        return
+    for st in ctx.obs.stations:
+        cal = ctx.calibrations.get(st.name)
+        if cal is None or not _heading_source(cal).startswith("compass"):
+            continue
+        _guard(ctx, "calibration", f"{ctx.options.method}+partner", st.name,
+               lambda st=st: _partner_heading(ctx, st), quantity="heading_deg")
+
+

@@ -1,0 +1,131 @@
+"""The field pipeline behind ``allsky estimate``: every available estimator on one scene.
+
+Each stage lives in its own module (:mod:`.calibrate`, :mod:`.segment`, :mod:`.cloudbase`,
+:mod:`.location`, :mod:`.cloudtop`), sharing :class:`~allsky_core.pipeline.context.Context`; this
+module only runs them in order (:data:`PIPELINE`). A station computer runs it without the renderer.
+
+Input is a :class:`~allsky_core.pipeline.observation.SceneObservation` (images and
+``observation.json`` only, built by :func:`~allsky_core.pipeline.observation.load_observation`,
+which cannot open ``truth/``). Output is an ``allsky-estimates/1`` document
+(``/tmp``-free: see ``docs/formats.md`` and :mod:`allsky_core.pipeline.records`).
+
+Estimators, in order (each one that fails on this scene becomes a record with
+``status = "failed"`` and the reason):
+
+1. calibration per station (``allsky_core.calibration.auto_calibrate`` with the station's
+   other frames as ``extra_frames``, or the thesis's method with ``method = "thesis"``); a sun
+   heading that contradicts the compass reading of the north-up mount is recorded as
+   ``<method>_sun_rejected`` (and scored) and the other estimators get the compass mount
+   (:func:`compass_gate`); a station whose heading fell back on the compass (sun hidden or
+   rejected) then takes it from a partner station with a sun heading, through the epipolar
+   constraint on their matched clouds (``allsky_core.calibration.relative``, method
+   ``<m>+partner``; the compass heading stays as ``<m>+compass_replaced``), where that heading's
+   sigma is below the compass's (``auto`` only);
+2. one segmentation per frame (default ``clear_sky_fit``, with the camera and the SPA sun),
+   shared by every estimator below (:mod:`allsky_core.pipeline.masks`);
+3. cloud base from two cameras, per station pair (``allsky_core.geometry``);
+4. cloud base from one camera, per station with 2+ frames and a measured wind;
+5. cloud base from the network, with 3+ stations;
+6. cloudiness per station and frame (``allsky_core.cloudiness.analyse_cloudiness``) with the
+   main segmentation and, for comparison, ``compare_segmentations`` (HYTA, R/B, the thesis's HSV rule);
+7. geo-referenced cloud position and width at the estimated base;
+8. cloud top height.
+
+The geometry estimators get the frame's UTC so that the circumsolar disc is cut from their
+cloud masks (cloud bases only, see :class:`EstimateOptions`). Every cloud-base, position and
+width record's sigma and ci95 combine the estimator's own spread with each station's
+calibration covariance (:mod:`allsky_core.pipeline.uncertainty`); ``sigma_source`` names the parts.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import time
+from pathlib import Path
+
+from allsky_core.errors import InputError
+from allsky_core.pipeline.calibrate import run_calibration, run_partner_heading
+from allsky_core.pipeline.cloudbase import run_cloud_base_network, run_cloud_base_one_camera, run_cloud_base_two_camera
+from allsky_core.pipeline.cloudtop import run_cloud_top
+from allsky_core.pipeline.context import Context, EstimateOptions
+from allsky_core.pipeline.location import run_location
+from allsky_core.pipeline.observation import SceneObservation, load_observation
+from allsky_core.pipeline.records import ESTIMATES_FORMAT
+from allsky_core.pipeline.segment import run_cloudiness, run_segmentation
+
+
+
+#: The pipeline, in order. Each entry: (name, function(ctx)).
+PIPELINE = [
+    ("calibration", run_calibration),
+    ("partner_heading", run_partner_heading),
+    ("segmentation", run_segmentation),
+    ("cloud_base_two_camera", run_cloud_base_two_camera),
+    ("cloud_base_one_camera", run_cloud_base_one_camera),
+    ("cloud_base_network", run_cloud_base_network),
+    ("cloudiness", run_cloudiness),
+    ("cloud_location", run_location),
+    ("cloud_top", run_cloud_top),
+]
+
+
+def estimate_scene(obs: SceneObservation, options: EstimateOptions | None = None, *,
+                   artifacts: dict | None = None) -> dict:
+    """Run every estimator on an observed scene.
+
+    Parameters
+    ----------
+    obs : SceneObservation
+        Images and field metadata only (no path, no truth).
+    options : EstimateOptions, optional
+        Estimator presets.
+    artifacts : dict, optional
+        Filled with the in-memory products for reports: ``calibrations`` (station -> Calibration
+        or Camera) and ``cloudiness`` ((station, frame) -> CloudinessResult).
+
+    Returns
+    -------
+    dict
+        ``allsky-estimates/1`` document: ``scene``, ``reference_station``, ``stations``
+        (geodetic and ENU positions), ``options``, ``records``, ``timing_s``.
+    """
+    if not isinstance(obs, SceneObservation):
+        raise InputError(f"obs: expected a SceneObservation, got {type(obs).__name__}")
+    options = options or EstimateOptions()
+    from allsky_core.pipeline.masks import FrameMasks  # noqa: PLC0415
+
+    ctx = Context(obs=obs, options=options, positions_enu_m=obs.positions_enu_m())
+    t0 = time.perf_counter()
+    with FrameMasks() as fm:
+        ctx.frame_masks = fm
+        for _name, fn in PIPELINE:
+            fn(ctx)
+    if artifacts is not None:
+        artifacts.update(calibrations=dict(ctx.calibrations), cloudiness=dict(ctx.cloudiness))
+    return {
+        "format": ESTIMATES_FORMAT,
+        "scene": obs.scene,
+        "reference_station": obs.reference.name,
+        "stations": {
+            s.name: {"latitude_deg": s.latitude_deg, "longitude_deg": s.longitude_deg, "altitude_m": s.altitude_m,
+                     "enu_m": ctx.positions_enu_m[s.name].tolist(), "frames": len(s.frames)}
+            for s in obs.stations
+        },
+        "options": dataclasses.asdict(options),
+        "records": ctx.records,
+        "timing_s": {"total": time.perf_counter() - t0, **ctx.timing_s},
+    }
+
+
+def estimate_dir(scene_dir, options: EstimateOptions | None = None, *, artifacts: dict | None = None) -> Path:
+    """``allsky estimate DIR``: load the observation, run :func:`estimate_scene`, write ``DIR/estimates.json``."""
+    from allsky_core.pipeline.io import atomic_write_json  # noqa: PLC0415
+
+    scene_dir = Path(scene_dir)
+    obs = load_observation(scene_dir)
+    doc = estimate_scene(obs, options, artifacts=artifacts)
+    if artifacts is not None:
+        artifacts["observation"] = obs
+    return atomic_write_json(scene_dir / "estimates.json", doc)
+
+
