@@ -54,8 +54,19 @@ def build_parser() -> argparse.ArgumentParser:
     c.add_argument("dir", help="rendered calibration scene directory")
     c.add_argument("--out", help="calibration JSON to write")
 
-    e = sub.add_parser("estimate", help="run every estimator on a rendered scene directory")
+    e = sub.add_parser("estimate", help="run every estimator on an observation directory (rendered or ingested)")
     e.add_argument("dir")
+    e.add_argument("--method", choices=("auto", "thesis", "level"), default="auto",
+                   help="estimator preset (default auto: our calibration and geometry)")
+    e.add_argument("--segmentation", help="cloud segmentation of the masks and the cloud fraction "
+                                          "(default: the pipeline's, see EstimateOptions)")
+    e.add_argument("--calibration", default="auto",
+                   help="'auto' (default): each station folder's calibration.json where present; 'none': "
+                        "calibrate here; or a calibration.json / a folder of <station>/calibration.json")
+    e.add_argument("--zenith-max", type=float, help="horizon cut for cloud fraction and clouds [deg]")
+    e.add_argument("--no-partner-heading", action="store_true",
+                   help="keep compass headings instead of taking them from a partner station")
+    e.add_argument("--no-progress", action="store_true", help="no progress bar")
 
     s = sub.add_parser("score", help="score DIR/estimates.json against DIR/*/truth")
     s.add_argument("dir")

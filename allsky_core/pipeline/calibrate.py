@@ -338,6 +338,9 @@ def _calibrate_station(ctx: Context, st) -> list:
     from allsky_core.pipeline.records import camera_quantities  # noqa: PLC0415
 
     fr = st.frames[0]
+    given = ctx.given_calibrations.get(st.name)
+    if given is not None:
+        return _given_calibration(ctx, st, given)
     if ctx.options.method == "thesis":
         tc, pts = thesis_calibrate(fr.image, st.lens_spec, return_points=True)
         cam = tc.corrected_camera
@@ -391,6 +394,20 @@ def _calibrate_station(ctx: Context, st) -> list:
         method = method if method.endswith("+compass") else f"{method}+compass"
     ctx.calibrations[st.name] = cal
     return _calibration_records(st, cal, method) + rejected
+
+
+def _given_calibration(ctx: Context, st, cal) -> list:
+    """Use a calibration made beforehand (``allsky calibrate``): records of method ``<method>+file``."""
+    lens = cal.camera.lens
+    h, w = st.frames[0].image.shape[:2]
+    if (int(lens.width), int(lens.height)) != (w, h):
+        raise InputError(f"station {st.name}: the calibration is for {lens.width}x{lens.height} px images, "
+                         f"the frames are {w}x{h} px")
+    method = f"{getattr(cal, 'method', 'calibration')}+file"
+    if _heading_source(cal).startswith("compass"):
+        method += "+compass"
+    ctx.calibrations[st.name] = cal
+    return _calibration_records(st, cal, method)
 
 
 def _calibration_records(st, cal, method: str) -> list:

@@ -133,6 +133,8 @@ class Context:
     timing_s: dict = dataclasses.field(default_factory=dict)
     seg_names: dict = dataclasses.field(default_factory=dict)
     frame_masks: object = None
+    #: station -> Calibration made beforehand (``allsky calibrate``), used instead of calibrating
+    given_calibrations: dict = dataclasses.field(default_factory=dict)
 
     def seg(self, station: str) -> str:
         """Segmentation name to pass to the geometry estimators for ``station``'s frames."""

@@ -70,7 +70,7 @@ PIPELINE = [
 
 
 def estimate_scene(obs: SceneObservation, options: EstimateOptions | None = None, *,
-                   artifacts: dict | None = None) -> dict:
+                   artifacts: dict | None = None, calibrations: dict | None = None, progress=None) -> dict:
     """Run every estimator on an observed scene.
 
     Parameters
@@ -82,6 +82,13 @@ def estimate_scene(obs: SceneObservation, options: EstimateOptions | None = None
     artifacts : dict, optional
         Filled with the in-memory products for reports: ``calibrations`` (station -> Calibration
         or Camera) and ``cloudiness`` ((station, frame) -> CloudinessResult).
+    calibrations : dict, optional
+        Station name -> :class:`~allsky_core.calibration.Calibration` made beforehand (``allsky
+        calibrate``); those stations are not calibrated again (records of method ``<method>+file``),
+        though a compass heading may still be replaced by the partner station's.
+    progress : callable, optional
+        ``progress(stage, index, total)`` before each stage (``stage`` from :data:`PIPELINE`) and
+        ``progress("done", total, total)`` at the end.
 
     Returns
     -------
@@ -94,12 +101,20 @@ def estimate_scene(obs: SceneObservation, options: EstimateOptions | None = None
     options = options or EstimateOptions()
     from allsky_core.pipeline.masks import FrameMasks  # noqa: PLC0415
 
-    ctx = Context(obs=obs, options=options, positions_enu_m=obs.positions_enu_m())
+    given = dict(calibrations or {})
+    unknown = sorted(set(given) - {s.name for s in obs.stations})
+    if unknown:
+        raise InputError(f"calibrations: no station named {unknown} in scene {obs.scene!r}")
+    ctx = Context(obs=obs, options=options, positions_enu_m=obs.positions_enu_m(), given_calibrations=given)
     t0 = time.perf_counter()
     with FrameMasks() as fm:
         ctx.frame_masks = fm
-        for _name, fn in PIPELINE:
+        for i, (name, fn) in enumerate(PIPELINE):
+            if progress is not None:
+                progress(name, i, len(PIPELINE))
             fn(ctx)
+    if progress is not None:
+        progress("done", len(PIPELINE), len(PIPELINE))
     if artifacts is not None:
         artifacts.update(calibrations=dict(ctx.calibrations), cloudiness=dict(ctx.cloudiness))
     return {
@@ -117,15 +132,60 @@ def estimate_scene(obs: SceneObservation, options: EstimateOptions | None = None
     }
 
 
-def estimate_dir(scene_dir, options: EstimateOptions | None = None, *, artifacts: dict | None = None) -> Path:
-    """``allsky estimate DIR``: load the observation, run :func:`estimate_scene`, write ``DIR/estimates.json``."""
+def estimate_dir(scene_dir, options: EstimateOptions | None = None, *, artifacts: dict | None = None,
+                 calibration="auto", progress=None) -> Path:
+    """``allsky estimate DIR``: load the observation, run :func:`estimate_scene`, write ``DIR/estimates.json``.
+
+    Parameters
+    ----------
+    scene_dir : path-like
+        Observation directory (one folder per station with ``observation.json``).
+    calibration : ``"auto"``, ``"none"``, path-like or dict
+        Calibrations made beforehand: ``"auto"`` reads ``<station>/calibration.json`` where a
+        station folder has one; ``"none"`` calibrates every station here; a path is a
+        ``calibration.json`` (one-station scenes) or a folder of ``<station>/calibration.json``;
+        a dict maps station names to such files.
+    progress : callable, optional
+        Passed to :func:`estimate_scene`.
+    """
     from allsky_core.pipeline.io import atomic_write_json  # noqa: PLC0415
 
     scene_dir = Path(scene_dir)
     obs = load_observation(scene_dir)
-    doc = estimate_scene(obs, options, artifacts=artifacts)
+    files = calibration_files(scene_dir, [s.name for s in obs.stations], calibration)
+    from allsky_core.calibration import Calibration  # noqa: PLC0415
+
+    cals = {name: Calibration.from_json(path) for name, path in files.items()}
+    doc = estimate_scene(obs, options, artifacts=artifacts, calibrations=cals, progress=progress)
+    doc["calibration_files"] = {name: str(path) for name, path in files.items()}
     if artifacts is not None:
         artifacts["observation"] = obs
     return atomic_write_json(scene_dir / "estimates.json", doc)
 
 
+def calibration_files(scene_dir, stations, calibration="auto") -> dict:
+    """Station name -> calibration.json to use, from an :func:`estimate_dir` ``calibration`` choice."""
+    scene_dir = Path(scene_dir)
+    if isinstance(calibration, dict):
+        files = {k: Path(v) for k, v in calibration.items()}
+    elif calibration in (None, "none"):
+        return {}
+    elif calibration == "auto":
+        return {s: scene_dir / s / "calibration.json" for s in stations if (scene_dir / s / "calibration.json").is_file()}
+    else:
+        path = Path(calibration)
+        if path.is_dir():
+            files = {s: path / s / "calibration.json" for s in stations if (path / s / "calibration.json").is_file()}
+            if not files:
+                raise InputError(f"--calibration {path}: no <station>/calibration.json for stations {list(stations)}")
+        elif len(stations) == 1:
+            files = {stations[0]: path}
+        else:
+            raise InputError(f"--calibration {path}: the scene has {len(stations)} stations; give a folder holding "
+                             "<station>/calibration.json")
+    for name, f in files.items():
+        if name not in stations:
+            raise InputError(f"--calibration: no station named {name!r} (stations: {list(stations)})")
+        if not f.is_file():
+            raise InputError(f"--calibration: {f}: no such calibration file for station {name}")
+    return files

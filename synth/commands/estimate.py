@@ -1,16 +1,49 @@
-"""``allsky estimate DIR``: run every estimator on a render directory; writes ``DIR/estimates.json``."""
+"""``allsky estimate DIR``: the field pipeline on an observation directory; writes ``DIR/estimates.json``."""
 
 from __future__ import annotations
 
+import json
+import sys
 from collections import Counter
 
-from allsky_core.pipeline import estimate_dir
+from allsky_core.pipeline import EstimateOptions, estimate_dir
+
+
+def options_from_args(args) -> EstimateOptions:
+    """The pipeline's options from the command line (unset flags keep the defaults)."""
+    kw = {"method": args.method, "partner_heading": not args.no_partner_heading}
+    if args.segmentation:
+        kw["segmentation"] = args.segmentation
+    if args.zenith_max is not None:
+        kw["zenith_max_deg"] = args.zenith_max
+    return EstimateOptions(**kw)
+
+
+def _progress_bar(enabled: bool):
+    """A ``progress(stage, i, n)`` callback drawing a tqdm bar on stderr, or None."""
+    if not enabled:
+        return None, None
+    from tqdm import tqdm  # noqa: PLC0415
+
+    bar = tqdm(total=1, desc="estimate", unit="stage", file=sys.stderr, dynamic_ncols=True, leave=False)
+
+    def progress(stage: str, i: int, n: int) -> None:
+        bar.total = n
+        bar.n = i
+        bar.set_postfix_str(stage)
+        bar.refresh()
+
+    return progress, bar
 
 
 def run(args) -> int:
-    path = estimate_dir(args.dir)
-    import json  # noqa: PLC0415
-
+    options = options_from_args(args)
+    progress, bar = _progress_bar(not args.no_progress)
+    try:
+        path = estimate_dir(args.dir, options, calibration=args.calibration, progress=progress)
+    finally:
+        if bar is not None:
+            bar.close()
     doc = json.loads(path.read_text())
     recs = doc["records"]
     status = Counter(r["status"] for r in recs)

@@ -115,3 +115,37 @@ def test_location_split_option_is_validated():
     assert EstimateOptions.from_dict({"location_split": "none"}).location_split == "none"
     with pytest.raises(InputError, match="location_split: expected one of"):
         EstimateOptions(location_split="kmeans")
+
+
+def test_calibration_files_are_used_instead_of_calibrating(tiny_render, tmp_path):
+    """A station folder's calibration.json (``allsky calibrate``) is used instead of calibrating again."""
+    import dataclasses
+    import json
+    import shutil
+
+    from allsky_core.calibration import Calibration
+    from allsky_core.camera import Camera
+    from allsky_core.errors import InputError
+    from synth.cli import main
+
+    d = tmp_path / "scene"
+    shutil.copytree(tiny_render, d)
+    art = {}
+    estimate_dir(d, calibration="none", artifacts=art)
+    cal = art["calibrations"]["A"]
+    assert isinstance(cal, Calibration)
+    # A calibration that differs from what the pipeline would find: its heading must come through.
+    mount = dataclasses.replace(cal.camera.mount, heading_deg=(cal.camera.mount.heading_deg + 0.7) % 360.0)
+    dataclasses.replace(cal, camera=Camera(cal.camera.lens, mount)).to_json(d / "A" / "calibration.json")
+    assert main(["estimate", str(d), "--no-progress"]) == 0
+    doc = json.loads((d / "estimates.json").read_text())
+    assert set(doc["calibration_files"]) == {"A"}
+    heading = next(r for r in doc["records"] if r["estimator"] == "calibration" and r["station"] == "A"
+                   and r["quantity"] == "heading_deg")
+    assert "+file" in heading["method"]
+    assert heading["estimate"] == pytest.approx(mount.heading_deg, abs=1e-6)
+    # "none" calibrates again; a folder without calibrations is refused, naming the file it wants.
+    assert main(["estimate", str(d), "--no-progress", "--calibration", "none"]) == 0
+    assert json.loads((d / "estimates.json").read_text())["calibration_files"] == {}
+    with pytest.raises(InputError, match="calibration.json"):
+        estimate_dir(d, calibration=tmp_path)
