@@ -3,7 +3,7 @@
 Thesis sections 2.2.5 and 3.1.6. Pure numpy / scipy / OpenCV / scikit-image.
 
 * :func:`segment` / :func:`segment_result` with the methods of :data:`METHODS`
-  (``hsv_thesis``, ``rbr``, ``hyta``, ``csl``, ``clear_sky_fit``);
+  (``hsv_thesis``, ``rbr``, ``hyta``, ``csl``, ``clear_sky_fit``, ``clear_sky_colour``);
 * :func:`sky_masks` (horizon, sun glare, obstacles);
 * :func:`cloud_fraction` by pixel count, area on the cloud-base plane, solid angle; :func:`okta`;
 * :func:`write_overlay_png`;
@@ -33,6 +33,7 @@ from allsky_core.cloudiness.clearsky_fit import (  # noqa: F401  (registers "cle
     camera_method_params,
     segment_clear_sky_fit,
 )
+from allsky_core.cloudiness.clearsky_colour import segment_clear_sky_colour  # noqa: F401,E402  (registers "clear_sky_colour")
 from allsky_core.cloudiness.masks import (  # noqa: F401
     DEFAULT_ZENITH_MAX_DEG,
     SkyMasks,
@@ -44,6 +45,7 @@ from allsky_core.cloudiness.masks import (  # noqa: F401
     sun_pixel,
     sun_position,
 )
+from allsky_core.cloudiness.obstacles import ObstacleMask, obstacle_mask_from_images  # noqa: F401
 from allsky_core.cloudiness.pixelgeometry import pixel_footprint_areas, pixel_solid_angles  # noqa: F401
 from allsky_core.cloudiness.fraction import DEFINITIONS, CloudFraction, cloud_fraction, cloud_fractions, okta  # noqa: F401
 from allsky_core.cloudiness.overlay import overlay_image, write_overlay_png  # noqa: F401

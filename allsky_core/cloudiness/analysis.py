@@ -6,6 +6,7 @@ import dataclasses
 
 import numpy as np
 
+from allsky_core.cloudiness.clearsky_fit import CAMERA_METHODS
 from allsky_core.cloudiness.fraction import cloud_fractions
 from allsky_core.cloudiness.masks import DEFAULT_ZENITH_MAX_DEG, SkyMasks, sky_masks, sun_position
 from allsky_core.cloudiness.overlay import write_overlay_png
@@ -160,7 +161,7 @@ def analyse_cloudiness(
         if sun_zenith_deg is None:
             raise InputError("sun_zenith_deg: choosing a clear_library entry needs the sun position (or utc)")
         method_params = {**method_params, "clear_reference": clear_library.reference(sun_zenith_deg, sun_azimuth_deg)}
-    if method == "clear_sky_fit":
+    if method in CAMERA_METHODS:
         method_params = {"camera": cam, "sun_zenith_deg": sun_zenith_deg, "sun_azimuth_deg": sun_azimuth_deg,
                          **method_params}
     seg = segment_result(img, method, masks.valid, **method_params)

@@ -159,7 +159,7 @@ register_method("clear_sky_fit", segment_clear_sky_fit)
 
 #: Segmentation methods that need the camera (``camera=``) and take the sun position
 #: (``sun_zenith_deg``, ``sun_azimuth_deg``).
-CAMERA_METHODS = ("clear_sky_fit",)
+CAMERA_METHODS = ("clear_sky_fit", "clear_sky_colour")
 
 
 def camera_method_params(method: str, camera, utc=None, latitude_deg=None, longitude_deg=None,

@@ -1,0 +1,228 @@
+"""Cloud detection against a clear sky fitted to the image in colour and brightness (``clear_sky_colour``).
+
+Made for real skies, where a fixed ratio fails: the hazy clear sky of the tropics has a red/blue
+ratio of 0.80-0.88 (above the 0.6 of Long et al. 2006), the circumsolar sky is bright and nearly
+white but clear, and cloud bases are dark grey. Per image and camera, the method fits the clear
+sky's normalised blue-red ratio NBRR = (B - R)/(B + R) (Li et al. 2011) and its log brightness
+ln V (V = max(R, G, B)) as smooth functions of the pixel's zenith angle θ and its angle γ from
+the sun,
+
+    f(θ, γ) = a0 + a1 cos θ + a2 cos² θ + a3 cos³ θ + b1 cos γ + b2 cos² γ
+              + b3 exp(-γ / 0.2 rad) + b4 exp(-γ / 0.05 rad),
+
+by least squares on the pixels judged clear: the start is the bluest ``seed_percentile`` per cent
+of every (θ, γ) bin (15° × 10°), so that the circumsolar sky is in the fit from the first round;
+then pixels whose NBRR is below the fit by more than ``clip_sigma`` robust standard deviations
+(MAD of the fit residuals, the image's own spread) leave the fit, and it is repeated.
+
+A pixel is cloud where
+
+* its NBRR is below ``grey_nbrr + blend (NBRR_clear - grey_nbrr)``: nearer a neutral grey
+  (clouds scatter without colour) than the clear sky's colour at that place, with the margin
+  scaled by the clear sky's own blueness (small in the whitish circumsolar sky, large near the
+  zenith); or
+* it is darker than the clear sky there by more than the factor ``dark_ratio`` and its NBRR is
+  below ``grey_nbrr + dark_blend (NBRR_clear - grey_nbrr)``: a dark grey cloud base.
+
+Where no clear sky is left (the fitted clear NBRR, median over the usable sky, below
+``overcast_nbrr``: the "clear" fit has landed on grey cloud) the frame is overcast and is
+classified with HYTA's fixed threshold instead (cloud where NBRR < 0.25, i.e. R/B > 0.6, Long
+et al. 2006).
+
+The thresholds were chosen on the hand labels of one real camera (WAHRSIS 3, Singapore) and
+checked on the other (WAHRSIS 4) and on the rendered fixtures; see
+``bench/bench_real_segmentation.py``.
+
+References
+----------
+Li, Q., Lu, W. and Yang, J. (2011), doi:10.1175/JTECH-D-11-00009.1 (NBRR).
+Ghonima et al. (2012), doi:10.5194/amt-5-2881-2012 (comparison with a clear sky at the same place).
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+
+from allsky_core.camera import enu_from_zenith_azimuth
+from allsky_core.cloudiness.pixelgeometry import as_camera
+from allsky_core.cloudiness.segmentation import (
+    HYTA_FIXED_THRESHOLD,
+    MaskShapeError,
+    _prepare,
+    _result,
+    normalized_blue_red_ratio,
+    register_method,
+)
+from allsky_core.errors import InputError
+
+#: NBRR of a neutral grey cloud [-].
+GREY_NBRR = 0.0
+#: Fraction of the way from grey to the clear sky's NBRR below which a pixel is cloud [-].
+BLEND = 0.6
+#: A pixel darker than the clear sky by this factor is a dark cloud base if also less blue ... [-].
+DARK_RATIO = 0.7
+#: ... than this fraction of the way from grey to the clear sky's NBRR [-].
+DARK_BLEND = 0.85
+#: A median fitted clear-sky NBRR below this means no clear sky is left (overcast) [-].
+OVERCAST_NBRR = 0.03
+#: Pixels beyond this zenith angle take no part in the fit (haze band, obstacles) [deg].
+FIT_ZENITH_MAX_DEG = 75.0
+
+
+def _design(zen, gamma):
+    c = np.cos(zen)
+    cols = [np.ones_like(c), c, c**2, c**3]
+    if gamma is not None:
+        cg = np.cos(gamma)
+        cols += [cg, cg**2, np.exp(-gamma / 0.2), np.exp(-gamma / 0.05)]
+    return np.stack(cols, axis=-1)
+
+
+def _seed(y, zen, gamma, percentile):
+    """The bluest ``percentile`` % of every (15 deg zenith x 10 deg sun-angle) bin."""
+    key = np.digitize(zen, np.radians(np.arange(15.0, 90.0, 15.0)))
+    if gamma is not None:
+        key = key + 10 * np.digitize(gamma, np.radians(np.arange(10.0, 180.0, 10.0)))
+    w = np.zeros(y.size, bool)
+    for k in np.unique(key):
+        s = key == k
+        if s.sum() >= 10:
+            w[s] = y[s] >= np.percentile(y[s], 100.0 - percentile)
+    if w.sum() < 10:
+        w = y >= np.percentile(y, 100.0 - percentile)
+    return w
+
+
+def segment_clear_sky_colour(
+    image_uint8,
+    valid_mask=None,
+    *,
+    camera,
+    sun_zenith_deg: float | None = None,
+    sun_azimuth_deg: float | None = None,
+    blend: float = BLEND,
+    grey_nbrr: float = GREY_NBRR,
+    dark_ratio: float = DARK_RATIO,
+    dark_blend: float = DARK_BLEND,
+    overcast_nbrr: float = OVERCAST_NBRR,
+    fit_zenith_max_deg: float = FIT_ZENITH_MAX_DEG,
+    clip_sigma: float = 2.0,
+    seed_percentile: float = 15.0,
+    iterations: int = 15,
+):
+    """Cloud where a pixel is nearer grey than the fitted clear sky's colour, or a dark grey base.
+
+    See the module docstring for the model and the rule.
+
+    Parameters
+    ----------
+    image_uint8 : ndarray of uint8, shape (H, W, 3)
+        sRGB image [DN].
+    valid_mask : ndarray of bool, shape (H, W), optional
+        Pixels to classify and fit (exclude the sun's glare and obstacles here).
+    camera : Camera or Calibration
+        Gives every pixel's zenith angle and angle from the sun.
+    sun_zenith_deg, sun_azimuth_deg : float, optional
+        Sun position [deg]; without it the fit depends on the zenith angle only.
+    blend : float
+        Cloud where NBRR < grey_nbrr + blend (NBRR_clear - grey_nbrr), 0 < blend < 1 [-].
+    grey_nbrr : float
+        NBRR of a neutral cloud [-].
+    dark_ratio : float
+        Brightness ratio to the clear sky below which a pixel may be a dark cloud base [-].
+    dark_blend : float
+        ... if its NBRR is also below grey_nbrr + dark_blend (NBRR_clear - grey_nbrr) [-].
+    overcast_nbrr : float
+        Median fitted clear NBRR below which the frame is overcast [-].
+    fit_zenith_max_deg : float
+        Largest zenith angle of a fitted pixel [deg].
+    clip_sigma : float
+        Pixels below the fit by more than this many robust standard deviations leave it [-].
+    seed_percentile : float
+        The fit starts from the bluest pixels of each (zenith, sun angle) bin up to this share [%].
+    iterations : int
+        Fit-and-clip rounds.
+
+    Raises
+    ------
+    MaskShapeError
+        The image's shape differs from the camera's.
+    InputError
+        Parameters out of range, or too few usable pixels to fit.
+    """
+    img, valid = _prepare(image_uint8, valid_mask)
+    cam = as_camera(camera)
+    if (cam.lens.height, cam.lens.width) != img.shape[:2]:
+        raise MaskShapeError(
+            f"camera: image shape {img.shape[:2]} differs from the camera's (H, W) = {(cam.lens.height, cam.lens.width)}"
+        )
+    if not (0.0 < seed_percentile <= 100.0):
+        raise InputError(f"seed_percentile: expected 0 < value <= 100 %, got {seed_percentile!r}")
+    for name, v in (("blend", blend), ("dark_blend", dark_blend), ("dark_ratio", dark_ratio)):
+        if not (np.isfinite(v) and 0.0 < v <= 1.0):
+            raise InputError(f"{name}: expected 0 < value <= 1, got {v!r}")
+    nbrr = normalized_blue_red_ratio(img)
+    with np.errstate(divide="ignore"):
+        logv = np.log(np.maximum(img.max(axis=2), 1).astype(np.float64) / 255.0)
+    zen, _ = cam.zenith_azimuth_maps()
+    gamma = None
+    if sun_zenith_deg is not None and sun_azimuth_deg is not None:
+        d, _ = cam.unproject(cam.lens.pixel_grid())
+        s = enu_from_zenith_azimuth(math.radians(sun_zenith_deg), math.radians(sun_azimuth_deg))
+        with np.errstate(invalid="ignore"):
+            gamma = np.arccos(np.clip(d @ s, -1.0, 1.0))
+    ok = valid & np.isfinite(nbrr) & np.isfinite(zen)
+    if gamma is not None:
+        ok &= np.isfinite(gamma)
+    with np.errstate(invalid="ignore"):
+        fit_ok = ok & (zen <= math.radians(fit_zenith_max_deg))
+    a = _design(zen, gamma)
+    n_par = a.shape[-1]
+    if fit_ok.sum() < 4 * n_par:
+        raise InputError(
+            f"valid_mask: the clear-sky fit needs at least {4 * n_par} usable pixels within "
+            f"{fit_zenith_max_deg:g} deg of the zenith, got {int(fit_ok.sum())}"
+        )
+    y = nbrr[fit_ok]
+    x = a[fit_ok]
+    w = _seed(y, zen[fit_ok], None if gamma is None else gamma[fit_ok], seed_percentile)
+    sigma = float("nan")
+    coef = np.linalg.lstsq(x[w], y[w], rcond=None)[0]
+    for _ in range(int(iterations)):
+        res = y - x @ coef
+        med = float(np.median(res[w]))
+        sigma = 1.4826 * float(np.median(np.abs(res[w] - med)))
+        w_new = res > -clip_sigma * max(sigma, 1e-3)
+        if np.array_equal(w_new, w) or w_new.sum() < 2 * n_par:
+            break
+        w = w_new
+        coef = np.linalg.lstsq(x[w], y[w], rcond=None)[0]
+    coef_v = np.linalg.lstsq(x[w], logv[fit_ok][w], rcond=None)[0]
+    model = np.full(nbrr.shape, np.nan)
+    model_logv = np.full(nbrr.shape, np.nan)
+    model[ok] = a[ok] @ coef
+    model_logv[ok] = a[ok] @ coef_v
+    level = float(np.median(model[fit_ok]))
+    overcast = level < overcast_nbrr
+    with np.errstate(invalid="ignore"):
+        if overcast:
+            cloud = nbrr < HYTA_FIXED_THRESHOLD
+            thr = HYTA_FIXED_THRESHOLD
+        else:
+            span = model - grey_nbrr
+            colour = nbrr < grey_nbrr + blend * span
+            dark = (logv - model_logv < math.log(dark_ratio)) & (nbrr < grey_nbrr + dark_blend * span)
+            cloud = colour | dark
+            thr = blend
+    cloud &= ok
+    return _result(
+        "clear_sky_colour", cloud, valid, thr, "NBRR" if overcast else "NBRR/clear",
+        clear_nbrr_median=level, overcast=bool(overcast), n_fit=int(w.sum()), residual_sigma=sigma,
+        coefficients=[float(v) for v in coef], brightness_coefficients=[float(v) for v in coef_v],
+        uses_sun=gamma is not None, n_dark=int(0 if overcast else (dark & ok & ~colour).sum()),
+    )
+
+
+register_method("clear_sky_colour", segment_clear_sky_colour)
