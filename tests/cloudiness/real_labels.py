@@ -120,3 +120,67 @@ if __name__ == "__main__":
         codes, circ = label_map(s)
         print(s, source(s), {CLASS_NAMES[c]: int((codes == c).sum()) for c in (SKY, CLOUD, OBSTACLE)},
               "circumsolar", int(circ.sum()), camera(s))
+
+
+#: Segmentation methods scored on the real pair (``csl`` needs a clear-sky library, which a field
+#: team at a new site does not have).
+REAL_METHODS = ("hsv_thesis", "rbr", "hyta", "clear_sky_fit", "clear_sky_colour")
+
+
+@functools.lru_cache(maxsize=4)
+def obstacles(station: str):
+    """The station's :class:`ObstacleMask` from the three exposures of its bracket."""
+    from allsky_core.cloudiness import obstacle_mask_from_images
+
+    return obstacle_mask_from_images([load_image(station, e) for e in ("low", "med", "high")], camera(station))
+
+
+def classify(station: str, method: str, *, use_obstacles: bool = True, **params):
+    """(prediction codes (H, W): 0 unclassified, SKY, CLOUD, OBSTACLE; CloudinessResult) of the med image."""
+    from allsky_core.cloudiness import analyse_cloudiness
+
+    obs = obstacles(station).mask if use_obstacles else None
+    res = analyse_cloudiness(load_image(station), camera(station), method=method, zenith_max_deg=90.0, utc=UTC,
+                             latitude_deg=LATITUDE_DEG, longitude_deg=LONGITUDE_DEG,
+                             station_altitude_m=ALTITUDE_M[station], obstacles=obs, **params)
+    pred = np.zeros(res.masks.valid.shape, np.uint8)
+    pred[res.masks.valid] = SKY
+    pred[res.segmentation.cloud] = CLOUD
+    if obs is not None:
+        pred[obs & ~res.masks.horizon] = OBSTACLE
+    return pred, res
+
+
+def score(station: str, method: str, *, use_obstacles: bool = True, **params) -> dict:
+    """Accuracy on the hand labels, per class and overall, and cloud fractions, of one method.
+
+    ``sky``/``circumsolar``/``cloud``/``obstacle``: share of that class's labelled pixels predicted
+    as that class (the sun's glare mask leaves a few unclassified: they count as wrong);
+    ``overall``: share of all labelled pixels right; ``balanced``: mean of the sky, cloud and
+    obstacle accuracies; ``sky_cloud``: mean of the sky and cloud accuracies (the segmentation's
+    own job); ``cf_pixel_90``/``cf_solid_angle_70``: cloud fraction by pixel count over the whole
+    usable sky, and by solid angle within 70 deg of the zenith.
+    """
+    from allsky_core.cloudiness import cloud_fraction
+
+    codes, circ = label_map(station)
+    pred, res = classify(station, method, use_obstacles=use_obstacles, **params)
+    out = {"station": station, "method": method, "obstacles": use_obstacles}
+    sky = (codes == SKY) & ~circ
+    out["sky"] = float((pred[sky] == SKY).mean())
+    out["circumsolar"] = float((pred[circ] == SKY).mean())
+    out["cloud"] = float((pred[codes == CLOUD] == CLOUD).mean())
+    out["obstacle"] = float((pred[codes == OBSTACLE] == OBSTACLE).mean())
+    lab = codes > 0
+    out["overall"] = float((pred[lab] == codes[lab]).mean())
+    all_sky = codes == SKY
+    out["sky_all"] = float((pred[all_sky] == SKY).mean())
+    out["sky_cloud"] = 0.5 * (out["sky_all"] + out["cloud"])
+    out["balanced"] = (out["sky_all"] + out["cloud"] + out["obstacle"]) / 3.0
+    out["cf_pixel_90"] = res.fractions["pixel_count"].cloud_fraction
+    zen, _ = camera(station).zenith_azimuth_maps()
+    with np.errstate(invalid="ignore"):
+        v70 = res.masks.valid & (zen <= np.radians(70.0))
+    out["cf_solid_angle_70"] = cloud_fraction(res.segmentation.cloud, v70, definition="solid_angle",
+                                              camera=camera(station)).cloud_fraction
+    return out
