@@ -14,7 +14,7 @@ sys.path.insert(0, str(pathlib.Path(__file__).parent))
 from cloudiness_rendered import load_cases, score_case  # noqa: E402
 
 DATA = pathlib.Path(__file__).parent / "data" / "rendered"
-METHODS = ("hsv_thesis", "rbr", "hyta", "csl", "clear_sky_fit")
+METHODS = ("hsv_thesis", "rbr", "hyta", "csl", "clear_sky_fit", "clear_sky_colour")
 
 
 def fixture_cases(rep):

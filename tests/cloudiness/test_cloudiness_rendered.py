@@ -25,9 +25,9 @@ from cloudiness_rendered import load_cases, score_case
 
 DATA = pathlib.Path(__file__).parent / "data" / "rendered"
 BEST = "csl"
-#: Methods claimed to meet the goals: the clear-sky library difference and the self-fitted clear sky.
-GOAL_METHODS = ("csl", "clear_sky_fit")
-METHODS = ("hsv_thesis", "rbr", "hyta", "csl", "clear_sky_fit")
+#: Methods claimed to meet the goals: the clear-sky library difference and the two self-fitted clear skies.
+GOAL_METHODS = ("csl", "clear_sky_fit", "clear_sky_colour")
+METHODS = ("hsv_thesis", "rbr", "hyta", "csl", "clear_sky_fit", "clear_sky_colour")
 
 
 def _cases():
