@@ -10,9 +10,12 @@ from allsky_core.pipeline.records import failed, record
 
 
 
-#: 1-sigma of the clear_sky_fit cloud fraction: its error on the rendered fixtures was
-#: <= 2.3 percentage points (98.3-98.6 % pixel accuracy; allsky_core.cloudiness bench) [-].
-CLEAR_SKY_FIT_SIGMA = 0.025
+#: 1-sigma of the cloud fraction of the validated segmentations [-]: ``clear_sky_fit``'s error on
+#: the rendered fixtures was <= 2.3 percentage points (98.3-98.6 % pixel accuracy), but it calls a
+#: hazy real sky all cloud; ``clear_sky_colour`` is within 2.8 points on the renders and misreads
+#: 5-10 % of the hand-labelled pixels of the real pair (sky+cloud accuracy 89.5-94.7 %), so its
+#: sigma is 5 points (bench/bench_cloudiness.py, bench/bench_real_segmentation.py).
+VALIDATED_SIGMA = {"clear_sky_fit": 0.025, "clear_sky_colour": 0.05}
 
 #: Floor of any cloud-fraction sigma (one percentage point) [-].
 CLOUD_FRACTION_SIGMA_FLOOR = 0.01
@@ -77,8 +80,8 @@ def _cloudiness_frame(ctx: Context, st, fr, method: str) -> list:
     for definition, frac in res.fractions.items():
         if main:
             # The validated method: its measured error on renders; others: their disagreement with it.
-            sigma = CLEAR_SKY_FIT_SIGMA if method == "clear_sky_fit" else CLOUD_FRACTION_SIGMA_FLOOR
-            source = "validation" if method == "clear_sky_fit" else "floor"
+            sigma = VALIDATED_SIGMA.get(method, CLOUD_FRACTION_SIGMA_FLOOR)
+            source = "validation" if method in VALIDATED_SIGMA else "floor"
         elif ref is not None and definition in ref.fractions:
             sigma = max(CLOUD_FRACTION_SIGMA_FLOOR, abs(frac.cloud_fraction - ref.fractions[definition].cloud_fraction))
             source = f"difference_to_{ctx.main_segmentation}"
