@@ -8,13 +8,21 @@ azimuth that image-up points to; the optical axis leans ``tilt_deg`` towards
 
 from __future__ import annotations
 
+import collections
 import dataclasses
 import math
+import threading
 
 import numpy as np
 
 from allsky_core.errors import InputError
 from allsky_core.lens import Lens
+
+#: Cameras whose pixel zenith/azimuth maps :meth:`Camera.zenith_azimuth_maps` keeps (16 bytes per
+#: pixel each: 0.38 GB for a 6000 x 4000 sensor) [-].
+PIXEL_MAP_CACHE_SIZE = 4
+_MAP_CACHE: collections.OrderedDict = collections.OrderedDict()
+_MAP_LOCK = threading.Lock()
 
 
 def enu_from_zenith_azimuth(zenith_rad, azimuth_rad):
@@ -125,12 +133,27 @@ class Camera:
     def zenith_azimuth_maps(self):
         """Zenith-angle and azimuth maps of every pixel, each of shape (H, W) [rad].
 
-        Pixels outside the image circle are NaN.
+        Pixels outside the image circle are NaN. The maps of the last
+        :data:`PIXEL_MAP_CACHE_SIZE` cameras are kept (a camera is its lens and mount, by
+        value), so the stages of a pipeline run, and the frames of a time series, compute
+        them once per camera; they are read-only (copy them to modify).
         """
+        with _MAP_LOCK:
+            maps = _MAP_CACHE.get(self)
+            if maps is not None:
+                _MAP_CACHE.move_to_end(self)
+                return maps
         d, valid = self.unproject(self.lens.pixel_grid())
         zen, az = zenith_azimuth_from_enu(d)
+        del d
         zen[~valid] = np.nan
         az[~valid] = np.nan
+        zen.flags.writeable = False
+        az.flags.writeable = False
+        with _MAP_LOCK:
+            _MAP_CACHE[self] = (zen, az)
+            while len(_MAP_CACHE) > PIXEL_MAP_CACHE_SIZE:
+                _MAP_CACHE.popitem(last=False)
         return zen, az
 
     def to_dict(self) -> dict:
