@@ -7,6 +7,18 @@ into a ``truth/`` folder or out of the station folder, and it never reads the
 scene's ``scene.toml`` (which holds the true clouds). The estimators therefore
 cannot reach the ground truth, whatever they do with the object they are given.
 
+The same loader reads the observation directories written by ``allsky ingest`` for a real
+campaign: their optional fields (``mount``, ``camera``, per-frame ``exposure_s``, ``brackets``
+and ``local_time``, ``obstacle_mask``, ``campaign``) are exposed on the dataclasses below, and
+their image paths may be absolute (the campaign's originals, referenced where they lie).
+Each frame's default ``image`` is read when the observation is loaded; bracket members and
+the obstacle mask only on demand (:meth:`FrameObservation.load_brackets`,
+:meth:`StationObservation.load_obstacle_mask`).
+
+8-bit conversion: 8-bit images are read as they are; 16-bit PNG and TIFF images are scaled
+to 8 bit once, here (:func:`scale_to_uint8`: ``round(x * 255 / 65535)``, the whole range,
+not the high byte).
+
 File layout: ``docs/formats.md`` ("Render directory", "observation.json").
 """
 
@@ -32,6 +44,32 @@ class NoObservationError(InputError):
 
 
 @dataclasses.dataclass(frozen=True)
+class BracketMember:
+    """One exposure of a frame's bracket (not loaded until asked for).
+
+    Parameters
+    ----------
+    image_name : str
+        Path as written in ``observation.json``: relative to the station folder, or absolute [-].
+    path : pathlib.Path
+        The file [-].
+    exposure_s : float
+        Exposure time [s].
+    label : str or None
+        ``low``, ``med`` or ``high`` where the bracket names it [-].
+    """
+
+    image_name: str
+    path: Path
+    exposure_s: float
+    label: str | None = None
+
+    def load(self) -> np.ndarray:
+        """The member's image, (H, W, 3) uint8 (16-bit files scaled, see :func:`scale_to_uint8`)."""
+        return read_image_uint8(self.path)
+
+
+@dataclasses.dataclass(frozen=True)
 class FrameObservation:
     """One image of a station.
 
@@ -42,15 +80,35 @@ class FrameObservation:
     utc : str
         Acquisition time, ISO 8601 with ``Z`` [UTC].
     image_name : str
-        File name of the image relative to the station folder [-].
+        File name of the image relative to the station folder (or an absolute path) [-].
     image : ndarray of shape (H, W, 3), uint8
-        The 8-bit sRGB image [-].
+        The 8-bit sRGB image the estimators read [-].
+    exposure_s : float or None
+        Exposure time of ``image`` [s]; None when unknown or when ``image`` is fused.
+    brackets : tuple of BracketMember
+        The exposure bracket of this moment, shortest exposure first; empty when none.
+    local_time : str or None
+        The camera clock's reading, ISO 8601 with its UTC offset [local time].
     """
 
     index: int
     utc: str
     image_name: str
     image: np.ndarray = dataclasses.field(repr=False, compare=False)
+    exposure_s: float | None = None
+    brackets: tuple = ()
+    local_time: str | None = None
+
+    def load_brackets(self) -> list:
+        """The bracket's member images with their exposure times, read now.
+
+        Returns
+        -------
+        list of (ndarray of shape (H, W, 3) uint8, float)
+            ``(image [DN], exposure_s [s])`` per member, shortest exposure first; empty when
+            the frame has no bracket. Each call reads the files again (nothing is cached).
+        """
+        return [(m.load(), m.exposure_s) for m in self.brackets]
 
 
 @dataclasses.dataclass(frozen=True)
@@ -71,6 +129,17 @@ class StationObservation:
         ``{"speed_mps": [m/s], "direction_deg": [deg]}`` (meteorological), None when unmeasured.
     frames : tuple of FrameObservation
         The images, in time order.
+    mount : dict or None
+        Nominal mount ``heading_deg``, ``heading_sigma_deg``, ``tilt_deg``, ``tilt_azimuth_deg``,
+        ``tilt_sigma_deg`` [deg]; None when unknown.
+    camera : dict or None
+        ``{"make", "model"}`` of the camera body; None when not given.
+    obstacle_mask_name : str or None
+        The station's static obstacle mask (255 = obstacle) as named in ``observation.json``.
+    campaign : str or None
+        Name of the campaign the station belongs to (ingested data) [-].
+    directory : pathlib.Path or None
+        The station folder [-].
     """
 
     name: str
@@ -80,6 +149,35 @@ class StationObservation:
     lens_spec: dict
     wind: dict | None
     frames: tuple
+    mount: dict | None = None
+    camera: dict | None = None
+    obstacle_mask_name: str | None = None
+    campaign: str | None = None
+    directory: Path | None = dataclasses.field(default=None, compare=False)
+
+    def load_obstacle_mask(self) -> np.ndarray | None:
+        """The static obstacle mask, (H, W) bool (True = obstacle, from 255); None when absent.
+
+        Raises
+        ------
+        InputError
+            When the mask's size differs from the images'.
+        """
+        if self.obstacle_mask_name is None:
+            return None
+        p = Path(self.obstacle_mask_name)
+        path = p if p.is_absolute() else Path(self.directory) / p
+        from PIL import Image  # noqa: PLC0415
+
+        try:
+            with Image.open(path) as img:
+                arr = np.asarray(img.convert("L"))
+        except OSError as exc:
+            raise InputError(f"{path}: obstacle_mask is not a readable image ({exc})") from None
+        if arr.shape != self.image_shape:
+            raise InputError(f"{path}: obstacle_mask is {arr.shape[1]}x{arr.shape[0]} px, the images "
+                             f"{self.image_shape[1]}x{self.image_shape[0]} px")
+        return arr >= 128
 
     @property
     def image_shape(self) -> tuple:
@@ -137,16 +235,93 @@ def _safe_relative(name: str, field: str, path: Path) -> PurePosixPath:
     return p
 
 
-def read_image_uint8(path: Path) -> np.ndarray:
-    """Read an 8-bit RGB image as a uint8 (H, W, 3) array."""
+def _image_path(name, field: str, path: Path, station_dir: Path) -> tuple:
+    """``(name as written, file path)`` of an image: inside the station folder, or absolute."""
+    if not isinstance(name, str) or not name:
+        raise InputError(f"{path}: {field} must be a file name, got {name!r}")
+    if Path(name).is_absolute():
+        parts = PurePosixPath(name.replace("\\", "/")).parts
+        if ".." in parts:
+            raise InputError(f"{path}: {field} {name!r}: an absolute path may not contain '..'")
+        if any(part.lower() in FORBIDDEN_PARTS for part in parts):
+            raise InputError(f"{path}: {field} {name!r} points into truth/, which estimators may not read")
+        return name, Path(name)
+    rel = _safe_relative(name, field, path)
+    return str(rel), station_dir / Path(*rel.parts)
+
+
+def scale_to_uint8(arr: np.ndarray) -> np.ndarray:
+    """Scale a 16-bit (or 8-bit) image to uint8 over its whole range.
+
+    Parameters
+    ----------
+    arr : ndarray, uint16 or uint8
+        Image [DN], 0-65535 or 0-255.
+
+    Returns
+    -------
+    ndarray, uint8
+        ``round(x * 255 / 65535)`` for uint16 (not the high byte, ``x >> 8``); uint8 unchanged.
+    """
+    arr = np.asarray(arr)
+    if arr.dtype == np.uint8:
+        return arr
+    if arr.dtype != np.uint16:
+        raise InputError(f"expected an 8- or 16-bit image, got dtype {arr.dtype}")
+    return ((arr.astype(np.uint32) * 255 + 32767) // 65535).astype(np.uint8)
+
+
+def _bit_depth(path: Path) -> int:
+    """Bits per sample of a PNG or TIFF file from its header (8 for anything else)."""
+    suffix = path.suffix.lower()
     try:
-        from allsky_core.io import read_image  # noqa: PLC0415
+        if suffix == ".png":
+            with open(path, "rb") as fh:
+                head = fh.read(26)
+            if len(head) == 26 and head[:8] == b"\x89PNG\r\n\x1a\n" and head[12:16] == b"IHDR":
+                return int(head[24])
+        elif suffix in (".tif", ".tiff"):
+            from PIL import Image  # noqa: PLC0415
 
-        img = read_image(path)
-    except ImportError:
-        import imageio.v3 as iio  # noqa: PLC0415
+            with Image.open(path) as img:
+                bits = img.tag_v2.get(258, (8,))
+            bits = bits if isinstance(bits, tuple) else (bits,)
+            return int(max(bits))
+    except (OSError, ValueError, AttributeError):
+        return 8
+    return 8
 
-        img = iio.imread(path)
+
+def _read_16bit(path: Path) -> np.ndarray:
+    import cv2  # noqa: PLC0415
+
+    arr = cv2.imread(str(path), cv2.IMREAD_UNCHANGED)
+    if arr is None:
+        raise InputError(f"{path}: not a readable 16-bit image")
+    if arr.ndim == 3:
+        arr = arr[..., :3][..., ::-1] if arr.shape[2] >= 3 else arr[..., :1]
+    return scale_to_uint8(arr)
+
+
+def read_image_uint8(path: Path) -> np.ndarray:
+    """Read an RGB image as a uint8 (H, W, 3) array.
+
+    8-bit JPEG, PNG and TIFF files are read as they are (Pillow, through
+    :func:`allsky_core.io.read_image`); 16-bit PNG and TIFF files are read with OpenCV and
+    scaled by :func:`scale_to_uint8`; grey 16-bit images are repeated to three channels.
+    """
+    path = Path(path)
+    if _bit_depth(path) == 16:
+        img = _read_16bit(path)
+    else:
+        try:
+            from allsky_core.io import read_image  # noqa: PLC0415
+
+            img = read_image(path)
+        except ImportError:
+            import imageio.v3 as iio  # noqa: PLC0415
+
+            img = iio.imread(path)
     img = np.asarray(img)
     if img.ndim == 2:
         img = np.repeat(img[..., None], 3, axis=2)
@@ -198,11 +373,16 @@ def load_station(station_dir: Path) -> StationObservation:
         raise InputError(f"{path}: frames is empty; expected at least one image")
     frames = []
     for i, fr in enumerate(doc["frames"]):
-        if "image" not in fr or "utc" not in fr:
+        if not isinstance(fr, dict) or "image" not in fr or "utc" not in fr:
             raise InputError(f"{path}: frames[{i}] needs 'utc' and 'image'")
-        rel = _safe_relative(fr["image"], f"frames[{i}].image", path)
-        img = read_image_uint8(station_dir / Path(*rel.parts))
-        frames.append(FrameObservation(i, str(fr["utc"]), str(rel), img))
+        name, file = _image_path(fr["image"], f"frames[{i}].image", path, station_dir)
+        img = read_image_uint8(file)
+        frames.append(FrameObservation(
+            i, str(fr["utc"]), name, img,
+            exposure_s=_optional_seconds(fr, "exposure_s", f"frames[{i}]", path),
+            brackets=_brackets(fr.get("brackets"), i, path, station_dir),
+            local_time=None if fr.get("local_time") is None else str(fr["local_time"]),
+        ))
     shapes = {f.image.shape for f in frames}
     if len(shapes) != 1:
         raise InputError(f"{path}: frames have different image shapes {sorted(shapes)}")
@@ -212,6 +392,14 @@ def load_station(station_dir: Path) -> StationObservation:
     h, w = frames[0].image.shape[:2]
     lens.setdefault("width", w)
     lens.setdefault("height", h)
+    mask = doc.get("obstacle_mask")
+    if mask is not None:
+        mask, _ = _image_path(mask, "obstacle_mask", path, station_dir)
+    camera = doc.get("camera")
+    if camera is not None:
+        if not isinstance(camera, dict):
+            raise InputError(f"{path}: camera must be an object {{make, model}}, got {camera!r}")
+        camera = {k: (None if camera.get(k) is None else str(camera[k])) for k in ("make", "model")}
     return StationObservation(
         name=str(doc.get("station", station_dir.name)),
         latitude_deg=_finite(pos, "latitude_deg", path),
@@ -220,7 +408,61 @@ def load_station(station_dir: Path) -> StationObservation:
         lens_spec=lens,
         wind=wind,
         frames=tuple(frames),
+        mount=_mount(doc.get("mount"), path),
+        camera=camera,
+        obstacle_mask_name=mask,
+        campaign=None if doc.get("campaign") is None else str(doc["campaign"]),
+        directory=station_dir,
     )
+
+
+#: Keys of an observation's ``mount`` [deg].
+MOUNT_KEYS = ("heading_deg", "heading_sigma_deg", "tilt_deg", "tilt_azimuth_deg", "tilt_sigma_deg")
+
+
+def _mount(mount, path: Path) -> dict | None:
+    if mount is None:
+        return None
+    if not isinstance(mount, dict):
+        raise InputError(f"{path}: mount must be an object with {list(MOUNT_KEYS)} or null, got {mount!r}")
+    out = {}
+    for key in MOUNT_KEYS:
+        try:
+            v = float(mount[key])
+        except (KeyError, TypeError, ValueError):
+            raise InputError(f"{path}: mount.{key} missing or not a number [deg], got {mount.get(key)!r}") from None
+        if not math.isfinite(v):
+            raise InputError(f"{path}: mount.{key} must be finite, got {v!r}")
+        out[key] = v
+    return out
+
+
+def _optional_seconds(d: dict, key: str, where: str, path: Path) -> float | None:
+    if d.get(key) is None:
+        return None
+    try:
+        v = float(d[key])
+    except (TypeError, ValueError):
+        v = float("nan")
+    if not (math.isfinite(v) and v > 0.0):
+        raise InputError(f"{path}: {where}.{key} must be a positive exposure time [s], got {d[key]!r}")
+    return v
+
+
+def _brackets(items, i: int, path: Path, station_dir: Path) -> tuple:
+    if items is None:
+        return ()
+    if not isinstance(items, list):
+        raise InputError(f"{path}: frames[{i}].brackets must be a list, got {type(items).__name__}")
+    out = []
+    for j, m in enumerate(items):
+        where = f"frames[{i}].brackets[{j}]"
+        if not isinstance(m, dict) or "image" not in m or m.get("exposure_s") is None:
+            raise InputError(f"{path}: {where} needs 'image' and 'exposure_s'")
+        name, file = _image_path(m["image"], f"{where}.image", path, station_dir)
+        out.append(BracketMember(name, file, _optional_seconds(m, "exposure_s", where, path),
+                                 None if m.get("label") is None else str(m["label"])))
+    return tuple(sorted(out, key=lambda m: m.exposure_s))
 
 
 def station_dirs(scene_dir: Path) -> list:

@@ -1,0 +1,154 @@
+"""Exposure-bracket fusion with OpenCV: one 8-bit sRGB image from a bracket.
+
+* ``mertens``: :func:`cv2.createMergeMertens` (exposure fusion, Mertens et al. 2007;
+  contrast, saturation and well-exposedness weights 1, 1, 1; no exposure times needed),
+  the result in [0, 1] clipped and scaled to 8 bit.
+* ``debevec``: :func:`cv2.createCalibrateDebevec` recovers the camera response from the
+  members and their EXIF exposure times, :func:`cv2.createMergeDebevec` merges them to
+  relative radiance, and :func:`tonemap_global` maps it to 8 bit (the 99.5th percentile of
+  luminance white, then gamma 2.2).
+
+Both take and return RGB (OpenCV's BGR order is handled here). The fused image is a
+display product for the estimators' segmentation and calibration, not a radiometric one.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from allsky_core.errors import InputError
+
+__all__ = ["FUSION_METHODS", "fuse_bracket", "fuse_mertens", "fuse_debevec"]
+
+#: Luminance percentile that the Debevec tone map makes white [%].
+WHITE_PERCENTILE = 99.5
+
+#: The fusion methods a campaign may name (``fuse``), ``none`` keeping one member.
+FUSION_METHODS = ("none", "mertens", "debevec")
+
+
+def _check(images, exposures_s=None):
+    if len(images) < 2:
+        raise InputError(f"bracket fusion needs at least 2 images, got {len(images)}")
+    shapes = {np.asarray(im).shape for im in images}
+    if len(shapes) != 1:
+        raise InputError(f"bracket members have different shapes {sorted(shapes)}; fusion needs one size")
+    for im in images:
+        if np.asarray(im).dtype != np.uint8 or np.asarray(im).ndim != 3 or np.asarray(im).shape[2] != 3:
+            raise InputError(f"bracket members must be (H, W, 3) uint8, got {np.asarray(im).shape} "
+                             f"{np.asarray(im).dtype}")
+    if exposures_s is not None:
+        t = np.asarray(exposures_s, dtype=np.float64)
+        if t.shape != (len(images),) or not np.all(np.isfinite(t)) or np.any(t <= 0):
+            raise InputError(f"exposure times must be {len(images)} positive numbers [s], got {exposures_s!r}")
+
+
+def _to_uint8(x: np.ndarray) -> np.ndarray:
+    """[0, 1] float to uint8 by rounding, NaN to 0 (the fusion's one conversion to 8 bit)."""
+    x = np.nan_to_num(x, nan=0.0, posinf=1.0, neginf=0.0)
+    np.clip(x, 0.0, 1.0, out=x)
+    x *= 255.0
+    x += 0.5
+    return x.astype(np.uint8)
+
+
+def fuse_mertens(images: list) -> np.ndarray:
+    """Mertens exposure fusion of a bracket.
+
+    Parameters
+    ----------
+    images : list of ndarray of shape (H, W, 3), uint8
+        The members, RGB [DN].
+
+    Returns
+    -------
+    ndarray of shape (H, W, 3), uint8
+        Fused RGB image [DN].
+    """
+    import cv2  # noqa: PLC0415
+
+    _check(images)
+    merge = cv2.createMergeMertens()
+    fused = merge.process([np.ascontiguousarray(im[..., ::-1]) for im in images])
+    return np.ascontiguousarray(_to_uint8(fused)[..., ::-1])
+
+
+def fuse_debevec(images: list, exposures_s) -> np.ndarray:
+    """Debevec radiance merge of a bracket, tone-mapped to 8 bit by :func:`tonemap_global`.
+
+    Parameters
+    ----------
+    images : list of ndarray of shape (H, W, 3), uint8
+        The members, RGB [DN].
+    exposures_s : sequence of float
+        Their exposure times (EXIF ``ExposureTime``) [s].
+
+    Returns
+    -------
+    ndarray of shape (H, W, 3), uint8
+        Tone-mapped RGB image [DN].
+    """
+    import cv2  # noqa: PLC0415
+
+    _check(images, exposures_s)
+    bgr = [np.ascontiguousarray(im[..., ::-1]) for im in images]
+    times = np.asarray(exposures_s, dtype=np.float32)
+    cv2.setRNGSeed(0)  # the response calibration samples pixels at random
+    response = cv2.createCalibrateDebevec().process(bgr, times)
+    hdr = cv2.createMergeDebevec().process(bgr, times, response)
+    del bgr
+    return np.ascontiguousarray(tonemap_global(hdr[..., ::-1]))
+
+
+def tonemap_global(hdr: np.ndarray, white_percentile: float = WHITE_PERCENTILE, gamma: float = 2.2) -> np.ndarray:
+    """Global tone map of relative radiance to 8 bit: a white point, then a gamma.
+
+    Parameters
+    ----------
+    hdr : ndarray of shape (H, W, 3), float
+        Relative radiance, any scale [-].
+    white_percentile : float
+        Percentile of the luminance (Rec. 709 weights) that becomes white [%].
+    gamma : float
+        Display gamma: ``out = (hdr / white) ** (1 / gamma)`` [-].
+
+    Returns
+    -------
+    ndarray of shape (H, W, 3), uint8
+    """
+    x = np.nan_to_num(np.asarray(hdr, dtype=np.float32), nan=0.0, posinf=0.0, neginf=0.0)
+    np.maximum(x, 0.0, out=x)
+    lum = x[..., 0] * 0.2126 + x[..., 1] * 0.7152 + x[..., 2] * 0.0722
+    step = max(1, int(np.sqrt(lum.size / 1e6)))  # the percentile from about 10^6 pixels
+    white = float(np.percentile(lum[::step, ::step], white_percentile))
+    del lum
+    if not white > 0.0:
+        return np.zeros(x.shape, np.uint8)
+    x *= 1.0 / white
+    np.clip(x, 0.0, 1.0, out=x)
+    np.power(x, 1.0 / gamma, out=x)
+    return _to_uint8(x)
+
+
+def fuse_bracket(method: str, images: list, exposures_s=None) -> np.ndarray:
+    """Fuse a bracket by ``method`` (``"mertens"`` or ``"debevec"``); see the module docstring.
+
+    Parameters
+    ----------
+    method : {"mertens", "debevec"}
+    images : list of ndarray of shape (H, W, 3), uint8
+        RGB members [DN].
+    exposures_s : sequence of float, optional
+        Exposure times [s]; required for ``debevec``.
+
+    Returns
+    -------
+    ndarray of shape (H, W, 3), uint8
+    """
+    if method == "mertens":
+        return fuse_mertens(images)
+    if method == "debevec":
+        if exposures_s is None:
+            raise InputError("debevec fusion needs the members' exposure times [s]")
+        return fuse_debevec(images, exposures_s)
+    raise InputError(f"fuse: unknown method {method!r}; expected 'mertens' or 'debevec'")
