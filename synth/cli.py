@@ -23,6 +23,7 @@ _VERBS = {
     "study": "synth.commands.study",
     "regress": "synth.commands.regress",
     "plan": "synth.commands.plan",
+    "ingest": "synth.commands.ingest",
 }
 
 
@@ -86,6 +87,14 @@ def build_parser() -> argparse.ArgumentParser:
     pl.add_argument("--out", default="plan", help="output directory for the map, plot and JSON")
     pl.add_argument("--max-zenith", type=float, default=70.0, help="sky region: zenith angle from the midpoint [deg]")
     pl.add_argument("--grid", type=int, default=41, help="grid points per axis of each map")
+
+    ig = sub.add_parser("ingest", help="turn a real campaign's images into an observation directory")
+    ig.add_argument("campaign", help="campaign TOML file, or the name of a built-in campaign")
+    ig.add_argument("--images", help="folder the stations' folders are relative to (default: the campaign file's)")
+    ig.add_argument("--out", required=True, help="observation directory to write")
+    ig.add_argument("--copy", action="store_true", help="copy the images into the station folders")
+    ig.add_argument("--force", action="store_true", help="replace a previous ingest output in --out")
+    ig.add_argument("--no-progress", action="store_true", help="no progress bar")
     return p
 
 

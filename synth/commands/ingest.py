@@ -1,0 +1,29 @@
+"""``allsky ingest CAMPAIGN.toml [--images ROOT] --out DIR``: a real campaign -> an observation directory.
+
+Reads the campaign file (``docs/formats.md``, "Campaign file"), finds and times every
+station's images, groups exposure brackets, pairs the stations by time, optionally fuses
+each bracket, and writes ``DIR/<station>/observation.json`` for all stations or none
+(:mod:`allsky_core.campaign.ingest`). Prints progress and a summary.
+"""
+
+from __future__ import annotations
+
+from allsky_core.campaign.ingest import ingest_campaign
+
+
+def run(args) -> int:
+    doc = ingest_campaign(args.campaign, args.out, args.images, copy=args.copy, force=args.force,
+                          progress=not args.no_progress)
+    print(f"campaign {doc['campaign']}: {len(doc['frames'])} matched frame(s), fuse = {doc['fuse']}, "
+          f"images {'copied' if doc['copied'] else 'referenced'} from {doc['images_root']}")
+    for name, st in doc["stations"].items():
+        w, h = st["size"]
+        line = f"  {name:<16} {st['frames']} frame(s), {w}x{h} px"
+        if st["dropped"]:
+            line += f", {len(st['dropped'])} without a partner dropped"
+        print(line)
+    if doc["frames"]:
+        first = doc["frames"][0]
+        print("  first frame: " + ", ".join(f"{n} {t}" for n, t in first.items()))
+    print(f"{args.out}: written in {doc['elapsed_s']:.1f} s")
+    return 0
