@@ -241,7 +241,7 @@ class Campaign(_Model):
     description: str = ""
     time_zone: str
     fuse: Literal["none", "mertens", "debevec"] = "none"
-    default_exposure: Union[Literal["low", "med", "high"], int] = "med"
+    default_exposure: Union[str, int] = "med"
     fused_format: Literal["jpeg", "png"] = "jpeg"
     jpeg_quality: int = Field(95, ge=80, le=100)
     frames: FramesSpec = Field(default_factory=FramesSpec)
@@ -254,12 +254,14 @@ class Campaign(_Model):
         parse_time_zone(v)
         return v
 
-    @field_validator("default_exposure")
+    @field_validator("default_exposure", mode="before")
     @classmethod
     def _index(cls, v):
-        if isinstance(v, int) and not isinstance(v, bool) and v < 0:
-            raise ValueError(f"a bracket member index must be 0 or more, got {v}")
-        return v
+        if isinstance(v, str) and v in ("low", "med", "high"):
+            return v
+        if isinstance(v, int) and not isinstance(v, bool) and v >= 0:
+            return v
+        raise ValueError("expected 'low', 'med', 'high' or a bracket member index (0 = shortest exposure)")
 
     @model_validator(mode="after")
     def _stations(self):
