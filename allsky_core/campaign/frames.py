@@ -120,16 +120,16 @@ def find_files(station: StationSpec, root: pathlib.Path) -> list:
     folder = pathlib.Path(station.folder)
     folder = folder if folder.is_absolute() else pathlib.Path(root) / folder
     if not folder.is_dir():
-        raise CampaignError(f"{folder}: folder of station {station.name!r} not found (stations[{station.name}].folder "
-                            f"= {station.folder!r}, relative to --images {root})")
+        raise CampaignError(f"{folder}: folder of station {station.name!r} not found (its folder = "
+                            f"{station.folder!r}, relative to --images {root})")
     found = set()
     for pat in station.patterns:
         for p in glob.glob(glob.escape(str(folder)) + "/" + pat, recursive=True):
             if pathlib.Path(p).is_file():
                 found.add(pathlib.Path(p).resolve())
     if not found:
-        raise CampaignError(f"{folder}: no files match the patterns {station.patterns} of station {station.name!r} "
-                            f"(stations[{station.name}].patterns)")
+        raise CampaignError(f"{folder}: no files match the patterns {station.patterns} of station "
+                            f"{station.name!r} (its patterns)")
     return sorted(found)
 
 
