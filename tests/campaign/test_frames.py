@@ -16,7 +16,7 @@ from allsky_core.campaign.frames import (
     scan_station,
 )
 from allsky_core.campaign.schema import CampaignError, load_campaign
-from conftest import wahrsis_root
+from wahrsis_data import wahrsis_root, campaign_dict, small_root  # noqa: F401 (fixtures)
 
 UTC = dt.timezone.utc
 PAIR_UTC = dt.datetime(2015, 10, 29, 4, 58, 1, tzinfo=UTC)

@@ -14,7 +14,7 @@ from allsky_core.campaign.ingest import MARKER, ingest_campaign
 from allsky_core.campaign.schema import CampaignError
 from allsky_core.io import read_image
 from allsky_core.pipeline import load_observation
-from conftest import CAMPAIGN, SMALL
+from wahrsis_data import CAMPAIGN, SMALL, campaign_dict  # noqa: F401 (fixtures)
 from synth.cli import main
 
 EXPOSURES = {"wahrsis3": [1 / 2000, 1 / 500, 1 / 125], "wahrsis4": [1 / 1250, 1 / 320, 1 / 80]}

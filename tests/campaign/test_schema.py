@@ -5,7 +5,7 @@ import copy
 import pytest
 
 from allsky_core.campaign.schema import CampaignError, load_campaign, parse_time_zone
-from conftest import CAMPAIGN
+from wahrsis_data import CAMPAIGN, campaign_dict  # noqa: F401 (fixtures)
 
 
 def test_shipped_campaign_validates():

@@ -1,3 +1,5 @@
+"""Paths of the WAHRSIS campaign and its images, and the fixtures the campaign tests share."""
+
 import copy
 import pathlib
 import tomllib
