@@ -604,7 +604,7 @@ def render_scene(
 
 
 def observation_record(scene: Scene, station, frames: list[dict]) -> dict:
-    """observation.json: only what a field team knows (GPS position, UTC, nominal lens, wind)."""
+    """observation.json: only what a field team knows (GPS position, UTC, nominal lens and mount, wind)."""
     lat, lon, alt = scene.enu_to_geodetic(scene.station_enu_m(station))
     spec = station.camera
     w, h = scene.camera(station).lens.width, scene.camera(station).lens.height
@@ -617,6 +617,7 @@ def observation_record(scene: Scene, station, frames: list[dict]) -> dict:
         "wind": None
         if scene.wind is None
         else {"speed_mps": float(scene.wind.speed_mps), "direction_deg": float(scene.wind.direction_deg)},
+        "mount": station.nominal_mount.to_observation(),
         "frames": frames,
     }
 

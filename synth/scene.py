@@ -248,8 +248,32 @@ class CameraSpec(_Model):
         return Camera(lens, mount)
 
 
+class NominalMount(_Model):
+    """What the field team knows of a station's mount before calibrating (``observation.json``'s ``mount``).
+
+    The default is the thesis's set-up: levelled and turned north-up with a digital compass
+    (heading 0 +- 1 deg, tilt 0 +- 1 deg; section 3.1.1), whatever the true ``camera`` mount
+    is. ``known = false`` writes no mount: the heading is unknown until the sun or a partner
+    station gives it, as for the real pair (``scenes/campaigns/wahrsis.toml``).
+    """
+
+    known: bool = True
+    heading_deg: float = Field(0.0, ge=-360.0, le=360.0)
+    heading_sigma_deg: float = Field(1.0, gt=0.0, le=180.0)
+    tilt_deg: float = Field(0.0, ge=0.0, le=90.0)
+    tilt_azimuth_deg: float = Field(0.0, ge=-360.0, le=360.0)
+    tilt_sigma_deg: float = Field(1.0, gt=0.0, le=90.0)
+
+    def to_observation(self) -> dict | None:
+        """The ``mount`` entry of ``observation.json`` (None when unknown) [deg]."""
+        if not self.known:
+            return None
+        return {k: float(getattr(self, k)) for k in
+                ("heading_deg", "heading_sigma_deg", "tilt_deg", "tilt_azimuth_deg", "tilt_sigma_deg")}
+
+
 class Station(_Model):
-    """A camera station: its position and camera."""
+    """A camera station: its position, camera and what the field team knows of its mount."""
 
     name: str = Field(min_length=1, pattern=r"^[A-Za-z0-9_.-]+$")
     latitude_deg: Optional[float] = Field(None, ge=-90.0, le=90.0)
@@ -258,6 +282,7 @@ class Station(_Model):
     enu_m: Optional[tuple[float, float, float]] = None
     camera: CameraSpec = Field(default_factory=CameraSpec)
     sensor: ResponseSettings = Field(default_factory=ResponseSettings)
+    nominal_mount: NominalMount = Field(default_factory=NominalMount)
 
     @model_validator(mode="after")
     def _position(self):

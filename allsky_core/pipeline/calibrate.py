@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import dataclasses
+import functools
 import math
 
 import numpy as np
@@ -276,15 +277,18 @@ def _heading_sigma(cal):
     return v if v is not None and np.isfinite(v) else None
 
 
-def compass_gate(cal, compass_heading_deg: float = NOMINAL_HEADING_DEG, compass_sigma_deg: float = COMPASS_SIGMA_DEG):
+def compass_gate(cal, compass_heading_deg: float = NOMINAL_HEADING_DEG, compass_sigma_deg: float = COMPASS_SIGMA_DEG,
+                 tilt_east_deg: float = 0.0, tilt_north_deg: float = 0.0, tilt_sigma_deg: float = LEVEL_SIGMA_DEG):
     """The compass-mount calibration when the sun's heading contradicts the compass, else None.
 
     A zero-click heading from a misdetected sun (a bright cloud edge taken for the sun) can be
     off by tens of degrees with a small sigma. The field team knows the mount's compass
-    reading (north-up, +-1 deg, thesis section 3.1.1); a sun heading further from it than
+    reading (the station's nominal mount, ``observation.json``'s ``mount``; north-up, +-1 deg in
+    the thesis, section 3.1.1); a sun heading further from it than
     ``max(COMPASS_GATE_MIN_DEG, COMPASS_GATE_SIGMAS x sqrt(sigma_sun^2 + sigma_compass^2))`` is
-    rejected and the mount becomes the compass heading on a level mount (tilt 0 +-
-    ``LEVEL_SIGMA_DEG`` per component); lens parameters and their covariance are kept.
+    rejected and the mount becomes the nominal one (heading, and the tilt vector
+    ``tilt_east_deg``/``tilt_north_deg`` +- ``tilt_sigma_deg`` per component); lens parameters
+    and their covariance are kept.
     Calibrations whose heading already came from the compass pass unchanged.
     """
     from allsky_core.calibration.model import mount_from_angles  # noqa: PLC0415
@@ -301,11 +305,12 @@ def compass_gate(cal, compass_heading_deg: float = NOMINAL_HEADING_DEG, compass_
     diff = (cal.camera.mount.heading_deg - compass_heading_deg + 180.0) % 360.0 - 180.0
     if abs(diff) <= gate:
         return None
-    mount = mount_from_angles(compass_heading_deg % 360.0, 0.0, 0.0)
+    mount = mount_from_angles(compass_heading_deg % 360.0, tilt_east_deg, tilt_north_deg)
     cov = np.array(cal.covariance, float, copy=True)
     params = np.array(cal.parameters, float, copy=True)
     for n, val, sig in (("heading_deg", compass_heading_deg % 360.0, compass_sigma_deg),
-                        ("tilt_east_deg", 0.0, LEVEL_SIGMA_DEG), ("tilt_north_deg", 0.0, LEVEL_SIGMA_DEG)):
+                        ("tilt_east_deg", tilt_east_deg, tilt_sigma_deg),
+                        ("tilt_north_deg", tilt_north_deg, tilt_sigma_deg)):
         if n in names:
             i = names.index(n)
             params[i] = val
@@ -315,7 +320,7 @@ def compass_gate(cal, compass_heading_deg: float = NOMINAL_HEADING_DEG, compass_
     diag = {**(getattr(cal, "diagnostics", {}) or {}),
             "heading_source": f"compass (sun heading {cal.camera.mount.heading_deg:.1f} deg rejected: "
                               f"{diff:+.1f} deg from the compass, gate {gate:.1f} deg)",
-            "tilt_source": "level mount prior (sun solution rejected)", "compass_gate_deg": gate}
+            "tilt_source": "nominal mount prior (sun solution rejected)", "compass_gate_deg": gate}
     return dataclasses.replace(cal, camera=Camera(cal.camera.lens, mount), parameters=params, covariance=cov,
                                diagnostics=diag)
 
@@ -334,6 +339,29 @@ def _tilt_sigma(cal, mount):
     return math.sqrt((te * se) ** 2 + (tn * sn) ** 2) / t
 
 
+def nominal_mount(st) -> dict | None:
+    """A station's nominal mount from ``observation.json`` as the calibration's prior, or None (unknown).
+
+    Returns ``heading_deg``, ``heading_sigma_deg``, ``tilt_east_deg``, ``tilt_north_deg`` and
+    ``tilt_sigma_deg`` (per tilt component) [deg].
+    """
+    m = getattr(st, "mount", None)
+    if m is None:
+        return None
+    t, a = math.radians(m["tilt_deg"]), math.radians(m["tilt_azimuth_deg"])
+    return {"heading_deg": float(m["heading_deg"]) % 360.0, "heading_sigma_deg": float(m["heading_sigma_deg"]),
+            "tilt_east_deg": math.degrees(t) * math.sin(a), "tilt_north_deg": math.degrees(t) * math.cos(a),
+            "tilt_sigma_deg": float(m["tilt_sigma_deg"])}
+
+
+def _require_nominal(st, method: str) -> dict:
+    nom = nominal_mount(st)
+    if nom is None:
+        raise InputError(f"station {st.name}: the {method!r} preset takes the heading from the nominal mount, and "
+                         "observation.json gives none (mount unknown); use method 'auto'")
+    return nom
+
+
 def _calibrate_station(ctx: Context, st) -> list:
     from allsky_core.pipeline.records import camera_quantities  # noqa: PLC0415
 
@@ -342,7 +370,8 @@ def _calibrate_station(ctx: Context, st) -> list:
     if given is not None:
         return _given_calibration(ctx, st, given)
     if ctx.options.method == "thesis":
-        tc, pts = thesis_calibrate(fr.image, st.lens_spec, return_points=True)
+        nom = _require_nominal(st, "thesis")
+        tc, pts = thesis_calibrate(fr.image, st.lens_spec, heading_deg=nom["heading_deg"], return_points=True)
         cam = tc.corrected_camera
         ctx.calibrations[st.name] = cam
         ctx.thesis[st.name] = tc
@@ -352,8 +381,8 @@ def _calibrate_station(ctx: Context, st) -> list:
         s_c, s_r = circle_fit_sigmas(pts, tc.circle_cx, tc.circle_cy, tc.circle_radius_px)
         g90 = float(tc.camera.lens.radius(math.pi / 2))
         s_h = None if s_r is None else s_r * g90 / tc.circle_radius_px
-        sig = {"heading_deg": COMPASS_SIGMA_DEG, "zenith_u_px": s_c, "zenith_v_px": s_c, "horizon_radius_px": s_h,
-               "tilt_deg": LEVEL_SIGMA_DEG}
+        sig = {"heading_deg": nom["heading_sigma_deg"], "zenith_u_px": s_c, "zenith_v_px": s_c,
+               "horizon_radius_px": s_h, "tilt_deg": nom["tilt_sigma_deg"]}
         src = {"heading_deg": "compass", "tilt_deg": "level_prior"}
         diag = {"projection": "equidistant (assumed)", "deg_per_px": tc.deg_per_px, "n_horizon_points": len(pts),
                 "correction_factor": tc.correction_factor, "circle_radius_px": tc.circle_radius_px}
@@ -361,7 +390,13 @@ def _calibrate_station(ctx: Context, st) -> list:
                        sigma_source=src.get(k, "circle_fit"), diagnostics=diag)
                 for k, v in q.items() if v is not None] + zenith_map_records(
                     "thesis", st.name, cam, sigma_scale_rel=None if s_r is None else s_r / tc.circle_radius_px)
-    fn = level_calibrate if ctx.options.method == "level" else _calibration_function("auto_calibrate")
+    nom = nominal_mount(st)
+    if ctx.options.method == "level":
+        n = _require_nominal(st, "level")
+        fn = functools.partial(level_calibrate, heading_deg=n["heading_deg"], heading_sigma_deg=n["heading_sigma_deg"],
+                               tilt_sigma_deg=n["tilt_sigma_deg"])
+    else:
+        fn = _calibration_function("auto_calibrate")
     args = (fr.image, dict(st.lens_spec), fr.utc, st.latitude_deg, st.longitude_deg, st.altitude_m)
     extra = [(f.image, f.utc) for f in st.frames[1:]]
     try:
@@ -375,19 +410,23 @@ def _calibrate_station(ctx: Context, st) -> list:
     except NoDetectionError as exc:
         if "compass" not in str(exc):
             raise
-        # The sun is hidden: fall back on the nominal north-up mount read with a compass
-        # (+-1 deg, the thesis's digital compass, section 3.1.1).
-        cal = fn(*args, compass_heading_deg=NOMINAL_HEADING_DEG, compass_sigma_deg=COMPASS_SIGMA_DEG)
+        # The sun is hidden: fall back on the nominal mount read with a compass (north-up +-1 deg
+        # for the thesis's digital compass, section 3.1.1); with no nominal mount the heading is unknown.
+        if nom is None:
+            raise NoDetectionError(f"station {st.name}: {exc}; observation.json gives no nominal mount, so the "
+                                   "heading is unknown") from exc
+        cal = fn(*args, compass_heading_deg=nom["heading_deg"], compass_sigma_deg=nom["heading_sigma_deg"])
         method = f"{getattr(cal, 'method', 'auto')}+compass"
     rejected = []
-    gated = compass_gate(cal)
+    gated = None if nom is None else compass_gate(cal, nom["heading_deg"], nom["heading_sigma_deg"],
+                                                  nom["tilt_east_deg"], nom["tilt_north_deg"], nom["tilt_sigma_deg"])
     if gated is not None:
         # The sun's heading contradicts the compass: it is recorded (and scored) as rejected, and
         # the other estimators get the compass mount.
         rejected = [record("calibration", f"{getattr(cal, 'method', 'auto')}_sun_rejected", k, st.name, v,
                            _tilt_sigma(cal, cal.camera.mount) if k == "tilt_deg" else _heading_sigma(cal),
                            diagnostics={"heading_source": (getattr(cal, "diagnostics", {}) or {}).get("heading_source"),
-                                        "compass_heading_deg": NOMINAL_HEADING_DEG,
+                                        "compass_heading_deg": nom["heading_deg"],
                                         "compass_gate_deg": gated.diagnostics.get("compass_gate_deg")})
                     for k, v in camera_quantities(cal.camera).items() if k in ("heading_deg", "tilt_deg")]
         cal = gated

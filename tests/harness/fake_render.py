@@ -83,7 +83,9 @@ def make_render_dir(root, size=64, stations=(("A", 0.0), ("B", 500.0)), projecti
         obs = {"format": "allsky-observation/1", "scene": "fake", "station": name,
                "position": {"latitude_deg": lat, "longitude_deg": lon, "altitude_m": alt0},
                "lens": {"projection": projection, "fov_deg": 190.0, "width": size, "height": size},
-               "wind": None, "frames": frame_list}
+               "wind": None, "frames": frame_list,
+               "mount": {"heading_deg": 0.0, "heading_sigma_deg": 1.0, "tilt_deg": 0.0, "tilt_azimuth_deg": 0.0,
+                         "tilt_sigma_deg": 1.0}}
         (d / "observation.json").write_text(json.dumps(obs))
         (d / "truth" / "truth.json").write_text(json.dumps({
             "format": "allsky-truth/1", "camera": cam.to_dict(), "position_enu_m": [east, 0.0, 0.0],
