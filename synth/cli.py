@@ -24,6 +24,7 @@ _VERBS = {
     "regress": "synth.commands.regress",
     "plan": "synth.commands.plan",
     "ingest": "synth.commands.ingest",
+    "report": "synth.commands.report",
 }
 
 
@@ -68,6 +69,9 @@ def build_parser() -> argparse.ArgumentParser:
     e.add_argument("--no-partner-heading", action="store_true",
                    help="keep compass headings instead of taking them from a partner station")
     e.add_argument("--no-progress", action="store_true", help="no progress bar")
+
+    rp = sub.add_parser("report", help="field report of an estimated directory: masks, cameras, clouds, map")
+    rp.add_argument("dir")
 
     s = sub.add_parser("score", help="score DIR/estimates.json against DIR/*/truth")
     s.add_argument("dir")

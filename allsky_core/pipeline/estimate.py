@@ -133,7 +133,7 @@ def estimate_scene(obs: SceneObservation, options: EstimateOptions | None = None
 
 
 def estimate_dir(scene_dir, options: EstimateOptions | None = None, *, artifacts: dict | None = None,
-                 calibration="auto", progress=None) -> Path:
+                 calibration="auto", progress=None, products: bool = True) -> Path:
     """``allsky estimate DIR``: load the observation, run :func:`estimate_scene`, write ``DIR/estimates.json``.
 
     Parameters
@@ -147,6 +147,9 @@ def estimate_dir(scene_dir, options: EstimateOptions | None = None, *, artifacts
         a dict maps station names to such files.
     progress : callable, optional
         Passed to :func:`estimate_scene`.
+    products : bool
+        Also write each station's camera and each frame's cloud mask under ``DIR/products/``
+        (:func:`allsky_core.pipeline.report.write_products`), which ``allsky report`` shows.
     """
     from allsky_core.pipeline.io import atomic_write_json  # noqa: PLC0415
 
@@ -156,10 +159,14 @@ def estimate_dir(scene_dir, options: EstimateOptions | None = None, *, artifacts
     from allsky_core.calibration import Calibration  # noqa: PLC0415
 
     cals = {name: Calibration.from_json(path) for name, path in files.items()}
-    doc = estimate_scene(obs, options, artifacts=artifacts, calibrations=cals, progress=progress)
+    art = {} if artifacts is None else artifacts
+    doc = estimate_scene(obs, options, artifacts=art, calibrations=cals, progress=progress)
     doc["calibration_files"] = {name: str(path) for name, path in files.items()}
-    if artifacts is not None:
-        artifacts["observation"] = obs
+    art["observation"] = obs
+    if products:
+        from allsky_core.pipeline.report import write_products  # noqa: PLC0415
+
+        write_products(scene_dir, art)
     return atomic_write_json(scene_dir / "estimates.json", doc)
 
 

@@ -2,80 +2,24 @@
 
 from __future__ import annotations
 
-import io
-import math
 from pathlib import Path
 
-import numpy as np
 
-from allsky_core.pipeline.io import atomic_write_bytes, atomic_write_text
+from allsky_core.pipeline.io import atomic_write_text
 from synth.harness.report import _md_table
-
-
-def _plt():
-    import matplotlib  # noqa: PLC0415
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt  # noqa: PLC0415
-
-    return plt
-
-
-def _savefig(fig, path: Path) -> Path:
-    buf = io.BytesIO()
-    fig.savefig(buf, format="png", dpi=110, bbox_inches="tight")
-    _plt().close(fig)
-    return atomic_write_bytes(path, buf.getvalue())
 
 
 def _georef_figure(scene_dir: Path, estimates: dict, artifacts: dict, scores: list, out: Path):
     """Station A's image on the estimated cloud-base plane, estimated (x) and true (o) cloud centres."""
-    from allsky_core.geometry.georef import georeference  # noqa: PLC0415
+    from allsky_core.pipeline.report import georef_map  # noqa: PLC0415
 
     obs = artifacts["observation"]
-    ref = obs.reference
-    base = None
-    for r in estimates["records"]:
-        if r["status"] == "ok" and r["quantity"] == "cloud_base_altitude_m" and r.get("cloud") == "scene":
-            base = r
-            break
-    if base is None or ref.name not in artifacts["calibrations"]:
-        return None, "no cloud-base estimate or no calibration: no geo-referenced map"
-    pos = {"latitude_deg": ref.latitude_deg, "longitude_deg": ref.longitude_deg, "altitude_m": ref.altitude_m}
-    cam = artifacts["calibrations"][ref.name]
-    gm = georeference(ref.frames[0].image, cam, base["estimate"], pos, max_zenith_deg=70.0, reference=pos)
-    h, w = gm.shape
-    e0, n0 = gm.enu(0, 0)[:2]
-    e1, n1 = gm.enu(w - 1, h - 1)[:2]
-    plt = _plt()
-    fig, ax = plt.subplots(figsize=(6.4, 6.0))
-    ax.imshow(gm.image, extent=(min(e0, e1), max(e0, e1), min(n0, n1), max(n0, n1)), origin="upper"
-              if n0 > n1 else "lower")
-    for name, enu in ((s, estimates["stations"][s]["enu_m"]) for s in estimates["stations"]):
-        ax.plot(enu[0], enu[1], "k^", ms=8)
-        ax.annotate(name, (enu[0], enu[1]), xytext=(4, 4), textcoords="offset points")
-    est = {}
-    for r in estimates["records"]:
-        if r["status"] == "ok" and r["quantity"] in ("cloud_east_m", "cloud_north_m") and r["station"] == ref.name:
-            est.setdefault(r["cloud"], {})[r["quantity"]] = r["estimate"]
-    for c, v in est.items():
-        if len(v) == 2:
-            ax.plot(v["cloud_east_m"], v["cloud_north_m"], "rx", ms=9, mew=2)
-            ax.annotate(c, (v["cloud_east_m"], v["cloud_north_m"]), color="r", xytext=(4, -10),
-                        textcoords="offset points", fontsize=7)
-    tr = [s for s in scores if s["status"] == "ok" and s["quantity"] in ("cloud_east_m", "cloud_north_m")
-          and s["station"] == ref.name]
     te = {}
-    for s in tr:
-        te.setdefault(s["true_cloud"], {})[s["quantity"]] = s["truth"]
-    for c, v in te.items():
-        if len(v) == 2:
-            ax.plot(v["cloud_east_m"], v["cloud_north_m"], "o", mfc="none", mec="lime", ms=10, mew=2)
-    ax.set_xlabel("east [m]")
-    ax.set_ylabel("north [m]")
-    ax.set_title(f"station {ref.name} on the plane at {base['estimate']:.0f} m "
-                 f"({base['method']}); x estimate, o truth", fontsize=8)
-    return _savefig(fig, out), None
+    for s in scores:
+        if s["status"] == "ok" and s["quantity"] in ("cloud_east_m", "cloud_north_m") and s["station"] == obs.reference.name:
+            te.setdefault(s["true_cloud"], {})[s["quantity"]] = s["truth"]
+    truth = {c: (v["cloud_east_m"], v["cloud_north_m"]) for c, v in te.items() if len(v) == 2}
+    return georef_map(scene_dir, estimates, obs, artifacts["calibrations"], out, truth_points=truth)
 
 
 def write_scene_report(scene_dir, scores: list, estimates: dict, artifacts: dict) -> Path:
