@@ -22,6 +22,7 @@ import io
 import json
 import math
 import os
+import re
 import shutil
 import tempfile
 import zipfile
@@ -46,6 +47,13 @@ __all__ = [
     "atomic_write_json",
     "atomic_write_npz",
     "atomic_directory",
+    "output_lock",
+    "clean_leftovers",
+    "check_replaceable",
+    "normalize_output_path",
+    "output_verb",
+    "write_output_marker",
+    "OUTPUT_MARKER",
     "encode_png",
     "encode_jpeg",
     "to_jsonable",
@@ -378,8 +386,149 @@ def atomic_write_npz(path: str | os.PathLike, **arrays: np.ndarray) -> Path:
 # --------------------------------------------------------------------------
 # Directories
 # --------------------------------------------------------------------------
+#: Marker file written last into a finished output directory (``{"format": ..., "verb": ...}``).
+OUTPUT_MARKER = ".allsky-output.json"
+OUTPUT_MARKER_FORMAT = "allsky-output/1"
+
+
+def output_verb(directory: str | os.PathLike) -> str | None:
+    """The verb whose complete output ``directory`` is (its :data:`OUTPUT_MARKER`), else None."""
+    marker = Path(directory) / OUTPUT_MARKER
+    try:
+        doc = json.loads(marker.read_text(encoding="utf-8"))
+    except (OSError, ValueError):
+        return None
+    if isinstance(doc, dict) and doc.get("format") == OUTPUT_MARKER_FORMAT and isinstance(doc.get("verb"), str):
+        return doc["verb"]
+    return None
+
+
+def write_output_marker(directory: str | os.PathLike, verb: str) -> Path:
+    """Mark ``directory`` as a complete output of ``verb`` (deterministic bytes, written atomically)."""
+    return atomic_write_json(Path(directory) / OUTPUT_MARKER, {"format": OUTPUT_MARKER_FORMAT, "verb": verb})
+
+
+def normalize_output_path(path: str | os.PathLike, what: str = "--out") -> Path:
+    """``path`` made absolute with ``.`` and ``..`` resolved lexically; refuses the root, the current
+    directory and its parents (replacing them would take the caller's working tree with them)."""
+    raw = os.fspath(path)
+    if not raw or not raw.strip():
+        raise InputError(f"{what}: {raw!r}: expected a directory path")
+    if "\x00" in raw:
+        raise InputError(f"{what}: {raw!r}: the path holds a NUL character")
+    final = Path(os.path.normpath(os.path.abspath(raw)))
+    if final.parent == final:
+        raise InputError(f"{what}: {raw!r}: refusing to write to the file-system root")
+    cwd = Path(os.path.normpath(os.getcwd()))
+    if final == cwd or final in cwd.parents:
+        raise InputError(f"{what}: {raw!r} is the current directory or one of its parents; "
+                         "give a new folder such as renders/<name>")
+    return final
+
+
+def _is_empty_dir(path: Path) -> bool:
+    try:
+        return path.is_dir() and not any(path.iterdir())
+    except OSError:
+        return False
+
+
+def check_replaceable(final: Path, verb: str, force: bool = False, what: str = "--out") -> None:
+    """Refuse to replace ``final`` unless it is absent, empty, or a complete output of ``verb``."""
+    if not final.exists() and not final.is_symlink():
+        return
+    if final.is_symlink() or not final.is_dir():
+        raise InputError(f"{what}: {final} exists and is not a directory; choose another {what}")
+    if force or _is_empty_dir(final):
+        return
+    found = output_verb(final)
+    if found == verb:
+        return
+    kind = f"the output of `allsky {found}`" if found else f"not a previous `allsky {verb}` output (no {OUTPUT_MARKER})"
+    raise InputError(f"{what}: {final} already exists and is {kind}; its files would be replaced. "
+                     f"Choose another {what}, empty or remove it, or pass --force to replace it")
+
+
+class _FileLock:
+    """An exclusive advisory lock on ``<parent>/.<name>.lock`` (released by the kernel if the owner dies)."""
+
+    def __init__(self, target: Path):
+        self.target = target
+        parent = target.parent if str(target.parent) else Path(".")
+        self.path = parent / f".{target.name}.lock"
+        self.fd: int | None = None
+
+    def __enter__(self):
+        import fcntl  # noqa: PLC0415
+
+        fd = os.open(self.path, os.O_RDWR | os.O_CREAT, 0o644)
+        try:
+            fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
+        except BlockingIOError:
+            try:
+                owner = os.read(fd, 32).decode("ascii", "replace").strip()
+            except OSError:
+                owner = ""
+            os.close(fd)
+            raise InputError(f"{self.target}: another allsky run{f' (pid {owner})' if owner else ''} is writing "
+                             "it; wait for it to finish or choose another output") from None
+        os.ftruncate(fd, 0)
+        os.write(fd, str(os.getpid()).encode())
+        self.fd = fd
+        return self
+
+    def __exit__(self, *exc):
+        with contextlib.suppress(OSError):
+            self.path.unlink()
+        if self.fd is not None:
+            os.close(self.fd)
+            self.fd = None
+        return False
+
+
+def output_lock(target: str | os.PathLike):
+    """A lock that keeps two runs from writing ``target`` at the same time (a file or a directory)."""
+    return _FileLock(Path(target))
+
+
+def clean_leftovers(final: str | os.PathLike) -> list[Path]:
+    """Remove what killed runs left next to ``final``: ``.<name>.tmp-*`` folders, ``.<name>.*.tmp``
+    files and ``.<name>.old-*`` backups. A backup whose output is missing (killed during the swap)
+    is moved back instead. Call it while holding :func:`output_lock` on ``final``."""
+    final = Path(final)
+    parent = final.parent if str(final.parent) else Path(".")
+    if not parent.is_dir():
+        return []
+    removed = []
+    prefix = f".{final.name}."
+    olds = []
+    for p in sorted(parent.iterdir()):
+        name = p.name
+        if not name.startswith(prefix):
+            continue
+        rest = name[len(prefix):]
+        if re.fullmatch(r"old-[a-z0-9_]{8}", rest) and p.is_dir():
+            olds.append(p)
+        elif (re.fullmatch(r"tmp-[a-z0-9_]{8}", rest) and p.is_dir()) \
+                or (re.fullmatch(r"[a-z0-9_]{8}\.(tmp|exr)", rest) and p.is_file()):
+            if p.is_dir():
+                shutil.rmtree(p, ignore_errors=True)
+            else:
+                with contextlib.suppress(OSError):
+                    p.unlink()
+            removed.append(p)
+    if olds and not final.exists():
+        os.replace(olds[-1], final)
+        olds = olds[:-1]
+    for p in olds:
+        shutil.rmtree(p, ignore_errors=True)
+        removed.append(p)
+    return removed
+
+
 @contextlib.contextmanager
-def atomic_directory(final_path: str | os.PathLike) -> Iterator[Path]:
+def atomic_directory(final_path: str | os.PathLike, *, verb: str | None = None, force: bool = False,
+                     what: str = "--out") -> Iterator[Path]:
     """Build a directory under a temporary sibling name and rename it into place.
 
     On normal exit of the ``with`` block the temporary directory replaces
@@ -388,10 +537,22 @@ def atomic_directory(final_path: str | os.PathLike) -> Iterator[Path]:
     moved back if the rename fails). On an exception the temporary directory
     is removed, ``final_path`` is left as it was, and the exception propagates.
 
+    Concurrent runs into one ``final_path`` are refused (a lock next to it),
+    and leftovers of killed runs are cleaned first (:func:`clean_leftovers`).
+
     Parameters
     ----------
     final_path : path-like
         The directory to create or replace. Its parent is created if missing.
+    verb : str, optional
+        The ``allsky`` verb writing it. Then ``final_path`` is replaced only
+        when it is absent, empty or a complete previous output of the same
+        verb (its :data:`OUTPUT_MARKER`, written last), unless ``force``; and
+        the new directory gets the marker.
+    force : bool
+        Replace whatever directory is there.
+    what : str
+        How the path is named in error messages (``--out``).
 
     Yields
     ------
@@ -401,30 +562,38 @@ def atomic_directory(final_path: str | os.PathLike) -> Iterator[Path]:
     final = Path(final_path)
     if final.exists() and not final.is_dir():
         raise InputError(f"cannot replace {final} with a directory: it exists and is not a directory")
+    if verb is not None:
+        check_replaceable(final, verb, force, what)
     parent = final.parent if str(final.parent) else Path(".")
     parent.mkdir(parents=True, exist_ok=True)
-    tmp = Path(tempfile.mkdtemp(prefix=f".{final.name}.tmp-", dir=parent))
-    try:
-        yield tmp
-    except BaseException:
-        shutil.rmtree(tmp, ignore_errors=True)
-        raise
-    os.chmod(tmp, _umask_mode(0o777))
-    backup: Path | None = None
-    try:
-        if final.exists():
-            backup = Path(tempfile.mkdtemp(prefix=f".{final.name}.old-", dir=parent))
-            backup.rmdir()  # only the unique name is wanted
-            os.replace(final, backup)
-        os.replace(tmp, final)
-    except BaseException:
-        if backup is not None and backup.exists() and not final.exists():
-            os.replace(backup, final)
-        shutil.rmtree(tmp, ignore_errors=True)
-        raise
-    if backup is not None:
-        shutil.rmtree(backup, ignore_errors=True)
-    fsync_directory(parent)
+    with output_lock(final):
+        clean_leftovers(final)
+        if verb is not None:
+            check_replaceable(final, verb, force, what)
+        tmp = Path(tempfile.mkdtemp(prefix=f".{final.name}.tmp-", dir=parent))
+        try:
+            yield tmp
+            if verb is not None:
+                write_output_marker(tmp, verb)
+        except BaseException:
+            shutil.rmtree(tmp, ignore_errors=True)
+            raise
+        os.chmod(tmp, _umask_mode(0o777))
+        backup: Path | None = None
+        try:
+            if final.exists():
+                backup = Path(tempfile.mkdtemp(prefix=f".{final.name}.old-", dir=parent))
+                backup.rmdir()  # only the unique name is wanted
+                os.replace(final, backup)
+            os.replace(tmp, final)
+        except BaseException:
+            if backup is not None and backup.exists() and not final.exists():
+                os.replace(backup, final)
+            shutil.rmtree(tmp, ignore_errors=True)
+            raise
+        if backup is not None:
+            shutil.rmtree(backup, ignore_errors=True)
+        fsync_directory(parent)
 
 
 # --------------------------------------------------------------------------
@@ -465,6 +634,12 @@ def read_image(path: str | os.PathLike) -> np.ndarray:
     _require_file(p, ImageReadError, "image file")
     try:
         with Image.open(p) as img:
+            raw_modes = {getattr(t, "args", None) if not isinstance(t, tuple) else t[3] for t in (img.tile or [])}
+            if any(isinstance(m, str) and ";16" in m for m in raw_modes) or img.mode.startswith(("I", "F")):
+                raise ImageReadError(
+                    f"image file {p} has 16 or more bits per channel ({img.mode}, "
+                    f"{img.size[0]}x{img.size[1]}); expected 8-bit RGB"
+                )
             img.load()
             mode = img.mode
             if mode == "P":

@@ -31,7 +31,17 @@ def build_parser() -> argparse.ArgumentParser:
         prog="allsky",
         description="Render synthetic skies through all-sky cameras and score estimators against the truth.",
     )
+    p.add_argument("--debug", action="store_true", help="print the traceback of an error")
+    common = argparse.ArgumentParser(add_help=False)
+    common.add_argument("--debug", action="store_true", default=argparse.SUPPRESS,
+                        help="print the traceback of an error")
     sub = p.add_subparsers(dest="verb", required=True, metavar="VERB")
+    _add = sub.add_parser
+
+    def add_parser(name, **kw):
+        return _add(name, parents=[common], **kw)
+
+    sub.add_parser = add_parser  # type: ignore[method-assign]
 
     r = sub.add_parser("render", help="render a scene file to renders/<scene>/")
     r.add_argument("scene", help="scene TOML file, or the name of a built-in scene")
@@ -40,6 +50,8 @@ def build_parser() -> argparse.ArgumentParser:
     r.add_argument("--spp", type=int, help="samples per pixel")
     r.add_argument("--seed", type=int, help="render and noise seed")
     r.add_argument("--stations", help="comma-separated station names (default: all)")
+    r.add_argument("--force", action="store_true",
+                   help="replace --out even if it is not a previous render (its contents are lost)")
 
     v = sub.add_parser("view", help="draw stations, clouds, sun and view cones in 3-D")
     v.add_argument("scene")
@@ -49,6 +61,8 @@ def build_parser() -> argparse.ArgumentParser:
     d.add_argument("--out", help="output directory (default renders/default)")
     d.add_argument("--size", type=int, help="image size [px]")
     d.add_argument("--spp", type=int, help="samples per pixel")
+    d.add_argument("--force", action="store_true",
+                   help="replace --out even if it is not a previous render (its contents are lost)")
 
     c = sub.add_parser("calibrate", help="calibrate a camera from a grid or sun-track render directory")
     c.add_argument("dir", help="rendered calibration scene directory")
@@ -86,23 +100,84 @@ def build_parser() -> argparse.ArgumentParser:
     pl.add_argument("--out", default="plan", help="output directory for the map, plot and JSON")
     pl.add_argument("--max-zenith", type=float, default=70.0, help="sky region: zenith angle from the midpoint [deg]")
     pl.add_argument("--grid", type=int, default=41, help="grid points per axis of each map")
+    pl.add_argument("--force", action="store_true",
+                    help="replace --out even if it is not a previous plan (its contents are lost)")
     return p
 
 
+#: Exit codes (README "Exit codes").
+EXIT_OK = 0
+EXIT_INTERNAL = 1  # an internal error (or a failed check: regress bounds, study case errors)
+EXIT_BAD_INPUT = 2
+EXIT_PARTIAL = 3  # partial success: some estimators (estimate) or cases (study) failed
+EXIT_INTERRUPTED = 130
+
+
+def _one_line(text: str) -> str:
+    lines = [ln.strip() for ln in str(text).splitlines() if ln.strip()]
+    if not lines:
+        return ""
+    return lines[0] + (" " + "; ".join(lines[1:]) if len(lines) > 1 else "")
+
+
+def _os_message(exc: OSError) -> str:
+    import errno  # noqa: PLC0415
+
+    what = exc.strerror or str(exc)
+    where = exc.filename if exc.filename is not None else ""
+    if exc.filename2 is not None:
+        where = f"{where} -> {exc.filename2}"
+    hint = ""
+    if exc.errno == errno.ENOSPC:
+        hint = " (the disk is full: free some space and run again)"
+    elif exc.errno in (errno.EACCES, errno.EPERM, errno.EROFS):
+        hint = " (no permission: choose another --out or fix the permissions)"
+    elif exc.errno == errno.EBUSY:
+        hint = " (the folder is in use: choose another --out)"
+    return f"{where}: {what}{hint}" if where else f"{what}{hint}"
+
+
 def main(argv=None) -> int:
-    args = build_parser().parse_args(argv)
-    module = importlib.import_module(_VERBS[args.verb])
+    parser = build_parser()
+    args = parser.parse_args(argv)
+    debug = bool(getattr(args, "debug", False))
+    verb = args.verb
     try:
+        module = importlib.import_module(_VERBS[verb])
         return int(module.run(args) or 0)
-    except AllskyError as exc:
-        print(f"allsky {args.verb}: error: {exc}", file=sys.stderr)
-        return 2
-    except (FileNotFoundError, PermissionError, IsADirectoryError) as exc:
-        print(f"allsky {args.verb}: error: {exc}", file=sys.stderr)
-        return 2
     except KeyboardInterrupt:
-        print(f"allsky {args.verb}: interrupted", file=sys.stderr)
-        return 130
+        print(f"allsky {verb}: interrupted", file=sys.stderr)
+        return EXIT_INTERRUPTED
+    except SystemExit:
+        raise
+    except BaseException as exc:  # noqa: BLE001 (every failure becomes a message and an exit code)
+        if debug:
+            import traceback  # noqa: PLC0415
+
+            traceback.print_exc()
+        code, msg = _classify(exc)
+        print(f"allsky {verb}: error: {_one_line(msg)}", file=sys.stderr)
+        return code
+
+
+def _classify(exc: BaseException) -> tuple[int, str]:
+    """(exit code, message) of an exception escaping a verb."""
+    import json  # noqa: PLC0415
+    import tomllib  # noqa: PLC0415
+
+    if isinstance(exc, AllskyError):
+        return EXIT_BAD_INPUT, str(exc)
+    if isinstance(exc, MemoryError):
+        return EXIT_BAD_INPUT, ("out of memory: the job is too large for this machine "
+                                "(use a smaller --size, --spp or --grid)")
+    if isinstance(exc, OSError):
+        return EXIT_BAD_INPUT, _os_message(exc)
+    if isinstance(exc, UnicodeDecodeError):
+        return EXIT_BAD_INPUT, f"a file is not UTF-8 text ({exc})"
+    if isinstance(exc, (json.JSONDecodeError, tomllib.TOMLDecodeError)):
+        return EXIT_BAD_INPUT, f"malformed file ({exc})"
+    return EXIT_INTERNAL, (f"internal error {type(exc).__name__}: {exc} -- this is a bug; please report it "
+                           "with the command line and the traceback of --debug")
 
 
 if __name__ == "__main__":

@@ -179,10 +179,9 @@ def load_station(station_dir: Path) -> StationObservation:
     """
     station_dir = Path(station_dir)
     path = station_dir / "observation.json"
-    try:
-        doc = json.loads(path.read_text())
-    except json.JSONDecodeError as exc:
-        raise InputError(f"{path}: not valid JSON ({exc})") from None
+    from allsky_core.validation import read_observation_document  # noqa: PLC0415
+
+    doc = read_observation_document(path)
     if not isinstance(doc, dict) or doc.get("format") != OBSERVATION_FORMAT:
         got = doc.get("format") if isinstance(doc, dict) else type(doc).__name__
         raise InputError(f"{path}: format must be {OBSERVATION_FORMAT!r}, got {got!r}")
@@ -210,6 +209,9 @@ def load_station(station_dir: Path) -> StationObservation:
     if wind is not None:
         wind = {"speed_mps": float(wind["speed_mps"]), "direction_deg": float(wind["direction_deg"])}
     h, w = frames[0].image.shape[:2]
+    if (lens.get("width") is not None and lens["width"] != w) or (lens.get("height") is not None and lens["height"] != h):
+        raise InputError(f"{path}: lens.width/height: {lens.get('width')}x{lens.get('height')}: "
+                         f"expected the size of the images, {w}x{h} ({frames[0].image_name})")
     lens.setdefault("width", w)
     lens.setdefault("height", h)
     return StationObservation(
@@ -257,5 +259,5 @@ def load_observation(scene_dir) -> SceneObservation:
     names = [s.name for s in stations]
     if len(set(names)) != len(names):
         raise InputError(f"{scene_dir}: duplicate station names {names}")
-    scene = json.loads((dirs[0] / "observation.json").read_text()).get("scene", Path(scene_dir).name)
+    scene = json.loads((dirs[0] / "observation.json").read_text(encoding="utf-8")).get("scene") or Path(scene_dir).name
     return SceneObservation(scene=str(scene), stations=stations)

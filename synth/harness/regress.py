@@ -188,13 +188,17 @@ def load_bounds(ref_dir) -> dict:
     path = Path(ref_dir) / "bounds.toml"
     if not path.is_file():
         raise InputError(f"{path}: missing; measure it with `allsky regress --update-bounds`")
-    return tomllib.loads(path.read_text())
+    from allsky_core.validation import read_bounds_document  # noqa: PLC0415
+
+    return read_bounds_document(path)
 
 
 def regress(ref_dir=REFERENCE_DIR, *, update: bool = False, workers: int = 2) -> RegressResult:
     """Re-run the estimators on every reference case and check the bounds (or rewrite them)."""
     ref = Path(ref_dir)
     cases = reference_cases(ref)
+    if not update:
+        load_bounds(ref)  # a missing or malformed bounds file fails before the estimators run
     scores = _measure_all(cases, min(workers, len(cases)))
     measured = {c.name: statistics(s) for c, s in zip(cases, scores)}
     if update:

@@ -344,10 +344,9 @@ def read_estimates(scene_dir) -> dict:
     path = Path(scene_dir) / "estimates.json"
     if not path.is_file():
         raise InputError(f"{path}: missing; run `allsky estimate {scene_dir}` first")
-    doc = json.loads(path.read_text())
-    if doc.get("format") != ESTIMATES_FORMAT:
-        raise InputError(f"{path}: format must be {ESTIMATES_FORMAT!r}, got {doc.get('format')!r}")
-    return doc
+    from allsky_core.validation import read_estimates_document  # noqa: PLC0415
+
+    return read_estimates_document(path)
 
 
 def score_estimates(estimates: dict, truth: dict, positions: dict) -> list:

@@ -53,8 +53,17 @@ class StationTruth:
         path = self.directory / name
         if not path.is_file():
             raise MissingTruthError(f"{path}: truth arrays missing")
-        with np.load(path) as z:
-            return {k: z[k] for k in z.files}
+        from allsky_core.io import read_npz  # noqa: PLC0415
+
+        arrays = read_npz(path)
+        lens = self.doc["camera"]["lens"]
+        shape = (int(lens["height"]), int(lens["width"]))
+        if "cloud_id" not in arrays:
+            raise InputError(f"{path}: cloud_id: missing; expected the per-pixel truth arrays of docs/formats.md")
+        for key, arr in arrays.items():
+            if arr.shape[:2] != shape:
+                raise InputError(f"{path}: {key}: shape {arr.shape}: expected {shape} (the truth camera's image)")
+        return arrays
 
     def __hash__(self):
         return hash((self.name, str(self.directory)))
@@ -79,10 +88,10 @@ def load_truth(scene_dir) -> dict:
             raise MissingTruthError(
                 f"{path}: missing; scoring needs the render's truth/ folder next to each observation"
             )
-        doc = json.loads(path.read_text())
-        if doc.get("format") != TRUTH_FORMAT:
-            raise InputError(f"{path}: format must be {TRUTH_FORMAT!r}, got {doc.get('format')!r}")
-        obs = json.loads((d / "observation.json").read_text())
+        from allsky_core.validation import read_observation_document, read_truth_document  # noqa: PLC0415
+
+        doc = read_truth_document(path)
+        obs = read_observation_document(d / "observation.json")
         out[str(obs.get("station", d.name))] = StationTruth(str(obs.get("station", d.name)), d / "truth", doc)
     if not out:
         raise MissingTruthError(f"{scene_dir}: no station folders with truth/ found")
