@@ -528,6 +528,38 @@ def read_bounds_document(path) -> dict:
     return read_toml_file(Path(path), model=Bounds, what="bounds file")
 
 
+def available_memory_bytes() -> int | None:
+    """Memory this process can still use [bytes]: MemAvailable, capped by a cgroup limit; None if unknown."""
+    avail = None
+    try:
+        with open("/proc/meminfo", encoding="ascii") as fh:
+            for line in fh:
+                if line.startswith("MemAvailable:"):
+                    avail = int(line.split()[1]) * 1024
+                    break
+    except (OSError, ValueError, IndexError):
+        avail = None
+    for path in ("/sys/fs/cgroup/memory.max", "/sys/fs/cgroup/memory/memory.limit_in_bytes"):
+        try:
+            raw = Path(path).read_text().strip()
+        except OSError:
+            continue
+        if raw.isdigit() and int(raw) < 2**60:
+            avail = min(avail, int(raw)) if avail is not None else int(raw)
+    return avail
+
+
+def check_memory(need_bytes: float, what: str, hint: str) -> None:
+    """Refuse a job whose estimated memory exceeds what this machine has available."""
+    avail = available_memory_bytes()
+    limit = os.environ.get("ALLSKY_MEMORY_LIMIT_BYTES")
+    if limit and limit.isdigit():
+        avail = min(avail, int(limit)) if avail is not None else int(limit)
+    if avail is not None and need_bytes > avail:
+        raise InputError(f"{what} needs about {need_bytes / 2**30:.1f} GiB of memory; this machine has "
+                         f"{avail / 2**30:.1f} GiB available: {hint}")
+
+
 def environment_flag(name: str) -> bool:
     """True when the environment variable ``name`` is set to a true value."""
     return os.environ.get(name, "").strip().lower() in ("1", "true", "yes", "on")

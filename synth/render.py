@@ -439,6 +439,7 @@ def render_scene(
     seed: int | None = None,
     stations=None,
     progress: bool = True,
+    force: bool = False,
 ) -> pathlib.Path:
     """Render a scene into a render directory (``docs/formats.md``), atomically.
 
@@ -458,6 +459,9 @@ def render_scene(
         Names of the stations to render (comma-separated string allowed); all by default.
     progress : bool
         Show a progress bar over stations x frames.
+    force : bool
+        Replace ``out_dir`` even when it is not a complete previous render (by default only an absent
+        or empty folder, or a finished render, with its ``.allsky-output.json`` marker, is replaced).
 
     Returns
     -------
@@ -493,6 +497,13 @@ def render_scene(
         if not stations:
             raise SceneError("stations: expected at least one station name")
     scene = resolved_scene(scene, stations)
+    out = pathlib.Path(out_dir)
+    from allsky_core.io import check_replaceable  # noqa: PLC0415
+    from allsky_core.validation import check_memory  # noqa: PLC0415
+
+    check_replaceable(out, "render", force)  # before any work; checked again under the lock
+    check_memory(render_memory_bytes(scene), f"scene {scene.name!r}: rendering {_size_words(scene)}",
+                 "use a smaller --size or --spp")
     mi = init_mitsuba()
     r = scene.render
     clouds = resolve_clouds(scene)
@@ -507,7 +518,6 @@ def render_scene(
     pos = {s.name: scene.station_enu_m(s) for s in scene.stations}
     times = scene.frames_utc
     markers = calibration_markers(scene)
-    out = pathlib.Path(out_dir)
 
     bar = None
     if progress:
@@ -515,7 +525,7 @@ def render_scene(
 
         bar = tqdm(total=len(times) * len(scene.stations), desc=f"render {scene.name}", unit="img")
     try:
-        with atomic_directory(out) as tmp:
+        with atomic_directory(out, verb="render", force=force) as tmp:
             atomic_write_text(tmp / "scene.toml", scene.to_toml())
             frames_obs = {s.name: [] for s in scene.stations}
             frames_truth = {s.name: [] for s in scene.stations}
@@ -564,6 +574,7 @@ def render_scene(
                             raise RenderError(f"scene {scene.name!r}, station {s.name!r}, frame {fi}: {exc}") from exc
                         radiance[y0 : y0 + h, x0 : x0 + w] = np.array(patch, dtype=np.float32)[..., :3]
                     image, info = apply_camera_response(radiance, s.sensor, fseed, cam)
+                    _check_exposure(image, cam, f"scene {scene.name!r}, station {s.name!r}, frame {fi}")
                     ext = "jpg" if s.sensor.format == "jpeg" else "png"
                     sdir = tmp / s.name
                     atomic_write_image(sdir / f"frame_{fi:03d}.{ext}", image, format=s.sensor.format,
@@ -601,6 +612,56 @@ def render_scene(
         if bar is not None:
             bar.close()
     return out
+
+
+#: Rough memory of a render per pixel [bytes]: truth rays and hit records, radiance, response, PNG/EXR buffers.
+RENDER_BYTES_PER_PIXEL = 400
+#: Rough memory of Mitsuba's wavefront per sample [bytes].
+RENDER_BYTES_PER_SAMPLE = 48
+#: What the renderer needs besides [bytes] (Mitsuba, Dr.Jit's LLVM kernels, Python).
+RENDER_BASE_BYTES = 600 * 2**20
+
+
+def render_memory_bytes(scene: Scene) -> int:
+    """A rough upper estimate of the memory a render of ``scene`` needs [bytes] (the largest station)."""
+    spp = int(scene.render.spp)
+    worst = 0
+    for s in scene.stations:
+        lens = scene.camera(s).lens
+        px = int(lens.width) * int(lens.height)
+        worst = max(worst, px * (RENDER_BYTES_PER_PIXEL + RENDER_BYTES_PER_SAMPLE * spp))
+    return RENDER_BASE_BYTES + worst
+
+
+def _size_words(scene: Scene) -> str:
+    lens = max((scene.camera(s).lens for s in scene.stations), key=lambda L: L.width * L.height)
+    return f"{lens.width} x {lens.height} px at {scene.render.spp} samples per pixel"
+
+
+def _warn(msg: str) -> None:
+    import sys  # noqa: PLC0415
+
+    print(f"allsky render: warning: {msg}", file=sys.stderr, flush=True)
+
+
+#: A frame whose image circle is this dark (fraction of pixels at <= 2 DN) or this bright (>= 254 DN) is flagged.
+EXPOSURE_WARN_FRACTION = 0.99
+
+
+def _check_exposure(image: np.ndarray, camera: Camera, where: str) -> None:
+    """Warn about a frame that is black or saturated all over its image circle."""
+    _, valid = _truth.pixel_rays(camera)
+    px = image.reshape(-1, image.shape[-1])[valid.reshape(-1)] if valid.any() else image.reshape(-1, image.shape[-1])
+    if px.size == 0:
+        return
+    dark = float(np.mean(px.max(axis=1) <= 2))
+    bright = float(np.mean(px.min(axis=1) >= 254))
+    if dark >= EXPOSURE_WARN_FRACTION:
+        _warn(f"{where}: the image is black ({100 * dark:.1f} % of the image circle at 0-2 DN): check "
+              "sensor.exposure_ev, the sun's position and the ground (is the camera covered?)")
+    elif bright >= EXPOSURE_WARN_FRACTION:
+        _warn(f"{where}: the image is saturated ({100 * bright:.1f} % of the image circle at 254-255 DN): "
+              "check sensor.exposure_ev")
 
 
 def observation_record(scene: Scene, station, frames: list[dict]) -> dict:

@@ -155,7 +155,7 @@ class ResponseSettings(BaseModel):
 
     model_config = ConfigDict(frozen=True, extra="forbid", validate_default=True)
 
-    exposure_ev: float | None = Field(default=None, allow_inf_nan=False)
+    exposure_ev: float | None = Field(default=None, ge=-40.0, le=40.0, allow_inf_nan=False)
     auto_exposure_percentile: float | None = Field(default=99.0, gt=0.0, le=100.0)
     auto_exposure_target: float = Field(default=0.8, gt=0.0, le=1.0)
     auto_exposure_metric: Literal["max", "luminance"] = "max"

@@ -51,6 +51,7 @@ from pydantic import BaseModel, ConfigDict, Field, ValidationError, field_valida
 from allsky_core.camera import Camera, Mount, enu_from_zenith_azimuth
 from allsky_core.errors import InputError
 from allsky_core.lens import FISHEYE_FOV_RANGE_DEG, PROJECTIONS, Lens
+from allsky_core.validation import NAME_PATTERN
 from synth.clouds import DEFAULT_BASE_ROUNDING
 from synth.response import ResponseSettings
 from synth.sun import solar_position
@@ -64,7 +65,7 @@ class SceneError(InputError):
 
 
 class _Model(BaseModel):
-    model_config = ConfigDict(extra="forbid", frozen=True, validate_default=True)
+    model_config = ConfigDict(extra="forbid", frozen=True, validate_default=True, allow_inf_nan=False)
 
 
 # -- site, time, sky, ground ----------------------------------------------------------
@@ -251,7 +252,7 @@ class CameraSpec(_Model):
 class Station(_Model):
     """A camera station: its position and camera."""
 
-    name: str = Field(min_length=1, pattern=r"^[A-Za-z0-9_.-]+$")
+    name: str = Field(min_length=1, max_length=64, pattern=rf"^{NAME_PATTERN}$")
     latitude_deg: Optional[float] = Field(None, ge=-90.0, le=90.0)
     longitude_deg: Optional[float] = Field(None, ge=-180.0, le=180.0)
     altitude_m: Optional[float] = None
@@ -418,7 +419,7 @@ class CalibrationGrid(_Model):
 class Scene(_Model):
     """A validated scene. Build it with :func:`load_scene`."""
 
-    name: str = Field(min_length=1, pattern=r"^[A-Za-z0-9_.-]+$")
+    name: str = Field(min_length=1, max_length=64, pattern=rf"^{NAME_PATTERN}$")
     description: str = ""
     site: Site
     time: TimeSpec
@@ -450,9 +451,17 @@ class Scene(_Model):
                     place_field(c, [self.station_enu_m(s) for s in self.stations], self.site.altitude_m)
                 except CloudError as exc:
                     raise ValueError(f"clouds[{j}]: {exc}") from None
-        # A station inside a cloud (the cloud's bounding cylinder).
+        # A station inside a cloud (the cloud's bounding cylinder), or under the ground.
         for i, s in enumerate(self.stations):
             p = self.station_enu_m(s)
+            if not np.all(np.isfinite(p)):
+                raise ValueError(f"stations[{i}] ({s.name!r}): position {p.tolist()} is not finite")
+            if self.ground.enabled and p[2] < -1e-6:
+                raise ValueError(
+                    f"stations[{i}] ({s.name!r}): the camera is {-p[2]:.3g} m below the ground (ENU up {p[2]:.3g} m "
+                    "from the site altitude): it would see only the ground's underside; raise it to 0 m or more, "
+                    "or set ground.enabled = false"
+                )
             for j, c in enumerate(self.clouds):
                 if not isinstance(c, Cumulus):
                     continue
@@ -555,7 +564,10 @@ def _format_validation_error(exc: ValidationError, origin: str) -> str:
         msg = err["msg"]
         if msg.startswith("Value error, "):
             msg = msg[len("Value error, "):]
-        if err["type"] == "extra_forbidden":
+        if err["type"] == "string_pattern_mismatch":
+            msg = ("expected a name of letters, digits, '_' and '-' starting with a letter or digit "
+                   "(no '.', '/' or spaces; it becomes a folder name)")
+        elif err["type"] == "extra_forbidden":
             msg = "unknown key (check the spelling; unknown keys are not allowed)"
         elif err["type"] == "missing":
             msg = "required field is missing"

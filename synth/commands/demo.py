@@ -14,10 +14,13 @@ def run(args) -> int:
     from synth.render import render_scene  # noqa: PLC0415
     from synth.scene import load_scene  # noqa: PLC0415
 
-    out = Path(args.out) if args.out else Path("renders") / "default"
+    from allsky_core.io import normalize_output_path  # noqa: PLC0415
+
+    out = normalize_output_path(Path(args.out) if args.out else Path("renders") / "default")
     t0 = time.perf_counter()
     scene = load_scene("default")
-    render_dir = Path(render_scene(scene, out, size=args.size, spp=args.spp, progress=True))
+    render_dir = Path(render_scene(scene, out, size=args.size, spp=args.spp, progress=True,
+                                   force=bool(getattr(args, "force", False))))
     t1 = time.perf_counter()
     artifacts: dict = {}
     est_path = estimate_dir(render_dir, artifacts=artifacts)

@@ -270,7 +270,7 @@ def build_references(ref_dir=REFERENCE_DIR, size: int = 256, spp: int = 16) -> l
         scene["render"].update({"size": size, "spp": spp})
         scene["name"] = f"ref-{proj}-{z}"
         d = ref / f"{proj}-{z}"
-        render_scene(load_scene(scene), d, progress=False)
+        render_scene(load_scene(scene), d, progress=False, force=True)  # rebuilt on purpose
         strip_reference(d)
         out.append(d)
     return out

@@ -215,6 +215,9 @@ def test_failing_render_leaves_nothing(tmp_path, monkeypatch):
     # An existing render directory survives a failed re-render untouched.
     out.mkdir()
     (out / "keep.txt").write_text("old")
+    from allsky_core.io import write_output_marker
+
+    write_output_marker(out, "render")  # a previous render, which a new render may replace
     calls["n"] = 0
     with pytest.raises(RuntimeError):
         render_scene("test_pair", out, size=32, progress=False)
