@@ -45,19 +45,22 @@ def _stations(root: pathlib.Path):
 def calibrate_station(station_dir: pathlib.Path):
     """Calibrate one station folder; returns a :class:`~allsky_core.calibration.Calibration`."""
     from allsky_core.calibration import GridLayout, auto_calibrate, calibrate_grid, calibrate_sun_track
-    from allsky_core.formats import OBSERVATION_FORMAT
-    from allsky_core.io import read_image, read_json
+    from allsky_core.io import read_image
 
-    obs = read_json(station_dir / "observation.json")
-    if not isinstance(obs, dict) or obs.get("format") != OBSERVATION_FORMAT:
-        raise InputError(f"{station_dir / 'observation.json'}: expected format {OBSERVATION_FORMAT!r}")
-    for key in ("lens", "position", "frames"):
-        if key not in obs:
-            raise InputError(f"{station_dir / 'observation.json'}: missing field {key!r}")
+    from allsky_core.validation import read_observation_document  # noqa: PLC0415
+
+    obs = read_observation_document(station_dir / "observation.json")
     spec, pos, frames = obs["lens"], obs["position"], obs["frames"]
     if not frames:
         raise InputError(f"{station_dir / 'observation.json'}: 'frames' is empty")
     images = [read_image(station_dir / f["image"]) for f in frames]
+    h, w = images[0].shape[:2]
+    if any(im.shape != images[0].shape for im in images):
+        raise InputError(f"{station_dir / 'observation.json'}: frames have different image sizes")
+    if spec.get("width", w) != w or spec.get("height", h) != h:
+        raise InputError(f"{station_dir / 'observation.json'}: lens.width/height: {spec.get('width')}x"
+                         f"{spec.get('height')}: expected the size of the images, {w}x{h}")
+    spec = {**spec, "width": w, "height": h}
     utc = [f["utc"] for f in frames]
     lat, lon, alt = pos["latitude_deg"], pos["longitude_deg"], pos["altitude_m"]
     if len(images) > 1:
@@ -97,10 +100,55 @@ def run(args) -> int:
     stations = _stations(root)
     if args.out and len(stations) > 1:
         raise InputError(f"--out: {root} holds {len(stations)} stations; omit --out to write one file per station")
+    # All or nothing: every station is calibrated before the first file is written; the files are
+    # then written under temporary names and renamed into place together.
+    results = []
     for sdir in stations:
-        cal = calibrate_station(sdir)
-        out = pathlib.Path(args.out) if args.out else sdir / "calibration.json"
-        cal.to_json(out)
+        try:
+            cal = calibrate_station(sdir)
+        except InputError as exc:
+            raise type(exc)(f"{sdir.name}: {exc}; no calibration was written") from exc
+        except Exception as exc:
+            raise InputError(f"{sdir}: calibration failed ({type(exc).__name__}: {exc}); "
+                             "no calibration was written") from exc
+        results.append((sdir, cal, pathlib.Path(args.out) if args.out else sdir / "calibration.json"))
+    _write_all(results)
+    for sdir, cal, out in results:
         print(_summary(sdir.name, cal))
         print(f"  written to {out}")
     return 0
+
+
+def _write_all(results) -> None:
+    """Write every station's calibration.json, all or none (temporaries first, then the renames)."""
+    import contextlib  # noqa: PLC0415
+    import json  # noqa: PLC0415
+    import os  # noqa: PLC0415
+    import tempfile  # noqa: PLC0415
+
+    from allsky_core.io import clean_leftovers, output_lock  # noqa: PLC0415
+
+    with contextlib.ExitStack() as stack:
+        for _, _, out in results:
+            if not out.parent.is_dir():
+                raise InputError(f"--out: {out}: directory {out.parent} does not exist")
+            if out.exists() and not out.is_file():
+                raise InputError(f"--out: {out} exists and is not a file")
+            stack.enter_context(output_lock(out))
+            clean_leftovers(out)
+        staged = []
+        try:
+            for _, cal, out in results:
+                fd, name = tempfile.mkstemp(prefix=f".{out.name}.", suffix=".tmp", dir=out.parent)
+                tmp = pathlib.Path(name)
+                staged.append((tmp, out))
+                with os.fdopen(fd, "w", encoding="utf-8") as fh:
+                    json.dump(cal.to_dict(), fh, indent=1)  # the layout of Calibration.to_json
+                    fh.flush()
+                    os.fsync(fh.fileno())
+            for tmp, out in staged:
+                os.replace(tmp, out)
+        finally:
+            for tmp, _ in staged:
+                with contextlib.suppress(FileNotFoundError):
+                    tmp.unlink()
