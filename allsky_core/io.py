@@ -44,6 +44,7 @@ __all__ = [
     "atomic_write_jpeg",
     "atomic_write_image",
     "atomic_write_exr",
+    "atomic_write_figure",
     "atomic_write_json",
     "atomic_write_npz",
     "atomic_directory",
@@ -269,6 +270,15 @@ def atomic_write_image(
     if fmt in ("jpeg", "jpg"):
         return atomic_write_jpeg(path, image, jpeg_quality)
     raise InputError(f"image format must be 'png' or 'jpeg' (for {path}), got {fmt!r}")
+
+
+def atomic_write_figure(fig, path: str | os.PathLike, **savefig_kw) -> Path:
+    """Save a matplotlib figure atomically (rendered in memory, then moved into place)."""
+    final = Path(path)
+    fmt = savefig_kw.pop("format", None) or final.suffix.lstrip(".") or "png"
+    buf = io.BytesIO()
+    fig.savefig(buf, format=fmt, **savefig_kw)
+    return atomic_write_bytes(final, buf.getvalue())
 
 
 def atomic_write_exr(path: str | os.PathLike, radiance: np.ndarray) -> Path:

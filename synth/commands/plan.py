@@ -12,13 +12,34 @@ Writes into ``--out``:
 
 from __future__ import annotations
 
-import json
 import math
-import pathlib
 
 import numpy as np
 
+from allsky_core.errors import InputError
+from allsky_core.io import atomic_directory, atomic_write_figure, atomic_write_json, normalize_output_path
 from allsky_core.uncertainty import planning as pl
+
+#: Grid points per axis of each map, smallest and largest [-].
+GRID_RANGE = (3, 401)
+#: Largest image size a plan accepts [px] (the scene schema's limit).
+MAX_SIZE_PX = 16384
+
+
+def _check_args(args) -> int:
+    """Check the numbers of the command line before any work; returns the grid size."""
+    for name in ("fov", "baseline", "base_min", "base_max", "tilt_sigma", "heading_sigma", "pixel_sigma",
+                 "max_zenith"):
+        v = getattr(args, name, None)
+        if v is not None and not math.isfinite(float(v)):
+            raise InputError(f"--{name.replace('_', '-')}: {v!r}: expected a finite number")
+    grid = int(getattr(args, "grid", 41))
+    lo, hi = GRID_RANGE
+    if not lo <= grid <= hi:
+        raise InputError(f"--grid: {grid}: expected {lo} to {hi} grid points per axis")
+    if not 16 <= int(args.size) <= MAX_SIZE_PX:
+        raise InputError(f"--size: {args.size}: expected an image size of 16 to {MAX_SIZE_PX} px")
+    return grid
 
 
 def _figures(spec, baseline, maps, choice, out):
@@ -43,7 +64,7 @@ def _figures(spec, baseline, maps, choice, out):
         f"{spec.projection} {spec.fov_deg:g}°, {spec.size_px} px, baseline {baseline:.0f} m; σ pixel {spec.pixel_sigma_px:g} px, "
         f"heading {spec.heading_sigma_deg:g}°, tilt {spec.tilt_sigma_deg:g}°", fontsize=9)
     fig.tight_layout()
-    fig.savefig(out / "plan_map.png")
+    atomic_write_figure(fig, out / "plan_map.png")
     plt.close(fig)
 
     fig, axes = plt.subplots(1, 2, figsize=(10, 4), dpi=90)
@@ -83,7 +104,7 @@ def _figures(spec, baseline, maps, choice, out):
     ax.legend(fontsize=7)
     ax.set_title("relative base σ across (solid) and along (dashed) the baseline", fontsize=8)
     fig.tight_layout()
-    fig.savefig(out / "plan_baseline.png")
+    atomic_write_figure(fig, out / "plan_baseline.png")
     plt.close(fig)
 
 
@@ -99,7 +120,11 @@ def run(args) -> int:
         base_max_m=float(args.base_max),
         max_zenith_deg=float(getattr(args, "max_zenith", 70.0)),
     )
-    grid = int(getattr(args, "grid", 41))
+    grid = _check_args(args)
+    out = normalize_output_path(args.out)
+    from allsky_core.io import check_replaceable  # noqa: PLC0415
+
+    check_replaceable(out, "plan", bool(getattr(args, "force", False)))
     choice = None
     if args.baseline is None:
         choice = pl.recommend_baseline(spec)
@@ -109,9 +134,6 @@ def run(args) -> int:
         spec.rig(baseline)  # validates
     bases = sorted({spec.base_min_m, math.sqrt(spec.base_min_m * spec.base_max_m), spec.base_max_m})
     maps = [pl.predict_map(spec, baseline, h, grid) for h in bases]
-    out = pathlib.Path(args.out)
-    out.mkdir(parents=True, exist_ok=True)
-    _figures(spec, baseline, maps, choice, out)
     doc = {
         "format": "allsky-plan/1",
         "spec": spec.to_dict(),
@@ -130,9 +152,9 @@ def run(args) -> int:
             for b, o, row, cov in zip(choice.baselines_m, choice.objective, choice.median_relative_sigma, choice.coverage)
         ]
         doc["bases_evaluated_m"] = [float(h) for h in choice.bases_m]
-    tmp = out / "plan.json.tmp"
-    tmp.write_text(json.dumps(doc, indent=2))
-    tmp.replace(out / "plan.json")
+    with atomic_directory(out, verb="plan", force=bool(getattr(args, "force", False))) as tmp:
+        _figures(spec, baseline, maps, choice, tmp)
+        atomic_write_json(tmp / "plan.json", doc)
     print(f"baseline {baseline:.0f} m{' (recommended)' if choice is not None else ''}")
     for s in doc["summaries"]:
         if s["points"]:
