@@ -232,13 +232,76 @@ FACTORS = {f.name: f for f in (
 )}
 
 
+def _number(v, lo=None, hi=None, lo_open=False, integer=False):
+    """Why ``v`` is not an acceptable number (None when it is)."""
+    if isinstance(v, bool) or not isinstance(v, (int, float)):
+        return "expected an integer" if integer else "expected a number"
+    if integer and not isinstance(v, int):
+        return "expected an integer"
+    if not math.isfinite(v):
+        return "expected a finite number"
+    if lo is not None and (v <= lo if lo_open else v < lo):
+        return f"expected a value {'above' if lo_open else 'of at least'} {lo:g}"
+    if hi is not None and v > hi:
+        return f"expected a value of at most {hi:g}"
+    return None
+
+
+def _one_of(*choices):
+    def check(v):
+        return None if isinstance(v, str) and v in choices else f"expected one of {', '.join(map(repr, choices))}"
+    return check
+
+
+def _text(v):
+    return None if isinstance(v, str) and v else "expected a non-empty string"
+
+
+#: What each scene factor's values must be (ranges the scene schema checks again on every case).
+_VALUE_CHECKS = {
+    "projection": _one_of("equidistant", "equisolid", "orthographic", "stereographic", "rectilinear", "polynomial"),
+    "fov_deg": lambda v: _number(v, 0.0, 360.0, lo_open=True),
+    "cloud_base_m": lambda v: _number(v, 0.0, 20000.0, lo_open=True),
+    "baseline_m": lambda v: _number(v, 0.0, 1e6, lo_open=True),
+    "heading_deg": lambda v: _number(v, -360.0, 360.0),
+    "tilt_deg": lambda v: _number(v, 0.0, 90.0),
+    "tilt_azimuth_deg": lambda v: _number(v, -360.0, 360.0),
+    "tilt_stations": _text,
+    "noise": lambda v: _number(v, 0.0, 1e3),
+    "size": lambda v: _number(v, 16, 16384, integer=True),
+    "spp": lambda v: _number(v, 1, 65536, integer=True),
+    "seed": lambda v: _number(v, 0, 2**31 - 1, integer=True),
+    "representation": _one_of("surface", "volume"),
+    "cloud_texture": lambda v: _number(v, 0.0, 0.9),
+    "base_rounding": lambda v: _number(v, 0.0, 1.0),
+}
+
+
+def check_factor_values(name: str, values: list, where: str) -> None:
+    """Refuse a value of a scene factor that is of the wrong type or out of range, naming it."""
+    check = _VALUE_CHECKS.get(name)
+    if check is None:
+        return
+    for i, v in enumerate(values):
+        why = check(v)
+        if why is not None:
+            raise StudyError(f"{where}.{name}[{i}]: {v!r}: {why} ({FACTORS[name].help})")
+
+
 def set_dotted(d: dict, dotted: str, value) -> None:
     """Set ``d[a][b]...`` from ``"a.b..."``; list indices are integers (``stations.0.camera.fov_deg``)."""
     parts = dotted.split(".")
+    if not dotted or any(not p for p in parts):
+        raise StudyError(f"fixed override {dotted!r}: expected a dotted path such as 'stations.0.camera.fov_deg'")
     cur = d
     for i, p in enumerate(parts[:-1]):
         nxt_is_index = parts[i + 1].isdigit()
+        if not isinstance(cur, (dict, list)):
+            raise StudyError(f"fixed override {dotted!r}: {'.'.join(parts[:i]) or '<scene>'!r} is a value "
+                             f"({cur!r}), not a table or a list")
         if isinstance(cur, list):
+            if not p.lstrip("-").isdigit():
+                raise StudyError(f"fixed override {dotted!r}: {p!r} must be a list index (an integer)")
             idx = int(p)
             if not -len(cur) <= idx < len(cur):
                 raise StudyError(f"fixed override {dotted!r}: index {idx} out of range")
@@ -249,11 +312,14 @@ def set_dotted(d: dict, dotted: str, value) -> None:
             cur = cur[p]
     last = parts[-1]
     if isinstance(cur, list):
+        if not last.lstrip("-").isdigit() or not -len(cur) <= int(last) < len(cur):
+            raise StudyError(f"fixed override {dotted!r}: {last!r} is not an index of a list of {len(cur)}")
         cur[int(last)] = value
     elif isinstance(cur, dict):
         cur[last] = copy.deepcopy(value)
     else:
-        raise StudyError(f"fixed override {dotted!r}: {parts[-2]!r} is not a table")
+        raise StudyError(f"fixed override {dotted!r}: {'.'.join(parts[:-1])!r} is a value ({cur!r}), "
+                         "not a table")
 
 
 def apply_scene_factors(scene: dict, values: dict) -> dict:

@@ -58,7 +58,7 @@ import uuid
 from pathlib import Path
 
 from allsky_core.errors import AllskyError
-from synth.harness.factors import FACTORS, StudyError, apply_scene_factors, set_dotted
+from synth.harness.factors import FACTORS, StudyError, apply_scene_factors, check_factor_values, set_dotted
 from synth.paths import REPO_ROOT, STUDIES_DIR
 
 
@@ -236,6 +236,7 @@ def _check_factors(factors: dict, where: str) -> dict:
             raise StudyError(f"{where}.{name}: empty range; expected at least one value")
         if len({json.dumps(v, sort_keys=True) for v in values}) != len(values):
             raise StudyError(f"{where}.{name}: repeated values in {values!r}")
+        check_factor_values(name, values, where)
         out[name] = list(values)
     return out
 
@@ -284,8 +285,11 @@ def parse_study(doc: dict, *, study_path: Path | None = None, profile: str | Non
                 merged.update(prof[key])
                 doc[key] = merged
     name = doc.get("name")
-    if not isinstance(name, str) or not re.fullmatch(r"[A-Za-z0-9_.-]+", name):
-        raise StudyError(f"{where}: name: expected a folder-safe study name, got {name!r}")
+    from allsky_core.validation import NAME_PATTERN  # noqa: PLC0415
+
+    if not isinstance(name, str) or not re.fullmatch(NAME_PATTERN, name):
+        raise StudyError(f"{where}: name: {name!r}: expected a folder-safe study name (letters, digits, '_' and "
+                         "'-', starting with a letter or digit)")
     if "scene" not in doc:
         raise StudyError(f"{where}: scene: missing; expected a base scene name or path")
     factors = _check_factors(_check_table(doc.get("factors"), f"{where}: factors"), f"{where}: factors")
@@ -309,18 +313,44 @@ def parse_study(doc: dict, *, study_path: Path | None = None, profile: str | Non
         raise StudyError(f"{where}: estimate: {exc}") from None
     scene, origin = _load_base_scene(doc["scene"], study_path)
     report = _check_table(doc.get("report"), f"{where}: report")
-    return StudySpec(name=name, description=str(doc.get("description", "")), scene=scene, scene_source=origin,
+    spec = StudySpec(name=name, description=str(doc.get("description", "")), scene=scene, scene_source=origin,
                      render=render, fixed=fixed, estimate=estimate, factors=factors, profile=profile,
                      report=report)
+    check_cases(spec, where)
+    return spec
+
+
+def check_cases(spec: StudySpec, where: str = "study") -> None:
+    """Build and validate the scene of every case before anything runs (a bad value fails the study
+    at once, naming the case, instead of failing every case after its render)."""
+    from synth.scene import load_scene  # noqa: PLC0415
+
+    names = list(spec.factors)
+    for combo in itertools.product(*(spec.factors[n] for n in names)):
+        values = dict(zip(names, combo))
+        label = ", ".join(f"{k}={v!r}" for k, v in values.items())
+        try:
+            scene = case_scene(spec, values)
+        except AllskyError as exc:
+            raise StudyError(f"{where}: case {label}: {exc}") from None
+        except (TypeError, ValueError, KeyError, AttributeError, IndexError) as exc:
+            raise StudyError(f"{where}: case {label}: the scene cannot take these values "
+                             f"({type(exc).__name__}: {exc})") from None
+        try:
+            load_scene(scene)
+        except AllskyError as exc:
+            raise StudyError(f"{where}: case {label}: {exc}") from None
 
 
 def load_study(source, profile: str | None = None) -> StudySpec:
     """Read and validate a study file or built-in study name."""
     path = resolve_study_path(source)
+    from allsky_core.validation import read_toml_file  # noqa: PLC0415
+
     try:
-        doc = tomllib.loads(path.read_text())
-    except tomllib.TOMLDecodeError as exc:
-        raise StudyError(f"{path}: not a valid TOML file ({exc})") from None
+        doc = read_toml_file(path, what="study file")
+    except AllskyError as exc:
+        raise StudyError(str(exc)) from None
     return parse_study(doc, study_path=path, profile=profile)
 
 

@@ -151,9 +151,16 @@ def test_study_on_an_existing_scheduler(tmp_path):
 
 
 def test_a_case_whose_scene_fails_is_recorded_as_failed(tmp_path):
+    import dataclasses
+
     text = TINY.replace('projection = ["equidistant", "stereographic"]', 'fov_deg = [250.0]').replace(
         "[1000, 2000]", "[1000]")
-    spec = load_study(_study(tmp_path, text))
+    # load_study refuses such a study before anything runs; a case that fails all the same (a scene
+    # that passes the study's checks but not the renderer) is still recorded as failed
+    with pytest.raises(StudyError, match="fov_deg"):
+        load_study(_study(tmp_path, text))
+    valid = load_study(_study(tmp_path, text.replace("fov_deg = [250.0]", "fov_deg = [180.0]")))
+    spec = dataclasses.replace(valid, factors={**valid.factors, "fov_deg": [250.0]})
     res = run_study(spec, tmp_path / "out", workers=0, progress=False)
     assert res.n_cases == 1 and res.n_failed == 1 and res.n_errors == 0
     (case,) = list((tmp_path / "out" / "cases").glob("*/case.json"))
