@@ -102,6 +102,17 @@ def run(args) -> int:
         raise InputError(f"--out: {root} holds {len(stations)} stations; omit --out to write one file per station")
     # All or nothing: every station is calibrated before the first file is written; the files are
     # then written under temporary names and renamed into place together.
+    from allsky_core.io import read_image  # noqa: PLC0415
+    from allsky_core.validation import read_observation_document  # noqa: PLC0415
+
+    for sdir in stations:  # every file checked before the first (slow) calibration
+        obs = read_observation_document(sdir / "observation.json")
+        for f in obs["frames"]:
+            h, w = read_image(sdir / f["image"]).shape[:2]
+            lens = obs["lens"]
+            if lens.get("width", w) != w or lens.get("height", h) != h:
+                raise InputError(f"{sdir / 'observation.json'}: lens.width/height: {lens.get('width')}x"
+                                 f"{lens.get('height')}: expected the size of the images, {w}x{h} ({f['image']})")
     results = []
     for sdir in stations:
         try:
