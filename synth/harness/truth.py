@@ -92,7 +92,10 @@ def load_truth(scene_dir) -> dict:
 
         doc = read_truth_document(path)
         obs = read_observation_document(d / "observation.json")
-        out[str(obs.get("station", d.name))] = StationTruth(str(obs.get("station", d.name)), d / "truth", doc)
+        st = StationTruth(str(obs.get("station", d.name)), d / "truth", doc)
+        for i in range(len(doc["frames"])):
+            st.arrays(i)  # every truth array checked before anything is scored
+        out[st.name] = st
     if not out:
         raise MissingTruthError(f"{scene_dir}: no station folders with truth/ found")
     return out
