@@ -109,6 +109,7 @@ def _figures(spec, baseline, maps, choice, out):
 
 
 def run(args) -> int:
+    grid = _check_args(args)
     spec = pl.PlanSpec(
         projection=args.projection,
         fov_deg=float(args.fov),
@@ -120,7 +121,6 @@ def run(args) -> int:
         base_max_m=float(args.base_max),
         max_zenith_deg=float(getattr(args, "max_zenith", 70.0)),
     )
-    grid = _check_args(args)
     out = normalize_output_path(args.out)
     from allsky_core.io import check_replaceable  # noqa: PLC0415
 

@@ -255,7 +255,7 @@ def _load_base_scene(scene, study_path: Path | None):
     try:
         d, origin = read_scene_dict(scene)
     except AllskyError as exc:
-        raise StudyError(f"scene: {exc}") from None
+        raise StudyError(f"{study_path or 'study'}: scene: {exc}") from None
     return d, origin
 
 

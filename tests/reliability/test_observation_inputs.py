@@ -8,7 +8,7 @@ import json
 import numpy as np
 import pytest
 
-from conftest import assert_bad_input, run_cli, tree
+from rel_helpers import assert_bad_input, run_cli, tree
 
 
 def _set(path, value):

@@ -8,7 +8,7 @@ import math
 import pytest
 import tomli_w
 
-from conftest import assert_bad_input, run_cli, tree
+from rel_helpers import assert_bad_input, run_cli, tree
 
 
 def _scene():

@@ -9,7 +9,7 @@ import shutil
 import numpy as np
 import pytest
 
-from conftest import assert_bad_input, run_cli, tree
+from rel_helpers import assert_bad_input, run_cli, tree
 
 
 def _records(edit):
