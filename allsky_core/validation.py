@@ -34,7 +34,7 @@ import os
 import re
 import tomllib
 from pathlib import Path, PurePosixPath
-from typing import Literal, Optional
+from typing import Literal, Optional, Union
 
 from pydantic import BaseModel, ConfigDict, Field, ValidationError, field_validator, model_validator
 
@@ -224,15 +224,24 @@ def parse_utc(value) -> _dt.datetime:
     return t.astimezone(_dt.timezone.utc)
 
 
-def _relative_file(v):
+def _relative_file(v, absolute_ok: bool = False):
+    """A file named by an observation: inside the station folder (``absolute_ok``: or an absolute
+    path, as an ingest references a campaign's originals), never through ``..``, never in truth/."""
     if not isinstance(v, str) or not v.strip():
         raise ValueError("expected a file name inside the station folder")
     p = PurePosixPath(v.replace("\\", "/"))
-    if p.is_absolute() or ".." in p.parts or not p.parts or re.match(r"^[A-Za-z]:", v):
-        raise ValueError("expected a file name inside the station folder (no absolute path, no '..')")
+    absolute = p.is_absolute() or bool(re.match(r"^[A-Za-z]:", v))
+    if (absolute and not absolute_ok) or ".." in p.parts or not p.parts:
+        raise ValueError("expected a file name inside the station folder (no absolute path, no '..')"
+                         if not absolute_ok else "expected a file name inside the station folder or an absolute "
+                         "path, without '..'")
     if any(part.lower() == "truth" for part in p.parts):
         raise ValueError("points into truth/, which estimators may not read")
     return v
+
+
+def _image_file(v):
+    return _relative_file(v, absolute_ok=True)
 
 
 # --------------------------------------------------------------------------
@@ -266,10 +275,20 @@ def _check_fov(projection: str, fov: float) -> None:
         raise ValueError(f"fov_deg: {fov!r}: too wide for orthographic, expected at most 180 deg")
 
 
+class ObsOffset(StrictModel):
+    """Where an ingested position came from: an offset from another station [m]."""
+
+    station: str = Field(min_length=1)
+    east_m: float
+    north_m: float
+    up_m: float
+
+
 class ObsPosition(StrictModel):
     latitude_deg: float = Field(ge=-90.0, le=90.0)
     longitude_deg: float = Field(ge=-180.0, le=180.0)
     altitude_m: float = Field(ge=-1000.0, le=10000.0)
+    offset_from: Optional[ObsOffset] = None
 
 
 class ObsLens(StrictModel):
@@ -298,11 +317,13 @@ class ObsWind(StrictModel):
 
 
 class ObsMount(StrictModel):
-    heading_deg: Optional[float] = Field(None, ge=-360.0, le=360.0)
-    heading_sigma_deg: Optional[float] = Field(None, ge=0.0, le=180.0)
-    tilt_deg: Optional[float] = Field(None, ge=0.0, le=90.0)
-    tilt_azimuth_deg: Optional[float] = Field(None, ge=-360.0, le=360.0)
-    tilt_sigma_deg: Optional[float] = Field(None, ge=0.0, le=90.0)
+    """The nominal mount: all five angles, or no ``mount`` at all (unknown)."""
+
+    heading_deg: float = Field(ge=-360.0, le=360.0)
+    heading_sigma_deg: float = Field(ge=0.0, le=180.0)
+    tilt_deg: float = Field(ge=0.0, le=90.0)
+    tilt_azimuth_deg: float = Field(ge=-360.0, le=360.0)
+    tilt_sigma_deg: float = Field(ge=0.0, le=90.0)
 
 
 class ObsCamera(StrictModel):
@@ -314,11 +335,25 @@ class ObsBracket(StrictModel):
     image: str
     exposure_s: float = Field(gt=0.0, le=3600.0)
     label: Optional[str] = None
+    utc: Optional[str] = None
 
     @field_validator("image")
     @classmethod
     def _image(cls, v):
-        return _relative_file(v)
+        return _image_file(v)
+
+    @field_validator("utc")
+    @classmethod
+    def _utc(cls, v):
+        if v is not None:
+            parse_utc(v)
+        return v
+
+
+class ObsFusion(StrictModel):
+    method: Literal["mertens", "debevec"]
+    format: Literal["jpeg", "png"]
+    jpeg_quality: Optional[int] = Field(None, ge=1, le=100)
 
 
 class ObsFrame(StrictModel):
@@ -328,6 +363,8 @@ class ObsFrame(StrictModel):
     exposure_s: Optional[float] = Field(None, gt=0.0, le=3600.0)
     brackets: Optional[list[ObsBracket]] = None
     local_time: Optional[str] = None
+    fusion: Optional[ObsFusion] = None
+    default_exposure: Optional[Union[str, int]] = None
 
     @field_validator("utc")
     @classmethod
@@ -338,7 +375,7 @@ class ObsFrame(StrictModel):
     @field_validator("image", "radiance")
     @classmethod
     def _file(cls, v):
-        return v if v is None else _relative_file(v)
+        return v if v is None else _image_file(v)
 
     @field_validator("local_time")
     @classmethod
@@ -365,6 +402,7 @@ class Observation(StrictModel):
     camera: Optional[ObsCamera] = None
     obstacle_mask: Optional[str] = None
     campaign: Optional[str] = None
+    time_zone: Optional[str] = None
     calibration_grid: Optional[dict] = None
 
     @field_validator("obstacle_mask")

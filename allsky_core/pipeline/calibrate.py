@@ -545,3 +545,120 @@ def run_partner_heading(ctx: Context) -> None:
                lambda st=st: _partner_heading(ctx, st), quantity="heading_deg")
 
 
+
+
+#: The sun headings and the partner fit are combined only when their misclosure is within this
+#: many of its combined sigmas; beyond, one of the three is wrong and the suns' headings stay [-].
+PAIR_MISCLOSURE_Z_MAX = 3.0
+
+
+def joint_pair_headings(a_deg: float, sigma_a_deg: float, b_deg: float, sigma_b_deg: float, relative_deg: float,
+                        sigma_relative_deg: float):
+    """Two stations' headings from their own (sun) headings and a measured relative heading.
+
+    Weighted least squares on ``x, y`` with the observations ``x = a``, ``y = b`` and
+    ``y - x = relative`` (each with its sigma): the suns fix the pair's common rotation, the
+    partner fit (the epipolar geometry of the same clouds) fixes the difference, which is what
+    a short baseline's cloud heights depend on.
+
+    Returns
+    -------
+    x_deg, y_deg : float
+        The two headings [deg] (``y`` near ``b``, not wrapped).
+    cov : ndarray of shape (2, 2)
+        Their covariance [deg²].
+    """
+    d = (b_deg - a_deg - relative_deg + 180.0) % 360.0 - 180.0  # misclosure, wrapped
+    b_deg = a_deg + relative_deg + d
+    A = np.array([[1.0, 0.0], [0.0, 1.0], [-1.0, 1.0]])
+    w = np.array([sigma_a_deg, sigma_b_deg, sigma_relative_deg], float) ** -2.0
+    obs = np.array([a_deg, b_deg, relative_deg])
+    N = A.T @ (w[:, None] * A)
+    cov = np.linalg.inv(N)
+    x = cov @ (A.T @ (w * obs))
+    return float(x[0]), float(x[1]), cov
+
+
+def _pair_heading(ctx: Context, ref, st) -> list:
+    """Replace two sun headings by their joint estimate with the partner fit's relative heading."""
+    from allsky_core.calibration.relative import _turned_calibration, heading_from_partner  # noqa: PLC0415
+
+    cal_a, cal_b = ctx.calibrations[ref.name], ctx.calibrations[st.name]
+    s_a, s_b = _heading_sigma(cal_a), _heading_sigma(cal_b)
+    if s_a is None or s_b is None:
+        raise InputError(f"stations {ref.name}/{st.name}: a sun heading without a sigma")
+    res = heading_from_partner(st.frames[0].image, cal_b, ref.frames[0].image, cal_a, _position(st), _position(ref),
+                               segmentation=ctx.seg(st.name), utc=st.frames[0].utc,
+                               sun_exclusion_deg=ctx.options.sun_exclusion_deg, partner_heading_sigma_deg=0.0,
+                               partner_name=ref.name)
+    h_a, h_b = cal_a.camera.mount.heading_deg, cal_b.camera.mount.heading_deg
+    rel = h_b + res.turn_deg - h_a
+    x, y, cov = joint_pair_headings(h_a, s_a, h_b, s_b, rel, res.sigma_turn_deg)
+    sx, sy = math.sqrt(cov[0, 0]), math.sqrt(cov[1, 1])
+    misclosure = ((h_b - h_a - rel + 180.0) % 360.0) - 180.0
+    diag = {"partner": ref.name, "sun_heading_deg": h_b, "sun_heading_sigma_deg": s_b,
+            "partner_sun_heading_deg": h_a, "partner_sun_heading_sigma_deg": s_a,
+            "relative_heading_deg": rel, "sigma_relative_deg": res.sigma_turn_deg,
+            "correlation": float(cov[0, 1] / (sx * sy)), "misclosure_deg": misclosure,
+            "misclosure_z": misclosure / math.sqrt(s_a ** 2 + s_b ** 2 + res.sigma_turn_deg ** 2),
+            **{k: v for k, v in res.diagnostics.items() if k in ("n_clouds", "n_inliers", "rounds")}}
+    sun_rel_sigma = math.hypot(s_a, s_b)
+    reason = None
+    if not res.sigma_turn_deg < sun_rel_sigma:
+        reason = (f"the partner fit's relative heading (sigma {res.sigma_turn_deg:.2f} deg) is no better than the "
+                  f"two sun headings' ({sun_rel_sigma:.2f} deg)")
+    elif abs(diag["misclosure_z"]) > PAIR_MISCLOSURE_Z_MAX:
+        reason = (f"the partner fit and the two sun headings disagree by {misclosure:+.2f} deg "
+                  f"(z = {diag['misclosure_z']:+.1f}, more than {PAIR_MISCLOSURE_Z_MAX:g}): one of them is wrong")
+    if reason is not None:
+        return [record("calibration", f"{ctx.options.method}+pair_unused", "heading_deg", st.name, y, sy,
+                       diagnostics={**diag, "reason": reason})]
+    src = f"sun+pair (with {ref.name}: relative heading {rel:.2f} +- {res.sigma_turn_deg:.2f} deg)"
+    ctx.calibrations[ref.name] = _turned_calibration(cal_a, x - h_a, sx, src.replace(ref.name, st.name))
+    ctx.calibrations[st.name] = _turned_calibration(cal_b, y - h_b, sy, src)
+    out = []
+    for s, cal in ((ref, ctx.calibrations[ref.name]), (st, ctx.calibrations[st.name])):
+        old = [r for r in ctx.records if r["estimator"] == "calibration" and r["station"] == s.name
+               and r["status"] == "ok" and not str(r["method"]).endswith(("_sun_rejected", "+sun_only"))]
+        base = str(old[0]["method"]) if old else ctx.options.method
+        dropped = {id(r) for r in old}
+        ctx.records[:] = [r for r in ctx.records if id(r) not in dropped]
+        out += [dict(r, method=f"{base}+sun_only") for r in old if r["quantity"] == "heading_deg"]
+        recs = _calibration_records(s, cal, base)
+        for r in recs:
+            if r["quantity"] == "heading_deg":
+                r["diagnostics"] = dict(r.get("diagnostics") or {}, **diag)
+        out += recs
+    return out
+
+
+def run_pair_heading(ctx: Context) -> None:
+    """Where two stations both have a sun heading, their relative heading comes from the partner fit too.
+
+    At a short baseline the cloud heights follow the two cameras' relative heading (1-2 deg at
+    100 m move a base at 800 m by 20-40 %), which two independent sun headings give only to
+    their combined sigma (3.8 deg each on the real WAHRSIS pair, the sun 15 deg from the zenith).
+    The first station with a sun heading is the partner of every other one imaged at the same
+    time; where the partner fit's relative heading is better than the two suns' and agrees with
+    them (misclosure within :data:`PAIR_MISCLOSURE_Z_MAX` sigmas; otherwise an
+    ``<m>+pair_unused`` record says why), their headings become the joint estimate of
+    :func:`joint_pair_headings` (the
+    station's calibration records keep their method, the heading's diagnostics say
+    ``sun+pair`` and hold the fit; the sun-only headings stay as ``<m>+sun_only``; a failed
+    fit is a failed ``<m>+pair`` record and the sun headings stay). ``auto`` only, with
+    ``partner_heading`` on. The cross-station correlation of the two headings is not carried
+    into the downstream sigmas (each station's covariance is used alone), which overstates the
+    relative heading's error there: conservative.
+    """
+    if ctx.options.method != "auto" or not ctx.options.partner_heading:
+        return
+    sun = [s for s in ctx.obs.stations if s.name in ctx.calibrations
+           and _heading_source(ctx.calibrations[s.name]).startswith("sun")]
+    if len(sun) < 2:
+        return
+    ref = sun[0]
+    for st in sun[1:]:
+        if st.frames[0].utc != ref.frames[0].utc:
+            continue
+        _guard(ctx, "calibration", f"{ctx.options.method}+pair", st.name,
+               lambda st=st: _pair_heading(ctx, ref, st), quantity="heading_deg")

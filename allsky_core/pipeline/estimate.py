@@ -44,7 +44,7 @@ import time
 from pathlib import Path
 
 from allsky_core.errors import InputError
-from allsky_core.pipeline.calibrate import run_calibration, run_partner_heading
+from allsky_core.pipeline.calibrate import run_calibration, run_pair_heading, run_partner_heading
 from allsky_core.pipeline.cloudbase import run_cloud_base_network, run_cloud_base_one_camera, run_cloud_base_two_camera
 from allsky_core.pipeline.cloudtop import run_cloud_top
 from allsky_core.pipeline.context import Context, EstimateOptions
@@ -59,6 +59,7 @@ from allsky_core.pipeline.segment import run_cloudiness, run_segmentation
 PIPELINE = [
     ("calibration", run_calibration),
     ("partner_heading", run_partner_heading),
+    ("pair_heading", run_pair_heading),
     ("segmentation", run_segmentation),
     ("cloud_base_two_camera", run_cloud_base_two_camera),
     ("cloud_base_one_camera", run_cloud_base_one_camera),

@@ -298,9 +298,10 @@ def _read_16bit(path: Path) -> np.ndarray:
     arr = cv2.imread(str(path), cv2.IMREAD_UNCHANGED)
     if arr is None:
         raise InputError(f"{path}: not a readable 16-bit image")
-    if arr.ndim == 3:
-        arr = arr[..., :3][..., ::-1] if arr.shape[2] >= 3 else arr[..., :1]
-    return scale_to_uint8(arr)
+    if arr.ndim != 3 or arr.shape[2] < 3:
+        raise InputError(f"image file {path} is a grey 16-bit image; expected colour (RGB): the cloud "
+                         "segmentations need the colour channels")
+    return scale_to_uint8(arr[..., :3][..., ::-1])
 
 
 def read_image_uint8(path: Path) -> np.ndarray:
@@ -308,7 +309,7 @@ def read_image_uint8(path: Path) -> np.ndarray:
 
     8-bit JPEG, PNG and TIFF files are read as they are (Pillow, through
     :func:`allsky_core.io.read_image`); 16-bit PNG and TIFF files are read with OpenCV and
-    scaled by :func:`scale_to_uint8`; grey 16-bit images are repeated to three channels.
+    scaled by :func:`scale_to_uint8`; grey images (8 or 16 bit) are refused.
     """
     path = Path(path)
     if _bit_depth(path) == 16:

@@ -34,10 +34,14 @@ def test_16bit_rgb_read_scaled(tmp_path, suffix):
     assert img[0, 0].tolist() == [255, 1, 128]
 
 
-def test_16bit_grey_png(tmp_path):
+def test_16bit_grey_png_is_refused(tmp_path):
+    """Grey frames are refused at any depth, as 8-bit grey is by allsky_core.io.read_image."""
+    from allsky_core.errors import InputError
+
     p = tmp_path / "g.png"
     assert cv2.imwrite(str(p), np.full((4, 5), 65535, np.uint16))
-    assert read_image_uint8(p).tolist() == np.full((4, 5, 3), 255).tolist()
+    with pytest.raises(InputError, match="grey"):
+        read_image_uint8(p)
 
 
 def test_8bit_tiff_as_today(tmp_path):
@@ -104,10 +108,10 @@ def test_renders_keep_their_defaults(tmp_path):
 
 
 @pytest.mark.parametrize("field,value,match", [
-    ("mount", {"heading_deg": 1.0}, "mount.heading_sigma_deg missing"),
-    ("mount", "north", "mount must be an object"),
-    ("camera", "Canon", "camera must be an object"),
-    ("obstacle_mask", "../x.png", "obstacle_mask must be a file name inside the station folder"),
+    ("mount", {"heading_deg": 1.0}, "mount.heading_sigma_deg: required field is missing"),
+    ("mount", "north", "mount: \'north\': expected an object"),
+    ("camera", "Canon", "camera: \'Canon\': expected an object"),
+    ("obstacle_mask", "../x.png", "obstacle_mask: \'../x.png\': expected a file name inside the station folder"),
 ])
 def test_bad_optional_fields(tmp_path, field, value, match):
     root, _ = _station(tmp_path, **{field: value})
@@ -121,7 +125,7 @@ def test_bad_bracket_member(tmp_path):
     doc = json.loads(p.read_text())
     doc["frames"][0]["brackets"][0]["exposure_s"] = -1
     p.write_text(json.dumps(doc))
-    with pytest.raises(InputError, match=r"frames\[0\].brackets\[0\].exposure_s must be a positive exposure time"):
+    with pytest.raises(InputError, match=r"frames\[0\].brackets\[0\].exposure_s: -1: expected greater than 0"):
         load_observation(root)
     doc["frames"][0]["brackets"][0] = {"image": "/data/truth/x.jpg", "exposure_s": 0.1}
     p.write_text(json.dumps(doc))

@@ -2,6 +2,7 @@
 
 import json
 
+import numpy as np
 import pytest
 
 from allsky_core.errors import InputError
@@ -149,3 +150,37 @@ def test_calibration_files_are_used_instead_of_calibrating(tiny_render, tmp_path
     assert json.loads((d / "estimates.json").read_text())["calibration_files"] == {}
     with pytest.raises(InputError, match="calibration.json"):
         estimate_dir(d, calibration=tmp_path)
+
+
+def test_field_report_from_estimates_and_products(tiny_render, tmp_path):
+    """``allsky estimate`` writes each station's camera and cloud masks; ``allsky report`` reads no truth."""
+    import shutil
+
+    from allsky_core.pipeline.report import MASK_CLEAR, MASK_CLOUD, read_camera
+    from allsky_core.io import read_image
+    from synth.cli import main
+
+    d = tmp_path / "scene"
+    shutil.copytree(tiny_render, d)
+    for st in ("A", "B"):
+        shutil.rmtree(d / st / "truth")  # a field directory: the report must not need truth
+    assert main(["estimate", str(d), "--no-progress"]) in (0, 3)
+    for st in ("A", "B"):
+        cam = read_camera(d, st)
+        assert cam is not None
+        mask = read_image(d / "products" / st / "cloud_mask_000.png")[..., 0]
+        assert mask.shape == (64, 64)
+        assert set(np.unique(mask)) <= {0, MASK_CLEAR, MASK_CLOUD} and (mask == MASK_CLOUD).any()
+    assert main(["report", str(d)]) == 0
+    text = (d / "report.md").read_text()
+    for section in ("## Cameras", "## Cloud fraction", "## Clouds", "## Geo-referenced cloud map"):
+        assert section in text
+    assert (d / "report" / "overlay_A.png").is_file()
+    assert "report/cloud_map.png" in text or "no geo-referenced map" in text
+
+
+def test_report_without_estimates_is_a_clear_error(tmp_path, capsys):
+    from synth.cli import main
+
+    assert main(["report", str(tmp_path)]) == 2
+    assert "estimates" in capsys.readouterr().err

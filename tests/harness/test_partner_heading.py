@@ -1,6 +1,7 @@
 """The pipeline's partner-heading step: a station whose heading fell back on the compass takes it
 from a partner station with a sun heading (analytic box clouds, no Mitsuba)."""
 
+import math
 import sys
 from pathlib import Path
 
@@ -130,3 +131,18 @@ def test_partner_heading_is_a_study_factor():
     assert FACTORS["partner_heading"].target == "estimate"
     assert [c.estimate["partner_heading"] for c in cases] == [True, False]
     assert cases[0].case_id.startswith("phTrue") and cases[1].case_id.startswith("phFalse")
+
+
+def test_joint_pair_headings_takes_the_difference_from_the_partner_fit():
+    """Two sun headings (+-2 deg) and a relative heading (+-0.1 deg): the pair keeps the suns' mean
+    rotation and the partner fit's difference (least squares by hand)."""
+    from allsky_core.pipeline.calibrate import joint_pair_headings
+
+    x, y, cov = joint_pair_headings(10.0, 2.0, 25.0, 2.0, 14.0, 0.1)
+    # Misclosure 1 deg shared equally by the two equal-weight suns: x = 10.5, y = 24.5 (to the 0.1 deg weight).
+    assert x == pytest.approx(10.5, abs=0.01) and y - x == pytest.approx(14.0, abs=0.01)
+    assert math.sqrt(cov[0, 0] + cov[1, 1] - 2 * cov[0, 1]) == pytest.approx(0.1, rel=0.01)
+    assert math.sqrt(cov[0, 0]) == pytest.approx(math.sqrt(2.0), rel=0.01)  # the two suns averaged
+    # Wrapped headings: 359 and 1 deg with a relative heading of +2 deg agree exactly.
+    x, y, _ = joint_pair_headings(359.0, 1.0, 1.0, 1.0, 2.0, 0.1)
+    assert x == pytest.approx(359.0, abs=1e-9) and y == pytest.approx(361.0, abs=1e-9)

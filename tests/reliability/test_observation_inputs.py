@@ -54,7 +54,8 @@ CASES = [
     ("frame-string", _set(["frames", 0], "frame_000.png"), ["frames[0]"]),
     ("image-parent", _set(["frames", 0, "image"], "../../etc/passwd"), ["frames[0].image"]),
     ("image-truth", _set(["frames", 0, "image"], "truth/frame_000.npz"), ["frames[0].image", "truth"]),
-    ("image-absolute", _set(["frames", 0, "image"], "/etc/passwd"), ["frames[0].image"]),
+    # An absolute path is allowed (an ingest references the campaign's originals), but never into truth/.
+    ("image-absolute-truth", _set(["frames", 0, "image"], "/data/A/truth/frame_000.npz"), ["frames[0].image"]),
     ("image-number", _set(["frames", 0, "image"], 5), ["frames[0].image"]),
     ("image-missing", _set(["frames", 0, "image"], "missing.png"), ["missing.png"]),
     ("format-other", _set(["format"], "other/1"), ["format", "other/1"]),
@@ -122,7 +123,21 @@ def _png16(path, shape=(32, 32, 3)):
     cv2.imwrite(str(path), np.full(shape, 40000, np.uint16))
 
 
-@pytest.mark.parametrize("kind", ["rgb16", "grey16", "garbage", "empty", "directory"])
+def test_16bit_rgb_frame_is_scaled_not_cut(pair):
+    """A 16-bit RGB PNG is read as round(x * 255 / 65535) at one boundary (docs/formats.md), not refused."""
+    from allsky_core.pipeline.observation import load_observation
+
+    import cv2
+
+    img = pair / "A" / "frame_000.png"
+    shape = cv2.imread(str(img)).shape
+    cv2.imwrite(str(img), np.full(shape, 40000, np.uint16))
+    obs = load_observation(pair)
+    a = next(s for s in obs.stations if s.name == "A").frames[0].image
+    assert a.dtype == np.uint8 and np.all(a == round(40000 * 255 / 65535))
+
+
+@pytest.mark.parametrize("kind", ["grey16", "garbage", "empty", "directory"])
 def test_estimate_bad_image(pair, kind):
     (pair / "estimates.json").unlink()
     img = pair / "A" / "frame_000.png"
@@ -167,7 +182,7 @@ def test_no_estimator_succeeds_exits_non_zero(pair, monkeypatch):
     import allsky_core.pipeline.estimate as est
     from allsky_core.pipeline.records import failed
 
-    def nothing(obs, options=None, artifacts=None):
+    def nothing(obs, options=None, artifacts=None, **_):
         return {"format": "allsky-estimates/1", "records": [failed("cloud_base", "x", "A", "nothing found")]}
 
     monkeypatch.setattr(est, "estimate_scene", nothing)
@@ -179,7 +194,7 @@ def test_partial_success_exits_3(pair, monkeypatch):
     import allsky_core.pipeline.estimate as est
     from allsky_core.pipeline.records import failed, record
 
-    def half(obs, options=None, artifacts=None):
+    def half(obs, options=None, artifacts=None, **_):
         return {"format": "allsky-estimates/1",
                 "records": [record("cloudiness", "hyta", "cloud_fraction", "A", 0.2, 0.01),
                             failed("cloudiness", "hyta", "B", RuntimeError("broken"))]}
