@@ -3,7 +3,10 @@
 Pure numpy / scipy / OpenCV (pvlib for the sun's position). Public API:
 
 * :class:`Calibration` - frozen result (camera, covariance, residuals), JSON round trip.
-* :func:`auto_calibrate` - one sky image: circle -> principal point and scale, sun -> heading.
+* :func:`auto_calibrate` - one sky image: circle -> principal point and scale, sun -> heading;
+  :class:`MountPrior` - the nominal mount it gates the sun heading against (no prior and no sun:
+  the heading is unknown, :attr:`Calibration.heading_known`).
+* :func:`rim_profiles` - sector profiles across an image circle's rim, to check a circle against.
 * :func:`calibrate_grid` - marker grid at known 3-D positions -> full camera, projection chosen by BIC.
 * :func:`calibrate_sun_track` - sun centroids at known UTC times -> full camera.
 * :func:`sun_quantisation_sigma_px` - expected centroid error of a saturated, bloomed sun on a lens.
@@ -19,7 +22,7 @@ Pure numpy / scipy / OpenCV (pvlib for the sun's position). Public API:
   clouds (the spherical epipolar constraint), when the sun is hidden.
 """
 
-from allsky_core.calibration.auto import auto_calibrate  # noqa: F401
+from allsky_core.calibration.auto import MountPrior, auto_calibrate  # noqa: F401
 from allsky_core.calibration.circle import (  # noqa: F401
     CircleFit,
     fit_circle_geometric,
@@ -30,7 +33,9 @@ from allsky_core.calibration.circle import (  # noqa: F401
 from allsky_core.calibration.edges import (  # noqa: F401
     circle_above_horizon,
     detect_horizon,
+    RimProfiles,
     detect_image_circle,
+    rim_profiles,
     edge_centre_sigma_px,
     radial_edge_points,
     srgb_to_linear,

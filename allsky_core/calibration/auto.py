@@ -34,6 +34,7 @@ the covariance (the unknown tilt widens the heading's standard error).
 
 from __future__ import annotations
 
+import dataclasses
 import math
 
 import numpy as np
@@ -59,6 +60,70 @@ from allsky_core.calibration.sun import (
 from allsky_core.camera import Camera, zenith_azimuth_from_enu
 from allsky_core.errors import InputError, NoDetectionError
 from allsky_core.lens import Lens, dradius_dtheta, radius_from_theta
+
+
+@dataclasses.dataclass(frozen=True)
+class MountPrior:
+    """What the field team knows of a camera's mounting before calibration: heading and tilt with their sigma.
+
+    Attributes
+    ----------
+    heading_deg : float
+        Nominal heading of image-up, clockwise from north [deg].
+    heading_sigma_deg : float
+        Its standard error (a compass reading: about 1 deg; a rough survey: 10-30 deg) [deg].
+    tilt_deg, tilt_azimuth_deg : float
+        Nominal tilt of the optical axis and the azimuth it leans towards [deg].
+    tilt_sigma_deg : float
+        Standard error of each tilt component (levelling accuracy) [deg].
+    """
+
+    heading_deg: float
+    heading_sigma_deg: float
+    tilt_deg: float = 0.0
+    tilt_azimuth_deg: float = 0.0
+    tilt_sigma_deg: float = 1.0
+
+    def __post_init__(self):
+        for name in ("heading_deg", "tilt_deg", "tilt_azimuth_deg"):
+            v = getattr(self, name)
+            if not isinstance(v, (int, float, np.floating, np.integer)) or not math.isfinite(float(v)):
+                raise InputError(f"mount_prior.{name}: expected a finite number of degrees, got {v!r}")
+        for name in ("heading_sigma_deg", "tilt_sigma_deg"):
+            v = getattr(self, name)
+            if not isinstance(v, (int, float, np.floating, np.integer)) or not float(v) > 0 or math.isnan(float(v)):
+                raise InputError(f"mount_prior.{name}: expected a standard error > 0 deg, got {v!r}")
+        if not 0.0 <= float(self.tilt_deg) <= 45.0:
+            raise InputError(f"mount_prior.tilt_deg: expected 0-45 deg, got {self.tilt_deg!r}")
+
+    @classmethod
+    def from_dict(cls, d) -> "MountPrior":
+        """From ``observation.json``'s ``mount``: ``heading_deg``, ``heading_sigma_deg`` (required),
+        ``tilt_deg``, ``tilt_azimuth_deg``, ``tilt_sigma_deg`` (optional)."""
+        if not isinstance(d, dict):
+            raise InputError(f"mount: expected an object with heading_deg and heading_sigma_deg, got {d!r}")
+        known = {"heading_deg", "heading_sigma_deg", "tilt_deg", "tilt_azimuth_deg", "tilt_sigma_deg"}
+        extra = sorted(set(d) - known)
+        if extra:
+            raise InputError(f"mount: unknown field(s) {extra}; expected {sorted(known)}")
+        missing = [k for k in ("heading_deg", "heading_sigma_deg") if k not in d]
+        if missing:
+            raise InputError(f"mount: missing {missing}")
+        return cls(**{k: d[k] for k in known if k in d})
+
+    def to_dict(self) -> dict:
+        return dataclasses.asdict(self)
+
+    def tilt_vector_deg(self) -> np.ndarray:
+        """(tilt_east_deg, tilt_north_deg) of the nominal tilt, in ENU [deg]."""
+        a = math.radians(self.tilt_azimuth_deg)
+        return np.array([self.tilt_deg * math.sin(a), self.tilt_deg * math.cos(a)])
+
+
+#: A sun heading further than this from the mount prior's heading is rejected; at least this [deg] ...
+PRIOR_GATE_MIN_DEG = 10.0
+#: ... and at least this many combined standard deviations (sun fit (+) prior) [-].
+PRIOR_GATE_SIGMAS = 5.0
 
 
 def _circle_dict(c: CircleFit) -> dict:
@@ -97,6 +162,15 @@ def _tilt_from_horizon(lens: Lens, points_px):
     return sol.x, cov
 
 
+#: Smallest saturated sun core over the squared image-circle radius [-] (10 px at R = 128 px, above the
+#: 8 px cloud specks of 256 px renders; 20 px on the 8x downscaled WAHRSIS copies, whose short
+#: exposures hold 26 and 43 px cores).
+SUN_MIN_AREA_PER_R2 = 6e-4
+#: Largest saturated sun region, as a fraction of the image circle's area [-]: a sun blooming with its
+#: circumsolar sky (the WAHRSIS long exposures: 362925 px, 5 % of a circle of radius 1470 px).
+SUN_MAX_AREA_FRACTION_OF_CIRCLE = 0.08
+
+
 #: Systematic error of the image circle's radius (FOV <= 180 deg), measured on rendered study scenes
 #: (pair.toml, 4 spp, noise; 8 station images per size): +0.054 to +0.095 px at 128 px (mean +0.074),
 #: -0.009 to -0.023 px at 256 px, while the circle fit claims 0.008-0.012 px. Without it the scale's
@@ -108,7 +182,8 @@ def auto_calibrate(image_uint8, lens_spec: dict, utc: str, latitude_deg: float, 
                    altitude_m: float = 0.0, *, compass_heading_deg: float | None = None,
                    compass_sigma_deg: float = 1.0, extra_frames=(), tilt_prior_sigma_deg: float = 1.0,
                    sun_min_area_px: int | None = None, sun_ring_sigmas: float = 3.0,
-                   sun_sigma: str = "blob") -> Calibration:
+                   sun_sigma: str = "blob", mount_prior: MountPrior | None = None,
+                   require_heading: bool = True) -> Calibration:
     """Calibrate from one sky image: circle -> principal point and scale; sun -> heading.
 
     Parameters
@@ -126,7 +201,20 @@ def auto_calibrate(image_uint8, lens_spec: dict, utc: str, latitude_deg: float, 
         Heading to use when the sun is not visible (e.g. a compass reading) [deg];
         without it a hidden sun raises :class:`NoDetectionError`.
     compass_sigma_deg : float
-        Standard error of that heading (thesis: 1 deg) [deg].
+        Standard error of that heading (thesis: 1 deg) [deg]. ``compass_heading_deg`` is the
+        same as ``mount_prior=MountPrior(compass_heading_deg, compass_sigma_deg, 0, 0,
+        tilt_prior_sigma_deg)`` except that the sun heading is not gated against it.
+    mount_prior : MountPrior, optional
+        Nominal mount (heading, tilt, their sigma; ``observation.json``'s ``mount``). Its tilt and
+        tilt sigma replace the level +- ``tilt_prior_sigma_deg`` prior; a sun heading further than
+        ``max(PRIOR_GATE_MIN_DEG, PRIOR_GATE_SIGMAS sqrt(sigma_sun^2 + sigma_prior^2))`` from its
+        heading is rejected (``diagnostics["sun_rejected_by_prior"]``) and, like a hidden sun,
+        leaves the heading at the prior's +- its sigma. Renders are calibrated as before with
+        ``MountPrior(0, 1, 0, 0, 1)`` (north-up, +-1 deg).
+    require_heading : bool
+        With no verified sun and neither ``mount_prior`` nor ``compass_heading_deg``: raise
+        :class:`NoDetectionError` (True), or return the calibration with the heading unknown
+        (False): heading 0 with an infinite variance and ``diagnostics["heading_known"]`` False.
     extra_frames : sequence of (ndarray, str)
         More ``(image_uint8, utc)`` frames of the same camera (same mount): each
         verified sun adds two observations to the heading and tilt adjustment.
@@ -137,9 +225,12 @@ def auto_calibrate(image_uint8, lens_spec: dict, utc: str, latitude_deg: float, 
     sun_min_area_px : int, optional
         Smallest saturated sun core [px^2]: a saturated sun blooms, while small
         saturated specks are bright cloud edges or render noise. Default
-        ``max(3, 5 (min(W, H) / 128)^2)``, from rendered study scenes (bloomed sun
+        ``max(3, 6e-4 R^2)`` with R the image circle's radius (its horizon radius for
+        FOV > 180 deg): 10 px at R = 128 px, from rendered study scenes (bloomed sun
         cores 9-30 px at 128 px and 29-132 px at 256 px; cloud specks 1-3 px at
-        128 px and up to 8 px at 256 px).
+        128 px and up to 8 px at 256 px); the saturated cores of the real WAHRSIS
+        exposures (R about 1470 and 1705 px) hold 2459 px and more, against a limit
+        of 1300 px.
     sun_ring_sigmas : float
         Half-width of the ring of the SPA zenith angle on which a sun candidate
         must lie, in standard deviations of the tilt prior and a 1 px centroid error [-].
@@ -255,21 +346,42 @@ def auto_calibrate(image_uint8, lens_spec: dict, utc: str, latitude_deg: float, 
 
     lens = Lens(proj_fit, float(f), float(cx), float(cy), w, h, fov)
     # Tilt prior in the image-axis frame (heading 0): the horizon's, or level +- the mounting accuracy.
+    if mount_prior is not None and not isinstance(mount_prior, MountPrior):
+        raise InputError(f"mount_prior: expected a MountPrior, got {type(mount_prior).__name__}")
+    if mount_prior is not None and compass_heading_deg is not None:
+        raise InputError("compass_heading_deg: give either compass_heading_deg or mount_prior, not both")
+    if mount_prior is not None:
+        diag["mount_prior"] = mount_prior.to_dict()
     tilt_from_horizon = bool(np.all(np.isfinite(cov[4:, 4:])))
-    tilt_cov = cov[4:, 4:].copy() if tilt_from_horizon else np.eye(2) * float(tilt_prior_sigma_deg) ** 2
+    s_tilt_prior = float(tilt_prior_sigma_deg) if mount_prior is None else float(mount_prior.tilt_sigma_deg)
+    tilt_cov = cov[4:, 4:].copy() if tilt_from_horizon else np.eye(2) * s_tilt_prior ** 2
     if not tilt_from_horizon:
-        diag["tilt_source"] += f"; prior 0 +- {float(tilt_prior_sigma_deg):g} deg (mounting accuracy)"
+        if mount_prior is not None and mount_prior.tilt_deg > 0:
+            # The prior's tilt vector is in ENU; the adjustment's tilt is in the image-axis frame
+            # (heading 0): turned back by the prior heading.
+            from allsky_core.calibration.model import rotate_about_vertical
+
+            r = rotate_about_vertical(np.eye(3), float(mount_prior.heading_deg))[:2, :2]
+            tilt = r.T @ mount_prior.tilt_vector_deg()
+            diag["tilt_source"] += (f"; prior {mount_prior.tilt_deg:g} deg towards {mount_prior.tilt_azimuth_deg:g} deg"
+                                    f" +- {s_tilt_prior:g} deg (mount prior)")
+        else:
+            diag["tilt_source"] += f"; prior 0 +- {s_tilt_prior:g} deg (mounting accuracy)"
     tilt = np.asarray(tilt, float)
     frames = [(img, utc)]
     for k, fr in enumerate(extra_frames):
         if not isinstance(fr, (tuple, list)) or len(fr) != 2:
             raise InputError(f"extra_frames[{k}]: expected an (image_uint8, utc) pair, got {type(fr).__name__}")
         frames.append((check_image(fr[0], f"extra_frames[{k}] image", (h, w)), str(fr[1])))
+    r_scale = float(lens.radius_px) if math.isfinite(float(lens.radius_px)) else min(w, h) / 2.0
     if sun_min_area_px is None:
-        sun_min_area_px = max(3, int(round(5.0 * (min(w, h) / 128.0) ** 2)))
+        sun_min_area_px = max(3, int(round(SUN_MIN_AREA_PER_R2 * r_scale ** 2)))
+    sun_max_area_px = SUN_MAX_AREA_FRACTION_OF_CIRCLE * math.pi * r_scale ** 2
+    diag["sun_max_area_px"] = float(sun_max_area_px)
     diag["sun_min_area_px"] = int(sun_min_area_px)
     obs, why = _sun_observations(lens, tilt, tilt_cov, frames, latitude_deg, longitude_deg, altitude_m,
-                                 min_area_px=sun_min_area_px, ring_sigmas=sun_ring_sigmas, sun_sigma=sun_sigma)
+                                 min_area_px=sun_min_area_px, ring_sigmas=sun_ring_sigmas, sun_sigma=sun_sigma,
+                                 max_area_px=sun_max_area_px)
     zen0, az0 = sun_zenith_azimuth(utc, latitude_deg, longitude_deg, altitude_m)
     diag["sun_spa"] = {"zenith_deg": zen0, "azimuth_deg": az0}
     diag["sun_frames"] = [o[3] for o in obs] if obs else []
@@ -296,16 +408,51 @@ def auto_calibrate(image_uint8, lens_spec: dict, utc: str, latitude_deg: float, 
                 diag["tilt_source"] += "; sun zenith angle in the adjustment (the tilt towards the sun)"
         except NoDetectionError as exc:
             why = why + [str(exc)]
+    if mount is not None and mount_prior is not None:
+        # Gate the sun heading against the nominal mount (a bright cloud edge taken for the sun
+        # gives a heading tens of degrees off with a small sigma).
+        s_sun = math.sqrt(max(float(cov[3, 3]), 0.0)) if np.isfinite(cov[3, 3]) else 0.0
+        gate = max(PRIOR_GATE_MIN_DEG, PRIOR_GATE_SIGMAS * math.hypot(s_sun, float(mount_prior.heading_sigma_deg)))
+        diff = (mount.heading_deg - float(mount_prior.heading_deg) + 180.0) % 360.0 - 180.0
+        diag["prior_gate_deg"] = gate
+        diag["sun_heading_minus_prior_deg"] = diff
+        if abs(diff) > gate:
+            msg = (f"sun heading {mount.heading_deg:.1f} deg is {diff:+.1f} deg from the mount prior "
+                   f"{float(mount_prior.heading_deg):.1f} +- {float(mount_prior.heading_sigma_deg):g} deg (gate {gate:.1f} deg)")
+            diag["sun_rejected_by_prior"] = msg
+            why = why + [msg]
+            mount = None
+            lens = Lens(proj_fit, float(prior_x[2]), float(prior_x[0]), float(prior_x[1]), w, h, fov)
+            cx, cy, f = float(prior_x[0]), float(prior_x[1]), float(prior_x[2])
+            cov = np.full((6, 6), np.nan)
+            cov[:3, :3] = prior_c[:3, :3]
+            if tilt_from_horizon:
+                cov[4:, 4:] = tilt_cov
+            for k in ("heading_source", "sun_pixel_px", "sun_sigma_px", "sun_residuals_px"):
+                diag.pop(k, None)
+    diag["heading_known"] = True
     if mount is None:
         exc = "; ".join(why) or "no frame"
-        if compass_heading_deg is None:
-            raise NoDetectionError(f"sun not found ({exc}); give compass_heading_deg to calibrate without the sun")
-        heading, s_h = float(compass_heading_deg) % 360.0, float(compass_sigma_deg)
+        if compass_heading_deg is None and mount_prior is None:
+            if require_heading:
+                raise NoDetectionError(f"sun not found ({exc}); give compass_heading_deg or mount_prior to "
+                                       "calibrate without the sun")
+            heading, s_h = 0.0, math.inf
+            diag["heading_known"] = False
+        elif mount_prior is not None:
+            heading, s_h = float(mount_prior.heading_deg) % 360.0, float(mount_prior.heading_sigma_deg)
+        else:
+            heading, s_h = float(compass_heading_deg) % 360.0, float(compass_sigma_deg)
         from allsky_core.calibration.model import rotate_about_vertical, rotate_tilt_covariance
 
         mount0 = mount_from_angles(0.0, tilt[0], tilt[1])
         mount = mount_from_angles(*angles_from_rotation(rotate_about_vertical(mount0.rotation, heading)))
-        diag["heading_source"] = f"compass (sun not used: {exc})"
+        if not diag["heading_known"]:
+            diag["heading_source"] = f"unknown (no sun and no mount prior: {exc})"
+        elif mount_prior is not None:
+            diag["heading_source"] = (f"mount prior {heading:g} +- {s_h:g} deg (sun not used: {exc})")
+        else:
+            diag["heading_source"] = f"compass (sun not used: {exc})"
         cov[3, 3] = s_h ** 2
         cov[4:, 4:] = tilt_cov
         for i in range(6):
@@ -333,7 +480,7 @@ def _rotation(x):
 
 
 def _sun_observations(lens: Lens, tilt, tilt_cov, frames, lat, lon, alt, *, min_area_px: int, ring_sigmas: float,
-                      sun_sigma: str = "blob"):
+                      sun_sigma: str = "blob", max_area_px: float | None = None):
     """Verified sun pixels of each frame: ``[(pixel, sigma_px, sun_enu, frame_index)]`` and the reasons for the rest.
 
     A candidate must be a compact, round saturated core of at least ``min_area_px``
@@ -367,7 +514,8 @@ def _sun_observations(lens: Lens, tilt, tilt_cov, frames, lat, lon, alt, *, min_
             return ""
 
         try:
-            sun = detect_sun(im, valid_mask=valid, min_area_px=min_area_px, accept=accept)
+            frac = 0.01 if max_area_px is None else float(max_area_px) / float(im.shape[0] * im.shape[1])
+            sun = detect_sun(im, valid_mask=valid, min_area_px=min_area_px, accept=accept, max_area_fraction=frac)
         except NoDetectionError as exc:
             why.append(f"frame {k}: {exc}")
             continue

@@ -81,7 +81,7 @@ class EdgePoints:
 def radial_edge_points(signal, centre_px, r_min_px: float, r_max_px: float, *, n_rays: int = 720,
                        step_px: float = 0.25, window_px: float = 3.0, level_px: float = 3.0,
                        min_relative_contrast: float = 0.3, mode: str = "strongest",
-                       outermost_fraction: float = 0.1) -> EdgePoints:
+                       outermost_fraction: float = 0.1, smooth_px: float = 1.0) -> EdgePoints:
     """Falling edges (bright inside, dark outside) along rays from a centre.
 
     Parameters
@@ -109,6 +109,9 @@ def radial_edge_points(signal, centre_px, r_min_px: float, r_max_px: float, *, n
         (the image circle, beyond a darker ground ring).
     outermost_fraction : float
         See ``mode`` [-].
+    smooth_px : float
+        Standard deviation of the Gaussian smoothing along the ray before the rough edge is
+        located (1 px on renders; larger on big, noisy images) [px].
 
     The inside level is extrapolated linearly from the samples inside the
     window (sky brightening towards the horizon, vignetting), the outside level
@@ -131,7 +134,7 @@ def radial_edge_points(signal, centre_px, r_min_px: float, r_max_px: float, *, n
     vv = centre_px[1] + np.sin(ang)[:, None] * radii[None, :]
     prof = ndimage.map_coordinates(s, [vv.ravel(), uu.ravel()], order=1, mode="constant", cval=np.nan)
     prof = prof.reshape(uu.shape)
-    smooth = ndimage.gaussian_filter1d(np.nan_to_num(prof), 1.0 / step_px, axis=1)
+    smooth = ndimage.gaussian_filter1d(np.nan_to_num(prof), float(smooth_px) / step_px, axis=1)
     grad = np.gradient(smooth, step_px, axis=1)
     band = (radii >= r_min_px) & (radii <= r_max_px)
     grad[:, ~band] = np.inf
@@ -191,49 +194,203 @@ def _dark_level(lum):
     return med, mad
 
 
-def _fit(points, what, minimum=12):
+#: One 8-bit sRGB step above black in linear units (1/255/12.92): the quantisation floor of the
+#: dark frame's noise, where an 8-bit image (JPEG) has its corners at exactly 0 DN [-].
+DN_LINEAR = 1.0 / 255.0 / 12.92
+
+
+def image_scale_px(shape) -> float:
+    """Length scale of edge work on an image of this shape: ``max(1, min(H, W) / 512)`` [px].
+
+    Smoothing, edge windows and the rim search scale with it, so that an image 13 times the size
+    of a 256 px render (a 5184 x 3456 camera, whose rim is blurred over 10-20 px) is treated like
+    the render, while renders up to 512 px keep the 1 px windows they were tuned with.
+    """
+    h, w = int(shape[0]), int(shape[1])
+    return max(1.0, min(h, w) / 512.0)
+
+
+def dark_frame_noise(signal) -> tuple:
+    """Level and noise of the dark frame around an image circle, from the four corners [-].
+
+    The noise is the larger of the corners' robust spread (1.4826 MAD), their standard deviation
+    (an 8-bit JPEG's corners are mostly exactly 0 DN, with a sparse tail that the MAD misses) and
+    one 8-bit step :data:`DN_LINEAR` (quantisation).
+
+    Parameters
+    ----------
+    signal : ndarray of shape (H, W)
+        Linear signal [-].
+
+    Returns
+    -------
+    (float, float)
+        Dark level and noise, linear [-].
+    """
+    lum = np.asarray(signal, float)
+    h, w = lum.shape
+    k = max(2, min(h, w) // 16)
+    corners = np.concatenate([lum[:k, :k].ravel(), lum[:k, -k:].ravel(), lum[-k:, :k].ravel(), lum[-k:, -k:].ravel()])
+    med = float(np.median(corners))
+    mad = float(np.median(np.abs(corners - med))) * 1.4826
+    sd = float(np.std(np.clip(corners, None, np.percentile(corners, 99.9))))
+    return med, max(mad, sd, DN_LINEAR)
+
+
+def _rough_disk(lum):
+    """Rough image circle (centre (u, v), radius) from the lit area of a block-averaged image [px]."""
+    h, w = lum.shape
+    k = max(1, int(min(h, w) // 512))
+    hh, ww = h // k * k, w // k * k
+    small = lum[:hh, :ww].reshape(hh // k, k, ww // k, k).mean(axis=(1, 3)) if k > 1 else lum
+    dark, noise = dark_frame_noise(small)
+    bright = float(np.percentile(small, 90))
+    if not bright > dark + 6 * noise:
+        raise NoDetectionError("image_uint8: the image is uniform; no image circle detected")
+    thr = dark + max(8.0 * noise, 0.02 * (bright - dark) if k == 1 else 0.0, 2e-3 if k == 1 else 0.0)
+    mask = ndimage.binary_fill_holes(ndimage.binary_opening(small > thr, iterations=1))
+    labels, n = ndimage.label(mask)
+    if n == 0:
+        raise NoDetectionError("image_uint8: nothing brighter than the dark frame; no image circle detected")
+    sizes = ndimage.sum(mask, labels, np.arange(1, n + 1))
+    big = labels == (1 + int(np.argmax(sizes)))
+    area = float(big.sum())
+    sh, sw = small.shape
+    if area < 0.05 * sh * sw:
+        raise NoDetectionError(f"image_uint8: the lit area is only {area / (sh * sw):.1%} of the image; no image circle")
+    if dark > thr or np.mean(big[[0, 0, -1, -1], [0, -1, 0, -1]]) >= 0.5:
+        raise NoDetectionError("image_uint8: the image corners are lit; the image circle is not inside the frame")
+    vv, uu = np.nonzero(big)
+    centre = np.array([uu.mean(), vv.mean()]) * k + (k - 1) / 2.0
+    return centre, math.sqrt(area / math.pi) * k
+
+
+def _ray_profiles(signal, centre_px, r_lo, r_hi, n_rays, smooth_px):
+    """Profiles along rays, averaged over +-``smooth_px`` across the ray and smoothed along it."""
+    step = max(0.25, smooth_px / 4.0)
+    radii = np.arange(max(r_lo, 1.0), r_hi, step)
+    ang = np.linspace(0.0, 2 * np.pi, int(n_rays), endpoint=False)
+    acc = np.zeros((len(ang), len(radii)))
+    offs = np.linspace(-1.0, 1.0, 5) * smooth_px
+    for o in offs:
+        t = ang[:, None] + o / radii[None, :]
+        uu = centre_px[0] + np.cos(t) * radii[None, :]
+        vv = centre_px[1] + np.sin(t) * radii[None, :]
+        acc += ndimage.map_coordinates(signal, [vv.ravel(), uu.ravel()], order=1, mode="constant",
+                                       cval=np.nan).reshape(uu.shape)
+    prof = acc / len(offs)
+    finite = np.all(np.isfinite(prof), axis=1)
+    prof[~finite] = 0.0
+    prof = ndimage.gaussian_filter1d(prof, smooth_px / step, axis=1, mode="nearest")
+    return radii, ang, prof, finite, step
+
+
+def rim_crossings(signal, centre_px, r_min_px: float, r_max_px: float, *, n_rays: int = 720,
+                  smooth_px: float = 1.0, floor: float = 1e-3, fraction: float = 0.5) -> EdgePoints:
+    """Image-circle rim along rays: the outermost steep fall of the log signal, at its half level.
+
+    A dim rim (1-2 DN above black at a short exposure), a lens housing glowing beyond the rim at a
+    long one, vignetting and clouds inside the disk all scale the signal; the rim is where it falls
+    the steepest *relative* to its level. Along each ray (averaged over +-``smooth_px`` across it and
+    smoothed by ``smooth_px`` along it) the log signal ``ln(s + floor)`` is differentiated; the
+    edge is the outermost run of falls at least ``fraction`` as steep as the steepest in the band
+    (the glow beyond a rim, and the dark frame's noise, whose level ``floor`` damps, fall gently),
+    located at the crossing of the half level between the maximum within ``6 smooth_px`` inside the
+    steepest point and the minimum within ``6 smooth_px`` outside it (the visible rim of a
+    blurred step).
+
+    Parameters
+    ----------
+    signal : ndarray of shape (H, W)
+        Linear signal [-].
+    centre_px : array_like of shape (2,)
+        Rough centre (u, v) [px].
+    r_min_px, r_max_px : float
+        Radial search band [px].
+    n_rays : int
+        Rays over 360 deg [-].
+    smooth_px : float
+        Smoothing scale, e.g. :func:`image_scale_px` [px].
+    floor : float
+        Level added before the logarithm, a few times the dark frame's noise [-].
+    fraction : float
+        See above [-].
+
+    Returns
+    -------
+    EdgePoints
+        One point per ray that found a rim (``contrast``: its half-level step, linear).
+    """
+    s = np.asarray(signal, float)
+    if s.ndim != 2:
+        raise InputError(f"signal: expected shape (H, W), got {s.shape}")
+    if not r_max_px > r_min_px > 0:
+        raise InputError(f"r_min_px, r_max_px: expected 0 < r_min < r_max, got {r_min_px}, {r_max_px}")
+    c = np.asarray(centre_px, float)
+    radii, ang, p, finite, step = _ray_profiles(s, c, r_min_px, r_max_px, n_rays, float(smooth_px))
+    g = np.gradient(np.log(np.maximum(p, 0.0) + float(floor)), step, axis=1)
+    nw = max(2, int(round(3.0 * smooth_px / step)))
+    pts, angs, cons = [], [], []
+    for j in np.flatnonzero(finite):
+        gj, pj = g[j], p[j]
+        gm = float(np.min(gj))
+        if not gm < 0:
+            continue
+        cand = gj <= fraction * gm
+        last = int(np.flatnonzero(cand)[-1])
+        first = last
+        while first > 0 and cand[first - 1]:
+            first -= 1
+        e = first + int(np.argmin(gj[first : last + 1]))
+        a, b = max(e - 2 * nw, 0), min(e + 2 * nw, len(pj) - 1)
+        hi, lo = float(np.max(pj[a : e + 1])), float(np.min(pj[e : b + 1]))
+        level = 0.5 * (hi + lo)
+        sg = pj[a : b + 1] > level
+        ch = np.flatnonzero(sg[:-1] & ~sg[1:]) + a
+        if len(ch) == 0 or not hi > lo:
+            continue
+        i = int(ch[np.argmin(np.abs(ch - e))])
+        r = radii[i] + (pj[i] - level) / (pj[i] - pj[i + 1]) * step
+        pts.append((c[0] + r * math.cos(ang[j]), c[1] + r * math.sin(ang[j])))
+        angs.append(ang[j])
+        cons.append(hi - lo)
+    return EdgePoints(np.array(pts, float).reshape(-1, 2), np.array(angs, float), np.array(cons, float), int(n_rays))
+
+
+def ray_noise_px(points_px, centre_px) -> float:
+    """Scatter of edge points from ray to ray: ``1.4826 MAD(diff r) / sqrt 2`` of neighbouring rays [px].
+
+    Differences of neighbouring rays' radii cancel the rim's shape and a wrong centre, leaving the
+    edge noise, so a consensus band can be set from the image itself (its size, blur and noise)
+    rather than in fixed pixels.
+    """
+    p = np.asarray(points_px, float)
+    if len(p) < 4:
+        return float("nan")
+    d = p - np.asarray(centre_px, float)[None, :]
+    order = np.argsort(np.arctan2(d[:, 1], d[:, 0]))
+    r = np.hypot(d[order, 0], d[order, 1])
+    dr = np.diff(r)
+    return float(1.4826 * np.median(np.abs(dr - np.median(dr))) / math.sqrt(2.0))
+
+
+def _fit(points, what, minimum=12, threshold_px=1.5):
     if len(points.points_px) < minimum:
         raise NoDetectionError(
             f"image_uint8: only {len(points.points_px)} {what} edge points found (need {minimum}); no {what} detected"
         )
     try:
-        return fit_circle_robust(points.points_px)
+        return fit_circle_robust(points.points_px, threshold_px=threshold_px)
     except (DegenerateGeometryError, TooFewPointsError) as exc:
         raise NoDetectionError(f"image_uint8: the {what} edge points do not form a circle ({exc})") from exc
 
 
-def detect_image_circle(image_uint8, *, n_rays: int = 720, window_px: float = 1.0,
-                        outermost_fraction: float = 0.03) -> CircleFit:
-    """Image circle of a fisheye image: the edge between the lit disk and the dark frame.
+#: Consensus band of the rim points, in units of their ray-to-ray scatter (:func:`ray_noise_px`) [-].
+RIM_BAND_SIGMAS = 3.0
 
-    Parameters
-    ----------
-    image_uint8 : ndarray of shape (H, W, 3), uint8
-        sRGB image whose image circle lies (at least partly) inside the frame.
-    n_rays : int
-        Radial profiles [-].
-    window_px : float
-        Half-width of the integration window, and length of the level windows [px].
-        Narrow, so that the inside level is the ground's where a sliver of dark
-        ground lies just inside the circle (FOV near 180 deg and a tilted camera).
-    outermost_fraction : float
-        The edge is the outermost fall at least this fraction as steep as the
-        steepest along the ray (a dark ground's fall to black is weak) [-].
 
-    Returns
-    -------
-    CircleFit
-        Centre (principal point) and radius of the image circle, with standard errors.
-
-    Raises
-    ------
-    ImageShapeError
-        Not an (H, W, 3) uint8 image.
-    NoDetectionError
-        The corners are not dark, or too few edge points form a circle.
-    """
-    img = check_image(image_uint8, "image_uint8")
-    lum = luminance_linear(img)
+def _detect_image_circle_small(lum, n_rays, window_px, outermost_fraction):
+    """The image circle of a render-sized image (up to 512 px), as tuned on renders."""
     dark, noise = _dark_level(lum)
     bright = float(np.percentile(lum, 90))
     thr = dark + max(0.02 * (bright - dark), 6 * noise, 2e-3)
@@ -261,6 +418,114 @@ def detect_image_circle(image_uint8, *, n_rays: int = 720, window_px: float = 1.
         fit = _fit(pts, "image-circle")
         centre, r0 = fit.centre, fit.radius_px
     return fit
+
+
+def detect_image_circle(image_uint8, *, n_rays: int = 720, window_px: float | None = None,
+                        outermost_fraction: float = 0.03) -> CircleFit:
+    """Image circle of a fisheye image: the edge between the lit disk and the dark frame.
+
+    Up to 512 px (renders) the detection the render systematics were measured with: the lit area
+    above a threshold, then the integral edge of :func:`radial_edge_points` within 15 % and 4 % of
+    it, RANSAC-fitted with a 1.5 px band. Larger images, and small ones where that finds no circle,
+    go through three stages, every length scaled by :func:`image_scale_px` and every level by the
+    dark frame's measured noise (:func:`dark_frame_noise`):
+
+    1. the lit area of a block-averaged copy (blocks of ``min(H, W) // 512`` px), thresholded at
+       8 noise standard deviations above the dark level: a rough centre and radius;
+    2. the rim along ``n_rays`` rays within +-15 % and then +-3 % of it (:func:`rim_crossings`:
+       the outermost steep fall of the log signal, so that a rim 1-2 DN above black, a glowing
+       lens housing beyond it and vignetting inside it are told apart), fitted by RANSAC with a
+       band of :data:`RIM_BAND_SIGMAS` times the points' ray-to-ray scatter (:func:`ray_noise_px`),
+       at least 1.5 px;
+    3. the sub-pixel integral edge of :func:`radial_edge_points` in a band of
+       ``min(4 %, max(5 px, 3 scale, 4 scatter))`` about that circle, refitted the same way. This
+       stage is the one tuned on renders (the systematic errors of
+       :data:`EDGE_SYSTEMATIC_PX` and the image circle's radius were measured with it); where it
+       fails, the stage-2 circle is returned.
+
+    Parameters
+    ----------
+    image_uint8 : ndarray of shape (H, W, 3), uint8
+        sRGB image whose image circle lies (at least partly) inside the frame; any size, square
+        or not.
+    n_rays : int
+        Radial profiles [-].
+    window_px : float, optional
+        Half-width of the integration window of stage 3, and length of its level windows [px].
+        Default :func:`image_scale_px` (1 px up to 512 px images): narrow, so that the inside
+        level is the ground's where a sliver of dark ground lies just inside the circle (FOV near
+        180 deg and a tilted camera).
+    outermost_fraction : float
+        Stage 3: the edge is the outermost fall at least this fraction as steep as the steepest
+        along the ray (a dark ground's fall to black is weak) [-].
+
+    Returns
+    -------
+    CircleFit
+        Centre (principal point) and radius of the image circle, with standard errors.
+
+    Raises
+    ------
+    ImageShapeError
+        Not an (H, W, 3) uint8 image.
+    NoDetectionError
+        The corners are not dark, or too few edge points form a circle.
+    """
+    img = check_image(image_uint8, "image_uint8")
+    lum = luminance_linear(img)
+    scale = image_scale_px(lum.shape)
+    window = scale if window_px is None else float(window_px)
+    small = None
+    if scale <= 1.0:
+        # Up to 512 px: the edge detection the render systematics were measured with, kept where
+        # the scaled stages find the same rim (a housing's glow or an inner edge can take it).
+        try:
+            small = _detect_image_circle_small(lum, n_rays, window, outermost_fraction)
+        except NoDetectionError:
+            small = None
+    try:
+        fit = _detect_image_circle_scaled(lum, n_rays, window, outermost_fraction, scale)
+    except NoDetectionError:
+        if small is not None:
+            return small
+        raise
+    if small is not None:
+        s_ray = ray_noise_px(fit.points_px[fit.inliers], fit.centre)
+        tol = max(1.0, 3.0 * s_ray if np.isfinite(s_ray) else 0.0)
+        if np.hypot(small.cx - fit.cx, small.cy - fit.cy) <= tol and abs(small.radius_px - fit.radius_px) <= tol:
+            return small
+    return fit
+
+
+def _detect_image_circle_scaled(lum, n_rays, window, outermost_fraction, scale):
+    """Stages 1-3 of :func:`detect_image_circle` (any image size)."""
+    centre, r0 = _rough_disk(lum)
+    _, noise = dark_frame_noise(lum)
+    # The smoothing averages about (2 scale)^2 pixels: the floor is a few of its noise levels.
+    floor = 3.0 * noise / scale + 1e-6
+    fit2 = None
+    for band in (0.15, 0.03):
+        pts = rim_crossings(lum, centre, r0 * (1 - band), r0 * (1 + band), n_rays=n_rays, smooth_px=scale,
+                            floor=floor)
+        s_ray = ray_noise_px(pts.points_px, centre) if len(pts.points_px) >= 4 else float("nan")
+        thr = max(1.5, RIM_BAND_SIGMAS * s_ray) if np.isfinite(s_ray) else 1.5 * scale
+        fit2 = _fit(pts, "image-circle", threshold_px=thr)
+        centre, r0 = fit2.centre, fit2.radius_px
+    s_ray = ray_noise_px(fit2.points_px[fit2.inliers], fit2.centre)
+    half = min(0.04 * r0, max(5.0, 3.0 * scale, 4.0 * s_ray if np.isfinite(s_ray) else 0.0))
+    try:
+        pts = radial_edge_points(lum, centre, r0 - half, r0 + half, n_rays=n_rays, mode="outermost",
+                                 window_px=window, level_px=window, outermost_fraction=outermost_fraction,
+                                 smooth_px=scale)
+        s3 = ray_noise_px(pts.points_px, centre) if len(pts.points_px) >= 4 else float("nan")
+        fit3 = _fit(pts, "image-circle", threshold_px=max(1.5, RIM_BAND_SIGMAS * s3) if np.isfinite(s3) else 1.5)
+    except NoDetectionError:
+        return fit2
+    # Stage 3 must find the same rim (within the stage-2 scatter), not a glow or an inner edge.
+    tol = max(1.0, 2.0 * (s_ray if np.isfinite(s_ray) else 0.0))
+    if np.hypot(fit3.cx - fit2.cx, fit3.cy - fit2.cy) > tol or abs(fit3.radius_px - fit2.radius_px) > tol:
+        return fit2
+    return fit3
 
 
 def detect_horizon(image_uint8, centre_px, radius_guess_px: float, *, outer_limit_px: float | None = None,
@@ -442,3 +707,103 @@ def edge_centre_sigma_px(fit: CircleFit, sectors: int = 8, floor_px: float = 0.0
     jk = np.sqrt((n - 1) / n * np.sum((est - est.mean(axis=0)) ** 2, axis=0))
     own = np.array([fit.sigma_cx, fit.sigma_cy])
     return np.hypot(np.maximum(jk, own), float(floor_px))
+
+
+@dataclasses.dataclass(frozen=True)
+class RimProfiles:
+    """Radial brightness profiles across an image circle's rim, one per azimuth sector.
+
+    Attributes
+    ----------
+    angles_deg : ndarray of shape (S,)
+        Middle of each sector, atan2(dv, du) of the image [deg].
+    radii_px : ndarray of shape (K,)
+        Distances from the circle's centre at which the profiles are sampled [px].
+    profiles : ndarray of shape (S, K)
+        Median linear luminance over the rays of each sector [-].
+    rim_px : ndarray of shape (S,)
+        Visible rim of each sector (NaN where none): the outermost crossing, within
+        ``-1.5 %..+2 %`` of the radius about itself, of the half level between the profile's median
+        ``0.5-1.5 %`` of the radius inside it (the last level before the fall to the dark frame) and
+        its median ``2-3 %`` outside it (the dark frame, or a glowing housing), found by fixed-point
+        iteration from the circle's radius [px].
+    residuals_px : ndarray of shape (S,)
+        ``rim_px`` minus the circle's radius [px].
+    """
+
+    angles_deg: np.ndarray
+    radii_px: np.ndarray
+    profiles: np.ndarray
+    rim_px: np.ndarray
+    residuals_px: np.ndarray
+
+
+def rim_profiles(image_uint8, circle: CircleFit, *, n_sectors: int = 72, rays_per_sector: int = 9,
+                 band: float = 0.04) -> RimProfiles:
+    """Rim of an image circle read from sector profiles, to check a fitted circle against.
+
+    Independent of the detectors' edge models: no smoothing or gradient, only the median of the
+    linear luminance over ``rays_per_sector`` rays of each of ``n_sectors`` sectors, sampled every
+    0.5 px (1 px above 2048 px images) within ``band`` of the circle's radius, and the half-level
+    crossing of the last fall to the dark frame (see :class:`RimProfiles`). A sector whose rim is hidden
+    (a mast, a housing) shows there as a large residual.
+
+    Parameters
+    ----------
+    image_uint8 : ndarray of shape (H, W, 3), uint8
+        sRGB image.
+    circle : CircleFit
+        Circle to check (centre and radius) [px].
+    n_sectors, rays_per_sector : int
+        Sectors over 360 deg and rays averaged in each [-].
+    band : float
+        Relative half-width of the radial range [-].
+
+    Returns
+    -------
+    RimProfiles
+    """
+    img = check_image(image_uint8, "image_uint8")
+    lum = luminance_linear(img)
+    r0 = float(circle.radius_px)
+    step = 0.5 if min(lum.shape) <= 2048 else 1.0
+    radii = np.arange(r0 * (1 - band), r0 * (1 + band), step)
+    n_s, n_r = int(n_sectors), int(rays_per_sector)
+    width = 2 * np.pi / n_s
+    mids = np.arange(n_s) * width
+    offs = (np.arange(n_r) - (n_r - 1) / 2.0) / n_r * width
+    ang = (mids[:, None] + offs[None, :]).ravel()
+    uu = circle.cx + np.cos(ang)[:, None] * radii[None, :]
+    vv = circle.cy + np.sin(ang)[:, None] * radii[None, :]
+    prof = ndimage.map_coordinates(lum, [vv.ravel(), uu.ravel()], order=1, mode="constant", cval=np.nan)
+    prof = np.median(prof.reshape(n_s, n_r, len(radii)), axis=1)
+    rim = np.full(n_s, np.nan)
+    for j in range(n_s):
+        p = prof[j]
+        if not np.all(np.isfinite(p)):
+            continue
+        rc = r0
+        for _ in range(6):
+            inner = p[(radii >= rc - 0.015 * r0) & (radii <= rc - 0.005 * r0)]
+            outer = p[(radii >= rc + 0.02 * r0) & (radii <= rc + 0.03 * r0)]
+            if len(inner) == 0 or len(outer) == 0:
+                rc = np.nan
+                break
+            hi, lo = float(np.median(inner)), float(np.median(outer))
+            if not hi > lo:
+                rc = np.nan
+                break
+            level = 0.5 * (hi + lo)
+            near = (radii >= rc - 0.015 * r0) & (radii <= rc + 0.02 * r0)
+            idx = np.flatnonzero(near[:-1] & (p[:-1] >= level) & (p[1:] < level))
+            if len(idx) == 0:
+                rc = np.nan
+                break
+            i = int(idx[-1])
+            new = radii[i] + (p[i] - level) / (p[i] - p[i + 1]) * step
+            if abs(new - rc) < 0.05:
+                rc = new
+                break
+            rc = new
+        rim[j] = rc
+    return RimProfiles(np.degrees(mids), radii, prof, rim, rim - r0)

@@ -175,6 +175,12 @@ class Calibration:
         """Zenith-angle and azimuth maps of every pixel, each (H, W) [rad]; NaN outside the image circle."""
         return self.camera.zenith_azimuth_maps()
 
+    @property
+    def heading_known(self) -> bool:
+        """False where no sun and no mount prior gave the heading (``diagnostics["heading_known"]``;
+        True for calibrations written before the flag existed)."""
+        return bool((self.diagnostics or {}).get("heading_known", True))
+
     # -- serialisation ------------------------------------------------------------
     def to_dict(self) -> dict:
         return _jsonable({
