@@ -53,6 +53,9 @@ def build_parser() -> argparse.ArgumentParser:
     c = sub.add_parser("calibrate", help="calibrate a camera from a grid or sun-track render directory")
     c.add_argument("dir", help="rendered calibration scene directory")
     c.add_argument("--out", help="calibration JSON to write")
+    c.add_argument("--method", choices=("auto", "grid", "sun_track", "thesis"), default="auto",
+                   help="auto: sun track or one sky image (never a grid); grid: needs calibration_grid in "
+                        "observation.json; sun_track; thesis")
 
     e = sub.add_parser("estimate", help="run every estimator on a rendered scene directory")
     e.add_argument("dir")

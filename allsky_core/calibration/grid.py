@@ -230,6 +230,14 @@ def match_markers(detections_px, markers_enu_m, camera_guess: Camera, *, heading
     return im, idet, cam
 
 
+#: More detected blobs than this many per grid marker means the image is not of the grid (a sky photo
+#: gives tens of thousands of blobs, which the matcher would still pair with markers) [-].
+GRID_MAX_BLOBS_PER_MARKER = 3.0
+#: Largest reprojection RMSE of a grid fit, per 512 px of image size [px] (renders: 0.05-0.30 px; a sky
+#: photo whose blobs were paired with markers: 13-20 px).
+GRID_MAX_RMSE_PX = 2.0
+
+
 def calibrate_grid(image_uint8, lens_spec: dict, layout: GridLayout | None = None, *,
                    markers_enu_m=None, heading_prior_deg: float = 0.0, candidates=DEFAULT_CANDIDATES,
                    criterion: str = "bic", centroid_systematic_px: float | None = None) -> Calibration:
@@ -262,7 +270,10 @@ def calibrate_grid(image_uint8, lens_spec: dict, layout: GridLayout | None = Non
 
     Raises
     ------
-    ImageShapeError, NoDetectionError, TooFewPointsError, DegenerateGeometryError
+    ImageShapeError, TooFewPointsError, DegenerateGeometryError
+    NoDetectionError
+        Too few marker blobs, or more than :data:`GRID_MAX_BLOBS_PER_MARKER` per marker (not an
+        image of the grid: a sky photo).
     """
     spec = _check_spec(lens_spec)
     img = check_image(image_uint8, "image_uint8", (spec["height"], spec["width"]))
@@ -277,6 +288,11 @@ def calibrate_grid(image_uint8, lens_spec: dict, layout: GridLayout | None = Non
     dets = detect_markers(img)
     if len(dets.pixels_px) < 6:
         raise NoDetectionError(f"image_uint8: only {len(dets.pixels_px)} marker blobs found; no calibration grid")
+    if len(dets.pixels_px) > GRID_MAX_BLOBS_PER_MARKER * len(mk):
+        raise NoDetectionError(
+            f"image_uint8: {len(dets.pixels_px)} bright blobs for a grid of {len(mk)} markers "
+            f"(more than {GRID_MAX_BLOBS_PER_MARKER:g} per marker): not an image of the calibration grid "
+            "(a sky photo?); refusing a grid calibration")
     im, idet, _ = match_markers(dets.pixels_px, mk, guess)
     if len(im) < 8:
         raise TooFewPointsError(f"image_uint8: only {len(im)} grid markers matched (need 8)")
@@ -284,6 +300,11 @@ def calibrate_grid(image_uint8, lens_spec: dict, layout: GridLayout | None = Non
                             candidates=candidates, criterion=criterion,
                             outlines_enu=None if outl is None else outl[im])
     fit = sel.best
+    max_rmse = GRID_MAX_RMSE_PX * max(1.0, min(spec["width"], spec["height"]) / 512.0)
+    if not fit.rmse_px <= max_rmse:
+        raise NoDetectionError(
+            f"image_uint8: the {len(im)} matched blobs fit the grid with a reprojection RMSE of {fit.rmse_px:.1f} px "
+            f"(> {max_rmse:.1f} px): not an image of the calibration grid (a sky photo?); refusing a grid calibration")
     if s_sys > 0:
         inl = np.asarray(fit.inliers, bool)
         c_sys = centroid_systematic_covariance(fit.parameters, fit.projection, mk[im][inl],

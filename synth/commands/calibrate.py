@@ -1,4 +1,4 @@
-"""``allsky calibrate DIR [--out JSON]``: calibrate a camera from a grid or sun-track render directory.
+"""``allsky calibrate DIR [--out JSON] [--method auto|grid|sun_track|thesis]``: calibrate each station.
 
 Reads only ``observation.json`` and the 8-bit images of each station (never
 ``truth/``). The kind of calibration follows from the data:
@@ -42,24 +42,85 @@ def _stations(root: pathlib.Path):
     return found
 
 
-def calibrate_station(station_dir: pathlib.Path):
-    """Calibrate one station folder; returns a :class:`~allsky_core.calibration.Calibration`."""
-    from allsky_core.calibration import GridLayout, auto_calibrate, calibrate_grid, calibrate_sun_track
+def _mount_prior(obs, where):
+    from allsky_core.calibration import MountPrior
+
+    m = obs.get("mount")
+    if m is None:
+        return None
+    try:
+        return MountPrior.from_dict(m)
+    except TypeError as exc:
+        raise InputError(f"{where}: mount: {exc}") from exc
+    except InputError as exc:
+        raise InputError(f"{where}: {exc}") from exc
+
+
+def calibrate_station(station_dir: pathlib.Path, method: str = "auto"):
+    """Calibrate one station folder; returns a :class:`~allsky_core.calibration.Calibration`.
+
+    Parameters
+    ----------
+    station_dir : path
+        Folder with ``observation.json`` and the images it names.
+    method : {"auto", "grid", "sun_track", "thesis"}
+        ``auto``: a sun track when the frames' sun directions span
+        :data:`SUN_TRACK_MIN_SPREAD_DEG`, else one sky image (with the other frames as extra
+        sun observations); never a marker grid. ``grid``: only where ``observation.json`` has
+        ``calibration_grid``; a sky photo is refused. ``sun_track``, ``thesis``: those methods.
+        The optional ``mount`` of ``observation.json`` (``heading_deg``, ``heading_sigma_deg``,
+        ``tilt_deg``, ``tilt_azimuth_deg``, ``tilt_sigma_deg``) is the mount prior; without it the
+        heading is unknown unless the sun gives it.
+    """
+    from allsky_core.calibration import (GridLayout, auto_calibrate, calibrate_grid, calibrate_sun_track,
+                                         detect_image_circle, thesis_calibration)
     from synth.formats import OBSERVATION_FORMAT
     from synth.io import read_image, read_json
 
-    obs = read_json(station_dir / "observation.json")
+    if method not in ("auto", "grid", "sun_track", "thesis"):
+        raise InputError(f"--method: expected auto, grid, sun_track or thesis, got {method!r}")
+    where = station_dir / "observation.json"
+    obs = read_json(where)
     if not isinstance(obs, dict) or obs.get("format") != OBSERVATION_FORMAT:
-        raise InputError(f"{station_dir / 'observation.json'}: expected format {OBSERVATION_FORMAT!r}")
+        raise InputError(f"{where}: expected format {OBSERVATION_FORMAT!r}")
     for key in ("lens", "position", "frames"):
         if key not in obs:
-            raise InputError(f"{station_dir / 'observation.json'}: missing field {key!r}")
+            raise InputError(f"{where}: missing field {key!r}")
     spec, pos, frames = obs["lens"], obs["position"], obs["frames"]
     if not frames:
-        raise InputError(f"{station_dir / 'observation.json'}: 'frames' is empty")
+        raise InputError(f"{where}: 'frames' is empty")
+    prior = _mount_prior(obs, where)
     images = [read_image(station_dir / f["image"]) for f in frames]
     utc = [f["utc"] for f in frames]
     lat, lon, alt = pos["latitude_deg"], pos["longitude_deg"], pos["altitude_m"]
+    if method == "grid":
+        if not isinstance(obs.get("calibration_grid"), dict):
+            raise InputError(f"{where}: --method grid needs 'calibration_grid' (the grid's layout) in "
+                             "observation.json; this station has none (a sky photo?)")
+        return calibrate_grid(images[0], spec, GridLayout.from_dict(obs["calibration_grid"]))
+    if method == "thesis":
+        from allsky_core.calibration import Calibration
+        from allsky_core.camera import Camera, Mount
+        from allsky_core.lens import Lens
+
+        # The thesis's lens (equidistant, 180 deg over the image circle, no correction kept in the
+        # file) on the detected image circle; the heading is the prior's, else unknown.
+        circle = detect_image_circle(images[0])
+        tc = thesis_calibration(circle.points_px[circle.inliers], int(spec["width"]), int(spec["height"]),
+                                heading_deg=0.0 if prior is None else prior.heading_deg)
+        lens = Lens.from_fov("equidistant", 180.0, tc.circle_radius_px, int(spec["width"]), int(spec["height"]),
+                             tc.circle_cx, tc.circle_cy)
+        known = prior is not None
+        cov = np.full((4, 4), np.nan)
+        cov[3, 3] = prior.heading_sigma_deg ** 2 if known else np.inf
+        return Calibration(Camera(lens, Mount(heading_deg=tc.heading_deg % 360.0)), "thesis",
+                           ("cx", "cy", "f_px", "heading_deg"),
+                           np.array([lens.cx, lens.cy, lens.f_px, tc.heading_deg % 360.0]), cov, np.zeros((0, 2)),
+                           float("nan"), float("nan"),
+                           {"heading_known": known, "heading_source": "mount prior" if known else "unknown",
+                            "correction_factor": tc.correction_factor})
+    if method == "sun_track":
+        return calibrate_sun_track(images, utc, spec, lat, lon, alt)
     if len(images) > 1:
         # A sun track needs the sun to move across the sky; frames minutes apart (the study renders)
         # only add sun observations to the zero-click calibration.
@@ -69,22 +130,21 @@ def calibrate_station(station_dir: pathlib.Path):
         spread = math.degrees(math.acos(float(np.clip(np.min(d @ d[0]), -1.0, 1.0))))
         if spread >= SUN_TRACK_MIN_SPREAD_DEG:
             return calibrate_sun_track(images, utc, spec, lat, lon, alt)
-        return auto_calibrate(images[0], spec, utc[0], lat, lon, alt, extra_frames=list(zip(images[1:], utc[1:])))
-    layout = GridLayout.from_dict(obs["calibration_grid"]) if isinstance(obs.get("calibration_grid"), dict) \
-        else GridLayout()
-    try:
-        return calibrate_grid(images[0], spec, layout)
-    except (NoDetectionError, TooFewPointsError) as grid_error:
-        try:
-            return auto_calibrate(images[0], spec, utc[0], lat, lon, alt)
-        except NoDetectionError as exc:
-            raise NoDetectionError(f"{station_dir}: neither a grid ({grid_error}) nor a sky ({exc})") from exc
+    return auto_calibrate(images[0], spec, utc[0], lat, lon, alt, extra_frames=list(zip(images[1:], utc[1:])),
+                          mount_prior=prior, require_heading=False)
 
 
 def _summary(name, cal) -> str:
     cam = cal.camera
     se = cal.standard_errors
     lines = [f"{name}: {cal.method}, projection {cam.lens.projection}, reprojection RMSE {cal.rmse_px:.3f} px"]
+    if "heading_deg" in cal.parameter_names:
+        sh = se["heading_deg"]
+        if cal.heading_known:
+            lines.append(f"  heading {cam.mount.heading_deg:.2f} +- {sh:.2f} deg (known: "
+                         f"{cal.diagnostics.get('heading_source', cal.method)})")
+        else:
+            lines.append("  heading unknown (no sun and no mount prior in observation.json)")
     for key in cal.parameter_names:
         lines.append(f"  {key:16s} {cal.values[key]:12.5f} +- {se[key]:.5f}")
     return "\n".join(lines)
@@ -97,8 +157,15 @@ def run(args) -> int:
     stations = _stations(root)
     if args.out and len(stations) > 1:
         raise InputError(f"--out: {root} holds {len(stations)} stations; omit --out to write one file per station")
+    method = getattr(args, "method", None) or "auto"
+    # All or nothing: every station is calibrated before any file is written (each atomically).
+    done = []
     for sdir in stations:
-        cal = calibrate_station(sdir)
+        try:
+            done.append((sdir, calibrate_station(sdir, method)))
+        except (NoDetectionError, TooFewPointsError) as exc:
+            raise NoDetectionError(f"{sdir}: {exc}; nothing written") from exc
+    for sdir, cal in done:
         out = pathlib.Path(args.out) if args.out else sdir / "calibration.json"
         cal.to_json(out)
         print(_summary(sdir.name, cal))
