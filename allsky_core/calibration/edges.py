@@ -494,6 +494,14 @@ def detect_image_circle(image_uint8, *, n_rays: int = 720, window_px: float | No
         tol = max(1.0, 3.0 * s_ray if np.isfinite(s_ray) else 0.0)
         if np.hypot(small.cx - fit.cx, small.cy - fit.cy) <= tol and abs(small.radius_px - fit.radius_px) <= tol:
             return small
+        # They disagree: a circle reaching the frame (FOV 180-190 renders whose rim the frame clips) is
+        # the tuned detection's where its points scatter less; one inside the frame is the scaled stages' (a housing's glow, an inner
+        # edge take the tuned one on real images).
+        h, w = lum.shape
+        reaches = (small.cx - small.radius_px < 1.0 or small.cy - small.radius_px < 1.0
+                   or small.cx + small.radius_px > w - 2.0 or small.cy + small.radius_px > h - 2.0)
+        if reaches and small.sigma0_px <= fit.sigma0_px:
+            return small
     return fit
 
 
