@@ -279,10 +279,20 @@ def _ray_profiles(signal, centre_px, r_lo, r_hi, n_rays, smooth_px):
         acc += ndimage.map_coordinates(signal, [vv.ravel(), uu.ravel()], order=1, mode="constant",
                                        cval=np.nan).reshape(uu.shape)
     prof = acc / len(offs)
-    finite = np.all(np.isfinite(prof), axis=1)
+    # A ray that leaves the frame keeps its part inside, padded with its last sample (no edge there):
+    # where the frame clips the circle the rim is not seen on that ray, and its other rays still count.
+    ok = np.isfinite(prof)
+    n_in = np.where(ok.all(axis=1), prof.shape[1], np.argmin(ok, axis=1))
+    finite = n_in >= max(2, prof.shape[1] // 2)
+    for j in np.flatnonzero(finite & (n_in < prof.shape[1])):
+        prof[j, n_in[j]:] = prof[j, n_in[j] - 1]
     prof[~finite] = 0.0
     prof = ndimage.gaussian_filter1d(prof, smooth_px / step, axis=1, mode="nearest")
     return radii, ang, prof, finite, step
+
+
+#: Where a rim's fall ends on either side: the log slope eased to this fraction of its steepest [-].
+FOOT_FRACTION = 0.1
 
 
 def rim_crossings(signal, centre_px, r_min_px: float, r_max_px: float, *, n_rays: int = 720,
@@ -343,6 +353,15 @@ def rim_crossings(signal, centre_px, r_min_px: float, r_max_px: float, *, n_rays
             first -= 1
         e = first + int(np.argmin(gj[first : last + 1]))
         a, b = max(e - 2 * nw, 0), min(e + 2 * nw, len(pj) - 1)
+        # The levels on either side are the fall's own feet: where the log slope has eased to
+        # ``FOOT_FRACTION`` of its steepest, within the window. A wider level window would reach past
+        # a narrow dim band just inside the rim (the ground ring of a FOV > 180 deg lens) into the
+        # sky, and put the half level on the horizon instead of the rim.
+        gentle = gj > FOOT_FRACTION * gj[e]
+        ins = np.flatnonzero(gentle[a:e])
+        a = a + int(ins[-1]) if len(ins) else a
+        outs = np.flatnonzero(gentle[e + 1 : b + 1])
+        b = e + 1 + int(outs[0]) if len(outs) else b
         hi, lo = float(np.max(pj[a : e + 1])), float(np.min(pj[e : b + 1]))
         level = 0.5 * (hi + lo)
         sg = pj[a : b + 1] > level
@@ -494,14 +513,8 @@ def detect_image_circle(image_uint8, *, n_rays: int = 720, window_px: float | No
         tol = max(1.0, 3.0 * s_ray if np.isfinite(s_ray) else 0.0)
         if np.hypot(small.cx - fit.cx, small.cy - fit.cy) <= tol and abs(small.radius_px - fit.radius_px) <= tol:
             return small
-        # They disagree: a circle reaching the frame (FOV 180-190 renders whose rim the frame clips) is
-        # the tuned detection's where its points scatter less; one inside the frame is the scaled stages' (a housing's glow, an inner
-        # edge take the tuned one on real images).
-        h, w = lum.shape
-        reaches = (small.cx - small.radius_px < 1.0 or small.cy - small.radius_px < 1.0
-                   or small.cx + small.radius_px > w - 2.0 or small.cy + small.radius_px > h - 2.0)
-        if reaches and small.sigma0_px <= fit.sigma0_px:
-            return small
+        # They disagree: the tuned detection's outermost integral edge took something other than the
+        # rim (a housing's glow beyond it, an inner edge), which the scaled stages tell apart.
     return fit
 
 
