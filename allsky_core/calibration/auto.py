@@ -166,6 +166,9 @@ def _tilt_from_horizon(lens: Lens, points_px):
 #: 8 px cloud specks of 256 px renders; 20 px on the 8x downscaled WAHRSIS copies, whose short
 #: exposures hold 26 and 43 px cores).
 SUN_MIN_AREA_PER_R2 = 6e-4
+#: Smallest saturated sun core in pixels on images of 128 px and more, whatever their circle: a cloud
+#: edge's saturated speck is a few pixels (2 x 2) at any image size [px^2].
+SUN_MIN_SPECK_PX = 5
 #: Largest saturated sun region, as a fraction of the image circle's area [-]: a sun blooming with its
 #: circumsolar sky (the WAHRSIS long exposures: 362925 px, 5 % of a circle of radius 1470 px).
 SUN_MAX_AREA_FRACTION_OF_CIRCLE = 0.08
@@ -225,8 +228,9 @@ def auto_calibrate(image_uint8, lens_spec: dict, utc: str, latitude_deg: float, 
     sun_min_area_px : int, optional
         Smallest saturated sun core [px^2]: a saturated sun blooms, while small
         saturated specks are bright cloud edges or render noise. Default
-        ``max(3, 6e-4 R^2)`` with R the image circle's radius (its horizon radius for
-        FOV > 180 deg): 10 px at R = 128 px, from rendered study scenes (bloomed sun
+        ``max(5, 6e-4 R^2)`` with R the image circle's radius (its horizon radius for
+        FOV > 180 deg; the 5 px speck floor :data:`SUN_MIN_SPECK_PX` falls to 3 px on images
+        under 128 px): 10 px at R = 128 px, from rendered study scenes (bloomed sun
         cores 9-30 px at 128 px and 29-132 px at 256 px; cloud specks 1-3 px at
         128 px and up to 8 px at 256 px); the saturated cores of the real WAHRSIS
         exposures (R about 1470 and 1705 px) hold 2459 px and more, against a limit
@@ -375,7 +379,10 @@ def auto_calibrate(image_uint8, lens_spec: dict, utc: str, latitude_deg: float, 
         frames.append((check_image(fr[0], f"extra_frames[{k}] image", (h, w)), str(fr[1])))
     r_scale = float(lens.radius_px) if math.isfinite(float(lens.radius_px)) else min(w, h) / 2.0
     if sun_min_area_px is None:
-        sun_min_area_px = max(3, int(round(SUN_MIN_AREA_PER_R2 * r_scale ** 2)))
+        # A cloud edge's saturated speck is pixel-sized whatever the circle: 5 px from 128 px images
+        # up (fewer below), and more where the sun's own core scales with the circle.
+        speck_px = max(3, int(round(SUN_MIN_SPECK_PX * min(1.0, (min(w, h) / 128.0) ** 2))))
+        sun_min_area_px = max(speck_px, int(round(SUN_MIN_AREA_PER_R2 * r_scale ** 2)))
     sun_max_area_px = SUN_MAX_AREA_FRACTION_OF_CIRCLE * math.pi * r_scale ** 2
     diag["sun_max_area_px"] = float(sun_max_area_px)
     diag["sun_min_area_px"] = int(sun_min_area_px)
