@@ -340,7 +340,6 @@ def rim_crossings(signal, centre_px, r_min_px: float, r_max_px: float, *, n_rays
     radii, ang, p, finite, step = _ray_profiles(s, c, r_min_px, r_max_px, n_rays, float(smooth_px))
     g = np.gradient(np.log(np.maximum(p, 0.0) + float(floor)), step, axis=1)
     nw = max(2, int(round(3.0 * smooth_px / step)))
-    n2 = max(2, int(round(2.0 * smooth_px / step)))
     pts, angs, cons = [], [], []
     for j in np.flatnonzero(finite):
         gj, pj = g[j], p[j]
@@ -358,13 +357,21 @@ def rim_crossings(signal, centre_px, r_min_px: float, r_max_px: float, *, n_rays
         # ``FOOT_FRACTION`` of its steepest, within the window. A wider level window would reach past
         # a narrow dim band just inside the rim (the ground ring of a FOV > 180 deg lens) into the
         # sky, and put the half level on the horizon instead of the rim.
-        # The levels are also taken no farther than two smoothing lengths from the steepest point (97.7 %
-        # of a smoothed step's plateau), for a ground ring only a few pixels wide.
-        gentle = gj > FOOT_FRACTION * gj[e]
-        ins = np.flatnonzero(gentle[a:e])
-        a = max(a + int(ins[-1]) if len(ins) else a, e - n2)
-        outs = np.flatnonzero(gentle[e + 1 : b + 1])
-        b = min(e + 1 + int(outs[0]) if len(outs) else b, e + n2)
+        # At render scale (1 px smoothing) a foot is also where the slope, easing away from the
+        # steepest point, steepens again: the plateau between the rim and a second fall (a ground ring
+        # only a few pixels wide). On large images smoothed over several pixels the JPEG noise on a
+        # blurred rim's shoulders makes such stops early, and only the eased slope counts (measured
+        # on the WAHRSIS images).
+        lim = FOOT_FRACTION * gj[e]
+        plateau = smooth_px <= 1.0
+        i = e
+        while i > a and gj[i - 1] < lim and (not plateau or gj[i - 1] >= gj[i]):
+            i -= 1
+        a = i
+        i = e
+        while i < b and gj[i + 1] < lim and (not plateau or gj[i + 1] >= gj[i]):
+            i += 1
+        b = i
         hi, lo = float(np.max(pj[a : e + 1])), float(np.min(pj[e : b + 1]))
         level = 0.5 * (hi + lo)
         sg = pj[a : b + 1] > level
