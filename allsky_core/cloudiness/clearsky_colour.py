@@ -15,6 +15,18 @@ of every (θ, γ) bin (15° × 10°), so that the circumsolar sky is in the fit 
 then pixels whose NBRR is below the fit by more than ``clip_sigma`` robust standard deviations
 (MAD of the fit residuals, the image's own spread) leave the fit, and it is repeated.
 
+The aureole terms may only make the sky whiter (b3, b4 <= 0 in NBRR) and brighter (>= 0 in
+ln V) toward the sun, as forward scattering does. Unconstrained, the narrow term fitted on the
+sky a few degrees out extrapolated towards the sun to a sky bluer than any pixel there; the
+one-sided clip then dropped the circumsolar pixels from the fit ring by ring (b4 rising from
+0.5 to 2.7 over the 15 rounds on ``equidistant-1000``), and the 0-8° around the sun became
+cloud: 12.1 % of the clear pixels within 20° of the sun on the 32 reference frames
+(``clear_sky_fit`` 0.24 %), 1.4 % with the constraint (the rest is the saturated disc, 0-4°).
+On a real sky the glare mask removes the disc and the residual spread is wider, so the
+runaway was milder there; the constraint also raised the labelled accuracy
+(``bench/bench_real_segmentation.py``, sky+cloud, wahrsis3 94.7 -> 94.9 %, wahrsis4
+89.5 -> 91.2 %).
+
 A pixel is cloud where
 
 * its NBRR is below ``grey_nbrr + blend (NBRR_clear - grey_nbrr)``: nearer a neutral grey
@@ -78,6 +90,44 @@ def _design(zen, gamma):
         cg = np.cos(gamma)
         cols += [cg, cg**2, np.exp(-gamma / 0.2), np.exp(-gamma / 0.05)]
     return np.stack(cols, axis=-1)
+
+
+#: Columns of the two circumsolar (aureole) terms in :func:`_design`.
+_AUREOLE = (6, 7)
+
+
+def _fit(x, y, w, sign: int):
+    """Least squares of ``y[w]`` on ``x[w]``, the aureole coefficients of sign ``sign`` or zero.
+
+    The circumsolar sky is whiter (lower NBRR: ``sign=-1``) and brighter (higher ln V:
+    ``sign=+1``) than the sky farther from the sun: forward scattering by aerosols is nearly
+    neutral and strongest near the sun, and the sun's disc is white. Without the constraint
+    the narrow aureole term, fitted on the sky a few degrees out, can extrapolate to a sky
+    bluer and darker than any pixel near the sun, and the one-sided clip then empties the
+    circumsolar sky from the fit ring by ring: on the reference renders it took the 4-8 deg
+    around the sun for cloud. The constrained problem is solved exactly: the least-squares
+    solution on each face of the constraint set, the best feasible one. Solved through the
+    normal equations (8 x 8; the design's condition number is about 5e2).
+    """
+    xw = x[w]
+    yw = y[w]
+    g = xw.T @ xw
+    b = xw.T @ yw
+    coef = np.linalg.solve(g, b)
+    aur = list(_AUREOLE)
+    if x.shape[1] <= max(_AUREOLE) or (sign * coef[aur] >= 0).all():
+        return coef
+    best = None
+    for drop in ((_AUREOLE[0],), (_AUREOLE[1],), _AUREOLE):
+        keep = [i for i in range(x.shape[1]) if i not in drop]
+        c = np.zeros(x.shape[1])
+        c[keep] = np.linalg.solve(g[np.ix_(keep, keep)], b[keep])
+        if (sign * c[aur] >= 0).all():
+            r = yw - xw @ c
+            e = float(r @ r)
+            if best is None or e < best[0]:
+                best = (e, c)
+    return best[1]
 
 
 def _seed(y, zen, gamma, percentile):
@@ -189,7 +239,7 @@ def segment_clear_sky_colour(
     x = a[fit_ok]
     w = _seed(y, zen[fit_ok], None if gamma is None else gamma[fit_ok], seed_percentile)
     sigma = float("nan")
-    coef = np.linalg.lstsq(x[w], y[w], rcond=None)[0]
+    coef = _fit(x, y, w, -1)
     for _ in range(int(iterations)):
         res = y - x @ coef
         med = float(np.median(res[w]))
@@ -198,8 +248,8 @@ def segment_clear_sky_colour(
         if np.array_equal(w_new, w) or w_new.sum() < 2 * n_par:
             break
         w = w_new
-        coef = np.linalg.lstsq(x[w], y[w], rcond=None)[0]
-    coef_v = np.linalg.lstsq(x[w], logv[fit_ok][w], rcond=None)[0]
+        coef = _fit(x, y, w, -1)
+    coef_v = _fit(x, logv[fit_ok], w, 1)
     model = np.full(nbrr.shape, np.nan)
     model_logv = np.full(nbrr.shape, np.nan)
     model[ok] = a[ok] @ coef
