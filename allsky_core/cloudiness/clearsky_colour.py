@@ -57,7 +57,7 @@ import math
 
 import numpy as np
 
-from allsky_core.camera import enu_from_zenith_azimuth
+from allsky_core.camera import enu_from_zenith_azimuth, zenith_azimuth_from_enu
 from allsky_core.cloudiness.pixelgeometry import as_camera
 from allsky_core.cloudiness.segmentation import (
     HYTA_FIXED_THRESHOLD,
@@ -136,10 +136,12 @@ def _seed(y, zen, gamma, percentile):
     if gamma is not None:
         key = key + 10 * np.digitize(gamma, np.radians(np.arange(10.0, 180.0, 10.0)))
     w = np.zeros(y.size, bool)
-    for k in np.unique(key):
-        s = key == k
-        if s.sum() >= 10:
-            w[s] = y[s] >= np.percentile(y[s], 100.0 - percentile)
+    order = np.argsort(key, kind="stable")
+    cuts = np.flatnonzero(np.diff(key[order])) + 1
+    for idx in np.split(order, cuts):
+        if idx.size >= 10:
+            yb = y[idx]
+            w[idx] = yb >= np.percentile(yb, 100.0 - percentile)
     if w.sum() < 10:
         w = y >= np.percentile(y, 100.0 - percentile)
     return w
@@ -216,10 +218,11 @@ def segment_clear_sky_colour(
     nbrr = normalized_blue_red_ratio(img)
     with np.errstate(divide="ignore"):
         logv = np.log(np.maximum(img.max(axis=2), 1).astype(np.float64) / 255.0)
-    zen, _ = cam.zenith_azimuth_maps()
+    d, in_circle = cam.unproject(cam.lens.pixel_grid())
+    zen = zenith_azimuth_from_enu(d)[0]  # as Camera.zenith_azimuth_maps, one unprojection for both
+    zen[~in_circle] = np.nan
     gamma = None
     if sun_zenith_deg is not None and sun_azimuth_deg is not None:
-        d, _ = cam.unproject(cam.lens.pixel_grid())
         s = enu_from_zenith_azimuth(math.radians(sun_zenith_deg), math.radians(sun_azimuth_deg))
         with np.errstate(invalid="ignore"):
             gamma = np.arccos(np.clip(d @ s, -1.0, 1.0))
