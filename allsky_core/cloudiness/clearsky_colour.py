@@ -21,11 +21,19 @@ sky a few degrees out extrapolated towards the sun to a sky bluer than any pixel
 one-sided clip then dropped the circumsolar pixels from the fit ring by ring (b4 rising from
 0.5 to 2.7 over the 15 rounds on ``equidistant-1000``), and the 0-8° around the sun became
 cloud: 12.1 % of the clear pixels within 20° of the sun on the 32 reference frames
-(``clear_sky_fit`` 0.24 %), 1.4 % with the constraint (the rest is the saturated disc, 0-4°).
+(``clear_sky_fit`` 0.24 %), 1.4 % with the constraint, 0.23 % with the saturated sun left out
+(``bench/bench_render_segmentation.py``).
 On a real sky the glare mask removes the disc and the residual spread is wider, so the
 runaway was milder there; the constraint also raised the labelled accuracy
 (``bench/bench_real_segmentation.py``, sky+cloud, wahrsis3 94.7 -> 94.9 %, wahrsis4
 89.5 -> 91.2 %).
+
+With the sun's position given, pixels with every channel saturated that are connected to the
+sun's disc (the sun and its bloom, as in :func:`allsky_core.cloudiness.sun_glare_mask` but not
+grown) neither enter the fit nor are classified: a clipped pixel is white whatever it shows, so
+its NBRR says nothing of cloud. Callers that pass the glare mask in ``valid_mask`` (the real-sky
+labels' scoring) see no change; the estimate pipeline passes the view cone only, and there the
+rendered sun's disc, 18-46 px per 256 px frame, had been cloud.
 
 A pixel is cloud where
 
@@ -79,6 +87,11 @@ DARK_RATIO = 0.7
 DARK_BLEND = 0.85
 #: A median fitted clear-sky NBRR below this means no clear sky is left (overcast) [-].
 OVERCAST_NBRR = 0.03
+#: Channel level counted as saturated (as :func:`allsky_core.cloudiness.sun_glare_mask`) [DN].
+SATURATION_DN = 250
+#: Saturated pixels connected to this disc around the sun, and within SUN_SEARCH_DEG of it, are the sun [deg].
+SUN_CORE_DEG = 3.0
+SUN_SEARCH_DEG = 25.0
 #: Pixels beyond this zenith angle take no part in the fit (haze band, obstacles) [deg].
 FIT_ZENITH_MAX_DEG = 75.0
 
@@ -128,6 +141,20 @@ def _fit(x, y, w, sign: int):
             if best is None or e < best[0]:
                 best = (e, c)
     return best[1]
+
+
+def _sun_saturated(img, gamma):
+    """Pixels with every channel saturated that are connected to the sun's disc."""
+    from scipy import ndimage  # noqa: PLC0415
+
+    with np.errstate(invalid="ignore"):
+        sat = (img.min(axis=2) >= SATURATION_DN) & (gamma <= math.radians(SUN_SEARCH_DEG))
+        core = gamma <= math.radians(SUN_CORE_DEG)
+    if not (sat & core).any():
+        return np.zeros(sat.shape, bool)
+    labels, _ = ndimage.label(sat, structure=np.ones((3, 3), bool))
+    touching = np.unique(labels[core & sat])
+    return np.isin(labels, touching[touching > 0])
 
 
 def _seed(y, zen, gamma, percentile):
@@ -227,8 +254,12 @@ def segment_clear_sky_colour(
         with np.errstate(invalid="ignore"):
             gamma = np.arccos(np.clip(d @ s, -1.0, 1.0))
     ok = valid & np.isfinite(nbrr) & np.isfinite(zen)
+    n_sun_saturated = 0
     if gamma is not None:
         ok &= np.isfinite(gamma)
+        sun_sat = _sun_saturated(img, gamma)
+        n_sun_saturated = int((sun_sat & ok).sum())
+        ok &= ~sun_sat
     with np.errstate(invalid="ignore"):
         fit_ok = ok & (zen <= math.radians(fit_zenith_max_deg))
     a = _design(zen, gamma)
@@ -274,7 +305,7 @@ def segment_clear_sky_colour(
         "clear_sky_colour", cloud, valid, thr, "NBRR" if overcast else "NBRR/clear",
         clear_nbrr_median=level, overcast=bool(overcast), n_fit=int(w.sum()), residual_sigma=sigma,
         coefficients=[float(v) for v in coef], brightness_coefficients=[float(v) for v in coef_v],
-        uses_sun=gamma is not None, n_dark=int(0 if overcast else (dark & ok & ~colour).sum()),
+        uses_sun=gamma is not None, n_sun_saturated=n_sun_saturated, n_dark=int(0 if overcast else (dark & ok & ~colour).sum()),
     )
 
 

@@ -6,6 +6,15 @@ The bound: the recommended method for real skies must get at least 85 % of the l
 cloud pixels right (mean of the two class accuracies) on each camera, and be the best of every
 registered method that needs no clear-sky library; the obstacle mask must find at least 60 % of
 the labelled obstacle pixels and mark at most 2 % of the labelled sky and cloud as obstacle.
+
+How the 85 % was chosen: it was first set after measuring (94.7 % on wahrsis3, 89.5 % on
+wahrsis4 at the time; 94.9 / 91.2 % now), as a floor some 5 points below the held-out camera. What
+ties it to a requirement is the cloud-fraction uncertainty the pipeline reports for this method
+(``allsky_core.pipeline.segment.VALIDATED_SIGMA``, 5 points): with a sky+cloud accuracy A, the
+cloud-fraction error of a half-covered sky is at most 1 - A when all errors fall one way, so
+A >= 0.85 is the weakest accuracy at which 3 sigma (15 points) still bounds that error. The
+labels cover easy pixels only (no cloud edges, nothing within about 7 deg of the sun), so the
+figure is an upper bound of the accuracy on the whole sky, and the bound says nothing of edges.
 """
 
 import numpy as np
