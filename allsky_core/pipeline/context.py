@@ -45,6 +45,11 @@ class EstimateOptions:
         so the pipeline segments each frame once (:mod:`allsky_core.pipeline.masks`). HYTA's
         bimodality test fails on clear skies (the zenith-to-horizon colour gradient) and
         over-states cloud fraction by +17..+27 points in the studies; it stays available.
+        ``clear_sky_colour`` reads the real hazy sky (sky+cloud 94.9 / 91.2 % on the WAHRSIS 3/4
+        labels, where ``clear_sky_fit`` takes it all for cloud) but, set as the default, 5 of the
+        168 reference bounds fail (``allsky regress``: one-camera base on equidistant-/equisolid-2500,
+        XOR top on equisolid-1000/-2500, georef east on stereographic-2500) though its masks are
+        nearer the renders' truth; ``clear_sky_fit`` stays the default until they hold.
     zenith_max_deg : float
         Horizon cut for cloud fraction and cloud selection [deg].
     compare_segmentations : tuple of str

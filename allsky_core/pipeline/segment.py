@@ -13,7 +13,7 @@ from allsky_core.pipeline.records import failed, record
 #: 1-sigma of the cloud fraction of the validated segmentations [-]: ``clear_sky_fit``'s error on
 #: the rendered fixtures was <= 2.3 percentage points (98.3-98.6 % pixel accuracy), but it calls a
 #: hazy real sky all cloud; ``clear_sky_colour`` is within 2.8 points on the renders and misreads
-#: 5-10 % of the hand-labelled pixels of the real pair (sky+cloud accuracy 89.5-94.7 %), so its
+#: 5-9 % of the hand-labelled pixels of the real pair (sky+cloud accuracy 91.2-94.9 %), so its
 #: sigma is 5 points (bench/bench_cloudiness.py, bench/bench_real_segmentation.py).
 VALIDATED_SIGMA = {"clear_sky_fit": 0.025, "clear_sky_colour": 0.05}
 
