@@ -15,6 +15,26 @@ of every (θ, γ) bin (15° × 10°), so that the circumsolar sky is in the fit 
 then pixels whose NBRR is below the fit by more than ``clip_sigma`` robust standard deviations
 (MAD of the fit residuals, the image's own spread) leave the fit, and it is repeated.
 
+The aureole terms may only make the sky whiter (b3, b4 <= 0 in NBRR) and brighter (>= 0 in
+ln V) toward the sun, as forward scattering does. Unconstrained, the narrow term fitted on the
+sky a few degrees out extrapolated towards the sun to a sky bluer than any pixel there; the
+one-sided clip then dropped the circumsolar pixels from the fit ring by ring (b4 rising from
+0.5 to 2.7 over the 15 rounds on ``equidistant-1000``), and the 0-8° around the sun became
+cloud: 12.1 % of the clear pixels within 20° of the sun on the 32 reference frames
+(``clear_sky_fit`` 0.24 %), 1.4 % with the constraint, 0.23 % with the saturated sun left out
+(``bench/bench_render_segmentation.py``).
+On a real sky the glare mask removes the disc and the residual spread is wider, so the
+runaway was milder there; the constraint also raised the labelled accuracy
+(``bench/bench_real_segmentation.py``, sky+cloud, wahrsis3 94.7 -> 94.9 %, wahrsis4
+89.5 -> 91.2 %).
+
+With the sun's position given, pixels with every channel saturated that are connected to the
+sun's disc (the sun and its bloom, as in :func:`allsky_core.cloudiness.sun_glare_mask` but not
+grown) neither enter the fit nor are classified: a clipped pixel is white whatever it shows, so
+its NBRR says nothing of cloud. Callers that pass the glare mask in ``valid_mask`` (the real-sky
+labels' scoring) see no change; the estimate pipeline passes the view cone only, and there the
+rendered sun's disc, 18-46 px per 256 px frame, had been cloud.
+
 A pixel is cloud where
 
 * its NBRR is below ``grey_nbrr + blend (NBRR_clear - grey_nbrr)``: nearer a neutral grey
@@ -45,7 +65,7 @@ import math
 
 import numpy as np
 
-from allsky_core.camera import enu_from_zenith_azimuth
+from allsky_core.camera import enu_from_zenith_azimuth, zenith_azimuth_from_enu
 from allsky_core.cloudiness.pixelgeometry import as_camera
 from allsky_core.cloudiness.segmentation import (
     HYTA_FIXED_THRESHOLD,
@@ -67,6 +87,11 @@ DARK_RATIO = 0.7
 DARK_BLEND = 0.85
 #: A median fitted clear-sky NBRR below this means no clear sky is left (overcast) [-].
 OVERCAST_NBRR = 0.03
+#: Channel level counted as saturated (as :func:`allsky_core.cloudiness.sun_glare_mask`) [DN].
+SATURATION_DN = 250
+#: Saturated pixels connected to this disc around the sun, and within SUN_SEARCH_DEG of it, are the sun [deg].
+SUN_CORE_DEG = 3.0
+SUN_SEARCH_DEG = 25.0
 #: Pixels beyond this zenith angle take no part in the fit (haze band, obstacles) [deg].
 FIT_ZENITH_MAX_DEG = 75.0
 
@@ -80,16 +105,70 @@ def _design(zen, gamma):
     return np.stack(cols, axis=-1)
 
 
+#: Columns of the two circumsolar (aureole) terms in :func:`_design`.
+_AUREOLE = (6, 7)
+
+
+def _fit(x, y, w, sign: int):
+    """Least squares of ``y[w]`` on ``x[w]``, the aureole coefficients of sign ``sign`` or zero.
+
+    The circumsolar sky is whiter (lower NBRR: ``sign=-1``) and brighter (higher ln V:
+    ``sign=+1``) than the sky farther from the sun: forward scattering by aerosols is nearly
+    neutral and strongest near the sun, and the sun's disc is white. Without the constraint
+    the narrow aureole term, fitted on the sky a few degrees out, can extrapolate to a sky
+    bluer and darker than any pixel near the sun, and the one-sided clip then empties the
+    circumsolar sky from the fit ring by ring: on the reference renders it took the 4-8 deg
+    around the sun for cloud. The constrained problem is solved exactly: the least-squares
+    solution on each face of the constraint set, the best feasible one. Solved through the
+    normal equations (8 x 8; the design's condition number is about 5e2).
+    """
+    xw = x[w]
+    yw = y[w]
+    g = xw.T @ xw
+    b = xw.T @ yw
+    coef = np.linalg.solve(g, b)
+    aur = list(_AUREOLE)
+    if x.shape[1] <= max(_AUREOLE) or (sign * coef[aur] >= 0).all():
+        return coef
+    best = None
+    for drop in ((_AUREOLE[0],), (_AUREOLE[1],), _AUREOLE):
+        keep = [i for i in range(x.shape[1]) if i not in drop]
+        c = np.zeros(x.shape[1])
+        c[keep] = np.linalg.solve(g[np.ix_(keep, keep)], b[keep])
+        if (sign * c[aur] >= 0).all():
+            r = yw - xw @ c
+            e = float(r @ r)
+            if best is None or e < best[0]:
+                best = (e, c)
+    return best[1]
+
+
+def _sun_saturated(img, gamma):
+    """Pixels with every channel saturated that are connected to the sun's disc."""
+    from scipy import ndimage  # noqa: PLC0415
+
+    with np.errstate(invalid="ignore"):
+        sat = (img.min(axis=2) >= SATURATION_DN) & (gamma <= math.radians(SUN_SEARCH_DEG))
+        core = gamma <= math.radians(SUN_CORE_DEG)
+    if not (sat & core).any():
+        return np.zeros(sat.shape, bool)
+    labels, _ = ndimage.label(sat, structure=np.ones((3, 3), bool))
+    touching = np.unique(labels[core & sat])
+    return np.isin(labels, touching[touching > 0])
+
+
 def _seed(y, zen, gamma, percentile):
     """The bluest ``percentile`` % of every (15 deg zenith x 10 deg sun-angle) bin."""
     key = np.digitize(zen, np.radians(np.arange(15.0, 90.0, 15.0)))
     if gamma is not None:
         key = key + 10 * np.digitize(gamma, np.radians(np.arange(10.0, 180.0, 10.0)))
     w = np.zeros(y.size, bool)
-    for k in np.unique(key):
-        s = key == k
-        if s.sum() >= 10:
-            w[s] = y[s] >= np.percentile(y[s], 100.0 - percentile)
+    order = np.argsort(key, kind="stable")
+    cuts = np.flatnonzero(np.diff(key[order])) + 1
+    for idx in np.split(order, cuts):
+        if idx.size >= 10:
+            yb = y[idx]
+            w[idx] = yb >= np.percentile(yb, 100.0 - percentile)
     if w.sum() < 10:
         w = y >= np.percentile(y, 100.0 - percentile)
     return w
@@ -166,16 +245,21 @@ def segment_clear_sky_colour(
     nbrr = normalized_blue_red_ratio(img)
     with np.errstate(divide="ignore"):
         logv = np.log(np.maximum(img.max(axis=2), 1).astype(np.float64) / 255.0)
-    zen, _ = cam.zenith_azimuth_maps()
+    d, in_circle = cam.unproject(cam.lens.pixel_grid())
+    zen = zenith_azimuth_from_enu(d)[0]  # as Camera.zenith_azimuth_maps, one unprojection for both
+    zen[~in_circle] = np.nan
     gamma = None
     if sun_zenith_deg is not None and sun_azimuth_deg is not None:
-        d, _ = cam.unproject(cam.lens.pixel_grid())
         s = enu_from_zenith_azimuth(math.radians(sun_zenith_deg), math.radians(sun_azimuth_deg))
         with np.errstate(invalid="ignore"):
             gamma = np.arccos(np.clip(d @ s, -1.0, 1.0))
     ok = valid & np.isfinite(nbrr) & np.isfinite(zen)
+    n_sun_saturated = 0
     if gamma is not None:
         ok &= np.isfinite(gamma)
+        sun_sat = _sun_saturated(img, gamma)
+        n_sun_saturated = int((sun_sat & ok).sum())
+        ok &= ~sun_sat
     with np.errstate(invalid="ignore"):
         fit_ok = ok & (zen <= math.radians(fit_zenith_max_deg))
     a = _design(zen, gamma)
@@ -189,7 +273,7 @@ def segment_clear_sky_colour(
     x = a[fit_ok]
     w = _seed(y, zen[fit_ok], None if gamma is None else gamma[fit_ok], seed_percentile)
     sigma = float("nan")
-    coef = np.linalg.lstsq(x[w], y[w], rcond=None)[0]
+    coef = _fit(x, y, w, -1)
     for _ in range(int(iterations)):
         res = y - x @ coef
         med = float(np.median(res[w]))
@@ -198,8 +282,8 @@ def segment_clear_sky_colour(
         if np.array_equal(w_new, w) or w_new.sum() < 2 * n_par:
             break
         w = w_new
-        coef = np.linalg.lstsq(x[w], y[w], rcond=None)[0]
-    coef_v = np.linalg.lstsq(x[w], logv[fit_ok][w], rcond=None)[0]
+        coef = _fit(x, y, w, -1)
+    coef_v = _fit(x, logv[fit_ok], w, 1)
     model = np.full(nbrr.shape, np.nan)
     model_logv = np.full(nbrr.shape, np.nan)
     model[ok] = a[ok] @ coef
@@ -221,7 +305,7 @@ def segment_clear_sky_colour(
         "clear_sky_colour", cloud, valid, thr, "NBRR" if overcast else "NBRR/clear",
         clear_nbrr_median=level, overcast=bool(overcast), n_fit=int(w.sum()), residual_sigma=sigma,
         coefficients=[float(v) for v in coef], brightness_coefficients=[float(v) for v in coef_v],
-        uses_sun=gamma is not None, n_dark=int(0 if overcast else (dark & ok & ~colour).sum()),
+        uses_sun=gamma is not None, n_sun_saturated=n_sun_saturated, n_dark=int(0 if overcast else (dark & ok & ~colour).sum()),
     )
 
 
