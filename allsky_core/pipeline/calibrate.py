@@ -9,7 +9,8 @@ import math
 import numpy as np
 
 from allsky_core.errors import InputError, NoDetectionError
-from allsky_core.pipeline.context import COMPASS_SIGMA_DEG, Context, NOMINAL_HEADING_DEG, _guard, _module, _position
+from allsky_core.pipeline.context import (COMPASS_SIGMA_DEG, NOMINAL_HEADING_DEG, Context, _guard, _module, _position,
+                                         simultaneous)
 from allsky_core.pipeline.records import record
 
 
@@ -502,7 +503,7 @@ def _partner_heading(ctx: Context, st) -> list:
     cal = ctx.calibrations[st.name]
     partner = next((o for o in ctx.obs.stations if o.name != st.name and o.name in ctx.calibrations
                     and _heading_source(ctx.calibrations[o.name]).startswith("sun")
-                    and o.frames[0].utc == st.frames[0].utc), None)
+                    and simultaneous(o.frames[0].utc, st.frames[0].utc)), None)
     if partner is None:
         raise NoDetectionError(f"station {st.name}: no station with a sun heading imaged the sky at "
                                f"{st.frames[0].utc}; the compass heading stays")
@@ -658,7 +659,7 @@ def run_pair_heading(ctx: Context) -> None:
         return
     ref = sun[0]
     for st in sun[1:]:
-        if st.frames[0].utc != ref.frames[0].utc:
+        if not simultaneous(st.frames[0].utc, ref.frames[0].utc):
             continue
         _guard(ctx, "calibration", f"{ctx.options.method}+pair", st.name,
                lambda st=st: _pair_heading(ctx, ref, st), quantity="heading_deg")

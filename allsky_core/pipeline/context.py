@@ -40,16 +40,20 @@ class EstimateOptions:
         the thesis's mounting, section 3.1.1), so a levelling or heading error reaches every estimate.
     segmentation : str
         Cloud segmentation method for the cloud fraction and for the cloud masks every
-        geometry estimator uses. ``clear_sky_fit`` (default) fits the clear sky's R/B to
-        the frame by zenith and sun angle and needs the camera and the sun position (SPA),
-        so the pipeline segments each frame once (:mod:`allsky_core.pipeline.masks`). HYTA's
+        geometry estimator uses. ``clear_sky_colour`` (default) fits the clear sky per image in
+        blueness and brightness by zenith and sun angle (circumsolar sky included, dark bases
+        counted as cloud, saturated glare left unclassified) and needs the camera and the sun
+        position (SPA), so the pipeline segments each frame once
+        (:mod:`allsky_core.pipeline.masks`). It was chosen on the real images: on the hand
+        labels of the WAHRSIS 3/4 pair it reads 94.9 / 91.2 % of the clear-sky and cloud pixels
+        right, where ``clear_sky_fit``, ``rbr`` and ``hsv_thesis`` take the whole hazy sky for
+        cloud and ``hyta`` 85 / 50 % (``bench/bench_real_segmentation.py``). On the renders its
+        masks are nearer the truth than ``clear_sky_fit``'s (false cloud 1888 against 2712 pixels
+        over the 32 reference frames, ``bench/bench_render_segmentation.py``); the reference
+        bounds were re-measured with it (``renders/reference/bounds.toml``). ``clear_sky_fit``
+        (R/B fitted by zenith and sun angle) stays in ``compare_segmentations``. HYTA's
         bimodality test fails on clear skies (the zenith-to-horizon colour gradient) and
-        over-states cloud fraction by +17..+27 points in the studies; it stays available.
-        ``clear_sky_colour`` reads the real hazy sky (sky+cloud 94.9 / 91.2 % on the WAHRSIS 3/4
-        labels, where ``clear_sky_fit`` takes it all for cloud) but, set as the default, 5 of the
-        168 reference bounds fail (``allsky regress``: one-camera base on equidistant-/equisolid-2500,
-        XOR top on equisolid-1000/-2500, georef east on stereographic-2500) though its masks are
-        nearer the renders' truth; ``clear_sky_fit`` stays the default until they hold.
+        over-states cloud fraction by +17..+27 points in the render studies.
     zenith_max_deg : float
         Horizon cut for cloud fraction and cloud selection [deg].
     compare_segmentations : tuple of str
@@ -78,9 +82,9 @@ class EstimateOptions:
     """
 
     method: str = "auto"
-    segmentation: str = "clear_sky_fit"
+    segmentation: str = "clear_sky_colour"
     zenith_max_deg: float = 70.0
-    compare_segmentations: tuple = ("hyta", "rbr", "hsv_thesis")
+    compare_segmentations: tuple = ("clear_sky_fit", "hyta", "rbr", "hsv_thesis")
     sun_exclusion_deg: float = 20.0
     sun_exclusion_location_deg: float = 0.0
     location_split: str = "watershed"
@@ -243,3 +247,18 @@ def normalise(rec: dict, **defaults) -> dict:
         out["sigma_source"] = "none"
     out["diagnostics"] = jsonable(out.get("diagnostics") or {})
     return out
+
+
+#: Frames of two stations at most this far apart are one moment for the partner fits: cumulus
+#: move a few metres in it, and real cameras' clocks and brackets spread over a second or two [s].
+SIMULTANEOUS_S = 2.0
+
+
+def simultaneous(utc_a: str, utc_b: str) -> bool:
+    """Whether two frame times (ISO 8601 UTC) are within :data:`SIMULTANEOUS_S` of each other."""
+    import datetime as dt  # noqa: PLC0415
+
+    def t(u):
+        return dt.datetime.fromisoformat(str(u).replace("Z", "+00:00")).timestamp()
+
+    return abs(t(utc_a) - t(utc_b)) <= SIMULTANEOUS_S

@@ -21,7 +21,7 @@ Estimators, in order (each one that fails on this scene becomes a record with
    constraint on their matched clouds (``allsky_core.calibration.relative``, method
    ``<m>+partner``; the compass heading stays as ``<m>+compass_replaced``), where that heading's
    sigma is below the compass's (``auto`` only);
-2. one segmentation per frame (default ``clear_sky_fit``, with the camera and the SPA sun),
+2. one segmentation per frame (default ``clear_sky_colour``, with the camera and the SPA sun),
    shared by every estimator below (:mod:`allsky_core.pipeline.masks`);
 3. cloud base from two cameras, per station pair (``allsky_core.geometry``);
 4. cloud base from one camera, per station with 2+ frames and a measured wind;

@@ -1,7 +1,7 @@
 """Cloud masks of the estimate pipeline: one segmentation per frame, shared by every estimator.
 
-The default segmentation, ``clear_sky_fit`` (:func:`allsky_core.cloudiness.segment_clear_sky_fit`),
-needs the calibrated camera and the sun position, which the geometry estimators'
+The camera-aware segmentations (the default ``clear_sky_colour``, and ``clear_sky_fit``)
+need the calibrated camera and the sun position, which the geometry estimators'
 ``segmentation=`` string cannot carry (they call ``segment(image, method, valid_mask)``).
 The pipeline therefore segments each frame once here, with the camera and the sun from
 pvlib's SPA (:func:`allsky_core.cloudiness.sun_position`), and registers a lookup method
@@ -86,7 +86,7 @@ def segment_frame(image, camera, method: str, *, utc=None, latitude_deg=None, lo
     method : str
         Segmentation method of :data:`allsky_core.cloudiness.METHODS`.
     utc : str, optional
-        Frame time, ISO 8601 UTC (sun position for ``clear_sky_fit``).
+        Frame time, ISO 8601 UTC (sun position for the camera-aware segmentations).
     latitude_deg, longitude_deg : float, optional
         Station position [deg].
     altitude_m : float

@@ -113,8 +113,8 @@ def test_every_value_has_a_sigma_and_interval_and_all_segmentations_are_scored(t
     for r in geo:
         assert "calibration" in r["sigma_source"], r
     methods = {r["method"] for r in ok if r["estimator"] == "cloudiness"}
-    assert {"clear_sky_fit", "hyta", "rbr", "hsv_thesis"} <= methods
-    assert doc["options"]["segmentation"] == "clear_sky_fit"
+    assert {"clear_sky_colour", "clear_sky_fit", "hyta", "rbr", "hsv_thesis"} <= methods
+    assert doc["options"]["segmentation"] == "clear_sky_colour"
 
 
 def test_unknown_segmentation_is_rejected():

@@ -1,0 +1,86 @@
+"""The field pipeline on the real WAHRSIS pair (the 8x downscaled copies, so a fresh clone runs it):
+ingest -> estimate, with the headings from the sun and the pair's relative heading from the clouds.
+
+Expected values are not truth (there is none for this moment): the headings are the sun's
+azimuth through each camera (about 169 and 196 deg, found independently by hand from the sun's
+pixel and pvlib's SPA azimuth), and the checks are what a field team can verify without truth:
+the estimators run, every value carries a sigma, the relative heading from the partner fit is
+consistent with the two sun headings, and the cloud base is a cumulus base, not the 220 m of a
+wrong heading.
+"""
+
+import json
+import sys
+
+import pytest
+
+sys.path.insert(0, str(__import__("pathlib").Path(__file__).parent))
+from wahrsis_data import CAMPAIGN, SMALL  # noqa: E402
+
+
+@pytest.fixture(scope="module")
+def estimated(tmp_path_factory):
+    from synth.cli import main
+
+    out = tmp_path_factory.mktemp("real") / "wahrsis"
+    assert main(["ingest", str(CAMPAIGN), "--images", str(SMALL), "--out", str(out), "--no-progress"]) == 0
+    rc = main(["estimate", str(out), "--no-progress"])
+    assert rc in (0, 3)
+    return out, json.loads((out / "estimates.json").read_text())
+
+
+def _ok(doc, **kw):
+    return [r for r in doc["records"] if r["status"] == "ok" and all(r.get(k) == v for k, v in kw.items())]
+
+
+def test_headings_from_the_sun_on_a_mount_that_is_not_north_up(estimated):
+    _, doc = estimated
+    sun_only = {r["station"]: r for r in _ok(doc, estimator="calibration", quantity="heading_deg")
+                if r["method"].endswith("+sun_only") or r["method"] == "auto"}
+    for station, expected in (("wahrsis3", 169.0), ("wahrsis4", 196.0)):
+        h = [r for r in _ok(doc, estimator="calibration", quantity="heading_deg", station=station)]
+        assert h, f"no heading for {station}"
+        for r in h:
+            assert r["sigma"] is not None and r["sigma"] > 0
+            # within 5 deg of the hand-measured sun azimuth through the camera (their sigma is ~3.8 deg)
+            assert abs((r["estimate"] - expected + 180) % 360 - 180) < 5.0, (station, r["method"], r["estimate"])
+        assert station in sun_only
+
+
+def test_relative_heading_from_the_clouds_is_recorded_with_its_reason(estimated):
+    _, doc = estimated
+    pair = [r for r in doc["records"] if r["estimator"] == "calibration" and r["quantity"] == "heading_deg"
+            and ("sun+pair" in str((r.get("diagnostics") or {}).get("heading_source", ""))
+                 or r["method"].endswith(("+pair", "+pair_unused")))]
+    assert pair, "the pair's relative heading was neither used nor recorded as failed or unused"
+    for r in pair:
+        if r["status"] == "ok":
+            d = r["diagnostics"]
+            assert d["sigma_relative_deg"] > 0 and abs(d["misclosure_z"]) <= 3.0 or "reason" in d
+        else:
+            assert r["reason"]
+
+
+def test_every_geometry_value_has_a_sigma_and_bases_are_cumulus_bases(estimated):
+    _, doc = estimated
+    geo = [r for r in doc["records"] if r["status"] == "ok" and r["estimator"].startswith(("cloud_base", "cloud_location"))]
+    assert geo, "no cloud base or position on the real pair"
+    for r in geo:
+        assert r["sigma"] is not None and r["sigma"] > 0 and r["ci95"], (r["estimator"], r["method"], r["quantity"])
+    bases = [r for r in geo if r["quantity"] == "cloud_base_altitude_m" and r.get("cloud") == "scene"]
+    assert bases
+    # Tropical cumulus bases lie above the lifting condensation level of a humid boundary layer
+    # (about 400-1500 m); the earlier wrong-heading pipeline read 220 m +- 15 m. Either the value is
+    # in that range or its 95 % interval reaches it.
+    for r in bases:
+        lo, hi = r["ci95"]
+        assert hi >= 400.0 and lo <= 3000.0, (r["method"], r["estimate"], r["ci95"])
+
+
+def test_report_of_the_real_pair(estimated):
+    from synth.cli import main
+
+    out, _ = estimated
+    assert main(["report", str(out)]) == 0
+    text = (out / "report.md").read_text()
+    assert "wahrsis3" in text and "wahrsis4" in text and "## Geo-referenced cloud map" in text
