@@ -552,6 +552,10 @@ def run_partner_heading(ctx: Context) -> None:
 #: many of its combined sigmas; beyond, one of the three is wrong and the suns' headings stay [-].
 PAIR_MISCLOSURE_Z_MAX = 3.0
 
+#: A partner fit whose last round still turned by more than this (or than its own sigma) has not
+#: converged (its rounds alternate between outlines), and is not used [deg].
+PAIR_CONVERGED_DEG = 0.1
+
 
 def joint_pair_headings(a_deg: float, sigma_a_deg: float, b_deg: float, sigma_b_deg: float, relative_deg: float,
                         sigma_relative_deg: float):
@@ -604,8 +608,14 @@ def _pair_heading(ctx: Context, ref, st) -> list:
             "misclosure_z": misclosure / math.sqrt(s_a ** 2 + s_b ** 2 + res.sigma_turn_deg ** 2),
             **{k: v for k, v in res.diagnostics.items() if k in ("n_clouds", "n_inliers", "rounds")}}
     sun_rel_sigma = math.hypot(s_a, s_b)
+    rounds = [float(r.get("turn_deg", 0.0)) for r in res.diagnostics.get("rounds", []) if isinstance(r, dict)]
+    last = abs(rounds[-1]) if rounds else 0.0
+    diag["last_round_turn_deg"] = last
     reason = None
-    if not res.sigma_turn_deg < sun_rel_sigma:
+    if last > max(PAIR_CONVERGED_DEG, res.sigma_turn_deg):
+        reason = (f"the partner fit did not converge: its last round still turned {rounds[-1]:+.2f} deg "
+                  f"(rounds {', '.join(f'{t:+.2f}' for t in rounds)})")
+    elif not res.sigma_turn_deg < sun_rel_sigma:
         reason = (f"the partner fit's relative heading (sigma {res.sigma_turn_deg:.2f} deg) is no better than the "
                   f"two sun headings' ({sun_rel_sigma:.2f} deg)")
     elif abs(diag["misclosure_z"]) > PAIR_MISCLOSURE_Z_MAX:

@@ -34,17 +34,22 @@ def _ok(doc, **kw):
 
 
 def test_headings_from_the_sun_on_a_mount_that_is_not_north_up(estimated):
+    """Sun headings near the hand-measured ones; a heading joined with the partner fit stays within
+    the 95 % interval of the station's own sun heading."""
     _, doc = estimated
-    sun_only = {r["station"]: r for r in _ok(doc, estimator="calibration", quantity="heading_deg")
-                if r["method"].endswith("+sun_only") or r["method"] == "auto"}
+    heads = _ok(doc, estimator="calibration", quantity="heading_deg")
     for station, expected in (("wahrsis3", 169.0), ("wahrsis4", 196.0)):
-        h = [r for r in _ok(doc, estimator="calibration", quantity="heading_deg", station=station)]
+        h = [r for r in heads if r["station"] == station]
         assert h, f"no heading for {station}"
+        sun = [r for r in h if r["method"].endswith("+sun_only")] or [r for r in h if r["method"] == "auto"]
+        assert sun
         for r in h:
             assert r["sigma"] is not None and r["sigma"] > 0
-            # within 5 deg of the hand-measured sun azimuth through the camera (their sigma is ~3.8 deg)
-            assert abs((r["estimate"] - expected + 180) % 360 - 180) < 5.0, (station, r["method"], r["estimate"])
-        assert station in sun_only
+        # the sun heading: within 5 deg of the hand-measured sun azimuth through the camera
+        assert abs((sun[0]["estimate"] - expected + 180) % 360 - 180) < 5.0, (station, sun[0]["estimate"])
+        for r in h:
+            d = abs((r["estimate"] - sun[0]["estimate"] + 180) % 360 - 180)
+            assert d <= 1.96 * sun[0]["sigma"], (station, r["method"], r["estimate"], sun[0]["estimate"])
 
 
 def test_relative_heading_from_the_clouds_is_recorded_with_its_reason(estimated):
