@@ -317,13 +317,13 @@ class ObsWind(StrictModel):
 
 
 class ObsMount(StrictModel):
-    """The nominal mount: all five angles, or no ``mount`` at all (unknown)."""
+    """The nominal mount: its heading with sigma (tilt default level +- 1 deg), or no ``mount`` (unknown)."""
 
     heading_deg: float = Field(ge=-360.0, le=360.0)
     heading_sigma_deg: float = Field(ge=0.0, le=180.0)
-    tilt_deg: float = Field(ge=0.0, le=90.0)
-    tilt_azimuth_deg: float = Field(ge=-360.0, le=360.0)
-    tilt_sigma_deg: float = Field(ge=0.0, le=90.0)
+    tilt_deg: float = Field(0.0, ge=0.0, le=90.0)
+    tilt_azimuth_deg: float = Field(0.0, ge=-360.0, le=360.0)
+    tilt_sigma_deg: float = Field(1.0, ge=0.0, le=90.0)
 
 
 class ObsCamera(StrictModel):

@@ -85,6 +85,8 @@ def build_parser() -> argparse.ArgumentParser:
     e.add_argument("--zenith-max", type=float, help="horizon cut for cloud fraction and clouds [deg]")
     e.add_argument("--no-partner-heading", action="store_true",
                    help="keep compass headings instead of taking them from a partner station")
+    e.add_argument("--pair-heading", action="store_true",
+                   help="join two stations' sun headings with their relative heading from the same clouds")
     e.add_argument("--no-progress", action="store_true", help="no progress bar")
 
     rp = sub.add_parser("report", help="field report of an estimated directory: masks, cameras, clouds, map")

@@ -202,7 +202,7 @@ class ThesisCalibration:
     def zenith_azimuth_maps(self, corrected: bool = False):
         """Zenith-angle and azimuth maps (H, W) the thesis's way [rad]; NaN outside the crop."""
         cam = self.corrected_camera if corrected else self.camera
-        zen, az = cam.zenith_azimuth_maps()
+        zen, az = (m.copy() for m in cam.zenith_azimuth_maps())  # the camera's maps are shared, read-only
         inside = self.in_crop(cam.lens.pixel_grid())
         zen[~inside] = np.nan
         az[~inside] = np.nan

@@ -656,12 +656,12 @@ def run_pair_heading(ctx: Context) -> None:
     :func:`joint_pair_headings` (the
     station's calibration records keep their method, the heading's diagnostics say
     ``sun+pair`` and hold the fit; the sun-only headings stay as ``<m>+sun_only``; a failed
-    fit is a failed ``<m>+pair`` record and the sun headings stay). ``auto`` only, with
-    ``partner_heading`` on. The cross-station correlation of the two headings is not carried
+    fit is a failed ``<m>+pair`` record and the sun headings stay). ``auto`` only, with the
+    ``pair_heading`` option on (off by default, see :class:`~allsky_core.pipeline.context.EstimateOptions`). The cross-station correlation of the two headings is not carried
     into the downstream sigmas (each station's covariance is used alone), which overstates the
     relative heading's error there: conservative.
     """
-    if ctx.options.method != "auto" or not ctx.options.partner_heading:
+    if ctx.options.method != "auto" or not ctx.options.pair_heading:
         return
     sun = [s for s in ctx.obs.stations if s.name in ctx.calibrations
            and _heading_source(ctx.calibrations[s.name]).startswith("sun")]

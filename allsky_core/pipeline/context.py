@@ -79,6 +79,13 @@ class EstimateOptions:
     partner_heading : bool
         Let a station whose heading fell back on the compass take it from a partner station with
         a sun heading (``auto`` only; :func:`run_partner_heading`); False keeps the compass.
+    pair_heading : bool
+        Where two stations both have a sun heading, join them with the partner fit's relative
+        heading (:func:`~allsky_core.pipeline.calibrate.run_pair_heading`). Off by default: on
+        the reference renders (mounts exactly level, so the sun headings are ten times better
+        than their sigma) it moves the headings from 0.09 to 0.18 deg, and on the real WAHRSIS
+        pair its relative headings on the med and high frames disagree by 6 of their sigmas,
+        so its sigma is not yet one a user can trust.
     """
 
     method: str = "auto"
@@ -89,6 +96,7 @@ class EstimateOptions:
     sun_exclusion_location_deg: float = 0.0
     location_split: str = "watershed"
     partner_heading: bool = True
+    pair_heading: bool = False
 
     def __post_init__(self):
         if self.method not in METHOD_PRESETS:
@@ -97,8 +105,9 @@ class EstimateOptions:
 
         if self.location_split not in SPLIT_METHODS:
             raise InputError(f"location_split: expected one of {SPLIT_METHODS}, got {self.location_split!r}")
-        if not isinstance(self.partner_heading, (bool, np.bool_)):
-            raise InputError(f"partner_heading: expected true or false, got {self.partner_heading!r}")
+        for name in ("partner_heading", "pair_heading"):
+            if not isinstance(getattr(self, name), (bool, np.bool_)):
+                raise InputError(f"{name}: expected true or false, got {getattr(self, name)!r}")
         if not 0 < self.zenith_max_deg <= 90:
             raise InputError(f"zenith_max_deg: expected 0 < value <= 90 deg, got {self.zenith_max_deg!r}")
         for name in ("sun_exclusion_deg", "sun_exclusion_location_deg"):

@@ -422,6 +422,9 @@ def load_station(station_dir: Path) -> StationObservation:
 #: Keys of an observation's ``mount`` [deg].
 MOUNT_KEYS = ("heading_deg", "heading_sigma_deg", "tilt_deg", "tilt_azimuth_deg", "tilt_sigma_deg")
 
+#: A mount that gives only its heading is taken as levelled to the thesis's +-1 deg [deg].
+MOUNT_DEFAULTS = {"tilt_deg": 0.0, "tilt_azimuth_deg": 0.0, "tilt_sigma_deg": 1.0}
+
 
 def _mount(mount, path: Path) -> dict | None:
     if mount is None:
@@ -430,6 +433,9 @@ def _mount(mount, path: Path) -> dict | None:
         raise InputError(f"{path}: mount must be an object with {list(MOUNT_KEYS)} or null, got {mount!r}")
     out = {}
     for key in MOUNT_KEYS:
+        if key in MOUNT_DEFAULTS and key not in mount:
+            out[key] = MOUNT_DEFAULTS[key]
+            continue
         try:
             v = float(mount[key])
         except (KeyError, TypeError, ValueError):

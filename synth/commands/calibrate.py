@@ -26,7 +26,7 @@ import pathlib
 
 import numpy as np
 
-from allsky_core.errors import InputError
+from allsky_core.errors import AllskyError, InputError
 
 
 #: Smallest angle the sun must move over the frames for a sun-track calibration [deg].
@@ -178,7 +178,7 @@ def run(args) -> int:
     for sdir in stations:
         try:
             cal = calibrate_station(sdir, method)
-        except InputError as exc:
+        except AllskyError as exc:
             raise type(exc)(f"{sdir.name}: {exc}; no calibration was written") from exc
         except Exception as exc:
             raise InputError(f"{sdir}: calibration failed ({type(exc).__name__}: {exc}); "

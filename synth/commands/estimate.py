@@ -22,7 +22,8 @@ EXIT_PARTIAL = 3
 
 def options_from_args(args) -> EstimateOptions:
     """The pipeline's options from the command line (unset flags keep the defaults)."""
-    kw = {"method": args.method, "partner_heading": not args.no_partner_heading}
+    kw = {"method": args.method, "partner_heading": not args.no_partner_heading,
+          "pair_heading": bool(getattr(args, "pair_heading", False))}
     if args.segmentation:
         kw["segmentation"] = args.segmentation
     if args.zenith_max is not None:

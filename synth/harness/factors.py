@@ -226,9 +226,12 @@ FACTORS = {f.name: f for f in (
            "rounding of every cloud's lower edge: 1 undercut, 0.5 the generator's default, 0 sides at right "
            "angles to the flat base (clouds.base_rounding) [-]"),
     Factor("method", "estimate", None, "estimator preset: 'auto' (our calibration) or 'thesis'"),
-    Factor("segmentation", "estimate", None, "cloud segmentation method (clear_sky_fit, hyta, rbr, hsv_thesis)"),
+    Factor("segmentation", "estimate", None,
+           "cloud segmentation method (clear_sky_colour, clear_sky_fit, hyta, rbr, hsv_thesis)"),
     Factor("partner_heading", "estimate", None,
            "a station without the sun takes its heading from a partner's view (true) or keeps the compass (false)"),
+    Factor("pair_heading", "estimate", None,
+           "two stations with sun headings join them with their relative heading from the same clouds (true/false)"),
 )}
 
 

@@ -74,7 +74,7 @@ FINGERPRINT_ENV = "ALLSKY_STUDY_FINGERPRINT"
 _TOP_KEYS = {"name", "description", "scene", "render", "fixed", "estimate", "factors", "profiles", "report"}
 _RENDER_KEYS = {"size", "spp", "seed", "max_depth", "representation"}
 _ESTIMATE_KEYS = {"method", "segmentation", "zenith_max_deg", "compare_segmentations", "sun_exclusion_deg",
-                  "sun_exclusion_location_deg", "partner_heading"}
+                  "sun_exclusion_location_deg", "partner_heading", "pair_heading"}
 
 
 @dataclasses.dataclass(frozen=True)
@@ -364,7 +364,7 @@ def _short(v) -> str:
 _ABBREV = {"projection": "", "cloud_base_m": "z", "baseline_m": "b", "heading_deg": "h", "tilt_deg": "t",
            "seed": "s", "fov_deg": "fov", "noise": "n", "size": "px", "method": "", "segmentation": "",
            "spp": "spp", "tilt_azimuth_deg": "ta", "representation": "", "tilt_stations": "ts",
-           "partner_heading": "ph"}
+           "partner_heading": "ph", "pair_heading": "pair"}
 
 
 def case_scene(spec: StudySpec, values: dict) -> dict:

@@ -36,7 +36,8 @@ def test_labels_are_sane():
         assert min(n.values()) >= 300, (st, n)
         assert circ.sum() >= 300 and (codes[circ] == R.SKY).all()
         zen, _ = R.camera(st).zenith_azimuth_maps()
-        assert np.isfinite(zen[codes > 0]).all(), "labels inside the image circle"
+        # sky and cloud lie inside the lens's 90 deg circle; obstacles (housing, walls) may reach the rim
+        assert np.isfinite(zen[(codes == R.SKY) | (codes == R.CLOUD)]).all(), "sky and cloud labels inside the circle"
 
 
 def test_every_real_method_is_registered():

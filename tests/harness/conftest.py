@@ -5,8 +5,7 @@ import pytest
 
 sys.path.insert(0, str(Path(__file__).parent))
 
-REPO = Path(__file__).resolve().parents[2]
-PY = str(REPO / ".venv" / "bin" / "python") if (REPO / ".venv" / "bin" / "python").exists() else sys.executable
+from harness_env import PY, REPO  # noqa: E402,F401 (re-exported)
 
 
 @pytest.fixture

@@ -98,7 +98,7 @@ def test_estimate_rejects_non_observation():
 def test_estimate_pipeline_does_not_import_the_truth_reader():
     import subprocess
 
-    from conftest import PY, REPO
+    from harness_env import PY, REPO
 
     code = ("import sys, allsky_core.pipeline.estimate, allsky_core.pipeline.observation; "
             "print('synth.harness.truth' in sys.modules, 'synth.harness.score' in sys.modules)")

@@ -9,7 +9,7 @@ import time
 import pandas as pd
 import pytest
 
-from conftest import PY, REPO
+from harness_env import PY, REPO
 from synth.harness.study import expand_cases, load_study
 
 STUDY = """

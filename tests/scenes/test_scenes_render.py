@@ -59,11 +59,16 @@ def test_directory_layout(pair_dir):
 
 def test_observation_holds_no_truth(pair_dir):
     obs = json.loads((pair_dir / "A" / "observation.json").read_text())
-    assert set(obs) == {"format", "scene", "station", "position", "lens", "wind", "frames"}
+    assert set(obs) == {"format", "scene", "station", "position", "lens", "wind", "frames", "mount"}
     assert obs["format"] == "allsky-observation/1"
     assert set(obs["lens"]) == {"projection", "fov_deg", "width", "height"}
     assert set(obs["position"]) == {"latitude_deg", "longitude_deg", "altitude_m"}
     assert set(obs["frames"][0]) == {"utc", "image", "radiance"}
+    # The mount is the field team's nominal one (the scene's nominal_mount: north-up +- 1 deg,
+    # level +- 1 deg by default), never the true camera's.
+    assert obs["mount"] == {"heading_deg": 0.0, "heading_sigma_deg": 1.0, "tilt_deg": 0.0,
+                            "tilt_azimuth_deg": 0.0, "tilt_sigma_deg": 1.0}
+    obs = {k: v for k, v in obs.items() if k != "mount"}
     text = json.dumps(obs)
     for word in ("f_px", "cx", "heading", "tilt", "cloud", "sun", "truth", "base_altitude"):
         assert word not in text
