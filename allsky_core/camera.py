@@ -24,6 +24,18 @@ PIXEL_MAP_CACHE_SIZE = 4
 _MAP_CACHE: collections.OrderedDict = collections.OrderedDict()
 _MAP_LOCK = threading.Lock()
 
+#: Largest total size of the pixel-direction maps :meth:`Camera.unproject` keeps for the shared
+#: pixel grid (24 bytes per pixel and camera: 48 MB for a 1728 x 1152 working image) [bytes].
+DIRECTION_CACHE_BYTES = 640 * 2**20
+_DIR_CACHE: collections.OrderedDict = collections.OrderedDict()
+
+
+def clear_pixel_caches() -> None:
+    """Forget every camera's cached pixel maps (zenith/azimuth and directions)."""
+    with _MAP_LOCK:
+        _MAP_CACHE.clear()
+        _DIR_CACHE.clear()
+
 
 def enu_from_zenith_azimuth(zenith_rad, azimuth_rad):
     """Unit ENU vectors for zenith angles and azimuths (clockwise from north) [-]."""
@@ -122,9 +134,34 @@ class Camera:
         return self.lens.project(cam)
 
     def unproject(self, pixels):
-        """Unit ENU directions of pixels, and a validity mask; see :meth:`Lens.unproject`."""
+        """Unit ENU directions of pixels, and a validity mask; see :meth:`Lens.unproject`.
+
+        For the lens's shared pixel grid (:meth:`Lens.pixel_grid`, recognised by identity) the
+        directions of every pixel are kept per camera (by value, like :meth:`zenith_azimuth_maps`,
+        within :data:`DIRECTION_CACHE_BYTES`) and returned read-only, so the many stages that
+        need them compute them once.
+        """
+        from allsky_core.lens import is_pixel_grid  # noqa: PLC0415
+
+        grid = is_pixel_grid(pixels, self.lens.width, self.lens.height)
+        if grid:
+            with _MAP_LOCK:
+                hit = _DIR_CACHE.get(self)
+                if hit is not None:
+                    _DIR_CACHE.move_to_end(self)
+                    return hit
         cam, valid = self.lens.unproject(pixels)
-        return cam @ self.mount.rotation.T, valid
+        d = cam @ self.mount.rotation.T
+        del cam
+        if grid and d.nbytes <= DIRECTION_CACHE_BYTES:
+            d.flags.writeable = False
+            valid.flags.writeable = False
+            with _MAP_LOCK:
+                _DIR_CACHE[self] = (d, valid)
+                _DIR_CACHE.move_to_end(self)
+                while len(_DIR_CACHE) > 1 and sum(v[0].nbytes for v in _DIR_CACHE.values()) > DIRECTION_CACHE_BYTES:
+                    _DIR_CACHE.popitem(last=False)
+        return d, valid
 
     def project_zenith_azimuth(self, zenith_rad, azimuth_rad):
         """Pixels of directions given by zenith angle and azimuth [rad]."""
@@ -146,6 +183,7 @@ class Camera:
         d, valid = self.unproject(self.lens.pixel_grid())
         zen, az = zenith_azimuth_from_enu(d)
         del d
+        valid = valid.copy()
         zen[~valid] = np.nan
         az[~valid] = np.nan
         zen.flags.writeable = False

@@ -14,8 +14,10 @@ method for conventional, wide-angle, and fish-eye lenses. IEEE TPAMI 28(8),
 
 from __future__ import annotations
 
+import collections
 import dataclasses
 import math
+import threading
 from typing import Sequence
 
 import numpy as np
@@ -138,6 +140,42 @@ def theta_from_radius(projection: str, r_px, f_px: float, k: Sequence[float] = (
                     break
             return t
     raise InputError(f"unknown projection {projection!r}; expected one of {PROJECTIONS}")
+
+
+#: Image sizes whose pixel grids :func:`pixel_grid` keeps [-].
+PIXEL_GRID_CACHE_SIZE = 4
+_GRIDS: "collections.OrderedDict" = collections.OrderedDict()
+_GRID_LOCK = threading.Lock()
+
+
+def pixel_grid(width: int, height: int) -> np.ndarray:
+    """(u, v) of every pixel centre of a ``width`` x ``height`` image, shape (H, W, 2), read-only [px].
+
+    The last :data:`PIXEL_GRID_CACHE_SIZE` sizes are kept, so that every caller of one size gets
+    the same array (which :meth:`allsky_core.camera.Camera.unproject` recognises by identity).
+    """
+    key = (int(width), int(height))
+    with _GRID_LOCK:
+        g = _GRIDS.get(key)
+        if g is not None:
+            _GRIDS.move_to_end(key)
+            return g
+    g = np.empty((key[1], key[0], 2), float)
+    g[..., 0] = np.arange(key[0], dtype=float)[None, :]
+    g[..., 1] = np.arange(key[1], dtype=float)[:, None]
+    g.flags.writeable = False
+    with _GRID_LOCK:
+        g = _GRIDS.setdefault(key, g)
+        _GRIDS.move_to_end(key)
+        while len(_GRIDS) > PIXEL_GRID_CACHE_SIZE:
+            _GRIDS.popitem(last=False)
+    return g
+
+
+def is_pixel_grid(pixels, width: int, height: int) -> bool:
+    """True when ``pixels`` is the shared grid of :func:`pixel_grid` for this size (by identity)."""
+    with _GRID_LOCK:
+        return _GRIDS.get((int(width), int(height))) is pixels
 
 
 def _check_polynomial(k, theta_max_rad):
@@ -304,16 +342,23 @@ class Lens:
         d = np.asarray(directions_cam, dtype=float)
         if d.shape[-1] != 3:
             raise InputError(f"directions_cam: expected shape (..., 3), got {d.shape}")
-        n = np.linalg.norm(d, axis=-1)
+        x, y, zc = d[..., 0], d[..., 1], d[..., 2]
+        rho = np.hypot(x, y)
+        n = np.hypot(rho, zc)
         with np.errstate(invalid="ignore", divide="ignore"):
-            z = np.clip(d[..., 2] / n, -1.0, 1.0)
-            theta = np.arccos(z)
-            psi = np.arctan2(d[..., 1], d[..., 0])
+            theta = np.arccos(np.clip(zc / n, -1.0, 1.0))
             valid = np.isfinite(theta) & (n > 0) & (theta <= self.theta_max_rad + 1e-12)
             r = self.radius(np.where(valid, theta, 0.0))
-        u = self.cx + r * np.cos(psi)
-        v = self.cy + r * np.sin(psi)
-        pix = np.stack([u, v], axis=-1)
+            # cos(psi), sin(psi) of psi = arctan2(y, x), without the trigonometry
+            on_axis = rho == 0
+            scale = np.where(on_axis, 0.0, r / np.where(on_axis, 1.0, rho))
+        pix = np.empty(d.shape[:-1] + (2,), float)
+        np.multiply(x, scale, out=pix[..., 0])
+        pix[..., 0] += self.cx
+        np.multiply(y, scale, out=pix[..., 1])
+        pix[..., 1] += self.cy
+        if np.any(on_axis):  # psi = arctan2(0, 0) = 0 there
+            pix[on_axis, 0] += r[on_axis]
         pix[~valid] = np.nan
         return pix, valid
 
@@ -339,7 +384,7 @@ class Lens:
         dv = p[..., 1] - self.cy
         r = np.hypot(du, dv)
         theta = self.theta(r)
-        with np.errstate(invalid="ignore"):
+        with np.errstate(invalid="ignore", divide="ignore"):
             # r <= radius_px too: beyond the image circle the polynomial's Newton
             # iteration may not converge and land anywhere, even below theta_max.
             valid = (
@@ -348,16 +393,26 @@ class Lens:
                 & (theta <= self.theta_max_rad + 1e-9)
                 & (r <= self.radius_px * (1.0 + 1e-9))
             )
-        psi = np.arctan2(dv, du)
-        st = np.sin(theta)
-        d = np.stack([st * np.cos(psi), st * np.sin(psi), np.cos(theta)], axis=-1)
+            # sin(theta) (cos psi, sin psi) with cos psi = du / r, sin psi = dv / r (psi = 0 at r = 0)
+            at_centre = r == 0
+            st = np.sin(theta)
+            st /= np.where(at_centre, 1.0, r)
+            cos_t = np.cos(theta)
+        d = np.empty(p.shape[:-1] + (3,), float)
+        np.multiply(du, st, out=d[..., 0])
+        np.multiply(dv, st, out=d[..., 1])
+        d[..., 2] = cos_t
         d[~valid] = np.nan
         return d, valid
 
     def pixel_grid(self):
-        """(u, v) of every pixel centre, shape (H, W, 2) [px]."""
-        v, u = np.mgrid[0 : self.height, 0 : self.width].astype(float)
-        return np.stack([u, v], axis=-1)
+        """(u, v) of every pixel centre, shape (H, W, 2) [px].
+
+        The grid of each image size is made once and shared (read-only: copy it to modify);
+        :meth:`allsky_core.camera.Camera.unproject` recognises it and returns the camera's
+        cached pixel directions.
+        """
+        return pixel_grid(self.width, self.height)
 
     # -- serialisation ------------------------------------------------------------
     def to_dict(self) -> dict:

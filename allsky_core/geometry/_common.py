@@ -7,7 +7,9 @@ station, altitude above sea level, pixel (u, v) = (column, row).
 
 from __future__ import annotations
 
+import collections
 import math
+import threading
 from typing import Mapping, Sequence
 
 import cv2
@@ -167,12 +169,48 @@ def to_gray_u8(image) -> np.ndarray:
     return img.reshape(img.shape[:2])
 
 
+#: Masks :func:`view_mask` and :func:`sun_exclusion` keep (one byte per pixel each) [-].
+MASK_CACHE_SIZE = 16
+_MASKS: "collections.OrderedDict" = collections.OrderedDict()
+_MASK_LOCK = threading.Lock()
+
+
+def _cached_mask(key, make) -> np.ndarray:
+    """A copy of the mask cached under ``key`` (a camera by value plus parameters), made by ``make()``."""
+    try:
+        hash(key)
+    except TypeError:  # a camera type that is not a value: nothing to share
+        return make()
+    with _MASK_LOCK:
+        m = _MASKS.get(key)
+        if m is not None:
+            _MASKS.move_to_end(key)
+            return m.copy()
+    m = make()
+    with _MASK_LOCK:
+        _MASKS[key] = m
+        while len(_MASKS) > MASK_CACHE_SIZE:
+            _MASKS.popitem(last=False)
+    return m.copy()
+
+
+def _camera_key(camera):
+    return getattr(camera, "camera", camera)
+
+
 def view_mask(camera: Camera, max_zenith_deg: float | None = None) -> np.ndarray:
-    """Pixels inside the image circle and above the horizon (or ``max_zenith_deg``)."""
-    zen, _ = camera.zenith_azimuth_maps()
+    """Pixels inside the image circle and above the horizon (or ``max_zenith_deg``).
+
+    Kept per camera and limit (the result is a fresh copy each call)."""
+    cam = _camera_key(camera)
     lim = 89.5 if max_zenith_deg is None else float(max_zenith_deg)
-    with np.errstate(invalid="ignore"):
-        return np.isfinite(zen) & (np.degrees(zen) < lim)
+
+    def make():
+        zen, _ = cam.zenith_azimuth_maps()
+        with np.errstate(invalid="ignore"):
+            return np.isfinite(zen) & (np.degrees(zen) < lim)
+
+    return _cached_mask(("view", cam, lim), make)
 
 
 def sun_exclusion(camera: Camera, utc, position, radius_deg: float) -> np.ndarray:
@@ -182,10 +220,15 @@ def sun_exclusion(camera: Camera, utc, position, radius_deg: float) -> np.ndarra
     from allsky_core.cloudiness.masks import angular_distance_map, sun_position
 
     lat, lon, alt = as_position(position)
-    zen, az = sun_position(utc, lat, lon, alt)
-    ang = angular_distance_map(camera, zen, az)
-    with np.errstate(invalid="ignore"):
-        return ang <= math.radians(radius_deg)
+    cam = _camera_key(camera)
+
+    def make():
+        zen, az = sun_position(utc, lat, lon, alt)
+        ang = angular_distance_map(cam, zen, az)
+        with np.errstate(invalid="ignore"):
+            return ang <= math.radians(radius_deg)
+
+    return _cached_mask(("sun", cam, str(utc), float(lat), float(lon), float(alt), float(radius_deg)), make)
 
 
 def cloud_mask(image, camera: Camera, method: str = DEFAULT_SEGMENTATION, max_zenith_deg: float | None = None,
