@@ -117,12 +117,11 @@ def segment_clear_sky_fit(
     ok = valid & np.isfinite(rbr) & np.isfinite(zen)
     if gamma is not None:
         ok &= np.isfinite(gamma)
-    a = _design(zen, gamma)
-    n_par = a.shape[-1]
+    n_par = 4 if gamma is None else 7
     if ok.sum() < 4 * n_par:
         raise InputError(f"valid_mask: the clear-sky fit needs at least {4 * n_par} usable pixels, got {int(ok.sum())}")
     r = rbr[ok]
-    x = a[ok]
+    x = _design(zen[ok], None if gamma is None else gamma[ok])  # the fitted pixels only
     w = r <= np.percentile(r, seed_percentile)
     sigma = float("nan")
     for _ in range(int(iterations)):

@@ -70,6 +70,11 @@ class EstimateOptions:
     partner_heading : bool
         Let a station whose heading fell back on the compass take it from a partner station with
         a sun heading (``auto`` only; :func:`run_partner_heading`); False keeps the compass.
+    working_resolution : str or int
+        ``"auto"`` (default): full-size sensors are processed binned by the factor that
+        :func:`allsky_core.pipeline.working.working_scale` picks from the lens and the baseline
+        (renders up to 1024 px keep every pixel); ``"full"``: every pixel; an integer: that
+        binning factor. Outputs are in full-size pixels (:mod:`allsky_core.pipeline.working`).
     """
 
     method: str = "auto"
@@ -80,8 +85,15 @@ class EstimateOptions:
     sun_exclusion_location_deg: float = 0.0
     location_split: str = "watershed"
     partner_heading: bool = True
+    working_resolution: object = "auto"
 
     def __post_init__(self):
+        wr = self.working_resolution
+        if isinstance(wr, str) and wr.strip().isdigit():
+            wr = int(wr)
+        if not (wr in ("auto", "full") or (isinstance(wr, (int, np.integer)) and not isinstance(wr, bool) and wr >= 1)):
+            raise InputError(f"working_resolution: expected 'auto', 'full' or a binning factor >= 1, got {wr!r}")
+        object.__setattr__(self, "working_resolution", int(wr) if not isinstance(wr, str) else wr)
         if self.method not in METHOD_PRESETS:
             raise InputError(f"method: unknown estimator preset {self.method!r}; expected one of {METHOD_PRESETS}")
         from allsky_core.geometry._common import SPLIT_METHODS  # noqa: PLC0415

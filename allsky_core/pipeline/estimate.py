@@ -105,8 +105,20 @@ def estimate_scene(obs: SceneObservation, options: EstimateOptions | None = None
     unknown = sorted(set(given) - {s.name for s in obs.stations})
     if unknown:
         raise InputError(f"calibrations: no station named {unknown} in scene {obs.scene!r}")
-    ctx = Context(obs=obs, options=options, positions_enu_m=obs.positions_enu_m(), given_calibrations=given)
+    from allsky_core.pipeline import working  # noqa: PLC0415
+
     t0 = time.perf_counter()
+    positions = obs.positions_enu_m()
+    full_obs = obs
+    scales = working.choose_scales(obs, options.working_resolution, positions)
+    obs, view = working.working_observation(full_obs, scales)
+    for name, cal in list(given.items()):
+        h, w = view.working_shapes[name]
+        given[name] = working.scale_calibration(cal, scales[name], w, h)
+    t_bin = time.perf_counter() - t0
+    ctx = Context(obs=obs, options=options, positions_enu_m=positions, given_calibrations=given)
+    if view.binned:
+        ctx.timing_s["working_resolution/bin"] = t_bin
     with FrameMasks() as fm:
         ctx.frame_masks = fm
         for i, (name, fn) in enumerate(PIPELINE):
@@ -115,8 +127,17 @@ def estimate_scene(obs: SceneObservation, options: EstimateOptions | None = None
             fn(ctx)
     if progress is not None:
         progress("done", len(PIPELINE), len(PIPELINE))
+    if view.binned:
+        working.map_records_to_full(ctx.records, scales)
     if artifacts is not None:
-        artifacts.update(calibrations=dict(ctx.calibrations), cloudiness=dict(ctx.cloudiness))
+        cals = {}
+        for name, cal in ctx.calibrations.items():
+            h, w = view.full_shapes[name]
+            cals[name] = working.scale_calibration(cal, 1.0 / scales[name], w, h) if scales[name] > 1 else cal
+        artifacts.update(calibrations=cals, cloudiness=dict(ctx.cloudiness), working=view,
+                         working_calibrations=dict(ctx.calibrations), cloud_masks=dict(ctx.cloud_masks))
+    obs = full_obs
+    doc_extra = {"working_resolution": view.to_dict({s.name: s.lens_spec for s in obs.stations})} if view.binned else {}
     return {
         "format": ESTIMATES_FORMAT,
         "scene": obs.scene,
@@ -128,6 +149,7 @@ def estimate_scene(obs: SceneObservation, options: EstimateOptions | None = None
         },
         "options": dataclasses.asdict(options),
         "records": ctx.records,
+        **doc_extra,
         "timing_s": {"total": time.perf_counter() - t0, **ctx.timing_s},
     }
 
