@@ -342,23 +342,19 @@ class Lens:
         d = np.asarray(directions_cam, dtype=float)
         if d.shape[-1] != 3:
             raise InputError(f"directions_cam: expected shape (..., 3), got {d.shape}")
-        x, y, zc = d[..., 0], d[..., 1], d[..., 2]
-        rho = np.hypot(x, y)
-        n = np.hypot(rho, zc)
+        n = np.linalg.norm(d, axis=-1)
         with np.errstate(invalid="ignore", divide="ignore"):
-            theta = np.arccos(np.clip(zc / n, -1.0, 1.0))
+            z = np.clip(d[..., 2] / n, -1.0, 1.0)
+            theta = np.arccos(z)
+            psi = np.arctan2(d[..., 1], d[..., 0])
             valid = np.isfinite(theta) & (n > 0) & (theta <= self.theta_max_rad + 1e-12)
             r = self.radius(np.where(valid, theta, 0.0))
-            # cos(psi), sin(psi) of psi = arctan2(y, x), without the trigonometry
-            on_axis = rho == 0
-            scale = np.where(on_axis, 0.0, r / np.where(on_axis, 1.0, rho))
-        pix = np.empty(d.shape[:-1] + (2,), float)
-        np.multiply(x, scale, out=pix[..., 0])
+        del z, theta, n
+        pix = np.empty(d.shape[:-1] + (2,), float)  # filled in place: no stacked temporaries
+        np.multiply(r, np.cos(psi), out=pix[..., 0])
         pix[..., 0] += self.cx
-        np.multiply(y, scale, out=pix[..., 1])
+        np.multiply(r, np.sin(psi), out=pix[..., 1])
         pix[..., 1] += self.cy
-        if np.any(on_axis):  # psi = arctan2(0, 0) = 0 there
-            pix[on_axis, 0] += r[on_axis]
         pix[~valid] = np.nan
         return pix, valid
 
@@ -393,15 +389,12 @@ class Lens:
                 & (theta <= self.theta_max_rad + 1e-9)
                 & (r <= self.radius_px * (1.0 + 1e-9))
             )
-            # sin(theta) (cos psi, sin psi) with cos psi = du / r, sin psi = dv / r (psi = 0 at r = 0)
-            at_centre = r == 0
-            st = np.sin(theta)
-            st /= np.where(at_centre, 1.0, r)
-            cos_t = np.cos(theta)
-        d = np.empty(p.shape[:-1] + (3,), float)
-        np.multiply(du, st, out=d[..., 0])
-        np.multiply(dv, st, out=d[..., 1])
-        d[..., 2] = cos_t
+        psi = np.arctan2(dv, du)
+        st = np.sin(theta)
+        d = np.empty(p.shape[:-1] + (3,), float)  # filled in place: no stacked temporaries
+        np.multiply(st, np.cos(psi), out=d[..., 0])
+        np.multiply(st, np.sin(psi), out=d[..., 1])
+        np.cos(theta, out=d[..., 2])
         d[~valid] = np.nan
         return d, valid
 

@@ -68,6 +68,17 @@ def build_parser() -> argparse.ArgumentParser:
     e.add_argument("--no-partner-heading", action="store_true",
                    help="keep compass headings instead of taking them from a partner station")
     e.add_argument("--no-progress", action="store_true", help="no progress bar")
+    e.add_argument("--working-resolution", default="auto",
+                   help="'auto' (default): full-size sensors binned by the factor the lens and baseline allow; "
+                        "'full': every pixel; or a binning factor")
+    ser = e.add_mutually_exclusive_group()
+    ser.add_argument("--series", dest="series", action="store_const", const=True, default=None,
+                     help="one pipeline run per frame time, to DIR/estimates/<utc>.json (default: when the "
+                          "stations hold 3+ frames, or 2 frames too far apart for the wind method)")
+    ser.add_argument("--single", dest="series", action="store_const", const=False,
+                     help="one pipeline run on all frames, to DIR/estimates.json")
+    e.add_argument("--workers", type=int, default=1, help="series: local Dask worker processes (0: this process)")
+    e.add_argument("--scheduler", help="series: address of an existing Dask scheduler (instead of --workers)")
 
     s = sub.add_parser("score", help="score DIR/estimates.json against DIR/*/truth")
     s.add_argument("dir")

@@ -343,8 +343,12 @@ def _finite(d: dict, key: str, path: Path) -> float:
     return v
 
 
-def load_station(station_dir: Path) -> StationObservation:
+def load_station(station_dir: Path, frames=None) -> StationObservation:
     """Read one ``<station>/observation.json`` and its images.
+
+    ``frames``: indices into the file's frame list to load (a time series reads a few at a
+    time, :mod:`allsky_core.pipeline.series`); they become frames ``0, 1, ...`` in that order.
+    None (default) loads every frame.
 
     Raises
     ------
@@ -371,14 +375,20 @@ def load_station(station_dir: Path) -> StationObservation:
             raise InputError(f"{path}: lens.{key} missing (nominal lens specification)")
     if not doc["frames"]:
         raise InputError(f"{path}: frames is empty; expected at least one image")
+    wanted = range(len(doc["frames"])) if frames is None else [int(i) for i in frames]
+    for i in wanted:
+        if not 0 <= i < len(doc["frames"]):
+            raise InputError(f"{path}: no frame {i}; the file has {len(doc['frames'])} frames")
+    selected = frames
     frames = []
-    for i, fr in enumerate(doc["frames"]):
+    for j, i in enumerate(wanted):
+        fr = doc["frames"][i]
         if not isinstance(fr, dict) or "image" not in fr or "utc" not in fr:
             raise InputError(f"{path}: frames[{i}] needs 'utc' and 'image'")
         name, file = _image_path(fr["image"], f"frames[{i}].image", path, station_dir)
         img = read_image_uint8(file)
         frames.append(FrameObservation(
-            i, str(fr["utc"]), name, img,
+            j if selected is not None else i, str(fr["utc"]), name, img,
             exposure_s=_optional_seconds(fr, "exposure_s", f"frames[{i}]", path),
             brackets=_brackets(fr.get("brackets"), i, path, station_dir),
             local_time=None if fr.get("local_time") is None else str(fr["local_time"]),
@@ -476,13 +486,16 @@ def station_dirs(scene_dir: Path) -> list:
     )
 
 
-def load_observation(scene_dir) -> SceneObservation:
+def load_observation(scene_dir, frames: dict | None = None) -> SceneObservation:
     """Build the :class:`SceneObservation` of a render directory.
 
     Parameters
     ----------
     scene_dir : path
         Render directory with ``<station>/observation.json`` files (``docs/formats.md``).
+    frames : dict, optional
+        Station folder name -> frame indices to load (see :func:`load_station`); stations not
+        named are left out. None loads every station and frame.
 
     Raises
     ------
@@ -495,7 +508,11 @@ def load_observation(scene_dir) -> SceneObservation:
             f"{scene_dir}: no station observations found; expected <station>/observation.json "
             "(render a scene first with `allsky render`)"
         )
-    stations = tuple(load_station(d) for d in dirs)
+    if frames is not None:
+        dirs = [d for d in dirs if d.name in frames]
+        if not dirs:
+            raise NoObservationError(f"{scene_dir}: none of the stations {sorted(frames)} has an observation.json")
+    stations = tuple(load_station(d, None if frames is None else frames[d.name]) for d in dirs)
     names = [s.name for s in stations]
     if len(set(names)) != len(names):
         raise InputError(f"{scene_dir}: duplicate station names {names}")

@@ -16,6 +16,8 @@ def options_from_args(args) -> EstimateOptions:
         kw["segmentation"] = args.segmentation
     if args.zenith_max is not None:
         kw["zenith_max_deg"] = args.zenith_max
+    if getattr(args, "working_resolution", None) is not None:
+        kw["working_resolution"] = args.working_resolution
     return EstimateOptions(**kw)
 
 
@@ -36,8 +38,28 @@ def _progress_bar(enabled: bool):
     return progress, bar
 
 
+def run_series(args, options) -> int:
+    """``allsky estimate DIR --series``: one pipeline run per frame time (:mod:`allsky_core.pipeline.series`)."""
+    from allsky_core.pipeline.series import estimate_series  # noqa: PLC0415
+
+    res = estimate_series(args.dir, options, calibration=args.calibration, workers=args.workers,
+                          scheduler=args.scheduler, progress=not args.no_progress)
+    print(f"{res.out_dir}/estimates: {res.n_frames} frame times, {res.n_skipped} already done, {res.n_done} "
+          f"estimated, {res.n_errors} errors in {res.wall_s:.1f} s; index {res.index_path}")
+    for utc, err in res.errors:
+        print(f"  error at {utc}: {err}")
+    return 1 if res.n_errors else 0
+
+
 def run(args) -> int:
     options = options_from_args(args)
+    series = getattr(args, "series", None)
+    if series is None:
+        from allsky_core.pipeline.series import is_series  # noqa: PLC0415
+
+        series = is_series(args.dir)
+    if series:
+        return run_series(args, options)
     progress, bar = _progress_bar(not args.no_progress)
     try:
         path = estimate_dir(args.dir, options, calibration=args.calibration, progress=progress)
