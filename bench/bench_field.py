@@ -1,0 +1,346 @@
+"""Field-scale speed: per-stage time and peak memory on the real pair, and a day of frames; prints figures.
+
+Parts (``python bench/bench_field.py [stages] [series] [--sizes 4,2,1] [--frames N] [--series-dir DIR]``):
+
+* ``stages``: the WAHRSIS pair (``/work/shared/real/wahrsis`` or ``$ALLSKY_WAHRSIS``) at 1/4, 1/2 and
+  full size (downscaled copies by pixel-area averaging, written as JPEG 95 to a temporary folder).
+  Per stage: read and Mertens-fuse the brackets, the pipeline's own read of the med exposures,
+  calibrate, mask (pixel maps, view and circumsolar masks), segment, each cloud-base method,
+  cloudiness, location, top: wall time and the peak RSS during the stage above the RSS at its
+  start (sampled every 2 ms), each size in a fresh process. The stages run at the pipeline's
+  working resolution (``allsky_core.pipeline.working``: the full-size pair is binned by 3; the
+  1/4 and 1/2 copies are not binned).
+* ``series``: a rendered two-station scene with ``times = [...]`` (``--series-dir``, rendered
+  beforehand with ``allsky render``; real sensor sizes would take hours to render on a 2-core
+  CPU): calibrations made once (each station's first frame) and written as
+  ``<station>/calibration.json``, then ``estimate_series`` with 1 and 2 local Dask workers:
+  frames per minute and the parallel efficiency T1 / (2 T2); then a run killed with SIGKILL once
+  a few frame times are written, and a rerun that must skip them and finish the rest.
+
+Everything is also printed as a ratio to a **floor** measured in the same run: reading both
+full-size med JPEGs plus one full-size ``cv2.remap`` per station (the least any full-size pass
+over the pair costs).
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import shutil
+import signal
+import subprocess
+import sys
+import tempfile
+import threading
+import time
+from pathlib import Path
+
+REPO = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(REPO))
+
+WAHRSIS = Path(os.environ.get("ALLSKY_WAHRSIS", "/work/shared/real/wahrsis"))
+CAMPAIGN = REPO / "scenes" / "campaigns" / "wahrsis.toml"
+PY = sys.executable
+
+
+class PeakRSS:
+    """Peak resident set size of this process while the block runs, above its RSS at the start [MB]."""
+
+    def __enter__(self):
+        self.start = self.peak = _rss_mb()
+        self._stop = threading.Event()
+        self._t = threading.Thread(target=self._run, daemon=True)
+        self._t.start()
+        self.t0 = time.perf_counter()
+        return self
+
+    def _run(self):
+        while not self._stop.wait(0.002):
+            self.peak = max(self.peak, _rss_mb())
+
+    def __exit__(self, *exc):
+        self.wall_s = time.perf_counter() - self.t0
+        self._stop.set()
+        self._t.join()
+        self.peak = max(self.peak, _rss_mb())
+        self.delta_mb = self.peak - self.start
+        return False
+
+
+def _rss_mb() -> float:
+    with open("/proc/self/statm") as fh:
+        return int(fh.read().split()[1]) * os.sysconf("SC_PAGE_SIZE") / 2**20
+
+
+# -- floor -----------------------------------------------------------------------------------------------------
+def floor_s(image_paths) -> float:
+    """Read the JPEGs and remap each once at full size (a small rotation about the centre) [s]."""
+    import cv2
+
+    from allsky_core.pipeline.observation import read_image_uint8
+
+    t0 = time.perf_counter()
+    for p in image_paths:
+        img = read_image_uint8(p)
+        h, w = img.shape[:2]
+        m = cv2.getRotationMatrix2D((w / 2, h / 2), 1.0, 1.0)
+        mx, my = _maps(w, h, m)
+        cv2.remap(img, mx, my, cv2.INTER_LINEAR)
+    return time.perf_counter() - t0
+
+
+def _maps(w, h, m):
+    import numpy as np
+
+    u = np.arange(w, dtype=np.float32)[None, :]
+    v = np.arange(h, dtype=np.float32)[:, None]
+    mx = (m[0, 0] * u + m[0, 1] * v + m[0, 2]).astype(np.float32)
+    my = (m[1, 0] * u + m[1, 1] * v + m[1, 2]).astype(np.float32)
+    return mx, my
+
+
+# -- the pair at a size -----------------------------------------------------------------------------------------
+def make_copy(factor: int, root: Path) -> Path:
+    """The pair's images downscaled by ``factor`` (pixel-area means, JPEG 95, EXIF kept) under ``root``."""
+    import cv2
+    from PIL import Image
+
+    if factor == 1:
+        return WAHRSIS
+    for st in ("wahrsis3", "wahrsis4"):
+        (root / st).mkdir(parents=True, exist_ok=True)
+        for p in sorted((WAHRSIS / st).glob("*.jpg")):
+            with Image.open(p) as im:
+                exif = im.info.get("exif")
+                arr = im.convert("RGB")
+                w, h = arr.size
+            import numpy as np
+
+            small = cv2.resize(np.asarray(arr), (w // factor, h // factor), interpolation=cv2.INTER_AREA)
+            Image.fromarray(small).save(root / st / p.name, quality=95, **({"exif": exif} if exif else {}))
+    return root
+
+
+def ingest(images: Path, out: Path) -> Path:
+    """``allsky ingest`` of the pair with ``fuse = "none"`` (the med exposure is the frame)."""
+    camp = out.parent / "wahrsis_none.toml"
+    camp.write_text(CAMPAIGN.read_text().replace('fuse = "mertens"', 'fuse = "none"'))
+    subprocess.run([PY, "-m", "synth.cli", "ingest", str(camp), "--images", str(images), "--out", str(out)],
+                   check=True, cwd=REPO, capture_output=True)
+    return out
+
+
+def stages_in_process(obs_dir: str) -> dict:
+    """Every stage of one pipeline run on ``obs_dir`` with its wall time and peak RSS (run in a fresh process)."""
+    from allsky_core.campaign.brackets import fuse_mertens
+    from allsky_core.geometry._common import segmented_view, view_mask
+    from allsky_core.pipeline import working
+    from allsky_core.pipeline.calibrate import run_calibration, run_partner_heading
+    from allsky_core.pipeline.cloudbase import (run_cloud_base_network, run_cloud_base_one_camera,
+                                                run_cloud_base_two_camera)
+    from allsky_core.pipeline.cloudtop import run_cloud_top
+    from allsky_core.pipeline.context import Context, EstimateOptions
+    from allsky_core.pipeline.location import run_location
+    from allsky_core.pipeline.masks import FrameMasks
+    from allsky_core.pipeline.observation import load_observation
+    from allsky_core.pipeline.segment import run_cloudiness, run_segmentation
+
+    out = {}
+    obs0 = load_observation(obs_dir)  # warm the imports; the timed read follows
+    with PeakRSS() as m:
+        for st in obs0.stations:
+            members = st.frames[0].load_brackets()
+            fuse_mertens([im for im, _ in members])
+            del members
+    out["read+fuse brackets"] = (m.wall_s, m.delta_mb)
+    del obs0
+    with PeakRSS() as m:
+        obs = load_observation(obs_dir)
+    out["read frames"] = (m.wall_s, m.delta_mb)
+    options = EstimateOptions()
+    with PeakRSS() as m:
+        pos = obs.positions_enu_m()
+        scales = working.choose_scales(obs, options.working_resolution, pos)
+        wobs, view = working.working_observation(obs, scales)
+    out["bin to working resolution"] = (m.wall_s, m.delta_mb)
+    ctx = Context(obs=wobs, options=options, positions_enu_m=pos)
+    steps = [("calibrate", [run_calibration, run_partner_heading]), ("mask", None),
+             ("segment", [run_segmentation]), ("cloud base two-camera", [run_cloud_base_two_camera]),
+             ("cloud base one-camera", [run_cloud_base_one_camera]), ("cloud base network", [run_cloud_base_network]),
+             ("cloudiness", [run_cloudiness]), ("location", [run_location]), ("top", [run_cloud_top])]
+    with FrameMasks() as fm:
+        ctx.frame_masks = fm
+        for name, fns in steps:
+            with PeakRSS() as m:
+                if fns is None:
+                    for st in wobs.stations:
+                        cal = ctx.calibrations.get(st.name)
+                        if cal is not None:
+                            kw = ctx.geo_kw(st)
+                            view_mask(cal.camera if hasattr(cal, "camera") else cal, options.zenith_max_deg)
+                            segmented_view(cal.camera if hasattr(cal, "camera") else cal, options.zenith_max_deg,
+                                           kw["utc"], (st.latitude_deg, st.longitude_deg, st.altitude_m),
+                                           options.sun_exclusion_deg)
+                else:
+                    for fn in fns:
+                        fn(ctx)
+            out[name] = (m.wall_s, m.delta_mb)
+    for k, v in ctx.timing_s.items():
+        if k.startswith("cloud_base/"):
+            out["  " + k] = (v, None)
+    out["_failed"] = sorted({f"{r['estimator']}/{r['method']}" for r in ctx.records if r["status"] == "failed"})
+    out["_scales"] = scales
+    out["_shapes"] = {s.name: list(s.image_shape) for s in obs.stations}
+    out["_peak_rss_mb"] = _peak_self_mb()
+    return out
+
+
+def _peak_self_mb() -> float:
+    import resource
+
+    return resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024
+
+
+def stages(sizes=(4, 2, 1)):
+    tmp = Path(tempfile.mkdtemp(prefix="bench-field-"))
+    try:
+        meds = [next((WAHRSIS / st).glob("*-med.jpg")) for st in ("wahrsis3", "wahrsis4")]
+        fl = min(floor_s(meds) for _ in range(2))
+        print(f"floor (read both full-size med JPEGs + one full-size cv2.remap per station): {fl:.2f} s")
+        results = {}
+        for f in sizes:
+            images = make_copy(f, tmp / f"img_{f}")
+            obs_dir = ingest(images, tmp / f"obs_{f}")
+            t0 = time.perf_counter()
+            r = subprocess.run([PY, __file__, "_stages", str(obs_dir)], cwd=REPO, capture_output=True, text=True)
+            wall = time.perf_counter() - t0
+            if r.returncode != 0:
+                print(r.stderr[-3000:])
+                raise SystemExit(f"stages at 1/{f} failed")
+            res = json.loads(r.stdout.strip().splitlines()[-1])
+            results[f] = res
+            size = "full" if f == 1 else f"1/{f}"
+            shapes = ", ".join(f"{k} {v[1]}x{v[0]} (binned by {res['_scales'][k]})" for k, v in res["_shapes"].items())
+            print(f"\n{size} size: {shapes}; process wall {wall:.1f} s ({wall / fl:.1f} floors), "
+                  f"peak RSS {res['_peak_rss_mb']:.0f} MB")
+            print(f"  {'stage':<44} {'wall s':>8} {'/floor':>7} {'peak +MB':>9}")
+            total = 0.0
+            for k, v in res.items():
+                if k.startswith("_"):
+                    continue
+                t, mb = v
+                if not k.startswith("  ") and k != "read+fuse brackets":
+                    total += t
+                print(f"  {k:<44} {t:8.2f} {t / fl:7.2f} {'' if mb is None else f'{mb:9.0f}'}")
+            print(f"  {'pipeline (read frames .. top)':<44} {total:8.2f} {total / fl:7.2f}")
+            if res["_failed"]:
+                print(f"  failed estimators: {', '.join(res['_failed'])}")
+    finally:
+        shutil.rmtree(tmp, ignore_errors=True)
+
+
+# -- a rendered day -------------------------------------------------------------------------------------------
+def _calibrate_once(d: Path):
+    """Each station's calibration from its first frame, written as <station>/calibration.json."""
+    from allsky_core.pipeline.estimate import estimate_scene
+    from allsky_core.pipeline.series import frame_observation, plan_series
+
+    ft = plan_series(d)[0]
+    art = {}
+    estimate_scene(frame_observation(d, ft), artifacts=art)
+    for name, cal in art["calibrations"].items():
+        if hasattr(cal, "to_json"):
+            cal.to_json(d / name / "calibration.json")
+
+
+def _fresh(src: Path, dst: Path) -> Path:
+    if dst.exists():
+        shutil.rmtree(dst)
+    shutil.copytree(src, dst, ignore=shutil.ignore_patterns("truth", "estimates", "estimates.json", "*.exr"))
+    return dst
+
+
+def series(src: Path, frames: int | None, floor: float | None):
+    from allsky_core.pipeline.series import SERIES_DIR, estimate_series, plan_series
+
+    tmp = Path(tempfile.mkdtemp(prefix="bench-series-"))
+    try:
+        d = _fresh(src, tmp / "day")
+        if frames is not None:
+            _truncate(d, frames)
+        _calibrate_once(d)
+        plan = plan_series(d)
+        n = len(plan)
+        shape = json.loads((next(p for p in sorted(d.iterdir()) if p.is_dir()) / "observation.json").read_text())["lens"]
+        print(f"\nseries: {n} frame times x {len([p for p in d.iterdir() if p.is_dir()])} stations, "
+              f"{shape['width']} x {shape['height']} px rendered, calibrations made once")
+        walls = {}
+        for w in (1, 2):
+            shutil.rmtree(d / SERIES_DIR, ignore_errors=True)
+            t0 = time.perf_counter()
+            res = estimate_series(d, workers=w, progress=False)
+            walls[w] = time.perf_counter() - t0
+            assert res.n_done == n and res.n_errors == 0, res
+            fl = f" ({walls[w] / n / floor:.2f} floors per frame)" if floor else ""
+            print(f"  {w} worker(s): {walls[w]:.1f} s wall incl. cluster start, {60 * n / walls[w]:.1f} frames/min, "
+                  f"{walls[w] / n:.2f} s per frame{fl}")
+        print(f"  parallel efficiency T1 / (2 T2) = {walls[1] / (2 * walls[2]):.2f} (speed-up {walls[1] / walls[2]:.2f}x)")
+        # resumption after SIGKILL
+        shutil.rmtree(d / SERIES_DIR, ignore_errors=True)
+        code = ("import sys; sys.path.insert(0, %r); from allsky_core.pipeline.series import estimate_series; "
+                "estimate_series(%r, workers=2, progress=False)" % (str(REPO), str(d)))
+        p = subprocess.Popen([PY, "-c", code], cwd=REPO, start_new_session=True,
+                             stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+        want = max(2, n // 3)
+        t0 = time.perf_counter()
+        while len(list((d / SERIES_DIR).glob("*Z.json"))) < want and p.poll() is None and time.perf_counter() - t0 < 600:
+            time.sleep(0.2)
+        os.killpg(p.pid, signal.SIGKILL)
+        p.wait()
+        time.sleep(0.5)
+        done = {q.name: q.stat().st_mtime_ns for q in (d / SERIES_DIR).glob("*Z.json")}
+        for q in done:  # every finished file is a complete document
+            json.loads((d / SERIES_DIR / q).read_text())
+        tmp_left = len(list((d / SERIES_DIR).glob(".*.tmp")))
+        t0 = time.perf_counter()
+        res = estimate_series(d, workers=2, progress=False)
+        t_rerun = time.perf_counter() - t0
+        unchanged = all((d / SERIES_DIR / q).stat().st_mtime_ns == m for q, m in done.items())
+        print(f"  SIGKILL after {len(done)} of {n} frame times ({tmp_left} temporary file(s) left): rerun skipped "
+              f"{res.n_skipped}, estimated {res.n_done}, errors {res.n_errors}, finished files untouched: "
+              f"{unchanged}, all {len(list((d / SERIES_DIR).glob('*Z.json')))} written, rerun {t_rerun:.1f} s")
+    finally:
+        shutil.rmtree(tmp, ignore_errors=True)
+
+
+def _truncate(d: Path, frames: int):
+    for st in d.iterdir():
+        f = st / "observation.json"
+        if st.is_dir() and f.is_file():
+            doc = json.loads(f.read_text())
+            doc["frames"] = doc["frames"][:frames]
+            f.write_text(json.dumps(doc))
+
+
+def main(argv):
+    if argv[:1] == ["_stages"]:
+        print(json.dumps(stages_in_process(argv[1])))
+        return
+    parts = [a for a in argv if not a.startswith("--") and "=" not in a]
+    opts = dict(a[2:].split("=", 1) for a in argv if a.startswith("--") and "=" in a)
+    parts = parts or ["stages", "series"]
+    sizes = tuple(int(x) for x in opts.get("sizes", "4,2,1").split(","))
+    floor = None
+    if "stages" in parts:
+        stages(sizes)
+    if "series" in parts:
+        meds = [next((WAHRSIS / st).glob("*-med.jpg")) for st in ("wahrsis3", "wahrsis4")]
+        floor = min(floor_s(meds) for _ in range(2)) if WAHRSIS.is_dir() else None
+        if floor:
+            print(f"\nfloor: {floor:.2f} s")
+        src = Path(opts.get("series-dir", REPO / "renders" / "bench-work" / "series160"))
+        series(src, int(opts["frames"]) if "frames" in opts else None, floor)
+
+
+if __name__ == "__main__":
+    main(sys.argv[1:])
