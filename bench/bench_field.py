@@ -1,6 +1,7 @@
 """Field-scale speed: per-stage time and peak memory on the real pair, and a day of frames; prints figures.
 
-Parts (``python bench/bench_field.py [stages] [series] [--sizes 4,2,1] [--frames N] [--series-dir DIR]``):
+Parts (``python bench/bench_field.py [render] [stages] [series] [--sizes=4,2,1] [--frames=N]
+[--series-dir=DIR]``; default ``stages series``):
 
 * ``stages``: the WAHRSIS pair (``/work/shared/real/wahrsis`` or ``$ALLSKY_WAHRSIS``) at 1/4, 1/2 and
   full size (downscaled copies by pixel-area averaging, written as JPEG 95 to a temporary folder).
@@ -10,12 +11,16 @@ Parts (``python bench/bench_field.py [stages] [series] [--sizes 4,2,1] [--frames
   start (sampled every 2 ms), each size in a fresh process. The stages run at the pipeline's
   working resolution (``allsky_core.pipeline.working``: the full-size pair is binned by 3; the
   1/4 and 1/2 copies are not binned).
-* ``series``: a rendered two-station scene with ``times = [...]`` (``--series-dir``, rendered
-  beforehand with ``allsky render``; real sensor sizes would take hours to render on a 2-core
-  CPU): calibrations made once (each station's first frame) and written as
-  ``<station>/calibration.json``, then ``estimate_series`` with 1 and 2 local Dask workers:
-  frames per minute and the parallel efficiency T1 / (2 T2); then a run killed with SIGKILL once
-  a few frame times are written, and a rerun that must skip them and finish the rest.
+* ``render``: renders the series scene, ``test_pair`` (two stations 500 m apart, three surface
+  cumulus) with ``times`` = 52 frames 30 s apart, a 2 m/s wind and the clouds started 1.5 km
+  upwind so that they cross the sky, at 256 px and 8 spp (about 1.5 minutes here; real sensor
+  sizes would take hours on this CPU), to ``renders/bench-work/series256``.
+* ``series``: that directory (or ``--series-dir=DIR``): ``estimate_series`` in this process with
+  each frame time calibrating its stations, then with calibrations made once (each station's first
+  frame, written as ``<station>/calibration.json``) in this process and on 1 and 2 local Dask
+  workers: frames per minute and the parallel efficiency T1 / (2 T2), with and without the
+  cluster start; then a 2-worker run killed with SIGKILL once a third of the frame times are
+  written, and a rerun that must skip them and finish the rest.
 
 Everything is also printed as a ratio to a **floor** measured in the same run: reading both
 full-size med JPEGs plus one full-size ``cv2.remap`` per station (the least any full-size pass
@@ -274,17 +279,22 @@ def series(src: Path, frames: int | None, floor: float | None):
         shape = json.loads((next(p for p in sorted(d.iterdir()) if p.is_dir()) / "observation.json").read_text())["lens"]
         print(f"\nseries: {n} frame times x {len([p for p in d.iterdir() if p.is_dir()])} stations, "
               f"{shape['width']} x {shape['height']} px rendered, calibrations made once")
-        walls = {}
-        for w in (1, 2):
+        walls, runs = {}, {}
+        for label, w, cal in (("0 workers (this process), calibrating every frame time", 0, "none"),
+                              ("0 workers (this process)", 0, "auto"), ("1 worker", 1, "auto"), ("2 workers", 2, "auto")):
             shutil.rmtree(d / SERIES_DIR, ignore_errors=True)
             t0 = time.perf_counter()
-            res = estimate_series(d, workers=w, progress=False)
-            walls[w] = time.perf_counter() - t0
+            res = estimate_series(d, workers=w, progress=False, calibration=cal)
+            wall = time.perf_counter() - t0
             assert res.n_done == n and res.n_errors == 0, res
-            fl = f" ({walls[w] / n / floor:.2f} floors per frame)" if floor else ""
-            print(f"  {w} worker(s): {walls[w]:.1f} s wall incl. cluster start, {60 * n / walls[w]:.1f} frames/min, "
-                  f"{walls[w] / n:.2f} s per frame{fl}")
-        print(f"  parallel efficiency T1 / (2 T2) = {walls[1] / (2 * walls[2]):.2f} (speed-up {walls[1] / walls[2]:.2f}x)")
+            run = wall - res.start_s
+            if cal == "auto":
+                walls[w], runs[w] = wall, run
+            fl = f", {run / n / floor:.2f} floors per frame" if floor else ""
+            print(f"  {label}: {wall:.1f} s wall ({res.start_s:.1f} s cluster start), {60 * n / wall:.1f} frames/min; "
+                  f"after the start {60 * n / run:.1f} frames/min, {run / n:.2f} s per frame{fl}")
+        print(f"  parallel efficiency T1 / (2 T2) = {walls[1] / (2 * walls[2]):.2f} with the cluster start, "
+              f"{runs[1] / (2 * runs[2]):.2f} after it")
         # resumption after SIGKILL
         shutil.rmtree(d / SERIES_DIR, ignore_errors=True)
         code = ("import sys; sys.path.insert(0, %r); from allsky_core.pipeline.series import estimate_series; "
@@ -313,6 +323,28 @@ def series(src: Path, frames: int | None, floor: float | None):
         shutil.rmtree(tmp, ignore_errors=True)
 
 
+def render_series(out: Path, size: int = 256, spp: int = 8, n: int = 52):
+    """The series scene (see the module notes), rendered to ``out``."""
+    import datetime as dt
+    import re
+
+    s = (REPO / "scenes" / "test_pair.toml").read_text()
+    times = [(dt.datetime(2026, 6, 21, 11, 0) + dt.timedelta(seconds=30 * i)).strftime("%Y-%m-%dT%H:%M:%SZ")
+             for i in range(n)]
+    s = s.replace('utc = "2026-06-21T11:00:00Z"', "times = [" + ", ".join(f'"{t}"' for t in times) + "]")
+    s = s.replace('name = "test_pair"', 'name = "series_pair"').replace("speed_mps = 8.0", "speed_mps = 2.0")
+    # start the clouds 1.5 km upwind (the wind blows from 250 deg): they cross the sky in 26 minutes
+    s = re.sub(r"centre_enu_m = \[([-0-9.]+), ([-0-9.]+)\]",
+               lambda m: f"centre_enu_m = [{float(m.group(1)) - 1410:.1f}, {float(m.group(2)) - 510:.1f}]", s)
+    out.parent.mkdir(parents=True, exist_ok=True)
+    scene = out.parent / "series_pair.toml"
+    scene.write_text(s)
+    t0 = time.perf_counter()
+    subprocess.run([PY, "-m", "synth.cli", "render", str(scene), "--size", str(size), "--spp", str(spp),
+                    "--out", str(out)], check=True, cwd=REPO)
+    print(f"rendered {n} frames x 2 stations at {size} px, {spp} spp in {time.perf_counter() - t0:.0f} s -> {out}")
+
+
 def _truncate(d: Path, frames: int):
     for st in d.iterdir():
         f = st / "observation.json"
@@ -331,6 +363,8 @@ def main(argv):
     parts = parts or ["stages", "series"]
     sizes = tuple(int(x) for x in opts.get("sizes", "4,2,1").split(","))
     floor = None
+    if "render" in parts:
+        render_series(Path(opts.get("series-dir", REPO / "renders" / "bench-work" / "series256")))
     if "stages" in parts:
         stages(sizes)
     if "series" in parts:
@@ -338,7 +372,7 @@ def main(argv):
         floor = min(floor_s(meds) for _ in range(2)) if WAHRSIS.is_dir() else None
         if floor:
             print(f"\nfloor: {floor:.2f} s")
-        src = Path(opts.get("series-dir", REPO / "renders" / "bench-work" / "series160"))
+        src = Path(opts.get("series-dir", REPO / "renders" / "bench-work" / "series256"))
         series(src, int(opts["frames"]) if "frames" in opts else None, floor)
 
 

@@ -70,3 +70,23 @@ def test_cached_masks_are_copies():
     s = segmented_view(cam, 60.0, UTC, SITE, 20.0)
     assert np.array_equal(view_mask(cam, 60.0), ref)  # segmented_view's &= left the cache alone
     assert np.array_equal(s, ref & ~sun_exclusion(cam, UTC, SITE, 20.0))
+
+
+def test_label_clouds_cached_by_mask_content():
+    from allsky_core.geometry._common import _label_clouds, _check_split, label_clouds
+
+    rng = np.random.default_rng(1)
+    m = np.zeros((60, 80), bool)
+    for _ in range(6):
+        r, c = rng.integers(5, 55), rng.integers(5, 75)
+        m[r - 4 : r + 4, c - 5 : c + 5] = True
+    a, n = label_clouds(m, 20)
+    ref, n_ref = _label_clouds(m, 20, 1, _check_split(None))
+    assert n == n_ref and np.array_equal(a, ref)
+    a[:] = 0  # a caller's edit does not reach the cache
+    b, _ = label_clouds(m.copy(), 20)
+    assert np.array_equal(b, ref)
+    m2 = m.copy()
+    m2[:10] = False  # another mask: its own labels
+    c, n2 = label_clouds(m2, 20)
+    assert np.array_equal(c, _label_clouds(m2, 20, 1, _check_split(None))[0])

@@ -441,6 +441,34 @@ def label_clouds(mask, min_pixels: int = 20, clean_radius_px: int = 1, split: st
         Number of regions.
     """
     method = _check_split(split)
+    m = np.asarray(mask, bool)
+    key = ("labels", m.shape, _mask_digest(m), int(min_pixels), int(clean_radius_px), method)
+    with _MASK_LOCK:
+        hit = _LABELS.get(key)
+        if hit is not None:
+            _LABELS.move_to_end(key)
+            return hit[0].copy(), hit[1]
+    lab, n = _label_clouds(m, min_pixels, clean_radius_px, method)
+    with _MASK_LOCK:
+        _LABELS[key] = (lab.copy(), n)
+        while len(_LABELS) > LABEL_CACHE_SIZE:
+            _LABELS.popitem(last=False)
+    return lab, n
+
+
+#: Labelled masks :func:`label_clouds` keeps: the stages of a pipeline run label the same masks
+#: again (location, width, top) [-].
+LABEL_CACHE_SIZE = 8
+_LABELS: "collections.OrderedDict" = collections.OrderedDict()
+
+
+def _mask_digest(m: np.ndarray) -> str:
+    import hashlib  # noqa: PLC0415
+
+    return hashlib.blake2b(np.packbits(m, axis=None).tobytes(), digest_size=16).hexdigest()
+
+
+def _label_clouds(mask, min_pixels, clean_radius_px, method):
     lab, n = ndimage.label(clean_mask(mask, clean_radius_px), structure=np.ones((3, 3)))
     if n and method == "watershed":
         lab, n = _split_all(lab, n, min_pixels)

@@ -415,20 +415,26 @@ def cloud_base_plane_sweep(
     else:
         raise NoOverlapError("images[0]: no cloud pixel inside the map")
 
+    prepared = {}
+
     def select(reg, h):
         """Pixels of a region used at height h: all, or (target='base') the part facing away from every station."""
         _, _, rr, cc, q, c = reg
         if target == "all":
             return np.ones(rr.size, bool)
-        c = np.broadcast_to(c, q.shape)
-        interior = edge_dist[rr, cc] > window_px
+        key = id(reg)
+        if key not in prepared:  # the parts that do not depend on h, once per region
+            cb = np.broadcast_to(c, q.shape)
+            dq = q - cb
+            prepared[key] = (edge_dist[rr, cc] > window_px, cb[:, 0], cb[:, 1], dq[:, 0], dq[:, 1])
+        interior, cx, cy, dqx, dqy = prepared[key]
         keep = np.ones(rr.size, bool)
         for k in range(len(imgs)):
             qk = horiz[k] / max(h - enu[k, 2], 1e-6)
-            away = c - qk
-            nrm = np.linalg.norm(away, axis=-1)
-            far = np.sum((q - c) * away, axis=-1) > 0
-            keep &= far | (nrm < 1e-9)
+            ax = cx - qk[0]
+            ay = cy - qk[1]
+            far = dqx * ax + dqy * ay > 0
+            keep &= far | (np.hypot(ax, ay) < 1e-9)
         return keep | interior
 
     coarse = np.full((len(regions), hs.size), np.nan)

@@ -243,6 +243,8 @@ class SeriesResult:
     errors: tuple
     wall_s: float
     index_path: Path
+    #: time to start the local cluster or connect to the scheduler, part of ``wall_s`` [s]
+    start_s: float = 0.0
 
 
 class _Runner:
@@ -372,7 +374,9 @@ def estimate_series(scene_dir, options=None, *, calibration="auto", workers: int
             bar.set_postfix(errors=len(errors))
             bar.update(1)
 
+    t_runner = time.perf_counter()
     runner = _Runner(workers, scheduler) if tasks else None
+    start_s = time.perf_counter() - t_runner
     try:
         if tasks:
             runner.run(tasks, on_done)
@@ -390,4 +394,4 @@ def estimate_series(scene_dir, options=None, *, calibration="auto", workers: int
              "errors": [{"utc": u, "error": e} for u, e in errors]}
     index_path = atomic_write_json(scene_dir / SERIES_DIR / SERIES_INDEX, index)
     return SeriesResult(scene_dir, len(plan), len(done), n_done[0], len(errors), tuple(errors),
-                        time.perf_counter() - t_start, index_path)
+                        time.perf_counter() - t_start, index_path, start_s)
