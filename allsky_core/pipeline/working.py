@@ -25,8 +25,8 @@ The rule (``docs/formats.md``, "Working resolution"):
   :data:`MIN_WORKING_PX` pixels on its short side.
 
 Renders of the sizes the harness uses (up to 1024 px) get ``s = 1`` and are processed exactly as
-before. The WAHRSIS pair (101 m baseline, 0.047 / 0.041 deg per pixel) gets ``s = 3`` and ``4``:
-1728 x 1152 and 1500 x 1000 working pixels, 0.14 and 0.16 deg per pixel.
+before. The WAHRSIS pair (101 m baseline: target 0.16 deg; native 0.047 and 0.041 deg per pixel)
+gets ``s = 3`` for both: 1728 x 1152 and 2000 x 1333 working pixels, 0.14 and 0.12 deg per pixel.
 """
 
 from __future__ import annotations
