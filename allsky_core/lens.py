@@ -342,11 +342,13 @@ class Lens:
         d = np.asarray(directions_cam, dtype=float)
         if d.shape[-1] != 3:
             raise InputError(f"directions_cam: expected shape (..., 3), got {d.shape}")
-        n = np.linalg.norm(d, axis=-1)
+        x, y, zc = d[..., 0], d[..., 1], d[..., 2]
+        # |d| as np.linalg.norm sums it ((x^2 + y^2) + z^2), without its reduction over a length-3 axis
+        n = np.sqrt(x * x + y * y + zc * zc)
         with np.errstate(invalid="ignore", divide="ignore"):
-            z = np.clip(d[..., 2] / n, -1.0, 1.0)
+            z = np.clip(zc / n, -1.0, 1.0)
             theta = np.arccos(z)
-            psi = np.arctan2(d[..., 1], d[..., 0])
+            psi = np.arctan2(y, x)
             valid = np.isfinite(theta) & (n > 0) & (theta <= self.theta_max_rad + 1e-12)
             r = self.radius(np.where(valid, theta, 0.0))
         del z, theta, n

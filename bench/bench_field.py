@@ -1,7 +1,7 @@
 """Field-scale speed: per-stage time and peak memory on the real pair, and a day of frames; prints figures.
 
 Parts (``python bench/bench_field.py [render] [stages] [series] [--sizes=4,2,1] [--frames=N]
-[--series-dir=DIR]``; default ``stages series``):
+[--series-dir=DIR] [--series-modes=each,inproc,w1,w2]``; default ``stages series``):
 
 * ``stages``: the WAHRSIS pair (``/work/shared/real/wahrsis`` or ``$ALLSKY_WAHRSIS``) at 1/4, 1/2 and
   full size (downscaled copies by pixel-area averaging, written as JPEG 95 to a temporary folder).
@@ -265,7 +265,7 @@ def _fresh(src: Path, dst: Path) -> Path:
     return dst
 
 
-def series(src: Path, frames: int | None, floor: float | None):
+def series(src: Path, frames: int | None, floor: float | None, modes=("each", "inproc", "w1", "w2")):
     from allsky_core.pipeline.series import SERIES_DIR, estimate_series, plan_series
 
     tmp = Path(tempfile.mkdtemp(prefix="bench-series-"))
@@ -280,8 +280,10 @@ def series(src: Path, frames: int | None, floor: float | None):
         print(f"\nseries: {n} frame times x {len([p for p in d.iterdir() if p.is_dir()])} stations, "
               f"{shape['width']} x {shape['height']} px rendered, calibrations made once")
         walls, runs = {}, {}
-        for label, w, cal in (("0 workers (this process), calibrating every frame time", 0, "none"),
-                              ("0 workers (this process)", 0, "auto"), ("1 worker", 1, "auto"), ("2 workers", 2, "auto")):
+        variants = {"each": ("0 workers (this process), calibrating every frame time", 0, "none"),
+                    "inproc": ("0 workers (this process)", 0, "auto"), "w1": ("1 worker", 1, "auto"),
+                    "w2": ("2 workers", 2, "auto")}
+        for label, w, cal in (variants[m] for m in modes):
             shutil.rmtree(d / SERIES_DIR, ignore_errors=True)
             t0 = time.perf_counter()
             res = estimate_series(d, workers=w, progress=False, calibration=cal)
@@ -293,8 +295,9 @@ def series(src: Path, frames: int | None, floor: float | None):
             fl = f", {run / n / floor:.2f} floors per frame" if floor else ""
             print(f"  {label}: {wall:.1f} s wall ({res.start_s:.1f} s cluster start), {60 * n / wall:.1f} frames/min; "
                   f"after the start {60 * n / run:.1f} frames/min, {run / n:.2f} s per frame{fl}")
-        print(f"  parallel efficiency T1 / (2 T2) = {walls[1] / (2 * walls[2]):.2f} with the cluster start, "
-              f"{runs[1] / (2 * runs[2]):.2f} after it")
+        if 1 in walls and 2 in walls:
+            print(f"  parallel efficiency T1 / (2 T2) = {walls[1] / (2 * walls[2]):.2f} with the cluster start, "
+                  f"{runs[1] / (2 * runs[2]):.2f} after it")
         # resumption after SIGKILL
         shutil.rmtree(d / SERIES_DIR, ignore_errors=True)
         code = ("import sys; sys.path.insert(0, %r); from allsky_core.pipeline.series import estimate_series; "
@@ -373,7 +376,8 @@ def main(argv):
         if floor:
             print(f"\nfloor: {floor:.2f} s")
         src = Path(opts.get("series-dir", REPO / "renders" / "bench-work" / "series256"))
-        series(src, int(opts["frames"]) if "frames" in opts else None, floor)
+        modes = tuple(opts.get("series-modes", "each,inproc,w1,w2").split(","))
+        series(src, int(opts["frames"]) if "frames" in opts else None, floor, modes)
 
 
 if __name__ == "__main__":
