@@ -111,7 +111,8 @@ def scaling():
     print(f"scaling: {n} cases (96 px, 4 spp, 2 stations x 2 frames), {available_cores()} cores")
     for w in (1, 2):
         print(f"  {w} worker(s): wall {walls[w]:.1f} s = {walls[w] / n:.2f} s per case (incl. cluster start); "
-              f"median case in the worker {stats[w]['median_case_s']:.2f} s; peak RSS per worker "
+              f"median case in the worker {stats[w]['median_case_s']:.2f} s (render {stats[w]['render_s']:.2f} s, "
+              f"estimate {stats[w]['estimate_s']:.2f} s); peak RSS per worker "
               f"[MB]: {', '.join(f'{v:.0f}' for v in stats[w]['peak_rss_mb'].values())}")
     print(f"  parallel efficiency T1 / (2 T2) = {eff:.2f}  (speed-up {walls[1] / walls[2]:.2f}x)")
 
