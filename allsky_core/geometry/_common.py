@@ -7,7 +7,9 @@ station, altitude above sea level, pixel (u, v) = (column, row).
 
 from __future__ import annotations
 
+import collections
 import math
+import threading
 from typing import Mapping, Sequence
 
 import cv2
@@ -167,12 +169,48 @@ def to_gray_u8(image) -> np.ndarray:
     return img.reshape(img.shape[:2])
 
 
+#: Masks :func:`view_mask` and :func:`sun_exclusion` keep (one byte per pixel each) [-].
+MASK_CACHE_SIZE = 16
+_MASKS: "collections.OrderedDict" = collections.OrderedDict()
+_MASK_LOCK = threading.Lock()
+
+
+def _cached_mask(key, make) -> np.ndarray:
+    """A copy of the mask cached under ``key`` (a camera by value plus parameters), made by ``make()``."""
+    try:
+        hash(key)
+    except TypeError:  # a camera type that is not a value: nothing to share
+        return make()
+    with _MASK_LOCK:
+        m = _MASKS.get(key)
+        if m is not None:
+            _MASKS.move_to_end(key)
+            return m.copy()
+    m = make()
+    with _MASK_LOCK:
+        _MASKS[key] = m
+        while len(_MASKS) > MASK_CACHE_SIZE:
+            _MASKS.popitem(last=False)
+    return m.copy()
+
+
+def _camera_key(camera):
+    return getattr(camera, "camera", camera)
+
+
 def view_mask(camera: Camera, max_zenith_deg: float | None = None) -> np.ndarray:
-    """Pixels inside the image circle and above the horizon (or ``max_zenith_deg``)."""
-    zen, _ = camera.zenith_azimuth_maps()
+    """Pixels inside the image circle and above the horizon (or ``max_zenith_deg``).
+
+    Kept per camera and limit (the result is a fresh copy each call)."""
+    cam = _camera_key(camera)
     lim = 89.5 if max_zenith_deg is None else float(max_zenith_deg)
-    with np.errstate(invalid="ignore"):
-        return np.isfinite(zen) & (np.degrees(zen) < lim)
+
+    def make():
+        zen, _ = cam.zenith_azimuth_maps()
+        with np.errstate(invalid="ignore"):
+            return np.isfinite(zen) & (np.degrees(zen) < lim)
+
+    return _cached_mask(("view", cam, lim), make)
 
 
 def sun_exclusion(camera: Camera, utc, position, radius_deg: float) -> np.ndarray:
@@ -182,10 +220,15 @@ def sun_exclusion(camera: Camera, utc, position, radius_deg: float) -> np.ndarra
     from allsky_core.cloudiness.masks import angular_distance_map, sun_position
 
     lat, lon, alt = as_position(position)
-    zen, az = sun_position(utc, lat, lon, alt)
-    ang = angular_distance_map(camera, zen, az)
-    with np.errstate(invalid="ignore"):
-        return ang <= math.radians(radius_deg)
+    cam = _camera_key(camera)
+
+    def make():
+        zen, az = sun_position(utc, lat, lon, alt)
+        ang = angular_distance_map(cam, zen, az)
+        with np.errstate(invalid="ignore"):
+            return ang <= math.radians(radius_deg)
+
+    return _cached_mask(("sun", cam, str(utc), float(lat), float(lon), float(alt), float(radius_deg)), make)
 
 
 def cloud_mask(image, camera: Camera, method: str = DEFAULT_SEGMENTATION, max_zenith_deg: float | None = None,
@@ -398,6 +441,34 @@ def label_clouds(mask, min_pixels: int = 20, clean_radius_px: int = 1, split: st
         Number of regions.
     """
     method = _check_split(split)
+    m = np.asarray(mask, bool)
+    key = ("labels", m.shape, _mask_digest(m), int(min_pixels), int(clean_radius_px), method)
+    with _MASK_LOCK:
+        hit = _LABELS.get(key)
+        if hit is not None:
+            _LABELS.move_to_end(key)
+            return hit[0].copy(), hit[1]
+    lab, n = _label_clouds(m, min_pixels, clean_radius_px, method)
+    with _MASK_LOCK:
+        _LABELS[key] = (lab.copy(), n)
+        while len(_LABELS) > LABEL_CACHE_SIZE:
+            _LABELS.popitem(last=False)
+    return lab, n
+
+
+#: Labelled masks :func:`label_clouds` keeps: the stages of a pipeline run label the same masks
+#: again (location, width, top) [-].
+LABEL_CACHE_SIZE = 8
+_LABELS: "collections.OrderedDict" = collections.OrderedDict()
+
+
+def _mask_digest(m: np.ndarray) -> str:
+    import hashlib  # noqa: PLC0415
+
+    return hashlib.blake2b(np.packbits(m, axis=None).tobytes(), digest_size=16).hexdigest()
+
+
+def _label_clouds(mask, min_pixels, clean_radius_px, method):
     lab, n = ndimage.label(clean_mask(mask, clean_radius_px), structure=np.ones((3, 3)))
     if n and method == "watershed":
         lab, n = _split_all(lab, n, min_pixels)

@@ -86,6 +86,11 @@ class EstimateOptions:
         than their sigma) it moves the headings from 0.09 to 0.18 deg, and on the real WAHRSIS
         pair its relative headings on the med and high frames disagree by 6 of their sigmas,
         so its sigma is not yet one a user can trust.
+    working_resolution : str or int
+        ``"auto"`` (default): full-size sensors are processed binned by the factor that
+        :func:`allsky_core.pipeline.working.working_scale` picks from the lens and the baseline
+        (renders up to 1024 px keep every pixel); ``"full"``: every pixel; an integer: that
+        binning factor. Outputs are in full-size pixels (:mod:`allsky_core.pipeline.working`).
     """
 
     method: str = "auto"
@@ -97,8 +102,15 @@ class EstimateOptions:
     location_split: str = "watershed"
     partner_heading: bool = True
     pair_heading: bool = False
+    working_resolution: object = "auto"
 
     def __post_init__(self):
+        wr = self.working_resolution
+        if isinstance(wr, str) and wr.strip().isdigit():
+            wr = int(wr)
+        if not (wr in ("auto", "full") or (isinstance(wr, (int, np.integer)) and not isinstance(wr, bool) and wr >= 1)):
+            raise InputError(f"working_resolution: expected 'auto', 'full' or a binning factor >= 1, got {wr!r}")
+        object.__setattr__(self, "working_resolution", int(wr) if not isinstance(wr, str) else wr)
         if self.method not in METHOD_PRESETS:
             raise InputError(f"method: unknown estimator preset {self.method!r}; expected one of {METHOD_PRESETS}")
         from allsky_core.geometry._common import SPLIT_METHODS  # noqa: PLC0415
