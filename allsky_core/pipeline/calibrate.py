@@ -10,7 +10,7 @@ import numpy as np
 
 from allsky_core.errors import InputError, NoDetectionError
 from allsky_core.pipeline.context import COMPASS_SIGMA_DEG, Context, NOMINAL_HEADING_DEG, _guard, _module, _position
-from allsky_core.pipeline.records import record
+from allsky_core.pipeline.records import Z95, record
 
 
 
@@ -529,6 +529,10 @@ def _partner_heading(ctx: Context, st) -> list:
     for r in recs:
         if r["quantity"] == "heading_deg":
             r["diagnostics"] = dict(r.get("diagnostics") or {}, **diag)
+            if r.get("sigma") is None and math.isfinite(float(res.sigma_deg)):
+                # the partner fit's own sigma where the new calibration carries no covariance
+                r.update(sigma=float(res.sigma_deg), sigma_source="partner_fit",
+                         ci95=[r["estimate"] - Z95 * float(res.sigma_deg), r["estimate"] + Z95 * float(res.sigma_deg)])
     return recs + replaced
 
 

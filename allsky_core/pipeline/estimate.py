@@ -29,7 +29,11 @@ Estimators, in order (each one that fails on this scene becomes a record with
 6. cloudiness per station and frame (``allsky_core.cloudiness.analyse_cloudiness``) with the
    main segmentation and, for comparison, ``compare_segmentations`` (HYTA, R/B, the thesis's HSV rule);
 7. geo-referenced cloud position and width at the estimated base;
-8. cloud top height.
+8. cloud top height;
+9. integrity (:mod:`.integrity`): model error from consistency checks in the sigmas, an
+   ``integrity`` flag (``ok``/``degraded``/``unavailable``) and its reasons on every record, a
+   ``sigma_missing_reason`` wherever a record has no sigma, and per located cloud the vertical and
+   horizontal protection levels (records of estimator ``integrity``).
 
 The geometry estimators get the frame's UTC so that the circumsolar disc is cut from their
 cloud masks (cloud bases only, see :class:`EstimateOptions`). Every cloud-base, position and
@@ -48,6 +52,7 @@ from allsky_core.pipeline.calibrate import run_calibration, run_partner_heading
 from allsky_core.pipeline.cloudbase import run_cloud_base_network, run_cloud_base_one_camera, run_cloud_base_two_camera
 from allsky_core.pipeline.cloudtop import run_cloud_top
 from allsky_core.pipeline.context import Context, EstimateOptions
+from allsky_core.pipeline.integrity import run_integrity
 from allsky_core.pipeline.location import run_location
 from allsky_core.pipeline.observation import SceneObservation, load_observation
 from allsky_core.pipeline.records import ESTIMATES_FORMAT
@@ -66,6 +71,7 @@ PIPELINE = [
     ("cloudiness", run_cloudiness),
     ("cloud_location", run_location),
     ("cloud_top", run_cloud_top),
+    ("integrity", run_integrity),
 ]
 
 

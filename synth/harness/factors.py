@@ -184,6 +184,101 @@ def _set_base_rounding(scene, v):
         c["base_rounding"] = float(v)
 
 
+#: Ranges of the ``random_layout`` factor (see :func:`random_layout`).
+RANDOM_LAYOUT = {
+    "n_clouds": (5, 8),                 # cumulus per scene [-]
+    "base_m": (400.0, 3000.0),          # cloud base above the site [m]
+    "thickness_m": (400.0, 1000.0),     # top minus base [m]
+    "width_m": (300.0, 1000.0),         # footprint diameter [m]
+    "zenith_max_deg": 62.0,             # clouds placed within this zenith angle of the stations' midpoint [deg]
+    "touching": 0.35,                   # share of clouds placed against a previous one [-]
+    "baseline_m": (100.0, 1000.0),      # distance between the two stations [m]
+    "lenses": (("equidistant", 190.0), ("equisolid", 185.0), ("stereographic", 190.0), ("equisolid", 180.0),
+               ("equidistant", 185.0)),
+    "tilt_max_deg": 3.0,                # true tilt, uniform [deg]
+    "nominal_heading_sigma_deg": 3.0,   # what the field team knows of the heading, 1 sigma [deg]
+    "nominal_tilt_sigma_deg": 2.0,      # ... and of the levelling, per component [deg]
+    "sun_hidden": 0.4,                  # share of scenes with the sun behind a cloud at station B [-]
+}
+
+
+def random_layout(scene, v):
+    """Replace the scene's stations and clouds by a random layout drawn from seed ``v``.
+
+    Two stations ``RANDOM_LAYOUT["baseline_m"]`` apart on a random bearing, each with a lens
+    drawn from ``lenses``, a true heading uniform in 0-360 deg and a tilt uniform up to
+    ``tilt_max_deg`` towards a random azimuth; the nominal mount is what a field team with a
+    compass and a spirit level would know: the true heading plus a normal error of
+    ``nominal_heading_sigma_deg`` (that sigma), level with ``nominal_tilt_sigma_deg``. Clouds:
+    volume-or-surface cumulus (the scene's representation) with bases, thicknesses and widths
+    uniform in their ranges, centred uniformly in the disc the stations see within
+    ``zenith_max_deg`` at that base; a ``touching`` share is put against an earlier cloud
+    (edge to edge, its own base), near or far. With probability ``sun_hidden`` one more
+    cloud sits on station B's line of sight to the sun. One frame at the scene's first time.
+    """
+    import numpy as np  # noqa: PLC0415
+
+    R = RANDOM_LAYOUT
+    rng = np.random.default_rng(int(v) + 7_000_003)
+    site = scene.get("site") or {}
+    t = scene.get("time") or {}
+    utc = t.get("utc") or (t.get("times") or ["2026-06-21T10:30:00Z"])[0]
+    scene["time"] = {"utc": utc}
+    base_b = float(rng.uniform(*R["baseline_m"]))
+    bearing = float(rng.uniform(0.0, 2 * math.pi))
+    pos = [[0.0, 0.0, 2.0], [base_b * math.sin(bearing), base_b * math.cos(bearing), 2.0]]
+    size = int((scene.get("render") or {}).get("size") or 160)
+    stations = []
+    for i, name in enumerate(("A", "B")):
+        proj, fov = R["lenses"][int(rng.integers(len(R["lenses"])))]
+        heading = float(rng.uniform(0.0, 360.0))
+        tilt = float(rng.uniform(0.0, R["tilt_max_deg"]))
+        tilt_az = float(rng.uniform(0.0, 360.0))
+        nominal = (heading + float(rng.normal(0.0, R["nominal_heading_sigma_deg"]))) % 360.0
+        stations.append({
+            "name": name, "enu_m": pos[i],
+            "camera": {"projection": proj, "fov_deg": fov, "size": size, "heading_deg": heading,
+                       "tilt_deg": tilt, "tilt_azimuth_deg": tilt_az},
+            "sensor": {"noise_seed": int(v) * 10 + i},
+            "nominal_mount": {"heading_deg": nominal, "heading_sigma_deg": R["nominal_heading_sigma_deg"],
+                              "tilt_deg": 0.0, "tilt_sigma_deg": R["nominal_tilt_sigma_deg"]},
+        })
+    mid = np.array([(pos[0][0] + pos[1][0]) / 2, (pos[0][1] + pos[1][1]) / 2])
+    clouds = []
+    n = int(rng.integers(R["n_clouds"][0], R["n_clouds"][1] + 1))
+    for k in range(n):
+        base = float(rng.uniform(*R["base_m"]))
+        thick = float(rng.uniform(*R["thickness_m"]))
+        width = float(rng.uniform(*R["width_m"]))
+        if clouds and rng.uniform() < R["touching"]:
+            other = clouds[int(rng.integers(len(clouds)))]
+            ang = float(rng.uniform(0.0, 2 * math.pi))
+            d = 0.5 * (width + other["width_m"]) * 0.9
+            c = np.asarray(other["centre_enu_m"]) + d * np.array([math.sin(ang), math.cos(ang)])
+        else:
+            r = base * math.tan(math.radians(R["zenith_max_deg"])) * math.sqrt(float(rng.uniform()))
+            ang = float(rng.uniform(0.0, 2 * math.pi))
+            c = mid + r * np.array([math.sin(ang), math.cos(ang)])
+        clouds.append({"type": "cumulus", "centre_enu_m": [float(c[0]), float(c[1])], "base_altitude_m":
+                       float(site.get("altitude_m", 0.0)) + base, "top_altitude_m":
+                       float(site.get("altitude_m", 0.0)) + base + thick, "width_m": width,
+                       "seed": int(v) * 100 + k})
+    if rng.uniform() < R["sun_hidden"]:
+        from allsky_core.calibration.sun import sun_zenith_azimuth  # noqa: PLC0415
+
+        zen, az = sun_zenith_azimuth(utc, float(site.get("latitude_deg", 0.0)), float(site.get("longitude_deg", 0.0)))
+        base = float(rng.uniform(800.0, 2000.0))
+        d = base * math.tan(math.radians(zen))
+        c = np.asarray(pos[1][:2]) + d * np.array([math.sin(math.radians(az)), math.cos(math.radians(az))])
+        clouds.append({"type": "cumulus", "centre_enu_m": [float(c[0]), float(c[1])],
+                       "base_altitude_m": float(site.get("altitude_m", 0.0)) + base,
+                       "top_altitude_m": float(site.get("altitude_m", 0.0)) + base + 600.0,
+                       "width_m": 700.0, "seed": int(v) * 100 + 99})
+    scene["stations"] = stations
+    scene["clouds"] = clouds
+    scene.pop("wind", None)
+
+
 @dataclasses.dataclass(frozen=True)
 class Factor:
     """One sweepable factor.
@@ -225,6 +320,8 @@ FACTORS = {f.name: f for f in (
     Factor("base_rounding", "scene", _set_base_rounding,
            "rounding of every cloud's lower edge: 1 undercut, 0.5 the generator's default, 0 sides at right "
            "angles to the flat base (clouds.base_rounding) [-]"),
+    Factor("random_layout", "scene", random_layout,
+           "random two-station layout and cloud field drawn from this seed (RANDOM_LAYOUT ranges) [-]"),
     Factor("method", "estimate", None, "estimator preset: 'auto' (our calibration) or 'thesis'"),
     Factor("segmentation", "estimate", None, "cloud segmentation method (clear_sky_fit, hyta, rbr, hsv_thesis)"),
     Factor("partner_heading", "estimate", None,

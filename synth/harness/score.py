@@ -210,12 +210,67 @@ def _base_score(rec: dict) -> dict:
     out.update(status=rec.get("status", "ok"), estimate=_num(rec.get("estimate")), truth=None, error=None,
                abs_error=None, rel_error=None, uncertainty=_num(rec.get("sigma")), ci95=rec.get("ci95"),
                covered=None, z_score=None, true_cloud=None, association=None, zenith_deg=None,
-               reason=rec.get("reason"), definition=None, merged_true_clouds=None, merged=None)
+               reason=rec.get("reason"), definition=None, merged_true_clouds=None, merged=None,
+               integrity=rec.get("integrity"), integrity_reasons=rec.get("integrity_reasons"),
+               interval_claimed=rec.get("interval_claimed"), sigma_missing_reason=rec.get("sigma_missing_reason"),
+               protection_level=_num(rec.get("protection_level_m")), integrity_risk=_num(rec.get("integrity_risk")),
+               pl_exceeded=None, hmi=None)
+    return out
+
+
+def _protection(out: dict) -> dict:
+    """``pl_exceeded`` (|error| beyond the protection level) and ``hmi`` (that, while the flag is not
+    ``unavailable``: hazardously misleading information) of a scored integrity record."""
+    pl, err = out.get("protection_level"), out.get("error")
+    if pl is not None and err is not None:
+        out["pl_exceeded"] = bool(abs(err) > pl)
+        out["hmi"] = bool(out["pl_exceeded"] and out.get("integrity") != "unavailable")
     return out
 
 
 def score_record(rec: dict, truth: dict, positions: dict, reference: str) -> dict:
-    """Score one estimate record; see the module docstring for the error conventions."""
+    """Score one estimate record; see the module docstring for the error conventions.
+
+    Integrity records (``protection_level_m``) also get ``pl_exceeded`` and ``hmi``; a horizontal
+    one (``cloud_horizontal_position_m``, ``position_enu_m`` east/north from the reference station)
+    has the horizontal miss distance as its error (>= 0).
+    """
+    if rec.get("quantity") == "cloud_horizontal_position_m":
+        return _protection(_score_horizontal(rec, truth, positions, reference))
+    return _protection(_score_record(rec, truth, positions, reference))
+
+
+def _score_horizontal(rec: dict, truth: dict, positions: dict, reference: str) -> dict:
+    out = _base_score(rec)
+    en = rec.get("position_enu_m") or [None, None]
+    if rec.get("status") != "ok" or _num(en[0]) is None or _num(en[1]) is None:
+        out["status"] = "failed" if rec.get("status") != "ok" else "no_value"
+        return out
+    station = str(rec["station"]).split("+")[0]
+    if station not in truth:
+        out.update(status="unscored", reason=f"no truth for station {station!r}")
+        return out
+    ts = truth[station]
+    frame = int(rec.get("frame", 0) or 0)
+    cid, how = associate(ts, frame, rec.get("pixel"), rec.get("blob"))
+    out["association"] = how
+    clouds = {c["id"]: c for c in ts.frame(frame).get("clouds", [])}
+    if cid is None or cid not in clouds:
+        out.update(status="unmatched", reason="the record's pixel is not on a true cloud")
+        return out
+    region = true_clouds_in_region(ts, frame, rec.get("pixel"))
+    out.update(true_cloud=cid, merged=len(region) > 1, merged_true_clouds=region if len(region) > 1 else None)
+    t = _cloud_enu(clouds[cid], positions[reference])
+    if t is None:
+        out.update(status="unscored", reason="truth cloud has no geodetic centre")
+        return out
+    err = math.hypot(float(en[0]) - t[0], float(en[1]) - t[1])
+    out.update(estimate=math.hypot(float(en[0]), float(en[1])), truth=math.hypot(*t), error=err, abs_error=err,
+               definition=_location_truth(clouds[cid])[1])
+    return out
+
+
+def _score_record(rec: dict, truth: dict, positions: dict, reference: str) -> dict:
     out = _base_score(rec)
     if out["status"] != "ok" or out["estimate"] is None:
         out["status"] = "failed" if out["status"] != "ok" else "no_value"

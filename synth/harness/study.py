@@ -334,7 +334,7 @@ def _short(v) -> str:
 _ABBREV = {"projection": "", "cloud_base_m": "z", "baseline_m": "b", "heading_deg": "h", "tilt_deg": "t",
            "seed": "s", "fov_deg": "fov", "noise": "n", "size": "px", "method": "", "segmentation": "",
            "spp": "spp", "tilt_azimuth_deg": "ta", "representation": "", "tilt_stations": "ts",
-           "partner_heading": "ph"}
+           "partner_heading": "ph", "random_layout": "rl"}
 
 
 def case_scene(spec: StudySpec, values: dict) -> dict:

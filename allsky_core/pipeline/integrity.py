@@ -1,0 +1,560 @@
+"""Stage 9 of the field pipeline: integrity — model error in the sigmas, flags, protection levels.
+
+A wrong number with a wide interval is safe; a wrong number with a tight interval is not. The
+estimators' sigmas (bootstrap spread plus calibration covariance, :mod:`.uncertainty`) describe
+measurement noise only. This stage adds the *model* error that shows when the views or the
+estimators disagree, flags what it cannot bound, and gives each located cloud a protection
+level (PL) in the sense of GNSS integrity monitoring (RTCA DO-229 / ICAO SARPs): the bound a
+user may fly by, exceeded with probability at most the integrity risk while the flag is not
+``unavailable``.
+
+Checks and the sigma they add (all in quadrature to the record's sigma, named in
+``diagnostics.model_error``; the record's ``integrity`` is ``ok``, ``degraded`` or ``unavailable``
+and ``integrity_reasons`` says why):
+
+* **few features** (stereo, sweep): a bootstrap over ``n`` points is a normal interval; with
+  few points Student's t applies: the estimator part is scaled by ``t(0.975, n-1) / 1.96``;
+  fewer than :data:`MIN_POINTS` points is ``degraded``.
+* **silhouette consistency** (two cameras): the region of the first view at the record's pixel
+  is put on planes of trial altitudes and projected into the second view; the share of it that
+  lands on the second view's cloud mask is the overlap profile ``f(h)``. Altitudes with
+  ``f >= max f - SILHOUETTE_TOLERANCE`` are consistent with both silhouettes. An estimate
+  outside that set gets the distance to it as a 95 % half-width (sigma ``d / 1.96``) and is
+  ``degraded``; a set wider than a factor :data:`FLAT_RATIO` (a flat or double peak: touching
+  clouds, a cloud near one zenith and low in the other view) is ``degraded``. No overlap at any
+  altitude (the second view does not see the region) is ``degraded`` too.
+* **cross-method** (plane sweep vs sparse stereo, XOR vs direct tops): two estimates of one cloud
+  that differ by more than their combined 95 % interval cannot both be right; each gets
+  ``|d| / 1.96`` so that its interval reaches the other (``degraded``). A cloud seen by one
+  method only is ``degraded`` (``no cross-check``).
+* **physical range**: a base outside :data:`BASE_RANGE_M` above the station, a top below its base
+  or above :data:`TOP_MAX_M`, a sweep peak at the sweep's limit: ``unavailable`` (the interval is
+  kept but not claimed: ``interval_claimed = false``).
+* **priors**: a heading from the nominal mount (sun hidden, no partner) is named as a reason on
+  the records of that station (its sigma is already in the calibration covariance).
+* positions and widths on a cloud's base inherit its model error (``distance / height`` and
+  ``width / height`` times the base's model sigma) and its flag.
+
+Protection levels (records of estimator ``integrity``, one pair per located cloud and station):
+vertical ``PL = K_v sigma_base`` with ``K_v`` the two-sided normal quantile of the integrity risk
+(3.29 at 1e-3), horizontal ``PL = K_h max(sigma_east, sigma_north)`` with
+``K_h = sqrt(-2 ln risk)`` (3.72; the tail of a circular normal of the larger axis's sigma, which
+bounds an elliptical one). Assumptions: the sigma overbounds the error's tails as a normal (the
+random-layout study ``scenes/studies/integrity.toml`` tests it), and faults the checks above do
+not see are rarer than the risk. The flag is ``unavailable`` where the base record is, or where
+the PL exceeds the alert limit (:data:`ALERT_LIMIT_VERTICAL_M`, :data:`ALERT_LIMIT_HORIZONTAL_M`).
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+
+from allsky_core.pipeline.records import Z95, _num, ci95_from_sigma
+
+#: Default integrity risk of the protection levels (probability of an error beyond the PL) [-].
+INTEGRITY_RISK = 1e-3
+#: Base heights above the station a cumulus base can have (the lifting condensation level of a
+#: near-surface parcel: ~125 m per kelvin of dew-point depression, 1-60 K) [m].
+BASE_RANGE_M = (120.0, 7500.0)
+#: Highest cloud top above the station (mid-latitude tropopause) [m].
+TOP_MAX_M = 16000.0
+#: Fewest stereo points for an ``ok`` base [-].
+MIN_POINTS = 6
+#: Overlap tolerance of the silhouette-consistent altitudes [-].
+SILHOUETTE_TOLERANCE = 0.1
+#: Trial altitudes of the silhouette profile, as multiples of the estimate [-].
+SILHOUETTE_RANGE = (0.25, 4.0)
+#: Consistent set wider than this ratio (hi / lo): flat or double peak [-].
+FLAT_RATIO = 2.0
+#: Default alert limits a UAV team would set (vertical, horizontal) [m].
+ALERT_LIMIT_VERTICAL_M = 500.0
+ALERT_LIMIT_HORIZONTAL_M = 1000.0
+#: Most region pixels used for a silhouette profile [-].
+_MAX_REGION_PX = 400
+
+GEOMETRY_QUANTITIES = ("cloud_base_altitude_m", "cloud_top_altitude_m", "cloud_east_m", "cloud_north_m",
+                       "cloud_distance_m", "cloud_width_m", "cloud_latitude_deg", "cloud_longitude_deg")
+_RANK = {"ok": 0, "degraded": 1, "unavailable": 2}
+
+
+def k_vertical(risk: float = INTEGRITY_RISK) -> float:
+    """Two-sided normal multiplier of an integrity risk (3.29 at 1e-3) [-]."""
+    from scipy.stats import norm  # noqa: PLC0415
+
+    return float(norm.isf(risk / 2.0))
+
+
+def k_horizontal(risk: float = INTEGRITY_RISK) -> float:
+    """Circular-normal (Rayleigh) multiplier of an integrity risk: sqrt(-2 ln risk) (3.72 at 1e-3) [-]."""
+    return math.sqrt(-2.0 * math.log(risk))
+
+
+def student_factor(n: int) -> float:
+    """t(0.975, n-1) / 1.96: how much wider a 95 % interval from n points is than a normal one [-]."""
+    from scipy.stats import t  # noqa: PLC0415
+
+    if n is None or n < 2:
+        return float(t.ppf(0.975, 1)) / Z95
+    return float(t.ppf(0.975, n - 1)) / Z95
+
+
+# -- record-level helpers ---------------------------------------------------------------------
+
+
+def flag(rec: dict, level: str, reason: str) -> None:
+    """Raise a record's integrity flag to ``level`` (never lowers it) and add the reason."""
+    cur = rec.get("integrity") or "ok"
+    if _RANK[level] > _RANK[cur]:
+        rec["integrity"] = level
+    rec.setdefault("integrity_reasons", [])
+    if reason not in rec["integrity_reasons"]:
+        rec["integrity_reasons"].append(reason)
+
+
+def add_model_error(rec: dict, name: str, sigma) -> None:
+    """Add a model-error sigma in quadrature to a record's sigma and widen its ci95 on both sides."""
+    s = _num(sigma)
+    if s is None or s <= 0 or _num(rec.get("estimate")) is None:
+        return
+    me = rec.setdefault("diagnostics", {}).setdefault("model_error", {})
+    me[name] = math.hypot(float(me.get(name, 0.0)), s)
+    s0 = _num(rec.get("sigma"))
+    est = float(rec["estimate"])
+    rec["sigma"] = math.hypot(s0 or 0.0, s)
+    ci = rec.get("ci95")
+    if ci and _num(ci[0]) is not None and _num(ci[1]) is not None:
+        rec["ci95"] = [est - math.hypot(est - float(ci[0]), Z95 * s), est + math.hypot(float(ci[1]) - est, Z95 * s)]
+    else:
+        rec["ci95"] = ci95_from_sigma(est, rec["sigma"])
+    src = rec.get("sigma_source") or "none"
+    if "model" not in src:
+        rec["sigma_source"] = "model" if src == "none" else f"{src}+model"
+
+
+def scale_estimator_part(rec: dict, factor: float, name: str) -> None:
+    """Scale the estimator's own part of a record's sigma (``diagnostics.sigma_estimator``) by ``factor``."""
+    d = rec.get("diagnostics") or {}
+    s_est = _num(d.get("sigma_estimator"))
+    if s_est is None or factor <= 1.0:
+        return
+    add_model_error(rec, name, s_est * math.sqrt(factor**2 - 1.0))
+
+
+def complete(rec: dict) -> None:
+    """Every record has a sigma and a ci95, or ``sigma_missing_reason``; and an integrity flag."""
+    rec.setdefault("integrity", "ok" if rec.get("status") == "ok" else "unavailable")
+    rec.setdefault("integrity_reasons", [])
+    if rec.get("status") != "ok":
+        rec["sigma_missing_reason"] = f"no estimate: {rec.get('reason') or 'the estimator failed'}"
+        rec["interval_claimed"] = False
+        return
+    est, s = _num(rec.get("estimate")), _num(rec.get("sigma"))
+    if est is None:
+        rec["sigma_missing_reason"] = "no estimate value"
+        rec["interval_claimed"] = False
+        flag(rec, "unavailable", "no estimate value")
+        return
+    if s is None:
+        d = rec.get("diagnostics") or {}
+        why = d.get("sigma_missing_reason") or d.get("sigma_calibration_error") or (
+            "the estimator gives no uncertainty for this quantity")
+        rec["sigma_missing_reason"] = str(why)
+        rec["ci95"] = rec.get("ci95") if rec.get("ci95") else None
+        flag(rec, "unavailable", f"no sigma: {why}")
+    elif not rec.get("ci95") or _num(rec["ci95"][0]) is None or _num(rec["ci95"][1]) is None:
+        rec["ci95"] = ci95_from_sigma(est, s)
+    rec["interval_claimed"] = rec.get("integrity") != "unavailable" and rec.get("ci95") is not None
+
+
+# -- the two-camera silhouette check ----------------------------------------------------------
+
+
+def _region_pixels(mask, camera, pixel, zenith_max_deg: float = 75.0):
+    from scipy import ndimage  # noqa: PLC0415
+
+    zen, _ = camera.zenith_azimuth_maps()
+    with np.errstate(invalid="ignore"):
+        m = mask & (np.degrees(zen) < zenith_max_deg)
+    lab = ndimage.label(m, structure=np.ones((3, 3), bool))[0]
+    h, w = lab.shape
+    c, r = int(round(float(pixel[0]))), int(round(float(pixel[1])))
+    if not (0 <= r < h and 0 <= c < w):
+        return None
+    k = lab[r, c]
+    if k == 0:
+        win = lab[max(0, r - 2): r + 3, max(0, c - 2): c + 3]
+        pos = win[win > 0]
+        if not pos.size:
+            return None
+        k = np.bincount(pos).argmax()
+    rr, cc = np.nonzero(lab == k)
+    pix = np.stack([cc, rr], axis=1).astype(float)
+    if pix.shape[0] > _MAX_REGION_PX:
+        pix = pix[np.linspace(0, pix.shape[0] - 1, _MAX_REGION_PX).astype(int)]
+    return pix
+
+
+def silhouette_profile(cam_a, cam_b, enu_a, enu_b, mask_a, mask_b, pixel, altitudes_up_m) -> dict | None:
+    """Overlap of view A's region at ``pixel``, put on planes at ``altitudes_up_m`` (ENU up), with B's mask.
+
+    Returns ``{"altitudes_m", "overlap", "n_region_px"}`` or None (no region at the pixel).
+    """
+    pix = _region_pixels(mask_a, cam_a, pixel)
+    if pix is None or not len(pix):
+        return None
+    d, ok = cam_a.unproject(pix)
+    d = d[ok & (d[:, 2] > 1e-3)]
+    if not len(d):
+        return None
+    o_a, o_b = np.asarray(enu_a, float), np.asarray(enu_b, float)
+    hb, wb = mask_b.shape
+    out = []
+    for up in altitudes_up_m:
+        t = (up - o_a[2]) / d[:, 2]
+        p = o_a + t[:, None] * d - o_b
+        n = np.linalg.norm(p, axis=1)
+        q, vis = cam_b.project(p / n[:, None])
+        u = np.round(q[:, 0]).astype(int)
+        v = np.round(q[:, 1]).astype(int)
+        inside = vis & (u >= 0) & (u < wb) & (v >= 0) & (v < hb)
+        hit = np.zeros(len(p), bool)
+        hit[inside] = mask_b[v[inside], u[inside]]
+        out.append(float(hit.sum()) / len(p))
+    return {"altitudes_m": [float(a) for a in altitudes_up_m], "overlap": out, "n_region_px": int(len(d))}
+
+
+def silhouette_check(profile: dict, estimate_up_m: float) -> dict:
+    """The consistent altitudes of a silhouette profile and how the estimate sits in them.
+
+    Returns ``{"f_max", "f_estimate", "lo_m", "hi_m", "outside_m", "flat"}`` (``outside_m``: distance
+    from the estimate to the consistent set, 0 inside; ``lo_m``/``hi_m`` None when nothing overlaps).
+    """
+    alt = np.asarray(profile["altitudes_m"], float)
+    f = np.asarray(profile["overlap"], float)
+    f_max = float(f.max()) if f.size else 0.0
+    f_est = float(np.interp(estimate_up_m, alt, f)) if f.size else 0.0
+    if f_max <= 0.05:
+        return {"f_max": f_max, "f_estimate": f_est, "lo_m": None, "hi_m": None, "outside_m": None, "flat": None}
+    good = alt[f >= f_max - SILHOUETTE_TOLERANCE]
+    lo, hi = float(good.min()), float(good.max())
+    outside = 0.0 if f_est >= f_max - SILHOUETTE_TOLERANCE else float(min(abs(estimate_up_m - good)))
+    return {"f_max": f_max, "f_estimate": f_est, "lo_m": lo, "hi_m": hi, "outside_m": outside,
+            "flat": bool(hi / max(lo, 1e-9) > FLAT_RATIO)}
+
+
+# -- the stage ---------------------------------------------------------------------------------
+
+
+def _pair_names(station: str) -> list:
+    return [s for s in str(station).split("+") if s]
+
+
+def _is_base(r) -> bool:
+    return r.get("status") == "ok" and r.get("quantity") == "cloud_base_altitude_m" and _num(r.get("estimate")) is not None
+
+
+def _check_bases(recs: list, stations: dict, ctx=None) -> None:
+    """Model error and flags of the cloud-base records (see the module docstring)."""
+    bases = [r for r in recs if _is_base(r)]
+    for r in bases:
+        names = _pair_names(r["station"])
+        alt0 = float(stations.get(names[0], {}).get("altitude_m") or 0.0) if names else 0.0
+        h = float(r["estimate"]) - alt0
+        d = r.get("diagnostics") or {}
+        lo, hi = BASE_RANGE_M
+        if not lo <= h <= hi:
+            flag(r, "unavailable", f"base {h:.0f} m above the station is outside the physical range {lo:.0f}-{hi:.0f} m")
+        if d.get("at_sweep_limit"):
+            flag(r, "unavailable", "plane-sweep peak at the sweep's limit")
+        n = d.get("n_points")
+        if isinstance(n, (int, float)) and n > 0 and r.get("cloud") != "scene":
+            scale_estimator_part(r, student_factor(int(n)), "few_points")
+            if n < MIN_POINTS:
+                flag(r, "degraded", f"only {int(n)} stereo points")
+        if r.get("method") == "plane_sweep" and d.get("n_frontier") == 0 and r.get("cloud") != "scene":
+            flag(r, "degraded", "plane sweep: no frontier tile on this cloud")
+        if ctx is not None and len(names) >= 2 and r.get("cloud") != "scene" and r.get("pixel"):
+            _silhouette(ctx, r, names[0], names[1])
+    # cross-method: same pair, same cloud label
+    groups: dict = {}
+    for r in bases:
+        if r.get("cloud") in (None, "scene"):
+            continue
+        groups.setdefault((r["estimator"], r["station"], r["cloud"]), []).append(r)
+    for (est, st, cl), rs in groups.items():
+        if len(rs) < 2:
+            if len(_pair_names(st)) >= 2:
+                flag(rs[0], "degraded", "no cross-check: one base method only on this cloud")
+            continue
+        for i, r1 in enumerate(rs):
+            others = [r2 for r2 in rs if r2 is not r1]
+            for r2 in others:
+                dd = float(r1["estimate"]) - float(r2["estimate"])
+                s = math.hypot(_num(r1.get("sigma")) or 0.0, _num(r2.get("sigma")) or 0.0)
+                r1["diagnostics"].setdefault("cross_check", {})[r2["method"]] = {"difference_m": dd, "sigma_m": s}
+                if abs(dd) > Z95 * s:
+                    r1.setdefault("_cross", []).append((r2["method"], abs(dd)))
+    for r in bases:
+        for m, dd in r.pop("_cross", []):
+            add_model_error(r, "cross_method", dd / Z95)
+            flag(r, "degraded", f"disagrees with {m} by {dd:.0f} m (beyond their combined 95 % interval)")
+
+
+def _silhouette(ctx, r: dict, a: str, b: str) -> None:
+    mask_a, mask_b = ctx.cloud_masks.get((a, 0)), ctx.cloud_masks.get((b, 0))
+    if mask_a is None or mask_b is None or a not in ctx.calibrations or b not in ctx.calibrations:
+        return
+    cam_a = getattr(ctx.calibrations[a], "camera", ctx.calibrations[a])
+    cam_b = getattr(ctx.calibrations[b], "camera", ctx.calibrations[b])
+    ref_alt = ctx.obs.reference.altitude_m
+    up = float(r["estimate"]) - ref_alt
+    ea, eb = ctx.positions_enu_m[a], ctx.positions_enu_m[b]
+    h_a = max(up - float(ea[2]), 10.0)
+    alts = float(ea[2]) + h_a * np.geomspace(*SILHOUETTE_RANGE, 41)
+    alts = np.sort(np.append(alts, up))
+    try:
+        prof = silhouette_profile(cam_a, cam_b, ea, eb, mask_a, mask_b, r["pixel"], alts)
+    except Exception as exc:  # noqa: BLE001 (the check is skipped, and says so)
+        r["diagnostics"]["silhouette_error"] = f"{type(exc).__name__}: {exc}"
+        return
+    if prof is None:
+        return
+    chk = silhouette_check(prof, up)
+    r["diagnostics"]["silhouette"] = {k: v for k, v in chk.items()}
+    if chk["lo_m"] is None:
+        flag(r, "degraded", f"the region is not on {b}'s cloud mask at any trial altitude")
+        return
+    if chk["outside_m"] and chk["outside_m"] > 0:
+        add_model_error(r, "silhouette", chk["outside_m"] / Z95)
+        flag(r, "degraded", f"silhouettes agree at {chk['lo_m'] + ref_alt:.0f}-{chk['hi_m'] + ref_alt:.0f} m, "
+                            f"not at the estimate")
+    if chk["flat"]:
+        flag(r, "degraded", f"flat or double silhouette peak ({chk['lo_m'] + ref_alt:.0f}-{chk['hi_m'] + ref_alt:.0f} m)")
+
+
+def _base_of(rec: dict, recs: list):
+    """The base record a location/width record stands on (own cloud base or the scene's), or None."""
+    d = rec.get("diagnostics") or {}
+    src = str(d.get("cloud_base_from") or "")
+    if "/" not in src:
+        return None
+    est, meth = src.split("/", 1)
+    own = d.get("own_cloud_base")
+    cands = [r for r in recs if _is_base(r) and r["estimator"] == est and r["method"] == meth
+             and str(rec["station"]) in _pair_names(r["station"])]
+    want = own if own else "scene"
+    for r in cands:
+        if r.get("cloud") == want:
+            return r
+    return None
+
+
+def _check_positions(recs: list, stations: dict) -> None:
+    for r in recs:
+        if r.get("status") != "ok" or r.get("estimator") not in ("cloud_location", "cloud_width"):
+            continue
+        base = _base_of(r, recs)
+        if base is None:
+            continue
+        me = (base.get("diagnostics") or {}).get("model_error") or {}
+        s_model = math.sqrt(sum(float(v) ** 2 for v in me.values())) if me else 0.0
+        alt = float(stations.get(str(r["station"]), {}).get("altitude_m") or 0.0)
+        h = max(float(base["estimate"]) - alt, 1.0)
+        if s_model > 0 and r["quantity"] in ("cloud_east_m", "cloud_north_m", "cloud_distance_m", "cloud_width_m"):
+            if r["quantity"] == "cloud_width_m":
+                scale = abs(float(r["estimate"])) / h
+            else:
+                dist = _num((r.get("diagnostics") or {}).get("distance_m"))
+                dist = dist if dist is not None else next(
+                    (abs(float(x["estimate"])) for x in recs if x.get("estimator") == "cloud_location"
+                     and x.get("quantity") == "cloud_distance_m" and x.get("station") == r["station"]
+                     and x.get("cloud") == r["cloud"] and x.get("method") == r["method"]
+                     and _num(x.get("estimate")) is not None), abs(float(r["estimate"])))
+                scale = dist / h
+            add_model_error(r, "base_model_error", s_model * scale)
+        for reason in base.get("integrity_reasons") or []:
+            flag(r, base.get("integrity") or "ok", f"base: {reason}")
+        r["diagnostics"]["integrity_base"] = f"{base['method']} {base['station']} {base['cloud']}"
+
+
+def _check_tops(recs: list, stations: dict) -> None:
+    tops = [r for r in recs if r.get("status") == "ok" and r.get("quantity") == "cloud_top_altitude_m"
+            and _num(r.get("estimate")) is not None]
+    for r in tops:
+        d = r.get("diagnostics") or {}
+        alt = float(stations.get(_pair_names(r["station"])[0], {}).get("altitude_m") or 0.0)
+        top = float(r["estimate"])
+        base = _num(d.get("cloud_base_altitude_m"))
+        if base is not None and top < base:
+            flag(r, "unavailable", f"top {top:.0f} m below its cloud's base {base:.0f} m")
+        if top - alt > TOP_MAX_M:
+            flag(r, "unavailable", f"top {top - alt:.0f} m above the station is above the tropopause ({TOP_MAX_M:.0f} m)")
+        s = _num(r.get("sigma"))
+        if base is not None and s is not None and s > max(top - base, 1.0):
+            flag(r, "degraded", "sigma larger than the cloud's thickness")
+    for r in tops:
+        # the base under the top (the cloud top's anchors are whole regions, whose labels need not be
+        # the split locations'): the base record of that value
+        first = _pair_names(r["station"])[0]
+        b = _num((r.get("diagnostics") or {}).get("cloud_base_altitude_m"))
+        base = next((x for x in recs if _is_base(x) and first in _pair_names(x["station"]) and b is not None
+                     and abs(float(x["estimate"]) - b) < 1e-6), None)
+        if base is not None:
+            for reason in base.get("integrity_reasons") or []:
+                flag(r, base.get("integrity") or "ok", f"base: {reason}")
+            fault = _unmonitored(base)
+            if fault:
+                flag(r, "degraded", f"base: {fault}")
+    lowest_base = min((float(r["estimate"]) for r in recs if _is_base(r) and r.get("cloud") != "scene"
+                       and r.get("integrity") != "unavailable"), default=None)
+    for r in tops:
+        if lowest_base is not None and float(r["estimate"]) < lowest_base:
+            flag(r, "unavailable", f"top {float(r['estimate']):.0f} m below every cloud base of the scene "
+                                   f"(lowest {lowest_base:.0f} m)")
+    groups: dict = {}
+    for r in tops:
+        groups.setdefault((_pair_names(r["station"])[0], r.get("cloud")), []).append(r)
+    for rs in groups.values():
+        for r1 in rs:
+            for r2 in rs:
+                if r1 is r2:
+                    continue
+                dd = abs(float(r1["estimate"]) - float(r2["estimate"]))
+                s = math.hypot(_num(r1.get("sigma")) or 0.0, _num(r2.get("sigma")) or 0.0)
+                if dd > Z95 * s:
+                    add_model_error(r1, "cross_method", dd / Z95)
+                    flag(r1, "degraded", f"disagrees with {r2['method']} by {dd:.0f} m")
+
+
+def _check_calibration(recs: list, stations: dict) -> None:
+    prior = {}
+    for r in recs:
+        if r.get("estimator") == "calibration" and r.get("quantity") == "heading_deg" and r.get("status") == "ok":
+            m = str(r.get("method"))
+            if m.endswith("+compass"):
+                prior[str(r["station"])] = _num(r.get("sigma"))
+                flag(r, "ok", "heading from the nominal mount (sun not used; its sigma is in the calibration)")
+    for r in recs:
+        if r.get("status") != "ok" or r.get("quantity") not in GEOMETRY_QUANTITIES:
+            continue
+        for st in _pair_names(r["station"]):
+            if st in prior:
+                s = prior[st]
+                flag(r, "ok", f"{st}'s heading from the nominal mount"
+                                    + (f" (+- {s:g} deg)" if s is not None else ""))
+
+
+def _unmonitored(base: dict) -> str | None:
+    """Why a base cannot carry a protection level (fault detection needs redundancy, as RAIM does), or None.
+
+    A per-cloud base seen by one method only has nothing to detect a fault with; one that
+    disagrees with the other method has a detected fault that cannot be excluded (which of the
+    two is wrong is unknown). A scene-level base (no per-cloud estimate under the cloud) is not
+    this cloud's measurement.
+    """
+    if base.get("cloud") == "scene":
+        return "no per-cloud base under this cloud (scene-level base only)"
+    reasons = base.get("integrity_reasons") or []
+    if any(x.startswith("no cross-check") for x in reasons):
+        return "no fault detection: one base method only"
+    if any(x.startswith("disagrees with") for x in reasons):
+        return "fault detected, not excluded: the base methods disagree"
+    return None
+
+
+def protection_levels(recs: list, stations: dict, risk: float = INTEGRITY_RISK,
+                      alert_vertical_m: float = ALERT_LIMIT_VERTICAL_M,
+                      alert_horizontal_m: float = ALERT_LIMIT_HORIZONTAL_M) -> list:
+    """One vertical and one horizontal protection-level record per located cloud (see the module docstring)."""
+    from allsky_core.pipeline.records import record  # noqa: PLC0415
+
+    kv, kh = k_vertical(risk), k_horizontal(risk)
+    out = []
+    locs = [r for r in recs if r.get("estimator") == "cloud_location" and r.get("status") == "ok"
+            and r.get("quantity") == "cloud_east_m"]
+    for le in locs:
+        ln = next((r for r in recs if r.get("estimator") == "cloud_location" and r.get("status") == "ok"
+                   and r.get("quantity") == "cloud_north_m" and r["station"] == le["station"]
+                   and r["cloud"] == le["cloud"] and r["method"] == le["method"]), None)
+        base = _base_of(le, recs)
+        common = dict(cloud=le["cloud"], pixel=le.get("pixel"), blob=le.get("blob"), frame=le.get("frame", 0))
+        # vertical
+        if base is None or _num(base.get("sigma")) is None:
+            v = record("integrity", "protection_level", "cloud_base_altitude_m", le["station"],
+                       None if base is None else base["estimate"], None, **common)
+            v.update(protection_level_m=None, integrity="unavailable", integrity_risk=risk,
+                     alert_limit_m=alert_vertical_m,
+                     integrity_reasons=["no base with a sigma under this cloud"],
+                     sigma_missing_reason="no base with a sigma under this cloud", interval_claimed=False)
+        else:
+            s = float(base["sigma"])
+            v = record("integrity", "protection_level", "cloud_base_altitude_m", le["station"], base["estimate"], s,
+                       ci95=base.get("ci95"), sigma_source=base.get("sigma_source", "estimator"), **common,
+                       diagnostics={"base": f"{base['estimator']}/{base['method']} {base['station']} {base['cloud']}",
+                                    "k": kv})
+            v.update(protection_level_m=kv * s, integrity=base.get("integrity", "ok"), integrity_risk=risk,
+                     alert_limit_m=alert_vertical_m, integrity_reasons=list(base.get("integrity_reasons") or []),
+                     interval_claimed=base.get("integrity") != "unavailable")
+            fault = _unmonitored(base)
+            if fault:
+                flag(v, "unavailable", fault)
+            if kv * s > alert_vertical_m:
+                flag(v, "unavailable", f"PL {kv * s:.0f} m above the alert limit {alert_vertical_m:.0f} m")
+        out.append(v)
+        # horizontal
+        se, sn = _num(le.get("sigma")), _num(ln.get("sigma")) if ln else None
+        hrec = record("integrity", "protection_level", "cloud_horizontal_position_m", le["station"],
+                      None, None, **common,
+                      diagnostics={"east_m": le.get("estimate"), "north_m": ln.get("estimate") if ln else None,
+                                   "k": kh, "sigma_east_m": se, "sigma_north_m": sn})
+        worst = le.get("integrity", "ok")
+        reasons = list(le.get("integrity_reasons") or [])
+        if ln is not None and _RANK[ln.get("integrity", "ok")] > _RANK[worst]:
+            worst = ln.get("integrity", "ok")
+        if ln is not None:
+            reasons += [x for x in ln.get("integrity_reasons") or [] if x not in reasons]
+        hrec.update(integrity=worst, integrity_reasons=reasons, integrity_risk=risk, alert_limit_m=alert_horizontal_m,
+                    position_enu_m=[le.get("estimate"), ln.get("estimate") if ln else None],
+                    sigma_missing_reason="a horizontal position has a protection level, not one sigma",
+                    interval_claimed=False)
+        fault = None if base is None else _unmonitored(base)
+        if fault:
+            flag(hrec, "unavailable", f"base: {fault}")
+        if se is None or sn is None:
+            hrec["protection_level_m"] = None
+            flag(hrec, "unavailable", "no east/north sigma")
+        else:
+            pl = kh * max(se, sn)
+            hrec["protection_level_m"] = pl
+            if pl > alert_horizontal_m:
+                flag(hrec, "unavailable", f"PL {pl:.0f} m above the alert limit {alert_horizontal_m:.0f} m")
+        out.append(hrec)
+    return out
+
+
+def assess_records(recs: list, stations: dict, ctx=None, risk: float = INTEGRITY_RISK) -> list:
+    """Apply every check to a list of records (in place) and return the protection-level records.
+
+    ``stations``: ``{name: {"altitude_m": ...}}`` (the estimates document's ``stations``). ``ctx``
+    (a pipeline :class:`~allsky_core.pipeline.context.Context`) enables the silhouette check.
+    """
+    for r in recs:
+        r.setdefault("integrity", "ok" if r.get("status") == "ok" else "unavailable")
+        r.setdefault("integrity_reasons", [])
+    _check_calibration(recs, stations)
+    _check_bases(recs, stations, ctx)
+    _check_positions(recs, stations)
+    _check_tops(recs, stations)
+    for r in recs:
+        complete(r)
+    pls = protection_levels(recs, stations, risk)
+    return pls
+
+
+def run_integrity(ctx) -> None:
+    """Pipeline stage: model error, flags and protection levels on every record so far."""
+    stations = {s.name: {"altitude_m": s.altitude_m} for s in ctx.obs.stations}
+    pls = assess_records(ctx.records, stations, ctx=ctx)
+    ctx.records.extend(pls)
