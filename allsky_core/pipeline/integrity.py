@@ -133,6 +133,26 @@ def add_model_error(rec: dict, name: str, sigma) -> None:
         rec["sigma_source"] = "model" if src == "none" else f"{src}+model"
 
 
+def span_interval(rec: dict, name: str, lo: float, hi: float) -> None:
+    """Widen a record's ci95 to hold ``[lo, hi]`` as well (a range the data cannot tell apart); its sigma
+    becomes at least the widened interval's larger half-width / 1.96."""
+    est = _num(rec.get("estimate"))
+    if est is None:
+        return
+    ci = rec.get("ci95") or ci95_from_sigma(est, rec.get("sigma")) or [est, est]
+    new = [min(float(ci[0]), lo), max(float(ci[1]), hi)]
+    half = max(est - new[0], new[1] - est) / Z95
+    s0 = _num(rec.get("sigma")) or 0.0
+    if half > s0:
+        me = rec.setdefault("diagnostics", {}).setdefault("model_error", {})
+        me[name] = math.sqrt(max(half**2 - s0**2, 0.0))
+        rec["sigma"] = half
+        src = rec.get("sigma_source") or "none"
+        if "model" not in src:
+            rec["sigma_source"] = "model" if src == "none" else f"{src}+model"
+    rec["ci95"] = new
+
+
 def scale_estimator_part(rec: dict, factor: float, name: str) -> None:
     """Scale the estimator's own part of a record's sigma (``diagnostics.sigma_estimator``) by ``factor``."""
     d = rec.get("diagnostics") or {}
@@ -326,12 +346,14 @@ def _silhouette(ctx, r: dict, a: str, b: str) -> None:
     if chk["lo_m"] is None:
         flag(r, "degraded", f"the region is not on {b}'s cloud mask at any trial altitude")
         return
+    lo, hi = chk["lo_m"] + ref_alt, chk["hi_m"] + ref_alt
     if chk["outside_m"] and chk["outside_m"] > 0:
-        add_model_error(r, "silhouette", chk["outside_m"] / Z95)
-        flag(r, "degraded", f"silhouettes agree at {chk['lo_m'] + ref_alt:.0f}-{chk['hi_m'] + ref_alt:.0f} m, "
-                            f"not at the estimate")
+        flag(r, "degraded", f"silhouettes agree at {lo:.0f}-{hi:.0f} m, not at the estimate")
     if chk["flat"]:
-        flag(r, "degraded", f"flat or double silhouette peak ({chk['lo_m'] + ref_alt:.0f}-{chk['hi_m'] + ref_alt:.0f} m)")
+        flag(r, "degraded", f"flat or double silhouette peak ({lo:.0f}-{hi:.0f} m)")
+    if (chk["outside_m"] and chk["outside_m"] > 0) or chk["flat"]:
+        # The two silhouettes cannot tell the altitudes of [lo, hi] apart: the interval spans them.
+        span_interval(r, "silhouette", lo, hi)
 
 
 def _base_of(rec: dict, recs: list):

@@ -151,8 +151,16 @@ def stereo_common_uncertainty(cal_a, cal_b, enu_a, enu_b, pixels_a, plane_up_m: 
         sr = Z95 * float(u["sigma_random_m"][2])
         below = math.sqrt(max((b.value - b.ci95.lo) ** 2 - sr**2, 0.0))
         above = math.sqrt(max((b.ci95.hi - b.value) ** 2 - sr**2, 0.0))
-        out["half95_m"] = (below, above)
-        out["sigma_m"] = math.sqrt(max(float(b.sigma) ** 2 - float(u["sigma_random_m"][2]) ** 2, 0.0))
+        sampled = math.sqrt(max(float(b.sigma) ** 2 - float(u["sigma_random_m"][2]) ** 2, 0.0))
+        # Taking the random part out of a sampled interval can leave nothing (its spread is
+        # sampling noise of the same size): the common part is then at least its first-order value,
+        # never zero while the calibration has a covariance.
+        fo = stereo_cloud_uncertain_from_points(pts, cal_a, cal_b, enu_a, enu_b, pixel_sigma_px=pixel_sigma_px,
+                                                propagation="first_order", rng=rng)
+        floor = float(fo["sigma_common_m"][2])
+        out["sigma_first_order_m"] = floor
+        out["half95_m"] = (max(below, Z95 * floor), max(above, Z95 * floor))
+        out["sigma_m"] = max(sampled, floor)
     return out
 
 

@@ -1,0 +1,187 @@
+"""Integrity figures of scored records: 95 % coverage, z, > 5 sigma counts, PL exceedance (HMI), availability.
+
+:func:`integrity_table` summarises score records (``score.json`` rows, or a study's results
+table) per estimator, method and quantity; :func:`write_integrity_report` writes it as
+``integrity.md``/``integrity.csv`` in a study folder. :func:`reassess_study` re-runs the
+estimators (with the current code) on every finished case's rendered images and re-scores them,
+so the integrity layer can be evaluated on renders made earlier without rendering again.
+
+Definitions (per group of scored records):
+
+* ``claimed``: records whose 95 % interval is claimed (``interval_claimed``: status ok, a sigma,
+  flag not ``unavailable``); ``coverage_pct``: share of them whose ci95 holds the truth;
+* ``median_abs_z``, ``p95_abs_z``, ``max_abs_z``: |error / sigma| over the claimed records;
+  ``beyond_5sigma``: how many of them have |z| > 5; ``ok_beyond_5sigma``: of those flagged ``ok``;
+* ``ok``/``degraded``/``unavailable``: integrity flags of all scored records;
+* protection levels (records with a ``protection_level``): ``hmi``: error beyond the PL while the
+  flag is not ``unavailable``; ``hmi_rate`` over the available ones; ``availability_pct``: share
+  not ``unavailable``; ``pl_median_m``: median PL of the available ones.
+* ``merged_coverage_pct``/``separate_coverage_pct``: coverage on regions where true clouds touch
+  (the scorer's ``merged``) and elsewhere.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+from pathlib import Path
+
+import numpy as np
+
+GEOMETRY = ("cloud_base_altitude_m", "cloud_top_altitude_m", "cloud_east_m", "cloud_north_m", "cloud_distance_m",
+            "cloud_width_m", "cloud_horizontal_position_m", "heading_deg", "tilt_deg")
+
+
+def _f(v):
+    try:
+        x = float(v)
+    except (TypeError, ValueError):
+        return None
+    return x if math.isfinite(x) else None
+
+
+def _true(v) -> bool:
+    return v is True or isinstance(v, np.bool_) and bool(v) or (isinstance(v, str) and v.lower() == "true")
+
+
+def integrity_table(rows, quantities=GEOMETRY) -> list:
+    """One dict per (estimator, method, quantity) with the figures of the module docstring."""
+    groups: dict = {}
+    for s in rows:
+        if s.get("status") != "ok" or _f(s.get("error")) is None or s.get("quantity") not in quantities:
+            continue
+        groups.setdefault((s.get("estimator"), s.get("method"), s.get("quantity")), []).append(s)
+    out = []
+    for (est, meth, q), rs in sorted(groups.items(), key=lambda kv: tuple(str(x) for x in kv[0])):
+        claimed = [r for r in rs if _true(r.get("interval_claimed")) and r.get("covered") is not None
+                   and not (isinstance(r.get("covered"), float) and math.isnan(r["covered"]))]
+        cov = [bool(_true(r["covered"])) for r in claimed]
+        z = np.array([abs(_f(r.get("z_score"))) for r in claimed if _f(r.get("z_score")) is not None])
+        zok = [abs(_f(r.get("z_score"))) for r in rs if r.get("integrity") == "ok" and _f(r.get("z_score")) is not None]
+        merged = [bool(_true(r["covered"])) for r in claimed if _true(r.get("merged"))]
+        sep = [bool(_true(r["covered"])) for r in claimed if not _true(r.get("merged"))]
+        row = {"estimator": est, "method": meth, "quantity": q, "scored": len(rs), "claimed": len(claimed),
+               "coverage_pct": 100 * float(np.mean(cov)) if cov else None,
+               "median_abs_z": float(np.median(z)) if z.size else None,
+               "p95_abs_z": float(np.percentile(z, 95)) if z.size else None,
+               "max_abs_z": float(z.max()) if z.size else None,
+               "beyond_5sigma": int((z > 5).sum()), "ok_beyond_5sigma": int(sum(1 for x in zok if x > 5)),
+               "ok": sum(1 for r in rs if r.get("integrity") == "ok"),
+               "degraded": sum(1 for r in rs if r.get("integrity") == "degraded"),
+               "unavailable": sum(1 for r in rs if r.get("integrity") == "unavailable"),
+               "merged_coverage_pct": 100 * float(np.mean(merged)) if merged else None,
+               "separate_coverage_pct": 100 * float(np.mean(sep)) if sep else None}
+        pls = [r for r in rs if _f(r.get("protection_level")) is not None or r.get("estimator") == "integrity"]
+        if pls:
+            avail = [r for r in pls if r.get("integrity") != "unavailable" and _f(r.get("protection_level")) is not None]
+            hmi = [r for r in avail if abs(_f(r["error"])) > _f(r["protection_level"])]
+            row.update(pl_records=len(pls), available=len(avail),
+                       availability_pct=100 * len(avail) / len(pls), hmi=len(hmi),
+                       hmi_rate=len(hmi) / len(avail) if avail else None,
+                       pl_exceeded_all=sum(1 for r in pls if _f(r.get("protection_level")) is not None
+                                           and abs(_f(r["error"])) > _f(r["protection_level"])),
+                       pl_median_m=float(np.median([_f(r["protection_level"]) for r in avail])) if avail else None,
+                       integrity_risk=_f(pls[0].get("integrity_risk")))
+        out.append(row)
+    return out
+
+
+def format_table(table: list) -> str:
+    """A markdown table of :func:`integrity_table`."""
+    if not table:
+        return "(no scored geometry records)"
+    cols = ["estimator", "method", "quantity", "scored", "claimed", "coverage_pct", "median_abs_z", "p95_abs_z",
+            "beyond_5sigma", "ok_beyond_5sigma", "ok", "degraded", "unavailable", "merged_coverage_pct",
+            "separate_coverage_pct", "available", "availability_pct", "hmi", "pl_exceeded_all", "pl_median_m"]
+
+    def fmt(v):
+        if v is None:
+            return "-"
+        if isinstance(v, float):
+            return f"{v:.3g}"
+        return str(v)
+
+    lines = ["| " + " | ".join(cols) + " |", "|" + "---|" * len(cols)]
+    for r in table:
+        lines.append("| " + " | ".join(fmt(r.get(c)) for c in cols) + " |")
+    return "\n".join(lines)
+
+
+def case_dirs(out_dir) -> list:
+    """Finished case folders of a study (``cases/<id>/`` with ``done.json`` and ``render/``)."""
+    d = Path(out_dir) / "cases"
+    return sorted(p for p in d.iterdir() if (p / "done.json").is_file() and (p / "render").is_dir()) if d.is_dir() else []
+
+
+def reassess_study(out_dir, *, progress=None) -> list:
+    """Re-estimate and re-score every finished case's render with the current code; returns all score rows.
+
+    Writes ``render/estimates.json`` and ``render/score.json`` of each case (the case record and
+    its fingerprint are left as they were: the renders are the study's, the estimates this code's).
+    """
+    from allsky_core.errors import AllskyError  # noqa: PLC0415
+    from allsky_core.pipeline import EstimateOptions, estimate_scene  # noqa: PLC0415
+    from allsky_core.pipeline.io import atomic_write_json  # noqa: PLC0415
+    from allsky_core.pipeline.observation import load_observation  # noqa: PLC0415
+    from synth.harness.score import score_dir  # noqa: PLC0415
+
+    rows = []
+    dirs = case_dirs(out_dir)
+    for i, c in enumerate(dirs):
+        case = json.loads((c / "case.json").read_text())
+        try:
+            doc = estimate_scene(load_observation(c / "render"), EstimateOptions.from_dict(case["estimate_options"]))
+            atomic_write_json(c / "render" / "estimates.json", doc)
+            scores = score_dir(c / "render")
+        except AllskyError as exc:
+            scores = [{"status": "failed", "reason": f"{type(exc).__name__}: {exc}"}]
+        for s in scores:
+            s["case_id"] = case["case_id"]
+            s.update({f"factor_{k}": v for k, v in (case.get("values") or {}).items()})
+        rows += scores
+        if progress is not None:
+            progress(i + 1, len(dirs))
+    return rows
+
+
+def write_integrity_report(out_dir, rows, title: str, note: str = "") -> Path:
+    """``integrity.md`` and ``integrity.json`` (the table) in ``out_dir``."""
+    from allsky_core.pipeline.io import atomic_write_json, atomic_write_text  # noqa: PLC0415
+
+    table = integrity_table(rows)
+    out = Path(out_dir)
+    atomic_write_json(out / "integrity.json", table)
+    n_cases = len({r.get("case_id") for r in rows if r.get("case_id")})
+    clouds = {(r.get("case_id"), r.get("station"), r.get("true_cloud")) for r in rows
+              if r.get("estimator") == "integrity" and r.get("true_cloud") is not None}
+    text = [f"# {title}", "", note, "",
+            f"{n_cases} cases, {len(clouds)} (case, station, true cloud) protection-level pairs.", "",
+            format_table(table), ""]
+    return atomic_write_text(out / "integrity.md", "\n".join(text))
+
+
+def main(argv=None) -> int:
+    """``python -m synth.harness.integrity STUDY_DIR [--reassess] [--title T]``: integrity.md of a study folder."""
+    import argparse  # noqa: PLC0415
+
+    ap = argparse.ArgumentParser(prog="python -m synth.harness.integrity", description=main.__doc__)
+    ap.add_argument("study_dir")
+    ap.add_argument("--reassess", action="store_true", help="re-estimate every case's render with this code first")
+    ap.add_argument("--title", default="Integrity")
+    ap.add_argument("--note", default="")
+    a = ap.parse_args(argv)
+    if a.reassess:
+        rows = reassess_study(a.study_dir, progress=lambda i, n: print(f"reassessed {i}/{n}", flush=True))
+    else:
+        rows = []
+        for c in case_dirs(a.study_dir):
+            case = json.loads((c / "case.json").read_text())
+            for s in json.loads((c / "render" / "score.json").read_text()):
+                s["case_id"] = case["case_id"]
+                rows.append(s)
+    print(write_integrity_report(a.study_dir, rows, a.title, a.note))
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

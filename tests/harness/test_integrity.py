@@ -1,0 +1,148 @@
+"""Integrity layer: sigma completeness, model error, flags and protection levels (allsky_core.pipeline.integrity)."""
+
+import math
+
+import numpy as np
+import pytest
+
+from allsky_core.pipeline import integrity as it
+from allsky_core.pipeline.records import Z95, failed, record
+
+STATIONS = {"A": {"altitude_m": 20.0}, "B": {"altitude_m": 20.0}}
+
+
+def _base(method, cloud, est, sigma, **diag):
+    r = record("cloud_base", method, "cloud_base_altitude_m", "A+B", est, sigma, cloud=cloud, pixel=(10, 10),
+               diagnostics={"sigma_estimator": sigma, **diag})
+    return r
+
+
+def _loc(cloud, base_rec, east, north, se, sn):
+    out = []
+    for q, v, s in (("cloud_east_m", east, se), ("cloud_north_m", north, sn),
+                    ("cloud_distance_m", math.hypot(east, north), max(se, sn))):
+        out.append(record("cloud_location", "georef_centroid", q, "A", v, s, cloud=cloud, pixel=(10, 10),
+                          diagnostics={"cloud_base_from": f"cloud_base/{base_rec['method']}",
+                                       "own_cloud_base": base_rec["cloud"],
+                                       "cloud_base_altitude_m": base_rec["estimate"]}))
+    return out
+
+
+def test_multipliers_follow_the_integrity_risk():
+    assert it.k_vertical(1e-3) == pytest.approx(3.2905, abs=1e-3)
+    assert it.k_horizontal(1e-3) == pytest.approx(math.sqrt(-2 * math.log(1e-3)))
+    assert it.student_factor(3) == pytest.approx(4.303 / Z95, rel=1e-3)
+    assert it.student_factor(1000) == pytest.approx(1.0, abs=2e-3)
+
+
+def test_every_record_has_a_sigma_or_says_why_not():
+    recs = [record("calibration", "auto+partner", "heading_deg", "A", 12.0, None),
+            failed("cloud_top", "xor_exclusion", "A+B", "no cloud"),
+            record("cloudiness", "clear_sky_fit", "cloud_fraction", "A", 0.3, 0.02)]
+    it.assess_records(recs, STATIONS)
+    assert recs[0]["sigma_missing_reason"] and recs[0]["integrity"] == "unavailable"
+    assert recs[0]["interval_claimed"] is False
+    assert "no cloud" in recs[1]["sigma_missing_reason"]
+    assert recs[2]["ci95"] is not None and recs[2]["interval_claimed"] is True
+    for r in recs:
+        assert r.get("sigma") is not None or r.get("sigma_missing_reason")
+
+
+def test_methods_that_disagree_widen_to_reach_each_other_and_lose_the_pl():
+    sweep = _base("plane_sweep", "A:1", 241.0, 17.0, n_points=40, n_frontier=5)
+    sparse = _base("stereo_sparse", "A:1", 1992.0, 120.0, n_points=30)
+    locs = _loc("A:1", sweep, 600.0, 200.0, 30.0, 30.0)
+    recs = [sweep, sparse, *locs]
+    pls = it.assess_records(recs, STATIONS)
+    for r, other in ((sweep, sparse), (sparse, sweep)):
+        assert r["integrity"] == "degraded"
+        assert any(x.startswith("disagrees with") for x in r["integrity_reasons"])
+        lo, hi = r["ci95"]
+        assert lo <= other["estimate"] <= hi
+    v = next(p for p in pls if p["quantity"] == "cloud_base_altitude_m")
+    h = next(p for p in pls if p["quantity"] == "cloud_horizontal_position_m")
+    assert v["integrity"] == "unavailable" and h["integrity"] == "unavailable"
+    # the location on that base inherits its model error
+    dist = next(r for r in locs if r["quantity"] == "cloud_distance_m")
+    assert dist["diagnostics"]["model_error"]["base_model_error"] > 100
+
+
+def test_consistent_methods_give_a_protection_level_at_the_stated_risk():
+    sweep = _base("plane_sweep", "A:1", 1520.0, 60.0, n_points=80, n_frontier=9)
+    sparse = _base("stereo_sparse", "A:1", 1500.0, 50.0, n_points=60)
+    locs = _loc("A:1", sweep, 400.0, 300.0, 40.0, 60.0)
+    recs = [sweep, sparse, *locs]
+    pls = it.assess_records(recs, STATIONS)
+    north = next(r for r in locs if r["quantity"] == "cloud_north_m")
+    v = next(p for p in pls if p["quantity"] == "cloud_base_altitude_m")
+    h = next(p for p in pls if p["quantity"] == "cloud_horizontal_position_m")
+    assert v["integrity"] == "ok" and v["protection_level_m"] == pytest.approx(it.k_vertical() * sweep["sigma"])
+    assert v["protection_level_m"] > Z95 * sweep["sigma"]
+    assert h["integrity"] == "ok" and h["protection_level_m"] == pytest.approx(it.k_horizontal() * north["sigma"])
+    assert north["sigma"] >= 60.0
+    assert h["position_enu_m"] == [400.0, 300.0]
+
+
+def test_single_method_base_is_flagged_and_has_no_pl():
+    sweep = _base("plane_sweep", "A:2", 1200.0, 25.0, n_points=11, n_frontier=0)
+    recs = [sweep, *_loc("A:2", sweep, 100.0, 100.0, 10.0, 10.0)]
+    pls = it.assess_records(recs, STATIONS)
+    assert sweep["integrity"] == "degraded"
+    assert any("no frontier" in x for x in sweep["integrity_reasons"])
+    assert any("no cross-check" in x for x in sweep["integrity_reasons"])
+    assert all(p["integrity"] == "unavailable" for p in pls)
+    # few points: Student's t widens the estimator part
+    assert sweep["sigma"] > 25.0 * 1.1
+
+
+def test_physical_range_and_top_checks():
+    low = _base("plane_sweep", "A:1", 60.0, 5.0, n_points=50)
+    ok = _base("stereo_sparse", "A:3", 1900.0, 80.0, n_points=50)
+    top_below = record("cloud_top", "xor_exclusion", "cloud_top_altitude_m", "A+B", 1400.0, 59.0, cloud="A:3",
+                       diagnostics={"cloud_base_altitude_m": 1900.0})
+    top_high = record("cloud_top", "direct_elevation", "cloud_top_altitude_m", "A", 19000.0, 15000.0, cloud="A:4",
+                      diagnostics={"cloud_base_altitude_m": 1900.0})
+    recs = [low, ok, top_below, top_high]
+    it.assess_records(recs, STATIONS)
+    assert low["integrity"] == "unavailable" and "physical range" in low["integrity_reasons"][0]
+    assert low["interval_claimed"] is False
+    assert top_below["integrity"] == "unavailable"
+    assert any("below" in x for x in top_below["integrity_reasons"])
+    assert top_high["integrity"] == "unavailable"
+    assert any("tropopause" in x for x in top_high["integrity_reasons"])
+
+
+def test_silhouette_check_spans_a_flat_profile_and_detects_an_outside_estimate():
+    alt = np.linspace(200, 4000, 40)
+    flat = {"altitudes_m": alt.tolist(), "overlap": [0.9] * 40}
+    c = it.silhouette_check(flat, 1000.0)
+    assert c["flat"] and c["outside_m"] == 0.0
+    peak = {"altitudes_m": alt.tolist(), "overlap": np.exp(-((alt - 2000) / 150) ** 2).tolist()}
+    c = it.silhouette_check(peak, 600.0)
+    assert not c["flat"] and c["outside_m"] > 1000
+    r = _base("plane_sweep", "A:1", 600.0, 20.0)
+    it.span_interval(r, "silhouette", c["lo_m"], c["hi_m"])
+    assert r["ci95"][1] >= c["hi_m"] and r["sigma"] >= (c["hi_m"] - 600.0) / Z95 - 1e-9
+
+
+def test_silhouette_profile_peaks_at_the_true_altitude():
+    from allsky_core.camera import Camera, Mount
+    from allsky_core.lens import Lens
+
+    lens = Lens.from_fov("equidistant", 180.0, 60.0, 128, 128, 63.5, 63.5)
+    cam = Camera(lens, Mount(0.0, 0.0, 0.0))
+    a, b = np.array([0.0, 0.0, 0.0]), np.array([400.0, 0.0, 0.0])
+    # a flat square cloud 400 m wide at 1000 m, 300 m north of A
+    def mask(origin):
+        zen, az = cam.zenith_azimuth_maps()
+        with np.errstate(invalid="ignore"):
+            t = 1000.0 / np.cos(zen)
+            e = origin[0] + t * np.sin(zen) * np.sin(az)
+            n = origin[1] + t * np.sin(zen) * np.cos(az)
+            return (np.abs(e - 200.0) < 200) & (np.abs(n - 300.0) < 200) & (zen < np.radians(80))
+    ma, mb = mask(a), mask(b)
+    pix, ok = cam.project(np.array([[200.0, 300.0, 1000.0]]) / np.linalg.norm([200.0, 300.0, 1000.0]))
+    prof = it.silhouette_profile(cam, cam, a, b, ma, mb, pix[0], [300.0, 600.0, 1000.0, 1600.0, 2500.0])
+    f = dict(zip(prof["altitudes_m"], prof["overlap"]))
+    assert f[1000.0] == max(f.values()) and f[1000.0] > 0.8
+    assert f[300.0] < f[1000.0]
