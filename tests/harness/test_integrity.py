@@ -146,3 +146,38 @@ def test_silhouette_profile_peaks_at_the_true_altitude():
     f = dict(zip(prof["altitudes_m"], prof["overlap"]))
     assert f[1000.0] == max(f.values()) and f[1000.0] > 0.8
     assert f[300.0] < f[1000.0]
+
+
+def test_tiny_render_every_record_has_an_integrity_and_a_sigma_or_a_reason(tiny_render, tmp_path):
+    import shutil
+
+    from allsky_core.pipeline import estimate_scene
+    from allsky_core.pipeline.io import atomic_write_json
+    from allsky_core.pipeline.observation import load_observation
+    from synth.harness.integrity import integrity_table
+    from synth.harness.score import score_dir
+
+    d = tmp_path / "pair"
+    shutil.copytree(tiny_render, d)
+    doc = estimate_scene(load_observation(d))
+    atomic_write_json(d / "estimates.json", doc)
+    for r in doc["records"]:
+        assert r["integrity"] in ("ok", "degraded", "unavailable"), r
+        if r["status"] == "ok" and r["estimate"] is not None:
+            assert r["sigma"] is not None or r["sigma_missing_reason"], r
+            if r["sigma"] is not None:
+                assert r["ci95"] is not None and r["ci95"][0] <= r["estimate"] <= r["ci95"][1]
+        if r["integrity"] != "ok" or r["status"] != "ok":
+            assert r["integrity_reasons"] or r["sigma_missing_reason"], r
+    pls = [r for r in doc["records"] if r["estimator"] == "integrity"]
+    assert pls, "a located cloud gets protection levels"
+    for p in pls:
+        assert p["integrity_risk"] == it.INTEGRITY_RISK
+        assert p["protection_level_m"] is not None or p["integrity"] == "unavailable"
+    scores = score_dir(d)
+    for s in scores:
+        if s.get("estimator") == "integrity" and s.get("error") is not None and s.get("protection_level") is not None:
+            assert s["pl_exceeded"] == (abs(s["error"]) > s["protection_level"])
+            assert s["hmi"] == (s["pl_exceeded"] and s["integrity"] != "unavailable")
+    table = integrity_table(scores)
+    assert any(row["quantity"] == "cloud_base_altitude_m" for row in table)
