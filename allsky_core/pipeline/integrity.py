@@ -71,6 +71,16 @@ FLAT_RATIO = 2.0
 #: Default alert limits a UAV team would set (vertical, horizontal) [m].
 ALERT_LIMIT_VERTICAL_M = 500.0
 ALERT_LIMIT_HORIZONTAL_M = 1000.0
+#: Model-error floor of every cloud base, relative to its height above the station [-]. The visible
+#: outline of a volume cloud is its soft lower edge, 0-11 % above the base (README, bench_frontier);
+#: 0.10 is the smallest round value that brings the tuning seeds (1-12 of
+#: ``scenes/studies/integrity.toml``, profile ``tuning``) to >= 90 % coverage for both base methods.
+BASE_RELATIVE_FLOOR = 0.10
+#: Model-error floor of every cloud top, relative to its base's height above the station [-]. On the
+#: tuning seeds' thick random cumulus (400-1000 m) both top methods read most tops far too low (the
+#: upper part of the cloud is hidden behind its own near side); 1.0 is the smallest round value that
+#: brings both to >= 90 % there. It says what the tops are worth: their intervals are honest, not useful.
+TOP_RELATIVE_FLOOR = 1.0
 #: Most region pixels used for a silhouette profile [-].
 _MAX_REGION_PX = 400
 
@@ -297,6 +307,21 @@ def _check_bases(recs: list, stations: dict, ctx=None) -> None:
             flag(r, "degraded", "plane sweep: no frontier tile on this cloud")
         if ctx is not None and len(names) >= 2 and r.get("cloud") != "scene" and r.get("pixel"):
             _silhouette(ctx, r, names[0], names[1])
+    # scene-level bases: a mix of the clouds' bases (the estimator's median over all points, the truth
+    # a pixel-weighted mean); in a field of several bases its value lies anywhere between them
+    for r in bases:
+        if r.get("cloud") != "scene":
+            continue
+        per = [float(x["estimate"]) for x in bases if x.get("cloud") not in (None, "scene")
+               and x["estimator"] == r["estimator"] and x["method"] == r["method"] and x["station"] == r["station"]
+               and x.get("integrity") != "unavailable"]
+        if len(per) >= 2:
+            add_model_error(r, "heterogeneity", float(np.std(per, ddof=1)))
+            span_interval(r, "heterogeneity_span", min(per), max(per))
+            flag(r, "ok" if max(per) - min(per) <= Z95 * (_num(r.get("sigma")) or 0.0) else "degraded",
+                 f"scene base over {len(per)} clouds with bases {min(per):.0f}-{max(per):.0f} m")
+        else:
+            flag(r, "degraded", "scene base: fewer than two per-cloud bases to bound the field's spread")
     # cross-method: same pair, same cloud label
     groups: dict = {}
     for r in bases:
@@ -320,6 +345,11 @@ def _check_bases(recs: list, stations: dict, ctx=None) -> None:
         for m, dd in r.pop("_cross", []):
             add_model_error(r, "cross_method", dd / Z95)
             flag(r, "degraded", f"disagrees with {m} by {dd:.0f} m (beyond their combined 95 % interval)")
+    # the edge-definition floor last: it is common to both methods, so the cross-check does not count it
+    for r in bases:
+        names = _pair_names(r["station"])
+        alt0 = float(stations.get(names[0], {}).get("altitude_m") or 0.0) if names else 0.0
+        add_model_error(r, "edge_definition", BASE_RELATIVE_FLOOR * abs(float(r["estimate"]) - alt0))
 
 
 def _silhouette(ctx, r: dict, a: str, b: str) -> None:
@@ -409,6 +439,8 @@ def _check_tops(recs: list, stations: dict) -> None:
         alt = float(stations.get(_pair_names(r["station"])[0], {}).get("altitude_m") or 0.0)
         top = float(r["estimate"])
         base = _num(d.get("cloud_base_altitude_m"))
+        if base is not None:
+            add_model_error(r, "hidden_top", TOP_RELATIVE_FLOOR * abs(base - alt))
         if base is not None and top < base:
             flag(r, "unavailable", f"top {top:.0f} m below its cloud's base {base:.0f} m")
         if top - alt > TOP_MAX_M:
@@ -522,6 +554,7 @@ def protection_levels(recs: list, stations: dict, risk: float = INTEGRITY_RISK,
             fault = _unmonitored(base)
             if fault:
                 flag(v, "unavailable", fault)
+            v["integrity_without_alert_limit"] = v["integrity"]
             if kv * s > alert_vertical_m:
                 flag(v, "unavailable", f"PL {kv * s:.0f} m above the alert limit {alert_vertical_m:.0f} m")
         out.append(v)
@@ -550,6 +583,7 @@ def protection_levels(recs: list, stations: dict, risk: float = INTEGRITY_RISK,
         else:
             pl = kh * max(se, sn)
             hrec["protection_level_m"] = pl
+            hrec["integrity_without_alert_limit"] = hrec["integrity"]
             if pl > alert_horizontal_m:
                 flag(hrec, "unavailable", f"PL {pl:.0f} m above the alert limit {alert_horizontal_m:.0f} m")
         out.append(hrec)

@@ -15,7 +15,9 @@ Definitions (per group of scored records):
 * ``ok``/``degraded``/``unavailable``: integrity flags of all scored records;
 * protection levels (records with a ``protection_level``): ``hmi``: error beyond the PL while the
   flag is not ``unavailable``; ``hmi_rate`` over the available ones; ``availability_pct``: share
-  not ``unavailable``; ``pl_median_m``: median PL of the available ones.
+  not ``unavailable``; ``pl_median_m``: median PL of the available ones; ``*_no_al``: the same
+  without the alert limit (every PL not flagged for a fault: what the PL itself claims);
+  ``pl_exceeded_all``: errors beyond the PL among all PL records, flagged or not.
 * ``merged_coverage_pct``/``separate_coverage_pct``: coverage on regions where true clouds touch
   (the scorer's ``merged``) and elsewhere.
 """
@@ -81,9 +83,20 @@ def integrity_table(rows, quantities=GEOMETRY) -> list:
                        pl_exceeded_all=sum(1 for r in pls if _f(r.get("protection_level")) is not None
                                            and abs(_f(r["error"])) > _f(r["protection_level"])),
                        pl_median_m=float(np.median([_f(r["protection_level"]) for r in avail])) if avail else None,
+                       **_no_alert_limit(pls),
                        integrity_risk=_f(pls[0].get("integrity_risk")))
         out.append(row)
     return out
+
+
+def _no_alert_limit(pls: list) -> dict:
+    """The PL figures without the alert limit: every PL not flagged for a fault (the PL's own claim)."""
+    av = [r for r in pls if r.get("integrity_without_alert_limit") not in (None, "unavailable")
+          and _f(r.get("protection_level")) is not None]
+    hmi = [r for r in av if abs(_f(r["error"])) > _f(r["protection_level"])]
+    return {"available_no_al": len(av), "availability_no_al_pct": 100 * len(av) / len(pls) if pls else None,
+            "hmi_no_al": len(hmi), "pl_median_no_al_m": float(np.median([_f(r["protection_level"]) for r in av]))
+            if av else None}
 
 
 def format_table(table: list) -> str:
@@ -92,7 +105,8 @@ def format_table(table: list) -> str:
         return "(no scored geometry records)"
     cols = ["estimator", "method", "quantity", "scored", "claimed", "coverage_pct", "median_abs_z", "p95_abs_z",
             "beyond_5sigma", "ok_beyond_5sigma", "ok", "degraded", "unavailable", "merged_coverage_pct",
-            "separate_coverage_pct", "available", "availability_pct", "hmi", "pl_exceeded_all", "pl_median_m"]
+            "separate_coverage_pct", "available", "availability_pct", "hmi", "pl_median_m", "available_no_al",
+            "availability_no_al_pct", "hmi_no_al", "pl_median_no_al_m", "pl_exceeded_all"]
 
     def fmt(v):
         if v is None:

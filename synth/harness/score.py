@@ -214,6 +214,7 @@ def _base_score(rec: dict) -> dict:
                integrity=rec.get("integrity"), integrity_reasons=rec.get("integrity_reasons"),
                interval_claimed=rec.get("interval_claimed"), sigma_missing_reason=rec.get("sigma_missing_reason"),
                protection_level=_num(rec.get("protection_level_m")), integrity_risk=_num(rec.get("integrity_risk")),
+               integrity_without_alert_limit=rec.get("integrity_without_alert_limit"),
                pl_exceeded=None, hmi=None)
     return out
 
