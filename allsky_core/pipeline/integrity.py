@@ -490,6 +490,20 @@ def _check_calibration(recs: list, stations: dict) -> None:
             if m.endswith("+compass"):
                 prior[str(r["station"])] = _num(r.get("sigma"))
                 flag(r, "ok", "heading from the nominal mount (sun not used; its sigma is in the calibration)")
+    # headings of one station by different routes (sun, compass, partner fit) must agree within their sigmas
+    heads: dict = {}
+    for r in recs:
+        if (r.get("estimator") == "calibration" and r.get("quantity") == "heading_deg" and r.get("status") == "ok"
+                and _num(r.get("estimate")) is not None and _num(r.get("sigma")) is not None):
+            heads.setdefault(str(r["station"]), []).append(r)
+    for rs in heads.values():
+        for r1 in rs:
+            for r2 in rs:
+                if r1 is r2:
+                    continue
+                dd = abs((float(r1["estimate"]) - float(r2["estimate"]) + 180.0) % 360.0 - 180.0)
+                if dd > Z95 * math.hypot(float(r1["sigma"]), float(r2["sigma"])):
+                    flag(r1, "degraded", f"heading disagrees with {r2['method']} by {dd:.1f} deg")
     for r in recs:
         if r.get("status") != "ok" or r.get("quantity") not in GEOMETRY_QUANTITIES:
             continue

@@ -181,3 +181,13 @@ def test_tiny_render_every_record_has_an_integrity_and_a_sigma_or_a_reason(tiny_
             assert s["hmi"] == (s["pl_exceeded"] and s["integrity"] != "unavailable")
     table = integrity_table(scores)
     assert any(row["quantity"] == "cloud_base_altitude_m" for row in table)
+
+
+def test_headings_of_one_station_that_disagree_are_flagged():
+    a = record("calibration", "auto+partner", "heading_deg", "B", 40.5, 0.3)
+    b = record("calibration", "auto+compass_replaced", "heading_deg", "B", 42.0, 3.0)
+    c = record("calibration", "auto+partner_unused", "heading_deg", "A", 10.0, 0.2)
+    d = record("calibration", "auto", "heading_deg", "A", 359.9, 0.2)
+    it.assess_records([a, b, c, d], STATIONS)
+    assert a["integrity"] == "ok" and b["integrity"] == "ok"
+    assert c["integrity"] == "degraded" and d["integrity"] == "degraded"
