@@ -452,6 +452,7 @@ def _check_tops(recs: list, stations: dict) -> None:
         # the base under the top (the cloud top's anchors are whole regions, whose labels need not be
         # the split locations'): the base record of that value
         first = _pair_names(r["station"])[0]
+        alt_first = float(stations.get(first, {}).get("altitude_m") or 0.0)
         b = _num((r.get("diagnostics") or {}).get("cloud_base_altitude_m"))
         base = next((x for x in recs if _is_base(x) and first in _pair_names(x["station"]) and b is not None
                      and abs(float(x["estimate"]) - b) < 1e-6), None)
@@ -461,6 +462,14 @@ def _check_tops(recs: list, stations: dict) -> None:
             fault = _unmonitored(base)
             if fault:
                 flag(r, "degraded", f"base: {fault}")
+        # a top is above its base: the interval stops at the base's lower 95 % bound (or the ground)
+        ci = r.get("ci95")
+        floor = float(base["ci95"][0]) if base is not None and base.get("ci95") else alt_first
+        if ci and _num(ci[0]) is not None and float(ci[0]) < floor <= float(r["estimate"]):
+            r["ci95"] = [floor, float(ci[1])]
+        s = _num(r.get("sigma"))
+        if s is not None and s > float(r["estimate"]) - alt_first:
+            flag(r, "unavailable", f"sigma {s:.0f} m exceeds the top's height above the station: no information")
     lowest_base = min((float(r["estimate"]) for r in recs if _is_base(r) and r.get("cloud") != "scene"
                        and r.get("integrity") != "unavailable"), default=None)
     for r in tops:
@@ -552,6 +561,8 @@ def protection_levels(recs: list, stations: dict, risk: float = INTEGRITY_RISK,
         if base is None or _num(base.get("sigma")) is None:
             v = record("integrity", "protection_level", "cloud_base_altitude_m", le["station"],
                        None if base is None else base["estimate"], None, **common)
+            if v["estimate"] is None:
+                v.update(status="failed", reason="no base under this cloud")
             v.update(protection_level_m=None, integrity="unavailable", integrity_risk=risk,
                      alert_limit_m=alert_vertical_m,
                      integrity_reasons=["no base with a sigma under this cloud"],
@@ -574,8 +585,9 @@ def protection_levels(recs: list, stations: dict, risk: float = INTEGRITY_RISK,
         out.append(v)
         # horizontal
         se, sn = _num(le.get("sigma")), _num(ln.get("sigma")) if ln else None
+        e_, n_ = _num(le.get("estimate")), _num(ln.get("estimate")) if ln else None
         hrec = record("integrity", "protection_level", "cloud_horizontal_position_m", le["station"],
-                      None, None, **common,
+                      math.hypot(e_, n_) if e_ is not None and n_ is not None else None, None, **common,
                       diagnostics={"east_m": le.get("estimate"), "north_m": ln.get("estimate") if ln else None,
                                    "k": kh, "sigma_east_m": se, "sigma_north_m": sn})
         worst = le.get("integrity", "ok")
@@ -591,6 +603,8 @@ def protection_levels(recs: list, stations: dict, risk: float = INTEGRITY_RISK,
         fault = None if base is None else _unmonitored(base)
         if fault:
             flag(hrec, "unavailable", f"base: {fault}")
+        if e_ is None or n_ is None:
+            hrec.update(status="failed", reason="no east/north position of this cloud")
         if se is None or sn is None:
             hrec["protection_level_m"] = None
             flag(hrec, "unavailable", "no east/north sigma")

@@ -76,12 +76,12 @@ def integrity_table(rows, quantities=GEOMETRY) -> list:
         pls = [r for r in rs if _f(r.get("protection_level")) is not None or r.get("estimator") == "integrity"]
         if pls:
             avail = [r for r in pls if r.get("integrity") != "unavailable" and _f(r.get("protection_level")) is not None]
-            hmi = [r for r in avail if abs(_f(r["error"])) > _f(r["protection_level"])]
+            hmi = [r for r in avail if _miss(r) > _f(r["protection_level"])]
             row.update(pl_records=len(pls), available=len(avail),
                        availability_pct=100 * len(avail) / len(pls), hmi=len(hmi),
                        hmi_rate=len(hmi) / len(avail) if avail else None,
                        pl_exceeded_all=sum(1 for r in pls if _f(r.get("protection_level")) is not None
-                                           and abs(_f(r["error"])) > _f(r["protection_level"])),
+                                           and _miss(r) > _f(r["protection_level"])),
                        pl_median_m=float(np.median([_f(r["protection_level"]) for r in avail])) if avail else None,
                        **_no_alert_limit(pls),
                        integrity_risk=_f(pls[0].get("integrity_risk")))
@@ -89,11 +89,17 @@ def integrity_table(rows, quantities=GEOMETRY) -> list:
     return out
 
 
+def _miss(r) -> float:
+    """The error a protection level bounds: the horizontal miss distance, or |error|."""
+    h = _f(r.get("horizontal_error_m"))
+    return h if h is not None else abs(_f(r["error"]))
+
+
 def _no_alert_limit(pls: list) -> dict:
     """The PL figures without the alert limit: every PL not flagged for a fault (the PL's own claim)."""
     av = [r for r in pls if r.get("integrity_without_alert_limit") not in (None, "unavailable")
           and _f(r.get("protection_level")) is not None]
-    hmi = [r for r in av if abs(_f(r["error"])) > _f(r["protection_level"])]
+    hmi = [r for r in av if _miss(r) > _f(r["protection_level"])]
     return {"available_no_al": len(av), "availability_no_al_pct": 100 * len(av) / len(pls) if pls else None,
             "hmi_no_al": len(hmi), "pl_median_no_al_m": float(np.median([_f(r["protection_level"]) for r in av]))
             if av else None}

@@ -222,7 +222,8 @@ def _base_score(rec: dict) -> dict:
 def _protection(out: dict) -> dict:
     """``pl_exceeded`` (|error| beyond the protection level) and ``hmi`` (that, while the flag is not
     ``unavailable``: hazardously misleading information) of a scored integrity record."""
-    pl, err = out.get("protection_level"), out.get("error")
+    pl = out.get("protection_level")
+    err = out.get("horizontal_error_m", out.get("error"))
     if pl is not None and err is not None:
         out["pl_exceeded"] = bool(abs(err) > pl)
         out["hmi"] = bool(out["pl_exceeded"] and out.get("integrity") != "unavailable")
@@ -234,7 +235,8 @@ def score_record(rec: dict, truth: dict, positions: dict, reference: str) -> dic
 
     Integrity records (``protection_level_m``) also get ``pl_exceeded`` and ``hmi``; a horizontal
     one (``cloud_horizontal_position_m``, ``position_enu_m`` east/north from the reference station)
-    has the horizontal miss distance as its error (>= 0).
+    has the distance from the reference station as its estimate (error: the range error) and the
+    horizontal miss distance as ``horizontal_error_m``, which its protection level bounds.
     """
     if rec.get("quantity") == "cloud_horizontal_position_m":
         return _protection(_score_horizontal(rec, truth, positions, reference))
@@ -265,8 +267,9 @@ def _score_horizontal(rec: dict, truth: dict, positions: dict, reference: str) -
     if t is None:
         out.update(status="unscored", reason="truth cloud has no geodetic centre")
         return out
-    err = math.hypot(float(en[0]) - t[0], float(en[1]) - t[1])
-    out.update(estimate=math.hypot(float(en[0]), float(en[1])), truth=math.hypot(*t), error=err, abs_error=err,
+    miss = math.hypot(float(en[0]) - t[0], float(en[1]) - t[1])
+    est, tru = math.hypot(float(en[0]), float(en[1])), math.hypot(*t)
+    out.update(estimate=est, truth=tru, error=est - tru, abs_error=abs(est - tru), horizontal_error_m=miss,
                definition=_location_truth(clouds[cid])[1])
     return out
 

@@ -68,8 +68,8 @@ def test_methods_that_disagree_widen_to_reach_each_other_and_lose_the_pl():
 
 
 def test_consistent_methods_give_a_protection_level_at_the_stated_risk():
-    sweep = _base("plane_sweep", "A:1", 1520.0, 60.0, n_points=80, n_frontier=9)
-    sparse = _base("stereo_sparse", "A:1", 1500.0, 50.0, n_points=60)
+    sweep = _base("plane_sweep", "A:1", 820.0, 40.0, n_points=80, n_frontier=9)
+    sparse = _base("stereo_sparse", "A:1", 800.0, 30.0, n_points=60)
     locs = _loc("A:1", sweep, 400.0, 300.0, 40.0, 60.0)
     recs = [sweep, sparse, *locs]
     pls = it.assess_records(recs, STATIONS)
@@ -78,6 +78,15 @@ def test_consistent_methods_give_a_protection_level_at_the_stated_risk():
     h = next(p for p in pls if p["quantity"] == "cloud_horizontal_position_m")
     assert v["integrity"] == "ok" and v["protection_level_m"] == pytest.approx(it.k_vertical() * sweep["sigma"])
     assert v["protection_level_m"] > Z95 * sweep["sigma"]
+    # the edge-definition floor is in the sigma: 10 % of the height
+    assert sweep["sigma"] >= it.BASE_RELATIVE_FLOOR * 800.0
+    # the same base 1.5 km higher: the PL exceeds the 500 m alert limit, the flag says so
+    high = _base("plane_sweep", "A:1", 2520.0, 40.0, n_points=80, n_frontier=9)
+    high2 = _base("stereo_sparse", "A:1", 2500.0, 30.0, n_points=60)
+    pl2 = it.assess_records([high, high2, *_loc("A:1", high, 400.0, 300.0, 40.0, 60.0)], STATIONS)
+    v2 = next(p for p in pl2 if p["quantity"] == "cloud_base_altitude_m")
+    assert v2["integrity"] == "unavailable" and v2["integrity_without_alert_limit"] == "ok"
+    assert any("alert limit" in x for x in v2["integrity_reasons"])
     assert h["integrity"] == "ok" and h["protection_level_m"] == pytest.approx(it.k_horizontal() * north["sigma"])
     assert north["sigma"] >= 60.0
     assert h["position_enu_m"] == [400.0, 300.0]
