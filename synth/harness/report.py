@@ -475,6 +475,16 @@ def write_study_report(out_dir, spec, cases) -> Path:
                   "calibration assigns to probe pixels at 10-70 deg, against the true lens: the error a "
                   "horizontal distance gets from the projection model alone (thesis section 3.1.2.2).", "",
                   _md_table(piv)]
+    if not df.empty and "integrity" in df and df["integrity"].notna().any():
+        from synth.harness.integrity import format_table as integrity_format, integrity_table  # noqa: PLC0415
+
+        rows = df.where(df.notna(), None).to_dict("records")
+        lines += ["## Integrity: coverage, z, protection levels", "",
+                  "Per estimator, method and quantity (`synth/harness/integrity.py`): 95 % coverage of the claimed "
+                  "intervals (flag not `unavailable`), |z| distribution, counts beyond 5 sigma (all claimed / flagged "
+                  "`ok`), the flags, and for the protection levels the hazardously misleading information (`hmi`: "
+                  "error beyond the PL while available) and the availability, with and without the alert limit.", "",
+                  integrity_format(integrity_table(rows)), ""]
     if not df.empty and "status" in df and "estimator" in df:
         fails = df[df["status"] == "failed"]
         if not fails.empty:

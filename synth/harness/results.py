@@ -10,7 +10,8 @@ from allsky_core.pipeline.io import atomic_write_bytes, atomic_write_text
 #: Score-record columns kept in the results table.
 SCORE_COLUMNS = ("estimator", "method", "quantity", "station", "cloud", "frame", "status", "estimate", "truth",
                  "error", "abs_error", "rel_error", "uncertainty", "covered", "z_score", "true_cloud",
-                 "association", "merged", "zenith_deg", "definition", "reason")
+                 "association", "merged", "zenith_deg", "definition", "reason", "integrity", "interval_claimed",
+                 "protection_level", "integrity_without_alert_limit", "horizontal_error_m", "pl_exceeded", "hmi")
 
 
 def load_case_records(out_dir, cases=None) -> list:
