@@ -304,7 +304,10 @@ def _check_bases(recs: list, stations: dict, ctx=None) -> None:
             if n < MIN_POINTS:
                 flag(r, "degraded", f"only {int(n)} stereo points")
         if r.get("method") == "plane_sweep" and d.get("n_frontier") == 0 and r.get("cloud") != "scene":
-            flag(r, "degraded", "plane sweep: no frontier tile on this cloud")
+            # The far-outline sweep measures the outline the two views share; with no frontier tile it
+            # matched none (on the tuning seeds and the diagonal scene every such base was a false
+            # low match onto another cloud, 200-450 m for clouds at 1150-2500 m).
+            flag(r, "unavailable", "plane sweep: no frontier tile on this cloud (no outline matched)")
         if ctx is not None and len(names) >= 2 and r.get("cloud") != "scene" and r.get("pixel"):
             _silhouette(ctx, r, names[0], names[1])
     # scene-level bases: a mix of the clouds' bases (the estimator's median over all points, the truth

@@ -93,10 +93,13 @@ def test_consistent_methods_give_a_protection_level_at_the_stated_risk():
 
 
 def test_single_method_base_is_flagged_and_has_no_pl():
+    lone = _base("stereo_sparse", "A:3", 1500.0, 40.0, n_points=30)
+    pl_lone = it.assess_records([lone, *_loc("A:3", lone, 100.0, 100.0, 10.0, 10.0)], STATIONS)
+    assert lone["integrity"] == "degraded" and all(p["integrity"] == "unavailable" for p in pl_lone)
     sweep = _base("plane_sweep", "A:2", 1200.0, 25.0, n_points=11, n_frontier=0)
     recs = [sweep, *_loc("A:2", sweep, 100.0, 100.0, 10.0, 10.0)]
     pls = it.assess_records(recs, STATIONS)
-    assert sweep["integrity"] == "degraded"
+    assert sweep["integrity"] == "unavailable" and sweep["interval_claimed"] is False
     assert any("no frontier" in x for x in sweep["integrity_reasons"])
     assert any("no cross-check" in x for x in sweep["integrity_reasons"])
     assert all(p["integrity"] == "unavailable" for p in pls)
