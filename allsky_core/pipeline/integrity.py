@@ -530,8 +530,8 @@ def _unmonitored(base: dict) -> str | None:
     """Why a base cannot carry a protection level (fault detection needs redundancy, as RAIM does), or None.
 
     A per-cloud base seen by one method only has nothing to detect a fault with; one that
-    disagrees with the other method has a detected fault that cannot be excluded (which of the
-    two is wrong is unknown). A scene-level base (no per-cloud estimate under the cloud) is not
+    disagrees with the other method, or whose estimate the two views' silhouettes do not
+    support, has a detected fault that cannot be excluded (which part is wrong is unknown). A scene-level base (no per-cloud estimate under the cloud) is not
     this cloud's measurement.
     """
     if base.get("cloud") == "scene":
@@ -541,6 +541,8 @@ def _unmonitored(base: dict) -> str | None:
         return "no fault detection: one base method only"
     if any(x.startswith("disagrees with") for x in reasons):
         return "fault detected, not excluded: the base methods disagree"
+    if any(x.startswith("silhouettes agree at") for x in reasons):
+        return "fault detected, not excluded: the two views' silhouettes disagree with the base"
     return None
 
 
@@ -554,6 +556,11 @@ def protection_levels(recs: list, stations: dict, risk: float = INTEGRITY_RISK,
     out = []
     locs = [r for r in recs if r.get("estimator") == "cloud_location" and r.get("status") == "ok"
             and r.get("quantity") == "cloud_east_m"]
+    uses: dict = {}
+    for le in locs:
+        b = _base_of(le, recs)
+        if b is not None and b.get("cloud") != "scene":
+            uses.setdefault((str(le["station"]), id(b)), set()).add(le["cloud"])
     for le in locs:
         ln = next((r for r in recs if r.get("estimator") == "cloud_location" and r.get("status") == "ok"
                    and r.get("quantity") == "cloud_north_m" and r["station"] == le["station"]
@@ -580,6 +587,9 @@ def protection_levels(recs: list, stations: dict, risk: float = INTEGRITY_RISK,
                      alert_limit_m=alert_vertical_m, integrity_reasons=list(base.get("integrity_reasons") or []),
                      interval_claimed=base.get("integrity") != "unavailable")
             fault = _unmonitored(base)
+            shared = uses.get((str(le["station"]), id(base)), set())
+            if not fault and len(shared) > 1:
+                fault = f"the base is shared by {len(shared)} located clouds of this station (association ambiguous)"
             if fault:
                 flag(v, "unavailable", fault)
             v["integrity_without_alert_limit"] = v["integrity"]
@@ -604,6 +614,8 @@ def protection_levels(recs: list, stations: dict, risk: float = INTEGRITY_RISK,
                     sigma_missing_reason="a horizontal position has a protection level, not one sigma",
                     interval_claimed=False)
         fault = None if base is None else _unmonitored(base)
+        if base is not None and not fault and len(uses.get((str(le["station"]), id(base)), set())) > 1:
+            fault = "the base is shared by several located clouds of this station (association ambiguous)"
         if fault:
             flag(hrec, "unavailable", f"base: {fault}")
         if e_ is None or n_ is None:

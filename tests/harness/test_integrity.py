@@ -203,3 +203,13 @@ def test_headings_of_one_station_that_disagree_are_flagged():
     it.assess_records([a, b, c, d], STATIONS)
     assert a["integrity"] == "ok" and b["integrity"] == "ok"
     assert c["integrity"] == "degraded" and d["integrity"] == "degraded"
+
+
+def test_a_base_shared_by_two_located_clouds_has_no_pl():
+    sweep = _base("plane_sweep", "A:1", 820.0, 40.0, n_points=80, n_frontier=9)
+    sparse = _base("stereo_sparse", "A:1", 800.0, 30.0, n_points=60)
+    recs = [sweep, sparse, *_loc("A:1", sweep, 400.0, 300.0, 40.0, 60.0), *_loc("A:2", sweep, -900.0, 100.0, 40.0, 60.0)]
+    pls = it.assess_records(recs, STATIONS)
+    v = [p for p in pls if p["quantity"] == "cloud_base_altitude_m"]
+    assert len(v) == 2 and all(p["integrity"] == "unavailable" for p in v)
+    assert all(any("shared" in x for x in p["integrity_reasons"]) for p in v)
