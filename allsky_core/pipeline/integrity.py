@@ -431,6 +431,9 @@ def _check_positions(recs: list, stations: dict) -> None:
             add_model_error(r, "base_model_error", s_model * scale)
         for reason in base.get("integrity_reasons") or []:
             flag(r, base.get("integrity") or "ok", f"base: {reason}")
+        if base.get("cloud") == "scene":
+            # the rule the protection levels apply: the scene's base is not this cloud's measurement
+            flag(r, "degraded", "on the scene-level base: no per-cloud base under this cloud")
         r["diagnostics"]["integrity_base"] = f"{base['method']} {base['station']} {base['cloud']}"
 
 
