@@ -315,14 +315,14 @@ def _check_bases(recs: list, stations: dict, ctx=None) -> None:
     for r in bases:
         if r.get("cloud") != "scene":
             continue
+        # the field's spread is the same whatever measures it: every per-cloud base of the scene, any method
         per = [float(x["estimate"]) for x in bases if x.get("cloud") not in (None, "scene")
-               and x["estimator"] == r["estimator"] and x["method"] == r["method"] and x["station"] == r["station"]
                and x.get("integrity") != "unavailable"]
         if len(per) >= 2:
-            add_model_error(r, "heterogeneity", float(np.std(per, ddof=1)))
-            span_interval(r, "heterogeneity_span", min(per), max(per))
+            het = max(float(np.std(per, ddof=1)), (max(per) - min(per)) / (2.0 * Z95))
+            add_model_error(r, "heterogeneity", het)
             flag(r, "ok" if max(per) - min(per) <= Z95 * (_num(r.get("sigma")) or 0.0) else "degraded",
-                 f"scene base over {len(per)} clouds with bases {min(per):.0f}-{max(per):.0f} m")
+                 f"scene base over {len(per)} per-cloud bases {min(per):.0f}-{max(per):.0f} m")
         else:
             flag(r, "degraded", "scene base: fewer than two per-cloud bases to bound the field's spread")
     # cross-method: same pair, same cloud label
@@ -614,24 +614,30 @@ def protection_levels(recs: list, stations: dict, risk: float = INTEGRITY_RISK,
             reasons += [x for x in ln.get("integrity_reasons") or [] if x not in reasons]
         hrec.update(integrity=worst, integrity_reasons=reasons, integrity_risk=risk, alert_limit_m=alert_horizontal_m,
                     position_enu_m=[le.get("estimate"), ln.get("estimate") if ln else None],
-                    sigma_missing_reason="a horizontal position has a protection level, not one sigma",
-                    interval_claimed=False)
+                    sigma_missing_reason="no east/north sigma", interval_claimed=False)
         fault = None if base is None else _unmonitored(base)
         if base is not None and not fault and len(uses.get((str(le["station"]), id(base)), set())) > 1:
             fault = "the base is shared by several located clouds of this station (association ambiguous)"
         if fault:
             flag(hrec, "unavailable", f"base: {fault}")
         if e_ is None or n_ is None:
-            hrec.update(status="failed", reason="no east/north position of this cloud")
+            hrec.update(status="failed", reason="no east/north position of this cloud", estimate=None)
         if se is None or sn is None:
             hrec["protection_level_m"] = None
+            hrec.update(status="failed", reason="no east/north sigma of this cloud", estimate=None, ci95=None)
             flag(hrec, "unavailable", "no east/north sigma")
         else:
             pl = kh * max(se, sn)
+            if hrec.get("estimate") is not None:
+                # 1 sigma of the larger axis, which also bounds the error of the distance from the reference
+                hrec.update(sigma=max(se, sn), sigma_source="propagation(east/north)",
+                            ci95=ci95_from_sigma(hrec["estimate"], max(se, sn)))
+                hrec.pop("sigma_missing_reason", None)
             hrec["protection_level_m"] = pl
             hrec["integrity_without_alert_limit"] = hrec["integrity"]
             if pl > alert_horizontal_m:
                 flag(hrec, "unavailable", f"PL {pl:.0f} m above the alert limit {alert_horizontal_m:.0f} m")
+        hrec["interval_claimed"] = hrec["integrity"] != "unavailable" and hrec.get("ci95") is not None
         out.append(hrec)
     return out
 
