@@ -8,6 +8,7 @@ station, altitude above sea level, pixel (u, v) = (column, row).
 from __future__ import annotations
 
 import collections
+import hashlib
 import math
 import threading
 from typing import Mapping, Sequence
@@ -261,15 +262,38 @@ def segmented_view(camera: Camera, max_zenith_deg: float | None = None, utc=None
     return valid
 
 
+#: Cleaned masks kept by :func:`clean_mask` (the per-cloud top and location estimators clean the
+#: same frame's mask once per cloud) [-].
+CLEAN_MASK_CACHE_SIZE = 8
+_CLEAN_CACHE: dict = {}
+_CLEAN_LOCK = threading.Lock()
+
+
 def clean_mask(mask, radius_px: int = 1, max_hole_px: int = 64) -> np.ndarray:
     """Remove speckle from a cloud mask: opening then closing with a disc, small holes filled.
 
     Only holes up to ``max_hole_px`` are filled: a ring of haze near the
-    horizon must not turn the whole sky inside it into cloud.
+    horizon must not turn the whole sky inside it into cloud. Results are kept by a digest
+    of the mask (the last :data:`CLEAN_MASK_CACHE_SIZE`) and handed out as copies.
     """
     m = np.asarray(mask, bool)
     if radius_px <= 0:
         return m
+    key = (m.shape, int(radius_px), int(max_hole_px),
+           hashlib.blake2b(np.packbits(m).tobytes(), digest_size=16).digest())
+    with _CLEAN_LOCK:
+        hit = _CLEAN_CACHE.get(key)
+    if hit is not None:
+        return hit.copy()
+    u = _clean_mask(m, radius_px, max_hole_px)
+    with _CLEAN_LOCK:
+        _CLEAN_CACHE[key] = u.copy()
+        while len(_CLEAN_CACHE) > CLEAN_MASK_CACHE_SIZE:
+            _CLEAN_CACHE.pop(next(iter(_CLEAN_CACHE)))
+    return u
+
+
+def _clean_mask(m, radius_px: int, max_hole_px: int) -> np.ndarray:
     st = cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (2 * radius_px + 1, 2 * radius_px + 1))
     u = m.astype(np.uint8)
     u = cv2.morphologyEx(u, cv2.MORPH_OPEN, st)
