@@ -237,6 +237,27 @@ def dark_frame_noise(signal) -> tuple:
     return med, max(mad, sd, DN_LINEAR)
 
 
+def _lit_disk(lum, thr: float, dark: float):
+    """The largest lit region of ``lum`` above ``thr`` (opened, holes filled) and its area [px].
+
+    Raises NoDetectionError where nothing is lit, the region is under 5 % of the image, or the
+    image corners are lit (the circle is not inside the frame).
+    """
+    mask = ndimage.binary_fill_holes(ndimage.binary_opening(lum > thr, iterations=1))
+    labels, n = ndimage.label(mask)
+    if n == 0:
+        raise NoDetectionError("image_uint8: nothing brighter than the dark frame; no image circle detected")
+    sizes = ndimage.sum(mask, labels, np.arange(1, n + 1))
+    big = labels == (1 + int(np.argmax(sizes)))
+    area = float(big.sum())
+    h, w = lum.shape
+    if area < 0.05 * h * w:
+        raise NoDetectionError(f"image_uint8: the lit area is only {area / (h * w):.1%} of the image; no image circle")
+    if dark > thr or np.mean(big[[0, 0, -1, -1], [0, -1, 0, -1]]) >= 0.5:
+        raise NoDetectionError("image_uint8: the image corners are lit; the image circle is not inside the frame")
+    return big, area
+
+
 def _rough_disk(lum):
     """Rough image circle (centre (u, v), radius) from the lit area of a block-averaged image [px]."""
     h, w = lum.shape
@@ -248,18 +269,7 @@ def _rough_disk(lum):
     if not bright > dark + 6 * noise:
         raise NoDetectionError("image_uint8: the image is uniform; no image circle detected")
     thr = dark + max(8.0 * noise, 0.02 * (bright - dark) if k == 1 else 0.0, 2e-3 if k == 1 else 0.0)
-    mask = ndimage.binary_fill_holes(ndimage.binary_opening(small > thr, iterations=1))
-    labels, n = ndimage.label(mask)
-    if n == 0:
-        raise NoDetectionError("image_uint8: nothing brighter than the dark frame; no image circle detected")
-    sizes = ndimage.sum(mask, labels, np.arange(1, n + 1))
-    big = labels == (1 + int(np.argmax(sizes)))
-    area = float(big.sum())
-    sh, sw = small.shape
-    if area < 0.05 * sh * sw:
-        raise NoDetectionError(f"image_uint8: the lit area is only {area / (sh * sw):.1%} of the image; no image circle")
-    if dark > thr or np.mean(big[[0, 0, -1, -1], [0, -1, 0, -1]]) >= 0.5:
-        raise NoDetectionError("image_uint8: the image corners are lit; the image circle is not inside the frame")
+    big, area = _lit_disk(small, thr, dark)
     vv, uu = np.nonzero(big)
     centre = np.array([uu.mean(), vv.mean()]) * k + (k - 1) / 2.0
     return centre, math.sqrt(area / math.pi) * k
@@ -425,18 +435,7 @@ def _detect_image_circle_small(lum, n_rays, window_px, outermost_fraction):
     thr = dark + max(0.02 * (bright - dark), 6 * noise, 2e-3)
     if not bright > dark + 6 * noise + 1e-4:
         raise NoDetectionError("image_uint8: the image is uniform; no image circle detected")
-    mask = ndimage.binary_fill_holes(ndimage.binary_opening(lum > thr, iterations=1))
-    labels, n = ndimage.label(mask)
-    if n == 0:
-        raise NoDetectionError("image_uint8: nothing brighter than the dark frame; no image circle detected")
-    sizes = ndimage.sum(mask, labels, np.arange(1, n + 1))
-    big = labels == (1 + int(np.argmax(sizes)))
-    area = float(big.sum())
-    h, w = lum.shape
-    if area < 0.05 * h * w:
-        raise NoDetectionError(f"image_uint8: the lit area is only {area / (h * w):.1%} of the image; no image circle")
-    if dark > thr or np.mean(big[[0, 0, -1, -1], [0, -1, 0, -1]]) >= 0.5:
-        raise NoDetectionError("image_uint8: the image corners are lit; the image circle is not inside the frame")
+    big, area = _lit_disk(lum, thr, dark)
     vv, uu = np.nonzero(big)
     centre = np.array([uu.mean(), vv.mean()])
     r0 = math.sqrt(area / math.pi)

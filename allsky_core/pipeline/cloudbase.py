@@ -7,7 +7,7 @@ import math
 import numpy as np
 
 from allsky_core.errors import InputError, NoDetectionError
-from allsky_core.pipeline.context import Context, normalise, pairs, _geometry, _guard, _module, _position
+from allsky_core.pipeline.context import Context, normalise, pairs, _geometry, _guard, _module, _position, utc_seconds
 from allsky_core.pipeline.records import _num, record
 
 
@@ -210,12 +210,6 @@ def _add_propagated_sigma(ctx: Context, a, b, res, recs) -> None:
                                     match_sigma_px=MATCH_SIGMA_PX)
 
 
-def _utc_seconds(utc: str) -> float:
-    import datetime as dt  # noqa: PLC0415
-
-    return dt.datetime.fromisoformat(utc.replace("Z", "+00:00")).timestamp()
-
-
 def run_cloud_base_one_camera(ctx: Context) -> None:
     for st in ctx.obs.stations:
         if len(st.frames) < 2 or st.wind is None:
@@ -225,7 +219,7 @@ def run_cloud_base_one_camera(ctx: Context) -> None:
             mod = _geometry("cloudbase_one")
             f1, f2 = st.frames[0], st.frames[1]
             res = mod.cloud_base_one_camera(f1.image, f2.image, ctx.camera(st.name),
-                                            _utc_seconds(f2.utc) - _utc_seconds(f1.utc), st.wind["speed_mps"],
+                                            utc_seconds(f2.utc) - utc_seconds(f1.utc), st.wind["speed_mps"],
                                             st.wind["direction_deg"], station_altitude_m=st.altitude_m,
                                             station=st.name, segmentation=ctx.seg(st.name),
                                             position=_position(st), **ctx.geo_kw(st))

@@ -275,11 +275,13 @@ def normalise(rec: dict, **defaults) -> dict:
 SIMULTANEOUS_S = 2.0
 
 
-def simultaneous(utc_a: str, utc_b: str) -> bool:
-    """Whether two frame times (ISO 8601 UTC) are within :data:`SIMULTANEOUS_S` of each other."""
+def utc_seconds(utc: str) -> float:
+    """POSIX seconds of an ISO 8601 UTC frame time [s]."""
     import datetime as dt  # noqa: PLC0415
 
-    def t(u):
-        return dt.datetime.fromisoformat(str(u).replace("Z", "+00:00")).timestamp()
+    return dt.datetime.fromisoformat(str(utc).replace("Z", "+00:00")).timestamp()
 
-    return abs(t(utc_a) - t(utc_b)) <= SIMULTANEOUS_S
+
+def simultaneous(utc_a: str, utc_b: str) -> bool:
+    """Whether two frame times (ISO 8601 UTC) are within :data:`SIMULTANEOUS_S` of each other."""
+    return abs(utc_seconds(utc_a) - utc_seconds(utc_b)) <= SIMULTANEOUS_S

@@ -20,6 +20,13 @@ def atomic_write_bytes(path, data: bytes) -> Path:
     return _io.atomic_write_bytes(path, data)
 
 
+def atomic_write_png(path, image) -> Path:
+    """A PNG written atomically, creating its folder."""
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    return _io.atomic_write_png(path, image)
+
+
 def atomic_write_text(path, text: str) -> Path:
     return atomic_write_bytes(path, text.encode("utf-8"))
 

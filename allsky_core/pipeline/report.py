@@ -22,20 +22,13 @@ from pathlib import Path
 import numpy as np
 
 from allsky_core.errors import InputError
-from allsky_core.io import atomic_write_png as _atomic_write_png
-from allsky_core.pipeline.io import atomic_write_bytes, atomic_write_text
+from allsky_core.pipeline.io import atomic_write_bytes, atomic_write_png, atomic_write_text
 
 #: Longest side of the overlay pictures in the report [px] (full-size overlays would be tens of MB).
 OVERLAY_MAX_SIDE_PX = 1200
 
 #: Value of the cloud-mask PNGs: not classified (outside the sky), clear sky, cloud [DN].
 MASK_OUTSIDE, MASK_CLEAR, MASK_CLOUD = 0, 128, 255
-
-
-def atomic_write_png(path, image) -> Path:
-    """Write a PNG atomically, creating its folder."""
-    Path(path).parent.mkdir(parents=True, exist_ok=True)
-    return _atomic_write_png(path, image)
 
 
 def products_dir(scene_dir, station: str) -> Path:
