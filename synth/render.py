@@ -114,28 +114,47 @@ def cloud_displacement_m(scene: Scene, utc: _dt.datetime) -> np.ndarray:
 
 
 def calibration_markers(scene: Scene) -> tuple[np.ndarray, str] | None:
-    """Marker centres (N, 3) in ENU [m] and the station the grid hangs over, or None."""
+    """Marker centres (N, 3) in ENU [m], where they are drawn, and the station they face, or None.
+
+    A grid's disks hang ``marker_standoff_m`` below its plate: their centres are at
+    ``height_m - marker_standoff_m`` above the station (what :func:`build_mitsuba_scene` draws
+    and ``truth.json`` lists); ``points_enu_m`` are taken as given.
+    """
     g = scene.calibration_grid
     if g is None:
         return None
     name = g.station or scene.stations[0].name
+    if g.points_enu_m is not None:
+        return np.asarray(g.points_enu_m, dtype=float).reshape(-1, 3), name
     p = scene.station_enu_m(scene.station(name))
     k = (np.arange(g.count) - (g.count - 1) / 2.0) * g.spacing_m
     # Row-major: id = row * count + col + 1, rows running north to south, columns west to east.
     yy, xx = np.meshgrid(k[::-1], k, indexing="ij")
-    pts = np.stack([p[0] + xx, p[1] + yy, np.full_like(xx, p[2] + g.height_m)], axis=-1).reshape(-1, 3)
+    z = p[2] + g.height_m - g.marker_standoff_m
+    pts = np.stack([p[0] + xx, p[1] + yy, np.full_like(xx, z)], axis=-1).reshape(-1, 3)
     return pts, name
 
 
-def _disk_fan(centres: np.ndarray, radius: float, z_offset: float, n_seg: int = 16):
-    """Triangle fans of downward-facing disks: vertices (N*(n+1), 3), faces (N*n, 3)."""
+def _disk_fan(centres: np.ndarray, radius: float, normals=None, n_seg: int = 16):
+    """Triangle fans of one-sided disks centred exactly on ``centres`` (N, 3) [m].
+
+    ``normals`` (N, 3) or (3,): the side that emits (default straight down, towards a camera
+    under a grid). Returns vertices (N*(n+1), 3), faces (N*n, 3) and n (triangles per disk).
+    """
+    centres = np.asarray(centres, dtype=float).reshape(-1, 3)
+    nrm = np.broadcast_to(np.asarray([0.0, 0.0, -1.0] if normals is None else normals, float), centres.shape)
+    nrm = nrm / np.linalg.norm(nrm, axis=1, keepdims=True)
+    # an orthonormal pair (u, v) across each disk with u x v = n
+    ref = np.where(np.abs(nrm[:, 2:3]) < 0.9, np.array([0.0, 0.0, 1.0]), np.array([1.0, 0.0, 0.0]))
+    u = np.cross(ref, nrm)
+    u /= np.linalg.norm(u, axis=1, keepdims=True)
+    v = np.cross(nrm, u)
     a = 2 * np.pi * np.arange(n_seg) / n_seg
-    ring = np.stack([radius * np.cos(a), radius * np.sin(a), np.zeros(n_seg)], axis=-1)
-    local = np.concatenate([np.zeros((1, 3)), ring])  # (n+1, 3)
-    verts = (centres[:, None, :] + local[None] + np.array([0, 0, z_offset])).reshape(-1, 3)
+    ring = radius * (np.cos(a)[None, :, None] * u[:, None, :] + np.sin(a)[None, :, None] * v[:, None, :])
+    verts = np.concatenate([centres[:, None, :], centres[:, None, :] + ring], axis=1).reshape(-1, 3)
     i = np.arange(n_seg)
-    # Clockwise seen from above = normal pointing down (towards the camera).
-    tri = np.stack([np.zeros(n_seg, int), (i + 1) % n_seg + 1, i + 1], axis=-1)
+    # counter-clockwise seen from the n side: the face normal is n
+    tri = np.stack([np.zeros(n_seg, int), i + 1, (i + 1) % n_seg + 1], axis=-1)
     base = (np.arange(len(centres)) * (n_seg + 1))[:, None, None]
     faces = (tri[None] + base).reshape(-1, 3)
     return verts, faces, n_seg
@@ -276,21 +295,26 @@ def build_mitsuba_scene(
     marker_tris = 0
     markers = calibration_markers(scene)
     if markers is not None:
-        pts, _ = markers
+        pts, facing = markers
         gspec = scene.calibration_grid
-        ext = (gspec.count - 1) * gspec.spacing_m / 2.0 + gspec.plate_margin_m + gspec.marker_radius_m
-        centre = pts.mean(axis=0)
-        # Dark plate facing down (rectangle normal +z flipped), markers 1 mm below it.
-        d["plate"] = {
-            "type": "rectangle",
-            "to_world": mi.ScalarTransform4f()
-            .translate(centre.tolist())
-            .rotate([1, 0, 0], 180.0)
-            .scale([ext, ext, 1.0]),
-            "bsdf": {"type": "diffuse", "reflectance": {"type": "rgb", "value": [gspec.plate_albedo] * 3}},
-        }
-        codes_by_name["plate"] = _truth.GROUND
-        v, f, marker_tris = _disk_fan(pts, gspec.marker_radius_m, -0.001)
+        if gspec.points_enu_m is None:
+            ext = (gspec.count - 1) * gspec.spacing_m / 2.0 + gspec.plate_margin_m + gspec.marker_radius_m
+            plate_centre = pts.mean(axis=0) + np.array([0.0, 0.0, gspec.marker_standoff_m])
+            # Dark plate facing down (rectangle normal +z flipped) at height_m; the disks hang below it.
+            d["plate"] = {
+                "type": "rectangle",
+                "to_world": mi.ScalarTransform4f()
+                .translate(plate_centre.tolist())
+                .rotate([1, 0, 0], 180.0)
+                .scale([ext, ext, 1.0]),
+                "bsdf": {"type": "diffuse", "reflectance": {"type": "rgb", "value": [gspec.plate_albedo] * 3}},
+            }
+            codes_by_name["plate"] = _truth.GROUND
+            normals = None
+        else:
+            normals = scene.station_enu_m(scene.station(facing))[None, :] - pts
+            normals[np.linalg.norm(normals, axis=1) == 0] = [0.0, 0.0, -1.0]
+        v, f, marker_tris = _disk_fan(pts, gspec.marker_radius_m, normals)
         em = mi.load_dict({"type": "area", "radiance": {"type": "rgb", "value": [gspec.radiance] * 3}})
         blackb = mi.load_dict({"type": "diffuse", "reflectance": {"type": "rgb", "value": [0.0] * 3}})
         d["markers"] = _mi_mesh(mi, dr, "markers", v, f, bsdf=blackb, emitter=em)

@@ -32,8 +32,9 @@ Schema (TOML tables; every key optional unless marked *required*)
 ``[render]`` size, spp, seed, max_depth, representation ("surface" | "volume"),
     cloud_reflectance, cloud_extinction_per_m, cloud_albedo, cloud_g, similarity_g,
     volume_resolution, cloud_texture (surface clouds)
-``[calibration_grid]`` station, height_m, spacing_m, count, marker_radius_m, radiance,
-    plate_albedo, plate_margin_m (thesis section 3.1.2.2)
+``[calibration_grid]`` station, height_m, spacing_m, count, marker_radius_m, marker_standoff_m,
+    radiance, plate_albedo, plate_margin_m (thesis section 3.1.2.2), or points_enu_m = [[e, n, u], ...]
+    (markers anywhere, facing the station)
 """
 
 from __future__ import annotations
@@ -415,9 +416,16 @@ class RenderSpec(_Model):
 
 
 class CalibrationGrid(_Model):
-    """A planar grid of emissive markers on a dark plate above one station.
+    """Emissive calibration markers: a planar grid on a dark plate above one station, or free points.
 
-    Thesis section 3.1.2.2: markers 4 cm apart, 30 cm above the camera.
+    Thesis section 3.1.2.2: markers 4 cm apart, 30 cm above the camera. The grid's disks hang
+    ``marker_standoff_m`` below the plate at ``height_m`` (so the plate does not hide them); truth
+    lists the centres where they are drawn, at ``height_m - marker_standoff_m`` above the camera
+    (``allsky_core.calibration.GridLayout.positions_enu_m``).
+
+    ``points_enu_m = [[e, n, u], ...]`` instead places markers anywhere, in the site's ENU frame
+    [m]: disks of ``marker_radius_m`` turned to face ``station``, with no plate; ids 1, 2, ... in
+    the order given.
     """
 
     station: Optional[str] = None
@@ -425,12 +433,21 @@ class CalibrationGrid(_Model):
     spacing_m: float = Field(0.04, gt=0.0)
     count: int = Field(31, ge=2, le=401)
     marker_radius_m: float = Field(0.006, gt=0.0)
+    #: the grid's disks hang this far below the plate [m]
+    marker_standoff_m: float = Field(0.001, ge=0.0)
     radiance: float = Field(20.0, gt=0.0)
     plate_albedo: float = Field(0.02, ge=0.0, le=1.0)
     plate_margin_m: float = Field(0.02, ge=0.0)
+    points_enu_m: Optional[list[tuple[float, float, float]]] = Field(None, min_length=1, max_length=100_000)
 
     @model_validator(mode="after")
     def _check(self):
+        if self.points_enu_m is not None:
+            return self
+        if self.marker_standoff_m >= self.height_m:
+            raise ValueError(
+                f"marker_standoff_m ({self.marker_standoff_m:g}) must be below height_m ({self.height_m:g})"
+            )
         if 2 * self.marker_radius_m >= self.spacing_m:
             raise ValueError(
                 f"marker_radius_m ({self.marker_radius_m:g}) must be below half of spacing_m ({self.spacing_m:g})"

@@ -236,12 +236,14 @@ def test_calibration_grid_markers(tmp_path):
     markers = t["frames"][0]["markers"]
     assert len(markers) == 31 * 31
     mid = markers[(31 * 31) // 2]
-    assert mid["position_enu_m"] == pytest.approx([0.0, 0.0, 1.3])
+    # drawn (and listed) 1 mm below the plate at 0.30 m above the camera at 1.0 m
+    assert mid["position_enu_m"] == pytest.approx([0.0, 0.0, 1.299])
     spacing = np.diff([m["position_enu_m"][0] for m in markers[:31]])
     assert spacing == pytest.approx(np.full(30, 0.04))
     rad = read_exr(out / "A" / "frame_000.exr").mean(-1)
     # Every marker within 45 deg of the zenith shows as a bright spot centred on its true pixel.
-    errs = []
+    cam = t["camera"]["lens"]
+    errs, radial = [], []
     for m in markers:
         if m["zenith_deg"] > 45.0:
             continue
@@ -250,9 +252,37 @@ def test_calibration_grid_markers(tmp_path):
         win = rad[v0 - 2 : v0 + 3, u0 - 2 : u0 + 3]
         vv, uu = np.mgrid[v0 - 2 : v0 + 3, u0 - 2 : u0 + 3]
         w = np.where(win > 0.5 * win.max(), win, 0.0)
-        errs.append(np.hypot((uu * w).sum() / w.sum() - u, (vv * w).sum() / w.sum() - v))
+        du, dv = (uu * w).sum() / w.sum() - u, (vv * w).sum() / w.sum() - v
+        errs.append(np.hypot(du, dv))
+        r = np.array([u - cam["cx"], v - cam["cy"]])
+        if np.hypot(*r) > 5.0:
+            radial.append((du * r[0] + dv * r[1]) / np.hypot(*r))
     assert len(errs) > 100
-    assert np.median(errs) < 0.3 and np.max(errs) < 1.0
+    # Measured at 192 px: median 0.12 px, max 0.46 px (the 5x5 half-maximum centroid of a disk about
+    # a pixel across); truth 1 mm above the drawn disks gave a median radial bias of +0.084 px here
+    # (0.2 px at 512 px). The radial bound is three standard errors of the median (~0.01 px).
+    assert np.median(errs) < 0.2 and np.max(errs) < 0.6
+    assert abs(np.median(radial)) < 0.03
+
+
+def test_markers_at_free_enu_points(tmp_path):
+    # Markers anywhere in ENU (here at the horizon and overhead), each turned to face the station.
+    pts = [[3.0, 0.0, 1.0], [0.0, -3.0, 1.5], [-2.0, 2.0, 3.0], [0.5, 0.5, 4.0]]
+    scene = load_scene("calib_grid", size=96, spp=16)
+    d = scene.model_dump(mode="json")
+    d["calibration_grid"] = {"station": "A", "points_enu_m": pts, "marker_radius_m": 0.08, "radiance": 5.0}
+    out = render_scene(d, tmp_path / "p", progress=False)
+    t = read_json(out / "A" / "truth" / "truth.json")
+    markers = t["frames"][0]["markers"]
+    assert np.allclose([m["position_enu_m"] for m in markers], pts)
+    rad = read_exr(out / "A" / "frame_000.exr").mean(-1)
+    ids = np.load(out / "A" / "truth" / "frame_000.npz")["marker_id"]
+    for m in markers:
+        assert m["visible_pixels"] > 0
+        u, v = m["pixel"]
+        vv, uu = np.nonzero(ids == m["id"])
+        assert math.hypot(uu.mean() - u, vv.mean() - v) < 0.5  # truth pixels sit on the drawn disk
+        assert rad[int(round(v)), int(round(u))] > 1.0  # and the disk is bright there
 
 
 def test_cli_exit_codes(tmp_path):
