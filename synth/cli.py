@@ -49,6 +49,8 @@ def build_parser() -> argparse.ArgumentParser:
     r.add_argument("scene", help="scene TOML file, or the name of a built-in scene")
     r.add_argument("--out", help="output directory (default renders/<scene>)")
     r.add_argument("--size", type=int, help="image width and height [px]")
+    r.add_argument("--scale", type=float,
+                   help="scale every station's image by this factor, keeping its aspect ratio (not with --size)")
     r.add_argument("--spp", type=int, help="samples per pixel")
     r.add_argument("--seed", type=int, help="render and noise seed")
     r.add_argument("--stations", help="comma-separated station names (default: all)")

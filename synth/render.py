@@ -160,6 +160,67 @@ def _disk_fan(centres: np.ndarray, radius: float, normals=None, n_seg: int = 16)
     return verts, faces, n_seg
 
 
+# -- obstacles around the stations ------------------------------------------------------------
+
+
+def _box_mesh(centre_en, bottom, top, width, depth, heading_deg):
+    """A closed box (8 vertices, 12 outward triangles) standing on ``bottom`` [m]."""
+    h = math.radians(heading_deg)
+    along = np.array([math.sin(h), math.cos(h)])  # the width runs along the heading
+    across = np.array([math.cos(h), -math.sin(h)])
+    c = np.asarray(centre_en, float)
+    corners = [c + sa * width / 2 * along + sb * depth / 2 * across for sa, sb in ((-1, -1), (1, -1), (1, 1), (-1, 1))]
+    v = np.array([[x, y, z] for z in (bottom, top) for x, y in corners], float)
+    f = np.array([[0, 2, 1], [0, 3, 2], [4, 5, 6], [4, 6, 7], [0, 1, 5], [0, 5, 4], [1, 2, 6], [1, 6, 5],
+                  [2, 3, 7], [2, 7, 6], [3, 0, 4], [3, 4, 7]])
+    # orient every face outwards (the corner order flips with the heading's handedness)
+    centre = v.mean(axis=0)
+    n = np.cross(v[f[:, 1]] - v[f[:, 0]], v[f[:, 2]] - v[f[:, 0]])
+    out = np.einsum("ij,ij->i", n, v[f].mean(axis=1) - centre) < 0
+    f[out] = f[out][:, ::-1]
+    return v, f
+
+
+def _ellipsoid_mesh(centre, radii, n_lat=8, n_lon=12):
+    """A closed UV ellipsoid with outward triangles."""
+    th = np.linspace(0, np.pi, n_lat + 1)[1:-1]
+    ph = 2 * np.pi * np.arange(n_lon) / n_lon
+    ring = np.stack([np.sin(th)[:, None] * np.cos(ph), np.sin(th)[:, None] * np.sin(ph),
+                     np.repeat(np.cos(th)[:, None], n_lon, axis=1)], axis=-1).reshape(-1, 3)
+    v = np.concatenate([[[0, 0, 1]], ring, [[0, 0, -1]]]) * np.asarray(radii) + np.asarray(centre)
+    faces = []
+    last = len(v) - 1
+    for j in range(n_lon):
+        faces.append([0, 1 + j, 1 + (j + 1) % n_lon])
+        b = 1 + (n_lat - 2) * n_lon
+        faces.append([last, b + (j + 1) % n_lon, b + j])
+    for i in range(n_lat - 2):
+        for j in range(n_lon):
+            a, b = 1 + i * n_lon + j, 1 + i * n_lon + (j + 1) % n_lon
+            faces += [[a, a + n_lon, b], [b, a + n_lon, b + n_lon]]
+    return v, np.array(faces)
+
+
+def obstacle_meshes(scene: Scene) -> list[tuple[np.ndarray, np.ndarray, float]]:
+    """(vertices, faces, albedo) of every ``[[obstacles]]`` entry, in the site's ENU frame [m]."""
+    out = []
+    for o in scene.obstacles:
+        ref = scene.station_enu_m(scene.station(o.station)) if o.station is not None else np.zeros(3)
+        c = np.asarray(o.centre_enu_m, float) + ref[:2]
+        z0, z1 = o.bottom_up_m + ref[2], o.top_up_m + ref[2]
+        if o.type == "box":
+            v, f = _box_mesh(c, z0, z1, o.width_m, o.depth_m or o.width_m, o.heading_deg)
+        elif o.type == "mast":
+            v, f = _box_mesh(c, z0, z1, o.width_m, o.width_m, o.heading_deg)
+        else:  # tree: trunk and crown
+            zc = z0 + 0.5 * (z1 - z0)
+            vt, ft = _box_mesh(c, z0, zc + 0.1 * (z1 - z0), o.width_m / 8, o.width_m / 8, o.heading_deg)
+            vc, fc = _ellipsoid_mesh([c[0], c[1], 0.5 * (zc + z1)], [o.width_m / 2, o.width_m / 2, 0.5 * (z1 - zc)])
+            v, f = np.concatenate([vt, vc]), np.concatenate([ft, fc + len(vt)])
+        out.append((v, f, float(o.albedo)))
+    return out
+
+
 # -- Mitsuba scene ------------------------------------------------------------------------------
 
 
@@ -209,6 +270,7 @@ class _Built:
     shape_codes: dict  # registry id -> cloud_id code
     marker_shape_id: int | None
     marker_tris: int
+    obstacle_ids: frozenset = frozenset()
 
 
 def build_mitsuba_scene(
@@ -319,6 +381,10 @@ def build_mitsuba_scene(
         blackb = mi.load_dict({"type": "diffuse", "reflectance": {"type": "rgb", "value": [0.0] * 3}})
         d["markers"] = _mi_mesh(mi, dr, "markers", v, f, bsdf=blackb, emitter=em)
         codes_by_name["markers"] = _truth.GROUND
+    for j, (v, f, alb) in enumerate(obstacle_meshes(scene)):
+        grey = mi.load_dict({"type": "diffuse", "reflectance": {"type": "rgb", "value": [alb] * 3}})
+        d[f"obstacle_{j}"] = _mi_mesh(mi, dr, f"obstacle_{j}", v, f, bsdf=grey)
+        codes_by_name[f"obstacle_{j}"] = _truth.GROUND
     d.update(sensors)
     try:
         ms = mi.load_dict(d)
@@ -326,12 +392,15 @@ def build_mitsuba_scene(
         raise RenderError(f"scene {scene.name!r}: Mitsuba could not build the scene: {exc}") from exc
     shape_codes = {}
     marker_id = None
+    obstacle_ids = set()
     for s in ms.shapes():
         sid = int(dr.reinterpret_array(mi.UInt32, mi.ShapePtr(s))[0])
         shape_codes[sid] = codes_by_name.get(s.id(), _truth.GROUND)
         if s.id() == "markers":
             marker_id = sid
-    return _Built(ms, shape_codes, marker_id, marker_tris)
+        if s.id().startswith("obstacle_"):
+            obstacle_ids.add(sid)
+    return _Built(ms, shape_codes, marker_id, marker_tris, frozenset(obstacle_ids))
 
 
 # -- truth by ray casting ------------------------------------------------------------------------
@@ -369,6 +438,9 @@ def cast_truth(built: _Built, camera: Camera, position_enu_m) -> dict:
     pos = pos.reshape(H, W, 3)
     pos[~(hit.reshape(H, W) & valid)] = np.nan
     out = {"cloud_id": codes, "position_enu_m": pos.astype(np.float32)}
+    if built.obstacle_ids:
+        obst = np.isin(sid, list(built.obstacle_ids)) & hit
+        out["obstacle"] = obst.reshape(H, W) & valid
     if built.marker_shape_id is not None:
         mk = np.where((sid == built.marker_shape_id) & hit, prim // max(built.marker_tris, 1) + 1, 0)
         mk = mk.reshape(H, W)
@@ -439,12 +511,77 @@ def cast_code(built: _Built, origin_enu_m, direction_enu) -> int:
 # -- the camera response -----------------------------------------------------------------------
 
 
-def apply_camera_response(radiance, settings, seed: int, camera: Camera):
+def apply_camera_response(radiance, settings, seed: int, camera: Camera, exposure_offset_ev: float = 0.0):
     """8-bit image and info through :func:`synth.response.apply_response`."""
     from synth.response import apply_response  # noqa: PLC0415
 
     _, valid = _truth.pixel_rays(camera)
-    return apply_response(radiance, settings, seed, valid_mask=valid, lens=camera.lens)
+    return apply_response(radiance, settings, seed, valid_mask=valid, lens=camera.lens,
+                          exposure_offset_ev=exposure_offset_ev)
+
+
+def bracket_members(settings) -> list[tuple[str, float]]:
+    """(label, exposure offset [stops]) of a station's bracket, darkest first; [] without one.
+
+    Labels are ``low``/``med``/``high`` for three members (as ``allsky ingest`` names them),
+    else ``ev-2.0``, ``ev+0.0``, ...
+    """
+    evs = sorted(float(e) for e in settings.bracket_ev)
+    if not evs:
+        return []
+    if len(evs) == 3:
+        return list(zip(("low", "med", "high"), evs))
+    return [(f"ev{e:+.1f}", e) for e in evs]
+
+
+def camera_local_time(settings, utc: _dt.datetime) -> _dt.datetime:
+    """What the camera's clock reads at ``utc`` (naive local time, ``clock_utc_offset_h``)."""
+    return (utc + _dt.timedelta(hours=float(settings.clock_utc_offset_h))).replace(tzinfo=None)
+
+
+def encode_jpeg_exif(image: np.ndarray, quality: int, *, local_time: _dt.datetime | None = None,
+                     exposure_time_s: float | None = None, settings=None) -> bytes:
+    """JPEG bytes of an 8-bit RGB image with EXIF: ``DateTimeOriginal`` (+ ``SubSecTimeOriginal``),
+    ``ExposureTime``, ``FNumber``, ``ISOSpeedRatings``, ``Make`` and ``Model`` (what is known)."""
+    import io  # noqa: PLC0415
+    from fractions import Fraction  # noqa: PLC0415
+
+    from PIL import Image, TiffImagePlugin  # noqa: PLC0415
+
+    ex = Image.Exif()
+    if settings is not None and settings.camera_make:
+        ex[0x010F] = settings.camera_make
+    if settings is not None and settings.camera_model:
+        ex[0x0110] = settings.camera_model
+    sub = ex.get_ifd(0x8769)
+    if local_time is not None:
+        stamp = local_time.strftime("%Y:%m:%d %H:%M:%S")
+        ex[0x0132] = stamp
+        sub[0x9003] = stamp
+        sub[0x9291] = f"{local_time.microsecond // 10000:02d}"
+    if exposure_time_s is not None:
+        fr = Fraction(exposure_time_s).limit_denominator(100000)
+        sub[0x829A] = TiffImagePlugin.IFDRational(fr.numerator, fr.denominator)
+    if settings is not None and settings.f_number is not None:
+        fr = Fraction(settings.f_number).limit_denominator(100)
+        sub[0x829D] = TiffImagePlugin.IFDRational(fr.numerator, fr.denominator)
+    if settings is not None and settings.iso is not None:
+        sub[0x8827] = int(settings.iso)
+    buf = io.BytesIO()
+    Image.fromarray(np.ascontiguousarray(image, np.uint8), "RGB").save(
+        buf, format="JPEG", quality=int(quality), exif=ex.tobytes())
+    return buf.getvalue()
+
+
+def _write_frame_image(path, image, settings, utc, exposure_offset_ev, info):
+    """The frame's 8-bit image, as PNG, or as JPEG with the camera's EXIF."""
+    from allsky_core.io import atomic_write_bytes, atomic_write_image  # noqa: PLC0415
+
+    if settings.format != "jpeg":
+        return atomic_write_image(path, image, format="png")
+    return atomic_write_bytes(path, encode_jpeg_exif(
+        image, settings.jpeg_quality, local_time=camera_local_time(settings, utc),
+        exposure_time_s=info.get("exposure_time_s"), settings=settings))
 
 
 # -- the render directory -----------------------------------------------------------------------
@@ -464,6 +601,7 @@ def render_scene(
     stations=None,
     progress: bool = True,
     force: bool = False,
+    scale: float | None = None,
 ) -> pathlib.Path:
     """Render a scene into a render directory (``docs/formats.md``), atomically.
 
@@ -483,6 +621,9 @@ def render_scene(
         Names of the stations to render (comma-separated string allowed); all by default.
     progress : bool
         Show a progress bar over stations x frames.
+    scale : float, optional
+        Scale every station's image by this factor, keeping its aspect ratio
+        (:func:`synth.scene.scale_cameras`); not together with ``size``.
     force : bool
         Replace ``out_dir`` even when it is not a complete previous render (by default only an absent
         or empty folder, or a finished render, with its ``.allsky-output.json`` marker, is replaced).
@@ -513,6 +654,12 @@ def render_scene(
     if not isinstance(scene, Scene):
         scene = load_scene(scene)
     scene = load_scene(scene, size=size, spp=spp, seed=seed)
+    if scale is not None:
+        if scene.render.size is not None:
+            raise SceneError("give either a square size or a scale (aspect ratio kept), not both")
+        from synth.scene import scale_cameras  # noqa: PLC0415
+
+        scene = scale_cameras(scene, scale)
     if isinstance(stations, str):
         stations = [s.strip() for s in stations.split(",") if s.strip()]
     if stations is not None:
@@ -597,19 +744,32 @@ def render_scene(
                         except Exception as exc:  # Mitsuba raises bare exceptions
                             raise RenderError(f"scene {scene.name!r}, station {s.name!r}, frame {fi}: {exc}") from exc
                         radiance[y0 : y0 + h, x0 : x0 + w] = np.array(patch, dtype=np.float32)[..., :3]
-                    image, info = apply_camera_response(radiance, s.sensor, fseed, cam)
+                    members = bracket_members(s.sensor)
+                    base_ev = min((e for _, e in members), key=abs) if members else 0.0
+                    image, info = apply_camera_response(radiance, s.sensor, fseed, cam, base_ev)
                     _check_exposure(image, cam, f"scene {scene.name!r}, station {s.name!r}, frame {fi}")
                     ext = "jpg" if s.sensor.format == "jpeg" else "png"
                     sdir = tmp / s.name
-                    atomic_write_image(sdir / f"frame_{fi:03d}.{ext}", image, format=s.sensor.format,
-                                       jpeg_quality=s.sensor.jpeg_quality)
+                    _write_frame_image(sdir / f"frame_{fi:03d}.{ext}", image, s.sensor, utc, base_ev, info)
+                    bracket = []
+                    for k, (label, ev) in enumerate(members):
+                        # each member its own exposure of the same radiance, with its own noise
+                        bimg, binfo = (image, info) if ev == base_ev else apply_camera_response(
+                            radiance, s.sensor, fseed + 7919 * (k + 1), cam, ev)
+                        stamp = camera_local_time(s.sensor, utc).strftime("%Y-%m-%d-%H-%M-%S")
+                        name = f"{stamp}-{s.name}-{label}.{ext}"
+                        _write_frame_image(sdir / name, bimg, s.sensor, utc, ev, binfo)
+                        bracket.append({"image": name, "label": label, "exposure_s": binfo["exposure_time_s"],
+                                        "utc": format_utc(utc)})
                     atomic_write_exr(sdir / f"frame_{fi:03d}.exr", radiance)
                     t = cast_truth(built, cam, pos[s.name])
                     t["altitude_m"] = (t["position_enu_m"][..., 2] + scene.site.altitude_m).astype(np.float32)
                     atomic_write_npz(sdir / "truth" / f"frame_{fi:03d}.npz", **t)
                     t["sun_occluded_by"] = None if sun_code == _truth.SKY else int(sun_code)
                     frames_obs[s.name].append(
-                        {"utc": format_utc(utc), "image": f"frame_{fi:03d}.{ext}", "radiance": f"frame_{fi:03d}.exr"}
+                        {"utc": format_utc(utc), "image": f"frame_{fi:03d}.{ext}", "radiance": f"frame_{fi:03d}.exr",
+                         **({"exposure_s": info["exposure_time_s"]} if "exposure_time_s" in info else {}),
+                         **({"brackets": bracket} if bracket else {})}
                     )
                     frames_truth[s.name].append(
                         _frame_truth(scene, fi, utc, cam, pos[s.name], t, clouds, geoms, disp,
@@ -726,6 +886,8 @@ def _frame_truth(scene, fi, utc, cam, pos, t, clouds, geoms, disp, sun, sun_dir,
         "response": info,
         "clouds": [],
     }
+    if "obstacle" in t:
+        rec["obstacle_pixels"] = int(np.count_nonzero(t["obstacle"]))
     for c, g in zip(clouds, geoms):
         x, y, z = (np.asarray(g.centre_enu_m) + disp).tolist()
         lat, lon, _ = scene.enu_to_geodetic([x, y, z])

@@ -8,16 +8,22 @@ is the one boundary where floats become ``uint8`` (``docs/conventions.md``).
 
 Pipeline of :func:`apply_response`, with units
 -----------------------------------------------
-1. **Vignetting** ``V(u, v)`` in [0, 1] [-]: relative illumination of the
+1. **Vignetting and housing** ``V(u, v)`` in [0, 1] [-]: relative illumination of the
    focal plane (optical, so applied before charge is collected):
    ``cos^p θ`` (``"cos4"``, natural vignetting of a fixed-pupil lens; θ is
    the angle from the optical axis) or ``1 + a1 ρ² + a2 ρ⁴ + …``
-   (``"polynomial"``, ρ = radius / image-circle radius).
+   (``"polynomial"``, ρ = radius / image-circle radius), times the edge of
+   a housing (``housing_radius``): a dome ring or lens hood that cuts off the
+   outer image circle over ``housing_width`` (a logistic edge in ρ), leaving
+   ``housing_transmission`` beyond it (the dim rim of a real all-sky camera).
 2. **Exposure** ``k`` [e⁻ per radiance unit]: ``k = full_well_e · 2^EV``,
    so at EV 0 a radiance of 1.0 just fills the well. With auto exposure the
    ``auto_exposure_percentile`` of the brightest channel (or luminance) of
    ``V · L`` over the image circle lands at ``auto_exposure_target ·
-   full_well_e``. Expected photo-electrons ``μ = k · V · L`` [e⁻].
+   full_well_e``. A bracket member ``exposure_offset_ev`` stops away
+   multiplies ``k`` by ``2^offset`` (``bracket_ev``: the metering of the
+   base exposure, then fixed steps, as a camera's auto-exposure bracketing).
+   Expected photo-electrons ``μ = k · V · L`` [e⁻].
 3. **Shot noise**: collected charge ``n ~ Poisson(μ)`` [e⁻].
 4. **Full well and bloom**: charge above ``full_well_e`` [e⁻] cannot stay in
    the pixel. A fraction ``bloom_spill_fraction`` of the excess spills into
@@ -31,6 +37,10 @@ Pipeline of :func:`apply_response`, with units
 6. **ADC**: ``DN = clip(round(n / gain_e_per_dn), 0, 2^adc_bits − 1)`` [DN].
 7. **Normalise**: ``linear = min(DN / white_dn, 1)`` with
    ``white_dn = min(full_well_e / gain_e_per_dn, 2^adc_bits − 1)`` [-].
+7b. **Colour**: white-balance gains per channel, then the camera's colour
+   matrix ``M`` (output RGB = M · camera RGB, row-major ``colour_matrix``),
+   clipped to [0, 1] [-]: a camera's own rendering of colour (its sensor
+   primaries and the balance its firmware picks), not the renderer's sRGB.
 8. **sRGB OETF** (IEC 61966-2-1) if ``srgb``; else identity [-].
 9. **8-bit**: ``floor(255 · v + 0.5)`` (round half up, never a bare
    ``astype``) [DN]; pixels outside the image circle are exactly 0.
@@ -63,6 +73,8 @@ __all__ = [
     "expected_electrons",
     "exposure_scale",
     "vignetting_factor",
+    "housing_factor",
+    "colour_transform",
     "add_shot_noise",
     "add_read_noise",
     "clip_and_bloom",
@@ -151,6 +163,28 @@ class ResponseSettings(BaseModel):
         JPEG quality 1-100.
     bit_depth : {8}
         Bits per channel of the output image [bit].
+    white_balance : (float, float, float)
+        Gains on R, G, B after the ADC [-].
+    colour_matrix : tuple of 9 float
+        Camera RGB -> output RGB, row-major, after white balance; () for the identity [-].
+    housing_radius : float or None
+        Normalised radius ρ of a housing edge over the image circle; None: no housing [-].
+    housing_width : float
+        Width of that edge (logistic scale in ρ) [-].
+    housing_transmission : float
+        Light left beyond the edge [-].
+    bracket_ev : tuple of float
+        Exposure offsets of an exposure bracket [stops]; () for one image per frame.
+    exposure_time_s : float or None
+        EXIF ``ExposureTime`` of the base (offset 0) exposure [s]; members get
+        ``exposure_time_s · 2^offset``.
+    f_number, iso : float, int or None
+        EXIF ``FNumber`` and ``ISOSpeedRatings``.
+    camera_make, camera_model : str
+        EXIF ``Make`` and ``Model``.
+    clock_utc_offset_h : float
+        The camera clock's offset from UTC [h]: EXIF ``DateTimeOriginal`` and
+        bracket file names are in that local time (WAHRSIS: +8, Singapore).
     """
 
     model_config = ConfigDict(frozen=True, extra="forbid", validate_default=True)
@@ -175,6 +209,18 @@ class ResponseSettings(BaseModel):
     format: Literal["png", "jpeg"] = "png"
     jpeg_quality: int = Field(default=95, ge=1, le=100)
     bit_depth: Literal[8] = 8
+    white_balance: tuple[float, float, float] = (1.0, 1.0, 1.0)
+    colour_matrix: tuple[float, ...] = Field(default=(), max_length=9)
+    housing_radius: float | None = Field(default=None, gt=0.0, le=2.0)
+    housing_width: float = Field(default=0.01, gt=0.0, le=1.0)
+    housing_transmission: float = Field(default=0.0, ge=0.0, le=1.0)
+    bracket_ev: tuple[float, ...] = Field(default=(), max_length=9)
+    exposure_time_s: float | None = Field(default=None, gt=0.0, le=3600.0)
+    f_number: float | None = Field(default=None, gt=0.0, le=128.0)
+    iso: int | None = Field(default=None, gt=0, le=409600)
+    camera_make: str = Field(default="", max_length=64)
+    camera_model: str = Field(default="", max_length=64)
+    clock_utc_offset_h: float = Field(default=0.0, ge=-14.0, le=14.0)
 
     @model_validator(mode="before")
     @classmethod
@@ -204,6 +250,16 @@ class ResponseSettings(BaseModel):
             raise ValueError("exposure: set exposure_ev (fixed) or auto_exposure_percentile (auto)")
         if self.vignetting == "polynomial" and not self.vignetting_coeffs:
             raise ValueError("vignetting='polynomial' needs vignetting_coeffs (a1, a2, ...)")
+        if self.colour_matrix and len(self.colour_matrix) != 9:
+            raise ValueError(f"colour_matrix: expected 9 values (3 x 3, row-major), got {len(self.colour_matrix)}")
+        if any(not (0.0 < g <= 16.0) for g in self.white_balance):
+            raise ValueError(f"white_balance: expected three gains in (0, 16], got {list(self.white_balance)}")
+        if len(set(self.bracket_ev)) != len(self.bracket_ev):
+            raise ValueError(f"bracket_ev: expected distinct exposure offsets, got {list(self.bracket_ev)}")
+        if self.bracket_ev and self.exposure_time_s is None:
+            raise ValueError("bracket_ev needs exposure_time_s (the base exposure's EXIF ExposureTime [s])")
+        if any(abs(e) > 20 for e in self.bracket_ev):
+            raise ValueError(f"bracket_ev: expected offsets within +-20 stops, got {list(self.bracket_ev)}")
         if self.gain_e_per_dn is not None and self.full_well_e / self.gain_e_per_dn < 1.0:
             raise ValueError(
                 f"full_well_e / gain_e_per_dn = {self.full_well_e / self.gain_e_per_dn:g} DN; "
@@ -365,6 +421,52 @@ def vignetting_factor(
     for a in settings.vignetting_coeffs:
         term = term * rho2
         out = out + a * term
+    return np.clip(out, 0.0, 1.0)
+
+
+def housing_factor(
+    settings: ResponseSettings, shape: tuple[int, int], *, lens: Any = None, valid_mask: np.ndarray | None = None
+) -> np.ndarray:
+    """Light let through by the housing edge, shape (H, W), in [0, 1] [-] (1 without a housing).
+
+    ``t + (1 - t) / (1 + exp((ρ - ρ_h) / w))`` with ρ the normalised radius (from the lens, else
+    the image circle's equal-area radius), ρ_h = ``housing_radius``, w = ``housing_width`` and
+    t = ``housing_transmission``.
+    """
+    h, w = shape
+    if settings.housing_radius is None:
+        return np.ones((h, w))
+    if lens is not None:
+        _, rho, _ = _lens_geometry(lens, shape)
+    else:
+        rho = _rho_from_mask(shape, valid_mask)
+    t = settings.housing_transmission
+    with np.errstate(over="ignore"):
+        edge = 1.0 / (1.0 + np.exp((rho - settings.housing_radius) / settings.housing_width))
+    return t + (1.0 - t) * edge
+
+
+def _rho_from_mask(shape, valid_mask):
+    h, w = shape
+    v, u = np.mgrid[0:h, 0:w].astype(float)
+    if valid_mask is not None and np.any(valid_mask):
+        m = np.asarray(valid_mask, dtype=bool)
+        cy, cx = float(v[m].mean()), float(u[m].mean())
+        radius = math.sqrt(m.sum() / math.pi)
+    else:
+        cy, cx = (h - 1) / 2.0, (w - 1) / 2.0
+        radius = min(h, w) / 2.0
+    return np.hypot(u - cx, v - cy) / radius
+
+
+def colour_transform(linear: np.ndarray, settings: ResponseSettings) -> np.ndarray:
+    """White balance and colour matrix on normalised linear values (H, W, 3), clipped to [0, 1] [-]."""
+    out = np.asarray(linear, dtype=float)
+    wb = np.asarray(settings.white_balance, dtype=float)
+    if np.any(wb != 1.0):
+        out = out * wb
+    if settings.colour_matrix:
+        out = out @ np.asarray(settings.colour_matrix, dtype=float).reshape(3, 3).T
     return np.clip(out, 0.0, 1.0)
 
 
@@ -792,6 +894,7 @@ def apply_response(
     *,
     lens: Any = None,
     zenith_rad: np.ndarray | None = None,
+    exposure_offset_ev: float = 0.0,
 ) -> tuple[np.ndarray, dict]:
     """Turn linear radiance into the camera's 8-bit sRGB image.
 
@@ -813,6 +916,8 @@ def apply_response(
         For the vignetting geometry and the default image circle.
     zenith_rad : ndarray of shape (H, W), optional
         Angle from the optical axis [rad], for ``vignetting="cos4"`` without a lens.
+    exposure_offset_ev : float
+        This image's exposure relative to the metered (or fixed) one [stops]: a bracket member.
 
     Returns
     -------
@@ -848,8 +953,15 @@ def apply_response(
 
     # 1-2. vignetting and exposure -> expected photo-electrons [e-]
     vig = vignetting_factor(settings, rad.shape[:2], lens=lens, zenith_rad=zenith_rad, valid_mask=mask)
+    vig = vig * housing_factor(settings, rad.shape[:2], lens=lens, valid_mask=mask)
     irr = rad * vig[..., None]
     k, info = exposure_scale(irr, settings, mask)
+    if exposure_offset_ev:
+        k *= 2.0 ** float(exposure_offset_ev)
+        info.update(exposure_ev=info["exposure_ev"] + float(exposure_offset_ev), exposure_scale_e_per_unit=k)
+    info["exposure_offset_ev"] = float(exposure_offset_ev)
+    if settings.exposure_time_s is not None:
+        info["exposure_time_s"] = float(settings.exposure_time_s) * 2.0 ** float(exposure_offset_ev)
     mu = irr * k
     # 3. shot noise [e-]
     charge = add_shot_noise(mu, rng) if settings.noise else mu
@@ -863,6 +975,8 @@ def apply_response(
     # 6-7. ADC [DN] and normalisation [-]
     dn = digitize(signal, settings)
     linear = np.minimum(dn / settings.white_dn, 1.0)
+    # 7b. white balance and colour matrix [-]
+    linear = colour_transform(linear, settings)
     # 8-9. OETF and 8-bit [DN]
     encoded = srgb_encode(linear) if settings.srgb else linear
     image = quantize_8bit(encoded)

@@ -32,6 +32,8 @@ Schema (TOML tables; every key optional unless marked *required*)
 ``[render]`` size, spp, seed, max_depth, representation ("surface" | "volume"),
     cloud_reflectance, cloud_extinction_per_m, cloud_albedo, cloud_g, similarity_g,
     volume_resolution, cloud_texture (surface clouds)
+``[[obstacles]]`` type (box | mast | tree), station, centre_enu_m*, bottom_up_m, top_up_m*, width_m*,
+    depth_m, heading_deg, albedo (buildings, masts and trees around a station; :class:`Obstacle`)
 ``[calibration_grid]`` station, height_m, spacing_m, count, marker_radius_m, marker_standoff_m,
     radiance, plate_albedo, plate_margin_m (thesis section 3.1.2.2), or points_enu_m = [[e, n, u], ...]
     (markers anywhere, facing the station)
@@ -230,6 +232,20 @@ class CameraSpec(_Model):
         w, h = self.image_size()
         s = size / min(w, h)
         upd: dict[str, Any] = {"size": int(size), "width": None, "height": None}
+        if self.radius_px is not None:
+            upd["radius_px"] = self.radius_px * s
+        upd["principal_offset_px"] = (self.principal_offset_px[0] * s, self.principal_offset_px[1] * s)
+        return self.model_copy(update=upd)
+
+    def scaled(self, factor: float) -> "CameraSpec":
+        """A copy with the image ``factor`` times the size, aspect ratio kept (width and height
+        rounded to whole pixels); the image circle and offsets scale with the shorter side."""
+        if not (factor > 0 and math.isfinite(factor)):
+            raise SceneError(f"scale: expected a positive factor, got {factor!r}")
+        w, h = self.image_size()
+        nw, nh = max(1, int(round(w * factor))), max(1, int(round(h * factor)))
+        s = min(nw, nh) / min(w, h)
+        upd: dict[str, Any] = {"size": None, "width": nw, "height": nh}
         if self.radius_px is not None:
             upd["radius_px"] = self.radius_px * s
         upd["principal_offset_px"] = (self.principal_offset_px[0] * s, self.principal_offset_px[1] * s)
@@ -455,6 +471,37 @@ class CalibrationGrid(_Model):
         return self
 
 
+class Obstacle(_Model):
+    """Something at a station's horizon: a building (``box``), a ``mast`` or a ``tree``.
+
+    Position: ``centre_enu_m = [e, n]`` of its foot, in the site's ENU frame, or relative to
+    ``station`` when that is given [m]; it stands from ENU height ``bottom_up_m`` to
+    ``top_up_m`` (relative to the station's position when ``station`` is given) [m]. A box is
+    ``width_m`` along its heading by ``depth_m`` across, turned ``heading_deg`` clockwise from
+    north; a mast is a box ``width_m`` square; a tree is a trunk of ``width_m / 8`` with an
+    ellipsoidal crown ``width_m`` wide over the upper half. Grey diffuse ``albedo``. Obstacles are
+    ground in ``cloud_id`` and flagged in the truth's ``obstacle`` mask.
+    """
+
+    type: Literal["box", "mast", "tree"] = "box"
+    station: Optional[str] = None
+    centre_enu_m: tuple[float, float]
+    bottom_up_m: float = 0.0
+    top_up_m: float
+    width_m: float = Field(gt=0.0, le=5000.0)
+    depth_m: Optional[float] = Field(None, gt=0.0, le=5000.0)
+    heading_deg: float = Field(0.0, ge=-360.0, le=360.0)
+    albedo: float = Field(0.3, ge=0.0, le=1.0)
+
+    @model_validator(mode="after")
+    def _check(self):
+        if self.top_up_m <= self.bottom_up_m:
+            raise ValueError(f"top_up_m ({self.top_up_m:g}) must be above bottom_up_m ({self.bottom_up_m:g})")
+        if self.depth_m is not None and self.type != "box":
+            raise ValueError(f"depth_m: only a 'box' has a depth, not a {self.type!r}")
+        return self
+
+
 # -- the scene ----------------------------------------------------------------------------
 
 
@@ -472,6 +519,7 @@ class Scene(_Model):
     wind: Optional[Wind] = None
     render: RenderSpec = Field(default_factory=RenderSpec)
     calibration_grid: Optional[CalibrationGrid] = None
+    obstacles: list[Obstacle] = Field(default_factory=list, max_length=1000)
 
     @model_validator(mode="after")
     def _check(self):
@@ -484,6 +532,9 @@ class Scene(_Model):
                 raise ValueError(
                     f"calibration_grid.station: {self.calibration_grid.station!r} is not one of {names}"
                 )
+        for j, o in enumerate(self.obstacles):
+            if o.station is not None and o.station not in names:
+                raise ValueError(f"obstacles[{j}].station: {o.station!r} is not one of {names}")
         # A random field must be placeable (non-overlapping clouds, clear of the stations).
         from synth.clouds import CloudError, place_field  # noqa: PLC0415
 
@@ -586,6 +637,15 @@ class Scene(_Model):
         import tomli_w  # noqa: PLC0415
 
         return tomli_w.dumps(self.to_dict())
+
+
+def scale_cameras(scene: "Scene", factor: float) -> "Scene":
+    """The scene with every station's image ``factor`` times the size, aspect ratio kept
+    (:meth:`CameraSpec.scaled`): a 5184 x 3456 campaign camera rendered at 648 x 432 with 0.125."""
+    d = scene.model_dump(mode="json")
+    for st, s in zip(d["stations"], scene.stations):
+        st["camera"] = s.camera.scaled(factor).model_dump(mode="json")
+    return load_scene(d)
 
 
 def _drop_none(x):

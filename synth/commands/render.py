@@ -14,6 +14,7 @@ def run(args) -> int:
     scene = load_scene(args.scene, size=args.size, spp=args.spp, seed=args.seed)
     out = normalize_output_path(pathlib.Path(args.out) if args.out else pathlib.Path("renders") / scene.name)
     stations = args.stations.split(",") if args.stations is not None else None
-    path = render_scene(scene, out, stations=stations, force=bool(getattr(args, "force", False)))
+    path = render_scene(scene, out, stations=stations, force=bool(getattr(args, "force", False)),
+                        scale=getattr(args, "scale", None))
     print(f"allsky render: wrote {path}")
     return 0

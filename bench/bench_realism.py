@@ -1,0 +1,379 @@
+"""Realism of the campaign-like render against the real WAHRSIS 3/4 pair: the statistics estimators live on.
+
+    python bench/bench_realism.py [--render DIR] [--scale 0.125] [--spp 32] [--json OUT]
+
+Computes, on the real pair (hand labels: ``tests/data/wahrsis/labels``; cameras from
+``auto_calibrate``, see ``tests/cloudiness/real_labels.py``) and on a render of
+``scenes/wahrsis_like.toml`` (labels from its truth; its true cameras), and prints side by side:
+
+* clear-sky R/B (ratio of the mean 8-bit red and blue) against zenith angle (pixels >= 30 deg
+  from the sun) and against the distance from the sun; the clear sky's colour index
+  (B - R) / (B + R) (median);
+* cloud R/B (median per pixel) and brightness (median cloud luminance over the clear sky's, >= 30
+  deg from the sun; luminance = Rec. 709 Y of the sRGB-decoded image);
+* base-to-sunlit-side ratio: 10th over 90th percentile of the cloud luminance;
+* circumsolar profile: median clear-sky luminance 8-15, 15-30 and 30-60 deg from the sun over
+  that beyond 60 deg, on the ``low`` exposure (least clipped);
+* rim profile: median luminance in rings of the normalised radius rho = r / r(90 deg) over
+  that at rho 0.75-0.85, on the ``high`` exposure (the rim is brightest there);
+* texture on cloud: FAST keypoints (OpenCV, threshold 10) per 1000 cloud pixels; slope of the
+  radially averaged power spectrum of 24 px cloud patches (log power against log frequency,
+  2-10 cycles per patch); RMS gradient over the mean grey level;
+* each segmentation method's accuracy on sky and cloud labels and its cloud fraction (solid
+  angle within 70 deg).
+
+Everything is on the ``med`` exposure unless said, at the labels' size (648 x 432 and 750 x 500;
+render the scene at ``--scale 0.125``: the same sizes). The real value is the mean over the two
+stations, the render value the mean over its two stations.
+
+Tolerances come from the real images alone, by a rule fixed before the scene was tuned: for each
+statistic, the larger of (a) the difference between the two stations (two cameras 101 m apart
+seeing the same sky) and (b) the range over the 8 sub-images (each station's image cut into four
+quadrants about the image centre; a quadrant with fewer than 50 pixels of the class is left
+out). A render statistic is "within" when it lies within that tolerance of the real value.
+
+The segmentation ranking (mean of the sky and cloud accuracies, per method, mean of the
+stations) is compared between the real pair and the render.
+
+``--json OUT`` writes ``{"statistics": [{"name", "real", "render", "tolerance", "within"}],
+"segmentation_ranking": {...}, "tolerance_rule": "..."}`` atomically. Not run in CI.
+"""
+
+from __future__ import annotations
+
+import argparse
+import dataclasses
+import json
+import math
+import pathlib
+import sys
+import tempfile
+
+import numpy as np
+
+ROOT = pathlib.Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(ROOT))
+sys.path.insert(0, str(ROOT / "tests" / "cloudiness"))
+
+EXPOSURES = ("low", "med", "high")
+METHODS = ("clear_sky_colour", "hyta", "clear_sky_fit", "rbr", "hsv_thesis")
+LUMA = np.array([0.2126, 0.7152, 0.0722])
+MIN_PIXELS = 50
+TOLERANCE_RULE = ("max(|wahrsis3 - wahrsis4|, range over the 8 station quadrants with >= 50 pixels), "
+                  "from the real images only, fixed before tuning the scene")
+
+
+@dataclasses.dataclass
+class Frame:
+    station: str
+    images: dict            # exposure -> uint8 (H, W, 3)
+    camera: object          # allsky_core Camera
+    sky: np.ndarray         # clear-sky labels (bool)
+    circumsolar: np.ndarray
+    cloud: np.ndarray
+    obstacle: np.ndarray
+    utc: str
+    latitude_deg: float
+    longitude_deg: float
+    altitude_m: float
+    true_cloud_fraction: float | None = None
+
+
+# -- the frames -------------------------------------------------------------------------------
+
+
+def real_frames() -> list[Frame]:
+    import real_labels as R
+
+    out = []
+    for st in R.STATIONS:
+        codes, circ = R.label_map(st)
+        out.append(Frame(st, {e: R.load_image(st, e) for e in EXPOSURES}, R.camera(st),
+                         codes == R.SKY, circ, codes == R.CLOUD, codes == R.OBSTACLE, R.UTC,
+                         R.LATITUDE_DEG, R.LONGITUDE_DEG, R.ALTITUDE_M[st]))
+    return out
+
+
+def render_frames(render_dir: pathlib.Path) -> list[Frame]:
+    from scipy import ndimage
+
+    from allsky_core.camera import Camera
+    from allsky_core.io import read_image, read_json
+
+    out = []
+    for obs_path in sorted(render_dir.glob("*/observation.json")):
+        sdir = obs_path.parent
+        obs = read_json(obs_path)
+        truth = read_json(sdir / "truth" / "truth.json")
+        fr, tf = obs["frames"][0], truth["frames"][0]
+        images = {b["label"]: read_image(sdir / b["image"]) for b in fr.get("brackets", [])}
+        if set(images) != set(EXPOSURES):
+            raise SystemExit(f"{sdir}: expected a low/med/high bracket, got {sorted(images)}")
+        cam = Camera.from_dict(truth["camera"])
+        arr = np.load(sdir / "truth" / tf["arrays"])
+        cid = arr["cloud_id"]
+        obst = arr["obstacle"] if "obstacle" in arr.files else np.zeros(cid.shape, bool)
+        zen, _ = cam.zenith_azimuth_maps()
+        zen = np.degrees(np.nan_to_num(zen, nan=180.0))
+        sd = sun_distance_deg(cam, tf["sun"]["zenith_deg"], tf["sun"]["azimuth_deg"])
+        # Labels as conservative as the hand labels: 2 px inside each class, clear sky to 60 deg
+        # zenith and >= 8 deg from the sun, cloud and obstacles inside the image circle.
+        er = lambda m: ndimage.binary_erosion(m, iterations=2)  # noqa: E731
+        sky = er(cid == 0) & (zen <= 60.0) & (sd >= 8.0)
+        cloud = er(cid > 0) & (zen <= 80.0)
+        obstacle = er(obst) & (zen <= 90.0)
+        p = obs["position"]
+        out.append(Frame(obs["station"], images, cam, sky, sky & (sd < 30.0), cloud, obstacle, fr["utc"],
+                         p["latitude_deg"], p["longitude_deg"], p["altitude_m"],
+                         tf["cloud_fraction"]["solid_angle"]))
+    if not out:
+        raise SystemExit(f"{render_dir}: no station folders with observation.json")
+    return out
+
+
+# -- geometry ---------------------------------------------------------------------------------
+
+
+def sun_distance_deg(cam, sun_zenith_deg, sun_azimuth_deg) -> np.ndarray:
+    from allsky_core.camera import enu_from_zenith_azimuth
+
+    d, valid = cam.unproject(cam.lens.pixel_grid())
+    s = enu_from_zenith_azimuth(math.radians(sun_zenith_deg), math.radians(sun_azimuth_deg))
+    out = np.degrees(np.arccos(np.clip(d @ s, -1.0, 1.0)))
+    return np.where(valid, out, np.nan)
+
+
+def geometry(f: Frame) -> dict:
+    from allsky_core.cloudiness import sun_position
+
+    cam = f.camera
+    zen, _ = cam.zenith_azimuth_maps()
+    sz, sa = sun_position(f.utc, f.latitude_deg, f.longitude_deg, f.altitude_m)
+    h, w = zen.shape
+    v, u = np.mgrid[0:h, 0:w].astype(float)
+    du, dv = u - cam.lens.cx, v - cam.lens.cy
+    rho = np.hypot(du, dv) / float(cam.lens.radius(math.pi / 2))
+    quadrant = ((np.degrees(np.arctan2(dv, du)) + 360.0) % 360.0 // 90.0).astype(int)
+    return {"zen": np.degrees(zen), "sun": sun_distance_deg(cam, sz, sa), "rho": rho, "quadrant": quadrant}
+
+
+def luminance(img: np.ndarray) -> np.ndarray:
+    from synth.response import srgb_decode
+
+    return srgb_decode(img.astype(float) / 255.0) @ LUMA
+
+
+# -- statistics -------------------------------------------------------------------------------
+
+
+def _rb(img, m):
+    if m.sum() < MIN_PIXELS:
+        return math.nan
+    px = img[m].astype(float)
+    return float(px[:, 0].mean() / max(px[:, 2].mean(), 1e-9))
+
+
+def _median(x, m):
+    return float(np.median(x[m])) if m.sum() >= MIN_PIXELS else math.nan
+
+
+def _ratio(a, b):
+    return a / b if (np.isfinite(a) and np.isfinite(b) and b > 0) else math.nan
+
+
+def spectrum_slope(gray: np.ndarray, mask: np.ndarray, n: int = 24) -> float:
+    """Median log-log slope of the radially averaged power spectrum of n-px patches inside ``mask``."""
+    win = np.outer(np.hanning(n), np.hanning(n))
+    ky, kx = np.meshgrid(np.fft.fftfreq(n) * n, np.fft.fftfreq(n) * n, indexing="ij")
+    k = np.hypot(kx, ky)
+    bins = np.arange(2, 11)
+    slopes = []
+    h, w = gray.shape
+    for y in range(0, h - n + 1, n // 2):
+        for x in range(0, w - n + 1, n // 2):
+            if not mask[y:y + n, x:x + n].all():
+                continue
+            p = gray[y:y + n, x:x + n]
+            p = (p - p.mean()) * win
+            pw = np.abs(np.fft.fft2(p)) ** 2
+            prof = np.array([pw[(k >= b - 0.5) & (k < b + 0.5)].mean() for b in bins])
+            if np.all(prof > 0):
+                slopes.append(np.polyfit(np.log(bins), np.log(prof), 1)[0])
+    return float(np.median(slopes)) if len(slopes) >= 3 else math.nan
+
+
+def statistics(f: Frame, g: dict, region: np.ndarray) -> dict:
+    """name -> value on the part ``region`` of a frame."""
+    import cv2
+
+    med, low, high = f.images["med"], f.images["low"], f.images["high"]
+    sky, cloud = f.sky & region, f.cloud & region
+    zen, sd, rho = g["zen"], g["sun"], g["rho"]
+    s = {}
+    far = sky & (sd >= 30.0)
+    for lo, hi in ((0, 30), (30, 45), (45, 60)):
+        s[f"clear R/B, zenith {lo}-{hi} deg"] = _rb(med, far & (zen >= lo) & (zen < hi))
+    for lo, hi in ((8, 15), (15, 30), (30, 60), (60, 180)):
+        s[f"clear R/B, {lo}-{hi} deg from the sun"] = _rb(med, sky & (sd >= lo) & (sd < hi))
+    px = med.astype(float)
+    ci = (px[..., 2] - px[..., 0]) / np.maximum(px[..., 2] + px[..., 0], 1.0)
+    s["clear colour index (B-R)/(B+R)"] = _median(ci, sky)
+    rb = px[..., 0] / np.maximum(px[..., 2], 1.0)
+    s["cloud R/B (median)"] = _median(rb, cloud)
+    y = luminance(med)
+    s["cloud / clear-sky luminance"] = _ratio(_median(y, cloud), _median(y, far))
+    if cloud.sum() >= MIN_PIXELS:
+        p10, p90 = np.percentile(y[cloud], [10, 90])
+        s["cloud base / sunlit side luminance (p10/p90)"] = _ratio(float(p10), float(p90))
+    else:
+        s["cloud base / sunlit side luminance (p10/p90)"] = math.nan
+    yl = luminance(low)
+    ref = _median(yl, sky & (sd >= 60.0))
+    for lo, hi in ((8, 15), (15, 30), (30, 60)):
+        s[f"circumsolar luminance {lo}-{hi} deg / beyond 60 deg (low)"] = _ratio(
+            _median(yl, sky & (sd >= lo) & (sd < hi)), ref)
+    yh = luminance(high)
+    ring = lambda a, b: region & (rho >= a) & (rho < b)  # noqa: E731
+    rref = _median(yh, ring(0.75, 0.85))
+    for a, b in ((0.90, 0.95), (0.95, 0.98), (0.98, 1.01), (1.01, 1.04)):
+        s[f"rim luminance rho {a:.2f}-{b:.2f} / 0.75-0.85 (high)"] = _ratio(_median(yh, ring(a, b)), rref)
+    gray = cv2.cvtColor(med, cv2.COLOR_RGB2GRAY)
+    kps = cv2.FastFeatureDetector_create(threshold=10).detect(gray, None)
+    if cloud.sum() >= MIN_PIXELS:
+        inside = sum(1 for kp in kps if cloud[int(round(kp.pt[1])), int(round(kp.pt[0]))])
+        s["FAST keypoints per 1000 cloud px"] = 1000.0 * inside / cloud.sum()
+        gf = gray.astype(float)
+        gy, gx = np.gradient(gf)
+        s["cloud RMS gradient / mean grey"] = float(np.sqrt(np.mean((gx ** 2 + gy ** 2)[cloud])) / gf[cloud].mean())
+    else:
+        s["FAST keypoints per 1000 cloud px"] = math.nan
+        s["cloud RMS gradient / mean grey"] = math.nan
+    s["cloud power-spectrum slope (24 px patches)"] = spectrum_slope(gray.astype(float), cloud)
+    return s
+
+
+def segmentation(f: Frame) -> dict:
+    """method -> {sky, cloud, cloud_fraction}: accuracy on the frame's labels, cloud fraction within 70 deg."""
+    from allsky_core.cloudiness import analyse_cloudiness, cloud_fraction, obstacle_mask_from_images
+
+    obst = obstacle_mask_from_images([f.images[e] for e in EXPOSURES], f.camera).mask
+    out = {}
+    zen, _ = f.camera.zenith_azimuth_maps()
+    for m in METHODS:
+        res = analyse_cloudiness(f.images["med"], f.camera, method=m, zenith_max_deg=90.0, utc=f.utc,
+                                 latitude_deg=f.latitude_deg, longitude_deg=f.longitude_deg,
+                                 station_altitude_m=f.altitude_m, obstacles=obst)
+        cl = res.segmentation.cloud
+        clear = res.masks.valid & ~cl
+        with np.errstate(invalid="ignore"):
+            v70 = res.masks.valid & (zen <= np.radians(70.0))
+        out[m] = {
+            "sky": float(clear[f.sky].mean()) if f.sky.any() else math.nan,
+            "cloud": float(cl[f.cloud].mean()) if f.cloud.any() else math.nan,
+            "cloud_fraction": cloud_fraction(cl, v70, definition="solid_angle", camera=f.camera).cloud_fraction,
+        }
+    return out
+
+
+# -- side by side -----------------------------------------------------------------------------
+
+
+def measure(frames: list[Frame]) -> tuple[dict, dict]:
+    """(name -> {value, per_station, per_quadrant}, segmentation per station)."""
+    per_station, per_quadrant, seg = [], [], []
+    for f in frames:
+        g = geometry(f)
+        whole = np.isfinite(g["zen"]) | (g["rho"] < 1.1)
+        per_station.append(statistics(f, g, whole))
+        per_quadrant += [statistics(f, g, g["quadrant"] == q) for q in range(4)]
+        seg.append(segmentation(f))
+    for m in METHODS:
+        for key in ("sky", "cloud", "cloud_fraction"):
+            name = f"segmentation {m}: {'cloud fraction (70 deg)' if key == 'cloud_fraction' else key + ' accuracy'}"
+            for st, sg in zip(per_station, seg):
+                st[name] = sg[m][key]
+    out = {}
+    for name in per_station[0]:
+        vals = np.array([s[name] for s in per_station], float)
+        quads = np.array([q.get(name, math.nan) for q in per_quadrant], float)
+        out[name] = {"value": float(np.nanmean(vals)) if np.isfinite(vals).any() else math.nan,
+                     "per_station": vals.tolist(), "per_quadrant": quads.tolist()}
+    return out, seg
+
+
+def tolerance(entry: dict) -> float:
+    vals = np.array(entry["per_station"], float)
+    quads = np.array(entry["per_quadrant"], float)
+    t = []
+    if np.isfinite(vals).sum() >= 2:
+        t.append(float(np.nanmax(vals) - np.nanmin(vals)))
+    if np.isfinite(quads).sum() >= 2:
+        t.append(float(np.nanmax(quads) - np.nanmin(quads)))
+    return max(t) if t else math.nan
+
+
+def ranking(seg: list[dict]) -> list[tuple[str, float]]:
+    score = {m: float(np.mean([0.5 * (s[m]["sky"] + s[m]["cloud"]) for s in seg])) for m in METHODS}
+    return sorted(score.items(), key=lambda kv: -kv[1])
+
+
+def render_scene_dir(scale: float, spp: int) -> pathlib.Path:
+    from synth.render import render_scene
+
+    out = pathlib.Path(tempfile.mkdtemp(prefix="bench_realism_")) / "wahrsis_like"
+    render_scene(ROOT / "scenes" / "wahrsis_like.toml", out, scale=scale, spp=spp)
+    return out
+
+
+def _fmt(x):
+    return "   nan" if not np.isfinite(x) else f"{x:8.3f}"
+
+
+def main(argv=None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--render", help="a render directory of scenes/wahrsis_like.toml (default: render it now)")
+    ap.add_argument("--scale", type=float, default=0.125, help="image scale when rendering [-]")
+    ap.add_argument("--spp", type=int, default=32, help="samples per pixel when rendering")
+    ap.add_argument("--json", help="write the statistics as JSON here")
+    args = ap.parse_args(argv)
+    rdir = pathlib.Path(args.render) if args.render else render_scene_dir(args.scale, args.spp)
+    real, real_seg = measure(real_frames())
+    rend, rend_seg = measure(render_frames(rdir))
+    rows = []
+    print(f"{'statistic':<62} {'real':>8} {'render':>8} {'tol':>8}  within")
+    for name, e in real.items():
+        tol = tolerance(e)
+        r = rend.get(name, {"value": math.nan})["value"]
+        within = bool(np.isfinite(r) and np.isfinite(e["value"]) and np.isfinite(tol) and abs(r - e["value"]) <= tol)
+        rows.append({"name": name, "real": e["value"], "render": r, "tolerance": tol, "within": within,
+                     "real_per_station": e["per_station"], "render_per_station": rend.get(name, {}).get("per_station")})
+        print(f"{name:<62} {_fmt(e['value'])} {_fmt(r)} {_fmt(tol)}  {'yes' if within else 'NO'}")
+    n_in = sum(r["within"] for r in rows)
+    print(f"within tolerance: {n_in} of {len(rows)}")
+    rr, rk = ranking(real_seg), ranking(rend_seg)
+    print("segmentation ranking (mean of sky and cloud accuracy):")
+    print("  real:   " + ", ".join(f"{m} {100 * v:.1f} %" for m, v in rr))
+    print("  render: " + ", ".join(f"{m} {100 * v:.1f} %" for m, v in rk))
+    from scipy.stats import spearmanr
+
+    order_real = [m for m, _ in rr]
+    rho = float(spearmanr([order_real.index(m) for m in METHODS],
+                          [[m for m, _ in rk].index(m) for m in METHODS]).statistic)
+    print(f"  same best method: {rr[0][0] == rk[0][0]}; Spearman rank correlation {rho:+.2f}")
+    truth_cf = [f_cf for f_cf in (json.loads((p.parent / 'truth' / 'truth.json').read_text())['frames'][0]
+                                  ['cloud_fraction']['solid_angle'] for p in sorted(rdir.glob('*/observation.json')))]
+    print(f"  render's true cloud fraction (solid angle, 70 deg): {', '.join(f'{c:.3f}' for c in truth_cf)}")
+    if args.json:
+        from allsky_core.io import atomic_write_json
+
+        atomic_write_json(args.json, {
+            "statistics": rows, "tolerance_rule": TOLERANCE_RULE, "render": str(rdir),
+            "segmentation_ranking": {"real": rr, "render": rk, "same_best": rr[0][0] == rk[0][0],
+                                     "spearman": rho, "render_true_cloud_fraction": truth_cf},
+        })
+        print(f"written {args.json}")
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
