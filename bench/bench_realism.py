@@ -17,8 +17,8 @@ Computes, on the real pair (hand labels: ``tests/data/wahrsis/labels``; cameras 
 * rim profile: median luminance in rings of the normalised radius rho = r / r(90 deg) over
   that at rho 0.75-0.85, on the ``high`` exposure (the rim is brightest there);
 * texture on cloud: FAST keypoints (OpenCV, threshold 10) per 1000 cloud pixels; slope of the
-  radially averaged power spectrum of 24 px cloud patches (log power against log frequency,
-  2-10 cycles per patch); RMS gradient over the mean grey level;
+  radially averaged power spectrum of 16 px cloud patches (log power against log frequency,
+  2-7 cycles per patch); RMS gradient over the mean grey level;
 * each segmentation method's accuracy on sky and cloud labels and its cloud fraction (solid
   angle within 70 deg).
 
@@ -181,12 +181,12 @@ def _ratio(a, b):
     return a / b if (np.isfinite(a) and np.isfinite(b) and b > 0) else math.nan
 
 
-def spectrum_slope(gray: np.ndarray, mask: np.ndarray, n: int = 24) -> float:
+def spectrum_slope(gray: np.ndarray, mask: np.ndarray, n: int = 16) -> float:
     """Median log-log slope of the radially averaged power spectrum of n-px patches inside ``mask``."""
     win = np.outer(np.hanning(n), np.hanning(n))
     ky, kx = np.meshgrid(np.fft.fftfreq(n) * n, np.fft.fftfreq(n) * n, indexing="ij")
     k = np.hypot(kx, ky)
-    bins = np.arange(2, 11)
+    bins = np.arange(2, n // 2)
     slopes = []
     h, w = gray.shape
     for y in range(0, h - n + 1, n // 2):
@@ -202,9 +202,11 @@ def spectrum_slope(gray: np.ndarray, mask: np.ndarray, n: int = 24) -> float:
     return float(np.median(slopes)) if len(slopes) >= 3 else math.nan
 
 
-def statistics(f: Frame, g: dict, region: np.ndarray) -> dict:
-    """name -> value on the part ``region`` of a frame."""
+def statistics(f: Frame, g: dict, region: np.ndarray, seg: dict) -> dict:
+    """name -> value on the part ``region`` of a frame (``seg``: :func:`segmentation`)."""
     import cv2
+
+    from allsky_core.cloudiness import cloud_fraction
 
     med, low, high = f.images["med"], f.images["low"], f.images["high"]
     sky, cloud = f.sky & region, f.cloud & region
@@ -248,30 +250,32 @@ def statistics(f: Frame, g: dict, region: np.ndarray) -> dict:
     else:
         s["FAST keypoints per 1000 cloud px"] = math.nan
         s["cloud RMS gradient / mean grey"] = math.nan
-    s["cloud power-spectrum slope (24 px patches)"] = spectrum_slope(gray.astype(float), cloud)
+    s["cloud power-spectrum slope (16 px patches)"] = spectrum_slope(gray.astype(float), cloud)
+    zr = np.nan_to_num(zen, nan=180.0)
+    for m in METHODS:
+        cl, valid = seg[m]
+        clear = valid & ~cl
+        s[f"segmentation {m}: sky accuracy"] = float(clear[sky].mean()) if sky.sum() >= MIN_PIXELS else math.nan
+        s[f"segmentation {m}: cloud accuracy"] = float(cl[cloud].mean()) if cloud.sum() >= MIN_PIXELS else math.nan
+        v70 = valid & (zr <= 70.0) & region
+        s[f"segmentation {m}: cloud fraction (70 deg)"] = (
+            cloud_fraction(cl, v70, definition="solid_angle", camera=f.camera).cloud_fraction
+            if v70.sum() >= MIN_PIXELS else math.nan)
     return s
 
 
 def segmentation(f: Frame) -> dict:
-    """method -> {sky, cloud, cloud_fraction}: accuracy on the frame's labels, cloud fraction within 70 deg."""
-    from allsky_core.cloudiness import analyse_cloudiness, cloud_fraction, obstacle_mask_from_images
+    """method -> (cloud mask, valid mask) of the ``med`` image, with the station's obstacle mask
+    from its bracket, as on the real pair (``bench_real_segmentation.py``)."""
+    from allsky_core.cloudiness import analyse_cloudiness, obstacle_mask_from_images
 
     obst = obstacle_mask_from_images([f.images[e] for e in EXPOSURES], f.camera).mask
     out = {}
-    zen, _ = f.camera.zenith_azimuth_maps()
     for m in METHODS:
         res = analyse_cloudiness(f.images["med"], f.camera, method=m, zenith_max_deg=90.0, utc=f.utc,
                                  latitude_deg=f.latitude_deg, longitude_deg=f.longitude_deg,
                                  station_altitude_m=f.altitude_m, obstacles=obst)
-        cl = res.segmentation.cloud
-        clear = res.masks.valid & ~cl
-        with np.errstate(invalid="ignore"):
-            v70 = res.masks.valid & (zen <= np.radians(70.0))
-        out[m] = {
-            "sky": float(clear[f.sky].mean()) if f.sky.any() else math.nan,
-            "cloud": float(cl[f.cloud].mean()) if f.cloud.any() else math.nan,
-            "cloud_fraction": cloud_fraction(cl, v70, definition="solid_angle", camera=f.camera).cloud_fraction,
-        }
+        out[m] = (np.asarray(res.segmentation.cloud, bool), np.asarray(res.masks.valid, bool))
     return out
 
 
@@ -283,15 +287,12 @@ def measure(frames: list[Frame]) -> tuple[dict, dict]:
     per_station, per_quadrant, seg = [], [], []
     for f in frames:
         g = geometry(f)
+        sg = segmentation(f)
         whole = np.isfinite(g["zen"]) | (g["rho"] < 1.1)
-        per_station.append(statistics(f, g, whole))
-        per_quadrant += [statistics(f, g, g["quadrant"] == q) for q in range(4)]
-        seg.append(segmentation(f))
-    for m in METHODS:
-        for key in ("sky", "cloud", "cloud_fraction"):
-            name = f"segmentation {m}: {'cloud fraction (70 deg)' if key == 'cloud_fraction' else key + ' accuracy'}"
-            for st, sg in zip(per_station, seg):
-                st[name] = sg[m][key]
+        per_station.append(statistics(f, g, whole, sg))
+        per_quadrant += [statistics(f, g, g["quadrant"] == q, sg) for q in range(4)]
+        seg.append({m: {"sky": per_station[-1][f"segmentation {m}: sky accuracy"],
+                        "cloud": per_station[-1][f"segmentation {m}: cloud accuracy"]} for m in METHODS})
     out = {}
     for name in per_station[0]:
         vals = np.array([s[name] for s in per_station], float)
@@ -356,9 +357,8 @@ def main(argv=None) -> int:
     print("  render: " + ", ".join(f"{m} {100 * v:.1f} %" for m, v in rk))
     from scipy.stats import spearmanr
 
-    order_real = [m for m, _ in rr]
-    rho = float(spearmanr([order_real.index(m) for m in METHODS],
-                          [[m for m, _ in rk].index(m) for m in METHODS]).statistic)
+    # on the scores themselves: methods that tie (all three calling the whole sky cloud) tie in rank
+    rho = float(spearmanr([dict(rr)[m] for m in METHODS], [dict(rk)[m] for m in METHODS]).statistic)
     print(f"  same best method: {rr[0][0] == rk[0][0]}; Spearman rank correlation {rho:+.2f}")
     truth_cf = [f_cf for f_cf in (json.loads((p.parent / 'truth' / 'truth.json').read_text())['frames'][0]
                                   ['cloud_fraction']['solid_angle'] for p in sorted(rdir.glob('*/observation.json')))]

@@ -508,6 +508,71 @@ def cast_code(built: _Built, origin_enu_m, direction_enu) -> int:
     return int(built.shape_codes.get(sid, _truth.GROUND))
 
 
+# -- haze ---------------------------------------------------------------------------------------
+
+#: Wavelengths of the R, G and B channels for the haze's Angstrom law [nm].
+HAZE_WAVELENGTHS_NM = (610.0, 550.0, 465.0)
+
+
+def sun_irradiance_rgb(scene: Scene, utc) -> np.ndarray:
+    """Irradiance of the direct sun of the scene's ``sunsky`` on a plane facing it, RGB [radiance unit x sr]."""
+    from synth.backend import init_mitsuba  # noqa: PLC0415
+
+    mi = init_mitsuba()
+    import drjit as dr  # noqa: PLC0415
+
+    sky = scene.sky
+    s = [float(x) for x in scene.sun_direction_enu(utc)]
+    em = mi.load_dict({"type": "sunsky", "sun_direction": s, "turbidity": float(sky.turbidity),
+                       "albedo": float(sky.albedo), "sun_scale": float(sky.sun_scale), "sky_scale": 0.0,
+                       "sun_aperture": float(sky.sun_aperture_deg)})
+    si = dr.zeros(mi.SurfaceInteraction3f)
+    si.wi = mi.Vector3f(-s[0], -s[1], -s[2])
+    radiance = np.array(em.eval(si), dtype=float).reshape(-1)[:3]
+    half = math.radians(sky.sun_aperture_deg) / 2.0
+    return radiance * 2.0 * math.pi * (1.0 - math.cos(half))
+
+
+def apply_haze(radiance: np.ndarray, scene: Scene, camera: Camera, position_enu_m, hit_enu_m: np.ndarray,
+               sun_direction_enu, sun_irradiance) -> np.ndarray:
+    """Radiance seen through the scene's haze layer (``sky.haze_*``), (H, W, 3).
+
+    A layer of aerosol whose extinction falls off as ``exp(-z / H)`` above the ground, of vertical
+    optical depth ``tau(lambda) = tau_550 (lambda / 550 nm)^-alpha``. Along each pixel's ray to
+    what it hits (``hit_enu_m``, NaN for the sky) the slant optical depth is
+    ``beta_0 d (1 - exp(-dz / H)) / (dz / H)`` (``d`` the distance, ``dz`` the rise, ``beta_0 =
+    tau / H``), ``tau / cos(zenith)`` to the sky. What lies behind is dimmed by ``T = exp(-tau_s)``
+    and the layer adds the sunlight it scatters once, ``omega E_sun P_HG(Theta) / (4 pi) (1 - T)``
+    (``Theta`` the angle from the sun). Approximations, stated: single scattering only, the
+    sunlight inside the layer taken as the direct sun at the camera (no shadows of clouds in the
+    haze, no extra dimming of the sun within the layer), a plane-parallel layer. A post-hoc term on
+    the rendered radiance, not a medium in the path tracer: exact where it is cheap (geometry of
+    the path, phase function), approximate in the light it adds.
+    """
+    sky = scene.sky
+    if sky.haze_optical_depth <= 0.0:
+        return radiance
+    d, valid = camera.unproject(camera.lens.pixel_grid())
+    lam = np.asarray(HAZE_WAVELENGTHS_NM)
+    tau = sky.haze_optical_depth * (lam / 550.0) ** (-sky.haze_angstrom)  # (3,)
+    H = sky.haze_scale_height_m
+    mu = np.clip(d[..., 2], 0.02, 1.0)
+    vec = np.asarray(hit_enu_m, dtype=float) - np.asarray(position_enu_m, dtype=float)
+    hit = np.all(np.isfinite(vec), axis=-1)
+    dist = np.linalg.norm(np.nan_to_num(vec), axis=-1)
+    x = np.nan_to_num(vec[..., 2]) / H
+    with np.errstate(divide="ignore", invalid="ignore"):
+        g = np.where(np.abs(x) < 1e-6, 1.0, -np.expm1(-x) / x)
+    path = np.where(hit, dist / H * g, 1.0 / mu)  # slant optical depth per unit vertical tau [-]
+    T = np.exp(-path[..., None] * tau)
+    cos_t = np.clip(d @ np.asarray(sun_direction_enu, float), -1.0, 1.0)
+    gg = sky.haze_g
+    phase = (1 - gg * gg) / (1 + gg * gg - 2 * gg * cos_t) ** 1.5 / (4.0 * math.pi)  # [1/sr]
+    add = sky.haze_albedo * np.asarray(sun_irradiance, float) * phase[..., None] * (1.0 - T)
+    out = radiance * T + add
+    return np.where(valid[..., None], out, radiance).astype(radiance.dtype)
+
+
 # -- the camera response -----------------------------------------------------------------------
 
 
@@ -744,6 +809,10 @@ def render_scene(
                         except Exception as exc:  # Mitsuba raises bare exceptions
                             raise RenderError(f"scene {scene.name!r}, station {s.name!r}, frame {fi}: {exc}") from exc
                         radiance[y0 : y0 + h, x0 : x0 + w] = np.array(patch, dtype=np.float32)[..., :3]
+                    t = cast_truth(built, cam, pos[s.name])
+                    if scene.sky.haze_optical_depth > 0.0:
+                        radiance = apply_haze(radiance, scene, cam, pos[s.name], t["position_enu_m"], sun_dir,
+                                              sun_irradiance_rgb(scene, utc))
                     members = bracket_members(s.sensor)
                     base_ev = min((e for _, e in members), key=abs) if members else 0.0
                     image, info = apply_camera_response(radiance, s.sensor, fseed, cam, base_ev)
@@ -762,7 +831,6 @@ def render_scene(
                         bracket.append({"image": name, "label": label, "exposure_s": binfo["exposure_time_s"],
                                         "utc": format_utc(utc)})
                     atomic_write_exr(sdir / f"frame_{fi:03d}.exr", radiance)
-                    t = cast_truth(built, cam, pos[s.name])
                     t["altitude_m"] = (t["position_enu_m"][..., 2] + scene.site.altitude_m).astype(np.float32)
                     atomic_write_npz(sdir / "truth" / f"frame_{fi:03d}.npz", **t)
                     t["sun_occluded_by"] = None if sun_code == _truth.SKY else int(sun_code)

@@ -152,13 +152,32 @@ class TimeSpec(_Model):
 
 
 class Sky(_Model):
-    """Mitsuba's Hosek-Wilkie ``sunsky`` emitter."""
+    """Mitsuba's Hosek-Wilkie ``sunsky`` emitter, and an optional boundary-layer aerosol haze.
+
+    ``turbidity`` sets the whole atmosphere's aerosol in the Hosek-Wilkie model (clear-sky colour
+    and, with it, the aureole). ``haze_optical_depth`` > 0 adds a layer of aerosol near the ground
+    (scale height ``haze_scale_height_m``) in front of everything the camera sees: it dims what
+    lies behind it by its slant optical depth and adds the sunlight it scatters once, with a
+    Henyey-Greenstein phase of asymmetry ``haze_g`` (the bright, whitish circumsolar region of a
+    hazy tropical sky), albedo ``haze_albedo`` and Angstrom exponent ``haze_angstrom``
+    (:func:`synth.render.apply_haze`).
+    """
 
     turbidity: float = Field(3.0, ge=1.0, le=10.0)
     albedo: float = Field(0.15, ge=0.0, le=1.0)
     sun_scale: float = Field(1.0, ge=0.0)
     sky_scale: float = Field(1.0, ge=0.0)
     sun_aperture_deg: float = Field(0.5358, gt=0.0, le=10.0)
+    #: vertical optical depth of the haze layer at 550 nm (0: none) [-]
+    haze_optical_depth: float = Field(0.0, ge=0.0, le=5.0)
+    #: Angstrom exponent: optical depth ~ wavelength^-alpha [-]
+    haze_angstrom: float = Field(1.0, ge=-1.0, le=4.0)
+    #: Henyey-Greenstein asymmetry of the haze's phase function [-]
+    haze_g: float = Field(0.7, ge=0.0, lt=1.0)
+    #: single-scattering albedo of the haze [-]
+    haze_albedo: float = Field(0.9, ge=0.0, le=1.0)
+    #: e-folding height of the haze's extinction above the ground [m]
+    haze_scale_height_m: float = Field(1500.0, gt=0.0, le=20000.0)
 
 
 class Ground(_Model):
@@ -641,10 +660,24 @@ class Scene(_Model):
 
 def scale_cameras(scene: "Scene", factor: float) -> "Scene":
     """The scene with every station's image ``factor`` times the size, aspect ratio kept
-    (:meth:`CameraSpec.scaled`): a 5184 x 3456 campaign camera rendered at 648 x 432 with 0.125."""
+    (:meth:`CameraSpec.scaled`): a 5184 x 3456 campaign camera rendered at 648 x 432 with 0.125.
+
+    The sensor is binned with it: full well and gain times the pixels binned, read noise times
+    their square root, so the image's noise is that of the full-size image downscaled (as the
+    8x copies of the real pair are)."""
     d = scene.model_dump(mode="json")
     for st, s in zip(d["stations"], scene.stations):
         st["camera"] = s.camera.scaled(factor).model_dump(mode="json")
+        w0, h0 = s.camera.image_size()
+        w1, h1 = st["camera"]["width"], st["camera"]["height"]
+        # each new pixel bins (w0 h0) / (w1 h1) of the sensor's: its full well, read noise and
+        # gain are those of the binned pixels, so the noise is that of the full image downscaled
+        n = (w0 * h0) / (w1 * h1)
+        sen = st["sensor"]
+        sen["full_well_e"] = sen["full_well_e"] * n
+        sen["read_noise_e"] = sen["read_noise_e"] * math.sqrt(n)
+        if sen.get("gain_e_per_dn") is not None:
+            sen["gain_e_per_dn"] = sen["gain_e_per_dn"] * n
     return load_scene(d)
 
 
