@@ -326,6 +326,35 @@ def render_scene_dir(scale: float, spp: int) -> pathlib.Path:
     return out
 
 
+def side_by_side(real: list[Frame], rend: list[Frame], path: pathlib.Path, exposures=("med",)) -> None:
+    """A JPEG of each station's real image (left) next to the render's (right), one row per
+    station and exposure, at 648 px wide per image."""
+    import cv2
+
+    from allsky_core.io import atomic_write_bytes
+
+    rows = []
+    for e in exposures:
+        for fr in real:
+            fo = next((x for x in rend if x.station == fr.station), None)
+            if fo is None:
+                continue
+            tiles = []
+            for f, what in ((fr, "real"), (fo, "render")):
+                im = cv2.resize(f.images[e], (648, int(round(648 * f.images[e].shape[0] / f.images[e].shape[1]))),
+                                interpolation=cv2.INTER_AREA)
+                im = cv2.resize(im, (648, 432), interpolation=cv2.INTER_AREA) if im.shape[0] != 432 else im
+                im = np.ascontiguousarray(im)
+                cv2.putText(im, f"{f.station} {e} - {what}", (8, 22), cv2.FONT_HERSHEY_SIMPLEX, 0.6,
+                            (255, 255, 255), 1, cv2.LINE_AA)
+                tiles.append(im)
+            rows.append(np.concatenate(tiles, axis=1))
+    img = np.concatenate(rows, axis=0)
+    ok, buf = cv2.imencode(".jpg", cv2.cvtColor(img, cv2.COLOR_RGB2BGR), [cv2.IMWRITE_JPEG_QUALITY, 85])
+    atomic_write_bytes(path, buf.tobytes())
+    print(f"written {path}")
+
+
 def _fmt(x):
     return "   nan" if not np.isfinite(x) else f"{x:8.3f}"
 
@@ -336,10 +365,16 @@ def main(argv=None) -> int:
     ap.add_argument("--scale", type=float, default=0.125, help="image scale when rendering [-]")
     ap.add_argument("--spp", type=int, default=32, help="samples per pixel when rendering")
     ap.add_argument("--json", help="write the statistics as JSON here")
+    ap.add_argument("--pictures", help="write JPEGs of the real images next to the render's into this folder")
     args = ap.parse_args(argv)
     rdir = pathlib.Path(args.render) if args.render else render_scene_dir(args.scale, args.spp)
-    real, real_seg = measure(real_frames())
-    rend, rend_seg = measure(render_frames(rdir))
+    real_f, rend_f = real_frames(), render_frames(rdir)
+    if args.pictures:
+        out = pathlib.Path(args.pictures)
+        side_by_side(real_f, rend_f, out / "wahrsis_real_vs_render_med.jpg")
+        side_by_side(real_f, rend_f, out / "wahrsis_real_vs_render_bracket.jpg", EXPOSURES)
+    real, real_seg = measure(real_f)
+    rend, rend_seg = measure(rend_f)
     rows = []
     print(f"{'statistic':<62} {'real':>8} {'render':>8} {'tol':>8}  within")
     for name, e in real.items():

@@ -542,8 +542,10 @@ def apply_haze(radiance: np.ndarray, scene: Scene, camera: Camera, position_enu_
     what it hits (``hit_enu_m``, NaN for the sky) the slant optical depth is
     ``beta_0 d (1 - exp(-dz / H)) / (dz / H)`` (``d`` the distance, ``dz`` the rise, ``beta_0 =
     tau / H``), ``tau / cos(zenith)`` to the sky. What lies behind is dimmed by ``T = exp(-tau_s)``
-    and the layer adds the sunlight it scatters once, ``omega E_sun P_HG(Theta) / (4 pi) (1 - T)``
-    (``Theta`` the angle from the sun). Approximations, stated: single scattering only, the
+    and the layer adds the sunlight it scatters, ``omega E_sun P(Theta) (1 - T)`` (``Theta`` the
+    angle from the sun; ``P = ((1 - f) P_HG + f) / (4 pi)``, ``f = haze_diffuse_fraction`` standing
+    in for the light scattered more than once, which is nearly isotropic). Approximations, stated:
+    no true multiple scattering (``f`` is a tuned share, not a solution of the transfer), the
     sunlight inside the layer taken as the direct sun at the camera (no shadows of clouds in the
     haze, no extra dimming of the sun within the layer), a plane-parallel layer. A post-hoc term on
     the rendered radiance, not a medium in the path tracer: exact where it is cheap (geometry of
@@ -567,7 +569,8 @@ def apply_haze(radiance: np.ndarray, scene: Scene, camera: Camera, position_enu_
     T = np.exp(-path[..., None] * tau)
     cos_t = np.clip(d @ np.asarray(sun_direction_enu, float), -1.0, 1.0)
     gg = sky.haze_g
-    phase = (1 - gg * gg) / (1 + gg * gg - 2 * gg * cos_t) ** 1.5 / (4.0 * math.pi)  # [1/sr]
+    fd = sky.haze_diffuse_fraction
+    phase = ((1 - fd) * (1 - gg * gg) / (1 + gg * gg - 2 * gg * cos_t) ** 1.5 + fd) / (4.0 * math.pi)  # [1/sr]
     add = sky.haze_albedo * np.asarray(sun_irradiance, float) * phase[..., None] * (1.0 - T)
     out = radiance * T + add
     return np.where(valid[..., None], out, radiance).astype(radiance.dtype)

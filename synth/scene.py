@@ -159,7 +159,7 @@ class Sky(_Model):
     (scale height ``haze_scale_height_m``) in front of everything the camera sees: it dims what
     lies behind it by its slant optical depth and adds the sunlight it scatters once, with a
     Henyey-Greenstein phase of asymmetry ``haze_g`` (the bright, whitish circumsolar region of a
-    hazy tropical sky), albedo ``haze_albedo`` and Angstrom exponent ``haze_angstrom``
+    hazy tropical sky), a share ``haze_diffuse_fraction`` of it spread evenly, albedo ``haze_albedo`` and Angstrom exponent ``haze_angstrom``
     (:func:`synth.render.apply_haze`).
     """
 
@@ -176,6 +176,9 @@ class Sky(_Model):
     haze_g: float = Field(0.7, ge=0.0, lt=1.0)
     #: single-scattering albedo of the haze [-]
     haze_albedo: float = Field(0.9, ge=0.0, le=1.0)
+    #: share of the haze's scattered light spread evenly over all directions instead of the
+    #: HG lobe: a stand-in for light scattered more than once (the grey band at the horizon) [-]
+    haze_diffuse_fraction: float = Field(0.0, ge=0.0, le=1.0)
     #: e-folding height of the haze's extinction above the ground [m]
     haze_scale_height_m: float = Field(1500.0, gt=0.0, le=20000.0)
 
