@@ -202,6 +202,17 @@ def spectrum_slope(gray: np.ndarray, mask: np.ndarray, n: int = 16) -> float:
     return float(np.median(slopes)) if len(slopes) >= 3 else math.nan
 
 
+def sun_blob_px(img: np.ndarray, g: dict) -> float:
+    """Area of the saturated blob (every channel >= 250 DN) at the sun (within 3 deg of it) [px]."""
+    from scipy import ndimage
+
+    sat = np.all(img >= 250, axis=-1)
+    lab, _ = ndimage.label(sat)
+    ids = np.unique(lab[(g["sun"] <= 3.0) & sat])
+    ids = ids[ids > 0]
+    return float(np.isin(lab, ids).sum()) if ids.size else 0.0
+
+
 def statistics(f: Frame, g: dict, region: np.ndarray, seg: dict) -> dict:
     """name -> value on the part ``region`` of a frame (``seg``: :func:`segmentation`)."""
     import cv2
@@ -276,6 +287,8 @@ def segmentation(f: Frame) -> dict:
                                  latitude_deg=f.latitude_deg, longitude_deg=f.longitude_deg,
                                  station_altitude_m=f.altitude_m, obstacles=obst)
         out[m] = (np.asarray(res.segmentation.cloud, bool), np.asarray(res.masks.valid, bool))
+        if m == "clear_sky_fit":
+            out["_fit"] = dict(res.segmentation.diagnostics)
     return out
 
 
@@ -291,6 +304,15 @@ def measure(frames: list[Frame]) -> tuple[dict, dict]:
         whole = np.isfinite(g["zen"]) | (g["rho"] < 1.1)
         per_station.append(statistics(f, g, whole, sg))
         per_quadrant += [statistics(f, g, g["quadrant"] == q, sg) for q in range(4)]
+        # clear_sky_fit's own reading of the whole sky: its fitted clear-sky R/B (above 0.8 the
+        # frame is taken as overcast) and the spread of the clear pixels about the fit
+        per_station[-1]["clear_sky_fit: fitted clear-sky R/B (median)"] = float(sg["_fit"]["clear_rbr_median"])
+        per_station[-1]["clear_sky_fit: clear-sky residual sigma"] = float(sg["_fit"]["residual_sigma"])
+        # the sun as the calibration finds it: its saturated blob, as a share of the image circle
+        circle = float(np.isfinite(g["zen"]).sum())
+        for e in EXPOSURES:
+            per_station[-1][f"saturated sun blob / image circle, per mille ({e})"] = (
+                1000.0 * sun_blob_px(f.images[e], g) / circle)
         seg.append({m: {"sky": per_station[-1][f"segmentation {m}: sky accuracy"],
                         "cloud": per_station[-1][f"segmentation {m}: cloud accuracy"]} for m in METHODS})
     out = {}

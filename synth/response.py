@@ -37,7 +37,8 @@ Pipeline of :func:`apply_response`, with units
 6. **ADC**: ``DN = clip(round(n / gain_e_per_dn), 0, 2^adc_bits − 1)`` [DN].
 7. **Normalise**: ``linear = min(DN / white_dn, 1)`` with
    ``white_dn = min(full_well_e / gain_e_per_dn, 2^adc_bits − 1)`` [-].
-7b. **Colour**: white-balance gains per channel, then the camera's colour
+7b. **Colour**: white-balance gains per channel (divided by the smallest, so
+   clipped highlights stay white), then the camera's colour
    matrix ``M`` (output RGB = M · camera RGB, row-major ``colour_matrix``),
    clipped to [0, 1] [-]: a camera's own rendering of colour (its sensor
    primaries and the balance its firmware picks), not the renderer's sRGB.
@@ -164,7 +165,7 @@ class ResponseSettings(BaseModel):
     bit_depth : {8}
         Bits per channel of the output image [bit].
     white_balance : (float, float, float)
-        Gains on R, G, B after the ADC [-].
+        Gains on R, G, B after the ADC, relative: divided by the smallest [-].
     colour_matrix : tuple of 9 float
         Camera RGB -> output RGB, row-major, after white balance; () for the identity [-].
     housing_radius : float or None
@@ -460,9 +461,14 @@ def _rho_from_mask(shape, valid_mask):
 
 
 def colour_transform(linear: np.ndarray, settings: ResponseSettings) -> np.ndarray:
-    """White balance and colour matrix on normalised linear values (H, W, 3), clipped to [0, 1] [-]."""
+    """White balance and colour matrix on normalised linear values (H, W, 3), clipped to [0, 1] [-].
+
+    The gains are divided by the smallest, as raw converters do, so a pixel clipped in every
+    channel stays white (a saturated sun is 255, 255, 255, not tinted by the balance).
+    """
     out = np.asarray(linear, dtype=float)
     wb = np.asarray(settings.white_balance, dtype=float)
+    wb = wb / wb.min()
     if np.any(wb != 1.0):
         out = out * wb
     if settings.colour_matrix:

@@ -72,9 +72,14 @@ def test_white_balance_and_colour_matrix():
     rad = np.full((8, 8, 3), 0.2)
     base = dict(noise=False, exposure_ev=0.0, srgb=False, bloom="none")
     plain, _ = apply_response(rad, base)
-    wb, _ = apply_response(rad, {**base, "white_balance": (0.5, 1.0, 2.0)})
+    wb, _ = apply_response(rad, {**base, "white_balance": (1.0, 2.0, 4.0)})
     assert plain[0, 0].tolist() == [51, 51, 51]
-    assert wb[0, 0].tolist() == [26, 51, 102]
+    assert wb[0, 0].tolist() == [51, 102, 204]
+    # relative gains: halving all of them changes nothing, and clipped white stays white
+    half, _ = apply_response(rad, {**base, "white_balance": (0.5, 1.0, 2.0)})
+    assert np.array_equal(half, wb)
+    white, _ = apply_response(np.full((8, 8, 3), 5.0), {**base, "white_balance": (0.9, 1.0, 1.2)})
+    assert white[0, 0].tolist() == [255, 255, 255]
     swap = (0, 0, 1, 0, 1, 0, 1, 0, 0)  # output R <- camera B, B <- R
     sw, _ = apply_response(rad * np.array([1.0, 1.0, 2.0]), {**base, "colour_matrix": swap})
     assert sw[0, 0].tolist() == [102, 51, 51]
