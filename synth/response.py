@@ -1009,7 +1009,8 @@ def apply_response(
 def invert_response(image: np.ndarray, info: dict, srgb: bool = True) -> np.ndarray:
     """Approximate linear radiance from an 8-bit image and its ``info`` [radiance unit].
 
-    Undoes steps 9-6 and the exposure (not vignetting, noise or saturation):
+    Undoes steps 9-6 and the exposure (not vignetting, the housing, the colour transform of step
+    7b, noise or saturation):
     ``L ≈ decode(image / 255) · white_dn · gain / k``. Saturated pixels give
     the full-well radiance, a lower bound.
 
