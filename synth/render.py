@@ -602,6 +602,22 @@ def bracket_members(settings) -> list[tuple[str, float]]:
     return [(f"ev{e:+.1f}", e) for e in evs]
 
 
+#: Shutter speeds a camera writes to EXIF, in third stops [s] (1/8000 s to 30 s).
+_NOMINAL_SHUTTER_S = tuple(
+    [1 / d for d in (8000, 6400, 5000, 4000, 3200, 2500, 2000, 1600, 1250, 1000, 800, 640, 500, 400, 320, 250,
+                     200, 160, 125, 100, 80, 60, 50, 40, 30, 25, 20, 15, 13, 10, 8, 6, 5, 4)]
+    + [0.3, 0.4, 0.5, 0.6, 0.8, 1.0, 1.3, 1.6, 2.0, 2.5, 3.2, 4.0, 5.0, 6.0, 8.0, 10.0, 13.0, 15.0, 20.0, 25.0,
+       30.0])
+
+
+def nominal_shutter_s(t: float) -> float:
+    """The third-stop shutter speed a camera's EXIF names for an exposure of ``t`` s (1/1280 s
+    reads 1/1250 s, as on the real wahrsis4 bracket); beyond the table, ``t`` itself."""
+    if not (_NOMINAL_SHUTTER_S[0] / 1.2 <= t <= _NOMINAL_SHUTTER_S[-1] * 1.2):
+        return float(t)
+    return float(min(_NOMINAL_SHUTTER_S, key=lambda n: abs(math.log(n / t))))
+
+
 def camera_local_time(settings, utc: _dt.datetime) -> _dt.datetime:
     """What the camera's clock reads at ``utc`` (naive local time, ``clock_utc_offset_h``)."""
     return (utc + _dt.timedelta(hours=float(settings.clock_utc_offset_h))).replace(tzinfo=None)
@@ -649,7 +665,8 @@ def _write_frame_image(path, image, settings, utc, exposure_offset_ev, info):
         return atomic_write_image(path, image, format="png")
     return atomic_write_bytes(path, encode_jpeg_exif(
         image, settings.jpeg_quality, local_time=camera_local_time(settings, utc),
-        exposure_time_s=info.get("exposure_time_s"), settings=settings))
+        exposure_time_s=None if info.get("exposure_time_s") is None else nominal_shutter_s(info["exposure_time_s"]),
+        settings=settings))
 
 
 # -- the render directory -----------------------------------------------------------------------
@@ -831,7 +848,8 @@ def render_scene(
                         stamp = camera_local_time(s.sensor, utc).strftime("%Y-%m-%d-%H-%M-%S")
                         name = f"{stamp}-{s.name}-{label}.{ext}"
                         _write_frame_image(sdir / name, bimg, s.sensor, utc, ev, binfo)
-                        bracket.append({"image": name, "label": label, "exposure_s": binfo["exposure_time_s"],
+                        bracket.append({"image": name, "label": label,
+                                        "exposure_s": nominal_shutter_s(binfo["exposure_time_s"]),
                                         "utc": format_utc(utc)})
                     atomic_write_exr(sdir / f"frame_{fi:03d}.exr", radiance)
                     t["altitude_m"] = (t["position_enu_m"][..., 2] + scene.site.altitude_m).astype(np.float32)
@@ -839,7 +857,8 @@ def render_scene(
                     t["sun_occluded_by"] = None if sun_code == _truth.SKY else int(sun_code)
                     frames_obs[s.name].append(
                         {"utc": format_utc(utc), "image": f"frame_{fi:03d}.{ext}", "radiance": f"frame_{fi:03d}.exr",
-                         **({"exposure_s": info["exposure_time_s"]} if "exposure_time_s" in info else {}),
+                         **({"exposure_s": nominal_shutter_s(info["exposure_time_s"])}
+                            if "exposure_time_s" in info else {}),
                          **({"brackets": bracket} if bracket else {})}
                     )
                     frames_truth[s.name].append(

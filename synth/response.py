@@ -177,8 +177,9 @@ class ResponseSettings(BaseModel):
     bracket_ev : tuple of float
         Exposure offsets of an exposure bracket [stops]; () for one image per frame.
     exposure_time_s : float or None
-        EXIF ``ExposureTime`` of the base (offset 0) exposure [s]; members get
-        ``exposure_time_s · 2^offset``.
+        Exposure time of the base (offset 0) exposure [s]; members get
+        ``exposure_time_s · 2^offset``; EXIF and ``observation.json`` name the nearest
+        third-stop shutter speed (``synth.render.nominal_shutter_s``).
     f_number, iso : float, int or None
         EXIF ``FNumber`` and ``ISOSpeedRatings``.
     camera_make, camera_model : str

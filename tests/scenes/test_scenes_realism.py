@@ -169,3 +169,23 @@ def test_haze_dims_what_is_behind_and_brightens_towards_the_sun():
     assert np.nanmax(np.abs(out_near[valid] - 0.1)) < 0.01
     d["sky"]["haze_optical_depth"] = 0.0
     assert apply_haze(rad, load_scene(d), cam, [0, 0, 0], sky, sun, e_sun) is rad
+
+
+def test_campaign_like_render_reads_as_the_real_campaign(tmp_path):
+    # scenes/wahrsis_like.toml, tiny, through the real pair's own campaign file
+    from allsky_core.campaign.ingest import plan_ingest
+    from synth.scene import SCENES_DIR
+
+    out = render_scene("wahrsis_like", tmp_path / "w", scale=0.01, spp=1, progress=False)
+    plan = plan_ingest(SCENES_DIR / "campaigns" / "wahrsis.toml", out)
+    assert len(plan.sets) == 1 and sorted(plan.sets[0]) == ["wahrsis3", "wahrsis4"]
+    for name, frame in plan.sets[0].items():
+        assert frame.labels == ("low", "med", "high")
+        assert [m.exposure_s for m in frame.members] == pytest.approx(
+            {"wahrsis3": [1 / 2000, 1 / 500, 1 / 125], "wahrsis4": [1 / 1250, 1 / 320, 1 / 80]}[name])
+        assert frame.members[0].utc.isoformat().startswith("2015-10-29T04:58:01")
+    lens = {s: read_json(out / s / "observation.json")["lens"] for s in ("wahrsis3", "wahrsis4")}
+    assert (lens["wahrsis3"]["width"], lens["wahrsis3"]["height"]) == (52, 35)  # 5184 x 3456 x 0.01
+    assert (lens["wahrsis4"]["width"], lens["wahrsis4"]["height"]) == (60, 40)
+    with pytest.raises(SceneError, match="not both"):
+        render_scene("wahrsis_like", tmp_path / "x", size=32, scale=0.01, progress=False)
