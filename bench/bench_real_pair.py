@@ -8,6 +8,12 @@ its sigma and 95 % interval. There is no truth for this moment; the figures show
 methods agree with one another and across exposures.
 
     python bench/bench_real_pair.py [--images DIR] [--out DIR] [--json OUT]
+    python bench/bench_real_pair.py --partner [--starts -4,0,4] [--images DIR]
+
+``--partner`` runs only the partner fit of wahrsis4 against wahrsis3 on each exposure (both
+calibrated from the sun on their medium exposure) and prints the relative heading with its
+sigma and its parts (statistical, fixed point, starts), each start's rounds, and the pairwise
+consistency of the exposures (difference over the combined sigma).
 
 ``--images`` defaults to ``../shared/real/wahrsis`` (full size) when present, else the 8x
 downscaled copies in ``tests/data/wahrsis``.
@@ -66,13 +72,79 @@ def summary(doc: dict) -> dict:
     return out
 
 
+def partner(images: pathlib.Path, starts, segmentation: str) -> dict:
+    """The partner fit's relative heading (wahrsis4 - wahrsis3) on each exposure [deg]."""
+    import math
+
+    from allsky_core.calibration import auto_calibrate
+    from allsky_core.calibration.relative import heading_from_partner
+    from allsky_core.io import read_image
+
+    camp = tomllib.loads((REPO / "scenes" / "campaigns" / "wahrsis.toml").read_text())
+    s3, s4 = camp["stations"]
+    lat, lon, alt = s3["latitude_deg"], s3["longitude_deg"], s3["altitude_m"]
+    import pymap3d
+
+    o = s4["offset"]
+    p4 = tuple(float(v) for v in pymap3d.enu2geodetic(o["east_m"], o["north_m"], o["up_m"], lat, lon, alt))
+    pos = {"wahrsis3": (lat, lon, alt), "wahrsis4": p4}
+    utc = "2015-10-29T04:58:01Z"
+
+    def img(cam, e):
+        return read_image(images / cam / f"2015-10-29-12-58-01-{cam}-{e}.jpg")
+
+    cals = {}
+    for cam in ("wahrsis3", "wahrsis4"):
+        im = img(cam, "med")
+        spec = {"projection": "equisolid", "fov_deg": 180.0, "width": im.shape[1], "height": im.shape[0]}
+        cals[cam] = auto_calibrate(im, spec, utc, *pos[cam], require_heading=False)
+        print(f"{cam}: sun heading {cals[cam].camera.mount.heading_deg:.2f} +- {cals[cam].sigma('heading_deg'):.2f} deg")
+    h3, h4 = (cals[c].camera.mount.heading_deg for c in ("wahrsis3", "wahrsis4"))
+    out = {}
+    for e in ("low", "med", "high"):
+        t0 = time.process_time()
+        try:
+            r = heading_from_partner(img("wahrsis4", e), cals["wahrsis4"], img("wahrsis3", e), cals["wahrsis3"],
+                                     pos["wahrsis4"], pos["wahrsis3"], segmentation=segmentation, utc=utc,
+                                     partner_heading_sigma_deg=0.0, partner_name="wahrsis3", starts_deg=starts)
+        except Exception as exc:  # noqa: BLE001 - a bench reports every failure and goes on
+            print(f"  {e}: failed: {exc}")
+            continue
+        d = r.diagnostics
+        rel = h4 + r.turn_deg - h3
+        out[e] = {"relative_deg": rel, "sigma_deg": r.sigma_turn_deg, "converged": d["converged"],
+                  "sigma_statistical_deg": d["sigma_statistical_deg"],
+                  "sigma_fixed_point_deg": d["sigma_fixed_point_deg"], "sigma_starts_deg": d["sigma_starts_deg"],
+                  "starts": d["starts"], "cpu_s": time.process_time() - t0}
+        print(f"  {e:4s}: relative heading {rel:6.2f} +- {r.sigma_turn_deg:.2f} deg (statistical "
+              f"{d['sigma_statistical_deg']:.2f}, fixed point {d['sigma_fixed_point_deg']:.2f}, starts "
+              f"{d['sigma_starts_deg']:.2f}; converged {d['converged']}; {out[e]['cpu_s']:.0f} s CPU)")
+        for st in d["starts"]:
+            print(f"        start {st['start_deg']:+.1f}: turn {st['turn_deg']:+.2f} ({st['n_inliers']} inliers), rounds "
+                  + " ".join(f"{x['start_deg']:+.2f}>{x['turn_deg']:+.2f}" for x in st["rounds"]))
+    keys = list(out)
+    for i, a in enumerate(keys):
+        for b in keys[i + 1:]:
+            z = (out[a]["relative_deg"] - out[b]["relative_deg"]) / math.hypot(out[a]["sigma_deg"], out[b]["sigma_deg"])
+            print(f"  {a} - {b}: {out[a]['relative_deg'] - out[b]['relative_deg']:+.2f} deg, z = {z:+.2f}")
+    return out
+
+
 def main(argv=None) -> int:
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     full = REPO / ".." / "shared" / "real" / "wahrsis"
     p.add_argument("--images", default=str(full if (full / "wahrsis3").is_dir() else REPO / "tests" / "data" / "wahrsis"))
     p.add_argument("--choices", default=",".join(CHOICES))
     p.add_argument("--json", help="write the summaries as JSON")
+    p.add_argument("--partner", action="store_true", help="only the partner fit's relative heading per exposure")
+    p.add_argument("--starts", default="-4,0,4", help="--partner: starting turns of the search [deg]")
+    p.add_argument("--segmentation", default="clear_sky_colour", help="--partner: cloud segmentation")
     args = p.parse_args(argv)
+    if args.partner:
+        res = partner(pathlib.Path(args.images), tuple(float(x) for x in args.starts.split(",")), args.segmentation)
+        if args.json:
+            pathlib.Path(args.json).write_text(json.dumps(res, indent=1, default=str))
+        return 0
     from synth.cli import main as cli
 
     results = {}

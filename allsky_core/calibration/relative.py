@@ -18,7 +18,11 @@ most matches back in their epipolar planes (a grid search over the turn, then
 least squares on the inliers), turns B's camera by it and matches again with
 the turned camera. Outline tracks measure only the part of a turn normal to
 each outline, so one round recovers most of the turn but not all of it; the
-rounds repeat until the turn is below ``tolerance_deg``.
+rounds repeat until the turn is below ``tolerance_deg``. On real skies with few
+clouds the turn left by a round jumps between branches as the matches change
+with the camera, and the plain repetition alternates between two of them; the
+search then keeps the root in a bracket (:func:`_solve`) and the jump across it
+enters the sigma, as does the spread of solutions from several starts.
 
 Measured (``bench/bench_partner_heading.py``: the geometry benchmark's 256 px, 16 spp noisy
 renders of the default cumulus, 10 cloud sets of three, four projections; B's heading started
@@ -146,6 +150,84 @@ def fit_turn(rays_a, rays_b, baseline_m, threshold_rad, *, max_turn_deg: float =
 
 
 @dataclasses.dataclass(frozen=True)
+class _Round:
+    """One round of :func:`heading_from_partner`: matches with B turned by ``start`` and the turn left."""
+
+    start: float
+    turn: float
+    sigma_ls: float
+    inl: np.ndarray
+    res: np.ndarray
+    ra: np.ndarray
+    rb: np.ndarray
+    cloud: np.ndarray
+    thr: np.ndarray
+
+    def record(self) -> dict:
+        return {"start_deg": self.start, "turn_deg": self.turn, "n_matches": int(self.ra.shape[0]),
+                "n_inliers": int(self.inl.sum())}
+
+
+#: The search for the turn stops when its bracket is narrower than this [deg].
+BRACKET_TOLERANCE_DEG = 0.1
+
+
+def _solve(evaluate, start_deg: float, tolerance_deg: float, max_rounds: int) -> dict:
+    """The turn T at which matching with B turned by T leaves no turn: ``g(T) = 0``, ``g = evaluate(T).turn``.
+
+    The matches depend on the camera they are made with, so ``g`` is not smooth: on renders it is
+    about ``c (T* - T)`` with ``c`` a little under 1 (outline tracks measure part of a turn) and the
+    plain fixed-point step ``T + g(T)`` converges; on real skies a few clouds' outlines give ``g``
+    several branches, and the plain step alternates between two of them (the WAHRSIS pair: +-3.8
+    deg, round after round). Here the plain step is taken until two rounds' turns have opposite
+    signs; from then on the root is kept in that bracket and found by regula falsi with the step
+    held within the middle half of the bracket (so it shrinks by at least a quarter a round, a
+    bisection's guarantee). Where ``g`` jumps across the root there is no fixed point: the two
+    sides' implied solutions ``T + g(T)`` differ, and half their difference is the fixed point's
+    own error (``sigma_fixed_point_deg``), zero where ``g`` is continuous with slope -1.
+
+    Returns
+    -------
+    dict
+        ``turn_deg``, ``sigma_fixed_point_deg``, ``converged``, ``start_deg``, ``rounds`` (records),
+        ``round`` (the round whose matches give the statistics: the one with the smallest turn left).
+    """
+    t = float(start_deg)
+    lo = hi = None  # the latest rounds with g > 0 (root above their T) and g < 0 (root below)
+    hist = []
+    for _ in range(int(max_rounds)):
+        ev = evaluate(t)
+        hist.append(ev)
+        if abs(ev.turn) < tolerance_deg:
+            return {"turn_deg": ev.start + ev.turn, "sigma_fixed_point_deg": abs(ev.turn), "converged": True,
+                    "start_deg": float(start_deg), "rounds": [h.record() for h in hist], "round": ev}
+        if ev.turn > 0:
+            lo = ev
+        else:
+            hi = ev
+        if lo is not None and hi is not None and lo.start < hi.start:
+            width = hi.start - lo.start
+            if width < BRACKET_TOLERANCE_DEG:
+                break
+            frac = lo.turn / (lo.turn - hi.turn)
+            t = lo.start + min(max(frac, 0.25), 0.75) * width
+        else:
+            t = t + ev.turn
+    recs = [h.record() for h in hist]
+    if lo is not None and hi is not None and lo.start < hi.start:
+        width = hi.start - lo.start
+        frac = lo.turn / (lo.turn - hi.turn)
+        implied = (lo.start + lo.turn, hi.start + hi.turn)
+        ev = lo if abs(lo.turn) <= abs(hi.turn) else hi
+        return {"turn_deg": lo.start + frac * width, "sigma_fixed_point_deg": 0.5 * abs(implied[0] - implied[1]),
+                "converged": width < BRACKET_TOLERANCE_DEG, "start_deg": float(start_deg), "rounds": recs,
+                "round": ev, "bracket_deg": [lo.start, hi.start]}
+    ev = hist[-1]
+    return {"turn_deg": ev.start + ev.turn, "sigma_fixed_point_deg": abs(ev.turn), "converged": False,
+            "start_deg": float(start_deg), "rounds": recs, "round": ev}
+
+
+@dataclasses.dataclass(frozen=True)
 class PartnerHeading:
     """Result of :func:`heading_from_partner`.
 
@@ -162,12 +244,17 @@ class PartnerHeading:
         1-sigma of the new heading: the turn's (:attr:`sigma_turn_deg`) and the partner's
         heading sigma, in quadrature [deg].
     sigma_turn_deg : float
-        1-sigma of the turn alone: the larger of the least-squares error (inflated for
-        correlated matches along an outline, :data:`MATCHES_PER_INDEPENDENT`) and the
-        clouds' weighted mean's error, scaled by their Birge ratio when the per-cloud turns
-        scatter more than their own sigmas [deg].
+        1-sigma of the turn alone, statistical and model error: per start, the larger of the
+        least-squares error (inflated for correlated matches along an outline,
+        :data:`MATCHES_PER_INDEPENDENT`) and the clouds' weighted mean's error (scaled by their
+        Birge ratio when the per-cloud turns scatter more than their own sigmas), in quadrature
+        with the fixed point's own error (where the matching's turn jumps across its root, see
+        :func:`_solve`); over several starts, the mixture's: the mean of those variances plus
+        the variance of the starts' turns [deg].
     diagnostics : dict
-        Matches and inliers per round, the per-cloud turns, the rounds' turns.
+        Matches and inliers per round, the per-cloud turns, the rounds' turns; ``converged``,
+        ``sigma_statistical_deg``, ``sigma_fixed_point_deg``, ``sigma_starts_deg`` (the parts of
+        :attr:`sigma_turn_deg`) and ``starts`` (each start's solution).
     """
 
     calibration: object
@@ -238,7 +325,8 @@ def heading_from_partner(
     max_turn_deg: float = 10.0,
     epipolar_threshold_px: float = EPIPOLAR_THRESHOLD_PX,
     tolerance_deg: float = 0.02,
-    max_rounds: int = 6,
+    max_rounds: int = 10,
+    starts_deg=(0.0,),
     min_matches: int = MIN_MATCHES,
     min_clouds: int = MIN_CLOUDS,
     min_pixels: int = 20,
@@ -273,7 +361,11 @@ def heading_from_partner(
     tolerance_deg : float
         Stop when a round's turn is below this [deg].
     max_rounds : int
-        Most rounds of matching and fitting [-].
+        Most rounds of matching and fitting, per start [-].
+    starts_deg : sequence of float
+        Turns of the input heading to start the search from [deg]. Where a few clouds give the
+        matching several self-consistent turns, starts a few degrees apart find different ones;
+        the result is then their mean and its sigma includes their spread (see Returns).
     min_matches, min_clouds : int
         Fewest epipolar inliers and fewest clouds with inliers, in the last round [-].
 
@@ -310,9 +402,10 @@ def heading_from_partner(
         if not math.isfinite(partner_heading_sigma_deg):
             partner_heading_sigma_deg = 0.0
     cz = math.cos(math.radians(max_zenith_deg))
-    total, rounds, cam = 0.0, [], cam_b
-    for _ in range(max_rounds):
-        rm = rectified_matches(ia, ib, cam_a, cam, b, labels, mb)
+
+    def evaluate(turn_deg):
+        """Match with B's camera turned by ``turn_deg`` and fit the remaining turn of its rays."""
+        rm = rectified_matches(ia, ib, cam_a, _turned_camera(cam_b, turn_deg), b, labels, mb)
         ok = (rm.rays_a[:, 2] > cz) & (rm.rays_b[:, 2] > cz)
         ra, rb, cloud = rm.rays_a[ok], rm.rays_b[ok], rm.cloud[ok]
         if ra.shape[0] < min_matches:
@@ -320,42 +413,77 @@ def heading_from_partner(
                 f"image/partner_image: {ra.shape[0]} matches inside {max_zenith_deg:g} deg zenith on "
                 f"{n_clouds} cloud(s); expected at least {min_matches} for a heading")
         thr = epipolar_threshold_px * _angle_per_px(cam_a, ra)
-        turn, sigma_ls, inl, res = fit_turn(ra, rb, b, thr, max_turn_deg=max_turn_deg)
-        rounds.append({"turn_deg": turn, "n_matches": int(ra.shape[0]), "n_inliers": int(inl.sum())})
-        total += turn
-        cam = _turned_camera(cam_b, total)
-        if abs(turn) < tolerance_deg:
-            break
-    # The last round's inliers, turned like the final camera, give the spread between clouds.
-    rb_final = rotate_about_vertical(rb.T, turn).T
-    per_cloud, sig_cloud = {}, {}
-    for k in np.unique(cloud[inl]):
-        sel = inl & (cloud == k)
-        if sel.sum() >= 3:
-            t_k, s_k, _, _ = fit_turn(ra[sel], rb_final[sel], b, thr[sel], max_turn_deg=2.0, step_deg=0.01)
-            if math.isfinite(s_k) and s_k > 0:
-                per_cloud[int(k)], sig_cloud[int(k)] = t_k, s_k * math.sqrt(MATCHES_PER_INDEPENDENT)
-    n_in = int(inl.sum())
-    if n_in < min_matches or len(per_cloud) < min_clouds:
+        g, s_ls, inl, res = fit_turn(ra, rb, b, thr, max_turn_deg=max_turn_deg)
+        return _Round(float(turn_deg), g, s_ls, inl, res, ra, rb, cloud, thr)
+
+    solutions = []
+    for s0 in starts_deg:
+        try:
+            solutions.append(_solve(evaluate, float(s0), tolerance_deg, max_rounds))
+        except NoDetectionError:
+            if len(starts_deg) == 1:
+                raise
+    if not solutions:
+        raise NoDetectionError(f"image/partner_image: too few matches from every start {list(starts_deg)} deg")
+    fits = []
+    for sol in solutions:
+        ev = sol["round"]
+        # The chosen round's inliers, turned by its own fitted turn, give the spread between clouds.
+        rb_final = rotate_about_vertical(ev.rb.T, ev.turn).T
+        per_cloud, sig_cloud = {}, {}
+        for k in np.unique(ev.cloud[ev.inl]):
+            sel = ev.inl & (ev.cloud == k)
+            if sel.sum() >= 3:
+                t_k, s_k, _, _ = fit_turn(ev.ra[sel], rb_final[sel], b, ev.thr[sel], max_turn_deg=2.0, step_deg=0.01)
+                if math.isfinite(s_k) and s_k > 0:
+                    per_cloud[int(k)], sig_cloud[int(k)] = t_k, s_k * math.sqrt(MATCHES_PER_INDEPENDENT)
+        n_in = int(ev.inl.sum())
+        if n_in < min_matches or len(per_cloud) < min_clouds:
+            continue
+        # Each cloud's turn with its own (inflated) sigma: their weighted scatter (the Birge ratio)
+        # scales the combined sigma up when the clouds disagree by more than their sigmas say.
+        t = np.asarray(list(per_cloud.values()), float)
+        w = 1.0 / np.asarray(list(sig_cloud.values()), float) ** 2
+        mean = float(np.sum(w * t) / np.sum(w))
+        birge = math.sqrt(max(1.0, float(np.sum(w * (t - mean) ** 2)) / (t.size - 1)))
+        sigma_between = birge / math.sqrt(float(np.sum(w)))
+        sigma_stat = max(ev.sigma_ls * math.sqrt(MATCHES_PER_INDEPENDENT), sigma_between)
+        fits.append({**sol, "n_inliers": n_in, "per_cloud_turn_deg": per_cloud, "per_cloud_sigma_deg": sig_cloud,
+                     "sigma_least_squares_deg": ev.sigma_ls, "sigma_between_clouds_deg": sigma_between,
+                     "birge_ratio": birge, "sigma_stat_deg": sigma_stat,
+                     "residual_rms_rad": float(np.sqrt(np.mean(ev.res[ev.inl] ** 2)))})
+    if not fits:
+        best = max(solutions, key=lambda x: int(x["round"].inl.sum()))
         raise NoDetectionError(
-            f"image/partner_image: {n_in} epipolar inliers on {len(per_cloud)} cloud(s); expected at least "
-            f"{min_matches} on {min_clouds} clouds for a heading from {partner_name}")
-    # Each cloud's turn with its own (inflated) sigma: their weighted scatter (the Birge ratio)
-    # scales the combined sigma up when the clouds disagree by more than their sigmas say.
-    t = np.asarray(list(per_cloud.values()), float)
-    w = 1.0 / np.asarray(list(sig_cloud.values()), float) ** 2
-    mean = float(np.sum(w * t) / np.sum(w))
-    birge = math.sqrt(max(1.0, float(np.sum(w * (t - mean) ** 2)) / (t.size - 1)))
-    sigma_between = birge / math.sqrt(float(np.sum(w)))
-    sigma_turn = max(sigma_ls * math.sqrt(MATCHES_PER_INDEPENDENT), sigma_between)
+            f"image/partner_image: {int(best['round'].inl.sum())} epipolar inliers; expected at least {min_matches} "
+            f"on {min_clouds} clouds for a heading from {partner_name}")
+    # The starts' solutions as a mixture of equally likely answers: its mean, and its variance (each
+    # solution's own, statistical and fixed-point, plus their spread: the law of total variance).
+    tt = np.array([f["turn_deg"] for f in fits])
+    var_own = np.array([f["sigma_stat_deg"] ** 2 + f["sigma_fixed_point_deg"] ** 2 for f in fits])
+    total = float(np.mean(tt))
+    spread = float(np.sqrt(np.mean((tt - total) ** 2)))
+    sigma_turn = float(math.sqrt(float(np.mean(var_own)) + spread ** 2))
     sigma = math.hypot(sigma_turn, partner_heading_sigma_deg)
-    source = (f"partner {partner_name} (epipolar fit, {n_in} matches on {len(per_cloud)} clouds, "
-              f"turned {total:+.2f} deg in {len(rounds)} rounds)")
+    main = min(fits, key=lambda f: abs(f["turn_deg"] - total))
+    n_in = main["n_inliers"]
+    n_rounds = sum(len(f["rounds"]) for f in fits)
+    converged = all(f["converged"] for f in fits)
+    source = (f"partner {partner_name} (epipolar fit, {n_in} matches on {len(main['per_cloud_turn_deg'])} clouds, "
+              f"turned {total:+.2f} deg in {n_rounds} rounds from {len(fits)} start(s)"
+              + ("" if converged else "; not converged") + ")")
     new = _turned_calibration(calibration, total, sigma, source)
     heading = float(getattr(new, "camera", new).mount.heading_deg)
-    diag = {"rounds": rounds, "per_cloud_turn_deg": per_cloud, "n_inliers": n_in,
-            "per_cloud_sigma_deg": sig_cloud,
-            "sigma_least_squares_deg": sigma_ls, "sigma_between_clouds_deg": sigma_between, "birge_ratio": birge,
+    diag = {"rounds": main["rounds"], "per_cloud_turn_deg": main["per_cloud_turn_deg"], "n_inliers": n_in,
+            "per_cloud_sigma_deg": main["per_cloud_sigma_deg"],
+            "sigma_least_squares_deg": main["sigma_least_squares_deg"],
+            "sigma_between_clouds_deg": main["sigma_between_clouds_deg"], "birge_ratio": main["birge_ratio"],
+            "sigma_statistical_deg": float(math.sqrt(float(np.mean([f["sigma_stat_deg"] ** 2 for f in fits])))),
+            "sigma_fixed_point_deg": float(math.sqrt(float(np.mean([f["sigma_fixed_point_deg"] ** 2 for f in fits])))),
+            "sigma_starts_deg": spread, "converged": converged,
+            "starts": [{"start_deg": f["start_deg"], "turn_deg": f["turn_deg"], "sigma_stat_deg": f["sigma_stat_deg"],
+                        "sigma_fixed_point_deg": f["sigma_fixed_point_deg"], "converged": f["converged"],
+                        "n_inliers": f["n_inliers"], "rounds": f["rounds"]} for f in fits],
             "partner_heading_sigma_deg": partner_heading_sigma_deg,
-            "residual_rms_rad": float(np.sqrt(np.mean(res[inl] ** 2)))}
+            "residual_rms_rad": main["residual_rms_rad"]}
     return PartnerHeading(new, heading, total, sigma, sigma_turn, diag)

@@ -556,9 +556,10 @@ def run_partner_heading(ctx: Context) -> None:
 #: many of its combined sigmas; beyond, one of the three is wrong and the suns' headings stay [-].
 PAIR_MISCLOSURE_Z_MAX = 3.0
 
-#: A partner fit whose last round still turned by more than this (or than its own sigma) has not
-#: converged (its rounds alternate between outlines), and is not used [deg].
-PAIR_CONVERGED_DEG = 0.1
+#: The pair's partner fit starts from the sun headings and from this many of their relative
+#: heading's sigmas either side (at most half the fit's search range), so that a sky whose few
+#: clouds give the matching several self-consistent turns shows them in the sigma [-].
+PAIR_START_SIGMAS = 1.0
 
 
 def joint_pair_headings(a_deg: float, sigma_a_deg: float, b_deg: float, sigma_b_deg: float, relative_deg: float,
@@ -596,10 +597,11 @@ def _pair_heading(ctx: Context, ref, st) -> list:
     s_a, s_b = _heading_sigma(cal_a), _heading_sigma(cal_b)
     if s_a is None or s_b is None:
         raise InputError(f"stations {ref.name}/{st.name}: a sun heading without a sigma")
+    off = min(PAIR_START_SIGMAS * math.hypot(s_a, s_b), 5.0)
     res = heading_from_partner(st.frames[0].image, cal_b, ref.frames[0].image, cal_a, _position(st), _position(ref),
                                segmentation=ctx.seg(st.name), utc=st.frames[0].utc,
                                sun_exclusion_deg=ctx.options.sun_exclusion_deg, partner_heading_sigma_deg=0.0,
-                               partner_name=ref.name)
+                               partner_name=ref.name, starts_deg=(-off, 0.0, off))
     h_a, h_b = cal_a.camera.mount.heading_deg, cal_b.camera.mount.heading_deg
     rel = h_b + res.turn_deg - h_a
     x, y, cov = joint_pair_headings(h_a, s_a, h_b, s_b, rel, res.sigma_turn_deg)
@@ -610,16 +612,12 @@ def _pair_heading(ctx: Context, ref, st) -> list:
             "relative_heading_deg": rel, "sigma_relative_deg": res.sigma_turn_deg,
             "correlation": float(cov[0, 1] / (sx * sy)), "misclosure_deg": misclosure,
             "misclosure_z": misclosure / math.sqrt(s_a ** 2 + s_b ** 2 + res.sigma_turn_deg ** 2),
-            **{k: v for k, v in res.diagnostics.items() if k in ("n_clouds", "n_inliers", "rounds")}}
+            **{k: v for k, v in res.diagnostics.items()
+               if k in ("n_clouds", "n_inliers", "rounds", "converged", "starts", "sigma_statistical_deg",
+                        "sigma_fixed_point_deg", "sigma_starts_deg")}}
     sun_rel_sigma = math.hypot(s_a, s_b)
-    rounds = [float(r.get("turn_deg", 0.0)) for r in res.diagnostics.get("rounds", []) if isinstance(r, dict)]
-    last = abs(rounds[-1]) if rounds else 0.0
-    diag["last_round_turn_deg"] = last
     reason = None
-    if last > max(PAIR_CONVERGED_DEG, res.sigma_turn_deg):
-        reason = (f"the partner fit did not converge: its last round still turned {rounds[-1]:+.2f} deg "
-                  f"(rounds {', '.join(f'{t:+.2f}' for t in rounds)})")
-    elif not res.sigma_turn_deg < sun_rel_sigma:
+    if not res.sigma_turn_deg < sun_rel_sigma:
         reason = (f"the partner fit's relative heading (sigma {res.sigma_turn_deg:.2f} deg) is no better than the "
                   f"two sun headings' ({sun_rel_sigma:.2f} deg)")
     elif abs(diag["misclosure_z"]) > PAIR_MISCLOSURE_Z_MAX:
@@ -628,7 +626,10 @@ def _pair_heading(ctx: Context, ref, st) -> list:
     if reason is not None:
         return [record("calibration", f"{ctx.options.method}+pair_unused", "heading_deg", st.name, y, sy,
                        diagnostics={**diag, "reason": reason})]
-    src = f"sun+pair (with {ref.name}: relative heading {rel:.2f} +- {res.sigma_turn_deg:.2f} deg)"
+    # A search that ended with its bracket still open (the matching's turn jumps across its root) is
+    # used with the jump in its sigma, and says so.
+    flag = "" if res.diagnostics.get("converged", True) else ", fixed point not reached: the jump in its sigma"
+    src = f"sun+pair (with {ref.name}: relative heading {rel:.2f} +- {res.sigma_turn_deg:.2f} deg{flag})"
     ctx.calibrations[ref.name] = _turned_calibration(cal_a, x - h_a, sx, src.replace(ref.name, st.name))
     ctx.calibrations[st.name] = _turned_calibration(cal_b, y - h_b, sy, src)
     out = []
