@@ -3,8 +3,9 @@
 Prints, per image, the fitted circle (centre, radius, standard errors), the residuals of the
 visible rim read from 72 sector profiles (:func:`allsky_core.calibration.rim_profiles`) against
 it (signed median, median absolute, share within 3 px) and each camera's spread over its three
-exposures; saves a plot of the rim residuals by azimuth and of a few sector profiles to ``--out``
-(written atomically).
+exposures; saves to ``--out`` (written atomically) the radial profiles across the rim of four
+sectors on the three exposures of each camera (each scaled to its level just inside the rim, the
+visible rim of each dotted) and the rim residuals by azimuth.
 
     python bench/bench_real_circle.py --out renders/bench/real_circle.png [--small]
 """
@@ -38,39 +39,57 @@ def main(argv=None) -> int:
 
     full = ROOT / ".." / "shared" / "real" / "wahrsis"
     base = ROOT / "tests" / "data" / "wahrsis" if args.small or not full.is_dir() else full
-    fig, axs = plt.subplots(2, 1, figsize=(11, 8))
-    for cam in ("wahrsis3", "wahrsis4"):
+    fig, axs = plt.subplots(3, 4, figsize=(15, 10))
+    sectors = (0, 18, 36, 54)  # of 72: image azimuths 0, 90, 180, 270 deg
+    colours = {"low": "tab:blue", "med": "tab:green", "high": "tab:red"}
+    for row, cam in enumerate(("wahrsis3", "wahrsis4")):
         circles = []
         for exp in EXPOSURES:
             p = base / cam / f"2015-10-29-12-58-01-{cam}-{exp}.jpg"
             img = read_image(p)
             c = detect_image_circle(img)
             rp = rim_profiles(img, c)
+            wide = rim_profiles(img, c, band=0.08)
             r = rp.residuals_px
             ok = np.isfinite(r)
             circles.append([c.cx, c.cy, c.radius_px])
             print(f"{cam} {exp:4s} {img.shape[1]}x{img.shape[0]}: centre ({c.cx:.2f} +- {c.sigma_cx:.2f}, "
-                  f"{c.cy:.2f} +- {c.sigma_cy:.2f}) px, radius {c.radius_px:.2f} +- {c.sigma_radius_px:.2f} px, "
-                  f"inliers {int(c.inliers.sum())}/{len(c.inliers)}; rim residuals over {int(ok.sum())} sectors: "
-                  f"median {np.median(r[ok]):+.2f} px, median |r| {np.median(np.abs(r[ok])):.2f} px, "
-                  f"{np.mean(np.abs(r[ok]) <= args.tol_px):.0%} within {args.tol_px:g} px")
-            axs[0].plot(rp.angles_deg, r, ".-", label=f"{cam} {exp}")
+                  f"{c.cy:.2f} +- {c.sigma_cy:.2f}) px, radius {c.radius_px:.2f} +- {c.sigma_radius_px:.2f} px "
+                  f"({c.method}), inliers {int(c.inliers.sum())}/{len(c.inliers)}; rim residuals over "
+                  f"{int(ok.sum())} sectors: median {np.median(r[ok]):+.2f} px, median |r| "
+                  f"{np.median(np.abs(r[ok])):.2f} px, {np.mean(np.abs(r[ok]) <= args.tol_px):.0%} within "
+                  f"{args.tol_px:g} px")
+            axs[2, 2 * row].plot(rp.angles_deg, r, ".-", color=colours[exp], label=f"{exp}")
+            for k, j in enumerate(sectors):
+                ax = axs[row, k]
+                prof = wide.profiles[j]
+                # each exposure scaled to its level 2-4 % inside the rim, so the three overlay
+                inner = np.nanmedian(prof[(wide.radii_px > c.radius_px * 0.96) & (wide.radii_px < c.radius_px * 0.98)])
+                ax.semilogy(wide.radii_px - c.radius_px, np.maximum(prof / inner, 1e-4), color=colours[exp],
+                            label=f"{exp}: R {c.radius_px:.1f} px")
+                if np.isfinite(wide.residuals_px[j]):
+                    ax.axvline(wide.residuals_px[j], color=colours[exp], ls=":", lw=1)
         cs = np.array(circles)
         sp = cs.max(axis=0) - cs.min(axis=0)
         print(f"{cam}: spread over the exposures cx {sp[0]:.2f} px, cy {sp[1]:.2f} px, radius {sp[2]:.2f} px")
-        rp = rim_profiles(img, c)
-        for j in (0, 18, 36, 54):
-            axs[1].semilogy(rp.radii_px - c.radius_px, np.maximum(rp.profiles[j], 1e-5),
-                            label=f"{cam} high, sector {rp.angles_deg[j]:.0f} deg")
-    axs[0].axhline(args.tol_px, color="k", lw=0.5)
-    axs[0].axhline(-args.tol_px, color="k", lw=0.5)
-    axs[0].set_xlabel("sector azimuth in the image, atan2(dv, du) [deg]")
-    axs[0].set_ylabel("rim - fitted radius [px]")
-    axs[0].legend(fontsize=7, ncol=3)
-    axs[1].axvline(0, color="k", lw=0.5)
-    axs[1].set_xlabel("distance from the fitted circle [px]")
-    axs[1].set_ylabel("sector median luminance (linear)")
-    axs[1].legend(fontsize=7)
+        for k, j in enumerate(sectors):
+            ax = axs[row, k]
+            ax.axvline(0, color="k", lw=0.8)
+            ax.set_title(f"{cam}, image azimuth {5 * j} deg (sector median)", fontsize=9)
+            ax.set_xlabel("distance from the fitted circle [px]", fontsize=8)
+            ax.set_ylabel("luminance / level 2-4 % inside", fontsize=8)
+            ax.legend(fontsize=7)
+        ax = axs[2, 2 * row]
+        ax.axhline(args.tol_px, color="k", lw=0.5)
+        ax.axhline(-args.tol_px, color="k", lw=0.5)
+        ax.set_title(f"{cam}: visible rim (half level of the last fall) - fitted radius", fontsize=9)
+        ax.set_xlabel("sector azimuth in the image, atan2(dv, du) [deg]", fontsize=8)
+        ax.set_ylabel("[px]", fontsize=8)
+        ax.legend(fontsize=7)
+        axs[2, 2 * row + 1].axis("off")
+        axs[2, 2 * row + 1].text(0, 0.5, "\n".join(f"{e}: ({x:.1f}, {y:.1f}) R {rr:.1f}" for e, (x, y, rr)
+                                                  in zip(EXPOSURES, cs)) + f"\nspread {np.round(sp, 1).tolist()} px",
+                                 fontsize=9, transform=axs[2, 2 * row + 1].transAxes)
     fig.tight_layout()
     out = pathlib.Path(args.out)
     out.parent.mkdir(parents=True, exist_ok=True)

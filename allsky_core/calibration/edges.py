@@ -20,6 +20,7 @@ from __future__ import annotations
 
 import dataclasses
 import math
+import types
 
 import numpy as np
 from scipy import ndimage
@@ -44,16 +45,35 @@ EDGE_SYSTEMATIC_FLOOR_PX = 0.015
 HORIZON_RADIUS_SYSTEMATIC = 0.0015
 
 
+def _float_signal(signal) -> np.ndarray:
+    """``signal`` as a float32 or float64 array, copied only when it is neither."""
+    s = np.asarray(signal)
+    return s if s.dtype in (np.float32, np.float64) else s.astype(np.float64)
+
+
 def srgb_to_linear(image_uint8) -> np.ndarray:
     """Decode 8-bit sRGB (IEC 61966-2-1) to linear values in [0, 1], float64, same shape."""
     c = np.asarray(image_uint8, dtype=np.float64) / 255.0
     return np.where(c <= 0.04045, c / 12.92, ((c + 0.055) / 1.055) ** 2.4)
 
 
-def luminance_linear(image_uint8) -> np.ndarray:
-    """Linear Rec. 709 luminance of an sRGB image, shape (H, W) [-]."""
-    lin = srgb_to_linear(image_uint8)
-    return lin @ np.array([0.2126, 0.7152, 0.0722])
+#: Rec. 709 luminance weights of linear R, G, B [-].
+REC709 = (0.2126, 0.7152, 0.0722)
+
+
+def luminance_linear(image_uint8, dtype=np.float64) -> np.ndarray:
+    """Linear Rec. 709 luminance of an 8-bit sRGB image, shape (H, W) [-].
+
+    Each channel is decoded through a 256-entry table (no (H, W, 3) float copy of the image), so a
+    24-megapixel frame costs one (H, W) array of ``dtype`` and its temporaries.
+    """
+    img = np.asarray(image_uint8)
+    lut = srgb_to_linear(np.arange(256, dtype=np.uint8))
+    out = np.empty(img.shape[:2], dtype)
+    np.take((REC709[0] * lut).astype(dtype), img[..., 0], out=out)
+    out += np.take((REC709[1] * lut).astype(dtype), img[..., 1])
+    out += np.take((REC709[2] * lut).astype(dtype), img[..., 2])
+    return out
 
 
 @dataclasses.dataclass(frozen=True)
@@ -121,7 +141,7 @@ def radial_edge_points(signal, centre_px, r_min_px: float, r_max_px: float, *, n
     -------
     EdgePoints
     """
-    s = np.asarray(signal, float)
+    s = _float_signal(signal)
     if s.ndim != 2:
         raise InputError(f"signal: expected shape (H, W), got {s.shape}")
     if not r_max_px > r_min_px > 0:
@@ -227,10 +247,11 @@ def dark_frame_noise(signal) -> tuple:
     (float, float)
         Dark level and noise, linear [-].
     """
-    lum = np.asarray(signal, float)
+    lum = _float_signal(signal)
     h, w = lum.shape
     k = max(2, min(h, w) // 16)
-    corners = np.concatenate([lum[:k, :k].ravel(), lum[:k, -k:].ravel(), lum[-k:, :k].ravel(), lum[-k:, -k:].ravel()])
+    corners = np.concatenate([lum[:k, :k].ravel(), lum[:k, -k:].ravel(), lum[-k:, :k].ravel(),
+                              lum[-k:, -k:].ravel()]).astype(np.float64)
     med = float(np.median(corners))
     mad = float(np.median(np.abs(corners - med))) * 1.4826
     sd = float(np.std(np.clip(corners, None, np.percentile(corners, 99.9))))
@@ -341,7 +362,7 @@ def rim_crossings(signal, centre_px, r_min_px: float, r_max_px: float, *, n_rays
     EdgePoints
         One point per ray that found a rim (``contrast``: its half-level step, linear).
     """
-    s = np.asarray(signal, float)
+    s = _float_signal(signal)
     if s.ndim != 2:
         raise InputError(f"signal: expected shape (H, W), got {s.shape}")
     if not r_max_px > r_min_px > 0:
@@ -469,7 +490,12 @@ def detect_image_circle(image_uint8, *, n_rays: int = 720, window_px: float | No
        ``min(4 %, max(5 px, 3 scale, 4 scatter))`` about that circle, refitted the same way. This
        stage is the one tuned on renders (the systematic errors of
        :data:`EDGE_SYSTEMATIC_PX` and the image circle's radius were measured with it); where it
-       fails, the stage-2 circle is returned.
+       fails, the stage-2 circle is returned;
+    4. on large images (above 1024 px), the visible rim: the circle refitted on the half-level
+       crossings of the last fall to the dark frame read from :data:`RIM_SECTORS` sector medians
+       (:func:`_refine_on_sector_rims`), which is the same rim on every exposure where the edge
+       stages take a housing's edge on one and the glow beyond the rim on another. Only the rim
+       band's full-size pixels are sampled, from a float32 luminance.
 
     Parameters
     ----------
@@ -500,8 +526,8 @@ def detect_image_circle(image_uint8, *, n_rays: int = 720, window_px: float | No
         The corners are not dark, or too few edge points form a circle.
     """
     img = check_image(image_uint8, "image_uint8")
-    lum = luminance_linear(img)
-    scale = image_scale_px(lum.shape)
+    scale = image_scale_px(img.shape)
+    lum = luminance_linear(img, np.float32 if scale > 1.0 else np.float64)
     window = scale if window_px is None else float(window_px)
     small = None
     if scale <= 1.0:
@@ -517,6 +543,8 @@ def detect_image_circle(image_uint8, *, n_rays: int = 720, window_px: float | No
         if small is not None:
             return small
         raise
+    if scale > 1.0:
+        return _refine_on_sector_rims(lum, fit)
     if small is not None:
         s_ray = ray_noise_px(fit.points_px[fit.inliers], fit.centre)
         tol = max(1.0, 3.0 * s_ray if np.isfinite(s_ray) else 0.0)
@@ -556,6 +584,56 @@ def _detect_image_circle_scaled(lum, n_rays, window, outermost_fraction, scale):
     if np.hypot(fit3.cx - fit2.cx, fit3.cy - fit2.cy) > tol or abs(fit3.radius_px - fit2.radius_px) > tol:
         return fit2
     return fit3
+
+
+#: Sectors of the visible-rim stage of :func:`detect_image_circle` (large images) [-].
+RIM_SECTORS = 144
+#: The visible-rim stage stops when the circle moves less than this [px] ...
+RIM_REFINE_TOLERANCE_PX = 0.1
+#: ... and its result is kept only within this fraction of the radius of the edge stages' circle [-].
+RIM_REFINE_MAX_SHIFT = 0.02
+
+
+def _refine_on_sector_rims(lum, fit: CircleFit, iterations: int = 5) -> CircleFit:
+    """Stage 4 of :func:`detect_image_circle` on large images: the circle through the sectors' visible rim.
+
+    A real lens's rim is not one step: on the WAHRSIS cameras the sky ends 30-110 px inside it
+    against the dome housing and the buildings (not a circle: its radius varies by sector), a
+    band of lens field dimly lit by the housing follows, and only then the fall to the dark
+    frame, with a glow of 1-3 DN beyond it at long exposures. The edge stages take the steepest
+    log-fall, which is the housing's edge on one exposure and the glow's on another (wahrsis3:
+    radius 1482 px on the short exposure, 1468.5 on the others). The visible rim is the last fall
+    to the dark frame, read from sector medians exactly as :func:`rim_profiles` reads it (the
+    half level between the profile 0.5-1.5 % of the radius inside it and 2-3 % outside it):
+    that level scales with the exposure, so the rim's radius does not. The circle is refitted
+    (RANSAC, a band of :data:`RIM_BAND_SIGMAS` times the sector rims' scatter, at least 1.5 px)
+    on the :data:`RIM_SECTORS` sector rims about the current circle until it moves less than
+    :data:`RIM_REFINE_TOLERANCE_PX`. Only the full-size pixels of the rim band are sampled.
+    The edge stages' circle is returned where the refit fails or moves further than
+    :data:`RIM_REFINE_MAX_SHIFT` of the radius.
+    """
+    cur = fit
+    for _ in range(int(iterations)):
+        rp = _rim_profiles_lum(lum, cur.cx, cur.cy, cur.radius_px, n_sectors=RIM_SECTORS)
+        ok = np.isfinite(rp.rim_px)
+        if ok.sum() < 12:
+            return fit
+        a = np.radians(rp.angles_deg[ok])
+        pts = np.stack([cur.cx + rp.rim_px[ok] * np.cos(a), cur.cy + rp.rim_px[ok] * np.sin(a)], axis=1)
+        s_ray = ray_noise_px(pts, cur.centre)
+        try:
+            new = _fit(EdgePoints(pts, a, np.ones(len(a)), RIM_SECTORS), "image-circle",
+                       threshold_px=max(1.5, RIM_BAND_SIGMAS * s_ray) if np.isfinite(s_ray) else 1.5)
+        except NoDetectionError:
+            return fit
+        moved = max(math.hypot(new.cx - cur.cx, new.cy - cur.cy), abs(new.radius_px - cur.radius_px))
+        cur = new
+        if moved < RIM_REFINE_TOLERANCE_PX:
+            break
+    if max(math.hypot(cur.cx - fit.cx, cur.cy - fit.cy), abs(cur.radius_px - fit.radius_px)) \
+            > RIM_REFINE_MAX_SHIFT * fit.radius_px:
+        return fit
+    return dataclasses.replace(cur, method=cur.method + "+sector-rim")
 
 
 def detect_horizon(image_uint8, centre_px, radius_guess_px: float, *, outer_limit_px: float | None = None,
@@ -794,8 +872,14 @@ def rim_profiles(image_uint8, circle: CircleFit, *, n_sectors: int = 72, rays_pe
     RimProfiles
     """
     img = check_image(image_uint8, "image_uint8")
-    lum = luminance_linear(img)
-    r0 = float(circle.radius_px)
+    return _rim_profiles_lum(luminance_linear(img, np.float32), circle.cx, circle.cy, float(circle.radius_px),
+                             n_sectors, rays_per_sector, band)
+
+
+def _rim_profiles_lum(lum, cx: float, cy: float, r0: float, n_sectors: int = 72, rays_per_sector: int = 9,
+                      band: float = 0.04) -> RimProfiles:
+    """:func:`rim_profiles` on a linear luminance image."""
+    circle = types.SimpleNamespace(cx=float(cx), cy=float(cy))
     step = 0.5 if min(lum.shape) <= 2048 else 1.0
     radii = np.arange(r0 * (1 - band), r0 * (1 + band), step)
     n_s, n_r = int(n_sectors), int(rays_per_sector)
@@ -805,7 +889,8 @@ def rim_profiles(image_uint8, circle: CircleFit, *, n_sectors: int = 72, rays_pe
     ang = (mids[:, None] + offs[None, :]).ravel()
     uu = circle.cx + np.cos(ang)[:, None] * radii[None, :]
     vv = circle.cy + np.sin(ang)[:, None] * radii[None, :]
-    prof = ndimage.map_coordinates(lum, [vv.ravel(), uu.ravel()], order=1, mode="constant", cval=np.nan)
+    prof = ndimage.map_coordinates(lum, [vv.ravel(), uu.ravel()], order=1, mode="constant", cval=np.nan,
+                                   output=np.float64)
     prof = np.median(prof.reshape(n_s, n_r, len(radii)), axis=1)
     rim = np.full(n_s, np.nan)
     for j in range(n_s):

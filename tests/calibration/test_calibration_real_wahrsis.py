@@ -75,12 +75,12 @@ def test_image_circle_on_the_downscaled_copies_matches_the_rim(cam, exp):
     check_rim(img, circle(cam, exp, False), 1.0)
 
 
-#: Full-size cases that miss the 3 px rim tolerance (measured: wahrsis3's rim has an inner housing
-#: edge and a dim band 20-40 px wide over a third of the circle, which the fit and the profiles read
-#: differently; sectors within 3 px: wahrsis3 23 / 32 / 49 %, wahrsis4 56 / 68 / 79 % for
-#: low / med / high, medians -8.8 / +3.3 / +1.6 px and -2.6 / -1.8 / -1.8 px).
-FULL_RIM_MISSES = {("wahrsis3", "low"), ("wahrsis3", "med"), ("wahrsis3", "high"), ("wahrsis4", "low"),
-                   ("wahrsis4", "med")}
+#: Full-size cases that miss the 3 px rim tolerance. Measured with the visible-rim stage: the medians
+#: are within 0.6 px everywhere, but wahrsis3's rim is hidden or ragged over a fifth of the circle
+#: (the housing at image azimuths 280-320 deg, 15-20 px inside; single sectors elsewhere), so only
+#: 74 / 62 / 71 % of its sectors (low / med / high) lie within 3 px; wahrsis4 82 / 79 / 86 %.
+#: (Before that stage: wahrsis3 23 / 32 / 49 %, wahrsis4 56 / 68 / 79 %.)
+FULL_RIM_MISSES = {("wahrsis3", "low"), ("wahrsis3", "med"), ("wahrsis3", "high")}
 
 
 @pytest.mark.slow
@@ -94,9 +94,7 @@ def test_image_circle_at_full_size_matches_the_rim(cam, exp):
 
 @pytest.mark.slow
 @pytest.mark.skipif(not HAVE_FULL, reason="full-size WAHRSIS images not present")
-@pytest.mark.parametrize("cam", [pytest.param("wahrsis3", marks=pytest.mark.xfail(strict=False, reason="measured: "
-                                 "spread of (cx, cy, R) 9.1, 5.1, 13.9 px; the low exposure's fit takes the "
-                                 "inner housing edge")), "wahrsis4"])
+@pytest.mark.parametrize("cam", ["wahrsis3", "wahrsis4"])
 def test_image_circle_is_consistent_over_the_exposures(cam):
     cs = np.array([[c.cx, c.cy, c.radius_px] for c in (circle(cam, e, True) for e in EXPOSURES)])
     spread = cs.max(axis=0) - cs.min(axis=0)
