@@ -174,6 +174,13 @@ SUN_MIN_SPECK_PX = 5
 SUN_MAX_AREA_FRACTION_OF_CIRCLE = 0.08
 
 
+#: A saturated sun region wider than this radius about the sun is the sun bloomed into its
+#: circumsolar sky, not a core (:func:`~allsky_core.calibration.sun.detect_sun`): the WAHRSIS cores
+#: of the short and medium exposures are 1.5-3.6 deg in radius, their long exposures' saturated
+#: regions 10-16 deg [deg].
+CIRCUMSOLAR_RADIUS_DEG = 5.0
+
+
 #: Systematic error of the image circle's radius (FOV <= 180 deg), measured on rendered study scenes
 #: (pair.toml, 4 spp, noise; 8 station images per size): +0.054 to +0.095 px at 128 px (mean +0.074),
 #: -0.009 to -0.023 px at 256 px, while the circle fit claims 0.008-0.012 px. Without it the scale's
@@ -497,7 +504,14 @@ def _sun_observations(lens: Lens, tilt, tilt_cov, frames, lat, lon, alt, *, min_
     standard deviations (tilt prior plus a 1 px centroid error).
     """
     cam0 = Camera(lens, mount_from_angles(0.0, float(tilt[0]), float(tilt[1])))
-    valid = np.isfinite(lens.unproject(lens.pixel_grid())[0][..., 0])
+    # Pixels inside the image circle (where the lens sees; no (H, W, 3) ray grid at full size).
+    vv, uu = np.ogrid[: lens.height, : lens.width]
+    r_in = float(lens.radius_px) if math.isfinite(float(lens.radius_px)) else math.inf
+    valid = (uu - float(lens.cx)) ** 2 + (vv - float(lens.cy)) ** 2 <= r_in ** 2
+    # A blob wider than CIRCUMSOLAR_RADIUS_DEG about the sun is the sun bloomed into a saturated
+    # circumsolar region (the lens's scale near the zenith).
+    circ_r = float(dradius_dtheta(lens.projection, 0.0, lens.f_px, lens.k)) * math.radians(CIRCUMSOLAR_RADIUS_DEG)
+    circumsolar_area = math.pi * circ_r ** 2
     s_tilt = math.sqrt(max(float(np.max(np.linalg.eigvalsh(tilt_cov))), 0.0))
     out, why = [], []
     for k, (im, t) in enumerate(frames):
@@ -522,7 +536,8 @@ def _sun_observations(lens: Lens, tilt, tilt_cov, frames, lat, lon, alt, *, min_
 
         try:
             frac = 0.01 if max_area_px is None else float(max_area_px) / float(im.shape[0] * im.shape[1])
-            sun = detect_sun(im, valid_mask=valid, min_area_px=min_area_px, accept=accept, max_area_fraction=frac)
+            sun = detect_sun(im, valid_mask=valid, min_area_px=min_area_px, accept=accept, max_area_fraction=frac,
+                             circumsolar_area_px=circumsolar_area)
         except NoDetectionError as exc:
             why.append(f"frame {k}: {exc}")
             continue

@@ -139,8 +139,17 @@ class SunCandidate:
     rejected: str
 
 
+def _deep_centre(region) -> tuple:
+    """Centre (row, col) of the deepest part of a binary region: its pixels at least 0.8 times the
+    largest distance to the region's edge, averaged [px]."""
+    dt = ndimage.distance_transform_edt(np.pad(region, 1))[1:-1, 1:-1]
+    rr, cc = np.nonzero(dt >= 0.8 * float(dt.max()))
+    return float(rr.mean()), float(cc.mean()), float(dt.max())
+
+
 def sun_candidates(image_uint8, *, saturation_level: int = 250, valid_mask=None, max_area_fraction: float = 0.01,
-                   min_roundness: float = 0.35, min_area_px: int = 1, sun_width_px: float = 1.0) -> list:
+                   min_roundness: float = 0.35, min_area_px: int = 1, sun_width_px: float = 1.0,
+                   circumsolar_area_px: float | None = None) -> list:
     """Every saturated blob of an image, with its centroid and the shape checks it failed.
 
     The checks are those of :func:`detect_sun`: a sun core is saturated in all
@@ -164,6 +173,9 @@ def sun_candidates(image_uint8, *, saturation_level: int = 250, valid_mask=None,
         Smallest accepted blob area [px^2].
     sun_width_px : float
         Quantisation scale of the saturated source region (see :func:`detect_sun`) [px].
+    circumsolar_area_px : float, optional
+        Blobs larger than this are the sun bloomed into a saturated circumsolar region (see
+        :func:`detect_sun`); None: every blob is a core [px^2].
 
     Returns
     -------
@@ -181,7 +193,6 @@ def sun_candidates(image_uint8, *, saturation_level: int = 250, valid_mask=None,
     areas = ndimage.sum(np.ones_like(labels), labels, idx)
     objs = ndimage.find_objects(labels)
     h, w = sat.shape
-    chan_labels = [ndimage.label(img[..., ch] >= saturation_level, structure=np.ones((3, 3)))[0] for ch in range(3)]
     out = []
     for i in np.argsort(-areas, kind="stable"):
         a = int(areas[i])
@@ -204,22 +215,48 @@ def sun_candidates(image_uint8, *, saturation_level: int = 250, valid_mask=None,
         # channels bloom by different amounts; their blob centroids are averaged. Sky pixels get no weight
         # (a background gradient would pull a weighted centroid).
         cents_ch = []
+        bloomed = not why and circumsolar_area_px is not None and a > circumsolar_area_px
+        asym = 0.0
         if not why:
-            for lab_ch in chan_labels:
-                k = lab_ch[rr[0], cols[0]]
-                if k == 0:
-                    continue
-                m = lab_ch == k
-                if m.sum() > max_area_fraction * h * w:
-                    continue
-                vv, uu = np.nonzero(m)
-                cents_ch.append((uu.mean(), vv.mean()))
+            # Each channel's saturated blob through this one, in a window about it (the blob's
+            # box and as much again on every side): no full-frame label images.
+            hh, ww = sl[0].stop - sl[0].start, sl[1].stop - sl[1].start
+            r0, r1 = max(sl[0].start - hh, 0), min(sl[0].stop + hh, h)
+            c0, c1 = max(sl[1].start - ww, 0), min(sl[1].stop + ww, w)
+            win = img[r0:r1, c0:c1]
+            if bloomed:
+                # The sun bloomed into a saturated circumsolar region: clouds and glare make the
+                # region lopsided, and its centroid follows them (80 px on the long WAHRSIS exposure).
+                # The sun is the centre of the region's deepest part (pixels at least 0.8 times the
+                # largest distance to its edge) of the blob saturated at the top level, 255 DN, in
+                # all channels; the region's asymmetry (centroid minus that centre) bounds its error.
+                top = np.all(win >= 255, axis=2)
+                lab_t = ndimage.label(top, structure=np.ones((3, 3)))[0]
+                ids, cnt = np.unique(lab_t[labels[r0:r1, c0:c1] == i + 1], return_counts=True)
+                cnt, ids = cnt[ids > 0], ids[ids > 0]
+                region = lab_t == ids[np.argmax(cnt)] if len(ids) else labels[r0:r1, c0:c1] == i + 1
+                dr, dc, _ = _deep_centre(region)
+                vv, uu = np.nonzero(region)
+                asym = math.hypot(uu.mean() - dc, vv.mean() - dr)
+                cents_ch.append((dc + c0, dr + r0))
+            else:
+                for ch in range(3):
+                    lab_ch = ndimage.label(win[..., ch] >= saturation_level, structure=np.ones((3, 3)))[0]
+                    k = lab_ch[rr[0] - r0, cols[0] - c0]
+                    if k == 0:
+                        continue
+                    m = lab_ch == k
+                    if m.sum() > max_area_fraction * h * w:
+                        continue
+                    vv, uu = np.nonzero(m)
+                    cents_ch.append((uu.mean() + c0, vv.mean() + r0))
         if cents_ch:
             cc, rc = np.mean(np.array(cents_ch), axis=0)
         # Centroid precision of a binary blob of perimeter P: about sqrt(P / 12) / A px per axis; a source
         # region of whole pixels adds up to 1/sqrt(12) px (sun width ~ 1 px), whatever the blob's size.
         perim = max(2 * math.pi * math.sqrt(a / math.pi), 1.0)
         sigma = math.hypot(math.sqrt(perim / 12.0) / a, sun_width_px / math.sqrt(12.0) if sun_width_px else 0.0)
+        sigma = max(sigma, 0.5 * asym)
         out.append(SunCandidate(np.array([cc, rc], float), float(max(sigma, 0.02)), a, float(roundness), why))
     return out
 
@@ -227,7 +264,7 @@ def sun_candidates(image_uint8, *, saturation_level: int = 250, valid_mask=None,
 def detect_sun(image_uint8, *, saturation_level: int = 250, valid_mask=None, near_px=None,
                search_radius_px: float | None = None, max_area_fraction: float = 0.01,
                min_roundness: float = 0.35, sun_width_px: float = 1.0, min_area_px: int = 1,
-               accept=None) -> SunDetection:
+               accept=None, circumsolar_area_px: float | None = None) -> SunDetection:
     """Find the sun: the largest compact, round saturated blob, and its centroid.
 
     Bloom spreads a saturated sun symmetrically, so the centroid of the flat
@@ -258,6 +295,12 @@ def detect_sun(image_uint8, *, saturation_level: int = 250, valid_mask=None, nea
         ``accept(pixel_uv) -> str``: a further check of each candidate
         (e.g. that it lies on the ring of the SPA zenith angle); an empty string
         accepts, otherwise the reason for rejecting it.
+    circumsolar_area_px : float, optional
+        A blob larger than this is the sun bloomed into a saturated circumsolar region (a long
+        exposure): its pixel is the centre of the deepest part of its 255 DN core (the pixels at
+        least 0.8 times the largest distance from the core's edge), not its centroid, and its
+        sigma at least half the core's asymmetry (centroid minus that centre). None: every blob
+        is a compact core [px^2].
 
     Raises
     ------
@@ -268,7 +311,8 @@ def detect_sun(image_uint8, *, saturation_level: int = 250, valid_mask=None, nea
     """
     cands = sun_candidates(image_uint8, saturation_level=saturation_level, valid_mask=valid_mask,
                            max_area_fraction=max_area_fraction, min_roundness=min_roundness,
-                           min_area_px=min_area_px, sun_width_px=sun_width_px)
+                           min_area_px=min_area_px, sun_width_px=sun_width_px,
+                           circumsolar_area_px=circumsolar_area_px)
     if not cands:
         raise NoDetectionError(f"image_uint8: no pixel is saturated (>= {saturation_level} in R, G and B); no sun")
     reasons = []

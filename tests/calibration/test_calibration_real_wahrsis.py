@@ -134,9 +134,7 @@ def test_sun_zenith_and_heading_on_the_downscaled_medium_exposure(cam):
 @pytest.mark.skipif(not HAVE_FULL, reason="full-size WAHRSIS images not present")
 @pytest.mark.parametrize("cam,exp", [pytest.param(c, e, marks=pytest.mark.xfail(strict=False, reason=W3_SUN))
                                      if c == "wahrsis3" else
-                                     pytest.param(c, e, marks=pytest.mark.xfail(strict=False, reason="measured: the "
-                                     "saturated circumsolar region (362925 px) pulls the centroid 80 px, 3.8 deg"))
-                                     if (c, e) == ("wahrsis4", "high") else (c, e) for c, e in CASES])
+                                     (c, e) for c, e in CASES])
 def test_sun_at_full_size_matches_the_spa_zenith(cam, exp):
     cal = _auto(cam, exp, True, require_heading=False)
     assert cal.heading_known, cal.diagnostics.get("heading_source")
