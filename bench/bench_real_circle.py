@@ -21,6 +21,9 @@ import numpy as np
 
 ROOT = pathlib.Path(__file__).resolve().parents[1]
 EXPOSURES = ("low", "med", "high")
+#: The image circles published with the images (Savoy et al.'s sample code, FSavoy/cloud-base-reconstruction
+#: ``main.py``: centre as [row, column], radius), full-size pixels: (u, v, R) [px].
+PUBLISHED = {"wahrsis3": (2592.0, 1724.0, 1470.0), "wahrsis4": (2975.0, 2000.0, 1665.0)}
 
 
 def main(argv=None) -> int:
@@ -59,6 +62,16 @@ def main(argv=None) -> int:
                   f"{int(ok.sum())} sectors: median {np.median(r[ok]):+.2f} px, median |r| "
                   f"{np.median(np.abs(r[ok])):.2f} px, {np.mean(np.abs(r[ok]) <= args.tol_px):.0%} within "
                   f"{args.tol_px:g} px")
+            if base == full:
+                import types
+
+                pu = types.SimpleNamespace(cx=PUBLISHED[cam][0], cy=PUBLISHED[cam][1], radius_px=PUBLISHED[cam][2])
+                rq = rim_profiles(img, pu, band=0.08).residuals_px
+                okq = np.isfinite(rq)
+                print(f"    published circle ({pu.cx:.0f}, {pu.cy:.0f}) R {pu.radius_px:.0f}: rim residuals over "
+                      f"{int(okq.sum())} sectors: median {np.median(rq[okq]):+.2f} px, median |r| "
+                      f"{np.median(np.abs(rq[okq])):.2f} px, {np.mean(np.abs(rq[okq]) <= args.tol_px):.0%} within "
+                      f"{args.tol_px:g} px")
             axs[2, 2 * row].plot(rp.angles_deg, r, ".-", color=colours[exp], label=f"{exp}")
             for k, j in enumerate(sectors):
                 ax = axs[row, k]

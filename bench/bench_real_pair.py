@@ -72,7 +72,7 @@ def summary(doc: dict) -> dict:
     return out
 
 
-def partner(images: pathlib.Path, starts, segmentation: str) -> dict:
+def partner(images: pathlib.Path, starts, segmentation: str, binning: int = 1) -> dict:
     """The partner fit's relative heading (wahrsis4 - wahrsis3) on each exposure [deg]."""
     import math
 
@@ -90,8 +90,15 @@ def partner(images: pathlib.Path, starts, segmentation: str) -> dict:
     pos = {"wahrsis3": (lat, lon, alt), "wahrsis4": p4}
     utc = "2015-10-29T04:58:01Z"
 
+    from allsky_core.pipeline.working import bin_image
+
+    cache = {}
+
     def img(cam, e):
-        return read_image(images / cam / f"2015-10-29-12-58-01-{cam}-{e}.jpg")
+        if (cam, e) not in cache:
+            im = read_image(images / cam / f"2015-10-29-12-58-01-{cam}-{e}.jpg")
+            cache[cam, e] = bin_image(im, binning) if binning > 1 else im
+        return cache[cam, e]
 
     cals = {}
     for cam in ("wahrsis3", "wahrsis4"):
@@ -139,9 +146,12 @@ def main(argv=None) -> int:
     p.add_argument("--partner", action="store_true", help="only the partner fit's relative heading per exposure")
     p.add_argument("--starts", default="-4,0,4", help="--partner: starting turns of the search [deg]")
     p.add_argument("--segmentation", default="clear_sky_colour", help="--partner: cloud segmentation")
+    p.add_argument("--bin", type=int, default=1, help="--partner: bin the images by this factor first (the "
+                   "pipeline's working resolution bins the full-size pair by 3)")
     args = p.parse_args(argv)
     if args.partner:
-        res = partner(pathlib.Path(args.images), tuple(float(x) for x in args.starts.split(",")), args.segmentation)
+        res = partner(pathlib.Path(args.images), tuple(float(x) for x in args.starts.split(",")), args.segmentation,
+                      args.bin)
         if args.json:
             pathlib.Path(args.json).write_text(json.dumps(res, indent=1, default=str))
         return 0

@@ -130,3 +130,53 @@ def test_heading_from_partner_bad_input(pair):
     # one cloud's outline cannot fix a heading
     with pytest.raises(NoDetectionError, match="cloud"):
         heading_from_partner(img_b, cam_b, img_a, cam_a, pos(*B_ENU), SITE, min_clouds=5)
+
+
+def _fake_evaluate(g):
+    """An ``evaluate`` for ``relative._solve`` whose round leaves the turn ``g(T)``."""
+    from allsky_core.calibration.relative import _Round
+
+    z = np.zeros((0, 3))
+
+    def evaluate(t):
+        return _Round(float(t), float(g(t)), 0.1, np.zeros(0, bool), np.zeros(0), z, z, np.zeros(0, int), np.zeros(0))
+    return evaluate
+
+
+def test_turn_search_converges_where_the_plain_step_alternates():
+    from allsky_core.calibration.relative import BRACKET_TOLERANCE_DEG, _solve
+
+    # A continuous turn left, measured at 90 %: the plain step converges, no bracket is needed.
+    r = _solve(_fake_evaluate(lambda t: 0.9 * (-7.0 - t)), 0.0, 0.02, 10)
+    assert r["converged"] and r["turn_deg"] == pytest.approx(-7.0, abs=0.03)
+    assert r["sigma_fixed_point_deg"] < 0.02 and "bracket_deg" not in r
+    # Two branches, each pointing into the other (the real pair's long exposure: matched with B
+    # turned above -7.5 deg the clouds say -9.5, below it -5.8): the plain step T + g(T) alternates
+    # between -9.5 and -5.8 for ever; the bracket closes on the jump at -7.5 and its sigma is half
+    # the two sides' disagreement.
+    jump = _fake_evaluate(lambda t: (-9.5 - t) if t > -7.5 else (-5.8 - t))
+    r = _solve(jump, 0.0, 0.02, 20)
+    assert r["converged"] and abs(r["bracket_deg"][1] - r["bracket_deg"][0]) < BRACKET_TOLERANCE_DEG
+    assert r["turn_deg"] == pytest.approx(-7.5, abs=0.1)
+    assert r["sigma_fixed_point_deg"] == pytest.approx(0.5 * 3.7, abs=0.01)
+    # Out of rounds before the bracket closes: an estimate inside the bracket, flagged.
+    r = _solve(jump, 0.0, 0.02, 4)
+    assert not r["converged"] and r["bracket_deg"][0] <= r["turn_deg"] <= r["bracket_deg"][1]
+
+
+def test_heading_from_partner_starts_enter_the_sigma(pair):
+    cam_a, img_a, img_b = pair
+    cal_b = compass_calibration(sky.camera("equidistant", 256))
+    one = heading_from_partner(img_b, cal_b, img_a, cam_a, pos(*B_ENU), SITE, partner_name="A")
+    three = heading_from_partner(img_b, cal_b, img_a, cam_a, pos(*B_ENU), SITE, partner_name="A",
+                                 starts_deg=(-2.0, 0.0, 2.0))
+    d = three.diagnostics
+    assert len(d["starts"]) == 3 and d["converged"]
+    turns = np.array([s["turn_deg"] for s in d["starts"]])
+    assert three.turn_deg == pytest.approx(float(turns.mean()))
+    assert d["sigma_starts_deg"] == pytest.approx(float(turns.std()))
+    assert three.sigma_turn_deg >= d["sigma_starts_deg"]
+    # rendered boxes: every start finds the same turn, near the truth
+    assert np.ptp(turns) < 0.3
+    assert abs(three.heading_deg - TRUE_HEADING_B) < 3 * three.sigma_deg + 0.2
+    assert abs(three.turn_deg - one.turn_deg) < 0.3

@@ -111,10 +111,11 @@ def _sun_zenith_deg(cal):
     return math.degrees(math.acos(float(np.clip(np.asarray(d).reshape(3)[2], -1, 1))))
 
 
-#: wahrsis3's compact sun cores (low and medium exposures, full size) lie 2.1-2.5 deg inside the SPA
-#: zenith angle through the fitted circle and the nominal equisolid lens, while wahrsis4's lie within
-#: 0.02 deg: a tilt of about 2 deg or a lens off the nominal at wahrsis3, not the sun's centroid.
-W3_SUN = "measured: wahrsis3's sun 2.1-2.5 deg from the SPA zenith with compact cores (tilt or lens, not centroid)"
+#: wahrsis3's compact sun cores (low and medium exposures, full size) lie 2.1-2.2 deg inside the SPA
+#: zenith angle through the visible-rim circle and the nominal equisolid lens (the long exposure's
+#: bloomed sun 1.7 deg), while wahrsis4's lie within 0.06 deg (its long exposure +0.8 deg): a tilt of
+#: about 2 deg or a lens off the nominal at wahrsis3, not the sun's centroid.
+W3_SUN = "measured: wahrsis3's sun 1.7-2.2 deg from the SPA zenith, compact cores too (tilt or lens, not centroid)"
 
 
 @pytest.mark.parametrize("cam", [pytest.param("wahrsis3", marks=pytest.mark.xfail(strict=False, reason=W3_SUN)),
