@@ -505,9 +505,10 @@ def _sun_observations(lens: Lens, tilt, tilt_cov, frames, lat, lon, alt, *, min_
     """
     cam0 = Camera(lens, mount_from_angles(0.0, float(tilt[0]), float(tilt[1])))
     # Pixels inside the image circle (where the lens sees; no (H, W, 3) ray grid at full size).
-    vv, uu = np.ogrid[: lens.height, : lens.width]
     r_in = float(lens.radius_px) if math.isfinite(float(lens.radius_px)) else math.inf
-    valid = (uu - float(lens.cx)) ** 2 + (vv - float(lens.cy)) ** 2 <= r_in ** 2
+    du2 = ((np.arange(lens.width, dtype=np.float32) - np.float32(lens.cx)) ** 2)[None, :]
+    dv2 = ((np.arange(lens.height, dtype=np.float32) - np.float32(lens.cy)) ** 2)[:, None]
+    valid = du2 + dv2 <= np.float32(r_in ** 2)
     # A blob wider than CIRCUMSOLAR_RADIUS_DEG about the sun is the sun bloomed into a saturated
     # circumsolar region (the lens's scale near the zenith).
     circ_r = float(dradius_dtheta(lens.projection, 0.0, lens.f_px, lens.k)) * math.radians(CIRCUMSOLAR_RADIUS_DEG)

@@ -83,9 +83,11 @@ class EstimateOptions:
         Where two stations both have a sun heading, join them with the partner fit's relative
         heading (:func:`~allsky_core.pipeline.calibrate.run_pair_heading`). Off by default: on
         the reference renders (mounts exactly level, so the sun headings are ten times better
-        than their sigma) it moves the headings from 0.09 to 0.18 deg, and on the real WAHRSIS
-        pair its relative headings on the med and high frames disagree by 6 of their sigmas,
-        so its sigma is not yet one a user can trust.
+        than their sigma) it moves the headings from 0.09 to 0.18 deg; on the real WAHRSIS pair
+        (downscaled copies) the fit's relative headings on the three exposures, 16.2 +- 0.8,
+        14.5 +- 2.1 and 20.0 +- 3.3 deg, now agree within their sigmas (which carry the jump of
+        the matching's turn and the spread of three starts), but at three searches per pair it
+        costs three times the time.
     working_resolution : str or int
         ``"auto"`` (default): full-size sensors are processed binned by the factor that
         :func:`allsky_core.pipeline.working.working_scale` picks from the lens and the baseline
