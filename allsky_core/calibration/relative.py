@@ -35,6 +35,12 @@ the demo scene (512 px; B mounted 3 deg turned, its sun behind a cloud) B reads 
 0.13 deg off, where the compass gave 0 deg. With few clouds the per-cloud turns disagree and
 the sigma grows with them (``test_pair``, two clouds at 192 px: 0.46 deg off, sigma 0.53).
 
+On the real WAHRSIS pair (``bench/bench_real_pair.py --partner``: two clouds with inliers, starts
+-4, 0 and +4 deg from the sun headings) the relative heading is 16.2 +- 0.8, 14.5 +- 2.1 and
+20.0 +- 3.3 deg on the low, med and high exposures of the 8x downscaled copies (a single search:
+16.5 +- 0.6, 14.4 +- 0.8 and 17.0 +- 0.5 deg, the last alternating +-3.8 deg, 2.8 sigma apart);
+binned by 3, each start on the low exposure converges to its own turn (24.8 +- 5.6 deg).
+
 The tilt stays the horizon's: the whole camera (tilt included, which the
 horizon measured in the image's axes) is turned about the vertical, as a
 compass heading is applied (:func:`allsky_core.calibration.auto.auto_calibrate`).
@@ -189,8 +195,10 @@ def _solve(evaluate, start_deg: float, tolerance_deg: float, max_rounds: int) ->
     Returns
     -------
     dict
-        ``turn_deg``, ``sigma_fixed_point_deg``, ``converged``, ``start_deg``, ``rounds`` (records),
-        ``round`` (the round whose matches give the statistics: the one with the smallest turn left).
+        ``turn_deg``, ``sigma_fixed_point_deg``, ``converged`` (the turn left, or the bracket, below
+        its tolerance), ``start_deg``, ``rounds`` (records), ``round`` (the round whose matches give
+        the statistics: the one with the smallest turn left); with a bracket, ``bracket_deg`` and
+        ``jump`` (the two sides disagree by more than :data:`BRACKET_TOLERANCE_DEG`: no fixed point).
     """
     t = float(start_deg)
     lo = hi = None  # the latest rounds with g > 0 (root above their T) and g < 0 (root below)
@@ -219,9 +227,10 @@ def _solve(evaluate, start_deg: float, tolerance_deg: float, max_rounds: int) ->
         frac = lo.turn / (lo.turn - hi.turn)
         implied = (lo.start + lo.turn, hi.start + hi.turn)
         ev = lo if abs(lo.turn) <= abs(hi.turn) else hi
-        return {"turn_deg": lo.start + frac * width, "sigma_fixed_point_deg": 0.5 * abs(implied[0] - implied[1]),
+        sfp = 0.5 * abs(implied[0] - implied[1])
+        return {"turn_deg": lo.start + frac * width, "sigma_fixed_point_deg": sfp,
                 "converged": width < BRACKET_TOLERANCE_DEG, "start_deg": float(start_deg), "rounds": recs,
-                "round": ev, "bracket_deg": [lo.start, hi.start]}
+                "round": ev, "bracket_deg": [lo.start, hi.start], "jump": sfp > BRACKET_TOLERANCE_DEG}
     ev = hist[-1]
     return {"turn_deg": ev.start + ev.turn, "sigma_fixed_point_deg": abs(ev.turn), "converged": False,
             "start_deg": float(start_deg), "rounds": recs, "round": ev}
@@ -471,7 +480,9 @@ def heading_from_partner(
     converged = all(f["converged"] for f in fits)
     source = (f"partner {partner_name} (epipolar fit, {n_in} matches on {len(main['per_cloud_turn_deg'])} clouds, "
               f"turned {total:+.2f} deg in {n_rounds} rounds from {len(fits)} start(s)"
-              + ("" if converged else "; not converged") + ")")
+              + ("" if converged else "; not converged")
+              + ("; the matching's turn jumps across its root" if any(f.get("jump", False) for f in fits) else "")
+              + ")")
     new = _turned_calibration(calibration, total, sigma, source)
     heading = float(getattr(new, "camera", new).mount.heading_deg)
     diag = {"rounds": main["rounds"], "per_cloud_turn_deg": main["per_cloud_turn_deg"], "n_inliers": n_in,
@@ -480,9 +491,10 @@ def heading_from_partner(
             "sigma_between_clouds_deg": main["sigma_between_clouds_deg"], "birge_ratio": main["birge_ratio"],
             "sigma_statistical_deg": float(math.sqrt(float(np.mean([f["sigma_stat_deg"] ** 2 for f in fits])))),
             "sigma_fixed_point_deg": float(math.sqrt(float(np.mean([f["sigma_fixed_point_deg"] ** 2 for f in fits])))),
-            "sigma_starts_deg": spread, "converged": converged,
+            "sigma_starts_deg": spread, "converged": converged, "jump": any(f.get("jump", False) for f in fits),
             "starts": [{"start_deg": f["start_deg"], "turn_deg": f["turn_deg"], "sigma_stat_deg": f["sigma_stat_deg"],
                         "sigma_fixed_point_deg": f["sigma_fixed_point_deg"], "converged": f["converged"],
+                        "jump": f.get("jump", False),
                         "n_inliers": f["n_inliers"], "rounds": f["rounds"]} for f in fits],
             "partner_heading_sigma_deg": partner_heading_sigma_deg,
             "residual_rms_rad": main["residual_rms_rad"]}

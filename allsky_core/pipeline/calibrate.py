@@ -613,7 +613,7 @@ def _pair_heading(ctx: Context, ref, st) -> list:
             "correlation": float(cov[0, 1] / (sx * sy)), "misclosure_deg": misclosure,
             "misclosure_z": misclosure / math.sqrt(s_a ** 2 + s_b ** 2 + res.sigma_turn_deg ** 2),
             **{k: v for k, v in res.diagnostics.items()
-               if k in ("n_clouds", "n_inliers", "rounds", "converged", "starts", "sigma_statistical_deg",
+               if k in ("n_clouds", "n_inliers", "rounds", "converged", "jump", "starts", "sigma_statistical_deg",
                         "sigma_fixed_point_deg", "sigma_starts_deg")}}
     sun_rel_sigma = math.hypot(s_a, s_b)
     reason = None
@@ -628,7 +628,9 @@ def _pair_heading(ctx: Context, ref, st) -> list:
                        diagnostics={**diag, "reason": reason})]
     # A search that ended with its bracket still open (the matching's turn jumps across its root) is
     # used with the jump in its sigma, and says so.
-    flag = "" if res.diagnostics.get("converged", True) else ", fixed point not reached: the jump in its sigma"
+    d = res.diagnostics
+    flag = ("" if d.get("converged", True) else ", search not converged: its bracket in the sigma") + (
+        ", no fixed point: the jump of the matching's turn in the sigma" if d.get("jump") else "")
     src = f"sun+pair (with {ref.name}: relative heading {rel:.2f} +- {res.sigma_turn_deg:.2f} deg{flag})"
     ctx.calibrations[ref.name] = _turned_calibration(cal_a, x - h_a, sx, src.replace(ref.name, st.name))
     ctx.calibrations[st.name] = _turned_calibration(cal_b, y - h_b, sy, src)

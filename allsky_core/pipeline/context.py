@@ -86,8 +86,9 @@ class EstimateOptions:
         than their sigma) it moves the headings from 0.09 to 0.18 deg; on the real WAHRSIS pair
         (downscaled copies) the fit's relative headings on the three exposures, 16.2 +- 0.8,
         14.5 +- 2.1 and 20.0 +- 3.3 deg, now agree within their sigmas (which carry the jump of
-        the matching's turn and the spread of three starts), but at three searches per pair it
-        costs three times the time.
+        the matching's turn and the spread of three starts); at the working resolution (binned
+        by 3) 24.8 +- 5.6, 23.1 +- 3.8 and 20.4 +- 0.2 deg. Three searches per pair cost three
+        times the time.
     working_resolution : str or int
         ``"auto"`` (default): full-size sensors are processed binned by the factor that
         :func:`allsky_core.pipeline.working.working_scale` picks from the lens and the baseline

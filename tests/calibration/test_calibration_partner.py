@@ -158,7 +158,7 @@ def test_turn_search_converges_where_the_plain_step_alternates():
     r = _solve(jump, 0.0, 0.02, 20)
     assert r["converged"] and abs(r["bracket_deg"][1] - r["bracket_deg"][0]) < BRACKET_TOLERANCE_DEG
     assert r["turn_deg"] == pytest.approx(-7.5, abs=0.1)
-    assert r["sigma_fixed_point_deg"] == pytest.approx(0.5 * 3.7, abs=0.01)
+    assert r["sigma_fixed_point_deg"] == pytest.approx(0.5 * 3.7, abs=0.01) and r["jump"]
     # Out of rounds before the bracket closes: an estimate inside the bracket, flagged.
     r = _solve(jump, 0.0, 0.02, 4)
     assert not r["converged"] and r["bracket_deg"][0] <= r["turn_deg"] <= r["bracket_deg"][1]
