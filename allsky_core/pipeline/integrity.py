@@ -234,6 +234,13 @@ def silhouette_profile(cam_a, cam_b, enu_a, enu_b, mask_a, mask_b, pixel, altitu
     pix = _region_pixels(mask_a, cam_a, pixel)
     if pix is None or not len(pix):
         return None
+    return _pixels_profile(cam_a, cam_b, enu_a, enu_b, pix, mask_b, altitudes_up_m)
+
+
+def _pixels_profile(cam_a, cam_b, enu_a, enu_b, pix, mask_b, altitudes_up_m) -> dict | None:
+    """:func:`silhouette_profile` of given pixels ``(u, v)`` of view A."""
+    if pix.shape[0] > _MAX_REGION_PX:
+        pix = pix[np.linspace(0, pix.shape[0] - 1, _MAX_REGION_PX).astype(int)]
     d, ok = cam_a.unproject(pix)
     d = d[ok & (d[:, 2] > 1e-3)]
     if not len(d):
@@ -376,6 +383,8 @@ def _silhouette(ctx, r: dict, a: str, b: str) -> None:
         return
     chk = silhouette_check(prof, up)
     r["diagnostics"]["silhouette"] = {k: v for k, v in chk.items()}
+    if chk["lo_m"] is not None:
+        r["diagnostics"]["silhouette"].update(lo_altitude_m=chk["lo_m"] + ref_alt, hi_altitude_m=chk["hi_m"] + ref_alt)
     if chk["lo_m"] is None:
         flag(r, "degraded", f"the region is not on {b}'s cloud mask at any trial altitude")
         return
@@ -437,6 +446,137 @@ def _check_positions(recs: list, stations: dict) -> None:
         r["diagnostics"]["integrity_base"] = f"{base['method']} {base['station']} {base['cloud']}"
 
 
+#: Zenith limit and smallest region of the located clouds (``georef.locate_clouds``' defaults) [deg], [px].
+LOCATE_ZENITH_MAX_DEG = 75.0
+LOCATE_MIN_PIXELS = 20
+#: Trial heights above the station of a located cloud's own silhouette profile: the physical base
+#: range, log-spaced [m].
+HEIGHT_TRIALS = 61
+_BASE_DEPENDENT_CENTRES = ("far_edge", "footprint", "pair_tangent", None)
+
+
+def _location_labels(ctx, station: str):
+    """The located regions of a station's first frame, labelled as the location stage labels them."""
+    from allsky_core.geometry._common import label_clouds, view_mask  # noqa: PLC0415
+
+    mask = ctx.cloud_masks.get((station, 0))
+    cal = ctx.calibrations.get(station)
+    if mask is None or cal is None:
+        return None
+    cam = getattr(cal, "camera", cal)
+    m = np.asarray(mask, bool) & view_mask(cam, LOCATE_ZENITH_MAX_DEG)
+    return label_clouds(m, LOCATE_MIN_PIXELS, split=ctx.options.location_split)[0]
+
+
+def _region_heights(ctx, station: str, cloud: str, labels, pixel):
+    """The heights (altitudes [m]) at which a located region of ``station`` and the partner view's cloud mask
+    agree: ``silhouette_check`` of its profile over the physical base range, with ``partner``; or None."""
+    try:
+        k = int(str(cloud).rsplit(":", 1)[1])
+    except (IndexError, ValueError):
+        return None
+    region = labels == k
+    if pixel is not None:
+        c, r = int(round(float(pixel[0]))), int(round(float(pixel[1])))
+        h, w = labels.shape
+        if not (0 <= r < h and 0 <= c < w) or not region[max(0, r - 2): r + 3, max(0, c - 2): c + 3].any():
+            return None  # not the location stage's labels (another preset): no check
+    partner = next((o.name for o in ctx.obs.stations if o.name != station and o.name in ctx.calibrations
+                    and (o.name, 0) in ctx.cloud_masks), None)
+    if partner is None or not region.any():
+        return None
+    cam_a = getattr(ctx.calibrations[station], "camera", ctx.calibrations[station])
+    cam_b = getattr(ctx.calibrations[partner], "camera", ctx.calibrations[partner])
+    ea, eb = np.asarray(ctx.positions_enu_m[station], float), np.asarray(ctx.positions_enu_m[partner], float)
+    rr, cc = np.nonzero(region)
+    pix = np.stack([cc, rr], axis=1).astype(float)
+    alts = float(ea[2]) + np.geomspace(*BASE_RANGE_M, HEIGHT_TRIALS)
+    prof = _pixels_profile(cam_a, cam_b, ea, eb, pix, np.asarray(ctx.cloud_masks[(partner, 0)], bool), alts)
+    if prof is None:
+        return None
+    chk = silhouette_check(prof, float(alts[0]))
+    ref_alt = float(ctx.obs.reference.altitude_m)
+    return {"partner": partner, "station_up_m": float(ea[2]), "station_en_m": ea[:2], "ref_alt_m": ref_alt,
+            "lo_m": None if chk["lo_m"] is None else chk["lo_m"] + ref_alt,
+            "hi_m": None if chk["hi_m"] is None else chk["hi_m"] + ref_alt, "f_max": chk["f_max"], "profile": prof}
+
+
+def _check_location_heights(recs: list, ctx) -> None:
+    """A located cloud's own height against the base its position and widths stand on.
+
+    The position (one camera) and the widths scale with the height of the plane they are put on.
+    That plane is the cloud's own base where the base estimator measured this region, else the
+    scene's base (a mix of the field's clouds) or a base matched through the unsplit region (a
+    neighbour's). The region's own silhouette profile against the partner view over the physical
+    base range gives the heights both views agree on; where the base used is the scene's, or lies
+    outside that set, the record's interval spans its values at the set's ends (``degraded``:
+    ``height from silhouettes``). A scene-level base under a region the partner view does not hold
+    at any height leaves the cloud's height unmeasured (``unavailable``).
+    """
+    if ctx is None:
+        return
+    labels_of: dict = {}
+    heights: dict = {}
+    for r in recs:
+        if (r.get("status") != "ok" or r.get("estimator") not in ("cloud_location", "cloud_width")
+                or r.get("quantity") not in ("cloud_east_m", "cloud_north_m", "cloud_distance_m", "cloud_width_m")
+                or _num(r.get("estimate")) is None or str(r.get("method", "")).startswith("thesis")):
+            continue
+        st = str(r["station"])
+        d = r.get("diagnostics") or {}
+        base_alt = _num(d.get("cloud_base_altitude_m"))
+        if base_alt is None or st not in ctx.calibrations:
+            continue
+        if st not in labels_of:
+            try:
+                labels_of[st] = _location_labels(ctx, st)
+            except Exception:  # noqa: BLE001 (no labels: no check, said in the diagnostics)
+                labels_of[st] = None
+        if labels_of[st] is None:
+            continue
+        key = (st, r.get("cloud"))
+        if key not in heights:
+            try:
+                heights[key] = _region_heights(ctx, st, r.get("cloud"), labels_of[st], r.get("pixel"))
+            except Exception as exc:  # noqa: BLE001
+                heights[key] = None
+                d["height_check_error"] = f"{type(exc).__name__}: {exc}"
+        hc = heights[key]
+        if hc is None:
+            continue
+        scene = d.get("own_cloud_base") is None
+        centre = d.get("centroid")
+        base_dependent = r["quantity"] == "cloud_width_m" or centre in _BASE_DEPENDENT_CENTRES
+        if not base_dependent:
+            continue
+        up_base = base_alt - hc["ref_alt_m"] - hc["station_up_m"]
+        d["height_check"] = {"partner": hc["partner"], "lo_m": hc["lo_m"], "hi_m": hc["hi_m"], "f_max": hc["f_max"]}
+        if hc["lo_m"] is None:
+            if scene:
+                flag(r, "unavailable", f"height of this cloud unmeasured: scene-level base, and {hc['partner']}'s "
+                                       f"mask does not hold the region at any height")
+            continue
+        lo_up = hc["lo_m"] - hc["ref_alt_m"] - hc["station_up_m"]
+        hi_up = hc["hi_m"] - hc["ref_alt_m"] - hc["station_up_m"]
+        inside = lo_up <= up_base <= hi_up
+        if inside and not scene:
+            continue
+        if up_base <= 1.0:
+            continue
+        ratios = (lo_up / up_base, hi_up / up_base)
+        est = float(r["estimate"])
+        if r["quantity"] in ("cloud_width_m", "cloud_distance_m"):
+            vals = [est * q for q in ratios]
+        else:
+            i = 0 if r["quantity"] == "cloud_east_m" else 1
+            s0 = float(hc["station_en_m"][i])
+            vals = [s0 + (est - s0) * q for q in ratios]
+        span_interval(r, "height_from_silhouettes", min(vals), max(vals))
+        where = "the scene-level base" if scene else "a base outside them"
+        flag(r, "degraded", f"height from silhouettes {hc['lo_m']:.0f}-{hc['hi_m']:.0f} m; on {where} "
+                            f"({base_alt:.0f} m)")
+
+
 def _check_tops(recs: list, stations: dict) -> None:
     tops = [r for r in recs if r.get("status") == "ok" and r.get("quantity") == "cloud_top_altitude_m"
             and _num(r.get("estimate")) is not None]
@@ -468,6 +608,12 @@ def _check_tops(recs: list, stations: dict) -> None:
             fault = _unmonitored(base)
             if fault:
                 flag(r, "degraded", f"base: {fault}")
+            sil = (base.get("diagnostics") or {}).get("silhouette") or {}
+            lo_sil = _num(sil.get("lo_altitude_m"))
+            if lo_sil is not None and float(r["estimate"]) < lo_sil:
+                # the two views' outlines of the base's region meet no lower than lo_sil: a cloud reaches that high
+                flag(r, "unavailable", f"top {float(r['estimate']):.0f} m below the heights where the two views' "
+                                       f"silhouettes of its region agree ({lo_sil:.0f}-{float(sil['hi_altitude_m']):.0f} m)")
         # a top is above its base: the interval stops at the base's lower 95 % bound (or the ground)
         ci = r.get("ci95")
         floor = float(base["ci95"][0]) if base is not None and base.get("ci95") else alt_first
@@ -654,6 +800,7 @@ def assess_records(recs: list, stations: dict, ctx=None, risk: float = INTEGRITY
     _check_calibration(recs, stations)
     _check_bases(recs, stations, ctx)
     _check_positions(recs, stations)
+    _check_location_heights(recs, ctx)
     _check_tops(recs, stations)
     for r in recs:
         complete(r)

@@ -213,3 +213,89 @@ def test_a_base_shared_by_two_located_clouds_has_no_pl():
     v = [p for p in pls if p["quantity"] == "cloud_base_altitude_m"]
     assert len(v) == 2 and all(p["integrity"] == "unavailable" for p in v)
     assert all(any("shared" in x for x in p["integrity_reasons"]) for p in v)
+
+
+def _square_cloud_views(height_m=2000.0):
+    """Two level cameras 400 m apart under a flat square cloud 400 m wide at ``height_m``, 300 m north of A."""
+    from allsky_core.camera import Camera, Mount
+    from allsky_core.lens import Lens
+
+    lens = Lens.from_fov("equidistant", 180.0, 60.0, 128, 128, 63.5, 63.5)
+    cam = Camera(lens, Mount(0.0, 0.0, 0.0))
+    a, b = np.array([0.0, 0.0, 0.0]), np.array([400.0, 0.0, 0.0])
+
+    def mask(origin):
+        zen, az = cam.zenith_azimuth_maps()
+        with np.errstate(invalid="ignore"):
+            t = height_m / np.cos(zen)
+            e = origin[0] + t * np.sin(zen) * np.sin(az)
+            n = origin[1] + t * np.sin(zen) * np.cos(az)
+            return (np.abs(e - 200.0) < 200) & (np.abs(n - 300.0) < 200) & (zen < np.radians(80))
+
+    return cam, a, b, mask(a), mask(b)
+
+
+def _height_ctx(cam, a, b, ma, mb):
+    from types import SimpleNamespace
+
+    stations = [SimpleNamespace(name="A"), SimpleNamespace(name="B")]
+    return SimpleNamespace(cloud_masks={("A", 0): ma, ("B", 0): mb}, calibrations={"A": cam, "B": cam},
+                           positions_enu_m={"A": a, "B": b}, options=SimpleNamespace(location_split="watershed"),
+                           obs=SimpleNamespace(stations=stations, reference=SimpleNamespace(altitude_m=0.0)))
+
+
+def _located(cloud, pixel, base_alt, own, east, north, width, sigma=10.0):
+    diag = {"cloud_base_from": "cloud_base/plane_sweep", "own_cloud_base": own, "cloud_base_altitude_m": base_alt,
+            "centroid": "far_edge"}
+    out = [record("cloud_location", "georef_centroid", q, "A", v, sigma, cloud=cloud, pixel=list(pixel),
+                  diagnostics=dict(diag))
+           for q, v in (("cloud_east_m", east), ("cloud_north_m", north), ("cloud_distance_m", math.hypot(east, north)))]
+    out.append(record("cloud_width", "eq24_cross_track", "cloud_width_m", "A", width, sigma, cloud=cloud,
+                      pixel=list(pixel), diagnostics=dict(diag)))
+    return out
+
+
+def test_a_located_cloud_on_a_base_its_silhouettes_reject_spans_its_own_heights():
+    # one camera on the scene's 800 m base puts the 2000 m cloud at 0.4 x its range and width
+    cam, a, b, ma, mb = _square_cloud_views(2000.0)
+    pix, _ = cam.project(np.array([[200.0, 300.0, 2000.0]]) / np.linalg.norm([200.0, 300.0, 2000.0]))
+    recs = _located("A:1", pix[0], 800.0, None, 80.0, 120.0, 160.0)
+    it._check_location_heights(recs, _height_ctx(cam, a, b, ma, mb))
+    truth = {"cloud_east_m": 200.0, "cloud_north_m": 300.0, "cloud_distance_m": math.hypot(200, 300),
+             "cloud_width_m": 400.0}
+    for r in recs:
+        assert r["integrity"] == "degraded" and any(x.startswith("height from silhouettes") for x in r["integrity_reasons"])
+        lo, hi = r["ci95"]
+        assert lo <= truth[r["quantity"]] <= hi, (r["quantity"], r["ci95"])
+        chk = r["diagnostics"]["height_check"]
+        assert chk["lo_m"] <= 2000.0 <= chk["hi_m"]
+
+
+def test_a_located_cloud_on_its_own_consistent_base_is_left_as_it_is():
+    cam, a, b, ma, mb = _square_cloud_views(2000.0)
+    pix, _ = cam.project(np.array([[200.0, 300.0, 2000.0]]) / np.linalg.norm([200.0, 300.0, 2000.0]))
+    recs = _located("A:1", pix[0], 2000.0, "A:1", 200.0, 300.0, 400.0)
+    before = [(r["sigma"], r.get("ci95")) for r in recs]
+    it._check_location_heights(recs, _height_ctx(cam, a, b, ma, mb))
+    assert [(r["sigma"], r.get("ci95")) for r in recs] == before
+    assert all(r.get("integrity", "ok") == "ok" and not r.get("integrity_reasons") for r in recs)
+
+
+def test_a_located_cloud_the_partner_never_sees_on_the_scene_base_is_unavailable():
+    cam, a, b, ma, _ = _square_cloud_views(2000.0)
+    pix, _ = cam.project(np.array([[200.0, 300.0, 2000.0]]) / np.linalg.norm([200.0, 300.0, 2000.0]))
+    recs = _located("A:1", pix[0], 800.0, None, 80.0, 120.0, 160.0)
+    it._check_location_heights(recs, _height_ctx(cam, a, b, ma, np.zeros_like(ma)))
+    assert all(r["integrity"] == "unavailable" and any("unmeasured" in x for x in r["integrity_reasons"])
+               for r in recs)
+
+
+def test_a_top_below_the_heights_where_its_regions_silhouettes_agree_is_unavailable():
+    # the demo scene at 128 px: a 476 m top on a 337 m sweep base whose silhouettes agree at 1119-1282 m
+    sweep = _base("plane_sweep", "A:6", 337.0, 40.0, n_points=40, n_frontier=3,
+                  silhouette={"lo_altitude_m": 1119.0, "hi_altitude_m": 1282.0})
+    top = record("cloud_top", "xor_exclusion", "cloud_top_altitude_m", "A+B", 476.0, 59.0, cloud="A:4",
+                 pixel=(10, 10), diagnostics={"cloud_base_altitude_m": 337.0})
+    it.assess_records([sweep, top], STATIONS)
+    assert top["integrity"] == "unavailable" and top["interval_claimed"] is False
+    assert any("silhouettes of its region agree" in x for x in top["integrity_reasons"])
