@@ -577,6 +577,30 @@ def _check_location_heights(recs: list, ctx) -> None:
                             f"({base_alt:.0f} m)")
 
 
+def _check_feret(recs: list) -> None:
+    """The maximum Feret diameter's interval reaches down to the cross-track width's (eq. 2.4).
+
+    On the base plane a cloud's silhouette runs along the line of sight by about its thickness x
+    tan(zenith) beyond its footprint (the flat-cloud assumption); across the line of sight it
+    does not. The Feret diameter, the region's largest extent, holds that elongation; eq. 2.4 does
+    not, and is never larger. The footprint's largest diameter lies between the two, so the Feret
+    interval's lower end is at most eq. 2.4's (model error ``along_sight_extent``).
+    """
+    eq = {(str(r["station"]), r.get("cloud")): r for r in recs if r.get("status") == "ok"
+          and r.get("quantity") == "cloud_width_m" and r.get("method") == "eq24_cross_track"
+          and _num(r.get("estimate")) is not None}
+    for r in recs:
+        if (r.get("status") != "ok" or r.get("quantity") != "cloud_width_m" or r.get("method") != "max_feret"
+                or _num(r.get("estimate")) is None):
+            continue
+        e = eq.get((str(r["station"]), r.get("cloud")))
+        if e is None:
+            continue
+        ci_e = e.get("ci95") or ci95_from_sigma(float(e["estimate"]), e.get("sigma"))
+        lo = float(ci_e[0]) if ci_e and _num(ci_e[0]) is not None else float(e["estimate"])
+        span_interval(r, "along_sight_extent", lo, float(r["estimate"]))
+
+
 def _check_tops(recs: list, stations: dict) -> None:
     tops = [r for r in recs if r.get("status") == "ok" and r.get("quantity") == "cloud_top_altitude_m"
             and _num(r.get("estimate")) is not None]
@@ -673,6 +697,66 @@ def _check_calibration(recs: list, stations: dict) -> None:
                 s = prior[st]
                 flag(r, "ok", f"{st}'s heading from the nominal mount"
                                     + (f" (+- {s:g} deg)" if s is not None else ""))
+
+
+#: A sun residual above this many of the sun's own pixel sigmas is an inconsistency the fit did not absorb [-].
+SUN_RESIDUAL_SIGMAS = 3.0
+
+
+def _check_sun_headings(recs: list, ctx) -> None:
+    """A sun heading whose sun pixel the adjusted camera does not reproduce carries the miss as model error.
+
+    The orientation fit adjusts the lens centre, focal length, heading and tilt to the sun's pixel
+    within their priors (horizon ring, lens spec); where the priors hold the camera away from the
+    sun, the sun's residual stays (a sun partly behind a cloud, a glare centroid, a tilt the ring
+    misreads). The residual ``|r|`` px at ``rho`` px from the zenith pixel is a heading ambiguity
+    of up to ``|r| / rho`` rad, added in quadrature to the heading's sigma (``sun_residual``) and,
+    times the distance, to the east and north of that station's located clouds; above
+    :data:`SUN_RESIDUAL_SIGMAS` times the sun's pixel sigma the records are ``degraded``.
+    """
+    if ctx is None:
+        return
+    extra: dict = {}
+    for name, cal in ctx.calibrations.items():
+        d = getattr(cal, "diagnostics", None) or {}
+        res = d.get("sun_residuals_px")
+        pix = d.get("sun_pixel_px")
+        if not res or pix is None or not str(d.get("heading_source", "")).startswith("sun"):
+            continue
+        cam = getattr(cal, "camera", cal)
+        z, ok = cam.project(np.array([[0.0, 0.0, 1.0]]))
+        if not ok[0]:
+            continue
+        rho = float(np.hypot(*(np.asarray(pix, float)[:2] - z[0])))
+        r = float(max(np.hypot(*np.asarray(x, float)[:2]) for x in res))
+        if rho < 1.0:
+            continue
+        s_px = _num(d.get("sun_sigma_px")) or 0.0
+        extra[name] = (math.degrees(r / rho), r, r > SUN_RESIDUAL_SIGMAS * s_px)
+    if not extra:
+        return
+    for rec in recs:
+        if rec.get("status") != "ok" or _num(rec.get("estimate")) is None:
+            continue
+        st = str(rec.get("station"))
+        if st not in extra:
+            continue
+        s_deg, r_px, bad = extra[st]
+        if (rec.get("estimator") == "calibration" and rec.get("quantity") == "heading_deg"
+                and rec.get("method") == "auto"):
+            add_model_error(rec, "sun_residual", s_deg)
+            if bad:
+                flag(rec, "degraded", f"sun residual {r_px:.1f} px after the fit (heading +- {s_deg:.1f} deg)")
+        elif rec.get("estimator") == "cloud_location" and rec.get("quantity") in ("cloud_east_m", "cloud_north_m"):
+            dist = _num((rec.get("diagnostics") or {}).get("distance_m"))
+            if dist is None:
+                dist = next((abs(float(x["estimate"])) for x in recs if x.get("estimator") == "cloud_location"
+                             and x.get("quantity") == "cloud_distance_m" and x.get("station") == rec["station"]
+                             and x.get("cloud") == rec["cloud"] and _num(x.get("estimate")) is not None), None)
+            if dist:
+                add_model_error(rec, "sun_residual", dist * math.radians(s_deg))
+                if bad:
+                    flag(rec, "degraded", f"{st}'s sun residual {r_px:.1f} px (heading +- {s_deg:.1f} deg)")
 
 
 def _unmonitored(base: dict) -> str | None:
@@ -798,9 +882,11 @@ def assess_records(recs: list, stations: dict, ctx=None, risk: float = INTEGRITY
         r.setdefault("integrity", "ok" if r.get("status") == "ok" else "unavailable")
         r.setdefault("integrity_reasons", [])
     _check_calibration(recs, stations)
+    _check_sun_headings(recs, ctx)
     _check_bases(recs, stations, ctx)
     _check_positions(recs, stations)
     _check_location_heights(recs, ctx)
+    _check_feret(recs)
     _check_tops(recs, stations)
     for r in recs:
         complete(r)
