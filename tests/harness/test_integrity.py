@@ -299,3 +299,33 @@ def test_a_top_below_the_heights_where_its_regions_silhouettes_agree_is_unavaila
     it.assess_records([sweep, top], STATIONS)
     assert top["integrity"] == "unavailable" and top["interval_claimed"] is False
     assert any("silhouettes of its region agree" in x for x in top["integrity_reasons"])
+
+
+def test_the_feret_interval_reaches_down_to_the_cross_track_width():
+    # a thick cloud low in the sky: its footprint runs along the line of sight (Feret 1400 m), not across it (600 m)
+    eq = record("cloud_width", "eq24_cross_track", "cloud_width_m", "A", 600.0, 60.0, cloud="A:1", pixel=(10, 10))
+    fe = record("cloud_width", "max_feret", "cloud_width_m", "A", 1400.0, 140.0, cloud="A:1", pixel=(10, 10))
+    it.assess_records([eq, fe], STATIONS)
+    assert fe["ci95"][0] <= eq["ci95"][0] + 1e-9 and fe["ci95"][1] >= 1400.0 + Z95 * 140.0 - 1e-6
+    assert "along_sight_extent" in fe["diagnostics"]["model_error"]
+    assert eq["ci95"] == pytest.approx([600.0 - Z95 * 60.0, 600.0 + Z95 * 60.0])
+
+
+def test_a_sun_heading_the_fit_does_not_reproduce_carries_its_residual():
+    from types import SimpleNamespace
+
+    from allsky_core.camera import Camera, Mount
+    from allsky_core.lens import Lens
+
+    cam = Camera(Lens.from_fov("equidistant", 180.0, 60.0, 128, 128, 63.5, 63.5), Mount(0.0, 0.0, 0.0))
+    # the sun 25.5 px from the zenith pixel, 2.4 px off the adjusted camera's prediction (sigma 0.3 px)
+    cal = SimpleNamespace(camera=cam, diagnostics={"heading_source": "sun", "sun_pixel_px": [63.5, 38.0],
+                                                   "sun_sigma_px": 0.3, "sun_residuals_px": [[-1.8, -1.6]]})
+    head = record("calibration", "auto", "heading_deg", "A", 81.4, 0.7)
+    loc = record("cloud_location", "georef_centroid", "cloud_east_m", "A", 1500.0, 50.0, cloud="A:1", pixel=(10, 10),
+                 diagnostics={"distance_m": 2000.0})
+    it._check_sun_headings([head, loc], SimpleNamespace(calibrations={"A": cal}))
+    s_deg = math.degrees(math.hypot(1.8, 1.6) / 25.5)
+    assert head["sigma"] == pytest.approx(math.hypot(0.7, s_deg))
+    assert head["integrity"] == "degraded" and "sun residual" in head["integrity_reasons"][0]
+    assert loc["sigma"] == pytest.approx(math.hypot(50.0, 2000.0 * math.radians(s_deg)))
