@@ -30,10 +30,23 @@ and ``integrity_reasons`` says why):
 * **physical range**: a base outside :data:`BASE_RANGE_M` above the station, a top below its base
   or above :data:`TOP_MAX_M`, a sweep peak at the sweep's limit: ``unavailable`` (the interval is
   kept but not claimed: ``interval_claimed = false``).
-* **priors**: a heading from the nominal mount (sun hidden, no partner) is named as a reason on
-  the records of that station (its sigma is already in the calibration covariance).
+* **priors**: a heading from the nominal mount (sun hidden, no partner) is ``degraded`` with the
+  reason, and so is every record of that station (its sigma is already in the calibration
+  covariance, but nothing in the scene checks it).
+* **sun residual**: a sun heading whose sun pixel the adjusted camera misses by ``r`` px, ``rho``
+  px from the zenith, carries ``r / rho`` rad of heading model error (and that times the range on
+  the station's east/north); ``degraded`` above 3 times the sun's pixel sigma.
 * positions and widths on a cloud's base inherit its model error (``distance / height`` and
   ``width / height`` times the base's model sigma) and its flag.
+* **a located cloud's own height** (two cameras): the located region's silhouette profile against
+  the partner view over the physical base range gives the heights both views agree on; where the
+  plane its one-camera position and its widths stand on is the scene's base (no per-cloud base
+  under it) or lies outside those heights (a neighbour's base, through the unsplit region), their
+  intervals span the values at the set's ends (``degraded``); a scene-level base under a region the
+  partner never holds leaves the height unmeasured (``unavailable``).
+* **Feret width**: its interval reaches down to the cross-track width's (eq. 2.4) lower end (the
+  along-sight extent of a thick cloud on the base plane).
+* **tops** below the heights where their base region's two silhouettes agree: ``unavailable``.
 
 Protection levels (records of estimator ``integrity``, one pair per located cloud and station):
 vertical ``PL = K_v sigma_base`` with ``K_v`` the two-sided normal quantile of the integrity risk
@@ -674,7 +687,10 @@ def _check_calibration(recs: list, stations: dict) -> None:
             m = str(r.get("method"))
             if m.endswith("+compass"):
                 prior[str(r["station"])] = _num(r.get("sigma"))
-                flag(r, "ok", "heading from the nominal mount (sun not used; its sigma is in the calibration)")
+                # a prior nothing in the scene checks (no sun; a partner fit would say +partner): its sigma is
+                # the field team's claim, and a wrong claim passes unseen (the demo scene's B: 3 deg, +-1 deg)
+                flag(r, "degraded", "heading from the nominal mount only (sun not used): an unchecked prior, "
+                                    "its sigma as stated")
     # headings of one station by different routes (sun, compass, partner fit) must agree within their sigmas
     heads: dict = {}
     for r in recs:
@@ -695,7 +711,7 @@ def _check_calibration(recs: list, stations: dict) -> None:
         for st in _pair_names(r["station"]):
             if st in prior:
                 s = prior[st]
-                flag(r, "ok", f"{st}'s heading from the nominal mount"
+                flag(r, "degraded", f"{st}'s heading from the nominal mount"
                                     + (f" (+- {s:g} deg)" if s is not None else ""))
 
 
