@@ -4,7 +4,7 @@
 render of the case: every calibration, cloud-base, location, width and top record, each station's
 calibration and first-frame cloud mask, and the truth of each scored record (from ``allsky score``):
 
-* ``demo128``: the demo scene (``scenes/default.toml``) at 128 px, 8 spp: a 12.7 km top over a 1.9 km
+* ``demo128``: the demo scene (``scenes/default.toml``) at 128 px, 16 spp: a 12.7 km top over a 1.9 km
   cloud, a ~480 m top below every true base, no sun heading at either station;
 * ``diag256``: ``scenes/integrity_diagonal.toml`` at 256 px, 32 spp (the issue's case at 512 px);
 * ``turned256``: ``scenes/integrity_diagonal_turned.toml`` at 256 px, 32 spp (mounts 40 and 200 deg,
