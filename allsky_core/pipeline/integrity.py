@@ -844,6 +844,9 @@ def protection_levels(recs: list, stations: dict, risk: float = INTEGRITY_RISK,
             v["integrity_without_alert_limit"] = v["integrity"]
             if kv * s > alert_vertical_m:
                 flag(v, "unavailable", f"PL {kv * s:.0f} m above the alert limit {alert_vertical_m:.0f} m")
+            # as every record (and the horizontal PL): an unavailable PL does not claim its base's interval
+            # for this cloud (a scene-level, shared or faulty base is not this cloud's measurement)
+            v["interval_claimed"] = v["integrity"] != "unavailable" and v.get("ci95") is not None
         out.append(v)
         # horizontal
         se, sn = _num(le.get("sigma")), _num(ln.get("sigma")) if ln else None

@@ -329,3 +329,11 @@ def test_a_sun_heading_the_fit_does_not_reproduce_carries_its_residual():
     assert head["sigma"] == pytest.approx(math.hypot(0.7, s_deg))
     assert head["integrity"] == "degraded" and "sun residual" in head["integrity_reasons"][0]
     assert loc["sigma"] == pytest.approx(math.hypot(50.0, 2000.0 * math.radians(s_deg)))
+
+
+def test_an_unavailable_vertical_pl_does_not_claim_its_bases_interval():
+    sweep = _base("plane_sweep", "A:1", 820.0, 40.0, n_points=80, n_frontier=9)
+    recs = [sweep, *_loc("A:1", sweep, 400.0, 300.0, 40.0, 60.0)]  # one base method: no fault detection
+    v = next(p for p in it.assess_records(recs, STATIONS) if p["quantity"] == "cloud_base_altitude_m")
+    assert v["integrity"] == "unavailable" and v["interval_claimed"] is False
+    assert sweep["interval_claimed"] is True  # the base record itself still claims its interval
