@@ -30,10 +30,23 @@ and ``integrity_reasons`` says why):
 * **physical range**: a base outside :data:`BASE_RANGE_M` above the station, a top below its base
   or above :data:`TOP_MAX_M`, a sweep peak at the sweep's limit: ``unavailable`` (the interval is
   kept but not claimed: ``interval_claimed = false``).
-* **priors**: a heading from the nominal mount (sun hidden, no partner) is named as a reason on
-  the records of that station (its sigma is already in the calibration covariance).
+* **priors**: a heading from the nominal mount (sun hidden, no partner) is ``degraded`` with the
+  reason, and so is every record of that station (its sigma is already in the calibration
+  covariance, but nothing in the scene checks it).
+* **sun residual**: a sun heading whose sun pixel the adjusted camera misses by ``r`` px, ``rho``
+  px from the zenith, carries ``r / rho`` rad of heading model error (and that times the range on
+  the station's east/north); ``degraded`` above 3 times the sun's pixel sigma.
 * positions and widths on a cloud's base inherit its model error (``distance / height`` and
   ``width / height`` times the base's model sigma) and its flag.
+* **a located cloud's own height** (two cameras): the located region's silhouette profile against
+  the partner view over the physical base range gives the heights both views agree on; where the
+  plane its one-camera position and its widths stand on is the scene's base (no per-cloud base
+  under it) or lies outside those heights (a neighbour's base, through the unsplit region), their
+  intervals span the values at the set's ends (``degraded``); a scene-level base under a region the
+  partner never holds leaves the height unmeasured (``unavailable``).
+* **Feret width**: its interval reaches down to the cross-track width's (eq. 2.4) lower end (the
+  along-sight extent of a thick cloud on the base plane).
+* **tops** below the heights where their base region's two silhouettes agree: ``unavailable``.
 
 Protection levels (records of estimator ``integrity``, one pair per located cloud and station):
 vertical ``PL = K_v sigma_base`` with ``K_v`` the two-sided normal quantile of the integrity risk
@@ -234,6 +247,13 @@ def silhouette_profile(cam_a, cam_b, enu_a, enu_b, mask_a, mask_b, pixel, altitu
     pix = _region_pixels(mask_a, cam_a, pixel)
     if pix is None or not len(pix):
         return None
+    return _pixels_profile(cam_a, cam_b, enu_a, enu_b, pix, mask_b, altitudes_up_m)
+
+
+def _pixels_profile(cam_a, cam_b, enu_a, enu_b, pix, mask_b, altitudes_up_m) -> dict | None:
+    """:func:`silhouette_profile` of given pixels ``(u, v)`` of view A."""
+    if pix.shape[0] > _MAX_REGION_PX:
+        pix = pix[np.linspace(0, pix.shape[0] - 1, _MAX_REGION_PX).astype(int)]
     d, ok = cam_a.unproject(pix)
     d = d[ok & (d[:, 2] > 1e-3)]
     if not len(d):
@@ -376,6 +396,8 @@ def _silhouette(ctx, r: dict, a: str, b: str) -> None:
         return
     chk = silhouette_check(prof, up)
     r["diagnostics"]["silhouette"] = {k: v for k, v in chk.items()}
+    if chk["lo_m"] is not None:
+        r["diagnostics"]["silhouette"].update(lo_altitude_m=chk["lo_m"] + ref_alt, hi_altitude_m=chk["hi_m"] + ref_alt)
     if chk["lo_m"] is None:
         flag(r, "degraded", f"the region is not on {b}'s cloud mask at any trial altitude")
         return
@@ -437,6 +459,161 @@ def _check_positions(recs: list, stations: dict) -> None:
         r["diagnostics"]["integrity_base"] = f"{base['method']} {base['station']} {base['cloud']}"
 
 
+#: Zenith limit and smallest region of the located clouds (``georef.locate_clouds``' defaults) [deg], [px].
+LOCATE_ZENITH_MAX_DEG = 75.0
+LOCATE_MIN_PIXELS = 20
+#: Trial heights above the station of a located cloud's own silhouette profile: the physical base
+#: range, log-spaced [m].
+HEIGHT_TRIALS = 61
+_BASE_DEPENDENT_CENTRES = ("far_edge", "footprint", "pair_tangent", None)
+
+
+def _location_labels(ctx, station: str):
+    """The located regions of a station's first frame, labelled as the location stage labels them."""
+    from allsky_core.geometry._common import label_clouds, view_mask  # noqa: PLC0415
+
+    mask = ctx.cloud_masks.get((station, 0))
+    cal = ctx.calibrations.get(station)
+    if mask is None or cal is None:
+        return None
+    cam = getattr(cal, "camera", cal)
+    m = np.asarray(mask, bool) & view_mask(cam, LOCATE_ZENITH_MAX_DEG)
+    return label_clouds(m, LOCATE_MIN_PIXELS, split=ctx.options.location_split)[0]
+
+
+def _region_heights(ctx, station: str, cloud: str, labels, pixel):
+    """The heights (altitudes [m]) at which a located region of ``station`` and the partner view's cloud mask
+    agree: ``silhouette_check`` of its profile over the physical base range, with ``partner``; or None."""
+    try:
+        k = int(str(cloud).rsplit(":", 1)[1])
+    except (IndexError, ValueError):
+        return None
+    region = labels == k
+    if pixel is not None:
+        c, r = int(round(float(pixel[0]))), int(round(float(pixel[1])))
+        h, w = labels.shape
+        if not (0 <= r < h and 0 <= c < w) or not region[max(0, r - 2): r + 3, max(0, c - 2): c + 3].any():
+            return None  # not the location stage's labels (another preset): no check
+    partner = next((o.name for o in ctx.obs.stations if o.name != station and o.name in ctx.calibrations
+                    and (o.name, 0) in ctx.cloud_masks), None)
+    if partner is None or not region.any():
+        return None
+    cam_a = getattr(ctx.calibrations[station], "camera", ctx.calibrations[station])
+    cam_b = getattr(ctx.calibrations[partner], "camera", ctx.calibrations[partner])
+    ea, eb = np.asarray(ctx.positions_enu_m[station], float), np.asarray(ctx.positions_enu_m[partner], float)
+    rr, cc = np.nonzero(region)
+    pix = np.stack([cc, rr], axis=1).astype(float)
+    alts = float(ea[2]) + np.geomspace(*BASE_RANGE_M, HEIGHT_TRIALS)
+    prof = _pixels_profile(cam_a, cam_b, ea, eb, pix, np.asarray(ctx.cloud_masks[(partner, 0)], bool), alts)
+    if prof is None:
+        return None
+    chk = silhouette_check(prof, float(alts[0]))
+    ref_alt = float(ctx.obs.reference.altitude_m)
+    return {"partner": partner, "station_up_m": float(ea[2]), "station_en_m": ea[:2], "ref_alt_m": ref_alt,
+            "lo_m": None if chk["lo_m"] is None else chk["lo_m"] + ref_alt,
+            "hi_m": None if chk["hi_m"] is None else chk["hi_m"] + ref_alt, "f_max": chk["f_max"], "profile": prof}
+
+
+def _check_location_heights(recs: list, ctx) -> None:
+    """A located cloud's own height against the base its position and widths stand on.
+
+    The position (one camera) and the widths scale with the height of the plane they are put on.
+    That plane is the cloud's own base where the base estimator measured this region, else the
+    scene's base (a mix of the field's clouds) or a base matched through the unsplit region (a
+    neighbour's). The region's own silhouette profile against the partner view over the physical
+    base range gives the heights both views agree on; where the base used is the scene's, or lies
+    outside that set, the record's interval spans its values at the set's ends (``degraded``:
+    ``height from silhouettes``). A scene-level base under a region the partner view does not hold
+    at any height leaves the cloud's height unmeasured (``unavailable``).
+    """
+    if ctx is None:
+        return
+    labels_of: dict = {}
+    heights: dict = {}
+    for r in recs:
+        if (r.get("status") != "ok" or r.get("estimator") not in ("cloud_location", "cloud_width")
+                or r.get("quantity") not in ("cloud_east_m", "cloud_north_m", "cloud_distance_m", "cloud_width_m")
+                or _num(r.get("estimate")) is None or str(r.get("method", "")).startswith("thesis")):
+            continue
+        st = str(r["station"])
+        d = r.get("diagnostics") or {}
+        base_alt = _num(d.get("cloud_base_altitude_m"))
+        if base_alt is None or st not in ctx.calibrations:
+            continue
+        if st not in labels_of:
+            try:
+                labels_of[st] = _location_labels(ctx, st)
+            except Exception:  # noqa: BLE001 (no labels: no check, said in the diagnostics)
+                labels_of[st] = None
+        if labels_of[st] is None:
+            continue
+        key = (st, r.get("cloud"))
+        if key not in heights:
+            try:
+                heights[key] = _region_heights(ctx, st, r.get("cloud"), labels_of[st], r.get("pixel"))
+            except Exception as exc:  # noqa: BLE001
+                heights[key] = None
+                d["height_check_error"] = f"{type(exc).__name__}: {exc}"
+        hc = heights[key]
+        if hc is None:
+            continue
+        scene = d.get("own_cloud_base") is None
+        centre = d.get("centroid")
+        base_dependent = r["quantity"] == "cloud_width_m" or centre in _BASE_DEPENDENT_CENTRES
+        if not base_dependent:
+            continue
+        up_base = base_alt - hc["ref_alt_m"] - hc["station_up_m"]
+        d["height_check"] = {"partner": hc["partner"], "lo_m": hc["lo_m"], "hi_m": hc["hi_m"], "f_max": hc["f_max"]}
+        if hc["lo_m"] is None:
+            if scene:
+                flag(r, "unavailable", f"height of this cloud unmeasured: scene-level base, and {hc['partner']}'s "
+                                       f"mask does not hold the region at any height")
+            continue
+        lo_up = hc["lo_m"] - hc["ref_alt_m"] - hc["station_up_m"]
+        hi_up = hc["hi_m"] - hc["ref_alt_m"] - hc["station_up_m"]
+        inside = lo_up <= up_base <= hi_up
+        if inside and not scene:
+            continue
+        if up_base <= 1.0:
+            continue
+        ratios = (lo_up / up_base, hi_up / up_base)
+        est = float(r["estimate"])
+        if r["quantity"] in ("cloud_width_m", "cloud_distance_m"):
+            vals = [est * q for q in ratios]
+        else:
+            i = 0 if r["quantity"] == "cloud_east_m" else 1
+            s0 = float(hc["station_en_m"][i])
+            vals = [s0 + (est - s0) * q for q in ratios]
+        span_interval(r, "height_from_silhouettes", min(vals), max(vals))
+        where = "the scene-level base" if scene else "a base outside them"
+        flag(r, "degraded", f"height from silhouettes {hc['lo_m']:.0f}-{hc['hi_m']:.0f} m; on {where} "
+                            f"({base_alt:.0f} m)")
+
+
+def _check_feret(recs: list) -> None:
+    """The maximum Feret diameter's interval reaches down to the cross-track width's (eq. 2.4).
+
+    On the base plane a cloud's silhouette runs along the line of sight by about its thickness x
+    tan(zenith) beyond its footprint (the flat-cloud assumption); across the line of sight it
+    does not. The Feret diameter, the region's largest extent, holds that elongation; eq. 2.4 does
+    not, and is never larger. The footprint's largest diameter lies between the two, so the Feret
+    interval's lower end is at most eq. 2.4's (model error ``along_sight_extent``).
+    """
+    eq = {(str(r["station"]), r.get("cloud")): r for r in recs if r.get("status") == "ok"
+          and r.get("quantity") == "cloud_width_m" and r.get("method") == "eq24_cross_track"
+          and _num(r.get("estimate")) is not None}
+    for r in recs:
+        if (r.get("status") != "ok" or r.get("quantity") != "cloud_width_m" or r.get("method") != "max_feret"
+                or _num(r.get("estimate")) is None):
+            continue
+        e = eq.get((str(r["station"]), r.get("cloud")))
+        if e is None:
+            continue
+        ci_e = e.get("ci95") or ci95_from_sigma(float(e["estimate"]), e.get("sigma"))
+        lo = float(ci_e[0]) if ci_e and _num(ci_e[0]) is not None else float(e["estimate"])
+        span_interval(r, "along_sight_extent", lo, float(r["estimate"]))
+
+
 def _check_tops(recs: list, stations: dict) -> None:
     tops = [r for r in recs if r.get("status") == "ok" and r.get("quantity") == "cloud_top_altitude_m"
             and _num(r.get("estimate")) is not None]
@@ -468,6 +645,12 @@ def _check_tops(recs: list, stations: dict) -> None:
             fault = _unmonitored(base)
             if fault:
                 flag(r, "degraded", f"base: {fault}")
+            sil = (base.get("diagnostics") or {}).get("silhouette") or {}
+            lo_sil = _num(sil.get("lo_altitude_m"))
+            if lo_sil is not None and float(r["estimate"]) < lo_sil:
+                # the two views' outlines of the base's region meet no lower than lo_sil: a cloud reaches that high
+                flag(r, "unavailable", f"top {float(r['estimate']):.0f} m below the heights where the two views' "
+                                       f"silhouettes of its region agree ({lo_sil:.0f}-{float(sil['hi_altitude_m']):.0f} m)")
         # a top is above its base: the interval stops at the base's lower 95 % bound (or the ground)
         ci = r.get("ci95")
         floor = float(base["ci95"][0]) if base is not None and base.get("ci95") else alt_first
@@ -504,7 +687,10 @@ def _check_calibration(recs: list, stations: dict) -> None:
             m = str(r.get("method"))
             if m.endswith("+compass"):
                 prior[str(r["station"])] = _num(r.get("sigma"))
-                flag(r, "ok", "heading from the nominal mount (sun not used; its sigma is in the calibration)")
+                # a prior nothing in the scene checks (no sun; a partner fit would say +partner): its sigma is
+                # the field team's claim, and a wrong claim passes unseen (the demo scene's B: 3 deg, +-1 deg)
+                flag(r, "degraded", "heading from the nominal mount only (sun not used): an unchecked prior, "
+                                    "its sigma as stated")
     # headings of one station by different routes (sun, compass, partner fit) must agree within their sigmas
     heads: dict = {}
     for r in recs:
@@ -525,8 +711,68 @@ def _check_calibration(recs: list, stations: dict) -> None:
         for st in _pair_names(r["station"]):
             if st in prior:
                 s = prior[st]
-                flag(r, "ok", f"{st}'s heading from the nominal mount"
+                flag(r, "degraded", f"{st}'s heading from the nominal mount"
                                     + (f" (+- {s:g} deg)" if s is not None else ""))
+
+
+#: A sun residual above this many of the sun's own pixel sigmas is an inconsistency the fit did not absorb [-].
+SUN_RESIDUAL_SIGMAS = 3.0
+
+
+def _check_sun_headings(recs: list, ctx) -> None:
+    """A sun heading whose sun pixel the adjusted camera does not reproduce carries the miss as model error.
+
+    The orientation fit adjusts the lens centre, focal length, heading and tilt to the sun's pixel
+    within their priors (horizon ring, lens spec); where the priors hold the camera away from the
+    sun, the sun's residual stays (a sun partly behind a cloud, a glare centroid, a tilt the ring
+    misreads). The residual ``|r|`` px at ``rho`` px from the zenith pixel is a heading ambiguity
+    of up to ``|r| / rho`` rad, added in quadrature to the heading's sigma (``sun_residual``) and,
+    times the distance, to the east and north of that station's located clouds; above
+    :data:`SUN_RESIDUAL_SIGMAS` times the sun's pixel sigma the records are ``degraded``.
+    """
+    if ctx is None:
+        return
+    extra: dict = {}
+    for name, cal in ctx.calibrations.items():
+        d = getattr(cal, "diagnostics", None) or {}
+        res = d.get("sun_residuals_px")
+        pix = d.get("sun_pixel_px")
+        if not res or pix is None or not str(d.get("heading_source", "")).startswith("sun"):
+            continue
+        cam = getattr(cal, "camera", cal)
+        z, ok = cam.project(np.array([[0.0, 0.0, 1.0]]))
+        if not ok[0]:
+            continue
+        rho = float(np.hypot(*(np.asarray(pix, float)[:2] - z[0])))
+        r = float(max(np.hypot(*np.asarray(x, float)[:2]) for x in res))
+        if rho < 1.0:
+            continue
+        s_px = _num(d.get("sun_sigma_px")) or 0.0
+        extra[name] = (math.degrees(r / rho), r, r > SUN_RESIDUAL_SIGMAS * s_px)
+    if not extra:
+        return
+    for rec in recs:
+        if rec.get("status") != "ok" or _num(rec.get("estimate")) is None:
+            continue
+        st = str(rec.get("station"))
+        if st not in extra:
+            continue
+        s_deg, r_px, bad = extra[st]
+        if (rec.get("estimator") == "calibration" and rec.get("quantity") == "heading_deg"
+                and rec.get("method") == "auto"):
+            add_model_error(rec, "sun_residual", s_deg)
+            if bad:
+                flag(rec, "degraded", f"sun residual {r_px:.1f} px after the fit (heading +- {s_deg:.1f} deg)")
+        elif rec.get("estimator") == "cloud_location" and rec.get("quantity") in ("cloud_east_m", "cloud_north_m"):
+            dist = _num((rec.get("diagnostics") or {}).get("distance_m"))
+            if dist is None:
+                dist = next((abs(float(x["estimate"])) for x in recs if x.get("estimator") == "cloud_location"
+                             and x.get("quantity") == "cloud_distance_m" and x.get("station") == rec["station"]
+                             and x.get("cloud") == rec["cloud"] and _num(x.get("estimate")) is not None), None)
+            if dist:
+                add_model_error(rec, "sun_residual", dist * math.radians(s_deg))
+                if bad:
+                    flag(rec, "degraded", f"{st}'s sun residual {r_px:.1f} px (heading +- {s_deg:.1f} deg)")
 
 
 def _unmonitored(base: dict) -> str | None:
@@ -598,6 +844,9 @@ def protection_levels(recs: list, stations: dict, risk: float = INTEGRITY_RISK,
             v["integrity_without_alert_limit"] = v["integrity"]
             if kv * s > alert_vertical_m:
                 flag(v, "unavailable", f"PL {kv * s:.0f} m above the alert limit {alert_vertical_m:.0f} m")
+            # as every record (and the horizontal PL): an unavailable PL does not claim its base's interval
+            # for this cloud (a scene-level, shared or faulty base is not this cloud's measurement)
+            v["interval_claimed"] = v["integrity"] != "unavailable" and v.get("ci95") is not None
         out.append(v)
         # horizontal
         se, sn = _num(le.get("sigma")), _num(ln.get("sigma")) if ln else None
@@ -652,8 +901,11 @@ def assess_records(recs: list, stations: dict, ctx=None, risk: float = INTEGRITY
         r.setdefault("integrity", "ok" if r.get("status") == "ok" else "unavailable")
         r.setdefault("integrity_reasons", [])
     _check_calibration(recs, stations)
+    _check_sun_headings(recs, ctx)
     _check_bases(recs, stations, ctx)
     _check_positions(recs, stations)
+    _check_location_heights(recs, ctx)
+    _check_feret(recs)
     _check_tops(recs, stations)
     for r in recs:
         complete(r)
