@@ -184,6 +184,73 @@ def cloud_optics(scene: Scene) -> tuple[float, float, float]:
     return sigma_t, albedo, g
 
 
+def medium_optics(scene: Scene) -> dict:
+    """How a volume cloud's grid becomes a Mitsuba ``heterogeneous`` medium.
+
+    Returns ``scale`` (factor on the grid's values to get the extinction [1/m]), ``albedo``
+    (single-scattering albedo, a number or RGB [-]) and ``phase`` (Mitsuba phase-function dict).
+    Bulk optics (the default): the grid is a relative density in [0, 1], the extinction
+    ``render.cloud_extinction_per_m`` times it, through :func:`cloud_optics`. Microphysical optics
+    (``render.cloud_optics = "microphysical"``): the grid is the extinction itself
+    (:func:`synth.microphysics.extinction_grid`), the albedo the Mie albedo per channel and the
+    phase function Mie's (:func:`synth.microphysics.phase_dict`), with the similarity relation only
+    when ``render.microphysics.similarity_g`` asks for it.
+    """
+    r = scene.render
+    if r.optics == "microphysical":
+        from synth import microphysics as _mp  # noqa: PLC0415
+
+        m = r.microphysics_spec
+        phase, f = _mp.phase_dict(m.phase, m.similarity_g, m.table_size)
+        omega = np.asarray(_mp.rgb_albedo())
+        if f == 1.0:
+            return {"scale": 1.0, "albedo": omega.tolist(), "phase": phase}
+        # sigma_s -> f sigma_s, sigma_a kept: sigma_t' = sigma_t (f omega + 1 - omega)
+        k = f * omega + (1.0 - omega)
+        scale = float(k[1])
+        return {"scale": scale, "albedo": (f * omega / k).tolist(), "phase": phase}
+    sigma_t, albedo, g = cloud_optics(scene)
+    return {"scale": sigma_t, "albedo": albedo, "phase": {"type": "hg", "g": g}}
+
+
+def volume_medium_dict(mi, scene: Scene, grid: np.ndarray, bmin, bmax) -> dict:
+    """Mitsuba dict of a volume cloud's ``heterogeneous`` medium over the box [bmin, bmax] (:func:`medium_optics`)."""
+    o = medium_optics(scene)
+    alb = o["albedo"]
+    return {
+        "type": "heterogeneous",
+        "albedo": {"type": "rgb", "value": list(alb)} if isinstance(alb, list) else alb,
+        "scale": o["scale"],
+        "sigma_t": {
+            "type": "gridvolume",
+            "grid": mi.VolumeGrid(np.ascontiguousarray(grid, np.float32)[..., None]),
+            "to_world": mi.ScalarTransform4f().translate(np.asarray(bmin).tolist()).scale(
+                (np.asarray(bmax) - np.asarray(bmin)).tolist()),
+            "filter_type": "trilinear",
+        },
+        "phase": o["phase"],
+    }
+
+
+def volume_grids(scene: Scene, geoms, clouds) -> dict:
+    """Grid, box min and box max of every volume cloud, by id: relative density (bulk optics) or
+    extinction [1/m] (microphysical optics, :func:`synth.microphysics.lwc_grid`)."""
+    r = scene.render
+    out = {}
+    for g, c in zip(geoms, clouds):
+        if c.representation != "volume":
+            continue
+        if r.optics == "microphysical":
+            from synth import microphysics as _mp  # noqa: PLC0415
+
+            m = r.microphysics_spec
+            lwc, bmin, bmax = _mp.lwc_grid(g, m, c.spec.base_altitude_m, resolution=r.volume_resolution)
+            out[c.id] = (_mp.extinction_grid(lwc, m), bmin, bmax)
+        else:
+            out[c.id] = density_grid(g, resolution=r.volume_resolution)
+    return out
+
+
 @dataclasses.dataclass
 class _Built:
     scene: object
@@ -233,7 +300,6 @@ def build_mitsuba_scene(
         }
         codes_by_name["ground"] = _truth.GROUND
     disp = cloud_displacement_m(scene, utc)
-    sigma_t, albedo, g_phase = cloud_optics(scene)
     white = mi.load_dict({"type": "diffuse", "reflectance": {"type": "rgb", "value": [r.cloud_reflectance] * 3}})
     patterned = None
     null = None
@@ -244,20 +310,7 @@ def build_mitsuba_scene(
             dens, bmin, bmax = densities[c.id]
             bmin = bmin + disp
             bmax = bmax + disp
-            medium = mi.load_dict(
-                {
-                    "type": "heterogeneous",
-                    "albedo": albedo,
-                    "scale": sigma_t,
-                    "sigma_t": {
-                        "type": "gridvolume",
-                        "grid": mi.VolumeGrid(dens[..., None]),
-                        "to_world": mi.ScalarTransform4f().translate(bmin.tolist()).scale((bmax - bmin).tolist()),
-                        "filter_type": "trilinear",
-                    },
-                    "phase": {"type": "hg", "g": g_phase},
-                }
-            )
+            medium = mi.load_dict(volume_medium_dict(mi, scene, dens, bmin, bmax))
             if null is None:
                 null = mi.load_dict({"type": "null"})
             d[name] = _mi_mesh(mi, dr, name, gm.mesh.vertices, gm.mesh.faces, bsdf=null, interior=medium)
@@ -508,11 +561,7 @@ def render_scene(
     r = scene.render
     clouds = resolve_clouds(scene)
     geoms = build_cloud_geometry(scene, clouds)
-    densities = {
-        c.id: density_grid(g, resolution=r.volume_resolution)
-        for g, c in zip(geoms, clouds)
-        if c.representation == "volume"
-    }
+    densities = volume_grids(scene, geoms, clouds)
     rep_by_id = {c.id: c.representation for c in clouds}
     cams = {s.name: scene.camera(s) for s in scene.stations}
     pos = {s.name: scene.station_enu_m(s) for s in scene.stations}

@@ -31,7 +31,9 @@ Schema (TOML tables; every key optional unless marked *required*)
 ``[wind]`` speed_mps*, direction_deg* (meteorological: where it blows from)
 ``[render]`` size, spp, seed, max_depth, representation ("surface" | "volume"),
     cloud_reflectance, cloud_extinction_per_m, cloud_albedo, cloud_g, similarity_g,
-    volume_resolution, cloud_texture (surface clouds)
+    volume_resolution, cloud_texture (surface clouds), cloud_optics ("bulk" | "microphysical"),
+    ``[render.microphysics]`` :class:`MicrophysicsSpec` (droplet_number_per_cm3, adiabatic_fraction,
+    lwc_lapse_g_m3_per_km, dispersion_k, turbulence, phase "mie" | "double_hg", similarity_g, table_size)
 ``[calibration_grid]`` station, height_m, spacing_m, count, marker_radius_m, radiance,
     plate_albedo, plate_margin_m (thesis section 3.1.2.2)
 """
@@ -384,6 +386,35 @@ class Wind(_Model):
         return np.array([self.speed_mps * math.sin(to), self.speed_mps * math.cos(to), 0.0])
 
 
+class MicrophysicsSpec(_Model):
+    """Microphysical cloud optics (``render.cloud_optics = "microphysical"``; :mod:`synth.microphysics`).
+
+    Liquid water content LWC = adiabatic_fraction x Γ_ad x (height above the base) x soft edge x
+    a log-normal turbulent factor; effective radius from LWC, ``droplet_number_per_cm3`` and
+    ``dispersion_k``; extinction 3 LWC / (2 ρ_w r_eff); Mie phase function and single-scattering
+    albedo of water droplets.
+    """
+
+    #: droplet number concentration N [1/cm^3] (50-100 maritime, 200-1000 continental)
+    droplet_number_per_cm3: float = Field(100.0, gt=0.0, le=5000.0)
+    #: sub-adiabatic factor f_ad: LWC as a fraction of the adiabatic value [-]
+    adiabatic_fraction: float = Field(0.7, gt=0.0, le=1.0)
+    #: adiabatic LWC lapse Γ_ad [g/m^3 per km]; by default from the ISA temperature and pressure at the base
+    lwc_lapse_g_m3_per_km: Optional[float] = Field(None, gt=0.0, le=5.0)
+    #: k = r_v^3 / r_eff^3 of the droplet size distribution [-] (0.8 maritime, 0.67 continental)
+    dispersion_k: float = Field(0.8, gt=0.2, le=1.0)
+    #: standard deviation of log LWC of the turbulent variation [-]
+    turbulence: float = Field(0.4, ge=0.0, le=1.5)
+    #: phase function: "mie" (tabulated, Mitsuba tabphase) or "double_hg" (a fit to it, blendphase)
+    phase: Literal["mie", "double_hg"] = "mie"
+    #: render with HG(similarity_g) and the scattering coefficient scaled by (1 - g) / (1 - similarity_g)
+    #: (first-order similarity; fewer scattering events, but no diffraction peak, cloudbow or glory);
+    #: none by default [-]
+    similarity_g: Optional[float] = Field(None, ge=0.0, lt=0.95)
+    #: cosines in the tabulated phase function (default: the committed table's 32769) [-]
+    table_size: Optional[int] = Field(None, ge=64, le=1_000_000)
+
+
 class RenderSpec(_Model):
     """Render settings; ``size`` overrides every station's image size."""
 
@@ -412,6 +443,21 @@ class RenderSpec(_Model):
     #: position with wavelengths 20-160 m (synth.clouds.skin_pattern) that moves with the cloud:
     #: the mottled base of a real cumulus, which the uniform skin lacks [-]
     cloud_texture: float = Field(0.0, ge=0.0, le=0.9)
+    #: optics of volume clouds: "bulk" (the default: cloud_extinction_per_m x relative density, cloud_albedo,
+    #: HG(cloud_g) rendered through similarity_g) or "microphysical" (``microphysics``: adiabatic liquid
+    #: water, droplet sizes, Mie phase function; synth.microphysics)
+    cloud_optics: Optional[Literal["bulk", "microphysical"]] = None
+    #: settings of the microphysical optics (defaults of MicrophysicsSpec when absent)
+    microphysics: Optional[MicrophysicsSpec] = None
+
+    @property
+    def optics(self) -> str:
+        """"bulk" or "microphysical"."""
+        return self.cloud_optics or "bulk"
+
+    @property
+    def microphysics_spec(self) -> MicrophysicsSpec:
+        return self.microphysics or MicrophysicsSpec()
 
 
 class CalibrationGrid(_Model):
