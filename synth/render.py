@@ -36,7 +36,7 @@ from allsky_core.camera import Camera, zenith_azimuth_from_enu
 from allsky_core.errors import AllskyError
 from synth import truth as _truth
 from synth.clouds import CloudGeometry, cumulus_mesh, density_grid, place_field, skin_pattern
-from synth.scene import CloudField, Cumulus, Scene, SceneError, format_utc, load_scene
+from synth.scene import CloudField, Cumulus, LesClouds, Scene, SceneError, format_utc, load_scene
 
 from allsky_core.formats import OBSERVATION_FORMAT, TRUTH_FORMAT  # noqa: F401 (re-exported)
 
@@ -48,6 +48,42 @@ class RenderError(AllskyError):
 # -- clouds of a scene ----------------------------------------------------------------------
 
 
+@dataclasses.dataclass(frozen=True, eq=False)
+class LesCloudSpec:
+    """One cloud of an LES entry, placed: what a :class:`Cumulus` spec gives the renderer and the truth."""
+
+    entry: object  # synth.scene.LesClouds
+    index: int
+    base_altitude_m: float
+    top_altitude_m: float
+    width_m: float
+    mesh: object  # trimesh.Trimesh in ENU (frame 0)
+    lwc: np.ndarray
+    reff: np.ndarray | None
+    bbox_min: np.ndarray
+    bbox_max: np.ndarray
+    cloud_cover: float
+    type: str = "les"
+    representation: str = "volume"
+
+
+def _les_clouds(scene: Scene, entry) -> list[LesCloudSpec]:
+    from synth import les as _les  # noqa: PLC0415
+
+    field = _les.field_of(entry)
+    thr = entry.threshold_g_m3 * 1e-3
+    labels, found = _les.label_clouds(field, thr, entry.min_cells)
+    origin = _les.placement_origin(entry, field, found, scene.site.altitude_m)
+    cover = _les.cloud_cover(labels)
+    out = []
+    for c in found:
+        mesh, lwc, bmin, bmax, reff = _les.cloud_mesh_and_grid(field, labels, c, thr, origin)
+        out.append(LesCloudSpec(entry, c.index, float(c.base_m + origin[2] + scene.site.altitude_m),
+                                float(c.top_m + origin[2] + scene.site.altitude_m), c.width_m, mesh, lwc, reff,
+                                bmin, bmax, cover))
+    return out
+
+
 @dataclasses.dataclass(frozen=True)
 class ResolvedCloud:
     """One cumulus of a scene, with its id and representation."""
@@ -55,19 +91,24 @@ class ResolvedCloud:
     id: int
     spec: Cumulus
     representation: str
+    #: index of the scene's ``clouds`` entry it comes from
+    entry: int = -1
 
 
 def resolve_clouds(scene: Scene) -> list[ResolvedCloud]:
     """Every cumulus of the scene (random fields expanded), with ids 1, 2, ... in order."""
     out: list[ResolvedCloud] = []
     stations = [scene.station_enu_m(s) for s in scene.stations]
-    for entry in scene.clouds:
+    for j, entry in enumerate(scene.clouds):
         rep = entry.representation or scene.render.representation
         if isinstance(entry, CloudField):
             for c in place_field(entry, stations, scene.site.altitude_m):
-                out.append(ResolvedCloud(len(out) + 1, Cumulus(**c, representation=rep), rep))
+                out.append(ResolvedCloud(len(out) + 1, Cumulus(**c, representation=rep), rep, j))
+        elif isinstance(entry, LesClouds):
+            for c in _les_clouds(scene, entry):
+                out.append(ResolvedCloud(len(out) + 1, c, "volume", j))
         else:
-            out.append(ResolvedCloud(len(out) + 1, entry, rep))
+            out.append(ResolvedCloud(len(out) + 1, entry, rep, j))
     return out
 
 
@@ -75,9 +116,14 @@ def resolved_scene(scene: Scene, stations=None) -> Scene:
     """The scene as rendered: random fields expanded into cumulus entries, stations selected."""
     clouds = resolve_clouds(scene)
     d = scene.model_dump(mode="json")
-    d["clouds"] = [
-        {**c.spec.model_dump(mode="json"), "representation": c.representation} for c in clouds
-    ]
+    # an LES entry stays as it is (its clouds come from its file), in its place
+    d["clouds"] = []
+    for j, e in enumerate(scene.clouds):
+        if isinstance(e, LesClouds):
+            d["clouds"].append(e.model_dump(mode="json"))
+        else:
+            d["clouds"] += [{**c.spec.model_dump(mode="json"), "representation": c.representation}
+                            for c in clouds if c.entry == j]
     if stations is not None:
         d["stations"] = [s for s in d["stations"] if s["name"] in stations]
     return load_scene(d)
@@ -87,6 +133,9 @@ def build_cloud_geometry(scene: Scene, clouds: list[ResolvedCloud]) -> list[Clou
     """Meshes of the clouds at frame 0, in ENU."""
     geoms = []
     for c in clouds:
+        if isinstance(c.spec, LesCloudSpec):
+            geoms.append(_les_geometry(scene, c))
+            continue
         e, n = scene.cloud_centre_enu_m(c.spec)
         geoms.append(
             cumulus_mesh(
@@ -100,6 +149,15 @@ def build_cloud_geometry(scene: Scene, clouds: list[ResolvedCloud]) -> list[Clou
             )
         )
     return geoms
+
+
+def _les_geometry(scene: Scene, c: ResolvedCloud) -> CloudGeometry:
+    m = c.spec.mesh
+    lo, hi = np.asarray(m.bounds)
+    zb = c.spec.base_altitude_m - scene.site.altitude_m
+    return CloudGeometry(id=c.id, mesh=m, centre_enu_m=(float((lo[0] + hi[0]) / 2), float((lo[1] + hi[1]) / 2), zb),
+                         base_z_m=zb, top_z_m=c.spec.top_altitude_m - scene.site.altitude_m, width_m=c.spec.width_m,
+                         shape=None, offset=np.zeros(3), scale=np.ones(3), raw_min=lo, raw_max=hi)
 
 
 def cloud_displacement_m(scene: Scene, utc: _dt.datetime) -> np.ndarray:
@@ -184,7 +242,7 @@ def cloud_optics(scene: Scene) -> tuple[float, float, float]:
     return sigma_t, albedo, g
 
 
-def medium_optics(scene: Scene) -> dict:
+def medium_optics(scene: Scene, optics: str | None = None) -> dict:
     """How a volume cloud's grid becomes a Mitsuba ``heterogeneous`` medium.
 
     Returns ``scale`` (factor on the grid's values to get the extinction [1/m]), ``albedo``
@@ -197,7 +255,7 @@ def medium_optics(scene: Scene) -> dict:
     when ``render.microphysics.similarity_g`` asks for it.
     """
     r = scene.render
-    if r.optics == "microphysical":
+    if (optics or r.optics) == "microphysical":
         from synth import microphysics as _mp  # noqa: PLC0415
 
         m = r.microphysics_spec
@@ -213,9 +271,9 @@ def medium_optics(scene: Scene) -> dict:
     return {"scale": sigma_t, "albedo": albedo, "phase": {"type": "hg", "g": g}}
 
 
-def volume_medium_dict(mi, scene: Scene, grid: np.ndarray, bmin, bmax) -> dict:
+def volume_medium_dict(mi, scene: Scene, grid: np.ndarray, bmin, bmax, optics: str | None = None) -> dict:
     """Mitsuba dict of a volume cloud's ``heterogeneous`` medium over the box [bmin, bmax] (:func:`medium_optics`)."""
-    o = medium_optics(scene)
+    o = medium_optics(scene, optics)
     alb = o["albedo"]
     return {
         "type": "heterogeneous",
@@ -240,7 +298,19 @@ def volume_grids(scene: Scene, geoms, clouds) -> dict:
     for g, c in zip(geoms, clouds):
         if c.representation != "volume":
             continue
-        if r.optics == "microphysical":
+        if isinstance(c.spec, LesCloudSpec):
+            from synth import microphysics as _mp  # noqa: PLC0415
+
+            s = c.spec
+            reff = s.reff
+            if reff is None or not np.any(reff > 0):
+                reff = None
+            else:  # where the file has no radius for a cloudy cell, the droplet number's
+                fill = _mp.effective_radius_m(s.lwc, r.microphysics_spec.droplet_number_per_cm3 * 1e6,
+                                              r.microphysics_spec.dispersion_k)
+                reff = np.where(reff > 0, reff, fill)
+            out[c.id] = (_mp.extinction_grid(s.lwc, r.microphysics_spec, reff), s.bbox_min, s.bbox_max)
+        elif r.optics == "microphysical":
             from synth import microphysics as _mp  # noqa: PLC0415
 
             m = r.microphysics_spec
@@ -310,7 +380,8 @@ def build_mitsuba_scene(
             dens, bmin, bmax = densities[c.id]
             bmin = bmin + disp
             bmax = bmax + disp
-            medium = mi.load_dict(volume_medium_dict(mi, scene, dens, bmin, bmax))
+            medium = mi.load_dict(volume_medium_dict(mi, scene, dens, bmin, bmax,
+                                                     "microphysical" if isinstance(c.spec, LesCloudSpec) else None))
             if null is None:
                 null = mi.load_dict({"type": "null"})
             d[name] = _mi_mesh(mi, dr, name, gm.mesh.vertices, gm.mesh.faces, bsdf=null, interior=medium)
@@ -773,6 +844,14 @@ def _frame_truth(scene, fi, utc, cam, pos, t, clouds, geoms, disp, sun, sun_dir,
                 "visible_pixels": int(np.count_nonzero(cid == c.id)),
             }
         )
+    les = {}
+    for c in clouds:
+        if isinstance(c.spec, LesCloudSpec):
+            e = c.spec.entry
+            les.setdefault(e.path, {"path": e.path, "time_index": e.time_index, "threshold_g_m3": e.threshold_g_m3,
+                                    "cloud_cover": c.spec.cloud_cover, "cloud_ids": []})["cloud_ids"].append(c.id)
+    if les:
+        rec["les"] = list(les.values())
     if markers is not None and fi == 0:
         pts, station_name = markers
         pix, ok = cam.project(pts - np.asarray(pos))

@@ -27,7 +27,9 @@ Schema (TOML tables; every key optional unless marked *required*)
 ``[[clouds]]`` ``type = "cumulus"``: centre_enu_m = [e, n] or latitude_deg/longitude_deg,
     base_altitude_m*, top_altitude_m*, width_m*, seed, base_rounding (0-1, default 0.5), representation;
     ``type = "field"``: count or cloud_fraction, base_altitude_m = [lo, hi],
-    thickness_m = [lo, hi] (default [500, 1500]) or top_altitude_m = [lo, hi], width_m = [lo, hi], extent_m, centre_enu_m, gap_m, seed, base_rounding, representation
+    thickness_m = [lo, hi] (default [500, 1500]) or top_altitude_m = [lo, hi], width_m = [lo, hi], extent_m, centre_enu_m, gap_m, seed, base_rounding, representation;
+    ``type = "les"``: path*, lwc_variable or ql_variable, reff_variable, density_variable or density_kg_m3,
+    time_index, threshold_g_m3, min_cells, centre_enu_m, surface_altitude_m or base_altitude_m (:class:`LesClouds`)
 ``[wind]`` speed_mps*, direction_deg* (meteorological: where it blows from)
 ``[render]`` size, spp, seed, max_depth, representation ("surface" | "volume"),
     cloud_reflectance, cloud_extinction_per_m, cloud_albedo, cloud_g, similarity_g,
@@ -370,7 +372,49 @@ class CloudField(_Model):
         return self
 
 
-CloudEntry = Annotated[Union[Cumulus, CloudField], Field(discriminator="type")]
+class LesClouds(_Model):
+    """Clouds of a large-eddy simulation's liquid-water field (netCDF; :mod:`synth.les`, ``docs/les.md``).
+
+    Every connected cloud of LWC above ``threshold_g_m3`` becomes a volume cloud with
+    microphysical optics (``render.microphysics`` gives the droplet number where the file has no
+    effective radius). The domain's horizontal centre goes to ``centre_enu_m``; its z = 0 to
+    ``surface_altitude_m`` above sea level (default: the site's altitude), or give
+    ``base_altitude_m`` to put the lowest cloud base there. ``path`` is absolute or relative to the
+    working directory.
+    """
+
+    type: Literal["les"] = "les"
+    path: str = Field(min_length=1)
+    #: liquid water content [kg/m^3 or g/m^3, by its units]; or ql_variable [kg/kg or g/kg] x air density
+    lwc_variable: Optional[str] = None
+    ql_variable: Optional[str] = None
+    #: effective radius [m or um, by its units]; optional
+    reff_variable: Optional[str] = None
+    #: air density [kg/m^3], a profile over z or a field; or a constant density_kg_m3; else the ISA's
+    density_variable: Optional[str] = None
+    density_kg_m3: Optional[float] = Field(None, gt=0.0, le=2.0)
+    time_index: int = 0
+    #: cloudy cells: LWC above this [g/m^3]
+    threshold_g_m3: float = Field(0.01, gt=0.0, le=5.0)
+    #: clouds of fewer cells are dropped [-]
+    min_cells: int = Field(8, ge=1)
+    centre_enu_m: tuple[float, float] = (0.0, 0.0)
+    surface_altitude_m: Optional[float] = Field(None, ge=-500.0, le=9000.0)
+    base_altitude_m: Optional[float] = Field(None, gt=0.0, le=20000.0)
+    representation: Optional[Literal["volume"]] = None
+
+    @model_validator(mode="after")
+    def _check(self):
+        if self.lwc_variable is not None and self.ql_variable is not None:
+            raise ValueError("give either 'lwc_variable' or 'ql_variable', not both")
+        if self.surface_altitude_m is not None and self.base_altitude_m is not None:
+            raise ValueError("give either 'surface_altitude_m' or 'base_altitude_m', not both")
+        if self.density_variable is not None and self.density_kg_m3 is not None:
+            raise ValueError("give either 'density_variable' or 'density_kg_m3', not both")
+        return self
+
+
+CloudEntry = Annotated[Union[Cumulus, CloudField, LesClouds], Field(discriminator="type")]
 
 
 class Wind(_Model):
