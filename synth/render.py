@@ -628,6 +628,12 @@ def render_scene(
     check_replaceable(out, "render", force)  # before any work; checked again under the lock
     check_memory(render_memory_bytes(scene), f"scene {scene.name!r}: rendering {_size_words(scene)}",
                  "use a smaller --size or --spp")
+    if scene.render.denoise:
+        from synth.denoise import DenoiseError, available  # noqa: PLC0415
+
+        if not available():
+            raise DenoiseError(f"scene {scene.name!r}: render.denoise: the OIDN denoiser (package 'pyoidn') is not "
+                               "available; install it or set render.denoise = false")
     mi = init_mitsuba()
     r = scene.render
     clouds = resolve_clouds(scene)
@@ -682,6 +688,10 @@ def render_scene(
                     except Exception as exc:  # Mitsuba raises bare exceptions
                         raise RenderError(f"scene {scene.name!r}, station {s.name!r}, frame {fi}: {exc}") from exc
                     radiance = np.array(img, dtype=np.float32)[..., :3]
+                    if r.denoise:
+                        from synth.denoise import denoise_radiance  # noqa: PLC0415
+
+                        radiance = denoise_radiance(radiance, _truth.pixel_rays(cam)[1])
                     sun_code = cast_code(built, pos[s.name], sun_dir)
                     # Behind an opaque (surface) cloud or the ground nothing of the disc shows.
                     opaque = sun_code == _truth.GROUND or (sun_code > 0 and rep_by_id[sun_code] == "surface")

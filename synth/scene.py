@@ -35,7 +35,8 @@ Schema (TOML tables; every key optional unless marked *required*)
     cloud_reflectance, cloud_extinction_per_m, cloud_albedo, cloud_g, similarity_g,
     volume_resolution, cloud_texture (surface clouds), cloud_optics ("bulk" | "microphysical"),
     ``[render.microphysics]`` :class:`MicrophysicsSpec` (droplet_number_per_cm3, adiabatic_fraction,
-    lwc_lapse_g_m3_per_km, dispersion_k, turbulence, phase "mie" | "double_hg", similarity_g, table_size)
+    lwc_lapse_g_m3_per_km, dispersion_k, turbulence, phase "mie" | "double_hg", similarity_g, table_size),
+    denoise (OIDN on the radiance, synth.denoise)
 ``[calibration_grid]`` station, height_m, spacing_m, count, marker_radius_m, radiance,
     plate_albedo, plate_margin_m (thesis section 3.1.2.2)
 """
@@ -493,6 +494,9 @@ class RenderSpec(_Model):
     cloud_optics: Optional[Literal["bulk", "microphysical"]] = None
     #: settings of the microphysical optics (defaults of MicrophysicsSpec when absent)
     microphysics: Optional[MicrophysicsSpec] = None
+    #: remove Monte Carlo noise from each frame's radiance with OIDN before the camera response
+    #: (synth.denoise; default off)
+    denoise: Optional[bool] = None
 
     @property
     def optics(self) -> str:
