@@ -302,7 +302,31 @@ def extinction_grid(lwc, spec, reff_m=None) -> np.ndarray:
 # -- Mitsuba phase functions --------------------------------------------------------------------
 
 
-def phase_dict(kind: str, similarity_g: float | None = None, table_size: int | None = None) -> tuple[dict, float]:
+def truncate_peak(mu, phase, angle_deg: float) -> tuple[np.ndarray, float]:
+    """The phase function with its forward peak cut at ``angle_deg`` and the fraction f cut.
+
+    Delta-truncation (Potter 1970, J. Atmos. Sci. 27, 617; the idea of delta-M, Wiscombe 1977):
+    within ``angle_deg`` of the forward direction the phase function is flattened to its value
+    there, the energy removed (f, about half of a droplet's scattering: the diffraction peak) is
+    treated as not scattered at all, and the rest renormalised: p' = p_flat / (1 - f), σ_s' =
+    (1 - f) σ_s. Radiances away from the forward direction keep; light scattered by less than
+    ``angle_deg`` goes on unscattered. NEE towards the sun through the peak (values of ~500 / sr)
+    makes most of a droplet-cloud render's Monte Carlo noise; the truncation removes it.
+    """
+    mu = np.asarray(mu, float)
+    p = np.asarray(phase, float).copy()
+    mc = math.cos(math.radians(angle_deg))
+    pc = float(np.interp(mc, mu, p))
+    cut = mu > mc
+    removed = np.where(cut, p - pc, 0.0)
+    f = float(2 * math.pi * np.trapezoid(np.maximum(removed, 0.0), mu))
+    p[cut] = np.minimum(p[cut], pc)
+    p = p / (2 * math.pi * np.trapezoid(p, mu))
+    return p, f
+
+
+def phase_dict(kind: str, similarity_g: float | None = None, table_size: int | None = None,
+               peak_truncation_deg: float | None = None) -> tuple[dict, float]:
     """Mitsuba phase function of cloud droplets and the factor on the scattering coefficient.
 
     ``kind``: ``"mie"`` (``tabphase`` of the committed table, resampled to ``table_size``
@@ -319,10 +343,13 @@ def phase_dict(kind: str, similarity_g: float | None = None, table_size: int | N
         return {"type": "hg", "g": float(similarity_g)}, (1.0 - g) / (1.0 - float(similarity_g))
     if kind == "mie":
         mu, p = t["mu"], t["phase"]
+        f = 0.0
+        if peak_truncation_deg is not None and peak_truncation_deg > 0:
+            p, f = truncate_peak(mu, p, peak_truncation_deg)
         if table_size is not None and table_size != len(mu):
             m2 = np.linspace(-1, 1, int(table_size))
             p = np.interp(m2, mu, p)
-        return {"type": "tabphase", "values": ", ".join(f"{v:.7g}" for v in p)}, 1.0
+        return {"type": "tabphase", "values": ", ".join(f"{v:.7g}" for v in p)}, 1.0 - f
     if kind == "double_hg":
         w, g1, g2 = double_hg_params()
         # blendphase: weight is that of phase2

@@ -259,7 +259,7 @@ def medium_optics(scene: Scene, optics: str | None = None) -> dict:
         from synth import microphysics as _mp  # noqa: PLC0415
 
         m = r.microphysics_spec
-        phase, f = _mp.phase_dict(m.phase, m.similarity_g, m.table_size)
+        phase, f = _mp.phase_dict(m.phase, m.similarity_g, m.table_size, m.peak_truncation_deg)
         omega = np.asarray(_mp.rgb_albedo())
         if f == 1.0:
             return {"scale": 1.0, "albedo": omega.tolist(), "phase": phase}

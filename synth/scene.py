@@ -456,6 +456,9 @@ class MicrophysicsSpec(_Model):
     #: (first-order similarity; fewer scattering events, but no diffraction peak, cloudbow or glory);
     #: none by default [-]
     similarity_g: Optional[float] = Field(None, ge=0.0, lt=0.95)
+    #: cut the Mie forward peak within this angle (delta-truncation, synth.microphysics.truncate_peak): the
+    #: scattering coefficient falls by the fraction cut, most of the Monte Carlo noise goes; none by default [deg]
+    peak_truncation_deg: Optional[float] = Field(None, gt=0.0, le=30.0)
     #: cosines in the tabulated phase function (default: the committed table's 32769) [-]
     table_size: Optional[int] = Field(None, ge=64, le=1_000_000)
 

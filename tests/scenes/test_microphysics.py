@@ -187,3 +187,22 @@ def test_tiny_microphysical_render_keeps_the_truth(tmp_path):
     ra = read_exr(a / "A" / "frame_000.exr")
     assert np.all(np.isfinite(ra)) and ra.max() > 0
     assert "microphysical" in (a / "scene.toml").read_text()
+
+
+def test_peak_truncation_keeps_the_side_and_back_and_reports_the_cut():
+    t = mp.mie_table()
+    mu, p = t["mu"], t["phase"]
+    q, f = mp.truncate_peak(mu, p, 10.0)
+    assert 2 * math.pi * np.trapezoid(q, mu) == pytest.approx(1.0, rel=1e-6)
+    assert 0.3 < f < 0.7  # about half of a droplet's scattering is the diffraction peak
+    out = mu < math.cos(math.radians(10.0))
+    assert np.allclose(q[out], p[out] / (1 - f), rtol=1e-3)  # away from the peak: the shape kept
+    d, scale = mp.phase_dict("mie", peak_truncation_deg=10.0, table_size=2049)
+    assert d["type"] == "tabphase" and scale == pytest.approx(1 - f, rel=1e-6)
+    from synth.render import medium_optics
+
+    o = medium_optics(load_scene(_scene(peak_truncation_deg=10.0)))
+    omega = np.asarray(mp.rgb_albedo())
+    # scattering scaled by (1 - f), absorption kept
+    assert o["scale"] * o["albedo"][1] == pytest.approx((1 - f) * omega[1], rel=1e-6)
+    assert o["scale"] * (1 - o["albedo"][1]) == pytest.approx(1 - omega[1], rel=1e-3)
