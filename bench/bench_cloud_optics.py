@@ -93,24 +93,27 @@ def part_convergence(args) -> dict:
     depths = [int(d) for d in args.depths.split(",")]
     out = {}
     base_z = 1200.0 - 20.0
-    for optics in ("bulk", "microphysical"):
+    variants = {"bulk": ("bulk", None), "microphysical": ("microphysical", None),
+                "microphysical_truncated": ("microphysical", json.loads(args.micro))}
+    for name in args.variants.split(","):
+        optics, micro = variants[name]
         rows = []
         for md in depths:
             with tempfile.TemporaryDirectory() as td:
                 rd = pathlib.Path(td) / "r"
-                cpu = _render(one_cloud_scene(optics, md, args.size, args.spp), rd)
+                cpu = _render(one_cloud_scene(optics, md, args.size, args.spp, micro), rd)
                 rad, t = _load(rd)
             b, s = base_side_masks(t, base_z)
             lum = rad @ LUMA
             rows.append({"max_depth": md, "cpu_s": round(cpu, 2), "base": float(lum[b].mean()),
                          "side": float(lum[s].mean()), "base_px": int(b.sum()), "side_px": int(s.sum())})
-            print(f"{optics:14s} max_depth {md:4d}: base {rows[-1]['base']:.4f} side {rows[-1]['side']:.4f} "
+            print(f"{name:24s} max_depth {md:4d}: base {rows[-1]['base']:.4f} side {rows[-1]['side']:.4f} "
                   f"({rows[-1]['base_px']}/{rows[-1]['side_px']} px) cpu {cpu:.1f} s", flush=True)
         ref = rows[-1]
         for r in rows:
             r["base_rel"] = r["base"] / ref["base"]
             r["side_rel"] = r["side"] / ref["side"]
-        out[optics] = rows
+        out[name] = rows
     return out
 
 
@@ -210,12 +213,15 @@ def _cloud_mask(rad, cloud, region):
     return (rb > thr) & region
 
 
-def _edge_distance(mask, cloud, region):
+def _edge_distance(mask, cloud, region, band_px: int = 6):
+    """Mean distance [px] from the outline of ``mask`` to the outline of ``cloud``, within ``band_px`` of
+    the cloud (away from it the sky's own whitish parts, near the sun and the horizon, are not edges of it)."""
     from scipy import ndimage  # noqa: PLC0415
 
     edge = cloud ^ ndimage.binary_erosion(cloud)
     dist = ndimage.distance_transform_edt(~edge)
-    b = (mask ^ ndimage.binary_erosion(mask)) & ndimage.binary_erosion(region)
+    near = ndimage.binary_dilation(cloud, iterations=band_px) & ndimage.binary_erosion(region)
+    b = (mask ^ ndimage.binary_erosion(mask)) & near
     return float(dist[b].mean())
 
 
@@ -236,6 +242,9 @@ def part_denoise(args) -> dict:
     print(f"reference 2 x {args.ref_spp} spp: cpu {2 * t_ref:.1f} s; its own rel rms noise {np.sqrt(var_ref / norm):.4f}",
           flush=True)
     m_ref = _cloud_mask(ref, cloud, region)
+    from scipy import ndimage  # noqa: PLC0415
+
+    near_cloud = ndimage.binary_dilation(cloud, iterations=6)
     rows = []
     for spp in [int(x) for x in args.denoise_spp.split(",")]:
         raw, t = _render_direct(b, "sensor_A", spp, seed=spp)
@@ -247,8 +256,10 @@ def part_denoise(args) -> dict:
             m = _cloud_mask(img, cloud, region)
             rows.append({"kind": kind, "spp": spp, "cpu_s": cost, "rel_rms_error": err,
                          "edge_px": _edge_distance(m, cloud, region),
+                         "edge_vs_reference_px": _edge_distance(m & near_cloud, m_ref & near_cloud, region),
                          "area_vs_reference": float(m.sum() / max(m_ref.sum(), 1))})
             print(f"{kind:9s} {spp:5d} spp: rel rms {err:.4f} edge {rows[-1]['edge_px']:.3f} px "
+                  f"(vs reference's {rows[-1]['edge_vs_reference_px']:.3f} px) "
                   f"area/ref {rows[-1]['area_vs_reference']:.3f} cpu {cost:.2f} s", flush=True)
     # equal-error speed-up: raw error follows e = a spp^-1/2 (fit on the raw rows); the raw spp
     # that reaches a denoised row's error, times the raw cost per sample, over the denoised cost
@@ -322,8 +333,9 @@ def plot(res: dict, out_dir: pathlib.Path) -> list[pathlib.Path]:
     paths = []
     if "convergence" in res:
         fig, ax = plt.subplots(figsize=(6, 4))
-        for optics, style in (("bulk", "--"), ("microphysical", "-")):
-            rows = res["convergence"][optics]
+        styles = {"bulk": "--", "microphysical": "-", "microphysical_truncated": ":"}
+        for optics, rows in res["convergence"].items():
+            style = styles.get(optics, "-")
             d = [r["max_depth"] for r in rows]
             ax.semilogx(d, [r["base_rel"] for r in rows], "o" + style, label=f"{optics}: base")
             ax.semilogx(d, [r["side_rel"] for r in rows], "s" + style, label=f"{optics}: sunlit side")
@@ -361,6 +373,7 @@ def main(argv=None) -> int:
     ap.add_argument("--size", type=int, default=96)
     ap.add_argument("--spp", type=int, default=16)
     ap.add_argument("--depths", default="8,16,32,64,128,256,512")
+    ap.add_argument("--variants", default="bulk,microphysical,microphysical_truncated")
     ap.add_argument("--cost-sizes", default="256,512")
     ap.add_argument("--cost-spp", type=int, default=16)
     ap.add_argument("--micro-depth", type=int, default=64)
@@ -379,7 +392,11 @@ def main(argv=None) -> int:
     if args.from_json:
         res = {}
         for f in args.from_json:
-            res.update(json.loads(f.read_text()))
+            for k, v in json.loads(f.read_text()).items():
+                if k == "convergence" and k in res:
+                    res[k].update(v)
+                else:
+                    res[k] = v
         for p in plot(res, args.plot or pathlib.Path(".")):
             print(p)
         return 0

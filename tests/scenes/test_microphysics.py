@@ -175,8 +175,9 @@ def test_tiny_microphysical_render_keeps_the_truth(tmp_path):
     from allsky_core.io import read_exr
     from synth.render import render_scene
 
-    d = _scene()
+    d = _scene(table_size=4097)  # a shorter table: quicker to load, the same optics to 1e-3 in g
     d["render"]["max_depth"] = 32
+    d.setdefault("sky", {})["sun_scale"] = 0.0  # no many-sample sun window: the sky lights the clouds
     a = render_scene(d, tmp_path / "m", size=32, spp=2, stations="A", progress=False)
     d2 = copy.deepcopy(d)
     del d2["render"]["cloud_optics"]
