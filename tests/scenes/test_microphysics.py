@@ -207,3 +207,10 @@ def test_peak_truncation_keeps_the_side_and_back_and_reports_the_cut():
     # scattering scaled by (1 - f), absorption kept
     assert o["scale"] * o["albedo"][1] == pytest.approx((1 - f) * omega[1], rel=1e-6)
     assert o["scale"] * (1 - o["albedo"][1]) == pytest.approx(1 - omega[1], rel=1e-3)
+
+
+def test_builtin_microphysical_scene():
+    s = load_scene("microphysical")
+    assert s.render.optics == "microphysical" and s.render.denoise
+    assert s.render.microphysics_spec.peak_truncation_deg == 10.0
+    assert s.render.max_depth >= 64  # bench_cloud_optics: the full orders need 64
