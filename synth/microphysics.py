@@ -175,7 +175,6 @@ def make_mie_table(n_mu: int = 32769, reff_um: float = MIE_REFF_UM, veff: float 
     cum_from_front = np.concatenate([[0.0], np.cumsum(0.5 * (dens[1:] + dens[:-1]) * np.diff(theta))])
     total = cum_from_front[-1]
     mu_grid = np.linspace(-1.0, 1.0, int(n_mu))
-    h = mu_grid[1] - mu_grid[0]
     edges = np.clip(np.concatenate([[-1.0], 0.5 * (mu_grid[1:] + mu_grid[:-1]), [1.0]]), -1, 1)
     # energy beyond cosine c (towards the front) is cum_from_front at θ = arccos(c)
     e = np.interp(np.arccos(edges), theta, cum_from_front)
@@ -187,7 +186,6 @@ def make_mie_table(n_mu: int = 32769, reff_um: float = MIE_REFF_UM, veff: float 
            "g_table": float(2 * math.pi * np.trapezoid(phase * mu_grid, mu_grid)),
            "albedo": np.asarray(albedo), "qext": np.asarray(qext),
            "reff_um": float(reff_um), "veff": float(veff), "energy_check": float(total)}
-    del h
     if path is not None:
         path.parent.mkdir(parents=True, exist_ok=True)
         np.savez_compressed(path, **out)
