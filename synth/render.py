@@ -172,31 +172,111 @@ def cloud_displacement_m(scene: Scene, utc: _dt.datetime) -> np.ndarray:
 
 
 def calibration_markers(scene: Scene) -> tuple[np.ndarray, str] | None:
-    """Marker centres (N, 3) in ENU [m] and the station the grid hangs over, or None."""
+    """Marker centres (N, 3) in ENU [m], where they are drawn, and the station they face, or None.
+
+    A grid's disks hang ``marker_standoff_m`` below its plate: their centres are at
+    ``height_m - marker_standoff_m`` above the station (what :func:`build_mitsuba_scene` draws
+    and ``truth.json`` lists); ``points_enu_m`` are taken as given.
+    """
     g = scene.calibration_grid
     if g is None:
         return None
     name = g.station or scene.stations[0].name
+    if g.points_enu_m is not None:
+        return np.asarray(g.points_enu_m, dtype=float).reshape(-1, 3), name
     p = scene.station_enu_m(scene.station(name))
     k = (np.arange(g.count) - (g.count - 1) / 2.0) * g.spacing_m
     # Row-major: id = row * count + col + 1, rows running north to south, columns west to east.
     yy, xx = np.meshgrid(k[::-1], k, indexing="ij")
-    pts = np.stack([p[0] + xx, p[1] + yy, np.full_like(xx, p[2] + g.height_m)], axis=-1).reshape(-1, 3)
+    z = p[2] + g.height_m - g.marker_standoff_m
+    pts = np.stack([p[0] + xx, p[1] + yy, np.full_like(xx, z)], axis=-1).reshape(-1, 3)
     return pts, name
 
 
-def _disk_fan(centres: np.ndarray, radius: float, z_offset: float, n_seg: int = 16):
-    """Triangle fans of downward-facing disks: vertices (N*(n+1), 3), faces (N*n, 3)."""
+def _disk_fan(centres: np.ndarray, radius: float, normals=None, n_seg: int = 16):
+    """Triangle fans of one-sided disks centred exactly on ``centres`` (N, 3) [m].
+
+    ``normals`` (N, 3) or (3,): the side that emits (default straight down, towards a camera
+    under a grid). Returns vertices (N*(n+1), 3), faces (N*n, 3) and n (triangles per disk).
+    """
+    centres = np.asarray(centres, dtype=float).reshape(-1, 3)
+    nrm = np.broadcast_to(np.asarray([0.0, 0.0, -1.0] if normals is None else normals, float), centres.shape)
+    nrm = nrm / np.linalg.norm(nrm, axis=1, keepdims=True)
+    # an orthonormal pair (u, v) across each disk with u x v = n
+    ref = np.where(np.abs(nrm[:, 2:3]) < 0.9, np.array([0.0, 0.0, 1.0]), np.array([1.0, 0.0, 0.0]))
+    u = np.cross(ref, nrm)
+    u /= np.linalg.norm(u, axis=1, keepdims=True)
+    v = np.cross(nrm, u)
     a = 2 * np.pi * np.arange(n_seg) / n_seg
-    ring = np.stack([radius * np.cos(a), radius * np.sin(a), np.zeros(n_seg)], axis=-1)
-    local = np.concatenate([np.zeros((1, 3)), ring])  # (n+1, 3)
-    verts = (centres[:, None, :] + local[None] + np.array([0, 0, z_offset])).reshape(-1, 3)
+    ring = radius * (np.cos(a)[None, :, None] * u[:, None, :] + np.sin(a)[None, :, None] * v[:, None, :])
+    verts = np.concatenate([centres[:, None, :], centres[:, None, :] + ring], axis=1).reshape(-1, 3)
     i = np.arange(n_seg)
-    # Clockwise seen from above = normal pointing down (towards the camera).
-    tri = np.stack([np.zeros(n_seg, int), (i + 1) % n_seg + 1, i + 1], axis=-1)
+    # counter-clockwise seen from the n side: the face normal is n
+    tri = np.stack([np.zeros(n_seg, int), i + 1, (i + 1) % n_seg + 1], axis=-1)
     base = (np.arange(len(centres)) * (n_seg + 1))[:, None, None]
     faces = (tri[None] + base).reshape(-1, 3)
     return verts, faces, n_seg
+
+
+# -- obstacles around the stations ------------------------------------------------------------
+
+
+def _box_mesh(centre_en, bottom, top, width, depth, heading_deg):
+    """A closed box (8 vertices, 12 outward triangles) standing on ``bottom`` [m]."""
+    h = math.radians(heading_deg)
+    along = np.array([math.sin(h), math.cos(h)])  # the width runs along the heading
+    across = np.array([math.cos(h), -math.sin(h)])
+    c = np.asarray(centre_en, float)
+    corners = [c + sa * width / 2 * along + sb * depth / 2 * across for sa, sb in ((-1, -1), (1, -1), (1, 1), (-1, 1))]
+    v = np.array([[x, y, z] for z in (bottom, top) for x, y in corners], float)
+    f = np.array([[0, 2, 1], [0, 3, 2], [4, 5, 6], [4, 6, 7], [0, 1, 5], [0, 5, 4], [1, 2, 6], [1, 6, 5],
+                  [2, 3, 7], [2, 7, 6], [3, 0, 4], [3, 4, 7]])
+    # orient every face outwards (the corner order flips with the heading's handedness)
+    centre = v.mean(axis=0)
+    n = np.cross(v[f[:, 1]] - v[f[:, 0]], v[f[:, 2]] - v[f[:, 0]])
+    out = np.einsum("ij,ij->i", n, v[f].mean(axis=1) - centre) < 0
+    f[out] = f[out][:, ::-1]
+    return v, f
+
+
+def _ellipsoid_mesh(centre, radii, n_lat=8, n_lon=12):
+    """A closed UV ellipsoid with outward triangles."""
+    th = np.linspace(0, np.pi, n_lat + 1)[1:-1]
+    ph = 2 * np.pi * np.arange(n_lon) / n_lon
+    ring = np.stack([np.sin(th)[:, None] * np.cos(ph), np.sin(th)[:, None] * np.sin(ph),
+                     np.repeat(np.cos(th)[:, None], n_lon, axis=1)], axis=-1).reshape(-1, 3)
+    v = np.concatenate([[[0, 0, 1]], ring, [[0, 0, -1]]]) * np.asarray(radii) + np.asarray(centre)
+    faces = []
+    last = len(v) - 1
+    for j in range(n_lon):
+        faces.append([0, 1 + j, 1 + (j + 1) % n_lon])
+        b = 1 + (n_lat - 2) * n_lon
+        faces.append([last, b + (j + 1) % n_lon, b + j])
+    for i in range(n_lat - 2):
+        for j in range(n_lon):
+            a, b = 1 + i * n_lon + j, 1 + i * n_lon + (j + 1) % n_lon
+            faces += [[a, a + n_lon, b], [b, a + n_lon, b + n_lon]]
+    return v, np.array(faces)
+
+
+def obstacle_meshes(scene: Scene) -> list[tuple[np.ndarray, np.ndarray, float]]:
+    """(vertices, faces, albedo) of every ``[[obstacles]]`` entry, in the site's ENU frame [m]."""
+    out = []
+    for o in scene.obstacles:
+        ref = scene.station_enu_m(scene.station(o.station)) if o.station is not None else np.zeros(3)
+        c = np.asarray(o.centre_enu_m, float) + ref[:2]
+        z0, z1 = o.bottom_up_m + ref[2], o.top_up_m + ref[2]
+        if o.type == "box":
+            v, f = _box_mesh(c, z0, z1, o.width_m, o.depth_m or o.width_m, o.heading_deg)
+        elif o.type == "mast":
+            v, f = _box_mesh(c, z0, z1, o.width_m, o.width_m, o.heading_deg)
+        else:  # tree: trunk and crown
+            zc = z0 + 0.5 * (z1 - z0)
+            vt, ft = _box_mesh(c, z0, zc + 0.1 * (z1 - z0), o.width_m / 8, o.width_m / 8, o.heading_deg)
+            vc, fc = _ellipsoid_mesh([c[0], c[1], 0.5 * (zc + z1)], [o.width_m / 2, o.width_m / 2, 0.5 * (z1 - zc)])
+            v, f = np.concatenate([vt, vc]), np.concatenate([ft, fc + len(vt)])
+        out.append((v, f, float(o.albedo)))
+    return out
 
 
 # -- Mitsuba scene ------------------------------------------------------------------------------
@@ -327,6 +407,7 @@ class _Built:
     shape_codes: dict  # registry id -> cloud_id code
     marker_shape_id: int | None
     marker_tris: int
+    obstacle_ids: frozenset = frozenset()
 
 
 def build_mitsuba_scene(
@@ -400,25 +481,34 @@ def build_mitsuba_scene(
     marker_tris = 0
     markers = calibration_markers(scene)
     if markers is not None:
-        pts, _ = markers
+        pts, facing = markers
         gspec = scene.calibration_grid
-        ext = (gspec.count - 1) * gspec.spacing_m / 2.0 + gspec.plate_margin_m + gspec.marker_radius_m
-        centre = pts.mean(axis=0)
-        # Dark plate facing down (rectangle normal +z flipped), markers 1 mm below it.
-        d["plate"] = {
-            "type": "rectangle",
-            "to_world": mi.ScalarTransform4f()
-            .translate(centre.tolist())
-            .rotate([1, 0, 0], 180.0)
-            .scale([ext, ext, 1.0]),
-            "bsdf": {"type": "diffuse", "reflectance": {"type": "rgb", "value": [gspec.plate_albedo] * 3}},
-        }
-        codes_by_name["plate"] = _truth.GROUND
-        v, f, marker_tris = _disk_fan(pts, gspec.marker_radius_m, -0.001)
+        if gspec.points_enu_m is None:
+            ext = (gspec.count - 1) * gspec.spacing_m / 2.0 + gspec.plate_margin_m + gspec.marker_radius_m
+            plate_centre = pts.mean(axis=0) + np.array([0.0, 0.0, gspec.marker_standoff_m])
+            # Dark plate facing down (rectangle normal +z flipped) at height_m; the disks hang below it.
+            d["plate"] = {
+                "type": "rectangle",
+                "to_world": mi.ScalarTransform4f()
+                .translate(plate_centre.tolist())
+                .rotate([1, 0, 0], 180.0)
+                .scale([ext, ext, 1.0]),
+                "bsdf": {"type": "diffuse", "reflectance": {"type": "rgb", "value": [gspec.plate_albedo] * 3}},
+            }
+            codes_by_name["plate"] = _truth.GROUND
+            normals = None
+        else:
+            normals = scene.station_enu_m(scene.station(facing))[None, :] - pts
+            normals[np.linalg.norm(normals, axis=1) == 0] = [0.0, 0.0, -1.0]
+        v, f, marker_tris = _disk_fan(pts, gspec.marker_radius_m, normals)
         em = mi.load_dict({"type": "area", "radiance": {"type": "rgb", "value": [gspec.radiance] * 3}})
         blackb = mi.load_dict({"type": "diffuse", "reflectance": {"type": "rgb", "value": [0.0] * 3}})
         d["markers"] = _mi_mesh(mi, dr, "markers", v, f, bsdf=blackb, emitter=em)
         codes_by_name["markers"] = _truth.GROUND
+    for j, (v, f, alb) in enumerate(obstacle_meshes(scene)):
+        grey = mi.load_dict({"type": "diffuse", "reflectance": {"type": "rgb", "value": [alb] * 3}})
+        d[f"obstacle_{j}"] = _mi_mesh(mi, dr, f"obstacle_{j}", v, f, bsdf=grey)
+        codes_by_name[f"obstacle_{j}"] = _truth.GROUND
     d.update(sensors)
     try:
         ms = mi.load_dict(d)
@@ -426,12 +516,15 @@ def build_mitsuba_scene(
         raise RenderError(f"scene {scene.name!r}: Mitsuba could not build the scene: {exc}") from exc
     shape_codes = {}
     marker_id = None
+    obstacle_ids = set()
     for s in ms.shapes():
         sid = int(dr.reinterpret_array(mi.UInt32, mi.ShapePtr(s))[0])
         shape_codes[sid] = codes_by_name.get(s.id(), _truth.GROUND)
         if s.id() == "markers":
             marker_id = sid
-    return _Built(ms, shape_codes, marker_id, marker_tris)
+        if s.id().startswith("obstacle_"):
+            obstacle_ids.add(sid)
+    return _Built(ms, shape_codes, marker_id, marker_tris, frozenset(obstacle_ids))
 
 
 # -- truth by ray casting ------------------------------------------------------------------------
@@ -469,6 +562,9 @@ def cast_truth(built: _Built, camera: Camera, position_enu_m) -> dict:
     pos = pos.reshape(H, W, 3)
     pos[~(hit.reshape(H, W) & valid)] = np.nan
     out = {"cloud_id": codes, "position_enu_m": pos.astype(np.float32)}
+    if built.obstacle_ids:
+        obst = np.isin(sid, list(built.obstacle_ids)) & hit
+        out["obstacle"] = obst.reshape(H, W) & valid
     if built.marker_shape_id is not None:
         mk = np.where((sid == built.marker_shape_id) & hit, prim // max(built.marker_tris, 1) + 1, 0)
         mk = mk.reshape(H, W)
@@ -536,15 +632,165 @@ def cast_code(built: _Built, origin_enu_m, direction_enu) -> int:
     return int(built.shape_codes.get(sid, _truth.GROUND))
 
 
+# -- haze ---------------------------------------------------------------------------------------
+
+#: Wavelengths of the R, G and B channels for the haze's Angstrom law [nm].
+HAZE_WAVELENGTHS_NM = (610.0, 550.0, 465.0)
+
+
+def sun_irradiance_rgb(scene: Scene, utc) -> np.ndarray:
+    """Irradiance of the direct sun of the scene's ``sunsky`` on a plane facing it, RGB [radiance unit x sr]."""
+    from synth.backend import init_mitsuba  # noqa: PLC0415
+
+    mi = init_mitsuba()
+    import drjit as dr  # noqa: PLC0415
+
+    sky = scene.sky
+    s = [float(x) for x in scene.sun_direction_enu(utc)]
+    em = mi.load_dict({"type": "sunsky", "sun_direction": s, "turbidity": float(sky.turbidity),
+                       "albedo": float(sky.albedo), "sun_scale": float(sky.sun_scale), "sky_scale": 0.0,
+                       "sun_aperture": float(sky.sun_aperture_deg)})
+    si = dr.zeros(mi.SurfaceInteraction3f)
+    si.wi = mi.Vector3f(-s[0], -s[1], -s[2])
+    radiance = np.array(em.eval(si), dtype=float).reshape(-1)[:3]
+    half = math.radians(sky.sun_aperture_deg) / 2.0
+    return radiance * 2.0 * math.pi * (1.0 - math.cos(half))
+
+
+def apply_haze(radiance: np.ndarray, scene: Scene, camera: Camera, position_enu_m, hit_enu_m: np.ndarray,
+               sun_direction_enu, sun_irradiance) -> np.ndarray:
+    """Radiance seen through the scene's haze layer (``sky.haze_*``), (H, W, 3).
+
+    A layer of aerosol whose extinction falls off as ``exp(-z / H)`` above the ground, of vertical
+    optical depth ``tau(lambda) = tau_550 (lambda / 550 nm)^-alpha``. Along each pixel's ray to
+    what it hits (``hit_enu_m``, NaN for the sky) the slant optical depth is
+    ``beta_0 d (1 - exp(-dz / H)) / (dz / H)`` (``d`` the distance, ``dz`` the rise, ``beta_0 =
+    tau / H``), ``tau / cos(zenith)`` to the sky. What lies behind is dimmed by ``T = exp(-tau_s)``
+    and the layer adds the sunlight it scatters, ``omega E_sun P(Theta) (1 - T)`` (``Theta`` the
+    angle from the sun; ``P = ((1 - f) P_HG + f) / (4 pi)``, ``f = haze_diffuse_fraction`` standing
+    in for the light scattered more than once, which is nearly isotropic). Approximations, stated:
+    no true multiple scattering (``f`` is a tuned share, not a solution of the transfer), the
+    sunlight inside the layer taken as the direct sun at the camera (no shadows of clouds in the
+    haze, no extra dimming of the sun within the layer), a plane-parallel layer. A post-hoc term on
+    the rendered radiance, not a medium in the path tracer: exact where it is cheap (geometry of
+    the path, phase function), approximate in the light it adds.
+    """
+    sky = scene.sky
+    if sky.haze_optical_depth <= 0.0:
+        return radiance
+    d, valid = camera.unproject(camera.lens.pixel_grid())
+    lam = np.asarray(HAZE_WAVELENGTHS_NM)
+    tau = sky.haze_optical_depth * (lam / 550.0) ** (-sky.haze_angstrom)  # (3,)
+    H = sky.haze_scale_height_m
+    mu = np.clip(d[..., 2], 0.02, 1.0)
+    vec = np.asarray(hit_enu_m, dtype=float) - np.asarray(position_enu_m, dtype=float)
+    hit = np.all(np.isfinite(vec), axis=-1)
+    dist = np.linalg.norm(np.nan_to_num(vec), axis=-1)
+    x = np.nan_to_num(vec[..., 2]) / H
+    with np.errstate(divide="ignore", invalid="ignore"):
+        g = np.where(np.abs(x) < 1e-6, 1.0, -np.expm1(-x) / x)
+    path = np.where(hit, dist / H * g, 1.0 / mu)  # slant optical depth per unit vertical tau [-]
+    T = np.exp(-path[..., None] * tau)
+    cos_t = np.clip(d @ np.asarray(sun_direction_enu, float), -1.0, 1.0)
+    gg = sky.haze_g
+    fd = sky.haze_diffuse_fraction
+    phase = ((1 - fd) * (1 - gg * gg) / (1 + gg * gg - 2 * gg * cos_t) ** 1.5 + fd) / (4.0 * math.pi)  # [1/sr]
+    add = sky.haze_albedo * np.asarray(sun_irradiance, float) * phase[..., None] * (1.0 - T)
+    out = radiance * T + add
+    return np.where(valid[..., None], out, radiance).astype(radiance.dtype)
+
+
 # -- the camera response -----------------------------------------------------------------------
 
 
-def apply_camera_response(radiance, settings, seed: int, camera: Camera):
+def apply_camera_response(radiance, settings, seed: int, camera: Camera, exposure_offset_ev: float = 0.0):
     """8-bit image and info through :func:`synth.response.apply_response`."""
     from synth.response import apply_response  # noqa: PLC0415
 
     _, valid = _truth.pixel_rays(camera)
-    return apply_response(radiance, settings, seed, valid_mask=valid, lens=camera.lens)
+    return apply_response(radiance, settings, seed, valid_mask=valid, lens=camera.lens,
+                          exposure_offset_ev=exposure_offset_ev)
+
+
+def bracket_members(settings) -> list[tuple[str, float]]:
+    """(label, exposure offset [stops]) of a station's bracket, darkest first; [] without one.
+
+    Labels are ``low``/``med``/``high`` for three members (as ``allsky ingest`` names them),
+    else ``ev-2.0``, ``ev+0.0``, ...
+    """
+    evs = sorted(float(e) for e in settings.bracket_ev)
+    if not evs:
+        return []
+    if len(evs) == 3:
+        return list(zip(("low", "med", "high"), evs))
+    return [(f"ev{e:+.1f}", e) for e in evs]
+
+
+#: Shutter speeds a camera writes to EXIF, in third stops [s] (1/8000 s to 30 s).
+_NOMINAL_SHUTTER_S = tuple(
+    [1 / d for d in (8000, 6400, 5000, 4000, 3200, 2500, 2000, 1600, 1250, 1000, 800, 640, 500, 400, 320, 250,
+                     200, 160, 125, 100, 80, 60, 50, 40, 30, 25, 20, 15, 13, 10, 8, 6, 5, 4)]
+    + [0.3, 0.4, 0.5, 0.6, 0.8, 1.0, 1.3, 1.6, 2.0, 2.5, 3.2, 4.0, 5.0, 6.0, 8.0, 10.0, 13.0, 15.0, 20.0, 25.0,
+       30.0])
+
+
+def nominal_shutter_s(t: float) -> float:
+    """The third-stop shutter speed a camera's EXIF names for an exposure of ``t`` s (1/1280 s
+    reads 1/1250 s, as on the real wahrsis4 bracket); beyond the table, ``t`` itself."""
+    if not (_NOMINAL_SHUTTER_S[0] / 1.2 <= t <= _NOMINAL_SHUTTER_S[-1] * 1.2):
+        return float(t)
+    return float(min(_NOMINAL_SHUTTER_S, key=lambda n: abs(math.log(n / t))))
+
+
+def camera_local_time(settings, utc: _dt.datetime) -> _dt.datetime:
+    """What the camera's clock reads at ``utc`` (naive local time, ``clock_utc_offset_h``)."""
+    return (utc + _dt.timedelta(hours=float(settings.clock_utc_offset_h))).replace(tzinfo=None)
+
+
+def encode_jpeg_exif(image: np.ndarray, quality: int, *, local_time: _dt.datetime | None = None,
+                     exposure_time_s: float | None = None, settings=None) -> bytes:
+    """JPEG bytes of an 8-bit RGB image with EXIF: ``DateTimeOriginal`` (+ ``SubSecTimeOriginal``),
+    ``ExposureTime``, ``FNumber``, ``ISOSpeedRatings``, ``Make`` and ``Model`` (what is known)."""
+    import io  # noqa: PLC0415
+    from fractions import Fraction  # noqa: PLC0415
+
+    from PIL import Image, TiffImagePlugin  # noqa: PLC0415
+
+    ex = Image.Exif()
+    if settings is not None and settings.camera_make:
+        ex[0x010F] = settings.camera_make
+    if settings is not None and settings.camera_model:
+        ex[0x0110] = settings.camera_model
+    sub = ex.get_ifd(0x8769)
+    if local_time is not None:
+        stamp = local_time.strftime("%Y:%m:%d %H:%M:%S")
+        ex[0x0132] = stamp
+        sub[0x9003] = stamp
+        sub[0x9291] = f"{local_time.microsecond // 10000:02d}"
+    if exposure_time_s is not None:
+        fr = Fraction(exposure_time_s).limit_denominator(100000)
+        sub[0x829A] = TiffImagePlugin.IFDRational(fr.numerator, fr.denominator)
+    if settings is not None and settings.f_number is not None:
+        fr = Fraction(settings.f_number).limit_denominator(100)
+        sub[0x829D] = TiffImagePlugin.IFDRational(fr.numerator, fr.denominator)
+    if settings is not None and settings.iso is not None:
+        sub[0x8827] = int(settings.iso)
+    buf = io.BytesIO()
+    Image.fromarray(np.ascontiguousarray(image, np.uint8), "RGB").save(
+        buf, format="JPEG", quality=int(quality), exif=ex.tobytes())
+    return buf.getvalue()
+
+
+def _write_frame_image(path, image, settings, utc, exposure_offset_ev, info):
+    """The frame's 8-bit image, as PNG, or as JPEG with the camera's EXIF."""
+    from allsky_core.io import atomic_write_bytes, atomic_write_image  # noqa: PLC0415
+
+    if settings.format != "jpeg":
+        return atomic_write_image(path, image, format="png")
+    return atomic_write_bytes(path, encode_jpeg_exif(
+        image, settings.jpeg_quality, local_time=camera_local_time(settings, utc),
+        exposure_time_s=None if info.get("exposure_time_s") is None else nominal_shutter_s(info["exposure_time_s"]),
+        settings=settings))
 
 
 # -- the render directory -----------------------------------------------------------------------
@@ -564,6 +810,7 @@ def render_scene(
     stations=None,
     progress: bool = True,
     force: bool = False,
+    scale: float | None = None,
 ) -> pathlib.Path:
     """Render a scene into a render directory (``docs/formats.md``), atomically.
 
@@ -583,6 +830,9 @@ def render_scene(
         Names of the stations to render (comma-separated string allowed); all by default.
     progress : bool
         Show a progress bar over stations x frames.
+    scale : float, optional
+        Scale every station's image by this factor, keeping its aspect ratio
+        (:func:`synth.scene.scale_cameras`); not together with ``size``.
     force : bool
         Replace ``out_dir`` even when it is not a complete previous render (by default only an absent
         or empty folder, or a finished render, with its ``.allsky-output.json`` marker, is replaced).
@@ -613,6 +863,12 @@ def render_scene(
     if not isinstance(scene, Scene):
         scene = load_scene(scene)
     scene = load_scene(scene, size=size, spp=spp, seed=seed)
+    if scale is not None:
+        if scene.render.size is not None:
+            raise SceneError("give either a square size or a scale (aspect ratio kept), not both")
+        from synth.scene import scale_cameras  # noqa: PLC0415
+
+        scene = scale_cameras(scene, scale)
     if isinstance(stations, str):
         stations = [s.strip() for s in stations.split(",") if s.strip()]
     if stations is not None:
@@ -703,19 +959,37 @@ def render_scene(
                         except Exception as exc:  # Mitsuba raises bare exceptions
                             raise RenderError(f"scene {scene.name!r}, station {s.name!r}, frame {fi}: {exc}") from exc
                         radiance[y0 : y0 + h, x0 : x0 + w] = np.array(patch, dtype=np.float32)[..., :3]
-                    image, info = apply_camera_response(radiance, s.sensor, fseed, cam)
+                    t = cast_truth(built, cam, pos[s.name])
+                    if scene.sky.haze_optical_depth > 0.0:
+                        radiance = apply_haze(radiance, scene, cam, pos[s.name], t["position_enu_m"], sun_dir,
+                                              sun_irradiance_rgb(scene, utc))
+                    members = bracket_members(s.sensor)
+                    base_ev = min((e for _, e in members), key=abs) if members else 0.0
+                    image, info = apply_camera_response(radiance, s.sensor, fseed, cam, base_ev)
                     _check_exposure(image, cam, f"scene {scene.name!r}, station {s.name!r}, frame {fi}")
                     ext = "jpg" if s.sensor.format == "jpeg" else "png"
                     sdir = tmp / s.name
-                    atomic_write_image(sdir / f"frame_{fi:03d}.{ext}", image, format=s.sensor.format,
-                                       jpeg_quality=s.sensor.jpeg_quality)
+                    _write_frame_image(sdir / f"frame_{fi:03d}.{ext}", image, s.sensor, utc, base_ev, info)
+                    bracket = []
+                    for k, (label, ev) in enumerate(members):
+                        # each member its own exposure of the same radiance, with its own noise
+                        bimg, binfo = (image, info) if ev == base_ev else apply_camera_response(
+                            radiance, s.sensor, fseed + 7919 * (k + 1), cam, ev)
+                        stamp = camera_local_time(s.sensor, utc).strftime("%Y-%m-%d-%H-%M-%S")
+                        name = f"{stamp}-{s.name}-{label}.{ext}"
+                        _write_frame_image(sdir / name, bimg, s.sensor, utc, ev, binfo)
+                        bracket.append({"image": name, "label": label,
+                                        "exposure_s": nominal_shutter_s(binfo["exposure_time_s"]),
+                                        "utc": format_utc(utc)})
                     atomic_write_exr(sdir / f"frame_{fi:03d}.exr", radiance)
-                    t = cast_truth(built, cam, pos[s.name])
                     t["altitude_m"] = (t["position_enu_m"][..., 2] + scene.site.altitude_m).astype(np.float32)
                     atomic_write_npz(sdir / "truth" / f"frame_{fi:03d}.npz", **t)
                     t["sun_occluded_by"] = None if sun_code == _truth.SKY else int(sun_code)
                     frames_obs[s.name].append(
-                        {"utc": format_utc(utc), "image": f"frame_{fi:03d}.{ext}", "radiance": f"frame_{fi:03d}.exr"}
+                        {"utc": format_utc(utc), "image": f"frame_{fi:03d}.{ext}", "radiance": f"frame_{fi:03d}.exr",
+                         **({"exposure_s": nominal_shutter_s(info["exposure_time_s"])}
+                            if "exposure_time_s" in info else {}),
+                         **({"brackets": bracket} if bracket else {})}
                     )
                     frames_truth[s.name].append(
                         _frame_truth(scene, fi, utc, cam, pos[s.name], t, clouds, geoms, disp,
@@ -832,6 +1106,8 @@ def _frame_truth(scene, fi, utc, cam, pos, t, clouds, geoms, disp, sun, sun_dir,
         "response": info,
         "clouds": [],
     }
+    if "obstacle" in t:
+        rec["obstacle_pixels"] = int(np.count_nonzero(t["obstacle"]))
     for c, g in zip(clouds, geoms):
         x, y, z = (np.asarray(g.centre_enu_m) + disp).tolist()
         lat, lon, _ = scene.enu_to_geodetic([x, y, z])

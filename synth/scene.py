@@ -35,10 +35,13 @@ Schema (TOML tables; every key optional unless marked *required*)
     cloud_reflectance, cloud_extinction_per_m, cloud_albedo, cloud_g, similarity_g,
     volume_resolution, cloud_texture (surface clouds), cloud_optics ("bulk" | "microphysical"),
     ``[render.microphysics]`` :class:`MicrophysicsSpec` (droplet_number_per_cm3, adiabatic_fraction,
-    lwc_lapse_g_m3_per_km, dispersion_k, turbulence, phase "mie" | "double_hg", similarity_g, table_size),
-    denoise (OIDN on the radiance, synth.denoise)
-``[calibration_grid]`` station, height_m, spacing_m, count, marker_radius_m, radiance,
-    plate_albedo, plate_margin_m (thesis section 3.1.2.2)
+    lwc_lapse_g_m3_per_km, dispersion_k, turbulence, phase "mie" | "double_hg", similarity_g,
+    peak_truncation_deg, table_size), denoise (OIDN on the radiance, synth.denoise)
+``[[obstacles]]`` type (box | mast | tree), station, centre_enu_m*, bottom_up_m, top_up_m*, width_m*,
+    depth_m, heading_deg, albedo (buildings, masts and trees around a station; :class:`Obstacle`)
+``[calibration_grid]`` station, height_m, spacing_m, count, marker_radius_m, marker_standoff_m,
+    radiance, plate_albedo, plate_margin_m (thesis section 3.1.2.2), or points_enu_m = [[e, n, u], ...]
+    (markers anywhere, facing the station)
 """
 
 from __future__ import annotations
@@ -154,13 +157,35 @@ class TimeSpec(_Model):
 
 
 class Sky(_Model):
-    """Mitsuba's Hosek-Wilkie ``sunsky`` emitter."""
+    """Mitsuba's Hosek-Wilkie ``sunsky`` emitter, and an optional boundary-layer aerosol haze.
+
+    ``turbidity`` sets the whole atmosphere's aerosol in the Hosek-Wilkie model (clear-sky colour
+    and, with it, the aureole). ``haze_optical_depth`` > 0 adds a layer of aerosol near the ground
+    (scale height ``haze_scale_height_m``) in front of everything the camera sees: it dims what
+    lies behind it by its slant optical depth and adds the sunlight it scatters once, with a
+    Henyey-Greenstein phase of asymmetry ``haze_g`` (the bright, whitish circumsolar region of a
+    hazy tropical sky), a share ``haze_diffuse_fraction`` of it spread evenly, albedo ``haze_albedo`` and Angstrom exponent ``haze_angstrom``
+    (:func:`synth.render.apply_haze`).
+    """
 
     turbidity: float = Field(3.0, ge=1.0, le=10.0)
     albedo: float = Field(0.15, ge=0.0, le=1.0)
     sun_scale: float = Field(1.0, ge=0.0)
     sky_scale: float = Field(1.0, ge=0.0)
     sun_aperture_deg: float = Field(0.5358, gt=0.0, le=10.0)
+    #: vertical optical depth of the haze layer at 550 nm (0: none) [-]
+    haze_optical_depth: float = Field(0.0, ge=0.0, le=5.0)
+    #: Angstrom exponent: optical depth ~ wavelength^-alpha [-]
+    haze_angstrom: float = Field(1.0, ge=-1.0, le=4.0)
+    #: Henyey-Greenstein asymmetry of the haze's phase function [-]
+    haze_g: float = Field(0.7, ge=0.0, lt=1.0)
+    #: single-scattering albedo of the haze [-]
+    haze_albedo: float = Field(0.9, ge=0.0, le=1.0)
+    #: share of the haze's scattered light spread evenly over all directions instead of the
+    #: HG lobe: a stand-in for light scattered more than once (the grey band at the horizon) [-]
+    haze_diffuse_fraction: float = Field(0.0, ge=0.0, le=1.0)
+    #: e-folding height of the haze's extinction above the ground [m]
+    haze_scale_height_m: float = Field(1500.0, gt=0.0, le=20000.0)
 
 
 class Ground(_Model):
@@ -234,6 +259,20 @@ class CameraSpec(_Model):
         w, h = self.image_size()
         s = size / min(w, h)
         upd: dict[str, Any] = {"size": int(size), "width": None, "height": None}
+        if self.radius_px is not None:
+            upd["radius_px"] = self.radius_px * s
+        upd["principal_offset_px"] = (self.principal_offset_px[0] * s, self.principal_offset_px[1] * s)
+        return self.model_copy(update=upd)
+
+    def scaled(self, factor: float) -> "CameraSpec":
+        """A copy with the image ``factor`` times the size, aspect ratio kept (width and height
+        rounded to whole pixels); the image circle and offsets scale with the shorter side."""
+        if not (factor > 0 and math.isfinite(factor)):
+            raise SceneError(f"scale: expected a positive factor, got {factor!r}")
+        w, h = self.image_size()
+        nw, nh = max(1, int(round(w * factor))), max(1, int(round(h * factor)))
+        s = min(nw, nh) / min(w, h)
+        upd: dict[str, Any] = {"size": None, "width": nw, "height": nh}
         if self.radius_px is not None:
             upd["radius_px"] = self.radius_px * s
         upd["principal_offset_px"] = (self.principal_offset_px[0] * s, self.principal_offset_px[1] * s)
@@ -512,9 +551,16 @@ class RenderSpec(_Model):
 
 
 class CalibrationGrid(_Model):
-    """A planar grid of emissive markers on a dark plate above one station.
+    """Emissive calibration markers: a planar grid on a dark plate above one station, or free points.
 
-    Thesis section 3.1.2.2: markers 4 cm apart, 30 cm above the camera.
+    Thesis section 3.1.2.2: markers 4 cm apart, 30 cm above the camera. The grid's disks hang
+    ``marker_standoff_m`` below the plate at ``height_m`` (so the plate does not hide them); truth
+    lists the centres where they are drawn, at ``height_m - marker_standoff_m`` above the camera
+    (``allsky_core.calibration.GridLayout.positions_enu_m``).
+
+    ``points_enu_m = [[e, n, u], ...]`` instead places markers anywhere, in the site's ENU frame
+    [m]: disks of ``marker_radius_m`` turned to face ``station``, with no plate; ids 1, 2, ... in
+    the order given.
     """
 
     station: Optional[str] = None
@@ -522,16 +568,56 @@ class CalibrationGrid(_Model):
     spacing_m: float = Field(0.04, gt=0.0)
     count: int = Field(31, ge=2, le=401)
     marker_radius_m: float = Field(0.006, gt=0.0)
+    #: the grid's disks hang this far below the plate [m]
+    marker_standoff_m: float = Field(0.001, ge=0.0)
     radiance: float = Field(20.0, gt=0.0)
     plate_albedo: float = Field(0.02, ge=0.0, le=1.0)
     plate_margin_m: float = Field(0.02, ge=0.0)
+    points_enu_m: Optional[list[tuple[float, float, float]]] = Field(None, min_length=1, max_length=100_000)
 
     @model_validator(mode="after")
     def _check(self):
+        if self.points_enu_m is not None:
+            return self
+        if self.marker_standoff_m >= self.height_m:
+            raise ValueError(
+                f"marker_standoff_m ({self.marker_standoff_m:g}) must be below height_m ({self.height_m:g})"
+            )
         if 2 * self.marker_radius_m >= self.spacing_m:
             raise ValueError(
                 f"marker_radius_m ({self.marker_radius_m:g}) must be below half of spacing_m ({self.spacing_m:g})"
             )
+        return self
+
+
+class Obstacle(_Model):
+    """Something at a station's horizon: a building (``box``), a ``mast`` or a ``tree``.
+
+    Position: ``centre_enu_m = [e, n]`` of its foot, in the site's ENU frame, or relative to
+    ``station`` when that is given [m]; it stands from ENU height ``bottom_up_m`` to
+    ``top_up_m`` (relative to the station's position when ``station`` is given) [m]. A box is
+    ``width_m`` along its heading by ``depth_m`` across, turned ``heading_deg`` clockwise from
+    north; a mast is a box ``width_m`` square; a tree is a trunk of ``width_m / 8`` with an
+    ellipsoidal crown ``width_m`` wide over the upper half. Grey diffuse ``albedo``. Obstacles are
+    ground in ``cloud_id`` and flagged in the truth's ``obstacle`` mask.
+    """
+
+    type: Literal["box", "mast", "tree"] = "box"
+    station: Optional[str] = None
+    centre_enu_m: tuple[float, float]
+    bottom_up_m: float = 0.0
+    top_up_m: float
+    width_m: float = Field(gt=0.0, le=5000.0)
+    depth_m: Optional[float] = Field(None, gt=0.0, le=5000.0)
+    heading_deg: float = Field(0.0, ge=-360.0, le=360.0)
+    albedo: float = Field(0.3, ge=0.0, le=1.0)
+
+    @model_validator(mode="after")
+    def _check(self):
+        if self.top_up_m <= self.bottom_up_m:
+            raise ValueError(f"top_up_m ({self.top_up_m:g}) must be above bottom_up_m ({self.bottom_up_m:g})")
+        if self.depth_m is not None and self.type != "box":
+            raise ValueError(f"depth_m: only a 'box' has a depth, not a {self.type!r}")
         return self
 
 
@@ -552,6 +638,7 @@ class Scene(_Model):
     wind: Optional[Wind] = None
     render: RenderSpec = Field(default_factory=RenderSpec)
     calibration_grid: Optional[CalibrationGrid] = None
+    obstacles: list[Obstacle] = Field(default_factory=list, max_length=1000)
 
     @model_validator(mode="after")
     def _check(self):
@@ -564,6 +651,9 @@ class Scene(_Model):
                 raise ValueError(
                     f"calibration_grid.station: {self.calibration_grid.station!r} is not one of {names}"
                 )
+        for j, o in enumerate(self.obstacles):
+            if o.station is not None and o.station not in names:
+                raise ValueError(f"obstacles[{j}].station: {o.station!r} is not one of {names}")
         # A random field must be placeable (non-overlapping clouds, clear of the stations).
         from synth.clouds import CloudError, place_field  # noqa: PLC0415
 
@@ -666,6 +756,29 @@ class Scene(_Model):
         import tomli_w  # noqa: PLC0415
 
         return tomli_w.dumps(self.to_dict())
+
+
+def scale_cameras(scene: "Scene", factor: float) -> "Scene":
+    """The scene with every station's image ``factor`` times the size, aspect ratio kept
+    (:meth:`CameraSpec.scaled`): a 5184 x 3456 campaign camera rendered at 648 x 432 with 0.125.
+
+    The sensor is binned with it: full well and gain times the pixels binned, read noise times
+    their square root, so the image's noise is that of the full-size image downscaled (as the
+    8x copies of the real pair are)."""
+    d = scene.model_dump(mode="json")
+    for st, s in zip(d["stations"], scene.stations):
+        st["camera"] = s.camera.scaled(factor).model_dump(mode="json")
+        w0, h0 = s.camera.image_size()
+        w1, h1 = st["camera"]["width"], st["camera"]["height"]
+        # each new pixel bins (w0 h0) / (w1 h1) of the sensor's: its full well, read noise and
+        # gain are those of the binned pixels, so the noise is that of the full image downscaled
+        n = (w0 * h0) / (w1 * h1)
+        sen = st["sensor"]
+        sen["full_well_e"] = sen["full_well_e"] * n
+        sen["read_noise_e"] = sen["read_noise_e"] * math.sqrt(n)
+        if sen.get("gain_e_per_dn") is not None:
+            sen["gain_e_per_dn"] = sen["gain_e_per_dn"] * n
+    return load_scene(d)
 
 
 def _drop_none(x):
