@@ -8,7 +8,11 @@ given the sun direction in ENU with an identity ``to_world`` (checked by
 
 Integrators: ``path`` for surface clouds (diffuse white meshes), ``volpath``
 for volume clouds (heterogeneous media inside the cloud meshes, null
-boundaries; rendered with the similarity relation of :func:`cloud_optics`).
+boundaries): bulk optics through the similarity relation of :func:`cloud_optics`,
+or microphysical optics (:mod:`synth.microphysics`: extinction from liquid water
+and droplet sizes, Mie phase function) and LES fields (:mod:`synth.les`), both
+through :func:`medium_optics`. ``render.denoise`` passes each frame's radiance
+through OIDN (:mod:`synth.denoise`) before the sun window and the camera response.
 The few pixels around the sun are rendered again with many stratified samples
 (:func:`sun_window`), so the sub-pixel solar disc is integrated as a sensor
 pixel would, whatever the image's samples per pixel.
