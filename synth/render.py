@@ -8,7 +8,11 @@ given the sun direction in ENU with an identity ``to_world`` (checked by
 
 Integrators: ``path`` for surface clouds (diffuse white meshes), ``volpath``
 for volume clouds (heterogeneous media inside the cloud meshes, null
-boundaries; rendered with the similarity relation of :func:`cloud_optics`).
+boundaries): bulk optics through the similarity relation of :func:`cloud_optics`,
+or microphysical optics (:mod:`synth.microphysics`: extinction from liquid water
+and droplet sizes, Mie phase function) and LES fields (:mod:`synth.les`), both
+through :func:`medium_optics`. ``render.denoise`` passes each frame's radiance
+through OIDN (:mod:`synth.denoise`) before the sun window and the camera response.
 The few pixels around the sun are rendered again with many stratified samples
 (:func:`sun_window`), so the sub-pixel solar disc is integrated as a sensor
 pixel would, whatever the image's samples per pixel.
@@ -36,7 +40,7 @@ from allsky_core.camera import Camera, zenith_azimuth_from_enu
 from allsky_core.errors import AllskyError
 from synth import truth as _truth
 from synth.clouds import CloudGeometry, cumulus_mesh, density_grid, place_field, skin_pattern
-from synth.scene import CloudField, Cumulus, Scene, SceneError, format_utc, load_scene
+from synth.scene import CloudField, Cumulus, LesClouds, Scene, SceneError, format_utc, load_scene
 
 from allsky_core.formats import OBSERVATION_FORMAT, TRUTH_FORMAT  # noqa: F401 (re-exported)
 
@@ -48,6 +52,42 @@ class RenderError(AllskyError):
 # -- clouds of a scene ----------------------------------------------------------------------
 
 
+@dataclasses.dataclass(frozen=True, eq=False)
+class LesCloudSpec:
+    """One cloud of an LES entry, placed: what a :class:`Cumulus` spec gives the renderer and the truth."""
+
+    entry: object  # synth.scene.LesClouds
+    index: int
+    base_altitude_m: float
+    top_altitude_m: float
+    width_m: float
+    mesh: object  # trimesh.Trimesh in ENU (frame 0)
+    lwc: np.ndarray
+    reff: np.ndarray | None
+    bbox_min: np.ndarray
+    bbox_max: np.ndarray
+    cloud_cover: float
+    type: str = "les"
+    representation: str = "volume"
+
+
+def _les_clouds(scene: Scene, entry) -> list[LesCloudSpec]:
+    from synth import les as _les  # noqa: PLC0415
+
+    field = _les.field_of(entry)
+    thr = entry.threshold_g_m3 * 1e-3
+    labels, found = _les.label_clouds(field, thr, entry.min_cells)
+    origin = _les.placement_origin(entry, field, found, scene.site.altitude_m)
+    cover = _les.cloud_cover(labels)
+    out = []
+    for c in found:
+        mesh, lwc, bmin, bmax, reff = _les.cloud_mesh_and_grid(field, labels, c, thr, origin)
+        out.append(LesCloudSpec(entry, c.index, float(c.base_m + origin[2] + scene.site.altitude_m),
+                                float(c.top_m + origin[2] + scene.site.altitude_m), c.width_m, mesh, lwc, reff,
+                                bmin, bmax, cover))
+    return out
+
+
 @dataclasses.dataclass(frozen=True)
 class ResolvedCloud:
     """One cumulus of a scene, with its id and representation."""
@@ -55,19 +95,24 @@ class ResolvedCloud:
     id: int
     spec: Cumulus
     representation: str
+    #: index of the scene's ``clouds`` entry it comes from
+    entry: int = -1
 
 
 def resolve_clouds(scene: Scene) -> list[ResolvedCloud]:
     """Every cumulus of the scene (random fields expanded), with ids 1, 2, ... in order."""
     out: list[ResolvedCloud] = []
     stations = [scene.station_enu_m(s) for s in scene.stations]
-    for entry in scene.clouds:
+    for j, entry in enumerate(scene.clouds):
         rep = entry.representation or scene.render.representation
         if isinstance(entry, CloudField):
             for c in place_field(entry, stations, scene.site.altitude_m):
-                out.append(ResolvedCloud(len(out) + 1, Cumulus(**c, representation=rep), rep))
+                out.append(ResolvedCloud(len(out) + 1, Cumulus(**c, representation=rep), rep, j))
+        elif isinstance(entry, LesClouds):
+            for c in _les_clouds(scene, entry):
+                out.append(ResolvedCloud(len(out) + 1, c, "volume", j))
         else:
-            out.append(ResolvedCloud(len(out) + 1, entry, rep))
+            out.append(ResolvedCloud(len(out) + 1, entry, rep, j))
     return out
 
 
@@ -75,9 +120,14 @@ def resolved_scene(scene: Scene, stations=None) -> Scene:
     """The scene as rendered: random fields expanded into cumulus entries, stations selected."""
     clouds = resolve_clouds(scene)
     d = scene.model_dump(mode="json")
-    d["clouds"] = [
-        {**c.spec.model_dump(mode="json"), "representation": c.representation} for c in clouds
-    ]
+    # an LES entry stays as it is (its clouds come from its file), in its place
+    d["clouds"] = []
+    for j, e in enumerate(scene.clouds):
+        if isinstance(e, LesClouds):
+            d["clouds"].append(e.model_dump(mode="json"))
+        else:
+            d["clouds"] += [{**c.spec.model_dump(mode="json"), "representation": c.representation}
+                            for c in clouds if c.entry == j]
     if stations is not None:
         d["stations"] = [s for s in d["stations"] if s["name"] in stations]
     return load_scene(d)
@@ -87,6 +137,9 @@ def build_cloud_geometry(scene: Scene, clouds: list[ResolvedCloud]) -> list[Clou
     """Meshes of the clouds at frame 0, in ENU."""
     geoms = []
     for c in clouds:
+        if isinstance(c.spec, LesCloudSpec):
+            geoms.append(_les_geometry(scene, c))
+            continue
         e, n = scene.cloud_centre_enu_m(c.spec)
         geoms.append(
             cumulus_mesh(
@@ -100,6 +153,15 @@ def build_cloud_geometry(scene: Scene, clouds: list[ResolvedCloud]) -> list[Clou
             )
         )
     return geoms
+
+
+def _les_geometry(scene: Scene, c: ResolvedCloud) -> CloudGeometry:
+    m = c.spec.mesh
+    lo, hi = np.asarray(m.bounds)
+    zb = c.spec.base_altitude_m - scene.site.altitude_m
+    return CloudGeometry(id=c.id, mesh=m, centre_enu_m=(float((lo[0] + hi[0]) / 2), float((lo[1] + hi[1]) / 2), zb),
+                         base_z_m=zb, top_z_m=c.spec.top_altitude_m - scene.site.altitude_m, width_m=c.spec.width_m,
+                         shape=None, offset=np.zeros(3), scale=np.ones(3), raw_min=lo, raw_max=hi)
 
 
 def cloud_displacement_m(scene: Scene, utc: _dt.datetime) -> np.ndarray:
@@ -264,6 +326,85 @@ def cloud_optics(scene: Scene) -> tuple[float, float, float]:
     return sigma_t, albedo, g
 
 
+def medium_optics(scene: Scene, optics: str | None = None) -> dict:
+    """How a volume cloud's grid becomes a Mitsuba ``heterogeneous`` medium.
+
+    Returns ``scale`` (factor on the grid's values to get the extinction [1/m]), ``albedo``
+    (single-scattering albedo, a number or RGB [-]) and ``phase`` (Mitsuba phase-function dict).
+    Bulk optics (the default): the grid is a relative density in [0, 1], the extinction
+    ``render.cloud_extinction_per_m`` times it, through :func:`cloud_optics`. Microphysical optics
+    (``render.cloud_optics = "microphysical"``): the grid is the extinction itself
+    (:func:`synth.microphysics.extinction_grid`), the albedo the Mie albedo per channel and the
+    phase function Mie's (:func:`synth.microphysics.phase_dict`), with the similarity relation only
+    when ``render.microphysics.similarity_g`` asks for it.
+    """
+    r = scene.render
+    if (optics or r.optics) == "microphysical":
+        from synth import microphysics as _mp  # noqa: PLC0415
+
+        m = r.microphysics_spec
+        phase, f = _mp.phase_dict(m.phase, m.similarity_g, m.table_size, m.peak_truncation_deg)
+        omega = np.asarray(_mp.rgb_albedo())
+        if f == 1.0:
+            return {"scale": 1.0, "albedo": omega.tolist(), "phase": phase}
+        # sigma_s -> f sigma_s, sigma_a kept: sigma_t' = sigma_t (f omega + 1 - omega)
+        k = f * omega + (1.0 - omega)
+        scale = float(k[1])
+        return {"scale": scale, "albedo": (f * omega / k).tolist(), "phase": phase}
+    sigma_t, albedo, g = cloud_optics(scene)
+    return {"scale": sigma_t, "albedo": albedo, "phase": {"type": "hg", "g": g}}
+
+
+def volume_medium_dict(mi, scene: Scene, grid: np.ndarray, bmin, bmax, optics: str | None = None) -> dict:
+    """Mitsuba dict of a volume cloud's ``heterogeneous`` medium over the box [bmin, bmax] (:func:`medium_optics`)."""
+    o = medium_optics(scene, optics)
+    alb = o["albedo"]
+    return {
+        "type": "heterogeneous",
+        "albedo": {"type": "rgb", "value": list(alb)} if isinstance(alb, list) else alb,
+        "scale": o["scale"],
+        "sigma_t": {
+            "type": "gridvolume",
+            "grid": mi.VolumeGrid(np.ascontiguousarray(grid, np.float32)[..., None]),
+            "to_world": mi.ScalarTransform4f().translate(np.asarray(bmin).tolist()).scale(
+                (np.asarray(bmax) - np.asarray(bmin)).tolist()),
+            "filter_type": "trilinear",
+        },
+        "phase": o["phase"],
+    }
+
+
+def volume_grids(scene: Scene, geoms, clouds) -> dict:
+    """Grid, box min and box max of every volume cloud, by id: relative density (bulk optics) or
+    extinction [1/m] (microphysical optics, :func:`synth.microphysics.lwc_grid`)."""
+    r = scene.render
+    out = {}
+    for g, c in zip(geoms, clouds):
+        if c.representation != "volume":
+            continue
+        if isinstance(c.spec, LesCloudSpec):
+            from synth import microphysics as _mp  # noqa: PLC0415
+
+            s = c.spec
+            reff = s.reff
+            if reff is None or not np.any(reff > 0):
+                reff = None
+            else:  # where the file has no radius for a cloudy cell, the droplet number's
+                fill = _mp.effective_radius_m(s.lwc, r.microphysics_spec.droplet_number_per_cm3 * 1e6,
+                                              r.microphysics_spec.dispersion_k)
+                reff = np.where(reff > 0, reff, fill)
+            out[c.id] = (_mp.extinction_grid(s.lwc, r.microphysics_spec, reff), s.bbox_min, s.bbox_max)
+        elif r.optics == "microphysical":
+            from synth import microphysics as _mp  # noqa: PLC0415
+
+            m = r.microphysics_spec
+            lwc, bmin, bmax = _mp.lwc_grid(g, m, c.spec.base_altitude_m, resolution=r.volume_resolution)
+            out[c.id] = (_mp.extinction_grid(lwc, m), bmin, bmax)
+        else:
+            out[c.id] = density_grid(g, resolution=r.volume_resolution)
+    return out
+
+
 @dataclasses.dataclass
 class _Built:
     scene: object
@@ -314,7 +455,6 @@ def build_mitsuba_scene(
         }
         codes_by_name["ground"] = _truth.GROUND
     disp = cloud_displacement_m(scene, utc)
-    sigma_t, albedo, g_phase = cloud_optics(scene)
     white = mi.load_dict({"type": "diffuse", "reflectance": {"type": "rgb", "value": [r.cloud_reflectance] * 3}})
     patterned = None
     null = None
@@ -325,20 +465,8 @@ def build_mitsuba_scene(
             dens, bmin, bmax = densities[c.id]
             bmin = bmin + disp
             bmax = bmax + disp
-            medium = mi.load_dict(
-                {
-                    "type": "heterogeneous",
-                    "albedo": albedo,
-                    "scale": sigma_t,
-                    "sigma_t": {
-                        "type": "gridvolume",
-                        "grid": mi.VolumeGrid(dens[..., None]),
-                        "to_world": mi.ScalarTransform4f().translate(bmin.tolist()).scale((bmax - bmin).tolist()),
-                        "filter_type": "trilinear",
-                    },
-                    "phase": {"type": "hg", "g": g_phase},
-                }
-            )
+            medium = mi.load_dict(volume_medium_dict(mi, scene, dens, bmin, bmax,
+                                                     "microphysical" if isinstance(c.spec, LesCloudSpec) else None))
             if null is None:
                 null = mi.load_dict({"type": "null"})
             d[name] = _mi_mesh(mi, dr, name, gm.mesh.vertices, gm.mesh.faces, bsdf=null, interior=medium)
@@ -760,15 +888,17 @@ def render_scene(
     check_replaceable(out, "render", force)  # before any work; checked again under the lock
     check_memory(render_memory_bytes(scene), f"scene {scene.name!r}: rendering {_size_words(scene)}",
                  "use a smaller --size or --spp")
+    if scene.render.denoise:
+        from synth.denoise import DenoiseError, available  # noqa: PLC0415
+
+        if not available():
+            raise DenoiseError(f"scene {scene.name!r}: render.denoise: the OIDN denoiser (package 'pyoidn') is not "
+                               "available; install it or set render.denoise = false")
     mi = init_mitsuba()
     r = scene.render
     clouds = resolve_clouds(scene)
     geoms = build_cloud_geometry(scene, clouds)
-    densities = {
-        c.id: density_grid(g, resolution=r.volume_resolution)
-        for g, c in zip(geoms, clouds)
-        if c.representation == "volume"
-    }
+    densities = volume_grids(scene, geoms, clouds)
     rep_by_id = {c.id: c.representation for c in clouds}
     cams = {s.name: scene.camera(s) for s in scene.stations}
     pos = {s.name: scene.station_enu_m(s) for s in scene.stations}
@@ -818,6 +948,10 @@ def render_scene(
                     except Exception as exc:  # Mitsuba raises bare exceptions
                         raise RenderError(f"scene {scene.name!r}, station {s.name!r}, frame {fi}: {exc}") from exc
                     radiance = np.array(img, dtype=np.float32)[..., :3]
+                    if r.denoise:
+                        from synth.denoise import denoise_radiance  # noqa: PLC0415
+
+                        radiance = denoise_radiance(radiance, _truth.pixel_rays(cam)[1])
                     sun_code = cast_code(built, pos[s.name], sun_dir)
                     # Behind an opaque (surface) cloud or the ground nothing of the disc shows.
                     opaque = sun_code == _truth.GROUND or (sun_code > 0 and rep_by_id[sun_code] == "surface")
@@ -1000,6 +1134,14 @@ def _frame_truth(scene, fi, utc, cam, pos, t, clouds, geoms, disp, sun, sun_dir,
                 "visible_pixels": int(np.count_nonzero(cid == c.id)),
             }
         )
+    les = {}
+    for c in clouds:
+        if isinstance(c.spec, LesCloudSpec):
+            e = c.spec.entry
+            les.setdefault(e.path, {"path": e.path, "time_index": e.time_index, "threshold_g_m3": e.threshold_g_m3,
+                                    "cloud_cover": c.spec.cloud_cover, "cloud_ids": []})["cloud_ids"].append(c.id)
+    if les:
+        rec["les"] = list(les.values())
     if markers is not None and fi == 0:
         pts, station_name = markers
         pix, ok = cam.project(pts - np.asarray(pos))

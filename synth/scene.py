@@ -27,11 +27,16 @@ Schema (TOML tables; every key optional unless marked *required*)
 ``[[clouds]]`` ``type = "cumulus"``: centre_enu_m = [e, n] or latitude_deg/longitude_deg,
     base_altitude_m*, top_altitude_m*, width_m*, seed, base_rounding (0-1, default 0.5), representation;
     ``type = "field"``: count or cloud_fraction, base_altitude_m = [lo, hi],
-    thickness_m = [lo, hi] (default [500, 1500]) or top_altitude_m = [lo, hi], width_m = [lo, hi], extent_m, centre_enu_m, gap_m, seed, base_rounding, representation
+    thickness_m = [lo, hi] (default [500, 1500]) or top_altitude_m = [lo, hi], width_m = [lo, hi], extent_m, centre_enu_m, gap_m, seed, base_rounding, representation;
+    ``type = "les"``: path*, lwc_variable or ql_variable, reff_variable, density_variable or density_kg_m3,
+    time_index, threshold_g_m3, min_cells, centre_enu_m, surface_altitude_m or base_altitude_m (:class:`LesClouds`)
 ``[wind]`` speed_mps*, direction_deg* (meteorological: where it blows from)
 ``[render]`` size, spp, seed, max_depth, representation ("surface" | "volume"),
     cloud_reflectance, cloud_extinction_per_m, cloud_albedo, cloud_g, similarity_g,
-    volume_resolution, cloud_texture (surface clouds)
+    volume_resolution, cloud_texture (surface clouds), cloud_optics ("bulk" | "microphysical"),
+    ``[render.microphysics]`` :class:`MicrophysicsSpec` (droplet_number_per_cm3, adiabatic_fraction,
+    lwc_lapse_g_m3_per_km, dispersion_k, turbulence, phase "mie" | "double_hg", similarity_g,
+    peak_truncation_deg, table_size), denoise (OIDN on the radiance, synth.denoise)
 ``[[obstacles]]`` type (box | mast | tree), station, centre_enu_m*, bottom_up_m, top_up_m*, width_m*,
     depth_m, heading_deg, albedo (buildings, masts and trees around a station; :class:`Obstacle`)
 ``[calibration_grid]`` station, height_m, spacing_m, count, marker_radius_m, marker_standoff_m,
@@ -407,7 +412,49 @@ class CloudField(_Model):
         return self
 
 
-CloudEntry = Annotated[Union[Cumulus, CloudField], Field(discriminator="type")]
+class LesClouds(_Model):
+    """Clouds of a large-eddy simulation's liquid-water field (netCDF; :mod:`synth.les`, ``docs/les.md``).
+
+    Every connected cloud of LWC above ``threshold_g_m3`` becomes a volume cloud with
+    microphysical optics (``render.microphysics`` gives the droplet number where the file has no
+    effective radius). The domain's horizontal centre goes to ``centre_enu_m``; its z = 0 to
+    ``surface_altitude_m`` above sea level (default: the site's altitude), or give
+    ``base_altitude_m`` to put the lowest cloud base there. ``path`` is absolute or relative to the
+    working directory.
+    """
+
+    type: Literal["les"] = "les"
+    path: str = Field(min_length=1)
+    #: liquid water content [kg/m^3 or g/m^3, by its units]; or ql_variable [kg/kg or g/kg] x air density
+    lwc_variable: Optional[str] = None
+    ql_variable: Optional[str] = None
+    #: effective radius [m or um, by its units]; optional
+    reff_variable: Optional[str] = None
+    #: air density [kg/m^3], a profile over z or a field; or a constant density_kg_m3; else the ISA's
+    density_variable: Optional[str] = None
+    density_kg_m3: Optional[float] = Field(None, gt=0.0, le=2.0)
+    time_index: int = 0
+    #: cloudy cells: LWC above this [g/m^3]
+    threshold_g_m3: float = Field(0.01, gt=0.0, le=5.0)
+    #: clouds of fewer cells are dropped [-]
+    min_cells: int = Field(8, ge=1)
+    centre_enu_m: tuple[float, float] = (0.0, 0.0)
+    surface_altitude_m: Optional[float] = Field(None, ge=-500.0, le=9000.0)
+    base_altitude_m: Optional[float] = Field(None, gt=0.0, le=20000.0)
+    representation: Optional[Literal["volume"]] = None
+
+    @model_validator(mode="after")
+    def _check(self):
+        if self.lwc_variable is not None and self.ql_variable is not None:
+            raise ValueError("give either 'lwc_variable' or 'ql_variable', not both")
+        if self.surface_altitude_m is not None and self.base_altitude_m is not None:
+            raise ValueError("give either 'surface_altitude_m' or 'base_altitude_m', not both")
+        if self.density_variable is not None and self.density_kg_m3 is not None:
+            raise ValueError("give either 'density_variable' or 'density_kg_m3', not both")
+        return self
+
+
+CloudEntry = Annotated[Union[Cumulus, CloudField, LesClouds], Field(discriminator="type")]
 
 
 class Wind(_Model):
@@ -421,6 +468,38 @@ class Wind(_Model):
         """Velocity of the air (and the clouds) in ENU [m/s]."""
         to = math.radians(self.direction_deg + 180.0)
         return np.array([self.speed_mps * math.sin(to), self.speed_mps * math.cos(to), 0.0])
+
+
+class MicrophysicsSpec(_Model):
+    """Microphysical cloud optics (``render.cloud_optics = "microphysical"``; :mod:`synth.microphysics`).
+
+    Liquid water content LWC = adiabatic_fraction x Γ_ad x (height above the base) x soft edge x
+    a log-normal turbulent factor; effective radius from LWC, ``droplet_number_per_cm3`` and
+    ``dispersion_k``; extinction 3 LWC / (2 ρ_w r_eff); Mie phase function and single-scattering
+    albedo of water droplets.
+    """
+
+    #: droplet number concentration N [1/cm^3] (50-100 maritime, 200-1000 continental)
+    droplet_number_per_cm3: float = Field(100.0, gt=0.0, le=5000.0)
+    #: sub-adiabatic factor f_ad: LWC as a fraction of the adiabatic value [-]
+    adiabatic_fraction: float = Field(0.7, gt=0.0, le=1.0)
+    #: adiabatic LWC lapse Γ_ad [g/m^3 per km]; by default from the ISA temperature and pressure at the base
+    lwc_lapse_g_m3_per_km: Optional[float] = Field(None, gt=0.0, le=5.0)
+    #: k = r_v^3 / r_eff^3 of the droplet size distribution [-] (0.8 maritime, 0.67 continental)
+    dispersion_k: float = Field(0.8, gt=0.2, le=1.0)
+    #: standard deviation of log LWC of the turbulent variation [-]
+    turbulence: float = Field(0.4, ge=0.0, le=1.5)
+    #: phase function: "mie" (tabulated, Mitsuba tabphase) or "double_hg" (a fit to it, blendphase)
+    phase: Literal["mie", "double_hg"] = "mie"
+    #: render with HG(similarity_g) and the scattering coefficient scaled by (1 - g) / (1 - similarity_g)
+    #: (first-order similarity; fewer scattering events, but no diffraction peak, cloudbow or glory);
+    #: none by default [-]
+    similarity_g: Optional[float] = Field(None, ge=0.0, lt=0.95)
+    #: cut the Mie forward peak within this angle (delta-truncation, synth.microphysics.truncate_peak): the
+    #: scattering coefficient falls by the fraction cut, most of the Monte Carlo noise goes; none by default [deg]
+    peak_truncation_deg: Optional[float] = Field(None, gt=0.0, le=30.0)
+    #: cosines in the tabulated phase function (default: the committed table's 32769) [-]
+    table_size: Optional[int] = Field(None, ge=64, le=1_000_000)
 
 
 class RenderSpec(_Model):
@@ -451,6 +530,24 @@ class RenderSpec(_Model):
     #: position with wavelengths 20-160 m (synth.clouds.skin_pattern) that moves with the cloud:
     #: the mottled base of a real cumulus, which the uniform skin lacks [-]
     cloud_texture: float = Field(0.0, ge=0.0, le=0.9)
+    #: optics of volume clouds: "bulk" (the default: cloud_extinction_per_m x relative density, cloud_albedo,
+    #: HG(cloud_g) rendered through similarity_g) or "microphysical" (``microphysics``: adiabatic liquid
+    #: water, droplet sizes, Mie phase function; synth.microphysics)
+    cloud_optics: Optional[Literal["bulk", "microphysical"]] = None
+    #: settings of the microphysical optics (defaults of MicrophysicsSpec when absent)
+    microphysics: Optional[MicrophysicsSpec] = None
+    #: remove Monte Carlo noise from each frame's radiance with OIDN before the camera response
+    #: (synth.denoise; default off)
+    denoise: Optional[bool] = None
+
+    @property
+    def optics(self) -> str:
+        """"bulk" or "microphysical"."""
+        return self.cloud_optics or "bulk"
+
+    @property
+    def microphysics_spec(self) -> MicrophysicsSpec:
+        return self.microphysics or MicrophysicsSpec()
 
 
 class CalibrationGrid(_Model):
