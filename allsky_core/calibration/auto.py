@@ -186,6 +186,15 @@ CIRCUMSOLAR_RADIUS_DEG = 5.0
 #: -0.009 to -0.023 px at 256 px, while the circle fit claims 0.008-0.012 px. Without it the scale's
 #: z-scores at 128 px had a mean of +0.84 (the edge window's rim quantisation) [px].
 IMAGE_CIRCLE_RADIUS_SYSTEMATIC_PX = 0.08
+#: Clearance between the horizon and the image circle below which the horizon's edge window (half-width
+#: 1 px plus a 1 px level window, :func:`detect_horizon`) reaches the rim's edge [px].
+HORIZON_RIM_CLEARANCE_PX = 2.0
+#: Systematic error of each tilt component, in pixels at the horizon, where the horizon comes within
+#: ``HORIZON_RIM_CLEARANCE_PX`` of the image circle: half a pixel, the largest shift of an edge read from a
+#: blend of two edges one pixel apart. On the integrity study's development seeds (1001-1060, 128 px) the
+#: horizon tilts closer to the rim than that were off by 0.31-0.43 px rms against 0.04-0.08 px beyond it,
+#: while the fit claimed 0.07 px [px].
+HORIZON_NEAR_RIM_SYSTEMATIC_PX = 0.5
 
 
 def auto_calibrate(image_uint8, lens_spec: dict, utc: str, latitude_deg: float, longitude_deg: float,
@@ -346,8 +355,17 @@ def auto_calibrate(image_uint8, lens_spec: dict, utc: str, latitude_deg: float, 
             tcov = tcov + np.eye(2) * s_sys ** 2
             cov[:2, :2] = np.array(circle.covariance)[:2, :2] + np.eye(2) * EDGE_SYSTEMATIC_PX ** 2
             cov[2, 2] = c3[2, 2] / g90 ** 2
-            cov[4:, 4:] = tcov
             diag["tilt_source"] = "horizon ring versus image circle"
+            # Where the tilt brings the horizon within the edge windows of the rim, the horizon's edge
+            # reads a blend of both edges.
+            margin_px = float(lens0.radius(half) - lens0.radius(math.pi / 2 + math.radians(math.hypot(*tilt))))
+            diag["horizon_margin_px"] = margin_px
+            if proj_fit != "orthographic" and margin_px < HORIZON_RIM_CLEARANCE_PX:
+                s_near = math.degrees(HORIZON_NEAR_RIM_SYSTEMATIC_PX / float(dradius_dtheta(proj_fit, math.pi / 2, f)))
+                tcov = tcov + np.eye(2) * s_near ** 2
+                diag["tilt_source"] += (f"; the horizon comes within {margin_px:.1f} px of the image circle"
+                                        f" (+- {s_near:.2f} deg per component)")
+            cov[4:, 4:] = tcov
         else:
             cx, cy = hz.cx, hz.cy
             jac = np.diag([1.0, 1.0, 1.0 / g90])
