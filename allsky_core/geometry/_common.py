@@ -506,9 +506,18 @@ def _label_clouds(mask, min_pixels, clean_radius_px, method):
     return remap[lab], int(keep.size)
 
 
-def representative_pixel(labels, k: int):
-    """A pixel (u, v) inside region ``k`` near its centroid [px]."""
-    vv, uu = np.nonzero(labels == k)
+def representative_pixel(labels, k: int, box=None):
+    """A pixel (u, v) inside region ``k`` near its centroid [px].
+
+    ``box``: the region's bounding box (``ndimage.find_objects(labels)[k - 1]``), which spares a
+    pass over the whole image; the result is the same.
+    """
+    if box is None:
+        vv, uu = np.nonzero(labels == k)
+    else:
+        vv, uu = np.nonzero(labels[box] == k)
+        vv += box[0].start
+        uu += box[1].start
     cu, cv = uu.mean(), vv.mean()
     i = int(np.argmin((uu - cu) ** 2 + (vv - cv) ** 2))
     return [float(uu[i]), float(vv[i])]

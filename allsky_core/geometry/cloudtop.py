@@ -84,8 +84,10 @@ sight it applies the dome geometry above to that ray (one camera).
 
 from __future__ import annotations
 
+import collections
 import dataclasses
 import math
+import threading
 
 import cv2
 import numpy as np
@@ -102,6 +104,17 @@ from allsky_core.geometry._common import (
     view_mask,
 )
 from allsky_core.geometry.georef import georeference, pixels_to_plane
+
+#: Default zenith limit of the cloud masks of :func:`cloud_top_xor` [deg].
+XOR_ZENITH_MAX_DEG = 75.0
+#: Zenith limit of the cloud mask of :func:`cloud_top_direct` [deg].
+DIRECT_ZENITH_MAX_DEG = 80.0
+
+#: Labelled masks :func:`_component_at` keeps (the pipeline asks for one region per cloud of the
+#: same frame's mask) [-].
+COMPONENT_CACHE_SIZE = 8
+_COMPONENTS: "collections.OrderedDict" = collections.OrderedDict()
+_COMPONENT_LOCK = threading.Lock()
 
 __all__ = ["CloudTopEstimate", "cloud_top_xor", "cloud_top_direct"]
 
@@ -163,13 +176,33 @@ def _label_at(lab, r, c):
     return k
 
 
+def _connected_labels(mask) -> np.ndarray:
+    """``ndimage.label`` of a mask (8-connectivity), kept by the mask's digest (read-only)."""
+    from allsky_core.geometry._common import _mask_digest  # noqa: PLC0415
+
+    m = np.asarray(mask, bool)
+    key = (m.shape, _mask_digest(m))
+    with _COMPONENT_LOCK:
+        lab = _COMPONENTS.get(key)
+        if lab is not None:
+            _COMPONENTS.move_to_end(key)
+            return lab
+    lab, _ = ndimage.label(m, structure=np.ones((3, 3)))
+    lab.flags.writeable = False
+    with _COMPONENT_LOCK:
+        _COMPONENTS[key] = lab
+        while len(_COMPONENTS) > COMPONENT_CACHE_SIZE:
+            _COMPONENTS.popitem(last=False)
+    return lab
+
+
 def _component_at(mask, rc, split: str = "none"):
     """The connected cloud region at (row, col) (or nearest it); with ``split="watershed"`` only
     its part at that pixel, as :func:`allsky_core.geometry._common.label_clouds` cuts touching clouds."""
     from allsky_core.geometry._common import SPLIT_H_PX, SPLIT_NECK_RATIO, _check_split, split_regions  # noqa: PLC0415
 
     split = _check_split(split)
-    lab, _ = ndimage.label(mask, structure=np.ones((3, 3)))
+    lab = _connected_labels(mask)
     r, c = rc
     k = _label_at(lab, r, c)
     if k == 0:
@@ -206,7 +239,7 @@ def cloud_top_xor(
     cloud_base_sigma_m: float = 0.0,
     strip_deg: float = 3.0,
     outline_altitude_m: float | None = None,
-    max_zenith_deg: float = 75.0,
+    max_zenith_deg: float = XOR_ZENITH_MAX_DEG,
     outline_rise: float = 0.2,
     split: str = "none",
 ) -> CloudTopEstimate:
@@ -477,7 +510,8 @@ def cloud_top_direct(
     if half_width_m is not None and not (np.isfinite(half_width_m) and half_width_m > 0):
         raise InputError(f"half_width_m: expected a positive half-width [m], got {half_width_m!r}")
     ref = as_position(position)
-    m = clean_mask(mask_or_segment(mask, img, cam, segmentation, 80.0, utc, position, sun_exclusion_deg))
+    m = clean_mask(mask_or_segment(mask, img, cam, segmentation, DIRECT_ZENITH_MAX_DEG, utc, position,
+                                   sun_exclusion_deg))
     u, v = (int(round(x)) for x in pixel)
     comp = _component_at(m, (v, u), split)
     vv, uu = np.nonzero(comp)

@@ -26,6 +26,7 @@ import math
 
 import cv2
 import numpy as np
+from scipy import ndimage
 
 from allsky_core.errors import BelowHorizonError, ImageShapeError, InputError, NoOverlapError
 from allsky_core.geometry._common import (
@@ -559,12 +560,27 @@ def _cloud_labels(mask, img, cam, position, name, *, segmentation, max_zenith_de
     return label_clouds_or_raise(m, min_pixels, name, f" inside {max_zenith_deg:g} deg zenith", split=split)
 
 
+def _label_image(labels) -> np.ndarray:
+    """A label image as float32 (exact below 2**24 labels), for nearest-neighbour maps of its regions.
+
+    ``georeference(_label_image(labels), ..., interpolation="nearest").image == k`` is the map of
+    ``labels == k`` without a full-frame mask per region (nearest-neighbour sampling picks the
+    same image pixel for both).
+    """
+    lab = np.asarray(labels)
+    if lab.size and int(lab.max()) >= 2 ** 24:
+        raise InputError(f"labels: at most {2 ** 24 - 1} regions, got {int(lab.max())}")
+    return lab.astype(np.float32)
+
+
 def _locate_labelled(labels, n, cam, cloud_base_altitude_m, position, reference, *, station, cloud_base_sigma_m,
                      map_px, mode, outline_altitude_m):
     """:func:`locate_clouds` of the regions ``1..n`` of ``labels`` (``mode``: its ``centroid``)."""
     ref, st = _frame(position, reference)
     grid = cam.lens.pixel_grid()
     dirs, valid = cam.unproject(grid)
+    boxes = ndimage.find_objects(labels, max_label=n)
+    lab_f = _label_image(labels)
     out = []
     for k in range(1, n + 1):
         label = f"{station}:{k}"
@@ -575,17 +591,18 @@ def _locate_labelled(labels, n, cam, cloud_base_altitude_m, position, reference,
         else:
             alt = cloud_base_altitude_m
         h = _plane_height(alt, ref, st)
-        sel = (labels == k) & valid
-        g = horizontal_plane_hit(st, dirs[sel], h)
+        box = boxes[k - 1]
+        sub = labels[box] == k
+        g = horizontal_plane_hit(st, dirs[box][sub & valid[box]], h)
         g = g[np.isfinite(g[:, 0])]
         pad = 2.0
         e0, e1 = g[:, 0].min(), g[:, 0].max()
         n0, n1 = g[:, 1].min(), g[:, 1].max()
         span = max(e1 - e0, n1 - n0, 1.0)
         res = span / map_px
-        gm = georeference((labels == k), cam, alt, position, m_per_px=res, reference=ref,
+        gm = georeference(lab_f, cam, alt, position, m_per_px=res, reference=ref, interpolation="nearest",
                           extent_m=(e0 - pad * res * 4, e1 + pad * res * 4, n0 - pad * res * 4, n1 + pad * res * 4))
-        rr, cc = np.nonzero(gm.image)
+        rr, cc = np.nonzero(gm.image == k)
         if rr.size == 0:
             continue
         en = gm.enu(cc, rr)[:, :2]
@@ -626,7 +643,7 @@ def _locate_labelled(labels, n, cam, cloud_base_altitude_m, position, reference,
         k_along, k_across = SHAPE_SIGMA_ALONG if mode == "far_edge" else SHAPE_SIGMA_ALONG_FOOTPRINT, SHAPE_SIGMA_ACROSS
         out.append(CloudLocation(
             cloud=label,
-            pixel=tuple(representative_pixel(labels, k)),
+            pixel=tuple(representative_pixel(labels, k, box)),
             centroid_enu_m=centroid,
             latitude_deg=float(lat),
             longitude_deg=float(lon),
@@ -659,20 +676,38 @@ class NoPartnerCloudError(NoOverlapError):
 def _region_footprint(region, cam, rays, position, ref, st, h, map_px):
     """Map points (east, north) of an image region on the plane ``up = h`` and the map resolution [m], [m/px].
 
-    ``rays``: ``cam.unproject(cam.lens.pixel_grid())`` (directions and validity).
+    ``region``: a :class:`_Region`; ``rays``: ``cam.unproject(cam.lens.pixel_grid())`` (directions
+    and validity).
     """
     dirs, valid = rays
-    g = horizontal_plane_hit(st, dirs[region & valid], h)
+    box = region.box
+    g = horizontal_plane_hit(st, dirs[box][region.mask & valid[box]], h)
     g = g[np.isfinite(g[:, 0])]
     if g.shape[0] == 0:
         return np.zeros((0, 2)), 1.0
     e0, e1 = g[:, 0].min(), g[:, 0].max()
     n0, n1 = g[:, 1].min(), g[:, 1].max()
     res = max(e1 - e0, n1 - n0, 1.0) / map_px
-    gm = georeference(region, cam, h + ref[2], position, m_per_px=res, reference=ref,
-                      extent_m=(e0 - 8 * res, e1 + 8 * res, n0 - 8 * res, n1 + 8 * res))
-    rr, cc = np.nonzero(gm.image)
+    gm = georeference(region.labels_f, cam, h + ref[2], position, m_per_px=res, reference=ref,
+                      interpolation="nearest", extent_m=(e0 - 8 * res, e1 + 8 * res, n0 - 8 * res, n1 + 8 * res))
+    rr, cc = np.nonzero(gm.image == region.k)
     return gm.enu(cc, rr)[:, :2], float(res)
+
+
+@dataclasses.dataclass(frozen=True)
+class _Region:
+    """Region ``k`` of a label image: its bounding box, the region's mask inside the box, and the
+    whole label image as float32 (:func:`_label_image`, for maps of the region)."""
+
+    k: int
+    box: tuple
+    mask: np.ndarray
+    labels_f: np.ndarray
+
+    @classmethod
+    def of(cls, labels, k: int, boxes, labels_f) -> "_Region":
+        box = boxes[k - 1]
+        return cls(int(k), box, labels[box] == k, labels_f)
 
 
 def _tangent_bisector(points_en_m, station_en_m, res_m):
@@ -721,23 +756,28 @@ RAY_SIGMA_ACROSS = 0.028
 RAY_MIN_ANGLE_DEG = 2.0
 
 
-def _centroid_ray(region, rays, camera) -> np.ndarray:
-    """Unit direction of a region's centroid on the sphere: the solid-angle-weighted mean of its rays [-]."""
+def _centroid_ray(mask, box, rays, camera) -> np.ndarray:
+    """Unit direction of a region's centroid on the sphere: the solid-angle-weighted mean of its rays [-].
+
+    ``mask``: the region's pixels inside its bounding box ``box`` (a pair of slices of the image).
+    """
     d, ok = rays
-    sel = region & ok
-    m = (d[sel] * pixel_solid_angles(camera)[sel, None]).sum(axis=0)
+    sel = mask & ok[box]
+    m = (d[box][sel] * pixel_solid_angles(camera)[box][sel, None]).sum(axis=0)
     return m / max(np.linalg.norm(m), 1e-12)
 
 
 def _seen_by_other(region, rays, station, height_m, other_camera, other_station, other_valid) -> np.ndarray:
-    """The pixels of ``region`` whose point on the plane ``up = height_m`` the other camera segments.
+    """The pixels of ``region`` (a :class:`_Region`) whose point on the plane ``up = height_m`` the
+    other camera segments, as a mask of the region's bounding box.
 
     A cloud cut by the other view's circumsolar disc or zenith limit is cut at different places in
     the two views; their silhouette centroids are then not the same part of the cloud.
     """
     d, ok = rays
-    vi, ui = np.nonzero(region & ok)
-    pts = horizontal_plane_hit(station, d[vi, ui], height_m) - other_station
+    box = region.box
+    vi, ui = np.nonzero(region.mask & ok[box])
+    pts = horizontal_plane_hit(station, d[box][vi, ui], height_m) - other_station
     good = np.isfinite(pts).all(axis=1)
     pix, inside = other_camera.project(np.where(good[:, None], pts, 0.0))
     h, w = other_valid.shape
@@ -745,7 +785,7 @@ def _seen_by_other(region, rays, station, height_m, other_camera, other_station,
     inside &= good & (u >= 0) & (u < w) & (v >= 0) & (v < h)
     keep = np.zeros(inside.shape, bool)
     keep[inside] = other_valid[v[inside].astype(int), u[inside].astype(int)]
-    out = np.zeros_like(region)
+    out = np.zeros_like(region.mask)
     out[vi[keep], ui[keep]] = True
     return out
 
@@ -903,6 +943,8 @@ def locate_clouds_pair(
     lab1, _ = _cloud_labels(msk[1], imgs[1], cams[1], positions[1], f"images[1] ({names[1]})",
                             mask_name="masks[1]", **kw)
     labels = [lab0, lab1]
+    boxes = [ndimage.find_objects(lab) for lab in labels]
+    labels_f = [_label_image(lab) for lab in labels]
     rays = [c.unproject(c.lens.pixel_grid()) for c in cams]
     # what each view segments: a given mask is taken as it is, inside the zenith limit
     valid = [view_mask(c, max_zenith_deg) if m is not None
@@ -911,7 +953,7 @@ def locate_clouds_pair(
     for loc in locs:
         k = int(loc.cloud.rsplit(":", 1)[1])
         h = float(loc.centroid_enu_m[2])
-        region_a = labels[0] == k
+        region_a = _Region.of(labels[0], k, boxes[0], labels_f[0])
         ena, res_a = _region_footprint(region_a, cams[0], rays[0], positions[0], ref, st[0], h, map_px)
         partner = None
         if ena.shape[0]:
@@ -925,7 +967,7 @@ def locate_clouds_pair(
             if ov.size > 1 and ov.max() > 0:
                 partner = int(ov.argmax())
                 share = float(ov[partner]) / ena.shape[0]
-        region_b = None if partner is None else labels[1] == partner
+        region_b = None if partner is None else _Region.of(labels[1], partner, boxes[1], labels_f[1])
         enb, res_b = (None, None) if partner is None else _region_footprint(
             region_b, cams[1], rays[1], positions[1], ref, st[1], h, map_px)
         area_ratio = math.nan if partner is None else (enb.shape[0] * res_b ** 2) / (ena.shape[0] * res_a ** 2)
@@ -958,7 +1000,8 @@ def locate_clouds_pair(
         c_tan = c
         mode, ray_diag = "pair_tangent", {}
         if centre == "rays":
-            dirs = np.array([_centroid_ray(region_a, rays[0], cams[0]), _centroid_ray(region_b, rays[1], cams[1])])
+            dirs = np.array([_centroid_ray(region_a.mask, region_a.box, rays[0], cams[0]),
+                             _centroid_ray(region_b.mask, region_b.box, rays[1], cams[1])])
             gamma = math.acos(float(np.clip(dirs[0] @ dirs[1], -1.0, 1.0)))
             if math.degrees(gamma) >= RAY_MIN_ANGLE_DEG:
                 x, miss = triangulate_rays(st, dirs[:, None, :])
@@ -966,15 +1009,15 @@ def locate_clouds_pair(
                 # only the part that both segment: a pixel stays if its points on the base plane
                 # and on the plane of the triangulated point both lie in the other view's segmented
                 # zone (the cut may fall at the cloud's bottom or higher up).
-                keep = [region_a, region_b]
+                keep = [region_a.mask, region_b.mask]
                 for height in (h, x[0, 2]):
                     keep = [keep[0] & _seen_by_other(region_a, rays[0], st[0], height, cams[1], st[1], valid[1]),
                             keep[1] & _seen_by_other(region_b, rays[1], st[1], height, cams[0], st[0], valid[0])]
-                sizes = [int(region_a.sum()), int(region_b.sum())]
+                sizes = [int(region_a.mask.sum()), int(region_b.mask.sum())]
                 trimmed = [n - int(k.sum()) for n, k in zip(sizes, keep)]
                 if any(trimmed) and min(int(k.sum()) for k in keep) >= min_pixels:
-                    dirs = np.array([_centroid_ray(keep[0], rays[0], cams[0]),
-                                     _centroid_ray(keep[1], rays[1], cams[1])])
+                    dirs = np.array([_centroid_ray(keep[0], region_a.box, rays[0], cams[0]),
+                                     _centroid_ray(keep[1], region_b.box, rays[1], cams[1])])
                     gamma = math.acos(float(np.clip(dirs[0] @ dirs[1], -1.0, 1.0)))
                     x, miss = triangulate_rays(st, dirs[:, None, :])
                 c = x[0, :2]

@@ -6,6 +6,29 @@ from allsky_core.errors import InputError, NoDetectionError
 from allsky_core.pipeline.context import Context, normalise, _geometry, _guard, _position
 
 
+def _frame_masks(ctx: Context, a, b, method: str) -> dict:
+    """The cloud masks the top estimators would segment for every cloud, made once per station pair.
+
+    The same calls as the estimators' own (``mask_or_segment`` with their zenith limits, the
+    location's sun disc), so the results are unchanged; they only spare a lookup of the frame's
+    mask (a digest of the whole image) and its restriction to the view for each cloud.
+    """
+    mod = _geometry("cloudtop")
+    from allsky_core.geometry._common import mask_or_segment  # noqa: PLC0415
+
+    kw = ctx.geo_kw(a, location=True)
+    seg = ctx.seg(a.name)
+
+    def mask(st, zmax):
+        return mask_or_segment(None, st.frames[0].image, getattr(ctx.camera(st.name), "camera", ctx.camera(st.name)),
+                               seg, zmax, kw["utc"], _position(st), kw["sun_exclusion_deg"])
+
+    try:
+        if method == "xor_exclusion":
+            return {"mask_a": mask(a, mod.XOR_ZENITH_MAX_DEG), "mask_b": mask(b, mod.XOR_ZENITH_MAX_DEG)}
+        return {"mask": mask(a, mod.DIRECT_ZENITH_MAX_DEG)}
+    except Exception:  # noqa: BLE001 (each cloud then segments, and reports the failure, itself)
+        return {}
 
 
 def _cloud_top_pair(ctx: Context, a, b, method: str) -> list:
@@ -16,13 +39,14 @@ def _cloud_top_pair(ctx: Context, a, b, method: str) -> list:
     if not locs:
         raise InputError(f"station {a.name}: no located cloud to measure the top of")
     out, errors = [], []
+    masks = _frame_masks(ctx, a, b, method)
     for loc in locs:
         base = loc["diagnostics"].get("cloud_base_altitude_m")
         try:
             if method == "xor_exclusion":
                 est = mod.cloud_top_xor(a.frames[0].image, b.frames[0].image, ctx.camera(a.name), ctx.camera(b.name),
                                         _position(a), _position(b), base, loc["pixel"], cloud=loc["cloud"],
-                                        segmentation=ctx.seg(a.name), **ctx.geo_kw(a, location=True),
+                                        segmentation=ctx.seg(a.name), **ctx.geo_kw(a, location=True), **masks,
                                         # cloud top: dome geometry and the base's sigma (cloudtop.py)
                                         geometry="dome",
                                         cloud_base_sigma_m=float(loc["diagnostics"].get("sigma_base_used_m") or 0.0))
@@ -34,7 +58,8 @@ def _cloud_top_pair(ctx: Context, a, b, method: str) -> list:
                 dome = {"cloud_base_altitude_m": base, "half_width_m": 0.5 * wid} if wid and base else {}
                 est = mod.cloud_top_direct(a.frames[0].image, ctx.camera(a.name), _position(a), loc["pixel"],
                                            loc["estimate"], cloud=loc["cloud"], distance_sigma_m=loc["sigma"] or 0.0,
-                                           segmentation=ctx.seg(a.name), **ctx.geo_kw(a, location=True), **dome)
+                                           segmentation=ctx.seg(a.name), **ctx.geo_kw(a, location=True), **masks,
+                                           **dome)
         except Exception as exc:  # noqa: BLE001 (per-cloud failures are summarised below)
             errors.append(f"{loc['cloud']}: {type(exc).__name__}: {exc}")
             continue
