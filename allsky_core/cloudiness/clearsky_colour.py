@@ -65,14 +65,13 @@ import math
 
 import numpy as np
 
-from allsky_core.camera import enu_from_zenith_azimuth, zenith_azimuth_from_enu
+from allsky_core.camera import enu_from_zenith_azimuth
 from allsky_core.cloudiness.pixelgeometry import as_camera
 from allsky_core.cloudiness.segmentation import (
     HYTA_FIXED_THRESHOLD,
     MaskShapeError,
     _prepare,
     _result,
-    normalized_blue_red_ratio,
     register_method,
 )
 from allsky_core.errors import InputError
@@ -242,12 +241,14 @@ def segment_clear_sky_colour(
     for name, v in (("blend", blend), ("dark_blend", dark_blend), ("dark_ratio", dark_ratio)):
         if not (np.isfinite(v) and 0.0 < v <= 1.0):
             raise InputError(f"{name}: expected 0 < value <= 1, got {v!r}")
-    nbrr = normalized_blue_red_ratio(img)
+    red, blue = img[..., 0].astype(np.float64), img[..., 2].astype(np.float64)
+    with np.errstate(divide="ignore", invalid="ignore"):
+        nbrr = (blue - red) / (blue + red)  # normalized_blue_red_ratio, without a float copy of the image
+    del red, blue
     with np.errstate(divide="ignore"):
         logv = np.log(np.maximum(img.max(axis=2), 1).astype(np.float64) / 255.0)
-    d, in_circle = cam.unproject(cam.lens.pixel_grid())
-    zen = zenith_azimuth_from_enu(d)[0]  # as Camera.zenith_azimuth_maps, one unprojection for both
-    zen[~in_circle] = np.nan
+    d, _ = cam.unproject(cam.lens.pixel_grid())
+    zen = cam.zenith_azimuth_maps()[0]  # kept per camera (read-only), NaN outside the image circle
     gamma = None
     if sun_zenith_deg is not None and sun_azimuth_deg is not None:
         s = enu_from_zenith_azimuth(math.radians(sun_zenith_deg), math.radians(sun_azimuth_deg))
@@ -262,7 +263,8 @@ def segment_clear_sky_colour(
         ok &= ~sun_sat
     with np.errstate(invalid="ignore"):
         fit_ok = ok & (zen <= math.radians(fit_zenith_max_deg))
-    a = _design(zen, gamma)
+    # the design only where a pixel is classified (the fit's pixels are among them)
+    a = _design(zen[ok], None if gamma is None else gamma[ok])
     n_par = a.shape[-1]
     if fit_ok.sum() < 4 * n_par:
         raise InputError(
@@ -270,7 +272,7 @@ def segment_clear_sky_colour(
             f"{fit_zenith_max_deg:g} deg of the zenith, got {int(fit_ok.sum())}"
         )
     y = nbrr[fit_ok]
-    x = a[fit_ok]
+    x = a[fit_ok[ok]]
     w = _seed(y, zen[fit_ok], None if gamma is None else gamma[fit_ok], seed_percentile)
     sigma = float("nan")
     coef = _fit(x, y, w, -1)
@@ -286,8 +288,8 @@ def segment_clear_sky_colour(
     coef_v = _fit(x, logv[fit_ok], w, 1)
     model = np.full(nbrr.shape, np.nan)
     model_logv = np.full(nbrr.shape, np.nan)
-    model[ok] = a[ok] @ coef
-    model_logv[ok] = a[ok] @ coef_v
+    model[ok] = a @ coef
+    model_logv[ok] = a @ coef_v
     level = float(np.median(model[fit_ok]))
     overcast = level < overcast_nbrr
     with np.errstate(invalid="ignore"):
