@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import collections
 import dataclasses
+import functools
 import math
 import threading
 
@@ -70,6 +71,24 @@ def _rotation_about(axis, angle_rad):
     )
 
 
+@functools.lru_cache(maxsize=256)
+def _mount_rotation(heading_deg: float, tilt_deg: float, tilt_azimuth_deg: float) -> np.ndarray:
+    """:attr:`Mount.rotation` of a mount's three angles [deg] (read-only)."""
+    h = math.radians(heading_deg)
+    # Columns are x_cam, y_cam, z_cam in ENU for the untilted camera.
+    y_cam = np.array([-math.sin(h), -math.cos(h), 0.0])  # image-down
+    z_cam = np.array([0.0, 0.0, 1.0])
+    x_cam = np.cross(y_cam, z_cam)
+    r = np.stack([x_cam, y_cam, z_cam], axis=1)
+    if tilt_deg != 0.0:
+        a = math.radians(tilt_azimuth_deg)
+        toward = np.array([math.sin(a), math.cos(a), 0.0])
+        axis = np.cross(z_cam, toward)  # rotating +z towards `toward`
+        r = _rotation_about(axis, math.radians(tilt_deg)) @ r
+    r.flags.writeable = False
+    return r
+
+
 @dataclasses.dataclass(frozen=True)
 class Mount:
     """Orientation of a camera on its station.
@@ -98,19 +117,11 @@ class Mount:
 
     @property
     def rotation(self) -> np.ndarray:
-        """Camera-to-ENU rotation matrix R: ``d_enu = R @ d_cam``, shape (3, 3)."""
-        h = math.radians(self.heading_deg)
-        # Columns are x_cam, y_cam, z_cam in ENU for the untilted camera.
-        y_cam = np.array([-math.sin(h), -math.cos(h), 0.0])  # image-down
-        z_cam = np.array([0.0, 0.0, 1.0])
-        x_cam = np.cross(y_cam, z_cam)
-        r_heading = np.stack([x_cam, y_cam, z_cam], axis=1)
-        if self.tilt_deg == 0.0:
-            return r_heading
-        a = math.radians(self.tilt_azimuth_deg)
-        toward = np.array([math.sin(a), math.cos(a), 0.0])
-        axis = np.cross(z_cam, toward)  # rotating +z towards `toward`
-        return _rotation_about(axis, math.radians(self.tilt_deg)) @ r_heading
+        """Camera-to-ENU rotation matrix R: ``d_enu = R @ d_cam``, shape (3, 3).
+
+        Kept per mount (by value) and read-only: every projection of a pipeline run uses it.
+        """
+        return _mount_rotation(float(self.heading_deg), float(self.tilt_deg), float(self.tilt_azimuth_deg))
 
     def to_dict(self) -> dict:
         return dataclasses.asdict(self)

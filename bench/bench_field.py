@@ -1,6 +1,6 @@
 """Field-scale speed: per-stage time and peak memory on the real pair, and a day of frames; prints figures.
 
-Parts (``python bench/bench_field.py [render] [stages] [series] [--sizes=4,2,1] [--frames=N]
+Parts (``python bench/bench_field.py [render] [stages] [fusion] [series] [--sizes=4,2,1] [--frames=N]
 [--series-dir=DIR] [--series-modes=each,inproc,w1,w2]``; default ``stages series``):
 
 * ``stages``: the WAHRSIS pair (``/work/shared/real/wahrsis`` or ``$ALLSKY_WAHRSIS``) at 1/4, 1/2 and
@@ -8,9 +8,13 @@ Parts (``python bench/bench_field.py [render] [stages] [series] [--sizes=4,2,1] 
   Per stage: read and Mertens-fuse the brackets, the pipeline's own read of the med exposures,
   calibrate, mask (pixel maps, view and circumsolar masks), segment, each cloud-base method,
   cloudiness, location, top: wall time and the peak RSS during the stage above the RSS at its
-  start (sampled every 2 ms), each size in a fresh process. The stages run at the pipeline's
+  start (sampled every 2 ms), and its CPU time (all threads; steadier than wall time on a shared
+  machine, whose load average is printed), each size in a fresh process. The stages run at the pipeline's
   working resolution (``allsky_core.pipeline.working``: the full-size pair is binned by 3; the
   1/4 and 1/2 copies are not binned).
+* ``fusion``: each station's full-size bracket fused in one pass (OpenCV's ``MergeMertens``)
+  and in strips (``allsky_core.campaign.brackets.fuse_mertens``'s default for tall images):
+  wall and CPU time, peak RSS (fresh processes), and the largest and mean DN difference.
 * ``render``: renders the series scene, ``test_pair`` (two stations 500 m apart, three surface
   cumulus) with ``times`` = 52 frames 30 s apart, a 2 m/s wind and the clouds started 1.5 km
   upwind so that they cross the sky, at 256 px and 8 spp (about 1.5 minutes here; real sensor
@@ -49,7 +53,8 @@ PY = sys.executable
 
 
 class PeakRSS:
-    """Peak resident set size of this process while the block runs, above its RSS at the start [MB]."""
+    """Peak resident set size of this process while the block runs, above its RSS at the start [MB];
+    also the block's wall and CPU time (all threads of the process) [s]."""
 
     def __enter__(self):
         self.start = self.peak = _rss_mb()
@@ -57,6 +62,7 @@ class PeakRSS:
         self._t = threading.Thread(target=self._run, daemon=True)
         self._t.start()
         self.t0 = time.perf_counter()
+        self.c0 = time.process_time()
         return self
 
     def _run(self):
@@ -65,6 +71,7 @@ class PeakRSS:
 
     def __exit__(self, *exc):
         self.wall_s = time.perf_counter() - self.t0
+        self.cpu_s = time.process_time() - self.c0
         self._stop.set()
         self._t.join()
         self.peak = max(self.peak, _rss_mb())
@@ -157,17 +164,17 @@ def stages_in_process(obs_dir: str) -> dict:
             members = st.frames[0].load_brackets()
             fuse_mertens([im for im, _ in members])
             del members
-    out["read+fuse brackets"] = (m.wall_s, m.delta_mb)
+    out["read+fuse brackets"] = (m.wall_s, m.delta_mb, m.cpu_s)
     del obs0
     with PeakRSS() as m:
         obs = load_observation(obs_dir)
-    out["read frames"] = (m.wall_s, m.delta_mb)
+    out["read frames"] = (m.wall_s, m.delta_mb, m.cpu_s)
     options = EstimateOptions()
     with PeakRSS() as m:
         pos = obs.positions_enu_m()
         scales = working.choose_scales(obs, options.working_resolution, pos)
         wobs, view = working.working_observation(obs, scales)
-    out["bin to working resolution"] = (m.wall_s, m.delta_mb)
+    out["bin to working resolution"] = (m.wall_s, m.delta_mb, m.cpu_s)
     ctx = Context(obs=wobs, options=options, positions_enu_m=pos)
     steps = [("calibrate", [run_calibration, run_partner_heading]), ("mask", None),
              ("segment", [run_segmentation]), ("cloud base two-camera", [run_cloud_base_two_camera]),
@@ -189,10 +196,10 @@ def stages_in_process(obs_dir: str) -> dict:
                 else:
                     for fn in fns:
                         fn(ctx)
-            out[name] = (m.wall_s, m.delta_mb)
+            out[name] = (m.wall_s, m.delta_mb, m.cpu_s)
     for k, v in ctx.timing_s.items():
         if k.startswith("cloud_base/"):
-            out["  " + k] = (v, None)
+            out["  " + k] = (v, None, None)
     out["_failed"] = sorted({f"{r['estimator']}/{r['method']}" for r in ctx.records if r["status"] == "failed"})
     out["_scales"] = scales
     out["_shapes"] = {s.name: list(s.image_shape) for s in obs.stations}
@@ -211,7 +218,8 @@ def stages(sizes=(4, 2, 1)):
     try:
         meds = [next((WAHRSIS / st).glob("*-med.jpg")) for st in ("wahrsis3", "wahrsis4")]
         fl = min(floor_s(meds) for _ in range(2))
-        print(f"floor (read both full-size med JPEGs + one full-size cv2.remap per station): {fl:.2f} s")
+        print(f"floor (read both full-size med JPEGs + one full-size cv2.remap per station): {fl:.2f} s; "
+              f"load average {_load()} on {os.cpu_count()} cores (CPU time is the steadier figure under load)")
         results = {}
         for f in sizes:
             images = make_copy(f, tmp / f"img_{f}")
@@ -228,18 +236,72 @@ def stages(sizes=(4, 2, 1)):
             shapes = ", ".join(f"{k} {v[1]}x{v[0]} (binned by {res['_scales'][k]})" for k, v in res["_shapes"].items())
             print(f"\n{size} size: {shapes}; process wall {wall:.1f} s ({wall / fl:.1f} floors), "
                   f"peak RSS {res['_peak_rss_mb']:.0f} MB")
-            print(f"  {'stage':<44} {'wall s':>8} {'/floor':>7} {'peak +MB':>9}")
-            total = 0.0
+            print(f"  {'stage':<44} {'wall s':>8} {'/floor':>7} {'cpu s':>7} {'peak +MB':>9}")
+            total = total_cpu = 0.0
             for k, v in res.items():
                 if k.startswith("_"):
                     continue
-                t, mb = v
+                t, mb, cpu = v
                 if not k.startswith("  ") and k != "read+fuse brackets":
                     total += t
-                print(f"  {k:<44} {t:8.2f} {t / fl:7.2f} {'' if mb is None else f'{mb:9.0f}'}")
-            print(f"  {'pipeline (read frames .. top)':<44} {total:8.2f} {total / fl:7.2f}")
+                    total_cpu += cpu
+                print(f"  {k:<44} {t:8.2f} {t / fl:7.2f} {'' if cpu is None else f'{cpu:7.2f}'} "
+                      f"{'' if mb is None else f'{mb:9.0f}'}")
+            print(f"  {'pipeline (read frames .. top)':<44} {total:8.2f} {total / fl:7.2f} {total_cpu:7.2f}")
+            print(f"  load average now: {_load()}")
             if res["_failed"]:
                 print(f"  failed estimators: {', '.join(res['_failed'])}")
+    finally:
+        shutil.rmtree(tmp, ignore_errors=True)
+
+
+def _load() -> str:
+    return " ".join(f"{x:.2f}" for x in os.getloadavg())
+
+
+# -- Mertens fusion in one pass and in strips ---------------------------------------------------------------------
+def fusion_in_process(station: str, mode: str, out_npy: str) -> dict:
+    """Fuse one station's full-size bracket (``mode``: ``one_pass`` or ``strips``); wall, CPU, peak RSS."""
+    import numpy as np
+
+    from allsky_core.campaign.brackets import fuse_mertens
+    from allsky_core.pipeline.observation import read_image_uint8
+
+    ims = [read_image_uint8(p) for p in sorted((WAHRSIS / station).glob("*.jpg"))]
+    before = _peak_self_mb()
+    t0, c0 = time.perf_counter(), time.process_time()
+    out = fuse_mertens(ims, **({"strip_rows": None} if mode == "one_pass" else {}))
+    res = {"wall_s": time.perf_counter() - t0, "cpu_s": time.process_time() - c0, "rss_before_mb": before,
+           "peak_rss_mb": _peak_self_mb(), "shape": list(out.shape)}
+    np.save(out_npy, out)
+    return res
+
+
+def fusion():
+    """Each station's bracket fused in one pass (OpenCV) and in strips: time, peak RSS, DN difference."""
+    import numpy as np
+
+    from allsky_core.campaign.brackets import MERTENS_OVERLAP_ROWS, MERTENS_STRIP_ROWS
+
+    tmp = Path(tempfile.mkdtemp(prefix="bench-fusion-"))
+    try:
+        print(f"\nMertens fusion of the full-size brackets (3 members), strips of {MERTENS_STRIP_ROWS} rows with "
+              f"{MERTENS_OVERLAP_ROWS} rows of overlap; each run in a fresh process; load average {_load()}")
+        for st in ("wahrsis3", "wahrsis4"):
+            res = {}
+            for mode in ("one_pass", "strips"):
+                r = subprocess.run([PY, __file__, "_fusion", st, mode, str(tmp / f"{st}_{mode}.npy")], cwd=REPO,
+                                   capture_output=True, text=True, check=True)
+                res[mode] = json.loads(r.stdout.strip().splitlines()[-1])
+            a = np.load(tmp / f"{st}_one_pass.npy").astype(np.int16)
+            b = np.load(tmp / f"{st}_strips.npy").astype(np.int16)
+            d = np.abs(a - b)
+            h, w = res["one_pass"]["shape"][:2]
+            for mode, v in res.items():
+                print(f"  {st} {w}x{h} {mode:<9}: wall {v['wall_s']:6.1f} s, CPU {v['cpu_s']:6.1f} s, peak RSS "
+                      f"{v['peak_rss_mb']:6.0f} MB ({v['rss_before_mb']:.0f} MB with the members read)")
+            print(f"  {st} strips - one pass: max {int(d.max())} DN, 99.9th percentile {np.percentile(d, 99.9):.0f} DN, "
+                  f"mean {d.mean():.2f} DN, {100 * (d > 2).mean():.1f} % of values differ by more than 2 DN")
     finally:
         shutil.rmtree(tmp, ignore_errors=True)
 
@@ -361,6 +423,9 @@ def main(argv):
     if argv[:1] == ["_stages"]:
         print(json.dumps(stages_in_process(argv[1])))
         return
+    if argv[:1] == ["_fusion"]:
+        print(json.dumps(fusion_in_process(*argv[1:4])))
+        return
     parts = [a for a in argv if not a.startswith("--") and "=" not in a]
     opts = dict(a[2:].split("=", 1) for a in argv if a.startswith("--") and "=" in a)
     parts = parts or ["stages", "series"]
@@ -370,6 +435,8 @@ def main(argv):
         render_series(Path(opts.get("series-dir", REPO / "renders" / "bench-work" / "series256")))
     if "stages" in parts:
         stages(sizes)
+    if "fusion" in parts:
+        fusion()
     if "series" in parts:
         meds = [next((WAHRSIS / st).glob("*-med.jpg")) for st in ("wahrsis3", "wahrsis4")]
         floor = min(floor_s(meds) for _ in range(2)) if WAHRSIS.is_dir() else None

@@ -2,7 +2,14 @@
 
 * ``mertens``: :func:`cv2.createMergeMertens` (exposure fusion, Mertens et al. 2007;
   contrast, saturation and well-exposedness weights 1, 1, 1; no exposure times needed),
-  the result in [0, 1] clipped and scaled to 8 bit.
+  the result in [0, 1] clipped and scaled to 8 bit. OpenCV holds every member's float
+  Laplacian pyramid and weights at once (2.4-2.8 GB for a 24-MP bracket of three), so images
+  taller than :data:`MERTENS_STRIP_ROWS` + 2 :data:`MERTENS_OVERLAP_ROWS` rows are fused in
+  horizontal strips, each with that overlap above and below it, and only the strip's core
+  kept: memory then grows with the width, not the area. The pyramid's coarsest levels span
+  the whole image, so strips are not bit-identical to one pass: on the WAHRSIS brackets
+  (5184 x 3456 and 6000 x 4000) the strips differ from OpenCV's one pass by at most
+  MERTENS_STRIP_MAX_DN DN (see ``bench/bench_field.py fusion``). Smaller images are fused in one pass.
 * ``debevec``: :func:`cv2.createCalibrateDebevec` recovers the camera response from the
   members and their EXIF exposure times, :func:`cv2.createMergeDebevec` merges them to
   relative radiance, and :func:`tonemap_global` maps it to 8 bit (the 99.5th percentile of
@@ -52,13 +59,23 @@ def _to_uint8(x: np.ndarray) -> np.ndarray:
     return x.astype(np.uint8)
 
 
-def fuse_mertens(images: list) -> np.ndarray:
+#: Rows of a Mertens strip's core, and of its overlap above and below [px] (module notes).
+MERTENS_STRIP_ROWS = 1024
+MERTENS_OVERLAP_ROWS = 512
+
+
+def fuse_mertens(images: list, *, strip_rows: int | None = MERTENS_STRIP_ROWS,
+                 overlap_rows: int = MERTENS_OVERLAP_ROWS) -> np.ndarray:
     """Mertens exposure fusion of a bracket.
 
     Parameters
     ----------
     images : list of ndarray of shape (H, W, 3), uint8
         The members, RGB [DN].
+    strip_rows, overlap_rows : int
+        Images taller than ``strip_rows + 2 overlap_rows`` are fused in strips of ``strip_rows``
+        rows, each fused with ``overlap_rows`` more above and below (see the module notes);
+        ``strip_rows=None``: one pass whatever the size [px].
 
     Returns
     -------
@@ -69,8 +86,20 @@ def fuse_mertens(images: list) -> np.ndarray:
 
     _check(images)
     merge = cv2.createMergeMertens()
-    fused = merge.process([np.ascontiguousarray(im[..., ::-1]) for im in images])
-    return np.ascontiguousarray(_to_uint8(fused)[..., ::-1])
+    h = np.asarray(images[0]).shape[0]
+    if strip_rows is None or h <= int(strip_rows) + 2 * int(overlap_rows):
+        fused = merge.process([np.ascontiguousarray(im[..., ::-1]) for im in images])
+        return np.ascontiguousarray(_to_uint8(fused)[..., ::-1])
+    if int(strip_rows) < 1 or int(overlap_rows) < 0:
+        raise InputError(f"strip_rows, overlap_rows: expected >= 1 and >= 0 rows, got {strip_rows!r}, {overlap_rows!r}")
+    out = np.empty(np.asarray(images[0]).shape, np.uint8)
+    for r0 in range(0, h, int(strip_rows)):
+        r1 = min(h, r0 + int(strip_rows))
+        p0, p1 = max(0, r0 - int(overlap_rows)), min(h, r1 + int(overlap_rows))
+        fused = merge.process([np.ascontiguousarray(im[p0:p1, :, ::-1]) for im in images])
+        out[r0:r1] = _to_uint8(fused[r0 - p0: r1 - p0])[..., ::-1]
+        del fused
+    return out
 
 
 def fuse_debevec(images: list, exposures_s) -> np.ndarray:
