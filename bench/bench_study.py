@@ -8,7 +8,9 @@ Parts (run one at a time; each stays around two minutes on a 2-core machine):
 * ``thesis``: the ``thesis-reproduction`` study, profile ``small`` (4 projections x 2 methods);
   report to ``renders/studies/thesis-reproduction-small/``.
 * ``scaling``: the same 6-case sweep with 1 and then 2 workers, from scratch: wall time, cost
-  per case, parallel efficiency T1 / (2 T2), peak RSS per worker process.
+  per case, parallel efficiency T1 / (2 T2), peak RSS per worker process, and the CPU seconds of
+  all processes with the load average (on a shared machine the wall-time efficiency measures the
+  load as well; the CPU per case does not).
 * ``others``: the ``baseline``, ``mounting`` and ``sun-hidden`` studies at their small profiles.
 * ``resolution``: the ``resolution`` study, profile ``small`` (128, 256, 512 px x surface, volume).
 * ``base_shape``: the ``base_shape`` study, profile ``small`` (base_rounding 1, 0.5, 0 x surface, volume).
@@ -98,12 +100,22 @@ def scaling():
 
     spec = parse_study(tomllib.loads(SCALING.replace("scenes/studies/scenes/pair.toml",
                                                      str(REPO / "scenes/studies/scenes/pair.toml"))))
-    walls, stats = {}, {}
+    import os
+    import resource
+
+    def cpu_s():  # this process and its finished descendants (the Dask nannies and workers) [s]
+        a, b = resource.getrusage(resource.RUSAGE_SELF), resource.getrusage(resource.RUSAGE_CHILDREN)
+        return a.ru_utime + a.ru_stime + b.ru_utime + b.ru_stime
+
+    walls, stats, cpus, loads = {}, {}, {}, {}
     for w in (1, 2):
         work = Path(tempfile.mkdtemp(prefix=f"bench-scaling-{w}-"))
-        t0 = time.perf_counter()
+        load0 = os.getloadavg()[0]
+        c0, t0 = cpu_s(), time.perf_counter()
         run_study(spec, work / "s", workers=w, progress=False, report=False)
         walls[w] = time.perf_counter() - t0
+        cpus[w] = cpu_s() - c0
+        loads[w] = (load0, os.getloadavg()[0])
         stats[w] = _case_stats(work / "s")
         shutil.rmtree(work, ignore_errors=True)
     n = spec.n_cases
@@ -112,9 +124,16 @@ def scaling():
     for w in (1, 2):
         print(f"  {w} worker(s): wall {walls[w]:.1f} s = {walls[w] / n:.2f} s per case (incl. cluster start); "
               f"median case in the worker {stats[w]['median_case_s']:.2f} s (render {stats[w]['render_s']:.2f} s, "
-              f"estimate {stats[w]['estimate_s']:.2f} s); peak RSS per worker "
-              f"[MB]: {', '.join(f'{v:.0f}' for v in stats[w]['peak_rss_mb'].values())}")
+              f"estimate {stats[w]['estimate_s']:.2f} s); CPU {cpus[w]:.1f} s = {cpus[w] / n:.2f} s per case "
+              f"(all processes); peak RSS per worker "
+              f"[MB]: {', '.join(f'{v:.0f}' for v in stats[w]['peak_rss_mb'].values())}; "
+              f"load average {loads[w][0]:.2f} -> {loads[w][1]:.2f}")
     print(f"  parallel efficiency T1 / (2 T2) = {eff:.2f}  (speed-up {walls[1] / walls[2]:.2f}x)")
+    # On a machine shared with other work the wall times measure the load too; the CPU seconds do
+    # not: with 2 workers the same cases should cost the same CPU, and then the wall-time
+    # efficiency is bounded by the share of the 2 cores the bench got.
+    print(f"  CPU per case, 1 worker / 2 workers = {cpus[1] / cpus[2]:.2f} (1.0: no work added by the second "
+          f"worker); CPU use during the 2-worker run {cpus[2] / walls[2]:.2f} of {available_cores()} cores")
 
 
 def main(parts):

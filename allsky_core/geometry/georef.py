@@ -767,16 +767,17 @@ def _centroid_ray(mask, box, rays, camera) -> np.ndarray:
     return m / max(np.linalg.norm(m), 1e-12)
 
 
-def _seen_by_other(region, rays, station, height_m, other_camera, other_station, other_valid) -> np.ndarray:
-    """The pixels of ``region`` (a :class:`_Region`) whose point on the plane ``up = height_m`` the
-    other camera segments, as a mask of the region's bounding box.
+def _seen_by_other(mask, box, rays, station, height_m, other_camera, other_station, other_valid) -> np.ndarray:
+    """The pixels of a region whose point on the plane ``up = height_m`` the other camera segments.
+
+    ``mask``: the region's pixels in its bounding box ``box`` (a pair of slices of the image); the
+    result is a mask of that box.
 
     A cloud cut by the other view's circumsolar disc or zenith limit is cut at different places in
     the two views; their silhouette centroids are then not the same part of the cloud.
     """
     d, ok = rays
-    box = region.box
-    vi, ui = np.nonzero(region.mask & ok[box])
+    vi, ui = np.nonzero(mask & ok[box])
     pts = horizontal_plane_hit(station, d[box][vi, ui], height_m) - other_station
     good = np.isfinite(pts).all(axis=1)
     pix, inside = other_camera.project(np.where(good[:, None], pts, 0.0))
@@ -785,7 +786,7 @@ def _seen_by_other(region, rays, station, height_m, other_camera, other_station,
     inside &= good & (u >= 0) & (u < w) & (v >= 0) & (v < h)
     keep = np.zeros(inside.shape, bool)
     keep[inside] = other_valid[v[inside].astype(int), u[inside].astype(int)]
-    out = np.zeros_like(region.mask)
+    out = np.zeros_like(mask)
     out[vi[keep], ui[keep]] = True
     return out
 
@@ -1011,8 +1012,10 @@ def locate_clouds_pair(
                 # zone (the cut may fall at the cloud's bottom or higher up).
                 keep = [region_a.mask, region_b.mask]
                 for height in (h, x[0, 2]):
-                    keep = [keep[0] & _seen_by_other(region_a, rays[0], st[0], height, cams[1], st[1], valid[1]),
-                            keep[1] & _seen_by_other(region_b, rays[1], st[1], height, cams[0], st[0], valid[0])]
+                    keep = [keep[0] & _seen_by_other(region_a.mask, region_a.box, rays[0], st[0], height, cams[1],
+                                                     st[1], valid[1]),
+                            keep[1] & _seen_by_other(region_b.mask, region_b.box, rays[1], st[1], height, cams[0],
+                                                     st[0], valid[0])]
                 sizes = [int(region_a.mask.sum()), int(region_b.mask.sum())]
                 trimmed = [n - int(k.sum()) for n, k in zip(sizes, keep)]
                 if any(trimmed) and min(int(k.sum()) for k in keep) >= min_pixels:
