@@ -8,8 +8,10 @@
   horizontal strips, each with that overlap above and below it, and only the strip's core
   kept: memory then grows with the width, not the area. The pyramid's coarsest levels span
   the whole image, so strips are not bit-identical to one pass: on the WAHRSIS brackets
-  (5184 x 3456 and 6000 x 4000) the strips differ from OpenCV's one pass by at most
-  MERTENS_STRIP_MAX_DN DN (see ``bench/bench_field.py fusion``). Smaller images are fused in one pass.
+  (5184 x 3456 and 6000 x 4000) they differ from OpenCV's one pass by at most 10 and 6 DN,
+  1.4 DN on average, and the peak RSS of the fusion falls from 2.1 and 2.4 GB to 1.3 and 1.6 GB
+  (``bench/bench_field.py fusion``; 768 rows of overlap still gave 6 DN at most, 0.9 on average,
+  for 2.0 GB). Images up to 2048 rows are fused in one pass, exactly as before.
 * ``debevec``: :func:`cv2.createCalibrateDebevec` recovers the camera response from the
   members and their EXIF exposure times, :func:`cv2.createMergeDebevec` merges them to
   relative radiance, and :func:`tonemap_global` maps it to 8 bit (the 99.5th percentile of
