@@ -21,8 +21,10 @@ maximum Feret diameter of the footprint.
 
 from __future__ import annotations
 
+import collections
 import dataclasses
 import math
+import threading
 
 import cv2
 import numpy as np
@@ -573,6 +575,45 @@ def _label_image(labels) -> np.ndarray:
     return lab.astype(np.float32)
 
 
+#: Per-cloud locations :func:`_locate_labelled` keeps: the pipeline locates the same regions on
+#: the same planes several times (the scene base and the clouds' own bases, split and whole
+#: regions, one and two views), and a location is a function of the region's pixels, the camera,
+#: the planes and the options only [-].
+LOCATION_CACHE_SIZE = 512
+_LOCATIONS: "collections.OrderedDict" = collections.OrderedDict()
+_LOCATION_LOCK = threading.Lock()
+_NO_LOCATION = object()  # the region's map is empty
+
+
+def _mask_key(mask) -> tuple:
+    import hashlib  # noqa: PLC0415
+
+    m = np.ascontiguousarray(mask, bool)
+    return m.shape, hashlib.blake2b(np.packbits(m).tobytes(), digest_size=16).digest()
+
+
+def _cached_location(key):
+    with _LOCATION_LOCK:
+        hit = _LOCATIONS.get(key)
+        if hit is not None:
+            _LOCATIONS.move_to_end(key)
+        return hit
+
+
+def _keep_location(key, loc) -> None:
+    with _LOCATION_LOCK:
+        _LOCATIONS[key] = loc
+        while len(_LOCATIONS) > LOCATION_CACHE_SIZE:
+            _LOCATIONS.popitem(last=False)
+
+
+def _copy_location(loc, **changes):
+    """A copy of a kept location (its arrays and diagnostics too), with ``changes``."""
+    arrays = {f.name: np.array(getattr(loc, f.name)) for f in dataclasses.fields(loc)
+              if isinstance(getattr(loc, f.name), np.ndarray)}
+    return dataclasses.replace(loc, **arrays, diagnostics=dict(loc.diagnostics), **changes)
+
+
 def _locate_labelled(labels, n, cam, cloud_base_altitude_m, position, reference, *, station, cloud_base_sigma_m,
                      map_px, mode, outline_altitude_m):
     """:func:`locate_clouds` of the regions ``1..n`` of ``labels`` (``mode``: its ``centroid``)."""
@@ -593,6 +634,15 @@ def _locate_labelled(labels, n, cam, cloud_base_altitude_m, position, reference,
         h = _plane_height(alt, ref, st)
         box = boxes[k - 1]
         sub = labels[box] == k
+        oa = (outline_altitude_m.get(label, outline_altitude_m.get("scene"))
+              if isinstance(outline_altitude_m, dict) else outline_altitude_m)
+        key = (cam, as_position(position), ref, float(alt), None if oa is None else float(oa), int(map_px), mode,
+               float(cloud_base_sigma_m), tuple((b.start, b.stop) for b in box), _mask_key(sub))
+        hit = _cached_location(key)
+        if hit is not None:
+            if hit is not _NO_LOCATION:
+                out.append(_copy_location(hit, cloud=label))
+            continue
         g = horizontal_plane_hit(st, dirs[box][sub & valid[box]], h)
         g = g[np.isfinite(g[:, 0])]
         pad = 2.0
@@ -604,6 +654,7 @@ def _locate_labelled(labels, n, cam, cloud_base_altitude_m, position, reference,
                           extent_m=(e0 - pad * res * 4, e1 + pad * res * 4, n0 - pad * res * 4, n1 + pad * res * 4))
         rr, cc = np.nonzero(gm.image == k)
         if rr.size == 0:
+            _keep_location(key, _NO_LOCATION)
             continue
         en = gm.enu(cc, rr)[:, :2]
         c = en.mean(axis=0)
@@ -617,8 +668,7 @@ def _locate_labelled(labels, n, cam, cloud_base_altitude_m, position, reference,
             far = s_los.max() + res / 2
             c = st[:2] + los * (far - (hi - lo) / 2) + acr * ((hi + lo) / 2)
             if outline_altitude_m is not None:
-                oa_ = (outline_altitude_m.get(label, outline_altitude_m.get("scene"))
-                       if isinstance(outline_altitude_m, dict) else outline_altitude_m)
+                oa_ = oa
                 if oa_ is not None:
                     ho = _plane_height(float(oa_), ref, st)
                     if not ho > st[2]:
@@ -663,6 +713,7 @@ def _locate_labelled(labels, n, cam, cloud_base_altitude_m, position, reference,
             sigma_shape_across_m=float(k_across * w_eq24),
             sigma_shape_width_rel=float(SHAPE_SIGMA_WIDTH_REL),
         ))
+        _keep_location(key, _copy_location(out[-1]))
     return tuple(out)
 
 
