@@ -161,7 +161,8 @@ def tonemap_global(hdr: np.ndarray, white_percentile: float = WHITE_PERCENTILE, 
     return _to_uint8(x)
 
 
-def fuse_bracket(method: str, images: list, exposures_s=None) -> np.ndarray:
+def fuse_bracket(method: str, images: list, exposures_s=None, *,
+                 strip_rows: int | None = MERTENS_STRIP_ROWS) -> np.ndarray:
     """Fuse a bracket by ``method`` (``"mertens"`` or ``"debevec"``); see the module docstring.
 
     Parameters
@@ -171,13 +172,15 @@ def fuse_bracket(method: str, images: list, exposures_s=None) -> np.ndarray:
         RGB members [DN].
     exposures_s : sequence of float, optional
         Exposure times [s]; required for ``debevec``.
+    strip_rows : int or None
+        ``mertens``: strip rows for tall images (:func:`fuse_mertens`); None or 0: one pass [px].
 
     Returns
     -------
     ndarray of shape (H, W, 3), uint8
     """
     if method == "mertens":
-        return fuse_mertens(images)
+        return fuse_mertens(images, strip_rows=strip_rows or None)
     if method == "debevec":
         if exposures_s is None:
             raise InputError("debevec fusion needs the members' exposure times [s]")

@@ -289,6 +289,7 @@ def write_ingest(plan: IngestPlan, out, *, copy: bool = False, force: bool = Fal
             "images_root": str(plan.images_root),
             "copied": bool(copy),
             "fuse": fuse,
+            **({"fuse_strip_rows": camp.fuse_strip_rows} if fuse == "mertens" else {}),
             "stations": {n: {"frames": len(docs[n]["frames"]), "size": list(plan.sets[0][n].size),
                              "dropped": [_utc(f.utc) for f in plan.dropped.get(n, [])]}
                          for n in plan.station_names},
@@ -304,7 +305,7 @@ def _fuse_frame(fr: Frame, method: str, dest: pathlib.Path, camp: Campaign) -> s
     from allsky_core.pipeline.observation import read_image_uint8  # noqa: PLC0415
 
     images = [read_image_uint8(m.path) for m in fr.members]
-    fused = fuse_bracket(method, images, [m.exposure_s for m in fr.members])
+    fused = fuse_bracket(method, images, [m.exposure_s for m in fr.members], strip_rows=camp.fuse_strip_rows)
     del images
     atomic_write_image(dest, fused, format=camp.fused_format, jpeg_quality=camp.jpeg_quality)
     return dest.name

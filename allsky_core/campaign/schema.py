@@ -11,7 +11,7 @@ Schema (TOML; keys marked * are required)
 ``"Asia/Singapore"``, a fixed offset ``"UTC+08:00"`` / ``"+0800"``, or ``"UTC"``),
 ``fuse`` (``"none"`` | ``"mertens"`` | ``"debevec"``), ``default_exposure``
 (``"low"`` | ``"med"`` | ``"high"`` | member index), ``fused_format`` (``"jpeg"`` | ``"png"``),
-``jpeg_quality``;
+``jpeg_quality``, ``fuse_strip_rows`` (Mertens strips of that many rows for tall frames, 0: one pass);
 ``[frames]`` time_source (``"exif"`` | ``"filename"``), filename_time (strptime pattern),
 bracket_tolerance_s, pair_tolerance_s;
 ``[wind]`` speed_mps*, direction_deg* (absent: not measured);
@@ -244,6 +244,8 @@ class Campaign(_Model):
     default_exposure: Union[str, int] = "med"
     fused_format: Literal["jpeg", "png"] = "jpeg"
     jpeg_quality: int = Field(95, ge=80, le=100)
+    #: Mertens fusion in strips of this many rows for tall frames (``allsky_core.campaign.brackets``); 0: one pass.
+    fuse_strip_rows: int = Field(1024, ge=0)
     frames: FramesSpec = Field(default_factory=FramesSpec)
     wind: Optional[WindSpec] = None
     stations: list[StationSpec] = Field(min_length=1)

@@ -45,6 +45,27 @@ def test_fusion_on_downscaled_pair(station, method):
     assert (grey[3] >= 250).mean() < (grey[2] >= 250).mean()
 
 
+@pytest.mark.parametrize("station", ["wahrsis3", "wahrsis4"])
+def test_mertens_strips_match_one_pass(station):
+    import cv2
+
+    ims = _bracket(station)  # 432 and 500 rows
+    one = fuse_mertens(ims, strip_rows=None)
+    # up to strip_rows + 2 overlap_rows rows: OpenCV's one pass, unchanged (up to its threads'
+    # 1 DN in a few pixels, as in test_fusion_on_downscaled_pair)
+    ref = cv2.createMergeMertens().process([np.ascontiguousarray(im[..., ::-1]) for im in ims])
+    ref = (np.clip(ref[..., ::-1], 0, 1) * 255 + 0.5).astype(np.uint8)
+    for other in (fuse_mertens(ims, strip_rows=ims[0].shape[0] - 64, overlap_rows=32), ref):
+        d = np.abs(one.astype(int) - other)
+        assert d.max() <= 1 and (d > 0).mean() < 1e-4
+    # taller images in strips (here 96 rows, 48 of overlap, as 1024 / 512 at full size): close to one
+    # pass (bounds chosen from the full-size pair, max 10 DN, mean 1.4 DN, before this test ran)
+    strips = fuse_mertens(ims, strip_rows=96, overlap_rows=48)
+    d = np.abs(strips.astype(int) - one)
+    assert strips.shape == one.shape and strips.dtype == np.uint8
+    assert d.mean() <= 3.0 and d.max() <= 16
+
+
 def test_fusion_refuses_bad_brackets():
     ims = _bracket("wahrsis3")
     with pytest.raises(CampaignError.__mro__[1], match="different shapes"):
