@@ -36,6 +36,9 @@ and ``integrity_reasons`` says why):
 * **sun residual**: a sun heading whose sun pixel the adjusted camera misses by ``r`` px, ``rho``
   px from the zenith, carries ``r / rho`` rad of heading model error (and that times the range on
   the station's east/north); ``degraded`` above 3 times the sun's pixel sigma.
+* **nominal mount**: a heading from the sun or a partner fit further from the station's nominal
+  mount than their 95 % interval carries the difference over 1.96 as model error (its interval
+  reaches the nominal reading) and is ``degraded``, with every record of that station.
 * positions and widths on a cloud's base inherit its model error (``distance / height`` and
   ``width / height`` times the base's model sigma) and its flag.
 * **a located cloud's own height** (two cameras): the located region's silhouette profile against
@@ -715,6 +718,45 @@ def _check_calibration(recs: list, stations: dict) -> None:
                                     + (f" (+- {s:g} deg)" if s is not None else ""))
 
 
+def _check_nominal_mounts(recs: list, ctx) -> None:
+    """A heading measured in the scene (sun, partner fit) that contradicts the station's nominal mount.
+
+    The compass gate (:func:`allsky_core.pipeline.calibrate.compass_gate`) rejects only gross
+    contradictions (five sigmas, at least 10 deg); a sun taken from a bright cloud edge next to a
+    hidden sun can sit 5-15 deg off with a sub-degree sigma. Where the two readings disagree beyond
+    their 95 % interval, which one is right is unknown: the heading's interval is widened to reach the
+    nominal reading (model error ``nominal_mount``, the difference over 1.96) and the heading and every
+    record of that station are ``degraded``.
+    """
+    if ctx is None:
+        return
+    nominal = {}
+    for st in ctx.obs.stations:
+        m = getattr(st, "mount", None)
+        if m is not None and _num(m.get("heading_sigma_deg")) is not None:
+            nominal[st.name] = (float(m["heading_deg"]), float(m["heading_sigma_deg"]))
+    bad = {}
+    for r in recs:
+        if (r.get("estimator") != "calibration" or r.get("quantity") != "heading_deg" or r.get("status") != "ok"
+                or "compass" in str(r.get("method")) or str(r.get("station")) not in nominal):
+            continue
+        h, s = _num(r.get("estimate")), _num(r.get("sigma"))
+        if h is None or s is None:
+            continue
+        h0, s0 = nominal[str(r["station"])]
+        dd = abs((h - h0 + 180.0) % 360.0 - 180.0)
+        if dd > Z95 * math.hypot(s, s0):
+            add_model_error(r, "nominal_mount", dd / Z95)
+            flag(r, "degraded", f"heading {dd:.1f} deg from the nominal mount ({h0:g} +- {s0:g} deg)")
+            bad[str(r["station"])] = max(dd, bad.get(str(r["station"]), 0.0))
+    for r in recs:
+        if r.get("status") != "ok" or r.get("quantity") not in GEOMETRY_QUANTITIES:
+            continue
+        for st in _pair_names(r["station"]):
+            if st in bad:
+                flag(r, "degraded", f"{st}'s heading {bad[st]:.1f} deg from its nominal mount")
+
+
 #: A sun residual above this many of the sun's own pixel sigmas is an inconsistency the fit did not absorb [-].
 SUN_RESIDUAL_SIGMAS = 3.0
 
@@ -902,6 +944,7 @@ def assess_records(recs: list, stations: dict, ctx=None, risk: float = INTEGRITY
         r.setdefault("integrity_reasons", [])
     _check_calibration(recs, stations)
     _check_sun_headings(recs, ctx)
+    _check_nominal_mounts(recs, ctx)
     _check_bases(recs, stations, ctx)
     _check_positions(recs, stations)
     _check_location_heights(recs, ctx)

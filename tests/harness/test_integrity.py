@@ -337,3 +337,27 @@ def test_an_unavailable_vertical_pl_does_not_claim_its_bases_interval():
     v = next(p for p in it.assess_records(recs, STATIONS) if p["quantity"] == "cloud_base_altitude_m")
     assert v["integrity"] == "unavailable" and v["interval_claimed"] is False
     assert sweep["interval_claimed"] is True  # the base record itself still claims its interval
+
+
+def test_a_measured_heading_that_contradicts_the_nominal_mount_reaches_it_and_is_degraded():
+    from types import SimpleNamespace
+
+    mount = {"heading_deg": 300.0, "heading_sigma_deg": 3.0, "tilt_deg": 0.0, "tilt_azimuth_deg": 0.0,
+             "tilt_sigma_deg": 2.0}
+    ctx = SimpleNamespace(obs=SimpleNamespace(stations=[SimpleNamespace(name="A", mount=mount),
+                                                        SimpleNamespace(name="B", mount=None)]))
+    far = record("calibration", "auto", "heading_deg", "A", 312.6, 0.7)
+    near = record("calibration", "auto", "heading_deg", "A", 302.0, 0.7)
+    other = record("calibration", "auto", "heading_deg", "B", 100.0, 0.7)
+    base = _base("plane_sweep", 1, 1500.0, 50.0)
+    for r in (far, near, other, base):
+        r.setdefault("integrity", "ok")
+        r.setdefault("integrity_reasons", [])
+    it._check_nominal_mounts([far, other, base], ctx)
+    it.complete(far)
+    assert far["integrity"] == "degraded" and "nominal mount" in far["integrity_reasons"][0]
+    assert far["ci95"][0] <= 300.0 <= far["ci95"][1]
+    assert base["integrity"] == "degraded"  # a record of station A (A+B)
+    assert other["integrity"] == "ok"  # B has no nominal mount: nothing to contradict
+    it._check_nominal_mounts([near], ctx)
+    assert near["integrity"] == "ok" and near["sigma"] == 0.7  # within 1.96 x hypot(0.7, 3)
