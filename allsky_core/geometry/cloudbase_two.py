@@ -103,7 +103,7 @@ from allsky_core.geometry._common import (
     to_gray_u8,
 )
 from allsky_core.geometry.features import lk_track_points, refine_matches_lk, sift_matches, track_lk_both_ways
-from allsky_core.geometry.planesweep import plane_maps
+from allsky_core.geometry.planesweep import plane_maps, plane_maps_many
 from allsky_core.geometry.results import CloudBaseResult, aggregate
 from allsky_core.geometry.triangulate import triangulate_rays
 
@@ -412,8 +412,8 @@ def coarse_plane_height(region_map, valid_a, mask_b, camera_b, station_b_enu_m, 
     fb = np.asarray(mask_b, np.float32)
     hs = np.asarray(heights_m, float)
     iou = np.zeros(hs.size)
-    for j, h in enumerate(hs):
-        mu, mv, val = plane_maps(camera_b, station_b_enu_m, h, grid.qe, grid.qn)
+    mus, mvs, vals = plane_maps_many(camera_b, station_b_enu_m, hs, grid.qe, grid.qn)
+    for j, (mu, mv, val) in enumerate(zip(mus, mvs, vals)):
         mb = cv2.remap(fb, mu, mv, cv2.INTER_LINEAR, borderValue=0.0)
         w = val & valid_a
         union = float(np.sum(np.maximum(region_map, mb)[w]))

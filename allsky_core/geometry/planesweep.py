@@ -116,7 +116,7 @@ from allsky_core.geometry._common import (
 )
 from allsky_core.geometry.results import CloudBaseEstimate, CloudBaseResult, lower_mode
 
-__all__ = ["slope_grid", "plane_maps", "zncc_map", "cloud_base_plane_sweep"]
+__all__ = ["slope_grid", "plane_maps", "plane_maps_many", "zncc_map", "cloud_base_plane_sweep"]
 
 
 def slope_grid(camera, max_zenith_deg: float = 70.0, oversample: float = 1.0, max_px: int = 400):
@@ -161,6 +161,56 @@ def plane_maps(camera, station_enu_m, height_m: float, qe, qn, origin_enu_m=(0.0
     mu = np.where(valid, pix[..., 0], -1e6).astype(np.float32)
     mv = np.where(valid, pix[..., 1], -1e6).astype(np.float32)
     return mu, mv, valid
+
+
+def plane_maps_many(camera, station_enu_m, heights_m, qe, qn, origin_enu_m=(0.0, 0.0, 0.0), max_points: int = 1_000_000):
+    """:func:`plane_maps` for several heights at once: arrays of shape ``(len(heights_m),) + qe.shape``.
+
+    The same arithmetic element by element as one :func:`plane_maps` call per height (the
+    values are identical); the heights are projected in batches of at most ``max_points``
+    map points, which saves the per-call overhead on small grids.
+    """
+    o = np.asarray(origin_enu_m, float)
+    s = np.asarray(station_enu_m, float)
+    hs = np.asarray(heights_m, float).reshape(-1)
+    shape = (hs.size,) + np.shape(qe)
+    mu = np.empty(shape, np.float32)
+    mv = np.empty(shape, np.float32)
+    valid = np.empty(shape, bool)
+    step = max(1, int(max_points // max(np.size(qe), 1)))
+    ex = (slice(None),) + (None,) * np.ndim(qe)
+    for i in range(0, hs.size, step):
+        hb = hs[i : i + step]
+        h = (hb - o[2])[ex]
+        up = np.broadcast_to((hb - s[2])[ex], (hb.size,) + np.shape(qe))
+        p = np.stack([o[0] + h * qe - s[0], o[1] + h * qn - s[1], up], axis=-1)
+        pix, val = camera.project(p)
+        val &= p[..., 2] > 0
+        mu[i : i + step] = np.where(val, pix[..., 0], -1e6)
+        mv[i : i + step] = np.where(val, pix[..., 1], -1e6)
+        valid[i : i + step] = val
+    return mu, mv, valid
+
+
+def _band(mask, reach_px: int):
+    """The map pixels within ``reach_px`` (a square) of a mask's pixels."""
+    k = np.ones((2 * reach_px + 1, 2 * reach_px + 1), np.uint8)
+    return cv2.dilate(mask.astype(np.uint8), k).astype(bool)
+
+
+def _plane_maps_in(camera, station_enu_m, height_m, qe, qn, band=None):
+    """:func:`plane_maps` computed on the pixels of ``band`` only (all of them when None).
+
+    Elsewhere the maps are -1e6 (cv2.remap's border) and ``valid`` is False; on the band the
+    values are those of :func:`plane_maps` over the whole grid.
+    """
+    if band is None:
+        return plane_maps(camera, station_enu_m, height_m, qe, qn)
+    mu = np.full(qe.shape, -1e6, np.float32)
+    mv = np.full(qe.shape, -1e6, np.float32)
+    val = np.zeros(qe.shape, bool)
+    mu[band], mv[band], val[band] = plane_maps(camera, station_enu_m, height_m, qe[band], qn[band])
+    return mu, mv, val
 
 
 def zncc_map(a, b, window_px: int = 7, eps: float = 1e-3):
@@ -676,8 +726,10 @@ def _far_edge_sweep(lab_map, val0, other_masks, cams, enu, qe, qn, hs, names, la
         de, dn = qe - qk[0], qn - qk[1]
         return (ne * de + nn * dn) / (np.hypot(de, dn) + 1e-9) > far_cos
 
-    def cost_map(k, h, sl=(slice(None), slice(None)), fine=False):
-        mu, mv, val = plane_maps(cams[k], enu[k], h, qe[sl], qn[sl])  # h: height above the first station
+    def cost_map(k, h, sl=(slice(None), slice(None)), fine=False, band=None):
+        # h: height above the first station; with ``band`` (a mask of the map window) the remap
+        # coordinates are computed there only, -1e6 (outside the view) elsewhere
+        mu, mv, val = _plane_maps_in(cams[k], enu[k], h, qe[sl], qn[sl], band)
         src = (fine_masks if fine else other_masks)[k]
         mk = cv2.remap(src.astype(np.float32), mu, mv, cv2.INTER_LINEAR, borderValue=0.0)
         if src.dtype == bool:
@@ -688,12 +740,17 @@ def _far_edge_sweep(lab_map, val0, other_masks, cams, enu, qe, qn, hs, names, la
 
     n_lab = int(lab_map.max())
     sel0 = [edge & far0 & (lab_map == k) for k in range(n_lab + 1)]
+    # A cost at a map pixel depends on the resampled mask within ``reach`` map px of it (OpenCV's
+    # float Gaussian of sigma 1 px has a 9 px kernel, radius 4, then the cost box), so the maps are
+    # computed on that band only.
+    reach = 4 + cost_box_px // 2
+    band_coarse = _band(edge & far0, reach)
     coarse = np.full((n_lab + 1, hs.size), np.nan)
     for j, h in enumerate(hs):
         tot = np.zeros((n_lab + 1,))
         cnt = np.zeros((n_lab + 1,))
         for k in range(1, len(cams)):
-            c, val = cost_map(k, h)
+            c, val = cost_map(k, h, band=band_coarse)
             s = edge & far0 & far_k(k, h) & val & val0
             lab = lab_map[s]
             tot += np.bincount(lab, weights=c[s], minlength=n_lab + 1)
@@ -726,8 +783,9 @@ def _far_edge_sweep(lab_map, val0, other_masks, cams, enu, qe, qn, hs, names, la
                     continue
                 C = np.empty((fh.size, ri.size))
                 V = np.ones(ri.size, bool)
+                band = _band(s[box], reach)
                 for j, h in enumerate(fh):
-                    c, val = cost_map(k, h, box, fine=True)
+                    c, val = cost_map(k, h, box, fine=True, band=band)
                     C[j] = c[ri, ci]
                     V &= val[ri, ci]
                 hp, cmin = _log_parabola(fh, C)
