@@ -735,7 +735,7 @@ def rectified_matches(image_a, image_b, camera_a, camera_b, baseline_m, labels, 
         elif plane_height_m is not None and not isinstance(plane_height_m, dict):
             h0 = float(plane_height_m)
         else:
-            h0, _ = coarse_plane_height(region, vala, mask_b, camera_b, b, grid, hs)
+            h0, _ = coarse_plane_height(region, vala, fb, camera_b, b, grid, hs)  # fb: mask_b as float32, once
             if not np.isfinite(h0) or h0 in (hs.min(), hs.max()):
                 # no overlap, or best at a limit of the search: not a cloud both stations see
                 # (haze, glare, or a cloud only one of them sees)

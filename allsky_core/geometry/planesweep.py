@@ -206,10 +206,15 @@ def _plane_maps_in(camera, station_enu_m, height_m, qe, qn, band=None):
     """
     if band is None:
         return plane_maps(camera, station_enu_m, height_m, qe, qn)
-    mu = np.full(qe.shape, -1e6, np.float32)
-    mv = np.full(qe.shape, -1e6, np.float32)
-    val = np.zeros(qe.shape, bool)
-    mu[band], mv[band], val[band] = plane_maps(camera, station_enu_m, height_m, qe[band], qn[band])
+    return _fill_band(plane_maps(camera, station_enu_m, height_m, qe[band], qn[band]), band)
+
+
+def _fill_band(maps, band):
+    """Full-window maps from their values on ``band``: -1e6 (outside the view) and not valid elsewhere."""
+    mu = np.full(band.shape, -1e6, np.float32)
+    mv = np.full(band.shape, -1e6, np.float32)
+    val = np.zeros(band.shape, bool)
+    mu[band], mv[band], val[band] = maps
     return mu, mv, val
 
 
@@ -726,12 +731,20 @@ def _far_edge_sweep(lab_map, val0, other_masks, cams, enu, qe, qn, hs, names, la
         de, dn = qe - qk[0], qn - qk[1]
         return (ne * de + nn * dn) / (np.hypot(de, dn) + 1e-9) > far_cos
 
-    def cost_map(k, h, sl=(slice(None), slice(None)), fine=False, band=None):
+    # the masks as float32 images for cv2.remap, converted once per station (not per height)
+    src_f32 = {fine: [None] + [np.asarray(m, np.float32) for m in (fine_masks if fine else other_masks)[1:]]
+               for fine in (False, True)}
+
+    def cost_map(k, h, sl=(slice(None), slice(None)), fine=False, band=None, maps=None):
         # h: height above the first station; with ``band`` (a mask of the map window) the remap
-        # coordinates are computed there only, -1e6 (outside the view) elsewhere
-        mu, mv, val = _plane_maps_in(cams[k], enu[k], h, qe[sl], qn[sl], band)
+        # coordinates are computed there only, -1e6 (outside the view) elsewhere; ``maps``: those
+        # band values, already computed
+        if maps is None:
+            mu, mv, val = _plane_maps_in(cams[k], enu[k], h, qe[sl], qn[sl], band)
+        else:
+            mu, mv, val = _fill_band(maps, band)
         src = (fine_masks if fine else other_masks)[k]
-        mk = cv2.remap(src.astype(np.float32), mu, mv, cv2.INTER_LINEAR, borderValue=0.0)
+        mk = cv2.remap(src_f32[fine][k], mu, mv, cv2.INTER_LINEAR, borderValue=0.0)
         if src.dtype == bool:
             mk = (mk > 0.5).astype(np.float32)  # binary mask: whole-pixel outline
         fk = cv2.GaussianBlur(np.where(val, mk, 0.0).astype(np.float32), (0, 0), 1.0)
@@ -784,8 +797,9 @@ def _far_edge_sweep(lab_map, val0, other_masks, cams, enu, qe, qn, hs, names, la
                 C = np.empty((fh.size, ri.size))
                 V = np.ones(ri.size, bool)
                 band = _band(s[box], reach)
+                bmu, bmv, bval = plane_maps_many(cams[k], enu[k], fh, qe[box][band], qn[box][band])
                 for j, h in enumerate(fh):
-                    c, val = cost_map(k, h, box, fine=True, band=band)
+                    c, val = cost_map(k, h, box, fine=True, band=band, maps=(bmu[j], bmv[j], bval[j]))
                     C[j] = c[ri, ci]
                     V &= val[ri, ci]
                 hp, cmin = _log_parabola(fh, C)
