@@ -334,10 +334,23 @@ def cloud_plane_grid(camera_a, region, *, oversample: float = 1.5, margin_px: in
         None when fewer than 3 region pixels look more than 3 deg above the horizon.
     """
     vv, uu = np.nonzero(region)
-    pix = np.stack([uu, vv], -1).astype(float)
-    d0, ok0 = camera_a.unproject(pix)
-    d1, ok1 = camera_a.unproject(pix + [1.0, 0.0])
-    d2, ok2 = camera_a.unproject(pix + [0.0, 1.0])
+    # directions of the region's pixels and of their right and lower neighbours: whole pixels, so
+    # read from the camera's per-pixel directions (cached, Camera.unproject) where they exist
+    grid_d, grid_ok = camera_a.unproject(camera_a.lens.pixel_grid())
+    h_px, w_px = grid_ok.shape
+
+    def directions(du, dv):
+        u, v = uu + du, vv + dv
+        inside = (u < w_px) & (v < h_px)
+        if inside.all():
+            return grid_d[v, u], grid_ok[v, u]
+        d = np.empty((u.size, 3))
+        ok = np.empty(u.size, bool)
+        d[inside], ok[inside] = grid_d[v[inside], u[inside]], grid_ok[v[inside], u[inside]]
+        d[~inside], ok[~inside] = camera_a.unproject(np.stack([u[~inside], v[~inside]], -1).astype(float))
+        return d, ok
+
+    (d0, ok0), (d1, ok1), (d2, ok2) = directions(0, 0), directions(1, 0), directions(0, 1)
     up = 0.05  # about 3 deg above the horizon
     ok = ok0 & ok1 & ok2 & (d0[:, 2] > up) & (d1[:, 2] > up) & (d2[:, 2] > up)
     if ok.sum() < 3:
