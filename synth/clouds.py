@@ -349,6 +349,32 @@ def fractal_noise(shape, seed: int, octaves: int = 4, base_cells: int = 4) -> np
     return (out - lo) / max(hi - lo, 1e-12)
 
 
+def cloud_grid(geom: CloudGeometry, resolution: int = 64):
+    """Cell-centre samples of a cloud's bounding box and its soft body there.
+
+    Returns ``Z`` (Z, Y, X) the cells' ENU heights [m], ``p`` (Z, Y, X, 3) their positions in the
+    shape's normalised frame, ``inside`` (Z, Y, X) in [0, 1] (the distance field softened over
+    :data:`EDGE_SOFTNESS`; sides and top soft, the flat base sharp, so the lowest cells are dense
+    right down to the base plane and the visible base is the true base within a fraction of a
+    cell; zero below it is the caller's, via ``p[..., 2] < 0``), and the box ``bbox_min``,
+    ``bbox_max`` [m]. ``resolution`` cells span the longest horizontal axis.
+    """
+    bmin, bmax = geom.bounds
+    size = bmax - bmin
+    nx = int(resolution)
+    nz = max(8, int(round(nx * size[2] / max(size[0], size[1]))))
+    ny = nx
+    xs = bmin[0] + (np.arange(nx) + 0.5) / nx * size[0]
+    ys = bmin[1] + (np.arange(ny) + 0.5) / ny * size[1]
+    zs = bmin[2] + (np.arange(nz) + 0.5) / nz * size[2]
+    Z, Y, X = np.meshgrid(zs, ys, xs, indexing="ij")
+    p = geom.to_normalised(np.stack([X, Y, Z], axis=-1))
+    # The mesh was rescaled from the raw normalised frame: go back to it.
+    vscale = shape_vscale(geom.width_m, geom.top_z_m - geom.base_z_m)
+    sdf = shape_sdf(geom.shape, p[..., 0], p[..., 1], p[..., 2], vscale, cut=False)
+    return Z, p, np.clip(-sdf / EDGE_SOFTNESS, 0.0, 1.0), bmin, bmax
+
+
 def density_grid(geom: CloudGeometry, resolution: int = 64, seed: int | None = None) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """Relative density in [0, 1] of a cloud on a grid over its mesh's bounding box.
 
@@ -369,24 +395,8 @@ def density_grid(geom: CloudGeometry, resolution: int = 64, seed: int | None = N
     bbox_min, bbox_max : ndarray of shape (3,)
         ENU box the grid spans (cell-centred samples) [m].
     """
-    bmin, bmax = geom.bounds
-    size = bmax - bmin
-    nx = int(resolution)
-    nz = max(8, int(round(nx * size[2] / max(size[0], size[1]))))
-    ny = nx
-    # cell centres
-    xs = bmin[0] + (np.arange(nx) + 0.5) / nx * size[0]
-    ys = bmin[1] + (np.arange(ny) + 0.5) / ny * size[1]
-    zs = bmin[2] + (np.arange(nz) + 0.5) / nz * size[2]
-    Z, Y, X = np.meshgrid(zs, ys, xs, indexing="ij")
-    p = geom.to_normalised(np.stack([X, Y, Z], axis=-1))
-    # The mesh was rescaled from the raw normalised frame: go back to it.
-    vscale = shape_vscale(geom.width_m, geom.top_z_m - geom.base_z_m)
-    # Soft sides and top (the body's distance field), but a sharp flat base:
-    # the lowest cells are dense right down to the base plane, so the visible
-    # base is the true base (within a fraction of a cell).
-    sdf = shape_sdf(geom.shape, p[..., 0], p[..., 1], p[..., 2], vscale, cut=False)
-    inside = np.clip(-sdf / EDGE_SOFTNESS, 0.0, 1.0)
+    Z, p, inside, bmin, bmax = cloud_grid(geom, resolution)
+    nz, ny, nx = Z.shape
     noise = fractal_noise((nz, ny, nx), seed if seed is not None else geom.id * 7919 + 13)
     dens = inside * (0.35 + 0.65 * noise)
     dens[p[..., 2] < 0.0] = 0.0

@@ -268,21 +268,10 @@ def lwc_grid(geom, spec, base_altitude_m: float, resolution: int = 64, seed: int
     the soft edge of the cloud's distance field (:data:`synth.clouds.EDGE_SOFTNESS`), and
     :func:`turbulent_factor`. Returns (lwc (Z, Y, X) float64, bbox_min, bbox_max).
     """
-    from synth.clouds import EDGE_SOFTNESS, shape_sdf, shape_vscale  # noqa: PLC0415
+    from synth.clouds import cloud_grid  # noqa: PLC0415
 
-    bmin, bmax = geom.bounds
-    size = bmax - bmin
-    nx = int(resolution)
-    nz = max(8, int(round(nx * size[2] / max(size[0], size[1]))))
-    ny = nx
-    xs = bmin[0] + (np.arange(nx) + 0.5) / nx * size[0]
-    ys = bmin[1] + (np.arange(ny) + 0.5) / ny * size[1]
-    zs = bmin[2] + (np.arange(nz) + 0.5) / nz * size[2]
-    Z, Y, X = np.meshgrid(zs, ys, xs, indexing="ij")
-    p = geom.to_normalised(np.stack([X, Y, Z], axis=-1))
-    vscale = shape_vscale(geom.width_m, geom.top_z_m - geom.base_z_m)
-    sdf = shape_sdf(geom.shape, p[..., 0], p[..., 1], p[..., 2], vscale, cut=False)
-    edge = np.clip(-sdf / EDGE_SOFTNESS, 0.0, 1.0)
+    Z, p, edge, bmin, bmax = cloud_grid(geom, resolution)
+    nz, ny, nx = Z.shape
     height = np.maximum(Z - geom.base_z_m, 0.0)
     turb = turbulent_factor((nz, ny, nx), seed if seed is not None else geom.id * 7919 + 13, spec.turbulence)
     lwc = spec.adiabatic_fraction * lwc_lapse_kg_m3_per_m(spec, base_altitude_m) * height * edge * turb

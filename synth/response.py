@@ -408,15 +408,7 @@ def vignetting_factor(
         return c ** settings.vignetting_cos_power
     # polynomial in rho
     if rho is None:
-        v, u = np.mgrid[0:h, 0:w].astype(float)
-        if valid_mask is not None and np.any(valid_mask):
-            m = np.asarray(valid_mask, dtype=bool)
-            cy, cx = float(v[m].mean()), float(u[m].mean())
-            radius = math.sqrt(m.sum() / math.pi)
-        else:
-            cy, cx = (h - 1) / 2.0, (w - 1) / 2.0
-            radius = min(h, w) / 2.0
-        rho = np.hypot(u - cx, v - cy) / radius
+        rho = _rho_from_mask((h, w), valid_mask)
     rho2 = rho * rho
     out = np.ones((h, w))
     term = np.ones((h, w))
