@@ -38,6 +38,7 @@ import sys
 import time
 from pathlib import Path
 
+from allsky_core import parallel
 from allsky_core.errors import InputError
 
 #: Folder of the per-frame-time documents inside the observation directory.
@@ -276,22 +277,12 @@ class _Runner:
                 except Exception as exc:  # noqa: BLE001 (reported per frame time)
                     on_done(t, None, exc)
             return
-        from distributed import as_completed  # noqa: PLC0415
-
-        futs = {self.client.submit(run_frame_time, t, key=f"frame-{t['frame']['index']}-{t['frame']['utc']}",
-                                   pure=False, priority=-t["frame"]["index"]): t for t in tasks}
-        for fut in as_completed(list(futs), loop=self.client.loop):
-            t = futs[fut]
-            try:
-                on_done(t, fut.result(), None)
-            except Exception as exc:  # noqa: BLE001
-                on_done(t, None, exc)
+        parallel.run_on_client(self.client, run_frame_time, tasks, on_done,
+                               key=lambda t: f"frame-{t['frame']['index']}-{t['frame']['utc']}",
+                               priority=lambda t: -t["frame"]["index"])
 
     def close(self):
-        if self.client is not None:
-            self.client.close()
-        if self.cluster is not None:
-            self.cluster.close()
+        parallel.close(self.client, self.cluster)
 
 
 def done_frame_times(scene_dir, plan: list) -> set:

@@ -57,6 +57,7 @@ import tomllib
 import uuid
 from pathlib import Path
 
+from allsky_core import parallel
 from allsky_core.errors import AllskyError
 from synth.harness.factors import FACTORS, StudyError, apply_scene_factors, check_factor_values, set_dotted
 from synth.paths import REPO_ROOT, STUDIES_DIR
@@ -672,21 +673,10 @@ class _Runner:
                 if old is None:
                     os.environ.pop("ALLSKY_DRJIT_THREADS", None)
             return
-        from distributed import as_completed  # noqa: PLC0415
-
-        futs = {self.client.submit(run_case, t, key=f"case-{t['case_id']}", pure=False): t for t in tasks}
-        for fut in as_completed(list(futs), loop=self.client.loop):
-            t = futs[fut]
-            try:
-                on_done(t, fut.result(), None)
-            except Exception as exc:  # noqa: BLE001
-                on_done(t, None, exc)
+        parallel.run_on_client(self.client, run_case, tasks, on_done, key=lambda t: f"case-{t['case_id']}")
 
     def close(self):
-        if self.client is not None:
-            self.client.close()
-        if self.cluster is not None:
-            self.cluster.close()
+        parallel.close(self.client, self.cluster)
 
 
 def run_study(spec: StudySpec, out_dir, *, workers: int = 1, scheduler: str | None = None,
