@@ -179,6 +179,12 @@ SUN_MAX_AREA_FRACTION_OF_CIRCLE = 0.08
 #: of the short and medium exposures are 1.5-3.6 deg in radius, their long exposures' saturated
 #: regions 10-16 deg [deg].
 CIRCUMSOLAR_RADIUS_DEG = 5.0
+#: Ring about a sun core that must be nearly free of other saturated pixels [deg]
+#: (``clear_ring_px`` of :func:`~allsky_core.calibration.sun.sun_candidates`): the sun in clear
+#: sky has its circumsolar sky about it, a sunlit cloud edge over a hidden sun saturates in many
+#: specks. The circumsolar radius above; on the integrity study's 128 px seeds the true suns'
+#: nearest other saturated pixel lay 6.6 deg or more from the core's edge, the specks' 3.4 deg or less.
+SUN_CLEAR_RING_DEG = CIRCUMSOLAR_RADIUS_DEG
 
 
 #: Systematic error of the image circle's radius (FOV <= 180 deg), measured on rendered study scenes
@@ -556,7 +562,7 @@ def _sun_observations(lens: Lens, tilt, tilt_cov, frames, lat, lon, alt, *, min_
         try:
             frac = 0.01 if max_area_px is None else float(max_area_px) / float(im.shape[0] * im.shape[1])
             sun = detect_sun(im, valid_mask=valid, min_area_px=min_area_px, accept=accept, max_area_fraction=frac,
-                             circumsolar_area_px=circumsolar_area)
+                             circumsolar_area_px=circumsolar_area, clear_ring_px=gp * math.radians(SUN_CLEAR_RING_DEG))
         except NoDetectionError as exc:
             why.append(f"frame {k}: {exc}")
             continue

@@ -147,15 +147,37 @@ def _deep_centre(region) -> tuple:
     return float(rr.mean()), float(cc.mean()), float(dt.max())
 
 
+#: Largest share of saturated pixels about a sun core, outside it, within its clear ring, as a fraction
+#: of the core's own area [-] (:func:`sun_candidates`).
+MAX_RING_SATURATED_FRACTION = 0.1
+
+
+def _ring_saturated(sat, blob, ring_px: float) -> int:
+    """Saturated pixels of ``sat`` outside ``blob`` within ``ring_px`` of the blob's edge [px]."""
+    dist = ndimage.distance_transform_edt(~blob)
+    return int(np.count_nonzero(sat & ~blob & (dist <= ring_px)))
+
+
 def sun_candidates(image_uint8, *, saturation_level: int = 250, valid_mask=None, max_area_fraction: float = 0.01,
                    min_roundness: float = 0.35, min_area_px: int = 1, sun_width_px: float = 1.0,
-                   circumsolar_area_px: float | None = None) -> list:
+                   circumsolar_area_px: float | None = None, clear_ring_px: float | None = None,
+                   max_ring_fraction: float = MAX_RING_SATURATED_FRACTION) -> list:
     """Every saturated blob of an image, with its centroid and the shape checks it failed.
 
     The checks are those of :func:`detect_sun`: a sun core is saturated in all
     three channels, compact (at most ``max_area_fraction`` of the image, at least
     ``min_area_px``: a sun that saturates blooms over several pixels, while a single
     saturated pixel is as likely a bright cloud edge or render noise) and round.
+    With ``clear_ring_px``, it also stands alone: a sun seen through clear sky has its
+    circumsolar sky about it, while where a cloud hides the sun, the cloud's sunlit edge
+    saturates in many specks, one of which can pass the shape checks (on the integrity
+    study's seeds 1001-1200 at 128 px, 15 of 163 sun headings came from such a speck, 2-6.5 px
+    from the true sun, 3-13 deg of heading off with sigmas of about 1 deg). Saturated pixels
+    outside the blob within ``clear_ring_px`` of its edge must be fewer than
+    ``max_ring_fraction`` times its area: 0 for every true sun on those seeds (148 of them), at
+    least 0.2 for every speck (37) and at least 0.4 for the 15 that the SPA zenith check let
+    through; on the WAHRSIS frames (glare specks by the core) 0.002-0.04. The bound, 0.1, lies
+    between the real frames' 0.04 and the specks' 0.2.
 
     Parameters
     ----------
@@ -176,6 +198,11 @@ def sun_candidates(image_uint8, *, saturation_level: int = 250, valid_mask=None,
     circumsolar_area_px : float, optional
         Blobs larger than this are the sun bloomed into a saturated circumsolar region (see
         :func:`detect_sun`); None: every blob is a core [px^2].
+    clear_ring_px : float, optional
+        Width of the ring about a blob that must be nearly free of other saturated pixels (see
+        above); None: no such check [px].
+    max_ring_fraction : float
+        Most saturated pixels in that ring, as a fraction of the blob's area [-].
 
     Returns
     -------
@@ -210,6 +237,14 @@ def sun_candidates(image_uint8, *, saturation_level: int = 250, valid_mask=None,
             why = f"blob of {a} px smaller than {min_area_px} px"
         elif roundness < min_roundness:
             why = f"not round ({roundness:.2f})"
+        elif clear_ring_px is not None and clear_ring_px > 0:
+            m = int(math.ceil(clear_ring_px)) + 1
+            r0, r1 = max(sl[0].start - m, 0), min(sl[0].stop + m, h)
+            c0, c1 = max(sl[1].start - m, 0), min(sl[1].stop + m, w)
+            n_ring = _ring_saturated(sat[r0:r1, c0:c1], labels[r0:r1, c0:c1] == i + 1, float(clear_ring_px))
+            if n_ring > max_ring_fraction * a:
+                why = (f"{n_ring} other saturated px within {clear_ring_px:.1f} px of its {a} px (a sunlit "
+                       f"cloud edge about a hidden sun, not the sun in clear sky)")
         # Centroid: bloom fills rings of pixels around the saturated source pixels, symmetrically, so the
         # centroid of each channel's saturated blob is the centroid of the pixels the sun touches. The three
         # channels bloom by different amounts; their blob centroids are averaged. Sky pixels get no weight
@@ -264,7 +299,8 @@ def sun_candidates(image_uint8, *, saturation_level: int = 250, valid_mask=None,
 def detect_sun(image_uint8, *, saturation_level: int = 250, valid_mask=None, near_px=None,
                search_radius_px: float | None = None, max_area_fraction: float = 0.01,
                min_roundness: float = 0.35, sun_width_px: float = 1.0, min_area_px: int = 1,
-               accept=None, circumsolar_area_px: float | None = None) -> SunDetection:
+               accept=None, circumsolar_area_px: float | None = None,
+               clear_ring_px: float | None = None) -> SunDetection:
     """Find the sun: the largest compact, round saturated blob, and its centroid.
 
     Bloom spreads a saturated sun symmetrically, so the centroid of the flat
@@ -301,6 +337,9 @@ def detect_sun(image_uint8, *, saturation_level: int = 250, valid_mask=None, nea
         least 0.8 times the largest distance from the core's edge), not its centroid, and its
         sigma at least half the core's asymmetry (centroid minus that centre). None: every blob
         is a compact core [px^2].
+    clear_ring_px : float, optional
+        Ring about a core that must be nearly free of other saturated pixels (see
+        :func:`sun_candidates`); None: no such check [px].
 
     Raises
     ------
@@ -312,7 +351,7 @@ def detect_sun(image_uint8, *, saturation_level: int = 250, valid_mask=None, nea
     cands = sun_candidates(image_uint8, saturation_level=saturation_level, valid_mask=valid_mask,
                            max_area_fraction=max_area_fraction, min_roundness=min_roundness,
                            min_area_px=min_area_px, sun_width_px=sun_width_px,
-                           circumsolar_area_px=circumsolar_area_px)
+                           circumsolar_area_px=circumsolar_area_px, clear_ring_px=clear_ring_px)
     if not cands:
         raise NoDetectionError(f"image_uint8: no pixel is saturated (>= {saturation_level} in R, G and B); no sun")
     reasons = []

@@ -71,6 +71,24 @@ def test_a_round_saturated_blob_off_the_sun_ring_is_not_the_sun():
     assert np.hypot(*(detect_sun(img).pixel - fake)) < 0.5
 
 
+def test_a_speck_of_a_sunlit_cloud_edge_about_a_hidden_sun_is_not_the_sun():
+    # A cloud hides the sun; its sunlit edge saturates in specks about it, one of them a round
+    # 13 px blob 3 deg from the sun (on the SPA ring): the shape checks take it, the clear ring does not.
+    cam = S.camera(heading_deg=40.0, size=SIZE)
+    zen, az = sun_zenith_azimuth(UTC, LAT, LON, ALT)
+    fake, _ = cam.project(enu_from_zenith_azimuth(math.radians(zen), math.radians(az + 3.0 / math.sin(math.radians(zen)))))
+    img = _disk(S.render(cam, seed=4, ss=2), fake, 2.0)
+    for du, dv in ((4, 1), (-3, 3), (1, -4), (-4, -2)):  # the edge's other specks, 3-4 px (4-6 deg) away
+        img[int(fake[1]) + dv, int(fake[0]) + du] = 255
+    assert np.hypot(*(detect_sun(img).pixel - fake)) < 0.5  # without the ring it is taken
+    with pytest.raises(NoDetectionError, match="hidden sun.*compass_heading_deg"):
+        auto_calibrate(img, spec(), UTC, LAT, LON, ALT)
+    # The same blob alone in clear sky is taken for the sun (3 deg off: the SPA ring lets it through).
+    alone = _disk(S.render(cam, seed=4, ss=2), fake, 2.0)
+    cal = auto_calibrate(alone, spec(), UTC, LAT, LON, ALT)
+    assert cal.diagnostics["heading_source"] == "sun"
+
+
 def test_a_false_sun_on_the_ring_is_outvoted_by_a_second_frame():
     cam = S.camera(heading_deg=40.0, size=SIZE)
     zen, az = sun_zenith_azimuth(UTC, LAT, LON, ALT)
