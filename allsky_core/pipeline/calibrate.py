@@ -400,13 +400,16 @@ def _calibrate_station(ctx: Context, st) -> list:
         fn = _calibration_function("auto_calibrate")
     args = (fr.image, dict(st.lens_spec), fr.utc, st.latitude_deg, st.longitude_deg, st.altitude_m)
     extra = [(f.image, f.utc) for f in st.frames[1:]]
+    # The levelling the field team states is the tilt prior where the horizon does not give the tilt
+    # (the default, 1 deg a component, only without a nominal mount).
+    level = {} if nom is None or ctx.options.method == "level" else {"tilt_prior_sigma_deg": nom["tilt_sigma_deg"]}
     try:
         try:
-            cal = fn(*args, extra_frames=extra)
+            cal = fn(*args, extra_frames=extra, **level)
         except TypeError as exc:  # an auto_calibrate without extra_frames
             if "extra_frames" not in str(exc):
                 raise
-            cal = fn(*args)
+            cal = fn(*args, **level)
         method = str(getattr(cal, "method", "auto"))
     except NoDetectionError as exc:
         if "compass" not in str(exc):
@@ -416,7 +419,7 @@ def _calibrate_station(ctx: Context, st) -> list:
         if nom is None:
             raise NoDetectionError(f"station {st.name}: {exc}; observation.json gives no nominal mount, so the "
                                    "heading is unknown") from exc
-        cal = fn(*args, compass_heading_deg=nom["heading_deg"], compass_sigma_deg=nom["heading_sigma_deg"])
+        cal = fn(*args, compass_heading_deg=nom["heading_deg"], compass_sigma_deg=nom["heading_sigma_deg"], **level)
         method = f"{getattr(cal, 'method', 'auto')}+compass"
     rejected = []
     gated = None if nom is None else compass_gate(cal, nom["heading_deg"], nom["heading_sigma_deg"],
