@@ -42,7 +42,35 @@ sys.path.insert(0, str(pathlib.Path(__file__).resolve().parent))
 import bench_geometry as bg  # noqa: E402
 from allsky_core import Camera  # noqa: E402
 from allsky_core.calibration.relative import _turned_camera, heading_from_partner  # noqa: E402
+from allsky_core.calibration.relative_keypoints import heading_from_keypoints  # noqa: E402
 from synth.harness.report import median_interval  # noqa: E402
+
+
+#: The textured-field cases (``--field N``): a cumulus field like ``scenes/wahrsis_like.toml`` (cloud
+#: fraction 0.35, bases 700-2000 m) over two stations 101 m apart north-south, as the WAHRSIS pair.
+FIELD_BASELINE_ENU_M = (-2.3, 101.4, 0.0)
+
+
+def field_case_dir(out, projection, representation, seed, texture, size=256, spp=16):
+    """Render folder of one textured-field case (rendered when missing)."""
+    out = pathlib.Path(out)
+    rd = out / f"field{seed}_{projection}_{representation}_{size}_{spp}_tex{texture:g}"
+    if not (rd / "B" / "observation.json").exists():
+        from synth.render import render_scene
+        from synth.scene import load_scene
+
+        d = bg.scene_dict(projection, representation, size, spp, texture=texture)
+        d["name"] = f"partner_field_{projection}_{representation}"
+        d["clouds"] = [{"type": "field", "cloud_fraction": 0.35, "base_altitude_m": [700.0, 2000.0],
+                        "thickness_m": [400.0, 1400.0], "width_m": [300.0, 1500.0], "extent_m": 6000.0,
+                        "centre_enu_m": [0.0, 50.0], "seed": int(seed)}]
+        a = d["stations"][0]["enu_m"]
+        d["stations"][1]["enu_m"] = [a[0] + FIELD_BASELINE_ENU_M[0], a[1] + FIELD_BASELINE_ENU_M[1],
+                                     a[2] + FIELD_BASELINE_ENU_M[2]]
+        t = time.perf_counter()
+        render_scene(load_scene(d), rd, progress=False)
+        print(f"rendered {rd.name} in {time.perf_counter() - t:.0f} s", flush=True)
+    return rd
 
 
 def main(argv=None):
@@ -54,22 +82,38 @@ def main(argv=None):
     ap.add_argument("--rep", nargs="*", default=["surface", "volume"])
     ap.add_argument("--offsets", nargs="*", type=float, default=[3.0, -2.0])
     ap.add_argument("--segmentation", default="clear_sky_fit")
+    ap.add_argument("--fit", choices=("outlines", "keypoints"), default="outlines",
+                    help="outlines: heading_from_partner; keypoints: heading_from_keypoints")
+    ap.add_argument("--dof", type=int, default=1, help="--fit keypoints: 1 (turn) or 3 (turn and tilt)")
+    ap.add_argument("--texture", type=float, default=0.0, help="render.cloud_texture of the surface clouds")
+    ap.add_argument("--field", type=int, default=0,
+                    help="instead of the geometry benchmark's clouds, N textured cumulus fields (seeds 1..N) over "
+                         "a 101 m baseline (FIELD_BASELINE_ENU_M)")
     a = ap.parse_args(argv)
     sets = list(a.clouds) + [f"random{i}" for i in range(1, a.random + 1)]
+    if a.field:
+        sets = [f"field{i}" for i in range(1, a.field + 1)]
     rows = []
     for name in sets:
         for rep in a.rep:
             for proj in a.proj:
-                rd = bg.case_dir(a.out, proj, rep, 256, 16, clouds=name)
+                tex = a.texture if rep == "surface" else 0.0
+                rd = (field_case_dir(a.out, proj, rep, int(name[5:]), tex) if name.startswith("field")
+                      else bg.case_dir(a.out, proj, rep, 256, 16, clouds=name, texture=tex))
                 oa, ta, ia, _ = bg.load_station(rd, "A")
                 ob, tb, ib, _ = bg.load_station(rd, "B")
                 ca, cb = Camera.from_dict(ta["camera"]), Camera.from_dict(tb["camera"])
                 for off in a.offsets:
                     start = _turned_camera(cb, -off)
-                    t = time.perf_counter()
+                    t = time.process_time()
                     try:
-                        r = heading_from_partner(ib, start, ia, ca, ob["position"], oa["position"],
-                                                 segmentation=a.segmentation, utc=oa["frames"][0]["utc"])
+                        if a.fit == "keypoints":
+                            r = heading_from_keypoints(ib, start, ia, ca, ob["position"], oa["position"],
+                                                       segmentation=a.segmentation, utc=oa["frames"][0]["utc"],
+                                                       dof=a.dof)
+                        else:
+                            r = heading_from_partner(ib, start, ia, ca, ob["position"], oa["position"],
+                                                     segmentation=a.segmentation, utc=oa["frames"][0]["utc"])
                     except Exception as e:  # report, do not hide
                         print(f"{name}:{proj}/{rep} offset {off:+g}: FAILED {type(e).__name__}: {e}", flush=True)
                         rows.append((rep, off, math.nan, math.nan))
@@ -78,7 +122,7 @@ def main(argv=None):
                     rows.append((rep, off, err, r.sigma_turn_deg))
                     print(f"{name}:{proj}/{rep} offset {off:+g}: error {err:+.3f} deg, sigma {r.sigma_turn_deg:.3f}, "
                           f"{r.diagnostics['n_inliers']} inliers, {len(r.diagnostics['rounds'])} rounds, "
-                          f"{time.perf_counter() - t:.1f} s", flush=True)
+                          f"{time.process_time() - t:.1f} s CPU", flush=True)
     print("\nsummary: |heading error| median [95 % bootstrap], max; truth within 1.96 sigma; failures")
     for rep in a.rep:
         e = np.array([x[2] for x in rows if x[0] == rep], float)

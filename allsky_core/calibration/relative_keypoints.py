@@ -1,0 +1,395 @@
+"""The relative heading of a pair of stations from textured keypoints matched on a common sky plane.
+
+A short baseline's cloud heights follow the two cameras' relative heading (at 100 m, 1-2 deg
+move a base at 800 m by 20-40 %), and two sun headings give it only to their combined sigma.
+The outline fit of :mod:`allsky_core.calibration.relative` measures a turn only across each
+cloud's outline, and on a real sky with few clouds its matching (made with the turned camera)
+has several self-consistent turns. Real cloud bases are textured: their keypoints fix the turn
+in every direction, and a descriptor match does not depend on the turn it is made with.
+
+:func:`heading_from_keypoints`:
+
+1. Both images are reprojected through their calibrated cameras onto one north-up horizontal
+   plane (gnomonic: map coordinates ``(east, north) / up`` of each ray, :func:`sky_plane_map`),
+   cloud pixels only (less the circumsolar disc), inside ``max_zenith_deg``. There a horizontal
+   cloud base looks the same from both stations up to a shift along the baseline (``B / h``), so
+   SIFT descriptors match; a heading error turns B's map by the same angle, which SIFT tolerates.
+2. SIFT keypoints (OpenCV) are matched with Lowe's ratio test, mutual best matches, and B's
+   positions refined by Lucas-Kanade on the maps
+   (:func:`~allsky_core.geometry.features.sift_matches`, ``refine_matches_lk``).
+3. Each match gives two unit ENU rays; the turn of B about the vertical (``dof=1``) or its
+   small rotation (``dof=3``: turn and relative tilt) that puts them into their epipolar planes
+   with the known baseline is fitted robustly: an MSAC grid search over the turn
+   (:func:`~allsky_core.calibration.relative.fit_turn`), then Gauss-Newton on the inliers. No
+   cloud height enters: the constraint holds for every height.
+4. B is turned by the fit and the maps and matches are made again (``rounds``), so the final
+   matches are made between maps that agree up to the parallax.
+
+Sigma (:attr:`PartnerHeading.sigma_turn_deg`). The least-squares error from the inliers'
+scatter treats the matches as independent; keypoints of one cloud share its texture and the
+error of its part of the camera model, so the inliers are also split into spatial blocks
+(k-means on their plane coordinates) and the delete-one-block jackknife of the turn gives a
+second sigma that sees their correlation and the disagreement between parts of the sky. The
+larger of the two is scaled by the Student-t factor of the blocks' count (few blocks: a wider
+sigma) and, with ``dof=1``, the turn's change when the relative tilt is freed (the 3-DOF fit)
+is added in quadrature as the model's error. Fewer than :data:`MIN_INLIERS` inliers or
+:data:`MIN_BLOCKS` blocks raise :class:`~allsky_core.errors.NoDetectionError`: clustered
+matches do not make a heading.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+
+import cv2
+import numpy as np
+
+from allsky_core.calibration.relative import PartnerHeading, _turned_calibration, _turned_camera, fit_turn
+from allsky_core.errors import InputError, NoDetectionError
+
+#: Fewest epipolar inliers for a relative heading [-].
+MIN_INLIERS = 30
+#: Fewest spatial blocks of inliers (of at least :data:`BLOCK_MIN_INLIERS` each) [-].
+MIN_BLOCKS = 3
+#: Inliers per spatial block aimed at, and the most blocks [-].
+INLIERS_PER_BLOCK = 10
+MAX_BLOCKS = 10
+#: Fewest inliers of a block [-].
+BLOCK_MIN_INLIERS = 5
+#: Accepted epipolar residual, in pixels of the partner's image at the match [px].
+EPIPOLAR_THRESHOLD_PX = 2.0
+#: Largest side of a plane map [px].
+MAX_MAP_PX = 1400
+
+
+def _plane_cell(camera, max_zenith_deg: float) -> tuple[float, int]:
+    """Map cell (tan units per map pixel) and half-size [px]: one camera pixel at the zenith, capped."""
+    half_extent = math.tan(math.radians(max_zenith_deg))
+    cell = 1.0 / float(camera.lens.f_px)
+    half = int(math.ceil(half_extent / cell))
+    if 2 * half + 1 > MAX_MAP_PX:
+        half = MAX_MAP_PX // 2
+        cell = half_extent / half
+    return cell, half
+
+
+def _plane_rays(coords, cell: float, half: int) -> np.ndarray:
+    """Unit ENU rays of map coordinates (column, row) [px] of a north-up plane map."""
+    c = np.asarray(coords, float)
+    x = (c[:, 0] - half) * cell
+    y = (half - c[:, 1]) * cell
+    d = np.stack([x, y, np.ones_like(x)], axis=1)
+    return d / np.linalg.norm(d, axis=1, keepdims=True)
+
+
+def sky_plane_map(image, camera, cell: float, half: int, max_zenith_deg: float, mask=None):
+    """An image reprojected onto the north-up horizontal plane ``up = 1`` through its camera.
+
+    Parameters
+    ----------
+    image : ndarray, shape (H, W) or (H, W, 3)
+    camera : Camera
+    cell : float
+        Plane units (``tan`` of the zenith angle) per map pixel [-].
+    half : int
+        Half-size of the square map: its centre (the zenith) is pixel ``(half, half)`` [px].
+    max_zenith_deg : float
+        Rays further from the zenith are left out [deg].
+    mask : ndarray of bool, optional
+        Image pixels to keep (cloud pixels); nearest-neighbour reprojected.
+
+    Returns
+    -------
+    map_image : ndarray of shape (2 half + 1, 2 half + 1[, 3])
+    valid : ndarray of bool
+        Map pixels that see the image inside ``max_zenith_deg`` (and inside ``mask``).
+    """
+    n = 2 * half + 1
+    jj, ii = np.meshgrid(np.arange(n, dtype=float), np.arange(n, dtype=float))
+    rays = _plane_rays(np.stack([jj.ravel(), ii.ravel()], axis=1), cell, half)
+    pix, ok = camera.project(rays)
+    ok = ok & (rays[:, 2] >= math.cos(math.radians(max_zenith_deg)))
+    mu = np.where(ok, pix[:, 0], -1.0).reshape(n, n).astype(np.float32)
+    mv = np.where(ok, pix[:, 1], -1.0).reshape(n, n).astype(np.float32)
+    img = np.asarray(image)
+    out = cv2.remap(img, mu, mv, cv2.INTER_LINEAR, borderMode=cv2.BORDER_CONSTANT, borderValue=0)
+    valid = ok.reshape(n, n)
+    if mask is not None:
+        m = cv2.remap(np.asarray(mask, np.uint8), mu, mv, cv2.INTER_NEAREST, borderMode=cv2.BORDER_CONSTANT,
+                      borderValue=0)
+        valid &= m > 0
+    return out, valid
+
+
+def fit_rotation(ra, rb, baseline_m, *, iterations: int = 8) -> tuple[np.ndarray, np.ndarray, float]:
+    """Small rotation ``w`` of B's rays (``R(w) r_b``) that best satisfies the epipolar constraint.
+
+    Gauss-Newton on the signed residuals of all given (inlier) matches.
+
+    Returns
+    -------
+    omega_rad : ndarray of shape (3,)
+        Rotation vector in ENU [rad]; B's heading changes by ``-degrees(omega[2])``.
+    cov_rad2 : ndarray of shape (3, 3)
+        Its covariance from the residual scale, matches independent [rad²].
+    residual_rms_rad : float
+    """
+    from allsky_core.geometry.cloudbase_two import _rodrigues, _signed_residual
+
+    ra = np.asarray(ra, float)
+    rb = np.asarray(rb, float)
+    bu = np.asarray(baseline_m, float) / np.linalg.norm(baseline_m)
+    w = np.zeros(3)
+    jac = e = None
+    for _ in range(iterations):
+        rbr = rb @ _rodrigues(w).T
+        e = _signed_residual(ra, rbr, bu)
+        nn = np.linalg.norm(np.cross(bu, rbr), axis=-1)
+        jac = ((rbr @ bu)[:, None] * ra - np.sum(ra * rbr, axis=-1)[:, None] * bu) / nn[:, None]
+        step, *_ = np.linalg.lstsq(jac, -e, rcond=None)
+        w = w + step
+        if np.linalg.norm(step) < 1e-10:
+            break
+    rbr = rb @ _rodrigues(w).T
+    e = _signed_residual(ra, rbr, bu)
+    dof = max(ra.shape[0] - 3, 1)
+    s2 = float(e @ e) / dof
+    try:
+        cov = s2 * np.linalg.inv(jac.T @ jac)
+    except np.linalg.LinAlgError:
+        cov = np.full((3, 3), np.inf)
+    return w, cov, float(np.sqrt(np.mean(e**2)))
+
+
+def _turn_of(ra, rb, bu, dof: int) -> tuple[float, float, np.ndarray]:
+    """Turn of B [deg], its least-squares sigma [deg] and the rotation vector [rad] from inlier rays."""
+    if dof == 3:
+        w, cov, _ = fit_rotation(ra, rb, bu)
+        return -math.degrees(w[2]), math.degrees(math.sqrt(max(cov[2, 2], 0.0))), w
+    t, s, _, _ = fit_turn(ra, rb, bu, np.inf, max_turn_deg=0.0, step_deg=1.0)
+    return t, s, np.array([0.0, 0.0, -math.radians(t)])
+
+
+def _blocks(coords, n_in: int, seed: int = 0) -> np.ndarray:
+    """Spatial blocks of the inliers: k-means labels on their plane coordinates, small blocks merged."""
+    from scipy.cluster.vq import kmeans2
+
+    k = int(min(MAX_BLOCKS, max(1, n_in // INLIERS_PER_BLOCK)))
+    if k < 2:
+        return np.zeros(n_in, int)
+    _, lab = kmeans2(np.asarray(coords, float), k, minit="++", seed=seed)
+    # merge blocks below BLOCK_MIN_INLIERS into the nearest other block's label
+    counts = np.bincount(lab, minlength=k)
+    small = np.flatnonzero((counts > 0) & (counts < BLOCK_MIN_INLIERS))
+    if small.size and (counts >= BLOCK_MIN_INLIERS).any():
+        big = np.flatnonzero(counts >= BLOCK_MIN_INLIERS)
+        cent = np.array([coords[lab == j].mean(axis=0) for j in big])
+        for j in small:
+            sel = lab == j
+            lab[sel] = big[np.argmin(np.linalg.norm(cent - coords[sel].mean(axis=0), axis=1))]
+    _, lab = np.unique(lab, return_inverse=True)
+    return lab
+
+
+@dataclasses.dataclass(frozen=True)
+class _KeypointRound:
+    start: float
+    ra: np.ndarray
+    rb: np.ndarray
+    coords_a: np.ndarray
+    thr: np.ndarray
+    n_keypoints: tuple
+
+    def record(self) -> dict:
+        return {"start_deg": self.start, "n_matches": int(self.ra.shape[0]), "n_keypoints": list(self.n_keypoints)}
+
+
+def heading_from_keypoints(
+    image,
+    calibration,
+    partner_image,
+    partner_calibration,
+    position,
+    partner_position,
+    *,
+    mask=None,
+    partner_mask=None,
+    segmentation: str | None = None,
+    utc=None,
+    sun_exclusion_deg: float = 20.0,
+    partner_heading_sigma_deg: float | None = None,
+    partner_name: str = "partner",
+    max_zenith_deg: float = 70.0,
+    max_turn_deg: float = 15.0,
+    epipolar_threshold_px: float = EPIPOLAR_THRESHOLD_PX,
+    dof: int = 1,
+    rounds: int = 2,
+    ratio: float = 0.8,
+    cloud_only: bool = True,
+    min_inliers: int = MIN_INLIERS,
+    min_blocks: int = MIN_BLOCKS,
+) -> PartnerHeading:
+    """This station's heading relative to a partner's, from SIFT matches on a common sky plane.
+
+    Parameters
+    ----------
+    image, partner_image : ndarray, shape (H, W, 3)
+        Simultaneous sRGB images of this station (B) and of the partner (A) [DN].
+    calibration, partner_calibration : Calibration or Camera
+        B's calibration (its heading is the start; lens and tilt are kept) and A's.
+    position, partner_position : mapping or sequence
+        GPS positions (latitude_deg, longitude_deg, altitude_m) [deg, deg, m].
+    mask, partner_mask : ndarray of bool, optional
+        Where keypoints may lie; by default the cloud pixels (``segmentation``) inside
+        ``max_zenith_deg``, less the circumsolar disc when ``utc`` is given.
+    partner_heading_sigma_deg : float, optional
+        1-sigma of A's heading, passed one to one to B's absolute heading (not to the turn)
+        [deg]; by default from A's covariance (0 without one).
+    max_turn_deg : float
+        The turn is searched within +-this of B's starting heading [deg].
+    epipolar_threshold_px : float
+        Largest epipolar residual of an inlier [px of A's image].
+    dof : {1, 3}
+        1: the turn of B about the vertical alone, with the 3-DOF turn's change as a model
+        error in its sigma; 3: the turn and B's relative tilt, the turn's sigma from the 3x3
+        normal equations (the tilt is reported, not applied).
+    rounds : int
+        Matching rounds; each after the first remaps B with the turn found so far [-].
+    ratio : float
+        Lowe's ratio [-].
+    cloud_only : bool
+        Keypoints on cloud pixels only (False: anywhere in the sky inside ``max_zenith_deg``).
+    min_inliers, min_blocks : int
+        Fewest epipolar inliers, and fewest spatial blocks of them [-].
+
+    Returns
+    -------
+    PartnerHeading
+        ``calibration`` B's, turned; ``turn_deg`` its change; ``sigma_turn_deg`` the turn's
+        sigma (statistical and model, no partner part); diagnostics with the per-round
+        matches, inliers, blocks, the parts of the sigma and, for ``dof=3``, the relative
+        tilt [deg].
+
+    Raises
+    ------
+    ImageShapeError
+        An image does not match its calibration.
+    DegenerateGeometryError
+        The two positions coincide.
+    NoDetectionError
+        Too few keypoints, matches or epipolar inliers, or inliers in too few blocks.
+    """
+    from allsky_core.geometry import _common as gc
+    from allsky_core.geometry.cloudbase_two import _angle_per_px
+    from allsky_core.geometry.features import refine_matches_lk, sift_matches
+
+    if dof not in (1, 3):
+        raise InputError(f"dof: expected 1 (turn) or 3 (turn and tilt), got {dof!r}")
+    if rounds < 1:
+        raise InputError(f"rounds: expected at least 1, got {rounds!r}")
+    (cam_b, cam_a), (ib, ia) = gc.check_views((image, partner_image), (calibration, partner_calibration),
+                                              ("image", "partner_image"))
+    b = gc.baseline_enu(partner_position, position)
+    bu = b / np.linalg.norm(b)
+    seg = gc.DEFAULT_SEGMENTATION if segmentation is None else segmentation
+    if cloud_only:
+        ma = gc.mask_or_segment(partner_mask, ia, cam_a, seg, max_zenith_deg, utc, partner_position,
+                                sun_exclusion_deg)
+        mb = gc.mask_or_segment(mask, ib, cam_b, seg, max_zenith_deg, utc, position, sun_exclusion_deg)
+    else:
+        ma = partner_mask if partner_mask is not None else gc.segmented_view(cam_a, max_zenith_deg, utc,
+                                                                            partner_position, sun_exclusion_deg)
+        mb = mask if mask is not None else gc.segmented_view(cam_b, max_zenith_deg, utc, position, sun_exclusion_deg)
+    if partner_heading_sigma_deg is None:
+        try:
+            partner_heading_sigma_deg = float(partner_calibration.sigma("heading_deg"))
+        except Exception:  # noqa: BLE001 - a plain Camera, or no heading in the covariance
+            partner_heading_sigma_deg = 0.0
+        if not math.isfinite(partner_heading_sigma_deg):
+            partner_heading_sigma_deg = 0.0
+    cell, half = _plane_cell(cam_a, max_zenith_deg)
+    map_a, va = sky_plane_map(ia, cam_a, cell, half, max_zenith_deg, ma)
+    upscale = 2.0 if 2 * half + 1 <= 800 else 1.0
+
+    def match(turn_deg: float) -> _KeypointRound:
+        cam_t = _turned_camera(cam_b, turn_deg)
+        map_b, vb = sky_plane_map(ib, cam_t, cell, half, max_zenith_deg, mb)
+        m = sift_matches(map_a, map_b, va, vb, ratio=ratio, upscale=upscale)
+        m = refine_matches_lk(map_a, map_b, m)
+        inside = (np.all(np.isfinite(m.pixels_b), axis=1))
+        ra = _plane_rays(m.pixels_a[inside], cell, half)
+        rb = _plane_rays(m.pixels_b[inside], cell, half)
+        thr = epipolar_threshold_px * _angle_per_px(cam_a, ra)
+        return _KeypointRound(float(turn_deg), ra, rb, m.pixels_a[inside], thr, tuple(m.n_keypoints))
+
+    turn = 0.0
+    hist = []
+    fit = None
+    for k in range(int(rounds)):
+        rnd = match(turn)
+        if rnd.ra.shape[0] < min_inliers:
+            raise NoDetectionError(
+                f"image/partner_image: {rnd.ra.shape[0]} SIFT matches on the sky plane "
+                f"({rnd.n_keypoints[0]} and {rnd.n_keypoints[1]} keypoints); expected at least {min_inliers}")
+        lim = max_turn_deg if k == 0 else min(max_turn_deg, 3.0)
+        g, _, inl, _ = fit_turn(rnd.ra, rnd.rb, bu, rnd.thr, max_turn_deg=lim)
+        # Gauss-Newton of the chosen model on the inliers, re-selecting inliers once.
+        for _ in range(3):
+            if inl.sum() < 4:
+                break
+            t_in, _, w = _turn_of(rnd.ra[inl], rnd.rb[inl], bu, dof)
+            from allsky_core.geometry.cloudbase_two import _rodrigues, _signed_residual
+
+            res_all = _signed_residual(rnd.ra, rnd.rb @ _rodrigues(w).T, bu)
+            new = np.abs(np.arcsin(np.clip(res_all, -1, 1))) < rnd.thr
+            g = t_in
+            if np.array_equal(new, inl):
+                break
+            inl = new
+        hist.append({**rnd.record(), "turn_deg": float(g), "n_inliers": int(inl.sum())})
+        fit = (rnd, inl)
+        turn = rnd.start + float(g)
+        if abs(g) < 0.01:
+            break
+    rnd, inl = fit
+    n_in = int(inl.sum())
+    if n_in < min_inliers:
+        raise NoDetectionError(
+            f"image/partner_image: {n_in} epipolar inliers of {rnd.ra.shape[0]} SIFT matches; expected at least "
+            f"{min_inliers} for a relative heading from {partner_name}")
+    ra, rb, co = rnd.ra[inl], rnd.rb[inl], rnd.coords_a[inl]
+    g, s_ls, w = _turn_of(ra, rb, bu, dof)
+    lab = _blocks(co, n_in)
+    n_blocks = int(lab.max()) + 1
+    if n_blocks < min_blocks:
+        raise NoDetectionError(
+            f"image/partner_image: the {n_in} epipolar inliers lie in {n_blocks} block(s) of the sky; expected at "
+            f"least {min_blocks} for a relative heading from {partner_name} (clustered matches)")
+    jk = np.array([_turn_of(ra[lab != j], rb[lab != j], bu, dof)[0] for j in range(n_blocks)])
+    sigma_jk = math.sqrt((n_blocks - 1) / n_blocks * float(np.sum((jk - jk.mean()) ** 2)))
+    from scipy.stats import t as student_t
+
+    t_factor = float(student_t.ppf(0.8413447, n_blocks - 1))
+    sigma_stat = t_factor * max(s_ls, sigma_jk)
+    g3 = _turn_of(ra, rb, bu, 3)[0] if dof == 1 else g
+    w3 = fit_rotation(ra, rb, bu)[0]
+    sigma_model = abs(g3 - g) if dof == 1 else 0.0
+    sigma_turn = math.hypot(sigma_stat, sigma_model)
+    total = rnd.start + g
+    sigma = math.hypot(sigma_turn, partner_heading_sigma_deg)
+    source = (f"partner {partner_name} (keypoints on the sky plane, {n_in} epipolar inliers in {n_blocks} blocks, "
+              f"turned {total:+.2f} +- {sigma_turn:.2f} deg, {dof} DOF)")
+    new = _turned_calibration(calibration, total, sigma, source)
+    heading = float(getattr(new, "camera", new).mount.heading_deg)
+    # The relative tilt of B (3-DOF fit): the horizontal part of the rotation vector [deg].
+    diag = {"fit": "keypoints", "dof": dof, "rounds": hist, "n_inliers": n_in, "n_matches": int(rnd.ra.shape[0]),
+            "n_blocks": n_blocks, "block_turns_deg": [float(x) for x in jk],
+            "sigma_least_squares_deg": s_ls, "sigma_jackknife_deg": sigma_jk, "t_factor": t_factor,
+            "sigma_statistical_deg": sigma_stat, "sigma_model_deg": sigma_model,
+            "turn_3dof_deg": float(rnd.start + g3),
+            "relative_tilt_deg": [float(math.degrees(w3[0])), float(math.degrees(w3[1]))],
+            "converged": abs(hist[-1]["turn_deg"]) < 0.05 or len(hist) == 1 and rounds == 1,
+            "partner_heading_sigma_deg": partner_heading_sigma_deg, "map_px": 2 * half + 1,
+            "map_cell": cell}
+    return PartnerHeading(new, heading, total, sigma, sigma_turn, diag)
