@@ -28,8 +28,10 @@ in every direction, and a descriptor match does not depend on the turn it is mad
 Sigma (:attr:`PartnerHeading.sigma_turn_deg`). The least-squares error from the inliers'
 scatter treats the matches as independent; keypoints of one cloud share its texture and the
 error of its part of the camera model, so the inliers are also split into spatial blocks
-(k-means on their plane coordinates) and the delete-one-block jackknife of the turn gives a
-second sigma that sees their correlation and the disagreement between parts of the sky. The
+and the delete-one-block jackknife of the turn gives a
+second sigma that sees their correlation and the disagreement between parts of the sky (blocks:
+the zenith cap inside 25 deg, and eight azimuth sectors in each of the rings 25-45 and 45-90 deg,
+those with at least :data:`BLOCK_MIN_INLIERS` inliers; the others' inliers stay in every fit). The
 larger of the two is scaled by the Student-t factor of the blocks' count (few blocks: a wider
 sigma) and, with ``dof=1``, the turn's change when the relative tilt is freed (the 3-DOF fit)
 is added in quadrature as the model's error. Fewer than :data:`MIN_INLIERS` inliers or
@@ -52,9 +54,10 @@ from allsky_core.errors import InputError, NoDetectionError
 MIN_INLIERS = 30
 #: Fewest spatial blocks of inliers (of at least :data:`BLOCK_MIN_INLIERS` each) [-].
 MIN_BLOCKS = 3
-#: Inliers per spatial block aimed at, and the most blocks [-].
-INLIERS_PER_BLOCK = 10
-MAX_BLOCKS = 10
+#: Sky blocks of the jackknife: zenith rings [deg] (the inner one a single block, where a turn
+#: moves a ray least) and azimuth sectors of the outer rings [-].
+BLOCK_ZENITH_EDGES_DEG = (0.0, 25.0, 45.0, 90.0)
+BLOCK_SECTORS = 8
 #: Fewest inliers of a block [-].
 BLOCK_MIN_INLIERS = 5
 #: Accepted epipolar residual, in pixels of the partner's image at the match [px].
@@ -171,25 +174,20 @@ def _turn_of(ra, rb, bu, dof: int) -> tuple[float, float, np.ndarray]:
     return t, s, np.array([0.0, 0.0, -math.radians(t)])
 
 
-def _blocks(coords, n_in: int, seed: int = 0) -> np.ndarray:
-    """Spatial blocks of the inliers: k-means labels on their plane coordinates, small blocks merged."""
-    from scipy.cluster.vq import kmeans2
-
-    k = int(min(MAX_BLOCKS, max(1, n_in // INLIERS_PER_BLOCK)))
-    if k < 2:
-        return np.zeros(n_in, int)
-    _, lab = kmeans2(np.asarray(coords, float), k, minit="++", seed=seed)
-    # merge blocks below BLOCK_MIN_INLIERS into the nearest other block's label
-    counts = np.bincount(lab, minlength=k)
-    small = np.flatnonzero((counts > 0) & (counts < BLOCK_MIN_INLIERS))
-    if small.size and (counts >= BLOCK_MIN_INLIERS).any():
-        big = np.flatnonzero(counts >= BLOCK_MIN_INLIERS)
-        cent = np.array([coords[lab == j].mean(axis=0) for j in big])
-        for j in small:
-            sel = lab == j
-            lab[sel] = big[np.argmin(np.linalg.norm(cent - coords[sel].mean(axis=0), axis=1))]
-    _, lab = np.unique(lab, return_inverse=True)
-    return lab
+def _blocks(rays) -> np.ndarray:
+    """Sky block of each ray: :data:`BLOCK_ZENITH_EDGES_DEG` rings, the inner one whole, the others in
+    :data:`BLOCK_SECTORS` azimuth sectors; -1 where a block holds fewer than :data:`BLOCK_MIN_INLIERS`."""
+    r = np.asarray(rays, float)
+    zen = np.degrees(np.arccos(np.clip(r[:, 2], -1.0, 1.0)))
+    az = np.degrees(np.arctan2(r[:, 0], r[:, 1])) % 360.0
+    ring = np.searchsorted(np.asarray(BLOCK_ZENITH_EDGES_DEG[1:-1]), zen, side="right")
+    sector = np.where(ring == 0, 0, (az // (360.0 / BLOCK_SECTORS)).astype(int))
+    key = ring * BLOCK_SECTORS + sector
+    _, lab, counts = np.unique(key, return_inverse=True, return_counts=True)
+    big = counts >= BLOCK_MIN_INLIERS
+    remap = np.full(counts.size, -1)
+    remap[big] = np.arange(int(big.sum()))
+    return remap[lab]
 
 
 @dataclasses.dataclass(frozen=True)
@@ -360,7 +358,7 @@ def heading_from_keypoints(
             f"{min_inliers} for a relative heading from {partner_name}")
     ra, rb, co = rnd.ra[inl], rnd.rb[inl], rnd.coords_a[inl]
     g, s_ls, w = _turn_of(ra, rb, bu, dof)
-    lab = _blocks(co, n_in)
+    lab = _blocks(ra)
     n_blocks = int(lab.max()) + 1
     if n_blocks < min_blocks:
         raise NoDetectionError(

@@ -589,19 +589,39 @@ def joint_pair_headings(a_deg: float, sigma_a_deg: float, b_deg: float, sigma_b_
     return float(x[0]), float(x[1]), cov
 
 
+def _with_heading_covariance(cal, other: str, cov_deg2: float):
+    """``cal`` with its heading's covariance with station ``other`` in its diagnostics (``heading_covariance_deg2``).
+
+    The downstream propagation (:func:`allsky_core.pipeline.uncertainty.heading_cross_covariance_deg2`)
+    reads it, so that two headings fitted together reach the base by their difference's sigma.
+    """
+    diag = dict(getattr(cal, "diagnostics", None) or {})
+    diag["heading_covariance_deg2"] = {**(diag.get("heading_covariance_deg2") or {}), other: float(cov_deg2)}
+    return dataclasses.replace(cal, diagnostics=diag) if dataclasses.is_dataclass(cal) else cal
+
+
 def _pair_heading(ctx: Context, ref, st) -> list:
     """Replace two sun headings by their joint estimate with the partner fit's relative heading."""
     from allsky_core.calibration.relative import _turned_calibration, heading_from_partner  # noqa: PLC0415
+    from allsky_core.calibration.relative_keypoints import heading_from_keypoints  # noqa: PLC0415
 
     cal_a, cal_b = ctx.calibrations[ref.name], ctx.calibrations[st.name]
     s_a, s_b = _heading_sigma(cal_a), _heading_sigma(cal_b)
     if s_a is None or s_b is None:
         raise InputError(f"stations {ref.name}/{st.name}: a sun heading without a sigma")
-    off = min(PAIR_START_SIGMAS * math.hypot(s_a, s_b), 5.0)
-    res = heading_from_partner(st.frames[0].image, cal_b, ref.frames[0].image, cal_a, _position(st), _position(ref),
-                               segmentation=ctx.seg(st.name), utc=st.frames[0].utc,
-                               sun_exclusion_deg=ctx.options.sun_exclusion_deg, partner_heading_sigma_deg=0.0,
-                               partner_name=ref.name, starts_deg=(-off, 0.0, off))
+    args = (st.frames[0].image, cal_b, ref.frames[0].image, cal_a, _position(st), _position(ref))
+    kw = dict(segmentation=ctx.seg(st.name), utc=st.frames[0].utc, sun_exclusion_deg=ctx.options.sun_exclusion_deg,
+              partner_heading_sigma_deg=0.0, partner_name=ref.name)
+    keypoint_failure = None
+    try:
+        # Textured keypoints on a common sky plane (allsky_core.calibration.relative_keypoints) first:
+        # the match does not depend on the turn it is made with, so the fit has one solution.
+        res = heading_from_keypoints(*args, **kw, max_turn_deg=max(10.0, 3.0 * math.hypot(s_a, s_b)))
+    except NoDetectionError as exc:
+        # Untextured or few clouds: the outline fit, from several starts.
+        keypoint_failure = str(exc)
+        off = min(PAIR_START_SIGMAS * math.hypot(s_a, s_b), 5.0)
+        res = heading_from_partner(*args, **kw, starts_deg=(-off, 0.0, off))
     h_a, h_b = cal_a.camera.mount.heading_deg, cal_b.camera.mount.heading_deg
     rel = h_b + res.turn_deg - h_a
     x, y, cov = joint_pair_headings(h_a, s_a, h_b, s_b, rel, res.sigma_turn_deg)
@@ -612,9 +632,12 @@ def _pair_heading(ctx: Context, ref, st) -> list:
             "relative_heading_deg": rel, "sigma_relative_deg": res.sigma_turn_deg,
             "correlation": float(cov[0, 1] / (sx * sy)), "misclosure_deg": misclosure,
             "misclosure_z": misclosure / math.sqrt(s_a ** 2 + s_b ** 2 + res.sigma_turn_deg ** 2),
+            "relative_fit": res.diagnostics.get("fit", "outlines"), "keypoint_fit_failure": keypoint_failure,
+            "heading_covariance_deg2": float(cov[0, 1]),
             **{k: v for k, v in res.diagnostics.items()
                if k in ("n_clouds", "n_inliers", "rounds", "converged", "jump", "starts", "sigma_statistical_deg",
-                        "sigma_fixed_point_deg", "sigma_starts_deg")}}
+                        "sigma_fixed_point_deg", "sigma_starts_deg", "n_blocks", "sigma_least_squares_deg",
+                        "sigma_jackknife_deg", "sigma_model_deg", "turn_3dof_deg", "relative_tilt_deg", "dof")}}
     sun_rel_sigma = math.hypot(s_a, s_b)
     reason = None
     if not res.sigma_turn_deg < sun_rel_sigma:
@@ -632,8 +655,10 @@ def _pair_heading(ctx: Context, ref, st) -> list:
     flag = ("" if d.get("converged", True) else ", search not converged: its bracket in the sigma") + (
         ", no fixed point: the jump of the matching's turn in the sigma" if d.get("jump") else "")
     src = f"sun+pair (with {ref.name}: relative heading {rel:.2f} +- {res.sigma_turn_deg:.2f} deg{flag})"
-    ctx.calibrations[ref.name] = _turned_calibration(cal_a, x - h_a, sx, src.replace(ref.name, st.name))
-    ctx.calibrations[st.name] = _turned_calibration(cal_b, y - h_b, sy, src)
+    ctx.calibrations[ref.name] = _with_heading_covariance(
+        _turned_calibration(cal_a, x - h_a, sx, src.replace(ref.name, st.name)), st.name, float(cov[0, 1]))
+    ctx.calibrations[st.name] = _with_heading_covariance(_turned_calibration(cal_b, y - h_b, sy, src), ref.name,
+                                                         float(cov[0, 1]))
     out = []
     for s, cal in ((ref, ctx.calibrations[ref.name]), (st, ctx.calibrations[st.name])):
         old = [r for r in ctx.records if r["estimator"] == "calibration" and r["station"] == s.name
@@ -664,9 +689,17 @@ def run_pair_heading(ctx: Context) -> None:
     station's calibration records keep their method, the heading's diagnostics say
     ``sun+pair`` and hold the fit; the sun-only headings stay as ``<m>+sun_only``; a failed
     fit is a failed ``<m>+pair`` record and the sun headings stay). ``auto`` only, with the
-    ``pair_heading`` option on (off by default, see :class:`~allsky_core.pipeline.context.EstimateOptions`). The cross-station correlation of the two headings is not carried
-    into the downstream sigmas (each station's covariance is used alone), which overstates the
-    relative heading's error there: conservative.
+    ``pair_heading`` option on (off by default, see :class:`~allsky_core.pipeline.context.EstimateOptions`).
+
+    The relative heading comes from textured keypoints on a common sky plane
+    (:func:`~allsky_core.calibration.relative_keypoints.heading_from_keypoints`); where they are too
+    few or clustered, from the outline fit (:func:`~allsky_core.calibration.relative.heading_from_partner`,
+    three starts); ``relative_fit`` in the diagnostics says which. The two joint headings are
+    strongly correlated (a common turn of both is as uncertain as the suns, their difference
+    as the relative heading): their covariance goes into each calibration's diagnostics
+    (``heading_covariance_deg2``) and the base propagation
+    (:func:`allsky_core.pipeline.uncertainty.stereo_common_uncertainty`) carries it, so a base's
+    sigma follows the relative heading's sigma, not the absolute ones.
     """
     if ctx.options.method != "auto" or not ctx.options.pair_heading:
         return

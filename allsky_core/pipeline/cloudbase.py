@@ -158,16 +158,18 @@ def _add_calibration_sigma(ctx: Context, recs: list, stations, res) -> None:
                 a = sts[0]
                 best = None
                 for b in sts[1:]:
-                    u = hu.stereo_common_uncertainty(ctx.calibrations[a.name], ctx.calibrations[b.name],
-                                                     ctx.positions_enu_m[a.name], ctx.positions_enu_m[b.name],
-                                                     pix, r["estimate"] - ref_alt, MATCH_SIGMA_PX)
+                    u = hu.stereo_common_uncertainty(
+                        ctx.calibrations[a.name], ctx.calibrations[b.name], ctx.positions_enu_m[a.name],
+                        ctx.positions_enu_m[b.name], pix, r["estimate"] - ref_alt, MATCH_SIGMA_PX,
+                        heading_cov_ab_deg2=hu.heading_cross_covariance_deg2(ctx.calibrations[a.name], b.name))
                     if u is not None and (best is None or u["sigma_m"] < best["sigma_m"]):
                         best = u
                 if best is None:
                     raise NoDetectionError("no pixel of the record lies on the base plane in both views")
                 hu.combine(r, best["sigma_m"], "calibration", common_half95=best["half95_m"],
                            calibration_in_propagation=best["calibration_included"],
-                           calibration_propagation=best["propagation"], match_sigma_px=MATCH_SIGMA_PX)
+                           calibration_propagation=best["propagation"], match_sigma_px=MATCH_SIGMA_PX,
+                           heading_cov_ab_deg2=best["heading_cov_ab_deg2"])
             else:
                 st = sts[0]
                 cam = getattr(ctx.calibrations[st.name], "camera", ctx.calibrations[st.name])
@@ -178,6 +180,15 @@ def _add_calibration_sigma(ctx: Context, recs: list, stations, res) -> None:
                            calibration_zenith_deg=math.degrees(zen))
         except Exception as exc:  # noqa: BLE001 (the estimator's own sigma stays; the reason is kept)
             r["diagnostics"]["sigma_calibration_error"] = f"{type(exc).__name__}: {exc}"
+
+
+def _heading_cross(ctx: Context, a, b):
+    """The two stations' calibration cross-covariance (their headings', where fitted together), or None."""
+    from allsky_core.pipeline import uncertainty as hu  # noqa: PLC0415
+    from allsky_core.uncertainty.estimates import heading_cross_covariance  # noqa: PLC0415
+
+    c = hu.heading_cross_covariance_deg2(ctx.calibrations[a.name], b.name)
+    return heading_cross_covariance(c) if c else None
 
 
 def _add_propagated_sigma(ctx: Context, a, b, res, recs) -> None:
@@ -194,7 +205,7 @@ def _add_propagated_sigma(ctx: Context, a, b, res, recs) -> None:
     try:
         u = fn(ctx.calibrations[a.name], ctx.calibrations[b.name], ctx.positions_enu_m[a.name],
                ctx.positions_enu_m[b.name], np.asarray(pa), np.asarray(pb), pixel_sigma_px=MATCH_SIGMA_PX,
-               station_altitude_m=a.altitude_m)
+               station_altitude_m=a.altitude_m, cov_cal_ab=_heading_cross(ctx, a, b))
     except Exception as exc:  # noqa: BLE001 (diagnostic only)
         for r in recs:
             if r.get("cloud") == "scene":

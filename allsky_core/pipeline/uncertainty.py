@@ -121,15 +121,28 @@ def plane_points(cal, station_enu_m, pixels, plane_up_m: float) -> np.ndarray:
     return p[t > 0]
 
 
+def heading_cross_covariance_deg2(cal_a, station_b: str) -> float:
+    """Covariance of a station's heading with ``station_b``'s [deg²]: 0 unless the two were fitted together.
+
+    :func:`allsky_core.pipeline.calibrate.run_pair_heading` records it in each calibration's
+    diagnostics (``heading_covariance_deg2``: partner name -> deg²).
+    """
+    d = getattr(cal_a, "diagnostics", None) or {}
+    v = _num((d.get("heading_covariance_deg2") or {}).get(station_b))
+    return 0.0 if v is None else float(v)
+
+
 def stereo_common_uncertainty(cal_a, cal_b, enu_a, enu_b, pixels_a, plane_up_m: float, pixel_sigma_px: float,
-                              *, propagation: str = "auto", rng=0) -> dict | None:
+                              *, propagation: str = "auto", rng=0, heading_cov_ab_deg2: float = 0.0) -> dict | None:
     """Calibration part of the base uncertainty for two stations, at points on the base plane along ``pixels_a``.
 
     ``propagation="auto"`` (:func:`allsky_core.uncertainty.estimates.stereo_cloud_uncertain`) samples
     the inputs where the first-order relative σ of the base exceeds 10 %: the base is then skewed
     (h ~ B / parallax) and the common part's 95 % half-widths below and above the estimate differ.
     They are what is left of the sampled percentile interval after the random part
-    (``Z95 σ_random``) is taken out in quadrature.
+    (``Z95 σ_random``) is taken out in quadrature. ``heading_cov_ab_deg2`` is the two headings'
+    covariance (:func:`heading_cross_covariance_deg2`): with it, a common turn of both stations
+    moves the points, and only the relative heading's error reaches the base.
 
     Returns
     -------
@@ -137,15 +150,19 @@ def stereo_common_uncertainty(cal_a, cal_b, enu_a, enu_b, pixels_a, plane_up_m: 
         ``{"sigma_m", "calibration_included", "propagation", "half95_m": (below, above) or None}``;
         None when no point is usable.
     """
-    from allsky_core.uncertainty.estimates import stereo_cloud_uncertain_from_points  # noqa: PLC0415
+    from allsky_core.uncertainty.estimates import (  # noqa: PLC0415
+        heading_cross_covariance,
+        stereo_cloud_uncertain_from_points,
+    )
 
     pts = plane_points(cal_a, enu_a, pixels_a, plane_up_m)
     if pts.shape[0] == 0:
         return None
+    cab = heading_cross_covariance(heading_cov_ab_deg2) if heading_cov_ab_deg2 else None
     u = stereo_cloud_uncertain_from_points(pts, cal_a, cal_b, enu_a, enu_b, pixel_sigma_px=pixel_sigma_px,
-                                           propagation=propagation, rng=rng)
+                                           propagation=propagation, rng=rng, cov_cal_ab=cab)
     out = {"sigma_m": float(u["sigma_common_m"][2]), "calibration_included": bool(u["calibration_included"]),
-           "propagation": u["propagation"], "half95_m": None}
+           "propagation": u["propagation"], "half95_m": None, "heading_cov_ab_deg2": float(heading_cov_ab_deg2)}
     if u["propagation"] == "sampled":
         b = u["cloud_base_altitude_m"]
         sr = Z95 * float(u["sigma_random_m"][2])
@@ -156,7 +173,7 @@ def stereo_common_uncertainty(cal_a, cal_b, enu_a, enu_b, pixels_a, plane_up_m: 
         # sampling noise of the same size): the common part is then at least its first-order value,
         # never zero while the calibration has a covariance.
         fo = stereo_cloud_uncertain_from_points(pts, cal_a, cal_b, enu_a, enu_b, pixel_sigma_px=pixel_sigma_px,
-                                                propagation="first_order", rng=rng)
+                                                propagation="first_order", rng=rng, cov_cal_ab=cab)
         floor = float(fo["sigma_common_m"][2])
         out["sigma_first_order_m"] = floor
         out["half95_m"] = (max(below, Z95 * floor), max(above, Z95 * floor))

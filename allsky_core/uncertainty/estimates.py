@@ -27,7 +27,7 @@ from allsky_core.errors import InputError, TooFewPointsError
 from allsky_core.uncertainty import chain as ch
 from allsky_core.uncertainty.intervals import Interval, Uncertain, check_covariance
 
-__all__ = ["estimate_record", "stereo_points_uncertain", "stereo_cloud_uncertain", "stereo_cloud_uncertain_from_points",
+__all__ = ["estimate_record", "heading_cross_covariance", "stereo_points_uncertain", "stereo_cloud_uncertain", "stereo_cloud_uncertain_from_points",
            "calibration_cov_or_zero"]
 
 
@@ -96,7 +96,7 @@ def stereo_cloud_uncertain(cal_a, cal_b, position_a_enu_m, position_b_enu_m, pix
                            station_altitude_m: float = 0.0, cov_cal_a=None, cov_cal_b=None,
                            aggregate: str = "median", propagation: str = "first_order", n_samples: int = 400,
                            rng=None, cov_position_a=None, cov_position_b=None,
-                           sampled_above_rel_sigma: float = 0.10) -> dict:
+                           sampled_above_rel_sigma: float = 0.10, cov_cal_ab=None) -> dict:
     """Cloud-level base altitude, east and north from M matched features, each an :class:`Uncertain`.
 
     Parameters
@@ -121,6 +121,14 @@ def stereo_cloud_uncertain(cal_a, cal_b, position_a_enu_m, position_b_enu_m, pix
         Station-position (GPS) covariance [m²] (:func:`chain.gps_covariance`).
     sampled_above_rel_sigma : float
         Threshold of ``"auto"`` [-].
+    cov_cal_ab : array_like of shape (6, 6), optional
+        Cross-covariance of A's and B's calibration parameters (rows A, columns B, in
+        :data:`chain.CALIBRATION_PARAMETERS` order); zero when omitted. Two headings fitted
+        together from the two suns and a measured relative heading
+        (:func:`allsky_core.pipeline.calibrate.joint_pair_headings`) are strongly correlated:
+        B's heading is A's plus the turn, so a common error of both (A's sun heading) turns the
+        whole rig and moves the cloud positions, not the base heights; only the relative
+        heading's error reaches the base. :func:`heading_cross_covariance` builds it.
 
     Returns
     -------
@@ -144,8 +152,10 @@ def stereo_cloud_uncertain(cal_a, cal_b, position_a_enu_m, position_b_enu_m, pix
     j = res.jacobian
     jp, jc = j[:, :, :4], j[:, :, 4:]
     cpix = np.eye(4) * float(pixel_sigma_px) ** 2
+    cab = _cross_cov(cov_cal_ab, ca, cb)
     ccal = np.zeros((12, 12))
     ccal[:6, :6], ccal[6:, 6:] = ca, cb
+    ccal[:6, 6:], ccal[6:, :6] = cab, cab.T
     rand = np.einsum("kmi,ij,knj->mn", jp, cpix, jp) / m**2
     if aggregate == "median":
         rand = rand * (math.pi / 2.0)
@@ -172,7 +182,7 @@ def stereo_cloud_uncertain(cal_a, cal_b, position_a_enu_m, position_b_enu_m, pix
     rel = s[2] / max(abs(val[2] - 0.5 * (rig.position_a_enu_m[2] + rig.position_b_enu_m[2])), 1e-9)
     if propagation == "sampled" or (propagation == "auto" and rel > float(sampled_above_rel_sigma)):
         sp = _sample_cloud(rig, pix_a, pix_b, float(pixel_sigma_px), ca, cb, cpos if positions else None,
-                           aggregate, n_samples, rng)
+                           aggregate, n_samples, rng, cab)
         if np.all(np.isfinite(sp.robust_sigma[0])):
             method = "sampled"
             s = sp.robust_sigma[0]
@@ -203,7 +213,31 @@ def _inside(interval, value):
     return Interval(min(interval.lo, float(value)), max(interval.hi, float(value)), interval.level, interval.method)
 
 
-def _sample_cloud(rig, pix_a, pix_b, pixel_sigma_px, cov_a, cov_b, cov_pos, aggregate, n_samples, rng):
+def heading_cross_covariance(cov_heading_ab_deg2: float) -> np.ndarray:
+    """The 6x6 calibration cross-covariance of two stations whose headings covary by ``cov_heading_ab_deg2``.
+
+    Only the heading entry (:data:`chain.CALIBRATION_PARAMETERS` index 3) is set [deg²].
+    """
+    out = np.zeros((6, 6))
+    out[3, 3] = float(cov_heading_ab_deg2)
+    return out
+
+
+def _cross_cov(cov_cal_ab, ca, cb) -> np.ndarray:
+    """Checked 6x6 cross-covariance (zeros when None); the joint 12x12 must be positive semi-definite."""
+    if cov_cal_ab is None:
+        return np.zeros((6, 6))
+    c = np.asarray(cov_cal_ab, float)
+    if c.shape != (6, 6) or not np.all(np.isfinite(c)):
+        raise InputError(f"cov_cal_ab: expected a finite (6, 6) cross-covariance, got shape {c.shape}")
+    full = np.block([[ca[:6, :6], c], [c.T, cb[:6, :6]]])
+    if np.linalg.eigvalsh(0.5 * (full + full.T)).min() < -1e-9 * max(1.0, float(np.abs(full).max())):
+        raise InputError("cov_cal_ab: with the two calibration covariances it is not positive semi-definite "
+                         "(a correlation beyond +-1)")
+    return c
+
+
+def _sample_cloud(rig, pix_a, pix_b, pixel_sigma_px, cov_a, cov_b, cov_pos, aggregate, n_samples, rng, cov_ab=None):
     """Sampled propagation of a cloud's aggregated point: calibration and positions common, pixel noise per feature."""
     from allsky_core.uncertainty.nonlinear import sample_rows
 
@@ -218,6 +252,9 @@ def _sample_cloud(rig, pix_a, pix_b, pixel_sigma_px, cov_a, cov_b, cov_pos, aggr
     cov[: 4 * m, : 4 * m] = np.eye(4 * m) * pixel_sigma_px**2
     cov[4 * m : 4 * m + 6, 4 * m : 4 * m + 6] = cov_a
     cov[4 * m + 6 : 4 * m + 12, 4 * m + 6 : 4 * m + 12] = cov_b
+    if cov_ab is not None:
+        cov[4 * m : 4 * m + 6, 4 * m + 6 : 4 * m + 12] = cov_ab
+        cov[4 * m + 6 : 4 * m + 12, 4 * m : 4 * m + 6] = np.asarray(cov_ab).T
     if pos:
         cov[4 * m + 12 :, 4 * m + 12 :] = cov_pos
     agg = np.nanmedian if aggregate == "median" else np.nanmean
@@ -240,7 +277,8 @@ def _sample_cloud(rig, pix_a, pix_b, pixel_sigma_px, cov_a, cov_b, cov_pos, aggr
 
 def stereo_cloud_uncertain_from_points(points_enu_m, cal_a, cal_b, position_a_enu_m, position_b_enu_m, *,
                                        pixel_sigma_px: float, station_altitude_m: float = 0.0, cov_cal_a=None,
-                                       cov_cal_b=None, aggregate: str = "median", **propagation_kw) -> dict:
+                                       cov_cal_b=None, aggregate: str = "median", cov_cal_ab=None,
+                                       **propagation_kw) -> dict:
     """As :func:`stereo_cloud_uncertain`, for the triangulated feature points of an estimator.
 
     The points (e.g. ``CloudBaseResult.points_enu_m`` of one cloud) are
@@ -252,7 +290,8 @@ def stereo_cloud_uncertain_from_points(points_enu_m, cal_a, cal_b, position_a_en
     points_enu_m : array_like of shape (M, 3)
         Triangulated feature points of one cloud, ENU of the first station [m].
     Other parameters as :func:`stereo_cloud_uncertain` (``propagation``, ``n_samples``, ``rng``,
-    ``cov_position_a``, ``cov_position_b``, ``sampled_above_rel_sigma`` are passed on).
+    ``cov_position_a``, ``cov_position_b``, ``sampled_above_rel_sigma`` are passed on; ``cov_cal_ab``
+    the two calibrations' cross-covariance).
     """
     p = np.atleast_2d(np.asarray(points_enu_m, dtype=float))
     if p.ndim != 2 or p.shape[1] != 3:
@@ -264,4 +303,5 @@ def stereo_cloud_uncertain_from_points(points_enu_m, cal_a, cal_b, position_a_en
         raise TooFewPointsError("points_enu_m: no point lies inside both cameras' fields of view")
     return stereo_cloud_uncertain(cal_a, cal_b, position_a_enu_m, position_b_enu_m, pa[ok], pb[ok],
                                   pixel_sigma_px=pixel_sigma_px, station_altitude_m=station_altitude_m,
-                                  cov_cal_a=cov_cal_a, cov_cal_b=cov_cal_b, aggregate=aggregate, **propagation_kw)
+                                  cov_cal_a=cov_cal_a, cov_cal_b=cov_cal_b, aggregate=aggregate,
+                                  cov_cal_ab=cov_cal_ab, **propagation_kw)
