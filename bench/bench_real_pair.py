@@ -8,7 +8,8 @@ its sigma and 95 % interval. There is no truth for this moment; the figures show
 methods agree with one another and across exposures.
 
     python bench/bench_real_pair.py [--images DIR] [--out DIR] [--json OUT]
-    python bench/bench_real_pair.py --partner [--starts -4,0,4] [--images DIR]
+    python bench/bench_real_pair.py --partner [--fit keypoints|outlines] [--dof 1|3] [--starts -4,0,4] [--images DIR]
+    python bench/bench_real_pair.py --pair-heading [--images DIR]
 
 ``--partner`` runs only the partner fit of wahrsis4 against wahrsis3 on each exposure (both
 calibrated from the sun on their medium exposure) and prints the relative heading with its
@@ -72,12 +73,14 @@ def summary(doc: dict) -> dict:
     return out
 
 
-def partner(images: pathlib.Path, starts, segmentation: str, binning: int = 1) -> dict:
+def partner(images: pathlib.Path, starts, segmentation: str, binning: int = 1, fit: str = "outlines",
+            dof: int = 1) -> dict:
     """The partner fit's relative heading (wahrsis4 - wahrsis3) on each exposure [deg]."""
     import math
 
     from allsky_core.calibration import auto_calibrate
     from allsky_core.calibration.relative import heading_from_partner
+    from allsky_core.calibration.relative_keypoints import heading_from_keypoints
     from allsky_core.io import read_image
 
     camp = tomllib.loads((REPO / "scenes" / "campaigns" / "wahrsis.toml").read_text())
@@ -110,15 +113,32 @@ def partner(images: pathlib.Path, starts, segmentation: str, binning: int = 1) -
     out = {}
     for e in ("low", "med", "high"):
         t0 = time.process_time()
+        args = (img("wahrsis4", e), cals["wahrsis4"], img("wahrsis3", e), cals["wahrsis3"], pos["wahrsis4"],
+                pos["wahrsis3"])
+        kw = dict(segmentation=segmentation, utc=utc, partner_heading_sigma_deg=0.0, partner_name="wahrsis3")
         try:
-            r = heading_from_partner(img("wahrsis4", e), cals["wahrsis4"], img("wahrsis3", e), cals["wahrsis3"],
-                                     pos["wahrsis4"], pos["wahrsis3"], segmentation=segmentation, utc=utc,
-                                     partner_heading_sigma_deg=0.0, partner_name="wahrsis3", starts_deg=starts)
+            if fit == "keypoints":
+                r = heading_from_keypoints(*args, **kw, dof=dof)
+            else:
+                r = heading_from_partner(*args, **kw, starts_deg=starts)
         except Exception as exc:  # noqa: BLE001 - a bench reports every failure and goes on
             print(f"  {e}: failed: {exc}")
             continue
         d = r.diagnostics
         rel = h4 + r.turn_deg - h3
+        if fit == "keypoints":
+            out[e] = {"relative_deg": rel, "sigma_deg": r.sigma_turn_deg, "n_inliers": d["n_inliers"],
+                      "n_matches": d["n_matches"], "n_blocks": d["n_blocks"],
+                      "sigma_least_squares_deg": d["sigma_least_squares_deg"],
+                      "sigma_jackknife_deg": d["sigma_jackknife_deg"], "sigma_model_deg": d["sigma_model_deg"],
+                      "relative_3dof_deg": h4 + d["turn_3dof_deg"] - h3, "relative_tilt_deg": d["relative_tilt_deg"],
+                      "rounds": d["rounds"], "cpu_s": time.process_time() - t0}
+            print(f"  {e:4s}: relative heading {rel:6.2f} +- {r.sigma_turn_deg:.2f} deg ({d['n_inliers']} of "
+                  f"{d['n_matches']} matches in {d['n_blocks']} blocks; least squares "
+                  f"{d['sigma_least_squares_deg']:.2f}, jackknife {d['sigma_jackknife_deg']:.2f}, model "
+                  f"{d['sigma_model_deg']:.2f}; 3 DOF {h4 + d['turn_3dof_deg'] - h3:.2f}, relative tilt "
+                  f"{d['relative_tilt_deg'][0]:+.2f} {d['relative_tilt_deg'][1]:+.2f}; {out[e]['cpu_s']:.0f} s CPU)")
+            continue
         out[e] = {"relative_deg": rel, "sigma_deg": r.sigma_turn_deg, "converged": d["converged"],
                   "sigma_statistical_deg": d["sigma_statistical_deg"],
                   "sigma_fixed_point_deg": d["sigma_fixed_point_deg"], "sigma_starts_deg": d["sigma_starts_deg"],
@@ -148,10 +168,16 @@ def main(argv=None) -> int:
     p.add_argument("--segmentation", default="clear_sky_colour", help="--partner: cloud segmentation")
     p.add_argument("--bin", type=int, default=1, help="--partner: bin the images by this factor first (the "
                    "pipeline's working resolution bins the full-size pair by 3)")
+    p.add_argument("--fit", choices=("outlines", "keypoints"), default="keypoints",
+                   help="--partner: keypoints on the sky plane (heading_from_keypoints, default) or the "
+                        "outline fit (heading_from_partner)")
+    p.add_argument("--dof", type=int, default=1, help="--partner --fit keypoints: 1 or 3")
+    p.add_argument("--pair-heading", action="store_true",
+                   help="estimate with --pair-heading (the sun headings joined with the relative heading)")
     args = p.parse_args(argv)
     if args.partner:
         res = partner(pathlib.Path(args.images), tuple(float(x) for x in args.starts.split(",")), args.segmentation,
-                      args.bin)
+                      args.bin, args.fit, args.dof)
         if args.json:
             pathlib.Path(args.json).write_text(json.dumps(res, indent=1, default=str))
         return 0
@@ -166,7 +192,7 @@ def main(argv=None) -> int:
             if cli(["ingest", str(_campaign(tmp, choice)), "--images", args.images, "--out", str(out), "--no-progress"]):
                 print(f"{choice}: ingest failed")
                 continue
-            rc = cli(["estimate", str(out), "--no-progress"])
+            rc = cli(["estimate", str(out), "--no-progress"] + (["--pair-heading"] if args.pair_heading else []))
             doc = json.loads((out / "estimates.json").read_text())
             results[choice] = {"exit": rc, "seconds": time.perf_counter() - t0, **summary(doc)}
     for choice, s in results.items():

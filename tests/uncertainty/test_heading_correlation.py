@@ -33,7 +33,7 @@ REL_SIGMA = 0.2
 
 
 def cal(cam, heading_sigma):
-    names = ("cx_px", "cy_px", "f_px", "heading_deg", "tilt_east_deg", "tilt_north_deg")
+    names = ("cx", "cy", "f_px", "heading_deg", "tilt_east_deg", "tilt_north_deg")
     lens = cam.lens
     cov = np.diag([0.0, 0.0, 0.0, heading_sigma**2, 0.0, 0.0])
     return Calibration(cam, "auto", names, np.array([lens.cx, lens.cy, lens.f_px, cam.mount.heading_deg, 0.0, 0.0]),
