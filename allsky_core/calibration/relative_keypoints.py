@@ -190,6 +190,48 @@ def _blocks(rays) -> np.ndarray:
     return remap[lab]
 
 
+def tilted_calibration(calibration, omega_rad, tilt_cov_deg2, source: str):
+    """``calibration`` with its camera rotated by the horizontal part of ``omega_rad`` (``R(w) R``).
+
+    Parameters
+    ----------
+    calibration : Calibration or Camera
+    omega_rad : sequence of 3 floats
+        A rotation vector in ENU (:func:`fit_rotation`); its vertical part is left out (the turn
+        is applied with its own sigma) [rad].
+    tilt_cov_deg2 : array_like of shape (2, 2)
+        The new covariance of (tilt_east_deg, tilt_north_deg) [deg²].
+    source : str
+        Stored as ``tilt_source`` in the diagnostics.
+    """
+    from allsky_core.calibration.model import angles_from_rotation, mount_from_angles
+    from allsky_core.calibration.result import Calibration
+    from allsky_core.camera import Camera
+    from allsky_core.geometry.cloudbase_two import _rodrigues
+
+    cam = getattr(calibration, "camera", calibration)
+    w = np.array([omega_rad[0], omega_rad[1], 0.0], float)
+    h, te, tn = angles_from_rotation(_rodrigues(w) @ cam.mount.rotation)
+    new_cam = Camera(cam.lens, mount_from_angles(h, te, tn))
+    if not isinstance(calibration, Calibration):
+        return new_cam
+    names = list(calibration.parameter_names)
+    params = np.array(calibration.parameters, float)
+    cov = np.array(calibration.covariance, float)
+    if "tilt_east_deg" in names and "tilt_north_deg" in names:
+        j, k = names.index("tilt_east_deg"), names.index("tilt_north_deg")
+        params[j], params[k] = te, tn
+        if "heading_deg" in names:
+            params[names.index("heading_deg")] = new_cam.mount.heading_deg
+        for i in (j, k):
+            cov[i, :] = 0.0
+            cov[:, i] = 0.0
+        cov[np.ix_([j, k], [j, k])] = np.asarray(tilt_cov_deg2, float)
+    diag = dict(calibration.diagnostics or {})
+    diag["tilt_source"] = source
+    return dataclasses.replace(calibration, camera=new_cam, parameters=params, covariance=cov, diagnostics=diag)
+
+
 @dataclasses.dataclass(frozen=True)
 class _KeypointRound:
     start: float
@@ -221,7 +263,7 @@ def heading_from_keypoints(
     max_zenith_deg: float = 70.0,
     max_turn_deg: float = 15.0,
     epipolar_threshold_px: float = EPIPOLAR_THRESHOLD_PX,
-    dof: int = 1,
+    dof: int = 3,
     rounds: int = 2,
     ratio: float = 0.8,
     cloud_only: bool = True,
@@ -249,9 +291,10 @@ def heading_from_keypoints(
     epipolar_threshold_px : float
         Largest epipolar residual of an inlier [px of A's image].
     dof : {1, 3}
-        1: the turn of B about the vertical alone, with the 3-DOF turn's change as a model
-        error in its sigma; 3: the turn and B's relative tilt, the turn's sigma from the 3x3
-        normal equations (the tilt is reported, not applied).
+        3 (default): the turn and B's relative tilt (``relative_rotation_rad`` and
+        ``sigma_relative_tilt_deg`` in the diagnostics; :func:`tilted_calibration` applies the
+        tilt, the returned calibration is only turned); 1: the turn of B about the vertical
+        alone, with the 3-DOF turn's change as a model error in its sigma.
     rounds : int
         Matching rounds; each after the first remaps B with the turn found so far [-].
     ratio : float
@@ -332,8 +375,8 @@ def heading_from_keypoints(
                 f"({rnd.n_keypoints[0]} and {rnd.n_keypoints[1]} keypoints); expected at least {min_inliers}")
         lim = max_turn_deg if k == 0 else min(max_turn_deg, 3.0)
         g, _, inl, _ = fit_turn(rnd.ra, rnd.rb, bu, rnd.thr, max_turn_deg=lim)
-        # Gauss-Newton of the chosen model on the inliers, re-selecting inliers once.
-        for _ in range(3):
+        # Gauss-Newton of the chosen model on the inliers, re-selecting the inliers with it.
+        for _ in range(8):
             if inl.sum() < 4:
                 break
             t_in, _, w = _turn_of(rnd.ra[inl], rnd.rb[inl], bu, dof)
@@ -364,30 +407,40 @@ def heading_from_keypoints(
         raise NoDetectionError(
             f"image/partner_image: the {n_in} epipolar inliers lie in {n_blocks} block(s) of the sky; expected at "
             f"least {min_blocks} for a relative heading from {partner_name} (clustered matches)")
-    jk = np.array([_turn_of(ra[lab != j], rb[lab != j], bu, dof)[0] for j in range(n_blocks)])
+    jk_fits = [_turn_of(ra[lab != j], rb[lab != j], bu, dof) for j in range(n_blocks)]
+    jk = np.array([f[0] for f in jk_fits])
     sigma_jk = math.sqrt((n_blocks - 1) / n_blocks * float(np.sum((jk - jk.mean()) ** 2)))
     from scipy.stats import t as student_t
 
     t_factor = float(student_t.ppf(0.8413447, n_blocks - 1))
     sigma_stat = t_factor * max(s_ls, sigma_jk)
-    g3 = _turn_of(ra, rb, bu, 3)[0] if dof == 1 else g
-    w3 = fit_rotation(ra, rb, bu)[0]
+    w3, cov3, _ = fit_rotation(ra, rb, bu)
+    g3 = -math.degrees(w3[2])
     sigma_model = abs(g3 - g) if dof == 1 else 0.0
     sigma_turn = math.hypot(sigma_stat, sigma_model)
+    # B's relative tilt (the rotation's horizontal part, about east and north) and its sigma: least
+    # squares or the blocks' jackknife, whichever is larger, times the same Student-t factor [deg].
+    if dof == 3:
+        jw = np.array([f[2][:2] for f in jk_fits])
+        s_jk_w = np.sqrt((n_blocks - 1) / n_blocks * np.sum((jw - jw.mean(axis=0)) ** 2, axis=0))
+        s_tilt = t_factor * np.maximum(np.sqrt(np.clip(np.diag(cov3)[:2], 0, None)), s_jk_w)
+    else:
+        s_tilt = np.full(2, np.nan)
     total = rnd.start + g
     sigma = math.hypot(sigma_turn, partner_heading_sigma_deg)
     source = (f"partner {partner_name} (keypoints on the sky plane, {n_in} epipolar inliers in {n_blocks} blocks, "
               f"turned {total:+.2f} +- {sigma_turn:.2f} deg, {dof} DOF)")
     new = _turned_calibration(calibration, total, sigma, source)
     heading = float(getattr(new, "camera", new).mount.heading_deg)
-    # The relative tilt of B (3-DOF fit): the horizontal part of the rotation vector [deg].
     diag = {"fit": "keypoints", "dof": dof, "rounds": hist, "n_inliers": n_in, "n_matches": int(rnd.ra.shape[0]),
             "n_blocks": n_blocks, "block_turns_deg": [float(x) for x in jk],
             "sigma_least_squares_deg": s_ls, "sigma_jackknife_deg": sigma_jk, "t_factor": t_factor,
             "sigma_statistical_deg": sigma_stat, "sigma_model_deg": sigma_model,
             "turn_3dof_deg": float(rnd.start + g3),
+            "relative_rotation_rad": [float(w3[0]), float(w3[1]), float(w3[2])],
             "relative_tilt_deg": [float(math.degrees(w3[0])), float(math.degrees(w3[1]))],
-            "converged": abs(hist[-1]["turn_deg"]) < 0.05 or len(hist) == 1 and rounds == 1,
+            "sigma_relative_tilt_deg": [float(math.degrees(v)) for v in s_tilt] if dof == 3 else None,
+            "converged": abs(hist[-1]["turn_deg"]) < 0.05 or (len(hist) == 1 and rounds == 1),
             "partner_heading_sigma_deg": partner_heading_sigma_deg, "map_px": 2 * half + 1,
             "map_cell": cell}
     return PartnerHeading(new, heading, total, sigma, sigma_turn, diag)

@@ -589,15 +589,36 @@ def joint_pair_headings(a_deg: float, sigma_a_deg: float, b_deg: float, sigma_b_
     return float(x[0]), float(x[1]), cov
 
 
-def _with_heading_covariance(cal, other: str, cov_deg2: float):
-    """``cal`` with its heading's covariance with station ``other`` in its diagnostics (``heading_covariance_deg2``).
+def _with_cross_covariance(cal, other: str, cross):
+    """``cal`` with its calibration's cross-covariance with station ``other`` (6x6, rows its own parameters)
+    in its diagnostics (``calibration_cross_covariance``).
 
-    The downstream propagation (:func:`allsky_core.pipeline.uncertainty.heading_cross_covariance_deg2`)
-    reads it, so that two headings fitted together reach the base by their difference's sigma.
+    The downstream propagation (:func:`allsky_core.pipeline.uncertainty.calibration_cross_covariance`)
+    reads it, so that two headings (and tilts) fitted together reach the base by their difference's sigma.
     """
     diag = dict(getattr(cal, "diagnostics", None) or {})
-    diag["heading_covariance_deg2"] = {**(diag.get("heading_covariance_deg2") or {}), other: float(cov_deg2)}
+    cc = dict(diag.get("calibration_cross_covariance") or {})
+    cc[other] = np.asarray(cross, float).tolist()
+    diag["calibration_cross_covariance"] = cc
     return dataclasses.replace(cal, diagnostics=diag) if dataclasses.is_dataclass(cal) else cal
+
+
+def _with_heading_covariance(cal, other: str, cov_deg2: float):
+    """:func:`_with_cross_covariance` with the headings' covariance alone [deg²]."""
+    c = np.zeros((6, 6))
+    c[3, 3] = float(cov_deg2)
+    return _with_cross_covariance(cal, other, c)
+
+
+def _tilt_cov(cal) -> np.ndarray:
+    """2x2 covariance of (tilt_east_deg, tilt_north_deg) of a calibration, zeros where it has none [deg²]."""
+    try:
+        from allsky_core.uncertainty.chain import calibration_covariance  # noqa: PLC0415
+
+        c = np.asarray(calibration_covariance(cal), float)[4:6, 4:6]
+        return np.where(np.isfinite(c), c, 0.0)
+    except Exception:  # noqa: BLE001 (a plain camera)
+        return np.zeros((2, 2))
 
 
 def _pair_heading(ctx: Context, ref, st) -> list:
@@ -624,6 +645,13 @@ def _pair_heading(ctx: Context, ref, st) -> list:
         res = heading_from_partner(*args, **kw, starts_deg=(-off, 0.0, off))
     h_a, h_b = cal_a.camera.mount.heading_deg, cal_b.camera.mount.heading_deg
     rel = h_b + res.turn_deg - h_a
+    # With the 3-DOF keypoint fit, B's tilt becomes A's plus the fitted relative tilt (about east and
+    # north: tilt_east += w_north, tilt_north -= w_east), with A's tilt covariance shared by both.
+    rd = res.diagnostics
+    tilt_cross = None
+    if rd.get("fit") == "keypoints" and rd.get("dof") == 3 and rd.get("sigma_relative_tilt_deg"):
+        s_we, s_wn = rd["sigma_relative_tilt_deg"]
+        tilt_cross = _tilt_cov(cal_a)
     x, y, cov = joint_pair_headings(h_a, s_a, h_b, s_b, rel, res.sigma_turn_deg)
     sx, sy = math.sqrt(cov[0, 0]), math.sqrt(cov[1, 1])
     misclosure = ((h_b - h_a - rel + 180.0) % 360.0) - 180.0
@@ -633,11 +661,12 @@ def _pair_heading(ctx: Context, ref, st) -> list:
             "correlation": float(cov[0, 1] / (sx * sy)), "misclosure_deg": misclosure,
             "misclosure_z": misclosure / math.sqrt(s_a ** 2 + s_b ** 2 + res.sigma_turn_deg ** 2),
             "relative_fit": res.diagnostics.get("fit", "outlines"), "keypoint_fit_failure": keypoint_failure,
-            "heading_covariance_deg2": float(cov[0, 1]),
+            "heading_covariance_deg2": float(cov[0, 1]), "relative_tilt_applied": False,
             **{k: v for k, v in res.diagnostics.items()
                if k in ("n_clouds", "n_inliers", "rounds", "converged", "jump", "starts", "sigma_statistical_deg",
                         "sigma_fixed_point_deg", "sigma_starts_deg", "n_blocks", "sigma_least_squares_deg",
-                        "sigma_jackknife_deg", "sigma_model_deg", "turn_3dof_deg", "relative_tilt_deg", "dof")}}
+                        "sigma_jackknife_deg", "sigma_model_deg", "turn_3dof_deg", "relative_tilt_deg", "dof",
+                        "sigma_relative_tilt_deg")}}
     sun_rel_sigma = math.hypot(s_a, s_b)
     reason = None
     if not res.sigma_turn_deg < sun_rel_sigma:
@@ -655,10 +684,20 @@ def _pair_heading(ctx: Context, ref, st) -> list:
     flag = ("" if d.get("converged", True) else ", search not converged: its bracket in the sigma") + (
         ", no fixed point: the jump of the matching's turn in the sigma" if d.get("jump") else "")
     src = f"sun+pair (with {ref.name}: relative heading {rel:.2f} +- {res.sigma_turn_deg:.2f} deg{flag})"
-    ctx.calibrations[ref.name] = _with_heading_covariance(
-        _turned_calibration(cal_a, x - h_a, sx, src.replace(ref.name, st.name)), st.name, float(cov[0, 1]))
-    ctx.calibrations[st.name] = _with_heading_covariance(_turned_calibration(cal_b, y - h_b, sy, src), ref.name,
-                                                         float(cov[0, 1]))
+    cross = np.zeros((6, 6))
+    cross[3, 3] = float(cov[0, 1])
+    if tilt_cross is not None:
+        from allsky_core.calibration.relative_keypoints import tilted_calibration  # noqa: PLC0415
+
+        cal_b = tilted_calibration(cal_b, rd["relative_rotation_rad"], tilt_cross + np.diag([s_wn**2, s_we**2]),
+                                   f"sun+pair (relative tilt from the keypoints with {ref.name})")
+        cross[4:6, 4:6] = tilt_cross
+        diag["relative_tilt_applied"] = True
+    ctx.calibrations[ref.name] = _with_cross_covariance(
+        _turned_calibration(cal_a, x - h_a, sx, src.replace(ref.name, st.name)), st.name, cross)
+    turn_b = (y - cal_b.camera.mount.heading_deg + 180.0) % 360.0 - 180.0
+    ctx.calibrations[st.name] = _with_cross_covariance(_turned_calibration(cal_b, turn_b, sy, src), ref.name,
+                                                       cross.T)
     out = []
     for s, cal in ((ref, ctx.calibrations[ref.name]), (st, ctx.calibrations[st.name])):
         old = [r for r in ctx.records if r["estimator"] == "calibration" and r["station"] == s.name

@@ -161,7 +161,7 @@ def _add_calibration_sigma(ctx: Context, recs: list, stations, res) -> None:
                     u = hu.stereo_common_uncertainty(
                         ctx.calibrations[a.name], ctx.calibrations[b.name], ctx.positions_enu_m[a.name],
                         ctx.positions_enu_m[b.name], pix, r["estimate"] - ref_alt, MATCH_SIGMA_PX,
-                        heading_cov_ab_deg2=hu.heading_cross_covariance_deg2(ctx.calibrations[a.name], b.name))
+                        cov_cal_ab=hu.calibration_cross_covariance(ctx.calibrations[a.name], b.name))
                     if u is not None and (best is None or u["sigma_m"] < best["sigma_m"]):
                         best = u
                 if best is None:
@@ -183,12 +183,10 @@ def _add_calibration_sigma(ctx: Context, recs: list, stations, res) -> None:
 
 
 def _heading_cross(ctx: Context, a, b):
-    """The two stations' calibration cross-covariance (their headings', where fitted together), or None."""
+    """The two stations' calibration cross-covariance (6x6, where fitted together), or None."""
     from allsky_core.pipeline import uncertainty as hu  # noqa: PLC0415
-    from allsky_core.uncertainty.estimates import heading_cross_covariance  # noqa: PLC0415
 
-    c = hu.heading_cross_covariance_deg2(ctx.calibrations[a.name], b.name)
-    return heading_cross_covariance(c) if c else None
+    return hu.calibration_cross_covariance(ctx.calibrations[a.name], b.name)
 
 
 def _add_propagated_sigma(ctx: Context, a, b, res, recs) -> None:

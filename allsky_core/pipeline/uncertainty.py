@@ -121,19 +121,32 @@ def plane_points(cal, station_enu_m, pixels, plane_up_m: float) -> np.ndarray:
     return p[t > 0]
 
 
-def heading_cross_covariance_deg2(cal_a, station_b: str) -> float:
-    """Covariance of a station's heading with ``station_b``'s [deg²]: 0 unless the two were fitted together.
+def calibration_cross_covariance(cal_a, station_b: str):
+    """Cross-covariance (6x6, rows this station's, columns ``station_b``'s calibration parameters in
+    :data:`allsky_core.uncertainty.chain.CALIBRATION_PARAMETERS` order) of two calibrations fitted
+    together, or None (independent).
 
     :func:`allsky_core.pipeline.calibrate.run_pair_heading` records it in each calibration's
-    diagnostics (``heading_covariance_deg2``: partner name -> deg²).
+    diagnostics (``calibration_cross_covariance``: partner name -> 6x6 list): the two joint
+    headings' covariance, and with a relative tilt the partner's tilt covariance.
     """
     d = getattr(cal_a, "diagnostics", None) or {}
-    v = _num((d.get("heading_covariance_deg2") or {}).get(station_b))
-    return 0.0 if v is None else float(v)
+    c = (d.get("calibration_cross_covariance") or {}).get(station_b)
+    if c is None:
+        return None
+    c = np.asarray(c, float)
+    return c if c.shape == (6, 6) and np.all(np.isfinite(c)) else None
+
+
+def heading_cross_covariance_deg2(cal_a, station_b: str) -> float:
+    """Covariance of a station's heading with ``station_b``'s [deg²]: 0 unless the two were fitted together."""
+    c = calibration_cross_covariance(cal_a, station_b)
+    return 0.0 if c is None else float(c[3, 3])
 
 
 def stereo_common_uncertainty(cal_a, cal_b, enu_a, enu_b, pixels_a, plane_up_m: float, pixel_sigma_px: float,
-                              *, propagation: str = "auto", rng=0, heading_cov_ab_deg2: float = 0.0) -> dict | None:
+                              *, propagation: str = "auto", rng=0, heading_cov_ab_deg2: float = 0.0,
+                              cov_cal_ab=None) -> dict | None:
     """Calibration part of the base uncertainty for two stations, at points on the base plane along ``pixels_a``.
 
     ``propagation="auto"`` (:func:`allsky_core.uncertainty.estimates.stereo_cloud_uncertain`) samples
@@ -142,7 +155,8 @@ def stereo_common_uncertainty(cal_a, cal_b, enu_a, enu_b, pixels_a, plane_up_m: 
     They are what is left of the sampled percentile interval after the random part
     (``Z95 σ_random``) is taken out in quadrature. ``heading_cov_ab_deg2`` is the two headings'
     covariance (:func:`heading_cross_covariance_deg2`): with it, a common turn of both stations
-    moves the points, and only the relative heading's error reaches the base.
+    moves the points, and only the relative heading's error reaches the base. ``cov_cal_ab``
+    (6x6, :func:`calibration_cross_covariance`), when given, replaces it.
 
     Returns
     -------
@@ -158,11 +172,13 @@ def stereo_common_uncertainty(cal_a, cal_b, enu_a, enu_b, pixels_a, plane_up_m: 
     pts = plane_points(cal_a, enu_a, pixels_a, plane_up_m)
     if pts.shape[0] == 0:
         return None
-    cab = heading_cross_covariance(heading_cov_ab_deg2) if heading_cov_ab_deg2 else None
+    cab = cov_cal_ab if cov_cal_ab is not None else (
+        heading_cross_covariance(heading_cov_ab_deg2) if heading_cov_ab_deg2 else None)
     u = stereo_cloud_uncertain_from_points(pts, cal_a, cal_b, enu_a, enu_b, pixel_sigma_px=pixel_sigma_px,
                                            propagation=propagation, rng=rng, cov_cal_ab=cab)
     out = {"sigma_m": float(u["sigma_common_m"][2]), "calibration_included": bool(u["calibration_included"]),
-           "propagation": u["propagation"], "half95_m": None, "heading_cov_ab_deg2": float(heading_cov_ab_deg2)}
+           "propagation": u["propagation"], "half95_m": None,
+           "heading_cov_ab_deg2": float(cab[3, 3]) if cab is not None else 0.0}
     if u["propagation"] == "sampled":
         b = u["cloud_base_altitude_m"]
         sr = Z95 * float(u["sigma_random_m"][2])

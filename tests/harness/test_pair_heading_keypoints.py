@@ -73,6 +73,9 @@ def test_pair_heading_takes_the_difference_from_keypoints(ctx):
     assert rec, [(r["method"], r["status"], r.get("reason")) for r in ctx.records]
     d = rec[0]["diagnostics"]
     assert d["relative_fit"] == "keypoints" and d["keypoint_fit_failure"] is None
+    assert d["dof"] == 3 and d["relative_tilt_applied"]
+    tilt = ctx.calibrations["B"].camera.mount.tilt_deg
+    assert tilt < 0.2  # the layer was rendered level: no relative tilt to apply
     assert d["sigma_relative_deg"] < 0.3
 
 
@@ -85,3 +88,15 @@ def test_pair_heading_covariance_reaches_the_propagation(ctx):
     rel_sigma = math.sqrt(sa**2 + sb**2 - 2 * c)
     d = [r for r in ctx.records if r["station"] == "B" and r["quantity"] == "heading_deg" and r["method"] == "auto"]
     assert rel_sigma == pytest.approx(d[0]["diagnostics"]["sigma_relative_deg"], rel=0.05)
+
+
+def test_pair_tilts_share_the_partners_tilt_covariance(ctx):
+    from allsky_core.pipeline.uncertainty import calibration_cross_covariance
+    from allsky_core.uncertainty.chain import calibration_covariance
+
+    c = calibration_cross_covariance(ctx.calibrations["B"], "A")
+    ca = calibration_covariance(ctx.calibrations["A"])
+    cb = calibration_covariance(ctx.calibrations["B"])
+    np.testing.assert_allclose(c[4:6, 4:6], ca[4:6, 4:6], atol=1e-12)
+    # B's tilt: A's plus the relative tilt's own variance
+    assert np.all(np.diag(cb)[4:6] > np.diag(ca)[4:6])
