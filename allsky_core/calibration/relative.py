@@ -41,6 +41,13 @@ On the real WAHRSIS pair (``bench/bench_real_pair.py --partner``: two clouds wit
 16.5 +- 0.6, 14.4 +- 0.8 and 17.0 +- 0.5 deg, the last alternating +-3.8 deg, 2.8 sigma apart);
 binned by 3, each start on the low exposure converges to its own turn (24.8 +- 5.6 deg).
 
+Where both stations see the sun, their relative heading now comes first from textured keypoints
+matched on a common sky plane (:mod:`allsky_core.calibration.relative_keypoints`, 3 DOF: turn and
+relative tilt), whose descriptor matches do not depend on the turn they are made with; this outline
+fit is the fallback where keypoints are too few or clustered
+(:func:`allsky_core.pipeline.calibrate.run_pair_heading`). On the real pair's downscaled copies
+the keypoint fit reads 19.2-19.3 deg +- 0.12-0.17 on all three exposures (see that module).
+
 The tilt stays the horizon's: the whole camera (tilt included, which the
 horizon measured in the image's axes) is turned about the vertical, as a
 compass heading is applied (:func:`allsky_core.calibration.auto.auto_calibrate`).

@@ -610,6 +610,20 @@ def _with_heading_covariance(cal, other: str, cov_deg2: float):
     return _with_cross_covariance(cal, other, c)
 
 
+def _set_tilt_covariance(cal, cov2):
+    """``cal`` with its (tilt_east_deg, tilt_north_deg) covariance set to ``cov2``, uncorrelated with the rest."""
+    names = list(getattr(cal, "parameter_names", ()) or ())
+    if "tilt_east_deg" not in names or "tilt_north_deg" not in names:
+        return cal
+    j, k = names.index("tilt_east_deg"), names.index("tilt_north_deg")
+    c = np.array(cal.covariance, float)
+    for i in (j, k):
+        c[i, :] = 0.0
+        c[:, i] = 0.0
+    c[np.ix_([j, k], [j, k])] = np.asarray(cov2, float)
+    return dataclasses.replace(cal, covariance=c)
+
+
 def _tilt_cov(cal) -> np.ndarray:
     """2x2 covariance of (tilt_east_deg, tilt_north_deg) of a calibration, zeros where it has none [deg²]."""
     try:
@@ -684,20 +698,28 @@ def _pair_heading(ctx: Context, ref, st) -> list:
     flag = ("" if d.get("converged", True) else ", search not converged: its bracket in the sigma") + (
         ", no fixed point: the jump of the matching's turn in the sigma" if d.get("jump") else "")
     src = f"sun+pair (with {ref.name}: relative heading {rel:.2f} +- {res.sigma_turn_deg:.2f} deg{flag})"
-    cross = np.zeros((6, 6))
-    cross[3, 3] = float(cov[0, 1])
+    cal_a_new = _turned_calibration(cal_a, x - h_a, sx, src.replace(ref.name, st.name))
+    cross = np.zeros((6, 6))  # rows A's parameters, columns B's (chain.CALIBRATION_PARAMETERS order)
     if tilt_cross is not None:
         from allsky_core.calibration.relative_keypoints import tilted_calibration  # noqa: PLC0415
+        from allsky_core.uncertainty.chain import calibration_covariance  # noqa: PLC0415
 
-        cal_b = tilted_calibration(cal_b, rd["relative_rotation_rad"], tilt_cross + np.diag([s_wn**2, s_we**2]),
+        cal_b = tilted_calibration(cal_b, rd["relative_rotation_rad"], np.zeros((2, 2)),
                                    f"sun+pair (relative tilt from the keypoints with {ref.name})")
-        cross[4:6, 4:6] = tilt_cross
         diag["relative_tilt_applied"] = True
-    ctx.calibrations[ref.name] = _with_cross_covariance(
-        _turned_calibration(cal_a, x - h_a, sx, src.replace(ref.name, st.name)), st.name, cross)
     turn_b = (y - cal_b.camera.mount.heading_deg + 180.0) % 360.0 - 180.0
-    ctx.calibrations[st.name] = _with_cross_covariance(_turned_calibration(cal_b, turn_b, sy, src), ref.name,
-                                                       cross.T)
+    cal_b_new = _turned_calibration(cal_b, turn_b, sy, src)
+    if tilt_cross is not None:
+        # B's tilt = A's tilt + the relative tilt: its covariance A's plus the fit's, and its
+        # covariance with every parameter of A that of A's tilt (a linear model, so the joint
+        # covariance stays positive semi-definite).
+        ca6 = np.asarray(calibration_covariance(cal_a_new), float)
+        ca6 = np.where(np.isfinite(ca6), ca6, 0.0)
+        cross[:, 4:6] = ca6[:, 4:6]
+        cal_b_new = _set_tilt_covariance(cal_b_new, ca6[4:6, 4:6] + np.diag([s_wn**2, s_we**2]))
+    cross[3, 3] = float(cov[0, 1])
+    ctx.calibrations[ref.name] = _with_cross_covariance(cal_a_new, st.name, cross)
+    ctx.calibrations[st.name] = _with_cross_covariance(cal_b_new, ref.name, cross.T)
     out = []
     for s, cal in ((ref, ctx.calibrations[ref.name]), (st, ctx.calibrations[st.name])):
         old = [r for r in ctx.records if r["estimator"] == "calibration" and r["station"] == s.name

@@ -100,3 +100,16 @@ def test_pair_tilts_share_the_partners_tilt_covariance(ctx):
     np.testing.assert_allclose(c[4:6, 4:6], ca[4:6, 4:6], atol=1e-12)
     # B's tilt: A's plus the relative tilt's own variance
     assert np.all(np.diag(cb)[4:6] > np.diag(ca)[4:6])
+
+
+def test_pair_cross_covariance_is_a_valid_joint_covariance(ctx):
+    from allsky_core.pipeline.uncertainty import calibration_cross_covariance
+    from allsky_core.uncertainty.chain import calibration_covariance
+
+    ca, cb = ctx.calibrations["A"], ctx.calibrations["B"]
+    c = calibration_cross_covariance(ca, "B")
+    full = np.block([[calibration_covariance(ca), c], [c.T, calibration_covariance(cb)]])
+    assert np.linalg.eigvalsh(0.5 * (full + full.T)).min() > -1e-9
+    u = hu.stereo_common_uncertainty(ca, cb, (0.0, 0.0, 0.0), B_ENU, np.array([[128.0, 100.0], [150.0, 128.0]]),
+                                     1200.0, 0.5, propagation="first_order", cov_cal_ab=c)
+    assert u is not None and u["heading_cov_ab_deg2"] == pytest.approx(c[3, 3])
