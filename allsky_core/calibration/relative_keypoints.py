@@ -37,6 +37,25 @@ sigma) and, with ``dof=1``, the turn's change when the relative tilt is freed (t
 is added in quadrature as the model's error. Fewer than :data:`MIN_INLIERS` inliers or
 :data:`MIN_BLOCKS` blocks raise :class:`~allsky_core.errors.NoDetectionError`: clustered
 matches do not make a heading.
+
+The default, 3 DOF. Before the real pair was fitted the rule was: 3 DOF unless its median error
+on the renders is over 1.5 times the 1-DOF fit's (real mounts are levelled to about a degree, and
+a fit that cannot absorb a relative tilt puts it into the turn); on the renders below, 0.063 vs
+0.067 deg. The default was first left at 1 DOF for its smaller largest error and full coverage
+on the renders, and moved to 3 DOF, the rule's choice, once the real pair showed a relative tilt
+of about 2.5 deg, which leaves the 1-DOF fit 60-104 inliers of 262-383 matches and a turn 2 deg
+off the 3-DOF one (see the README).
+
+Measured (``bench/bench_partner_heading.py --field N --fit keypoints``: 256 px, 16 spp, noisy
+renders of a cumulus field, cloud fraction 0.35, bases 700-2000 m, over two stations 101 m apart
+north-south; B started 3 deg and -2 deg off; A's camera exact). Textured surface clouds
+(``--texture 0.3``, 6 fields x equisolid/equidistant, 24 cases): |error| median 0.063 deg
+[0.038, 0.116], largest 0.26, truth within 1.96 sigma in 22 of 24, median sigma 0.115 (1 DOF:
+0.067 [0.051, 0.099], 0.15, 24 of 24); volume clouds (3 fields, equisolid, 6 cases): 0.077 deg,
+largest 0.19, 6 of 6 (1 DOF: 0.087, 0.14). The outline fit on the same renders: 0.042 and 0.054
+deg (24 of 24, 6 of 6): as good or better where the tilts are exact. About 2-5 s CPU per heading.
+On the geometry benchmark's three isolated cumulus (500 m baseline) it finds 6-13 matches and
+refuses (16 of 16); the pipeline then uses the outline fit.
 """
 
 from __future__ import annotations
