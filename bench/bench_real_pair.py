@@ -74,7 +74,7 @@ def summary(doc: dict) -> dict:
 
 
 def partner(images: pathlib.Path, starts, segmentation: str, binning: int = 1, fit: str = "outlines",
-            dof: int = 1) -> dict:
+            dof: int = 3, threshold_px: float | None = None) -> dict:
     """The partner fit's relative heading (wahrsis4 - wahrsis3) on each exposure [deg]."""
     import math
 
@@ -118,7 +118,8 @@ def partner(images: pathlib.Path, starts, segmentation: str, binning: int = 1, f
         kw = dict(segmentation=segmentation, utc=utc, partner_heading_sigma_deg=0.0, partner_name="wahrsis3")
         try:
             if fit == "keypoints":
-                r = heading_from_keypoints(*args, **kw, dof=dof)
+                r = heading_from_keypoints(*args, **kw, dof=dof, **({} if threshold_px is None else
+                                                                    {"epipolar_threshold_px": threshold_px}))
             else:
                 r = heading_from_partner(*args, **kw, starts_deg=starts)
         except Exception as exc:  # noqa: BLE001 - a bench reports every failure and goes on
@@ -171,13 +172,15 @@ def main(argv=None) -> int:
     p.add_argument("--fit", choices=("outlines", "keypoints"), default="keypoints",
                    help="--partner: keypoints on the sky plane (heading_from_keypoints, default) or the "
                         "outline fit (heading_from_partner)")
-    p.add_argument("--dof", type=int, default=1, help="--partner --fit keypoints: 1 or 3")
+    p.add_argument("--dof", type=int, default=3, help="--partner --fit keypoints: 3 (default) or 1")
+    p.add_argument("--threshold-px", type=float, help="--partner --fit keypoints: epipolar inlier threshold [px] "
+                   "(default the fit's)")
     p.add_argument("--pair-heading", action="store_true",
                    help="estimate with --pair-heading (the sun headings joined with the relative heading)")
     args = p.parse_args(argv)
     if args.partner:
         res = partner(pathlib.Path(args.images), tuple(float(x) for x in args.starts.split(",")), args.segmentation,
-                      args.bin, args.fit, args.dof)
+                      args.bin, args.fit, args.dof, args.threshold_px)
         if args.json:
             pathlib.Path(args.json).write_text(json.dumps(res, indent=1, default=str))
         return 0
