@@ -25,6 +25,22 @@ On the undercut clouds (renders at ``base_rounding`` 1)::
     volume   median 0.094 [0.065, 0.126] deg, max 0.474, signed median -0.014; within 1.96 sigma 80/80; failed 0/80; median sigma 0.249
 
 A pixel of these images spans about 0.74 deg: the heading is found to an eighth of a pixel.
+(Those are the outline fit's, ``--fit outlines``; on these isolated clouds the keypoint fit,
+``--fit keypoints``, finds 6-13 SIFT matches and refuses, 16 of 16 at ``--texture 0.3``.)
+
+Textured cumulus fields over the WAHRSIS baseline (``--field 6 --texture 0.3 --proj equisolid
+equidistant --rep surface``, 24 cases; ``--field 3 --proj equisolid --rep volume``, 6 cases)::
+
+    keypoints 3 DOF  surface median 0.063 [0.038, 0.116] deg, max 0.260; within 1.96 sigma 22/24; median sigma 0.115
+                     volume  median 0.077 [0.059, 0.139] deg, max 0.186; within 1.96 sigma 6/6;   median sigma 0.196
+    keypoints 1 DOF  surface median 0.067 [0.051, 0.099] deg, max 0.153; within 1.96 sigma 24/24; median sigma 0.115
+                     volume  median 0.087 [0.036, 0.135] deg, max 0.141; within 1.96 sigma 6/6;   median sigma 0.196
+    outlines         surface median 0.042 [0.028, 0.055] deg, max 0.118; within 1.96 sigma 24/24; median sigma 0.083
+                     volume  median 0.054 [0.038, 0.080] deg, max 0.095; within 1.96 sigma 6/6;   median sigma 0.093
+
+No failure in any of them. Where the tilts are exact, as here, the outline fit is as good; the
+keypoint fit is for real skies (``bench/bench_real_pair.py --partner``), where the outline fit's
+matching has several turns and the mounts a relative tilt.
 """
 
 from __future__ import annotations

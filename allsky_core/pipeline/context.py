@@ -80,15 +80,16 @@ class EstimateOptions:
         Let a station whose heading fell back on the compass take it from a partner station with
         a sun heading (``auto`` only; :func:`run_partner_heading`); False keeps the compass.
     pair_heading : bool
-        Where two stations both have a sun heading, join them with the partner fit's relative
-        heading (:func:`~allsky_core.pipeline.calibrate.run_pair_heading`). Off by default: on
-        the reference renders (mounts exactly level, so the sun headings are ten times better
-        than their sigma) it moves the headings from 0.09 to 0.18 deg; on the real WAHRSIS pair
-        (downscaled copies) the fit's relative headings on the three exposures, 16.2 +- 0.8,
-        14.5 +- 2.1 and 20.0 +- 3.3 deg, now agree within their sigmas (which carry the jump of
-        the matching's turn and the spread of three starts); at the working resolution (binned
-        by 3) 24.8 +- 5.6, 23.1 +- 3.8 and 20.4 +- 0.2 deg. Three searches per pair cost three
-        times the time.
+        Where two stations both have a sun heading, join them with the pair's relative heading
+        (:func:`~allsky_core.pipeline.calibrate.run_pair_heading`: textured keypoints on a common
+        sky plane, 3 DOF, the outline fit where keypoints are too few or clustered), and carry
+        the two headings' covariance to the bases. Off by default: on the reference renders
+        (mounts exactly level, so the sun headings are ten times better than their sigma) the
+        outline fit moved the headings from 0.09 to 0.18 deg (not re-measured with the keypoint
+        fit). On the real WAHRSIS pair (downscaled copies) the relative heading reads 19.1-19.8
+        deg +- 0.13-0.25 on the four frame choices, where the two suns give 26.5 +- 5.4, and the
+        scene bases' calibration sigma falls from up to 42 km to 60-333 m. Before: the outline
+        fit's 16.2 +- 0.8, 14.5 +- 2.1 and 20.0 +- 3.3 deg.
     working_resolution : str or int
         ``"auto"`` (default): full-size sensors are processed binned by the factor that
         :func:`allsky_core.pipeline.working.working_scale` picks from the lens and the baseline
