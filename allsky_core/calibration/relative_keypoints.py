@@ -66,7 +66,12 @@ import math
 import cv2
 import numpy as np
 
-from allsky_core.calibration.relative import PartnerHeading, _turned_calibration, _turned_camera, fit_turn
+from allsky_core.calibration.relative import (
+    PartnerHeading,
+    _turned_calibration,
+    _turned_camera,
+    fit_turn,
+)
 from allsky_core.errors import InputError, NoDetectionError
 
 #: Fewest epipolar inliers for a relative heading [-].
@@ -341,7 +346,7 @@ def heading_from_keypoints(
         Too few keypoints, matches or epipolar inliers, or inliers in too few blocks.
     """
     from allsky_core.geometry import _common as gc
-    from allsky_core.geometry.cloudbase_two import _angle_per_px
+    from allsky_core.geometry.cloudbase_two import _angle_per_px, _rodrigues, _signed_residual
     from allsky_core.geometry.features import refine_matches_lk, sift_matches
 
     if dof not in (1, 3):
@@ -399,8 +404,6 @@ def heading_from_keypoints(
             if inl.sum() < 4:
                 break
             t_in, _, w = _turn_of(rnd.ra[inl], rnd.rb[inl], bu, dof)
-            from allsky_core.geometry.cloudbase_two import _rodrigues, _signed_residual
-
             res_all = _signed_residual(rnd.ra, rnd.rb @ _rodrigues(w).T, bu)
             new = np.abs(np.arcsin(np.clip(res_all, -1, 1))) < rnd.thr
             g = t_in
@@ -418,7 +421,7 @@ def heading_from_keypoints(
         raise NoDetectionError(
             f"image/partner_image: {n_in} epipolar inliers of {rnd.ra.shape[0]} SIFT matches; expected at least "
             f"{min_inliers} for a relative heading from {partner_name}")
-    ra, rb, co = rnd.ra[inl], rnd.rb[inl], rnd.coords_a[inl]
+    ra, rb = rnd.ra[inl], rnd.rb[inl]
     g, s_ls, w = _turn_of(ra, rb, bu, dof)
     lab = _blocks(ra)
     n_blocks = int(lab.max()) + 1

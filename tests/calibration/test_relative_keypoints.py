@@ -4,7 +4,6 @@ A textured cloud layer at 1000 m over two stations 101 m apart north-south (the 
 baseline), B mounted at 20 deg and started 3 deg off, as from a sun heading.
 """
 
-import math
 import sys
 from pathlib import Path
 
@@ -14,11 +13,14 @@ import pytest
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "geometry"))
 
-import geometry_skysim as sky  # noqa: E402
+import geometry_skysim as sky
 
-from allsky_core.calibration.relative import _turned_camera  # noqa: E402
-from allsky_core.calibration.relative_keypoints import fit_rotation, heading_from_keypoints  # noqa: E402
-from allsky_core.errors import InputError, NoDetectionError  # noqa: E402
+from allsky_core.calibration.relative import _turned_camera
+from allsky_core.calibration.relative_keypoints import (
+    fit_rotation,
+    heading_from_keypoints,
+)
+from allsky_core.errors import InputError, NoDetectionError
 
 SITE = (1.34, 103.68, 20.0)
 B_ENU = np.array([-2.3, 101.4, 0.0])

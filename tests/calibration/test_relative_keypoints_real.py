@@ -15,7 +15,7 @@ import pytest
 
 sys.path.insert(0, str(pathlib.Path(__file__).resolve().parents[1] / "campaign"))
 
-from wahrsis_data import CAMPAIGN, SMALL  # noqa: E402
+from wahrsis_data import CAMPAIGN, SMALL
 
 UTC = "2015-10-29T04:58:01Z"
 EXPOSURES = ("low", "med", "high")

@@ -1,7 +1,6 @@
 """The pipeline's pair-heading step with the keypoint fit: two sun headings (+-3.8 deg) joined with the
 relative heading from a textured layer (analytic render, no Mitsuba), their covariance carried on."""
 
-import dataclasses
 import math
 import sys
 from pathlib import Path
@@ -12,13 +11,17 @@ import pytest
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "geometry"))
 
-import geometry_skysim as sky  # noqa: E402
+import geometry_skysim as sky
 
-from allsky_core.calibration.result import Calibration  # noqa: E402
-from allsky_core.pipeline import calibrate as E  # noqa: E402
-from allsky_core.pipeline import uncertainty as hu  # noqa: E402
-from allsky_core.pipeline.context import Context, EstimateOptions  # noqa: E402
-from allsky_core.pipeline.observation import FrameObservation, SceneObservation, StationObservation  # noqa: E402
+from allsky_core.calibration.result import Calibration
+from allsky_core.pipeline import calibrate as E
+from allsky_core.pipeline import uncertainty as hu
+from allsky_core.pipeline.context import Context, EstimateOptions
+from allsky_core.pipeline.observation import (
+    FrameObservation,
+    SceneObservation,
+    StationObservation,
+)
 
 SITE = (1.34, 103.68, 20.0)
 B_ENU = (-2.3, 101.4, 0.0)

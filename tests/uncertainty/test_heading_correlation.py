@@ -6,7 +6,6 @@ height, so after :func:`allsky_core.pipeline.calibrate.joint_pair_headings` (two
 +-3.8 deg, a relative heading of +-0.2 deg) the base's calibration sigma must follow the 0.2 deg.
 """
 
-import dataclasses
 import math
 import sys
 from pathlib import Path
@@ -16,15 +15,18 @@ import pytest
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "geometry"))
 
-import geometry_skysim as sky  # noqa: E402
+import geometry_skysim as sky
 
-from allsky_core.calibration.relative import _turned_camera  # noqa: E402
-from allsky_core.calibration.result import Calibration  # noqa: E402
-from allsky_core.errors import InputError  # noqa: E402
-from allsky_core.geometry.cloudbase_two import triangulate_matches  # noqa: E402
-from allsky_core.pipeline import uncertainty as hu  # noqa: E402
-from allsky_core.pipeline.calibrate import _with_heading_covariance, joint_pair_headings  # noqa: E402
-from allsky_core.uncertainty.estimates import heading_cross_covariance, stereo_cloud_uncertain_from_points  # noqa: E402
+from allsky_core.calibration.relative import _turned_camera
+from allsky_core.calibration.result import Calibration
+from allsky_core.errors import InputError
+from allsky_core.geometry.cloudbase_two import triangulate_matches
+from allsky_core.pipeline import uncertainty as hu
+from allsky_core.pipeline.calibrate import _with_heading_covariance, joint_pair_headings
+from allsky_core.uncertainty.estimates import (
+    heading_cross_covariance,
+    stereo_cloud_uncertain_from_points,
+)
 
 B_ENU = np.array([-2.3, 101.4, 0.0])
 LAYER_M = 1000.0
