@@ -100,7 +100,7 @@ def main(argv=None):
     ap.add_argument("--segmentation", default="clear_sky_fit")
     ap.add_argument("--fit", choices=("outlines", "keypoints"), default="outlines",
                     help="outlines: heading_from_partner; keypoints: heading_from_keypoints")
-    ap.add_argument("--dof", type=int, default=1, help="--fit keypoints: 1 (turn) or 3 (turn and tilt)")
+    ap.add_argument("--dof", type=int, default=3, help="--fit keypoints: 3 (turn and tilt, default) or 1 (turn)")
     ap.add_argument("--texture", type=float, default=0.0, help="render.cloud_texture of the surface clouds")
     ap.add_argument("--field", type=int, default=0,
                     help="instead of the geometry benchmark's clouds, N textured cumulus fields (seeds 1..N) over "
@@ -136,6 +136,10 @@ def main(argv=None):
                         continue
                     err = (r.heading_deg - cb.mount.heading_deg + 180.0) % 360.0 - 180.0
                     rows.append((rep, off, err, r.sigma_turn_deg))
+                    tilt = r.diagnostics.get("relative_tilt_deg")
+                    if tilt is not None:
+                        print(f"    relative tilt (rotation about east, north) {tilt[0]:+.3f} {tilt[1]:+.3f} deg",
+                              flush=True)
                     print(f"{name}:{proj}/{rep} offset {off:+g}: error {err:+.3f} deg, sigma {r.sigma_turn_deg:.3f}, "
                           f"{r.diagnostics['n_inliers']} inliers, {len(r.diagnostics['rounds'])} rounds, "
                           f"{time.process_time() - t:.1f} s CPU", flush=True)

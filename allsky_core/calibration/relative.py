@@ -46,7 +46,7 @@ matched on a common sky plane (:mod:`allsky_core.calibration.relative_keypoints`
 relative tilt), whose descriptor matches do not depend on the turn they are made with; this outline
 fit is the fallback where keypoints are too few or clustered
 (:func:`allsky_core.pipeline.calibrate.run_pair_heading`). On the real pair's downscaled copies
-the keypoint fit reads 19.2-19.3 deg +- 0.12-0.17 on all three exposures (see that module).
+the keypoint fit reads 19.2-19.3 deg +- 0.12-0.20 on all three exposures (see the README).
 
 The tilt stays the horizon's: the whole camera (tilt included, which the
 horizon measured in the image's axes) is turned about the vertical, as a
