@@ -592,21 +592,83 @@ def joint_pair_headings(a_deg: float, sigma_a_deg: float, b_deg: float, sigma_b_
     return float(x[0]), float(x[1]), cov
 
 
+def _with_cross_covariance(cal, other: str, cross):
+    """``cal`` with its calibration's cross-covariance with station ``other`` (6x6, rows its own parameters)
+    in its diagnostics (``calibration_cross_covariance``).
+
+    The downstream propagation (:func:`allsky_core.pipeline.uncertainty.calibration_cross_covariance`)
+    reads it, so that two headings (and tilts) fitted together reach the base by their difference's sigma.
+    """
+    diag = dict(getattr(cal, "diagnostics", None) or {})
+    cc = dict(diag.get("calibration_cross_covariance") or {})
+    cc[other] = np.asarray(cross, float).tolist()
+    diag["calibration_cross_covariance"] = cc
+    return dataclasses.replace(cal, diagnostics=diag) if dataclasses.is_dataclass(cal) else cal
+
+
+def _with_heading_covariance(cal, other: str, cov_deg2: float):
+    """:func:`_with_cross_covariance` with the headings' covariance alone [deg²]."""
+    c = np.zeros((6, 6))
+    c[3, 3] = float(cov_deg2)
+    return _with_cross_covariance(cal, other, c)
+
+
+def _set_tilt_covariance(cal, cov2):
+    """``cal`` with its (tilt_east_deg, tilt_north_deg) covariance set to ``cov2``, uncorrelated with the rest."""
+    names = list(getattr(cal, "parameter_names", ()) or ())
+    if "tilt_east_deg" not in names or "tilt_north_deg" not in names:
+        return cal
+    j, k = names.index("tilt_east_deg"), names.index("tilt_north_deg")
+    c = np.array(cal.covariance, float)
+    for i in (j, k):
+        c[i, :] = 0.0
+        c[:, i] = 0.0
+    c[np.ix_([j, k], [j, k])] = np.asarray(cov2, float)
+    return dataclasses.replace(cal, covariance=c)
+
+
+def _tilt_cov(cal) -> np.ndarray:
+    """2x2 covariance of (tilt_east_deg, tilt_north_deg) of a calibration, zeros where it has none [deg²]."""
+    try:
+        from allsky_core.uncertainty.chain import calibration_covariance  # noqa: PLC0415
+
+        c = np.asarray(calibration_covariance(cal), float)[4:6, 4:6]
+        return np.where(np.isfinite(c), c, 0.0)
+    except Exception:  # noqa: BLE001 (a plain camera)
+        return np.zeros((2, 2))
+
+
 def _pair_heading(ctx: Context, ref, st) -> list:
     """Replace two sun headings by their joint estimate with the partner fit's relative heading."""
     from allsky_core.calibration.relative import _turned_calibration, heading_from_partner  # noqa: PLC0415
+    from allsky_core.calibration.relative_keypoints import heading_from_keypoints  # noqa: PLC0415
 
     cal_a, cal_b = ctx.calibrations[ref.name], ctx.calibrations[st.name]
     s_a, s_b = _heading_sigma(cal_a), _heading_sigma(cal_b)
     if s_a is None or s_b is None:
         raise InputError(f"stations {ref.name}/{st.name}: a sun heading without a sigma")
-    off = min(PAIR_START_SIGMAS * math.hypot(s_a, s_b), 5.0)
-    res = heading_from_partner(st.frames[0].image, cal_b, ref.frames[0].image, cal_a, _position(st), _position(ref),
-                               segmentation=ctx.seg(st.name), utc=st.frames[0].utc,
-                               sun_exclusion_deg=ctx.options.sun_exclusion_deg, partner_heading_sigma_deg=0.0,
-                               partner_name=ref.name, starts_deg=(-off, 0.0, off))
+    args = (st.frames[0].image, cal_b, ref.frames[0].image, cal_a, _position(st), _position(ref))
+    kw = dict(segmentation=ctx.seg(st.name), utc=st.frames[0].utc, sun_exclusion_deg=ctx.options.sun_exclusion_deg,
+              partner_heading_sigma_deg=0.0, partner_name=ref.name)
+    keypoint_failure = None
+    try:
+        # Textured keypoints on a common sky plane (allsky_core.calibration.relative_keypoints) first:
+        # the match does not depend on the turn it is made with, so the fit has one solution.
+        res = heading_from_keypoints(*args, **kw, max_turn_deg=max(10.0, 3.0 * math.hypot(s_a, s_b)))
+    except NoDetectionError as exc:
+        # Untextured or few clouds: the outline fit, from several starts.
+        keypoint_failure = str(exc)
+        off = min(PAIR_START_SIGMAS * math.hypot(s_a, s_b), 5.0)
+        res = heading_from_partner(*args, **kw, starts_deg=(-off, 0.0, off))
     h_a, h_b = cal_a.camera.mount.heading_deg, cal_b.camera.mount.heading_deg
     rel = h_b + res.turn_deg - h_a
+    # With the 3-DOF keypoint fit, B's tilt becomes A's plus the fitted relative tilt (about east and
+    # north: tilt_east += w_north, tilt_north -= w_east), with A's tilt covariance shared by both.
+    rd = res.diagnostics
+    tilt_cross = None
+    if rd.get("fit") == "keypoints" and rd.get("dof") == 3 and rd.get("sigma_relative_tilt_deg"):
+        s_we, s_wn = rd["sigma_relative_tilt_deg"]
+        tilt_cross = _tilt_cov(cal_a)
     x, y, cov = joint_pair_headings(h_a, s_a, h_b, s_b, rel, res.sigma_turn_deg)
     sx, sy = math.sqrt(cov[0, 0]), math.sqrt(cov[1, 1])
     misclosure = ((h_b - h_a - rel + 180.0) % 360.0) - 180.0
@@ -615,9 +677,13 @@ def _pair_heading(ctx: Context, ref, st) -> list:
             "relative_heading_deg": rel, "sigma_relative_deg": res.sigma_turn_deg,
             "correlation": float(cov[0, 1] / (sx * sy)), "misclosure_deg": misclosure,
             "misclosure_z": misclosure / math.sqrt(s_a ** 2 + s_b ** 2 + res.sigma_turn_deg ** 2),
+            "relative_fit": res.diagnostics.get("fit", "outlines"), "keypoint_fit_failure": keypoint_failure,
+            "heading_covariance_deg2": float(cov[0, 1]), "relative_tilt_applied": False,
             **{k: v for k, v in res.diagnostics.items()
                if k in ("n_clouds", "n_inliers", "rounds", "converged", "jump", "starts", "sigma_statistical_deg",
-                        "sigma_fixed_point_deg", "sigma_starts_deg")}}
+                        "sigma_fixed_point_deg", "sigma_starts_deg", "n_blocks", "sigma_least_squares_deg",
+                        "sigma_jackknife_deg", "sigma_model_deg", "turn_3dof_deg", "relative_tilt_deg", "dof",
+                        "sigma_relative_tilt_deg")}}
     sun_rel_sigma = math.hypot(s_a, s_b)
     reason = None
     if not res.sigma_turn_deg < sun_rel_sigma:
@@ -635,8 +701,28 @@ def _pair_heading(ctx: Context, ref, st) -> list:
     flag = ("" if d.get("converged", True) else ", search not converged: its bracket in the sigma") + (
         ", no fixed point: the jump of the matching's turn in the sigma" if d.get("jump") else "")
     src = f"sun+pair (with {ref.name}: relative heading {rel:.2f} +- {res.sigma_turn_deg:.2f} deg{flag})"
-    ctx.calibrations[ref.name] = _turned_calibration(cal_a, x - h_a, sx, src.replace(ref.name, st.name))
-    ctx.calibrations[st.name] = _turned_calibration(cal_b, y - h_b, sy, src)
+    cal_a_new = _turned_calibration(cal_a, x - h_a, sx, src.replace(ref.name, st.name))
+    cross = np.zeros((6, 6))  # rows A's parameters, columns B's (chain.CALIBRATION_PARAMETERS order)
+    if tilt_cross is not None:
+        from allsky_core.calibration.relative_keypoints import tilted_calibration  # noqa: PLC0415
+        from allsky_core.uncertainty.chain import calibration_covariance  # noqa: PLC0415
+
+        cal_b = tilted_calibration(cal_b, rd["relative_rotation_rad"], np.zeros((2, 2)),
+                                   f"sun+pair (relative tilt from the keypoints with {ref.name})")
+        diag["relative_tilt_applied"] = True
+    turn_b = (y - cal_b.camera.mount.heading_deg + 180.0) % 360.0 - 180.0
+    cal_b_new = _turned_calibration(cal_b, turn_b, sy, src)
+    if tilt_cross is not None:
+        # B's tilt = A's tilt + the relative tilt: its covariance A's plus the fit's, and its
+        # covariance with every parameter of A that of A's tilt (a linear model, so the joint
+        # covariance stays positive semi-definite).
+        ca6 = np.asarray(calibration_covariance(cal_a_new), float)
+        ca6 = np.where(np.isfinite(ca6), ca6, 0.0)
+        cross[:, 4:6] = ca6[:, 4:6]
+        cal_b_new = _set_tilt_covariance(cal_b_new, ca6[4:6, 4:6] + np.diag([s_wn**2, s_we**2]))
+    cross[3, 3] = float(cov[0, 1])
+    ctx.calibrations[ref.name] = _with_cross_covariance(cal_a_new, st.name, cross)
+    ctx.calibrations[st.name] = _with_cross_covariance(cal_b_new, ref.name, cross.T)
     out = []
     for s, cal in ((ref, ctx.calibrations[ref.name]), (st, ctx.calibrations[st.name])):
         old = [r for r in ctx.records if r["estimator"] == "calibration" and r["station"] == s.name
@@ -667,9 +753,17 @@ def run_pair_heading(ctx: Context) -> None:
     station's calibration records keep their method, the heading's diagnostics say
     ``sun+pair`` and hold the fit; the sun-only headings stay as ``<m>+sun_only``; a failed
     fit is a failed ``<m>+pair`` record and the sun headings stay). ``auto`` only, with the
-    ``pair_heading`` option on (off by default, see :class:`~allsky_core.pipeline.context.EstimateOptions`). The cross-station correlation of the two headings is not carried
-    into the downstream sigmas (each station's covariance is used alone), which overstates the
-    relative heading's error there: conservative.
+    ``pair_heading`` option on (off by default, see :class:`~allsky_core.pipeline.context.EstimateOptions`).
+
+    The relative heading comes from textured keypoints on a common sky plane
+    (:func:`~allsky_core.calibration.relative_keypoints.heading_from_keypoints`); where they are too
+    few or clustered, from the outline fit (:func:`~allsky_core.calibration.relative.heading_from_partner`,
+    three starts); ``relative_fit`` in the diagnostics says which. The two joint headings are
+    strongly correlated (a common turn of both is as uncertain as the suns, their difference
+    as the relative heading): their covariance goes into each calibration's diagnostics
+    (``heading_covariance_deg2``) and the base propagation
+    (:func:`allsky_core.pipeline.uncertainty.stereo_common_uncertainty`) carries it, so a base's
+    sigma follows the relative heading's sigma, not the absolute ones.
     """
     if ctx.options.method != "auto" or not ctx.options.pair_heading:
         return
