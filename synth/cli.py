@@ -87,8 +87,9 @@ def build_parser() -> argparse.ArgumentParser:
     e.add_argument("--zenith-max", type=float, help="horizon cut for cloud fraction and clouds [deg]")
     e.add_argument("--no-partner-heading", action="store_true",
                    help="keep compass headings instead of taking them from a partner station")
-    e.add_argument("--pair-heading", action="store_true",
-                   help="join two stations' sun headings with their relative heading from the same clouds")
+    e.add_argument("--pair-heading", action=argparse.BooleanOptionalAction, default=None,
+                   help="join two stations' sun headings with their relative heading from the same clouds "
+                        "(default: the campaign's [estimate] pair_heading for an ingest, otherwise off)")
     e.add_argument("--no-progress", action="store_true", help="no progress bar")
     e.add_argument("--working-resolution", default="auto",
                    help="'auto' (default): full-size sensors binned by the factor the lens and baseline allow; "

@@ -24,16 +24,35 @@ import time
 from allsky_core.campaign.brackets import fuse_bracket
 from allsky_core.campaign.frames import Frame, default_member, group_brackets, pair_frames, scan_station
 from allsky_core.campaign.schema import Campaign, CampaignError, load_campaign
+from allsky_core.errors import InputError
 from allsky_core.formats import OBSERVATION_FORMAT
 from allsky_core.io import atomic_directory, atomic_write_image, atomic_write_json, read_json
 
-__all__ = ["INGEST_FORMAT", "MARKER", "IngestPlan", "plan_ingest", "write_ingest", "ingest_campaign",
+__all__ = ["INGEST_FORMAT", "MARKER", "ingest_estimate_defaults", "IngestPlan", "plan_ingest", "write_ingest", "ingest_campaign",
            "check_output_dir"]
 
 #: Format tag of the marker file that identifies an ingest output.
 INGEST_FORMAT = "allsky-ingest/1"
 #: Name of that marker file, at the top of the output directory.
 MARKER = "ingest.json"
+
+
+def ingest_estimate_defaults(directory) -> dict:
+    """The campaign's ``[estimate]`` defaults recorded in an ingest's :data:`MARKER` ({} for any other
+    observation directory), as :class:`~allsky_core.pipeline.context.EstimateOptions` arguments."""
+    import json  # noqa: PLC0415
+
+    path = pathlib.Path(directory) / MARKER
+    if not path.is_file():
+        return {}
+    try:
+        doc = json.loads(path.read_text())
+    except (OSError, ValueError) as exc:
+        raise InputError(f"{path}: not a readable ingest record ({exc})") from exc
+    est = doc.get("estimate", {}) if isinstance(doc, dict) else None
+    if not isinstance(est, dict) or any(k not in ("pair_heading",) or not isinstance(v, bool) for k, v in est.items()):
+        raise InputError(f"{path}: field 'estimate': expected {{'pair_heading': true|false}}, got {est!r}")
+    return dict(est)
 
 
 def _utc(t: _dt.datetime) -> str:
@@ -295,6 +314,7 @@ def write_ingest(plan: IngestPlan, out, *, copy: bool = False, force: bool = Fal
                          for n in plan.station_names},
             "frames": [{n: _utc(st[n].utc) for n in plan.station_names} for st in plan.sets],
             "fused_images": n_fused,
+            "estimate": camp.estimate.defaults(),
             "elapsed_s": round(time.perf_counter() - t0, 3),
         }
         atomic_write_json(tmp / MARKER, summary)

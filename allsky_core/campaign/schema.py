@@ -31,7 +31,7 @@ import tomllib
 import zoneinfo
 from typing import Literal, Optional, Union
 
-from pydantic import BaseModel, ConfigDict, Field, ValidationError, field_validator, model_validator
+from pydantic import BaseModel, ConfigDict, Field, StrictBool, ValidationError, field_validator, model_validator
 
 from allsky_core.errors import InputError
 from allsky_core.lens import PROJECTIONS
@@ -234,6 +234,19 @@ class StationSpec(_Model):
         return self
 
 
+class EstimateSpec(_Model):
+    """``[estimate]``: the campaign's defaults for ``allsky estimate`` on its ingests (the command line
+    overrides them); unset keys keep the pipeline's defaults."""
+
+    #: Join two stations' sun headings with their relative heading from the same clouds
+    #: (:func:`allsky_core.pipeline.calibrate.run_pair_heading`).
+    pair_heading: Optional[StrictBool] = None
+
+    def defaults(self) -> dict:
+        """The keys set, as :class:`~allsky_core.pipeline.context.EstimateOptions` arguments."""
+        return {k: v for k, v in self.model_dump().items() if v is not None}
+
+
 class Campaign(_Model):
     """A validated campaign file."""
 
@@ -248,6 +261,7 @@ class Campaign(_Model):
     fuse_strip_rows: int = Field(1024, ge=0)
     frames: FramesSpec = Field(default_factory=FramesSpec)
     wind: Optional[WindSpec] = None
+    estimate: EstimateSpec = Field(default_factory=EstimateSpec)
     stations: list[StationSpec] = Field(min_length=1)
 
     @field_validator("time_zone")

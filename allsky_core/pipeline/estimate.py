@@ -169,6 +169,9 @@ def estimate_dir(scene_dir, options: EstimateOptions | None = None, *, artifacts
     ----------
     scene_dir : path-like
         Observation directory (one folder per station with ``observation.json``).
+    options : EstimateOptions, optional
+        None: the defaults, with those of the campaign's ``[estimate]`` table where the directory
+        is an ingest (:func:`allsky_core.campaign.ingest.ingest_estimate_defaults`).
     calibration : ``"auto"``, ``"none"``, path-like or dict
         Calibrations made beforehand: ``"auto"`` reads ``<station>/calibration.json`` where a
         station folder has one; ``"none"`` calibrates every station here; a path is a
@@ -184,6 +187,11 @@ def estimate_dir(scene_dir, options: EstimateOptions | None = None, *, artifacts
 
     scene_dir = Path(scene_dir)
     obs = load_observation(scene_dir)
+    if options is None:
+        # an ingest of a campaign: its [estimate] defaults (allsky_core.campaign.schema.EstimateSpec)
+        from allsky_core.campaign.ingest import ingest_estimate_defaults  # noqa: PLC0415
+
+        options = EstimateOptions(**ingest_estimate_defaults(scene_dir))
     files = calibration_files(scene_dir, [s.name for s in obs.stations], calibration)
     from allsky_core.calibration import Calibration  # noqa: PLC0415
 

@@ -20,10 +20,13 @@ from allsky_core.pipeline import EstimateOptions, estimate_dir
 EXIT_PARTIAL = 3
 
 
-def options_from_args(args) -> EstimateOptions:
-    """The pipeline's options from the command line (unset flags keep the defaults)."""
-    kw = {"method": args.method, "partner_heading": not args.no_partner_heading,
-          "pair_heading": bool(getattr(args, "pair_heading", False))}
+def options_from_args(args, defaults: dict | None = None) -> EstimateOptions:
+    """The pipeline's options from the command line; unset flags keep ``defaults`` (a campaign's
+    ``[estimate]`` table, :func:`allsky_core.campaign.ingest.ingest_estimate_defaults`) or the
+    pipeline's defaults."""
+    kw = {"method": args.method, "partner_heading": not args.no_partner_heading, **(defaults or {})}
+    if getattr(args, "pair_heading", None) is not None:
+        kw["pair_heading"] = bool(args.pair_heading)
     if args.segmentation:
         kw["segmentation"] = args.segmentation
     if args.zenith_max is not None:
@@ -70,7 +73,9 @@ def run(args) -> int:
     root = Path(args.dir)
     station_dirs(root)  # a missing folder is named before anything is written
     target = root / "estimates.json"
-    options = options_from_args(args)
+    from allsky_core.campaign.ingest import ingest_estimate_defaults  # noqa: PLC0415
+
+    options = options_from_args(args, ingest_estimate_defaults(root))
     series = getattr(args, "series", None)
     if series is None:
         from allsky_core.pipeline.series import is_series  # noqa: PLC0415

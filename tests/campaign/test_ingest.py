@@ -86,6 +86,15 @@ def test_end_to_end_ingest_and_load(tmp_path, capsys):
     assert sorted(p.name for p in out.iterdir()) == [MARKER, "wahrsis3", "wahrsis4"]
     marker = json.loads((out / MARKER).read_text())
     assert marker["format"] == "allsky-ingest/1" and marker["fuse"] == "mertens"
+    assert marker["estimate"] == {"pair_heading": True}  # the campaign's [estimate] defaults
+    from allsky_core.campaign.ingest import ingest_estimate_defaults
+    from allsky_core.errors import InputError
+    assert ingest_estimate_defaults(out) == {"pair_heading": True} and ingest_estimate_defaults(tmp_path) == {}
+    bad = tmp_path / "bad"
+    bad.mkdir()
+    (bad / MARKER).write_text(json.dumps({"estimate": {"pair_heading": 1}}))
+    with pytest.raises(InputError, match="field 'estimate'"):
+        ingest_estimate_defaults(bad)
     obs = load_observation(out)
     assert obs.scene == "wahrsis" and [s.name for s in obs.stations] == ["wahrsis3", "wahrsis4"]
     w3, w4 = obs.stations

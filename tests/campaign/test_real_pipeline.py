@@ -24,7 +24,7 @@ def estimated(tmp_path_factory):
 
     out = tmp_path_factory.mktemp("real") / "wahrsis"
     assert main(["ingest", str(CAMPAIGN), "--images", str(SMALL), "--out", str(out), "--no-progress"]) == 0
-    rc = main(["estimate", str(out), "--no-progress", "--pair-heading"])
+    rc = main(["estimate", str(out), "--no-progress"])  # the campaign's [estimate] pair_heading = true
     assert rc in (0, 3)
     return out, json.loads((out / "estimates.json").read_text())
 

@@ -14,6 +14,7 @@ def test_shipped_campaign_validates():
     assert [s.name for s in camp.stations] == ["wahrsis3", "wahrsis4"]
     assert camp.stations[1].offset.from_ == "wahrsis3" and camp.stations[0].mount is None
     assert camp.fuse == "mertens" and camp.wind is None
+    assert camp.estimate.defaults() == {"pair_heading": True}
     assert load_campaign("wahrsis")[0] == camp  # the built-in name
 
 
@@ -67,6 +68,8 @@ BAD = [
     ("jpeg_quality", 50, "jpeg_quality = 50"),
     ("fused_format", "gif", "fused_format = 'gif'"),
     ("exposure", 1, "exposure: unknown key"),
+    ("estimate", {"pair_heading": "yes"}, "estimate.pair_heading = 'yes'"),
+    ("estimate", {"segmentation": "hyta"}, "estimate.segmentation: unknown key"),
 ]
 
 
