@@ -354,6 +354,8 @@ class ObsFusion(StrictModel):
     method: Literal["mertens", "debevec"]
     format: Literal["jpeg", "png"]
     jpeg_quality: Optional[int] = Field(None, ge=1, le=100)
+    resolution: Literal["full", "working"] = "full"
+    strip_rows: Optional[int] = Field(None, ge=0)
 
 
 class ObsFrame(StrictModel):
@@ -365,6 +367,7 @@ class ObsFrame(StrictModel):
     local_time: Optional[str] = None
     fusion: Optional[ObsFusion] = None
     default_exposure: Optional[Union[str, int]] = None
+    binned: int = Field(1, ge=1, le=64)
 
     @field_validator("utc")
     @classmethod

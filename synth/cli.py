@@ -143,6 +143,9 @@ def build_parser() -> argparse.ArgumentParser:
     ig.add_argument("--out", required=True, help="observation directory to write")
     ig.add_argument("--copy", action="store_true", help="copy the images into the station folders")
     ig.add_argument("--force", action="store_true", help="replace a previous ingest output in --out")
+    ig.add_argument("--full-fusion", action="store_true",
+                    help="fuse brackets at full size (default: the campaign's fuse_resolution, 'working': the "
+                         "members binned to the estimate's working resolution, then fused)")
     ig.add_argument("--no-progress", action="store_true", help="no progress bar")
     return p
 

@@ -10,6 +10,15 @@ that is renamed into place at the end (:func:`allsky_core.io.atomic_directory`).
 marker of a previous ingest and ``force`` is set. Source images are referenced where they
 lie (absolute paths) or, with ``copy``, copied into ``<station>/images/`` and referenced
 relative to the station folder. A fused bracket is written once into the station folder.
+
+Fusion resolution (campaign key ``fuse_resolution``): the estimate bins a full-size sensor's
+frames to its working resolution (:mod:`allsky_core.pipeline.working`), so by default
+(``"working"``) each member is binned to that size first (:func:`~allsky_core.pipeline.working.read_binned`)
+and the binned members are fused: the fused frame is written binned, with ``frames[].binned``
+in ``observation.json``, and the full-size members stay referenced in ``brackets`` for
+``allsky calibrate``, which fuses them at full size. ``"full"`` (``allsky ingest --full-fusion``)
+fuses every pixel as before. Frames the working rule leaves at full size (``s = 1``: every
+render the harness makes) are fused at full size either way, bit for bit as before.
 """
 
 from __future__ import annotations
@@ -237,6 +246,7 @@ def write_ingest(plan: IngestPlan, out, *, copy: bool = False, force: bool = Fal
     fuse = camp.fuse
     ext = "jpg" if camp.fused_format == "jpeg" else "png"
     docs = {n: _station_doc(plan, n) for n in plan.station_names}
+    scales = fusion_scales(plan) if fuse != "none" else {n: 1 for n in plan.station_names}
     n_fused = 0
     with atomic_directory(out) as tmp:
         for n in plan.station_names:
@@ -264,10 +274,16 @@ def write_ingest(plan: IngestPlan, out, *, copy: bool = False, force: bool = Fal
                             for r, m, lab in zip(refs, fr.members, fr.labels)
                         ]
                     if len(fr.members) > 1 and fuse != "none":
-                        entry["image"] = _fuse_frame(fr, fuse, sdir / f"frame_{i:03d}_{fuse}.{ext}", camp)
+                        b = scales[n]
+                        name = f"frame_{i:03d}_{fuse}.{ext}" if b == 1 else f"frame_{i:03d}_{fuse}_bin{b}.{ext}"
+                        entry["image"] = _fuse_frame(fr, fuse, sdir / name, camp, b)
                         entry["fusion"] = {"method": fuse, "format": camp.fused_format,
                                            **({"jpeg_quality": camp.jpeg_quality}
-                                              if camp.fused_format == "jpeg" else {})}
+                                              if camp.fused_format == "jpeg" else {}),
+                                           "resolution": "working" if b > 1 else "full",
+                                           **({"strip_rows": camp.fuse_strip_rows} if fuse == "mertens" else {})}
+                        if b > 1:
+                            entry["binned"] = b
                         n_fused += 1
                     else:
                         k = plan.defaults[i][n]
@@ -290,6 +306,7 @@ def write_ingest(plan: IngestPlan, out, *, copy: bool = False, force: bool = Fal
             "copied": bool(copy),
             "fuse": fuse,
             **({"fuse_strip_rows": camp.fuse_strip_rows} if fuse == "mertens" else {}),
+            **({"fuse_resolution": camp.fuse_resolution, "fuse_binned": scales} if fuse != "none" else {}),
             "stations": {n: {"frames": len(docs[n]["frames"]), "size": list(plan.sets[0][n].size),
                              "dropped": [_utc(f.utc) for f in plan.dropped.get(n, [])]}
                          for n in plan.station_names},
@@ -301,10 +318,40 @@ def write_ingest(plan: IngestPlan, out, *, copy: bool = False, force: bool = Fal
     return summary
 
 
-def _fuse_frame(fr: Frame, method: str, dest: pathlib.Path, camp: Campaign) -> str:
-    from allsky_core.pipeline.observation import read_image_uint8  # noqa: PLC0415
+def fusion_scales(plan: IngestPlan) -> dict:
+    """Station -> binning factor of its fused frames: the estimate's working scale
+    (:func:`allsky_core.pipeline.working.working_scale`, from the nominal lens, the full size and
+    the shortest baseline) with ``fuse_resolution = "working"``, else 1."""
+    from allsky_core.pipeline import working  # noqa: PLC0415
 
-    images = [read_image_uint8(m.path) for m in fr.members]
+    names = plan.station_names
+    if plan.campaign.fuse_resolution == "full" or not plan.sets:
+        return {n: 1 for n in names}
+    import numpy as np  # noqa: PLC0415
+    import pymap3d  # noqa: PLC0415
+
+    lat0, lon0, alt0 = plan.positions[names[0]]
+    enu = {n: np.array(pymap3d.geodetic2enu(*plan.positions[n], lat0, lon0, alt0), float) for n in names}
+    base = working.shortest_baselines(enu)
+    out = {}
+    for n in names:
+        lens = plan.campaign.station(n).lens
+        w, h = plan.sets[0][n].size
+        out[n] = working.working_scale({"projection": lens.projection, "fov_deg": lens.fov_deg}, w, h, base[n])
+    return out
+
+
+def _fuse_frame(fr: Frame, method: str, dest: pathlib.Path, camp: Campaign, binned: int = 1) -> str:
+    """Fuse one bracket to ``dest``: at full size, or (``binned > 1``) each member binned first
+    (:func:`allsky_core.pipeline.working.read_binned`) and the binned members fused in one pass."""
+    from allsky_core.pipeline.observation import read_image_uint8  # noqa: PLC0415
+    from allsky_core.pipeline.working import read_binned  # noqa: PLC0415
+
+    if binned > 1:
+        w, h = fr.size
+        images = [read_binned(m.path, binned, (h, w)) for m in fr.members]
+    else:
+        images = [read_image_uint8(m.path) for m in fr.members]
     fused = fuse_bracket(method, images, [m.exposure_s for m in fr.members], strip_rows=camp.fuse_strip_rows)
     del images
     atomic_write_image(dest, fused, format=camp.fused_format, jpeg_quality=camp.jpeg_quality)
@@ -312,7 +359,7 @@ def _fuse_frame(fr: Frame, method: str, dest: pathlib.Path, camp: Campaign) -> s
 
 
 def ingest_campaign(campaign, out, images_root=None, *, copy: bool = False, force: bool = False,
-                    progress: bool = True) -> dict:
+                    progress: bool = True, fuse_resolution: str | None = None) -> dict:
     """Plan and write an ingest (see the module docstring); the marker document is returned.
 
     Parameters
@@ -325,6 +372,8 @@ def ingest_campaign(campaign, out, images_root=None, *, copy: bool = False, forc
         ``--images``: folder that station folders are relative to.
     copy, force, progress : bool
         See :func:`write_ingest`.
+    fuse_resolution : {"working", "full"}, optional
+        Overrides the campaign's ``fuse_resolution`` (``allsky ingest --full-fusion``: ``"full"``).
 
     Raises
     ------
@@ -333,4 +382,8 @@ def ingest_campaign(campaign, out, images_root=None, *, copy: bool = False, forc
     """
     check_output_dir(out, force)  # refuse early, before reading any image
     plan = plan_ingest(campaign, images_root)
+    if fuse_resolution is not None:
+        if fuse_resolution not in ("working", "full"):
+            raise CampaignError(f"fuse_resolution: expected 'working' or 'full', got {fuse_resolution!r}")
+        plan.campaign = plan.campaign.model_copy(update={"fuse_resolution": fuse_resolution})
     return write_ingest(plan, out, copy=copy, force=force, progress=progress)

@@ -11,7 +11,9 @@ Schema (TOML; keys marked * are required)
 ``"Asia/Singapore"``, a fixed offset ``"UTC+08:00"`` / ``"+0800"``, or ``"UTC"``),
 ``fuse`` (``"none"`` | ``"mertens"`` | ``"debevec"``), ``default_exposure``
 (``"low"`` | ``"med"`` | ``"high"`` | member index), ``fused_format`` (``"jpeg"`` | ``"png"``),
-``jpeg_quality``, ``fuse_strip_rows`` (Mertens strips of that many rows for tall frames, 0: one pass);
+``jpeg_quality``, ``fuse_strip_rows`` (Mertens strips of that many rows for tall frames, 0: one pass),
+``fuse_resolution`` (``"working"``: members binned to the working resolution and fused there,
+the default; ``"full"``: full-size fusion);
 ``[frames]`` time_source (``"exif"`` | ``"filename"``), filename_time (strptime pattern),
 bracket_tolerance_s, pair_tolerance_s;
 ``[wind]`` speed_mps*, direction_deg* (absent: not measured);
@@ -246,6 +248,9 @@ class Campaign(_Model):
     jpeg_quality: int = Field(95, ge=80, le=100)
     #: Mertens fusion in strips of this many rows for tall frames (``allsky_core.campaign.brackets``); 0: one pass.
     fuse_strip_rows: int = Field(1024, ge=0)
+    #: Where brackets are fused: ``"working"`` (the members binned to the estimate's working
+    #: resolution, then fused; full-size sensors only) or ``"full"`` (every pixel, in strips).
+    fuse_resolution: Literal["working", "full"] = "working"
     frames: FramesSpec = Field(default_factory=FramesSpec)
     wind: Optional[WindSpec] = None
     stations: list[StationSpec] = Field(min_length=1)

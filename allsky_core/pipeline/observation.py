@@ -89,6 +89,9 @@ class FrameObservation:
         The exposure bracket of this moment, shortest exposure first; empty when none.
     local_time : str or None
         The camera clock's reading, ISO 8601 with its UTC offset [local time].
+    binned : int
+        ``image`` is the full frame binned by this factor (an ingest that fused the bracket at the
+        working resolution, ``observation.json`` ``frames[].binned``); 1: full size [-].
     """
 
     index: int
@@ -98,6 +101,7 @@ class FrameObservation:
     exposure_s: float | None = None
     brackets: tuple = ()
     local_time: str | None = None
+    binned: int = 1
 
     def load_brackets(self) -> list:
         """The bracket's member images with their exposure times, read now.
@@ -180,8 +184,15 @@ class StationObservation:
         return arr >= 128
 
     @property
+    def binned(self) -> int:
+        """The binning factor of the station's frames (1: full size) [-]."""
+        return int(self.frames[0].binned)
+
+    @property
     def image_shape(self) -> tuple:
-        """(H, W) of the first image [px]."""
+        """(H, W) of the full-size frames [px] (the lens's size where the frames are binned)."""
+        if self.binned > 1:
+            return int(self.lens_spec["height"]), int(self.lens_spec["width"])
         return tuple(self.frames[0].image.shape[:2])
 
 
@@ -387,24 +398,51 @@ def load_station(station_dir: Path, frames=None) -> StationObservation:
             raise InputError(f"{path}: frames[{i}] needs 'utc' and 'image'")
         name, file = _image_path(fr["image"], f"frames[{i}].image", path, station_dir)
         img = read_image_uint8(file)
+        binned = _binned(fr, i, path, lens, img)
         frames.append(FrameObservation(
             j if selected is not None else i, str(fr["utc"]), name, img,
             exposure_s=_optional_seconds(fr, "exposure_s", f"frames[{i}]", path),
             brackets=_brackets(fr.get("brackets"), i, path, station_dir),
             local_time=None if fr.get("local_time") is None else str(fr["local_time"]),
+            binned=binned,
         ))
     shapes = {f.image.shape for f in frames}
     if len(shapes) != 1:
         raise InputError(f"{path}: frames have different image shapes {sorted(shapes)}")
-    wind = doc.get("wind")
-    if wind is not None:
-        wind = {"speed_mps": float(wind["speed_mps"]), "direction_deg": float(wind["direction_deg"])}
+    if frames[0].binned > 1:  # the lens keeps the full size; the images are its binned frames
+        return _station(doc, station_dir, path, lens, frames)
     h, w = frames[0].image.shape[:2]
     if (lens.get("width") is not None and lens["width"] != w) or (lens.get("height") is not None and lens["height"] != h):
         raise InputError(f"{path}: lens.width/height: {lens.get('width')}x{lens.get('height')}: "
                          f"expected the size of the images, {w}x{h} ({frames[0].image_name})")
     lens.setdefault("width", w)
     lens.setdefault("height", h)
+    return _station(doc, station_dir, path, lens, frames)
+
+
+def _binned(fr: dict, i: int, path: Path, lens: dict, img: np.ndarray) -> int:
+    """A frame's ``binned`` factor, checked against the lens's full size and the image's."""
+    b = fr.get("binned", 1)
+    if isinstance(b, bool) or not isinstance(b, int) or b < 1:
+        raise InputError(f"{path}: frames[{i}].binned must be an integer >= 1, got {b!r}")
+    if b == 1:
+        return 1
+    if lens.get("width") is None or lens.get("height") is None:
+        raise InputError(f"{path}: frames[{i}].binned = {b} needs lens.width and lens.height (the full size)")
+    want = (int(lens["height"]) // b, int(lens["width"]) // b)
+    if tuple(img.shape[:2]) != want:
+        raise InputError(f"{path}: frames[{i}].image is {img.shape[1]}x{img.shape[0]} px; binned x{b} from "
+                         f"lens {lens['width']}x{lens['height']} it must be {want[1]}x{want[0]} px")
+    return b
+
+
+def _station(doc: dict, station_dir: Path, path: Path, lens: dict, frames: list) -> "StationObservation":
+    pos = doc["position"]
+    if len({f.binned for f in frames}) != 1:
+        raise InputError(f"{path}: frames[].binned differ between frames; one station's frames have one size")
+    wind = doc.get("wind")
+    if wind is not None:
+        wind = {"speed_mps": float(wind["speed_mps"]), "direction_deg": float(wind["direction_deg"])}
     mask = doc.get("obstacle_mask")
     if mask is not None:
         mask, _ = _image_path(mask, "obstacle_mask", path, station_dir)

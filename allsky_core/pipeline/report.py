@@ -113,6 +113,10 @@ def overlay_figure(image, mask, out) -> Path:
     m = _small(np.asarray(mask))
     if m.ndim == 3:
         m = m[..., 0]
+    if m.shape[:2] != img.shape[:2]:  # a frame fused binned at ingest, its mask at full size
+        import cv2  # noqa: PLC0415
+
+        m = cv2.resize(np.ascontiguousarray(m), (img.shape[1], img.shape[0]), interpolation=cv2.INTER_NEAREST)
     cloud, clear = m >= (MASK_CLOUD + MASK_CLEAR) // 2, (m > MASK_OUTSIDE // 2 + 32) & (m < 192)
     outside = ~(cloud | clear)
     img[cloud] = 0.55 * img[cloud] + 0.45 * np.array([255, 40, 40], np.float32)
@@ -147,8 +151,12 @@ def georef_map(scene_dir, estimates: dict, observation, cameras: dict, out, trut
     if base is None or cameras.get(ref.name) is None:
         return None, "no scene cloud-base estimate or no camera for the reference station: no geo-referenced map"
     pos = {"latitude_deg": ref.latitude_deg, "longitude_deg": ref.longitude_deg, "altitude_m": ref.altitude_m}
-    gm = georeference(ref.frames[0].image, cameras[ref.name], base["estimate"], pos, max_zenith_deg=70.0,
-                      reference=pos)
+    cam, img = cameras[ref.name], ref.frames[0].image
+    if ref.binned > 1:  # a frame fused binned at ingest: the full-size camera on the binned pixels
+        from allsky_core.pipeline.working import scale_calibration  # noqa: PLC0415
+
+        cam = scale_calibration(cam, ref.binned, img.shape[1], img.shape[0])
+    gm = georeference(img, cam, base["estimate"], pos, max_zenith_deg=70.0, reference=pos)
     h, w = gm.shape
     e0, n0 = gm.enu(0, 0)[:2]
     e1, n1 = gm.enu(w - 1, h - 1)[:2]

@@ -117,6 +117,72 @@ def bin_image(image: np.ndarray, s: int) -> np.ndarray:
     return cv2.resize(np.ascontiguousarray(crop), (ww, hh), interpolation=cv2.INTER_AREA)
 
 
+#: JPEG decodes at 1/8, 1/4, 1/2 size (libjpeg's scaled inverse DCT) [-].
+_REDUCED_FLAGS = ((8, "IMREAD_REDUCED_COLOR_8"), (4, "IMREAD_REDUCED_COLOR_4"), (2, "IMREAD_REDUCED_COLOR_2"))
+
+
+def reduced_decode_factor(path, s: int) -> int:
+    """The largest JPEG decode reduction (8, 4, 2 or 1) that divides the binning factor ``s``."""
+    from pathlib import Path  # noqa: PLC0415
+
+    if s <= 1 or Path(path).suffix.lower() not in (".jpg", ".jpeg"):
+        return 1
+    for r, _ in _REDUCED_FLAGS:
+        if s % r == 0:
+            return r
+    return 1
+
+
+def read_binned(path, s: int, full_shape=None, *, reduced_decode: bool = False) -> np.ndarray:
+    """An 8-bit RGB image file binned by ``s``: :func:`bin_image` of its full-size pixels.
+
+    The file is read at full size (:func:`~allsky_core.pipeline.observation.read_image_uint8`)
+    and binned exactly. With ``reduced_decode``, JPEG files whose ``s`` is a multiple of 2, 4 or 8
+    are instead decoded at that reduction by OpenCV (libjpeg's scaled inverse DCT,
+    ``IMREAD_REDUCED_COLOR_*``) and the rest binned: 3-7x less CPU per member, but not the block
+    means: on the WAHRSIS members 0.15-0.24 DN apart on average and up to 24-34 DN in under 0.05 %
+    of the pixels (edges and the chroma planes), beyond the 12 DN set for it beforehand, so it is
+    not the default (and ``s = 3``, the WAHRSIS pair's, cannot use it). The result is
+    ``(H // s, W // s, 3)`` for a full size ``(H, W)``.
+
+    Parameters
+    ----------
+    path : path
+        The image file.
+    s : int
+        Binning factor (1: the file as it is).
+    full_shape : (H, W), optional
+        The file's full size, checked when given [px].
+    reduced_decode : bool
+        Decode JPEG files at a reduced size where ``s`` allows it (see above).
+    """
+    from allsky_core.pipeline.observation import read_image_uint8  # noqa: PLC0415
+
+    r = reduced_decode_factor(path, s) if reduced_decode else 1
+    if r == 1:
+        img = read_image_uint8(path)
+        if full_shape is not None and tuple(img.shape[:2]) != tuple(full_shape):
+            raise InputError(f"{path}: image is {img.shape[1]}x{img.shape[0]} px, expected "
+                             f"{full_shape[1]}x{full_shape[0]} px")
+        return bin_image(img, s)
+    import cv2  # noqa: PLC0415
+
+    flag = dict(_REDUCED_FLAGS)[r]
+    bgr = cv2.imread(str(path), getattr(cv2, flag) | cv2.IMREAD_IGNORE_ORIENTATION)
+    if bgr is None or bgr.ndim != 3:
+        raise InputError(f"{path}: not a readable colour JPEG")
+    if full_shape is not None:
+        h, w = int(full_shape[0]), int(full_shape[1])
+        if bgr.shape[:2] != (-(-h // r), -(-w // r)):
+            raise InputError(f"{path}: image is not {w}x{h} px (decoded at 1/{r}: {bgr.shape[1]}x{bgr.shape[0]})")
+    else:
+        h, w = bgr.shape[0] * r, bgr.shape[1] * r
+    img = np.ascontiguousarray(bgr[..., ::-1])
+    del bgr
+    out = bin_image(img, s // r)
+    return np.ascontiguousarray(out[: h // s, : w // s])
+
+
 def to_full_px(uv, s: int):
     """Working pixel positions (u, v) to full-size pixels: the centre of the ``s x s`` block [px]."""
     return (np.asarray(uv, float) + 0.5) * s - 0.5
@@ -273,6 +339,19 @@ def shortest_baselines(positions_enu_m: dict) -> dict:
 def choose_scales(obs, setting="auto", positions_enu_m: dict | None = None) -> dict:
     """Station -> binning factor for ``setting``: ``"auto"`` (:func:`working_scale`), ``"full"`` (1)
     or an integer factor."""
+    out = _choose_scales(obs, setting, positions_enu_m)
+    for st in obs.stations:  # frames already binned (an ingest that fused its brackets binned) keep theirs
+        b = int(getattr(st, "binned", 1))
+        if b > 1 and setting == "auto":
+            out[st.name] = b
+        elif b > 1 and out[st.name] != b:
+            raise InputError(f"station {st.name}: its frames were fused binned x{b} at ingest (observation.json "
+                             f"frames[].binned); --working-resolution {setting!r} asks for x{out[st.name]}. "
+                             "Use 'auto' or re-ingest with fuse_resolution = \"full\" (allsky ingest --full-fusion)")
+    return out
+
+
+def _choose_scales(obs, setting, positions_enu_m):
     if setting in ("full", 1, None):
         return {s.name: 1 for s in obs.stations}
     if setting != "auto":
@@ -302,7 +381,10 @@ def working_observation(obs, scales: dict):
             stations.append(st)
             work[st.name] = tuple(st.image_shape)
             continue
-        frames = tuple(dataclasses.replace(fr, image=bin_image(fr.image, s)) for fr in st.frames)
+        if int(getattr(st, "binned", 1)) == s:
+            frames = tuple(dataclasses.replace(fr, binned=1) for fr in st.frames)  # fused binned at ingest
+        else:
+            frames = tuple(dataclasses.replace(fr, image=bin_image(fr.image, s)) for fr in st.frames)
         hh, ww = frames[0].image.shape[:2]
         spec = dict(st.lens_spec, width=int(ww), height=int(hh))
         stations.append(dataclasses.replace(st, frames=frames, lens_spec=spec))

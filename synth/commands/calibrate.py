@@ -85,7 +85,7 @@ def calibrate_station(station_dir: pathlib.Path, method: str = "auto"):
     if not frames:
         raise InputError(f"{where}: 'frames' is empty")
     prior = _mount_prior(obs, where)
-    images = [read_image(station_dir / f["image"]) for f in frames]
+    images = [full_size_image(station_dir, f, where) for f in frames]
     h, w = images[0].shape[:2]
     if any(im.shape != images[0].shape for im in images):
         raise InputError(f"{station_dir / 'observation.json'}: frames have different image sizes")
@@ -136,6 +136,26 @@ def calibrate_station(station_dir: pathlib.Path, method: str = "auto"):
                           mount_prior=prior, require_heading=False)
 
 
+def full_size_image(station_dir: pathlib.Path, frame: dict, where) -> np.ndarray:
+    """A frame's image at full size: its ``image``, or, for a frame fused binned at ingest
+    (``binned > 1``), its bracket fused again at full size (the method and strips of its ``fusion``),
+    so that the calibration sees every pixel of the rim and the sun."""
+    from allsky_core.pipeline.observation import read_image_uint8 as read_image  # noqa: PLC0415
+
+    if int(frame.get("binned", 1)) <= 1:
+        return read_image(station_dir / frame["image"])
+    from allsky_core.campaign.brackets import MERTENS_STRIP_ROWS, fuse_bracket  # noqa: PLC0415
+
+    members = frame.get("brackets") or []
+    fusion = frame.get("fusion") or {}
+    if len(members) < 2 or fusion.get("method") not in ("mertens", "debevec"):
+        raise InputError(f"{where}: a frame binned x{frame['binned']} needs its bracket members and fusion method "
+                         "to calibrate at full size (brackets, fusion.method)")
+    images = [read_image(station_dir / m["image"]) for m in members]
+    rows = fusion.get("strip_rows", MERTENS_STRIP_ROWS)
+    return fuse_bracket(fusion["method"], images, [m["exposure_s"] for m in members], strip_rows=rows)
+
+
 def _summary(name, cal) -> str:
     cam = cal.camera
     se = cal.standard_errors
@@ -171,6 +191,12 @@ def run(args) -> int:
         for f in obs["frames"]:
             h, w = read_image(sdir / f["image"]).shape[:2]
             lens = obs["lens"]
+            b = int(f.get("binned", 1))
+            if b > 1 and lens.get("width") and lens.get("height"):
+                if (h, w) != (int(lens["height"]) // b, int(lens["width"]) // b):
+                    raise InputError(f"{sdir / 'observation.json'}: {f['image']}: {w}x{h} px is not lens "
+                                     f"{lens['width']}x{lens['height']} binned x{b}")
+                continue
             if lens.get("width", w) != w or lens.get("height", h) != h:
                 raise InputError(f"{sdir / 'observation.json'}: lens.width/height: {lens.get('width')}x"
                                  f"{lens.get('height')}: expected the size of the images, {w}x{h} ({f['image']})")

@@ -13,8 +13,12 @@ from allsky_core.campaign.ingest import ingest_campaign
 
 def run(args) -> int:
     doc = ingest_campaign(args.campaign, args.out, args.images, copy=args.copy, force=args.force,
-                          progress=not args.no_progress)
-    print(f"campaign {doc['campaign']}: {len(doc['frames'])} matched frame(s), fuse = {doc['fuse']}, "
+                          progress=not args.no_progress,
+                          fuse_resolution="full" if getattr(args, "full_fusion", False) else None)
+    binned = {n: b for n, b in (doc.get("fuse_binned") or {}).items() if b > 1}
+    fused_at = (f" ({doc['fuse_resolution']} resolution" + (", binned " + ", ".join(
+        f"{n} x{b}" for n, b in binned.items()) if binned else "") + ")") if doc["fuse"] != "none" else ""
+    print(f"campaign {doc['campaign']}: {len(doc['frames'])} matched frame(s), fuse = {doc['fuse']}{fused_at}, "
           f"images {'copied' if doc['copied'] else 'referenced'} from {doc['images_root']}")
     for name, st in doc["stations"].items():
         w, h = st["size"]
