@@ -147,11 +147,11 @@ def test_all_or_nothing(tmp_path, monkeypatch):
     calls = []
     real = ingest_mod._fuse_frame
 
-    def failing(fr, method, dest, camp):
+    def failing(fr, method, dest, camp, binned=1):
         calls.append(fr.station)
         if len(calls) == 2:
             raise OSError("disk full")
-        return real(fr, method, dest, camp)
+        return real(fr, method, dest, camp, binned)
 
     monkeypatch.setattr(ingest_mod, "_fuse_frame", failing)
     out = tmp_path / "obs"
