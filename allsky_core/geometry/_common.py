@@ -348,6 +348,21 @@ def _pair_saddles(parts, dist):
     return sad
 
 
+def distance_to_clear(region) -> np.ndarray:
+    """Euclidean distance of each pixel of ``region`` to the nearest pixel outside it (or outside the
+    array), 0 outside [px]: :func:`scipy.ndimage.distance_transform_edt`, exact (the square root of
+    an integer squared distance, float64) and the same on every call.
+
+    OpenCV's ``distanceTransform(DIST_L2, DIST_MASK_PRECISE)`` was used here before: float32, and
+    not repeatable: on a 70 x 79 px region of the WAHRSIS pair 1 call in 200 returned 9 pixels 1 ulp
+    (5e-7 px) apart from the others, in one thread or several, and the watershed below breaks its
+    ties on those values, so the cut of a cloud and every location and width made from it changed
+    from run to run.
+    """
+    pad = np.pad(np.asarray(region, bool), 1)
+    return ndimage.distance_transform_edt(pad)[1:-1, 1:-1]
+
+
 def split_regions(region, min_pixels: int = 20, neck_ratio: float = 0.7, h_px: float = 1.0):
     """Split one connected cloud region at its necks (distance-transform watershed).
 
@@ -389,8 +404,7 @@ def split_regions(region, min_pixels: int = 20, neck_ratio: float = 0.7, h_px: f
     one = r.astype(np.int32)
     if r.sum() < 2 * min_pixels:
         return one, 1
-    pad = np.pad(r, 1)
-    dist = cv2.distanceTransform(pad.astype(np.uint8), cv2.DIST_L2, cv2.DIST_MASK_PRECISE)[1:-1, 1:-1]
+    dist = distance_to_clear(r)
     # h-maxima on a fixed-point copy of the distance (skimage works on integers exactly)
     scale = 16.0
     q = np.round(dist * scale).astype(np.int32)

@@ -109,3 +109,28 @@ def test_cloud_top_component_follows_the_split():
     assert np.array_equal(_component_at(lone, (64, 64), "watershed"), lone)
     with pytest.raises(InputError, match="split: expected one of"):
         _component_at(m, (64, 80), "kmeans")
+
+
+def test_neck_distance_exact_and_repeatable():
+    # The watershed breaks ties on these distances, so they must be exact and the same on every
+    # call (OpenCV's float32 precise transform was neither: 1 ulp apart in 1 call in 200 on a
+    # region of the real pair, which moved the cut and the clouds' locations from run to run).
+    from allsky_core.geometry._common import distance_to_clear
+
+    m = (disc(45, 64, 20) | disc(80, 64, 18) | lumpy_blob(3))[20:110, 15:110]
+    d = distance_to_clear(m)
+    clear = np.argwhere(np.pad(~m, 1))  # outside the region, and the frame around the array
+    inside = np.argwhere(m)
+    sq = ((inside[:, None, :] + 1 - clear[None, :, :]) ** 2).sum(axis=2).min(axis=1)
+    exact = np.zeros(m.shape)
+    exact[m] = np.sqrt(sq.astype(float))
+    assert np.array_equal(d, exact)
+    assert all(np.array_equal(distance_to_clear(m), d) for _ in range(50))
+    first = label_clouds(m, split="watershed")
+    from allsky_core.geometry import _common
+
+    for _ in range(20):
+        _common._LABELS.clear()
+        _common._CLEAN_CACHE.clear()
+        lab, n = label_clouds(m, split="watershed")
+        assert n == first[1] and np.array_equal(lab, first[0])
