@@ -1,6 +1,6 @@
 """Field-scale speed: per-stage time and peak memory on the real pair, and a day of frames; prints figures.
 
-Parts (``python bench/bench_field.py [render] [stages] [fusion] [series] [--sizes=4,2,1] [--frames=N]
+Parts (``python bench/bench_field.py [render] [stages] [fusion] [perframe] [series] [--sizes=4,2,1] [--frames=N] [--repeat=N]
 [--series-dir=DIR] [--series-modes=each,inproc,w1,w2]``; default ``stages series``):
 
 * ``stages``: the WAHRSIS pair (``/work/shared/real/wahrsis`` or ``$ALLSKY_WAHRSIS``) at 1/4, 1/2 and
@@ -25,6 +25,15 @@ Parts (``python bench/bench_field.py [render] [stages] [fusion] [series] [--size
   workers: frames per minute and the parallel efficiency T1 / (2 T2), with and without the
   cluster start; then a 2-worker run killed with SIGKILL once a third of the frame times are
   written, and a rerun that must skip them and finish the rest.
+
+* ``perframe``: the per-frame path from the camera's files, calibration given: ``allsky ingest`` of
+  the full-size brackets then ``allsky estimate`` (each station's ``calibration.json`` made once by
+  ``allsky calibrate`` on the first ingest and copied into the next), each command in its own
+  process, wall and CPU time and peak RSS from ``os.wait4``; with the default working-resolution
+  fusion (``fuse_resolution = "working"``: members binned, then fused) and with ``--full-fusion``
+  (full-size fusion in strips, binned by the estimate: the path before); ``--repeat=N`` runs each
+  N times, alternating. Also the two binned fused frames' DN difference and the cloud fractions,
+  scene bases and located clouds of the two estimates.
 
 Everything is also printed as a ratio to a **floor** measured in the same run: reading both
 full-size med JPEGs plus one full-size ``cv2.remap`` per station (the least any full-size pass
@@ -419,6 +428,73 @@ def _truncate(d: Path, frames: int):
             f.write_text(json.dumps(doc))
 
 
+def _timed(cmd) -> dict:
+    """Run a command in a child process: wall and CPU time [s] and peak RSS [MB] (``os.wait4``)."""
+    t0 = time.perf_counter()
+    p = subprocess.Popen(cmd, cwd=REPO, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE)
+    _, status, ru = os.wait4(p.pid, 0)
+    wall = time.perf_counter() - t0
+    err = p.stderr.read().decode(errors="replace")
+    p.stderr.close()
+    if status != 0:
+        raise RuntimeError(f"{' '.join(map(str, cmd))}: exit status {status}\n{err[-2000:]}")
+    return {"wall_s": wall, "cpu_s": ru.ru_utime + ru.ru_stime, "rss_mb": ru.ru_maxrss / 1024.0}
+
+
+def _estimate_summary(d: Path) -> dict:
+    recs = json.loads((d / "estimates.json").read_text())["records"]
+    ok = [r for r in recs if r["status"] == "ok"]
+    return {
+        "cloud_fraction": {r["station"]: round(r["estimate"], 4) for r in ok if r["quantity"] == "cloud_fraction"
+                           and r["method"] == "clear_sky_colour"},
+        "scene_base_m": {r["method"]: f"{r['estimate']:.0f} +- {r['sigma']:.0f}" for r in ok
+                         if r["estimator"] == "cloud_base" and r.get("cloud") == "scene"},
+        "located_clouds": {st: sum(1 for r in ok if r["estimator"] == "cloud_location" and r["station"] == st
+                                   and r["quantity"] == "cloud_east_m") for st in ("wahrsis3", "wahrsis4")},
+    }
+
+
+def perframe(repeat: int = 1):
+    """``ingest`` + ``estimate`` of the full-size pair, working-resolution vs full-size fusion (module notes)."""
+    import numpy as np  # noqa: PLC0415
+
+    from allsky_core.pipeline.observation import read_image_uint8  # noqa: PLC0415
+    from allsky_core.pipeline.working import bin_image  # noqa: PLC0415
+
+    cli = [PY, "-m", "synth.cli"]
+    print(f"\nper-frame path (load {os.getloadavg()[0]:.1f}): ingest + estimate, calibration given")
+    with tempfile.TemporaryDirectory(prefix="bench_perframe_") as tmp:
+        tmp = Path(tmp)
+        cal = tmp / "cal"
+        subprocess.run(cli + ["ingest", str(CAMPAIGN), "--images", str(WAHRSIS), "--out", str(cal), "--no-progress"],
+                       check=True, cwd=REPO, capture_output=True)
+        t = _timed(cli + ["calibrate", str(cal)])
+        print(f"  calibrate (once per camera; fuses binned frames' brackets at full size): "
+              f"{t['wall_s']:.1f} s wall, {t['cpu_s']:.1f} s CPU, {t['rss_mb']:.0f} MB")
+        rows = []
+        for i in range(int(repeat)):
+            for mode, extra in (("working", []), ("full", ["--full-fusion"])):
+                out = tmp / f"{mode}_{i}"
+                ti = _timed(cli + ["ingest", str(CAMPAIGN), "--images", str(WAHRSIS), "--out", str(out),
+                                   "--no-progress", *extra])
+                for st in ("wahrsis3", "wahrsis4"):
+                    shutil.copy(cal / st / "calibration.json", out / st / "calibration.json")
+                te = _timed(cli + ["estimate", str(out), "--no-progress", "--single"])
+                rows.append((mode, ti, te))
+                print(f"  {mode:8s} ingest {ti['wall_s']:5.1f} s ({ti['cpu_s']:5.1f} s CPU, {ti['rss_mb']:5.0f} MB)  "
+                      f"estimate {te['wall_s']:5.1f} s ({te['cpu_s']:5.1f} s CPU, {te['rss_mb']:5.0f} MB)  "
+                      f"per frame {ti['wall_s'] + te['wall_s']:5.1f} s wall", flush=True)
+        for st in ("wahrsis3", "wahrsis4"):
+            w = read_image_uint8(next((tmp / "working_0" / st).glob("frame_000_*")))
+            full = read_image_uint8(next((tmp / "full_0" / st).glob("frame_000_*")))
+            f = bin_image(full, full.shape[0] // w.shape[0])
+            d = np.abs(w.astype(int) - f)
+            print(f"  {st}: fuse-binned vs bin-fused {w.shape[1]}x{w.shape[0]}: mean |d| {d.mean():.2f} DN, "
+                  f"99th percentile {np.percentile(d, 99):.0f} DN, max {d.max()} DN")
+        for mode in ("working", "full"):
+            print(f"  {mode:8s} estimates: {_estimate_summary(tmp / f'{mode}_0')}")
+
+
 def main(argv):
     if argv[:1] == ["_stages"]:
         print(json.dumps(stages_in_process(argv[1])))
@@ -437,6 +513,8 @@ def main(argv):
         stages(sizes)
     if "fusion" in parts:
         fusion()
+    if "perframe" in parts:
+        perframe(int(opts.get("repeat", 1)))
     if "series" in parts:
         meds = [next((WAHRSIS / st).glob("*-med.jpg")) for st in ("wahrsis3", "wahrsis4")]
         floor = min(floor_s(meds) for _ in range(2)) if WAHRSIS.is_dir() else None

@@ -414,28 +414,41 @@ def _silhouette(ctx, r: dict, a: str, b: str) -> None:
         span_interval(r, "silhouette", lo, hi)
 
 
-def _base_of(rec: dict, recs: list):
-    """The base record a location/width record stands on (own cloud base or the scene's), or None."""
+def _base_index(recs: list) -> dict:
+    """(estimator, method, station, cloud) -> the first base record of ``recs`` with those, for every
+    station of its pair: :func:`_base_of`'s search, made once per check instead of once per record."""
+    index: dict = {}
+    for r in recs:
+        if _is_base(r):
+            for name in _pair_names(r["station"]):
+                index.setdefault((r["estimator"], r["method"], name, r.get("cloud")), r)
+    return index
+
+
+def _base_of(rec: dict, recs: list, index: dict | None = None):
+    """The base record a location/width record stands on (own cloud base or the scene's), or None.
+
+    ``index``: :func:`_base_index` of ``recs`` (made here when not given); the first matching base
+    in ``recs`` order either way.
+    """
     d = rec.get("diagnostics") or {}
     src = str(d.get("cloud_base_from") or "")
     if "/" not in src:
         return None
     est, meth = src.split("/", 1)
     own = d.get("own_cloud_base")
-    cands = [r for r in recs if _is_base(r) and r["estimator"] == est and r["method"] == meth
-             and str(rec["station"]) in _pair_names(r["station"])]
     want = own if own else "scene"
-    for r in cands:
-        if r.get("cloud") == want:
-            return r
-    return None
+    if index is None:
+        index = _base_index(recs)
+    return index.get((est, meth, str(rec["station"]), want))
 
 
 def _check_positions(recs: list, stations: dict) -> None:
+    index = _base_index(recs)  # the bases are not changed below
     for r in recs:
         if r.get("status") != "ok" or r.get("estimator") not in ("cloud_location", "cloud_width"):
             continue
-        base = _base_of(r, recs)
+        base = _base_of(r, recs, index)
         if base is None:
             continue
         me = (base.get("diagnostics") or {}).get("model_error") or {}
@@ -484,27 +497,35 @@ def _location_labels(ctx, station: str):
     return label_clouds(m, LOCATE_MIN_PIXELS, split=ctx.options.location_split)[0]
 
 
-def _region_heights(ctx, station: str, cloud: str, labels, pixel):
+def _region_heights(ctx, station: str, cloud: str, labels, pixel, boxes=None):
     """The heights (altitudes [m]) at which a located region of ``station`` and the partner view's cloud mask
-    agree: ``silhouette_check`` of its profile over the physical base range, with ``partner``; or None."""
+    agree: ``silhouette_check`` of its profile over the physical base range, with ``partner``; or None.
+
+    ``boxes``: ``ndimage.find_objects(labels)``, so that each region is read in its bounding box
+    (the same pixels, in the same order, as a pass over the whole image)."""
     try:
         k = int(str(cloud).rsplit(":", 1)[1])
     except (IndexError, ValueError):
         return None
-    region = labels == k
     if pixel is not None:
         c, r = int(round(float(pixel[0]))), int(round(float(pixel[1])))
         h, w = labels.shape
-        if not (0 <= r < h and 0 <= c < w) or not region[max(0, r - 2): r + 3, max(0, c - 2): c + 3].any():
+        if not (0 <= r < h and 0 <= c < w) or not (labels[max(0, r - 2): r + 3, max(0, c - 2): c + 3] == k).any():
             return None  # not the location stage's labels (another preset): no check
     partner = next((o.name for o in ctx.obs.stations if o.name != station and o.name in ctx.calibrations
                     and (o.name, 0) in ctx.cloud_masks), None)
-    if partner is None or not region.any():
+    if boxes is None:
+        from scipy import ndimage  # noqa: PLC0415
+
+        boxes = ndimage.find_objects(labels)
+    box = boxes[k - 1] if 0 < k <= len(boxes) else None
+    if partner is None or box is None:
         return None
     cam_a = getattr(ctx.calibrations[station], "camera", ctx.calibrations[station])
     cam_b = getattr(ctx.calibrations[partner], "camera", ctx.calibrations[partner])
     ea, eb = np.asarray(ctx.positions_enu_m[station], float), np.asarray(ctx.positions_enu_m[partner], float)
-    rr, cc = np.nonzero(region)
+    rr, cc = np.nonzero(labels[box] == k)
+    rr, cc = rr + box[0].start, cc + box[1].start
     pix = np.stack([cc, rr], axis=1).astype(float)
     alts = float(ea[2]) + np.geomspace(*BASE_RANGE_M, HEIGHT_TRIALS)
     prof = _pixels_profile(cam_a, cam_b, ea, eb, pix, np.asarray(ctx.cloud_masks[(partner, 0)], bool), alts)
@@ -532,6 +553,7 @@ def _check_location_heights(recs: list, ctx) -> None:
     if ctx is None:
         return
     labels_of: dict = {}
+    boxes_of: dict = {}
     heights: dict = {}
     for r in recs:
         if (r.get("status") != "ok" or r.get("estimator") not in ("cloud_location", "cloud_width")
@@ -548,12 +570,16 @@ def _check_location_heights(recs: list, ctx) -> None:
                 labels_of[st] = _location_labels(ctx, st)
             except Exception:  # noqa: BLE001 (no labels: no check, said in the diagnostics)
                 labels_of[st] = None
+            if labels_of[st] is not None:
+                from scipy import ndimage  # noqa: PLC0415
+
+                boxes_of[st] = ndimage.find_objects(labels_of[st])
         if labels_of[st] is None:
             continue
         key = (st, r.get("cloud"))
         if key not in heights:
             try:
-                heights[key] = _region_heights(ctx, st, r.get("cloud"), labels_of[st], r.get("pixel"))
+                heights[key] = _region_heights(ctx, st, r.get("cloud"), labels_of[st], r.get("pixel"), boxes_of[st])
             except Exception as exc:  # noqa: BLE001
                 heights[key] = None
                 d["height_check_error"] = f"{type(exc).__name__}: {exc}"
@@ -848,15 +874,18 @@ def protection_levels(recs: list, stations: dict, risk: float = INTEGRITY_RISK,
     locs = [r for r in recs if r.get("estimator") == "cloud_location" and r.get("status") == "ok"
             and r.get("quantity") == "cloud_east_m"]
     uses: dict = {}
+    index = _base_index(recs)
     for le in locs:
-        b = _base_of(le, recs)
+        b = _base_of(le, recs, index)
         if b is not None and b.get("cloud") != "scene":
             uses.setdefault((str(le["station"]), id(b)), set()).add(le["cloud"])
+    norths: dict = {}  # (station, cloud, method) -> the first north record of that cloud
+    for r in recs:
+        if r.get("estimator") == "cloud_location" and r.get("status") == "ok" and r.get("quantity") == "cloud_north_m":
+            norths.setdefault((r["station"], r.get("cloud"), r["method"]), r)
     for le in locs:
-        ln = next((r for r in recs if r.get("estimator") == "cloud_location" and r.get("status") == "ok"
-                   and r.get("quantity") == "cloud_north_m" and r["station"] == le["station"]
-                   and r["cloud"] == le["cloud"] and r["method"] == le["method"]), None)
-        base = _base_of(le, recs)
+        ln = norths.get((le["station"], le["cloud"], le["method"]))
+        base = _base_of(le, recs, index)
         common = dict(cloud=le["cloud"], pixel=le.get("pixel"), blob=le.get("blob"), frame=le.get("frame", 0))
         # vertical
         if base is None or _num(base.get("sigma")) is None:
@@ -958,6 +987,10 @@ def assess_records(recs: list, stations: dict, ctx=None, risk: float = INTEGRITY
 
 def run_integrity(ctx) -> None:
     """Pipeline stage: model error, flags and protection levels on every record so far."""
+    import time  # noqa: PLC0415
+
+    t0 = time.perf_counter()
     stations = {s.name: {"altitude_m": s.altitude_m} for s in ctx.obs.stations}
     pls = assess_records(ctx.records, stations, ctx=ctx)
     ctx.records.extend(pls)
+    ctx.timing_s["integrity"] = ctx.timing_s.get("integrity", 0.0) + time.perf_counter() - t0
