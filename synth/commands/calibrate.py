@@ -138,8 +138,9 @@ def calibrate_station(station_dir: pathlib.Path, method: str = "auto"):
 
 def full_size_image(station_dir: pathlib.Path, frame: dict, where) -> np.ndarray:
     """A frame's image at full size: its ``image``, or, for a frame fused binned at ingest
-    (``binned > 1``), its bracket fused again at full size (the method and strips of its ``fusion``),
-    so that the calibration sees every pixel of the rim and the sun."""
+    (``binned > 1``), its bracket fused again at full size (the method and strips of its ``fusion``,
+    through its JPEG quality when ``fusion.format`` is JPEG: the pixels that ``allsky ingest
+    --full-fusion`` writes), so that the calibration sees every pixel of the rim and the sun."""
     from allsky_core.pipeline.observation import read_image_uint8 as read_image  # noqa: PLC0415
 
     if int(frame.get("binned", 1)) <= 1:
@@ -153,7 +154,22 @@ def full_size_image(station_dir: pathlib.Path, frame: dict, where) -> np.ndarray
                          "to calibrate at full size (brackets, fusion.method)")
     images = [read_image(station_dir / m["image"]) for m in members]
     rows = fusion.get("strip_rows", MERTENS_STRIP_ROWS)
-    return fuse_bracket(fusion["method"], images, [m["exposure_s"] for m in members], strip_rows=rows)
+    fused = fuse_bracket(fusion["method"], images, [m["exposure_s"] for m in members], strip_rows=rows)
+    del images
+    if fusion.get("format") != "jpeg":
+        return fused
+    # the pixels a full-size ingest would have written: its JPEG, read back
+    import tempfile  # noqa: PLC0415
+
+    from allsky_core.io import encode_jpeg  # noqa: PLC0415
+
+    data = encode_jpeg(fused, int(fusion.get("jpeg_quality") or 95))
+    del fused
+    with tempfile.TemporaryDirectory(prefix="allsky_calibrate_") as tmp:
+        path = pathlib.Path(tmp) / "fused.jpg"
+        path.write_bytes(data)
+        del data
+        return read_image(path)
 
 
 def _summary(name, cal) -> str:

@@ -111,3 +111,24 @@ def test_loader_refuses_a_wrong_binned_size(tmp_path, campaign_dict, monkeypatch
     path.write_text(json.dumps(doc))
     with pytest.raises(InputError, match=r"frames\[0\]\.image is 216x144 px; binned x2 .* must be 324x216"):
         load_observation(out)
+
+
+def test_calibrate_sees_the_full_fusion_ingests_pixels(tmp_path, campaign_dict, monkeypatch):
+    # JPEG fused frames: calibrate's full-size fusion goes through the same JPEG as `--full-fusion`
+    # writes (bounds chosen before the test ran: OpenCV's threads move 1 DN in a few pixels, which
+    # the JPEG may spread over their 8 x 8 blocks)
+    from synth.commands.calibrate import full_size_image
+
+    monkeypatch.setattr(working, "working_scale", lambda *a, **k: 3)
+    w = tmp_path / "w"
+    f = tmp_path / "f"
+    ingest_campaign(campaign_dict, w, SMALL, progress=False)
+    ingest_campaign(campaign_dict, f, SMALL, progress=False, fuse_resolution="full")
+    fw = json.loads((w / "wahrsis4" / "observation.json").read_text())["frames"][0]
+    ff = json.loads((f / "wahrsis4" / "observation.json").read_text())["frames"][0]
+    assert fw["binned"] == 3 and fw["fusion"]["format"] == "jpeg"
+    got = full_size_image(w / "wahrsis4", fw, "observation.json")
+    ref = read_image_uint8(f / "wahrsis4" / ff["image"])
+    d = np.abs(got.astype(int) - ref)
+    assert got.shape == ref.shape == (500, 750, 3)
+    assert d.mean() < 0.01 and d.max() <= 3
