@@ -993,4 +993,6 @@ def run_integrity(ctx) -> None:
     stations = {s.name: {"altitude_m": s.altitude_m} for s in ctx.obs.stations}
     pls = assess_records(ctx.records, stations, ctx=ctx)
     ctx.records.extend(pls)
-    ctx.timing_s["integrity"] = ctx.timing_s.get("integrity", 0.0) + time.perf_counter() - t0
+    timing = getattr(ctx, "timing_s", None)
+    if isinstance(timing, dict):
+        timing["integrity"] = timing.get("integrity", 0.0) + time.perf_counter() - t0
