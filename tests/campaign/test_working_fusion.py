@@ -132,3 +132,21 @@ def test_calibrate_sees_the_full_fusion_ingests_pixels(tmp_path, campaign_dict, 
     d = np.abs(got.astype(int) - ref)
     assert got.shape == ref.shape == (500, 750, 3)
     assert d.mean() < 0.01 and d.max() <= 3
+
+
+def test_estimate_and_report_on_binned_frames(tmp_path, campaign_dict, monkeypatch):
+    # end to end on frames fused binned at ingest: the estimate takes them as its working frames and
+    # maps its pixels back to full size; the report draws the masks and the map over the binned frames
+    from allsky_core.pipeline.estimate import estimate_dir
+    from allsky_core.pipeline.report import write_field_report
+
+    out, _ = _ingest(tmp_path, campaign_dict, monkeypatch, 2)
+    doc = json.loads(estimate_dir(out, calibration="none").read_text())
+    assert doc["working_resolution"]["wahrsis3"] == {**doc["working_resolution"]["wahrsis3"], "scale": 2,
+                                                     "full_px": [648, 432], "working_px": [324, 216]}
+    zen_u = [r for r in doc["records"] if r["quantity"] == "zenith_u_px" and r["status"] == "ok"]
+    assert zen_u and all(0 < r["estimate"] < 648 for r in zen_u)  # full-size pixels
+    mask = read_image_uint8(out / "products" / "wahrsis3" / "cloud_mask_000.png")
+    assert mask.shape[:2] == (216, 324)  # the products' masks are the working resolution's, as before
+    report = write_field_report(out)
+    assert report.is_file() and (out / "report" / "overlay_wahrsis3.png").is_file()
