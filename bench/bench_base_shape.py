@@ -99,7 +99,9 @@ def main(argv=None):
     ap = argparse.ArgumentParser()
     ap.add_argument("--out", default=None)
     ap.add_argument("--rounding", type=float, nargs="*", default=[1.0, 0.5, 0.0])
-    ap.add_argument("--rep", nargs="*", default=["surface", "volume"])
+    ap.add_argument("--rep", nargs="*", default=["surface", "volume_bulk"],
+                    help="bench_geometry representations (default: surface and the bulk volumes its figures "
+                         "were measured on; volume: microphysical)")
     ap.add_argument("--random", type=int, default=0, metavar="N",
                     help="add bench_geometry's random cloud sets random1 ... randomN to the two sets")
     a = ap.parse_args(argv)

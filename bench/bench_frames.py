@@ -74,7 +74,9 @@ def errors(rd):
 def main(argv=None):
     ap = argparse.ArgumentParser()
     ap.add_argument("--out", default=None)
-    ap.add_argument("--rep", nargs="*", default=["surface", "volume"])
+    ap.add_argument("--rep", nargs="*", default=["surface", "volume_bulk"],
+                    help="bench_geometry representations (default: surface and the bulk volumes its figures "
+                         "were measured on; volume: microphysical)")
     ap.add_argument("--clouds", nargs="*", default=["bench", "validation"])
     ap.add_argument("--random", type=int, default=0, metavar="N")
     a = ap.parse_args(argv)

@@ -427,19 +427,32 @@ def cloud_set(name: str) -> list[dict]:
     raise ValueError(f"cloud set: expected 'bench', 'validation' or 'random<seed>', got {name!r}")
 
 
+#: ``--rep`` names: ``volume`` is the microphysical volume (``render.cloud_optics = "microphysical"``,
+#: Mie phase function truncated at 10 deg, max_depth 64, OIDN denoise), the benchmark's default volume;
+#: ``volume_bulk`` the old bulk volume (extinction 0.04 m^-1, HG g 0.85 through similarity g 0.5,
+#: max_depth 32), whose renders keep their old folder names (``*_volume_*``).
+VOLUME_VARIANTS = {"volume": ("volume", "microphysical"), "volume_bulk": ("volume", "bulk")}
+#: folder-name part of each representation
+CASE_NAMES = {"volume": "volumemp", "volume_bulk": "volume"}
+
+
 def scene_dict(projection, representation, size, spp, noise=True, clouds=None, texture=0.0,
                base_rounding=DEFAULT_BASE_ROUNDING):
     from synth.scene import read_scene_dict
 
     d, _ = read_scene_dict("test_pair")
     d = copy.deepcopy(d)
+    rep, optics = VOLUME_VARIANTS.get(representation, (representation, None))
     d["name"] = f"bench_geometry_{projection}_{representation}"
     d["time"] = {"times": ["2026-06-21T11:00:00Z", "2026-06-21T11:01:00Z"]}
     d["clouds"] = copy.deepcopy(CLOUDS if clouds is None else clouds)
     for c in d["clouds"]:
         c["base_rounding"] = float(base_rounding)
-    d["render"].update({"representation": representation, "spp": spp, "max_depth": 32 if representation == "volume" else 4,
+    d["render"].update({"representation": rep, "spp": spp, "max_depth": 4 if rep == "surface" else 32,
                         "cloud_texture": float(texture)})
+    if optics == "microphysical":  # scenes/microphysical.toml's optics: Mie truncated at 10 deg, 64 orders, OIDN
+        d["render"].update({"cloud_optics": "microphysical", "max_depth": 64, "denoise": True,
+                            "microphysics": {"peak_truncation_deg": 10.0}})
     for i, st in enumerate(d["stations"]):
         st["camera"].update({"projection": projection, "size": size,
                              "fov_deg": 180.0 if projection == "orthographic" else 190.0})
@@ -456,7 +469,7 @@ def case_dir(out, projection, representation, size, spp, *, noise=True, clouds="
     """
     out = pathlib.Path(out)
     suffix = {"bench": "", "validation": "_val"}.get(clouds, f"_{clouds}")
-    rd = out / (f"{projection}_{representation}_{size}_{spp}{'' if noise else '_nonoise'}"
+    rd = out / (f"{projection}_{CASE_NAMES.get(representation, representation)}_{size}_{spp}{'' if noise else '_nonoise'}"
                 f"{suffix}{f'_tex{texture:g}' if texture else ''}_br{base_rounding:g}")
     if not (rd / "B" / "observation.json").exists():
         from synth.render import render_scene
@@ -719,6 +732,62 @@ def run_case(rd, rows, tag, links=None, *, segmentation):
                 f"interval [{r.interval_m[0]:.0f}, {r.interval_m[1]:.0f}] contains truth: {inside}")
 
 
+def summarise(rows, links):
+    """Print the summary of ``rows`` and ``links`` (as :func:`run_case` fills them)."""
+    import collections
+
+    from scipy.stats import spearmanr, theilslopes
+
+    print("\nsummary (median |relative error| [95 % bootstrap interval over the clouds], max, signed median, count)")
+    g = collections.defaultdict(list)
+    cover = collections.defaultdict(list)
+    for tag, method, q, est, truth, rel, extra in rows:
+        if q != "pos_interval":
+            g[(tag.split("/")[1], method, q)].append(rel)
+        if "contains truth" in extra:
+            cover[(tag.split("/")[1], method)].append(extra.endswith("True"))
+    for k, v in sorted(g.items()):
+        v = np.asarray(v, float)
+        sv = v[np.isfinite(v)]
+        ok = np.abs(sv)
+        med, lo, hi = median_interval(ok)
+        print(f"{k[0]:11s} {k[1]:24s} {k[2]:9s} median {med:.3f} [{lo:.3f}, {hi:.3f}]  "
+              f"max {np.max(ok) if ok.size else float('nan'):.3f}  signed {np.median(sv) if sv.size else float('nan'):+.3f}"
+              f"  n {ok.size}/{v.size}")
+    for k, v in sorted(cover.items()):
+        print(f"{k[0]:11s} {k[1]:24s} interval contains the truth in {sum(v)}/{len(v)}")
+    print("\ntwo-camera position vs the plane-sweep base (relative errors; along = slope x base + offset, "
+          "Theil-Sen, with Spearman's rank correlation)")
+    for (rep, key), v in sorted(links.items()):
+        b, al, ac = (np.asarray(x, float) for x in zip(*v))
+        if b.size < 3:
+            continue
+        slope, offset, _, _ = theilslopes(al, b)
+        print(f"{rep:11s} {key:20s} n {b.size}  along: median {np.median(al):+.3f}, |.| {np.median(np.abs(al)):.3f}; "
+              f"across |.| {np.median(np.abs(ac)):.3f}; along = {slope:.2f} x base {offset:+.3f} "
+              f"(rho {spearmanr(b, al)[0]:.2f}, residual |.| {np.median(np.abs(al - slope * b - offset)):.3f})")
+
+
+def save_rows(path, rows, links):
+    """Write ``rows`` and ``links`` to ``path`` as JSON (atomically), for ``--summarise``."""
+    path = pathlib.Path(path)
+    tmp = path.with_name(path.name + ".tmp")
+    tmp.write_text(json.dumps({"rows": [list(r) for r in rows],
+                               "links": [[rep, key, [list(x) for x in v]] for (rep, key), v in links.items()]}))
+    tmp.replace(path)
+
+
+def load_rows(paths):
+    """Rows and links merged from the ``--rows-json`` files ``paths``."""
+    rows, links = [], {}
+    for p in paths:
+        d = json.loads(pathlib.Path(p).read_text())
+        rows += [tuple(r) for r in d["rows"]]
+        for rep, key, v in d["links"]:
+            links.setdefault((rep, key), []).extend(tuple(x) for x in v)
+    return rows, links
+
+
 def main(argv=None):
     ap = argparse.ArgumentParser()
     ap.add_argument("--out", default=None)
@@ -730,7 +799,9 @@ def main(argv=None):
                     help=f"the clouds' base_rounding (default {DEFAULT_BASE_ROUNDING:g}, the generator's; "
                          "1: undercut lower edge, 0: right-angled)")
     ap.add_argument("--proj", nargs="*", default=["equidistant", "equisolid", "orthographic", "stereographic"])
-    ap.add_argument("--rep", nargs="*", default=["surface", "volume"])
+    ap.add_argument("--rep", nargs="*", default=["surface", "volume"], choices=["surface", *VOLUME_VARIANTS],
+                    help="surface; volume (microphysical optics, the default volume); volume_bulk (the old bulk "
+                         "volumes)")
     ap.add_argument("--no-noise", action="store_true", help="sensor noise off")
     ap.add_argument("--clouds", nargs="*", default=["bench"],
                     help="cloud sets: bench (the benchmark's), validation (no parameter was chosen on it), "
@@ -742,7 +813,14 @@ def main(argv=None):
                          f"harness's; the estimators' own default is {DEFAULT_SEGMENTATION!r})")
     ap.add_argument("--far-edge-floor", action="store_true",
                     help="print the far-edge centre model's error with exact inputs (no render) and stop")
+    ap.add_argument("--rows-json", default=None, metavar="FILE",
+                    help="write every estimate row to FILE (JSON) after each case")
+    ap.add_argument("--summarise", nargs="+", default=None, metavar="FILE",
+                    help="print the summary of earlier --rows-json files (merged) and stop")
     a = ap.parse_args(argv)
+    if a.summarise:
+        summarise(*load_rows(a.summarise))
+        return
     sets = list(a.clouds) + [f"random{i}" for i in range(1, a.random + 1)]
     for name in sets:
         cloud_set(name)  # fail early on a bad name
@@ -762,36 +840,9 @@ def main(argv=None):
                               base_rounding=a.base_rounding)
                 run_case(rd, rows, f"{proj}/{rep}" if len(sets) == 1 else f"{name}:{proj}/{rep}", links,
                          segmentation=a.segmentation)
-    print("\nsummary (median |relative error| [95 % bootstrap interval over the clouds], max, count)")
-    import collections
-
-    g = collections.defaultdict(list)
-    cover = collections.defaultdict(list)
-    for tag, method, q, est, truth, rel, extra in rows:
-        if q != "pos_interval":
-            g[(tag.split("/")[1], method, q)].append(abs(rel))
-        if "contains truth" in extra:
-            cover[(tag.split("/")[1], method)].append(extra.endswith("True"))
-    for k, v in sorted(g.items()):
-        v = np.asarray(v, float)
-        ok = v[np.isfinite(v)]
-        med, lo, hi = median_interval(ok)
-        print(f"{k[0]:8s} {k[1]:24s} {k[2]:9s} median {med:.3f} [{lo:.3f}, {hi:.3f}]  "
-              f"max {np.max(ok) if ok.size else float('nan'):.3f}  n {ok.size}/{v.size}")
-    for k, v in sorted(cover.items()):
-        print(f"{k[0]:8s} {k[1]:24s} interval contains the truth in {sum(v)}/{len(v)}")
-    from scipy.stats import spearmanr, theilslopes
-
-    print("\ntwo-camera position vs the plane-sweep base (relative errors; along = slope x base + offset, "
-          "Theil-Sen, with Spearman's rank correlation)")
-    for (rep, key), v in sorted(links.items()):
-        b, al, ac = (np.asarray(x, float) for x in zip(*v))
-        if b.size < 3:
-            continue
-        slope, offset, _, _ = theilslopes(al, b)
-        print(f"{rep:8s} {key:20s} n {b.size}  along: median {np.median(al):+.3f}, |.| {np.median(np.abs(al)):.3f}; "
-              f"across |.| {np.median(np.abs(ac)):.3f}; along = {slope:.2f} x base {offset:+.3f} "
-              f"(rho {spearmanr(b, al)[0]:.2f}, residual |.| {np.median(np.abs(al - slope * b - offset)):.3f})")
+                if a.rows_json:
+                    save_rows(a.rows_json, rows, links)
+    summarise(rows, links)
 
 
 if __name__ == "__main__":

@@ -1,8 +1,8 @@
 """Cloud bases on fresh noisy volume-cloud renders of the generator's default cumulus (Mitsuba).
 
-The issue's set-up: volume clouds, each of the four fisheye projections, 500 m baseline, bases
-500-3000 m (``bench/bench_geometry.py``'s benchmark and validation clouds, three each), 256 px,
-16 spp, sensor noise on, the true cameras, the harness's ``clear_sky_fit`` segmentation, the
+The issue's set-up: volume clouds with bulk optics (``bench_geometry``'s ``volume_bulk``: the figures
+below were measured on them), each of the four fisheye projections, 500 m baseline, bases 500-3000 m
+(``bench/bench_geometry.py``'s benchmark and validation clouds, three each), 256 px, 16 spp, sensor noise on, the true cameras, the harness's ``clear_sky_fit`` segmentation, the
 generator's default lower edge (``synth.clouds.DEFAULT_BASE_ROUNDING``). The two-camera cloud base
 must be within 2 % (median relative error of the height above the station), the one-camera base
 within 5 %. At 192 px the same clouds read 2.4 % (plane sweep) and 2.3 % (sparse stereo): the
@@ -38,7 +38,7 @@ def scenes(tmp_path_factory):
     for name, clouds in (("bench", None), ("validation", bg.CLOUDS_VALIDATION)):
         for proj in PROJECTIONS:
             rd = tmp_path_factory.mktemp(f"vol_{name}_{proj}") / "scene"
-            render_scene(load_scene(bg.scene_dict(proj, "volume", 256, 16, True, clouds)), rd, progress=False)
+            render_scene(load_scene(bg.scene_dict(proj, "volume_bulk", 256, 16, True, clouds)), rd, progress=False)
             out.append(rd)
     return out
 
