@@ -1,6 +1,6 @@
 """Realism of the campaign-like render against the real WAHRSIS 3/4 pair: the statistics estimators live on.
 
-    python bench/bench_realism.py [--render DIR] [--scale 0.125] [--spp 32] [--json OUT]
+    python bench/bench_realism.py [--render DIR | --scene wahrsis_like_surface] [--scale 0.125] [--spp 32] [--json OUT]
 
 Computes, on the real pair (hand labels: ``tests/data/wahrsis/labels``; cameras from
 ``auto_calibrate``, see ``tests/cloudiness/real_labels.py``) and on a render of
@@ -340,11 +340,11 @@ def ranking(seg: list[dict]) -> list[tuple[str, float]]:
     return sorted(score.items(), key=lambda kv: -kv[1])
 
 
-def render_scene_dir(scale: float, spp: int) -> pathlib.Path:
+def render_scene_dir(scale: float, spp: int, scene: str = "wahrsis_like") -> pathlib.Path:
     from synth.render import render_scene
 
-    out = pathlib.Path(tempfile.mkdtemp(prefix="bench_realism_")) / "wahrsis_like"
-    render_scene(ROOT / "scenes" / "wahrsis_like.toml", out, scale=scale, spp=spp)
+    out = pathlib.Path(tempfile.mkdtemp(prefix="bench_realism_")) / scene
+    render_scene(ROOT / "scenes" / f"{scene}.toml", out, scale=scale, spp=spp)
     return out
 
 
@@ -384,12 +384,14 @@ def _fmt(x):
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--render", help="a render directory of scenes/wahrsis_like.toml (default: render it now)")
+    ap.add_argument("--scene", default="wahrsis_like", choices=["wahrsis_like", "wahrsis_like_surface"],
+                    help="the scene to render when --render is not given (wahrsis_like_surface: surface-mesh clouds)")
     ap.add_argument("--scale", type=float, default=0.125, help="image scale when rendering [-]")
     ap.add_argument("--spp", type=int, default=32, help="samples per pixel when rendering")
     ap.add_argument("--json", help="write the statistics as JSON here")
     ap.add_argument("--pictures", help="write JPEGs of the real images next to the render's into this folder")
     args = ap.parse_args(argv)
-    rdir = pathlib.Path(args.render) if args.render else render_scene_dir(args.scale, args.spp)
+    rdir = pathlib.Path(args.render) if args.render else render_scene_dir(args.scale, args.spp, args.scene)
     real_f, rend_f = real_frames(), render_frames(rdir)
     if args.pictures:
         out = pathlib.Path(args.pictures)

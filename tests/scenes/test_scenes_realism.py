@@ -172,11 +172,13 @@ def test_haze_dims_what_is_behind_and_brightens_towards_the_sun():
 
 
 def test_campaign_like_render_reads_as_the_real_campaign(tmp_path):
-    # scenes/wahrsis_like.toml, tiny, through the real pair's own campaign file
+    # the campaign-like scene, tiny, through the real pair's own campaign file; rendered with its
+    # surface-mesh twin (scenes/wahrsis_like_surface.toml: the same scene but the clouds' optics,
+    # tests/scenes/test_scenes_volume_optics.py): with the volume clouds the test takes six times longer
     from allsky_core.campaign.ingest import plan_ingest
     from synth.scene import SCENES_DIR
 
-    out = render_scene("wahrsis_like", tmp_path / "w", scale=0.01, spp=1, progress=False)
+    out = render_scene("wahrsis_like_surface", tmp_path / "w", scale=0.01, spp=1, progress=False)
     plan = plan_ingest(SCENES_DIR / "campaigns" / "wahrsis.toml", out)
     assert len(plan.sets) == 1 and sorted(plan.sets[0]) == ["wahrsis3", "wahrsis4"]
     for name, frame in plan.sets[0].items():
@@ -188,4 +190,4 @@ def test_campaign_like_render_reads_as_the_real_campaign(tmp_path):
     assert (lens["wahrsis3"]["width"], lens["wahrsis3"]["height"]) == (52, 35)  # 5184 x 3456 x 0.01
     assert (lens["wahrsis4"]["width"], lens["wahrsis4"]["height"]) == (60, 40)
     with pytest.raises(SceneError, match="not both"):
-        render_scene("wahrsis_like", tmp_path / "x", size=32, scale=0.01, progress=False)
+        render_scene("wahrsis_like_surface", tmp_path / "x", size=32, scale=0.01, progress=False)
