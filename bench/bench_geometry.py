@@ -338,6 +338,7 @@ import copy
 import json
 import math
 import pathlib
+import re
 import sys
 import tempfile
 import time
@@ -741,9 +742,16 @@ def summarise(rows, links):
     print("\nsummary (median |relative error| [95 % bootstrap interval over the clouds], max, signed median, count)")
     g = collections.defaultdict(list)
     cover = collections.defaultdict(list)
+    metres = collections.defaultdict(list)  # est - truth of heights [m]
+    points = collections.defaultdict(list)  # matched points or outline pixels per estimate (" n N ")
     for tag, method, q, est, truth, rel, extra in rows:
         if q != "pos_interval":
             g[(tag.split("/")[1], method, q)].append(rel)
+        if q in ("base", "top"):
+            metres[(tag.split("/")[1], method, q)].append(est - truth)
+            m = re.search(r" n (\d+) ", f" {extra} ")
+            if m:
+                points[(tag.split("/")[1], method, q)].append(int(m.group(1)))
         if "contains truth" in extra:
             cover[(tag.split("/")[1], method)].append(extra.endswith("True"))
     for k, v in sorted(g.items()):
@@ -756,6 +764,14 @@ def summarise(rows, links):
               f"  n {ok.size}/{v.size}")
     for k, v in sorted(cover.items()):
         print(f"{k[0]:11s} {k[1]:24s} interval contains the truth in {sum(v)}/{len(v)}")
+    print("\nheights, est - truth [m]: signed median [25th, 75th percentile]; points per estimate (median)")
+    for k, v in sorted(metres.items()):
+        v = np.asarray(v, float)
+        v = v[np.isfinite(v)]
+        if v.size:
+            q1, q2, q3 = np.percentile(v, [25, 50, 75])
+            n = f"  points {np.median(points[k]):.0f}" if points.get(k) else ""
+            print(f"{k[0]:11s} {k[1]:24s} {k[2]:5s} {q2:+7.0f} [{q1:+.0f}, {q3:+.0f}] m  n {v.size}{n}")
     print("\ntwo-camera position vs the plane-sweep base (relative errors; along = slope x base + offset, "
           "Theil-Sen, with Spearman's rank correlation)")
     for (rep, key), v in sorted(links.items()):
