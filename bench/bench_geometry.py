@@ -27,6 +27,38 @@ wind and GPS positions:
 Each estimate is associated with a true cloud through ``truth/frame_000.npz:cloud_id``
 at its representative pixel. Prints one line per estimate and a summary.
 
+Volume clouds: ``--rep volume`` (the default) renders them with the microphysical optics
+(``render.cloud_optics = "microphysical"``: adiabatic liquid water with a fractal factor, Mie phase
+function truncated at 10 deg, max_depth 64, OIDN denoise; ``synth/microphysics.py``), ``--rep
+volume_bulk`` with the old bulk optics (extinction 0.04 m^-1, HG 0.85 through similarity g 0.5,
+max_depth 32; render folders keep their old ``*_volume_*`` names). Both measured in one spell with
+the same code (``--rep volume volume_bulk --clouds bench validation --random 8 --rows-json F``,
+then ``--summarise F ...``; summary in ``bench/figures/bench_geometry_optics_summary.txt``), 256 px,
+16 spp, noise, true cameras, ``clear_sky_fit``; median |relative error| [95 % bootstrap] (clouds),
+signed median; heights in metres (est - truth: median [quartiles]):
+
+================================  =================================  =================================
+quantity                          bulk volume                        microphysical volume
+================================  =================================  =================================
+two-camera base, plane sweep      0.017 [0.012, 0.019] (116) +0.3 %  0.035 [0.031, 0.044] (116) +3.0 %
+  in metres                       +4 [-25, +21] m                    +35 [-3, +63] m
+two-camera base, sparse stereo    0.016 [0.012, 0.021] (110) -0.0 %  0.026 [0.023, 0.032] (95) +1.0 %
+  matched points per cloud        11                                 8
+one-camera base, exact wind       0.027 [0.020, 0.033] (118) -1.3 %  0.035 [0.029, 0.041] (119) +1.7 %
+two-camera position / range       0.018 [0.016, 0.020] (120)         0.021 [0.019, 0.025] (120)
+  (rays; intervals hold truth)    112 of 114                         110 of 115
+cloud top, XOR (dome)             0.041 [0.033, 0.048] (116) +0.6 %  0.058 [0.047, 0.065] (116) +1.2 %
+  in metres; within 15 %          +10 [-79, +78] m; 115 of 116       +42 [-74, +126] m; 107 of 116
+================================  =================================  =================================
+
+Per lens, plane sweep, equidistant / equisolid / orthographic / stereographic: bulk 1.5 / 1.5 /
+1.8 / 1.7 %, microphysical 3.2 / 3.5 / 3.6 / 3.7 %. On the microphysical clouds the bases read
+high: the visible base is where the optical depth builds up, above the geometric (truth) base, and
+the soft, denoised outline gives fewer points to match. The bulk column re-measures the table
+below with today's estimators (plane sweep 1.6 -> 1.7 %, one camera 2.0 -> 2.7 %, position 1.5 ->
+1.8 %, top 3.6 -> 4.1 %: the code moved since, not the renders).
+
+Everything from here on was measured on bulk volumes (now ``volume_bulk``).
 Last measured on the generator's default cumulus (``base_rounding`` 0.5,
 ``synth.clouds.DEFAULT_BASE_ROUNDING``), segmented by the harness's ``clear_sky_fit``: the
 bench, validation and random1-8 sets (``--clouds bench validation --random 8``), 256 px,
@@ -325,8 +357,9 @@ lower edge sets them (``bench/bench_frontier.py``). Per lens, volume: 3.6-4.5 %.
 The thesis's XOR reading finds no cloud side on 19 and 18 clouds. The 80 cases took 20 min on two
 cores (63 of them rendered, 6.5 s each; the estimators about 10 s per case).
 
-Usage: ``python bench/bench_geometry.py [--out DIR] [--spp N] [--size PX] [--proj P ...] [--rep surface volume]
-[--clouds SET ...] [--random N] [--texture C] [--base-rounding R]`` (``--clouds``: ``bench``, ``validation``
+Usage: ``python bench/bench_geometry.py [--out DIR] [--spp N] [--size PX] [--proj P ...] [--rep surface volume
+volume_bulk] [--clouds SET ...] [--random N] [--texture C] [--base-rounding R] [--rows-json FILE]``, ``--summarise
+FILE ...`` (``--clouds``: ``bench``, ``validation``
 or ``random<seed>``; ``--random N`` adds ``random1`` ... ``randomN``; ``--texture``: ``render.cloud_texture``
 of the surface clouds; ``--base-rounding``: the clouds' ``base_rounding``)
 """
