@@ -27,6 +27,38 @@ wind and GPS positions:
 Each estimate is associated with a true cloud through ``truth/frame_000.npz:cloud_id``
 at its representative pixel. Prints one line per estimate and a summary.
 
+Volume clouds: ``--rep volume`` (the default) renders them with the microphysical optics
+(``render.cloud_optics = "microphysical"``: adiabatic liquid water with a fractal factor, Mie phase
+function truncated at 10 deg, max_depth 64, OIDN denoise; ``synth/microphysics.py``), ``--rep
+volume_bulk`` with the old bulk optics (extinction 0.04 m^-1, HG 0.85 through similarity g 0.5,
+max_depth 32; render folders keep their old ``*_volume_*`` names). Both measured in one spell with
+the same code (``--rep volume volume_bulk --clouds bench validation --random 8 --rows-json F``,
+then ``--summarise F ...``; summary in ``bench/figures/bench_geometry_optics_summary.txt``), 256 px,
+16 spp, noise, true cameras, ``clear_sky_fit``; median |relative error| [95 % bootstrap] (clouds),
+signed median; heights in metres (est - truth: median [quartiles]):
+
+================================  =================================  =================================
+quantity                          bulk volume                        microphysical volume
+================================  =================================  =================================
+two-camera base, plane sweep      0.017 [0.012, 0.019] (116) +0.3 %  0.035 [0.031, 0.044] (116) +3.0 %
+  in metres                       +4 [-25, +21] m                    +35 [-3, +63] m
+two-camera base, sparse stereo    0.016 [0.012, 0.021] (110) -0.0 %  0.026 [0.023, 0.032] (95) +1.0 %
+  matched points per cloud        11                                 8
+one-camera base, exact wind       0.027 [0.020, 0.033] (118) -1.3 %  0.035 [0.029, 0.041] (119) +1.7 %
+two-camera position / range       0.018 [0.016, 0.020] (120)         0.021 [0.019, 0.025] (120)
+  (rays; intervals hold truth)    112 of 114                         110 of 115
+cloud top, XOR (dome)             0.041 [0.033, 0.048] (116) +0.6 %  0.058 [0.047, 0.065] (116) +1.2 %
+  in metres; within 15 %          +10 [-79, +78] m; 115 of 116       +42 [-74, +126] m; 107 of 116
+================================  =================================  =================================
+
+Per lens, plane sweep, equidistant / equisolid / orthographic / stereographic: bulk 1.5 / 1.5 /
+1.8 / 1.7 %, microphysical 3.2 / 3.5 / 3.6 / 3.7 %. On the microphysical clouds the bases read
+high: the visible base is where the optical depth builds up, above the geometric (truth) base, and
+the soft, denoised outline gives fewer points to match. The bulk column re-measures the table
+below with today's estimators (plane sweep 1.6 -> 1.7 %, one camera 2.0 -> 2.7 %, position 1.5 ->
+1.8 %, top 3.6 -> 4.1 %: the code moved since, not the renders).
+
+Everything from here on was measured on bulk volumes (now ``volume_bulk``).
 Last measured on the generator's default cumulus (``base_rounding`` 0.5,
 ``synth.clouds.DEFAULT_BASE_ROUNDING``), segmented by the harness's ``clear_sky_fit``: the
 bench, validation and random1-8 sets (``--clouds bench validation --random 8``), 256 px,
@@ -325,8 +357,9 @@ lower edge sets them (``bench/bench_frontier.py``). Per lens, volume: 3.6-4.5 %.
 The thesis's XOR reading finds no cloud side on 19 and 18 clouds. The 80 cases took 20 min on two
 cores (63 of them rendered, 6.5 s each; the estimators about 10 s per case).
 
-Usage: ``python bench/bench_geometry.py [--out DIR] [--spp N] [--size PX] [--proj P ...] [--rep surface volume]
-[--clouds SET ...] [--random N] [--texture C] [--base-rounding R]`` (``--clouds``: ``bench``, ``validation``
+Usage: ``python bench/bench_geometry.py [--out DIR] [--spp N] [--size PX] [--proj P ...] [--rep surface volume
+volume_bulk] [--clouds SET ...] [--random N] [--texture C] [--base-rounding R] [--rows-json FILE]``, ``--summarise
+FILE ...`` (``--clouds``: ``bench``, ``validation``
 or ``random<seed>``; ``--random N`` adds ``random1`` ... ``randomN``; ``--texture``: ``render.cloud_texture``
 of the surface clouds; ``--base-rounding``: the clouds' ``base_rounding``)
 """
@@ -338,6 +371,7 @@ import copy
 import json
 import math
 import pathlib
+import re
 import sys
 import tempfile
 import time
@@ -427,19 +461,32 @@ def cloud_set(name: str) -> list[dict]:
     raise ValueError(f"cloud set: expected 'bench', 'validation' or 'random<seed>', got {name!r}")
 
 
+#: ``--rep`` names: ``volume`` is the microphysical volume (``render.cloud_optics = "microphysical"``,
+#: Mie phase function truncated at 10 deg, max_depth 64, OIDN denoise), the benchmark's default volume;
+#: ``volume_bulk`` the old bulk volume (extinction 0.04 m^-1, HG g 0.85 through similarity g 0.5,
+#: max_depth 32), whose renders keep their old folder names (``*_volume_*``).
+VOLUME_VARIANTS = {"volume": ("volume", "microphysical"), "volume_bulk": ("volume", "bulk")}
+#: folder-name part of each representation
+CASE_NAMES = {"volume": "volumemp", "volume_bulk": "volume"}
+
+
 def scene_dict(projection, representation, size, spp, noise=True, clouds=None, texture=0.0,
                base_rounding=DEFAULT_BASE_ROUNDING):
     from synth.scene import read_scene_dict
 
     d, _ = read_scene_dict("test_pair")
     d = copy.deepcopy(d)
+    rep, optics = VOLUME_VARIANTS.get(representation, (representation, None))
     d["name"] = f"bench_geometry_{projection}_{representation}"
     d["time"] = {"times": ["2026-06-21T11:00:00Z", "2026-06-21T11:01:00Z"]}
     d["clouds"] = copy.deepcopy(CLOUDS if clouds is None else clouds)
     for c in d["clouds"]:
         c["base_rounding"] = float(base_rounding)
-    d["render"].update({"representation": representation, "spp": spp, "max_depth": 32 if representation == "volume" else 4,
+    d["render"].update({"representation": rep, "spp": spp, "max_depth": 4 if rep == "surface" else 32,
                         "cloud_texture": float(texture)})
+    if optics == "microphysical":  # scenes/microphysical.toml's optics: Mie truncated at 10 deg, 64 orders, OIDN
+        d["render"].update({"cloud_optics": "microphysical", "max_depth": 64, "denoise": True,
+                            "microphysics": {"peak_truncation_deg": 10.0}})
     for i, st in enumerate(d["stations"]):
         st["camera"].update({"projection": projection, "size": size,
                              "fov_deg": 180.0 if projection == "orthographic" else 190.0})
@@ -456,7 +503,7 @@ def case_dir(out, projection, representation, size, spp, *, noise=True, clouds="
     """
     out = pathlib.Path(out)
     suffix = {"bench": "", "validation": "_val"}.get(clouds, f"_{clouds}")
-    rd = out / (f"{projection}_{representation}_{size}_{spp}{'' if noise else '_nonoise'}"
+    rd = out / (f"{projection}_{CASE_NAMES.get(representation, representation)}_{size}_{spp}{'' if noise else '_nonoise'}"
                 f"{suffix}{f'_tex{texture:g}' if texture else ''}_br{base_rounding:g}")
     if not (rd / "B" / "observation.json").exists():
         from synth.render import render_scene
@@ -719,6 +766,77 @@ def run_case(rd, rows, tag, links=None, *, segmentation):
                 f"interval [{r.interval_m[0]:.0f}, {r.interval_m[1]:.0f}] contains truth: {inside}")
 
 
+def summarise(rows, links):
+    """Print the summary of ``rows`` and ``links`` (as :func:`run_case` fills them)."""
+    import collections
+
+    from scipy.stats import spearmanr, theilslopes
+
+    print("\nsummary (median |relative error| [95 % bootstrap interval over the clouds], max, signed median, count)")
+    g = collections.defaultdict(list)
+    cover = collections.defaultdict(list)
+    metres = collections.defaultdict(list)  # est - truth of heights [m]
+    points = collections.defaultdict(list)  # matched points or outline pixels per estimate (" n N ")
+    for tag, method, q, est, truth, rel, extra in rows:
+        if q != "pos_interval":
+            g[(tag.split("/")[1], method, q)].append(rel)
+        if q in ("base", "top"):
+            metres[(tag.split("/")[1], method, q)].append(est - truth)
+            m = re.search(r" n (\d+) ", f" {extra} ")
+            if m:
+                points[(tag.split("/")[1], method, q)].append(int(m.group(1)))
+        if "contains truth" in extra:
+            cover[(tag.split("/")[1], method)].append(extra.endswith("True"))
+    for k, v in sorted(g.items()):
+        v = np.asarray(v, float)
+        sv = v[np.isfinite(v)]
+        ok = np.abs(sv)
+        med, lo, hi = median_interval(ok)
+        print(f"{k[0]:11s} {k[1]:24s} {k[2]:9s} median {med:.3f} [{lo:.3f}, {hi:.3f}]  "
+              f"max {np.max(ok) if ok.size else float('nan'):.3f}  signed {np.median(sv) if sv.size else float('nan'):+.3f}"
+              f"  n {ok.size}/{v.size}")
+    for k, v in sorted(cover.items()):
+        print(f"{k[0]:11s} {k[1]:24s} interval contains the truth in {sum(v)}/{len(v)}")
+    print("\nheights, est - truth [m]: signed median [25th, 75th percentile]; points per estimate (median)")
+    for k, v in sorted(metres.items()):
+        v = np.asarray(v, float)
+        v = v[np.isfinite(v)]
+        if v.size:
+            q1, q2, q3 = np.percentile(v, [25, 50, 75])
+            n = f"  points {np.median(points[k]):.0f}" if points.get(k) else ""
+            print(f"{k[0]:11s} {k[1]:24s} {k[2]:5s} {q2:+7.0f} [{q1:+.0f}, {q3:+.0f}] m  n {v.size}{n}")
+    print("\ntwo-camera position vs the plane-sweep base (relative errors; along = slope x base + offset, "
+          "Theil-Sen, with Spearman's rank correlation)")
+    for (rep, key), v in sorted(links.items()):
+        b, al, ac = (np.asarray(x, float) for x in zip(*v))
+        if b.size < 3:
+            continue
+        slope, offset, _, _ = theilslopes(al, b)
+        print(f"{rep:11s} {key:20s} n {b.size}  along: median {np.median(al):+.3f}, |.| {np.median(np.abs(al)):.3f}; "
+              f"across |.| {np.median(np.abs(ac)):.3f}; along = {slope:.2f} x base {offset:+.3f} "
+              f"(rho {spearmanr(b, al)[0]:.2f}, residual |.| {np.median(np.abs(al - slope * b - offset)):.3f})")
+
+
+def save_rows(path, rows, links):
+    """Write ``rows`` and ``links`` to ``path`` as JSON (atomically), for ``--summarise``."""
+    path = pathlib.Path(path)
+    tmp = path.with_name(path.name + ".tmp")
+    tmp.write_text(json.dumps({"rows": [list(r) for r in rows],
+                               "links": [[rep, key, [list(x) for x in v]] for (rep, key), v in links.items()]}))
+    tmp.replace(path)
+
+
+def load_rows(paths):
+    """Rows and links merged from the ``--rows-json`` files ``paths``."""
+    rows, links = [], {}
+    for p in paths:
+        d = json.loads(pathlib.Path(p).read_text())
+        rows += [tuple(r) for r in d["rows"]]
+        for rep, key, v in d["links"]:
+            links.setdefault((rep, key), []).extend(tuple(x) for x in v)
+    return rows, links
+
+
 def main(argv=None):
     ap = argparse.ArgumentParser()
     ap.add_argument("--out", default=None)
@@ -730,7 +848,9 @@ def main(argv=None):
                     help=f"the clouds' base_rounding (default {DEFAULT_BASE_ROUNDING:g}, the generator's; "
                          "1: undercut lower edge, 0: right-angled)")
     ap.add_argument("--proj", nargs="*", default=["equidistant", "equisolid", "orthographic", "stereographic"])
-    ap.add_argument("--rep", nargs="*", default=["surface", "volume"])
+    ap.add_argument("--rep", nargs="*", default=["surface", "volume"], choices=["surface", *VOLUME_VARIANTS],
+                    help="surface; volume (microphysical optics, the default volume); volume_bulk (the old bulk "
+                         "volumes)")
     ap.add_argument("--no-noise", action="store_true", help="sensor noise off")
     ap.add_argument("--clouds", nargs="*", default=["bench"],
                     help="cloud sets: bench (the benchmark's), validation (no parameter was chosen on it), "
@@ -742,7 +862,14 @@ def main(argv=None):
                          f"harness's; the estimators' own default is {DEFAULT_SEGMENTATION!r})")
     ap.add_argument("--far-edge-floor", action="store_true",
                     help="print the far-edge centre model's error with exact inputs (no render) and stop")
+    ap.add_argument("--rows-json", default=None, metavar="FILE",
+                    help="write every estimate row to FILE (JSON) after each case")
+    ap.add_argument("--summarise", nargs="+", default=None, metavar="FILE",
+                    help="print the summary of earlier --rows-json files (merged) and stop")
     a = ap.parse_args(argv)
+    if a.summarise:
+        summarise(*load_rows(a.summarise))
+        return
     sets = list(a.clouds) + [f"random{i}" for i in range(1, a.random + 1)]
     for name in sets:
         cloud_set(name)  # fail early on a bad name
@@ -762,36 +889,9 @@ def main(argv=None):
                               base_rounding=a.base_rounding)
                 run_case(rd, rows, f"{proj}/{rep}" if len(sets) == 1 else f"{name}:{proj}/{rep}", links,
                          segmentation=a.segmentation)
-    print("\nsummary (median |relative error| [95 % bootstrap interval over the clouds], max, count)")
-    import collections
-
-    g = collections.defaultdict(list)
-    cover = collections.defaultdict(list)
-    for tag, method, q, est, truth, rel, extra in rows:
-        if q != "pos_interval":
-            g[(tag.split("/")[1], method, q)].append(abs(rel))
-        if "contains truth" in extra:
-            cover[(tag.split("/")[1], method)].append(extra.endswith("True"))
-    for k, v in sorted(g.items()):
-        v = np.asarray(v, float)
-        ok = v[np.isfinite(v)]
-        med, lo, hi = median_interval(ok)
-        print(f"{k[0]:8s} {k[1]:24s} {k[2]:9s} median {med:.3f} [{lo:.3f}, {hi:.3f}]  "
-              f"max {np.max(ok) if ok.size else float('nan'):.3f}  n {ok.size}/{v.size}")
-    for k, v in sorted(cover.items()):
-        print(f"{k[0]:8s} {k[1]:24s} interval contains the truth in {sum(v)}/{len(v)}")
-    from scipy.stats import spearmanr, theilslopes
-
-    print("\ntwo-camera position vs the plane-sweep base (relative errors; along = slope x base + offset, "
-          "Theil-Sen, with Spearman's rank correlation)")
-    for (rep, key), v in sorted(links.items()):
-        b, al, ac = (np.asarray(x, float) for x in zip(*v))
-        if b.size < 3:
-            continue
-        slope, offset, _, _ = theilslopes(al, b)
-        print(f"{rep:8s} {key:20s} n {b.size}  along: median {np.median(al):+.3f}, |.| {np.median(np.abs(al)):.3f}; "
-              f"across |.| {np.median(np.abs(ac)):.3f}; along = {slope:.2f} x base {offset:+.3f} "
-              f"(rho {spearmanr(b, al)[0]:.2f}, residual |.| {np.median(np.abs(al - slope * b - offset)):.3f})")
+                if a.rows_json:
+                    save_rows(a.rows_json, rows, links)
+    summarise(rows, links)
 
 
 if __name__ == "__main__":
