@@ -74,6 +74,10 @@ def build_parser() -> argparse.ArgumentParser:
     c.add_argument("--method", choices=("auto", "grid", "sun_track", "thesis"), default="auto",
                    help="auto: sun track or one sky image (never a grid); grid: needs calibration_grid in "
                         "observation.json; sun_track; thesis")
+    c.add_argument("--pair-heading", action=argparse.BooleanOptionalAction, default=None,
+                   help="join two stations' sun headings with their relative heading from the same clouds, once, "
+                        "in the calibrations (default: the campaign's [estimate] pair_heading for an ingest, "
+                        "otherwise off)")
 
     e = sub.add_parser("estimate", help="run every estimator on an observation directory (rendered or ingested)")
     e.add_argument("dir")

@@ -77,7 +77,8 @@ PIPELINE = [
 
 
 def estimate_scene(obs: SceneObservation, options: EstimateOptions | None = None, *,
-                   artifacts: dict | None = None, calibrations: dict | None = None, progress=None) -> dict:
+                   artifacts: dict | None = None, calibrations: dict | None = None, progress=None,
+                   stages: tuple | None = None) -> dict:
     """Run every estimator on an observed scene.
 
     Parameters
@@ -96,6 +97,8 @@ def estimate_scene(obs: SceneObservation, options: EstimateOptions | None = None
     progress : callable, optional
         ``progress(stage, index, total)`` before each stage (``stage`` from :data:`PIPELINE`) and
         ``progress("done", total, total)`` at the end.
+    stages : tuple of str, optional
+        Run only these stages of :data:`PIPELINE` (in its order); None: all of them.
 
     Returns
     -------
@@ -106,6 +109,10 @@ def estimate_scene(obs: SceneObservation, options: EstimateOptions | None = None
     if not isinstance(obs, SceneObservation):
         raise InputError(f"obs: expected a SceneObservation, got {type(obs).__name__}")
     options = options or EstimateOptions()
+    names = [n for n, _ in PIPELINE]
+    if stages is not None and any(s not in names for s in stages):
+        raise InputError(f"stages: expected names from {names}, got {list(stages)}")
+    pipeline = [(n, fn) for n, fn in PIPELINE if stages is None or n in stages]
     from allsky_core.pipeline.masks import FrameMasks  # noqa: PLC0415
 
     given = dict(calibrations or {})
@@ -128,12 +135,12 @@ def estimate_scene(obs: SceneObservation, options: EstimateOptions | None = None
         ctx.timing_s["working_resolution/bin"] = t_bin
     with FrameMasks() as fm:
         ctx.frame_masks = fm
-        for i, (name, fn) in enumerate(PIPELINE):
+        for i, (name, fn) in enumerate(pipeline):
             if progress is not None:
-                progress(name, i, len(PIPELINE))
+                progress(name, i, len(pipeline))
             fn(ctx)
     if progress is not None:
-        progress("done", len(PIPELINE), len(PIPELINE))
+        progress("done", len(pipeline), len(pipeline))
     if view.binned:
         working.map_records_to_full(ctx.records, scales)
     if artifacts is not None:

@@ -231,6 +231,13 @@ def scale_calibration(cal, s: float, width: int, height: int):
         cov = cov * np.outer(k, k)
     diag = dict(getattr(cal, "diagnostics", {}) or {})
     diag["working_scale"] = float(diag.get("working_scale", 1.0)) * s if s > 1 else 1.0
+    if diag.get("calibration_cross_covariance"):
+        # Covariance with a partner station's parameters (chain.CALIBRATION_PARAMETERS order: cx, cy,
+        # f in pixels, then angles), the partner binned by the same factor (as the pipeline bins a pair).
+        kc = np.array([1.0 / s] * 3 + [1.0] * 3)
+        diag["calibration_cross_covariance"] = {
+            other: (np.asarray(c, float) * np.outer(kc, kc)).tolist()
+            for other, c in diag["calibration_cross_covariance"].items()}
     kw = {"camera": new_cam}
     fields = {f.name for f in dataclasses.fields(cal)}
     if "parameters" in fields:

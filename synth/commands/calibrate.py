@@ -226,11 +226,48 @@ def run(args) -> int:
             raise InputError(f"{sdir}: calibration failed ({type(exc).__name__}: {exc}); "
                              "no calibration was written") from exc
         results.append((sdir, cal, pathlib.Path(args.out) if args.out else sdir / "calibration.json"))
+    pair = getattr(args, "pair_heading", None)
+    if pair is None:
+        from allsky_core.campaign.ingest import ingest_estimate_defaults  # noqa: PLC0415
+
+        pair = bool(ingest_estimate_defaults(root).get("pair_heading", False))
+    if pair and method == "auto" and len(results) >= 2:
+        results = _pair_results(root, results)
     _write_all(results)
     for sdir, cal, out in results:
         print(_summary(sdir.name, cal))
         print(f"  written to {out}")
     return 0
+
+
+def _pair_results(root: pathlib.Path, results: list) -> list:
+    """The stations' sun headings joined with their relative heading from the same clouds, once
+    (:func:`allsky_core.pipeline.calibrate.pair_calibrations`); a fit that fails or is not used
+    leaves the sun headings, and says why."""
+    from allsky_core.pipeline.calibrate import pair_calibrations  # noqa: PLC0415
+    from allsky_core.pipeline.observation import load_observation  # noqa: PLC0415
+
+    obs = load_observation(root)
+    names = {s.name for s in obs.stations}
+    by_name = {(sdir.name if sdir.name in names else _station_name(sdir)): i for i, (sdir, _, _) in enumerate(results)}
+    cals, recs = pair_calibrations(obs, {n: results[i][1] for n, i in by_name.items()})
+    for r in recs:
+        if r["status"] != "ok" or str(r["method"]).endswith("_unused"):
+            print(f"pair heading {r['station']}: {r['method']} {r['status']}: {r.get('reason') or ''}")
+    out = list(results)
+    for n, i in by_name.items():
+        sdir, cal, path = results[i]
+        if cals[n] is not cal:
+            print(f"{n}: heading joined with the pair's relative heading: "
+                  f"{cals[n].diagnostics.get('heading_source')}")
+            out[i] = (sdir, cals[n], path)
+    return out
+
+
+def _station_name(sdir: pathlib.Path) -> str:
+    from allsky_core.validation import read_observation_document  # noqa: PLC0415
+
+    return str(read_observation_document(sdir / "observation.json").get("station", sdir.name))
 
 
 def _write_all(results) -> None:

@@ -89,3 +89,40 @@ def test_report_of_the_real_pair(estimated):
     assert main(["report", str(out)]) == 0
     text = (out / "report.md").read_text()
     assert "wahrsis3" in text and "wahrsis4" in text and "## Geo-referenced cloud map" in text
+
+
+def test_calibrate_joins_the_pair_once_and_estimate_reuses_it(estimated, tmp_path):
+    """``allsky calibrate`` on the ingest makes the pair's relative heading part of the calibrations
+    (the campaign's ``[estimate] pair_heading``); ``allsky estimate`` then uses them as they are and
+    fits no pair again, and its headings and scene bases are those of the fit made at estimate time."""
+    import shutil
+
+    from synth.cli import main
+
+    out, doc0 = estimated
+    cal_dir = tmp_path / "wahrsis"
+    shutil.copytree(out, cal_dir)
+    (cal_dir / "estimates.json").unlink()
+    assert main(["calibrate", str(cal_dir)]) == 0
+    for st, other in (("wahrsis3", "wahrsis4"), ("wahrsis4", "wahrsis3")):
+        cal = json.loads((cal_dir / st / "calibration.json").read_text())
+        assert cal["diagnostics"]["heading_source"].startswith("sun+pair")
+        cross = cal["diagnostics"]["calibration_cross_covariance"][other]
+        assert len(cross) == 6 and cross[3][3] > 0  # the two headings' covariance
+    assert main(["estimate", str(cal_dir), "--no-progress"]) in (0, 3)
+    doc = json.loads((cal_dir / "estimates.json").read_text())
+    assert not any("+pair" in k for k in doc["timing_s"])  # no second fit
+    heads = {r["station"]: r for r in _ok(doc, estimator="calibration", quantity="heading_deg")}
+    heads0 = {r["station"]: r for r in _ok(doc0, estimator="calibration", quantity="heading_deg")
+              if not r["method"].endswith(("+sun_only", "_unused"))}
+    for st in ("wahrsis3", "wahrsis4"):
+        assert heads[st]["method"] == "auto+file"
+        assert abs(heads[st]["estimate"] - heads0[st]["estimate"]) < 0.5 * heads0[st]["sigma"]
+
+    def scene_bases(d):
+        return {r["method"]: r for r in _ok(d, estimator="cloud_base") if r.get("cloud") in (None, "scene")}
+
+    b, b0 = scene_bases(doc), scene_bases(doc0)
+    assert b.keys() == b0.keys() and b
+    for m in b:  # the heading covariance reached the bases from the files as from the fit
+        assert b[m]["sigma"] == pytest.approx(b0[m]["sigma"], rel=0.25)
