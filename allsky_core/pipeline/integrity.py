@@ -850,6 +850,17 @@ def _check_sun_headings(recs: list, ctx) -> None:
                     flag(rec, "degraded", f"{st}'s sun residual {r_px:.1f} px (heading +- {s_deg:.1f} deg)")
 
 
+def _prior_heading_reason(reasons) -> str | None:
+    """A protection level cannot stand on a heading from the nominal mount alone: nothing in the scene
+    checks it (no sun, no partner fit), so a wrong nominal heading is a fault no check sees (on the
+    integrity study's seeds 1201-1270 a compass heading 6.5 deg off, 2.2 of its sigmas, put a cloud
+    base at 220 m for a 1200 m cloud under a 256 m PL)."""
+    for x in reasons or []:
+        if "'s heading from the nominal mount" in x:
+            return f"no fault detection of the heading: {x} (an unchecked prior)"
+    return None
+
+
 def _unmonitored(base: dict) -> str | None:
     """Why a base cannot carry a protection level (fault detection needs redundancy, as RAIM does), or None.
 
@@ -861,6 +872,9 @@ def _unmonitored(base: dict) -> str | None:
     if base.get("cloud") == "scene":
         return "no per-cloud base under this cloud (scene-level base only)"
     reasons = base.get("integrity_reasons") or []
+    prior = _prior_heading_reason(reasons)
+    if prior:
+        return prior
     if any(x.startswith("no cross-check") for x in reasons):
         return "no fault detection: one base method only"
     if any(x.startswith("disagrees with") for x in reasons):
@@ -943,6 +957,7 @@ def protection_levels(recs: list, stations: dict, risk: float = INTEGRITY_RISK,
                     position_enu_m=[le.get("estimate"), ln.get("estimate") if ln else None],
                     sigma_missing_reason="no east/north sigma", interval_claimed=False)
         fault = None if base is None else _unmonitored(base)
+        fault = fault or _prior_heading_reason(reasons)
         if base is not None and not fault and len(uses.get((str(le["station"]), id(base)), set())) > 1:
             fault = "the base is shared by several located clouds of this station (association ambiguous)"
         if fault:

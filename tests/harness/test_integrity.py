@@ -361,3 +361,11 @@ def test_a_measured_heading_that_contradicts_the_nominal_mount_reaches_it_and_is
     assert other["integrity"] == "ok"  # B has no nominal mount: nothing to contradict
     it._check_nominal_mounts([near], ctx)
     assert near["integrity"] == "ok" and near["sigma"] == 0.7  # within 1.96 x hypot(0.7, 3)
+
+
+def test_no_protection_level_on_a_heading_from_the_nominal_mount_alone():
+    from allsky_core.pipeline.integrity import _unmonitored
+
+    base = {"cloud": "A:1", "integrity_reasons": ["B's heading from the nominal mount (+- 3 deg)"]}
+    assert "unchecked prior" in _unmonitored(base)
+    assert _unmonitored({"cloud": "A:1", "integrity_reasons": ["floor: 10 % of the height"]}) is None
