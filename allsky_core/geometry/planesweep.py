@@ -108,6 +108,7 @@ from allsky_core.geometry._common import (
     label_clouds_or_raise,
     mask_or_segment,
     representative_pixel,
+    segmented_view,
     station_names,
     stations_enu,
     to_gray_u8,
@@ -115,6 +116,10 @@ from allsky_core.geometry._common import (
     soft_cloud_mask,
 )
 from allsky_core.geometry.results import CloudBaseEstimate, CloudBaseResult, lower_mode
+
+#: A coarse far-outline peak whose parallax lies within this of a sweep limit's is not resolved
+#: from that limit [map px]: the coarse sweep compares binary masks, which move in whole pixels.
+MIN_SHIFT_PX = 1.0
 
 __all__ = ["slope_grid", "plane_maps", "plane_maps_many", "zncc_map", "cloud_base_plane_sweep"]
 
@@ -698,7 +703,7 @@ def _trend_quantile(heights, cos_elev, q: float, end_q: float = 0.95) -> float:
 def _far_edge_sweep(lab_map, val0, other_masks, cams, enu, qe, qn, hs, names, labels, alt0, *,
                     far_cos, quantile, fine_span, n_fine, cost_box_px, max_cost, min_edge_px,
                     n_bootstrap, seed, tile_px, ref_soft=None, soft_masks=None, frontier_cos=None,
-                    elevation_trend=False):
+                    elevation_trend=False, views=None, min_shift_px=None):
     """Per-cloud base heights from the far outline (see :func:`cloud_base_plane_sweep`, ``target="edge"``).
 
     The coarse sweep (which clouds are accepted, and near which height) always compares the binary
@@ -711,6 +716,18 @@ def _far_edge_sweep(lab_map, val0, other_masks, cams, enu, qe, qn, hs, names, la
     quantile of all pixels weighted by their precision (:func:`_outline_precision`). None: the
     plain quantile of all pixels.
 
+    ``views`` (optional): each station's segmented view (the pixels its mask is defined on: inside
+    ``max_zenith_deg``, outside the circumsolar disc), the first one on the map, the others in
+    their images. An outline of the first view that runs along the edge of its segmented view (a
+    cloud cut by the zenith limit or the sun's disc) is not a cloud edge: such pixels are left out,
+    and a cost is taken only where the other view's segmented view covers the cost window, since a
+    mask ends there whether or not the cloud does. Those artificial edges keep their direction
+    from every station, so they match best at the top of the sweep.
+
+    ``min_shift_px`` (optional): a coarse peak whose parallax differs by less than this from the
+    sweep's lowest or highest height (the other views' shift across the map, in map pixels) is
+    not resolved from that limit and is flagged ``at_sweep_limit`` like a peak on the limit.
+
     Returns a list of (label, k, heights, weights-free per-pixel heights, tiles, coarse cost) per cloud.
     """
     seg = lab_map > 0
@@ -722,6 +739,12 @@ def _far_edge_sweep(lab_map, val0, other_masks, cams, enu, qe, qn, hs, names, la
     mu_ref, mv_ref = (plane_maps(cams[0], enu[0], 1.0, qe, qn)[:2] if frontier_cos is not None
                       else (None, None))
     edge = seg & ~cv2.erode(seg.astype(np.uint8), np.ones((3, 3), np.uint8)).astype(bool)
+    reach = 4 + cost_box_px // 2
+    k_reach = np.ones((2 * reach + 1, 2 * reach + 1), np.uint8)
+    if views is not None:
+        # outline pixels whose cost window reaches beyond the first view's segmented view
+        edge &= cv2.erode(np.asarray(views[0], np.uint8), k_reach, borderValue=0).astype(bool)
+        views_f32 = [None] + [np.asarray(v, np.float32) for v in views[1:]]
     qnorm = np.hypot(qe, qn) + 1e-9
     far0 = (ne * qe + nn * qn) / qnorm > far_cos
     horiz = enu[:, :2] - enu[0, :2]
@@ -748,6 +771,10 @@ def _far_edge_sweep(lab_map, val0, other_masks, cams, enu, qe, qn, hs, names, la
         if src.dtype == bool:
             mk = (mk > 0.5).astype(np.float32)  # binary mask: whole-pixel outline
         fk = cv2.GaussianBlur(np.where(val, mk, 0.0).astype(np.float32), (0, 0), 1.0)
+        if views is not None:
+            # only where the other view's mask is defined over the whole cost window
+            vk = cv2.remap(views_f32[k], mu, mv, cv2.INTER_LINEAR, borderValue=0.0) > 0.5
+            val = val & cv2.erode((vk & val).astype(np.uint8), k_reach, borderValue=0).astype(bool)
         c = cv2.boxFilter(np.abs((f0_fine if fine else f0_bin)[sl] - fk), -1, (cost_box_px, cost_box_px))
         return c, val
 
@@ -756,7 +783,6 @@ def _far_edge_sweep(lab_map, val0, other_masks, cams, enu, qe, qn, hs, names, la
     # A cost at a map pixel depends on the resampled mask within ``reach`` map px of it (OpenCV's
     # float Gaussian of sigma 1 px has a 9 px kernel, radius 4, then the cost box), so the maps are
     # computed on that band only.
-    reach = 4 + cost_box_px // 2
     band_coarse = _band(edge & far0, reach)
     coarse = np.full((n_lab + 1, hs.size), np.nan)
     for j, h in enumerate(hs):
@@ -780,6 +806,12 @@ def _far_edge_sweep(lab_map, val0, other_masks, cams, enu, qe, qn, hs, names, la
         i0 = int(np.nanargmin(cc))
         h0 = float(hs[i0])
         at_limit = i0 == 0 or i0 == hs.size - 1
+        if min_shift_px is not None and not at_limit:
+            # the other views' shift across the map between the peak and either limit [map px]
+            dq = float(abs(qe[0, 1] - qe[0, 0]))
+            b = float(np.max(np.hypot(horiz[1:, 0], horiz[1:, 1])))
+            shift = b * np.abs(1.0 / h0 - 1.0 / hs[[0, -1]]) / dq
+            at_limit = bool(np.min(shift) < min_shift_px)
         rr, cc_ = np.nonzero(sel0[k_lab])
         if rr.size < min_edge_px:
             continue
@@ -906,9 +938,14 @@ def _edge_result(imgs, cams, enu, positions, names, labels, lab_map, val0, qe, q
         mu0, mv0, _ = plane_maps(cams[0], enu[0], 1.0, qe, qn)
         soft0 = soft_cloud_mask(imgs[0], labels > 0)
         ref_soft = np.where(val0, cv2.remap(soft0, mu0, mv0, cv2.INTER_LINEAR, borderValue=0.0), 0.0)
+    # where each mask is defined (the zenith limit, the circumsolar disc): the first view's on the map
+    views = [segmented_view(cams[k], max_zenith_deg, utc, positions[k], sun_exclusion_deg) for k in range(len(imgs))]
+    mu0, mv0, _ = plane_maps(cams[0], enu[0], 1.0, qe, qn)
+    views[0] = val0 & (cv2.remap(views[0].astype(np.float32), mu0, mv0, cv2.INTER_LINEAR, borderValue=0.0) > 0.5)
     edge = _edge_clouds(lab_map, val0, masks, cams, enu, qe, qn, hs, names, labels, alt0, far_cos=far_cos,
                         quantile=quantile, n_bootstrap=n_bootstrap, seed=seed, ref_soft=ref_soft,
-                        soft_masks=soft, frontier_cos=frontier_cos, elevation_trend=elevation_trend)
+                        soft_masks=soft, frontier_cos=frontier_cos, elevation_trend=elevation_trend,
+                        views=views, min_shift_px=MIN_SHIFT_PX)
     if edge is None:
         return None
     est, coarse, clouds, pooled, scene, rejected = edge
@@ -924,7 +961,8 @@ def _edge_result(imgs, cams, enu, positions, names, labels, lab_map, val0, qe, q
 
 
 def _edge_clouds(lab_map, val0, masks, cams, enu, qe, qn, hs, names, labels, alt0, *, far_cos, quantile,
-                 n_bootstrap, seed, ref_soft=None, soft_masks=None, frontier_cos=None, elevation_trend=False):
+                 n_bootstrap, seed, ref_soft=None, soft_masks=None, frontier_cos=None, elevation_trend=False,
+                 views=None, min_shift_px=None):
     """:func:`_far_edge_sweep` with the fixed settings of ``target="edge"``, and the clouds it accepts.
 
     Returns
@@ -940,7 +978,7 @@ def _edge_clouds(lab_map, val0, masks, cams, enu, qe, qn, hs, names, labels, alt
                                   far_cos=far_cos, quantile=quantile, fine_span=1.4, n_fine=41, cost_box_px=5,
                                   max_cost=0.3, min_edge_px=8, n_bootstrap=n_bootstrap, seed=seed, tile_px=8,
                                   ref_soft=ref_soft, soft_masks=soft_masks, frontier_cos=frontier_cos,
-                                  elevation_trend=elevation_trend)
+                                  elevation_trend=elevation_trend, views=views, min_shift_px=min_shift_px)
     clouds = [e for e in est if np.isfinite(e.height_m) and not e.diagnostics["at_sweep_limit"]]
     if not clouds:
         return None
