@@ -52,7 +52,7 @@ def _campaign(tmp: pathlib.Path, choice: str) -> pathlib.Path:
 
 
 def summary(doc: dict) -> dict:
-    out = {"headings": [], "cloud_fraction": {}, "bases": [], "tops": []}
+    out = {"headings": [], "cloud_fraction": {}, "bases": [], "cloud_bases": [], "tops": []}
     for r in doc["records"]:
         d = r.get("diagnostics") or {}
         if r["estimator"] == "calibration" and r["quantity"] == "heading_deg":
@@ -67,9 +67,15 @@ def summary(doc: dict) -> dict:
         elif r["estimator"].startswith("cloud_base") and r.get("cloud") == "scene":
             out["bases"].append({"method": r["method"], "status": r["status"], "estimate": r.get("estimate"),
                                  "sigma": r.get("sigma"), "ci95": r.get("ci95"), "reason": r.get("reason")})
+        elif r["estimator"].startswith("cloud_base") and r["status"] == "ok" and r.get("cloud") not in (None, "scene"):
+            out["cloud_bases"].append({"method": r["method"], "cloud": r.get("cloud"), "estimate": r.get("estimate"),
+                                       "sigma": r.get("sigma"), "integrity": r.get("integrity"),
+                                       "n_points": d.get("n_points"), "coarse_peak_m": d.get("coarse_peak_m"),
+                                       "at_sweep_limit": d.get("at_sweep_limit")})
         elif r["estimator"] == "cloud_top":
             out["tops"].append({"method": r["method"], "cloud": r.get("cloud"), "status": r["status"],
-                                "estimate": r.get("estimate"), "sigma": r.get("sigma"), "reason": r.get("reason")})
+                                "estimate": r.get("estimate"), "sigma": r.get("sigma"), "reason": r.get("reason"),
+                                "integrity": r.get("integrity"), "base_m": d.get("cloud_base_altitude_m")})
     return out
 
 
@@ -211,9 +217,15 @@ def main(argv=None) -> int:
                 print(f"  base {b['method']:<16} {b['estimate']:.0f} +- {b['sigma']:.0f} m  [{b['ci95'][0]:.0f}, {b['ci95'][1]:.0f}]")
             else:
                 print(f"  base {b['method']:<16} failed: {str(b['reason'])[:120]}")
+        for b in s.get("cloud_bases", []):
+            print(f"  base {b['method']:<16} {b['cloud']}: {b['estimate']:.0f} +- {b['sigma'] or float('nan'):.0f} m "
+                  f"({b['integrity']}; {b['n_points']} points"
+                  + ("" if b["coarse_peak_m"] is None else f", coarse peak {b['coarse_peak_m']:.0f} m") + ")")
         for t in s["tops"]:
             if t["status"] == "ok":
-                print(f"  top  {t['method']:<16} {t['cloud']}: {t['estimate']:.0f} +- {t['sigma'] or float('nan'):.0f} m")
+                print(f"  top  {t['method']:<16} {t['cloud']}: {t['estimate']:.0f} +- {t['sigma'] or float('nan'):.0f} m"
+                      + ("" if t.get("base_m") is None else f" (base {t['base_m']:.0f} m)")
+                      + ("" if t.get("integrity") is None else f" {t['integrity']}"))
             else:
                 print(f"  top  {t['method']:<16} failed: {str(t['reason'])[:120]}")
     if args.json:
