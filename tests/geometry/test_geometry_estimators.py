@@ -493,3 +493,24 @@ def test_plane_sweep_frontier_pixels_on_boxes():
         assert all(c.diagnostics["n_frontier"] == 0 for c in p.clouds)
     assert max(new) < 0.025 and np.median(new) < 0.015
     assert max(old) > 0.04  # the all-pixel quantile on the same boxes
+
+
+def test_plane_sweep_cloud_cut_by_the_zenith_limit():
+    """A cloud deck over a 101 m pair, open to the east 300 m away, reaching beyond the sweep's
+    70 deg zenith limit: the outline along that limit is the mask's end, not the cloud's, and keeps
+    its direction from both stations (it matched best at the top of the sweep, so the cloud was
+    rejected as a peak at the sweep's limit and no base came out). Only the real edge may count.
+    The 15 % tolerance is the per-pixel lower quantile's low bias on a straight, uniform edge at
+    this size (-6 to -10 % at 128 and 256 px), not a tuned figure."""
+    h, res, ext = 1000.0, 10.0, 16000.0
+    x = -ext / 2 + res * (np.arange(int(ext / res)) + 0.5)
+    east, _ = np.meshgrid(x, x)
+    field = {"alpha": np.clip((300.0 - east) / 20.0, 0, 1).astype(np.float32),
+             "bright": np.full(east.shape, 215.0, np.float32), "origin": -ext / 2, "res": res}
+    cam = sky.camera("equisolid", 128)
+    a = sky.render_plane(cam, [0, 0, 0], h, field)
+    b = sky.render_plane(cam, [101, 0, 0], h, field)
+    r = cloud_base_plane_sweep([a, b], [cam, cam], [SITE, pos(101, 0)])
+    assert r.diagnostics["target"] == "edge"
+    assert len(r.clouds) == 1 and not r.clouds[0].diagnostics["at_sweep_limit"]
+    assert abs(r.scene.height_m / h - 1) < 0.15, r.scene.height_m
