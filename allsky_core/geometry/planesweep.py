@@ -63,6 +63,17 @@ is added to the bootstrap sigma. A cloud with too few along-baseline pixels
 runs along the baseline, and holds its frontier point) falls back to all
 its far-outline pixels weighted by their precision.
 
+A mask ends where its segmented view does (``max_zenith_deg``, the circumsolar disc of
+``sun_exclusion_deg``): a cloud cut there has an outline that is not its edge, seen in the same
+direction from every station, so it matches best at the top of the sweep. On the real WAHRSIS
+pair (101 m baseline, half the sky one merged region) such outlines carried per-cloud bases of
+5.3-6.0 km, at or next to the sweep's 8 km limit, beside 0.6-1.7 km for the same region's real
+edges. Far-outline pixels whose cost window reaches beyond the first view's segmented view are
+left out, and a cost is taken only where the other view's segmented view covers the window.
+A coarse peak whose parallax lies within :data:`MIN_SHIFT_PX` map pixel of a sweep limit's is
+not resolved from that limit and counts as ``at_sweep_limit`` (at 101 m on a 400 px map of
+70 deg the parallax from 5.3 to 8 km is under half a pixel).
+
 ``elevation_trend=True`` (off by default) models that rise: a cumulus base
 edge is undercut (spheres cut by the flat base), and a ray at elevation e
 grazes a sphere of radius R centred z_c above the base at ``z_c - R cos e``
