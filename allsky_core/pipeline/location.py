@@ -36,7 +36,10 @@ def _match_own_bases(ctx: Context, st, locs, per_cloud: dict) -> dict:
     base plane and projected into this station's image; the record belongs to the located
     cloud whose connected region of this station's mask holds that pixel (labels of different
     estimators need not agree). Several bases on one region (touching clouds): the one with
-    the smallest sigma.
+    the smallest relative sigma (sigma over the base's height above the reference). A base's
+    sigma grows with its height (parallax, and the integrity spans in metres), so the smallest
+    sigma picked the lowest base: on the real WAHRSIS pair one 221 m plane-sweep base (two
+    frontier pixels) on the merged region carried 18 of the med frame's tops to 230-385 m.
     """
     from scipy import ndimage  # noqa: PLC0415
 
@@ -84,7 +87,13 @@ def _match_own_bases(ctx: Context, st, locs, per_cloud: dict) -> dict:
         for label, kc in loc_comp.items():
             if kc == k:
                 cands.setdefault(label, []).append(r)
-    return {label: min(rs, key=lambda x: x.get("sigma") or math.inf) for label, rs in cands.items()}
+    def rel_sigma(r):
+        sg, up = _num(r.get("sigma")), _num(r.get("estimate"))
+        if sg is None or up is None or up - ref_alt <= 0:
+            return math.inf
+        return sg / (up - ref_alt)
+
+    return {label: min(rs, key=rel_sigma) for label, rs in cands.items()}
 
 
 def _locate_station(ctx: Context, st) -> list:
