@@ -70,8 +70,8 @@ pair (101 m baseline, half the sky one merged region) such outlines carried per-
 5.3-6.0 km, at or next to the sweep's 8 km limit, beside 0.6-1.7 km for the same region's real
 edges. Far-outline pixels whose cost window reaches beyond the first view's segmented view are
 left out, and a cost is taken only where the other view's segmented view covers the window.
-A coarse peak whose parallax lies within :data:`MIN_SHIFT_PX` map pixel of a sweep limit's is
-not resolved from that limit and counts as ``at_sweep_limit`` (at 101 m on a 400 px map of
+A coarse peak whose parallax lies within :data:`MIN_SHIFT_PX` (half a map pixel) of a sweep
+limit's is not resolved from that limit and counts as ``at_sweep_limit`` (at 101 m on a 400 px map of
 70 deg the parallax from 5.3 to 8 km is under half a pixel).
 
 ``elevation_trend=True`` (off by default) models that rise: a cumulus base
@@ -129,8 +129,10 @@ from allsky_core.geometry._common import (
 from allsky_core.geometry.results import CloudBaseEstimate, CloudBaseResult, lower_mode
 
 #: A coarse far-outline peak whose parallax lies within this of a sweep limit's is not resolved
-#: from that limit [map px]: the coarse sweep compares binary masks, which move in whole pixels.
-MIN_SHIFT_PX = 1.0
+#: from that limit [map px]: a shift under half a pixel need not move a binary outline's pixels
+#: at all. (1 px, tried first, rejected a correct 3 km base over a 101 m pair at 128 px, whose
+#: parallax is 0.9 px from the 8 km limit's; the grey-level fine sweep resolves it.)
+MIN_SHIFT_PX = 0.5
 
 __all__ = ["slope_grid", "plane_maps", "plane_maps_many", "zncc_map", "cloud_base_plane_sweep"]
 

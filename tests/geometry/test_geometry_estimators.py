@@ -514,3 +514,21 @@ def test_plane_sweep_cloud_cut_by_the_zenith_limit():
     assert r.diagnostics["target"] == "edge"
     assert len(r.clouds) == 1 and not r.clouds[0].diagnostics["at_sweep_limit"]
     assert abs(r.scene.height_m / h - 1) < 0.15, r.scene.height_m
+
+
+def test_plane_sweep_resolved_peak_near_the_top_is_kept():
+    """A disc cloud 3000 m up over a 101 m pair at 128 px: its parallax lies 0.9 map px from that of
+    the sweep's 8 km limit, above the half pixel under which a coarse peak counts as at the limit,
+    and the grey-level outline resolves it. The 5 % tolerance is the scale of the rendered
+    benchmark's plane-sweep errors (median 1-3 %), not fitted to this case."""
+    h, res, ext = 3000.0, 20.0, 40000.0
+    x = -ext / 2 + res * (np.arange(int(ext / res)) + 0.5)
+    east, north = np.meshgrid(x, x)
+    alpha = np.clip((640.0 - np.hypot(east - 1290.0, north)) / 40.0, 0, 1).astype(np.float32)
+    field = {"alpha": alpha, "bright": np.full(east.shape, 215.0, np.float32), "origin": -ext / 2, "res": res}
+    cam = sky.camera("equisolid", 128)
+    a = sky.render_plane(cam, [0, 0, 0], h, field)
+    b = sky.render_plane(cam, [101, 0, 0], h, field)
+    r = cloud_base_plane_sweep([a, b], [cam, cam], [SITE, pos(101, 0)])
+    assert r.diagnostics["target"] == "edge" and len(r.clouds) == 1
+    assert abs(r.scene.height_m / h - 1) < 0.05, r.scene.height_m
