@@ -9,8 +9,8 @@ import math
 import numpy as np
 
 from allsky_core.errors import InputError, NoDetectionError
-from allsky_core.pipeline.context import (COMPASS_SIGMA_DEG, NOMINAL_HEADING_DEG, Context, EstimateOptions, _guard,
-                                         _module, _position, simultaneous)
+from allsky_core.pipeline.context import (COMPASS_SIGMA_DEG, NOMINAL_HEADING_DEG, Context, _guard, _module, _position,
+                                         simultaneous)
 from allsky_core.pipeline.records import Z95, record
 
 
@@ -497,43 +497,6 @@ def _joined(cal, other: str) -> bool:
     return _heading_source(cal).startswith("sun+pair") and other in (diag.get("calibration_cross_covariance") or {})
 
 
-def pair_calibrations(obs, calibrations: dict, options=None) -> tuple:
-    """Two or more stations' calibrations with their sun headings joined by the pair's relative heading.
-
-    The mounts do not move from frame to frame, so the relative heading
-    (:func:`run_pair_heading`, a few seconds of keypoint matching at full size) belongs with the
-    calibration, made once and reused: ``allsky calibrate`` runs this on the stations it has just
-    calibrated, and :func:`run_pair_heading` does not fit again a pair whose calibrations are joined.
-
-    Parameters
-    ----------
-    obs : SceneObservation
-        The observation the calibrations were made from (its first frames are matched).
-    calibrations : dict
-        Station name -> full-size :class:`~allsky_core.calibration.Calibration`.
-    options : EstimateOptions, optional
-        The segmentation and working resolution of the fit (``pair_heading`` is taken as on).
-
-    Returns
-    -------
-    (dict, list)
-        Station name -> calibration (joined where the fit was used, otherwise as given), and the
-        pair step's calibration records (a failed or unused fit says why).
-    """
-    from allsky_core.pipeline.estimate import estimate_scene  # noqa: PLC0415
-
-    opts = dataclasses.replace(options or EstimateOptions(), pair_heading=True)
-    art: dict = {}
-    doc = estimate_scene(obs, opts, artifacts=art, calibrations=calibrations,
-                         stages=("calibration", "pair_heading"))
-    out = dict(calibrations)
-    for name, cal in art["calibrations"].items():
-        if name in out and _heading_source(cal).startswith("sun+pair"):
-            out[name] = cal
-    recs = [r for r in doc["records"] if r["estimator"] == "calibration" and "pair" in str(r["method"])]
-    return out, recs
-
-
 def _partner_heading(ctx: Context, st) -> list:
     """Replace a compass heading by one from a partner station's view (``allsky_core.calibration.relative``).
 
@@ -820,6 +783,7 @@ def run_pair_heading(ctx: Context) -> None:
         if not simultaneous(st.frames[0].utc, ref.frames[0].utc):
             continue
         if _joined(ctx.calibrations[ref.name], st.name) and _joined(ctx.calibrations[st.name], ref.name):
-            continue  # joined already (a calibration.json of ``allsky calibrate``, see pair_calibrations)
+            continue  # joined already (a calibration.json of ``allsky calibrate``, see
+            # allsky_core.pipeline.estimate.pair_calibrations)
         _guard(ctx, "calibration", f"{ctx.options.method}+pair", st.name,
                lambda st=st: _pair_heading(ctx, ref, st), quantity="heading_deg")

@@ -168,6 +168,43 @@ def estimate_scene(obs: SceneObservation, options: EstimateOptions | None = None
     }
 
 
+def pair_calibrations(obs, calibrations: dict, options=None) -> tuple:
+    """Two or more stations' calibrations with their sun headings joined by the pair's relative heading.
+
+    The mounts do not move from frame to frame, so the relative heading
+    (:func:`~allsky_core.pipeline.calibrate.run_pair_heading`, a few seconds of keypoint matching
+    at full size) belongs with the calibration, made once and reused: ``allsky calibrate`` runs
+    this on the stations it has just calibrated, and the pair step of an estimate does not fit
+    again a pair whose calibrations are joined.
+
+    Parameters
+    ----------
+    obs : SceneObservation
+        The observation the calibrations were made from (its first frames are matched).
+    calibrations : dict
+        Station name -> full-size :class:`~allsky_core.calibration.Calibration`.
+    options : EstimateOptions, optional
+        The segmentation and working resolution of the fit (``pair_heading`` is taken as on).
+
+    Returns
+    -------
+    (dict, list)
+        Station name -> calibration (joined where the fit was used, otherwise as given), and the
+        pair step's calibration records (a failed or unused fit says why).
+    """
+    opts = dataclasses.replace(options or EstimateOptions(), pair_heading=True)
+    art: dict = {}
+    doc = estimate_scene(obs, opts, artifacts=art, calibrations=calibrations,
+                         stages=("calibration", "pair_heading"))
+    out = dict(calibrations)
+    for name, cal in art["calibrations"].items():
+        source = str((getattr(cal, "diagnostics", {}) or {}).get("heading_source", ""))
+        if name in out and source.startswith("sun+pair"):
+            out[name] = cal
+    recs = [r for r in doc["records"] if r["estimator"] == "calibration" and "pair" in str(r["method"])]
+    return out, recs
+
+
 def estimate_dir(scene_dir, options: EstimateOptions | None = None, *, artifacts: dict | None = None,
                  calibration="auto", progress=None, products: bool = True) -> Path:
     """``allsky estimate DIR``: load the observation, run :func:`estimate_scene`, write ``DIR/estimates.json``.

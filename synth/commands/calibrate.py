@@ -242,9 +242,9 @@ def run(args) -> int:
 
 def _pair_results(root: pathlib.Path, results: list) -> list:
     """The stations' sun headings joined with their relative heading from the same clouds, once
-    (:func:`allsky_core.pipeline.calibrate.pair_calibrations`); a fit that fails or is not used
+    (:func:`allsky_core.pipeline.estimate.pair_calibrations`); a fit that fails or is not used
     leaves the sun headings, and says why."""
-    from allsky_core.pipeline.calibrate import pair_calibrations  # noqa: PLC0415
+    from allsky_core.pipeline.estimate import pair_calibrations  # noqa: PLC0415
     from allsky_core.pipeline.observation import load_observation  # noqa: PLC0415
 
     obs = load_observation(root)
