@@ -197,7 +197,11 @@ RANDOM_LAYOUT = {
                ("equidistant", 185.0)),
     "tilt_max_deg": 3.0,                # true tilt, uniform [deg]
     "nominal_heading_sigma_deg": 3.0,   # what the field team knows of the heading, 1 sigma [deg]
-    "nominal_tilt_sigma_deg": 2.0,      # ... and of the levelling, per component [deg]
+    # ... and of the levelling, per component: the RMS of a component of the drawn tilts (magnitude
+    # uniform in 0-tilt_max_deg towards a random azimuth: sqrt(tilt_max^2 / 6) = 1.22 deg) [deg]. It
+    # was 2 deg, wider than the tilts it stood for, which made every tilt-driven interval over-cover
+    # (seeds 1201-1340: 98 of 98 sun headings within their 95 % intervals).
+    "nominal_tilt_sigma_deg": math.sqrt(3.0 ** 2 / 6.0),
     "sun_hidden": 0.4,                  # share of scenes with the sun behind a cloud at station B [-]
 }
 
