@@ -322,6 +322,16 @@ def _turned_calibration(calibration, turn_deg: float, sigma_deg: float, source: 
     return dataclasses.replace(calibration, camera=new_cam, parameters=params, covariance=cov, diagnostics=diag)
 
 
+def partner_heading_sigma(partner_calibration) -> float:
+    """The partner's own heading sigma, passed on to the turned heading; 0 for a plain Camera or
+    a calibration without a finite heading sigma [deg]."""
+    try:
+        s = float(partner_calibration.sigma("heading_deg"))
+    except Exception:  # noqa: BLE001 - a plain Camera, or no heading in the covariance
+        return 0.0
+    return s if math.isfinite(s) else 0.0
+
+
 def heading_from_partner(
     image,
     calibration,
@@ -411,12 +421,7 @@ def heading_from_partner(
     mb = gc.mask_or_segment(mask, ib, cam_b, seg, max_zenith_deg, utc, position, sun_exclusion_deg)
     labels, n_clouds = gc.label_clouds_or_raise(ma, min_pixels, "partner_image")
     if partner_heading_sigma_deg is None:
-        try:
-            partner_heading_sigma_deg = float(partner_calibration.sigma("heading_deg"))
-        except Exception:  # noqa: BLE001 - a plain Camera, or no heading in the covariance
-            partner_heading_sigma_deg = 0.0
-        if not math.isfinite(partner_heading_sigma_deg):
-            partner_heading_sigma_deg = 0.0
+        partner_heading_sigma_deg = partner_heading_sigma(partner_calibration)
     cz = math.cos(math.radians(max_zenith_deg))
 
     def evaluate(turn_deg):

@@ -71,6 +71,7 @@ from allsky_core.calibration.relative import (
     _turned_calibration,
     _turned_camera,
     fit_turn,
+    partner_heading_sigma,
 )
 from allsky_core.errors import InputError, NoDetectionError
 
@@ -367,12 +368,7 @@ def heading_from_keypoints(
                                                                             partner_position, sun_exclusion_deg)
         mb = mask if mask is not None else gc.segmented_view(cam_b, max_zenith_deg, utc, position, sun_exclusion_deg)
     if partner_heading_sigma_deg is None:
-        try:
-            partner_heading_sigma_deg = float(partner_calibration.sigma("heading_deg"))
-        except Exception:  # noqa: BLE001 - a plain Camera, or no heading in the covariance
-            partner_heading_sigma_deg = 0.0
-        if not math.isfinite(partner_heading_sigma_deg):
-            partner_heading_sigma_deg = 0.0
+        partner_heading_sigma_deg = partner_heading_sigma(partner_calibration)
     cell, half = _plane_cell(cam_a, max_zenith_deg)
     map_a, va = sky_plane_map(ia, cam_a, cell, half, max_zenith_deg, ma)
     upscale = 2.0 if 2 * half + 1 <= 800 else 1.0

@@ -30,9 +30,11 @@ import shutil
 import sys
 import time
 
+from pydantic import ValidationError
+
 from allsky_core.campaign.brackets import fuse_bracket
 from allsky_core.campaign.frames import Frame, default_member, group_brackets, pair_frames, scan_station
-from allsky_core.campaign.schema import Campaign, CampaignError, load_campaign
+from allsky_core.campaign.schema import Campaign, CampaignError, EstimateSpec, load_campaign
 from allsky_core.errors import InputError
 from allsky_core.formats import OBSERVATION_FORMAT
 from allsky_core.io import atomic_directory, atomic_write_image, atomic_write_json, read_json
@@ -59,9 +61,11 @@ def ingest_estimate_defaults(directory) -> dict:
     except (OSError, ValueError) as exc:
         raise InputError(f"{path}: not a readable ingest record ({exc})") from exc
     est = doc.get("estimate", {}) if isinstance(doc, dict) else None
-    if not isinstance(est, dict) or any(k not in ("pair_heading",) or not isinstance(v, bool) for k, v in est.items()):
-        raise InputError(f"{path}: field 'estimate': expected {{'pair_heading': true|false}}, got {est!r}")
-    return dict(est)
+    try:
+        return EstimateSpec.model_validate(est).defaults()
+    except ValidationError as exc:
+        raise InputError(f"{path}: field 'estimate': expected the campaign's [estimate] table "
+                         f"({{'pair_heading': true|false}}), got {est!r}") from exc
 
 
 def _utc(t: _dt.datetime) -> str:

@@ -48,7 +48,7 @@ import time
 from pathlib import Path
 
 from allsky_core.errors import InputError
-from allsky_core.pipeline.calibrate import run_calibration, run_pair_heading, run_partner_heading
+from allsky_core.pipeline.calibrate import _heading_source, run_calibration, run_pair_heading, run_partner_heading
 from allsky_core.pipeline.cloudbase import run_cloud_base_network, run_cloud_base_one_camera, run_cloud_base_two_camera
 from allsky_core.pipeline.cloudtop import run_cloud_top
 from allsky_core.pipeline.context import Context, EstimateOptions
@@ -198,8 +198,7 @@ def pair_calibrations(obs, calibrations: dict, options=None) -> tuple:
                          stages=("calibration", "pair_heading"))
     out = dict(calibrations)
     for name, cal in art["calibrations"].items():
-        source = str((getattr(cal, "diagnostics", {}) or {}).get("heading_source", ""))
-        if name in out and source.startswith("sun+pair"):
+        if name in out and _heading_source(cal).startswith("sun+pair"):
             out[name] = cal
     recs = [r for r in doc["records"] if r["estimator"] == "calibration" and "pair" in str(r["method"])]
     return out, recs

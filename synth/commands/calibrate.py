@@ -248,8 +248,7 @@ def _pair_results(root: pathlib.Path, results: list) -> list:
     from allsky_core.pipeline.observation import load_observation  # noqa: PLC0415
 
     obs = load_observation(root)
-    names = {s.name for s in obs.stations}
-    by_name = {(sdir.name if sdir.name in names else _station_name(sdir)): i for i, (sdir, _, _) in enumerate(results)}
+    by_name = {_station_name(sdir): i for i, (sdir, _, _) in enumerate(results)}
     cals, recs = pair_calibrations(obs, {n: results[i][1] for n, i in by_name.items()})
     for r in recs:
         if r["status"] != "ok" or str(r["method"]).endswith("_unused"):
