@@ -850,6 +850,47 @@ def _check_sun_headings(recs: list, ctx) -> None:
                     flag(rec, "degraded", f"{st}'s sun residual {r_px:.1f} px (heading +- {s_deg:.1f} deg)")
 
 
+_GEODETIC_OF_LOCAL = {"cloud_latitude_deg": "cloud_north_m", "cloud_longitude_deg": "cloud_east_m"}
+
+
+def _geodetic_follow_local(recs: list) -> None:
+    """A cloud's latitude and longitude carry the sigma, interval and flags of its north and east.
+
+    They are the same position in other units, but the checks above add model error and flags to
+    the metric records only; without this the geodetic intervals kept the measurement-only sigma
+    (on the integrity study's seeds 1271-1410 they held 73-77 % of the truths while north and east
+    held 97 %). Degrees per metre as the location stage converts them
+    (:func:`~allsky_core.pipeline.location.degrees_per_metre`).
+    """
+    from allsky_core.pipeline.location import degrees_per_metre  # noqa: PLC0415
+
+    def key(r, q):
+        return (r.get("method"), r.get("station"), r.get("cloud"), r.get("frame"), q)
+
+    index = {key(r, r.get("quantity")): r for r in recs if r.get("estimator") == "cloud_location"}
+    for r in recs:
+        src = _GEODETIC_OF_LOCAL.get(r.get("quantity"))
+        m = index.get(key(r, src)) if src and r.get("estimator") == "cloud_location" else None
+        if m is None:
+            continue
+        for reason in m.get("integrity_reasons") or []:
+            flag(r, m.get("integrity") or "ok", reason)
+        est_m, est_g, sig_m = _num(m.get("estimate")), _num(r.get("estimate")), _num(m.get("sigma"))
+        if est_m is None or est_g is None or sig_m is None:
+            continue
+        lat = index.get(key(r, "cloud_latitude_deg"), r)
+        per_north, per_east = degrees_per_metre(_num(lat.get("estimate")) or 0.0)
+        k = per_north if src == "cloud_north_m" else per_east
+        r["sigma"] = sig_m * k
+        ci = m.get("ci95")
+        r["ci95"] = ([est_g + k * (float(ci[0]) - est_m), est_g + k * (float(ci[1]) - est_m)]
+                     if ci and _num(ci[0]) is not None and _num(ci[1]) is not None else ci95_from_sigma(est_g, r["sigma"]))
+        me = (m.get("diagnostics") or {}).get("model_error")
+        if me:
+            r.setdefault("diagnostics", {})["model_error"] = {n: float(v) * k for n, v in me.items()}
+        r["sigma_source"] = m.get("sigma_source") or r.get("sigma_source")
+
+
 def _prior_heading_reason(reasons) -> str | None:
     """A protection level cannot stand on a heading from the nominal mount alone: nothing in the scene
     checks it (no sun, no partner fit), so a wrong nominal heading is a fault no check sees (on the
@@ -1001,6 +1042,7 @@ def assess_records(recs: list, stations: dict, ctx=None, risk: float = INTEGRITY
     _check_location_heights(recs, ctx)
     _check_feret(recs)
     _check_tops(recs, stations)
+    _geodetic_follow_local(recs)
     for r in recs:
         complete(r)
     pls = protection_levels(recs, stations, risk)

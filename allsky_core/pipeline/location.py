@@ -182,6 +182,16 @@ def _location_records(ctx: Context, st, split: str, pair: bool = True) -> list:
     return out
 
 
+#: Metres per degree of latitude on the sphere of the WGS-84 mean radius (a local scale: sigmas
+#: of hundreds of metres, where the ellipsoid's 0.5 % difference in radius does not matter) [m].
+M_PER_DEG = 6_371_008.8 * math.pi / 180.0
+
+
+def degrees_per_metre(latitude_deg: float) -> tuple:
+    """Degrees of latitude per metre north and of longitude per metre east at a latitude [deg/m]."""
+    return 1.0 / M_PER_DEG, 1.0 / (M_PER_DEG * max(math.cos(math.radians(latitude_deg)), 1e-6))
+
+
 def _location_sigmas(ctx: Context, st, loc, sigma_base_m) -> dict:
     """1-sigma of a located cloud's position and widths from its base sigma and the station's calibration.
 
@@ -212,13 +222,12 @@ def _location_sigmas(ctx: Context, st, loc, sigma_base_m) -> dict:
     b = math.radians(loc.bearing_deg)
     se = math.hypot(radial * math.sin(b), cross * math.cos(b))
     sn = math.hypot(radial * math.cos(b), cross * math.sin(b))
-    m_per_deg = 6_371_008.8 * math.pi / 180.0  # WGS-84 mean radius, local scale
+    per_north, per_east = degrees_per_metre(loc.latitude_deg)
     rel_w = math.hypot(sh / max(h, 1e-9), hu.scale_rel_sigma(cal), getattr(loc, "sigma_shape_width_rel", 0.0))
     cell = float(loc.diagnostics.get("m_per_px", 0.0))
     width = {"eq24": math.hypot(loc.width_eq24_m * rel_w, cell), "feret": math.hypot(loc.width_feret_m * rel_w, cell)}
     return {"cloud_east_m": se, "cloud_north_m": sn, "cloud_distance_m": radial,
-            "cloud_latitude_deg": sn / m_per_deg,
-            "cloud_longitude_deg": se / (m_per_deg * max(math.cos(math.radians(loc.latitude_deg)), 1e-6)),
+            "cloud_latitude_deg": sn * per_north, "cloud_longitude_deg": se * per_east,
             "_width": width,
             "diagnostics": {"sigma_radial_m": radial, "sigma_cross_range_m": cross, "sigma_base_used_m": sh}}
 

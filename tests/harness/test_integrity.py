@@ -369,3 +369,28 @@ def test_no_protection_level_on_a_heading_from_the_nominal_mount_alone():
     base = {"cloud": "A:1", "integrity_reasons": ["B's heading from the nominal mount (+- 3 deg)"]}
     assert "unchecked prior" in _unmonitored(base)
     assert _unmonitored({"cloud": "A:1", "integrity_reasons": ["floor: 10 % of the height"]}) is None
+
+
+def test_latitude_and_longitude_carry_the_model_error_and_flags_of_north_and_east():
+    from allsky_core.pipeline.location import degrees_per_metre
+
+    lone = _base("stereo_sparse", "A:3", 1500.0, 40.0, n_points=30)
+    lone["diagnostics"]["model_error"] = {"partner_disagreement": 300.0}
+    lone["sigma"] = math.hypot(40.0, 300.0)
+    loc = _loc("A:3", lone, 800.0, 600.0, 10.0, 10.0)
+    lat0, lon0 = 53.29, -9.05
+    per_n, per_e = degrees_per_metre(lat0)
+    geo = [record("cloud_location", "georef_centroid", q, "A", v, s, cloud="A:3", pixel=(10, 10))
+           for q, v, s in (("cloud_latitude_deg", lat0, 10.0 * per_n), ("cloud_longitude_deg", lon0, 10.0 * per_e))]
+    recs = [lone, *loc, *geo]
+    it.assess_records(recs, STATIONS)
+    north = next(r for r in recs if r["quantity"] == "cloud_north_m")
+    east = next(r for r in recs if r["quantity"] == "cloud_east_m")
+    lat = next(r for r in recs if r["quantity"] == "cloud_latitude_deg")
+    lon = next(r for r in recs if r["quantity"] == "cloud_longitude_deg")
+    assert north["sigma"] > 100.0  # the base's model error moved the position
+    assert lat["sigma"] == pytest.approx(north["sigma"] * per_n, rel=1e-9)
+    assert lon["sigma"] == pytest.approx(east["sigma"] * per_e, rel=1e-9)
+    assert lat["ci95"][1] - lat0 == pytest.approx((north["ci95"][1] - 600.0) * per_n, rel=1e-9)
+    assert lat["integrity"] == north["integrity"] == "degraded"
+    assert set(north["integrity_reasons"]) <= set(lat["integrity_reasons"])
