@@ -10,7 +10,9 @@ Definitions (per group of scored records):
 
 * ``claimed``: records whose 95 % interval is claimed (``interval_claimed``: status ok, a sigma,
   flag not ``unavailable``); ``coverage_pct``: share of them whose ci95 holds the truth;
-* ``median_abs_z``, ``p95_abs_z``, ``max_abs_z``: |error / sigma| over the claimed records;
+* ``median_abs_z``, ``p95_abs_z``, ``max_abs_z``: |error / sigma| over the claimed records; ``rms_z``:
+  the root mean square of z (about 1 where the sigma is a true 1-sigma: below 1 the intervals are
+  wider than the errors, above it narrower);
   ``beyond_5sigma``: how many of them have |z| > 5; ``ok_beyond_5sigma``: of those flagged ``ok``;
 * ``ok``/``degraded``/``unavailable``: integrity flags of all scored records;
 * protection levels (records with a ``protection_level``): ``hmi``: error beyond the PL while the
@@ -30,8 +32,8 @@ from pathlib import Path
 
 import numpy as np
 
-GEOMETRY = ("cloud_base_altitude_m", "cloud_top_altitude_m", "cloud_east_m", "cloud_north_m", "cloud_distance_m",
-            "cloud_width_m", "cloud_horizontal_position_m", "heading_deg", "tilt_deg")
+#: The band the 95 % intervals of every quantity and method that claims them must hold [%].
+COVERAGE_BAND_PCT = (90.0, 98.0)
 
 
 def _f(v):
@@ -46,11 +48,16 @@ def _true(v) -> bool:
     return v is True or isinstance(v, np.bool_) and bool(v) or (isinstance(v, str) and v.lower() == "true")
 
 
-def integrity_table(rows, quantities=GEOMETRY) -> list:
-    """One dict per (estimator, method, quantity) with the figures of the module docstring."""
+def integrity_table(rows, quantities=None) -> list:
+    """One dict per (estimator, method, quantity) with the figures of the module docstring.
+
+    ``quantities``: only these; None (the default): every scored quantity, so that no record that
+    claims an interval is left out of the figures.
+    """
     groups: dict = {}
     for s in rows:
-        if s.get("status") != "ok" or _f(s.get("error")) is None or s.get("quantity") not in quantities:
+        if (s.get("status") != "ok" or _f(s.get("error")) is None
+                or (quantities is not None and s.get("quantity") not in quantities)):
             continue
         groups.setdefault((s.get("estimator"), s.get("method"), s.get("quantity")), []).append(s)
     out = []
@@ -66,6 +73,7 @@ def integrity_table(rows, quantities=GEOMETRY) -> list:
                "coverage_pct": 100 * float(np.mean(cov)) if cov else None,
                "median_abs_z": float(np.median(z)) if z.size else None,
                "p95_abs_z": float(np.percentile(z, 95)) if z.size else None,
+               "rms_z": float(np.sqrt(np.mean(z ** 2))) if z.size else None,
                "max_abs_z": float(z.max()) if z.size else None,
                "beyond_5sigma": int((z > 5).sum()), "ok_beyond_5sigma": int(sum(1 for x in zok if x > 5)),
                "ok": sum(1 for r in rs if r.get("integrity") == "ok"),
@@ -109,7 +117,7 @@ def format_table(table: list) -> str:
     """A markdown table of :func:`integrity_table`."""
     if not table:
         return "(no scored geometry records)"
-    cols = ["estimator", "method", "quantity", "scored", "claimed", "coverage_pct", "median_abs_z", "p95_abs_z",
+    cols = ["estimator", "method", "quantity", "scored", "claimed", "coverage_pct", "rms_z", "median_abs_z", "p95_abs_z",
             "beyond_5sigma", "ok_beyond_5sigma", "ok", "degraded", "unavailable", "merged_coverage_pct",
             "separate_coverage_pct", "available", "availability_pct", "hmi", "pl_median_m", "available_no_al",
             "availability_no_al_pct", "hmi_no_al", "pl_median_no_al_m", "pl_exceeded_all"]
@@ -125,6 +133,19 @@ def format_table(table: list) -> str:
     for r in table:
         lines.append("| " + " | ".join(fmt(r.get(c)) for c in cols) + " |")
     return "\n".join(lines)
+
+
+def outside_band(table: list, band=COVERAGE_BAND_PCT) -> list:
+    """Lines naming each group whose claimed intervals' coverage lies outside ``band`` [%]."""
+    out = []
+    for r in table:
+        c = r.get("coverage_pct")
+        if c is None or band[0] <= c <= band[1]:
+            continue
+        side = "below" if c < band[0] else "above"
+        out.append(f"- {r['estimator']} / {r['method']} / {r['quantity']}: {c:.1f} % of {r['claimed']} "
+                   f"({side} {band[0]:g}-{band[1]:g} %; rms z {r['rms_z']:.2f})")
+    return out
 
 
 def case_dirs(out_dir) -> list:
@@ -176,7 +197,10 @@ def write_integrity_report(out_dir, rows, title: str, note: str = "") -> Path:
               if r.get("estimator") == "integrity" and r.get("true_cloud") is not None}
     text = [f"# {title}", "", note, "",
             f"{n_cases} cases, {len(clouds)} (case, station, true cloud) protection-level pairs.", "",
-            format_table(table), ""]
+            format_table(table), "",
+            f"Groups outside the {COVERAGE_BAND_PCT[0]:g}-{COVERAGE_BAND_PCT[1]:g} % band "
+            "(small groups say little: 8 of 8 is 100 %):", "",
+            *(outside_band(table) or ["- none"]), ""]
     return atomic_write_text(out / "integrity.md", "\n".join(text))
 
 

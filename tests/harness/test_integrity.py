@@ -394,3 +394,20 @@ def test_latitude_and_longitude_carry_the_model_error_and_flags_of_north_and_eas
     assert lat["ci95"][1] - lat0 == pytest.approx((north["ci95"][1] - 600.0) * per_n, rel=1e-9)
     assert lat["integrity"] == north["integrity"] == "degraded"
     assert set(north["integrity_reasons"]) <= set(lat["integrity_reasons"])
+
+
+def test_the_integrity_table_holds_every_quantity_that_claims_an_interval():
+    from synth.harness.integrity import integrity_table, outside_band
+
+    def row(q, z):
+        return {"status": "ok", "estimator": "calibration", "method": "auto", "quantity": q, "error": z,
+                "z_score": z, "interval_claimed": True, "covered": abs(z) <= Z95, "integrity": "ok"}
+
+    rows = [row("zenith_u_px", z) for z in (0.1, 3.0, 4.0, 0.5)] + [row("heading_deg", z) for z in (0.1, -0.2, 0.3)]
+    table = {r["quantity"]: r for r in integrity_table(rows)}
+    assert set(table) == {"zenith_u_px", "heading_deg"}
+    assert table["zenith_u_px"]["coverage_pct"] == 50.0
+    assert table["zenith_u_px"]["rms_z"] == pytest.approx(math.sqrt((0.01 + 9 + 16 + 0.25) / 4))
+    lines = outside_band(list(table.values()))
+    assert len(lines) == 2 and any("zenith_u_px" in x and "below" in x for x in lines)
+    assert any("heading_deg" in x and "above" in x for x in lines)
