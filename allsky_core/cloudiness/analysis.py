@@ -61,7 +61,8 @@ class CloudinessResult:
             "fractions": {
                 k: {"cloud_fraction": v.cloud_fraction, "thesis_cloudiness": v.thesis_cloudiness, "okta": v.okta,
                     "cloudy": v.cloudy, "clear": v.clear, "unit": v.unit, "n_cloud": v.n_cloud,
-                    "n_clear": v.n_clear, "cloud_base_height_m": v.cloud_base_height_m}
+                    "n_clear": v.n_clear, "cloud_base_height_m": v.cloud_base_height_m,
+                    "in_doubt": v.in_doubt, "sigma_in_doubt": v.sigma_in_doubt}
                 for k, v in self.fractions.items()
             },
         }
@@ -168,6 +169,6 @@ def analyse_cloudiness(
     diag = {"method": seg.method, "threshold": seg.threshold, **masks.counts}
     fr = cloud_fractions(
         seg.cloud, masks.valid, camera=cam, cloud_base_altitude_m=cloud_base_altitude_m,
-        station_altitude_m=station_altitude_m, diagnostics=diag,
+        station_altitude_m=station_altitude_m, diagnostics=diag, ambiguous_mask=seg.ambiguous,
     )
     return CloudinessResult(seg, masks, fr, sun_zenith_deg, sun_azimuth_deg)

@@ -49,6 +49,11 @@ Where no clear sky is left (the fitted clear NBRR, median over the usable sky, b
 classified with HYTA's fixed threshold instead (cloud where NBRR < 0.25, i.e. R/B > 0.6, Long
 et al. 2006).
 
+Pixels whose NBRR lies within one robust standard deviation of the clear sky's fit residuals
+(the image's own scatter of clear NBRR) of the colour line are returned as ``ambiguous``: either
+class is plausible for them, and the cloud fraction's sigma counts them as pixels in doubt
+(:func:`allsky_core.cloudiness.fraction.cloud_fraction`).
+
 The thresholds were chosen on the hand labels of one real camera (WAHRSIS 3, Singapore) and
 checked on the other (WAHRSIS 4) and on the rendered fixtures; see
 ``bench/bench_real_segmentation.py``.
@@ -292,19 +297,25 @@ def segment_clear_sky_colour(
     model_logv[ok] = a @ coef_v
     level = float(np.median(model[fit_ok]))
     overcast = level < overcast_nbrr
+    band = max(sigma, 1e-3) if np.isfinite(sigma) else 1e-3
     with np.errstate(invalid="ignore"):
         if overcast:
             cloud = nbrr < HYTA_FIXED_THRESHOLD
             thr = HYTA_FIXED_THRESHOLD
+            ambiguous = np.abs(nbrr - HYTA_FIXED_THRESHOLD) < band
         else:
             span = model - grey_nbrr
-            colour = nbrr < grey_nbrr + blend * span
+            line = grey_nbrr + blend * span
+            colour = nbrr < line
             dark = (logv - model_logv < math.log(dark_ratio)) & (nbrr < grey_nbrr + dark_blend * span)
             cloud = colour | dark
             thr = blend
+            # within the clear sky's own scatter (1 robust sigma of the fit residuals) of the colour line
+            ambiguous = np.abs(nbrr - line) < band
     cloud &= ok
+    ambiguous &= ok
     return _result(
-        "clear_sky_colour", cloud, valid, thr, "NBRR" if overcast else "NBRR/clear",
+        "clear_sky_colour", cloud, valid, thr, "NBRR" if overcast else "NBRR/clear", ambiguous=ambiguous,
         clear_nbrr_median=level, overcast=bool(overcast), n_fit=int(w.sum()), residual_sigma=sigma,
         coefficients=[float(v) for v in coef], brightness_coefficients=[float(v) for v in coef_v],
         uses_sun=gamma is not None, n_sun_saturated=n_sun_saturated, n_dark=int(0 if overcast else (dark & ok & ~colour).sum()),

@@ -80,6 +80,11 @@ class CloudFraction:
         Height of the cloud-base plane above the camera (``area`` only) [m].
     diagnostics : dict
         Segmentation method, threshold and mask counts when known.
+    in_doubt : float
+        Share of the valid weight in pixels in doubt (:func:`pixels_in_doubt`) [-].
+    sigma_in_doubt : float
+        1-sigma of ``cloud_fraction`` from the pixels in doubt, ``in_doubt / sqrt(12)`` [-]
+        (see :func:`cloud_fraction`).
     """
 
     definition: str
@@ -94,11 +99,34 @@ class CloudFraction:
     n_excluded: int
     cloud_base_height_m: float | None = None
     diagnostics: dict = dataclasses.field(default_factory=dict)
+    in_doubt: float = 0.0
+    sigma_in_doubt: float = 0.0
 
     @property
     def clear_fraction(self) -> float:
         """clear / (cloudy + clear) [-] (same value as ``thesis_cloudiness``)."""
         return self.thesis_cloudiness
+
+
+def pixels_in_doubt(cloud_mask, valid_mask, ambiguous_mask=None) -> np.ndarray:
+    """Valid pixels whose class is in doubt: the cloud mask's edge, both sides, and ``ambiguous_mask``.
+
+    The edge is every valid cloudy pixel with a valid clear 4-neighbour and every valid clear
+    pixel with a valid cloudy one: the pixels a cloud outline may cross (mixed pixels), whose
+    true class the colour of the whole pixel cannot tell. ``ambiguous_mask`` adds the pixels
+    the segmentation itself calls undecided (e.g. ``clear_sky_colour``'s band around its colour
+    line). Shape (H, W) bool.
+    """
+    from scipy import ndimage  # noqa: PLC0415
+
+    valid = np.asarray(valid_mask, bool)
+    cloud = np.asarray(cloud_mask, bool) & valid
+    clear = valid & ~cloud
+    four = ndimage.generate_binary_structure(2, 1)
+    doubt = (cloud & ndimage.binary_dilation(clear, four)) | (clear & ndimage.binary_dilation(cloud, four))
+    if ambiguous_mask is not None:
+        doubt |= np.asarray(ambiguous_mask, bool) & valid
+    return doubt
 
 
 def _weights(definition, camera, cloud_base_altitude_m, station_altitude_m):
@@ -131,8 +159,20 @@ def cloud_fraction(
     cloud_base_altitude_m: float | None = None,
     station_altitude_m: float = 0.0,
     diagnostics: dict | None = None,
+    ambiguous_mask=None,
 ) -> CloudFraction:
-    """Cloud fraction of a cloud mask by one definition.
+    """Cloud fraction of a cloud mask by one definition, with its 1-sigma from the pixels in doubt.
+
+    The sigma (``sigma_in_doubt``): the true fraction differs from the mask's by how many of
+    the pixels in doubt (:func:`pixels_in_doubt`) are classed wrong. Of those on the mask's
+    edge, the true outline may lie anywhere from the inner ring (every cloudy edge pixel
+    really clear: the fraction is too high by their weight) to the outer ring (every clear
+    edge pixel really cloud: too low by theirs), depending on how thin the cloud is at its
+    edge, which the image does not give; likewise for the segmentation's ambiguous pixels.
+    With only these bounds known, the error is taken as uniform between them (GUM, JCGM
+    100:2008, 4.3.7): a width of the pixels' weight share ``d``, a 1-sigma of ``d / sqrt(12)``.
+    It holds the segmentation's error on its edges and undecided pixels, not a class error
+    of whole clear or cloudy regions, nor the truth's own definition of "cloud".
 
     Parameters
     ----------
@@ -152,6 +192,8 @@ def cloud_fraction(
         Camera altitude above sea level [m].
     diagnostics : dict, optional
         Copied into the result (segmentation method, threshold, ...).
+    ambiguous_mask : ndarray of bool, shape (H, W), optional
+        Pixels the segmentation leaves undecided (:attr:`SegmentationResult.ambiguous`).
 
     Raises
     ------
@@ -186,6 +228,10 @@ def cloud_fraction(
         cloudy, clear = float(w[cl].sum()), float(w[clr].sum())
     f = cloudy / (cloudy + clear)
     n_cloud, n_clear = int(cl.sum()), int(clr.sum())
+    if ambiguous_mask is not None:
+        ambiguous_mask = check_mask(ambiguous_mask, cloud.shape, name="ambiguous_mask")
+    doubt = pixels_in_doubt(cloud, valid, ambiguous_mask)
+    in_doubt = float(doubt.sum() / valid.sum()) if w is None else float(w[doubt].sum() / (cloudy + clear))
     return CloudFraction(
         definition=definition,
         cloud_fraction=f,
@@ -199,11 +245,13 @@ def cloud_fraction(
         n_excluded=int(cloud.size - valid.sum()),
         cloud_base_height_m=h,
         diagnostics=dict(diagnostics or {}),
+        in_doubt=in_doubt,
+        sigma_in_doubt=in_doubt / math.sqrt(12.0),
     )
 
 
 def cloud_fractions(cloud_mask, valid_mask=None, *, camera=None, cloud_base_altitude_m=None,
-                    station_altitude_m: float = 0.0, diagnostics=None) -> dict:
+                    station_altitude_m: float = 0.0, diagnostics=None, ambiguous_mask=None) -> dict:
     """All definitions that the inputs allow: ``{definition: CloudFraction}``.
 
     ``area`` is included only with a cloud-base altitude, ``area`` and
@@ -217,6 +265,6 @@ def cloud_fractions(cloud_mask, valid_mask=None, *, camera=None, cloud_base_alti
             continue
         out[d] = cloud_fraction(
             cloud_mask, valid_mask, definition=d, camera=camera, cloud_base_altitude_m=cloud_base_altitude_m,
-            station_altitude_m=station_altitude_m, diagnostics=diagnostics,
+            station_altitude_m=station_altitude_m, diagnostics=diagnostics, ambiguous_mask=ambiguous_mask,
         )
     return out

@@ -59,6 +59,10 @@ class SegmentationResult:
         Counts of cloudy and clear valid pixels.
     diagnostics : dict
         Method-specific values (e.g. HYTA's NBRR standard deviation and mode).
+    ambiguous : ndarray of bool, shape (H, W), or None
+        Valid pixels whose feature lies within the image's own clear-sky scatter of the
+        threshold (either class is plausible); None where the method gives no such band.
+        :func:`allsky_core.cloudiness.fraction.cloud_fraction` counts them as pixels in doubt.
     """
 
     cloud: np.ndarray
@@ -69,6 +73,7 @@ class SegmentationResult:
     n_cloud: int
     n_clear: int
     diagnostics: dict = dataclasses.field(default_factory=dict)
+    ambiguous: np.ndarray | None = None
 
     @property
     def cloud_fraction_pixels(self) -> float:
@@ -157,7 +162,7 @@ def _rgb_float(img):
     return f[..., 0], f[..., 1], f[..., 2]
 
 
-def _result(name, cloud, valid, threshold, feature, **diag):
+def _result(name, cloud, valid, threshold, feature, ambiguous=None, **diag):
     cloud = np.asarray(cloud, bool) & valid
     nc = int(cloud.sum())
     return SegmentationResult(
@@ -169,6 +174,7 @@ def _result(name, cloud, valid, threshold, feature, **diag):
         n_cloud=nc,
         n_clear=int(valid.sum()) - nc,
         diagnostics=diag,
+        ambiguous=None if ambiguous is None else np.asarray(ambiguous, bool) & valid,
     )
 
 

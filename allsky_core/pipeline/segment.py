@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import math
 import time
 
 from allsky_core.errors import InputError
@@ -10,14 +11,9 @@ from allsky_core.pipeline.records import failed, record
 
 
 
-#: 1-sigma of the cloud fraction of the validated segmentations [-]: ``clear_sky_fit``'s error on
-#: the rendered fixtures was <= 2.3 percentage points (98.3-98.6 % pixel accuracy), but it calls a
-#: hazy real sky all cloud; ``clear_sky_colour`` is within 2.8 points on the renders and misreads
-#: 5-9 % of the hand-labelled pixels of the real pair (sky+cloud accuracy 91.2-94.9 %), so its
-#: sigma is 5 points (bench/bench_cloudiness.py, bench/bench_real_segmentation.py).
-VALIDATED_SIGMA = {"clear_sky_fit": 0.025, "clear_sky_colour": 0.05}
-
-#: Floor of any cloud-fraction sigma (one percentage point) [-].
+#: Floor of any cloud-fraction sigma (one percentage point) [-]: what the pixels in doubt leave
+#: out, the cone's rim (a calibration error moves the 70 deg cut by a few pixels) and the sun's
+#: saturated disc, which the estimate leaves out and the truth counts.
 CLOUD_FRACTION_SIGMA_FLOOR = 0.01
 
 
@@ -78,22 +74,22 @@ def _cloudiness_frame(ctx: Context, st, fr, method: str) -> list:
         ref = ctx.cloudiness.get((st.name, fr.index))
     out = []
     for definition, frac in res.fractions.items():
-        if main:
-            # The validated method: its measured error on renders; others: their disagreement with it.
-            sigma = VALIDATED_SIGMA.get(method, CLOUD_FRACTION_SIGMA_FLOOR)
-            source = "validation" if method in VALIDATED_SIGMA else "floor"
-        elif ref is not None and definition in ref.fractions:
-            sigma = max(CLOUD_FRACTION_SIGMA_FLOOR, abs(frac.cloud_fraction - ref.fractions[definition].cloud_fraction))
-            source = f"difference_to_{ctx.main_segmentation}"
-        else:
-            sigma, source = CLOUD_FRACTION_SIGMA_FLOOR, "floor"
+        # Every method: its pixels in doubt (mask edge and undecided pixels, uniform between the
+        # inner and the outer ring, allsky_core.cloudiness.fraction.cloud_fraction) with the floor
+        # in quadrature; a compared method also its disagreement with the main one.
+        sigma = math.hypot(frac.sigma_in_doubt, CLOUD_FRACTION_SIGMA_FLOOR)
+        source = "pixels_in_doubt+floor"
+        if not main and ref is not None and definition in ref.fractions:
+            sigma = math.hypot(sigma, frac.cloud_fraction - ref.fractions[definition].cloud_fraction)
+            source += f"+difference_to_{ctx.main_segmentation}"
         out.append(record("cloudiness", method, "cloud_fraction", st.name, frac.cloud_fraction, sigma,
                           frame=fr.index, sigma_source=source,
                           diagnostics={"definition": definition, "okta": frac.okta, "main": main,
                                        "cloud_base_from": None if base is None else
                                        f"{base['estimator']}/{base['method']}",
                                        "thesis_cloudiness": frac.thesis_cloudiness,
-                                       "n_cloud": frac.n_cloud, "n_clear": frac.n_clear}))
+                                       "n_cloud": frac.n_cloud, "n_clear": frac.n_clear,
+                                       "in_doubt": frac.in_doubt, "sigma_in_doubt": frac.sigma_in_doubt}))
     return out
 
 
