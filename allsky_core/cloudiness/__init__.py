@@ -5,7 +5,8 @@ Thesis sections 2.2.5 and 3.1.6. Pure numpy / scipy / OpenCV / scikit-image.
 * :func:`segment` / :func:`segment_result` with the methods of :data:`METHODS`
   (``hsv_thesis``, ``rbr``, ``hyta``, ``csl``, ``clear_sky_fit``, ``clear_sky_colour``);
 * :func:`sky_masks` (horizon, sun glare, obstacles);
-* :func:`cloud_fraction` by pixel count, area on the cloud-base plane, solid angle; :func:`okta`;
+* :func:`cloud_fraction` by pixel count, area on the cloud-base plane, solid angle, with its sigma from
+  the :func:`pixels_in_doubt`; :func:`okta`;
 * :func:`write_overlay_png`;
 * :func:`analyse_cloudiness`: all of the above for one frame.
 """
@@ -47,6 +48,13 @@ from allsky_core.cloudiness.masks import (  # noqa: F401
 )
 from allsky_core.cloudiness.obstacles import ObstacleMask, obstacle_mask_from_images  # noqa: F401
 from allsky_core.cloudiness.pixelgeometry import pixel_footprint_areas, pixel_solid_angles  # noqa: F401
-from allsky_core.cloudiness.fraction import DEFINITIONS, CloudFraction, cloud_fraction, cloud_fractions, okta  # noqa: F401
+from allsky_core.cloudiness.fraction import (  # noqa: F401
+    DEFINITIONS,
+    CloudFraction,
+    cloud_fraction,
+    cloud_fractions,
+    okta,
+    pixels_in_doubt,
+)
 from allsky_core.cloudiness.overlay import overlay_image, write_overlay_png  # noqa: F401
 from allsky_core.cloudiness.analysis import CloudinessResult, analyse_cloudiness  # noqa: F401

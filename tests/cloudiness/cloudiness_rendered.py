@@ -90,5 +90,6 @@ def score_case(case: Case, method: str, **params) -> dict:
         out[f"cf_{d}"] = est
         out[f"truth_{d}"] = tru
         out[f"err_{d}"] = None if tru is None else est - tru
+        out[f"sigma_{d}"] = res.fractions[d].sigma_in_doubt
     out["okta"] = res.okta
     return out

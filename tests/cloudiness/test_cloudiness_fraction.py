@@ -14,6 +14,7 @@ from allsky_core.cloudiness import (
     horizon_mask,
     okta,
     pixel_footprint_areas,
+    pixels_in_doubt,
     pixel_solid_angles,
 )
 from cloudiness_synthetic import FOV_DEG, make_camera
@@ -131,6 +132,70 @@ class TestCloudFraction:
         valid = ~horizon_mask(cam)
         f = cloud_fraction(cloud, valid, definition="area", camera=cam, cloud_base_altitude_m=1000.0)
         assert 0.35 < f.cloud_fraction < 0.45
+
+
+class TestSigmaInDoubt:
+    def test_square_cloud_edge_is_both_rings(self):
+        cloud = np.zeros((20, 20), bool)
+        cloud[5:11, 5:11] = True  # 6 x 6: inner ring 20 px, outer (4-neighbour) ring 24 px
+        doubt = pixels_in_doubt(cloud, np.ones_like(cloud))
+        assert (doubt & cloud).sum() == 20 and (doubt & ~cloud).sum() == 24
+        f = cloud_fraction(cloud)
+        assert f.in_doubt == pytest.approx(44 / 400)
+        assert f.sigma_in_doubt == pytest.approx(44 / 400 / math.sqrt(12.0))
+
+    def test_invalid_pixels_and_ambiguous_pixels(self):
+        cloud = np.zeros((20, 20), bool)
+        cloud[5:11, 5:11] = True
+        valid = np.ones_like(cloud)
+        valid[:, :8] = False  # cuts the square: its left part is not sky
+        doubt = pixels_in_doubt(cloud, valid)
+        assert not doubt[~valid].any()
+        amb = np.zeros_like(cloud)
+        amb[15:17, 15:17] = True  # undecided pixels in clear sky
+        amb[0, 0] = True  # ... and one outside the valid sky
+        f0 = cloud_fraction(cloud, valid)
+        f1 = cloud_fraction(cloud, valid, ambiguous_mask=amb)
+        assert f1.in_doubt == pytest.approx(f0.in_doubt + 4 / valid.sum())
+        with pytest.raises(MaskShapeError, match="ambiguous_mask"):
+            cloud_fraction(cloud, valid, ambiguous_mask=np.zeros((20, 19), bool))
+
+    def test_clear_and_overcast_have_no_edge(self):
+        for cloud in (np.zeros((16, 16), bool), np.ones((16, 16), bool)):
+            assert cloud_fraction(cloud).sigma_in_doubt == 0.0
+
+    def test_weighted_definitions_weight_the_doubt(self):
+        cam = make_camera("equidistant", 64)
+        valid = ~horizon_mask(cam)
+        cloud = _cap(cam, 30.0)
+        f = cloud_fraction(cloud, valid, definition="solid_angle", camera=cam)
+        w = pixel_solid_angles(cam)
+        ok = valid & np.isfinite(w)
+        doubt = pixels_in_doubt(cloud, ok)
+        assert f.in_doubt == pytest.approx(w[doubt].sum() / w[ok].sum())
+
+    def test_hard_edged_disc_error_within_the_rings(self):
+        # A disc with sub-pixel cover c per pixel (16 x 16 samples), classed cloud where c > t, and
+        # truth from the pixel-centre ray: for every threshold t the error lies within the rings'
+        # bounds (-inner ring, +outer ring), and its spread over t is at most the sigma.
+        n, sub = 48, 16
+        g = (np.arange(n * sub) + 0.5) / sub - 0.5
+        yy, xx = np.meshgrid(g, g, indexing="ij")
+        inside = (xx - 23.3) ** 2 + (yy - 24.1) ** 2 <= 9.7**2
+        cover = inside.reshape(n, sub, n, sub).mean(axis=(1, 3))
+        c = np.arange(n)
+        truth = ((c[None, :] - 23.3) ** 2 + (c[:, None] - 24.1) ** 2 <= 9.7**2).mean()
+        errs, sigmas = [], []
+        for t in np.linspace(0.02, 0.98, 25):
+            cloud = cover > t
+            f = cloud_fraction(cloud)
+            doubt = pixels_in_doubt(cloud, np.ones_like(cloud))
+            lo, hi = -(doubt & cloud).sum() / cloud.size, (doubt & ~cloud).sum() / cloud.size
+            err = f.cloud_fraction - truth
+            assert lo <= err <= hi, (t, err, lo, hi)
+            errs.append(err)
+            sigmas.append(f.sigma_in_doubt)
+        assert np.std(errs) <= np.mean(sigmas)
 
 
 class TestBadInput:

@@ -8,20 +8,23 @@ registered method that needs no clear-sky library; the obstacle mask must find a
 the labelled obstacle pixels and mark at most 2 % of the labelled sky and cloud as obstacle.
 
 How the 85 % was chosen: it was first set after measuring (94.7 % on wahrsis3, 89.5 % on
-wahrsis4 at the time; 94.9 / 91.2 % now), as a floor some 5 points below the held-out camera. What
-ties it to a requirement is the cloud-fraction uncertainty the pipeline reports for this method
-(``allsky_core.pipeline.segment.VALIDATED_SIGMA``, 5 points): with a sky+cloud accuracy A, the
-cloud-fraction error of a half-covered sky is at most 1 - A when all errors fall one way, so
-A >= 0.85 is the weakest accuracy at which 3 sigma (15 points) still bounds that error. The
-labels cover easy pixels only (no cloud edges, nothing within about 7 deg of the sun), so the
-figure is an upper bound of the accuracy on the whole sky, and the bound says nothing of edges.
+wahrsis4 at the time; 94.9 / 91.2 % now), as a floor some 5 points below the held-out camera; with
+a sky+cloud accuracy A, the cloud-fraction error of a half-covered sky is at most 1 - A when all
+errors fall one way. The labels cover easy pixels only (no cloud edges, nothing within about
+7 deg of the sun), so the figure is an upper bound of the accuracy on the whole sky, and the bound
+says nothing of edges.
+
+The cloud fraction's sigma (``CloudFraction.sigma_in_doubt``: the pixels in doubt, uniform between
+the bounds they set) is checked on the labels too: over the labelled sky and cloud pixels, the
+fraction of the segmentation differs from the labels' by at most 1.96 of the sigma that the same
+rule gives on those pixels (its 95 % interval holds), without the pipeline's one-point floor.
 """
 
 import numpy as np
 import pytest
 
 import real_labels as R
-from allsky_core.cloudiness import METHODS, ObstacleMask, obstacle_mask_from_images
+from allsky_core.cloudiness import METHODS, ObstacleMask, obstacle_mask_from_images, pixels_in_doubt
 from allsky_core.errors import InputError
 
 #: The method recommended for real skies.
@@ -80,3 +83,17 @@ def test_obstacle_mask_errors(tmp_path):
     assert "shape" in str(e.value)
     with pytest.raises(InputError):
         ObstacleMask.load(tmp_path / "missing.png")
+
+
+@pytest.mark.parametrize("station", R.STATIONS)
+def test_cloud_fraction_sigma_holds_on_the_labels(station):
+    codes, _ = R.label_map(station)
+    _, res = R.classify(station, REAL_DEFAULT)
+    valid, cloud = res.masks.valid, res.segmentation.cloud
+    lab = valid & ((codes == R.SKY) | (codes == R.CLOUD))
+    truth = float((codes[lab] == R.CLOUD).mean())
+    est = float(cloud[lab].mean())
+    doubt = pixels_in_doubt(cloud, valid, res.segmentation.ambiguous) & lab
+    sigma = float(doubt.sum() / lab.sum()) / np.sqrt(12.0)
+    assert res.segmentation.ambiguous is not None and 0.0 < sigma < 0.1, sigma
+    assert abs(est - truth) <= 1.96 * sigma, (station, est, truth, sigma)

@@ -123,6 +123,21 @@ def test_every_method_is_scored_on_every_case(method):
             assert 0.0 <= r[f"cf_{d}"] <= 1.0
 
 
+def test_cloud_fraction_intervals_hold_on_the_renders():
+    # The pipeline's sigma of the recommended method (pixels in doubt and the one-point floor in
+    # quadrature): its 95 % interval holds the truth in at least 90 % of the frames and
+    # definitions, the opaque surface layer (whose near-black underside no rule sees) included.
+    from allsky_core.pipeline.segment import CLOUD_FRACTION_SIGMA_FLOOR
+
+    z = []
+    for name in CASES:
+        r = _score(name, "clear_sky_colour")
+        for d in ("pixel_count", "area", "solid_angle"):
+            z.append(r[f"err_{d}"] / np.hypot(r[f"sigma_{d}"], CLOUD_FRACTION_SIGMA_FLOOR))
+    z = np.abs(np.array(z))
+    assert len(z) >= 100 and (z <= 1.96).mean() >= 0.9, np.round(np.sort(z)[-10:], 2)
+
+
 def _mean_abs_err(method, cases):
     return float(np.mean([abs(_score(n, method)["err_solid_angle"]) for n in cases]))
 
