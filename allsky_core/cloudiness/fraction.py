@@ -173,6 +173,10 @@ def cloud_fraction(
     100:2008, 4.3.7): a width of the pixels' weight share ``d``, a 1-sigma of ``d / sqrt(12)``.
     It holds the segmentation's error on its edges and undecided pixels, not a class error
     of whole clear or cloudy regions, nor the truth's own definition of "cloud".
+    On 420 rendered frames of volume cumulus (``bench/bench_cloud_fraction_sigma.py``), 89 % of
+    the missed-cloud pixels lay in the outer ring and 99 % of the false-cloud ones in the inner
+    ring, and the error left the rings' bounds in 6 frames; it is one-sided there (the thin
+    fringe the truth counts as cloud is called clear), so the interval over-covers (rms z 0.7).
 
     Parameters
     ----------
