@@ -121,8 +121,9 @@ def _fit(x, y, w, sign: int):
     solution on each face of the constraint set, the best feasible one. Solved through the
     normal equations (8 x 8; the design's condition number is about 5e2).
     """
-    xw = x[w]
-    yw = y[w]
+    # np.compress: the same rows as x[w], a few times faster than boolean indexing of a 2-D array
+    xw = np.compress(w, x, axis=0)
+    yw = np.compress(w, y)
     g = xw.T @ xw
     b = xw.T @ yw
     coef = np.linalg.solve(g, b)
@@ -278,8 +279,9 @@ def segment_clear_sky_colour(
     coef = _fit(x, y, w, -1)
     for _ in range(int(iterations)):
         res = y - x @ coef
-        med = float(np.median(res[w]))
-        sigma = 1.4826 * float(np.median(np.abs(res[w] - med)))
+        rw = np.compress(w, res)
+        med = float(np.median(rw))
+        sigma = 1.4826 * float(np.median(np.abs(rw - med)))
         w_new = res > -clip_sigma * max(sigma, 1e-3)
         if np.array_equal(w_new, w) or w_new.sum() < 2 * n_par:
             break

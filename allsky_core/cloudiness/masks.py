@@ -14,8 +14,11 @@ applications. Solar Energy 76(5), 577-589. doi:10.1016/j.solener.2003.12.003
 
 from __future__ import annotations
 
+import collections
 import dataclasses
+import hashlib
 import math
+import threading
 from typing import Sequence
 
 import numpy as np
@@ -174,6 +177,48 @@ def sun_glare_mask(
     shape = _shape(cam)
     if img.shape[:2] != shape:
         raise MaskShapeError(f"image: expected shape {shape} (the camera's H, W), got {img.shape[:2]}")
+    # Each cloudiness method of a frame asks for the same mask: the last few are kept, by camera,
+    # the image's pixels (a digest), the sun and the parameters; every call gets its own copy.
+    args = (float(sun_zenith_deg), float(sun_azimuth_deg), int(saturation_dn), float(core_radius_deg),
+            float(search_radius_deg), float(grow_deg))
+    try:
+        key = (cam, _digest(img), args)
+        hash(key)
+    except TypeError:  # unhashable camera-like object
+        key = None
+    if key is not None:
+        with _GLARE_LOCK:
+            hit = _GLARE_CACHE.get(key)
+            if hit is not None:
+                _GLARE_CACHE.move_to_end(key)
+                return dataclasses.replace(hit, mask=hit.mask.copy())
+    sm = _sun_glare_mask(img, cam, sun_zenith_deg, sun_azimuth_deg, saturation_dn, core_radius_deg,
+                         search_radius_deg, grow_deg, shape)
+    if key is not None:
+        with _GLARE_LOCK:
+            _GLARE_CACHE[key] = dataclasses.replace(sm, mask=sm.mask.copy())
+            while len(_GLARE_CACHE) > _GLARE_CACHE_SIZE:
+                _GLARE_CACHE.popitem(last=False)
+    return sm
+
+
+#: Sun-glare masks kept (a pipeline run's stations, each asked once per cloudiness method).
+_GLARE_CACHE_SIZE = 4
+_GLARE_CACHE: collections.OrderedDict = collections.OrderedDict()
+_GLARE_LOCK = threading.Lock()
+
+
+def _digest(img) -> str:
+    """Digest of an image's shape, dtype and pixels."""
+    a = np.ascontiguousarray(img)
+    h = hashlib.blake2b(digest_size=16)
+    h.update(str((a.shape, a.dtype.str)).encode())
+    h.update(a.data)
+    return h.hexdigest()
+
+
+def _sun_glare_mask(img, cam, sun_zenith_deg, sun_azimuth_deg, saturation_dn, core_radius_deg, search_radius_deg,
+                    grow_deg, shape) -> SunMask:
     pix = sun_pixel(cam, sun_zenith_deg, sun_azimuth_deg)
     if pix is None:
         return SunMask(np.zeros(shape, bool), None, 0, 0.0)

@@ -36,11 +36,28 @@ def as_camera(calibration_or_camera) -> Camera:
 
 
 def corner_directions(camera) -> tuple[np.ndarray, np.ndarray]:
-    """Unit ENU directions of the pixel corners, shape (H+1, W+1, 3), and their validity (H+1, W+1)."""
+    """Unit ENU directions of the pixel corners, shape (H+1, W+1, 3), and their validity (H+1, W+1).
+
+    The last two cameras' corners are kept (read-only): the solid angles and the footprint
+    areas of a camera's pixels both start from them.
+    """
     cam = as_camera(camera)
+    try:
+        return _corner_directions_cached(cam)
+    except TypeError:  # unhashable camera-like object
+        return _corner_directions(cam)
+
+
+def _corner_directions(cam):
     lens = cam.lens
     v, u = np.mgrid[0 : lens.height + 1, 0 : lens.width + 1].astype(float) - 0.5
     return cam.unproject(np.stack([u, v], axis=-1))
+
+
+@functools.lru_cache(maxsize=2)
+def _corner_directions_cached(cam):
+    d, ok = _corner_directions(cam)
+    return _readonly(d), _readonly(ok)
 
 
 def _triangle_solid_angle(a, b, c):
