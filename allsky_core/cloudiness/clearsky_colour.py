@@ -130,14 +130,16 @@ def _fit(x, y, w, sign: int):
     aur = list(_AUREOLE)
     if x.shape[1] <= max(_AUREOLE) or (sign * coef[aur] >= 0).all():
         return coef
+    # each face's squared residual from the normal equations, |y - X c|^2 = y.y - 2 c.b + c.G c,
+    # without a pass over the pixels per face
+    yy = float(yw @ yw)
     best = None
     for drop in ((_AUREOLE[0],), (_AUREOLE[1],), _AUREOLE):
         keep = [i for i in range(x.shape[1]) if i not in drop]
         c = np.zeros(x.shape[1])
         c[keep] = np.linalg.solve(g[np.ix_(keep, keep)], b[keep])
         if (sign * c[aur] >= 0).all():
-            r = yw - xw @ c
-            e = float(r @ r)
+            e = yy - 2.0 * float(c @ b) + float(c @ g @ c)
             if best is None or e < best[0]:
                 best = (e, c)
     return best[1]
