@@ -8,9 +8,19 @@ from __future__ import annotations
 
 import argparse
 import importlib
+import os
 import sys
 
-from allsky_core.errors import AllskyError
+# One OpenBLAS thread per process unless the caller sets OPENBLAS_NUM_THREADS (read when numpy
+# loads, so before the first import below). The estimate's linear algebra is many small products
+# (pixel directions through a 3x3 rotation, 8-column normal equations): on this 2-core machine,
+# shared, the second thread's hand-offs cost more than it computes. The full-size WAHRSIS estimate
+# took 23-24 s of CPU in the pipeline with two threads and 16.6-17.5 s with one (load 5-9), with
+# bit-identical records (bench/bench_field.py perframe; README, speed). The series' Dask workers
+# already run with one thread each (allsky_core.pipeline.series).
+os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
+
+from allsky_core.errors import AllskyError  # noqa: E402
 
 #: verb -> module that implements ``run(args)``
 _VERBS = {

@@ -38,8 +38,8 @@ def as_camera(calibration_or_camera) -> Camera:
 def corner_directions(camera) -> tuple[np.ndarray, np.ndarray]:
     """Unit ENU directions of the pixel corners, shape (H+1, W+1, 3), and their validity (H+1, W+1).
 
-    The last two cameras' corners are kept (read-only): the solid angles and the footprint
-    areas of a camera's pixels both start from them.
+    The last camera's corners are kept (read-only, 50 MB at the full-size WAHRSIS pair's working
+    resolution): the solid angles and the footprint areas of its pixels both start from them.
     """
     cam = as_camera(camera)
     try:
@@ -54,7 +54,7 @@ def _corner_directions(cam):
     return cam.unproject(np.stack([u, v], axis=-1))
 
 
-@functools.lru_cache(maxsize=2)
+@functools.lru_cache(maxsize=1)
 def _corner_directions_cached(cam):
     d, ok = _corner_directions(cam)
     return _readonly(d), _readonly(ok)
