@@ -127,10 +127,12 @@ def segment_clear_sky_fit(
     for _ in range(int(iterations)):
         if w.sum() < 2 * n_par:
             break
-        coef, *_ = np.linalg.lstsq(x[w], r[w], rcond=None)
+        # np.compress: the rows of x[w], without boolean indexing's slower gather
+        coef, *_ = np.linalg.lstsq(np.compress(w, x, axis=0), np.compress(w, r), rcond=None)
         res = r - x @ coef
-        med = np.median(res[w])
-        sigma = 1.4826 * float(np.median(np.abs(res[w] - med)))
+        rw = np.compress(w, res)
+        med = np.median(rw)
+        sigma = 1.4826 * float(np.median(np.abs(rw - med)))
         w_new = res < max(clip_sigma * sigma, 0.02)
         if np.array_equal(w_new, w):
             break
