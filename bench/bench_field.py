@@ -1,7 +1,8 @@
 """Field-scale speed: per-stage time and peak memory on the real pair, and a day of frames; prints figures.
 
 Parts (``python bench/bench_field.py [render] [stages] [fusion] [perframe] [series] [--sizes=4,2,1] [--frames=N] [--repeat=N]
-[--series-dir=DIR] [--series-modes=each,inproc,w1,w2]``; default ``stages series``):
+[--perframe-modes=working,full] [--blas=default,1,2] [--series-dir=DIR] [--series-modes=each,inproc,w1,w2]``; default
+``stages series``):
 
 * ``stages``: the WAHRSIS pair (``/work/shared/real/wahrsis`` or ``$ALLSKY_WAHRSIS``) at 1/4, 1/2 and
   full size (downscaled copies by pixel-area averaging, written as JPEG 95 to a temporary folder).
@@ -33,7 +34,11 @@ Parts (``python bench/bench_field.py [render] [stages] [fusion] [perframe] [seri
   fusion (``fuse_resolution = "working"``: members binned, then fused) and with ``--full-fusion``
   (full-size fusion in strips, binned by the estimate: the path before); ``--repeat=N`` runs each
   N times, alternating. Also the two binned fused frames' DN difference and the cloud fractions,
-  scene bases and located clouds of the two estimates.
+  scene bases and located clouds of the two estimates. ``--perframe-modes=working`` times the
+  default fusion only; ``--blas=1,2`` runs every command with ``OPENBLAS_NUM_THREADS`` 1 and 2
+  (``default``: the CLI's own, one thread unless the environment says otherwise), alternating,
+  and says whether the estimates' records are identical. Each line gives the load average and the
+  per-frame wall time over the floor below, measured first.
 
 Everything is also printed as a ratio to a **floor** measured in the same run: reading both
 full-size med JPEGs plus one full-size ``cv2.remap`` per station (the least any full-size pass
@@ -428,10 +433,11 @@ def _truncate(d: Path, frames: int):
             f.write_text(json.dumps(doc))
 
 
-def _timed(cmd) -> dict:
+def _timed(cmd, env=None) -> dict:
     """Run a command in a child process: wall and CPU time [s] and peak RSS [MB] (``os.wait4``)."""
     t0 = time.perf_counter()
-    p = subprocess.Popen(cmd, cwd=REPO, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE)
+    p = subprocess.Popen(cmd, cwd=REPO, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE,
+                         env=None if env is None else {**os.environ, **env})
     _, status, ru = os.wait4(p.pid, 0)
     wall = time.perf_counter() - t0
     err = p.stderr.read().decode(errors="replace")
@@ -454,8 +460,11 @@ def _estimate_summary(d: Path) -> dict:
     }
 
 
-def perframe(repeat: int = 1):
-    """``ingest`` + ``estimate`` of the full-size pair, working-resolution vs full-size fusion (module notes)."""
+def perframe(repeat: int = 1, modes=("working", "full"), blas=(None,)):
+    """``ingest`` + ``estimate`` of the full-size pair, working-resolution vs full-size fusion (module notes).
+
+    ``blas``: OPENBLAS_NUM_THREADS of the commands (None: the CLI's default, one thread).
+    """
     import numpy as np  # noqa: PLC0415
 
     from allsky_core.pipeline.observation import read_image_uint8  # noqa: PLC0415
@@ -471,28 +480,46 @@ def perframe(repeat: int = 1):
         t = _timed(cli + ["calibrate", str(cal)])
         print(f"  calibrate (once per camera; fuses binned frames' brackets at full size): "
               f"{t['wall_s']:.1f} s wall, {t['cpu_s']:.1f} s CPU, {t['rss_mb']:.0f} MB")
+        meds = [next((WAHRSIS / st).glob("*-med.jpg")) for st in ("wahrsis3", "wahrsis4")]
+        floor = min(floor_s(meds) for _ in range(2))
+        print(f"  floor (both med JPEGs read, one full-size remap each): {floor:.2f} s")
         rows = []
         for i in range(int(repeat)):
-            for mode, extra in (("working", []), ("full", ["--full-fusion"])):
-                out = tmp / f"{mode}_{i}"
-                ti = _timed(cli + ["ingest", str(CAMPAIGN), "--images", str(WAHRSIS), "--out", str(out),
-                                   "--no-progress", *extra])
-                for st in ("wahrsis3", "wahrsis4"):
-                    shutil.copy(cal / st / "calibration.json", out / st / "calibration.json")
-                te = _timed(cli + ["estimate", str(out), "--no-progress", "--single"])
-                rows.append((mode, ti, te))
-                print(f"  {mode:8s} ingest {ti['wall_s']:5.1f} s ({ti['cpu_s']:5.1f} s CPU, {ti['rss_mb']:5.0f} MB)  "
-                      f"estimate {te['wall_s']:5.1f} s ({te['cpu_s']:5.1f} s CPU, {te['rss_mb']:5.0f} MB)  "
-                      f"per frame {ti['wall_s'] + te['wall_s']:5.1f} s wall", flush=True)
+            for nb in blas:
+                env = None if nb is None else {"OPENBLAS_NUM_THREADS": str(nb)}
+                tag = "" if nb is None else f" blas {nb}"
+                for mode in modes:
+                    extra = ["--full-fusion"] if mode == "full" else []
+                    out = tmp / f"{mode}_{i}_{nb}"
+                    ti = _timed(cli + ["ingest", str(CAMPAIGN), "--images", str(WAHRSIS), "--out", str(out),
+                                       "--no-progress", *extra], env)
+                    for st in ("wahrsis3", "wahrsis4"):
+                        shutil.copy(cal / st / "calibration.json", out / st / "calibration.json")
+                    te = _timed(cli + ["estimate", str(out), "--no-progress", "--single"], env)
+                    rows.append((mode, ti, te))
+                    per = ti["wall_s"] + te["wall_s"]
+                    print(f"  {mode:8s}{tag} (load {os.getloadavg()[0]:.1f}) ingest {ti['wall_s']:5.1f} s "
+                          f"({ti['cpu_s']:5.1f} s CPU, {ti['rss_mb']:5.0f} MB)  estimate {te['wall_s']:5.1f} s "
+                          f"({te['cpu_s']:5.1f} s CPU, {te['rss_mb']:5.0f} MB)  per frame {per:5.1f} s wall "
+                          f"({ti['cpu_s'] + te['cpu_s']:5.1f} s CPU), {per / floor:4.0f} floors", flush=True)
+        first = {m: tmp / f"{m}_0_{blas[0]}" for m in modes}
+        for nb in blas[1:]:
+            for m in modes:
+                same = (json.loads((tmp / f"{m}_0_{nb}" / "estimates.json").read_text())["records"]
+                        == json.loads((first[m] / "estimates.json").read_text())["records"])
+                print(f"  {m}: records with blas {nb} identical to blas {blas[0]}: {same}")
+        if set(modes) != {"working", "full"}:
+            print(f"  {modes[0]:8s} estimates: {_estimate_summary(first[modes[0]])}")
+            return
         for st in ("wahrsis3", "wahrsis4"):
-            w = read_image_uint8(next((tmp / "working_0" / st).glob("frame_000_*")))
-            full = read_image_uint8(next((tmp / "full_0" / st).glob("frame_000_*")))
+            w = read_image_uint8(next((first["working"] / st).glob("frame_000_*")))
+            full = read_image_uint8(next((first["full"] / st).glob("frame_000_*")))
             f = bin_image(full, full.shape[0] // w.shape[0])
             d = np.abs(w.astype(int) - f)
             print(f"  {st}: fuse-binned vs bin-fused {w.shape[1]}x{w.shape[0]}: mean |d| {d.mean():.2f} DN, "
                   f"99th percentile {np.percentile(d, 99):.0f} DN, max {d.max()} DN")
         for mode in ("working", "full"):
-            print(f"  {mode:8s} estimates: {_estimate_summary(tmp / f'{mode}_0')}")
+            print(f"  {mode:8s} estimates: {_estimate_summary(first[mode])}")
 
 
 def main(argv):
@@ -514,7 +541,8 @@ def main(argv):
     if "fusion" in parts:
         fusion()
     if "perframe" in parts:
-        perframe(int(opts.get("repeat", 1)))
+        perframe(int(opts.get("repeat", 1)), tuple(opts.get("perframe-modes", "working,full").split(",")),
+                 tuple(None if b == "default" else int(b) for b in opts.get("blas", "default").split(",")))
     if "series" in parts:
         meds = [next((WAHRSIS / st).glob("*-med.jpg")) for st in ("wahrsis3", "wahrsis4")]
         floor = min(floor_s(meds) for _ in range(2)) if WAHRSIS.is_dir() else None
