@@ -507,7 +507,7 @@ def perframe(repeat: int = 1, modes=("working", "full"), blas=(None,)):
             for m in modes:
                 same = (json.loads((tmp / f"{m}_0_{nb}" / "estimates.json").read_text())["records"]
                         == json.loads((first[m] / "estimates.json").read_text())["records"])
-                print(f"  {m}: records with blas {nb} identical to blas {blas[0]}: {same}")
+                print(f"  {m}: records with blas {nb} identical to blas {blas[0] or 'default'}: {same}")
         if set(modes) != {"working", "full"}:
             print(f"  {modes[0]:8s} estimates: {_estimate_summary(first[modes[0]])}")
             return

@@ -11,14 +11,18 @@ import importlib
 import os
 import sys
 
-# One OpenBLAS thread per process unless the caller sets OPENBLAS_NUM_THREADS (read when numpy
-# loads, so before the first import below). The estimate's linear algebra is many small products
-# (pixel directions through a 3x3 rotation, 8-column normal equations): on this 2-core machine,
-# shared, the second thread's hand-offs cost more than it computes. The full-size WAHRSIS estimate
-# took 23-24 s of CPU in the pipeline with two threads and 16.6-17.5 s with one (load 5-9), with
-# bit-identical records (bench/bench_field.py perframe; README, speed). The series' Dask workers
-# already run with one thread each (allsky_core.pipeline.series).
-os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
+# `allsky estimate` and `allsky regress` run with one OpenBLAS thread unless the caller sets
+# OPENBLAS_NUM_THREADS (read when numpy loads, so before the first import below). The estimate's
+# linear algebra is many small products (pixel directions through a 3x3 rotation, 8-column
+# normal equations): on this 2-core machine, shared, the second thread's hand-offs cost more
+# than it computes. The full-size WAHRSIS estimate took 23.5-25.8 s of CPU with two threads and
+# 18.4-21.0 s with one (load 9-10), its records bit-identical; `allsky regress` prints the same
+# figures with either (bench/bench_field.py perframe --blas=default,2; README, speed). Other
+# verbs, not compared so, keep the library's default. The series' Dask workers already run with
+# one thread each (allsky_core.pipeline.series).
+_SINGLE_BLAS_VERBS = ("estimate", "regress")
+if next((a for a in sys.argv[1:] if not a.startswith("-")), None) in _SINGLE_BLAS_VERBS:
+    os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
 
 from allsky_core.errors import AllskyError  # noqa: E402
 
