@@ -38,7 +38,11 @@ Parts (``python bench/bench_field.py [render] [stages] [fusion] [perframe] [seri
   default fusion only; ``--blas=1,2`` runs every command with ``OPENBLAS_NUM_THREADS`` 1 and 2
   (``default``: the CLI's own, one thread unless the environment says otherwise), alternating,
   and says whether the estimates' records are identical. Each line gives the load average and the
-  per-frame wall time over the floor below, measured first.
+  per-frame wall time over the floor below, measured first. Last run (``perframe
+  --perframe-modes=working --blas=default,2 --repeat=2``, load 8-9, 2 shared cores): ingest
+  4.1-5.0 s wall (2.7-3.3 s CPU, 0.63 GB); estimate with one BLAS thread 33.6 / 29.4 s wall
+  (22.5 / 19.9 s CPU, 1.02 GB), with two 40.0 / 44.8 s (26.1 / 29.6 s CPU); per frame 38.6 / 33.8 s
+  wall, 25.7 / 22.8 s CPU, 24-28 floors (floor 1.4 s); records identical (README, speed).
 
 Everything is also printed as a ratio to a **floor** measured in the same run: reading both
 full-size med JPEGs plus one full-size ``cv2.remap`` per station (the least any full-size pass
