@@ -24,7 +24,7 @@ _SINGLE_BLAS_VERBS = ("estimate", "regress")
 if next((a for a in sys.argv[1:] if not a.startswith("-")), None) in _SINGLE_BLAS_VERBS:
     os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
 
-from allsky_core.errors import AllskyError  # noqa: E402
+from allsky_core.errors import AllskyError
 
 #: verb -> module that implements ``run(args)``
 _VERBS = {
