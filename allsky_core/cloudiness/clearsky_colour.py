@@ -126,22 +126,25 @@ def _fit(x, y, w, sign: int):
     solution on each face of the constraint set, the best feasible one. Solved through the
     normal equations (8 x 8; the design's condition number is about 5e2).
     """
-    xw = x[w]
-    yw = y[w]
+    # np.compress: the same rows as x[w], a few times faster than boolean indexing of a 2-D array
+    xw = np.compress(w, x, axis=0)
+    yw = np.compress(w, y)
     g = xw.T @ xw
     b = xw.T @ yw
     coef = np.linalg.solve(g, b)
     aur = list(_AUREOLE)
     if x.shape[1] <= max(_AUREOLE) or (sign * coef[aur] >= 0).all():
         return coef
+    # each face's squared residual from the normal equations, |y - X c|^2 = y.y - 2 c.b + c.G c,
+    # without a pass over the pixels per face
+    yy = float(yw @ yw)
     best = None
     for drop in ((_AUREOLE[0],), (_AUREOLE[1],), _AUREOLE):
         keep = [i for i in range(x.shape[1]) if i not in drop]
         c = np.zeros(x.shape[1])
         c[keep] = np.linalg.solve(g[np.ix_(keep, keep)], b[keep])
         if (sign * c[aur] >= 0).all():
-            r = yw - xw @ c
-            e = float(r @ r)
+            e = yy - 2.0 * float(c @ b) + float(c @ g @ c)
             if best is None or e < best[0]:
                 best = (e, c)
     return best[1]
@@ -283,8 +286,9 @@ def segment_clear_sky_colour(
     coef = _fit(x, y, w, -1)
     for _ in range(int(iterations)):
         res = y - x @ coef
-        med = float(np.median(res[w]))
-        sigma = 1.4826 * float(np.median(np.abs(res[w] - med)))
+        rw = np.compress(w, res)
+        med = float(np.median(rw))
+        sigma = 1.4826 * float(np.median(np.abs(rw - med)))
         w_new = res > -clip_sigma * max(sigma, 1e-3)
         if np.array_equal(w_new, w) or w_new.sum() < 2 * n_par:
             break
