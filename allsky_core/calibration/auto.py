@@ -660,7 +660,22 @@ def _fit_orientation(lens: Lens, prior_x, prior_c, obs):
     cov_y = G @ cov_x @ G.T
     x_out = x.copy()
     x_out[3] = y[3]
-    return x_out, cov_y, res_px, {"sun_fit_max_sigma": float(np.max(z)), "sun_frames_used": len(obs)}
+    # The sigma's budget: cov = N^-1 (sum_k J_k^T J_k) N^-1 over the observation groups k (sun pixels,
+    # circle prior on cx, cy, f, tilt prior), each group's share of the heading and tilt variances.
+    n_obs = 2 * len(obs)
+    pri_names = np.array(["cx", "cy", "f_px", "heading_deg", "tilt_a", "tilt_b"])[idx]
+    groups = {"sun": np.arange(n_obs),
+              "circle": n_obs + np.nonzero(np.isin(pri_names, ["cx", "cy", "f_px"]))[0],
+              "tilt_prior": n_obs + np.nonzero(np.isin(pri_names, ["tilt_a", "tilt_b"]))[0]}
+    budget = {}
+    for k, rows in groups.items():
+        Jk = J[rows]
+        ck = G @ cov_x @ (Jk.T @ Jk) @ cov_x @ G.T
+        budget[k] = {"heading_deg": float(math.sqrt(max(ck[3, 3], 0.0))),
+                     "tilt_east_deg": float(math.sqrt(max(ck[4, 4], 0.0))),
+                     "tilt_north_deg": float(math.sqrt(max(ck[5, 5], 0.0)))}
+    return x_out, cov_y, res_px, {"sun_fit_max_sigma": float(np.max(z)), "sun_frames_used": len(obs),
+                                  "sigma_budget": budget}
 
 
 def _points_of(c: CircleFit) -> np.ndarray:

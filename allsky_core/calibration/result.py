@@ -171,6 +171,48 @@ class Calibration:
         v = np.einsum("ni,ij,nj->n", G[:, used], Cu, G[:, used])
         return np.sqrt(np.maximum(v, 0.0))
 
+    def zenith_pixel_covariance(self) -> np.ndarray:
+        """Covariance of the pixel the zenith direction projects to, (2, 2) [px^2].
+
+        The zenith pixel is where the camera model puts the direction (0, 0, 1): the principal point
+        moved by the tilt (about ``f_px * tilt`` [rad] near the axis; 1 px at 128 px for a 1.2 deg
+        tilt). Its covariance is the full first-order propagation of the calibration's covariance
+        (principal point, scale, heading, tilt: ``G C G^T`` with ``G`` the numerical Jacobian of the
+        projected zenith, seed 001's law of propagation of variances), not the principal point's
+        alone. NaN where a parameter the zenith pixel depends on has no finite variance.
+
+        Raises
+        ------
+        InputError
+            The parameters are not ``(cx, cy, f_px, [k...], heading_deg, tilt_east_deg, tilt_north_deg)``.
+        """
+        from allsky_core.calibration.model import _camera_from_parameters, parameter_names  # noqa: PLC0415
+
+        lens = self.camera.lens
+        names = list(self.parameter_names)
+        if names != parameter_names(lens.projection, len(lens.k)):
+            raise InputError(f"parameter_names: {names} are not those of a {lens.projection} camera model; "
+                             "cannot propagate to the zenith pixel")
+        x = np.asarray(self.parameters, float)
+        up = np.array([[0.0, 0.0, 1.0]])
+
+        def zp(xx):
+            cam = _camera_from_parameters(xx, lens.projection, lens.width, lens.height, lens.fov_deg)
+            return cam.project(up)[0][0]
+
+        G = np.zeros((2, len(x)))
+        for i in range(len(x)):
+            h = 1e-4 * max(1.0, abs(x[i])) if names[i] in ("cx", "cy", "f_px") else 1e-5
+            e = np.zeros(len(x))
+            e[i] = h
+            G[:, i] = (zp(x + e) - zp(x - e)) / (2 * h)
+        C = np.array(self.covariance, float)
+        used = np.any(np.abs(G) > 1e-9, axis=0)
+        Cu = C[np.ix_(used, used)]
+        if not np.all(np.isfinite(Cu)):
+            return np.full((2, 2), np.nan)
+        return G[:, used] @ Cu @ G[:, used].T
+
     def zenith_azimuth_maps(self):
         """Zenith-angle and azimuth maps of every pixel, each (H, W) [rad]; NaN outside the image circle."""
         return self.camera.zenith_azimuth_maps()

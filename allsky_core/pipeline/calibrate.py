@@ -453,6 +453,27 @@ def _given_calibration(ctx: Context, st, cal) -> list:
     return _calibration_records(st, cal, method)
 
 
+def _zenith_pixel_sigmas(cal) -> tuple:
+    """1-sigma (u, v) of the pixel a calibration puts the zenith at [px], or (None, None).
+
+    The zenith pixel is the principal point moved by the tilt (``f_px * tilt``), so its sigma is
+    the calibration's full covariance propagated through the projection of the zenith
+    (:meth:`~allsky_core.calibration.result.Calibration.zenith_pixel_covariance`): the principal
+    point's sigma alone leaves out the tilt (a FOV <= 180 deg lens knows it only to the levelling
+    prior, about 1 px at 128 px for 1.2 deg).
+    """
+    fn = getattr(cal, "zenith_pixel_covariance", None)
+    if fn is None:
+        return None, None
+    try:
+        c = np.asarray(fn(), float)
+    except InputError:
+        return None, None
+    if not np.all(np.isfinite(np.diag(c))):
+        return None, None
+    return float(math.sqrt(max(c[0, 0], 0.0))), float(math.sqrt(max(c[1, 1], 0.0)))
+
+
 def _calibration_records(st, cal, method: str) -> list:
     """The records of a station's (auto or level) calibration: camera quantities and the zenith map."""
     from allsky_core.pipeline.records import camera_quantities  # noqa: PLC0415
@@ -473,7 +494,8 @@ def _calibration_records(st, cal, method: str) -> list:
 
     s_f = sd("f_px")
     g90 = float(cam.lens.radius(math.pi / 2)) / cam.lens.f_px
-    sig = {"zenith_u_px": sd("cx"), "zenith_v_px": sd("cy"),
+    s_u, s_v = _zenith_pixel_sigmas(cal)
+    sig = {"zenith_u_px": s_u if s_u is not None else sd("cx"), "zenith_v_px": s_v if s_v is not None else sd("cy"),
            "horizon_radius_px": None if s_f is None else s_f * g90,
            "heading_deg": sd("heading_deg"), "tilt_deg": _tilt_sigma(cal, cam.mount)}
     return [record("calibration", method, k, st.name, v, sig[k], diagnostics=diag) for k, v in q.items()
