@@ -60,7 +60,8 @@ def _one(case_dir: str) -> list:
                      "uncertainty": s.get("uncertainty"), "z_score": s.get("z_score"),
                      "interval_claimed": s.get("interval_claimed"), "status": s.get("status"),
                      "probe_zenith_deg": d.get("probe_zenith_deg"),
-                     "heading_source": d.get("heading_source"), "tilt_source": d.get("tilt_source")})
+                     "heading_source": d.get("heading_source"), "tilt_source": d.get("tilt_source"),
+                     "model_error": json.dumps(d.get("model_error")) if d.get("model_error") else None})
     return rows
 
 

@@ -46,6 +46,7 @@ from allsky_core.calibration.edges import (
     HORIZON_RADIUS_SYSTEMATIC,
     detect_horizon,
     detect_image_circle,
+    edge_centre_sigma_px,
 )
 from allsky_core.calibration.grid import _check_spec
 from allsky_core.calibration.model import angles_from_rotation, mount_from_angles, tilt_vector_from_mount
@@ -58,7 +59,7 @@ from allsky_core.calibration.sun import (
     sun_zenith_azimuth,
 )
 from allsky_core.camera import Camera, zenith_azimuth_from_enu
-from allsky_core.errors import InputError, NoDetectionError
+from allsky_core.errors import InputError, NoDetectionError, TooFewPointsError
 from allsky_core.lens import Lens, dradius_dtheta, radius_from_theta
 
 
@@ -139,6 +140,30 @@ def _radial_residuals(c: CircleFit, points):
     return n * c.residuals_px[:, None]
 
 
+def _centre_sigma_px(c: CircleFit) -> np.ndarray:
+    """Standard errors of an edge circle's centre (cx, cy) [px]: the sector jackknife of its edge points
+    (:func:`~allsky_core.calibration.edges.edge_centre_sigma_px`) with :data:`EDGE_SYSTEMATIC_PX` in
+    quadrature (a shift common to every sector, which the jackknife cannot see; the single frame's
+    systematic, where a sun track's median over frames has the smaller
+    :data:`~allsky_core.calibration.edges.EDGE_SYSTEMATIC_FLOOR_PX`); where too few sectors hold
+    points, the fit's own error and :data:`EDGE_SYSTEMATIC_PX`."""
+    try:
+        return np.asarray(edge_centre_sigma_px(c, floor_px=EDGE_SYSTEMATIC_PX), float)
+    except TooFewPointsError:
+        return np.hypot([c.sigma_cx, c.sigma_cy], EDGE_SYSTEMATIC_PX)
+
+
+def _tilt_centre_jacobian(lens: Lens, points_px, tilt, h_px: float = 0.05) -> np.ndarray:
+    """d(tilt_a, tilt_b) / d(cx, cy) of :func:`_tilt_from_horizon` at fixed horizon points (2, 2) [deg/px]."""
+    J = np.zeros((2, 2))
+    for i, name in enumerate(("cx", "cy")):
+        c0 = float(getattr(lens, name))
+        tp, _ = _tilt_from_horizon(lens.replace(**{name: c0 + h_px}), points_px)
+        tm, _ = _tilt_from_horizon(lens.replace(**{name: c0 - h_px}), points_px)
+        J[:, i] = (np.asarray(tp) - np.asarray(tm)) / (2 * h_px)
+    return J
+
+
 def _tilt_from_horizon(lens: Lens, points_px):
     """Least-squares tilt vector putting horizon points at zenith 90 deg, with its covariance [deg, deg^2]."""
     pts = np.asarray(points_px, float)
@@ -195,19 +220,23 @@ IMAGE_CIRCLE_RADIUS_SYSTEMATIC_PX = 0.08
 #: Clearance between the horizon and the image circle below which the horizon's edge window (half-width
 #: 1 px plus a 1 px level window, :func:`detect_horizon`) reaches the rim's edge [px].
 HORIZON_RIM_CLEARANCE_PX = 2.0
-#: Systematic error of each tilt component, in pixels at the horizon, where the horizon comes within
-#: ``HORIZON_RIM_CLEARANCE_PX`` of the image circle: half a pixel, the largest shift of an edge read from a
-#: blend of two edges one pixel apart. On the integrity study's development seeds (1001-1060, 128 px) the
-#: horizon tilts closer to the rim than that were off by 0.31-0.43 px rms against 0.04-0.08 px beyond it,
-#: while the fit claimed 0.07 px [px].
-HORIZON_NEAR_RIM_SYSTEMATIC_PX = 0.5
+#: Standard error of each component of the image circle's centre where the horizon comes within
+#: ``HORIZON_RIM_CLEARANCE_PX`` of the image circle (FOV > 180 deg): there the rim's edge window holds the
+#: horizon's much stronger edge (bright sky against dark ground, where the rim is dark ground against
+#: the black outside), and the rim is read from their blend, anywhere within the pixel between the two:
+#: uniform over one pixel, 1/sqrt(12) px. It moves the principal point and, through it, the tilt, not
+#: the zenith pixel (the horizon's centre). On the integrity study's development seeds (1201-1410,
+#: 128 px, no sun) the image circle's centres of FOV 185-190 lenses were off by 0.25-0.30 px rms a
+#: component and the horizon's (the zenith pixel) by 0.03-0.12 px; the earlier 0.5 px (the largest shift
+#: of a blend) on the tilt alone gave the zenith pixel a sigma of 0.3-0.7 px [px].
+HORIZON_NEAR_RIM_SYSTEMATIC_PX = 1.0 / math.sqrt(12.0)
 
 
 def auto_calibrate(image_uint8, lens_spec: dict, utc: str, latitude_deg: float, longitude_deg: float,
                    altitude_m: float = 0.0, *, compass_heading_deg: float | None = None,
                    compass_sigma_deg: float = 1.0, extra_frames=(), tilt_prior_sigma_deg: float = 1.0,
                    sun_min_area_px: int | None = None, sun_ring_sigmas: float = 3.0,
-                   sun_sigma: str = "blob", mount_prior: MountPrior | None = None,
+                   sun_sigma: str = "quantisation", mount_prior: MountPrior | None = None,
                    require_heading: bool = True) -> Calibration:
     """Calibrate from one sky image: circle -> principal point and scale; sun -> heading.
 
@@ -353,25 +382,37 @@ def auto_calibrate(image_uint8, lens_spec: dict, utc: str, latitude_deg: float, 
             diag["f_px_from_image_circle"] = f_circle
             lens0 = Lens(proj_fit, f, cx, cy, w, h, fov)
             pts = _points_of(hz)[hz.inliers]
-            tilt, tcov = _tilt_from_horizon(lens0, pts)
-            # Both centres carry the edge systematic; their difference is the tilt.
-            s_sys = math.degrees(math.sqrt(2.0) * EDGE_SYSTEMATIC_PX
-                                 / float(dradius_dtheta(proj_fit, math.pi / 2, f)) if proj_fit != "orthographic"
-                                 else math.sqrt(2.0) * EDGE_SYSTEMATIC_PX / f)
-            tcov = tcov + np.eye(2) * s_sys ** 2
-            cov[:2, :2] = np.array(circle.covariance)[:2, :2] + np.eye(2) * EDGE_SYSTEMATIC_PX ** 2
+            tilt, _ = _tilt_from_horizon(lens0, pts)
+            # The tilt is the horizon's offset from the image circle's centre. The image circle's centre:
+            # its fit's covariance and the edge systematic (and, near the rim, the blend below). The
+            # horizon's: its errors are correlated along the ring (glare, a blend over an arc), which its
+            # fit's covariance (independent points) does not see: the sector jackknife of its edge
+            # points with the edge systematic as floor (edge_centre_sigma_px).
+            cov_c = np.array(circle.covariance)[:2, :2] + np.eye(2) * EDGE_SYSTEMATIC_PX ** 2
+            cov_h = np.diag(_centre_sigma_px(hz) ** 2)
             cov[2, 2] = c3[2, 2] / g90 ** 2
             diag["tilt_source"] = "horizon ring versus image circle"
             # Where the tilt brings the horizon within the edge windows of the rim, the horizon's edge
             # reads a blend of both edges.
             margin_px = float(lens0.radius(half) - lens0.radius(math.pi / 2 + math.radians(math.hypot(*tilt))))
             diag["horizon_margin_px"] = margin_px
-            if proj_fit != "orthographic" and margin_px < HORIZON_RIM_CLEARANCE_PX:
-                s_near = math.degrees(HORIZON_NEAR_RIM_SYSTEMATIC_PX / float(dradius_dtheta(proj_fit, math.pi / 2, f)))
-                tcov = tcov + np.eye(2) * s_near ** 2
+            if margin_px < HORIZON_RIM_CLEARANCE_PX:
+                cov_c = cov_c + np.eye(2) * HORIZON_NEAR_RIM_SYSTEMATIC_PX ** 2
                 diag["tilt_source"] += (f"; the horizon comes within {margin_px:.1f} px of the image circle"
-                                        f" (+- {s_near:.2f} deg per component)")
-            cov[4:, 4:] = tcov
+                                        f" (its centre +- {HORIZON_NEAR_RIM_SYSTEMATIC_PX:.2f} px a component)")
+            cov[:2, :2] = cov_c
+            # An error of the circle's centre moves the principal point and, the horizon staying where
+            # it is, the tilt the other way; an error of the horizon's centre moves the tilt alone: the
+            # zenith pixel (near the horizon's centre) keeps the horizon's precision. First order:
+            # t = t0 + J_c (dc - dh), J_c by re-solving the tilt about a shifted centre, so
+            # cov(t) = J_c (C_c + C_h) J_c^T and cov(c, t) = C_c J_c^T.
+            J_c = _tilt_centre_jacobian(lens0, pts, tilt)
+            diag["centre_sigma_px"] = {"image_circle": np.sqrt(np.diag(cov_c)).tolist(),
+                                       "horizon": np.sqrt(np.diag(cov_h)).tolist()}
+            cov[4:, 4:] = J_c @ (cov_c + cov_h) @ J_c.T
+            cov[:2, 4:] = cov_c @ J_c.T
+            cov[4:, :2] = cov[:2, 4:].T
+            cov[2, 4:] = cov[4:, 2] = 0.0
         else:
             cx, cy = hz.cx, hz.cy
             jac = np.diag([1.0, 1.0, 1.0 / g90])
@@ -428,6 +469,10 @@ def auto_calibrate(image_uint8, lens_spec: dict, utc: str, latitude_deg: float, 
     prior_c = np.zeros((6, 6))
     prior_c[:3, :3] = np.nan_to_num(cov[:3, :3], nan=0.0)
     prior_c[4:, 4:] = tilt_cov
+    # The horizon's tilt is correlated with the image circle's centre (see above).
+    tilt_cross = np.nan_to_num(cov[:2, 4:], nan=0.0) if tilt_from_horizon else np.zeros((2, 2))
+    prior_c[:2, 4:] = tilt_cross
+    prior_c[4:, :2] = tilt_cross.T
     mount = None
     if obs:
         try:
@@ -466,6 +511,8 @@ def auto_calibrate(image_uint8, lens_spec: dict, utc: str, latitude_deg: float, 
             cov[:3, :3] = prior_c[:3, :3]
             if tilt_from_horizon:
                 cov[4:, 4:] = tilt_cov
+                cov[:2, 4:] = tilt_cross
+                cov[4:, :2] = tilt_cross.T
             for k in ("heading_source", "sun_pixel_px", "sun_sigma_px", "sun_residuals_px"):
                 diag.pop(k, None)
     diag["heading_known"] = True
@@ -501,6 +548,9 @@ def auto_calibrate(image_uint8, lens_spec: dict, utc: str, latitude_deg: float, 
                        & np.isfinite(np.diag(cov))[None, :], 0.0, cov)
         # The tilt prior is relative to the image axes (heading 0); the turn keeps it, in ENU.
         cov[4:, 4:] = rotate_tilt_covariance(cov[4:, 4:], heading)
+        r_h = rotate_about_vertical(np.eye(3), heading)[:2, :2]
+        cov[:2, 4:] = cov[:2, 4:] @ r_h.T
+        cov[4:, :2] = cov[:2, 4:].T
     camera = Camera(lens, mount)
     te, tn = tilt_vector_from_mount(mount)
     diag["zenith_pixel"] = camera.project(np.array([0.0, 0.0, 1.0]))[0].tolist()
@@ -518,7 +568,7 @@ def _rotation(x):
 
 
 def _sun_observations(lens: Lens, tilt, tilt_cov, frames, lat, lon, alt, *, min_area_px: int, ring_sigmas: float,
-                      sun_sigma: str = "blob", max_area_px: float | None = None):
+                      sun_sigma: str = "quantisation", max_area_px: float | None = None):
     """Verified sun pixels of each frame: ``[(pixel, sigma_px, sun_enu, frame_index)]`` and the reasons for the rest.
 
     A candidate must be a compact, round saturated core of at least ``min_area_px``
@@ -664,9 +714,12 @@ def _fit_orientation(lens: Lens, prior_x, prior_c, obs):
     # circle prior on cx, cy, f, tilt prior), each group's share of the heading and tilt variances.
     n_obs = 2 * len(obs)
     pri_names = np.array(["cx", "cy", "f_px", "heading_deg", "tilt_a", "tilt_b"])[idx]
-    groups = {"sun": np.arange(n_obs),
-              "circle": n_obs + np.nonzero(np.isin(pri_names, ["cx", "cy", "f_px"]))[0],
-              "tilt_prior": n_obs + np.nonzero(np.isin(pri_names, ["tilt_a", "tilt_b"]))[0]}
+    ring = np.isin(pri_names, ["cx", "cy", "f_px"])
+    if np.any(prior_c[np.ix_([0, 1, 2], [4, 5])] != 0):  # correlated priors (horizon tilt): one group
+        groups = {"sun": np.arange(n_obs), "circle_and_tilt_prior": n_obs + np.arange(len(idx))}
+    else:
+        groups = {"sun": np.arange(n_obs), "circle": n_obs + np.nonzero(ring)[0],
+                  "tilt_prior": n_obs + np.nonzero(~ring)[0]}
     budget = {}
     for k, rows in groups.items():
         Jk = J[rows]

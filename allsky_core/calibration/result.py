@@ -202,7 +202,8 @@ class Calibration:
 
         G = np.zeros((2, len(x)))
         for i in range(len(x)):
-            h = 1e-4 * max(1.0, abs(x[i])) if names[i] in ("cx", "cy", "f_px") else 1e-5
+            # 1e-3 deg: the projection's rounding makes steps of 1e-5 deg 0.1 % off.
+            h = 1e-4 * max(1.0, abs(x[i])) if names[i] in ("cx", "cy", "f_px") else 1e-3
             e = np.zeros(len(x))
             e[i] = h
             G[:, i] = (zp(x + e) - zp(x - e)) / (2 * h)

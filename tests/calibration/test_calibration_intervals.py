@@ -1,0 +1,72 @@
+"""The calibration's intervals: the zenith pixel's full-covariance sigma and the circle/horizon correlation.
+
+The zenith pixel is the principal point moved by the tilt, so its sigma carries the tilt's; where the tilt
+is the horizon ring's offset from the image circle (FOV > 180 deg), a circle-centre error moves the
+principal point and the tilt in opposite ways and the zenith pixel keeps the horizon's precision.
+Analytic images (calib_skysim, 128 px). The figures on rendered study cases are in
+``bench/bench_calibration_intervals.py``.
+"""
+
+import math
+
+import numpy as np
+import pytest
+
+import calib_skysim as S
+from allsky_core.calibration import Calibration, auto_calibrate
+from allsky_core.calibration.model import camera_to_parameters
+from allsky_core.errors import InputError
+from allsky_core.pipeline.calibrate import _zenith_pixel_sigmas
+
+LAT, LON, ALT = 53.28, -9.06, 20.0
+UTC = "2026-06-21T15:00:00Z"
+NAMES = ("cx", "cy", "f_px", "heading_deg", "tilt_east_deg", "tilt_north_deg")
+
+
+def _cal(cam, sig):
+    return Calibration(cam, "test", NAMES, camera_to_parameters(cam), np.diag(np.square(sig)))
+
+
+def test_zenith_pixel_covariance_adds_the_tilt():
+    # Equidistant: the zenith pixel moves by f * tilt [rad] (first order), whatever the heading.
+    cam = S.camera("equidistant", 180.0, size=128, heading_deg=37.0)
+    s_c, s_t = 0.05, 1.2
+    c = _cal(cam, [s_c, s_c, 0.1, 1.0, s_t, s_t]).zenith_pixel_covariance()
+    expected = s_c ** 2 + (cam.lens.f_px * math.radians(s_t)) ** 2
+    np.testing.assert_allclose(np.diag(c), [expected, expected], rtol=1e-3)
+    # Neither the scale nor the heading moves the zenith pixel of a level camera.
+    c0 = _cal(cam, [s_c, s_c, 5.0, 30.0, 0.0, 0.0]).zenith_pixel_covariance()
+    np.testing.assert_allclose(np.diag(c0), [s_c ** 2, s_c ** 2], rtol=1e-3)
+    assert _zenith_pixel_sigmas(_cal(cam, [s_c, s_c, 0.1, 1.0, s_t, s_t])) == pytest.approx(
+        (math.sqrt(expected), math.sqrt(expected)), rel=1e-3)
+
+
+def test_zenith_pixel_covariance_unknown_parts():
+    cam = S.camera("equidistant", 180.0, size=128)
+    sig = np.array([0.05, 0.05, 0.1, 1.0, np.nan, np.nan])
+    c = Calibration(cam, "test", NAMES, camera_to_parameters(cam), np.diag(sig ** 2)).zenith_pixel_covariance()
+    assert np.all(np.isnan(c))
+    assert _zenith_pixel_sigmas(Calibration(cam, "test", NAMES, camera_to_parameters(cam),
+                                            np.diag(sig ** 2))) == (None, None)
+    bad = Calibration(cam, "test", ("a", "b"), [0.0, 1.0], np.eye(2))
+    with pytest.raises(InputError, match="parameter_names: .* cannot propagate to the zenith pixel"):
+        bad.zenith_pixel_covariance()
+    assert _zenith_pixel_sigmas(cam) == (None, None)  # a plain camera: no covariance
+
+
+def test_horizon_tilt_is_anticorrelated_with_the_circle_centre():
+    # FOV 190, tilted, no sun (the heading from a compass): the tilt is the horizon's offset from the
+    # image circle's centre, so the zenith pixel's sigma stays near the horizon's, below what the
+    # principal point and the tilt give as if independent.
+    cam = S.camera("equidistant", 190.0, size=128, heading_deg=0.0, tilt_deg=1.5, tilt_azimuth_deg=60.0)
+    cal = auto_calibrate(S.render(cam, seed=4, ss=3), {"projection": "equidistant", "fov_deg": 190.0,
+                                                        "width": 128, "height": 128},
+                         UTC, LAT, LON, ALT, compass_heading_deg=0.0, compass_sigma_deg=1.0)
+    c = np.asarray(cal.covariance)
+    assert c[0, 4] != 0.0 or c[0, 5] != 0.0  # principal point and tilt are correlated
+    zc = cal.zenith_pixel_covariance()
+    indep = np.diag(c)[:2] + (cam.lens.f_px * np.radians(np.sqrt(np.diag(c)[4:]))) ** 2
+    assert np.all(np.diag(zc) < 0.5 * indep.max())
+    zt, _ = cam.project(np.array([0.0, 0.0, 1.0]))
+    err = np.asarray(cal.zenith_pixel).ravel() - zt.ravel()
+    assert np.all(np.abs(err) <= 3.0 * np.sqrt(np.diag(zc)) + 1e-9), (err, np.sqrt(np.diag(zc)))
