@@ -223,13 +223,14 @@ HORIZON_RIM_CLEARANCE_PX = 2.0
 #: Standard error of each component of the image circle's centre where the horizon comes within
 #: ``HORIZON_RIM_CLEARANCE_PX`` of the image circle (FOV > 180 deg): there the rim's edge window holds the
 #: horizon's much stronger edge (bright sky against dark ground, where the rim is dark ground against
-#: the black outside), and the rim is read from their blend, anywhere within the pixel between the two:
-#: uniform over one pixel, 1/sqrt(12) px. It moves the principal point and, through it, the tilt, not
-#: the zenith pixel (the horizon's centre). On the integrity study's development seeds (1201-1410,
-#: 128 px, no sun) the image circle's centres of FOV 185-190 lenses were off by 0.25-0.30 px rms a
-#: component and the horizon's (the zenith pixel) by 0.03-0.12 px; the earlier 0.5 px (the largest shift
-#: of a blend) on the tilt alone gave the zenith pixel a sigma of 0.3-0.7 px [px].
-HORIZON_NEAR_RIM_SYSTEMATIC_PX = 1.0 / math.sqrt(12.0)
+#: the black outside), and the rim is read from their blend: half a pixel, the largest shift of an edge
+#: read from a blend of two edges one pixel apart. It moves the principal point and, through it, the
+#: tilt, not the zenith pixel (the horizon's centre; the value was first put on the tilt alone, which
+#: gave the zenith pixel a sigma of 0.3-0.7 px). On the integrity study's development seeds (1201-1410,
+#: 128 px, no sun) the image circle's centres of FOV 185 lenses (always this close) were off by 0.40-0.45
+#: px rms a component, the horizon's (the zenith pixel) by 0.06-0.12 px; a uniform blend over one
+#: pixel (1/sqrt(12) = 0.29 px) left their tilts' rms z at 1.3-1.45 [px].
+HORIZON_NEAR_RIM_SYSTEMATIC_PX = 0.5
 
 
 def auto_calibrate(image_uint8, lens_spec: dict, utc: str, latitude_deg: float, longitude_deg: float,

@@ -800,10 +800,13 @@ def _check_sun_headings(recs: list, ctx) -> None:
     The orientation fit adjusts the lens centre, focal length, heading and tilt to the sun's pixel
     within their priors (horizon ring, lens spec); where the priors hold the camera away from the
     sun, the sun's residual stays (a sun partly behind a cloud, a glare centroid, a tilt the ring
-    misreads). The residual ``|r|`` px at ``rho`` px from the zenith pixel is a heading ambiguity
-    of up to ``|r| / rho`` rad, added in quadrature to the heading's sigma (``sun_residual``) and,
-    times the distance, to the east and north of that station's located clouds; above
-    :data:`SUN_RESIDUAL_SIGMAS` times the sun's pixel sigma the records are ``degraded``.
+    misreads). A residual within :data:`SUN_RESIDUAL_SIGMAS` times the sun's pixel sigma is one the
+    adjustment expects, already in its covariance. Beyond, the residual ``|r|`` px at ``rho`` px from
+    the zenith pixel is a heading ambiguity of up to ``|r| / rho`` rad, added in quadrature to the
+    heading's sigma (``sun_residual``) and, times the distance, to the east and north of that
+    station's located clouds, and the records are ``degraded`` (on the integrity study's development
+    seeds 1201-1410 adding every residual left the sun headings' rms z at 0.73 where the adjustment's
+    own sigma gave 0.79-0.96 for FOV 185-190 lenses).
     """
     if ctx is None:
         return
@@ -823,7 +826,8 @@ def _check_sun_headings(recs: list, ctx) -> None:
         if rho < 1.0:
             continue
         s_px = _num(d.get("sun_sigma_px")) or 0.0
-        extra[name] = (math.degrees(r / rho), r, r > SUN_RESIDUAL_SIGMAS * s_px)
+        if r > SUN_RESIDUAL_SIGMAS * s_px:
+            extra[name] = (math.degrees(r / rho), r, True)
     if not extra:
         return
     for rec in recs:
