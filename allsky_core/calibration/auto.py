@@ -290,18 +290,21 @@ def auto_calibrate(image_uint8, lens_spec: dict, utc: str, latitude_deg: float, 
     sun_ring_sigmas : float
         Half-width of the ring of the SPA zenith angle on which a sun candidate
         must lie, in standard deviations of the tilt prior and a 1 px centroid error [-].
-    sun_sigma : {"blob", "quantisation"}
-        Standard error of a sun centroid: the +-0.5 px blob model of
-        :func:`detect_sun` (about 0.3 px; conservative: rendered centroid
-        errors are 0.15-0.21 px rms), or the expected quantisation error of a
+    sun_sigma : {"quantisation", "blob"}
+        Standard error of a sun centroid: the expected quantisation error of a
         saturated core on this lens
-        (:func:`~allsky_core.calibration.sun.sun_quantisation_sigma_px`). The
-        blob model is the default: with one frame or two close frames (one
-        common centroid error) the sun then pulls the principal point and tilt
-        less from the image circle; with the quantisation weights the zenith
-        pixel of the reference renders (FOV 180, 256 px) was off by up to
-        0.27 px instead of 0.23 px (heading z rms over sun-track frames at
-        FOV 190: 0.8 instead of 0.45) [-].
+        (:func:`~allsky_core.calibration.sun.sun_quantisation_sigma_px`, from the
+        disc's extent in pixels: 0.16-0.21 px, against 0.15-0.23 px rms measured on
+        sun-track renders), the default; or the +-0.5 px blob model of
+        :func:`detect_sun` (about 0.3 px). The blob model was the default for a
+        slightly better zenith pixel (with quantisation weights the sun pulls the
+        principal point and tilt more from the rings: reference renders, FOV 180,
+        256 px, off by up to 0.27 px instead of 0.23 px), at the price of intervals
+        that over-cover: heading z rms over sun-track frames at FOV 190 0.45
+        instead of 0.8; on the integrity study's development seeds (1201-1410,
+        128 px) sun centroids were off by 0.13-0.17 px rms a component, and the sun
+        headings' rms z was 0.45 with the blob model, 0.71-0.83 per lens with this
+        one (and the horizon's correlation with the image circle) [-].
 
     Returns
     -------
