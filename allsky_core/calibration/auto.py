@@ -291,7 +291,10 @@ def auto_calibrate(image_uint8, lens_spec: dict, utc: str, latitude_deg: float, 
         Half-width of the ring of the SPA zenith angle on which a sun candidate
         must lie, in standard deviations of the tilt prior and a 1 px centroid error [-].
     sun_sigma : {"quantisation", "blob"}
-        Standard error of a sun centroid: the expected quantisation error of a
+        Error model of a sun centroid, which the covariance carries (the adjustment
+        always weights the sun by the blob model, so that one sun pulls the principal
+        point and tilt from the rings no more than before; the covariance is the
+        sandwich of those weights and this error model): the expected quantisation error of a
         saturated core on this lens
         (:func:`~allsky_core.calibration.sun.sun_quantisation_sigma_px`, from the
         disc's extent in pixels: 0.16-0.21 px, against 0.15-0.23 px rms measured on
@@ -621,7 +624,9 @@ def _sun_observations(lens: Lens, tilt, tilt_cov, frames, lat, lon, alt, *, min_
             why.append(f"frame {k}: {exc}")
             continue
         sg = sun_quantisation_sigma_px(lens, sun.pixel) if sun_sigma == "quantisation" else sun.sigma_px
-        out.append((sun.pixel, sg, sun_direction_enu(t, lat, lon, alt), k))
+        # (pixel, error sigma, direction, frame, weight sigma): the adjustment weights the sun by the
+        # blob model, its covariance carries the error model (see _fit_orientation).
+        out.append((sun.pixel, sg, sun_direction_enu(t, lat, lon, alt), k, sun.sigma_px))
     return out, why
 
 
@@ -659,7 +664,8 @@ def _fit_orientation(lens: Lens, prior_x, prior_c, obs):
     (a wrong candidate), and the sun is then rejected as a whole.
     """
     pix = np.array([o[0] for o in obs], float)
-    sig = np.array([o[1] for o in obs], float)
+    sig_err = np.array([o[1] for o in obs], float)
+    sig = np.array([o[4] if len(o) > 4 else o[1] for o in obs], float)  # the weights' sigma
     dirs = np.array([o[2] for o in obs], float)
     has_prior = np.diag(prior_c) > 0
     idx = np.nonzero(has_prior)[0]
@@ -692,7 +698,19 @@ def _fit_orientation(lens: Lens, prior_x, prior_c, obs):
     sol = least_squares(resid, x0, method="lm", x_scale=np.array([1.0, 1.0, 1.0, 1.0, 1.0, 1.0]))
     x = sol.x
     J = sol.jac
-    cov_x = np.linalg.inv(J.T @ J)
+    N_inv = np.linalg.inv(J.T @ J)
+    # Sandwich covariance N^-1 J^T S J N^-1 of the weighted adjustment: S is the covariance of the
+    # whitened rows, the identity for the priors and, for the sun pixels (weighted by the blob
+    # model's sigma), Ls^-1 Q Ls^-T with Q the error model's covariance (the quantisation of the
+    # saturated core, same frame correlation); with equal sigmas it is the usual N^-1.
+    n_f = len(obs)
+    rho_f = sun_observation_correlation(pix)
+    Ls_inv = np.linalg.inv(Ls)
+    S_f = Ls_inv @ (rho_f * np.outer(sig_err, sig_err)) @ Ls_inv.T
+    S = np.eye(J.shape[0])
+    S[:n_f, :n_f] = S_f  # u rows of every frame, then v rows
+    S[n_f:2 * n_f, n_f:2 * n_f] = S_f
+    cov_x = N_inv @ (J.T @ S @ J) @ N_inv
     res_px = project(x) - pix
     z = np.hypot(*res_px.T) / sig  # per frame, unwhitened: a wrong candidate stands out alone
     if len(obs) > 1 and np.max(z) > 4.0:
@@ -727,7 +745,7 @@ def _fit_orientation(lens: Lens, prior_x, prior_c, obs):
     budget = {}
     for k, rows in groups.items():
         Jk = J[rows]
-        ck = G @ cov_x @ (Jk.T @ Jk) @ cov_x @ G.T
+        ck = G @ N_inv @ (Jk.T @ S[np.ix_(rows, rows)] @ Jk) @ N_inv @ G.T
         budget[k] = {"heading_deg": float(math.sqrt(max(ck[3, 3], 0.0))),
                      "tilt_east_deg": float(math.sqrt(max(ck[4, 4], 0.0))),
                      "tilt_north_deg": float(math.sqrt(max(ck[5, 5], 0.0)))}
