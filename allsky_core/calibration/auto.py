@@ -46,6 +46,7 @@ from allsky_core.calibration.edges import (
     HORIZON_RADIUS_SYSTEMATIC,
     detect_horizon,
     detect_image_circle,
+    edge_centre_sigma_px,
 )
 from allsky_core.calibration.grid import _check_spec
 from allsky_core.calibration.model import angles_from_rotation, mount_from_angles, tilt_vector_from_mount
@@ -58,7 +59,7 @@ from allsky_core.calibration.sun import (
     sun_zenith_azimuth,
 )
 from allsky_core.camera import Camera, zenith_azimuth_from_enu
-from allsky_core.errors import InputError, NoDetectionError
+from allsky_core.errors import InputError, NoDetectionError, TooFewPointsError
 from allsky_core.lens import Lens, dradius_dtheta, radius_from_theta
 
 
@@ -139,6 +140,30 @@ def _radial_residuals(c: CircleFit, points):
     return n * c.residuals_px[:, None]
 
 
+def _centre_sigma_px(c: CircleFit) -> np.ndarray:
+    """Standard errors of an edge circle's centre (cx, cy) [px]: the sector jackknife of its edge points
+    (:func:`~allsky_core.calibration.edges.edge_centre_sigma_px`) with :data:`EDGE_SYSTEMATIC_PX` in
+    quadrature (a shift common to every sector, which the jackknife cannot see; the single frame's
+    systematic, where a sun track's median over frames has the smaller
+    :data:`~allsky_core.calibration.edges.EDGE_SYSTEMATIC_FLOOR_PX`); where too few sectors hold
+    points, the fit's own error and :data:`EDGE_SYSTEMATIC_PX`."""
+    try:
+        return np.asarray(edge_centre_sigma_px(c, floor_px=EDGE_SYSTEMATIC_PX), float)
+    except TooFewPointsError:
+        return np.hypot([c.sigma_cx, c.sigma_cy], EDGE_SYSTEMATIC_PX)
+
+
+def _tilt_centre_jacobian(lens: Lens, points_px, tilt, h_px: float = 0.05) -> np.ndarray:
+    """d(tilt_a, tilt_b) / d(cx, cy) of :func:`_tilt_from_horizon` at fixed horizon points (2, 2) [deg/px]."""
+    J = np.zeros((2, 2))
+    for i, name in enumerate(("cx", "cy")):
+        c0 = float(getattr(lens, name))
+        tp, _ = _tilt_from_horizon(lens.replace(**{name: c0 + h_px}), points_px)
+        tm, _ = _tilt_from_horizon(lens.replace(**{name: c0 - h_px}), points_px)
+        J[:, i] = (np.asarray(tp) - np.asarray(tm)) / (2 * h_px)
+    return J
+
+
 def _tilt_from_horizon(lens: Lens, points_px):
     """Least-squares tilt vector putting horizon points at zenith 90 deg, with its covariance [deg, deg^2]."""
     pts = np.asarray(points_px, float)
@@ -195,11 +220,16 @@ IMAGE_CIRCLE_RADIUS_SYSTEMATIC_PX = 0.08
 #: Clearance between the horizon and the image circle below which the horizon's edge window (half-width
 #: 1 px plus a 1 px level window, :func:`detect_horizon`) reaches the rim's edge [px].
 HORIZON_RIM_CLEARANCE_PX = 2.0
-#: Systematic error of each tilt component, in pixels at the horizon, where the horizon comes within
-#: ``HORIZON_RIM_CLEARANCE_PX`` of the image circle: half a pixel, the largest shift of an edge read from a
-#: blend of two edges one pixel apart. On the integrity study's development seeds (1001-1060, 128 px) the
-#: horizon tilts closer to the rim than that were off by 0.31-0.43 px rms against 0.04-0.08 px beyond it,
-#: while the fit claimed 0.07 px [px].
+#: Standard error of each component of the image circle's centre where the horizon comes within
+#: ``HORIZON_RIM_CLEARANCE_PX`` of the image circle (FOV > 180 deg): there the rim's edge window holds the
+#: horizon's much stronger edge (bright sky against dark ground, where the rim is dark ground against
+#: the black outside), and the rim is read from their blend: half a pixel, the largest shift of an edge
+#: read from a blend of two edges one pixel apart. It moves the principal point and, through it, the
+#: tilt, not the zenith pixel (the horizon's centre; the value was first put on the tilt alone, which
+#: gave the zenith pixel a sigma of 0.3-0.7 px). On the integrity study's development seeds (1201-1410,
+#: 128 px, no sun) the image circle's centres of FOV 185 lenses (always this close) were off by 0.40-0.45
+#: px rms a component, the horizon's (the zenith pixel) by 0.06-0.12 px; a uniform blend over one
+#: pixel (1/sqrt(12) = 0.29 px) left their tilts' rms z at 1.3-1.45 [px].
 HORIZON_NEAR_RIM_SYSTEMATIC_PX = 0.5
 
 
@@ -207,7 +237,7 @@ def auto_calibrate(image_uint8, lens_spec: dict, utc: str, latitude_deg: float, 
                    altitude_m: float = 0.0, *, compass_heading_deg: float | None = None,
                    compass_sigma_deg: float = 1.0, extra_frames=(), tilt_prior_sigma_deg: float = 1.0,
                    sun_min_area_px: int | None = None, sun_ring_sigmas: float = 3.0,
-                   sun_sigma: str = "blob", mount_prior: MountPrior | None = None,
+                   sun_sigma: str = "quantisation", mount_prior: MountPrior | None = None,
                    require_heading: bool = True) -> Calibration:
     """Calibrate from one sky image: circle -> principal point and scale; sun -> heading.
 
@@ -260,18 +290,24 @@ def auto_calibrate(image_uint8, lens_spec: dict, utc: str, latitude_deg: float, 
     sun_ring_sigmas : float
         Half-width of the ring of the SPA zenith angle on which a sun candidate
         must lie, in standard deviations of the tilt prior and a 1 px centroid error [-].
-    sun_sigma : {"blob", "quantisation"}
-        Standard error of a sun centroid: the +-0.5 px blob model of
-        :func:`detect_sun` (about 0.3 px; conservative: rendered centroid
-        errors are 0.15-0.21 px rms), or the expected quantisation error of a
+    sun_sigma : {"quantisation", "blob"}
+        Error model of a sun centroid, which the covariance carries (the adjustment
+        always weights the sun by the blob model, so that one sun pulls the principal
+        point and tilt from the rings no more than before; the covariance is the
+        sandwich of those weights and this error model): the expected quantisation error of a
         saturated core on this lens
-        (:func:`~allsky_core.calibration.sun.sun_quantisation_sigma_px`). The
-        blob model is the default: with one frame or two close frames (one
-        common centroid error) the sun then pulls the principal point and tilt
-        less from the image circle; with the quantisation weights the zenith
-        pixel of the reference renders (FOV 180, 256 px) was off by up to
-        0.27 px instead of 0.23 px (heading z rms over sun-track frames at
-        FOV 190: 0.8 instead of 0.45) [-].
+        (:func:`~allsky_core.calibration.sun.sun_quantisation_sigma_px`, from the
+        disc's extent in pixels: 0.16-0.21 px, against 0.15-0.23 px rms measured on
+        sun-track renders), the default; or the +-0.5 px blob model of
+        :func:`detect_sun` (about 0.3 px). The blob model was the default for a
+        slightly better zenith pixel (with quantisation weights the sun pulls the
+        principal point and tilt more from the rings: reference renders, FOV 180,
+        256 px, off by up to 0.27 px instead of 0.23 px), at the price of intervals
+        that over-cover: heading z rms over sun-track frames at FOV 190 0.45
+        instead of 0.8; on the integrity study's development seeds (1201-1410,
+        128 px) sun centroids were off by 0.13-0.17 px rms a component, and the sun
+        headings' rms z was 0.45 with the blob model, 0.71-0.83 per lens with this
+        one (and the horizon's correlation with the image circle) [-].
 
     Returns
     -------
@@ -353,25 +389,37 @@ def auto_calibrate(image_uint8, lens_spec: dict, utc: str, latitude_deg: float, 
             diag["f_px_from_image_circle"] = f_circle
             lens0 = Lens(proj_fit, f, cx, cy, w, h, fov)
             pts = _points_of(hz)[hz.inliers]
-            tilt, tcov = _tilt_from_horizon(lens0, pts)
-            # Both centres carry the edge systematic; their difference is the tilt.
-            s_sys = math.degrees(math.sqrt(2.0) * EDGE_SYSTEMATIC_PX
-                                 / float(dradius_dtheta(proj_fit, math.pi / 2, f)) if proj_fit != "orthographic"
-                                 else math.sqrt(2.0) * EDGE_SYSTEMATIC_PX / f)
-            tcov = tcov + np.eye(2) * s_sys ** 2
-            cov[:2, :2] = np.array(circle.covariance)[:2, :2] + np.eye(2) * EDGE_SYSTEMATIC_PX ** 2
+            tilt, _ = _tilt_from_horizon(lens0, pts)
+            # The tilt is the horizon's offset from the image circle's centre. The image circle's centre:
+            # its fit's covariance and the edge systematic (and, near the rim, the blend below). The
+            # horizon's: its errors are correlated along the ring (glare, a blend over an arc), which its
+            # fit's covariance (independent points) does not see: the sector jackknife of its edge
+            # points with the edge systematic as floor (edge_centre_sigma_px).
+            cov_c = np.array(circle.covariance)[:2, :2] + np.eye(2) * EDGE_SYSTEMATIC_PX ** 2
+            cov_h = np.diag(_centre_sigma_px(hz) ** 2)
             cov[2, 2] = c3[2, 2] / g90 ** 2
             diag["tilt_source"] = "horizon ring versus image circle"
             # Where the tilt brings the horizon within the edge windows of the rim, the horizon's edge
             # reads a blend of both edges.
             margin_px = float(lens0.radius(half) - lens0.radius(math.pi / 2 + math.radians(math.hypot(*tilt))))
             diag["horizon_margin_px"] = margin_px
-            if proj_fit != "orthographic" and margin_px < HORIZON_RIM_CLEARANCE_PX:
-                s_near = math.degrees(HORIZON_NEAR_RIM_SYSTEMATIC_PX / float(dradius_dtheta(proj_fit, math.pi / 2, f)))
-                tcov = tcov + np.eye(2) * s_near ** 2
+            if margin_px < HORIZON_RIM_CLEARANCE_PX:
+                cov_c = cov_c + np.eye(2) * HORIZON_NEAR_RIM_SYSTEMATIC_PX ** 2
                 diag["tilt_source"] += (f"; the horizon comes within {margin_px:.1f} px of the image circle"
-                                        f" (+- {s_near:.2f} deg per component)")
-            cov[4:, 4:] = tcov
+                                        f" (its centre +- {HORIZON_NEAR_RIM_SYSTEMATIC_PX:.2f} px a component)")
+            cov[:2, :2] = cov_c
+            # An error of the circle's centre moves the principal point and, the horizon staying where
+            # it is, the tilt the other way; an error of the horizon's centre moves the tilt alone: the
+            # zenith pixel (near the horizon's centre) keeps the horizon's precision. First order:
+            # t = t0 + J_c (dc - dh), J_c by re-solving the tilt about a shifted centre, so
+            # cov(t) = J_c (C_c + C_h) J_c^T and cov(c, t) = C_c J_c^T.
+            J_c = _tilt_centre_jacobian(lens0, pts, tilt)
+            diag["centre_sigma_px"] = {"image_circle": np.sqrt(np.diag(cov_c)).tolist(),
+                                       "horizon": np.sqrt(np.diag(cov_h)).tolist()}
+            cov[4:, 4:] = J_c @ (cov_c + cov_h) @ J_c.T
+            cov[:2, 4:] = cov_c @ J_c.T
+            cov[4:, :2] = cov[:2, 4:].T
+            cov[2, 4:] = cov[4:, 2] = 0.0
         else:
             cx, cy = hz.cx, hz.cy
             jac = np.diag([1.0, 1.0, 1.0 / g90])
@@ -428,6 +476,10 @@ def auto_calibrate(image_uint8, lens_spec: dict, utc: str, latitude_deg: float, 
     prior_c = np.zeros((6, 6))
     prior_c[:3, :3] = np.nan_to_num(cov[:3, :3], nan=0.0)
     prior_c[4:, 4:] = tilt_cov
+    # The horizon's tilt is correlated with the image circle's centre (see above).
+    tilt_cross = np.nan_to_num(cov[:2, 4:], nan=0.0) if tilt_from_horizon else np.zeros((2, 2))
+    prior_c[:2, 4:] = tilt_cross
+    prior_c[4:, :2] = tilt_cross.T
     mount = None
     if obs:
         try:
@@ -466,6 +518,8 @@ def auto_calibrate(image_uint8, lens_spec: dict, utc: str, latitude_deg: float, 
             cov[:3, :3] = prior_c[:3, :3]
             if tilt_from_horizon:
                 cov[4:, 4:] = tilt_cov
+                cov[:2, 4:] = tilt_cross
+                cov[4:, :2] = tilt_cross.T
             for k in ("heading_source", "sun_pixel_px", "sun_sigma_px", "sun_residuals_px"):
                 diag.pop(k, None)
     diag["heading_known"] = True
@@ -501,6 +555,9 @@ def auto_calibrate(image_uint8, lens_spec: dict, utc: str, latitude_deg: float, 
                        & np.isfinite(np.diag(cov))[None, :], 0.0, cov)
         # The tilt prior is relative to the image axes (heading 0); the turn keeps it, in ENU.
         cov[4:, 4:] = rotate_tilt_covariance(cov[4:, 4:], heading)
+        r_h = rotate_about_vertical(np.eye(3), heading)[:2, :2]
+        cov[:2, 4:] = cov[:2, 4:] @ r_h.T
+        cov[4:, :2] = cov[:2, 4:].T
     camera = Camera(lens, mount)
     te, tn = tilt_vector_from_mount(mount)
     diag["zenith_pixel"] = camera.project(np.array([0.0, 0.0, 1.0]))[0].tolist()
@@ -518,7 +575,7 @@ def _rotation(x):
 
 
 def _sun_observations(lens: Lens, tilt, tilt_cov, frames, lat, lon, alt, *, min_area_px: int, ring_sigmas: float,
-                      sun_sigma: str = "blob", max_area_px: float | None = None):
+                      sun_sigma: str = "quantisation", max_area_px: float | None = None):
     """Verified sun pixels of each frame: ``[(pixel, sigma_px, sun_enu, frame_index)]`` and the reasons for the rest.
 
     A candidate must be a compact, round saturated core of at least ``min_area_px``
@@ -567,7 +624,9 @@ def _sun_observations(lens: Lens, tilt, tilt_cov, frames, lat, lon, alt, *, min_
             why.append(f"frame {k}: {exc}")
             continue
         sg = sun_quantisation_sigma_px(lens, sun.pixel) if sun_sigma == "quantisation" else sun.sigma_px
-        out.append((sun.pixel, sg, sun_direction_enu(t, lat, lon, alt), k))
+        # (pixel, error sigma, direction, frame, weight sigma): the adjustment weights the sun by the
+        # blob model, its covariance carries the error model (see _fit_orientation).
+        out.append((sun.pixel, sg, sun_direction_enu(t, lat, lon, alt), k, sun.sigma_px))
     return out, why
 
 
@@ -605,7 +664,8 @@ def _fit_orientation(lens: Lens, prior_x, prior_c, obs):
     (a wrong candidate), and the sun is then rejected as a whole.
     """
     pix = np.array([o[0] for o in obs], float)
-    sig = np.array([o[1] for o in obs], float)
+    sig_err = np.array([o[1] for o in obs], float)
+    sig = np.array([o[4] if len(o) > 4 else o[1] for o in obs], float)  # the weights' sigma
     dirs = np.array([o[2] for o in obs], float)
     has_prior = np.diag(prior_c) > 0
     idx = np.nonzero(has_prior)[0]
@@ -638,7 +698,19 @@ def _fit_orientation(lens: Lens, prior_x, prior_c, obs):
     sol = least_squares(resid, x0, method="lm", x_scale=np.array([1.0, 1.0, 1.0, 1.0, 1.0, 1.0]))
     x = sol.x
     J = sol.jac
-    cov_x = np.linalg.inv(J.T @ J)
+    N_inv = np.linalg.inv(J.T @ J)
+    # Sandwich covariance N^-1 J^T S J N^-1 of the weighted adjustment: S is the covariance of the
+    # whitened rows, the identity for the priors and, for the sun pixels (weighted by the blob
+    # model's sigma), Ls^-1 Q Ls^-T with Q the error model's covariance (the quantisation of the
+    # saturated core, same frame correlation); with equal sigmas it is the usual N^-1.
+    n_f = len(obs)
+    rho_f = sun_observation_correlation(pix)
+    Ls_inv = np.linalg.inv(Ls)
+    S_f = Ls_inv @ (rho_f * np.outer(sig_err, sig_err)) @ Ls_inv.T
+    S = np.eye(J.shape[0])
+    S[:n_f, :n_f] = S_f  # u rows of every frame, then v rows
+    S[n_f:2 * n_f, n_f:2 * n_f] = S_f
+    cov_x = N_inv @ (J.T @ S @ J) @ N_inv
     res_px = project(x) - pix
     z = np.hypot(*res_px.T) / sig  # per frame, unwhitened: a wrong candidate stands out alone
     if len(obs) > 1 and np.max(z) > 4.0:
@@ -660,7 +732,25 @@ def _fit_orientation(lens: Lens, prior_x, prior_c, obs):
     cov_y = G @ cov_x @ G.T
     x_out = x.copy()
     x_out[3] = y[3]
-    return x_out, cov_y, res_px, {"sun_fit_max_sigma": float(np.max(z)), "sun_frames_used": len(obs)}
+    # The sigma's budget: cov = N^-1 (sum_k J_k^T J_k) N^-1 over the observation groups k (sun pixels,
+    # circle prior on cx, cy, f, tilt prior), each group's share of the heading and tilt variances.
+    n_obs = 2 * len(obs)
+    pri_names = np.array(["cx", "cy", "f_px", "heading_deg", "tilt_a", "tilt_b"])[idx]
+    ring = np.isin(pri_names, ["cx", "cy", "f_px"])
+    if np.any(prior_c[np.ix_([0, 1, 2], [4, 5])] != 0):  # correlated priors (horizon tilt): one group
+        groups = {"sun": np.arange(n_obs), "circle_and_tilt_prior": n_obs + np.arange(len(idx))}
+    else:
+        groups = {"sun": np.arange(n_obs), "circle": n_obs + np.nonzero(ring)[0],
+                  "tilt_prior": n_obs + np.nonzero(~ring)[0]}
+    budget = {}
+    for k, rows in groups.items():
+        Jk = J[rows]
+        ck = G @ N_inv @ (Jk.T @ S[np.ix_(rows, rows)] @ Jk) @ N_inv @ G.T
+        budget[k] = {"heading_deg": float(math.sqrt(max(ck[3, 3], 0.0))),
+                     "tilt_east_deg": float(math.sqrt(max(ck[4, 4], 0.0))),
+                     "tilt_north_deg": float(math.sqrt(max(ck[5, 5], 0.0)))}
+    return x_out, cov_y, res_px, {"sun_fit_max_sigma": float(np.max(z)), "sun_frames_used": len(obs),
+                                  "sigma_budget": budget}
 
 
 def _points_of(c: CircleFit) -> np.ndarray:
