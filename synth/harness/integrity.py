@@ -10,6 +10,8 @@ Definitions (per group of scored records):
 
 * ``claimed``: records whose 95 % interval is claimed (``interval_claimed``: status ok, a sigma,
   flag not ``unavailable``); ``coverage_pct``: share of them whose ci95 holds the truth;
+  ``p_95``: the two-sided binomial p-value of that count were the true coverage 95 % (small
+  groups: 64 of 64 has p = 0.08, so a group outside the 90-98 % band need not be miscalibrated);
 * ``median_abs_z``, ``p95_abs_z``, ``max_abs_z``: |error / sigma| over the claimed records; ``rms_z``:
   the root mean square of z (about 1 where the sigma is a true 1-sigma: below 1 the intervals are
   wider than the errors, above it narrower);
@@ -71,6 +73,7 @@ def integrity_table(rows, quantities=None) -> list:
         sep = [bool(_true(r["covered"])) for r in claimed if not _true(r.get("merged"))]
         row = {"estimator": est, "method": meth, "quantity": q, "scored": len(rs), "claimed": len(claimed),
                "coverage_pct": 100 * float(np.mean(cov)) if cov else None,
+               "p_95": _p_95(sum(cov), len(cov)),
                "median_abs_z": float(np.median(z)) if z.size else None,
                "p95_abs_z": float(np.percentile(z, 95)) if z.size else None,
                "rms_z": float(np.sqrt(np.mean(z ** 2))) if z.size else None,
@@ -97,6 +100,15 @@ def integrity_table(rows, quantities=None) -> list:
     return out
 
 
+def _p_95(k: int, n: int):
+    """Two-sided binomial p-value of ``k`` of ``n`` intervals holding the truth at a true coverage of 95 %."""
+    if n == 0:
+        return None
+    from scipy.stats import binomtest  # noqa: PLC0415
+
+    return float(binomtest(int(k), int(n), 0.95).pvalue)
+
+
 def _miss(r) -> float:
     """The error a protection level bounds: the horizontal miss distance, or |error|."""
     h = _f(r.get("horizontal_error_m"))
@@ -117,7 +129,7 @@ def format_table(table: list) -> str:
     """A markdown table of :func:`integrity_table`."""
     if not table:
         return "(no scored geometry records)"
-    cols = ["estimator", "method", "quantity", "scored", "claimed", "coverage_pct", "rms_z", "median_abs_z", "p95_abs_z",
+    cols = ["estimator", "method", "quantity", "scored", "claimed", "coverage_pct", "p_95", "rms_z", "median_abs_z", "p95_abs_z",
             "beyond_5sigma", "ok_beyond_5sigma", "ok", "degraded", "unavailable", "merged_coverage_pct",
             "separate_coverage_pct", "available", "availability_pct", "hmi", "pl_median_m", "available_no_al",
             "availability_no_al_pct", "hmi_no_al", "pl_median_no_al_m", "pl_exceeded_all"]
@@ -144,7 +156,7 @@ def outside_band(table: list, band=COVERAGE_BAND_PCT) -> list:
             continue
         side = "below" if c < band[0] else "above"
         out.append(f"- {r['estimator']} / {r['method']} / {r['quantity']}: {c:.1f} % of {r['claimed']} "
-                   f"({side} {band[0]:g}-{band[1]:g} %; rms z {r['rms_z']:.2f})")
+                   f"({side} {band[0]:g}-{band[1]:g} %; rms z {r['rms_z']:.2f}; p = {r['p_95']:.2g} at a true 95 %)")
     return out
 
 

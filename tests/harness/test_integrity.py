@@ -411,3 +411,12 @@ def test_the_integrity_table_holds_every_quantity_that_claims_an_interval():
     lines = outside_band(list(table.values()))
     assert len(lines) == 2 and any("zenith_u_px" in x and "below" in x for x in lines)
     assert any("heading_deg" in x and "above" in x for x in lines)
+
+
+def test_the_binomial_p_value_says_how_surprising_a_coverage_is():
+    from synth.harness.integrity import _p_95
+
+    assert 0.95 ** 64 < _p_95(64, 64) < 0.1  # the one-sided tail 0.037, and the other side's as likely outcomes
+    assert _p_95(95, 100) == pytest.approx(1.0)
+    assert _p_95(80, 100) < 1e-4
+    assert _p_95(0, 0) is None
