@@ -573,6 +573,10 @@ def available_cores() -> int:
         return os.cpu_count() or 1
 
 
+#: Environment variables of the BLAS / OpenMP thread pools a LocalCluster's workers are given.
+BLAS_THREAD_VARIABLES = ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS")
+
+
 def drjit_threads_for(workers: int, cores: int | None = None) -> int:
     """Dr.Jit threads per worker so that ``workers`` processes do not oversubscribe ``cores``."""
     cores = cores or available_cores()
@@ -645,6 +649,10 @@ class _Runner:
             n = drjit_threads_for(workers)
             self.threads = n
             env = {"ALLSKY_DRJIT_THREADS": str(n)}
+            # the BLAS threads too (read when numpy loads in the worker), unless the caller set them:
+            # two workers with two OpenBLAS threads each oversubscribe 2 cores, and small products'
+            # thread hand-offs under load cost more than they compute (README, speed)
+            env.update({k: os.environ.get(k, str(n)) for k in BLAS_THREAD_VARIABLES})
             try:  # probe libLLVM once here rather than once per worker
                 from synth.backend import choose_variant, find_libllvm  # noqa: PLC0415
 

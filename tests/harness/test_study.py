@@ -166,3 +166,20 @@ def test_a_case_whose_scene_fails_is_recorded_as_failed(tmp_path):
     (case,) = list((tmp_path / "out" / "cases").glob("*/case.json"))
     rec = json.loads(case.read_text())
     assert rec["status"] == "failed" and "fov_deg" in rec["reason"]
+
+
+@pytest.mark.slow
+def test_local_workers_get_as_many_blas_threads_as_dr_jit_threads(monkeypatch):
+    """Each LocalCluster worker's BLAS pools are sized like its Dr.Jit pool (no oversubscription)."""
+    from synth.harness.study import BLAS_THREAD_VARIABLES, _Runner
+
+    for k in BLAS_THREAD_VARIABLES:
+        monkeypatch.delenv(k, raising=False)
+    runner = _Runner(workers=1, scheduler=None)
+    try:
+        env = runner.client.run(lambda: {k: __import__("os").environ.get(k) for k in BLAS_THREAD_VARIABLES})
+    finally:
+        runner.client.close()
+        runner.cluster.close()
+    (got,) = env.values()
+    assert got == {k: str(runner.threads) for k in BLAS_THREAD_VARIABLES}
