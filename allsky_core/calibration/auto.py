@@ -237,32 +237,42 @@ HORIZON_NEAR_RIM_SYSTEMATIC_PX = 0.5
 #: window then holds the rim as its strongest edge and the horizon only shifts it. On the study's tuning
 #: seeds (13-40, 128 px; not the development seeds) the image circle's centres of the near-rim stations
 #: with lit ground (17) were off by 0.071 px rms a component, those with a dark or unmeasured ground (8)
-#: by 0.32-0.43 px: this in quadrature with :data:`EDGE_SYSTEMATIC_PX` (0.05 px) gives 0.071 px [px].
+#: by 0.32-0.43 px: this in quadrature with :data:`EDGE_SYSTEMATIC_PX` (0.05 px) gives 0.071 px; on
+#: seeds 47-78, measured after the value was set, 0.046 px (23) and 0.43 px (10) [px].
 HORIZON_NEAR_RIM_LIT_SYSTEMATIC_PX = 0.05
 #: Width of the sky and outside bands sampled by :func:`_horizon_rim_contrast`, from 1.5 px off the edges [px].
 RIM_CONTRAST_BAND_PX = 2.5
+#: Sectors of azimuth over which :func:`_horizon_rim_contrast` reads the ground [-].
+RIM_CONTRAST_SECTORS = 8
 
 
-def _horizon_rim_contrast(img, circle: CircleFit, hz: CircleFit) -> float:
+def _horizon_rim_contrast(img, circle: CircleFit, hz: CircleFit, sectors: int = RIM_CONTRAST_SECTORS) -> float:
     """Step from the ground to the sky over the step from the outside to the ground, at the horizon and rim [-].
 
     Medians of the grey level in three bands: the sky just inside the horizon (1.5 to 4 px inside), the
     ground between the horizon and the image circle (0.5 px off both), the outside just beyond the rim
-    (1.5 to 4 px out). Above 1 the horizon is the stronger edge of the two; NaN where no pixel lies
-    between the two rings (the ground cannot be read).
+    (1.5 to 4 px out), in ``sectors`` sectors of azimuth about the image circle's centre; the largest
+    ratio of the sectors that hold ground pixels (a cloud's shadow darkens the ground of a few sectors
+    only, and there the rim is read from the blend). Above 1 the horizon is the stronger edge; NaN where
+    no pixel lies between the two rings (the ground cannot be read).
     """
     grey = np.asarray(img, np.float32).mean(axis=2)
     yy, xx = np.mgrid[:grey.shape[0], :grey.shape[1]]
     rc = np.hypot(xx - circle.cx, yy - circle.cy)
     rh = np.hypot(xx - hz.cx, yy - hz.cy)
+    sector = np.floor((np.arctan2(yy - circle.cy, xx - circle.cx) + math.pi) / (2 * math.pi) * sectors).astype(int) % sectors
     lo, hi = 1.5, 1.5 + RIM_CONTRAST_BAND_PX
-    sky = grey[(rh < hz.radius_px - lo) & (rh > hz.radius_px - hi)]
-    ground = grey[(rh > hz.radius_px + 0.5) & (rc < circle.radius_px - 0.5)]
-    outside = grey[(rc > circle.radius_px + lo) & (rc < circle.radius_px + hi)]
-    if not (sky.size and ground.size and outside.size):
-        return float("nan")
-    g = float(np.median(ground))
-    return (float(np.median(sky)) - g) / max(g - float(np.median(outside)), 1.0)
+    sky = (rh < hz.radius_px - lo) & (rh > hz.radius_px - hi)
+    ground = (rh > hz.radius_px + 0.5) & (rc < circle.radius_px - 0.5)
+    outside = (rc > circle.radius_px + lo) & (rc < circle.radius_px + hi)
+    ratios = []
+    for k in range(sectors):
+        m = sector == k
+        a, g, o = grey[sky & m], grey[ground & m], grey[outside & m]
+        if a.size and g.size and o.size:
+            gm = float(np.median(g))
+            ratios.append((float(np.median(a)) - gm) / max(gm - float(np.median(o)), 1.0))
+    return max(ratios) if ratios else float("nan")
 
 
 def auto_calibrate(image_uint8, lens_spec: dict, utc: str, latitude_deg: float, longitude_deg: float,

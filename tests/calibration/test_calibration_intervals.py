@@ -95,5 +95,10 @@ def test_horizon_rim_contrast_tells_lit_from_dark_ground():
     dark = _horizon_rim_contrast(_rings_image(178, 58, 0), _ring(60.0), _ring(58.0))
     assert lit == pytest.approx(64 / 113)
     assert dark == pytest.approx(120 / 58)
+    # A cloud's shadow on one side: the ground of that side is dark, and the rim is read from the blend there.
+    im = _rings_image(177, 113, 0)
+    shade = _rings_image(178, 58, 0)
+    im[:, :40] = shade[:, :40]
+    assert _horizon_rim_contrast(im, _ring(60.0), _ring(58.0)) == pytest.approx(120 / 58)
     # No pixel between the two rings: the ground cannot be read.
     assert math.isnan(_horizon_rim_contrast(_rings_image(177, 113, 0, r_h=59.6), _ring(60.0), _ring(59.6)))
