@@ -233,12 +233,13 @@ HORIZON_RIM_CLEARANCE_PX = 2.0
 #: pixel (1/sqrt(12) = 0.29 px) left their tilts' rms z at 1.3-1.45 [px].
 HORIZON_NEAR_RIM_SYSTEMATIC_PX = 0.5
 #: The same where the ground between the horizon and the rim is lit, its step to the black outside the
-#: circle larger than the sky's step to the ground (:func:`_horizon_rim_contrast` under 1): the rim's edge
-#: window then holds the rim as its strongest edge and the horizon only shifts it. On the study's tuning
-#: seeds (13-40, 128 px; not the development seeds) the image circle's centres of the near-rim stations
-#: with lit ground (17) were off by 0.071 px rms a component, those with a dark or unmeasured ground (8)
-#: by 0.32-0.43 px: this in quadrature with :data:`EDGE_SYSTEMATIC_PX` (0.05 px) gives 0.071 px; on
-#: seeds 47-78, measured after the value was set, 0.046 px (23) and 0.43 px (10) [px].
+#: circle larger than the sky's step to the ground in every sector (:func:`_horizon_rim_contrast` under
+#: 1): the rim's edge window then holds the rim as its strongest edge and the horizon only shifts it. On
+#: the study's tuning seeds (13-40, 128 px; not the development seeds) the image circle's centres of the
+#: near-rim stations with lit ground (16) were off by 0.073 px rms a component, those with a dark or
+#: unread ground (9) by 0.36 px: this in quadrature with :data:`EDGE_SYSTEMATIC_PX` (0.05 px) gives
+#: 0.071 px; on seeds 47-78, measured after the value was set, 0.037 px (18) and 0.36 px (15); on
+#: seeds 41-46 at 256 px, 0.04 px (2) and 0.78 px (1) [px].
 HORIZON_NEAR_RIM_LIT_SYSTEMATIC_PX = 0.05
 #: Width of the sky and outside bands sampled by :func:`_horizon_rim_contrast`, from 1.5 px off the edges [px].
 RIM_CONTRAST_BAND_PX = 2.5
