@@ -221,8 +221,7 @@ IMAGE_CIRCLE_RADIUS_SYSTEMATIC_PX = 0.08
 #: 1 px plus a 1 px level window, :func:`detect_horizon`) reaches the rim's edge [px].
 HORIZON_RIM_CLEARANCE_PX = 2.0
 #: Standard error of each component of the image circle's centre where the horizon comes within
-#: ``HORIZON_RIM_CLEARANCE_PX`` of the image circle (FOV > 180 deg) and the ground between them is dark (or
-#: cannot be read; :data:`HORIZON_NEAR_RIM_LIT_SYSTEMATIC_PX` where it is lit): there the rim's edge window holds the
+#: ``HORIZON_RIM_CLEARANCE_PX`` of the image circle (FOV > 180 deg): there the rim's edge window holds the
 #: horizon's much stronger edge (bright sky against dark ground, where the rim is dark ground against
 #: the black outside), and the rim is read from their blend: half a pixel, the largest shift of an edge
 #: read from a blend of two edges one pixel apart. It moves the principal point and, through it, the
@@ -232,48 +231,6 @@ HORIZON_RIM_CLEARANCE_PX = 2.0
 #: px rms a component, the horizon's (the zenith pixel) by 0.06-0.12 px; a uniform blend over one
 #: pixel (1/sqrt(12) = 0.29 px) left their tilts' rms z at 1.3-1.45 [px].
 HORIZON_NEAR_RIM_SYSTEMATIC_PX = 0.5
-#: The same where the ground between the horizon and the rim is lit, its step to the black outside the
-#: circle larger than the sky's step to the ground in every sector (:func:`_horizon_rim_contrast` under
-#: 1): the rim's edge window then holds the rim as its strongest edge and the horizon only shifts it. On
-#: the study's tuning seeds (13-40, 128 px; not the development seeds) the image circle's centres of the
-#: near-rim stations with lit ground (16) were off by 0.073 px rms a component, those with a dark or
-#: unread ground (9) by 0.36 px: this in quadrature with :data:`EDGE_SYSTEMATIC_PX` (0.05 px) gives
-#: 0.071 px; on seeds 47-78, measured after the value was set, 0.037 px (18) and 0.36 px (15); on
-#: seeds 41-46 at 256 px, 0.04 px (2) and 0.78 px (1) [px].
-HORIZON_NEAR_RIM_LIT_SYSTEMATIC_PX = 0.05
-#: Width of the sky and outside bands sampled by :func:`_horizon_rim_contrast`, from 1.5 px off the edges [px].
-RIM_CONTRAST_BAND_PX = 2.5
-#: Sectors of azimuth over which :func:`_horizon_rim_contrast` reads the ground [-].
-RIM_CONTRAST_SECTORS = 8
-
-
-def _horizon_rim_contrast(img, circle: CircleFit, hz: CircleFit, sectors: int = RIM_CONTRAST_SECTORS) -> float:
-    """Step from the ground to the sky over the step from the outside to the ground, at the horizon and rim [-].
-
-    Medians of the grey level in three bands: the sky just inside the horizon (1.5 to 4 px inside), the
-    ground between the horizon and the image circle (0.5 px off both), the outside just beyond the rim
-    (1.5 to 4 px out), in ``sectors`` sectors of azimuth about the image circle's centre; the largest
-    ratio of the sectors that hold ground pixels (a cloud's shadow darkens the ground of a few sectors
-    only, and there the rim is read from the blend). Above 1 the horizon is the stronger edge; NaN where
-    no pixel lies between the two rings (the ground cannot be read).
-    """
-    grey = np.asarray(img, np.float32).mean(axis=2)
-    yy, xx = np.mgrid[:grey.shape[0], :grey.shape[1]]
-    rc = np.hypot(xx - circle.cx, yy - circle.cy)
-    rh = np.hypot(xx - hz.cx, yy - hz.cy)
-    sector = np.floor((np.arctan2(yy - circle.cy, xx - circle.cx) + math.pi) / (2 * math.pi) * sectors).astype(int) % sectors
-    lo, hi = 1.5, 1.5 + RIM_CONTRAST_BAND_PX
-    sky = (rh < hz.radius_px - lo) & (rh > hz.radius_px - hi)
-    ground = (rh > hz.radius_px + 0.5) & (rc < circle.radius_px - 0.5)
-    outside = (rc > circle.radius_px + lo) & (rc < circle.radius_px + hi)
-    ratios = []
-    for k in range(sectors):
-        m = sector == k
-        a, g, o = grey[sky & m], grey[ground & m], grey[outside & m]
-        if a.size and g.size and o.size:
-            gm = float(np.median(g))
-            ratios.append((float(np.median(a)) - gm) / max(gm - float(np.median(o)), 1.0))
-    return max(ratios) if ratios else float("nan")
 
 
 def auto_calibrate(image_uint8, lens_spec: dict, utc: str, latitude_deg: float, longitude_deg: float,
@@ -447,13 +404,9 @@ def auto_calibrate(image_uint8, lens_spec: dict, utc: str, latitude_deg: float, 
             margin_px = float(lens0.radius(half) - lens0.radius(math.pi / 2 + math.radians(math.hypot(*tilt))))
             diag["horizon_margin_px"] = margin_px
             if margin_px < HORIZON_RIM_CLEARANCE_PX:
-                contrast = _horizon_rim_contrast(img, circle, hz)
-                diag["horizon_rim_contrast"] = contrast
-                s_rim = HORIZON_NEAR_RIM_LIT_SYSTEMATIC_PX if contrast < 1.0 else HORIZON_NEAR_RIM_SYSTEMATIC_PX
-                cov_c = cov_c + np.eye(2) * s_rim ** 2
+                cov_c = cov_c + np.eye(2) * HORIZON_NEAR_RIM_SYSTEMATIC_PX ** 2
                 diag["tilt_source"] += (f"; the horizon comes within {margin_px:.1f} px of the image circle"
-                                        f" (its centre +- {s_rim:.2f} px a component, horizon/rim contrast "
-                                        f"{contrast:.2f})")
+                                        f" (its centre +- {HORIZON_NEAR_RIM_SYSTEMATIC_PX:.2f} px a component)")
             cov[:2, :2] = cov_c
             # An error of the circle's centre moves the principal point and, the horizon staying where
             # it is, the tilt the other way; an error of the horizon's centre moves the tilt alone: the

@@ -70,35 +70,3 @@ def test_horizon_tilt_is_anticorrelated_with_the_circle_centre():
     zt, _ = cam.project(np.array([0.0, 0.0, 1.0]))
     err = np.asarray(cal.zenith_pixel).ravel() - zt.ravel()
     assert np.all(np.abs(err) <= 3.0 * np.sqrt(np.diag(zc)) + 1e-9), (err, np.sqrt(np.diag(zc)))
-
-
-def _rings_image(sky, ground, outside, r_h=58.0, r_c=60.0, size=128):
-    yy, xx = np.mgrid[:size, :size]
-    r = np.hypot(xx - 63.5, yy - 63.5)
-    grey = np.where(r <= r_h, sky, np.where(r <= r_c, ground, outside)).astype(np.uint8)
-    return np.repeat(grey[..., None], 3, axis=2)
-
-
-def _ring(r):
-    from allsky_core.calibration.circle import CircleFit
-
-    return CircleFit(63.5, 63.5, r, np.eye(3) * 1e-4, 0.1, np.zeros(4), np.ones(4, bool), "test",
-                     np.zeros((4, 2)))
-
-
-def test_horizon_rim_contrast_tells_lit_from_dark_ground():
-    # The near-rim systematic of the image circle's centre follows which of the two steps is stronger:
-    # lit ground (rim step 113, sky step 64) reads below 1, dark ground (rim 58, sky 120) above 1.
-    from allsky_core.calibration.auto import _horizon_rim_contrast
-
-    lit = _horizon_rim_contrast(_rings_image(177, 113, 0), _ring(60.0), _ring(58.0))
-    dark = _horizon_rim_contrast(_rings_image(178, 58, 0), _ring(60.0), _ring(58.0))
-    assert lit == pytest.approx(64 / 113)
-    assert dark == pytest.approx(120 / 58)
-    # A cloud's shadow on one side: the ground of that side is dark, and the rim is read from the blend there.
-    im = _rings_image(177, 113, 0)
-    shade = _rings_image(178, 58, 0)
-    im[:, :40] = shade[:, :40]
-    assert _horizon_rim_contrast(im, _ring(60.0), _ring(58.0)) == pytest.approx(120 / 58)
-    # No pixel between the two rings: the ground cannot be read.
-    assert math.isnan(_horizon_rim_contrast(_rings_image(177, 113, 0, r_h=59.6), _ring(60.0), _ring(59.6)))
