@@ -929,6 +929,27 @@ def _unmonitored(base: dict) -> str | None:
     return None
 
 
+def _region_of_several_bases(loc: dict) -> str | None:
+    """Why the base under a located cloud is ambiguous: its region holds distinct clouds' bases, or None.
+
+    The location stage gives a located cloud the base whose pixel, put on its own plane, falls in
+    the cloud's region of this station's mask (``region_bases_m`` where several do: touching
+    clouds). Bases further apart than their joint 95 % interval are different clouds, and which of
+    them lies under this cloud is not measured: on the integrity study's seeds 1481-1550 a region
+    of station B holding a 1150 m and a 2330 m cloud took the 1180 m base (the smaller relative
+    sigma) for the 2330 m cloud, 3.3 of its PL's sigmas below it.
+    """
+    bases = [(float(a), float(s) if s is not None else 0.0) for a, s in
+             ((loc.get("diagnostics") or {}).get("region_bases_m") or [])]
+    if len(bases) < 2:
+        return None
+    lo, hi = min(bases), max(bases)
+    if hi[0] - lo[0] > Z95 * math.hypot(lo[1], hi[1]):
+        return (f"association ambiguous: its region holds {len(bases)} clouds' bases "
+                f"({lo[0]:.0f}-{hi[0]:.0f} m)")
+    return None
+
+
 def protection_levels(recs: list, stations: dict, risk: float = INTEGRITY_RISK,
                       alert_vertical_m: float = ALERT_LIMIT_VERTICAL_M,
                       alert_horizontal_m: float = ALERT_LIMIT_HORIZONTAL_M) -> list:
@@ -976,6 +997,8 @@ def protection_levels(recs: list, stations: dict, risk: float = INTEGRITY_RISK,
             shared = uses.get((str(le["station"]), id(base)), set())
             if not fault and len(shared) > 1:
                 fault = f"the base is shared by {len(shared)} located clouds of this station (association ambiguous)"
+            if not fault:
+                fault = _region_of_several_bases(le)
             if fault:
                 flag(v, "unavailable", fault)
             v["integrity_without_alert_limit"] = v["integrity"]
@@ -1005,6 +1028,7 @@ def protection_levels(recs: list, stations: dict, risk: float = INTEGRITY_RISK,
         fault = fault or _prior_heading_reason(reasons)
         if base is not None and not fault and len(uses.get((str(le["station"]), id(base)), set())) > 1:
             fault = "the base is shared by several located clouds of this station (association ambiguous)"
+        fault = fault or _region_of_several_bases(le)
         if fault:
             flag(hrec, "unavailable", f"base: {fault}")
         if e_ is None or n_ is None:

@@ -30,7 +30,8 @@ LOCATE_ZENITH_MAX_DEG = 75.0
 
 
 def _match_own_bases(ctx: Context, st, locs, per_cloud: dict) -> dict:
-    """Located cloud label -> the per-cloud base record of the same cloud, where one exists.
+    """Located cloud label -> the per-cloud base record of the same cloud, where one exists; and
+    label -> ``[[altitude_m, sigma_m], ...]`` of every base on its region where there are several.
 
     A per-cloud base's representative pixel (in its first station's image) is put on its own
     base plane and projected into this station's image; the record belongs to the located
@@ -93,7 +94,9 @@ def _match_own_bases(ctx: Context, st, locs, per_cloud: dict) -> dict:
             return math.inf
         return sg / (up - ref_alt)
 
-    return {label: min(rs, key=rel_sigma) for label, rs in cands.items()}
+    own = {label: min(rs, key=rel_sigma) for label, rs in cands.items()}
+    region = {label: [[float(r["estimate"]), _num(r.get("sigma"))] for r in rs] for label, rs in cands.items() if len(rs) > 1}
+    return own, region
 
 
 def _locate_station(ctx: Context, st) -> list:
@@ -143,7 +146,7 @@ def _location_records(ctx: Context, st, split: str, pair: bool = True) -> list:
     img = st.frames[0].image
     locs = geo.locate_clouds(img, cam, scene["estimate"], _position(st), **kw)
     # Use a cloud's own base where the base estimator measured the same cloud.
-    own = _match_own_bases(ctx, st, locs, per_cloud)
+    own, region_bases = _match_own_bases(ctx, st, locs, per_cloud)
     alts = {"scene": scene["estimate"], **{k: r["estimate"] for k, r in own.items()}}
     # far-edge centres and widths on the plane of the far outline (plane sweep's median outline altitude)
     outline = {k: r["diagnostics"]["median_altitude_m"] for k, r in own.items()
@@ -167,6 +170,7 @@ def _location_records(ctx: Context, st, split: str, pair: bool = True) -> list:
         for r in loc.records(st.name):
             r["diagnostics"] = {**r.get("diagnostics", {}), "cloud_base_from": src,
                                 "own_cloud_base": own[loc.cloud]["cloud"] if loc.cloud in own else None,
+                                **({"region_bases_m": region_bases[loc.cloud]} if loc.cloud in region_bases else {}),
                                 **sig["diagnostics"]}
             if r["quantity"] == "cloud_width_m":
                 r["sigma"] = sig["_width"]["eq24" if r["method"] == "eq24_cross_track" else "feret"]

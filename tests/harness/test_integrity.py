@@ -420,3 +420,18 @@ def test_the_binomial_p_value_says_how_surprising_a_coverage_is():
     assert _p_95(95, 100) == pytest.approx(1.0)
     assert _p_95(80, 100) < 1e-4
     assert _p_95(0, 0) is None
+
+
+def test_no_protection_level_where_the_located_region_holds_several_clouds_bases():
+    near = _base("plane_sweep", "A:3", 1180.0, 60.0, n_points=40, n_frontier=5)
+    near2 = _base("stereo_sparse", "A:3", 1190.0, 60.0, n_points=40)
+    loc = _loc("A:3", near, 300.0, 400.0, 30.0, 30.0)
+    for r in loc:
+        r["diagnostics"]["region_bases_m"] = [[1180.0, 60.0], [2330.0, 120.0]]
+    pls = it.assess_records([near, near2, *loc], STATIONS)
+    assert pls and all(p["integrity"] == "unavailable" for p in pls)
+    assert all(any("region holds 2 clouds' bases" in x for x in p["integrity_reasons"]) for p in pls)
+    # bases within their joint interval are one cloud's: no fault from them
+    for r in loc:
+        r["diagnostics"]["region_bases_m"] = [[1180.0, 60.0], [1230.0, 60.0]]
+    assert it._region_of_several_bases(loc[0]) is None
