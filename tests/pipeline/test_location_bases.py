@@ -31,9 +31,11 @@ def test_several_bases_on_one_region_the_smallest_relative_sigma():
         "A:2": {"station": "A+B", "cloud": "A:2", "pixel": [40.0, 34.0], "estimate": ref_alt + 1000.0, "sigma": 200.0},
     }
     locs = [SimpleNamespace(cloud="A:7", pixel=(24.0, 26.0)), SimpleNamespace(cloud="A:8", pixel=(44.0, 40.0))]
-    own = _match_own_bases(_ctx(mask, cam, ref_alt), SimpleNamespace(name="A"), locs, per_cloud)
+    own, region = _match_own_bases(_ctx(mask, cam, ref_alt), SimpleNamespace(name="A"), locs, per_cloud)
     assert set(own) == {"A:7", "A:8"}
     assert all(r["cloud"] == "A:2" for r in own.values())
+    # and every base on the region is named, for the integrity stage's association check
+    assert region == {k: [[ref_alt + 220.0, 150.0], [ref_alt + 1000.0, 200.0]] for k in ("A:7", "A:8")}
 
 
 def test_bases_on_separate_regions_stay_their_own():
@@ -47,5 +49,6 @@ def test_bases_on_separate_regions_stay_their_own():
         "A:2": {"station": "A+B", "cloud": "A:2", "pixel": [42.0, 40.0], "estimate": 1020.0, "sigma": 200.0},
     }
     locs = [SimpleNamespace(cloud="A:7", pixel=(22.0, 25.0)), SimpleNamespace(cloud="A:8", pixel=(40.0, 41.0))]
-    own = _match_own_bases(_ctx(mask, cam, 20.0), SimpleNamespace(name="A"), locs, per_cloud)
+    own, region = _match_own_bases(_ctx(mask, cam, 20.0), SimpleNamespace(name="A"), locs, per_cloud)
     assert own["A:7"]["cloud"] == "A:1" and own["A:8"]["cloud"] == "A:2"
+    assert region == {}
