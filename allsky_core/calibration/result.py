@@ -142,34 +142,16 @@ class Calibration:
         InputError
             The parameters are not ``(cx, cy, f_px, [k...], heading_deg, tilt_east_deg, tilt_north_deg)``.
         """
-        from allsky_core.calibration.model import _camera_from_parameters, parameter_names  # noqa: PLC0415
-
-        lens = self.camera.lens
-        names = list(self.parameter_names)
-        if names != parameter_names(lens.projection, len(lens.k)):
-            raise InputError(f"parameter_names: {names} are not those of a {lens.projection} camera model; "
-                             "cannot propagate to the pixel zenith angle")
         pix = np.asarray(pixels_px, float).reshape(-1, 2)
-        x = np.asarray(self.parameters, float)
 
-        def zen(xx):
-            cam = _camera_from_parameters(xx, lens.projection, lens.width, lens.height, lens.fov_deg)
+        def zen(cam):
             d, _ = cam.unproject(pix)
             return np.degrees(np.arccos(np.clip(d[:, 2], -1.0, 1.0)))
 
-        G = np.zeros((len(pix), len(x)))
-        for i in range(len(x)):
-            h = 1e-4 * max(1.0, abs(x[i])) if names[i] in ("cx", "cy", "f_px") else 1e-5
-            e = np.zeros(len(x))
-            e[i] = h
-            G[:, i] = (zen(x + e) - zen(x - e)) / (2 * h)
-        C = np.array(self.covariance, float)
-        used = np.any(G != 0, axis=0)
-        Cu = C[np.ix_(used, used)]
-        if not np.all(np.isfinite(Cu)):
+        G, Cu = self._propagation(zen, "the pixel zenith angle", angle_step=1e-5, zero=0.0)
+        if Cu is None:
             return np.full(len(pix), np.nan)
-        v = np.einsum("ni,ij,nj->n", G[:, used], Cu, G[:, used])
-        return np.sqrt(np.maximum(v, 0.0))
+        return np.sqrt(np.maximum(np.einsum("ni,ij,nj->n", G, Cu, G), 0.0))
 
     def zenith_pixel_covariance(self) -> np.ndarray:
         """Covariance of the pixel the zenith direction projects to, (2, 2) [px^2].
@@ -186,33 +168,41 @@ class Calibration:
         InputError
             The parameters are not ``(cx, cy, f_px, [k...], heading_deg, tilt_east_deg, tilt_north_deg)``.
         """
+        up = np.array([[0.0, 0.0, 1.0]])
+        # 1e-3 deg: the projection's rounding makes steps of 1e-5 deg 0.1 % off.
+        G, Cu = self._propagation(lambda cam: cam.project(up)[0][0], "the zenith pixel", angle_step=1e-3, zero=1e-9)
+        if Cu is None:
+            return np.full((2, 2), np.nan)
+        return G @ Cu @ G.T
+
+    def _propagation(self, quantity, what: str, *, angle_step: float, zero: float):
+        """Numerical Jacobian ``G`` of ``quantity(camera)`` over the parameters it depends on (|dq/dx| above
+        ``zero``) and their covariance; ``(G, None)`` where one of those has no finite variance. Central
+        differences: 1e-4 of the value (at least 1e-4) for ``cx, cy, f_px``, ``angle_step`` [deg] else."""
         from allsky_core.calibration.model import _camera_from_parameters, parameter_names  # noqa: PLC0415
 
         lens = self.camera.lens
         names = list(self.parameter_names)
         if names != parameter_names(lens.projection, len(lens.k)):
             raise InputError(f"parameter_names: {names} are not those of a {lens.projection} camera model; "
-                             "cannot propagate to the zenith pixel")
+                             f"cannot propagate to {what}")
         x = np.asarray(self.parameters, float)
-        up = np.array([[0.0, 0.0, 1.0]])
 
-        def zp(xx):
-            cam = _camera_from_parameters(xx, lens.projection, lens.width, lens.height, lens.fov_deg)
-            return cam.project(up)[0][0]
+        def q(xx):
+            return np.asarray(quantity(_camera_from_parameters(xx, lens.projection, lens.width, lens.height,
+                                                               lens.fov_deg)), float).reshape(-1)
 
-        G = np.zeros((2, len(x)))
+        G = None
         for i in range(len(x)):
-            # 1e-3 deg: the projection's rounding makes steps of 1e-5 deg 0.1 % off.
-            h = 1e-4 * max(1.0, abs(x[i])) if names[i] in ("cx", "cy", "f_px") else 1e-3
+            h = 1e-4 * max(1.0, abs(x[i])) if names[i] in ("cx", "cy", "f_px") else angle_step
             e = np.zeros(len(x))
             e[i] = h
-            G[:, i] = (zp(x + e) - zp(x - e)) / (2 * h)
-        C = np.array(self.covariance, float)
-        used = np.any(np.abs(G) > 1e-9, axis=0)
-        Cu = C[np.ix_(used, used)]
-        if not np.all(np.isfinite(Cu)):
-            return np.full((2, 2), np.nan)
-        return G[:, used] @ Cu @ G[:, used].T
+            col = (q(x + e) - q(x - e)) / (2 * h)
+            G = np.zeros((len(col), len(x))) if G is None else G
+            G[:, i] = col
+        used = np.any(np.abs(G) > zero, axis=0)
+        Cu = np.array(self.covariance, float)[np.ix_(used, used)]
+        return G[:, used], (Cu if np.all(np.isfinite(Cu)) else None)
 
     def zenith_azimuth_maps(self):
         """Zenith-angle and azimuth maps of every pixel, each (H, W) [rad]; NaN outside the image circle."""
