@@ -1007,7 +1007,7 @@ def locate_clouds_pair(
         h = float(loc.centroid_enu_m[2])
         region_a = _Region.of(labels[0], k, boxes[0], labels_f[0])
         ena, res_a = _region_footprint(region_a, cams[0], rays[0], positions[0], ref, st[0], h, map_px)
-        partner = None
+        partner, share = None, math.nan
         if ena.shape[0]:
             pts = np.column_stack([ena, np.full(ena.shape[0], h)]) - st[1]
             pix, ok = cams[1].project(pts)
@@ -1028,7 +1028,8 @@ def locate_clouds_pair(
             partner = None  # another cloud, or this one merged with others (or split) in the second view
         if partner is None:
             out.append(dataclasses.replace(loc, diagnostics={**loc.diagnostics, "partner_cloud": None,
-                                                             "partner_area_ratio": float(area_ratio)}))
+                                                             "partner_area_ratio": float(area_ratio),
+                                                             "partner_share": float(share)}))
             continue
         ua = _tangent_bisector(ena, st[0, :2], res_a)
         ub = _tangent_bisector(enb, st[1, :2], res_b)

@@ -57,8 +57,12 @@ vertical ``PL = K_v sigma_base`` with ``K_v`` the two-sided normal quantile of t
 ``K_h = sqrt(-2 ln risk)`` (3.72; the tail of a circular normal of the larger axis's sigma, which
 bounds an elliptical one). Assumptions: the sigma overbounds the error's tails as a normal (the
 random-layout study ``scenes/studies/integrity.toml`` tests it), and faults the checks above do
-not see are rarer than the risk. The flag is ``unavailable`` where the base record is, or where
-the PL exceeds the alert limit (:data:`ALERT_LIMIT_VERTICAL_M`, :data:`ALERT_LIMIT_HORIZONTAL_M`).
+not see are rarer than the risk. The flag is ``unavailable`` where the base record is, where the
+base is not monitored (one method, a detected disagreement, a heading from the nominal mount alone,
+a base shared by several located clouds or a region holding several clouds' bases), where a
+horizontal position has no partner region in the second view that passes the pairing tests
+(nothing checks its one-camera centre), or where the PL exceeds the alert limit
+(:data:`ALERT_LIMIT_VERTICAL_M`, :data:`ALERT_LIMIT_HORIZONTAL_M`).
 """
 
 from __future__ import annotations
@@ -950,6 +954,30 @@ def _region_of_several_bases(loc: dict) -> str | None:
     return None
 
 
+def _unpaired(loc: dict) -> str | None:
+    """Why a located cloud's position is not cross-checked by the second view, or None.
+
+    With two stations the location stage looks for the region's partner: the second view's region
+    under its footprint on its base plane, which must hold at least ``PAIR_MIN_SHARE`` of the
+    footprint and an area within ``PAIR_MAX_AREA_RATIO`` of it (``geometry.georef``). A cloud without
+    one keeps its one-camera centre, which nothing checks: where the second view holds no region
+    under the footprint there is no fault detection; where it holds one that fails the tests, the
+    views disagree on what the region is (touching clouds merged or split in one view), a fault
+    detected and not excluded. On the integrity study's seeds 1551-1620 a region of station A
+    merging clouds along its line of sight put its one-camera centre 1090 m from the cloud under
+    its pixel, beyond its 988 m horizontal PL; its partner had failed the share test. A location
+    without the pairing (one station) is not judged here.
+    """
+    d = loc.get("diagnostics") or {}
+    if "partner_cloud" not in d or d.get("partner_cloud") is not None:
+        return None
+    share, ratio = _num(d.get("partner_share")), _num(d.get("partner_area_ratio"))
+    if ratio is None:
+        return "no fault detection of the position: the second view holds no region under this cloud"
+    detail = f"area ratio {ratio:.2f}" + (f", share {share:.2f}" if share is not None else "")
+    return f"fault detected, not excluded: the second view's region under this cloud fails the pairing ({detail})"
+
+
 def protection_levels(recs: list, stations: dict, risk: float = INTEGRITY_RISK,
                       alert_vertical_m: float = ALERT_LIMIT_VERTICAL_M,
                       alert_horizontal_m: float = ALERT_LIMIT_HORIZONTAL_M) -> list:
@@ -1031,6 +1059,9 @@ def protection_levels(recs: list, stations: dict, risk: float = INTEGRITY_RISK,
         fault = fault or _region_of_several_bases(le)
         if fault:
             flag(hrec, "unavailable", f"base: {fault}")
+        unpaired = _unpaired(le)
+        if unpaired:
+            flag(hrec, "unavailable", unpaired)
         if e_ is None or n_ is None:
             hrec.update(status="failed", reason="no east/north position of this cloud", estimate=None)
         if se is None or sn is None:

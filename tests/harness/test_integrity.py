@@ -435,3 +435,28 @@ def test_no_protection_level_where_the_located_region_holds_several_clouds_bases
     for r in loc:
         r["diagnostics"]["region_bases_m"] = [[1180.0, 60.0], [1230.0, 60.0]]
     assert it._region_of_several_bases(loc[0]) is None
+
+
+def test_no_horizontal_protection_level_where_the_second_view_does_not_pair_the_region():
+    def pls_with(diag):
+        near = _base("plane_sweep", "A:3", 1180.0, 60.0, n_points=40, n_frontier=5)
+        near2 = _base("stereo_sparse", "A:3", 1190.0, 60.0, n_points=40)
+        loc = _loc("A:3", near, 300.0, 400.0, 30.0, 30.0)
+        for r in loc:
+            r["diagnostics"].update(diag)
+        pls = it.assess_records([near, near2, *loc], STATIONS)
+        return {p["quantity"]: p for p in pls}
+
+    paired = pls_with({"partner_cloud": "B:2", "partner_area_ratio": 1.1, "partner_share": 0.8})
+    assert paired["cloud_horizontal_position_m"]["integrity"] == "ok"
+    rejected = pls_with({"partner_cloud": None, "partner_area_ratio": 0.65, "partner_share": 0.3})
+    h = rejected["cloud_horizontal_position_m"]
+    assert h["integrity"] == "unavailable" and not h["interval_claimed"]
+    assert any("fails the pairing (area ratio 0.65, share 0.30)" in x for x in h["integrity_reasons"])
+    # the base is measured on the region in both views: the vertical level still stands
+    assert rejected["cloud_base_altitude_m"]["integrity"] == "ok"
+    unseen = pls_with({"partner_cloud": None, "partner_area_ratio": math.nan, "partner_share": math.nan})
+    assert any("holds no region under this cloud" in x
+               for x in unseen["cloud_horizontal_position_m"]["integrity_reasons"])
+    # a one-station location (no pairing attempted) is not judged by this rule
+    assert it._unpaired({"diagnostics": {}}) is None
