@@ -1,8 +1,8 @@
 """Field-scale speed: per-stage time and peak memory on the real pair, and a day of frames; prints figures.
 
-Parts (``python bench/bench_field.py [render] [stages] [fusion] [perframe] [series] [--sizes=4,2,1] [--frames=N] [--repeat=N]
-[--perframe-modes=working,full] [--blas=default,1,2] [--series-dir=DIR] [--series-modes=each,inproc,w1,w2]``; default
-``stages series``):
+Parts (``python bench/bench_field.py [render] [render-real] [stages] [fusion] [perframe] [series] [--sizes=4,2,1]
+[--frames=N] [--repeat=N] [--perframe-modes=working,full] [--blas=default,1,2] [--series-dir=DIR] [--real-dir=DIR]
+[--series-modes=each,inproc,w1,w2]``; default ``stages series``):
 
 * ``stages``: the WAHRSIS pair (``/work/shared/real/wahrsis`` or ``$ALLSKY_WAHRSIS``) at 1/4, 1/2 and
   full size (downscaled copies by pixel-area averaging, written as JPEG 95 to a temporary folder).
@@ -20,6 +20,16 @@ Parts (``python bench/bench_field.py [render] [stages] [fusion] [perframe] [seri
   cumulus) with ``times`` = 52 frames 30 s apart, a 2 m/s wind and the clouds started 1.5 km
   upwind so that they cross the sky, at 256 px and 8 spp (about 1.5 minutes here; real sensor
   sizes would take hours on this CPU), to ``renders/bench-work/series256``.
+* ``render-real``: the series at the real sensors' sizes, to ``--real-dir`` (default
+  ``renders/bench-work/wahrsis_series``): ``scenes/wahrsis_like_surface.toml`` (the campaign-like
+  pair: 5184 x 3456 and 6000 x 4000 sensors, brackets, haze, obstacles, surface cumulus) with 52
+  frame times 30 s apart and a 2 m/s wind, its cloud field started 1.5 km upwind; rendered at 1/3
+  scale and 4 spp (full-size renders would take about 9 hours here), every bracket JPEG resampled
+  to the sensor's size (bicubic, quality 92, EXIF kept), then ``allsky ingest
+  scenes/campaigns/wahrsis.toml`` of those files, as a campaign's own JPEGs would be read, into
+  ``<real-dir>/obs``. The estimate works on the full-size pair binned by 3, so it sees about the
+  rendered detail; what the series measures is the cost of real sensor sizes, frame after frame.
+  Then ``series --series-dir=<real-dir>/obs --series-modes=w1,w2``.
 * ``series``: that directory (or ``--series-dir=DIR``): ``estimate_series`` in this process with
   each frame time calibrating its stations, then with calibrations made once (each station's first
   frame, written as ``<station>/calibration.json``) in this process and on 1 and 2 local Dask
@@ -358,7 +368,7 @@ def series(src: Path, frames: int | None, floor: float | None, modes=("each", "i
         n = len(plan)
         shape = json.loads((next(p for p in sorted(d.iterdir()) if p.is_dir()) / "observation.json").read_text())["lens"]
         print(f"\nseries: {n} frame times x {len([p for p in d.iterdir() if p.is_dir()])} stations, "
-              f"{shape['width']} x {shape['height']} px rendered, calibrations made once")
+              f"{shape['width']} x {shape['height']} px, calibrations made once")
         walls, runs = {}, {}
         variants = {"each": ("0 workers (this process), calibrating every frame time", 0, "none"),
                     "inproc": ("0 workers (this process)", 0, "auto"), "w1": ("1 worker", 1, "auto"),
@@ -426,6 +436,59 @@ def render_series(out: Path, size: int = 256, spp: int = 8, n: int = 52):
     subprocess.run([PY, "-m", "synth.cli", "render", str(scene), "--size", str(size), "--spp", str(spp),
                     "--out", str(out)], check=True, cwd=REPO)
     print(f"rendered {n} frames x 2 stations at {size} px, {spp} spp in {time.perf_counter() - t0:.0f} s -> {out}")
+
+
+REAL_SERIES_SCENE = REPO / "scenes" / "wahrsis_like_surface.toml"
+REAL_SERIES_SCALE = 1 / 3
+
+
+def render_real_series(out: Path, spp: int = 4, n: int = 52):
+    """The campaign-like series at the real sensors' sizes (module notes), written to ``out``:
+    ``out/render`` (the scene rendered at 1/3 scale), ``out/images`` (its bracket JPEGs resampled to
+    5184 x 3456 and 6000 x 4000, EXIF kept), ``out/obs`` (``allsky ingest`` of ``out/images`` with the
+    real pair's campaign file)."""
+    import datetime as dt
+    import re
+    import tomllib
+
+    from PIL import Image
+
+    s = REAL_SERIES_SCENE.read_text()
+    t0 = dt.datetime(2015, 10, 29, 4, 58, 1)
+    times = [(t0 + dt.timedelta(seconds=30 * i)).strftime("%Y-%m-%dT%H:%M:%SZ") for i in range(n)]
+    s = s.replace('utc = "2015-10-29T04:58:01Z"', "times = [" + ", ".join(f'"{t}"' for t in times) + "]")
+    s = s.replace('name = "wahrsis_like_surface"', 'name = "wahrsis_series"')
+    # a 2 m/s wind from 250 deg, the field started 1.5 km upwind: the clouds cross the sky in 26 minutes
+    s = s.replace("[render]", "[wind]\nspeed_mps = 2.0\ndirection_deg = 250.0\n\n[render]")
+    head, tail = s.split("[[clouds]]", 1)
+    tail = re.sub(r"centre_enu_m = \[([-0-9.]+), ([-0-9.]+)\]",
+                  lambda m: f"centre_enu_m = [{float(m.group(1)) - 1410:.1f}, {float(m.group(2)) - 513:.1f}]", tail, count=1)
+    s = head + "[[clouds]]" + tail
+    assert "times = [" in s and "[wind]" in s, "the series scene's edits did not apply"
+    out.mkdir(parents=True, exist_ok=True)
+    scene = out / "wahrsis_series.toml"
+    scene.write_text(s)
+    render = out / "render"
+    t = time.perf_counter()
+    subprocess.run([PY, "-m", "synth.cli", "render", str(scene), "--scale", repr(REAL_SERIES_SCALE),
+                    "--spp", str(spp), "--out", str(render), "--force"], check=True, cwd=REPO)
+    print(f"rendered {n} frames x 2 stations at 1/3 scale, {spp} spp in {time.perf_counter() - t:.0f} s")
+    t = time.perf_counter()
+    sizes = {st["name"]: (st["camera"]["width"], st["camera"]["height"]) for st in tomllib.loads(s)["stations"]}
+    images = out / "images"
+    for name, size in sizes.items():
+        (images / name).mkdir(parents=True, exist_ok=True)
+        for f in sorted((render / name).glob(f"*-{name}-*.jpg")):
+            with Image.open(f) as im:
+                exif = im.info.get("exif", b"")
+                big = im.resize(size, Image.Resampling.BICUBIC)
+            big.save(images / name / f.name, quality=92, exif=exif)
+    n_files = sum(1 for _ in images.rglob("*.jpg"))
+    print(f"resampled {n_files} bracket JPEGs to {sizes} in {time.perf_counter() - t:.0f} s")
+    t = time.perf_counter()
+    subprocess.run([PY, "-m", "synth.cli", "ingest", str(CAMPAIGN), "--images", str(images),
+                    "--out", str(out / "obs")], check=True, cwd=REPO)
+    print(f"ingested in {time.perf_counter() - t:.0f} s -> {out / 'obs'}")
 
 
 def _truncate(d: Path, frames: int):
@@ -540,6 +603,8 @@ def main(argv):
     floor = None
     if "render" in parts:
         render_series(Path(opts.get("series-dir", REPO / "renders" / "bench-work" / "series256")))
+    if "render-real" in parts:
+        render_real_series(Path(opts.get("real-dir", REPO / "renders" / "bench-work" / "wahrsis_series")))
     if "stages" in parts:
         stages(sizes)
     if "fusion" in parts:

@@ -7,10 +7,11 @@ Parts (run one at a time; each stays around two minutes on a 2-core machine):
   ``renders/studies/lens-comparison-small/``.
 * ``thesis``: the ``thesis-reproduction`` study, profile ``small`` (4 projections x 2 methods);
   report to ``renders/studies/thesis-reproduction-small/``.
-* ``scaling``: the same 6-case sweep with 1 and then 2 workers, from scratch: wall time, cost
-  per case, parallel efficiency T1 / (2 T2), peak RSS per worker process, and the CPU seconds of
-  all processes with the load average (on a shared machine the wall-time efficiency measures the
-  load as well; the CPU per case does not).
+* ``scaling``: the same 6-case sweep with 1 worker and one thread (the serial baseline), 1 worker
+  with every core's Dr.Jit threads (its renders are already parallel) and 2 workers of one thread,
+  from scratch: wall time, cost per case, parallel efficiency T1 / (2 T2) against both 1-worker
+  runs, peak RSS per worker process, and the CPU seconds of all processes with the load average
+  (on a shared machine the wall-time efficiency measures the load as well; the CPU per case does not).
 * ``others``: the ``baseline``, ``mounting`` and ``sun-hidden`` studies at their small profiles.
 * ``resolution``: the ``resolution`` study, profile ``small`` (128, 256, 512 px x surface, volume).
 * ``base_shape``: the ``base_shape`` study, profile ``small`` (base_rounding 1, 0.5, 0 x surface, volume).
@@ -107,33 +108,53 @@ def scaling():
         a, b = resource.getrusage(resource.RUSAGE_SELF), resource.getrusage(resource.RUSAGE_CHILDREN)
         return a.ru_utime + a.ru_stime + b.ru_utime + b.ru_stime
 
+    import contextlib
+
+    import synth.harness.study as study_mod
+
+    @contextlib.contextmanager
+    def one_core():  # the serial baseline: one worker with one Dr.Jit and one BLAS thread
+        old = study_mod.available_cores
+        study_mod.available_cores = lambda: 1
+        try:
+            yield
+        finally:
+            study_mod.available_cores = old
+
+    # "1s": one worker, one thread (serial); 1: one worker with all cores' Dr.Jit threads (the
+    # renders are parallel, the estimate is not); 2: two workers, one thread each
+    variants = {"1s": (1, one_core), 1: (1, contextlib.nullcontext), 2: (2, contextlib.nullcontext)}
     walls, stats, cpus, loads = {}, {}, {}, {}
-    for w in (1, 2):
-        work = Path(tempfile.mkdtemp(prefix=f"bench-scaling-{w}-"))
+    for key, (w, ctx) in variants.items():
+        work = Path(tempfile.mkdtemp(prefix=f"bench-scaling-{key}-"))
         load0 = os.getloadavg()[0]
         c0, t0 = cpu_s(), time.perf_counter()
-        run_study(spec, work / "s", workers=w, progress=False, report=False)
-        walls[w] = time.perf_counter() - t0
-        cpus[w] = cpu_s() - c0
-        loads[w] = (load0, os.getloadavg()[0])
-        stats[w] = _case_stats(work / "s")
+        with ctx():
+            run_study(spec, work / "s", workers=w, progress=False, report=False)
+        walls[key] = time.perf_counter() - t0
+        cpus[key] = cpu_s() - c0
+        loads[key] = (load0, os.getloadavg()[0])
+        stats[key] = _case_stats(work / "s")
         shutil.rmtree(work, ignore_errors=True)
     n = spec.n_cases
-    eff = walls[1] / (2 * walls[2])
     print(f"scaling: {n} cases (96 px, 4 spp, 2 stations x 2 frames), {available_cores()} cores")
-    for w in (1, 2):
-        print(f"  {w} worker(s): wall {walls[w]:.1f} s = {walls[w] / n:.2f} s per case (incl. cluster start); "
-              f"median case in the worker {stats[w]['median_case_s']:.2f} s (render {stats[w]['render_s']:.2f} s, "
-              f"estimate {stats[w]['estimate_s']:.2f} s); CPU {cpus[w]:.1f} s = {cpus[w] / n:.2f} s per case "
+    labels = {"1s": "1 worker, 1 thread", 1: f"1 worker, {available_cores()} threads", 2: "2 workers, 1 thread each"}
+    for key in variants:
+        print(f"  {labels[key]}: wall {walls[key]:.1f} s = {walls[key] / n:.2f} s per case (incl. cluster start); "
+              f"median case in the worker {stats[key]['median_case_s']:.2f} s (render {stats[key]['render_s']:.2f} s, "
+              f"estimate {stats[key]['estimate_s']:.2f} s); CPU {cpus[key]:.1f} s = {cpus[key] / n:.2f} s per case "
               f"(all processes); peak RSS per worker "
-              f"[MB]: {', '.join(f'{v:.0f}' for v in stats[w]['peak_rss_mb'].values())}; "
-              f"load average {loads[w][0]:.2f} -> {loads[w][1]:.2f}")
-    print(f"  parallel efficiency T1 / (2 T2) = {eff:.2f}  (speed-up {walls[1] / walls[2]:.2f}x)")
+              f"[MB]: {', '.join(f'{v:.0f}' for v in stats[key]['peak_rss_mb'].values())}; "
+              f"load average {loads[key][0]:.2f} -> {loads[key][1]:.2f}")
+    print(f"  parallel efficiency T1 / (2 T2) = {walls[1] / (2 * walls[2]):.2f} against the 1-worker run with "
+          f"{available_cores()} threads (speed-up {walls[1] / walls[2]:.2f}x), "
+          f"{walls['1s'] / (2 * walls[2]):.2f} against the serial run (speed-up {walls['1s'] / walls[2]:.2f}x)")
     # On a machine shared with other work the wall times measure the load too; the CPU seconds do
     # not: with 2 workers the same cases should cost the same CPU, and then the wall-time
     # efficiency is bounded by the share of the 2 cores the bench got.
-    print(f"  CPU per case, 1 worker / 2 workers = {cpus[1] / cpus[2]:.2f} (1.0: no work added by the second "
-          f"worker); CPU use during the 2-worker run {cpus[2] / walls[2]:.2f} of {available_cores()} cores")
+    print(f"  CPU per case, serial / 2 workers = {cpus['1s'] / cpus[2]:.2f} (1.0: no work added by the second "
+          f"worker); CPU use during the 2-worker run {cpus[2] / walls[2]:.2f} of {available_cores()} cores, "
+          f"during the serial run {cpus['1s'] / walls['1s']:.2f}")
 
 
 def main(parts):
