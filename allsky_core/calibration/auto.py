@@ -270,8 +270,9 @@ def auto_calibrate(image_uint8, lens_spec: dict, utc: str, latitude_deg: float, 
         With no verified sun and neither ``mount_prior`` nor ``compass_heading_deg``: raise
         :class:`NoDetectionError` (True), or return the calibration with the heading unknown
         (False): heading 0 with an infinite variance and ``diagnostics["heading_known"]`` False.
-    extra_frames : sequence of (ndarray, str)
-        More ``(image_uint8, utc)`` frames of the same camera (same mount): each
+    extra_frames : iterable of (ndarray, str)
+        More ``(image_uint8, utc)`` frames of the same camera (same mount), taken one at a time
+        (a generator may read them as they are asked for): each
         verified sun adds two observations to the heading and tilt adjustment.
     tilt_prior_sigma_deg : float
         Standard error of each tilt component where the image cannot show the tilt
@@ -451,11 +452,12 @@ def auto_calibrate(image_uint8, lens_spec: dict, utc: str, latitude_deg: float, 
         else:
             diag["tilt_source"] += f"; prior 0 +- {s_tilt_prior:g} deg (mounting accuracy)"
     tilt = np.asarray(tilt, float)
-    frames = [(img, utc)]
-    for k, fr in enumerate(extra_frames):
-        if not isinstance(fr, (tuple, list)) or len(fr) != 2:
-            raise InputError(f"extra_frames[{k}]: expected an (image_uint8, utc) pair, got {type(fr).__name__}")
-        frames.append((check_image(fr[0], f"extra_frames[{k}] image", (h, w)), str(fr[1])))
+    def frames():  # one at a time: the extra frames may be read from disk as they are asked for
+        yield img, utc
+        for k, fr in enumerate(extra_frames):
+            if not isinstance(fr, (tuple, list)) or len(fr) != 2:
+                raise InputError(f"extra_frames[{k}]: expected an (image_uint8, utc) pair, got {type(fr).__name__}")
+            yield check_image(fr[0], f"extra_frames[{k}] image", (h, w)), str(fr[1])
     r_scale = float(lens.radius_px) if math.isfinite(float(lens.radius_px)) else min(w, h) / 2.0
     if sun_min_area_px is None:
         # A cloud edge's saturated speck is pixel-sized whatever the circle: 5 px from 128 px images
@@ -465,7 +467,7 @@ def auto_calibrate(image_uint8, lens_spec: dict, utc: str, latitude_deg: float, 
     sun_max_area_px = SUN_MAX_AREA_FRACTION_OF_CIRCLE * math.pi * r_scale ** 2
     diag["sun_max_area_px"] = float(sun_max_area_px)
     diag["sun_min_area_px"] = int(sun_min_area_px)
-    obs, why = _sun_observations(lens, tilt, tilt_cov, frames, latitude_deg, longitude_deg, altitude_m,
+    obs, why = _sun_observations(lens, tilt, tilt_cov, frames(), latitude_deg, longitude_deg, altitude_m,
                                  min_area_px=sun_min_area_px, ring_sigmas=sun_ring_sigmas, sun_sigma=sun_sigma,
                                  max_area_px=sun_max_area_px)
     zen0, az0 = sun_zenith_azimuth(utc, latitude_deg, longitude_deg, altitude_m)

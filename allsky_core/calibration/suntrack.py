@@ -21,6 +21,7 @@ from __future__ import annotations
 
 import dataclasses
 import math
+from collections.abc import Sequence
 
 import numpy as np
 
@@ -55,7 +56,8 @@ def calibrate_sun_track(images_uint8, utc, lens_spec: dict, latitude_deg: float,
     Parameters
     ----------
     images_uint8 : sequence of ndarray of shape (H, W, 3), uint8
-        sRGB images.
+        sRGB images (read by index; a sequence that reads each from disk when asked keeps one
+        frame in memory at a time).
     utc : sequence of str
         Their times, ISO 8601 UTC.
     lens_spec : dict
@@ -144,7 +146,8 @@ def calibrate_sun_track(images_uint8, utc, lens_spec: dict, latitude_deg: float,
         raise InputError(f"edge_sigma: expected 'jackknife' or 'fixed', got {edge_sigma!r}")
     if int(ring_frames) < 1:
         raise InputError(f"ring_frames: expected at least 1 frame, got {ring_frames!r}")
-    images = list(images_uint8)
+    # a sequence is read by index (it may read each frame from disk when asked: a day of frames)
+    images = images_uint8 if isinstance(images_uint8, Sequence) else list(images_uint8)
     times = [utc] if isinstance(utc, str) else list(utc)
     if len(images) != len(times):
         raise InputError(f"utc: {len(times)} times for {len(images)} images")

@@ -23,6 +23,7 @@ from __future__ import annotations
 
 import math
 import pathlib
+from collections.abc import Sequence
 
 import numpy as np
 
@@ -85,10 +86,8 @@ def calibrate_station(station_dir: pathlib.Path, method: str = "auto"):
     if not frames:
         raise InputError(f"{where}: 'frames' is empty")
     prior = _mount_prior(obs, where)
-    images = [full_size_image(station_dir, f, where) for f in frames]
+    images = FullSizeFrames(station_dir, frames, where)
     h, w = images[0].shape[:2]
-    if any(im.shape != images[0].shape for im in images):
-        raise InputError(f"{station_dir / 'observation.json'}: frames have different image sizes")
     if spec.get("width", w) != w or spec.get("height", h) != h:
         raise InputError(f"{station_dir / 'observation.json'}: lens.width/height: {spec.get('width')}x"
                          f"{spec.get('height')}: expected the size of the images, {w}x{h}")
@@ -132,8 +131,40 @@ def calibrate_station(station_dir: pathlib.Path, method: str = "auto"):
         spread = math.degrees(math.acos(float(np.clip(np.min(d @ d[0]), -1.0, 1.0))))
         if spread >= SUN_TRACK_MIN_SPREAD_DEG:
             return calibrate_sun_track(images, utc, spec, lat, lon, alt)
-    return auto_calibrate(images[0], spec, utc[0], lat, lon, alt, extra_frames=list(zip(images[1:], utc[1:])),
+    # the extra frames one at a time, as the calibration asks for them
+    extra = ((images[k], utc[k]) for k in range(1, len(images)))
+    return auto_calibrate(images[0], spec, utc[0], lat, lon, alt, extra_frames=extra,
                           mount_prior=prior, require_heading=False)
+
+
+class FullSizeFrames(Sequence):
+    """A station's frames at full size (:func:`full_size_image`), read when asked for.
+
+    A day of frames at a real sensor's size does not fit in memory (24 MP is 72 MB a frame, and a
+    binned frame is fused again at full size when read), so the calibrations get the frames as a
+    sequence that reads each one on access and keeps only the first (the single-image methods use
+    it): a sun track or the extra frames of ``auto`` hold one frame at a time. A frame whose size
+    differs from the first is an :class:`~allsky_core.errors.InputError` naming it.
+    """
+
+    def __init__(self, station_dir: pathlib.Path, frames: list, where):
+        self.station_dir, self.frames, self.where = pathlib.Path(station_dir), list(frames), where
+        self._first = full_size_image(self.station_dir, self.frames[0], where)
+
+    def __len__(self) -> int:
+        return len(self.frames)
+
+    def __getitem__(self, i):
+        if isinstance(i, slice):
+            return [self[k] for k in range(*i.indices(len(self)))]
+        k = range(len(self))[i]
+        if k == 0:
+            return self._first
+        im = full_size_image(self.station_dir, self.frames[k], self.where)
+        if im.shape != self._first.shape:
+            raise InputError(f"{self.where}: frames[{k}] ({self.frames[k].get('image')}): image of shape "
+                             f"{im.shape}, expected the first frame's {self._first.shape} (one camera, one size)")
+        return im
 
 
 def full_size_image(station_dir: pathlib.Path, frame: dict, where) -> np.ndarray:

@@ -167,3 +167,30 @@ def test_cli_calibrate(grid_render, sun_render, tmp_path, capsys):
     assert main(["calibrate", str(tmp_path / "nothing-here")]) == 2
     (tmp_path / "empty").mkdir()
     assert main(["calibrate", str(tmp_path / "empty")]) == 2
+
+
+def test_calibrate_reads_a_stations_frames_one_at_a_time(sun_render, tmp_path, monkeypatch):
+    # a day of full-size frames does not fit in memory: `allsky calibrate` reads them as the
+    # calibration asks, and gives the calibration the in-memory frames give
+    import synth.commands.calibrate as C
+    from allsky_core.errors import InputError
+    from allsky_core.io import atomic_write_png
+
+    obs, truth, images = sun_render
+    d = tmp_path / "track" / "A"
+    d.mkdir(parents=True)
+    (d / "observation.json").write_text(json.dumps(obs))
+    for f, img in zip(obs["frames"], images):
+        atomic_write_png(d / f["image"], img)
+    reads = []
+    real = C.full_size_image
+    monkeypatch.setattr(C, "full_size_image", lambda sd, f, w: (reads.append(f["image"]), real(sd, f, w))[1])
+    frames = C.FullSizeFrames(d, obs["frames"], d / "observation.json")
+    assert len(frames) == len(images) and reads == [obs["frames"][0]["image"]]
+    assert np.array_equal(frames[-1], images[-1]) and np.array_equal(frames[-1], images[-1])
+    assert reads.count(obs["frames"][-1]["image"]) == 2  # read on each access, never kept
+    assert C.calibrate_station(d).values == _track_cal(obs, images).values
+    # a frame of another size is named
+    atomic_write_png(d / obs["frames"][2]["image"], images[2][:-2])
+    with pytest.raises(InputError, match=r"frames\[2\].*expected the first frame's"):
+        C.calibrate_station(d)
