@@ -1,8 +1,8 @@
 """Field-scale speed: per-stage time and peak memory on the real pair, and a day of frames; prints figures.
 
-Parts (``python bench/bench_field.py [render] [render-real] [stages] [fusion] [perframe] [series] [--sizes=4,2,1]
+Parts (``python bench/bench_field.py [render] [render-real] [stages] [fusion] [large] [perframe] [series] [--sizes=4,2,1]
 [--frames=N] [--repeat=N] [--perframe-modes=working,full] [--blas=default,1,2] [--series-dir=DIR] [--real-dir=DIR]
-[--series-modes=each,inproc,w1,w2]``; default ``stages series``):
+[--series-modes=each,inproc,w1,w2,kill] [--series-calibrate=pipeline|cli]``; default ``stages series``):
 
 * ``stages``: the WAHRSIS pair (``/work/shared/real/wahrsis`` or ``$ALLSKY_WAHRSIS``) at 1/4, 1/2 and
   full size (downscaled copies by pixel-area averaging, written as JPEG 95 to a temporary folder).
@@ -29,7 +29,11 @@ Parts (``python bench/bench_field.py [render] [render-real] [stages] [fusion] [p
   scenes/campaigns/wahrsis.toml`` of those files, as a campaign's own JPEGs would be read, into
   ``<real-dir>/obs``. The estimate works on the full-size pair binned by 3, so it sees about the
   rendered detail; what the series measures is the cost of real sensor sizes, frame after frame.
-  Then ``series --series-dir=<real-dir>/obs --series-modes=w1,w2``.
+  Then ``series --series-dir=<real-dir>/obs --series-modes=w1,w2,kill --series-calibrate=cli``
+  (calibrations by ``allsky calibrate`` on the first frame time, as for ``perframe``). Last run
+  (quiet machine, floor 0.62 s): 1 worker 958 s (3.3 frames/min, 18.4 s a frame), 2 workers 518 s
+  (6.0 frames/min), efficiency 0.92; killed after 17 frame times, the rerun skipped them and wrote
+  the other 35 in 383 s (README, speed).
 * ``series``: that directory (or ``--series-dir=DIR``): ``estimate_series`` in this process with
   each frame time calibrating its stations, then with calibrations made once (each station's first
   frame, written as ``<station>/calibration.json``) in this process and on 1 and 2 local Dask
@@ -37,6 +41,15 @@ Parts (``python bench/bench_field.py [render] [render-real] [stages] [fusion] [p
   cluster start; then a 2-worker run killed with SIGKILL once a third of the frame times are
   written, and a rerun that must skip them and finish the rest.
 
+* ``large``: the pair's brackets resampled (bicubic, JPEG 92, EXIF kept) to :data:`LARGE_SENSOR`,
+  9504 x 6336 (61 MP), then ``allsky ingest``, ``calibrate`` and ``estimate`` in their own
+  processes: wall and CPU time and peak RSS of each, the working binning and the estimates. Last
+  run (load 3-4, two renders running): ingest 11.0 s / 0.72 GB, calibrate 108 s / 3.03 GB,
+  estimate 25.7 s wall (15.5 s CPU) / 0.77 GB with both stations binned by 6 to 1584 x 1056.
+  The per-frame commands' memory does not grow with the sensor (the working pixel is set by the
+  baseline and the cloud heights); ``calibrate``'s does: its full-size Mertens fusion works in
+  strips of 1024 rows (plus 512 above and below) whatever the width, 1.79 GB at 24 MP (its peak,
+  sampled every 20 ms, is inside ``MergeMertens.process`` of wahrsis4's strips).
 * ``perframe``: the per-frame path from the camera's files, calibration given: ``allsky ingest`` of
   the full-size brackets then ``allsky estimate`` (each station's ``calibration.json`` made once by
   ``allsky calibrate`` on the first ingest and copied into the next), each command in its own
@@ -348,6 +361,43 @@ def _calibrate_once(d: Path):
             cal.to_json(d / name / "calibration.json")
 
 
+def _cpu_s() -> float:
+    """CPU time of this process and its waited-for children (the local cluster's workers) [s]."""
+    import resource  # noqa: PLC0415
+
+    a, b = resource.getrusage(resource.RUSAGE_SELF), resource.getrusage(resource.RUSAGE_CHILDREN)
+    return a.ru_utime + a.ru_stime + b.ru_utime + b.ru_stime
+
+
+def _group_alive(pgid: int) -> int:
+    """Processes alive (not zombies) in process group ``pgid``, or spawned by ``multiprocessing`` and
+    orphaned (a worker that left the group would show there)."""
+    n = 0
+    for stat in Path("/proc").glob("[0-9]*/stat"):
+        try:
+            fields = stat.read_text().rsplit(")", 1)[1].split()
+            cmd = (stat.parent / "cmdline").read_bytes()
+        except OSError:
+            continue
+        if fields[0] != "Z" and (int(fields[2]) == pgid or (int(fields[1]) == 1 and b"spawn_main" in cmd)):
+            n += 1
+    return n
+
+
+def _calibrate_cli(d: Path):
+    """Each station's calibration by ``allsky calibrate`` on the first frame time (a copy of ``d``
+    cut to one frame), written as <station>/calibration.json: the field path for ingested frames,
+    which calibrates on the full-size brackets."""
+    one = d.parent / (d.name + "-first-frame")
+    _fresh(d, one)
+    _truncate(one, 1)
+    subprocess.run([PY, "-m", "synth.cli", "calibrate", str(one)], check=True, cwd=REPO, capture_output=True)
+    for st in one.iterdir():
+        if (st / "calibration.json").is_file():
+            shutil.copy(st / "calibration.json", d / st.name / "calibration.json")
+    shutil.rmtree(one, ignore_errors=True)
+
+
 def _fresh(src: Path, dst: Path) -> Path:
     if dst.exists():
         shutil.rmtree(dst)
@@ -355,7 +405,8 @@ def _fresh(src: Path, dst: Path) -> Path:
     return dst
 
 
-def series(src: Path, frames: int | None, floor: float | None, modes=("each", "inproc", "w1", "w2")):
+def series(src: Path, frames: int | None, floor: float | None, modes=("each", "inproc", "w1", "w2"),
+           calibrate: str = "pipeline"):
     from allsky_core.pipeline.series import SERIES_DIR, estimate_series, plan_series
 
     tmp = Path(tempfile.mkdtemp(prefix="bench-series-"))
@@ -363,7 +414,10 @@ def series(src: Path, frames: int | None, floor: float | None, modes=("each", "i
         d = _fresh(src, tmp / "day")
         if frames is not None:
             _truncate(d, frames)
-        _calibrate_once(d)
+        if calibrate == "cli":
+            _calibrate_cli(d)
+        else:
+            _calibrate_once(d)
         plan = plan_series(d)
         n = len(plan)
         shape = json.loads((next(p for p in sorted(d.iterdir()) if p.is_dir()) / "observation.json").read_text())["lens"]
@@ -373,21 +427,24 @@ def series(src: Path, frames: int | None, floor: float | None, modes=("each", "i
         variants = {"each": ("0 workers (this process), calibrating every frame time", 0, "none"),
                     "inproc": ("0 workers (this process)", 0, "auto"), "w1": ("1 worker", 1, "auto"),
                     "w2": ("2 workers", 2, "auto")}
-        for label, w, cal in (variants[m] for m in modes):
+        for label, w, cal in (variants[m] for m in modes if m != "kill"):
             shutil.rmtree(d / SERIES_DIR, ignore_errors=True)
-            t0 = time.perf_counter()
+            t0, c0 = time.perf_counter(), _cpu_s()
             res = estimate_series(d, workers=w, progress=False, calibration=cal)
-            wall = time.perf_counter() - t0
+            wall, cpu = time.perf_counter() - t0, _cpu_s() - c0
             assert res.n_done == n and res.n_errors == 0, res
             run = wall - res.start_s
             if cal == "auto":
                 walls[w], runs[w] = wall, run
             fl = f", {run / n / floor:.2f} floors per frame" if floor else ""
             print(f"  {label}: {wall:.1f} s wall ({res.start_s:.1f} s cluster start), {60 * n / wall:.1f} frames/min; "
-                  f"after the start {60 * n / run:.1f} frames/min, {run / n:.2f} s per frame{fl}")
+                  f"after the start {60 * n / run:.1f} frames/min, {run / n:.2f} s per frame{fl}; "
+                  f"CPU {cpu / n:.2f} s per frame (all processes), load {os.getloadavg()[0]:.1f}")
         if 1 in walls and 2 in walls:
             print(f"  parallel efficiency T1 / (2 T2) = {walls[1] / (2 * walls[2]):.2f} with the cluster start, "
                   f"{runs[1] / (2 * runs[2]):.2f} after it")
+        if "kill" not in modes:
+            return
         # resumption after SIGKILL
         shutil.rmtree(d / SERIES_DIR, ignore_errors=True)
         code = ("import sys; sys.path.insert(0, %r); from allsky_core.pipeline.series import estimate_series; "
@@ -400,18 +457,24 @@ def series(src: Path, frames: int | None, floor: float | None, modes=("each", "i
             time.sleep(0.2)
         os.killpg(p.pid, signal.SIGKILL)
         p.wait()
-        time.sleep(0.5)
+        t_kill = time.perf_counter()
+        while _group_alive(p.pid) and time.perf_counter() - t_kill < 30:
+            time.sleep(0.1)
+        left = _group_alive(p.pid)
+        print(f"  killed: {left} process(es) of its group alive {time.perf_counter() - t_kill:.1f} s after the kill")
         done = {q.name: q.stat().st_mtime_ns for q in (d / SERIES_DIR).glob("*Z.json")}
         for q in done:  # every finished file is a complete document
             json.loads((d / SERIES_DIR / q).read_text())
         tmp_left = len(list((d / SERIES_DIR).glob(".*.tmp")))
-        t0 = time.perf_counter()
+        t0, c0 = time.perf_counter(), _cpu_s()
         res = estimate_series(d, workers=2, progress=False)
-        t_rerun = time.perf_counter() - t0
+        t_rerun, c_rerun = time.perf_counter() - t0, _cpu_s() - c0
         unchanged = all((d / SERIES_DIR / q).stat().st_mtime_ns == m for q, m in done.items())
         print(f"  SIGKILL after {len(done)} of {n} frame times ({tmp_left} temporary file(s) left): rerun skipped "
               f"{res.n_skipped}, estimated {res.n_done}, errors {res.n_errors}, finished files untouched: "
-              f"{unchanged}, all {len(list((d / SERIES_DIR).glob('*Z.json')))} written, rerun {t_rerun:.1f} s")
+              f"{unchanged}, all {len(list((d / SERIES_DIR).glob('*Z.json')))} written, rerun {t_rerun:.1f} s "
+              f"({60 * max(res.n_done, 1) / t_rerun:.1f} frames/min, CPU {c_rerun / max(res.n_done, 1):.2f} s per "
+              f"frame, load {os.getloadavg()[0]:.1f})")
     finally:
         shutil.rmtree(tmp, ignore_errors=True)
 
@@ -527,6 +590,48 @@ def _estimate_summary(d: Path) -> dict:
     }
 
 
+#: The largest sensor the ``large`` part resamples the pair to: 61 MP (9504 x 6336, 3:2), the largest
+#: full-frame sensors sold for all-sky use [px].
+LARGE_SENSOR = (9504, 6336)
+
+
+def large(size=LARGE_SENSOR):
+    """``ingest``, ``calibrate`` and ``estimate`` of the real pair resampled to ``size`` (module notes)."""
+    import cv2  # noqa: PLC0415
+    import numpy as np  # noqa: PLC0415
+    from PIL import Image  # noqa: PLC0415
+
+    cli = [PY, "-m", "synth.cli"]
+    with tempfile.TemporaryDirectory(prefix="bench_large_") as tmp:
+        tmp = Path(tmp)
+        t0 = time.perf_counter()
+        for st in ("wahrsis3", "wahrsis4"):
+            (tmp / "images" / st).mkdir(parents=True)
+            for f in sorted((WAHRSIS / st).glob("*.jpg")):
+                with Image.open(f) as im:
+                    exif = im.info.get("exif", b"")
+                    arr = np.asarray(im.convert("RGB"))
+                big = cv2.resize(arr, size, interpolation=cv2.INTER_CUBIC)
+                del arr
+                Image.fromarray(big).save(tmp / "images" / st / f.name, quality=92, exif=exif)
+                del big
+        mp_ = size[0] * size[1] / 1e6
+        print(f"\nlarge sensor: both stations' brackets resampled to {size[0]} x {size[1]} ({mp_:.0f} MP) "
+              f"in {time.perf_counter() - t0:.0f} s (load {os.getloadavg()[0]:.1f})")
+        obs = tmp / "obs"
+        steps = [("ingest", ["ingest", str(CAMPAIGN), "--images", str(tmp / "images"), "--out", str(obs),
+                             "--no-progress"]),
+                 ("calibrate", ["calibrate", str(obs)]),
+                 ("estimate", ["estimate", str(obs), "--no-progress", "--single"])]
+        for name, args in steps:
+            t = _timed(cli + args)
+            print(f"  {name:9s} {t['wall_s']:6.1f} s wall, {t['cpu_s']:6.1f} s CPU, peak RSS {t['rss_mb']:6.0f} MB "
+                  f"(load {os.getloadavg()[0]:.1f})", flush=True)
+        doc = json.loads((obs / "estimates.json").read_text())
+        print("  working binning:", {k: v for k, v in (doc.get("working_resolution") or {}).items()})
+        print("  estimates:", json.dumps(_estimate_summary(obs)))
+
+
 def perframe(repeat: int = 1, modes=("working", "full"), blas=(None,)):
     """``ingest`` + ``estimate`` of the full-size pair, working-resolution vs full-size fusion (module notes).
 
@@ -609,6 +714,8 @@ def main(argv):
         stages(sizes)
     if "fusion" in parts:
         fusion()
+    if "large" in parts:
+        large()
     if "perframe" in parts:
         perframe(int(opts.get("repeat", 1)), tuple(opts.get("perframe-modes", "working,full").split(",")),
                  tuple(None if b == "default" else int(b) for b in opts.get("blas", "default").split(",")))
@@ -618,8 +725,9 @@ def main(argv):
         if floor:
             print(f"\nfloor: {floor:.2f} s")
         src = Path(opts.get("series-dir", REPO / "renders" / "bench-work" / "series256"))
-        modes = tuple(opts.get("series-modes", "each,inproc,w1,w2").split(","))
-        series(src, int(opts["frames"]) if "frames" in opts else None, floor, modes)
+        modes = tuple(opts.get("series-modes", "each,inproc,w1,w2,kill").split(","))
+        series(src, int(opts["frames"]) if "frames" in opts else None, floor, modes,
+               opts.get("series-calibrate", "pipeline"))
 
 
 if __name__ == "__main__":

@@ -12,11 +12,16 @@ Parts (run one at a time; each stays around two minutes on a 2-core machine):
   from scratch: wall time, cost per case, parallel efficiency T1 / (2 T2) against both 1-worker
   runs, peak RSS per worker process, and the CPU seconds of all processes with the load average
   (on a shared machine the wall-time efficiency measures the load as well; the CPU per case does not).
+* ``scaling_long``: the same with 24 cases (8 cloud bases), where each worker's fixed start (process,
+  imports, Mitsuba and its kernels) weighs less against the cases.
+  Last run (idle 2-core machine): 6 cases 20.2 / 20.2 / 14.0 s (serial / 1 worker 2 threads /
+  2 workers), efficiency 0.72; 24 cases 74.4 / 68.2 / 37.5 s, efficiency 0.99 against the serial
+  run and 0.91 against the 2-thread one (README, speed).
 * ``others``: the ``baseline``, ``mounting`` and ``sun-hidden`` studies at their small profiles.
 * ``resolution``: the ``resolution`` study, profile ``small`` (128, 256, 512 px x surface, volume).
 * ``base_shape``: the ``base_shape`` study, profile ``small`` (base_rounding 1, 0.5, 0 x surface, volume).
 
-Usage: ``python bench/bench_study.py [--resume] [lens|thesis|scaling|others|resolution|base_shape ...]``
+Usage: ``python bench/bench_study.py [--resume] [lens|thesis|scaling|scaling_long|others|resolution|base_shape ...]``
 (default: all).
 Each study starts from scratch (its work folder ``renders/bench-work/<study>-small`` is removed
 first); ``--resume`` keeps them (a finished case made by other code is run again: see the code
@@ -57,6 +62,7 @@ def _case_stats(out: Path) -> dict:
     cases = pd.read_csv(out / "cases.csv")
     t = cases[["render_s", "estimate_s", "score_s"]].sum(axis=1)
     return {"n": len(cases), "median_case_s": float(t.median()), "mean_case_s": float(t.mean()),
+            "sum_case_s": float(t.sum()),
             "render_s": float(cases["render_s"].median()), "estimate_s": float(cases["estimate_s"].median()),
             "peak_rss_mb": cases.groupby("pid")["peak_rss_mb"].max().to_dict(),
             "failed": int((cases["status"] != "ok").sum())}
@@ -96,11 +102,17 @@ cloud_base_m = [1000, 2500]
 """
 
 
-def scaling():
+#: The longer sweep of ``scaling``: the same 3 projections x 8 cloud bases [m].
+SCALING_LONG_BASES_M = [800, 1000, 1250, 1500, 1750, 2000, 2250, 2500]
+
+
+def scaling(long: bool = False):
     import tomllib
 
-    spec = parse_study(tomllib.loads(SCALING.replace("scenes/studies/scenes/pair.toml",
-                                                     str(REPO / "scenes/studies/scenes/pair.toml"))))
+    text = SCALING.replace("scenes/studies/scenes/pair.toml", str(REPO / "scenes/studies/scenes/pair.toml"))
+    if long:
+        text = text.replace("cloud_base_m = [1000, 2500]", f"cloud_base_m = {SCALING_LONG_BASES_M}")
+    spec = parse_study(tomllib.loads(text))
     import os
     import resource
 
@@ -152,6 +164,11 @@ def scaling():
     # On a machine shared with other work the wall times measure the load too; the CPU seconds do
     # not: with 2 workers the same cases should cost the same CPU, and then the wall-time
     # efficiency is bounded by the share of the 2 cores the bench got.
+    # where the rest goes: the share of the workers' wall time spent inside cases (the rest is the
+    # cluster's and each worker's start, the dispatch, and the tail when one worker has finished)
+    print(f"  time inside cases: serial {stats['1s']['sum_case_s'] / walls['1s']:.2f} of its wall time, "
+          f"2 workers {stats[2]['sum_case_s'] / (2 * walls[2]):.2f} of theirs; median case 2 workers / serial "
+          f"{stats[2]['median_case_s'] / stats['1s']['median_case_s']:.2f}")
     print(f"  CPU per case, serial / 2 workers = {cpus['1s'] / cpus[2]:.2f} (1.0: no work added by the second "
           f"worker); CPU use during the 2-worker run {cpus[2] / walls[2]:.2f} of {available_cores()} cores, "
           f"during the serial run {cpus['1s'] / walls['1s']:.2f}")
@@ -168,6 +185,8 @@ def main(parts):
             run_builtin("thesis-reproduction", resume=resume)
         elif p == "scaling":
             scaling()
+        elif p == "scaling_long":
+            scaling(long=True)
         elif p == "others":
             run_builtin("baseline", resume=resume)
             run_builtin("mounting", resume=resume)
@@ -177,7 +196,8 @@ def main(parts):
         elif p == "base_shape":
             run_builtin("base_shape", resume=resume)
         else:
-            raise SystemExit(f"unknown part {p!r}; expected lens, thesis, scaling, others, resolution or base_shape")
+            raise SystemExit(f"unknown part {p!r}; expected lens, thesis, scaling, scaling_long, others, resolution "
+                             "or base_shape")
 
 
 if __name__ == "__main__":
