@@ -24,7 +24,7 @@ Parts (``python bench/bench_field.py [render] [render-real] [stages] [fusion] [l
   ``renders/bench-work/wahrsis_series``): ``scenes/wahrsis_like_surface.toml`` (the campaign-like
   pair: 5184 x 3456 and 6000 x 4000 sensors, brackets, haze, obstacles, surface cumulus) with 52
   frame times 30 s apart and a 2 m/s wind, its cloud field started 1.5 km upwind; rendered at 1/3
-  scale and 4 spp (full-size renders would take about 9 hours here), every bracket JPEG resampled
+  scale and 4 spp (21 min here; full size would take about 3 hours), every bracket JPEG resampled
   to the sensor's size (bicubic, quality 92, EXIF kept), then ``allsky ingest
   scenes/campaigns/wahrsis.toml`` of those files, as a campaign's own JPEGs would be read, into
   ``<real-dir>/obs``. The estimate works on the full-size pair binned by 3, so it sees about the
