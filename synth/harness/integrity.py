@@ -11,7 +11,10 @@ Definitions (per group of scored records):
 * ``claimed``: records whose 95 % interval is claimed (``interval_claimed``: status ok, a sigma,
   flag not ``unavailable``); ``coverage_pct``: share of them whose ci95 holds the truth;
   ``p_95``: the two-sided binomial p-value of that count were the true coverage 95 % (small
-  groups: 64 of 64 has p = 0.08, so a group outside the 90-98 % band need not be miscalibrated);
+  groups: 64 of 64 has p = 0.08, so a group outside the 90-98 % band need not be miscalibrated),
+  taken over ``units``, the distinct (case, station, cloud, frame) the records belong to: records
+  of one unit (the probe zenith angles of one calibration, 7 per station) share their errors and
+  are one sample, not several (the coverage counted over the units, a design-effect bound);
 * ``median_abs_z``, ``p95_abs_z``, ``max_abs_z``: |error / sigma| over the claimed records; ``rms_z``:
   the root mean square of z (about 1 where the sigma is a true 1-sigma: below 1 the intervals are
   wider than the errors, above it narrower);
@@ -67,13 +70,15 @@ def integrity_table(rows, quantities=None) -> list:
         claimed = [r for r in rs if _true(r.get("interval_claimed")) and r.get("covered") is not None
                    and not (isinstance(r.get("covered"), float) and math.isnan(r["covered"]))]
         cov = [bool(_true(r["covered"])) for r in claimed]
+        units = len({_unit(r) for r in claimed})
         z = np.array([abs(_f(r.get("z_score"))) for r in claimed if _f(r.get("z_score")) is not None])
         zok = [abs(_f(r.get("z_score"))) for r in rs if r.get("integrity") == "ok" and _f(r.get("z_score")) is not None]
         merged = [bool(_true(r["covered"])) for r in claimed if _true(r.get("merged"))]
         sep = [bool(_true(r["covered"])) for r in claimed if not _true(r.get("merged"))]
         row = {"estimator": est, "method": meth, "quantity": q, "scored": len(rs), "claimed": len(claimed),
                "coverage_pct": 100 * float(np.mean(cov)) if cov else None,
-               "p_95": _p_95(sum(cov), len(cov)),
+               "units": units,
+               "p_95": _p_95(round(units * float(np.mean(cov))), units) if cov else None,
                "median_abs_z": float(np.median(z)) if z.size else None,
                "p95_abs_z": float(np.percentile(z, 95)) if z.size else None,
                "rms_z": float(np.sqrt(np.mean(z ** 2))) if z.size else None,
@@ -98,6 +103,14 @@ def integrity_table(rows, quantities=None) -> list:
                        integrity_risk=_f(pls[0].get("integrity_risk")))
         out.append(row)
     return out
+
+
+def _unit(r) -> tuple:
+    """What a record's error is shared with: its case, station, cloud and frame (a record that names
+    no station is a unit of its own)."""
+    if r.get("station") is None:
+        return ("record", id(r))
+    return tuple(str(r.get(k)) for k in ("case_id", "station", "cloud", "frame"))
 
 
 def _p_95(k: int, n: int):
@@ -129,7 +142,8 @@ def format_table(table: list) -> str:
     """A markdown table of :func:`integrity_table`."""
     if not table:
         return "(no scored geometry records)"
-    cols = ["estimator", "method", "quantity", "scored", "claimed", "coverage_pct", "p_95", "rms_z", "median_abs_z", "p95_abs_z",
+    cols = ["estimator", "method", "quantity", "scored", "claimed", "units", "coverage_pct", "p_95", "rms_z",
+            "median_abs_z", "p95_abs_z",
             "beyond_5sigma", "ok_beyond_5sigma", "ok", "degraded", "unavailable", "merged_coverage_pct",
             "separate_coverage_pct", "available", "availability_pct", "hmi", "pl_median_m", "available_no_al",
             "availability_no_al_pct", "hmi_no_al", "pl_median_no_al_m", "pl_exceeded_all"]
@@ -155,7 +169,8 @@ def outside_band(table: list, band=COVERAGE_BAND_PCT) -> list:
         if c is None or band[0] <= c <= band[1]:
             continue
         side = "below" if c < band[0] else "above"
-        out.append(f"- {r['estimator']} / {r['method']} / {r['quantity']}: {c:.1f} % of {r['claimed']} "
+        per = "" if r.get("units") in (None, r["claimed"]) else f" in {r['units']} units"
+        out.append(f"- {r['estimator']} / {r['method']} / {r['quantity']}: {c:.1f} % of {r['claimed']}{per} "
                    f"({side} {band[0]:g}-{band[1]:g} %; rms z {r['rms_z']:.2f}; p = {r['p_95']:.2g} at a true 95 %)")
     return out
 

@@ -460,3 +460,20 @@ def test_no_horizontal_protection_level_where_the_second_view_does_not_pair_the_
                for x in unseen["cloud_horizontal_position_m"]["integrity_reasons"])
     # a one-station location (no pairing attempted) is not judged by this rule
     assert it._unpaired({"diagnostics": {}}) is None
+
+
+def test_records_of_one_unit_count_once_in_the_p_value():
+    # seven probe zenith angles of one calibration share its scale and tilt error: one sample
+    from synth.harness.integrity import _p_95, integrity_table
+
+    def probe(case, k, covered):
+        return {"status": "ok", "estimator": "calibration", "method": "auto+partner", "quantity": "pixel_zenith_deg",
+                "case_id": case, "station": "B", "cloud": None, "frame": 0, "pixel": [k, k], "error": 0.1,
+                "z_score": 3.0 if not covered else 0.5, "interval_claimed": True, "covered": covered}
+
+    rows = [probe(f"c{i}", k, i >= 2) for i in range(17) for k in range(7)]
+    (row,) = integrity_table(rows)
+    assert row["claimed"] == 119 and row["units"] == 17
+    assert row["coverage_pct"] == pytest.approx(100 * 15 / 17)
+    assert row["p_95"] == pytest.approx(_p_95(15, 17)) and row["p_95"] > 0.2
+    assert _p_95(105, 119) < 0.01  # what 119 independent records would have said
