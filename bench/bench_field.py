@@ -44,12 +44,11 @@ Parts (``python bench/bench_field.py [render] [render-real] [stages] [fusion] [l
 * ``large``: the pair's brackets resampled (bicubic, JPEG 92, EXIF kept) to :data:`LARGE_SENSOR`,
   9504 x 6336 (61 MP), then ``allsky ingest``, ``calibrate`` and ``estimate`` in their own
   processes: wall and CPU time and peak RSS of each, the working binning and the estimates. Last
-  run (load 3-4, two renders running): ingest 11.0 s / 0.72 GB, calibrate 108 s / 3.03 GB,
-  estimate 25.7 s wall (15.5 s CPU) / 0.77 GB with both stations binned by 6 to 1584 x 1056.
-  The per-frame commands' memory does not grow with the sensor (the working pixel is set by the
-  baseline and the cloud heights); ``calibrate``'s does: its full-size Mertens fusion works in
-  strips of 1024 rows (plus 512 above and below) whatever the width, 1.79 GB at 24 MP (its peak,
-  sampled every 20 ms, is inside ``MergeMertens.process`` of wahrsis4's strips).
+  run (idle): ingest 4.4 s / 0.74 GB, calibrate 78 s / 2.20 GB, estimate 15.2 s / 0.77 GB with
+  both stations binned by 6 to 1584 x 1056. Before the Mertens tiles for images wider than
+  6000 px and the blob areas by ``bincount`` (load 3-4): calibrate 108 s / 3.03 GB. The per-frame
+  commands' memory does not grow with the sensor (the working pixel is set by the baseline and
+  the cloud heights); ``calibrate``'s grows a little (1.79 GB at 24 MP, its peak in the fusion).
 * ``perframe``: the per-frame path from the camera's files, calibration given: ``allsky ingest`` of
   the full-size brackets then ``allsky estimate`` (each station's ``calibration.json`` made once by
   ``allsky calibrate`` on the first ingest and copied into the next), each command in its own

@@ -216,8 +216,7 @@ def sun_candidates(image_uint8, *, saturation_level: int = 250, valid_mask=None,
     labels, n = ndimage.label(sat, structure=np.ones((3, 3)))
     if n == 0:
         return []
-    idx = np.arange(1, n + 1)
-    areas = ndimage.sum(np.ones_like(labels), labels, idx)
+    areas = np.bincount(labels.ravel(), minlength=n + 1)[1:].astype(float)  # no image-sized temporaries
     objs = ndimage.find_objects(labels)
     h, w = sat.shape
     out = []

@@ -11,7 +11,11 @@
   (5184 x 3456 and 6000 x 4000) they differ from OpenCV's one pass by at most 10 and 6 DN,
   1.4 DN on average, and the peak RSS of the fusion falls from 2.1 and 2.4 GB to 1.3 and 1.6 GB
   (``bench/bench_field.py fusion``; 768 rows of overlap still gave 6 DN at most, 0.9 on average,
-  for 2.0 GB). Images up to 2048 rows are fused in one pass, exactly as before.
+  for 2.0 GB). Images up to 2048 rows are fused in one pass, exactly as before. Images wider than
+  :data:`MERTENS_MAX_STRIP_WIDTH` (6000 px, the widest sensor the strips were measured on) are
+  fused in tiles: each strip cut into columns of at most that width, the overlap included on
+  both sides, so the memory stays that of a 6000-px-wide strip (a 61-MP bracket, 9504 x 6336,
+  peaked at 3.0 GB in ``allsky calibrate`` with full-width strips).
 * ``debevec``: :func:`cv2.createCalibrateDebevec` recovers the camera response from the
   members and their EXIF exposure times, :func:`cv2.createMergeDebevec` merges them to
   relative radiance, and :func:`tonemap_global` maps it to 8 bit (the 99.5th percentile of
@@ -64,10 +68,12 @@ def _to_uint8(x: np.ndarray) -> np.ndarray:
 #: Rows of a Mertens strip's core, and of its overlap above and below [px] (module notes).
 MERTENS_STRIP_ROWS = 1024
 MERTENS_OVERLAP_ROWS = 512
+#: Widest image fused in full-width strips; wider ones are fused in tiles (module notes) [px].
+MERTENS_MAX_STRIP_WIDTH = 6000
 
 
 def fuse_mertens(images: list, *, strip_rows: int | None = MERTENS_STRIP_ROWS,
-                 overlap_rows: int = MERTENS_OVERLAP_ROWS) -> np.ndarray:
+                 overlap_rows: int = MERTENS_OVERLAP_ROWS, max_strip_width: int = MERTENS_MAX_STRIP_WIDTH) -> np.ndarray:
     """Mertens exposure fusion of a bracket.
 
     Parameters
@@ -78,6 +84,9 @@ def fuse_mertens(images: list, *, strip_rows: int | None = MERTENS_STRIP_ROWS,
         Images taller than ``strip_rows + 2 overlap_rows`` are fused in strips of ``strip_rows``
         rows, each fused with ``overlap_rows`` more above and below (see the module notes);
         ``strip_rows=None``: one pass whatever the size [px].
+    max_strip_width : int
+        Images wider than this are fused in tiles: each strip in columns of at most this width,
+        ``overlap_rows`` of them on each side of a tile's core [px].
 
     Returns
     -------
@@ -88,19 +97,27 @@ def fuse_mertens(images: list, *, strip_rows: int | None = MERTENS_STRIP_ROWS,
 
     _check(images)
     merge = cv2.createMergeMertens()
-    h = np.asarray(images[0]).shape[0]
-    if strip_rows is None or h <= int(strip_rows) + 2 * int(overlap_rows):
+    h, w = np.asarray(images[0]).shape[:2]
+    wide = strip_rows is not None and w > int(max_strip_width)
+    if strip_rows is None or (h <= int(strip_rows) + 2 * int(overlap_rows) and not wide):
         fused = merge.process([np.ascontiguousarray(im[..., ::-1]) for im in images])
         return np.ascontiguousarray(_to_uint8(fused)[..., ::-1])
-    if int(strip_rows) < 1 or int(overlap_rows) < 0:
+    ov = int(overlap_rows)
+    if int(strip_rows) < 1 or ov < 0:
         raise InputError(f"strip_rows, overlap_rows: expected >= 1 and >= 0 rows, got {strip_rows!r}, {overlap_rows!r}")
+    core_w = int(max_strip_width) - 2 * ov if wide else w
+    if core_w < 1:
+        raise InputError(f"max_strip_width: expected more than 2 overlap_rows ({2 * ov} px), got {max_strip_width!r}")
     out = np.empty(np.asarray(images[0]).shape, np.uint8)
     for r0 in range(0, h, int(strip_rows)):
         r1 = min(h, r0 + int(strip_rows))
-        p0, p1 = max(0, r0 - int(overlap_rows)), min(h, r1 + int(overlap_rows))
-        fused = merge.process([np.ascontiguousarray(im[p0:p1, :, ::-1]) for im in images])
-        out[r0:r1] = _to_uint8(fused[r0 - p0: r1 - p0])[..., ::-1]
-        del fused
+        p0, p1 = max(0, r0 - ov), min(h, r1 + ov)
+        for c0 in range(0, w, core_w):
+            c1 = min(w, c0 + core_w)
+            q0, q1 = (max(0, c0 - ov), min(w, c1 + ov)) if wide else (0, w)
+            fused = merge.process([np.ascontiguousarray(im[p0:p1, q0:q1, ::-1]) for im in images])
+            out[r0:r1, c0:c1] = _to_uint8(fused[r0 - p0: r1 - p0, c0 - q0: c1 - q0])[..., ::-1]
+            del fused
     return out
 
 
