@@ -44,7 +44,7 @@ Parts (``python bench/bench_field.py [render] [render-real] [stages] [fusion] [l
 * ``large``: the pair's brackets resampled (bicubic, JPEG 92, EXIF kept) to :data:`LARGE_SENSOR`,
   9504 x 6336 (61 MP), then ``allsky ingest``, ``calibrate`` and ``estimate`` in their own
   processes: wall and CPU time and peak RSS of each, the working binning and the estimates. Last
-  run (idle): ingest 4.4 s / 0.74 GB, calibrate 78 s / 2.20 GB, estimate 15.2 s / 0.77 GB with
+  run (idle): ingest 4.8 s / 0.72 GB, calibrate 65 s / 1.89 GB, estimate 14.8 s / 0.76 GB with
   both stations binned by 6 to 1584 x 1056. Before the Mertens tiles for images wider than
   6000 px and the blob areas by ``bincount`` (load 3-4): calibrate 108 s / 3.03 GB. The per-frame
   commands' memory does not grow with the sensor (the working pixel is set by the baseline and

@@ -13,9 +13,11 @@
   (``bench/bench_field.py fusion``; 768 rows of overlap still gave 6 DN at most, 0.9 on average,
   for 2.0 GB). Images up to 2048 rows are fused in one pass, exactly as before. Images wider than
   :data:`MERTENS_MAX_STRIP_WIDTH` (6000 px, the widest sensor the strips were measured on) are
-  fused in tiles: each strip cut into columns of at most that width, the overlap included on
-  both sides, so the memory stays that of a 6000-px-wide strip (a 61-MP bracket, 9504 x 6336,
-  peaked at 3.0 GB in ``allsky calibrate`` with full-width strips).
+  fused in tiles: each strip cut into columns of at most :data:`MERTENS_TILE_WIDTH` (4096 px),
+  the overlap included on both sides: a 61-MP bracket (9504 x 6336) peaked at 3.0 GB in
+  ``allsky calibrate`` with full-width strips, 2.1-2.2 GB with 6000-px tiles and 1.9 GB with
+  these; the tiles differ from full-width strips by 1.5 DN on average, 13 at most (as the
+  strips from one pass), and cost less CPU (``bench/bench_field.py large``).
 * ``debevec``: :func:`cv2.createCalibrateDebevec` recovers the camera response from the
   members and their EXIF exposure times, :func:`cv2.createMergeDebevec` merges them to
   relative radiance, and :func:`tonemap_global` maps it to 8 bit (the 99.5th percentile of
@@ -70,10 +72,14 @@ MERTENS_STRIP_ROWS = 1024
 MERTENS_OVERLAP_ROWS = 512
 #: Widest image fused in full-width strips; wider ones are fused in tiles (module notes) [px].
 MERTENS_MAX_STRIP_WIDTH = 6000
+#: Widest tile of such an image, overlap included [px]: its members are larger too, and a
+#: 2048 x 4096 tile keeps a 61-MP bracket's fusion about as small as a 24-MP one's strips.
+MERTENS_TILE_WIDTH = 4096
 
 
 def fuse_mertens(images: list, *, strip_rows: int | None = MERTENS_STRIP_ROWS,
-                 overlap_rows: int = MERTENS_OVERLAP_ROWS, max_strip_width: int = MERTENS_MAX_STRIP_WIDTH) -> np.ndarray:
+                 overlap_rows: int = MERTENS_OVERLAP_ROWS, max_strip_width: int = MERTENS_MAX_STRIP_WIDTH,
+                 tile_width: int = MERTENS_TILE_WIDTH) -> np.ndarray:
     """Mertens exposure fusion of a bracket.
 
     Parameters
@@ -84,9 +90,9 @@ def fuse_mertens(images: list, *, strip_rows: int | None = MERTENS_STRIP_ROWS,
         Images taller than ``strip_rows + 2 overlap_rows`` are fused in strips of ``strip_rows``
         rows, each fused with ``overlap_rows`` more above and below (see the module notes);
         ``strip_rows=None``: one pass whatever the size [px].
-    max_strip_width : int
-        Images wider than this are fused in tiles: each strip in columns of at most this width,
-        ``overlap_rows`` of them on each side of a tile's core [px].
+    max_strip_width, tile_width : int
+        Images wider than ``max_strip_width`` are fused in tiles: each strip in columns of at most
+        ``tile_width``, ``overlap_rows`` of them on each side of a tile's core [px].
 
     Returns
     -------
@@ -105,9 +111,9 @@ def fuse_mertens(images: list, *, strip_rows: int | None = MERTENS_STRIP_ROWS,
     ov = int(overlap_rows)
     if int(strip_rows) < 1 or ov < 0:
         raise InputError(f"strip_rows, overlap_rows: expected >= 1 and >= 0 rows, got {strip_rows!r}, {overlap_rows!r}")
-    core_w = int(max_strip_width) - 2 * ov if wide else w
+    core_w = int(tile_width) - 2 * ov if wide else w
     if core_w < 1:
-        raise InputError(f"max_strip_width: expected more than 2 overlap_rows ({2 * ov} px), got {max_strip_width!r}")
+        raise InputError(f"tile_width: expected more than 2 overlap_rows ({2 * ov} px), got {tile_width!r}")
     out = np.empty(np.asarray(images[0]).shape, np.uint8)
     for r0 in range(0, h, int(strip_rows)):
         r1 = min(h, r0 + int(strip_rows))

@@ -69,19 +69,19 @@ def test_mertens_strips_match_one_pass(station):
 @pytest.mark.parametrize("station", ["wahrsis3", "wahrsis4"])
 def test_mertens_tiles_of_wide_images_match_the_strips(station):
     # wider than max_strip_width: tiles, the overlap on both sides (here 304 columns of core in
-    # 400-column tiles, as 4976 in 6000 at full size). On the pair resampled to 61 MP (9504 x 6336)
-    # the tiles differ from full-width strips by 0.5 DN on average, 7 at most; at this size, where
-    # the coarse pyramid levels weigh more, by 0.5 / 0.9 on average and 9 / 14 at most (measured
-    # before the bounds were set). Narrower images are untouched by the width limit.
+    # 400-column tiles; 3072 in 4096 at full size). On the pair resampled to 61 MP (9504 x 6336)
+    # the tiles differ from full-width strips by 1.5 DN on average, 13 at most; at this size by
+    # 0.5 / 0.9 on average and 9 / 14 at most (measured before the bounds were set). Narrower
+    # images are untouched by the width limit.
     ims = _bracket(station)
     strips = fuse_mertens(ims, strip_rows=96, overlap_rows=48)
-    tiles = fuse_mertens(ims, strip_rows=96, overlap_rows=48, max_strip_width=400)
+    tiles = fuse_mertens(ims, strip_rows=96, overlap_rows=48, max_strip_width=400, tile_width=400)
     d = np.abs(tiles.astype(int) - strips)
     assert tiles.shape == strips.shape and tiles.dtype == np.uint8
     assert d.mean() <= 1.0 and d.max() <= 16
     assert np.array_equal(fuse_mertens(ims, strip_rows=96, overlap_rows=48, max_strip_width=ims[0].shape[1]), strips)
-    with pytest.raises(CampaignError.__mro__[1], match="max_strip_width"):
-        fuse_mertens(ims, strip_rows=96, overlap_rows=48, max_strip_width=96)
+    with pytest.raises(CampaignError.__mro__[1], match="tile_width"):
+        fuse_mertens(ims, strip_rows=96, overlap_rows=48, max_strip_width=96, tile_width=96)
 
 
 def test_fusion_refuses_bad_brackets():
