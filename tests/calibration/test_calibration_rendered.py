@@ -147,18 +147,22 @@ def test_rendered_auto_calibration(sun_render):
                           cal.values["tilt_north_deg"] - tr["tilt_north_deg"]) <= 0.1
 
 
-def test_cli_calibrate(grid_render, sun_render, tmp_path, capsys):
-    from synth.cli import main
-
-    obs, truth, images = sun_render
-    # Rebuild a minimal render directory: observation.json and images only (no truth).
+def _station_folder(d, obs, images):
+    """A minimal station folder of a render: observation.json and the images only (no truth)."""
     from allsky_core.io import atomic_write_png
 
-    d = tmp_path / "track" / "A"
     d.mkdir(parents=True)
     (d / "observation.json").write_text(json.dumps(obs))
     for f, img in zip(obs["frames"], images):
         atomic_write_png(d / f["image"], img)
+    return d
+
+
+def test_cli_calibrate(grid_render, sun_render, tmp_path, capsys):
+    from synth.cli import main
+
+    obs, truth, images = sun_render
+    _station_folder(tmp_path / "track" / "A", obs, images)
     out = tmp_path / "cal.json"
     assert main(["calibrate", str(tmp_path / "track"), "--out", str(out)]) == 0
     cal = Calibration.from_json(out)
@@ -177,11 +181,7 @@ def test_calibrate_reads_a_stations_frames_one_at_a_time(sun_render, tmp_path, m
     from allsky_core.io import atomic_write_png
 
     obs, truth, images = sun_render
-    d = tmp_path / "track" / "A"
-    d.mkdir(parents=True)
-    (d / "observation.json").write_text(json.dumps(obs))
-    for f, img in zip(obs["frames"], images):
-        atomic_write_png(d / f["image"], img)
+    d = _station_folder(tmp_path / "track" / "A", obs, images)
     reads = []
     real = C.full_size_image
     monkeypatch.setattr(C, "full_size_image", lambda sd, f, w: (reads.append(f["image"]), real(sd, f, w))[1])
