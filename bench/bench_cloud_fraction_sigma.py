@@ -6,7 +6,7 @@ true cloud fraction and lens; and where the segmentation's errors lie against th
 For every case of each run (``RUN_DIR/cases/<id>/render``) the pipeline's stages up to
 ``cloudiness`` run again on the stored render with this checkout's code (the study's options:
 ``method = "auto"``, no compared segmentations), and the cloudiness records are scored against
-the render's truth (``synth.harness.score``). Printed: records, share of 95 % intervals that hold
+the render's truth (``synth.harness.score``). Printed: records, share of 95 % intervals (the records' own) that hold
 the truth, rms z, mean z, median sigma, rms error; then, over all frames, how many of the
 segmentation's missed-cloud pixels lie in the outer edge ring (clear pixels next to the mask)
 and how many of its false-cloud pixels in the inner ring (cloudy pixels next to clear), and in how
@@ -28,7 +28,6 @@ sys.path.insert(0, str(ROOT))
 
 STAGES = ("calibration", "partner_heading", "pair_heading", "segmentation", "cloud_base_two_camera",
           "cloud_base_one_camera", "cloud_base_network", "cloudiness")
-Z95 = 1.959964
 
 
 def _rings(res, cloud_id):
@@ -72,7 +71,7 @@ def _table(df, by):
 
     def one(g):
         z = g.z_score.astype(float)
-        return pd.Series(dict(n=len(g), coverage_pct=100 * (z.abs() <= Z95).mean(), rms_z=np.sqrt((z**2).mean()),
+        return pd.Series(dict(n=len(g), coverage_pct=100 * g.covered.astype(bool).mean(), rms_z=np.sqrt((z**2).mean()),
                               mean_z=z.mean(), median_sigma=g.uncertainty.median(),
                               rms_error=np.sqrt((g.error.astype(float) ** 2).mean())))
 

@@ -62,7 +62,8 @@ class CloudinessResult:
                 k: {"cloud_fraction": v.cloud_fraction, "thesis_cloudiness": v.thesis_cloudiness, "okta": v.okta,
                     "cloudy": v.cloudy, "clear": v.clear, "unit": v.unit, "n_cloud": v.n_cloud,
                     "n_clear": v.n_clear, "cloud_base_height_m": v.cloud_base_height_m,
-                    "in_doubt": v.in_doubt, "sigma_in_doubt": v.sigma_in_doubt}
+                    "in_doubt": v.in_doubt, "in_doubt_cloudy": v.in_doubt_cloudy,
+                    "sigma_in_doubt": v.sigma_in_doubt}
                 for k, v in self.fractions.items()
             },
         }

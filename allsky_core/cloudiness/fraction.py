@@ -85,6 +85,8 @@ class CloudFraction:
     sigma_in_doubt : float
         1-sigma of ``cloud_fraction`` from the pixels in doubt, ``in_doubt / sqrt(12)`` [-]
         (see :func:`cloud_fraction`).
+    in_doubt_cloudy : float
+        The part of ``in_doubt`` the mask calls cloud [-]; the rest it calls clear.
     """
 
     definition: str
@@ -101,6 +103,14 @@ class CloudFraction:
     diagnostics: dict = dataclasses.field(default_factory=dict)
     in_doubt: float = 0.0
     sigma_in_doubt: float = 0.0
+    in_doubt_cloudy: float = 0.0
+
+    @property
+    def doubt_bounds(self) -> tuple[float, float]:
+        """Bounds of the true fraction that the pixels in doubt set: every one called cloud really
+        clear, and every one called clear really cloud [-] (see :func:`cloud_fraction`)."""
+        return (self.cloud_fraction - self.in_doubt_cloudy,
+                self.cloud_fraction + (self.in_doubt - self.in_doubt_cloudy))
 
     @property
     def clear_fraction(self) -> float:
@@ -169,8 +179,12 @@ def cloud_fraction(
     really clear: the fraction is too high by their weight) to the outer ring (every clear
     edge pixel really cloud: too low by theirs), depending on how thin the cloud is at its
     edge, which the image does not give; likewise for the segmentation's ambiguous pixels.
-    With only these bounds known, the error is taken as uniform between them (GUM, JCGM
-    100:2008, 4.3.7): a width of the pixels' weight share ``d``, a 1-sigma of ``d / sqrt(12)``.
+    With only these bounds known (:attr:`CloudFraction.doubt_bounds`), the true fraction is taken
+    as uniform between them (GUM, JCGM 100:2008, 4.3.7): a width of the pixels' weight share
+    ``d``, a 1-sigma of ``d / sqrt(12)``, and a 95 % interval of that distribution's own, the
+    central 95 % of the bounds (the pipeline adds its normal floor,
+    :func:`allsky_core.uncertainty.interval_rectangular_normal`), which is not centred on the
+    mask's fraction where the two sides' shares differ.
     It holds the segmentation's error on its edges and undecided pixels, not a class error
     of whole clear or cloudy regions, nor the truth's own definition of "cloud".
     On 420 rendered frames of volume cumulus (``bench/bench_cloud_fraction_sigma.py``), 89 % of
@@ -235,7 +249,11 @@ def cloud_fraction(
     if ambiguous_mask is not None:
         ambiguous_mask = check_mask(ambiguous_mask, cloud.shape, name="ambiguous_mask")
     doubt = pixels_in_doubt(cloud, valid, ambiguous_mask)
-    in_doubt = float(doubt.sum() / valid.sum()) if w is None else float(w[doubt].sum() / (cloudy + clear))
+    if w is None:
+        in_doubt, in_doubt_cloudy = float(doubt.sum() / valid.sum()), float((doubt & cl).sum() / valid.sum())
+    else:
+        in_doubt = float(w[doubt].sum() / (cloudy + clear))
+        in_doubt_cloudy = float(w[doubt & cl].sum() / (cloudy + clear))
     return CloudFraction(
         definition=definition,
         cloud_fraction=f,
@@ -251,6 +269,7 @@ def cloud_fraction(
         diagnostics=dict(diagnostics or {}),
         in_doubt=in_doubt,
         sigma_in_doubt=in_doubt / math.sqrt(12.0),
+        in_doubt_cloudy=in_doubt_cloudy,
     )
 
 

@@ -8,6 +8,7 @@ import time
 from allsky_core.errors import InputError
 from allsky_core.pipeline.context import Context, _guard, _module
 from allsky_core.pipeline.records import failed, record
+from allsky_core.uncertainty.intervals import interval_rectangular_normal
 
 
 
@@ -15,6 +16,15 @@ from allsky_core.pipeline.records import failed, record
 #: out, the cone's rim (a calibration error moves the 70 deg cut by a few pixels) and the sun's
 #: saturated disc, which the estimate leaves out and the truth counts.
 CLOUD_FRACTION_SIGMA_FLOOR = 0.01
+
+
+#: Largest share of the sky's weight in doubt for which a cloud fraction claims its interval [-].
+#: The interval bounds the errors on the mask's edges and undecided pixels, not a wrong class of a
+#: whole region (:func:`allsky_core.cloudiness.cloud_fraction`); where more of the sky is in doubt
+#: than decided, the few decided pixels are what such an error would be made of (an overcast sky
+#: that the segmentation leaves undecided and calls partly clear), so the record keeps its sigma
+#: and interval and is ``unavailable`` with the reason.
+CLOUD_FRACTION_MAX_DOUBT = 0.5
 
 
 #: Segmentation by name used when a camera-aware segmentation failed on a station.
@@ -73,23 +83,33 @@ def _cloudiness_frame(ctx: Context, st, fr, method: str) -> list:
     else:
         ref = ctx.cloudiness.get((st.name, fr.index))
     out = []
+    from allsky_core.pipeline.integrity import flag  # noqa: PLC0415
+
     for definition, frac in res.fractions.items():
         # Every method: its pixels in doubt (mask edge and undecided pixels, uniform between the
         # inner and the outer ring, allsky_core.cloudiness.fraction.cloud_fraction) with the floor
-        # in quadrature; a compared method also its disagreement with the main one.
-        sigma = math.hypot(frac.sigma_in_doubt, CLOUD_FRACTION_SIGMA_FLOOR)
+        # in quadrature; a compared method also its disagreement with the main one. The 95 %
+        # interval is that sum's own (the rectangular part between the doubt bounds, the normal
+        # part about zero), not 1.96 sigma about the mask's fraction.
+        normal = CLOUD_FRACTION_SIGMA_FLOOR
         source = "pixels_in_doubt+floor"
         if not main and ref is not None and definition in ref.fractions:
-            sigma = math.hypot(sigma, frac.cloud_fraction - ref.fractions[definition].cloud_fraction)
+            normal = math.hypot(normal, frac.cloud_fraction - ref.fractions[definition].cloud_fraction)
             source += f"+difference_to_{ctx.main_segmentation}"
+        sigma = math.hypot(frac.sigma_in_doubt, normal)
+        ci = interval_rectangular_normal(*frac.doubt_bounds, normal)
         out.append(record("cloudiness", method, "cloud_fraction", st.name, frac.cloud_fraction, sigma,
-                          frame=fr.index, sigma_source=source,
+                          frame=fr.index, sigma_source=source, ci95=ci.as_list(),
                           diagnostics={"definition": definition, "okta": frac.okta, "main": main,
                                        "cloud_base_from": None if base is None else
                                        f"{base['estimator']}/{base['method']}",
                                        "thesis_cloudiness": frac.thesis_cloudiness,
                                        "n_cloud": frac.n_cloud, "n_clear": frac.n_clear,
-                                       "in_doubt": frac.in_doubt, "sigma_in_doubt": frac.sigma_in_doubt}))
+                                       "in_doubt": frac.in_doubt, "in_doubt_cloudy": frac.in_doubt_cloudy,
+                                       "sigma_in_doubt": frac.sigma_in_doubt}))
+        if frac.in_doubt > CLOUD_FRACTION_MAX_DOUBT:
+            flag(out[-1], "unavailable", f"the segmentation leaves {100 * frac.in_doubt:.0f} % of the sky in doubt, "
+                 f"more than {100 * CLOUD_FRACTION_MAX_DOUBT:.0f} %: its interval does not bound a whole region's class")
     return out
 
 

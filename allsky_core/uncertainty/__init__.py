@@ -26,6 +26,7 @@ from allsky_core.uncertainty.intervals import (  # noqa: F401
     ci95_from_sigma,
     interval_from_ellipse_bounds,
     interval_from_samples,
+    interval_rectangular_normal,
 )
 from allsky_core.uncertainty.propagation import (  # noqa: F401
     Propagated,

@@ -1,8 +1,11 @@
 """A value with its 1σ and 95 % interval, and ways to get the interval.
 
-Three ways to turn an uncertainty into a 95 % interval:
+Four ways to turn an uncertainty into a 95 % interval:
 
 * :func:`ci95_from_sigma` - the symmetric Gaussian interval ``x ± 1.96 σ``;
+* :func:`interval_rectangular_normal` - the quantiles of a rectangular error (only its bounds
+  known) plus a normal one, for which ``x ± 1.96 σ`` is too wide (a rectangular error alone
+  needs ``± 1.65 σ``);
 * :func:`interval_from_ellipse_bounds` - propagate the two points of the 95 %
   input ellipse that lie along the output's gradient through the real
   (non-linear) function, which keeps the skew of, e.g., a cloud base from a
@@ -13,6 +16,8 @@ References
 ----------
 JCGM 100:2008, Evaluation of measurement data - Guide to the expression of
 uncertainty in measurement (GUM), section 5 (law of propagation).
+JCGM 100:2008, annex G.2.3 and G.6.5 (a combination dominated by a rectangular
+component is not normal; its coverage factor follows from its own distribution).
 JCGM 101:2008, Supplement 1 to the GUM - Propagation of distributions using
 a Monte Carlo method, section 7.7 (coverage intervals from percentiles).
 """
@@ -36,6 +41,7 @@ __all__ = [
     "check_sigma",
     "check_covariance",
     "ci95_from_sigma",
+    "interval_rectangular_normal",
     "interval_from_ellipse_bounds",
     "interval_from_samples",
 ]
@@ -56,7 +62,8 @@ class Interval:
     level : float
         Coverage probability, e.g. 0.95 [-].
     method : str
-        How it was obtained: ``"gaussian"``, ``"ellipse_bounds"`` or ``"percentile"``.
+        How it was obtained: ``"gaussian"``, ``"rectangular+normal"``, ``"ellipse_bounds"`` or
+        ``"percentile"``.
     """
 
     lo: float
@@ -139,6 +146,53 @@ def ci95_from_sigma(value: float, sigma: float, level: float = 0.95) -> Interval
 
     z = Z95 if level == 0.95 else float(ndtri(0.5 + level / 2.0))
     return Interval(float(value) - z * float(sigma), float(value) + z * float(sigma), level, "gaussian")
+
+
+def interval_rectangular_normal(lo: float, hi: float, sigma: float, level: float = 0.95) -> Interval:
+    """Central interval of ``U + N``: ``U`` uniform on ``[lo, hi]`` (a quantity of which only the
+    bounds are known), ``N`` a normal error of standard deviation ``sigma`` about zero.
+
+    With ``a = (hi - lo) / 2`` and ``m = (lo + hi) / 2`` the interval is ``m ± h``, where ``h``
+    solves ``P(|U - m + N| <= h) = level`` on the closed-form CDF of the convolution,
+    ``F(x) = sigma / (2 a) [G((x + a) / sigma) - G((x - a) / sigma)]``, ``G(y) = y Phi(y) + phi(y)``.
+    The sum's standard deviation is ``hypot(a / sqrt(3), sigma)``; for 95 % ``h`` runs from
+    ``1.96 sigma`` (``a = 0``) down to ``0.95 a`` (``sigma = 0``: 1.65 of the rectangular sigma),
+    so ``± 1.96`` of the combined sigma over-covers a mostly rectangular error, and an interval
+    centred on a value other than ``m`` misplaces it.
+
+    Parameters
+    ----------
+    lo, hi : float
+        Bounds of the rectangular part, ``lo <= hi`` [unit].
+    sigma : float
+        Standard deviation of the normal part, >= 0 [unit].
+    level : float
+        Coverage probability, in (0, 1) [-].
+    """
+    check_sigma("sigma", sigma, allow_zero=True)
+    lo, hi, s = float(lo), float(hi), float(sigma)
+    if not (math.isfinite(lo) and math.isfinite(hi) and lo <= hi):
+        raise InputError(f"lo, hi: expected finite bounds with lo <= hi, got [{lo!r}, {hi!r}]")
+    if not 0.0 < level < 1.0:
+        raise InputError(f"level: expected a coverage probability in (0, 1), got {level!r}")
+    a, m = (hi - lo) / 2.0, (lo + hi) / 2.0
+    if a == 0.0:
+        iv = ci95_from_sigma(m, s, level)
+        return Interval(iv.lo, iv.hi, level, "rectangular+normal")
+    if s == 0.0:
+        h = level * a
+    else:
+        from scipy.optimize import brentq
+        from scipy.special import ndtr
+
+        def g(y):
+            return y * ndtr(y) + math.exp(-0.5 * y * y) / math.sqrt(2.0 * math.pi)
+
+        def cdf(x):
+            return s / (2.0 * a) * (g((x + a) / s) - g((x - a) / s))
+
+        h = brentq(lambda x: 2.0 * cdf(x) - 1.0 - level, 0.0, a + 10.0 * s, xtol=1e-12 * (a + s))
+    return Interval(m - h, m + h, level, "rectangular+normal")
 
 
 def interval_from_ellipse_bounds(

@@ -91,5 +91,6 @@ def score_case(case: Case, method: str, **params) -> dict:
         out[f"truth_{d}"] = tru
         out[f"err_{d}"] = None if tru is None else est - tru
         out[f"sigma_{d}"] = res.fractions[d].sigma_in_doubt
+        out[f"doubt_bounds_{d}"] = res.fractions[d].doubt_bounds
     out["okta"] = res.okta
     return out

@@ -16,8 +16,8 @@ says nothing of edges.
 
 The cloud fraction's sigma (``CloudFraction.sigma_in_doubt``: the pixels in doubt, uniform between
 the bounds they set) is checked on the labels too: over the labelled sky and cloud pixels, the
-fraction of the segmentation differs from the labels' by at most 1.96 of the sigma that the same
-rule gives on those pixels (its 95 % interval holds), without the pipeline's one-point floor.
+labels' fraction lies within the 95 % interval that the same rule gives on those pixels (the
+central 95 % of the bounds that the pixels in doubt set), without the pipeline's one-point floor.
 """
 
 import numpy as np
@@ -26,6 +26,7 @@ import pytest
 import real_labels as R
 from allsky_core.cloudiness import METHODS, ObstacleMask, obstacle_mask_from_images, pixels_in_doubt
 from allsky_core.errors import InputError
+from allsky_core.uncertainty.intervals import interval_rectangular_normal
 
 #: The method recommended for real skies.
 REAL_DEFAULT = "clear_sky_colour"
@@ -94,6 +95,8 @@ def test_cloud_fraction_sigma_holds_on_the_labels(station):
     truth = float((codes[lab] == R.CLOUD).mean())
     est = float(cloud[lab].mean())
     doubt = pixels_in_doubt(cloud, valid, res.segmentation.ambiguous) & lab
-    sigma = float(doubt.sum() / lab.sum()) / np.sqrt(12.0)
-    assert res.segmentation.ambiguous is not None and 0.0 < sigma < 0.1, sigma
-    assert abs(est - truth) <= 1.96 * sigma, (station, est, truth, sigma)
+    share = float(doubt.sum() / lab.sum())
+    assert res.segmentation.ambiguous is not None and 0.0 < share / np.sqrt(12.0) < 0.1, share
+    bounds = (est - float((doubt & cloud).sum() / lab.sum()), est + float((doubt & ~cloud).sum() / lab.sum()))
+    ci = interval_rectangular_normal(*bounds, 0.0)
+    assert ci.lo <= truth <= ci.hi, (station, est, truth, bounds, ci)

@@ -21,6 +21,7 @@ import numpy as np
 import pytest
 from PIL import Image
 
+from allsky_core.uncertainty.intervals import interval_rectangular_normal
 from cloudiness_rendered import load_cases, score_case
 
 DATA = pathlib.Path(__file__).parent / "data" / "rendered"
@@ -124,18 +125,27 @@ def test_every_method_is_scored_on_every_case(method):
 
 
 def test_cloud_fraction_intervals_hold_on_the_renders():
-    # The pipeline's sigma of the recommended method (pixels in doubt and the one-point floor in
-    # quadrature): its 95 % interval holds the truth in at least 90 % of the frames and
-    # definitions, the opaque surface layer (whose near-black underside no rule sees) included.
-    from allsky_core.pipeline.segment import CLOUD_FRACTION_SIGMA_FLOOR
+    # The pipeline's interval of the recommended method (pixels in doubt, rectangular between
+    # their bounds, and the one-point floor, normal): where it is claimed (at most half of the sky
+    # in doubt), it holds the truth in at least 90 % of the frames and definitions. The opaque
+    # surface overcast, whose near-black underside the segmentation leaves undecided (97-98 % of
+    # the sky in doubt) and calls 39-48 % cloud, is where the bounds miss (truth 1.0 against an
+    # upper bound of 0.97-0.98): the pipeline does not claim those intervals.
+    from allsky_core.pipeline.segment import CLOUD_FRACTION_MAX_DOUBT, CLOUD_FRACTION_SIGMA_FLOOR
 
-    z = []
+    held, unclaimed = [], []
     for name in CASES:
         r = _score(name, "clear_sky_colour")
         for d in ("pixel_count", "area", "solid_angle"):
-            z.append(r[f"err_{d}"] / np.hypot(r[f"sigma_{d}"], CLOUD_FRACTION_SIGMA_FLOOR))
-    z = np.abs(np.array(z))
-    assert len(z) >= 100 and (z <= 1.96).mean() >= 0.9, np.round(np.sort(z)[-10:], 2)
+            lo, hi = r[f"doubt_bounds_{d}"]
+            if hi - lo > CLOUD_FRACTION_MAX_DOUBT:
+                unclaimed.append(name)
+                continue
+            ci = interval_rectangular_normal(lo, hi, CLOUD_FRACTION_SIGMA_FLOOR)
+            held.append((name, d, ci.lo <= r[f"truth_{d}"] <= ci.hi))
+    share = np.mean([h for *_, h in held])
+    assert len(held) >= 90 and share >= 0.9, [(n, d) for n, d, h in held if not h]
+    assert {n.split("_")[0] for n in unclaimed} == {"surface/overcast"}, unclaimed
 
 
 def _mean_abs_err(method, cases):

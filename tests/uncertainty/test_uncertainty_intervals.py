@@ -111,3 +111,30 @@ def test_ellipse_bounds_unbounded_when_disparity_can_vanish():
     assert np.mean(hit) == pytest.approx(expect, abs=0.01)
     with pytest.raises(InputError, match="lo <= hi"):
         Interval(math.inf, math.inf)
+
+
+def test_rectangular_normal_interval_limits_and_monte_carlo():
+    from allsky_core.uncertainty.intervals import interval_rectangular_normal
+
+    # limits: normal alone is 1.96 sigma; rectangular alone 0.95 of its half-width (1.65 of its sigma)
+    assert interval_rectangular_normal(2.0, 2.0, 1.0).hi == pytest.approx(2.0 + 1.959964, abs=1e-6)
+    assert interval_rectangular_normal(-1.0, 1.0, 0.0).hi == pytest.approx(0.95)
+    assert interval_rectangular_normal(-1.0, 1.0, 1e-9).hi == pytest.approx(0.95, abs=1e-6)
+    assert interval_rectangular_normal(0.0, 0.0, 0.0).hi == 0.0
+    # an off-centre rectangular part: the interval is centred on its middle
+    iv = interval_rectangular_normal(0.4, 0.6, 0.01, level=0.9)
+    assert iv.method == "rectangular+normal" and iv.level == 0.9 and iv.hi - 0.5 == pytest.approx(0.5 - iv.lo)
+    # the interval's coverage on samples of the sum itself
+    rng = np.random.default_rng(7)
+    for lo, hi, s in [(-0.06, 0.06, 0.01), (-1.0, 1.0, 1.0), (0.0, 0.4, 1.0), (-0.3, 1.7, 0.1)]:
+        x = rng.uniform(lo, hi, 400_000) + rng.normal(0.0, s, 400_000)
+        iv = interval_rectangular_normal(lo, hi, s)
+        assert ((x >= iv.lo) & (x <= iv.hi)).mean() == pytest.approx(0.95, abs=0.002), (lo, hi, s)
+        # narrower than 1.96 of the combined sigma wherever the rectangular part counts
+        assert iv.hi - iv.lo < 2 * 1.959964 * math.hypot((hi - lo) / math.sqrt(12.0), s)
+    with pytest.raises(InputError):
+        interval_rectangular_normal(1.0, 0.0, 1.0)
+    with pytest.raises(InputError):
+        interval_rectangular_normal(0.0, 1.0, -1.0)
+    with pytest.raises(InputError):
+        interval_rectangular_normal(0.0, 1.0, 1.0, level=1.0)
