@@ -4,13 +4,14 @@ true cloud fraction and lens; and where the segmentation's errors lie against th
     .venv/bin/python bench/bench_cloud_fraction_sigma.py RUN_DIR [RUN_DIR ...] [--limit N] [--out FILE]
 
 For every case of each run (``RUN_DIR/cases/<id>/render``) the pipeline's stages up to
-``cloudiness`` run again on the stored render with this checkout's code (the study's options:
-``method = "auto"``, no compared segmentations), and the cloudiness records are scored against
-the render's truth (``synth.harness.score``). Printed: records, share of 95 % intervals (the records' own) that hold
-the truth, rms z, mean z, median sigma, rms error; then, over all frames, how many of the
-segmentation's missed-cloud pixels lie in the outer edge ring (clear pixels next to the mask)
-and how many of its false-cloud pixels in the inner ring (cloudy pixels next to clear), and in how
-many frames the pixel-count error leaves the rings' bounds (``allsky_core.cloudiness.fraction``).
+``cloudiness``, and ``integrity``, run again on the stored render with this checkout's code (the
+study's options: ``method = "auto"``, no compared segmentations), and the cloudiness records are
+scored against the render's truth (``synth.harness.score``). Printed: how many records claim no
+interval; over those that do: records, share of their 95 % intervals that hold the truth, rms z,
+mean z, median sigma, rms error; then, over all frames, how many of the segmentation's
+missed-cloud pixels lie in the outer edge ring (clear pixels next to the mask) and how many of its
+false-cloud pixels in the inner ring (cloudy pixels next to clear), and in how many frames the
+pixel-count error leaves the rings' bounds (``allsky_core.cloudiness.fraction``).
 Nothing is written into the run directories; ``--out`` writes the scored records (parquet).
 """
 
@@ -18,6 +19,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import math
 import pathlib
 import sys
 
@@ -27,7 +29,7 @@ ROOT = pathlib.Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
 STAGES = ("calibration", "partner_heading", "pair_heading", "segmentation", "cloud_base_two_camera",
-          "cloud_base_one_camera", "cloud_base_network", "cloudiness")
+          "cloud_base_one_camera", "cloud_base_network", "cloudiness", "integrity")
 
 
 def _rings(res, cloud_id):
@@ -42,8 +44,13 @@ def _rings(res, cloud_id):
     inner = cl & ndimage.binary_dilation(clear, four)
     fn, fp = clear & truth, cl & ~truth
     err = int(fp.sum()) - int(fn.sum())
+    # how far into its side's bound the error reaches (bench_realism.py's "labelled error / its
+    # side's doubt bound", here on every scored pixel), on the pixel count and the edge rings
+    bound = int(outer.sum()) if err < 0 else int(inner.sum())
+    position = abs(err) / bound if bound else (0.0 if err == 0 else math.inf)
     return dict(fn_outer=int((fn & outer).sum()), fn=int(fn.sum()), fp_inner=int((fp & inner).sum()),
-                fp=int(fp.sum()), outside_bounds=err < -int(outer.sum()) or err > int(inner.sum()))
+                fp=int(fp.sum()), outside_bounds=err < -int(outer.sum()) or err > int(inner.sum()),
+                position=position)
 
 
 def run_case(render_dir):
@@ -99,6 +106,9 @@ def main(argv=None) -> int:
             rings += r
     df = pd.DataFrame(rows)
     df = df[(df.status == "ok") & df.z_score.notna()].copy()
+    claimed = df.interval_claimed.astype(bool)
+    print(f"{int((~claimed).sum())} of {len(df)} records claim no interval (more than half of the sky in doubt)\n")
+    df = df[claimed]
     df["true_fraction"] = pd.cut(df.truth.astype(float), [-0.001, 0.05, 0.15, 0.30, 1.0],
                                  labels=["<0.05", "0.05-0.15", "0.15-0.30", ">0.30"])
     for by in ("run", "definition", "true_fraction", "lens"):
@@ -107,6 +117,9 @@ def main(argv=None) -> int:
     print(f"missed cloud in the outer ring: {sum(r['fn_outer'] for r in rings)} of {fn} px; "
           f"false cloud in the inner ring: {sum(r['fp_inner'] for r in rings)} of {fp} px; "
           f"pixel-count error outside the rings' bounds in {sum(r['outside_bounds'] for r in rings)} of {len(rings)} frames")
+    pos = np.array([r["position"] for r in rings], float)
+    print("error / its side's bound (edge rings, pixel count): median {:.2f}, 90th percentile {:.2f}, max {:.2f}; "
+          "above 0.5 in {} of {} frames".format(*np.percentile(pos, [50, 90, 100]), int((pos > 0.5).sum()), len(pos)))
     if args.out:
         from allsky_core.pipeline.io import atomic_write_bytes  # noqa: PLC0415
 

@@ -20,7 +20,10 @@ Computes, on the real pair (hand labels: ``tests/data/wahrsis/labels``; cameras 
   radially averaged power spectrum of 16 px cloud patches (log power against log frequency,
   2-7 cycles per patch); RMS gradient over the mean grey level;
 * each segmentation method's accuracy on sky and cloud labels and its cloud fraction (solid
-  angle within 70 deg).
+  angle within 70 deg);
+* how far into the bounds of its pixels in doubt the recommended segmentation's error on the
+  labelled pixels reaches (:func:`doubt_position`), which decides whether the cloud fraction's
+  interval (uniform between those bounds) over- or under-covers.
 
 Everything is on the ``med`` exposure unless said, at the labels' size (648 x 432 and 750 x 500;
 render the scene at ``--scale 0.125``: the same sizes). The real value is the mean over the two
@@ -57,6 +60,8 @@ sys.path.insert(0, str(ROOT / "tests" / "cloudiness"))
 
 EXPOSURES = ("low", "med", "high")
 METHODS = ("clear_sky_colour", "hyta", "clear_sky_fit", "rbr", "hsv_thesis")
+#: The method whose pixels in doubt set the cloud fraction's interval in the statistics.
+DOUBT_METHOD = "clear_sky_colour"
 LUMA = np.array([0.2126, 0.7152, 0.0722])
 MIN_PIXELS = 50
 TOLERANCE_RULE = ("max(|wahrsis3 - wahrsis4|, range over the 8 station quadrants with >= 50 pixels), "
@@ -272,7 +277,28 @@ def statistics(f: Frame, g: dict, region: np.ndarray, seg: dict) -> dict:
         s[f"segmentation {m}: cloud fraction (70 deg)"] = (
             cloud_fraction(cl, v70, definition="solid_angle", camera=f.camera).cloud_fraction
             if v70.sum() >= MIN_PIXELS else math.nan)
+    s[f"segmentation {DOUBT_METHOD}: error / its doubt bound"] = doubt_position(f, region, seg)
     return s
+
+
+def doubt_position(f: Frame, region: np.ndarray, seg: dict) -> float:
+    """Where the labels' cloud fraction lies against the bounds that the pixels in doubt set
+    (``allsky_core.cloudiness.fraction``), over the labelled sky and cloud pixels of ``region``:
+    ``(labels - mask) / bound`` with the bound of the side the error falls on (the clear pixels in
+    doubt where the labels hold more cloud than the mask, the cloudy ones where less) [-]. 0 is
+    the mask's own fraction, 1 the bound; the cloud fraction's 95 % interval takes the error as
+    uniform between the bounds, so its coverage hangs on how far into them the errors reach."""
+    from allsky_core.cloudiness import pixels_in_doubt
+
+    cl, valid = seg[DOUBT_METHOD]
+    lab = valid & (f.sky | f.cloud) & region
+    if lab.sum() < MIN_PIXELS:
+        return math.nan
+    n = float(lab.sum())
+    err = float(f.cloud[lab].mean()) - float(cl[lab].mean())
+    doubt = pixels_in_doubt(cl, valid, seg.get("_ambiguous")) & lab
+    bound = float((doubt & ~cl).sum() if err >= 0 else (doubt & cl).sum()) / n
+    return abs(err) / bound if bound > 0 else (0.0 if err == 0 else math.inf)
 
 
 def segmentation(f: Frame) -> dict:
@@ -289,6 +315,9 @@ def segmentation(f: Frame) -> dict:
         out[m] = (np.asarray(res.segmentation.cloud, bool), np.asarray(res.masks.valid, bool))
         if m == "clear_sky_fit":
             out["_fit"] = dict(res.segmentation.diagnostics)
+        if m == DOUBT_METHOD:
+            amb = res.segmentation.ambiguous
+            out["_ambiguous"] = None if amb is None else np.asarray(amb, bool)
     return out
 
 

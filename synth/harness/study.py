@@ -26,7 +26,8 @@ Study file::
     name = "lens-comparison"
     description = "..."
     scene = "default"               # built-in scene name, or a path relative to this file
-    [render]                        # render settings for every case (size, spp, representation, ...)
+    [render]                        # render settings for every case (size, spp, max_depth, seed,
+                                    # representation, cloud_optics, microphysics, denoise)
     size = 256
     [fixed]                         # dotted paths into the scene dict
     "sky.turbidity" = 3.0
@@ -73,7 +74,7 @@ FINGERPRINT_PACKAGES = ("allsky_core", "synth")
 FINGERPRINT_ENV = "ALLSKY_STUDY_FINGERPRINT"
 
 _TOP_KEYS = {"name", "description", "scene", "render", "fixed", "estimate", "factors", "profiles", "report"}
-_RENDER_KEYS = {"size", "spp", "seed", "max_depth", "representation"}
+_RENDER_KEYS = {"size", "spp", "seed", "max_depth", "representation", "cloud_optics", "microphysics", "denoise"}
 _ESTIMATE_KEYS = {"method", "segmentation", "zenith_max_deg", "compare_segmentations", "sun_exclusion_deg",
                   "sun_exclusion_location_deg", "partner_heading", "pair_heading"}
 

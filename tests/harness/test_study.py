@@ -183,3 +183,17 @@ def test_local_workers_get_as_many_blas_threads_as_dr_jit_threads(monkeypatch):
         runner.cluster.close()
     (got,) = env.values()
     assert got == {k: str(runner.threads) for k in BLAS_THREAD_VARIABLES}
+
+
+def test_integrity_study_renders_microphysical_clouds_and_its_old_runs_stay_bulk():
+    from synth.scene import Scene
+
+    new = load_study("integrity")
+    assert new.render["cloud_optics"] == "microphysical" and new.render["denoise"] is True
+    assert new.render["max_depth"] >= 64
+    old = load_study("integrity", profile="reporting9")
+    assert old.render["cloud_optics"] == "bulk" and old.render["max_depth"] == 16 and old.render["denoise"] is False
+    for spec in (new, old):
+        case = expand_cases(spec)[0]
+        r = Scene.model_validate(case.scene).render
+        assert r.cloud_optics == spec.render["cloud_optics"] and r.denoise == spec.render["denoise"]
