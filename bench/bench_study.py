@@ -3,7 +3,7 @@
 Parts (run one at a time; each stays around two minutes on a 2-core machine):
 
 * ``lens``: the ``lens-comparison`` study, profile ``small`` (4 projections x 3 altitudes,
-  96 px, 4 spp), on 2 local Dask workers; copies its report and figures to
+  128 px, 4 spp), on 2 local Dask workers; copies its report and figures to
   ``renders/studies/lens-comparison-small/``.
 * ``thesis``: the ``thesis-reproduction`` study, profile ``small`` (4 projections x 2 methods);
   report to ``renders/studies/thesis-reproduction-small/``.
@@ -20,8 +20,12 @@ Parts (run one at a time; each stays around two minutes on a 2-core machine):
 * ``others``: the ``baseline``, ``mounting`` and ``sun-hidden`` studies at their small profiles.
 * ``resolution``: the ``resolution`` study, profile ``small`` (128, 256, 512 px x surface, volume).
 * ``base_shape``: the ``base_shape`` study, profile ``small`` (base_rounding 1, 0.5, 0 x surface, volume).
+* ``old_clouds``: the studies whose clouds are now microphysical volumes (lens-comparison, thesis,
+  baseline, mounting: surface clouds before; sun-hidden: bulk volumes) at the profile that renders
+  the old clouds (``small_surface`` / ``small_bulk``), reports in ``renders/studies/<study>-<profile>/``
+  beside the new ones.
 
-Usage: ``python bench/bench_study.py [--resume] [lens|thesis|scaling|scaling_long|others|resolution|base_shape ...]``
+Usage: ``python bench/bench_study.py [--resume] [lens|thesis|scaling|scaling_long|others|resolution|base_shape|old_clouds ...]``
 (default: all).
 Each study starts from scratch (its work folder ``renders/bench-work/<study>-small`` is removed
 first); ``--resume`` keeps them (a finished case made by other code is run again: see the code
@@ -66,6 +70,12 @@ def _case_stats(out: Path) -> dict:
             "render_s": float(cases["render_s"].median()), "estimate_s": float(cases["estimate_s"].median()),
             "peak_rss_mb": cases.groupby("pid")["peak_rss_mb"].max().to_dict(),
             "failed": int((cases["status"] != "ok").sum())}
+
+
+#: The studies whose clouds became microphysical volumes, with the profile that renders the clouds
+#: their figures were measured on before (the ``old_clouds`` part; reports beside the new ones).
+OLD_CLOUDS = (("lens-comparison", "small_surface"), ("thesis-reproduction", "small_surface"),
+              ("baseline", "small_surface"), ("mounting", "small_surface"), ("sun-hidden", "small_bulk"))
 
 
 def run_builtin(name: str, workers: int = 2, profile: str = "small", resume: bool = False):
@@ -195,9 +205,12 @@ def main(parts):
             run_builtin("resolution", resume=resume)
         elif p == "base_shape":
             run_builtin("base_shape", resume=resume)
+        elif p == "old_clouds":
+            for name, profile in OLD_CLOUDS:
+                run_builtin(name, profile=profile, resume=resume)
         else:
-            raise SystemExit(f"unknown part {p!r}; expected lens, thesis, scaling, scaling_long, others, resolution "
-                             "or base_shape")
+            raise SystemExit(f"unknown part {p!r}; expected lens, thesis, scaling, scaling_long, others, resolution, "
+                             "base_shape or old_clouds")
 
 
 if __name__ == "__main__":
