@@ -210,6 +210,30 @@ CIRCUMSOLAR_RADIUS_DEG = 5.0
 #: specks. The circumsolar radius above; on the integrity study's 128 px seeds the true suns'
 #: nearest other saturated pixel lay 6.6 deg or more from the core's edge, the specks' 3.4 deg or less.
 SUN_CLEAR_RING_DEG = CIRCUMSOLAR_RADIUS_DEG
+#: Smallest roundness of a sun core where the lens images a disc as a disc, scaled by the lens's
+#: axis ratio at the core (``core_min_roundness`` of :func:`~allsky_core.calibration.sun.sun_candidates`).
+#: A sun core is the saturated image of a disc: on the integrity study's 128 px development seeds
+#: (1131-1790, 871 suns found within 1.5 px of the true sun) its roundness was 0.61 or more (a
+#: three-pixel L is 0.62), while specks of a sunlit cloud edge that passed the clear ring were
+#: ragged lines down to 0.37 (26 of them below 0.55, one of them a sun heading 8.3 deg off with a
+#: sigma of 0.4 deg, flagged ok, in the tenth run). Bloomed circumsolar regions (larger than the
+#: circumsolar area) keep the general ``min_roundness``: clouds and glare shape them.
+SUN_CORE_MIN_ROUNDNESS = 0.55
+
+
+def disc_axis_ratio(lens: Lens, pixel_uv) -> float:
+    """Minor over major axis of the lens's image of a small disc at a pixel [-]: the radial scale
+    ``dr/dtheta`` against the tangential one ``r / sin(theta)`` (1 on the optical axis and for the
+    stereographic projection; 0.54 for equisolid and 0.67 for equidistant at 85 deg)."""
+    r = math.hypot(float(pixel_uv[0]) - float(lens.cx), float(pixel_uv[1]) - float(lens.cy))
+    th = float(lens.theta(r))
+    if not math.isfinite(th) or th < 1e-6:
+        return 1.0
+    radial = abs(float(dradius_dtheta(lens.projection, th, lens.f_px, lens.k)))
+    tangential = r / math.sin(th) if math.sin(th) > 1e-9 else radial
+    if radial <= 0 or tangential <= 0:
+        return 1.0
+    return min(radial, tangential) / max(radial, tangential)
 
 
 #: Systematic error of the image circle's radius (FOV <= 180 deg), measured on rendered study scenes
@@ -621,7 +645,9 @@ def _sun_observations(lens: Lens, tilt, tilt_cov, frames, lat, lon, alt, *, min_
         try:
             frac = 0.01 if max_area_px is None else float(max_area_px) / float(im.shape[0] * im.shape[1])
             sun = detect_sun(im, valid_mask=valid, min_area_px=min_area_px, accept=accept, max_area_fraction=frac,
-                             circumsolar_area_px=circumsolar_area, clear_ring_px=gp * math.radians(SUN_CLEAR_RING_DEG))
+                             circumsolar_area_px=circumsolar_area, clear_ring_px=gp * math.radians(SUN_CLEAR_RING_DEG),
+                             core_min_roundness=SUN_CORE_MIN_ROUNDNESS,
+                             disc_axis_ratio=lambda pix: disc_axis_ratio(lens, pix))
         except NoDetectionError as exc:
             why.append(f"frame {k}: {exc}")
             continue

@@ -161,7 +161,8 @@ def _ring_saturated(sat, blob, ring_px: float) -> int:
 def sun_candidates(image_uint8, *, saturation_level: int = 250, valid_mask=None, max_area_fraction: float = 0.01,
                    min_roundness: float = 0.35, min_area_px: int = 1, sun_width_px: float = 1.0,
                    circumsolar_area_px: float | None = None, clear_ring_px: float | None = None,
-                   max_ring_fraction: float = MAX_RING_SATURATED_FRACTION) -> list:
+                   max_ring_fraction: float = MAX_RING_SATURATED_FRACTION,
+                   core_min_roundness: float | None = None, disc_axis_ratio=None) -> list:
     """Every saturated blob of an image, with its centroid and the shape checks it failed.
 
     The checks are those of :func:`detect_sun`: a sun core is saturated in all
@@ -203,6 +204,16 @@ def sun_candidates(image_uint8, *, saturation_level: int = 250, valid_mask=None,
         above); None: no such check [px].
     max_ring_fraction : float
         Most saturated pixels in that ring, as a fraction of the blob's area [-].
+    core_min_roundness : float, optional
+        Smallest roundness of a core (a blob not larger than ``circumsolar_area_px``) where the
+        lens images a disc as a disc, times ``disc_axis_ratio`` at the blob: a sun core is the
+        saturated image of a disc, while a speck of a sunlit cloud edge is as often a ragged line
+        (see :data:`allsky_core.calibration.auto.SUN_CORE_MIN_ROUNDNESS`). None: ``min_roundness``
+        alone [-].
+    disc_axis_ratio : callable, optional
+        ``disc_axis_ratio(pixel_uv) -> float``: minor over major axis of the lens's image of a
+        small disc at that pixel (1 where the projection is conformal; below 1 towards the rim of
+        an equisolid or equidistant lens); None: 1.
 
     Returns
     -------
@@ -229,13 +240,18 @@ def sun_candidates(image_uint8, *, saturation_level: int = 250, valid_mask=None,
         rc, cc = rr.mean(), cols.mean()
         rmax = np.max(np.hypot(rr - rc, cols - cc)) + 0.5
         roundness = a / (math.pi * rmax * rmax)
+        needed = min_roundness
+        if core_min_roundness is not None and not (circumsolar_area_px is not None and a > circumsolar_area_px):
+            q = 1.0 if disc_axis_ratio is None else float(disc_axis_ratio((float(cc), float(rc))))
+            needed = max(min_roundness, core_min_roundness * q)
         why = ""
         if a > max_area_fraction * h * w:
             why = f"blob of {a} px too large"
         elif a < min_area_px:
             why = f"blob of {a} px smaller than {min_area_px} px"
-        elif roundness < min_roundness:
-            why = f"not round ({roundness:.2f})"
+        elif roundness < needed:
+            why = f"not round ({roundness:.2f})" if needed == min_roundness else (
+                f"not round ({roundness:.2f}; a sun core there is at least {needed:.2f})")
         elif clear_ring_px is not None and clear_ring_px > 0:
             m = int(math.ceil(clear_ring_px)) + 1
             r0, r1 = max(sl[0].start - m, 0), min(sl[0].stop + m, h)
@@ -299,7 +315,8 @@ def detect_sun(image_uint8, *, saturation_level: int = 250, valid_mask=None, nea
                search_radius_px: float | None = None, max_area_fraction: float = 0.01,
                min_roundness: float = 0.35, sun_width_px: float = 1.0, min_area_px: int = 1,
                accept=None, circumsolar_area_px: float | None = None,
-               clear_ring_px: float | None = None) -> SunDetection:
+               clear_ring_px: float | None = None, core_min_roundness: float | None = None,
+               disc_axis_ratio=None) -> SunDetection:
     """Find the sun: the largest compact, round saturated blob, and its centroid.
 
     Bloom spreads a saturated sun symmetrically, so the centroid of the flat
@@ -339,6 +356,9 @@ def detect_sun(image_uint8, *, saturation_level: int = 250, valid_mask=None, nea
     clear_ring_px : float, optional
         Ring about a core that must be nearly free of other saturated pixels (see
         :func:`sun_candidates`); None: no such check [px].
+    core_min_roundness, disc_axis_ratio : optional
+        The roundness a core must reach, scaled by the lens's image of a disc there (see
+        :func:`sun_candidates`).
 
     Raises
     ------
@@ -350,7 +370,8 @@ def detect_sun(image_uint8, *, saturation_level: int = 250, valid_mask=None, nea
     cands = sun_candidates(image_uint8, saturation_level=saturation_level, valid_mask=valid_mask,
                            max_area_fraction=max_area_fraction, min_roundness=min_roundness,
                            min_area_px=min_area_px, sun_width_px=sun_width_px,
-                           circumsolar_area_px=circumsolar_area_px, clear_ring_px=clear_ring_px)
+                           circumsolar_area_px=circumsolar_area_px, clear_ring_px=clear_ring_px,
+                           core_min_roundness=core_min_roundness, disc_axis_ratio=disc_axis_ratio)
     if not cands:
         raise NoDetectionError(f"image_uint8: no pixel is saturated (>= {saturation_level} in R, G and B); no sun")
     reasons = []

@@ -89,6 +89,40 @@ def test_a_speck_of_a_sunlit_cloud_edge_about_a_hidden_sun_is_not_the_sun():
     assert cal.diagnostics["heading_source"] == "sun"
 
 
+def test_a_ragged_speck_by_a_hidden_sun_is_not_a_sun_core():
+    # A cloud hides the sun; a ragged 7 px patch of saturated cloud edge lies on the SPA ring 3 deg
+    # from it, alone in its clear ring: round enough for the general shape check (0.43 >= 0.35),
+    # not for a sun core (the saturated image of a disc: 0.55 of the lens's axis ratio there).
+    cam = S.camera(heading_deg=40.0, size=SIZE)
+    zen, az = sun_zenith_azimuth(UTC, LAT, LON, ALT)
+    fake, _ = cam.project(enu_from_zenith_azimuth(math.radians(zen), math.radians(az + 3.0 / math.sin(math.radians(zen)))))
+    img = S.render(cam, seed=4, ss=2)
+    u, v = int(round(fake[0])), int(round(fake[1]))
+    for du, dv in ((-1, 0), (0, 0), (1, 0), (-1, 1), (0, 1), (1, 1), (2, 0)):
+        img[v + dv, u + du] = 255
+    blob = detect_sun(img)
+    assert blob.area_px == 7 and 0.35 <= blob.roundness < 0.55
+    with pytest.raises(NoDetectionError, match="a sun core there is at least"):
+        auto_calibrate(img, spec(), UTC, LAT, LON, ALT)
+    cal = auto_calibrate(img, spec(), UTC, LAT, LON, ALT, compass_heading_deg=41.0, compass_sigma_deg=1.0)
+    assert cal.diagnostics["heading_source"].startswith("compass")
+
+
+def test_disc_axis_ratio_of_the_projections():
+    from allsky_core.calibration.auto import disc_axis_ratio
+    from allsky_core.lens import Lens
+
+    def at(projection, zen_deg):
+        lens = Lens(projection=projection, width=512, height=512, cx=256.0, cy=256.0, f_px=150.0, fov_deg=180.0)
+        return disc_axis_ratio(lens, (256.0 + float(lens.radius(math.radians(zen_deg))), 256.0))
+
+    # dr/dtheta against r / sin(theta): cos^2(theta/2) for equisolid, theta/sin(theta) for equidistant
+    assert at("equisolid", 85.0) == pytest.approx(math.cos(math.radians(42.5)) ** 2, rel=1e-6)
+    assert at("equidistant", 85.0) == pytest.approx(math.sin(math.radians(85.0)) / math.radians(85.0), rel=1e-6)
+    assert at("stereographic", 85.0) == pytest.approx(1.0)
+    assert at("equisolid", 0.0) == 1.0
+
+
 def test_a_false_sun_on_the_ring_is_outvoted_by_a_second_frame():
     cam = S.camera(heading_deg=40.0, size=SIZE)
     zen, az = sun_zenith_azimuth(UTC, LAT, LON, ALT)
