@@ -28,6 +28,22 @@ bias, but not to 2 %; on surface clouds the median does not move. The sweep's qu
 kept (on the volume clouds 0.25 and 0.5 gave 0.047 and 0.071 with four views). The wind must be
 known at cloud level, as for the one-camera base. The 160 cases took 8 min on two cores.
 
+Measured again on the default lower edge now (base_rounding 0.5), bulk against microphysical volume
+clouds in one spell (``--rep volume_bulk volume --random 8``, both rendered again; median |rel|
+[interval] / signed, clouds):
+
+==========================  ==================================  ==================================
+views                       bulk volume                         microphysical volume
+==========================  ==================================  ==================================
+A0 B0 (one pair)            0.021 [0.016, 0.028] / -0.008, 104  0.041 [0.032, 0.052] / +0.010, 101
+A0 B0 A1 B1 (two frames)    0.038 [0.030, 0.050] / -0.037, 108  0.039 [0.030, 0.051] / -0.022, 105
+==========================  ==================================  ==================================
+
+On this edge the second frames no longer help: on the bulk volumes they double the error and turn
+it low (the wind-shifted views see the soft sides lower down), on the microphysical ones they trade
+a high single-pair bias for a low one at the same median. The default representations are now
+surface and the microphysical volume (``volume``); ``volume_bulk`` gives the old clouds.
+
 Usage: ``python bench/bench_frames.py [--out DIR] [--rep surface volume] [--clouds SET ...] [--random N]``
 (about 2 s per case once rendered).
 """
@@ -74,9 +90,9 @@ def errors(rd):
 def main(argv=None):
     ap = argparse.ArgumentParser()
     ap.add_argument("--out", default=None)
-    ap.add_argument("--rep", nargs="*", default=["surface", "volume_bulk"],
-                    help="bench_geometry representations (default: surface and the bulk volumes its figures "
-                         "were measured on; volume: microphysical)")
+    ap.add_argument("--rep", nargs="*", default=["surface", "volume"],
+                    help="bench_geometry representations (default: surface and the microphysical volume; "
+                         "volume_bulk: the bulk volumes of the first figures)")
     ap.add_argument("--clouds", nargs="*", default=["bench", "validation"])
     ap.add_argument("--random", type=int, default=0, metavar="N")
     a = ap.parse_args(argv)

@@ -652,6 +652,11 @@ def _sun_observations(lens: Lens, tilt, tilt_cov, frames, lat, lon, alt, *, min_
             why.append(f"frame {k}: {exc}")
             continue
         sg = sun_quantisation_sigma_px(lens, sun.pixel) if sun_sigma == "quantisation" else sun.sigma_px
+        if sun.area_px > circumsolar_area:
+            # The sun bloomed into a saturated circumsolar region: its pixel is the centre of the
+            # region's deepest part, whose error the region's asymmetry bounds (the blob's sigma,
+            # detect_sun), not the quantisation of a symmetric core.
+            sg = max(sg, sun.sigma_px)
         # (pixel, error sigma, direction, frame, weight sigma): the adjustment weights the sun by the
         # blob model, its covariance carries the error model (see _fit_orientation).
         out.append((sun.pixel, sg, sun_direction_enu(t, lat, lon, alt), k, sun.sigma_px))

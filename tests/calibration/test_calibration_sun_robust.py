@@ -108,6 +108,23 @@ def test_a_ragged_speck_by_a_hidden_sun_is_not_a_sun_core():
     assert cal.diagnostics["heading_source"].startswith("compass")
 
 
+def test_a_bloomed_sun_region_keeps_its_asymmetry_sigma():
+    # The sun bloomed into a lopsided saturated region (a thin cloud over it lit from behind): the
+    # sun pixel is the centre of the region's deepest part, and its error sigma is at least half
+    # the region's asymmetry, not the 0.2 px quantisation of a symmetric core.
+    from allsky_core.calibration.sun import sun_quantisation_sigma_px
+
+    cam = S.camera(heading_deg=40.0, size=SIZE)
+    sun_px, _ = cam.project(sun_direction_enu(UTC, LAT, LON, ALT))
+    img = _disk(S.render(cam, seed=5, ss=2), sun_px, 4.0)
+    img = _disk(img, (sun_px[0] + 5.0, sun_px[1] + 1.0), 3.0)  # the lit cloud beside it
+    cal = auto_calibrate(img, spec(), UTC, LAT, LON, ALT)
+    assert cal.diagnostics["heading_source"] == "sun"
+    q = sun_quantisation_sigma_px(cal.camera.lens, cal.diagnostics["sun_pixel_px"])
+    assert cal.diagnostics["sun_sigma_px"] > 2 * q
+    assert abs(_dh(cal, 40.0)) <= 1.96 * cal.sigma("heading_deg")
+
+
 def test_disc_axis_ratio_of_the_projections():
     from allsky_core.calibration.auto import disc_axis_ratio
     from allsky_core.lens import Lens
