@@ -57,6 +57,24 @@ edge's rise, and on a square edge the low quantile reads low. At rounding 0.5 (a
 sides at a steep angle, still rounded) sparse stereo is 1.7 % and the sweep 2.0-2.2 %. The rendering
 of the 48 new scenes and the estimators on all 72 cases took 21 min on two cores.
 
+Measured again in one spell, bulk against microphysical volume clouds (``--rep volume_bulk volume``,
+both sets, 24 clouds; median |relative error| / median signed error):
+
+==========================  =============  =============  =============  =============  =============  =============
+estimator                   bulk, 1        bulk, 0.5      bulk, 0        micro, 1       micro, 0.5     micro, 0
+==========================  =============  =============  =============  =============  =============  =============
+plane sweep q = 0.05        0.020/+0.011   0.024/-0.020   0.056/-0.056   0.030/+0.014   0.030/+0.012   0.038/-0.006
+plane sweep q = 0.25        0.036/+0.036   0.010/+0.002   0.033/-0.016   0.045/+0.045   0.033/+0.027   0.031/+0.014
+plane sweep q = 0.5         0.059/+0.059   0.023/+0.020   0.022/+0.003   0.059/+0.059   0.041/+0.041   0.033/+0.026
+ZNCC sweep (base)           0.090/+0.090   0.055/+0.035   0.022/+0.016   0.095/+0.095   0.061/+0.060   0.070/+0.059
+sparse stereo               0.051/+0.040   0.019/-0.011   0.034/-0.018   0.048/+0.034   0.035/+0.001   0.033/-0.006
+==========================  =============  =============  =============  =============  =============  =============
+
+The default sweep reads 3.0-3.8 % on the microphysical clouds whatever the edge (2.0-5.6 % on the
+bulk ones): the scattered light at the visible base lifts it by about the same amount on every
+shape. The default ``--rep`` stays ``surface volume_bulk`` (the figures above it); ``volume`` is the
+microphysical volume.
+
 Usage: ``python bench/bench_base_shape.py [--out DIR] [--rounding R ...] [--rep surface volume] [--random N]``
 (about 1 min per rounding and representation once rendered; rendering adds 8 s per scene).
 """
