@@ -16,7 +16,7 @@ References
 ----------
 JCGM 100:2008, Evaluation of measurement data - Guide to the expression of
 uncertainty in measurement (GUM), section 5 (law of propagation).
-JCGM 100:2008, annex G.2.3 and G.6.5 (a combination dominated by a rectangular
+JCGM 100:2008, annex G.2.3 (a combination dominated by a rectangular
 component is not normal; its coverage factor follows from its own distribution).
 JCGM 101:2008, Supplement 1 to the GUM - Propagation of distributions using
 a Monte Carlo method, section 7.7 (coverage intervals from percentiles).
