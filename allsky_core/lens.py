@@ -319,6 +319,16 @@ class Lens:
         """Angle from the optical axis for image radii [rad]; NaN outside the mapping."""
         return theta_from_radius(self.projection, r_px, self.f_px, self.k)
 
+    def local_scales(self, theta_rad):
+        """Radial ``dr/dtheta`` and tangential ``r / sin(theta)`` image scales at angles from the
+        optical axis [px/rad], as arrays of ``theta_rad``'s shape; on the axis (``theta <= 1e-6``)
+        the tangential scale is the radial one."""
+        t = np.asarray(theta_rad, dtype=float)
+        radial = dradius_dtheta(self.projection, t, self.f_px, self.k)
+        with np.errstate(invalid="ignore", divide="ignore"):
+            tangential = np.where(t > 1e-6, self.radius(t) / np.sin(t), radial)
+        return radial, tangential
+
     def replace(self, **changes) -> "Lens":
         """A copy with some fields changed."""
         return dataclasses.replace(self, **changes)

@@ -148,3 +148,14 @@ def test_non_monotonic_polynomial_rejected():
 def test_bad_mount():
     with pytest.raises(InputError, match="tilt_deg"):
         Mount(tilt_deg=-1.0)
+
+
+def test_local_scales_radial_and_tangential():
+    lens = Lens(projection="equisolid", width=512, height=512, cx=256.0, cy=256.0, f_px=150.0, fov_deg=180.0)
+    th = np.radians([0.0, 30.0, 85.0])
+    radial, tangential = lens.local_scales(th)
+    assert radial == pytest.approx(150.0 * np.cos(th / 2))
+    assert tangential[1:] == pytest.approx(2 * 150.0 * np.sin(th[1:] / 2) / np.sin(th[1:]))
+    assert tangential[0] == radial[0]  # on the axis
+    r, t = lens.local_scales(math.radians(40.0))
+    assert np.ndim(r) == 0 and float(t) > float(r)

@@ -225,12 +225,10 @@ def disc_axis_ratio(lens: Lens, pixel_uv) -> float:
     """Minor over major axis of the lens's image of a small disc at a pixel [-]: the radial scale
     ``dr/dtheta`` against the tangential one ``r / sin(theta)`` (1 on the optical axis and for the
     stereographic projection; 0.54 for equisolid and 0.67 for equidistant at 85 deg)."""
-    r = math.hypot(float(pixel_uv[0]) - float(lens.cx), float(pixel_uv[1]) - float(lens.cy))
-    th = float(lens.theta(r))
+    th = float(lens.theta(math.hypot(float(pixel_uv[0]) - float(lens.cx), float(pixel_uv[1]) - float(lens.cy))))
     if not math.isfinite(th) or th < 1e-6:
         return 1.0
-    radial = abs(float(dradius_dtheta(lens.projection, th, lens.f_px, lens.k)))
-    tangential = r / math.sin(th) if math.sin(th) > 1e-9 else radial
+    radial, tangential = (abs(float(s)) for s in lens.local_scales(th))
     if radial <= 0 or tangential <= 0:
         return 1.0
     return min(radial, tangential) / max(radial, tangential)

@@ -506,16 +506,15 @@ def sun_quantisation_sigma_px(lens, pixel_px, *, sun_radius_deg: float = SUN_RAD
     float
         Root mean square of the u and v standard errors [px].
     """
-    from allsky_core.lens import dradius_dtheta
-
     p = np.asarray(pixel_px, float).reshape(2)
     d, ok = lens.unproject(p)
     if not bool(np.all(ok)):
         raise NoDetectionError(f"pixel_px: {tuple(p)} lies outside the image circle")
     theta = float(np.arccos(np.clip(np.asarray(d, float).reshape(3)[2], -1.0, 1.0)))
     a = math.radians(sun_radius_deg)
-    g_rad = abs(float(dradius_dtheta(lens.projection, theta, lens.f_px, lens.k)))
-    g_tan = float(lens.radius(theta)) / math.sin(theta) if theta > 1e-6 else g_rad
+    radial, tangential = lens.local_scales(theta)
+    g_rad = abs(float(radial))
+    g_tan = float(tangential) if theta > 1e-6 else g_rad
     du, dv = p[0] - lens.cx, p[1] - lens.cy
     rho = math.hypot(du, dv)
     c, s = (du / rho, dv / rho) if rho > 1e-9 else (1.0, 0.0)

@@ -235,11 +235,7 @@ def _sun_glare_mask(img, cam, sun_zenith_deg, sun_azimuth_deg, saturation_dn, co
     lens = cam.lens
     d_cam = enu_from_zenith_azimuth(math.radians(sun_zenith_deg), math.radians(sun_azimuth_deg)) @ cam.mount.rotation
     theta_cam = math.acos(max(-1.0, min(1.0, float(d_cam[2]))))
-    from allsky_core.lens import dradius_dtheta
-
-    radial = float(dradius_dtheta(lens.projection, theta_cam, lens.f_px, lens.k))
-    tangential = float(lens.radius(theta_cam)) / math.sin(theta_cam) if theta_cam > 1e-6 else radial
-    px_per_rad = max(radial, tangential)
+    px_per_rad = max(float(s) for s in lens.local_scales(theta_cam))
     grow_px = grow_deg * math.pi / 180.0 * px_per_rad
     if grow_px > 0:
         dist = ndimage.distance_transform_edt(~region)

@@ -235,14 +235,9 @@ def ransac_epipolar(rays_a, rays_b, baseline_m, threshold_rad, *, refine_rotatio
 
 def _angle_per_px(camera, directions_enu):
     """Larger of the radial and tangential angle subtended by one pixel [rad/px]."""
-    from allsky_core.lens import dradius_dtheta
-
     cam_dirs = np.asarray(directions_enu, float) @ camera.mount.rotation
     theta = np.arccos(np.clip(cam_dirs[..., 2], -1, 1))
-    lens = camera.lens
-    drdt = dradius_dtheta(lens.projection, theta, lens.f_px, lens.k)
-    with np.errstate(invalid="ignore", divide="ignore"):
-        r_over_sin = np.where(theta > 1e-6, lens.radius(theta) / np.sin(theta), drdt)
+    drdt, r_over_sin = camera.lens.local_scales(theta)
     return 1.0 / np.minimum(drdt, r_over_sin)
 
 

@@ -7,6 +7,7 @@ import time
 
 from allsky_core.errors import InputError
 from allsky_core.pipeline.context import Context, _guard, _module
+from allsky_core.pipeline.integrity import flag
 from allsky_core.pipeline.records import failed, record
 from allsky_core.uncertainty.intervals import interval_rectangular_normal
 
@@ -83,8 +84,6 @@ def _cloudiness_frame(ctx: Context, st, fr, method: str) -> list:
     else:
         ref = ctx.cloudiness.get((st.name, fr.index))
     out = []
-    from allsky_core.pipeline.integrity import flag  # noqa: PLC0415
-
     for definition, frac in res.fractions.items():
         # Every method: its pixels in doubt (mask edge and undecided pixels, uniform between the
         # inner and the outer ring, allsky_core.cloudiness.fraction.cloud_fraction) with the floor
