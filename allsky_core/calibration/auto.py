@@ -253,6 +253,16 @@ HORIZON_RIM_CLEARANCE_PX = 2.0
 #: px rms a component, the horizon's (the zenith pixel) by 0.06-0.12 px; a uniform blend over one
 #: pixel (1/sqrt(12) = 0.29 px) left their tilts' rms z at 1.3-1.45 [px].
 HORIZON_NEAR_RIM_SYSTEMATIC_PX = 0.5
+#: Standard error added to the horizon's radius where the horizon comes within
+#: ``HORIZON_RIM_CLEARANCE_PX`` of the image circle: the ground between them is a pixel or so wide, the
+#: horizon's lower level window reaches the dark rim, and the half level it crosses moves outwards or
+#: inwards all round the ring, by up to a quarter of a pixel either way: a uniform half a pixel wide,
+#: 0.5 / sqrt(12) px. The ring-wide shift is one the fit's residuals and the sector jackknife cannot show.
+#: On the integrity study's development runs 6-12 (128 px, seeds 1411-1930) the FOV 185 lenses (always
+#: this close) had horizon radii off by 0.117 px rms on bulk clouds and 0.155 px on microphysical ones,
+#: where the radius claimed 0.094 px (coverage 84 and 73 %); FOV 190, with 3.5 px of ground, 0.06 and
+#: 0.10 px [px].
+HORIZON_NEAR_RIM_RADIUS_SYSTEMATIC_PX = 0.5 / math.sqrt(12.0)
 
 
 def auto_calibrate(image_uint8, lens_spec: dict, utc: str, latitude_deg: float, longitude_deg: float,
@@ -428,8 +438,10 @@ def auto_calibrate(image_uint8, lens_spec: dict, utc: str, latitude_deg: float, 
             diag["horizon_margin_px"] = margin_px
             if margin_px < HORIZON_RIM_CLEARANCE_PX:
                 cov_c = cov_c + np.eye(2) * HORIZON_NEAR_RIM_SYSTEMATIC_PX ** 2
+                cov[2, 2] += (HORIZON_NEAR_RIM_RADIUS_SYSTEMATIC_PX / g90) ** 2
                 diag["tilt_source"] += (f"; the horizon comes within {margin_px:.1f} px of the image circle"
-                                        f" (its centre +- {HORIZON_NEAR_RIM_SYSTEMATIC_PX:.2f} px a component)")
+                                        f" (its centre +- {HORIZON_NEAR_RIM_SYSTEMATIC_PX:.2f} px a component,"
+                                        f" the horizon's radius +- {HORIZON_NEAR_RIM_RADIUS_SYSTEMATIC_PX:.2f} px)")
             cov[:2, :2] = cov_c
             # An error of the circle's centre moves the principal point and, the horizon staying where
             # it is, the tilt the other way; an error of the horizon's centre moves the tilt alone: the

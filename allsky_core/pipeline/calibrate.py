@@ -340,6 +340,25 @@ def _tilt_sigma(cal, mount):
     return math.sqrt((te * se) ** 2 + (tn * sn) ** 2) / t
 
 
+def _tilt_interval(cal):
+    """95 % interval of a calibration's tilt (the length of its tilt vector), or None.
+
+    A length is never negative and, near zero, skewed upwards: the interval is that of the length
+    of the fitted tilt vector's normal (:func:`~allsky_core.uncertainty.interval_vector_magnitude`),
+    not ``tilt +- 1.96 sigma``.
+    """
+    from allsky_core.uncertainty import interval_vector_magnitude  # noqa: PLC0415
+
+    try:
+        names = ["tilt_east_deg", "tilt_north_deg"]
+        c = np.asarray(cal.covariance_of(names), float)
+        m = [cal.values[n] for n in names]
+        iv = interval_vector_magnitude(m, c)
+    except (AttributeError, KeyError, InputError):
+        return None
+    return iv.lo, iv.hi
+
+
 def nominal_mount(st) -> dict | None:
     """A station's nominal mount from ``observation.json`` as the calibration's prior, or None (unknown).
 
@@ -429,6 +448,7 @@ def _calibrate_station(ctx: Context, st) -> list:
         # the other estimators get the compass mount.
         rejected = [record("calibration", f"{getattr(cal, 'method', 'auto')}_sun_rejected", k, st.name, v,
                            _tilt_sigma(cal, cal.camera.mount) if k == "tilt_deg" else _heading_sigma(cal),
+                           ci95=_tilt_interval(cal) if k == "tilt_deg" else None,
                            diagnostics={"heading_source": (getattr(cal, "diagnostics", {}) or {}).get("heading_source"),
                                         "compass_heading_deg": nom["heading_deg"],
                                         "compass_gate_deg": gated.diagnostics.get("compass_gate_deg")})
@@ -498,8 +518,9 @@ def _calibration_records(st, cal, method: str) -> list:
     sig = {"zenith_u_px": s_u if s_u is not None else sd("cx"), "zenith_v_px": s_v if s_v is not None else sd("cy"),
            "horizon_radius_px": None if s_f is None else s_f * g90,
            "heading_deg": sd("heading_deg"), "tilt_deg": _tilt_sigma(cal, cam.mount)}
-    return [record("calibration", method, k, st.name, v, sig[k], diagnostics=diag) for k, v in q.items()
-            if v is not None] + zenith_map_records(method, st.name, cam, s_f, calibration=cal)
+    ci = {"tilt_deg": _tilt_interval(cal)}
+    return [record("calibration", method, k, st.name, v, sig[k], ci95=ci.get(k), diagnostics=diag)
+            for k, v in q.items() if v is not None] + zenith_map_records(method, st.name, cam, s_f, calibration=cal)
 
 
 def run_calibration(ctx: Context) -> None:

@@ -477,6 +477,18 @@ def _check_positions(recs: list, stations: dict) -> None:
             # the rule the protection levels apply: the scene's base is not this cloud's measurement
             flag(r, "degraded", "on the scene-level base: no per-cloud base under this cloud")
         r["diagnostics"]["integrity_base"] = f"{base['method']} {base['station']} {base['cloud']}"
+    # the rule the horizontal protection levels apply (_unpaired): a position the second view does not
+    # pair is a one-camera centre nothing checks. On the integrity study's development runs 6-12 such
+    # locations held 90-94 % of the truths, and the two beyond 5 sigma flagged ok on run 11 were of them.
+    locs = {(str(r["station"]), r.get("cloud")): r for r in recs if r.get("estimator") == "cloud_location"
+            and r.get("status") == "ok" and r.get("quantity") == "cloud_distance_m"}
+    for r in recs:
+        if r.get("status") != "ok" or r.get("estimator") not in ("cloud_location", "cloud_width"):
+            continue
+        loc = locs.get((str(r["station"]), r.get("cloud")))
+        why = None if loc is None else _unpaired(loc)
+        if why:
+            flag(r, "degraded", why)
 
 
 #: Zenith limit and smallest region of the located clouds (``georef.locate_clouds``' defaults) [deg], [px].
@@ -599,6 +611,7 @@ def _check_location_heights(recs: list, ctx) -> None:
         d["height_check"] = {"partner": hc["partner"], "lo_m": hc["lo_m"], "hi_m": hc["hi_m"], "f_max": hc["f_max"]}
         if hc["lo_m"] is None:
             if scene:
+                d["height_check"]["unmeasured"] = True
                 flag(r, "unavailable", f"height of this cloud unmeasured: scene-level base, and {hc['partner']}'s "
                                        f"mask does not hold the region at any height")
             continue
@@ -610,6 +623,7 @@ def _check_location_heights(recs: list, ctx) -> None:
         if up_base <= 1.0:
             continue
         ratios = (lo_up / up_base, hi_up / up_base)
+        d["height_check"]["height_ratios"] = list(ratios)
         est = float(r["estimate"])
         if r["quantity"] in ("cloud_width_m", "cloud_distance_m"):
             vals = [est * q for q in ratios]
@@ -621,6 +635,41 @@ def _check_location_heights(recs: list, ctx) -> None:
         where = "the scene-level base" if scene else "a base outside them"
         flag(r, "degraded", f"height from silhouettes {hc['lo_m']:.0f}-{hc['hi_m']:.0f} m; on {where} "
                             f"({base_alt:.0f} m)")
+
+
+def _check_top_heights(recs: list, stations: dict) -> None:
+    """A cloud top on a base its location's silhouette check did not confirm spans the heights it did.
+
+    The tops stand on the base their cloud's location stands on, and scale with it as the location
+    does: a top's height above the station is a distance times the tangent of an elevation, and the
+    distance is the base's height times the tangent of the zenith angle. Where
+    :func:`_check_location_heights` widened the location to the silhouette heights' ends (a
+    scene-level base, or a base outside them), the top's interval spans its values at the same
+    ratios of height (``degraded``); where it left the cloud's height unmeasured, the top is
+    ``unavailable`` too. On the integrity study's development runs 6-12 (seeds 1411-1930), tops on a
+    scene-level base held 80 % (direct elevation) and 89 % (XOR) of the truths, against 97-98 % on
+    a base of their own.
+    """
+    locs = {(str(r["station"]), r.get("cloud")): r for r in recs if r.get("estimator") == "cloud_location"
+            and r.get("quantity") == "cloud_distance_m" and r.get("status") == "ok"}
+    for r in recs:
+        if (r.get("status") != "ok" or r.get("quantity") != "cloud_top_altitude_m"
+                or _num(r.get("estimate")) is None):
+            continue
+        first = _pair_names(r["station"])[0]
+        loc = locs.get((first, r.get("cloud")))
+        hc = ((loc or {}).get("diagnostics") or {}).get("height_check") or {}
+        if hc.get("unmeasured"):
+            flag(r, "unavailable", "height of this cloud unmeasured (its location's silhouette check)")
+            continue
+        ratios = hc.get("height_ratios")
+        if not ratios:
+            continue
+        alt = float(stations.get(first, {}).get("altitude_m") or 0.0)
+        top = float(r["estimate"])
+        vals = [alt + (top - alt) * float(q) for q in ratios]
+        span_interval(r, "height_from_silhouettes", min(vals), max(vals))
+        flag(r, "degraded", f"height from silhouettes {hc['lo_m']:.0f}-{hc['hi_m']:.0f} m (its location's check)")
 
 
 def _check_feret(recs: list) -> None:
@@ -1099,6 +1148,7 @@ def assess_records(recs: list, stations: dict, ctx=None, risk: float = INTEGRITY
     _check_bases(recs, stations, ctx)
     _check_positions(recs, stations)
     _check_location_heights(recs, ctx)
+    _check_top_heights(recs, stations)
     _check_feret(recs)
     _check_tops(recs, stations)
     _geodetic_follow_local(recs)

@@ -27,6 +27,7 @@ from allsky_core.uncertainty.intervals import (  # noqa: F401
     interval_from_ellipse_bounds,
     interval_from_samples,
     interval_rectangular_normal,
+    interval_vector_magnitude,
 )
 from allsky_core.uncertainty.propagation import (  # noqa: F401
     Propagated,

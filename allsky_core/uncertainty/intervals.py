@@ -42,6 +42,7 @@ __all__ = [
     "check_covariance",
     "ci95_from_sigma",
     "interval_rectangular_normal",
+    "interval_vector_magnitude",
     "interval_from_ellipse_bounds",
     "interval_from_samples",
 ]
@@ -193,6 +194,81 @@ def interval_rectangular_normal(lo: float, hi: float, sigma: float, level: float
 
         h = brentq(lambda x: 2.0 * cdf(x) - 1.0 - level, 0.0, a + 10.0 * s, xtol=1e-12 * (a + s))
     return Interval(m - h, m + h, level, "rectangular+normal")
+
+
+def _magnitude_cdf(rho: float, mean, cov_inv, n_angles: int) -> float:
+    """``P(|X| <= rho)`` for ``X ~ N(mean, C)`` in 2-D, ``cov_inv = C^-1`` (see :func:`interval_vector_magnitude`)."""
+    from scipy.special import ndtr
+
+    if rho <= 0.0:
+        return 0.0
+    th = (np.arange(n_angles) + 0.5) * (2.0 * math.pi / n_angles)
+    u = np.stack([np.cos(th), np.sin(th)], axis=1)
+    a = np.einsum("ni,ij,nj->n", u, cov_inv, u)
+    b = u @ cov_inv @ mean
+    c = float(mean @ cov_inv @ mean)
+    # Along the ray r u: the density is exp(-(a r^2 - 2 b r + c) / 2) / (2 pi sqrt|C|), and
+    # int_0^rho r exp(-(a r^2 - 2 b r) / 2) dr = [exp(b^2/2a) / a] (e(0) - e(rho) + b sqrt(2 pi / a) (Phi(s(rho)) - Phi(s(0))))
+    # with e(r) = exp(-a (r - b/a)^2 / 2) and s(r) = sqrt(a) (r - b/a).
+    sa = np.sqrt(a)
+    m0 = b / a
+    e0, e1 = np.exp(-0.5 * a * m0 ** 2), np.exp(-0.5 * a * (rho - m0) ** 2)
+    ring = (e0 - e1 + b * np.sqrt(2.0 * math.pi / a) * (ndtr(sa * (rho - m0)) - ndtr(-sa * m0))) / a
+    # times exp(b^2 / 2a - c / 2); the mean over the angles is the integral over them over 2 pi.
+    per_angle = np.exp(0.5 * b * m0 - 0.5 * c) * ring
+    return float(np.clip(per_angle.mean() * math.sqrt(float(np.linalg.det(cov_inv))), 0.0, 1.0))
+
+
+def interval_vector_magnitude(mean, cov, level: float = 0.95, *, n_angles: int = 512) -> Interval:
+    """Interval of the length ``|X|`` of a 2-D vector ``X ~ N(mean, cov)`` (a tilt, a displacement).
+
+    A length is not normal about its estimate: near zero it is a Rice (isotropic) or
+    Hoyt-like (anisotropic) variable, never negative and skewed upwards, so ``|mean| ± 1.96 σ``
+    reaches below zero and stops short above (a level prior of 1.2° a component gives
+    ``0 ± 2.4°`` where 95 % of its tilts lie below 3.0°, the Rayleigh quantile ``2.448 σ``).
+    The CDF ``P(|X| <= rho)`` is integrated exactly along each ray from the origin and by the
+    midpoint rule over ``n_angles`` directions (periodic, so it converges geometrically); the
+    quantiles are found by root bracketing. Of the two intervals with probability ``level`` --
+    the central one and the one from zero -- the shorter is returned: both are valid, and which
+    one is chosen depends on ``mean`` and ``cov`` alone.
+
+    Parameters
+    ----------
+    mean : array_like of shape (2,)
+        The vector's estimate [unit].
+    cov : array_like of shape (2, 2)
+        Its covariance, symmetric positive definite [unit^2].
+    level : float
+        Coverage probability, in (0, 1) [-].
+    n_angles : int
+        Directions of the angular quadrature, at least 16 [-].
+    """
+    from scipy.optimize import brentq
+
+    m = np.asarray(mean, float)
+    if m.shape != (2,) or not np.all(np.isfinite(m)):
+        raise InputError(f"mean: expected two finite components, got {mean!r}")
+    c = check_covariance("cov", cov, 2)
+    if not 0.0 < level < 1.0:
+        raise InputError(f"level: expected a coverage probability in (0, 1), got {level!r}")
+    if int(n_angles) < 16:
+        raise InputError(f"n_angles: expected at least 16 directions, got {n_angles!r}")
+    evals = np.linalg.eigvalsh(c)
+    if not evals[0] > 0.0:
+        raise InputError(f"cov: expected a positive definite covariance, got eigenvalues {evals.tolist()}")
+    ci = np.linalg.inv(c)
+    n = int(n_angles)
+    top = float(np.linalg.norm(m) + 12.0 * math.sqrt(evals[-1]))
+    tol = 1e-10 * top
+
+    def quantile(p):
+        return brentq(lambda r: _magnitude_cdf(r, m, ci, n) - p, 0.0, top, xtol=tol)
+
+    tail = 1.0 - level
+    central = (quantile(tail / 2.0), quantile(1.0 - tail / 2.0))
+    from_zero = (0.0, quantile(level))
+    lo, hi = min((central, from_zero), key=lambda iv: iv[1] - iv[0])
+    return Interval(float(lo), float(hi), level, "vector magnitude")
 
 
 def interval_from_ellipse_bounds(

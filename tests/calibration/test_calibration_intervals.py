@@ -70,3 +70,24 @@ def test_horizon_tilt_is_anticorrelated_with_the_circle_centre():
     zt, _ = cam.project(np.array([0.0, 0.0, 1.0]))
     err = np.asarray(cal.zenith_pixel).ravel() - zt.ravel()
     assert np.all(np.abs(err) <= 3.0 * np.sqrt(np.diag(zc)) + 1e-9), (err, np.sqrt(np.diag(zc)))
+
+
+def test_a_horizon_near_the_rim_carries_the_blend_in_its_radius():
+    # FOV 185 at 128 px: a pixel or so of ground between the horizon and the rim, whose blend moves the
+    # whole ring (HORIZON_NEAR_RIM_RADIUS_SYSTEMATIC_PX in the scale); FOV 190 keeps 3 px clear of it.
+    from allsky_core.calibration.auto import HORIZON_NEAR_RIM_RADIUS_SYSTEMATIC_PX, HORIZON_RIM_CLEARANCE_PX
+
+    sig = {}
+    for fov in (185.0, 190.0):
+        cam = S.camera("equidistant", fov, size=128, heading_deg=0.0, tilt_deg=0.0, tilt_azimuth_deg=0.0)
+        cal = auto_calibrate(S.render(cam, seed=4, ss=3), {"projection": "equidistant", "fov_deg": fov,
+                                                            "width": 128, "height": 128},
+                             UTC, LAT, LON, ALT, compass_heading_deg=0.0, compass_sigma_deg=1.0)
+        g90 = cal.camera.lens.radius(math.pi / 2) / cal.camera.lens.f_px
+        sig[fov] = cal.sigma("f_px") * g90
+        near = cal.diagnostics["horizon_margin_px"] < HORIZON_RIM_CLEARANCE_PX
+        assert near == (fov == 185.0), cal.diagnostics["horizon_margin_px"]
+        assert ("the horizon's radius +-" in cal.diagnostics["tilt_source"]) == near
+    assert sig[185.0] >= HORIZON_NEAR_RIM_RADIUS_SYSTEMATIC_PX
+    assert sig[190.0] < HORIZON_NEAR_RIM_RADIUS_SYSTEMATIC_PX
+    assert HORIZON_NEAR_RIM_RADIUS_SYSTEMATIC_PX == pytest.approx(0.5 / math.sqrt(12.0))

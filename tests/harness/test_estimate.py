@@ -1,6 +1,7 @@
 """The estimate pipeline runs every applicable estimator and records failures with their reason."""
 
 import json
+import math
 
 import numpy as np
 import pytest
@@ -69,8 +70,10 @@ def test_estimates_file_format(tiny_render, tmp_path):
                     "diagnostics"):
             assert key in r
         if r["sigma"] is not None and r["ci95"] is not None and r["sigma_source"] == "estimator" \
-                and r["estimator"] == "calibration":
+                and r["estimator"] == "calibration" and r["quantity"] != "tilt_deg":
             assert r["ci95"][1] - r["ci95"][0] == pytest.approx(2 * Z95 * r["sigma"])
+        if r["quantity"] == "tilt_deg":  # a length: from zero, or the Rice distribution's central interval
+            assert 0.0 <= r["ci95"][0] <= r["estimate"] <= r["ci95"][1]
 
 
 def test_bad_options():
@@ -89,6 +92,8 @@ def test_level_preset_assumes_a_level_north_up_mount(tiny_render):
     for st in ("A", "B"):
         assert cal[(st, "heading_deg")]["estimate"] == 0.0 and cal[(st, "heading_deg")]["sigma"] == 1.0
         assert cal[(st, "tilt_deg")]["estimate"] == 0.0 and cal[(st, "tilt_deg")]["sigma"] == 1.0
+        # the tilt of a level prior of 1 deg a component lies below the Rayleigh quantile 2.448 deg, 95 % of the time
+        assert cal[(st, "tilt_deg")]["ci95"] == pytest.approx([0.0, math.sqrt(-2 * math.log(0.05))])
         assert cal[(st, "zenith_u_px")]["estimate"] == pytest.approx(31.5, abs=0.5)  # 64 px image circle centre
     methods = {(r["estimator"], r["method"]) for r in doc["records"]}
     assert ("cloud_base", "plane_sweep") in methods and ("calibration", "thesis") not in methods

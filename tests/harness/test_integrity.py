@@ -271,6 +271,36 @@ def test_a_located_cloud_on_a_base_its_silhouettes_reject_spans_its_own_heights(
         assert chk["lo_m"] <= 2000.0 <= chk["hi_m"]
 
 
+def test_a_top_on_a_base_its_locations_silhouettes_reject_spans_the_same_heights():
+    # the top stands on the location's scene base (800 m) as the location does: 0.4 x the 2000 m cloud's heights
+    cam, a, b, ma, mb = _square_cloud_views(2000.0)
+    pix, _ = cam.project(np.array([[200.0, 300.0, 2000.0]]) / np.linalg.norm([200.0, 300.0, 2000.0]))
+    recs = _located("A:1", pix[0], 800.0, None, 80.0, 120.0, 160.0)
+    top = record("cloud_top", "direct_elevation", "cloud_top_altitude_m", "A", 900.0, 60.0, cloud="A:1",
+                 pixel=list(pix[0]), diagnostics={"cloud_base_altitude_m": 800.0})
+    it._check_location_heights(recs, _height_ctx(cam, a, b, ma, mb))
+    it._check_top_heights(recs + [top], {"A": {"altitude_m": 0.0}})
+    chk = recs[2]["diagnostics"]["height_check"]
+    lo, hi = top["ci95"]
+    assert lo <= 900.0 * chk["lo_m"] / 800.0 and hi >= 900.0 * chk["hi_m"] / 800.0 - 1e-6
+    assert lo <= 2250.0 <= hi  # the truth, 2000 / 800 x the estimate
+    assert top["integrity"] == "degraded" and top["sigma"] >= (hi - 900.0) / Z95 - 1e-9
+    assert any("its location's check" in x for x in top["integrity_reasons"])
+    # on a confirmed base of its own the top is left alone; with the height unmeasured it is unavailable
+    own = _located("A:1", pix[0], 2000.0, "A:1", 200.0, 300.0, 400.0)
+    top2 = record("cloud_top", "direct_elevation", "cloud_top_altitude_m", "A", 2250.0, 60.0, cloud="A:1",
+                  pixel=list(pix[0]), diagnostics={"cloud_base_altitude_m": 2000.0})
+    it._check_location_heights(own, _height_ctx(cam, a, b, ma, mb))
+    it._check_top_heights(own + [top2], {"A": {"altitude_m": 0.0}})
+    assert top2["sigma"] == 60.0 and not top2.get("integrity_reasons")
+    blind = _located("A:1", pix[0], 800.0, None, 80.0, 120.0, 160.0)
+    top3 = record("cloud_top", "direct_elevation", "cloud_top_altitude_m", "A", 900.0, 60.0, cloud="A:1",
+                  pixel=list(pix[0]), diagnostics={"cloud_base_altitude_m": 800.0})
+    it._check_location_heights(blind, _height_ctx(cam, a, b, ma, np.zeros_like(ma)))
+    it._check_top_heights(blind + [top3], {"A": {"altitude_m": 0.0}})
+    assert top3["integrity"] == "unavailable"
+
+
 def test_a_located_cloud_on_its_own_consistent_base_is_left_as_it_is():
     cam, a, b, ma, mb = _square_cloud_views(2000.0)
     pix, _ = cam.project(np.array([[200.0, 300.0, 2000.0]]) / np.linalg.norm([200.0, 300.0, 2000.0]))
@@ -445,14 +475,20 @@ def test_no_horizontal_protection_level_where_the_second_view_does_not_pair_the_
         for r in loc:
             r["diagnostics"].update(diag)
         pls = it.assess_records([near, near2, *loc], STATIONS)
-        return {p["quantity"]: p for p in pls}
+        out = {p["quantity"]: p for p in pls}
+        out["locations"] = loc
+        return out
 
     paired = pls_with({"partner_cloud": "B:2", "partner_area_ratio": 1.1, "partner_share": 0.8})
     assert paired["cloud_horizontal_position_m"]["integrity"] == "ok"
+    assert all(r["integrity"] == "ok" for r in paired["locations"])
     rejected = pls_with({"partner_cloud": None, "partner_area_ratio": 0.65, "partner_share": 0.3})
     h = rejected["cloud_horizontal_position_m"]
     assert h["integrity"] == "unavailable" and not h["interval_claimed"]
     assert any("fails the pairing (area ratio 0.65, share 0.30)" in x for x in h["integrity_reasons"])
+    # the position records themselves say that nothing checks them
+    for r in rejected["locations"]:
+        assert r["integrity"] == "degraded" and any("fails the pairing" in x for x in r["integrity_reasons"])
     # the base is measured on the region in both views: the vertical level still stands
     assert rejected["cloud_base_altitude_m"]["integrity"] == "ok"
     unseen = pls_with({"partner_cloud": None, "partner_area_ratio": math.nan, "partner_share": math.nan})

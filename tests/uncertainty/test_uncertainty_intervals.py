@@ -138,3 +138,31 @@ def test_rectangular_normal_interval_limits_and_monte_carlo():
         interval_rectangular_normal(0.0, 1.0, -1.0)
     with pytest.raises(InputError):
         interval_rectangular_normal(0.0, 1.0, 1.0, level=1.0)
+
+
+def test_the_interval_of_a_vectors_length_is_that_of_its_rice_distribution():
+    from scipy.stats import rayleigh, rice
+
+    from allsky_core.uncertainty.intervals import interval_vector_magnitude
+
+    # a level prior alone (zero, 1.2 deg a component): from zero up to the Rayleigh quantile, not 0 +- 1.96 sigma
+    s = 1.224744871391589
+    iv = interval_vector_magnitude([0.0, 0.0], np.eye(2) * s**2)
+    assert iv.lo == 0.0 and iv.hi == pytest.approx(rayleigh.ppf(0.95, scale=s), rel=1e-8)
+    assert iv.hi == pytest.approx(3.0, abs=0.005) and iv.method == "vector magnitude"
+    # a well-measured tilt: the central interval of the Rice distribution
+    m = np.array([1.8, -2.0])
+    iv = interval_vector_magnitude(m, np.eye(2) * 0.3**2)
+    b = np.linalg.norm(m) / 0.3
+    assert iv.lo == pytest.approx(rice.ppf(0.025, b, scale=0.3), rel=1e-7)
+    assert iv.hi == pytest.approx(rice.ppf(0.975, b, scale=0.3), rel=1e-7)
+    # an anisotropic covariance: coverage on samples of the vector itself
+    rng = np.random.default_rng(3)
+    for m, c in (([0.1, 0.05], [[0.01, 0.0], [0.0, 0.04]]), ([0.6, 0.2], [[0.09, 0.03], [0.03, 0.04]])):
+        x = np.linalg.norm(rng.multivariate_normal(m, c, 200_000), axis=1)
+        iv = interval_vector_magnitude(m, c)
+        assert ((x >= iv.lo) & (x <= iv.hi)).mean() == pytest.approx(0.95, abs=0.002), (m, c)
+    for bad in (dict(mean=[1.0], cov=np.eye(2)), dict(mean=[0.0, 0.0], cov=np.zeros((2, 2))),
+                dict(mean=[0.0, 0.0], cov=np.eye(2), level=1.0), dict(mean=[np.nan, 0.0], cov=np.eye(2))):
+        with pytest.raises(InputError):
+            interval_vector_magnitude(**bad)
