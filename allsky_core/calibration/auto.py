@@ -40,13 +40,14 @@ import math
 import numpy as np
 from scipy.optimize import least_squares
 
-from allsky_core.calibration.circle import CircleFit
+from allsky_core.calibration.circle import CircleFit, fit_circle_geometric
 from allsky_core.calibration.edges import (
     EDGE_SYSTEMATIC_PX,
     HORIZON_RADIUS_SYSTEMATIC,
     detect_horizon,
     detect_image_circle,
     edge_centre_sigma_px,
+    image_scale_px,
 )
 from allsky_core.calibration.grid import _check_spec
 from allsky_core.calibration.model import angles_from_rotation, mount_from_angles, tilt_vector_from_mount
@@ -153,6 +154,41 @@ def _centre_sigma_px(c: CircleFit) -> np.ndarray:
         return np.hypot([c.sigma_cx, c.sigma_cy], EDGE_SYSTEMATIC_PX)
 
 
+def _circle_clear_of_horizon(circle: CircleFit, horizon: CircleFit, clearance_px: float, sectors: int = 8):
+    """The image circle refitted on its edge points clear of the horizon, and the share left out.
+
+    Where the horizon comes within ``clearance_px`` of the rim (a tilted FOV > 180 deg lens, on one
+    side), the rim's edge window holds the horizon's much stronger edge as well and reads the rim
+    inside it, so the circle's centre moves away from that side and the tilt, the horizon's offset
+    from it, grows. The rim points whose distance to the horizon ring (along their ray from the
+    circle's centre) is below ``clearance_px`` are left out and the circle refitted on the others,
+    where those still fill at least half of ``sectors`` equal sectors and number at least 12.
+
+    Returns
+    -------
+    (CircleFit or None, float)
+        The refitted circle (``None`` where no point is that close, or too few are clear of it)
+        and the share of the inlier points within ``clearance_px`` of the horizon [-].
+    """
+    p = np.asarray(circle.points_px, float)[np.asarray(circle.inliers, bool)]
+    d = p - circle.centre
+    r = np.linalg.norm(d, axis=1)
+    u = d / r[:, None]
+    w = np.array([horizon.cx - circle.cx, horizon.cy - circle.cy])
+    b = u @ w
+    t = b + np.sqrt(np.maximum(b * b - float(w @ w) + horizon.radius_px ** 2, 0.0))
+    near = (r - t) < float(clearance_px)
+    share = float(near.mean()) if len(near) else 0.0
+    if not near.any():
+        return None, share
+    keep = ~near
+    lab = np.floor((np.arctan2(d[:, 1], d[:, 0]) + math.pi) / (2 * math.pi) * sectors).astype(int) % sectors
+    if keep.sum() < 12 or len(np.unique(lab[keep])) < sectors // 2:
+        return None, share
+    refit = fit_circle_geometric(p[keep], initial=circle)
+    return dataclasses.replace(refit, method=circle.method + "+clear-of-horizon"), share
+
+
 def _tilt_centre_jacobian(lens: Lens, points_px, tilt, h_px: float = 0.05) -> np.ndarray:
     """d(tilt_a, tilt_b) / d(cx, cy) of :func:`_tilt_from_horizon` at fixed horizon points (2, 2) [deg/px]."""
     J = np.zeros((2, 2))
@@ -253,6 +289,13 @@ HORIZON_RIM_CLEARANCE_PX = 2.0
 #: px rms a component, the horizon's (the zenith pixel) by 0.06-0.12 px; a uniform blend over one
 #: pixel (1/sqrt(12) = 0.29 px) left their tilts' rms z at 1.3-1.45 [px].
 HORIZON_NEAR_RIM_SYSTEMATIC_PX = 0.5
+#: Clearance between the image circle's edge points and the horizon below which the rim's edge window
+#: (1 px, plus a 1 px level window, and the smoothing of the rim's fall) holds the horizon's edge, at
+#: 512 px and below; times :func:`~allsky_core.calibration.edges.image_scale_px` above. On the integrity
+#: study's development runs 11 and 12 (128 px) the image circles of FOV 190 lenses were off by 0.47-0.51
+#: px rms a component (heavy-tailed: up to 1.1 px) where the horizon came within 2.0-2.5 px of the rim,
+#: 0.02-0.03 px beyond 3.25 px [px].
+CIRCLE_HORIZON_CLEARANCE_PX = 3.0
 #: Standard error added to the horizon's radius where the horizon comes within
 #: ``HORIZON_RIM_CLEARANCE_PX`` of the image circle: the ground between them is a pixel or so wide, the
 #: horizon's lower level window reaches the dark rim, and the half level it crosses moves outwards or
@@ -415,6 +458,15 @@ def auto_calibrate(image_uint8, lens_spec: dict, utc: str, latitude_deg: float, 
         f = hz.radius_px / g90
         c3 = np.array(hz.covariance) + np.diag([EDGE_SYSTEMATIC_PX ** 2, EDGE_SYSTEMATIC_PX ** 2,
                                                 (HORIZON_RADIUS_SYSTEMATIC * hz.radius_px) ** 2])
+        clear = None
+        if circle is not None:
+            clearance = CIRCLE_HORIZON_CLEARANCE_PX * image_scale_px(img.shape)
+            clear, near_share = _circle_clear_of_horizon(circle, hz, clearance)
+            if near_share > 0:
+                diag["image_circle_near_horizon_share"] = near_share
+            if clear is not None:
+                circle = clear
+                diag["image_circle"] = _circle_dict(circle)
         if circle is not None:
             # Principal point from the image circle; f from the horizon; tilt from their offset.
             cx, cy = circle.cx, circle.cy
@@ -428,7 +480,11 @@ def auto_calibrate(image_uint8, lens_spec: dict, utc: str, latitude_deg: float, 
             # horizon's: its errors are correlated along the ring (glare, a blend over an arc), which its
             # fit's covariance (independent points) does not see: the sector jackknife of its edge
             # points with the edge systematic as floor (edge_centre_sigma_px).
-            cov_c = np.array(circle.covariance)[:2, :2] + np.eye(2) * EDGE_SYSTEMATIC_PX ** 2
+            if clear is None:
+                cov_c = np.array(circle.covariance)[:2, :2] + np.eye(2) * EDGE_SYSTEMATIC_PX ** 2
+            else:
+                # a circle from part of the ring: its centre's sigma from the sector jackknife, as the horizon's
+                cov_c = np.diag(_centre_sigma_px(circle) ** 2)
             cov_h = np.diag(_centre_sigma_px(hz) ** 2)
             cov[2, 2] = c3[2, 2] / g90 ** 2
             diag["tilt_source"] = "horizon ring versus image circle"
@@ -436,12 +492,20 @@ def auto_calibrate(image_uint8, lens_spec: dict, utc: str, latitude_deg: float, 
             # reads a blend of both edges.
             margin_px = float(lens0.radius(half) - lens0.radius(math.pi / 2 + math.radians(math.hypot(*tilt))))
             diag["horizon_margin_px"] = margin_px
+            if clear is not None:
+                diag["tilt_source"] += (f"; the image circle refitted clear of the horizon"
+                                        f" ({100 * near_share:.0f} % of its points within"
+                                        f" {CIRCLE_HORIZON_CLEARANCE_PX:.0f} px of it left out)")
             if margin_px < HORIZON_RIM_CLEARANCE_PX:
-                cov_c = cov_c + np.eye(2) * HORIZON_NEAR_RIM_SYSTEMATIC_PX ** 2
                 cov[2, 2] += (HORIZON_NEAR_RIM_RADIUS_SYSTEMATIC_PX / g90) ** 2
-                diag["tilt_source"] += (f"; the horizon comes within {margin_px:.1f} px of the image circle"
-                                        f" (its centre +- {HORIZON_NEAR_RIM_SYSTEMATIC_PX:.2f} px a component,"
-                                        f" the horizon's radius +- {HORIZON_NEAR_RIM_RADIUS_SYSTEMATIC_PX:.2f} px)")
+                if clear is None:
+                    cov_c = cov_c + np.eye(2) * HORIZON_NEAR_RIM_SYSTEMATIC_PX ** 2
+                    diag["tilt_source"] += (f"; the horizon comes within {margin_px:.1f} px of the image circle"
+                                            f" (its centre +- {HORIZON_NEAR_RIM_SYSTEMATIC_PX:.2f} px a component,"
+                                            f" the horizon's radius +- {HORIZON_NEAR_RIM_RADIUS_SYSTEMATIC_PX:.2f} px)")
+                else:
+                    diag["tilt_source"] += (f"; the horizon comes within {margin_px:.1f} px of the image circle"
+                                            f" (the horizon's radius +- {HORIZON_NEAR_RIM_RADIUS_SYSTEMATIC_PX:.2f} px)")
             cov[:2, :2] = cov_c
             # An error of the circle's centre moves the principal point and, the horizon staying where
             # it is, the tilt the other way; an error of the horizon's centre moves the tilt alone: the

@@ -29,6 +29,8 @@ display product for the estimators' segmentation and calibration, not a radiomet
 
 from __future__ import annotations
 
+import contextlib
+
 import numpy as np
 
 from allsky_core.errors import InputError
@@ -77,6 +79,22 @@ MERTENS_MAX_STRIP_WIDTH = 6000
 MERTENS_TILE_WIDTH = 4096
 
 
+@contextlib.contextmanager
+def _one_opencv_thread():
+    """Run OpenCV on one thread inside the block: its exposure fusion, on several, differs by 1 DN
+    from call to call on the same bracket (the downscaled WAHRSIS copies, two threads), and an ingest
+    must give the same observation every time. On two cores under load, one thread fused a 1728 x
+    2592 bracket in 1.08-1.14 s against 1.00-1.10 s on two."""
+    import cv2  # noqa: PLC0415
+
+    n = cv2.getNumThreads()
+    cv2.setNumThreads(1)
+    try:
+        yield
+    finally:
+        cv2.setNumThreads(n)
+
+
 def fuse_mertens(images: list, *, strip_rows: int | None = MERTENS_STRIP_ROWS,
                  overlap_rows: int = MERTENS_OVERLAP_ROWS, max_strip_width: int = MERTENS_MAX_STRIP_WIDTH,
                  tile_width: int = MERTENS_TILE_WIDTH) -> np.ndarray:
@@ -102,7 +120,11 @@ def fuse_mertens(images: list, *, strip_rows: int | None = MERTENS_STRIP_ROWS,
     import cv2  # noqa: PLC0415
 
     _check(images)
-    merge = cv2.createMergeMertens()
+    with _one_opencv_thread():
+        return _fuse_mertens(cv2.createMergeMertens(), images, strip_rows, overlap_rows, max_strip_width, tile_width)
+
+
+def _fuse_mertens(merge, images, strip_rows, overlap_rows, max_strip_width, tile_width) -> np.ndarray:
     h, w = np.asarray(images[0]).shape[:2]
     wide = strip_rows is not None and w > int(max_strip_width)
     if strip_rows is None or (h <= int(strip_rows) + 2 * int(overlap_rows) and not wide):
@@ -147,9 +169,10 @@ def fuse_debevec(images: list, exposures_s) -> np.ndarray:
     _check(images, exposures_s)
     bgr = [np.ascontiguousarray(im[..., ::-1]) for im in images]
     times = np.asarray(exposures_s, dtype=np.float32)
-    cv2.setRNGSeed(0)  # the response calibration samples pixels at random
-    response = cv2.createCalibrateDebevec().process(bgr, times)
-    hdr = cv2.createMergeDebevec().process(bgr, times, response)
+    with _one_opencv_thread():
+        cv2.setRNGSeed(0)  # the response calibration samples pixels at random
+        response = cv2.createCalibrateDebevec().process(bgr, times)
+        hdr = cv2.createMergeDebevec().process(bgr, times, response)
     del bgr
     return np.ascontiguousarray(tonemap_global(hdr[..., ::-1]))
 

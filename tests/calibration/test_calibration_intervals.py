@@ -91,3 +91,22 @@ def test_a_horizon_near_the_rim_carries_the_blend_in_its_radius():
     assert sig[185.0] >= HORIZON_NEAR_RIM_RADIUS_SYSTEMATIC_PX
     assert sig[190.0] < HORIZON_NEAR_RIM_RADIUS_SYSTEMATIC_PX
     assert HORIZON_NEAR_RIM_RADIUS_SYSTEMATIC_PX == pytest.approx(0.5 / math.sqrt(12.0))
+
+
+def test_the_image_circle_is_refitted_clear_of_a_horizon_near_the_rim():
+    # FOV 190 tilted 2 deg: on one side the horizon comes within 2 px of the rim, whose edge window
+    # then holds the horizon's edge; the circle is refitted on the points clear of it
+    from allsky_core.calibration.auto import CIRCLE_HORIZON_CLEARANCE_PX
+    from allsky_core.pipeline.calibrate import _tilt_interval
+
+    cam = S.camera("equidistant", 190.0, size=128, heading_deg=0.0, tilt_deg=2.0, tilt_azimuth_deg=60.0)
+    cal = auto_calibrate(S.render(cam, seed=4, ss=3), {"projection": "equidistant", "fov_deg": 190.0,
+                                                        "width": 128, "height": 128},
+                         UTC, LAT, LON, ALT, compass_heading_deg=0.0, compass_sigma_deg=1.0)
+    d = cal.diagnostics
+    assert "refitted clear of the horizon" in d["tilt_source"] and d["image_circle"]["method"].endswith(
+        "+clear-of-horizon")
+    assert 0.05 < d["image_circle_near_horizon_share"] < 0.5 and d["horizon_margin_px"] < CIRCLE_HORIZON_CLEARANCE_PX
+    assert abs(cal.values["cx"] - cam.lens.cx) < 0.1 and abs(cal.values["cy"] - cam.lens.cy) < 0.1
+    lo, hi = _tilt_interval(cal)
+    assert lo <= 2.0 <= hi and hi - lo < 1.0

@@ -274,3 +274,15 @@ def test_bad_campaign_field_via_cli(tmp_path, capsys):
     camp.write_text(CAMPAIGN.read_text().replace('fuse = "mertens"', 'fuse = "blend"'))
     err = _check_fails(tmp_path, capsys, SMALL, f"{camp}: invalid campaign: fuse = 'blend'", campaign=camp)
     assert "mertens" in err
+
+
+def test_exposure_fusion_gives_the_same_image_every_time():
+    # OpenCV's fusion on several threads differs by 1 DN from call to call; the ingest runs it on one
+    import cv2
+
+    ims = _bracket("wahrsis3")
+    n = cv2.getNumThreads()
+    first = fuse_mertens(ims, strip_rows=96, overlap_rows=48)
+    for _ in range(4):
+        assert np.array_equal(fuse_mertens(ims, strip_rows=96, overlap_rows=48), first)
+    assert cv2.getNumThreads() == n
