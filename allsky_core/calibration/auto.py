@@ -154,21 +154,41 @@ def _centre_sigma_px(c: CircleFit) -> np.ndarray:
         return np.hypot([c.sigma_cx, c.sigma_cy], EDGE_SYSTEMATIC_PX)
 
 
-def _circle_clear_of_horizon(circle: CircleFit, horizon: CircleFit, clearance_px: float, sectors: int = 8):
-    """The image circle refitted on its edge points clear of the horizon, and the share left out.
+def _centre_on_radius(points, radius: float, initial):
+    """Least-squares centre of points on a circle of known radius: (centre (2,), covariance (2, 2))."""
+    from scipy.optimize import least_squares as _lsq
+
+    p = np.asarray(points, float)
+
+    def res(c):
+        return np.hypot(p[:, 0] - c[0], p[:, 1] - c[1]) - radius
+
+    sol = _lsq(res, np.asarray(initial, float), method="lm")
+    v = res(sol.x)
+    s02 = float(v @ v) / max(len(v) - 2, 1)
+    return sol.x, s02 * np.linalg.inv(sol.jac.T @ sol.jac)
+
+
+def _circle_clear_of_horizon(circle: CircleFit, horizon: CircleFit, clearance_px: float, radius_px: float,
+                             radius_sigma_px: float, sectors: int = 8):
+    """The image circle's centre from its edge points clear of the horizon, on the radius the horizon sets.
 
     Where the horizon comes within ``clearance_px`` of the rim (a tilted FOV > 180 deg lens, on one
     side), the rim's edge window holds the horizon's much stronger edge as well and reads the rim
     inside it, so the circle's centre moves away from that side and the tilt, the horizon's offset
     from it, grows. The rim points whose distance to the horizon ring (along their ray from the
-    circle's centre) is below ``clearance_px`` are left out and the circle refitted on the others,
-    where those still fill at least half of ``sectors`` equal sectors and number at least 12.
+    circle's centre) is below ``clearance_px`` are left out. What remains can be half a ring, on
+    which a circle's centre and radius trade off, so the centre is fitted on the radius the lens
+    model gives the rim from the horizon's (``radius_px`` +- ``radius_sigma_px``), where the clear
+    points fill at least half of ``sectors`` equal sectors and number at least 12. Its covariance:
+    the delete-a-sector jackknife on that radius (floor :data:`EDGE_SYSTEMATIC_PX`), plus the
+    centre's shift per pixel of radius times ``radius_sigma_px``.
 
     Returns
     -------
     (CircleFit or None, float)
-        The refitted circle (``None`` where no point is that close, or too few are clear of it)
-        and the share of the inlier points within ``clearance_px`` of the horizon [-].
+        The circle (``None`` where no point is that close, or too few are clear of it) and the share
+        of the inlier points within ``clearance_px`` of the horizon [-].
     """
     p = np.asarray(circle.points_px, float)[np.asarray(circle.inliers, bool)]
     d = p - circle.centre
@@ -183,10 +203,25 @@ def _circle_clear_of_horizon(circle: CircleFit, horizon: CircleFit, clearance_px
         return None, share
     keep = ~near
     lab = np.floor((np.arctan2(d[:, 1], d[:, 0]) + math.pi) / (2 * math.pi) * sectors).astype(int) % sectors
-    if keep.sum() < 12 or len(np.unique(lab[keep])) < sectors // 2:
+    filled = np.unique(lab[keep])
+    if keep.sum() < 12 or len(filled) < sectors // 2:
         return None, share
-    refit = fit_circle_geometric(p[keep], initial=circle)
-    return dataclasses.replace(refit, method=circle.method + "+clear-of-horizon"), share
+    pk, lk = p[keep], lab[keep]
+    c, cov = _centre_on_radius(pk, radius_px, circle.centre)
+    est = np.array([_centre_on_radius(pk[lk != g], radius_px, c)[0] for g in filled if np.sum(lk != g) >= 4])
+    n = len(est)
+    jk = np.sqrt((n - 1) / n * np.sum((est - est.mean(axis=0)) ** 2, axis=0))
+    s = np.hypot(np.maximum(jk, np.sqrt(np.diag(cov))), EDGE_SYSTEMATIC_PX)
+    h = 0.1
+    dc_dr = (_centre_on_radius(pk, radius_px + h, c)[0] - _centre_on_radius(pk, radius_px - h, c)[0]) / (2 * h)
+    cov_c = np.diag(s ** 2) + np.outer(dc_dr, dc_dr) * float(radius_sigma_px) ** 2
+    c3 = np.zeros((3, 3))
+    c3[:2, :2] = cov_c
+    c3[2, 2] = float(radius_sigma_px) ** 2
+    res = np.hypot(pk[:, 0] - c[0], pk[:, 1] - c[1]) - radius_px
+    fit = CircleFit(float(c[0]), float(c[1]), float(radius_px), c3, float(np.sqrt(np.mean(res ** 2))), res,
+                    np.ones(len(pk), bool), circle.method + "+clear-of-horizon", pk)
+    return fit, share
 
 
 def _tilt_centre_jacobian(lens: Lens, points_px, tilt, h_px: float = 0.05) -> np.ndarray:
@@ -461,7 +496,12 @@ def auto_calibrate(image_uint8, lens_spec: dict, utc: str, latitude_deg: float, 
         clear = None
         if circle is not None:
             clearance = CIRCLE_HORIZON_CLEARANCE_PX * image_scale_px(img.shape)
-            clear, near_share = _circle_clear_of_horizon(circle, hz, clearance)
+            # The rim's radius the lens model gives from the horizon's, with the horizon's radius sigma
+            # and the rim's own edge systematic.
+            s_rh = math.hypot(math.sqrt(max(float(hz.covariance[2][2]), 0.0)), HORIZON_RADIUS_SYSTEMATIC * hz.radius_px)
+            r_rim = hz.radius_px * gmax / g90
+            s_rim = math.hypot(s_rh * gmax / g90, IMAGE_CIRCLE_RADIUS_SYSTEMATIC_PX)
+            clear, near_share = _circle_clear_of_horizon(circle, hz, clearance, r_rim, s_rim)
             if near_share > 0:
                 diag["image_circle_near_horizon_share"] = near_share
             if clear is not None:
@@ -483,8 +523,8 @@ def auto_calibrate(image_uint8, lens_spec: dict, utc: str, latitude_deg: float, 
             if clear is None:
                 cov_c = np.array(circle.covariance)[:2, :2] + np.eye(2) * EDGE_SYSTEMATIC_PX ** 2
             else:
-                # a circle from part of the ring: its centre's sigma from the sector jackknife, as the horizon's
-                cov_c = np.diag(_centre_sigma_px(circle) ** 2)
+                # a centre from part of the ring, on the horizon's radius (_circle_clear_of_horizon)
+                cov_c = np.array(circle.covariance)[:2, :2]
             cov_h = np.diag(_centre_sigma_px(hz) ** 2)
             cov[2, 2] = c3[2, 2] / g90 ** 2
             diag["tilt_source"] = "horizon ring versus image circle"
@@ -727,10 +767,21 @@ def _sun_observations(lens: Lens, tilt, tilt_cov, frames, lat, lon, alt, *, min_
             continue
         sg = sun_quantisation_sigma_px(lens, sun.pixel) if sun_sigma == "quantisation" else sun.sigma_px
         if sun.area_px > circumsolar_area:
-            # The sun bloomed into a saturated circumsolar region: its pixel is the centre of the
-            # region's deepest part, whose error the region's asymmetry bounds (the blob's sigma,
-            # detect_sun), not the quantisation of a symmetric core.
+            # The sun bloomed into a saturated region wider than its circumsolar disc: its pixel is
+            # the centre of the region's deepest part, whose error the region's asymmetry bounds (the
+            # blob's sigma, detect_sun), not the quantisation of a symmetric core.
             sg = max(sg, sun.sigma_px)
+            if sun.roundness < SUN_CORE_MIN_ROUNDNESS * disc_axis_ratio(lens, sun.pixel):
+                # Not as round as the saturated image of a disc: the sun merged with its glow or with
+                # a sunlit cloud, and nothing in such a region says where in it the sun is: its error
+                # is the region's rms extent per axis. On the integrity study's development runs
+                # 10-12 (128 px, seeds 1691-1930), 32 of 210 accepted suns were regions wider than
+                # the circumsolar disc, all of roundness 0.35-0.59 (the sun merged with the glow of
+                # microphysical cloud edges): their pixels were 0.9-20 px from the sun (median 2.9
+                # px; the 178 cores' 0.2 px), and 44 % of them held the sun in their 2-D 95 % circle
+                # with the half-asymmetry sigma, 75 % with their extent (most of the rest are sunlit
+                # cloud on the sun's ring, not the sun). The cores held 94.9 %.
+                sg = max(sg, sun.extent_px)
         # (pixel, error sigma, direction, frame, weight sigma): the adjustment weights the sun by the
         # blob model, its covariance carries the error model (see _fit_orientation).
         out.append((sun.pixel, sg, sun_direction_enu(t, lat, lon, alt), k, sun.sigma_px))

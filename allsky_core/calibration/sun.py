@@ -93,12 +93,16 @@ class SunDetection:
         Pixels in the saturated core [px^2].
     roundness : float
         Core area over the area of the circle through its farthest pixel, 1 for a disk [-].
+    extent_px : float
+        The saturated region's rms distance from its centroid along each axis (its radius of
+        gyration over sqrt 2): where in a region that is not the sun's own disc the sun lies [px].
     """
 
     pixel: np.ndarray
     sigma_px: float
     area_px: int
     roundness: float
+    extent_px: float = 0.0
 
 
 def check_image(image, name: str = "image", shape=None) -> np.ndarray:
@@ -130,6 +134,8 @@ class SunCandidate:
         Area over the area of the circle through its farthest pixel [-].
     rejected : str
         Why it cannot be the sun ("" when it passed the shape checks).
+    extent_px : float
+        Rms distance of the blob's pixels from its centroid along each axis (as :class:`SunDetection`) [px].
     """
 
     pixel: np.ndarray
@@ -137,6 +143,7 @@ class SunCandidate:
     area_px: int
     roundness: float
     rejected: str
+    extent_px: float = 0.0
 
 
 def _deep_centre(region) -> tuple:
@@ -240,6 +247,7 @@ def sun_candidates(image_uint8, *, saturation_level: int = 250, valid_mask=None,
         rc, cc = rr.mean(), cols.mean()
         rmax = np.max(np.hypot(rr - rc, cols - cc)) + 0.5
         roundness = a / (math.pi * rmax * rmax)
+        extent = math.sqrt(float(np.mean((rr - rc) ** 2 + (cols - cc) ** 2)) / 2.0)
         needed = min_roundness
         if core_min_roundness is not None and not (circumsolar_area_px is not None and a > circumsolar_area_px):
             q = 1.0 if disc_axis_ratio is None else float(disc_axis_ratio((float(cc), float(rc))))
@@ -307,7 +315,8 @@ def sun_candidates(image_uint8, *, saturation_level: int = 250, valid_mask=None,
         perim = max(2 * math.pi * math.sqrt(a / math.pi), 1.0)
         sigma = math.hypot(math.sqrt(perim / 12.0) / a, sun_width_px / math.sqrt(12.0) if sun_width_px else 0.0)
         sigma = max(sigma, 0.5 * asym)
-        out.append(SunCandidate(np.array([cc, rc], float), float(max(sigma, 0.02)), a, float(roundness), why))
+        out.append(SunCandidate(np.array([cc, rc], float), float(max(sigma, 0.02)), a, float(roundness), why,
+                                float(extent)))
     return out
 
 
@@ -383,7 +392,7 @@ def detect_sun(image_uint8, *, saturation_level: int = 250, valid_mask=None, nea
         if not why and accept is not None:
             why = accept(c.pixel)
         if not why:
-            return SunDetection(c.pixel, c.sigma_px, c.area_px, c.roundness)
+            return SunDetection(c.pixel, c.sigma_px, c.area_px, c.roundness, c.extent_px)
         reasons.append(f"blob at ({c.pixel[0]:.0f}, {c.pixel[1]:.0f}): {why}")
     raise NoDetectionError(f"image_uint8: no sun found among {len(cands)} saturated blobs ("
                            + "; ".join(reasons[:3]) + ("; ..." if len(reasons) > 3 else "") + ")")

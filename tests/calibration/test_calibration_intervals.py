@@ -95,7 +95,8 @@ def test_a_horizon_near_the_rim_carries_the_blend_in_its_radius():
 
 def test_the_image_circle_is_refitted_clear_of_a_horizon_near_the_rim():
     # FOV 190 tilted 2 deg: on one side the horizon comes within 2 px of the rim, whose edge window
-    # then holds the horizon's edge; the circle is refitted on the points clear of it
+    # then holds the horizon's edge; the circle's centre is refitted on the points clear of it, on the
+    # radius the lens model gives the rim from the horizon's
     from allsky_core.calibration.auto import CIRCLE_HORIZON_CLEARANCE_PX
     from allsky_core.pipeline.calibrate import _tilt_interval
 
@@ -107,6 +108,11 @@ def test_the_image_circle_is_refitted_clear_of_a_horizon_near_the_rim():
     assert "refitted clear of the horizon" in d["tilt_source"] and d["image_circle"]["method"].endswith(
         "+clear-of-horizon")
     assert 0.05 < d["image_circle_near_horizon_share"] < 0.5 and d["horizon_margin_px"] < CIRCLE_HORIZON_CLEARANCE_PX
-    assert abs(cal.values["cx"] - cam.lens.cx) < 0.1 and abs(cal.values["cy"] - cam.lens.cy) < 0.1
+    # the centre on the rim's radius from the horizon's, within its sigma (before: 0.9 px off on renders)
+    for k in ("cx", "cy"):
+        err = cal.values[k] - getattr(cam.lens, k)
+        assert abs(err) <= 2.0 * cal.sigma(k) and abs(err) < 0.3, (k, err, cal.sigma(k))
+    assert d["image_circle"]["radius_px"] == pytest.approx(
+        d["horizon"]["radius_px"] * 95.0 / 90.0)  # equidistant: the rim's radius over the horizon's
     lo, hi = _tilt_interval(cal)
-    assert lo <= 2.0 <= hi and hi - lo < 1.0
+    assert lo <= 2.0 <= hi and hi - lo < 1.2

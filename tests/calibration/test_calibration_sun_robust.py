@@ -125,6 +125,28 @@ def test_a_bloomed_sun_region_keeps_its_asymmetry_sigma():
     assert abs(_dh(cal, 40.0)) <= 1.96 * cal.sigma("heading_deg")
 
 
+def test_a_bloomed_sun_region_less_round_than_a_disc_carries_its_extent():
+    # A round bloomed disc (the sun alone) keeps its asymmetry sigma; the same sun merged with a lit
+    # cloud edge into a region less round than a disc is known only to lie in it: sigma >= its extent.
+    from allsky_core.calibration.auto import CIRCUMSOLAR_RADIUS_DEG, SUN_CORE_MIN_ROUNDNESS
+
+    cam = S.camera(heading_deg=40.0, size=SIZE)
+    sun_px, _ = cam.project(sun_direction_enu(UTC, LAT, LON, ALT))
+    circ_px = cam.lens.f_px * math.radians(CIRCUMSOLAR_RADIUS_DEG)
+    disc = _disk(S.render(cam, seed=5, ss=2), sun_px, circ_px + 0.8)
+    merged = disc.copy()
+    for k in (1, 2):  # a lit cloud edge trailing off the disc
+        merged = _disk(merged, (sun_px[0] + circ_px + 2.0 * k, sun_px[1] + 0.5 * k), 2.0)
+    round_sun = detect_sun(disc)
+    ragged = detect_sun(merged)
+    assert round_sun.roundness > 0.75 and ragged.roundness < SUN_CORE_MIN_ROUNDNESS
+    one = auto_calibrate(disc, spec(), UTC, LAT, LON, ALT)
+    two = auto_calibrate(merged, spec(), UTC, LAT, LON, ALT)
+    assert one.diagnostics["sun_sigma_px"] < 0.5 * round_sun.extent_px
+    assert two.diagnostics["sun_sigma_px"] >= ragged.extent_px > 1.0
+    assert abs(_dh(two, 40.0)) <= 1.96 * two.sigma("heading_deg")
+
+
 def test_disc_axis_ratio_of_the_projections():
     from allsky_core.calibration.auto import disc_axis_ratio
     from allsky_core.lens import Lens
