@@ -773,13 +773,14 @@ def _check_calibration(recs: list, stations: dict) -> None:
                 # the field team's claim, and a wrong claim passes unseen (the demo scene's B: 3 deg, +-1 deg)
                 flag(r, "degraded", "heading from the nominal mount only (sun not used): an unchecked prior, "
                                     "its sigma as stated")
-    # a sun solution the compass gate rejected is not used downstream; its tilt came from the same
-    # sun pixel as its contradicted heading (seed 1172: 4.05 +- 0.55 deg against a true 0.51 deg)
+    # a sun solution the compass gate rejected is not used downstream, and claims no interval: its
+    # heading contradicts the nominal mount and its tilt came from the same sun pixel (seed 1172:
+    # 4.05 +- 0.55 deg against a true 0.51 deg); it stays in the records to show what was rejected
     for r in recs:
         if (r.get("estimator") == "calibration" and str(r.get("method")).endswith("_sun_rejected")
                 and r.get("status") == "ok"):
-            flag(r, "degraded", "from a sun solution rejected by the compass gate (its heading contradicts "
-                                "the nominal mount): not used downstream")
+            flag(r, "unavailable", "from a sun solution rejected by the compass gate (its heading contradicts "
+                                   "the nominal mount): not used downstream")
     # headings of one station by different routes (sun, compass, partner fit) must agree within their sigmas
     heads: dict = {}
     for r in recs:

@@ -513,3 +513,13 @@ def test_records_of_one_unit_count_once_in_the_p_value():
     assert row["coverage_pct"] == pytest.approx(100 * 15 / 17)
     assert row["p_95"] == pytest.approx(_p_95(15, 17)) and row["p_95"] > 0.2
     assert _p_95(105, 119) < 0.01  # what 119 independent records would have said
+
+
+def test_a_sun_solution_the_compass_gate_rejected_claims_no_interval():
+    # kept in the records to show what was rejected, not used downstream, so not an estimate to fly by
+    rej = record("calibration", "auto_sun_rejected", "heading_deg", "A", 120.0, 0.4)
+    used = record("calibration", "auto+compass", "heading_deg", "A", 101.0, 3.0)
+    it.assess_records([rej, used], STATIONS)
+    assert rej["integrity"] == "unavailable" and rej["interval_claimed"] is False
+    assert any("rejected by the compass gate" in x for x in rej["integrity_reasons"])
+    assert used["interval_claimed"] is True
