@@ -844,6 +844,47 @@ def _check_nominal_mounts(recs: list, ctx) -> None:
                 flag(r, "degraded", f"{st}'s heading {bad[st]:.1f} deg from its nominal mount")
 
 
+def _check_partner_headings(recs: list) -> None:
+    """A heading turned from a partner's carries the model error and flags of the partner's heading.
+
+    The partner fit turns the partner's calibrated heading by the measured relative heading, with
+    the partner calibration's own sigma; what the checks above add to the partner's heading record
+    (a sun residual, a contradicted nominal mount) is not in that calibration. On the 256 px
+    availability run (seeds 2071-2110) station A's sun heading was widened to 7.2 deg by both checks
+    (9.1 deg off), and station B's heading turned from it kept 0.89 deg (6.1 deg off, z -6.8, ``ok``).
+    The turned heading now carries the partner's model errors (``partner_<name>``) and flags, and the
+    records of its station are ``degraded`` with it.
+    """
+    used = {}
+    for r in recs:
+        m = str(r.get("method"))
+        if (r.get("estimator") == "calibration" and r.get("quantity") == "heading_deg" and r.get("status") == "ok"
+                and not m.endswith(("_replaced", "_unused", "_rejected", "+partner"))):
+            used.setdefault(str(r["station"]), r)
+    bad = {}
+    for r in recs:
+        if (r.get("estimator") != "calibration" or r.get("quantity") != "heading_deg" or r.get("status") != "ok"
+                or not str(r.get("method")).endswith("+partner")):
+            continue
+        partner = str((r.get("diagnostics") or {}).get("partner") or "")
+        src = used.get(partner)
+        if src is None or partner == str(r["station"]):
+            continue
+        me = (src.get("diagnostics") or {}).get("model_error") or {}
+        for name, sig in me.items():
+            add_model_error(r, f"partner_{name}", sig)
+        for reason in src.get("integrity_reasons") or []:
+            flag(r, src.get("integrity") or "ok", f"partner {partner}'s heading: {reason}")
+        if me:
+            bad[str(r["station"])] = partner
+    for r in recs:
+        if r.get("status") != "ok" or r.get("quantity") not in GEOMETRY_QUANTITIES:
+            continue
+        for st in _pair_names(r["station"]):
+            if st in bad:
+                flag(r, "degraded", f"{st}'s heading turned from {bad[st]}'s, which carries model error")
+
+
 #: A sun residual above this many of the sun's own pixel sigmas is an inconsistency the fit did not absorb [-].
 SUN_RESIDUAL_SIGMAS = 3.0
 
@@ -1146,6 +1187,7 @@ def assess_records(recs: list, stations: dict, ctx=None, risk: float = INTEGRITY
     _check_calibration(recs, stations)
     _check_sun_headings(recs, ctx)
     _check_nominal_mounts(recs, ctx)
+    _check_partner_headings(recs)
     _check_bases(recs, stations, ctx)
     _check_positions(recs, stations)
     _check_location_heights(recs, ctx)

@@ -523,3 +523,27 @@ def test_a_sun_solution_the_compass_gate_rejected_claims_no_interval():
     assert rej["integrity"] == "unavailable" and rej["interval_claimed"] is False
     assert any("rejected by the compass gate" in x for x in rej["integrity_reasons"])
     assert used["interval_claimed"] is True
+
+
+def test_a_heading_turned_from_a_partners_carries_the_partners_model_error():
+    # A's sun heading widened by the checks (a sun residual, its nominal mount); B's heading turned
+    # from A's by the partner fit inherits that, and B's records are degraded with it
+    a = record("calibration", "auto", "heading_deg", "A", 280.2, 0.22, diagnostics={"heading_source": "sun"})
+    it.add_model_error(a, "nominal_mount", 6.8)
+    it.flag(a, "degraded", "heading 13.3 deg from the nominal mount (293.6 +- 3 deg)")
+    b = record("calibration", "auto+partner", "heading_deg", "B", 103.4, 0.89, diagnostics={"partner": "A"})
+    b_compass = record("calibration", "auto+compass_replaced", "heading_deg", "B", 105.9, 3.0)
+    base = _base("plane_sweep", "B:1", 1200.0, 60.0, n_points=40)
+    base["station"] = "B"
+    it._check_partner_headings([a, b, b_compass, base])
+    assert b["sigma"] == pytest.approx(math.hypot(0.89, 6.8))
+    assert b["diagnostics"]["model_error"]["partner_nominal_mount"] == pytest.approx(6.8)
+    assert b["integrity"] == "degraded" and any(x.startswith("partner A's heading") for x in b["integrity_reasons"])
+    lo, hi = b["ci95"]
+    assert lo <= 109.5 <= hi  # the truth of that case
+    assert base["integrity"] == "degraded" and b_compass.get("integrity", "ok") == "ok"
+    # a partner heading from a clean partner heading is left as it is
+    c = record("calibration", "auto", "heading_deg", "A", 289.3, 0.22)
+    d = record("calibration", "auto+partner", "heading_deg", "B", 109.4, 0.89, diagnostics={"partner": "A"})
+    it._check_partner_headings([c, d])
+    assert d["sigma"] == 0.89 and not d.get("integrity_reasons")
