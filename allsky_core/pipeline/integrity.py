@@ -447,6 +447,24 @@ def _base_of(rec: dict, recs: list, index: dict | None = None):
     return index.get((est, meth, str(rec["station"]), want))
 
 
+def _distance_records(recs: list) -> dict:
+    """(station, cloud) -> the located cloud's distance record (status ok)."""
+    return {(str(r["station"]), r.get("cloud")): r for r in recs if r.get("estimator") == "cloud_location"
+            and r.get("quantity") == "cloud_distance_m" and r.get("status") == "ok"}
+
+
+def _degrade_station_geometry(recs: list, reasons: dict) -> None:
+    """Flag every geometry record that stands on a station of ``reasons`` (station -> reason) ``degraded``."""
+    if not reasons:
+        return
+    for r in recs:
+        if r.get("status") != "ok" or r.get("quantity") not in GEOMETRY_QUANTITIES:
+            continue
+        for st in _pair_names(r["station"]):
+            if st in reasons:
+                flag(r, "degraded", reasons[st])
+
+
 def _check_positions(recs: list, stations: dict) -> None:
     index = _base_index(recs)  # the bases are not changed below
     for r in recs:
@@ -480,8 +498,7 @@ def _check_positions(recs: list, stations: dict) -> None:
     # the rule the horizontal protection levels apply (_unpaired): a position the second view does not
     # pair is a one-camera centre nothing checks. On the integrity study's development runs 6-12 such
     # locations held 90-94 % of the truths, and the two beyond 5 sigma flagged ok on run 11 were of them.
-    locs = {(str(r["station"]), r.get("cloud")): r for r in recs if r.get("estimator") == "cloud_location"
-            and r.get("status") == "ok" and r.get("quantity") == "cloud_distance_m"}
+    locs = _distance_records(recs)
     for r in recs:
         if r.get("status") != "ok" or r.get("estimator") not in ("cloud_location", "cloud_width"):
             continue
@@ -650,8 +667,7 @@ def _check_top_heights(recs: list, stations: dict) -> None:
     scene-level base held 80 % (direct elevation) and 89 % (XOR) of the truths, against 97-98 % on
     a base of their own.
     """
-    locs = {(str(r["station"]), r.get("cloud")): r for r in recs if r.get("estimator") == "cloud_location"
-            and r.get("quantity") == "cloud_distance_m" and r.get("status") == "ok"}
+    locs = _distance_records(recs)
     for r in recs:
         if (r.get("status") != "ok" or r.get("quantity") != "cloud_top_altitude_m"
                 or _num(r.get("estimate")) is None):
@@ -836,12 +852,8 @@ def _check_nominal_mounts(recs: list, ctx) -> None:
             add_model_error(r, "nominal_mount", dd / Z95)
             flag(r, "degraded", f"heading {dd:.1f} deg from the nominal mount ({h0:g} +- {s0:g} deg)")
             bad[str(r["station"])] = max(dd, bad.get(str(r["station"]), 0.0))
-    for r in recs:
-        if r.get("status") != "ok" or r.get("quantity") not in GEOMETRY_QUANTITIES:
-            continue
-        for st in _pair_names(r["station"]):
-            if st in bad:
-                flag(r, "degraded", f"{st}'s heading {bad[st]:.1f} deg from its nominal mount")
+    _degrade_station_geometry(recs, {st: f"{st}'s heading {dd:.1f} deg from its nominal mount"
+                                     for st, dd in bad.items()})
 
 
 def _check_partner_headings(recs: list) -> None:
@@ -877,12 +889,8 @@ def _check_partner_headings(recs: list) -> None:
             flag(r, src.get("integrity") or "ok", f"partner {partner}'s heading: {reason}")
         if me:
             bad[str(r["station"])] = partner
-    for r in recs:
-        if r.get("status") != "ok" or r.get("quantity") not in GEOMETRY_QUANTITIES:
-            continue
-        for st in _pair_names(r["station"]):
-            if st in bad:
-                flag(r, "degraded", f"{st}'s heading turned from {bad[st]}'s, which carries model error")
+    _degrade_station_geometry(recs, {st: f"{st}'s heading turned from {p}'s, which carries model error"
+                                     for st, p in bad.items()})
 
 
 #: A sun residual above this many of the sun's own pixel sigmas is an inconsistency the fit did not absorb [-].
