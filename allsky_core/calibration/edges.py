@@ -551,8 +551,65 @@ def detect_image_circle(image_uint8, *, n_rays: int = 720, window_px: float | No
         if np.hypot(small.cx - fit.cx, small.cy - fit.cy) <= tol and abs(small.radius_px - fit.radius_px) <= tol:
             return small
         # They disagree: the tuned detection's outermost integral edge took something other than the
-        # rim (a housing's glow beyond it, an inner edge), which the scaled stages tell apart.
+        # rim (a housing's glow beyond it, an inner edge), which the scaled stages tell apart; or the
+        # scaled stages took the horizon for the rim where a sliver of ground a few pixels wide lies
+        # inside it (a tilted FOV 180 deg lens): their smoothing merges the two falls, and the lit
+        # ground is left beyond the circle they read.
+        # The tuned circle is taken where the scaled stages' points lie on it over a third of the
+        # circle or more (the same rim there) and inside it, with lit signal between, elsewhere.
+        p = fit.points_px[fit.inliers]
+        on = np.abs(np.hypot(p[:, 0] - small.cx, p[:, 1] - small.cy) - small.radius_px) <= RIM_AGREEMENT_PX
+        if np.mean(on) >= RIM_AGREEMENT_MIN_SHARE and \
+                _lit_gap_share(lum, inner=fit, outer=small) > _lit_gap_share(lum, inner=small, outer=fit) + LIT_GAP_MARGIN:
+            return small
     return fit
+
+
+#: Gap between two rim circles, in units of :func:`image_scale_px`, below which a ray does not tell
+#: them apart (:func:`_lit_gap_share`) [-].
+LIT_GAP_MIN = 0.75
+#: Distance from the tuned circle within which a point of the scaled stages reads the same rim [px] ...
+RIM_AGREEMENT_PX = 0.5
+#: ... and the share of those points that must: the ground sliver of a tilted FOV 180 deg lens, where the
+#: scaled stages take the horizon, is wider than a pixel on less than half of the circle; a housing
+#: band or glow that the tuned detection takes for the rim (the WAHRSIS cameras' downscaled copies)
+#: moves it off the scaled stages' points over most of it (18 % agreed on wahrsis3's medium exposure) [-].
+RIM_AGREEMENT_MIN_SHARE = 1.0 / 3.0
+#: Share of rays by which one circle must lie inside the lit disk more often than the other before
+#: the other is taken as the rim (:func:`detect_image_circle`, up to 512 px): 18 deg of arc, a fifth
+#: of the arc the ground sliver of a FOV 180 deg lens tilted by 1.5 deg spans [-].
+LIT_GAP_MARGIN = 0.05
+
+
+def _lit_gap_share(lum, inner: CircleFit, outer: CircleFit, n_rays: int = 360) -> float:
+    """Share of rays on which ``outer`` lies beyond ``inner`` with lit signal between them.
+
+    Along rays from ``outer``'s centre, where ``outer`` is more than :data:`LIT_GAP_MIN` beyond
+    ``inner``, the median of the signal at a quarter, half and three quarters of the gap is compared
+    with the lit-disk threshold of the render-size detection (2 % of the bright level, at least 6
+    noise standard deviations and 2e-3 above the dark frame). A rim has the dark frame beyond it (a
+    glow beyond a rim is a few DN, well below that): a circle with lit signal beyond it on a ray
+    lies inside the lit disk there. Rays that leave the frame do not count.
+    """
+    dark, noise = _dark_level(lum)
+    bright = float(np.percentile(lum, 90))
+    thr = dark + max(0.02 * (bright - dark), 6 * noise, 2e-3)
+    ang = np.linspace(0.0, 2 * np.pi, int(n_rays), endpoint=False)
+    u = np.stack([np.cos(ang), np.sin(ang)], axis=1)
+    w = inner.centre - outer.centre
+    bw = u @ w
+    r_in = bw + np.sqrt(np.maximum(bw * bw - float(w @ w) + inner.radius_px ** 2, 0.0))
+    gap = outer.radius_px - r_in
+    rays = gap > LIT_GAP_MIN * image_scale_px(lum.shape)
+    if not rays.any():
+        return 0.0
+    radii = r_in[rays, None] + gap[rays, None] * np.array([0.25, 0.5, 0.75])[None, :]
+    uu = outer.cx + u[rays, :1] * radii
+    vv = outer.cy + u[rays, 1:] * radii
+    prof = ndimage.map_coordinates(np.asarray(lum, np.float64), [vv.ravel(), uu.ravel()], order=1,
+                                   mode="constant", cval=np.nan).reshape(uu.shape)
+    lit = np.all(np.isfinite(prof), axis=1) & (np.median(prof, axis=1) > thr)
+    return float(lit.sum()) / len(ang)
 
 
 def _detect_image_circle_scaled(lum, n_rays, window, outermost_fraction, scale):

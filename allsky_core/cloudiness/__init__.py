@@ -6,7 +6,7 @@ Thesis sections 2.2.5 and 3.1.6. Pure numpy / scipy / OpenCV / scikit-image.
   (``hsv_thesis``, ``rbr``, ``hyta``, ``csl``, ``clear_sky_fit``, ``clear_sky_colour``);
 * :func:`sky_masks` (horizon, sun glare, obstacles);
 * :func:`cloud_fraction` by pixel count, area on the cloud-base plane, solid angle, with its sigma from
-  the :func:`pixels_in_doubt`; :func:`okta`;
+  the :func:`pixels_in_doubt` (an edge ring :func:`fringe_ring_px` wide); :func:`okta`;
 * :func:`write_overlay_png`;
 * :func:`analyse_cloudiness`: all of the above for one frame.
 """
@@ -49,10 +49,12 @@ from allsky_core.cloudiness.masks import (  # noqa: F401
 from allsky_core.cloudiness.obstacles import ObstacleMask, obstacle_mask_from_images  # noqa: F401
 from allsky_core.cloudiness.pixelgeometry import pixel_footprint_areas, pixel_solid_angles  # noqa: F401
 from allsky_core.cloudiness.fraction import (  # noqa: F401
+    CLOUD_FRINGE_DEG,
     DEFINITIONS,
     CloudFraction,
     cloud_fraction,
     cloud_fractions,
+    fringe_ring_px,
     okta,
     pixels_in_doubt,
 )

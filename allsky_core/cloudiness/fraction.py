@@ -118,22 +118,48 @@ class CloudFraction:
         return self.thesis_cloudiness
 
 
-def pixels_in_doubt(cloud_mask, valid_mask, ambiguous_mask=None) -> np.ndarray:
+#: Angular width of a cloud's fringe, where a mask's outline may lie [deg]: the edge ring of
+#: :func:`pixels_in_doubt` is this wide on either side of the outline (at least one pixel),
+#: :func:`fringe_ring_px`. Set to the one-pixel ring the cloud fraction's interval was validated
+#: with at 128 px (1.27 deg per pixel at the zenith, FOV 180 equisolid). A thin fringe is a
+#: property of the cloud, not of the pixel: on the integrity study's runs the segmentation's
+#: missed-cloud error was the same share of the sky at 128 and 256 px (-1.36 and -1.47 %, 24 frames
+#: each, seeds 2001-2012 and 2111-2122) and spread over twice the pixels at 256 px (62 % of it in
+#: the first ring at 128 px, 76 % within two at 256 px), so a one-pixel ring covered it at 128 px
+#: and half of it at 256 px (the cloud fraction's 95 % interval held 97.6 and 85.6 %).
+CLOUD_FRINGE_DEG = 1.25
+
+
+def fringe_ring_px(camera=None) -> int:
+    """Width of the edge ring of :func:`pixels_in_doubt` for ``camera`` [px]: :data:`CLOUD_FRINGE_DEG`
+    over the pixel pitch at the zenith (``1 / f_px`` rad), rounded, at least 1; 1 without a camera."""
+    if camera is None:
+        return 1
+    pitch_deg = math.degrees(1.0 / float(as_camera(camera).lens.f_px))
+    return max(1, int(round(CLOUD_FRINGE_DEG / pitch_deg)))
+
+
+def pixels_in_doubt(cloud_mask, valid_mask, ambiguous_mask=None, ring_px: int = 1) -> np.ndarray:
     """Valid pixels whose class is in doubt: the cloud mask's edge, both sides, and ``ambiguous_mask``.
 
-    The edge is every valid cloudy pixel with a valid clear 4-neighbour and every valid clear
-    pixel with a valid cloudy one: the pixels a cloud outline may cross (mixed pixels), whose
-    true class the colour of the whole pixel cannot tell. ``ambiguous_mask`` adds the pixels
-    the segmentation itself calls undecided (e.g. ``clear_sky_colour``'s band around its colour
-    line). Shape (H, W) bool.
+    The edge is every valid cloudy pixel within ``ring_px`` 4-neighbour steps of a valid clear
+    pixel and every valid clear pixel within as many of a cloudy one: the pixels a cloud outline
+    may cross (mixed pixels, and a cloud's thin fringe, :func:`fringe_ring_px`), whose true class
+    the colour of the pixel cannot tell. ``ambiguous_mask`` adds the pixels the segmentation
+    itself calls undecided (e.g. ``clear_sky_colour``'s band around its colour line).
+    Shape (H, W) bool.
     """
     from scipy import ndimage  # noqa: PLC0415
 
+    ring = int(ring_px)
+    if ring < 1:
+        raise InputError(f"ring_px: expected a ring of at least 1 px, got {ring_px!r}")
     valid = np.asarray(valid_mask, bool)
     cloud = np.asarray(cloud_mask, bool) & valid
     clear = valid & ~cloud
     four = ndimage.generate_binary_structure(2, 1)
-    doubt = (cloud & ndimage.binary_dilation(clear, four)) | (clear & ndimage.binary_dilation(cloud, four))
+    doubt = (cloud & ndimage.binary_dilation(clear, four, iterations=ring)) | \
+        (clear & ndimage.binary_dilation(cloud, four, iterations=ring))
     if ambiguous_mask is not None:
         doubt |= np.asarray(ambiguous_mask, bool) & valid
     return doubt
@@ -174,7 +200,8 @@ def cloud_fraction(
     """Cloud fraction of a cloud mask by one definition, with its 1-sigma from the pixels in doubt.
 
     The sigma (``sigma_in_doubt``): the true fraction differs from the mask's by how many of
-    the pixels in doubt (:func:`pixels_in_doubt`) are classed wrong. Of those on the mask's
+    the pixels in doubt (:func:`pixels_in_doubt`, its edge ring :func:`fringe_ring_px` wide for
+    ``camera``, one pixel without) are classed wrong. Of those on the mask's
     edge, the true outline may lie anywhere from the inner ring (every cloudy edge pixel
     really clear: the fraction is too high by their weight) to the outer ring (every clear
     edge pixel really cloud: too low by theirs), depending on how thin the cloud is at its
@@ -248,7 +275,7 @@ def cloud_fraction(
     n_cloud, n_clear = int(cl.sum()), int(clr.sum())
     if ambiguous_mask is not None:
         ambiguous_mask = check_mask(ambiguous_mask, cloud.shape, name="ambiguous_mask")
-    doubt = pixels_in_doubt(cloud, valid, ambiguous_mask)
+    doubt = pixels_in_doubt(cloud, valid, ambiguous_mask, fringe_ring_px(camera))
     if w is None:
         in_doubt, in_doubt_cloudy = float(doubt.sum() / valid.sum()), float((doubt & cl).sum() / valid.sum())
     else:

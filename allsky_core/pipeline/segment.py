@@ -96,9 +96,11 @@ def _cloudiness_frame(ctx: Context, st, fr, method: str) -> list:
             normal = math.hypot(normal, frac.cloud_fraction - ref.fractions[definition].cloud_fraction)
             source += f"+difference_to_{ctx.main_segmentation}"
         sigma = math.hypot(frac.sigma_in_doubt, normal)
-        ci = interval_rectangular_normal(*frac.doubt_bounds, normal)
+        # A fraction lies in [0, 1]: the interval is cut there (a compared method far from the main
+        # one has a normal part wider than the whole range).
+        lo, hi = interval_rectangular_normal(*frac.doubt_bounds, normal).as_list()
         out.append(record("cloudiness", method, "cloud_fraction", st.name, frac.cloud_fraction, sigma,
-                          frame=fr.index, sigma_source=source, ci95=ci.as_list(),
+                          frame=fr.index, sigma_source=source, ci95=[max(0.0, lo), min(1.0, hi)],
                           diagnostics={"definition": definition, "okta": frac.okta, "main": main,
                                        "cloud_base_from": None if base is None else
                                        f"{base['estimator']}/{base['method']}",

@@ -17,6 +17,7 @@ from allsky_core.cloudiness import (
     pixels_in_doubt,
     pixel_solid_angles,
 )
+from allsky_core.errors import InputError
 from cloudiness_synthetic import FOV_DEG, make_camera
 
 PROJ = sorted(FOV_DEG)
@@ -225,3 +226,28 @@ class TestBadInput:
             cloud_fraction(np.zeros((16, 16), bool), definition="solid_angle", camera=cam)
         with pytest.raises(MaskShapeError, match="cloud_mask: expected a 2-D mask"):
             cloud_fraction(np.zeros((32, 32, 3), bool))
+
+
+def test_the_edge_ring_spans_the_same_angle_at_every_resolution():
+    # The fringe a mask may miss is a property of the cloud: its ring is CLOUD_FRINGE_DEG wide, so
+    # twice the pixels on an image of twice the resolution, and the share of the sky in doubt stays.
+    from allsky_core.cloudiness import CLOUD_FRINGE_DEG, fringe_ring_px
+
+    def cam(size):
+        return Camera(Lens.from_fov("equisolid", 180.0, size / 2.0, size, size, (size - 1) / 2.0, (size - 1) / 2.0),
+                      Mount(0.0, 0.0, 0.0))
+
+    assert fringe_ring_px() == 1
+    assert [fringe_ring_px(cam(n)) for n in (128, 256, 512)] == [1, 2, 4]
+    pitch = math.degrees(1.0 / cam(1024).lens.f_px)
+    assert fringe_ring_px(cam(1024)) * pitch == pytest.approx(CLOUD_FRINGE_DEG, rel=0.15)
+    shares = []
+    for n, c in ((128, cam(128)), (256, cam(256))):
+        yy, xx = np.mgrid[0:n, 0:n]
+        cloud = np.hypot(xx - n / 2, yy - n / 2) < n / 5
+        f = cloud_fraction(cloud, np.ones_like(cloud), camera=c)
+        shares.append(f.in_doubt)
+        assert f.in_doubt == pytest.approx(pixels_in_doubt(cloud, np.ones_like(cloud), ring_px=fringe_ring_px(c)).mean())
+    assert shares[1] == pytest.approx(shares[0], rel=0.15)
+    with pytest.raises(InputError, match="ring_px: expected a ring of at least 1 px, got 0"):
+        pixels_in_doubt(cloud, np.ones_like(cloud), ring_px=0)

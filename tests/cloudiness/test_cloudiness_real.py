@@ -14,8 +14,9 @@ errors fall one way. The labels cover easy pixels only (no cloud edges, nothing 
 7 deg of the sun), so the figure is an upper bound of the accuracy on the whole sky, and the bound
 says nothing of edges.
 
-The cloud fraction's sigma (``CloudFraction.sigma_in_doubt``: the pixels in doubt, uniform between
-the bounds they set) is checked on the labels too: over the labelled sky and cloud pixels, the
+The cloud fraction's sigma (``CloudFraction.sigma_in_doubt``: the pixels in doubt, with the edge
+ring :func:`~allsky_core.cloudiness.fringe_ring_px` wide for the camera, uniform between the bounds
+they set) is checked on the labels too: over the labelled sky and cloud pixels, the
 labels' fraction lies within the 95 % interval that the same rule gives on those pixels (the
 central 95 % of the bounds that the pixels in doubt set), without the pipeline's one-point floor.
 """
@@ -24,7 +25,7 @@ import numpy as np
 import pytest
 
 import real_labels as R
-from allsky_core.cloudiness import METHODS, ObstacleMask, obstacle_mask_from_images, pixels_in_doubt
+from allsky_core.cloudiness import METHODS, ObstacleMask, fringe_ring_px, obstacle_mask_from_images, pixels_in_doubt
 from allsky_core.errors import InputError
 from allsky_core.uncertainty.intervals import interval_rectangular_normal
 
@@ -94,7 +95,7 @@ def test_cloud_fraction_sigma_holds_on_the_labels(station):
     lab = valid & ((codes == R.SKY) | (codes == R.CLOUD))
     truth = float((codes[lab] == R.CLOUD).mean())
     est = float(cloud[lab].mean())
-    doubt = pixels_in_doubt(cloud, valid, res.segmentation.ambiguous) & lab
+    doubt = pixels_in_doubt(cloud, valid, res.segmentation.ambiguous, fringe_ring_px(R.camera(station))) & lab
     share = float(doubt.sum() / lab.sum())
     assert res.segmentation.ambiguous is not None and 0.0 < share / np.sqrt(12.0) < 0.1, share
     bounds = (est - float((doubt & cloud).sum() / lab.sum()), est + float((doubt & ~cloud).sum() / lab.sum()))
