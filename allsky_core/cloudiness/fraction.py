@@ -119,47 +119,56 @@ class CloudFraction:
 
 
 #: Angular width of a cloud's fringe, where a mask's outline may lie [deg]: the edge ring of
-#: :func:`pixels_in_doubt` is this wide on either side of the outline (at least one pixel),
-#: :func:`fringe_ring_px`. Set to the one-pixel ring the cloud fraction's interval was validated
-#: with at 128 px (1.27 deg per pixel at the zenith, FOV 180 equisolid). A thin fringe is a
-#: property of the cloud, not of the pixel: on the integrity study's runs the segmentation's
-#: missed-cloud error was the same share of the sky at 128 and 256 px (-1.36 and -1.47 %, 24 frames
-#: each, seeds 2001-2012 and 2111-2122) and spread over twice the pixels at 256 px (62 % of it in
-#: the first ring at 128 px, 76 % within two at 256 px), so a one-pixel ring covered it at 128 px
-#: and half of it at 256 px (the cloud fraction's 95 % interval held 97.6 and 85.6 %).
+#: :func:`pixels_in_doubt` reaches this far on either side of the outline (at least to the
+#: 4-neighbours), :func:`fringe_ring_px`. Set to the one-pixel ring the cloud fraction's interval
+#: was validated with at 128 px (1.27 deg per pixel at the zenith, FOV 180 equisolid). A thin
+#: fringe is a property of the cloud, not of the pixel: on the integrity study's runs the
+#: segmentation's missed-cloud error was the same share of the sky at 128 and 256 px (-1.36 and
+#: -1.47 %, 24 frames each, seeds 2001-2012 and 2111-2122) and spread over twice the pixels at
+#: 256 px (62 % of it in the first ring at 128 px, 76 % within two at 256 px), so a one-pixel ring
+#: covered it at 128 px and half of it at 256 px (the cloud fraction's 95 % interval held 97.6 and
+#: 85.6 %).
 CLOUD_FRINGE_DEG = 1.25
 
 
-def fringe_ring_px(camera=None) -> int:
-    """Width of the edge ring of :func:`pixels_in_doubt` for ``camera`` [px]: :data:`CLOUD_FRINGE_DEG`
-    over the pixel pitch at the zenith (``1 / f_px`` rad), rounded, at least 1; 1 without a camera."""
+def fringe_ring_px(camera=None):
+    """Reach of the edge ring of :func:`pixels_in_doubt` for ``camera``, per pixel, (H, W) [px]:
+    :data:`CLOUD_FRINGE_DEG` over the pixel's pitch (the square root of its solid angle), at least 1
+    (1 outside the image circle); 1 without a camera. On a 128 px render it is 1 (the
+    4-neighbours) everywhere; on a 256 px one 1.3-2.6 px, larger towards the horizon of a
+    stereographic lens, whose pixels span less sky there."""
     if camera is None:
-        return 1
-    pitch_deg = math.degrees(1.0 / float(as_camera(camera).lens.f_px))
-    return max(1, int(round(CLOUD_FRINGE_DEG / pitch_deg)))
+        return 1.0
+    with np.errstate(invalid="ignore"):
+        return np.fmax(1.0, math.radians(CLOUD_FRINGE_DEG) / np.sqrt(pixel_solid_angles(as_camera(camera))))
 
 
-def pixels_in_doubt(cloud_mask, valid_mask, ambiguous_mask=None, ring_px: int = 1) -> np.ndarray:
+def pixels_in_doubt(cloud_mask, valid_mask, ambiguous_mask=None, ring_px=1.0) -> np.ndarray:
     """Valid pixels whose class is in doubt: the cloud mask's edge, both sides, and ``ambiguous_mask``.
 
-    The edge is every valid cloudy pixel within ``ring_px`` 4-neighbour steps of a valid clear
-    pixel and every valid clear pixel within as many of a cloudy one: the pixels a cloud outline
-    may cross (mixed pixels, and a cloud's thin fringe, :func:`fringe_ring_px`), whose true class
-    the colour of the pixel cannot tell. ``ambiguous_mask`` adds the pixels the segmentation
-    itself calls undecided (e.g. ``clear_sky_colour``'s band around its colour line).
+    The edge is every valid cloudy pixel within ``ring_px`` 4-neighbour steps (rounded; a number
+    or an (H, W) array, :func:`fringe_ring_px`) of a valid clear pixel and every valid clear pixel
+    within as many of a cloudy one: the pixels a cloud outline may cross (mixed pixels, and a
+    cloud's thin fringe), whose true class the colour of the pixel cannot tell. At 1 px it is the
+    pixels with a 4-neighbour of the other class. ``ambiguous_mask`` adds the pixels the
+    segmentation itself calls undecided (e.g. ``clear_sky_colour``'s band around its colour line).
     Shape (H, W) bool.
     """
     from scipy import ndimage  # noqa: PLC0415
 
-    ring = int(ring_px)
-    if ring < 1:
-        raise InputError(f"ring_px: expected a ring of at least 1 px, got {ring_px!r}")
     valid = np.asarray(valid_mask, bool)
     cloud = np.asarray(cloud_mask, bool) & valid
     clear = valid & ~cloud
-    four = ndimage.generate_binary_structure(2, 1)
-    doubt = (cloud & ndimage.binary_dilation(clear, four, iterations=ring)) | \
-        (clear & ndimage.binary_dilation(cloud, four, iterations=ring))
+    ring = np.asarray(ring_px, float)
+    if ring.ndim not in (0, 2) or (ring.ndim == 2 and ring.shape != valid.shape):
+        raise InputError(f"ring_px: expected a number or an array of shape {valid.shape}, got shape {ring.shape}")
+    if not np.all(np.where(valid, ring, 1.0) >= 1.0):
+        raise InputError(f"ring_px: expected a ring of at least 1 px on every valid pixel, got {np.nanmin(ring)!r}")
+    reach = np.where(valid, np.round(ring), 0.0)
+    far = np.iinfo(np.int32).max
+    to_clear = ndimage.distance_transform_cdt(~clear, metric="taxicab") if clear.any() else np.full(valid.shape, far)
+    to_cloud = ndimage.distance_transform_cdt(~cloud, metric="taxicab") if cloud.any() else np.full(valid.shape, far)
+    doubt = (cloud & (to_clear <= reach)) | (clear & (to_cloud <= reach))
     if ambiguous_mask is not None:
         doubt |= np.asarray(ambiguous_mask, bool) & valid
     return doubt

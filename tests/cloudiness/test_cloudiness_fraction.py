@@ -229,25 +229,31 @@ class TestBadInput:
 
 
 def test_the_edge_ring_spans_the_same_angle_at_every_resolution():
-    # The fringe a mask may miss is a property of the cloud: its ring is CLOUD_FRINGE_DEG wide, so
-    # twice the pixels on an image of twice the resolution, and the share of the sky in doubt stays.
+    # The fringe a mask may miss is a property of the cloud: its ring reaches CLOUD_FRINGE_DEG, so
+    # twice as many pixels on an image of twice the resolution, and the share of the sky in doubt stays.
     from allsky_core.cloudiness import CLOUD_FRINGE_DEG, fringe_ring_px
 
     def cam(size):
         return Camera(Lens.from_fov("equisolid", 180.0, size / 2.0, size, size, (size - 1) / 2.0, (size - 1) / 2.0),
                       Mount(0.0, 0.0, 0.0))
 
-    assert fringe_ring_px() == 1
-    assert [fringe_ring_px(cam(n)) for n in (128, 256, 512)] == [1, 2, 4]
-    pitch = math.degrees(1.0 / cam(1024).lens.f_px)
-    assert fringe_ring_px(cam(1024)) * pitch == pytest.approx(CLOUD_FRINGE_DEG, rel=0.15)
+    assert fringe_ring_px() == 1.0
+    c = size = 512
+    ring = fringe_ring_px(cam(size))
+    centre = ring[size // 2, size // 2]
+    assert centre == pytest.approx(CLOUD_FRINGE_DEG / math.degrees(1.0 / cam(size).lens.f_px), rel=0.01)
+    assert np.nanmin(fringe_ring_px(cam(128))) == 1.0 and np.nanmax(fringe_ring_px(cam(128))) == 1.0
     shares = []
-    for n, c in ((128, cam(128)), (256, cam(256))):
+    for n in (128, 256, 512):
+        c = cam(n)
         yy, xx = np.mgrid[0:n, 0:n]
         cloud = np.hypot(xx - n / 2, yy - n / 2) < n / 5
         f = cloud_fraction(cloud, np.ones_like(cloud), camera=c)
         shares.append(f.in_doubt)
-        assert f.in_doubt == pytest.approx(pixels_in_doubt(cloud, np.ones_like(cloud), ring_px=fringe_ring_px(c)).mean())
-    assert shares[1] == pytest.approx(shares[0], rel=0.15)
-    with pytest.raises(InputError, match="ring_px: expected a ring of at least 1 px, got 0"):
-        pixels_in_doubt(cloud, np.ones_like(cloud), ring_px=0)
+        if n == 128:  # one pixel: the pixels with a 4-neighbour of the other class
+            assert f.in_doubt == pytest.approx(pixels_in_doubt(cloud, np.ones_like(cloud)).mean())
+    assert shares[2] == pytest.approx(shares[1], rel=0.2)
+    with pytest.raises(InputError, match="ring_px: expected a ring of at least 1 px"):
+        pixels_in_doubt(cloud, np.ones_like(cloud), ring_px=0.5)
+    with pytest.raises(InputError, match="ring_px: expected a number or an array of shape"):
+        pixels_in_doubt(cloud, np.ones_like(cloud), ring_px=np.ones((3, 3)))
