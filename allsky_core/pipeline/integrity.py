@@ -41,6 +41,9 @@ and ``integrity_reasons`` says why):
   reaches the nominal reading) and is ``degraded``, with every record of that station.
 * positions and widths on a cloud's base inherit its model error (``distance / height`` and
   ``width / height`` times the base's model sigma) and its flag.
+* **footprint areas** (two cameras): a width whose region and the second view's region under it
+  cover different areas ``A`` and ``R A`` on the base plane gets ``w |sqrt(R) - 1| / 1.96``, so
+  that its interval reaches the width the second view's footprint gives.
 * **a located cloud's own height** (two cameras): the located region's silhouette profile against
   the partner view over the physical base range gives the heights both views agree on; where the
   plane its one-camera position and its widths stand on is the scene's base (no per-cloud base
@@ -489,6 +492,8 @@ def _check_positions(recs: list, stations: dict) -> None:
                      and _num(x.get("estimate")) is not None), abs(float(r["estimate"])))
                 scale = dist / h
             add_model_error(r, "base_model_error", s_model * scale)
+        if r["quantity"] == "cloud_width_m":
+            _check_width_footprints(r)
         for reason in base.get("integrity_reasons") or []:
             flag(r, base.get("integrity") or "ok", f"base: {reason}")
         if base.get("cloud") == "scene":
@@ -506,6 +511,26 @@ def _check_positions(recs: list, stations: dict) -> None:
         why = None if loc is None else _unpaired(loc)
         if why:
             flag(r, "degraded", why)
+
+
+def _check_width_footprints(r: dict) -> None:
+    """A width whose two views' footprints differ in area carries the difference as model error.
+
+    The location stage puts the region and the second view's region under it on the same base
+    plane (``geometry.georef``); one cloud's two footprints there have the same area, and a ratio
+    ``R`` (second / first) says the views hold different parts of it or of its neighbours (touching
+    clouds merged in one view, a cloud seen edge-on in one and from below in the other). A width
+    scales with the square root of the area, so the second view's footprint gives ``w sqrt(R)``:
+    as the cross-method rule does, the width gets ``w |sqrt(R) - 1| / 1.96`` so that its interval
+    reaches that value. On the integrity study's development runs at 256 px (seeds 2071-2170) the
+    quarter of the cross-track widths with ``|ln R| > 0.27`` held 84 % of the truths (rms z 2.4),
+    the other three quarters 93-97 %.
+    """
+    ratio = _num((r.get("diagnostics") or {}).get("partner_area_ratio"))
+    w = _num(r.get("estimate"))
+    if ratio is None or w is None or not ratio > 0:
+        return
+    add_model_error(r, "footprint_area_disagreement", abs(w) * abs(math.sqrt(ratio) - 1.0) / Z95)
 
 
 #: Zenith limit and smallest region of the located clouds (``georef.locate_clouds``' defaults) [deg], [px].

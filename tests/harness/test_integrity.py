@@ -547,3 +547,26 @@ def test_a_heading_turned_from_a_partners_carries_the_partners_model_error():
     d = record("calibration", "auto+partner", "heading_deg", "B", 109.4, 0.89, diagnostics={"partner": "A"})
     it._check_partner_headings([c, d])
     assert d["sigma"] == 0.89 and not d.get("integrity_reasons")
+
+
+def test_a_width_whose_two_footprints_differ_in_area_reaches_the_second_views_width():
+    def width_with(ratio):
+        near = _base("plane_sweep", "A:3", 1180.0, 60.0, n_points=40, n_frontier=5)
+        near2 = _base("stereo_sparse", "A:3", 1190.0, 60.0, n_points=40)
+        loc = _loc("A:3", near, 300.0, 400.0, 30.0, 30.0)
+        w = record("cloud_width", "eq24_cross_track", "cloud_width_m", "A", 800.0, 40.0, cloud="A:3", pixel=(10, 10),
+                   diagnostics={"cloud_base_from": "cloud_base/plane_sweep", "own_cloud_base": "A:3",
+                                "cloud_base_altitude_m": 1180.0, "partner_cloud": "B:2",
+                                "partner_area_ratio": ratio, "partner_share": 0.8})
+        it.assess_records([near, near2, *loc, w], STATIONS)
+        return w
+
+    same = width_with(1.0)  # its base's model error only
+    assert "footprint_area_disagreement" not in same["diagnostics"].get("model_error", {})
+    wide = width_with(1.69)  # the second view's footprint gives 800 * 1.3 = 1040 m
+    assert wide["diagnostics"]["model_error"]["footprint_area_disagreement"] == pytest.approx(240.0 / Z95)
+    assert wide["ci95"][1] >= 1040.0 and wide["ci95"][0] <= 800.0 - 240.0
+    assert wide["sigma"] == pytest.approx(math.hypot(same["sigma"], 240.0 / Z95))
+    narrow = width_with(0.64)  # 800 * 0.8 = 640 m
+    assert narrow["ci95"][0] <= 640.0
+    assert width_with(math.nan)["sigma"] == pytest.approx(same["sigma"])  # no second view under it: nothing to compare
