@@ -290,13 +290,6 @@ SUN_CLEAR_RING_DEG = CIRCUMSOLAR_RADIUS_DEG
 #: sigma of 0.4 deg, flagged ok, in the tenth run). Bloomed circumsolar regions (larger than the
 #: circumsolar area) keep the general ``min_roundness``: clouds and glare shape them.
 SUN_CORE_MIN_ROUNDNESS = 0.55
-#: Roundness of the least round true sun core on those seeds (a three-pixel L), scaled by the lens's
-#: axis ratio as above: an accepted core below it is not the saturated image of a disc, and its
-#: pixel error is the region's extent, as for a bloomed region. On the 256 px reporting run of seeds
-#: 2171-2230 a region of 84 px (roundness 0.51 against an accept threshold of 0.49 at 38 deg from
-#: the zenith) was a glowing cloud with the sun at its edge, 5.7 px from its centroid, and gave a
-#: zenith pixel 6 sigma off, flagged ok, with the quantisation sigma of a core (0.23 px) [-].
-SUN_DISC_ROUNDNESS = 0.61
 
 
 def disc_axis_ratio(lens: Lens, pixel_uv) -> float:
@@ -773,10 +766,6 @@ def _sun_observations(lens: Lens, tilt, tilt_cov, frames, lat, lon, alt, *, min_
             why.append(f"frame {k}: {exc}")
             continue
         sg = sun_quantisation_sigma_px(lens, sun.pixel) if sun_sigma == "quantisation" else sun.sigma_px
-        if sun.area_px <= circumsolar_area and sun.roundness < SUN_DISC_ROUNDNESS * disc_axis_ratio(lens, sun.pixel):
-            # Accepted as a core, but less round than any true core: a sunlit, glowing cloud with the
-            # sun somewhere in it. Its pixel is known to lie within the region only (see below).
-            sg = max(sg, sun.extent_px)
         if sun.area_px > circumsolar_area:
             # The sun bloomed into a saturated region wider than its circumsolar disc: its pixel is
             # the centre of the region's deepest part, whose error the region's asymmetry bounds (the

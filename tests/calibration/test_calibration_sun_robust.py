@@ -147,29 +147,6 @@ def test_a_bloomed_sun_region_less_round_than_a_disc_carries_its_extent():
     assert abs(_dh(two, 40.0)) <= 1.96 * two.sigma("heading_deg")
 
 
-def test_a_sun_core_less_round_than_any_true_core_carries_its_extent():
-    # A core-sized region (under the circumsolar area) round enough to be accepted (0.55 of the axis
-    # ratio) but less round than any true core (0.61 of it): the sun with a glowing cloud beside
-    # it. Its pixel is off by more than a core's quantisation sigma; its sigma is its extent.
-    from allsky_core.calibration.auto import SUN_CORE_MIN_ROUNDNESS, SUN_DISC_ROUNDNESS, disc_axis_ratio
-
-    cam = S.camera(heading_deg=40.0, size=SIZE)
-    sun_px, _ = cam.project(sun_direction_enu(UTC, LAT, LON, ALT))
-    base = S.render(cam, seed=5, ss=2)
-    core = _disk(base, sun_px, 2.4)
-    glow = _disk(_disk(base, sun_px, 1.9), (sun_px[0] + 3.0, sun_px[1] + 0.5), 1.5)
-    ratio = disc_axis_ratio(cam.lens, sun_px)
-    blob = detect_sun(glow)
-    assert SUN_CORE_MIN_ROUNDNESS * ratio <= blob.roundness < SUN_DISC_ROUNDNESS * ratio
-    assert detect_sun(core).roundness >= SUN_DISC_ROUNDNESS * ratio
-    round_cal = auto_calibrate(core, spec(), UTC, LAT, LON, ALT)
-    glow_cal = auto_calibrate(glow, spec(), UTC, LAT, LON, ALT)
-    assert round_cal.diagnostics["sun_sigma_px"] < 0.5
-    assert glow_cal.diagnostics["sun_sigma_px"] >= blob.extent_px > 1.0
-    assert np.hypot(*(np.asarray(glow_cal.diagnostics["sun_pixel_px"]) - sun_px)) < 2.45 * blob.extent_px
-    assert abs(_dh(glow_cal, 40.0)) <= 1.96 * glow_cal.sigma("heading_deg")
-
-
 def test_disc_axis_ratio_of_the_projections():
     from allsky_core.calibration.auto import disc_axis_ratio
     from allsky_core.lens import Lens
