@@ -283,12 +283,12 @@ def statistics(f: Frame, g: dict, region: np.ndarray, seg: dict) -> dict:
 
 def doubt_position(f: Frame, region: np.ndarray, seg: dict) -> float:
     """Where the labels' cloud fraction lies against the bounds that the pixels in doubt set
-    (``allsky_core.cloudiness.fraction``), over the labelled sky and cloud pixels of ``region``:
+    (``allsky_core.cloudiness.fraction``, with the camera's edge ring), over the labelled sky and cloud pixels of ``region``:
     ``(labels - mask) / bound`` with the bound of the side the error falls on (the clear pixels in
     doubt where the labels hold more cloud than the mask, the cloudy ones where less) [-]. 0 is
     the mask's own fraction, 1 the bound; the cloud fraction's 95 % interval takes the error as
     uniform between the bounds, so its coverage hangs on how far into them the errors reach."""
-    from allsky_core.cloudiness import pixels_in_doubt
+    from allsky_core.cloudiness import fringe_ring_px, pixels_in_doubt
 
     cl, valid = seg[DOUBT_METHOD]
     lab = valid & (f.sky | f.cloud) & region
@@ -296,7 +296,7 @@ def doubt_position(f: Frame, region: np.ndarray, seg: dict) -> float:
         return math.nan
     n = float(lab.sum())
     err = float(f.cloud[lab].mean()) - float(cl[lab].mean())
-    doubt = pixels_in_doubt(cl, valid, seg.get("_ambiguous")) & lab
+    doubt = pixels_in_doubt(cl, valid, seg.get("_ambiguous"), fringe_ring_px(f.camera)) & lab
     bound = float((doubt & ~cl).sum() if err >= 0 else (doubt & cl).sum()) / n
     return abs(err) / bound if bound > 0 else (0.0 if err == 0 else math.inf)
 
