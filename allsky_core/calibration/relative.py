@@ -322,6 +322,56 @@ def _turned_calibration(calibration, turn_deg: float, sigma_deg: float, source: 
     return dataclasses.replace(calibration, camera=new_cam, parameters=params, covariance=cov, diagnostics=diag)
 
 
+#: Tilt step of the turn's numerical derivative with respect to a station's tilt [deg].
+TILT_STEP_DEG = 0.5
+
+
+def _tilted(rays, east_deg: float, north_deg: float) -> np.ndarray:
+    """ENU rays of a camera whose axis is tilted further by (east, north) [deg] (small angles)."""
+    e, n = math.radians(east_deg), math.radians(north_deg)
+    ry = np.array([[math.cos(e), 0.0, math.sin(e)], [0.0, 1.0, 0.0], [-math.sin(e), 0.0, math.cos(e)]])
+    rx = np.array([[1.0, 0.0, 0.0], [0.0, math.cos(n), math.sin(n)], [0.0, -math.sin(n), math.cos(n)]])
+    return np.asarray(rays, float) @ (rx @ ry).T
+
+
+def tilt_covariance(calibration) -> np.ndarray | None:
+    """(tilt_east_deg, tilt_north_deg) covariance of a calibration (2, 2) [deg^2]; None without one."""
+    try:
+        names = list(calibration.parameter_names)
+        j, k = names.index("tilt_east_deg"), names.index("tilt_north_deg")
+        sub = np.asarray(calibration.covariance, float)[np.ix_([j, k], [j, k])]
+    except Exception:  # noqa: BLE001 - a plain Camera, or no tilt in the covariance
+        return None
+    return sub if np.all(np.isfinite(sub)) else None
+
+
+def turn_tilt_sigma(rays_a, rays_b, baseline_m, threshold_rad, tilt_cov_a=None, tilt_cov_b=None) -> float:
+    """1-sigma of a fitted turn from the two stations' tilt uncertainties [deg].
+
+    The epipolar fit holds both cameras' tilts fixed; a tilt error turns the rays out of their
+    epipolar planes as a turn does, and the fit takes part of it for one. The turn's derivative
+    with respect to each station's tilt (east, north) is taken numerically, refitting the turn on
+    the same matched rays tilted by +-:data:`TILT_STEP_DEG`, and propagated through the tilt
+    covariance (a FOV <= 180 deg lens: the level prior's 1.22 deg; a horizon's tenths otherwise).
+    """
+    ra, rb = np.asarray(rays_a, float), np.asarray(rays_b, float)
+    var = 0.0
+    for which, cov in (("a", tilt_cov_a), ("b", tilt_cov_b)):
+        if cov is None:
+            continue
+        jac = np.zeros(2)
+        for i in range(2):
+            turns = []
+            for sign in (1.0, -1.0):
+                d = np.zeros(2)
+                d[i] = sign * TILT_STEP_DEG
+                ta, tb = (_tilted(ra, *d), rb) if which == "a" else (ra, _tilted(rb, *d))
+                turns.append(fit_turn(ta, tb, baseline_m, threshold_rad, max_turn_deg=2.0, step_deg=0.01)[0])
+            jac[i] = (turns[0] - turns[1]) / (2.0 * TILT_STEP_DEG)
+        var += float(jac @ np.asarray(cov, float) @ jac)
+    return math.sqrt(max(var, 0.0))
+
+
 def partner_heading_sigma(partner_calibration) -> float:
     """The partner's own heading sigma, passed on to the turned heading; 0 for a plain Camera or
     a calibration without a finite heading sigma [deg]."""
@@ -469,9 +519,11 @@ def heading_from_partner(
         birge = math.sqrt(max(1.0, float(np.sum(w * (t - mean) ** 2)) / (t.size - 1)))
         sigma_between = birge / math.sqrt(float(np.sum(w)))
         sigma_stat = max(ev.sigma_ls * math.sqrt(MATCHES_PER_INDEPENDENT), sigma_between)
+        sigma_tilt = turn_tilt_sigma(ev.ra[ev.inl], rb_final[ev.inl], b, ev.thr[ev.inl],
+                                     tilt_covariance(partner_calibration), tilt_covariance(calibration))
         fits.append({**sol, "n_inliers": n_in, "per_cloud_turn_deg": per_cloud, "per_cloud_sigma_deg": sig_cloud,
                      "sigma_least_squares_deg": ev.sigma_ls, "sigma_between_clouds_deg": sigma_between,
-                     "birge_ratio": birge, "sigma_stat_deg": sigma_stat,
+                     "birge_ratio": birge, "sigma_stat_deg": sigma_stat, "sigma_tilt_deg": sigma_tilt,
                      "residual_rms_rad": float(np.sqrt(np.mean(ev.res[ev.inl] ** 2)))})
     if not fits:
         best = max(solutions, key=lambda x: int(x["round"].inl.sum()))
@@ -481,7 +533,8 @@ def heading_from_partner(
     # The starts' solutions as a mixture of equally likely answers: its mean, and its variance (each
     # solution's own, statistical and fixed-point, plus their spread: the law of total variance).
     tt = np.array([f["turn_deg"] for f in fits])
-    var_own = np.array([f["sigma_stat_deg"] ** 2 + f["sigma_fixed_point_deg"] ** 2 for f in fits])
+    var_own = np.array([f["sigma_stat_deg"] ** 2 + f["sigma_fixed_point_deg"] ** 2 + f["sigma_tilt_deg"] ** 2
+                        for f in fits])
     total = float(np.mean(tt))
     spread = float(np.sqrt(np.mean((tt - total) ** 2)))
     sigma_turn = float(math.sqrt(float(np.mean(var_own)) + spread ** 2))
@@ -503,6 +556,7 @@ def heading_from_partner(
             "sigma_between_clouds_deg": main["sigma_between_clouds_deg"], "birge_ratio": main["birge_ratio"],
             "sigma_statistical_deg": float(math.sqrt(float(np.mean([f["sigma_stat_deg"] ** 2 for f in fits])))),
             "sigma_fixed_point_deg": float(math.sqrt(float(np.mean([f["sigma_fixed_point_deg"] ** 2 for f in fits])))),
+            "sigma_tilt_deg": float(math.sqrt(float(np.mean([f["sigma_tilt_deg"] ** 2 for f in fits])))),
             "sigma_starts_deg": spread, "converged": converged, "jump": any(f.get("jump", False) for f in fits),
             "starts": [{"start_deg": f["start_deg"], "turn_deg": f["turn_deg"], "sigma_stat_deg": f["sigma_stat_deg"],
                         "sigma_fixed_point_deg": f["sigma_fixed_point_deg"], "converged": f["converged"],

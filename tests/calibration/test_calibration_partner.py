@@ -17,7 +17,7 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "geometry"))
 import geometry_skysim as sky  # noqa: E402
 from allsky_core import Camera, Mount  # noqa: E402
 from allsky_core.calibration import Calibration  # noqa: E402
-from allsky_core.calibration.relative import fit_turn, heading_from_partner  # noqa: E402
+from allsky_core.calibration.relative import _tilted, fit_turn, heading_from_partner, turn_tilt_sigma  # noqa: E402
 from allsky_core.errors import DegenerateGeometryError, ImageShapeError, NoDetectionError  # noqa: E402
 
 SITE = (53.33, -9.90, 20.0)
@@ -180,3 +180,30 @@ def test_heading_from_partner_starts_enter_the_sigma(pair):
     assert np.ptp(turns) < 0.3
     assert abs(three.heading_deg - TRUE_HEADING_B) < 3 * three.sigma_deg + 0.2
     assert abs(three.turn_deg - one.turn_deg) < 0.3
+
+
+def _tilt_pair(n=300, seed=3):
+    rng = np.random.default_rng(seed)
+    b = np.array([400.0, 150.0, 0.0])
+    pts = np.column_stack([rng.uniform(-2500, 2500, n), rng.uniform(-2500, 2500, n), rng.uniform(900, 1400, n)])
+    ra = pts / np.linalg.norm(pts, axis=1, keepdims=True)
+    qb = pts - b
+    rb = qb / np.linalg.norm(qb, axis=1, keepdims=True)
+    return ra, rb, b
+
+
+def test_the_turns_tilt_sigma_is_its_tilt_derivative_times_the_tilt_sigma():
+    ra, rb, b = _tilt_pair()
+    thr = np.full(len(ra), math.radians(0.5))
+    assert abs(fit_turn(ra, rb, b, thr, max_turn_deg=2.0, step_deg=0.01)[0]) < 0.01
+    # a tilt of B's camera the fit does not know turns its answer by the derivative the sigma uses
+    turn_e = fit_turn(ra, _tilted(rb, 1.0, 0.0), b, thr, max_turn_deg=2.0, step_deg=0.01)[0]
+    turn_n = fit_turn(ra, _tilted(rb, 0.0, 1.0), b, thr, max_turn_deg=2.0, step_deg=0.01)[0]
+    s = turn_tilt_sigma(ra, rb, b, thr, tilt_cov_b=np.diag([1.5, 1.5]))
+    assert s == pytest.approx(math.hypot(turn_e, turn_n) * math.sqrt(1.5), rel=0.2)
+    assert s > 0.05
+    assert turn_tilt_sigma(ra, rb, b, thr) == 0.0
+    both = turn_tilt_sigma(ra, rb, b, thr, tilt_cov_a=np.diag([1.5, 1.5]), tilt_cov_b=np.diag([1.5, 1.5]))
+    assert both > s
+    # a tilt measured to a tenth of a degree (a horizon) adds a tenth as much
+    assert turn_tilt_sigma(ra, rb, b, thr, tilt_cov_b=np.diag([0.015, 0.015])) == pytest.approx(s / 10.0, rel=0.2)
