@@ -315,6 +315,34 @@ def _is_base(r) -> bool:
     return r.get("status") == "ok" and r.get("quantity") == "cloud_base_altitude_m" and _num(r.get("estimate")) is not None
 
 
+def _scene_base_unmeasured(recs: list, scene_base: dict) -> str | None:
+    """Why a scene-level base does not stand for every cloud the stations locate, or None.
+
+    A scene base is a mix of the clouds its points fall on; the scene it describes (the scorer's
+    truth, and what a flight plan reads from it) is every cloud in view. Located clouds of the
+    base's stations without a base of their own are clouds it may not hold: their bases are not
+    measured, and can lie outside its interval. On the integrity study's 256 px run of seeds
+    2231-2290 two scene bases read 2310-2560 m over the two or three clouds measured at that height,
+    while the stations' other located clouds, without bases, held the low ones the truth's mean
+    is dominated by (660 and 880 m): z 5.3-7.3, flagged ok.
+    """
+    names = set(_pair_names(scene_base.get("station", "")))
+    located = {(str(x["station"]), x.get("cloud")) for x in recs
+               if x.get("estimator") == "cloud_location" and x.get("status") == "ok"
+               and x.get("quantity") == "cloud_east_m" and str(x["station"]) in names}
+    if not located:
+        return None
+    own = {(str(x["station"]), x.get("cloud")) for x in recs
+           if x.get("estimator") == "cloud_location" and x.get("status") == "ok"
+           and x.get("quantity") == "cloud_east_m" and str(x["station"]) in names
+           and (x.get("diagnostics") or {}).get("own_cloud_base") is not None}
+    missing = len(located - own)
+    if missing == 0:
+        return None
+    return (f"scene base: {missing} of {len(located)} located clouds have no base of their own; "
+            "the scene base may not hold theirs")
+
+
 def _check_bases(recs: list, stations: dict, ctx=None) -> None:
     """Model error and flags of the cloud-base records (see the module docstring)."""
     bases = [r for r in recs if _is_base(r)]
@@ -355,6 +383,9 @@ def _check_bases(recs: list, stations: dict, ctx=None) -> None:
                  f"scene base over {len(per)} per-cloud bases {min(per):.0f}-{max(per):.0f} m")
         else:
             flag(r, "degraded", "scene base: fewer than two per-cloud bases to bound the field's spread")
+        why = _scene_base_unmeasured(recs, r)
+        if why:
+            flag(r, "degraded", why)
     # cross-method: same pair, same cloud label
     groups: dict = {}
     for r in bases:

@@ -570,3 +570,27 @@ def test_a_width_whose_two_footprints_differ_in_area_reaches_the_second_views_wi
     narrow = width_with(0.64)  # 800 * 0.8 = 640 m
     assert narrow["ci95"][0] <= 640.0
     assert width_with(math.nan)["sigma"] == pytest.approx(same["sigma"])  # no second view under it: nothing to compare
+
+
+def test_a_scene_base_is_degraded_where_located_clouds_have_no_base_of_their_own():
+    def scene_with(own_bases):
+        a3 = _base("plane_sweep", "A:3", 2300.0, 60.0, n_points=40, n_frontier=5)
+        b3 = _base("stereo_sparse", "A:3", 2310.0, 60.0, n_points=40)
+        a4 = _base("plane_sweep", "A:4", 2400.0, 60.0, n_points=40, n_frontier=5)
+        scene = _base("plane_sweep", "scene", 2350.0, 80.0)
+        recs = [a3, b3, a4, scene]
+        for k, (cloud, base) in enumerate(own_bases):
+            loc = _loc(cloud, a3 if base is None else base, 300.0 + 100 * k, 400.0, 30.0, 30.0)
+            for r in loc:
+                r["diagnostics"]["own_cloud_base"] = None if base is None else base["cloud"]
+            recs += loc
+        it.assess_records(recs, STATIONS)
+        return scene
+
+    a3 = _base("plane_sweep", "A:3", 2300.0, 60.0)
+    a4 = _base("plane_sweep", "A:4", 2400.0, 60.0)
+    measured = scene_with([("A:3", a3), ("A:4", a4)])
+    assert not any("no base of their own" in x for x in measured["integrity_reasons"])
+    partly = scene_with([("A:3", a3), ("A:4", a4), ("A:1", None)])
+    assert partly["integrity"] == "degraded"
+    assert any("1 of 3 located clouds have no base of their own" in x for x in partly["integrity_reasons"])
