@@ -46,6 +46,7 @@ from allsky_core.calibration.edges import (
     HORIZON_RADIUS_SYSTEMATIC,
     detect_horizon,
     detect_image_circle,
+    ray_circle_exit_px,
     edge_centre_sigma_px,
     image_scale_px,
 )
@@ -193,10 +194,7 @@ def _circle_clear_of_horizon(circle: CircleFit, horizon: CircleFit, clearance_px
     p = np.asarray(circle.points_px, float)[np.asarray(circle.inliers, bool)]
     d = p - circle.centre
     r = np.linalg.norm(d, axis=1)
-    u = d / r[:, None]
-    w = np.array([horizon.cx - circle.cx, horizon.cy - circle.cy])
-    b = u @ w
-    t = b + np.sqrt(np.maximum(b * b - float(w @ w) + horizon.radius_px ** 2, 0.0))
+    t = ray_circle_exit_px(circle.centre, d / r[:, None], horizon)
     near = (r - t) < float(clearance_px)
     share = float(near.mean()) if len(near) else 0.0
     if not near.any():

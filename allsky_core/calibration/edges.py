@@ -449,11 +449,26 @@ def _fit(points, what, minimum=12, threshold_px=1.5):
 RIM_BAND_SIGMAS = 3.0
 
 
-def _detect_image_circle_small(lum, n_rays, window_px, outermost_fraction):
-    """The image circle of a render-sized image (up to 512 px), as tuned on renders."""
+def _lit_threshold(lum):
+    """(dark level, noise, bright level, lit threshold) of the render-size detection [-]: lit is 2 % of
+    the bright level (90th percentile), at least 6 noise standard deviations and 2e-3, above the dark."""
     dark, noise = _dark_level(lum)
     bright = float(np.percentile(lum, 90))
-    thr = dark + max(0.02 * (bright - dark), 6 * noise, 2e-3)
+    return dark, noise, bright, dark + max(0.02 * (bright - dark), 6 * noise, 2e-3)
+
+
+def ray_circle_exit_px(origin, directions, circle: CircleFit) -> np.ndarray:
+    """Distance from ``origin`` along unit ``directions`` (N, 2) to where each ray leaves ``circle``
+    (the far intersection; the tangent point where the ray misses it) [px]."""
+    u = np.asarray(directions, float)
+    w = np.asarray(circle.centre, float) - np.asarray(origin, float)
+    b = u @ w
+    return b + np.sqrt(np.maximum(b * b - float(w @ w) + circle.radius_px ** 2, 0.0))
+
+
+def _detect_image_circle_small(lum, n_rays, window_px, outermost_fraction):
+    """The image circle of a render-sized image (up to 512 px), as tuned on renders."""
+    dark, noise, bright, thr = _lit_threshold(lum)
     if not bright > dark + 6 * noise + 1e-4:
         raise NoDetectionError("image_uint8: the image is uniform; no image circle detected")
     big, area = _lit_disk(lum, thr, dark)
@@ -559,9 +574,11 @@ def detect_image_circle(image_uint8, *, n_rays: int = 720, window_px: float | No
         # circle or more (the same rim there) and inside it, with lit signal between, elsewhere.
         p = fit.points_px[fit.inliers]
         on = np.abs(np.hypot(p[:, 0] - small.cx, p[:, 1] - small.cy) - small.radius_px) <= RIM_AGREEMENT_PX
-        if np.mean(on) >= RIM_AGREEMENT_MIN_SHARE and \
-                _lit_gap_share(lum, inner=fit, outer=small) > _lit_gap_share(lum, inner=small, outer=fit) + LIT_GAP_MARGIN:
-            return small
+        if np.mean(on) >= RIM_AGREEMENT_MIN_SHARE:
+            thr = _lit_threshold(lum)[3]
+            if _lit_gap_share(lum, thr, inner=fit, outer=small) > \
+                    _lit_gap_share(lum, thr, inner=small, outer=fit) + LIT_GAP_MARGIN:
+                return small
     return fit
 
 
@@ -581,24 +598,18 @@ RIM_AGREEMENT_MIN_SHARE = 1.0 / 3.0
 LIT_GAP_MARGIN = 0.05
 
 
-def _lit_gap_share(lum, inner: CircleFit, outer: CircleFit, n_rays: int = 360) -> float:
+def _lit_gap_share(lum, threshold: float, inner: CircleFit, outer: CircleFit, n_rays: int = 360) -> float:
     """Share of rays on which ``outer`` lies beyond ``inner`` with lit signal between them.
 
     Along rays from ``outer``'s centre, where ``outer`` is more than :data:`LIT_GAP_MIN` beyond
     ``inner``, the median of the signal at a quarter, half and three quarters of the gap is compared
-    with the lit-disk threshold of the render-size detection (2 % of the bright level, at least 6
-    noise standard deviations and 2e-3 above the dark frame). A rim has the dark frame beyond it (a
+    with ``threshold``, the lit-disk threshold of the render-size detection (:func:`_lit_threshold`). A rim has the dark frame beyond it (a
     glow beyond a rim is a few DN, well below that): a circle with lit signal beyond it on a ray
     lies inside the lit disk there. Rays that leave the frame do not count.
     """
-    dark, noise = _dark_level(lum)
-    bright = float(np.percentile(lum, 90))
-    thr = dark + max(0.02 * (bright - dark), 6 * noise, 2e-3)
     ang = np.linspace(0.0, 2 * np.pi, int(n_rays), endpoint=False)
     u = np.stack([np.cos(ang), np.sin(ang)], axis=1)
-    w = inner.centre - outer.centre
-    bw = u @ w
-    r_in = bw + np.sqrt(np.maximum(bw * bw - float(w @ w) + inner.radius_px ** 2, 0.0))
+    r_in = ray_circle_exit_px(outer.centre, u, inner)
     gap = outer.radius_px - r_in
     rays = gap > LIT_GAP_MIN * image_scale_px(lum.shape)
     if not rays.any():
@@ -608,7 +619,7 @@ def _lit_gap_share(lum, inner: CircleFit, outer: CircleFit, n_rays: int = 360) -
     vv = outer.cy + u[rays, 1:] * radii
     prof = ndimage.map_coordinates(np.asarray(lum, np.float64), [vv.ravel(), uu.ravel()], order=1,
                                    mode="constant", cval=np.nan).reshape(uu.shape)
-    lit = np.all(np.isfinite(prof), axis=1) & (np.median(prof, axis=1) > thr)
+    lit = np.all(np.isfinite(prof), axis=1) & (np.median(prof, axis=1) > float(threshold))
     return float(lit.sum()) / len(ang)
 
 

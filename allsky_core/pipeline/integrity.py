@@ -327,16 +327,8 @@ def _scene_base_unmeasured(recs: list, scene_base: dict) -> str | None:
     is dominated by (660 and 880 m): z 5.3-7.3, flagged ok.
     """
     names = set(_pair_names(scene_base.get("station", "")))
-    located = {(str(x["station"]), x.get("cloud")) for x in recs
-               if x.get("estimator") == "cloud_location" and x.get("status") == "ok"
-               and x.get("quantity") == "cloud_east_m" and str(x["station"]) in names}
-    if not located:
-        return None
-    own = {(str(x["station"]), x.get("cloud")) for x in recs
-           if x.get("estimator") == "cloud_location" and x.get("status") == "ok"
-           and x.get("quantity") == "cloud_east_m" and str(x["station"]) in names
-           and (x.get("diagnostics") or {}).get("own_cloud_base") is not None}
-    missing = len(located - own)
+    located = [r for (st, _), r in _distance_records(recs).items() if st in names]
+    missing = sum((r.get("diagnostics") or {}).get("own_cloud_base") is None for r in located)
     if missing == 0:
         return None
     return (f"scene base: {missing} of {len(located)} located clouds have no base of their own; "
