@@ -288,6 +288,17 @@ SUN_CLEAR_RING_DEG = CIRCUMSOLAR_RADIUS_DEG
 #: sigma of 0.4 deg, flagged ok, in the tenth run). Bloomed circumsolar regions (larger than the
 #: circumsolar area) keep the general ``min_roundness``: clouds and glare shape them.
 SUN_CORE_MIN_ROUNDNESS = 0.55
+#: Most lopsided brightness about a sun core (``max_ring_asymmetry`` of
+#: :func:`~allsky_core.calibration.sun.sun_candidates`: the spread of the mean level over 16 azimuth
+#: sectors, over their mean, on the circle of the core's equivalent radius plus half the clear ring)
+#: [-]. A sun in clear sky sits at the peak of its circumsolar aureole, which falls off alike all
+#: round; where a cloud hides the sun, its glowing or sunlit edge saturates in a patch with cloud on
+#: one side and sky on the other. On the integrity study's 256 px development runs (seeds 2071-2290,
+#: 244 suns accepted by the other checks) the 210 found within 1 px of the true sun read 0.05-0.17
+#: (median 0.08); every one read above 0.3 was 1.4-9.9 px from the sun (27 of them, among them a
+#: glowing cloud 5.7 px off that the fit took with a 0.29 px sigma). The WAHRSIS cores read 0.06 and
+#: 0.09. The bound lies between the true cores and the patches.
+SUN_RING_MAX_ASYMMETRY = 0.25
 
 
 def disc_axis_ratio(lens: Lens, pixel_uv) -> float:
@@ -759,7 +770,8 @@ def _sun_observations(lens: Lens, tilt, tilt_cov, frames, lat, lon, alt, *, min_
             sun = detect_sun(im, valid_mask=valid, min_area_px=min_area_px, accept=accept, max_area_fraction=frac,
                              circumsolar_area_px=circumsolar_area, clear_ring_px=gp * math.radians(SUN_CLEAR_RING_DEG),
                              core_min_roundness=SUN_CORE_MIN_ROUNDNESS,
-                             disc_axis_ratio=lambda pix: disc_axis_ratio(lens, pix))
+                             disc_axis_ratio=lambda pix: disc_axis_ratio(lens, pix),
+                             max_ring_asymmetry=SUN_RING_MAX_ASYMMETRY)
         except NoDetectionError as exc:
             why.append(f"frame {k}: {exc}")
             continue

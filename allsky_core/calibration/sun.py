@@ -165,11 +165,59 @@ def _ring_saturated(sat, blob, ring_px: float) -> int:
     return int(np.count_nonzero(sat & ~blob & (dist <= ring_px)))
 
 
+#: Azimuth sectors of the circle on which :func:`ring_asymmetry` reads the brightness about a core [-].
+RING_SECTORS = 16
+#: Samples per sector [-].
+RING_SAMPLES_PER_SECTOR = 5
+#: Smallest share of the sectors that must lie inside ``valid_mask`` for :func:`ring_asymmetry` to give a
+#: verdict [-]: a core near the rim has black beyond it on one side, which says nothing of the sky.
+RING_MIN_VALID_SHARE = 0.75
+
+
+def ring_asymmetry(image_uint8, pixel_uv, radius_px: float, valid_mask=None) -> float:
+    """Lopsidedness of the brightness on a circle about a pixel [-]: (largest - smallest) over the
+    mean of the mean RGB level in :data:`RING_SECTORS` azimuth sectors of the circle of radius
+    ``radius_px`` (bilinear samples; samples outside ``valid_mask`` are dropped). NaN where fewer
+    than :data:`RING_MIN_VALID_SHARE` of the sectors hold a valid sample.
+
+    The sun in clear sky sits at the peak of its circumsolar aureole, which falls off alike in
+    every direction; a saturated patch of a sunlit cloud over a hidden sun has cloud on one side
+    of it and sky on the other (see :func:`sun_candidates`).
+    """
+    img = np.asarray(image_uint8)
+    h, w = img.shape[:2]
+    u0, v0 = float(pixel_uv[0]), float(pixel_uv[1])
+    m = int(math.ceil(radius_px)) + 2
+    r0, r1 = max(int(math.floor(v0)) - m, 0), min(int(math.floor(v0)) + m + 1, h)
+    c0, c1 = max(int(math.floor(u0)) - m, 0), min(int(math.floor(u0)) + m + 1, w)
+    if r1 - r0 < 2 or c1 - c0 < 2:
+        return float("nan")
+    lum = img[r0:r1, c0:c1].astype(np.float32).mean(axis=2)
+    n = RING_SECTORS * RING_SAMPLES_PER_SECTOR
+    a = 2.0 * math.pi * (np.arange(n) + 0.5) / n
+    uu, vv = u0 + radius_px * np.cos(a), v0 + radius_px * np.sin(a)
+    inside = (uu >= 0) & (uu <= w - 1) & (vv >= 0) & (vv <= h - 1)
+    if valid_mask is not None:
+        vm = np.asarray(valid_mask, bool)
+        iu = np.clip(np.rint(uu).astype(int), 0, w - 1)
+        iv = np.clip(np.rint(vv).astype(int), 0, h - 1)
+        inside &= vm[iv, iu]
+    vals = ndimage.map_coordinates(lum, [vv - r0, uu - c0], order=1, mode="nearest")
+    vals = np.where(inside, vals, np.nan).reshape(RING_SECTORS, RING_SAMPLES_PER_SECTOR)
+    ok = inside.reshape(RING_SECTORS, RING_SAMPLES_PER_SECTOR).any(axis=1)
+    if ok.sum() < RING_MIN_VALID_SHARE * RING_SECTORS:
+        return float("nan")
+    sec = np.nanmean(vals[ok], axis=1)
+    mean = float(sec.mean())
+    return float((sec.max() - sec.min()) / max(mean, 1.0))
+
+
 def sun_candidates(image_uint8, *, saturation_level: int = 250, valid_mask=None, max_area_fraction: float = 0.01,
                    min_roundness: float = 0.35, min_area_px: int = 1, sun_width_px: float = 1.0,
                    circumsolar_area_px: float | None = None, clear_ring_px: float | None = None,
                    max_ring_fraction: float = MAX_RING_SATURATED_FRACTION,
-                   core_min_roundness: float | None = None, disc_axis_ratio=None) -> list:
+                   core_min_roundness: float | None = None, disc_axis_ratio=None,
+                   max_ring_asymmetry: float | None = None) -> list:
     """Every saturated blob of an image, with its centroid and the shape checks it failed.
 
     The checks are those of :func:`detect_sun`: a sun core is saturated in all
@@ -221,6 +269,13 @@ def sun_candidates(image_uint8, *, saturation_level: int = 250, valid_mask=None,
         ``disc_axis_ratio(pixel_uv) -> float``: minor over major axis of the lens's image of a
         small disc at that pixel (1 where the projection is conformal; below 1 towards the rim of
         an equisolid or equidistant lens); None: 1.
+    max_ring_asymmetry : float, optional
+        With ``clear_ring_px``, the most lopsided the brightness about a blob may be
+        (:func:`ring_asymmetry` on the circle of radius: the blob's equivalent radius plus half
+        the clear ring): a sun in clear sky sits in its circumsolar aureole, alike all round,
+        while a saturated patch of a sunlit cloud over a hidden sun has cloud on one side and sky
+        on the other (see :data:`allsky_core.calibration.auto.SUN_RING_MAX_ASYMMETRY`). None: no
+        such check [-].
 
     Returns
     -------
@@ -310,6 +365,11 @@ def sun_candidates(image_uint8, *, saturation_level: int = 250, valid_mask=None,
                     cents_ch.append((uu.mean() + c0, vv.mean() + r0))
         if cents_ch:
             cc, rc = np.mean(np.array(cents_ch), axis=0)
+        if not why and max_ring_asymmetry is not None and clear_ring_px is not None and clear_ring_px > 0:
+            asym_ring = ring_asymmetry(img, (cc, rc), math.sqrt(a / math.pi) + 0.5 * float(clear_ring_px), valid_mask)
+            if asym_ring > max_ring_asymmetry:
+                why = (f"the brightness about it is lopsided ({asym_ring:.2f}, a sun in its circumsolar sky at most "
+                       f"{max_ring_asymmetry:.2f}): a sunlit cloud, not the sun in clear sky")
         # Centroid precision of a binary blob of perimeter P: about sqrt(P / 12) / A px per axis; a source
         # region of whole pixels adds up to 1/sqrt(12) px (sun width ~ 1 px), whatever the blob's size.
         perim = max(2 * math.pi * math.sqrt(a / math.pi), 1.0)
@@ -325,7 +385,7 @@ def detect_sun(image_uint8, *, saturation_level: int = 250, valid_mask=None, nea
                min_roundness: float = 0.35, sun_width_px: float = 1.0, min_area_px: int = 1,
                accept=None, circumsolar_area_px: float | None = None,
                clear_ring_px: float | None = None, core_min_roundness: float | None = None,
-               disc_axis_ratio=None) -> SunDetection:
+               disc_axis_ratio=None, max_ring_asymmetry: float | None = None) -> SunDetection:
     """Find the sun: the largest compact, round saturated blob, and its centroid.
 
     Bloom spreads a saturated sun symmetrically, so the centroid of the flat
@@ -368,6 +428,8 @@ def detect_sun(image_uint8, *, saturation_level: int = 250, valid_mask=None, nea
     core_min_roundness, disc_axis_ratio : optional
         The roundness a core must reach, scaled by the lens's image of a disc there (see
         :func:`sun_candidates`).
+    max_ring_asymmetry : float, optional
+        How lopsided the brightness about a core may be (see :func:`sun_candidates`).
 
     Raises
     ------
@@ -380,7 +442,8 @@ def detect_sun(image_uint8, *, saturation_level: int = 250, valid_mask=None, nea
                            max_area_fraction=max_area_fraction, min_roundness=min_roundness,
                            min_area_px=min_area_px, sun_width_px=sun_width_px,
                            circumsolar_area_px=circumsolar_area_px, clear_ring_px=clear_ring_px,
-                           core_min_roundness=core_min_roundness, disc_axis_ratio=disc_axis_ratio)
+                           core_min_roundness=core_min_roundness, disc_axis_ratio=disc_axis_ratio,
+                           max_ring_asymmetry=max_ring_asymmetry)
     if not cands:
         raise NoDetectionError(f"image_uint8: no pixel is saturated (>= {saturation_level} in R, G and B); no sun")
     reasons = []

@@ -112,22 +112,29 @@ def test_a_bloomed_sun_region_keeps_its_asymmetry_sigma():
     # The sun bloomed into a lopsided saturated region (a thin cloud over it lit from behind): the
     # sun pixel is the centre of the region's deepest part, and its error sigma is at least half
     # the region's asymmetry, not the 0.2 px quantisation of a symmetric core.
+    from allsky_core.calibration.auto import CIRCUMSOLAR_RADIUS_DEG
     from allsky_core.calibration.sun import sun_quantisation_sigma_px
 
     cam = S.camera(heading_deg=40.0, size=SIZE)
     sun_px, _ = cam.project(sun_direction_enu(UTC, LAT, LON, ALT))
     img = _disk(S.render(cam, seed=5, ss=2), sun_px, 4.0)
     img = _disk(img, (sun_px[0] + 5.0, sun_px[1] + 1.0), 3.0)  # the lit cloud beside it
-    cal = auto_calibrate(img, spec(), UTC, LAT, LON, ALT)
-    assert cal.diagnostics["heading_source"] == "sun"
-    q = sun_quantisation_sigma_px(cal.camera.lens, cal.diagnostics["sun_pixel_px"])
-    assert cal.diagnostics["sun_sigma_px"] > 2 * q
-    assert abs(_dh(cal, 40.0)) <= 1.96 * cal.sigma("heading_deg")
+    circ_area = math.pi * (cam.lens.f_px * math.radians(CIRCUMSOLAR_RADIUS_DEG)) ** 2
+    blob = detect_sun(img, circumsolar_area_px=circ_area)
+    assert blob.area_px > circ_area
+    assert blob.sigma_px > 2 * sun_quantisation_sigma_px(cam.lens, blob.pixel)
+    # The lit cloud reaches beyond the circle about the region on one side only: the sky about it is
+    # lopsided, as about a sunlit cloud over a hidden sun, and the calibration does not take it.
+    with pytest.raises(NoDetectionError, match="lopsided"):
+        auto_calibrate(img, spec(), UTC, LAT, LON, ALT)
+    cal = auto_calibrate(img, spec(), UTC, LAT, LON, ALT, compass_heading_deg=41.0, compass_sigma_deg=1.0)
+    assert cal.diagnostics["heading_source"].startswith("compass")
 
 
-def test_a_bloomed_sun_region_less_round_than_a_disc_carries_its_extent():
+def test_a_bloomed_sun_region_less_round_than_a_disc_carries_its_extent(monkeypatch):
     # A round bloomed disc (the sun alone) keeps its asymmetry sigma; the same sun merged with a lit
     # cloud edge into a region less round than a disc is known only to lie in it: sigma >= its extent.
+    from allsky_core.calibration import auto
     from allsky_core.calibration.auto import CIRCUMSOLAR_RADIUS_DEG, SUN_CORE_MIN_ROUNDNESS
 
     cam = S.camera(heading_deg=40.0, size=SIZE)
@@ -141,10 +148,55 @@ def test_a_bloomed_sun_region_less_round_than_a_disc_carries_its_extent():
     ragged = detect_sun(merged)
     assert round_sun.roundness > 0.75 and ragged.roundness < SUN_CORE_MIN_ROUNDNESS
     one = auto_calibrate(disc, spec(), UTC, LAT, LON, ALT)
-    two = auto_calibrate(merged, spec(), UTC, LAT, LON, ALT)
     assert one.diagnostics["sun_sigma_px"] < 0.5 * round_sun.extent_px
+    # The trailing edge leaves the sky about the region lopsided: not taken for the sun.
+    with pytest.raises(NoDetectionError, match="lopsided"):
+        auto_calibrate(merged, spec(), UTC, LAT, LON, ALT)
+    # Without that check, the ragged region is taken with its extent as sigma.
+    monkeypatch.setattr(auto, "SUN_RING_MAX_ASYMMETRY", None)
+    two = auto_calibrate(merged, spec(), UTC, LAT, LON, ALT)
     assert two.diagnostics["sun_sigma_px"] >= ragged.extent_px > 1.0
     assert abs(_dh(two, 40.0)) <= 1.96 * two.sigma("heading_deg")
+
+
+def test_a_glowing_cloud_by_a_hidden_sun_is_not_the_sun():
+    # A thin cloud over the sun glows in forward scattering: a round saturated patch of it (here a
+    # 7 px disc, as round as a sun core) lies beside the sun, which shows only as a 2 x 2 px speck
+    # within the patch's clear ring. The cloud fills one side of the patch's surroundings, the sky
+    # the other: the brightness about it is lopsided, and it is not taken for the sun. The same
+    # disc alone in clear sky is.
+    from allsky_core.calibration.auto import SUN_RING_MAX_ASYMMETRY
+    from allsky_core.calibration.sun import ring_asymmetry
+
+    cam = S.camera(heading_deg=40.0, size=SIZE)
+    zen, az = sun_zenith_azimuth(UTC, LAT, LON, ALT)
+    sun_px, _ = cam.project(sun_direction_enu(UTC, LAT, LON, ALT))
+    glow, _ = cam.project(enu_from_zenith_azimuth(math.radians(zen), math.radians(az + 3.0 / math.sin(math.radians(zen)))))
+    clear = _disk(S.render(cam, seed=6, ss=2), glow, 1.5)
+    cloudy = clear.copy()
+    vv, uu = np.mgrid[0 : SIZE, 0 : SIZE]
+    side = (uu - glow[0]) * (sun_px[0] - glow[0]) + (vv - glow[1]) * (sun_px[1] - glow[1]) > -2.0
+    near = np.hypot(uu - glow[0], vv - glow[1]) < 12.0
+    cloudy[side & near & (cloudy.min(axis=2) < 250)] = 238  # the glowing cloud, bright but not saturated
+    cloudy[int(sun_px[1]) : int(sun_px[1]) + 2, int(sun_px[0]) : int(sun_px[0]) + 2] = 255
+    ring_px = 3.0
+    assert ring_asymmetry(clear, glow, 1.5 + ring_px) < SUN_RING_MAX_ASYMMETRY < ring_asymmetry(cloudy, glow, 1.5 + ring_px)
+    cal = auto_calibrate(clear, spec(), UTC, LAT, LON, ALT)
+    assert cal.diagnostics["heading_source"] == "sun"
+    with pytest.raises(NoDetectionError, match="lopsided|hidden sun"):
+        auto_calibrate(cloudy, spec(), UTC, LAT, LON, ALT)
+
+
+def test_ring_asymmetry_reads_only_valid_sectors():
+    from allsky_core.calibration.sun import RING_MIN_VALID_SHARE, ring_asymmetry
+
+    img = np.full((64, 64, 3), 100, np.uint8)
+    img[:, 40:] = 200  # brighter on one side
+    assert ring_asymmetry(img, (32.0, 32.0), 5.0) == pytest.approx(0.0)
+    assert ring_asymmetry(img, (36.0, 32.0), 6.0) > 0.5
+    valid = np.zeros((64, 64), bool)
+    valid[:, : 32] = True  # half the circle outside: no verdict
+    assert 0.5 < RING_MIN_VALID_SHARE and math.isnan(ring_asymmetry(img, (32.0, 32.0), 5.0, valid))
 
 
 def test_disc_axis_ratio_of_the_projections():
