@@ -295,9 +295,11 @@ SUN_CORE_MIN_ROUNDNESS = 0.55
 #: round; where a cloud hides the sun, its glowing or sunlit edge saturates in a patch with cloud on
 #: one side and sky on the other. On the integrity study's 256 px development runs (seeds 2071-2290,
 #: 244 suns accepted by the other checks) the 210 found within 1 px of the true sun read 0.05-0.17
-#: (median 0.08); every one read above 0.3 was 1.4-9.9 px from the sun (27 of them, among them a
-#: glowing cloud 5.7 px off that the fit took with a 0.29 px sigma). The WAHRSIS cores read 0.06 and
-#: 0.09. The bound lies between the true cores and the patches.
+#: (median 0.08); the other 27 read 0.32-0.69 and lay 1.4-9.9 px from the sun (among them a glowing
+#: cloud 5.7 px off that the fit took with a 0.29 px sigma, and two cores 8.8 and 9.7 px off with
+#: sigmas of 0.3 px). The WAHRSIS cores read 0.06 and 0.09. The bound lies between the true cores and
+#: the patches; checked afterwards at 128 px (runs 12-14, 187 suns): 2 of the 150 within 1 px of the
+#: sun read above it (0.34, 0.38), 24 of the 26 more than 2 px off.
 SUN_RING_MAX_ASYMMETRY = 0.25
 
 
