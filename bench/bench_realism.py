@@ -218,6 +218,25 @@ def sun_blob_px(img: np.ndarray, g: dict) -> float:
     return float(np.isin(lab, ids).sum()) if ids.size else 0.0
 
 
+def sun_core_shape(img: np.ndarray, g: dict) -> tuple:
+    """(roundness, brightness asymmetry about it) of the largest saturated blob within 3 deg of the
+    sun, as the sun detector reads them (:func:`allsky_core.calibration.sun.sun_candidates` and
+    :func:`~allsky_core.calibration.sun.ring_asymmetry` on the circle of the blob's equivalent radius
+    plus half the 5 deg clear ring, whose width in pixels is that of the disc 5 deg about the sun);
+    NaN where no blob is there [-]."""
+    from allsky_core.calibration.auto import SUN_CLEAR_RING_DEG
+    from allsky_core.calibration.sun import ring_asymmetry, sun_candidates
+
+    near = np.nan_to_num(g["sun"], nan=180.0) <= 3.0
+    cands = [c for c in sun_candidates(img, valid_mask=near, max_area_fraction=1.0) if c.area_px >= 4]
+    if not cands:
+        return math.nan, math.nan
+    c = cands[0]
+    ring_px = math.sqrt(float((np.nan_to_num(g["sun"], nan=180.0) <= SUN_CLEAR_RING_DEG).sum()) / math.pi)
+    valid = np.isfinite(g["zen"])
+    return c.roundness, ring_asymmetry(img, c.pixel, math.sqrt(c.area_px / math.pi) + 0.5 * ring_px, valid)
+
+
 def statistics(f: Frame, g: dict, region: np.ndarray, seg: dict) -> dict:
     """name -> value on the part ``region`` of a frame (``seg``: :func:`segmentation`)."""
     import cv2
@@ -342,6 +361,10 @@ def measure(frames: list[Frame]) -> tuple[dict, dict]:
         for e in EXPOSURES:
             per_station[-1][f"saturated sun blob / image circle, per mille ({e})"] = (
                 1000.0 * sun_blob_px(f.images[e], g) / circle)
+            # the sun core's shape and the sky about it, as the sun detector reads them
+            rnd, asym = sun_core_shape(f.images[e], g)
+            per_station[-1][f"sun core roundness ({e})"] = rnd
+            per_station[-1][f"brightness asymmetry about the sun core ({e})"] = asym
         seg.append({m: {"sky": per_station[-1][f"segmentation {m}: sky accuracy"],
                         "cloud": per_station[-1][f"segmentation {m}: cloud accuracy"]} for m in METHODS})
     out = {}
