@@ -62,14 +62,15 @@ def statistic_for(quantity: str) -> str:
 
 
 def goal_for(estimator: str, method: str, quantity: str):
-    """The issue's goal for a statistic, or None (thesis methods, widths).
+    """The issue's goal for a statistic, or None (thesis methods, widths, protection levels).
 
     Sources: calibration (zenith pixel <= 0.2 px, horizon radius <= 0.2 %, heading and
     tilt <= 0.1 deg), geometry (two-camera base median <= 2 %, one-camera <= 5 %, top
     within 15 %, position within 2 % of range, which also bounds the distance per height of the
     calibrated zenith-angle map), cloudiness (cloud fraction <= 3 points).
     """
-    if "thesis" in method:
+    if "thesis" in method or estimator == "integrity":
+        # a protection level bounds an error at a stated risk; it has no accuracy goal of its own
         return None
     if quantity in ("zenith_u_px", "zenith_v_px"):
         return 0.2
