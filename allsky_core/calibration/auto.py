@@ -43,7 +43,7 @@ from scipy.optimize import least_squares
 from allsky_core.calibration.circle import CircleFit, fit_circle_geometric
 from allsky_core.calibration.edges import (
     EDGE_SYSTEMATIC_PX,
-    HORIZON_RADIUS_SYSTEMATIC,
+    horizon_radius_systematic_px,
     detect_horizon,
     detect_image_circle,
     ray_circle_exit_px,
@@ -352,6 +352,14 @@ CIRCLE_HORIZON_CLEARANCE_PX = 3.0
 #: where the radius claimed 0.094 px (coverage 84 and 73 %); FOV 190, with 3.5 px of ground, 0.06 and
 #: 0.10 px [px].
 HORIZON_NEAR_RIM_RADIUS_SYSTEMATIC_PX = 0.5 / math.sqrt(12.0)
+#: Clearance between the horizon and the image circle below which the horizon's radius carries
+#: ``HORIZON_NEAR_RIM_RADIUS_SYSTEMATIC_PX``, at 512 px and below; times
+#: :func:`~allsky_core.calibration.edges.image_scale_px` above [px]. The horizon's lower level window
+#: reaches the rim's fall, which is smoothed over a pixel more than the edge window itself (the
+#: ``CIRCLE_HORIZON_CLEARANCE_PX`` of the rim's side). On the integrity study's 256 px development runs
+#: the FOV 185 equisolid lenses' horizons, 2.2-2.7 px from the rim, were off by up to 0.55 px (five
+#: of them 0.35-0.55 px, all inwards) where the 2 px clearance gave them no blend term [px].
+HORIZON_RIM_RADIUS_CLEARANCE_PX = 3.0
 
 
 def auto_calibrate(image_uint8, lens_spec: dict, utc: str, latitude_deg: float, longitude_deg: float,
@@ -502,14 +510,14 @@ def auto_calibrate(image_uint8, lens_spec: dict, utc: str, latitude_deg: float, 
         diag["zenith_pixel"] = [hz.cx, hz.cy]
         diag["horizon_radius_px"] = hz.radius_px
         f = hz.radius_px / g90
-        c3 = np.array(hz.covariance) + np.diag([EDGE_SYSTEMATIC_PX ** 2, EDGE_SYSTEMATIC_PX ** 2,
-                                                (HORIZON_RADIUS_SYSTEMATIC * hz.radius_px) ** 2])
+        s_hsys = horizon_radius_systematic_px(img.shape)
+        c3 = np.array(hz.covariance) + np.diag([EDGE_SYSTEMATIC_PX ** 2, EDGE_SYSTEMATIC_PX ** 2, s_hsys ** 2])
         clear = None
         if circle is not None:
             clearance = CIRCLE_HORIZON_CLEARANCE_PX * image_scale_px(img.shape)
             # The rim's radius the lens model gives from the horizon's, with the horizon's radius sigma
             # and the rim's own edge systematic.
-            s_rh = math.hypot(math.sqrt(max(float(hz.covariance[2][2]), 0.0)), HORIZON_RADIUS_SYSTEMATIC * hz.radius_px)
+            s_rh = math.hypot(math.sqrt(max(float(hz.covariance[2][2]), 0.0)), s_hsys)
             r_rim = hz.radius_px * gmax / g90
             s_rim = math.hypot(s_rh * gmax / g90, IMAGE_CIRCLE_RADIUS_SYSTEMATIC_PX)
             clear, near_share = _circle_clear_of_horizon(circle, hz, clearance, r_rim, s_rim)
@@ -547,6 +555,10 @@ def auto_calibrate(image_uint8, lens_spec: dict, utc: str, latitude_deg: float, 
                 diag["tilt_source"] += (f"; the image circle refitted clear of the horizon"
                                         f" ({100 * near_share:.0f} % of its points within"
                                         f" {CIRCLE_HORIZON_CLEARANCE_PX:.0f} px of it left out)")
+            if HORIZON_RIM_CLEARANCE_PX <= margin_px < HORIZON_RIM_RADIUS_CLEARANCE_PX * image_scale_px(img.shape):
+                cov[2, 2] += (HORIZON_NEAR_RIM_RADIUS_SYSTEMATIC_PX / g90) ** 2
+                diag["tilt_source"] += (f"; the horizon comes within {margin_px:.1f} px of the image circle"
+                                        f" (the horizon's radius +- {HORIZON_NEAR_RIM_RADIUS_SYSTEMATIC_PX:.2f} px)")
             if margin_px < HORIZON_RIM_CLEARANCE_PX:
                 cov[2, 2] += (HORIZON_NEAR_RIM_RADIUS_SYSTEMATIC_PX / g90) ** 2
                 if clear is None:

@@ -40,9 +40,15 @@ EDGE_SYSTEMATIC_PX = 0.05
 #: two noise seeds): image-circle centres 0.002-0.023 px off, with the same sign for both seeds, where
 #: the jackknife gives 0.007-0.019 px.
 EDGE_SYSTEMATIC_FLOOR_PX = 0.015
-#: Relative systematic error of a detected horizon radius (renders with a 1 px edge window: -0.04 % at
-#: 256 px, -0.15 % at 128 px, level camera; see :func:`detect_horizon`) [-].
-HORIZON_RADIUS_SYSTEMATIC = 0.0015
+#: Systematic error of a detected horizon radius at 512 px and below, times :func:`image_scale_px`
+#: above (:func:`horizon_radius_systematic_px`) [px]. First measured as a share of the radius on level
+#: renders with a 1 px edge window (-0.15 % at 128 px, 0.09 px; -0.04 % at 256 px) and carried as
+#: 0.15 % of the radius; on the integrity study's development runs (FOV > 180 lenses, seeds
+#: 1931-2410) the radii were off by 0.10-0.15 px rms at both 128 and 256 px, so that 0.15 % held
+#: 98-100 % at 256 px (rms z 0.53-0.78). The error is one of pixels, as the edge window is; 0.10 px
+#: with the near-rim blend below reaching 3 px (:data:`~allsky_core.calibration.auto.HORIZON_RIM_RADIUS_CLEARANCE_PX`)
+#: held 92.7-98.9 % there (rms z 0.79-1.01, none beyond 4 sigma).
+HORIZON_RADIUS_SYSTEMATIC_PX = 0.10
 
 
 def _float_signal(signal) -> np.ndarray:
@@ -217,6 +223,12 @@ def _dark_level(lum):
 #: One 8-bit sRGB step above black in linear units (1/255/12.92): the quantisation floor of the
 #: dark frame's noise, where an 8-bit image (JPEG) has its corners at exactly 0 DN [-].
 DN_LINEAR = 1.0 / 255.0 / 12.92
+
+
+def horizon_radius_systematic_px(shape) -> float:
+    """Systematic error of a detected horizon radius on an image of this shape [px]
+    (:data:`HORIZON_RADIUS_SYSTEMATIC_PX` times :func:`image_scale_px`)."""
+    return HORIZON_RADIUS_SYSTEMATIC_PX * image_scale_px(shape)
 
 
 def image_scale_px(shape) -> float:

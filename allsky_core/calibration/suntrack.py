@@ -343,7 +343,7 @@ def _ring_observations(images, spec, extra, edge_sigma="jackknife", camera=None,
     circles are refitted on their rim points above the horizon; when no point is dropped, nothing is
     returned (the first pass stands).
     """
-    from allsky_core.calibration.edges import HORIZON_RADIUS_SYSTEMATIC, circle_above_horizon, detect_horizon
+    from allsky_core.calibration.edges import circle_above_horizon, detect_horizon, horizon_radius_systematic_px
     from allsky_core.lens import radius_from_theta
 
     if isinstance(images, np.ndarray):
@@ -387,7 +387,7 @@ def _ring_observations(images, spec, extra, edge_sigma="jackknife", camera=None,
         hy, s_hy = _combine([h.cy for h in hzs], sh[:, 1], sys_h)
         hr = float(np.median([h.radius_px for h in hzs]))
         _, s_hr = _combine([h.radius_px for h in hzs], [h.sigma_radius_px for h in hzs],
-                           HORIZON_RADIUS_SYSTEMATIC * hr)
+                           horizon_radius_systematic_px(images[0].shape))
         s_h = max(s_hx, s_hy)
         out["horizon_circle"] = (hx, hy, hr, s_h, s_hr)
         extra["horizon"] = {"cx": hx, "cy": hy, "radius_px": hr, "n_points": int(sum(h.inliers.sum() for h in hzs)),
