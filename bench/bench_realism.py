@@ -227,12 +227,12 @@ def sun_core_shape(img: np.ndarray, g: dict) -> tuple:
     from allsky_core.calibration.auto import SUN_CLEAR_RING_DEG
     from allsky_core.calibration.sun import ring_asymmetry, sun_candidates
 
-    near = np.nan_to_num(g["sun"], nan=180.0) <= 3.0
-    cands = [c for c in sun_candidates(img, valid_mask=near, max_area_fraction=1.0) if c.area_px >= 4]
+    sd = np.nan_to_num(g["sun"], nan=180.0)
+    cands = [c for c in sun_candidates(img, valid_mask=sd <= 3.0, max_area_fraction=1.0) if c.area_px >= 4]
     if not cands:
         return math.nan, math.nan
     c = cands[0]
-    ring_px = math.sqrt(float((np.nan_to_num(g["sun"], nan=180.0) <= SUN_CLEAR_RING_DEG).sum()) / math.pi)
+    ring_px = math.sqrt(float((sd <= SUN_CLEAR_RING_DEG).sum()) / math.pi)
     valid = np.isfinite(g["zen"])
     return c.roundness, ring_asymmetry(img, c.pixel, math.sqrt(c.area_px / math.pi) + 0.5 * ring_px, valid)
 

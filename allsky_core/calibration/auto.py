@@ -555,20 +555,16 @@ def auto_calibrate(image_uint8, lens_spec: dict, utc: str, latitude_deg: float, 
                 diag["tilt_source"] += (f"; the image circle refitted clear of the horizon"
                                         f" ({100 * near_share:.0f} % of its points within"
                                         f" {CIRCLE_HORIZON_CLEARANCE_PX:.0f} px of it left out)")
-            if HORIZON_RIM_CLEARANCE_PX <= margin_px < HORIZON_RIM_RADIUS_CLEARANCE_PX * image_scale_px(img.shape):
+            if margin_px < HORIZON_RIM_RADIUS_CLEARANCE_PX * image_scale_px(img.shape):
+                # the horizon's radius reads the blend out to 3 px of the rim, its centre within 2 px
                 cov[2, 2] += (HORIZON_NEAR_RIM_RADIUS_SYSTEMATIC_PX / g90) ** 2
-                diag["tilt_source"] += (f"; the horizon comes within {margin_px:.1f} px of the image circle"
-                                        f" (the horizon's radius +- {HORIZON_NEAR_RIM_RADIUS_SYSTEMATIC_PX:.2f} px)")
-            if margin_px < HORIZON_RIM_CLEARANCE_PX:
-                cov[2, 2] += (HORIZON_NEAR_RIM_RADIUS_SYSTEMATIC_PX / g90) ** 2
-                if clear is None:
+                centre_term = margin_px < HORIZON_RIM_CLEARANCE_PX and clear is None
+                if centre_term:
                     cov_c = cov_c + np.eye(2) * HORIZON_NEAR_RIM_SYSTEMATIC_PX ** 2
-                    diag["tilt_source"] += (f"; the horizon comes within {margin_px:.1f} px of the image circle"
-                                            f" (its centre +- {HORIZON_NEAR_RIM_SYSTEMATIC_PX:.2f} px a component,"
-                                            f" the horizon's radius +- {HORIZON_NEAR_RIM_RADIUS_SYSTEMATIC_PX:.2f} px)")
-                else:
-                    diag["tilt_source"] += (f"; the horizon comes within {margin_px:.1f} px of the image circle"
-                                            f" (the horizon's radius +- {HORIZON_NEAR_RIM_RADIUS_SYSTEMATIC_PX:.2f} px)")
+                diag["tilt_source"] += (f"; the horizon comes within {margin_px:.1f} px of the image circle ("
+                                        + (f"its centre +- {HORIZON_NEAR_RIM_SYSTEMATIC_PX:.2f} px a component, "
+                                           if centre_term else "")
+                                        + f"the horizon's radius +- {HORIZON_NEAR_RIM_RADIUS_SYSTEMATIC_PX:.2f} px)")
             cov[:2, :2] = cov_c
             # An error of the circle's centre moves the principal point and, the horizon staying where
             # it is, the tilt the other way; an error of the horizon's centre moves the tilt alone: the
