@@ -333,7 +333,11 @@ HORIZON_RIM_CLEARANCE_PX = 2.0
 #: gave the zenith pixel a sigma of 0.3-0.7 px). On the integrity study's development seeds (1201-1410,
 #: 128 px, no sun) the image circle's centres of FOV 185 lenses (always this close) were off by 0.40-0.45
 #: px rms a component, the horizon's (the zenith pixel) by 0.06-0.12 px; a uniform blend over one
-#: pixel (1/sqrt(12) = 0.29 px) left their tilts' rms z at 1.3-1.45 [px].
+#: pixel (1/sqrt(12) = 0.29 px) left their tilts' rms z at 1.3-1.45. It applies as well where the
+#: horizon lies beyond those 2 px but every rim point is within :data:`CIRCLE_HORIZON_CLEARANCE_PX` of
+#: it, so that none can be left out (:func:`_circle_clear_of_horizon` finds too few clear): on the ninth
+#: 256 px blind run, the five cameras 2.2-2.9 px from the rim (FOV 185 and 190) read their tilts up
+#: to 0.38 deg off at 0.06-0.07 deg sigmas (rms z 3.3; one `ok` at z -5.6) [px].
 HORIZON_NEAR_RIM_SYSTEMATIC_PX = 0.5
 #: Clearance between the image circle's edge points and the horizon below which the rim's edge window
 #: (1 px, plus a 1 px level window, and the smoothing of the rim's fall) holds the horizon's edge, at
@@ -350,7 +354,12 @@ CIRCLE_HORIZON_CLEARANCE_PX = 3.0
 #: On the integrity study's development runs 6-12 (128 px, seeds 1411-1930) the FOV 185 lenses (always
 #: this close) had horizon radii off by 0.117 px rms on bulk clouds and 0.155 px on microphysical ones,
 #: where the radius claimed 0.094 px (coverage 84 and 73 %); FOV 190, with 3.5 px of ground, 0.06 and
-#: 0.10 px [px].
+#: 0.10 px. The same term goes on each component of the horizon's centre (the zenith pixel) out to
+#: :data:`HORIZON_RIM_RADIUS_CLEARANCE_PX`: round a tilted ring the margin varies, and so does the
+#: shift, whose first harmonic (the centre's shift) is bounded as the shift itself is. On the ninth
+#: 256 px blind run (seeds 2471-2530, development seeds since) the zenith pixels of horizons within
+#: 2 px of the rim (22 cameras) were off by 0.14 / 0.18 px rms (u / v) where they claimed 0.10 px
+#: (coverage 82 / 73 %) [px].
 HORIZON_NEAR_RIM_RADIUS_SYSTEMATIC_PX = 0.5 / math.sqrt(12.0)
 #: Clearance between the horizon and the image circle below which the horizon's radius carries
 #: ``HORIZON_NEAR_RIM_RADIUS_SYSTEMATIC_PX``, at 512 px and below; times
@@ -555,16 +564,25 @@ def auto_calibrate(image_uint8, lens_spec: dict, utc: str, latitude_deg: float, 
                 diag["tilt_source"] += (f"; the image circle refitted clear of the horizon"
                                         f" ({100 * near_share:.0f} % of its points within"
                                         f" {CIRCLE_HORIZON_CLEARANCE_PX:.0f} px of it left out)")
+            # The image circle's edge points the horizon's edge reaches and that could not be left out
+            # (the horizon within 2 px of the rim, or within the 3 px clearance all round).
+            centre_term = clear is None and (margin_px < HORIZON_RIM_CLEARANCE_PX or near_share > 0)
+            if centre_term:
+                cov_c = cov_c + np.eye(2) * HORIZON_NEAR_RIM_SYSTEMATIC_PX ** 2
             if margin_px < HORIZON_RIM_RADIUS_CLEARANCE_PX * image_scale_px(img.shape):
-                # the horizon's radius reads the blend out to 3 px of the rim, its centre within 2 px
+                # The horizon's lower level window reaches the rim's fall out to 3 px: its radius and,
+                # the margin varying round a tilted ring, its centre read the blend.
                 cov[2, 2] += (HORIZON_NEAR_RIM_RADIUS_SYSTEMATIC_PX / g90) ** 2
-                centre_term = margin_px < HORIZON_RIM_CLEARANCE_PX and clear is None
-                if centre_term:
-                    cov_c = cov_c + np.eye(2) * HORIZON_NEAR_RIM_SYSTEMATIC_PX ** 2
+                cov_h = cov_h + np.eye(2) * HORIZON_NEAR_RIM_RADIUS_SYSTEMATIC_PX ** 2
+            if centre_term or margin_px < HORIZON_RIM_RADIUS_CLEARANCE_PX * image_scale_px(img.shape):
+                near_rim = margin_px < HORIZON_RIM_RADIUS_CLEARANCE_PX * image_scale_px(img.shape)
+                terms = ([f"the image circle's centre +- {HORIZON_NEAR_RIM_SYSTEMATIC_PX:.2f} px a component"]
+                         if centre_term else [])
+                if near_rim:
+                    terms.append(f"the horizon's centre +- {HORIZON_NEAR_RIM_RADIUS_SYSTEMATIC_PX:.2f} px a component,"
+                                 f" the horizon's radius +- {HORIZON_NEAR_RIM_RADIUS_SYSTEMATIC_PX:.2f} px")
                 diag["tilt_source"] += (f"; the horizon comes within {margin_px:.1f} px of the image circle ("
-                                        + (f"its centre +- {HORIZON_NEAR_RIM_SYSTEMATIC_PX:.2f} px a component, "
-                                           if centre_term else "")
-                                        + f"the horizon's radius +- {HORIZON_NEAR_RIM_RADIUS_SYSTEMATIC_PX:.2f} px)")
+                                        + ", ".join(terms) + ")")
             cov[:2, :2] = cov_c
             # An error of the circle's centre moves the principal point and, the horizon staying where
             # it is, the tilt the other way; an error of the horizon's centre moves the tilt alone: the

@@ -93,6 +93,29 @@ def test_a_horizon_near_the_rim_carries_the_blend_in_its_radius():
     assert HORIZON_NEAR_RIM_RADIUS_SYSTEMATIC_PX == pytest.approx(0.5 / math.sqrt(12.0))
 
 
+def test_a_horizon_within_the_clearance_all_round_carries_the_blend_in_both_centres():
+    # Stereographic 185 at 128 px, level: the horizon 2.5 px inside the rim, every rim point within the
+    # 3 px clearance, so none can be left out. The image circle's centre reads the blend as it does
+    # within 2 px (HORIZON_NEAR_RIM_SYSTEMATIC_PX), and the horizon's own centre (the zenith pixel) its
+    # near-rim term (HORIZON_NEAR_RIM_RADIUS_SYSTEMATIC_PX a component). Before, neither: a FOV 185
+    # equisolid camera 2.7 px from its rim at 256 px had its tilt 0.38 deg off at a 0.07 deg sigma.
+    from allsky_core.calibration.auto import (CIRCLE_HORIZON_CLEARANCE_PX, HORIZON_NEAR_RIM_RADIUS_SYSTEMATIC_PX,
+                                              HORIZON_RIM_CLEARANCE_PX)
+
+    cam = S.camera("stereographic", 185.0, size=128, heading_deg=0.0, tilt_deg=0.0, tilt_azimuth_deg=0.0)
+    cal = auto_calibrate(S.render(cam, seed=4, ss=3), {"projection": "stereographic", "fov_deg": 185.0,
+                                                        "width": 128, "height": 128},
+                         UTC, LAT, LON, ALT, compass_heading_deg=0.0, compass_sigma_deg=1.0)
+    d = cal.diagnostics
+    assert HORIZON_RIM_CLEARANCE_PX <= d["horizon_margin_px"] < CIRCLE_HORIZON_CLEARANCE_PX
+    assert d["image_circle_near_horizon_share"] == 1.0
+    assert "the image circle's centre +-" in d["tilt_source"] and "the horizon's centre +-" in d["tilt_source"]
+    s_zen = np.sqrt(np.diag(cal.zenith_pixel_covariance()))
+    assert np.all(s_zen >= HORIZON_NEAR_RIM_RADIUS_SYSTEMATIC_PX)
+    zt, _ = cam.project(np.array([0.0, 0.0, 1.0]))
+    assert np.all(np.abs(np.asarray(cal.zenith_pixel).ravel() - zt.ravel()) <= 1.96 * s_zen)
+
+
 def test_the_image_circle_is_refitted_clear_of_a_horizon_near_the_rim():
     # FOV 190 tilted 2 deg: on one side the horizon comes within 2 px of the rim, whose edge window
     # then holds the horizon's edge; the circle's centre is refitted on the points clear of it, on the
@@ -114,5 +137,7 @@ def test_the_image_circle_is_refitted_clear_of_a_horizon_near_the_rim():
         assert abs(err) <= 2.0 * cal.sigma(k) and abs(err) < 0.3, (k, err, cal.sigma(k))
     assert d["image_circle"]["radius_px"] == pytest.approx(
         d["horizon"]["radius_px"] * 95.0 / 90.0)  # equidistant: the rim's radius over the horizon's
+    # The tilt's interval: the horizon's own centre carries the near-rim blend (0.14 px a component,
+    # 0.2 deg at this focal length), which alone makes it 0.8 deg wide; 1.2 deg before that term.
     lo, hi = _tilt_interval(cal)
-    assert lo <= 2.0 <= hi and hi - lo < 1.2
+    assert lo <= 2.0 <= hi and hi - lo < 1.6
