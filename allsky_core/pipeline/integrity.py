@@ -56,7 +56,9 @@ and ``integrity_reasons`` says why):
 
 Protection levels (records of estimator ``integrity``, one pair per located cloud and station):
 vertical ``PL = K_v sigma_base`` with ``K_v`` the two-sided normal quantile of the integrity risk
-(3.29 at 1e-3), horizontal ``PL = K_h max(sigma_east, sigma_north)`` with
+(3.29 at 1e-3), or, where another base method monitors it, the larger of that and the solution
+separation ``|base - other| + K_v sigma_other`` (:func:`_separation_pl`: the error bound were the base
+used faulted and the monitor not), horizontal ``PL = K_h max(sigma_east, sigma_north)`` with
 ``K_h = sqrt(-2 ln risk)`` (3.72; the tail of a circular normal of the larger axis's sigma, which
 bounds an elliptical one). Assumptions: the sigma overbounds the error's tails as a normal (the
 random-layout study ``scenes/studies/integrity.toml`` tests it), and faults the checks above do
@@ -1080,6 +1082,38 @@ def _unmonitored(base: dict) -> str | None:
     return None
 
 
+def _separation_pl(base: dict, recs: list, k: float):
+    """Vertical PL of a base monitored by the other base methods on its cloud: ``max(k s0, |d| + k s1)``.
+
+    Solution separation, as in advanced RAIM: where the base used (``x0 +- s0``) is faulted and the
+    other method's (``x1 +- s1``) is not, the error of ``x0`` is ``(x0 - x1) + e1``, bounded by
+    ``|d| + k s1`` at the integrity risk; where ``x0`` is fault-free, by ``k s0``. The cross-check
+    (:func:`_check_bases`) only says ``d`` lies within the methods' combined 95 % interval, which a
+    weak monitor (four stereo points and a sigma of kilometres) passes whatever the fault: its own
+    sigma must enter the PL. A monitor whose estimate is ``unavailable`` is none.
+
+    Returns
+    -------
+    (float, dict or None, str or None)
+        The PL [m], the separation's diagnostics (largest term), and why the base is not monitored.
+    """
+    s0 = float(base["sigma"])
+    pl, sep = k * s0, None
+    others = [r for r in recs if _is_base(r) and r is not base and r.get("estimator") == base.get("estimator")
+              and r.get("station") == base.get("station") and r.get("cloud") == base.get("cloud")
+              and _num(r.get("sigma")) is not None and _num(r.get("estimate")) is not None]
+    usable = [r for r in others if r.get("integrity") != "unavailable"]
+    if others and not usable:
+        return pl, None, "no fault detection: the other base method's estimate is unavailable"
+    for r in usable:
+        d = float(base["estimate"]) - float(r["estimate"])
+        term = abs(d) + k * float(r["sigma"])
+        if term > pl:
+            pl = term
+            sep = {"method": r["method"], "difference_m": d, "sigma_m": float(r["sigma"]), "pl_m": term}
+    return pl, sep, None
+
+
 def _region_of_several_bases(loc: dict) -> str | None:
     """Why the base under a located cloud is ambiguous: its region holds distinct clouds' bases, or None.
 
@@ -1161,14 +1195,17 @@ def protection_levels(recs: list, stations: dict, risk: float = INTEGRITY_RISK,
                      sigma_missing_reason="no base with a sigma under this cloud", interval_claimed=False)
         else:
             s = float(base["sigma"])
+            pl, separation, weak = _separation_pl(base, recs, kv)
+            diag = {"base": f"{base['estimator']}/{base['method']} {base['station']} {base['cloud']}", "k": kv}
+            if separation:
+                diag["solution_separation"] = separation
             v = record("integrity", "protection_level", "cloud_base_altitude_m", le["station"], base["estimate"], s,
                        ci95=base.get("ci95"), sigma_source=base.get("sigma_source", "estimator"), **common,
-                       diagnostics={"base": f"{base['estimator']}/{base['method']} {base['station']} {base['cloud']}",
-                                    "k": kv})
-            v.update(protection_level_m=kv * s, integrity=base.get("integrity", "ok"), integrity_risk=risk,
+                       diagnostics=diag)
+            v.update(protection_level_m=pl, integrity=base.get("integrity", "ok"), integrity_risk=risk,
                      alert_limit_m=alert_vertical_m, integrity_reasons=list(base.get("integrity_reasons") or []),
                      interval_claimed=base.get("integrity") != "unavailable")
-            fault = _unmonitored(base)
+            fault = _unmonitored(base) or weak
             shared = uses.get((str(le["station"]), id(base)), set())
             if not fault and len(shared) > 1:
                 fault = f"the base is shared by {len(shared)} located clouds of this station (association ambiguous)"
@@ -1177,8 +1214,8 @@ def protection_levels(recs: list, stations: dict, risk: float = INTEGRITY_RISK,
             if fault:
                 flag(v, "unavailable", fault)
             v["integrity_without_alert_limit"] = v["integrity"]
-            if kv * s > alert_vertical_m:
-                flag(v, "unavailable", f"PL {kv * s:.0f} m above the alert limit {alert_vertical_m:.0f} m")
+            if pl > alert_vertical_m:
+                flag(v, "unavailable", f"PL {pl:.0f} m above the alert limit {alert_vertical_m:.0f} m")
             # as every record (and the horizontal PL): an unavailable PL does not claim its base's interval
             # for this cloud (a scene-level, shared or faulty base is not this cloud's measurement)
             v["interval_claimed"] = v["integrity"] != "unavailable" and v.get("ci95") is not None
@@ -1200,6 +1237,8 @@ def protection_levels(recs: list, stations: dict, risk: float = INTEGRITY_RISK,
                     position_enu_m=[le.get("estimate"), ln.get("estimate") if ln else None],
                     sigma_missing_reason="no east/north sigma", interval_claimed=False)
         fault = None if base is None else _unmonitored(base)
+        if base is not None and not fault and _num(base.get("sigma")) is not None:
+            fault = _separation_pl(base, recs, kv)[2]
         fault = fault or _prior_heading_reason(reasons)
         if base is not None and not fault and len(uses.get((str(le["station"]), id(base)), set())) > 1:
             fault = "the base is shared by several located clouds of this station (association ambiguous)"

@@ -76,7 +76,10 @@ def test_consistent_methods_give_a_protection_level_at_the_stated_risk():
     north = next(r for r in locs if r["quantity"] == "cloud_north_m")
     v = next(p for p in pls if p["quantity"] == "cloud_base_altitude_m")
     h = next(p for p in pls if p["quantity"] == "cloud_horizontal_position_m")
-    assert v["integrity"] == "ok" and v["protection_level_m"] == pytest.approx(it.k_vertical() * sweep["sigma"])
+    # the larger of the fault-free bound and the solution separation (the sweep faulted, the sparse not)
+    sep = abs(sweep["estimate"] - sparse["estimate"]) + it.k_vertical() * sparse["sigma"]
+    assert v["integrity"] == "ok"
+    assert v["protection_level_m"] == pytest.approx(max(it.k_vertical() * sweep["sigma"], sep))
     assert v["protection_level_m"] > Z95 * sweep["sigma"]
     # the edge-definition floor is in the sigma: 10 % of the height
     assert sweep["sigma"] >= it.BASE_RELATIVE_FLOOR * 800.0
@@ -90,6 +93,35 @@ def test_consistent_methods_give_a_protection_level_at_the_stated_risk():
     assert h["integrity"] == "ok" and h["protection_level_m"] == pytest.approx(it.k_horizontal() * north["sigma"])
     assert north["sigma"] >= 60.0
     assert h["position_enu_m"] == [400.0, 300.0]
+
+
+def test_a_weak_monitor_puts_its_own_sigma_into_the_protection_level():
+    # A sweep 519 +- 60 m checked by a sparse base from four stereo points, 3999 +- 3600 m: the two
+    # agree within their combined interval whatever the fault, so the PL is the solution separation
+    # |d| + K sigma_sparse (kilometres, beyond the alert limit), not 3.29 sigma_sweep (the seeds
+    # 2531-2590 study case whose sweep read 519 m for bases at 1709 and 2132 m under an 850 m PL).
+    sweep = _base("plane_sweep", "A:4", 519.0, 60.0, n_points=80, n_frontier=9)
+    sparse = _base("stereo_sparse", "A:4", 3999.0, 3600.0, n_points=4)
+    pls = it.assess_records([sweep, sparse, *_loc("A:4", sweep, 400.0, 300.0, 40.0, 60.0)], STATIONS)
+    assert not any(x.startswith("disagrees with") for x in sweep["integrity_reasons"])
+    v = next(p for p in pls if p["quantity"] == "cloud_base_altitude_m")
+    sep = v["diagnostics"]["solution_separation"]
+    assert sep["method"] == "stereo_sparse"
+    assert v["protection_level_m"] == pytest.approx(3480.0 + it.k_vertical() * sparse["sigma"])
+    assert v["protection_level_m"] >= 1709.0 - 519.0 and v["protection_level_m"] >= 2132.0 - 519.0
+    assert v["integrity"] == "unavailable" and v["integrity_without_alert_limit"] != "unavailable"
+    assert any("alert limit" in x for x in v["integrity_reasons"])
+
+
+def test_an_unavailable_monitor_is_none():
+    sparse = _base("stereo_sparse", "A:5", 900.0, 40.0, n_points=60)
+    sweep = _base("plane_sweep", "A:5", 910.0, 40.0, n_points=80, n_frontier=9, at_sweep_limit=True)
+    pls = it.assess_records([sweep, sparse, *_loc("A:5", sparse, 400.0, 300.0, 40.0, 60.0)], STATIONS)
+    v = next(p for p in pls if p["quantity"] == "cloud_base_altitude_m")
+    h = next(p for p in pls if p["quantity"] == "cloud_horizontal_position_m")
+    assert sweep["integrity"] == "unavailable"
+    assert v["integrity"] == "unavailable" and h["integrity"] == "unavailable"
+    assert any("other base method's estimate is unavailable" in x for x in v["integrity_reasons"])
 
 
 def test_single_method_base_is_flagged_and_has_no_pl():
