@@ -112,6 +112,9 @@ _MAX_REGION_PX = 400
 GEOMETRY_QUANTITIES = ("cloud_base_altitude_m", "cloud_top_altitude_m", "cloud_east_m", "cloud_north_m",
                        "cloud_distance_m", "cloud_width_m", "cloud_latitude_deg", "cloud_longitude_deg")
 _RANK = {"ok": 0, "degraded": 1, "unavailable": 2}
+#: Segmentations whose clear-sky model uses the sun's position in the image (through the camera's
+#: heading): their cloud fractions stand on the heading.
+SUN_SEGMENTATIONS = ("clear_sky_colour", "clear_sky_fit")
 
 
 def k_vertical(risk: float = INTEGRITY_RISK) -> float:
@@ -869,6 +872,14 @@ def _check_calibration(recs: list, stations: dict) -> None:
                 s = prior[st]
                 flag(r, "degraded", f"{st}'s heading from the nominal mount"
                                     + (f" (+- {s:g} deg)" if s is not None else ""))
+    # a clear-sky model that places the sun through the heading: its cloud fraction stands on it too
+    # (seeds 2591-2650: a shaded base read as clear sky with the sun put 6 deg off, z -5.1)
+    for r in recs:
+        if (r.get("status") == "ok" and r.get("estimator") == "cloudiness" and r.get("method") in SUN_SEGMENTATIONS
+                and str(r.get("station")) in prior):
+            s = prior[str(r["station"])]
+            flag(r, "degraded", f"the clear-sky model's sun placed by {r['station']}'s heading from the nominal mount"
+                                + (f" (+- {s:g} deg)" if s is not None else ""))
 
 
 def _check_nominal_mounts(recs: list, ctx) -> None:

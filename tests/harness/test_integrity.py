@@ -626,3 +626,18 @@ def test_a_scene_base_is_degraded_where_located_clouds_have_no_base_of_their_own
     partly = scene_with([("A:3", a3), ("A:4", a4), ("A:1", None)])
     assert partly["integrity"] == "degraded"
     assert any("1 of 3 located clouds have no base of their own" in x for x in partly["integrity_reasons"])
+
+
+def test_a_cloud_fraction_whose_sun_stands_on_an_unchecked_heading_is_degraded():
+    # clear_sky_colour models the clear sky about the sun, placed in the image through the heading;
+    # where that heading is the nominal mount's alone, the cloud fraction stands on it as the geometry
+    # does (a shaded base read as clear sky with the sun put 6 deg off: z -5.1 at sigma 0.034)
+    head = record("calibration", "auto+compass", "heading_deg", "A", 146.5, 3.0)
+    cf_a = record("cloudiness", "clear_sky_colour", "cloud_fraction", "A", 0.23, 0.034)
+    cf_hyta = record("cloudiness", "hyta", "cloud_fraction", "A", 0.25, 0.05)
+    cf_b = record("cloudiness", "clear_sky_colour", "cloud_fraction", "B", 0.30, 0.03)
+    head_b = record("calibration", "auto", "heading_deg", "B", 30.0, 0.2)
+    it._check_calibration([head, head_b, cf_a, cf_hyta, cf_b], STATIONS)
+    assert cf_a["integrity"] == "degraded"
+    assert any("heading from the nominal mount" in x for x in cf_a["integrity_reasons"])
+    assert cf_hyta.get("integrity", "ok") == "ok" and cf_b.get("integrity", "ok") == "ok"
