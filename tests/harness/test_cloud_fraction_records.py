@@ -31,7 +31,10 @@ def test_interval_is_the_doubt_bounds_own(tiny_render):
         if d["in_doubt"] > 0:
             assert r["ci95"][1] - r["ci95"][0] < 2 * 1.959964 * r["sigma"]
         if d["in_doubt"] <= segment.CLOUD_FRACTION_MAX_DOUBT:
-            assert r["integrity"] == "ok" and r["interval_claimed"]
+            # claimed; `degraded` only where the clear-sky model's sun stands on a compass heading
+            assert r["interval_claimed"] and r["integrity"] in ("ok", "degraded")
+            assert r["integrity"] == "ok" or all("heading from the nominal mount" in x
+                                                 for x in r["integrity_reasons"])
 
 
 def test_mostly_undecided_sky_withdraws_the_claim(tiny_render, monkeypatch):
