@@ -567,15 +567,15 @@ def auto_calibrate(image_uint8, lens_spec: dict, utc: str, latitude_deg: float, 
             # The image circle's edge points the horizon's edge reaches and that could not be left out
             # (the horizon within 2 px of the rim, or within the 3 px clearance all round).
             centre_term = clear is None and (margin_px < HORIZON_RIM_CLEARANCE_PX or near_share > 0)
+            # The horizon's lower level window reaches the rim's fall out to 3 px: its radius and, the
+            # margin varying round a tilted ring, its centre read the blend.
+            near_rim = margin_px < HORIZON_RIM_RADIUS_CLEARANCE_PX * image_scale_px(img.shape)
             if centre_term:
                 cov_c = cov_c + np.eye(2) * HORIZON_NEAR_RIM_SYSTEMATIC_PX ** 2
-            if margin_px < HORIZON_RIM_RADIUS_CLEARANCE_PX * image_scale_px(img.shape):
-                # The horizon's lower level window reaches the rim's fall out to 3 px: its radius and,
-                # the margin varying round a tilted ring, its centre read the blend.
+            if near_rim:
                 cov[2, 2] += (HORIZON_NEAR_RIM_RADIUS_SYSTEMATIC_PX / g90) ** 2
                 cov_h = cov_h + np.eye(2) * HORIZON_NEAR_RIM_RADIUS_SYSTEMATIC_PX ** 2
-            if centre_term or margin_px < HORIZON_RIM_RADIUS_CLEARANCE_PX * image_scale_px(img.shape):
-                near_rim = margin_px < HORIZON_RIM_RADIUS_CLEARANCE_PX * image_scale_px(img.shape)
+            if centre_term or near_rim:
                 terms = ([f"the image circle's centre +- {HORIZON_NEAR_RIM_SYSTEMATIC_PX:.2f} px a component"]
                          if centre_term else [])
                 if near_rim:

@@ -865,18 +865,18 @@ def _check_calibration(recs: list, stations: dict) -> None:
                 if dd > Z95 * math.hypot(float(r1["sigma"]), float(r2["sigma"])):
                     flag(r1, "degraded", f"heading disagrees with {r2['method']} by {dd:.1f} deg")
     for r in recs:
-        if r.get("status") != "ok" or r.get("quantity") not in GEOMETRY_QUANTITIES:
+        if r.get("status") != "ok" or not prior:
             continue
-        for st in _pair_names(r["station"]):
-            if st in prior:
-                s = prior[st]
-                flag(r, "degraded", f"{st}'s heading from the nominal mount"
-                                    + (f" (+- {s:g} deg)" if s is not None else ""))
-    # a clear-sky model that places the sun through the heading: its cloud fraction stands on it too
-    # (seeds 2591-2650: a shaded base read as clear sky with the sun put 6 deg off, z -5.1)
-    for r in recs:
-        if (r.get("status") == "ok" and r.get("estimator") == "cloudiness" and r.get("method") in SUN_SEGMENTATIONS
-                and str(r.get("station")) in prior):
+        if r.get("quantity") in GEOMETRY_QUANTITIES:
+            for st in _pair_names(r["station"]):
+                if st in prior:
+                    s = prior[st]
+                    flag(r, "degraded", f"{st}'s heading from the nominal mount"
+                                        + (f" (+- {s:g} deg)" if s is not None else ""))
+        elif (r.get("estimator") == "cloudiness" and r.get("method") in SUN_SEGMENTATIONS
+              and str(r.get("station")) in prior):
+            # a clear-sky model that places the sun through the heading: its cloud fraction stands on it
+            # too (seeds 2591-2650: a shaded base read as clear sky with the sun put 6 deg off, z -5.1)
             s = prior[str(r["station"])]
             flag(r, "degraded", f"the clear-sky model's sun placed by {r['station']}'s heading from the nominal mount"
                                 + (f" (+- {s:g} deg)" if s is not None else ""))
@@ -1093,7 +1093,7 @@ def _unmonitored(base: dict) -> str | None:
     return None
 
 
-def _separation_pl(base: dict, recs: list, k: float):
+def _separation_pl(base: dict, bases: list, k: float):
     """Vertical PL of a base monitored by the other base methods on its cloud: ``max(k s0, |d| + k s1)``.
 
     Solution separation, as in advanced RAIM: where the base used (``x0 +- s0``) is faulted and the
@@ -1101,7 +1101,8 @@ def _separation_pl(base: dict, recs: list, k: float):
     ``|d| + k s1`` at the integrity risk; where ``x0`` is fault-free, by ``k s0``. The cross-check
     (:func:`_check_bases`) only says ``d`` lies within the methods' combined 95 % interval, which a
     weak monitor (four stereo points and a sigma of kilometres) passes whatever the fault: its own
-    sigma must enter the PL. A monitor whose estimate is ``unavailable`` is none.
+    sigma must enter the PL. A monitor whose estimate is ``unavailable`` is none. ``bases``: the base
+    records of the assessment.
 
     Returns
     -------
@@ -1110,7 +1111,7 @@ def _separation_pl(base: dict, recs: list, k: float):
     """
     s0 = float(base["sigma"])
     pl, sep = k * s0, None
-    others = [r for r in recs if _is_base(r) and r is not base and r.get("estimator") == base.get("estimator")
+    others = [r for r in bases if r is not base and r.get("estimator") == base.get("estimator")
               and r.get("station") == base.get("station") and r.get("cloud") == base.get("cloud")
               and _num(r.get("sigma")) is not None and _num(r.get("estimate")) is not None]
     usable = [r for r in others if r.get("integrity") != "unavailable"]
@@ -1182,6 +1183,7 @@ def protection_levels(recs: list, stations: dict, risk: float = INTEGRITY_RISK,
             and r.get("quantity") == "cloud_east_m"]
     uses: dict = {}
     index = _base_index(recs)
+    bases = [r for r in recs if _is_base(r)]
     for le in locs:
         b = _base_of(le, recs, index)
         if b is not None and b.get("cloud") != "scene":
@@ -1194,6 +1196,9 @@ def protection_levels(recs: list, stations: dict, risk: float = INTEGRITY_RISK,
         ln = norths.get((le["station"], le["cloud"], le["method"]))
         base = _base_of(le, recs, index)
         common = dict(cloud=le["cloud"], pixel=le.get("pixel"), blob=le.get("blob"), frame=le.get("frame", 0))
+        # the vertical PL's solution separation, and whether the base is monitored at all (both PLs)
+        pl_v, separation, weak = (_separation_pl(base, bases, kv) if base is not None and _num(base.get("sigma")) is not None
+                                else (None, None, None))
         # vertical
         if base is None or _num(base.get("sigma")) is None:
             v = record("integrity", "protection_level", "cloud_base_altitude_m", le["station"],
@@ -1206,14 +1211,13 @@ def protection_levels(recs: list, stations: dict, risk: float = INTEGRITY_RISK,
                      sigma_missing_reason="no base with a sigma under this cloud", interval_claimed=False)
         else:
             s = float(base["sigma"])
-            pl, separation, weak = _separation_pl(base, recs, kv)
             diag = {"base": f"{base['estimator']}/{base['method']} {base['station']} {base['cloud']}", "k": kv}
             if separation:
                 diag["solution_separation"] = separation
             v = record("integrity", "protection_level", "cloud_base_altitude_m", le["station"], base["estimate"], s,
                        ci95=base.get("ci95"), sigma_source=base.get("sigma_source", "estimator"), **common,
                        diagnostics=diag)
-            v.update(protection_level_m=pl, integrity=base.get("integrity", "ok"), integrity_risk=risk,
+            v.update(protection_level_m=pl_v, integrity=base.get("integrity", "ok"), integrity_risk=risk,
                      alert_limit_m=alert_vertical_m, integrity_reasons=list(base.get("integrity_reasons") or []),
                      interval_claimed=base.get("integrity") != "unavailable")
             fault = _unmonitored(base) or weak
@@ -1225,8 +1229,8 @@ def protection_levels(recs: list, stations: dict, risk: float = INTEGRITY_RISK,
             if fault:
                 flag(v, "unavailable", fault)
             v["integrity_without_alert_limit"] = v["integrity"]
-            if pl > alert_vertical_m:
-                flag(v, "unavailable", f"PL {pl:.0f} m above the alert limit {alert_vertical_m:.0f} m")
+            if pl_v > alert_vertical_m:
+                flag(v, "unavailable", f"PL {pl_v:.0f} m above the alert limit {alert_vertical_m:.0f} m")
             # as every record (and the horizontal PL): an unavailable PL does not claim its base's interval
             # for this cloud (a scene-level, shared or faulty base is not this cloud's measurement)
             v["interval_claimed"] = v["integrity"] != "unavailable" and v.get("ci95") is not None
@@ -1247,9 +1251,7 @@ def protection_levels(recs: list, stations: dict, risk: float = INTEGRITY_RISK,
         hrec.update(integrity=worst, integrity_reasons=reasons, integrity_risk=risk, alert_limit_m=alert_horizontal_m,
                     position_enu_m=[le.get("estimate"), ln.get("estimate") if ln else None],
                     sigma_missing_reason="no east/north sigma", interval_claimed=False)
-        fault = None if base is None else _unmonitored(base)
-        if base is not None and not fault and _num(base.get("sigma")) is not None:
-            fault = _separation_pl(base, recs, kv)[2]
+        fault = None if base is None else (_unmonitored(base) or weak)
         fault = fault or _prior_heading_reason(reasons)
         if base is not None and not fault and len(uses.get((str(le["station"]), id(base)), set())) > 1:
             fault = "the base is shared by several located clouds of this station (association ambiguous)"
