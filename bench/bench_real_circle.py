@@ -2,7 +2,9 @@
 
 Prints, per image, the fitted circle (centre, radius, standard errors), the residuals of the
 visible rim read from 72 sector profiles (:func:`allsky_core.calibration.rim_profiles`) against
-it (signed median, median absolute, share within 3 px) and each camera's spread over its three
+it (signed median, median absolute, share within 3 px), the best circle through that rim
+(:func:`allsky_core.calibration.rim_circle`) minus the fit and the share of sectors it brings within
+3 px (the most any circle can), and each camera's spread over its three
 exposures; saves to ``--out`` (written atomically) the radial profiles across the rim of four
 sectors on the three exposures of each camera (each scaled to its level just inside the rim, the
 visible rim of each dotted) and the rim residuals by azimuth.
@@ -37,7 +39,7 @@ def main(argv=None) -> int:
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    from allsky_core.calibration import detect_image_circle, rim_profiles
+    from allsky_core.calibration import detect_image_circle, rim_circle, rim_profiles
     from allsky_core.io import read_image
 
     full = ROOT / ".." / "shared" / "real" / "wahrsis"
@@ -62,6 +64,12 @@ def main(argv=None) -> int:
                   f"{int(ok.sum())} sectors: median {np.median(r[ok]):+.2f} px, median |r| "
                   f"{np.median(np.abs(r[ok])):.2f} px, {np.mean(np.abs(r[ok]) <= args.tol_px):.0%} within "
                   f"{args.tol_px:g} px")
+            best = rim_circle(rp, c, band_px=args.tol_px)
+            d = np.hypot(c.cx + (c.radius_px + r[ok]) * np.cos(np.radians(rp.angles_deg[ok])) - best.cx,
+                         c.cy + (c.radius_px + r[ok]) * np.sin(np.radians(rp.angles_deg[ok])) - best.cy) - best.radius_px
+            print(f"    best circle through the rim minus the fit: centre ({best.cx - c.cx:+.2f}, {best.cy - c.cy:+.2f}) px, "
+                  f"radius {best.radius_px - c.radius_px:+.2f} px; it brings {np.mean(np.abs(d) <= args.tol_px):.0%} "
+                  f"of the sectors within {args.tol_px:g} px")
             if base == full:
                 import types
 

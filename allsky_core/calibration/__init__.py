@@ -6,7 +6,8 @@ Pure numpy / scipy / OpenCV (pvlib for the sun's position). Public API:
 * :func:`auto_calibrate` - one sky image: circle -> principal point and scale, sun -> heading;
   :class:`MountPrior` - the nominal mount it gates the sun heading against (no prior and no sun:
   the heading is unknown, :attr:`Calibration.heading_known`).
-* :func:`rim_profiles` - sector profiles across an image circle's rim, to check a circle against.
+* :func:`rim_profiles` - sector profiles across an image circle's rim, to check a circle against;
+  :func:`rim_circle` - the best circle through that rim.
 * :func:`calibrate_grid` - marker grid at known 3-D positions -> full camera, projection chosen by BIC.
 * :func:`calibrate_sun_track` - sun centroids at known UTC times -> full camera.
 * :func:`sun_quantisation_sigma_px` - expected centroid error of a saturated, bloomed sun on a lens.
@@ -35,6 +36,7 @@ from allsky_core.calibration.edges import (  # noqa: F401
     detect_horizon,
     RimProfiles,
     detect_image_circle,
+    rim_circle,
     rim_profiles,
     edge_centre_sigma_px,
     radial_edge_points,

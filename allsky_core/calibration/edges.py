@@ -956,6 +956,36 @@ def rim_profiles(image_uint8, circle: CircleFit, *, n_sectors: int = 72, rays_pe
                              n_sectors, rays_per_sector, band)
 
 
+def rim_circle(rim: RimProfiles, circle: CircleFit, band_px: float = 3.0) -> CircleFit:
+    """The circle that best fits a visible rim: what the best possible circle would be.
+
+    The sector rims of :func:`rim_profiles` (read about ``circle``) become points, to which a
+    RANSAC circle with a ``band_px`` consensus band is fitted (:func:`fit_circle_robust`), so a
+    housing or mast that hides part of the rim drops out. A fitted image circle is as good as the
+    rim allows where it lies close to this one; the share of sectors within ``band_px`` of this
+    circle is the most any circle reaches on that rim.
+
+    Parameters
+    ----------
+    rim : RimProfiles
+        Sector rims read about ``circle``.
+    circle : CircleFit
+        The circle the rims were read about (its centre places them) [px].
+    band_px : float
+        Consensus band [px].
+
+    Returns
+    -------
+    CircleFit
+    """
+    ok = np.isfinite(rim.rim_px)
+    if ok.sum() < 4:
+        raise TooFewPointsError(f"rim: only {int(ok.sum())} sectors show a rim (need 4)")
+    th = np.radians(rim.angles_deg[ok])
+    pts = np.c_[circle.cx + rim.rim_px[ok] * np.cos(th), circle.cy + rim.rim_px[ok] * np.sin(th)]
+    return fit_circle_robust(pts, threshold_px=float(band_px))
+
+
 def _rim_profiles_lum(lum, cx: float, cy: float, r0: float, n_sectors: int = 72, rays_per_sector: int = 9,
                       band: float = 0.04) -> RimProfiles:
     """:func:`rim_profiles` on a linear luminance image."""

@@ -2,6 +2,7 @@
 into a saturated circumsolar region with a bright cloud attached, and an image-circle rim behind a
 dome housing with a dim band inside it and a glow beyond it at long exposures."""
 
+import dataclasses
 import math
 
 import numpy as np
@@ -60,3 +61,23 @@ def test_the_image_circle_is_the_visible_rim_behind_a_housing(gain):
     assert abs(c.radius_px - rim) < 1.5
     r = rim_profiles(img, c).residuals_px
     assert np.nanmedian(np.abs(r)) < 1.0
+
+
+def test_the_best_circle_through_a_rim_leaves_out_a_hidden_sector():
+    # The rim of _housed_rim with a dark wedge over 40 deg of it (a housing or mast 20 px inside) and
+    # the rim read about a circle 4 px off: the best circle through the visible rim is the true one.
+    from allsky_core.calibration import rim_circle
+
+    img, centre, rim = _housed_rim(1.0)
+    yy, xx = np.mgrid[: img.shape[0], : img.shape[1]].astype(float)
+    r = np.hypot(xx - centre[0], yy - centre[1])
+    phi = np.degrees(np.arctan2(yy - centre[1], xx - centre[0])) % 360
+    img[(phi > 280) & (phi < 320) & (r > rim - 20)] = 0
+    off = detect_image_circle(img)
+    off = dataclasses.replace(off, cx=off.cx + 4.0)
+    prof = rim_profiles(img, off)
+    hidden = (prof.angles_deg > 285) & (prof.angles_deg < 315)
+    assert not np.any(np.abs(prof.residuals_px[hidden]) < 10)  # the wedge reads no rim, or one far inside
+    best = rim_circle(prof, off, band_px=3.0)
+    assert np.hypot(best.cx - centre[0], best.cy - centre[1]) < 1.0
+    assert abs(best.radius_px - rim) < 1.0

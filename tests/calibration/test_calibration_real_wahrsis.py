@@ -16,7 +16,7 @@ import types
 import numpy as np
 import pytest
 
-from allsky_core.calibration import MountPrior, auto_calibrate, calibrate_grid, detect_image_circle, rim_profiles
+from allsky_core.calibration import MountPrior, auto_calibrate, calibrate_grid, detect_image_circle, rim_circle, rim_profiles
 from allsky_core.calibration import sun_zenith_azimuth
 from allsky_core.errors import InputError, NoDetectionError
 
@@ -65,9 +65,33 @@ def check_rim(img, c, tol_px):
     assert abs(med) <= tol_px and frac >= 0.75, f"rim residual median {med:+.2f} px, {frac:.0%} within {tol_px} px"
 
 
+def check_best_circle(img, c, tol_px):
+    # The visible rim is ragged (sector rims scatter about 2 px at full size, the same way on all
+    # three exposures) and partly hidden, so no circle lies within the tolerance everywhere; the
+    # fitted circle must lie within it of the best circle through the rim.
+    best = rim_circle(rim_profiles(img, c), c, band_px=tol_px)
+    off = np.array([best.cx - c.cx, best.cy - c.cy, best.radius_px - c.radius_px])
+    assert np.all(np.abs(off) <= tol_px), f"best rim circle minus the fit (du, dv, dR) {np.round(off, 2)} px"
+
+
+@pytest.mark.parametrize("cam,exp", CASES)
+def test_image_circle_on_the_downscaled_copies_is_the_best_circle_through_the_rim(cam, exp):
+    img = image(cam, exp, False)
+    check_best_circle(img, circle(cam, exp, False), 1.0)
+
+
+@pytest.mark.slow
+@pytest.mark.skipif(not HAVE_FULL, reason="full-size WAHRSIS images not present")
+@pytest.mark.parametrize("cam,exp", CASES)
+def test_image_circle_at_full_size_is_the_best_circle_through_the_rim(cam, exp):
+    img = image(cam, exp, True)
+    check_best_circle(img, circle(cam, exp, True), 3.0)
+
+
 @pytest.mark.parametrize("cam,exp", [pytest.param(c, e, marks=pytest.mark.xfail(strict=False, reason="measured: "
                                      "median -0.17 / -0.67 px but only 63 % / 68 % of the sectors within 1 px "
-                                     "(wahrsis3 low / high; med 89 %)"))
+                                     "(wahrsis3 low / high; med 89 %); the best circle through the rim brings "
+                                     "62 % / 86 %"))
                                      if (c, e) in {("wahrsis3", "low"), ("wahrsis3", "high")} else (c, e)
                                      for c, e in CASES])
 def test_image_circle_on_the_downscaled_copies_matches_the_rim(cam, exp):
@@ -79,7 +103,8 @@ def test_image_circle_on_the_downscaled_copies_matches_the_rim(cam, exp):
 #: are within 0.6 px everywhere, but wahrsis3's rim is hidden or ragged over a fifth of the circle
 #: (the housing at image azimuths 280-320 deg, 15-20 px inside; single sectors elsewhere), so only
 #: 74 / 62 / 71 % of its sectors (low / med / high) lie within 3 px; wahrsis4 82 / 79 / 86 %.
-#: (Before that stage: wahrsis3 23 / 32 / 49 %, wahrsis4 56 / 68 / 79 %.)
+#: (Before that stage: wahrsis3 23 / 32 / 49 %, wahrsis4 56 / 68 / 79 %.) No circle does better: the
+#: best circle through wahrsis3's rim points brings 72 / 65 / 71 % of its sectors within 3 px.
 FULL_RIM_MISSES = {("wahrsis3", "low"), ("wahrsis3", "med"), ("wahrsis3", "high")}
 
 
