@@ -410,9 +410,9 @@ def place_field(field, exclude_enu_m=(), site_altitude_m: float = 0.0):
     """Random non-overlapping cumulus clouds for a :class:`synth.scene.CloudField`.
 
     Clouds are placed by random sequential addition of their footprint discs
-    (diameter ``width_m`` plus ``gap_m``) inside the square ``extent_m`` until
-    ``count`` clouds, or a footprint cover of ``cloud_fraction`` of the square,
-    is reached.
+    (diameter ``width_m`` plus ``gap_m``) inside the square ``extent_m``, and
+    outside the square ``inner_extent_m`` about the same centre, until ``count``
+    clouds, or a footprint cover of ``cloud_fraction`` of that area, is reached.
 
     Returns
     -------
@@ -430,7 +430,8 @@ def place_field(field, exclude_enu_m=(), site_altitude_m: float = 0.0):
     cx0, cy0 = field.centre_enu_m
     placed: list[tuple[float, float, float]] = []
     out = []
-    area_total = ext * ext
+    inner = float(field.inner_extent_m)
+    area_total = ext * ext - inner * inner
     covered = 0.0
     tries = 0
     max_tries = 20000
@@ -452,6 +453,8 @@ def place_field(field, exclude_enu_m=(), site_altitude_m: float = 0.0):
         r = w / 2.0
         x = cx0 + rng.uniform(-ext / 2 + r, ext / 2 - r) if ext > w else cx0
         y = cy0 + rng.uniform(-ext / 2 + r, ext / 2 - r) if ext > w else cy0
+        if inner > 0 and abs(x - cx0) < inner / 2 + r and abs(y - cy0) < inner / 2 + r:
+            continue
         if any(math.hypot(x - px, y - py) < r + pr + field.gap_m for px, py, pr in placed):
             continue
         base = rng.uniform(*field.base_altitude_m)

@@ -27,7 +27,9 @@ Schema (TOML tables; every key optional unless marked *required*)
 ``[[clouds]]`` ``type = "cumulus"``: centre_enu_m = [e, n] or latitude_deg/longitude_deg,
     base_altitude_m*, top_altitude_m*, width_m*, seed, base_rounding (0-1, default 0.5), representation;
     ``type = "field"``: count or cloud_fraction, base_altitude_m = [lo, hi],
-    thickness_m = [lo, hi] (default [500, 1500]) or top_altitude_m = [lo, hi], width_m = [lo, hi], extent_m, centre_enu_m, gap_m, seed, base_rounding, representation;
+    thickness_m = [lo, hi] (default [500, 1500]) or top_altitude_m = [lo, hi], width_m = [lo, hi], extent_m,
+    inner_extent_m (a square left clear in the middle: a far field about a near one), centre_enu_m, gap_m, seed,
+    base_rounding, representation;
     ``type = "les"``: path*, lwc_variable or ql_variable, reff_variable, density_variable or density_kg_m3,
     time_index, threshold_g_m3, min_cells, centre_enu_m, surface_altitude_m or base_altitude_m (:class:`LesClouds`)
 ``[wind]`` speed_mps*, direction_deg* (meteorological: where it blows from)
@@ -385,6 +387,9 @@ class CloudField(_Model):
     top_altitude_m: Optional[tuple[float, float]] = None
     width_m: tuple[float, float] = (400.0, 1500.0)
     extent_m: float = Field(8000.0, gt=0.0)
+    #: side of a square about ``centre_enu_m`` that no cloud's footprint enters (0: none); the cloud
+    #: fraction counts the ring between it and ``extent_m``
+    inner_extent_m: float = Field(0.0, ge=0.0)
     centre_enu_m: tuple[float, float] = (0.0, 0.0)
     gap_m: float = Field(50.0, ge=0.0)
     seed: int = Field(0, ge=0)
@@ -398,6 +403,11 @@ class CloudField(_Model):
             raise ValueError("give exactly one of 'count' or 'cloud_fraction'")
         if self.thickness_m is not None and self.top_altitude_m is not None:
             raise ValueError("give either 'thickness_m' or 'top_altitude_m', not both")
+        if self.inner_extent_m and self.inner_extent_m + 2 * self.width_m[0] > self.extent_m:
+            raise ValueError(
+                f"inner_extent_m: {self.inner_extent_m:g} m leaves no room for a {self.width_m[0]:g} m cloud "
+                f"inside extent_m {self.extent_m:g} m (need inner_extent_m + 2 * width_m[0] <= extent_m)"
+            )
         if self.top_altitude_m is not None and self.top_altitude_m[0] <= self.base_altitude_m[1]:
             raise ValueError(
                 f"top_altitude_m: lowest top ({self.top_altitude_m[0]:g}) must be above the highest base "

@@ -197,6 +197,27 @@ def test_field_cloud_fraction_reached():
     assert 0.25 <= cover < 0.25 + math.pi * 500.0**2 / 6000.0**2 + 1e-9
 
 
+def test_field_with_an_inner_square_leaves_it_clear_and_covers_the_ring():
+    f = CloudField(cloud_fraction=0.3, extent_m=20000.0, inner_extent_m=6000.0, centre_enu_m=(100.0, -200.0),
+                   width_m=(600.0, 1500.0), seed=4)
+    clouds = place_field(f)
+    for c in clouds:
+        x, y = c["centre_enu_m"][0] - 100.0, c["centre_enu_m"][1] + 200.0
+        r = c["width_m"] / 2
+        assert abs(x) >= 3000.0 + r or abs(y) >= 3000.0 + r  # its footprint stays out of the inner square
+        assert abs(x) <= 10000.0 - r and abs(y) <= 10000.0 - r
+    cover = sum(math.pi * (c["width_m"] / 2) ** 2 for c in clouds) / (20000.0**2 - 6000.0**2)
+    assert 0.3 <= cover < 0.3 + math.pi * 750.0**2 / (20000.0**2 - 6000.0**2) + 1e-9
+    # without the inner square the same seed puts clouds in the middle
+    plain = place_field(CloudField(cloud_fraction=0.3, extent_m=20000.0, width_m=(600.0, 1500.0), seed=4))
+    assert any(abs(c["centre_enu_m"][0]) < 3000.0 and abs(c["centre_enu_m"][1]) < 3000.0 for c in plain)
+
+
+def test_field_inner_square_too_large_raises():
+    with pytest.raises(ValueError, match="inner_extent_m: 7000 m leaves no room"):
+        CloudField(count=3, extent_m=8000.0, inner_extent_m=7000.0, width_m=(600.0, 900.0))
+
+
 def test_field_impossible_raises():
     f = CloudField(count=200, extent_m=2000.0, width_m=(500.0, 600.0), seed=1)
     with pytest.raises(CloudError, match=r"cannot place count 200 without overlaps in extent_m 2000"):
