@@ -3,7 +3,9 @@
 Full-size originals from ``../shared/real/wahrsis`` when present, else the 8x downscaled copies in
 ``tests/data/wahrsis``. Tolerances were fixed before the results were seen: the fitted image circle
 within 3 px of the rim profiles at full size (signed median of the sector residuals, and at least
-75 % of the sectors), 1 px on the downscaled copies; centre and radius within 3 px across a camera's
+75 % of the sectors), 1 px on the downscaled copies; the same 3 px / 1 px between the fitted circle
+and the best circle through the sector rims (added after the 75 % was found unreachable by any
+circle on wahrsis3's ragged, partly hidden rim); centre and radius within 3 px across a camera's
 three exposures at full size; the sun's zenith angle through the nominal equisolid lens within
 1.0 deg of the SPA zenith angle.
 """
