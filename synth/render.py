@@ -661,6 +661,35 @@ def sun_irradiance_rgb(scene: Scene, utc) -> np.ndarray:
     return radiance * 2.0 * math.pi * (1.0 - math.cos(half))
 
 
+#: Random Fourier modes of :func:`haze_variation_factor`'s field [-].
+HAZE_VARIATION_MODES = 256
+
+
+def haze_variation_factor(east_north_m, sky) -> np.ndarray:
+    """Factor on the haze's optical depth at horizontal site positions, shape ``east_north_m[..., 0]``.
+
+    ``exp(s n - s^2 / 2)`` with ``s = sky.haze_variation`` and ``n`` a stationary Gaussian random
+    field of unit variance over the site's (east, north) plane with covariance
+    ``exp(-r^2 / (2 L^2))``, ``L = sky.haze_variation_scale_m``: a sum of
+    :data:`HAZE_VARIATION_MODES` random Fourier modes (wave vectors drawn from the covariance's
+    spectrum, ``N(0, 1 / L^2)`` per axis; phases uniform) seeded by ``sky.haze_variation_seed``.
+    Its mean over the site is 1 (lognormal), so ``haze_optical_depth`` stays the site's mean.
+    """
+    xy = np.asarray(east_north_m, dtype=float)
+    s = float(sky.haze_variation)
+    if s <= 0.0:
+        return np.ones(xy.shape[:-1])
+    rng = np.random.default_rng(int(sky.haze_variation_seed))
+    k = rng.standard_normal((HAZE_VARIATION_MODES, 2)) / float(sky.haze_variation_scale_m)
+    phase = rng.uniform(0.0, 2.0 * math.pi, HAZE_VARIATION_MODES)
+    flat = xy.reshape(-1, 2)
+    n = np.zeros(len(flat))
+    for i in range(0, HAZE_VARIATION_MODES, 16):  # in blocks: an image times 256 modes would be GBs
+        n += np.cos(flat @ k[i:i + 16].T + phase[i:i + 16]).sum(axis=-1)
+    n = n.reshape(xy.shape[:-1]) * math.sqrt(2.0 / HAZE_VARIATION_MODES)
+    return np.exp(s * n - 0.5 * s * s)
+
+
 def apply_haze(radiance: np.ndarray, scene: Scene, camera: Camera, position_enu_m, hit_enu_m: np.ndarray,
                sun_direction_enu, sun_irradiance) -> np.ndarray:
     """Radiance seen through the scene's haze layer (``sky.haze_*``), (H, W, 3).
@@ -677,7 +706,10 @@ def apply_haze(radiance: np.ndarray, scene: Scene, camera: Camera, position_enu_
     sunlight inside the layer taken as the direct sun at the camera (no shadows of clouds in the
     haze, no extra dimming of the sun within the layer), a plane-parallel layer. A post-hoc term on
     the rendered radiance, not a medium in the path tracer: exact where it is cheap (geometry of
-    the path, phase function), approximate in the light it adds.
+    the path, phase function), approximate in the light it adds. With ``sky.haze_variation`` the
+    vertical optical depth along a ray is that of the haze where the ray leaves the layer's first
+    e-folding height (``H tan(zenith)`` out, or at what it hits if nearer), times
+    :func:`haze_variation_factor` there.
     """
     sky = scene.sky
     if sky.haze_optical_depth <= 0.0:
@@ -694,6 +726,14 @@ def apply_haze(radiance: np.ndarray, scene: Scene, camera: Camera, position_enu_
     with np.errstate(divide="ignore", invalid="ignore"):
         g = np.where(np.abs(x) < 1e-6, 1.0, -np.expm1(-x) / x)
     path = np.where(hit, dist / H * g, 1.0 / mu)  # slant optical depth per unit vertical tau [-]
+    if sky.haze_variation > 0.0:
+        horiz = np.hypot(d[..., 0], d[..., 1])
+        reach = H * horiz / mu  # out to the first e-folding height
+        reach = np.where(hit, np.minimum(reach, np.hypot(np.nan_to_num(vec[..., 0]), np.nan_to_num(vec[..., 1]))),
+                         reach)
+        unit = d[..., :2] / np.maximum(horiz, 1e-12)[..., None]
+        where = np.asarray(position_enu_m, dtype=float)[:2] + unit * reach[..., None]
+        path = path * haze_variation_factor(where, sky)
     T = np.exp(-path[..., None] * tau)
     cos_t = np.clip(d @ np.asarray(sun_direction_enu, float), -1.0, 1.0)
     gg = sky.haze_g

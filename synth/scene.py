@@ -167,7 +167,8 @@ class Sky(_Model):
     lies behind it by its slant optical depth and adds the sunlight it scatters once, with a
     Henyey-Greenstein phase of asymmetry ``haze_g`` (the bright, whitish circumsolar region of a
     hazy tropical sky), a share ``haze_diffuse_fraction`` of it spread evenly, albedo ``haze_albedo`` and Angstrom exponent ``haze_angstrom``
-    (:func:`synth.render.apply_haze`).
+    (:func:`synth.render.apply_haze`); ``haze_variation`` > 0 lets its optical depth vary across
+    the site (:func:`synth.render.haze_variation_factor`).
     """
 
     turbidity: float = Field(3.0, ge=1.0, le=10.0)
@@ -188,6 +189,14 @@ class Sky(_Model):
     haze_diffuse_fraction: float = Field(0.0, ge=0.0, le=1.0)
     #: e-folding height of the haze's extinction above the ground [m]
     haze_scale_height_m: float = Field(1500.0, gt=0.0, le=20000.0)
+    #: standard deviation of the natural log of the haze's optical depth across the site: the
+    #: aerosol varies horizontally (a lognormal factor of mean 1 on ``haze_optical_depth``, fixed
+    #: in the site's ENU frame, so every station sees the same haze) [-]
+    haze_variation: float = Field(0.0, ge=0.0, le=1.0)
+    #: horizontal correlation length of that variation (Gaussian covariance) [m]
+    haze_variation_scale_m: float = Field(5000.0, gt=0.0)
+    #: seed of the variation's random field [-]
+    haze_variation_seed: int = Field(0, ge=0)
 
 
 class Ground(_Model):

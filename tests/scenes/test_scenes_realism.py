@@ -10,7 +10,7 @@ import pytest
 from allsky_core.campaign.frames import read_exif
 from allsky_core.io import read_image, read_json
 from allsky_core.validation import Observation
-from synth.render import apply_haze, bracket_members, render_scene
+from synth.render import apply_haze, bracket_members, haze_variation_factor, render_scene
 from synth.response import ResponseSettings, ResponseSettingsError, apply_response, housing_factor
 from synth.scene import SceneError, load_scene, scale_cameras
 
@@ -169,6 +169,53 @@ def test_haze_dims_what_is_behind_and_brightens_towards_the_sun():
     assert np.nanmax(np.abs(out_near[valid] - 0.1)) < 0.01
     d["sky"]["haze_optical_depth"] = 0.0
     assert apply_haze(rad, load_scene(d), cam, [0, 0, 0], sky, sun, e_sun) is rad
+
+
+def test_haze_variation_is_a_site_fixed_lognormal_field():
+    sky = load_scene(dict(_scene(), sky={"haze_optical_depth": 0.5, "haze_variation": 0.3,
+                                         "haze_variation_scale_m": 4000.0, "haze_variation_seed": 2})).sky
+    xy = np.random.default_rng(0).uniform(-2e5, 2e5, (40000, 2))
+    f = haze_variation_factor(xy, sky)
+    assert np.log(f).std() == pytest.approx(0.3, rel=0.05)
+    assert f.mean() == pytest.approx(1.0, abs=0.02)  # the layer's mean optical depth is kept
+    # Gaussian covariance: correlation exp(-1/2) at one length, none at five
+    for lag, rho in ((4000.0, math.exp(-0.5)), (20000.0, 0.0)):
+        r = np.corrcoef(np.log(f), np.log(haze_variation_factor(xy + [lag, 0.0], sky)))[0, 1]
+        assert r == pytest.approx(rho, abs=0.05)
+    np.testing.assert_array_equal(f, haze_variation_factor(xy, sky))  # seeded
+
+
+def test_haze_variation_sets_the_optical_depth_where_each_ray_leaves_the_layer():
+    d = _scene()
+    d["sky"] = {"turbidity": 3.0, "haze_optical_depth": 0.5, "haze_angstrom": 1.0, "haze_g": 0.7,
+                "haze_albedo": 0.9, "haze_scale_height_m": 1000.0, "haze_variation": 0.5,
+                "haze_variation_scale_m": 2000.0, "haze_variation_seed": 5}
+    scene = load_scene(d)
+    cam = scene.camera(scene.stations[0])
+    H, W = cam.lens.height, cam.lens.width
+    rad = np.full((H, W, 3), 0.1, np.float32)
+    sky = np.full((H, W, 3), np.nan, np.float32)
+    sun, e_sun = np.array([0.0, 0.0, 1.0]), np.array([1.0, 1.0, 1.0])
+    pos = np.array([300.0, -200.0, 0.0])
+    out = apply_haze(rad, scene, cam, pos, sky, sun, e_sun)
+    dirs, valid = cam.unproject(cam.lens.pixel_grid())
+    # each sky ray's vertical optical depth is the haze's where it leaves the first e-folding height
+    mu = np.clip(dirs[..., 2], 0.02, 1.0)
+    horiz = np.hypot(dirs[..., 0], dirs[..., 1])
+    where = pos[:2] + dirs[..., :2] / np.maximum(horiz, 1e-12)[..., None] * (1000.0 * horiz / mu)[..., None]
+    f = haze_variation_factor(where, scene.sky)
+    assert f[valid].min() < 0.8 and f[valid].max() > 1.25  # the field varies across this sky
+    tau = 0.5 * (np.array([610.0, 550.0, 465.0]) / 550.0) ** -1.0 * f[..., None] / mu[..., None]
+    T = np.exp(-tau)
+    cos_t = dirs @ sun
+    p = (1 - 0.49) / (1 + 0.49 - 1.4 * cos_t) ** 1.5 / (4 * math.pi)
+    expected = 0.1 * T + 0.9 * p[..., None] * (1 - T)
+    np.testing.assert_allclose(out[valid], expected[valid], rtol=1e-5)
+    # no variation: the plain layer, bit for bit
+    d["sky"]["haze_variation"] = 0.0
+    plain = apply_haze(rad, load_scene(d), cam, pos, sky, sun, e_sun)
+    d["sky"].pop("haze_variation")
+    np.testing.assert_array_equal(plain, apply_haze(rad, load_scene(d), cam, pos, sky, sun, e_sun))
 
 
 def test_campaign_like_render_reads_as_the_real_campaign(tmp_path):
