@@ -70,7 +70,9 @@ def check_rim(img, c, tol_px):
 def check_best_circle(img, c, tol_px):
     # The visible rim is ragged (sector rims scatter about 2 px at full size, the same way on all
     # three exposures) and partly hidden, so no circle lies within the tolerance everywhere; the
-    # fitted circle must lie within it of the best circle through the rim.
+    # fitted circle must lie within it of the best circle through the rim. The detector's last stage
+    # fits the same sector rims, so this checks its convergence on the rim's consensus (a band of its
+    # own scatter), not the rim reading, which the exposures' agreement checks.
     best = rim_circle(rim_profiles(img, c), c, band_px=tol_px)
     off = np.array([best.cx - c.cx, best.cy - c.cy, best.radius_px - c.radius_px])
     assert np.all(np.abs(off) <= tol_px), f"best rim circle minus the fit (du, dv, dR) {np.round(off, 2)} px"
