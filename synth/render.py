@@ -684,10 +684,31 @@ def haze_variation_factor(east_north_m, sky) -> np.ndarray:
     phase = rng.uniform(0.0, 2.0 * math.pi, HAZE_VARIATION_MODES)
     flat = xy.reshape(-1, 2)
     n = np.zeros(len(flat))
-    for i in range(0, HAZE_VARIATION_MODES, 16):  # in blocks: an image times 256 modes would be GBs
-        n += np.cos(flat @ k[i:i + 16].T + phase[i:i + 16]).sum(axis=-1)
+    step = 1 << 18  # pixels x 16 modes at a time: bounded memory
+    for j in range(0, len(flat), step):
+        for i in range(0, HAZE_VARIATION_MODES, 16):
+            n[j:j + step] += np.cos(flat[j:j + step] @ k[i:i + 16].T + phase[i:i + 16]).sum(axis=-1)
     n = n.reshape(xy.shape[:-1]) * math.sqrt(2.0 / HAZE_VARIATION_MODES)
     return np.exp(s * n - 0.5 * s * s)
+
+
+def _haze_variation_map(d, mu, H, position_enu_m, sky) -> np.ndarray:
+    """:func:`haze_variation_factor` per pixel of directions ``d`` (H, W, 3), taken where each
+    leaves the haze's first e-folding height; on a grid of about 256 px across, interpolated
+    linearly (the field is smooth on its correlation length, far larger than a pixel's footprint
+    but near the horizon)."""
+    step = max(1, min(d.shape[:2]) // 256)
+    ds, ms = np.nan_to_num(d[::step, ::step]), mu[::step, ::step]
+    horiz = np.hypot(ds[..., 0], ds[..., 1])
+    reach = H * horiz / ms
+    unit = ds[..., :2] / np.maximum(horiz, 1e-12)[..., None]
+    f = haze_variation_factor(np.asarray(position_enu_m, dtype=float)[:2] + unit * reach[..., None], sky)
+    if step == 1:
+        return f
+    from scipy import ndimage  # noqa: PLC0415
+
+    vv, uu = np.mgrid[: d.shape[0], : d.shape[1]].astype(float) / step
+    return ndimage.map_coordinates(f, [vv, uu], order=1, mode="nearest")
 
 
 def apply_haze(radiance: np.ndarray, scene: Scene, camera: Camera, position_enu_m, hit_enu_m: np.ndarray,
@@ -707,9 +728,9 @@ def apply_haze(radiance: np.ndarray, scene: Scene, camera: Camera, position_enu_
     haze, no extra dimming of the sun within the layer), a plane-parallel layer. A post-hoc term on
     the rendered radiance, not a medium in the path tracer: exact where it is cheap (geometry of
     the path, phase function), approximate in the light it adds. With ``sky.haze_variation`` the
-    vertical optical depth along a ray is that of the haze where the ray leaves the layer's first
-    e-folding height (``H tan(zenith)`` out, or at what it hits if nearer), times
-    :func:`haze_variation_factor` there.
+    vertical optical depth along a pixel's direction is that of the haze where the direction
+    leaves the layer's first e-folding height (``H tan(zenith)`` out), times
+    :func:`haze_variation_factor` there, whatever the ray hits (a cloud, the ground).
     """
     sky = scene.sky
     if sky.haze_optical_depth <= 0.0:
@@ -727,13 +748,7 @@ def apply_haze(radiance: np.ndarray, scene: Scene, camera: Camera, position_enu_
         g = np.where(np.abs(x) < 1e-6, 1.0, -np.expm1(-x) / x)
     path = np.where(hit, dist / H * g, 1.0 / mu)  # slant optical depth per unit vertical tau [-]
     if sky.haze_variation > 0.0:
-        horiz = np.hypot(d[..., 0], d[..., 1])
-        reach = H * horiz / mu  # out to the first e-folding height
-        reach = np.where(hit, np.minimum(reach, np.hypot(np.nan_to_num(vec[..., 0]), np.nan_to_num(vec[..., 1]))),
-                         reach)
-        unit = d[..., :2] / np.maximum(horiz, 1e-12)[..., None]
-        where = np.asarray(position_enu_m, dtype=float)[:2] + unit * reach[..., None]
-        path = path * haze_variation_factor(where, sky)
+        path = path * _haze_variation_map(d, mu, H, position_enu_m, sky)
     T = np.exp(-path[..., None] * tau)
     cos_t = np.clip(d @ np.asarray(sun_direction_enu, float), -1.0, 1.0)
     gg = sky.haze_g
