@@ -16,7 +16,9 @@ Schema (TOML tables; every key optional unless marked *required*)
 ``[site]`` latitude_deg*, longitude_deg*, altitude_m (metres above sea level; ENU origin)
 ``[time]`` ``utc = "2026-06-21T10:30:00Z"`` or ``times = [...]`` (a sequence), and
     optionally ``sun = {zenith_deg, azimuth_deg}`` instead of the ephemeris (pvlib SPA)
-``[sky]`` turbidity, albedo, sun_scale, sky_scale, sun_aperture_deg (Mitsuba ``sunsky``)
+``[sky]`` turbidity, albedo, sun_scale, sky_scale, sun_aperture_deg (Mitsuba ``sunsky``); haze_optical_depth,
+    haze_angstrom, haze_g, haze_albedo, haze_diffuse_fraction, haze_scale_height_m, haze_variation,
+    haze_variation_scale_m, haze_variation_seed (a boundary-layer haze, :class:`Sky`)
 ``[ground]`` albedo, size_m, enabled (a plane at the site altitude, ENU z = 0)
 ``[[stations]]`` name*, ``enu_m = [e, n, u]`` or latitude_deg/longitude_deg/altitude_m;
     ``[stations.camera]`` projection, fov_deg, size or width/height, radius_px or fill,
