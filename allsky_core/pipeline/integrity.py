@@ -32,7 +32,10 @@ and ``integrity_reasons`` says why):
   kept but not claimed: ``interval_claimed = false``).
 * **priors**: a heading from the nominal mount (sun hidden, no partner) is ``degraded`` with the
   reason, and so is every record of that station (its sigma is already in the calibration
-  covariance, but nothing in the scene checks it).
+  covariance, but nothing in the scene checks it). A per-cloud base on such a heading also takes
+  the silhouette profile with the second view turned by +-1.96 of the priors' combined sigma, over
+  the whole physical range: a wrong heading moves the silhouettes' agreement rather than blurring
+  it, so the interval spans every altitude the turned views agree at (``heading_prior``).
 * **sun residual**: a sun heading whose sun pixel the adjusted camera misses by ``r`` px, ``rho``
   px from the zenith, carries ``r / rho`` rad of heading model error (and that times the range on
   the station's east/north); ``degraded`` above 3 times the sun's pixel sigma.
@@ -72,6 +75,7 @@ horizontal position has no partner region in the second view that passes the pai
 
 from __future__ import annotations
 
+import dataclasses
 import math
 
 import numpy as np
@@ -340,9 +344,19 @@ def _scene_base_unmeasured(recs: list, scene_base: dict) -> str | None:
             "the scene base may not hold theirs")
 
 
+def _prior_headings(recs: list) -> dict:
+    """``{station: heading sigma [deg]}`` of the stations whose heading is the nominal mount's alone
+    (method ``+compass``: no sun, no partner fit), as :func:`_check_calibration` finds them."""
+    return {str(r["station"]): float(r["sigma"]) for r in recs
+            if r.get("estimator") == "calibration" and r.get("quantity") == "heading_deg"
+            and r.get("status") == "ok" and str(r.get("method")).endswith("+compass")
+            and _num(r.get("sigma")) is not None}
+
+
 def _check_bases(recs: list, stations: dict, ctx=None) -> None:
     """Model error and flags of the cloud-base records (see the module docstring)."""
     bases = [r for r in recs if _is_base(r)]
+    prior = _prior_headings(recs)
     for r in bases:
         names = _pair_names(r["station"])
         alt0 = float(stations.get(names[0], {}).get("altitude_m") or 0.0) if names else 0.0
@@ -364,7 +378,7 @@ def _check_bases(recs: list, stations: dict, ctx=None) -> None:
             # low match onto another cloud, 200-450 m for clouds at 1150-2500 m).
             flag(r, "unavailable", "plane sweep: no frontier tile on this cloud (no outline matched)")
         if ctx is not None and len(names) >= 2 and r.get("cloud") != "scene" and r.get("pixel"):
-            _silhouette(ctx, r, names[0], names[1])
+            _silhouette(ctx, r, names[0], names[1], prior)
     # scene-level bases: a mix of the clouds' bases (the estimator's median over all points, the truth
     # a pixel-weighted mean); in a field of several bases its value lies anywhere between them
     for r in bases:
@@ -413,7 +427,14 @@ def _check_bases(recs: list, stations: dict, ctx=None) -> None:
         add_model_error(r, "edge_definition", BASE_RELATIVE_FLOOR * abs(float(r["estimate"]) - alt0))
 
 
-def _silhouette(ctx, r: dict, a: str, b: str) -> None:
+def _silhouette(ctx, r: dict, a: str, b: str, prior: dict | None = None) -> None:
+    """The silhouette check of one per-cloud base (module docstring). Where a station's heading is a
+    prior (``prior``: station -> sigma), the profile is also taken with the second view turned by
+    +-1.96 combined sigmas: the altitudes the silhouettes agree at under any heading the prior
+    allows span the interval (model error ``heading_prior``). A wrong heading does not blur the
+    silhouettes' agreement, it moves it: on the integrity study's 256 px blind runs 256j and 256k
+    (seeds 2651-2770) plane-sweep bases on compass headings read 240-330 m at sigmas of 34-44 m for
+    clouds at 2.6-3.0 km (z down to -78), ``degraded`` but claiming their intervals."""
     mask_a, mask_b = ctx.cloud_masks.get((a, 0)), ctx.cloud_masks.get((b, 0))
     if mask_a is None or mask_b is None or a not in ctx.calibrations or b not in ctx.calibrations:
         return
@@ -447,6 +468,27 @@ def _silhouette(ctx, r: dict, a: str, b: str) -> None:
     if (chk["outside_m"] and chk["outside_m"] > 0) or chk["flat"]:
         # The two silhouettes cannot tell the altitudes of [lo, hi] apart: the interval spans them.
         span_interval(r, "silhouette", lo, hi)
+    s_h = [prior[x] for x in (a, b) if prior and x in prior]
+    if not s_h:
+        return
+    turn = Z95 * math.hypot(*[float((prior or {}).get(x, 0.0)) for x in (a, b)])
+    ends = [lo, hi]
+    # a turned view may agree far from the estimate: the trial altitudes reach the physical range
+    wide = np.unique(np.concatenate([alts, float(ea[2]) + np.geomspace(*BASE_RANGE_M, 41)]))
+    for sign in (-1.0, 1.0):
+        m = cam_b.mount
+        cam_t = dataclasses.replace(cam_b, mount=dataclasses.replace(m, heading_deg=(m.heading_deg + sign * turn) % 360.0))
+        try:
+            prof_t = silhouette_profile(cam_a, cam_t, ea, eb, mask_a, mask_b, r["pixel"], wide)
+        except Exception:  # noqa: BLE001 (that end adds nothing)
+            continue
+        chk_t = None if prof_t is None else silhouette_check(prof_t, up)
+        if chk_t is not None and chk_t["lo_m"] is not None:
+            ends += [chk_t["lo_m"] + ref_alt, chk_t["hi_m"] + ref_alt]
+    r["diagnostics"]["silhouette"]["heading_prior"] = {"turn_deg": turn, "lo_altitude_m": min(ends),
+                                                       "hi_altitude_m": max(ends)}
+    if min(ends) < lo or max(ends) > hi:
+        span_interval(r, "heading_prior", min(ends), max(ends))
 
 
 def _base_index(recs: list) -> dict:
