@@ -625,12 +625,15 @@ def _location_labels(ctx, station: str):
     return label_clouds(m, LOCATE_MIN_PIXELS, split=ctx.options.location_split)[0]
 
 
-def _region_heights(ctx, station: str, cloud: str, labels, pixel, boxes=None):
+def _region_heights(ctx, station: str, cloud: str, labels, pixel, boxes=None, prior: dict | None = None):
     """The heights (altitudes [m]) at which a located region of ``station`` and the partner view's cloud mask
     agree: ``silhouette_check`` of its profile over the physical base range, with ``partner``; or None.
 
     ``boxes``: ``ndimage.find_objects(labels)``, so that each region is read in its bounding box
-    (the same pixels, in the same order, as a pass over the whole image)."""
+    (the same pixels, in the same order, as a pass over the whole image). ``prior``: station ->
+    heading sigma of the headings from the nominal mount alone; where either view's is one, the
+    heights also hold those at which the partner view turned by +-1.96 of their combined sigma
+    agrees (as :func:`_silhouette` does for the bases)."""
     try:
         k = int(str(cloud).rsplit(":", 1)[1])
     except (IndexError, ValueError):
@@ -656,14 +659,27 @@ def _region_heights(ctx, station: str, cloud: str, labels, pixel, boxes=None):
     rr, cc = rr + box[0].start, cc + box[1].start
     pix = np.stack([cc, rr], axis=1).astype(float)
     alts = float(ea[2]) + np.geomspace(*BASE_RANGE_M, HEIGHT_TRIALS)
-    prof = _pixels_profile(cam_a, cam_b, ea, eb, pix, np.asarray(ctx.cloud_masks[(partner, 0)], bool), alts)
+    mask_b = np.asarray(ctx.cloud_masks[(partner, 0)], bool)
+    prof = _pixels_profile(cam_a, cam_b, ea, eb, pix, mask_b, alts)
     if prof is None:
         return None
     chk = silhouette_check(prof, float(alts[0]))
+    lo, hi = chk["lo_m"], chk["hi_m"]
+    turn = Z95 * math.hypot(*[float((prior or {}).get(x, 0.0)) for x in (station, partner)])
+    if turn > 0:
+        for sign in (-1.0, 1.0):
+            m = cam_b.mount
+            cam_t = dataclasses.replace(cam_b, mount=dataclasses.replace(m, heading_deg=(m.heading_deg + sign * turn) % 360.0))
+            prof_t = _pixels_profile(cam_a, cam_t, ea, eb, pix, mask_b, alts)
+            chk_t = None if prof_t is None else silhouette_check(prof_t, float(alts[0]))
+            if chk_t is not None and chk_t["lo_m"] is not None:
+                lo = chk_t["lo_m"] if lo is None else min(lo, chk_t["lo_m"])
+                hi = chk_t["hi_m"] if hi is None else max(hi, chk_t["hi_m"])
     ref_alt = float(ctx.obs.reference.altitude_m)
     return {"partner": partner, "station_up_m": float(ea[2]), "station_en_m": ea[:2], "ref_alt_m": ref_alt,
-            "lo_m": None if chk["lo_m"] is None else chk["lo_m"] + ref_alt,
-            "hi_m": None if chk["hi_m"] is None else chk["hi_m"] + ref_alt, "f_max": chk["f_max"], "profile": prof}
+            "lo_m": None if lo is None else lo + ref_alt,
+            "hi_m": None if hi is None else hi + ref_alt, "f_max": chk["f_max"], "profile": prof,
+            "heading_turn_deg": turn}
 
 
 def _check_location_heights(recs: list, ctx) -> None:
@@ -676,10 +692,13 @@ def _check_location_heights(recs: list, ctx) -> None:
     base range gives the heights both views agree on; where the base used is the scene's, or lies
     outside that set, the record's interval spans its values at the set's ends (``degraded``:
     ``height from silhouettes``). A scene-level base under a region the partner view does not hold
-    at any height leaves the cloud's height unmeasured (``unavailable``).
+    at any height leaves the cloud's height unmeasured (``unavailable``). On a heading from the
+    nominal mount alone the set also holds the heights the partner view agrees at when turned by
+    the prior's 95 % range (:func:`_region_heights`).
     """
     if ctx is None:
         return
+    prior = _prior_headings(recs)
     labels_of: dict = {}
     boxes_of: dict = {}
     heights: dict = {}
@@ -707,7 +726,8 @@ def _check_location_heights(recs: list, ctx) -> None:
         key = (st, r.get("cloud"))
         if key not in heights:
             try:
-                heights[key] = _region_heights(ctx, st, r.get("cloud"), labels_of[st], r.get("pixel"), boxes_of[st])
+                heights[key] = _region_heights(ctx, st, r.get("cloud"), labels_of[st], r.get("pixel"), boxes_of[st],
+                                               prior)
             except Exception as exc:  # noqa: BLE001
                 heights[key] = None
                 d["height_check_error"] = f"{type(exc).__name__}: {exc}"
