@@ -683,3 +683,32 @@ def test_a_base_on_a_prior_heading_spans_the_altitudes_a_turned_view_agrees_at()
     assert prior["diagnostics"]["silhouette"]["heading_prior"]["turn_deg"] == pytest.approx(Z95 * math.hypot(0.0, 3.0))
     assert "heading_prior" in prior["diagnostics"]["model_error"]
     assert prior["ci95"][0] <= 2000.0 <= prior["ci95"][1]
+
+
+def test_a_located_regions_heights_on_a_prior_heading_hold_those_a_turned_partner_agrees_at():
+    # the geometry of the test above: B's compass heading 4 deg off turns the agreement to about 950 m
+    from allsky_core.camera import Camera, Mount
+    from allsky_core.lens import Lens
+
+    lens = Lens.from_fov("equidistant", 180.0, 60.0, 128, 128, 63.5, 63.5)
+    cam = Camera(lens, Mount(0.0, 0.0, 0.0))
+    a, b = np.array([0.0, 0.0, 0.0]), np.array([100.0, 0.0, 0.0])
+
+    def mask(view, origin, height_m=2000.0):
+        zen, az = view.zenith_azimuth_maps()
+        with np.errstate(invalid="ignore"):
+            t = height_m / np.cos(zen)
+            e = origin[0] + t * np.sin(zen) * np.sin(az)
+            n = origin[1] + t * np.sin(zen) * np.cos(az)
+            return (np.abs(e - 100.0) < 150) & (np.abs(n - 1500.0) < 150) & (zen < np.radians(80))
+
+    ma, mb = mask(cam, a), mask(Camera(lens, Mount(4.0, 0.0, 0.0)), b)
+    labels = ma.astype(np.int32)
+    pix, _ = cam.project(np.array([[100.0, 1500.0, 2000.0]]) / np.linalg.norm([100.0, 1500.0, 2000.0]))
+    ctx = _height_ctx(cam, a, b, ma, mb)
+    plain = it._region_heights(ctx, "A", "A:1", labels, pix[0])
+    turned = it._region_heights(ctx, "A", "A:1", labels, pix[0], prior={"B": 3.0})
+    assert not plain["lo_m"] <= 2000.0 <= plain["hi_m"]
+    assert turned["lo_m"] <= 2000.0 <= turned["hi_m"]
+    assert turned["lo_m"] <= plain["lo_m"] and turned["hi_m"] >= plain["hi_m"]
+    assert turned["heading_turn_deg"] == pytest.approx(Z95 * 3.0) and plain["heading_turn_deg"] == 0.0
