@@ -643,11 +643,11 @@ def test_a_cloud_fraction_whose_sun_stands_on_an_unchecked_heading_is_degraded()
     assert cf_hyta.get("integrity", "ok") == "ok" and cf_b.get("integrity", "ok") == "ok"
 
 
-def test_a_base_on_a_prior_heading_spans_the_altitudes_a_turned_view_agrees_at():
-    # B's compass heading is 4 deg off (its mask drawn by the truly turned camera, the pipeline's camera
-    # unturned). Over a 100 m baseline, for a cloud at 2000 m 1.5 km north, the turn mimics parallax: the
-    # silhouettes agree best near 950 m, where the sweep put the base. With B's heading a +-3 deg prior,
-    # views turned +-1.96 x 3 deg agree near the truth as well, and the interval spans it.
+def _views_through_a_turned_heading():
+    """B's compass heading 4 deg off (its mask drawn by the truly turned camera, the pipeline's camera
+    unturned). Over a 100 m baseline, for a 300 m cloud at 2000 m 1.5 km north, the turn mimics
+    parallax: the silhouettes agree best near 950 m. Returns (camera, A, B, A's mask, B's mask,
+    the cloud's pixel in A)."""
     from allsky_core.camera import Camera, Mount
     from allsky_core.lens import Lens
 
@@ -663,12 +663,18 @@ def test_a_base_on_a_prior_heading_spans_the_altitudes_a_turned_view_agrees_at()
             n = origin[1] + t * np.sin(zen) * np.cos(az)
             return (np.abs(e - 100.0) < 150) & (np.abs(n - 1500.0) < 150) & (zen < np.radians(80))
 
-    ma, mb = mask(cam, a), mask(Camera(lens, Mount(4.0, 0.0, 0.0)), b)
     pix, _ = cam.project(np.array([[100.0, 1500.0, 2000.0]]) / np.linalg.norm([100.0, 1500.0, 2000.0]))
+    return cam, a, b, mask(cam, a), mask(Camera(lens, Mount(4.0, 0.0, 0.0)), b), pix[0]
+
+
+def test_a_base_on_a_prior_heading_spans_the_altitudes_a_turned_view_agrees_at():
+    # the sweep put the base where the turned silhouettes agree; with B's heading a +-3 deg prior,
+    # views turned +-1.96 x 3 deg agree near the truth as well, and the interval spans it
+    cam, a, b, ma, mb, pix = _views_through_a_turned_heading()
 
     def assess(method_b):
         base = record("cloud_base", "plane_sweep", "cloud_base_altitude_m", "A+B", 950.0, 40.0, cloud="A:1",
-                      pixel=list(pix[0]), diagnostics={"sigma_estimator": 40.0, "n_points": 40, "n_frontier": 5})
+                      pixel=list(pix), diagnostics={"sigma_estimator": 40.0, "n_points": 40, "n_frontier": 5})
         heads = [record("calibration", "auto", "heading_deg", "A", 0.0, 0.2),
                  record("calibration", method_b, "heading_deg", "B", 0.0, 3.0)]
         it.assess_records([*heads, base], {"A": {"altitude_m": 0.0}, "B": {"altitude_m": 0.0}},
@@ -686,28 +692,11 @@ def test_a_base_on_a_prior_heading_spans_the_altitudes_a_turned_view_agrees_at()
 
 
 def test_a_located_regions_heights_on_a_prior_heading_hold_those_a_turned_partner_agrees_at():
-    # the geometry of the test above: B's compass heading 4 deg off turns the agreement to about 950 m
-    from allsky_core.camera import Camera, Mount
-    from allsky_core.lens import Lens
-
-    lens = Lens.from_fov("equidistant", 180.0, 60.0, 128, 128, 63.5, 63.5)
-    cam = Camera(lens, Mount(0.0, 0.0, 0.0))
-    a, b = np.array([0.0, 0.0, 0.0]), np.array([100.0, 0.0, 0.0])
-
-    def mask(view, origin, height_m=2000.0):
-        zen, az = view.zenith_azimuth_maps()
-        with np.errstate(invalid="ignore"):
-            t = height_m / np.cos(zen)
-            e = origin[0] + t * np.sin(zen) * np.sin(az)
-            n = origin[1] + t * np.sin(zen) * np.cos(az)
-            return (np.abs(e - 100.0) < 150) & (np.abs(n - 1500.0) < 150) & (zen < np.radians(80))
-
-    ma, mb = mask(cam, a), mask(Camera(lens, Mount(4.0, 0.0, 0.0)), b)
+    cam, a, b, ma, mb, pix = _views_through_a_turned_heading()
     labels = ma.astype(np.int32)
-    pix, _ = cam.project(np.array([[100.0, 1500.0, 2000.0]]) / np.linalg.norm([100.0, 1500.0, 2000.0]))
     ctx = _height_ctx(cam, a, b, ma, mb)
-    plain = it._region_heights(ctx, "A", "A:1", labels, pix[0])
-    turned = it._region_heights(ctx, "A", "A:1", labels, pix[0], prior={"B": 3.0})
+    plain = it._region_heights(ctx, "A", "A:1", labels, pix)
+    turned = it._region_heights(ctx, "A", "A:1", labels, pix, prior={"B": 3.0})
     assert not plain["lo_m"] <= 2000.0 <= plain["hi_m"]
     assert turned["lo_m"] <= 2000.0 <= turned["hi_m"]
     assert turned["lo_m"] <= plain["lo_m"] and turned["hi_m"] >= plain["hi_m"]
