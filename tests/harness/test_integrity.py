@@ -247,6 +247,17 @@ def test_a_base_shared_by_two_located_clouds_has_no_pl():
     assert all(any("shared" in x for x in p["integrity_reasons"]) for p in v)
 
 
+def _square_mask(view, origin, height_m, east_m, north_m, half_m):
+    """A flat square cloud (centre ``east_m``, ``north_m``, half-width ``half_m``) at ``height_m`` as a
+    camera at ``origin`` sees it, out to 80 deg."""
+    zen, az = view.zenith_azimuth_maps()
+    with np.errstate(invalid="ignore"):
+        t = height_m / np.cos(zen)
+        e = origin[0] + t * np.sin(zen) * np.sin(az)
+        n = origin[1] + t * np.sin(zen) * np.cos(az)
+        return (np.abs(e - east_m) < half_m) & (np.abs(n - north_m) < half_m) & (zen < np.radians(80))
+
+
 def _square_cloud_views(height_m=2000.0):
     """Two level cameras 400 m apart under a flat square cloud 400 m wide at ``height_m``, 300 m north of A."""
     from allsky_core.camera import Camera, Mount
@@ -255,16 +266,7 @@ def _square_cloud_views(height_m=2000.0):
     lens = Lens.from_fov("equidistant", 180.0, 60.0, 128, 128, 63.5, 63.5)
     cam = Camera(lens, Mount(0.0, 0.0, 0.0))
     a, b = np.array([0.0, 0.0, 0.0]), np.array([400.0, 0.0, 0.0])
-
-    def mask(origin):
-        zen, az = cam.zenith_azimuth_maps()
-        with np.errstate(invalid="ignore"):
-            t = height_m / np.cos(zen)
-            e = origin[0] + t * np.sin(zen) * np.sin(az)
-            n = origin[1] + t * np.sin(zen) * np.cos(az)
-            return (np.abs(e - 200.0) < 200) & (np.abs(n - 300.0) < 200) & (zen < np.radians(80))
-
-    return cam, a, b, mask(a), mask(b)
+    return cam, a, b, *(_square_mask(cam, o, height_m, 200.0, 300.0, 200.0) for o in (a, b))
 
 
 def _height_ctx(cam, a, b, ma, mb):
@@ -654,17 +656,10 @@ def _views_through_a_turned_heading():
     lens = Lens.from_fov("equidistant", 180.0, 60.0, 128, 128, 63.5, 63.5)
     cam = Camera(lens, Mount(0.0, 0.0, 0.0))
     a, b = np.array([0.0, 0.0, 0.0]), np.array([100.0, 0.0, 0.0])
-
-    def mask(view, origin, height_m=2000.0):
-        zen, az = view.zenith_azimuth_maps()
-        with np.errstate(invalid="ignore"):
-            t = height_m / np.cos(zen)
-            e = origin[0] + t * np.sin(zen) * np.sin(az)
-            n = origin[1] + t * np.sin(zen) * np.cos(az)
-            return (np.abs(e - 100.0) < 150) & (np.abs(n - 1500.0) < 150) & (zen < np.radians(80))
-
+    ma = _square_mask(cam, a, 2000.0, 100.0, 1500.0, 150.0)
+    mb = _square_mask(Camera(lens, Mount(4.0, 0.0, 0.0)), b, 2000.0, 100.0, 1500.0, 150.0)
     pix, _ = cam.project(np.array([[100.0, 1500.0, 2000.0]]) / np.linalg.norm([100.0, 1500.0, 2000.0]))
-    return cam, a, b, mask(cam, a), mask(Camera(lens, Mount(4.0, 0.0, 0.0)), b), pix[0]
+    return cam, a, b, ma, mb, pix[0]
 
 
 def test_a_base_on_a_prior_heading_spans_the_altitudes_a_turned_view_agrees_at():
