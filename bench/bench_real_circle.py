@@ -65,8 +65,7 @@ def main(argv=None) -> int:
                   f"{np.median(np.abs(r[ok])):.2f} px, {np.mean(np.abs(r[ok]) <= args.tol_px):.0%} within "
                   f"{args.tol_px:g} px")
             best = rim_circle(rp, c, band_px=args.tol_px)
-            d = np.hypot(c.cx + (c.radius_px + r[ok]) * np.cos(np.radians(rp.angles_deg[ok])) - best.cx,
-                         c.cy + (c.radius_px + r[ok]) * np.sin(np.radians(rp.angles_deg[ok])) - best.cy) - best.radius_px
+            d = best.residuals_px  # of every sector rim about the best circle
             print(f"    best circle through the rim minus the fit: centre ({best.cx - c.cx:+.2f}, {best.cy - c.cy:+.2f}) px, "
                   f"radius {best.radius_px - c.radius_px:+.2f} px; it brings {np.mean(np.abs(d) <= args.tol_px):.0%} "
                   f"of the sectors within {args.tol_px:g} px")

@@ -345,12 +345,23 @@ def _scene_base_unmeasured(recs: list, scene_base: dict) -> str | None:
 
 
 def _prior_headings(recs: list) -> dict:
-    """``{station: heading sigma [deg]}`` of the stations whose heading is the nominal mount's alone
-    (method ``+compass``: no sun, no partner fit), as :func:`_check_calibration` finds them."""
-    return {str(r["station"]): float(r["sigma"]) for r in recs
+    """``{station: heading sigma [deg] or None}`` of the stations whose heading is the nominal mount's
+    alone (method ``+compass``: no sun, no partner fit)."""
+    return {str(r["station"]): _num(r.get("sigma")) for r in recs
             if r.get("estimator") == "calibration" and r.get("quantity") == "heading_deg"
-            and r.get("status") == "ok" and str(r.get("method")).endswith("+compass")
-            and _num(r.get("sigma")) is not None}
+            and r.get("status") == "ok" and str(r.get("method")).endswith("+compass")}
+
+
+def _prior_turn_deg(prior: dict | None, a: str, b: str) -> float:
+    """The relative turn of two views a prior heading allows at 95 %: 1.96 times the combined sigma of
+    the stations' prior headings (0 where neither is a prior) [deg]."""
+    return Z95 * math.hypot(*[float((prior or {}).get(x) or 0.0) for x in (a, b)])
+
+
+def _turned(cam, turn_deg: float):
+    """``cam`` with its heading turned by ``turn_deg``."""
+    m = cam.mount
+    return dataclasses.replace(cam, mount=dataclasses.replace(m, heading_deg=(m.heading_deg + turn_deg) % 360.0))
 
 
 def _check_bases(recs: list, stations: dict, ctx=None) -> None:
@@ -468,18 +479,15 @@ def _silhouette(ctx, r: dict, a: str, b: str, prior: dict | None = None) -> None
     if (chk["outside_m"] and chk["outside_m"] > 0) or chk["flat"]:
         # The two silhouettes cannot tell the altitudes of [lo, hi] apart: the interval spans them.
         span_interval(r, "silhouette", lo, hi)
-    s_h = [prior[x] for x in (a, b) if prior and x in prior]
-    if not s_h:
+    turn = _prior_turn_deg(prior, a, b)
+    if turn <= 0:
         return
-    turn = Z95 * math.hypot(*[float((prior or {}).get(x, 0.0)) for x in (a, b)])
     ends = [lo, hi]
     # a turned view may agree far from the estimate: the trial altitudes reach the physical range
     wide = np.unique(np.concatenate([alts, float(ea[2]) + np.geomspace(*BASE_RANGE_M, 41)]))
     for sign in (-1.0, 1.0):
-        m = cam_b.mount
-        cam_t = dataclasses.replace(cam_b, mount=dataclasses.replace(m, heading_deg=(m.heading_deg + sign * turn) % 360.0))
         try:
-            prof_t = silhouette_profile(cam_a, cam_t, ea, eb, mask_a, mask_b, r["pixel"], wide)
+            prof_t = silhouette_profile(cam_a, _turned(cam_b, sign * turn), ea, eb, mask_a, mask_b, r["pixel"], wide)
         except Exception:  # noqa: BLE001 (that end adds nothing)
             continue
         chk_t = None if prof_t is None else silhouette_check(prof_t, up)
@@ -665,12 +673,10 @@ def _region_heights(ctx, station: str, cloud: str, labels, pixel, boxes=None, pr
         return None
     chk = silhouette_check(prof, float(alts[0]))
     lo, hi = chk["lo_m"], chk["hi_m"]
-    turn = Z95 * math.hypot(*[float((prior or {}).get(x, 0.0)) for x in (station, partner)])
+    turn = _prior_turn_deg(prior, station, partner)
     if turn > 0:
         for sign in (-1.0, 1.0):
-            m = cam_b.mount
-            cam_t = dataclasses.replace(cam_b, mount=dataclasses.replace(m, heading_deg=(m.heading_deg + sign * turn) % 360.0))
-            prof_t = _pixels_profile(cam_a, cam_t, ea, eb, pix, mask_b, alts)
+            prof_t = _pixels_profile(cam_a, _turned(cam_b, sign * turn), ea, eb, pix, mask_b, alts)
             chk_t = None if prof_t is None else silhouette_check(prof_t, float(alts[0]))
             if chk_t is not None and chk_t["lo_m"] is not None:
                 lo = chk_t["lo_m"] if lo is None else min(lo, chk_t["lo_m"])
@@ -894,16 +900,14 @@ def _check_tops(recs: list, stations: dict) -> None:
 
 
 def _check_calibration(recs: list, stations: dict) -> None:
-    prior = {}
+    prior = _prior_headings(recs)
     for r in recs:
-        if r.get("estimator") == "calibration" and r.get("quantity") == "heading_deg" and r.get("status") == "ok":
-            m = str(r.get("method"))
-            if m.endswith("+compass"):
-                prior[str(r["station"])] = _num(r.get("sigma"))
-                # a prior nothing in the scene checks (no sun; a partner fit would say +partner): its sigma is
-                # the field team's claim, and a wrong claim passes unseen (the demo scene's B: 3 deg, +-1 deg)
-                flag(r, "degraded", "heading from the nominal mount only (sun not used): an unchecked prior, "
-                                    "its sigma as stated")
+        if (r.get("estimator") == "calibration" and r.get("quantity") == "heading_deg" and r.get("status") == "ok"
+                and str(r.get("method")).endswith("+compass")):
+            # a prior nothing in the scene checks (no sun; a partner fit would say +partner): its sigma is
+            # the field team's claim, and a wrong claim passes unseen (the demo scene's B: 3 deg, +-1 deg)
+            flag(r, "degraded", "heading from the nominal mount only (sun not used): an unchecked prior, "
+                                "its sigma as stated")
     # a sun solution the compass gate rejected is not used downstream, and claims no interval: its
     # heading contradicts the nominal mount and its tilt came from the same sun pixel (seed 1172:
     # 4.05 +- 0.55 deg against a true 0.51 deg); it stays in the records to show what was rejected
