@@ -303,6 +303,45 @@ SUN_CORE_MIN_ROUNDNESS = 0.55
 SUN_RING_MAX_ASYMMETRY = 0.25
 
 
+#: Elongation of a sun core that its pixels alone explain [px]: a disc touches whole pixels, so the
+#: pixels it saturates (and the rings that bloom fills about them) may reach one pixel further along
+#: one axis than the other (:func:`sun_core_elongation_sigma_px`).
+SUN_CORE_PIXEL_ELONGATION_PX = 1.0
+
+
+def sun_core_elongation_sigma_px(axes_px, axis_ratio: float) -> float:
+    """Centroid error of a sun core longer than the image of a disc [px].
+
+    A sun core is the saturated image of a disc, bloomed about it in rings alike on every side: at
+    most as elongated as the lens images a disc there (``axis_ratio``, :func:`disc_axis_ratio`),
+    plus :data:`SUN_CORE_PIXEL_ELONGATION_PX` for the whole pixels it touches. What is longer than
+    that is something else saturated that touches the core (a bright cloud edge, a glint), on one
+    side of the sun or the other, and the core's centroid lies between the sun and it: the sun lies
+    within half the excess length ``e`` of the centroid along the major axis. Taken as uniform
+    there, the error's standard deviation is ``e / (2 sqrt 3)``. On the integrity study's
+    256 px run with seeds 2771-2830, a sun core 5 px wide and 8 tall (a saturated cloud edge two
+    pixels above the sun touching it) put its centroid 1.1 px from the sun, which the quantisation
+    sigma of 0.19 px alone called a 5.6 sigma heading error.
+
+    Parameters
+    ----------
+    axes_px : tuple of float
+        Major and minor axis of the core (:attr:`~allsky_core.calibration.sun.SunDetection.axes_px`) [px].
+    axis_ratio : float
+        Minor over major axis of the lens's image of a small disc at the core, in (0, 1] [-].
+
+    Returns
+    -------
+    float
+        Standard deviation of each centroid coordinate from the elongation, 0 for a core no longer
+        than a disc's image [px].
+    """
+    major, minor = (float(x) for x in axes_px)
+    q = min(max(float(axis_ratio), 1e-3), 1.0)
+    excess = major - minor / q - SUN_CORE_PIXEL_ELONGATION_PX
+    return max(excess, 0.0) / (2.0 * math.sqrt(3.0))
+
+
 def disc_axis_ratio(lens: Lens, pixel_uv) -> float:
     """Minor over major axis of the lens's image of a small disc at a pixel [-]: the radial scale
     ``dr/dtheta`` against the tangential one ``r / sin(theta)`` (1 on the optical axis and for the
@@ -820,6 +859,8 @@ def _sun_observations(lens: Lens, tilt, tilt_cov, frames, lat, lon, alt, *, min_
                 # with the half-asymmetry sigma, 75 % with their extent (most of the rest are sunlit
                 # cloud on the sun's ring, not the sun). The cores held 94.9 %.
                 sg = max(sg, sun.extent_px)
+        else:
+            sg = math.hypot(sg, sun_core_elongation_sigma_px(sun.axes_px, disc_axis_ratio(lens, sun.pixel)))
         # (pixel, error sigma, direction, frame, weight sigma): the adjustment weights the sun by the
         # blob model, its covariance carries the error model (see _fit_orientation).
         out.append((sun.pixel, sg, sun_direction_enu(t, lat, lon, alt), k, sun.sigma_px))

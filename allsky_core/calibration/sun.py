@@ -96,6 +96,9 @@ class SunDetection:
     extent_px : float
         The saturated region's rms distance from its centroid along each axis (its radius of
         gyration over sqrt 2): where in a region that is not the sun's own disc the sun lies [px].
+    axes_px : tuple of float
+        Major and minor axis of the saturated core, ``4 sqrt(lambda)`` of the eigenvalues of its
+        second moments (a disc's diameter) [px].
     """
 
     pixel: np.ndarray
@@ -103,6 +106,7 @@ class SunDetection:
     area_px: int
     roundness: float
     extent_px: float = 0.0
+    axes_px: tuple = (0.0, 0.0)
 
 
 def check_image(image, name: str = "image", shape=None) -> np.ndarray:
@@ -136,6 +140,8 @@ class SunCandidate:
         Why it cannot be the sun ("" when it passed the shape checks).
     extent_px : float
         Rms distance of the blob's pixels from its centroid along each axis (as :class:`SunDetection`) [px].
+    axes_px : tuple of float
+        Major and minor axis of the blob (as :class:`SunDetection`) [px].
     """
 
     pixel: np.ndarray
@@ -144,6 +150,7 @@ class SunCandidate:
     roundness: float
     rejected: str
     extent_px: float = 0.0
+    axes_px: tuple = (0.0, 0.0)
 
 
 def _deep_centre(region) -> tuple:
@@ -303,6 +310,8 @@ def sun_candidates(image_uint8, *, saturation_level: int = 250, valid_mask=None,
         rmax = np.max(np.hypot(rr - rc, cols - cc)) + 0.5
         roundness = a / (math.pi * rmax * rmax)
         extent = math.sqrt(float(np.mean((rr - rc) ** 2 + (cols - cc) ** 2)) / 2.0)
+        lam = np.linalg.eigvalsh(np.cov(np.vstack([cols, rr]).astype(float), bias=True)) if a > 1 else np.zeros(2)
+        axes = (4.0 * math.sqrt(max(float(lam[1]), 0.0)), 4.0 * math.sqrt(max(float(lam[0]), 0.0)))
         needed = min_roundness
         if core_min_roundness is not None and not (circumsolar_area_px is not None and a > circumsolar_area_px):
             q = 1.0 if disc_axis_ratio is None else float(disc_axis_ratio((float(cc), float(rc))))
@@ -376,7 +385,7 @@ def sun_candidates(image_uint8, *, saturation_level: int = 250, valid_mask=None,
         sigma = math.hypot(math.sqrt(perim / 12.0) / a, sun_width_px / math.sqrt(12.0) if sun_width_px else 0.0)
         sigma = max(sigma, 0.5 * asym)
         out.append(SunCandidate(np.array([cc, rc], float), float(max(sigma, 0.02)), a, float(roundness), why,
-                                float(extent)))
+                                float(extent), axes))
     return out
 
 
@@ -455,7 +464,7 @@ def detect_sun(image_uint8, *, saturation_level: int = 250, valid_mask=None, nea
         if not why and accept is not None:
             why = accept(c.pixel)
         if not why:
-            return SunDetection(c.pixel, c.sigma_px, c.area_px, c.roundness, c.extent_px)
+            return SunDetection(c.pixel, c.sigma_px, c.area_px, c.roundness, c.extent_px, c.axes_px)
         reasons.append(f"blob at ({c.pixel[0]:.0f}, {c.pixel[1]:.0f}): {why}")
     raise NoDetectionError(f"image_uint8: no sun found among {len(cands)} saturated blobs ("
                            + "; ".join(reasons[:3]) + ("; ..." if len(reasons) > 3 else "") + ")")
