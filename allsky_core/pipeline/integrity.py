@@ -43,8 +43,7 @@ and ``integrity_reasons`` says why):
   mount than their 95 % interval carries the difference over 1.96 as model error (its interval
   reaches the nominal reading) and is ``degraded``, with every record of that station.
 * positions and widths on a cloud's base inherit its model error (``distance / height`` and
-  ``width / height`` times the base's model sigma; east and north, which a base error moves along
-  the station's ray, their own offset from the station over height) and its flag.
+  ``width / height`` times the base's model sigma) and its flag.
 * **footprint areas** (two cameras): a width whose region and the second view's region under it
   cover different areas ``A`` and ``R A`` on the base plane gets ``w |sqrt(R) - 1| / 1.96``, so
   that its interval reaches the width the second view's footprint gives.
@@ -560,15 +559,16 @@ def _check_positions(recs: list, stations: dict) -> None:
         alt = float(stations.get(str(r["station"]), {}).get("altitude_m") or 0.0)
         h = max(float(base["estimate"]) - alt, 1.0)
         if s_model > 0 and r["quantity"] in ("cloud_east_m", "cloud_north_m", "cloud_distance_m", "cloud_width_m"):
-            en = stations.get(str(r["station"]), {}).get("enu_m")
             if r["quantity"] == "cloud_width_m":
                 scale = abs(float(r["estimate"])) / h
-            elif r["quantity"] in ("cloud_east_m", "cloud_north_m") and en is not None:
-                # a base error moves the cloud along the ray from its station: each component by
-                # its own offset from the station times the relative error of the height
-                i = 0 if r["quantity"] == "cloud_east_m" else 1
-                scale = abs(float(r["estimate"]) - float(en[i])) / h
             else:
+                # A base error moves the cloud along its station's ray only, yet east and north both
+                # take the distance's share: the share across the ray stands in for the error across
+                # it that no term models (which part of a cloud, or of several, the region holds). On
+                # the 256 px blind run with seeds 2831-2890, each component by its own offset alone
+                # left an `ok` east at z -4.6 (a cloud due south, 5 deg of azimuth off); across the
+                # ray the `ok` positions' errors reach 0.11 (p90) and 0.21 (p99) of the cloud's
+                # cross-track width (docs/integrity-study.md).
                 dist = _num((r.get("diagnostics") or {}).get("distance_m"))
                 dist = dist if dist is not None else next(
                     (abs(float(x["estimate"])) for x in recs if x.get("estimator") == "cloud_location"
@@ -1359,9 +1359,7 @@ def protection_levels(recs: list, stations: dict, risk: float = INTEGRITY_RISK,
 def assess_records(recs: list, stations: dict, ctx=None, risk: float = INTEGRITY_RISK) -> list:
     """Apply every check to a list of records (in place) and return the protection-level records.
 
-    ``stations``: ``{name: {"altitude_m": ..., "enu_m": ...}}`` (the estimates document's ``stations``;
-    without ``enu_m``, a position's east and north take the base's model error times distance over
-    height, as the distance does). ``ctx``
+    ``stations``: ``{name: {"altitude_m": ...}}`` (the estimates document's ``stations``). ``ctx``
     (a pipeline :class:`~allsky_core.pipeline.context.Context`) enables the silhouette check.
     """
     for r in recs:
@@ -1389,9 +1387,7 @@ def run_integrity(ctx) -> None:
     import time  # noqa: PLC0415
 
     t0 = time.perf_counter()
-    enu = getattr(ctx, "positions_enu_m", None) or {}
-    stations = {s.name: {"altitude_m": s.altitude_m, **({"enu_m": [float(x) for x in enu[s.name]]}
-                                                          if s.name in enu else {})} for s in ctx.obs.stations}
+    stations = {s.name: {"altitude_m": s.altitude_m} for s in ctx.obs.stations}
     pls = assess_records(ctx.records, stations, ctx=ctx)
     ctx.records.extend(pls)
     timing = getattr(ctx, "timing_s", None)

@@ -67,29 +67,19 @@ def test_methods_that_disagree_widen_to_reach_each_other_and_lose_the_pl():
     assert dist["diagnostics"]["model_error"]["base_model_error"] > 100
 
 
-def test_a_base_error_moves_a_position_along_its_station_ray():
-    # A cloud 1200 m east of station A (which stands 500 m east, 300 m north of the reference) and
-    # level with it: a base error moves it along A's ray, east only; its north takes none of it.
-    stations = {"A": {"altitude_m": 20.0, "enu_m": [500.0, 300.0, 0.0]},
-                "B": {"altitude_m": 20.0, "enu_m": [0.0, 0.0, 0.0]}}
+def test_both_components_of_a_position_carry_the_distance_share_of_the_base_error():
+    # A cloud due east of its station: a base error moves it east only, but the north takes the same
+    # share, standing in for the error across the ray that no term models (see _check_positions).
     sweep = _base("plane_sweep", "A:1", 1020.0, 30.0, n_points=80, n_frontier=9)
     sparse = _base("stereo_sparse", "A:1", 1000.0, 30.0, n_points=60)
-    locs = _loc("A:1", sweep, 1700.0, 300.0, 20.0, 20.0)
-    next(r for r in locs if r["quantity"] == "cloud_distance_m")["estimate"] = 1200.0
-    it.assess_records([sweep, sparse, *locs], stations)
-    east, north, dist = (next(r for r in locs if r["quantity"] == q)
-                         for q in ("cloud_east_m", "cloud_north_m", "cloud_distance_m"))
+    locs = _loc("A:1", sweep, 1200.0, 0.0, 20.0, 20.0)
+    it.assess_records([sweep, sparse, *locs], STATIONS)
     s_model = math.sqrt(sum(v ** 2 for v in sweep["diagnostics"]["model_error"].values()))
     assert s_model > 50.0
-    assert east["diagnostics"]["model_error"]["base_model_error"] == pytest.approx(s_model * 1200.0 / 1000.0)
-    assert dist["diagnostics"]["model_error"]["base_model_error"] == pytest.approx(s_model * 1200.0 / 1000.0)
-    assert (north["diagnostics"].get("model_error") or {}).get("base_model_error", 0.0) < 1e-9
-    assert north["sigma"] == pytest.approx(20.0)
-    # without the stations' positions, both components take the distance's (the safe side)
-    base2 = _base("plane_sweep", "A:2", 1020.0, 30.0, n_points=80, n_frontier=9)
-    locs2 = _loc("A:2", base2, 1700.0, 300.0, 20.0, 20.0)
-    it.assess_records([base2, *locs2], STATIONS)
-    assert next(r for r in locs2 if r["quantity"] == "cloud_north_m")["sigma"] > 100.0
+    share = s_model * 1200.0 / 1000.0
+    for r in locs:
+        assert r["diagnostics"]["model_error"]["base_model_error"] == pytest.approx(share)
+        assert r["sigma"] == pytest.approx(math.hypot(20.0, share))
 
 
 def test_consistent_methods_give_a_protection_level_at_the_stated_risk():
