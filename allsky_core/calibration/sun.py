@@ -309,9 +309,11 @@ def sun_candidates(image_uint8, *, saturation_level: int = 250, valid_mask=None,
         rc, cc = rr.mean(), cols.mean()
         rmax = np.max(np.hypot(rr - rc, cols - cc)) + 0.5
         roundness = a / (math.pi * rmax * rmax)
-        extent = math.sqrt(float(np.mean((rr - rc) ** 2 + (cols - cc) ** 2)) / 2.0)
+        # second moments: the rms extent per axis, and the major and minor axes (4 sqrt(lambda))
         lam = np.linalg.eigvalsh(np.cov(np.vstack([cols, rr]).astype(float), bias=True)) if a > 1 else np.zeros(2)
-        axes = (4.0 * math.sqrt(max(float(lam[1]), 0.0)), 4.0 * math.sqrt(max(float(lam[0]), 0.0)))
+        lam = np.maximum(lam, 0.0)
+        extent = math.sqrt(float(lam.sum()) / 2.0)
+        axes = (4.0 * math.sqrt(float(lam[1])), 4.0 * math.sqrt(float(lam[0])))
         needed = min_roundness
         if core_min_roundness is not None and not (circumsolar_area_px is not None and a > circumsolar_area_px):
             q = 1.0 if disc_axis_ratio is None else float(disc_axis_ratio((float(cc), float(rc))))
