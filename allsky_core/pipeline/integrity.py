@@ -35,7 +35,8 @@ and ``integrity_reasons`` says why):
   covariance, but nothing in the scene checks it). A per-cloud base on such a heading also takes
   the silhouette profile with the second view turned by +-1.96 of the priors' combined sigma, over
   the whole physical range: a wrong heading moves the silhouettes' agreement rather than blurring
-  it, so the interval spans every altitude the turned views agree at (``heading_prior``).
+  it, so the interval reaches the estimate moved as far as the turned views move the agreement's
+  centre (``heading_prior``).
 * **sun residual**: a sun heading whose sun pixel the adjusted camera misses by ``r`` px, ``rho``
   px from the zenith, carries ``r / rho`` rad of heading model error (and that times the range on
   the station's east/north); ``degraded`` above 3 times the sun's pixel sigma.
@@ -441,8 +442,8 @@ def _check_bases(recs: list, stations: dict, ctx=None) -> None:
 def _silhouette(ctx, r: dict, a: str, b: str, prior: dict | None = None) -> None:
     """The silhouette check of one per-cloud base (module docstring). Where a station's heading is a
     prior (``prior``: station -> sigma), the profile is also taken with the second view turned by
-    +-1.96 combined sigmas: the altitudes the silhouettes agree at under any heading the prior
-    allows span the interval (model error ``heading_prior``). A wrong heading does not blur the
+    +-1.96 combined sigmas, and the interval reaches the estimate moved as the agreement's centre
+    moves under those turns (model error ``heading_prior``). A wrong heading does not blur the
     silhouettes' agreement, it moves it: on the integrity study's 256 px blind runs 256j and 256k
     (seeds 2651-2770) plane-sweep bases on compass headings read 240-330 m at sigmas of 34-44 m for
     clouds at 2.6-3.0 km (z down to -78), ``degraded`` but claiming their intervals."""
@@ -482,7 +483,12 @@ def _silhouette(ctx, r: dict, a: str, b: str, prior: dict | None = None) -> None
     turn = _prior_turn_deg(prior, a, b)
     if turn <= 0:
         return
-    ends = [lo, hi]
+    # Where the silhouettes agree under a turned view, the estimate moves with them: each end is the
+    # estimate scaled by the ratio of the turned and the unturned agreement sets' centres (geometric
+    # means of their heights above A). The ends of the turned sets themselves would count the
+    # silhouettes' own spread, already in the interval, once more at each end.
+    centre = _set_centre_m(chk, float(ea[2]) - ref_alt)
+    ends = [up]
     # a turned view may agree far from the estimate: the trial altitudes reach the physical range
     wide = np.unique(np.concatenate([alts, float(ea[2]) + np.geomspace(*BASE_RANGE_M, 41)]))
     for sign in (-1.0, 1.0):
@@ -492,11 +498,17 @@ def _silhouette(ctx, r: dict, a: str, b: str, prior: dict | None = None) -> None
             continue
         chk_t = None if prof_t is None else silhouette_check(prof_t, up)
         if chk_t is not None and chk_t["lo_m"] is not None:
-            ends += [chk_t["lo_m"] + ref_alt, chk_t["hi_m"] + ref_alt]
+            h_up = up - (float(ea[2]) - ref_alt)
+            ends.append(float(ea[2]) - ref_alt + h_up * _set_centre_m(chk_t, float(ea[2]) - ref_alt) / centre)
+    ends = [x + ref_alt for x in ends]
     r["diagnostics"]["silhouette"]["heading_prior"] = {"turn_deg": turn, "lo_altitude_m": min(ends),
                                                        "hi_altitude_m": max(ends)}
-    if min(ends) < lo or max(ends) > hi:
-        span_interval(r, "heading_prior", min(ends), max(ends))
+    span_interval(r, "heading_prior", min(ends), max(ends))
+
+
+def _set_centre_m(chk: dict, station_up_m: float) -> float:
+    """Geometric centre of a silhouette check's agreement set, as a height above the station [m]."""
+    return math.sqrt(max(chk["lo_m"] - station_up_m, 1.0) * max(chk["hi_m"] - station_up_m, 1.0))
 
 
 def _base_index(recs: list) -> dict:

@@ -701,6 +701,32 @@ def test_a_base_on_a_prior_heading_spans_the_altitudes_a_turned_view_agrees_at()
     assert prior["ci95"][0] <= 2000.0 <= prior["ci95"][1]
 
 
+def test_a_prior_headings_interval_moves_the_estimate_with_the_turned_silhouettes_centre():
+    # each end is the estimate scaled by the turned agreement set's centre over the unturned one's;
+    # the far ends of the turned sets would count the silhouettes' own spread a second time
+    cam, a, b, ma, mb, pix = _views_through_a_turned_heading()
+    base = record("cloud_base", "plane_sweep", "cloud_base_altitude_m", "A+B", 950.0, 40.0, cloud="A:1",
+                  pixel=list(pix), diagnostics={"sigma_estimator": 40.0, "n_points": 40, "n_frontier": 5})
+    heads = [record("calibration", "auto", "heading_deg", "A", 0.0, 0.2),
+             record("calibration", "auto+compass", "heading_deg", "B", 0.0, 3.0)]
+    it.assess_records([*heads, base], {"A": {"altitude_m": 0.0}, "B": {"altitude_m": 0.0}},
+                      ctx=_height_ctx(cam, a, b, ma, mb))
+    sil = base["diagnostics"]["silhouette"]
+    turn = sil["heading_prior"]["turn_deg"]
+    wide = np.unique(np.concatenate([950.0 * np.geomspace(*it.SILHOUETTE_RANGE, 41), np.geomspace(*it.BASE_RANGE_M, 41)]))
+    expect, far = [], []
+    for sign in (-1.0, 1.0):
+        prof = it.silhouette_profile(cam, it._turned(cam, sign * turn), a, b, ma, mb, list(pix), wide)
+        chk = it.silhouette_check(prof, 950.0)
+        expect.append(950.0 * math.sqrt(chk["lo_m"] * chk["hi_m"] / (sil["lo_m"] * sil["hi_m"])))
+        far += [chk["lo_m"], chk["hi_m"]]
+    assert sil["heading_prior"]["lo_altitude_m"] == pytest.approx(min(expect), rel=1e-9)
+    assert sil["heading_prior"]["hi_altitude_m"] == pytest.approx(max(expect), rel=1e-9)
+    # the edge-definition floor comes on top, in quadrature
+    assert max(expect) <= base["ci95"][1] < max(far)
+    assert base["ci95"][0] <= 2000.0 <= base["ci95"][1]
+
+
 def test_a_located_regions_heights_on_a_prior_heading_hold_those_a_turned_partner_agrees_at():
     cam, a, b, ma, mb, pix = _views_through_a_turned_heading()
     labels = ma.astype(np.int32)
