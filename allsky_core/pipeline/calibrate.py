@@ -551,6 +551,7 @@ def _partner_heading(ctx: Context, st) -> list:
     the compass heading stays and the partner's is recorded as ``<m>+partner_unused``.
     """
     from allsky_core.calibration.relative import heading_from_partner  # noqa: PLC0415
+    from allsky_core.calibration.relative_keypoints import heading_from_keypoints  # noqa: PLC0415
 
     cal = ctx.calibrations[st.name]
     partner = next((o for o in ctx.obs.stations if o.name != st.name and o.name in ctx.calibrations
@@ -559,16 +560,30 @@ def _partner_heading(ctx: Context, st) -> list:
     if partner is None:
         raise NoDetectionError(f"station {st.name}: no station with a sun heading imaged the sky at "
                                f"{st.frames[0].utc}; the compass heading stays")
-    res = heading_from_partner(st.frames[0].image, cal, partner.frames[0].image, ctx.calibrations[partner.name],
-                               _position(st), _position(partner), segmentation=ctx.main_segmentation,
-                               utc=st.frames[0].utc, sun_exclusion_deg=ctx.options.sun_exclusion_deg,
-                               partner_name=partner.name)
+    compass_sigma = _heading_sigma(cal) or COMPASS_SIGMA_DEG
+    args = (st.frames[0].image, cal, partner.frames[0].image, ctx.calibrations[partner.name],
+            _position(st), _position(partner))
+    kw = dict(segmentation=ctx.main_segmentation, utc=st.frames[0].utc,
+              sun_exclusion_deg=ctx.options.sun_exclusion_deg, partner_name=partner.name)
+    keypoint_failure = None
+    try:
+        # As for two sun headings (_pair_heading): keypoint matches first, which do not depend on the
+        # heading they are made with.
+        res = heading_from_keypoints(*args, **kw, dof=1, max_turn_deg=max(10.0, 3.0 * compass_sigma))
+    except NoDetectionError as exc:
+        # Untextured or few clouds: the outline fit, whose matches depend on the heading they are made
+        # with, from starts over the compass's 95 % range (PARTNER_START_SIGMAS); the starts' spread
+        # enters the sigma.
+        keypoint_failure = str(exc)
+        starts = tuple(min(max(k * compass_sigma, -PARTNER_START_REACH_DEG), PARTNER_START_REACH_DEG)
+                       for k in PARTNER_START_SIGMAS)
+        res = heading_from_partner(*args, **kw, starts_deg=starts)
     old = [r for r in ctx.records if r["estimator"] == "calibration" and r["station"] == st.name
            and str(r["method"]).endswith("+compass")]
     base = str(old[0]["method"])[: -len("+compass")] if old else ctx.options.method
     diag = {"partner": partner.name, "turn_deg": res.turn_deg, "sigma_turn_deg": res.sigma_turn_deg,
+            "relative_fit": res.diagnostics.get("fit", "outlines"), "keypoint_fit_failure": keypoint_failure,
             **res.diagnostics}
-    compass_sigma = _heading_sigma(cal) or COMPASS_SIGMA_DEG
     if not res.sigma_deg < compass_sigma:
         diag["reason"] = (f"sigma {res.sigma_deg:.2f} deg is not below the compass's {compass_sigma:.2f} deg: "
                           "the compass heading stays")
@@ -607,6 +622,16 @@ def run_partner_heading(ctx: Context) -> None:
 #: The sun headings and the partner fit are combined only when their misclosure is within this
 #: many of its combined sigmas; beyond, one of the three is wrong and the suns' headings stay [-].
 PAIR_MISCLOSURE_Z_MAX = 3.0
+
+#: Starts of a compass heading's partner fit (outline matches), in compass sigmas: its 95 % range, a
+#: sigma apart. Two of a few clouds' outlines can make two self-consistent turns: on the integrity
+#: study's 256 px run of seeds 2951-3010 (rl2980 B, baseline 1 km, three clouds) a fit from the compass
+#: heading, 8 deg off (2.6 of its sigmas), found its own start again (7.4 deg off at sigma 0.80: z 9.2,
+#: flagged ok) from every start within one sigma of it; from -1.5 sigma and beyond it found the truth
+#: (0.9 deg off) [-].
+PARTNER_START_SIGMAS = (-Z95, -1.0, 0.0, 1.0, Z95)
+#: Furthest start of a compass heading's partner fit: the fit's search range [deg].
+PARTNER_START_REACH_DEG = 10.0
 
 #: The pair's partner fit starts from the sun headings and from this many of their relative
 #: heading's sigmas either side (at most half the fit's search range), so that a sky whose few
