@@ -70,7 +70,8 @@ not see are rarer than the risk. The flag is ``unavailable`` where the base reco
 base is not monitored (one method, a detected disagreement, a heading from the nominal mount alone,
 a base shared by several located clouds or a region holding several clouds' bases), where a
 horizontal position has no partner region in the second view that passes the pairing tests
-(nothing checks its one-camera centre), or where the PL exceeds the alert limit
+(nothing checks its one-camera centre), where the second view's region under a located cloud fails
+those tests (both levels: the views disagree on what the region holds), or where the PL exceeds the alert limit
 (:data:`ALERT_LIMIT_VERTICAL_M`, :data:`ALERT_LIMIT_HORIZONTAL_M`).
 """
 
@@ -1311,6 +1312,13 @@ def protection_levels(recs: list, stations: dict, risk: float = INTEGRITY_RISK,
                 fault = f"the base is shared by {len(shared)} located clouds of this station (association ambiguous)"
             if not fault:
                 fault = _region_of_several_bases(le)
+            if not fault:
+                # A region the second view's region under it does not pair holds something else than the
+                # cloud whose base it took (touching clouds merged in one view): on the integrity study's
+                # 256 px run of seeds 3071-3130 a region of B merging a 442 m and a 1489 m cloud took the
+                # 1489 m base and exceeded its 599 m vertical PL by 463 m (area ratio 0.19).
+                unpaired = _unpaired(le)
+                fault = unpaired if unpaired and unpaired.startswith("fault detected") else None
             if fault:
                 flag(v, "unavailable", fault)
             v["integrity_without_alert_limit"] = v["integrity"]

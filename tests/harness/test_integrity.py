@@ -538,11 +538,16 @@ def test_no_horizontal_protection_level_where_the_second_view_does_not_pair_the_
     # the position records themselves say that nothing checks them
     for r in rejected["locations"]:
         assert r["integrity"] == "degraded" and any("fails the pairing" in x for x in r["integrity_reasons"])
-    # the base is measured on the region in both views: the vertical level still stands
-    assert rejected["cloud_base_altitude_m"]["integrity"] == "ok"
+    # the views disagree on what the region holds: the base it took may be another cloud's, so the
+    # vertical level is unavailable as well
+    v = rejected["cloud_base_altitude_m"]
+    assert v["integrity"] == "unavailable" and any("fails the pairing" in x for x in v["integrity_reasons"])
+    assert paired["cloud_base_altitude_m"]["integrity"] == "ok"
     unseen = pls_with({"partner_cloud": None, "partner_area_ratio": math.nan, "partner_share": math.nan})
     assert any("holds no region under this cloud" in x
                for x in unseen["cloud_horizontal_position_m"]["integrity_reasons"])
+    # no region of the second view under it: nothing detected, and the base is measured in both views
+    assert unseen["cloud_base_altitude_m"]["integrity"] == "ok"
     # a one-station location (no pairing attempted) is not judged by this rule
     assert it._unpaired({"diagnostics": {}}) is None
 
