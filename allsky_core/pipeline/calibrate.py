@@ -540,6 +540,28 @@ def _joined(cal, other: str) -> bool:
     return _heading_source(cal).startswith("sun+pair") and other in (diag.get("calibration_cross_covariance") or {})
 
 
+def _relative_fit(args: tuple, kw: dict, *, max_turn_deg: float, starts_deg: tuple, dof: int = 3):
+    """A station's turn against a partner's view: keypoints on a common sky plane first, whose matches do
+    not depend on the heading they are made with (one solution); where they are too few (untextured or
+    few clouds, small images), the outline fit from ``starts_deg``, whose matches do, the starts'
+    spread in its sigma.
+
+    ``args``/``kw``: the positional and keyword arguments both fits share. Returns the
+    :class:`~allsky_core.calibration.relative.PartnerHeading` and the diagnostics naming the fit
+    (``relative_fit``, ``keypoint_fit_failure``).
+    """
+    from allsky_core.calibration.relative import heading_from_partner  # noqa: PLC0415
+    from allsky_core.calibration.relative_keypoints import heading_from_keypoints  # noqa: PLC0415
+
+    try:
+        res = heading_from_keypoints(*args, **kw, dof=dof, max_turn_deg=max_turn_deg)
+        failure = None
+    except NoDetectionError as exc:
+        failure = str(exc)
+        res = heading_from_partner(*args, **kw, starts_deg=starts_deg)
+    return res, {"relative_fit": res.diagnostics.get("fit", "outlines"), "keypoint_fit_failure": failure}
+
+
 def _partner_heading(ctx: Context, st) -> list:
     """Replace a compass heading by one from a partner station's view (``allsky_core.calibration.relative``).
 
@@ -550,9 +572,6 @@ def _partner_heading(ctx: Context, st) -> list:
     ``<m>+compass_replaced``, so that the report scores both. Otherwise (few clouds, small images)
     the compass heading stays and the partner's is recorded as ``<m>+partner_unused``.
     """
-    from allsky_core.calibration.relative import heading_from_partner  # noqa: PLC0415
-    from allsky_core.calibration.relative_keypoints import heading_from_keypoints  # noqa: PLC0415
-
     cal = ctx.calibrations[st.name]
     partner = next((o for o in ctx.obs.stations if o.name != st.name and o.name in ctx.calibrations
                     and _heading_source(ctx.calibrations[o.name]).startswith("sun")
@@ -565,25 +584,15 @@ def _partner_heading(ctx: Context, st) -> list:
             _position(st), _position(partner))
     kw = dict(segmentation=ctx.main_segmentation, utc=st.frames[0].utc,
               sun_exclusion_deg=ctx.options.sun_exclusion_deg, partner_name=partner.name)
-    keypoint_failure = None
-    try:
-        # As for two sun headings (_pair_heading): keypoint matches first, which do not depend on the
-        # heading they are made with.
-        res = heading_from_keypoints(*args, **kw, dof=1, max_turn_deg=max(10.0, 3.0 * compass_sigma))
-    except NoDetectionError as exc:
-        # Untextured or few clouds: the outline fit, whose matches depend on the heading they are made
-        # with, from starts over the compass's 95 % range (PARTNER_START_SIGMAS); the starts' spread
-        # enters the sigma.
-        keypoint_failure = str(exc)
-        starts = tuple(min(max(k * compass_sigma, -PARTNER_START_REACH_DEG), PARTNER_START_REACH_DEG)
-                       for k in PARTNER_START_SIGMAS)
-        res = heading_from_partner(*args, **kw, starts_deg=starts)
+    # the outline fit from starts over the compass's 95 % range (PARTNER_START_SIGMAS)
+    starts = tuple(min(max(k * compass_sigma, -PARTNER_START_REACH_DEG), PARTNER_START_REACH_DEG)
+                   for k in PARTNER_START_SIGMAS)
+    res, fit = _relative_fit(args, kw, max_turn_deg=max(10.0, 3.0 * compass_sigma), starts_deg=starts, dof=1)
     old = [r for r in ctx.records if r["estimator"] == "calibration" and r["station"] == st.name
            and str(r["method"]).endswith("+compass")]
     base = str(old[0]["method"])[: -len("+compass")] if old else ctx.options.method
     diag = {"partner": partner.name, "turn_deg": res.turn_deg, "sigma_turn_deg": res.sigma_turn_deg,
-            "relative_fit": res.diagnostics.get("fit", "outlines"), "keypoint_fit_failure": keypoint_failure,
-            **res.diagnostics}
+            **fit, **res.diagnostics}
     if not res.sigma_deg < compass_sigma:
         diag["reason"] = (f"sigma {res.sigma_deg:.2f} deg is not below the compass's {compass_sigma:.2f} deg: "
                           "the compass heading stays")
@@ -714,8 +723,7 @@ def _tilt_cov(cal) -> np.ndarray:
 
 def _pair_heading(ctx: Context, ref, st) -> list:
     """Replace two sun headings by their joint estimate with the partner fit's relative heading."""
-    from allsky_core.calibration.relative import _turned_calibration, heading_from_partner  # noqa: PLC0415
-    from allsky_core.calibration.relative_keypoints import heading_from_keypoints  # noqa: PLC0415
+    from allsky_core.calibration.relative import _turned_calibration  # noqa: PLC0415
 
     cal_a, cal_b = ctx.calibrations[ref.name], ctx.calibrations[st.name]
     s_a, s_b = _heading_sigma(cal_a), _heading_sigma(cal_b)
@@ -724,16 +732,9 @@ def _pair_heading(ctx: Context, ref, st) -> list:
     args = (st.frames[0].image, cal_b, ref.frames[0].image, cal_a, _position(st), _position(ref))
     kw = dict(segmentation=ctx.seg(st.name), utc=st.frames[0].utc, sun_exclusion_deg=ctx.options.sun_exclusion_deg,
               partner_heading_sigma_deg=0.0, partner_name=ref.name)
-    keypoint_failure = None
-    try:
-        # Textured keypoints on a common sky plane (allsky_core.calibration.relative_keypoints) first:
-        # the match does not depend on the turn it is made with, so the fit has one solution.
-        res = heading_from_keypoints(*args, **kw, max_turn_deg=max(10.0, 3.0 * math.hypot(s_a, s_b)))
-    except NoDetectionError as exc:
-        # Untextured or few clouds: the outline fit, from several starts.
-        keypoint_failure = str(exc)
-        off = min(PAIR_START_SIGMAS * math.hypot(s_a, s_b), 5.0)
-        res = heading_from_partner(*args, **kw, starts_deg=(-off, 0.0, off))
+    off = min(PAIR_START_SIGMAS * math.hypot(s_a, s_b), 5.0)
+    res, fit = _relative_fit(args, kw, max_turn_deg=max(10.0, 3.0 * math.hypot(s_a, s_b)),
+                             starts_deg=(-off, 0.0, off))
     h_a, h_b = cal_a.camera.mount.heading_deg, cal_b.camera.mount.heading_deg
     rel = h_b + res.turn_deg - h_a
     # With the 3-DOF keypoint fit, B's tilt becomes A's plus the fitted relative tilt (about east and
@@ -751,8 +752,7 @@ def _pair_heading(ctx: Context, ref, st) -> list:
             "relative_heading_deg": rel, "sigma_relative_deg": res.sigma_turn_deg,
             "correlation": float(cov[0, 1] / (sx * sy)), "misclosure_deg": misclosure,
             "misclosure_z": misclosure / math.sqrt(s_a ** 2 + s_b ** 2 + res.sigma_turn_deg ** 2),
-            "relative_fit": res.diagnostics.get("fit", "outlines"), "keypoint_fit_failure": keypoint_failure,
-            "heading_covariance_deg2": float(cov[0, 1]), "relative_tilt_applied": False,
+            **fit, "heading_covariance_deg2": float(cov[0, 1]), "relative_tilt_applied": False,
             **{k: v for k, v in res.diagnostics.items()
                if k in ("n_clouds", "n_inliers", "rounds", "converged", "jump", "starts", "sigma_statistical_deg",
                         "sigma_fixed_point_deg", "sigma_starts_deg", "n_blocks", "sigma_least_squares_deg",

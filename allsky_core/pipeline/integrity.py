@@ -488,7 +488,8 @@ def _silhouette(ctx, r: dict, a: str, b: str, prior: dict | None = None) -> None
     # estimate scaled by the ratio of the turned and the unturned agreement sets' centres (geometric
     # means of their heights above A). The ends of the turned sets themselves would count the
     # silhouettes' own spread, already in the interval, once more at each end.
-    centre = _set_centre_m(chk, float(ea[2]) - ref_alt)
+    station_up = float(ea[2]) - ref_alt
+    centre = _set_centre_m(chk, station_up)
     ends = [up]
     # a turned view may agree far from the estimate: the trial altitudes reach the physical range
     wide = np.unique(np.concatenate([alts, float(ea[2]) + np.geomspace(*BASE_RANGE_M, 41)]))
@@ -499,8 +500,7 @@ def _silhouette(ctx, r: dict, a: str, b: str, prior: dict | None = None) -> None
             continue
         chk_t = None if prof_t is None else silhouette_check(prof_t, up)
         if chk_t is not None and chk_t["lo_m"] is not None:
-            h_up = up - (float(ea[2]) - ref_alt)
-            ends.append(float(ea[2]) - ref_alt + h_up * _set_centre_m(chk_t, float(ea[2]) - ref_alt) / centre)
+            ends.append(station_up + (up - station_up) * _set_centre_m(chk_t, station_up) / centre)
     ends = [x + ref_alt for x in ends]
     r["diagnostics"]["silhouette"]["heading_prior"] = {"turn_deg": turn, "lo_altitude_m": min(ends),
                                                        "hi_altitude_m": max(ends)}
@@ -1282,6 +1282,7 @@ def protection_levels(recs: list, stations: dict, risk: float = INTEGRITY_RISK,
         ln = norths.get((le["station"], le["cloud"], le["method"]))
         base = _base_of(le, recs, index)
         common = dict(cloud=le["cloud"], pixel=le.get("pixel"), blob=le.get("blob"), frame=le.get("frame", 0))
+        unpaired = _unpaired(le)
         # the vertical PL's solution separation, and whether the base is monitored at all (both PLs)
         pl_v, separation, weak = (_separation_pl(base, bases, kv) if base is not None and _num(base.get("sigma")) is not None
                                 else (None, None, None))
@@ -1317,7 +1318,6 @@ def protection_levels(recs: list, stations: dict, risk: float = INTEGRITY_RISK,
                 # cloud whose base it took (touching clouds merged in one view): on the integrity study's
                 # 256 px run of seeds 3071-3130 a region of B merging a 442 m and a 1489 m cloud took the
                 # 1489 m base and exceeded its 599 m vertical PL by 463 m (area ratio 0.19).
-                unpaired = _unpaired(le)
                 fault = unpaired if unpaired and unpaired.startswith("fault detected") else None
             if fault:
                 flag(v, "unavailable", fault)
@@ -1351,7 +1351,6 @@ def protection_levels(recs: list, stations: dict, risk: float = INTEGRITY_RISK,
         fault = fault or _region_of_several_bases(le)
         if fault:
             flag(hrec, "unavailable", f"base: {fault}")
-        unpaired = _unpaired(le)
         if unpaired:
             flag(hrec, "unavailable", unpaired)
         if e_ is None or n_ is None:
