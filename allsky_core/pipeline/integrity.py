@@ -488,7 +488,7 @@ def _silhouette(ctx, r: dict, a: str, b: str, prior: dict | None = None) -> None
     # estimate scaled by the ratio of the turned and the unturned agreement sets' centres (geometric
     # means of their heights above A). The ends of the turned sets themselves would count the
     # silhouettes' own spread, already in the interval, once more at each end.
-    station_up = float(ea[2]) - ref_alt
+    station_up = float(ea[2])  # the profile's altitudes, like ``up``, are above the reference
     centre = _set_centre_m(chk, station_up)
     ends = [up]
     # a turned view may agree far from the estimate: the trial altitudes reach the physical range

@@ -732,6 +732,26 @@ def test_a_prior_headings_interval_moves_the_estimate_with_the_turned_silhouette
     assert base["ci95"][0] <= 2000.0 <= base["ci95"][1]
 
 
+def test_a_prior_headings_interval_is_the_same_above_a_reference_at_altitude():
+    # the same views with the reference 500 m up: every altitude moves by 500 m, nothing else
+    cam, a, b, ma, mb, pix = _views_through_a_turned_heading()
+
+    def assess(ref_alt):
+        base = record("cloud_base", "plane_sweep", "cloud_base_altitude_m", "A+B", 950.0 + ref_alt, 40.0,
+                      cloud="A:1", pixel=list(pix), diagnostics={"sigma_estimator": 40.0, "n_points": 40,
+                                                                 "n_frontier": 5})
+        heads = [record("calibration", "auto", "heading_deg", "A", 0.0, 0.2),
+                 record("calibration", "auto+compass", "heading_deg", "B", 0.0, 3.0)]
+        ctx = _height_ctx(cam, a, b, ma, mb)
+        ctx.obs.reference.altitude_m = ref_alt
+        it.assess_records([*heads, base], {"A": {"altitude_m": ref_alt}, "B": {"altitude_m": ref_alt}}, ctx=ctx)
+        return base["diagnostics"]["silhouette"]["heading_prior"]
+
+    low, high = assess(0.0), assess(500.0)
+    assert high["lo_altitude_m"] == pytest.approx(low["lo_altitude_m"] + 500.0, abs=1e-6)
+    assert high["hi_altitude_m"] == pytest.approx(low["hi_altitude_m"] + 500.0, abs=1e-6)
+
+
 def test_a_located_regions_heights_on_a_prior_heading_hold_those_a_turned_partner_agrees_at():
     cam, a, b, ma, mb, pix = _views_through_a_turned_heading()
     labels = ma.astype(np.int32)
